@@ -1,0 +1,101 @@
+"""Branch-free ``log`` and ``atan2`` that LLVM can vectorize inside numba loops.
+
+Numba lowers ``math.log`` and ``math.atan2`` to scalar libm calls, which stop
+LLVM from vectorizing the loop they sit in; the Green Coordinates kernel spends
+most of its time in exactly these two functions. The versions here are plain
+arithmetic and selects, so a loop over SIMD lanes stays vectorized.
+
+Both follow classic, well-studied reductions:
+
+* ``log``: fdlibm's ``__ieee754_log`` (x = 2^k (1+f), sqrt(2)/2 < 1+f < sqrt(2),
+  log(1+f) = f - f^2/2 + s (f^2/2 + R(s^2)), s = f/(2+f)), error < 1 ulp.
+  It needs the exponent bits, so it works on whole arrays through an int64 view.
+* ``atan2``: Cephes' ``atan`` rational approximation on [0, 0.66] after the
+  reductions t = min/max and t -> (t-1)/(t+1), then the octant fix-up.
+
+``tests/test_simdmath.py`` checks both against numpy to a few ulp over many
+decades of input.
+"""
+
+import numpy as np
+from numba import njit
+
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_LG1 = 6.666666666666735130e-01
+_LG2 = 3.999999999940941908e-01
+_LG3 = 2.857142874366239149e-01
+_LG4 = 2.222219843214978396e-01
+_LG5 = 1.818357216161805012e-01
+_LG6 = 1.531383769920937332e-01
+_LG7 = 1.479819860511658591e-01
+_SQRT2 = 1.4142135623730951
+
+_MANT_MASK = 0x000FFFFFFFFFFFFF
+_ONE_BITS = 0x3FF0000000000000
+
+
+@njit(cache=True, inline="always")
+def log_inplace(x, mant, expo):
+    """Replace ``x[j]`` by ``log(x[j])`` for finite, normal, positive ``x``.
+
+    ``mant`` (int64) and ``expo`` (float64) are scratch arrays of ``x.size``.
+    Two passes so that each loop touches one view of a buffer (no aliasing).
+    """
+    xi = x.view(np.int64)
+    for j in range(x.size):
+        bits = xi[j]
+        expo[j] = np.float64((bits >> 52) - 1023)
+        mant[j] = (bits & _MANT_MASK) | _ONE_BITS
+    m = mant.view(np.float64)
+    for j in range(x.size):
+        mj = m[j]
+        kj = expo[j]
+        big = mj > _SQRT2
+        mj = mj * 0.5 if big else mj
+        kj = kj + 1.0 if big else kj
+        f = mj - 1.0
+        s = f / (2.0 + f)
+        z = s * s
+        w = z * z
+        t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
+        t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
+        r = t2 + t1
+        hfsq = 0.5 * f * f
+        x[j] = kj * _LN2_HI - ((hfsq - (s * (hfsq + r) + kj * _LN2_LO)) - f)
+
+
+_AP0 = -8.750608600031904122785e-1
+_AP1 = -1.615753718733365076637e1
+_AP2 = -7.500855792314704667340e1
+_AP3 = -1.228866684490136173410e2
+_AP4 = -6.485021904942025371773e1
+_AQ0 = 2.485846490142306297962e1
+_AQ1 = 1.650270098316988542046e2
+_AQ2 = 4.328810604912902668951e2
+_AQ3 = 4.853903996359136964868e2
+_AQ4 = 1.945506571482613964425e2
+_MOREBITS = 6.123233995736765886130e-17
+_PIO4 = 0.7853981633974483
+_PIO2 = 1.5707963267948966
+_PI = 3.141592653589793
+
+
+@njit(cache=True, inline="always")
+def atan2(y, x):
+    """atan2(y, x) in [-pi, pi]; atan2(0, 0) = 0. Selects only, no branches."""
+    ax = abs(x)
+    ay = abs(y)
+    hi = max(ax, ay)
+    lo = min(ax, ay)
+    t = lo / (hi if hi > 0.0 else 1.0)  # in [0, 1]
+    big = t > 0.66
+    z = (t - 1.0) / (t + 1.0) if big else t
+    z2 = z * z
+    p = (((_AP0 * z2 + _AP1) * z2 + _AP2) * z2 + _AP3) * z2 + _AP4
+    q = ((((z2 + _AQ0) * z2 + _AQ1) * z2 + _AQ2) * z2 + _AQ3) * z2 + _AQ4
+    r = z + z * (z2 * p / q)
+    r = r + (_PIO4 + 0.5 * _MOREBITS) if big else r
+    r = (_PIO2 - r) + _MOREBITS if ay > ax else r
+    r = (_PI - r) if x < 0.0 else r
+    return -r if y < 0.0 else r

@@ -1,0 +1,104 @@
+"""Cage geometry shared by the kernels, the deformation and the checks.
+
+Pure numpy, no I/O. A 3D cage is ``vertices`` (V,3) float64 and ``faces`` (T,3)
+int, counter-clockwise seen from outside, so that ``(b-a) x (c-a)`` points out.
+"""
+
+import numpy as np
+
+
+class CageError(ValueError):
+    """The cage (or a deformed cage) cannot be used as given."""
+
+
+def as_cage(vertices, faces):
+    """Validate and convert a triangle cage.
+
+    Returns ``(vertices (V,3) float64 C-contiguous, faces (T,3) int64)``.
+    Raises :class:`CageError` on wrong shapes, out-of-range indices,
+    non-finite coordinates or zero-area faces.
+    """
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4:
+        raise CageError(f"cage vertices must have shape (V>=4, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < 4:
+        raise CageError(f"cage faces must have shape (T>=4, 3), got {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer):
+        if not np.all(np.mod(f, 1) == 0):
+            raise CageError("cage faces must hold integer vertex indices")
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    if f.min() < 0 or f.max() >= v.shape[0]:
+        raise CageError(f"cage face indices must lie in [0, {v.shape[0]}), got [{f.min()}, {f.max()}]")
+    if not np.all(np.isfinite(v)):
+        raise CageError("cage vertices contain NaN or inf")
+    area2 = np.linalg.norm(face_cross(v, f), axis=-1)
+    scale = bounding_diagonal(v)
+    bad = np.flatnonzero(area2 <= 1e-14 * scale * scale)
+    if bad.size:
+        raise CageError(f"{bad.size} degenerate (zero-area) cage face(s), e.g. face {bad[0]}")
+    return v, f
+
+
+def bounding_diagonal(points):
+    """Length of the diagonal of the axis-aligned bounding box of ``points`` (..., d)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, np.shape(points)[-1])
+    return float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
+
+
+def face_cross(vertices, faces):
+    """``(b-a) x (c-a)`` per face: twice the area times the unit normal.
+
+    vertices (..., V, 3), faces (T, 3) -> (..., T, 3). Works on a stack of cages.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    a = v[..., faces[:, 0], :]
+    return np.cross(v[..., faces[:, 1], :] - a, v[..., faces[:, 2], :] - a)
+
+
+def face_normals(vertices, faces):
+    """Unit outward normals n_j, (..., T, 3)."""
+    c = face_cross(vertices, faces)
+    return c / np.linalg.norm(c, axis=-1, keepdims=True)
+
+
+def face_areas(vertices, faces):
+    """Triangle areas, (..., T)."""
+    return 0.5 * np.linalg.norm(face_cross(vertices, faces), axis=-1)
+
+
+def signed_volume(vertices, faces):
+    """Signed volume enclosed by a closed triangle cage (> 0 when outward oriented)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    a, b, c = (v[faces[:, k]] for k in range(3))
+    return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
+
+
+def unique_edges(faces):
+    """Undirected edges of a triangle mesh and how each face uses them.
+
+    Edge k of a face is the one opposite its corner k, i.e. from corner k+1 to
+    corner k+2 (mod 3). Returns
+
+    - ``edges`` (E,2) int64 with ``edges[:,0] < edges[:,1]``,
+    - ``face_edges`` (T,3) int64: the edge index of edge k of each face,
+    - ``face_edge_sign`` (T,3) float64: +1 where edge k runs from
+      ``edges[e,0]`` to ``edges[e,1]``, -1 where it runs the other way.
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    a = f[:, [1, 2, 0]].ravel()
+    b = f[:, [2, 0, 1]].ravel()
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    edges, inverse = np.unique(np.stack([lo, hi], axis=1), axis=0, return_inverse=True)
+    face_edges = inverse.reshape(-1, 3).astype(np.int64)
+    sign = np.where(a < b, 1.0, -1.0).reshape(-1, 3)
+    return edges.astype(np.int64), face_edges, sign
+
+
+def unit_cube():
+    """The unit cube cage of the reference values: (8,3) vertices, (12,3) faces."""
+    v = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0),
+                  (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)], dtype=np.float64)
+    f = np.array([[0, 3, 2], [0, 2, 1], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
+                  [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]], dtype=np.int64)
+    return v, f
