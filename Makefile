@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 $(BIN)/gcdeform: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,plot]'
+	$(BIN)/pip install --quiet -e '.[test]'
 	@touch $@
 
 install: $(BIN)/gcdeform
@@ -20,7 +20,12 @@ bench: install
 	$(BIN)/python bench/bench.py
 
 demo: install
-	$(BIN)/python bench/../fixtures/demo.py
+	@mkdir -p out
+	$(BIN)/gcdeform bind fixtures/arm/arm.obj fixtures/arm/arm_cage.obj -o out/arm.npz
+	$(BIN)/gcdeform apply out/arm.npz fixtures/arm/arm_cage_pose1.obj -o out/arm_pose1.ply
+	$(BIN)/gcdeform apply out/arm.npz fixtures/arm/arm_cage.obj fixtures/arm/arm_cage_pose1.obj \
+		--frames 5 -o 'out/arm_frame{index:02d}.ply'
+	@echo "demo outputs: out/arm.npz (bind), out/arm_pose1.ply (pose), out/arm_frame00..04.ply (animation)"
 
 clean:
 	rm -rf $(VENV) build *.egg-info out

@@ -102,3 +102,59 @@ def unit_cube():
     f = np.array([[0, 3, 2], [0, 2, 1], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
                   [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]], dtype=np.int64)
     return v, f
+
+
+def closest_points_on_triangles(p, a, b, c):
+    """Closest point to ``p`` on triangle (a, b, c), all broadcastable (..., 3) (Ericson, RTCD 5.1.5)."""
+    ab, ac, ap = b - a, c - a, p - a
+
+    def dot(x, y):
+        return np.einsum("...i,...i->...", x, y)
+
+    d1, d2 = dot(ab, ap), dot(ac, ap)
+    bp = p - b
+    d3, d4 = dot(ab, bp), dot(ac, bp)
+    cp = p - c
+    d5, d6 = dot(ab, cp), dot(ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = 1.0 / (va + vb + vc)
+        v = vb * denom
+        w = vc * denom
+        res = a + ab * v[..., None] + ac * w[..., None]  # interior
+        t_ab = d1 / (d1 - d3)
+        t_ac = d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+    cases = [  # later entries take precedence, as in the branchy original
+        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), b + (c - b) * t_bc[..., None]),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * t_ac[..., None]),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * t_ab[..., None]),
+        ((d6 >= 0) & (d5 <= d6), c),
+        ((d3 >= 0) & (d4 <= d3), b),
+        ((d1 <= 0) & (d2 <= 0), a),
+    ]
+    for mask, q in cases:
+        res = np.where(mask[..., None], q, res)
+    return res
+
+
+def distance_to_cage(points, vertices, faces, block=1 << 21):
+    """Unsigned distance of each point to the cage surface and the nearest face.
+
+    points (N,3) -> (dist (N,), face (N,) int64). Brute force over faces, in
+    blocks of about ``block`` point-face pairs (bounded memory).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    v = np.asarray(vertices, dtype=np.float64)
+    a, b, c = (v[faces[:, k]][None] for k in range(3))
+    dist = np.empty(len(p))
+    near = np.empty(len(p), dtype=np.int64)
+    step = max(1, block // max(1, len(faces)))
+    for s in range(0, len(p), step):
+        q = p[s:s + step, None, :]
+        d = np.linalg.norm(closest_points_on_triangles(q, a, b, c) - q, axis=-1)
+        near[s:s + step] = np.argmin(d, axis=1)
+        dist[s:s + step] = d[np.arange(len(d)), near[s:s + step]]
+    return dist, near

@@ -1,0 +1,109 @@
+"""Cage validation: what makes a cage usable for Green Coordinates.
+
+Green Coordinates need a closed, edge-manifold, consistently and outward
+oriented triangle cage (genus and several components are fine). Each check
+returns :class:`Finding` rows; ``errors`` make ``bind`` refuse the cage,
+``warnings`` are reported.
+"""
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .cage import bounding_diagonal, face_cross, signed_volume
+
+
+@dataclass
+class Finding:
+    level: str  # "error" | "warning" | "ok"
+    code: str  # stable identifier, e.g. "open", "inverted"
+    message: str
+    count: int = 0
+
+    def as_dict(self):
+        return asdict(self)
+
+
+def edge_use(faces):
+    """Directed half-edges of ``faces`` grouped by undirected edge.
+
+    Returns (edges (E,2) sorted pairs, count (E,) faces per edge,
+    net (E,) sum of +1 for lo->hi and -1 for hi->lo uses).
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    a = f.ravel()
+    b = f[:, [1, 2, 0]].ravel()
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    edges, inverse, count = np.unique(np.stack([lo, hi], 1), axis=0, return_inverse=True, return_counts=True)
+    net = np.bincount(inverse.ravel(), weights=np.where(a < b, 1.0, -1.0), minlength=len(edges))
+    return edges, count, net.astype(np.int64)
+
+
+def check_cage(vertices, faces, *, self_intersections=True):
+    """All cage checks, cheap ones first. Returns a list of :class:`Finding`.
+
+    Errors: ``empty``, ``degenerate`` faces, ``open`` (boundary edges),
+    ``non-manifold`` edges, ``inconsistent`` orientation, ``inverted`` (signed
+    volume < 0). Warnings: ``duplicate`` vertices, ``unreferenced`` vertices,
+    ``self-intersecting`` faces.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    out = []
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or f.ndim != 2 or f.shape[1] != 3 or len(f) < 4:
+        return [Finding("error", "empty", f"not a 3D triangle cage (vertices {v.shape}, faces {f.shape})")]
+    if not np.all(np.isfinite(v)):
+        return [Finding("error", "nan", "cage vertices contain NaN or inf")]
+    if f.min() < 0 or f.max() >= len(v):
+        return [Finding("error", "index", f"face indices outside [0, {len(v)})")]
+    diag = bounding_diagonal(v)
+    area2 = np.linalg.norm(face_cross(v, f), axis=1)
+    bad = np.flatnonzero(area2 <= 1e-14 * diag * diag)
+    if bad.size:
+        out.append(Finding("error", "degenerate", f"{bad.size} zero-area face(s), e.g. face {bad[0]}", bad.size))
+    _, count, net = edge_use(f)
+    n_open, n_nonman = int(np.sum(count == 1)), int(np.sum(count > 2))
+    if n_open:
+        out.append(Finding("error", "open", f"cage is not closed: {n_open} boundary edge(s)", n_open))
+    if n_nonman:
+        out.append(Finding("error", "non-manifold", f"{n_nonman} edge(s) shared by more than two faces", n_nonman))
+    n_incons = int(np.sum((count == 2) & (net != 0)))
+    if n_incons:
+        out.append(Finding("error", "inconsistent",
+                           f"inconsistent orientation: {n_incons} edge(s) used twice in the same direction", n_incons))
+    if not (n_open or n_nonman or n_incons):
+        vol = signed_volume(v, f)
+        if vol < 0:
+            out.append(Finding("error", "inverted",
+                               "cage is inside out (negative signed volume): flip its faces, "
+                               "or bind with --fix-orientation"))
+    used = np.zeros(len(v), bool)
+    used[f.ravel()] = True
+    if not used.all():
+        k = int((~used).sum())
+        out.append(Finding("warning", "unreferenced", f"{k} vertex(es) used by no face", k))
+    _, first, counts = np.unique(v, axis=0, return_index=True, return_counts=True)
+    dup = int(np.sum(counts - 1))
+    if dup:
+        out.append(Finding("warning", "duplicate", f"{dup} duplicate vertex position(s)", dup))
+    if self_intersections and not bad.size:
+        k = count_self_intersections(v, f)
+        if k:
+            out.append(Finding("warning", "self-intersecting", f"{k} self-intersecting face(s)", k))
+    if not any(x.level == "error" for x in out):
+        out.insert(0, Finding("ok", "closed", f"closed, manifold, outward oriented ({len(v)} vertices, {len(f)} faces)"))
+    return out
+
+
+def count_self_intersections(vertices, faces):
+    """Number of faces that intersect another face (MeshLab's per-face test)."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
+    ms.compute_selection_by_self_intersections_per_face()
+    return int(ms.current_mesh().selected_face_number())
+
+
+def errors(findings):
+    return [x for x in findings if x.level == "error"]

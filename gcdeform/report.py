@@ -1,0 +1,128 @@
+"""Distortion summaries of deformations: statistics, the JSON schema, the table, pictures.
+
+JSON schema ``gcdeform.report/1`` (one object per deformed cage)::
+
+    {"schema": "gcdeform.report/1", "coords": "arm.npz", "points": 2089,
+     "weighting": "vertex-area" | "uniform",
+     "cages": [{"cage": "pose.obj", "index": 0, "inverted": 0,
+                "inverted_fraction": 0.0,
+                "metrics": {"conformal": {"min", "mean", "median", "p95", "p99", "max"},
+                            "det": {...}, "isometric": {...}, "symmetric_dirichlet": {...}},
+                "gates": {"max_distortion": true|false|null, "no_inversions": true|false|null}}]}
+
+Statistics are weighted by vertex area (one third of the adjacent rest faces'
+areas) when the mesh has faces, unweighted for point sets. The weighted quantile
+q is the smallest value whose cumulative weight reaches q of the total.
+``inverted`` counts vertices (not area) with det DF <= 0.
+"""
+
+import numpy as np
+
+SCHEMA = "gcdeform.report/1"
+METRICS = ("conformal", "det", "isometric", "symmetric_dirichlet")
+STATS = ("min", "mean", "median", "p95", "p99", "max")
+
+
+def vertex_areas(vertices, faces):
+    """One third of the areas of the faces around each vertex, (N,)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    w = np.zeros(len(v))
+    if len(f):
+        a = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+        np.add.at(w, f.ravel(), np.repeat(a / 3.0, 3))
+    return w
+
+
+def weighted_quantile(values, weights, q):
+    """Smallest value whose cumulative weight reaches ``q`` (0..1) of the total."""
+    order = np.argsort(values, kind="stable")
+    cw = np.cumsum(weights[order])
+    k = np.searchsorted(cw, q * cw[-1], side="left")
+    return float(values[order][min(k, len(values) - 1)])
+
+
+def summarize(values, weights=None):
+    """min, mean, median, p95, p99, max of ``values`` (weighted if ``weights``), NaN-free."""
+    x = np.asarray(values, dtype=np.float64)
+    w = np.ones_like(x) if weights is None else np.asarray(weights, dtype=np.float64)
+    keep = np.isfinite(x) & (w > 0)
+    x, w = x[keep], w[keep]
+    if not len(x):
+        return {s: None for s in STATS}
+    return dict(min=float(x.min()), mean=float(np.sum(w * x) / np.sum(w)),
+                median=weighted_quantile(x, w, 0.5), p95=weighted_quantile(x, w, 0.95),
+                p99=weighted_quantile(x, w, 0.99), max=float(x.max()))
+
+
+def cage_summary(name, index, metrics, weights, max_distortion=None, no_inversions=False):
+    """The JSON object of one cage; ``metrics`` as returned by :func:`gcdeform.jacobian.distortion`."""
+    inverted = int(np.sum(~(metrics["det"] > 0)))
+    d = dict(cage=name, index=index, inverted=inverted, inverted_fraction=inverted / len(metrics["det"]),
+             metrics={m: summarize(metrics[m], weights) for m in METRICS})
+    k_max = d["metrics"]["conformal"]["max"]
+    d["gates"] = dict(
+        max_distortion=None if max_distortion is None else bool(k_max is not None and k_max <= max_distortion),
+        no_inversions=(inverted == 0) if no_inversions else None,
+    )
+    return d
+
+
+def passed(summary):
+    return all(v is not False for v in summary["gates"].values())
+
+
+def format_table(report):
+    """A readable, fixed-width table of a report dict."""
+    lines = [f"{report['coords']}: {report['points']} points, statistics weighted by {report['weighting']}"]
+    for c in report["cages"]:
+        lines.append("")
+        verdict = "" if all(v is None for v in c["gates"].values()) else ("  PASS" if passed(c) else "  FAIL")
+        lines.append(f"[{c['index']}] {c['cage']}: {c['inverted']} inverted vertices "
+                     f"({100 * c['inverted_fraction']:.2f}%){verdict}")
+        lines.append(f"  {'metric':<20}" + "".join(f"{s:>12}" for s in STATS))
+        for m in METRICS:
+            row = c["metrics"][m]
+            lines.append(f"  {m:<20}" + "".join(f"{_fmt(row[s]):>12}" for s in STATS))
+    return "\n".join(lines)
+
+
+def _fmt(x):
+    if x is None:
+        return "-"
+    return f"{x:.6g}"
+
+
+def colormap(values, vmin, vmax, name="viridis"):
+    """RGBA uint8 colours (N,4) of ``values`` clipped to [vmin, vmax] (perceptual colormap)."""
+    import matplotlib
+
+    cmap = matplotlib.colormaps[name]
+    t = (np.asarray(values, dtype=np.float64) - vmin) / ((vmax - vmin) or 1.0)
+    t = np.nan_to_num(np.clip(t, 0.0, 1.0), nan=1.0)
+    return (np.asarray(cmap(t)) * 255.0 + 0.5).astype(np.uint8)
+
+
+def plot_histograms(path_or_file, names, values, weights, metric="conformal"):
+    """One histogram panel per cage of a per-vertex metric, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    k = len(values)
+    fig, axes = plt.subplots(k, 1, figsize=(7, 2.2 * k + 0.6), squeeze=False, sharex=True)
+    finite = np.concatenate([v[np.isfinite(v)] for v in values]) if k else np.zeros(1)
+    hi = float(np.quantile(finite, 0.999)) if finite.size else 1.0
+    lo = float(finite.min()) if finite.size else 0.0
+    bins = np.linspace(lo, max(hi, lo + 1e-9), 60)
+    for ax, name, v in zip(axes[:, 0], names, values):
+        ok = np.isfinite(v)
+        w = None if weights is None else weights[ok]
+        ax.hist(np.clip(v[ok], lo, hi), bins=bins, weights=w, color="#3b528b")
+        ax.set_title(name, fontsize=9, loc="left")
+        ax.set_ylabel("area" if weights is not None else "vertices", fontsize=8)
+    axes[-1, 0].set_xlabel(f"{metric} distortion" + (" (sigma_1 / sigma_3)" if metric == "conformal" else ""))
+    fig.tight_layout()
+    fig.savefig(path_or_file, format="png", dpi=110)
+    plt.close(fig)

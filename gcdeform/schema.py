@@ -1,0 +1,161 @@
+"""The bind file: a versioned ``.npz`` holding coordinates and what applying them needs.
+
+Format version 1. Arrays (rows of ``phi``/``psi`` are mesh vertices in file order,
+columns are cage vertices / cage faces in cage file order):
+
+============== ============ =====================================================
+key            shape, dtype meaning
+============== ============ =====================================================
+format_version ()  int64    1; readers refuse newer versions
+kind           ()  str      ``"green"``
+dim            ()  int64    3
+phi            (N,V) f8/f4  vertex coordinates
+psi            (N,T) f8/f4  face (normal) coordinates
+mesh_vertices  (N,3) f8     rest positions of the bound points
+mesh_faces     (F,3) i8     the mesh's faces; (0,3) for a point set
+cage_vertices  (V,3) f8     rest cage
+cage_faces     (T,3) i8     rest cage triangles (after triangulating polygons)
+mesh_sha256    ()  str      sha256 of mesh_vertices and mesh_faces bytes
+cage_sha256    ()  str      sha256 of cage_vertices and cage_faces bytes
+mesh_source    ()  str      the mesh file as given to ``bind``
+cage_source    ()  str      the cage file as given to ``bind``
+version        ()  str      gcdeform version that wrote the file
+============== ============ =====================================================
+
+Optional: ``mesh_uv`` (N,2) f8 and ``mesh_colors`` (N,3|4) u1, carried to the
+outputs of ``apply``; ``cage_polygons_split`` () int64, how many cage polygons
+were triangulated.
+
+Files are read with ``allow_pickle=False``: an object array is refused, never
+unpickled.
+"""
+
+import hashlib
+import zipfile
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FORMAT_VERSION = 1
+REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mesh_faces",
+            "cage_vertices", "cage_faces", "mesh_sha256", "cage_sha256")
+OPTIONAL = ("mesh_source", "cage_source", "version", "mesh_uv", "mesh_colors", "cage_polygons_split")
+
+
+class BindFileError(ValueError):
+    """A bind file is missing, corrupt, incomplete or of an unknown version."""
+
+
+def array_hash(*arrays):
+    """sha256 hex digest of the arrays' shapes, dtypes and bytes, in order."""
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+@dataclass
+class Bind:
+    """The contents of a bind file."""
+
+    phi: np.ndarray
+    psi: np.ndarray
+    mesh_vertices: np.ndarray
+    mesh_faces: np.ndarray
+    cage_vertices: np.ndarray
+    cage_faces: np.ndarray
+    kind: str = "green"
+    mesh_source: str = ""
+    cage_source: str = ""
+    version: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def dim(self):
+        return self.cage_vertices.shape[1]
+
+    @property
+    def mesh_sha256(self):
+        return array_hash(self.mesh_vertices, self.mesh_faces)
+
+    @property
+    def cage_sha256(self):
+        return array_hash(self.cage_vertices, self.cage_faces)
+
+    def arrays(self):
+        """The dict of arrays written to the .npz."""
+        from . import __version__
+
+        out = dict(
+            format_version=np.int64(FORMAT_VERSION), kind=np.str_(self.kind), dim=np.int64(self.dim),
+            phi=self.phi, psi=self.psi,
+            mesh_vertices=np.asarray(self.mesh_vertices, dtype=np.float64),
+            mesh_faces=np.asarray(self.mesh_faces, dtype=np.int64).reshape(-1, 3),
+            cage_vertices=np.asarray(self.cage_vertices, dtype=np.float64),
+            cage_faces=np.asarray(self.cage_faces, dtype=np.int64),
+            mesh_sha256=np.str_(self.mesh_sha256), cage_sha256=np.str_(self.cage_sha256),
+            mesh_source=np.str_(self.mesh_source), cage_source=np.str_(self.cage_source),
+            version=np.str_(self.version or __version__),
+        )
+        out.update(self.extra)
+        return out
+
+
+def save(path_or_file, bind):
+    """Write ``bind`` (uncompressed .npz) to a path or an open binary file."""
+    np.savez(path_or_file, **bind.arrays())
+
+
+def load(path):
+    """Read and validate a bind file; raises :class:`BindFileError` with one line."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            names = set(z.files)
+            missing = [k for k in REQUIRED if k not in names]
+            if missing:
+                raise BindFileError(f"{path}: not a gcdeform bind file (missing {', '.join(missing)})")
+            data = {k: z[k] for k in names if k in REQUIRED or k in OPTIONAL}
+    except BindFileError:
+        raise
+    except FileNotFoundError:
+        raise BindFileError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise BindFileError(f"{path}: is a directory") from None
+    except PermissionError:
+        raise BindFileError(f"{path}: permission denied") from None
+    except ValueError as e:  # pickled objects, bad headers
+        if "pickle" in str(e).lower():
+            raise BindFileError(f"{path}: holds pickled objects, which are never loaded") from None
+        raise BindFileError(f"{path}: corrupt bind file ({e})") from None
+    except (zipfile.BadZipFile, OSError, EOFError, KeyError) as e:
+        raise BindFileError(f"{path}: corrupt or truncated bind file ({type(e).__name__})") from None
+    version = int(data["format_version"])
+    if version > FORMAT_VERSION:
+        raise BindFileError(
+            f"{path}: bind file format {version} is newer than this gcdeform reads ({FORMAT_VERSION}); upgrade gcdeform")
+    b = Bind(
+        phi=data["phi"], psi=data["psi"], mesh_vertices=data["mesh_vertices"],
+        mesh_faces=data["mesh_faces"], cage_vertices=data["cage_vertices"],
+        cage_faces=data["cage_faces"], kind=str(data["kind"]),
+        mesh_source=str(data.get("mesh_source", "")), cage_source=str(data.get("cage_source", "")),
+        version=str(data.get("version", "")),
+        extra={k: data[k] for k in ("mesh_uv", "mesh_colors", "cage_polygons_split") if k in data},
+    )
+    _validate(path, b, data)
+    return b
+
+
+def _validate(path, b, data):
+    n, v, t = b.mesh_vertices.shape[0], b.cage_vertices.shape[0], b.cage_faces.shape[0]
+    d = b.cage_vertices.shape[1] if b.cage_vertices.ndim == 2 else -1
+    if int(data["dim"]) != d or d not in (2, 3):
+        raise BindFileError(f"{path}: inconsistent dimension")
+    if b.phi.shape != (n, v) or b.psi.shape[0] != n or (b.kind == "green" and b.psi.shape[1] != t):
+        raise BindFileError(
+            f"{path}: phi {b.phi.shape} / psi {b.psi.shape} do not match {n} points, {v} cage vertices, {t} faces")
+    if b.phi.dtype.kind != "f" or b.psi.dtype.kind != "f":
+        raise BindFileError(f"{path}: coordinates are not floating point")
+    if str(data["mesh_sha256"]) != b.mesh_sha256 or str(data["cage_sha256"]) != b.cage_sha256:
+        raise BindFileError(f"{path}: stored hashes do not match the stored mesh/cage (file corrupted?)")
