@@ -27,3 +27,61 @@ def green_coordinates(points, vertices, faces=None, **options):
             raise ValueError("a 3D cage needs faces")
         return green_coordinates_3d(points, vertices, faces, **options)
     raise ValueError(f"cage vertices must have shape (V, 3), got {np.shape(vertices)}")
+
+
+class ExteriorPointsError(ValueError):
+    """Points outside the cage with no exit faces to extend the coordinates through."""
+
+    def __init__(self, count, indices, distances):
+        self.count = count
+        self.indices = np.asarray(indices)  # the farthest first (of at most 1000 examined)
+        self.distances = np.asarray(distances)
+        shown = ", ".join(f"{i} ({d:.3g})" for i, d in zip(self.indices[:5], self.distances[:5]))
+        super().__init__(
+            f"{count} point(s) lie outside the cage; farthest, index (distance to cage): {shown}; "
+            "pass exit faces (--exit-faces 3,17 or --exit-faces auto) to extend the coordinates outside")
+
+
+def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None):
+    """Coordinates of arbitrary points: inside, on the cage surface, or outside through exit faces.
+
+    - inside: plain Green Coordinates;
+    - on the surface (within 1e-12 x cage diagonal): the limit from the interior side;
+    - outside: continued through an exit face (:mod:`gcdeform.exterior`), with
+      ``exit_faces`` a list of face indices or ``"auto"`` (every face); without
+      exit faces an :class:`ExteriorPointsError` names them.
+
+    Returns ``(phi, psi, info)`` with ``info`` a dict of (N,) arrays:
+    ``on_surface`` (bool), ``exterior`` (bool), ``exit_face`` (int, -1 inside).
+    Inside/outside is the winding number, which the coordinates give for free:
+    ``sum phi`` is 1 inside and 0 outside.
+    """
+    from .cage import distance_to_cage
+    from .exterior import assign_exit_faces, extend_through_exit_faces, surface_limit
+    from .green3d import CageGeometry, green_coordinates_3d
+
+    g = CageGeometry(vertices, faces)
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    tol = 1e-12
+    phi, psi, on = green_coordinates_3d(pts, g.vertices, g.faces, cage=g, on_cage="mask", surface_tol=tol,
+                                        progress=progress)
+    exterior = ~on & (phi.sum(axis=1, dtype=np.float64) < 0.5)
+    exit_face = np.full(len(pts), -1, dtype=np.int64)
+    if exterior.any():
+        rows = np.flatnonzero(exterior)
+        if exit_faces is None:
+            sample = rows[:1000]
+            dist, _ = distance_to_cage(pts[sample], g.vertices, g.faces)
+            order = np.argsort(-dist)
+            raise ExteriorPointsError(rows.size, sample[order], dist[order])
+        cand = np.arange(len(g.faces)) if isinstance(exit_faces, str) and exit_faces == "auto" else np.asarray(exit_faces)
+        if cand.size == 0 or cand.min() < 0 or cand.max() >= len(g.faces):
+            raise ValueError(f"exit faces must be indices in [0, {len(g.faces)})")
+        exit_face[rows] = assign_exit_faces(pts[rows], g.vertices, g.faces, cand)
+        sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows].astype(np.float64)
+        extend_through_exit_faces(sub_phi, sub_psi, pts[rows], g.vertices, g.faces, exit_face[rows])
+        phi[rows], psi[rows] = sub_phi, sub_psi
+    if on.any():
+        rows = np.flatnonzero(on)
+        phi[rows], psi[rows] = surface_limit(pts[rows], g, tol * g.diagonal)
+    return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=exit_face)

@@ -1,0 +1,137 @@
+r"""Points that are not strictly inside the cage: exit faces and the cage surface.
+
+Outside the cage both sums of the coordinates vanish, so plain Green
+Coordinates send exterior points to the origin. Lipman et al. continue the
+coordinates analytically through an *exit face* t_r (corners r1, r2, r3, unit
+normal n_r): solve
+
+.. math::
+
+    [v_{r1}\; v_{r2}\; v_{r3}\; n_r]\,[a_1\; a_2\; a_3\; a_4]^T = \eta,
+    \qquad a_1 + a_2 + a_3 = 1
+
+i.e. a_1..a_3 are the barycentric coordinates of the projection of eta on the
+plane of t_r and a_4 its signed height, and add ``phi_rk += a_k``,
+``psi_r += a_4``. Linear reproduction and similarity invariance then hold
+outside, and the deformation is smooth across t_r (it jumps across every other
+face).
+
+**Assignment rule** (one exit face per exterior point): among the exit faces
+whose outer side the point is on (a_4 > 0) and whose closed triangle contains
+its projection (all a_k >= 0), the lowest one (smallest a_4); if there is none,
+the exit face nearest to the point (Euclidean distance to the triangle).
+Seams appear where the assignment changes.
+
+**On the surface** the integrals are singular; the value reported is the limit
+from the interior side, from the jump relation of the double-layer potential:
+``phi_i = sum_{t not containing eta} phi_i^t + (1 - sum_{t not containing eta} omega_t) Gamma_i(eta)``
+(Gamma_i the hat function at eta), and psi, which is continuous, is the direct
+value with the vanishing singular terms dropped.
+"""
+
+import numpy as np
+
+from .cage import closest_points_on_triangles, distance_to_cage
+
+
+def exit_face_affine(points, vertices, faces, face_ids):
+    """The continuation weights of ``points`` (N,3) through faces ``face_ids`` (N,).
+
+    Returns ``a`` (N,3) barycentric coordinates of the projections on the faces'
+    planes and ``h`` (N,) signed heights along the outward unit normals.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)[face_ids]
+    x0, x1, x2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    cross = np.cross(x1 - x0, x2 - x0)
+    area2sq = np.einsum("ij,ij->i", cross, cross)
+    n = cross / np.sqrt(area2sq)[:, None]
+    h = np.einsum("ij,ij->i", p - x0, n)
+    # barycentrics of the projection: signed sub-areas over the face's area
+    a = np.stack([np.einsum("ij,ij->i", np.cross(x2 - x1, p - x1), cross),
+                  np.einsum("ij,ij->i", np.cross(x0 - x2, p - x2), cross),
+                  np.einsum("ij,ij->i", np.cross(x1 - x0, p - x0), cross)], axis=1) / area2sq[:, None]
+    return a, h
+
+
+def assign_exit_faces(points, vertices, faces, candidates):
+    """The exit face of each point (see the module's rule), (N,) indices into ``faces``."""
+    p = np.asarray(points, dtype=np.float64)
+    cand = np.unique(np.asarray(candidates, dtype=np.int64))
+    best = np.full(len(p), -1, dtype=np.int64)
+    best_h = np.full(len(p), np.inf)
+    for r in cand:
+        a, h = exit_face_affine(p, vertices, faces, np.full(len(p), r))
+        ok = (h > 0) & np.all(a >= 0, axis=1) & (h < best_h)
+        best[ok] = r
+        best_h[ok] = h[ok]
+    rest = best < 0
+    if rest.any():
+        _, near = distance_to_cage(p[rest], vertices, np.asarray(faces)[cand])
+        best[rest] = cand[near]
+    return best
+
+
+def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face):
+    """Add the exit-face continuation in place for rows with ``exit_face >= 0``."""
+    rows = np.flatnonzero(exit_face >= 0)
+    if not len(rows):
+        return
+    r = exit_face[rows]
+    a, h = exit_face_affine(points[rows], vertices, faces, r)
+    f = np.asarray(faces)[r]
+    for k in range(3):
+        phi[rows, f[:, k]] += a[:, k]
+    psi[rows, r] += h
+
+
+def surface_limit(points, geometry, tol):
+    """Interior limits of phi (N,V) and psi (N,T) at points on the cage surface.
+
+    ``geometry`` is a :class:`gcdeform.green3d.CageGeometry`; faces within ``tol``
+    (absolute) of a point contain it. Vectorized over faces, a loop over points:
+    meant for the few points that lie on the cage.
+    """
+    g = geometry
+    v, f = g.vertices, g.faces
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    phi = np.zeros((len(pts), len(v)))
+    psi = np.zeros((len(pts), len(f)))
+    x = v[f]  # (T,3,3)
+    corners_a = f[:, [1, 2, 0]]  # edge k runs from corner k+1 to corner k+2
+    corners_b = f[:, [2, 0, 1]]
+    for n, eta in enumerate(pts):
+        q = closest_points_on_triangles(eta, x[:, 0], x[:, 1], x[:, 2])
+        on = np.linalg.norm(q - eta, axis=1) <= tol
+        e = v - eta
+        l = np.linalg.norm(e, axis=1)
+        ea, eb = e[corners_a], e[corners_b]  # (T,3,3)
+        la, lb = l[corners_a], l[corners_b]
+        d = v[corners_a] - v[corners_b]
+        dl = np.linalg.norm(d, axis=2)
+        jk = np.cross(eb, ea)  # J_k
+        dab = np.einsum("tki,tki->tk", ea, eb)
+        cross2 = np.einsum("tki,tki->tk", jk, jk)
+        lalb = la * lb
+        with np.errstate(divide="ignore", invalid="ignore"):
+            qq = np.where(dab >= 0, lalb + dab, cross2 / (lalb - dab))
+            c = np.log((la + lb + dl) ** 2 / (2 * qq)) / (4 * np.pi * dl)
+        jn = np.einsum("tki,ti->tk", jk, g.normals)
+        singular = ~np.isfinite(c) | (cross2 <= (tol * dl) ** 2)  # eta on the edge's line segment
+        c = np.where(singular, 0.0, c)
+        h = np.einsum("ti,ti->t", e[f[:, 0]], g.normals)
+        l0, l1, l2 = l[f[:, 0]], l[f[:, 1]], l[f[:, 2]]
+        den = l0 * l1 * l2 + dab[:, 2] * l2 + dab[:, 1] * l1 + dab[:, 0] * l0
+        om = np.where(on, 0.0, np.arctan2(g.area2 * h, den) / (2 * np.pi))
+        psi[n] = np.where(on, 0.0, -om * h) - np.sum(np.where(singular, 0.0, c * jn), axis=1)
+        w = -om[:, None] * g.normals + np.einsum("tk,tki->ti", c, g.face_m)
+        contrib = np.einsum("ti,tki->tk", w, jk) / g.area2[:, None]
+        contrib[on] = 0.0
+        np.add.at(phi[n], f.ravel(), contrib.ravel())
+        # (1 - sum of the other faces' solid angles) times the hat functions at eta
+        t = np.flatnonzero(on)[0]
+        bary, _ = exit_face_affine(eta[None], v, f, np.array([t]))
+        bary = np.clip(bary[0], 0.0, 1.0)
+        phi[n, f[t]] += (1.0 - om.sum()) * bary / bary.sum()
+    return phi, psi
