@@ -13,7 +13,8 @@ Reading
     format    reader and what it keeps
     ========  =================================================================
     .obj      gcdeform's own parser (``v`` with optional ``r g b [a]``, ``vt``,
-              ``f`` with any ``i/t/n`` form and negative indices; polygons kept).
+              ``f`` with any ``i/t/n`` form and negative (relative) indices;
+              polygons kept; ``vn``, groups, materials, ``l``/``p`` ignored).
               trimesh 5.2 is not used: with ``maintain_order=False`` it splits
               and reorders vertices at UV seams, with ``maintain_order=True`` it
               keeps the order but silently gives a seam position one of its UVs,
@@ -550,24 +551,28 @@ def _corner_uvs(path, n, corner_v, corner_uv, merge, warnings):
     """Per-position UVs from per-corner UVs, or None; raise on seams unless merge."""
     corner_v = np.asarray(corner_v, dtype=np.int64)
     corner_uv = np.asarray(corner_uv, dtype=np.float64).reshape(-1, 2)
-    pairs = np.unique(np.column_stack((corner_v.astype(np.float64), corner_uv)), axis=0)
-    per_vertex = np.bincount(pairs[:, 0].astype(np.int64), minlength=n)
-    n_seam = int(np.count_nonzero(per_vertex > 1))
-    if n_seam:
-        split = int(np.count_nonzero(per_vertex == 0)) + len(pairs)
+    if not np.all(np.isfinite(corner_uv)):
+        warnings.append(_AttrNote(f"{path}: UVs dropped (NaN or inf texture coordinates)"))
+        return None
+    uv = np.zeros((n, 2))
+    uv[corner_v] = corner_uv  # one of each position's corner UVs: equal to all of them unless seams
+    differs = np.any(uv[corner_v] != corner_uv, axis=1)
+    if differs.any():
+        seam = np.unique(corner_v[differs])
+        on_seam = np.isin(corner_v, seam)
+        pairs = np.unique(np.column_stack((corner_v[on_seam].astype(np.float64), corner_uv[on_seam])), axis=0)
+        split = n - len(seam) + len(pairs)  # what a UV-aware loader makes of the file
         if not merge:
             raise MeshIOError(
-                f"{path}: UV seams: {n_seam} of the file's {n} positions carry several UVs, so a UV-aware "
+                f"{path}: UV seams: {len(seam)} of the file's {n} positions carry several UVs, so a UV-aware "
                 f"load would make {split} vertices; use merge=True to keep the {n} positions (UVs are then dropped)"
             )
         warnings.append(_AttrNote(
-            f"{path}: UVs dropped: {n_seam} positions carry several UVs (UV seams); "
+            f"{path}: UVs dropped: {len(seam)} positions carry several UVs (UV seams); "
             f"kept the file's {n} positions"
         ))
         return None
-    uv = np.zeros((n, 2))
-    uv[corner_v] = corner_uv
-    missing = int(np.count_nonzero(per_vertex == 0))
+    missing = n - int(np.count_nonzero(np.bincount(corner_v, minlength=n)))
     if missing:
         warnings.append(_AttrNote(f"{path}: {missing} positions have no UV (set to 0, 0)"))
     return uv
@@ -576,12 +581,21 @@ def _corner_uvs(path, n, corner_v, corner_uv, merge, warnings):
 # -- OBJ
 
 
+def _obj_relative(i, count, lineno, what):
+    if i >= 0:
+        return i
+    if count + 1 + i < 1:
+        raise _Corrupt(f"line {lineno}: relative {what} index {i} points before the first one")
+    return count + 1 + i
+
+
 def _read_obj(path, data, merge):
     text = data.decode("utf-8", errors="replace")
     if "\\\n" in text or "\\\r\n" in text:
         text = re.sub(r"\\\r?\n", " ", text)
-    pos, vts, face_v, face_t = [], [], [], []
-    has_t = no_t = False
+    pos, vts = [], []
+    corner_v, corner_t, sizes = [], [], []  # flat 1-based indices as written, corners per face
+    textured = []  # per face: gives texture indices
     for lineno, line in enumerate(text.splitlines(), 1):
         parts = line.split()
         if not parts:
@@ -590,38 +604,37 @@ def _read_obj(path, data, merge):
         if key == "v":
             if len(parts) < 4:
                 raise _Corrupt(f"line {lineno}: a 'v' line needs 3 coordinates")
-            pos.append(parts[1:])
+            pos.append(parts)
         elif key == "vt":
             if len(parts) < 2:
                 raise _Corrupt(f"line {lineno}: a 'vt' line needs a coordinate")
             vts.append((parts[1], parts[2] if len(parts) > 2 else "0"))
         elif key == "f":
-            if len(parts) < 4:
+            k = len(parts) - 1
+            if k < 3:
                 raise _Corrupt(f"line {lineno}: a face needs at least 3 vertices")
-            nv, nt = len(pos), len(vts)
-            fv, ft = [], []
             try:
-                for tok in parts[1:]:
-                    a = tok.split("/")
-                    i = int(a[0])
-                    i = i - 1 if i > 0 else nv + i
-                    if i < 0 or i >= nv or a[0] == "0":
-                        raise _Corrupt(f"line {lineno}: face vertex {a[0]} refers to no 'v' line before it")
-                    fv.append(i)
-                    if len(a) > 1 and a[1]:
-                        t = int(a[1])
-                        t = t - 1 if t > 0 else nt + t
-                        if t < 0 or t >= nt or a[1] == "0":
-                            raise _Corrupt(f"line {lineno}: texture index {a[1]} refers to no 'vt' line before it")
-                        ft.append(t)
+                if "/" not in line:
+                    fv, ft = [int(t) for t in parts[1:]], None
+                else:
+                    split = [t.split("/") for t in parts[1:]]
+                    fv = [int(a[0]) for a in split]
+                    ft = [int(a[1]) for a in split if len(a) > 1 and a[1]]
+                    if not ft:
+                        ft = None
+                    elif len(ft) != k:
+                        raise _Corrupt(f"line {lineno}: face gives texture indices for some corners only")
             except ValueError:
                 raise _Corrupt(f"line {lineno}: bad face {line.strip()!r}") from None
-            if ft and len(ft) != len(fv):
-                raise _Corrupt(f"line {lineno}: face gives texture indices for some corners only")
-            has_t |= bool(ft)
-            no_t |= not ft
-            face_v.append(fv)
-            face_t.append(ft)
+            if "-" in line:  # relative indices count back from the last 'v'/'vt' line so far
+                fv = [_obj_relative(i, len(pos), lineno, "vertex") for i in fv]
+                if ft is not None:
+                    ft = [_obj_relative(i, len(vts), lineno, "texture") for i in ft]
+            corner_v.extend(fv)
+            sizes.append(k)
+            textured.append(ft is not None)
+            if ft is not None:
+                corner_t.extend(ft)
         # vn, vp, l, p, o, g, s, usemtl, mtllib, ...: not needed here
     warnings = []
     if not pos:
@@ -630,29 +643,41 @@ def _read_obj(path, data, merge):
     widths = {len(r) for r in pos}
     try:
         if len(widths) == 1:
-            arr = np.array(pos, dtype=np.float64)
+            arr = np.array([r[1:] for r in pos], dtype=np.float64)
         else:
-            arr = np.array([r[:3] for r in pos], dtype=np.float64)
+            arr = np.array([r[1:4] for r in pos], dtype=np.float64)
     except ValueError:
         raise _Corrupt("a 'v' line holds something that is not a number") from None
     vertices = arr[:, :3]
     colors = None
     if len(widths) == 1 and arr.shape[1] in (6, 7):
         colors = arr[:, 3:]
-    elif max(widths) >= 6:
+    elif max(widths) >= 7:
         warnings.append(_AttrNote(f"{path}: vertex colours dropped (only some 'v' lines have them)"))
-    faces, polygons = _faces_from_polygons(face_v)
+    cv = np.array(corner_v, dtype=np.int64) - 1
+    if cv.size and (cv.min() < 0 or cv.max() >= n):
+        bad = int(cv.min() + 1 if cv.min() < 0 else cv.max() + 1)
+        raise _Corrupt(f"a face refers to vertex {bad}, but the file has {n} 'v' lines")
+    sizes = np.array(sizes, dtype=np.int64)
+    if np.all(sizes == 3):  # also a point set: no faces
+        faces, polygons = cv.reshape(-1, 3), None
+    else:
+        polygons = [tuple(q.tolist()) for q in np.split(cv, np.cumsum(sizes)[:-1])]
+        faces = triangulate(polygons)
     uv = None
-    if has_t and no_t:
+    has_t = any(textured)
+    if has_t and not all(textured):
         warnings.append(_AttrNote(f"{path}: UVs dropped (only some faces give texture indices)"))
     elif has_t:
         try:
-            vt = np.array(vts, dtype=np.float64)
+            vt = np.array(vts, dtype=np.float64).reshape(-1, 2)
         except ValueError:
             raise _Corrupt("a 'vt' line holds something that is not a number") from None
-        corner_v = list(itertools.chain.from_iterable(face_v))
-        corner_t = np.fromiter(itertools.chain.from_iterable(face_t), dtype=np.int64, count=len(corner_v))
-        uv = _corner_uvs(path, n, corner_v, vt[corner_t], merge, warnings)
+        ct = np.array(corner_t, dtype=np.int64) - 1
+        if ct.min() < 0 or ct.max() >= len(vt):
+            bad = int(ct.min() + 1 if ct.min() < 0 else ct.max() + 1)
+            raise _Corrupt(f"a face refers to texture coordinate {bad}, but the file has {len(vt)} 'vt' lines")
+        uv = _corner_uvs(path, n, cv, vt[ct], merge, warnings)
     return Mesh(vertices, faces, uv=uv, colors=colors, polygons=polygons, warnings=warnings)
 
 
@@ -859,8 +884,12 @@ def _read_ply(path, data, merge):
             break
     if uv is None and "texcoord" in face and len(face["texcoord"]) and raw is not None:
         tc = face["texcoord"]
-        corner_v = np.concatenate([np.asarray(r, dtype=np.int64) for r in raw])
-        corner_uv = np.concatenate([np.asarray(r, dtype=np.float64) for r in tc])
+        def flat(lists, dtype):
+            if isinstance(lists, np.ndarray) and lists.ndim == 2:
+                return lists.astype(dtype).reshape(-1)
+            return np.concatenate([np.asarray(r, dtype=dtype) for r in lists])
+
+        corner_v, corner_uv = flat(raw, np.int64), flat(tc, np.float64)
         if len(corner_uv) != 2 * len(corner_v):
             warnings.append(_AttrNote(f"{path}: per-face texcoords dropped (not 2 values per corner)"))
         else:
