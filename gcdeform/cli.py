@@ -129,13 +129,42 @@ def _load_cage(path, con):
     from .meshio import read_cage
 
     vertices, faces, info = read_cage(path)
-    if info.get("polygons_split"):
-        con.warn(f"{path}: triangulated {info['polygons_split']} polygon face(s) "
-                 f"({info.get('rule', 'fan from the first corner')})")
+    for w in info.warnings:
+        con.warn(w.removeprefix(f"{path}: ").join([f"{path}: ", ""]))
     return vertices, faces
 
 
 # ----------------------------------------------------------------------------- bind
+
+
+def _parse_exit_faces(text):
+    if text is None or text == "auto":
+        return text
+    try:
+        return [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise click.BadParameter("a comma-separated list of face indices, or 'auto'") from None
+
+
+def _checked_cage(path, con, fix_orientation):
+    """Read a cage, refuse what Green Coordinates can't use, warn about the rest.
+
+    Returns (vertices, faces, flipped)."""
+    from .check import check_cage
+
+    cv, cf = _load_cage(path, con)
+    flipped = False
+    findings = check_cage(cv, cf)
+    if fix_orientation and any(x.code == "inverted" for x in findings):
+        cf, flipped = cf[:, ::-1].copy(), True
+        con.warn(f"{path}: cage was inside out; its faces were flipped (--fix-orientation)")
+        findings = [x for x in findings if x.code != "inverted"]
+    for x in findings:
+        if x.level == "error":
+            raise Failure(f"{path}: {x.message} (run 'gcdeform check {path}')")
+        if x.level == "warning":
+            con.warn(f"{path}: {x.message}")
+    return cv, cf, flipped
 
 
 @main.command()
@@ -143,50 +172,49 @@ def _load_cage(path, con):
 @click.argument("cage", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The bind file (.npz) to write.")
 @click.option("--float32", is_flag=True, help="Store coordinates as float32 (computed in float64); halves the file.")
+@click.option("--exit-faces", metavar="LIST|auto",
+              help="Let vertices outside the cage use these cage faces (0-based, e.g. 3,17,18), "
+                   "or 'auto' for every face; each outside vertex uses one (see README).")
+@click.option("--fix-orientation", is_flag=True, help="Flip an inside-out cage instead of refusing it.")
 @click.option("--merge", is_flag=True,
               help="Merge vertices a loader splits (e.g. OBJ UV seams) back to the file's positions.")
 @force_option
 @quiet_option
 @command
-def bind(mesh, cage, output, float32, merge, force, quiet):
+def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, force, quiet):
     """Compute the Green Coordinates of every MESH vertex w.r.t. CAGE.
 
-    CAGE is a closed triangle (or polygon) cage, outward oriented, enclosing the
-    mesh. MESH may be a point set (.xyz, .npy, vertex-only .obj/.ply).
+    CAGE is a closed, manifold triangle (or polygon) cage, outward oriented.
+    Vertices outside it are an error unless --exit-faces is given; vertices on
+    it get the limit from the inside. MESH may be a point set (.xyz, .npy,
+    vertex-only .obj/.ply).
 
     \b
-    Example:
+    Examples:
       gcdeform bind fixtures/arm/arm.obj fixtures/arm/arm_cage.obj -o arm.npz
+      gcdeform bind body.ply partial_cage.obj --exit-faces 3,17,18 -o body.npz
     """
     import numpy as np
 
     from . import schema
-    from .cage import signed_volume
-    from .coordinates import green_coordinates
+    from .coordinates import bind_points
     from .meshio import atomic_write, read_mesh
 
     con = Console(quiet)
+    exits = _parse_exit_faces(exit_faces)
     _check_output(output, [mesh, cage], force)
     m = read_mesh(mesh, merge=merge)
     for w in getattr(m, "warnings", []) or []:
         con.warn(w)
-    cv, cf = _load_cage(cage, con)
-    if signed_volume(cv, cf) <= 0:
-        raise Failure(f"{cage}: cage is inside out (negative signed volume); flip its faces")
+    cv, cf, flipped = _checked_cage(cage, con, fix_orientation)
     update, close = con.progress(len(m.vertices), "bind")
     try:
-        phi, psi, on = green_coordinates(m.vertices, cv, cf, dtype=np.float32 if float32 else np.float64,
-                                         on_cage="mask", progress=update)
+        phi, psi, where = bind_points(m.vertices, cv, cf, exit_faces=exits,
+                                      dtype=np.float32 if float32 else np.float64, progress=update)
     finally:
         close()
-    if on.any():
-        idx = np.flatnonzero(on)
-        raise Failure(f"{mesh}: {idx.size} vertices lie on the cage surface (e.g. {', '.join(map(str, idx[:5]))})")
-    outside = np.flatnonzero(np.abs(phi.sum(axis=1) - 1.0) > 0.5)
-    if outside.size:
-        raise Failure(f"{mesh}: {outside.size} of {len(phi)} vertices lie outside the cage "
-                      f"(e.g. {', '.join(map(str, outside[:5]))})")
-    extra = {}
+    extra = dict(exterior=where["exterior"], exit_face=where["exit_face"], on_surface=where["on_surface"],
+                 cage_flipped=np.bool_(flipped))
     if getattr(m, "uv", None) is not None:
         extra["mesh_uv"] = np.asarray(m.uv, dtype=np.float64)
     if getattr(m, "colors", None) is not None:
@@ -195,7 +223,74 @@ def bind(mesh, cage, output, float32, merge, force, quiet):
                     cage_vertices=cv, cage_faces=cf, mesh_source=mesh, cage_source=cage, extra=extra)
     with atomic_write(output, "wb") as fh:
         schema.save(fh, b)
-    con.info(f"bound {len(phi)} vertices to a cage of {len(cv)} vertices / {len(cf)} faces -> {output}")
+    n_out, n_on = int(where["exterior"].sum()), int(where["on_surface"].sum())
+    notes = "".join([f", {n_out} outside through exit faces" if n_out else "",
+                     f", {n_on} on the cage surface" if n_on else ""])
+    con.info(f"bound {len(phi)} vertices{notes} to a cage of {len(cv)} vertices / {len(cf)} faces -> {output}")
+
+
+# ----------------------------------------------------------------------------- check
+
+
+@main.command()
+@click.argument("cage", type=click.Path(dir_okay=False))
+@click.argument("mesh", required=False, type=click.Path(dir_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+@click.option("--merge", is_flag=True, help="As for bind: merge vertices a loader splits.")
+@command
+def check(cage, mesh, as_json, merge):
+    """Validate CAGE (and how it encloses MESH) before binding. Exit 1 on errors.
+
+    Checks: closed, edge-manifold, consistently and outward oriented; zero-area
+    faces, duplicate and unreferenced vertices, self-intersections; with MESH,
+    the fraction of its vertices inside, the ones outside and their largest
+    distance, and the smallest clearance between mesh vertices and the cage.
+
+    \b
+    Example:
+      gcdeform check fixtures/arm/arm_cage.obj fixtures/arm/arm.obj
+    """
+    import json
+
+    import numpy as np
+
+    from .cage import distance_to_cage
+    from .check import Finding, check_cage
+    from .green3d import green_coordinates_3d
+
+    con = Console(True)
+    cv, cf = _load_cage(cage, con)
+    findings = check_cage(cv, cf)
+    doc = dict(cage=cage, vertices=int(len(cv)), faces=int(len(cf)))
+    if mesh and not any(x.level == "error" for x in findings):
+        from .meshio import read_mesh
+
+        m = read_mesh(mesh, merge=merge)
+        phi, _, on = green_coordinates_3d(m.vertices, cv, cf, on_cage="mask")
+        inside = ~on & (phi.sum(axis=1) > 0.5)
+        dist, _ = distance_to_cage(m.vertices, cv, cf)
+        out = np.flatnonzero(~inside & ~on)
+        doc.update(mesh=mesh, mesh_vertices=int(len(m.vertices)), inside_fraction=float(inside.mean()),
+                   outside=int(out.size), on_surface=int(on.sum()),
+                   max_outside_distance=float(dist[out].max()) if out.size else 0.0,
+                   min_clearance=float(dist[inside].min()) if inside.any() else None)
+        if out.size:
+            findings.append(Finding("error", "outside",
+                                    f"{out.size} of {len(m.vertices)} mesh vertices lie outside the cage "
+                                    f"(up to {doc['max_outside_distance']:.4g} away, e.g. index {out[np.argmax(dist[out])]}); "
+                                    "bind them with --exit-faces", int(out.size)))
+        else:
+            findings.append(Finding("ok", "inside", f"all {len(m.vertices)} mesh vertices inside; "
+                                                    f"smallest clearance {doc['min_clearance']:.4g}"))
+    doc["findings"] = [x.as_dict() for x in findings]
+    doc["ok"] = not any(x.level == "error" for x in findings)
+    if as_json:
+        click.echo(json.dumps(doc, indent=2))
+    else:
+        for x in findings:
+            click.echo(f"{x.level:>7}  {x.code:<18} {x.message}")
+    if not doc["ok"]:
+        sys.exit(EXIT_BAD_INPUT)
 
 
 # ----------------------------------------------------------------------------- apply
@@ -217,6 +312,8 @@ def _read_poses(paths, b, con):
         if stack.shape[1:] != b.cage_vertices.shape:
             raise Failure(f"{p}: cage has {stack.shape[1]} vertices of dimension {stack.shape[2]}, "
                           f"the bind's rest cage {b.cage_vertices.shape[0]} of dimension {b.cage_vertices.shape[1]}")
+        if faces is not None and b.extra.get("cage_flipped", False):
+            faces = faces[:, ::-1]  # bind flipped the rest cage (--fix-orientation): flip poses alike
         if faces is not None and not np.array_equal(faces, b.cage_faces):
             bad = np.flatnonzero(np.any(faces != b.cage_faces, axis=1)) if faces.shape == b.cage_faces.shape else None
             what = (f"face {bad[0]} differs" if bad is not None and bad.size
@@ -323,6 +420,8 @@ def info(coords, as_json):
     """
     import json
 
+    import numpy as np
+
     from . import schema
 
     b = schema.load(coords)
@@ -330,6 +429,8 @@ def info(coords, as_json):
         file=coords, format_version=schema.FORMAT_VERSION, kind=b.kind, dim=b.dim,
         points=int(b.phi.shape[0]), mesh_faces=int(len(b.mesh_faces)),
         cage_vertices=int(b.cage_vertices.shape[0]), cage_faces=int(b.cage_faces.shape[0]),
+        exterior=int(b.extra.get("exterior", np.zeros(0, bool)).sum()),
+        on_surface=int(b.extra.get("on_surface", np.zeros(0, bool)).sum()),
         dtype=str(b.phi.dtype), mesh_source=b.mesh_source, cage_source=b.cage_source,
         mesh_sha256=b.mesh_sha256, cage_sha256=b.cage_sha256, written_by=b.version,
         size_bytes=os.path.getsize(coords),
@@ -408,6 +509,8 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
     summaries = [rp.cage_summary(labels[k], k, {m: metrics[m][k] for m in rp.METRICS}, weights,
                                  max_distortion, no_inversions) for k in range(len(stack))]
     doc = dict(schema=rp.SCHEMA, coords=coords, points=int(len(b.mesh_vertices)),
+               exterior=int(b.extra.get("exterior", np.zeros(0, bool)).sum()),
+               on_surface=int(b.extra.get("on_surface", np.zeros(0, bool)).sum()),
                weighting="vertex-area" if has_faces else "uniform", cages=summaries)
     click.echo(json.dumps(doc, indent=2) if as_json else rp.format_table(doc))
     if per_vertex:

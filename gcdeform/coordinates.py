@@ -64,7 +64,7 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     pts = np.ascontiguousarray(points, dtype=np.float64)
     tol = 1e-12
     phi, psi, on = green_coordinates_3d(pts, g.vertices, g.faces, cage=g, on_cage="mask", surface_tol=tol,
-                                        progress=progress)
+                                        dtype=dtype, progress=progress)
     exterior = ~on & (phi.sum(axis=1, dtype=np.float64) < 0.5)
     exit_face = np.full(len(pts), -1, dtype=np.int64)
     if exterior.any():

@@ -3,6 +3,7 @@
 JSON schema ``gcdeform.report/1`` (one object per deformed cage)::
 
     {"schema": "gcdeform.report/1", "coords": "arm.npz", "points": 2089,
+     "exterior": 0, "on_surface": 0,   # bound points outside (exit faces) / on the cage
      "weighting": "vertex-area" | "uniform",
      "cages": [{"cage": "pose.obj", "index": 0, "inverted": 0,
                 "inverted_fraction": 0.0,
@@ -74,7 +75,8 @@ def passed(summary):
 
 def format_table(report):
     """A readable, fixed-width table of a report dict."""
-    lines = [f"{report['coords']}: {report['points']} points, statistics weighted by {report['weighting']}"]
+    where = "".join(f", {report[k]} {k.replace('_', ' ')}" for k in ("exterior", "on_surface") if report.get(k))
+    lines = [f"{report['coords']}: {report['points']} points{where}, statistics weighted by {report['weighting']}"]
     for c in report["cages"]:
         lines.append("")
         verdict = "" if all(v is None for v in c["gates"].values()) else ("  PASS" if passed(c) else "  FAIL")

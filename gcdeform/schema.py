@@ -23,8 +23,10 @@ version        ()  str      gcdeform version that wrote the file
 ============== ============ =====================================================
 
 Optional: ``mesh_uv`` (N,2) f8 and ``mesh_colors`` (N,3|4) u1, carried to the
-outputs of ``apply``; ``cage_polygons_split`` () int64, how many cage polygons
-were triangulated.
+outputs of ``apply``; ``exterior`` (N,) bool, ``exit_face`` (N,) i8 (-1 for
+points inside) and ``on_surface`` (N,) bool, where each point lies (see
+:mod:`gcdeform.exterior`); ``cage_flipped`` () bool, the rest cage's faces were
+flipped by ``--fix-orientation`` (deformed cages are flipped alike).
 
 Files are read with ``allow_pickle=False``: an object array is refused, never
 unpickled.
@@ -39,7 +41,8 @@ import numpy as np
 FORMAT_VERSION = 1
 REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mesh_faces",
             "cage_vertices", "cage_faces", "mesh_sha256", "cage_sha256")
-OPTIONAL = ("mesh_source", "cage_source", "version", "mesh_uv", "mesh_colors", "cage_polygons_split")
+LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped")
+OPTIONAL = ("mesh_source", "cage_source", "version", "mesh_uv", "mesh_colors") + LOCATION
 
 
 class BindFileError(ValueError):
@@ -111,7 +114,10 @@ def save(path_or_file, bind):
 def load(path):
     """Read and validate a bind file; raises :class:`BindFileError` with one line."""
     try:
-        with np.load(path, allow_pickle=False) as z:
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise BindFileError(f"{path}: not a gcdeform bind file (a .npz written by 'gcdeform bind')")
+        with z:
             names = set(z.files)
             missing = [k for k in REQUIRED if k not in names]
             if missing:
@@ -141,7 +147,7 @@ def load(path):
         cage_faces=data["cage_faces"], kind=str(data["kind"]),
         mesh_source=str(data.get("mesh_source", "")), cage_source=str(data.get("cage_source", "")),
         version=str(data.get("version", "")),
-        extra={k: data[k] for k in ("mesh_uv", "mesh_colors", "cage_polygons_split") if k in data},
+        extra={k: data[k] for k in ("mesh_uv", "mesh_colors") + LOCATION if k in data},
     )
     _validate(path, b, data)
     return b

@@ -1,0 +1,194 @@
+"""The command line, through click's CliRunner and through real subprocesses."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import gcdeform
+from gcdeform import schema
+from gcdeform.cli import main
+from gcdeform.meshio import read_mesh, write_mesh
+
+from cages import star_cage
+
+FIX = pathlib.Path(__file__).resolve().parents[1] / "fixtures"
+ARM, ARM_CAGE, ARM_POSE = FIX / "arm" / "arm.obj", FIX / "arm" / "arm_cage.obj", FIX / "arm" / "arm_cage_pose1.obj"
+
+
+def run(*args, ok=True):
+    r = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+    if ok:
+        assert r.exit_code == 0, r.output
+    return r
+
+
+def gcdeform_cmd(*args):
+    """The installed console script in a real subprocess."""
+    exe = pathlib.Path(sys.executable).with_name("gcdeform")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "gcdeform"]
+    return subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def arm_bind(tmp_path_factory):
+    out = tmp_path_factory.mktemp("arm") / "arm.npz"
+    run("bind", ARM, ARM_CAGE, "-o", out, "-q")
+    return out
+
+
+@pytest.fixture
+def star(tmp_path):
+    """A small star cage with points inside, as files."""
+    v, f = star_cage(21)
+    rng = np.random.default_rng(21)
+    pts = rng.normal(size=(300, 3)) * 0.15
+    write_mesh(tmp_path / "cage.obj", v, f)
+    np.save(tmp_path / "pts.npy", pts)
+    return tmp_path, v, f, pts
+
+
+def test_rest_cage_reproduces_the_arm(arm_bind, tmp_path):
+    b = schema.load(arm_bind)
+    mesh = read_mesh(ARM)
+    assert np.array_equal(b.mesh_vertices, mesh.vertices) and np.array_equal(b.mesh_faces, mesh.faces)
+    run("apply", arm_bind, ARM_CAGE, "-o", tmp_path / "rest.ply", "-q")
+    out = read_mesh(tmp_path / "rest.ply")
+    diag = np.linalg.norm(np.ptp(mesh.vertices, axis=0))
+    assert np.abs(out.vertices - mesh.vertices).max() / diag <= 1e-9
+    assert np.array_equal(out.faces, mesh.faces)
+
+
+def test_apply_pose_matches_library(arm_bind, tmp_path):
+    b = schema.load(arm_bind)
+    pose = read_mesh(ARM_POSE).vertices
+    run("apply", arm_bind, ARM_POSE, "-o", tmp_path / "posed.obj", "-q")
+    got = read_mesh(tmp_path / "posed.obj").vertices
+    want = gcdeform.deform(b.phi, b.psi, b.cage_vertices, pose, b.cage_faces)
+    assert np.array_equal(got, want)  # 17 significant digits: exact round trip
+    assert np.abs(got - b.mesh_vertices).max() > 1.0  # and it did move
+
+
+def test_info_json(arm_bind):
+    d = json.loads(run("info", arm_bind, "--json").output)
+    assert d["points"] == 2089 and d["cage_vertices"] == 58 and d["cage_faces"] == 112
+    assert d["mesh_sha256"] == schema.load(arm_bind).mesh_sha256 and d["dtype"] == "float64"
+
+
+def test_float32_bind_is_half_size_and_close(arm_bind, tmp_path):
+    out = tmp_path / "arm32.npz"
+    run("bind", ARM, ARM_CAGE, "-o", out, "--float32", "-q")
+    b32, b64 = schema.load(out), schema.load(arm_bind)
+    assert b32.phi.dtype == np.float32
+    assert np.array_equal(b32.phi, b64.phi.astype(np.float32))
+    assert os.path.getsize(out) < 0.6 * os.path.getsize(arm_bind)
+
+
+def test_point_set_and_npy_stack_with_pattern(star):
+    d, v, f, pts = star
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    rng = np.random.default_rng(3)
+    poses = v[None] + 0.05 * rng.normal(size=(3,) + v.shape)
+    np.save(d / "poses.npy", poses)
+    run("apply", d / "b.npz", d / "poses.npy", "-o", str(d / "out_{stem}_{index:02d}.npy"), "-q")
+    phi, psi = gcdeform.green_coordinates(pts, v, f)
+    for k in range(3):
+        got = np.load(d / f"out_poses_{k:02d}.npy")
+        np.testing.assert_allclose(got, gcdeform.deform(phi, psi, v, poses[k], f), rtol=0, atol=1e-13)
+
+
+def test_frames_interpolate(star):
+    d, v, f, pts = star
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    write_mesh(d / "big.obj", 2.0 * v, f)
+    run("apply", d / "b.npz", d / "cage.obj", d / "big.obj", "--frames", 5,
+        "-o", str(d / "f{index}.npy"), "-q")
+    for k, c in enumerate(np.linspace(1.0, 2.0, 5)):  # the path from v to 2v: uniform scales
+        np.testing.assert_allclose(np.load(d / f"f{k}.npy"), c * pts, rtol=0, atol=1e-12)
+
+
+def test_several_cages_need_a_pattern(star):
+    d, v, f, pts = star
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    r = run("apply", d / "b.npz", d / "cage.obj", d / "cage.obj", "-o", d / "x.ply", ok=False)
+    assert r.exit_code == 1 and "pattern" in r.output
+    r = run("apply", d / "b.npz", d / "cage.obj", d / "cage.obj", "-o", str(d / "{stem}.ply"), ok=False)
+    assert r.exit_code == 1 and "same file name" in r.output
+
+
+def test_topology_mismatch_is_named(star):
+    d, v, f, pts = star
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    f2 = f.copy()
+    f2[[0, 1]] = f2[[1, 0]]
+    write_mesh(d / "other.obj", v, f2)
+    r = run("apply", d / "b.npz", d / "other.obj", "-o", d / "x.ply", ok=False)
+    assert r.exit_code == 1 and "other.obj" in r.output and "face 0" in r.output
+    np.save(d / "short.npy", v[:-1])
+    r = run("apply", d / "b.npz", d / "short.npy", "-o", d / "x.ply", ok=False)
+    assert r.exit_code == 1 and "vertices" in r.output
+    assert not (d / "x.ply").exists()
+
+
+def test_quad_cage_is_triangulated_consistently(tmp_path):
+    # a cube cage with quad faces; the pose is the same file with moved vertices
+    v, _ = gcdeform.unit_cube()
+    quads = ["f 1 4 3 2", "f 5 6 7 8", "f 1 2 6 5", "f 2 3 7 6", "f 3 4 8 7", "f 4 1 5 8"]
+
+    def write(path, verts):
+        path.write_text("\n".join([f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in verts] + quads) + "\n")
+
+    write(tmp_path / "quad.obj", v)
+    write(tmp_path / "quad2.obj", 3.0 * v + 1.0)
+    pts = np.random.default_rng(4).uniform(0.1, 0.9, (50, 3))
+    np.save(tmp_path / "p.npy", pts)
+    r = run("bind", tmp_path / "p.npy", tmp_path / "quad.obj", "-o", tmp_path / "b.npz")
+    assert "6 of 6 cage faces" in r.output and "split into triangles" in r.output
+    run("apply", tmp_path / "b.npz", tmp_path / "quad2.obj", "-o", tmp_path / "y.npy", "-q")
+    np.testing.assert_allclose(np.load(tmp_path / "y.npy"), 3.0 * pts + 1.0, rtol=0, atol=1e-12)
+
+
+def test_outside_vertices_are_an_error(star):
+    d, v, f, pts = star
+    np.save(d / "out.npy", np.vstack([pts, [[5.0, 0, 0]]]))
+    r = run("bind", d / "out.npy", d / "cage.obj", "-o", d / "b.npz", ok=False)
+    assert r.exit_code == 1 and "outside" in r.output and "300" in r.output
+    assert not (d / "b.npz").exists()
+
+
+def test_help_everywhere():
+    for cmd in ([], ["bind"], ["apply"], ["info"]):
+        out = run(*cmd, "--help").output
+        assert "Usage" in out and ("Example" in out or not cmd)
+
+
+def test_subprocess_bad_inputs(tmp_path, star):
+    d, v, f, pts = star
+    cases = [
+        ["bind", tmp_path / "missing.obj", d / "cage.obj", "-o", tmp_path / "b.npz"],
+        ["bind", d / "pts.npy", d / "cage.obj", "-o", tmp_path / "nodir" / "b.npz"],
+        ["apply", d / "cage.obj", d / "cage.obj", "-o", tmp_path / "x.ply"],  # not a bind file
+        ["info", d / "pts.npy"],
+    ]
+    for args in cases:
+        r = gcdeform_cmd(*args)
+        assert r.returncode == 1, (args, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("gcdeform: error:"), r.stderr
+        assert "Traceback" not in r.stderr
+    assert not any(tmp_path.glob("b.npz")) and not (tmp_path / "x.ply").exists()
+    r = gcdeform_cmd("bind")
+    assert r.returncode == 2
+
+
+def test_subprocess_end_to_end(tmp_path):
+    r = gcdeform_cmd("bind", ARM, ARM_CAGE, "-o", tmp_path / "arm.npz")
+    assert r.returncode == 0, r.stderr
+    r = gcdeform_cmd("apply", tmp_path / "arm.npz", ARM_POSE, "-o", tmp_path / "arm_posed.ply", "--quiet")
+    assert r.returncode == 0 and r.stderr == "" and r.stdout == ""
+    assert len(read_mesh(tmp_path / "arm_posed.ply").vertices) == 2089
