@@ -42,6 +42,8 @@ What makes it robust and fast:
 import numpy as np
 from numba import njit, prange
 
+from . import _jit  # noqa: F401  (threading layer)
+
 from ._simdmath import atan2, log_inplace
 from .cage import as_cage, bounding_diagonal, face_cross, unique_edges
 

@@ -25,6 +25,8 @@ product with the deformed cages' ``[v'; s n']`` rows, like :func:`gcdeform.defor
 import numpy as np
 from numba import njit, prange
 
+from . import _jit  # noqa: F401  (threading layer)
+
 from ._simdmath import atan2, log_inplace
 from .deformation import deform_basis
 from .green3d import LANES, CageGeometry
