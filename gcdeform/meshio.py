@@ -565,7 +565,7 @@ def _corner_uvs(path, n, corner_v, corner_uv, merge, warnings):
         if not merge:
             raise MeshIOError(
                 f"{path}: UV seams: {len(seam)} of the file's {n} positions carry several UVs, so a UV-aware "
-                f"load would make {split} vertices; use merge=True to keep the {n} positions (UVs are then dropped)"
+                f"load would make {split} vertices; merge them (--merge; merge=True in Python) to keep the {n} positions (UVs are then dropped)"
             )
         warnings.append(_AttrNote(
             f"{path}: UVs dropped: {len(seam)} positions carry several UVs (UV seams); "

@@ -192,3 +192,21 @@ def test_subprocess_end_to_end(tmp_path):
     r = gcdeform_cmd("apply", tmp_path / "arm.npz", ARM_POSE, "-o", tmp_path / "arm_posed.ply", "--quiet")
     assert r.returncode == 0 and r.stderr == "" and r.stdout == ""
     assert len(read_mesh(tmp_path / "arm_posed.ply").vertices) == 2089
+
+
+def test_rest_cage_reproduces_spot(tmp_path):
+    # a second real mesh: Spot (UV seams -> --merge), in a cage made from its convex hull grown by 5 %
+    import trimesh
+
+    spot = read_mesh(FIX / "spot" / "spot.obj", merge=True)
+    hull = trimesh.convex.convex_hull(spot.vertices)
+    centre = spot.vertices.mean(axis=0)
+    write_mesh(tmp_path / "cage.ply", centre + 1.05 * (hull.vertices - centre), hull.faces)
+    r = run("bind", FIX / "spot" / "spot.obj", tmp_path / "cage.ply", "-o", tmp_path / "spot.npz", ok=False)
+    assert r.exit_code == 1 and "--merge" in r.output  # UV seams would split vertices
+    run("bind", FIX / "spot" / "spot.obj", tmp_path / "cage.ply", "-o", tmp_path / "spot.npz", "--merge", "-q")
+    run("apply", tmp_path / "spot.npz", tmp_path / "cage.ply", "-o", tmp_path / "rest.obj", "-q")
+    out = read_mesh(tmp_path / "rest.obj")
+    diag = np.linalg.norm(np.ptp(spot.vertices, axis=0))
+    assert len(out.vertices) == 2930 and np.array_equal(out.faces, spot.faces)
+    assert np.abs(out.vertices - spot.vertices).max() / diag <= 1e-9
