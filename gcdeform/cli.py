@@ -168,9 +168,9 @@ def _checked_cage(path, con, fix_orientation):
 
 
 @main.command()
-@click.argument("mesh", type=click.Path(dir_okay=False))
-@click.argument("cage", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The bind file (.npz) to write.")
+@click.argument("mesh")
+@click.argument("cage")
+@click.option("-o", "--output", required=True, help="The bind file (.npz) to write.")
 @click.option("--float32", is_flag=True, help="Store coordinates as float32 (computed in float64); halves the file.")
 @click.option("--exit-faces", metavar="LIST|auto",
               help="Let vertices outside the cage use these cage faces (0-based, e.g. 3,17,18), "
@@ -233,8 +233,8 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, force,
 
 
 @main.command()
-@click.argument("cage", type=click.Path(dir_okay=False))
-@click.argument("mesh", required=False, type=click.Path(dir_okay=False))
+@click.argument("cage")
+@click.argument("mesh", required=False)
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @click.option("--merge", is_flag=True, help="As for bind: merge vertices a loader splits.")
 @command
@@ -354,8 +354,8 @@ def _output_names(pattern, stems, many):
 
 
 @main.command()
-@click.argument("coords", type=click.Path(dir_okay=False))
-@click.argument("cages", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("coords")
+@click.argument("cages", nargs=-1, required=True)
 @click.option("-o", "--output", required=True,
               help="Output mesh; with several cages a pattern with {stem} and/or {index} (format spec allowed).")
 @click.option("--frames", type=click.IntRange(min=2), default=None,
@@ -408,7 +408,7 @@ def apply(coords, cages, output, frames, float32, force, quiet):
 
 
 @main.command()
-@click.argument("coords", type=click.Path(dir_okay=False))
+@click.argument("coords")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @command
 def info(coords, as_json):
@@ -447,10 +447,10 @@ def info(coords, as_json):
 
 
 @main.command()
-@click.argument("coords", type=click.Path(dir_okay=False))
-@click.argument("cages", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("coords")
+@click.argument("cages", nargs=-1, required=True)
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON (schema gcdeform.report/1).")
-@click.option("--per-vertex", type=click.Path(dir_okay=False),
+@click.option("--per-vertex",
               help="Write per-vertex data (.npz): jacobian, singular_values and each metric; "
                    "a leading cage axis when several cages are given.")
 @click.option("--heatmap", help="Write the deformed mesh coloured by a metric (.ply with a MeshLab 'quality' "
@@ -459,7 +459,7 @@ def info(coords, as_json):
               default="conformal", show_default=True, help="The metric of --heatmap and --plot.")
 @click.option("--vmin", type=float, help="Colour range start (default: the data's minimum).")
 @click.option("--vmax", type=float, help="Colour range end (default: the data's 99th percentile).")
-@click.option("--plot", type=click.Path(dir_okay=False), help="Write histograms of the metric, one per cage (.png).")
+@click.option("--plot", help="Write histograms of the metric, one per cage (.png).")
 @click.option("--max-distortion", type=float, help="Gate: exit 3 if a cage's maximum conformal distortion exceeds X.")
 @click.option("--no-inversions", is_flag=True, help="Gate: exit 3 if a cage inverts any vertex (det DF <= 0).")
 @force_option

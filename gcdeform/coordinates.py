@@ -62,6 +62,10 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
 
     g = CageGeometry(vertices, faces)
     pts = np.ascontiguousarray(points, dtype=np.float64)
+    if exit_faces is not None and not (isinstance(exit_faces, str) and exit_faces == "auto"):
+        exit_faces = np.asarray(exit_faces, dtype=np.int64).ravel()
+        if exit_faces.size == 0 or exit_faces.min() < 0 or exit_faces.max() >= len(g.faces):
+            raise ValueError(f"exit faces must be cage face indices in [0, {len(g.faces)}), got {exit_faces.tolist()}")
     tol = 1e-12
     phi, psi, on = green_coordinates_3d(pts, g.vertices, g.faces, cage=g, on_cage="mask", surface_tol=tol,
                                         dtype=dtype, progress=progress)
@@ -74,9 +78,7 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
             dist, _ = distance_to_cage(pts[sample], g.vertices, g.faces)
             order = np.argsort(-dist)
             raise ExteriorPointsError(rows.size, sample[order], dist[order])
-        cand = np.arange(len(g.faces)) if isinstance(exit_faces, str) and exit_faces == "auto" else np.asarray(exit_faces)
-        if cand.size == 0 or cand.min() < 0 or cand.max() >= len(g.faces):
-            raise ValueError(f"exit faces must be indices in [0, {len(g.faces)})")
+        cand = np.arange(len(g.faces)) if isinstance(exit_faces, str) else exit_faces
         exit_face[rows] = assign_exit_faces(pts[rows], g.vertices, g.faces, cand)
         sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows].astype(np.float64)
         extend_through_exit_faces(sub_phi, sub_psi, pts[rows], g.vertices, g.faces, exit_face[rows])
