@@ -41,3 +41,41 @@ def inside_ball_points(rng, n, radius):
     d = rng.normal(size=(n, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     return d * radius * rng.random(n)[:, None] ** (1 / 3)
+
+
+# --- 2D cages --------------------------------------------------------------------------------
+
+
+def star_polygon(seed, n=24, spread=0.5, center=(0.0, 0.0), radius=1.0):
+    """A non-convex, star-shaped polygon (counter-clockwise) around ``center``.
+
+    Jittered angles, radii in radius * [1-spread, 1+spread/2].
+    """
+    rng = np.random.default_rng(seed)
+    ang = 2 * np.pi * (np.arange(n) + rng.uniform(-0.3, 0.3, n)) / n
+    r = radius * rng.uniform(1.0 - spread, 1.0 + 0.5 * spread, n)
+    return np.asarray(center) + np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
+
+
+def random_rotation_2d(rng):
+    a = rng.uniform(0, 2 * np.pi)
+    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+
+def inside_polygon(points, vertices, edges):
+    """Even-odd crossing test (independent of the Green Coordinates): (N,) bool."""
+    p = np.asarray(points, dtype=np.float64)[:, None, :]
+    a, b = vertices[edges[:, 0]][None], vertices[edges[:, 1]][None]
+    straddle = (a[..., 1] > p[..., 1]) != (b[..., 1] > p[..., 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = a[..., 0] + (p[..., 1] - a[..., 1]) * (b[..., 0] - a[..., 0]) / (b[..., 1] - a[..., 1])
+    return (np.sum(straddle & (xc > p[..., 0]), axis=1) % 2) == 1
+
+
+def distance_to_edges(points, vertices, edges):
+    """Distance from each point to the nearest cage edge (segment), (N,)."""
+    p = np.asarray(points, dtype=np.float64)[:, None, :]
+    a, b = vertices[edges[:, 0]][None], vertices[edges[:, 1]][None]
+    d = b - a
+    t = np.clip(np.sum((p - a) * d, axis=-1) / np.sum(d * d, axis=-1), 0.0, 1.0)
+    return np.min(np.linalg.norm(a + t[..., None] * d - p, axis=-1), axis=1)

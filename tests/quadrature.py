@@ -1,9 +1,10 @@
 """Brute-force numerical quadrature of the Green Coordinates integrals.
 
-Independent of the closed form in ``gcdeform``: the defining integrals are
+Independent of the closed form in ``gcdeform``. 3D: the defining integrals are
 integrated over each face with a tensor Gauss-Legendre rule on the Duffy map of
 the unit square, on an adaptive subdivision of the face that refines until every
-piece is small compared with its distance to the evaluated point.
+piece is small compared with its distance to the evaluated point. 2D: a
+Gauss-Legendre rule on the pieces of each edge, bisected by the same criterion.
 
 3D (Lipman et al. 2008):
     psi_j = (1/4pi) \\int_{t_j} 1/|x-eta| dA
@@ -90,4 +91,64 @@ def green_coordinates_quadrature(points, vertices, faces, **kw):
             s, p = face_integrals(eta, vertices[f], **kw)
             psi[i, j] = s
             np.add.at(phi[i], f, p)
+    return phi, psi
+
+
+# --- 2D --------------------------------------------------------------------------------------
+#     psi_j = -(1/2pi) \int_{e_j} log|x-eta| ds
+#     phi_i = sum_{e ni v_i} \int_e Gamma_i(x) n_e.(x-eta) / (2pi |x-eta|^2) ds
+
+
+def edge_integrals(eta, x, n=10, ratio=0.5, max_pieces=100000):
+    """Integrals over one segment ``x`` (2,2) (from x[0] to x[1]) for point ``eta`` (2,).
+
+    Adaptive Gauss-Legendre: the segment is bisected until every piece is shorter
+    than ``ratio`` times its distance to ``eta``. Returns (psi, phi2): psi and the
+    contributions to phi of x[0] and x[1].
+    """
+    g, w = _gauss(n)
+    a = x[1] - x[0]
+    length = np.linalg.norm(a)
+    normal = np.array([a[1], -a[0]]) / length
+    pieces = np.array([[0.0, 1.0]])  # parameter intervals
+    psi = 0.0
+    phi = np.zeros(2)
+    total = 0
+    while len(pieces):
+        total += len(pieces)
+        if total > max_pieces:
+            raise RuntimeError("quadrature did not converge: point too close to the edge")
+        t0, t1 = pieces[:, 0], pieces[:, 1]
+        size = (t1 - t0) * length
+        mid = x[0] + 0.5 * (t0 + t1)[:, None] * a
+        dist = np.linalg.norm(mid - eta, axis=1) - 0.5 * size
+        refine = size > ratio * np.maximum(dist, 0.0)
+        done = pieces[~refine]
+        if len(done):
+            t = done[:, :1] + (done[:, 1:] - done[:, :1]) * g[None, :]  # (M,Q)
+            ww = (done[:, 1:] - done[:, :1]) * w[None, :] * length  # ds weights
+            r = x[0] + t[..., None] * a - eta  # (M,Q,2)
+            d2 = np.sum(r * r, axis=-1)
+            psi -= np.sum(ww * 0.5 * np.log(d2)) / (2 * np.pi)
+            kern = ww * (r @ normal) / (2 * np.pi * d2)
+            phi += [np.sum(kern * (1.0 - t)), np.sum(kern * t)]
+        split = pieces[refine]
+        if len(split):
+            m = 0.5 * (split[:, 0] + split[:, 1])
+            pieces = np.concatenate([np.stack([split[:, 0], m], 1), np.stack([m, split[:, 1]], 1)])
+        else:
+            pieces = pieces[:0]
+    return psi, phi
+
+
+def green_coordinates_quadrature_2d(points, vertices, edges, **kw):
+    """phi (N,V), psi (N,E) by quadrature; slow, for tests only."""
+    points = np.atleast_2d(points)
+    phi = np.zeros((len(points), len(vertices)))
+    psi = np.zeros((len(points), len(edges)))
+    for i, eta in enumerate(points):
+        for j, e in enumerate(edges):
+            s, p = edge_integrals(eta, vertices[e], **kw)
+            psi[i, j] = s
+            np.add.at(phi[i], e, p)
     return phi, psi

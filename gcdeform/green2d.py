@@ -1,0 +1,446 @@
+r"""The 2D Green Coordinates kernel, its analytic gradients and the Jacobian.
+
+A 2D cage is a set of closed polygons: the outer boundary counter-clockwise,
+holes clockwise, edge j running from ``edges[j, 0]`` to ``edges[j, 1]`` with
+outward normal ``n_j = (e_y, -e_x)/|e|``. For points eta,
+
+.. math::
+
+    \psi_j(\eta) = -\frac{1}{2\pi}\int_{e_j} \log|x-\eta|\, ds, \qquad
+    \phi_i(\eta) = \sum_{e \ni v_i} \int_e \Gamma_i(x)\,
+                   \frac{n_e\cdot(x-\eta)}{2\pi|x-\eta|^2}\, ds .
+
+Inside the cage ``sum_i phi_i = 1`` and ``sum_i phi_i v_i + sum_j psi_j n_j = eta``;
+outside both sums vanish. (2D Green Coordinates equal Cauchy complex coordinates.)
+
+Closed form, per edge from x_0 to x_1, with a = x_1 - x_0, L = |a|, r_k = x_k - eta,
+l_k = |r_k|, c = r_0 x a (= L times the signed distance of eta to the edge line,
+> 0 on the inner side), integrating along the edge:
+
+- theta  = atan2(c, r_0.r_1)            (the angle the edge subtends; sum = 2 pi inside)
+- Lambda = log(l_1 / l_0)
+- phi_{x_1} += (c Lambda - (r_0.a) theta) / (2 pi L^2)
+- phi_{x_0} += ((r_1.a) theta - c Lambda) / (2 pi L^2)
+- psi = -(B - 2 L^2 + 2 c theta) / (4 pi L), where
+  B = (r_1.a) log l_1^2 - (r_0.a) log l_0^2, written as
+  ``2 (r_1.a) Lambda + L^2 log l_0^2`` if l_0 >= l_1, else ``2 (r_0.a) Lambda + L^2 log l_1^2``.
+
+This is the paper's closed form (with its SRT = sqrt(4SQ - R^2) = 2|c|, and the
+inward normal in BA) rearranged so that nothing cancels:
+
+- theta is an atan2 of a cross and a dot product of the exact vectors r_0, r_1
+  (no atan of a ratio, no 0/0 on the edge line, and the correct +-pi jump across
+  the edge);
+- every squared length is a sum of squares of r_k = x_k - eta (never S + R + Q);
+- Lambda is not a difference of two logs: with delta = l_1^2 - l_0^2 = a.(r_0 + r_1)
+  (no cancellation) and m = min(l_0^2, l_1^2), Lambda = +-log1p(|delta|/m)/2, the
+  argument of the log is >= 1. This keeps full relative precision far from the
+  edge, where the phi and psi terms cancel against each other;
+- B uses the log of the farther endpoint, so the log singularity of the nearer
+  one only appears as (r_k.a) Lambda -> 0 (x log x) at that vertex.
+
+Gradients with respect to eta (derived from the same integrals; the
+``perp(r_k)/l_k^2`` vertex terms of phi cancel between the two edges of a vertex of
+a closed cage, so they are left out exactly): with u = a/L and n the outward normal,
+
+- grad psi_j = (u Lambda + n theta) / 2pi,
+- g_j = (u theta - n Lambda) / (2 pi L): grad phi_{x_1} += g_j, grad phi_{x_0} -= g_j.
+
+So DF = sum_j (L'_j/L_j)/(2pi) [theta_j (u'u^T + n'n^T) + Lambda_j (n'u^T - u'n^T)],
+a sum of scaled rotations: the deformation is exactly conformal, whatever the
+deformed cage.
+
+Speed: per point, one log per cage vertex, and one atan2 and one log per edge.
+Points are processed in blocks of ``LANES`` with branch-free per-lane loops, as in
+:mod:`gcdeform.green3d` (``_simdmath`` provides the vectorizable log and atan2).
+A point within ``surface_tol`` of a vertex or an edge is flagged and its row left
+at zero.
+"""
+
+import numpy as np
+from numba import njit, prange
+
+from ._simdmath import atan2, log_inplace
+from .cage import CageError, bounding_diagonal
+from .deformation import deform_basis
+from .green3d import PointsOnCageError
+
+__all__ = [
+    "CageGeometry2D", "PointsOnCageError", "as_polygon_cage", "green_coordinates_2d",
+    "jacobian_2d", "polygon_edges", "signed_area_2d",
+]
+
+LANES = 16  # points per block; a runtime value so that LLVM vectorizes, not unrolls
+_INV2PI = 1.0 / (2.0 * np.pi)
+_INV4PI = 1.0 / (4.0 * np.pi)
+_TINY = 2.2250738585072014e-308  # smallest normal float64: log_inplace needs normal input
+
+
+def is_loop_list(vertices):
+    """True for a list/tuple of (Vk,2) loops (as opposed to one (V,2) array of vertices)."""
+    return isinstance(vertices, (list, tuple)) and len(vertices) > 0 and all(
+        np.ndim(loop) == 2 for loop in vertices)
+
+
+def polygon_edges(loops):
+    """Cage vertices and edges of one polygon or a list of polygon loops.
+
+    Parameters
+    ----------
+    loops : (V,2) array_like, one closed polygon (counter-clockwise), or a list of
+        (Vk,2) loops: the outer boundary counter-clockwise, holes clockwise. Do not
+        repeat the first vertex at the end.
+
+    Returns
+    -------
+    vertices : (V,2) float64, the loops concatenated in order.
+    edges : (E,2) int64, within each loop vertex k -> vertex k+1, the last back to
+        the first.
+
+    Example
+    -------
+    >>> import gcdeform
+    >>> v, e = gcdeform.polygon_edges([[[0, 0], [4, 0], [4, 4], [0, 4]],
+    ...                                [[1, 1], [1, 2], [2, 2], [2, 1]]])
+    >>> e.tolist()
+    [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4]]
+    """
+    if not is_loop_list(loops):
+        loops = [loops]
+    vs, es, start = [], [], 0
+    for k, loop in enumerate(loops):
+        v = np.asarray(loop, dtype=np.float64)
+        if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3:
+            raise CageError(f"polygon loop {k} must have shape (V>=3, 2), got {v.shape}")
+        m = v.shape[0]
+        idx = np.arange(start, start + m, dtype=np.int64)
+        vs.append(v)
+        es.append(np.stack([idx, np.roll(idx, -1)], axis=1))
+        start += m
+    return np.ascontiguousarray(np.vstack(vs)), np.ascontiguousarray(np.vstack(es))
+
+
+def signed_area_2d(vertices, edges):
+    """Signed area enclosed by closed polygon loops (> 0 for the convention: outer CCW, holes CW)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    a, b = v[edges[:, 0]], v[edges[:, 1]]
+    return float(0.5 * np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
+
+
+def as_polygon_cage(vertices, edges=None):
+    """Validate and convert a 2D cage.
+
+    ``vertices`` is a (V,2) array (with ``edges`` (E,2), or ``None`` for one
+    polygon loop) or a list of (Vk,2) loops (then ``edges`` must be ``None``).
+    Returns ``(vertices (V,2) float64, edges (E,2) int64)``, C-contiguous.
+    Raises :class:`CageError` on wrong shapes, out-of-range indices, non-finite
+    coordinates, zero-length edges, open boundaries (a vertex that does not end as
+    many edges as it starts) and a wrong orientation (signed area <= 0).
+    """
+    if is_loop_list(vertices) or edges is None:
+        if edges is not None:
+            raise CageError("give either a list of polygon loops or vertices and edges, not both")
+        v, e = polygon_edges(vertices)
+    else:
+        v = np.ascontiguousarray(vertices, dtype=np.float64)
+        e = np.asarray(edges)
+        if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3:
+            raise CageError(f"2D cage vertices must have shape (V>=3, 2), got {v.shape}")
+        if e.ndim != 2 or e.shape[1] != 2 or e.shape[0] < 3:
+            raise CageError(f"2D cage edges must have shape (E>=3, 2), got {e.shape}")
+        if not np.issubdtype(e.dtype, np.integer) and not np.all(np.mod(e, 1) == 0):
+            raise CageError("cage edges must hold integer vertex indices")
+        e = np.ascontiguousarray(e, dtype=np.int64)
+        if e.min() < 0 or e.max() >= v.shape[0]:
+            raise CageError(f"cage edge indices must lie in [0, {v.shape[0]}), got [{e.min()}, {e.max()}]")
+    if not np.all(np.isfinite(v)):
+        raise CageError("cage vertices contain NaN or inf")
+    diag = bounding_diagonal(v)
+    length = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
+    bad = np.flatnonzero(length <= 1e-14 * diag)
+    if bad.size:
+        raise CageError(f"{bad.size} zero-length cage edge(s), e.g. edge {bad[0]} "
+                        f"(a loop must not repeat its first vertex at the end)")
+    nv = v.shape[0]
+    unbalanced = np.flatnonzero(np.bincount(e[:, 0], minlength=nv) != np.bincount(e[:, 1], minlength=nv))
+    if unbalanced.size:
+        raise CageError(f"the cage boundary is not closed: vertex {unbalanced[0]} starts and ends "
+                        f"different numbers of edges")
+    area = signed_area_2d(v, e)
+    if not area > 1e-14 * diag * diag:
+        raise CageError(f"the cage has signed area {area:g} <= 0: the outer boundary must be "
+                        f"counter-clockwise and holes clockwise")
+    return v, e
+
+
+class CageGeometry2D:
+    """The per-cage constants the 2D kernel reads, computed once per cage (float64/int64, C-contiguous)."""
+
+    def __init__(self, vertices, edges=None):
+        v, e = as_polygon_cage(vertices, edges)
+        self.vertices, self.edges = v, e
+        self.edge_vec = np.ascontiguousarray(v[e[:, 1]] - v[e[:, 0]])
+        self.edge_len = np.linalg.norm(self.edge_vec, axis=1)
+        self.diagonal = bounding_diagonal(v)
+
+
+@njit(cache=True, parallel=True)
+def _kernel(points, cv, edges, edge_vec, edge_len, tol, lanes, want_grad,
+            phi_out, psi_out, dphi_out, dpsi_out, on_cage):
+    """Fill phi_out (N,V), psi_out (N,E), on_cage (N,) and, if want_grad, dphi_out (N,V,2), dpsi_out (N,E,2)."""
+    n = points.shape[0]
+    nv = cv.shape[0]
+    ne = edges.shape[0]
+    nblocks = (n + lanes - 1) // lanes
+    nworkers = min(nblocks, 64)
+    tol2 = tol * tol
+    ng_v = nv if want_grad else 0
+    ng_e = ne if want_grad else 0
+    for worker in prange(nworkers):
+        px = np.empty(lanes)
+        py = np.empty(lanes)
+        rx = np.empty((nv, lanes))
+        ry = np.empty((nv, lanes))
+        r2 = np.empty((nv, lanes))
+        lg = np.empty((nv, lanes))  # log l^2
+        cc = np.empty((ne, lanes))  # c = r0 x a
+        th = np.empty((ne, lanes))  # theta
+        xs = np.empty((ne, lanes))  # +-|delta|/m, then Lambda
+        lu = np.empty((ne, lanes))  # 1 + |delta|/m, then its log
+        mant = np.empty(max(nv, ne) * lanes, dtype=np.int64)
+        expo = np.empty(max(nv, ne) * lanes)
+        phi = np.empty((nv, lanes))
+        psi = np.empty((ne, lanes))
+        gpx = np.empty((ng_v, lanes))
+        gpy = np.empty((ng_v, lanes))
+        gsx = np.empty((ng_e, lanes))
+        gsy = np.empty((ng_e, lanes))
+        flag = np.empty(lanes)
+        for blk in range(worker, nblocks, nworkers):
+            p0 = blk * lanes
+            for p in range(lanes):
+                q = min(p0 + p, n - 1)  # pad the last block with its last point
+                px[p] = points[q, 0]
+                py[p] = points[q, 1]
+                flag[p] = 0.0
+            # per cage vertex: r = x - eta, l^2, log l^2
+            for i in range(nv):
+                vx, vy = cv[i, 0], cv[i, 1]
+                for p in range(lanes):
+                    dx = vx - px[p]
+                    dy = vy - py[p]
+                    l2 = dx * dx + dy * dy
+                    rx[i, p] = dx
+                    ry[i, p] = dy
+                    r2[i, p] = l2
+                    near = l2 <= tol2
+                    flag[p] = max(flag[p], 1.0 if near else 0.0)
+                    # keep the log argument finite and normal (flagged rows are dropped)
+                    lg[i, p] = 1.0 if near else max(l2, _TINY)
+                    phi[i, p] = 0.0
+            log_inplace(lg.reshape(nv * lanes), mant, expo)
+            # per edge, pass 1: theta, and the log1p argument of Lambda
+            for e in range(ne):
+                s, t = edges[e, 0], edges[e, 1]
+                ax, ay = edge_vec[e, 0], edge_vec[e, 1]
+                dl = edge_len[e]
+                etol2 = tol2 * dl * dl
+                for p in range(lanes):
+                    x0, y0, x1, y1 = rx[s, p], ry[s, p], rx[t, p], ry[t, p]
+                    # c = r0 x a = r1 x a: take the shorter r (exact near its vertex)
+                    near0 = r2[s, p] <= r2[t, p]
+                    c = (x0 if near0 else x1) * ay - (y0 if near0 else y1) * ax
+                    cc[e, p] = c
+                    d01 = x0 * x1 + y0 * y1
+                    th[e, p] = atan2(c, d01)
+                    near = d01 < 0.0 and c * c <= etol2
+                    flag[p] = max(flag[p], 1.0 if near else 0.0)
+                    delta = ax * (x0 + x1) + ay * (y0 + y1)  # l1^2 - l0^2
+                    m = min(r2[s, p], r2[t, p])
+                    x = delta / m if m > tol2 else 0.0
+                    xs[e, p] = x
+                    lu[e, p] = 1.0 + abs(x)
+            log_inplace(lu.reshape(ne * lanes), mant, expo)
+            # per edge, pass 2: Lambda, phi and psi
+            for e in range(ne):
+                s, t = edges[e, 0], edges[e, 1]
+                ax, ay = edge_vec[e, 0], edge_vec[e, 1]
+                dl = edge_len[e]
+                ll = dl * dl
+                kphi = _INV2PI / ll
+                kpsi = -_INV4PI / dl
+                for p in range(lanes):
+                    x0, y0, x1, y1 = rx[s, p], ry[s, p], rx[t, p], ry[t, p]
+                    c = cc[e, p]
+                    r0a = x0 * ax + y0 * ay
+                    r1a = x1 * ax + y1 * ay
+                    x = xs[e, p]
+                    ax_ = abs(x)
+                    u1 = (1.0 + ax_) - 1.0  # exact
+                    lp = ax_ if u1 == 0.0 else lu[e, p] * (ax_ / u1)  # log1p(|x|)
+                    lam = 0.5 * lp if x >= 0.0 else -0.5 * lp
+                    xs[e, p] = lam
+                    theta = th[e, p]
+                    clam = c * lam
+                    phi[t, p] += (clam - r0a * theta) * kphi
+                    phi[s, p] += (r1a * theta - clam) * kphi
+                    far0 = r2[s, p] >= r2[t, p]
+                    b = 2.0 * r1a * lam + ll * lg[s, p] if far0 else 2.0 * r0a * lam + ll * lg[t, p]
+                    psi[e, p] = (b - 2.0 * ll + 2.0 * c * theta) * kpsi
+            if want_grad:
+                for i in range(nv):
+                    for p in range(lanes):
+                        gpx[i, p] = 0.0
+                        gpy[i, p] = 0.0
+                for e in range(ne):
+                    s, t = edges[e, 0], edges[e, 1]
+                    dl = edge_len[e]
+                    ux, uy = edge_vec[e, 0] / dl, edge_vec[e, 1] / dl
+                    nx, ny = uy, -ux
+                    kg = _INV2PI / dl
+                    for p in range(lanes):
+                        lam = xs[e, p]
+                        theta = th[e, p]
+                        gsx[e, p] = (ux * lam + nx * theta) * _INV2PI
+                        gsy[e, p] = (uy * lam + ny * theta) * _INV2PI
+                        gx = (ux * theta - nx * lam) * kg
+                        gy = (uy * theta - ny * lam) * kg
+                        gpx[t, p] += gx
+                        gpy[t, p] += gy
+                        gpx[s, p] -= gx
+                        gpy[s, p] -= gy
+            for p in range(lanes):
+                q = p0 + p
+                if q < n:
+                    on_cage[q] = flag[p] > 0.0
+                    for i in range(nv):
+                        phi_out[q, i] = phi[i, p]
+                    for e in range(ne):
+                        psi_out[q, e] = psi[e, p]
+                    if want_grad:
+                        for i in range(nv):
+                            dphi_out[q, i, 0] = gpx[i, p]
+                            dphi_out[q, i, 1] = gpy[i, p]
+                        for e in range(ne):
+                            dpsi_out[q, e, 0] = gsx[e, p]
+                            dpsi_out[q, e, 1] = gsy[e, p]
+
+
+def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surface_tol=1e-12,
+                         on_cage="raise", chunk_size=16384, progress=None, gradients=False, cage=None):
+    """2D Green Coordinates of ``points`` w.r.t. a closed polygon cage.
+
+    Parameters
+    ----------
+    points : (N,2) array_like
+    vertices : (V,2) array_like with ``edges``, or without ``edges`` one polygon
+        (counter-clockwise, edge j from vertex j to j+1, the last closing the
+        loop); or a list of (Vk,2) loops, outer boundary counter-clockwise, holes
+        clockwise (see :func:`polygon_edges` for the resulting vertex and edge order).
+    edges : optional (E,2) int array_like, edge j from ``edges[j,0]`` to ``edges[j,1]``.
+    dtype : float64 (default) or float32 -- storage of the result only; the
+        computation is always float64.
+    surface_tol : points closer than ``surface_tol * diag`` (cage bounding box
+        diagonal) to the cage are on the cage.
+    on_cage : ``"raise"`` -> :class:`PointsOnCageError` naming them;
+        ``"mask"`` -> also return a boolean (N,) mask; their rows are zero.
+    chunk_size : points per kernel call (bounds the time between progress
+        callbacks and Ctrl-C checks; memory is bounded regardless).
+    progress : optional callable ``progress(done, total)``.
+    gradients : also return the gradients w.r.t. the point, dphi (N,V,2) and
+        dpsi (N,E,2) (for :func:`jacobian_2d`).
+    cage : optional precomputed :class:`CageGeometry2D` for ``vertices, edges``.
+
+    Returns
+    -------
+    phi : (N,V), psi : (N,E) [, dphi : (N,V,2), dpsi : (N,E,2)] [, on_cage : (N,) bool]
+
+    Inside the cage ``phi.sum(1) == 1`` and ``phi @ V + psi @ n == points``.
+
+    Example
+    -------
+    >>> import numpy as np, gcdeform
+    >>> square = [[0, 0], [1, 0], [1, 1], [0, 1]]
+    >>> phi, psi = gcdeform.green_coordinates_2d([[0.3, 0.6]], square)
+    >>> round(float(phi.sum()), 12), phi.shape, psi.shape
+    (1.0, (1, 4), (1, 4))
+    """
+    if on_cage not in ("raise", "mask"):
+        raise ValueError(f"on_cage must be 'raise' or 'mask', got {on_cage!r}")
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float64, np.float32):
+        raise ValueError(f"dtype must be float64 or float32, got {dtype}")
+    g = cage if cage is not None else CageGeometry2D(vertices, edges)
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points must have shape (N, 2), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points contain NaN or inf")
+    n, nv, ne = pts.shape[0], g.vertices.shape[0], g.edges.shape[0]
+    phi = np.empty((n, nv), dtype=dtype)
+    psi = np.empty((n, ne), dtype=dtype)
+    ng = n if gradients else 0
+    dphi = np.empty((ng, nv, 2), dtype=dtype)
+    dpsi = np.empty((ng, ne, 2), dtype=dtype)
+    mask = np.zeros(n, dtype=np.bool_)
+    tol = surface_tol * g.diagonal
+    for s in range(0, n, chunk_size):
+        e = min(n, s + chunk_size)
+        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, tol, LANES, bool(gradients),
+                phi[s:e], psi[s:e], dphi[s:e], dpsi[s:e], mask[s:e])
+        if progress is not None:
+            progress(e, n)
+    phi[mask] = 0.0
+    psi[mask] = 0.0
+    out = (phi, psi)
+    if gradients:
+        dphi[mask] = 0.0
+        dpsi[mask] = 0.0
+        out += (dphi, dpsi)
+    if on_cage == "mask":
+        return out + (mask,)
+    if mask.any():
+        raise PointsOnCageError(np.flatnonzero(mask), surface_tol)
+    return out
+
+
+def jacobian_2d(dphi, dpsi, rest_vertices, deformed_vertices, edges):
+    """Jacobian of the 2D deformation, ``DF = sum_i v'_i grad(phi_i)^T + sum_j s_j n'_j grad(psi_j)^T``.
+
+    Parameters
+    ----------
+    dphi : (N,V,2), dpsi : (N,E,2) from ``green_coordinates_2d(..., gradients=True)``.
+    rest_vertices : (V,2) the cage the coordinates were computed for.
+    deformed_vertices : (V,2) one deformed cage, or (K,V,2) a stack.
+    edges : (E,2) the cage edges (see :func:`polygon_edges`).
+
+    Returns
+    -------
+    (N,2,2), or (K,N,2,2) for a stack: ``J[n, a, b] = d F_a / d eta_b``. In 2D
+    this is a scaled rotation ``[[p, -q], [q, p]]`` (the map is conformal), with
+    ``det J = p^2 + q^2``.
+
+    Example
+    -------
+    >>> import numpy as np, gcdeform
+    >>> v, e = gcdeform.polygon_edges([[0, 0], [1, 0], [1, 1], [0, 1]])
+    >>> phi, psi, dphi, dpsi = gcdeform.green_coordinates_2d([[0.3, 0.6]], v, e, gradients=True)
+    >>> bool(np.allclose(gcdeform.jacobian_2d(dphi, dpsi, v, 2 * v, e), 2 * np.eye(2)))
+    True
+    """
+    e = np.asarray(edges)
+    new = np.asarray(deformed_vertices, dtype=np.float64)
+    nv = new.shape[-2]
+    if dphi.ndim != 3 or dphi.shape[1:] != (nv, 2) or dpsi.shape != (dphi.shape[0], len(e), 2):
+        raise ValueError(f"gradients dphi {dphi.shape}, dpsi {dpsi.shape} do not match a cage of "
+                         f"{nv} vertices and {len(e)} edges")
+    single = new.ndim == 2
+    basis = deform_basis(rest_vertices, new[None] if single else new, e)  # (K, V+E, 2)
+    dphi = np.asarray(dphi, dtype=np.float64)
+    dpsi = np.asarray(dpsi, dtype=np.float64)
+    jac = np.empty((basis.shape[0], dphi.shape[0], 2, 2))
+    for k, b in enumerate(basis):
+        # sum over vertices / edges: (N, V, 2_b) x (V, 2_a) -> (N, 2_b, 2_a)
+        t = np.tensordot(dphi, b[:nv], axes=([1], [0])) + np.tensordot(dpsi, b[nv:], axes=([1], [0]))
+        jac[k] = t.transpose(0, 2, 1)
+    return jac[0] if single else jac
