@@ -102,15 +102,31 @@ def green_coordinates_quadrature(points, vertices, faces, **kw):
 def edge_integrals(eta, x, n=10, ratio=0.5, max_pieces=100000):
     """Integrals over one segment ``x`` (2,2) (from x[0] to x[1]) for point ``eta`` (2,).
 
-    Adaptive Gauss-Legendre: the segment is bisected until every piece is shorter
-    than ``ratio`` times its distance to ``eta``. Returns (psi, phi2): psi and the
-    contributions to phi of x[0] and x[1].
+    The integrands are evaluated in the edge frame, x - eta = t u + h n: h is
+    constant on the edge and t = 0 at the foot of the perpendicular from ``eta``,
+    t running from the end point x_k nearer to ``eta`` (t = tk) to the other one
+    (t = tk + length). The edge is split at the foot, if inside, and the pieces are
+    bisected (adaptive Gauss-Legendre) until each is shorter than ``ratio`` times
+    its distance to ``eta``. Pieces are (start, width) pairs, so that the widths add
+    up to the length even when |t| >> length (far points); near the edge the nodes
+    at the peak of the integrands are small numbers t, and near x_k, x_k - eta is
+    exact: full precision everywhere.
+
+    Returns (psi, phi2): psi and the contributions to phi of x[0] and x[1].
     """
     g, w = _gauss(n)
     a = x[1] - x[0]
     length = np.linalg.norm(a)
-    normal = np.array([a[1], -a[0]]) / length
-    pieces = np.array([[0.0, 1.0]])  # parameter intervals
+    u = a / length
+    normal = np.array([u[1], -u[0]])
+    k = 0 if np.sum((x[0] - eta) ** 2) <= np.sum((x[1] - eta) ** 2) else 1
+    r = x[k] - eta
+    # t runs from x_k (t = tk) to the other end (t = tk + length)
+    tk, h = r @ (u if k == 0 else -u), r @ normal
+    if tk < 0.0 < tk + length:  # the foot is inside: split there
+        pieces = np.array([[tk, -tk], [0.0, length + tk]])
+    else:
+        pieces = np.array([[tk, length]])
     psi = 0.0
     phi = np.zeros(2)
     total = 0
@@ -118,24 +134,24 @@ def edge_integrals(eta, x, n=10, ratio=0.5, max_pieces=100000):
         total += len(pieces)
         if total > max_pieces:
             raise RuntimeError("quadrature did not converge: point too close to the edge")
-        t0, t1 = pieces[:, 0], pieces[:, 1]
-        size = (t1 - t0) * length
-        mid = x[0] + 0.5 * (t0 + t1)[:, None] * a
-        dist = np.linalg.norm(mid - eta, axis=1) - 0.5 * size
+        t0, size = pieces[:, 0], pieces[:, 1]
+        tm = t0 + 0.5 * size
+        dist = np.sqrt(tm * tm + h * h) - 0.5 * size
         refine = size > ratio * np.maximum(dist, 0.0)
         done = pieces[~refine]
         if len(done):
-            t = done[:, :1] + (done[:, 1:] - done[:, :1]) * g[None, :]  # (M,Q)
-            ww = (done[:, 1:] - done[:, :1]) * w[None, :] * length  # ds weights
-            r = x[0] + t[..., None] * a - eta  # (M,Q,2)
-            d2 = np.sum(r * r, axis=-1)
+            t = done[:, :1] + done[:, 1:] * g[None, :]  # (M,Q)
+            ww = done[:, 1:] * w[None, :]  # ds weights
+            d2 = t * t + h * h  # |x - eta|^2
             psi -= np.sum(ww * 0.5 * np.log(d2)) / (2 * np.pi)
-            kern = ww * (r @ normal) / (2 * np.pi * d2)
-            phi += [np.sum(kern * (1.0 - t)), np.sum(kern * t)]
+            kern = ww * h / (2 * np.pi * d2)
+            hat = 1.0 - (t - tk) / length  # the hat function of x[k]
+            phi[k] += np.sum(kern * hat)
+            phi[1 - k] += np.sum(kern * (1.0 - hat))
         split = pieces[refine]
         if len(split):
-            m = 0.5 * (split[:, 0] + split[:, 1])
-            pieces = np.concatenate([np.stack([split[:, 0], m], 1), np.stack([m, split[:, 1]], 1)])
+            half = 0.5 * split[:, 1]
+            pieces = np.concatenate([np.stack([split[:, 0], half], 1), np.stack([split[:, 0] + half, half], 1)])
         else:
             pieces = pieces[:0]
     return psi, phi

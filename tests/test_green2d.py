@@ -101,7 +101,7 @@ def test_far_away_points_keep_their_precision():
     assert np.abs(reproduce(phi, psi, v, e)).max() / diag <= 1e-12
     phi_q, psi_q = green_coordinates_quadrature_2d(x[::4], v, e)
     assert np.abs(phi[::4] - phi_q).max() <= 1e-14
-    assert np.abs(psi[::4] - psi_q).max() <= 1e-12
+    assert np.abs(psi[::4] - psi_q).max() <= 1e-14
 
 
 def test_polygon_with_a_hole():
@@ -372,3 +372,14 @@ def test_cage_error_and_exports():
     g = gcdeform.CageGeometry2D(SQUARE)
     a, b = gcdeform.green_coordinates_2d(x, None, cage=g), gcdeform.green_coordinates_2d(x, SQUARE)
     assert all(np.array_equal(p, q) for p, q in zip(a, b))
+
+
+@pytest.mark.parametrize("delta", [1e-6, 1e-9])
+def test_values_near_the_cage_agree_with_quadrature(delta):
+    # the individual coordinates, not only their sums, stay accurate next to edges and vertices
+    v, e = polygon_edges(star_polygon(22, 16))
+    x = near_points(v, e, delta)[::5]
+    phi, psi = green_coordinates_2d(x, v, e)
+    phi_q, psi_q = green_coordinates_quadrature_2d(x, v, e)
+    assert np.abs(phi - phi_q).max() <= 1e-14  # measured: 2e-16
+    assert np.abs(psi - psi_q).max() <= 1e-14
