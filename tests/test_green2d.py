@@ -383,3 +383,21 @@ def test_values_near_the_cage_agree_with_quadrature(delta):
     phi_q, psi_q = green_coordinates_quadrature_2d(x, v, e)
     assert np.abs(phi - phi_q).max() <= 1e-14  # measured: 2e-16
     assert np.abs(psi - psi_q).max() <= 1e-14
+
+
+def test_two_components():
+    square = np.array(SQUARE)
+    loops = [square, square + [2.0, 0.0]]
+    v, e = polygon_edges(loops)
+    rng = np.random.default_rng(23)
+    x = rng.uniform(0.05, 0.95, (100, 2)) + np.where(rng.random(100) < 0.5, 2.0, 0.0)[:, None] * [1, 0]
+    phi, psi = gcdeform.green_coordinates(x, loops)
+    assert np.abs(phi.sum(1) - 1).max() <= 1e-12
+    assert np.abs(reproduce(phi, psi, v, e) - x).max() <= 1e-12
+    # moving one square leaves the points of the other where they are
+    w = v.copy()
+    w[4:] += [0.0, 5.0]
+    y = gcdeform.deform(phi, psi, v, w, e)
+    left = x[:, 0] < 1.5
+    assert np.abs(y[left] - x[left]).max() <= 1e-12
+    assert np.abs(y[~left] - x[~left] - [0, 5]).max() <= 1e-12
