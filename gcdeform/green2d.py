@@ -28,9 +28,11 @@ l_k = |r_k|, c = r_0 x a (= L times the signed distance of eta to the edge line,
 This is the paper's closed form (with its SRT = sqrt(4SQ - R^2) = 2|c|, and the
 inward normal in BA) rearranged so that nothing cancels:
 
-- theta is an atan2 of a cross and a dot product of the exact vectors r_0, r_1
-  (no atan of a ratio, no 0/0 on the edge line, and the correct +-pi jump across
-  the edge);
+- theta is an atan2 of a cross and a dot product (no atan of a ratio, no 0/0 on
+  the edge line, and the correct +-pi jump across the edge);
+- c = r_k x a is taken with the shorter r_k: next to a vertex x_k - eta is exact
+  (Sterbenz), so c keeps its relative precision there (with r_0 x a throughout,
+  sum phi is off by ~3e-9 at 1e-9 x diag from a vertex; this way ~5e-16);
 - every squared length is a sum of squares of r_k = x_k - eta (never S + R + Q);
 - Lambda is not a difference of two logs: with delta = l_1^2 - l_0^2 = a.(r_0 + r_1)
   (no cancellation) and m = min(l_0^2, l_1^2), Lambda = +-log1p(|delta|/m)/2, the
