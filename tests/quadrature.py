@@ -1,9 +1,10 @@
 """Brute-force numerical quadrature of the Green Coordinates integrals.
 
-Independent of the closed form in ``gcdeform``: the defining integrals are
+Independent of the closed form in ``gcdeform``. 3D: the defining integrals are
 integrated over each face with a tensor Gauss-Legendre rule on the Duffy map of
 the unit square, on an adaptive subdivision of the face that refines until every
-piece is small compared with its distance to the evaluated point.
+piece is small compared with its distance to the evaluated point. 2D: a
+Gauss-Legendre rule on the pieces of each edge, bisected by the same criterion.
 
 3D (Lipman et al. 2008):
     psi_j = (1/4pi) \\int_{t_j} 1/|x-eta| dA
@@ -90,4 +91,80 @@ def green_coordinates_quadrature(points, vertices, faces, **kw):
             s, p = face_integrals(eta, vertices[f], **kw)
             psi[i, j] = s
             np.add.at(phi[i], f, p)
+    return phi, psi
+
+
+# --- 2D --------------------------------------------------------------------------------------
+#     psi_j = -(1/2pi) \int_{e_j} log|x-eta| ds
+#     phi_i = sum_{e ni v_i} \int_e Gamma_i(x) n_e.(x-eta) / (2pi |x-eta|^2) ds
+
+
+def edge_integrals(eta, x, n=10, ratio=0.5, max_pieces=100000):
+    """Integrals over one segment ``x`` (2,2) (from x[0] to x[1]) for point ``eta`` (2,).
+
+    The integrands are evaluated in the edge frame, x - eta = t u + h n: h is
+    constant on the edge and t = 0 at the foot of the perpendicular from ``eta``,
+    t running from the end point x_k nearer to ``eta`` (t = tk) to the other one
+    (t = tk + length). The edge is split at the foot, if inside, and the pieces are
+    bisected (adaptive Gauss-Legendre) until each is shorter than ``ratio`` times
+    its distance to ``eta``. Pieces are (start, width) pairs, so that the widths add
+    up to the length even when |t| >> length (far points); near the edge the nodes
+    at the peak of the integrands are small numbers t, and near x_k, x_k - eta is
+    exact: full precision everywhere.
+
+    Returns (psi, phi2): psi and the contributions to phi of x[0] and x[1].
+    """
+    g, w = _gauss(n)
+    a = x[1] - x[0]
+    length = np.linalg.norm(a)
+    u = a / length
+    normal = np.array([u[1], -u[0]])
+    k = 0 if np.sum((x[0] - eta) ** 2) <= np.sum((x[1] - eta) ** 2) else 1
+    r = x[k] - eta
+    # t runs from x_k (t = tk) to the other end (t = tk + length)
+    tk, h = r @ (u if k == 0 else -u), r @ normal
+    if tk < 0.0 < tk + length:  # the foot is inside: split there
+        pieces = np.array([[tk, -tk], [0.0, length + tk]])
+    else:
+        pieces = np.array([[tk, length]])
+    psi = 0.0
+    phi = np.zeros(2)
+    total = 0
+    while len(pieces):
+        total += len(pieces)
+        if total > max_pieces:
+            raise RuntimeError("quadrature did not converge: point too close to the edge")
+        t0, size = pieces[:, 0], pieces[:, 1]
+        tm = t0 + 0.5 * size
+        dist = np.sqrt(tm * tm + h * h) - 0.5 * size
+        refine = size > ratio * np.maximum(dist, 0.0)
+        done = pieces[~refine]
+        if len(done):
+            t = done[:, :1] + done[:, 1:] * g[None, :]  # (M,Q)
+            ww = done[:, 1:] * w[None, :]  # ds weights
+            d2 = t * t + h * h  # |x - eta|^2
+            psi -= np.sum(ww * 0.5 * np.log(d2)) / (2 * np.pi)
+            kern = ww * h / (2 * np.pi * d2)
+            hat = 1.0 - (t - tk) / length  # the hat function of x[k]
+            phi[k] += np.sum(kern * hat)
+            phi[1 - k] += np.sum(kern * (1.0 - hat))
+        split = pieces[refine]
+        if len(split):
+            half = 0.5 * split[:, 1]
+            pieces = np.concatenate([np.stack([split[:, 0], half], 1), np.stack([split[:, 0] + half, half], 1)])
+        else:
+            pieces = pieces[:0]
+    return psi, phi
+
+
+def green_coordinates_quadrature_2d(points, vertices, edges, **kw):
+    """phi (N,V), psi (N,E) by quadrature; slow, for tests only."""
+    points = np.atleast_2d(points)
+    phi = np.zeros((len(points), len(vertices)))
+    psi = np.zeros((len(points), len(edges)))
+    for i, eta in enumerate(points):
+        for j, e in enumerate(edges):
+            s, p = edge_integrals(eta, vertices[e], **kw)
+            psi[i, j] = s
+            np.add.at(phi[i], e, p)
     return phi, psi
