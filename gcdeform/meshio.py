@@ -81,8 +81,8 @@ import contextlib
 import itertools
 import os
 import re
+import secrets
 import struct
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -367,11 +367,12 @@ def atomic_write(path, mode="wb", *, encoding="utf-8"):
         umask = os.umask(0o022)
         os.umask(umask)
         perm = 0o666 & ~umask
+    # The temporary file is created inside the try, so that an interrupt arriving
+    # at any point after its creation (even before its name is known to us in a
+    # variable of mkstemp's) still removes it.
+    tmp = os.path.join(folder, f".{name}.tmp-{secrets.token_hex(4)}")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.tmp-", dir=folder)
-    except OSError as exc:
-        raise MeshIOError(f"{p}: cannot write in {folder} ({exc.strerror or exc})") from exc
-    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         try:
             fh = os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": encoding, "newline": "\n"}))
         except BaseException:
@@ -387,7 +388,7 @@ def atomic_write(path, mode="wb", *, encoding="utf-8"):
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(exc, OSError) and not isinstance(exc, MeshIOError):
-            raise MeshIOError(f"{p}: cannot write ({exc.strerror or exc})") from exc
+            raise MeshIOError(f"{p}: cannot write in {folder} ({exc.strerror or exc})") from exc
         raise
     _fsync_folder(folder)
 
