@@ -64,6 +64,9 @@ class ExteriorPointsError(ValueError):
 def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None):
     """Coordinates of arbitrary points: inside, on the cage surface, or outside through exit faces.
 
+    3D: points (N,3), cage (V,3) / faces (T,3); 2D: points (N,2), cage (V,2) /
+    edges (E,2) (exit *edges* then).
+
     - inside: plain Green Coordinates;
     - on the surface (within 1e-12 x cage diagonal): the limit from the interior side;
     - outside: continued through an exit face (:mod:`gcdeform.exterior`), with
@@ -76,33 +79,43 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     ``sum phi`` is 1 inside and 0 outside.
     """
     from .cage import distance_to_cage
-    from .exterior import assign_exit_faces, extend_through_exit_faces, surface_limit
-    from .green3d import CageGeometry, green_coordinates_3d
+    from .exterior import assign_exit_faces, extend_through_exit_faces, surface_limit, surface_limit_2d
 
-    g = CageGeometry(vertices, faces)
+    tol = 1e-12
     pts = np.ascontiguousarray(points, dtype=np.float64)
+    if np.shape(vertices)[-1] == 2:
+        from .green2d import CageGeometry2D, green_coordinates_2d
+
+        g = CageGeometry2D(vertices, faces)
+        cells, limit = g.edges, surface_limit_2d
+        phi, psi, on = green_coordinates_2d(pts, g.vertices, g.edges, cage=g, on_cage="mask", surface_tol=tol,
+                                            dtype=dtype, progress=progress)
+    else:
+        from .green3d import CageGeometry, green_coordinates_3d
+
+        g = CageGeometry(vertices, faces)
+        cells, limit = g.faces, surface_limit
+        phi, psi, on = green_coordinates_3d(pts, g.vertices, g.faces, cage=g, on_cage="mask", surface_tol=tol,
+                                            dtype=dtype, progress=progress)
     if exit_faces is not None and not (isinstance(exit_faces, str) and exit_faces == "auto"):
         exit_faces = np.asarray(exit_faces, dtype=np.int64).ravel()
-        if exit_faces.size == 0 or exit_faces.min() < 0 or exit_faces.max() >= len(g.faces):
-            raise ValueError(f"exit faces must be cage face indices in [0, {len(g.faces)}), got {exit_faces.tolist()}")
-    tol = 1e-12
-    phi, psi, on = green_coordinates_3d(pts, g.vertices, g.faces, cage=g, on_cage="mask", surface_tol=tol,
-                                        dtype=dtype, progress=progress)
+        if exit_faces.size == 0 or exit_faces.min() < 0 or exit_faces.max() >= len(cells):
+            raise ValueError(f"exit faces must be cage face indices in [0, {len(cells)}), got {exit_faces.tolist()}")
     exterior = ~on & (phi.sum(axis=1, dtype=np.float64) < 0.5)
     exit_face = np.full(len(pts), -1, dtype=np.int64)
     if exterior.any():
         rows = np.flatnonzero(exterior)
         if exit_faces is None:
             sample = rows[:1000]
-            dist, _ = distance_to_cage(pts[sample], g.vertices, g.faces)
+            dist, _ = distance_to_cage(pts[sample], g.vertices, cells)
             order = np.argsort(-dist)
             raise ExteriorPointsError(rows.size, sample[order], dist[order])
-        cand = np.arange(len(g.faces)) if isinstance(exit_faces, str) else exit_faces
-        exit_face[rows] = assign_exit_faces(pts[rows], g.vertices, g.faces, cand)
+        cand = np.arange(len(cells)) if isinstance(exit_faces, str) else exit_faces
+        exit_face[rows] = assign_exit_faces(pts[rows], g.vertices, cells, cand)
         sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows].astype(np.float64)
-        extend_through_exit_faces(sub_phi, sub_psi, pts[rows], g.vertices, g.faces, exit_face[rows])
+        extend_through_exit_faces(sub_phi, sub_psi, pts[rows], g.vertices, cells, exit_face[rows])
         phi[rows], psi[rows] = sub_phi, sub_psi
     if on.any():
         rows = np.flatnonzero(on)
-        phi[rows], psi[rows] = surface_limit(pts[rows], g, tol * g.diagonal)
+        phi[rows], psi[rows] = limit(pts[rows], g, tol * g.diagonal)
     return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=exit_face)

@@ -35,14 +35,22 @@ from .cage import closest_points_on_triangles, distance_to_cage
 
 
 def exit_face_affine(points, vertices, faces, face_ids):
-    """The continuation weights of ``points`` (N,3) through faces ``face_ids`` (N,).
+    """The continuation weights of ``points`` through faces (3D) or edges (2D) ``face_ids`` (N,).
 
-    Returns ``a`` (N,3) barycentric coordinates of the projections on the faces'
-    planes and ``h`` (N,) signed heights along the outward unit normals.
+    Returns ``a`` (N,3) -- or (N,2) for edges -- the barycentric coordinates of
+    the projections on the faces' planes (lines), and ``h`` (N,) the signed
+    heights along the outward unit normals.
     """
     p = np.asarray(points, dtype=np.float64)
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)[face_ids]
+    if f.shape[1] == 2:
+        x0 = v[f[:, 0]]
+        e = v[f[:, 1]] - x0
+        ee = np.einsum("ij,ij->i", e, e)
+        t = np.einsum("ij,ij->i", p - x0, e) / ee
+        n = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.sqrt(ee)[:, None]
+        return np.stack([1.0 - t, t], axis=1), np.einsum("ij,ij->i", p - x0, n)
     x0, x1, x2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     cross = np.cross(x1 - x0, x2 - x0)
     area2sq = np.einsum("ij,ij->i", cross, cross)
@@ -55,8 +63,29 @@ def exit_face_affine(points, vertices, faces, face_ids):
     return a, h
 
 
+def extension_gradients(vertices, faces, face_ids):
+    """Gradients of the continuation weights of :func:`exit_face_affine` (constant per face).
+
+    Returns ``da`` (n,k,d) -- k = 3 corners (3D) or 2 (2D) -- and ``dh`` (n,d),
+    the outward unit normals. 3D: grad a_k = (C x (x_{k+2} - x_{k+1})) / |C|^2 with
+    C = (x_1 - x_0) x (x_2 - x_0); 2D: grad a_1 = -grad a_0 = e / |e|^2.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)[face_ids]
+    if f.shape[1] == 2:
+        e = v[f[:, 1]] - v[f[:, 0]]
+        ee = np.einsum("ij,ij->i", e, e)[:, None]
+        n = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.sqrt(ee)
+        return np.stack([-e / ee, e / ee], axis=1), n
+    x = v[f]  # (n,3,3)
+    cross = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])
+    c2 = np.einsum("ij,ij->i", cross, cross)[:, None]
+    da = np.stack([np.cross(cross, x[:, (k + 2) % 3] - x[:, (k + 1) % 3]) / c2 for k in range(3)], axis=1)
+    return da, cross / np.sqrt(c2)
+
+
 def assign_exit_faces(points, vertices, faces, candidates):
-    """The exit face of each point (see the module's rule), (N,) indices into ``faces``."""
+    """The exit face (edge) of each point (see the module's rule), (N,) indices into ``faces``."""
     p = np.asarray(points, dtype=np.float64)
     cand = np.unique(np.asarray(candidates, dtype=np.int64))
     best = np.full(len(p), -1, dtype=np.int64)
@@ -74,14 +103,14 @@ def assign_exit_faces(points, vertices, faces, candidates):
 
 
 def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face):
-    """Add the exit-face continuation in place for rows with ``exit_face >= 0``."""
+    """Add the exit-face (exit-edge) continuation in place for rows with ``exit_face >= 0``."""
     rows = np.flatnonzero(exit_face >= 0)
     if not len(rows):
         return
     r = exit_face[rows]
     a, h = exit_face_affine(points[rows], vertices, faces, r)
     f = np.asarray(faces)[r]
-    for k in range(3):
+    for k in range(f.shape[1]):
         phi[rows, f[:, k]] += a[:, k]
     psi[rows, r] += h
 
@@ -134,4 +163,47 @@ def surface_limit(points, geometry, tol):
         bary, _ = exit_face_affine(eta[None], v, f, np.array([t]))
         bary = np.clip(bary[0], 0.0, 1.0)
         phi[n, f[t]] += (1.0 - om.sum()) * bary / bary.sum()
+    return phi, psi
+
+
+def surface_limit_2d(points, geometry, tol):
+    """2D analogue of :func:`surface_limit` for a :class:`gcdeform.green2d.CageGeometry2D`.
+
+    Per edge (a = x1 - x0, L = |a|, r_k = x_k - eta, c = r_0 x a, theta =
+    atan2(c, r_0.r_1), Lambda = log(l_1/l_0)): phi_1 += (c Lambda - (r_0.a) theta)/(2 pi L^2),
+    phi_0 += ((r_1.a) theta - c Lambda)/(2 pi L^2), psi = -(B - 2L^2 + 2 c theta)/(4 pi L)
+    with B = (r_1.a) log l_1^2 - (r_0.a) log l_0^2; edges through eta contribute
+    no phi and no angle, and terms (r.a) log l^2 with l = 0 vanish.
+    """
+    g = geometry
+    v, e = g.vertices, g.edges
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    phi = np.zeros((len(pts), len(v)))
+    psi = np.zeros((len(pts), len(e)))
+    x0, x1 = v[e[:, 0]], v[e[:, 1]]
+    a = x1 - x0
+    ll = np.einsum("ij,ij->i", a, a)
+    length = np.sqrt(ll)
+    for n, eta in enumerate(pts):
+        r0, r1 = x0 - eta, x1 - eta
+        t = np.clip(np.einsum("ij,ij->i", -r0, a) / ll, 0.0, 1.0)
+        on = np.linalg.norm(r0 + t[:, None] * a, axis=1) <= tol
+        c = r0[:, 0] * a[:, 1] - r0[:, 1] * a[:, 0]
+        theta = np.where(on, 0.0, np.arctan2(c, np.einsum("ij,ij->i", r0, r1)))
+        l0sq, l1sq = np.einsum("ij,ij->i", r0, r0), np.einsum("ij,ij->i", r1, r1)
+        r0a, r1a = np.einsum("ij,ij->i", r0, a), np.einsum("ij,ij->i", r1, a)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lg0 = np.where(l0sq > 0, np.log(l0sq), 0.0)
+            lg1 = np.where(l1sq > 0, np.log(l1sq), 0.0)
+        lam = 0.5 * (lg1 - lg0)
+        b = r1a * lg1 - r0a * lg0
+        psi[n] = -(b - 2.0 * ll + 2.0 * c * theta) / (4.0 * np.pi * length)
+        f1 = np.where(on, 0.0, (c * lam - r0a * theta) / (2.0 * np.pi * ll))
+        f0 = np.where(on, 0.0, (r1a * theta - c * lam) / (2.0 * np.pi * ll))
+        np.add.at(phi[n], e[:, 0], f0)
+        np.add.at(phi[n], e[:, 1], f1)
+        j = np.flatnonzero(on)[0]
+        hat = (1.0 - theta.sum() / (2.0 * np.pi))
+        phi[n, e[j, 0]] += hat * (1.0 - t[j])
+        phi[n, e[j, 1]] += hat * t[j]
     return phi, psi

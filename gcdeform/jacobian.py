@@ -218,12 +218,26 @@ def _gradients(pts, g):
     return out
 
 
-def jacobians(points, rest_vertices, faces, deformed_vertices, *, chunk_size=2048, progress=None):
+def _gradient_rows_2d(pts, g):
+    from .green2d import green_coordinates_2d
+
+    _, _, dphi, dpsi, _ = green_coordinates_2d(pts, g.vertices, g.edges, cage=g, gradients=True, on_cage="mask")
+    return np.concatenate([dphi.transpose(1, 0, 2), dpsi.transpose(1, 0, 2)])
+
+
+def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None, on_surface=None,
+              chunk_size=2048, progress=None):
     """Jacobians DF of the deformation at ``points`` for one or several deformed cages.
 
-    points (N,3); rest cage (V,3), faces (T,3); deformed (V,3) or (K,V,3).
-    Returns (N,3,3) or (K,N,3,3) with ``DF[..., r, c] = d F_r / d eta_c``.
-    Gradients are computed ``chunk_size`` points at a time (bounded memory).
+    3D: points (N,3), rest cage (V,3), faces (T,3), deformed (V,3) or (K,V,3);
+    2D: the same with (N,2), (V,2), edges (E,2). Returns (N,d,d) or (K,N,d,d)
+    with ``DF[..., r, c] = d F_r / d eta_c``. Gradients are computed
+    ``chunk_size`` points at a time (bounded memory).
+
+    ``exit_face`` (N,) (from :func:`gcdeform.coordinates.bind_points`, -1 inside)
+    adds the gradients of the exit-face continuation for exterior points;
+    rows where ``on_surface`` is set are NaN (the Jacobian is singular on the
+    cage's edges; there is no one-sided value to report).
 
     Example
     -------
@@ -233,22 +247,43 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, chunk_size=204
     >>> bool(np.allclose(J, 2.0 * np.eye(3)))
     True
     """
-    g = CageGeometry(rest_vertices, faces)
+    from .exterior import extension_gradients
+
+    d = np.shape(rest_vertices)[-1]
+    if d == 2:
+        from .green2d import CageGeometry2D
+
+        g = CageGeometry2D(rest_vertices, faces)
+        cells, rows_of = g.edges, _gradient_rows_2d
+    else:
+        g = CageGeometry(rest_vertices, faces)
+        cells, rows_of = g.faces, _gradients
+    nv = len(g.vertices)
     new = np.asarray(deformed_vertices, dtype=np.float64)
     single = new.ndim == 2
     stack = new[None] if single else new
-    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-    basis = deform_basis(g.vertices, stack, g.faces)  # (K, V+T, 3)
+    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, d)
+    basis = deform_basis(g.vertices, stack, cells)  # (K, V+T, d)
     k = len(stack)
-    bt = np.ascontiguousarray(basis.transpose(0, 2, 1).reshape(k * 3, -1))  # (K*3, V+T)
-    out = np.empty((k, len(pts), 3, 3))
+    bt = np.ascontiguousarray(basis.transpose(0, 2, 1).reshape(k * d, -1))  # (K*d, V+T)
+    out = np.empty((k, len(pts), d, d))
     for s in range(0, len(pts), chunk_size):
         e = min(len(pts), s + chunk_size)
-        grad = _gradients(pts[s:e], g)  # (V+T, c, 3)
-        jj = bt @ grad.reshape(grad.shape[0], -1)  # (K*3, c*3): [k*3+r, p*3+c]
-        out[:, s:e] = jj.reshape(k, 3, e - s, 3).transpose(0, 2, 1, 3)
+        grad = rows_of(pts[s:e], g)  # (V+T, c, d)
+        if exit_face is not None:
+            ext = np.flatnonzero(exit_face[s:e] >= 0)
+            if ext.size:
+                r = exit_face[s:e][ext]
+                da, dh = extension_gradients(g.vertices, cells, r)
+                for c in range(cells.shape[1]):
+                    np.add.at(grad, (cells[r, c], ext), da[:, c])
+                np.add.at(grad, (nv + r, ext), dh)
+        jj = bt @ grad.reshape(grad.shape[0], -1)  # (K*d, c*d): [k*d+r, p*d+c]
+        out[:, s:e] = jj.reshape(k, d, e - s, d).transpose(0, 2, 1, 3)
         if progress is not None:
             progress(e, len(pts))
+    if on_surface is not None:
+        out[:, np.asarray(on_surface, bool)] = np.nan
     return out[0] if single else out
 
 
