@@ -107,3 +107,65 @@ def count_self_intersections(vertices, faces):
 
 def errors(findings):
     return [x for x in findings if x.level == "error"]
+
+
+def check_polygon_cage(vertices, edges):
+    """The checks of :func:`check_cage` for a 2D cage (vertices (V,2), edges (E,2)).
+
+    Errors: ``degenerate`` (zero-length edges), ``open`` (a vertex that starts and
+    ends different numbers of edges), ``inverted`` (signed area <= 0: the outer
+    loop must be counter-clockwise, holes clockwise). Warnings: ``duplicate``,
+    ``unreferenced`` vertices, ``self-intersecting`` edges.
+    """
+    from .green2d import signed_area_2d
+
+    v = np.asarray(vertices, dtype=np.float64)
+    e = np.asarray(edges, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3 or e.ndim != 2 or e.shape[1] != 2 or len(e) < 3:
+        return [Finding("error", "empty", f"not a 2D polygon cage (vertices {v.shape}, edges {e.shape})")]
+    if not np.all(np.isfinite(v)):
+        return [Finding("error", "nan", "cage vertices contain NaN or inf")]
+    if e.min() < 0 or e.max() >= len(v):
+        return [Finding("error", "index", f"edge indices outside [0, {len(v)})")]
+    out = []
+    diag = bounding_diagonal(v)
+    length = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
+    bad = np.flatnonzero(length <= 1e-14 * diag)
+    if bad.size:
+        out.append(Finding("error", "degenerate", f"{bad.size} zero-length edge(s), e.g. edge {bad[0]}", bad.size))
+    unbalanced = np.flatnonzero(np.bincount(e[:, 0], minlength=len(v)) != np.bincount(e[:, 1], minlength=len(v)))
+    if unbalanced.size:
+        out.append(Finding("error", "open", f"cage is not closed at {unbalanced.size} vertex(es), "
+                                            f"e.g. vertex {unbalanced[0]}", unbalanced.size))
+    elif signed_area_2d(v, e) <= 0:
+        out.append(Finding("error", "inverted", "cage is clockwise (signed area <= 0): the outer loop must be "
+                                                "counter-clockwise, holes clockwise; or bind with --fix-orientation"))
+    used = np.zeros(len(v), bool)
+    used[e.ravel()] = True
+    if not used.all():
+        out.append(Finding("warning", "unreferenced", f"{int((~used).sum())} vertex(es) used by no edge",
+                           int((~used).sum())))
+    _, counts = np.unique(v, axis=0, return_counts=True)
+    if np.any(counts > 1):
+        out.append(Finding("warning", "duplicate", f"{int(np.sum(counts - 1))} duplicate vertex position(s)",
+                           int(np.sum(counts - 1))))
+    k = count_crossing_edges(v, e)
+    if k:
+        out.append(Finding("warning", "self-intersecting", f"{k} edge(s) cross another edge", k))
+    if not any(x.level == "error" for x in out):
+        out.insert(0, Finding("ok", "closed", f"closed, counter-clockwise ({len(v)} vertices, {len(e)} edges)"))
+    return out
+
+
+def count_crossing_edges(vertices, edges):
+    """Number of edges that properly cross a non-adjacent edge (O(E^2), for cages)."""
+    p, q = vertices[edges[:, 0]], vertices[edges[:, 1]]
+
+    def orient(a, b, c):
+        return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
+
+    P, Q = p[:, None], q[:, None]
+    R, S = p[None], q[None]
+    cross = (orient(P, Q, R) * orient(P, Q, S) < 0) & (orient(R, S, P) * orient(R, S, Q) < 0)
+    share = (edges[:, None, :, None] == edges[None, :, None, :]).any(axis=(2, 3))
+    return int(np.any(cross & ~share, axis=1).sum())

@@ -126,12 +126,40 @@ def _check_output(path, inputs, force):
 
 
 def _load_cage(path, con):
-    from .meshio import read_cage
+    """A cage file -> (vertices (V,d), faces (T,3) or edges (E,2)); d = 2 for polygon cages."""
+    from .meshio import is_polygon_cage_file, read_cage, read_polygon_cage
 
+    if is_polygon_cage_file(path):
+        return read_polygon_cage(path)
     vertices, faces, info = read_cage(path)
     for w in info.warnings:
         con.warn(w.removeprefix(f"{path}: ").join([f"{path}: ", ""]))
     return vertices, faces
+
+
+def _planar(points, dim, path):
+    """The first ``dim`` coordinates of mesh vertices; a 3D mesh bound to a 2D cage must be planar."""
+    import numpy as np
+
+    if dim == 3:
+        if points.shape[1] != 3:
+            raise Failure(f"{path}: a 3D cage needs 3D mesh vertices, got {points.shape[1]} columns")
+        return points
+    if points.shape[1] == 3:
+        spread = float(np.ptp(points[:, 2])) if len(points) else 0.0
+        if spread > 1e-12 * max(1.0, float(np.abs(points).max())):
+            raise Failure(f"{path}: a 2D cage needs a planar mesh (constant z), but z varies by {spread:.3g}")
+    return np.ascontiguousarray(points[:, :2])
+
+
+def _with_z(positions, rest):
+    """Deformed (..., N, 2) positions of a planar mesh get its constant z back."""
+    import numpy as np
+
+    if positions.shape[-1] == rest.shape[1]:
+        return positions
+    z = np.broadcast_to(rest[:, 2:3], positions.shape[:-1] + (1,))
+    return np.concatenate([positions, z], axis=-1)
 
 
 # ----------------------------------------------------------------------------- bind
@@ -149,15 +177,17 @@ def _parse_exit_faces(text):
 def _checked_cage(path, con, fix_orientation):
     """Read a cage, refuse what Green Coordinates can't use, warn about the rest.
 
-    Returns (vertices, faces, flipped)."""
-    from .check import check_cage
+    Returns (vertices, faces or edges, flipped)."""
+    from .check import check_cage, check_polygon_cage
 
     cv, cf = _load_cage(path, con)
+    checks = check_polygon_cage if cv.shape[1] == 2 else check_cage
     flipped = False
-    findings = check_cage(cv, cf)
+    findings = checks(cv, cf)
     if fix_orientation and any(x.code == "inverted" for x in findings):
         cf, flipped = cf[:, ::-1].copy(), True
-        con.warn(f"{path}: cage was inside out; its faces were flipped (--fix-orientation)")
+        con.warn(f"{path}: cage was inside out; its {'edges' if cv.shape[1] == 2 else 'faces'} "
+                 "were flipped (--fix-orientation)")
         findings = [x for x in findings if x.code != "inverted"]
     for x in findings:
         if x.level == "error":
@@ -172,9 +202,9 @@ def _checked_cage(path, con, fix_orientation):
 @click.argument("cage")
 @click.option("-o", "--output", required=True, help="The bind file (.npz) to write.")
 @click.option("--float32", is_flag=True, help="Store coordinates as float32 (computed in float64); halves the file.")
-@click.option("--exit-faces", metavar="LIST|auto",
-              help="Let vertices outside the cage use these cage faces (0-based, e.g. 3,17,18), "
-                   "or 'auto' for every face; each outside vertex uses one (see README).")
+@click.option("--exit-faces", "--exit-edges", "exit_faces", metavar="LIST|auto",
+              help="Let vertices outside the cage use these cage faces (edges of a 2D cage; 0-based, "
+                   "e.g. 3,17,18), or 'auto' for every face; each outside vertex uses one (see README).")
 @click.option("--fix-orientation", is_flag=True, help="Flip an inside-out cage instead of refusing it.")
 @click.option("--merge", is_flag=True,
               help="Merge vertices a loader splits (e.g. OBJ UV seams) back to the file's positions.")
@@ -207,9 +237,10 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, force,
     for w in getattr(m, "warnings", []) or []:
         con.warn(w)
     cv, cf, flipped = _checked_cage(cage, con, fix_orientation)
-    update, close = con.progress(len(m.vertices), "bind")
+    pts = _planar(m.vertices, cv.shape[1], mesh)
+    update, close = con.progress(len(pts), "bind")
     try:
-        phi, psi, where = bind_points(m.vertices, cv, cf, exit_faces=exits,
+        phi, psi, where = bind_points(pts, cv, cf, exit_faces=exits,
                                       dtype=np.float32 if float32 else np.float64, progress=update)
     finally:
         close()
@@ -255,20 +286,21 @@ def check(cage, mesh, as_json, merge):
     import numpy as np
 
     from .cage import distance_to_cage
-    from .check import Finding, check_cage
-    from .green3d import green_coordinates_3d
+    from .check import Finding, check_cage, check_polygon_cage
+    from .coordinates import green_coordinates
 
     con = Console(True)
     cv, cf = _load_cage(cage, con)
-    findings = check_cage(cv, cf)
-    doc = dict(cage=cage, vertices=int(len(cv)), faces=int(len(cf)))
+    findings = (check_polygon_cage if cv.shape[1] == 2 else check_cage)(cv, cf)
+    doc = dict(cage=cage, dim=int(cv.shape[1]), vertices=int(len(cv)), faces=int(len(cf)))
     if mesh and not any(x.level == "error" for x in findings):
         from .meshio import read_mesh
 
         m = read_mesh(mesh, merge=merge)
-        phi, _, on = green_coordinates_3d(m.vertices, cv, cf, on_cage="mask")
+        pts = _planar(m.vertices, cv.shape[1], mesh)
+        phi, _, on = green_coordinates(pts, cv, cf, on_cage="mask")
         inside = ~on & (phi.sum(axis=1) > 0.5)
-        dist, _ = distance_to_cage(m.vertices, cv, cf)
+        dist, _ = distance_to_cage(pts, cv, cf)
         out = np.flatnonzero(~inside & ~on)
         doc.update(mesh=mesh, mesh_vertices=int(len(m.vertices)), inside_fraction=float(inside.mean()),
                    outside=int(out.size), on_surface=int(on.sum()),
@@ -304,11 +336,15 @@ def _read_poses(paths, b, con):
     """
     import numpy as np
 
-    from .meshio import read_cage_stack
+    from .meshio import is_polygon_cage_file, read_cage_stack, read_polygon_cage
 
     stacks, stems, labels = [], [], []
     for p in paths:
-        stack, faces = read_cage_stack(p)
+        if is_polygon_cage_file(p) and not p.endswith(".npy"):
+            v, faces = read_polygon_cage(p)
+            stack = v[None]
+        else:
+            stack, faces = read_cage_stack(p)
         if stack.shape[1:] != b.cage_vertices.shape:
             raise Failure(f"{p}: cage has {stack.shape[1]} vertices of dimension {stack.shape[2]}, "
                           f"the bind's rest cage {b.cage_vertices.shape[0]} of dimension {b.cage_vertices.shape[1]}")
@@ -397,7 +433,7 @@ def apply(coords, cages, output, frames, float32, force, quiet):
     extra = b.extra
     group = 64  # poses per batched product: bounds memory at 64 x N x 3 doubles
     for s in range(0, len(stack), group):
-        out = deform(b.phi, b.psi, b.cage_vertices, stack[s:s + group], b.cage_faces)
+        out = _with_z(deform(b.phi, b.psi, b.cage_vertices, stack[s:s + group], b.cage_faces), b.mesh_vertices)
         for k, pos in enumerate(out):
             write_mesh(names[s + k], pos, faces=b.mesh_faces if len(b.mesh_faces) else None,
                        uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"), float32=float32)
@@ -492,15 +528,14 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
 
     con = Console(quiet)
     b = schema.load(coords)
-    if b.dim != 3:
-        raise Failure(f"{coords}: report supports 3D binds only for now")
     stack, stems, labels = _read_poses(cages, b, con)
     heat_names = _output_names(heatmap, stems, len(stack) > 1) if heatmap else []
     for n in heat_names + [x for x in (per_vertex, plot) if x]:
         _check_output(n, [coords, *cages], force)
     update, close = con.progress(len(b.mesh_vertices), "report")
     try:
-        jac = jacobians(b.mesh_vertices, b.cage_vertices, b.cage_faces, stack, progress=update)
+        jac = jacobians(b.mesh_vertices[:, :b.dim], b.cage_vertices, b.cage_faces, stack, progress=update,
+                        exit_face=b.extra.get("exit_face"), on_surface=b.extra.get("on_surface"))
     finally:
         close()
     metrics = distortion(jac)
@@ -524,7 +559,7 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
         values = metrics[metric]
         lo = float(np.nanmin(values)) if vmin is None else vmin
         hi = float(np.nanquantile(values, 0.99)) if vmax is None else vmax
-        positions = deform(b.phi, b.psi, b.cage_vertices, stack, b.cage_faces)
+        positions = _with_z(deform(b.phi, b.psi, b.cage_vertices, stack, b.cage_faces), b.mesh_vertices)
         for k, name in enumerate(heat_names):
             write_mesh(name, positions[k], faces=b.mesh_faces if has_faces else None,
                        colors=rp.colormap(values[k], lo, hi), quality=values[k])

@@ -27,6 +27,8 @@ STATS = ("min", "mean", "median", "p95", "p99", "max")
 def vertex_areas(vertices, faces):
     """One third of the areas of the faces around each vertex, (N,)."""
     v = np.asarray(vertices, dtype=np.float64)
+    if v.shape[1] == 2:
+        v = np.column_stack([v, np.zeros(len(v))])
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     w = np.zeros(len(v))
     if len(f):

@@ -8,13 +8,15 @@ key            shape, dtype meaning
 ============== ============ =====================================================
 format_version ()  int64    1; readers refuse newer versions
 kind           ()  str      ``"green"``
-dim            ()  int64    3
+dim            ()  int64    3, or 2 for a polygon cage
 phi            (N,V) f8/f4  vertex coordinates
-psi            (N,T) f8/f4  face (normal) coordinates
-mesh_vertices  (N,3) f8     rest positions of the bound points
+psi            (N,T) f8/f4  face (normal) coordinates; T = cage edges in 2D
+mesh_vertices  (N,3) f8     rest positions of the bound points ((N,2) allowed in 2D;
+                            a planar (N,3) mesh keeps its z)
 mesh_faces     (F,3) i8     the mesh's faces; (0,3) for a point set
-cage_vertices  (V,3) f8     rest cage
-cage_faces     (T,3) i8     rest cage triangles (after triangulating polygons)
+cage_vertices  (V,d) f8     rest cage
+cage_faces     (T,3) i8     rest cage triangles (after triangulating polygons);
+                            in 2D (E,2) edges, edge j from cage_faces[j,0] to [j,1]
 mesh_sha256    ()  str      sha256 of mesh_vertices and mesh_faces bytes
 cage_sha256    ()  str      sha256 of cage_vertices and cage_faces bytes
 mesh_source    ()  str      the mesh file as given to ``bind``
