@@ -210,3 +210,49 @@ def test_rest_cage_reproduces_spot(tmp_path):
     diag = np.linalg.norm(np.ptp(spot.vertices, axis=0))
     assert len(out.vertices) == 2930 and np.array_equal(out.faces, spot.faces)
     assert np.abs(out.vertices - spot.vertices).max() / diag <= 1e-9
+
+
+def test_report_on_the_arm_pose(arm_bind, tmp_path):
+    d = json.loads(run("report", arm_bind, ARM_POSE, "--json").output)
+    assert d["schema"] == "gcdeform.report/1" and d["weighting"] == "vertex-area" and d["points"] == 2089
+    c = d["cages"][0]
+    k = c["metrics"]["conformal"]
+    assert 1.0 <= k["min"] <= k["median"] <= k["p95"] <= k["p99"] <= k["max"] < 6.0  # the paper's bound
+    assert c["inverted"] == 0 and c["gates"] == {"max_distortion": None, "no_inversions": None}
+    # the gates: exit 3 after printing the report
+    r = run("report", arm_bind, ARM_POSE, "--max-distortion", (1 + k["max"]) / 2, ok=False)
+    assert r.exit_code == 3 and "FAIL" in r.output
+    r = run("report", arm_bind, ARM_POSE, "--max-distortion", k["max"] + 0.01, "--no-inversions")
+    assert "PASS" in r.output
+    # the rest cage: identity
+    d = json.loads(run("report", arm_bind, ARM_CAGE, "--json").output)
+    rest = d["cages"][0]["metrics"]
+    assert abs(rest["conformal"]["max"] - 1) <= 1e-9 and abs(rest["det"]["min"] - 1) <= 1e-9
+
+
+def test_report_outputs_and_finite_differences(arm_bind, tmp_path):
+    run("report", arm_bind, ARM_POSE, "-q", "--per-vertex", tmp_path / "pv.npz",
+        "--heatmap", tmp_path / "heat.ply", "--vmin", 1, "--vmax", 2, "--plot", tmp_path / "k.png")
+    pv = np.load(tmp_path / "pv.npz")
+    assert pv["jacobian"].shape == (2089, 3, 3) and pv["singular_values"].shape == (2089, 3)
+    heat = read_mesh(tmp_path / "heat.ply")
+    assert heat.colors is not None and heat.quality is not None
+    np.testing.assert_allclose(heat.quality, pv["conformal"].astype(np.float32))
+    assert (tmp_path / "k.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # finite differences of `apply` on offset points, bound as point sets
+    mesh = read_mesh(ARM).vertices[::40]
+    idx = np.arange(0, 2089, 40)
+    h = 1e-4
+    cols = []
+    for c in range(3):
+        ys = []
+        for sgn in (1, -1):
+            np.save(tmp_path / "p.npy", mesh + sgn * h * np.eye(3)[c])
+            run("bind", tmp_path / "p.npy", ARM_CAGE, "-o", tmp_path / "p.npz", "-q")
+            run("apply", tmp_path / "p.npz", ARM_POSE, "-o", tmp_path / "y.npy", "-q")
+            ys.append(np.load(tmp_path / "y.npy"))
+        cols.append((ys[0] - ys[1]) / (2 * h))
+    fd = np.stack(cols, axis=-1)
+    s_fd = np.linalg.svd(fd, compute_uv=False)
+    s = pv["singular_values"][idx]
+    assert np.abs(s_fd - np.abs(s)).max() <= 1e-6 * np.abs(s).max()
