@@ -83,7 +83,8 @@ def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.fl
 
     Parameters
     ----------
-    phi : (N,V), psi : (N,T) coordinates (float64 or float32).
+    phi : (N,V), psi : (N,T) coordinates (float64 or float32); psi may be (N,0)
+        for vertex-only coordinates such as mean value coordinates.
     rest_vertices : (V,d) the cage the coordinates were computed for.
     deformed_vertices : (V,d) one deformed cage, or (K,V,d) a stack of them.
     faces : (T,3) cage triangles (3D) or (E,2) cage edges (2D).
@@ -107,7 +108,8 @@ def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.fl
     single = new.ndim == 2
     stack = new[None] if single else new
     nv = phi.shape[1]
-    if psi.shape[0] != phi.shape[0] or nv != stack.shape[1] or psi.shape[1] != len(faces):
+    # psi may have no columns: vertex-only coordinates (mean value) use the same product
+    if psi.shape[0] != phi.shape[0] or nv != stack.shape[1] or psi.shape[1] not in (0, len(faces)):
         raise ValueError(
             f"coordinates phi {phi.shape}, psi {psi.shape} do not match a cage of "
             f"{stack.shape[1]} vertices and {len(faces)} faces"
