@@ -9,7 +9,8 @@ Both follow classic, well-studied reductions:
 
 * ``log``: fdlibm's ``__ieee754_log`` (x = 2^k (1+f), sqrt(2)/2 < 1+f < sqrt(2),
   log(1+f) = f - f^2/2 + s (f^2/2 + R(s^2)), s = f/(2+f)), error < 1 ulp.
-  It needs the exponent bits, so it works on whole arrays through an int64 view.
+  The exponent and mantissa come from the IEEE-754 bits through a bitcast
+  intrinsic, which vectorizes like any other arithmetic.
 * ``atan2``: Cephes' ``atan`` rational approximation on [0, 0.66] after the
   reductions t = min/max and t -> (t-1)/(t+1), then the octant fix-up.
 
@@ -18,7 +19,9 @@ decades of input.
 """
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 _LN2_HI = 6.93147180369123816490e-01
 _LN2_LO = 1.90821492927058770002e-10
@@ -35,34 +38,40 @@ _MANT_MASK = 0x000FFFFFFFFFFFFF
 _ONE_BITS = 0x3FF0000000000000
 
 
-@njit(cache=True, inline="always")
-def log_inplace(x, mant, expo):
-    """Replace ``x[j]`` by ``log(x[j])`` for finite, normal, positive ``x``.
+@intrinsic
+def _float_bits(typingctx, x):
+    """The IEEE-754 bits of a float64 as an int64 (a register move, no call)."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+    return types.int64(types.float64), codegen
 
-    ``mant`` (int64) and ``expo`` (float64) are scratch arrays of ``x.size``.
-    Two passes so that each loop touches one view of a buffer (no aliasing).
-    """
-    xi = x.view(np.int64)
-    for j in range(x.size):
-        bits = xi[j]
-        expo[j] = np.float64((bits >> 52) - 1023)
-        mant[j] = (bits & _MANT_MASK) | _ONE_BITS
-    m = mant.view(np.float64)
-    for j in range(x.size):
-        mj = m[j]
-        kj = expo[j]
-        big = mj > _SQRT2
-        mj = mj * 0.5 if big else mj
-        kj = kj + 1.0 if big else kj
-        f = mj - 1.0
-        s = f / (2.0 + f)
-        z = s * s
-        w = z * z
-        t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
-        t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
-        r = t2 + t1
-        hfsq = 0.5 * f * f
-        x[j] = kj * _LN2_HI - ((hfsq - (s * (hfsq + r) + kj * _LN2_LO)) - f)
+
+@intrinsic
+def _bits_float(typingctx, bits):
+    """The float64 whose IEEE-754 bits are the int64 ``bits``."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def log(x):
+    """log(x) for finite, normal, positive x. Selects only, no branches."""
+    bits = _float_bits(x)
+    k = np.float64((bits >> 52) - 1023)
+    m = _bits_float((bits & _MANT_MASK) | _ONE_BITS)  # x = 2^k m, 1 <= m < 2
+    big = m > _SQRT2
+    m = m * 0.5 if big else m
+    k = k + 1.0 if big else k
+    f = m - 1.0
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
+    t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
+    r = t2 + t1
+    hfsq = 0.5 * f * f
+    return k * _LN2_HI - ((hfsq - (s * (hfsq + r) + k * _LN2_LO)) - f)
 
 
 _AP0 = -8.750608600031904122785e-1
@@ -81,7 +90,7 @@ _PIO2 = 1.5707963267948966
 _PI = 3.141592653589793
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def atan2(y, x):
     """atan2(y, x) in [-pi, pi]; atan2(0, 0) = 0. Selects only, no branches."""
     ax = abs(x)

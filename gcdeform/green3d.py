@@ -40,9 +40,9 @@ What makes it robust and fast:
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
-from ._simdmath import atan2, log_inplace
+from ._simdmath import atan2, log
 from .cage import as_cage, bounding_diagonal, face_cross, unique_edges
 
 LANES = 16  # points per block; a runtime value so that LLVM vectorizes, not unrolls
@@ -69,148 +69,194 @@ class PointsOnCageError(ValueError):
 class CageGeometry:
     """The per-cage constants the kernel reads, computed once per cage.
 
-    All arrays are float64 / int64, C-contiguous.
+    Index arrays are uint64 (numba then emits no negative-index wraparound),
+    the rest float64; all C-contiguous.
     """
 
     def __init__(self, vertices, faces):
         v, f = as_cage(vertices, faces)
         self.vertices, self.faces = v, f
-        self.edges, self.face_edges, sign = unique_edges(f)
-        # J_k = e_b x e_a = -sign_k * c_e, with c_e = e_lo x e_hi stored per edge.
-        self.face_edge_sigma = np.ascontiguousarray(-sign)
-        self.edge_vec = np.ascontiguousarray(v[self.edges[:, 0]] - v[self.edges[:, 1]])
+        edges, face_edges, _ = unique_edges(f)
+        self.edges = edges.astype(np.uint64)
+        self.face_vertices = f.astype(np.uint64)
+        self.face_edges = face_edges.astype(np.uint64)
+        self.edge_vec = np.ascontiguousarray(v[edges[:, 0]] - v[edges[:, 1]])
         self.edge_len = np.linalg.norm(self.edge_vec, axis=1)
         cross = face_cross(v, f)
         area2 = np.linalg.norm(cross, axis=1)
+        normals = cross / area2[:, None]
+        d = v[f[:, [1, 2, 0]]] - v[f[:, [2, 0, 1]]]  # (T,3,3): d_k = x_{k+1} - x_{k+2}
+        grad = np.cross(d, normals[:, None, :]) / area2[:, None, None]  # grad lambda_k
+        gram = np.einsum("tki,tmi->tkm", d, d)
+        # one row of constants per face, in the order _face_stage reads them
+        self.face_consts = np.ascontiguousarray(np.column_stack([
+            normals, area2, 1.0 / area2, grad[:, 1], grad[:, 2],
+            gram[:, 0, 0], gram[:, 0, 1], gram[:, 0, 2], gram[:, 1, 1], gram[:, 1, 2], gram[:, 2, 2],
+        ]))
+        # corners (t, k) of each vertex, as rows 4 t + k of the face workspace
+        order = np.argsort(f.ravel(), kind="stable")
+        self.corner_rows = (4 * (order // 3) + order % 3).astype(np.uint64)
+        self.corner_ptr = np.searchsorted(f.ravel()[order], np.arange(len(v) + 1)).astype(np.uint64)
+        self.normals = normals
         self.area2 = area2
-        self.normals = np.ascontiguousarray(cross / area2[:, None])
-        # m_k = N x d_k, d_k = x_{k+1} - x_{k+2}: the edge terms of w.
-        d = v[f[:, [1, 2, 0]]] - v[f[:, [2, 0, 1]]]  # (T,3,3)
-        self.face_m = np.ascontiguousarray(np.cross(self.normals[:, None, :], d))
         self.diagonal = bounding_diagonal(v)
 
 
-@njit(cache=True, parallel=True)
-def _kernel(points, cv, edges, edge_vec, edge_len, faces, face_edges, face_sigma,
-            normals, area2, face_m, tol, lanes, phi_out, psi_out, on_cage):
+@njit(cache=True, error_model="numpy")
+def _vertex_stage(pts, cv, vtx, dmin):
+    """vtx[i] = (e_x, e_y, e_z, l) of e = x_i - eta per lane; dmin = min_i l^2."""
+    lanes = pts.shape[1]
+    for i in range(cv.shape[0]):
+        vx, vy, vz = cv[i, 0], cv[i, 1], cv[i, 2]
+        row = vtx[i]
+        for p in range(lanes):
+            dx = vx - pts[0, p]
+            dy = vy - pts[1, p]
+            dz = vz - pts[2, p]
+            l2 = dx * dx + dy * dy + dz * dz
+            row[0, p] = dx
+            row[1, p] = dy
+            row[2, p] = dz
+            row[3, p] = np.sqrt(l2)
+            dmin[p] = min(dmin[p], l2)
+
+
+@njit(cache=True, error_model="numpy")
+def _edge_stage(vtx, edges, edge_vec, edge_len, tol2, edg):
+    """edg[e] = (e_a.e_b, C) per lane for every undirected edge (a, b).
+
+    C = log((R+|d|)^2 / (2q)) / (4 pi |d|), with q = l_a l_b + e_a.e_b computed
+    without cancellation (module docstring). NaN marks a point on the edge.
+    """
+    lanes = vtx.shape[2]
+    for e in range(edges.shape[0]):
+        va = vtx[edges[e, 0]]
+        vb = vtx[edges[e, 1]]
+        out = edg[e]
+        dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
+        dl = edge_len[e]
+        etol2 = tol2 * dl * dl
+        scale = _INV4PI / dl
+        for p in range(lanes):
+            ax, ay, az, la = va[0, p], va[1, p], va[2, p], va[3, p]
+            lb = vb[3, p]
+            dab = ax * vb[0, p] + ay * vb[1, p] + az * vb[2, p]
+            # e_a x e_b = d x e_a: |.|^2 = |d|^2 (distance to the edge line)^2
+            kx = dy * az - dz * ay
+            ky = dz * ax - dx * az
+            kz = dx * ay - dy * ax
+            k2 = kx * kx + ky * ky + kz * kz
+            lalb = la * lb
+            r = la + lb + dl
+            acute = dab >= 0.0
+            # (R+|d|)^2 / (2q): q = lalb + dab, or k2 / (lalb - dab) where that cancels
+            num = r * r * (1.0 if acute else lalb - dab)
+            den = 2.0 * (lalb + dab if acute else k2)
+            c = log(num / den if den > 0.0 else 1.0) * scale
+            out[0, p] = dab
+            out[1, p] = np.nan if (not acute and k2 <= etol2) else c
+
+
+@njit(cache=True, error_model="numpy")
+def _face_stage(vtx, edg, face_vertices, face_edges, consts, tol, fac):
+    """fac[t] = (three corner contributions to phi, psi) per lane for every face.
+
+    phi_k += omega lambda_k + (h / 2A) sum_m (d_k.d_m) C_m and
+    psi = 2A sum_k lambda_k C_k - omega h, with lambda_k the barycentric
+    coordinates of eta projected on the face. NaN marks a point on the face.
+    """
+    lanes = vtx.shape[2]
+    for t in range(face_vertices.shape[0]):
+        v0 = vtx[face_vertices[t, 0]]
+        v1 = vtx[face_vertices[t, 1]]
+        v2 = vtx[face_vertices[t, 2]]
+        g0 = edg[face_edges[t, 0]]
+        g1 = edg[face_edges[t, 1]]
+        g2 = edg[face_edges[t, 2]]
+        out = fac[t]
+        c = consts[t]
+        nx, ny, nz, a2, inv2a = c[0], c[1], c[2], c[3], c[4]
+        b1x, b1y, b1z, b2x, b2y, b2z = c[5], c[6], c[7], c[8], c[9], c[10]
+        q00, q01, q02, q11, q12, q22 = c[11], c[12], c[13], c[14], c[15], c[16]
+        for p in range(lanes):
+            ex, ey, ez, l0 = v0[0, p], v0[1, p], v0[2, p], v0[3, p]
+            l1 = v1[3, p]
+            l2 = v2[3, p]
+            c0, c1, c2 = g0[1, p], g1[1, p], g2[1, p]
+            h = ex * nx + ey * ny + ez * nz
+            den = l0 * l1 * l2 + g2[0, p] * l2 + g1[0, p] * l1 + g0[0, p] * l0
+            om = atan2(a2 * h, den) * _INV2PI
+            lam1 = -(b1x * ex + b1y * ey + b1z * ez)
+            lam2 = -(b2x * ex + b2y * ey + b2z * ez)
+            lam0 = 1.0 - lam1 - lam2
+            hh = h * inv2a
+            out[0, p] = om * lam0 + hh * (q00 * c0 + q01 * c1 + q02 * c2)
+            out[1, p] = om * lam1 + hh * (q01 * c0 + q11 * c1 + q12 * c2)
+            out[2, p] = om * lam2 + hh * (q02 * c0 + q12 * c1 + q22 * c2)
+            psi = a2 * (lam0 * c0 + lam1 * c1 + lam2 * c2) - om * h
+            out[3, p] = np.nan if (abs(h) <= tol and den < 0.0) else psi
+
+
+@njit(cache=True, error_model="numpy")
+def _vertex_sum(fac, corner_ptr, corner_rows, phi):
+    """phi[i] = sum of the contributions of the corners at vertex i."""
+    lanes = phi.shape[1]
+    for i in range(phi.shape[0]):
+        row = phi[i]
+        for p in range(lanes):
+            row[p] = 0.0
+        for c in range(corner_ptr[i], corner_ptr[i + 1]):
+            src = fac[corner_rows[c]]
+            for p in range(lanes):
+                row[p] += src[p]
+
+
+@njit(cache=True, error_model="numpy")
+def _store_block(phi, fac, dmin, tol2, p0, phi_out, psi_out, on_cage):
+    """Write the block's rows of phi_out, psi_out and on_cage (lane p -> row p0+p)."""
+    m = min(phi.shape[1], phi_out.shape[0] - p0)
+    for p in range(m):
+        q = p0 + p
+        for i in range(phi.shape[0]):
+            phi_out[q, i] = phi[i, p]
+        bad = dmin[p] <= tol2
+        for t in range(psi_out.shape[1]):
+            s = fac[4 * t + 3, p]
+            psi_out[q, t] = s
+            bad |= s != s
+        on_cage[q] = bad
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def _kernel(points, cv, edges, edge_vec, edge_len, face_vertices, face_edges, face_consts,
+            corner_ptr, corner_rows, tol, lanes, threads, phi_out, psi_out, on_cage):
     """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3)."""
     n = points.shape[0]
-    nv = cv.shape[0]
-    ne = edges.shape[0]
-    nt = faces.shape[0]
+    nv, ne, nt = cv.shape[0], edges.shape[0], face_vertices.shape[0]
     nblocks = (n + lanes - 1) // lanes
-    nworkers = min(nblocks, 64)
+    nworkers = max(1, min(nblocks, threads))
     tol2 = tol * tol
     for worker in prange(nworkers):
-        px = np.empty(lanes)
-        py = np.empty(lanes)
-        pz = np.empty(lanes)
-        ex = np.empty((nv, lanes))
-        ey = np.empty((nv, lanes))
-        ez = np.empty((nv, lanes))
-        el = np.empty((nv, lanes))
-        dot = np.empty((ne, lanes))
-        cx = np.empty((ne, lanes))
-        cy = np.empty((ne, lanes))
-        cz = np.empty((ne, lanes))
-        clog = np.empty((ne, lanes))
-        mant = np.empty(ne * lanes, dtype=np.int64)
-        expo = np.empty(ne * lanes)
+        pts = np.empty((3, lanes))
+        dmin = np.empty(lanes)
+        vtx = np.empty((nv, 4, lanes))
+        edg = np.empty((ne, 2, lanes))
+        fac = np.empty((nt, 4, lanes))
         phi = np.empty((nv, lanes))
-        psi = np.empty((nt, lanes))
-        flag = np.empty(lanes)
         for blk in range(worker, nblocks, nworkers):
             p0 = blk * lanes
             for p in range(lanes):
                 q = min(p0 + p, n - 1)  # pad the last block with its last point
-                px[p] = points[q, 0]
-                py[p] = points[q, 1]
-                pz[p] = points[q, 2]
-                flag[p] = 0.0
-            # per cage vertex: e = x - eta, l = |e|
-            for i in range(nv):
-                vx, vy, vz = cv[i, 0], cv[i, 1], cv[i, 2]
-                for p in range(lanes):
-                    dx = vx - px[p]
-                    dy = vy - py[p]
-                    dz = vz - pz[p]
-                    l2 = dx * dx + dy * dy + dz * dz
-                    ex[i, p] = dx
-                    ey[i, p] = dy
-                    ez[i, p] = dz
-                    el[i, p] = np.sqrt(l2)
-                    flag[p] = max(flag[p], 1.0 if l2 <= tol2 else 0.0)
-                    phi[i, p] = 0.0
-            # per undirected edge (a, b): e_a.e_b, c = e_a x e_b = d x e_a, log argument
-            for e in range(ne):
-                a, b = edges[e, 0], edges[e, 1]
-                dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
-                dl = edge_len[e]
-                etol2 = tol2 * dl * dl
-                for p in range(lanes):
-                    ax, ay, az = ex[a, p], ey[a, p], ez[a, p]
-                    dab = ax * ex[b, p] + ay * ey[b, p] + az * ez[b, p]
-                    kx = dy * az - dz * ay
-                    ky = dz * ax - dx * az
-                    kz = dx * ay - dy * ax
-                    k2 = kx * kx + ky * ky + kz * kz
-                    lalb = el[a, p] * el[b, p]
-                    qq = lalb + dab if dab >= 0.0 else k2 / (lalb - dab)
-                    r = el[a, p] + el[b, p] + dl
-                    dot[e, p] = dab
-                    cx[e, p] = kx
-                    cy[e, p] = ky
-                    cz[e, p] = kz
-                    near = dab < 0.0 and k2 <= etol2
-                    flag[p] = max(flag[p], 1.0 if near else 0.0)
-                    # keep the log argument finite on flagged points (their rows are dropped)
-                    clog[e, p] = r * r / (2.0 * qq) if qq > 0.0 else 1.0
-            log_inplace(clog.reshape(ne * lanes), mant, expo)
-            for e in range(ne):
-                s = _INV4PI / edge_len[e]
-                for p in range(lanes):
-                    clog[e, p] *= s
-            # per face: solid angle, psi, w and the three phi contributions
-            for t in range(nt):
-                i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
-                e0, e1, e2 = face_edges[t, 0], face_edges[t, 1], face_edges[t, 2]
-                s0, s1, s2 = face_sigma[t, 0], face_sigma[t, 1], face_sigma[t, 2]
-                nx, ny, nz = normals[t, 0], normals[t, 1], normals[t, 2]
-                m0x, m0y, m0z = face_m[t, 0, 0], face_m[t, 0, 1], face_m[t, 0, 2]
-                m1x, m1y, m1z = face_m[t, 1, 0], face_m[t, 1, 1], face_m[t, 1, 2]
-                m2x, m2y, m2z = face_m[t, 2, 0], face_m[t, 2, 1], face_m[t, 2, 2]
-                a2 = area2[t]
-                inv2a = 1.0 / a2
-                for p in range(lanes):
-                    h = ex[i0, p] * nx + ey[i0, p] * ny + ez[i0, p] * nz
-                    l0, l1, l2 = el[i0, p], el[i1, p], el[i2, p]
-                    den = l0 * l1 * l2 + dot[e2, p] * l2 + dot[e1, p] * l1 + dot[e0, p] * l0
-                    om = atan2(a2 * h, den) * _INV2PI
-                    near = abs(h) <= tol and den < 0.0
-                    flag[p] = max(flag[p], 1.0 if near else 0.0)
-                    c0, c1, c2 = clog[e0, p], clog[e1, p], clog[e2, p]
-                    # J_k = sigma_k c_{e_k}
-                    j0x, j0y, j0z = s0 * cx[e0, p], s0 * cy[e0, p], s0 * cz[e0, p]
-                    j1x, j1y, j1z = s1 * cx[e1, p], s1 * cy[e1, p], s1 * cz[e1, p]
-                    j2x, j2y, j2z = s2 * cx[e2, p], s2 * cy[e2, p], s2 * cz[e2, p]
-                    jn0 = j0x * nx + j0y * ny + j0z * nz
-                    jn1 = j1x * nx + j1y * ny + j1z * nz
-                    jn2 = j2x * nx + j2y * ny + j2z * nz
-                    psi[t, p] = -om * h - (c0 * jn0 + c1 * jn1 + c2 * jn2)
-                    wx = -om * nx + c0 * m0x + c1 * m1x + c2 * m2x
-                    wy = -om * ny + c0 * m0y + c1 * m1y + c2 * m2y
-                    wz = -om * nz + c0 * m0z + c1 * m1z + c2 * m2z
-                    phi[i0, p] += (wx * j0x + wy * j0y + wz * j0z) * inv2a
-                    phi[i1, p] += (wx * j1x + wy * j1y + wz * j1z) * inv2a
-                    phi[i2, p] += (wx * j2x + wy * j2y + wz * j2z) * inv2a
-            for p in range(lanes):
-                q = p0 + p
-                if q < n:
-                    on_cage[q] = flag[p] > 0.0
-                    for i in range(nv):
-                        phi_out[q, i] = phi[i, p]
-                    for t in range(nt):
-                        psi_out[q, t] = psi[t, p]
+                pts[0, p] = points[q, 0]
+                pts[1, p] = points[q, 1]
+                pts[2, p] = points[q, 2]
+                dmin[p] = np.inf
+            _vertex_stage(pts, cv, vtx, dmin)
+            _edge_stage(vtx, edges, edge_vec, edge_len, tol2, edg)
+            _face_stage(vtx, edg, face_vertices, face_edges, face_consts, tol, fac)
+            fac2 = fac.reshape(4 * nt, lanes)
+            _vertex_sum(fac2, corner_ptr, corner_rows, phi)
+            _store_block(phi, fac2, dmin, tol2, p0, phi_out, psi_out, on_cage)
 
 
 def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=1e-12,
@@ -265,8 +311,8 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     tol = surface_tol * g.diagonal
     for s in range(0, n, chunk_size):
         e = min(n, s + chunk_size)
-        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.faces, g.face_edges,
-                g.face_edge_sigma, g.normals, g.area2, g.face_m, tol, LANES, phi[s:e], psi[s:e], mask[s:e])
+        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.face_vertices, g.face_edges,
+                g.face_consts, g.corner_ptr, g.corner_rows, tol, LANES, get_num_threads(), phi[s:e], psi[s:e], mask[s:e])
         if progress is not None:
             progress(e, n)
     phi[mask] = 0.0
