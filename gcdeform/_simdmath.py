@@ -7,12 +7,18 @@ arithmetic and selects, so a loop over SIMD lanes stays vectorized.
 
 Both follow classic, well-studied reductions:
 
-* ``log``: fdlibm's ``__ieee754_log`` (x = 2^k (1+f), sqrt(2)/2 < 1+f < sqrt(2),
-  log(1+f) = f - f^2/2 + s (f^2/2 + R(s^2)), s = f/(2+f)), error < 1 ulp.
-  The exponent and mantissa come from the IEEE-754 bits through a bitcast
-  intrinsic, which vectorizes like any other arithmetic.
+* ``log_ratio(a, b) = log(a / b)``: fdlibm's ``__ieee754_log`` reduction
+  (m = 2^-k x in [sqrt(1/2), sqrt(2)], log m = 2 atanh s = 2s + s R(s^2),
+  s = (m-1)/(m+1)) applied to a and b at once, so that the division a / b the
+  caller would need and the division for s are one division. The exponents
+  and mantissas come from the IEEE-754 bits through bitcast intrinsics,
+  which vectorize like any other arithmetic.
 * ``atan2``: Cephes' ``atan`` rational approximation on [0, 0.66] after the
-  reductions t = min/max and t -> (t-1)/(t+1), then the octant fix-up.
+  reduction t = min/max (and t -> (t-1)/(t+1) above 0.66, in the same
+  division), then the octant fix-up.
+
+Divisions are what these cost (a vector division takes as long as some ten
+multiplications), so both are written to need as few as possible.
 
 ``tests/test_simdmath.py`` checks both against numpy to a few ulp over many
 decades of input.
@@ -55,23 +61,30 @@ def _bits_float(typingctx, bits):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def log(x):
-    """log(x) for finite, normal, positive x. Selects only, no branches."""
-    bits = _float_bits(x)
-    k = np.float64((bits >> 52) - 1023)
-    m = _bits_float((bits & _MANT_MASK) | _ONE_BITS)  # x = 2^k m, 1 <= m < 2
-    big = m > _SQRT2
-    m = m * 0.5 if big else m
-    k = k + 1.0 if big else k
-    f = m - 1.0
-    s = f / (2.0 + f)
+def log_ratio(a, b):
+    """log(a / b) for finite, normal, positive a and b; never forms a / b.
+
+    With a = 2^ka ma and b = 2^kb mb (1 <= ma, mb < 2), log(a/b) =
+    (ka - kb) log 2 + log(ma/mb), and log(ma/mb) = 2 atanh(s) with
+    s = (ma - mb) / (ma + mb) -- the one division, which also stands for the
+    division a / b (ma - mb is exact: ma/mb is within a factor 2 of 1).
+    """
+    ia = _float_bits(a)
+    ib = _float_bits(b)
+    k = np.float64((ia >> 52) - (ib >> 52))
+    ma = _bits_float((ia & _MANT_MASK) | _ONE_BITS)
+    mb = _bits_float((ib & _MANT_MASK) | _ONE_BITS)
+    # ma/mb in (1/2, 2) -> [sqrt(1/2), sqrt(2)] by an exact power of two
+    up = ma > _SQRT2 * mb
+    down = ma * _SQRT2 < mb
+    ma = ma * 0.5 if up else (ma * 2.0 if down else ma)
+    k = k + 1.0 if up else (k - 1.0 if down else k)
+    s = (ma - mb) / (ma + mb)
     z = s * s
     w = z * z
     t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
     t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
-    r = t2 + t1
-    hfsq = 0.5 * f * f
-    return k * _LN2_HI - ((hfsq - (s * (hfsq + r) + k * _LN2_LO)) - f)
+    return k * _LN2_HI + ((s * (t1 + t2) + k * _LN2_LO) + 2.0 * s)
 
 
 _AP0 = -8.750608600031904122785e-1
@@ -92,14 +105,18 @@ _PI = 3.141592653589793
 
 @njit(cache=True, error_model="numpy", inline="always")
 def atan2(y, x):
-    """atan2(y, x) in [-pi, pi]; atan2(0, 0) = 0. Selects only, no branches."""
+    """atan2(y, x) in [-pi, pi] for finite y, x; atan2(0, 0) = 0, atan2(+-0, x < 0) = pi.
+
+    Selects only, no branches; two divisions.
+    """
     ax = abs(x)
     ay = abs(y)
     hi = max(ax, ay)
     lo = min(ax, ay)
-    t = lo / (hi if hi > 0.0 else 1.0)  # in [0, 1]
-    big = t > 0.66
-    z = (t - 1.0) / (t + 1.0) if big else t
+    # t = lo / hi in [0, 1]; above 0.66 use z = (t - 1) / (t + 1) = (lo - hi) / (lo + hi)
+    # and atan t = pi/4 + atan z: one division either way
+    big = lo > 0.66 * hi
+    z = (lo - hi if big else lo) / (lo + hi if big else (hi if hi > 0.0 else 1.0))
     z2 = z * z
     p = (((_AP0 * z2 + _AP1) * z2 + _AP2) * z2 + _AP3) * z2 + _AP4
     q = ((((z2 + _AQ0) * z2 + _AQ1) * z2 + _AQ2) * z2 + _AQ3) * z2 + _AQ4

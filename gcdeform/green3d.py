@@ -42,7 +42,7 @@ What makes it robust and fast:
 import numpy as np
 from numba import get_num_threads, njit, prange
 
-from ._simdmath import atan2, log
+from ._simdmath import atan2, log_ratio
 from .cage import as_cage, bounding_diagonal, face_cross, unique_edges
 
 LANES = 16  # points per block; a runtime value so that LLVM vectorizes, not unrolls
@@ -93,42 +93,46 @@ class CageGeometry:
             normals, area2, 1.0 / area2, grad[:, 1], grad[:, 2],
             gram[:, 0, 0], gram[:, 0, 1], gram[:, 0, 2], gram[:, 1, 1], gram[:, 1, 2], gram[:, 2, 2],
         ]))
-        # corners (t, k) of each vertex, as rows 4 t + k of the face workspace
+        # corners (t, k) of each vertex, as offsets of their slot in the face workspace
         order = np.argsort(f.ravel(), kind="stable")
-        self.corner_rows = (4 * (order // 3) + order % 3).astype(np.uint64)
+        self.corner_rows = ((4 * (order // 3) + order % 3) * LANES).astype(np.uint64)
         self.corner_ptr = np.searchsorted(f.ravel()[order], np.arange(len(v) + 1)).astype(np.uint64)
         self.normals = normals
         self.area2 = area2
         self.diagonal = bounding_diagonal(v)
 
 
+# The workspaces hold one row per vertex, edge or face and in it one slot of
+# LANES doubles per quantity: the slot offsets are then compile-time constants,
+# so LLVM checks each row once for aliasing (not once per slot).
+_S = LANES
+
+
 @njit(cache=True, error_model="numpy")
-def _vertex_stage(pts, cv, vtx, dmin):
-    """vtx[i] = (e_x, e_y, e_z, l) of e = x_i - eta per lane; dmin = min_i l^2."""
-    lanes = pts.shape[1]
+def _vertex_stage(pts, cv, lanes, vtx, dmin):
+    """vtx[i] = slots (e_x, e_y, e_z, l) of e = x_i - eta; dmin = min_i l^2."""
     for i in range(cv.shape[0]):
         vx, vy, vz = cv[i, 0], cv[i, 1], cv[i, 2]
         row = vtx[i]
         for p in range(lanes):
-            dx = vx - pts[0, p]
-            dy = vy - pts[1, p]
-            dz = vz - pts[2, p]
+            dx = vx - pts[p]
+            dy = vy - pts[_S + p]
+            dz = vz - pts[2 * _S + p]
             l2 = dx * dx + dy * dy + dz * dz
-            row[0, p] = dx
-            row[1, p] = dy
-            row[2, p] = dz
-            row[3, p] = np.sqrt(l2)
+            row[p] = dx
+            row[_S + p] = dy
+            row[2 * _S + p] = dz
+            row[3 * _S + p] = np.sqrt(l2)
             dmin[p] = min(dmin[p], l2)
 
 
 @njit(cache=True, error_model="numpy")
-def _edge_stage(vtx, edges, edge_vec, edge_len, tol2, edg):
-    """edg[e] = (e_a.e_b, C) per lane for every undirected edge (a, b).
+def _edge_stage(vtx, edges, edge_vec, edge_len, tol2, lanes, edg):
+    """edg[e] = slots (e_a.e_b, C) for every undirected edge (a, b).
 
     C = log((R+|d|)^2 / (2q)) / (4 pi |d|), with q = l_a l_b + e_a.e_b computed
     without cancellation (module docstring). NaN marks a point on the edge.
     """
-    lanes = vtx.shape[2]
     for e in range(edges.shape[0]):
         va = vtx[edges[e, 0]]
         vb = vtx[edges[e, 1]]
@@ -138,9 +142,9 @@ def _edge_stage(vtx, edges, edge_vec, edge_len, tol2, edg):
         etol2 = tol2 * dl * dl
         scale = _INV4PI / dl
         for p in range(lanes):
-            ax, ay, az, la = va[0, p], va[1, p], va[2, p], va[3, p]
-            lb = vb[3, p]
-            dab = ax * vb[0, p] + ay * vb[1, p] + az * vb[2, p]
+            ax, ay, az, la = va[p], va[_S + p], va[2 * _S + p], va[3 * _S + p]
+            lb = vb[3 * _S + p]
+            dab = ax * vb[p] + ay * vb[_S + p] + az * vb[2 * _S + p]
             # e_a x e_b = d x e_a: |.|^2 = |d|^2 (distance to the edge line)^2
             kx = dy * az - dz * ay
             ky = dz * ax - dx * az
@@ -152,20 +156,19 @@ def _edge_stage(vtx, edges, edge_vec, edge_len, tol2, edg):
             # (R+|d|)^2 / (2q): q = lalb + dab, or k2 / (lalb - dab) where that cancels
             num = r * r * (1.0 if acute else lalb - dab)
             den = 2.0 * (lalb + dab if acute else k2)
-            c = log(num / den if den > 0.0 else 1.0) * scale
-            out[0, p] = dab
-            out[1, p] = np.nan if (not acute and k2 <= etol2) else c
+            c = log_ratio(num, den) * scale if den > 0.0 else 0.0
+            out[p] = dab
+            out[_S + p] = np.nan if (not acute and k2 <= etol2) else c
 
 
 @njit(cache=True, error_model="numpy")
-def _face_stage(vtx, edg, face_vertices, face_edges, consts, tol, fac):
-    """fac[t] = (three corner contributions to phi, psi) per lane for every face.
+def _face_stage(vtx, edg, face_vertices, face_edges, consts, tol, lanes, fac):
+    """fac[t] = slots (three corner contributions to phi, psi) for every face.
 
     phi_k += omega lambda_k + (h / 2A) sum_m (d_k.d_m) C_m and
     psi = 2A sum_k lambda_k C_k - omega h, with lambda_k the barycentric
     coordinates of eta projected on the face. NaN marks a point on the face.
     """
-    lanes = vtx.shape[2]
     for t in range(face_vertices.shape[0]):
         v0 = vtx[face_vertices[t, 0]]
         v1 = vtx[face_vertices[t, 1]]
@@ -179,84 +182,87 @@ def _face_stage(vtx, edg, face_vertices, face_edges, consts, tol, fac):
         b1x, b1y, b1z, b2x, b2y, b2z = c[5], c[6], c[7], c[8], c[9], c[10]
         q00, q01, q02, q11, q12, q22 = c[11], c[12], c[13], c[14], c[15], c[16]
         for p in range(lanes):
-            ex, ey, ez, l0 = v0[0, p], v0[1, p], v0[2, p], v0[3, p]
-            l1 = v1[3, p]
-            l2 = v2[3, p]
-            c0, c1, c2 = g0[1, p], g1[1, p], g2[1, p]
+            ex, ey, ez, l0 = v0[p], v0[_S + p], v0[2 * _S + p], v0[3 * _S + p]
+            l1 = v1[3 * _S + p]
+            l2 = v2[3 * _S + p]
+            c0, c1, c2 = g0[_S + p], g1[_S + p], g2[_S + p]
             h = ex * nx + ey * ny + ez * nz
-            den = l0 * l1 * l2 + g2[0, p] * l2 + g1[0, p] * l1 + g0[0, p] * l0
+            den = l0 * l1 * l2 + g2[p] * l2 + g1[p] * l1 + g0[p] * l0
             om = atan2(a2 * h, den) * _INV2PI
             lam1 = -(b1x * ex + b1y * ey + b1z * ez)
             lam2 = -(b2x * ex + b2y * ey + b2z * ez)
             lam0 = 1.0 - lam1 - lam2
             hh = h * inv2a
-            out[0, p] = om * lam0 + hh * (q00 * c0 + q01 * c1 + q02 * c2)
-            out[1, p] = om * lam1 + hh * (q01 * c0 + q11 * c1 + q12 * c2)
-            out[2, p] = om * lam2 + hh * (q02 * c0 + q12 * c1 + q22 * c2)
+            out[p] = om * lam0 + hh * (q00 * c0 + q01 * c1 + q02 * c2)
+            out[_S + p] = om * lam1 + hh * (q01 * c0 + q11 * c1 + q12 * c2)
+            out[2 * _S + p] = om * lam2 + hh * (q02 * c0 + q12 * c1 + q22 * c2)
             psi = a2 * (lam0 * c0 + lam1 * c1 + lam2 * c2) - om * h
-            out[3, p] = np.nan if (abs(h) <= tol and den < 0.0) else psi
+            out[3 * _S + p] = np.nan if (abs(h) <= tol and den < 0.0) else psi
 
 
 @njit(cache=True, error_model="numpy")
-def _vertex_sum(fac, corner_ptr, corner_rows, phi):
-    """phi[i] = sum of the contributions of the corners at vertex i."""
-    lanes = phi.shape[1]
-    for i in range(phi.shape[0]):
-        row = phi[i]
+def _store_phi(fac, corner_ptr, corner_rows, lanes, acc, p0, phi_out):
+    """phi_out[p0 + p, i] = sum of the contributions of the corners at vertex i."""
+    m = min(lanes, phi_out.shape[0] - p0)
+    flat = fac.reshape(-1)
+    for i in range(phi_out.shape[1]):
         for p in range(lanes):
-            row[p] = 0.0
+            acc[p] = 0.0
         for c in range(corner_ptr[i], corner_ptr[i + 1]):
-            src = fac[corner_rows[c]]
+            src = flat[corner_rows[c]:]
             for p in range(lanes):
-                row[p] += src[p]
+                acc[p] += src[p]
+        for p in range(m):
+            phi_out[p0 + p, i] = acc[p]
 
 
 @njit(cache=True, error_model="numpy")
-def _store_block(phi, fac, dmin, tol2, p0, phi_out, psi_out, on_cage):
-    """Write the block's rows of phi_out, psi_out and on_cage (lane p -> row p0+p)."""
-    m = min(phi.shape[1], phi_out.shape[0] - p0)
+def _store_psi(fac, dmin, tol2, lanes, bad, p0, psi_out, on_cage):
+    """psi_out[p0 + p] and on_cage[p0 + p]: near a vertex, or NaN in some psi."""
+    m = min(lanes, psi_out.shape[0] - p0)
+    for p in range(lanes):
+        bad[p] = dmin[p] <= tol2
+    for t in range(psi_out.shape[1]):
+        src = fac[t]
+        for p in range(m):
+            s = src[3 * _S + p]
+            psi_out[p0 + p, t] = s
+            bad[p] |= s != s
     for p in range(m):
-        q = p0 + p
-        for i in range(phi.shape[0]):
-            phi_out[q, i] = phi[i, p]
-        bad = dmin[p] <= tol2
-        for t in range(psi_out.shape[1]):
-            s = fac[4 * t + 3, p]
-            psi_out[q, t] = s
-            bad |= s != s
-        on_cage[q] = bad
+        on_cage[p0 + p] = bad[p]
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def _kernel(points, cv, edges, edge_vec, edge_len, face_vertices, face_edges, face_consts,
-            corner_ptr, corner_rows, tol, lanes, threads, phi_out, psi_out, on_cage):
+            corner_ptr, corner_rows, tol, threads, phi_out, psi_out, on_cage):
     """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3)."""
     n = points.shape[0]
     nv, ne, nt = cv.shape[0], edges.shape[0], face_vertices.shape[0]
+    lanes = _S
     nblocks = (n + lanes - 1) // lanes
     nworkers = max(1, min(nblocks, threads))
     tol2 = tol * tol
     for worker in prange(nworkers):
-        pts = np.empty((3, lanes))
-        dmin = np.empty(lanes)
-        vtx = np.empty((nv, 4, lanes))
-        edg = np.empty((ne, 2, lanes))
-        fac = np.empty((nt, 4, lanes))
-        phi = np.empty((nv, lanes))
+        pts = np.empty(3 * _S)
+        dmin = np.empty(_S)
+        scratch = np.empty(_S)
+        bad = np.empty(_S, dtype=np.bool_)
+        vtx = np.empty((nv, 4 * _S))
+        edg = np.empty((ne, 2 * _S))
+        fac = np.empty((nt, 4 * _S))
         for blk in range(worker, nblocks, nworkers):
             p0 = blk * lanes
             for p in range(lanes):
                 q = min(p0 + p, n - 1)  # pad the last block with its last point
-                pts[0, p] = points[q, 0]
-                pts[1, p] = points[q, 1]
-                pts[2, p] = points[q, 2]
+                pts[p] = points[q, 0]
+                pts[_S + p] = points[q, 1]
+                pts[2 * _S + p] = points[q, 2]
                 dmin[p] = np.inf
-            _vertex_stage(pts, cv, vtx, dmin)
-            _edge_stage(vtx, edges, edge_vec, edge_len, tol2, edg)
-            _face_stage(vtx, edg, face_vertices, face_edges, face_consts, tol, fac)
-            fac2 = fac.reshape(4 * nt, lanes)
-            _vertex_sum(fac2, corner_ptr, corner_rows, phi)
-            _store_block(phi, fac2, dmin, tol2, p0, phi_out, psi_out, on_cage)
+            _vertex_stage(pts, cv, lanes, vtx, dmin)
+            _edge_stage(vtx, edges, edge_vec, edge_len, tol2, lanes, edg)
+            _face_stage(vtx, edg, face_vertices, face_edges, face_consts, tol, lanes, fac)
+            _store_phi(fac, corner_ptr, corner_rows, lanes, scratch, p0, phi_out)
+            _store_psi(fac, dmin, tol2, lanes, bad, p0, psi_out, on_cage)
 
 
 def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=1e-12,
@@ -312,7 +318,7 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     for s in range(0, n, chunk_size):
         e = min(n, s + chunk_size)
         _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.face_vertices, g.face_edges,
-                g.face_consts, g.corner_ptr, g.corner_rows, tol, LANES, get_num_threads(), phi[s:e], psi[s:e], mask[s:e])
+                g.face_consts, g.corner_ptr, g.corner_rows, tol, get_num_threads(), phi[s:e], psi[s:e], mask[s:e])
         if progress is not None:
             progress(e, n)
     phi[mask] = 0.0
