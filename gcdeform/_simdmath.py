@@ -60,7 +60,7 @@ def _bits_float(typingctx, bits):
     return types.float64(types.int64), codegen
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
 def log_ratio(a, b):
     """log(a / b) for finite, normal, positive a and b; never forms a / b.
 
@@ -103,7 +103,7 @@ _PIO2 = 1.5707963267948966
 _PI = 3.141592653589793
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
 def atan2(y, x):
     """atan2(y, x) in [-pi, pi] for finite y, x; atan2(0, 0) = 0, atan2(+-0, x < 0) = pi.
 

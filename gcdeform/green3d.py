@@ -82,6 +82,7 @@ class CageGeometry:
         self.face_edges = face_edges.astype(np.uint64)
         self.edge_vec = np.ascontiguousarray(v[edges[:, 0]] - v[edges[:, 1]])
         self.edge_len = np.linalg.norm(self.edge_vec, axis=1)
+        self.edge_scale = _INV4PI / self.edge_len
         cross = face_cross(v, f)
         area2 = np.linalg.norm(cross, axis=1)
         normals = cross / area2[:, None]
@@ -106,9 +107,10 @@ class CageGeometry:
 # LANES doubles per quantity: the slot offsets are then compile-time constants,
 # so LLVM checks each row once for aliasing (not once per slot).
 _S = LANES
+_TILE = 64  # rows per tile of the lanes -> rows transposes
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _vertex_stage(pts, cv, lanes, vtx, dmin):
     """vtx[i] = slots (e_x, e_y, e_z, l) of e = x_i - eta; dmin = min_i l^2."""
     for i in range(cv.shape[0]):
@@ -126,8 +128,8 @@ def _vertex_stage(pts, cv, lanes, vtx, dmin):
             dmin[p] = min(dmin[p], l2)
 
 
-@njit(cache=True, error_model="numpy")
-def _edge_stage(vtx, edges, edge_vec, edge_len, tol2, lanes, edg):
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg):
     """edg[e] = slots (e_a.e_b, C) for every undirected edge (a, b).
 
     C = log((R+|d|)^2 / (2q)) / (4 pi |d|), with q = l_a l_b + e_a.e_b computed
@@ -140,7 +142,7 @@ def _edge_stage(vtx, edges, edge_vec, edge_len, tol2, lanes, edg):
         dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
         dl = edge_len[e]
         etol2 = tol2 * dl * dl
-        scale = _INV4PI / dl
+        scale = edge_scale[e]
         for p in range(lanes):
             ax, ay, az, la = va[p], va[_S + p], va[2 * _S + p], va[3 * _S + p]
             lb = vb[3 * _S + p]
@@ -161,7 +163,7 @@ def _edge_stage(vtx, edges, edge_vec, edge_len, tol2, lanes, edg):
             out[_S + p] = np.nan if (not acute and k2 <= etol2) else c
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _face_stage(vtx, edg, face_vertices, face_edges, consts, tol, lanes, fac):
     """fac[t] = slots (three corner contributions to phi, psi) for every face.
 
@@ -200,7 +202,7 @@ def _face_stage(vtx, edg, face_vertices, face_edges, consts, tol, lanes, fac):
             out[3 * _S + p] = np.nan if (abs(h) <= tol and den < 0.0) else psi
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _store_phi(fac, corner_ptr, corner_rows, lanes, acc, p0, phi_out):
     """phi_out[p0 + p, i] = sum of the contributions of the corners at vertex i."""
     m = min(lanes, phi_out.shape[0] - p0)
@@ -216,24 +218,29 @@ def _store_phi(fac, corner_ptr, corner_rows, lanes, acc, p0, phi_out):
             phi_out[p0 + p, i] = acc[p]
 
 
-@njit(cache=True, error_model="numpy")
-def _store_psi(fac, dmin, tol2, lanes, bad, p0, psi_out, on_cage):
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage):
     """psi_out[p0 + p] and on_cage[p0 + p]: near a vertex, or NaN in some psi."""
     m = min(lanes, psi_out.shape[0] - p0)
-    for p in range(lanes):
-        bad[p] = dmin[p] <= tol2
-    for t in range(psi_out.shape[1]):
-        src = fac[t]
-        for p in range(m):
-            s = src[3 * _S + p]
-            psi_out[p0 + p, t] = s
-            bad[p] |= s != s
+    nt = psi_out.shape[1]
     for p in range(m):
-        on_cage[p0 + p] = bad[p]
+        on_cage[p0 + p] = dmin[p] <= tol2
+    # transpose in tiles of faces whose slots stay in L1 across the lanes
+    for t0 in range(0, nt, _TILE):
+        t1 = min(nt, t0 + _TILE)
+        for p in range(m):
+            row = psi_out[p0 + p]
+            nan = False
+            for t in range(t0, t1):
+                s = fac[t, 3 * _S + p]
+                row[t] = s
+                nan |= s != s
+            if nan:
+                on_cage[p0 + p] = True
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def _kernel(points, cv, edges, edge_vec, edge_len, face_vertices, face_edges, face_consts,
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, parallel=True)
+def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, face_vertices, face_edges, face_consts,
             corner_ptr, corner_rows, tol, threads, phi_out, psi_out, on_cage):
     """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3)."""
     n = points.shape[0]
@@ -246,7 +253,6 @@ def _kernel(points, cv, edges, edge_vec, edge_len, face_vertices, face_edges, fa
         pts = np.empty(3 * _S)
         dmin = np.empty(_S)
         scratch = np.empty(_S)
-        bad = np.empty(_S, dtype=np.bool_)
         vtx = np.empty((nv, 4 * _S))
         edg = np.empty((ne, 2 * _S))
         fac = np.empty((nt, 4 * _S))
@@ -259,10 +265,10 @@ def _kernel(points, cv, edges, edge_vec, edge_len, face_vertices, face_edges, fa
                 pts[2 * _S + p] = points[q, 2]
                 dmin[p] = np.inf
             _vertex_stage(pts, cv, lanes, vtx, dmin)
-            _edge_stage(vtx, edges, edge_vec, edge_len, tol2, lanes, edg)
+            _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg)
             _face_stage(vtx, edg, face_vertices, face_edges, face_consts, tol, lanes, fac)
             _store_phi(fac, corner_ptr, corner_rows, lanes, scratch, p0, phi_out)
-            _store_psi(fac, dmin, tol2, lanes, bad, p0, psi_out, on_cage)
+            _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage)
 
 
 def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=1e-12,
@@ -317,7 +323,7 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     tol = surface_tol * g.diagonal
     for s in range(0, n, chunk_size):
         e = min(n, s + chunk_size)
-        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.face_vertices, g.face_edges,
+        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.face_vertices, g.face_edges,
                 g.face_consts, g.corner_ptr, g.corner_rows, tol, get_num_threads(), phi[s:e], psi[s:e], mask[s:e])
         if progress is not None:
             progress(e, n)

@@ -10,7 +10,7 @@ LD = np.longdouble
 pytestmark = pytest.mark.skipif(np.finfo(LD).nmant < 60, reason="needs an 80-bit long double reference")
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _log_ratio_array(a, b):
     out = np.empty_like(a)
     for j in range(a.size):
@@ -18,7 +18,7 @@ def _log_ratio_array(a, b):
     return out
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", fastmath={"contract"})
 def _atan2_array(y, x):
     out = np.empty_like(y)
     for j in range(y.size):
