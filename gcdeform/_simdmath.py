@@ -3,25 +3,32 @@
 Numba lowers ``math.log`` and ``math.atan2`` to scalar libm calls, which stop
 LLVM from vectorizing the loop they sit in; the Green Coordinates kernel spends
 most of its time in exactly these two functions. The versions here are plain
-arithmetic and selects, so a loop over SIMD lanes stays vectorized.
+arithmetic and selects, so a loop over SIMD lanes stays vectorized. Callers
+compile with ``error_model="numpy"``: with numba's default Python error model
+every division gets a ZeroDivisionError branch, which also stops vectorization.
 
-Both follow classic, well-studied reductions:
+All follow classic, well-studied reductions:
 
 * ``log_ratio(a, b) = log(a / b)``: fdlibm's ``__ieee754_log`` reduction
   (m = 2^-k x in [sqrt(1/2), sqrt(2)], log m = 2 atanh s = 2s + s R(s^2),
-  s = (m-1)/(m+1)) applied to a and b at once, so that the division a / b the
-  caller would need and the division for s are one division. The exponents
-  and mantissas come from the IEEE-754 bits through bitcast intrinsics,
-  which vectorize like any other arithmetic.
+  s = (m-1)/(m+1)) applied to a and b at once, so that the division a / b
+  the caller would need and the division for s are one; a / b is never
+  formed, so it may even lie outside the float64 range. The exponents and
+  mantissas come from the IEEE-754 bits through bitcast intrinsics, which
+  vectorize like any other arithmetic. Error < 2 ulp.
+* ``log_inplace``: fdlibm's log itself over a whole array (error < 1 ulp),
+  through an int64 view of it, for kernels that take the logs of a buffer.
 * ``atan2``: Cephes' ``atan`` rational approximation on [0, 0.66] after the
   reduction t = min/max (and t -> (t-1)/(t+1) above 0.66, in the same
-  division), then the octant fix-up.
+  division), then the octant fix-up. Error < 2 ulp.
 
 Divisions are what these cost (a vector division takes as long as some ten
-multiplications), so both are written to need as few as possible.
+multiplications and does not get faster with wider vectors), so they are
+written to need as few as possible: one in ``log_ratio``, two in ``atan2``.
 
-``tests/test_simdmath.py`` checks both against numpy to a few ulp over many
-decades of input.
+``prefer_512bit_vectors()`` asks LLVM for 512-bit vectors in the function
+that calls it; ``tests/test_simdmath.py`` checks the functions against
+long-double references over many decades of input.
 """
 
 import numpy as np
@@ -60,6 +67,25 @@ def _bits_float(typingctx, bits):
     return types.float64(types.int64), codegen
 
 
+@intrinsic
+def prefer_512bit_vectors(typingctx):
+    """Mark the calling function for 512-bit vector code (no-op at run time).
+
+    LLVM's x86 backend picks 256-bit vectors on AVX-512 CPUs unless a
+    function carries the ``"prefer-vector-width"="512"`` attribute (what
+    clang's ``-mprefer-vector-width=512`` sets); numba has no option for it,
+    so the codegen adds it to the function being compiled (a string
+    attribute, which llvmlite's attribute set does not list, hence
+    ``set.add``). The kernel's loops are latency-bound: twice the lanes per
+    instruction keeps twice as many points in flight. Harmless on CPUs
+    without AVX-512.
+    """
+    def codegen(context, builder, signature, args):
+        set.add(builder.function.attributes, '"prefer-vector-width"="512"')
+        return context.get_dummy_value()
+    return types.none(), codegen
+
+
 @njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
 def log_ratio(a, b):
     """log(a / b) for finite, normal, positive a and b; never forms a / b.
@@ -85,6 +111,36 @@ def log_ratio(a, b):
     t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
     t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
     return k * _LN2_HI + ((s * (t1 + t2) + k * _LN2_LO) + 2.0 * s)
+
+
+@njit(cache=True, inline="always")
+def log_inplace(x, mant, expo):
+    """Replace ``x[j]`` by ``log(x[j])`` for finite, normal, positive ``x``.
+
+    ``mant`` (int64) and ``expo`` (float64) are scratch arrays of ``x.size``.
+    Two passes so that each loop touches one view of a buffer (no aliasing).
+    """
+    xi = x.view(np.int64)
+    for j in range(x.size):
+        bits = xi[j]
+        expo[j] = np.float64((bits >> 52) - 1023)
+        mant[j] = (bits & _MANT_MASK) | _ONE_BITS
+    m = mant.view(np.float64)
+    for j in range(x.size):
+        mj = m[j]
+        kj = expo[j]
+        big = mj > _SQRT2
+        mj = mj * 0.5 if big else mj
+        kj = kj + 1.0 if big else kj
+        f = mj - 1.0
+        s = f / (2.0 + f)
+        z = s * s
+        w = z * z
+        t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
+        t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
+        r = t2 + t1
+        hfsq = 0.5 * f * f
+        x[j] = kj * _LN2_HI - ((hfsq - (s * (hfsq + r) + kj * _LN2_LO)) - f)
 
 
 _AP0 = -8.750608600031904122785e-1
@@ -125,3 +181,4 @@ def atan2(y, x):
     r = (_PIO2 - r) + _MOREBITS if ay > ax else r
     r = (_PI - r) if x < 0.0 else r
     return -r if y < 0.0 else r
+

@@ -22,30 +22,51 @@ e_k = x_k - eta, l_k = |e_k|, unit normal N, doubled area 2A, height h = e_0.N,
 - psi = -omega h - sum_k C_k (J_k.N), w = -omega N + sum_k C_k (N x d_k),
   phi_{x_k} += (w.J_k) / 2A, and grad psi = -w.
 
-What makes it robust and fast:
+The kernel evaluates the same formulas in a form that needs no cross products
+per face. All e_k have the same normal component h, so
+(N x d_m).J_k = h (d_m.d_k) (Binet-Cauchy), and N.J_k = -2A lambda_k with
+lambda_k the barycentric coordinates of eta projected on the face plane,
+lambda_k = [k = 0] - g_k.e_0 with g_k = (d_k x N) / 2A. Hence
+
+- phi_{x_k} += omega lambda_k + (h / 2A) sum_m (d_k.d_m) C_m,
+- psi = 2A sum_k lambda_k C_k - omega h,
+
+with the Gram matrix d_k.d_m and g_k constants of the cage.
+
+What makes it robust:
 
 - R - |d| cancels near the edge. Since R^2 - |d|^2 = 2 (l_a l_b + e_a.e_b) and
   (l_a l_b)^2 - (e_a.e_b)^2 = |e_a x e_b|^2, the log argument is
   (R+|d|)^2 / (2q) with q = l_a l_b + e_a.e_b when e_a.e_b >= 0 and
   q = |e_a x e_b|^2 / (l_a l_b - e_a.e_b) otherwise: no cancellation anywhere.
   The cross product is taken as d x e_a (d exact from the cage).
-- Per point, l_k is computed once per cage vertex, and the log and cross product
-  once per undirected edge (shared by its two faces), so a face costs one atan2
-  and, on average, 1.5 logs.
-- Points are processed in blocks of ``LANES`` (one AVX-512 register); every inner
-  loop runs over the lanes with branch-free arithmetic (see ``_simdmath``), so
-  LLVM vectorizes the whole kernel. Two threads share the blocks.
 - A point within ``surface_tol`` of a vertex, an edge or the inside of a face is
   flagged (the integrals are singular there) and its row is left at zero.
+
+What makes it fast:
+
+- Per point, l_k is computed once per cage vertex, and the log once per
+  undirected edge (shared by its two faces), so a face costs one atan2 and, on
+  average, 1.5 logs: 3.5 divisions, the scarcest resource (``_simdmath``).
+- Points go in blocks of ``LANES``. Each stage (vertices, edges, faces, the
+  two transposes into the outputs) is its own function whose inner loops run
+  over the lanes, branch-free, on rows of a per-thread workspace that hold one
+  slot of ``LANES`` doubles per quantity; LLVM vectorizes all of them with
+  512-bit vectors and, per row, one runtime alias check. The workspace
+  (V x 4 + E x 2 + T x 4 slots, 1.5 MB for a 1,280-face cage) stays in L2.
+- Every thread takes every n-th block, with its own workspace.
+- An edge or face hit is marked with NaN in the edge's log term or the face's
+  psi, so the hot loops write no flags; the psi transpose turns NaN into the
+  ``on_cage`` flag.
 """
 
 import numpy as np
 from numba import get_num_threads, njit, prange
 
-from ._simdmath import atan2, log_ratio
+from ._simdmath import atan2, log_ratio, prefer_512bit_vectors
 from .cage import as_cage, bounding_diagonal, face_cross, unique_edges
 
-LANES = 16  # points per block; a runtime value so that LLVM vectorizes, not unrolls
+LANES = 16  # points per block (two 512-bit vectors of float64)
 _INV4PI = 1.0 / (4.0 * np.pi)
 _INV2PI = 1.0 / (2.0 * np.pi)
 
@@ -67,52 +88,55 @@ class PointsOnCageError(ValueError):
 
 
 class CageGeometry:
-    """The per-cage constants the kernel reads, computed once per cage.
+    """The per-cage constants the kernels read, computed once per cage.
 
-    Index arrays are uint64 (numba then emits no negative-index wraparound),
-    the rest float64; all C-contiguous.
+    All arrays are float64 / int64, C-contiguous.
     """
 
     def __init__(self, vertices, faces):
         v, f = as_cage(vertices, faces)
         self.vertices, self.faces = v, f
-        edges, face_edges, _ = unique_edges(f)
-        self.edges = edges.astype(np.uint64)
-        self.face_vertices = f.astype(np.uint64)
-        self.face_edges = face_edges.astype(np.uint64)
-        self.edge_vec = np.ascontiguousarray(v[edges[:, 0]] - v[edges[:, 1]])
+        self.edges, self.face_edges, sign = unique_edges(f)
+        # J_k = e_b x e_a = -sign_k * c_e, with c_e = e_lo x e_hi stored per edge.
+        self.face_edge_sigma = np.ascontiguousarray(-sign)
+        self.edge_vec = np.ascontiguousarray(v[self.edges[:, 0]] - v[self.edges[:, 1]])
         self.edge_len = np.linalg.norm(self.edge_vec, axis=1)
         self.edge_scale = _INV4PI / self.edge_len
         cross = face_cross(v, f)
         area2 = np.linalg.norm(cross, axis=1)
-        normals = cross / area2[:, None]
-        d = v[f[:, [1, 2, 0]]] - v[f[:, [2, 0, 1]]]  # (T,3,3): d_k = x_{k+1} - x_{k+2}
-        grad = np.cross(d, normals[:, None, :]) / area2[:, None, None]  # grad lambda_k
+        self.area2 = area2
+        self.normals = np.ascontiguousarray(cross / area2[:, None])
+        # m_k = N x d_k, d_k = x_{k+1} - x_{k+2}: the edge terms of w.
+        d = v[f[:, [1, 2, 0]]] - v[f[:, [2, 0, 1]]]  # (T,3,3)
+        self.face_m = np.ascontiguousarray(np.cross(self.normals[:, None, :], d))
+        # grad lambda_k = (d_k x N) / 2A (lambda_k: barycentric coordinates) and the
+        # Gram matrix d_k.d_m, in one row per face in the order _face_stage reads them
+        grad = -self.face_m / area2[:, None, None]
         gram = np.einsum("tki,tmi->tkm", d, d)
-        # one row of constants per face, in the order _face_stage reads them
         self.face_consts = np.ascontiguousarray(np.column_stack([
-            normals, area2, 1.0 / area2, grad[:, 1], grad[:, 2],
+            self.normals, area2, 1.0 / area2, grad[:, 1], grad[:, 2],
             gram[:, 0, 0], gram[:, 0, 1], gram[:, 0, 2], gram[:, 1, 1], gram[:, 1, 2], gram[:, 2, 2],
         ]))
-        # corners (t, k) of each vertex, as offsets of their slot in the face workspace
+        # the corners (t, k) at each vertex (CSR), as offsets of their slots in _face_stage's rows
         order = np.argsort(f.ravel(), kind="stable")
-        self.corner_rows = ((4 * (order // 3) + order % 3) * LANES).astype(np.uint64)
-        self.corner_ptr = np.searchsorted(f.ravel()[order], np.arange(len(v) + 1)).astype(np.uint64)
-        self.normals = normals
-        self.area2 = area2
+        self.corner_slots = (4 * (order // 3) + order % 3) * LANES
+        self.corner_ptr = np.searchsorted(f.ravel()[order], np.arange(len(v) + 1))
         self.diagonal = bounding_diagonal(v)
 
 
 # The workspaces hold one row per vertex, edge or face and in it one slot of
-# LANES doubles per quantity: the slot offsets are then compile-time constants,
-# so LLVM checks each row once for aliasing (not once per slot).
+# _S = LANES doubles per quantity: slot offsets are compile-time constants, so
+# LLVM checks each row once for aliasing (not once per slot). The lane loops
+# themselves run to a run-time ``lanes`` (== LANES): a constant trip count
+# would be unrolled instead of vectorized.
 _S = LANES
-_TILE = 64  # rows per tile of the lanes -> rows transposes
+_TILE = 64  # faces per tile of the psi transpose (their slots stay in L1)
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _vertex_stage(pts, cv, lanes, vtx, dmin):
     """vtx[i] = slots (e_x, e_y, e_z, l) of e = x_i - eta; dmin = min_i l^2."""
+    prefer_512bit_vectors()
     for i in range(cv.shape[0]):
         vx, vy, vz = cv[i, 0], cv[i, 1], cv[i, 2]
         row = vtx[i]
@@ -135,6 +159,7 @@ def _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg):
     C = log((R+|d|)^2 / (2q)) / (4 pi |d|), with q = l_a l_b + e_a.e_b computed
     without cancellation (module docstring). NaN marks a point on the edge.
     """
+    prefer_512bit_vectors()
     for e in range(edges.shape[0]):
         va = vtx[edges[e, 0]]
         vb = vtx[edges[e, 1]]
@@ -164,17 +189,18 @@ def _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg):
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _face_stage(vtx, edg, face_vertices, face_edges, consts, tol, lanes, fac):
+def _face_stage(vtx, edg, faces, face_edges, consts, tol, lanes, fac):
     """fac[t] = slots (three corner contributions to phi, psi) for every face.
 
     phi_k += omega lambda_k + (h / 2A) sum_m (d_k.d_m) C_m and
     psi = 2A sum_k lambda_k C_k - omega h, with lambda_k the barycentric
     coordinates of eta projected on the face. NaN marks a point on the face.
     """
-    for t in range(face_vertices.shape[0]):
-        v0 = vtx[face_vertices[t, 0]]
-        v1 = vtx[face_vertices[t, 1]]
-        v2 = vtx[face_vertices[t, 2]]
+    prefer_512bit_vectors()
+    for t in range(faces.shape[0]):
+        v0 = vtx[faces[t, 0]]
+        v1 = vtx[faces[t, 1]]
+        v2 = vtx[faces[t, 2]]
         g0 = edg[face_edges[t, 0]]
         g1 = edg[face_edges[t, 1]]
         g2 = edg[face_edges[t, 2]]
@@ -203,15 +229,16 @@ def _face_stage(vtx, edg, face_vertices, face_edges, consts, tol, lanes, fac):
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _store_phi(fac, corner_ptr, corner_rows, lanes, acc, p0, phi_out):
+def _store_phi(fac, corner_ptr, corner_slots, lanes, acc, p0, phi_out):
     """phi_out[p0 + p, i] = sum of the contributions of the corners at vertex i."""
+    prefer_512bit_vectors()
     m = min(lanes, phi_out.shape[0] - p0)
     flat = fac.reshape(-1)
     for i in range(phi_out.shape[1]):
         for p in range(lanes):
             acc[p] = 0.0
         for c in range(corner_ptr[i], corner_ptr[i + 1]):
-            src = flat[corner_rows[c]:]
+            src = flat[corner_slots[c]:]
             for p in range(lanes):
                 acc[p] += src[p]
         for p in range(m):
@@ -221,6 +248,7 @@ def _store_phi(fac, corner_ptr, corner_rows, lanes, acc, p0, phi_out):
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage):
     """psi_out[p0 + p] and on_cage[p0 + p]: near a vertex, or NaN in some psi."""
+    prefer_512bit_vectors()
     m = min(lanes, psi_out.shape[0] - p0)
     nt = psi_out.shape[1]
     for p in range(m):
@@ -240,12 +268,14 @@ def _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage):
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"}, parallel=True)
-def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, face_vertices, face_edges, face_consts,
-            corner_ptr, corner_rows, tol, threads, phi_out, psi_out, on_cage):
-    """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3)."""
+def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_consts,
+            corner_ptr, corner_slots, tol, lanes, threads, phi_out, psi_out, on_cage):
+    """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3).
+
+    ``lanes`` is LANES; ``threads`` workers each take every threads-th block.
+    """
     n = points.shape[0]
-    nv, ne, nt = cv.shape[0], edges.shape[0], face_vertices.shape[0]
-    lanes = _S
+    nv, ne, nt = cv.shape[0], edges.shape[0], faces.shape[0]
     nblocks = (n + lanes - 1) // lanes
     nworkers = max(1, min(nblocks, threads))
     tol2 = tol * tol
@@ -266,8 +296,8 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, face_vertices, fa
                 dmin[p] = np.inf
             _vertex_stage(pts, cv, lanes, vtx, dmin)
             _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg)
-            _face_stage(vtx, edg, face_vertices, face_edges, face_consts, tol, lanes, fac)
-            _store_phi(fac, corner_ptr, corner_rows, lanes, scratch, p0, phi_out)
+            _face_stage(vtx, edg, faces, face_edges, face_consts, tol, lanes, fac)
+            _store_phi(fac, corner_ptr, corner_slots, lanes, scratch, p0, phi_out)
             _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage)
 
 
@@ -323,8 +353,9 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     tol = surface_tol * g.diagonal
     for s in range(0, n, chunk_size):
         e = min(n, s + chunk_size)
-        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.face_vertices, g.face_edges,
-                g.face_consts, g.corner_ptr, g.corner_rows, tol, get_num_threads(), phi[s:e], psi[s:e], mask[s:e])
+        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
+                g.face_consts, g.corner_ptr, g.corner_slots, tol, LANES, get_num_threads(),
+                phi[s:e], psi[s:e], mask[s:e])
         if progress is not None:
             progress(e, n)
     phi[mask] = 0.0

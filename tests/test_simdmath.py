@@ -1,10 +1,10 @@
-"""The branch-free log and atan2 of gcdeform._simdmath against long-double references."""
+"""The branch-free logs and atan2 of gcdeform._simdmath against long-double references."""
 
 import numpy as np
 import pytest
 from numba import njit
 
-from gcdeform._simdmath import atan2, log_ratio
+from gcdeform._simdmath import atan2, log_inplace, log_ratio
 
 LD = np.longdouble
 pytestmark = pytest.mark.skipif(np.finfo(LD).nmant < 60, reason="needs an 80-bit long double reference")
@@ -15,6 +15,13 @@ def _log_ratio_array(a, b):
     out = np.empty_like(a)
     for j in range(a.size):
         out[j] = log_ratio(a[j], b[j])
+    return out
+
+
+@njit(error_model="numpy", fastmath={"contract"})
+def _log_array(x):
+    out = x.copy()
+    log_inplace(out, np.empty(x.size, dtype=np.int64), np.empty(x.size))
     return out
 
 
@@ -78,6 +85,13 @@ def test_log_ratio_of_one_and_of_huge_and_tiny_arguments():
     b = np.array([1e-300, 1e300, 1e-160, 1e-300])
     ref = np.log(a.astype(LD)) - np.log(b.astype(LD))
     assert ulps(_log_ratio_array(a, b), ref).max() <= 1.0
+
+
+def test_log_inplace_over_the_whole_normal_range():
+    rng = np.random.default_rng(4)
+    x = np.concatenate([log_uniform(rng, 200_000, -307, 308), 1 + rng.uniform(-0.3, 0.5, 50_000),
+                        [1.0, 2.0, 0.5, np.sqrt(2.0), np.finfo(np.float64).tiny, np.finfo(np.float64).max]])
+    assert ulps(_log_array(x), np.log(x.astype(LD))).max() <= 1.0
 
 
 def test_atan2_all_quadrants_over_many_decades():
