@@ -54,7 +54,7 @@ What makes it fast:
   slot of ``LANES`` doubles per quantity; LLVM vectorizes all of them with
   512-bit vectors and, per row, one runtime alias check. The workspace
   (V x 4 + E x 2 + T x 4 slots, 1.5 MB for a 1,280-face cage) stays in L2.
-- Every thread takes every n-th block, with its own workspace.
+- Each thread takes a contiguous run of blocks, with its own workspace.
 - An edge or face hit is marked with NaN in the edge's log term or the face's
   psi, so the hot loops write no flags; the psi transpose turns NaN into the
   ``on_cage`` flag.
@@ -272,7 +272,9 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges
             corner_ptr, corner_slots, tol, lanes, threads, phi_out, psi_out, on_cage):
     """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3).
 
-    ``lanes`` is LANES; ``threads`` workers each take every threads-th block.
+    ``lanes`` is LANES. Each of ``threads`` workers takes a contiguous run of
+    blocks, so that no two threads fault in the same fresh (huge) page of the
+    outputs at once.
     """
     n = points.shape[0]
     nv, ne, nt = cv.shape[0], edges.shape[0], faces.shape[0]
@@ -286,7 +288,7 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges
         vtx = np.empty((nv, 4 * _S))
         edg = np.empty((ne, 2 * _S))
         fac = np.empty((nt, 4 * _S))
-        for blk in range(worker, nblocks, nworkers):
+        for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
             p0 = blk * lanes
             for p in range(lanes):
                 q = min(p0 + p, n - 1)  # pad the last block with its last point
