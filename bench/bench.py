@@ -23,6 +23,7 @@ import numpy as np
 import trimesh
 
 import gcdeform
+from gcdeform import green3d
 from gcdeform.cage import signed_volume
 
 BIND_POINTS = 100_000
@@ -72,6 +73,8 @@ def bench_bind():
     pairs = BIND_POINTS * len(f)
     cores = numba.get_num_threads()
     print(f"bind: {BIND_POINTS} points x {len(f)} faces ({len(v)} vertices), {cores} cores")
+    g = green3d.CageGeometry(v, f)
+    outputs = np.zeros((len(x), len(v))), np.zeros((len(x), len(f))), np.zeros(len(x), dtype=np.bool_)
     for threads in sorted({cores, 1}, reverse=True):
         numba.set_num_threads(threads)
         for dtype in (np.float64, np.float32):
@@ -80,7 +83,20 @@ def bench_bind():
             t = best_time(bind)
             label = f"{threads} thread{'s' if threads > 1 else ''}"
             print(f"bind {np.dtype(dtype).name} output, {label}: {pairs / t / 1e6:.1f} M pairs/s ({t:.3f} s)")
+        t = best_time(partial(bind_kernel_only, g, x, *outputs))
+        print(f"bind float64, {label}, outputs already in memory (kernel only): {pairs / t / 1e6:.1f} M pairs/s")
     numba.set_num_threads(cores)
+
+
+def bind_kernel_only(g, x, phi, psi, mask):
+    """The bind kernel alone, writing into outputs that are already mapped.
+
+    Uses gcdeform's private kernel: it separates the kernel's own speed from the
+    first touch of fresh output memory, which dominates on some machines.
+    """
+    green3d._kernel(x, g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
+                    g.face_consts, g.corner_ptr, g.corner_slots, 1e-12 * g.diagonal, green3d.LANES,
+                    numba.get_num_threads(), phi, psi, mask)
 
 
 def bench_deform():
