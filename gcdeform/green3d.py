@@ -90,7 +90,11 @@ class PointsOnCageError(ValueError):
 class CageGeometry:
     """The per-cage constants the kernels read, computed once per cage.
 
-    All arrays are float64 / int64, C-contiguous.
+    ``edges``, ``face_edges``, ``face_edge_sigma``, ``normals``, ``area2`` and
+    ``face_m`` hold the closed form as the spec writes it (J_k, N x d_k), for
+    kernels that evaluate it; ``edge_scale``, ``face_consts``, ``corner_ptr``
+    and ``corner_slots`` are the bind kernel's own tables. All arrays are
+    float64 / int64, C-contiguous.
     """
 
     def __init__(self, vertices, faces):
