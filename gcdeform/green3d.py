@@ -22,32 +22,52 @@ e_k = x_k - eta, l_k = |e_k|, unit normal N, doubled area 2A, height h = e_0.N,
 - psi = -omega h - sum_k C_k (J_k.N), w = -omega N + sum_k C_k (N x d_k),
   phi_{x_k} += (w.J_k) / 2A, and grad psi = -w.
 
-What makes it robust and fast:
+The kernel evaluates the same formulas in a form that needs no cross products
+per face. All e_k have the same normal component h, so
+(N x d_m).J_k = h (d_m.d_k) (Binet-Cauchy), and N.J_k = -2A lambda_k with
+lambda_k the barycentric coordinates of eta projected on the face plane,
+lambda_k = [k = 0] - g_k.e_0 with g_k = (d_k x N) / 2A. Hence
+
+- phi_{x_k} += omega lambda_k + (h / 2A) sum_m (d_k.d_m) C_m,
+- psi = 2A sum_k lambda_k C_k - omega h,
+
+with the Gram matrix d_k.d_m and g_k constants of the cage.
+
+What makes it robust:
 
 - R - |d| cancels near the edge. Since R^2 - |d|^2 = 2 (l_a l_b + e_a.e_b) and
   (l_a l_b)^2 - (e_a.e_b)^2 = |e_a x e_b|^2, the log argument is
   (R+|d|)^2 / (2q) with q = l_a l_b + e_a.e_b when e_a.e_b >= 0 and
   q = |e_a x e_b|^2 / (l_a l_b - e_a.e_b) otherwise: no cancellation anywhere.
   The cross product is taken as d x e_a (d exact from the cage).
-- Per point, l_k is computed once per cage vertex, and the log and cross product
-  once per undirected edge (shared by its two faces), so a face costs one atan2
-  and, on average, 1.5 logs.
-- Points are processed in blocks of ``LANES`` (one AVX-512 register); every inner
-  loop runs over the lanes with branch-free arithmetic (see ``_simdmath``), so
-  LLVM vectorizes the whole kernel. Two threads share the blocks.
 - A point within ``surface_tol`` of a vertex, an edge or the inside of a face is
   flagged (the integrals are singular there) and its row is left at zero.
+
+What makes it fast:
+
+- Per point, l_k is computed once per cage vertex, and the log once per
+  undirected edge (shared by its two faces), so a face costs one atan2 and, on
+  average, 1.5 logs: 3.5 divisions, the scarcest resource (``_simdmath``).
+- Points go in blocks of ``LANES``. Each stage (vertices, edges, faces, the
+  two transposes into the outputs) is its own function whose inner loops run
+  over the lanes, branch-free, on rows of a per-thread workspace that hold one
+  slot of ``LANES`` doubles per quantity; LLVM vectorizes all of them with
+  512-bit vectors and, per row, one runtime alias check. The workspace
+  (V x 4 + E x 2 + T x 4 slots, 1.5 MB for a 1,280-face cage) stays in L2.
+- Each thread takes a contiguous run of blocks, with its own workspace.
+- An edge or face hit is marked with NaN in the edge's log term or the face's
+  psi, so the hot loops write no flags; the psi transpose turns NaN into the
+  ``on_cage`` flag.
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 from . import _jit  # noqa: F401  (threading layer)
-
-from ._simdmath import atan2, log_inplace
+from ._simdmath import atan2, log_ratio, prefer_512bit_vectors
 from .cage import as_cage, bounding_diagonal, face_cross, unique_edges
 
-LANES = 16  # points per block; a runtime value so that LLVM vectorizes, not unrolls
+LANES = 16  # points per block (two 512-bit vectors of float64)
 _INV4PI = 1.0 / (4.0 * np.pi)
 _INV2PI = 1.0 / (2.0 * np.pi)
 
@@ -69,9 +89,13 @@ class PointsOnCageError(ValueError):
 
 
 class CageGeometry:
-    """The per-cage constants the kernel reads, computed once per cage.
+    """The per-cage constants the kernels read, computed once per cage.
 
-    All arrays are float64 / int64, C-contiguous.
+    ``edges``, ``face_edges``, ``face_edge_sigma``, ``normals``, ``area2`` and
+    ``face_m`` hold the closed form as the spec writes it (J_k, N x d_k), for
+    kernels that evaluate it; ``edge_scale``, ``face_consts``, ``corner_ptr``
+    and ``corner_slots`` are the bind kernel's own tables. All arrays are
+    float64 / int64, C-contiguous.
     """
 
     def __init__(self, vertices, faces):
@@ -82,6 +106,7 @@ class CageGeometry:
         self.face_edge_sigma = np.ascontiguousarray(-sign)
         self.edge_vec = np.ascontiguousarray(v[self.edges[:, 0]] - v[self.edges[:, 1]])
         self.edge_len = np.linalg.norm(self.edge_vec, axis=1)
+        self.edge_scale = _INV4PI / self.edge_len
         cross = face_cross(v, f)
         area2 = np.linalg.norm(cross, axis=1)
         self.area2 = area2
@@ -89,130 +114,198 @@ class CageGeometry:
         # m_k = N x d_k, d_k = x_{k+1} - x_{k+2}: the edge terms of w.
         d = v[f[:, [1, 2, 0]]] - v[f[:, [2, 0, 1]]]  # (T,3,3)
         self.face_m = np.ascontiguousarray(np.cross(self.normals[:, None, :], d))
+        # grad lambda_k = (d_k x N) / 2A (lambda_k: barycentric coordinates) and the
+        # Gram matrix d_k.d_m, in one row per face in the order _face_stage reads them
+        grad = -self.face_m / area2[:, None, None]
+        gram = np.einsum("tki,tmi->tkm", d, d)
+        self.face_consts = np.ascontiguousarray(np.column_stack([
+            self.normals, area2, 1.0 / area2, grad[:, 1], grad[:, 2],
+            gram[:, 0, 0], gram[:, 0, 1], gram[:, 0, 2], gram[:, 1, 1], gram[:, 1, 2], gram[:, 2, 2],
+        ]))
+        # the corners (t, k) at each vertex (CSR), as offsets of their slots in _face_stage's rows
+        order = np.argsort(f.ravel(), kind="stable")
+        self.corner_slots = (4 * (order // 3) + order % 3) * LANES
+        self.corner_ptr = np.searchsorted(f.ravel()[order], np.arange(len(v) + 1))
         self.diagonal = bounding_diagonal(v)
 
 
-@njit(cache=True, parallel=True)
-def _kernel(points, cv, edges, edge_vec, edge_len, faces, face_edges, face_sigma,
-            normals, area2, face_m, tol, lanes, phi_out, psi_out, on_cage):
-    """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3)."""
+# The workspaces hold one row per vertex, edge or face and in it one slot of
+# _S = LANES doubles per quantity: slot offsets are compile-time constants, so
+# LLVM checks each row once for aliasing (not once per slot). The lane loops
+# themselves run to a run-time ``lanes`` (== LANES): a constant trip count
+# would be unrolled instead of vectorized.
+_S = LANES
+_TILE = 64  # faces per tile of the psi transpose (their slots stay in L1)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _vertex_stage(pts, cv, lanes, vtx, dmin):
+    """vtx[i] = slots (e_x, e_y, e_z, l) of e = x_i - eta; dmin = min_i l^2."""
+    prefer_512bit_vectors()
+    for i in range(cv.shape[0]):
+        vx, vy, vz = cv[i, 0], cv[i, 1], cv[i, 2]
+        row = vtx[i]
+        for p in range(lanes):
+            dx = vx - pts[p]
+            dy = vy - pts[_S + p]
+            dz = vz - pts[2 * _S + p]
+            l2 = dx * dx + dy * dy + dz * dz
+            row[p] = dx
+            row[_S + p] = dy
+            row[2 * _S + p] = dz
+            row[3 * _S + p] = np.sqrt(l2)
+            dmin[p] = min(dmin[p], l2)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg):
+    """edg[e] = slots (e_a.e_b, C) for every undirected edge (a, b).
+
+    C = log((R+|d|)^2 / (2q)) / (4 pi |d|), with q = l_a l_b + e_a.e_b computed
+    without cancellation (module docstring). NaN marks a point on the edge.
+    """
+    prefer_512bit_vectors()
+    for e in range(edges.shape[0]):
+        va = vtx[edges[e, 0]]
+        vb = vtx[edges[e, 1]]
+        out = edg[e]
+        dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
+        dl = edge_len[e]
+        etol2 = tol2 * dl * dl
+        scale = edge_scale[e]
+        for p in range(lanes):
+            ax, ay, az, la = va[p], va[_S + p], va[2 * _S + p], va[3 * _S + p]
+            lb = vb[3 * _S + p]
+            dab = ax * vb[p] + ay * vb[_S + p] + az * vb[2 * _S + p]
+            # e_a x e_b = d x e_a: |.|^2 = |d|^2 (distance to the edge line)^2
+            kx = dy * az - dz * ay
+            ky = dz * ax - dx * az
+            kz = dx * ay - dy * ax
+            k2 = kx * kx + ky * ky + kz * kz
+            lalb = la * lb
+            r = la + lb + dl
+            acute = dab >= 0.0
+            # (R+|d|)^2 / (2q): q = lalb + dab, or k2 / (lalb - dab) where that cancels
+            num = r * r * (1.0 if acute else lalb - dab)
+            den = 2.0 * (lalb + dab if acute else k2)
+            c = log_ratio(num, den) * scale if den > 0.0 else 0.0
+            out[p] = dab
+            out[_S + p] = np.nan if (not acute and k2 <= etol2) else c
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _face_stage(vtx, edg, faces, face_edges, consts, tol, lanes, fac):
+    """fac[t] = slots (three corner contributions to phi, psi) for every face.
+
+    phi_k += omega lambda_k + (h / 2A) sum_m (d_k.d_m) C_m and
+    psi = 2A sum_k lambda_k C_k - omega h, with lambda_k the barycentric
+    coordinates of eta projected on the face. NaN marks a point on the face.
+    """
+    prefer_512bit_vectors()
+    for t in range(faces.shape[0]):
+        v0 = vtx[faces[t, 0]]
+        v1 = vtx[faces[t, 1]]
+        v2 = vtx[faces[t, 2]]
+        g0 = edg[face_edges[t, 0]]
+        g1 = edg[face_edges[t, 1]]
+        g2 = edg[face_edges[t, 2]]
+        out = fac[t]
+        c = consts[t]
+        nx, ny, nz, a2, inv2a = c[0], c[1], c[2], c[3], c[4]
+        b1x, b1y, b1z, b2x, b2y, b2z = c[5], c[6], c[7], c[8], c[9], c[10]
+        q00, q01, q02, q11, q12, q22 = c[11], c[12], c[13], c[14], c[15], c[16]
+        for p in range(lanes):
+            ex, ey, ez, l0 = v0[p], v0[_S + p], v0[2 * _S + p], v0[3 * _S + p]
+            l1 = v1[3 * _S + p]
+            l2 = v2[3 * _S + p]
+            c0, c1, c2 = g0[_S + p], g1[_S + p], g2[_S + p]
+            h = ex * nx + ey * ny + ez * nz
+            den = l0 * l1 * l2 + g2[p] * l2 + g1[p] * l1 + g0[p] * l0
+            om = atan2(a2 * h, den) * _INV2PI
+            lam1 = -(b1x * ex + b1y * ey + b1z * ez)
+            lam2 = -(b2x * ex + b2y * ey + b2z * ez)
+            lam0 = 1.0 - lam1 - lam2
+            hh = h * inv2a
+            out[p] = om * lam0 + hh * (q00 * c0 + q01 * c1 + q02 * c2)
+            out[_S + p] = om * lam1 + hh * (q01 * c0 + q11 * c1 + q12 * c2)
+            out[2 * _S + p] = om * lam2 + hh * (q02 * c0 + q12 * c1 + q22 * c2)
+            psi = a2 * (lam0 * c0 + lam1 * c1 + lam2 * c2) - om * h
+            out[3 * _S + p] = np.nan if (abs(h) <= tol and den < 0.0) else psi
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _store_phi(fac, corner_ptr, corner_slots, lanes, acc, p0, phi_out):
+    """phi_out[p0 + p, i] = sum of the contributions of the corners at vertex i."""
+    prefer_512bit_vectors()
+    m = min(lanes, phi_out.shape[0] - p0)
+    flat = fac.reshape(-1)
+    for i in range(phi_out.shape[1]):
+        for p in range(lanes):
+            acc[p] = 0.0
+        for c in range(corner_ptr[i], corner_ptr[i + 1]):
+            src = flat[corner_slots[c]:]
+            for p in range(lanes):
+                acc[p] += src[p]
+        for p in range(m):
+            phi_out[p0 + p, i] = acc[p]
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage):
+    """psi_out[p0 + p] and on_cage[p0 + p]: near a vertex, or NaN in some psi."""
+    prefer_512bit_vectors()
+    m = min(lanes, psi_out.shape[0] - p0)
+    nt = psi_out.shape[1]
+    for p in range(m):
+        on_cage[p0 + p] = dmin[p] <= tol2
+    # transpose in tiles of faces whose slots stay in L1 across the lanes
+    for t0 in range(0, nt, _TILE):
+        t1 = min(nt, t0 + _TILE)
+        for p in range(m):
+            row = psi_out[p0 + p]
+            nan = False
+            for t in range(t0, t1):
+                s = fac[t, 3 * _S + p]
+                row[t] = s
+                nan |= s != s
+            if nan:
+                on_cage[p0 + p] = True
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, parallel=True)
+def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_consts,
+            corner_ptr, corner_slots, tol, lanes, threads, phi_out, psi_out, on_cage):
+    """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3).
+
+    ``lanes`` is LANES. Each of ``threads`` workers takes a contiguous run of
+    blocks, so that no two threads fault in the same fresh (huge) page of the
+    outputs at once.
+    """
     n = points.shape[0]
-    nv = cv.shape[0]
-    ne = edges.shape[0]
-    nt = faces.shape[0]
+    nv, ne, nt = cv.shape[0], edges.shape[0], faces.shape[0]
     nblocks = (n + lanes - 1) // lanes
-    nworkers = min(nblocks, 64)
+    nworkers = max(1, min(nblocks, threads))
     tol2 = tol * tol
     for worker in prange(nworkers):
-        px = np.empty(lanes)
-        py = np.empty(lanes)
-        pz = np.empty(lanes)
-        ex = np.empty((nv, lanes))
-        ey = np.empty((nv, lanes))
-        ez = np.empty((nv, lanes))
-        el = np.empty((nv, lanes))
-        dot = np.empty((ne, lanes))
-        cx = np.empty((ne, lanes))
-        cy = np.empty((ne, lanes))
-        cz = np.empty((ne, lanes))
-        clog = np.empty((ne, lanes))
-        mant = np.empty(ne * lanes, dtype=np.int64)
-        expo = np.empty(ne * lanes)
-        phi = np.empty((nv, lanes))
-        psi = np.empty((nt, lanes))
-        flag = np.empty(lanes)
-        for blk in range(worker, nblocks, nworkers):
+        pts = np.empty(3 * _S)
+        dmin = np.empty(_S)
+        scratch = np.empty(_S)
+        vtx = np.empty((nv, 4 * _S))
+        edg = np.empty((ne, 2 * _S))
+        fac = np.empty((nt, 4 * _S))
+        for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
             p0 = blk * lanes
             for p in range(lanes):
                 q = min(p0 + p, n - 1)  # pad the last block with its last point
-                px[p] = points[q, 0]
-                py[p] = points[q, 1]
-                pz[p] = points[q, 2]
-                flag[p] = 0.0
-            # per cage vertex: e = x - eta, l = |e|
-            for i in range(nv):
-                vx, vy, vz = cv[i, 0], cv[i, 1], cv[i, 2]
-                for p in range(lanes):
-                    dx = vx - px[p]
-                    dy = vy - py[p]
-                    dz = vz - pz[p]
-                    l2 = dx * dx + dy * dy + dz * dz
-                    ex[i, p] = dx
-                    ey[i, p] = dy
-                    ez[i, p] = dz
-                    el[i, p] = np.sqrt(l2)
-                    flag[p] = max(flag[p], 1.0 if l2 <= tol2 else 0.0)
-                    phi[i, p] = 0.0
-            # per undirected edge (a, b): e_a.e_b, c = e_a x e_b = d x e_a, log argument
-            for e in range(ne):
-                a, b = edges[e, 0], edges[e, 1]
-                dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
-                dl = edge_len[e]
-                etol2 = tol2 * dl * dl
-                for p in range(lanes):
-                    ax, ay, az = ex[a, p], ey[a, p], ez[a, p]
-                    dab = ax * ex[b, p] + ay * ey[b, p] + az * ez[b, p]
-                    kx = dy * az - dz * ay
-                    ky = dz * ax - dx * az
-                    kz = dx * ay - dy * ax
-                    k2 = kx * kx + ky * ky + kz * kz
-                    lalb = el[a, p] * el[b, p]
-                    qq = lalb + dab if dab >= 0.0 else k2 / (lalb - dab)
-                    r = el[a, p] + el[b, p] + dl
-                    dot[e, p] = dab
-                    cx[e, p] = kx
-                    cy[e, p] = ky
-                    cz[e, p] = kz
-                    near = dab < 0.0 and k2 <= etol2
-                    flag[p] = max(flag[p], 1.0 if near else 0.0)
-                    # keep the log argument finite on flagged points (their rows are dropped)
-                    clog[e, p] = r * r / (2.0 * qq) if qq > 0.0 else 1.0
-            log_inplace(clog.reshape(ne * lanes), mant, expo)
-            for e in range(ne):
-                s = _INV4PI / edge_len[e]
-                for p in range(lanes):
-                    clog[e, p] *= s
-            # per face: solid angle, psi, w and the three phi contributions
-            for t in range(nt):
-                i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
-                e0, e1, e2 = face_edges[t, 0], face_edges[t, 1], face_edges[t, 2]
-                s0, s1, s2 = face_sigma[t, 0], face_sigma[t, 1], face_sigma[t, 2]
-                nx, ny, nz = normals[t, 0], normals[t, 1], normals[t, 2]
-                m0x, m0y, m0z = face_m[t, 0, 0], face_m[t, 0, 1], face_m[t, 0, 2]
-                m1x, m1y, m1z = face_m[t, 1, 0], face_m[t, 1, 1], face_m[t, 1, 2]
-                m2x, m2y, m2z = face_m[t, 2, 0], face_m[t, 2, 1], face_m[t, 2, 2]
-                a2 = area2[t]
-                inv2a = 1.0 / a2
-                for p in range(lanes):
-                    h = ex[i0, p] * nx + ey[i0, p] * ny + ez[i0, p] * nz
-                    l0, l1, l2 = el[i0, p], el[i1, p], el[i2, p]
-                    den = l0 * l1 * l2 + dot[e2, p] * l2 + dot[e1, p] * l1 + dot[e0, p] * l0
-                    om = atan2(a2 * h, den) * _INV2PI
-                    near = abs(h) <= tol and den < 0.0
-                    flag[p] = max(flag[p], 1.0 if near else 0.0)
-                    c0, c1, c2 = clog[e0, p], clog[e1, p], clog[e2, p]
-                    # J_k = sigma_k c_{e_k}
-                    j0x, j0y, j0z = s0 * cx[e0, p], s0 * cy[e0, p], s0 * cz[e0, p]
-                    j1x, j1y, j1z = s1 * cx[e1, p], s1 * cy[e1, p], s1 * cz[e1, p]
-                    j2x, j2y, j2z = s2 * cx[e2, p], s2 * cy[e2, p], s2 * cz[e2, p]
-                    jn0 = j0x * nx + j0y * ny + j0z * nz
-                    jn1 = j1x * nx + j1y * ny + j1z * nz
-                    jn2 = j2x * nx + j2y * ny + j2z * nz
-                    psi[t, p] = -om * h - (c0 * jn0 + c1 * jn1 + c2 * jn2)
-                    wx = -om * nx + c0 * m0x + c1 * m1x + c2 * m2x
-                    wy = -om * ny + c0 * m0y + c1 * m1y + c2 * m2y
-                    wz = -om * nz + c0 * m0z + c1 * m1z + c2 * m2z
-                    phi[i0, p] += (wx * j0x + wy * j0y + wz * j0z) * inv2a
-                    phi[i1, p] += (wx * j1x + wy * j1y + wz * j1z) * inv2a
-                    phi[i2, p] += (wx * j2x + wy * j2y + wz * j2z) * inv2a
-            for p in range(lanes):
-                q = p0 + p
-                if q < n:
-                    on_cage[q] = flag[p] > 0.0
-                    for i in range(nv):
-                        phi_out[q, i] = phi[i, p]
-                    for t in range(nt):
-                        psi_out[q, t] = psi[t, p]
+                pts[p] = points[q, 0]
+                pts[_S + p] = points[q, 1]
+                pts[2 * _S + p] = points[q, 2]
+                dmin[p] = np.inf
+            _vertex_stage(pts, cv, lanes, vtx, dmin)
+            _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg)
+            _face_stage(vtx, edg, faces, face_edges, face_consts, tol, lanes, fac)
+            _store_phi(fac, corner_ptr, corner_slots, lanes, scratch, p0, phi_out)
+            _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage)
 
 
 def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=1e-12,
@@ -267,8 +360,9 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     tol = surface_tol * g.diagonal
     for s in range(0, n, chunk_size):
         e = min(n, s + chunk_size)
-        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.faces, g.face_edges,
-                g.face_edge_sigma, g.normals, g.area2, g.face_m, tol, LANES, phi[s:e], psi[s:e], mask[s:e])
+        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
+                g.face_consts, g.corner_ptr, g.corner_slots, tol, LANES, get_num_threads(),
+                phi[s:e], psi[s:e], mask[s:e])
         if progress is not None:
             progress(e, n)
     phi[mask] = 0.0
