@@ -12,9 +12,22 @@ with float64 and float32 coordinates; the figure is seconds (best of 3 for one
 pose, one run for the stack) and GB/s of coordinates read. deform is numpy
 only, so it needs no warm-up.
 
-Plain output, one figure per line. Runs in about a minute on two cores.
+Report: the Jacobians of the same 100,000 points for one pose, against the
+bind (the issue's budget: about 3x a bind).
+
+2D: 100,000 points inside a 256-edge polygon, pairs (points x edges) per second.
+
+CLI: ``gcdeform --help``, an end-to-end bind of 2,000 points with a 100-face
+cage in a fresh process (JIT cache warm), and ``apply`` of 100 poses to a
+100,000-point bind against the time to read its coordinates once.
+
+Plain output, one figure per line. Runs in about two minutes on two cores.
 """
 
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from functools import partial
 
@@ -23,6 +36,7 @@ import numpy as np
 import trimesh
 
 import gcdeform
+import gcdeform.schema
 from gcdeform import green3d
 from gcdeform.cage import signed_volume
 
@@ -119,10 +133,79 @@ def bench_deform():
             print(f"deform {np.dtype(dtype).name} coordinates, {what}: {t:.3f} s, {gb / t:.2f} GB/s read")
 
 
+def bench_report():
+    m = trimesh.creation.icosphere(3)
+    v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+    rng = np.random.default_rng(2)
+    x = ball_points(rng, BIND_POINTS, 0.9)
+    pose = v + 0.05 * rng.normal(size=v.shape)
+    bind = partial(gcdeform.green_coordinates, x, v, f)
+    report = partial(gcdeform.jacobians, x, v, f, pose)
+    bind()
+    report(), gcdeform.distortion(report())
+    tb, tr = best_time(bind), best_time(report)
+    td = best_time(partial(gcdeform.distortion, report()), 1)
+    print(f"report: jacobians of {BIND_POINTS} points x {len(f)} faces, 1 pose: {tr:.3f} s "
+          f"({BIND_POINTS * len(f) / tr / 1e6:.1f} M pairs/s), {tr / tb:.2f} x the bind ({tb:.3f} s); "
+          f"singular values and metrics {td:.3f} s")
+
+
+def bench_2d():
+    ang = np.linspace(0, 2 * np.pi, 256, endpoint=False)
+    loop = np.column_stack([np.cos(ang), np.sin(ang)]) * (1 + 0.1 * np.sin(5 * ang))[:, None]
+    rng = np.random.default_rng(3)
+    r = 0.8 * np.sqrt(rng.random(BIND_POINTS))
+    a = rng.uniform(0, 2 * np.pi, BIND_POINTS)
+    x = np.column_stack([r * np.cos(a), r * np.sin(a)])
+    bind = partial(gcdeform.green_coordinates, x, loop)
+    bind()
+    t = best_time(bind)
+    print(f"bind 2D: {BIND_POINTS} points x 256 edges: {BIND_POINTS * 256 / t / 1e6:.1f} M pairs/s ({t:.3f} s)")
+
+
+def _cli(*args):
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "gcdeform", *map(str, args)], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t
+
+
+def bench_cli():
+    with tempfile.TemporaryDirectory() as d:
+        t = min(_cli("--help") for _ in range(3))
+        print(f"cli: gcdeform --help: {t:.3f} s")
+        # a 100-face cage: the convex hull of 52 points on the unit sphere (2V - 4 faces)
+        s = np.random.default_rng(4).normal(size=(52, 3))
+        hull = trimesh.convex.convex_hull(s / np.linalg.norm(s, axis=1, keepdims=True))
+        cv, cf = np.asarray(hull.vertices), np.asarray(hull.faces)
+        trimesh.Trimesh(cv, cf, process=False).export(os.path.join(d, "cage.ply"))
+        np.save(os.path.join(d, "pts.npy"), ball_points(np.random.default_rng(4), 2000, 0.3))
+        _cli("bind", os.path.join(d, "pts.npy"), os.path.join(d, "cage.ply"), "-o", os.path.join(d, "b.npz"))
+        t = min(_cli("bind", os.path.join(d, "pts.npy"), os.path.join(d, "cage.ply"), "-o",
+                     os.path.join(d, "b.npz")) for _ in range(3))
+        print(f"cli: bind 2,000 points x {len(cf)} faces, end to end in a fresh process: {t:.3f} s")
+        big = trimesh.creation.icosphere(3)
+        bv, bf = np.asarray(big.vertices), np.asarray(big.faces)
+        trimesh.Trimesh(bv, bf, process=False).export(os.path.join(d, "big.ply"))
+        np.save(os.path.join(d, "many.npy"), ball_points(np.random.default_rng(5), BIND_POINTS, 0.9))
+        _cli("bind", os.path.join(d, "many.npy"), os.path.join(d, "big.ply"), "-o", os.path.join(d, "big.npz"))
+        poses = bv[None] + 0.02 * np.random.default_rng(6).normal(size=(POSES, *bv.shape))
+        np.save(os.path.join(d, "poses.npy"), poses)
+        t_read = best_time(lambda: gcdeform.schema.load(os.path.join(d, "big.npz")), 1)
+        t = _cli("apply", os.path.join(d, "big.npz"), os.path.join(d, "poses.npy"), "-o",
+                 os.path.join(d, "out{index:03d}.npy"))
+        size = os.path.getsize(os.path.join(d, "big.npz")) / 1e9
+        print(f"cli: apply {POSES} poses to a {BIND_POINTS}-point bind ({size:.2f} GB): {t:.2f} s end to end; "
+              f"reading the bind once takes {t_read:.2f} s")
+
+
 def main():
     bench_first_touch()
     bench_bind()
+    bench_report()
+    bench_2d()
     bench_deform()
+    bench_cli()
 
 
 if __name__ == "__main__":

@@ -1,191 +1,209 @@
-r"""Analytic gradients of the 3D coordinates, the Jacobian of the deformation and its distortion.
+r"""Analytic gradients of the coordinates, the Jacobian of the deformation and its distortion.
 
 .. math::
 
     DF(\eta) = \sum_i v'_i\, \nabla\phi_i(\eta)^T + \sum_j s_j n'_j\, \nabla\psi_j(\eta)^T
 
-Gradients, per face with the notation of :mod:`gcdeform.green3d`
-(e_k = x_k - eta, J_k = e_b x e_a, q_k = l_a l_b + e_a.e_b for edge k from
-corner a = k+1 to b = k+2, m_k = N x d_k, w the face's vector term):
+3D gradients, per face, in the notation of :mod:`gcdeform.green3d` (the bind
+kernel's form phi_{x_k} += omega lambda_k + (h/2A) sum_m G_km C_m and
+psi = 2A sum_k lambda_k C_k - omega h, with G_km = d_k.d_m, lambda_k the
+barycentric coordinates of eta's projection, grad lambda_k = g_k, grad h = -N):
 
-- grad psi_f = -w
-- grad C_k = (e_a/l_a + e_b/l_b) / (4 pi q_k)
-- grad omega = -(1/4pi) sum_k J_k (l_a + l_b) / (l_a l_b q_k)
-  (the Biot-Savart field of the face's boundary)
-- grad phi_{x_k} += ( -(N.J_k) grad omega + sum_m (m_m.J_k) grad C_m + w x d_k ) / 2A
+- grad C_e = (e_a/l_a + e_b/l_b) / (4 pi q_e), q_e = l_a l_b + e_a.e_b, per edge;
+- grad omega = -(1/4pi) sum_k J_k (l_a + l_b) / (l_a l_b q_k), J_k = e_b x e_a
+  (the Biot-Savart field of the face's boundary);
+- grad phi_{x_k} += lambda_k grad omega + omega g_k - (sum_m G_km C_m / 2A) N
+  + (h/2A) sum_m G_km grad C_m;
+- grad psi = 2A sum_k (C_k g_k + lambda_k grad C_k) + omega N - h grad omega  (= -w).
 
-(the last term is the derivative of J_k = x_b x x_a - eta x d_k with w fixed).
-``tests/test_jacobian.py`` checks all of them against finite differences.
+``tests/test_jacobian.py`` checks all of them against finite differences. The
+kernel reuses the bind kernel's vertex stage and workspace layout.
 
 The gradients are computed chunk by chunk from the rest positions, never stored
 for the whole mesh; each chunk's Jacobians for all poses come from one matrix
 product with the deformed cages' ``[v'; s n']`` rows, like :func:`gcdeform.deform`.
+In 2D the gradients come from :func:`gcdeform.green2d.green_coordinates_2d`.
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 from . import _jit  # noqa: F401  (threading layer)
-
-from ._simdmath import atan2, log_inplace
+from ._simdmath import atan2, log_ratio, prefer_512bit_vectors
 from .deformation import deform_basis
-from .green3d import LANES, CageGeometry
+from .green3d import _S, LANES, CageGeometry, _vertex_stage
 
 _INV4PI = 1.0 / (4.0 * np.pi)
 _INV2PI = 1.0 / (2.0 * np.pi)
+_EDGE_SLOTS = 9  # e_a.e_b, C, grad C (3), c_e = e_a x e_b (3), (l_a+l_b)/(4 pi l_a l_b q)
+_FACE_SLOTS = 12  # grad phi of the three corners (3 x 3), grad psi (3)
+_JIT = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
 
-@njit(cache=True, parallel=True)
-def _gradient_kernel(points, cv, edges, edge_vec, edge_len, faces, face_edges, face_sigma,
-                     normals, area2, face_m, lanes, grad_out):
-    """grad_out (V+T, N, 3): rows 0..V-1 grad phi_i, rows V.. grad psi_j, for ``points`` (N,3)."""
+@njit(**_JIT)
+def _inverse_lengths(vtx, lanes, inv):
+    """inv[i] = 1 / l_i: one division per vertex instead of two per edge."""
+    prefer_512bit_vectors()
+    for i in range(vtx.shape[0]):
+        row, out = vtx[i], inv[i]
+        for p in range(lanes):
+            out[p] = 1.0 / row[3 * _S + p]
+
+
+@njit(**_JIT)
+def _gradient_edge_stage(vtx, inv, edges, edge_vec, edge_len, edge_scale, lanes, edg):
+    """edg[e] = slots (e_a.e_b, C, grad C, e_a x e_b, (l_a+l_b)/(4 pi l_a l_b q)) per edge."""
+    prefer_512bit_vectors()
+    for e in range(edges.shape[0]):
+        va, vb = vtx[edges[e, 0]], vtx[edges[e, 1]]
+        ia, ib = inv[edges[e, 0]], inv[edges[e, 1]]
+        out = edg[e]
+        dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
+        dl = edge_len[e]
+        scale = edge_scale[e]
+        for p in range(lanes):
+            ax, ay, az, la = va[p], va[_S + p], va[2 * _S + p], va[3 * _S + p]
+            bx, by, bz, lb = vb[p], vb[_S + p], vb[2 * _S + p], vb[3 * _S + p]
+            ua, ub = ia[p], ib[p]
+            dab = ax * bx + ay * by + az * bz
+            kx = dy * az - dz * ay
+            ky = dz * ax - dx * az
+            kz = dx * ay - dy * ax
+            k2 = kx * kx + ky * ky + kz * kz
+            lalb = la * lb
+            r = la + lb + dl
+            acute = dab >= 0.0
+            # q = lalb + dab = k2 / (lalb - dab), written as num_q / den_q without cancellation
+            num_q = 1.0 if acute else lalb - dab
+            den_q = lalb + dab if acute else k2
+            out[p] = dab
+            out[_S + p] = log_ratio(r * r * num_q, 2.0 * den_q) * scale if den_q > 0.0 else 0.0
+            s = _INV4PI * num_q / den_q  # 1 / (4 pi q)
+            out[2 * _S + p] = s * (ax * ua + bx * ub)
+            out[3 * _S + p] = s * (ay * ua + by * ub)
+            out[4 * _S + p] = s * (az * ua + bz * ub)
+            out[5 * _S + p] = kx
+            out[6 * _S + p] = ky
+            out[7 * _S + p] = kz
+            out[8 * _S + p] = s * (ua + ub)
+
+
+@njit(**_JIT)
+def _gradient_face_stage(vtx, edg, faces, face_edges, face_sigma, consts, lanes, fac):
+    """fac[t] = slots (grad phi of corners 0, 1, 2; grad psi_t), x, y, z each.
+
+    One output row per face keeps the lane loop free of possibly aliasing
+    read-modify-writes (the corners are summed per vertex in the store stage).
+    """
+    prefer_512bit_vectors()
+    for t in range(faces.shape[0]):
+        v0 = vtx[faces[t, 0]]
+        v1 = vtx[faces[t, 1]]
+        v2 = vtx[faces[t, 2]]
+        g0 = edg[face_edges[t, 0]]
+        g1 = edg[face_edges[t, 1]]
+        g2 = edg[face_edges[t, 2]]
+        out = fac[t]
+        s0, s1, s2 = face_sigma[t, 0], face_sigma[t, 1], face_sigma[t, 2]
+        c = consts[t]
+        nx, ny, nz, a2, inv2a = c[0], c[1], c[2], c[3], c[4]
+        b1x, b1y, b1z, b2x, b2y, b2z = c[5], c[6], c[7], c[8], c[9], c[10]
+        b0x, b0y, b0z = -(b1x + b2x), -(b1y + b2y), -(b1z + b2z)
+        q00, q01, q02, q11, q12, q22 = c[11], c[12], c[13], c[14], c[15], c[16]
+        for p in range(lanes):
+            ex, ey, ez, l0 = v0[p], v0[_S + p], v0[2 * _S + p], v0[3 * _S + p]
+            l1 = v1[3 * _S + p]
+            l2 = v2[3 * _S + p]
+            c0, c1, c2 = g0[_S + p], g1[_S + p], g2[_S + p]
+            h = ex * nx + ey * ny + ez * nz
+            den = l0 * l1 * l2 + g2[p] * l2 + g1[p] * l1 + g0[p] * l0
+            om = atan2(a2 * h, den) * _INV2PI
+            lam1 = -(b1x * ex + b1y * ey + b1z * ez)
+            lam2 = -(b2x * ex + b2y * ey + b2z * ez)
+            lam0 = 1.0 - lam1 - lam2
+            # grad omega = -sum_k t_k J_k, J_k = sigma_k c_e
+            w0, w1, w2 = s0 * g0[8 * _S + p], s1 * g1[8 * _S + p], s2 * g2[8 * _S + p]
+            wx = -(w0 * g0[5 * _S + p] + w1 * g1[5 * _S + p] + w2 * g2[5 * _S + p])
+            wy = -(w0 * g0[6 * _S + p] + w1 * g1[6 * _S + p] + w2 * g2[6 * _S + p])
+            wz = -(w0 * g0[7 * _S + p] + w1 * g1[7 * _S + p] + w2 * g2[7 * _S + p])
+            d0x, d0y, d0z = g0[2 * _S + p], g0[3 * _S + p], g0[4 * _S + p]
+            d1x, d1y, d1z = g1[2 * _S + p], g1[3 * _S + p], g1[4 * _S + p]
+            d2x, d2y, d2z = g2[2 * _S + p], g2[3 * _S + p], g2[4 * _S + p]
+            hh = h * inv2a
+            sk = (q00 * c0 + q01 * c1 + q02 * c2) * inv2a
+            out[p] = lam0 * wx + om * b0x - sk * nx + hh * (q00 * d0x + q01 * d1x + q02 * d2x)
+            out[1 * _S + p] = lam0 * wy + om * b0y - sk * ny + hh * (q00 * d0y + q01 * d1y + q02 * d2y)
+            out[2 * _S + p] = lam0 * wz + om * b0z - sk * nz + hh * (q00 * d0z + q01 * d1z + q02 * d2z)
+            sk = (q01 * c0 + q11 * c1 + q12 * c2) * inv2a
+            out[3 * _S + p] = lam1 * wx + om * b1x - sk * nx + hh * (q01 * d0x + q11 * d1x + q12 * d2x)
+            out[4 * _S + p] = lam1 * wy + om * b1y - sk * ny + hh * (q01 * d0y + q11 * d1y + q12 * d2y)
+            out[5 * _S + p] = lam1 * wz + om * b1z - sk * nz + hh * (q01 * d0z + q11 * d1z + q12 * d2z)
+            sk = (q02 * c0 + q12 * c1 + q22 * c2) * inv2a
+            out[6 * _S + p] = lam2 * wx + om * b2x - sk * nx + hh * (q02 * d0x + q12 * d1x + q22 * d2x)
+            out[7 * _S + p] = lam2 * wy + om * b2y - sk * ny + hh * (q02 * d0y + q12 * d1y + q22 * d2y)
+            out[8 * _S + p] = lam2 * wz + om * b2z - sk * nz + hh * (q02 * d0z + q12 * d1z + q22 * d2z)
+            # grad psi = 2A sum_k (C_k g_k + lambda_k grad C_k) + omega N - h grad omega
+            out[9 * _S + p] = a2 * (c0 * b0x + c1 * b1x + c2 * b2x + lam0 * d0x + lam1 * d1x + lam2 * d2x) + om * nx - h * wx
+            out[10 * _S + p] = a2 * (c0 * b0y + c1 * b1y + c2 * b2y + lam0 * d0y + lam1 * d1y + lam2 * d2y) + om * ny - h * wy
+            out[11 * _S + p] = a2 * (c0 * b0z + c1 * b1z + c2 * b2z + lam0 * d0z + lam1 * d1z + lam2 * d2z) + om * nz - h * wz
+
+
+@njit(**_JIT)
+def _store_gradients(fac, corner_ptr, corner_slots, lanes, acc, p0, out):
+    """out[i, c, p0:] = sum of the corner gradients at vertex i; out[V+t, c, p0:] = grad psi_t."""
+    prefer_512bit_vectors()
+    nv = corner_ptr.shape[0] - 1
+    m = min(lanes, out.shape[2] - p0)
+    flat = fac.reshape(-1)
+    width = 3 * lanes  # a run-time trip count (== 3 _S): a constant one is unrolled, not vectorized
+    for i in range(nv):
+        for p in range(width):
+            acc[p] = 0.0
+        for c in range(corner_ptr[i], corner_ptr[i + 1]):
+            src = flat[corner_slots[c]:]
+            for p in range(width):
+                acc[p] += src[p]
+        for c in range(3):
+            o = out[i, c]
+            for p in range(m):
+                o[p0 + p] = acc[c * _S + p]
+    for t in range(fac.shape[0]):
+        g = fac[t]
+        for c in range(3):
+            o = out[nv + t, c]
+            for p in range(m):
+                o[p0 + p] = g[(9 + c) * _S + p]
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, parallel=True)
+def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_sigma,
+                     face_consts, corner_ptr, corner_slots, lanes, threads, out):
+    """out (V+T, 3, N): rows 0..V-1 grad phi_i, rows V.. grad psi_j, for ``points`` (N,3)."""
     n = points.shape[0]
-    nv = cv.shape[0]
-    ne = edges.shape[0]
-    nt = faces.shape[0]
+    nv, ne, nt = cv.shape[0], edges.shape[0], faces.shape[0]
     nblocks = (n + lanes - 1) // lanes
-    nworkers = min(nblocks, 64)
+    nworkers = max(1, min(nblocks, threads))
     for worker in prange(nworkers):
-        px = np.empty(lanes)
-        py = np.empty(lanes)
-        pz = np.empty(lanes)
-        ex = np.empty((nv, lanes))
-        ey = np.empty((nv, lanes))
-        ez = np.empty((nv, lanes))
-        el = np.empty((nv, lanes))
-        dot = np.empty((ne, lanes))
-        cx = np.empty((ne, lanes))
-        cy = np.empty((ne, lanes))
-        cz = np.empty((ne, lanes))
-        clog = np.empty((ne, lanes))
-        gcx = np.empty((ne, lanes))  # grad C_e
-        gcy = np.empty((ne, lanes))
-        gcz = np.empty((ne, lanes))
-        tom = np.empty((ne, lanes))  # (l_a + l_b) / (4 pi l_a l_b q_e)
-        mant = np.empty(ne * lanes, dtype=np.int64)
-        expo = np.empty(ne * lanes)
-        gphi = np.empty((nv, 3, lanes))
-        gpsi = np.empty((nt, 3, lanes))
-        for blk in range(worker, nblocks, nworkers):
+        pts = np.empty(3 * _S)
+        dmin = np.empty(_S)
+        vtx = np.empty((nv, 4 * _S))
+        inv = np.empty((nv, _S))
+        edg = np.empty((ne, _EDGE_SLOTS * _S))
+        acc = np.empty(3 * _S)
+        fac = np.empty((nt, _FACE_SLOTS * _S))
+        for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
             p0 = blk * lanes
             for p in range(lanes):
-                q = min(p0 + p, n - 1)
-                px[p] = points[q, 0]
-                py[p] = points[q, 1]
-                pz[p] = points[q, 2]
-            for i in range(nv):
-                vx, vy, vz = cv[i, 0], cv[i, 1], cv[i, 2]
-                for p in range(lanes):
-                    dx = vx - px[p]
-                    dy = vy - py[p]
-                    dz = vz - pz[p]
-                    ex[i, p] = dx
-                    ey[i, p] = dy
-                    ez[i, p] = dz
-                    el[i, p] = np.sqrt(dx * dx + dy * dy + dz * dz)
-                    gphi[i, 0, p] = 0.0
-                    gphi[i, 1, p] = 0.0
-                    gphi[i, 2, p] = 0.0
-            for e in range(ne):
-                a, b = edges[e, 0], edges[e, 1]
-                dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
-                dl = edge_len[e]
-                for p in range(lanes):
-                    ax, ay, az = ex[a, p], ey[a, p], ez[a, p]
-                    bx, by, bz = ex[b, p], ey[b, p], ez[b, p]
-                    la, lb = el[a, p], el[b, p]
-                    dab = ax * bx + ay * by + az * bz
-                    kx = dy * az - dz * ay
-                    ky = dz * ax - dx * az
-                    kz = dx * ay - dy * ax
-                    k2 = kx * kx + ky * ky + kz * kz
-                    lalb = la * lb
-                    qq = lalb + dab if dab >= 0.0 else k2 / (lalb - dab)
-                    qq = qq if qq > 0.0 else 1e-300  # on the edge: rows are meaningless anyway
-                    r = la + lb + dl
-                    dot[e, p] = dab
-                    cx[e, p] = kx
-                    cy[e, p] = ky
-                    cz[e, p] = kz
-                    clog[e, p] = r * r / (2.0 * qq)
-                    s = _INV4PI / qq
-                    gcx[e, p] = s * (ax / la + bx / lb)
-                    gcy[e, p] = s * (ay / la + by / lb)
-                    gcz[e, p] = s * (az / la + bz / lb)
-                    tom[e, p] = s * (la + lb) / lalb
-            log_inplace(clog.reshape(ne * lanes), mant, expo)
-            for e in range(ne):
-                s = _INV4PI / edge_len[e]
-                for p in range(lanes):
-                    clog[e, p] *= s
-            for t in range(nt):
-                i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
-                e0, e1, e2 = face_edges[t, 0], face_edges[t, 1], face_edges[t, 2]
-                s0, s1, s2 = face_sigma[t, 0], face_sigma[t, 1], face_sigma[t, 2]
-                nx, ny, nz = normals[t, 0], normals[t, 1], normals[t, 2]
-                m0x, m0y, m0z = face_m[t, 0, 0], face_m[t, 0, 1], face_m[t, 0, 2]
-                m1x, m1y, m1z = face_m[t, 1, 0], face_m[t, 1, 1], face_m[t, 1, 2]
-                m2x, m2y, m2z = face_m[t, 2, 0], face_m[t, 2, 1], face_m[t, 2, 2]
-                # d_k = x_{k+1} - x_{k+2} = N-rotated m_k: m_k = N x d_k  =>  d_k = m_k x N
-                d0x, d0y, d0z = m0y * nz - m0z * ny, m0z * nx - m0x * nz, m0x * ny - m0y * nx
-                d1x, d1y, d1z = m1y * nz - m1z * ny, m1z * nx - m1x * nz, m1x * ny - m1y * nx
-                d2x, d2y, d2z = m2y * nz - m2z * ny, m2z * nx - m2x * nz, m2x * ny - m2y * nx
-                a2 = area2[t]
-                inv2a = 1.0 / a2
-                for p in range(lanes):
-                    h = ex[i0, p] * nx + ey[i0, p] * ny + ez[i0, p] * nz
-                    l0, l1, l2 = el[i0, p], el[i1, p], el[i2, p]
-                    den = l0 * l1 * l2 + dot[e2, p] * l2 + dot[e1, p] * l1 + dot[e0, p] * l0
-                    om = atan2(a2 * h, den) * _INV2PI
-                    c0, c1, c2 = clog[e0, p], clog[e1, p], clog[e2, p]
-                    j0x, j0y, j0z = s0 * cx[e0, p], s0 * cy[e0, p], s0 * cz[e0, p]
-                    j1x, j1y, j1z = s1 * cx[e1, p], s1 * cy[e1, p], s1 * cz[e1, p]
-                    j2x, j2y, j2z = s2 * cx[e2, p], s2 * cy[e2, p], s2 * cz[e2, p]
-                    jn0 = j0x * nx + j0y * ny + j0z * nz
-                    jn1 = j1x * nx + j1y * ny + j1z * nz
-                    jn2 = j2x * nx + j2y * ny + j2z * nz
-                    wx = -om * nx + c0 * m0x + c1 * m1x + c2 * m2x
-                    wy = -om * ny + c0 * m0y + c1 * m1y + c2 * m2y
-                    wz = -om * nz + c0 * m0z + c1 * m1z + c2 * m2z
-                    # grad psi_t = -w
-                    gpsi[t, 0, p] = -wx
-                    gpsi[t, 1, p] = -wy
-                    gpsi[t, 2, p] = -wz
-                    t0, t1, t2 = tom[e0, p], tom[e1, p], tom[e2, p]
-                    gox = -(t0 * j0x + t1 * j1x + t2 * j2x)
-                    goy = -(t0 * j0y + t1 * j1y + t2 * j2y)
-                    goz = -(t0 * j0z + t1 * j1z + t2 * j2z)
-                    g0x, g0y, g0z = gcx[e0, p], gcy[e0, p], gcz[e0, p]
-                    g1x, g1y, g1z = gcx[e1, p], gcy[e1, p], gcz[e1, p]
-                    g2x, g2y, g2z = gcx[e2, p], gcy[e2, p], gcz[e2, p]
-                    # corner k: (-(N.J_k) grad om + sum_m (m_m.J_k) grad C_m + w x d_k) / 2A
-                    for k in range(3):
-                        if k == 0:
-                            jx, jy, jz, jn, i = j0x, j0y, j0z, jn0, i0
-                            dx, dy, dz = d0x, d0y, d0z
-                        elif k == 1:
-                            jx, jy, jz, jn, i = j1x, j1y, j1z, jn1, i1
-                            dx, dy, dz = d1x, d1y, d1z
-                        else:
-                            jx, jy, jz, jn, i = j2x, j2y, j2z, jn2, i2
-                            dx, dy, dz = d2x, d2y, d2z
-                        a0 = m0x * jx + m0y * jy + m0z * jz
-                        a1 = m1x * jx + m1y * jy + m1z * jz
-                        a2_ = m2x * jx + m2y * jy + m2z * jz
-                        gphi[i, 0, p] += (-jn * gox + a0 * g0x + a1 * g1x + a2_ * g2x + (wy * dz - wz * dy)) * inv2a
-                        gphi[i, 1, p] += (-jn * goy + a0 * g0y + a1 * g1y + a2_ * g2y + (wz * dx - wx * dz)) * inv2a
-                        gphi[i, 2, p] += (-jn * goz + a0 * g0z + a1 * g1z + a2_ * g2z + (wx * dy - wy * dx)) * inv2a
-            for p in range(lanes):
-                q = p0 + p
-                if q < n:
-                    for i in range(nv):
-                        grad_out[i, q, 0] = gphi[i, 0, p]
-                        grad_out[i, q, 1] = gphi[i, 1, p]
-                        grad_out[i, q, 2] = gphi[i, 2, p]
-                    for t in range(nt):
-                        grad_out[nv + t, q, 0] = gpsi[t, 0, p]
-                        grad_out[nv + t, q, 1] = gpsi[t, 1, p]
-                        grad_out[nv + t, q, 2] = gpsi[t, 2, p]
+                q = min(p0 + p, n - 1)  # pad the last block with its last point
+                pts[p] = points[q, 0]
+                pts[_S + p] = points[q, 1]
+                pts[2 * _S + p] = points[q, 2]
+                dmin[p] = np.inf
+            _vertex_stage(pts, cv, lanes, vtx, dmin)
+            _inverse_lengths(vtx, lanes, inv)
+            _gradient_edge_stage(vtx, inv, edges, edge_vec, edge_len, edge_scale, lanes, edg)
+            _gradient_face_stage(vtx, edg, faces, face_edges, face_sigma, face_consts, lanes, fac)
+            _store_gradients(fac, corner_ptr, corner_slots, lanes, acc, p0, out)
 
 
 def green_gradients_3d(points, vertices, faces, *, cage=None):
@@ -207,26 +225,37 @@ def green_gradients_3d(points, vertices, faces, *, cage=None):
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     grad = _gradients(pts, g)
     nv = len(g.vertices)
-    return np.ascontiguousarray(grad[:nv].transpose(1, 0, 2)), np.ascontiguousarray(grad[nv:].transpose(1, 0, 2))
+    return np.ascontiguousarray(grad[:nv].transpose(2, 0, 1)), np.ascontiguousarray(grad[nv:].transpose(2, 0, 1))
 
 
-def _gradients(pts, g):
-    out = np.empty((len(g.vertices) + len(g.faces), len(pts), 3))
+def _gradients(pts, g, out=None):
+    """(V+T, 3, N) gradients of phi and psi at ``pts`` (N,3) for a :class:`CageGeometry`.
+
+    ``out`` may be a reused buffer of at least that size (fresh memory costs a
+    page fault per page, more than the kernel on some machines).
+    """
+    shape = (len(g.vertices) + len(g.faces), 3, len(pts))
+    out = np.empty(shape) if out is None else out.reshape(-1)[:np.prod(shape)].reshape(shape)
     if len(pts):
-        _gradient_kernel(pts, g.vertices, g.edges, g.edge_vec, g.edge_len, g.faces, g.face_edges,
-                         g.face_edge_sigma, g.normals, g.area2, g.face_m, LANES, out)
+        # the corners at each vertex, as offsets of their slots in the face rows (CSR)
+        order = np.argsort(g.faces.ravel(), kind="stable")
+        slots = (_FACE_SLOTS * (order // 3) + 3 * (order % 3)) * _S
+        ptr = np.searchsorted(g.faces.ravel()[order], np.arange(len(g.vertices) + 1))
+        _gradient_kernel(pts, g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
+                         g.face_edge_sigma, g.face_consts, ptr, slots, LANES, get_num_threads(), out)
     return out
 
 
-def _gradient_rows_2d(pts, g):
+def _gradient_rows_2d(pts, g, out=None):
+    """(V+E, 2, N) gradients of the 2D coordinates (the layout of :func:`_gradients`)."""
     from .green2d import green_coordinates_2d
 
     _, _, dphi, dpsi, _ = green_coordinates_2d(pts, g.vertices, g.edges, cage=g, gradients=True, on_cage="mask")
-    return np.concatenate([dphi.transpose(1, 0, 2), dpsi.transpose(1, 0, 2)])
+    return np.concatenate([dphi.transpose(1, 2, 0), dpsi.transpose(1, 2, 0)])
 
 
 def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None, on_surface=None,
-              chunk_size=2048, progress=None):
+              chunk_size=1024, progress=None):
     """Jacobians DF of the deformation at ``points`` for one or several deformed cages.
 
     3D: points (N,3), rest cage (V,3), faces (T,3), deformed (V,3) or (K,V,3);
@@ -267,19 +296,20 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     k = len(stack)
     bt = np.ascontiguousarray(basis.transpose(0, 2, 1).reshape(k * d, -1))  # (K*d, V+T)
     out = np.empty((k, len(pts), d, d))
+    buf = np.empty((len(basis[0]) * min(chunk_size, len(pts)) * d))  # reused by every chunk
     for s in range(0, len(pts), chunk_size):
         e = min(len(pts), s + chunk_size)
-        grad = rows_of(pts[s:e], g)  # (V+T, c, d)
+        grad = rows_of(pts[s:e], g, buf)  # (V+T, d, c)
         if exit_face is not None:
             ext = np.flatnonzero(exit_face[s:e] >= 0)
             if ext.size:
                 r = exit_face[s:e][ext]
                 da, dh = extension_gradients(g.vertices, cells, r)
                 for c in range(cells.shape[1]):
-                    np.add.at(grad, (cells[r, c], ext), da[:, c])
-                np.add.at(grad, (nv + r, ext), dh)
-        jj = bt @ grad.reshape(grad.shape[0], -1)  # (K*d, c*d): [k*d+r, p*d+c]
-        out[:, s:e] = jj.reshape(k, d, e - s, d).transpose(0, 2, 1, 3)
+                    np.add.at(grad, (cells[r, c], slice(None), ext), da[:, c])
+                np.add.at(grad, (nv + r, slice(None), ext), dh)
+        jj = bt @ grad.reshape(grad.shape[0], -1)  # (K*d, d*c): [k*d+r, c*n+p]
+        out[:, s:e] = jj.reshape(k, d, d, e - s).transpose(0, 3, 1, 2)
         if progress is not None:
             progress(e, len(pts))
     if on_surface is not None:
