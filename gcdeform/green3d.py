@@ -157,6 +157,28 @@ def _vertex_stage(pts, cv, lanes, vtx, dmin):
             dmin[p] = min(dmin[p], l2)
 
 
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+def edge_terms(va, vb, p, dx, dy, dz, dl):
+    """The per-edge quantities of lane p, for the edge (a, b) with d = x_a - x_b.
+
+    Returns e_a.e_b, c = e_a x e_b = d x e_a (d exact from the cage), |c|^2 and
+    q = l_a l_b + e_a.e_b as num_q / den_q, written without cancellation:
+    q = |c|^2 / (l_a l_b - e_a.e_b) where e_a.e_b < 0 (module docstring).
+    """
+    ax, ay, az, la = va[p], va[_S + p], va[2 * _S + p], va[3 * _S + p]
+    lb = vb[3 * _S + p]
+    dab = ax * vb[p] + ay * vb[_S + p] + az * vb[2 * _S + p]
+    kx = dy * az - dz * ay
+    ky = dz * ax - dx * az
+    kz = dx * ay - dy * ax
+    k2 = kx * kx + ky * ky + kz * kz
+    lalb = la * lb
+    acute = dab >= 0.0
+    num_q = 1.0 if acute else lalb - dab
+    den_q = lalb + dab if acute else k2
+    return dab, kx, ky, kz, k2, num_q, den_q
+
+
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg):
     """edg[e] = slots (e_a.e_b, C) for every undirected edge (a, b).
@@ -174,23 +196,12 @@ def _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg):
         etol2 = tol2 * dl * dl
         scale = edge_scale[e]
         for p in range(lanes):
-            ax, ay, az, la = va[p], va[_S + p], va[2 * _S + p], va[3 * _S + p]
-            lb = vb[3 * _S + p]
-            dab = ax * vb[p] + ay * vb[_S + p] + az * vb[2 * _S + p]
-            # e_a x e_b = d x e_a: |.|^2 = |d|^2 (distance to the edge line)^2
-            kx = dy * az - dz * ay
-            ky = dz * ax - dx * az
-            kz = dx * ay - dy * ax
-            k2 = kx * kx + ky * ky + kz * kz
-            lalb = la * lb
-            r = la + lb + dl
-            acute = dab >= 0.0
-            # (R+|d|)^2 / (2q): q = lalb + dab, or k2 / (lalb - dab) where that cancels
-            num = r * r * (1.0 if acute else lalb - dab)
-            den = 2.0 * (lalb + dab if acute else k2)
-            c = log_ratio(num, den) * scale if den > 0.0 else 0.0
+            dab, _, _, _, k2, num_q, den_q = edge_terms(va, vb, p, dx, dy, dz, dl)
+            r = va[3 * _S + p] + vb[3 * _S + p] + dl
+            # (R+|d|)^2 / (2q); |e_a x e_b| = |d| (distance to the edge line)
+            c = log_ratio(r * r * num_q, 2.0 * den_q) * scale if den_q > 0.0 else 0.0
             out[p] = dab
-            out[_S + p] = np.nan if (not acute and k2 <= etol2) else c
+            out[_S + p] = np.nan if (dab < 0.0 and k2 <= etol2) else c
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})

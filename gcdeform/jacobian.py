@@ -31,7 +31,7 @@ from numba import get_num_threads, njit, prange
 from . import _jit  # noqa: F401  (threading layer)
 from ._simdmath import atan2, log_ratio, prefer_512bit_vectors
 from .deformation import deform_basis
-from .green3d import _S, LANES, CageGeometry, _vertex_stage
+from .green3d import _S, LANES, CageGeometry, _vertex_stage, edge_terms
 
 _INV4PI = 1.0 / (4.0 * np.pi)
 _INV2PI = 1.0 / (2.0 * np.pi)
@@ -62,20 +62,11 @@ def _gradient_edge_stage(vtx, inv, edges, edge_vec, edge_len, edge_scale, lanes,
         dl = edge_len[e]
         scale = edge_scale[e]
         for p in range(lanes):
+            dab, kx, ky, kz, _, num_q, den_q = edge_terms(va, vb, p, dx, dy, dz, dl)
             ax, ay, az, la = va[p], va[_S + p], va[2 * _S + p], va[3 * _S + p]
             bx, by, bz, lb = vb[p], vb[_S + p], vb[2 * _S + p], vb[3 * _S + p]
             ua, ub = ia[p], ib[p]
-            dab = ax * bx + ay * by + az * bz
-            kx = dy * az - dz * ay
-            ky = dz * ax - dx * az
-            kz = dx * ay - dy * ax
-            k2 = kx * kx + ky * ky + kz * kz
-            lalb = la * lb
             r = la + lb + dl
-            acute = dab >= 0.0
-            # q = lalb + dab = k2 / (lalb - dab), written as num_q / den_q without cancellation
-            num_q = 1.0 if acute else lalb - dab
-            den_q = lalb + dab if acute else k2
             out[p] = dab
             out[_S + p] = log_ratio(r * r * num_q, 2.0 * den_q) * scale if den_q > 0.0 else 0.0
             s = _INV4PI * num_q / den_q  # 1 / (4 pi q)
