@@ -436,7 +436,8 @@ def apply(coords, cages, output, frames, float32, force, quiet):
         out = _with_z(deform(b.phi, b.psi, b.cage_vertices, stack[s:s + group], b.cage_faces), b.mesh_vertices)
         for k, pos in enumerate(out):
             write_mesh(names[s + k], pos, faces=b.mesh_faces if len(b.mesh_faces) else None,
-                       uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"), float32=float32)
+                       uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"), float32=float32,
+                       normals=True)
     con.info(f"wrote {len(names)} mesh(es): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))
 
 

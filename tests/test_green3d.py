@@ -226,3 +226,14 @@ def test_bad_input_is_refused(bad, match):
     args.update(bad)
     with pytest.raises(ValueError, match=match):
         gcdeform.green_coordinates(args["points"], args["vertices"], args["faces"])
+
+
+def test_import_compiles_nothing():
+    import subprocess
+    import sys
+
+    code = ("import gcdeform, gcdeform.green3d as g, gcdeform.jacobian as j, gcdeform.green2d as h, gcdeform.cli\n"
+            "kernels = [g._kernel, g._vertex_stage, j._gradient_kernel, h._kernel]\n"
+            "print(sum(len(k.signatures) for k in kernels))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "0"
