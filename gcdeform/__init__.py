@@ -29,6 +29,8 @@ _EXPORTS = {
     "CageError": "cage",
     "unit_cube": "cage",
     "face_normals": "cage",
+    "mean_value_coordinates": "mvc",
+    "MVCGeometry": "mvc",
 }
 
 __all__ = sorted(_EXPORTS)

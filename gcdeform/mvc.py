@@ -1,0 +1,388 @@
+r"""3D mean value coordinates (Ju, Schaefer, Warren 2005), the baseline Green Coordinates are compared with.
+
+For a closed triangle cage and a point x, project the cage onto the unit sphere
+around x; the weight of vertex i is the integral of the projected hat function
+over the sphere, each point of the surface seen at distance r(u) along u,
+
+.. math::
+
+    w_i(x) = \int_{S^2} \sum_t \pm\,\Gamma^t_i(x + r_t(u)\,u)\,\frac{du}{r_t(u)},
+    \qquad \phi_i = w_i / \textstyle\sum_j w_j
+
+(sign + where the face is seen from its inner side). Then ``sum_i phi_i = 1`` and
+``sum_i phi_i v_i = x`` everywhere off the cage, inside and outside, so a cage
+deformed by any affine map moves every point by that map -- exactly what Green
+Coordinates avoid, which is why MVC stretch a shape where GC keep it conformal.
+
+**Closed form, per face** (corners p_k, k = 0, 1, 2; edge k from corner a = k+1 to
+b = k+2, d_k = p_a - p_b; e_k = p_k - x, l_k = |e_k|; unit normal N, doubled
+area 2A, height h = e_0.N; m_k = N x d_k; G_jk = d_j.d_k):
+
+- c_k = e_a x e_b = d_k x e_b (from the exact edge vector: no cancellation),
+  theta_k = atan2(|c_k|, e_a.e_b) -- the arc of edge k on the sphere,
+  kappa_k = theta_k / |c_k| (a series for small theta_k, so no 0/0),
+- s_k = e_b.m_k (twice the signed area of (x', p_a, p_b), x' the projection of x
+  on the face's plane), so that c_k = s_k N - h m_k,
+- the face's mean vector is m = 1/2 sum_k kappa_k c_k (the integral of u over the
+  spherical triangle), and decomposing it on the e_k gives
+  ``w_k = (s_k Sigma + h sum_j kappa_j G_jk) / (4A)`` with Sigma = sigma / h,
+  sigma = sum_j kappa_j s_j = 2 m.N.
+
+This is the paper's formula (``tests/test_mvc.py`` checks it against quadrature
+of the definition) written with vectors instead of the spherical angles and
+dihedral cosines of its pseudocode, so no acos, no asin near 1 and no
+sqrt(1 - c^2) appear. Every quantity is computed from differences of exact cage
+data except one:
+
+**Near a face's plane, outside the face**, sigma is O(h^2) but is a sum of O(1)
+terms, so Sigma = sigma / h carries an error ~ eps / h (for x at 1e-9 of the
+plane: relative errors ~1e-7 in phi and O(1) in its gradient, with the
+paper's formula too). There, when ``|h| < 1e-2 min_k l_k`` and x' is outside the
+face, Sigma = h S with
+
+.. math::
+
+    S = \frac{\sigma}{h^2} = 2\int_t \frac{dA}{(h^2+\rho^2)^2}
+      = -\sum_k \delta_k \int_{\tau_a}^{\tau_b}
+        \frac{dt}{(\delta_k^2 + t^2)(\delta_k^2 + h^2 + t^2)}
+
+(divergence theorem in the plane; delta_k = s_k / |d_k| the signed distance from
+x' to the line of edge k, tau the endpoints' positions along it). The edge
+integrals are taken in a cancellation-free closed form
+``[B(tau_b) - B(tau_a)] / (rho (rho + |delta|))``, rho^2 = delta^2 + h^2,
+``B(t) = rho t atanc(z) / (|delta| rho + t^2) + atan2(t, rho)``,
+``z = t h^2 / ((rho + |delta|)(|delta| rho + t^2))``, and, when both endpoints lie
+on one side beyond 2 rho, by 10-point Gauss-Legendre in u = 1/t (the integrand
+is then analytic well beyond the interval). S is smooth across the plane, so a
+point exactly in the plane of a face and outside it gets that face's exact
+limit: no contribution.
+
+**On the cage** (within ``surface_tol`` x the bounding-box diagonal): a point at a
+vertex gets phi = delta; a point on a face (|h| within the tolerance, x' inside
+or on its boundary) gets the face's 2D barycentric coordinates, which on an edge
+are the edge's linear interpolation -- the continuous limits of MVC.
+
+**Layout** (as in :mod:`gcdeform.green3d`): points in blocks of ``LANES``, inner
+loops over the lanes; theta and kappa once per undirected edge
+(shared by its two faces), l_k once per vertex; two threads share the blocks;
+the stable in-plane form runs only for the blocks where some lane needs it.
+"""
+
+import numpy as np
+from numba import njit, prange
+
+from ._simdmath import atan2
+from .cage import as_cage, bounding_diagonal, face_cross, unique_edges
+
+LANES = 16
+PLANE_TOL = 1e-2  # |h| < PLANE_TOL * min_k l_k (x' outside the face): the in-plane form
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(10)
+_GL_X = np.ascontiguousarray(_GL_X)
+_GL_W = np.ascontiguousarray(_GL_W)
+
+
+class MVCGeometry:
+    """Per-cage constants of the mean value coordinates kernels (float64 / int64, C-contiguous)."""
+
+    def __init__(self, vertices, faces):
+        v, f = as_cage(vertices, faces)
+        self.vertices, self.faces = v, f
+        self.edges, self.face_edges, _ = unique_edges(f)
+        # d_e = v_lo - v_hi: c_e = e_lo x e_hi = d_e x e_hi
+        self.edge_vec = np.ascontiguousarray(v[self.edges[:, 0]] - v[self.edges[:, 1]])
+        cross = face_cross(v, f)
+        self.area2 = np.linalg.norm(cross, axis=1)
+        self.normals = np.ascontiguousarray(cross / self.area2[:, None])
+        d = v[f[:, [1, 2, 0]]] - v[f[:, [2, 0, 1]]]  # (T,3,3): d_k = p_{k+1} - p_{k+2}
+        self.face_d = np.ascontiguousarray(d)
+        self.face_m = np.ascontiguousarray(np.cross(self.normals[:, None, :], d))
+        self.face_len = np.ascontiguousarray(np.linalg.norm(d, axis=2))
+        self.face_g = np.ascontiguousarray(np.einsum("tjc,tkc->tjk", d, d))
+        self.diagonal = bounding_diagonal(v)
+
+
+@njit(cache=True, inline="always")
+def _theta_over_sin(theta, cn, lab):
+    """theta / sin(theta), with sin(theta) = cn / lab (a series where theta is small)."""
+    t2 = theta * theta
+    series = 1.0 + t2 * (1.0 / 6.0 + t2 * (7.0 / 360.0))
+    direct = theta * lab / (cn if cn > 0.0 else 1.0)
+    return series if theta < 1e-3 else direct
+
+
+@njit(cache=True, inline="always")
+def _dkappa_factor(theta, cn, dot, lab):
+    """(sin(theta) - theta cos(theta)) / sin(theta)^3 (series where theta is small)."""
+    t2 = theta * theta
+    series = 1.0 / 3.0 + t2 * (2.0 / 15.0 + t2 * (2.0 / 63.0 + t2 * (4.0 / 675.0 + t2 * (2.0 / 2079.0))))
+    sn = cn / lab
+    cs = dot / lab
+    sn = sn if sn > 1e-300 else 1e-300
+    direct = (sn - theta * cs) / (sn * sn * sn)
+    return series if theta < 0.05 else direct
+
+
+@njit(cache=True, inline="always")
+def _atanc(z):
+    """atan(z) / z."""
+    zs = z if z != 0.0 else 1.0
+    return 1.0 - z * z / 3.0 if abs(z) < 1e-8 else atan2(z, 1.0) / zs
+
+
+@njit(cache=True, inline="always")
+def _edge_b(t, ad, rho, hh):
+    """B(t) of the in-plane edge integral (module docstring); hh = h^2."""
+    den = ad * rho + t * t
+    q = (rho + ad) * den
+    z = t * hh / q if q > 0.0 else 0.0
+    dens = den if den > 0.0 else 1.0
+    return rho * t * _atanc(z) / dens + atan2(t, rho)
+
+
+@njit(cache=True)
+def _plane_sum(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
+    """S = sigma / h^2 of one face whose plane passes near x, with x' outside the face.
+
+    (ax, ay, az), (bx, ...), (cx, ...) are e_0, e_1, e_2 = p_k - x; fd, fm (3,3)
+    the face's d_k and m_k, fl (3,) the |d_k|.
+    """
+    h = ax * nx + ay * ny + az * nz
+    hh = h * h
+    total = 0.0
+    for k in range(3):
+        if k == 0:  # edge 0: a = corner 1, b = corner 2
+            pax, pay, paz, pbx, pby, pbz = bx, by, bz, cx, cy, cz
+        elif k == 1:
+            pax, pay, paz, pbx, pby, pbz = cx, cy, cz, ax, ay, az
+        else:
+            pax, pay, paz, pbx, pby, pbz = ax, ay, az, bx, by, bz
+        dx, dy, dz = fd[k, 0], fd[k, 1], fd[k, 2]
+        ln = fl[k]
+        il = 1.0 / ln
+        delta = (pbx * fm[k, 0] + pby * fm[k, 1] + pbz * fm[k, 2]) * il
+        ad = abs(delta)
+        rho = np.sqrt(delta * delta + hh)
+        ta = -(pax * dx + pay * dy + paz * dz) * il
+        tb = -(pbx * dx + pby * dy + pbz * dz) * il
+        # closed form, cancellation-free unless both ends lie far on one side
+        r2 = rho * (rho + ad)
+        de_phi = (_edge_b(tb, ad, rho, hh) - _edge_b(ta, ad, rho, hh)) / r2 if r2 > 0.0 else 0.0
+        # both ends beyond 2 rho on one side: Gauss-Legendre in u = 1/t
+        atn, atb = abs(ta), abs(tb)
+        tn = min(atn, atb)
+        tf = max(atn, atb)
+        de = de_phi
+        if ta * tb > 0.0 and tn >= 2.0 * rho:
+            du = ln / (tn * tf)
+            um = 0.5 * (1.0 / tf + 1.0 / tn)
+            acc = 0.0
+            for g in range(_GL_X.size):
+                u = um + 0.5 * _GL_X[g] * du
+                u2 = u * u
+                acc += _GL_W[g] * u2 / ((1.0 + delta * delta * u2) * (1.0 + rho * rho * u2))
+            de = ad * acc * 0.5 * du
+        total -= de if delta > 0.0 else -de
+    return total
+
+
+@njit(cache=True, parallel=True)
+def _kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face_d, face_m, face_len,
+            face_g, tol, lanes, phi_out):
+    """Fill phi_out (N,V) with the mean value coordinates of ``points`` (N,3)."""
+    n = points.shape[0]
+    nv = cv.shape[0]
+    ne = edges.shape[0]
+    nt = faces.shape[0]
+    nblocks = (n + lanes - 1) // lanes
+    nworkers = min(nblocks, 64)
+    for worker in prange(nworkers):
+        px = np.empty(lanes)
+        py = np.empty(lanes)
+        pz = np.empty(lanes)
+        ex = np.empty((nv, lanes))
+        ey = np.empty((nv, lanes))
+        ez = np.empty((nv, lanes))
+        el = np.empty((nv, lanes))
+        kap = np.empty((ne, lanes))
+        w = np.empty((nv, lanes))
+        hb = np.empty(lanes)
+        s0b = np.empty(lanes)
+        s1b = np.empty(lanes)
+        s2b = np.empty(lanes)
+        sig = np.empty(lanes)
+        need = np.empty(lanes)
+        wsum = np.empty(lanes)
+        at_vertex = np.empty(lanes, dtype=np.int64)
+        on_face = np.empty(lanes, dtype=np.int64)
+        for blk in range(worker, nblocks, nworkers):
+            p0 = blk * lanes
+            for p in range(lanes):
+                q = min(p0 + p, n - 1)  # pad the last block with its last point
+                px[p] = points[q, 0]
+                py[p] = points[q, 1]
+                pz[p] = points[q, 2]
+                at_vertex[p] = -1
+                on_face[p] = -1
+            for i in range(nv):
+                vx, vy, vz = cv[i, 0], cv[i, 1], cv[i, 2]
+                for p in range(lanes):
+                    dx = vx - px[p]
+                    dy = vy - py[p]
+                    dz = vz - pz[p]
+                    ex[i, p] = dx
+                    ey[i, p] = dy
+                    ez[i, p] = dz
+                    ll = np.sqrt(dx * dx + dy * dy + dz * dz)
+                    el[i, p] = ll
+                    at_vertex[p] = i if ll <= tol else at_vertex[p]
+                    w[i, p] = 0.0
+            # per undirected edge (a, b): theta = atan2(|e_a x e_b|, e_a.e_b), kappa = theta / |e_a x e_b|
+            for e in range(ne):
+                a, b = edges[e, 0], edges[e, 1]
+                dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
+                for p in range(lanes):
+                    bx, by, bz = ex[b, p], ey[b, p], ez[b, p]
+                    kx = dy * bz - dz * by
+                    ky = dz * bx - dx * bz
+                    kz = dx * by - dy * bx
+                    cn = np.sqrt(kx * kx + ky * ky + kz * kz)
+                    dab = ex[a, p] * bx + ey[a, p] * by + ez[a, p] * bz
+                    th = atan2(cn, dab)
+                    lab = el[a, p] * el[b, p]
+                    labs = lab if lab > 0.0 else 1.0
+                    kap[e, p] = _theta_over_sin(th, cn, lab) / labs
+            for t in range(nt):
+                i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+                e0, e1, e2 = face_edges[t, 0], face_edges[t, 1], face_edges[t, 2]
+                nx, ny, nz = normals[t, 0], normals[t, 1], normals[t, 2]
+                m0x, m0y, m0z = face_m[t, 0, 0], face_m[t, 0, 1], face_m[t, 0, 2]
+                m1x, m1y, m1z = face_m[t, 1, 0], face_m[t, 1, 1], face_m[t, 1, 2]
+                m2x, m2y, m2z = face_m[t, 2, 0], face_m[t, 2, 1], face_m[t, 2, 2]
+                t0, t1, t2 = tol * face_len[t, 0], tol * face_len[t, 1], tol * face_len[t, 2]
+                anyneed = 0.0
+                for p in range(lanes):
+                    h = ex[i0, p] * nx + ey[i0, p] * ny + ez[i0, p] * nz
+                    s0 = ex[i2, p] * m0x + ey[i2, p] * m0y + ez[i2, p] * m0z  # e_b of edge 0 is corner 2
+                    s1 = ex[i0, p] * m1x + ey[i0, p] * m1y + ez[i0, p] * m1z
+                    s2 = ex[i1, p] * m2x + ey[i1, p] * m2y + ez[i1, p] * m2z
+                    sg = kap[e0, p] * s0 + kap[e1, p] * s1 + kap[e2, p] * s2
+                    hs = h if h != 0.0 else 1e-300
+                    inside = s0 > 0.0 and s1 > 0.0 and s2 > 0.0
+                    lmin = min(el[i0, p], min(el[i1, p], el[i2, p]))
+                    nd = 1.0 if (abs(h) < PLANE_TOL * lmin and not inside) else 0.0
+                    onf = abs(h) <= tol and s0 >= -t0 and s1 >= -t1 and s2 >= -t2
+                    on_face[p] = t if onf else on_face[p]
+                    hb[p] = h
+                    s0b[p] = s0
+                    s1b[p] = s1
+                    s2b[p] = s2
+                    sig[p] = sg / hs
+                    need[p] = nd
+                    anyneed = max(anyneed, nd)
+                if anyneed > 0.0:
+                    for p in range(lanes):
+                        if need[p] > 0.0:
+                            sig[p] = hb[p] * _plane_sum(
+                                ex[i0, p], ey[i0, p], ez[i0, p], ex[i1, p], ey[i1, p], ez[i1, p],
+                                ex[i2, p], ey[i2, p], ez[i2, p], nx, ny, nz, face_d[t], face_m[t], face_len[t])
+                g00, g01, g02 = face_g[t, 0, 0], face_g[t, 0, 1], face_g[t, 0, 2]
+                g11, g12, g22 = face_g[t, 1, 1], face_g[t, 1, 2], face_g[t, 2, 2]
+                inv = 0.5 / area2[t]  # 1 / (4A)
+                for p in range(lanes):
+                    k0, k1, k2 = kap[e0, p], kap[e1, p], kap[e2, p]
+                    h = hb[p]
+                    sg = sig[p]
+                    w[i0, p] += (s0b[p] * sg + h * (k0 * g00 + k1 * g01 + k2 * g02)) * inv
+                    w[i1, p] += (s1b[p] * sg + h * (k0 * g01 + k1 * g11 + k2 * g12)) * inv
+                    w[i2, p] += (s2b[p] * sg + h * (k0 * g02 + k1 * g12 + k2 * g22)) * inv
+            for p in range(lanes):
+                wsum[p] = 0.0
+            for i in range(nv):
+                for p in range(lanes):
+                    wsum[p] += w[i, p]
+            for p in range(lanes):
+                q = p0 + p
+                if q >= n:
+                    continue
+                if at_vertex[p] >= 0:
+                    for i in range(nv):
+                        phi_out[q, i] = 0.0
+                    phi_out[q, at_vertex[p]] = 1.0
+                elif on_face[p] >= 0:
+                    t = on_face[p]
+                    for i in range(nv):
+                        phi_out[q, i] = 0.0
+                    # 2D barycentrics s_k / sum s, s_k = e_b . m_k (b = corner k+2), clamped at 0
+                    bsum = 0.0
+                    for k in range(3):
+                        b = faces[t, (k + 2) % 3]
+                        sk = ex[b, p] * face_m[t, k, 0] + ey[b, p] * face_m[t, k, 1] + ez[b, p] * face_m[t, k, 2]
+                        bsum += max(sk, 0.0)
+                    for k in range(3):
+                        b = faces[t, (k + 2) % 3]
+                        sk = ex[b, p] * face_m[t, k, 0] + ey[b, p] * face_m[t, k, 1] + ez[b, p] * face_m[t, k, 2]
+                        phi_out[q, faces[t, k]] = max(sk, 0.0) / bsum
+                else:
+                    inv_w = 1.0 / wsum[p]
+                    for i in range(nv):
+                        phi_out[q, i] = w[i, p] * inv_w
+
+
+def _check_points(points):
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    if pts.ndim == 1 and pts.shape == (3,):
+        pts = pts[None]
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points contain NaN or inf")
+    return pts
+
+
+def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface_tol=1e-12,
+                           chunk_size=16384, progress=None, cage=None):
+    """3D mean value coordinates of ``points`` w.r.t. a closed triangle cage.
+
+    Parameters
+    ----------
+    points : (N,3) array_like, anywhere: inside, outside or on the cage.
+    vertices : (V,3) array_like, the cage vertices.
+    faces : (T,3) int array_like, a closed cage, counter-clockwise seen from outside.
+    dtype : float64 (default) or float32 -- storage only; the computation is float64.
+    surface_tol : points within ``surface_tol * diag`` (bounding-box diagonal) of a
+        vertex get phi = delta, of a face its barycentric coordinates.
+    chunk_size : points per kernel call (bounds the time between progress callbacks).
+    progress : optional callable ``progress(done, total)``.
+    cage : optional precomputed :class:`MVCGeometry` for ``vertices, faces``.
+
+    Returns
+    -------
+    phi : (N,V) ndarray with ``phi.sum(1) == 1`` and ``phi @ vertices == points``
+    (inside and outside the cage), ``phi > 0`` inside a convex cage.
+
+    Example
+    -------
+    >>> import numpy as np, gcdeform
+    >>> v, f = gcdeform.unit_cube()
+    >>> x = np.array([[0.25, 0.5, 0.75]])
+    >>> phi = gcdeform.mean_value_coordinates(x, v, f)
+    >>> a = np.array([[1.0, 0.5, 0.0], [0.0, 2.0, 0.0], [0.3, 0.0, 1.0]])
+    >>> bool(np.allclose(phi @ (v @ a.T + 1.0), x @ a.T + 1.0))   # any affine map is reproduced
+    True
+    """
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float64, np.float32):
+        raise ValueError(f"dtype must be float64 or float32, got {dtype}")
+    g = cage if cage is not None else MVCGeometry(vertices, faces)
+    pts = _check_points(points)
+    n = pts.shape[0]
+    phi = np.empty((n, g.vertices.shape[0]), dtype=dtype)
+    tol = surface_tol * g.diagonal
+    for s in range(0, n, chunk_size):
+        e = min(n, s + chunk_size)
+        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
+                g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, phi[s:e])
+        if progress is not None:
+            progress(e, n)
+    return phi
+
