@@ -30,6 +30,8 @@ _EXPORTS = {
     "unit_cube": "cage",
     "face_normals": "cage",
     "mean_value_coordinates": "mvc",
+    "mvc_gradients": "mvc",
+    "mvc_jacobians": "mvc",
     "MVCGeometry": "mvc",
 }
 

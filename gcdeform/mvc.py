@@ -63,7 +63,7 @@ or on its boundary) gets the face's 2D barycentric coordinates, which on an edge
 are the edge's linear interpolation -- the continuous limits of MVC.
 
 **Layout** (as in :mod:`gcdeform.green3d`): points in blocks of ``LANES``, inner
-loops over the lanes; theta and kappa once per undirected edge
+loops over the lanes; theta, kappa and their gradients once per undirected edge
 (shared by its two faces), l_k once per vertex; two threads share the blocks;
 the stable in-plane form runs only for the blocks where some lane needs it.
 """
@@ -79,6 +79,7 @@ PLANE_TOL = 1e-2  # |h| < PLANE_TOL * min_k l_k (x' outside the face): the in-pl
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(10)
 _GL_X = np.ascontiguousarray(_GL_X)
 _GL_W = np.ascontiguousarray(_GL_W)
+_FD_STEP = 1e-5  # relative step of the central differences of S (see _gradient_kernel)
 
 
 class MVCGeometry:
@@ -386,3 +387,321 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
             progress(e, n)
     return phi
 
+
+@njit(cache=True)
+def _plane_sum_grad(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
+    """S of :func:`_plane_sum` and its gradient in x, by central differences.
+
+    The step is ``_FD_STEP`` times the distance from x to the face (x' is outside
+    it, so that is the distance to its boundary), well inside the region where S
+    is analytic: truncation ~ (1e-5)^2, rounding ~ eps / 1e-5 relative. The
+    gradient enters as h grad S with |h| < 1e-2 min l_k, next to the exact -S N.
+    """
+    s = _plane_sum(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl)
+    dist2 = np.inf
+    for k in range(3):
+        if k == 0:
+            pax, pay, paz, pbx, pby, pbz = bx, by, bz, cx, cy, cz
+        elif k == 1:
+            pax, pay, paz, pbx, pby, pbz = cx, cy, cz, ax, ay, az
+        else:
+            pax, pay, paz, pbx, pby, pbz = ax, ay, az, bx, by, bz
+        dx, dy, dz = pax - pbx, pay - pby, paz - pbz
+        lam = (pax * dx + pay * dy + paz * dz) / (dx * dx + dy * dy + dz * dz)
+        lam = min(1.0, max(0.0, lam))
+        rx, ry, rz = pax - lam * dx, pay - lam * dy, paz - lam * dz
+        dist2 = min(dist2, rx * rx + ry * ry + rz * rz)
+    st = _FD_STEP * np.sqrt(dist2)
+    # x + st e_c  <=>  e_k - st e_c
+    gx = (_plane_sum(ax - st, ay, az, bx - st, by, bz, cx - st, cy, cz, nx, ny, nz, fd, fm, fl)
+          - _plane_sum(ax + st, ay, az, bx + st, by, bz, cx + st, cy, cz, nx, ny, nz, fd, fm, fl)) / (2.0 * st)
+    gy = (_plane_sum(ax, ay - st, az, bx, by - st, bz, cx, cy - st, cz, nx, ny, nz, fd, fm, fl)
+          - _plane_sum(ax, ay + st, az, bx, by + st, bz, cx, cy + st, cz, nx, ny, nz, fd, fm, fl)) / (2.0 * st)
+    gz = (_plane_sum(ax, ay, az - st, bx, by, bz - st, cx, cy, cz - st, nx, ny, nz, fd, fm, fl)
+          - _plane_sum(ax, ay, az + st, bx, by, bz + st, cx, cy, cz + st, nx, ny, nz, fd, fm, fl)) / (2.0 * st)
+    return s, gx, gy, gz
+
+
+@njit(cache=True, parallel=True)
+def _gradient_kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face_d, face_m,
+                     face_len, face_g, tol, lanes, grad_out):
+    """grad_out (V,N,3): grad phi_i at ``points`` (N,3); NaN rows for points on the cage.
+
+    With w_k = (s_k Sigma + h K_k) / 4A, K_k = sum_j kappa_j G_jk (per face):
+
+    - grad h = -N, grad s_k = -m_k,
+    - grad kappa = q(theta) c x (e_a/l_a^2 - e_b/l_b^2) / (l_a l_b)^2 + kappa (e_a/l_a^2 + e_b/l_b^2)
+      with q = (sin - theta cos) / sin^3 (per undirected edge),
+    - grad Sigma = (grad sigma + Sigma N) / h, grad sigma = sum_j (s_j grad kappa_j - kappa_j m_j);
+      in the in-plane regime Sigma = h S and grad Sigma = -S N + h grad S,
+    - grad w_k = (-m_k Sigma + s_k grad Sigma - K_k N + h grad K_k) / 4A,
+    - grad phi_i = (grad w_i - phi_i grad W) / W.
+    """
+    n = points.shape[0]
+    nv = cv.shape[0]
+    ne = edges.shape[0]
+    nt = faces.shape[0]
+    nblocks = (n + lanes - 1) // lanes
+    nworkers = min(nblocks, 64)
+    for worker in prange(nworkers):
+        px = np.empty(lanes)
+        py = np.empty(lanes)
+        pz = np.empty(lanes)
+        ex = np.empty((nv, lanes))
+        ey = np.empty((nv, lanes))
+        ez = np.empty((nv, lanes))
+        el = np.empty((nv, lanes))
+        kap = np.empty((ne, lanes))
+        gkx = np.empty((ne, lanes))
+        gky = np.empty((ne, lanes))
+        gkz = np.empty((ne, lanes))
+        w = np.empty((nv, lanes))
+        dw = np.empty((nv, 3, lanes))
+        hb = np.empty(lanes)
+        s0b = np.empty(lanes)
+        s1b = np.empty(lanes)
+        s2b = np.empty(lanes)
+        sig = np.empty(lanes)
+        dsx = np.empty(lanes)
+        dsy = np.empty(lanes)
+        dsz = np.empty(lanes)
+        need = np.empty(lanes)
+        wsum = np.empty(lanes)
+        wgx = np.empty(lanes)
+        wgy = np.empty(lanes)
+        wgz = np.empty(lanes)
+        special = np.empty(lanes)
+        for blk in range(worker, nblocks, nworkers):
+            p0 = blk * lanes
+            for p in range(lanes):
+                q = min(p0 + p, n - 1)
+                px[p] = points[q, 0]
+                py[p] = points[q, 1]
+                pz[p] = points[q, 2]
+                special[p] = 0.0
+            for i in range(nv):
+                vx, vy, vz = cv[i, 0], cv[i, 1], cv[i, 2]
+                for p in range(lanes):
+                    dx = vx - px[p]
+                    dy = vy - py[p]
+                    dz = vz - pz[p]
+                    ex[i, p] = dx
+                    ey[i, p] = dy
+                    ez[i, p] = dz
+                    ll = np.sqrt(dx * dx + dy * dy + dz * dz)
+                    el[i, p] = ll
+                    special[p] = max(special[p], 1.0 if ll <= tol else 0.0)
+                    w[i, p] = 0.0
+                    dw[i, 0, p] = 0.0
+                    dw[i, 1, p] = 0.0
+                    dw[i, 2, p] = 0.0
+            for e in range(ne):
+                a, b = edges[e, 0], edges[e, 1]
+                dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
+                for p in range(lanes):
+                    ax, ay, az = ex[a, p], ey[a, p], ez[a, p]
+                    bx, by, bz = ex[b, p], ey[b, p], ez[b, p]
+                    kx = dy * bz - dz * by
+                    ky = dz * bx - dx * bz
+                    kz = dx * by - dy * bx
+                    cn = np.sqrt(kx * kx + ky * ky + kz * kz)
+                    dab = ax * bx + ay * by + az * bz
+                    th = atan2(cn, dab)
+                    la, lb = el[a, p], el[b, p]
+                    lab = la * lb
+                    labs = lab if lab > 0.0 else 1.0
+                    kk = _theta_over_sin(th, cn, labs) / labs
+                    qf = _dkappa_factor(th, cn, dab, labs) / (labs * labs)
+                    ia = 1.0 / (la * la if la > 0.0 else 1.0)
+                    ib = 1.0 / (lb * lb if lb > 0.0 else 1.0)
+                    vax, vay, vaz = ax * ia, ay * ia, az * ia
+                    vbx, vby, vbz = bx * ib, by * ib, bz * ib
+                    ux, uy, uz = vax - vbx, vay - vby, vaz - vbz
+                    kap[e, p] = kk
+                    gkx[e, p] = qf * (ky * uz - kz * uy) + kk * (vax + vbx)
+                    gky[e, p] = qf * (kz * ux - kx * uz) + kk * (vay + vby)
+                    gkz[e, p] = qf * (kx * uy - ky * ux) + kk * (vaz + vbz)
+            for t in range(nt):
+                i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+                e0, e1, e2 = face_edges[t, 0], face_edges[t, 1], face_edges[t, 2]
+                nx, ny, nz = normals[t, 0], normals[t, 1], normals[t, 2]
+                m0x, m0y, m0z = face_m[t, 0, 0], face_m[t, 0, 1], face_m[t, 0, 2]
+                m1x, m1y, m1z = face_m[t, 1, 0], face_m[t, 1, 1], face_m[t, 1, 2]
+                m2x, m2y, m2z = face_m[t, 2, 0], face_m[t, 2, 1], face_m[t, 2, 2]
+                t0, t1, t2 = tol * face_len[t, 0], tol * face_len[t, 1], tol * face_len[t, 2]
+                anyneed = 0.0
+                for p in range(lanes):
+                    h = ex[i0, p] * nx + ey[i0, p] * ny + ez[i0, p] * nz
+                    s0 = ex[i2, p] * m0x + ey[i2, p] * m0y + ez[i2, p] * m0z
+                    s1 = ex[i0, p] * m1x + ey[i0, p] * m1y + ez[i0, p] * m1z
+                    s2 = ex[i1, p] * m2x + ey[i1, p] * m2y + ez[i1, p] * m2z
+                    k0, k1, k2 = kap[e0, p], kap[e1, p], kap[e2, p]
+                    sg = k0 * s0 + k1 * s1 + k2 * s2
+                    gsx = s0 * gkx[e0, p] + s1 * gkx[e1, p] + s2 * gkx[e2, p] - (k0 * m0x + k1 * m1x + k2 * m2x)
+                    gsy = s0 * gky[e0, p] + s1 * gky[e1, p] + s2 * gky[e2, p] - (k0 * m0y + k1 * m1y + k2 * m2y)
+                    gsz = s0 * gkz[e0, p] + s1 * gkz[e1, p] + s2 * gkz[e2, p] - (k0 * m0z + k1 * m1z + k2 * m2z)
+                    hs = h if h != 0.0 else 1e-300
+                    ih = 1.0 / hs
+                    sg = sg * ih
+                    inside = s0 > 0.0 and s1 > 0.0 and s2 > 0.0
+                    lmin = min(el[i0, p], min(el[i1, p], el[i2, p]))
+                    nd = 1.0 if (abs(h) < PLANE_TOL * lmin and not inside) else 0.0
+                    onf = abs(h) <= tol and s0 >= -t0 and s1 >= -t1 and s2 >= -t2
+                    special[p] = max(special[p], 1.0 if onf else 0.0)
+                    hb[p] = h
+                    s0b[p] = s0
+                    s1b[p] = s1
+                    s2b[p] = s2
+                    sig[p] = sg
+                    dsx[p] = (gsx + sg * nx) * ih
+                    dsy[p] = (gsy + sg * ny) * ih
+                    dsz[p] = (gsz + sg * nz) * ih
+                    need[p] = nd
+                    anyneed = max(anyneed, nd)
+                if anyneed > 0.0:
+                    for p in range(lanes):
+                        if need[p] > 0.0:
+                            sv, gx, gy, gz = _plane_sum_grad(
+                                ex[i0, p], ey[i0, p], ez[i0, p], ex[i1, p], ey[i1, p], ez[i1, p],
+                                ex[i2, p], ey[i2, p], ez[i2, p], nx, ny, nz, face_d[t], face_m[t], face_len[t])
+                            h = hb[p]
+                            sig[p] = h * sv
+                            dsx[p] = -sv * nx + h * gx
+                            dsy[p] = -sv * ny + h * gy
+                            dsz[p] = -sv * nz + h * gz
+                g00, g01, g02 = face_g[t, 0, 0], face_g[t, 0, 1], face_g[t, 0, 2]
+                g11, g12, g22 = face_g[t, 1, 1], face_g[t, 1, 2], face_g[t, 2, 2]
+                inv = 0.5 / area2[t]
+                for p in range(lanes):
+                    k0, k1, k2 = kap[e0, p], kap[e1, p], kap[e2, p]
+                    a0x, a0y, a0z = gkx[e0, p], gky[e0, p], gkz[e0, p]
+                    a1x, a1y, a1z = gkx[e1, p], gky[e1, p], gkz[e1, p]
+                    a2x, a2y, a2z = gkx[e2, p], gky[e2, p], gkz[e2, p]
+                    h = hb[p]
+                    sg = sig[p]
+                    gx, gy, gz = dsx[p], dsy[p], dsz[p]
+                    for k in range(3):
+                        if k == 0:
+                            i, sk, mx, my, mz = i0, s0b[p], m0x, m0y, m0z
+                            ga, gb, gc = g00, g01, g02
+                        elif k == 1:
+                            i, sk, mx, my, mz = i1, s1b[p], m1x, m1y, m1z
+                            ga, gb, gc = g01, g11, g12
+                        else:
+                            i, sk, mx, my, mz = i2, s2b[p], m2x, m2y, m2z
+                            ga, gb, gc = g02, g12, g22
+                        kg = k0 * ga + k1 * gb + k2 * gc
+                        w[i, p] += (sk * sg + h * kg) * inv
+                        dw[i, 0, p] += (-mx * sg + sk * gx - kg * nx + h * (ga * a0x + gb * a1x + gc * a2x)) * inv
+                        dw[i, 1, p] += (-my * sg + sk * gy - kg * ny + h * (ga * a0y + gb * a1y + gc * a2y)) * inv
+                        dw[i, 2, p] += (-mz * sg + sk * gz - kg * nz + h * (ga * a0z + gb * a1z + gc * a2z)) * inv
+            for p in range(lanes):
+                wsum[p] = 0.0
+                wgx[p] = 0.0
+                wgy[p] = 0.0
+                wgz[p] = 0.0
+            for i in range(nv):
+                for p in range(lanes):
+                    wsum[p] += w[i, p]
+                    wgx[p] += dw[i, 0, p]
+                    wgy[p] += dw[i, 1, p]
+                    wgz[p] += dw[i, 2, p]
+            for p in range(lanes):
+                q = p0 + p
+                if q >= n:
+                    continue
+                if special[p] > 0.0:
+                    for i in range(nv):
+                        grad_out[i, q, 0] = np.nan
+                        grad_out[i, q, 1] = np.nan
+                        grad_out[i, q, 2] = np.nan
+                    continue
+                iw = 1.0 / wsum[p]
+                for i in range(nv):
+                    ph = w[i, p] * iw
+                    grad_out[i, q, 0] = (dw[i, 0, p] - ph * wgx[p]) * iw
+                    grad_out[i, q, 1] = (dw[i, 1, p] - ph * wgy[p]) * iw
+                    grad_out[i, q, 2] = (dw[i, 2, p] - ph * wgz[p]) * iw
+
+
+def _gradients(pts, g, tol):
+    out = np.empty((len(g.vertices), len(pts), 3))
+    if len(pts):
+        _gradient_kernel(pts, g.vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
+                         g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, out)
+    return out
+
+
+def mvc_gradients(points, vertices, faces, *, surface_tol=1e-12, cage=None):
+    """Analytic gradients of the mean value coordinates.
+
+    points (N,3), cage (V,3)/(T,3) -> dphi (N,V,3) with ``dphi[n, i] = grad phi_i(points[n])``.
+    Closed form (see :func:`_gradient_kernel`), except for the in-plane term
+    h grad S (module docstring), a small correction taken by central differences.
+    Points within ``surface_tol * diag`` of the cage get NaN rows: the gradient is
+    singular there. Memory is N x V x 3 doubles: for whole meshes use
+    :func:`mvc_jacobians`, which works chunk by chunk.
+
+    Example
+    -------
+    >>> import numpy as np, gcdeform
+    >>> v, f = gcdeform.unit_cube()
+    >>> dphi = gcdeform.mvc_gradients([[0.3, 0.5, 0.6]], v, f)
+    >>> bool(np.allclose(np.einsum("pvc,vr->prc", dphi, v), np.eye(3)))   # grad of sum phi_i v_i = I
+    True
+    """
+    g = cage if cage is not None else MVCGeometry(vertices, faces)
+    pts = _check_points(points)
+    grad = _gradients(pts, g, surface_tol * g.diagonal)
+    return np.ascontiguousarray(grad.transpose(1, 0, 2))
+
+
+def chunked_jacobians(gradient_rows, basis, points, *, chunk_size=2048, progress=None):
+    """Jacobians ``DF = sum_r b_r grad c_r^T`` of any linear-in-coordinates deformation, chunk by chunk.
+
+    ``gradient_rows(pts)`` -> (R, c, 3): the gradients of the R coordinate
+    functions at ``pts`` (c,3); ``basis`` (K, R, 3): the rows the coordinates
+    multiply for each of K poses (for MVC the deformed vertices; for Green
+    Coordinates ``[v'; s n']``). Returns (K, N, 3, 3). One (3K x R) x (R x 3c)
+    matrix product per chunk, so the gradients are never stored for all points.
+    """
+    k = basis.shape[0]
+    bt = np.ascontiguousarray(basis.transpose(0, 2, 1).reshape(k * 3, -1))  # (K*3, R)
+    out = np.empty((k, len(points), 3, 3))
+    for s in range(0, len(points), chunk_size):
+        e = min(len(points), s + chunk_size)
+        grad = gradient_rows(points[s:e])  # (R, c, 3)
+        jj = bt @ grad.reshape(grad.shape[0], -1)  # (K*3, c*3): [k*3+r, p*3+c]
+        out[:, s:e] = jj.reshape(k, 3, e - s, 3).transpose(0, 2, 1, 3)
+        if progress is not None:
+            progress(e, len(points))
+    return out
+
+
+def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_tol=1e-12, chunk_size=2048,
+                  progress=None):
+    """Jacobians DF of the MVC deformation ``F(x) = sum_i phi_i(x) v'_i`` at ``points``.
+
+    points (N,3); rest cage (V,3), faces (T,3); deformed (V,3) or (K,V,3).
+    Returns (N,3,3) or (K,N,3,3) with ``DF[..., r, c] = d F_r / d x_c``, computed
+    ``chunk_size`` points at a time. Feed them to :func:`gcdeform.jacobian.distortion`.
+
+    Example
+    -------
+    >>> import numpy as np, gcdeform
+    >>> v, f = gcdeform.unit_cube()
+    >>> a = np.diag([2.0, 1.0, 1.0])                       # a stretch along x
+    >>> J = gcdeform.mvc_jacobians([[0.4, 0.5, 0.5]], v, f, v @ a.T)
+    >>> bool(np.allclose(J, a))                            # MVC reproduce it exactly
+    True
+    """
+    g = MVCGeometry(rest_vertices, faces)
+    new = np.asarray(deformed_vertices, dtype=np.float64)
+    single = new.ndim == 2
+    stack = new[None] if single else new
+    if stack.ndim != 3 or stack.shape[1:] != g.vertices.shape:
+        raise ValueError(f"deformed cage has shape {new.shape}, rest cage {g.vertices.shape}")
+    pts = _check_points(points)
+    tol = surface_tol * g.diagonal
+    out = chunked_jacobians(lambda p: _gradients(p, g, tol), stack, pts, chunk_size=chunk_size, progress=progress)
+    return out[0] if single else out

@@ -1,4 +1,5 @@
-"""3D mean value coordinates: the closed form against its definition and its defining properties."""
+"""3D mean value coordinates: the closed form against its definition, its defining properties
+and the shape-preservation contrast with Green Coordinates."""
 
 import numpy as np
 import pytest
@@ -6,7 +7,8 @@ import trimesh
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal, face_normals
-from gcdeform.mvc import MVCGeometry, mean_value_coordinates
+from gcdeform.jacobian import distortion
+from gcdeform.mvc import MVCGeometry, mean_value_coordinates, mvc_gradients, mvc_jacobians
 
 from cages import inside_ball_points, random_rotation, star_cage, torus_cage, two_boxes
 from mvc_quadrature import mvc_quadrature
@@ -27,6 +29,18 @@ def in_plane_points(v, f, faces):
     a, b, c = (v[f[faces, k]] for k in range(3))
     mid = 0.5 * (a + b)
     return mid + 0.6 * (mid - c)
+
+
+def central_difference(fn, x, h):
+    """Richardson-extrapolated central differences d fn / d x: fn (N,3) -> (N,...), result (N,...,3)."""
+    def cd(step):
+        cols = []
+        for c in range(3):
+            d = np.zeros(3)
+            d[c] = step
+            cols.append((fn(x + d) - fn(x - d)) / (2 * step))
+        return np.stack(cols, axis=-1)
+    return (4 * cd(h / 2) - cd(h)) / 3
 
 
 @pytest.mark.parametrize("seed", [2, 3, 4])
@@ -143,6 +157,10 @@ def test_near_the_cage(delta, side):
     # continuous up to the cage: the values there are the cage's piecewise-linear interpolant
     limit = mean_value_coordinates(anchors, v, f)
     assert np.abs(phi - limit).max() <= 1e3 * delta
+    # gradients stay finite; their identities lose ~eps / delta to the w / sum w cancellation
+    dphi = mvc_gradients(x, v, f)
+    assert np.all(np.isfinite(dphi))
+    assert np.abs(np.einsum("pvc,vr->prc", dphi, v) - np.eye(3)).max() <= 5e-12 / delta
 
 
 def test_points_on_the_cage():
@@ -162,6 +180,9 @@ def test_points_on_the_cage():
     for i in range(10):
         expect[i, f[tri[i]]] = b[i]
     assert np.abs(phi - expect).max() <= 1e-12
+    # gradients do not exist there: NaN rows, the other rows untouched
+    dphi = mvc_gradients(np.vstack([x[:2], [[0.1, 0.2, 0.1]], v[:1]]), v, f)
+    assert np.isnan(dphi[[0, 1, 3]]).all() and np.isfinite(dphi[2]).all()
 
 
 @pytest.mark.parametrize("h", [1e-3, 1e-7, -1e-7, -1e-3])
@@ -176,6 +197,72 @@ def test_points_exactly_over_triangle_edges(h):
     # continuous: a lateral shift by 1e-9 moves x' off the edge, into a triangle or out of it
     for d in ([1e-9, -1e-9, 0], [-1e-9, 1e-9, 0]):
         assert np.abs(mean_value_coordinates(x[:1] + d, v, f) - phi[:1]).max() <= 1e-8
+    assert np.all(np.isfinite(mvc_gradients(x, v, f)))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_gradients_match_finite_differences(seed):
+    rng = np.random.default_rng(seed)
+    v, f = star_cage(seed, subdivisions=1)
+    x = np.vstack([inside_ball_points(rng, 30, 0.5), outside_points(rng, 10, 1.4, 1.5)])
+    dphi = mvc_gradients(x, v, f)
+    fd = central_difference(lambda y: mean_value_coordinates(y, v, f), x, 1e-4)
+    assert np.abs(dphi - fd).max() <= 1e-7 * np.abs(dphi).max()  # measured <= 3.6e-9 (the differences)
+    # grad of sum phi = 0 and grad of sum phi_i v_i = I, inside and outside
+    assert np.abs(dphi.sum(axis=1)).max() <= 1e-12 * np.abs(dphi).max()
+    assert np.abs(np.einsum("pvc,vr->prc", dphi, v) - np.eye(3)).max() <= 1e-11
+
+
+@pytest.mark.parametrize("eta", [1e-4, 1e-8, 1e-12, 0.0])
+def test_gradients_near_face_planes(eta):
+    # the textbook formula's gradient is O(1) wrong at eta = 1e-9 (error ~ eps / eta^2)
+    v, f = star_cage(3, subdivisions=1)
+    diag = bounding_diagonal(v)
+    j = np.random.default_rng(4).choice(len(f), 6, replace=False)
+    x = in_plane_points(v, f, j) - eta * diag * face_normals(v, f)[j]
+    dphi = mvc_gradients(x, v, f)
+    fd = central_difference(lambda y: mean_value_coordinates(y, v, f), x, 1e-4)
+    assert np.abs(dphi - fd).max() <= 1e-9 * np.abs(dphi).max()  # measured <= 3.4e-11
+
+
+def test_jacobians():
+    rng = np.random.default_rng(12)
+    v, f = star_cage(12, subdivisions=1)
+    x = inside_ball_points(rng, 200, 0.5)
+    assert np.abs(mvc_jacobians(x, v, f, v) - np.eye(3)).max() <= 1e-13
+    a = random_rotation(rng) @ np.diag([2.0, 0.7, 1.3])
+    assert np.abs(mvc_jacobians(x, v, f, v @ a.T + 1.0) - a).max() <= 1e-13
+    poses = v[None] + 0.15 * rng.normal(size=(3,) + v.shape)
+    calls = []
+    jac = mvc_jacobians(x, v, f, poses, chunk_size=64, progress=lambda d, t: calls.append((d, t)))
+    assert jac.shape == (3, 200, 3, 3) and calls[-1] == (200, 200) and len(calls) == 4
+    assert np.array_equal(jac[1], mvc_jacobians(x, v, f, poses[1]))
+    fd = central_difference(lambda y: mean_value_coordinates(y, v, f) @ poses[2], x[:40], 1e-4)
+    assert np.abs(fd - jac[2, :40]).max() <= 1e-6 * np.abs(jac[2]).max()
+
+
+@pytest.mark.parametrize("cage, bounds", [
+    ("icosphere3", (1.32, 1.38)),   # measured: GC K median 1.348, p95 1.350, max 1.351
+    ("cube", (1.28, 1.66)),         # measured: GC K median 1.439, p95 1.526, max 1.605
+])
+def test_stretch_contrast_with_green_coordinates(cage, bounds):
+    # Stretch the cage by 2 along x. MVC reproduce the affine map: conformal distortion
+    # K = sigma_1 / sigma_3 = 2 at every interior point. Green Coordinates stay much closer to 1.
+    rng = np.random.default_rng(13)
+    if cage == "icosphere3":
+        v, f = icosphere(3)
+        x = inside_ball_points(rng, 2000, 0.8)
+    else:
+        box = trimesh.creation.box(extents=(2, 2, 2)).subdivide().subdivide()
+        v, f = np.asarray(box.vertices, dtype=np.float64), np.asarray(box.faces, dtype=np.int64)
+        x = rng.uniform(-0.8, 0.8, (2000, 3))
+    stretched = v * [2.0, 1.0, 1.0]
+    k_mvc = distortion(mvc_jacobians(x, v, f, stretched))["conformal"]
+    k_gc = distortion(gcdeform.jacobians(x, v, f, stretched))["conformal"]
+    assert np.abs(k_mvc - 2.0).max() <= 1e-10
+    lo, hi = bounds
+    assert lo <= k_gc.min() and k_gc.max() <= hi
+    assert np.median(k_gc) - 1.0 <= 0.5 * (np.median(k_mvc) - 1.0)
 
 
 def test_torus_and_two_components():
@@ -219,6 +306,7 @@ def test_float32_chunks_progress_and_exports():
     phi32 = mean_value_coordinates(x, v, f, dtype=np.float32)
     assert phi32.dtype == np.float32 and np.array_equal(phi32, phi.astype(np.float32))
     assert gcdeform.mean_value_coordinates is mean_value_coordinates
+    assert gcdeform.mvc_gradients is mvc_gradients and gcdeform.mvc_jacobians is mvc_jacobians
 
 
 @pytest.mark.parametrize("call, match", [
@@ -226,6 +314,7 @@ def test_float32_chunks_progress_and_exports():
     (lambda v, f: mean_value_coordinates([[np.nan, 0, 0]], v, f), "NaN"),
     (lambda v, f: mean_value_coordinates([[0.5, 0.5, 0.5]], v, f, dtype=np.int32), "dtype"),
     (lambda v, f: mean_value_coordinates([[0.5, 0.5, 0.5]], v, np.array([[0, 1, 99]] * 4)), "indices"),
+    (lambda v, f: mvc_jacobians([[0.5, 0.5, 0.5]], v, f, v[:5]), "deformed cage"),
 ])
 def test_bad_input_is_refused(call, match):
     v, f = gcdeform.unit_cube()
