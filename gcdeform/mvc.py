@@ -69,6 +69,7 @@ the stable in-plane form runs only for the blocks where some lane needs it.
 """
 
 import numpy as np
+import numba
 from numba import njit, prange
 
 from ._simdmath import atan2
@@ -188,14 +189,17 @@ def _plane_sum(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
 
 @njit(cache=True, parallel=True)
 def _kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face_d, face_m, face_len,
-            face_g, tol, lanes, phi_out):
-    """Fill phi_out (N,V) with the mean value coordinates of ``points`` (N,3)."""
+            face_g, tol, lanes, workers, phi_out):
+    """Fill phi_out (N,V) with the mean value coordinates of ``points`` (N,3).
+
+    ``workers`` blocks of scratch (one per parallel task, reused over its blocks).
+    """
     n = points.shape[0]
     nv = cv.shape[0]
     ne = edges.shape[0]
     nt = faces.shape[0]
     nblocks = (n + lanes - 1) // lanes
-    nworkers = min(nblocks, 64)
+    nworkers = min(nblocks, workers)
     for worker in prange(nworkers):
         px = np.empty(lanes)
         py = np.empty(lanes)
@@ -329,6 +333,11 @@ def _kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face
                         phi_out[q, i] = w[i, p] * inv_w
 
 
+def _workers():
+    """Parallel tasks per kernel call: a few per thread balances the load; each allocates its scratch once."""
+    return 4 * numba.get_num_threads()
+
+
 def _check_points(points):
     pts = np.ascontiguousarray(points, dtype=np.float64)
     if pts.ndim == 1 and pts.shape == (3,):
@@ -382,7 +391,7 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
     for s in range(0, n, chunk_size):
         e = min(n, s + chunk_size)
         _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
-                g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, phi[s:e])
+                g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, _workers(), phi[s:e])
         if progress is not None:
             progress(e, n)
     return phi
@@ -424,7 +433,7 @@ def _plane_sum_grad(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
 
 @njit(cache=True, parallel=True)
 def _gradient_kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face_d, face_m,
-                     face_len, face_g, tol, lanes, grad_out):
+                     face_len, face_g, tol, lanes, workers, grad_out):
     """grad_out (V,N,3): grad phi_i at ``points`` (N,3); NaN rows for points on the cage.
 
     With w_k = (s_k Sigma + h K_k) / 4A, K_k = sum_j kappa_j G_jk (per face):
@@ -442,7 +451,7 @@ def _gradient_kernel(points, cv, edges, edge_vec, faces, face_edges, normals, ar
     ne = edges.shape[0]
     nt = faces.shape[0]
     nblocks = (n + lanes - 1) // lanes
-    nworkers = min(nblocks, 64)
+    nworkers = min(nblocks, workers)
     for worker in prange(nworkers):
         px = np.empty(lanes)
         py = np.empty(lanes)
@@ -607,28 +616,22 @@ def _gradient_kernel(points, cv, edges, edge_vec, faces, face_edges, normals, ar
                     wgy[p] += dw[i, 1, p]
                     wgz[p] += dw[i, 2, p]
             for p in range(lanes):
-                q = p0 + p
-                if q >= n:
-                    continue
-                if special[p] > 0.0:
-                    for i in range(nv):
-                        grad_out[i, q, 0] = np.nan
-                        grad_out[i, q, 1] = np.nan
-                        grad_out[i, q, 2] = np.nan
-                    continue
-                iw = 1.0 / wsum[p]
-                for i in range(nv):
+                wsum[p] = np.nan if special[p] > 0.0 else 1.0 / wsum[p]  # NaN rows on the cage
+            m = min(lanes, n - p0)
+            for i in range(nv):  # lanes innermost: consecutive points are adjacent in grad_out
+                for p in range(m):
+                    iw = wsum[p]
                     ph = w[i, p] * iw
-                    grad_out[i, q, 0] = (dw[i, 0, p] - ph * wgx[p]) * iw
-                    grad_out[i, q, 1] = (dw[i, 1, p] - ph * wgy[p]) * iw
-                    grad_out[i, q, 2] = (dw[i, 2, p] - ph * wgz[p]) * iw
+                    grad_out[i, p0 + p, 0] = (dw[i, 0, p] - ph * wgx[p]) * iw
+                    grad_out[i, p0 + p, 1] = (dw[i, 1, p] - ph * wgy[p]) * iw
+                    grad_out[i, p0 + p, 2] = (dw[i, 2, p] - ph * wgz[p]) * iw
 
 
 def _gradients(pts, g, tol):
     out = np.empty((len(g.vertices), len(pts), 3))
     if len(pts):
         _gradient_kernel(pts, g.vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
-                         g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, out)
+                         g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, _workers(), out)
     return out
 
 
