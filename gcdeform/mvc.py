@@ -31,8 +31,10 @@ area 2A, height h = e_0.N; m_k = N x d_k; G_jk = d_j.d_k):
 This is the paper's formula (``tests/test_mvc.py`` checks it against quadrature
 of the definition) written with vectors instead of the spherical angles and
 dihedral cosines of its pseudocode, so no acos, no asin near 1 and no
-sqrt(1 - c^2) appear. Every quantity is computed from differences of exact cage
-data except one:
+sqrt(1 - c^2) appear. (The paper's half-chord form theta = 2 asin(|u_a - u_b|/2)
+is accurate for small arcs but loses ~sqrt(eps) where theta -> pi, i.e. next to
+an edge: 8e-10 absolute at 1e-8 from it, against one ulp for the atan2.) Every
+quantity is computed from differences of exact cage data except one:
 
 **Near a face's plane, outside the face**, sigma is O(h^2) but is a sum of O(1)
 terms, so Sigma = sigma / h carries an error ~ eps / h (for x at 1e-9 of the
@@ -64,8 +66,15 @@ are the edge's linear interpolation -- the continuous limits of MVC.
 
 **Layout** (as in :mod:`gcdeform.green3d`): points in blocks of ``LANES``, inner
 loops over the lanes; theta, kappa and their gradients once per undirected edge
-(shared by its two faces), l_k once per vertex; two threads share the blocks;
-the stable in-plane form runs only for the blocks where some lane needs it.
+(shared by its two faces), l_k once per vertex; a few parallel tasks per numba
+thread share the blocks; the in-plane form runs only for the (block, face)
+pairs where some lane needs it.
+
+**Accuracy** (measured by the tests): phi to ~1e-14 of quadrature of the
+definition, in and near face planes and edge lines too; gradients to ~1e-11 of
+differences of phi there. Near the cage, grad phi = (grad w - phi grad W) / W
+cancels O(1/dist^2) terms, so the gradients' relative error grows like
+eps x diag / dist (~1e-7 at 1e-9 x diag); phi itself stays at rounding level.
 """
 
 import numpy as np
@@ -141,50 +150,59 @@ def _edge_b(t, ad, rho, hh):
     return rho * t * _atanc(z) / dens + atan2(t, rho)
 
 
-@njit(cache=True)
-def _plane_sum(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
-    """S = sigma / h^2 of one face whose plane passes near x, with x' outside the face.
-
-    (ax, ay, az), (bx, ...), (cx, ...) are e_0, e_1, e_2 = p_k - x; fd, fm (3,3)
-    the face's d_k and m_k, fl (3,) the |d_k|.
-    """
-    h = ax * nx + ay * ny + az * nz
+@njit(cache=True, inline="always")
+def _plane_edge(delta, h, ta, tb, ln):
+    """-sign(delta) |delta| int_ta^tb dt / ((delta^2 + t^2)(delta^2 + h^2 + t^2)): edge k's part of S."""
     hh = h * h
-    total = 0.0
-    for k in range(3):
-        if k == 0:  # edge 0: a = corner 1, b = corner 2
-            pax, pay, paz, pbx, pby, pbz = bx, by, bz, cx, cy, cz
-        elif k == 1:
-            pax, pay, paz, pbx, pby, pbz = cx, cy, cz, ax, ay, az
-        else:
-            pax, pay, paz, pbx, pby, pbz = ax, ay, az, bx, by, bz
-        dx, dy, dz = fd[k, 0], fd[k, 1], fd[k, 2]
-        ln = fl[k]
-        il = 1.0 / ln
-        delta = (pbx * fm[k, 0] + pby * fm[k, 1] + pbz * fm[k, 2]) * il
-        ad = abs(delta)
-        rho = np.sqrt(delta * delta + hh)
-        ta = -(pax * dx + pay * dy + paz * dz) * il
-        tb = -(pbx * dx + pby * dy + pbz * dz) * il
-        # closed form, cancellation-free unless both ends lie far on one side
-        r2 = rho * (rho + ad)
-        de_phi = (_edge_b(tb, ad, rho, hh) - _edge_b(ta, ad, rho, hh)) / r2 if r2 > 0.0 else 0.0
-        # both ends beyond 2 rho on one side: Gauss-Legendre in u = 1/t
-        atn, atb = abs(ta), abs(tb)
-        tn = min(atn, atb)
-        tf = max(atn, atb)
-        de = de_phi
-        if ta * tb > 0.0 and tn >= 2.0 * rho:
-            du = ln / (tn * tf)
-            um = 0.5 * (1.0 / tf + 1.0 / tn)
-            acc = 0.0
-            for g in range(_GL_X.size):
-                u = um + 0.5 * _GL_X[g] * du
-                u2 = u * u
-                acc += _GL_W[g] * u2 / ((1.0 + delta * delta * u2) * (1.0 + rho * rho * u2))
-            de = ad * acc * 0.5 * du
-        total -= de if delta > 0.0 else -de
-    return total
+    ad = abs(delta)
+    rho = np.sqrt(delta * delta + hh)
+    # closed form, cancellation-free unless both ends lie far on one side
+    r2 = rho * (rho + ad)
+    de = (_edge_b(tb, ad, rho, hh) - _edge_b(ta, ad, rho, hh)) / r2 if r2 > 0.0 else 0.0
+    # both ends beyond 2 rho on one side: Gauss-Legendre in u = 1/t
+    atn, atb = abs(ta), abs(tb)
+    tn = min(atn, atb)
+    tf = max(atn, atb)
+    if ta * tb > 0.0 and tn >= 2.0 * rho:
+        du = ln / (tn * tf)
+        um = 0.5 * (1.0 / tf + 1.0 / tn)
+        acc = 0.0
+        for g in range(_GL_X.size):
+            u = um + 0.5 * _GL_X[g] * du
+            u2 = u * u
+            acc += _GL_W[g] * u2 / ((1.0 + delta * delta * u2) * (1.0 + rho * rho * u2))
+        de = ad * acc * 0.5 * du
+    return -de if delta > 0.0 else de
+
+
+@njit(cache=True)
+def _plane_sum(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2):
+    """S = sigma / h^2 of a face whose plane passes near x, with x' outside the face.
+
+    Per edge k: delta_k (signed distance from x' to the edge's line), a_k, b_k the
+    positions tau_a < tau_b of its ends along the line, l_k = |d_k|; h the height.
+    All are linear in x, so differences of S can perturb them exactly.
+    """
+    return (_plane_edge(d0, h, a0, b0, l0) + _plane_edge(d1, h, a1, b1, l1)
+            + _plane_edge(d2, h, a2, b2, l2))
+
+
+@njit(cache=True, inline="always")
+def _plane_params(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
+    """(h, delta_k, tau_a,k, tau_b,k) of :func:`_plane_sum` from e_0, e_1, e_2 = p_k - x."""
+    h = ax * nx + ay * ny + az * nz
+    # edge k from corner a = k+1 to b = k+2: delta = e_b.m / |d|, tau = -e.d / |d|
+    i0, i1, i2 = 1.0 / fl[0], 1.0 / fl[1], 1.0 / fl[2]
+    d0 = (cx * fm[0, 0] + cy * fm[0, 1] + cz * fm[0, 2]) * i0
+    d1 = (ax * fm[1, 0] + ay * fm[1, 1] + az * fm[1, 2]) * i1
+    d2 = (bx * fm[2, 0] + by * fm[2, 1] + bz * fm[2, 2]) * i2
+    a0 = -(bx * fd[0, 0] + by * fd[0, 1] + bz * fd[0, 2]) * i0
+    b0 = -(cx * fd[0, 0] + cy * fd[0, 1] + cz * fd[0, 2]) * i0
+    a1 = -(cx * fd[1, 0] + cy * fd[1, 1] + cz * fd[1, 2]) * i1
+    b1 = -(ax * fd[1, 0] + ay * fd[1, 1] + az * fd[1, 2]) * i1
+    a2 = -(ax * fd[2, 0] + ay * fd[2, 1] + az * fd[2, 2]) * i2
+    b2 = -(bx * fd[2, 0] + by * fd[2, 1] + bz * fd[2, 2]) * i2
+    return h, d0, d1, d2, a0, a1, a2, b0, b1, b2
 
 
 @njit(cache=True, parallel=True)
@@ -287,9 +305,11 @@ def _kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face
                 if anyneed > 0.0:
                     for p in range(lanes):
                         if need[p] > 0.0:
-                            sig[p] = hb[p] * _plane_sum(
+                            h, d0, d1, d2, a0, a1, a2, b0, b1, b2 = _plane_params(
                                 ex[i0, p], ey[i0, p], ez[i0, p], ex[i1, p], ey[i1, p], ez[i1, p],
                                 ex[i2, p], ey[i2, p], ez[i2, p], nx, ny, nz, face_d[t], face_m[t], face_len[t])
+                            sig[p] = h * _plane_sum(h, d0, d1, d2, a0, a1, a2, b0, b1, b2,
+                                                    face_len[t, 0], face_len[t, 1], face_len[t, 2])
                 g00, g01, g02 = face_g[t, 0, 0], face_g[t, 0, 1], face_g[t, 0, 2]
                 g11, g12, g22 = face_g[t, 1, 1], face_g[t, 1, 2], face_g[t, 2, 2]
                 inv = 0.5 / area2[t]  # 1 / (4A)
@@ -397,37 +417,45 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
     return phi
 
 
+@njit(cache=True, inline="always")
+def _plane_diff(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2, st, n_c, m0, m1, m2, e0, e1, e2):
+    """dS/dx_c by a central difference of step st (n_c, m_k, e_k: component c of N, m_k, d_k)."""
+    dh = st * n_c
+    q0, q1, q2 = st * m0 / l0, st * m1 / l1, st * m2 / l2
+    t0, t1, t2 = st * e0 / l0, st * e1 / l1, st * e2 / l2
+    plus = _plane_sum(h - dh, d0 - q0, d1 - q1, d2 - q2, a0 + t0, a1 + t1, a2 + t2,
+                      b0 + t0, b1 + t1, b2 + t2, l0, l1, l2)
+    minus = _plane_sum(h + dh, d0 + q0, d1 + q1, d2 + q2, a0 - t0, a1 - t1, a2 - t2,
+                       b0 - t0, b1 - t1, b2 - t2, l0, l1, l2)
+    return (plus - minus) / (2.0 * st)
+
+
 @njit(cache=True)
-def _plane_sum_grad(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
+def _plane_sum_grad(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, nx, ny, nz, fd, fm, fl):
     """S of :func:`_plane_sum` and its gradient in x, by central differences.
 
-    The step is ``_FD_STEP`` times the distance from x to the face (x' is outside
-    it, so that is the distance to its boundary), well inside the region where S
-    is analytic: truncation ~ (1e-5)^2, rounding ~ eps / 1e-5 relative. The
-    gradient enters as h grad S with |h| < 1e-2 min l_k, next to the exact -S N.
+    x + st e_c moves h by -st N_c, delta_k by -st m_k,c / |d_k| and both tau_k by
+    +st d_k,c / |d_k|: the differences perturb these face-relative quantities
+    exactly (perturbing x would add its rounding, ~eps |x|, which next to an
+    edge is a large relative change of the geometry). The step is ``_FD_STEP``
+    times the distance from x to the face (x' is outside it: the distance to its
+    nearest edge), inside the region where S is analytic: truncation ~ 1e-10,
+    rounding ~ eps / 1e-5. The gradient enters as h grad S next to the exact -S N.
     """
-    s = _plane_sum(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl)
-    dist2 = np.inf
-    for k in range(3):
-        if k == 0:
-            pax, pay, paz, pbx, pby, pbz = bx, by, bz, cx, cy, cz
-        elif k == 1:
-            pax, pay, paz, pbx, pby, pbz = cx, cy, cz, ax, ay, az
-        else:
-            pax, pay, paz, pbx, pby, pbz = ax, ay, az, bx, by, bz
-        dx, dy, dz = pax - pbx, pay - pby, paz - pbz
-        lam = (pax * dx + pay * dy + paz * dz) / (dx * dx + dy * dy + dz * dz)
-        lam = min(1.0, max(0.0, lam))
-        rx, ry, rz = pax - lam * dx, pay - lam * dy, paz - lam * dz
-        dist2 = min(dist2, rx * rx + ry * ry + rz * rz)
+    l0, l1, l2 = fl[0], fl[1], fl[2]
+    s = _plane_sum(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2)
+    hh = h * h
+    o0 = max(a0, max(-b0, 0.0))  # overhang of the foot point beyond the segment
+    o1 = max(a1, max(-b1, 0.0))
+    o2 = max(a2, max(-b2, 0.0))
+    dist2 = min(hh + d0 * d0 + o0 * o0, min(hh + d1 * d1 + o1 * o1, hh + d2 * d2 + o2 * o2))
     st = _FD_STEP * np.sqrt(dist2)
-    # x + st e_c  <=>  e_k - st e_c
-    gx = (_plane_sum(ax - st, ay, az, bx - st, by, bz, cx - st, cy, cz, nx, ny, nz, fd, fm, fl)
-          - _plane_sum(ax + st, ay, az, bx + st, by, bz, cx + st, cy, cz, nx, ny, nz, fd, fm, fl)) / (2.0 * st)
-    gy = (_plane_sum(ax, ay - st, az, bx, by - st, bz, cx, cy - st, cz, nx, ny, nz, fd, fm, fl)
-          - _plane_sum(ax, ay + st, az, bx, by + st, bz, cx, cy + st, cz, nx, ny, nz, fd, fm, fl)) / (2.0 * st)
-    gz = (_plane_sum(ax, ay, az - st, bx, by, bz - st, cx, cy, cz - st, nx, ny, nz, fd, fm, fl)
-          - _plane_sum(ax, ay, az + st, bx, by, bz + st, cx, cy, cz + st, nx, ny, nz, fd, fm, fl)) / (2.0 * st)
+    gx = _plane_diff(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2, st, nx, fm[0, 0], fm[1, 0], fm[2, 0],
+                     fd[0, 0], fd[1, 0], fd[2, 0])
+    gy = _plane_diff(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2, st, ny, fm[0, 1], fm[1, 1], fm[2, 1],
+                     fd[0, 1], fd[1, 1], fd[2, 1])
+    gz = _plane_diff(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2, st, nz, fm[0, 2], fm[1, 2], fm[2, 2],
+                     fd[0, 2], fd[1, 2], fd[2, 2])
     return s, gx, gy, gz
 
 
@@ -570,10 +598,11 @@ def _gradient_kernel(points, cv, edges, edge_vec, faces, face_edges, normals, ar
                 if anyneed > 0.0:
                     for p in range(lanes):
                         if need[p] > 0.0:
-                            sv, gx, gy, gz = _plane_sum_grad(
+                            h, d0, d1, d2, a0, a1, a2, b0, b1, b2 = _plane_params(
                                 ex[i0, p], ey[i0, p], ez[i0, p], ex[i1, p], ey[i1, p], ez[i1, p],
                                 ex[i2, p], ey[i2, p], ez[i2, p], nx, ny, nz, face_d[t], face_m[t], face_len[t])
-                            h = hb[p]
+                            sv, gx, gy, gz = _plane_sum_grad(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, nx, ny, nz,
+                                                             face_d[t], face_m[t], face_len[t])
                             sig[p] = h * sv
                             dsx[p] = -sv * nx + h * gx
                             dsy[p] = -sv * ny + h * gy

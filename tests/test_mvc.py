@@ -160,7 +160,9 @@ def test_near_the_cage(delta, side):
     # gradients stay finite; their identities lose ~eps / delta to the w / sum w cancellation
     dphi = mvc_gradients(x, v, f)
     assert np.all(np.isfinite(dphi))
-    assert np.abs(np.einsum("pvc,vr->prc", dphi, v) - np.eye(3)).max() <= 5e-12 / delta
+    # measured 3e-9 (1e-6) and 2.5e-6 (1e-9); differencing x itself in the in-plane term gave 9e-4 at 1e-9
+    assert np.abs(np.einsum("pvc,vr->prc", dphi, v) - np.eye(3)).max() <= 2e-14 / delta
+    assert np.abs(dphi.sum(axis=1)).max() <= 2e-14 / delta
 
 
 def test_points_on_the_cage():
