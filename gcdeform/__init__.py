@@ -34,6 +34,10 @@ _EXPORTS = {
     "CageError": "cage",
     "unit_cube": "cage",
     "face_normals": "cage",
+    "mean_value_coordinates": "mvc",
+    "mvc_gradients": "mvc",
+    "mvc_jacobians": "mvc",
+    "MVCGeometry": "mvc",
 }
 
 __all__ = sorted(_EXPORTS)
