@@ -208,10 +208,12 @@ def _checked_cage(path, con, fix_orientation):
 @click.option("--fix-orientation", is_flag=True, help="Flip an inside-out cage instead of refusing it.")
 @click.option("--merge", is_flag=True,
               help="Merge vertices a loader splits (e.g. OBJ UV seams) back to the file's positions.")
+@click.option("--coords", type=click.Choice(["green", "mvc"]), default="green", show_default=True,
+              help="Green Coordinates, or mean value coordinates (3D; the affine-invariant baseline).")
 @force_option
 @quiet_option
 @command
-def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, force, quiet):
+def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords, force, quiet):
     """Compute the Green Coordinates of every MESH vertex w.r.t. CAGE.
 
     CAGE is a closed, manifold triangle (or polygon) cage, outward oriented.
@@ -227,7 +229,7 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, force,
     import numpy as np
 
     from . import schema
-    from .coordinates import bind_points
+    from .coordinates import bind_kind
     from .meshio import atomic_write, read_mesh
 
     con = Console(quiet)
@@ -240,8 +242,8 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, force,
     pts = _planar(m.vertices, cv.shape[1], mesh)
     update, close = con.progress(len(pts), "bind")
     try:
-        phi, psi, where = bind_points(pts, cv, cf, exit_faces=exits,
-                                      dtype=np.float32 if float32 else np.float64, progress=update)
+        phi, psi, where = bind_kind(coords, pts, cv, cf, exit_faces=exits,
+                                    dtype=np.float32 if float32 else np.float64, progress=update)
     finally:
         close()
     extra = dict(exterior=where["exterior"], exit_face=where["exit_face"], on_surface=where["on_surface"],
@@ -250,7 +252,7 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, force,
         extra["mesh_uv"] = np.asarray(m.uv, dtype=np.float64)
     if getattr(m, "colors", None) is not None:
         extra["mesh_colors"] = np.asarray(m.colors, dtype=np.uint8)
-    b = schema.Bind(phi=phi, psi=psi, mesh_vertices=m.vertices, mesh_faces=m.faces,
+    b = schema.Bind(phi=phi, psi=psi, mesh_vertices=m.vertices, mesh_faces=m.faces, kind=coords,
                     cage_vertices=cv, cage_faces=cf, mesh_source=mesh, cage_source=cage, extra=extra)
     with atomic_write(output, "wb") as fh:
         schema.save(fh, b)
@@ -375,11 +377,12 @@ def interpolate_frames(stack, frames):
 
 
 def _output_names(pattern, stems, many):
-    if not many:
-        return [pattern]
+    """Output paths from a pattern with {stem} and/or {index}; several outputs need one."""
     if "{" not in pattern:
-        raise Failure(f"{pattern}: several cages need an output pattern with {{stem}} or {{index}}, "
-                      "e.g. 'out/{stem}.ply' or 'frames/f{index:04d}.ply'")
+        if many:
+            raise Failure(f"{pattern}: several cages need an output pattern with {{stem}} or {{index}}, "
+                          "e.g. 'out/{stem}.ply' or 'frames/f{index:04d}.ply'")
+        return [pattern]
     try:
         names = [pattern.format(stem=s, index=i) for i, s in enumerate(stems)]
     except (KeyError, IndexError, ValueError) as e:
@@ -524,7 +527,8 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
     from . import report as rp
     from . import schema
     from .deformation import deform
-    from .jacobian import distortion, jacobians
+    from .coordinates import jacobians_kind
+    from .jacobian import distortion
     from .meshio import atomic_write, write_mesh
 
     con = Console(quiet)
@@ -535,8 +539,9 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
         _check_output(n, [coords, *cages], force)
     update, close = con.progress(len(b.mesh_vertices), "report")
     try:
-        jac = jacobians(b.mesh_vertices[:, :b.dim], b.cage_vertices, b.cage_faces, stack, progress=update,
-                        exit_face=b.extra.get("exit_face"), on_surface=b.extra.get("on_surface"))
+        jac = jacobians_kind(b.kind, b.mesh_vertices[:, :b.dim], b.cage_vertices, b.cage_faces, stack,
+                             progress=update, exit_face=b.extra.get("exit_face"),
+                             on_surface=b.extra.get("on_surface"))
     finally:
         close()
     metrics = distortion(jac)
@@ -570,3 +575,93 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
             rp.plot_histograms(fh, labels, list(metrics[metric]), weights, metric)
     if not all(rp.passed(s) for s in summaries):
         sys.exit(EXIT_GATE)
+
+
+# ----------------------------------------------------------------------------- compare
+
+
+@main.command()
+@click.argument("mesh")
+@click.argument("cage")
+@click.argument("poses", nargs=-1, required=True)
+@click.option("--coords", "kinds", default="green,mvc", show_default=True,
+              help="Comma-separated coordinate kinds to compare: green, mvc.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON (schema gcdeform.compare/1).")
+@click.option("--plot", help="Write the K histograms of the kinds overlaid, one panel per pose (.png).")
+@click.option("--output", help="Write each deformed mesh: a pattern with {kind} (and {stem}/{index} "
+                               "for several poses), e.g. 'out/{stem}_{kind}.ply'.")
+@click.option("--exit-faces", metavar="LIST|auto", help="As for bind (Green Coordinates only).")
+@click.option("--merge", is_flag=True, help="As for bind: merge vertices a loader splits.")
+@force_option
+@quiet_option
+@command
+def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, force, quiet):
+    """Deform MESH by each pose with several coordinate kinds and compare their distortion.
+
+    Binds MESH to CAGE with each kind in memory, applies every pose and prints
+    the conformal distortion K = sigma_1/|sigma_3| (median, p95, max) and the
+    inverted vertices side by side, per pose and kind. Mean value coordinates
+    are affine invariant, so shear and anisotropic stretch pass into the mesh;
+    Green Coordinates stay close to conformal.
+
+    \b
+    Example:
+      gcdeform compare fixtures/arm/arm.obj fixtures/arm/arm_cage.obj \\
+          fixtures/arm/arm_cage_pose1.obj --plot compare.png
+    """
+    import json
+    from types import SimpleNamespace
+
+    from . import report as rp
+    from .coordinates import KINDS, bind_kind, jacobians_kind
+    from .deformation import deform
+    from .jacobian import distortion
+    from .meshio import atomic_write, read_mesh, write_mesh
+
+    con = Console(quiet)
+    chosen = [k.strip() for k in kinds.split(",") if k.strip()]
+    bad = [k for k in chosen if k not in KINDS]
+    if bad or not chosen:
+        raise click.BadParameter(f"unknown kind(s) {', '.join(bad) or '(none)'}; choose from {', '.join(KINDS)}",
+                                 param_hint="--coords")
+    m = read_mesh(mesh, merge=merge)
+    cv, cf, _ = _checked_cage(cage, con, False)
+    pts = _planar(m.vertices, cv.shape[1], mesh)
+    rest = SimpleNamespace(cage_vertices=cv, cage_faces=cf, extra={})
+    stack, stems, labels = _read_poses(poses, rest, con)
+    names = {}
+    if output:
+        if "{kind}" not in output:
+            raise Failure(f"{output}: the output pattern needs {{kind}}")
+        for kind in chosen:
+            names[kind] = _output_names(output.replace("{kind}", kind), stems, len(stack) > 1)
+            for n in names[kind]:
+                _check_output(n, [mesh, cage, *poses], force)
+    if plot:
+        _check_output(plot, [mesh, cage, *poses], force)
+    has_faces = len(m.faces) > 0
+    weights = rp.vertex_areas(m.vertices, m.faces) if has_faces else None
+    exits = _parse_exit_faces(exit_faces)
+    results = {}
+    for kind in chosen:
+        con.info(f"binding with {kind} coordinates")
+        phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exits)
+        jac = jacobians_kind(kind, pts, cv, cf, stack, exit_face=where["exit_face"], on_surface=where["on_surface"])
+        results[kind] = distortion(jac)
+        if output:
+            positions = _with_z(deform(phi, psi, cv, stack, cf), m.vertices)
+            for k, name in enumerate(names[kind]):
+                write_mesh(name, positions[k], faces=m.faces if has_faces else None, normals=True)
+    doc = dict(schema="gcdeform.compare/1", mesh=mesh, cage=cage, points=int(len(pts)),
+               weighting="vertex-area" if has_faces else "uniform", kinds=chosen, poses=[])
+    for k, label in enumerate(labels):
+        doc["poses"].append(dict(cage=label, index=k, kinds={
+            kind: rp.cage_summary(label, k, {x: results[kind][x][k] for x in rp.METRICS}, weights)
+            for kind in chosen}))
+    if as_json:
+        click.echo(json.dumps(doc, indent=2))
+    else:
+        click.echo(rp.format_comparison(doc))
+    if plot:
+        with atomic_write(plot, "wb") as fh:
+            rp.plot_comparison(fh, labels, {kind: list(results[kind]["conformal"]) for kind in chosen}, weights)

@@ -119,3 +119,40 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
         rows = np.flatnonzero(on)
         phi[rows], psi[rows] = limit(pts[rows], g, tol * g.diagonal)
     return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=exit_face)
+
+
+KINDS = ("green", "mvc")
+
+
+def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None):
+    """:func:`bind_points` for ``kind="green"``; mean value coordinates for ``"mvc"``.
+
+    Mean value coordinates have no face terms (psi has no columns) and are
+    defined outside the cage too, so they need no exit faces.
+    """
+    if kind == "green":
+        return bind_points(points, vertices, faces, exit_faces=exit_faces, dtype=dtype, progress=progress)
+    if kind != "mvc":
+        raise ValueError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
+    if np.shape(vertices)[-1] != 3:
+        raise ValueError("mean value coordinates are implemented for 3D cages only")
+    from .mvc import mean_value_coordinates
+
+    phi = mean_value_coordinates(points, vertices, faces, dtype=dtype, progress=progress)
+    n = len(phi)
+    none = np.zeros(n, dtype=bool)
+    return phi, np.zeros((n, 0), dtype=phi.dtype), dict(on_surface=none, exterior=none,
+                                                        exit_face=np.full(n, -1, dtype=np.int64))
+
+
+def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, on_surface=None, progress=None):
+    """The Jacobians of the deformation by ``kind`` coordinates (see :func:`bind_kind`)."""
+    if kind == "mvc":
+        from .mvc import mvc_jacobians
+
+        out = mvc_jacobians(points, vertices, faces, deformed, progress=progress)
+        return out
+    from .jacobian import jacobians
+
+    return jacobians(points, vertices, faces, deformed, exit_face=exit_face, on_surface=on_surface,
+                     progress=progress)

@@ -62,6 +62,7 @@ at zero.
 import numpy as np
 from numba import njit, prange
 
+from . import _jit  # noqa: F401  (threading layer)
 from ._simdmath import atan2, log_inplace
 from .cage import CageError, bounding_diagonal
 from .deformation import deform_basis

@@ -245,6 +245,29 @@ def _gradient_rows_2d(pts, g, out=None):
     return np.concatenate([dphi.transpose(1, 2, 0), dpsi.transpose(1, 2, 0)])
 
 
+def chunked_jacobians(gradient_rows, basis, n, *, chunk_size=1024, progress=None):
+    """Jacobians ``DF = sum_r b_r grad c_r^T`` of any deformation linear in its coordinates.
+
+    ``gradient_rows(s, e)`` -> (R, d, e-s): the gradients of the R coordinate
+    functions at points s..e-1; ``basis`` (K, R, d): the rows the coordinates
+    multiply for each of K poses (``[v'; s n']`` for Green Coordinates, the
+    deformed vertices for mean value coordinates). Returns (K, n, d, d), from one
+    (K d x R) x (R x d c) matrix product per chunk of c points, so the gradients
+    are never stored for all points.
+    """
+    k, _, d = basis.shape
+    bt = np.ascontiguousarray(basis.transpose(0, 2, 1).reshape(k * d, -1))  # (K*d, R)
+    out = np.empty((k, n, d, d))
+    for s in range(0, n, chunk_size):
+        e = min(n, s + chunk_size)
+        grad = gradient_rows(s, e)
+        jj = bt @ grad.reshape(grad.shape[0], -1)  # (K*d, d*c): [k*d+r, c*n+p]
+        out[:, s:e] = jj.reshape(k, d, d, e - s).transpose(0, 3, 1, 2)
+        if progress is not None:
+            progress(e, n)
+    return out
+
+
 def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None, on_surface=None,
               chunk_size=1024, progress=None):
     """Jacobians DF of the deformation at ``points`` for one or several deformed cages.
@@ -284,12 +307,9 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     stack = new[None] if single else new
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, d)
     basis = deform_basis(g.vertices, stack, cells)  # (K, V+T, d)
-    k = len(stack)
-    bt = np.ascontiguousarray(basis.transpose(0, 2, 1).reshape(k * d, -1))  # (K*d, V+T)
-    out = np.empty((k, len(pts), d, d))
-    buf = np.empty((len(basis[0]) * min(chunk_size, len(pts)) * d))  # reused by every chunk
-    for s in range(0, len(pts), chunk_size):
-        e = min(len(pts), s + chunk_size)
+    buf = np.empty((basis.shape[1] * min(chunk_size, len(pts)) * d))  # reused by every chunk
+
+    def gradient_rows(s, e):
         grad = rows_of(pts[s:e], g, buf)  # (V+T, d, c)
         if exit_face is not None:
             ext = np.flatnonzero(exit_face[s:e] >= 0)
@@ -299,10 +319,9 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
                 for c in range(cells.shape[1]):
                     np.add.at(grad, (cells[r, c], slice(None), ext), da[:, c])
                 np.add.at(grad, (nv + r, slice(None), ext), dh)
-        jj = bt @ grad.reshape(grad.shape[0], -1)  # (K*d, d*c): [k*d+r, c*n+p]
-        out[:, s:e] = jj.reshape(k, d, d, e - s).transpose(0, 3, 1, 2)
-        if progress is not None:
-            progress(e, len(pts))
+        return grad
+
+    out = chunked_jacobians(gradient_rows, basis, len(pts), chunk_size=chunk_size, progress=progress)
     if on_surface is not None:
         out[:, np.asarray(on_surface, bool)] = np.nan
     return out[0] if single else out

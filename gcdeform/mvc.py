@@ -81,6 +81,7 @@ import numpy as np
 import numba
 from numba import njit, prange
 
+from . import _jit  # noqa: F401  (threading layer)
 from ._simdmath import atan2
 from .cage import as_cage, bounding_diagonal, face_cross, unique_edges
 
@@ -688,28 +689,6 @@ def mvc_gradients(points, vertices, faces, *, surface_tol=1e-12, cage=None):
     return np.ascontiguousarray(grad.transpose(1, 0, 2))
 
 
-def chunked_jacobians(gradient_rows, basis, points, *, chunk_size=2048, progress=None):
-    """Jacobians ``DF = sum_r b_r grad c_r^T`` of any linear-in-coordinates deformation, chunk by chunk.
-
-    ``gradient_rows(pts)`` -> (R, c, 3): the gradients of the R coordinate
-    functions at ``pts`` (c,3); ``basis`` (K, R, 3): the rows the coordinates
-    multiply for each of K poses (for MVC the deformed vertices; for Green
-    Coordinates ``[v'; s n']``). Returns (K, N, 3, 3). One (3K x R) x (R x 3c)
-    matrix product per chunk, so the gradients are never stored for all points.
-    """
-    k = basis.shape[0]
-    bt = np.ascontiguousarray(basis.transpose(0, 2, 1).reshape(k * 3, -1))  # (K*3, R)
-    out = np.empty((k, len(points), 3, 3))
-    for s in range(0, len(points), chunk_size):
-        e = min(len(points), s + chunk_size)
-        grad = gradient_rows(points[s:e])  # (R, c, 3)
-        jj = bt @ grad.reshape(grad.shape[0], -1)  # (K*3, c*3): [k*3+r, p*3+c]
-        out[:, s:e] = jj.reshape(k, 3, e - s, 3).transpose(0, 2, 1, 3)
-        if progress is not None:
-            progress(e, len(points))
-    return out
-
-
 def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_tol=1e-12, chunk_size=2048,
                   progress=None):
     """Jacobians DF of the MVC deformation ``F(x) = sum_i phi_i(x) v'_i`` at ``points``.
@@ -735,5 +714,8 @@ def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_to
         raise ValueError(f"deformed cage has shape {new.shape}, rest cage {g.vertices.shape}")
     pts = _check_points(points)
     tol = surface_tol * g.diagonal
-    out = chunked_jacobians(lambda p: _gradients(p, g, tol), stack, pts, chunk_size=chunk_size, progress=progress)
+    from .jacobian import chunked_jacobians
+
+    out = chunked_jacobians(lambda s, e: _gradients(pts[s:e], g, tol).transpose(0, 2, 1), stack, len(pts),
+                            chunk_size=chunk_size, progress=progress)
     return out[0] if single else out

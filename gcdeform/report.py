@@ -130,3 +130,46 @@ def plot_histograms(path_or_file, names, values, weights, metric="conformal"):
     fig.tight_layout()
     fig.savefig(path_or_file, format="png", dpi=110)
     plt.close(fig)
+
+
+def format_comparison(doc):
+    """The table of ``gcdeform compare``: K median / p95 / max and inversions per pose and kind."""
+    lines = [f"{doc['mesh']} in {doc['cage']}: {doc['points']} points, statistics weighted by {doc['weighting']}",
+             "", f"  {'pose':<32}{'kind':<8}{'K median':>12}{'K p95':>12}{'K max':>12}{'inverted':>10}"]
+    for pose in doc["poses"]:
+        for kind, c in pose["kinds"].items():
+            k = c["metrics"]["conformal"]
+            name = pose["cage"] if len(pose["cage"]) <= 30 else "..." + pose["cage"][-27:]
+            lines.append(f"  {name:<32}{kind:<8}{_fmt(k['median']):>12}{_fmt(k['p95']):>12}"
+                         f"{_fmt(k['max']):>12}{c['inverted']:>10}")
+    return "\n".join(lines)
+
+
+def plot_comparison(path_or_file, names, values_by_kind, weights):
+    """One panel per pose, the conformal distortion histograms of each kind overlaid (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    k = len(names)
+    fig, axes = plt.subplots(k, 1, figsize=(7, 2.4 * k + 0.6), squeeze=False)
+    colors = {"green": "#1b9e77", "mvc": "#d95f02"}
+    for row, name in enumerate(names):
+        ax = axes[row, 0]
+        vals = {kind: v[row] for kind, v in values_by_kind.items()}
+        finite = np.concatenate([v[np.isfinite(v)] for v in vals.values()])
+        hi = float(np.quantile(finite, 0.999)) if finite.size else 2.0
+        bins = np.linspace(1.0, max(hi, 1.0 + 1e-6), 60)
+        for kind, v in vals.items():
+            ok = np.isfinite(v)
+            ax.hist(np.clip(v[ok], 1.0, hi), bins=bins, weights=None if weights is None else weights[ok],
+                    alpha=0.55, label=kind, color=colors.get(kind))
+        ax.set_yscale("log")  # the tails are what tells the kinds apart
+        ax.set_title(name, fontsize=9, loc="left")
+        ax.set_ylabel("area" if weights is not None else "vertices", fontsize=8)
+        ax.legend(fontsize=8)
+    axes[-1, 0].set_xlabel("conformal distortion K = sigma_1 / sigma_3")
+    fig.tight_layout()
+    fig.savefig(path_or_file, format="png", dpi=110)
+    plt.close(fig)

@@ -7,7 +7,7 @@ columns are cage vertices / cage faces in cage file order):
 key            shape, dtype meaning
 ============== ============ =====================================================
 format_version ()  int64    1; readers refuse newer versions
-kind           ()  str      ``"green"``
+kind           ()  str      ``"green"``, or ``"mvc"`` (mean value coordinates; psi (N,0))
 dim            ()  int64    3, or 2 for a polygon cage
 phi            (N,V) f8/f4  vertex coordinates
 psi            (N,T) f8/f4  face (normal) coordinates; T = cage edges in 2D
@@ -160,7 +160,9 @@ def _validate(path, b, data):
     d = b.cage_vertices.shape[1] if b.cage_vertices.ndim == 2 else -1
     if int(data["dim"]) != d or d not in (2, 3):
         raise BindFileError(f"{path}: inconsistent dimension")
-    if b.phi.shape != (n, v) or b.psi.shape[0] != n or (b.kind == "green" and b.psi.shape[1] != t):
+    if b.kind not in ("green", "mvc"):
+        raise BindFileError(f"{path}: unknown coordinates kind {b.kind!r}")
+    if b.phi.shape != (n, v) or b.psi.shape[0] != n or b.psi.shape[1] != (t if b.kind == "green" else 0):
         raise BindFileError(
             f"{path}: phi {b.phi.shape} / psi {b.psi.shape} do not match {n} points, {v} cage vertices, {t} faces")
     if b.phi.dtype.kind != "f" or b.psi.dtype.kind != "f":

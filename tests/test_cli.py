@@ -256,3 +256,30 @@ def test_report_outputs_and_finite_differences(arm_bind, tmp_path):
     s_fd = np.linalg.svd(fd, compute_uv=False)
     s = pv["singular_values"][idx]
     assert np.abs(s_fd - np.abs(s)).max() <= 1e-6 * np.abs(s).max()
+
+
+def test_mvc_bind_apply_report(tmp_path):
+    out = tmp_path / "mvc.npz"
+    run("bind", ARM, ARM_CAGE, "-o", out, "--coords", "mvc", "-q")
+    b = schema.load(out)
+    assert b.kind == "mvc" and b.psi.shape == (2089, 0)
+    assert json.loads(run("info", out, "--json").output)["kind"] == "mvc"
+    run("apply", out, ARM_CAGE, "-o", tmp_path / "rest.npy", "-q")
+    assert np.abs(np.load(tmp_path / "rest.npy") - b.mesh_vertices).max() <= 1e-9 * 60
+    d = json.loads(run("report", out, ARM_POSE, "--json").output)
+    assert 1.0 <= d["cages"][0]["metrics"]["conformal"]["max"] < 10
+
+
+def test_compare_on_the_arm(tmp_path):
+    r = run("compare", ARM, ARM_CAGE, ARM_POSE, "--json", "--plot", tmp_path / "c.png",
+            "--output", str(tmp_path / "{stem}_{kind}.ply"), "-q")
+    d = json.loads(r.output)
+    assert d["schema"] == "gcdeform.compare/1" and d["kinds"] == ["green", "mvc"]
+    kinds = d["poses"][0]["kinds"]
+    # the point of the comparison: Green Coordinates distort less than mean value coordinates
+    assert kinds["green"]["metrics"]["conformal"]["p95"] < kinds["mvc"]["metrics"]["conformal"]["p95"]
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+    for kind in ("green", "mvc"):
+        assert len(read_mesh(tmp_path / f"arm_cage_pose1_{kind}.ply").vertices) == 2089
+    r = run("compare", ARM, ARM_CAGE, ARM_POSE, "--coords", "green,harmonic", ok=False)
+    assert r.exit_code == 2 and "harmonic" in r.output
