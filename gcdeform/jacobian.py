@@ -168,20 +168,19 @@ def _store_gradients(fac, corner_ptr, corner_slots, lanes, acc, p0, out):
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"}, parallel=True)
 def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_sigma,
-                     face_consts, corner_ptr, corner_slots, lanes, threads, out):
-    """out (V+T, 3, N): rows 0..V-1 grad phi_i, rows V.. grad psi_j, for ``points`` (N,3)."""
+                     face_consts, corner_ptr, corner_slots, lanes, vtx, inv, edg, fac, small, out):
+    """out (V+T, 3, N): rows 0..V-1 grad phi_i, rows V.. grad psi_j, for ``points`` (N,3).
+
+    The workspaces (one per worker along their first axis) come from the caller,
+    so that successive chunks reuse memory that is already mapped.
+    """
     n = points.shape[0]
-    nv, ne, nt = cv.shape[0], edges.shape[0], faces.shape[0]
     nblocks = (n + lanes - 1) // lanes
-    nworkers = max(1, min(nblocks, threads))
+    nworkers = max(1, min(nblocks, vtx.shape[0]))
     for worker in prange(nworkers):
-        pts = np.empty(3 * _S)
-        dmin = np.empty(_S)
-        vtx = np.empty((nv, 4 * _S))
-        inv = np.empty((nv, _S))
-        edg = np.empty((ne, _EDGE_SLOTS * _S))
-        acc = np.empty(3 * _S)
-        fac = np.empty((nt, _FACE_SLOTS * _S))
+        pts = small[worker, :3 * _S]
+        dmin = small[worker, 3 * _S:4 * _S]
+        acc = small[worker, 4 * _S:]
         for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
             p0 = blk * lanes
             for p in range(lanes):
@@ -190,11 +189,29 @@ def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, f
                 pts[_S + p] = points[q, 1]
                 pts[2 * _S + p] = points[q, 2]
                 dmin[p] = np.inf
-            _vertex_stage(pts, cv, lanes, vtx, dmin)
-            _inverse_lengths(vtx, lanes, inv)
-            _gradient_edge_stage(vtx, inv, edges, edge_vec, edge_len, edge_scale, lanes, edg)
-            _gradient_face_stage(vtx, edg, faces, face_edges, face_sigma, face_consts, lanes, fac)
-            _store_gradients(fac, corner_ptr, corner_slots, lanes, acc, p0, out)
+            _vertex_stage(pts, cv, lanes, vtx[worker], dmin)
+            _inverse_lengths(vtx[worker], lanes, inv[worker])
+            _gradient_edge_stage(vtx[worker], inv[worker], edges, edge_vec, edge_len, edge_scale, lanes, edg[worker])
+            _gradient_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, lanes,
+                                 fac[worker])
+            _store_gradients(fac[worker], corner_ptr, corner_slots, lanes, acc, p0, out)
+
+
+class _GradientWorkspace:
+    """What the gradient kernel needs besides its output, allocated once per cage and reused."""
+
+    def __init__(self, g):
+        w = get_num_threads()
+        nv, ne, nt = len(g.vertices), len(g.edges), len(g.faces)
+        self.vtx = np.empty((w, nv, 4 * _S))
+        self.inv = np.empty((w, nv, _S))
+        self.edg = np.empty((w, ne, _EDGE_SLOTS * _S))
+        self.fac = np.empty((w, nt, _FACE_SLOTS * _S))
+        self.small = np.empty((w, 7 * _S))  # points, min distance, accumulator
+        # the corners at each vertex, as offsets of their slots in the face rows (CSR)
+        order = np.argsort(g.faces.ravel(), kind="stable")
+        self.slots = (_FACE_SLOTS * (order // 3) + 3 * (order % 3)) * _S
+        self.ptr = np.searchsorted(g.faces.ravel()[order], np.arange(nv + 1))
 
 
 def green_gradients_3d(points, vertices, faces, *, cage=None):
@@ -219,25 +236,24 @@ def green_gradients_3d(points, vertices, faces, *, cage=None):
     return np.ascontiguousarray(grad[:nv].transpose(2, 0, 1)), np.ascontiguousarray(grad[nv:].transpose(2, 0, 1))
 
 
-def _gradients(pts, g, out=None):
+def _gradients(pts, g, out=None, work=None):
     """(V+T, 3, N) gradients of phi and psi at ``pts`` (N,3) for a :class:`CageGeometry`.
 
-    ``out`` may be a reused buffer of at least that size (fresh memory costs a
-    page fault per page, more than the kernel on some machines).
+    ``out`` may be a reused buffer of at least that size and ``work`` a reused
+    :class:`_GradientWorkspace`: fresh memory costs a page fault per page, more
+    than the kernel itself on some machines.
     """
     shape = (len(g.vertices) + len(g.faces), 3, len(pts))
     out = np.empty(shape) if out is None else out.reshape(-1)[:np.prod(shape)].reshape(shape)
     if len(pts):
-        # the corners at each vertex, as offsets of their slots in the face rows (CSR)
-        order = np.argsort(g.faces.ravel(), kind="stable")
-        slots = (_FACE_SLOTS * (order // 3) + 3 * (order % 3)) * _S
-        ptr = np.searchsorted(g.faces.ravel()[order], np.arange(len(g.vertices) + 1))
+        w = work if work is not None else _GradientWorkspace(g)
         _gradient_kernel(pts, g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
-                         g.face_edge_sigma, g.face_consts, ptr, slots, LANES, get_num_threads(), out)
+                         g.face_edge_sigma, g.face_consts, w.ptr, w.slots, LANES, w.vtx, w.inv, w.edg, w.fac,
+                         w.small, out)
     return out
 
 
-def _gradient_rows_2d(pts, g, out=None):
+def _gradient_rows_2d(pts, g, out=None, work=None):
     """(V+E, 2, N) gradients of the 2D coordinates (the layout of :func:`_gradients`)."""
     from .green2d import green_coordinates_2d
 
@@ -255,16 +271,21 @@ def chunked_jacobians(gradient_rows, basis, n, *, chunk_size=1024, progress=None
     (K d x R) x (R x d c) matrix product per chunk of c points, so the gradients
     are never stored for all points.
     """
+    from threadpoolctl import threadpool_limits
+
     k, _, d = basis.shape
     bt = np.ascontiguousarray(basis.transpose(0, 2, 1).reshape(k * d, -1))  # (K*d, R)
     out = np.empty((k, n, d, d))
-    for s in range(0, n, chunk_size):
-        e = min(n, s + chunk_size)
-        grad = gradient_rows(s, e)
-        jj = bt @ grad.reshape(grad.shape[0], -1)  # (K*d, d*c): [k*d+r, c*n+p]
-        out[:, s:e] = jj.reshape(k, d, d, e - s).transpose(0, 3, 1, 2)
-        if progress is not None:
-            progress(e, n)
+    # The products are small next to the gradient kernels; a multi-threaded BLAS
+    # would spin between them and take the cores the kernels' threads need.
+    with threadpool_limits(limits=1, user_api="blas"):
+        for s in range(0, n, chunk_size):
+            e = min(n, s + chunk_size)
+            grad = gradient_rows(s, e)
+            jj = bt @ grad.reshape(grad.shape[0], -1)  # (K*d, d*c): [k*d+r, c*n+p]
+            out[:, s:e] = jj.reshape(k, d, d, e - s).transpose(0, 3, 1, 2)
+            if progress is not None:
+                progress(e, n)
     return out
 
 
@@ -301,6 +322,7 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     else:
         g = CageGeometry(rest_vertices, faces)
         cells, rows_of = g.faces, _gradients
+    work = _GradientWorkspace(g) if d == 3 else None
     nv = len(g.vertices)
     new = np.asarray(deformed_vertices, dtype=np.float64)
     single = new.ndim == 2
@@ -310,7 +332,7 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     buf = np.empty((basis.shape[1] * min(chunk_size, len(pts)) * d))  # reused by every chunk
 
     def gradient_rows(s, e):
-        grad = rows_of(pts[s:e], g, buf)  # (V+T, d, c)
+        grad = rows_of(pts[s:e], g, buf, work)  # (V+T, d, c)
         if exit_face is not None:
             ext = np.flatnonzero(exit_face[s:e] >= 0)
             if ext.size:
