@@ -44,10 +44,8 @@ def command(fn):
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             click.echo(f"gcdeform: error: {msg}", err=True)
             sys.exit(EXIT_BAD_INPUT)
-        except click.exceptions.Exit:
-            raise
-        except click.ClickException:
-            raise
+        except (click.exceptions.Exit, click.ClickException):
+            raise  # click's own: usage errors exit 2
         except Exception as e:  # a bug: one line, and a traceback on request
             if os.environ.get("GCDEFORM_DEBUG"):
                 raise
@@ -132,8 +130,8 @@ def _load_cage(path, con):
     if is_polygon_cage_file(path):
         return read_polygon_cage(path)
     vertices, faces, info = read_cage(path)
-    for w in info.warnings:
-        con.warn(w.removeprefix(f"{path}: ").join([f"{path}: ", ""]))
+    for w in info.warnings:  # each names the file already
+        con.warn(w)
     return vertices, faces
 
 
