@@ -19,7 +19,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "green_coordinates": "coordinates",
     "green_coordinates_3d": "green3d",
-    "PointsOnCageError": "green3d",
+    "PointsOnCageError": "cage",
     "CageGeometry": "green3d",
     "green_coordinates_2d": "green2d",
     "polygon_edges": "green2d",

@@ -11,6 +11,68 @@ class CageError(ValueError):
     """The cage (or a deformed cage) cannot be used as given."""
 
 
+class PointsOnCageError(ValueError):
+    """Some points lie on the cage surface, where the coordinates are singular.
+
+    ``indices`` holds their row numbers in the input.
+    """
+
+    def __init__(self, indices, tol):
+        self.indices = np.asarray(indices)
+        shown = ", ".join(str(i) for i in self.indices[:5])
+        more = ", ..." if self.indices.size > 5 else ""
+        super().__init__(
+            f"{self.indices.size} point(s) lie on the cage surface (within {tol:g} x cage "
+            f"diagonal): indices {shown}{more}"
+        )
+
+
+# ---------------------------------------------------------------- shared by the coordinate functions
+
+
+def coordinate_options(dtype, on_cage):
+    """Check the options every coordinate function takes; returns the storage dtype."""
+    if on_cage not in ("raise", "mask"):
+        raise ValueError(f"on_cage must be 'raise' or 'mask', got {on_cage!r}")
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float64, np.float32):
+        raise ValueError(f"dtype must be float64 or float32, got {dtype}")
+    return dtype
+
+
+def as_points(points, dim):
+    """Evaluation points as a C-contiguous (N, dim) float64 array of finite numbers."""
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != dim:
+        raise ValueError(f"points must have shape (N, {dim}), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points contain NaN or inf")
+    return pts
+
+
+def in_chunks(n, chunk_size, work, progress=None):
+    """Call ``work(start, stop)`` over [0, n) in chunks, reporting ``progress(stop, n)``.
+
+    Chunks bound the time between progress reports and Ctrl-C checks.
+    """
+    for s in range(0, n, chunk_size):
+        e = min(n, s + chunk_size)
+        work(s, e)
+        if progress is not None:
+            progress(e, n)
+
+
+def on_cage_result(arrays, mask, on_cage, surface_tol):
+    """Zero the rows of points on the cage; return ``arrays`` (+ the mask) or raise."""
+    for a in arrays:
+        a[mask] = 0.0
+    if on_cage == "mask":
+        return tuple(arrays) + (mask,)
+    if mask.any():
+        raise PointsOnCageError(np.flatnonzero(mask), surface_tol)
+    return tuple(arrays)
+
+
 def as_cage(vertices, faces):
     """Validate and convert a triangle cage.
 

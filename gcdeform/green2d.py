@@ -64,9 +64,9 @@ from numba import njit, prange
 
 from . import _jit  # noqa: F401  (threading layer)
 from ._simdmath import atan2, log_inplace
-from .cage import CageError, bounding_diagonal
+from .cage import (CageError, PointsOnCageError, as_points, bounding_diagonal, coordinate_options, in_chunks,
+                   on_cage_result)
 from .deformation import deform_basis
-from .green3d import PointsOnCageError
 
 __all__ = [
     "CageGeometry2D", "PointsOnCageError", "as_polygon_cage", "green_coordinates_2d",
@@ -368,17 +368,9 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     >>> round(float(phi.sum()), 12), phi.shape, psi.shape
     (1.0, (1, 4), (1, 4))
     """
-    if on_cage not in ("raise", "mask"):
-        raise ValueError(f"on_cage must be 'raise' or 'mask', got {on_cage!r}")
-    dtype = np.dtype(dtype)
-    if dtype not in (np.float64, np.float32):
-        raise ValueError(f"dtype must be float64 or float32, got {dtype}")
+    dtype = coordinate_options(dtype, on_cage)
     g = cage if cage is not None else CageGeometry2D(vertices, edges)
-    pts = np.ascontiguousarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ValueError(f"points must have shape (N, 2), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError("points contain NaN or inf")
+    pts = as_points(points, 2)
     n, nv, ne = pts.shape[0], g.vertices.shape[0], g.edges.shape[0]
     phi = np.empty((n, nv), dtype=dtype)
     psi = np.empty((n, ne), dtype=dtype)
@@ -387,24 +379,13 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     dpsi = np.empty((ng, ne, 2), dtype=dtype)
     mask = np.zeros(n, dtype=np.bool_)
     tol = surface_tol * g.diagonal
-    for s in range(0, n, chunk_size):
-        e = min(n, s + chunk_size)
+
+    def work(s, e):
         _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, tol, LANES, bool(gradients),
                 phi[s:e], psi[s:e], dphi[s:e], dpsi[s:e], mask[s:e])
-        if progress is not None:
-            progress(e, n)
-    phi[mask] = 0.0
-    psi[mask] = 0.0
-    out = (phi, psi)
-    if gradients:
-        dphi[mask] = 0.0
-        dpsi[mask] = 0.0
-        out += (dphi, dpsi)
-    if on_cage == "mask":
-        return out + (mask,)
-    if mask.any():
-        raise PointsOnCageError(np.flatnonzero(mask), surface_tol)
-    return out
+
+    in_chunks(n, chunk_size, work, progress)
+    return on_cage_result([phi, psi, dphi, dpsi] if gradients else [phi, psi], mask, on_cage, surface_tol)
 
 
 def jacobian_2d(dphi, dpsi, rest_vertices, deformed_vertices, edges):

@@ -65,27 +65,12 @@ from numba import get_num_threads, njit, prange
 
 from . import _jit  # noqa: F401  (threading layer)
 from ._simdmath import atan2, log_ratio, prefer_512bit_vectors
-from .cage import as_cage, bounding_diagonal, face_cross, unique_edges
+from .cage import (PointsOnCageError, as_cage, as_points, bounding_diagonal, coordinate_options,  # noqa: F401
+                   face_cross, in_chunks, on_cage_result, unique_edges)
 
 LANES = 16  # points per block (two 512-bit vectors of float64)
 _INV4PI = 1.0 / (4.0 * np.pi)
 _INV2PI = 1.0 / (2.0 * np.pi)
-
-
-class PointsOnCageError(ValueError):
-    """Some points lie on the cage surface, where the coordinates are singular.
-
-    ``indices`` holds their row numbers in the input.
-    """
-
-    def __init__(self, indices, tol):
-        self.indices = np.asarray(indices)
-        shown = ", ".join(str(i) for i in self.indices[:5])
-        more = ", ..." if self.indices.size > 5 else ""
-        super().__init__(
-            f"{self.indices.size} point(s) lie on the cage surface (within {tol:g} x cage "
-            f"diagonal): indices {shown}{more}"
-        )
 
 
 class CageGeometry:
@@ -353,33 +338,19 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     >>> round(float(phi.sum()), 12)
     1.0
     """
-    if on_cage not in ("raise", "mask"):
-        raise ValueError(f"on_cage must be 'raise' or 'mask', got {on_cage!r}")
-    dtype = np.dtype(dtype)
-    if dtype not in (np.float64, np.float32):
-        raise ValueError(f"dtype must be float64 or float32, got {dtype}")
+    dtype = coordinate_options(dtype, on_cage)
     g = cage if cage is not None else CageGeometry(vertices, faces)
-    pts = np.ascontiguousarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError("points contain NaN or inf")
+    pts = as_points(points, 3)
     n = pts.shape[0]
     phi = np.empty((n, g.vertices.shape[0]), dtype=dtype)
     psi = np.empty((n, g.faces.shape[0]), dtype=dtype)
     mask = np.zeros(n, dtype=np.bool_)
     tol = surface_tol * g.diagonal
-    for s in range(0, n, chunk_size):
-        e = min(n, s + chunk_size)
+
+    def work(s, e):
         _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
                 g.face_consts, g.corner_ptr, g.corner_slots, tol, LANES, get_num_threads(),
                 phi[s:e], psi[s:e], mask[s:e])
-        if progress is not None:
-            progress(e, n)
-    phi[mask] = 0.0
-    psi[mask] = 0.0
-    if on_cage == "mask":
-        return phi, psi, mask
-    if mask.any():
-        raise PointsOnCageError(np.flatnonzero(mask), surface_tol)
-    return phi, psi
+
+    in_chunks(n, chunk_size, work, progress)
+    return on_cage_result([phi, psi], mask, on_cage, surface_tol)

@@ -83,7 +83,7 @@ from numba import njit, prange
 
 from . import _jit  # noqa: F401  (threading layer)
 from ._simdmath import atan2
-from .cage import as_cage, bounding_diagonal, face_cross, unique_edges
+from .cage import as_cage, as_points, bounding_diagonal, coordinate_options, face_cross, in_chunks, unique_edges
 
 LANES = 16
 PLANE_TOL = 1e-2  # |h| < PLANE_TOL * min_k l_k (x' outside the face): the in-plane form
@@ -359,17 +359,6 @@ def _workers():
     return 4 * numba.get_num_threads()
 
 
-def _check_points(points):
-    pts = np.ascontiguousarray(points, dtype=np.float64)
-    if pts.ndim == 1 and pts.shape == (3,):
-        pts = pts[None]
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError("points contain NaN or inf")
-    return pts
-
-
 def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface_tol=1e-12,
                            chunk_size=16384, progress=None, cage=None):
     """3D mean value coordinates of ``points`` w.r.t. a closed triangle cage.
@@ -401,20 +390,18 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
     >>> bool(np.allclose(phi @ (v @ a.T + 1.0), x @ a.T + 1.0))   # any affine map is reproduced
     True
     """
-    dtype = np.dtype(dtype)
-    if dtype not in (np.float64, np.float32):
-        raise ValueError(f"dtype must be float64 or float32, got {dtype}")
+    dtype = coordinate_options(dtype, "raise")
     g = cage if cage is not None else MVCGeometry(vertices, faces)
-    pts = _check_points(points)
+    pts = as_points(np.atleast_2d(points), 3)
     n = pts.shape[0]
     phi = np.empty((n, g.vertices.shape[0]), dtype=dtype)
     tol = surface_tol * g.diagonal
-    for s in range(0, n, chunk_size):
-        e = min(n, s + chunk_size)
+
+    def work(s, e):
         _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
                 g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, _workers(), phi[s:e])
-        if progress is not None:
-            progress(e, n)
+
+    in_chunks(n, chunk_size, work, progress)
     return phi
 
 
@@ -684,7 +671,7 @@ def mvc_gradients(points, vertices, faces, *, surface_tol=1e-12, cage=None):
     True
     """
     g = cage if cage is not None else MVCGeometry(vertices, faces)
-    pts = _check_points(points)
+    pts = as_points(np.atleast_2d(points), 3)
     grad = _gradients(pts, g, surface_tol * g.diagonal)
     return np.ascontiguousarray(grad.transpose(1, 0, 2))
 
@@ -712,7 +699,7 @@ def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_to
     stack = new[None] if single else new
     if stack.ndim != 3 or stack.shape[1:] != g.vertices.shape:
         raise ValueError(f"deformed cage has shape {new.shape}, rest cage {g.vertices.shape}")
-    pts = _check_points(points)
+    pts = as_points(np.atleast_2d(points), 3)
     tol = surface_tol * g.diagonal
     from .jacobian import chunked_jacobians
 
