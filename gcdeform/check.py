@@ -71,12 +71,14 @@ def check_cage(vertices, faces, *, self_intersections=True):
     if n_incons:
         out.append(Finding("error", "inconsistent",
                            f"inconsistent orientation: {n_incons} edge(s) used twice in the same direction", n_incons))
-    if not (n_open or n_nonman or n_incons):
+    if not (n_open or n_nonman or n_incons or bad.size):
         vol = signed_volume(v, f)
         if vol < 0:
             out.append(Finding("error", "inverted",
                                "cage is inside out (negative signed volume): flip its faces, "
                                "or bind with --fix-orientation"))
+        else:
+            out += _winding_findings(v, f, face_cross(v, f))
     used = np.zeros(len(v), bool)
     used[f.ravel()] = True
     if not used.all():
@@ -93,6 +95,45 @@ def check_cage(vertices, faces, *, self_intersections=True):
     if not any(x.level == "error" for x in out):
         out.insert(0, Finding("ok", "closed", f"closed, manifold, outward oriented ({len(v)} vertices, {len(f)} faces)"))
     return out
+
+
+def _winding_findings(v, cells, outward):
+    """Each closed component must bound the cage's inside on its inner side.
+
+    Just inside the largest face (edge) of every connected component the
+    winding number of the whole cage -- sum phi -- must be 1. It is 2 (or 0)
+    where a nested component is oriented like the one around it (an inner shell
+    facing out, a hole counter-clockwise), which would bind points twice (or
+    not at all) without any other symptom.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from .coordinates import green_coordinates
+
+    k = cells.shape[1]
+    rows = np.repeat(cells[:, 0], k - 1)
+    cols = cells[:, 1:].ravel()
+    n, label = connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(v),) * 2),
+                                    directed=False)
+    size = np.linalg.norm(outward, axis=1)
+    comp = label[cells[:, 0]]
+    probes, which = [], []
+    for c in np.unique(comp):
+        j = np.flatnonzero(comp == c)[np.argmax(size[comp == c])]
+        step = 1e-4 * np.sqrt(size[j]) if k == 3 else 1e-4 * size[j]
+        probes.append(v[cells[j]].mean(axis=0) - step * outward[j] / size[j])
+        which.append(c)
+    w = green_coordinates(np.array(probes), v, cells, on_cage="mask")[0].sum(axis=1)
+    wrong = [(c, int(np.rint(x))) for c, x in zip(which, w) if abs(x - 1.0) > 0.25]
+    if not wrong:
+        return []
+    c, x = wrong[0]
+    part = "shell" if k == 3 else "loop"
+    return [Finding("error", "nested", f"{len(wrong)} of {n} cage {part}s bound the inside on the wrong side "
+                                       f"(the winding number just inside {part} {c} is {x}, not 1): a nested "
+                                       f"{part} must face the other way (inner shells inward, holes clockwise)",
+                    len(wrong))]
 
 
 def count_self_intersections(vertices, faces):
@@ -140,6 +181,9 @@ def check_polygon_cage(vertices, edges):
     elif signed_area_2d(v, e) <= 0:
         out.append(Finding("error", "inverted", "cage is clockwise (signed area <= 0): the outer loop must be "
                                                 "counter-clockwise, holes clockwise; or bind with --fix-orientation"))
+    elif not bad.size:
+        d = v[e[:, 1]] - v[e[:, 0]]
+        out += _winding_findings(v, e, np.stack([d[:, 1], -d[:, 0]], axis=1))
     used = np.zeros(len(v), bool)
     used[e.ravel()] = True
     if not used.all():

@@ -641,10 +641,12 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
     weights = rp.vertex_areas(m.vertices, m.faces) if has_faces else None
     exits = _parse_exit_faces(exit_faces)
     results = {}
-    for kind in chosen:
+    on_surface = None  # from the Green bind: left out of every kind's statistics
+    for kind in sorted(chosen, key=lambda k: k != "green"):
         con.info(f"binding with {kind} coordinates")
-        phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exits)
-        jac = jacobians_kind(kind, pts, cv, cf, stack, exit_face=where["exit_face"], on_surface=where["on_surface"])
+        phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exits if kind == "green" else None)
+        on_surface = where["on_surface"] if kind == "green" else on_surface
+        jac = jacobians_kind(kind, pts, cv, cf, stack, exit_face=where["exit_face"], on_surface=on_surface)
         results[kind] = distortion(jac)
         if output:
             positions = _with_z(deform(phi, psi, cv, stack, cf), m.vertices)

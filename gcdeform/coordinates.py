@@ -53,12 +53,26 @@ class ExteriorPointsError(ValueError):
 
     def __init__(self, count, indices, distances):
         self.count = count
-        self.indices = np.asarray(indices)  # the farthest first (of at most 1000 examined)
+        self.indices = np.asarray(indices)  # the farthest first (of at most 20,000 examined)
         self.distances = np.asarray(distances)
         shown = ", ".join(f"{i} ({d:.3g})" for i, d in zip(self.indices[:5], self.distances[:5]))
         super().__init__(
             f"{count} point(s) lie outside the cage; farthest, index (distance to cage): {shown}; "
             "pass exit faces (--exit-faces 3,17 or --exit-faces auto) to extend the coordinates outside")
+
+
+def _exit_candidates(exit_faces, count):
+    """None, or the exit faces as validated indices ("auto": all ``count`` faces)."""
+    if exit_faces is None:
+        return None
+    if isinstance(exit_faces, str):
+        if exit_faces != "auto":
+            raise ValueError(f"exit faces must be face indices or 'auto', got {exit_faces!r}")
+        return np.arange(count)
+    cand = np.asarray(exit_faces, dtype=np.int64).ravel()
+    if cand.size == 0 or cand.min() < 0 or cand.max() >= count:
+        raise ValueError(f"exit faces must be cage face indices in [0, {count}), got {cand.tolist()}")
+    return cand
 
 
 def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None):
@@ -88,6 +102,7 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
 
         g = CageGeometry2D(vertices, faces)
         cells, limit = g.edges, surface_limit_2d
+        exit_faces = _exit_candidates(exit_faces, len(cells))
         phi, psi, on = green_coordinates_2d(pts, g.vertices, g.edges, cage=g, on_cage="mask", surface_tol=tol,
                                             dtype=dtype, progress=progress)
     else:
@@ -95,22 +110,27 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
 
         g = CageGeometry(vertices, faces)
         cells, limit = g.faces, surface_limit
+        exit_faces = _exit_candidates(exit_faces, len(cells))
         phi, psi, on = green_coordinates_3d(pts, g.vertices, g.faces, cage=g, on_cage="mask", surface_tol=tol,
                                             dtype=dtype, progress=progress)
-    if exit_faces is not None and not (isinstance(exit_faces, str) and exit_faces == "auto"):
-        exit_faces = np.asarray(exit_faces, dtype=np.int64).ravel()
-        if exit_faces.size == 0 or exit_faces.min() < 0 or exit_faces.max() >= len(cells):
-            raise ValueError(f"exit faces must be cage face indices in [0, {len(cells)}), got {exit_faces.tolist()}")
-    exterior = ~on & (phi.sum(axis=1, dtype=np.float64) < 0.5)
+    winding = np.rint(phi.sum(axis=1, dtype=np.float64))
+    twice = np.flatnonzero(~on & (winding != 0) & (winding != 1))
+    if twice.size:
+        from .cage import CageError
+
+        raise CageError(f"the cage winds {int(winding[twice[0]])} times around {twice.size} point(s) "
+                        f"(e.g. index {twice[0]}): a nested part of the cage is oriented like the one around it "
+                        "(inner shells must face inward, holes run clockwise)")
+    exterior = ~on & (winding == 0)
     exit_face = np.full(len(pts), -1, dtype=np.int64)
     if exterior.any():
         rows = np.flatnonzero(exterior)
         if exit_faces is None:
-            sample = rows[:1000]
+            sample = rows if rows.size <= 20000 else rows[np.linspace(0, rows.size - 1, 20000).astype(int)]
             dist, _ = distance_to_cage(pts[sample], g.vertices, cells)
             order = np.argsort(-dist)
             raise ExteriorPointsError(rows.size, sample[order], dist[order])
-        cand = np.arange(len(cells)) if isinstance(exit_faces, str) else exit_faces
+        cand = exit_faces
         exit_face[rows] = assign_exit_faces(pts[rows], g.vertices, cells, cand)
         sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows].astype(np.float64)
         extend_through_exit_faces(sub_phi, sub_psi, pts[rows], g.vertices, cells, exit_face[rows])
@@ -134,6 +154,8 @@ def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float6
         return bind_points(points, vertices, faces, exit_faces=exit_faces, dtype=dtype, progress=progress)
     if kind != "mvc":
         raise ValueError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
+    if exit_faces is not None:
+        raise ValueError("exit faces apply to Green Coordinates only (mean value coordinates extend outside as they are)")
     if np.shape(vertices)[-1] != 3:
         raise ValueError("mean value coordinates are implemented for 3D cages only")
     from .mvc import mean_value_coordinates
@@ -151,6 +173,8 @@ def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, o
         from .mvc import mvc_jacobians
 
         out = mvc_jacobians(points, vertices, faces, deformed, progress=progress)
+        if on_surface is not None:
+            out[..., np.asarray(on_surface, bool), :, :] = np.nan
         return out
     from .jacobian import jacobians
 

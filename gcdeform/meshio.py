@@ -349,10 +349,18 @@ def atomic_write(path, mode="wb", *, encoding="utf-8"):
     (text: ``encoding``, ``"\\n"`` newlines).  The folder is not created: a
     missing folder raises :class:`MeshIOError`, as do OS errors while creating,
     syncing or renaming the file.
+
+    A symbolic link is written through (the file it points to is replaced,
+    the link kept), and an existing device or FIFO (``/dev/null``, a pipe) is
+    written to directly: neither is ever replaced by a regular file.
     """
     if mode not in ("wb", "w", "wt"):
         raise ValueError(f"atomic_write mode must be 'wb', 'w' or 'wt', got {mode!r}")
-    p = os.fspath(path)
+    p = os.path.realpath(os.fspath(path)) if os.path.islink(os.fspath(path)) else os.fspath(path)
+    if os.path.exists(p) and not os.path.isdir(p) and not os.path.isfile(p):
+        with open(p, mode, **({} if "b" in mode else {"encoding": encoding, "newline": "\n"})) as fh:
+            yield fh
+        return
     folder = os.path.dirname(os.path.abspath(p))
     name = os.path.basename(p)
     if not name:

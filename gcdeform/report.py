@@ -60,7 +60,7 @@ def summarize(values, weights=None):
 
 def cage_summary(name, index, metrics, weights, max_distortion=None, no_inversions=False):
     """The JSON object of one cage; ``metrics`` as returned by :func:`gcdeform.jacobian.distortion`."""
-    inverted = int(np.sum(~(metrics["det"] > 0)))
+    inverted = int(np.sum(metrics["det"] <= 0))  # NaN rows (points on the cage) are left out
     d = dict(cage=name, index=index, inverted=inverted, inverted_fraction=inverted / len(metrics["det"]),
              metrics={m: summarize(metrics[m], weights) for m in METRICS})
     k_max = d["metrics"]["conformal"]["max"]
@@ -77,7 +77,8 @@ def passed(summary):
 
 def format_table(report):
     """A readable, fixed-width table of a report dict."""
-    where = "".join(f", {report[k]} {k.replace('_', ' ')}" for k in ("exterior", "on_surface") if report.get(k))
+    where = (f", {report['exterior']} outside (through exit faces)" if report.get("exterior") else "") + (
+        f", {report['on_surface']} on the cage surface (left out)" if report.get("on_surface") else "")
     lines = [f"{report['coords']}: {report['points']} points{where}, statistics weighted by {report['weighting']}"]
     for c in report["cages"]:
         lines.append("")
