@@ -124,11 +124,6 @@ def face_normals(vertices, faces):
     return c / np.linalg.norm(c, axis=-1, keepdims=True)
 
 
-def face_areas(vertices, faces):
-    """Triangle areas, (..., T)."""
-    return 0.5 * np.linalg.norm(face_cross(vertices, faces), axis=-1)
-
-
 def signed_volume(vertices, faces):
     """Signed volume enclosed by a closed triangle cage (> 0 when outward oriented)."""
     v = np.asarray(vertices, dtype=np.float64)

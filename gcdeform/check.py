@@ -146,10 +146,6 @@ def count_self_intersections(vertices, faces):
     return int(ms.current_mesh().selected_face_number())
 
 
-def errors(findings):
-    return [x for x in findings if x.level == "error"]
-
-
 def check_polygon_cage(vertices, edges):
     """The checks of :func:`check_cage` for a 2D cage (vertices (V,2), edges (E,2)).
 

@@ -61,6 +61,15 @@ class Console:
 
     def __init__(self, quiet):
         self.quiet = quiet
+        self._said = set()
+
+    def warn_once(self, msgs):
+        """Warn about each distinct message once (e.g. what an output format cannot store)."""
+        for m in msgs or ():
+            key = m.split(": ", 1)[-1]
+            if key not in self._said:
+                self._said.add(key)
+                self.warn(m)
 
     def info(self, msg):
         if not self.quiet:
@@ -123,6 +132,20 @@ def _check_output(path, inputs, force):
         raise Failure(f"{path}: exists (use --force to replace it)")
 
 
+def _require_extension(path, ext, option):
+    if path and not path.lower().endswith(ext):
+        raise click.BadParameter(f"{path}: writes {ext} files; name it *{ext}", param_hint=option)
+
+
+def _distinct_outputs(paths, inputs, force):
+    """Check every output path, and that no two outputs are the same file."""
+    real = [os.path.realpath(p) for p in paths]
+    for p, r in zip(paths, real):
+        if real.count(r) > 1:
+            raise Failure(f"{p}: named for two different outputs")
+        _check_output(p, inputs, force)
+
+
 def _load_cage(path, con):
     """A cage file -> (vertices (V,d), faces (T,3) or edges (E,2)); d = 2 for polygon cages."""
     from .meshio import is_polygon_cage_file, read_cage, read_polygon_cage
@@ -148,6 +171,21 @@ def _planar(points, dim, path):
         if spread > 1e-12 * max(1.0, float(np.abs(points).max())):
             raise Failure(f"{path}: a 2D cage needs a planar mesh (constant z), but z varies by {spread:.3g}")
     return np.ascontiguousarray(points[:, :2])
+
+
+def _stores_normals(path):
+    """Recompute vertex normals for the formats that store them (OBJ, PLY, glTF)."""
+    return os.path.splitext(path)[1].lower() in (".obj", ".ply", ".glb", ".gltf")
+
+
+def _output_faces(b):
+    """The faces to write for a bind: its polygons when the mesh had any, else its triangles (None: a point set)."""
+    import numpy as np
+
+    sizes = b.extra.get("mesh_polygon_sizes")
+    if sizes is not None:
+        return np.split(b.extra["mesh_polygon_corners"], np.cumsum(sizes)[:-1])
+    return b.mesh_faces if len(b.mesh_faces) else None
 
 
 def _with_z(positions, rest):
@@ -232,6 +270,7 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords
 
     con = Console(quiet)
     exits = _parse_exit_faces(exit_faces)
+    _require_extension(output, ".npz", "-o")
     _check_output(output, [mesh, cage], force)
     m = read_mesh(mesh, merge=merge)
     for w in getattr(m, "warnings", []) or []:
@@ -246,6 +285,9 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords
         close()
     extra = dict(exterior=where["exterior"], exit_face=where["exit_face"], on_surface=where["on_surface"],
                  cage_flipped=np.bool_(flipped))
+    if getattr(m, "polygons", None) is not None:  # quads etc.: written back as they are
+        extra["mesh_polygon_sizes"] = np.array([len(q) for q in m.polygons], dtype=np.int64)
+        extra["mesh_polygon_corners"] = np.concatenate([np.asarray(q, dtype=np.int64) for q in m.polygons])
     if getattr(m, "uv", None) is not None:
         extra["mesh_uv"] = np.asarray(m.uv, dtype=np.float64)
     if getattr(m, "colors", None) is not None:
@@ -268,8 +310,9 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords
 @click.argument("mesh", required=False)
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @click.option("--merge", is_flag=True, help="As for bind: merge vertices a loader splits.")
+@quiet_option
 @command
-def check(cage, mesh, as_json, merge):
+def check(cage, mesh, as_json, merge, quiet):
     """Validate CAGE (and how it encloses MESH) before binding. Exit 1 on errors.
 
     Checks: closed, edge-manifold, consistently and outward oriented; zero-area
@@ -312,7 +355,8 @@ def check(cage, mesh, as_json, merge):
                                     f"(up to {doc['max_outside_distance']:.4g} away, e.g. index {out[np.argmax(dist[out])]}); "
                                     "bind them with --exit-faces", int(out.size)))
         else:
-            findings.append(Finding("ok", "inside", f"all {len(m.vertices)} mesh vertices inside; "
+            on_msg = f" ({int(on.sum())} on the cage surface)" if on.any() else ""
+            findings.append(Finding("ok", "inside", f"no mesh vertex outside the cage{on_msg}; "
                                                     f"smallest clearance {doc['min_clearance']:.4g}"))
     doc["findings"] = [x.as_dict() for x in findings]
     doc["ok"] = not any(x.level == "error" for x in findings)
@@ -328,7 +372,7 @@ def check(cage, mesh, as_json, merge):
 # ----------------------------------------------------------------------------- apply
 
 
-def _read_poses(paths, b, con):
+def _read_poses(paths, b):
     """Deformed cages from files -> ((K,V,d) stack, [stem per pose], [label per pose]).
 
     Topology is checked against the bind's rest cage. A label is the file as
@@ -357,11 +401,33 @@ def _read_poses(paths, b, con):
             raise Failure(f"{p}: cage topology differs from the bind's rest cage ({what})")
         if not np.all(np.isfinite(stack)):
             raise Failure(f"{p}: cage contains NaN or inf coordinates")
+        _check_pose_cells(p, stack, b.cage_faces)
         stem = os.path.splitext(os.path.basename(p))[0]
         stacks.append(stack)
         stems += [stem] * len(stack)
         labels += [p] if len(stack) == 1 else [f"{p}[{k}]" for k in range(len(stack))]
     return np.concatenate(stacks), stems, labels
+
+
+def _check_pose_cells(path, stack, cells):
+    """A deformed cage with a collapsed face (edge) has no normal there: refuse it by name."""
+    import numpy as np
+
+    from .cage import bounding_diagonal, face_cross
+
+    if cells.shape[1] == 3:
+        size = np.linalg.norm(face_cross(stack, cells), axis=-1)  # twice the areas
+        scale = np.array([bounding_diagonal(c) for c in stack]) ** 2
+    else:
+        size = np.linalg.norm(stack[:, cells[:, 1]] - stack[:, cells[:, 0]], axis=-1)
+        scale = np.array([bounding_diagonal(c) for c in stack])
+    bad = np.argwhere(size <= 1e-14 * scale[:, None])
+    if len(bad):
+        k, j = bad[0]
+        what = "face" if cells.shape[1] == 3 else "edge"
+        where = f" (cage {k} of the stack)" if len(stack) > 1 else ""
+        raise Failure(f"{path}: deformed cage has {len(bad)} collapsed {what}(s), e.g. {what} {j}{where}; "
+                      f"a {what} needs a normal")
 
 
 def interpolate_frames(stack, frames):
@@ -420,7 +486,7 @@ def apply(coords, cages, output, frames, float32, force, quiet):
 
     con = Console(quiet)
     b = schema.load(coords)
-    stack, stems, _ = _read_poses(cages, b, con)
+    stack, stems, _ = _read_poses(cages, b)
     if frames is not None:
         if len(stack) < 2:
             raise Failure("--frames needs at least two cages to interpolate between")
@@ -436,9 +502,9 @@ def apply(coords, cages, output, frames, float32, force, quiet):
     for s in range(0, len(stack), group):
         out = _with_z(deform(b.phi, b.psi, b.cage_vertices, stack[s:s + group], b.cage_faces), b.mesh_vertices)
         for k, pos in enumerate(out):
-            write_mesh(names[s + k], pos, faces=b.mesh_faces if len(b.mesh_faces) else None,
-                       uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"), float32=float32,
-                       normals=True)
+            con.warn_once(write_mesh(names[s + k], pos, faces=_output_faces(b),
+                                     uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"),
+                                     float32=float32, normals=_stores_normals(names[s + k])))
     con.info(f"wrote {len(names)} mesh(es): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))
 
 
@@ -448,8 +514,9 @@ def apply(coords, cages, output, frames, float32, force, quiet):
 @main.command()
 @click.argument("coords")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+@quiet_option
 @command
-def info(coords, as_json):
+def info(coords, as_json, quiet):
     """Print what a bind file holds: sizes, dtype, sources, hashes, version.
 
     \b
@@ -530,11 +597,14 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
     from .meshio import atomic_write, write_mesh
 
     con = Console(quiet)
+    if vmin is not None and vmax is not None and not vmin < vmax:
+        raise click.BadParameter(f"--vmin {vmin} must be below --vmax {vmax}", param_hint="--vmin")
+    _require_extension(plot, ".png", "--plot")
+    _require_extension(per_vertex, ".npz", "--per-vertex")
     b = schema.load(coords)
-    stack, stems, labels = _read_poses(cages, b, con)
+    stack, stems, labels = _read_poses(cages, b)
     heat_names = _output_names(heatmap, stems, len(stack) > 1) if heatmap else []
-    for n in heat_names + [x for x in (per_vertex, plot) if x]:
-        _check_output(n, [coords, *cages], force)
+    _distinct_outputs(heat_names + [x for x in (per_vertex, plot) if x], [coords, *cages], force)
     update, close = con.progress(len(b.mesh_vertices), "report")
     try:
         jac = jacobians_kind(b.kind, b.mesh_vertices[:, :b.dim], b.cage_vertices, b.cage_faces, stack,
@@ -565,8 +635,8 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
         hi = float(np.nanquantile(values, 0.99)) if vmax is None else vmax
         positions = _with_z(deform(b.phi, b.psi, b.cage_vertices, stack, b.cage_faces), b.mesh_vertices)
         for k, name in enumerate(heat_names):
-            write_mesh(name, positions[k], faces=b.mesh_faces if has_faces else None,
-                       colors=rp.colormap(values[k], lo, hi), quality=values[k])
+            con.warn_once(write_mesh(name, positions[k], faces=_output_faces(b),
+                                     colors=rp.colormap(values[k], lo, hi), quality=values[k]))
         con.info(f"heatmap of {metric} in [{lo:.6g}, {hi:.6g}]: {', '.join(heat_names)}")
     if plot:
         with atomic_write(plot, "wb") as fh:
@@ -626,7 +696,7 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
     cv, cf, _ = _checked_cage(cage, con, False)
     pts = _planar(m.vertices, cv.shape[1], mesh)
     rest = SimpleNamespace(cage_vertices=cv, cage_faces=cf, extra={})
-    stack, stems, labels = _read_poses(poses, rest, con)
+    stack, stems, labels = _read_poses(poses, rest)
     names = {}
     if output:
         if "{kind}" not in output:
@@ -635,6 +705,7 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
             names[kind] = _output_names(output.replace("{kind}", kind), stems, len(stack) > 1)
             for n in names[kind]:
                 _check_output(n, [mesh, cage, *poses], force)
+    _require_extension(plot, ".png", "--plot")
     if plot:
         _check_output(plot, [mesh, cage, *poses], force)
     has_faces = len(m.faces) > 0
@@ -651,7 +722,8 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
         if output:
             positions = _with_z(deform(phi, psi, cv, stack, cf), m.vertices)
             for k, name in enumerate(names[kind]):
-                write_mesh(name, positions[k], faces=m.faces if has_faces else None, normals=True)
+                con.warn_once(write_mesh(name, positions[k], faces=m.faces if has_faces else None,
+                                         normals=_stores_normals(name)))
     doc = dict(schema="gcdeform.compare/1", mesh=mesh, cage=cage, points=int(len(pts)),
                weighting="vertex-area" if has_faces else "uniform", kinds=chosen, poses=[])
     for k, label in enumerate(labels):

@@ -58,7 +58,8 @@ class ExteriorPointsError(ValueError):
         shown = ", ".join(f"{i} ({d:.3g})" for i, d in zip(self.indices[:5], self.distances[:5]))
         super().__init__(
             f"{count} point(s) lie outside the cage; farthest, index (distance to cage): {shown}; "
-            "pass exit faces (--exit-faces 3,17 or --exit-faces auto) to extend the coordinates outside")
+            "pass exit faces (--exit-faces 3,17 or --exit-faces auto; exit edges in 2D) to extend the "
+            "coordinates outside")
 
 
 def _exit_candidates(exit_faces, count):

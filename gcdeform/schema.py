@@ -28,7 +28,10 @@ Optional: ``mesh_uv`` (N,2) f8 and ``mesh_colors`` (N,3|4) u1, carried to the
 outputs of ``apply``; ``exterior`` (N,) bool, ``exit_face`` (N,) i8 (-1 for
 points inside) and ``on_surface`` (N,) bool, where each point lies (see
 :mod:`gcdeform.exterior`); ``cage_flipped`` () bool, the rest cage's faces were
-flipped by ``--fix-orientation`` (deformed cages are flipped alike).
+flipped by ``--fix-orientation`` (deformed cages are flipped alike);
+``mesh_polygon_sizes`` (P,) i8 and ``mesh_polygon_corners`` (sum of sizes,) i8,
+the mesh's own polygons when it had faces of more than three corners
+(``mesh_faces`` is their fan triangulation), so that outputs keep them.
 
 Files are read with ``allow_pickle=False``: an object array is refused, never
 unpickled.
@@ -43,7 +46,7 @@ import numpy as np
 FORMAT_VERSION = 1
 REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mesh_faces",
             "cage_vertices", "cage_faces", "mesh_sha256", "cage_sha256")
-LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped")
+LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped", "mesh_polygon_sizes", "mesh_polygon_corners")
 OPTIONAL = ("mesh_source", "cage_source", "version", "mesh_uv", "mesh_colors") + LOCATION
 
 
@@ -116,6 +119,10 @@ def save(path_or_file, bind):
 def load(path):
     """Read and validate a bind file; raises :class:`BindFileError` with one line."""
     try:
+        with open(path, "rb") as fh:
+            magic = fh.read(4)
+        if magic != b"PK\x03\x04":  # every .npz is a zip archive
+            raise BindFileError(f"{path}: not a gcdeform bind file (a .npz written by 'gcdeform bind')")
         z = np.load(path, allow_pickle=False)
         if not isinstance(z, np.lib.npyio.NpzFile):
             raise BindFileError(f"{path}: not a gcdeform bind file (a .npz written by 'gcdeform bind')")
@@ -139,7 +146,10 @@ def load(path):
         raise BindFileError(f"{path}: corrupt bind file ({e})") from None
     except (zipfile.BadZipFile, OSError, EOFError, KeyError) as e:
         raise BindFileError(f"{path}: corrupt or truncated bind file ({type(e).__name__})") from None
-    version = int(data["format_version"])
+    try:
+        version = int(data["format_version"])
+    except (TypeError, ValueError):
+        raise BindFileError(f"{path}: format_version is not an integer") from None
     if version > FORMAT_VERSION:
         raise BindFileError(
             f"{path}: bind file format {version} is newer than this gcdeform reads ({FORMAT_VERSION}); upgrade gcdeform")
@@ -169,3 +179,21 @@ def _validate(path, b, data):
         raise BindFileError(f"{path}: coordinates are not floating point")
     if str(data["mesh_sha256"]) != b.mesh_sha256 or str(data["cage_sha256"]) != b.cage_sha256:
         raise BindFileError(f"{path}: stored hashes do not match the stored mesh/cage (file corrupted?)")
+    for key, kind in (("exterior", "b"), ("on_surface", "b"), ("exit_face", "i")):
+        a = b.extra.get(key)
+        if a is not None and (a.shape != (n,) or a.dtype.kind != kind):
+            raise BindFileError(f"{path}: {key} must have shape ({n},) and dtype {'bool' if kind == 'b' else 'int'}")
+    sizes, corners = b.extra.get("mesh_polygon_sizes"), b.extra.get("mesh_polygon_corners")
+    if (sizes is None) != (corners is None) or (sizes is not None and (
+            sizes.sum() != len(corners) or (corners.size and (corners.min() < 0 or corners.max() >= n)))):
+        raise BindFileError(f"{path}: mesh_polygon_sizes / mesh_polygon_corners are inconsistent")
+    ef = b.extra.get("exit_face")
+    if ef is not None and ef.size and (ef.min() < -1 or ef.max() >= t):
+        raise BindFileError(f"{path}: exit_face holds indices outside the cage's {t} faces")
+    if "cage_flipped" in b.extra and b.extra["cage_flipped"].dtype.kind != "b":
+        raise BindFileError(f"{path}: cage_flipped must be a bool")
+    for key in ("phi", "psi"):  # in slices: no full-size temporary
+        a = getattr(b, key)
+        for s in range(0, len(a), 65536):
+            if not np.all(np.isfinite(a[s:s + 65536])):
+                raise BindFileError(f"{path}: {key} holds NaN or inf (file corrupted?)")

@@ -49,6 +49,11 @@ def files(tmp_path_factory):
     vn = v.copy()
     vn[3] = np.nan
     np.save(d / "nan_cage.npy", vn)
+    vc = v.copy()
+    vc[f[0, 1]] = vc[f[0, 0]]
+    np.save(d / "collapsed.npy", vc)
+    c, cf = gcdeform.unit_cube()
+    write_mesh(d / "nested.obj", np.vstack([4 * c - 2, c - 0.5]), np.vstack([cf, cf + 8]))  # inner shell faces out
     assert gcdeform_cmd("bind", d / "pts.npy", d / "cage.obj", "-o", d / "good.npz").returncode == 0
     return d
 
@@ -74,6 +79,9 @@ def files(tmp_path_factory):
     (["apply", "{d}/pickled.npz", "{d}/cage.obj"], "pickled"),
     (["apply", "{d}/tampered.npz", "{d}/cage.obj"], "hashes"),
     (["info", "{d}/pts.npy"], "not a gcdeform bind file"),
+    (["apply", "{d}/cage.obj", "{d}/cage.obj"], "not a gcdeform bind file"),
+    (["apply", "{d}/good.npz", "{d}/collapsed.npy"], "collapsed face"),
+    (["bind", "{d}/pts.npy", "{d}/nested.obj"], "wrong side"),
 ])
 def test_bad_input(files, case, needle):
     d = files
@@ -101,8 +109,10 @@ def test_existing_output_policy(files):
     assert r.returncode == 1 and "exists" in r.stderr and target.read_bytes() == b"precious"
     r = gcdeform_cmd("apply", d / "good.npz", d / "cage.obj", "-o", target)  # default: replace
     assert r.returncode == 0 and target.read_bytes() != b"precious"
-    r = gcdeform_cmd("bind", d / "pts.npy", d / "cage.obj", "-o", d / "cage.obj")
+    r = gcdeform_cmd("apply", d / "good.npz", d / "cage.obj", "-o", d / "cage.obj")
     assert r.returncode == 1 and "overwrite the input" in r.stderr
+    r = gcdeform_cmd("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.txt")
+    assert r.returncode == 2 and ".npz" in r.stderr and not (d / "b.txt").exists()
 
 
 def test_fix_orientation(files, tmp_path):

@@ -283,3 +283,29 @@ def test_compare_on_the_arm(tmp_path):
         assert len(read_mesh(tmp_path / f"arm_cage_pose1_{kind}.ply").vertices) == 2089
     r = run("compare", ARM, ARM_CAGE, ARM_POSE, "--coords", "green,harmonic", ok=False)
     assert r.exit_code == 2 and "harmonic" in r.output
+
+
+def test_outputs_keep_quads_and_write_through_symlinks(tmp_path):
+    (tmp_path / "quad.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 0.5\nv 1 0 0.5\n"
+                                       "f 1 2 3 4\nf 1 2 6 5\n")
+    v, f = gcdeform.unit_cube()
+    write_mesh(tmp_path / "big.obj", 3 * v - 1, f)
+    run("bind", tmp_path / "quad.obj", tmp_path / "big.obj", "-o", tmp_path / "q.npz", "-q")
+    (tmp_path / "real.obj").write_text("")
+    (tmp_path / "link.obj").symlink_to(tmp_path / "real.obj")
+    run("apply", tmp_path / "q.npz", tmp_path / "big.obj", "-o", tmp_path / "link.obj", "-q")
+    assert (tmp_path / "link.obj").is_symlink()
+    out = read_mesh(tmp_path / "real.obj")
+    assert [len(p) for p in out.polygons] == [4, 4]  # the quads, not 4 triangles
+
+
+def test_report_option_checks(arm_bind, tmp_path):
+    r = run("report", arm_bind, ARM_POSE, "--vmin", 2, "--vmax", 1, ok=False)
+    assert r.exit_code == 2 and "--vmin" in r.output
+    r = run("report", arm_bind, ARM_POSE, "--plot", tmp_path / "k.jpg", ok=False)
+    assert r.exit_code == 2 and ".png" in r.output and not (tmp_path / "k.jpg").exists()
+    r = run("report", arm_bind, ARM_POSE, "--heatmap", tmp_path / "x.ply", "--per-vertex", tmp_path / "x.npz",
+            "--plot", tmp_path / "x.png")
+    r = run("report", arm_bind, ARM_POSE, "--per-vertex", tmp_path / "y.npz", "--plot", tmp_path / "y.png",
+            "--heatmap", tmp_path / "y.npz", ok=False)
+    assert r.exit_code == 1 and "two different outputs" in r.output
