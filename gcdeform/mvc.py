@@ -91,6 +91,12 @@ _GL_X, _GL_W = np.polynomial.legendre.leggauss(10)
 _GL_X = np.ascontiguousarray(_GL_X)
 _GL_W = np.ascontiguousarray(_GL_W)
 _FD_STEP = 1e-5  # relative step of the central differences of S (see _gradient_kernel)
+# NumPy error model: a division by zero gives inf / NaN in its own lane instead of raising.
+# With numba's default (Python) model a ZeroDivisionError raised for one lane -- a point
+# on a face's edge, where the in-plane differences got a zero step; its row is NaN anyway --
+# abandoned its whole block inside the parallel loop: the other lanes' rows were left
+# unwritten (garbage from np.empty) or the call failed with a SystemError.
+_JIT = dict(cache=True, error_model="numpy")
 
 
 class MVCGeometry:
@@ -113,7 +119,7 @@ class MVCGeometry:
         self.diagonal = bounding_diagonal(v)
 
 
-@njit(cache=True, inline="always")
+@njit(**_JIT, inline="always")
 def _theta_over_sin(theta, cn, lab):
     """theta / sin(theta), with sin(theta) = cn / lab (a series where theta is small)."""
     t2 = theta * theta
@@ -122,26 +128,27 @@ def _theta_over_sin(theta, cn, lab):
     return series if theta < 1e-3 else direct
 
 
-@njit(cache=True, inline="always")
+@njit(**_JIT, inline="always")
 def _dkappa_factor(theta, cn, dot, lab):
     """(sin(theta) - theta cos(theta)) / sin(theta)^3 (series where theta is small)."""
     t2 = theta * theta
     series = 1.0 / 3.0 + t2 * (2.0 / 15.0 + t2 * (2.0 / 63.0 + t2 * (4.0 / 675.0 + t2 * (2.0 / 2079.0))))
     sn = cn / lab
     cs = dot / lab
-    sn = sn if sn > 1e-300 else 1e-300
-    direct = (sn - theta * cs) / (sn * sn * sn)
+    sn3 = sn * sn * sn
+    sn3 = sn3 if sn3 > 1e-300 else 1e-300  # clamp the cube: 1e-300 ** 3 underflows to 0
+    direct = (sn - theta * cs) / sn3
     return series if theta < 0.05 else direct
 
 
-@njit(cache=True, inline="always")
+@njit(**_JIT, inline="always")
 def _atanc(z):
     """atan(z) / z."""
     zs = z if z != 0.0 else 1.0
     return 1.0 - z * z / 3.0 if abs(z) < 1e-8 else atan2(z, 1.0) / zs
 
 
-@njit(cache=True, inline="always")
+@njit(**_JIT, inline="always")
 def _edge_b(t, ad, rho, hh):
     """B(t) of the in-plane edge integral (module docstring); hh = h^2."""
     den = ad * rho + t * t
@@ -151,7 +158,7 @@ def _edge_b(t, ad, rho, hh):
     return rho * t * _atanc(z) / dens + atan2(t, rho)
 
 
-@njit(cache=True, inline="always")
+@njit(**_JIT, inline="always")
 def _plane_edge(delta, h, ta, tb, ln):
     """-sign(delta) |delta| int_ta^tb dt / ((delta^2 + t^2)(delta^2 + h^2 + t^2)): edge k's part of S."""
     hh = h * h
@@ -176,7 +183,7 @@ def _plane_edge(delta, h, ta, tb, ln):
     return -de if delta > 0.0 else de
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def _plane_sum(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2):
     """S = sigma / h^2 of a face whose plane passes near x, with x' outside the face.
 
@@ -188,7 +195,7 @@ def _plane_sum(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2):
             + _plane_edge(d2, h, a2, b2, l2))
 
 
-@njit(cache=True, inline="always")
+@njit(**_JIT, inline="always")
 def _plane_params(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
     """(h, delta_k, tau_a,k, tau_b,k) of :func:`_plane_sum` from e_0, e_1, e_2 = p_k - x."""
     h = ax * nx + ay * ny + az * nz
@@ -206,7 +213,7 @@ def _plane_params(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
     return h, d0, d1, d2, a0, a1, a2, b0, b1, b2
 
 
-@njit(cache=True, parallel=True)
+@njit(**_JIT, parallel=True)
 def _kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face_d, face_m, face_len,
             face_g, tol, lanes, workers, phi_out):
     """Fill phi_out (N,V) with the mean value coordinates of ``points`` (N,3).
@@ -405,7 +412,7 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
     return phi
 
 
-@njit(cache=True, inline="always")
+@njit(**_JIT, inline="always")
 def _plane_diff(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2, st, n_c, m0, m1, m2, e0, e1, e2):
     """dS/dx_c by a central difference of step st (n_c, m_k, e_k: component c of N, m_k, d_k)."""
     dh = st * n_c
@@ -418,7 +425,7 @@ def _plane_diff(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2, st, n_c, m0, 
     return (plus - minus) / (2.0 * st)
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def _plane_sum_grad(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, nx, ny, nz, fd, fm, fl):
     """S of :func:`_plane_sum` and its gradient in x, by central differences.
 
@@ -438,6 +445,7 @@ def _plane_sum_grad(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, nx, ny, nz, fd, fm, f
     o2 = max(a2, max(-b2, 0.0))
     dist2 = min(hh + d0 * d0 + o0 * o0, min(hh + d1 * d1 + o1 * o1, hh + d2 * d2 + o2 * o2))
     st = _FD_STEP * np.sqrt(dist2)
+    st = st if st > 0.0 else 1.0  # x on the face's boundary: on the cage, its row is NaN anyway
     gx = _plane_diff(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2, st, nx, fm[0, 0], fm[1, 0], fm[2, 0],
                      fd[0, 0], fd[1, 0], fd[2, 0])
     gy = _plane_diff(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2, st, ny, fm[0, 1], fm[1, 1], fm[2, 1],
@@ -447,7 +455,7 @@ def _plane_sum_grad(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, nx, ny, nz, fd, fm, f
     return s, gx, gy, gz
 
 
-@njit(cache=True, parallel=True)
+@njit(**_JIT, parallel=True)
 def _gradient_kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face_d, face_m,
                      face_len, face_g, tol, lanes, workers, grad_out):
     """grad_out (V,N,3): grad phi_i at ``points`` (N,3); NaN rows for points on the cage.
@@ -683,6 +691,8 @@ def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_to
     points (N,3); rest cage (V,3), faces (T,3); deformed (V,3) or (K,V,3).
     Returns (N,3,3) or (K,N,3,3) with ``DF[..., r, c] = d F_r / d x_c``, computed
     ``chunk_size`` points at a time. Feed them to :func:`gcdeform.jacobian.distortion`.
+    Points within ``surface_tol * diag`` of the cage get NaN Jacobians (as in
+    :func:`mvc_gradients`); every other row depends on its own point only.
 
     Example
     -------

@@ -187,6 +187,59 @@ def test_points_on_the_cage():
     assert np.isnan(dphi[[0, 1, 3]]).all() and np.isfinite(dphi[2]).all()
 
 
+@pytest.mark.parametrize("cage", ["cube", "icosphere2"])
+def test_points_on_the_cage_do_not_leak_into_their_block(cage):
+    # Regression: the kernels work on blocks of LANES points. A point on a face's edge
+    # (here the cube's face diagonals, where x' is exactly on the boundary of two
+    # triangles) made the in-plane gradient divide by a zero step; with numba's Python
+    # error model that raised inside the parallel loop, which abandoned the block: the
+    # interior points sharing it got garbage (up to 1e277) or the call failed.
+    # Each row must depend on its own point only; on-cage rows of the gradients and
+    # Jacobians are NaN (the gradient is singular there).
+    if cage == "cube":
+        v, f = gcdeform.unit_cube()
+        rng = np.random.default_rng(5)
+        inner = rng.uniform(0.1, 0.9, (45, 3))
+    else:
+        v, f = icosphere(2)
+        rng = np.random.default_rng(5)
+        d = rng.normal(size=(45, 3))
+        inner = d / np.linalg.norm(d, axis=1)[:, None] * rng.uniform(0.05, 0.8, (45, 1))
+    a, b, c = (v[f[:, k]] for k in range(3))
+    on = np.vstack([
+        v[:3],                                    # vertices
+        0.5 * (a[:3] + b[:3]),                    # edge midpoints (the cube's include face diagonals)
+        0.3 * a[3:6] + 0.7 * c[3:6],              # other edge points
+        (a[6:9] + b[6:9] + c[6:9]) / 3.0,         # face centroids
+        0.6 * a[9:11] + 0.3 * b[9:11] + 0.1 * c[9:11],
+    ])
+    if cage == "cube":
+        on = np.vstack([on, [[0.5, 0.5, 0.0], [0.25, 0.25, 1.0], [1.0, 0.7, 0.7], [0.5, 0.0, 0.0]]])
+    # interleave: every block of 16 mixes both kinds, as does the padded last block
+    n = len(inner) + len(on)
+    is_on = np.zeros(n, bool)
+    is_on[np.linspace(0, n - 1, len(on)).astype(int)] = True
+    assert is_on.sum() == len(on)
+    x = np.empty((n, 3))
+    x[is_on], x[~is_on] = on, inner
+    new = np.array([[1.0, 0.5, 0.0], [0.0, 2.0, 0.0], [0.3, 0.0, 1.0]])
+    deformed = v @ new.T + [0.1, 0.0, 0.0]
+
+    phi, phi0 = mean_value_coordinates(x, v, f), mean_value_coordinates(inner, v, f)
+    assert np.abs(phi[~is_on] - phi0).max() <= 1e-12
+    assert np.abs(phi[is_on] @ v - on).max() <= 1e-12  # on the cage: the continuous limits
+    dphi, dphi0 = mvc_gradients(x, v, f), mvc_gradients(inner, v, f)
+    assert np.all(np.isfinite(dphi0))
+    assert np.abs(dphi[~is_on] - dphi0).max() <= 1e-12
+    assert np.isnan(dphi[is_on]).all()
+    for chunk in (2048, 7):  # chunks that split the blocks differently
+        jac = mvc_jacobians(x, v, f, deformed, chunk_size=chunk)
+        jac0 = mvc_jacobians(inner, v, f, deformed, chunk_size=chunk)
+        assert np.abs(jac[~is_on] - jac0).max() <= 1e-12
+        assert np.abs(jac0 - new).max() <= 1e-11  # an affine map: its linear part everywhere inside
+        assert np.isnan(jac[is_on]).all()
+
+
 @pytest.mark.parametrize("h", [1e-3, 1e-7, -1e-7, -1e-3])
 def test_points_exactly_over_triangle_edges(h):
     # Over the unit cube's face diagonals and edges x' lies exactly on a triangle's edge
