@@ -187,7 +187,7 @@ class CageGeometry2D:
         self.diagonal = bounding_diagonal(v)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")  # a division by zero must not raise in a worker
 def _kernel(points, cv, edges, edge_vec, edge_len, tol, lanes, want_grad,
             phi_out, psi_out, dphi_out, dpsi_out, on_cage):
     """Fill phi_out (N,V), psi_out (N,E), on_cage (N,) and, if want_grad, dphi_out (N,V,2), dpsi_out (N,E,2)."""
