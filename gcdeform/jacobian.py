@@ -31,6 +31,7 @@ from numba import get_num_threads, njit, prange
 from . import _jit  # noqa: F401  (threading layer)
 from ._simdmath import atan2, log_ratio, prefer_512bit_vectors
 from .deformation import deform_basis
+from .cage import in_chunks
 from .green3d import _S, LANES, CageGeometry, _vertex_stage, edge_terms
 
 _INV4PI = 1.0 / (4.0 * np.pi)
@@ -166,15 +167,62 @@ def _store_gradients(fac, corner_ptr, corner_slots, lanes, acc, p0, out):
                 o[p0 + p] = g[(9 + c) * _S + p]
 
 
+@njit(**_JIT)
+def _accumulate_jacobians(fac, corner_ptr, corner_slots, lanes, acc, basis, jac, p0, n, out_flat):
+    """out[k, p0+p] += sum_i B_k[i] grad_i(p)^T over the block's gradient rows, for each pose k.
+
+    ``basis`` (V+T, K, 3) holds the rows [v'; s n'] of the K poses; ``jac`` is a
+    (K, 9 S) scratch. For a few poses this beats storing the gradients for a
+    matrix product: nothing of size (V+T) x points leaves the cache.
+    """
+    prefer_512bit_vectors()
+    nv = corner_ptr.shape[0] - 1
+    npose = basis.shape[1]
+    out = out_flat.reshape((npose, n, 3, 3))
+    m = min(lanes, n - p0)
+    flat = fac.reshape(-1)
+    width = 3 * lanes  # a run-time trip count (== 3 _S): a constant one is unrolled, not vectorized
+    for p in range(jac.size):
+        jac.reshape(-1)[p] = 0.0
+    for i in range(nv + fac.shape[0]):
+        if i < nv:  # a vertex: the sum of its corners' gradients
+            for p in range(width):
+                acc[p] = 0.0
+            for c in range(corner_ptr[i], corner_ptr[i + 1]):
+                src = flat[corner_slots[c]:]
+                for p in range(width):
+                    acc[p] += src[p]
+            g = acc
+        else:  # a face: grad psi
+            g = fac[i - nv, 9 * _S:]
+        for k in range(npose):
+            jk = jac[k]
+            for r in range(3):
+                b = basis[i, k, r]
+                for c in range(3):
+                    row = jk[(3 * r + c) * _S:]
+                    src = g[c * _S:]
+                    for p in range(lanes):
+                        row[p] += b * src[p]
+    for k in range(npose):
+        for rc in range(9):
+            for p in range(m):
+                out[k, p0 + p, rc // 3, rc % 3] = jac[k, rc * _S + p]
+
+
 @njit(cache=True, error_model="numpy", fastmath={"contract"}, parallel=True)
 def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_sigma,
-                     face_consts, corner_ptr, corner_slots, lanes, vtx, inv, edg, fac, small, out):
-    """out (V+T, 3, N): rows 0..V-1 grad phi_i, rows V.. grad psi_j, for ``points`` (N,3).
+                     face_consts, corner_ptr, corner_slots, lanes, vtx, inv, edg, fac, small, basis, jac, out):
+    """For ``points`` (N,3), into the flat buffer ``out``: with an empty ``basis``,
+    (V+T, 3, N) = grad phi_i (rows 0..V-1) and grad psi_j (rows V..); else
+    (K, N, 3, 3) = the Jacobians of the K poses whose rows [v'; s n'] ``basis``
+    (V+T, K, 3) holds.
 
     The workspaces (one per worker along their first axis) come from the caller,
     so that successive chunks reuse memory that is already mapped.
     """
     n = points.shape[0]
+    nv, nt = cv.shape[0], faces.shape[0]
     nblocks = (n + lanes - 1) // lanes
     nworkers = max(1, min(nblocks, vtx.shape[0]))
     for worker in prange(nworkers):
@@ -194,13 +242,18 @@ def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, f
             _gradient_edge_stage(vtx[worker], inv[worker], edges, edge_vec, edge_len, edge_scale, lanes, edg[worker])
             _gradient_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, lanes,
                                  fac[worker])
-            _store_gradients(fac[worker], corner_ptr, corner_slots, lanes, acc, p0, out)
+            if basis.shape[1] == 0:
+                _store_gradients(fac[worker], corner_ptr, corner_slots, lanes, acc, p0,
+                                 out.reshape((nv + nt, 3, n)))
+            else:
+                _accumulate_jacobians(fac[worker], corner_ptr, corner_slots, lanes, acc, basis, jac[worker], p0, n,
+                                      out)
 
 
 class _GradientWorkspace:
     """What the gradient kernel needs besides its output, allocated once per cage and reused."""
 
-    def __init__(self, g):
+    def __init__(self, g, poses=0):
         w = get_num_threads()
         nv, ne, nt = len(g.vertices), len(g.edges), len(g.faces)
         self.vtx = np.empty((w, nv, 4 * _S))
@@ -208,6 +261,7 @@ class _GradientWorkspace:
         self.edg = np.empty((w, ne, _EDGE_SLOTS * _S))
         self.fac = np.empty((w, nt, _FACE_SLOTS * _S))
         self.small = np.empty((w, 7 * _S))  # points, min distance, accumulator
+        self.jac = np.empty((w, max(poses, 1), 9 * _S))
         # the corners at each vertex, as offsets of their slots in the face rows (CSR)
         order = np.argsort(g.faces.ravel(), kind="stable")
         self.slots = (_FACE_SLOTS * (order // 3) + 3 * (order % 3)) * _S
@@ -249,7 +303,29 @@ def _gradients(pts, g, out=None, work=None):
         w = work if work is not None else _GradientWorkspace(g)
         _gradient_kernel(pts, g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
                          g.face_edge_sigma, g.face_consts, w.ptr, w.slots, LANES, w.vtx, w.inv, w.edg, w.fac,
-                         w.small, out)
+                         w.small, _NO_BASIS, w.jac, out.reshape(-1))
+    return out
+
+
+_NO_BASIS = np.empty((0, 0, 3))
+DIRECT_POSES = 6  # up to this many poses, 3D Jacobians are summed in the kernel (no matrix product)
+
+
+def _direct_jacobians(pts, g, basis, work, chunk_size, progress):
+    """(K, N, 3, 3) Jacobians summed inside the gradient kernel, chunk by chunk."""
+    b = np.ascontiguousarray(basis.transpose(1, 0, 2))  # (V+T, K, 3)
+    k = basis.shape[0]
+    out = np.empty((k, len(pts), 3, 3))
+    buf = np.empty(k * min(chunk_size, len(pts)) * 9)
+
+    def work_chunk(s, e):
+        chunk = buf[:k * (e - s) * 9]
+        _gradient_kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces,
+                         g.face_edges, g.face_edge_sigma, g.face_consts, work.ptr, work.slots, LANES, work.vtx,
+                         work.inv, work.edg, work.fac, work.small, b, work.jac, chunk)
+        out[:, s:e] = chunk.reshape(k, e - s, 3, 3)
+
+    in_chunks(len(pts), chunk_size, work_chunk, progress)
     return out
 
 
@@ -322,28 +398,26 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     else:
         g = CageGeometry(rest_vertices, faces)
         cells, rows_of = g.faces, _gradients
-    work = _GradientWorkspace(g) if d == 3 else None
     nv = len(g.vertices)
     new = np.asarray(deformed_vertices, dtype=np.float64)
     single = new.ndim == 2
     stack = new[None] if single else new
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, d)
     basis = deform_basis(g.vertices, stack, cells)  # (K, V+T, d)
-    buf = np.empty((basis.shape[1] * min(chunk_size, len(pts)) * d))  # reused by every chunk
-
-    def gradient_rows(s, e):
-        grad = rows_of(pts[s:e], g, buf, work)  # (V+T, d, c)
-        if exit_face is not None:
-            ext = np.flatnonzero(exit_face[s:e] >= 0)
-            if ext.size:
-                r = exit_face[s:e][ext]
-                da, dh = extension_gradients(g.vertices, cells, r)
-                for c in range(cells.shape[1]):
-                    np.add.at(grad, (cells[r, c], slice(None), ext), da[:, c])
-                np.add.at(grad, (nv + r, slice(None), ext), dh)
-        return grad
-
-    out = chunked_jacobians(gradient_rows, basis, len(pts), chunk_size=chunk_size, progress=progress)
+    if d == 3 and len(stack) <= DIRECT_POSES:
+        out = _direct_jacobians(pts, g, basis, _GradientWorkspace(g, len(stack)), chunk_size, progress)
+    else:
+        work = _GradientWorkspace(g) if d == 3 else None
+        buf = np.empty((basis.shape[1] * min(chunk_size, len(pts)) * d))  # reused by every chunk
+        out = chunked_jacobians(lambda s, e: rows_of(pts[s:e], g, buf, work), basis, len(pts),
+                                chunk_size=chunk_size, progress=progress)
+    if exit_face is not None and np.any(exit_face >= 0):
+        # the continuation through exit face r adds sum_k B[r_k] (grad a_k)^T + B[V+r] n_r^T
+        ext = np.flatnonzero(exit_face >= 0)
+        r = exit_face[ext]
+        da, dh = extension_gradients(g.vertices, cells, r)  # (n,k,d), (n,d)
+        out[:, ext] += np.einsum("xnkr,nkc->xnrc", basis[:, cells[r]], da) + np.einsum("xnr,nc->xnrc",
+                                                                                       basis[:, nv + r], dh)
     if on_surface is not None:
         out[:, np.asarray(on_surface, bool)] = np.nan
     return out[0] if single else out
