@@ -99,3 +99,15 @@ def test_weighted_statistics():
     va = vertex_areas(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.0]]), np.array([[0, 1, 2], [0, 2, 3]]))
     np.testing.assert_allclose(va, [1 / 3, 1 / 6, 1 / 3, 1 / 6])
     assert va.sum() == pytest.approx(1.0)
+
+
+def test_many_poses_take_the_matrix_product_path_and_agree():
+    from gcdeform import jacobian
+
+    rng = np.random.default_rng(6)
+    v, f = star_cage(6, subdivisions=1)
+    x = inside_ball_points(rng, 50, 0.5)
+    poses = v[None] + 0.1 * rng.normal(size=(jacobian.DIRECT_POSES + 2,) + v.shape)
+    many = gcdeform.jacobians(x, v, f, poses)  # more poses than the direct path takes
+    one_by_one = np.stack([gcdeform.jacobians(x, v, f, p) for p in poses])
+    assert np.abs(many - one_by_one).max() <= 1e-12 * np.abs(many).max()
