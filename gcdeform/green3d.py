@@ -123,6 +123,19 @@ _S = LANES
 _TILE = 64  # faces per tile of the psi transpose (their slots stay in L1)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def load_block(points, p0, lanes, pts, dmin):
+    """pts = slots (x, y, z) of the block's points from row p0 on (the last block is
+    padded with its last point); dmin = inf."""
+    n = points.shape[0]
+    for p in range(lanes):
+        q = min(p0 + p, n - 1)
+        pts[p] = points[q, 0]
+        pts[_S + p] = points[q, 1]
+        pts[2 * _S + p] = points[q, 2]
+        dmin[p] = np.inf
+
+
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _vertex_stage(pts, cv, lanes, vtx, dmin):
     """vtx[i] = slots (e_x, e_y, e_z, l) of e = x_i - eta; dmin = min_i l^2."""
@@ -291,12 +304,7 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges
         fac = np.empty((nt, 4 * _S))
         for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
             p0 = blk * lanes
-            for p in range(lanes):
-                q = min(p0 + p, n - 1)  # pad the last block with its last point
-                pts[p] = points[q, 0]
-                pts[_S + p] = points[q, 1]
-                pts[2 * _S + p] = points[q, 2]
-                dmin[p] = np.inf
+            load_block(points, p0, lanes, pts, dmin)
             _vertex_stage(pts, cv, lanes, vtx, dmin)
             _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg)
             _face_stage(vtx, edg, faces, face_edges, face_consts, tol, lanes, fac)

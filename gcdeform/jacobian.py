@@ -32,7 +32,7 @@ from . import _jit  # noqa: F401  (threading layer)
 from ._simdmath import atan2, log_ratio, prefer_512bit_vectors
 from .deformation import deform_basis
 from .cage import in_chunks
-from .green3d import _S, LANES, CageGeometry, _vertex_stage, edge_terms
+from .green3d import _S, LANES, CageGeometry, _vertex_stage, edge_terms, load_block
 
 _INV4PI = 1.0 / (4.0 * np.pi)
 _INV2PI = 1.0 / (2.0 * np.pi)
@@ -231,12 +231,7 @@ def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, f
         acc = small[worker, 4 * _S:]
         for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
             p0 = blk * lanes
-            for p in range(lanes):
-                q = min(p0 + p, n - 1)  # pad the last block with its last point
-                pts[p] = points[q, 0]
-                pts[_S + p] = points[q, 1]
-                pts[2 * _S + p] = points[q, 2]
-                dmin[p] = np.inf
+            load_block(points, p0, lanes, pts, dmin)
             _vertex_stage(pts, cv, lanes, vtx[worker], dmin)
             _inverse_lengths(vtx[worker], lanes, inv[worker])
             _gradient_edge_stage(vtx[worker], inv[worker], edges, edge_vec, edge_len, edge_scale, lanes, edg[worker])
