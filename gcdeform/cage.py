@@ -202,25 +202,3 @@ def closest_points_on_segments(p, a, b):
     ab = b - a
     t = np.einsum("...i,...i->...", p - a, ab) / np.einsum("...i,...i->...", ab, ab)
     return a + np.clip(t, 0.0, 1.0)[..., None] * ab
-
-
-def distance_to_cage(points, vertices, faces, block=1 << 21):
-    """Unsigned distance of each point to the cage surface and the nearest face.
-
-    points (N,d) -> (dist (N,), face (N,) int64), for triangle faces (T,3) in 3D
-    or edges (E,2) in 2D. Brute force over faces, in blocks of about ``block``
-    point-face pairs (bounded memory).
-    """
-    p = np.asarray(points, dtype=np.float64)
-    v = np.asarray(vertices, dtype=np.float64)
-    corners = [v[faces[:, k]][None] for k in range(faces.shape[1])]
-    closest = closest_points_on_segments if len(corners) == 2 else closest_points_on_triangles
-    dist = np.empty(len(p))
-    near = np.empty(len(p), dtype=np.int64)
-    step = max(1, block // max(1, len(faces)))
-    for s in range(0, len(p), step):
-        q = p[s:s + step, None, :]
-        d = np.linalg.norm(closest(q, *corners) - q, axis=-1)
-        near[s:s + step] = np.argmin(d, axis=1)
-        dist[s:s + step] = d[np.arange(len(d)), near[s:s + step]]
-    return dist, near

@@ -328,7 +328,7 @@ def check(cage, mesh, as_json, merge, quiet):
 
     import numpy as np
 
-    from .cage import distance_to_cage
+    from .distance import distance_to_cage
     from .check import Finding, check_cage, check_polygon_cage
     from .coordinates import green_coordinates
 

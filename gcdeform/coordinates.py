@@ -93,7 +93,7 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     Inside/outside is the winding number, which the coordinates give for free:
     ``sum phi`` is 1 inside and 0 outside.
     """
-    from .cage import distance_to_cage
+    from .distance import distance_to_cage
     from .exterior import assign_exit_faces, extend_through_exit_faces, surface_limit, surface_limit_2d
 
     tol = 1e-12

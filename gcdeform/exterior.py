@@ -31,7 +31,8 @@ value with the vanishing singular terms dropped.
 
 import numpy as np
 
-from .cage import closest_points_on_triangles, distance_to_cage
+from .cage import closest_points_on_triangles
+from .distance import distance_to_cage
 
 
 def exit_face_affine(points, vertices, faces, face_ids):
