@@ -18,6 +18,7 @@ from . import __version__
 EXIT_BAD_INPUT = 1
 EXIT_GATE = 3
 EXIT_INTERRUPTED = 130
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
 
 class Failure(Exception):
@@ -40,6 +41,9 @@ def command(fn):
         except KeyboardInterrupt:
             click.echo("gcdeform: interrupted; no output was written for the unfinished file", err=True)
             sys.exit(EXIT_INTERRUPTED)
+        except BrokenPipeError:  # stdout closed early (| head): stop quietly, as Unix tools do
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            sys.exit(EXIT_BROKEN_PIPE)
         except (Failure, ValueError, OSError, MemoryError) as e:
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             click.echo(f"gcdeform: error: {msg}", err=True)
@@ -99,7 +103,27 @@ force_option = click.option(
     help="Replace existing output files (atomically). --no-force refuses to.")
 
 
-@click.group(context_settings=dict(help_option_names=["-h", "--help"], max_content_width=100))
+class _Group(click.Group):
+    """click's group, but a usage error is one line too: ``gcdeform: error: ...`` and exit 2."""
+
+    def main(self, args=None, prog_name=None, **extra):
+        extra.pop("standalone_mode", None)
+        try:
+            code = super().main(args=args, prog_name=prog_name, standalone_mode=False, **extra)
+        except click.UsageError as e:
+            where = f" (see '{e.ctx.command_path} --help')" if e.ctx is not None else ""
+            click.echo(f"gcdeform: error: {e.format_message()}{where}", err=True)
+            sys.exit(2)
+        except click.ClickException as e:
+            e.show()
+            sys.exit(e.exit_code)
+        except click.exceptions.Abort:
+            click.echo("gcdeform: interrupted", err=True)
+            sys.exit(EXIT_INTERRUPTED)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+@click.group(cls=_Group, context_settings=dict(help_option_names=["-h", "--help"], max_content_width=100))
 @click.version_option(__version__, prog_name="gcdeform")
 def main():
     """Shape-preserving cage deformation with Green Coordinates.

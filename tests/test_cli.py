@@ -182,8 +182,10 @@ def test_subprocess_bad_inputs(tmp_path, star):
         assert len(lines) == 1 and lines[0].startswith("gcdeform: error:"), r.stderr
         assert "Traceback" not in r.stderr
     assert not any(tmp_path.glob("b.npz")) and not (tmp_path / "x.ply").exists()
-    r = gcdeform_cmd("bind")
-    assert r.returncode == 2
+    for usage in (["bind"], ["apply", "x.npz", "a.obj", "--frames", "1", "-o", "y"], ["--bogus"]):
+        r = gcdeform_cmd(*usage)  # usage errors: exit 2, also one line
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert r.stderr.startswith("gcdeform: error:") and "--help" in r.stderr
 
 
 def test_subprocess_end_to_end(tmp_path):
