@@ -1,7 +1,8 @@
 """The ``gcdeform`` command line: a thin layer over the library.
 
 Exit codes: 0 success; 1 bad input (one line on stderr, no traceback, no output
-file); 2 usage error; 3 a ``report`` gate failed; 130 interrupted.
+file); 2 usage error (one line too); 3 a ``report`` gate failed; 130
+interrupted; 141 stdout closed early.
 Heavy modules (numpy, numba, trimesh) are imported inside the commands so that
 ``gcdeform --help`` stays fast.
 """
