@@ -366,8 +366,11 @@ def check(cage, mesh, as_json, merge, quiet):
 
         m = read_mesh(mesh, merge=merge)
         pts = _planar(m.vertices, cv.shape[1], mesh)
-        phi, _, on = green_coordinates(pts, cv, cf, on_cage="mask")
-        inside = ~on & (phi.sum(axis=1) > 0.5)
+        winding, on = np.empty(len(pts)), np.empty(len(pts), dtype=bool)
+        for s in range(0, len(pts), 16384):  # only the winding number is needed: bounded memory
+            phi, _, on[s:s + 16384] = green_coordinates(pts[s:s + 16384], cv, cf, on_cage="mask")
+            winding[s:s + 16384] = phi.sum(axis=1)
+        inside = ~on & (winding > 0.5)
         dist, _ = distance_to_cage(pts, cv, cf)
         out = np.flatnonzero(~inside & ~on)
         doc.update(mesh=mesh, mesh_vertices=int(len(m.vertices)), inside_fraction=float(inside.mean()),
