@@ -39,6 +39,35 @@ def edge_use(faces):
     return edges, count, net.astype(np.int64)
 
 
+def _unusable(v, cells, dim, least, what):
+    """The findings that stop every other check: shapes (at least ``least`` vertices and
+    cells of ``dim`` corners), NaN, indices. None if there are none."""
+    if (v.ndim != 2 or v.shape[1] != dim or len(v) < least or cells.ndim != 2 or cells.shape[1] != dim
+            or len(cells) < least):
+        kind = "3D triangle" if dim == 3 else "2D polygon"
+        return [Finding("error", "empty", f"not a {kind} cage (vertices {v.shape}, {what}s {cells.shape})")]
+    if not np.all(np.isfinite(v)):
+        return [Finding("error", "nan", "cage vertices contain NaN or inf")]
+    if cells.min() < 0 or cells.max() >= len(v):
+        return [Finding("error", "index", f"{what} indices outside [0, {len(v)})")]
+    return None
+
+
+def _vertex_warnings(v, cells, what):
+    """Unreferenced and duplicate vertices: harmless for the coordinates, but usually a mistake."""
+    out = []
+    used = np.zeros(len(v), bool)
+    used[cells.ravel()] = True
+    if not used.all():
+        k = int((~used).sum())
+        out.append(Finding("warning", "unreferenced", f"{k} vertex(es) used by no {what}", k))
+    _, counts = np.unique(v, axis=0, return_counts=True)
+    dup = int(np.sum(counts - 1))
+    if dup:
+        out.append(Finding("warning", "duplicate", f"{dup} duplicate vertex position(s)", dup))
+    return out
+
+
 def check_cage(vertices, faces, *, self_intersections=True):
     """All cage checks, cheap ones first. Returns a list of :class:`Finding`.
 
@@ -49,13 +78,10 @@ def check_cage(vertices, faces, *, self_intersections=True):
     """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
+    out = _unusable(v, f, 3, 4, "face")
+    if out:
+        return out
     out = []
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or f.ndim != 2 or f.shape[1] != 3 or len(f) < 4:
-        return [Finding("error", "empty", f"not a 3D triangle cage (vertices {v.shape}, faces {f.shape})")]
-    if not np.all(np.isfinite(v)):
-        return [Finding("error", "nan", "cage vertices contain NaN or inf")]
-    if f.min() < 0 or f.max() >= len(v):
-        return [Finding("error", "index", f"face indices outside [0, {len(v)})")]
     diag = bounding_diagonal(v)
     area2 = np.linalg.norm(face_cross(v, f), axis=1)
     bad = np.flatnonzero(area2 <= 1e-14 * diag * diag)
@@ -79,15 +105,7 @@ def check_cage(vertices, faces, *, self_intersections=True):
                                "or bind with --fix-orientation"))
         else:
             out += _winding_findings(v, f, face_cross(v, f))
-    used = np.zeros(len(v), bool)
-    used[f.ravel()] = True
-    if not used.all():
-        k = int((~used).sum())
-        out.append(Finding("warning", "unreferenced", f"{k} vertex(es) used by no face", k))
-    _, first, counts = np.unique(v, axis=0, return_index=True, return_counts=True)
-    dup = int(np.sum(counts - 1))
-    if dup:
-        out.append(Finding("warning", "duplicate", f"{dup} duplicate vertex position(s)", dup))
+    out += _vertex_warnings(v, f, "face")
     if self_intersections and not bad.size:
         k = count_self_intersections(v, f)
         if k:
@@ -158,12 +176,9 @@ def check_polygon_cage(vertices, edges):
 
     v = np.asarray(vertices, dtype=np.float64)
     e = np.asarray(edges, dtype=np.int64)
-    if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3 or e.ndim != 2 or e.shape[1] != 2 or len(e) < 3:
-        return [Finding("error", "empty", f"not a 2D polygon cage (vertices {v.shape}, edges {e.shape})")]
-    if not np.all(np.isfinite(v)):
-        return [Finding("error", "nan", "cage vertices contain NaN or inf")]
-    if e.min() < 0 or e.max() >= len(v):
-        return [Finding("error", "index", f"edge indices outside [0, {len(v)})")]
+    out = _unusable(v, e, 2, 3, "edge")
+    if out:
+        return out
     out = []
     diag = bounding_diagonal(v)
     length = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
@@ -180,15 +195,7 @@ def check_polygon_cage(vertices, edges):
     elif not bad.size:
         d = v[e[:, 1]] - v[e[:, 0]]
         out += _winding_findings(v, e, np.stack([d[:, 1], -d[:, 0]], axis=1))
-    used = np.zeros(len(v), bool)
-    used[e.ravel()] = True
-    if not used.all():
-        out.append(Finding("warning", "unreferenced", f"{int((~used).sum())} vertex(es) used by no edge",
-                           int((~used).sum())))
-    _, counts = np.unique(v, axis=0, return_counts=True)
-    if np.any(counts > 1):
-        out.append(Finding("warning", "duplicate", f"{int(np.sum(counts - 1))} duplicate vertex position(s)",
-                           int(np.sum(counts - 1))))
+    out += _vertex_warnings(v, e, "edge")
     k = count_crossing_edges(v, e)
     if k:
         out.append(Finding("warning", "self-intersecting", f"{k} edge(s) cross another edge", k))
