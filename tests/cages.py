@@ -79,3 +79,13 @@ def distance_to_edges(points, vertices, edges):
     d = b - a
     t = np.clip(np.sum((p - a) * d, axis=-1) / np.sum(d * d, axis=-1), 0.0, 1.0)
     return np.min(np.linalg.norm(a + t[..., None] * d - p, axis=-1), axis=1)
+
+
+def central_difference(fn, x, h):
+    """d fn / d x by central differences at points x (N,d): fn (N,d) -> (N,...), result (N,...,d)."""
+    cols = []
+    for c in range(x.shape[1]):
+        d = np.zeros(x.shape[1])
+        d[c] = h
+        cols.append((fn(x + d) - fn(x - d)) / (2 * h))
+    return np.stack(cols, axis=-1)

@@ -7,9 +7,9 @@ import gcdeform
 from gcdeform.cage import CageError, bounding_diagonal
 from gcdeform.deformation import edge_normals_2d
 from gcdeform.green2d import green_coordinates_2d, jacobian_2d, polygon_edges
-from gcdeform.green3d import PointsOnCageError
+from gcdeform.cage import PointsOnCageError
 
-from cages import distance_to_edges, inside_polygon, random_rotation_2d, star_polygon
+from cages import central_difference, distance_to_edges, inside_polygon, random_rotation_2d, star_polygon
 from quadrature import green_coordinates_quadrature_2d
 
 
@@ -230,16 +230,6 @@ def random_deformation(rng, v, amount=0.08):
     return rng.uniform(0.5, 2.0) * w @ random_rotation_2d(rng).T + rng.normal(size=2)
 
 
-def finite_difference(f, x, h):
-    """Central differences of f: (N,2) -> (N,...) w.r.t. each coordinate: (N,...,2)."""
-    cols = []
-    for k in range(2):
-        d = np.zeros(2)
-        d[k] = h
-        cols.append((f(x + d) - f(x - d)) / (2 * h))
-    return np.stack(cols, axis=-1)
-
-
 @pytest.mark.parametrize("seed", [14, 15, 16])
 def test_jacobian_is_conformal(seed):
     rng = np.random.default_rng(seed)
@@ -264,7 +254,7 @@ def test_jacobian_is_conformal(seed):
         return gcdeform.deform(*green_coordinates_2d(y, v, e), v, w, e)
 
     far = np.flatnonzero(distance_to_edges(ins, v, e) >= 2e-2 * diag)[:200]
-    fd = finite_difference(f, ins[far], h)
+    fd = central_difference(f, ins[far], h)
     assert np.abs(fd - jac[far]).max() <= 1e-6 * size[far].max()
     # the deformation is far from a similarity: the Jacobian varies a lot over the cage
     assert np.ptp(size) > 0.1 * size.mean()
@@ -301,8 +291,8 @@ def test_gradients_match_finite_differences(seed):
     p0, s0 = green_coordinates_2d(x, v, e)
     assert np.array_equal(phi, p0) and np.array_equal(psi, s0)
     h = 1e-6 * diag
-    fd_phi = finite_difference(lambda y: green_coordinates_2d(y, v, e)[0], x, h)
-    fd_psi = finite_difference(lambda y: green_coordinates_2d(y, v, e)[1], x, h)
+    fd_phi = central_difference(lambda y: green_coordinates_2d(y, v, e)[0], x, h)
+    fd_psi = central_difference(lambda y: green_coordinates_2d(y, v, e)[1], x, h)
     for fd, an in ((fd_phi, dphi), (fd_psi, dpsi)):
         scale = np.abs(an).max(axis=(1, 2), keepdims=True)  # per point
         assert np.abs(fd - an).max(axis=(1, 2), keepdims=True).max() <= 1e-6 * scale.min()

@@ -7,17 +7,7 @@ import gcdeform
 from gcdeform.jacobian import distortion, signed_singular_values
 from gcdeform.report import summarize, vertex_areas, weighted_quantile
 
-from cages import inside_ball_points, random_rotation, star_cage
-
-
-def central_difference(fn, x, h):
-    """d fn / d x by central differences: fn (N,3) -> (N,...), result (N,...,3)."""
-    cols = []
-    for c in range(3):
-        d = np.zeros(3)
-        d[c] = h
-        cols.append((fn(x + d) - fn(x - d)) / (2 * h))
-    return np.stack(cols, axis=-1)
+from cages import central_difference, inside_ball_points, random_rotation, star_cage
 
 
 @pytest.mark.parametrize("seed", [0, 1])

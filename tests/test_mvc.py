@@ -10,7 +10,7 @@ from gcdeform.cage import bounding_diagonal, face_normals
 from gcdeform.jacobian import distortion
 from gcdeform.mvc import MVCGeometry, mean_value_coordinates, mvc_gradients, mvc_jacobians
 
-from cages import inside_ball_points, random_rotation, star_cage, torus_cage, two_boxes
+from cages import central_difference, inside_ball_points, random_rotation, star_cage, torus_cage, two_boxes
 from mvc_quadrature import mvc_quadrature
 
 
@@ -31,16 +31,9 @@ def in_plane_points(v, f, faces):
     return mid + 0.6 * (mid - c)
 
 
-def central_difference(fn, x, h):
-    """Richardson-extrapolated central differences d fn / d x: fn (N,3) -> (N,...), result (N,...,3)."""
-    def cd(step):
-        cols = []
-        for c in range(3):
-            d = np.zeros(3)
-            d[c] = step
-            cols.append((fn(x + d) - fn(x - d)) / (2 * step))
-        return np.stack(cols, axis=-1)
-    return (4 * cd(h / 2) - cd(h)) / 3
+def richardson_difference(fn, x, h):
+    """Richardson-extrapolated central differences: O(h^4) instead of O(h^2)."""
+    return (4 * central_difference(fn, x, h / 2) - central_difference(fn, x, h)) / 3
 
 
 @pytest.mark.parametrize("seed", [2, 3, 4])
@@ -261,7 +254,7 @@ def test_gradients_match_finite_differences(seed):
     v, f = star_cage(seed, subdivisions=1)
     x = np.vstack([inside_ball_points(rng, 30, 0.5), outside_points(rng, 10, 1.4, 1.5)])
     dphi = mvc_gradients(x, v, f)
-    fd = central_difference(lambda y: mean_value_coordinates(y, v, f), x, 1e-4)
+    fd = richardson_difference(lambda y: mean_value_coordinates(y, v, f), x, 1e-4)
     assert np.abs(dphi - fd).max() <= 1e-7 * np.abs(dphi).max()  # measured <= 3.6e-9 (the differences)
     # grad of sum phi = 0 and grad of sum phi_i v_i = I, inside and outside
     assert np.abs(dphi.sum(axis=1)).max() <= 1e-12 * np.abs(dphi).max()
@@ -276,7 +269,7 @@ def test_gradients_near_face_planes(eta):
     j = np.random.default_rng(4).choice(len(f), 6, replace=False)
     x = in_plane_points(v, f, j) - eta * diag * face_normals(v, f)[j]
     dphi = mvc_gradients(x, v, f)
-    fd = central_difference(lambda y: mean_value_coordinates(y, v, f), x, 1e-4)
+    fd = richardson_difference(lambda y: mean_value_coordinates(y, v, f), x, 1e-4)
     assert np.abs(dphi - fd).max() <= 1e-9 * np.abs(dphi).max()  # measured <= 3.4e-11
 
 
@@ -292,7 +285,7 @@ def test_jacobians():
     jac = mvc_jacobians(x, v, f, poses, chunk_size=64, progress=lambda d, t: calls.append((d, t)))
     assert jac.shape == (3, 200, 3, 3) and calls[-1] == (200, 200) and len(calls) == 4
     assert np.array_equal(jac[1], mvc_jacobians(x, v, f, poses[1]))
-    fd = central_difference(lambda y: mean_value_coordinates(y, v, f) @ poses[2], x[:40], 1e-4)
+    fd = richardson_difference(lambda y: mean_value_coordinates(y, v, f) @ poses[2], x[:40], 1e-4)
     assert np.abs(fd - jac[2, :40]).max() <= 1e-6 * np.abs(jac[2]).max()
 
 
