@@ -73,6 +73,26 @@ def on_cage_result(arrays, mask, on_cage, surface_tol):
     return tuple(arrays)
 
 
+def as_cells(vertices, cells, dim, least, what):
+    """Vertices (V,dim) float64 and cells (faces or edges, (T,dim)) int64, C-contiguous.
+
+    Raises :class:`CageError` unless there are at least ``least`` of each, the
+    cells hold integer indices of existing vertices. Shared by the 3D and 2D cages.
+    """
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    c = np.asarray(cells)
+    if v.ndim != 2 or v.shape[1] != dim or v.shape[0] < least:
+        raise CageError(f"{dim}D cage vertices must have shape (V>={least}, {dim}), got {v.shape}")
+    if c.ndim != 2 or c.shape[1] != dim or c.shape[0] < least:
+        raise CageError(f"{dim}D cage {what}s must have shape ({what[0].upper()}>={least}, {dim}), got {c.shape}")
+    if not np.issubdtype(c.dtype, np.integer) and not np.all(np.mod(c, 1) == 0):
+        raise CageError(f"cage {what}s must hold integer vertex indices")
+    c = np.ascontiguousarray(c, dtype=np.int64)
+    if c.min() < 0 or c.max() >= v.shape[0]:
+        raise CageError(f"cage {what} indices must lie in [0, {v.shape[0]}), got [{c.min()}, {c.max()}]")
+    return v, c
+
+
 def as_cage(vertices, faces):
     """Validate and convert a triangle cage.
 
@@ -80,18 +100,7 @@ def as_cage(vertices, faces):
     Raises :class:`CageError` on wrong shapes, out-of-range indices,
     non-finite coordinates or zero-area faces.
     """
-    v = np.ascontiguousarray(vertices, dtype=np.float64)
-    f = np.asarray(faces)
-    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4:
-        raise CageError(f"cage vertices must have shape (V>=4, 3), got {v.shape}")
-    if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < 4:
-        raise CageError(f"cage faces must have shape (T>=4, 3), got {f.shape}")
-    if not np.issubdtype(f.dtype, np.integer):
-        if not np.all(np.mod(f, 1) == 0):
-            raise CageError("cage faces must hold integer vertex indices")
-    f = np.ascontiguousarray(f, dtype=np.int64)
-    if f.min() < 0 or f.max() >= v.shape[0]:
-        raise CageError(f"cage face indices must lie in [0, {v.shape[0]}), got [{f.min()}, {f.max()}]")
+    v, f = as_cells(vertices, faces, 3, 4, "face")
     if not np.all(np.isfinite(v)):
         raise CageError("cage vertices contain NaN or inf")
     area2 = np.linalg.norm(face_cross(v, f), axis=-1)

@@ -64,7 +64,7 @@ from numba import njit, prange
 
 from . import _jit  # noqa: F401  (threading layer)
 from ._simdmath import atan2, log_inplace
-from .cage import (CageError, PointsOnCageError, as_points, bounding_diagonal, coordinate_options, in_chunks,
+from .cage import (CageError, PointsOnCageError, as_cells, as_points, bounding_diagonal, coordinate_options, in_chunks,
                    on_cage_result)
 from .deformation import deform_basis
 
@@ -145,17 +145,7 @@ def as_polygon_cage(vertices, edges=None):
             raise CageError("give either a list of polygon loops or vertices and edges, not both")
         v, e = polygon_edges(vertices)
     else:
-        v = np.ascontiguousarray(vertices, dtype=np.float64)
-        e = np.asarray(edges)
-        if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3:
-            raise CageError(f"2D cage vertices must have shape (V>=3, 2), got {v.shape}")
-        if e.ndim != 2 or e.shape[1] != 2 or e.shape[0] < 3:
-            raise CageError(f"2D cage edges must have shape (E>=3, 2), got {e.shape}")
-        if not np.issubdtype(e.dtype, np.integer) and not np.all(np.mod(e, 1) == 0):
-            raise CageError("cage edges must hold integer vertex indices")
-        e = np.ascontiguousarray(e, dtype=np.int64)
-        if e.min() < 0 or e.max() >= v.shape[0]:
-            raise CageError(f"cage edge indices must lie in [0, {v.shape[0]}), got [{e.min()}, {e.max()}]")
+        v, e = as_cells(vertices, edges, 2, 3, "edge")
     if not np.all(np.isfinite(v)):
         raise CageError("cage vertices contain NaN or inf")
     diag = bounding_diagonal(v)
