@@ -36,8 +36,8 @@ import numpy as np
 import trimesh
 
 import gcdeform
-import gcdeform.schema
-from gcdeform import green3d
+import gcdeform.io.bindfile
+from gcdeform.kernels import green3d
 from gcdeform.cage import signed_volume
 
 BIND_POINTS = 100_000
@@ -191,7 +191,7 @@ def bench_cli():
         _cli("bind", os.path.join(d, "many.npy"), os.path.join(d, "big.ply"), "-o", os.path.join(d, "big.npz"))
         poses = bv[None] + 0.02 * np.random.default_rng(6).normal(size=(POSES, *bv.shape))
         np.save(os.path.join(d, "poses.npy"), poses)
-        t_read = best_time(lambda: gcdeform.schema.load(os.path.join(d, "big.npz")), 1)
+        t_read = best_time(lambda: gcdeform.io.bindfile.load(os.path.join(d, "big.npz")), 1)
         t = _cli("apply", os.path.join(d, "big.npz"), os.path.join(d, "poses.npy"), "-o",
                  os.path.join(d, "out{index:03d}.npy"))
         size = os.path.getsize(os.path.join(d, "big.npz")) / 1e9

@@ -6,26 +6,8 @@ int, counter-clockwise seen from outside, so that ``(b-a) x (c-a)`` points out.
 
 import numpy as np
 
-
-class CageError(ValueError):
-    """The cage (or a deformed cage) cannot be used as given."""
-
-
-class PointsOnCageError(ValueError):
-    """Some points lie on the cage surface, where the coordinates are singular.
-
-    ``indices`` holds their row numbers in the input.
-    """
-
-    def __init__(self, indices, tol):
-        self.indices = np.asarray(indices)
-        shown = ", ".join(str(i) for i in self.indices[:5])
-        more = ", ..." if self.indices.size > 5 else ""
-        super().__init__(
-            f"{self.indices.size} point(s) lie on the cage surface (within {tol:g} x cage "
-            f"diagonal): indices {shown}{more}"
-        )
-
+from .constants import DEGENERATE_TOL
+from .errors import CageError, OptionError, PointsOnCageError
 
 # ---------------------------------------------------------------- shared by the coordinate functions
 
@@ -33,10 +15,10 @@ class PointsOnCageError(ValueError):
 def coordinate_options(dtype, on_cage):
     """Check the options every coordinate function takes; returns the storage dtype."""
     if on_cage not in ("raise", "mask"):
-        raise ValueError(f"on_cage must be 'raise' or 'mask', got {on_cage!r}")
+        raise OptionError(f"on_cage must be 'raise' or 'mask', got {on_cage!r}")
     dtype = np.dtype(dtype)
     if dtype not in (np.float64, np.float32):
-        raise ValueError(f"dtype must be float64 or float32, got {dtype}")
+        raise OptionError(f"dtype must be float64 or float32, got {dtype}")
     return dtype
 
 
@@ -44,9 +26,9 @@ def as_points(points, dim):
     """Evaluation points as a C-contiguous (N, dim) float64 array of finite numbers."""
     pts = np.ascontiguousarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != dim:
-        raise ValueError(f"points must have shape (N, {dim}), got {pts.shape}")
+        raise OptionError(f"points must have shape (N, {dim}), got {pts.shape}")
     if not np.all(np.isfinite(pts)):
-        raise ValueError("points contain NaN or inf")
+        raise OptionError("points contain NaN or inf")
     return pts
 
 
@@ -105,7 +87,7 @@ def as_cage(vertices, faces):
         raise CageError("cage vertices contain NaN or inf")
     area2 = np.linalg.norm(face_cross(v, f), axis=-1)
     scale = bounding_diagonal(v)
-    bad = np.flatnonzero(area2 <= 1e-14 * scale * scale)
+    bad = np.flatnonzero(area2 <= DEGENERATE_TOL * scale * scale)
     if bad.size:
         raise CageError(f"{bad.size} degenerate (zero-area) cage face(s), e.g. face {bad[0]}")
     return v, f

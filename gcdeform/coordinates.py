@@ -2,20 +2,23 @@
 
 import numpy as np
 
+from .constants import OUTSIDE_SAMPLE, SURFACE_TOL
+from .errors import CageError, OptionError, PointsOutsideCageError
+
 
 def green_coordinates(points, vertices, faces=None, **options):
     """Green Coordinates (phi, psi) of ``points`` w.r.t. a cage.
 
     3D: ``points`` (N,3), ``vertices`` (V,3), ``faces`` (T,3) counter-clockwise
     seen from outside -> phi (N,V), psi (N,T). See
-    :func:`gcdeform.green3d.green_coordinates_3d` for the options
+    :func:`gcdeform.kernels.green3d.green_coordinates_3d` for the options
     (``dtype``, ``surface_tol``, ``on_cage``, ``progress``).
 
     2D: ``points`` (N,2), ``vertices`` (V,2) one counter-clockwise polygon, or a
     list of (Vk,2) loops (outer counter-clockwise, holes clockwise); ``faces``
     are then the (E,2) edges, or ``None`` to take them from the loops (see
-    :func:`gcdeform.green2d.polygon_edges`) -> phi (N,V), psi (N,E). See
-    :func:`gcdeform.green2d.green_coordinates_2d` for the options (also
+    :func:`gcdeform.kernels.green2d.polygon_edges`) -> phi (N,V), psi (N,E). See
+    :func:`gcdeform.kernels.green2d.green_coordinates_2d` for the options (also
     ``gradients``).
 
     Example
@@ -29,37 +32,23 @@ def green_coordinates(points, vertices, faces=None, **options):
     >>> phi.shape, psi.shape
     ((1, 4), (1, 4))
     """
-    from .green2d import is_loop_list
+    from .kernels.green2d import is_loop_list
 
     if is_loop_list(vertices):
         dim = 2
     else:
         dim = np.shape(vertices)[-1] if np.ndim(vertices) == 2 else None
     if dim == 2:
-        from .green2d import green_coordinates_2d
+        from .kernels.green2d import green_coordinates_2d
 
         return green_coordinates_2d(points, vertices, faces, **options)
     if dim == 3:
-        from .green3d import green_coordinates_3d
+        from .kernels.green3d import green_coordinates_3d
 
         if faces is None:
-            raise ValueError("a 3D cage needs faces")
+            raise OptionError("a 3D cage needs faces")
         return green_coordinates_3d(points, vertices, faces, **options)
-    raise ValueError(f"cage vertices must have shape (V, 3) or (V, 2), got {np.shape(vertices)}")
-
-
-class ExteriorPointsError(ValueError):
-    """Points outside the cage with no exit faces to extend the coordinates through."""
-
-    def __init__(self, count, indices, distances):
-        self.count = count
-        self.indices = np.asarray(indices)  # the farthest first (of at most 20,000 examined)
-        self.distances = np.asarray(distances)
-        shown = ", ".join(f"{i} ({d:.3g})" for i, d in zip(self.indices[:5], self.distances[:5]))
-        super().__init__(
-            f"{count} point(s) lie outside the cage; farthest, index (distance to cage): {shown}; "
-            "pass exit faces (--exit-faces 3,17 or --exit-faces auto; exit edges in 2D) to extend the "
-            "coordinates outside")
+    raise CageError(f"cage vertices must have shape (V, 3) or (V, 2), got {np.shape(vertices)}")
 
 
 def _exit_candidates(exit_faces, count):
@@ -68,11 +57,11 @@ def _exit_candidates(exit_faces, count):
         return None
     if isinstance(exit_faces, str):
         if exit_faces != "auto":
-            raise ValueError(f"exit faces must be face indices or 'auto', got {exit_faces!r}")
+            raise OptionError(f"exit faces must be face indices or 'auto', got {exit_faces!r}")
         return np.arange(count)
     cand = np.asarray(exit_faces, dtype=np.int64).ravel()
     if cand.size == 0 or cand.min() < 0 or cand.max() >= count:
-        raise ValueError(f"exit faces must be cage face indices in [0, {count}), got {cand.tolist()}")
+        raise OptionError(f"exit faces must be cage face indices in [0, {count}), got {cand.tolist()}")
     return cand
 
 
@@ -93,13 +82,13 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     Inside/outside is the winding number, which the coordinates give for free:
     ``sum phi`` is 1 inside and 0 outside.
     """
-    from .distance import distance_to_cage
     from .exterior import assign_exit_faces, extend_through_exit_faces, surface_limit, surface_limit_2d
+    from .kernels.distance import distance_to_cage
 
-    tol = 1e-12
+    tol = SURFACE_TOL
     pts = np.ascontiguousarray(points, dtype=np.float64)
     if np.shape(vertices)[-1] == 2:
-        from .green2d import CageGeometry2D, green_coordinates_2d
+        from .kernels.green2d import CageGeometry2D, green_coordinates_2d
 
         g = CageGeometry2D(vertices, faces)
         cells, limit = g.edges, surface_limit_2d
@@ -107,7 +96,7 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
         phi, psi, on = green_coordinates_2d(pts, g.vertices, g.edges, cage=g, on_cage="mask", surface_tol=tol,
                                             dtype=dtype, progress=progress)
     else:
-        from .green3d import CageGeometry, green_coordinates_3d
+        from .kernels.green3d import CageGeometry, green_coordinates_3d
 
         g = CageGeometry(vertices, faces)
         cells, limit = g.faces, surface_limit
@@ -117,8 +106,6 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     winding = np.rint(phi.sum(axis=1, dtype=np.float64))
     twice = np.flatnonzero(~on & (winding != 0) & (winding != 1))
     if twice.size:
-        from .cage import CageError
-
         raise CageError(f"the cage winds {int(winding[twice[0]])} times around {twice.size} point(s) "
                         f"(e.g. index {twice[0]}): a nested part of the cage is oriented like the one around it "
                         "(inner shells must face inward, holes run clockwise)")
@@ -127,10 +114,10 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     if exterior.any():
         rows = np.flatnonzero(exterior)
         if exit_faces is None:
-            sample = rows if rows.size <= 20000 else rows[np.linspace(0, rows.size - 1, 20000).astype(int)]
+            sample = rows if rows.size <= OUTSIDE_SAMPLE else rows[np.linspace(0, rows.size - 1, OUTSIDE_SAMPLE).astype(int)]
             dist, _ = distance_to_cage(pts[sample], g.vertices, cells)
             order = np.argsort(-dist)
-            raise ExteriorPointsError(rows.size, sample[order], dist[order])
+            raise PointsOutsideCageError(rows.size, sample[order], dist[order])
         cand = exit_faces
         exit_face[rows] = assign_exit_faces(pts[rows], g.vertices, cells, cand)
         sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows].astype(np.float64)
@@ -154,12 +141,12 @@ def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float6
     if kind == "green":
         return bind_points(points, vertices, faces, exit_faces=exit_faces, dtype=dtype, progress=progress)
     if kind != "mvc":
-        raise ValueError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
+        raise OptionError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
     if exit_faces is not None:
-        raise ValueError("exit faces apply to Green Coordinates only (mean value coordinates extend outside as they are)")
+        raise OptionError("exit faces apply to Green Coordinates only (mean value coordinates extend outside as they are)")
     if np.shape(vertices)[-1] != 3:
-        raise ValueError("mean value coordinates are implemented for 3D cages only")
-    from .mvc import mean_value_coordinates
+        raise OptionError("mean value coordinates are implemented for 3D cages only")
+    from .kernels.mvc import mean_value_coordinates
 
     phi = mean_value_coordinates(points, vertices, faces, dtype=dtype, progress=progress)
     n = len(phi)
@@ -171,7 +158,7 @@ def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float6
 def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, on_surface=None, progress=None):
     """The Jacobians of the deformation by ``kind`` coordinates (see :func:`bind_kind`)."""
     if kind == "mvc":
-        from .mvc import mvc_jacobians
+        from .kernels.mvc import mvc_jacobians
 
         out = mvc_jacobians(points, vertices, faces, deformed, progress=progress)
         if on_surface is not None:

@@ -32,7 +32,7 @@ value with the vanishing singular terms dropped.
 import numpy as np
 
 from .cage import closest_points_on_triangles
-from .distance import distance_to_cage
+from .kernels.distance import distance_to_cage
 
 
 def exit_face_affine(points, vertices, faces, face_ids):
@@ -119,7 +119,7 @@ def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face):
 def surface_limit(points, geometry, tol):
     """Interior limits of phi (N,V) and psi (N,T) at points on the cage surface.
 
-    ``geometry`` is a :class:`gcdeform.green3d.CageGeometry`; faces within ``tol``
+    ``geometry`` is a :class:`gcdeform.kernels.green3d.CageGeometry`; faces within ``tol``
     (absolute) of a point contain it. Vectorized over faces, a loop over points:
     meant for the few points that lie on the cage.
     """
@@ -168,7 +168,7 @@ def surface_limit(points, geometry, tol):
 
 
 def surface_limit_2d(points, geometry, tol):
-    """2D analogue of :func:`surface_limit` for a :class:`gcdeform.green2d.CageGeometry2D`.
+    """2D analogue of :func:`surface_limit` for a :class:`gcdeform.kernels.green2d.CageGeometry2D`.
 
     Per edge (a = x1 - x0, L = |a|, r_k = x_k - eta, c = r_0 x a, theta =
     atan2(c, r_0.r_1), Lambda = log(l_1/l_0)): phi_1 += (c Lambda - (r_0.a) theta)/(2 pi L^2),

@@ -1,338 +1,34 @@
-r"""Analytic gradients of the coordinates, the Jacobian of the deformation and its distortion.
+r"""The Jacobian DF of the space deformation, from analytic gradients of the coordinates.
 
 .. math::
 
     DF(\eta) = \sum_i v'_i\, \nabla\phi_i(\eta)^T + \sum_j s_j n'_j\, \nabla\psi_j(\eta)^T
 
-3D gradients, per face, in the notation of :mod:`gcdeform.green3d` (the bind
-kernel's form phi_{x_k} += omega lambda_k + (h/2A) sum_m G_km C_m and
-psi = 2A sum_k lambda_k C_k - omega h, with G_km = d_k.d_m, lambda_k the
-barycentric coordinates of eta's projection, grad lambda_k = g_k, grad h = -N):
-
-- grad C_e = (e_a/l_a + e_b/l_b) / (4 pi q_e), q_e = l_a l_b + e_a.e_b, per edge;
-- grad omega = -(1/4pi) sum_k J_k (l_a + l_b) / (l_a l_b q_k), J_k = e_b x e_a
-  (the Biot-Savart field of the face's boundary);
-- grad phi_{x_k} += lambda_k grad omega + omega g_k - (sum_m G_km C_m / 2A) N
-  + (h/2A) sum_m G_km grad C_m;
-- grad psi = 2A sum_k (C_k g_k + lambda_k grad C_k) + omega N - h grad omega  (= -w).
-
-``tests/test_jacobian.py`` checks all of them against finite differences. The
-kernel reuses the bind kernel's vertex stage and workspace layout.
-
 The gradients are computed chunk by chunk from the rest positions, never stored
 for the whole mesh; each chunk's Jacobians for all poses come from one matrix
-product with the deformed cages' ``[v'; s n']`` rows, like :func:`gcdeform.deform`.
-In 2D the gradients come from :func:`gcdeform.green2d.green_coordinates_2d`.
+product with the deformed cages' ``[v'; s n']`` rows, like :func:`gcdeform.deform`
+(or, for a few 3D poses, are summed inside the gradient kernel,
+:mod:`gcdeform.kernels.gradients3d`). In 2D the gradients come from
+:func:`gcdeform.kernels.green2d.green_coordinates_2d`.
 """
 
+import functools
+
 import numpy as np
-from numba import get_num_threads, njit, prange
 
-from . import _jit  # noqa: F401  (threading layer)
-from ._simdmath import atan2, log_ratio, prefer_512bit_vectors
+from .constants import DIRECT_POSES, JACOBIAN_CHUNK
 from .deformation import deform_basis
-from .cage import in_chunks
-from .green3d import _S, LANES, CageGeometry, _vertex_stage, edge_terms, load_block
-
-_INV4PI = 1.0 / (4.0 * np.pi)
-_INV2PI = 1.0 / (2.0 * np.pi)
-_EDGE_SLOTS = 9  # e_a.e_b, C, grad C (3), c_e = e_a x e_b (3), (l_a+l_b)/(4 pi l_a l_b q)
-_FACE_SLOTS = 12  # grad phi of the three corners (3 x 3), grad psi (3)
-_JIT = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
 
-@njit(**_JIT)
-def _inverse_lengths(vtx, lanes, inv):
-    """inv[i] = 1 / l_i: one division per vertex instead of two per edge."""
-    prefer_512bit_vectors()
-    for i in range(vtx.shape[0]):
-        row, out = vtx[i], inv[i]
-        for p in range(lanes):
-            out[p] = 1.0 / row[3 * _S + p]
-
-
-@njit(**_JIT)
-def _gradient_edge_stage(vtx, inv, edges, edge_vec, edge_len, edge_scale, lanes, edg):
-    """edg[e] = slots (e_a.e_b, C, grad C, e_a x e_b, (l_a+l_b)/(4 pi l_a l_b q)) per edge."""
-    prefer_512bit_vectors()
-    for e in range(edges.shape[0]):
-        va, vb = vtx[edges[e, 0]], vtx[edges[e, 1]]
-        ia, ib = inv[edges[e, 0]], inv[edges[e, 1]]
-        out = edg[e]
-        dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
-        dl = edge_len[e]
-        scale = edge_scale[e]
-        for p in range(lanes):
-            dab, kx, ky, kz, _, num_q, den_q = edge_terms(va, vb, p, dx, dy, dz, dl)
-            ax, ay, az, la = va[p], va[_S + p], va[2 * _S + p], va[3 * _S + p]
-            bx, by, bz, lb = vb[p], vb[_S + p], vb[2 * _S + p], vb[3 * _S + p]
-            ua, ub = ia[p], ib[p]
-            r = la + lb + dl
-            out[p] = dab
-            out[_S + p] = log_ratio(r * r * num_q, 2.0 * den_q) * scale if den_q > 0.0 else 0.0
-            s = _INV4PI * num_q / den_q  # 1 / (4 pi q)
-            out[2 * _S + p] = s * (ax * ua + bx * ub)
-            out[3 * _S + p] = s * (ay * ua + by * ub)
-            out[4 * _S + p] = s * (az * ua + bz * ub)
-            out[5 * _S + p] = kx
-            out[6 * _S + p] = ky
-            out[7 * _S + p] = kz
-            out[8 * _S + p] = s * (ua + ub)
-
-
-@njit(**_JIT)
-def _gradient_face_stage(vtx, edg, faces, face_edges, face_sigma, consts, lanes, fac):
-    """fac[t] = slots (grad phi of corners 0, 1, 2; grad psi_t), x, y, z each.
-
-    One output row per face keeps the lane loop free of possibly aliasing
-    read-modify-writes (the corners are summed per vertex in the store stage).
-    """
-    prefer_512bit_vectors()
-    for t in range(faces.shape[0]):
-        v0 = vtx[faces[t, 0]]
-        v1 = vtx[faces[t, 1]]
-        v2 = vtx[faces[t, 2]]
-        g0 = edg[face_edges[t, 0]]
-        g1 = edg[face_edges[t, 1]]
-        g2 = edg[face_edges[t, 2]]
-        out = fac[t]
-        s0, s1, s2 = face_sigma[t, 0], face_sigma[t, 1], face_sigma[t, 2]
-        c = consts[t]
-        nx, ny, nz, a2, inv2a = c[0], c[1], c[2], c[3], c[4]
-        b1x, b1y, b1z, b2x, b2y, b2z = c[5], c[6], c[7], c[8], c[9], c[10]
-        b0x, b0y, b0z = -(b1x + b2x), -(b1y + b2y), -(b1z + b2z)
-        q00, q01, q02, q11, q12, q22 = c[11], c[12], c[13], c[14], c[15], c[16]
-        for p in range(lanes):
-            ex, ey, ez, l0 = v0[p], v0[_S + p], v0[2 * _S + p], v0[3 * _S + p]
-            l1 = v1[3 * _S + p]
-            l2 = v2[3 * _S + p]
-            c0, c1, c2 = g0[_S + p], g1[_S + p], g2[_S + p]
-            h = ex * nx + ey * ny + ez * nz
-            den = l0 * l1 * l2 + g2[p] * l2 + g1[p] * l1 + g0[p] * l0
-            om = atan2(a2 * h, den) * _INV2PI
-            lam1 = -(b1x * ex + b1y * ey + b1z * ez)
-            lam2 = -(b2x * ex + b2y * ey + b2z * ez)
-            lam0 = 1.0 - lam1 - lam2
-            # grad omega = -sum_k t_k J_k, J_k = sigma_k c_e
-            w0, w1, w2 = s0 * g0[8 * _S + p], s1 * g1[8 * _S + p], s2 * g2[8 * _S + p]
-            wx = -(w0 * g0[5 * _S + p] + w1 * g1[5 * _S + p] + w2 * g2[5 * _S + p])
-            wy = -(w0 * g0[6 * _S + p] + w1 * g1[6 * _S + p] + w2 * g2[6 * _S + p])
-            wz = -(w0 * g0[7 * _S + p] + w1 * g1[7 * _S + p] + w2 * g2[7 * _S + p])
-            d0x, d0y, d0z = g0[2 * _S + p], g0[3 * _S + p], g0[4 * _S + p]
-            d1x, d1y, d1z = g1[2 * _S + p], g1[3 * _S + p], g1[4 * _S + p]
-            d2x, d2y, d2z = g2[2 * _S + p], g2[3 * _S + p], g2[4 * _S + p]
-            hh = h * inv2a
-            sk = (q00 * c0 + q01 * c1 + q02 * c2) * inv2a
-            out[p] = lam0 * wx + om * b0x - sk * nx + hh * (q00 * d0x + q01 * d1x + q02 * d2x)
-            out[1 * _S + p] = lam0 * wy + om * b0y - sk * ny + hh * (q00 * d0y + q01 * d1y + q02 * d2y)
-            out[2 * _S + p] = lam0 * wz + om * b0z - sk * nz + hh * (q00 * d0z + q01 * d1z + q02 * d2z)
-            sk = (q01 * c0 + q11 * c1 + q12 * c2) * inv2a
-            out[3 * _S + p] = lam1 * wx + om * b1x - sk * nx + hh * (q01 * d0x + q11 * d1x + q12 * d2x)
-            out[4 * _S + p] = lam1 * wy + om * b1y - sk * ny + hh * (q01 * d0y + q11 * d1y + q12 * d2y)
-            out[5 * _S + p] = lam1 * wz + om * b1z - sk * nz + hh * (q01 * d0z + q11 * d1z + q12 * d2z)
-            sk = (q02 * c0 + q12 * c1 + q22 * c2) * inv2a
-            out[6 * _S + p] = lam2 * wx + om * b2x - sk * nx + hh * (q02 * d0x + q12 * d1x + q22 * d2x)
-            out[7 * _S + p] = lam2 * wy + om * b2y - sk * ny + hh * (q02 * d0y + q12 * d1y + q22 * d2y)
-            out[8 * _S + p] = lam2 * wz + om * b2z - sk * nz + hh * (q02 * d0z + q12 * d1z + q22 * d2z)
-            # grad psi = 2A sum_k (C_k g_k + lambda_k grad C_k) + omega N - h grad omega
-            out[9 * _S + p] = a2 * (c0 * b0x + c1 * b1x + c2 * b2x + lam0 * d0x + lam1 * d1x + lam2 * d2x) + om * nx - h * wx
-            out[10 * _S + p] = a2 * (c0 * b0y + c1 * b1y + c2 * b2y + lam0 * d0y + lam1 * d1y + lam2 * d2y) + om * ny - h * wy
-            out[11 * _S + p] = a2 * (c0 * b0z + c1 * b1z + c2 * b2z + lam0 * d0z + lam1 * d1z + lam2 * d2z) + om * nz - h * wz
-
-
-@njit(**_JIT)
-def _store_gradients(fac, corner_ptr, corner_slots, lanes, acc, p0, out):
-    """out[i, c, p0:] = sum of the corner gradients at vertex i; out[V+t, c, p0:] = grad psi_t."""
-    prefer_512bit_vectors()
-    nv = corner_ptr.shape[0] - 1
-    m = min(lanes, out.shape[2] - p0)
-    flat = fac.reshape(-1)
-    width = 3 * lanes  # a run-time trip count (== 3 _S): a constant one is unrolled, not vectorized
-    for i in range(nv):
-        for p in range(width):
-            acc[p] = 0.0
-        for c in range(corner_ptr[i], corner_ptr[i + 1]):
-            src = flat[corner_slots[c]:]
-            for p in range(width):
-                acc[p] += src[p]
-        for c in range(3):
-            o = out[i, c]
-            for p in range(m):
-                o[p0 + p] = acc[c * _S + p]
-    for t in range(fac.shape[0]):
-        g = fac[t]
-        for c in range(3):
-            o = out[nv + t, c]
-            for p in range(m):
-                o[p0 + p] = g[(9 + c) * _S + p]
-
-
-@njit(**_JIT)
-def _accumulate_jacobians(fac, corner_ptr, corner_slots, lanes, acc, basis, jac, p0, n, out_flat):
-    """out[k, p0+p] += sum_i B_k[i] grad_i(p)^T over the block's gradient rows, for each pose k.
-
-    ``basis`` (V+T, K, 3) holds the rows [v'; s n'] of the K poses; ``jac`` is a
-    (K, 9 S) scratch. For a few poses this beats storing the gradients for a
-    matrix product: nothing of size (V+T) x points leaves the cache.
-    """
-    prefer_512bit_vectors()
-    nv = corner_ptr.shape[0] - 1
-    npose = basis.shape[1]
-    out = out_flat.reshape((npose, n, 3, 3))
-    m = min(lanes, n - p0)
-    flat = fac.reshape(-1)
-    width = 3 * lanes  # a run-time trip count (== 3 _S): a constant one is unrolled, not vectorized
-    for p in range(jac.size):
-        jac.reshape(-1)[p] = 0.0
-    for i in range(nv + fac.shape[0]):
-        if i < nv:  # a vertex: the sum of its corners' gradients
-            for p in range(width):
-                acc[p] = 0.0
-            for c in range(corner_ptr[i], corner_ptr[i + 1]):
-                src = flat[corner_slots[c]:]
-                for p in range(width):
-                    acc[p] += src[p]
-            g = acc
-        else:  # a face: grad psi
-            g = fac[i - nv, 9 * _S:]
-        for k in range(npose):
-            jk = jac[k]
-            for r in range(3):
-                b = basis[i, k, r]
-                for c in range(3):
-                    row = jk[(3 * r + c) * _S:]
-                    src = g[c * _S:]
-                    for p in range(lanes):
-                        row[p] += b * src[p]
-    for k in range(npose):
-        for rc in range(9):
-            for p in range(m):
-                out[k, p0 + p, rc // 3, rc % 3] = jac[k, rc * _S + p]
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract"}, parallel=True)
-def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_sigma,
-                     face_consts, corner_ptr, corner_slots, lanes, vtx, inv, edg, fac, small, basis, jac, out):
-    """For ``points`` (N,3), into the flat buffer ``out``: with an empty ``basis``,
-    (V+T, 3, N) = grad phi_i (rows 0..V-1) and grad psi_j (rows V..); else
-    (K, N, 3, 3) = the Jacobians of the K poses whose rows [v'; s n'] ``basis``
-    (V+T, K, 3) holds.
-
-    The workspaces (one per worker along their first axis) come from the caller,
-    so that successive chunks reuse memory that is already mapped.
-    """
-    n = points.shape[0]
-    nv, nt = cv.shape[0], faces.shape[0]
-    nblocks = (n + lanes - 1) // lanes
-    nworkers = max(1, min(nblocks, vtx.shape[0]))
-    for worker in prange(nworkers):
-        pts = small[worker, :3 * _S]
-        dmin = small[worker, 3 * _S:4 * _S]
-        acc = small[worker, 4 * _S:]
-        for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
-            p0 = blk * lanes
-            load_block(points, p0, lanes, pts, dmin)
-            _vertex_stage(pts, cv, lanes, vtx[worker], dmin)
-            _inverse_lengths(vtx[worker], lanes, inv[worker])
-            _gradient_edge_stage(vtx[worker], inv[worker], edges, edge_vec, edge_len, edge_scale, lanes, edg[worker])
-            _gradient_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, lanes,
-                                 fac[worker])
-            if basis.shape[1] == 0:
-                _store_gradients(fac[worker], corner_ptr, corner_slots, lanes, acc, p0,
-                                 out.reshape((nv + nt, 3, n)))
-            else:
-                _accumulate_jacobians(fac[worker], corner_ptr, corner_slots, lanes, acc, basis, jac[worker], p0, n,
-                                      out)
-
-
-class _GradientWorkspace:
-    """What the gradient kernel needs besides its output, allocated once per cage and reused."""
-
-    def __init__(self, g, poses=0):
-        w = get_num_threads()
-        nv, ne, nt = len(g.vertices), len(g.edges), len(g.faces)
-        self.vtx = np.empty((w, nv, 4 * _S))
-        self.inv = np.empty((w, nv, _S))
-        self.edg = np.empty((w, ne, _EDGE_SLOTS * _S))
-        self.fac = np.empty((w, nt, _FACE_SLOTS * _S))
-        self.small = np.empty((w, 7 * _S))  # points, min distance, accumulator
-        self.jac = np.empty((w, max(poses, 1), 9 * _S))
-        # the corners at each vertex, as offsets of their slots in the face rows (CSR)
-        order = np.argsort(g.faces.ravel(), kind="stable")
-        self.slots = (_FACE_SLOTS * (order // 3) + 3 * (order % 3)) * _S
-        self.ptr = np.searchsorted(g.faces.ravel()[order], np.arange(nv + 1))
-
-
-def green_gradients_3d(points, vertices, faces, *, cage=None):
-    """Analytic gradients of the 3D Green Coordinates.
-
-    points (N,3), cage (V,3)/(T,3) -> (dphi (N,V,3), dpsi (N,T,3)), with
-    ``dphi[n, i] = grad phi_i(points[n])``. Memory is N x (V+T) x 3 doubles:
-    for whole meshes use :func:`jacobians`, which works chunk by chunk.
-
-    Example
-    -------
-    >>> import gcdeform
-    >>> v, f = gcdeform.unit_cube()
-    >>> dphi, dpsi = gcdeform.green_gradients_3d([[0.5, 0.5, 0.5]], v, f)
-    >>> bool(abs(dphi.sum(axis=1)).max() < 1e-12)   # grad of sum phi = grad 1 = 0
-    True
-    """
-    g = cage if cage is not None else CageGeometry(vertices, faces)
-    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-    grad = _gradients(pts, g)
-    nv = len(g.vertices)
-    return np.ascontiguousarray(grad[:nv].transpose(2, 0, 1)), np.ascontiguousarray(grad[nv:].transpose(2, 0, 1))
-
-
-def _gradients(pts, g, out=None, work=None):
-    """(V+T, 3, N) gradients of phi and psi at ``pts`` (N,3) for a :class:`CageGeometry`.
-
-    ``out`` may be a reused buffer of at least that size and ``work`` a reused
-    :class:`_GradientWorkspace`: fresh memory costs a page fault per page, more
-    than the kernel itself on some machines.
-    """
-    shape = (len(g.vertices) + len(g.faces), 3, len(pts))
-    out = np.empty(shape) if out is None else out.reshape(-1)[:np.prod(shape)].reshape(shape)
-    if len(pts):
-        w = work if work is not None else _GradientWorkspace(g)
-        _gradient_kernel(pts, g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
-                         g.face_edge_sigma, g.face_consts, w.ptr, w.slots, LANES, w.vtx, w.inv, w.edg, w.fac,
-                         w.small, _NO_BASIS, w.jac, out.reshape(-1))
-    return out
-
-
-_NO_BASIS = np.empty((0, 0, 3))
-DIRECT_POSES = 6  # up to this many poses, 3D Jacobians are summed in the kernel (no matrix product)
-
-
-def _direct_jacobians(pts, g, basis, work, chunk_size, progress):
-    """(K, N, 3, 3) Jacobians summed inside the gradient kernel, chunk by chunk."""
-    b = np.ascontiguousarray(basis.transpose(1, 0, 2))  # (V+T, K, 3)
-    k = basis.shape[0]
-    out = np.empty((k, len(pts), 3, 3))
-    buf = np.empty(k * min(chunk_size, len(pts)) * 9)
-
-    def work_chunk(s, e):
-        chunk = buf[:k * (e - s) * 9]
-        _gradient_kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces,
-                         g.face_edges, g.face_edge_sigma, g.face_consts, work.ptr, work.slots, LANES, work.vtx,
-                         work.inv, work.edg, work.fac, work.small, b, work.jac, chunk)
-        out[:, s:e] = chunk.reshape(k, e - s, 3, 3)
-
-    in_chunks(len(pts), chunk_size, work_chunk, progress)
-    return out
-
-
-def _gradient_rows_2d(pts, g, out=None, work=None):
-    """(V+E, 2, N) gradients of the 2D coordinates (the layout of :func:`_gradients`)."""
-    from .green2d import green_coordinates_2d
+def _gradient_rows_2d(pts, g):
+    """(V+E, 2, N) gradients of the 2D coordinates (the layout of :func:`gradient_rows_3d`)."""
+    from .kernels.green2d import green_coordinates_2d
 
     _, _, dphi, dpsi, _ = green_coordinates_2d(pts, g.vertices, g.edges, cage=g, gradients=True, on_cage="mask")
     return np.concatenate([dphi.transpose(1, 2, 0), dpsi.transpose(1, 2, 0)])
 
 
-def chunked_jacobians(gradient_rows, basis, n, *, chunk_size=1024, progress=None):
+def chunked_jacobians(gradient_rows, basis, n, *, chunk_size=JACOBIAN_CHUNK, progress=None):
     """Jacobians ``DF = sum_r b_r grad c_r^T`` of any deformation linear in its coordinates.
 
     ``gradient_rows(s, e)`` -> (R, d, e-s): the gradients of the R coordinate
@@ -361,7 +57,7 @@ def chunked_jacobians(gradient_rows, basis, n, *, chunk_size=1024, progress=None
 
 
 def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None, on_surface=None,
-              chunk_size=1024, progress=None):
+              chunk_size=JACOBIAN_CHUNK, progress=None):
     """Jacobians DF of the deformation at ``points`` for one or several deformed cages.
 
     3D: points (N,3), rest cage (V,3), faces (T,3), deformed (V,3) or (K,V,3);
@@ -383,16 +79,18 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     True
     """
     from .exterior import extension_gradients
+    from .kernels.gradients3d import GradientWorkspace, direct_jacobians, gradient_rows_3d
+    from .kernels.green3d import CageGeometry
 
     d = np.shape(rest_vertices)[-1]
     if d == 2:
-        from .green2d import CageGeometry2D
+        from .kernels.green2d import CageGeometry2D
 
         g = CageGeometry2D(rest_vertices, faces)
         cells, rows_of = g.edges, _gradient_rows_2d
     else:
         g = CageGeometry(rest_vertices, faces)
-        cells, rows_of = g.faces, _gradients
+        cells, rows_of = g.faces, gradient_rows_3d
     nv = len(g.vertices)
     new = np.asarray(deformed_vertices, dtype=np.float64)
     single = new.ndim == 2
@@ -400,11 +98,12 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, d)
     basis = deform_basis(g.vertices, stack, cells)  # (K, V+T, d)
     if d == 3 and len(stack) <= DIRECT_POSES:
-        out = _direct_jacobians(pts, g, basis, _GradientWorkspace(g, len(stack)), chunk_size, progress)
+        out = direct_jacobians(pts, g, basis, GradientWorkspace(g, len(stack)), chunk_size, progress)
     else:
-        work = _GradientWorkspace(g) if d == 3 else None
-        buf = np.empty((basis.shape[1] * min(chunk_size, len(pts)) * d))  # reused by every chunk
-        out = chunked_jacobians(lambda s, e: rows_of(pts[s:e], g, buf, work), basis, len(pts),
+        if d == 3:  # a workspace and an output buffer reused by every chunk
+            work, buf = GradientWorkspace(g), np.empty(basis.shape[1] * min(chunk_size, len(pts)) * d)
+            rows_of = functools.partial(gradient_rows_3d, out=buf, work=work)
+        out = chunked_jacobians(lambda s, e: rows_of(pts[s:e], g), basis, len(pts),
                                 chunk_size=chunk_size, progress=progress)
     if exit_face is not None and np.any(exit_face >= 0):
         # the continuation through exit face r adds sum_k B[r_k] (grad a_k)^T + B[V+r] n_r^T
@@ -416,39 +115,3 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     if on_surface is not None:
         out[:, np.asarray(on_surface, bool)] = np.nan
     return out[0] if single else out
-
-
-def signed_singular_values(jac):
-    """Singular values sigma_1 >= sigma_2 >= |sigma_3| of (..., d, d) Jacobians,
-    with the last one negative where det < 0 (the map folds space there).
-    Rows holding NaN (points on the cage) give NaN."""
-    jac = np.asarray(jac, dtype=np.float64)
-    s = np.full(jac.shape[:-1], np.nan)
-    ok = np.all(np.isfinite(jac), axis=(-2, -1))
-    s[ok] = np.linalg.svd(jac[ok], compute_uv=False)
-    det = np.linalg.det(np.where(ok[..., None, None], jac, 1.0))
-    s[..., -1] *= np.where(det < 0, -1.0, 1.0)
-    return s
-
-
-def distortion(jac):
-    """Per-point distortion metrics of (..., d, d) Jacobians, as a dict of arrays.
-
-    - ``conformal``: K = sigma_1 / |sigma_d| (1 for a similarity)
-    - ``det``: det DF (<= 0: inverted)
-    - ``isometric``: max(sigma_1, 1/|sigma_d|) (1 for a rigid motion)
-    - ``symmetric_dirichlet``: sum(sigma^2 + sigma^-2) (2d for a rigid motion)
-
-    NaN rows (points on the cage) give NaN metrics; the summaries leave them out.
-    """
-    s = signed_singular_values(jac)
-    a = np.abs(s)
-    ok = np.all(np.isfinite(jac), axis=(-2, -1))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return dict(
-            singular_values=s,
-            conformal=a[..., 0] / a[..., -1],
-            det=np.where(ok, np.linalg.det(np.where(ok[..., None, None], jac, 1.0)), np.nan),
-            isometric=np.maximum(a[..., 0], 1.0 / a[..., -1]),
-            symmetric_dirichlet=np.sum(a**2 + a**-2.0, axis=-1),
-        )

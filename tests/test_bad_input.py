@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform.meshio import write_mesh
+from gcdeform.io import write_mesh
 
 from cages import star_cage
 from test_cli import ARM, ARM_CAGE, gcdeform_cmd
@@ -128,7 +128,7 @@ def test_fix_orientation(files, tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupt_while_writing_leaves_no_partial_file(tmp_path, sig):
     # a bind big enough that writing it takes a while; signal as soon as the temp file appears
-    from gcdeform.meshio import read_mesh
+    from gcdeform.io import read_mesh
 
     base = read_mesh(ARM).vertices
     rng = np.random.default_rng(1)

@@ -6,9 +6,9 @@ import numpy as np
 from click.testing import CliRunner
 
 import gcdeform
-from gcdeform import schema
+from gcdeform.io import bindfile as schema
 from gcdeform.cli import main
-from gcdeform.meshio import read_mesh, write_mesh
+from gcdeform.io import read_mesh, write_mesh
 
 
 def run(*args, ok=True):

@@ -4,7 +4,7 @@ import numpy as np
 import trimesh
 
 from gcdeform.cage import closest_points_on_segments, closest_points_on_triangles
-from gcdeform.distance import distance_to_cage
+from gcdeform.kernels.distance import distance_to_cage
 
 
 def test_distance_3d_matches_numpy_closest_points():

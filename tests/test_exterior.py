@@ -5,7 +5,8 @@ import pytest
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal
-from gcdeform.coordinates import ExteriorPointsError, bind_points
+from gcdeform.coordinates import bind_points
+from gcdeform.errors import PointsOutsideCageError as ExteriorPointsError
 from gcdeform.exterior import assign_exit_faces, exit_face_affine
 
 from cages import inside_ball_points, random_rotation, star_cage
@@ -24,7 +25,7 @@ def test_exterior_without_exit_faces_is_an_error():
         bind_points(x, v, f)
     assert err.value.count == 7 and set(err.value.indices) == set(range(20, 27))
     assert np.all(np.diff(err.value.distances) <= 0) and err.value.distances[-1] > 0.1
-    assert "--exit-faces" in str(err.value)
+    assert "exit faces" in str(err.value) and "--" not in str(err.value)  # the CLI adds the flag
 
 
 @pytest.mark.parametrize("exit_faces", ["auto", [3, 17, 18, 40]])

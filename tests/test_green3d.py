@@ -5,7 +5,7 @@ import pytest
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal, face_normals
-from gcdeform.green3d import PointsOnCageError
+from gcdeform.kernels.green3d import PointsOnCageError
 
 from cages import inside_ball_points, random_rotation, star_cage, torus_cage, two_boxes
 from quadrature import green_coordinates_quadrature
@@ -232,8 +232,9 @@ def test_import_compiles_nothing():
     import subprocess
     import sys
 
-    code = ("import gcdeform, gcdeform.green3d as g, gcdeform.jacobian as j, gcdeform.green2d as h, gcdeform.cli\n"
-            "kernels = [g._kernel, g._vertex_stage, j._gradient_kernel, h._kernel]\n"
+    code = ("import gcdeform, gcdeform.kernels.green3d as g, gcdeform.kernels.gradients3d as j, "
+            "gcdeform.kernels.green2d as h, gcdeform.cli\n"
+            "kernels = [g._kernel, g.vertex_stage, j._gradient_kernel, h._kernel]\n"
             "print(sum(len(k.signatures) for k in kernels))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "0"

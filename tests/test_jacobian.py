@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform.jacobian import distortion, signed_singular_values
-from gcdeform.report import summarize, vertex_areas, weighted_quantile
+from gcdeform.metrics import distortion, signed_singular_values
+from gcdeform.analysis.report import summarize, vertex_areas, weighted_quantile
 
 from cages import central_difference, inside_ball_points, random_rotation, star_cage
 
@@ -92,12 +92,12 @@ def test_weighted_statistics():
 
 
 def test_many_poses_take_the_matrix_product_path_and_agree():
-    from gcdeform import jacobian
+    from gcdeform import constants, jacobian
 
     rng = np.random.default_rng(6)
     v, f = star_cage(6, subdivisions=1)
     x = inside_ball_points(rng, 50, 0.5)
-    poses = v[None] + 0.1 * rng.normal(size=(jacobian.DIRECT_POSES + 2,) + v.shape)
+    poses = v[None] + 0.1 * rng.normal(size=(constants.DIRECT_POSES + 2,) + v.shape)
     many = gcdeform.jacobians(x, v, f, poses)  # more poses than the direct path takes
     one_by_one = np.stack([gcdeform.jacobians(x, v, f, p) for p in poses])
     assert np.abs(many - one_by_one).max() <= 1e-12 * np.abs(many).max()

@@ -9,8 +9,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from gcdeform import meshio as mi
-from gcdeform.meshio import MeshIOError
+from gcdeform import io as mi
+from gcdeform.io import MeshIOError
 
 DATA = pathlib.Path("/work/shared/data")
 ARM, ARM_CAGE, SPOT = DATA / "arm/arm.obj", DATA / "arm/arm_cage.obj", DATA / "spot/spot.obj"
@@ -590,7 +590,7 @@ def test_write_mesh_failure_mid_write_leaves_nothing(tmp_path, monkeypatch):
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real(fh, *args, **kw)
 
-    monkeypatch.setattr(mi.np, "savetxt", flaky)
+    monkeypatch.setattr(np, "savetxt", flaky)
     with pytest.raises(MeshIOError, match="No space left") as exc:
         mi.write_mesh(tmp_path / "m.obj", v, f)
     assert "m.obj" in str(exc.value) and len(calls) == 2

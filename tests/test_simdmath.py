@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from gcdeform._simdmath import atan2, log_inplace, log_ratio
+from gcdeform.kernels.simdmath import atan2, log_inplace, log_ratio
 
 LD = np.longdouble
 pytestmark = pytest.mark.skipif(np.finfo(LD).nmant < 60, reason="needs an 80-bit long double reference")

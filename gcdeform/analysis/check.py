@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .cage import bounding_diagonal, face_cross, signed_volume
+from ..cage import bounding_diagonal, face_cross, signed_volume
 
 
 @dataclass
@@ -127,7 +127,7 @@ def _winding_findings(v, cells, outward):
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from .coordinates import green_coordinates
+    from ..coordinates import green_coordinates
 
     k = cells.shape[1]
     rows = np.repeat(cells[:, 0], k - 1)
@@ -172,7 +172,7 @@ def check_polygon_cage(vertices, edges):
     loop must be counter-clockwise, holes clockwise). Warnings: ``duplicate``,
     ``unreferenced`` vertices, ``self-intersecting`` edges.
     """
-    from .green2d import signed_area_2d
+    from ..kernels.green2d import signed_area_2d
 
     v = np.asarray(vertices, dtype=np.float64)
     e = np.asarray(edges, dtype=np.int64)

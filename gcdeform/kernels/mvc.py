@@ -64,7 +64,7 @@ vertex gets phi = delta; a point on a face (|h| within the tolerance, x' inside
 or on its boundary) gets the face's 2D barycentric coordinates, which on an edge
 are the edge's linear interpolation -- the continuous limits of MVC.
 
-**Layout** (as in :mod:`gcdeform.green3d`): points in blocks of ``LANES``, inner
+**Layout** (as in :mod:`gcdeform.kernels.green3d`): points in blocks of ``LANES``, inner
 loops over the lanes; theta, kappa and their gradients once per undirected edge
 (shared by its two faces), l_k once per vertex; a few parallel tasks per numba
 thread share the blocks; the in-plane form runs only for the (block, face)
@@ -78,14 +78,13 @@ eps x diag / dist (~1e-7 at 1e-9 x diag); phi itself stays at rounding level.
 """
 
 import numpy as np
-import numba
 from numba import njit, prange
 
-from . import _jit  # noqa: F401  (threading layer)
-from ._simdmath import atan2
-from .cage import as_cage, as_points, bounding_diagonal, coordinate_options, face_cross, in_chunks, unique_edges
+from ..cage import as_cage, as_points, bounding_diagonal, coordinate_options, face_cross, in_chunks, unique_edges
+from ..constants import LANES, POINT_CHUNK, SURFACE_TOL
+from .jit import KERNEL, worker_count
+from .simdmath import atan2
 
-LANES = 16
 PLANE_TOL = 1e-2  # |h| < PLANE_TOL * min_k l_k (x' outside the face): the in-plane form
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(10)
 _GL_X = np.ascontiguousarray(_GL_X)
@@ -96,7 +95,6 @@ _FD_STEP = 1e-5  # relative step of the central differences of S (see _gradient_
 # on a face's edge, where the in-plane differences got a zero step; its row is NaN anyway --
 # abandoned its whole block inside the parallel loop: the other lanes' rows were left
 # unwritten (garbage from np.empty) or the call failed with a SystemError.
-_JIT = dict(cache=True, error_model="numpy")
 
 
 class MVCGeometry:
@@ -119,7 +117,7 @@ class MVCGeometry:
         self.diagonal = bounding_diagonal(v)
 
 
-@njit(**_JIT, inline="always")
+@njit(**KERNEL, inline="always")
 def _theta_over_sin(theta, cn, lab):
     """theta / sin(theta), with sin(theta) = cn / lab (a series where theta is small)."""
     t2 = theta * theta
@@ -128,7 +126,7 @@ def _theta_over_sin(theta, cn, lab):
     return series if theta < 1e-3 else direct
 
 
-@njit(**_JIT, inline="always")
+@njit(**KERNEL, inline="always")
 def _dkappa_factor(theta, cn, dot, lab):
     """(sin(theta) - theta cos(theta)) / sin(theta)^3 (series where theta is small)."""
     t2 = theta * theta
@@ -141,14 +139,14 @@ def _dkappa_factor(theta, cn, dot, lab):
     return series if theta < 0.05 else direct
 
 
-@njit(**_JIT, inline="always")
+@njit(**KERNEL, inline="always")
 def _atanc(z):
     """atan(z) / z."""
     zs = z if z != 0.0 else 1.0
     return 1.0 - z * z / 3.0 if abs(z) < 1e-8 else atan2(z, 1.0) / zs
 
 
-@njit(**_JIT, inline="always")
+@njit(**KERNEL, inline="always")
 def _edge_b(t, ad, rho, hh):
     """B(t) of the in-plane edge integral (module docstring); hh = h^2."""
     den = ad * rho + t * t
@@ -158,7 +156,7 @@ def _edge_b(t, ad, rho, hh):
     return rho * t * _atanc(z) / dens + atan2(t, rho)
 
 
-@njit(**_JIT, inline="always")
+@njit(**KERNEL, inline="always")
 def _plane_edge(delta, h, ta, tb, ln):
     """-sign(delta) |delta| int_ta^tb dt / ((delta^2 + t^2)(delta^2 + h^2 + t^2)): edge k's part of S."""
     hh = h * h
@@ -183,7 +181,7 @@ def _plane_edge(delta, h, ta, tb, ln):
     return -de if delta > 0.0 else de
 
 
-@njit(**_JIT)
+@njit(**KERNEL)
 def _plane_sum(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2):
     """S = sigma / h^2 of a face whose plane passes near x, with x' outside the face.
 
@@ -195,7 +193,7 @@ def _plane_sum(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2):
             + _plane_edge(d2, h, a2, b2, l2))
 
 
-@njit(**_JIT, inline="always")
+@njit(**KERNEL, inline="always")
 def _plane_params(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
     """(h, delta_k, tau_a,k, tau_b,k) of :func:`_plane_sum` from e_0, e_1, e_2 = p_k - x."""
     h = ax * nx + ay * ny + az * nz
@@ -213,7 +211,7 @@ def _plane_params(ax, ay, az, bx, by, bz, cx, cy, cz, nx, ny, nz, fd, fm, fl):
     return h, d0, d1, d2, a0, a1, a2, b0, b1, b2
 
 
-@njit(**_JIT, parallel=True)
+@njit(**KERNEL, parallel=True)
 def _kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face_d, face_m, face_len,
             face_g, tol, lanes, workers, phi_out):
     """Fill phi_out (N,V) with the mean value coordinates of ``points`` (N,3).
@@ -361,13 +359,8 @@ def _kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face
                         phi_out[q, i] = w[i, p] * inv_w
 
 
-def _workers():
-    """Parallel tasks per kernel call: a few per thread balances the load; each allocates its scratch once."""
-    return 4 * numba.get_num_threads()
-
-
-def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface_tol=1e-12,
-                           chunk_size=16384, progress=None, cage=None):
+def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface_tol=SURFACE_TOL,
+                           chunk_size=POINT_CHUNK, progress=None, cage=None):
     """3D mean value coordinates of ``points`` w.r.t. a closed triangle cage.
 
     Parameters
@@ -406,13 +399,13 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
 
     def work(s, e):
         _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
-                g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, _workers(), phi[s:e])
+                g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, worker_count(), phi[s:e])
 
     in_chunks(n, chunk_size, work, progress)
     return phi
 
 
-@njit(**_JIT, inline="always")
+@njit(**KERNEL, inline="always")
 def _plane_diff(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2, st, n_c, m0, m1, m2, e0, e1, e2):
     """dS/dx_c by a central difference of step st (n_c, m_k, e_k: component c of N, m_k, d_k)."""
     dh = st * n_c
@@ -425,7 +418,7 @@ def _plane_diff(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, l0, l1, l2, st, n_c, m0, 
     return (plus - minus) / (2.0 * st)
 
 
-@njit(**_JIT)
+@njit(**KERNEL)
 def _plane_sum_grad(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, nx, ny, nz, fd, fm, fl):
     """S of :func:`_plane_sum` and its gradient in x, by central differences.
 
@@ -455,7 +448,7 @@ def _plane_sum_grad(h, d0, d1, d2, a0, a1, a2, b0, b1, b2, nx, ny, nz, fd, fm, f
     return s, gx, gy, gz
 
 
-@njit(**_JIT, parallel=True)
+@njit(**KERNEL, parallel=True)
 def _gradient_kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face_d, face_m,
                      face_len, face_g, tol, lanes, workers, grad_out):
     """grad_out (V,N,3): grad phi_i at ``points`` (N,3); NaN rows for points on the cage.
@@ -656,11 +649,11 @@ def _gradients(pts, g, tol):
     out = np.empty((len(g.vertices), len(pts), 3))
     if len(pts):
         _gradient_kernel(pts, g.vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
-                         g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, _workers(), out)
+                         g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, worker_count(), out)
     return out
 
 
-def mvc_gradients(points, vertices, faces, *, surface_tol=1e-12, cage=None):
+def mvc_gradients(points, vertices, faces, *, surface_tol=SURFACE_TOL, cage=None):
     """Analytic gradients of the mean value coordinates.
 
     points (N,3), cage (V,3)/(T,3) -> dphi (N,V,3) with ``dphi[n, i] = grad phi_i(points[n])``.
@@ -684,13 +677,13 @@ def mvc_gradients(points, vertices, faces, *, surface_tol=1e-12, cage=None):
     return np.ascontiguousarray(grad.transpose(1, 0, 2))
 
 
-def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_tol=1e-12, chunk_size=2048,
+def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_tol=SURFACE_TOL, chunk_size=2048,
                   progress=None):
     """Jacobians DF of the MVC deformation ``F(x) = sum_i phi_i(x) v'_i`` at ``points``.
 
     points (N,3); rest cage (V,3), faces (T,3); deformed (V,3) or (K,V,3).
     Returns (N,3,3) or (K,N,3,3) with ``DF[..., r, c] = d F_r / d x_c``, computed
-    ``chunk_size`` points at a time. Feed them to :func:`gcdeform.jacobian.distortion`.
+    ``chunk_size`` points at a time. Feed them to :func:`gcdeform.metrics.distortion`.
     Points within ``surface_tol * diag`` of the cage get NaN Jacobians (as in
     :func:`mvc_gradients`); every other row depends on its own point only.
 
@@ -711,7 +704,7 @@ def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_to
         raise ValueError(f"deformed cage has shape {new.shape}, rest cage {g.vertices.shape}")
     pts = as_points(np.atleast_2d(points), 3)
     tol = surface_tol * g.diagonal
-    from .jacobian import chunked_jacobians
+    from ..jacobian import chunked_jacobians
 
     out = chunked_jacobians(lambda s, e: _gradients(pts[s:e], g, tol).transpose(0, 2, 1), stack, len(pts),
                             chunk_size=chunk_size, progress=progress)

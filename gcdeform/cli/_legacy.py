@@ -14,7 +14,7 @@ import sys
 
 import click
 
-from . import __version__
+from .. import __version__
 
 EXIT_BAD_INPUT = 1
 EXIT_GATE = 3
@@ -173,7 +173,7 @@ def _distinct_outputs(paths, inputs, force):
 
 def _load_cage(path, con):
     """A cage file -> (vertices (V,d), faces (T,3) or edges (E,2)); d = 2 for polygon cages."""
-    from .meshio import is_polygon_cage_file, read_cage, read_polygon_cage
+    from ..io import is_polygon_cage_file, read_cage, read_polygon_cage
 
     if is_polygon_cage_file(path):
         return read_polygon_cage(path)
@@ -239,7 +239,7 @@ def _checked_cage(path, con, fix_orientation):
     """Read a cage, refuse what Green Coordinates can't use, warn about the rest.
 
     Returns (vertices, faces or edges, flipped)."""
-    from .check import check_cage, check_polygon_cage
+    from ..analysis.check import check_cage, check_polygon_cage
 
     cv, cf = _load_cage(path, con)
     checks = check_polygon_cage if cv.shape[1] == 2 else check_cage
@@ -289,9 +289,9 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords
     """
     import numpy as np
 
-    from . import schema
-    from .coordinates import bind_kind
-    from .meshio import atomic_write, read_mesh
+    from ..coordinates import bind_kind
+    from ..io import atomic_write, read_mesh
+    from ..io import bindfile as schema
 
     con = Console(quiet)
     exits = _parse_exit_faces(exit_faces)
@@ -353,16 +353,16 @@ def check(cage, mesh, as_json, merge, quiet):
 
     import numpy as np
 
-    from .distance import distance_to_cage
-    from .check import Finding, check_cage, check_polygon_cage
-    from .coordinates import green_coordinates
+    from ..analysis.check import Finding, check_cage, check_polygon_cage
+    from ..coordinates import green_coordinates
+    from ..kernels.distance import distance_to_cage
 
     con = Console(True)
     cv, cf = _load_cage(cage, con)
     findings = (check_polygon_cage if cv.shape[1] == 2 else check_cage)(cv, cf)
     doc = dict(cage=cage, dim=int(cv.shape[1]), vertices=int(len(cv)), faces=int(len(cf)))
     if mesh and not any(x.level == "error" for x in findings):
-        from .meshio import read_mesh
+        from ..io import read_mesh
 
         m = read_mesh(mesh, merge=merge)
         pts = _planar(m.vertices, cv.shape[1], mesh)
@@ -408,7 +408,7 @@ def _read_poses(paths, b):
     """
     import numpy as np
 
-    from .meshio import is_polygon_cage_file, read_cage_stack, read_polygon_cage
+    from ..io import is_polygon_cage_file, read_cage_stack, read_polygon_cage
 
     stacks, stems, labels = [], [], []
     for p in paths:
@@ -441,7 +441,7 @@ def _check_pose_cells(path, stack, cells):
     """A deformed cage with a collapsed face (edge) has no normal there: refuse it by name."""
     import numpy as np
 
-    from .cage import bounding_diagonal, face_cross
+    from ..cage import bounding_diagonal, face_cross
 
     if cells.shape[1] == 3:
         size = np.linalg.norm(face_cross(stack, cells), axis=-1)  # twice the areas
@@ -508,9 +508,9 @@ def apply(coords, cages, output, frames, float32, force, quiet):
       gcdeform apply arm.npz pose.obj -o posed.ply
       gcdeform apply arm.npz rest.obj pose.obj --frames 24 -o 'frames/f{index:03d}.ply'
     """
-    from . import schema
-    from .deformation import deform
-    from .meshio import write_mesh
+    from ..deformation import deform
+    from ..io import bindfile as schema
+    from ..io import write_mesh
 
     con = Console(quiet)
     b = schema.load(coords)
@@ -555,7 +555,7 @@ def info(coords, as_json, quiet):
 
     import numpy as np
 
-    from . import schema
+    from ..io import bindfile as schema
 
     b = schema.load(coords)
     d = dict(
@@ -617,12 +617,12 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
 
     import numpy as np
 
-    from . import report as rp
-    from . import schema
-    from .deformation import deform
-    from .coordinates import jacobians_kind
-    from .jacobian import distortion
-    from .meshio import atomic_write, write_mesh
+    from ..analysis import report as rp
+    from ..coordinates import jacobians_kind
+    from ..deformation import deform
+    from ..io import atomic_write, write_mesh
+    from ..io import bindfile as schema
+    from ..metrics import distortion
 
     con = Console(quiet)
     if vmin is not None and vmax is not None and not vmin < vmax:
@@ -708,11 +708,11 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
     import json
     from types import SimpleNamespace
 
-    from . import report as rp
-    from .coordinates import KINDS, bind_kind, jacobians_kind
-    from .deformation import deform
-    from .jacobian import distortion
-    from .meshio import atomic_write, read_mesh, write_mesh
+    from ..analysis import report as rp
+    from ..coordinates import KINDS, bind_kind, jacobians_kind
+    from ..deformation import deform
+    from ..io import atomic_write, read_mesh, write_mesh
+    from ..metrics import distortion
 
     con = Console(quiet)
     chosen = [k.strip() for k in kinds.split(",") if k.strip()]

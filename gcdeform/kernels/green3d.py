@@ -47,7 +47,7 @@ What makes it fast:
 
 - Per point, l_k is computed once per cage vertex, and the log once per
   undirected edge (shared by its two faces), so a face costs one atan2 and, on
-  average, 1.5 logs: 3.5 divisions, the scarcest resource (``_simdmath``).
+  average, 1.5 logs: 3.5 divisions, the scarcest resource (``simdmath``).
 - Points go in blocks of ``LANES``. Each stage (vertices, edges, faces, the
   two transposes into the outputs) is its own function whose inner loops run
   over the lanes, branch-free, on rows of a per-thread workspace that hold one
@@ -61,16 +61,22 @@ What makes it fast:
 """
 
 import numpy as np
-from numba import get_num_threads, njit, prange
+from numba import njit, prange
 
-from . import _jit  # noqa: F401  (threading layer)
-from ._simdmath import atan2, log_ratio, prefer_512bit_vectors
-from .cage import (PointsOnCageError, as_cage, as_points, bounding_diagonal, coordinate_options,  # noqa: F401
-                   face_cross, in_chunks, on_cage_result, unique_edges)
-
-LANES = 16  # points per block (two 512-bit vectors of float64)
-_INV4PI = 1.0 / (4.0 * np.pi)
-_INV2PI = 1.0 / (2.0 * np.pi)
+from ..cage import (  # noqa: F401
+    PointsOnCageError,
+    as_cage,
+    as_points,
+    bounding_diagonal,
+    coordinate_options,
+    face_cross,
+    in_chunks,
+    on_cage_result,
+    unique_edges,
+)
+from ..constants import INV2PI, INV4PI, LANES, POINT_CHUNK, SURFACE_TOL
+from .jit import KERNEL, KERNEL_FMA, worker_count
+from .simdmath import atan2, log_ratio, prefer_512bit_vectors
 
 
 class CageGeometry:
@@ -91,7 +97,7 @@ class CageGeometry:
         self.face_edge_sigma = np.ascontiguousarray(-sign)
         self.edge_vec = np.ascontiguousarray(v[self.edges[:, 0]] - v[self.edges[:, 1]])
         self.edge_len = np.linalg.norm(self.edge_vec, axis=1)
-        self.edge_scale = _INV4PI / self.edge_len
+        self.edge_scale = INV4PI / self.edge_len
         cross = face_cross(v, f)
         area2 = np.linalg.norm(cross, axis=1)
         self.area2 = area2
@@ -123,7 +129,7 @@ _S = LANES
 _TILE = 64  # faces per tile of the psi transpose (their slots stay in L1)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def load_block(points, p0, lanes, pts, dmin):
     """pts = slots (x, y, z) of the block's points from row p0 on (the last block is
     padded with its last point); dmin = inf."""
@@ -136,8 +142,8 @@ def load_block(points, p0, lanes, pts, dmin):
         dmin[p] = np.inf
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _vertex_stage(pts, cv, lanes, vtx, dmin):
+@njit(**KERNEL_FMA)
+def vertex_stage(pts, cv, lanes, vtx, dmin):
     """vtx[i] = slots (e_x, e_y, e_z, l) of e = x_i - eta; dmin = min_i l^2."""
     prefer_512bit_vectors()
     for i in range(cv.shape[0]):
@@ -155,7 +161,7 @@ def _vertex_stage(pts, cv, lanes, vtx, dmin):
             dmin[p] = min(dmin[p], l2)
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+@njit(**KERNEL_FMA, inline="always")
 def edge_terms(va, vb, p, dx, dy, dz, dl):
     """The per-edge quantities of lane p, for the edge (a, b) with d = x_a - x_b.
 
@@ -177,7 +183,7 @@ def edge_terms(va, vb, p, dx, dy, dz, dl):
     return dab, kx, ky, kz, k2, num_q, den_q
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(**KERNEL_FMA)
 def _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg):
     """edg[e] = slots (e_a.e_b, C) for every undirected edge (a, b).
 
@@ -202,7 +208,7 @@ def _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg):
             out[_S + p] = np.nan if (dab < 0.0 and k2 <= etol2) else c
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(**KERNEL_FMA)
 def _face_stage(vtx, edg, faces, face_edges, consts, tol, lanes, fac):
     """fac[t] = slots (three corner contributions to phi, psi) for every face.
 
@@ -230,7 +236,7 @@ def _face_stage(vtx, edg, faces, face_edges, consts, tol, lanes, fac):
             c0, c1, c2 = g0[_S + p], g1[_S + p], g2[_S + p]
             h = ex * nx + ey * ny + ez * nz
             den = l0 * l1 * l2 + g2[p] * l2 + g1[p] * l1 + g0[p] * l0
-            om = atan2(a2 * h, den) * _INV2PI
+            om = atan2(a2 * h, den) * INV2PI
             lam1 = -(b1x * ex + b1y * ey + b1z * ez)
             lam2 = -(b2x * ex + b2y * ey + b2z * ez)
             lam0 = 1.0 - lam1 - lam2
@@ -242,7 +248,7 @@ def _face_stage(vtx, edg, faces, face_edges, consts, tol, lanes, fac):
             out[3 * _S + p] = np.nan if (abs(h) <= tol and den < 0.0) else psi
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(**KERNEL_FMA)
 def _store_phi(fac, corner_ptr, corner_slots, lanes, acc, p0, phi_out):
     """phi_out[p0 + p, i] = sum of the contributions of the corners at vertex i."""
     prefer_512bit_vectors()
@@ -259,7 +265,7 @@ def _store_phi(fac, corner_ptr, corner_slots, lanes, acc, p0, phi_out):
             phi_out[p0 + p, i] = acc[p]
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(**KERNEL_FMA)
 def _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage):
     """psi_out[p0 + p] and on_cage[p0 + p]: near a vertex, or NaN in some psi."""
     prefer_512bit_vectors()
@@ -281,7 +287,7 @@ def _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage):
                 on_cage[p0 + p] = True
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"}, parallel=True)
+@njit(**KERNEL_FMA, parallel=True)
 def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_consts,
             corner_ptr, corner_slots, tol, lanes, threads, phi_out, psi_out, on_cage):
     """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3).
@@ -305,15 +311,15 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges
         for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
             p0 = blk * lanes
             load_block(points, p0, lanes, pts, dmin)
-            _vertex_stage(pts, cv, lanes, vtx, dmin)
+            vertex_stage(pts, cv, lanes, vtx, dmin)
             _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg)
             _face_stage(vtx, edg, faces, face_edges, face_consts, tol, lanes, fac)
             _store_phi(fac, corner_ptr, corner_slots, lanes, scratch, p0, phi_out)
             _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage)
 
 
-def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=1e-12,
-                         on_cage="raise", chunk_size=16384, progress=None, cage=None):
+def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=SURFACE_TOL,
+                         on_cage="raise", chunk_size=POINT_CHUNK, progress=None, cage=None):
     """3D Green Coordinates of ``points`` w.r.t. a closed triangle cage.
 
     Parameters
@@ -357,7 +363,7 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
 
     def work(s, e):
         _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
-                g.face_consts, g.corner_ptr, g.corner_slots, tol, LANES, get_num_threads(),
+                g.face_consts, g.corner_ptr, g.corner_slots, tol, LANES, worker_count(),
                 phi[s:e], psi[s:e], mask[s:e])
 
     in_chunks(n, chunk_size, work, progress)

@@ -59,7 +59,7 @@ def summarize(values, weights=None):
 
 
 def cage_summary(name, index, metrics, weights, max_distortion=None, no_inversions=False):
-    """The JSON object of one cage; ``metrics`` as returned by :func:`gcdeform.jacobian.distortion`."""
+    """The JSON object of one cage; ``metrics`` as returned by :func:`gcdeform.metrics.distortion`."""
     inverted = int(np.sum(metrics["det"] <= 0))  # NaN rows (points on the cage) are left out
     d = dict(cage=name, index=index, inverted=inverted, inverted_fraction=inverted / len(metrics["det"]),
              metrics={m: summarize(metrics[m], weights) for m in METRICS})

@@ -11,10 +11,10 @@ versions in :mod:`gcdeform.cage`.
 import numpy as np
 from numba import njit, prange
 
-from . import _jit  # noqa: F401  (threading layer)
+from .jit import KERNEL
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(**KERNEL, inline="always")
 def _triangle_distance2(px, py, pz, a, b, c):
     """Squared distance from p to triangle (a, b, c) (3-element arrays)."""
     abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
@@ -54,7 +54,7 @@ def _triangle_distance2(px, py, pz, a, b, c):
     return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(**KERNEL, parallel=True)
 def _distance_3d(points, corners, dist, near):
     for i in prange(points.shape[0]):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
@@ -67,7 +67,7 @@ def _distance_3d(points, corners, dist, near):
         near[i] = arg
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(**KERNEL, parallel=True)
 def _distance_2d(points, corners, dist, near):
     for i in prange(points.shape[0]):
         px, py = points[i, 0], points[i, 1]
@@ -92,7 +92,7 @@ def distance_to_cage(points, vertices, faces):
     Example
     -------
     >>> import gcdeform
-    >>> from gcdeform.distance import distance_to_cage
+    >>> from gcdeform.kernels.distance import distance_to_cage
     >>> v, f = gcdeform.unit_cube()
     >>> d, face = distance_to_cage([[0.5, 0.5, 2.0]], v, f)
     >>> float(d[0])

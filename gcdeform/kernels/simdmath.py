@@ -36,6 +36,8 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
+from .jit import KERNEL, KERNEL_FMA
+
 _LN2_HI = 6.93147180369123816490e-01
 _LN2_LO = 1.90821492927058770002e-10
 _LG1 = 6.666666666666735130e-01
@@ -86,7 +88,7 @@ def prefer_512bit_vectors(typingctx):
     return types.none(), codegen
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+@njit(**KERNEL_FMA, inline="always")
 def log_ratio(a, b):
     """log(a / b) for finite, normal, positive a and b; never forms a / b.
 
@@ -113,7 +115,7 @@ def log_ratio(a, b):
     return k * _LN2_HI + ((s * (t1 + t2) + k * _LN2_LO) + 2.0 * s)
 
 
-@njit(cache=True, inline="always")
+@njit(**KERNEL, inline="always")
 def log_inplace(x, mant, expo):
     """Replace ``x[j]`` by ``log(x[j])`` for finite, normal, positive ``x``.
 
@@ -159,7 +161,7 @@ _PIO2 = 1.5707963267948966
 _PI = 3.141592653589793
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+@njit(**KERNEL_FMA, inline="always")
 def atan2(y, x):
     """atan2(y, x) in [-pi, pi] for finite y, x; atan2(0, 0) = 0, atan2(+-0, x < 0) = pi.
 

@@ -43,15 +43,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import BindFileError
+
 FORMAT_VERSION = 1
 REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mesh_faces",
             "cage_vertices", "cage_faces", "mesh_sha256", "cage_sha256")
 LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped", "mesh_polygon_sizes", "mesh_polygon_corners")
 OPTIONAL = ("mesh_source", "cage_source", "version", "mesh_uv", "mesh_colors") + LOCATION
-
-
-class BindFileError(ValueError):
-    """A bind file is missing, corrupt, incomplete or of an unknown version."""
 
 
 def array_hash(*arrays):
@@ -94,7 +92,7 @@ class Bind:
 
     def arrays(self):
         """The dict of arrays written to the .npz."""
-        from . import __version__
+        from .. import __version__
 
         out = dict(
             format_version=np.int64(FORMAT_VERSION), kind=np.str_(self.kind), dim=np.int64(self.dim),

@@ -54,7 +54,7 @@ deformed cage.
 
 Speed: per point, one log per cage vertex, and one atan2 and one log per edge.
 Points are processed in blocks of ``LANES`` with branch-free per-lane loops, as in
-:mod:`gcdeform.green3d` (``_simdmath`` provides the vectorizable log and atan2).
+:mod:`gcdeform.kernels.green3d` (``simdmath`` provides the vectorizable log and atan2).
 A point within ``surface_tol`` of a vertex or an edge is flagged and its row left
 at zero.
 """
@@ -62,20 +62,26 @@ at zero.
 import numpy as np
 from numba import njit, prange
 
-from . import _jit  # noqa: F401  (threading layer)
-from ._simdmath import atan2, log_inplace
-from .cage import (CageError, PointsOnCageError, as_cells, as_points, bounding_diagonal, coordinate_options, in_chunks,
-                   on_cage_result)
-from .deformation import deform_basis
+from ..cage import (
+    CageError,
+    PointsOnCageError,
+    as_cells,
+    as_points,
+    bounding_diagonal,
+    coordinate_options,
+    in_chunks,
+    on_cage_result,
+)
+from ..constants import DEGENERATE_TOL, INV2PI, INV4PI, LANES, POINT_CHUNK, SURFACE_TOL
+from ..deformation import deform_basis
+from .jit import KERNEL, worker_count
+from .simdmath import atan2, log_inplace
 
 __all__ = [
     "CageGeometry2D", "PointsOnCageError", "as_polygon_cage", "green_coordinates_2d",
     "jacobian_2d", "polygon_edges", "signed_area_2d",
 ]
 
-LANES = 16  # points per block; a runtime value so that LLVM vectorizes, not unrolls
-_INV2PI = 1.0 / (2.0 * np.pi)
-_INV4PI = 1.0 / (4.0 * np.pi)
 _TINY = 2.2250738585072014e-308  # smallest normal float64: log_inplace needs normal input
 
 
@@ -150,7 +156,7 @@ def as_polygon_cage(vertices, edges=None):
         raise CageError("cage vertices contain NaN or inf")
     diag = bounding_diagonal(v)
     length = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
-    bad = np.flatnonzero(length <= 1e-14 * diag)
+    bad = np.flatnonzero(length <= DEGENERATE_TOL * diag)
     if bad.size:
         raise CageError(f"{bad.size} zero-length cage edge(s), e.g. edge {bad[0]} "
                         f"(a loop must not repeat its first vertex at the end)")
@@ -160,7 +166,7 @@ def as_polygon_cage(vertices, edges=None):
         raise CageError(f"the cage boundary is not closed: vertex {unbalanced[0]} starts and ends "
                         f"different numbers of edges")
     area = signed_area_2d(v, e)
-    if not area > 1e-14 * diag * diag:
+    if not area > DEGENERATE_TOL * diag * diag:
         raise CageError(f"the cage has signed area {area:g} <= 0: the outer boundary must be "
                         f"counter-clockwise and holes clockwise")
     return v, e
@@ -177,15 +183,15 @@ class CageGeometry2D:
         self.diagonal = bounding_diagonal(v)
 
 
-@njit(cache=True, parallel=True, error_model="numpy")  # a division by zero must not raise in a worker
-def _kernel(points, cv, edges, edge_vec, edge_len, tol, lanes, want_grad,
+@njit(**KERNEL, parallel=True)  # a division by zero must not raise in a worker
+def _kernel(points, cv, edges, edge_vec, edge_len, tol, lanes, workers, want_grad,
             phi_out, psi_out, dphi_out, dpsi_out, on_cage):
     """Fill phi_out (N,V), psi_out (N,E), on_cage (N,) and, if want_grad, dphi_out (N,V,2), dpsi_out (N,E,2)."""
     n = points.shape[0]
     nv = cv.shape[0]
     ne = edges.shape[0]
     nblocks = (n + lanes - 1) // lanes
-    nworkers = min(nblocks, 64)
+    nworkers = max(1, min(nblocks, workers))
     tol2 = tol * tol
     ng_v = nv if want_grad else 0
     ng_e = ne if want_grad else 0
@@ -260,8 +266,8 @@ def _kernel(points, cv, edges, edge_vec, edge_len, tol, lanes, want_grad,
                 ax, ay = edge_vec[e, 0], edge_vec[e, 1]
                 dl = edge_len[e]
                 ll = dl * dl
-                kphi = _INV2PI / ll
-                kpsi = -_INV4PI / dl
+                kphi = INV2PI / ll
+                kpsi = -INV4PI / dl
                 for p in range(lanes):
                     x0, y0, x1, y1 = rx[s, p], ry[s, p], rx[t, p], ry[t, p]
                     c = cc[e, p]
@@ -290,12 +296,12 @@ def _kernel(points, cv, edges, edge_vec, edge_len, tol, lanes, want_grad,
                     dl = edge_len[e]
                     ux, uy = edge_vec[e, 0] / dl, edge_vec[e, 1] / dl
                     nx, ny = uy, -ux
-                    kg = _INV2PI / dl
+                    kg = INV2PI / dl
                     for p in range(lanes):
                         lam = xs[e, p]
                         theta = th[e, p]
-                        gsx[e, p] = (ux * lam + nx * theta) * _INV2PI
-                        gsy[e, p] = (uy * lam + ny * theta) * _INV2PI
+                        gsx[e, p] = (ux * lam + nx * theta) * INV2PI
+                        gsy[e, p] = (uy * lam + ny * theta) * INV2PI
                         gx = (ux * theta - nx * lam) * kg
                         gy = (uy * theta - ny * lam) * kg
                         gpx[t, p] += gx
@@ -319,8 +325,8 @@ def _kernel(points, cv, edges, edge_vec, edge_len, tol, lanes, want_grad,
                             dpsi_out[q, e, 1] = gsy[e, p]
 
 
-def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surface_tol=1e-12,
-                         on_cage="raise", chunk_size=16384, progress=None, gradients=False, cage=None):
+def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surface_tol=SURFACE_TOL,
+                         on_cage="raise", chunk_size=POINT_CHUNK, progress=None, gradients=False, cage=None):
     """2D Green Coordinates of ``points`` w.r.t. a closed polygon cage.
 
     Parameters
@@ -371,7 +377,7 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     tol = surface_tol * g.diagonal
 
     def work(s, e):
-        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, tol, LANES, bool(gradients),
+        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, tol, LANES, worker_count(), bool(gradients),
                 phi[s:e], psi[s:e], dphi[s:e], dpsi[s:e], mask[s:e])
 
     in_chunks(n, chunk_size, work, progress)

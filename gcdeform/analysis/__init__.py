@@ -1,0 +1,1 @@
+"""Analysis of cages and deformations: cage checks, distortion statistics, plots."""

@@ -1,0 +1,58 @@
+"""Every tolerance and size gcdeform uses, in one place, each with its reason.
+
+Tolerances are relative: lengths are measured in units of the cage's (or the
+mesh's) bounding-box diagonal, so nothing depends on the units of the input.
+"""
+
+import math
+
+# ----------------------------------------------------------------------------- tolerances (relative)
+
+#: A point closer than this to the cage (x cage diagonal) is "on the cage": the
+#: coordinates are singular there, so such points get the limit from inside.
+#: Far above rounding (1e-16), far below any meaningful modelling distance.
+SURFACE_TOL = 1e-12
+
+#: A face whose doubled area is at most this x diagonal^2 (an edge whose length
+#: is at most this x diagonal) has no usable normal. 1e-14 is a few hundred
+#: ulps of the squared diagonal: only faces collapsed to rounding error fail.
+DEGENERATE_TOL = 1e-14
+
+#: A mesh bound to a 2D cage must be planar: z may vary by at most this x its
+#: largest coordinate (rounding of a plane written in text).
+PLANAR_TOL = 1e-12
+
+# ----------------------------------------------------------------------------- sizes
+
+#: Points per kernel call: bounds the time between progress reports and
+#: Ctrl-C checks (~0.1 s for a 1,000-face cage) and the scratch memory.
+POINT_CHUNK = 16384
+
+#: Points per chunk of the Jacobian computation: the gradient rows of a chunk
+#: (3 x (V+T) x chunk doubles) stay in cache for the matrix product.
+JACOBIAN_CHUNK = 1024
+
+#: Up to this many poses, 3D Jacobians are summed inside the gradient kernel;
+#: beyond it one matrix product per chunk is faster (measured, bench/bench.py).
+DIRECT_POSES = 6
+
+#: Poses per batched product in ``apply``: bounds memory at POSE_GROUP x N x 3
+#: doubles while reading the coordinates once per group.
+POSE_GROUP = 64
+
+#: Outside points examined to name the farthest in an error message: the
+#: distance of every point of a 10M-point scan is not worth computing for it.
+OUTSIDE_SAMPLE = 20000
+
+#: A progress bar is shown only for at least this many points (or poses x
+#: points): below it, a command ends before a bar would be readable.
+PROGRESS_MIN_WORK = 20000
+
+# ----------------------------------------------------------------------------- kernels
+
+#: Points per block in the kernels: two 512-bit vectors of float64, so LLVM
+#: vectorizes the per-lane loops on AVX-512 and AVX2 alike.
+LANES = 16
+
+INV4PI = 1.0 / (4.0 * math.pi)
+INV2PI = 1.0 / (2.0 * math.pi)

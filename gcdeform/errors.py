@@ -1,0 +1,92 @@
+"""gcdeform's errors: one base class, one subclass per kind of bad input.
+
+Every error the library raises on purpose derives from :class:`GcdeformError`;
+its message is one line, in the library's terms (no command-line flags: the
+CLI adds those, keyed by ``reason``). Anything else that escapes is a bug.
+The classes also derive from :class:`ValueError`, so ``except ValueError`` in
+older callers keeps working.
+
+>>> import gcdeform
+>>> issubclass(gcdeform.PointsOutsideCageError, gcdeform.GcdeformError)
+True
+"""
+
+import numpy as np
+
+
+class GcdeformError(ValueError):
+    """Base of every error gcdeform raises about its input.
+
+    ``reason`` is a short stable code (e.g. ``"inverted"``, ``"uv_seams"``) that
+    lets a front end add advice of its own, such as the flag that fixes it.
+    """
+
+    def __init__(self, message, *, reason=None):
+        super().__init__(message)
+        self.reason = reason
+
+
+class CageError(GcdeformError):
+    """The cage, or a deformed cage, cannot be used as given."""
+
+
+class PoseError(CageError):
+    """A deformed cage does not match the rest cage (vertex count, faces, a collapsed face)."""
+
+
+class MeshIOError(GcdeformError):
+    """A mesh, cage or point file cannot be read or written; the message names the file."""
+
+
+class BindFileError(MeshIOError):
+    """A bind file is missing, corrupt, of another version or does not match its hashes."""
+
+
+class OptionError(GcdeformError):
+    """An option of a library call has a value it cannot take."""
+
+
+class _PointsError(GcdeformError):
+    """Points where coordinates cannot be given as asked; ``indices`` are their rows."""
+
+    def __init__(self, message, indices, *, reason=None):
+        self.indices = np.asarray(indices)
+        super().__init__(message, reason=reason)
+
+
+def _shown(indices, extra=None, limit=5):
+    items = [str(i) if extra is None else f"{i} ({e:.3g})" for i, e in
+             zip(indices[:limit], extra[:limit] if extra is not None else indices[:limit])]
+    return ", ".join(items) + (", ..." if len(indices) > limit else "")
+
+
+class PointsOnCageError(_PointsError):
+    """Some points lie on the cage surface, where the coordinates are singular.
+
+    ``indices`` holds their row numbers in the input.
+    """
+
+    def __init__(self, indices, tol):
+        indices = np.asarray(indices)
+        super().__init__(
+            f"{indices.size} point(s) lie on the cage surface (within {tol:g} x cage "
+            f"diagonal): indices {_shown(indices)}", indices, reason="on_cage")
+
+
+class PointsOutsideCageError(_PointsError):
+    """Some points lie outside the cage, where the plain coordinates do not reproduce them.
+
+    ``count`` is how many; ``indices`` (the farthest first, of a sample when
+    there are many) and ``distances`` (to the cage, same order) name some.
+    """
+
+    def __init__(self, count, indices, distances=None):
+        self.count = int(count)
+        self.distances = None if distances is None else np.asarray(distances)
+        indices = np.asarray(indices)
+        if self.distances is None:
+            where = f"indices {_shown(indices)}"
+        else:
+            where = f"farthest, index (distance to cage): {_shown(indices, self.distances)}"
+        super().__init__(f"{self.count} point(s) lie outside the cage; {where}; exit faces extend the "
+                         "coordinates outside", indices, reason="outside")

@@ -1,0 +1,259 @@
+"""What every mesh format module shares: the Mesh record, errors, checks, polygons."""
+
+from __future__ import annotations
+
+import itertools
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import MeshIOError
+
+TRIANGULATION_RULE = "fan from each polygon's first vertex, polygons and triangles in file order"
+
+
+@dataclass
+class Mesh:
+    """A mesh or point set as read from a file.
+
+    vertices : (N,3) float64 -- the file's positions in the file's order
+               ((N,2) only for a 2-D point set read from a (N,2) ``.npy``)
+    faces    : (F,3) int64 triangles; (0,3) for a point set
+    uv       : (N,2) float64 or None
+    colors   : (N,3) or (N,4) uint8 or None
+    quality  : (N,) float64 or None (PLY ``quality``, MeshLab's per-vertex scalar)
+    polygons : the file's faces as index tuples when any has more than 3
+               vertices (``faces == triangulate(polygons)``), else None
+    source   : the path read
+    format   : the extension, e.g. ``".obj"``
+    warnings : notes about data that was dropped or combined (for the CLI to print)
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    quality: np.ndarray | None = None
+    polygons: list | None = None
+    source: str = ""
+    format: str = ""
+    warnings: list = field(default_factory=list)
+
+    @property
+    def is_point_set(self) -> bool:
+        return len(self.faces) == 0
+
+
+def triangulate(polygons, vertices=None, *, return_index=False):
+    """Triangulate polygons by :data:`TRIANGULATION_RULE`.
+
+    Polygon ``(p0, p1, ..., pk-1)`` becomes ``(p0, p1, p2), (p0, p2, p3), ...,
+    (p0, pk-2, pk-1)``: a quad ``(a, b, c, d)`` is split along ``a-c`` into
+    ``(a, b, c), (a, c, d)``.  Triangles keep the polygon's orientation, come
+    in polygon order, and a triangle is left as it is.
+
+    The result depends only on the indices, so the rest cage and any deformed
+    cage with the same polygons give identical faces.  ``vertices`` (or a
+    vertex count) is used only to check that every index is in range; it never
+    changes the result.
+
+    polygons : a (P,k) int array or a sequence of index sequences (k >= 3)
+    returns  : faces (T,3) int64; with ``return_index=True`` also (T,) int64,
+               the polygon each triangle comes from.
+    """
+    flat, sizes = flatten_polygons(polygons)
+    if sizes.size and sizes.min() < 3:
+        bad = int(np.flatnonzero(sizes < 3)[0])
+        raise MeshIOError(f"polygon {bad} has {int(sizes[bad])} vertices; a face needs at least 3")
+    if flat.size and flat.min() < 0:
+        raise MeshIOError(f"polygon vertex index {int(flat.min())} is negative")
+    if vertices is not None:
+        n = int(vertices) if np.ndim(vertices) == 0 else len(vertices)
+        if flat.size and flat.max() >= n:
+            raise MeshIOError(f"polygon vertex index {int(flat.max())} is out of range for {n} vertices")
+    starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64) if sizes.size else sizes
+    ntri = sizes - 2
+    poly = np.repeat(np.arange(len(sizes), dtype=np.int64), ntri)
+    # position of each triangle inside its polygon's fan: 1 .. k-2
+    first_tri = np.concatenate(([0], np.cumsum(ntri)[:-1])) if ntri.size else ntri
+    local = np.arange(len(poly), dtype=np.int64) - np.repeat(first_tri, ntri) + 1
+    s = starts[poly]
+    faces = np.stack((flat[s], flat[s + local], flat[s + local + 1]), axis=1).astype(np.int64)
+    faces = faces.reshape(-1, 3)
+    if return_index:
+        return faces, poly
+    return faces
+
+
+class AttrNote(str):
+    """Internal: a warning about UVs/colours (irrelevant to cages, so read_cage drops it)."""
+
+
+class Corrupt(Exception):
+    """Internal: a parser found the data malformed (turned into MeshIOError)."""
+
+
+def ext_of(path):
+    return os.path.splitext(os.fspath(path))[1].lower()
+
+
+def read_bytes(path):
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except FileNotFoundError:
+        raise MeshIOError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise MeshIOError(f"{path}: is a folder, not a file") from None
+    except OSError as exc:
+        raise MeshIOError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if not data.strip():
+        raise MeshIOError(f"{path}: file is empty")
+    return data
+
+
+def check_file(path):
+    if not os.path.exists(path):
+        raise MeshIOError(f"{path}: no such file")
+    if os.path.isdir(path):
+        raise MeshIOError(f"{path}: is a folder, not a file")
+    if not os.access(path, os.R_OK):
+        raise MeshIOError(f"{path}: cannot read (permission denied)")
+    if os.path.getsize(path) == 0:
+        raise MeshIOError(f"{path}: file is empty")
+
+
+def one_line(exc):
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def check_finite(path, arr):
+    ok = np.isfinite(arr)
+    if not ok.all():
+        row = int(np.flatnonzero(~ok.reshape(len(arr), -1).all(axis=1))[0]) if arr.ndim == 2 else None
+        where = f" (first at vertex {row})" if row is not None else ""
+        raise MeshIOError(f"{path}: coordinates contain NaN or inf{where}")
+
+
+def to_uint8_colors(c):
+    c = np.asarray(c)
+    if c.dtype == np.uint8:
+        return np.ascontiguousarray(c)
+    if np.issubdtype(c.dtype, np.floating):
+        c = np.where(np.isfinite(c), c, 0.0)
+        if c.size and c.max() <= 1.0:
+            c = c * 255.0
+        c = np.rint(c)
+    return np.ascontiguousarray(np.clip(c, 0, 255).astype(np.uint8))
+
+
+def flatten_polygons(polygons):
+    if isinstance(polygons, np.ndarray) and polygons.ndim == 2:
+        arr = np.asarray(polygons)
+        if arr.size and not np.issubdtype(arr.dtype, np.integer):
+            if not np.all(np.mod(arr, 1) == 0):
+                raise MeshIOError("faces must hold integer vertex indices")
+        return arr.astype(np.int64).reshape(-1), np.full(len(arr), arr.shape[1], dtype=np.int64)
+    polys = list(polygons)
+    sizes = np.fromiter((len(q) for q in polys), dtype=np.int64, count=len(polys))
+    try:
+        flat = np.fromiter(itertools.chain.from_iterable(polys), dtype=np.float64, count=int(sizes.sum()))
+    except (TypeError, ValueError):
+        raise MeshIOError("faces must be sequences of integer vertex indices") from None
+    if flat.size and not np.all(np.mod(flat, 1) == 0):
+        raise MeshIOError("faces must hold integer vertex indices")
+    return flat.astype(np.int64), sizes
+
+
+def faces_from_polygons(polys):
+    """(faces (F,3), polygons or None) from a list of index sequences."""
+    for j, q in enumerate(polys):
+        if len(q) < 3:
+            raise Corrupt(f"face {j} has {len(q)} vertices; a face needs at least 3")
+    if polys and all(len(q) == 3 for q in polys):
+        return np.array(polys, dtype=np.int64).reshape(-1, 3), None
+    tuples = [tuple(int(i) for i in q) for q in polys]
+    return triangulate(tuples), tuples
+
+
+def corner_uvs(path, n, corner_v, corner_uv, merge, warnings):
+    """Per-position UVs from per-corner UVs, or None; raise on seams unless merge."""
+    corner_v = np.asarray(corner_v, dtype=np.int64)
+    corner_uv = np.asarray(corner_uv, dtype=np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(corner_uv)):
+        warnings.append(AttrNote(f"{path}: UVs dropped (NaN or inf texture coordinates)"))
+        return None
+    uv = np.zeros((n, 2))
+    uv[corner_v] = corner_uv  # one of each position's corner UVs: equal to all of them unless seams
+    differs = np.any(uv[corner_v] != corner_uv, axis=1)
+    if differs.any():
+        seam = np.unique(corner_v[differs])
+        on_seam = np.isin(corner_v, seam)
+        pairs = np.unique(np.column_stack((corner_v[on_seam].astype(np.float64), corner_uv[on_seam])), axis=0)
+        split = n - len(seam) + len(pairs)  # what a UV-aware loader makes of the file
+        if not merge:
+            raise MeshIOError(
+                f"{path}: UV seams: {len(seam)} of the file's {n} positions carry several UVs, so a UV-aware "
+                f"load would make {split} vertices; merge them (--merge; merge=True in Python) to keep the {n} positions (UVs are then dropped)"
+            )
+        warnings.append(AttrNote(
+            f"{path}: UVs dropped: {len(seam)} positions carry several UVs (UV seams); "
+            f"kept the file's {n} positions"
+        ))
+        return None
+    missing = n - int(np.count_nonzero(np.bincount(corner_v, minlength=n)))
+    if missing:
+        warnings.append(AttrNote(f"{path}: {missing} positions have no UV (set to 0, 0)"))
+    return uv
+
+
+@dataclass
+class OutMesh:
+    vertices: np.ndarray
+    faces: np.ndarray | None  # (F,3) int64 triangles, or None when polygons is set
+    polygons: list | None
+    uv: np.ndarray | None
+    colors: np.ndarray | None
+    quality: np.ndarray | None
+
+    @property
+    def n_faces(self):
+        return len(self.polygons) if self.polygons is not None else len(self.faces)
+
+    def triangles(self):
+        return self.faces if self.polygons is None else triangulate(self.polygons)
+
+
+def vertex_normals(v, tri):
+    """Area-weighted vertex normals (unit; zero where a vertex has no face)."""
+    out = np.zeros_like(v)
+    scale = np.abs(v).max() if v.size else 0.0
+    if len(tri) and scale > 0:
+        v = v / scale  # normals are scale-free; this keeps huge coordinates from overflowing
+        a = v[tri[:, 0]]
+        cross = np.cross(v[tri[:, 1]] - a, v[tri[:, 2]] - a)
+        for k in range(3):
+            np.add.at(out, tri[:, k], cross)
+    norm = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
+
+
+def drop_notes(notes, path, fmt, **given):
+    for name, value in given.items():
+        if value is not None:
+            notes.append(f"{path}: {fmt} does not store {name}; dropped")
+
+
+def float_format(float32):
+    return "%.9g" if float32 else "%.17g"
+
+
+def positions(d, float32):
+    return d.vertices.astype(np.float32) if float32 else d.vertices
+
+
+def text_polys(fh, prefix, polys, corner):
+    for q in polys:
+        fh.write(prefix + " ".join(corner(i) for i in q) + "\n")
