@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..cage import bounding_diagonal, face_cross, signed_volume
+from ..constants import DEGENERATE_TOL, POINT_CHUNK
 
 
 @dataclass
@@ -84,7 +85,7 @@ def check_cage(vertices, faces, *, self_intersections=True):
     out = []
     diag = bounding_diagonal(v)
     area2 = np.linalg.norm(face_cross(v, f), axis=1)
-    bad = np.flatnonzero(area2 <= 1e-14 * diag * diag)
+    bad = np.flatnonzero(area2 <= DEGENERATE_TOL * diag * diag)
     if bad.size:
         out.append(Finding("error", "degenerate", f"{bad.size} zero-area face(s), e.g. face {bad[0]}", bad.size))
     _, count, net = edge_use(f)
@@ -101,8 +102,7 @@ def check_cage(vertices, faces, *, self_intersections=True):
         vol = signed_volume(v, f)
         if vol < 0:
             out.append(Finding("error", "inverted",
-                               "cage is inside out (negative signed volume): flip its faces, "
-                               "or bind with --fix-orientation"))
+                               "cage is inside out (negative signed volume): flip its faces"))
         else:
             out += _winding_findings(v, f, face_cross(v, f))
     out += _vertex_warnings(v, f, "face")
@@ -182,7 +182,7 @@ def check_polygon_cage(vertices, edges):
     out = []
     diag = bounding_diagonal(v)
     length = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
-    bad = np.flatnonzero(length <= 1e-14 * diag)
+    bad = np.flatnonzero(length <= DEGENERATE_TOL * diag)
     if bad.size:
         out.append(Finding("error", "degenerate", f"{bad.size} zero-length edge(s), e.g. edge {bad[0]}", bad.size))
     unbalanced = np.flatnonzero(np.bincount(e[:, 0], minlength=len(v)) != np.bincount(e[:, 1], minlength=len(v)))
@@ -191,7 +191,7 @@ def check_polygon_cage(vertices, edges):
                                             f"e.g. vertex {unbalanced[0]}", unbalanced.size))
     elif signed_area_2d(v, e) <= 0:
         out.append(Finding("error", "inverted", "cage is clockwise (signed area <= 0): the outer loop must be "
-                                                "counter-clockwise, holes clockwise; or bind with --fix-orientation"))
+                                                "counter-clockwise, holes clockwise"))
     elif not bad.size:
         d = v[e[:, 1]] - v[e[:, 0]]
         out += _winding_findings(v, e, np.stack([d[:, 1], -d[:, 0]], axis=1))
@@ -216,3 +216,41 @@ def count_crossing_edges(vertices, edges):
     cross = (orient(P, Q, R) * orient(P, Q, S) < 0) & (orient(R, S, P) * orient(R, S, Q) < 0)
     share = (edges[:, None, :, None] == edges[None, :, None, :]).any(axis=(2, 3))
     return int(np.any(cross & ~share, axis=1).sum())
+
+
+def check_enclosure(vertices, cells, points):
+    """How a cage encloses ``points``: the fraction inside, those outside, the clearance.
+
+    The winding number (sum phi) tells inside (1) from outside (0), computed in
+    chunks so memory stays bounded; distances come from the compiled
+    point-to-cage distance. Returns ``(summary dict, [Finding])``: the dict
+    holds ``inside_fraction``, ``outside``, ``on_surface``,
+    ``max_outside_distance`` and ``min_clearance`` (None when no point is
+    strictly inside).
+    """
+    from ..coordinates import green_coordinates
+    from ..kernels.distance import distance_to_cage
+
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    n = len(pts)
+    winding, on = np.empty(n), np.empty(n, dtype=bool)
+    for s in range(0, n, POINT_CHUNK):  # only the winding number is kept: bounded memory
+        phi, _, on[s:s + POINT_CHUNK] = green_coordinates(pts[s:s + POINT_CHUNK], vertices, cells, on_cage="mask")
+        winding[s:s + POINT_CHUNK] = phi.sum(axis=1)
+    inside = ~on & (winding > 0.5)
+    dist, _ = distance_to_cage(pts, vertices, cells)
+    out = np.flatnonzero(~inside & ~on)
+    doc = dict(inside_fraction=float(inside.mean()), outside=int(out.size), on_surface=int(on.sum()),
+               max_outside_distance=float(dist[out].max()) if out.size else 0.0,
+               min_clearance=float(dist[inside].min()) if inside.any() else None)
+    on_msg = f" ({doc['on_surface']} on the cage surface)" if on.any() else ""
+    if out.size:
+        far = int(out[np.argmax(dist[out])])
+        return doc, [Finding("error", "outside", f"{out.size} of {n} mesh vertices lie outside the cage{on_msg} "
+                                                 f"(up to {doc['max_outside_distance']:.4g} away, e.g. index {far})",
+                             int(out.size))]
+    if not inside.any():
+        return doc, [Finding("warning", "on-surface", f"every mesh vertex lies on the cage surface ({n} points); "
+                                                      "none is strictly inside", n)]
+    return doc, [Finding("ok", "inside", f"no mesh vertex outside the cage{on_msg}; "
+                                         f"smallest clearance {doc['min_clearance']:.4g}")]
