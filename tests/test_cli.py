@@ -125,14 +125,34 @@ def test_topology_mismatch_is_named(star):
     d, v, f, pts = star
     run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
     f2 = f.copy()
-    f2[[0, 1]] = f2[[1, 0]]
+    f2[0] = f2[0, ::-1]  # a reflected face
     write_mesh(d / "other.obj", v, f2)
     r = run("apply", d / "b.npz", d / "other.obj", "-o", d / "x.ply", ok=False)
-    assert r.exit_code == 1 and "other.obj" in r.output and "face 0" in r.output
+    assert r.exit_code == 1 and "other.obj" in r.output and "face 0" in r.output and "reflected" in r.output
+    f3 = f.copy()
+    f3[0] = [f[0, 0], f[0, 1], f[1, 2] if f[1, 2] not in f[0] else f[2, 2]]  # a face the rest cage lacks
+    write_mesh(d / "other3.obj", v, f3)
+    r = run("apply", d / "b.npz", d / "other3.obj", "-o", d / "x.ply", ok=False)
+    assert r.exit_code == 1 and "face 0" in r.output and "not a face of the rest cage" in r.output
     np.save(d / "short.npy", v[:-1])
     r = run("apply", d / "b.npz", d / "short.npy", "-o", d / "x.ply", ok=False)
     assert r.exit_code == 1 and "vertices" in r.output
     assert not (d / "x.ply").exists()
+
+
+def test_pose_faces_in_another_order_and_rotation_are_the_same_pose(star):
+    """Only positions count: faces reordered and each rotated cyclically give the same output."""
+    d, v, f, pts = star
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    rng = np.random.default_rng(5)
+    pose = v + 0.05 * rng.normal(size=v.shape)
+    write_mesh(d / "pose.obj", pose, f)
+    shuffled = np.roll(f[rng.permutation(len(f))], 1, axis=1)
+    shuffled[::2] = np.roll(shuffled[::2], 1, axis=1)  # two different rotations
+    write_mesh(d / "pose_shuffled.obj", pose, shuffled)
+    run("apply", d / "b.npz", d / "pose.obj", "-o", d / "a.npy", "-q")
+    run("apply", d / "b.npz", d / "pose_shuffled.obj", "-o", d / "b.npy", "-q")
+    assert np.array_equal(np.load(d / "a.npy"), np.load(d / "b.npy"))
 
 
 def test_quad_cage_is_triangulated_consistently(tmp_path):

@@ -1,1 +1,68 @@
-from ._legacy import main  # noqa: F401
+"""The ``gcdeform`` command line: one small module per command over :mod:`._common`.
+
+Each command parses its options, calls one function of :mod:`gcdeform.pipeline`
+and renders the result; nothing else. Shell completion comes with click: e.g.
+``eval "$(_GCDEFORM_COMPLETE=bash_source gcdeform)"`` in ``~/.bashrc``.
+"""
+
+import sys
+
+import click
+
+from .. import __version__
+from ._common import EXIT_INTERRUPTED, EXIT_USAGE
+
+
+class _Group(click.Group):
+    """click's group, but a usage error is one line too: ``gcdeform: error: ...`` and exit 2."""
+
+    def main(self, args=None, prog_name=None, **extra):
+        extra.pop("standalone_mode", None)
+        try:
+            code = super().main(args=args, prog_name=prog_name, standalone_mode=False, **extra)
+        except click.UsageError as e:
+            where = f" (see '{e.ctx.command_path} --help')" if e.ctx is not None else ""
+            click.echo(f"gcdeform: error: {e.format_message()}{where}", err=True)
+            sys.exit(EXIT_USAGE)
+        except click.ClickException as e:
+            e.show()
+            sys.exit(e.exit_code)
+        except click.exceptions.Abort:
+            click.echo("gcdeform: interrupted", err=True)
+            sys.exit(EXIT_INTERRUPTED)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+def _debug(ctx, param, value):
+    if value:
+        import os
+
+        os.environ["GCDEFORM_DEBUG"] = "1"
+
+
+@click.group(cls=_Group, context_settings=dict(help_option_names=["-h", "--help"], max_content_width=100))
+@click.version_option(__version__, prog_name="gcdeform")
+@click.option("--debug", is_flag=True, expose_value=False, is_eager=True, callback=_debug,
+              help="Show the traceback of an internal error (also GCDEFORM_DEBUG=1).")
+def main():
+    """Shape-preserving cage deformation with Green Coordinates.
+
+    \b
+    Bind a mesh to a cage once, then deform it by any number of cage poses:
+      gcdeform bind arm.obj arm_cage.obj -o arm.npz
+      gcdeform apply arm.npz pose.obj -o arm_posed.ply
+      gcdeform apply arm.npz poses/*.obj -o 'out/{stem}.ply'
+
+    Exit codes: 0 ok, 1 bad input, 2 usage, 3 a report gate failed, 70 internal error.
+    """
+
+
+from .apply import apply  # noqa: E402  (the commands register on main)
+from .bind import bind  # noqa: E402
+from .check import check  # noqa: E402
+from .compare import compare  # noqa: E402
+from .info import info  # noqa: E402
+from .report import report  # noqa: E402
+
+for _cmd in (bind, apply, report, check, info, compare):
+    main.add_command(_cmd)

@@ -196,7 +196,8 @@ def corner_uvs(path, n, corner_v, corner_uv, merge, warnings):
         if not merge:
             raise MeshIOError(
                 f"{path}: UV seams: {len(seam)} of the file's {n} positions carry several UVs, so a UV-aware "
-                f"load would make {split} vertices; merge them (--merge; merge=True in Python) to keep the {n} positions (UVs are then dropped)"
+                f"load would make {split} vertices; merging them (merge=True) keeps the {n} positions and "
+                "drops the UVs", reason="uv_seams"
             )
         warnings.append(AttrNote(
             f"{path}: UVs dropped: {len(seam)} positions carry several UVs (UV seams); "

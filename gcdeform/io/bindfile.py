@@ -109,6 +109,25 @@ class Bind:
         return out
 
 
+def from_mesh(phi, psi, where, mesh, cage_vertices, cage_faces, *, kind="green", cage_flipped=False,
+              mesh_source="", cage_source=""):
+    """A :class:`Bind` of a :class:`gcdeform.io.Mesh`: the coordinates, where each point lies
+    (``where`` as returned by :func:`gcdeform.coordinates.bind_points`), and the
+    mesh attributes the outputs carry (its polygons, UVs, colours)."""
+    extra = dict(exterior=where["exterior"], exit_face=where["exit_face"], on_surface=where["on_surface"],
+                 cage_flipped=np.bool_(cage_flipped))
+    if mesh.polygons is not None:  # quads etc.: written back as they are
+        extra["mesh_polygon_sizes"] = np.array([len(q) for q in mesh.polygons], dtype=np.int64)
+        extra["mesh_polygon_corners"] = np.concatenate([np.asarray(q, dtype=np.int64) for q in mesh.polygons])
+    if mesh.uv is not None:
+        extra["mesh_uv"] = np.asarray(mesh.uv, dtype=np.float64)
+    if mesh.colors is not None:
+        extra["mesh_colors"] = np.asarray(mesh.colors, dtype=np.uint8)
+    return Bind(phi=phi, psi=psi, mesh_vertices=mesh.vertices, mesh_faces=mesh.faces, kind=kind,
+                cage_vertices=cage_vertices, cage_faces=cage_faces, mesh_source=mesh_source,
+                cage_source=cage_source, extra=extra)
+
+
 def save(path_or_file, bind):
     """Write ``bind`` (uncompressed .npz) to a path or an open binary file."""
     np.savez(path_or_file, **bind.arrays())

@@ -1,0 +1,161 @@
+"""What every command shares: the error wrapper and exit codes, the console, options, hints.
+
+Exit codes: 0 success; 1 bad input (one line on stderr, no traceback, no output
+file); 2 usage error (one line too); 3 a ``report`` gate failed; 70 internal
+error (a bug: one line, the traceback with ``--debug`` or ``GCDEFORM_DEBUG=1``);
+130 interrupted; 141 stdout closed early.
+
+Only click is imported here, so that ``gcdeform --help`` stays fast; each
+command imports the pipeline when it runs.
+"""
+
+import functools
+import json
+import os
+import signal
+import sys
+
+import click
+
+EXIT_BAD_INPUT = 1
+EXIT_USAGE = 2
+EXIT_GATE = 3
+EXIT_INTERNAL = 70  # EX_SOFTWARE (sysexits.h)
+EXIT_INTERRUPTED = 130
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
+
+
+def debug_enabled():
+    return os.environ.get("GCDEFORM_DEBUG", "") not in ("", "0")
+
+
+def _on_sigterm(signum, frame):
+    # Turn SIGTERM into an exception so that atomic writes remove their temporary files.
+    raise KeyboardInterrupt
+
+
+def hint(err):
+    """The command-line advice for a library error, keyed by its ``reason`` ('' if none)."""
+    reason = getattr(err, "reason", None)
+    hints = {
+        "outside": "pass --exit-faces 3,17 or --exit-faces auto (--exit-edges in 2D) to extend them",
+        "inverted": "or bind with --fix-orientation",
+        "uv_seams": "--merge does that",
+        "exists": "drop --no-force to replace it",
+        "mvc_2d": "use --coords green",
+        "vrange": "see --vmin/--vmax",
+        "kinds": "see --coords",
+    }
+    if reason in hints:
+        return hints[reason]
+    path = getattr(err, "path", None)
+    if path and type(err).__name__ == "CageError":
+        return f"run 'gcdeform check {path}' for every finding"
+    return ""
+
+
+def fail(message, code=EXIT_BAD_INPUT):
+    click.echo(f"gcdeform: error: {message}", err=True)
+    sys.exit(code)
+
+
+def _first_line(e):
+    text = str(e).strip()
+    return text.splitlines()[0] if text else type(e).__name__
+
+
+def command(fn):
+    """Run a command body and map what escapes it to one stderr line and an exit code."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        from ..errors import GcdeformError
+
+        signal.signal(signal.SIGTERM, _on_sigterm)
+        try:
+            code = fn(*args, **kwargs)
+            sys.stdout.flush()  # a closed pipe shows here, inside the handlers below
+            return code
+        except KeyboardInterrupt:
+            click.echo("gcdeform: interrupted; no output was written for the unfinished file", err=True)
+            sys.exit(EXIT_INTERRUPTED)
+        except BrokenPipeError:  # stdout closed early (| head): stop quietly, as Unix tools do
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            sys.exit(EXIT_BROKEN_PIPE)
+        except GcdeformError as e:
+            h = hint(e)
+            fail(_first_line(e) + (f" ({h})" if h else ""))
+        except MemoryError:
+            fail("out of memory")
+        except OSError as e:  # the environment: permissions, a full disk, ...
+            where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+            fail(f"{where}{e.strerror or _first_line(e)}")
+        except (click.exceptions.Exit, click.ClickException, click.exceptions.Abort):
+            raise  # click's own: usage errors exit 2
+        except Exception as e:  # a bug
+            if debug_enabled():
+                import traceback
+
+                traceback.print_exc()
+            else:
+                click.echo(f"gcdeform: internal error: {type(e).__name__}: {_first_line(e)} "
+                           "(run with --debug or GCDEFORM_DEBUG=1 for a traceback)", err=True)
+            sys.exit(EXIT_INTERNAL)
+
+    return wrapper
+
+
+class Console:
+    """The pipeline's events on stderr: warnings, and progress bars on a terminal only; silent with --quiet."""
+
+    def __init__(self, quiet):
+        self.quiet = quiet
+        self._bars = {}
+
+    def info(self, msg):
+        if not self.quiet:
+            click.echo(msg, err=True)
+
+    def warning(self, msg):
+        if not self.quiet:
+            click.echo(f"gcdeform: warning: {msg}", err=True)
+
+    def progress(self, total, desc, unit):
+        if self.quiet or not sys.stderr.isatty():
+            return lambda done: None
+        from tqdm import tqdm
+
+        bar = self._bars[desc] = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False)
+        return lambda done: bar.update(done - bar.n)
+
+    def done(self, desc):
+        bar = self._bars.pop(desc, None)
+        if bar is not None:
+            bar.close()
+
+
+def echo_json(doc):
+    click.echo(json.dumps(doc, indent=2))
+
+
+def parse_exit_faces(text):
+    """``--exit-faces``: None, 'auto' or a comma-separated list of face indices."""
+    if text is None or text == "auto":
+        return text
+    try:
+        return [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise click.BadParameter("a comma-separated list of face indices, or 'auto'") from None
+
+
+def require_extension(path, ext, option):
+    if path and not path.lower().endswith(ext):
+        raise click.BadParameter(f"{path}: writes {ext} files; name it *{ext}", param_hint=option)
+
+
+quiet_option = click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors.")
+force_option = click.option(
+    "--force/--no-force", default=True, show_default=True,
+    help="Replace existing output files (atomically). --no-force refuses to.")
+merge_option = click.option("--merge", is_flag=True,
+                            help="Merge vertices a loader splits (e.g. OBJ UV seams) back to the file's positions.")

@@ -1,0 +1,38 @@
+"""``gcdeform apply``: the bound mesh deformed by each given cage, one output per cage."""
+
+import click
+
+from ._common import Console, command, force_option, quiet_option
+
+
+@click.command()
+@click.argument("coords")
+@click.argument("cages", nargs=-1, required=True)
+@click.option("-o", "--output", required=True,
+              help="Output mesh; with several cages a pattern with {stem} and/or {index} (format spec allowed).")
+@click.option("--frames", type=click.IntRange(min=2), default=None,
+              help="Write N frames evenly spaced along the linear path through the given cages (in order).")
+@click.option("--float32", is_flag=True, help="Write float32 positions (smaller files; ~1e-7 relative precision).")
+@force_option
+@quiet_option
+@command
+def apply(coords, cages, output, frames, float32, force, quiet):
+    """Deform the bound mesh by each deformed cage in CAGES.
+
+    A cage is a mesh file with the rest cage's vertices and faces (in any face
+    order, each face's corners in any cyclic rotation), or a .npy of shape
+    (V,3) or (K,V,3) (K cages). The output keeps the mesh's faces and vertex
+    order; its format follows the extension (.ply .obj .off .stl .glb .npy
+    .xyz). Poses are applied in batched products.
+
+    \b
+    Examples:
+      gcdeform apply arm.npz pose.obj -o posed.ply
+      gcdeform apply arm.npz rest.obj pose.obj --frames 24 -o 'frames/f{index:03d}.ply'
+    """
+    from ..pipeline import apply_files
+
+    con = Console(quiet)
+    r = apply_files(coords, cages, output, frames=frames, float32=float32, force=force, events=con)
+    names = r.outputs
+    con.info(f"wrote {len(names)} mesh(es): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))

@@ -1,0 +1,47 @@
+"""``gcdeform bind``: coordinates of a mesh's vertices w.r.t. a cage, written to a bind file."""
+
+import click
+
+from ._common import Console, command, force_option, merge_option, parse_exit_faces, quiet_option, require_extension
+
+
+@click.command()
+@click.argument("mesh")
+@click.argument("cage")
+@click.option("-o", "--output", required=True, help="The bind file (.npz) to write.")
+@click.option("--float32", is_flag=True, help="Store coordinates as float32 (computed in float64); halves the file.")
+@click.option("--exit-faces", "--exit-edges", "exit_faces", metavar="LIST|auto",
+              help="Let vertices outside the cage use these cage faces (edges of a 2D cage; 0-based, "
+                   "e.g. 3,17,18), or 'auto' for every face; each outside vertex uses one (see README).")
+@click.option("--fix-orientation", is_flag=True, help="Flip an inside-out cage instead of refusing it.")
+@merge_option
+@click.option("--coords", type=click.Choice(["green", "mvc"]), default="green", show_default=True,
+              help="Green Coordinates, or mean value coordinates (3D; the affine-invariant baseline).")
+@force_option
+@quiet_option
+@command
+def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords, force, quiet):
+    """Compute the Green Coordinates of every MESH vertex w.r.t. CAGE.
+
+    CAGE is a closed, manifold triangle (or polygon) cage, outward oriented.
+    Vertices outside it are an error unless --exit-faces is given; vertices on
+    it get the limit from the inside. MESH may be a point set (.xyz, .npy,
+    vertex-only .obj/.ply).
+
+    \b
+    Examples:
+      gcdeform bind fixtures/arm/arm.obj fixtures/arm/arm_cage.obj -o arm.npz
+      gcdeform bind body.ply partial_cage.obj --exit-faces 3,17,18 -o body.npz
+    """
+    from ..pipeline import bind_file
+
+    con = Console(quiet)
+    exits = parse_exit_faces(exit_faces)
+    require_extension(output, ".npz", "-o")
+    r = bind_file(mesh, cage, output, coords=coords, exit_faces=exits, float32=float32,
+                  fix_orientation=fix_orientation, merge=merge, force=force, events=con)
+    notes = "".join([f", {r.exterior} outside through exit faces" if r.exterior else "",
+                     f", {r.on_surface} on the cage surface" if r.on_surface else ""])
+    cells = "edges" if r.dim == 2 else "faces"
+    con.info(f"bound {r.points} vertices{notes} to a cage of {r.cage_vertices} vertices / {r.cage_faces} {cells} "
+             f"-> {r.output}")

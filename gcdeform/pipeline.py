@@ -1,0 +1,692 @@
+"""The pipeline API: files in, files out, a result object back. The CLI only wraps these.
+
+Each function takes the options of the command of the same name and returns a
+result whose ``as_dict()`` is the command's JSON document. Nothing is printed:
+warnings and progress go to an :class:`Events` object (the default says
+nothing); warnings are also listed in the result. Every bad input raises a
+:class:`~gcdeform.errors.GcdeformError`; outputs are written atomically.
+
+>>> import gcdeform, tempfile, os
+>>> d = tempfile.mkdtemp()
+>>> b = gcdeform.bind_file("fixtures/arm/arm.obj", "fixtures/arm/arm_cage.obj", os.path.join(d, "arm.npz"))
+>>> b.points, b.cage_faces
+(2089, 112)
+>>> a = gcdeform.apply_files(b.output, ["fixtures/arm/arm_cage_pose1.obj"], os.path.join(d, "posed.ply"))
+>>> [os.path.basename(p) for p in a.outputs]
+['posed.ply']
+>>> r = gcdeform.report_files(b.output, ["fixtures/arm/arm_cage_pose1.obj"], max_distortion=1.2)
+>>> [(f.gate, f.threshold) for f in r.gate_failures]
+[('max_distortion', 1.2)]
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .constants import PLANAR_TOL, POSE_GROUP, PROGRESS_MIN_WORK
+from .errors import CageError, GcdeformError, MeshIOError, OptionError, PoseError
+
+# ----------------------------------------------------------------------------- events
+
+
+class Events:
+    """What a pipeline call tells its caller while it runs. Override what you want shown.
+
+    ``warning(message)`` gets each warning once; ``progress(total, desc, unit)``
+    returns a callable ``update(done)`` for work of ``total`` units, and
+    ``done(desc)`` closes it. The default shows nothing.
+    """
+
+    def warning(self, message):
+        pass
+
+    def progress(self, total, desc, unit):
+        return lambda done: None
+
+    def done(self, desc):
+        pass
+
+
+class _Run:
+    """One pipeline call's events: warnings forwarded once each and kept for the result."""
+
+    def __init__(self, events):
+        self.events = events if events is not None else Events()
+        self.warnings = []
+
+    def warn(self, messages):
+        for m in [messages] if isinstance(messages, str) else (messages or ()):
+            key = m.split(": ", 1)[-1]  # what a format drops is said once, not once per output
+            if key not in {w.split(": ", 1)[-1] for w in self.warnings}:
+                self.warnings.append(m)
+                self.events.warning(m)
+
+    def progress(self, total, desc, unit="pt", work=None):
+        """``(update(done, total=None), close())`` for ``total`` units of ``work`` points; nothing for small jobs."""
+        if (total if work is None else work) < PROGRESS_MIN_WORK:
+            return (lambda done, _total=None: None), (lambda: None)
+        update = self.events.progress(total, desc, unit)
+        return (lambda done, _total=None: update(done)), (lambda: self.events.done(desc))
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def _check_output(path, inputs, force):
+    """Refuse an output that would overwrite an input, lands in a missing folder or (force=False) exists."""
+    out = os.path.abspath(path)
+    for p in inputs:
+        if os.path.exists(p) and os.path.exists(out) and os.path.samefile(p, out):
+            raise MeshIOError(f"{path}: output would overwrite the input {p}", reason="clobbers_input")
+    folder = os.path.dirname(out)
+    if not os.path.isdir(folder):
+        raise MeshIOError(f"{path}: output folder {os.path.dirname(path) or '.'} does not exist", reason="no_folder")
+    if os.path.isdir(out):
+        raise MeshIOError(f"{path}: is a directory")
+    if not force and os.path.exists(out):
+        raise MeshIOError(f"{path}: exists, and replacing outputs was not allowed", reason="exists")
+
+
+def _check_outputs(paths, inputs, force):
+    """:func:`_check_output` for each path, and no two outputs the same file."""
+    real = [os.path.realpath(p) for p in paths]
+    for p, r in zip(paths, real):
+        if real.count(r) > 1:
+            raise OptionError(f"{p}: named for two different outputs")
+        _check_output(p, inputs, force)
+
+
+def _require_extension(path, ext, what):
+    if path and not str(path).lower().endswith(ext):
+        raise OptionError(f"{path}: {what} is written as {ext}; name it *{ext}")
+
+
+def output_names(pattern, stems, many):
+    """Output paths from a pattern with ``{stem}`` and/or ``{index}``; several outputs need one.
+
+    >>> output_names("out/{stem}_{index:02d}.ply", ["a", "b"], True)
+    ['out/a_00.ply', 'out/b_01.ply']
+    """
+    pattern = os.fspath(pattern)
+    if "{" not in pattern:
+        if many:
+            raise OptionError(f"{pattern}: several cages need an output pattern with {{stem}} or {{index}}, "
+                              "e.g. 'out/{stem}.ply' or 'frames/f{index:04d}.ply'")
+        return [pattern]
+    try:
+        names = [pattern.format(stem=s, index=i) for i, s in enumerate(stems)]
+    except (KeyError, IndexError, ValueError) as e:
+        raise OptionError(f"{pattern}: bad output pattern ({e}); use {{stem}} and/or {{index}}") from None
+    if len(set(names)) != len(names):
+        raise OptionError(f"{pattern}: gives the same file name to several cages; add {{index}}")
+    return names
+
+
+def _stores_normals(path):
+    """Recompute vertex normals for the formats that store them (OBJ, PLY, glTF)."""
+    return os.path.splitext(path)[1].lower() in (".obj", ".ply", ".glb", ".gltf")
+
+
+# ----------------------------------------------------------------------------- inputs
+
+
+def _load_cage(path, run):
+    """A cage file -> (vertices (V,d), faces (T,3) or edges (E,2)); d = 2 for polygon cages."""
+    from .io import is_polygon_cage_file, read_cage, read_polygon_cage
+
+    if is_polygon_cage_file(path):
+        return read_polygon_cage(path)
+    vertices, faces, info = read_cage(path)
+    run.warn(info.warnings)  # each names the file already
+    return vertices, faces
+
+
+def _checked_cage(path, run, fix_orientation):
+    """Read a cage, refuse what Green Coordinates can't use, warn about the rest.
+
+    Returns (vertices, faces or edges, flipped)."""
+    from .analysis.check import check_cage, check_polygon_cage
+
+    cv, cf = _load_cage(path, run)
+    checks = check_polygon_cage if cv.shape[1] == 2 else check_cage
+    flipped = False
+    findings = checks(cv, cf)
+    if fix_orientation and any(x.code == "inverted" for x in findings):
+        cf, flipped = cf[:, ::-1].copy(), True
+        run.warn(f"{path}: cage was inside out; its {'edges' if cv.shape[1] == 2 else 'faces'} were flipped")
+        findings = [x for x in findings if x.code != "inverted"]
+    for x in findings:
+        if x.level == "error":
+            err = CageError(f"{path}: {x.message}", reason=x.code)
+            err.path = path
+            raise err
+        if x.level == "warning":
+            run.warn(f"{path}: {x.message}")
+    return cv, cf, flipped
+
+
+def _read_mesh(path, merge, run):
+    from .io import read_mesh
+
+    m = read_mesh(path, merge=merge)
+    run.warn(m.warnings)
+    return m
+
+
+def _planar(points, dim, path):
+    """The first ``dim`` coordinates of mesh vertices; a 3D mesh bound to a 2D cage must be planar."""
+    if dim == 3:
+        if points.shape[1] != 3:
+            raise MeshIOError(f"{path}: a 3D cage needs 3D mesh vertices, got {points.shape[1]} columns")
+        return points
+    if points.shape[1] == 3:
+        spread = float(np.ptp(points[:, 2])) if len(points) else 0.0
+        if spread > PLANAR_TOL * float(np.abs(points).max()):
+            raise MeshIOError(f"{path}: a 2D cage needs a planar mesh (constant z), but z varies by {spread:.3g}")
+    return np.ascontiguousarray(points[:, :2])
+
+
+def _with_z(positions, rest):
+    """Deformed (..., N, 2) positions of a planar mesh get its constant z back."""
+    if positions.shape[-1] == rest.shape[1]:
+        return positions
+    z = np.broadcast_to(rest[:, 2:3], positions.shape[:-1] + (1,))
+    return np.concatenate([positions, z], axis=-1)
+
+
+def _read_poses(paths, cage_vertices, cage_faces, flipped=False):
+    """Deformed cages from files -> ((K,V,d) stack, [stem per pose], [label per pose]).
+
+    Each file's faces are matched against the rest cage (:mod:`gcdeform.poses`).
+    A label is the file as given, with ``[k]`` appended for the poses of a
+    (K,V,d) ``.npy`` stack.
+    """
+    from .io import is_polygon_cage_file, read_cage, read_cage_stack, read_polygon_cage
+    from .poses import collapsed_cells, match_pose_faces
+
+    stacks, stems, labels = [], [], []
+    for p in paths:
+        p = os.fspath(p)
+        faces = None
+        if p.lower().endswith(".npy"):
+            stack, _ = read_cage_stack(p)
+        elif is_polygon_cage_file(p):
+            v, faces = read_polygon_cage(p)
+            stack = v[None]
+        else:
+            v, tri, info = read_cage(p)
+            stack, faces = v[None], (info.polygons if info.polygons is not None else tri)
+        if stack.shape[1:] != cage_vertices.shape:
+            raise PoseError(f"{p}: cage has {stack.shape[1]} vertices of dimension {stack.shape[2]}, the bind's "
+                            f"rest cage {cage_vertices.shape[0]} of dimension {cage_vertices.shape[1]}")
+        if faces is not None:
+            if flipped:  # the rest cage was flipped at bind time: flip the pose alike
+                faces = [np.asarray(q)[::-1] for q in faces]
+            try:
+                match_pose_faces(cage_faces, faces)
+            except PoseError as e:
+                raise PoseError(f"{p}: cage topology differs from the bind's rest cage: {e}") from None
+        bad = collapsed_cells(stack, cage_faces)
+        if len(bad):
+            k, j = bad[0]
+            what = "face" if cage_faces.shape[1] == 3 else "edge"
+            where = f" (cage {k} of the stack)" if len(stack) > 1 else ""
+            raise PoseError(f"{p}: deformed cage has {len(bad)} collapsed {what}(s), e.g. {what} {j}{where}; "
+                            f"a {what} needs a normal")
+        stacks.append(stack)
+        stem = os.path.splitext(os.path.basename(p))[0]
+        stems += [stem] * len(stack)
+        labels += [p] if len(stack) == 1 else [f"{p}[{k}]" for k in range(len(stack))]
+    return np.concatenate(stacks), stems, labels
+
+
+def _parse_kinds(kinds):
+    from .coordinates import KINDS
+
+    chosen = [k.strip() for k in (kinds.split(",") if isinstance(kinds, str) else kinds) if k.strip()]
+    bad = [k for k in chosen if k not in KINDS]
+    if bad or not chosen:
+        raise OptionError(f"unknown coordinate kind(s) {', '.join(bad) or '(none)'}; choose from {', '.join(KINDS)}",
+                          reason="kinds")
+    return chosen
+
+
+def _kinds_for_dim(kinds, dim):
+    """Refuse, before any work, a kind that the cage's dimension does not have."""
+    if dim == 2 and "mvc" in kinds:
+        raise OptionError("mean value coordinates are implemented for 3D cages only; a 2D cage takes "
+                          "Green Coordinates only", reason="mvc_2d")
+
+
+# ----------------------------------------------------------------------------- bind
+
+
+@dataclass
+class BindResult:
+    """What :func:`bind_file` wrote."""
+
+    output: str
+    kind: str
+    dim: int
+    points: int
+    cage_vertices: int
+    cage_faces: int
+    exterior: int
+    on_surface: int
+    cage_flipped: bool
+    dtype: str
+    warnings: list = field(default_factory=list)
+
+    def as_dict(self):
+        return dict(schema="gcdeform.bind/1", **{k: v for k, v in self.__dict__.items()})
+
+
+def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=False, fix_orientation=False,
+              merge=False, force=True, events=None):
+    """Bind every vertex of the mesh file ``mesh`` to the cage file ``cage``; write the bind file ``output``.
+
+    coords          : ``"green"`` (Green Coordinates) or ``"mvc"`` (mean value coordinates, 3D)
+    exit_faces      : None, a list of cage face indices (edges in 2D), or ``"auto"``:
+                      the faces that points outside the cage leave through
+    float32         : store the coordinates as float32 (computed in float64)
+    fix_orientation : flip an inside-out cage instead of refusing it
+    merge           : keep the file's positions where UV seams would split them
+    force           : replace an existing output (else refuse)
+
+    Returns a :class:`BindResult`. Raises :class:`~gcdeform.errors.CageError`
+    for an unusable cage, :class:`~gcdeform.errors.PointsOutsideCageError` for
+    points outside without exit faces, :class:`~gcdeform.errors.MeshIOError`
+    for unreadable files.
+    """
+    from .coordinates import bind_kind
+    from .io import atomic_write, bindfile
+
+    run = _Run(events)
+    kind = _parse_kinds([coords])[0]
+    mesh, cage, output = os.fspath(mesh), os.fspath(cage), os.fspath(output)
+    _require_extension(output, ".npz", "a bind file")
+    _check_output(output, [mesh, cage], force)
+    m = _read_mesh(mesh, merge, run)
+    cv, cf, flipped = _checked_cage(cage, run, fix_orientation)
+    _kinds_for_dim([kind], cv.shape[1])
+    pts = _planar(m.vertices, cv.shape[1], mesh)
+    update, close = run.progress(len(pts), "bind")
+    try:
+        phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exit_faces,
+                                    dtype=np.float32 if float32 else np.float64, progress=update)
+    finally:
+        close()
+    b = bindfile.from_mesh(phi, psi, where, m, cv, cf, kind=kind, cage_flipped=flipped,
+                           mesh_source=mesh, cage_source=cage)
+    with atomic_write(output, "wb") as fh:
+        bindfile.save(fh, b)
+    return BindResult(output=output, kind=kind, dim=int(cv.shape[1]), points=int(len(phi)),
+                      cage_vertices=int(len(cv)), cage_faces=int(len(cf)), exterior=int(where["exterior"].sum()),
+                      on_surface=int(where["on_surface"].sum()), cage_flipped=bool(flipped), dtype=str(phi.dtype),
+                      warnings=run.warnings)
+
+
+# ----------------------------------------------------------------------------- apply
+
+
+@dataclass
+class ApplyResult:
+    """What :func:`apply_files` wrote: one output per pose, in order."""
+
+    outputs: list
+    poses: list
+    warnings: list = field(default_factory=list)
+
+    def as_dict(self):
+        return dict(schema="gcdeform.apply/1", outputs=self.outputs, poses=self.poses)
+
+
+def _output_faces(b):
+    """The faces to write for a bind: its polygons when the mesh had any, else its triangles (None: a point set)."""
+    sizes = b.extra.get("mesh_polygon_sizes")
+    if sizes is not None:
+        return np.split(b.extra["mesh_polygon_corners"], np.cumsum(sizes)[:-1])
+    return b.mesh_faces if len(b.mesh_faces) else None
+
+
+def apply_files(coords, cages, output, *, frames=None, float32=False, force=True, events=None):
+    """Deform the bound mesh of the bind file ``coords`` by each deformed cage file in ``cages``.
+
+    output  : one output path, or with several poses a pattern with ``{stem}``
+              and/or ``{index}`` (format spec allowed, e.g. ``f{index:04d}.ply``)
+    frames  : write this many frames evenly spaced along the linear path through the cages
+    float32 : write float32 positions
+
+    Poses go through one batched product per group of
+    :data:`~gcdeform.constants.POSE_GROUP`; each output is written (atomically)
+    as its group completes. Returns an :class:`ApplyResult`.
+    """
+    from .deformation import deform
+    from .io import bindfile, write_mesh
+    from .poses import interpolate_frames
+
+    run = _Run(events)
+    cages = [os.fspath(c) for c in cages]
+    if not cages:
+        raise OptionError("no deformed cages given")
+    output = os.fspath(output)
+    b = bindfile.load(coords)
+    stack, stems, labels = _read_poses(cages, b.cage_vertices, b.cage_faces, b.extra.get("cage_flipped", False))
+    if frames is not None:
+        if int(frames) < 2:
+            raise OptionError(f"frames must be at least 2, got {frames}")
+        if len(stack) < 2:
+            raise OptionError("frames need at least two cages to interpolate between")
+        if "{stem}" in output and "{index" not in output:
+            raise OptionError(f"{output}: frames need {{index}} in the output pattern")
+        stack = interpolate_frames(stack, int(frames))
+        stems = [f"frame{i}" for i in range(len(stack))]
+        labels = [f"frame {i}" for i in range(len(stack))]
+    names = output_names(output, stems, len(stack) > 1 or frames is not None)
+    _check_outputs(names, [coords, *cages], force)
+    extra, faces = b.extra, _output_faces(b)
+    update, close = run.progress(len(stack), "apply", unit="pose", work=len(stack) * len(b.mesh_vertices))
+    try:
+        for s in range(0, len(stack), POSE_GROUP):
+            out = _with_z(deform(b.phi, b.psi, b.cage_vertices, stack[s:s + POSE_GROUP], b.cage_faces),
+                          b.mesh_vertices)
+            for k, pos in enumerate(out):
+                run.warn(write_mesh(names[s + k], pos, faces=faces, uv=extra.get("mesh_uv"),
+                                    colors=extra.get("mesh_colors"), float32=float32,
+                                    normals=_stores_normals(names[s + k])))
+                update(s + k + 1)
+    finally:
+        close()
+    return ApplyResult(outputs=names, poses=labels, warnings=run.warnings)
+
+
+# ----------------------------------------------------------------------------- report
+
+
+@dataclass
+class GateFailure:
+    """A report gate a pose did not pass."""
+
+    cage: str
+    gate: str  # "max_distortion" | "no_inversions"
+    value: float  # the pose's maximum conformal distortion, or its inverted vertex count
+    threshold: float  # the gate's limit (0 inverted vertices for no_inversions)
+
+    def __str__(self):
+        if self.gate == "max_distortion":
+            return f"{self.cage}: maximum conformal distortion {self.value:.6g} exceeds {self.threshold:g}"
+        return f"{self.cage}: {int(self.value)} inverted vertex(es) (det DF <= 0)"
+
+
+@dataclass
+class ReportResult:
+    """The distortion report of :func:`report_files`: ``doc`` is its JSON (``gcdeform.report/1``)."""
+
+    doc: dict
+    outputs: list
+    gate_failures: list
+    warnings: list = field(default_factory=list)
+
+    @property
+    def passed(self):
+        return not self.gate_failures
+
+    def as_dict(self):
+        return self.doc
+
+
+def _gate_failures(summaries, max_distortion, no_inversions):
+    out = []
+    for s in summaries:
+        if s["gates"]["max_distortion"] is False:
+            out.append(GateFailure(s["cage"], "max_distortion", s["metrics"]["conformal"]["max"], max_distortion))
+        if s["gates"]["no_inversions"] is False:
+            out.append(GateFailure(s["cage"], "no_inversions", s["inverted"], 0))
+    return out
+
+
+def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="conformal", vmin=None, vmax=None,
+                 plot=None, max_distortion=None, no_inversions=False, force=True, events=None):
+    """Distortion of the deformation by each deformed cage file in ``cages``, for the bind file ``coords``.
+
+    per_vertex     : write per-vertex data (.npz): jacobian, singular_values and each metric
+    heatmap        : write the deformed mesh coloured by ``metric`` (.ply); a pattern for several cages
+    vmin, vmax     : the colour range (default: the data's minimum and 99th percentile)
+    plot           : write a picture of ``metric`` (.png): histograms, or a per-pose summary for many poses
+    max_distortion : gate: fails where a pose's maximum conformal distortion exceeds it
+    no_inversions  : gate: fails where a pose inverts any vertex (det DF <= 0)
+
+    Returns a :class:`ReportResult`; ``gate_failures`` lists the failed gates
+    (the JSON's ``gates`` booleans are true where a gate passed).
+    """
+    from .analysis import report as rp
+    from .coordinates import jacobians_kind
+    from .deformation import deform
+    from .io import atomic_write, bindfile, write_mesh
+    from .metrics import distortion
+
+    run = _Run(events)
+    if metric not in rp.METRICS:
+        raise OptionError(f"unknown metric {metric!r}; choose from {', '.join(rp.METRICS)}")
+    if vmin is not None and vmax is not None and not vmin < vmax:
+        raise OptionError(f"the colour range start {vmin} must be below its end {vmax}", reason="vrange")
+    cages = [os.fspath(c) for c in cages]
+    if not cages:
+        raise OptionError("no deformed cages given")
+    _require_extension(plot, ".png", "the plot")
+    _require_extension(per_vertex, ".npz", "per-vertex data")
+    b = bindfile.load(coords)
+    stack, stems, labels = _read_poses(cages, b.cage_vertices, b.cage_faces, b.extra.get("cage_flipped", False))
+    heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
+    outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot) if x]
+    _check_outputs(outputs, [coords, *cages], force)
+    n, k_poses = len(b.mesh_vertices), len(stack)
+    has_faces = len(b.mesh_faces) > 0
+    weights = rp.vertex_areas(b.mesh_vertices, b.mesh_faces) if has_faces else None
+    # one bar over both stages: the Jacobians (all poses at once, by points), then the metrics pose by pose
+    update, close = run.progress(2 * n, "report", work=2 * n * k_poses)
+    try:
+        jac = jacobians_kind(b.kind, b.mesh_vertices[:, :b.dim], b.cage_vertices, b.cage_faces, stack,
+                             progress=update, exit_face=b.extra.get("exit_face"), on_surface=b.extra.get("on_surface"))
+        per_pose, summaries = [], []
+        for k in range(k_poses):
+            mk = distortion(jac[k])
+            per_pose.append(mk)
+            summaries.append(rp.cage_summary(labels[k], k, {m: mk[m] for m in rp.METRICS}, weights,
+                                             max_distortion, no_inversions))
+            update(n + n * (k + 1) // k_poses)
+    finally:
+        close()
+    metrics = {m: np.stack([mk[m] for mk in per_pose]) for m in per_pose[0]}
+    doc = dict(schema=rp.SCHEMA, coords=os.fspath(coords), points=int(len(b.mesh_vertices)),
+               exterior=int(b.extra.get("exterior", np.zeros(0, bool)).sum()),
+               on_surface=int(b.extra.get("on_surface", np.zeros(0, bool)).sum()),
+               weighting="vertex-area" if has_faces else "uniform", cages=summaries)
+    if per_vertex:
+        data = dict(jacobian=jac, **metrics)
+        if len(stack) == 1:
+            data = {k: v[0] for k, v in data.items()}
+        data["cages"] = np.array(labels, dtype=np.str_)
+        with atomic_write(per_vertex, "wb") as fh:
+            np.savez(fh, **data)
+    if heatmap:
+        values = metrics[metric]
+        lo = float(np.nanmin(values)) if vmin is None else vmin
+        hi = float(np.nanquantile(values, 0.99)) if vmax is None else vmax
+        doc["heatmap"] = dict(metric=metric, vmin=lo, vmax=hi, files=heat_names)
+        positions = _with_z(deform(b.phi, b.psi, b.cage_vertices, stack, b.cage_faces), b.mesh_vertices)
+        for k, name in enumerate(heat_names):
+            run.warn(write_mesh(name, positions[k], faces=_output_faces(b), colors=rp.colormap(values[k], lo, hi),
+                                quality=values[k]))
+    if plot:
+        with atomic_write(plot, "wb") as fh:
+            rp.plot_histograms(fh, labels, list(metrics[metric]), weights, metric)
+    return ReportResult(doc=doc, outputs=outputs, gate_failures=_gate_failures(summaries, max_distortion,
+                                                                               no_inversions),
+                        warnings=run.warnings)
+
+
+# ----------------------------------------------------------------------------- check
+
+
+@dataclass
+class CheckResult:
+    """The findings of :func:`check_files`; ``ok`` is False when any finding is an error."""
+
+    doc: dict
+    findings: list
+
+    @property
+    def ok(self):
+        return self.doc["ok"]
+
+    def as_dict(self):
+        return self.doc
+
+
+def check_files(cage, mesh=None, *, merge=False, progress=None, events=None):
+    """Validate the cage file ``cage`` and, with a mesh file, how it encloses the mesh's vertices.
+
+    Returns a :class:`CheckResult` whose ``doc`` is the JSON document
+    ``gcdeform.check/1``: ``cage``, ``dim``, ``vertices``, ``faces``, with a
+    mesh ``mesh``, ``mesh_vertices``, ``inside_fraction``, ``outside``,
+    ``on_surface``, ``max_outside_distance``, ``min_clearance`` (null when no
+    vertex is strictly inside); ``findings`` (level, code, message, count) and
+    ``ok``. A cage that is not usable is a finding, not an exception; an
+    unreadable file raises.
+    """
+    from .analysis.check import check_cage, check_enclosure, check_polygon_cage
+
+    run = _Run(events)
+    cage = os.fspath(cage)
+    cv, cf = _load_cage(cage, run)
+    dim = int(cv.shape[1])
+    findings = (check_polygon_cage if dim == 2 else check_cage)(cv, cf)
+    doc = dict(schema="gcdeform.check/1", cage=cage, dim=dim, vertices=int(len(cv)), faces=int(len(cf)))
+    if mesh and not any(x.level == "error" for x in findings):
+        mesh = os.fspath(mesh)
+        m = _read_mesh(mesh, merge, run)
+        summary, more = check_enclosure(cv, cf, _planar(m.vertices, dim, mesh))
+        doc.update(mesh=mesh, mesh_vertices=int(len(m.vertices)), **summary)
+        findings += more
+    doc["findings"] = [x.as_dict() for x in findings]
+    doc["ok"] = not any(x.level == "error" for x in findings)
+    return CheckResult(doc=doc, findings=findings)
+
+
+# ----------------------------------------------------------------------------- info
+
+
+@dataclass
+class InfoResult:
+    """What a bind file holds (:func:`info_file`); ``doc`` is the JSON ``gcdeform.info/1``."""
+
+    doc: dict
+
+    def as_dict(self):
+        return self.doc
+
+
+def info_file(coords):
+    """Sizes, dtype, sources, hashes and version of the bind file ``coords``."""
+    from .io import bindfile
+
+    b = bindfile.load(coords)
+    return InfoResult(dict(
+        schema="gcdeform.info/1", file=os.fspath(coords), format_version=bindfile.FORMAT_VERSION, kind=b.kind,
+        dim=b.dim, points=int(b.phi.shape[0]), mesh_faces=int(len(b.mesh_faces)),
+        cage_vertices=int(b.cage_vertices.shape[0]), cage_faces=int(b.cage_faces.shape[0]),
+        exterior=int(b.extra.get("exterior", np.zeros(0, bool)).sum()),
+        on_surface=int(b.extra.get("on_surface", np.zeros(0, bool)).sum()),
+        dtype=str(b.phi.dtype), mesh_source=b.mesh_source, cage_source=b.cage_source,
+        mesh_sha256=b.mesh_sha256, cage_sha256=b.cage_sha256, written_by=b.version,
+        size_bytes=os.path.getsize(coords)))
+
+
+# ----------------------------------------------------------------------------- compare
+
+
+@dataclass
+class CompareResult:
+    """Distortion per pose and coordinate kind (:func:`compare_files`); ``doc`` is ``gcdeform.compare/1``."""
+
+    doc: dict
+    outputs: list
+    warnings: list = field(default_factory=list)
+
+    def as_dict(self):
+        return self.doc
+
+
+def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, output=None, exit_faces=None,
+                  merge=False, force=True, events=None):
+    """Deform the mesh file by each pose with several coordinate kinds and compare their distortion.
+
+    kinds  : coordinate kinds, e.g. ``("green", "mvc")`` or ``"green,mvc"``
+    plot   : write the conformal distortion histograms of the kinds overlaid (.png)
+    output : write each deformed mesh: a pattern with ``{kind}`` (and ``{stem}``/``{index}``)
+
+    Every kind is checked against the cage's dimension before any work.
+    Returns a :class:`CompareResult`.
+    """
+    from .analysis import report as rp
+    from .coordinates import bind_kind, jacobians_kind
+    from .deformation import deform
+    from .io import atomic_write, write_mesh
+    from .metrics import distortion
+
+    run = _Run(events)
+    chosen = _parse_kinds(kinds)
+    mesh, cage, poses = os.fspath(mesh), os.fspath(cage), [os.fspath(p) for p in poses]
+    if not poses:
+        raise OptionError("no deformed cages given")
+    _require_extension(plot, ".png", "the plot")
+    if output and "{kind}" not in os.fspath(output):
+        raise OptionError(f"{output}: the output pattern needs {{kind}}")
+    m = _read_mesh(mesh, merge, run)
+    cv, cf, _ = _checked_cage(cage, run, False)
+    _kinds_for_dim(chosen, cv.shape[1])
+    if exit_faces is not None and chosen == ["mvc"]:
+        raise OptionError("exit faces apply to Green Coordinates only")
+    pts = _planar(m.vertices, cv.shape[1], mesh)
+    stack, stems, labels = _read_poses(poses, cv, cf)
+    names = {kind: output_names(os.fspath(output).replace("{kind}", kind), stems, len(stack) > 1)
+             for kind in chosen} if output else {}
+    outputs = [n for kind in chosen for n in names.get(kind, [])] + ([os.fspath(plot)] if plot else [])
+    _check_outputs(outputs, [mesh, cage, *poses], force)
+    has_faces = len(m.faces) > 0
+    weights = rp.vertex_areas(m.vertices, m.faces) if has_faces else None
+    results, on_surface = {}, None  # on_surface from the Green bind: left out of every kind's statistics
+    for kind in sorted(chosen, key=lambda k: k != "green"):
+        update, close = run.progress(len(pts), f"{kind}")
+        try:
+            phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exit_faces if kind == "green" else None,
+                                        progress=update)
+        finally:
+            close()
+        on_surface = where["on_surface"] if kind == "green" else on_surface
+        jac = jacobians_kind(kind, pts, cv, cf, stack, exit_face=where["exit_face"], on_surface=on_surface)
+        results[kind] = distortion(jac)
+        if output:
+            positions = _with_z(deform(phi, psi, cv, stack, cf), m.vertices)
+            for k, name in enumerate(names[kind]):
+                run.warn(write_mesh(name, positions[k], faces=m.faces if has_faces else None,
+                                    normals=_stores_normals(name)))
+    doc = dict(schema="gcdeform.compare/1", mesh=mesh, cage=cage, points=int(len(pts)),
+               weighting="vertex-area" if has_faces else "uniform", kinds=chosen, poses=[])
+    for k, label in enumerate(labels):
+        doc["poses"].append(dict(cage=label, index=k, kinds={
+            kind: rp.cage_summary(label, k, {x: results[kind][x][k] for x in rp.METRICS}, weights)
+            for kind in chosen}))
+    if plot:
+        with atomic_write(plot, "wb") as fh:
+            rp.plot_comparison(fh, labels, {kind: list(results[kind]["conformal"]) for kind in chosen}, weights)
+    return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
+
+
+__all__ = ["Events", "GcdeformError", "bind_file", "apply_files", "report_files", "check_files", "info_file",
+           "compare_files", "BindResult", "ApplyResult", "ReportResult", "GateFailure", "CheckResult", "InfoResult",
+           "CompareResult", "output_names"]
