@@ -59,12 +59,18 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
+_SUBMODULES = ("analysis", "cage", "cli", "constants", "coordinates", "deformation", "errors", "exterior", "io",
+               "jacobian", "kernels", "metrics", "pipeline", "poses")
+
+
 def __getattr__(name):
+    import importlib
+
+    if name in _SUBMODULES:  # gcdeform.io, gcdeform.pipeline, ... without an explicit import
+        return importlib.import_module(f".{name}", __name__)
     mod = _EXPORTS.get(name)
     if mod is None:
         raise AttributeError(f"module 'gcdeform' has no attribute {name!r}")
-    import importlib
-
     value = getattr(importlib.import_module(f".{mod}", __name__), name)
     globals()[name] = value
     return value

@@ -134,8 +134,17 @@ class Console:
             bar.close()
 
 
+def out(text, chunk=1 << 16):
+    """A result on stdout, in pipe-sized writes, so that a reader that stops early (``| head``)
+    shows as a BrokenPipeError (exit 141) and not as one big half-done write."""
+    text += "\n"
+    for s in range(0, len(text), chunk):
+        sys.stdout.write(text[s:s + chunk])
+        sys.stdout.flush()
+
+
 def echo_json(doc):
-    click.echo(json.dumps(doc, indent=2))
+    out(json.dumps(doc, indent=2))
 
 
 def parse_exit_faces(text):

@@ -2,8 +2,17 @@
 
 import click
 
-from ._common import Console, command, echo_json, force_option, merge_option, parse_exit_faces, quiet_option
-from ._common import require_extension
+from ._common import (
+    Console,
+    command,
+    echo_json,
+    force_option,
+    merge_option,
+    out,
+    parse_exit_faces,
+    quiet_option,
+    require_extension,
+)
 
 
 @click.command()
@@ -36,9 +45,8 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
           fixtures/arm/arm_cage_pose1.obj --plot compare.png
     """
     from ..analysis.report import format_comparison
-    from ..pipeline import compare_files
-
     from ..coordinates import KINDS
+    from ..pipeline import compare_files
 
     require_extension(plot, ".png", "--plot")
     bad = [k for k in kinds.split(",") if k.strip() not in KINDS]
@@ -48,4 +56,4 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
     con = Console(quiet)
     r = compare_files(mesh, cage, poses, kinds=kinds, plot=plot, output=output,
                       exit_faces=parse_exit_faces(exit_faces), merge=merge, force=force, events=con)
-    echo_json(r.doc) if as_json else click.echo(format_comparison(r.doc))
+    echo_json(r.doc) if as_json else out(format_comparison(r.doc))

@@ -2,7 +2,7 @@
 
 import click
 
-from ._common import command, echo_json, quiet_option
+from ._common import command, echo_json, out, quiet_option
 
 
 @click.command()
@@ -26,4 +26,4 @@ def info(coords, as_json, quiet):
     d = {k: v for k, v in d.items() if k != "schema"}
     width = max(map(len, d))
     for k, v in d.items():
-        click.echo(f"{k:<{width}}  {v}")
+        out(f"{k:<{width}}  {v}")

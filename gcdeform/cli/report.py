@@ -4,7 +4,7 @@ import sys
 
 import click
 
-from ._common import EXIT_GATE, Console, command, echo_json, force_option, quiet_option, require_extension
+from ._common import EXIT_GATE, Console, command, echo_json, force_option, out, quiet_option, require_extension
 
 
 @click.command()
@@ -54,7 +54,7 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
     r = report_files(coords, cages, per_vertex=per_vertex, heatmap=heatmap, metric=metric, vmin=vmin, vmax=vmax,
                      plot=plot, max_distortion=max_distortion, no_inversions=no_inversions, force=force,
                      events=con)
-    echo_json(r.doc) if as_json else click.echo(format_table(r.doc))
+    echo_json(r.doc) if as_json else out(format_table(r.doc))
     h = r.doc.get("heatmap")
     if h:
         con.info(f"heatmap of {h['metric']} in [{h['vmin']:.6g}, {h['vmax']:.6g}]: {', '.join(h['files'])}")

@@ -31,10 +31,19 @@ def read_xyz(path, data, merge):
 
 def read_npy_array(path):
     check_file(path)
+    with open(path, "rb") as fh:
+        magic = fh.read(6)
+    if magic != b"\x93NUMPY":  # np.load would try to unpickle anything else
+        raise MeshIOError(f"{path}: not a valid .npy array file")
     try:
         arr = np.load(path, allow_pickle=False)
+    except ValueError as exc:
+        if "pickle" in str(exc):
+            raise MeshIOError(f"{path}: holds Python objects, which are never loaded; expected an array of "
+                              "numbers") from None
+        raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
     except Exception as exc:
-        raise MeshIOError(f"{path}: cannot read NPY file: {one_line(exc)}") from None
+        raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
     if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "fiu":
         raise MeshIOError(f"{path}: expected an array of real numbers, got {getattr(arr, 'dtype', type(arr))}")
     return arr.astype(np.float64)

@@ -1,0 +1,213 @@
+"""The pipeline API (files in, result objects out) and the CLI behaviour built on it:
+error classes and exit codes, gate messages, closed pipes, JSON schemas."""
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+from cages import star_cage
+from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
+
+import gcdeform
+from gcdeform import pipeline
+from gcdeform.errors import (
+    BindFileError,
+    CageError,
+    GcdeformError,
+    MeshIOError,
+    OptionError,
+    PointsOnCageError,
+    PointsOutsideCageError,
+    PoseError,
+)
+from gcdeform.io import write_mesh
+
+
+class Recorder(pipeline.Events):
+    def __init__(self):
+        self.warnings, self.bars = [], []
+
+    def warning(self, message):
+        self.warnings.append(message)
+
+    def progress(self, total, desc, unit):
+        self.bars.append([desc, total, unit, 0])
+        bar = self.bars[-1]
+
+        def update(done):
+            bar[3] = done
+        return update
+
+
+@pytest.fixture(scope="module")
+def arm(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pipe")
+    r = gcdeform.bind_file(ARM, ARM_CAGE, d / "arm.npz")
+    return d, r
+
+
+def test_every_error_is_a_gcdeform_error():
+    for cls in (BindFileError, CageError, MeshIOError, OptionError, PointsOnCageError, PointsOutsideCageError,
+                PoseError):
+        assert issubclass(cls, GcdeformError)
+
+
+def test_bind_and_apply_return_results_and_print_nothing(arm, tmp_path, capsys):
+    d, r = arm
+    assert (r.points, r.cage_vertices, r.cage_faces, r.dim, r.kind) == (2089, 58, 112, 3, "green")
+    a = gcdeform.apply_files(r.output, [ARM_CAGE, ARM_POSE], tmp_path / "{stem}.npy")
+    assert [p.rsplit("/", 1)[-1] for p in a.outputs] == ["arm_cage.npy", "arm_cage_pose1.npy"]
+    rest = gcdeform.io.read_mesh(ARM).vertices
+    diag = np.linalg.norm(np.ptp(rest, axis=0))
+    assert np.abs(np.load(tmp_path / "arm_cage.npy") - rest).max() <= 1e-12 * diag
+    assert np.abs(np.load(tmp_path / "arm_cage_pose1.npy") - rest).max() > 0.01 * diag
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == ""
+
+
+def test_apply_reports_progress_per_pose(arm, tmp_path):
+    d, r = arm
+    ev = Recorder()
+    poses = np.stack([gcdeform.io.read_mesh(ARM_CAGE).vertices] * 12)
+    np.save(tmp_path / "poses.npy", poses)
+    a = gcdeform.apply_files(r.output, [tmp_path / "poses.npy"], tmp_path / "p{index}.npy", events=ev)
+    assert len(a.outputs) == 12
+    assert ev.bars == [["apply", 12, "pose", 12]]  # 12 poses x 2089 points is worth a bar
+
+
+def test_report_gates_are_results_not_prints(arm):
+    d, r = arm
+    rep = gcdeform.report_files(r.output, [ARM_CAGE, ARM_POSE], max_distortion=1.2, no_inversions=True)
+    kmax = [c["metrics"]["conformal"]["max"] for c in rep.doc["cages"]]
+    assert kmax[0] < 1.2 < kmax[1]  # the rest cage passes, the pose fails
+    assert [(f.cage, f.gate) for f in rep.gate_failures] == [(str(ARM_POSE), "max_distortion")]
+    assert rep.gate_failures[0].value == kmax[1] and rep.gate_failures[0].threshold == 1.2
+    assert rep.doc["cages"][0]["gates"] == {"max_distortion": True, "no_inversions": True}
+    assert not rep.passed
+
+
+def test_check_files_schema_and_all_points_on_the_cage(tmp_path):
+    v, f = gcdeform.unit_cube()
+    write_mesh(tmp_path / "cube.obj", v, f)
+    np.save(tmp_path / "on.npy", np.array([[0.5, 0.5, 0.0], [1.0, 0.3, 0.2], [0.0, 0.0, 0.0]]))
+    c = gcdeform.check_files(tmp_path / "cube.obj", tmp_path / "on.npy")
+    assert c.doc["schema"] == "gcdeform.check/1" and c.doc["on_surface"] == 3 and c.doc["min_clearance"] is None
+    r = gcdeform_cmd("check", tmp_path / "cube.obj", tmp_path / "on.npy")  # was: internal error (TypeError)
+    assert r.returncode == 0 and "internal error" not in r.stderr and "on the cage surface" in r.stdout
+
+
+def test_info_json_has_a_schema(arm):
+    d, r = arm
+    assert gcdeform.info_file(r.output).as_dict()["schema"] == "gcdeform.info/1"
+    doc = json.loads(gcdeform_cmd("info", r.output, "--json").stdout)
+    assert doc["schema"] == "gcdeform.info/1" and doc["points"] == 2089
+
+
+def test_library_messages_name_no_flags_and_the_cli_adds_them(tmp_path):
+    v, f = star_cage(7)
+    write_mesh(tmp_path / "cage.obj", v, f)
+    np.save(tmp_path / "far.npy", np.array([[0.0, 0.0, 0.0], [5.0, 5.0, 5.0]]))
+    with pytest.raises(PointsOutsideCageError) as e:
+        gcdeform.bind_file(tmp_path / "far.npy", tmp_path / "cage.obj", tmp_path / "b.npz")
+    assert "--" not in str(e.value) and e.value.count == 1 and list(e.value.indices) == [1]
+    r = gcdeform_cmd("bind", tmp_path / "far.npy", tmp_path / "cage.obj", "-o", tmp_path / "b.npz")
+    assert r.returncode == 1 and "--exit-faces" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    write_mesh(tmp_path / "inv.obj", v, f[:, ::-1])
+    with pytest.raises(CageError) as e:
+        gcdeform.bind_file(tmp_path / "far.npy", tmp_path / "inv.obj", tmp_path / "b.npz")
+    assert "--" not in str(e.value) and e.value.reason == "inverted"
+    r = gcdeform_cmd("bind", tmp_path / "far.npy", tmp_path / "inv.obj", "-o", tmp_path / "b.npz")
+    assert r.returncode == 1 and "--fix-orientation" in r.stderr
+
+
+def test_an_unexpected_exception_is_an_internal_error_with_exit_70(tmp_path, monkeypatch):
+    """A bug (here a numpy ValueError planted in the kernel path) is not 'bad input'."""
+    from click.testing import CliRunner
+
+    from gcdeform.cli import main
+
+    v, f = star_cage(7)
+    write_mesh(tmp_path / "cage.obj", v, f)
+    np.save(tmp_path / "p.npy", np.zeros((3, 3)))
+
+    def broken(*a, **k):
+        raise ValueError("operands could not be broadcast together")
+
+    monkeypatch.setattr("gcdeform.coordinates.bind_kind", broken)
+    monkeypatch.delenv("GCDEFORM_DEBUG", raising=False)
+    args = ["bind", str(tmp_path / "p.npy"), str(tmp_path / "cage.obj"), "-o", str(tmp_path / "b.npz")]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 70 and "internal error: ValueError" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(main, ["--debug"] + args)
+    assert r.exit_code == 70 and "Traceback" in r.output
+    assert not (tmp_path / "b.npz").exists()
+
+
+def test_failed_gates_are_named_on_stderr(arm):
+    d, r = arm
+    out = gcdeform_cmd("report", r.output, ARM_CAGE, ARM_POSE, "--json", "--max-distortion", "1.2", "-q")
+    assert out.returncode == 3
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(ARM_POSE) in lines[0] and "--max-distortion 1.2" in lines[0]
+    kmax = json.loads(out.stdout)["cages"][1]["metrics"]["conformal"]["max"]
+    assert f"{kmax:.6g}" in lines[0]
+
+
+def test_a_closed_stdout_exits_141_for_report_too(tmp_path):
+    v, f = star_cage(9)
+    write_mesh(tmp_path / "cage.obj", v, f)
+    np.save(tmp_path / "pts.npy", np.random.default_rng(9).normal(size=(50, 3)) * 0.1)
+    assert gcdeform_cmd("bind", tmp_path / "pts.npy", tmp_path / "cage.obj", "-o", tmp_path / "b.npz").returncode == 0
+    np.save(tmp_path / "poses.npy", np.stack([v] * 1500))  # ~1.8 MB of JSON: more than any pipe holds
+    exe = gcdeform_cmd("--version").args[0]
+    cmd = [exe] if not exe.endswith("python") else [exe, "-m", "gcdeform"]
+    p = subprocess.Popen(cmd + ["report", str(tmp_path / "b.npz"), str(tmp_path / "poses.npy"), "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.read(10)
+    p.stdout.close()
+    err = p.stderr.read()
+    assert p.wait(timeout=300) == 141, err
+    assert err == b""
+
+
+def test_compare_refuses_mvc_on_a_2d_cage_before_any_work(tmp_path):
+    (tmp_path / "sq.txt").write_text("0 0\n1 0\n1 1\n0 1\n")
+    np.save(tmp_path / "pts.npy", np.array([[0.5, 0.5], [0.2, 0.3]]))
+    with pytest.raises(OptionError, match="3D cages only"):
+        gcdeform.compare_files(tmp_path / "pts.npy", tmp_path / "sq.txt", [tmp_path / "sq.txt"])
+    r = gcdeform_cmd("compare", tmp_path / "pts.npy", tmp_path / "sq.txt", tmp_path / "sq.txt")
+    assert r.returncode == 1 and "--coords green" in r.stderr and "binding" not in r.stderr
+    c = gcdeform.compare_files(tmp_path / "pts.npy", tmp_path / "sq.txt", [tmp_path / "sq.txt"], kinds="green")
+    assert c.doc["poses"][0]["kinds"]["green"]["metrics"]["conformal"]["max"] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("content", [b"junk, not numpy\n", b"\x93NUMPY\x01\x00garbage"])
+def test_a_bad_npy_is_named_as_such(tmp_path, content):
+    (tmp_path / "junk.npy").write_bytes(content)
+    v, f = star_cage(7)
+    write_mesh(tmp_path / "cage.obj", v, f)
+    r = gcdeform_cmd("bind", tmp_path / "junk.npy", tmp_path / "cage.obj", "-o", tmp_path / "b.npz")
+    assert r.returncode == 1 and "junk.npy" in r.stderr and "allow_pickle" not in r.stderr
+    assert ".npy" in r.stderr
+
+
+def test_check_cage_and_mesh_through_the_cli(tmp_path):
+    r = gcdeform_cmd("check", ARM_CAGE, ARM, "--json")
+    doc = json.loads(r.stdout)
+    assert r.returncode == 0 and doc["ok"] and doc["outside"] == 0 and doc["inside_fraction"] == 1.0
+    v = gcdeform.io.read_mesh(ARM).vertices
+    np.save(tmp_path / "more.npy", np.vstack([v, v.max(axis=0) + 1.0]))
+    r = gcdeform_cmd("check", ARM_CAGE, tmp_path / "more.npy")
+    assert r.returncode == 1 and "1 of 2090 mesh vertices lie outside" in r.stdout and "--exit-faces" in r.stdout
+
+
+def test_obj_polyline_2d_cage_through_the_cli(tmp_path):
+    (tmp_path / "sq.obj").write_text("v 0 0 0\nv 2 0 0\nv 2 2 0\nv 0 2 0\nl 1 2 3 4 1\n")
+    (tmp_path / "big.obj").write_text("v 0 0 0\nv 4 0 0\nv 4 4 0\nv 0 4 0\nl 1 2 3 4 1\n")
+    pts = np.array([[0.5, 0.5, 0.0], [1.5, 1.0, 0.0]])
+    np.save(tmp_path / "pts.npy", pts)
+    assert gcdeform_cmd("bind", tmp_path / "pts.npy", tmp_path / "sq.obj", "-o", tmp_path / "b.npz").returncode == 0
+    r = gcdeform_cmd("apply", tmp_path / "b.npz", tmp_path / "big.obj", "-o", tmp_path / "o.npy")
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_allclose(np.load(tmp_path / "o.npy")[:, :2], 2 * pts[:, :2], atol=1e-12)
