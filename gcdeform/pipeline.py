@@ -37,10 +37,14 @@ class Events:
 
     ``warning(message)`` gets each warning once; ``progress(total, desc, unit)``
     returns a callable ``update(done)`` for work of ``total`` units, and
-    ``done(desc)`` closes it. The default shows nothing.
+    ``done(desc)`` closes it; ``notice(message)`` is news that is not a warning
+    (e.g. a first run compiling the kernels). The default shows nothing.
     """
 
     def warning(self, message):
+        pass
+
+    def notice(self, message):
         pass
 
     def progress(self, total, desc, unit):
@@ -63,6 +67,14 @@ class _Run:
             if key not in {w.split(": ", 1)[-1] for w in self.warnings}:
                 self.warnings.append(m)
                 self.events.warning(m)
+
+    def kernels(self, *modules):
+        """Say once when the kernels about to run must be compiled first (a cold JIT cache)."""
+        from .kernels.jit import is_cold
+
+        if not getattr(self, "_told", False) and is_cold(*modules):
+            self._told = True
+            self.events.notice("compiling kernels (first run only; later runs load them from the cache)")
 
     def progress(self, total, desc, unit="pt", work=None):
         """``(update(done, total=None), close())`` for ``total`` units of ``work`` points; nothing for small jobs."""
@@ -151,6 +163,7 @@ def _checked_cage(path, run, fix_orientation):
     from .analysis.check import check_cage, check_polygon_cage
 
     cv, cf = _load_cage(path, run)
+    run.kernels(_kernel_module("green", cv.shape[1]))  # the checks use it (winding numbers)
     checks = check_polygon_cage if cv.shape[1] == 2 else check_cage
     flipped = False
     findings = checks(cv, cf)
@@ -254,6 +267,13 @@ def _parse_kinds(kinds):
     return chosen
 
 
+def _kernel_module(kind, dim, gradients=False):
+    """The kernel module that computes ``kind`` coordinates (or their gradients) for a ``dim``-D cage."""
+    if kind == "mvc":
+        return "mvc"
+    return "green2d" if dim == 2 else ("gradients3d" if gradients else "green3d")
+
+
 def _kinds_for_dim(kinds, dim):
     """Refuse, before any work, a kind that the cage's dimension does not have."""
     if dim == 2 and "mvc" in kinds:
@@ -313,6 +333,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     cv, cf, flipped = _checked_cage(cage, run, fix_orientation)
     _kinds_for_dim([kind], cv.shape[1])
     pts = _planar(m.vertices, cv.shape[1], mesh)
+    run.kernels(_kernel_module(kind, cv.shape[1]))
     update, close = run.progress(len(pts), "bind")
     try:
         phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exit_faces,
@@ -483,6 +504,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
     outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot) if x]
     _check_outputs(outputs, [coords, *cages], force)
+    run.kernels(_kernel_module(b.kind, b.dim, gradients=True))
     n, k_poses = len(b.mesh_vertices), len(stack)
     has_faces = len(b.mesh_faces) > 0
     weights = rp.vertex_areas(b.mesh_vertices, b.mesh_faces) if has_faces else None
@@ -564,6 +586,7 @@ def check_files(cage, mesh=None, *, merge=False, progress=None, events=None):
     cage = os.fspath(cage)
     cv, cf = _load_cage(cage, run)
     dim = int(cv.shape[1])
+    run.kernels("green2d" if dim == 2 else "green3d", "distance")
     findings = (check_polygon_cage if dim == 2 else check_cage)(cv, cf)
     doc = dict(schema="gcdeform.check/1", cage=cage, dim=dim, vertices=int(len(cv)), faces=int(len(cf)))
     if mesh and not any(x.level == "error" for x in findings):
@@ -652,6 +675,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     if exit_faces is not None and chosen == ["mvc"]:
         raise OptionError("exit faces apply to Green Coordinates only")
     pts = _planar(m.vertices, cv.shape[1], mesh)
+    run.kernels(*{_kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)})
     stack, stems, labels = _read_poses(poses, cv, cf)
     names = {kind: output_names(os.fspath(output).replace("{kind}", kind), stems, len(stack) > 1)
              for kind in chosen} if output else {}

@@ -211,3 +211,16 @@ def test_obj_polyline_2d_cage_through_the_cli(tmp_path):
     r = gcdeform_cmd("apply", tmp_path / "b.npz", tmp_path / "big.obj", "-o", tmp_path / "o.npy")
     assert r.returncode == 0, r.stderr
     np.testing.assert_allclose(np.load(tmp_path / "o.npy")[:, :2], 2 * pts[:, :2], atol=1e-12)
+
+
+def test_a_cold_jit_cache_is_announced_once(tmp_path):
+    import os
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    exe = gcdeform_cmd("--version").args[0]
+    cmd = [exe] if not exe.endswith("python") else [exe, "-m", "gcdeform"]
+    args = ["bind", str(ARM), str(ARM_CAGE), "-o", str(tmp_path / "a.npz")]
+    first = subprocess.run(cmd + args, capture_output=True, text=True, env=env, timeout=600)
+    second = subprocess.run(cmd + args, capture_output=True, text=True, env=env, timeout=600)
+    assert first.returncode == 0 and second.returncode == 0
+    assert first.stderr.count("compiling kernels") == 1 and "compiling" not in second.stderr

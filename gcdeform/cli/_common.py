@@ -116,6 +116,9 @@ class Console:
         if not self.quiet:
             click.echo(msg, err=True)
 
+    def notice(self, msg):
+        self.info(f"gcdeform: {msg}")
+
     def warning(self, msg):
         if not self.quiet:
             click.echo(f"gcdeform: warning: {msg}", err=True)

@@ -34,3 +34,28 @@ def worker_count():
     of a large output.
     """
     return numba.get_num_threads()
+
+
+def is_cold(*modules):
+    """Whether a kernel of these modules (e.g. ``"green3d"``) has no compiled version in its cache yet.
+
+    Then its first call compiles (seconds, once per install); a front end can
+    say so. Inlined stage functions compile inside their callers and are not
+    checked. If numba's cache internals differ from what this reads, the
+    answer is False: better say nothing than something wrong.
+    """
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
+    for name in modules:
+        mod = importlib.import_module(f"{__package__}.{name}")
+        for obj in vars(mod).values():
+            if not isinstance(obj, CPUDispatcher) or obj.targetoptions.get("inline", "never") != "never":
+                continue
+            try:
+                if not obj._cache._cache_file._load_index():
+                    return True
+            except Exception:
+                return False
+    return False
