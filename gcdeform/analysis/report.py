@@ -1,4 +1,6 @@
-"""Distortion summaries of deformations: statistics, the JSON schema, the table, pictures.
+"""Distortion summaries of deformations: statistics, the JSON schema, the tables.
+
+The pictures are in :mod:`gcdeform.analysis.plots`.
 
 JSON schema ``gcdeform.report/1`` (one object per deformed cage)::
 
@@ -98,41 +100,6 @@ def _fmt(x):
     return f"{x:.6g}"
 
 
-def colormap(values, vmin, vmax, name="viridis"):
-    """RGBA uint8 colours (N,4) of ``values`` clipped to [vmin, vmax] (perceptual colormap)."""
-    import matplotlib
-
-    cmap = matplotlib.colormaps[name]
-    t = (np.asarray(values, dtype=np.float64) - vmin) / ((vmax - vmin) or 1.0)
-    t = np.nan_to_num(np.clip(t, 0.0, 1.0), nan=1.0)
-    return (np.asarray(cmap(t)) * 255.0 + 0.5).astype(np.uint8)
-
-
-def plot_histograms(path_or_file, names, values, weights, metric="conformal"):
-    """One histogram panel per cage of a per-vertex metric, as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    k = len(values)
-    fig, axes = plt.subplots(k, 1, figsize=(7, 2.2 * k + 0.6), squeeze=False, sharex=True)
-    finite = np.concatenate([v[np.isfinite(v)] for v in values]) if k else np.zeros(1)
-    hi = float(np.quantile(finite, 0.999)) if finite.size else 1.0
-    lo = float(finite.min()) if finite.size else 0.0
-    bins = np.linspace(lo, max(hi, lo + 1e-9), 60)
-    for ax, name, v in zip(axes[:, 0], names, values):
-        ok = np.isfinite(v)
-        w = None if weights is None else weights[ok]
-        ax.hist(np.clip(v[ok], lo, hi), bins=bins, weights=w, color="#3b528b")
-        ax.set_title(name, fontsize=9, loc="left")
-        ax.set_ylabel("area" if weights is not None else "vertices", fontsize=8)
-    axes[-1, 0].set_xlabel(f"{metric} distortion" + (" (sigma_1 / sigma_3)" if metric == "conformal" else ""))
-    fig.tight_layout()
-    fig.savefig(path_or_file, format="png", dpi=110)
-    plt.close(fig)
-
-
 def format_comparison(doc):
     """The table of ``gcdeform compare``: K median / p95 / max and inversions per pose and kind."""
     lines = [f"{doc['mesh']} in {doc['cage']}: {doc['points']} points, statistics weighted by {doc['weighting']}",
@@ -146,31 +113,26 @@ def format_comparison(doc):
     return "\n".join(lines)
 
 
+# The CLI's names for the pictures, which live in :mod:`gcdeform.analysis.plots`
+# (imported on call: plots imports this module).
+
+
+def colormap(values, vmin, vmax, name="viridis"):
+    """Alias of :func:`gcdeform.analysis.plots.colormap`."""
+    from .plots import colormap as f
+
+    return f(values, vmin, vmax, name)
+
+
+def plot_histograms(path_or_file, names, values, weights, metric="conformal", threshold=None):
+    """Alias of :func:`gcdeform.analysis.plots.plot_report`."""
+    from .plots import plot_report
+
+    plot_report(path_or_file, names, values, weights, metric, threshold)
+
+
 def plot_comparison(path_or_file, names, values_by_kind, weights):
-    """One panel per pose, the conformal distortion histograms of each kind overlaid (PNG)."""
-    import matplotlib
+    """Alias of :func:`gcdeform.analysis.plots.plot_comparison`."""
+    from .plots import plot_comparison as f
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    k = len(names)
-    fig, axes = plt.subplots(k, 1, figsize=(7, 2.4 * k + 0.6), squeeze=False)
-    colors = {"green": "#1b9e77", "mvc": "#d95f02"}
-    for row, name in enumerate(names):
-        ax = axes[row, 0]
-        vals = {kind: v[row] for kind, v in values_by_kind.items()}
-        finite = np.concatenate([v[np.isfinite(v)] for v in vals.values()])
-        hi = float(np.quantile(finite, 0.999)) if finite.size else 2.0
-        bins = np.linspace(1.0, max(hi, 1.0 + 1e-6), 60)
-        for kind, v in vals.items():
-            ok = np.isfinite(v)
-            ax.hist(np.clip(v[ok], 1.0, hi), bins=bins, weights=None if weights is None else weights[ok],
-                    alpha=0.55, label=kind, color=colors.get(kind))
-        ax.set_yscale("log")  # the tails are what tells the kinds apart
-        ax.set_title(name, fontsize=9, loc="left")
-        ax.set_ylabel("area" if weights is not None else "vertices", fontsize=8)
-        ax.legend(fontsize=8)
-    axes[-1, 0].set_xlabel("conformal distortion K = sigma_1 / sigma_3")
-    fig.tight_layout()
-    fig.savefig(path_or_file, format="png", dpi=110)
-    plt.close(fig)
+    f(path_or_file, names, values_by_kind, weights)
