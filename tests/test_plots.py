@@ -182,7 +182,8 @@ def test_values_past_the_axis_are_not_piled_into_the_edge_bin():
     vals[0][100], w[100] = 25.0, 500.0  # heavy, far out
     d = report_layout(labels(1), vals, w, "conformal")
     fig = plots.report_figure(labels(1), vals, w, "conformal")
-    bars = [p.get_height() for p in fig.axes[0].patches]
+    (hist,) = fig.axes[0].patches  # one filled step artist
+    bars = hist.get_data().values
     inside = np.isfinite(vals[0]) & (vals[0] <= d["range"].hi)
     assert len(bars) == plots.BINS
     np.testing.assert_allclose(sum(bars), w[inside].sum())

@@ -315,9 +315,11 @@ def _save(fig, file):
 
 
 def _histogram(ax, x, w, rng, **style):
+    """One filled step artist (not BINS bar patches: a sixth of the drawing time)."""
     inside = (x >= rng.lo) & (x <= rng.hi)  # values past the axis are not piled into the edge bins
-    ax.hist(x[inside], bins=np.linspace(rng.lo, rng.hi, BINS + 1),
-            weights=None if w is None else w[inside], **style)
+    counts, edges = np.histogram(x[inside], bins=np.linspace(rng.lo, rng.hi, BINS + 1),
+                                 weights=None if w is None else w[inside])
+    ax.stairs(counts, edges, fill=True, linewidth=0, **style)
 
 
 def _panel(ax, name, d, past):
