@@ -483,6 +483,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     Returns a :class:`ReportResult`; ``gate_failures`` lists the failed gates
     (the JSON's ``gates`` booleans are true where a gate passed).
     """
+    from .analysis import plots
     from .analysis import report as rp
     from .coordinates import jacobians_kind
     from .deformation import deform
@@ -541,11 +542,12 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
         doc["heatmap"] = dict(metric=metric, vmin=lo, vmax=hi, files=heat_names)
         positions = _with_z(deform(b.phi, b.psi, b.cage_vertices, stack, b.cage_faces), b.mesh_vertices)
         for k, name in enumerate(heat_names):
-            run.warn(write_mesh(name, positions[k], faces=_output_faces(b), colors=rp.colormap(values[k], lo, hi),
+            run.warn(write_mesh(name, positions[k], faces=_output_faces(b), colors=plots.colormap(values[k], lo, hi),
                                 quality=values[k]))
     if plot:
         with atomic_write(plot, "wb") as fh:
-            rp.plot_histograms(fh, labels, list(metrics[metric]), weights, metric)
+            plots.plot_report(fh, labels, list(metrics[metric]), weights, metric,
+                              threshold=max_distortion if metric == "conformal" else None)
     return ReportResult(doc=doc, outputs=outputs, gate_failures=_gate_failures(summaries, max_distortion,
                                                                                no_inversions),
                         warnings=run.warnings)
@@ -655,6 +657,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     Every kind is checked against the cage's dimension before any work.
     Returns a :class:`CompareResult`.
     """
+    from .analysis import plots
     from .analysis import report as rp
     from .coordinates import bind_kind, jacobians_kind
     from .deformation import deform
@@ -707,7 +710,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
             for kind in chosen}))
     if plot:
         with atomic_write(plot, "wb") as fh:
-            rp.plot_comparison(fh, labels, {kind: list(results[kind]["conformal"]) for kind in chosen}, weights)
+            plots.plot_comparison(fh, labels, {kind: list(results[kind]["conformal"]) for kind in chosen}, weights)
     return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
 
 

@@ -285,15 +285,6 @@ def test_colormap_unchanged():
         got = plots.colormap(x, *args)
         assert got.dtype == np.uint8 and got.shape == (6, 4)
         np.testing.assert_array_equal(got, before(x, *args))
-    np.testing.assert_array_equal(report.colormap(x, 1.0, 2.0), plots.colormap(x, 1.0, 2.0))
-
-
-def test_report_aliases_draw_the_same_pictures():
-    vals, w = poses(3), weights()
-    assert render(report.plot_histograms, labels(3), vals, w, "conformal") == render(
-        plot_report, labels(3), vals, w, "conformal")
-    by_kind = {"green": vals, "mvc": vals}
-    assert render(report.plot_comparison, labels(3), by_kind, w) == render(plot_comparison, labels(3), by_kind, w)
 
 
 def test_importing_the_plots_module_does_not_import_matplotlib():

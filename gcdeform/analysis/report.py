@@ -111,28 +111,3 @@ def format_comparison(doc):
             lines.append(f"  {name:<32}{kind:<8}{_fmt(k['median']):>12}{_fmt(k['p95']):>12}"
                          f"{_fmt(k['max']):>12}{c['inverted']:>10}")
     return "\n".join(lines)
-
-
-# The CLI's names for the pictures, which live in :mod:`gcdeform.analysis.plots`
-# (imported on call: plots imports this module).
-
-
-def colormap(values, vmin, vmax, name="viridis"):
-    """Alias of :func:`gcdeform.analysis.plots.colormap`."""
-    from .plots import colormap as f
-
-    return f(values, vmin, vmax, name)
-
-
-def plot_histograms(path_or_file, names, values, weights, metric="conformal", threshold=None):
-    """Alias of :func:`gcdeform.analysis.plots.plot_report`."""
-    from .plots import plot_report
-
-    plot_report(path_or_file, names, values, weights, metric, threshold)
-
-
-def plot_comparison(path_or_file, names, values_by_kind, weights):
-    """Alias of :func:`gcdeform.analysis.plots.plot_comparison`."""
-    from .plots import plot_comparison as f
-
-    f(path_or_file, names, values_by_kind, weights)
