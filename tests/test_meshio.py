@@ -1,5 +1,6 @@
 """File I/O layer: round trips, point sets, STL merging, UV seams, polygon cages,
-atomic writes and bad inputs.  Fixtures are generated in tmp_path."""
+atomic writes and bad inputs.  Fixtures are generated in tmp_path, except the real
+meshes (arm, arm cage, spot), which are read from the repository's fixtures/ folder."""
 
 import errno
 import io
@@ -12,9 +13,8 @@ import pytest
 from gcdeform import io as mi
 from gcdeform.io import MeshIOError
 
-DATA = pathlib.Path("/work/shared/data")
-ARM, ARM_CAGE, SPOT = DATA / "arm/arm.obj", DATA / "arm/arm_cage.obj", DATA / "spot/spot.obj"
-needs_data = pytest.mark.skipif(not SPOT.exists() or not ARM.exists(), reason="shared data not present")
+FIXTURES = pathlib.Path(__file__).resolve().parent.parent / "fixtures"
+ARM, ARM_CAGE, SPOT = FIXTURES / "arm/arm.obj", FIXTURES / "arm/arm_cage.obj", FIXTURES / "spot/spot.obj"
 
 FLOAT64_FORMATS = [".obj", ".ply", ".off", ".xyz", ".npy"]
 MESH64_FORMATS = [".obj", ".ply", ".off"]
@@ -236,7 +236,6 @@ def test_normals_are_recomputed_not_copied(tmp_path):
     assert "vn " not in (tmp_path / "d.obj").read_text()
 
 
-@needs_data
 @pytest.mark.parametrize("ext", MESH64_FORMATS)
 def test_real_arm_round_trip(tmp_path, ext):
     m = mi.read_mesh(ARM)
@@ -248,7 +247,6 @@ def test_real_arm_round_trip(tmp_path, ext):
 # --------------------------------------------------------------------------- OBJ specifics
 
 
-@needs_data
 def test_obj_order_matches_file_and_trimesh():
     trimesh = pytest.importorskip("trimesh")
     m = mi.read_mesh(ARM)
@@ -258,7 +256,6 @@ def test_obj_order_matches_file_and_trimesh():
     assert np.array_equal(m.vertices, t.vertices) and np.array_equal(m.faces, t.faces)
 
 
-@needs_data
 def test_spot_uv_seams_are_an_error_without_merge():
     with pytest.raises(MeshIOError) as exc:
         mi.read_mesh(SPOT)
@@ -266,7 +263,6 @@ def test_spot_uv_seams_are_an_error_without_merge():
     assert "\n" not in msg and str(SPOT) in msg and "2930" in msg and "3225" in msg and "merge=True" in msg
 
 
-@needs_data
 def test_spot_merge_keeps_the_files_positions():
     trimesh = pytest.importorskip("trimesh")
     m = mi.read_mesh(SPOT, merge=True)
@@ -478,7 +474,6 @@ def test_folded_fan_is_reported(tmp_path):
     assert any("wrong way" in w for w in info.warnings)
 
 
-@needs_data
 def test_real_cage_and_stacks(tmp_path):
     v, f, info = mi.read_cage(ARM_CAGE)
     assert v.shape == (58, 3) and f.shape == (112, 3) and info.n_split == 0 and info.polygons is None
@@ -493,7 +488,6 @@ def test_real_cage_and_stacks(tmp_path):
     assert mi.read_cage_stack(tmp_path / "one.npy")[0].shape == (1, 58, 3)
 
 
-@needs_data
 def test_spot_as_cage_ignores_uv_seams():
     v, f, info = mi.read_cage(SPOT)
     assert v.shape == (2930, 3) and info.warnings == []
@@ -531,7 +525,6 @@ def test_glb_scene_is_concatenated_in_node_name_order(tmp_path):
     assert any("concatenated 2" in w for w in m.warnings)
 
 
-@needs_data
 def test_pymeshlab_fallback_format(tmp_path):
     pymeshlab = pytest.importorskip("pymeshlab")
     ms = pymeshlab.MeshSet()
