@@ -68,15 +68,97 @@ def test_continuous_across_the_exit_face():
     assert np.linalg.norm(y[0] - y[1]) > 1e-3 * diag
 
 
-def test_assignment_rule():
+def segment_distance(p, a, b):
+    d = b - a
+    t = np.clip(np.dot(p - a, d) / np.dot(d, d), 0.0, 1.0)
+    return np.linalg.norm(a + t * d - p)
+
+
+def reference_exit_faces(points, v, f, candidates, tol=1e-9):
+    """The assignment rule computed independently of gcdeform.exterior.
+
+    Per candidate face t_r, solves the spec's 4x4 system [v_r1 v_r2 v_r3 n_r] a = eta,
+    a_1 + a_2 + a_3 = 1, and measures the Euclidean point-triangle distance (the
+    projection's distance if it falls in the triangle, else the nearest edge's).
+    Returns ``ok`` (N, C) bool, the candidates the rule allows (several only on
+    ties), ``contained`` (N,) whether the projection rule applies, and ``ambiguous``
+    (N,) for points within ``tol`` of the rule's decision boundary (not checked).
+    """
+    cand = np.asarray(candidates)
+    ok = np.zeros((len(points), len(cand)), dtype=bool)
+    contained = np.zeros(len(points), dtype=bool)
+    ambiguous = np.zeros(len(points), dtype=bool)
+    for i, eta in enumerate(points):
+        a = np.empty((len(cand), 4))
+        dist = np.empty(len(cand))
+        for c, r in enumerate(cand):
+            x = v[f[r]]
+            n = np.cross(x[1] - x[0], x[2] - x[0])
+            n /= np.linalg.norm(n)
+            m = np.vstack([np.column_stack([x.T, n]), [1.0, 1.0, 1.0, 0.0]])
+            a[c] = np.linalg.solve(m, np.append(eta, 1.0))
+            inside = np.all(a[c, :3] >= 0)
+            dist[c] = abs(a[c, 3]) if inside else min(segment_distance(eta, x[k], x[(k + 1) % 3]) for k in range(3))
+        h = a[:, 3]
+        strict = (h > tol) & np.all(a[:, :3] > tol, axis=1)
+        loose = (h > -tol) & np.all(a[:, :3] >= -tol, axis=1)
+        if strict.any():
+            contained[i] = True
+            ok[i] = loose & (h <= h[strict].min() + tol)
+        elif loose.any():
+            ambiguous[i] = True
+        else:
+            ok[i] = dist <= dist.min() + tol
+    return ok, contained, ambiguous
+
+
+def check_assignment(points, v, f, candidates):
+    got = assign_exit_faces(points, v, f, candidates)
+    cand = np.asarray(candidates)
+    assert np.all(np.isin(got, cand))
+    ok, contained, ambiguous = reference_exit_faces(points, v, f, cand)
+    column = np.searchsorted(np.sort(cand), got)
+    order = np.argsort(cand)
+    chosen_ok = ok[np.arange(len(points)), order[column]]
+    assert np.all(chosen_ok | ambiguous), np.flatnonzero(~chosen_ok & ~ambiguous)
+    return ok, contained, ambiguous
+
+
+def test_assignment_rule_on_the_cube():
     v, f = gcdeform.unit_cube()
-    # faces 2 and 3 are the top (z = 1); 0 and 1 the bottom
-    p = np.array([[0.2, 0.3, 1.5], [0.8, 0.7, 1.2], [0.5, 0.5, -0.4], [3.0, 0.5, 0.5]])
+    # faces 2 and 3 are the top (z = 1); 0 and 1 the bottom. Above the top, above
+    # the top, below the bottom, beside the x = 1 side (projecting into none of the
+    # four; a tie between faces 1 and 2, which both reach the edge nearest to it),
+    # and beside it off the tie (nearer the top face 2's edge)
+    p = np.array([[0.2, 0.3, 1.5], [0.8, 0.7, 1.2], [0.5, 0.4, -0.4], [3.0, 0.5, 0.5], [3.0, 0.5, 0.6]])
+    ok, contained, ambiguous = check_assignment(p, v, f, [0, 1, 2, 3])
+    assert contained.tolist() == [True, True, True, False, False] and not ambiguous.any()
+    assert ok.sum(1).tolist() == [1, 1, 1, 2, 1]
     got = assign_exit_faces(p, v, f, [0, 1, 2, 3])
-    a, h = exit_face_affine(p[:2], v, f, got[:2])
-    assert set(got[:2]) <= {2, 3} and np.all(a >= 0) and np.allclose(h, [0.5, 0.2])
-    assert got[2] in (0, 1)
-    assert got[3] in (0, 1, 2, 3)  # projects into none: the nearest one
+    a, h = exit_face_affine(p[:3], v, f, got[:3])
+    assert np.all(a >= 0) and np.allclose(h, [0.5, 0.2, 0.4])
+
+
+@pytest.mark.parametrize("seed,every", [(5, 3), (4, 1)])
+def test_assignment_rule_on_a_star_cage(seed, every):
+    v, f = star_cage(seed, subdivisions=1)
+    rng = np.random.default_rng(seed)
+    cand = rng.choice(len(f), len(f) // every, replace=False)  # a third of the faces, or all of them
+    x = outside_points(rng, 400, lo=1.2, hi=1.8)
+    ok, contained, ambiguous = check_assignment(x, v, f, cand)
+    # both branches of the rule are exercised, and "the lowest" matters: points
+    # whose projection falls into several candidates on their outer side
+    assert not ambiguous.any()
+    assert contained.sum() >= 40 and (~contained).sum() >= 100
+    a, h = exit_face_affine(np.repeat(x, len(cand), 0), v, f, np.tile(cand, len(x)))
+    a, h = a.reshape(len(x), len(cand), 3), h.reshape(len(x), len(cand))
+    assert (((h > 0) & np.all(a >= 0, axis=2)).sum(1) >= 2).sum() >= 5
+    # the fallback allows only the nearest few (ties at shared edges and corners),
+    # and the nearest face is often not the one with the nearest plane
+    assert np.all(ok[~contained].sum(1) <= 6)
+    got = assign_exit_faces(x, v, f, cand)
+    _, hg = exit_face_affine(x, v, f, got)
+    assert np.sum(np.abs(hg[~contained]) > np.abs(h[~contained]).min(1) + 1e-6) >= 50
 
 
 def test_surface_points_get_the_interior_limit():
