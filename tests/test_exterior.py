@@ -7,9 +7,12 @@ import gcdeform
 from gcdeform.cage import bounding_diagonal
 from gcdeform.coordinates import bind_points
 from gcdeform.errors import PointsOutsideCageError as ExteriorPointsError
+from gcdeform.constants import DIRECT_POSES
+from gcdeform.deformation import edge_normals_2d
 from gcdeform.exterior import assign_exit_faces, exit_face_affine
+from gcdeform.kernels.green2d import green_coordinates_2d, polygon_edges
 
-from cages import inside_ball_points, random_rotation, star_cage
+from cages import central_difference, inside_ball_points, inside_polygon, random_rotation, star_cage, star_polygon
 
 
 def outside_points(rng, n, lo=1.3, hi=2.5):
@@ -174,3 +177,109 @@ def test_surface_points_get_the_interior_limit():
         p2, s2 = gcdeform.green_coordinates(inner, v, f)
         errs.append(max(np.abs(p2 - phi).max(), np.abs(s2 - psi).max()))
     assert errs[1] < 1e-6 and errs[1] < errs[0] / 10  # converges to the limit
+
+
+# --------------------------------------------------------------------------- Jacobians through exit faces
+
+
+def bound_map(v, f, cand, pose):
+    """x -> F(x): bind (through the exit faces ``cand``) then deform to ``pose`` (V,d)."""
+    def fn(y):
+        phi, psi, _ = bind_points(y, v, f, exit_faces=cand)
+        return gcdeform.deform(phi, psi, v, pose, f)
+    return fn
+
+
+def stencil_keeps_exit_faces(x, v, f, cand, h):
+    """(N,) bool: the exit face is the same at every central-difference sample as at x."""
+    want = bind_points(x, v, f, exit_faces=cand)[2]["exit_face"]
+    keep = np.ones(len(x), dtype=bool)
+    for c in range(x.shape[1]):
+        for sign in (1, -1):
+            y = x.copy()
+            y[:, c] += sign * h
+            keep &= bind_points(y, v, f, exit_faces=cand)[2]["exit_face"] == want
+    return keep
+
+
+def check_exit_face_jacobians(x, v, f, cand, poses, h):
+    _, _, info = bind_points(x, v, f, exit_faces=cand)
+    outside = info["exit_face"] >= 0
+    assert outside.sum() >= 0.6 * len(x) and (~outside).sum() >= 5
+    keep = stencil_keeps_exit_faces(x, v, f, cand, h)
+    assert keep.mean() >= 0.9  # a seam between two exit faces is not differentiable
+    J = gcdeform.jacobians(x, v, f, poses, exit_face=info["exit_face"])
+    assert J.shape == (len(poses), len(x), x.shape[1], x.shape[1])
+    for k, pose in enumerate(poses):
+        fd = central_difference(bound_map(v, f, cand, pose), x[keep], h)
+        assert np.abs(fd - J[k, keep]).max() <= 1e-6 * np.abs(J[k, keep]).max()
+    # without the continuation's gradients the exterior Jacobians are far off
+    plain = gcdeform.jacobians(x, v, f, poses[0])
+    assert np.abs(plain[outside] - J[0, outside]).max() > 0.1 * np.abs(J[0, outside]).max()
+    return J
+
+
+@pytest.mark.parametrize("n_poses", [1, DIRECT_POSES + 1])  # the direct kernel path and the matrix products
+def test_exit_face_jacobians_match_finite_differences(n_poses):
+    v, f = star_cage(6, subdivisions=1)
+    rng = np.random.default_rng(6)
+    cand = rng.choice(len(f), len(f) // 2, replace=False)
+    x = np.vstack([inside_ball_points(rng, 10, 0.4), outside_points(rng, 40, lo=1.25, hi=2.5)])
+    poses = np.stack([0.5 * (w := v + 0.2 * rng.normal(size=v.shape)) @ random_rotation(rng).T
+                      + w @ rng.normal(scale=0.3, size=(3, 3)) + rng.normal(size=3) for _ in range(n_poses)])
+    J = check_exit_face_jacobians(x, v, f, cand, poses, 1e-5 * bounding_diagonal(v))
+    # the pose is general: the exterior Jacobians are not similarities
+    sv = np.linalg.svd(J[0, 10:], compute_uv=False)
+    assert np.abs(sv[:, 0] / sv[:, 2] - 1).max() > 0.1
+
+
+def test_exit_edge_jacobians_match_finite_differences_2d():
+    v, e = polygon_edges(star_polygon(7, 24))
+    rng = np.random.default_rng(7)
+    cand = rng.choice(len(e), len(e) // 2, replace=False)
+    ang = rng.uniform(0, 2 * np.pi, 40)
+    out = rng.uniform(1.35, 2.5, 40)[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    x = np.vstack([0.3 * rng.uniform(-1, 1, (10, 2)), out])
+    assert not inside_polygon(out, v, e).any() and inside_polygon(x[:10], v, e).all()
+    poses = (v + 0.1 * rng.normal(size=v.shape)) @ rng.normal(size=(2, 2))[None] + rng.normal(size=2)
+    J = check_exit_face_jacobians(x, v, e, cand, poses, 1e-5 * bounding_diagonal(v))
+    # a 2D Green deformation is conformal, and so is the continuation outside (plain
+    # coordinates plus the similarity that takes the exit edge to its image)
+    conf = np.abs(J[..., 0, 0] - J[..., 1, 1]) + np.abs(J[..., 0, 1] + J[..., 1, 0])
+    assert conf.max() <= 1e-9 * np.abs(J).max()
+
+
+# --------------------------------------------------------------------------- 2D surface limits
+
+
+def test_surface_points_get_the_interior_limit_2d():
+    hole_centre = np.array([0.1, -0.05])
+    outer = star_polygon(8, 20, spread=0.3)
+    hole = star_polygon(108, 10, spread=0.3, center=hole_centre, radius=0.3)[::-1]
+    v, e = polygon_edges([outer, hole])
+    diag = bounding_diagonal(v)
+    rng = np.random.default_rng(8)
+    n = edge_normals_2d(v, e)
+    t = np.concatenate([np.full(len(e), 0.5), rng.uniform(0.05, 0.95, len(e))])
+    ee = np.concatenate([np.arange(len(e))] * 2)
+    on_edges = (1 - t[:, None]) * v[e[ee, 0]] + t[:, None] * v[e[ee, 1]]
+    on = np.vstack([on_edges, v])
+    # the way in: against the edge's outward normal, or from a vertex towards the
+    # outer star's centre (away from the hole's centre for the hole's vertices)
+    radial = np.vstack([-v[:len(outer)], v[len(outer):] - hole_centre])
+    inward = np.vstack([-n[ee], radial / np.linalg.norm(radial, axis=1, keepdims=True)])
+    phi, psi, info = bind_points(on, v, e)
+    assert info["on_surface"].all() and not info["exterior"].any()
+    assert np.abs(phi.sum(1) - 1).max() <= 1e-14
+    assert np.abs(phi @ v + psi @ n - on).max() / diag <= 1e-14
+    errs = []
+    for delta in (1e-6, 1e-8, 1e-10):
+        inner = on + delta * diag * inward
+        assert inside_polygon(inner, v, e).all()
+        p2, s2 = green_coordinates_2d(inner, v, e)
+        errs.append(max(np.abs(p2 - phi).max(), np.abs(s2 - psi).max()))
+    # converges to the limit: like delta on the edges, like delta log(delta) at the vertices
+    assert errs[2] < 1e-7 and errs[1] < errs[0] / 20 and errs[2] < errs[1] / 20
+    # and it is the limit from inside: from outside, phi sums to 0
+    p_out, _ = green_coordinates_2d(on - 1e-8 * diag * inward, v, e)
+    assert np.abs(p_out.sum(1)).max() <= 1e-9
