@@ -1,3 +1,6 @@
+"""``python -m gcdeform``: the command line (importing this module runs nothing)."""
+
 from .cli import main
 
-main(prog_name="gcdeform")
+if __name__ == "__main__":
+    main(prog_name="gcdeform")
