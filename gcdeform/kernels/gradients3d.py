@@ -61,7 +61,7 @@ def _gradient_edge_stage(vtx, inv, edges, edge_vec, edge_len, edge_scale, lanes,
         dl = edge_len[e]
         scale = edge_scale[e]
         for p in range(lanes):
-            dab, kx, ky, kz, _, num_q, den_q = edge_terms(va, vb, p, dx, dy, dz, dl)
+            dab, kx, ky, kz, _, num_q, den_q = edge_terms(va, vb, p, dx, dy, dz)
             ax, ay, az, la = va[p], va[_S + p], va[2 * _S + p], va[3 * _S + p]
             bx, by, bz, lb = vb[p], vb[_S + p], vb[2 * _S + p], vb[3 * _S + p]
             ua, ub = ia[p], ib[p]

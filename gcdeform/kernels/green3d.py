@@ -162,7 +162,7 @@ def vertex_stage(pts, cv, lanes, vtx, dmin):
 
 
 @njit(**KERNEL_FMA, inline="always")
-def edge_terms(va, vb, p, dx, dy, dz, dl):
+def edge_terms(va, vb, p, dx, dy, dz):
     """The per-edge quantities of lane p, for the edge (a, b) with d = x_a - x_b.
 
     Returns e_a.e_b, c = e_a x e_b = d x e_a (d exact from the cage), |c|^2 and
@@ -200,7 +200,7 @@ def _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg):
         etol2 = tol2 * dl * dl
         scale = edge_scale[e]
         for p in range(lanes):
-            dab, _, _, _, k2, num_q, den_q = edge_terms(va, vb, p, dx, dy, dz, dl)
+            dab, _, _, _, k2, num_q, den_q = edge_terms(va, vb, p, dx, dy, dz)
             r = va[3 * _S + p] + vb[3 * _S + p] + dl
             # (R+|d|)^2 / (2q); |e_a x e_b| = |d| (distance to the edge line)
             c = log_ratio(r * r * num_q, 2.0 * den_q) * scale if den_q > 0.0 else 0.0
