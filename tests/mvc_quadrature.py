@@ -36,8 +36,8 @@ def _triangle_rule(n):
 def face_weights(x, corners, n=14, max_chord=0.25):
     """The three MVC weights of one face (3,3) at point x (3,), by quadrature."""
     e = corners - x
-    l = np.linalg.norm(e, axis=1)
-    u = e / l[:, None]
+    lengths = np.linalg.norm(e, axis=1)
+    u = e / lengths[:, None]
     det_u = np.linalg.det(u)
     bary_q, w_q = _triangle_rule(n)
     pieces = np.eye(3)[None]  # sub-triangles as barycentric corners in beta
@@ -53,7 +53,7 @@ def face_weights(x, corners, n=14, max_chord=0.25):
             q = beta @ u
             qn = np.linalg.norm(q, axis=2)
             ratio = np.abs(np.linalg.det(done))  # the piece's area / the unit triangle's
-            g = beta / l
+            g = beta / lengths
             gs = g.sum(axis=2)
             r = qn / gs
             jac = det_u / qn**3

@@ -6,8 +6,8 @@ import numpy as np
 from click.testing import CliRunner
 
 import gcdeform
-from gcdeform.io import bindfile as schema
 from gcdeform.cli import main
+from gcdeform.io import bindfile as schema
 from gcdeform.io import read_mesh, write_mesh
 
 
@@ -19,7 +19,8 @@ def run(*args, ok=True):
 
 
 def write_polygon(path, loops):
-    path.write_text("\n\n".join("\n".join(f"{float(x)!r} {float(y)!r}" for x, y in np.asarray(lp, float)) for lp in loops) + "\n")
+    blocks = ["\n".join(f"{float(x)!r} {float(y)!r}" for x, y in np.asarray(lp, float)) for lp in loops]
+    path.write_text("\n\n".join(blocks) + "\n")
 
 
 def planar_grid(n=12, z=0.25):

@@ -5,10 +5,10 @@ import pytest
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal
-from gcdeform.coordinates import bind_points
-from gcdeform.errors import PointsOutsideCageError as ExteriorPointsError
 from gcdeform.constants import DIRECT_POSES
+from gcdeform.coordinates import bind_points
 from gcdeform.deformation import edge_normals_2d
+from gcdeform.errors import PointsOutsideCageError as ExteriorPointsError
 from gcdeform.exterior import assign_exit_faces, exit_face_affine
 from gcdeform.kernels.green2d import green_coordinates_2d, polygon_edges
 

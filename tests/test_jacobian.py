@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform.metrics import distortion, signed_singular_values
 from gcdeform.analysis.report import summarize, vertex_areas, weighted_quantile
+from gcdeform.metrics import distortion, signed_singular_values
 
 from cages import central_difference, inside_ball_points, random_rotation, star_cage
 
@@ -92,7 +92,7 @@ def test_weighted_statistics():
 
 
 def test_many_poses_take_the_matrix_product_path_and_agree():
-    from gcdeform import constants, jacobian
+    from gcdeform import constants
 
     rng = np.random.default_rng(6)
     v, f = star_cage(6, subdivisions=1)
