@@ -75,7 +75,7 @@ def test_apply_pose_matches_library(arm_bind, tmp_path):
 
 
 def test_info_json(arm_bind):
-    d = json.loads(run("info", arm_bind, "--json").output)
+    d = json.loads(run("info", arm_bind, "--json").stdout)
     assert d["points"] == 2089 and d["cage_vertices"] == 58 and d["cage_faces"] == 112
     assert d["mesh_sha256"] == schema.load(arm_bind).mesh_sha256 and d["dtype"] == "float64"
 
@@ -235,7 +235,7 @@ def test_rest_cage_reproduces_spot(tmp_path):
 
 
 def test_report_on_the_arm_pose(arm_bind, tmp_path):
-    d = json.loads(run("report", arm_bind, ARM_POSE, "--json").output)
+    d = json.loads(run("report", arm_bind, ARM_POSE, "--json").stdout)
     assert d["schema"] == "gcdeform.report/1" and d["weighting"] == "vertex-area" and d["points"] == 2089
     c = d["cages"][0]
     k = c["metrics"]["conformal"]
@@ -247,7 +247,7 @@ def test_report_on_the_arm_pose(arm_bind, tmp_path):
     r = run("report", arm_bind, ARM_POSE, "--max-distortion", k["max"] + 0.01, "--no-inversions")
     assert "PASS" in r.output
     # the rest cage: identity
-    d = json.loads(run("report", arm_bind, ARM_CAGE, "--json").output)
+    d = json.loads(run("report", arm_bind, ARM_CAGE, "--json").stdout)
     rest = d["cages"][0]["metrics"]
     assert abs(rest["conformal"]["max"] - 1) <= 1e-9 and abs(rest["det"]["min"] - 1) <= 1e-9
 
@@ -285,17 +285,17 @@ def test_mvc_bind_apply_report(tmp_path):
     run("bind", ARM, ARM_CAGE, "-o", out, "--coords", "mvc", "-q")
     b = schema.load(out)
     assert b.kind == "mvc" and b.psi.shape == (2089, 0)
-    assert json.loads(run("info", out, "--json").output)["kind"] == "mvc"
+    assert json.loads(run("info", out, "--json").stdout)["kind"] == "mvc"
     run("apply", out, ARM_CAGE, "-o", tmp_path / "rest.npy", "-q")
     assert np.abs(np.load(tmp_path / "rest.npy") - b.mesh_vertices).max() <= 1e-9 * 60
-    d = json.loads(run("report", out, ARM_POSE, "--json").output)
+    d = json.loads(run("report", out, ARM_POSE, "--json").stdout)
     assert 1.0 <= d["cages"][0]["metrics"]["conformal"]["max"] < 10
 
 
 def test_compare_on_the_arm(tmp_path):
     r = run("compare", ARM, ARM_CAGE, ARM_POSE, "--json", "--plot", tmp_path / "c.png",
             "--output", str(tmp_path / "{stem}_{kind}.ply"), "-q")
-    d = json.loads(r.output)
+    d = json.loads(r.stdout)
     assert d["schema"] == "gcdeform.compare/1" and d["kinds"] == ["green", "mvc"]
     kinds = d["poses"][0]["kinds"]
     # the point of the comparison: Green Coordinates distort less than mean value coordinates

@@ -51,7 +51,7 @@ def test_2d_bind_apply_report(tmp_path):
     phi, psi = gcdeform.green_coordinates(v[:, :2], loop)
     np.testing.assert_allclose(out.vertices[:, :2], gcdeform.deform(phi, psi, cv, pose, ce), rtol=0, atol=1e-13)
     assert np.all(out.vertices[:, 2] == 0.25) and np.array_equal(out.faces, f)
-    d = json.loads(run("report", tmp_path / "b.npz", tmp_path / "pose.txt", "--json").output)
+    d = json.loads(run("report", tmp_path / "b.npz", tmp_path / "pose.txt", "--json").stdout)
     k = d["cages"][0]["metrics"]["conformal"]
     assert abs(k["max"] - 1.0) <= 1e-9 and abs(k["min"] - 1.0) <= 1e-9  # 2D Green Coordinates are conformal
 
@@ -68,7 +68,7 @@ def test_2d_polygon_with_hole_and_exit_edges(tmp_path):
     write_polygon(tmp_path / "moved.txt", [np.array(outer) * 2 + 1, np.array(hole) * 2 + 1])
     run("apply", tmp_path / "b.npz", tmp_path / "moved.txt", "-o", tmp_path / "y.npy", "-q")
     np.testing.assert_allclose(np.load(tmp_path / "y.npy"), 2 * pts + 1, rtol=0, atol=1e-12)
-    assert json.loads(run("info", tmp_path / "b.npz", "--json").output)["exterior"] == 2
+    assert json.loads(run("info", tmp_path / "b.npz", "--json").stdout)["exterior"] == 2
 
 
 def test_2d_check_and_orientation(tmp_path):

@@ -12,7 +12,14 @@ from gcdeform.errors import PointsOutsideCageError as ExteriorPointsError
 from gcdeform.exterior import assign_exit_faces, exit_face_affine
 from gcdeform.kernels.green2d import green_coordinates_2d, polygon_edges
 
-from cages import central_difference, inside_ball_points, inside_polygon, random_rotation, star_cage, star_polygon
+from cages import (
+    central_difference,
+    inside_ball_points,
+    inside_polygon,
+    random_rotation,
+    star_cage,
+    star_polygon,
+)
 
 
 def outside_points(rng, n, lo=1.3, hi=2.5):

@@ -9,7 +9,13 @@ from gcdeform.deformation import edge_normals_2d
 from gcdeform.errors import CageError, PointsOnCageError
 from gcdeform.kernels.green2d import green_coordinates_2d, jacobian_2d, polygon_edges
 
-from cages import central_difference, distance_to_edges, inside_polygon, random_rotation_2d, star_polygon
+from cages import (
+    central_difference,
+    distance_to_edges,
+    inside_polygon,
+    random_rotation_2d,
+    star_polygon,
+)
 from quadrature import green_coordinates_quadrature_2d
 
 

@@ -7,10 +7,22 @@ import trimesh
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal, face_normals
-from gcdeform.kernels.mvc import MVCGeometry, mean_value_coordinates, mvc_gradients, mvc_jacobians
+from gcdeform.kernels.mvc import (
+    MVCGeometry,
+    mean_value_coordinates,
+    mvc_gradients,
+    mvc_jacobians,
+)
 from gcdeform.metrics import distortion
 
-from cages import central_difference, inside_ball_points, random_rotation, star_cage, torus_cage, two_boxes
+from cages import (
+    central_difference,
+    inside_ball_points,
+    random_rotation,
+    star_cage,
+    torus_cage,
+    two_boxes,
+)
 from mvc_quadrature import mvc_quadrature
 
 

@@ -6,8 +6,6 @@ import subprocess
 
 import numpy as np
 import pytest
-from cages import star_cage
-from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
 
 import gcdeform
 from gcdeform import pipeline
@@ -22,6 +20,9 @@ from gcdeform.errors import (
     PoseError,
 )
 from gcdeform.io import write_mesh
+
+from cages import star_cage
+from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
 
 
 class Recorder(pipeline.Events):

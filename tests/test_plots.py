@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from gcdeform.analysis import plots, report
-from gcdeform.analysis.plots import axis_range, comparison_layout, plot_comparison, plot_report, report_layout
+from gcdeform.analysis.plots import (
+    axis_range,
+    comparison_layout,
+    plot_comparison,
+    plot_report,
+    report_layout,
+)
 
 PNG = b"\x89PNG\r\n\x1a\n"
 N = 1500
