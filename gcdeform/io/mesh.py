@@ -20,13 +20,15 @@ Reading
               keeps the order but silently gives a seam position one of its UVs,
               and it triangulates quads as "all first halves, then all second
               halves".
-    .ply      own parser (ascii, binary little/big endian; polygons kept;
-              ``red green blue [alpha]``, ``texture_u texture_v`` / ``s t`` /
-              ``u v``, per-face ``texcoord``, MeshLab's ``quality``).  trimesh
-              5.2 reads binary list properties as if every list had the first
-              one's length: mixed triangle/quad binary files fail ("PLY is
-              unexpected length!") or, when the sizes happen to balance, come
-              back as garbage faces without an error.
+    .ply      plyfile (ascii, binary little/big endian; polygons kept, any
+              mix of sizes; face indices must be integers in range); gcdeform
+              maps the names ``red green blue [alpha]``, ``texture_u
+              texture_v`` / ``s t`` / ``u v``, per-face ``texcoord``, MeshLab's
+              ``quality``; other properties are ignored.  trimesh 5.2 is not
+              used: it reads binary list properties as if every list had the
+              first one's length, so mixed triangle/quad binary files fail
+              ("PLY is unexpected length!") or, when the sizes happen to
+              balance, come back as garbage faces without an error.
     .off      own parser (OFF, COFF, NOFF, CNOFF; polygons kept; COFF colours).
     .stl      trimesh, ``process=False``, then exact merge (see below).
     .glb      trimesh, ``process=False`` (float32 positions, as stored).
@@ -69,8 +71,8 @@ Reading
 Writing
     :func:`write_mesh` picks the format from the extension (.obj .ply .off .stl
     .glb .gltf .npy .xyz), keeps vertex and face order exactly, and writes
-    positions at full float64 precision by default (PLY ``double`` properties;
-    OBJ/OFF/XYZ ``%.17g``, which reads back bit-exactly).  ``float32=True``
+    positions at full float64 precision by default (PLY ``double`` properties,
+    written by plyfile; OBJ/OFF/XYZ ``%.17g``, which reads back bit-exactly).  ``float32=True``
     writes float32 PLY / ``%.9g`` text.  STL and glTF/GLB store float32 by
     definition.  Every write goes through :func:`atomic_write`.
 """
@@ -279,6 +281,8 @@ def _load(path, merge, attributes=True):
     try:
         if ext == ".npy":
             mesh = read_npy(p, None, merge)
+        elif ext == ".ply":  # plyfile reads the file itself (memory-mapped when it can)
+            mesh = read_ply(p, merge)
         elif ext in _OWN_READERS:
             mesh = _OWN[ext](p, read_bytes(p), merge)
         elif ext in _TRIMESH_READERS:
@@ -381,7 +385,7 @@ def _prepare_write(path, vertices, faces, uv, colors, quality, notes):
     return OutMesh(v, tri if polys is None else None, polys, uv, colors, quality)
 
 
-_OWN = {".obj": read_obj, ".ply": read_ply, ".off": read_off, ".xyz": read_xyz, ".npy": read_npy}
+_OWN = {".obj": read_obj, ".off": read_off, ".xyz": read_xyz, ".npy": read_npy}
 
 
 _WRITERS = {

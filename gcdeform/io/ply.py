@@ -1,278 +1,243 @@
-"""PLY (ascii, binary little and big endian): reader and writer."""
+"""PLY (ascii, binary little and big endian) through plyfile: reader and writer.
 
-import re
-import struct
+plyfile parses and writes the format; this module only maps gcdeform's
+names onto PLY properties and checks what it gets:
+
+* positions ``x y z`` of the ``vertex`` element, in file order and number;
+* colours ``red green blue [alpha]`` (also ``diffuse_*`` and ``r g b [a]``);
+* UVs ``texture_u texture_v`` / ``s t`` / ``u v`` / ``texture_s texture_t``,
+  or per-face ``texcoord`` lists (per corner, see :func:`corner_uvs`);
+* MeshLab's per-vertex ``quality``;
+* faces ``vertex_indices`` (or ``vertex_index``) of the ``face`` element:
+  any mix of polygon sizes; polygons are kept and triangulated by
+  :func:`triangulate`.  Indices must be integers in range.
+
+Any other element or property is ignored.  Binary files whose faces all have
+the same size (all triangles, or all quads) are memory-mapped by plyfile
+(``known_list_len``); other files go through plyfile's row-by-row reader.
+"""
+
+import io
+import os
+import warnings
 
 import numpy as np
+from plyfile import PlyData, PlyElement, PlyElementParseError, PlyHeaderParseError, PlyListProperty, PlyParseError
 
 from ..errors import MeshIOError
-from ._common import AttrNote, Corrupt, Mesh, corner_uvs, faces_from_polygons, one_line, triangulate, vertex_normals
+from ._common import AttrNote, Corrupt, Mesh, check_file, corner_uvs, triangulate, vertex_normals
 from .atomic import atomic_write
 
-_PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+_INDEX_NAMES = ("vertex_indices", "vertex_index")
+_COLOUR_NAMES = (("red", "green", "blue", "alpha"), ("diffuse_red", "diffuse_green", "diffuse_blue", "diffuse_alpha"),
+                 ("r", "g", "b", "a"))
+_UV_NAMES = (("texture_u", "texture_v"), ("s", "t"), ("u", "v"), ("texture_s", "texture_t"))
+
+_PLYFILE_WORDING = {
+    "early end-of-file": "truncated (the file ends early)",
+    "early end-of-line": "truncated (the line ends early)",
+    "malformed input": "malformed input (not a number of the property's type)",
+    "expected end-of-line": "more values than the properties declare",
 }
-_STRUCT = {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I", "f4": "f", "f8": "d"}
 
 
-def _ply_type(name):
-    try:
-        return _PLY_TYPES[name]
-    except KeyError:
-        raise Corrupt(f"unknown PLY property type '{name}'") from None
-
-
-def _parse_ply(data):
-    """{element: {property: array}}; list properties are (n,k) arrays or lists of arrays."""
-    if not data.startswith(b"ply"):
-        raise Corrupt("missing the 'ply' magic line")
-    m = re.search(rb"end_header[ \t]*\r?\n", data)
-    if m is None:
-        raise Corrupt("header has no 'end_header' line")
-    header = data[: m.start()].decode("ascii", errors="replace").splitlines()
-    fmt, elements = None, []
-    for line in header[1:]:
-        t = line.split()
-        if not t or t[0] in ("comment", "obj_info"):
-            continue
-        if t[0] == "format" and len(t) >= 2:
-            fmt = t[1]
-        elif t[0] == "element" and len(t) == 3:
-            try:
-                elements.append((t[1], int(t[2]), []))
-            except ValueError:
-                raise Corrupt(f"bad header line {line!r}") from None
-        elif t[0] == "property" and elements and len(t) == 5 and t[1] == "list":
-            elements[-1][2].append((t[4], _ply_type(t[2]), _ply_type(t[3])))
-        elif t[0] == "property" and elements and len(t) == 3:
-            elements[-1][2].append((t[2], _ply_type(t[1]), None))
-        else:
-            raise Corrupt(f"bad header line {line!r}")
-    body = data[m.end():]
-    if fmt == "ascii":
-        return _ply_ascii(body, elements)
-    if fmt in ("binary_little_endian", "binary_big_endian"):
-        return _ply_binary(body, elements, "<" if fmt == "binary_little_endian" else ">")
-    raise Corrupt(f"unsupported PLY format {fmt!r}")
-
-
-def _ply_ascii(body, elements):
-    tokens = body.split()
-    at, out = 0, {}
-    for name, count, props in elements:
-        if not any(p[2] for p in props):
-            k = len(props)
-            chunk = tokens[at: at + count * k]
-            if len(chunk) < count * k:
-                raise Corrupt(f"element '{name}' is truncated")
-            at += count * k
-            try:
-                table = np.array(chunk, dtype=np.float64).reshape(count, k)
-            except ValueError:
-                raise Corrupt(f"element '{name}' holds something that is not a number") from None
-            out[name] = {p[0]: table[:, j].astype(p[1]) for j, p in enumerate(props)}
-            continue
-        cols = {p[0]: [] for p in props}
-        try:
-            for _ in range(count):
-                for pname, ptype, item in props:
-                    if item is None:
-                        cols[pname].append(float(tokens[at]))
-                        at += 1
-                    else:
-                        k = int(tokens[at])
-                        vals = tokens[at + 1: at + 1 + k]
-                        if len(vals) < k:
-                            raise IndexError
-                        cols[pname].append(np.array(vals, dtype=np.float64).astype(item))
-                        at += 1 + k
-        except IndexError:
-            raise Corrupt(f"element '{name}' is truncated") from None
-        except ValueError:
-            raise Corrupt(f"element '{name}' holds something that is not a number") from None
-        out[name] = {p[0]: (cols[p[0]] if p[2] else np.array(cols[p[0]]).astype(p[1])) for p in props}
-    return out
-
-
-def _ply_binary(body, elements, endian):
-    at, out, size = 0, {}, len(body)
-    for name, count, props in elements:
-        if not any(p[2] for p in props):
-            dt = np.dtype([(p[0], endian + p[1]) for p in props])
-            if at + count * dt.itemsize > size:
-                raise Corrupt(f"element '{name}' is truncated")
-            arr = np.frombuffer(body, dt, count=count, offset=at)
-            at += count * dt.itemsize
-            out[name] = {p[0]: arr[p[0]].astype(p[1]) for p in props}
-            continue
-        if count == 0:
-            out[name] = {p[0]: ([] if p[2] else np.zeros(0, p[1])) for p in props}
-            continue
-        fixed = _ply_binary_fixed(body, at, count, props, endian)
-        if fixed is not None:
-            out[name], at = fixed
-            continue
-        # lists of varying length: walk the rows
-        cols = {p[0]: [] for p in props}
-        try:
-            for _ in range(count):
-                for pname, ptype, item in props:
-                    if item is None:
-                        cols[pname].append(struct.unpack_from(endian + _STRUCT[ptype], body, at)[0])
-                        at += np.dtype(ptype).itemsize
-                    else:
-                        k = struct.unpack_from(endian + _STRUCT[ptype], body, at)[0]
-                        at += np.dtype(ptype).itemsize
-                        nbytes = k * np.dtype(item).itemsize
-                        if at + nbytes > size:
-                            raise struct.error
-                        cols[pname].append(np.frombuffer(body, endian + item, count=k, offset=at).astype(item))
-                        at += nbytes
-        except struct.error:
-            raise Corrupt(f"element '{name}' is truncated") from None
-        out[name] = {p[0]: (cols[p[0]] if p[2] else np.array(cols[p[0]]).astype(p[1])) for p in props}
-    return out
-
-
-def _ply_binary_fixed(body, at, count, props, endian):
-    """Vectorised read when every list in the element has the first row's length."""
-    fields, pos = [], at
-    try:
-        for pname, ptype, item in props:
-            if item is None:
-                fields.append((pname, endian + ptype))
-                pos += np.dtype(ptype).itemsize
-            else:
-                k = struct.unpack_from(endian + _STRUCT[ptype], body, pos)[0]
-                fields.append((f"__count_of_{pname}", endian + ptype))
-                fields.append((pname, endian + item, (k,)))
-                pos += np.dtype(ptype).itemsize + k * np.dtype(item).itemsize
-    except struct.error:
-        raise Corrupt("file is truncated") from None
-    dt = np.dtype(fields)
-    if at + count * dt.itemsize > len(body):
-        return None
-    arr = np.frombuffer(body, dt, count=count, offset=at)
-    cols = {}
-    for pname, ptype, item in props:
-        if item is None:
-            cols[pname] = arr[pname].astype(ptype)
-        else:
-            k = arr.dtype[pname].shape[0]
-            if not np.all(arr[f"__count_of_{pname}"] == k):
-                return None
-            cols[pname] = arr[pname].astype(item).reshape(count, k)
-    return cols, at + count * dt.itemsize
-
-
-def read_ply(path, data, merge):
-    try:
-        elements = _parse_ply(data)
-    except (ValueError, struct.error) as exc:
-        raise Corrupt(one_line(exc)) from None
+def read_ply(path, merge):
+    check_file(path)
+    elements = _read_elements(path)
     vert = elements.get("vertex")
-    if not vert or not all(k in vert for k in "xyz"):
+    if vert is None or not all(k in vert for k in "xyz"):
         raise MeshIOError(f"{path}: has no vertex element with x, y, z")
     n = len(vert["x"])
     if n == 0:
         raise MeshIOError(f"{path}: contains no vertices")
-    vertices = np.column_stack([np.asarray(vert[k], dtype=np.float64) for k in "xyz"])
-    warnings, polygons = [], None
+    vertices = np.column_stack([vert[k].astype(np.float64) for k in "xyz"])
+    notes, polygons = [], None
     faces = np.zeros((0, 3), dtype=np.int64)
     face = elements.get("face", {})
-    index_name = next((k for k in ("vertex_indices", "vertex_index") if k in face), None)
-    raw = face.get(index_name) if index_name else None
-    if raw is not None and len(raw):
-        if isinstance(raw, np.ndarray) and raw.ndim == 2:
-            if raw.shape[1] == 3:
-                faces = raw.astype(np.int64)
-            else:
-                polygons = [tuple(int(i) for i in r) for r in raw]
-                faces = triangulate(raw)
+    index_name = next((k for k in _INDEX_NAMES if k in face), None)
+    corner_v = None
+    if index_name is not None and len(face[index_name]):
+        corner_v, sizes = _flat_lists(face[index_name])
+        corner_v = _indices(corner_v, sizes, n)
+        if np.all(sizes == 3):
+            faces = corner_v.reshape(-1, 3)
         else:
-            faces, polygons = faces_from_polygons([list(r) for r in raw])
-        if faces.size and (faces.min() < 0 or faces.max() >= n):
-            raise Corrupt(f"a face refers to vertex {int(faces.max() if faces.max() >= n else faces.min())} of {n}")
+            ends = np.cumsum(sizes).tolist()
+            flat = corner_v.tolist()
+            polygons = [tuple(flat[s:e]) for s, e in zip([0, *ends[:-1]], ends)]
+            faces = triangulate(corner_v.reshape(-1, sizes[0]) if np.all(sizes == sizes[0]) else polygons)
     colors = None
-    for names in (("red", "green", "blue", "alpha"), ("diffuse_red", "diffuse_green", "diffuse_blue", "diffuse_alpha"),
-                  ("r", "g", "b", "a")):
+    for names in _COLOUR_NAMES:
         if all(k in vert for k in names[:3]):
-            cols = [vert[k] for k in names if k in vert]
-            colors = np.column_stack(cols)
+            colors = np.column_stack([vert[k] for k in names if k in vert])
             break
     uv = None
-    for a, b in (("texture_u", "texture_v"), ("s", "t"), ("u", "v"), ("texture_s", "texture_t")):
+    for a, b in _UV_NAMES:
         if a in vert and b in vert:
             uv = np.column_stack((vert[a], vert[b])).astype(np.float64)
             break
-    if uv is None and "texcoord" in face and len(face["texcoord"]) and raw is not None:
-        tc = face["texcoord"]
-        def flat(lists, dtype):
-            if isinstance(lists, np.ndarray) and lists.ndim == 2:
-                return lists.astype(dtype).reshape(-1)
-            return np.concatenate([np.asarray(r, dtype=dtype) for r in lists])
-
-        corner_v, corner_uv = flat(raw, np.int64), flat(tc, np.float64)
+    if uv is None and corner_v is not None and "texcoord" in face:
+        corner_uv, _ = _flat_lists(face["texcoord"])
         if len(corner_uv) != 2 * len(corner_v):
-            warnings.append(AttrNote(f"{path}: per-face texcoords dropped (not 2 values per corner)"))
+            notes.append(AttrNote(f"{path}: per-face texcoords dropped (not 2 values per corner)"))
         else:
-            uv = corner_uvs(path, n, corner_v, corner_uv, merge, warnings)
-    quality = np.asarray(vert["quality"], dtype=np.float64) if "quality" in vert else None
-    return Mesh(vertices, faces, uv=uv, colors=colors, quality=quality, polygons=polygons, warnings=warnings)
+            uv = corner_uvs(path, n, corner_v, corner_uv, merge, notes)
+    quality = vert["quality"].astype(np.float64) if "quality" in vert else None
+    return Mesh(vertices, faces, uv=uv, colors=colors, quality=quality, polygons=polygons, warnings=notes)
+
+
+def _read_elements(path):
+    """{element: {property: array}} (list properties: (F,k) or object arrays of rows).
+
+    The arrays may be views of plyfile's memory map of the file: read_ply
+    keeps only copies (converted to float64/int64), so the map goes with them.
+
+    plyfile memory-maps binary elements whose list lengths it is told: faces
+    are first read as triangles, then (if the first face is not one) as
+    quads; plyfile checks every list length and refuses a mismatch.  Any
+    other file goes through plyfile's general reader, whose error is the one
+    reported.
+    """
+    try:
+        k = 3 if _check_header(path) else None
+        while True:
+            known = {} if k is None else {"face": {"vertex_indices": k, "vertex_index": k, "texcoord": 2 * k}}
+            try:
+                with warnings.catch_warnings():
+                    # plyfile reads ascii lists with np.loadtxt (which refuses "3.7" for an int list):
+                    # an empty list warns, and is refused below as a face with fewer than 3 vertices
+                    warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
+                    data = PlyData.read(path, mmap="c", known_list_len=known)
+                    return {e.name: {p.name: e.data[p.name] for p in e.properties} for e in data.elements}
+            except PlyElementParseError as exc:
+                if k is None or exc.element is None or exc.element.name != "face":
+                    raise
+                if exc.message == "unexpected list length":  # some face has not k vertices
+                    k = 4 if k == 3 and exc.row == 0 else None
+                elif exc.message == "early end-of-file" and exc.prop is None:  # rows shorter than k
+                    k = None
+                else:
+                    raise
+    except MeshIOError:
+        raise
+    except PlyElementParseError as exc:
+        raise Corrupt(_element_error(exc)) from None
+    except PlyHeaderParseError as exc:
+        raise Corrupt(f"header line {exc.line}: {exc.message}") from None
+    except (PlyParseError, ValueError, OverflowError, IndexError, MemoryError) as exc:
+        raise Corrupt(str(exc) or type(exc).__name__) from None
+
+
+def _check_header(path):
+    """True for a binary file.  Refuses a file without the ``ply`` magic, and element counts it cannot hold.
+
+    plyfile allocates an element's rows before it reads them, so a bad count
+    (``element face 1000000000`` in a small file) would take gigabytes of
+    memory and minutes before failing.  A binary row takes at least its
+    scalars and list counts; an ascii row at least a digit and a separator per
+    property.  ``PlyData._parse_header`` is plyfile's header parser, which it
+    does not export (hence the pin to plyfile 1.1.x).
+    """
+    with open(path, "rb") as fh:
+        magic = fh.read(3)
+        if magic != b"ply":
+            blank = not (magic + fh.read(1 << 20)).strip() and not fh.read(1)
+            raise MeshIOError(f"{path}: file is empty" if blank else
+                              f"{path}: corrupt PLY file: missing the 'ply' magic line")
+        fh.seek(0)
+        head = PlyData._parse_header(fh)
+        room = os.fstat(fh.fileno()).st_size - fh.tell()
+    need = 0
+    for e in head.elements:
+        if e.count < 0:
+            raise Corrupt(f"element '{e.name}' has a negative count ({e.count})")
+        if head.text:
+            row = 2 * len(e.properties)
+        else:
+            row = sum(np.dtype(p.len_dtype if isinstance(p, PlyListProperty) else p.val_dtype).itemsize
+                      for p in e.properties)
+        need += e.count * row
+        if need > room + 1:  # + 1: the last ascii value needs no separator
+            raise Corrupt(f"element '{e.name}' declares {e.count} rows, more than the file's "
+                          f"{room} bytes of data can hold (truncated, or a bad count)")
+    return not head.text
+
+
+def _element_error(exc):
+    where = [f"element '{exc.element.name}'"] if exc.element is not None else []
+    if exc.row is not None:
+        where.append(f"row {exc.row}")
+    if exc.prop is not None:
+        where.append(f"property '{exc.prop.name}'")
+    return f"{' '.join(where)}: {_PLYFILE_WORDING.get(exc.message, exc.message)}"
+
+
+def _flat_lists(col):
+    """(values, sizes) of a list property: an (F,k) array from the memory map or an object array of rows."""
+    if col.dtype != object:
+        return col.reshape(-1), np.full(len(col), col.shape[1], dtype=np.int64)
+    sizes = np.fromiter((len(r) for r in col), dtype=np.int64, count=len(col))
+    return np.concatenate(list(col)), sizes
+
+
+def _indices(values, sizes, n):
+    """Face corner indices as int64; refuses short faces, non-integers and indices outside 0..n-1."""
+    if sizes.min() < 3:
+        j = int(np.flatnonzero(sizes < 3)[0])
+        raise Corrupt(f"face {j} has {int(sizes[j])} vertices; a face needs at least 3")
+    if values.dtype.kind == "f":
+        bad = ~np.isfinite(values) | (np.mod(values, 1) != 0)
+        if bad.any():
+            at = int(np.flatnonzero(bad)[0])
+            j = int(np.searchsorted(np.cumsum(sizes), at, side="right"))
+            raise Corrupt(f"element 'face' row {j}: vertex index {float(values[at])!r} is not an integer")
+    lo, hi = values.min(), values.max()  # before the cast, which would wrap huge values
+    if lo < 0 or hi >= n:
+        raise Corrupt(f"a face refers to vertex {int(hi if hi >= n else lo)} of {n}")
+    return values.astype(np.int64)
 
 
 def write_ply(path, d, float32, normals, notes):
-    real = "float" if float32 else "double"
-    rt = "<f4" if float32 else "<f8"
-    fields, props = [("x", rt), ("y", rt), ("z", rt)], [f"property {real} {k}" for k in "xyz"]
+    real = "f4" if float32 else "f8"
+    fields = [("x", real), ("y", real), ("z", real)]
     has_n = normals and d.n_faces > 0
     if has_n:
-        fields += [("nx", rt), ("ny", rt), ("nz", rt)]
-        props += [f"property {real} {k}" for k in ("nx", "ny", "nz")]
+        fields += [("nx", real), ("ny", real), ("nz", real)]
     cnames = ("red", "green", "blue", "alpha")
     if d.colors is not None:
-        k = d.colors.shape[1]
-        fields += [(c, "u1") for c in cnames[:k]]
-        props += [f"property uchar {c}" for c in cnames[:k]]
+        fields += [(c, "u1") for c in cnames[: d.colors.shape[1]]]
     if d.uv is not None:
-        fields += [("texture_u", rt), ("texture_v", rt)]
-        props += [f"property {real} texture_u", f"property {real} texture_v"]
+        fields += [("texture_u", real), ("texture_v", real)]
     if d.quality is not None:
-        fields += [("quality", "<f4")]
-        props += ["property float quality"]
-    arr = np.empty(len(d.vertices), dtype=np.dtype(fields))
+        fields += [("quality", "f4")]  # "property float quality": what MeshLab reads and writes
+    vert = np.empty(len(d.vertices), dtype=np.dtype(fields))
     for j, k in enumerate("xyz"):
-        arr[k] = d.vertices[:, j]
+        vert[k] = d.vertices[:, j]
     if has_n:
         nrm = vertex_normals(d.vertices, d.triangles())
         for j, k in enumerate(("nx", "ny", "nz")):
-            arr[k] = nrm[:, j]
+            vert[k] = nrm[:, j]
     if d.colors is not None:
         for j in range(d.colors.shape[1]):
-            arr[cnames[j]] = d.colors[:, j]
+            vert[cnames[j]] = d.colors[:, j]
     if d.uv is not None:
-        arr["texture_u"], arr["texture_v"] = d.uv[:, 0], d.uv[:, 1]
+        vert["texture_u"], vert["texture_v"] = d.uv[:, 0], d.uv[:, 1]
     if d.quality is not None:
-        arr["quality"] = d.quality
-    lines = ["ply", "format binary_little_endian 1.0", "comment written by gcdeform",
-             f"element vertex {len(d.vertices)}", *props]
+        vert["quality"] = d.quality
+    elements = [PlyElement.describe(vert, "vertex")]
     if d.n_faces:
-        sizes = [len(q) for q in d.polygons] if d.polygons is not None else [3]
-        ctype = "uchar" if max(sizes) <= 255 else "int"
-        lines += [f"element face {d.n_faces}", f"property list {ctype} int vertex_indices"]
-    lines.append("end_header")
-    with atomic_write(path, "wb") as fh:
-        fh.write(("\n".join(lines) + "\n").encode("ascii"))
-        fh.write(arr.tobytes())
-        if not d.n_faces:
-            return
         if d.polygons is None:
-            fa = np.empty(len(d.faces), dtype=np.dtype([("n", "u1"), ("i", "<i4", (3,))]))
-            fa["n"], fa["i"] = 3, d.faces
-            fh.write(fa.tobytes())
+            face = np.empty(len(d.faces), dtype=[("vertex_indices", "i4", (3,))])
+            face["vertex_indices"] = d.faces
+            count_type = "u1"
         else:
-            cfmt = "<B" if ctype == "uchar" else "<i"
-            fh.write(b"".join(struct.pack(cfmt, len(q)) + np.asarray(q, dtype="<i4").tobytes() for q in d.polygons))
+            face = np.empty(len(d.polygons), dtype=[("vertex_indices", object)])
+            face["vertex_indices"] = np.fromiter((np.asarray(q, dtype="i4") for q in d.polygons), dtype=object,
+                                                 count=len(d.polygons))
+            count_type = "u1" if max(len(q) for q in d.polygons) <= 255 else "i4"
+        elements.append(PlyElement.describe(face, "face", len_types={"vertex_indices": count_type},
+                                            val_types={"vertex_indices": "i4"}))
+    buf = io.BytesIO()
+    PlyData(elements, text=False, byte_order="<", comments=["written by gcdeform"]).write(buf)
+    with atomic_write(path, "wb") as fh:
+        fh.write(buf.getbuffer())
