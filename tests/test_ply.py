@@ -4,6 +4,7 @@ MeshIOError line that names the file.  Fixture files are built here byte by
 byte (struct/numpy) or with plyfile directly, never with gcdeform's writer,
 unless a test is about the writer."""
 
+import io
 import os
 import struct
 import warnings
@@ -168,7 +169,8 @@ def test_float32_option_and_attribute_types_as_plyfile_reads_them(tmp_path):
 def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypatch):
     v = extreme_values(12)
     path = tmp_path / "keep.ply"
-    mi.write_mesh(path, v, np.arange(12).reshape(-1, 3))
+    polys = [(0, 1, 2), (3, 4, 5, 6), (7, 8, 9, 10, 11)]  # mixed sizes: the plyfile writer (uniform ones: numpy)
+    mi.write_mesh(path, v, polys)
     before = path.read_bytes()
 
     def broken(self, stream):
@@ -177,7 +179,7 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypat
 
     monkeypatch.setattr(plyfile.PlyData, "write", broken)
     with pytest.raises(MeshIOError, match="keep.ply.*No space left"):
-        mi.write_mesh(path, v[::-1], np.arange(12).reshape(-1, 3))
+        mi.write_mesh(path, v[::-1], polys)
     assert path.read_bytes() == before
     assert sorted(os.listdir(tmp_path)) == ["keep.ply"]
 
@@ -263,3 +265,23 @@ def test_cage_reader_reports_bad_ply_the_same_way(tmp_path):
     (tmp_path / "c.ply").write_bytes(ASCII4 + b"4 0 3.7 2 1\n")
     with pytest.raises(MeshIOError, match="c.ply: corrupt PLY file: element 'face' row 0"):
         mi.read_cage(tmp_path / "c.ply")
+
+
+@pytest.mark.parametrize("k", [3, 4])
+def test_the_numpy_face_writer_writes_what_plyfile_writes(tmp_path, k):
+    """Uniform faces are written by numpy (plyfile's row loop is slow): the bytes must be plyfile's own."""
+    rng = np.random.default_rng(k)
+    v = rng.normal(size=(40, 3))
+    faces = rng.integers(0, 40, size=(25, k))
+    mi.write_mesh(tmp_path / "ours.ply", v, faces if k == 3 else [tuple(q) for q in faces])
+    vert = np.empty(40, dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8")])
+    vert["x"], vert["y"], vert["z"] = v.T
+    face = np.empty(25, dtype=[("vertex_indices", "<i4", (k,))])
+    face["vertex_indices"] = faces
+    ref = plyfile.PlyData([plyfile.PlyElement.describe(vert, "vertex"),
+                           plyfile.PlyElement.describe(face, "face", len_types={"vertex_indices": "u1"},
+                                                       val_types={"vertex_indices": "i4"})],
+                          text=False, byte_order="<", comments=["written by gcdeform"])
+    buf = io.BytesIO()
+    ref.write(buf)
+    assert (tmp_path / "ours.ply").read_bytes() == buf.getvalue()

@@ -17,7 +17,6 @@ the same size (all triangles, or all quads) are memory-mapped by plyfile
 (``known_list_len``); other files go through plyfile's row-by-row reader.
 """
 
-import io
 import os
 import warnings
 
@@ -225,19 +224,28 @@ def write_ply(path, d, float32, normals, notes):
     if d.quality is not None:
         vert["quality"] = d.quality
     elements = [PlyElement.describe(vert, "vertex")]
-    if d.n_faces:
-        if d.polygons is None:
-            face = np.empty(len(d.faces), dtype=[("vertex_indices", "i4", (3,))])
-            face["vertex_indices"] = d.faces
-            count_type = "u1"
-        else:
-            face = np.empty(len(d.polygons), dtype=[("vertex_indices", object)])
-            face["vertex_indices"] = np.fromiter((np.asarray(q, dtype="i4") for q in d.polygons), dtype=object,
-                                                 count=len(d.polygons))
-            count_type = "u1" if max(len(q) for q in d.polygons) <= 255 else "i4"
+    sizes = {3} if d.polygons is None else {len(q) for q in d.polygons}
+    uniform = d.n_faces and len(sizes) == 1 and max(sizes) <= 255
+    if uniform:  # one list length: plyfile describes the element, numpy writes its rows
+        k = sizes.pop()
+        face = np.empty(d.n_faces, dtype=[("n", "u1"), ("vertex_indices", "<i4", (k,))])
+        face["n"] = k
+        face["vertex_indices"] = d.faces if d.polygons is None else np.asarray(d.polygons, dtype=np.int64)
+        shape = np.empty(d.n_faces, dtype=[("vertex_indices", "<i4", (k,))])  # for the header only
+        elements.append(PlyElement.describe(shape, "face", len_types={"vertex_indices": "u1"},
+                                            val_types={"vertex_indices": "i4"}))
+    elif d.n_faces:
+        face = np.empty(len(d.polygons), dtype=[("vertex_indices", object)])
+        face["vertex_indices"] = np.fromiter((np.asarray(q, dtype="i4") for q in d.polygons), dtype=object,
+                                             count=len(d.polygons))
+        count_type = "u1" if max(sizes) <= 255 else "i4"
         elements.append(PlyElement.describe(face, "face", len_types={"vertex_indices": count_type},
                                             val_types={"vertex_indices": "i4"}))
-    buf = io.BytesIO()
-    PlyData(elements, text=False, byte_order="<", comments=["written by gcdeform"]).write(buf)
+    ply = PlyData(elements, text=False, byte_order="<", comments=["written by gcdeform"])
     with atomic_write(path, "wb") as fh:
-        fh.write(buf.getbuffer())
+        if uniform:  # plyfile writes list rows one by one in Python: 15-30x slower for a million faces
+            fh.write((ply.header + "\n").encode("ascii"))
+            fh.write(vert.astype(vert.dtype.newbyteorder("<")).tobytes())
+            fh.write(face.tobytes())
+        else:
+            ply.write(fh)
