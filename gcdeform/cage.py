@@ -6,11 +6,129 @@ int, counter-clockwise seen from outside, so that ``(b-a) x (c-a)`` points out.
 
 import numpy as np
 
-from .constants import DEGENERATE_TOL
+from .constants import DEGENERATE_TOL, FLOAT32_DIAGONALS
 from .errors import CageError, OptionError, PointsOnCageError
 
-# ---------------------------------------------------------------- shared by the coordinate functions
+# ---------------------------------------------------------------- the unit frame
 
+
+def vector_norm(x, axis=-1, keepdims=False):
+    """Euclidean norm along ``axis`` without overflow or underflow of the squares.
+
+    The components are divided by the largest one first, so the result is exact
+    to rounding for any finite input whose norm is representable (inf otherwise).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    m = np.max(np.abs(x), axis=axis, keepdims=True)
+    with np.errstate(over="ignore", invalid="ignore"):
+        r = m * np.sqrt(np.sum(np.square(x / np.where(m > 0, m, 1.0)), axis=axis, keepdims=True))
+    return r if keepdims else np.squeeze(r, axis=axis)
+
+
+def unit_frame(vertices):
+    """The similarity that puts a cage in its unit frame: ``(center, scale)``.
+
+    ``center`` (d,) is the centre of the axis-aligned bounding box and ``scale``
+    the power of two nearest its diagonal, so that ``(x - center) / scale`` has
+    a diagonal in [0.7, 1.42] and the scaling itself is exact. Computed without
+    overflow for any finite vertices (``scale`` is 1 for a cage of zero size).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    v = v.reshape(-1, v.shape[-1])
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    center = 0.5 * lo + 0.5 * hi  # no overflow, unlike (lo + hi) / 2
+    half = 0.5 * hi - 0.5 * lo
+    half_diag = float(vector_norm(half))
+    if not (np.isfinite(half_diag) and half_diag > 0.0):
+        return center, 1.0
+    # 2^e nearest the diagonal 2 * half_diag; e clamped to the normal range of float64
+    e = int(np.clip(np.floor(np.log2(half_diag) + 1.5), -1022, 1023))
+    return center, float(np.ldexp(1.0, e))
+
+
+def to_unit(points, center, scale):
+    """``(points - center) / scale``, a new C-contiguous float64 array (one O(N) pass).
+
+    Raises :class:`OptionError` if a point lies too far from the cage for its
+    unit-frame coordinates to be representable.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    out = np.empty(p.shape)
+    with np.errstate(over="ignore", invalid="ignore"):
+        np.subtract(p, center, out=out)
+        out /= scale
+    if not np.all(np.isfinite(out)):
+        raise OptionError("points contain NaN or inf, or lie too far from the cage to be represented "
+                          "relative to its size")
+    return out
+
+
+def normalize(vertices, *points):
+    """Vertices and points in the cage's unit frame: ``(center, scale, unit vertices, *unit points)``.
+
+    ``center, scale`` are those of :func:`unit_frame`; back in the caller's units
+    a length ``l`` is ``scale * l``. Green Coordinates are similarity invariant:
+    phi is the same in both frames, 3D psi and the signed heights of the exit
+    faces scale with ``scale``, grad phi with ``1 / scale``, grad psi not at all
+    (2D psi: see :class:`UnitFrame`). Every kernel works in the unit frame, so
+    no result depends on the units of the input (no overflow of squares or
+    cubes of lengths at 1e200, no underflow at 1e-200).
+
+    >>> import numpy as np
+    >>> c, s, v, p = normalize(np.array([[0.0, 0.0], [4.0, 3.0]]), [[2.0, 2.0]])
+    >>> c.tolist(), s, v.tolist(), p.tolist()
+    ([2.0, 1.5], 4.0, [[-0.5, -0.375], [0.5, 0.375]], [[0.0, 0.125]])
+    """
+    center, scale = unit_frame(vertices)
+    return (center, scale) + tuple(to_unit(a, center, scale) for a in (vertices, *points))
+
+
+class UnitFrame:
+    """The unit frame of a validated cage, for the per-cage tables of the kernels.
+
+    ``vertices`` stays in the caller's units; ``unit_vertices``, and every table
+    a subclass derives from them, are in the unit frame (:func:`normalize`).
+    ``diagonal`` and ``unit_diagonal`` are the bounding-box diagonals in both.
+    :meth:`to_unit` maps evaluation points, :meth:`psi_to_real` maps psi back.
+    """
+
+    #: 2D only: the per-edge shift of psi between the frames (see :meth:`psi_to_real`)
+    psi_shift = None
+
+    def __init__(self, vertices):
+        self.vertices = vertices
+        self.center, self.scale = unit_frame(vertices)
+        self.unit_vertices = to_unit(vertices, self.center, self.scale)
+        self.diagonal = bounding_diagonal(vertices)
+        self.unit_diagonal = bounding_diagonal(self.unit_vertices)
+
+    def to_unit(self, points):
+        """Points (N,d) in the unit frame, a new array."""
+        return to_unit(points, self.center, self.scale)
+
+    def psi_to_real(self, psi):
+        """Unit-frame psi rows to the caller's units, in place: ``psi * scale (+ psi_shift in 2D)``.
+
+        3D psi is homogeneous of degree 1 in lengths. 2D psi is not: the log
+        kernel gives psi_j = scale psi_j^unit - log(scale) |e_j| / 2pi, a shift
+        that cancels in ``sum psi_j n_j`` and in the deformation (the edges of a
+        closed polygon sum to zero) but is part of the defined values.
+        """
+        psi *= self.scale
+        if self.psi_shift is not None:
+            psi += self.psi_shift.astype(psi.dtype, copy=False)
+        return psi
+
+    def check_storage(self, dtype):
+        """Refuse float32 storage where psi (which scales with the cage) would overflow or underflow it."""
+        lo, hi = FLOAT32_DIAGONALS
+        if np.dtype(dtype) == np.float32 and not lo <= self.diagonal <= hi:
+            raise OptionError(f"float32 storage cannot hold the coordinates of a cage of diagonal "
+                              f"{self.diagonal:.3g} (psi scales with the cage; float32 covers diagonals "
+                              f"{lo:g} to {hi:g}): use float64")
+
+
+# ---------------------------------------------------------------- shared by the coordinate functions
 
 def coordinate_options(dtype, on_cage):
     """Check the options every coordinate function takes; returns the storage dtype."""
@@ -85,18 +203,23 @@ def as_cage(vertices, faces):
     v, f = as_cells(vertices, faces, 3, 4, "face")
     if not np.all(np.isfinite(v)):
         raise CageError("cage vertices contain NaN or inf")
-    area2 = np.linalg.norm(face_cross(v, f), axis=-1)
-    scale = bounding_diagonal(v)
-    bad = np.flatnonzero(area2 <= DEGENERATE_TOL * scale * scale)
+    _, _, unit = normalize(v)  # areas in the caller's units over- or underflow beyond ~1e150
+    area2 = np.linalg.norm(face_cross(unit, f), axis=-1)
+    diag = bounding_diagonal(unit)
+    bad = np.flatnonzero(area2 <= DEGENERATE_TOL * diag * diag)
     if bad.size:
         raise CageError(f"{bad.size} degenerate (zero-area) cage face(s), e.g. face {bad[0]}")
     return v, f
 
 
 def bounding_diagonal(points):
-    """Length of the diagonal of the axis-aligned bounding box of ``points`` (..., d)."""
+    """Length of the diagonal of the axis-aligned bounding box of ``points`` (..., d).
+
+    No overflow of the squares (inf only if the diagonal itself exceeds the float64 range).
+    """
     p = np.asarray(points, dtype=np.float64).reshape(-1, np.shape(points)[-1])
-    return float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
+    with np.errstate(over="ignore"):
+        return float(vector_norm(p.max(axis=0) - p.min(axis=0)))
 
 
 def face_cross(vertices, faces):
@@ -110,9 +233,19 @@ def face_cross(vertices, faces):
 
 
 def face_normals(vertices, faces):
-    """Unit outward normals n_j, (..., T, 3)."""
-    c = face_cross(vertices, faces)
-    return c / np.linalg.norm(c, axis=-1, keepdims=True)
+    """Unit outward normals n_j, (..., T, 3).
+
+    Each face's edges are divided by their largest component before the cross
+    product, so the normals are right at any scale (``face_cross`` is twice the
+    area: it overflows beyond ~1e154 and underflows below ~1e-154).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    a = v[..., faces[:, 0], :]
+    u, w = v[..., faces[:, 1], :] - a, v[..., faces[:, 2], :] - a
+    m = np.maximum(np.abs(u).max(axis=-1), np.abs(w).max(axis=-1))[..., None]
+    m = np.where(m > 0, m, 1.0)
+    c = np.cross(u / m, w / m)
+    return c / vector_norm(c, keepdims=True)
 
 
 def signed_volume(vertices, faces):

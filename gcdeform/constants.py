@@ -22,6 +22,13 @@ DEGENERATE_TOL = 1e-14
 #: largest coordinate (rounding of a plane written in text).
 PLANAR_TOL = 1e-12
 
+#: float32 storage of coordinates is refused for cages whose bounding-box
+#: diagonal lies outside this range: psi scales with the cage, and float32
+#: overflows at 3.4e38 and loses precision below 1.2e-38 (subnormals). 1e30 and
+#: 1e-30 leave eight decades for the size of psi relative to the diagonal
+#: (small faces, far points) and for the 2D shift log(scale) |e| / 2pi.
+FLOAT32_DIAGONALS = (1e-30, 1e30)
+
 # ----------------------------------------------------------------------------- sizes
 
 #: Points per kernel call: bounds the time between progress reports and

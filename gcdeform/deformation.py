@@ -14,7 +14,19 @@ F reproduce similarities exactly (Lipman et al. 2008):
 
 import numpy as np
 
-from .cage import face_normals
+from .cage import face_normals, vector_norm
+
+
+def _face_scaled(u, v):
+    """Edges u, v (..., T, 3) of each face and their largest component m (..., T, 1), with u / m and v / m.
+
+    The scale factor is homogeneous (degree 1 in the deformed edges, -1 in the
+    rest ones), so it is computed from edges of size ~1: the squares of
+    squares of lengths it needs over- and underflow beyond ~1e77 and ~1e-77.
+    """
+    m = np.maximum(np.abs(u).max(axis=-1), np.abs(v).max(axis=-1))[..., None]
+    safe = np.where(m > 0, m, 1.0)
+    return m, u / safe, v / safe
 
 
 def scale_factors(rest_vertices, deformed_vertices, faces):
@@ -44,18 +56,16 @@ def scale_factors(rest_vertices, deformed_vertices, faces):
     if f.shape[1] == 2:
         e = rest[f[:, 1]] - rest[f[:, 0]]
         e2 = new[..., f[:, 1], :] - new[..., f[:, 0], :]
-        return np.linalg.norm(e2, axis=-1) / np.linalg.norm(e, axis=-1)
-    u = rest[f[:, 1]] - rest[f[:, 0]]
-    v = rest[f[:, 2]] - rest[f[:, 0]]
-    u2 = new[..., f[:, 1], :] - new[..., f[:, 0], :]
-    v2 = new[..., f[:, 2], :] - new[..., f[:, 0], :]
+        return vector_norm(e2) / vector_norm(e)
+    m, u, v = _face_scaled(rest[f[:, 1]] - rest[f[:, 0]], rest[f[:, 2]] - rest[f[:, 0]])
+    m2, u2, v2 = _face_scaled(new[..., f[:, 1], :] - new[..., f[:, 0], :], new[..., f[:, 2], :] - new[..., f[:, 0], :])
 
     def dot(a, b):
         return np.einsum("...i,...i->...", a, b)
 
     area = 0.5 * np.linalg.norm(np.cross(u, v), axis=-1)
     num = dot(u2, u2) * dot(v, v) - 2.0 * dot(u2, v2) * dot(u, v) + dot(v2, v2) * dot(u, u)
-    return np.sqrt(np.maximum(num, 0.0)) / (np.sqrt(8.0) * area)
+    return (m2[..., 0] / m[..., 0]) * np.sqrt(np.maximum(num, 0.0)) / (np.sqrt(8.0) * area)
 
 
 def edge_normals_2d(vertices, edges):
@@ -63,7 +73,7 @@ def edge_normals_2d(vertices, edges):
     v = np.asarray(vertices, dtype=np.float64)
     e = v[..., edges[:, 1], :] - v[..., edges[:, 0], :]
     n = np.stack([e[..., 1], -e[..., 0]], axis=-1)
-    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+    return n / np.hypot(e[..., 1], e[..., 0])[..., None]  # no overflow of the squares
 
 
 def deform_basis(rest_vertices, deformed_vertices, faces):

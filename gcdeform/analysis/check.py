@@ -4,13 +4,19 @@ Green Coordinates need a closed, edge-manifold, consistently and outward
 oriented triangle cage (genus and several components are fine). Each check
 returns :class:`Finding` rows; ``errors`` make ``bind`` refuse the cage,
 ``warnings`` are reported.
+
+The geometric checks (areas, volume, winding, intersections) run on the cage
+in its unit frame (:func:`gcdeform.cage.normalize`): areas and volumes in the
+caller's units over- or underflow for cages beyond ~1e100 or below ~1e-100,
+and the findings must not depend on the units.
 """
 
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..cage import bounding_diagonal, face_cross, signed_volume
+from ..cage import bounding_diagonal, face_cross, normalize, signed_volume
+from ..constants import DEGENERATE_TOL
 
 
 @dataclass
@@ -82,9 +88,11 @@ def check_cage(vertices, faces, *, self_intersections=True):
     if out:
         return out
     out = []
+    raw = v
+    _, _, v = normalize(v)  # areas, lengths and volumes in the unit frame: no over- or underflow
     diag = bounding_diagonal(v)
     area2 = np.linalg.norm(face_cross(v, f), axis=1)
-    bad = np.flatnonzero(area2 <= 1e-14 * diag * diag)
+    bad = np.flatnonzero(area2 <= DEGENERATE_TOL * diag * diag)
     if bad.size:
         out.append(Finding("error", "degenerate", f"{bad.size} zero-area face(s), e.g. face {bad[0]}", bad.size))
     _, count, net = edge_use(f)
@@ -105,13 +113,14 @@ def check_cage(vertices, faces, *, self_intersections=True):
                                "or bind with --fix-orientation"))
         else:
             out += _winding_findings(v, f, face_cross(v, f))
-    out += _vertex_warnings(v, f, "face")
+    out += _vertex_warnings(raw, f, "face")  # exact duplicates: in the caller's coordinates
     if self_intersections and not bad.size:
         k = count_self_intersections(v, f)
         if k:
             out.append(Finding("warning", "self-intersecting", f"{k} self-intersecting face(s)", k))
     if not any(x.level == "error" for x in out):
-        out.insert(0, Finding("ok", "closed", f"closed, manifold, outward oriented ({len(v)} vertices, {len(f)} faces)"))
+        out.insert(0, Finding("ok", "closed",
+                              f"closed, manifold, outward oriented ({len(v)} vertices, {len(f)} faces)"))
     return out
 
 
@@ -180,9 +189,11 @@ def check_polygon_cage(vertices, edges):
     if out:
         return out
     out = []
+    raw = v
+    _, _, v = normalize(v)  # areas, lengths and volumes in the unit frame: no over- or underflow
     diag = bounding_diagonal(v)
     length = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
-    bad = np.flatnonzero(length <= 1e-14 * diag)
+    bad = np.flatnonzero(length <= DEGENERATE_TOL * diag)
     if bad.size:
         out.append(Finding("error", "degenerate", f"{bad.size} zero-length edge(s), e.g. edge {bad[0]}", bad.size))
     unbalanced = np.flatnonzero(np.bincount(e[:, 0], minlength=len(v)) != np.bincount(e[:, 1], minlength=len(v)))
@@ -195,7 +206,7 @@ def check_polygon_cage(vertices, edges):
     elif not bad.size:
         d = v[e[:, 1]] - v[e[:, 0]]
         out += _winding_findings(v, e, np.stack([d[:, 1], -d[:, 0]], axis=1))
-    out += _vertex_warnings(v, e, "edge")
+    out += _vertex_warnings(raw, e, "edge")
     k = count_crossing_edges(v, e)
     if k:
         out.append(Finding("warning", "self-intersecting", f"{k} edge(s) cross another edge", k))
@@ -209,7 +220,8 @@ def count_crossing_edges(vertices, edges):
     p, q = vertices[edges[:, 0]], vertices[edges[:, 1]]
 
     def orient(a, b, c):
-        return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
+        return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1])
+                       - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
 
     P, Q = p[:, None], q[:, None]
     R, S = p[None], q[None]

@@ -70,6 +70,7 @@ from ..cage import (
     bounding_diagonal,
     coordinate_options,
     in_chunks,
+    normalize,
     on_cage_result,
 )
 from ..constants import DEGENERATE_TOL, INV2PI, INV4PI, LANES, POINT_CHUNK, SURFACE_TOL
@@ -154,8 +155,9 @@ def as_polygon_cage(vertices, edges=None):
         v, e = as_cells(vertices, edges, 2, 3, "edge")
     if not np.all(np.isfinite(v)):
         raise CageError("cage vertices contain NaN or inf")
-    diag = bounding_diagonal(v)
-    length = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
+    _, _, unit = normalize(v)  # lengths and areas in the unit frame: no over- or underflow
+    diag = bounding_diagonal(unit)
+    length = np.linalg.norm(unit[e[:, 1]] - unit[e[:, 0]], axis=1)
     bad = np.flatnonzero(length <= DEGENERATE_TOL * diag)
     if bad.size:
         raise CageError(f"{bad.size} zero-length cage edge(s), e.g. edge {bad[0]} "
@@ -165,9 +167,10 @@ def as_polygon_cage(vertices, edges=None):
     if unbalanced.size:
         raise CageError(f"the cage boundary is not closed: vertex {unbalanced[0]} starts and ends "
                         f"different numbers of edges")
-    area = signed_area_2d(v, e)
+    area = signed_area_2d(unit, e)
     if not area > DEGENERATE_TOL * diag * diag:
-        raise CageError(f"the cage has signed area {area:g} <= 0: the outer boundary must be "
+        raise CageError(f"the cage has signed area {area / diag ** 2:.3g} x diagonal^2 <= 0: "
+                        f"the outer boundary must be "
                         f"counter-clockwise and holes clockwise")
     return v, e
 
