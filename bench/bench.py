@@ -108,9 +108,9 @@ def bind_kernel_only(g, x, phi, psi, mask):
     Uses gcdeform's private kernel: it separates the kernel's own speed from the
     first touch of fresh output memory, which dominates on some machines.
     """
-    green3d._kernel(x, g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
-                    g.face_consts, g.corner_ptr, g.corner_slots, 1e-12 * g.diagonal, green3d.LANES,
-                    numba.get_num_threads(), phi, psi, mask)
+    green3d._kernel(g.to_unit(x), g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces,
+                    g.face_edges, g.face_consts, g.corner_ptr, g.corner_slots, 1e-12 * g.unit_diagonal, g.scale,
+                    green3d.LANES, numba.get_num_threads(), phi, psi, mask)
 
 
 def bench_deform():

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from .constants import OUTSIDE_SAMPLE, SURFACE_TOL
-from .errors import CageError, OptionError, PointsOutsideCageError
+from .constants import SURFACE_TOL
+from .errors import CageError, OptionError
 
 
 def green_coordinates(points, vertices, faces=None, **options):
@@ -20,6 +20,11 @@ def green_coordinates(points, vertices, faces=None, **options):
     :func:`gcdeform.kernels.green2d.polygon_edges`) -> phi (N,V), psi (N,E). See
     :func:`gcdeform.kernels.green2d.green_coordinates_2d` for the options (also
     ``gradients``).
+
+    Nothing depends on the units: the kernels work in the cage's unit frame
+    (:func:`gcdeform.cage.normalize`), phi is the same at any scale and psi
+    scales with the cage (3D; 2D psi also has a log term, see
+    :class:`gcdeform.cage.UnitFrame`).
 
     Example
     -------
@@ -83,7 +88,7 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     ``sum phi`` is 1 inside and 0 outside.
     """
     from .exterior import assign_exit_faces, extend_through_exit_faces, surface_limit, surface_limit_2d
-    from .kernels.distance import distance_to_cage
+    from .kernels.distance import outside_points_error
 
     tol = SURFACE_TOL
     pts = np.ascontiguousarray(points, dtype=np.float64)
@@ -91,18 +96,17 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
         from .kernels.green2d import CageGeometry2D, green_coordinates_2d
 
         g = CageGeometry2D(vertices, faces)
-        cells, limit = g.edges, surface_limit_2d
-        exit_faces = _exit_candidates(exit_faces, len(cells))
-        phi, psi, on = green_coordinates_2d(pts, g.vertices, g.edges, cage=g, on_cage="mask", surface_tol=tol,
-                                            dtype=dtype, progress=progress)
+        cells, limit, coordinates = g.edges, surface_limit_2d, green_coordinates_2d
     else:
         from .kernels.green3d import CageGeometry, green_coordinates_3d
 
         g = CageGeometry(vertices, faces)
-        cells, limit = g.faces, surface_limit
-        exit_faces = _exit_candidates(exit_faces, len(cells))
-        phi, psi, on = green_coordinates_3d(pts, g.vertices, g.faces, cage=g, on_cage="mask", surface_tol=tol,
-                                            dtype=dtype, progress=progress)
+        cells, limit, coordinates = g.faces, surface_limit, green_coordinates_3d
+    exit_faces = _exit_candidates(exit_faces, len(cells))
+    # the kernels work in the cage's unit frame and return psi in the caller's units; the exterior and
+    # on-cage rows below are handled in the unit frame too (g.to_unit), then mapped back
+    phi, psi, on = coordinates(pts, g.vertices, cells, cage=g, on_cage="mask", surface_tol=tol, dtype=dtype,
+                               progress=progress)
     winding = np.rint(phi.sum(axis=1, dtype=np.float64))
     twice = np.flatnonzero(~on & (winding != 0) & (winding != 1))
     if twice.size:
@@ -113,19 +117,17 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     exit_face = np.full(len(pts), -1, dtype=np.int64)
     if exterior.any():
         rows = np.flatnonzero(exterior)
+        unit = g.to_unit(pts)  # O(N d), as in the kernel
         if exit_faces is None:
-            sample = rows if rows.size <= OUTSIDE_SAMPLE else rows[np.linspace(0, rows.size - 1, OUTSIDE_SAMPLE).astype(int)]
-            dist, _ = distance_to_cage(pts[sample], g.vertices, cells)
-            order = np.argsort(-dist)
-            raise PointsOutsideCageError(rows.size, sample[order], dist[order])
-        cand = exit_faces
-        exit_face[rows] = assign_exit_faces(pts[rows], g.vertices, cells, cand)
+            raise outside_points_error(rows, unit, g, cells)
+        exit_face[rows] = assign_exit_faces(unit[rows], g.unit_vertices, cells, exit_faces)
         sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows].astype(np.float64)
-        extend_through_exit_faces(sub_phi, sub_psi, pts[rows], g.vertices, cells, exit_face[rows])
+        extend_through_exit_faces(sub_phi, sub_psi, unit[rows], g.unit_vertices, cells, exit_face[rows], g.scale)
         phi[rows], psi[rows] = sub_phi, sub_psi
     if on.any():
         rows = np.flatnonzero(on)
-        phi[rows], psi[rows] = limit(pts[rows], g, tol * g.diagonal)
+        sub_phi, sub_psi = limit(g.to_unit(pts[rows]), g, tol * g.unit_diagonal)
+        phi[rows], psi[rows] = sub_phi, g.psi_to_real(sub_psi)
     return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=exit_face)
 
 

@@ -27,6 +27,12 @@ from the interior side, from the jump relation of the double-layer potential:
 ``phi_i = sum_{t not containing eta} phi_i^t + (1 - sum_{t not containing eta} omega_t) Gamma_i(eta)``
 (Gamma_i the hat function at eta), and psi, which is continuous, is the direct
 value with the vanishing singular terms dropped.
+
+**Units.** :func:`gcdeform.bind_points` calls these functions in the cage's
+unit frame (:func:`gcdeform.cage.normalize`): the weights are invariant, the
+heights a_4 scale with the frame's ``scale`` (``extend_through_exit_faces``
+takes it), and :func:`surface_limit` returns unit-frame psi
+(``geometry.psi_to_real`` converts it).
 """
 
 import numpy as np
@@ -103,8 +109,12 @@ def assign_exit_faces(points, vertices, faces, candidates):
     return best
 
 
-def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face):
-    """Add the exit-face (exit-edge) continuation in place for rows with ``exit_face >= 0``."""
+def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face, scale=1.0):
+    """Add the exit-face (exit-edge) continuation in place for rows with ``exit_face >= 0``.
+
+    ``points`` and ``vertices`` may be in a frame ``scale`` times smaller than
+    ``psi``'s units (a unit frame): the heights are multiplied by ``scale``.
+    """
     rows = np.flatnonzero(exit_face >= 0)
     if not len(rows):
         return
@@ -113,18 +123,19 @@ def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face):
     f = np.asarray(faces)[r]
     for k in range(f.shape[1]):
         phi[rows, f[:, k]] += a[:, k]
-    psi[rows, r] += h
+    psi[rows, r] += scale * h
 
 
 def surface_limit(points, geometry, tol):
     """Interior limits of phi (N,V) and psi (N,T) at points on the cage surface.
 
-    ``geometry`` is a :class:`gcdeform.kernels.green3d.CageGeometry`; faces within ``tol``
-    (absolute) of a point contain it. Vectorized over faces, a loop over points:
+    ``geometry`` is a :class:`gcdeform.kernels.green3d.CageGeometry`; ``points``,
+    ``tol`` (absolute: faces within it of a point contain it) and the returned
+    psi are in its unit frame. Vectorized over faces, a loop over points:
     meant for the few points that lie on the cage.
     """
     g = geometry
-    v, f = g.vertices, g.faces
+    v, f = g.unit_vertices, g.faces
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     phi = np.zeros((len(pts), len(v)))
     psi = np.zeros((len(pts), len(f)))
@@ -174,10 +185,11 @@ def surface_limit_2d(points, geometry, tol):
     atan2(c, r_0.r_1), Lambda = log(l_1/l_0)): phi_1 += (c Lambda - (r_0.a) theta)/(2 pi L^2),
     phi_0 += ((r_1.a) theta - c Lambda)/(2 pi L^2), psi = -(B - 2L^2 + 2 c theta)/(4 pi L)
     with B = (r_1.a) log l_1^2 - (r_0.a) log l_0^2; edges through eta contribute
-    no phi and no angle, and terms (r.a) log l^2 with l = 0 vanish.
+    no phi and no angle, and terms (r.a) log l^2 with l = 0 vanish. Points, ``tol``
+    and psi in the geometry's unit frame, as in :func:`surface_limit`.
     """
     g = geometry
-    v, e = g.vertices, g.edges
+    v, e = g.unit_vertices, g.edges
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     phi = np.zeros((len(pts), len(v)))
     psi = np.zeros((len(pts), len(e)))

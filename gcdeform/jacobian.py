@@ -16,15 +16,19 @@ import functools
 
 import numpy as np
 
-from .constants import DIRECT_POSES, JACOBIAN_CHUNK
+from .cage import as_points
+from .constants import DIRECT_POSES, JACOBIAN_CHUNK, SURFACE_TOL
 from .deformation import deform_basis
 
 
 def _gradient_rows_2d(pts, g):
-    """(V+E, 2, N) gradients of the 2D coordinates (the layout of :func:`gradient_rows_3d`)."""
-    from .kernels.green2d import green_coordinates_2d
+    """(V+E, 2, N) unit-frame gradients of the 2D coordinates at unit-frame points (the layout of
+    :func:`gradient_rows_3d`)."""
+    from .kernels.green2d import unit_frame_coordinates_2d
 
-    _, _, dphi, dpsi, _ = green_coordinates_2d(pts, g.vertices, g.edges, cage=g, gradients=True, on_cage="mask")
+    (_, _, dphi, dpsi), on = unit_frame_coordinates_2d(pts, g, SURFACE_TOL * g.unit_diagonal, gradients=True,
+                                                       real=False)
+    dphi[on], dpsi[on] = 0.0, 0.0  # singular on the cage (as green_coordinates_2d's on_cage="mask" rows)
     return np.concatenate([dphi.transpose(1, 2, 0), dpsi.transpose(1, 2, 0)])
 
 
@@ -95,8 +99,11 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     new = np.asarray(deformed_vertices, dtype=np.float64)
     single = new.ndim == 2
     stack = new[None] if single else new
-    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, d)
+    pts = g.to_unit(as_points(np.reshape(points, (-1, d)), d))
+    # The gradients are taken in the cage's unit frame: grad phi there is scale x grad phi, grad psi the
+    # same, so DF = sum_i (v'_i / scale) grad phi_i^T + sum_j s_j n'_j grad psi_j^T with unit-frame gradients.
     basis = deform_basis(g.vertices, stack, cells)  # (K, V+T, d)
+    basis[:, :nv] /= g.scale
     if d == 3 and len(stack) <= DIRECT_POSES:
         out = direct_jacobians(pts, g, basis, GradientWorkspace(g, len(stack)), chunk_size, progress)
     else:
@@ -109,7 +116,7 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
         # the continuation through exit face r adds sum_k B[r_k] (grad a_k)^T + B[V+r] n_r^T
         ext = np.flatnonzero(exit_face >= 0)
         r = exit_face[ext]
-        da, dh = extension_gradients(g.vertices, cells, r)  # (n,k,d), (n,d)
+        da, dh = extension_gradients(g.unit_vertices, cells, r)  # (n,k,d), (n,d), unit frame
         out[:, ext] += np.einsum("xnkr,nkc->xnrc", basis[:, cells[r]], da) + np.einsum("xnr,nc->xnrc",
                                                                                        basis[:, nv + r], dh)
     if on_surface is not None:

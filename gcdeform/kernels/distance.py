@@ -11,6 +11,8 @@ versions in :mod:`gcdeform.cage`.
 import numpy as np
 from numba import njit, prange
 
+from ..constants import OUTSIDE_SAMPLE
+from ..errors import PointsOutsideCageError
 from .jit import KERNEL
 
 
@@ -105,3 +107,18 @@ def distance_to_cage(points, vertices, faces):
     if len(p):
         (_distance_2d if corners.shape[1] == 2 else _distance_3d)(p, corners, dist, near)
     return dist, near
+
+
+def outside_points_error(rows, unit_points, cage, cells):
+    """The :class:`PointsOutsideCageError` for the points ``rows`` of ``unit_points``.
+
+    ``unit_points`` and ``cage`` (a geometry with a unit frame,
+    :class:`gcdeform.cage.UnitFrame`) are in the cage's unit frame; the error
+    names the farthest points first, of an even sample of ``OUTSIDE_SAMPLE``
+    when there are more, with their distances in the caller's units.
+    """
+    rows = np.asarray(rows)
+    sample = rows if rows.size <= OUTSIDE_SAMPLE else rows[np.linspace(0, rows.size - 1, OUTSIDE_SAMPLE).astype(int)]
+    dist, _ = distance_to_cage(unit_points[sample], cage.unit_vertices, cells)
+    order = np.argsort(-dist)
+    return PointsOutsideCageError(rows.size, sample[order], dist[order] * cage.scale)

@@ -28,7 +28,7 @@ In 2D the gradients come from :func:`gcdeform.kernels.green2d.green_coordinates_
 import numpy as np
 from numba import njit, prange
 
-from ..cage import in_chunks
+from ..cage import as_points, in_chunks
 from ..constants import INV2PI, INV4PI, LANES
 from .green3d import CageGeometry, edge_terms, load_block, vertex_stage
 from .jit import KERNEL_FMA, worker_count
@@ -277,14 +277,19 @@ def green_gradients_3d(points, vertices, faces, *, cage=None):
     True
     """
     g = cage if cage is not None else CageGeometry(vertices, faces)
-    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    pts = g.to_unit(as_points(np.reshape(points, (-1, 3)), 3))
     grad = gradient_rows_3d(pts, g)
     nv = len(g.vertices)
-    return np.ascontiguousarray(grad[:nv].transpose(2, 0, 1)), np.ascontiguousarray(grad[nv:].transpose(2, 0, 1))
+    # grad phi scales as 1 / length, grad psi is dimensionless: one pass each, with the transpose
+    dphi = np.multiply(grad[:nv].transpose(2, 0, 1), 1.0 / g.scale, out=np.empty((len(pts), nv, 3)))
+    return dphi, np.ascontiguousarray(grad[nv:].transpose(2, 0, 1))
 
 
 def gradient_rows_3d(pts, g, out=None, work=None):
     """(V+T, 3, N) gradients of phi and psi at ``pts`` (N,3) for a :class:`CageGeometry`.
+
+    ``pts`` and the gradients are in the cage's unit frame (grad phi in the
+    caller's units is this / ``g.scale``; grad psi is the same in both).
 
     ``out`` may be a reused buffer of at least that size and ``work`` a reused
     :class:`GradientWorkspace`: fresh memory costs a page fault per page, more
@@ -294,7 +299,7 @@ def gradient_rows_3d(pts, g, out=None, work=None):
     out = np.empty(shape) if out is None else out.reshape(-1)[:np.prod(shape)].reshape(shape)
     if len(pts):
         w = work if work is not None else GradientWorkspace(g)
-        _gradient_kernel(pts, g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
+        _gradient_kernel(pts, g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
                          g.face_edge_sigma, g.face_consts, w.ptr, w.slots, LANES, w.vtx, w.inv, w.edg, w.fac,
                          w.small, _NO_BASIS, w.jac, out.reshape(-1))
     return out
@@ -304,7 +309,11 @@ _NO_BASIS = np.empty((0, 0, 3))
 
 
 def direct_jacobians(pts, g, basis, work, chunk_size, progress):
-    """(K, N, 3, 3) Jacobians summed inside the gradient kernel, chunk by chunk."""
+    """(K, N, 3, 3) Jacobians summed inside the gradient kernel, chunk by chunk.
+
+    ``pts`` in the unit frame of ``g``, ``basis`` (K, V+T, 3) the rows that
+    multiply the unit-frame gradients (see :func:`gcdeform.jacobian.jacobians`).
+    """
     b = np.ascontiguousarray(basis.transpose(1, 0, 2))  # (V+T, K, 3)
     k = basis.shape[0]
     out = np.empty((k, len(pts), 3, 3))
@@ -312,7 +321,7 @@ def direct_jacobians(pts, g, basis, work, chunk_size, progress):
 
     def work_chunk(s, e):
         chunk = buf[:k * (e - s) * 9]
-        _gradient_kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces,
+        _gradient_kernel(pts[s:e], g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces,
                          g.face_edges, g.face_edge_sigma, g.face_consts, work.ptr, work.slots, LANES, work.vtx,
                          work.inv, work.edg, work.fac, work.small, b, work.jac, chunk)
         out[:, s:e] = chunk.reshape(k, e - s, 3, 3)

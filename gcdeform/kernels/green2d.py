@@ -65,6 +65,7 @@ from numba import njit, prange
 from ..cage import (
     CageError,
     PointsOnCageError,
+    UnitFrame,
     as_cells,
     as_points,
     bounding_diagonal,
@@ -175,21 +176,35 @@ def as_polygon_cage(vertices, edges=None):
     return v, e
 
 
-class CageGeometry2D:
-    """The per-cage constants the 2D kernel reads, computed once per cage (float64/int64, C-contiguous)."""
+class CageGeometry2D(UnitFrame):
+    """The per-cage constants the 2D kernel reads, computed once per cage (float64/int64, C-contiguous).
+
+    ``vertices`` are the caller's; ``edge_vec`` and ``edge_len`` are in the
+    cage's unit frame (:class:`gcdeform.cage.UnitFrame`), as are the points the
+    kernel gets. ``psi_shift`` (E,) = -log(scale) |e_j| / 2pi (|e_j| in the
+    caller's units) turns unit-frame psi into the caller's: psi = scale psi^unit
+    + psi_shift (the log kernel is not homogeneous).
+    """
 
     def __init__(self, vertices, edges=None):
         v, e = as_polygon_cage(vertices, edges)
-        self.vertices, self.edges = v, e
-        self.edge_vec = np.ascontiguousarray(v[e[:, 1]] - v[e[:, 0]])
+        super().__init__(v)
+        self.edges = e
+        u = self.unit_vertices
+        self.edge_vec = np.ascontiguousarray(u[e[:, 1]] - u[e[:, 0]])
         self.edge_len = np.linalg.norm(self.edge_vec, axis=1)
-        self.diagonal = bounding_diagonal(v)
+        self.psi_shift = np.ascontiguousarray(-np.log(self.scale) * INV2PI * (self.scale * self.edge_len))
 
 
 @njit(**KERNEL, parallel=True)  # a division by zero must not raise in a worker
-def _kernel(points, cv, edges, edge_vec, edge_len, tol, lanes, workers, want_grad,
-            phi_out, psi_out, dphi_out, dpsi_out, on_cage):
-    """Fill phi_out (N,V), psi_out (N,E), on_cage (N,) and, if want_grad, dphi_out (N,V,2), dpsi_out (N,E,2)."""
+def _kernel(points, cv, edges, edge_vec, edge_len, tol, psi_scale, psi_shift, grad_scale, lanes, workers,
+            want_grad, phi_out, psi_out, dphi_out, dpsi_out, on_cage):
+    """Fill phi_out (N,V), psi_out (N,E), on_cage (N,) and, if want_grad, dphi_out (N,V,2), dpsi_out (N,E,2).
+
+    Points, cage and ``tol`` are in the cage's unit frame; the outputs are
+    stored as psi_scale psi + psi_shift and grad_scale grad phi (the caller's
+    units at no extra pass over them).
+    """
     n = points.shape[0]
     nv = cv.shape[0]
     ne = edges.shape[0]
@@ -318,11 +333,11 @@ def _kernel(points, cv, edges, edge_vec, edge_len, tol, lanes, workers, want_gra
                     for i in range(nv):
                         phi_out[q, i] = phi[i, p]
                     for e in range(ne):
-                        psi_out[q, e] = psi[e, p]
+                        psi_out[q, e] = psi[e, p] * psi_scale + psi_shift[e]
                     if want_grad:
                         for i in range(nv):
-                            dphi_out[q, i, 0] = gpx[i, p]
-                            dphi_out[q, i, 1] = gpy[i, p]
+                            dphi_out[q, i, 0] = gpx[i, p] * grad_scale
+                            dphi_out[q, i, 1] = gpy[i, p] * grad_scale
                         for e in range(ne):
                             dpsi_out[q, e, 0] = gsx[e, p]
                             dpsi_out[q, e, 1] = gsy[e, p]
@@ -341,7 +356,9 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
         clockwise (see :func:`polygon_edges` for the resulting vertex and edge order).
     edges : optional (E,2) int array_like, edge j from ``edges[j,0]`` to ``edges[j,1]``.
     dtype : float64 (default) or float32 -- storage of the result only; the
-        computation is always float64.
+        computation is always float64. float32 is refused for cages whose
+        diagonal is beyond 1e-30..1e30 (psi, which scales with the cage, would
+        not fit).
     surface_tol : points closer than ``surface_tol * diag`` (cage bounding box
         diagonal) to the cage are on the cage.
     on_cage : ``"raise"`` -> :class:`PointsOnCageError` naming them;
@@ -358,6 +375,8 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     phi : (N,V), psi : (N,E) [, dphi : (N,V,2), dpsi : (N,E,2)] [, on_cage : (N,) bool]
 
     Inside the cage ``phi.sum(1) == 1`` and ``phi @ V + psi @ n == points``.
+    The kernel works in the cage's unit frame (:func:`gcdeform.cage.normalize`):
+    the results do not depend on the units of the input.
 
     Example
     -------
@@ -369,22 +388,35 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     """
     dtype = coordinate_options(dtype, on_cage)
     g = cage if cage is not None else CageGeometry2D(vertices, edges)
-    pts = as_points(points, 2)
-    n, nv, ne = pts.shape[0], g.vertices.shape[0], g.edges.shape[0]
+    g.check_storage(dtype)
+    pts = g.to_unit(as_points(points, 2))
+    arrays, mask = unit_frame_coordinates_2d(pts, g, surface_tol * g.unit_diagonal, dtype=dtype,
+                                                      gradients=gradients, chunk_size=chunk_size, progress=progress)
+    return on_cage_result(arrays, mask, on_cage, surface_tol)
+
+
+def unit_frame_coordinates_2d(pts, g, tol, *, dtype=np.float64, gradients=False, chunk_size=POINT_CHUNK,
+                              progress=None, real=True):
+    """The 2D kernel over points ``pts`` (N,2) already in the unit frame of ``g``, within ``tol`` (unit frame).
+
+    Returns ``([phi, psi] (+ [dphi, dpsi] if gradients), on_cage (N,))``;
+    psi and dphi in the caller's units (``real``) or in the unit frame.
+    """
+    n, nv, ne = pts.shape[0], g.unit_vertices.shape[0], g.edges.shape[0]
     phi = np.empty((n, nv), dtype=dtype)
     psi = np.empty((n, ne), dtype=dtype)
     ng = n if gradients else 0
     dphi = np.empty((ng, nv, 2), dtype=dtype)
     dpsi = np.empty((ng, ne, 2), dtype=dtype)
     mask = np.zeros(n, dtype=np.bool_)
-    tol = surface_tol * g.diagonal
+    psi_scale, psi_shift, grad_scale = (g.scale, g.psi_shift, 1.0 / g.scale) if real else (1.0, np.zeros(ne), 1.0)
 
     def work(s, e):
-        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, tol, LANES, worker_count(), bool(gradients),
-                phi[s:e], psi[s:e], dphi[s:e], dpsi[s:e], mask[s:e])
+        _kernel(pts[s:e], g.unit_vertices, g.edges, g.edge_vec, g.edge_len, tol, psi_scale, psi_shift, grad_scale,
+                LANES, worker_count(), bool(gradients), phi[s:e], psi[s:e], dphi[s:e], dpsi[s:e], mask[s:e])
 
     in_chunks(n, chunk_size, work, progress)
-    return on_cage_result([phi, psi, dphi, dpsi] if gradients else [phi, psi], mask, on_cage, surface_tol)
+    return ([phi, psi, dphi, dpsi] if gradients else [phi, psi]), mask
 
 
 def jacobian_2d(dphi, dpsi, rest_vertices, deformed_vertices, edges):

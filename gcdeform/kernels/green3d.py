@@ -65,9 +65,9 @@ from numba import njit, prange
 
 from ..cage import (  # noqa: F401
     PointsOnCageError,
+    UnitFrame,
     as_cage,
     as_points,
-    bounding_diagonal,
     coordinate_options,
     face_cross,
     in_chunks,
@@ -79,19 +79,23 @@ from .jit import KERNEL, KERNEL_FMA, worker_count
 from .simdmath import atan2, log_ratio, prefer_512bit_vectors
 
 
-class CageGeometry:
+class CageGeometry(UnitFrame):
     """The per-cage constants the kernels read, computed once per cage.
 
     ``edges``, ``face_edges``, ``face_edge_sigma``, ``normals``, ``area2`` and
     ``face_m`` hold the closed form as the spec writes it (J_k, N x d_k), for
     kernels that evaluate it; ``edge_scale``, ``face_consts``, ``corner_ptr``
     and ``corner_slots`` are the bind kernel's own tables. All arrays are
-    float64 / int64, C-contiguous.
+    float64 / int64, C-contiguous. ``vertices`` are the caller's; every length
+    table is in the cage's unit frame (:class:`gcdeform.cage.UnitFrame`), as
+    are the points the kernels get.
     """
 
     def __init__(self, vertices, faces):
         v, f = as_cage(vertices, faces)
-        self.vertices, self.faces = v, f
+        super().__init__(v)
+        self.faces = f
+        v = self.unit_vertices
         self.edges, self.face_edges, sign = unique_edges(f)
         # J_k = e_b x e_a = -sign_k * c_e, with c_e = e_lo x e_hi stored per edge.
         self.face_edge_sigma = np.ascontiguousarray(-sign)
@@ -117,7 +121,6 @@ class CageGeometry:
         order = np.argsort(f.ravel(), kind="stable")
         self.corner_slots = (4 * (order // 3) + order % 3) * LANES
         self.corner_ptr = np.searchsorted(f.ravel()[order], np.arange(len(v) + 1))
-        self.diagonal = bounding_diagonal(v)
 
 
 # The workspaces hold one row per vertex, edge or face and in it one slot of
@@ -266,8 +269,9 @@ def _store_phi(fac, corner_ptr, corner_slots, lanes, acc, p0, phi_out):
 
 
 @njit(**KERNEL_FMA)
-def _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage):
-    """psi_out[p0 + p] and on_cage[p0 + p]: near a vertex, or NaN in some psi."""
+def _store_psi(fac, dmin, tol2, psi_scale, lanes, p0, psi_out, on_cage):
+    """psi_out[p0 + p] = psi_scale x the unit-frame psi, and on_cage[p0 + p]: near a
+    vertex, or NaN in some psi."""
     prefer_512bit_vectors()
     m = min(lanes, psi_out.shape[0] - p0)
     nt = psi_out.shape[1]
@@ -281,7 +285,7 @@ def _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage):
             nan = False
             for t in range(t0, t1):
                 s = fac[t, 3 * _S + p]
-                row[t] = s
+                row[t] = s * psi_scale
                 nan |= s != s
             if nan:
                 on_cage[p0 + p] = True
@@ -289,12 +293,14 @@ def _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage):
 
 @njit(**KERNEL_FMA, parallel=True)
 def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_consts,
-            corner_ptr, corner_slots, tol, lanes, threads, phi_out, psi_out, on_cage):
+            corner_ptr, corner_slots, tol, psi_scale, lanes, threads, phi_out, psi_out, on_cage):
     """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3).
 
-    ``lanes`` is LANES. Each of ``threads`` workers takes a contiguous run of
-    blocks, so that no two threads fault in the same fresh (huge) page of the
-    outputs at once.
+    Points, cage tables and ``tol`` are in the cage's unit frame; psi is stored
+    times ``psi_scale`` (the frame's scale: psi in the caller's units at no
+    extra pass over the output). ``lanes`` is LANES. Each of ``threads``
+    workers takes a contiguous run of blocks, so that no two threads fault in
+    the same fresh (huge) page of the outputs at once.
     """
     n = points.shape[0]
     nv, ne, nt = cv.shape[0], edges.shape[0], faces.shape[0]
@@ -315,7 +321,7 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges
             _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg)
             _face_stage(vtx, edg, faces, face_edges, face_consts, tol, lanes, fac)
             _store_phi(fac, corner_ptr, corner_slots, lanes, scratch, p0, phi_out)
-            _store_psi(fac, dmin, tol2, lanes, p0, psi_out, on_cage)
+            _store_psi(fac, dmin, tol2, psi_scale, lanes, p0, psi_out, on_cage)
 
 
 def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=SURFACE_TOL,
@@ -328,7 +334,9 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     vertices : (V,3) array_like, the cage vertices.
     faces : (T,3) int array_like, counter-clockwise seen from outside.
     dtype : float64 (default) or float32 -- storage of the result only; the
-        computation is always float64.
+        computation is always float64. float32 is refused for cages whose
+        diagonal is beyond 1e-30..1e30 (psi, which scales with the cage, would
+        not fit).
     surface_tol : points closer than ``surface_tol * diag`` (cage bounding box
         diagonal) to the cage surface are on the cage.
     on_cage : ``"raise"`` -> :class:`PointsOnCageError` naming them;
@@ -343,6 +351,8 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     phi : (N,V) ndarray, psi : (N,T) ndarray [, on_cage : (N,) bool]
 
     Inside the cage ``phi.sum(1) == 1`` and ``phi @ V + psi @ n == points``.
+    The kernel works in the cage's unit frame (:func:`gcdeform.cage.normalize`):
+    the results do not depend on the units of the input.
 
     Example
     -------
@@ -354,17 +364,19 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     """
     dtype = coordinate_options(dtype, on_cage)
     g = cage if cage is not None else CageGeometry(vertices, faces)
-    pts = as_points(points, 3)
+    g.check_storage(dtype)
+    pts = g.to_unit(as_points(points, 3))
     n = pts.shape[0]
     phi = np.empty((n, g.vertices.shape[0]), dtype=dtype)
     psi = np.empty((n, g.faces.shape[0]), dtype=dtype)
     mask = np.zeros(n, dtype=np.bool_)
-    tol = surface_tol * g.diagonal
+    tol = surface_tol * g.unit_diagonal
 
     def work(s, e):
-        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
-                g.face_consts, g.corner_ptr, g.corner_slots, tol, LANES, worker_count(),
+        _kernel(pts[s:e], g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
+                g.face_consts, g.corner_ptr, g.corner_slots, tol, g.scale, LANES, worker_count(),
                 phi[s:e], psi[s:e], mask[s:e])
 
     in_chunks(n, chunk_size, work, progress)
     return on_cage_result([phi, psi], mask, on_cage, surface_tol)
+

@@ -80,7 +80,7 @@ eps x diag / dist (~1e-7 at 1e-9 x diag); phi itself stays at rounding level.
 import numpy as np
 from numba import njit, prange
 
-from ..cage import as_cage, as_points, bounding_diagonal, coordinate_options, face_cross, in_chunks, unique_edges
+from ..cage import UnitFrame, as_cage, as_points, coordinate_options, face_cross, in_chunks, unique_edges
 from ..constants import LANES, POINT_CHUNK, SURFACE_TOL
 from .jit import KERNEL, worker_count
 from .simdmath import atan2
@@ -97,12 +97,18 @@ _FD_STEP = 1e-5  # relative step of the central differences of S (see _gradient_
 # unwritten (garbage from np.empty) or the call failed with a SystemError.
 
 
-class MVCGeometry:
-    """Per-cage constants of the mean value coordinates kernels (float64 / int64, C-contiguous)."""
+class MVCGeometry(UnitFrame):
+    """Per-cage constants of the mean value coordinates kernels (float64 / int64, C-contiguous).
+
+    ``vertices`` are the caller's; the tables are in the cage's unit frame
+    (:class:`gcdeform.cage.UnitFrame`), as are the points the kernels get.
+    """
 
     def __init__(self, vertices, faces):
         v, f = as_cage(vertices, faces)
-        self.vertices, self.faces = v, f
+        super().__init__(v)
+        self.faces = f
+        v = self.unit_vertices
         self.edges, self.face_edges, _ = unique_edges(f)
         # d_e = v_lo - v_hi: c_e = e_lo x e_hi = d_e x e_hi
         self.edge_vec = np.ascontiguousarray(v[self.edges[:, 0]] - v[self.edges[:, 1]])
@@ -114,7 +120,6 @@ class MVCGeometry:
         self.face_m = np.ascontiguousarray(np.cross(self.normals[:, None, :], d))
         self.face_len = np.ascontiguousarray(np.linalg.norm(d, axis=2))
         self.face_g = np.ascontiguousarray(np.einsum("tjc,tkc->tjk", d, d))
-        self.diagonal = bounding_diagonal(v)
 
 
 @njit(**KERNEL, inline="always")
@@ -392,13 +397,13 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
     """
     dtype = coordinate_options(dtype, "raise")
     g = cage if cage is not None else MVCGeometry(vertices, faces)
-    pts = as_points(np.atleast_2d(points), 3)
+    pts = g.to_unit(as_points(np.atleast_2d(points), 3))  # phi is similarity invariant
     n = pts.shape[0]
     phi = np.empty((n, g.vertices.shape[0]), dtype=dtype)
-    tol = surface_tol * g.diagonal
+    tol = surface_tol * g.unit_diagonal
 
     def work(s, e):
-        _kernel(pts[s:e], g.vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
+        _kernel(pts[s:e], g.unit_vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
                 g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, worker_count(), phi[s:e])
 
     in_chunks(n, chunk_size, work, progress)
@@ -646,9 +651,10 @@ def _gradient_kernel(points, cv, edges, edge_vec, faces, face_edges, normals, ar
 
 
 def _gradients(pts, g, tol):
+    """(V, N, 3) unit-frame gradients at unit-frame points (grad phi in the caller's units is this / scale)."""
     out = np.empty((len(g.vertices), len(pts), 3))
     if len(pts):
-        _gradient_kernel(pts, g.vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
+        _gradient_kernel(pts, g.unit_vertices, g.edges, g.edge_vec, g.faces, g.face_edges, g.normals, g.area2,
                          g.face_d, g.face_m, g.face_len, g.face_g, tol, LANES, worker_count(), out)
     return out
 
@@ -672,9 +678,10 @@ def mvc_gradients(points, vertices, faces, *, surface_tol=SURFACE_TOL, cage=None
     True
     """
     g = cage if cage is not None else MVCGeometry(vertices, faces)
-    pts = as_points(np.atleast_2d(points), 3)
-    grad = _gradients(pts, g, surface_tol * g.diagonal)
-    return np.ascontiguousarray(grad.transpose(1, 0, 2))
+    pts = g.to_unit(as_points(np.atleast_2d(points), 3))
+    grad = _gradients(pts, g, surface_tol * g.unit_diagonal)
+    out = np.empty((grad.shape[1], grad.shape[0], 3))
+    return np.multiply(grad.transpose(1, 0, 2), 1.0 / g.scale, out=out)  # grad phi scales as 1 / length
 
 
 def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_tol=SURFACE_TOL, chunk_size=2048,
@@ -702,10 +709,11 @@ def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_to
     stack = new[None] if single else new
     if stack.ndim != 3 or stack.shape[1:] != g.vertices.shape:
         raise ValueError(f"deformed cage has shape {new.shape}, rest cage {g.vertices.shape}")
-    pts = as_points(np.atleast_2d(points), 3)
-    tol = surface_tol * g.diagonal
+    pts = g.to_unit(as_points(np.atleast_2d(points), 3))
+    tol = surface_tol * g.unit_diagonal
     from ..jacobian import chunked_jacobians
 
-    out = chunked_jacobians(lambda s, e: _gradients(pts[s:e], g, tol).transpose(0, 2, 1), stack, len(pts),
-                            chunk_size=chunk_size, progress=progress)
+    # DF = sum_i v'_i grad phi_i^T = sum_i (v'_i / scale) (unit-frame grad phi_i)^T
+    out = chunked_jacobians(lambda s, e: _gradients(pts[s:e], g, tol).transpose(0, 2, 1), stack / g.scale,
+                            len(pts), chunk_size=chunk_size, progress=progress)
     return out[0] if single else out
