@@ -88,7 +88,8 @@ def bench_bind():
     cores = numba.get_num_threads()
     print(f"bind: {BIND_POINTS} points x {len(f)} faces ({len(v)} vertices), {cores} cores")
     g = green3d.CageGeometry(v, f)
-    outputs = np.zeros((len(x), len(v))), np.zeros((len(x), len(f))), np.zeros(len(x), dtype=np.bool_)
+    outputs = (np.zeros((len(x), len(v))), np.zeros((len(x), len(f))), np.zeros(len(x), dtype=np.bool_),
+               np.zeros(len(x)))
     for threads in sorted({cores, 1}, reverse=True):
         numba.set_num_threads(threads)
         for dtype in (np.float64, np.float32):
@@ -102,7 +103,7 @@ def bench_bind():
     numba.set_num_threads(cores)
 
 
-def bind_kernel_only(g, x, phi, psi, mask):
+def bind_kernel_only(g, x, phi, psi, mask, winding):
     """The bind kernel alone, writing into outputs that are already mapped.
 
     Uses gcdeform's private kernel: it separates the kernel's own speed from the
@@ -110,7 +111,7 @@ def bind_kernel_only(g, x, phi, psi, mask):
     """
     green3d._kernel(g.to_unit(x), g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces,
                     g.face_edges, g.face_consts, g.corner_ptr, g.corner_slots, 1e-12 * g.unit_diagonal, g.scale,
-                    green3d.LANES, numba.get_num_threads(), phi, psi, mask)
+                    green3d.LANES, numba.get_num_threads(), phi, psi, mask, winding)
 
 
 def bench_deform():

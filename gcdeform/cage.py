@@ -130,10 +130,15 @@ class UnitFrame:
 
 # ---------------------------------------------------------------- shared by the coordinate functions
 
-def coordinate_options(dtype, on_cage):
+OUTSIDE_OPTIONS = ("raise", "allow", "mask")
+
+
+def coordinate_options(dtype, on_cage, outside="raise"):
     """Check the options every coordinate function takes; returns the storage dtype."""
     if on_cage not in ("raise", "mask"):
         raise OptionError(f"on_cage must be 'raise' or 'mask', got {on_cage!r}")
+    if not isinstance(outside, str) or outside not in OUTSIDE_OPTIONS:
+        raise OptionError(f"outside must be one of {', '.join(map(repr, OUTSIDE_OPTIONS))}, got {outside!r}")
     dtype = np.dtype(dtype)
     if dtype not in (np.float64, np.float32):
         raise OptionError(f"dtype must be float64 or float32, got {dtype}")
@@ -162,15 +167,34 @@ def in_chunks(n, chunk_size, work, progress=None):
             progress(e, n)
 
 
-def on_cage_result(arrays, mask, on_cage, surface_tol):
-    """Zero the rows of points on the cage; return ``arrays`` (+ the mask) or raise."""
+def outside_mask(winding, on_cage):
+    """Points outside the cage: not on it, and winding number ``sum phi`` rounding to 0.
+
+    ``sum phi`` is 1 inside and 0 outside (1/2 on the surface, flagged by
+    ``on_cage``); a value that rounds to anything else is a cage that winds
+    around the point another number of times (see :func:`gcdeform.bind_points`).
+    """
+    return ~on_cage & (np.rint(winding) == 0)
+
+
+def on_cage_result(arrays, mask, on_cage, surface_tol, outside="allow", exterior=None, outside_error=None):
+    """Zero the rows of points on the cage; return ``arrays`` (+ the masks) or raise.
+
+    ``exterior`` (N,) marks the points outside (:func:`outside_mask`): with
+    ``outside="raise"`` the error ``outside_error(rows)`` returns is raised if
+    there are any, with ``"mask"`` the mask is returned after the on-cage one.
+    Points on the cage are reported first.
+    """
     for a in arrays:
         a[mask] = 0.0
-    if on_cage == "mask":
-        return tuple(arrays) + (mask,)
-    if mask.any():
+    if on_cage == "raise" and mask.any():
         raise PointsOnCageError(np.flatnonzero(mask), surface_tol)
-    return tuple(arrays)
+    out = tuple(arrays) + ((mask,) if on_cage == "mask" else ())
+    if outside == "mask":
+        out += (exterior,)
+    elif outside == "raise" and exterior.any():
+        raise outside_error(np.flatnonzero(exterior))
+    return out
 
 
 def as_cells(vertices, cells, dim, least, what):

@@ -12,7 +12,7 @@ def green_coordinates(points, vertices, faces=None, **options):
     3D: ``points`` (N,3), ``vertices`` (V,3), ``faces`` (T,3) counter-clockwise
     seen from outside -> phi (N,V), psi (N,T). See
     :func:`gcdeform.kernels.green3d.green_coordinates_3d` for the options
-    (``dtype``, ``surface_tol``, ``on_cage``, ``progress``).
+    (``dtype``, ``surface_tol``, ``on_cage``, ``outside``, ``progress``).
 
     2D: ``points`` (N,2), ``vertices`` (V,2) one counter-clockwise polygon, or a
     list of (Vk,2) loops (outer counter-clockwise, holes clockwise); ``faces``
@@ -21,6 +21,18 @@ def green_coordinates(points, vertices, faces=None, **options):
     :func:`gcdeform.kernels.green2d.green_coordinates_2d` for the options (also
     ``gradients``).
 
+    The points must lie inside the cage. On the cage (``on_cage``) the
+    integrals are singular: ``"raise"`` (default) raises
+    :class:`gcdeform.PointsOnCageError`, ``"mask"`` zeroes their rows and
+    returns a mask. Outside it (``outside``; the winding number ``sum phi`` is
+    ~0 there) the coordinates reproduce nothing -- both sums vanish, so a point
+    deformed by them goes to the origin: ``"raise"`` (default) raises
+    :class:`gcdeform.PointsOutsideCageError` with their indices, ``"allow"``
+    returns the raw integrals, ``"mask"`` returns them and a mask. The masks
+    follow the arrays, the on-cage mask first:
+    ``phi, psi[, dphi, dpsi][, on_cage][, outside]``. To extend the coordinates
+    outside the cage, use :func:`bind_points` with exit faces.
+
     Nothing depends on the units: the kernels work in the cage's unit frame
     (:func:`gcdeform.cage.normalize`), phi is the same at any scale and psi
     scales with the cage (3D; 2D psi also has a log term, see
@@ -28,7 +40,7 @@ def green_coordinates(points, vertices, faces=None, **options):
 
     Example
     -------
-    >>> import gcdeform
+    >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> phi, psi = gcdeform.green_coordinates([[0.5, 0.5, 0.5]], v, f)
     >>> phi.shape, psi.shape
@@ -36,6 +48,21 @@ def green_coordinates(points, vertices, faces=None, **options):
     >>> phi, psi = gcdeform.green_coordinates([[0.3, 0.6]], [[0, 0], [1, 0], [1, 1], [0, 1]])
     >>> phi.shape, psi.shape
     ((1, 4), (1, 4))
+    >>> try:                                         # outside: an error names the points
+    ...     gcdeform.green_coordinates([[0.5, 0.5, 0.5], [2, .5, .5]], v, f)
+    ... except gcdeform.PointsOutsideCageError as e:
+    ...     print(e.indices.tolist(), e.distances.tolist())
+    [1] [1.0]
+    >>> x = [[0.5, 0.5, 0.5], [0.5, 0.5, 1.0], [2.0, 0.5, 0.5]]   # inside, on the cage, outside
+    >>> phi, psi, on, out = gcdeform.green_coordinates(x, v, f, on_cage="mask", outside="mask")
+    >>> on.tolist(), out.tolist()
+    ([False, True, False], [False, False, True])
+    >>> np.abs(phi.sum(axis=1)).round(12).tolist()   # the winding number; the on-cage row is zeroed
+    [1.0, 0.0, 0.0]
+    >>> phi, psi = gcdeform.green_coordinates(x[2:], v, f, outside="allow")
+    >>> y = gcdeform.deform(phi, psi, v, v, f)   # the rest cage sends the outside point to the origin
+    >>> bool(np.abs(y).max() < 1e-12)
+    True
     """
     from .kernels.green2d import is_loop_list
 
@@ -105,8 +132,8 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     exit_faces = _exit_candidates(exit_faces, len(cells))
     # the kernels work in the cage's unit frame and return psi in the caller's units; the exterior and
     # on-cage rows below are handled in the unit frame too (g.to_unit), then mapped back
-    phi, psi, on = coordinates(pts, g.vertices, cells, cage=g, on_cage="mask", surface_tol=tol, dtype=dtype,
-                               progress=progress)
+    phi, psi, on = coordinates(pts, g.vertices, cells, cage=g, on_cage="mask", outside="allow", surface_tol=tol,
+                               dtype=dtype, progress=progress)
     winding = np.rint(phi.sum(axis=1, dtype=np.float64))
     twice = np.flatnonzero(~on & (winding != 0) & (winding != 1))
     if twice.size:

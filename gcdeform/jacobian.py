@@ -26,8 +26,8 @@ def _gradient_rows_2d(pts, g):
     :func:`gradient_rows_3d`)."""
     from .kernels.green2d import unit_frame_coordinates_2d
 
-    (_, _, dphi, dpsi), on = unit_frame_coordinates_2d(pts, g, SURFACE_TOL * g.unit_diagonal, gradients=True,
-                                                       real=False)
+    (_, _, dphi, dpsi), on, _ = unit_frame_coordinates_2d(pts, g, SURFACE_TOL * g.unit_diagonal, gradients=True,
+                                                          real=False)
     dphi[on], dpsi[on] = 0.0, 0.0  # singular on the cage (as green_coordinates_2d's on_cage="mask" rows)
     return np.concatenate([dphi.transpose(1, 2, 0), dpsi.transpose(1, 2, 0)])
 

@@ -66,7 +66,7 @@ def test_agrees_with_quadrature(case):
     v, e = polygon_edges(loops)
     x, n_in = quadrature_points(rng, v, e)
     assert np.all(inside_polygon(x[:n_in], v, e)) and not np.any(inside_polygon(x[n_in:], v, e))
-    phi, psi = gcdeform.green_coordinates(x, loops)
+    phi, psi = gcdeform.green_coordinates(x, loops, outside="allow")
     phi_q, psi_q = green_coordinates_quadrature_2d(x, v, e)
     assert np.abs(phi - phi_q).max() <= 1e-12
     assert np.abs(psi - psi_q).max() <= 1e-12
@@ -86,7 +86,7 @@ def test_partition_of_unity_and_linear_reproduction(seed):
     phi, psi = green_coordinates_2d(ins, v, e)
     assert np.abs(phi.sum(1) - 1).max() <= 1e-12
     assert np.abs(reproduce(phi, psi, v, e) - ins).max() / diag <= 1e-12
-    phi, psi = green_coordinates_2d(out, v, e)
+    phi, psi = green_coordinates_2d(out, v, e, outside="allow")
     assert np.abs(phi.sum(1)).max() <= 1e-12
     assert np.abs(reproduce(phi, psi, v, e)).max() / diag <= 1e-12
 
@@ -97,7 +97,7 @@ def test_far_away_points_keep_their_precision():
     diag = bounding_diagonal(v)
     d = np.random.default_rng(6).normal(size=(20, 2))
     x = d / np.linalg.norm(d, axis=1, keepdims=True) * np.logspace(1, 4, 20)[:, None] * diag
-    phi, psi = green_coordinates_2d(x, v, e)
+    phi, psi = green_coordinates_2d(x, v, e, outside="allow")
     assert np.abs(phi.sum(1)).max() <= 1e-13
     assert np.abs(reproduce(phi, psi, v, e)).max() / diag <= 1e-12
     phi_q, psi_q = green_coordinates_quadrature_2d(x[::4], v, e)
@@ -117,7 +117,7 @@ def test_polygon_with_a_hole():
     assert np.abs(phi.sum(1) - 1).max() <= 1e-12
     assert np.abs(reproduce(phi, psi, v, e) - ins).max() / diag <= 1e-12
     for x in (in_hole, out):
-        phi, psi = gcdeform.green_coordinates(x, loops)
+        phi, psi = gcdeform.green_coordinates(x, loops, outside="allow")
         assert np.abs(phi.sum(1)).max() <= 1e-12
         assert np.abs(reproduce(phi, psi, v, e)).max() / diag <= 1e-12
 
@@ -196,7 +196,7 @@ def test_near_the_cage(delta, offset):
     v = v0 + offset
     ins = inside_polygon(x - offset, v0, e)
     assert 0.2 < ins.mean() < 0.8
-    phi, psi, dphi, dpsi = green_coordinates_2d(x, v, e, gradients=True)
+    phi, psi, dphi, dpsi = green_coordinates_2d(x, v, e, gradients=True, outside="allow")
     for a in (phi, psi, dphi, dpsi):
         assert np.all(np.isfinite(a))
     # measured: ~5e-16 at both distances (the brief asked for 1e-7)
@@ -239,7 +239,7 @@ def test_jacobian_is_conformal(seed):
     diag = bounding_diagonal(v)
     ins, out = sample(rng, v, e, 2000, 1e-3)
     x = np.vstack([ins, out[:100]])
-    phi, psi, dphi, dpsi = green_coordinates_2d(x, v, e, gradients=True)
+    phi, psi, dphi, dpsi = green_coordinates_2d(x, v, e, gradients=True, outside="allow")
     w = random_deformation(rng, v)
     jac = jacobian_2d(dphi, dpsi, v, w, e)
     size = np.linalg.norm(jac, axis=(1, 2))
@@ -288,12 +288,12 @@ def test_gradients_match_finite_differences(seed):
     diag = bounding_diagonal(v)
     ins, out = sample(rng, v, e, 400, 2e-2)
     x = np.vstack([ins[:30], out[:20]])
-    phi, psi, dphi, dpsi = green_coordinates_2d(x, v, e, gradients=True)
-    p0, s0 = green_coordinates_2d(x, v, e)
+    phi, psi, dphi, dpsi = green_coordinates_2d(x, v, e, gradients=True, outside="allow")
+    p0, s0 = green_coordinates_2d(x, v, e, outside="allow")
     assert np.array_equal(phi, p0) and np.array_equal(psi, s0)
     h = 1e-6 * diag
-    fd_phi = central_difference(lambda y: green_coordinates_2d(y, v, e)[0], x, h)
-    fd_psi = central_difference(lambda y: green_coordinates_2d(y, v, e)[1], x, h)
+    fd_phi = central_difference(lambda y: green_coordinates_2d(y, v, e, outside="allow")[0], x, h)
+    fd_psi = central_difference(lambda y: green_coordinates_2d(y, v, e, outside="allow")[1], x, h)
     for fd, an in ((fd_phi, dphi), (fd_psi, dpsi)):
         scale = np.abs(an).max(axis=(1, 2), keepdims=True)  # per point
         assert np.abs(fd - an).max(axis=(1, 2), keepdims=True).max() <= 1e-6 * scale.min()
@@ -370,7 +370,7 @@ def test_values_near_the_cage_agree_with_quadrature(delta):
     # the individual coordinates, not only their sums, stay accurate next to edges and vertices
     v, e = polygon_edges(star_polygon(22, 16))
     x = near_points(v, e, delta)[::5]
-    phi, psi = green_coordinates_2d(x, v, e)
+    phi, psi = green_coordinates_2d(x, v, e, outside="allow")
     phi_q, psi_q = green_coordinates_quadrature_2d(x, v, e)
     assert np.abs(phi - phi_q).max() <= 1e-14  # measured: 2e-16
     assert np.abs(psi - psi_q).max() <= 1e-14

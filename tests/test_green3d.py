@@ -44,7 +44,7 @@ def test_agrees_with_quadrature(seed):
     rng = np.random.default_rng(seed)
     v, f = star_cage(seed, subdivisions=0)
     pts, n_in = quadrature_points(v, f, rng)
-    phi, psi = gcdeform.green_coordinates(pts, v, f)
+    phi, psi = gcdeform.green_coordinates(pts, v, f, outside="allow")
     phi_q, psi_q = green_coordinates_quadrature(pts, v, f)
     assert np.abs(phi - phi_q).max() <= 1e-12
     assert np.abs(psi - psi_q).max() <= 1e-12
@@ -65,7 +65,7 @@ def test_partition_of_unity_and_linear_reproduction(seed):
     assert np.abs(phi.sum(1) - 1).max() <= 1e-12
     assert np.abs(reproduce(phi, psi, v, f) - inside).max() / diag <= 1e-12
     assert np.all(psi > 0)
-    phi, psi = gcdeform.green_coordinates(outside, v, f)
+    phi, psi = gcdeform.green_coordinates(outside, v, f, outside="allow")
     assert np.abs(phi.sum(1)).max() <= 1e-12
     assert np.abs(reproduce(phi, psi, v, f)).max() / diag <= 1e-12
 
@@ -136,7 +136,7 @@ def test_near_the_cage(delta):
     assert np.abs(reproduce(phi, psi, v, f) - x).max() / diag <= 1e-7
     assert np.abs(phi.sum(1) - 1).max() <= 1e-7
     x = near_points(v, f, delta, +1)
-    phi, psi = gcdeform.green_coordinates(x, v, f)
+    phi, psi = gcdeform.green_coordinates(x, v, f, outside="allow")
     assert np.all(np.isfinite(phi)) and np.all(np.isfinite(psi))
     assert np.abs(reproduce(phi, psi, v, f)).max() / diag <= 1e-7
     assert np.abs(phi.sum(1)).max() <= 1e-7
@@ -169,7 +169,7 @@ def test_torus_cage():
     phi, psi = gcdeform.green_coordinates(inside, v, f)
     assert np.abs(phi.sum(1) - 1).max() <= 1e-12
     assert np.abs(reproduce(phi, psi, v, f) - inside).max() <= 1e-12
-    phi, psi = gcdeform.green_coordinates(hole, v, f)
+    phi, psi = gcdeform.green_coordinates(hole, v, f, outside="allow")
     assert np.abs(phi.sum(1)).max() <= 1e-12
     assert np.abs(reproduce(phi, psi, v, f)).max() <= 1e-12
 

@@ -17,8 +17,8 @@ def test_gradients_match_finite_differences(seed):
     x = np.vstack([inside_ball_points(rng, 30, 0.5), rng.normal(size=(10, 3)) * 2.5])
     dphi, dpsi = gcdeform.green_gradients_3d(x, v, f)
     h = 1e-5
-    fd_phi = central_difference(lambda y: gcdeform.green_coordinates(y, v, f)[0], x, h)
-    fd_psi = central_difference(lambda y: gcdeform.green_coordinates(y, v, f)[1], x, h)
+    fd_phi = central_difference(lambda y: gcdeform.green_coordinates(y, v, f, outside="allow")[0], x, h)
+    fd_psi = central_difference(lambda y: gcdeform.green_coordinates(y, v, f, outside="allow")[1], x, h)
     assert np.abs(dphi - fd_phi).max() <= 1e-6 * np.abs(dphi).max()
     assert np.abs(dpsi - fd_psi).max() <= 1e-6 * np.abs(dpsi).max()
     # grad of sum phi = 0 inside and outside; grad of the reproduction = identity inside

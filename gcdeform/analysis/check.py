@@ -151,7 +151,7 @@ def _winding_findings(v, cells, outward):
         step = 1e-4 * np.sqrt(size[j]) if k == 3 else 1e-4 * size[j]
         probes.append(v[cells[j]].mean(axis=0) - step * outward[j] / size[j])
         which.append(c)
-    w = green_coordinates(np.array(probes), v, cells, on_cage="mask")[0].sum(axis=1)
+    w = green_coordinates(np.array(probes), v, cells, on_cage="mask", outside="allow")[0].sum(axis=1)
     wrong = [(c, int(np.rint(x))) for c, x in zip(which, w) if abs(x - 1.0) > 0.25]
     if not wrong:
         return []

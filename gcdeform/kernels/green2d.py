@@ -73,9 +73,11 @@ from ..cage import (
     in_chunks,
     normalize,
     on_cage_result,
+    outside_mask,
 )
 from ..constants import DEGENERATE_TOL, INV2PI, INV4PI, LANES, POINT_CHUNK, SURFACE_TOL
 from ..deformation import deform_basis
+from .distance import outside_points_error
 from .jit import KERNEL, worker_count
 from .simdmath import atan2, log_inplace
 
@@ -198,8 +200,9 @@ class CageGeometry2D(UnitFrame):
 
 @njit(**KERNEL, parallel=True)  # a division by zero must not raise in a worker
 def _kernel(points, cv, edges, edge_vec, edge_len, tol, psi_scale, psi_shift, grad_scale, lanes, workers,
-            want_grad, phi_out, psi_out, dphi_out, dpsi_out, on_cage):
-    """Fill phi_out (N,V), psi_out (N,E), on_cage (N,) and, if want_grad, dphi_out (N,V,2), dpsi_out (N,E,2).
+            want_grad, phi_out, psi_out, dphi_out, dpsi_out, on_cage, winding):
+    """Fill phi_out (N,V), psi_out (N,E), on_cage (N,), winding (N,) = sum phi and, if want_grad,
+    dphi_out (N,V,2), dpsi_out (N,E,2).
 
     Points, cage and ``tol`` are in the cage's unit frame; the outputs are
     stored as psi_scale psi + psi_shift and grad_scale grad phi (the caller's
@@ -330,8 +333,11 @@ def _kernel(points, cv, edges, edge_vec, edge_len, tol, psi_scale, psi_shift, gr
                 q = p0 + p
                 if q < n:
                     on_cage[q] = flag[p] > 0.0
+                    tot = 0.0
                     for i in range(nv):
                         phi_out[q, i] = phi[i, p]
+                        tot += phi[i, p]
+                    winding[q] = tot
                     for e in range(ne):
                         psi_out[q, e] = psi[e, p] * psi_scale + psi_shift[e]
                     if want_grad:
@@ -344,7 +350,8 @@ def _kernel(points, cv, edges, edge_vec, edge_len, tol, psi_scale, psi_shift, gr
 
 
 def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surface_tol=SURFACE_TOL,
-                         on_cage="raise", chunk_size=POINT_CHUNK, progress=None, gradients=False, cage=None):
+                         on_cage="raise", outside="raise", chunk_size=POINT_CHUNK, progress=None, gradients=False,
+                         cage=None):
     """2D Green Coordinates of ``points`` w.r.t. a closed polygon cage.
 
     Parameters
@@ -363,6 +370,12 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
         diagonal) to the cage are on the cage.
     on_cage : ``"raise"`` -> :class:`PointsOnCageError` naming them;
         ``"mask"`` -> also return a boolean (N,) mask; their rows are zero.
+    outside : points outside the cage (winding number ``sum phi`` ~ 0), where
+        the coordinates reproduce nothing: ``"raise"`` ->
+        :class:`PointsOutsideCageError` naming them (farthest first);
+        ``"allow"`` -> return their raw integrals; ``"mask"`` -> the raw
+        integrals and a boolean (N,) mask, after the on-cage mask if that is
+        asked for too. A point on the cage is never outside.
     chunk_size : points per kernel call (bounds the time between progress
         callbacks and Ctrl-C checks; memory is bounded regardless).
     progress : optional callable ``progress(done, total)``.
@@ -372,7 +385,7 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
 
     Returns
     -------
-    phi : (N,V), psi : (N,E) [, dphi : (N,V,2), dpsi : (N,E,2)] [, on_cage : (N,) bool]
+    phi : (N,V), psi : (N,E) [, dphi : (N,V,2), dpsi : (N,E,2)] [, on_cage : (N,) bool] [, outside : (N,) bool]
 
     Inside the cage ``phi.sum(1) == 1`` and ``phi @ V + psi @ n == points``.
     The kernel works in the cage's unit frame (:func:`gcdeform.cage.normalize`):
@@ -385,21 +398,25 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     >>> phi, psi = gcdeform.green_coordinates_2d([[0.3, 0.6]], square)
     >>> round(float(phi.sum()), 12), phi.shape, psi.shape
     (1.0, (1, 4), (1, 4))
+    >>> phi, psi, out = gcdeform.green_coordinates_2d([[0.3, 0.6], [1.5, 0.5]], square, outside="mask")
+    >>> out.tolist(), np.abs(phi.sum(1)).round(12).tolist()
+    ([False, True], [1.0, 0.0])
     """
-    dtype = coordinate_options(dtype, on_cage)
+    dtype = coordinate_options(dtype, on_cage, outside)
     g = cage if cage is not None else CageGeometry2D(vertices, edges)
     g.check_storage(dtype)
     pts = g.to_unit(as_points(points, 2))
-    arrays, mask = unit_frame_coordinates_2d(pts, g, surface_tol * g.unit_diagonal, dtype=dtype,
+    arrays, mask, winding = unit_frame_coordinates_2d(pts, g, surface_tol * g.unit_diagonal, dtype=dtype,
                                                       gradients=gradients, chunk_size=chunk_size, progress=progress)
-    return on_cage_result(arrays, mask, on_cage, surface_tol)
+    return on_cage_result(arrays, mask, on_cage, surface_tol, outside, outside_mask(winding, mask),
+                          lambda rows: outside_points_error(rows, pts, g, g.edges))
 
 
 def unit_frame_coordinates_2d(pts, g, tol, *, dtype=np.float64, gradients=False, chunk_size=POINT_CHUNK,
                               progress=None, real=True):
     """The 2D kernel over points ``pts`` (N,2) already in the unit frame of ``g``, within ``tol`` (unit frame).
 
-    Returns ``([phi, psi] (+ [dphi, dpsi] if gradients), on_cage (N,))``;
+    Returns ``([phi, psi] (+ [dphi, dpsi] if gradients), on_cage (N,), winding (N,))``;
     psi and dphi in the caller's units (``real``) or in the unit frame.
     """
     n, nv, ne = pts.shape[0], g.unit_vertices.shape[0], g.edges.shape[0]
@@ -409,14 +426,16 @@ def unit_frame_coordinates_2d(pts, g, tol, *, dtype=np.float64, gradients=False,
     dphi = np.empty((ng, nv, 2), dtype=dtype)
     dpsi = np.empty((ng, ne, 2), dtype=dtype)
     mask = np.zeros(n, dtype=np.bool_)
+    winding = np.empty(n)
     psi_scale, psi_shift, grad_scale = (g.scale, g.psi_shift, 1.0 / g.scale) if real else (1.0, np.zeros(ne), 1.0)
 
     def work(s, e):
         _kernel(pts[s:e], g.unit_vertices, g.edges, g.edge_vec, g.edge_len, tol, psi_scale, psi_shift, grad_scale,
-                LANES, worker_count(), bool(gradients), phi[s:e], psi[s:e], dphi[s:e], dpsi[s:e], mask[s:e])
+                LANES, worker_count(), bool(gradients), phi[s:e], psi[s:e], dphi[s:e], dpsi[s:e], mask[s:e],
+                winding[s:e])
 
     in_chunks(n, chunk_size, work, progress)
-    return ([phi, psi, dphi, dpsi] if gradients else [phi, psi]), mask
+    return ([phi, psi, dphi, dpsi] if gradients else [phi, psi]), mask, winding
 
 
 def jacobian_2d(dphi, dpsi, rest_vertices, deformed_vertices, edges):

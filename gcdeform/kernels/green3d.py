@@ -72,9 +72,11 @@ from ..cage import (  # noqa: F401
     face_cross,
     in_chunks,
     on_cage_result,
+    outside_mask,
     unique_edges,
 )
 from ..constants import INV2PI, INV4PI, LANES, POINT_CHUNK, SURFACE_TOL
+from .distance import outside_points_error
 from .jit import KERNEL, KERNEL_FMA, worker_count
 from .simdmath import atan2, log_ratio, prefer_512bit_vectors
 
@@ -252,11 +254,14 @@ def _face_stage(vtx, edg, faces, face_edges, consts, tol, lanes, fac):
 
 
 @njit(**KERNEL_FMA)
-def _store_phi(fac, corner_ptr, corner_slots, lanes, acc, p0, phi_out):
-    """phi_out[p0 + p, i] = sum of the contributions of the corners at vertex i."""
+def _store_phi(fac, corner_ptr, corner_slots, lanes, acc, tot, p0, phi_out, winding):
+    """phi_out[p0 + p, i] = sum of the contributions of the corners at vertex i;
+    winding[p0 + p] = sum_i phi_i, in float64 whatever phi_out's dtype."""
     prefer_512bit_vectors()
     m = min(lanes, phi_out.shape[0] - p0)
     flat = fac.reshape(-1)
+    for p in range(lanes):
+        tot[p] = 0.0
     for i in range(phi_out.shape[1]):
         for p in range(lanes):
             acc[p] = 0.0
@@ -264,8 +269,12 @@ def _store_phi(fac, corner_ptr, corner_slots, lanes, acc, p0, phi_out):
             src = flat[corner_slots[c]:]
             for p in range(lanes):
                 acc[p] += src[p]
+        for p in range(lanes):
+            tot[p] += acc[p]
         for p in range(m):
             phi_out[p0 + p, i] = acc[p]
+    for p in range(m):
+        winding[p0 + p] = tot[p]
 
 
 @njit(**KERNEL_FMA)
@@ -293,8 +302,8 @@ def _store_psi(fac, dmin, tol2, psi_scale, lanes, p0, psi_out, on_cage):
 
 @njit(**KERNEL_FMA, parallel=True)
 def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_consts,
-            corner_ptr, corner_slots, tol, psi_scale, lanes, threads, phi_out, psi_out, on_cage):
-    """Fill phi_out (N,V), psi_out (N,T) and on_cage (N,) for ``points`` (N,3).
+            corner_ptr, corner_slots, tol, psi_scale, lanes, threads, phi_out, psi_out, on_cage, winding):
+    """Fill phi_out (N,V), psi_out (N,T), on_cage (N,) and winding (N,) = sum phi for ``points`` (N,3).
 
     Points, cage tables and ``tol`` are in the cage's unit frame; psi is stored
     times ``psi_scale`` (the frame's scale: psi in the caller's units at no
@@ -311,6 +320,7 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges
         pts = np.empty(3 * _S)
         dmin = np.empty(_S)
         scratch = np.empty(_S)
+        total = np.empty(_S)
         vtx = np.empty((nv, 4 * _S))
         edg = np.empty((ne, 2 * _S))
         fac = np.empty((nt, 4 * _S))
@@ -320,12 +330,12 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges
             vertex_stage(pts, cv, lanes, vtx, dmin)
             _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg)
             _face_stage(vtx, edg, faces, face_edges, face_consts, tol, lanes, fac)
-            _store_phi(fac, corner_ptr, corner_slots, lanes, scratch, p0, phi_out)
+            _store_phi(fac, corner_ptr, corner_slots, lanes, scratch, total, p0, phi_out, winding)
             _store_psi(fac, dmin, tol2, psi_scale, lanes, p0, psi_out, on_cage)
 
 
 def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=SURFACE_TOL,
-                         on_cage="raise", chunk_size=POINT_CHUNK, progress=None, cage=None):
+                         on_cage="raise", outside="raise", chunk_size=POINT_CHUNK, progress=None, cage=None):
     """3D Green Coordinates of ``points`` w.r.t. a closed triangle cage.
 
     Parameters
@@ -341,6 +351,13 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
         diagonal) to the cage surface are on the cage.
     on_cage : ``"raise"`` -> :class:`PointsOnCageError` naming them;
         ``"mask"`` -> also return a boolean (N,) mask; their rows are zero.
+    outside : points outside the cage (winding number ``sum phi`` ~ 0), where
+        the coordinates reproduce nothing (both sums vanish):
+        ``"raise"`` -> :class:`PointsOutsideCageError` naming them (farthest
+        first); ``"allow"`` -> return their raw integrals; ``"mask"`` -> the
+        raw integrals and a boolean (N,) mask, after the on-cage mask if that
+        is asked for too. A point on the cage is never outside.
+        (:func:`gcdeform.bind_points` extends them through exit faces.)
     chunk_size : points per kernel call (bounds the time between progress
         callbacks and Ctrl-C checks; memory is bounded regardless).
     progress : optional callable ``progress(done, total)``.
@@ -348,7 +365,7 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
 
     Returns
     -------
-    phi : (N,V) ndarray, psi : (N,T) ndarray [, on_cage : (N,) bool]
+    phi : (N,V) ndarray, psi : (N,T) ndarray [, on_cage : (N,) bool] [, outside : (N,) bool]
 
     Inside the cage ``phi.sum(1) == 1`` and ``phi @ V + psi @ n == points``.
     The kernel works in the cage's unit frame (:func:`gcdeform.cage.normalize`):
@@ -361,8 +378,12 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     >>> phi, psi = gcdeform.green_coordinates([[0.5, 0.5, 0.5]], v, f)
     >>> round(float(phi.sum()), 12)
     1.0
+    >>> phi, psi, on, out = gcdeform.green_coordinates([[0.5, 0.5, 0.5], [1.0, 0.5, 0.5], [2.0, 0.5, 0.5]],
+    ...                                                v, f, on_cage="mask", outside="mask")
+    >>> on.tolist(), out.tolist(), np.abs(phi.sum(1)).round(12).tolist()   # the on-cage row is zero
+    ([False, True, False], [False, False, True], [1.0, 0.0, 0.0])
     """
-    dtype = coordinate_options(dtype, on_cage)
+    dtype = coordinate_options(dtype, on_cage, outside)
     g = cage if cage is not None else CageGeometry(vertices, faces)
     g.check_storage(dtype)
     pts = g.to_unit(as_points(points, 3))
@@ -370,13 +391,15 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     phi = np.empty((n, g.vertices.shape[0]), dtype=dtype)
     psi = np.empty((n, g.faces.shape[0]), dtype=dtype)
     mask = np.zeros(n, dtype=np.bool_)
+    winding = np.empty(n)
     tol = surface_tol * g.unit_diagonal
 
     def work(s, e):
         _kernel(pts[s:e], g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
                 g.face_consts, g.corner_ptr, g.corner_slots, tol, g.scale, LANES, worker_count(),
-                phi[s:e], psi[s:e], mask[s:e])
+                phi[s:e], psi[s:e], mask[s:e], winding[s:e])
 
     in_chunks(n, chunk_size, work, progress)
-    return on_cage_result([phi, psi], mask, on_cage, surface_tol)
+    return on_cage_result([phi, psi], mask, on_cage, surface_tol, outside, outside_mask(winding, mask),
+                          lambda rows: outside_points_error(rows, pts, g, g.faces))
 
