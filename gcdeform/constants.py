@@ -22,6 +22,15 @@ SURFACE_TOL = 1e-12
 #: ulps of the squared diagonal: only faces collapsed to rounding error fail.
 DEGENERATE_TOL = 1e-14
 
+#: Exit faces whose heights (or distances) to a point differ by at most this x
+#: cage diagonal, or whose triangle misses its projection by at most this in
+#: barycentric coordinates, tie: the lowest face index wins. Ties are common --
+#: a point whose nearest cage feature is a vertex or an edge is equally far
+#: from every face around it -- and rounding must not decide them (it would
+#: depend on the units and the position of the input). Far above rounding
+#: (1e-16), far below any meaningful modelling distance.
+EXIT_TIE_TOL = 1e-12
+
 #: A mesh bound to a 2D cage must be planar: z may vary by at most this x its
 #: largest coordinate (rounding of a plane written in text).
 PLANAR_TOL = 1e-12

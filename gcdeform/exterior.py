@@ -19,8 +19,11 @@ face).
 **Assignment rule** (one exit face per exterior point): among the exit faces
 whose outer side the point is on (a_4 > 0) and whose closed triangle contains
 its projection (all a_k >= 0), the lowest one (smallest a_4); if there is none,
-the exit face nearest to the point (Euclidean distance to the triangle).
-Seams appear where the assignment changes.
+the exit face nearest to the point (Euclidean distance to the triangle). Ties
+-- heights or distances within ``EXIT_TIE_TOL`` x the cage diagonal, as for
+all the faces around the vertex nearest to a point -- go to the lowest face
+index, so that rounding (and with it the units) never decides. Seams appear
+where the assignment changes.
 
 **On the surface** the integrals are singular; the value reported is the limit
 from the interior side, from the jump relation of the double-layer potential:
@@ -37,7 +40,8 @@ takes it), and :func:`surface_limit` returns unit-frame psi
 
 import numpy as np
 
-from .cage import closest_points_on_triangles
+from .cage import bounding_diagonal, closest_points_on_triangles
+from .constants import EXIT_TIE_TOL
 from .kernels.distance import distance_to_cage
 
 
@@ -97,14 +101,15 @@ def assign_exit_faces(points, vertices, faces, candidates):
     cand = np.unique(np.asarray(candidates, dtype=np.int64))
     best = np.full(len(p), -1, dtype=np.int64)
     best_h = np.full(len(p), np.inf)
-    for r in cand:
+    tie = EXIT_TIE_TOL * bounding_diagonal(vertices)
+    for r in cand:  # in increasing order: a tie keeps the lower index
         a, h = exit_face_affine(p, vertices, faces, np.full(len(p), r))
-        ok = (h > 0) & np.all(a >= 0, axis=1) & (h < best_h)
+        ok = (h > 0) & np.all(a >= -EXIT_TIE_TOL, axis=1) & (h < best_h - tie)
         best[ok] = r
         best_h[ok] = h[ok]
     rest = best < 0
     if rest.any():
-        _, near = distance_to_cage(p[rest], vertices, np.asarray(faces)[cand])
+        _, near = distance_to_cage(p[rest], vertices, np.asarray(faces)[cand], tie=tie)
         best[rest] = cand[near]
     return best
 

@@ -56,40 +56,51 @@ def _triangle_distance2(px, py, pz, a, b, c):
     return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
 
 
+@njit(**KERNEL, inline="always")
+def _closer(d2, best2, bestd, tie):
+    """Whether squared distance d2 beats the best so far (bestd = sqrt(best2)) by more than ``tie``."""
+    if tie == 0.0:
+        return d2 < best2
+    lim = bestd - tie
+    return lim > 0.0 and d2 < lim * lim
+
+
 @njit(**KERNEL, parallel=True)
-def _distance_3d(points, corners, dist, near):
+def _distance_3d(points, corners, tie, dist, near):
     for i in prange(points.shape[0]):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        best, arg = np.inf, 0
+        best2, bestd, arg = np.inf, np.inf, 0
         for t in range(corners.shape[0]):
             d2 = _triangle_distance2(px, py, pz, corners[t, 0], corners[t, 1], corners[t, 2])
-            if d2 < best:
-                best, arg = d2, t
-        dist[i] = np.sqrt(best)
+            if _closer(d2, best2, bestd, tie):
+                best2, bestd, arg = d2, np.sqrt(d2), t
+        dist[i] = np.sqrt(best2)
         near[i] = arg
 
 
 @njit(**KERNEL, parallel=True)
-def _distance_2d(points, corners, dist, near):
+def _distance_2d(points, corners, tie, dist, near):
     for i in prange(points.shape[0]):
         px, py = points[i, 0], points[i, 1]
-        best, arg = np.inf, 0
+        best2, bestd, arg = np.inf, np.inf, 0
         for e in range(corners.shape[0]):
             ax, ay = corners[e, 0, 0], corners[e, 0, 1]
             ex, ey = corners[e, 1, 0] - ax, corners[e, 1, 1] - ay
             t = min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)))
             d2 = (px - ax - t * ex) ** 2 + (py - ay - t * ey) ** 2
-            if d2 < best:
-                best, arg = d2, e
-        dist[i] = np.sqrt(best)
+            if _closer(d2, best2, bestd, tie):
+                best2, bestd, arg = d2, np.sqrt(d2), e
+        dist[i] = np.sqrt(best2)
         near[i] = arg
 
 
-def distance_to_cage(points, vertices, faces):
+def distance_to_cage(points, vertices, faces, *, tie=0.0):
     """Unsigned distance of each point to the cage surface, and the nearest face.
 
     points (N,d) -> (dist (N,), face (N,) int64), for triangle faces (T,3) in 3D
-    or edges (E,2) in 2D. Ties go to the lowest face index.
+    or edges (E,2) in 2D. Ties go to the lowest face index; with ``tie`` > 0
+    (absolute), a face replaces a lower one only if it is closer by more than
+    ``tie`` (the distance reported is then the chosen face's).
 
     Example
     -------
@@ -105,7 +116,7 @@ def distance_to_cage(points, vertices, faces):
     dist = np.empty(len(p))
     near = np.empty(len(p), dtype=np.int64)
     if len(p):
-        (_distance_2d if corners.shape[1] == 2 else _distance_3d)(p, corners, dist, near)
+        (_distance_2d if corners.shape[1] == 2 else _distance_3d)(p, corners, float(tie), dist, near)
     return dist, near
 
 
