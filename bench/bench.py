@@ -37,8 +37,8 @@ import trimesh
 
 import gcdeform
 import gcdeform.io.bindfile
-from gcdeform.kernels import green3d
 from gcdeform.cage import signed_volume
+from gcdeform.kernels import green3d
 
 BIND_POINTS = 100_000
 DEFORM_POINTS = 200_000

@@ -172,7 +172,8 @@ def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float6
     if kind != "mvc":
         raise OptionError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
     if exit_faces is not None:
-        raise OptionError("exit faces apply to Green Coordinates only (mean value coordinates extend outside as they are)")
+        raise OptionError("exit faces apply to Green Coordinates only "
+                          "(mean value coordinates extend outside as they are)")
     if np.shape(vertices)[-1] != 3:
         raise OptionError("mean value coordinates are implemented for 3D cages only")
     from .kernels.mvc import mean_value_coordinates

@@ -151,9 +151,9 @@ def surface_limit(points, geometry, tol):
         q = closest_points_on_triangles(eta, x[:, 0], x[:, 1], x[:, 2])
         on = np.linalg.norm(q - eta, axis=1) <= tol
         e = v - eta
-        l = np.linalg.norm(e, axis=1)
+        dist = np.linalg.norm(e, axis=1)  # l_k of the spec
         ea, eb = e[corners_a], e[corners_b]  # (T,3,3)
-        la, lb = l[corners_a], l[corners_b]
+        la, lb = dist[corners_a], dist[corners_b]
         d = v[corners_a] - v[corners_b]
         dl = np.linalg.norm(d, axis=2)
         jk = np.cross(eb, ea)  # J_k
@@ -167,7 +167,7 @@ def surface_limit(points, geometry, tol):
         singular = ~np.isfinite(c) | (cross2 <= (tol * dl) ** 2)  # eta on the edge's line segment
         c = np.where(singular, 0.0, c)
         h = np.einsum("ti,ti->t", e[f[:, 0]], g.normals)
-        l0, l1, l2 = l[f[:, 0]], l[f[:, 1]], l[f[:, 2]]
+        l0, l1, l2 = dist[f[:, 0]], dist[f[:, 1]], dist[f[:, 2]]
         den = l0 * l1 * l2 + dab[:, 2] * l2 + dab[:, 1] * l1 + dab[:, 0] * l0
         om = np.where(on, 0.0, np.arctan2(g.area2 * h, den) / (2 * np.pi))
         psi[n] = np.where(on, 0.0, -om * h) - np.sum(np.where(singular, 0.0, c * jn), axis=1)

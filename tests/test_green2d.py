@@ -2,16 +2,14 @@
 
 import numpy as np
 import pytest
+from cages import central_difference, distance_to_edges, inside_polygon, random_rotation_2d, star_polygon
+from quadrature import green_coordinates_quadrature_2d
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal
-from gcdeform.errors import CageError
 from gcdeform.deformation import edge_normals_2d
+from gcdeform.errors import CageError, PointsOnCageError
 from gcdeform.kernels.green2d import green_coordinates_2d, jacobian_2d, polygon_edges
-from gcdeform.errors import PointsOnCageError
-
-from cages import central_difference, distance_to_edges, inside_polygon, random_rotation_2d, star_polygon
-from quadrature import green_coordinates_quadrature_2d
 
 
 def reproduce(phi, psi, v, e):

@@ -2,12 +2,11 @@
 
 import numpy as np
 import pytest
+from cages import central_difference, inside_ball_points, random_rotation, star_cage
 
 import gcdeform
-from gcdeform.metrics import distortion, signed_singular_values
 from gcdeform.analysis.report import summarize, vertex_areas, weighted_quantile
-
-from cages import central_difference, inside_ball_points, random_rotation, star_cage
+from gcdeform.metrics import distortion, signed_singular_values
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -92,7 +91,7 @@ def test_weighted_statistics():
 
 
 def test_many_poses_take_the_matrix_product_path_and_agree():
-    from gcdeform import constants, jacobian
+    from gcdeform import constants
 
     rng = np.random.default_rng(6)
     v, f = star_cage(6, subdivisions=1)

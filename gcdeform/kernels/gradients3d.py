@@ -133,9 +133,12 @@ def _gradient_face_stage(vtx, edg, faces, face_edges, face_sigma, consts, lanes,
             out[7 * _S + p] = lam2 * wy + om * b2y - sk * ny + hh * (q02 * d0y + q12 * d1y + q22 * d2y)
             out[8 * _S + p] = lam2 * wz + om * b2z - sk * nz + hh * (q02 * d0z + q12 * d1z + q22 * d2z)
             # grad psi = 2A sum_k (C_k g_k + lambda_k grad C_k) + omega N - h grad omega
-            out[9 * _S + p] = a2 * (c0 * b0x + c1 * b1x + c2 * b2x + lam0 * d0x + lam1 * d1x + lam2 * d2x) + om * nx - h * wx
-            out[10 * _S + p] = a2 * (c0 * b0y + c1 * b1y + c2 * b2y + lam0 * d0y + lam1 * d1y + lam2 * d2y) + om * ny - h * wy
-            out[11 * _S + p] = a2 * (c0 * b0z + c1 * b1z + c2 * b2z + lam0 * d0z + lam1 * d1z + lam2 * d2z) + om * nz - h * wz
+            out[9 * _S + p] = (a2 * (c0 * b0x + c1 * b1x + c2 * b2x + lam0 * d0x + lam1 * d1x + lam2 * d2x)
+                               + om * nx - h * wx)
+            out[10 * _S + p] = (a2 * (c0 * b0y + c1 * b1y + c2 * b2y + lam0 * d0y + lam1 * d1y + lam2 * d2y)
+                                + om * ny - h * wy)
+            out[11 * _S + p] = (a2 * (c0 * b0z + c1 * b1z + c2 * b2z + lam0 * d0z + lam1 * d1z + lam2 * d2z)
+                                + om * nz - h * wz)
 
 
 @njit(**KERNEL_FMA)
