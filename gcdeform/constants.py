@@ -2,6 +2,10 @@
 
 Tolerances are relative: lengths are measured in units of the cage's (or the
 mesh's) bounding-box diagonal, so nothing depends on the units of the input.
+The kernels go further and work in the cage's unit frame
+(:func:`gcdeform.cage.normalize`: the bounding box centred at 0, its diagonal
+~1), so the absolute constants inside them (e.g. the clamps at 1e-300) hold
+for cages of any size.
 """
 
 import math
@@ -18,9 +22,25 @@ SURFACE_TOL = 1e-12
 #: ulps of the squared diagonal: only faces collapsed to rounding error fail.
 DEGENERATE_TOL = 1e-14
 
+#: Exit faces whose heights (or distances) to a point differ by at most this x
+#: cage diagonal, or whose triangle misses its projection by at most this in
+#: barycentric coordinates, tie: the lowest face index wins. Ties are common --
+#: a point whose nearest cage feature is a vertex or an edge is equally far
+#: from every face around it -- and rounding must not decide them (it would
+#: depend on the units and the position of the input). Far above rounding
+#: (1e-16), far below any meaningful modelling distance.
+EXIT_TIE_TOL = 1e-12
+
 #: A mesh bound to a 2D cage must be planar: z may vary by at most this x its
 #: largest coordinate (rounding of a plane written in text).
 PLANAR_TOL = 1e-12
+
+#: float32 storage of coordinates is refused for cages whose bounding-box
+#: diagonal lies outside this range: psi scales with the cage, and float32
+#: overflows at 3.4e38 and loses precision below 1.2e-38 (subnormals). 1e30 and
+#: 1e-30 leave eight decades for the size of psi relative to the diagonal
+#: (small faces, far points) and for the 2D shift log(scale) |e| / 2pi.
+FLOAT32_DIAGONALS = (1e-30, 1e30)
 
 # ----------------------------------------------------------------------------- sizes
 

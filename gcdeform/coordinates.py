@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from .constants import OUTSIDE_SAMPLE, SURFACE_TOL
-from .errors import CageError, OptionError, PointsOutsideCageError
+from .constants import SURFACE_TOL
+from .errors import CageError, OptionError
 
 
 def green_coordinates(points, vertices, faces=None, **options):
@@ -12,7 +12,7 @@ def green_coordinates(points, vertices, faces=None, **options):
     3D: ``points`` (N,3), ``vertices`` (V,3), ``faces`` (T,3) counter-clockwise
     seen from outside -> phi (N,V), psi (N,T). See
     :func:`gcdeform.kernels.green3d.green_coordinates_3d` for the options
-    (``dtype``, ``surface_tol``, ``on_cage``, ``progress``).
+    (``dtype``, ``surface_tol``, ``on_cage``, ``outside``, ``progress``).
 
     2D: ``points`` (N,2), ``vertices`` (V,2) one counter-clockwise polygon, or a
     list of (Vk,2) loops (outer counter-clockwise, holes clockwise); ``faces``
@@ -21,9 +21,26 @@ def green_coordinates(points, vertices, faces=None, **options):
     :func:`gcdeform.kernels.green2d.green_coordinates_2d` for the options (also
     ``gradients``).
 
+    The points must lie inside the cage. On the cage (``on_cage``) the
+    integrals are singular: ``"raise"`` (default) raises
+    :class:`gcdeform.PointsOnCageError`, ``"mask"`` zeroes their rows and
+    returns a mask. Outside it (``outside``; the winding number ``sum phi`` is
+    ~0 there) the coordinates reproduce nothing -- both sums vanish, so a point
+    deformed by them goes to the origin: ``"raise"`` (default) raises
+    :class:`gcdeform.PointsOutsideCageError` with their indices, ``"allow"``
+    returns the raw integrals, ``"mask"`` returns them and a mask. The masks
+    follow the arrays, the on-cage mask first:
+    ``phi, psi[, dphi, dpsi][, on_cage][, outside]``. To extend the coordinates
+    outside the cage, use :func:`bind_points` with exit faces.
+
+    Nothing depends on the units: the kernels work in the cage's unit frame
+    (:func:`gcdeform.cage.normalize`), phi is the same at any scale and psi
+    scales with the cage (3D; 2D psi also has a log term, see
+    :class:`gcdeform.cage.UnitFrame`).
+
     Example
     -------
-    >>> import gcdeform
+    >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> phi, psi = gcdeform.green_coordinates([[0.5, 0.5, 0.5]], v, f)
     >>> phi.shape, psi.shape
@@ -31,6 +48,21 @@ def green_coordinates(points, vertices, faces=None, **options):
     >>> phi, psi = gcdeform.green_coordinates([[0.3, 0.6]], [[0, 0], [1, 0], [1, 1], [0, 1]])
     >>> phi.shape, psi.shape
     ((1, 4), (1, 4))
+    >>> try:                                         # outside: an error names the points
+    ...     gcdeform.green_coordinates([[0.5, 0.5, 0.5], [2, .5, .5]], v, f)
+    ... except gcdeform.PointsOutsideCageError as e:
+    ...     print(e.indices.tolist(), e.distances.tolist())
+    [1] [1.0]
+    >>> x = [[0.5, 0.5, 0.5], [0.5, 0.5, 1.0], [2.0, 0.5, 0.5]]   # inside, on the cage, outside
+    >>> phi, psi, on, out = gcdeform.green_coordinates(x, v, f, on_cage="mask", outside="mask")
+    >>> on.tolist(), out.tolist()
+    ([False, True, False], [False, False, True])
+    >>> np.abs(phi.sum(axis=1)).round(12).tolist()   # the winding number; the on-cage row is zeroed
+    [1.0, 0.0, 0.0]
+    >>> phi, psi = gcdeform.green_coordinates(x[2:], v, f, outside="allow")
+    >>> y = gcdeform.deform(phi, psi, v, v, f)   # the rest cage sends the outside point to the origin
+    >>> bool(np.abs(y).max() < 1e-12)
+    True
     """
     from .kernels.green2d import is_loop_list
 
@@ -83,7 +115,7 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     ``sum phi`` is 1 inside and 0 outside.
     """
     from .exterior import assign_exit_faces, extend_through_exit_faces, surface_limit, surface_limit_2d
-    from .kernels.distance import distance_to_cage
+    from .kernels.distance import outside_points_error
 
     tol = SURFACE_TOL
     pts = np.ascontiguousarray(points, dtype=np.float64)
@@ -91,18 +123,17 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
         from .kernels.green2d import CageGeometry2D, green_coordinates_2d
 
         g = CageGeometry2D(vertices, faces)
-        cells, limit = g.edges, surface_limit_2d
-        exit_faces = _exit_candidates(exit_faces, len(cells))
-        phi, psi, on = green_coordinates_2d(pts, g.vertices, g.edges, cage=g, on_cage="mask", surface_tol=tol,
-                                            dtype=dtype, progress=progress)
+        cells, limit, coordinates = g.edges, surface_limit_2d, green_coordinates_2d
     else:
         from .kernels.green3d import CageGeometry, green_coordinates_3d
 
         g = CageGeometry(vertices, faces)
-        cells, limit = g.faces, surface_limit
-        exit_faces = _exit_candidates(exit_faces, len(cells))
-        phi, psi, on = green_coordinates_3d(pts, g.vertices, g.faces, cage=g, on_cage="mask", surface_tol=tol,
-                                            dtype=dtype, progress=progress)
+        cells, limit, coordinates = g.faces, surface_limit, green_coordinates_3d
+    exit_faces = _exit_candidates(exit_faces, len(cells))
+    # the kernels work in the cage's unit frame and return psi in the caller's units; the exterior and
+    # on-cage rows below are handled in the unit frame too (g.to_unit), then mapped back
+    phi, psi, on = coordinates(pts, g.vertices, cells, cage=g, on_cage="mask", outside="allow", surface_tol=tol,
+                               dtype=dtype, progress=progress)
     winding = np.rint(phi.sum(axis=1, dtype=np.float64))
     twice = np.flatnonzero(~on & (winding != 0) & (winding != 1))
     if twice.size:
@@ -113,19 +144,17 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     exit_face = np.full(len(pts), -1, dtype=np.int64)
     if exterior.any():
         rows = np.flatnonzero(exterior)
+        unit = g.to_unit(pts)  # O(N d), as in the kernel
         if exit_faces is None:
-            sample = rows if rows.size <= OUTSIDE_SAMPLE else rows[np.linspace(0, rows.size - 1, OUTSIDE_SAMPLE).astype(int)]
-            dist, _ = distance_to_cage(pts[sample], g.vertices, cells)
-            order = np.argsort(-dist)
-            raise PointsOutsideCageError(rows.size, sample[order], dist[order])
-        cand = exit_faces
-        exit_face[rows] = assign_exit_faces(pts[rows], g.vertices, cells, cand)
+            raise outside_points_error(rows, unit, g, cells)
+        exit_face[rows] = assign_exit_faces(unit[rows], g.unit_vertices, cells, exit_faces)
         sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows].astype(np.float64)
-        extend_through_exit_faces(sub_phi, sub_psi, pts[rows], g.vertices, cells, exit_face[rows])
+        extend_through_exit_faces(sub_phi, sub_psi, unit[rows], g.unit_vertices, cells, exit_face[rows], g.scale)
         phi[rows], psi[rows] = sub_phi, sub_psi
     if on.any():
         rows = np.flatnonzero(on)
-        phi[rows], psi[rows] = limit(pts[rows], g, tol * g.diagonal)
+        sub_phi, sub_psi = limit(g.to_unit(pts[rows]), g, tol * g.unit_diagonal)
+        phi[rows], psi[rows] = sub_phi, g.psi_to_real(sub_psi)
     return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=exit_face)
 
 
@@ -143,7 +172,8 @@ def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float6
     if kind != "mvc":
         raise OptionError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
     if exit_faces is not None:
-        raise OptionError("exit faces apply to Green Coordinates only (mean value coordinates extend outside as they are)")
+        raise OptionError("exit faces apply to Green Coordinates only "
+                          "(mean value coordinates extend outside as they are)")
     if np.shape(vertices)[-1] != 3:
         raise OptionError("mean value coordinates are implemented for 3D cages only")
     from .kernels.mvc import mean_value_coordinates

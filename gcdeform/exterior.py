@@ -19,19 +19,29 @@ face).
 **Assignment rule** (one exit face per exterior point): among the exit faces
 whose outer side the point is on (a_4 > 0) and whose closed triangle contains
 its projection (all a_k >= 0), the lowest one (smallest a_4); if there is none,
-the exit face nearest to the point (Euclidean distance to the triangle).
-Seams appear where the assignment changes.
+the exit face nearest to the point (Euclidean distance to the triangle). Ties
+-- heights or distances within ``EXIT_TIE_TOL`` x the cage diagonal, as for
+all the faces around the vertex nearest to a point -- go to the lowest face
+index, so that rounding (and with it the units) never decides. Seams appear
+where the assignment changes.
 
 **On the surface** the integrals are singular; the value reported is the limit
 from the interior side, from the jump relation of the double-layer potential:
 ``phi_i = sum_{t not containing eta} phi_i^t + (1 - sum_{t not containing eta} omega_t) Gamma_i(eta)``
 (Gamma_i the hat function at eta), and psi, which is continuous, is the direct
 value with the vanishing singular terms dropped.
+
+**Units.** :func:`gcdeform.bind_points` calls these functions in the cage's
+unit frame (:func:`gcdeform.cage.normalize`): the weights are invariant, the
+heights a_4 scale with the frame's ``scale`` (``extend_through_exit_faces``
+takes it), and :func:`surface_limit` returns unit-frame psi
+(``geometry.psi_to_real`` converts it).
 """
 
 import numpy as np
 
-from .cage import closest_points_on_triangles
+from .cage import bounding_diagonal, closest_points_on_triangles
+from .constants import EXIT_TIE_TOL
 from .kernels.distance import distance_to_cage
 
 
@@ -91,20 +101,25 @@ def assign_exit_faces(points, vertices, faces, candidates):
     cand = np.unique(np.asarray(candidates, dtype=np.int64))
     best = np.full(len(p), -1, dtype=np.int64)
     best_h = np.full(len(p), np.inf)
-    for r in cand:
+    tie = EXIT_TIE_TOL * bounding_diagonal(vertices)
+    for r in cand:  # in increasing order: a tie keeps the lower index
         a, h = exit_face_affine(p, vertices, faces, np.full(len(p), r))
-        ok = (h > 0) & np.all(a >= 0, axis=1) & (h < best_h)
+        ok = (h > 0) & np.all(a >= -EXIT_TIE_TOL, axis=1) & (h < best_h - tie)
         best[ok] = r
         best_h[ok] = h[ok]
     rest = best < 0
     if rest.any():
-        _, near = distance_to_cage(p[rest], vertices, np.asarray(faces)[cand])
+        _, near = distance_to_cage(p[rest], vertices, np.asarray(faces)[cand], tie=tie)
         best[rest] = cand[near]
     return best
 
 
-def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face):
-    """Add the exit-face (exit-edge) continuation in place for rows with ``exit_face >= 0``."""
+def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face, scale=1.0):
+    """Add the exit-face (exit-edge) continuation in place for rows with ``exit_face >= 0``.
+
+    ``points`` and ``vertices`` may be in a frame ``scale`` times smaller than
+    ``psi``'s units (a unit frame): the heights are multiplied by ``scale``.
+    """
     rows = np.flatnonzero(exit_face >= 0)
     if not len(rows):
         return
@@ -113,18 +128,19 @@ def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face):
     f = np.asarray(faces)[r]
     for k in range(f.shape[1]):
         phi[rows, f[:, k]] += a[:, k]
-    psi[rows, r] += h
+    psi[rows, r] += scale * h
 
 
 def surface_limit(points, geometry, tol):
     """Interior limits of phi (N,V) and psi (N,T) at points on the cage surface.
 
-    ``geometry`` is a :class:`gcdeform.kernels.green3d.CageGeometry`; faces within ``tol``
-    (absolute) of a point contain it. Vectorized over faces, a loop over points:
+    ``geometry`` is a :class:`gcdeform.kernels.green3d.CageGeometry`; ``points``,
+    ``tol`` (absolute: faces within it of a point contain it) and the returned
+    psi are in its unit frame. Vectorized over faces, a loop over points:
     meant for the few points that lie on the cage.
     """
     g = geometry
-    v, f = g.vertices, g.faces
+    v, f = g.unit_vertices, g.faces
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     phi = np.zeros((len(pts), len(v)))
     psi = np.zeros((len(pts), len(f)))
@@ -135,9 +151,9 @@ def surface_limit(points, geometry, tol):
         q = closest_points_on_triangles(eta, x[:, 0], x[:, 1], x[:, 2])
         on = np.linalg.norm(q - eta, axis=1) <= tol
         e = v - eta
-        l = np.linalg.norm(e, axis=1)
+        dist = np.linalg.norm(e, axis=1)  # l_k of the spec
         ea, eb = e[corners_a], e[corners_b]  # (T,3,3)
-        la, lb = l[corners_a], l[corners_b]
+        la, lb = dist[corners_a], dist[corners_b]
         d = v[corners_a] - v[corners_b]
         dl = np.linalg.norm(d, axis=2)
         jk = np.cross(eb, ea)  # J_k
@@ -151,7 +167,7 @@ def surface_limit(points, geometry, tol):
         singular = ~np.isfinite(c) | (cross2 <= (tol * dl) ** 2)  # eta on the edge's line segment
         c = np.where(singular, 0.0, c)
         h = np.einsum("ti,ti->t", e[f[:, 0]], g.normals)
-        l0, l1, l2 = l[f[:, 0]], l[f[:, 1]], l[f[:, 2]]
+        l0, l1, l2 = dist[f[:, 0]], dist[f[:, 1]], dist[f[:, 2]]
         den = l0 * l1 * l2 + dab[:, 2] * l2 + dab[:, 1] * l1 + dab[:, 0] * l0
         om = np.where(on, 0.0, np.arctan2(g.area2 * h, den) / (2 * np.pi))
         psi[n] = np.where(on, 0.0, -om * h) - np.sum(np.where(singular, 0.0, c * jn), axis=1)
@@ -174,10 +190,11 @@ def surface_limit_2d(points, geometry, tol):
     atan2(c, r_0.r_1), Lambda = log(l_1/l_0)): phi_1 += (c Lambda - (r_0.a) theta)/(2 pi L^2),
     phi_0 += ((r_1.a) theta - c Lambda)/(2 pi L^2), psi = -(B - 2L^2 + 2 c theta)/(4 pi L)
     with B = (r_1.a) log l_1^2 - (r_0.a) log l_0^2; edges through eta contribute
-    no phi and no angle, and terms (r.a) log l^2 with l = 0 vanish.
+    no phi and no angle, and terms (r.a) log l^2 with l = 0 vanish. Points, ``tol``
+    and psi in the geometry's unit frame, as in :func:`surface_limit`.
     """
     g = geometry
-    v, e = g.vertices, g.edges
+    v, e = g.unit_vertices, g.edges
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     phi = np.zeros((len(pts), len(v)))
     psi = np.zeros((len(pts), len(e)))

@@ -4,13 +4,18 @@ Green Coordinates need a closed, edge-manifold, consistently and outward
 oriented triangle cage (genus and several components are fine). Each check
 returns :class:`Finding` rows; ``errors`` make ``bind`` refuse the cage,
 ``warnings`` are reported.
+
+The geometric checks (areas, volume, winding, intersections) run on the cage
+in its unit frame (:func:`gcdeform.cage.normalize`): areas and volumes in the
+caller's units over- or underflow for cages beyond ~1e100 or below ~1e-100,
+and the findings must not depend on the units.
 """
 
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..cage import bounding_diagonal, face_cross, signed_volume
+from ..cage import bounding_diagonal, face_cross, normalize, signed_volume
 from ..constants import DEGENERATE_TOL, POINT_CHUNK
 
 
@@ -83,6 +88,8 @@ def check_cage(vertices, faces, *, self_intersections=True):
     if out:
         return out
     out = []
+    raw = v
+    _, _, v = normalize(v)  # areas, lengths and volumes in the unit frame: no over- or underflow
     diag = bounding_diagonal(v)
     area2 = np.linalg.norm(face_cross(v, f), axis=1)
     bad = np.flatnonzero(area2 <= DEGENERATE_TOL * diag * diag)
@@ -105,13 +112,14 @@ def check_cage(vertices, faces, *, self_intersections=True):
                                "cage is inside out (negative signed volume): flip its faces"))
         else:
             out += _winding_findings(v, f, face_cross(v, f))
-    out += _vertex_warnings(v, f, "face")
+    out += _vertex_warnings(raw, f, "face")  # exact duplicates: in the caller's coordinates
     if self_intersections and not bad.size:
         k = count_self_intersections(v, f)
         if k:
             out.append(Finding("warning", "self-intersecting", f"{k} self-intersecting face(s)", k))
     if not any(x.level == "error" for x in out):
-        out.insert(0, Finding("ok", "closed", f"closed, manifold, outward oriented ({len(v)} vertices, {len(f)} faces)"))
+        out.insert(0, Finding("ok", "closed",
+                              f"closed, manifold, outward oriented ({len(v)} vertices, {len(f)} faces)"))
     return out
 
 
@@ -142,7 +150,7 @@ def _winding_findings(v, cells, outward):
         step = 1e-4 * np.sqrt(size[j]) if k == 3 else 1e-4 * size[j]
         probes.append(v[cells[j]].mean(axis=0) - step * outward[j] / size[j])
         which.append(c)
-    w = green_coordinates(np.array(probes), v, cells, on_cage="mask")[0].sum(axis=1)
+    w = green_coordinates(np.array(probes), v, cells, on_cage="mask", outside="allow")[0].sum(axis=1)
     wrong = [(c, int(np.rint(x))) for c, x in zip(which, w) if abs(x - 1.0) > 0.25]
     if not wrong:
         return []
@@ -180,6 +188,8 @@ def check_polygon_cage(vertices, edges):
     if out:
         return out
     out = []
+    raw = v
+    _, _, v = normalize(v)  # areas, lengths and volumes in the unit frame: no over- or underflow
     diag = bounding_diagonal(v)
     length = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
     bad = np.flatnonzero(length <= DEGENERATE_TOL * diag)
@@ -195,7 +205,7 @@ def check_polygon_cage(vertices, edges):
     elif not bad.size:
         d = v[e[:, 1]] - v[e[:, 0]]
         out += _winding_findings(v, e, np.stack([d[:, 1], -d[:, 0]], axis=1))
-    out += _vertex_warnings(v, e, "edge")
+    out += _vertex_warnings(raw, e, "edge")
     k = count_crossing_edges(v, e)
     if k:
         out.append(Finding("warning", "self-intersecting", f"{k} edge(s) cross another edge", k))
@@ -209,7 +219,8 @@ def count_crossing_edges(vertices, edges):
     p, q = vertices[edges[:, 0]], vertices[edges[:, 1]]
 
     def orient(a, b, c):
-        return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
+        return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1])
+                       - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
 
     P, Q = p[:, None], q[:, None]
     R, S = p[None], q[None]
@@ -235,7 +246,8 @@ def check_enclosure(vertices, cells, points):
     n = len(pts)
     winding, on = np.empty(n), np.empty(n, dtype=bool)
     for s in range(0, n, POINT_CHUNK):  # only the winding number is kept: bounded memory
-        phi, _, on[s:s + POINT_CHUNK] = green_coordinates(pts[s:s + POINT_CHUNK], vertices, cells, on_cage="mask")
+        phi, _, on[s:s + POINT_CHUNK] = green_coordinates(pts[s:s + POINT_CHUNK], vertices, cells, on_cage="mask",
+                                                            outside="allow")
         winding[s:s + POINT_CHUNK] = phi.sum(axis=1)
     inside = ~on & (winding > 0.5)
     dist, _ = distance_to_cage(pts, vertices, cells)
