@@ -288,5 +288,5 @@ def test_surface_points_get_the_interior_limit_2d():
     # converges to the limit: like delta on the edges, like delta log(delta) at the vertices
     assert errs[2] < 1e-7 and errs[1] < errs[0] / 20 and errs[2] < errs[1] / 20
     # and it is the limit from inside: from outside, phi sums to 0
-    p_out, _ = green_coordinates_2d(on - 1e-8 * diag * inward, v, e)
+    p_out, _ = green_coordinates_2d(on - 1e-8 * diag * inward, v, e, outside="allow")
     assert np.abs(p_out.sum(1)).max() <= 1e-9
