@@ -22,6 +22,19 @@ DEGENERATE_TOL = 1e-14
 #: largest coordinate (rounding of a plane written in text).
 PLANAR_TOL = 1e-12
 
+#: Padding of the boxes around the arcs of the corner pass of the
+#: self-intersection test (``kernels.intersect``), on the unit sphere of
+#: directions, so unit-free: it covers the rounding of the unit vectors (1e-16)
+#: and of the per-vertex cell offsets (< 1e-12 up to 1e10 vertices) with room to
+#: spare, and is far below the angles between the faces of any cage.
+ARC_PAD = 1e-9
+
+#: Margin of the triangle-box separation test that prunes the BVH of the
+#: self-intersection test, x the L1 norm of the axis, in the cage scaled so
+#: that |coordinates| < 1: rounding of the projections is below 1e-14 there.
+#: It only decides what is tested exactly, never the answer.
+BOX_MARGIN = 1e-12
+
 # ----------------------------------------------------------------------------- sizes
 
 #: Points per kernel call: bounds the time between progress reports and
@@ -48,7 +61,26 @@ OUTSIDE_SAMPLE = 20000
 #: points): below it, a command ends before a bar would be readable.
 PROGRESS_MIN_WORK = 20000
 
+#: Queries (corners, then faces) per call of the self-intersection kernels:
+#: bounds the time between progress reports and Ctrl-C checks (a few ms for a
+#: well-shaped cage, ~0.1 s for the worst slivers measured).
+INTERSECT_CHUNK = 8192
+
 # ----------------------------------------------------------------------------- kernels
+
+#: Boxes per leaf of the self-intersection BVH: fewer nodes to visit against
+#: more box tests per leaf; 4 is the measured optimum (bench/bench.py, bench_check).
+BVH_LEAF = 4
+
+#: A vertex with at most this many corners tests all pairs of its faces' arcs
+#: directly in the self-intersection test; more (a fan's centre) build a BVH of them.
+STAR_DIRECT = 16
+
+#: A face whose box is looser than this (its middle extent over the triangle's
+#: width) prunes the self-intersection BVH with its triangle, not only its box:
+#: a sliver at an angle to the axes has a box far larger than itself (measured:
+#: a tight face gains nothing from the dearer test).
+TRIANGLE_KEY = 3.0
 
 #: Points per block in the kernels: two 512-bit vectors of float64, so LLVM
 #: vectorizes the per-lane loops on AVX-512 and AVX2 alike.
