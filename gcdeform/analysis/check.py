@@ -68,13 +68,15 @@ def _vertex_warnings(v, cells, what):
     return out
 
 
-def check_cage(vertices, faces, *, self_intersections=True):
+def check_cage(vertices, faces, *, self_intersections=True, progress=None):
     """All cage checks, cheap ones first. Returns a list of :class:`Finding`.
 
     Errors: ``empty``, ``degenerate`` faces, ``open`` (boundary edges),
     ``non-manifold`` edges, ``inconsistent`` orientation, ``inverted`` (signed
     volume < 0). Warnings: ``duplicate`` vertices, ``unreferenced`` vertices,
-    ``self-intersecting`` faces.
+    ``self-intersecting`` faces (:func:`count_self_intersections`, skipped when
+    there are degenerate faces; ``progress(done, total)``, if given, is called
+    as it goes).
     """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -107,11 +109,12 @@ def check_cage(vertices, faces, *, self_intersections=True):
             out += _winding_findings(v, f, face_cross(v, f))
     out += _vertex_warnings(v, f, "face")
     if self_intersections and not bad.size:
-        k = count_self_intersections(v, f)
+        k = count_self_intersections(v, f, progress=progress)
         if k:
             out.append(Finding("warning", "self-intersecting", f"{k} self-intersecting face(s)", k))
     if not any(x.level == "error" for x in out):
-        out.insert(0, Finding("ok", "closed", f"closed, manifold, outward oriented ({len(v)} vertices, {len(f)} faces)"))
+        out.insert(0, Finding("ok", "closed",
+                              f"closed, manifold, outward oriented ({len(v)} vertices, {len(f)} faces)"))
     return out
 
 
@@ -154,14 +157,28 @@ def _winding_findings(v, cells, outward):
                     len(wrong))]
 
 
-def count_self_intersections(vertices, faces):
-    """Number of faces that intersect another face (MeshLab's per-face test)."""
-    import pymeshlab
+def count_self_intersections(vertices, faces, *, progress=None):
+    """Number of faces that meet another face in more than what the two share.
 
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32)))
-    ms.compute_selection_by_self_intersections_per_face()
-    return int(ms.current_mesh().selected_face_number())
+    The meaning of MeshLab's per-face self-intersection selection, which this
+    replaces, made exact: a face counts when it meets a face with which it
+    shares no vertex (touching counts), meets a face with which it shares one
+    vertex anywhere else than there, or overlaps a face with which it shares an
+    edge (only possible folded flat onto it); a duplicate face always counts.
+    Faces touching only at their shared vertex or along their shared edge do not.
+    Exact orientation predicates on the vertices decide (no tolerance, the
+    same answer at any scale or position); a BVH finds the candidate pairs, so
+    the cost stays near T log T even for caps fanned into long slivers
+    (:mod:`gcdeform.kernels.intersect`). MeshLab, deciding with an epsilon,
+    answers the same on generic cages but missed contacts (a vertex on a face),
+    coplanar overlaps and folds.
+
+    ``progress(done, total)``, if given, is called after each chunk of work
+    (``total`` = vertices + faces).
+    """
+    from ..kernels.intersect import self_intersecting_faces
+
+    return int(self_intersecting_faces(vertices, faces, progress=progress).sum())
 
 
 def check_polygon_cage(vertices, edges):
@@ -209,7 +226,8 @@ def count_crossing_edges(vertices, edges):
     p, q = vertices[edges[:, 0]], vertices[edges[:, 1]]
 
     def orient(a, b, c):
-        return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
+        return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1])
+                       - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
 
     P, Q = p[:, None], q[:, None]
     R, S = p[None], q[None]
