@@ -427,8 +427,9 @@ def _spread10(x):
 
 
 @njit(**KERNEL)
-def morton_order(lo, hi):
-    """Indices sorting the boxes (lo, hi) by the Morton code of their centres (10 bits an axis)."""
+def morton_order(lo, hi, group):
+    """Indices sorting the boxes (lo, hi) by ``group`` (if not empty), then by the Morton
+    code of their centres (10 bits an axis)."""
     n = lo.shape[0]
     cmin = np.full(3, np.inf)
     cmax = np.full(3, -np.inf)
@@ -447,21 +448,22 @@ def morton_order(lo, hi):
         for k in range(3):
             q = int((lo[i, k] + hi[i, k] - cmin[k]) * scale[k])
             m |= _spread10(min(1023, max(0, q))) << (2 - k)
-        code[i] = m
+        code[i] = m | (group[i] << 30) if group.shape[0] > 0 else m
     return np.argsort(code, kind="mergesort")
 
 
 @njit(**KERNEL)
-def build_tree(lo, hi, leaf, faces, valence, key):
+def build_tree(lo, hi, leaf, faces, valence, key, group):
     """A BVH over the boxes (lo, hi): the complete binary tree (heap layout, leaves
-    from ``width - 1`` on) over the boxes in Morton order, ``leaf`` boxes a leaf.
+    from ``width - 1`` on) over the boxes sorted by ``group``, then Morton code,
+    ``leaf`` boxes a leaf.
 
     Returns (order, width, node_lo, node_hi, node_tag, node_key). With ``faces``
     (a row per box; else an empty array) a node's tag is a vertex that all its
     faces share (the one of highest ``valence``), else -1; -2 marks an empty
     node. node_key is the least ``key`` of the node's boxes (with ``key`` empty: -inf).
     """
-    order = morton_order(lo, hi)
+    order = morton_order(lo, hi, group)
     n = order.shape[0]
     leaves = max(1, (n + leaf - 1) // leaf)
     width = 1
@@ -644,7 +646,8 @@ def _corner_pass(v, faces, alo, ahi, ptr, corners, v0, v1, threads, hit):
             for x in range(k):
                 lo[x] = alo[corners[s0 + x]]
                 hi[x] = ahi[corners[s0 + x]]
-            order, width, nlo, nhi, ntag, nkey = build_tree(lo, hi, BVH_LEAF, empty_faces, empty_faces[:, 0], empty)
+            none = empty_faces[:, 0]
+            order, width, nlo, nhi, ntag, nkey = build_tree(lo, hi, BVH_LEAF, empty_faces, none, empty, none)
             out = np.empty(k, np.int64)
             for x in range(k):
                 cnt = _query(order, width, nlo, nhi, ntag, nkey, BVH_LEAF, lo[x], hi[x], v, -1, -1, -1, 0.0,
@@ -731,6 +734,18 @@ def looseness(v, faces, lo, hi):
     return k
 
 
+def fan_groups(faces, valence):
+    """Per face: 1 + the rank of its vertex of highest valence if that exceeds
+    STAR_DIRECT, else 0. Sorting the faces by it first makes each fan a run of
+    leaves, whose subtrees all share the fan's centre (and are skipped whole)."""
+    top = faces[np.arange(len(faces)), np.argmax(valence[faces], axis=1)]
+    big = valence[top] > STAR_DIRECT
+    rank = np.zeros(len(valence), np.int64)
+    hubs = np.unique(top[big])
+    rank[hubs] = np.arange(1, len(hubs) + 1)
+    return np.where(big, rank[top], 0)
+
+
 def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERSECT_CHUNK):
     """Boolean (T,) mask of the faces that clash with another face (module docstring).
 
@@ -765,7 +780,7 @@ def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERS
     lo, hi = np.ascontiguousarray(p.min(axis=1)), np.ascontiguousarray(p.max(axis=1))
     key = looseness(v, f, lo, hi)
     valence = np.diff(ptr)
-    tree = build_tree(lo, hi, BVH_LEAF, f, valence, key)
+    tree = build_tree(lo, hi, BVH_LEAF, f, valence, key, fan_groups(f, valence))
     for s in range(0, nt, chunk_size):
         e = min(nt, s + chunk_size)
         _face_pass(v, f, lo, hi, key, *tree, s, e, threads, hit)
