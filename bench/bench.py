@@ -36,9 +36,10 @@ import numpy as np
 import trimesh
 
 import gcdeform
+import gcdeform.analysis.check
 import gcdeform.io.bindfile
-from gcdeform.kernels import green3d
 from gcdeform.cage import signed_volume
+from gcdeform.kernels import green3d
 
 BIND_POINTS = 100_000
 DEFORM_POINTS = 200_000
@@ -163,6 +164,29 @@ def bench_2d():
     print(f"bind 2D: {BIND_POINTS} points x 256 edges: {BIND_POINTS * 256 / t / 1e6:.1f} M pairs/s ({t:.3f} s)")
 
 
+def bench_check():
+    """check_cage, self-intersection test included, on the issue's cage -- a cylinder of
+    two 10,000-vertex rings whose caps are fans of slivers across the whole cap
+    (39,996 faces) -- and on a 20,480-face icosphere; best of 3 after a warm-up."""
+    n = 10_000
+    t = 2 * np.pi * np.arange(n) / n
+    ring = np.column_stack([np.cos(t), np.sin(t)])
+    v = np.vstack([np.column_stack([ring, np.zeros(n)]), np.column_stack([ring, np.ones(n)])])
+    i, k = np.arange(n), np.arange(1, n - 1)
+    j = (i + 1) % n
+    f = np.vstack([np.column_stack([i, j, n + j]), np.column_stack([i, n + j, n + i]),
+                   np.column_stack([np.zeros(n - 2, np.int64), k + 1, k]),
+                   np.column_stack([np.full(n - 2, n), n + k, n + k + 1])])
+    ico = trimesh.creation.icosphere(5)
+    times = []
+    for cv, cf in [(v, f), (np.asarray(ico.vertices), np.asarray(ico.faces))]:
+        check = partial(gcdeform.analysis.check.check_cage, cv, cf)
+        assert [x.code for x in check()] == ["closed"]
+        times.append(best_time(check))
+    print(f"check: fanned cylinder ({len(f)} faces) {times[0]:.2f} s, icosphere ({len(ico.faces)} faces) "
+          f"{times[1]:.3f} s (self-intersections included)")
+
+
 def _cli(*args):
     t = time.perf_counter()
     subprocess.run([sys.executable, "-m", "gcdeform", *map(str, args)], check=True,
@@ -205,6 +229,7 @@ def main():
     bench_report()
     bench_2d()
     bench_deform()
+    bench_check()
     bench_cli()
 
 
