@@ -76,6 +76,17 @@ class _Run:
             self._told = True
             self.events.notice("compiling kernels (first run only; later runs load them from the cache)")
 
+    def open_progress(self, desc, unit="test"):
+        """Like :meth:`progress`, for work whose total only the first ``update(done, total)`` tells."""
+        state = {}
+
+        def update(done, total):
+            if "bar" not in state:
+                state["bar"], state["close"] = self.progress(total, desc, unit, work=total)
+            state["bar"](done)
+
+        return update, lambda: state.get("close", lambda: None)()
+
     def progress(self, total, desc, unit="pt", work=None):
         """``(update(done, total=None), close())`` for ``total`` units of ``work`` points; nothing for small jobs."""
         if (total if work is None else work) < PROGRESS_MIN_WORK:
@@ -160,13 +171,10 @@ def _checked_cage(path, run, fix_orientation):
     """Read a cage, refuse what Green Coordinates can't use, warn about the rest.
 
     Returns (vertices, faces or edges, flipped)."""
-    from .analysis.check import check_cage, check_polygon_cage
-
     cv, cf = _load_cage(path, run)
     run.kernels(_kernel_module("green", cv.shape[1]))  # the checks use it (winding numbers)
-    checks = check_polygon_cage if cv.shape[1] == 2 else check_cage
     flipped = False
-    findings = checks(cv, cf)
+    findings = _run_checks(cv, cf, run)
     if fix_orientation and any(x.code == "inverted" for x in findings):
         cf, flipped = cf[:, ::-1].copy(), True
         run.warn(f"{path}: cage was inside out; its {'edges' if cv.shape[1] == 2 else 'faces'} were flipped")
@@ -179,6 +187,19 @@ def _checked_cage(path, run, fix_orientation):
         if x.level == "warning":
             run.warn(f"{path}: {x.message}")
     return cv, cf, flipped
+
+
+def _run_checks(cv, cf, run):
+    """The cage checks of :mod:`gcdeform.analysis.check`, with progress over the self-intersection test."""
+    from .analysis.check import check_cage, check_polygon_cage
+
+    if cv.shape[1] == 2:
+        return check_polygon_cage(cv, cf)
+    update, close = run.open_progress("self-intersections")
+    try:
+        return check_cage(cv, cf, progress=update)
+    finally:
+        close()
 
 
 def _read_mesh(path, merge, run):
@@ -571,7 +592,7 @@ class CheckResult:
         return self.doc
 
 
-def check_files(cage, mesh=None, *, merge=False, progress=None, events=None):
+def check_files(cage, mesh=None, *, merge=False, events=None):
     """Validate the cage file ``cage`` and, with a mesh file, how it encloses the mesh's vertices.
 
     Returns a :class:`CheckResult` whose ``doc`` is the JSON document
@@ -582,14 +603,14 @@ def check_files(cage, mesh=None, *, merge=False, progress=None, events=None):
     ``ok``. A cage that is not usable is a finding, not an exception; an
     unreadable file raises.
     """
-    from .analysis.check import check_cage, check_enclosure, check_polygon_cage
+    from .analysis.check import check_enclosure
 
     run = _Run(events)
     cage = os.fspath(cage)
     cv, cf = _load_cage(cage, run)
     dim = int(cv.shape[1])
     run.kernels("green2d" if dim == 2 else "green3d", "distance")
-    findings = (check_polygon_cage if dim == 2 else check_cage)(cv, cf)
+    findings = _run_checks(cv, cf, run)
     doc = dict(schema="gcdeform.check/1", cage=cage, dim=dim, vertices=int(len(cv)), faces=int(len(cf)))
     if mesh and not any(x.level == "error" for x in findings):
         mesh = os.fspath(mesh)

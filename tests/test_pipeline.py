@@ -225,3 +225,14 @@ def test_a_cold_jit_cache_is_announced_once(tmp_path):
     second = subprocess.run(cmd + args, capture_output=True, text=True, env=env, timeout=600)
     assert first.returncode == 0 and second.returncode == 0
     assert first.stderr.count("compiling kernels") == 1 and "compiling" not in second.stderr
+
+
+def test_check_shows_progress_over_the_self_intersection_test(tmp_path):
+    import trimesh
+
+    ico = trimesh.creation.icosphere(5)  # 20,480 faces: long enough to deserve a bar
+    write_mesh(tmp_path / "ico.obj", ico.vertices, ico.faces)
+    ev = Recorder()
+    c = gcdeform.check_files(tmp_path / "ico.obj", events=ev)
+    assert c.ok and not any(x.code == "self-intersecting" for x in c.findings)
+    assert [b[0] for b in ev.bars] == ["self-intersections"] and ev.bars[0][3] == ev.bars[0][1] > 0
