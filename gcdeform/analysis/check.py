@@ -125,6 +125,33 @@ def check_cage(vertices, faces, *, self_intersections=True, progress=None):
     return out
 
 
+def connected_components(n, cells):
+    """Connected components of ``n`` vertices joined by ``cells`` (T,k): ``(count, label (n,))``.
+
+    Labels are 0..count-1, numbered by their smallest vertex. Min-label
+    propagation along the cells with pointer jumping: a few numpy passes, so
+    that a check need not import scipy (0.2 s) for it.
+
+    >>> connected_components(5, np.array([[0, 1], [3, 4]]))
+    (3, array([0, 0, 1, 2, 2]))
+    """
+    label = np.arange(n)
+    a, b = np.repeat(cells[:, 0], cells.shape[1] - 1), cells[:, 1:].ravel()
+    while True:
+        m = np.minimum(label[a], label[b])
+        new = label.copy()
+        np.minimum.at(new, a, m)
+        np.minimum.at(new, b, m)
+        new = new[new]  # pointer jumping: labels point at their root's label
+        while not np.array_equal(new, new[new]):
+            new = new[new]
+        if np.array_equal(new, label):
+            break
+        label = new
+    roots, label = np.unique(label, return_inverse=True)
+    return len(roots), label
+
+
 def _winding_findings(v, cells, outward):
     """Each closed component must bound the cage's inside on its inner side.
 
@@ -134,16 +161,10 @@ def _winding_findings(v, cells, outward):
     facing out, a hole counter-clockwise), which would bind points twice (or
     not at all) without any other symptom.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     from ..coordinates import green_coordinates
 
     k = cells.shape[1]
-    rows = np.repeat(cells[:, 0], k - 1)
-    cols = cells[:, 1:].ravel()
-    n, label = connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(v),) * 2),
-                                    directed=False)
+    n, label = connected_components(len(v), cells)
     size = np.linalg.norm(outward, axis=1)
     comp = label[cells[:, 0]]
     probes, which = [], []
