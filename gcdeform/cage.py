@@ -236,6 +236,12 @@ def as_cage(vertices, faces):
     return v, f
 
 
+def is_loop_list(vertices):
+    """True for a list/tuple of (Vk,2) loops of a 2D cage (as opposed to one (V,d) array of vertices)."""
+    return isinstance(vertices, (list, tuple)) and len(vertices) > 0 and all(
+        np.ndim(loop) == 2 for loop in vertices)
+
+
 def bounding_diagonal(points):
     """Length of the diagonal of the axis-aligned bounding box of ``points`` (..., d).
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from .cage import is_loop_list
 from .constants import SURFACE_TOL
 from .errors import CageError, OptionError
 
@@ -64,8 +65,6 @@ def green_coordinates(points, vertices, faces=None, **options):
     >>> bool(np.abs(y).max() < 1e-12)
     True
     """
-    from .kernels.green2d import is_loop_list
-
     if is_loop_list(vertices):
         dim = 2
     else:

@@ -172,7 +172,7 @@ def _checked_cage(path, run, fix_orientation):
 
     Returns (vertices, faces or edges, flipped)."""
     cv, cf = _load_cage(path, run)
-    run.kernels(_kernel_module("green", cv.shape[1]))  # the checks use it (winding numbers)
+    run.kernels(_kernel_module("green", cv.shape[1]), "intersect")  # what the checks use
     flipped = False
     findings = _run_checks(cv, cf, run)
     if fix_orientation and any(x.code == "inverted" for x in findings):
@@ -609,7 +609,7 @@ def check_files(cage, mesh=None, *, merge=False, events=None):
     cage = os.fspath(cage)
     cv, cf = _load_cage(cage, run)
     dim = int(cv.shape[1])
-    run.kernels("green2d" if dim == 2 else "green3d", "distance")
+    run.kernels("green2d" if dim == 2 else "green3d", "distance", "intersect")
     findings = _run_checks(cv, cf, run)
     doc = dict(schema="gcdeform.check/1", cage=cage, dim=dim, vertices=int(len(cv)), faces=int(len(cf)))
     if mesh and not any(x.level == "error" for x in findings):

@@ -6,6 +6,7 @@ blocks of points, with no I/O and no knowledge of files.
 - ``green2d``: 2D Green Coordinates (polygon cages) and their gradients;
 - ``mvc``: mean value coordinates (the affine-invariant baseline) and gradients;
 - ``distance``: the distance of points to a cage;
+- ``intersect``: exact self-intersection tests of a cage behind a BVH;
 - ``simdmath``: vectorizable ``log`` and ``atan2``;
 - ``jit``: the compile options, threading layer and worker count they share.
 

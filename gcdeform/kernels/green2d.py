@@ -71,6 +71,7 @@ from ..cage import (
     bounding_diagonal,
     coordinate_options,
     in_chunks,
+    is_loop_list,
     normalize,
     on_cage_result,
     outside_mask,
@@ -87,12 +88,6 @@ __all__ = [
 ]
 
 _TINY = 2.2250738585072014e-308  # smallest normal float64: log_inplace needs normal input
-
-
-def is_loop_list(vertices):
-    """True for a list/tuple of (Vk,2) loops (as opposed to one (V,2) array of vertices)."""
-    return isinstance(vertices, (list, tuple)) and len(vertices) > 0 and all(
-        np.ndim(loop) == 2 for loop in vertices)
 
 
 def polygon_edges(loops):
