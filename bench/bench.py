@@ -188,11 +188,42 @@ def bench_check():
           f"{times[1]:.3f} s (self-intersections included)")
 
 
-def _cli(*args):
+def _cli(*args, env=None):
+    """Wall time of one whole ``gcdeform`` process, start-up included."""
+    exe = os.path.join(os.path.dirname(sys.executable), "gcdeform")
+    cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "gcdeform"]
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "gcdeform", *map(str, args)], check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(cmd + [str(a) for a in args], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   env=env)
     return time.perf_counter() - t
+
+
+FIX = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "fixtures", "arm")
+
+
+def bench_small_jobs():
+    """The issue's floors for Makefile pipelines: whole processes on the arm (2,089 points x 112 faces)."""
+    arm, cage, pose = (os.path.join(FIX, n) for n in ("arm.obj", "arm_cage.obj", "arm_cage_pose1.obj"))
+    with tempfile.TemporaryDirectory() as d:
+        b, out = os.path.join(d, "arm.npz"), os.path.join(d, "posed.ply")
+        _cli("bind", arm, cage, "-o", b)  # warm the JIT cache
+        t_help = min(_cli("--help") for _ in range(5))
+        t_bind = min(_cli("bind", arm, cage, "-o", b) for _ in range(5))
+        t_apply = min(_cli("apply", b, pose, "-o", out) for _ in range(5))
+        print(f"small jobs (warm, whole process): --help {t_help:.3f} s (floor 0.15), arm bind {t_bind:.3f} s "
+              f"(floor 1.0), arm apply one pose {t_apply:.3f} s (floor 0.25)")
+
+
+def bench_first_run():
+    """First calls with a cold JIT cache (a fresh install) against a warm one, whole processes on the arm."""
+    arm, cage, pose = (os.path.join(FIX, n) for n in ("arm.obj", "arm_cage.obj", "arm_cage_pose1.obj"))
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(d, "cache"))
+        b = os.path.join(d, "arm.npz")
+        cold = [_cli("bind", arm, cage, "-o", b, env=env), _cli("report", b, pose, env=env)]
+        warm = [_cli("bind", arm, cage, "-o", b, env=env), _cli("report", b, pose, env=env)]
+        print(f"first run: bind cold {cold[0]:.1f} s / warm {warm[0]:.2f} s, report cold {cold[1]:.1f} s / "
+              f"warm {warm[1]:.2f} s")
 
 
 def bench_cli():
@@ -232,6 +263,8 @@ def main():
     bench_deform()
     bench_check()
     bench_cli()
+    bench_small_jobs()
+    bench_first_run()
 
 
 if __name__ == "__main__":
