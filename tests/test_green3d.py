@@ -2,12 +2,13 @@
 
 import numpy as np
 import pytest
-from cages import inside_ball_points, random_rotation, star_cage, torus_cage, two_boxes
-from quadrature import green_coordinates_quadrature
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal, face_normals
 from gcdeform.kernels.green3d import PointsOnCageError
+
+from cages import inside_ball_points, random_rotation, star_cage, torus_cage, two_boxes
+from quadrature import green_coordinates_quadrature
 
 
 def reproduce(phi, psi, v, f):

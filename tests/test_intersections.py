@@ -11,11 +11,12 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from cages import star_cage
 
 import gcdeform
 from gcdeform.analysis.check import check_cage, count_self_intersections
 from gcdeform.kernels.intersect import orient2d, orient3d, self_intersecting_faces
+
+from cages import star_cage
 
 # --------------------------------------------------------------------------- an exact reference
 

@@ -9,6 +9,15 @@ import pathlib
 
 import numpy as np
 import pytest
+
+import gcdeform
+from gcdeform.analysis.check import check_cage, check_polygon_cage
+from gcdeform.cage import as_cage, bounding_diagonal, normalize, unit_frame
+from gcdeform.deformation import edge_normals_2d
+from gcdeform.errors import OptionError, PointsOnCageError, PointsOutsideCageError
+from gcdeform.io import read_cage, read_mesh
+from gcdeform.kernels.green2d import as_polygon_cage, polygon_edges
+
 from cages import (
     inside_ball_points,
     inside_polygon,
@@ -18,14 +27,6 @@ from cages import (
     star_polygon,
     torus_cage,
 )
-
-import gcdeform
-from gcdeform.analysis.check import check_cage, check_polygon_cage
-from gcdeform.cage import as_cage, bounding_diagonal, normalize, unit_frame
-from gcdeform.deformation import edge_normals_2d
-from gcdeform.errors import OptionError, PointsOnCageError, PointsOutsideCageError
-from gcdeform.io import read_cage, read_mesh
-from gcdeform.kernels.green2d import as_polygon_cage, polygon_edges
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 

@@ -169,7 +169,8 @@ def load(path):
         raise BindFileError(f"{path}: format_version is not an integer") from None
     if version > FORMAT_VERSION:
         raise BindFileError(
-            f"{path}: bind file format {version} is newer than this gcdeform reads ({FORMAT_VERSION}); upgrade gcdeform")
+            f"{path}: bind file format {version} is newer than this gcdeform reads ({FORMAT_VERSION}); "
+            "upgrade gcdeform")
     b = Bind(
         phi=data["phi"], psi=data["psi"], mesh_vertices=data["mesh_vertices"],
         mesh_faces=data["mesh_faces"], cage_vertices=data["cage_vertices"],
