@@ -236,3 +236,31 @@ def test_check_shows_progress_over_the_self_intersection_test(tmp_path):
     c = gcdeform.check_files(tmp_path / "ico.obj", events=ev)
     assert c.ok and not any(x.code == "self-intersecting" for x in c.findings)
     assert [b[0] for b in ev.bars] == ["self-intersections"] and ev.bars[0][3] == ev.bars[0][1] > 0
+
+
+@pytest.mark.parametrize("scale", [1e-150, 1e-100, 1e100, 1e150])
+def test_bind_and_apply_reproduce_at_any_scale_with_no_warning(tmp_path, scale):
+    m, c = gcdeform.io.read_mesh(ARM), gcdeform.io.read_mesh(ARM_CAGE)
+    write_mesh(tmp_path / "arm.obj", m.vertices * scale, m.faces)
+    write_mesh(tmp_path / "cage.obj", c.vertices * scale, c.faces)
+    r = gcdeform_cmd("bind", tmp_path / "arm.obj", tmp_path / "cage.obj", "-o", tmp_path / "b.npz", "-q")
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    r = gcdeform_cmd("apply", tmp_path / "b.npz", tmp_path / "cage.obj", "-o", tmp_path / "rest.npy", "-q")
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    rest = m.vertices * scale
+    diag = np.linalg.norm(np.ptp(rest, axis=0))
+    assert np.abs(np.load(tmp_path / "rest.npy") - rest).max() <= 1e-12 * diag
+    r = gcdeform_cmd("check", tmp_path / "cage.obj", tmp_path / "arm.obj", "--json", "-q")
+    doc = json.loads(r.stdout)
+    assert r.returncode == 0 and doc["ok"] and r.stderr == ""
+    assert doc["min_clearance"] / diag == pytest.approx(json.loads(gcdeform_cmd("check", ARM_CAGE, ARM, "--json")
+                                                                   .stdout)["min_clearance"] / (diag / scale))
+
+
+def test_a_huge_inverted_cage_is_still_found_inverted(tmp_path):
+    v, f = star_cage(7)
+    write_mesh(tmp_path / "inv.obj", v * 1e300, f[:, ::-1])
+    r = gcdeform_cmd("check", tmp_path / "inv.obj", "--json", "-q")
+    doc = json.loads(r.stdout)
+    assert r.returncode == 1 and [x["code"] for x in doc["findings"] if x["level"] == "error"] == ["inverted"]
+    assert r.stderr == ""

@@ -11,6 +11,7 @@ versions in :mod:`gcdeform.cage`.
 import numpy as np
 from numba import njit, prange
 
+from ..cage import normalize
 from ..constants import OUTSIDE_SAMPLE
 from ..errors import PointsOutsideCageError
 from .jit import KERNEL
@@ -111,13 +112,15 @@ def distance_to_cage(points, vertices, faces, *, tie=0.0):
     >>> float(d[0])
     1.0
     """
-    p = np.ascontiguousarray(points, dtype=np.float64)
-    corners = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64)[np.asarray(faces)])
+    # in the cage's unit frame: squared distances neither overflow at 1e200 nor underflow at 1e-200
+    _, scale, v, p = normalize(np.asarray(vertices, dtype=np.float64), np.asarray(points, dtype=np.float64))
+    p = np.ascontiguousarray(p)
+    corners = np.ascontiguousarray(v[np.asarray(faces)])
     dist = np.empty(len(p))
     near = np.empty(len(p), dtype=np.int64)
     if len(p):
-        (_distance_2d if corners.shape[1] == 2 else _distance_3d)(p, corners, float(tie), dist, near)
-    return dist, near
+        (_distance_2d if corners.shape[1] == 2 else _distance_3d)(p, corners, float(tie) / scale, dist, near)
+    return dist * scale, near
 
 
 def outside_points_error(rows, unit_points, cage, cells):
