@@ -59,6 +59,20 @@ def _unusable(v, cells, dim, least, what):
     return None
 
 
+def _prepare(vertices, cells, dim, least, what):
+    """``(findings that stop the checks or None, vertices, unit-frame vertices, cells, unit diagonal)``.
+
+    Areas, lengths and volumes are measured in the unit frame: no over- or underflow at any scale.
+    """
+    raw = np.asarray(vertices, dtype=np.float64)
+    c = np.asarray(cells, dtype=np.int64)
+    unusable = _unusable(raw, c, dim, least, what)
+    if unusable:
+        return unusable, raw, raw, c, None
+    _, _, v = normalize(raw)
+    return None, raw, v, c, bounding_diagonal(v)
+
+
 def _vertex_warnings(v, cells, what):
     """Unreferenced and duplicate vertices: harmless for the coordinates, but usually a mistake."""
     out = []
@@ -84,15 +98,10 @@ def check_cage(vertices, faces, *, self_intersections=True, progress=None):
     there are degenerate faces; ``progress(done, total)``, if given, is called
     as it goes).
     """
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    out = _unusable(v, f, 3, 4, "face")
-    if out:
-        return out
+    unusable, raw, v, f, diag = _prepare(vertices, faces, 3, 4, "face")
+    if unusable:
+        return unusable
     out = []
-    raw = v
-    _, _, v = normalize(v)  # areas, lengths and volumes in the unit frame: no over- or underflow
-    diag = bounding_diagonal(v)
     area2 = np.linalg.norm(face_cross(v, f), axis=1)
     bad = np.flatnonzero(area2 <= DEGENERATE_TOL * diag * diag)
     if bad.size:
@@ -219,15 +228,10 @@ def check_polygon_cage(vertices, edges):
     """
     from ..kernels.green2d import signed_area_2d
 
-    v = np.asarray(vertices, dtype=np.float64)
-    e = np.asarray(edges, dtype=np.int64)
-    out = _unusable(v, e, 2, 3, "edge")
-    if out:
-        return out
+    unusable, raw, v, e, diag = _prepare(vertices, edges, 2, 3, "edge")
+    if unusable:
+        return unusable
     out = []
-    raw = v
-    _, _, v = normalize(v)  # areas, lengths and volumes in the unit frame: no over- or underflow
-    diag = bounding_diagonal(v)
     length = np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1)
     bad = np.flatnonzero(length <= DEGENERATE_TOL * diag)
     if bad.size:
