@@ -1,4 +1,4 @@
-r"""Analytic gradients of the coordinates, the Jacobian of the deformation and its distortion.
+r"""The 3D gradient kernel: analytic gradients of the Green Coordinates (and the Jacobians of a few poses).
 
 .. math::
 
@@ -19,10 +19,10 @@ barycentric coordinates of eta's projection, grad lambda_k = g_k, grad h = -N):
 ``tests/test_jacobian.py`` checks all of them against finite differences. The
 kernel reuses the bind kernel's vertex stage and workspace layout.
 
-The gradients are computed chunk by chunk from the rest positions, never stored
-for the whole mesh; each chunk's Jacobians for all poses come from one matrix
-product with the deformed cages' ``[v'; s n']`` rows, like :func:`gcdeform.deform`.
-In 2D the gradients come from :func:`gcdeform.kernels.green2d.green_coordinates_2d`.
+Up to :data:`~gcdeform.constants.DIRECT_POSES` poses, the kernel sums the
+Jacobians itself (``direct_jacobians``); otherwise it returns gradient rows and
+:mod:`gcdeform.jacobian` multiplies them by the poses' ``[v'; s n']`` rows, chunk
+by chunk.
 """
 
 import numpy as np
