@@ -25,6 +25,11 @@ class GcdeformError(ValueError):
         super().__init__(message)
         self.reason = reason
 
+    def about(self, path):
+        """This error, its message prefixed with the file it concerns (``path: ...``)."""
+        self.args = (f"{path}: {self.args[0]}",) + self.args[1:]
+        return self
+
 
 class CageError(GcdeformError):
     """The cage, or a deformed cage, cannot be used as given."""

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .constants import PLANAR_TOL, POSE_GROUP, PROGRESS_MIN_WORK
-from .errors import CageError, GcdeformError, MeshIOError, OptionError, PoseError
+from .errors import CageError, GcdeformError, MeshIOError, OptionError, PointsOutsideCageError, PoseError
 
 # ----------------------------------------------------------------------------- events
 
@@ -172,7 +172,7 @@ def _checked_cage(path, run, fix_orientation):
 
     Returns (vertices, faces or edges, flipped)."""
     cv, cf = _load_cage(path, run)
-    run.kernels(_kernel_module("green", cv.shape[1]), "intersect")  # what the checks use
+    run.kernels(*_check_kernels(cv.shape[1]))
     flipped = False
     findings = _run_checks(cv, cf, run)
     if fix_orientation and any(x.code == "inverted" for x in findings):
@@ -289,10 +289,22 @@ def _parse_kinds(kinds):
 
 
 def _kernel_module(kind, dim, gradients=False):
-    """The kernel module that computes ``kind`` coordinates (or their gradients) for a ``dim``-D cage."""
+    """The kernel (``module.function``) that computes ``kind`` coordinates, or their gradients, for a ``dim``-D cage."""
     if kind == "mvc":
-        return "mvc"
-    return "green2d" if dim == 2 else ("gradients3d" if gradients else "green3d")
+        return "mvc._gradient_kernel" if gradients else "mvc._kernel"
+    return "green2d._kernel" if dim == 2 else ("gradients3d._gradient_kernel" if gradients else "green3d._kernel")
+
+
+def _check_kernels(dim):
+    """The kernels the cage checks run: winding numbers, and the self-intersection test in 3D."""
+    return ("green2d._kernel",) if dim == 2 else ("green3d._kernel", "intersect")
+
+
+def _cage_dim(path):
+    """2 for a polygon (2D) cage file, else 3, from the file's kind alone."""
+    from .io import is_polygon_cage_file
+
+    return 2 if is_polygon_cage_file(path) else 3
 
 
 def _kinds_for_dim(kinds, dim):
@@ -350,15 +362,17 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     mesh, cage, output = os.fspath(mesh), os.fspath(cage), os.fspath(output)
     _require_extension(output, ".npz", "a bind file")
     _check_output(output, [mesh, cage], force)
+    _kinds_for_dim([kind], _cage_dim(cage))
     m = _read_mesh(mesh, merge, run)
     cv, cf, flipped = _checked_cage(cage, run, fix_orientation)
-    _kinds_for_dim([kind], cv.shape[1])
     pts = _planar(m.vertices, cv.shape[1], mesh)
     run.kernels(_kernel_module(kind, cv.shape[1]))
     update, close = run.progress(len(pts), "bind")
     try:
         phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exit_faces,
                                     dtype=np.float32 if float32 else np.float64, progress=update)
+    except PointsOutsideCageError as e:
+        raise e.about(mesh) from None
     finally:
         close()
     b = bindfile.from_mesh(phi, psi, where, m, cv, cf, kind=kind, cage_flipped=flipped,
@@ -592,7 +606,7 @@ class CheckResult:
         return self.doc
 
 
-def check_files(cage, mesh=None, *, merge=False, events=None):
+def check_files(cage, mesh=None, *, events=None):
     """Validate the cage file ``cage`` and, with a mesh file, how it encloses the mesh's vertices.
 
     Returns a :class:`CheckResult` whose ``doc`` is the JSON document
@@ -609,12 +623,12 @@ def check_files(cage, mesh=None, *, merge=False, events=None):
     cage = os.fspath(cage)
     cv, cf = _load_cage(cage, run)
     dim = int(cv.shape[1])
-    run.kernels("green2d" if dim == 2 else "green3d", "distance", "intersect")
+    run.kernels(*_check_kernels(dim), *((f"distance._distance_{dim}d",) if mesh else ()))
     findings = _run_checks(cv, cf, run)
     doc = dict(schema="gcdeform.check/1", cage=cage, dim=dim, vertices=int(len(cv)), faces=int(len(cf)))
     if mesh and not any(x.level == "error" for x in findings):
         mesh = os.fspath(mesh)
-        m = _read_mesh(mesh, merge, run)
+        m = _read_mesh(mesh, True, run)  # positions only: UV seams are no concern here
         summary, more = check_enclosure(cv, cf, _planar(m.vertices, dim, mesh))
         doc.update(mesh=mesh, mesh_vertices=int(len(m.vertices)), **summary)
         findings += more
@@ -693,9 +707,9 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     _require_extension(plot, ".png", "the plot")
     if output and "{kind}" not in os.fspath(output):
         raise OptionError(f"{output}: the output pattern needs {{kind}}")
+    _kinds_for_dim(chosen, _cage_dim(cage))  # before any work
     m = _read_mesh(mesh, merge, run)
     cv, cf, _ = _checked_cage(cage, run, False)
-    _kinds_for_dim(chosen, cv.shape[1])
     if exit_faces is not None and chosen == ["mvc"]:
         raise OptionError("exit faces apply to Green Coordinates only")
     pts = _planar(m.vertices, cv.shape[1], mesh)
@@ -713,6 +727,8 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
         try:
             phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exit_faces if kind == "green" else None,
                                         progress=update)
+        except PointsOutsideCageError as e:
+            raise e.about(mesh) from None
         finally:
             close()
         on_surface = where["on_surface"] if kind == "green" else on_surface

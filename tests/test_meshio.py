@@ -260,7 +260,7 @@ def test_spot_uv_seams_are_an_error_without_merge():
     with pytest.raises(MeshIOError) as exc:
         mi.read_mesh(SPOT)
     msg = str(exc.value)
-    assert "\n" not in msg and str(SPOT) in msg and "2930" in msg and "3225" in msg and "merge=True" in msg
+    assert "\n" not in msg and str(SPOT) in msg and "2930" in msg and "3225" in msg and "merging them" in msg and exc.value.reason == "uv_seams"
 
 
 def test_spot_merge_keeps_the_files_positions():

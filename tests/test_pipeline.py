@@ -22,7 +22,9 @@ from gcdeform.errors import (
 from gcdeform.io import write_mesh
 
 from cages import star_cage
-from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
+from test_cli import ARM, ARM_CAGE, ARM_POSE, FIX, gcdeform_cmd
+
+FIX_SPOT = FIX / "spot" / "spot.obj"
 
 
 class Recorder(pipeline.Events):
@@ -264,3 +266,20 @@ def test_a_huge_inverted_cage_is_still_found_inverted(tmp_path):
     doc = json.loads(r.stdout)
     assert r.returncode == 1 and [x["code"] for x in doc["findings"] if x["level"] == "error"] == ["inverted"]
     assert r.stderr == ""
+
+
+def test_outside_points_name_the_mesh_file_and_check_reads_positions_only(tmp_path):
+    r = gcdeform_cmd("bind", FIX_SPOT, ARM_CAGE, "-o", tmp_path / "x.npz", "--merge")
+    line = r.stderr.strip().splitlines()[-1]  # after the warning that --merge dropped the UVs
+    assert r.returncode == 1 and line.startswith(f"gcdeform: error: {FIX_SPOT}: ") and "--exit-faces auto" in line
+    r = gcdeform_cmd("check", ARM_CAGE, FIX_SPOT, "--json", "-q")  # UV seams do not matter to check
+    doc = json.loads(r.stdout)
+    assert r.returncode == 1 and doc["mesh_vertices"] == 2930 and doc["outside"] > 0
+
+
+def test_the_compile_notice_names_only_kernels_that_run(tmp_path):
+    """A warm 3D check never says 'compiling' again (it once waited for the unused 2D distance kernel)."""
+    gcdeform_cmd("check", ARM_CAGE, ARM)
+    for args in ((ARM_CAGE,), (ARM_CAGE, ARM)):
+        r = gcdeform_cmd("check", *args)
+        assert r.returncode == 0 and "compiling" not in r.stderr

@@ -285,7 +285,7 @@ def plot_report(file, labels, values, weights, metric="conformal", threshold=Non
 
     ``labels``: pose names; ``values``: one (N,) array per pose; ``weights``: (N,)
     vertex areas or None; ``threshold``: a gate value drawn as a line (for
-    "conformal": --max-distortion), or None. ``file``: a path or a binary file.
+    "conformal": the max_distortion gate), or None. ``file``: a path or a binary file.
     """
     _save(report_figure(labels, values, weights, metric, threshold), file)
 

@@ -77,11 +77,15 @@ def passed(summary):
     return all(v is not False for v in summary["gates"].values())
 
 
+def _weighting(doc):
+    return "statistics weighted by vertex area" if doc["weighting"] == "vertex-area" else "statistics unweighted"
+
+
 def format_table(report):
     """A readable, fixed-width table of a report dict."""
     where = (f", {report['exterior']} outside (through exit faces)" if report.get("exterior") else "") + (
         f", {report['on_surface']} on the cage surface (left out)" if report.get("on_surface") else "")
-    lines = [f"{report['coords']}: {report['points']} points{where}, statistics weighted by {report['weighting']}"]
+    lines = [f"{report['coords']}: {report['points']} points{where}, {_weighting(report)}"]
     for c in report["cages"]:
         lines.append("")
         verdict = "" if all(v is None for v in c["gates"].values()) else ("  PASS" if passed(c) else "  FAIL")
@@ -102,7 +106,7 @@ def _fmt(x):
 
 def format_comparison(doc):
     """The table of ``gcdeform compare``: K median / p95 / max and inversions per pose and kind."""
-    lines = [f"{doc['mesh']} in {doc['cage']}: {doc['points']} points, statistics weighted by {doc['weighting']}",
+    lines = [f"{doc['mesh']} in {doc['cage']}: {doc['points']} points, {_weighting(doc)}",
              "", f"  {'pose':<32}{'kind':<8}{'K median':>12}{'K p95':>12}{'K max':>12}{'inverted':>10}"]
     for pose in doc["poses"]:
         for kind, c in pose["kinds"].items():

@@ -53,7 +53,8 @@ def main():
       gcdeform apply arm.npz pose.obj -o arm_posed.ply
       gcdeform apply arm.npz poses/*.obj -o 'out/{stem}.ply'
 
-    Exit codes: 0 ok, 1 bad input, 2 usage, 3 a report gate failed, 70 internal error.
+    Exit codes: 0 ok, 1 bad input, 2 usage, 3 a report gate failed, 70 internal error,
+    130 interrupted, 141 stdout closed early.
     """
 
 

@@ -38,7 +38,7 @@ def hint(err):
     """The command-line advice for a library error, keyed by its ``reason`` ('' if none)."""
     reason = getattr(err, "reason", None)
     hints = {
-        "outside": "pass --exit-faces 3,17 or --exit-faces auto (--exit-edges in 2D) to extend them",
+        "outside": "bind them with --exit-faces auto, or name the exit faces: --exit-faces I,J,...",
         "inverted": "or bind with --fix-orientation",
         "uv_seams": "--merge does that",
         "exists": "drop --no-force to replace it",

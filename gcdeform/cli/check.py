@@ -4,7 +4,7 @@ import sys
 
 import click
 
-from ._common import EXIT_BAD_INPUT, Console, command, echo_json, merge_option, out, quiet_option
+from ._common import EXIT_BAD_INPUT, Console, command, echo_json, out, quiet_option
 
 # advice for findings that a flag of `bind` answers
 _FLAG_HINTS = {"outside": "bind them with --exit-faces", "inverted": "or bind with --fix-orientation"}
@@ -14,7 +14,7 @@ _FLAG_HINTS = {"outside": "bind them with --exit-faces", "inverted": "or bind wi
 @click.argument("cage")
 @click.argument("mesh", required=False)
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output (schema gcdeform.check/1).")
-@merge_option
+@click.option("--merge", is_flag=True, hidden=True, help="Accepted for symmetry with bind; check reads positions only.")
 @quiet_option
 @command
 def check(cage, mesh, as_json, merge, quiet):
@@ -31,7 +31,7 @@ def check(cage, mesh, as_json, merge, quiet):
     """
     from ..pipeline import check_files
 
-    r = check_files(cage, mesh, merge=merge, events=Console(quiet))
+    r = check_files(cage, mesh, events=Console(quiet))
     if as_json:
         echo_json(r.as_dict())
     else:

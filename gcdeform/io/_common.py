@@ -196,7 +196,7 @@ def corner_uvs(path, n, corner_v, corner_uv, merge, warnings):
         if not merge:
             raise MeshIOError(
                 f"{path}: UV seams: {len(seam)} of the file's {n} positions carry several UVs, so a UV-aware "
-                f"load would make {split} vertices; merging them (merge=True) keeps the {n} positions and "
+                f"load would make {split} vertices; merging them keeps the {n} positions and "
                 "drops the UVs", reason="uv_seams"
             )
         warnings.append(AttrNote(

@@ -28,7 +28,7 @@ Optional: ``mesh_uv`` (N,2) f8 and ``mesh_colors`` (N,3|4) u1, carried to the
 outputs of ``apply``; ``exterior`` (N,) bool, ``exit_face`` (N,) i8 (-1 for
 points inside) and ``on_surface`` (N,) bool, where each point lies (see
 :mod:`gcdeform.exterior`); ``cage_flipped`` () bool, the rest cage's faces were
-flipped by ``--fix-orientation`` (deformed cages are flipped alike);
+flipped at bind time (``fix_orientation``; deformed cages are flipped alike);
 ``mesh_polygon_sizes`` (P,) i8 and ``mesh_polygon_corners`` (sum of sizes,) i8,
 the mesh's own polygons when it had faces of more than three corners
 (``mesh_faces`` is their fan triangulation), so that outputs keep them.
@@ -139,10 +139,10 @@ def load(path):
         with open(path, "rb") as fh:
             magic = fh.read(4)
         if magic != b"PK\x03\x04":  # every .npz is a zip archive
-            raise BindFileError(f"{path}: not a gcdeform bind file (a .npz written by 'gcdeform bind')")
+            raise BindFileError(f"{path}: not a gcdeform bind file (the .npz that binding writes)")
         z = np.load(path, allow_pickle=False)
         if not isinstance(z, np.lib.npyio.NpzFile):
-            raise BindFileError(f"{path}: not a gcdeform bind file (a .npz written by 'gcdeform bind')")
+            raise BindFileError(f"{path}: not a gcdeform bind file (the .npz that binding writes)")
         with z:
             names = set(z.files)
             missing = [k for k in REQUIRED if k not in names]

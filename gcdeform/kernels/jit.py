@@ -36,21 +36,25 @@ def worker_count():
     return numba.get_num_threads()
 
 
-def is_cold(*modules):
-    """Whether a kernel of these modules (e.g. ``"green3d"``) has no compiled version in its cache yet.
+def is_cold(*names):
+    """Whether a kernel named here has no compiled version in its cache yet.
 
-    Then its first call compiles (seconds, once per install); a front end can
-    say so. Inlined stage functions compile inside their callers and are not
-    checked. If numba's cache internals differ from what this reads, the
-    answer is False: better say nothing than something wrong.
+    A name is ``"module"`` (every kernel of ``gcdeform.kernels.module``) or
+    ``"module.function"``. Then its first call compiles (seconds, once per
+    install); a front end can say so. Inlined stage functions compile inside
+    their callers and are not checked. If numba's cache internals differ from
+    what this reads, the answer is False: better say nothing than something wrong.
     """
     import importlib
 
     from numba.core.registry import CPUDispatcher
 
-    for name in modules:
-        mod = importlib.import_module(f"{__package__}.{name}")
-        for obj in vars(mod).values():
+    for name in names:
+        module, _, function = name.partition(".")
+        mod = importlib.import_module(f"{__package__}.{module}")
+        for key, obj in vars(mod).items():
+            if function and key != function:
+                continue
             if not isinstance(obj, CPUDispatcher) or obj.targetoptions.get("inline", "never") != "never":
                 continue
             try:
