@@ -41,7 +41,7 @@ takes it), and :func:`surface_limit` returns unit-frame psi
 import numpy as np
 
 from .cage import bounding_diagonal, closest_points_on_triangles
-from .constants import EXIT_TIE_TOL
+from .constants import EXIT_TIE_TOL, INV2PI, INV4PI
 from .kernels.distance import distance_to_cage
 
 
@@ -162,14 +162,14 @@ def surface_limit(points, geometry, tol):
         lalb = la * lb
         with np.errstate(divide="ignore", invalid="ignore"):
             qq = np.where(dab >= 0, lalb + dab, cross2 / (lalb - dab))
-            c = np.log((la + lb + dl) ** 2 / (2 * qq)) / (4 * np.pi * dl)
+            c = np.log((la + lb + dl) ** 2 / (2 * qq)) * INV4PI / dl
         jn = np.einsum("tki,ti->tk", jk, g.normals)
         singular = ~np.isfinite(c) | (cross2 <= (tol * dl) ** 2)  # eta on the edge's line segment
         c = np.where(singular, 0.0, c)
         h = np.einsum("ti,ti->t", e[f[:, 0]], g.normals)
         l0, l1, l2 = dist[f[:, 0]], dist[f[:, 1]], dist[f[:, 2]]
         den = l0 * l1 * l2 + dab[:, 2] * l2 + dab[:, 1] * l1 + dab[:, 0] * l0
-        om = np.where(on, 0.0, np.arctan2(g.area2 * h, den) / (2 * np.pi))
+        om = np.where(on, 0.0, np.arctan2(g.area2 * h, den) * INV2PI)
         psi[n] = np.where(on, 0.0, -om * h) - np.sum(np.where(singular, 0.0, c * jn), axis=1)
         w = -om[:, None] * g.normals + np.einsum("tk,tki->ti", c, g.face_m)
         contrib = np.einsum("ti,tki->tk", w, jk) / g.area2[:, None]
@@ -215,13 +215,13 @@ def surface_limit_2d(points, geometry, tol):
             lg1 = np.where(l1sq > 0, np.log(l1sq), 0.0)
         lam = 0.5 * (lg1 - lg0)
         b = r1a * lg1 - r0a * lg0
-        psi[n] = -(b - 2.0 * ll + 2.0 * c * theta) / (4.0 * np.pi * length)
-        f1 = np.where(on, 0.0, (c * lam - r0a * theta) / (2.0 * np.pi * ll))
-        f0 = np.where(on, 0.0, (r1a * theta - c * lam) / (2.0 * np.pi * ll))
+        psi[n] = -(b - 2.0 * ll + 2.0 * c * theta) * INV4PI / length
+        f1 = np.where(on, 0.0, (c * lam - r0a * theta) * INV2PI / ll)
+        f0 = np.where(on, 0.0, (r1a * theta - c * lam) * INV2PI / ll)
         np.add.at(phi[n], e[:, 0], f0)
         np.add.at(phi[n], e[:, 1], f1)
         j = np.flatnonzero(on)[0]
-        hat = (1.0 - theta.sum() / (2.0 * np.pi))
+        hat = (1.0 - theta.sum() * INV2PI)
         phi[n, e[j, 0]] += hat * (1.0 - t[j])
         phi[n, e[j, 1]] += hat * t[j]
     return phi, psi
