@@ -16,7 +16,10 @@ JSON schema ``gcdeform.report/1`` (one object per deformed cage)::
 Statistics are weighted by vertex area (one third of the adjacent rest faces'
 areas) when the mesh has faces, unweighted for point sets. The weighted quantile
 q is the smallest value whose cumulative weight reaches q of the total.
-``inverted`` counts vertices (not area) with det DF <= 0.
+``inverted`` counts vertices (not area) with det DF <= 0. A gate is ``true``
+where the cage passed it, ``false`` where it failed, ``null`` where it was not
+asked for; a ``heatmap`` object (metric, vmin, vmax, files) is added when one
+was written.
 """
 
 import numpy as np
