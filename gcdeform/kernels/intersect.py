@@ -183,7 +183,8 @@ def _push_det3(buf, n, s, v, p, q, r):
 def _orient3d_exact(v, a, b, c, d):
     """det[b-a, c-a, d-a] = det[[1, a], [1, b], [1, c], [1, d]], exactly."""
     buf = np.empty(96)
-    n = _push_det3(buf, 0, 1.0, v, b, c, d)
+    n = np.int64(0)  # not the literal 0: one compiled version of the _push functions
+    n = _push_det3(buf, n, 1.0, v, b, c, d)
     n = _push_det3(buf, n, -1.0, v, a, c, d)
     n = _push_det3(buf, n, 1.0, v, a, b, d)
     n = _push_det3(buf, n, -1.0, v, a, b, c)
@@ -227,7 +228,8 @@ def orient2d(v, a, b, c, k):
     if perm == 0.0:
         return 0
     buf = np.empty(12)
-    n = _push2(buf, 0, 1.0, v[a, i], v[b, j])
+    n = np.int64(0)
+    n = _push2(buf, n, 1.0, v[a, i], v[b, j])
     n = _push2(buf, n, -1.0, v[a, j], v[b, i])
     n = _push2(buf, n, 1.0, v[b, i], v[c, j])
     n = _push2(buf, n, -1.0, v[b, j], v[c, i])
@@ -629,8 +631,13 @@ def _corner_pass(v, faces, alo, ahi, ptr, corners, v0, v1, threads, hit):
     to STAR_DIRECT corners test all their pairs' arc boxes; larger ones query a
     BVH of their arcs.
     """
+    # the types of build_tree's and _query's other call (no literal ints, C layouts):
+    # one compiled version each
     empty_faces = np.empty((0, 3), np.int64)
     empty = np.empty(0)
+    none = np.empty(0, np.int64)
+    leaf = np.int64(BVH_LEAF)
+    untagged = np.int64(-1)
     for w in prange(threads):
         stack = np.empty(_STACK, np.int64)
         for p in range(v0 + w, v1, threads):
@@ -646,12 +653,11 @@ def _corner_pass(v, faces, alo, ahi, ptr, corners, v0, v1, threads, hit):
             for x in range(k):
                 lo[x] = alo[corners[s0 + x]]
                 hi[x] = ahi[corners[s0 + x]]
-            none = empty_faces[:, 0]
-            order, width, nlo, nhi, ntag, nkey = build_tree(lo, hi, BVH_LEAF, empty_faces, none, empty, none)
+            order, width, nlo, nhi, ntag, nkey = build_tree(lo, hi, leaf, empty_faces, none, empty, none)
             out = np.empty(k, np.int64)
             for x in range(k):
-                cnt = _query(order, width, nlo, nhi, ntag, nkey, BVH_LEAF, lo[x], hi[x], v, -1, -1, -1, 0.0,
-                             stack, out)
+                cnt = _query(order, width, nlo, nhi, ntag, nkey, leaf, lo[x], hi[x], v, untagged, untagged,
+                             untagged, 0.0, stack, out)
                 for t in range(cnt):
                     y = out[t]
                     if y > x:
@@ -666,6 +672,7 @@ def _face_pass(v, faces, lo, hi, key, order, width, node_lo, node_hi, node_tag, 
     ties: the larger index), whose triangle prunes the tree.
     """
     n = order.shape[0]
+    leaf = np.int64(BVH_LEAF)  # as in _corner_pass: one compiled _query
     for w in prange(threads):
         stack = np.empty(_STACK, np.int64)
         out = np.empty(n, np.int64)
@@ -673,7 +680,7 @@ def _face_pass(v, faces, lo, hi, key, order, width, node_lo, node_hi, node_tag, 
             f = order[s]
             a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
             kf = key[f]
-            cnt = _query(order, width, node_lo, node_hi, node_tag, node_key, BVH_LEAF, lo[f], hi[f], v, a, b, c,
+            cnt = _query(order, width, node_lo, node_hi, node_tag, node_key, leaf, lo[f], hi[f], v, a, b, c,
                          kf, stack, out)
             for t in range(cnt):
                 g = out[t]
