@@ -59,9 +59,10 @@ class _PointsError(GcdeformError):
         super().__init__(message, reason=reason)
 
 
-def _shown(indices, extra=None, limit=5):
-    items = [str(i) if extra is None else f"{i} ({e:.3g})" for i, e in
-             zip(indices[:limit], extra[:limit] if extra is not None else indices[:limit])]
+def _shown(indices, distances=None, limit=5):
+    """The first ``limit`` indices, each with its distance when given."""
+    items = [str(i) for i in indices[:limit]] if distances is None else [
+        f"{i} ({d:.3g})" for i, d in zip(indices[:limit], distances[:limit], strict=True)]
     return ", ".join(items) + (", ..." if len(indices) > limit else "")
 
 

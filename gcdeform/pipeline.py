@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .constants import PLANAR_TOL, POSE_GROUP, PROGRESS_MIN_WORK
-from .errors import CageError, GcdeformError, MeshIOError, OptionError, PointsOutsideCageError, PoseError
+from .errors import CageError, MeshIOError, OptionError, PointsOutsideCageError, PoseError
 
 # ----------------------------------------------------------------------------- events
 
@@ -60,11 +60,14 @@ class _Run:
     def __init__(self, events):
         self.events = events if events is not None else Events()
         self.warnings = []
+        self._said = set()  # what each warning says, without the file it names
+        self._told_compiling = False
 
     def warn(self, messages):
         for m in [messages] if isinstance(messages, str) else (messages or ()):
             key = m.split(": ", 1)[-1]  # what a format drops is said once, not once per output
-            if key not in {w.split(": ", 1)[-1] for w in self.warnings}:
+            if key not in self._said:
+                self._said.add(key)
                 self.warnings.append(m)
                 self.events.warning(m)
 
@@ -72,8 +75,8 @@ class _Run:
         """Say once when the kernels about to run must be compiled first (a cold JIT cache)."""
         from .kernels.jit import is_cold
 
-        if not getattr(self, "_told", False) and is_cold(*modules):
-            self._told = True
+        if not self._told_compiling and is_cold(*modules):
+            self._told_compiling = True
             self.events.notice("compiling kernels (first run only; later runs load them from the cache)")
 
     def open_progress(self, desc, unit="test"):
@@ -116,7 +119,7 @@ def _check_output(path, inputs, force):
 def _check_outputs(paths, inputs, force):
     """:func:`_check_output` for each path, and no two outputs the same file."""
     real = [os.path.realpath(p) for p in paths]
-    for p, r in zip(paths, real):
+    for p, r in zip(paths, real, strict=True):
         if real.count(r) > 1:
             raise OptionError(f"{p}: named for two different outputs")
         _check_output(p, inputs, force)
@@ -751,6 +754,6 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
 
 
-__all__ = ["Events", "GcdeformError", "bind_file", "apply_files", "report_files", "check_files", "info_file",
+__all__ = ["Events", "bind_file", "apply_files", "report_files", "check_files", "info_file",
            "compare_files", "BindResult", "ApplyResult", "ReportResult", "GateFailure", "CheckResult", "InfoResult",
            "CompareResult", "output_names"]
