@@ -66,7 +66,7 @@ POINT_CHUNK = 16384
 JACOBIAN_CHUNK = 1024
 
 #: Up to this many poses, 3D Jacobians are summed inside the gradient kernel;
-#: beyond it one matrix product per chunk is faster (measured, bench/bench.py).
+#: beyond it one matrix product per chunk is faster (measured when chosen, commit d150ba5).
 DIRECT_POSES = 6
 
 #: Poses per batched product in ``apply``: bounds memory at POSE_GROUP x N x 3
@@ -89,7 +89,7 @@ INTERSECT_CHUNK = 8192
 # ----------------------------------------------------------------------------- kernels
 
 #: Boxes per leaf of the self-intersection BVH: fewer nodes to visit against
-#: more box tests per leaf; 4 is the measured optimum (bench/bench.py, bench_check).
+#: more box tests per leaf; 4 was the fastest leaf size tried on bench_check's cages.
 BVH_LEAF = 4
 
 #: A vertex with at most this many corners tests all pairs of its faces' arcs
