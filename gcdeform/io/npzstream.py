@@ -1,0 +1,491 @@
+"""``.npz`` files written and read by row blocks, never whole in memory.
+
+A bind file's ``phi`` (N,V) and ``psi`` (N,T) can be many GB, and both come
+out of the binding kernel one row block at a time, together.  ``zipfile``
+writes members one after the other, so streaming both would mean buffering
+one whole.  :class:`NpzStreamWriter` is a small zip64 writer of its own
+(stdlib only) that lays out each big member's data region at its final size
+when it is created, so that row blocks of several members can be filled in
+any interleaving; CRC-32s and the central directory are written at the end.
+:class:`NpzRows` reads one uncompressed member by row ranges with
+``os.pread`` into caller buffers; :func:`open_npz` opens a whole file, the
+big members lazily.
+
+The files are plain ``.npz``: ``np.load(path, allow_pickle=False)`` reads
+them, and any ``np.savez`` file (uncompressed) reads lazily too.
+
+Layout written (all offsets little-endian, ZIP_STORED, zip64 records on
+every member so that sizes and offsets past 4 GiB need no special case)::
+
+    per member:  local header | zip64 extra | alignment pad | npy header | data
+    then:        central directory | zip64 end record | zip64 locator | end record
+
+The pad (an extra field, Android zipalign's tag ``0xD935``) ends each local
+header at a multiple of 64 bytes in the file; numpy pads its own header to a
+multiple of 64 bytes, so each array's data start 64-byte aligned in the file.
+Timestamps are fixed (1980-01-01 00:00) so that equal arrays give equal files.
+
+Why no mmap for reading: file-backed mapped pages count in the process's RSS,
+so a memory-mapped multi-GB member looks (and, under a memory limit, acts)
+like a multi-GB allocation; ``pread`` into a reused buffer does not.
+"""
+
+import io
+import os
+import struct
+import weakref
+import zipfile
+import zlib
+
+import numpy as np
+
+from ..errors import BindFileError
+
+# zip record layouts (APPNOTE.TXT 4.3); "<" = little-endian, no padding
+_LOCAL = struct.Struct("<IHHHHHIIIHH")            # 30 bytes, signature 0x04034b50
+_CENTRAL = struct.Struct("<IHHHHHHIIIHHHHHII")     # 46 bytes, signature 0x02014b50
+_ZIP64_END = struct.Struct("<IQHHIIQQQQ")          # 56 bytes, signature 0x06064b50
+_ZIP64_LOCATOR = struct.Struct("<IIQI")            # 20 bytes, signature 0x07064b50
+_END = struct.Struct("<IHHHHIIH")                  # 22 bytes, signature 0x06054b50
+_LOCAL_SIG, _CENTRAL_SIG = 0x04034B50, 0x02014B50
+_ZIP64_END_SIG, _ZIP64_LOCATOR_SIG, _END_SIG = 0x06064B50, 0x07064B50, 0x06054B50
+_ZIP64_TAG, _ALIGN_TAG = 0x0001, 0xD935
+_VERSION = 45                                      # "4.5: uses zip64"
+_MADE_BY = (3 << 8) | _VERSION                     # host 3 = unix, so external_attr holds a mode
+_UNIX_FILE = (0o100644 << 16)
+_DOS_DATE, _DOS_TIME = (0 << 9) | (1 << 5) | 1, 0  # 1980-01-01 00:00:00
+_FF32 = 0xFFFFFFFF
+ALIGN = 64
+_MAX_PREAD = 1 << 30  # Linux reads at most ~2 GiB per call; stay well below
+
+
+def local_header(name, size, crc, offset, align=ALIGN):
+    """The local file header of a stored zip64 member, padded so that it ends on a multiple of ``align``.
+
+    ``name`` is the member name (``str``), ``size`` its length in bytes
+    (stored, so compressed and uncompressed sizes are equal), ``crc`` its
+    CRC-32 and ``offset`` where the header starts in the archive.  The 32-bit
+    size fields hold 0xFFFFFFFF and the sizes are in the zip64 extra field.
+
+    >>> h = local_header("phi.npy", 5 * 2**32, 0, offset=0)
+    >>> len(h) % 64, h[:4]
+    (0, b'PK\\x03\\x04')
+    """
+    raw = name.encode("utf-8")
+    zip64 = struct.pack("<HHQQ", _ZIP64_TAG, 16, size, size)
+    used = offset + _LOCAL.size + len(raw) + len(zip64) + 6   # 6: the pad field's tag, length and alignment
+    pad = struct.pack("<HHH", _ALIGN_TAG, 2 + (-used) % align, align) + bytes((-used) % align)
+    flags = 0 if raw.isascii() else 0x800                       # bit 11: the name is UTF-8
+    return _LOCAL.pack(_LOCAL_SIG, _VERSION, flags, 0, _DOS_TIME, _DOS_DATE, crc, _FF32, _FF32,
+                       len(raw), len(zip64) + len(pad)) + raw + zip64 + pad
+
+
+def central_header(name, size, crc, offset):
+    """The central directory entry of a stored zip64 member whose local header is at ``offset``.
+
+    Sizes and offset are in the zip64 extra field (0xFFFFFFFF in the 32-bit fields).
+
+    >>> len(central_header("psi.npy", 6 * 2**32 + 5, 7, offset=2**33))
+    81
+    """
+    raw = name.encode("utf-8")
+    zip64 = struct.pack("<HHQQQ", _ZIP64_TAG, 24, size, size, offset)
+    flags = 0 if raw.isascii() else 0x800
+    return _CENTRAL.pack(_CENTRAL_SIG, _MADE_BY, _VERSION, flags, 0, _DOS_TIME, _DOS_DATE, crc, _FF32, _FF32,
+                         len(raw), len(zip64), 0, 0, 0, _UNIX_FILE, _FF32) + raw + zip64
+
+
+def end_records(count, cd_offset, cd_size):
+    """The zip64 end of central directory record, its locator and the end record, for a central
+    directory of ``count`` entries and ``cd_size`` bytes at ``cd_offset`` (the records follow it).
+
+    The 16/32-bit fields of the classic end record hold the values when they
+    fit, else 0xFFFF/0xFFFFFFFF (readers then take the zip64 record's).
+
+    >>> len(end_records(3, 2**40, 300))
+    98
+    """
+    zip64_at = cd_offset + cd_size
+    return (_ZIP64_END.pack(_ZIP64_END_SIG, _ZIP64_END.size - 12, _MADE_BY, _VERSION, 0, 0,
+                            count, count, cd_size, cd_offset)
+            + _ZIP64_LOCATOR.pack(_ZIP64_LOCATOR_SIG, 0, zip64_at, 1)
+            + _END.pack(_END_SIG, 0, 0, min(count, 0xFFFF), min(count, 0xFFFF),
+                        min(cd_size, _FF32), min(cd_offset, _FF32), 0))
+
+
+def npy_header(shape, dtype):
+    """The ``.npy`` header (magic, version, padded dict) of a C-order array, as ``np.save`` writes it.
+
+    The oldest format version that holds the header is used (1.0, else 2.0);
+    its length is a multiple of 64.
+
+    >>> h = npy_header((10, 4), np.float64)
+    >>> len(h), h[:6]
+    (128, b'\\x93NUMPY')
+    """
+    d = {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False,
+         "shape": tuple(int(s) for s in shape)}
+    buf = io.BytesIO()
+    try:
+        np.lib.format.write_array_header_1_0(buf, d)
+    except ValueError:  # header longer than 65535 bytes: what np.save falls back to
+        buf = io.BytesIO()
+        np.lib.format.write_array_header_2_0(buf, d)
+    return buf.getvalue()
+
+
+class _Member:
+    """Where one member lies in the archive and how much of it has been written."""
+
+    def __init__(self, name, offset, header, shape=None, dtype=None):
+        self.name, self.offset, self.header = name, offset, header
+        self.shape, self.dtype = shape, dtype
+        self.rows = 0 if shape is None else shape[0]
+        self.row_bytes = 0 if shape is None else int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
+        self.written = 0
+        self.crc = zlib.crc32(header)
+        self.size = len(header) + self.rows * self.row_bytes
+        self.data = offset + len(local_header(name, self.size, 0, offset)) + len(header)
+
+
+def _write_all(fh, buf):
+    """``fh.write`` until all of ``buf`` is written (raw files may write less)."""
+    buf = memoryview(buf).cast("B")
+    while len(buf):
+        n = fh.write(buf)
+        if n is None:  # a buffered writer wrote everything
+            return
+        buf = buf[n:]
+
+
+class NpzStreamWriter:
+    """Write an .npz whose big members are filled by row blocks.
+
+    ``fh`` is a seekable binary file opened by the caller (gcdeform wraps it in
+    :func:`gcdeform.io.atomic_write`, which handles the temporary name, the
+    rename and the removal on error); the archive starts at ``fh.tell()``.
+    :meth:`create` reserves a member of known shape, :meth:`write_rows` fills
+    it in row order, :meth:`put` adds a small array whole, :meth:`close`
+    writes the CRCs and the directory (``fh`` stays open).  As a context
+    manager, a normal exit closes; an exit by exception leaves the file
+    unfinished (the caller discards it).
+
+    >>> buf = io.BytesIO()
+    >>> with NpzStreamWriter(buf) as w:
+    ...     w.create("phi", (5, 2), np.float64)
+    ...     w.create("psi", (5, 3), np.float32)
+    ...     for s in range(0, 5, 2):
+    ...         w.write_rows("phi", s, np.full((min(2, 5 - s), 2), s))
+    ...         w.write_rows("psi", s, np.ones((min(2, 5 - s), 3)))
+    ...     w.put("kind", np.str_("green"))
+    >>> z = np.load(io.BytesIO(buf.getvalue()), allow_pickle=False)
+    >>> z["phi"][:, 0], z["psi"].dtype, str(z["kind"])
+    (array([0., 0., 2., 2., 4.]), dtype('float32'), 'green')
+    """
+
+    def __init__(self, fh):
+        self._fh = fh
+        self._base = fh.tell()
+        self._members = {}   # member name ("phi.npy") -> _Member, in file order
+        self._end = 0        # archive offset of the first byte not yet reserved
+        self._closed = False
+
+    def _reserve(self, name, header, shape=None, dtype=None):
+        if self._closed:
+            raise ValueError("the npz writer is closed")
+        member = f"{name}.npy"
+        if member in self._members:
+            raise ValueError(f"member {member} already exists")
+        m = _Member(member, self._end, header, shape, dtype)
+        self._fh.seek(self._base + m.offset)
+        _write_all(self._fh, local_header(member, m.size, 0, m.offset) + header)
+        self._members[member] = m
+        self._end = m.data + m.size - len(header)
+        return m
+
+    def create(self, name, shape, dtype):
+        """Reserve member ``{name}.npy`` of ``shape`` (rows first, ndim >= 1) and ``dtype``, to be
+        filled by :meth:`write_rows`.  Its headers are written now, its data region left for the rows."""
+        shape = tuple(int(s) for s in shape)
+        dtype = np.dtype(dtype)
+        if not shape or min(shape) < 0:
+            raise ValueError(f"{name}: a streamed member needs rows and sizes >= 0, got shape {shape}")
+        if dtype.hasobject:
+            raise ValueError(f"{name}: object arrays cannot be stored (they would need pickling)")
+        self._reserve(name, npy_header(shape, dtype), shape, dtype)
+
+    def write_rows(self, name, start, block):
+        """Write rows ``[start, start + len(block))`` of created member ``{name}.npy``.
+
+        ``block`` has the member's row shape and is cast to its dtype (same
+        kind of number: a float64 block fills a float32 member).  Rows must
+        come in order, ``start`` being the number of rows written so far,
+        because the CRC-32 is computed as they come.
+        """
+        m = self._members.get(f"{name}.npy")
+        if m is None or m.shape is None:
+            raise ValueError(f"no member {name}.npy was created to write rows into")
+        block = np.asarray(block)
+        if block.ndim != len(m.shape) or block.shape[1:] != m.shape[1:]:
+            raise ValueError(f"{name}: rows of shape {block.shape[1:]} given for a member of shape {m.shape}")
+        if not np.can_cast(block.dtype, m.dtype, "same_kind"):
+            raise ValueError(f"{name}: {block.dtype} rows cannot be stored as {m.dtype}")
+        if start != m.written:
+            raise ValueError(f"{name}: rows must come in order: {m.written} rows written, a block at {start} given")
+        if start + len(block) > m.rows:
+            raise ValueError(f"{name}: rows {start}..{start + len(block)} past the member's {m.rows}")
+        if not len(block):
+            return
+        raw = np.ascontiguousarray(block, dtype=m.dtype).reshape(-1).view(np.uint8)
+        self._fh.seek(self._base + m.data + start * m.row_bytes)
+        _write_all(self._fh, raw)
+        m.crc = zlib.crc32(raw, m.crc)
+        m.written += len(block)
+
+    def put(self, name, value):
+        """Store a small array or numpy scalar (0-d, e.g. ``np.int64``, ``np.bool_``, ``np.str_``)
+        whole as member ``{name}.npy`` (``np.lib.format.write_array``, no pickles)."""
+        buf = io.BytesIO()
+        np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
+        self._reserve(name, buf.getvalue())
+
+    def close(self):
+        """Finish the archive: check every created member is complete (else ValueError naming it),
+        write the CRCs into the local headers, then the central directory and end records."""
+        if self._closed:
+            return
+        for m in self._members.values():
+            if m.written != m.rows:
+                raise ValueError(f"member {m.name} is incomplete: {m.written} of {m.rows} rows written")
+        fh, central = self._fh, []
+        for m in self._members.values():
+            fh.seek(self._base + m.offset + 14)  # the CRC-32 field of the local header
+            _write_all(fh, struct.pack("<I", m.crc))
+            central.append(central_header(m.name, m.size, m.crc, m.offset))
+        directory = b"".join(central)
+        fh.seek(self._base + self._end)
+        _write_all(fh, directory + end_records(len(central), self._end, len(directory)))
+        fh.flush()
+        self._closed = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self._closed = True  # leave the file unfinished: the caller removes it
+
+
+class _PreadFile:
+    """A minimal read-only file object over ``fd`` from ``offset`` (for numpy's header readers)."""
+
+    def __init__(self, fd, offset):
+        self.fd, self.pos = fd, offset
+
+    def read(self, n):
+        data = os.pread(self.fd, n, self.pos)
+        self.pos += len(data)
+        return data
+
+
+def _pread_into(fd, buf, offset):
+    """Fill writable byte memoryview ``buf`` from ``offset``; False if the file ends first."""
+    got = 0
+    while got < len(buf):
+        n = os.preadv(fd, [buf[got:got + _MAX_PREAD]], offset + got)
+        if n == 0:
+            return False
+        got += n
+    return True
+
+
+class NpzRows:
+    """One uncompressed member of an .npz, read by row ranges with ``os.pread`` into caller buffers.
+
+    ``path`` is the .npz and ``info`` the member's :class:`zipfile.ZipInfo`
+    (as from ``zipfile.ZipFile(path).getinfo("phi.npy")``); usually made by
+    :func:`open_npz`.  ``name``, ``shape``, ``dtype``, ``ndim`` and ``len()``
+    are the array's; ``offset`` is where its data start in the file.
+
+    Reads in row order from 0 (each ``start`` the previous ``stop``) keep a
+    running CRC-32, compared with the zip directory's when the last row is
+    read (:class:`BindFileError` on a mismatch); other reads just stop the
+    tracking until the next read from row 0.  ``checksum=False`` skips it.
+    The file descriptor is closed by :meth:`close`, on leaving a ``with``
+    block, or when the object is garbage collected.
+
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     np.savez(f"{d}/b.npz", phi=np.arange(12.0).reshape(6, 2))
+    ...     with open_npz(f"{d}/b.npz")["phi"] as phi:
+    ...         print(phi.shape, phi[4:], phi.read(0, 1, out=np.empty((1, 2))))
+    (6, 2) [[ 8.  9.]
+     [10. 11.]] [[0. 1.]]
+    """
+
+    def __init__(self, path, info, *, checksum=True):
+        self.path = os.fspath(path)
+        self.name = info.filename.removesuffix(".npy")
+        self._member = info.filename
+        if info.compress_type != zipfile.ZIP_STORED:
+            raise self._error("is compressed, so cannot be read by rows")
+        fd = os.open(self.path, os.O_RDONLY)
+        self._close = weakref.finalize(self, os.close, fd)
+        self._fd = fd
+        try:
+            self._parse(info)
+        except BaseException:
+            self.close()
+            raise
+        self._checksum, self._crc_want = checksum, info.CRC
+        self._next, self._crc = None, 0   # next row of an in-order read from 0 (None: not tracking)
+
+    def _error(self, what):
+        return BindFileError(f"{self.path}: member {self._member} {what}")
+
+    def _parse(self, info):
+        fixed = os.pread(self._fd, _LOCAL.size, info.header_offset)
+        if len(fixed) < _LOCAL.size or _LOCAL.unpack(fixed)[0] != _LOCAL_SIG:
+            raise self._error("has no local header where the zip directory says (file corrupted?)")
+        name_len, extra_len = _LOCAL.unpack(fixed)[-2:]
+        start = info.header_offset + _LOCAL.size + name_len + extra_len
+        f = _PreadFile(self._fd, start)
+        try:
+            version = np.lib.format.read_magic(f)
+            if version not in ((1, 0), (2, 0)):
+                raise ValueError(f"npy format version {version} is not read by rows")
+            reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, fortran, dtype = reader(f, max_header_size=2**20)
+        except ValueError as e:
+            raise self._error(f"has a bad .npy header ({e})") from None
+        if dtype.hasobject:
+            raise self._error("holds pickled objects, which are never loaded")
+        if fortran and len(shape) > 1:
+            raise self._error("is in Fortran order, so cannot be read by rows")
+        if not shape:
+            raise self._error("is a 0-d array, so has no rows")
+        self._header = os.pread(self._fd, f.pos - start, start)
+        self.shape, self.dtype, self.ndim, self.offset = shape, dtype, len(shape), f.pos
+        self.row_bytes = int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
+        data_size = shape[0] * self.row_bytes
+        if len(self._header) + data_size != info.file_size or info.compress_size != info.file_size:
+            raise self._error(f"is truncated or padded: its header says {data_size} data bytes, the zip "
+                              f"directory {info.file_size - len(self._header)}")
+        if self.offset + data_size > os.fstat(self._fd).st_size:
+            raise self._error("is truncated (the file ends inside its data)")
+
+    def __len__(self):
+        return self.shape[0]
+
+    def __repr__(self):
+        return f"NpzRows({self.path!r}, {self.name!r}, shape={self.shape}, dtype={self.dtype})"
+
+    def read(self, start, stop, out=None):
+        """Rows ``[start, stop)`` (0 <= start <= stop <= len) as an array (stop-start, \\*shape[1:]),
+        read into ``out`` when given (C-contiguous, this dtype and shape), else into a new array."""
+        if not self._close.alive:
+            raise ValueError(f"{self!r} is closed")
+        if not 0 <= start <= stop <= self.shape[0]:
+            raise IndexError(f"rows {start}..{stop} out of range for {self.name} of {self.shape[0]} rows")
+        shape = (stop - start,) + self.shape[1:]
+        if out is None:
+            out = np.empty(shape, self.dtype)
+        elif out.shape != shape or out.dtype != self.dtype or not out.flags.c_contiguous or not out.flags.writeable:
+            raise ValueError(f"out must be a writeable C-contiguous {self.dtype} array of shape {shape}, "
+                             f"got {out.dtype} {out.shape}")
+        raw = memoryview(out.reshape(-1).view(np.uint8))
+        try:
+            complete = _pread_into(self._fd, raw, self.offset + start * self.row_bytes)
+        except OSError as e:
+            raise self._error(f"cannot be read ({e.strerror or e})") from None
+        if not complete:
+            raise self._error("is truncated (the file ends inside its data)")
+        if self._checksum:
+            self._track(start, stop, raw)
+        return out
+
+    def _track(self, start, stop, raw):
+        if start == 0:
+            self._next, self._crc = 0, zlib.crc32(self._header)
+        if self._next != start:
+            self._next = None
+            return
+        self._crc = zlib.crc32(raw, self._crc)
+        self._next = stop
+        if stop == self.shape[0]:
+            self._next = None
+            if self._crc != self._crc_want:
+                raise self._error("fails its checksum (file corrupted?)")
+
+    def __getitem__(self, key):
+        if not isinstance(key, slice) or key.step not in (None, 1):
+            raise TypeError(f"{type(self).__name__} takes row slices with step 1, got {key!r}")
+        start, stop, _ = key.indices(self.shape[0])
+        return self.read(start, max(start, stop))
+
+    def __array__(self, dtype=None, copy=None):
+        a = self.read(0, self.shape[0])
+        return a if dtype is None else a.astype(dtype, copy=False)
+
+    def close(self):
+        """Close the file descriptor (reads then raise ValueError)."""
+        self._close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def open_npz(path, lazy=("phi", "psi"), *, checksum=True):
+    """Every member of the .npz at ``path``: name -> ndarray, loaded whole (``allow_pickle=False``),
+    except the names in ``lazy``, which become :class:`NpzRows` when stored uncompressed
+    (a compressed one, from ``np.savez_compressed``, is loaded whole).
+
+    Anything wrong with the file (not a zip, a truncated or corrupt member, an
+    object array, a Fortran-order lazy member) raises :class:`BindFileError`
+    with one line naming the file and member.  ``checksum`` is passed to
+    :class:`NpzRows`.
+
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     np.savez(f"{d}/b.npz", phi=np.zeros((3, 4)), dim=np.int64(3))
+    ...     z = open_npz(f"{d}/b.npz")
+    ...     print(type(z["phi"]).__name__, z["phi"].shape, z["dim"])
+    ...     z["phi"].close()
+    NpzRows (3, 4) 3
+    """
+    path = os.fspath(path)
+    member = None
+    try:
+        with zipfile.ZipFile(path) as zf:
+            out = {}
+            for info in zf.infolist():
+                member = info.filename
+                name = member.removesuffix(".npy")
+                if name in lazy and info.compress_type == zipfile.ZIP_STORED:
+                    out[name] = NpzRows(path, info, checksum=checksum)
+                else:
+                    with zf.open(info) as f:
+                        out[name] = np.lib.format.read_array(f, allow_pickle=False)
+            return out
+    except BindFileError:
+        raise
+    except FileNotFoundError:
+        raise BindFileError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise BindFileError(f"{path}: is a directory") from None
+    except PermissionError:
+        raise BindFileError(f"{path}: permission denied") from None
+    except zipfile.BadZipFile as e:
+        where = f"member {member}: corrupt or truncated" if member else "corrupt or truncated .npz"
+        raise BindFileError(f"{path}: {where} ({e})") from None
+    except ValueError as e:  # pickled objects, bad npy headers
+        if "pickle" in str(e).lower():
+            raise BindFileError(f"{path}: member {member} holds pickled objects, which are never loaded") from None
+        raise BindFileError(f"{path}: member {member}: corrupt ({e})") from None
+    except (OSError, EOFError) as e:
+        raise BindFileError(f"{path}: member {member}: corrupt or truncated ({type(e).__name__})") from None
