@@ -15,6 +15,7 @@ module             what it reads and writes
 ``meshlab``        everything else pymeshlab reads
 ``polygon2d``      2D cage files: polygon text/CSV, (V,2) ``.npy``, OBJ ``l`` lines
 ``bindfile``       the bind file (``.npz``, format version 1)
+``npzstream``      ``.npz`` by row blocks: a zip64 writer, a ``pread`` row reader
 ``atomic``         :func:`atomic_write`: a temporary name, then a rename
 =================  ============================================================
 
