@@ -135,7 +135,12 @@ def npy_header(shape, dtype):
 
 
 class _Member:
-    """Where one member lies in the archive and how much of it has been written."""
+    """Where one member lies in the archive and how much of it has been written.
+
+    A created member has a ``shape``; its ``header`` is the npy header and
+    ``data`` the archive offset of its first row.  A member given whole
+    (:meth:`NpzStreamWriter.put`) has none: ``header`` is all its bytes.
+    """
 
     def __init__(self, name, offset, header, shape=None, dtype=None):
         self.name, self.offset, self.header = name, offset, header
