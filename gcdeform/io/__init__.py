@@ -15,6 +15,7 @@ module             what it reads and writes
 ``meshlab``        everything else pymeshlab reads
 ``polygon2d``      2D cage files: polygon text/CSV, (V,2) ``.npy``, OBJ ``l`` lines
 ``bindfile``       the bind file (``.npz``, format version 1)
+``zarrstore``      the bind file as a Zarr v3 store (folder or fsspec URL), by row chunks
 ``atomic``         :func:`atomic_write`: a temporary name, then a rename
 =================  ============================================================
 
