@@ -2,8 +2,7 @@
 
 One module per format family, each a reader and a writer of plain arrays:
 
-=================  ============================================================
-module             what it reads and writes
+=================  =====================================================module             what it reads and writes
 =================  ============================================================
 ``mesh``           :func:`read_mesh`, :func:`read_cage`, :func:`write_mesh`: the
                    format by extension, and the rules every format follows
@@ -16,6 +15,8 @@ module             what it reads and writes
 ``polygon2d``      2D cage files: polygon text/CSV, (V,2) ``.npy``, OBJ ``l`` lines
 ``bindfile``       the bind file (``.npz``, format version 1)
 ``npzstream``      ``.npz`` by row blocks: a zip64 writer, a ``pread`` row reader
+=======
+``zarrstore``      the bind file as a Zarr v3 store (folder or fsspec URL), by row chunks
 ``atomic``         :func:`atomic_write`: a temporary name, then a rename
 =================  ============================================================
 
