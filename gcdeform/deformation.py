@@ -88,6 +88,139 @@ def deform_basis(rest_vertices, deformed_vertices, faces):
     return np.concatenate([new, s[..., None] * normals], axis=-2)
 
 
+def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64):
+    r"""The matrix the coordinates multiply for K poses, centred: ``(B, shift)``.
+
+    .. math::
+
+        B = \begin{bmatrix} v'_{k,i} - c_k \\ s_{k,j}\, n'_{k,j} \end{bmatrix}_{k=1..K},
+        \qquad F_k(\eta) = \phi(\eta)\, B_{:V} + \psi(\eta)\, B_{V:} + c_k
+
+    with c_k the centre of pose k's bounding box. The last equality holds
+    wherever ``sum_i phi_i = 1`` -- every bound point: the partition of unity
+    holds inside, on the cage (the limit from inside) and through exit faces,
+    and for mean value coordinates. Elsewhere (an outside point bound with
+    ``outside="allow"``: the sum is the winding number, 0) the exact value
+    adds ``(sum_i phi_i - 1) c_k``; :func:`deform` does.
+
+    Centring keeps the entries of B of the size of the cage, not of its
+    distance to the origin, so a float32 product loses nothing to a cage far
+    from the origin (the shift is added in float64).
+
+    Parameters
+    ----------
+    rest_vertices : (V,d) rest cage, d = 2 or 3.
+    deformed_vertices : (V,d) one pose or (K,V,d) a stack.
+    faces : (T,3) triangles (3D) or (E,2) edges (2D).
+    dtype : float64 or float32, the dtype of B (that of the coordinates it
+        will multiply, see :func:`apply_rows`).
+
+    Returns
+    -------
+    B : (V+T, K*d) C-contiguous, pose k in columns ``k*d .. k*d+d-1``.
+    shift : (K*d,) float64, ``c_k`` for each pose's columns.
+
+    Example
+    -------
+    >>> import numpy as np, gcdeform
+    >>> v, f = gcdeform.unit_cube()
+    >>> b, shift = pose_matrix(v, np.stack([v, v + 10.0]), f)
+    >>> b.shape, shift.tolist()
+    ((20, 6), [0.5, 0.5, 0.5, 10.5, 10.5, 10.5])
+    """
+    new = np.asarray(deformed_vertices, dtype=np.float64)
+    stack = new[None] if new.ndim == 2 else new
+    basis = deform_basis(rest_vertices, stack, faces)  # (K, V+T, d)
+    k, nv, d = stack.shape
+    centre = 0.5 * (stack.min(axis=1) + stack.max(axis=1))  # (K, d)
+    basis[:, :nv] -= centre[:, None, :]
+    b = np.ascontiguousarray(basis.transpose(1, 0, 2).reshape(-1, k * d), dtype=dtype)
+    return b, centre.reshape(-1)
+
+
+#: Below this many output columns (K*d) apply_rows uses the row kernel, above
+#: it BLAS: a product with few columns is GEMV-like and BLAS serves it poorly
+#: (see bench/bench.py, bench_apply).
+ROW_KERNEL_COLUMNS = 8
+
+#: Rows of one BLAS step in apply_rows: ~4 MB of coordinates, so that a step
+#: and its psi part stay in the L2 cache.
+_BLAS_BYTES = 4 << 20
+
+
+def apply_rows(phi, psi, B, shift, out):
+    r"""``out = phi @ B[:V] + psi @ B[V:] + shift``: deformed positions of a chunk of rows.
+
+    With ``(B, shift) = pose_matrix(...)`` row r of out holds
+    ``F_k(eta_r)`` of every pose k in columns ``k*d .. k*d+d-1`` wherever
+    ``sum phi = 1`` (see :func:`pose_matrix`).
+
+    Parameters
+    ----------
+    phi : (c,V), psi : (c,T) coordinates of c points, one dtype, float64 or
+        float32; psi may be (c,0) (mean value coordinates).
+    B : (V+T, K*d) in the coordinates' dtype (``pose_matrix(..., dtype=phi.dtype)``).
+    shift : (K*d,) float64.
+    out : (c, K*d) float64 or float32, written (any previous content is ignored).
+
+    float64 coordinates use float64 arithmetic; float32 coordinates float32
+    arithmetic (half the bytes to read, twice the SIMD lanes), accurate to
+    ~1e-7 of the cage's size thanks to the centring; the shift is added in
+    float64. Few columns (``K*d <= ROW_KERNEL_COLUMNS``) go to a parallel
+    numba row kernel that reads each row once, more to BLAS.
+
+    Returns
+    -------
+    out
+
+    Example
+    -------
+    >>> import numpy as np, gcdeform
+    >>> v, f = gcdeform.unit_cube()
+    >>> phi, psi = gcdeform.green_coordinates([[0.3, 0.4, 0.5]], v, f)
+    >>> b, shift = pose_matrix(v, 2 * v + 1e6, f)
+    >>> out = apply_rows(phi, psi, b, shift, np.empty((1, 3)))
+    >>> bool(np.allclose(out, [[1e6 + 0.6, 1e6 + 0.8, 1e6 + 1.0]], rtol=0, atol=1e-9))
+    True
+    """
+    _apply(phi, psi, B, shift, out, _NO_SUMS)
+    return out
+
+
+_NO_SUMS = np.empty(0)
+
+
+def _apply(phi, psi, b, shift, out, sums):
+    """:func:`apply_rows`, and the row sums of phi into ``sums`` unless it is empty."""
+    c, nv = phi.shape
+    nt = psi.shape[1]
+    if phi.dtype not in (np.float64, np.float32) or psi.dtype != phi.dtype or b.dtype != phi.dtype:
+        raise ValueError(f"phi {phi.dtype}, psi {psi.dtype} and B {b.dtype} must be one dtype, float64 or float32")
+    if psi.shape[0] != c or b.shape[0] < nv + nt or (nt and b.shape[0] != nv + nt) or out.shape != (c, b.shape[1]):
+        raise ValueError(f"phi {phi.shape}, psi {psi.shape}, B {b.shape} and out {out.shape} do not match")
+    if out.dtype not in (np.float64, np.float32):
+        raise ValueError(f"out must be float64 or float32, not {out.dtype}")
+    if b.shape[1] <= ROW_KERNEL_COLUMNS:
+        from .kernels.apply import apply_rows_kernel
+        from .kernels.jit import worker_count
+
+        apply_rows_kernel(np.ascontiguousarray(phi), np.ascontiguousarray(psi), np.ascontiguousarray(b[:nv + nt].T),
+                          np.asarray(shift, dtype=np.float64), out, sums, worker_count())
+        return
+    step = max(1, _BLAS_BYTES // (phi.itemsize * (nv + nt)))
+    part = np.empty((min(step, c), b.shape[1]), dtype=phi.dtype)
+    ones = np.ones(nv, dtype=phi.dtype)
+    for s in range(0, c, step):
+        e = min(c, s + step)
+        p = part[: e - s]
+        np.matmul(phi[s:e], b[:nv], out=p)
+        if nt:
+            p += psi[s:e] @ b[nv:]
+        np.add(p, shift, out=out[s:e])
+        if len(sums):
+            sums[s:e] = phi[s:e] @ ones  # BLAS too: a numba call here would race BLAS's spinning threads
+
+
 def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.float64):
     """Deformed positions ``F(eta; P') = phi @ V' + psi @ (s n')``.
 
@@ -98,12 +231,17 @@ def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.fl
     rest_vertices : (V,d) the cage the coordinates were computed for.
     deformed_vertices : (V,d) one deformed cage, or (K,V,d) a stack of them.
     faces : (T,3) cage triangles (3D) or (E,2) cage edges (2D).
-    out_dtype : dtype of the result (the product is always float64).
+    out_dtype : dtype of the result.
 
     Returns
     -------
     (N,d) for one cage, (K,N,d) for a stack. All K poses are applied with one
-    matrix product, so the coordinates are read once whatever K is.
+    product (:func:`pose_matrix`, :func:`apply_rows`), so the coordinates are
+    read once whatever K is, in their own precision: float32 coordinates in
+    float32 arithmetic. Rows whose phi do not sum to 1 (points outside the
+    cage bound with ``outside="allow"``: the sum is the winding number) get
+    the exact value too: ``(sum phi - 1) c`` is added to them. In float32 a row
+    sum within 1e-4 of 1 is taken as 1 (the error of the stored coordinates).
 
     Example
     -------
@@ -125,15 +263,18 @@ def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.fl
             f"{stack.shape[1]} vertices and {len(faces)} faces"
         )
     k, _, d = stack.shape
-    basis = deform_basis(rest_vertices, stack, faces)  # (K, V+T, d)
-    # One (N, V+T) x (V+T, K*d) product for all poses.
-    b = np.ascontiguousarray(basis.transpose(1, 0, 2).reshape(-1, k * d))
-    out = np.empty((phi.shape[0], k * d), dtype=np.float64)
-    rows = max(1, (8 << 20) // (8 * (phi.shape[1] + psi.shape[1])))  # ~8 MB of coordinates a step
-    for s in range(0, phi.shape[0], rows):
-        e = min(phi.shape[0], s + rows)
-        np.matmul(np.asarray(phi[s:e], dtype=np.float64), b[:nv], out=out[s:e])
-        if psi.shape[1]:
-            out[s:e] += np.asarray(psi[s:e], dtype=np.float64) @ b[nv:]
+    dtype = np.float32 if phi.dtype == np.float32 and psi.dtype == np.float32 else np.float64
+    phi, psi = np.asarray(phi, dtype=dtype), np.asarray(psi, dtype=dtype)
+    b, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype)
+    out_type = np.float32 if np.dtype(out_dtype) == np.float32 else np.float64
+    out = np.empty((phi.shape[0], k * d), dtype=out_type)
+    sums = np.empty(phi.shape[0])
+    _apply(phi, psi, b, shift, out, sums)
+    off = sums - 1.0
+    if dtype == np.float32:
+        off[np.abs(off) <= 1e-4] = 0.0
+    rows = np.flatnonzero(off)
+    if len(rows):
+        out[rows] += off[rows, None] * shift
     res = out.reshape(-1, k, d).transpose(1, 0, 2).astype(out_dtype, copy=False)
     return res[0] if single else np.ascontiguousarray(res)
