@@ -1,0 +1,216 @@
+"""Signed singular values, determinant and distortion metrics of 3x3 and 2x2 matrices.
+
+One pass per matrix, no LAPACK call: batched ``np.linalg.svd`` on millions of
+tiny matrices spends most of its time in per-matrix overhead.
+
+3x3: one-sided (Hestenes) Jacobi. Plane rotations V_k applied on the right
+make the columns of W = A V_1 V_2 ... mutually orthogonal; then W = U Sigma
+with sigma_i = ||w_i||. A rotation of columns x, y with
+alpha = x.x, beta = y.y, gamma = x.y is
+
+    zeta = (beta - alpha) / (2 gamma),  t = sign(zeta) / (|zeta| + sqrt(1 + zeta^2)),
+    c = 1 / sqrt(1 + t^2),  s = c t,    x <- c x - s y,  y <- s x + c y,
+
+which zeroes x.y. Sweeps over the pairs (0,1), (0,2), (1,2) repeat until
+every |gamma| <= TOL sqrt(alpha beta); convergence is quadratic (3 to 6
+sweeps). The method is backward stable -- each sigma_i is within a few ulp of
+sigma_1 of the exact one, as LAPACK's -- and unlike closed forms through the
+characteristic polynomial of A^T A it keeps that accuracy for repeated
+singular values (where the polynomial's roots are only sqrt(eps) accurate)
+and for nearly rank-1 A (where 2x2 minors cancel).
+
+det A = det W (each rotation has det 1) = w_0 . (w_1 x w_2); its sign is
+taken from that triple product and its magnitude from sigma_1 sigma_2 sigma_3,
+so that sigma_3 < 0 exactly where det < 0.
+
+2x2: the closed form. With E = (a+d)/2, F = (a-d)/2, G = (c+b)/2,
+H = (c-b)/2 for A = [[a, b], [c, d]], A is a rotation-scaling by Q =
+sqrt(E^2+H^2) plus a reflection-scaling by R = sqrt(F^2+G^2), so
+
+    sigma_1 = Q + R,  sigma_2 = Q - R (signed: det = Q^2 - R^2 = sigma_1 sigma_2).
+
+Both: A = J / m with m = max |J_ij| first, so that no square over- or
+underflows for entries anywhere in the float64 range; the singular values are
+scaled back by m, the ratio sigma_1 / |sigma_d| is formed before it.
+Non-finite J (points on the cage) gives NaN everywhere.
+"""
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .jit import KERNEL
+
+#: Rotate while |x.y| > TOL ||x|| ||y||: a few ulp, below which rotations only shuffle rounding.
+TOL = 4.0 * np.finfo(np.float64).eps
+#: Sweeps before giving up (never reached in the tests; convergence takes at most 6 or so).
+MAX_SWEEPS = 30
+_BIG_ZETA = 1e100  # beyond it zeta^2 could overflow; then t = 1 / (2 zeta) to full precision
+
+
+@njit(**KERNEL, inline="always")
+def _max_abs(j, i, d):
+    """m = max |J_ij| of matrix ``i`` of the (N, d, d) stack ``j``, NaN if any entry is not finite."""
+    m = 0.0
+    for r in range(d):
+        for c in range(d):
+            x = j[i, r, c]
+            if not math.isfinite(x):
+                return math.nan
+            m = max(m, abs(x))
+    return m
+
+
+@njit(**KERNEL, inline="always")
+def _rotate(x0, x1, x2, y0, y1, y2):
+    """One Jacobi rotation of columns x, y making them orthogonal.
+
+    Returns the rotated columns and whether they were rotated at all
+    (|x.y| > TOL ||x|| ||y||).
+    """
+    alpha = x0 * x0 + x1 * x1 + x2 * x2
+    beta = y0 * y0 + y1 * y1 + y2 * y2
+    gamma = x0 * y0 + x1 * y1 + x2 * y2
+    if abs(gamma) <= TOL * math.sqrt(alpha * beta):
+        return x0, x1, x2, y0, y1, y2, False
+    zeta = (beta - alpha) / (2.0 * gamma)
+    az = abs(zeta)
+    t = 1.0 / (az + math.sqrt(1.0 + az * az)) if az < _BIG_ZETA else 0.5 / az
+    if zeta < 0.0:
+        t = -t
+    c = 1.0 / math.sqrt(1.0 + t * t)
+    s = c * t
+    return (c * x0 - s * y0, c * x1 - s * y1, c * x2 - s * y2,
+            s * x0 + c * y0, s * x1 + c * y1, s * x2 + c * y2, True)
+
+
+@njit(**KERNEL, inline="always")
+def _sort3(a, b, c):
+    """(a, b, c) in decreasing order."""
+    if a < b:
+        a, b = b, a
+    if b < c:
+        b, c = c, b
+    if a < b:
+        a, b = b, a
+    return a, b, c
+
+
+@njit(**KERNEL, inline="always")
+def _write_metrics(i, m, s1, s2, s3, sign, s_out, det_out, conf_out, iso_out, sd_out):
+    """Store sigma (scaled back by m, the last one signed), det and the three metrics of matrix ``i``.
+
+    ``s1 >= s2 >= s3 >= 0`` are the singular values of J / m, ``sign`` that of det J.
+    conformal = sigma_1 / |sigma_d|, isometric = max(sigma_1, 1 / |sigma_d|),
+    symmetric Dirichlet = sum(sigma^2 + sigma^-2); 1/0 = inf as numpy gives it.
+    """
+    d = s_out.shape[1]
+    a1, a2, a3 = s1 * m, s2 * m, s3 * m
+    s_out[i, 0] = a1
+    if d == 3:
+        s_out[i, 1] = a2
+    s_out[i, d - 1] = -a3 if sign < 0.0 else a3
+    if d == 3:
+        det = (a1 * a3) * a2  # largest x smallest first: no needless overflow
+        sd = a1 * a1 + a2 * a2 + a3 * a3 + 1.0 / (a1 * a1) + 1.0 / (a2 * a2) + 1.0 / (a3 * a3)
+    else:
+        det = a1 * a3
+        sd = a1 * a1 + a3 * a3 + 1.0 / (a1 * a1) + 1.0 / (a3 * a3)
+    det_out[i] = -det if sign < 0.0 else det
+    conf_out[i] = s1 / s3  # before the scale: no overflow of a1 or a3 matters
+    iso_out[i] = max(a1, 1.0 / a3)
+    sd_out[i] = sd
+
+
+@njit(**KERNEL, inline="always")
+def _nan_row(i, s_out, det_out, conf_out, iso_out, sd_out):
+    for k in range(s_out.shape[1]):
+        s_out[i, k] = math.nan
+    det_out[i] = math.nan
+    conf_out[i] = math.nan
+    iso_out[i] = math.nan
+    sd_out[i] = math.nan
+
+
+@njit(**KERNEL, inline="always")
+def _svd3(j, i, m):
+    """Unsorted singular values of J_i / m and the sign of its determinant, by one-sided Jacobi."""
+    r = 1.0 / m
+    a0, a1, a2 = j[i, 0, 0] * r, j[i, 1, 0] * r, j[i, 2, 0] * r  # the columns of A = J / m
+    b0, b1, b2 = j[i, 0, 1] * r, j[i, 1, 1] * r, j[i, 2, 1] * r
+    c0, c1, c2 = j[i, 0, 2] * r, j[i, 1, 2] * r, j[i, 2, 2] * r
+    for _ in range(MAX_SWEEPS):
+        a0, a1, a2, b0, b1, b2, ab = _rotate(a0, a1, a2, b0, b1, b2)
+        a0, a1, a2, c0, c1, c2, ac = _rotate(a0, a1, a2, c0, c1, c2)
+        b0, b1, b2, c0, c1, c2, bc = _rotate(b0, b1, b2, c0, c1, c2)
+        if not (ab or ac or bc):
+            break
+    triple = a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0)
+    sa = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    sb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    sc = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    return sa, sb, sc, -1.0 if triple < 0.0 else 1.0
+
+
+@njit(**KERNEL, parallel=True)
+def _kernel3(j, s_out, det_out, conf_out, iso_out, sd_out):
+    """Fill the outputs for the (N, 3, 3) stack ``j``: s_out (N, 3), the rest (N,)."""
+    for i in prange(j.shape[0]):
+        m = _max_abs(j, i, 3)
+        if math.isnan(m):
+            _nan_row(i, s_out, det_out, conf_out, iso_out, sd_out)
+        elif m == 0.0:  # J = 0: sigma = 0, det = 0, the metrics 0/0 and 1/0 as numpy makes them
+            _write_metrics(i, 0.0, 0.0, 0.0, 0.0, 1.0, s_out, det_out, conf_out, iso_out, sd_out)
+        else:
+            sa, sb, sc, sign = _svd3(j, i, m)
+            s1, s2, s3 = _sort3(sa, sb, sc)
+            _write_metrics(i, m, s1, s2, s3, sign, s_out, det_out, conf_out, iso_out, sd_out)
+
+
+@njit(**KERNEL, inline="always")
+def _svd2(j, i, m):
+    """sigma_1 >= sigma_2 >= 0 of J_i / m and the sign of det, by the closed form Q +- R."""
+    r = 1.0 / m
+    a, b, c, d = j[i, 0, 0] * r, j[i, 0, 1] * r, j[i, 1, 0] * r, j[i, 1, 1] * r
+    e, f, g, h = 0.5 * (a + d), 0.5 * (a - d), 0.5 * (c + b), 0.5 * (c - b)
+    q = math.sqrt(e * e + h * h)
+    p = math.sqrt(f * f + g * g)
+    return q + p, abs(q - p), -1.0 if q < p else 1.0
+
+
+@njit(**KERNEL, parallel=True)
+def _kernel2(j, s_out, det_out, conf_out, iso_out, sd_out):
+    """Fill the outputs for the (N, 2, 2) stack ``j``: s_out (N, 2), the rest (N,)."""
+    for i in prange(j.shape[0]):
+        m = _max_abs(j, i, 2)
+        if math.isnan(m):
+            _nan_row(i, s_out, det_out, conf_out, iso_out, sd_out)
+        elif m == 0.0:
+            _write_metrics(i, 0.0, 0.0, 0.0, 0.0, 1.0, s_out, det_out, conf_out, iso_out, sd_out)
+        else:
+            s1, s2, sign = _svd2(j, i, m)
+            _write_metrics(i, m, s1, 0.0, s2, sign, s_out, det_out, conf_out, iso_out, sd_out)
+
+
+def singular_value_metrics(jac):
+    """Signed singular values, det and distortion metrics of an (N, d, d) stack, d = 2 or 3.
+
+    Returns ``(s, det, conformal, isometric, symmetric_dirichlet)``: s (N, d)
+    with sigma_1 >= ... >= |sigma_d| and sigma_d < 0 where det < 0, the rest
+    (N,); see :func:`gcdeform.metrics.distortion`. Rows with a non-finite
+    entry are NaN.
+
+    >>> import numpy as np
+    >>> s, det, k, iso, sd = singular_value_metrics(np.diag([3.0, -2.0, 0.5])[None])
+    >>> s.round(12).tolist(), det.round(12).tolist(), k.round(12).tolist()
+    ([[3.0, 2.0, -0.5]], [-3.0], [6.0])
+    """
+    j = np.ascontiguousarray(jac, dtype=np.float64)
+    n, d = j.shape[0], j.shape[1]
+    if j.shape[1:] not in ((2, 2), (3, 3)):
+        raise ValueError(f"expected (N, 2, 2) or (N, 3, 3) matrices, got {j.shape}")
+    s = np.empty((n, d))
+    det, conf, iso, sd = (np.empty(n) for _ in range(4))
+    (_kernel3 if d == 3 else _kernel2)(j, s, det, conf, iso, sd)
+    return s, det, conf, iso, sd
