@@ -42,25 +42,66 @@ def vertex_areas(vertices, faces):
     return w
 
 
+def weighted_quantiles(values, weights, qs):
+    """Weighted quantiles of ``values`` (N,) for each q in ``qs`` (0..1), from one sort.
+
+    The quantile q is x_(k), the smallest value whose cumulative weight reaches
+    q of the total: with x_(1) <= ... <= x_(N) (a stable sort, ties in input
+    order) and W_k = w_(1) + ... + w_(k) summed in that order, k is the least
+    index with W_k >= q W_N. ``weights=None`` means all ones: then W_k = k
+    exactly, k = max(ceil(q N), 1), and a partial sort (O(N)) finds the values.
+    ``values`` must be NaN-free and non-empty, ``weights`` (N,) >= 0.
+
+    >>> weighted_quantiles(np.array([4.0, 1.0, 3.0, 2.0]), np.array([7.0, 1.0, 1.0, 1.0]), [0.1, 0.3, 0.5])
+    [1.0, 3.0, 4.0]
+    >>> weighted_quantiles(np.array([4.0, 1.0, 3.0, 2.0]), None, [0.1, 0.3, 0.5])
+    [1.0, 2.0, 2.0]
+    """
+    x = np.asarray(values, dtype=np.float64)
+    n = len(x)
+    if weights is None:
+        ks = [min(max(int(np.ceil(q * float(n))) - 1, 0), n - 1) for q in qs]
+        part = np.partition(x, sorted(set(ks)))
+        return [float(part[k]) for k in ks]
+    order = np.argsort(x, kind="stable")
+    cw = np.cumsum(np.asarray(weights, dtype=np.float64)[order])
+    ks = np.searchsorted(cw, np.asarray(qs, dtype=np.float64) * cw[-1], side="left")
+    return [float(x[order[min(k, n - 1)]]) for k in ks]
+
+
 def weighted_quantile(values, weights, q):
-    """Smallest value whose cumulative weight reaches ``q`` (0..1) of the total."""
-    order = np.argsort(values, kind="stable")
-    cw = np.cumsum(weights[order])
-    k = np.searchsorted(cw, q * cw[-1], side="left")
-    return float(values[order][min(k, len(values) - 1)])
+    """Smallest value whose cumulative weight reaches ``q`` (0..1) of the total.
+
+    >>> weighted_quantile(np.array([1.0, 2.0, 3.0, 4.0]), np.array([1.0, 1.0, 1.0, 7.0]), 0.5)
+    4.0
+    """
+    return weighted_quantiles(values, weights, [q])[0]
 
 
 def summarize(values, weights=None):
-    """min, mean, median, p95, p99, max of ``values`` (weighted if ``weights``), NaN-free."""
+    """min, mean, median, p95, p99, max of ``values`` (weighted if ``weights``), NaN-free.
+
+    Values that are not finite or have weight <= 0 are left out; None for every
+    statistic when nothing is left. mean = sum(w x) / sum(w); the quantiles as
+    :func:`weighted_quantiles` (one sort for the three).
+
+    >>> summarize([3.0, np.nan, 1.0, 2.0])["median"]
+    2.0
+    """
     x = np.asarray(values, dtype=np.float64)
-    w = np.ones_like(x) if weights is None else np.asarray(weights, dtype=np.float64)
-    keep = np.isfinite(x) & (w > 0)
-    x, w = x[keep], w[keep]
+    w = None if weights is None else np.asarray(weights, dtype=np.float64)
+    keep = np.isfinite(x) if w is None else np.isfinite(x) & (w > 0)
+    x = x[keep]
     if not len(x):
-        return {s: None for s in STATS}
-    return dict(min=float(x.min()), mean=float(np.sum(w * x) / np.sum(w)),
-                median=weighted_quantile(x, w, 0.5), p95=weighted_quantile(x, w, 0.95),
-                p99=weighted_quantile(x, w, 0.99), max=float(x.max()))
+        return dict.fromkeys(STATS)
+    if w is None:
+        mean = float(np.sum(x) / len(x))
+    else:
+        w = w[keep]
+        mean = float(np.sum(w * x) / np.sum(w))
+    median, p95, p99 = weighted_quantiles(x, w, (0.5, 0.95, 0.99))
+    return {"min": float(x.min()), "mean": mean, "median": median, "p95": p95, "p99": p99,
+            "max": float(x.max())}
 
 
 def cage_summary(name, index, metrics, weights, max_distortion=None, no_inversions=False):
