@@ -4,6 +4,7 @@ References: LAPACK's svd and det, an exact (rational / 80-digit) computation of
 the singular values, and the statistics' previous implementation (three sorts).
 """
 
+import itertools
 from decimal import Decimal, getcontext
 from fractions import Fraction
 
@@ -32,7 +33,10 @@ def with_singular_values(rng, s):
 def families(rng, d, n=4000):
     """(name, Jacobians) of the hard and easy cases, each (n, d, d)."""
     one = np.ones(n)
-    lu = lambda lo: 10.0 ** rng.uniform(lo, 0, n)  # noqa: E731  (log-uniform in [10^lo, 1])
+
+    def lu(lo):  # log-uniform in [10^lo, 1]
+        return 10.0 ** rng.uniform(lo, 0, n)
+
     if d == 3:
         cases = {
             "well conditioned": np.column_stack([one, rng.uniform(0.3, 1, n), rng.uniform(0.1, 0.3, n)]),
@@ -122,7 +126,7 @@ def exact_singular_values(j):
     root = (c2 * c2 - 3 * c1).sqrt()  # p' = 0 at (c2 -+ root) / 3: the three roots lie between
     cuts = [Decimal(0), (c2 - root) / 3, (c2 + root) / 3, c2]
     out = []
-    for lo, hi in zip(cuts[:-1], cuts[1:], strict=True):
+    for lo, hi in itertools.pairwise(cuts):
         neg = p(lo) < 0
         for _ in range(280):
             mid = (lo + hi) / 2
