@@ -15,6 +15,12 @@ only, so it needs no warm-up.
 Report: the Jacobians of the same 100,000 points for one pose, against the
 bind (the issue's budget: about 3x a bind).
 
+Metrics: singular values and distortion metrics of 1,000,000 Jacobians (3x3
+and 2x2, the identity plus noise, as a pose gives them), by the compiled
+kernel against batched ``np.linalg.svd`` (the previous path); the report's
+statistics of 1,000,000 values, one sort against one per quantile (the
+previous path), weighted and unweighted.
+
 2D: 100,000 points inside a 256-edge polygon, pairs (points x edges) per second.
 
 CLI: ``gcdeform --help``, an end-to-end bind of 2,000 points with a 100-face
@@ -152,6 +158,35 @@ def bench_report():
           f"singular values and metrics {td:.3f} s")
 
 
+METRIC_POINTS = 1_000_000
+
+
+def bench_metrics():
+    from gcdeform.analysis.report import summarize, weighted_quantile
+    from gcdeform.metrics import _distortion_svd, distortion
+
+    rng = np.random.default_rng(7)
+    for d in (3, 2):
+        jac = np.eye(d) + 0.2 * rng.normal(size=(METRIC_POINTS, d, d))
+        distortion(jac[:10])  # compile or load the kernel
+        t_svd, t = best_time(partial(_distortion_svd, jac), 1), best_time(partial(distortion, jac))
+        print(f"metrics: distortion of {METRIC_POINTS} {d}x{d} Jacobians: {t:.3f} s (svd: {t_svd:.3f} s, "
+              f"{t_svd / t:.1f}x)")
+    x, w = rng.lognormal(size=METRIC_POINTS), rng.random(METRIC_POINTS)
+
+    def one_sort_per_quantile(weights):  # what summarize did
+        ww = np.ones_like(x) if weights is None else weights
+        keep = np.isfinite(x) & (ww > 0)
+        xk, wk = x[keep], ww[keep]
+        return [xk.min(), np.sum(wk * xk) / np.sum(wk), xk.max()] + [weighted_quantile(xk, wk, q)
+                                                                      for q in (0.5, 0.95, 0.99)]
+
+    for weights, label in ((w, "weighted"), (None, "unweighted")):
+        t_old, t = best_time(partial(one_sort_per_quantile, weights)), best_time(partial(summarize, x, weights))
+        print(f"metrics: summarize {METRIC_POINTS} values, {label}: {t:.3f} s (a sort per quantile: "
+              f"{t_old:.3f} s, {t_old / t:.1f}x)")
+
+
 def bench_2d():
     ang = np.linspace(0, 2 * np.pi, 256, endpoint=False)
     loop = np.column_stack([np.cos(ang), np.sin(ang)]) * (1 + 0.1 * np.sin(5 * ang))[:, None]
@@ -259,6 +294,7 @@ def main():
     bench_first_touch()
     bench_bind()
     bench_report()
+    bench_metrics()
     bench_2d()
     bench_deform()
     bench_check()
