@@ -12,12 +12,15 @@ alpha = x.x, beta = y.y, gamma = x.y is
     c = 1 / sqrt(1 + t^2),  s = c t,    x <- c x - s y,  y <- s x + c y,
 
 which zeroes x.y. Sweeps over the pairs (0,1), (0,2), (1,2) repeat until
-every |gamma| <= TOL sqrt(alpha beta); convergence is quadratic (3 to 6
-sweeps). The method is backward stable -- each sigma_i is within a few ulp of
-sigma_1 of the exact one, as LAPACK's -- and unlike closed forms through the
-characteristic polynomial of A^T A it keeps that accuracy for repeated
-singular values (where the polynomial's roots are only sqrt(eps) accurate)
-and for nearly rank-1 A (where 2x2 minors cancel).
+every |gamma| <= TOL sqrt(alpha beta); convergence is quadratic (4 to 6
+sweeps, the last one only checking). The method is backward stable -- each
+sigma_i is within a few ulp of sigma_1 of the exact one, as LAPACK's -- and
+unlike closed forms through the characteristic polynomial of A^T A it keeps
+that accuracy for repeated singular values (where the polynomial's roots are
+only sqrt(eps) accurate) and for nearly rank-1 A (where 2x2 minors cancel).
+A block of LANES matrices is rotated together, branch-free, until none of
+them rotates: the lanes are independent, which hides the latency of the
+square roots and divisions and lets LLVM vectorize.
 
 det A = det W (each rotation has det 1) = w_0 . (w_1 x w_2); its sign is
 taken from that triple product and its magnitude from sigma_1 sigma_2 sigma_3,
@@ -40,13 +43,13 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .jit import KERNEL
+from ..constants import LANES
+from .jit import KERNEL, worker_count
 
 #: Rotate while |x.y| > TOL ||x|| ||y||: a few ulp, below which rotations only shuffle rounding.
 TOL = 4.0 * np.finfo(np.float64).eps
 #: Sweeps before giving up (never reached in the tests; convergence takes at most 6 or so).
 MAX_SWEEPS = 30
-_BIG_ZETA = 1e100  # beyond it zeta^2 could overflow; then t = 1 / (2 zeta) to full precision
 
 
 @njit(**KERNEL, inline="always")
@@ -63,26 +66,33 @@ def _max_abs(j, i, d):
 
 
 @njit(**KERNEL, inline="always")
-def _rotate(x0, x1, x2, y0, y1, y2):
-    """One Jacobi rotation of columns x, y making them orthogonal.
+def _rotate_lanes(w, x, y):
+    """One Jacobi rotation of columns x and y (rows x..x+2, y..y+2 of the (9, LANES) block ``w``) in every lane.
 
-    Returns the rotated columns and whether they were rotated at all
-    (|x.y| > TOL ||x|| ||y||).
+    t = sign(beta - alpha) 2 gamma / (|beta - alpha| + sqrt((beta - alpha)^2 + 4 gamma^2)) is
+    sign(zeta) / (|zeta| + sqrt(1 + zeta^2)) without the division by gamma; lanes with
+    |gamma| <= TOL sqrt(alpha beta) get t = 0 (the identity) by a select, so that the
+    loop has no branch and vectorizes. Returns how many lanes rotated.
     """
-    alpha = x0 * x0 + x1 * x1 + x2 * x2
-    beta = y0 * y0 + y1 * y1 + y2 * y2
-    gamma = x0 * y0 + x1 * y1 + x2 * y2
-    if abs(gamma) <= TOL * math.sqrt(alpha * beta):
-        return x0, x1, x2, y0, y1, y2, False
-    zeta = (beta - alpha) / (2.0 * gamma)
-    az = abs(zeta)
-    t = 1.0 / (az + math.sqrt(1.0 + az * az)) if az < _BIG_ZETA else 0.5 / az
-    if zeta < 0.0:
-        t = -t
-    c = 1.0 / math.sqrt(1.0 + t * t)
-    s = c * t
-    return (c * x0 - s * y0, c * x1 - s * y1, c * x2 - s * y2,
-            s * x0 + c * y0, s * x1 + c * y1, s * x2 + c * y2, True)
+    count = 0
+    for lane in range(w.shape[1]):
+        x0, x1, x2 = w[x, lane], w[x + 1, lane], w[x + 2, lane]
+        y0, y1, y2 = w[y, lane], w[y + 1, lane], w[y + 2, lane]
+        alpha = x0 * x0 + x1 * x1 + x2 * x2
+        beta = y0 * y0 + y1 * y1 + y2 * y2
+        gamma = x0 * y0 + x1 * y1 + x2 * y2
+        diff = beta - alpha
+        t = 2.0 * gamma / (abs(diff) + math.sqrt(diff * diff + 4.0 * gamma * gamma))
+        t = -t if diff < 0.0 else t
+        rotate = abs(gamma) > TOL * math.sqrt(alpha * beta)
+        t = t if rotate else 0.0
+        count += 1 if rotate else 0
+        c = 1.0 / math.sqrt(1.0 + t * t)
+        sn = c * t
+        w[x, lane], w[y, lane] = c * x0 - sn * y0, sn * x0 + c * y0
+        w[x + 1, lane], w[y + 1, lane] = c * x1 - sn * y1, sn * x1 + c * y1
+        w[x + 2, lane], w[y + 2, lane] = c * x2 - sn * y2, sn * x2 + c * y2
+    return count
 
 
 @njit(**KERNEL, inline="always")
@@ -134,18 +144,29 @@ def _nan_row(i, s_out, det_out, conf_out, iso_out, sd_out):
 
 
 @njit(**KERNEL, inline="always")
-def _svd3(j, i, m):
-    """Unsorted singular values of J_i / m and the sign of its determinant, by one-sided Jacobi."""
-    r = 1.0 / m
-    a0, a1, a2 = j[i, 0, 0] * r, j[i, 1, 0] * r, j[i, 2, 0] * r  # the columns of A = J / m
-    b0, b1, b2 = j[i, 0, 1] * r, j[i, 1, 1] * r, j[i, 2, 1] * r
-    c0, c1, c2 = j[i, 0, 2] * r, j[i, 1, 2] * r, j[i, 2, 2] * r
-    for _ in range(MAX_SWEEPS):
-        a0, a1, a2, b0, b1, b2, ab = _rotate(a0, a1, a2, b0, b1, b2)
-        a0, a1, a2, c0, c1, c2, ac = _rotate(a0, a1, a2, c0, c1, c2)
-        b0, b1, b2, c0, c1, c2, bc = _rotate(b0, b1, b2, c0, c1, c2)
-        if not (ab or ac or bc):
-            break
+def _load_block(j, lo, w, scale):
+    """Columns of A = J / m of matrices lo, lo+1, ... into the (9, LANES) block ``w``; m into ``scale``.
+
+    Lanes past the end, non-finite J and J = 0 get A = 0 (which never rotates)
+    and m = NaN, m = NaN, m = 0 respectively.
+    """
+    n = j.shape[0]
+    for lane in range(w.shape[1]):
+        i = lo + lane
+        m = _max_abs(j, i, 3) if i < n else math.nan
+        scale[lane] = m
+        r = 1.0 / m if m > 0.0 else 0.0
+        for c in range(3):
+            for k in range(3):
+                w[3 * c + k, lane] = j[i, k, c] * r if r > 0.0 else 0.0
+
+
+@njit(**KERNEL, inline="always")
+def _lane_singular_values(w, lane):
+    """Unsorted singular values of the orthogonalized columns of lane ``lane`` and the sign of their det."""
+    a0, a1, a2 = w[0, lane], w[1, lane], w[2, lane]
+    b0, b1, b2 = w[3, lane], w[4, lane], w[5, lane]
+    c0, c1, c2 = w[6, lane], w[7, lane], w[8, lane]
     triple = a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0)
     sa = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
     sb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
@@ -154,18 +175,33 @@ def _svd3(j, i, m):
 
 
 @njit(**KERNEL, parallel=True)
-def _kernel3(j, s_out, det_out, conf_out, iso_out, sd_out):
-    """Fill the outputs for the (N, 3, 3) stack ``j``: s_out (N, 3), the rest (N,)."""
-    for i in prange(j.shape[0]):
-        m = _max_abs(j, i, 3)
-        if math.isnan(m):
-            _nan_row(i, s_out, det_out, conf_out, iso_out, sd_out)
-        elif m == 0.0:  # J = 0: sigma = 0, det = 0, the metrics 0/0 and 1/0 as numpy makes them
-            _write_metrics(i, 0.0, 0.0, 0.0, 0.0, 1.0, s_out, det_out, conf_out, iso_out, sd_out)
-        else:
-            sa, sb, sc, sign = _svd3(j, i, m)
-            s1, s2, s3 = _sort3(sa, sb, sc)
-            _write_metrics(i, m, s1, s2, s3, sign, s_out, det_out, conf_out, iso_out, sd_out)
+def _kernel3(j, lanes, workers, s_out, det_out, conf_out, iso_out, sd_out):
+    """Fill the outputs for the (N, 3, 3) stack ``j``: s_out (N, 3), the rest (N,).
+
+    Blocks of ``lanes`` matrices are rotated together (independent lanes hide
+    the latency of sqrt and division, and vectorize); a block sweeps until none
+    of its lanes rotates. Each of ``workers`` tasks takes a contiguous run of blocks.
+    """
+    n = j.shape[0]
+    nblocks = (n + lanes - 1) // lanes
+    nworkers = min(nblocks, workers)
+    for worker in prange(nworkers):
+        w = np.empty((9, lanes))
+        scale = np.empty(lanes)
+        for block in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
+            lo = block * lanes
+            _load_block(j, lo, w, scale)
+            for _ in range(MAX_SWEEPS):
+                if _rotate_lanes(w, 0, 3) + _rotate_lanes(w, 0, 6) + _rotate_lanes(w, 3, 6) == 0:
+                    break
+            for lane in range(min(lanes, n - lo)):
+                i, m = lo + lane, scale[lane]
+                if math.isnan(m):
+                    _nan_row(i, s_out, det_out, conf_out, iso_out, sd_out)
+                else:  # J = 0 (m = 0) gives sigma = 0, det = 0, the metrics 0/0 and 1/0 as numpy makes them
+                    sa, sb, sc, sign = _lane_singular_values(w, lane)
+                    s1, s2, s3 = _sort3(sa, sb, sc)
+                    _write_metrics(i, m, s1, s2, s3, sign, s_out, det_out, conf_out, iso_out, sd_out)
 
 
 @njit(**KERNEL, inline="always")
@@ -212,5 +248,8 @@ def singular_value_metrics(jac):
         raise ValueError(f"expected (N, 2, 2) or (N, 3, 3) matrices, got {j.shape}")
     s = np.empty((n, d))
     det, conf, iso, sd = (np.empty(n) for _ in range(4))
-    (_kernel3 if d == 3 else _kernel2)(j, s, det, conf, iso, sd)
+    if d == 3:
+        _kernel3(j, LANES, worker_count(), s, det, conf, iso, sd)
+    else:
+        _kernel2(j, s, det, conf, iso, sd)
     return s, det, conf, iso, sd
