@@ -41,6 +41,7 @@ _EXPORTS = {
     # the pipeline: files in, result objects out
     "bind_file": "pipeline",
     "apply_files": "pipeline",
+    "deform_files": "pipeline",
     "report_files": "pipeline",
     "check_files": "pipeline",
     "compare_files": "pipeline",

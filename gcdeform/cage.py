@@ -145,6 +145,23 @@ def coordinate_options(dtype, on_cage, outside="raise"):
     return dtype
 
 
+def output_arrays(out, shapes, dtype):
+    """The arrays a kernel fills: ``out`` (a caller's reused buffers, checked) or new ones.
+
+    >>> phi, psi = output_arrays(None, [(2, 8), (2, 12)], np.float64)
+    >>> phi.shape, psi.shape
+    ((2, 8), (2, 12))
+    """
+    if out is None:
+        return [np.empty(s, dtype=dtype) for s in shapes]
+    out = list(out)
+    for a, s in zip(out, shapes, strict=True):
+        if a.shape != tuple(s) or a.dtype != dtype or not a.flags.c_contiguous:
+            raise OptionError(f"an output array must be C-contiguous {dtype} of shape {tuple(s)}, "
+                              f"got {a.dtype} {a.shape}")
+    return out
+
+
 def as_points(points, dim):
     """Evaluation points as a C-contiguous (N, dim) float64 array of finite numbers."""
     pts = np.ascontiguousarray(points, dtype=np.float64)

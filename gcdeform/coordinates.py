@@ -106,58 +106,152 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     - on the surface (within 1e-12 x cage diagonal): the limit from the interior side;
     - outside: continued through an exit face (:mod:`gcdeform.exterior`), with
       ``exit_faces`` a list of face indices or ``"auto"`` (every face); without
-      exit faces an :class:`ExteriorPointsError` names them.
+      exit faces a :class:`PointsOutsideCageError` names them.
 
     Returns ``(phi, psi, info)`` with ``info`` a dict of (N,) arrays:
     ``on_surface`` (bool), ``exterior`` (bool), ``exit_face`` (int, -1 inside).
     Inside/outside is the winding number, which the coordinates give for free:
-    ``sum phi`` is 1 inside and 0 outside.
+    ``sum phi`` is 1 inside and 0 outside. For points that come in chunks, use
+    a :class:`Binder`.
     """
-    from .exterior import assign_exit_faces, extend_through_exit_faces, surface_limit, surface_limit_2d
-    from .kernels.distance import outside_points_error
-
-    tol = SURFACE_TOL
+    binder = Binder("green", vertices, faces, exit_faces=exit_faces, dtype=dtype)
     pts = np.ascontiguousarray(points, dtype=np.float64)
-    if np.shape(vertices)[-1] == 2:
-        from .kernels.green2d import CageGeometry2D, green_coordinates_2d
-
-        g = CageGeometry2D(vertices, faces)
-        cells, limit, coordinates = g.edges, surface_limit_2d, green_coordinates_2d
-    else:
-        from .kernels.green3d import CageGeometry, green_coordinates_3d
-
-        g = CageGeometry(vertices, faces)
-        cells, limit, coordinates = g.faces, surface_limit, green_coordinates_3d
-    exit_faces = _exit_candidates(exit_faces, len(cells))
-    # the kernels work in the cage's unit frame and return psi in the caller's units; the exterior and
-    # on-cage rows below are handled in the unit frame too (g.to_unit), then mapped back
-    phi, psi, on = coordinates(pts, g.vertices, cells, cage=g, on_cage="mask", outside="allow", surface_tol=tol,
-                               dtype=dtype, progress=progress)
-    winding = np.rint(phi.sum(axis=1, dtype=np.float64))
-    twice = np.flatnonzero(~on & (winding != 0) & (winding != 1))
-    if twice.size:
-        raise CageError(f"the cage winds {int(winding[twice[0]])} times around {twice.size} point(s) "
-                        f"(e.g. index {twice[0]}): a nested part of the cage is oriented like the one around it "
-                        "(inner shells must face inward, holes run clockwise)")
-    exterior = ~on & (winding == 0)
-    exit_face = np.full(len(pts), -1, dtype=np.int64)
-    if exterior.any():
-        rows = np.flatnonzero(exterior)
-        unit = g.to_unit(pts)  # O(N d), as in the kernel
-        if exit_faces is None:
-            raise outside_points_error(rows, unit, g, cells)
-        exit_face[rows] = assign_exit_faces(unit[rows], g.unit_vertices, cells, exit_faces)
-        sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows].astype(np.float64)
-        extend_through_exit_faces(sub_phi, sub_psi, unit[rows], g.unit_vertices, cells, exit_face[rows], g.scale)
-        phi[rows], psi[rows] = sub_phi, sub_psi
-    if on.any():
-        rows = np.flatnonzero(on)
-        sub_phi, sub_psi = limit(g.to_unit(pts[rows]), g, tol * g.unit_diagonal)
-        phi[rows], psi[rows] = sub_phi, g.psi_to_real(sub_psi)
-    return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=exit_face)
+    phi, psi, where = binder(pts, out=False, progress=progress)
+    binder.raise_outside(pts, np.flatnonzero(where["exterior"]))
+    return phi, psi, where
 
 
 KINDS = ("green", "mvc")
+
+
+class Binder:
+    """The coordinates of points w.r.t. one cage, chunk after chunk: the cage's tables are built once.
+
+    ``binder(points)`` -> ``(phi, psi, where)`` as :func:`bind_kind` returns
+    them, for ``kind`` ``"green"`` (:func:`bind_points`) or ``"mvc"``, except
+    that points outside the cage without exit faces do not raise: they are
+    marked in ``where["exterior"]`` with their raw integrals, so that a
+    streaming caller can collect them over every chunk and name them all
+    (:meth:`raise_outside`). With ``rows`` the results fill buffers of that
+    many rows, reused by every call (fresh memory is slow to touch): they are
+    views, valid until the next call.
+
+    Example
+    -------
+    >>> import numpy as np, gcdeform
+    >>> v, f = gcdeform.unit_cube()
+    >>> binder = gcdeform.coordinates.Binder("green", v, f, rows=2)
+    >>> phi, psi, where = binder(np.array([[0.5, 0.5, 0.5], [0.2, 0.3, 0.4]]))
+    >>> np.abs(phi.sum(axis=1) - 1).max() < 1e-14, where["exterior"].tolist()
+    (np.True_, [False, False])
+    """
+
+    def __init__(self, kind, vertices, faces, *, exit_faces=None, dtype=np.float64, rows=0):
+        if kind not in KINDS:
+            raise OptionError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
+        self.kind, self.dtype = kind, np.dtype(dtype)
+        d = np.shape(vertices)[-1] if not is_loop_list(vertices) else 2
+        if kind == "mvc":
+            if exit_faces is not None:
+                raise OptionError("exit faces apply to Green Coordinates only "
+                                  "(mean value coordinates extend outside as they are)")
+            if d != 3:
+                raise OptionError("mean value coordinates are implemented for 3D cages only")
+            from .kernels.mvc import MVCGeometry
+
+            self.g = MVCGeometry(vertices, faces)
+            self.cells = self.g.faces
+        elif d == 2:
+            from .kernels.green2d import CageGeometry2D
+
+            self.g = CageGeometry2D(vertices, faces)
+            self.cells = self.g.edges
+        else:
+            from .kernels.green3d import CageGeometry
+
+            self.g = CageGeometry(vertices, faces)
+            self.cells = self.g.faces
+        self.exit_faces = _exit_candidates(exit_faces, len(self.cells))
+        self.columns = (len(self.g.vertices), 0 if kind == "mvc" else len(self.cells))
+        if kind == "green":
+            self.g.check_storage(self.dtype)
+        self._buffers = None
+        self.reserve(rows)
+
+    def reserve(self, rows, points=None):
+        """Hold reused buffers for chunks of ``rows`` points (no more than ``points`` if given); returns rows."""
+        rows = int(rows) if points is None else max(1, min(int(rows), int(points)))
+        self._buffers = [np.empty((rows, c), dtype=self.dtype) for c in self.columns] if rows else None
+        return rows
+
+    def __call__(self, points, *, out=None, progress=None):
+        """``(phi, psi, where)`` of (n, d) points; ``out=False``: new arrays even with buffers."""
+        pts = np.ascontiguousarray(points, dtype=np.float64)
+        n = len(pts)
+        if out is None and self._buffers is not None:
+            if n > len(self._buffers[0]):
+                raise ValueError(f"{n} points in a chunk, but the buffers hold {len(self._buffers[0])}")
+            out = [b[:n] for b in self._buffers]
+        out = out or None
+        if self.kind == "mvc":
+            return self._mvc(pts, out, progress)
+        return self._green(pts, out, progress)
+
+    def _mvc(self, pts, out, progress):
+        from .kernels.mvc import mean_value_coordinates
+
+        phi = mean_value_coordinates(pts, self.g.vertices, self.g.faces, cage=self.g, dtype=self.dtype,
+                                     progress=progress, out=None if out is None else out[0])
+        n = len(phi)
+        none = np.zeros(n, dtype=bool)
+        psi = out[1] if out is not None else np.zeros((n, 0), dtype=self.dtype)
+        return phi, psi, dict(on_surface=none, exterior=none, exit_face=np.full(n, -1, dtype=np.int64))
+
+    def _green(self, pts, out, progress):
+        from .exterior import assign_exit_faces, extend_through_exit_faces, surface_limit, surface_limit_2d
+
+        g, cells, tol = self.g, self.cells, SURFACE_TOL
+        if g.vertices.shape[1] == 2:
+            from .kernels.green2d import green_coordinates_2d as coordinates
+
+            limit = surface_limit_2d
+        else:
+            from .kernels.green3d import green_coordinates_3d as coordinates
+
+            limit = surface_limit
+        # the kernels work in the cage's unit frame and return psi in the caller's units; the exterior and
+        # on-cage rows below are handled in the unit frame too (g.to_unit), then mapped back
+        phi, psi, on = coordinates(pts, g.vertices, cells, cage=g, on_cage="mask", outside="allow", surface_tol=tol,
+                                   dtype=self.dtype, progress=progress, out=out)
+        winding = np.rint(phi.sum(axis=1, dtype=np.float64))
+        twice = np.flatnonzero(~on & (winding != 0) & (winding != 1))
+        if twice.size:
+            raise CageError(f"the cage winds {int(winding[twice[0]])} times around {twice.size} point(s) "
+                            f"(e.g. index {twice[0]}): a nested part of the cage is oriented like the one around it "
+                            "(inner shells must face inward, holes run clockwise)")
+        exterior = ~on & (winding == 0)
+        exit_face = np.full(len(pts), -1, dtype=np.int64)
+        if exterior.any() and self.exit_faces is not None:
+            rows = np.flatnonzero(exterior)
+            unit = g.to_unit(pts[rows])
+            exit_face[rows] = assign_exit_faces(unit, g.unit_vertices, cells, self.exit_faces)
+            sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows].astype(np.float64)
+            extend_through_exit_faces(sub_phi, sub_psi, unit, g.unit_vertices, cells, exit_face[rows], g.scale)
+            phi[rows], psi[rows] = sub_phi, sub_psi
+        if on.any():
+            rows = np.flatnonzero(on)
+            sub_phi, sub_psi = limit(g.to_unit(pts[rows]), g, tol * g.unit_diagonal)
+            phi[rows], psi[rows] = sub_phi, g.psi_to_real(sub_psi)
+        return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=exit_face)
+
+    def raise_outside(self, points, rows):
+        """Raise the :class:`PointsOutsideCageError` for ``rows`` of ``points`` (all of them, every chunk's)
+        when there are any and no exit faces extend the coordinates there."""
+        from .kernels.distance import outside_points_error
+
+        if len(rows) and self.exit_faces is None and self.kind == "green":
+            raise outside_points_error(np.asarray(rows), self.g.to_unit(np.asarray(points, np.float64)), self.g,
+                                       self.cells)
 
 
 def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None):
@@ -168,20 +262,7 @@ def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float6
     """
     if kind == "green":
         return bind_points(points, vertices, faces, exit_faces=exit_faces, dtype=dtype, progress=progress)
-    if kind != "mvc":
-        raise OptionError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
-    if exit_faces is not None:
-        raise OptionError("exit faces apply to Green Coordinates only "
-                          "(mean value coordinates extend outside as they are)")
-    if np.shape(vertices)[-1] != 3:
-        raise OptionError("mean value coordinates are implemented for 3D cages only")
-    from .kernels.mvc import mean_value_coordinates
-
-    phi = mean_value_coordinates(points, vertices, faces, dtype=dtype, progress=progress)
-    n = len(phi)
-    none = np.zeros(n, dtype=bool)
-    return phi, np.zeros((n, 0), dtype=phi.dtype), dict(on_surface=none, exterior=none,
-                                                        exit_face=np.full(n, -1, dtype=np.int64))
+    return Binder(kind, vertices, faces, exit_faces=exit_faces, dtype=dtype)(points, out=False, progress=progress)
 
 
 def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, on_surface=None, progress=None):

@@ -21,12 +21,14 @@ nothing); warnings are also listed in the result. Every bad input raises a
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constants import PLANAR_TOL, POSE_GROUP, PROGRESS_MIN_WORK
+from .constants import PLANAR_TOL, PROGRESS_MIN_WORK
 from .errors import CageError, MeshIOError, OptionError, PointsOutsideCageError, PoseError
 
 # ----------------------------------------------------------------------------- events
@@ -340,10 +342,45 @@ class BindResult:
         return dict(schema="gcdeform.bind/1", **{k: v for k, v in self.__dict__.items()})
 
 
+def _bind_name(path):
+    """A bind file is an .npz, or a Zarr store (a folder or fsspec URL ending in .zarr)."""
+    from .io.bindfile import is_store
+
+    if not (is_store(path) or str(path).lower().endswith(".npz")):
+        raise OptionError(f"{path}: a bind file is written as .npz, or as a Zarr store named *.zarr")
+
+
+def _check_bind_output(path, inputs, force):
+    """:func:`_check_output` for an .npz; for a local .zarr store its folder, and what it would replace."""
+    from .io.bindfile import is_store
+
+    if not is_store(path):
+        return _check_output(path, inputs, force)
+    if "://" in path:
+        return None  # a URL: the store writer says what is wrong with it
+    out = os.path.abspath(path.rstrip("/"))
+    if not os.path.isdir(os.path.dirname(out)):
+        raise MeshIOError(f"{path}: output folder {os.path.dirname(path.rstrip('/')) or '.'} does not exist",
+                          reason="no_folder")
+    if os.path.lexists(out):
+        if not force:
+            raise MeshIOError(f"{path}: exists, and replacing outputs was not allowed", reason="exists")
+        if not os.path.isfile(os.path.join(out, "zarr.json")):
+            raise MeshIOError(f"{path}: exists and is not a Zarr store; it is not replaced", reason="exists")
+    return None
+
+
+def _coordinate_bytes(binder):
+    """Bytes of one point's coordinates as computed (float64) and as stored."""
+    return sum(binder.columns) * (8 + binder.dtype.itemsize)
+
+
 def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=False, fix_orientation=False,
-              merge=False, force=True, events=None):
+              merge=False, force=True, memory=None, scheduler=None, events=None):
     """Bind every vertex of the mesh file ``mesh`` to the cage file ``cage``; write the bind file ``output``.
 
+    output          : ``NAME.npz``, or ``NAME.zarr`` (a folder, or an fsspec URL such as
+                      ``s3://bucket/NAME.zarr``): a Zarr v3 store chunked by rows
     coords          : ``"green"`` (Green Coordinates) or ``"mvc"`` (mean value coordinates, 3D)
     exit_faces      : None, a list of cage face indices (edges in 2D), or ``"auto"``:
                       the faces that points outside the cage leave through
@@ -351,41 +388,68 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     fix_orientation : flip an inside-out cage instead of refusing it
     merge           : keep the file's positions where UV seams would split them
     force           : replace an existing output (else refuse)
+    memory          : the memory budget (bytes or e.g. ``"2GB"``; default ``GCDEFORM_MEMORY`` or 1 GB)
+    scheduler       : run the chunks on a Dask cluster (:mod:`gcdeform.distributed`): an address,
+                      ``"local:N"``, or a ``distributed.Client``; default ``DASK_SCHEDULER_ADDRESS``.
+                      Writes a ``.zarr`` store only (its chunks are written by the workers)
 
-    Returns a :class:`BindResult`. Raises :class:`~gcdeform.errors.CageError`
-    for an unusable cage, :class:`~gcdeform.errors.PointsOutsideCageError` for
-    points outside without exit faces, :class:`~gcdeform.errors.MeshIOError`
-    for unreadable files.
+    The coordinates are computed and written a chunk of points at a time: the
+    file never has to fit in memory. Returns a :class:`BindResult`. Raises
+    :class:`~gcdeform.errors.CageError` for an unusable cage,
+    :class:`~gcdeform.errors.PointsOutsideCageError` for points outside
+    without exit faces, :class:`~gcdeform.errors.MeshIOError` for unreadable
+    files; a failed bind leaves no output.
     """
-    from .coordinates import bind_kind
-    from .io import atomic_write, bindfile
+    from .budget import chunk_rows, memory_budget
+    from .coordinates import Binder
+    from .distributed import bind_to_store, scheduler_address
+    from .io import bindfile
+    from .streaming import Locations, bind_chunks
 
     run = _Run(events)
     kind = _parse_kinds([coords])[0]
     mesh, cage, output = os.fspath(mesh), os.fspath(cage), os.fspath(output)
-    _require_extension(output, ".npz", "a bind file")
-    _check_output(output, [mesh, cage], force)
+    budget = memory_budget(memory)
+    _bind_name(output)
+    address = scheduler_address(scheduler)
+    if address is not None and not bindfile.is_store(output):
+        raise OptionError(f"{output}: a bind on a Dask cluster writes a Zarr store (NAME.zarr, a shared path or URL "
+                          "every worker reaches); an .npz is written by one process", reason="scheduler_npz")
+    _check_bind_output(output, [mesh, cage], force)
     _kinds_for_dim([kind], _cage_dim(cage))
     m = _read_mesh(mesh, merge, run)
     cv, cf, flipped = _checked_cage(cage, run, fix_orientation)
     pts = _planar(m.vertices, cv.shape[1], mesh)
     run.kernels(_kernel_module(kind, cv.shape[1]))
+    binder = Binder(kind, cv, cf, exit_faces=exit_faces, dtype=np.float32 if float32 else np.float64)
+    where = Locations(len(pts))
     update, close = run.progress(len(pts), "bind")
     try:
-        phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exit_faces,
-                                    dtype=np.float32 if float32 else np.float64, progress=update)
+        with contextlib.ExitStack() as ctx:
+            client, task_budget = _cluster(ctx, address, budget)
+            rows = chunk_rows(task_budget, _coordinate_bytes(binder))
+            if client is None:  # the chunks' buffers, here (workers have their own)
+                rows = binder.reserve(rows, len(pts))
+            w = ctx.enter_context(bindfile.BindWriter(output, len(pts), binder.columns, binder.dtype, rows,
+                                                      force=force))
+            if client is not None:
+                bind_to_store(client, binder, pts, w.target, rows, where, progress=update)
+            else:
+                failing = False  # points outside, no exit faces: the rest is computed to name them all, not written
+                for s, e, phi, psi in bind_chunks(binder, pts, rows, where, progress=update):
+                    failing = failing or (binder.exit_faces is None and bool(where["exterior"][s:e].any()))
+                    if not failing:
+                        w.write_rows(s, phi, psi)
+            w.finish(bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind, cage_flipped=flipped,
+                                        mesh_source=mesh, cage_source=cage))
     except PointsOutsideCageError as e:
         raise e.about(mesh) from None
     finally:
         close()
-    b = bindfile.from_mesh(phi, psi, where, m, cv, cf, kind=kind, cage_flipped=flipped,
-                           mesh_source=mesh, cage_source=cage)
-    with atomic_write(output, "wb") as fh:
-        bindfile.save(fh, b)
-    return BindResult(output=output, kind=kind, dim=int(cv.shape[1]), points=int(len(phi)),
+    return BindResult(output=output, kind=kind, dim=int(cv.shape[1]), points=int(len(pts)),
                       cage_vertices=int(len(cv)), cage_faces=int(len(cf)), exterior=int(where["exterior"].sum()),
-                      on_surface=int(where["on_surface"].sum()), cage_flipped=bool(flipped), dtype=str(phi.dtype),
-                      warnings=run.warnings)
+                      on_surface=int(where["on_surface"].sum()), cage_flipped=bool(flipped),
+                      dtype=str(binder.dtype), warnings=run.warnings)
 
 
 # ----------------------------------------------------------------------------- apply
@@ -411,29 +475,15 @@ def _output_faces(b):
     return b.mesh_faces if len(b.mesh_faces) else None
 
 
-def apply_files(coords, cages, output, *, frames=None, float32=False, force=True, events=None):
-    """Deform the bound mesh of the bind file ``coords`` by each deformed cage file in ``cages``.
-
-    output  : one output path, or with several poses a pattern with ``{stem}``
-              and/or ``{index}`` (format spec allowed, e.g. ``f{index:04d}.ply``)
-    frames  : write this many frames evenly spaced along the linear path through the cages
-    float32 : write float32 positions
-
-    Poses go through one batched product per group of
-    :data:`~gcdeform.constants.POSE_GROUP`; each output is written (atomically)
-    as its group completes. Returns an :class:`ApplyResult`.
-    """
-    from .deformation import deform
-    from .io import bindfile, write_mesh
+def _pose_plan(cages, output, rest_vertices, rest_faces, flipped, frames, inputs, force):
+    """The poses of apply/deform: (K,V,d) stack, labels and output names (checked) from the cage files."""
     from .poses import interpolate_frames
 
-    run = _Run(events)
     cages = [os.fspath(c) for c in cages]
     if not cages:
         raise OptionError("no deformed cages given")
     output = os.fspath(output)
-    b = bindfile.load(coords)
-    stack, stems, labels = _read_poses(cages, b.cage_vertices, b.cage_faces, b.extra.get("cage_flipped", False))
+    stack, stems, labels = _read_poses(cages, rest_vertices, rest_faces, flipped)
     if frames is not None:
         if int(frames) < 2:
             raise OptionError(f"frames must be at least 2, got {frames}")
@@ -445,21 +495,187 @@ def apply_files(coords, cages, output, *, frames=None, float32=False, force=True
         stems = [f"frame{i}" for i in range(len(stack))]
         labels = [f"frame {i}" for i in range(len(stack))]
     names = output_names(output, stems, len(stack) > 1 or frames is not None)
-    _check_outputs(names, [coords, *cages], force)
-    extra, faces = b.extra, _output_faces(b)
-    update, close = run.progress(len(stack), "apply", unit="pose", work=len(stack) * len(b.mesh_vertices))
+    _check_outputs(names, [*inputs, *cages], force)
+    return stack, labels, names
+
+
+def _pose_groups(budget, k, n, d):
+    """(start, stop) of the pose groups: each group's positions ((n, d) float64 per pose, twice) in half the budget."""
+    from .budget import pose_group, ranges
+
+    return ranges(k, pose_group(budget, 2 * n * d * 8))
+
+
+def _write_poses(run, names, positions, b, float32):
+    """Write each pose's deformed mesh (positions (K,N,d)), with the bind's faces, UVs and colours."""
+    from .io import write_mesh
+
+    faces, extra = _output_faces(b), b.extra
+    for name, pos in zip(names, _with_z(positions, b.mesh_vertices), strict=True):
+        run.warn(write_mesh(name, pos, faces=faces, uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"),
+                            float32=float32, normals=_stores_normals(name)))
+
+
+def _stored_chunks(b, rows):
+    """``(start, stop, phi, psi)`` chunks of a bind's coordinates, read into two reused buffers."""
+    from .budget import ranges
+
+    n, (nv, nt) = b.points, (b.phi.shape[1], b.psi.shape[1])
+    store_rows = getattr(b.phi, "chunk_rows", None)
+    if store_rows and store_rows <= rows:  # a store's whole chunks, one at a time: no chunk decoded twice
+        rows = store_rows
+    bufs = (np.empty((min(rows, n), nv), dtype=b.phi.dtype), np.empty((min(rows, n), nt), dtype=b.psi.dtype))
+    for s, e in ranges(n, rows):
+        phi, psi = b.rows(s, e, out=(bufs[0][:e - s], bufs[1][:e - s]))
+        yield s, e, phi, psi
+
+
+def _positions(client, source, n, rest_vertices, stack, faces, rows, *, dtype=np.float64, binder=None, where=None,
+               progress=None):
+    """One pose group's positions (K, n, d), here or on a cluster, from ``source``:
+    ``("bind", bind)`` (stored coordinates) or ``("mesh", points)`` with ``binder`` (computed, ``where`` filled)."""
+    from . import distributed, streaming
+
+    if client is not None:
+        spec = ("bind", _shared_path(source[1].path)) if source[0] == "bind" else source
+        return distributed.positions(client, spec, n, rest_vertices, stack, faces, rows, dtype=dtype, where=where,
+                                     binder=binder, progress=progress)
+    if source[0] == "bind":
+        chunks = _stored_chunks(source[1], rows)
+    else:
+        chunks = streaming.bind_chunks(binder, source[1], rows, where, progress=progress)
+    return streaming.positions(chunks, n, rest_vertices, stack, faces, dtype=dtype)
+
+
+def _shared_path(path):
+    """A bind's path as workers must open it: absolute, unless it is a URL."""
+    return path if "://" in path else os.path.abspath(path)
+
+
+def _cluster(ctx, scheduler, budget):
+    """(client or None, budget per worker thread): connect when a scheduler is given or set in the environment."""
+    from .distributed import connect, scheduler_address, worker_budget
+
+    address = scheduler_address(scheduler)
+    if address is None:
+        return None, budget
+    client = ctx.enter_context(connect(address))
+    return client, worker_budget(client, budget)
+
+
+def apply_files(coords, cages, output, *, frames=None, float32=False, force=True, memory=None, scheduler=None,
+                events=None):
+    """Deform the bound mesh of the bind file ``coords`` by each deformed cage file in ``cages``.
+
+    output  : one output path, or with several poses a pattern with ``{stem}``
+              and/or ``{index}`` (format spec allowed, e.g. ``f{index:04d}.ply``)
+    frames  : write this many frames evenly spaced along the linear path through the cages
+    float32 : write float32 positions
+    memory  : the memory budget (bytes or e.g. ``"2GB"``; default ``GCDEFORM_MEMORY`` or 1 GB)
+    scheduler : run the chunks on a Dask cluster (see :func:`bind_file`); the workers read the
+              bind file, which must be on a path (or URL) they reach
+
+    The coordinates are read a chunk of rows at a time (never the whole
+    matrix) and applied to a group of poses with one product per chunk; a
+    group is as many poses as the budget holds the positions of, so the
+    coordinates are read once per group. Each output is written (atomically)
+    as its group completes. Returns an :class:`ApplyResult`.
+    """
+    from .budget import chunk_rows, memory_budget
+    from .io import bindfile
+
+    run = _Run(events)
+    budget = memory_budget(memory)
+    b = bindfile.load(coords, lazy=True)
+    stack, labels, names = _pose_plan(cages, output, b.cage_vertices, b.cage_faces,
+                                      b.extra.get("cage_flipped", False), frames, [coords], force)
+    run.kernels("apply")
+    n, d = b.points, b.dim
+    update, close = run.progress(len(stack), "apply", unit="pose", work=len(stack) * n)
     try:
-        for s in range(0, len(stack), POSE_GROUP):
-            out = _with_z(deform(b.phi, b.psi, b.cage_vertices, stack[s:s + POSE_GROUP], b.cage_faces),
-                          b.mesh_vertices)
-            for k, pos in enumerate(out):
-                run.warn(write_mesh(names[s + k], pos, faces=faces, uv=extra.get("mesh_uv"),
-                                    colors=extra.get("mesh_colors"), float32=float32,
-                                    normals=_stores_normals(names[s + k])))
-                update(s + k + 1)
+        with contextlib.ExitStack() as ctx:
+            client, task_budget = _cluster(ctx, scheduler, budget)
+            rows = chunk_rows(task_budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
+            for g0, g1 in _pose_groups(budget, len(stack), n, d):
+                pos = _positions(client, ("bind", b), n, b.cage_vertices, stack[g0:g1], b.cage_faces, rows,
+                                 dtype=b.phi.dtype)
+                _write_poses(run, names[g0:g1], pos, b, float32)
+                update(g1)
     finally:
         close()
     return ApplyResult(outputs=names, poses=labels, warnings=run.warnings)
+
+
+# ----------------------------------------------------------------------------- deform
+
+
+@dataclass
+class DeformResult:
+    """What :func:`deform_files` wrote: one output per pose, in order, and where the points lay."""
+
+    outputs: list
+    poses: list
+    kind: str
+    points: int
+    exterior: int
+    on_surface: int
+    cage_flipped: bool
+    warnings: list = field(default_factory=list)
+
+    def as_dict(self):
+        return dict(schema="gcdeform.deform/1", **{k: v for k, v in self.__dict__.items() if k != "warnings"})
+
+
+def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, frames=None, float32=False,
+                 fix_orientation=False, merge=False, force=True, memory=None, scheduler=None, events=None):
+    """Bind and apply in one pass: deform the mesh file ``mesh`` by each deformed cage file in ``cages``.
+
+    The options are those of :func:`bind_file` and :func:`apply_files`
+    (``float32`` writes float32 positions, as in apply). The coordinates are
+    computed a chunk of points at a time, applied to every pose of a group,
+    then dropped: they are never stored, so a mesh whose bind file would not
+    fit on disk deforms in the memory budget. When the poses' positions do not
+    fit in half the budget at once, the coordinates are computed again for
+    each group of poses (computing them is as fast as reading them). The
+    result equals bind + apply (to rounding). Returns a :class:`DeformResult`.
+    """
+    from .budget import chunk_rows, memory_budget
+    from .coordinates import Binder
+    from .io import bindfile
+    from .streaming import Locations
+
+    run = _Run(events)
+    kind = _parse_kinds([coords])[0]
+    mesh, cage = os.fspath(mesh), os.fspath(cage)
+    budget = memory_budget(memory)
+    _kinds_for_dim([kind], _cage_dim(cage))
+    m = _read_mesh(mesh, merge, run)
+    cv, cf, flipped = _checked_cage(cage, run, fix_orientation)
+    pts = _planar(m.vertices, cv.shape[1], mesh)
+    stack, labels, names = _pose_plan(cages, output, cv, cf, flipped, frames, [mesh, cage], force)
+    run.kernels(_kernel_module(kind, cv.shape[1]), "apply")
+    binder = Binder(kind, cv, cf, exit_faces=exit_faces)
+    where, n = Locations(len(pts)), len(pts)
+    groups = _pose_groups(budget, len(stack), n, cv.shape[1])
+    update, close = run.progress(n * len(groups), "deform")
+    try:
+        with contextlib.ExitStack() as ctx:
+            client, task_budget = _cluster(ctx, scheduler, budget)
+            rows = chunk_rows(task_budget, _coordinate_bytes(binder))
+            if client is None:
+                rows = binder.reserve(rows, n)
+            for gi, (g0, g1) in enumerate(groups):
+                pos = _positions(client, ("mesh", pts), n, cv, stack[g0:g1], cf, rows, binder=binder, where=where,
+                                 progress=lambda e, gi=gi: update(gi * n + e))
+                b = bindfile.from_mesh(None, None, where.arrays, m, cv, cf)
+                _write_poses(run, names[g0:g1], pos, b, float32)
+    except PointsOutsideCageError as e:
+        raise e.about(mesh) from None
+    finally:
+        close()
+    return DeformResult(outputs=names, poses=labels, kind=kind, points=int(n),
+                        exterior=int(where["exterior"].sum()), on_surface=int(where["on_surface"].sum()),
+                        cage_flipped=bool(flipped), warnings=run.warnings)
 
 
 # ----------------------------------------------------------------------------- report
@@ -508,7 +724,8 @@ def _gate_failures(summaries, max_distortion, no_inversions):
 
 
 def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="conformal", vmin=None, vmax=None,
-                 plot=None, max_distortion=None, no_inversions=False, force=True, events=None):
+                 plot=None, max_distortion=None, no_inversions=False, force=True, memory=None, scheduler=None,
+                 events=None):
     """Distortion of the deformation by each deformed cage file in ``cages``, for the bind file ``coords``.
 
     per_vertex     : write per-vertex data (.npz): jacobian, singular_values and each metric
@@ -517,16 +734,22 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     plot           : write a picture of ``metric`` (.png): histograms, or a per-pose summary for many poses
     max_distortion : gate: fails where a pose's maximum conformal distortion exceeds it
     no_inversions  : gate: fails where a pose inverts any vertex (det DF <= 0)
+    memory         : the memory budget (bytes or e.g. ``"2GB"``; default ``GCDEFORM_MEMORY`` or 1 GB)
+    scheduler      : run the chunks on a Dask cluster (see :func:`bind_file`)
 
+    Poses go in groups, the Jacobians of a group chunk by chunk of points;
+    each pose's statistics are exact (computed from all its points once the
+    group is done), and the per-vertex data are written group by group.
     Returns a :class:`ReportResult`; ``gate_failures`` lists the failed gates
     (the JSON's ``gates`` booleans are true where a gate passed).
     """
     from .analysis import plots
     from .analysis import report as rp
-    from .coordinates import jacobians_kind
-    from .deformation import deform
+    from .budget import chunk_rows, memory_budget, pose_group, ranges
     from .io import atomic_write, bindfile, write_mesh
-    from .metrics import distortion
+    from .distributed import distortion
+    from .io.npzstream import NpzStreamWriter
+    from .streaming import distortion_chunks
 
     run = _Run(events)
     if metric not in rp.METRICS:
@@ -536,59 +759,79 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     cages = [os.fspath(c) for c in cages]
     if not cages:
         raise OptionError("no deformed cages given")
+    budget = memory_budget(memory)
     _require_extension(plot, ".png", "the plot")
     _require_extension(per_vertex, ".npz", "per-vertex data")
-    b = bindfile.load(coords)
+    b = bindfile.load(coords, lazy=True)
     stack, stems, labels = _read_poses(cages, b.cage_vertices, b.cage_faces, b.extra.get("cage_flipped", False))
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
     outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot) if x]
     _check_outputs(outputs, [coords, *cages], force)
-    run.kernels(_kernel_module(b.kind, b.dim, gradients=True))
-    n, k_poses = len(b.mesh_vertices), len(stack)
+    run.kernels(_kernel_module(b.kind, b.dim, gradients=True), "svd3")
+    n, k_poses, d = b.points, len(stack), b.dim
+    pts = np.ascontiguousarray(b.mesh_vertices[:, :d])
     has_faces = len(b.mesh_faces) > 0
     weights = rp.vertex_areas(b.mesh_vertices, b.mesh_faces) if has_faces else None
-    # one bar over both stages: the Jacobians (all poses at once, by points), then the metrics pose by pose
-    update, close = run.progress(2 * n, "report", work=2 * n * k_poses)
+    # per point and pose: the metrics and singular values, and with per-vertex data the Jacobian
+    per_point = 8 * (len(rp.METRICS) + d + (d * d if per_vertex else 0))
+    group = pose_group(budget, n * per_point)
+    kept = np.empty((k_poses, n)) if (plot or heatmap) else None  # the pictures' metric, every pose
+    summaries = []
+    update, close = run.progress(n * k_poses, "report", work=n * k_poses)
     try:
-        jac = jacobians_kind(b.kind, b.mesh_vertices[:, :b.dim], b.cage_vertices, b.cage_faces, stack,
-                             progress=update, exit_face=b.extra.get("exit_face"), on_surface=b.extra.get("on_surface"))
-        per_pose, summaries = [], []
-        for k in range(k_poses):
-            mk = distortion(jac[k])
-            per_pose.append(mk)
-            summaries.append(rp.cage_summary(labels[k], k, {m: mk[m] for m in rp.METRICS}, weights,
-                                             max_distortion, no_inversions))
-            update(n + n * (k + 1) // k_poses)
+        with contextlib.ExitStack() as ctx:
+            client, task_budget = _cluster(ctx, scheduler, budget)
+            rows = chunk_rows(task_budget, group * per_point * 4)  # a chunk's Jacobians, metrics, kernel scratch
+            pv = None
+            if per_vertex:
+                pv = ctx.enter_context(NpzStreamWriter(ctx.enter_context(atomic_write(per_vertex))))
+            for g0, g1 in ranges(k_poses, group):
+                run_chunks = distortion_chunks if client is None else functools.partial(distortion, client)
+                m = run_chunks(b.kind, pts, b.cage_vertices, b.cage_faces, stack[g0:g1], rows,
+                               exit_face=b.extra.get("exit_face"), on_surface=b.extra.get("on_surface"),
+                               keep_jacobians=bool(per_vertex),
+                               progress=lambda e, g0=g0, g1=g1: update(g0 * n + (g1 - g0) * e))
+                for k in range(g0, g1):
+                    summaries.append(rp.cage_summary(labels[k], k, {x: m[x][k - g0] for x in rp.METRICS}, weights,
+                                                     max_distortion, no_inversions))
+                if kept is not None:
+                    kept[g0:g1] = m[metric]
+                if pv is not None:
+                    _write_per_vertex(pv, m, g0, k_poses, n, d)
+            if pv is not None:
+                pv.put("cages", np.array(labels, dtype=np.str_))
     finally:
         close()
-    metrics = {m: np.stack([mk[m] for mk in per_pose]) for m in per_pose[0]}
-    doc = dict(schema=rp.SCHEMA, coords=os.fspath(coords), points=int(len(b.mesh_vertices)),
+    doc = dict(schema=rp.SCHEMA, coords=os.fspath(coords), points=int(n),
                exterior=int(b.extra.get("exterior", np.zeros(0, bool)).sum()),
                on_surface=int(b.extra.get("on_surface", np.zeros(0, bool)).sum()),
                weighting="vertex-area" if has_faces else "uniform", cages=summaries)
-    if per_vertex:
-        data = dict(jacobian=jac, **metrics)
-        if len(stack) == 1:
-            data = {k: v[0] for k, v in data.items()}
-        data["cages"] = np.array(labels, dtype=np.str_)
-        with atomic_write(per_vertex, "wb") as fh:
-            np.savez(fh, **data)
     if heatmap:
-        values = metrics[metric]
-        lo = float(np.nanmin(values)) if vmin is None else vmin
-        hi = float(np.nanquantile(values, 0.99)) if vmax is None else vmax
+        lo = float(np.nanmin(kept)) if vmin is None else vmin
+        hi = float(np.nanquantile(kept, 0.99)) if vmax is None else vmax
         doc["heatmap"] = dict(metric=metric, vmin=lo, vmax=hi, files=heat_names)
-        positions = _with_z(deform(b.phi, b.psi, b.cage_vertices, stack, b.cage_faces), b.mesh_vertices)
-        for k, name in enumerate(heat_names):
-            run.warn(write_mesh(name, positions[k], faces=_output_faces(b), colors=plots.colormap(values[k], lo, hi),
-                                quality=values[k]))
+        rows_c = chunk_rows(budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
+        for g0, g1 in _pose_groups(budget, k_poses, n, d):
+            pos = _with_z(_positions(None, ("bind", b), n, b.cage_vertices, stack[g0:g1], b.cage_faces, rows_c,
+                                     dtype=b.phi.dtype), b.mesh_vertices)
+            for k in range(g0, g1):
+                run.warn(write_mesh(heat_names[k], pos[k - g0], faces=_output_faces(b),
+                                    colors=plots.colormap(kept[k], lo, hi), quality=kept[k]))
     if plot:
         with atomic_write(plot, "wb") as fh:
-            plots.plot_report(fh, labels, list(metrics[metric]), weights, metric,
+            plots.plot_report(fh, labels, list(kept), weights, metric,
                               threshold=max_distortion if metric == "conformal" else None)
     return ReportResult(doc=doc, outputs=outputs, gate_failures=_gate_failures(summaries, max_distortion,
                                                                                no_inversions),
                         warnings=run.warnings)
+
+
+def _write_per_vertex(writer, m, g0, k_poses, n, d):
+    """One pose group's per-vertex data into the per-vertex .npz: members (K, n, ...), or (n, ...) for one pose."""
+    for key, v in m.items():
+        if g0 == 0:
+            writer.create(key, ((k_poses,) if k_poses > 1 else ()) + v.shape[1:], v.dtype)
+        writer.write_rows(key, g0, v if k_poses > 1 else v[0])
 
 
 # ----------------------------------------------------------------------------- check
@@ -657,7 +900,7 @@ def info_file(coords):
     """Sizes, dtype, sources, hashes and version of the bind file ``coords``."""
     from .io import bindfile
 
-    b = bindfile.load(coords)
+    b = bindfile.load(coords, lazy=True)
     return InfoResult(dict(
         schema="gcdeform.info/1", file=os.fspath(coords), format_version=bindfile.FORMAT_VERSION, kind=b.kind,
         dim=b.dim, points=int(b.phi.shape[0]), mesh_faces=int(len(b.mesh_faces)),
@@ -666,7 +909,7 @@ def info_file(coords):
         on_surface=int(b.extra.get("on_surface", np.zeros(0, bool)).sum()),
         dtype=str(b.phi.dtype), mesh_source=b.mesh_source, cage_source=b.cage_source,
         mesh_sha256=b.mesh_sha256, cage_sha256=b.cage_sha256, written_by=b.version,
-        size_bytes=os.path.getsize(coords)))
+        size_bytes=bindfile.size_bytes(coords)))
 
 
 # ----------------------------------------------------------------------------- compare
@@ -716,7 +959,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     if exit_faces is not None and chosen == ["mvc"]:
         raise OptionError("exit faces apply to Green Coordinates only")
     pts = _planar(m.vertices, cv.shape[1], mesh)
-    run.kernels(*{_kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)})
+    run.kernels(*{_kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)}, "svd3")
     stack, stems, labels = _read_poses(poses, cv, cf)
     names = {kind: output_names(os.fspath(output).replace("{kind}", kind), stems, len(stack) > 1)
              for kind in chosen} if output else {}
@@ -754,6 +997,6 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
 
 
-__all__ = ["Events", "bind_file", "apply_files", "report_files", "check_files", "info_file",
+__all__ = ["Events", "bind_file", "apply_files", "deform_files", "DeformResult", "report_files", "check_files", "info_file",
            "compare_files", "BindResult", "ApplyResult", "ReportResult", "GateFailure", "CheckResult", "InfoResult",
            "CompareResult", "output_names"]

@@ -68,9 +68,11 @@ def test_apply_pose_matches_library(arm_bind, tmp_path):
     b = schema.load(arm_bind)
     pose = read_mesh(ARM_POSE).vertices
     run("apply", arm_bind, ARM_POSE, "-o", tmp_path / "posed.obj", "-q")
+    run("apply", arm_bind, ARM_POSE, "-o", tmp_path / "posed.npy", "-q")
     got = read_mesh(tmp_path / "posed.obj").vertices
+    assert np.array_equal(got, np.load(tmp_path / "posed.npy"))  # 17 significant digits: exact round trip
     want = gcdeform.deform(b.phi, b.psi, b.cage_vertices, pose, b.cage_faces)
-    assert np.array_equal(got, want)  # 17 significant digits: exact round trip
+    assert np.abs(got - want).max() <= 1e-13 * np.ptp(want, axis=0).max()  # chunked: the same up to rounding
     assert np.abs(got - b.mesh_vertices).max() > 1.0  # and it did move
 
 

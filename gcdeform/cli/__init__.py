@@ -53,6 +53,10 @@ def main():
       gcdeform apply arm.npz pose.obj -o arm_posed.ply
       gcdeform apply arm.npz poses/*.obj -o 'out/{stem}.ply'
 
+    \b
+    Or both in one pass, nothing stored (one-off jobs, meshes of any size):
+      gcdeform deform arm.obj arm_cage.obj pose.obj -o arm_posed.ply
+
     Exit codes: 0 ok, 1 bad input, 2 usage, 3 a report gate failed, 70 internal error,
     130 interrupted, 141 stdout closed early.
     """
@@ -62,8 +66,9 @@ from .apply import apply  # noqa: E402  (the commands register on main)
 from .bind import bind  # noqa: E402
 from .check import check  # noqa: E402
 from .compare import compare  # noqa: E402
+from .deform import deform  # noqa: E402
 from .info import info  # noqa: E402
 from .report import report  # noqa: E402
 
-for _cmd in (bind, apply, report, check, info, compare):
+for _cmd in (bind, apply, deform, report, check, info, compare):
     main.add_command(_cmd)

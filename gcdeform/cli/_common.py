@@ -166,6 +166,10 @@ def require_extension(path, ext, option):
 
 
 quiet_option = click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors.")
+memory_option = click.option(
+    "--memory", metavar="SIZE", envvar="GCDEFORM_MEMORY", default=None,
+    help="Memory budget for the working buffers, e.g. 512MB, 4GB (default 1GB; env GCDEFORM_MEMORY). "
+         "The mesh, the cage and one group of poses' outputs come on top.")
 force_option = click.option(
     "--force/--no-force", default=True, show_default=True,
     help="Replace existing output files (atomically). --no-force refuses to.")

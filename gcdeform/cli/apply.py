@@ -2,7 +2,7 @@
 
 import click
 
-from ._common import Console, command, force_option, quiet_option
+from ._common import Console, command, force_option, memory_option, quiet_option
 
 
 @click.command()
@@ -14,16 +14,18 @@ from ._common import Console, command, force_option, quiet_option
               help="Write N frames evenly spaced along the linear path through the given cages (in order).")
 @click.option("--float32", is_flag=True, help="Write float32 positions (smaller files; ~1e-7 relative precision).")
 @force_option
+@memory_option
 @quiet_option
 @command
-def apply(coords, cages, output, frames, float32, force, quiet):
+def apply(coords, cages, output, frames, float32, force, memory, quiet):
     """Deform the bound mesh by each deformed cage in CAGES.
 
     A cage is a mesh file with the rest cage's vertices and faces (in any face
     order, each face's corners in any cyclic rotation), or a .npy of shape
     (V,3) or (K,V,3) (K cages). The output keeps the mesh's faces and vertex
     order; its format follows the extension (.ply .obj .off .stl .glb .npy
-    .xyz). Poses are applied in batched products.
+    .xyz). Poses are applied in batched products, the coordinates read a
+    chunk of rows at a time (never the whole matrix).
 
     \b
     Examples:
@@ -33,6 +35,6 @@ def apply(coords, cages, output, frames, float32, force, quiet):
     from ..pipeline import apply_files
 
     con = Console(quiet)
-    r = apply_files(coords, cages, output, frames=frames, float32=float32, force=force, events=con)
+    r = apply_files(coords, cages, output, frames=frames, float32=float32, force=force, memory=memory, events=con)
     names = r.outputs
     con.info(f"wrote {len(names)} mesh(es): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))

@@ -2,13 +2,15 @@
 
 import click
 
-from ._common import Console, command, force_option, merge_option, parse_exit_faces, quiet_option, require_extension
+from ._common import Console, command, force_option, memory_option, merge_option, parse_exit_faces, quiet_option
 
 
 @click.command()
 @click.argument("mesh")
 @click.argument("cage")
-@click.option("-o", "--output", required=True, help="The bind file (.npz) to write.")
+@click.option("-o", "--output", required=True,
+              help="The bind file to write: NAME.npz, or NAME.zarr (a Zarr store: a folder, or an fsspec URL "
+                   "such as s3://bucket/NAME.zarr).")
 @click.option("--float32", is_flag=True, help="Store coordinates as float32 (computed in float64); halves the file.")
 @click.option("--exit-faces", "--exit-edges", "exit_faces", metavar="LIST|auto",
               help="Let vertices outside the cage use these cage faces (edges of a 2D cage; 0-based, "
@@ -18,9 +20,10 @@ from ._common import Console, command, force_option, merge_option, parse_exit_fa
 @click.option("--coords", type=click.Choice(["green", "mvc"]), default="green", show_default=True,
               help="Green Coordinates, or mean value coordinates (3D; the affine-invariant baseline).")
 @force_option
+@memory_option
 @quiet_option
 @command
-def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords, force, quiet):
+def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords, force, memory, quiet):
     """Compute the Green Coordinates of every MESH vertex w.r.t. CAGE.
 
     CAGE is a closed, manifold triangle (or polygon) cage, outward oriented.
@@ -32,14 +35,16 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords
     Examples:
       gcdeform bind fixtures/arm/arm.obj fixtures/arm/arm_cage.obj -o arm.npz
       gcdeform bind body.ply partial_cage.obj --exit-faces 3,17,18 -o body.npz
+      gcdeform bind scan.ply cage.obj --float32 -o scan.zarr
     """
     from ..pipeline import bind_file
 
     con = Console(quiet)
+    if not output.lower().rstrip("/").endswith((".npz", ".zarr")):
+        raise click.BadParameter(f"{output}: writes a bind file, NAME.npz or a Zarr store NAME.zarr", param_hint="-o")
     exits = parse_exit_faces(exit_faces)
-    require_extension(output, ".npz", "-o")
     r = bind_file(mesh, cage, output, coords=coords, exit_faces=exits, float32=float32,
-                  fix_orientation=fix_orientation, merge=merge, force=force, events=con)
+                  fix_orientation=fix_orientation, merge=merge, force=force, memory=memory, events=con)
     notes = "".join([f", {r.exterior} outside through exit faces" if r.exterior else "",
                      f", {r.on_surface} on the cage surface" if r.on_surface else ""])
     cells = "edges" if r.dim == 2 else "faces"

@@ -4,7 +4,17 @@ import sys
 
 import click
 
-from ._common import EXIT_GATE, Console, command, echo_json, force_option, out, quiet_option, require_extension
+from ._common import (
+    EXIT_GATE,
+    Console,
+    command,
+    echo_json,
+    force_option,
+    memory_option,
+    out,
+    quiet_option,
+    require_extension,
+)
 
 
 @click.command()
@@ -25,10 +35,11 @@ from ._common import EXIT_GATE, Console, command, echo_json, force_option, out, 
 @click.option("--max-distortion", type=float, help="Gate: exit 3 if a cage's maximum conformal distortion exceeds X.")
 @click.option("--no-inversions", is_flag=True, help="Gate: exit 3 if a cage inverts any vertex (det DF <= 0).")
 @force_option
+@memory_option
 @quiet_option
 @command
 def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot, max_distortion,
-           no_inversions, force, quiet):
+           no_inversions, force, memory, quiet):
     """Distortion of the deformation by each cage in CAGES, from the singular values
     of its Jacobian at every bound vertex.
 
@@ -53,7 +64,7 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
     con = Console(quiet)
     r = report_files(coords, cages, per_vertex=per_vertex, heatmap=heatmap, metric=metric, vmin=vmin, vmax=vmax,
                      plot=plot, max_distortion=max_distortion, no_inversions=no_inversions, force=force,
-                     events=con)
+                     memory=memory, events=con)
     echo_json(r.doc) if as_json else out(format_table(r.doc))
     h = r.doc.get("heatmap")
     if h:

@@ -35,9 +35,24 @@ the mesh's own polygons when it had faces of more than three corners
 
 Files are read with ``allow_pickle=False``: an object array is refused, never
 unpickled.
+
+*Streaming.* ``phi`` and ``psi`` never have to fit in memory. A bind is
+written row chunk by row chunk (:class:`BindWriter`; the ``.npz`` by
+:mod:`gcdeform.io.npzstream`, uncompressed zip64 members) and read the same
+way: :func:`load` with ``lazy=True`` gives ``phi``/``psi`` as row arrays
+(``.shape``, ``.dtype``, ``.read(start, stop, out)``) and :meth:`Bind.rows`
+reads a chunk of both, checked finite.
+
+*Zarr.* A path or fsspec URL ending in ``.zarr`` is a Zarr v3 store
+(:mod:`gcdeform.io.zarrstore`) with the same keys: ``phi`` and ``psi`` chunked
+by rows, the other arrays whole, and the 0-d values (format_version, kind,
+dim, the hashes, sources, version, cage_flipped) as attributes of the root
+group. The format version and the rules are the same as the ``.npz``'s.
 """
 
+import contextlib
 import hashlib
+import os
 import zipfile
 from dataclasses import dataclass, field
 
@@ -77,10 +92,34 @@ class Bind:
     cage_source: str = ""
     version: str = ""
     extra: dict = field(default_factory=dict)
+    path: str = ""  # the file it was read from, for messages
 
     @property
     def dim(self):
         return self.cage_vertices.shape[1]
+
+    @property
+    def points(self):
+        return int(self.phi.shape[0])
+
+    def rows(self, start, stop, out=None):
+        """``(phi, psi)`` rows ``start:stop`` (into the arrays ``out`` if given), checked finite.
+
+        Works alike for coordinates in memory and for those a lazy :func:`load`
+        reads from disk chunk by chunk.
+        """
+        got = []
+        for i, a in enumerate((self.phi, self.psi)):
+            buf = None if out is None else out[i]
+            if isinstance(a, np.ndarray):  # in memory: a view, nothing to read
+                block = a[start:stop]
+            else:
+                block = a.read(start, stop, out=buf)
+            if not np.isfinite(block).all():
+                raise BindFileError(f"{self.path}: {('phi', 'psi')[i]} rows {start}..{stop - 1} hold NaN or inf "
+                                    "(file corrupted?)")
+            got.append(block)
+        return tuple(got)
 
     @property
     def mesh_sha256(self):
@@ -129,26 +168,123 @@ def from_mesh(phi, psi, where, mesh, cage_vertices, cage_faces, *, kind="green",
 
 
 def save(path_or_file, bind):
-    """Write ``bind`` (uncompressed .npz) to a path or an open binary file."""
+    """Write ``bind`` (uncompressed .npz), all in memory, to a path or an open binary file."""
     np.savez(path_or_file, **bind.arrays())
 
 
-def load(path):
-    """Read and validate a bind file; raises :class:`BindFileError` with one line."""
+def is_store(path):
+    """Whether ``path`` names a Zarr bind store (a folder or URL ending in ``.zarr``) rather than an .npz."""
+    from .zarrstore import is_zarr_path
+
+    return is_zarr_path(os.fspath(path))
+
+
+def size_bytes(path):
+    """Bytes on disk of a bind file, or of every object of a store."""
+    if not is_store(path):
+        return os.path.getsize(path)
+    import fsspec
+
+    fs, root = fsspec.core.url_to_fs(os.fspath(path))
+    return int(fs.du(root, total=True))
+
+
+class BindWriter:
+    """Write a bind file whose coordinates arrive in row chunks: ``.npz`` or ``.zarr`` by the name.
+
+    ``BindWriter(path, n, (V, T), dtype, chunk_rows)`` reserves ``phi`` (n,V) and
+    ``psi`` (n,T); :meth:`write_rows` takes each chunk (in order for an .npz,
+    at multiples of ``chunk_rows`` in any order for a store);
+    :meth:`finish` adds the rest of the bind (a :class:`Bind` whose phi/psi are
+    ignored) and commits. Used as a context manager, an exception leaves no
+    file (a temporary name, then a rename, for both).
+
+    Example
+    -------
+    >>> import numpy as np, tempfile, os, gcdeform
+    >>> from gcdeform.io import bindfile
+    >>> v, f = gcdeform.unit_cube()
+    >>> x = np.array([[0.5, 0.5, 0.5], [0.2, 0.3, 0.4], [0.7, 0.6, 0.5]])
+    >>> phi, psi = gcdeform.green_coordinates(x, v, f)
+    >>> path = os.path.join(tempfile.mkdtemp(), "b.npz")
+    >>> with bindfile.BindWriter(path, 3, (8, 12), np.float64, chunk_rows=2) as w:
+    ...     w.write_rows(0, phi[:2], psi[:2]); w.write_rows(2, phi[2:], psi[2:])
+    ...     w.finish(bindfile.Bind(None, None, x, np.zeros((0, 3), int), v, f))
+    >>> b = bindfile.load(path, lazy=True)
+    >>> bool(np.array_equal(b.rows(1, 3)[0], phi[1:3]))
+    True
+    """
+
+    def __init__(self, path, n, columns, dtype, chunk_rows, *, force=True):
+        self.path, self.n, self.columns, self.dtype = os.fspath(path), int(n), tuple(columns), np.dtype(dtype)
+        self.chunk_rows = max(1, int(chunk_rows))
+        self._stack = contextlib.ExitStack()
+        if is_store(self.path):
+            from .zarrstore import ZarrStoreWriter
+
+            self._w = self._stack.enter_context(ZarrStoreWriter(self.path, force=force))
+        else:
+            from .atomic import atomic_write
+            from .npzstream import NpzStreamWriter
+
+            fh = self._stack.enter_context(atomic_write(self.path, "wb"))
+            self._w = self._stack.enter_context(NpzStreamWriter(fh))
+        for name, cols in zip(("phi", "psi"), self.columns, strict=True):
+            self._w.create(name, (self.n, cols), self.dtype, **({"chunk_rows": self.chunk_rows}
+                                                                 if is_store(self.path) else {}))
+
+    @property
+    def target(self):
+        """Where a store is being written (its temporary name): cluster workers write chunks there."""
+        return getattr(self._w, "target", None)
+
+    def write_rows(self, start, phi, psi):
+        self._w.write_rows("phi", start, phi)
+        self._w.write_rows("psi", start, psi)
+
+    def finish(self, bind):
+        """Write everything but phi/psi from ``bind``."""
+        for key, value in bind.arrays().items():
+            if key not in ("phi", "psi"):
+                self._w.put(key, value)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return self._stack.__exit__(*exc)
+
+
+def _open(path, lazy):
+    """name -> array (or row array for phi/psi when lazy) of a bind file or store."""
+    if is_store(path):
+        from .zarrstore import open_zarr
+
+        return open_zarr(path, lazy=("phi", "psi") if lazy else ())
+    from .npzstream import open_npz
+
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":  # every .npz is a zip archive
+        raise BindFileError(f"{path}: not a gcdeform bind file (the .npz that binding writes)")
+    # The zip's CRC-32 of phi/psi is not checked by the row reader: zlib's runs at ~5 GB/s here,
+    # which would triple the time apply spends reading (~10 GB/s). Whole loads are checked by zipfile.
+    return open_npz(path, lazy=("phi", "psi") if lazy else (), checksum=False)
+
+
+def load(path, *, lazy=False):
+    """Read and validate a bind file (.npz) or store (.zarr); raises :class:`BindFileError` with one line.
+
+    ``lazy=True`` leaves ``phi`` and ``psi`` on disk, read by rows
+    (:meth:`Bind.rows`): nothing the size of the coordinates is loaded.
+    """
+    path = os.fspath(path)
     try:
-        with open(path, "rb") as fh:
-            magic = fh.read(4)
-        if magic != b"PK\x03\x04":  # every .npz is a zip archive
-            raise BindFileError(f"{path}: not a gcdeform bind file (the .npz that binding writes)")
-        z = np.load(path, allow_pickle=False)
-        if not isinstance(z, np.lib.npyio.NpzFile):
-            raise BindFileError(f"{path}: not a gcdeform bind file (the .npz that binding writes)")
-        with z:
-            names = set(z.files)
-            missing = [k for k in REQUIRED if k not in names]
-            if missing:
-                raise BindFileError(f"{path}: not a gcdeform bind file (missing {', '.join(missing)})")
-            data = {k: z[k] for k in names if k in REQUIRED or k in OPTIONAL}
+        z = _open(path, lazy)
+        missing = [k for k in REQUIRED if k not in z]
+        if missing:
+            raise BindFileError(f"{path}: not a gcdeform bind file (missing {', '.join(missing)})")
+        data = {k: v for k, v in z.items() if k in REQUIRED or k in OPTIONAL}
     except BindFileError:
         raise
     except FileNotFoundError:
@@ -161,7 +297,7 @@ def load(path):
         if "pickle" in str(e).lower():
             raise BindFileError(f"{path}: holds pickled objects, which are never loaded") from None
         raise BindFileError(f"{path}: corrupt bind file ({e})") from None
-    except (zipfile.BadZipFile, OSError, EOFError, KeyError) as e:
+    except (zipfile.BadZipFile, OSError, EOFError, KeyError, NotImplementedError) as e:
         raise BindFileError(f"{path}: corrupt or truncated bind file ({type(e).__name__})") from None
     try:
         version = int(data["format_version"])
@@ -177,7 +313,7 @@ def load(path):
         cage_faces=data["cage_faces"], kind=str(data["kind"]),
         mesh_source=str(data.get("mesh_source", "")), cage_source=str(data.get("cage_source", "")),
         version=str(data.get("version", "")),
-        extra={k: data[k] for k in ("mesh_uv", "mesh_colors") + LOCATION if k in data},
+        extra={k: data[k] for k in ("mesh_uv", "mesh_colors") + LOCATION if k in data}, path=path,
     )
     _validate(path, b, data)
     return b
@@ -210,8 +346,9 @@ def _validate(path, b, data):
         raise BindFileError(f"{path}: exit_face holds indices outside the cage's {t} faces")
     if "cage_flipped" in b.extra and b.extra["cage_flipped"].dtype.kind != "b":
         raise BindFileError(f"{path}: cage_flipped must be a bool")
-    for key in ("phi", "psi"):  # in slices: no full-size temporary
+    for key in ("phi", "psi"):  # in slices: no full-size temporary; lazy arrays are checked as they are read
         a = getattr(b, key)
-        for s in range(0, len(a), 65536):
-            if not np.all(np.isfinite(a[s:s + 65536])):
-                raise BindFileError(f"{path}: {key} holds NaN or inf (file corrupted?)")
+        if isinstance(a, np.ndarray):
+            for s in range(0, len(a), 65536):
+                if not np.all(np.isfinite(a[s:s + 65536])):
+                    raise BindFileError(f"{path}: {key} holds NaN or inf (file corrupted?)")

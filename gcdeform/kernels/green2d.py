@@ -74,6 +74,7 @@ from ..cage import (
     is_loop_list,
     normalize,
     on_cage_result,
+    output_arrays,
     outside_mask,
 )
 from ..constants import DEGENERATE_TOL, INV2PI, INV4PI, LANES, POINT_CHUNK, SURFACE_TOL
@@ -346,7 +347,7 @@ def _kernel(points, cv, edges, edge_vec, edge_len, tol, psi_scale, psi_shift, gr
 
 def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surface_tol=SURFACE_TOL,
                          on_cage="raise", outside="raise", chunk_size=POINT_CHUNK, progress=None, gradients=False,
-                         cage=None):
+                         cage=None, out=None):
     """2D Green Coordinates of ``points`` w.r.t. a closed polygon cage.
 
     Parameters
@@ -377,6 +378,7 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     gradients : also return the gradients w.r.t. the point, dphi (N,V,2) and
         dpsi (N,E,2) (for :func:`jacobian_2d`).
     cage : optional precomputed :class:`CageGeometry2D` for ``vertices, edges``.
+    out : optional ``(phi, psi)`` C-contiguous arrays (N,V), (N,E) of ``dtype`` to fill.
 
     Returns
     -------
@@ -402,21 +404,22 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     g.check_storage(dtype)
     pts = g.to_unit(as_points(points, 2))
     arrays, mask, winding = unit_frame_coordinates_2d(pts, g, surface_tol * g.unit_diagonal, dtype=dtype,
-                                                      gradients=gradients, chunk_size=chunk_size, progress=progress)
+                                                      gradients=gradients, chunk_size=chunk_size, progress=progress,
+                                                      out=out)
     return on_cage_result(arrays, mask, on_cage, surface_tol, outside, outside_mask(winding, mask),
                           lambda rows: outside_points_error(rows, pts, g, g.edges))
 
 
 def unit_frame_coordinates_2d(pts, g, tol, *, dtype=np.float64, gradients=False, chunk_size=POINT_CHUNK,
-                              progress=None, real=True):
+                              progress=None, real=True, out=None):
     """The 2D kernel over points ``pts`` (N,2) already in the unit frame of ``g``, within ``tol`` (unit frame).
 
     Returns ``([phi, psi] (+ [dphi, dpsi] if gradients), on_cage (N,), winding (N,))``;
-    psi and dphi in the caller's units (``real``) or in the unit frame.
+    psi and dphi in the caller's units (``real``) or in the unit frame; ``out``: optional
+    ``(phi, psi)`` arrays to fill.
     """
     n, nv, ne = pts.shape[0], g.unit_vertices.shape[0], g.edges.shape[0]
-    phi = np.empty((n, nv), dtype=dtype)
-    psi = np.empty((n, ne), dtype=dtype)
+    phi, psi = output_arrays(out, [(n, nv), (n, ne)], dtype)
     ng = n if gradients else 0
     dphi = np.empty((ng, nv, 2), dtype=dtype)
     dpsi = np.empty((ng, ne, 2), dtype=dtype)

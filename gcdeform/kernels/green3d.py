@@ -72,6 +72,7 @@ from ..cage import (  # noqa: F401
     face_cross,
     in_chunks,
     on_cage_result,
+    output_arrays,
     outside_mask,
     unique_edges,
 )
@@ -335,7 +336,8 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges
 
 
 def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=SURFACE_TOL,
-                         on_cage="raise", outside="raise", chunk_size=POINT_CHUNK, progress=None, cage=None):
+                         on_cage="raise", outside="raise", chunk_size=POINT_CHUNK, progress=None, cage=None,
+                         out=None):
     """3D Green Coordinates of ``points`` w.r.t. a closed triangle cage.
 
     Parameters
@@ -362,6 +364,9 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
         callbacks and Ctrl-C checks; memory is bounded regardless).
     progress : optional callable ``progress(done, total)``.
     cage : optional precomputed :class:`CageGeometry` for ``vertices, faces``.
+    out : optional ``(phi, psi)`` C-contiguous arrays of shapes (N,V), (N,T) and
+        ``dtype`` to fill (a streaming caller reuses them: fresh pages are slow
+        to touch).
 
     Returns
     -------
@@ -388,8 +393,7 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     g.check_storage(dtype)
     pts = g.to_unit(as_points(points, 3))
     n = pts.shape[0]
-    phi = np.empty((n, g.vertices.shape[0]), dtype=dtype)
-    psi = np.empty((n, g.faces.shape[0]), dtype=dtype)
+    phi, psi = output_arrays(out, [(n, g.vertices.shape[0]), (n, g.faces.shape[0])], dtype)
     mask = np.zeros(n, dtype=np.bool_)
     winding = np.empty(n)
     tol = surface_tol * g.unit_diagonal

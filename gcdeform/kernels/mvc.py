@@ -80,7 +80,16 @@ eps x diag / dist (~1e-7 at 1e-9 x diag); phi itself stays at rounding level.
 import numpy as np
 from numba import njit, prange
 
-from ..cage import UnitFrame, as_cage, as_points, coordinate_options, face_cross, in_chunks, unique_edges
+from ..cage import (
+    UnitFrame,
+    as_cage,
+    as_points,
+    coordinate_options,
+    face_cross,
+    in_chunks,
+    output_arrays,
+    unique_edges,
+)
 from ..constants import LANES, POINT_CHUNK, SURFACE_TOL
 from .jit import KERNEL, worker_count
 from .simdmath import atan2
@@ -365,7 +374,7 @@ def _kernel(points, cv, edges, edge_vec, faces, face_edges, normals, area2, face
 
 
 def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface_tol=SURFACE_TOL,
-                           chunk_size=POINT_CHUNK, progress=None, cage=None):
+                           chunk_size=POINT_CHUNK, progress=None, cage=None, out=None):
     """3D mean value coordinates of ``points`` w.r.t. a closed triangle cage.
 
     Parameters
@@ -379,6 +388,7 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
     chunk_size : points per kernel call (bounds the time between progress callbacks).
     progress : optional callable ``progress(done, total)``.
     cage : optional precomputed :class:`MVCGeometry` for ``vertices, faces``.
+    out : optional (N,V) C-contiguous array of ``dtype`` to fill (reused by streaming callers).
 
     Returns
     -------
@@ -399,7 +409,7 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
     g = cage if cage is not None else MVCGeometry(vertices, faces)
     pts = g.to_unit(as_points(np.atleast_2d(points), 3))  # phi is similarity invariant
     n = pts.shape[0]
-    phi = np.empty((n, g.vertices.shape[0]), dtype=dtype)
+    (phi,) = output_arrays(None if out is None else (out,), [(n, g.vertices.shape[0])], dtype)
     tol = surface_tol * g.unit_diagonal
 
     def work(s, e):

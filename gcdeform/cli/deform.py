@@ -1,0 +1,51 @@
+"""``gcdeform deform``: bind and apply in one pass; the coordinates are never stored."""
+
+import click
+
+from ._common import Console, command, force_option, memory_option, merge_option, parse_exit_faces, quiet_option
+
+
+@click.command()
+@click.argument("mesh")
+@click.argument("cage")
+@click.argument("cages", nargs=-1, required=True)
+@click.option("-o", "--output", required=True,
+              help="Output mesh; with several cages a pattern with {stem} and/or {index} (format spec allowed).")
+@click.option("--frames", type=click.IntRange(min=2), default=None,
+              help="Write N frames evenly spaced along the linear path through the given cages (in order).")
+@click.option("--float32", is_flag=True, help="Write float32 positions (smaller files; ~1e-7 relative precision).")
+@click.option("--exit-faces", "--exit-edges", "exit_faces", metavar="LIST|auto",
+              help="Let vertices outside the cage use these cage faces (edges of a 2D cage; 0-based), "
+                   "or 'auto' for every face (as in bind).")
+@click.option("--fix-orientation", is_flag=True, help="Flip an inside-out cage instead of refusing it.")
+@merge_option
+@click.option("--coords", type=click.Choice(["green", "mvc"]), default="green", show_default=True,
+              help="Green Coordinates, or mean value coordinates (3D).")
+@force_option
+@memory_option
+@quiet_option
+@command
+def deform(mesh, cage, cages, output, frames, float32, exit_faces, fix_orientation, merge, coords, force, memory,
+           quiet):
+    """Deform MESH, bound to the rest CAGE, by each deformed cage in CAGES.
+
+    The same result as bind then apply, in one pass: each chunk of vertices
+    gets its coordinates, every pose is applied to them, and they are
+    dropped. Nothing is stored, so memory stays within --memory whatever the
+    mesh size. The choice for one-off jobs; bind once and apply for many
+    separate runs of poses.
+
+    \b
+    Examples:
+      gcdeform deform arm.obj arm_cage.obj pose.obj -o arm_posed.ply
+      gcdeform deform scan.ply cage.obj poses/*.obj -o 'out/{stem}.ply' --memory 2GB
+    """
+    from ..pipeline import deform_files
+
+    con = Console(quiet)
+    r = deform_files(mesh, cage, cages, output, coords=coords, exit_faces=parse_exit_faces(exit_faces),
+                     frames=frames, float32=float32, fix_orientation=fix_orientation, merge=merge, force=force,
+                     memory=memory, events=con)
+    names = r.outputs
+    con.info(f"deformed {r.points} vertices by {len(names)} cage(s): {names[0]}"
+             + (f" ... {names[-1]}" if len(names) > 1 else ""))

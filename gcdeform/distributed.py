@@ -1,0 +1,283 @@
+"""Beyond one machine: the chunks of a streaming job as tasks on a Dask cluster.
+
+``--scheduler ADDRESS`` (or ``DASK_SCHEDULER_ADDRESS``) runs the point chunks
+of ``bind`` (to a ``.zarr`` store), ``apply``, ``deform`` and ``report`` as
+tasks on a running ``dask.distributed`` cluster; ``--scheduler local:N``
+starts a :class:`~distributed.LocalCluster` of N single-threaded worker
+processes for the job. Needs the ``dask`` extra (``pip install gcdeform[dask]``).
+
+What travels: the mesh's points, the cage and the poses are scattered to the
+workers once per job (not once per task); a task gets a range of rows and
+returns its small result (positions, metrics, where the points lie). A bind's
+coordinates never travel: workers write their chunks straight into the store
+(a shared path or an object-store URL every worker can reach) and read them
+from there. Each task computes exactly what the local path computes for those
+rows, so the results agree with it to rounding.
+
+Chunk sizes follow the budget per worker thread: the ``--memory`` budget, or
+less when a worker's own memory limit over its threads is smaller.
+
+A cluster of your own::
+
+    dask scheduler                                   # prints tcp://HOST:8786
+    dask worker tcp://HOST:8786 --nworkers 4 --nthreads 1   # on each machine
+    gcdeform bind scan.ply cage.obj -o s3://bucket/scan.zarr --scheduler tcp://HOST:8786
+"""
+
+import contextlib
+import functools
+import os
+
+import numpy as np
+
+from .errors import OptionError
+
+
+def _import():
+    try:
+        import distributed
+    except ImportError:
+        raise OptionError("running on a Dask cluster needs dask and distributed: pip install 'gcdeform[dask]'",
+                          reason="no_dask") from None
+    return distributed
+
+
+def scheduler_address(scheduler=None):
+    """The scheduler to use: ``scheduler`` (an address, ``local:N`` or a Client), else
+    ``DASK_SCHEDULER_ADDRESS``, else None (run here)."""
+    value = scheduler if scheduler is not None else os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+    if value is None or isinstance(value, str):
+        return value or None
+    return value
+
+
+@contextlib.contextmanager
+def connect(scheduler):
+    """A :class:`distributed.Client` for ``"local:N"`` (a cluster started and stopped here), an address,
+    or a client of the caller's (used as it is).
+
+    A local cluster's workers are single-threaded processes whose kernels
+    run on one thread each (``NUMBA_NUM_THREADS=1``): N workers use N cores.
+    """
+    distributed = _import()
+    if isinstance(scheduler, distributed.Client):  # the caller's own: used, not closed
+        yield scheduler
+        return
+    if scheduler.startswith("local:"):
+        try:
+            n = int(scheduler.split(":", 1)[1])
+            if n < 1:
+                raise ValueError
+        except ValueError:
+            raise OptionError(f"scheduler {scheduler!r}: local:N needs a worker count N >= 1", reason="scheduler") \
+                from None
+        one = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        with _quiet_logs(), distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                                     dashboard_address=None, env=one) as cluster, \
+                distributed.Client(cluster) as client:
+            yield client
+        return
+    try:
+        client = distributed.Client(scheduler, timeout="20s")
+    except (OSError, TimeoutError, ValueError) as e:
+        raise OptionError(f"cannot reach the Dask scheduler {scheduler} ({e})", reason="scheduler") from None
+    with client:
+        yield client
+
+
+@contextlib.contextmanager
+def _quiet_logs():
+    """Dask's own INFO/WARNING chatter about starting and stopping a local cluster is not gcdeform's to print."""
+    import logging
+
+    loggers = [logging.getLogger(n) for n in ("distributed", "tornado", "asyncio")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
+
+
+def worker_budget(client, budget):
+    """The budget per worker thread: ``budget``, or a worker's memory limit over its threads if smaller."""
+    info = client.scheduler_info().get("workers", {})
+    limits = [w.get("memory_limit") / max(1, w.get("nthreads", 1)) for w in info.values() if w.get("memory_limit")]
+    return int(min([budget, *limits]))
+
+
+def _kernel_threads():
+    """Kernels in a task use the worker's share of the cores: one thread per task where workers are threaded."""
+    import numba
+
+    try:
+        from distributed import get_worker
+
+        nthreads = get_worker().state.nthreads
+    except (ImportError, ValueError, AttributeError):
+        return
+    numba.set_num_threads(max(1, min(numba.config.NUMBA_NUM_THREADS, (os.cpu_count() or 1) // max(1, nthreads))))
+
+
+@functools.lru_cache(maxsize=8)
+def _binder(kind, cage_vertices, cage_faces, exit_faces, dtype):
+    """One binder per cage and worker (the cage's tables built once, not once per task)."""
+    from .coordinates import Binder
+
+    return Binder(kind, cage_vertices.value, cage_faces.value,
+                  exit_faces=None if exit_faces is None else list(exit_faces), dtype=np.dtype(dtype))
+
+
+class _Frozen:
+    """An array hashable by identity of content, so a worker's caches key on it."""
+
+    def __init__(self, value):
+        self.value = np.ascontiguousarray(value)
+        self._key = (self.value.shape, self.value.dtype.str, hash(self.value.tobytes()))
+
+    def __hash__(self):
+        return hash(self._key)
+
+    def __eq__(self, other):
+        return isinstance(other, _Frozen) and self._key == other._key
+
+
+def _bind_spec(binder):
+    """What a worker needs to rebuild ``binder`` (a :class:`gcdeform.coordinates.Binder`): small and hashable."""
+    ef = None if binder.exit_faces is None else tuple(int(x) for x in binder.exit_faces)
+    return (binder.kind, _Frozen(binder.g.vertices), _Frozen(binder.cells), ef, binder.dtype.str)
+
+
+def _coordinates(spec, points, s, e):
+    kind, cv, cf, ef, dtype = spec
+    return _binder(kind, cv, cf, ef, dtype)(points[s:e], out=False)
+
+
+@functools.lru_cache(maxsize=4)
+def _stored(path):
+    from .io import bindfile
+
+    return bindfile.load(path, lazy=True)
+
+
+# ----------------------------------------------------------------------------- tasks (run on the workers)
+
+
+def _bind_task(spec, points, target, s, e):
+    """Coordinates of rows s..e written into the store ``target``; returns where those points lie."""
+    from .io.zarrstore import write_block
+
+    _kernel_threads()
+    phi, psi, where = _coordinates(spec, points, s, e)
+    if not (where["exterior"].any() and spec[3] is None):  # a failing bind writes nothing more
+        write_block(target, "phi", s, phi)
+        write_block(target, "psi", s, psi)
+    return s, where
+
+
+def _positions_task(source, s, e, matrix, shift):
+    """Deformed positions (e-s, K*d) of rows s..e: coordinates read from a bind or computed here."""
+    from .deformation import apply_rows
+
+    _kernel_threads()
+    where = None
+    if source[0] == "bind":
+        phi, psi = _stored(source[1]).rows(s, e)
+    else:
+        phi, psi, where = _coordinates(source[1], source[2], s, e)
+    out = np.empty((e - s, matrix.shape[1]))
+    apply_rows(phi, psi, matrix, shift, out)
+    return s, out, where
+
+
+def _distortion_task(kind, points, cage_vertices, cage_faces, stack, exit_face, on_surface, s, e, keep):
+    from .streaming import distortion_chunks
+
+    _kernel_threads()
+    m = distortion_chunks(kind, points[s:e], cage_vertices, cage_faces, stack, e - s,
+                          exit_face=None if exit_face is None else exit_face[s:e],
+                          on_surface=None if on_surface is None else on_surface[s:e], keep_jacobians=keep)
+    return s, m
+
+
+# ----------------------------------------------------------------------------- drivers (run here)
+
+
+def _gather(client, futures, progress, total):
+    """Results of ``futures`` as they complete, with ``progress(done rows)``."""
+    distributed = _import()
+    done = 0
+    for fut in distributed.as_completed(futures):
+        result = fut.result()
+        yield result
+        done += 1
+        if progress is not None:
+            progress(done, total)
+
+
+def bind_to_store(client, binder, points, target, rows, where, progress=None):
+    """Run the chunks of a bind as tasks writing into the store ``target``; fill ``where``; raise as locally."""
+    from .budget import ranges
+
+    spec = _bind_spec(binder)
+    pts = client.scatter(points, broadcast=True, hash=False)
+    chunks = ranges(len(points), rows)
+    futures = [client.submit(_bind_task, spec, pts, target, s, e, pure=False) for s, e in chunks]
+    for s, w in _gather(client, futures, progress and (lambda k, t: progress(min(len(points), k * rows))),
+                        len(chunks)):
+        where.add(s, w)
+    binder.raise_outside(points, np.flatnonzero(where["exterior"]))
+
+
+def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=np.float64, where=None,
+              binder=None, progress=None):
+    """:func:`gcdeform.streaming.positions` with the chunks run as tasks.
+
+    ``source``: ``("bind", path)`` (workers read the bind file or store) or
+    ``("mesh", points)`` with ``binder`` (workers compute the coordinates;
+    ``where`` is filled and points outside without exit faces raise as locally).
+    """
+    from .budget import ranges
+    from .deformation import pose_matrix
+
+    stack = np.asarray(deformed, dtype=np.float64)
+    k, _, d = stack.shape
+    matrix, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype)
+    m_f, sh_f = client.scatter(matrix, broadcast=True, hash=False), client.scatter(shift, broadcast=True, hash=False)
+    if source[0] == "mesh":
+        points = source[1]
+        task_source = ("mesh", _bind_spec(binder), client.scatter(points, broadcast=True, hash=False))
+    else:
+        task_source = source
+    chunks = ranges(n, rows)
+    futures = [client.submit(_positions_task, task_source, s, e, m_f, sh_f, pure=False) for s, e in chunks]
+    out = np.empty((n, k * d))
+    for s, block, w in _gather(client, futures, progress and (lambda j, t: progress(min(n, j * rows))),
+                               len(chunks)):
+        out[s:s + len(block)] = block
+        if w is not None and where is not None:
+            where.add(s, w)
+    if source[0] == "mesh":
+        binder.raise_outside(source[1], np.flatnonzero(where["exterior"]))
+    return out.reshape(n, k, d).transpose(1, 0, 2)
+
+
+def distortion(client, kind, points, rest_vertices, faces, deformed, rows, *, exit_face=None, on_surface=None,
+               keep_jacobians=False, progress=None):
+    """:func:`gcdeform.streaming.distortion_chunks` with the chunks run as tasks."""
+    from .budget import ranges
+
+    n = len(points)
+    scattered = [client.scatter(a, broadcast=True, hash=False) if a is not None else None
+                 for a in (points, rest_vertices, faces, np.asarray(deformed, np.float64), exit_face, on_surface)]
+    chunks = ranges(n, rows)
+    futures = [client.submit(_distortion_task, kind, *scattered, s, e, keep_jacobians, pure=False) for s, e in chunks]
+    out = None
+    for s, m in _gather(client, futures, progress and (lambda j, t: progress(min(n, j * rows))), len(chunks)):
+        if out is None:
+            out = {key: np.empty(v.shape[:1] + (n,) + v.shape[2:], dtype=v.dtype) for key, v in m.items()}
+        for key, v in m.items():
+            out[key][:, s:s + v.shape[1]] = v
+    return out

@@ -1,0 +1,109 @@
+"""Streaming: coordinates, deformed positions and distortion, point chunk by point chunk.
+
+The loops behind ``bind``, ``apply``, ``deform`` and ``report``. Each works on
+chunks of points (rows) and on one group of poses at a time, so that memory
+is bounded by the budget (:mod:`gcdeform.budget`), not by the mesh:
+
+- :func:`bind_chunks` computes coordinates a chunk at a time (a
+  :class:`gcdeform.coordinates.Binder`, buffers reused) and hands each chunk to
+  a sink (a bind file writer, or a deformation);
+- :func:`positions` applies a pose group to coordinates that come in chunks
+  from any source (a bind file read lazily, or :func:`bind_chunks`);
+- :func:`distortion_chunks` computes the Jacobians' metrics chunk by chunk.
+
+Nothing here reads or writes files; the pipeline (:mod:`gcdeform.pipeline`)
+wires these to them.
+"""
+
+import numpy as np
+
+from .budget import ranges
+
+
+class Locations:
+    """Where each bound point lies, filled chunk by chunk: (N,) ``on_surface``, ``exterior``, ``exit_face``."""
+
+    def __init__(self, n):
+        self.arrays = dict(on_surface=np.zeros(n, bool), exterior=np.zeros(n, bool),
+                           exit_face=np.full(n, -1, dtype=np.int64))
+
+    def add(self, start, where):
+        for k, a in self.arrays.items():
+            a[start:start + len(where[k])] = where[k]
+
+    def __getitem__(self, key):
+        return self.arrays[key]
+
+
+def bind_chunks(binder, points, rows, where=None, progress=None):
+    """Yield ``(start, stop, phi, psi)`` for chunks of ``rows`` points, filling ``where`` (:class:`Locations`).
+
+    ``phi``/``psi`` are the binder's reused buffers: consume them before the
+    next step. Points outside the cage without exit faces are named all at
+    once, after the last chunk, by the binder's
+    :class:`~gcdeform.errors.PointsOutsideCageError` (the chunks are still
+    computed: the winding number comes with the coordinates).
+    """
+    n = len(points)
+    where = Locations(n) if where is None else where
+    for s, e in ranges(n, rows):
+        phi, psi, w = binder(points[s:e])
+        where.add(s, w)
+        yield s, e, phi, psi
+        if progress is not None:
+            progress(e)
+    binder.raise_outside(points, np.flatnonzero(where["exterior"]))
+
+
+def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64):
+    """Deformed positions (K, n, d) of a pose group from coordinates that come in chunks.
+
+    ``chunks``: iterable of ``(start, stop, phi, psi)``; ``deformed`` (K,V,d).
+    One product per chunk for all K poses
+    (:func:`gcdeform.deformation.apply_rows`), in the coordinates' dtype.
+    """
+    from .deformation import apply_rows, pose_matrix
+
+    stack = np.asarray(deformed, dtype=np.float64)
+    k, _, d = stack.shape
+    matrix, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype)
+    out = np.empty((n, k * d))
+    for s, e, phi, psi in chunks:
+        apply_rows(phi, psi, matrix, shift, out[s:e])
+    return out.reshape(n, k, d).transpose(1, 0, 2)
+
+
+def distortion_chunks(kind, points, rest_vertices, faces, deformed, rows, *, exit_face=None, on_surface=None,
+                      keep_jacobians=False, progress=None):
+    """Per-point distortion metrics (:func:`gcdeform.metrics.distortion`) of a pose group, chunk by chunk.
+
+    Returns a dict of (K, n[, ...]) arrays: each metric, ``singular_values``
+    and, with ``keep_jacobians``, ``jacobian`` (K, n, d, d). The Jacobians of
+    a chunk are dropped once its metrics are taken.
+    """
+    from .coordinates import jacobians_kind
+    from .metrics import distortion
+
+    stack = np.asarray(deformed, dtype=np.float64)
+    n, k, d = len(points), len(stack), stack.shape[2]
+    out = None
+    for s, e in ranges(n, rows):
+        jac = jacobians_kind(kind, points[s:e], rest_vertices, faces, stack,
+                             exit_face=None if exit_face is None else exit_face[s:e],
+                             on_surface=None if on_surface is None else on_surface[s:e])
+        m = distortion(jac)
+        if keep_jacobians:
+            m["jacobian"] = jac
+        if out is None:
+            out = {key: np.empty((k, n) + v.shape[2:], dtype=v.dtype) for key, v in m.items()}
+        for key, v in m.items():
+            out[key][:, s:e] = v
+        if progress is not None:
+            progress(e)
+    if out is None:  # no points
+        from .metrics import distortion as dist
+
+        out = {key: np.empty((k, 0) + v.shape[2:]) for key, v in dist(np.zeros((k, 1, d, d))).items()}
+        if keep_jacobians:
+            out["jacobian"] = np.empty((k, 0, d, d))
+    return out

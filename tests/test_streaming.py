@@ -1,0 +1,317 @@
+"""Streaming: chunked bind, apply, deform and report agree with the whole computation, whatever the chunks,
+the store (.npz, .zarr, memory://) or where the chunks run (here, a Dask cluster); memory stays in the budget."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import gcdeform
+from gcdeform import budget, pipeline
+from gcdeform.analysis import report as rp
+from gcdeform.coordinates import bind_points
+from gcdeform.errors import BindFileError, OptionError, PointsOutsideCageError
+from gcdeform.io import bindfile, read_mesh, write_mesh
+
+from cages import inside_ball_points, star_cage
+
+N = 257  # a prime: no chunk size divides it
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """A star cage, points inside it, on it (cage vertices and face centres) and outside it, and 5 poses."""
+    d = tmp_path_factory.mktemp("stream")
+    rng = np.random.default_rng(3)
+    v, f = star_cage(1, subdivisions=1)
+    inside = inside_ball_points(rng, N - 12, 0.3)
+    on = np.vstack([v[:4], v[f[:4]].mean(axis=1)])          # on the cage: vertices, face centres
+    out = 1.4 * v[f[4:8]].mean(axis=1)                      # outside, beyond four faces
+    pts = np.vstack([inside[:100], on[:4], inside[100:], out, on[4:]])
+    np.save(d / "points.npy", pts)
+    write_mesh(str(d / "cage.obj"), v, faces=f)
+    poses = []
+    for k in range(5):
+        p = v + 0.05 * rng.standard_normal(v.shape) + [0.1 * k, 0, 0]
+        write_mesh(str(d / f"pose{k}.obj"), p, faces=f)
+        poses.append(str(d / f"pose{k}.obj"))
+    return dict(dir=d, pts=pts, v=v, f=f, mesh=str(d / "points.npy"), cage=str(d / "cage.obj"), poses=poses,
+                stack=np.stack([read_mesh(p).vertices for p in poses]))
+
+
+@pytest.fixture
+def rows(monkeypatch):
+    """Force the chunk size (points per chunk) and the pose group size of every job."""
+    def set_rows(r, group=None):
+        monkeypatch.setattr(budget, "chunk_rows", lambda *a, **k: r)
+        if group is not None:
+            monkeypatch.setattr(budget, "pose_group", lambda *a, **k: group)
+    return set_rows
+
+
+def reference(scene):
+    """The whole computation, no chunks: coordinates and positions for every pose."""
+    phi, psi, where = bind_points(scene["pts"], scene["v"], scene["f"], exit_faces="auto")
+    return phi, psi, where, gcdeform.deform(phi, psi, scene["v"], scene["stack"], scene["f"])
+
+
+def rel(a, b, scene):
+    return float(np.abs(np.asarray(a) - np.asarray(b)).max() / np.ptp(scene["v"], axis=0).max())
+
+
+# ----------------------------------------------------------------------------- the budget
+
+
+def test_memory_sizes_parse_and_bad_ones_are_refused(monkeypatch):
+    assert budget.parse_memory("1GB") == 10**9 and budget.parse_memory("2GiB") == 2 * 2**30
+    assert budget.parse_memory(" 64 mb ") == 64 * 10**6
+    monkeypatch.setenv("GCDEFORM_MEMORY", "300MB")
+    assert budget.memory_budget() == 3 * 10**8
+    assert budget.memory_budget("2GB") == 2 * 10**9  # the option wins over the environment
+    monkeypatch.delenv("GCDEFORM_MEMORY")
+    assert budget.memory_budget() == budget.DEFAULT_MEMORY
+    for bad in ("lots", "1 parsec", "-1GB", "1kB"):
+        with pytest.raises(OptionError):
+            budget.parse_memory(bad)
+
+
+def test_chunks_and_groups_follow_the_budget():
+    row = 8 * 2000
+    assert budget.chunk_rows(10**12, row) * row <= budget.STREAM_CHUNK_BYTES  # capped
+    small = budget.chunk_rows(32 * 2**20, row)
+    assert small * row <= 16 * 2**20 < (small + 1) * row
+    assert budget.chunk_rows(10**9, 10**12) == 1  # a row bigger than the budget still makes progress
+    assert budget.pose_group(10**9, 10**10) == 1 and budget.pose_group(10**12, 1) == budget.POSE_GROUP
+
+
+# ----------------------------------------------------------------------------- chunk boundaries
+
+
+@pytest.mark.parametrize("r", [1, 7, N, N + 5])
+def test_chunked_bind_equals_the_whole_one(scene, rows, tmp_path, r):
+    rows(r)
+    phi, psi, where, _ = reference(scene)
+    res = gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
+    assert (res.exterior, res.on_surface) == (int(where["exterior"].sum()), int(where["on_surface"].sum()))
+    assert res.exterior == 4 and res.on_surface == 8
+    b = bindfile.load(tmp_path / "b.npz")  # np.load reads it too
+    z = np.load(tmp_path / "b.npz")
+    assert np.array_equal(z["phi"], b.phi) and np.array_equal(b.phi, phi) and np.array_equal(b.psi, psi)
+    for key in ("exterior", "on_surface", "exit_face"):
+        assert np.array_equal(b.extra[key], where[key])
+
+
+def test_one_point(scene, tmp_path):
+    np.save(tmp_path / "one.npy", scene["pts"][:1])
+    gcdeform.bind_file(tmp_path / "one.npy", scene["cage"], tmp_path / "one.npz")
+    gcdeform.apply_files(tmp_path / "one.npz", scene["poses"][:1], tmp_path / "one_out.npy")
+    phi, psi, _ = bind_points(scene["pts"][:1], scene["v"], scene["f"])
+    want = gcdeform.deform(phi, psi, scene["v"], scene["stack"][0], scene["f"])
+    assert rel(np.load(tmp_path / "one_out.npy"), want, scene) < 1e-12
+
+
+@pytest.mark.parametrize("r, group", [(1, 1), (7, 2), (N, 5)])
+def test_chunked_apply_and_deform_equal_the_whole_product(scene, rows, tmp_path, r, group):
+    rows(r, group)
+    *_, want = reference(scene)
+    pattern = str(tmp_path / "{stem}_{kind}.npy")
+    gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
+    gcdeform.apply_files(tmp_path / "b.npz", scene["poses"], pattern.replace("{kind}", "apply"))
+    res = gcdeform.deform_files(scene["mesh"], scene["cage"], scene["poses"], pattern.replace("{kind}", "fused"),
+                                exit_faces="auto")
+    assert (res.exterior, res.on_surface, res.points) == (4, 8, N)
+    for k in range(5):
+        a = np.load(tmp_path / f"pose{k}_apply.npy")
+        fused = np.load(tmp_path / f"pose{k}_fused.npy")
+        assert rel(a, want[k], scene) < 1e-12 and rel(fused, want[k], scene) < 1e-12
+
+
+def test_points_outside_in_several_chunks_are_all_named(scene, rows, tmp_path):
+    rows(3)
+    with pytest.raises(PointsOutsideCageError) as e:
+        gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz")
+    assert e.value.count == 4 and sorted(e.value.indices.tolist()) == [249, 250, 251, 252]  # pts' "out" rows
+    assert not os.listdir(tmp_path)  # nothing written, no temporary left
+    with pytest.raises(PointsOutsideCageError) as e:
+        gcdeform.deform_files(scene["mesh"], scene["cage"], scene["poses"][:1], tmp_path / "o.npy")
+    assert e.value.count == 4 and not os.listdir(tmp_path)
+
+
+@pytest.mark.parametrize("r, group", [(1, 2), (N, 5)])
+def test_chunked_report_equals_the_whole_statistics(scene, rows, tmp_path, r, group):
+    rows(r, group)
+    gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
+    rep = gcdeform.report_files(tmp_path / "b.npz", scene["poses"], per_vertex=tmp_path / "pv.npz")
+    phi, psi, where, _ = reference(scene)
+    jac = gcdeform.jacobians(scene["pts"], scene["v"], scene["f"], scene["stack"], exit_face=where["exit_face"],
+                             on_surface=where["on_surface"])
+    m = gcdeform.distortion(jac)
+    for k, c in enumerate(rep.doc["cages"]):
+        want = rp.cage_summary(c["cage"], k, {x: m[x][k] for x in rp.METRICS}, None)
+        assert c["inverted"] == want["inverted"]
+        for x in rp.METRICS:
+            for stat in rp.STATS:
+                assert c["metrics"][x][stat] == pytest.approx(want["metrics"][x][stat], rel=1e-12)
+    pv = np.load(tmp_path / "pv.npz")
+    assert pv["jacobian"].shape == (5, N, 3, 3)
+    ok = np.isfinite(jac)
+    assert np.array_equal(ok, np.isfinite(pv["jacobian"]))
+    assert np.abs(pv["jacobian"][ok] - jac[ok]).max() < 1e-12 * np.abs(jac[ok]).max()
+    assert list(pv["cages"]) == scene["poses"]
+
+
+# ----------------------------------------------------------------------------- zarr stores
+
+
+@pytest.mark.parametrize("where", ["local", "memory"])
+def test_zarr_store_equals_the_npz(scene, rows, tmp_path, where):
+    rows(50)
+    gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto", float32=True)
+    store = str(tmp_path / "b.zarr") if where == "local" else f"memory://gcdeform-test-{os.getpid()}/b.zarr"
+    res = gcdeform.bind_file(scene["mesh"], scene["cage"], store, exit_faces="auto", float32=True)
+    assert res.dtype == "float32"
+    a, z = bindfile.load(tmp_path / "b.npz"), bindfile.load(store)
+    assert np.array_equal(a.phi, z.phi) and np.array_equal(a.psi, z.psi) and a.phi.dtype == np.float32
+    assert a.mesh_sha256 == z.mesh_sha256 and a.kind == z.kind and a.extra.keys() == z.extra.keys()
+    info = gcdeform.info_file(store).doc
+    assert info["points"] == N and info["dtype"] == "float32" and info["format_version"] == 1
+    gcdeform.apply_files(store, scene["poses"][:2], str(tmp_path / "z_{stem}.npy"))
+    gcdeform.apply_files(tmp_path / "b.npz", scene["poses"][:2], str(tmp_path / "n_{stem}.npy"))
+    for k in range(2):
+        assert np.array_equal(np.load(tmp_path / f"z_pose{k}.npy"), np.load(tmp_path / f"n_pose{k}.npy"))
+
+
+def test_a_failed_zarr_bind_leaves_nothing(scene, tmp_path):
+    with pytest.raises(PointsOutsideCageError):
+        gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.zarr")
+    assert not os.listdir(tmp_path)
+
+    class Interrupt(pipeline.Events):
+        def progress(self, total, desc, unit):
+            def update(done):
+                if done > total // 2:
+                    raise KeyboardInterrupt
+            return update
+
+    big = np.repeat(scene["pts"][:100], 300, axis=0)  # enough points for a progress bar
+    np.save(tmp_path / "big.npy", big)
+    with pytest.raises(KeyboardInterrupt):
+        gcdeform.bind_file(tmp_path / "big.npy", scene["cage"], tmp_path / "b.zarr", events=Interrupt())
+    assert os.listdir(tmp_path) == ["big.npy"]
+
+
+def test_a_corrupt_store_is_a_clear_error(scene, rows, tmp_path):
+    rows(64)
+    store = tmp_path / "b.zarr"
+    gcdeform.bind_file(scene["mesh"], scene["cage"], store, exit_faces="auto")
+    chunks = sorted(p for p in (store / "psi").rglob("*") if p.is_file() and p.name != "zarr.json")
+    chunks[1].unlink()
+    with pytest.raises(BindFileError, match="psi") as e:
+        gcdeform.apply_files(store, scene["poses"][:1], tmp_path / "o.npy")
+    assert "chunk" in str(e.value) and not (tmp_path / "o.npy").exists()
+
+
+def test_bind_outputs_are_npz_or_zarr(scene, tmp_path):
+    with pytest.raises(OptionError, match=r"\.zarr"):
+        gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.bin")
+    with pytest.raises(OptionError, match="Zarr"):
+        gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", scheduler="local:1")
+    (tmp_path / "x.zarr").mkdir()
+    with pytest.raises(gcdeform.MeshIOError, match="not a Zarr store"):
+        gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "x.zarr", exit_faces="auto")
+
+
+# ----------------------------------------------------------------------------- a Dask cluster
+
+
+@pytest.fixture(scope="module")
+def client():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  env={"NUMBA_NUM_THREADS": "1"}) as cluster, distributed.Client(cluster) as c:
+        yield c
+
+
+def test_a_dask_cluster_gives_the_local_results(scene, rows, tmp_path, client):
+    rows(40, 2)
+    *_, want = reference(scene)
+    store = tmp_path / "b.zarr"
+    gcdeform.bind_file(scene["mesh"], scene["cage"], store, exit_faces="auto", scheduler=client)
+    local = gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
+    a, z = bindfile.load(local.output), bindfile.load(store)
+    assert rel(a.phi, z.phi, scene) < 1e-15 and rel(a.psi, z.psi, scene) < 1e-15
+    assert np.array_equal(a.extra["exit_face"], z.extra["exit_face"])
+    gcdeform.apply_files(store, scene["poses"], str(tmp_path / "a_{stem}.npy"), scheduler=client)
+    gcdeform.deform_files(scene["mesh"], scene["cage"], scene["poses"], str(tmp_path / "d_{stem}.npy"),
+                          exit_faces="auto", scheduler=client)
+    for k in range(5):
+        assert rel(np.load(tmp_path / f"a_pose{k}.npy"), want[k], scene) < 1e-12
+        assert rel(np.load(tmp_path / f"d_pose{k}.npy"), want[k], scene) < 1e-12
+    here = gcdeform.report_files(local.output, scene["poses"]).doc
+    there = gcdeform.report_files(store, scene["poses"], scheduler=client).doc
+    for c1, c2 in zip(here["cages"], there["cages"], strict=True):
+        for x in rp.METRICS:
+            for stat in rp.STATS:
+                assert c1["metrics"][x][stat] == pytest.approx(c2["metrics"][x][stat], rel=1e-12)
+    with pytest.raises(PointsOutsideCageError) as e:
+        gcdeform.deform_files(scene["mesh"], scene["cage"], scene["poses"][:1], tmp_path / "x.npy",
+                              scheduler=client)
+    assert e.value.count == 4 and not (tmp_path / "x.npy").exists()
+
+
+# ----------------------------------------------------------------------------- peak memory
+
+_RSS_JOB = textwrap.dedent("""
+    import json, resource, sys
+    import numpy as np
+    import gcdeform
+    from gcdeform.io import write_mesh
+    n, job, d = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+    v, f = gcdeform.unit_cube()
+    for _ in range(3):  # a 768-face cage: 394 vertices, 1,162 columns of coordinates
+        import trimesh
+        m = trimesh.Trimesh(v, f, process=False).subdivide()
+        v, f = m.vertices, m.faces
+    rng = np.random.default_rng(0)
+    np.save(f"{d}/pts.npy", 0.05 + 0.9 * rng.random((n, 3)))
+    write_mesh(f"{d}/cage.obj", v, faces=f)
+    write_mesh(f"{d}/pose.obj", 1.1 * v + 0.01 * np.sin(7 * v), faces=f)
+    budget = "32MB"
+    if job == "bind":
+        gcdeform.bind_file(f"{d}/pts.npy", f"{d}/cage.obj", f"{d}/b.npz", memory=budget)
+    elif job == "zarr":
+        gcdeform.bind_file(f"{d}/pts.npy", f"{d}/cage.obj", f"{d}/b.zarr", memory=budget)
+        gcdeform.apply_files(f"{d}/b.zarr", [f"{d}/pose.obj"], f"{d}/o.npy", memory=budget)
+    elif job == "apply":
+        gcdeform.bind_file(f"{d}/pts.npy", f"{d}/cage.obj", f"{d}/b.npz", memory=budget)
+        gcdeform.apply_files(f"{d}/b.npz", [f"{d}/pose.obj"] * 3, f"{d}/o{{index}}.npy", memory=budget)
+    elif job == "deform":
+        gcdeform.deform_files(f"{d}/pts.npy", f"{d}/cage.obj", [f"{d}/pose.obj"] * 3, f"{d}/o{{index}}.npy",
+                              memory=budget)
+    elif job == "report":
+        gcdeform.bind_file(f"{d}/pts.npy", f"{d}/cage.obj", f"{d}/b.npz", memory=budget)
+        gcdeform.report_files(f"{d}/b.npz", [f"{d}/pose.obj"] * 4, memory=budget)
+    print(json.dumps(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024))
+""")
+
+
+def _peak(tmp_path, n, job):
+    d = tmp_path / f"{job}{n}"
+    d.mkdir()
+    r = subprocess.run([sys.executable, "-c", _RSS_JOB, str(n), job, str(d)], capture_output=True, text=True,
+                       env={**os.environ, "NUMBA_NUM_THREADS": "2"}, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("job", ["bind", "zarr", "apply", "deform", "report"])
+def test_peak_memory_stays_in_the_budget(tmp_path, job):
+    """Coordinates of 320 MB (ten times the 32 MB budget) cost no more memory than those of 1,000 points."""
+    big = 320 * 10**6 // (1162 * 8)
+    small, large = _peak(tmp_path, 1000, job), _peak(tmp_path, big, job)
+    mesh = big * 3 * 8 * 6  # the points, their copies in the unit frame, and the outputs: not in the budget
+    assert large - small < 32 * 10**6 + mesh, (small / 1e6, large / 1e6)
