@@ -21,7 +21,7 @@ from .errors import OptionError
 DEFAULT_MEMORY = 10**9
 
 #: The smallest budget accepted: below it the interpreter and its libraries alone do not fit.
-MIN_MEMORY = 16 * 2**20
+MIN_MEMORY = 16 * 10**6
 
 _UNITS = {"": 1, "b": 1, "k": 10**3, "kb": 10**3, "m": 10**6, "mb": 10**6, "g": 10**9, "gb": 10**9,
           "t": 10**12, "tb": 10**12, "kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40}
@@ -41,7 +41,7 @@ def parse_memory(text):
         raise OptionError(f"memory budget {text!r} is not a size; write e.g. 1GB, 512MB or 2GiB", reason="memory")
     value = int(float(m.group(1)) * _UNITS[m.group(2)])
     if value < MIN_MEMORY:
-        raise OptionError(f"memory budget {text!r} is below the {MIN_MEMORY >> 20} MiB gcdeform needs to run",
+        raise OptionError(f"memory budget {text!r} is below the {MIN_MEMORY // 10**6} MB gcdeform needs to run",
                           reason="memory")
     return value
 

@@ -746,8 +746,8 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     from .analysis import plots
     from .analysis import report as rp
     from .budget import chunk_rows, memory_budget, pose_group, ranges
-    from .io import atomic_write, bindfile, write_mesh
     from .distributed import distortion
+    from .io import atomic_write, bindfile, write_mesh
     from .io.npzstream import NpzStreamWriter
     from .streaming import distortion_chunks
 
@@ -997,6 +997,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
 
 
-__all__ = ["Events", "bind_file", "apply_files", "deform_files", "DeformResult", "report_files", "check_files", "info_file",
-           "compare_files", "BindResult", "ApplyResult", "ReportResult", "GateFailure", "CheckResult", "InfoResult",
+__all__ = ["Events", "bind_file", "apply_files", "deform_files", "report_files", "check_files", "info_file",
+           "compare_files", "DeformResult", "BindResult", "ApplyResult", "ReportResult", "GateFailure", "CheckResult",
+           "InfoResult",
            "CompareResult", "output_names"]

@@ -173,5 +173,9 @@ memory_option = click.option(
 force_option = click.option(
     "--force/--no-force", default=True, show_default=True,
     help="Replace existing output files (atomically). --no-force refuses to.")
+scheduler_option = click.option(
+    "--scheduler", metavar="ADDRESS|local:N", envvar="DASK_SCHEDULER_ADDRESS", default=None,
+    help="Run the chunks as tasks on a Dask cluster: a scheduler address (tcp://host:8786), or local:N for N "
+         "single-threaded worker processes here (env DASK_SCHEDULER_ADDRESS; needs gcdeform[dask]).")
 merge_option = click.option("--merge", is_flag=True,
                             help="Merge vertices a loader splits (e.g. OBJ UV seams) back to the file's positions.")

@@ -2,7 +2,7 @@
 
 import click
 
-from ._common import Console, command, force_option, memory_option, quiet_option
+from ._common import Console, command, force_option, memory_option, quiet_option, scheduler_option
 
 
 @click.command()
@@ -15,9 +15,10 @@ from ._common import Console, command, force_option, memory_option, quiet_option
 @click.option("--float32", is_flag=True, help="Write float32 positions (smaller files; ~1e-7 relative precision).")
 @force_option
 @memory_option
+@scheduler_option
 @quiet_option
 @command
-def apply(coords, cages, output, frames, float32, force, memory, quiet):
+def apply(coords, cages, output, frames, float32, force, memory, scheduler, quiet):
     """Deform the bound mesh by each deformed cage in CAGES.
 
     A cage is a mesh file with the rest cage's vertices and faces (in any face
@@ -35,6 +36,7 @@ def apply(coords, cages, output, frames, float32, force, memory, quiet):
     from ..pipeline import apply_files
 
     con = Console(quiet)
-    r = apply_files(coords, cages, output, frames=frames, float32=float32, force=force, memory=memory, events=con)
+    r = apply_files(coords, cages, output, frames=frames, float32=float32, force=force, memory=memory,
+                    scheduler=scheduler, events=con)
     names = r.outputs
     con.info(f"wrote {len(names)} mesh(es): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))

@@ -2,7 +2,16 @@
 
 import click
 
-from ._common import Console, command, force_option, memory_option, merge_option, parse_exit_faces, quiet_option
+from ._common import (
+    Console,
+    command,
+    force_option,
+    memory_option,
+    merge_option,
+    parse_exit_faces,
+    quiet_option,
+    scheduler_option,
+)
 
 
 @click.command()
@@ -21,9 +30,11 @@ from ._common import Console, command, force_option, memory_option, merge_option
               help="Green Coordinates, or mean value coordinates (3D; the affine-invariant baseline).")
 @force_option
 @memory_option
+@scheduler_option
 @quiet_option
 @command
-def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords, force, memory, quiet):
+def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords, force, memory, scheduler,
+         quiet):
     """Compute the Green Coordinates of every MESH vertex w.r.t. CAGE.
 
     CAGE is a closed, manifold triangle (or polygon) cage, outward oriented.
@@ -44,7 +55,8 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords
         raise click.BadParameter(f"{output}: writes a bind file, NAME.npz or a Zarr store NAME.zarr", param_hint="-o")
     exits = parse_exit_faces(exit_faces)
     r = bind_file(mesh, cage, output, coords=coords, exit_faces=exits, float32=float32,
-                  fix_orientation=fix_orientation, merge=merge, force=force, memory=memory, events=con)
+                  fix_orientation=fix_orientation, merge=merge, force=force, memory=memory, scheduler=scheduler,
+                  events=con)
     notes = "".join([f", {r.exterior} outside through exit faces" if r.exterior else "",
                      f", {r.on_surface} on the cage surface" if r.on_surface else ""])
     cells = "edges" if r.dim == 2 else "faces"

@@ -2,7 +2,16 @@
 
 import click
 
-from ._common import Console, command, force_option, memory_option, merge_option, parse_exit_faces, quiet_option
+from ._common import (
+    Console,
+    command,
+    force_option,
+    memory_option,
+    merge_option,
+    parse_exit_faces,
+    quiet_option,
+    scheduler_option,
+)
 
 
 @click.command()
@@ -23,10 +32,11 @@ from ._common import Console, command, force_option, memory_option, merge_option
               help="Green Coordinates, or mean value coordinates (3D).")
 @force_option
 @memory_option
+@scheduler_option
 @quiet_option
 @command
 def deform(mesh, cage, cages, output, frames, float32, exit_faces, fix_orientation, merge, coords, force, memory,
-           quiet):
+           scheduler, quiet):
     """Deform MESH, bound to the rest CAGE, by each deformed cage in CAGES.
 
     The same result as bind then apply, in one pass: each chunk of vertices
@@ -45,7 +55,7 @@ def deform(mesh, cage, cages, output, frames, float32, exit_faces, fix_orientati
     con = Console(quiet)
     r = deform_files(mesh, cage, cages, output, coords=coords, exit_faces=parse_exit_faces(exit_faces),
                      frames=frames, float32=float32, fix_orientation=fix_orientation, merge=merge, force=force,
-                     memory=memory, events=con)
+                     memory=memory, scheduler=scheduler, events=con)
     names = r.outputs
     con.info(f"deformed {r.points} vertices by {len(names)} cage(s): {names[0]}"
              + (f" ... {names[-1]}" if len(names) > 1 else ""))

@@ -14,6 +14,7 @@ from ._common import (
     out,
     quiet_option,
     require_extension,
+    scheduler_option,
 )
 
 
@@ -36,10 +37,11 @@ from ._common import (
 @click.option("--no-inversions", is_flag=True, help="Gate: exit 3 if a cage inverts any vertex (det DF <= 0).")
 @force_option
 @memory_option
+@scheduler_option
 @quiet_option
 @command
 def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot, max_distortion,
-           no_inversions, force, memory, quiet):
+           no_inversions, force, memory, scheduler, quiet):
     """Distortion of the deformation by each cage in CAGES, from the singular values
     of its Jacobian at every bound vertex.
 
@@ -64,7 +66,7 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
     con = Console(quiet)
     r = report_files(coords, cages, per_vertex=per_vertex, heatmap=heatmap, metric=metric, vmin=vmin, vmax=vmax,
                      plot=plot, max_distortion=max_distortion, no_inversions=no_inversions, force=force,
-                     memory=memory, events=con)
+                     memory=memory, scheduler=scheduler, events=con)
     echo_json(r.doc) if as_json else out(format_table(r.doc))
     h = r.doc.get("heatmap")
     if h:
