@@ -15,6 +15,13 @@ only, so it needs no warm-up.
 Report: the Jacobians of the same 100,000 points for one pose, against the
 bind (the issue's budget: about 3x a bind).
 
+Apply: the per-chunk product of ``gcdeform apply`` (deformation.apply_rows) for
+one pose, 200,000 points x (642 + 1,280) coordinates (3.1 GB float64), in
+float64 and float32, against the read-bandwidth floor: the time of the fastest
+plain read of the same arrays found (a numba parallel sum, np.add.reduce).
+Timings interleaved, best of 5 each; also the float32 result's distance to the
+float64 one.
+
 2D: 100,000 points inside a 256-edge polygon, pairs (points x edges) per second.
 
 CLI: ``gcdeform --help``, an end-to-end bind of 2,000 points with a 100-face
@@ -39,6 +46,7 @@ import gcdeform
 import gcdeform.analysis.check
 import gcdeform.io.bindfile
 from gcdeform.cage import signed_volume
+from gcdeform.deformation import apply_rows, pose_matrix
 from gcdeform.kernels import green3d
 
 BIND_POINTS = 100_000
@@ -133,6 +141,64 @@ def bench_deform():
             t = best_time(partial(gcdeform.deform, p, s, v, cage, f), repeats)
             what = "1 pose" if k == 1 else f"{k} poses"
             print(f"deform {np.dtype(dtype).name} coordinates, {what}: {t:.3f} s, {gb / t:.2f} GB/s read")
+
+
+@numba.njit(parallel=True, fastmath={"reassoc", "nsz"})
+def _parallel_sum(a):
+    """Sum of a C-contiguous 2D array, one contiguous run of rows per thread: a plain read."""
+    n, tasks = a.shape[0], numba.get_num_threads()
+    parts = np.zeros(tasks)
+    for t in numba.prange(tasks):
+        s = a.dtype.type(0)
+        for r in range(t * n // tasks, (t + 1) * n // tasks):
+            for j in range(a.shape[1]):
+                s += a[r, j]
+        parts[t] = s
+    return parts.sum()
+
+
+def bench_apply(chunk=16384, repeats=5):
+    m = trimesh.creation.icosphere(3)
+    v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+    rng = np.random.default_rng(7)
+    phi = rng.random((DEFORM_POINTS, len(v)))
+    phi /= phi.sum(axis=1, keepdims=True)  # a partition of unity, as bound points have
+    psi = 1e-3 * rng.normal(size=(DEFORM_POINTS, len(f)))
+    p32, s32 = phi.astype(np.float32), psi.astype(np.float32)
+    pose = v + 0.05 * rng.normal(size=v.shape)
+    out = np.empty((DEFORM_POINTS, 3))
+    gb = (phi.nbytes + psi.nbytes) / 1e9
+
+    def apply(p, s):
+        b, shift = pose_matrix(v, pose, f, dtype=p.dtype)
+        for i in range(0, len(p), chunk):  # as the streaming pipeline calls it
+            apply_rows(p[i:i + chunk], s[i:i + chunk], b, shift, out[i:i + chunk])
+        return out
+
+    cases = {"sum": lambda: (_parallel_sum(phi), _parallel_sum(psi)),
+             "reduce": lambda: (np.add.reduce(phi, axis=None), np.add.reduce(psi, axis=None)),
+             "float64": partial(apply, phi, psi), "float32": partial(apply, p32, s32),
+             "deform float64": partial(gcdeform.deform, phi, psi, v, pose, f),
+             "deform float32": partial(gcdeform.deform, p32, s32, v, pose, f)}
+    best = dict.fromkeys(cases, np.inf)
+    for fn in cases.values():
+        fn()  # warm-up: compiles or loads the kernels, maps the output
+    for _ in range(repeats):  # interleaved: a busy machine slows every case alike
+        for key, fn in cases.items():
+            t = time.perf_counter()
+            fn()
+            best[key] = min(best[key], time.perf_counter() - t)
+    floor = min(best["sum"], best["reduce"])
+    y64 = apply(phi, psi).copy()
+    err = np.abs(apply(p32, s32) - y64).max() / np.linalg.norm(np.ptp(pose, axis=0))
+    print(f"apply: {DEFORM_POINTS} points x ({len(v)} + {len(f)}) coordinates, 1 pose, chunks of {chunk} rows; "
+          f"read floor {floor:.3f} s ({gb / floor:.1f} GB/s; numba sum {best['sum']:.3f} s, "
+          f"np.add.reduce {best['reduce']:.3f} s)")
+    for key in ("float64", "float32", "deform float64", "deform float32"):
+        print(f"apply {key}: {best[key]:.3f} s, {best[key] / floor:.2f} x the float64 read floor")
+    print(f"apply: float32 {best['float64'] / best['float32']:.2f} x faster than float64 (deform "
+          f"{best['deform float64'] / best['deform float32']:.2f} x); float32 result within {err:.1e} x the cage "
+          f"diagonal of float64")
 
 
 def bench_report():
@@ -261,6 +327,7 @@ def main():
     bench_report()
     bench_2d()
     bench_deform()
+    bench_apply()
     bench_check()
     bench_cli()
     bench_small_jobs()

@@ -31,15 +31,18 @@ def apply_rows_kernel(phi, psi, bt, shift, out, sums, tasks):
     zero = phi.dtype.type(0)
     for task in prange(tasks):
         for r in range(task * c // tasks, (task + 1) * c // tasks):
-            if want:
-                w = zero
-                for i in range(nv):
-                    w += phi[r, i]
-                sums[r] = w
             for k in range(kd):
                 acc = zero
-                for i in range(nv):
-                    acc += phi[r, i] * bt[k, i]
+                if k == 0 and want:  # the row sum in the same pass as the first column
+                    w = zero
+                    for i in range(nv):
+                        p = phi[r, i]
+                        acc += p * bt[k, i]
+                        w += p
+                    sums[r] = w
+                else:
+                    for i in range(nv):
+                        acc += phi[r, i] * bt[k, i]
                 for j in range(nt):
                     acc += psi[r, j] * bt[k, nv + j]
                 out[r, k] = acc + shift[k]
