@@ -143,9 +143,11 @@ def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64):
 #: (see bench/bench.py, bench_apply).
 ROW_KERNEL_COLUMNS = 8
 
-#: Rows of one BLAS step in apply_rows: ~4 MB of coordinates, so that a step
-#: and its psi part stay in the L2 cache.
-_BLAS_BYTES = 4 << 20
+#: Rows of one BLAS step in apply_rows: ~64 MB of coordinates (~4,000 rows of
+#: 1,922). Steps of a few hundred rows (4 MB, to stay in L2) measured several
+#: times slower: OpenBLAS pays per call; 16/32/64 MB measured 1.5/0.9/0.6 s for
+#: 100,000 x 1,922 x 18 columns (a noisy, shared machine).
+_BLAS_BYTES = 64 << 20
 
 
 def apply_rows(phi, psi, B, shift, out):
@@ -204,7 +206,9 @@ def _apply(phi, psi, b, shift, out, sums):
         from .kernels.apply import apply_rows_kernel
         from .kernels.jit import worker_count
 
-        apply_rows_kernel(np.ascontiguousarray(phi), np.ascontiguousarray(psi), np.ascontiguousarray(b[:nv + nt].T),
+        bt = np.zeros((-(-b.shape[1] // 4) * 4, nv + nt), dtype=b.dtype)  # B.T, rows padded to a multiple of 4
+        bt[: b.shape[1]] = b[: nv + nt].T
+        apply_rows_kernel(np.ascontiguousarray(phi), np.ascontiguousarray(psi), bt,
                           np.asarray(shift, dtype=np.float64), out, sums, worker_count())
         return
     step = max(1, _BLAS_BYTES // (phi.itemsize * (nv + nt)))
