@@ -64,7 +64,7 @@ POINT_CHUNK = 16384
 #: The largest working chunk of a streaming job (bytes of coordinates, or of
 #: Jacobians): beyond a few tens of MB a chunk computes no faster, it holds
 #: more memory and reports progress less often (see :mod:`gcdeform.budget`).
-STREAM_CHUNK_BYTES = 64 * 2**20
+STREAM_CHUNK_BYTES = 32 * 2**20
 
 #: Points per chunk of the Jacobian computation: the gradient rows of a chunk
 #: (3 x (V+T) x chunk doubles) stay in cache for the matrix product.

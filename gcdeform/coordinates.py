@@ -221,9 +221,10 @@ class Binder:
             limit = surface_limit
         # the kernels work in the cage's unit frame and return psi in the caller's units; the exterior and
         # on-cage rows below are handled in the unit frame too (g.to_unit), then mapped back
+        winding = np.empty(len(pts))  # sum phi, as the kernel sums it (no second pass over phi)
         phi, psi, on = coordinates(pts, g.vertices, cells, cage=g, on_cage="mask", outside="allow", surface_tol=tol,
-                                   dtype=self.dtype, progress=progress, out=out)
-        winding = np.rint(phi.sum(axis=1, dtype=np.float64))
+                                   dtype=self.dtype, progress=progress, out=out, winding=winding)
+        winding = np.rint(winding)
         twice = np.flatnonzero(~on & (winding != 0) & (winding != 1))
         if twice.size:
             raise CageError(f"the cage winds {int(winding[twice[0]])} times around {twice.size} point(s) "

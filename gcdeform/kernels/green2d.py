@@ -347,7 +347,7 @@ def _kernel(points, cv, edges, edge_vec, edge_len, tol, psi_scale, psi_shift, gr
 
 def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surface_tol=SURFACE_TOL,
                          on_cage="raise", outside="raise", chunk_size=POINT_CHUNK, progress=None, gradients=False,
-                         cage=None, out=None):
+                         cage=None, out=None, winding=None):
     """2D Green Coordinates of ``points`` w.r.t. a closed polygon cage.
 
     Parameters
@@ -379,6 +379,7 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
         dpsi (N,E,2) (for :func:`jacobian_2d`).
     cage : optional precomputed :class:`CageGeometry2D` for ``vertices, edges``.
     out : optional ``(phi, psi)`` C-contiguous arrays (N,V), (N,E) of ``dtype`` to fill.
+    winding : optional (N,) float64 array, filled with ``sum phi`` as the kernel sums it.
 
     Returns
     -------
@@ -405,18 +406,18 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     pts = g.to_unit(as_points(points, 2))
     arrays, mask, winding = unit_frame_coordinates_2d(pts, g, surface_tol * g.unit_diagonal, dtype=dtype,
                                                       gradients=gradients, chunk_size=chunk_size, progress=progress,
-                                                      out=out)
+                                                      out=out, winding=winding)
     return on_cage_result(arrays, mask, on_cage, surface_tol, outside, outside_mask(winding, mask),
                           lambda rows: outside_points_error(rows, pts, g, g.edges))
 
 
 def unit_frame_coordinates_2d(pts, g, tol, *, dtype=np.float64, gradients=False, chunk_size=POINT_CHUNK,
-                              progress=None, real=True, out=None):
+                              progress=None, real=True, out=None, winding=None):
     """The 2D kernel over points ``pts`` (N,2) already in the unit frame of ``g``, within ``tol`` (unit frame).
 
     Returns ``([phi, psi] (+ [dphi, dpsi] if gradients), on_cage (N,), winding (N,))``;
     psi and dphi in the caller's units (``real``) or in the unit frame; ``out``: optional
-    ``(phi, psi)`` arrays to fill.
+    ``(phi, psi)`` arrays to fill, ``winding`` an optional (N,) float64 one.
     """
     n, nv, ne = pts.shape[0], g.unit_vertices.shape[0], g.edges.shape[0]
     phi, psi = output_arrays(out, [(n, nv), (n, ne)], dtype)
@@ -424,7 +425,7 @@ def unit_frame_coordinates_2d(pts, g, tol, *, dtype=np.float64, gradients=False,
     dphi = np.empty((ng, nv, 2), dtype=dtype)
     dpsi = np.empty((ng, ne, 2), dtype=dtype)
     mask = np.zeros(n, dtype=np.bool_)
-    winding = np.empty(n)
+    winding = np.empty(n) if winding is None else winding
     psi_scale, psi_shift, grad_scale = (g.scale, g.psi_shift, 1.0 / g.scale) if real else (1.0, np.zeros(ne), 1.0)
 
     def work(s, e):

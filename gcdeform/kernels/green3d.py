@@ -337,7 +337,7 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges
 
 def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=SURFACE_TOL,
                          on_cage="raise", outside="raise", chunk_size=POINT_CHUNK, progress=None, cage=None,
-                         out=None):
+                         out=None, winding=None):
     """3D Green Coordinates of ``points`` w.r.t. a closed triangle cage.
 
     Parameters
@@ -367,6 +367,8 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     out : optional ``(phi, psi)`` C-contiguous arrays of shapes (N,V), (N,T) and
         ``dtype`` to fill (a streaming caller reuses them: fresh pages are slow
         to touch).
+    winding : optional (N,) float64 array, filled with ``sum phi`` (the
+        winding number) as the kernel sums it, in float64.
 
     Returns
     -------
@@ -395,7 +397,7 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     n = pts.shape[0]
     phi, psi = output_arrays(out, [(n, g.vertices.shape[0]), (n, g.faces.shape[0])], dtype)
     mask = np.zeros(n, dtype=np.bool_)
-    winding = np.empty(n)
+    winding = np.empty(n) if winding is None else winding
     tol = surface_tol * g.unit_diagonal
 
     def work(s, e):
