@@ -61,7 +61,10 @@ def connect(scheduler):
     """
     distributed = _import()
     if isinstance(scheduler, distributed.Client):  # the caller's own: used, not closed
-        yield scheduler
+        try:
+            yield scheduler
+        finally:
+            _forget(scheduler)
         return
     if scheduler.startswith("local:"):
         try:
@@ -75,14 +78,20 @@ def connect(scheduler):
         with _quiet_logs(), distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                                      dashboard_address=None, env=one) as cluster, \
                 distributed.Client(cluster) as client:
-            yield client
+            try:
+                yield client
+            finally:
+                _forget(client)
         return
     try:
         client = distributed.Client(scheduler, timeout="20s")
     except (OSError, TimeoutError, ValueError) as e:
         raise OptionError(f"cannot reach the Dask scheduler {scheduler} ({e})", reason="scheduler") from None
     with client:
-        yield client
+        try:
+            yield client
+        finally:
+            _forget(client)
 
 
 @contextlib.contextmanager
@@ -99,6 +108,24 @@ def _quiet_logs():
     finally:
         for lg, level in zip(loggers, levels, strict=True):
             lg.setLevel(level)
+
+
+_SHIPPED = {}  # (id(client), id(array)) -> (array, future): what a job has sent to the workers
+
+
+def ship(client, array):
+    """``array`` scattered to every worker once per job (a future), however many task groups use it."""
+    if array is None:
+        return None
+    key = (id(client), id(array))
+    if key not in _SHIPPED or _SHIPPED[key][0] is not array:
+        _SHIPPED[key] = (array, client.scatter(array, broadcast=True, hash=False))
+    return _SHIPPED[key][1]
+
+
+def _forget(client):
+    for key in [k for k in _SHIPPED if k[0] == id(client)]:
+        del _SHIPPED[key]
 
 
 def worker_budget(client, budget):
@@ -222,7 +249,7 @@ def bind_to_store(client, binder, points, target, rows, where, progress=None):
     from .budget import ranges
 
     spec = _bind_spec(binder)
-    pts = client.scatter(points, broadcast=True, hash=False)
+    pts = ship(client, points)
     chunks = ranges(len(points), rows)
     futures = [client.submit(_bind_task, spec, pts, target, s, e, pure=False) for s, e in chunks]
     for s, w in _gather(client, futures, progress and (lambda k, t: progress(min(len(points), k * rows))),
@@ -248,7 +275,7 @@ def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=
     m_f, sh_f = client.scatter(matrix, broadcast=True, hash=False), client.scatter(shift, broadcast=True, hash=False)
     if source[0] == "mesh":
         points = source[1]
-        task_source = ("mesh", _bind_spec(binder), client.scatter(points, broadcast=True, hash=False))
+        task_source = ("mesh", _bind_spec(binder), ship(client, points))
     else:
         task_source = source
     chunks = ranges(n, rows)
@@ -270,8 +297,8 @@ def distortion(client, kind, points, rest_vertices, faces, deformed, rows, *, ex
     from .budget import ranges
 
     n = len(points)
-    scattered = [client.scatter(a, broadcast=True, hash=False) if a is not None else None
-                 for a in (points, rest_vertices, faces, np.asarray(deformed, np.float64), exit_face, on_surface)]
+    scattered = [ship(client, a) for a in (points, rest_vertices, faces, exit_face, on_surface)]
+    scattered.insert(3, client.scatter(np.asarray(deformed, np.float64), broadcast=True, hash=False))
     chunks = ranges(n, rows)
     futures = [client.submit(_distortion_task, kind, *scattered, s, e, keep_jacobians, pure=False) for s, e in chunks]
     out = None

@@ -315,3 +315,44 @@ def test_peak_memory_stays_in_the_budget(tmp_path, job):
     small, large = _peak(tmp_path, 1000, job), _peak(tmp_path, big, job)
     mesh = big * 3 * 8 * 6  # the points, their copies in the unit frame, and the outputs: not in the budget
     assert large - small < 32 * 10**6 + mesh, (small / 1e6, large / 1e6)
+
+
+# ----------------------------------------------------------------------------- the command line
+
+
+def test_deform_on_the_command_line(tmp_path):
+    from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
+
+    r = gcdeform_cmd("deform", ARM, ARM_CAGE, ARM_POSE, ARM_CAGE, "-o", tmp_path / "{stem}.ply", "--memory", "64MB")
+    assert r.returncode == 0, r.stderr
+    rest = read_mesh(tmp_path / "arm_cage.ply")
+    assert np.abs(rest.vertices - read_mesh(ARM).vertices).max() < 1e-9 * np.ptp(rest.vertices, axis=0).max()
+    gcdeform_cmd("bind", ARM, ARM_CAGE, "-o", tmp_path / "arm.zarr", "-q")
+    gcdeform_cmd("apply", tmp_path / "arm.zarr", ARM_POSE, "-o", tmp_path / "applied.ply", "-q")
+    posed, applied = read_mesh(tmp_path / "arm_cage_pose1.ply"), read_mesh(tmp_path / "applied.ply")
+    assert np.abs(posed.vertices - applied.vertices).max() < 1e-12 * np.ptp(posed.vertices, axis=0).max()
+    assert np.array_equal(posed.faces, applied.faces)
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--memory", "plenty"], "memory budget"),
+    (["--memory", "1kB"], "below"),
+    (["--scheduler", "local:0"], "local:N"),
+])
+def test_bad_scale_options_are_one_line(tmp_path, args, says):
+    from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
+
+    r = gcdeform_cmd("deform", ARM, ARM_CAGE, ARM_POSE, "-o", tmp_path / "o.ply", *args)
+    assert r.returncode == 1 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "Traceback" not in r.stderr and not list(tmp_path.iterdir())
+
+
+def test_bad_stores_are_one_line(tmp_path):
+    from test_cli import ARM, ARM_CAGE, gcdeform_cmd
+
+    r = gcdeform_cmd("bind", ARM, ARM_CAGE, "-o", "nosuchproto://x/b.zarr")
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+    r = gcdeform_cmd("info", tmp_path / "missing.zarr")
+    assert r.returncode == 1 and "missing.zarr" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = gcdeform_cmd("bind", ARM, ARM_CAGE, "-o", tmp_path / "b.txt")
+    assert r.returncode == 2 and ".zarr" in r.stderr
