@@ -184,6 +184,11 @@ class Binder:
         self._buffers = [np.empty((rows, c), dtype=self.dtype) for c in self.columns] if rows else None
         return rows
 
+    @property
+    def capacity(self):
+        """Rows the reused buffers hold (0: none, every call returns new arrays)."""
+        return 0 if self._buffers is None else len(self._buffers[0])
+
     def __call__(self, points, *, out=None, progress=None):
         """``(phi, psi, where)`` of (n, d) points; ``out=False``: new arrays even with buffers."""
         pts = np.ascontiguousarray(points, dtype=np.float64)

@@ -149,8 +149,9 @@ def _kernel_threads():
 
 
 @functools.lru_cache(maxsize=8)
-def _binder(kind, cage_vertices, cage_faces, exit_faces, dtype):
-    """One binder per cage and worker (the cage's tables built once, not once per task)."""
+def _binder(kind, cage_vertices, cage_faces, exit_faces, dtype, thread):
+    """One binder per cage and worker thread: the cage's tables built once, and its chunk buffers
+    reused by every task of the thread (fresh pages are slow to touch; a thread's tasks run one at a time)."""
     from .coordinates import Binder
 
     return Binder(kind, cage_vertices.value, cage_faces.value,
@@ -178,8 +179,13 @@ def _bind_spec(binder):
 
 
 def _coordinates(spec, points, s, e):
-    kind, cv, cf, ef, dtype = spec
-    return _binder(kind, cv, cf, ef, dtype)(points[s:e], out=False)
+    """The coordinates of rows s..e, in the calling thread's reused buffers (valid until its next task)."""
+    import threading
+
+    binder = _binder(*spec, threading.get_ident())
+    if binder.capacity < e - s:
+        binder.reserve(e - s)
+    return binder(points[s:e])
 
 
 @functools.lru_cache(maxsize=4)
