@@ -57,8 +57,8 @@ def memory_budget(value=None):
 def chunk_rows(budget, row_bytes, *, share=0.5, cap_bytes=STREAM_CHUNK_BYTES):
     """Points per chunk: ``share`` of the budget over the bytes one point's row needs, within the cap; at least 1.
 
-    >>> chunk_rows(10**9, 8 * 1922)      # a 1,280-face cage's float64 coordinates: capped at 64 MB
-    4364
+    >>> chunk_rows(10**9, 8 * 1922)      # a 1,280-face cage's float64 coordinates: capped at 32 MiB
+    2182
     >>> chunk_rows(16 * 2**20, 8 * 1922)
     545
     """

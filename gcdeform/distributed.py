@@ -27,6 +27,7 @@ A cluster of your own::
 import contextlib
 import functools
 import os
+import secrets
 
 import numpy as np
 
@@ -44,10 +45,10 @@ def _import():
 
 def scheduler_address(scheduler=None):
     """The scheduler to use: ``scheduler`` (an address, ``local:N`` or a Client), else
-    ``DASK_SCHEDULER_ADDRESS``, else None (run here)."""
+    ``DASK_SCHEDULER_ADDRESS``, else None (run here, also for ``"none"``: the way out of the variable)."""
     value = scheduler if scheduler is not None else os.environ.get("DASK_SCHEDULER_ADDRESS") or None
     if value is None or isinstance(value, str):
-        return value or None
+        return None if (value or "none").strip().lower() in ("none", "local") else value.strip()
     return value
 
 
@@ -74,10 +75,18 @@ def connect(scheduler):
         except ValueError:
             raise OptionError(f"scheduler {scheduler!r}: local:N needs a worker count N >= 1", reason="scheduler") \
                 from None
+        import logging
+        import warnings
+
         one = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        with _quiet_logs(), distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                                     dashboard_address=None, env=one) as cluster, \
-                distributed.Client(cluster) as client:
+        # the workers' logs (a failed task's traceback: the job reports the error in one line) and the
+        # scheduler's (start-up, a busy dashboard port: none is started) are not gcdeform's to print
+        with _quiet_logs(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=one,
+                                               dashboard_address=None, silence_logs=logging.CRITICAL,
+                                               scheduler_kwargs={"dashboard": False})
+        with cluster, distributed.Client(cluster) as client:
             try:
                 yield client
             finally:
@@ -148,7 +157,7 @@ def _kernel_threads():
     numba.set_num_threads(max(1, min(numba.config.NUMBA_NUM_THREADS, (os.cpu_count() or 1) // max(1, nthreads))))
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=2)
 def _binder(kind, cage_vertices, cage_faces, exit_faces, dtype, thread):
     """One binder per cage and worker thread: the cage's tables built once, and its chunk buffers
     reused by every task of the thread (fresh pages are slow to touch; a thread's tasks run one at a time)."""
@@ -169,7 +178,7 @@ class _Frozen:
         return hash(self._key)
 
     def __eq__(self, other):
-        return isinstance(other, _Frozen) and self._key == other._key
+        return isinstance(other, _Frozen) and self._key == other._key and np.array_equal(self.value, other.value)
 
 
 def _bind_spec(binder):
@@ -188,8 +197,10 @@ def _coordinates(spec, points, s, e):
     return binder(points[s:e])
 
 
-@functools.lru_cache(maxsize=4)
-def _stored(path):
+@functools.lru_cache(maxsize=2)
+def _stored(path, job):
+    """A bind opened once per worker and job (``job``: a token of the driver's): a file rebound between
+    two jobs of a long-lived cluster is read afresh."""
     from .io import bindfile
 
     return bindfile.load(path, lazy=True)
@@ -217,7 +228,7 @@ def _positions_task(source, s, e, matrix, shift):
     _kernel_threads()
     where = None
     if source[0] == "bind":
-        phi, psi = _stored(source[1]).rows(s, e)
+        phi, psi = _stored(source[1], source[2]).rows(s, e)
     else:
         phi, psi, where = _coordinates(source[1], source[2], s, e)
     out = np.empty((e - s, matrix.shape[1]))
@@ -239,11 +250,21 @@ def _distortion_task(kind, points, cage_vertices, cage_faces, stack, exit_face, 
 
 
 def _gather(client, futures, progress, total):
-    """Results of ``futures`` as they complete, with ``progress(done rows)``."""
+    """Results of ``futures`` as they complete, with ``progress(done rows)``.
+
+    On the first failure the other tasks are waited for before the error is
+    raised: none may still write into a store the failed job is about to
+    remove (a cancelled task that has started runs on; tasks are short).
+    """
     distributed = _import()
     done = 0
-    for fut in distributed.as_completed(futures):
-        result = fut.result()
+    pending = distributed.as_completed(futures)
+    for fut in pending:
+        try:
+            result = fut.result()
+        except BaseException:
+            distributed.wait(futures)
+            raise
         yield result
         done += 1
         if progress is not None:
@@ -283,7 +304,7 @@ def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=
         points = source[1]
         task_source = ("mesh", _bind_spec(binder), ship(client, points))
     else:
-        task_source = source
+        task_source = (*source, secrets.token_hex(8))
     chunks = ranges(n, rows)
     futures = [client.submit(_positions_task, task_source, s, e, m_f, sh_f, pure=False) for s, e in chunks]
     out = np.empty((n, k * d))

@@ -366,7 +366,7 @@ def _check_bind_output(path, inputs, force):
         if not force:
             raise MeshIOError(f"{path}: exists, and replacing outputs was not allowed", reason="exists")
         if not os.path.isfile(os.path.join(out, "zarr.json")):
-            raise MeshIOError(f"{path}: exists and is not a Zarr store; it is not replaced", reason="exists")
+            raise MeshIOError(f"{path}: exists and is not a Zarr store; it is not replaced", reason="not_a_store")
     return None
 
 
@@ -426,7 +426,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     update, close = run.progress(len(pts), "bind")
     try:
         with contextlib.ExitStack() as ctx:
-            client, task_budget = _cluster(ctx, address, budget)
+            client, task_budget = _cluster(ctx, scheduler, budget)
             rows = chunk_rows(task_budget, _coordinate_bytes(binder))
             if client is None:  # the chunks' buffers, here (workers have their own)
                 rows = binder.reserve(rows, len(pts))

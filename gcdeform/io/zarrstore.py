@@ -116,6 +116,11 @@ class _Place:
     def exists(self):
         return os.path.lexists(self.root) if self.local else self.fs.exists(self.root)
 
+    def is_store(self):
+        """Whether a Zarr store (its root ``zarr.json``) is here: only that may be replaced."""
+        meta = self.fs.sep.join([self.root.rstrip("/"), "zarr.json"])
+        return os.path.isfile(meta) if self.local else self.fs.isfile(meta)
+
     def keys(self):
         """Every file of the store, as a key relative to its root (``"phi/c/3/0"``)."""
         found = self.fs.find(self.root)
@@ -228,8 +233,7 @@ class ZarrStoreWriter:
             folder = os.path.dirname(os.path.abspath(self._place.root))
             if not os.path.isdir(folder):
                 raise MeshIOError(f"{self.path}: output folder {folder} does not exist")
-        if not force and self._place.exists():
-            raise MeshIOError(f"{self.path}: exists (and is not to be replaced)")
+        self._refuse_to_replace(force)
         self._tmp = self._place.sibling(f".{self._place.name}.tmp-{secrets.token_hex(4)}")
         self.target = self._tmp.url
         self._attrs = {}
@@ -325,12 +329,21 @@ class ZarrStoreWriter:
         finally:
             self._open = False
 
+    def _refuse_to_replace(self, force):
+        """An existing target is replaced only with ``force``, and only if it is a Zarr store: a folder
+        (or an object-store prefix) of anything else that happens to end in .zarr is never deleted."""
+        if self._place.exists():
+            if not force:
+                raise MeshIOError(f"{self.path}: exists (and is not to be replaced)", reason="exists")
+            if not self._place.is_store():
+                raise MeshIOError(f"{self.path}: exists and is not a Zarr store; it is not replaced",
+                                  reason="not_a_store")
+
     def _commit(self):
         place = self._place
         old = None
         if place.exists():
-            if not self.force:
-                raise MeshIOError(f"{self.path}: exists (and is not to be replaced)")
+            self._refuse_to_replace(self.force)
             # A folder cannot be renamed over a folder: move the old one aside first.
             old = place.sibling(f".{place.name}.old-{secrets.token_hex(4)}")
             place.move_to(old)
