@@ -203,10 +203,11 @@ def _apply(phi, psi, b, shift, out, sums):
     if out.dtype not in (np.float64, np.float32):
         raise ValueError(f"out must be float64 or float32, not {out.dtype}")
     if b.shape[1] <= ROW_KERNEL_COLUMNS:
-        from .kernels.apply import apply_rows_kernel
+        from .kernels.apply import COLUMN_GROUP, apply_rows_kernel
         from .kernels.jit import worker_count
 
-        bt = np.zeros((-(-b.shape[1] // 4) * 4, nv + nt), dtype=b.dtype)  # B.T, rows padded to a multiple of 4
+        g = COLUMN_GROUP
+        bt = np.zeros((-(-b.shape[1] // g) * g, nv + nt), dtype=b.dtype)  # B.T, rows padded to a multiple of g
         bt[: b.shape[1]] = b[: nv + nt].T
         apply_rows_kernel(np.ascontiguousarray(phi), np.ascontiguousarray(psi), bt,
                           np.asarray(shift, dtype=np.float64), out, sums, worker_count())

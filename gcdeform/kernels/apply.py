@@ -1,10 +1,16 @@
 """The row kernel of :func:`gcdeform.deformation.apply_rows` for few output columns.
 
 ``out[r, k] = sum_i phi[r, i] bt[k, i] + sum_j psi[r, j] bt[k, V + j] + shift[k]``:
-each thread takes a contiguous run of rows, two rows at a time against four
-columns of the pose matrix at a time (eight accumulators: each load of B
-serves two rows, each load of a row four columns), so a row is read from
-memory once (and from L1 for columns beyond four). The dot products are
+each thread takes a contiguous run of rows, four rows at a time against three
+columns of the pose matrix at a time (twelve accumulators), so a row is read
+from memory once and each load of B serves four rows. Three columns because
+one pose in 3D has exactly three (no padding column to read) and because
+three rows of B (46 KB in float64) leave room in L1 for the four rows being
+read; four rows because B, not the coordinates, is what the inner loop loads
+most: two rows x four columns (the previous kernel) measured 1.4-1.8x slower
+in float64 (bench/bench.py, bench_apply). LLVM unrolls the twelve vector
+accumulators twice; AVX-512VL's 32 registers hold them without spills, and
+256-bit vectors measured faster than 512-bit ones here. The dot products are
 vectorized (reassociated sums), in the coordinates' dtype.
 """
 
@@ -16,6 +22,9 @@ from .jit import KERNEL
 #: reassociation vectorizes the dot products (the order of a sum, nothing else)
 _FAST = dict(KERNEL, fastmath={"reassoc", "contract", "nsz"})
 
+#: Columns of the pose matrix per pass: bt is padded with zero rows to a multiple.
+COLUMN_GROUP = 3
+
 
 @numba.njit(parallel=True, **_FAST)
 def apply_rows_kernel(phi, psi, bt, shift, out, sums, tasks):
@@ -23,8 +32,8 @@ def apply_rows_kernel(phi, psi, bt, shift, out, sums, tasks):
     phi into ``sums`` (float64) unless it is empty; ``tasks`` contiguous runs of
     rows (:func:`gcdeform.kernels.jit.worker_count`).
 
-    phi (c,V), psi (c,T) one dtype; bt (4m, V+T) the transposed pose matrix in
-    that dtype, padded with zero rows to a multiple of 4 (4m >= K*d); shift
+    phi (c,V), psi (c,T) one dtype; bt (3m, V+T) the transposed pose matrix in
+    that dtype, padded with zero rows to a multiple of 3 (3m >= K*d); shift
     (K*d,) float64; out (c, K*d) float64 or float32.
     """
     c, nv = phi.shape
@@ -34,53 +43,72 @@ def apply_rows_kernel(phi, psi, bt, shift, out, sums, tasks):
     zero = phi.dtype.type(0)
     for task in prange(tasks):
         end = (task + 1) * c // tasks
-        for r in range(task * c // tasks, end, 2):
-            q = r + 1 if r + 1 < end else r
-            for k in range(0, bt.shape[0], 4):
-                a0 = a1 = a2 = a3 = b0 = b1 = b2 = b3 = w0 = w1 = zero
+        for r0 in range(task * c // tasks, end, 4):
+            # past the end of the run, repeat its last row (same values written twice)
+            r1 = min(r0 + 1, end - 1)
+            r2 = min(r0 + 2, end - 1)
+            r3 = min(r0 + 3, end - 1)
+            for k in range(0, bt.shape[0], 3):
+                a0 = a1 = a2 = b0 = b1 = b2 = c0 = c1 = c2 = d0 = d1 = d2 = zero
                 for i in range(nv):
-                    x = phi[r, i]
-                    y = phi[q, i]
-                    w0 += x
-                    w1 += y
+                    x = phi[r0, i]
+                    y = phi[r1, i]
+                    z = phi[r2, i]
+                    w = phi[r3, i]
                     u = bt[k, i]
                     a0 += x * u
                     b0 += y * u
+                    c0 += z * u
+                    d0 += w * u
                     u = bt[k + 1, i]
                     a1 += x * u
                     b1 += y * u
+                    c1 += z * u
+                    d1 += w * u
                     u = bt[k + 2, i]
                     a2 += x * u
                     b2 += y * u
-                    u = bt[k + 3, i]
-                    a3 += x * u
-                    b3 += y * u
+                    c2 += z * u
+                    d2 += w * u
                 for j in range(nt):
-                    x = psi[r, j]
-                    y = psi[q, j]
+                    x = psi[r0, j]
+                    y = psi[r1, j]
+                    z = psi[r2, j]
+                    w = psi[r3, j]
                     u = bt[k, nv + j]
                     a0 += x * u
                     b0 += y * u
+                    c0 += z * u
+                    d0 += w * u
                     u = bt[k + 1, nv + j]
                     a1 += x * u
                     b1 += y * u
+                    c1 += z * u
+                    d1 += w * u
                     u = bt[k + 2, nv + j]
                     a2 += x * u
                     b2 += y * u
-                    u = bt[k + 3, nv + j]
-                    a3 += x * u
-                    b3 += y * u
-                if k == 0 and want:
-                    sums[r] = w0
-                    sums[q] = w1
-                out[q, k] = b0 + shift[k]
-                out[r, k] = a0 + shift[k]
+                    c2 += z * u
+                    d2 += w * u
+                out[r3, k] = d0 + shift[k]
+                out[r2, k] = c0 + shift[k]
+                out[r1, k] = b0 + shift[k]
+                out[r0, k] = a0 + shift[k]
                 if k + 1 < kd:
-                    out[q, k + 1] = b1 + shift[k + 1]
-                    out[r, k + 1] = a1 + shift[k + 1]
+                    out[r3, k + 1] = d1 + shift[k + 1]
+                    out[r2, k + 1] = c1 + shift[k + 1]
+                    out[r1, k + 1] = b1 + shift[k + 1]
+                    out[r0, k + 1] = a1 + shift[k + 1]
                 if k + 2 < kd:
-                    out[q, k + 2] = b2 + shift[k + 2]
-                    out[r, k + 2] = a2 + shift[k + 2]
-                if k + 3 < kd:
-                    out[q, k + 3] = b3 + shift[k + 3]
-                    out[r, k + 3] = a3 + shift[k + 3]
+                    out[r3, k + 2] = d2 + shift[k + 2]
+                    out[r2, k + 2] = c2 + shift[k + 2]
+                    out[r1, k + 2] = b2 + shift[k + 2]
+                    out[r0, k + 2] = a2 + shift[k + 2]
+            if want:
+                # a separate loop, not four more accumulators in the one above (register
+                # pressure); the four rows are still in cache, so it costs no memory read
+                for r in range(r0, r3 + 1):
+                    s = 0.0
+                    for i in range(nv):
+                        s += phi[r, i]
+                    sums[r] = s
