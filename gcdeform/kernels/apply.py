@@ -7,10 +7,10 @@ from memory once and each load of B serves four rows. Three columns because
 one pose in 3D has exactly three (no padding column to read) and because
 three rows of B (46 KB in float64) leave room in L1 for the four rows being
 read; four rows because B, not the coordinates, is what the inner loop loads
-most: two rows x four columns (the previous kernel) measured 1.4-1.8x slower
-in float64 (bench/bench.py, bench_apply). LLVM unrolls the twelve vector
-accumulators twice; AVX-512VL's 32 registers hold them without spills, and
-256-bit vectors measured faster than 512-bit ones here. The dot products are
+most: two rows x four columns (the previous kernel) measured 1.35-1.7x slower
+in float64, 1 row or 4 x 4 slower too. The twelve vector accumulators and
+seven loads fit AVX-512VL's 32 registers (no spills in the inner loops);
+256-bit vectors measured as fast as or faster than 512-bit ones here. The dot products are
 vectorized (reassociated sums), in the coordinates' dtype.
 """
 
