@@ -496,7 +496,18 @@ def _pose_plan(cages, output, rest_vertices, rest_faces, flipped, frames, inputs
         labels = [f"frame {i}" for i in range(len(stack))]
     names = output_names(output, stems, len(stack) > 1 or frames is not None)
     _check_outputs(names, [*inputs, *cages], force)
+    _writable_formats(names)  # before any work: a deform would otherwise fail after its first pose group
     return stack, labels, names
+
+
+def _writable_formats(names):
+    from .io import WRITE_FORMATS
+
+    for name in names:
+        ext = os.path.splitext(name)[1].lower()
+        if ext not in WRITE_FORMATS:
+            raise MeshIOError(f"{name}: cannot write '{ext or '(no extension)'}' files; use one of "
+                              f"{' '.join(WRITE_FORMATS)}")
 
 
 def _pose_groups(budget, k, n, d):
@@ -740,6 +751,9 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     Poses go in groups, the Jacobians of a group chunk by chunk of points;
     each pose's statistics are exact (computed from all its points once the
     group is done), and the per-vertex data are written group by group.
+    ``heatmap`` and ``plot`` keep the chosen metric of every point and pose
+    (8 K N bytes, on top of the budget): the colour range and the pictures
+    need all of it.
     Returns a :class:`ReportResult`; ``gate_failures`` lists the failed gates
     (the JSON's ``gates`` booleans are true where a gate passed).
     """
