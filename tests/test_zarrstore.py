@@ -161,10 +161,17 @@ def test_existing_target_replaced_with_force_refused_without(where):
     assert listing(where) == ["b.zarr"]
 
 
-def test_replaces_a_plain_file(tmp_path):
+def test_never_replaces_what_is_not_a_store(tmp_path):
+    """A file or a folder of anything else that happens to be named *.zarr is a user's data: refused, kept."""
     (tmp_path / "b.zarr").write_text("old")
-    write_bind(tmp_path / "b.zarr", np.ones((3, 2)), np.ones((3, 1)), 2)
-    assert sorted(os.listdir(tmp_path)) == ["b.zarr"] and open_zarr(tmp_path / "b.zarr")["phi"].shape == (3, 2)
+    (tmp_path / "c.zarr").mkdir()
+    (tmp_path / "c.zarr" / "important.txt").write_text("data")
+    for name in ("b.zarr", "c.zarr"):
+        for path in (tmp_path / name, f"file://{tmp_path / name}"):
+            with pytest.raises(MeshIOError, match="not a Zarr store"):
+                write_bind(path, np.ones((3, 2)), np.ones((3, 1)), 2)
+    assert (tmp_path / "b.zarr").read_text() == "old" and (tmp_path / "c.zarr" / "important.txt").exists()
+    assert sorted(os.listdir(tmp_path)) == ["b.zarr", "c.zarr"]
 
 
 def test_deleted_chunk_is_named(where):
