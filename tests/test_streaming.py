@@ -114,7 +114,7 @@ def test_one_point(scene, tmp_path):
     assert rel(np.load(tmp_path / "one_out.npy"), want, scene) < 1e-12
 
 
-@pytest.mark.parametrize("r, group", [(1, 1), (7, 2), (N, 5)])
+@pytest.mark.parametrize("r, group", [(1, 5), (7, 2), (N, 1)])
 def test_chunked_apply_and_deform_equal_the_whole_product(scene, rows, tmp_path, r, group):
     rows(r, group)
     *_, want = reference(scene)
@@ -141,7 +141,7 @@ def test_points_outside_in_several_chunks_are_all_named(scene, rows, tmp_path):
     assert e.value.count == 4 and not os.listdir(tmp_path)
 
 
-@pytest.mark.parametrize("r, group", [(1, 2), (N, 5)])
+@pytest.mark.parametrize("r, group", [(1, 5), (7, 2), (N, 5)])
 def test_chunked_report_equals_the_whole_statistics(scene, rows, tmp_path, r, group):
     rows(r, group)
     gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
