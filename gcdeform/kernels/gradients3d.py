@@ -35,7 +35,7 @@ from .jit import KERNEL_FMA, worker_count
 from .simdmath import atan2, log_ratio, prefer_512bit_vectors
 
 _S = LANES  # doubles per slot (see green3d)
-_EDGE_SLOTS = 9  # e_a.e_b, C, grad C (3), c_e = e_a x e_b (3), (l_a+l_b)/(4 pi l_a l_b q)
+_EDGE_SLOTS = 8  # e_a.e_b, C, grad C (3), t_e c_e (3) with c_e = e_a x e_b, t_e = (l_a+l_b)/(4 pi l_a l_b q)
 _FACE_SLOTS = 12  # grad phi of the three corners (3 x 3), grad psi (3)
 
 
@@ -51,7 +51,11 @@ def _inverse_lengths(vtx, lanes, inv):
 
 @njit(**KERNEL_FMA)
 def _gradient_edge_stage(vtx, inv, edges, edge_vec, edge_len, edge_scale, lanes, edg):
-    """edg[e] = slots (e_a.e_b, C, grad C, e_a x e_b, (l_a+l_b)/(4 pi l_a l_b q)) per edge."""
+    """edg[e] = slots (e_a.e_b, C, grad C, t_e c_e) per edge, c_e = e_a x e_b, t_e = (l_a+l_b)/(4 pi l_a l_b q).
+
+    The faces need c_e only times t_e (their grad omega): the product is taken
+    once per edge instead of once per face side.
+    """
     prefer_512bit_vectors()
     for e in range(edges.shape[0]):
         va, vb = vtx[edges[e, 0]], vtx[edges[e, 1]]
@@ -72,10 +76,10 @@ def _gradient_edge_stage(vtx, inv, edges, edge_vec, edge_len, edge_scale, lanes,
             out[2 * _S + p] = s * (ax * ua + bx * ub)
             out[3 * _S + p] = s * (ay * ua + by * ub)
             out[4 * _S + p] = s * (az * ua + bz * ub)
-            out[5 * _S + p] = kx
-            out[6 * _S + p] = ky
-            out[7 * _S + p] = kz
-            out[8 * _S + p] = s * (ua + ub)
+            te = s * (ua + ub)
+            out[5 * _S + p] = te * kx
+            out[6 * _S + p] = te * ky
+            out[7 * _S + p] = te * kz
 
 
 @njit(**KERNEL_FMA)
@@ -112,10 +116,9 @@ def _gradient_face_stage(vtx, edg, faces, face_edges, face_sigma, consts, lanes,
             lam2 = -(b2x * ex + b2y * ey + b2z * ez)
             lam0 = 1.0 - lam1 - lam2
             # grad omega = -sum_k t_k J_k, J_k = sigma_k c_e
-            w0, w1, w2 = s0 * g0[8 * _S + p], s1 * g1[8 * _S + p], s2 * g2[8 * _S + p]
-            wx = -(w0 * g0[5 * _S + p] + w1 * g1[5 * _S + p] + w2 * g2[5 * _S + p])
-            wy = -(w0 * g0[6 * _S + p] + w1 * g1[6 * _S + p] + w2 * g2[6 * _S + p])
-            wz = -(w0 * g0[7 * _S + p] + w1 * g1[7 * _S + p] + w2 * g2[7 * _S + p])
+            wx = -(s0 * g0[5 * _S + p] + s1 * g1[5 * _S + p] + s2 * g2[5 * _S + p])
+            wy = -(s0 * g0[6 * _S + p] + s1 * g1[6 * _S + p] + s2 * g2[6 * _S + p])
+            wz = -(s0 * g0[7 * _S + p] + s1 * g1[7 * _S + p] + s2 * g2[7 * _S + p])
             d0x, d0y, d0z = g0[2 * _S + p], g0[3 * _S + p], g0[4 * _S + p]
             d1x, d1y, d1z = g1[2 * _S + p], g1[3 * _S + p], g1[4 * _S + p]
             d2x, d2y, d2z = g2[2 * _S + p], g2[3 * _S + p], g2[4 * _S + p]
