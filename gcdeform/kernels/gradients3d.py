@@ -145,6 +145,113 @@ def _gradient_face_stage(vtx, edg, faces, face_edges, face_sigma, consts, lanes,
 
 
 @njit(**KERNEL_FMA)
+def _jacobian_face_stage(vtx, edg, faces, face_edges, face_sigma, consts, pose, lanes, jac):
+    """jac += sum_t J_t over the faces: the Jacobian of one pose, with no gradient stored.
+
+    With beta_k the pose rows of face t's corners and beta_psi its own, the
+    face's share J_t = sum_k beta_k grad phi_k^T + beta_psi grad psi^T is, by the
+    formulas of the module docstring,
+
+        J_t = u W^T + omega M + sum_m C_m T_m + sum_m (h P_m + 2A lambda_m beta_psi) grad C_m^T
+
+    with W = grad omega, u = sum_k lambda_k beta_k - h beta_psi and the pose's
+    per-face constants (``pose``, see :func:`face_pose_constants`)
+    M = sum_k beta_k g_k^T + beta_psi N^T, P_m = sum_k G_km beta_k / 2A and
+    T_m = 2A beta_psi g_m^T - P_m N^T: some 110 multiply-adds per point and face
+    against 190 for the twelve gradients and their sums, and nothing of size
+    faces x points leaves the registers.
+    """
+    prefer_512bit_vectors()
+    for t in range(faces.shape[0]):
+        v0 = vtx[faces[t, 0]]
+        v1 = vtx[faces[t, 1]]
+        v2 = vtx[faces[t, 2]]
+        g0 = edg[face_edges[t, 0]]
+        g1 = edg[face_edges[t, 1]]
+        g2 = edg[face_edges[t, 2]]
+        s0, s1, s2 = face_sigma[t, 0], face_sigma[t, 1], face_sigma[t, 2]
+        c = consts[t]
+        nx, ny, nz, a2 = c[0], c[1], c[2], c[3]
+        b1x, b1y, b1z, b2x, b2y, b2z = c[5], c[6], c[7], c[8], c[9], c[10]
+        k = pose[t]
+        for p in range(lanes):
+            ex, ey, ez, l0 = v0[p], v0[_S + p], v0[2 * _S + p], v0[3 * _S + p]
+            l1 = v1[3 * _S + p]
+            l2 = v2[3 * _S + p]
+            h = ex * nx + ey * ny + ez * nz
+            den = l0 * l1 * l2 + g2[p] * l2 + g1[p] * l1 + g0[p] * l0
+            om = atan2(a2 * h, den) * INV2PI
+            lam1 = -(b1x * ex + b1y * ey + b1z * ez)
+            lam2 = -(b2x * ex + b2y * ey + b2z * ez)
+            lam0 = 1.0 - lam1 - lam2
+            c0, c1, c2 = g0[_S + p], g1[_S + p], g2[_S + p]
+            wx = -(s0 * g0[5 * _S + p] + s1 * g1[5 * _S + p] + s2 * g2[5 * _S + p])
+            wy = -(s0 * g0[6 * _S + p] + s1 * g1[6 * _S + p] + s2 * g2[6 * _S + p])
+            wz = -(s0 * g0[7 * _S + p] + s1 * g1[7 * _S + p] + s2 * g2[7 * _S + p])
+            # u = beta_0 + lambda_1 (beta_1 - beta_0) + lambda_2 (beta_2 - beta_0) - h beta_psi
+            ux = k[0] + lam1 * k[3] + lam2 * k[6] - h * k[9]
+            uy = k[1] + lam1 * k[4] + lam2 * k[7] - h * k[10]
+            uz = k[2] + lam1 * k[5] + lam2 * k[8] - h * k[11]
+            # the coefficients of grad C_m: h P_m + 2A lambda_m beta_psi
+            r0x, r0y, r0z = h * k[51] + lam0 * k[12], h * k[52] + lam0 * k[13], h * k[53] + lam0 * k[14]
+            r1x, r1y, r1z = h * k[54] + lam1 * k[12], h * k[55] + lam1 * k[13], h * k[56] + lam1 * k[14]
+            r2x, r2y, r2z = h * k[57] + lam2 * k[12], h * k[58] + lam2 * k[13], h * k[59] + lam2 * k[14]
+            d0x, d0y, d0z = g0[2 * _S + p], g0[3 * _S + p], g0[4 * _S + p]
+            d1x, d1y, d1z = g1[2 * _S + p], g1[3 * _S + p], g1[4 * _S + p]
+            d2x, d2y, d2z = g2[2 * _S + p], g2[3 * _S + p], g2[4 * _S + p]
+            jac[p] += (ux * wx + om * k[15] + c0 * k[24] + c1 * k[33] + c2 * k[42]
+                       + r0x * d0x + r1x * d1x + r2x * d2x)
+            jac[_S + p] += (ux * wy + om * k[16] + c0 * k[25] + c1 * k[34] + c2 * k[43]
+                            + r0x * d0y + r1x * d1y + r2x * d2y)
+            jac[2 * _S + p] += (ux * wz + om * k[17] + c0 * k[26] + c1 * k[35] + c2 * k[44]
+                                + r0x * d0z + r1x * d1z + r2x * d2z)
+            jac[3 * _S + p] += (uy * wx + om * k[18] + c0 * k[27] + c1 * k[36] + c2 * k[45]
+                                + r0y * d0x + r1y * d1x + r2y * d2x)
+            jac[4 * _S + p] += (uy * wy + om * k[19] + c0 * k[28] + c1 * k[37] + c2 * k[46]
+                                + r0y * d0y + r1y * d1y + r2y * d2y)
+            jac[5 * _S + p] += (uy * wz + om * k[20] + c0 * k[29] + c1 * k[38] + c2 * k[47]
+                                + r0y * d0z + r1y * d1z + r2y * d2z)
+            jac[6 * _S + p] += (uz * wx + om * k[21] + c0 * k[30] + c1 * k[39] + c2 * k[48]
+                                + r0z * d0x + r1z * d1x + r2z * d2x)
+            jac[7 * _S + p] += (uz * wy + om * k[22] + c0 * k[31] + c1 * k[40] + c2 * k[49]
+                                + r0z * d0y + r1z * d1y + r2z * d2y)
+            jac[8 * _S + p] += (uz * wz + om * k[23] + c0 * k[32] + c1 * k[41] + c2 * k[50]
+                                + r0z * d0z + r1z * d1z + r2z * d2z)
+
+
+def face_pose_constants(g, basis):
+    """(T, 60) per-face constants of one pose for :func:`_jacobian_face_stage`, from its rows
+    ``basis`` (V+T, 3): beta_0, beta_1 - beta_0, beta_2 - beta_0, beta_psi, 2A beta_psi,
+    M (3x3), T_0..T_2 (3x3 each), P_0..P_2, matrices row-major."""
+    c = g.face_consts
+    n, a2, inv2a = c[:, 0:3], c[:, 3], c[:, 4]
+    gk = np.stack([-(c[:, 5:8] + c[:, 8:11]), c[:, 5:8], c[:, 8:11]], axis=1)  # (T, 3, 3): g_k
+    q = c[:, [11, 12, 13, 12, 14, 15, 13, 15, 16]].reshape(-1, 3, 3)  # the Gram matrices
+    beta = basis[g.faces]  # (T, 3, 3): beta_k
+    bpsi = basis[len(g.vertices):]
+    m = (np.einsum("tkr,tkc->trc", beta[:, 1:] - beta[:, :1], gk[:, 1:])
+         + bpsi[:, :, None] * n[:, None, :])
+    pm = np.einsum("tkm,tkr->tmr", q, beta) * inv2a[:, None, None]
+    tm = (a2[:, None, None, None] * bpsi[:, None, :, None] * gk[:, :, None, :]
+          - pm[:, :, :, None] * n[:, None, None, :])
+    return np.ascontiguousarray(np.column_stack([
+        beta[:, 0], beta[:, 1] - beta[:, 0], beta[:, 2] - beta[:, 0], bpsi, a2[:, None] * bpsi,
+        m.reshape(-1, 9), tm.reshape(-1, 27), pm.reshape(-1, 9)]))
+
+
+@njit(**KERNEL_FMA)
+def _store_jacobians(jac, lanes, p0, n, out_flat):
+    """out[k, p0 + p] = the block's Jacobians (K, 9 S) as (K, N, 3, 3)."""
+    npose = jac.shape[0]
+    out = out_flat.reshape((npose, n, 3, 3))
+    m = min(lanes, n - p0)
+    for k in range(npose):
+        for rc in range(9):
+            for p in range(m):
+                out[k, p0 + p, rc // 3, rc % 3] = jac[k, rc * _S + p]
+
+
+@njit(**KERNEL_FMA)
 def _store_gradients(fac, corner_ptr, corner_slots, lanes, acc, p0, out):
     """out[i, c, p0:] = sum of the corner gradients at vertex i; out[V+t, c, p0:] = grad psi_t."""
     prefer_512bit_vectors()
@@ -182,8 +289,6 @@ def _accumulate_jacobians(fac, corner_ptr, corner_slots, lanes, acc, basis, jac,
     prefer_512bit_vectors()
     nv = corner_ptr.shape[0] - 1
     npose = basis.shape[1]
-    out = out_flat.reshape((npose, n, 3, 3))
-    m = min(lanes, n - p0)
     flat = fac.reshape(-1)
     width = 3 * lanes  # a run-time trip count (== 3 _S): a constant one is unrolled, not vectorized
     for p in range(jac.size):
@@ -208,19 +313,17 @@ def _accumulate_jacobians(fac, corner_ptr, corner_slots, lanes, acc, basis, jac,
                     src = g[c * _S:]
                     for p in range(lanes):
                         row[p] += b * src[p]
-    for k in range(npose):
-        for rc in range(9):
-            for p in range(m):
-                out[k, p0 + p, rc // 3, rc % 3] = jac[k, rc * _S + p]
+    _store_jacobians(jac, lanes, p0, n, out_flat)
 
 
 @njit(**KERNEL_FMA, parallel=True)
 def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_sigma,
-                     face_consts, corner_ptr, corner_slots, lanes, vtx, inv, edg, fac, small, basis, jac, out):
-    """For ``points`` (N,3), into the flat buffer ``out``: with an empty ``basis``,
-    (V+T, 3, N) = grad phi_i (rows 0..V-1) and grad psi_j (rows V..); else
-    (K, N, 3, 3) = the Jacobians of the K poses whose rows [v'; s n'] ``basis``
-    (V+T, K, 3) holds.
+                     face_consts, corner_ptr, corner_slots, lanes, vtx, inv, edg, fac, small, basis, pose, jac, out):
+    """For ``points`` (N,3), into the flat buffer ``out``: with a non-empty ``pose``
+    (T, 60) (:func:`face_pose_constants`), (1, N, 3, 3) = the Jacobians of that
+    pose; else with an empty ``basis``, (V+T, 3, N) = grad phi_i (rows 0..V-1)
+    and grad psi_j (rows V..); else (K, N, 3, 3) = the Jacobians of the K poses
+    whose rows [v'; s n'] ``basis`` (V+T, K, 3) holds.
 
     The workspaces (one per worker along their first axis) come from the caller,
     so that successive chunks reuse memory that is already mapped.
@@ -239,6 +342,12 @@ def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, f
             vertex_stage(pts, cv, lanes, vtx[worker], dmin)
             _inverse_lengths(vtx[worker], lanes, inv[worker])
             _gradient_edge_stage(vtx[worker], inv[worker], edges, edge_vec, edge_len, edge_scale, lanes, edg[worker])
+            if pose.shape[0]:  # one pose: summed face by face, no gradient stored
+                jac[worker, 0] = 0.0
+                _jacobian_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, pose,
+                                     lanes, jac[worker, 0])
+                _store_jacobians(jac[worker, :1], lanes, p0, n, out)
+                continue
             _gradient_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, lanes,
                                  fac[worker])
             if basis.shape[1] == 0:
@@ -307,11 +416,12 @@ def gradient_rows_3d(pts, g, out=None, work=None):
         w = work if work is not None else GradientWorkspace(g)
         _gradient_kernel(pts, g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
                          g.face_edge_sigma, g.face_consts, w.ptr, w.slots, LANES, w.vtx, w.inv, w.edg, w.fac,
-                         w.small, _NO_BASIS, w.jac, out.reshape(-1))
+                         w.small, _NO_BASIS, _NO_POSE, w.jac, out.reshape(-1))
     return out
 
 
 _NO_BASIS = np.empty((0, 0, 3))
+_NO_POSE = np.empty((0, 60))
 
 
 def direct_jacobians(pts, g, basis, work, chunk_size, progress):
@@ -320,8 +430,11 @@ def direct_jacobians(pts, g, basis, work, chunk_size, progress):
     ``pts`` in the unit frame of ``g``, ``basis`` (K, V+T, 3) the rows that
     multiply the unit-frame gradients (see :func:`gcdeform.jacobian.jacobians`).
     """
-    b = np.ascontiguousarray(basis.transpose(1, 0, 2))  # (V+T, K, 3)
     k = basis.shape[0]
+    if k == 1:  # per-face constants of the pose, the gradients never formed
+        b, pose = _NO_BASIS, face_pose_constants(g, basis[0])
+    else:
+        b, pose = np.ascontiguousarray(basis.transpose(1, 0, 2)), _NO_POSE  # (V+T, K, 3)
     out = np.empty((k, len(pts), 3, 3))
     buf = np.empty(k * min(chunk_size, len(pts)) * 9)
 
@@ -329,7 +442,7 @@ def direct_jacobians(pts, g, basis, work, chunk_size, progress):
         chunk = buf[:k * (e - s) * 9]
         _gradient_kernel(pts[s:e], g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces,
                          g.face_edges, g.face_edge_sigma, g.face_consts, work.ptr, work.slots, LANES, work.vtx,
-                         work.inv, work.edg, work.fac, work.small, b, work.jac, chunk)
+                         work.inv, work.edg, work.fac, work.small, b, pose, work.jac, chunk)
         out[:, s:e] = chunk.reshape(k, e - s, 3, 3)
 
     in_chunks(len(pts), chunk_size, work_chunk, progress)
