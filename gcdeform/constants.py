@@ -66,8 +66,10 @@ POINT_CHUNK = 16384
 #: more memory and reports progress less often (see :mod:`gcdeform.budget`).
 STREAM_CHUNK_BYTES = 32 * 2**20
 
-#: Points per chunk of the Jacobian computation: the gradient rows of a chunk
-#: (3 x (V+T) x chunk doubles) stay in cache for the matrix product.
+#: Points per chunk of the Jacobian computation's matrix-product path: the
+#: gradient rows of a chunk (3 x (V+T) x chunk doubles) stay in cache for the
+#: matrix product. The direct path (up to DIRECT_POSES poses) stores no
+#: gradient and takes POINT_CHUNK points per kernel call instead.
 JACOBIAN_CHUNK = 1024
 
 #: Up to this many poses, 3D Jacobians are summed inside the gradient kernel;

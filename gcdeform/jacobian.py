@@ -17,7 +17,7 @@ import functools
 import numpy as np
 
 from .cage import as_points
-from .constants import DIRECT_POSES, JACOBIAN_CHUNK, SURFACE_TOL
+from .constants import DIRECT_POSES, JACOBIAN_CHUNK, POINT_CHUNK, SURFACE_TOL
 from .deformation import deform_basis
 
 
@@ -61,13 +61,16 @@ def chunked_jacobians(gradient_rows, basis, n, *, chunk_size=JACOBIAN_CHUNK, pro
 
 
 def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None, on_surface=None,
-              chunk_size=JACOBIAN_CHUNK, progress=None):
+              chunk_size=None, progress=None):
     """Jacobians DF of the deformation at ``points`` for one or several deformed cages.
 
     3D: points (N,3), rest cage (V,3), faces (T,3), deformed (V,3) or (K,V,3);
     2D: the same with (N,2), (V,2), edges (E,2). Returns (N,d,d) or (K,N,d,d)
     with ``DF[..., r, c] = d F_r / d eta_c``. Gradients are computed
-    ``chunk_size`` points at a time (bounded memory).
+    ``chunk_size`` points at a time (bounded memory; by default
+    :data:`~gcdeform.constants.JACOBIAN_CHUNK`, or
+    :data:`~gcdeform.constants.POINT_CHUNK` when the kernel sums the Jacobians
+    itself and stores no gradient).
 
     ``exit_face`` (N,) (from :func:`gcdeform.coordinates.bind_points`, -1 inside)
     adds the gradients of the exit-face continuation for exterior points;
@@ -105,8 +108,11 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     basis = deform_basis(g.vertices, stack, cells)  # (K, V+T, d)
     basis[:, :nv] /= g.scale
     if d == 3 and len(stack) <= DIRECT_POSES:
-        out = direct_jacobians(pts, g, basis, GradientWorkspace(g, len(stack)), chunk_size, progress)
+        # nothing per point but the Jacobians: chunks as large as the bind's (fewer fork/joins)
+        out = direct_jacobians(pts, g, basis, GradientWorkspace(g, len(stack)), chunk_size or POINT_CHUNK,
+                               progress)
     else:
+        chunk_size = chunk_size or JACOBIAN_CHUNK
         if d == 3:  # a workspace and an output buffer reused by every chunk
             work, buf = GradientWorkspace(g), np.empty(basis.shape[1] * min(chunk_size, len(pts)) * d)
             rows_of = functools.partial(gradient_rows_3d, out=buf, work=work)

@@ -436,14 +436,16 @@ def direct_jacobians(pts, g, basis, work, chunk_size, progress):
     else:
         b, pose = np.ascontiguousarray(basis.transpose(1, 0, 2)), _NO_POSE  # (V+T, K, 3)
     out = np.empty((k, len(pts), 3, 3))
-    buf = np.empty(k * min(chunk_size, len(pts)) * 9)
+    buf = np.empty(k * min(chunk_size, len(pts)) * 9) if k > 1 else None
 
     def work_chunk(s, e):
-        chunk = buf[:k * (e - s) * 9]
+        # one pose: the chunk's rows of out are contiguous, the kernel writes them in place
+        chunk = buf[:k * (e - s) * 9] if k > 1 else out.reshape(-1)[9 * s:9 * e]
         _gradient_kernel(pts[s:e], g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces,
                          g.face_edges, g.face_edge_sigma, g.face_consts, work.ptr, work.slots, LANES, work.vtx,
                          work.inv, work.edg, work.fac, work.small, b, pose, work.jac, chunk)
-        out[:, s:e] = chunk.reshape(k, e - s, 3, 3)
+        if k > 1:
+            out[:, s:e] = chunk.reshape(k, e - s, 3, 3)
 
     in_chunks(len(pts), chunk_size, work_chunk, progress)
     return out
