@@ -22,7 +22,10 @@ kernel reuses the bind kernel's vertex stage and workspace layout.
 Up to :data:`~gcdeform.constants.DIRECT_POSES` poses, the kernel sums the
 Jacobians itself (``direct_jacobians``); otherwise it returns gradient rows and
 :mod:`gcdeform.jacobian` multiplies them by the poses' ``[v'; s n']`` rows, chunk
-by chunk.
+by chunk. For one pose (``gcdeform report``) the face stage forms no gradient
+at all: it sums each face's share of the Jacobian from per-face constants of
+the pose (``_jacobian_face_stage``), so the twelve gradient slots per face
+are neither computed one by one nor written and read back.
 """
 
 import numpy as np
@@ -347,15 +350,15 @@ def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, f
                 _jacobian_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, pose,
                                      lanes, jac[worker, 0])
                 _store_jacobians(jac[worker, :1], lanes, p0, n, out)
-                continue
-            _gradient_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, lanes,
-                                 fac[worker])
-            if basis.shape[1] == 0:
-                _store_gradients(fac[worker], corner_ptr, corner_slots, lanes, acc, p0,
-                                 out.reshape((nv + nt, 3, n)))
             else:
-                _accumulate_jacobians(fac[worker], corner_ptr, corner_slots, lanes, acc, basis, jac[worker], p0, n,
-                                      out)
+                _gradient_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, lanes,
+                                     fac[worker])
+                if basis.shape[1] == 0:
+                    _store_gradients(fac[worker], corner_ptr, corner_slots, lanes, acc, p0,
+                                     out.reshape((nv + nt, 3, n)))
+                else:
+                    _accumulate_jacobians(fac[worker], corner_ptr, corner_slots, lanes, acc, basis, jac[worker], p0,
+                                          n, out)
 
 
 class GradientWorkspace:
