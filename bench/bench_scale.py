@@ -100,11 +100,12 @@ def floors(d):
 
 def table(d):
     print("\n| job | N points | T faces | K poses | time (s) | peak RSS (GB) |\n|---|---|---|---|---|---|")
-    for n, sub, k in [(100_000, 3, 1), (300_000, 3, 1), (1_000_000, 3, 1), (300_000, 2, 1), (300_000, 4, 1),
-                      (300_000, 3, 10), (300_000, 3, 40)]:
+    for n, sub, k in [(30_000, 3, 1), (100_000, 3, 1), (300_000, 3, 1), (100_000, 2, 1), (100_000, 4, 1),
+                      (100_000, 3, 10), (100_000, 3, 40)]:
         pts, cage, poses = make_inputs(d, n, sub, k)
         t = (320, 1280, 5120)[sub - 2]
         bind = os.path.join(d, "t.npz")
+        run(["deform", pts, cage, poses[0], "-o", os.path.join(d, "warm.npy"), "-q"])  # warm the cache for this T
         rows = [("bind (.npz)", run(["bind", pts, cage, "-o", bind, "-q"])),
                 ("apply", run(["apply", bind, *poses, "-o", os.path.join(d, "o_{index}.npy"), "-q"])),
                 ("deform", run(["deform", pts, cage, *poses, "-o", os.path.join(d, "o_{index}.npy"), "-q"])),

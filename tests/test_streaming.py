@@ -232,7 +232,8 @@ def test_bind_outputs_are_npz_or_zarr(scene, tmp_path):
 def client():
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  env={"NUMBA_NUM_THREADS": "1"}) as cluster, distributed.Client(cluster) as c:
+                                  env={"NUMBA_NUM_THREADS": "1"}, scheduler_kwargs={"dashboard": False}) as cluster, \
+            distributed.Client(cluster) as c:
         yield c
 
 

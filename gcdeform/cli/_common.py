@@ -177,5 +177,23 @@ scheduler_option = click.option(
     "--scheduler", metavar="ADDRESS|local:N", envvar="DASK_SCHEDULER_ADDRESS", default=None,
     help="Run the chunks as tasks on a Dask cluster: a scheduler address (tcp://host:8786), or local:N for N "
          "single-threaded worker processes here (env DASK_SCHEDULER_ADDRESS; needs gcdeform[dask]).")
+# the options bind and deform share (deform is bind + apply in one pass)
+exit_faces_option = click.option(
+    "--exit-faces", "--exit-edges", "exit_faces", metavar="LIST|auto",
+    help="Let vertices outside the cage use these cage faces (edges of a 2D cage; 0-based, e.g. 3,17,18), "
+         "or 'auto' for every face; each outside vertex uses one (see README).")
+fix_orientation_option = click.option("--fix-orientation", is_flag=True,
+                                      help="Flip an inside-out cage instead of refusing it.")
+coords_option = click.option("--coords", type=click.Choice(["green", "mvc"]), default="green", show_default=True,
+                             help="Green Coordinates, or mean value coordinates (3D; the affine-invariant baseline).")
+# ... and the ones apply and deform share
+poses_output_option = click.option(
+    "-o", "--output", required=True,
+    help="Output mesh; with several cages a pattern with {stem} and/or {index} (format spec allowed).")
+frames_option = click.option(
+    "--frames", type=click.IntRange(min=2), default=None,
+    help="Write N frames evenly spaced along the linear path through the given cages (in order).")
+float32_positions_option = click.option(
+    "--float32", is_flag=True, help="Write float32 positions (smaller files; ~1e-7 relative precision).")
 merge_option = click.option("--merge", is_flag=True,
                             help="Merge vertices a loader splits (e.g. OBJ UV seams) back to the file's positions.")

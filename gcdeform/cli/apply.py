@@ -2,17 +2,25 @@
 
 import click
 
-from ._common import Console, command, force_option, memory_option, quiet_option, scheduler_option
+from ._common import (
+    Console,
+    command,
+    float32_positions_option,
+    force_option,
+    frames_option,
+    memory_option,
+    poses_output_option,
+    quiet_option,
+    scheduler_option,
+)
 
 
 @click.command()
 @click.argument("coords")
 @click.argument("cages", nargs=-1, required=True)
-@click.option("-o", "--output", required=True,
-              help="Output mesh; with several cages a pattern with {stem} and/or {index} (format spec allowed).")
-@click.option("--frames", type=click.IntRange(min=2), default=None,
-              help="Write N frames evenly spaced along the linear path through the given cages (in order).")
-@click.option("--float32", is_flag=True, help="Write float32 positions (smaller files; ~1e-7 relative precision).")
+@poses_output_option
+@frames_option
+@float32_positions_option
 @force_option
 @memory_option
 @scheduler_option

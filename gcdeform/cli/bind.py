@@ -5,6 +5,9 @@ import click
 from ._common import (
     Console,
     command,
+    coords_option,
+    exit_faces_option,
+    fix_orientation_option,
     force_option,
     memory_option,
     merge_option,
@@ -21,13 +24,10 @@ from ._common import (
               help="The bind file to write: NAME.npz, or NAME.zarr (a Zarr store: a folder, or an fsspec URL "
                    "such as s3://bucket/NAME.zarr).")
 @click.option("--float32", is_flag=True, help="Store coordinates as float32 (computed in float64); halves the file.")
-@click.option("--exit-faces", "--exit-edges", "exit_faces", metavar="LIST|auto",
-              help="Let vertices outside the cage use these cage faces (edges of a 2D cage; 0-based, "
-                   "e.g. 3,17,18), or 'auto' for every face; each outside vertex uses one (see README).")
-@click.option("--fix-orientation", is_flag=True, help="Flip an inside-out cage instead of refusing it.")
+@exit_faces_option
+@fix_orientation_option
 @merge_option
-@click.option("--coords", type=click.Choice(["green", "mvc"]), default="green", show_default=True,
-              help="Green Coordinates, or mean value coordinates (3D; the affine-invariant baseline).")
+@coords_option
 @force_option
 @memory_option
 @scheduler_option

@@ -5,10 +5,16 @@ import click
 from ._common import (
     Console,
     command,
+    coords_option,
+    exit_faces_option,
+    fix_orientation_option,
+    float32_positions_option,
     force_option,
+    frames_option,
     memory_option,
     merge_option,
     parse_exit_faces,
+    poses_output_option,
     quiet_option,
     scheduler_option,
 )
@@ -18,18 +24,13 @@ from ._common import (
 @click.argument("mesh")
 @click.argument("cage")
 @click.argument("cages", nargs=-1, required=True)
-@click.option("-o", "--output", required=True,
-              help="Output mesh; with several cages a pattern with {stem} and/or {index} (format spec allowed).")
-@click.option("--frames", type=click.IntRange(min=2), default=None,
-              help="Write N frames evenly spaced along the linear path through the given cages (in order).")
-@click.option("--float32", is_flag=True, help="Write float32 positions (smaller files; ~1e-7 relative precision).")
-@click.option("--exit-faces", "--exit-edges", "exit_faces", metavar="LIST|auto",
-              help="Let vertices outside the cage use these cage faces (edges of a 2D cage; 0-based), "
-                   "or 'auto' for every face (as in bind).")
-@click.option("--fix-orientation", is_flag=True, help="Flip an inside-out cage instead of refusing it.")
+@poses_output_option
+@frames_option
+@float32_positions_option
+@exit_faces_option
+@fix_orientation_option
 @merge_option
-@click.option("--coords", type=click.Choice(["green", "mvc"]), default="green", show_default=True,
-              help="Green Coordinates, or mean value coordinates (3D).")
+@coords_option
 @force_option
 @memory_option
 @scheduler_option
