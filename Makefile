@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: install test bench demo clean
+.PHONY: install test bench bench-scale demo clean
 
 $(BIN)/gcdeform: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -18,6 +18,10 @@ test: install
 
 bench: install
 	$(BIN)/python bench/bench.py
+
+# whole commands on big problems: peak memory and time (needs ~10 GB of disk, ~15 minutes)
+bench-scale: install
+	$(BIN)/python bench/bench_scale.py
 
 demo: install
 	@mkdir -p out
