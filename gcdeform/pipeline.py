@@ -259,15 +259,15 @@ def _read_poses(paths, cage_vertices, cage_faces, flipped=False):
             v, tri, info = read_cage(p)
             stack, faces = v[None], (info.polygons if info.polygons is not None else tri)
         if stack.shape[1:] != cage_vertices.shape:
-            raise PoseError(f"{p}: cage has {stack.shape[1]} vertices of dimension {stack.shape[2]}, the bind's "
-                            f"rest cage {cage_vertices.shape[0]} of dimension {cage_vertices.shape[1]}")
+            raise PoseError(f"{p}: cage has {stack.shape[1]} vertices of dimension {stack.shape[2]}, the rest cage "
+                            f"{cage_vertices.shape[0]} of dimension {cage_vertices.shape[1]}")
         if faces is not None:
             if flipped:  # the rest cage was flipped at bind time: flip the pose alike
                 faces = [np.asarray(q)[::-1] for q in faces]
             try:
                 match_pose_faces(cage_faces, faces)
             except PoseError as e:
-                raise PoseError(f"{p}: cage topology differs from the bind's rest cage: {e}") from None
+                raise PoseError(f"{p}: cage topology differs from the rest cage: {e}") from None
         bad = collapsed_cells(stack, cage_faces)
         if len(bad):
             k, j = bad[0]
