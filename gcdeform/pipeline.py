@@ -825,11 +825,12 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
         hi = float(np.nanquantile(kept, 0.99)) if vmax is None else vmax
         doc["heatmap"] = dict(metric=metric, vmin=lo, vmax=hi, files=heat_names)
         rows_c = chunk_rows(budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
+        faces = _output_faces(b)
         for g0, g1 in _pose_groups(budget, k_poses, n, d):
             pos = _with_z(_positions(None, ("bind", b), n, b.cage_vertices, stack[g0:g1], b.cage_faces, rows_c,
                                      dtype=b.phi.dtype), b.mesh_vertices)
             for k in range(g0, g1):
-                run.warn(write_mesh(heat_names[k], pos[k - g0], faces=_output_faces(b),
+                run.warn(write_mesh(heat_names[k], pos[k - g0], faces=faces,
                                     colors=plots.colormap(kept[k], lo, hi), quality=kept[k]))
     if plot:
         with atomic_write(plot, "wb") as fh:

@@ -100,10 +100,9 @@ def distortion_chunks(kind, points, rest_vertices, faces, deformed, rows, *, exi
             out[key][:, s:e] = v
         if progress is not None:
             progress(e)
-    if out is None:  # no points
-        from .metrics import distortion as dist
-
-        out = {key: np.empty((k, 0) + v.shape[2:]) for key, v in dist(np.zeros((k, 1, d, d))).items()}
+    if out is None:  # no points: the same keys and trailing shapes, with no rows
+        m = distortion(np.zeros((k, 1, d, d)))
         if keep_jacobians:
-            out["jacobian"] = np.empty((k, 0, d, d))
+            m["jacobian"] = np.zeros((k, 1, d, d))
+        out = {key: np.empty((k, 0) + v.shape[2:], dtype=v.dtype) for key, v in m.items()}
     return out
