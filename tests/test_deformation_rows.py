@@ -107,9 +107,10 @@ def test_float32_far_from_the_origin(d, k):
 
 
 @pytest.mark.parametrize("k", [1, 7])
-@pytest.mark.parametrize("rows", [1, 2, 37, 1001])
+@pytest.mark.parametrize("rows", [1, 2, 3, 9, 37, 1001])
 def test_chunk_sizes(monkeypatch, k, rows):
-    """Rows of one, counts that are no multiple of a block or of the worker count, BLAS steps of a few rows."""
+    """Rows of one, counts that are no multiple of a block (four quarters per worker run) or of the worker
+    count, BLAS steps of a few rows."""
     monkeypatch.setattr(deformation, "_BLAS_BYTES", 3000)  # steps of 3000 bytes / (8 (V + T)) = a few rows
     rng = np.random.default_rng(rows)
     v, f = cage(3)

@@ -1,7 +1,8 @@
 """The row kernel of :func:`gcdeform.deformation.apply_rows` for few output columns.
 
 ``out[r, k] = sum_i phi[r, i] bt[k, i] + sum_j psi[r, j] bt[k, V + j] + shift[k]``:
-each thread takes a contiguous run of rows, four rows at a time against three
+each thread takes a contiguous run of rows, four rows at a time (one from each
+quarter of the run) against three
 columns of the pose matrix at a time (twelve accumulators), so a row is read
 from memory once and each load of B serves four rows. Three columns because
 one pose in 3D has exactly three (no padding column to read) and because
@@ -42,12 +43,15 @@ def apply_rows_kernel(phi, psi, bt, shift, out, sums, tasks):
     want = sums.shape[0] > 0
     zero = phi.dtype.type(0)
     for task in prange(tasks):
-        end = (task + 1) * c // tasks
-        for r0 in range(task * c // tasks, end, 4):
-            # past the end of the run, repeat its last row (same values written twice)
-            r1 = min(r0 + 1, end - 1)
-            r2 = min(r0 + 2, end - 1)
-            r3 = min(r0 + 3, end - 1)
+        start, end = task * c // tasks, (task + 1) * c // tasks
+        quarter = (end - start + 3) // 4
+        for r0 in range(start, start + quarter):
+            # row j of each quarter of the run: four sequential streams that the
+            # hardware prefetcher follows (four adjacent rows measured up to 2.5x
+            # slower in float32); past the end, repeat the last row (same values)
+            r1 = min(r0 + quarter, end - 1)
+            r2 = min(r0 + 2 * quarter, end - 1)
+            r3 = min(r0 + 3 * quarter, end - 1)
             for k in range(0, bt.shape[0], 3):
                 a0 = a1 = a2 = b0 = b1 = b2 = c0 = c1 = c2 = d0 = d1 = d2 = zero
                 for i in range(nv):
@@ -107,7 +111,7 @@ def apply_rows_kernel(phi, psi, bt, shift, out, sums, tasks):
             if want:
                 # a separate loop, not four more accumulators in the one above (register
                 # pressure); the four rows are still in cache, so it costs no memory read
-                for r in range(r0, r3 + 1):
+                for r in (r0, r1, r2, r3):
                     s = 0.0
                     for i in range(nv):
                         s += phi[r, i]
