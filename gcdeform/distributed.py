@@ -15,7 +15,8 @@ from there. Each task computes exactly what the local path computes for those
 rows, so the results agree with it to rounding.
 
 Chunk sizes follow the budget per worker thread: the ``--memory`` budget, or
-less when a worker's own memory limit over its threads is smaller.
+less when a worker's own memory limit over its threads is smaller. A task
+loops over several chunks (:func:`spans`): about four tasks per worker thread.
 
 A cluster of your own::
 
@@ -31,6 +32,7 @@ import secrets
 
 import numpy as np
 
+from .budget import ranges
 from .errors import OptionError
 
 
@@ -144,6 +146,25 @@ def worker_budget(client, budget):
     return int(min([budget, *limits]))
 
 
+#: Chunks per task at most: a task's output (positions of its rows) stays a small part of the job's.
+TASK_CHUNKS = 32
+
+
+def spans(client, n, rows):
+    """``(start, stop)`` task ranges over n rows: whole multiples of ``rows`` (a task loops over its chunks),
+    about four tasks per worker thread, at most :data:`TASK_CHUNKS` chunks each.
+
+    Few big tasks, not one per chunk: a chunk computed in a task of its own ran
+    1.4-1.6x slower than in a loop of chunks within one task (400k points x 1,280
+    faces, one worker: 10.3 s of compute against 6.7 s), as the worker's thread
+    hands over to its event loop between tasks and comes back to cold caches.
+    """
+    threads = sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values()) or 1
+    chunks = -(-n // max(1, rows))
+    per = max(1, min(TASK_CHUNKS, chunks // (4 * threads)))
+    return ranges(n, per * max(1, rows))
+
+
 def _kernel_threads():
     """Kernels in a task use the worker's share of the cores: one thread per task where workers are threaded."""
     import numba
@@ -209,38 +230,47 @@ def _stored(path, job):
 # ----------------------------------------------------------------------------- tasks (run on the workers)
 
 
-def _bind_task(spec, points, target, s, e):
-    """Coordinates of rows s..e written into the store ``target``; returns where those points lie."""
+def _bind_task(spec, points, target, s, e, rows):
+    """Coordinates of rows s..e, chunk by chunk of ``rows``, written into the store ``target``;
+    returns where those points lie."""
     from .io.zarrstore import write_block
+    from .streaming import Locations
 
     _kernel_threads()
-    phi, psi, where = _coordinates(spec, points, s, e)
-    if not (where["exterior"].any() and spec[3] is None):  # a failing bind writes nothing more
-        write_block(target, "phi", s, phi)
-        write_block(target, "psi", s, psi)
-    return s, where
+    where = Locations(e - s)
+    for a, b in ranges(e - s, rows):
+        phi, psi, w = _coordinates(spec, points, s + a, s + b)
+        where.add(a, w)
+        if not (w["exterior"].any() and spec[3] is None):  # a failing bind writes nothing more
+            write_block(target, "phi", s + a, phi)
+            write_block(target, "psi", s + a, psi)
+    return s, where.arrays
 
 
-def _positions_task(source, s, e, matrix, shift):
-    """Deformed positions (e-s, K*d) of rows s..e: coordinates read from a bind or computed here."""
+def _positions_task(source, s, e, rows, matrix, shift):
+    """Deformed positions (e-s, K*d) of rows s..e, chunk by chunk of ``rows``: coordinates read from a
+    bind or computed here."""
     from .deformation import apply_rows
+    from .streaming import Locations
 
     _kernel_threads()
-    where = None
-    if source[0] == "bind":
-        phi, psi = _stored(source[1], source[2]).rows(s, e)
-    else:
-        phi, psi, where = _coordinates(source[1], source[2], s, e)
+    where = None if source[0] == "bind" else Locations(e - s)
     out = np.empty((e - s, matrix.shape[1]))
-    apply_rows(phi, psi, matrix, shift, out)
-    return s, out, where
+    for a, b in ranges(e - s, rows):
+        if source[0] == "bind":
+            phi, psi = _stored(source[1], source[2]).rows(s + a, s + b)
+        else:
+            phi, psi, w = _coordinates(source[1], source[2], s + a, s + b)
+            where.add(a, w)
+        apply_rows(phi, psi, matrix, shift, out[a:b])
+    return s, out, None if where is None else where.arrays
 
 
-def _distortion_task(kind, points, cage_vertices, cage_faces, stack, exit_face, on_surface, s, e, keep):
+def _distortion_task(kind, points, cage_vertices, cage_faces, stack, exit_face, on_surface, s, e, rows, keep):
     from .streaming import distortion_chunks
 
     _kernel_threads()
-    m = distortion_chunks(kind, points[s:e], cage_vertices, cage_faces, stack, e - s,
+    m = distortion_chunks(kind, points[s:e], cage_vertices, cage_faces, stack, rows,
                           exit_face=None if exit_face is None else exit_face[s:e],
                           on_surface=None if on_surface is None else on_surface[s:e], keep_jacobians=keep)
     return s, m
@@ -249,38 +279,35 @@ def _distortion_task(kind, points, cage_vertices, cage_faces, stack, exit_face, 
 # ----------------------------------------------------------------------------- drivers (run here)
 
 
-def _gather(client, futures, progress, total):
-    """Results of ``futures`` as they complete, with ``progress(done rows)``.
+def _gather(client, futures, progress):
+    """Results of ``futures`` (a dict future -> its number of rows) as they complete, with
+    ``progress(rows done)``.
 
     On the first failure the other tasks are waited for before the error is
     raised: none may still write into a store the failed job is about to
-    remove (a cancelled task that has started runs on; tasks are short).
+    remove (a cancelled task that has started runs on to its end).
     """
     distributed = _import()
     done = 0
-    pending = distributed.as_completed(futures)
-    for fut in pending:
+    for fut in distributed.as_completed(list(futures)):
         try:
             result = fut.result()
         except BaseException:
-            distributed.wait(futures)
+            distributed.wait(list(futures))
             raise
         yield result
-        done += 1
+        done += futures[fut]
         if progress is not None:
-            progress(done, total)
+            progress(done)
 
 
 def bind_to_store(client, binder, points, target, rows, where, progress=None):
     """Run the chunks of a bind as tasks writing into the store ``target``; fill ``where``; raise as locally."""
-    from .budget import ranges
-
     spec = _bind_spec(binder)
     pts = ship(client, points)
-    chunks = ranges(len(points), rows)
-    futures = [client.submit(_bind_task, spec, pts, target, s, e, pure=False) for s, e in chunks]
-    for s, w in _gather(client, futures, progress and (lambda k, t: progress(min(len(points), k * rows))),
-                        len(chunks)):
+    futures = {client.submit(_bind_task, spec, pts, target, s, e, rows, pure=False): e - s
+               for s, e in spans(client, len(points), rows)}
+    for s, w in _gather(client, futures, progress):
         where.add(s, w)
     binder.raise_outside(points, np.flatnonzero(where["exterior"]))
 
@@ -293,7 +320,6 @@ def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=
     ``("mesh", points)`` with ``binder`` (workers compute the coordinates;
     ``where`` is filled and points outside without exit faces raise as locally).
     """
-    from .budget import ranges
     from .deformation import pose_matrix
 
     stack = np.asarray(deformed, dtype=np.float64)
@@ -305,11 +331,10 @@ def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=
         task_source = ("mesh", _bind_spec(binder), ship(client, points))
     else:
         task_source = (*source, secrets.token_hex(8))
-    chunks = ranges(n, rows)
-    futures = [client.submit(_positions_task, task_source, s, e, m_f, sh_f, pure=False) for s, e in chunks]
+    futures = {client.submit(_positions_task, task_source, s, e, rows, m_f, sh_f, pure=False): e - s
+               for s, e in spans(client, n, rows)}
     out = np.empty((n, k * d))
-    for s, block, w in _gather(client, futures, progress and (lambda j, t: progress(min(n, j * rows))),
-                               len(chunks)):
+    for s, block, w in _gather(client, futures, progress):
         out[s:s + len(block)] = block
         if w is not None and where is not None:
             where.add(s, w)
@@ -321,15 +346,13 @@ def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=
 def distortion(client, kind, points, rest_vertices, faces, deformed, rows, *, exit_face=None, on_surface=None,
                keep_jacobians=False, progress=None):
     """:func:`gcdeform.streaming.distortion_chunks` with the chunks run as tasks."""
-    from .budget import ranges
-
     n = len(points)
     scattered = [ship(client, a) for a in (points, rest_vertices, faces, exit_face, on_surface)]
     scattered.insert(3, client.scatter(np.asarray(deformed, np.float64), broadcast=True, hash=False))
-    chunks = ranges(n, rows)
-    futures = [client.submit(_distortion_task, kind, *scattered, s, e, keep_jacobians, pure=False) for s, e in chunks]
+    futures = {client.submit(_distortion_task, kind, *scattered, s, e, rows, keep_jacobians, pure=False): e - s
+               for s, e in spans(client, n, rows)}
     out = None
-    for s, m in _gather(client, futures, progress and (lambda j, t: progress(min(n, j * rows))), len(chunks)):
+    for s, m in _gather(client, futures, progress):
         if out is None:
             out = {key: np.empty(v.shape[:1] + (n,) + v.shape[2:], dtype=v.dtype) for key, v in m.items()}
         for key, v in m.items():

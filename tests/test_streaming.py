@@ -237,8 +237,18 @@ def client():
         yield c
 
 
+def test_tasks_span_several_chunks(client):
+    from gcdeform.distributed import TASK_CHUNKS, spans
+
+    tasks = spans(client, N, 7)  # 37 chunks of 7 rows, 2 worker threads: 4 chunks a task, about 4 tasks a thread
+    assert tasks[0] == (0, 28) and tasks[-1] == (252, N) and len(tasks) == 10
+    assert all(e == s2 for (_, e), (s2, _) in zip(tasks, tasks[1:]))
+    assert spans(client, 10**6, 7)[0] == (0, 7 * TASK_CHUNKS)  # capped: a task's output stays small
+    assert spans(client, 3, 7) == [(0, 3)] and spans(client, 0, 7) == []
+
+
 def test_a_dask_cluster_gives_the_local_results(scene, rows, tmp_path, client):
-    rows(40, 2)
+    rows(7, 2)  # tasks of 4 chunks (the last one short): exterior and on-cage points inside a task
     *_, want = reference(scene)
     store = tmp_path / "b.zarr"
     gcdeform.bind_file(scene["mesh"], scene["cage"], store, exit_faces="auto", scheduler=client)
@@ -262,6 +272,7 @@ def test_a_dask_cluster_gives_the_local_results(scene, rows, tmp_path, client):
         gcdeform.deform_files(scene["mesh"], scene["cage"], scene["poses"][:1], tmp_path / "x.npy",
                               scheduler=client)
     assert e.value.count == 4 and not (tmp_path / "x.npy").exists()
+    assert sorted(e.value.indices) == list(range(N - 8, N - 4))  # the four outside points, by index
 
 
 # ----------------------------------------------------------------------------- peak memory
