@@ -510,21 +510,111 @@ def _writable_formats(names):
                               f"{' '.join(WRITE_FORMATS)}")
 
 
-def _pose_groups(budget, k, n, d):
-    """(start, stop) of the pose groups: each group's positions ((n, d) float64 per pose, twice) in half the budget."""
+def _pose_groups(budget, k, n, d, normals=0):
+    """(start, stop) of the pose groups: each group's positions ((n, d) float64 per pose, twice) and
+    ``normals`` moved normals ((3,) float64 per pose, twice) in half the budget."""
     from .budget import pose_group, ranges
 
-    return ranges(k, pose_group(budget, 2 * n * d * 8))
+    return ranges(k, pose_group(budget, 2 * (n * d + 3 * normals) * 8))
 
 
-def _write_poses(run, names, positions, b, float32):
-    """Write each pose's deformed mesh (positions (K,N,d)), with the bind's faces, UVs and colours."""
+def _normal_count(b, normals):
+    """How many normals a pose moves (one per position and ``vn`` pair), for the pose groups' sizes."""
+    return len(b.extra["mesh_corner_vn"]) if normals == "jacobian" else 0
+
+
+def _jacobian_rows(budget, poses):
+    """Points per chunk of the normals' Jacobians: (K, c, 3, 3) float64 and the kernels' scratch."""
+    from .budget import chunk_rows
+
+    return chunk_rows(budget, 4 * 9 * 8 * poses)
+
+
+NORMALS = ("jacobian", "recompute", "keep", "drop")
+
+
+def _normals_mode(normals, b):
+    """The normals option checked against what the bind holds: None means the default (see :func:`apply_files`)."""
+    if normals is None:
+        return "jacobian" if "mesh_corner_vn" in b.extra else "auto"
+    if normals not in NORMALS:
+        raise OptionError(f"unknown normals mode {normals!r}; choose from {', '.join(NORMALS)}")
+    if normals in ("jacobian", "keep") and "mesh_corner_vn" not in b.extra:
+        raise OptionError(f"normals {normals!r}: the bound mesh has no normals to "
+                          f"{'move' if normals == 'jacobian' else normals}; use recompute or drop", reason="normals")
+    return normals
+
+
+def _corners(b, vn=None):
+    """The bind's per-corner data as a :class:`gcdeform.io.Corners` (normals ``vn`` with their corner
+    indices if given as ``(vn, corner_vn)``), or None."""
+    from .io import Corners
+
+    e = b.extra
+    c = Corners()
+    if "mesh_corner_vt" in e:
+        c.vt_text, c.corner_vt = e["mesh_vt_text"].tobytes().decode("utf-8"), e["mesh_corner_vt"]
+    if vn is not None:
+        c.vn, c.corner_vn = vn
+    return c or None
+
+
+def _moved_normals(b, stack, rows, run):
+    """Per pose, the bind's normals moved by the deformation: ``((K,P,3) normals, (C,) corner indices)``.
+
+    A normal n at mesh vertex x becomes ``cof(J) n`` normalised, J = DF(x)
+    (:mod:`gcdeform.normals`). An OBJ ``vn`` shared by corners at several
+    positions becomes one normal per (position, vn) pair, since J differs
+    between them; corners that shared one at the same position still do.
+    Also returns each pair's vertex. Where J is undefined (points on the
+    cage) the normals are NaN (:func:`_fill_undefined_normals`).
+    """
+    from .budget import ranges
+    from .coordinates import jacobians_kind
+    from .normals import transform_normals
+
+    e, d = b.extra, b.dim
+    corner_v = e["mesh_polygon_corners"] if "mesh_polygon_sizes" in e else b.mesh_faces.reshape(-1)
+    pairs, corner_pair = np.unique(np.column_stack((corner_v, e["mesh_corner_vn"])), axis=0, return_inverse=True)
+    at, vn = pairs[:, 0], e["mesh_vn"][pairs[:, 1]]
+    pts = np.ascontiguousarray(b.mesh_vertices[:, :d])
+    out = np.empty((len(stack), len(pairs), 3))
+    ef, on = e.get("exit_face"), e.get("on_surface")
+    for s, t in ranges(len(pairs), rows):  # pairs are sorted by vertex: a chunk is a run of vertices
+        v = at[s:t]
+        jac = jacobians_kind(b.kind, pts[v], b.cage_vertices, b.cage_faces, stack,
+                             exit_face=None if ef is None else ef[v], on_surface=None if on is None else on[v])
+        out[:, s:t] = transform_normals(jac, vn[s:t])
+    return out, corner_pair.reshape(-1), at
+
+
+def _fill_undefined_normals(run, b, normals, at, pos):
+    """Normals left NaN by :func:`_moved_normals` (J undefined: points on the cage) from the deformed mesh."""
+    from .io._common import vertex_normals
+
+    bad = ~np.isfinite(normals).all(axis=1)
+    if bad.any():
+        normals[bad] = vertex_normals(pos, b.mesh_faces)[at[bad]]
+        run.warn(f"{b.path or b.mesh_source}: {int(np.unique(at[bad]).size)} vertices lie on the cage, where the "
+                 "map's Jacobian is undefined; their normals are recomputed from the deformed mesh")
+    return normals
+
+
+def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", rows=65536):
+    """Write each pose's deformed mesh (positions (K,N,d)), with the bind's faces, UVs, colours and normals
+    (``normals`` from :func:`_normals_mode`; ``stack`` the group's poses (K,V,d) for ``"jacobian"``)."""
     from .io import write_mesh
 
     faces, extra = _output_faces(b), b.extra
-    for name, pos in zip(names, _with_z(positions, b.mesh_vertices), strict=True):
+    moved = _moved_normals(b, stack, rows, run) if normals == "jacobian" else None
+    given = (extra["mesh_vn"], extra["mesh_corner_vn"]) if normals == "keep" else None
+    for k, (name, pos) in enumerate(zip(names, _with_z(positions, b.mesh_vertices), strict=True)):
+        if moved is not None:
+            given = (_fill_undefined_normals(run, b, moved[0][k], moved[2], pos), moved[1])
+        corners = _corners(b, given)
+        recompute = normals == "recompute" or (normals == "auto" and _stores_normals(name))
         run.warn(write_mesh(name, pos, faces=faces, uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"),
-                            float32=float32, normals=_stores_normals(name)))
+                            float32=float32, normals=recompute, corners=corners))
 
 
 def _stored_chunks(b, rows):
@@ -574,14 +664,18 @@ def _cluster(ctx, scheduler, budget):
     return client, worker_budget(client, budget)
 
 
-def apply_files(coords, cages, output, *, frames=None, float32=False, force=True, memory=None, scheduler=None,
-                events=None):
+def apply_files(coords, cages, output, *, frames=None, float32=False, normals=None, force=True, memory=None,
+                scheduler=None, events=None):
     """Deform the bound mesh of the bind file ``coords`` by each deformed cage file in ``cages``.
 
     output  : one output path, or with several poses a pattern with ``{stem}``
               and/or ``{index}`` (format spec allowed, e.g. ``f{index:04d}.ply``)
     frames  : write this many frames evenly spaced along the linear path through the cages
     float32 : write float32 positions
+    normals : ``"jacobian"`` (the default when the bound mesh has normals: each moved by the map,
+              ``cof(J) n`` normalised, so hard edges stay hard), ``"recompute"`` (area-weighted from
+              the written positions; the default otherwise, for the formats that store normals),
+              ``"keep"`` (written unchanged) or ``"drop"``
     memory  : the memory budget (bytes or e.g. ``"2GB"``; default ``GCDEFORM_MEMORY`` or 1 GB)
     scheduler : run the chunks on a Dask cluster (see :func:`bind_file`); the workers read the
               bind file, which must be on a path (or URL) they reach
@@ -598,19 +692,21 @@ def apply_files(coords, cages, output, *, frames=None, float32=False, force=True
     run = _Run(events)
     budget = memory_budget(memory)
     b = bindfile.load(coords, lazy=True)
+    normals = _normals_mode(normals, b)
     stack, labels, names = _pose_plan(cages, output, b.cage_vertices, b.cage_faces,
                                       b.extra.get("cage_flipped", False), frames, [coords], force)
-    run.kernels("apply")
+    run.kernels("apply", *([_kernel_module(b.kind, b.dim, gradients=True)] if normals == "jacobian" else []))
     n, d = b.points, b.dim
     update, close = run.progress(len(stack), "apply", unit="pose", work=len(stack) * n)
     try:
         with contextlib.ExitStack() as ctx:
             client, task_budget = _cluster(ctx, scheduler, budget)
             rows = chunk_rows(task_budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
-            for g0, g1 in _pose_groups(budget, len(stack), n, d):
+            for g0, g1 in _pose_groups(budget, len(stack), n, d, _normal_count(b, normals)):
                 pos = _positions(client, ("bind", b), n, b.cage_vertices, stack[g0:g1], b.cage_faces, rows,
                                  dtype=b.phi.dtype)
-                _write_poses(run, names[g0:g1], pos, b, float32)
+                _write_poses(run, names[g0:g1], pos, b, float32, stack[g0:g1], normals,
+                             _jacobian_rows(budget, g1 - g0))
                 update(g1)
     finally:
         close()
@@ -638,11 +734,13 @@ class DeformResult:
 
 
 def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, frames=None, float32=False,
-                 fix_orientation=False, merge=False, force=True, memory=None, scheduler=None, events=None):
+                 normals=None, fix_orientation=False, merge=False, force=True, memory=None, scheduler=None,
+                 events=None):
     """Bind and apply in one pass: deform the mesh file ``mesh`` by each deformed cage file in ``cages``.
 
     The options are those of :func:`bind_file` and :func:`apply_files`
-    (``float32`` writes float32 positions, as in apply). The coordinates are
+    (``float32`` writes float32 positions and ``normals`` chooses what becomes
+    of the mesh's normals, as in apply). The coordinates are
     computed a chunk of points at a time, applied to every pose of a group,
     then dropped: they are never stored, so a mesh whose bind file would not
     fit on disk deforms in the memory budget. When the poses' positions do not
@@ -664,10 +762,13 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     cv, cf, flipped = _checked_cage(cage, run, fix_orientation)
     pts = _planar(m.vertices, cv.shape[1], mesh)
     stack, labels, names = _pose_plan(cages, output, cv, cf, flipped, frames, [mesh, cage], force)
-    run.kernels(_kernel_module(kind, cv.shape[1]), "apply")
     binder = Binder(kind, cv, cf, exit_faces=exit_faces)
     where, n = Locations(len(pts)), len(pts)
-    groups = _pose_groups(budget, len(stack), n, cv.shape[1])
+    normals = _normals_mode(normals, bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind))
+    run.kernels(_kernel_module(kind, cv.shape[1]), "apply",
+                *([_kernel_module(kind, cv.shape[1], gradients=True)] if normals == "jacobian" else []))
+    groups = _pose_groups(budget, len(stack), n, cv.shape[1],
+                          _normal_count(bindfile.from_mesh(None, None, where.arrays, m, cv, cf), normals))
     update, close = run.progress(n * len(groups), "deform")
     try:
         with contextlib.ExitStack() as ctx:
@@ -678,8 +779,9 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
             for gi, (g0, g1) in enumerate(groups):
                 pos = _positions(client, ("mesh", pts), n, cv, stack[g0:g1], cf, rows, binder=binder, where=where,
                                  progress=lambda e, gi=gi: update(gi * n + e))
-                b = bindfile.from_mesh(None, None, where.arrays, m, cv, cf)
-                _write_poses(run, names[g0:g1], pos, b, float32)
+                b = bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind, mesh_source=mesh)
+                _write_poses(run, names[g0:g1], pos, b, float32, stack[g0:g1], normals,
+                             _jacobian_rows(budget, g1 - g0))
     except PointsOutsideCageError as e:
         raise e.about(mesh) from None
     finally:
@@ -922,9 +1024,16 @@ def info_file(coords):
         cage_vertices=int(b.cage_vertices.shape[0]), cage_faces=int(b.cage_faces.shape[0]),
         exterior=int(b.extra.get("exterior", np.zeros(0, bool)).sum()),
         on_surface=int(b.extra.get("on_surface", np.zeros(0, bool)).sum()),
-        dtype=str(b.phi.dtype), mesh_source=b.mesh_source, cage_source=b.cage_source,
+        dtype=str(b.phi.dtype), uv=_uv_kind(b.extra),
+        normals="per corner" if "mesh_corner_vn" in b.extra else "none",
+        mesh_source=b.mesh_source, cage_source=b.cage_source,
         mesh_sha256=b.mesh_sha256, cage_sha256=b.cage_sha256, written_by=b.version,
         size_bytes=bindfile.size_bytes(coords)))
+
+
+def _uv_kind(extra):
+    """How a bind carries UVs: per face corner (OBJ vt indices), per vertex, or none."""
+    return "per corner" if "mesh_corner_vt" in extra else ("per vertex" if "mesh_uv" in extra else "none")
 
 
 # ----------------------------------------------------------------------------- compare

@@ -218,22 +218,28 @@ def test_subprocess_end_to_end(tmp_path):
     assert len(read_mesh(tmp_path / "arm_posed.ply").vertices) == 2089
 
 
-def test_rest_cage_reproduces_spot(tmp_path):
-    # a second real mesh: Spot (UV seams -> --merge), in a cage made from its convex hull grown by 5 %
+def test_rest_cage_reproduces_spot_with_its_uvs(tmp_path):
+    # a second real mesh: Spot (UV seams, kept per corner), in a cage made from its convex hull grown by 5 %
     import trimesh
 
-    spot = read_mesh(FIX / "spot" / "spot.obj", merge=True)
+    src = FIX / "spot" / "spot.obj"
+    spot = read_mesh(src)
     hull = trimesh.convex.convex_hull(spot.vertices)
     centre = spot.vertices.mean(axis=0)
     write_mesh(tmp_path / "cage.ply", centre + 1.05 * (hull.vertices - centre), hull.faces)
-    r = run("bind", FIX / "spot" / "spot.obj", tmp_path / "cage.ply", "-o", tmp_path / "spot.npz", ok=False)
-    assert r.exit_code == 1 and "--merge" in r.output  # UV seams would split vertices
-    run("bind", FIX / "spot" / "spot.obj", tmp_path / "cage.ply", "-o", tmp_path / "spot.npz", "--merge", "-q")
+    run("bind", src, tmp_path / "cage.ply", "-o", tmp_path / "spot.npz", "-q")
     run("apply", tmp_path / "spot.npz", tmp_path / "cage.ply", "-o", tmp_path / "rest.obj", "-q")
     out = read_mesh(tmp_path / "rest.obj")
     diag = np.linalg.norm(np.ptp(spot.vertices, axis=0))
     assert len(out.vertices) == 2930 and np.array_equal(out.faces, spot.faces)
     assert np.abs(out.vertices - spot.vertices).max() / diag <= 1e-9
+    # the vt lines byte for byte, and every face corner's v/vt indices as in the file
+    lines = [ln for ln in src.read_bytes().split(b"\n")]
+    got = (tmp_path / "rest.obj").read_bytes().split(b"\n")
+    assert [ln for ln in got if ln.startswith(b"vt ")] == [ln for ln in lines if ln.startswith(b"vt ")]
+    def v_vt(text):  # each corner's v/vt; the output adds /vn, normals recomputed (Spot has none)
+        return [[b"/".join(c.split(b"/")[:2]) for c in ln.split()[1:]] for ln in text if ln.startswith(b"f ")]
+    assert v_vt(got) == v_vt(lines)
 
 
 def test_report_on_the_arm_pose(arm_bind, tmp_path):

@@ -256,24 +256,24 @@ def test_obj_order_matches_file_and_trimesh():
     assert np.array_equal(m.vertices, t.vertices) and np.array_equal(m.faces, t.faces)
 
 
-def test_spot_uv_seams_are_an_error_without_merge():
-    with pytest.raises(MeshIOError) as exc:
-        mi.read_mesh(SPOT)
-    msg = str(exc.value)
-    assert "\n" not in msg and str(SPOT) in msg and "2930" in msg and "3225" in msg and "merging them" in msg and exc.value.reason == "uv_seams"
-
-
-def test_spot_merge_keeps_the_files_positions():
-    trimesh = pytest.importorskip("trimesh")
-    m = mi.read_mesh(SPOT, merge=True)
-    assert m.vertices.shape == (2930, 3)
-    assert np.array_equal(m.vertices, file_v_lines(SPOT))
-    # faces are the file's position indices (the part before the first '/')
+def test_spot_uv_seams_are_kept_per_corner():
+    m = mi.read_mesh(SPOT)
+    assert m.vertices.shape == (2930, 3) and np.array_equal(m.vertices, file_v_lines(SPOT))
     with open(SPOT) as fh:
-        want = np.array([[int(t.split("/")[0]) - 1 for t in ln.split()[1:]] for ln in fh if ln.startswith("f ")])
-    assert np.array_equal(m.faces, want)
-    assert m.uv is None and any("UV" in w for w in m.warnings)
-    # the split count in the error message is what trimesh's UV-aware load produces
+        lines = fh.read().splitlines()
+    corners = [t.split("/") for ln in lines if ln.startswith("f ") for t in ln.split()[1:]]
+    assert np.array_equal(m.faces.reshape(-1), [int(c[0]) - 1 for c in corners])  # the file's positions
+    assert np.array_equal(m.corners.corner_vt, [int(c[1]) - 1 for c in corners])  # each corner's vt, as written
+    assert m.corners.vt_text == "".join(ln + "\n" for ln in lines if ln.startswith("vt "))
+    assert m.uv is None and m.corners.corner_vn is None and m.warnings == []  # seams: no UV per position
+
+
+def test_spot_merge_is_a_noted_no_op():
+    trimesh = pytest.importorskip("trimesh")
+    m, plain = mi.read_mesh(SPOT, merge=True), mi.read_mesh(SPOT)
+    assert np.array_equal(m.vertices, plain.vertices) and np.array_equal(m.corners.corner_vt, plain.corners.corner_vt)
+    assert any("merge has nothing to do" in w for w in m.warnings)
+    # a UV-aware loader would split the file's 2930 positions at the seams
     assert len(trimesh.load(str(SPOT), process=False, maintain_order=False).vertices) == 3225
 
 
@@ -289,9 +289,13 @@ def test_obj_consistent_uvs_are_kept_even_with_distinct_vt_indices(tmp_path):
 def test_obj_seam_on_small_file(tmp_path):
     (tmp_path / "s.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvt .5 .5\n"
                                     "f 1/1 2/2 3/3\nf 3/4 2/2 1/1\n")
-    with pytest.raises(MeshIOError, match="would make 4 vertices"):
-        mi.read_mesh(tmp_path / "s.obj")
-    assert mi.read_mesh(tmp_path / "s.obj", merge=True).vertices.shape == (3, 3)
+    m = mi.read_mesh(tmp_path / "s.obj")
+    assert m.vertices.shape == (3, 3) and m.uv is None and m.corners.corner_vt.tolist() == [0, 1, 2, 3, 1, 0]
+    # per-vertex formats cannot hold the seam: said, not silently
+    notes = mi.write_mesh(tmp_path / "s.ply", m.vertices, faces=m.faces, corners=m.corners)
+    assert any("per-corner UVs" in n for n in notes)
+    mi.write_mesh(tmp_path / "t.obj", m.vertices, faces=m.faces, corners=m.corners)
+    assert (tmp_path / "t.obj").read_text().splitlines()[-2:] == ["f 1/1 2/2 3/3", "f 3/4 2/2 1/1"]
 
 
 def test_obj_index_forms_and_negative_indices(tmp_path):

@@ -196,4 +196,10 @@ frames_option = click.option(
 float32_positions_option = click.option(
     "--float32", is_flag=True, help="Write float32 positions (smaller files; ~1e-7 relative precision).")
 merge_option = click.option("--merge", is_flag=True,
-                            help="Merge vertices a loader splits (e.g. OBJ UV seams) back to the file's positions.")
+                            help="Merge vertices a loader splits (PLY per-face UVs at seams) back to the file's "
+                                 "positions; OBJ UV seams need no merge (UVs are kept per face corner).")
+normals_option = click.option(
+    "--normals", type=click.Choice(["jacobian", "recompute", "keep", "drop"]), default=None,
+    help="What becomes of the mesh's normals: moved by the map (jacobian: cof(J) n, the default when the mesh "
+         "has normals; hard edges stay hard), recomputed from the new positions (the default otherwise), "
+         "kept unchanged, or dropped.")

@@ -9,6 +9,7 @@ from ._common import (
     force_option,
     frames_option,
     memory_option,
+    normals_option,
     poses_output_option,
     quiet_option,
     scheduler_option,
@@ -21,12 +22,13 @@ from ._common import (
 @poses_output_option
 @frames_option
 @float32_positions_option
+@normals_option
 @force_option
 @memory_option
 @scheduler_option
 @quiet_option
 @command
-def apply(coords, cages, output, frames, float32, force, memory, scheduler, quiet):
+def apply(coords, cages, output, frames, float32, normals, force, memory, scheduler, quiet):
     """Deform the bound mesh by each deformed cage in CAGES.
 
     A cage is a mesh file with the rest cage's vertices and faces (in any face
@@ -44,7 +46,7 @@ def apply(coords, cages, output, frames, float32, force, memory, scheduler, quie
     from ..pipeline import apply_files
 
     con = Console(quiet)
-    r = apply_files(coords, cages, output, frames=frames, float32=float32, force=force, memory=memory,
+    r = apply_files(coords, cages, output, frames=frames, float32=float32, normals=normals, force=force, memory=memory,
                     scheduler=scheduler, events=con)
     names = r.outputs
     con.info(f"wrote {len(names)} mesh(es): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))

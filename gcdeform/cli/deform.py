@@ -13,6 +13,7 @@ from ._common import (
     frames_option,
     memory_option,
     merge_option,
+    normals_option,
     parse_exit_faces,
     poses_output_option,
     quiet_option,
@@ -27,6 +28,7 @@ from ._common import (
 @poses_output_option
 @frames_option
 @float32_positions_option
+@normals_option
 @exit_faces_option
 @fix_orientation_option
 @merge_option
@@ -36,8 +38,8 @@ from ._common import (
 @scheduler_option
 @quiet_option
 @command
-def deform(mesh, cage, cages, output, frames, float32, exit_faces, fix_orientation, merge, coords, force, memory,
-           scheduler, quiet):
+def deform(mesh, cage, cages, output, frames, float32, normals, exit_faces, fix_orientation, merge, coords, force,
+           memory, scheduler, quiet):
     """Deform MESH, bound to the rest CAGE, by each deformed cage in CAGES.
 
     The same result as bind then apply, in one pass: each chunk of vertices
@@ -55,7 +57,8 @@ def deform(mesh, cage, cages, output, frames, float32, exit_faces, fix_orientati
 
     con = Console(quiet)
     r = deform_files(mesh, cage, cages, output, coords=coords, exit_faces=parse_exit_faces(exit_faces),
-                     frames=frames, float32=float32, fix_orientation=fix_orientation, merge=merge, force=force,
+                     frames=frames, float32=float32, normals=normals, fix_orientation=fix_orientation, merge=merge,
+                     force=force,
                      memory=memory, scheduler=scheduler, events=con)
     names = r.outputs
     con.info(f"deformed {r.points} vertices by {len(names)} cage(s): {names[0]}"

@@ -37,6 +37,7 @@ from .mesh import (
                    TRIANGULATION_RULE,
                    WRITE_FORMATS,
                    CageInfo,
+                   Corners,
                    Mesh,
                    read_cage,
                    read_cage_stack,
@@ -48,6 +49,6 @@ from .polygon2d import is_polygon_cage_file, read_polygon_cage
 
 __all__ = [
     "BindFileError", "MeshIOError", "atomic_write", "READ_FORMATS", "TRIANGULATION_RULE", "WRITE_FORMATS",
-    "CageInfo", "Mesh", "read_cage", "read_cage_stack", "read_mesh", "triangulate", "write_mesh",
+    "CageInfo", "Corners", "Mesh", "read_cage", "read_cage_stack", "read_mesh", "triangulate", "write_mesh",
     "is_polygon_cage_file", "read_polygon_cage",
 ]

@@ -14,6 +14,30 @@ TRIANGULATION_RULE = "fan from each polygon's first vertex, polygons and triangl
 
 
 @dataclass
+class Corners:
+    """Attributes per face corner, as an OBJ gives them (``f v/vt/vn``).
+
+    Corners come face by face in the file's order, each face's in its own
+    order: ``Mesh.polygons`` flattened, or ``Mesh.faces`` flattened when every
+    face is a triangle (C corners in all).
+
+    vt_text   : str -- the file's ``vt`` lines verbatim, newline-terminated
+                (written back byte for byte); "" when corner_vt is None
+    corner_vt : (C,) int64 -- each corner's ``vt`` line (0-based), or None
+    vn        : (Q,3) float64 -- normals (the ``vn`` lines), or None
+    corner_vn : (C,) int64 -- each corner's ``vn`` line (0-based), or None
+    """
+
+    vt_text: str = ""
+    corner_vt: np.ndarray | None = None
+    vn: np.ndarray | None = None
+    corner_vn: np.ndarray | None = None
+
+    def __bool__(self):
+        return self.corner_vt is not None or self.corner_vn is not None
+
+
+@dataclass
 class Mesh:
     """A mesh or point set as read from a file.
 
@@ -25,6 +49,8 @@ class Mesh:
     quality  : (N,) float64 or None (PLY ``quality``, MeshLab's per-vertex scalar)
     polygons : the file's faces as index tuples when any has more than 3
                vertices (``faces == triangulate(polygons)``), else None
+    corners  : :class:`Corners` (OBJ texture and normal indices per face corner) or None
+    normals  : (N,3) float64 per-vertex normals (PLY ``nx ny nz``) or None
     source   : the path read
     format   : the extension, e.g. ``".obj"``
     warnings : notes about data that was dropped or combined (for the CLI to print)
@@ -36,6 +62,8 @@ class Mesh:
     colors: np.ndarray | None = None
     quality: np.ndarray | None = None
     polygons: list | None = None
+    corners: Corners | None = None
+    normals: np.ndarray | None = None
     source: str = ""
     format: str = ""
     warnings: list = field(default_factory=list)
@@ -218,6 +246,8 @@ class OutMesh:
     uv: np.ndarray | None
     colors: np.ndarray | None
     quality: np.ndarray | None
+    corners: Corners | None = None  # per-corner UVs / normals (OBJ)
+    normals: np.ndarray | None = None  # (N,3) per-vertex normals to write as they are
 
     @property
     def n_faces(self):

@@ -33,6 +33,19 @@ flipped at bind time (``fix_orientation``; deformed cages are flipped alike);
 the mesh's own polygons when it had faces of more than three corners
 (``mesh_faces`` is their fan triangulation), so that outputs keep them.
 
+Per face corner (an OBJ's ``f v/vt/vn``; corners in the order of
+``mesh_polygon_corners``, or of ``mesh_faces`` flattened when there are no
+polygons): ``mesh_vt_text`` (B,) u1, the file's ``vt`` lines as UTF-8 bytes,
+written back verbatim, with ``mesh_corner_vt`` (C,) i8, each corner's ``vt``
+line; ``mesh_vn`` (Q,3) f8, the file's normals, with ``mesh_corner_vn`` (C,)
+i8. ``apply`` moves the normals by the deformation (``cof(J) n``).
+
+*Version rule.* Members added without changing what the required ones mean
+are optional and keep ``format_version`` 1 (the per-corner members above came
+so); a reader ignores optional members it does not know, so an older gcdeform
+applies such a file without them. A change to a required member's meaning
+raises the version, and readers refuse versions newer than their own.
+
 Files are read with ``allow_pickle=False``: an object array is refused, never
 unpickled.
 
@@ -64,7 +77,9 @@ FORMAT_VERSION = 1
 REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mesh_faces",
             "cage_vertices", "cage_faces", "mesh_sha256", "cage_sha256")
 LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped", "mesh_polygon_sizes", "mesh_polygon_corners")
-OPTIONAL = ("mesh_source", "cage_source", "version", "mesh_uv", "mesh_colors") + LOCATION
+CORNERS = ("mesh_vt_text", "mesh_corner_vt", "mesh_vn", "mesh_corner_vn")
+ATTRIBUTES = ("mesh_uv", "mesh_colors") + CORNERS
+OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION
 
 
 def array_hash(*arrays):
@@ -162,6 +177,13 @@ def from_mesh(phi, psi, where, mesh, cage_vertices, cage_faces, *, kind="green",
         extra["mesh_uv"] = np.asarray(mesh.uv, dtype=np.float64)
     if mesh.colors is not None:
         extra["mesh_colors"] = np.asarray(mesh.colors, dtype=np.uint8)
+    c = mesh.corners
+    if c is not None and c.corner_vt is not None:
+        extra["mesh_vt_text"] = np.frombuffer(c.vt_text.encode("utf-8"), dtype=np.uint8)
+        extra["mesh_corner_vt"] = np.asarray(c.corner_vt, dtype=np.int64)
+    if c is not None and c.corner_vn is not None:
+        extra["mesh_vn"] = np.asarray(c.vn, dtype=np.float64).reshape(-1, 3)
+        extra["mesh_corner_vn"] = np.asarray(c.corner_vn, dtype=np.int64)
     return Bind(phi=phi, psi=psi, mesh_vertices=mesh.vertices, mesh_faces=mesh.faces, kind=kind,
                 cage_vertices=cage_vertices, cage_faces=cage_faces, mesh_source=mesh_source,
                 cage_source=cage_source, extra=extra)
@@ -313,7 +335,7 @@ def load(path, *, lazy=False):
         cage_faces=data["cage_faces"], kind=str(data["kind"]),
         mesh_source=str(data.get("mesh_source", "")), cage_source=str(data.get("cage_source", "")),
         version=str(data.get("version", "")),
-        extra={k: data[k] for k in ("mesh_uv", "mesh_colors") + LOCATION if k in data}, path=path,
+        extra={k: data[k] for k in ATTRIBUTES + LOCATION if k in data}, path=path,
     )
     _validate(path, b, data)
     return b
@@ -341,6 +363,7 @@ def _validate(path, b, data):
     if (sizes is None) != (corners is None) or (sizes is not None and (
             sizes.sum() != len(corners) or (corners.size and (corners.min() < 0 or corners.max() >= n)))):
         raise BindFileError(f"{path}: mesh_polygon_sizes / mesh_polygon_corners are inconsistent")
+    _validate_corners(path, b, len(corners) if corners is not None else b.mesh_faces.size)
     ef = b.extra.get("exit_face")
     if ef is not None and ef.size and (ef.min() < -1 or ef.max() >= t):
         raise BindFileError(f"{path}: exit_face holds indices outside the cage's {t} faces")
@@ -352,3 +375,24 @@ def _validate(path, b, data):
             for s in range(0, len(a), 65536):
                 if not np.all(np.isfinite(a[s:s + 65536])):
                     raise BindFileError(f"{path}: {key} holds NaN or inf (file corrupted?)")
+
+
+def _validate_corners(path, b, count):
+    """The per-corner members: in pairs, one index per face corner (``count``), each within its table."""
+    text, vn = b.extra.get("mesh_vt_text"), b.extra.get("mesh_vn")
+    for table, key, rows in ((text, "mesh_corner_vt", None), (vn, "mesh_corner_vn", None)):
+        idx = b.extra.get(key)
+        if (table is None) != (idx is None):
+            raise BindFileError(f"{path}: {key} and its table must come together")
+        if idx is None:
+            continue
+        if table is text:
+            if text.ndim != 1 or text.dtype != np.uint8:
+                raise BindFileError(f"{path}: mesh_vt_text must be (B,) uint8")
+            rows = int(np.count_nonzero(text == ord("\n")))
+        else:
+            if vn.ndim != 2 or vn.shape[1] != 3 or vn.dtype.kind != "f" or not np.all(np.isfinite(vn)):
+                raise BindFileError(f"{path}: mesh_vn must be finite (Q,3) floats")
+            rows = len(vn)
+        if idx.shape != (count,) or idx.dtype.kind != "i" or (idx.size and (idx.min() < 0 or idx.max() >= rows)):
+            raise BindFileError(f"{path}: {key} must hold one index per face corner ({count}), below {rows}")

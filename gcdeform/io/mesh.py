@@ -88,6 +88,7 @@ from ..errors import MeshIOError
 from ._common import (
     TRIANGULATION_RULE,
     AttrNote,
+    Corners,
     Corrupt,
     Mesh,
     OutMesh,
@@ -110,6 +111,7 @@ from .stl_gltf import read_trimesh, write_gltf, write_stl
 __all__ = [
     "MeshIOError",
     "Mesh",
+    "Corners",
     "CageInfo",
     "read_mesh",
     "read_cage",
@@ -232,7 +234,7 @@ def read_cage_stack(path):
 
 
 def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
-               float32=False, normals=False):
+               float32=False, normals=False, corners=None, point_normals=None):
     """Write a mesh or point set; the format comes from the extension.
 
     vertices : (N,3) float ((N,2) is padded with z = 0, noted)
@@ -252,6 +254,12 @@ def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
                normals recomputed from the written positions and faces: OBJ ``vn``,
                PLY ``nx ny nz``, glTF NORMAL (trimesh's).  STL always carries
                facet normals recomputed by trimesh.
+    corners  : :class:`~gcdeform.io.Corners`, per face corner UV and normal
+               indices (OBJ ``f v/vt/vn``): OBJ writes them, its ``vt`` lines
+               verbatim and ``vn`` as given; other formats store per vertex
+               and drop them, noted (``uv`` still gives their per-vertex UVs).
+    point_normals : (N,3) per-vertex normals written as given (OBJ ``vn``, PLY
+               ``nx ny nz``), instead of recomputed ones.
 
     ``.npy`` and ``.xyz`` hold positions only.  Whatever a format cannot hold
     is dropped and named in the returned list of one-line notes.  The write is
@@ -263,6 +271,7 @@ def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
         raise MeshIOError(f"{p}: cannot write '{ext or '(no extension)'}' files; use one of {' '.join(WRITE_FORMATS)}")
     notes = []
     data = _prepare_write(p, vertices, faces, uv, colors, quality, notes)
+    _prepare_normals(p, data, corners, point_normals, notes)
     writer = _WRITERS[ext]
     try:
         writer(p, data, bool(float32), bool(normals), notes)
@@ -383,6 +392,31 @@ def _prepare_write(path, vertices, faces, uv, colors, quality, notes):
         if quality.shape != (n,):
             raise MeshIOError(f"{path}: quality must have shape ({n},), got {quality.shape}")
     return OutMesh(v, tri if polys is None else None, polys, uv, colors, quality)
+
+
+def _prepare_normals(path, data, corners, point_normals, notes):
+    """Check and attach per-corner data and given vertex normals; note what the format cannot store."""
+    n = len(data.vertices)
+    if point_normals is not None:
+        pn = np.ascontiguousarray(point_normals, dtype=np.float64)
+        if pn.shape != (n, 3) or not np.all(np.isfinite(pn)):
+            raise MeshIOError(f"{path}: normals must be finite with shape ({n}, 3), got {pn.shape}")
+        data.normals = pn
+    if not corners:
+        return
+    count = sum(len(q) for q in data.polygons) if data.polygons is not None else data.faces.size
+    for name, idx, table in (("texture", corners.corner_vt, None), ("normal", corners.corner_vn, corners.vn)):
+        if idx is not None and (idx.shape != (count,) or (table is not None and idx.size and (
+                idx.min() < 0 or idx.max() >= len(table)))):
+            raise MeshIOError(f"{path}: {name} indices do not fit the {count} face corners")
+    if ext_of(path) == ".obj":
+        data.corners = corners
+        return
+    fmt = ext_of(path)[1:].upper()
+    if corners.corner_vt is not None and data.uv is None:
+        notes.append(f"{path}: {fmt} stores one UV per vertex; the per-corner UVs (UV seams) are dropped")
+    if corners.corner_vn is not None and data.normals is None:
+        notes.append(f"{path}: {fmt} stores no per-corner normals; dropped")
 
 
 _OWN = {".obj": read_obj, ".off": read_off, ".xyz": read_xyz, ".npy": read_npy}

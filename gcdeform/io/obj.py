@@ -7,13 +7,13 @@ import numpy as np
 from ..errors import MeshIOError
 from ._common import (
     AttrNote,
+    Corners,
     Corrupt,
     Mesh,
     corner_uvs,
     drop_notes,
     float_format,
     positions,
-    text_polys,
     triangulate,
     vertex_normals,
 )
@@ -29,12 +29,20 @@ def _obj_relative(i, count, lineno, what):
 
 
 def read_obj(path, data, merge):
+    """An OBJ's positions and faces, with its per-corner texture and normal indices (:class:`Corners`).
+
+    Positions are the ``v`` lines, never split at UV seams or hard edges: the
+    ``vt`` lines (verbatim) and each corner's ``vt`` and ``vn`` index are kept
+    as the file gives them. ``Mesh.uv`` is also set, per position, where the
+    file has no seams (for formats that store one UV per vertex). ``merge``
+    has nothing left to do here (seams used to need it).
+    """
     text = data.decode("utf-8", errors="replace")
     if "\\\n" in text or "\\\r\n" in text:
         text = re.sub(r"\\\r?\n", " ", text)
-    pos, vts = [], []
-    corner_v, corner_t, sizes = [], [], []  # flat 1-based indices as written, corners per face
-    textured = []  # per face: gives texture indices
+    pos, vts, vt_lines, vns = [], [], [], []
+    corner_v, corner_t, corner_n, sizes = [], [], [], []  # flat 1-based indices as written, corners per face
+    textured, normaled = [], []  # per face: gives texture / normal indices
     for lineno, line in enumerate(text.splitlines(), 1):
         parts = line.split()
         if not parts:
@@ -48,33 +56,36 @@ def read_obj(path, data, merge):
             if len(parts) < 2:
                 raise Corrupt(f"line {lineno}: a 'vt' line needs a coordinate")
             vts.append((parts[1], parts[2] if len(parts) > 2 else "0"))
+            vt_lines.append(line)
+        elif key == "vn":
+            if len(parts) < 4:
+                raise Corrupt(f"line {lineno}: a 'vn' line needs 3 coordinates")
+            vns.append(parts[1:4])
         elif key == "f":
             k = len(parts) - 1
             if k < 3:
                 raise Corrupt(f"line {lineno}: a face needs at least 3 vertices")
             try:
-                if "/" not in line:
-                    fv, ft = [int(t) for t in parts[1:]], None
-                else:
-                    split = [t.split("/") for t in parts[1:]]
-                    fv = [int(a[0]) for a in split]
-                    ft = [int(a[1]) for a in split if len(a) > 1 and a[1]]
-                    if not ft:
-                        ft = None
-                    elif len(ft) != k:
-                        raise Corrupt(f"line {lineno}: face gives texture indices for some corners only")
+                split = [t.split("/") for t in parts[1:]]
+                fv = [int(a[0]) for a in split]
+                ft = [int(a[1]) for a in split if len(a) > 1 and a[1]]
+                fn = [int(a[2]) for a in split if len(a) > 2 and a[2]]
             except ValueError:
                 raise Corrupt(f"line {lineno}: bad face {line.strip()!r}") from None
-            if "-" in line:  # relative indices count back from the last 'v'/'vt' line so far
+            for got, what in ((ft, "texture"), (fn, "normal")):
+                if got and len(got) != k:
+                    raise Corrupt(f"line {lineno}: face gives {what} indices for some corners only")
+            if "-" in line:  # relative indices count back from the last 'v'/'vt'/'vn' line so far
                 fv = [_obj_relative(i, len(pos), lineno, "vertex") for i in fv]
-                if ft is not None:
-                    ft = [_obj_relative(i, len(vts), lineno, "texture") for i in ft]
+                ft = [_obj_relative(i, len(vts), lineno, "texture") for i in ft]
+                fn = [_obj_relative(i, len(vns), lineno, "normal") for i in fn]
             corner_v.extend(fv)
+            corner_t.extend(ft)
+            corner_n.extend(fn)
             sizes.append(k)
-            textured.append(ft is not None)
-            if ft is not None:
-                corner_t.extend(ft)
-        # vn, vp, l, p, o, g, s, usemtl, mtllib, ...: not needed here
+            textured.append(bool(ft))
+            normaled.append(bool(fn))
+        # vp, l, p, o, g, s, usemtl, mtllib, ...: not needed here
     warnings = []
     if not pos:
         raise MeshIOError(f"{path}: contains no vertices ('v' lines)")
@@ -93,35 +104,63 @@ def read_obj(path, data, merge):
         colors = arr[:, 3:]
     elif max(widths) >= 7:
         warnings.append(AttrNote(f"{path}: vertex colours dropped (only some 'v' lines have them)"))
-    cv = np.array(corner_v, dtype=np.int64) - 1
-    if cv.size and (cv.min() < 0 or cv.max() >= n):
-        bad = int(cv.min() + 1 if cv.min() < 0 else cv.max() + 1)
-        raise Corrupt(f"a face refers to vertex {bad}, but the file has {n} 'v' lines")
+    cv = _indices(corner_v, n, "vertex", "'v'")
     sizes = np.array(sizes, dtype=np.int64)
     if np.all(sizes == 3):  # also a point set: no faces
         faces, polygons = cv.reshape(-1, 3), None
     else:
         polygons = [tuple(q.tolist()) for q in np.split(cv, np.cumsum(sizes)[:-1])]
         faces = triangulate(polygons)
-    uv = None
-    has_t = any(textured)
-    if has_t and not all(textured):
+    corners, uv = Corners(), None
+    if any(textured) and not all(textured):
         warnings.append(AttrNote(f"{path}: UVs dropped (only some faces give texture indices)"))
-    elif has_t:
+    elif any(textured):
         try:
             vt = np.array(vts, dtype=np.float64).reshape(-1, 2)
         except ValueError:
             raise Corrupt("a 'vt' line holds something that is not a number") from None
-        ct = np.array(corner_t, dtype=np.int64) - 1
-        if ct.min() < 0 or ct.max() >= len(vt):
-            bad = int(ct.min() + 1 if ct.min() < 0 else ct.max() + 1)
-            raise Corrupt(f"a face refers to texture coordinate {bad}, but the file has {len(vt)} 'vt' lines")
-        uv = corner_uvs(path, n, cv, vt[ct], merge, warnings)
-    return Mesh(vertices, faces, uv=uv, colors=colors, polygons=polygons, warnings=warnings)
+        ct = _indices(corner_t, len(vt), "texture coordinate", "'vt'")
+        if np.all(np.isfinite(vt)):
+            corners.vt_text, corners.corner_vt = "".join(t + "\n" for t in vt_lines), ct
+            uv = corner_uvs(path, n, cv, vt[ct], True, [])  # None at seams: the corners keep them
+            if merge and uv is None:
+                warnings.append(AttrNote(f"{path}: merge has nothing to do: OBJ UV seams are kept per face corner"))
+        else:
+            warnings.append(AttrNote(f"{path}: UVs dropped (NaN or inf texture coordinates)"))
+    if any(normaled) and not all(normaled):
+        warnings.append(AttrNote(f"{path}: normals dropped (only some faces give normal indices)"))
+    elif any(normaled):
+        try:
+            vn = np.array(vns, dtype=np.float64).reshape(-1, 3)
+        except ValueError:
+            raise Corrupt("a 'vn' line holds something that is not a number") from None
+        if np.all(np.isfinite(vn)):
+            corners.vn, corners.corner_vn = vn, _indices(corner_n, len(vn), "normal", "'vn'")
+        else:
+            warnings.append(AttrNote(f"{path}: normals dropped (NaN or inf in 'vn' lines)"))
+    return Mesh(vertices, faces, uv=uv, colors=colors, polygons=polygons, corners=corners or None,
+                warnings=warnings)
+
+
+def _indices(one_based, count, what, lines):
+    """0-based int64 indices from an OBJ's 1-based ones, each checked against the number of lines."""
+    i = np.array(one_based, dtype=np.int64) - 1
+    if i.size and (i.min() < 0 or i.max() >= count):
+        bad = int(i.min() + 1 if i.min() < 0 else i.max() + 1)
+        raise Corrupt(f"a face refers to {what} {bad}, but the file has {count} {lines} lines")
+    return i
 
 
 def write_obj(path, d, float32, normals, notes):
+    """Write an OBJ: positions, then the corners' ``vt`` lines (verbatim) and ``vn`` lines, then faces
+    whose corners carry ``v[/vt][/vn]`` indices.
+
+    Normals, first found: ``d.corners.vn`` with its corner indices (as given,
+    e.g. transformed by the deformation), ``d.normals`` per vertex, or with
+    ``normals`` area-weighted ones recomputed from the positions.
+    """
     f = float_format(float32)
+    c = d.corners
     with atomic_write(path, "w") as fh:
         fh.write(f"# written by gcdeform\n# {len(d.vertices)} vertices, {d.n_faces} faces\n")
         vcols = positions(d, float32)
@@ -132,23 +171,34 @@ def write_obj(path, d, float32, normals, notes):
             vcols = np.column_stack((vcols.astype(np.float64), d.colors[:, :3] / 255.0))
             vfmt += " %.6g %.6g %.6g"
         np.savetxt(fh, vcols, fmt=vfmt)
-        if d.uv is not None:
-            np.savetxt(fh, d.uv.astype(np.float32) if float32 else d.uv, fmt=f"vt {f} {f}")
-        has_n = normals and d.n_faces > 0
-        if has_n:
-            np.savetxt(fh, vertex_normals(d.vertices, d.triangles()), fmt="vn %.9g %.9g %.9g")
         drop_notes(notes, path, "OBJ", quality=d.quality)
+        vt_of, vn_of = None, None  # per corner: the vt / vn index (0-based) of each face corner, or None
+        if c is not None and c.corner_vt is not None and d.n_faces:
+            fh.write(c.vt_text)
+            vt_of = c.corner_vt
+        elif d.uv is not None:
+            np.savetxt(fh, d.uv.astype(np.float32) if float32 else d.uv, fmt=f"vt {f} {f}")
+            vt_of = "vertex"
+        vn = None
+        if d.n_faces and c is not None and c.corner_vn is not None:
+            vn, vn_of = c.vn, c.corner_vn
+        elif d.n_faces and d.normals is not None:
+            vn, vn_of = d.normals, "vertex"
+        elif d.n_faces and normals:
+            vn, vn_of = vertex_normals(d.vertices, d.triangles()), "vertex"
+        if vn is not None:
+            np.savetxt(fh, vn, fmt=f"vn {f} {f} {f}")
         if d.n_faces == 0:
             return
-        if d.uv is not None and has_n:
-            reps, corner = 3, "%d/%d/%d"
-        elif d.uv is not None:
-            reps, corner = 2, "%d/%d"
-        elif has_n:
-            reps, corner = 2, "%d//%d"
-        else:
-            reps, corner = 1, "%d"
+        flat = np.concatenate([np.asarray(q, np.int64) for q in d.polygons]) if d.polygons is not None \
+            else d.faces.reshape(-1)
+        cols = [flat] + [flat if isinstance(of, str) else of for of in (vt_of, vn_of) if of is not None]
+        corner = {(False, False): "%d", (True, False): "%d/%d", (False, True): "%d//%d",
+                  (True, True): "%d/%d/%d"}[vt_of is not None, vn_of is not None]
+        table = np.column_stack(cols) + 1
         if d.polygons is None:
-            np.savetxt(fh, np.repeat(d.faces + 1, reps, axis=1), fmt="f " + " ".join([corner] * 3))
+            np.savetxt(fh, table.reshape(len(d.faces), -1), fmt="f " + " ".join([corner] * 3))
         else:
-            text_polys(fh, "f ", d.polygons, lambda i: corner % ((i + 1,) * reps))
+            ends = np.cumsum([len(q) for q in d.polygons])
+            for e, q in zip(ends, d.polygons, strict=True):
+                fh.write("f " + " ".join(corner % tuple(r) for r in table[e - len(q):e]) + "\n")
