@@ -356,6 +356,39 @@ def bench_cli():
               f"reading the bind once takes {t_read:.2f} s")
 
 
+def bench_normals():
+    """apply with normals moved by cof(J) against apply without: a sphere mesh of ~100k vertices with one
+    normal per vertex (OBJ ``v//vn``) in a 1,280-face cage, one pose, from an in-memory (page cache) bind."""
+    import tempfile
+
+    from gcdeform.io import write_mesh
+
+    s = trimesh.creation.icosphere(7, radius=0.8)  # 163,842 vertices
+    v, f = np.asarray(s.vertices), np.asarray(s.faces)
+    cage = trimesh.creation.icosphere(3)
+    cv, cf = np.asarray(cage.vertices), np.asarray(cage.faces)
+    with tempfile.TemporaryDirectory() as d:
+        lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in v]
+        lines += [f"vn {x:.17g} {y:.17g} {z:.17g}" for x, y, z in v / np.linalg.norm(v, axis=1, keepdims=True)]
+        lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in f + 1]
+        with open(f"{d}/m.obj", "w") as fh:
+            fh.write("\n".join(lines) + "\n")
+        write_mesh(f"{d}/cage.obj", cv, faces=cf)
+        write_mesh(f"{d}/pose.obj", cv + 0.05 * np.sin(3 * cv[:, [1, 2, 0]]), faces=cf)
+        gcdeform.bind_file(f"{d}/m.obj", f"{d}/cage.obj", f"{d}/b.npz")
+        runs = {mode: partial(gcdeform.apply_files, f"{d}/b.npz", [f"{d}/pose.obj"], f"{d}/o_{mode}.npy"
+                              if mode == "none" else f"{d}/o_{mode}.obj", normals=None if mode == "none" else mode)
+                for mode in ("none", "drop", "jacobian")}
+        for fn in runs.values():
+            fn()
+        t = {mode: best_time(fn) for mode, fn in runs.items()}
+    extra = t["jacobian"] - t["drop"]
+    print(f"normals: apply of {len(v)} vertices x {len(cf)} faces, 1 pose: positions only (.npy) {t['none']:.3f} s, "
+          f"OBJ without normals {t['drop']:.3f} s, OBJ with normals by cof(J) {t['jacobian']:.3f} s "
+          f"(+{extra:.3f} s for the normals, {len(v) * len(cf) / extra / 1e6:.0f}"
+          " M pairs/s)")
+
+
 def main():
     bench_first_touch()
     bench_bind()
@@ -364,6 +397,7 @@ def main():
     bench_2d()
     bench_deform()
     bench_apply()
+    bench_normals()
     bench_check()
     bench_cli()
     bench_small_jobs()

@@ -606,11 +606,14 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
     from .io import write_mesh
 
     faces, extra = _output_faces(b), b.extra
-    moved = _moved_normals(b, stack, rows, run) if normals == "jacobian" else None
+    # per-corner normals go to OBJ only (other formats note the drop): no Jacobians for a group without one
+    wanted = normals == "jacobian" and any(os.path.splitext(x)[1].lower() == ".obj" for x in names)
+    moved = _moved_normals(b, stack, rows, run) if wanted else None
     given = (extra["mesh_vn"], extra["mesh_corner_vn"]) if normals == "keep" else None
     for k, (name, pos) in enumerate(zip(names, _with_z(positions, b.mesh_vertices), strict=True)):
-        if moved is not None:
-            given = (_fill_undefined_normals(run, b, moved[0][k], moved[2], pos), moved[1])
+        if normals == "jacobian":  # to a format without per-corner normals, the file's: dropped, with a note
+            given = (_fill_undefined_normals(run, b, moved[0][k], moved[2], pos), moved[1]) \
+                if name.lower().endswith(".obj") else (extra["mesh_vn"], extra["mesh_corner_vn"])
         corners = _corners(b, given)
         recompute = normals == "recompute" or (normals == "auto" and _stores_normals(name))
         run.warn(write_mesh(name, pos, faces=faces, uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"),
