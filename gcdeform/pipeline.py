@@ -519,8 +519,10 @@ def _pose_groups(budget, k, n, d, normals=0):
 
 
 def _normal_count(b, normals):
-    """How many normals a pose moves (one per position and ``vn`` pair), for the pose groups' sizes."""
-    return len(b.extra["mesh_corner_vn"]) if normals == "jacobian" else 0
+    """How many normals a pose moves (at most one per corner or vertex), for the pose groups' sizes."""
+    if normals != "jacobian":
+        return 0
+    return len(b.extra["mesh_corner_vn"]) if "mesh_corner_vn" in b.extra else b.points
 
 
 def _jacobian_rows(budget, poses):
@@ -533,13 +535,17 @@ def _jacobian_rows(budget, poses):
 NORMALS = ("jacobian", "recompute", "keep", "drop")
 
 
+def _has_normals(b):
+    return "mesh_corner_vn" in b.extra or "mesh_normals" in b.extra
+
+
 def _normals_mode(normals, b):
     """The normals option checked against what the bind holds: None means the default (see :func:`apply_files`)."""
     if normals is None:
-        return "jacobian" if "mesh_corner_vn" in b.extra else "auto"
+        return "jacobian" if _has_normals(b) else "auto"
     if normals not in NORMALS:
         raise OptionError(f"unknown normals mode {normals!r}; choose from {', '.join(NORMALS)}")
-    if normals in ("jacobian", "keep") and "mesh_corner_vn" not in b.extra:
+    if normals in ("jacobian", "keep") and not _has_normals(b):
         raise OptionError(f"normals {normals!r}: the bound mesh has no normals to "
                           f"{'move' if normals == 'jacobian' else normals}; use recompute or drop", reason="normals")
     return normals
@@ -574,18 +580,22 @@ def _moved_normals(b, stack, rows, run):
     from .normals import transform_normals
 
     e, d = b.extra, b.dim
-    corner_v = e["mesh_polygon_corners"] if "mesh_polygon_sizes" in e else b.mesh_faces.reshape(-1)
-    pairs, corner_pair = np.unique(np.column_stack((corner_v, e["mesh_corner_vn"])), axis=0, return_inverse=True)
-    at, vn = pairs[:, 0], e["mesh_vn"][pairs[:, 1]]
+    if "mesh_normals" in e:  # one per vertex
+        at, vn, corner_pair = np.arange(b.points), e["mesh_normals"], None
+    else:
+        corner_v = e["mesh_polygon_corners"] if "mesh_polygon_sizes" in e else b.mesh_faces.reshape(-1)
+        pairs, corner_pair = np.unique(np.column_stack((corner_v, e["mesh_corner_vn"])), axis=0,
+                                       return_inverse=True)
+        at, vn, corner_pair = pairs[:, 0], e["mesh_vn"][pairs[:, 1]], corner_pair.reshape(-1)
     pts = np.ascontiguousarray(b.mesh_vertices[:, :d])
-    out = np.empty((len(stack), len(pairs), 3))
+    out = np.empty((len(stack), len(at), 3))
     ef, on = e.get("exit_face"), e.get("on_surface")
-    for s, t in ranges(len(pairs), rows):  # pairs are sorted by vertex: a chunk is a run of vertices
+    for s, t in ranges(len(at), rows):  # pairs are sorted by vertex: a chunk is a run of vertices
         v = at[s:t]
         jac = jacobians_kind(b.kind, pts[v], b.cage_vertices, b.cage_faces, stack,
                              exit_face=None if ef is None else ef[v], on_surface=None if on is None else on[v])
         out[:, s:t] = transform_normals(jac, vn[s:t])
-    return out, corner_pair.reshape(-1), at
+    return out, corner_pair, at
 
 
 def _fill_undefined_normals(run, b, normals, at, pos):
@@ -606,18 +616,22 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
     from .io import write_mesh
 
     faces, extra = _output_faces(b), b.extra
-    # per-corner normals go to OBJ only (other formats note the drop): no Jacobians for a group without one
-    wanted = normals == "jacobian" and any(os.path.splitext(x)[1].lower() == ".obj" for x in names)
-    moved = _moved_normals(b, stack, rows, run) if wanted else None
-    given = (extra["mesh_vn"], extra["mesh_corner_vn"]) if normals == "keep" else None
+    per_vertex = "mesh_normals" in extra
+    stores = (".obj", ".ply") if per_vertex else (".obj",)  # where the bind's kind of normals can go
+    wanted = normals == "jacobian" and any(os.path.splitext(x)[1].lower() in stores for x in names)
+    moved = _moved_normals(b, stack, rows, run) if wanted else None  # no Jacobians when no output takes them
     for k, (name, pos) in enumerate(zip(names, _with_z(positions, b.mesh_vertices), strict=True)):
-        if normals == "jacobian":  # to a format without per-corner normals, the file's: dropped, with a note
-            given = (_fill_undefined_normals(run, b, moved[0][k], moved[2], pos), moved[1]) \
-                if name.lower().endswith(".obj") else (extra["mesh_vn"], extra["mesh_corner_vn"])
-        corners = _corners(b, given)
+        vectors = None  # the normals to write: per vertex, or (vn, corner_vn) per corner
+        if normals == "keep" or (normals == "jacobian" and os.path.splitext(name)[1].lower() not in stores):
+            vectors = extra["mesh_normals"] if per_vertex else (extra["mesh_vn"], extra["mesh_corner_vn"])
+            # a format that cannot store them drops them, noted
+        elif normals == "jacobian":
+            filled = _fill_undefined_normals(run, b, moved[0][k], moved[2], pos)
+            vectors = filled if per_vertex else (filled, moved[1])
         recompute = normals == "recompute" or (normals == "auto" and _stores_normals(name))
         run.warn(write_mesh(name, pos, faces=faces, uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"),
-                            float32=float32, normals=recompute, corners=corners))
+                            float32=float32, normals=recompute, corners=_corners(b, None if per_vertex else vectors),
+                            point_normals=vectors if per_vertex else None))
 
 
 def _stored_chunks(b, rows):

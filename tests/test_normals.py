@@ -202,3 +202,45 @@ def test_bind_files_with_bad_corner_members_are_refused(scene, tmp_path):
     np.savez(tmp_path / "lone.npz", **lone)
     with pytest.raises(BindFileError, match="together"):
         bindfile.load(tmp_path / "lone.npz")
+
+
+@pytest.mark.parametrize("point_set", [False, True])
+def test_ply_vertex_normals_follow_the_map(scene, tmp_path, point_set):
+    """PLY nx ny nz, on a mesh and on a point cloud: rotated by a similarity, and under a general pose
+    the normal of the image of the tangent plane (finite differences of the map)."""
+    d = scene["dir"]
+    v, f = scene["v"], scene["f"]
+    n = v / np.linalg.norm(v, axis=1, keepdims=True)
+    from plyfile import PlyData, PlyElement
+
+    rows = np.empty(len(v), dtype=[(k, "f8") for k in ("x", "y", "z", "nx", "ny", "nz")])
+    for j, k in enumerate(("x", "y", "z")):
+        rows[k], rows["n" + k] = v[:, j], n[:, j]
+    elements = [PlyElement.describe(rows, "vertex")]
+    if not point_set:
+        faces = np.empty(len(f), dtype=[("vertex_indices", "i4", (3,))])
+        faces["vertex_indices"] = f
+        elements.append(PlyElement.describe(faces, "face"))
+    PlyData(elements).write(str(tmp_path / "m.ply"))
+    gcdeform.bind_file(tmp_path / "m.ply", d / "cage.obj", tmp_path / "b.npz")
+    gcdeform.apply_files(tmp_path / "b.npz", [d / "similar.obj", d / "bent.obj"], str(tmp_path / "o_{stem}.ply"))
+    got = PlyData.read(str(tmp_path / "o_similar.ply"))["vertex"]
+    moved = np.column_stack([got[k] for k in ("nx", "ny", "nz")])
+    assert np.abs(moved - n @ scene["r"].T).max() < 1e-12
+    got = PlyData.read(str(tmp_path / "o_bent.ply"))["vertex"]
+    moved = np.column_stack([got[k] for k in ("nx", "ny", "nz")])
+    bent, h = read_mesh(d / "bent.obj").vertices, 1e-5
+    for i in np.random.default_rng(5).choice(len(v), 25, replace=False):
+        t1 = np.cross(n[i], [1.0, 0.0, 0.0] if abs(n[i, 0]) < 0.9 else [0.0, 1.0, 0.0])
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(n[i], t1)
+        pts = v[i] + h * np.array([t1, -t1, t2, -t2])
+        y = gcdeform.deform(*gcdeform.green_coordinates(pts, scene["cv"], scene["cf"]), scene["cv"], bent,
+                            scene["cf"])
+        want = np.cross(y[0] - y[1], y[2] - y[3])
+        assert np.abs(moved[i] - want / np.linalg.norm(want)).max() < 1e-6
+    # the .obj of a per-vertex bind takes them too (v//v corners)
+    gcdeform.apply_files(tmp_path / "b.npz", [d / "similar.obj"], tmp_path / "o.obj")
+    if not point_set:
+        m = read_mesh(tmp_path / "o.obj")
+        assert np.abs(m.corners.vn - n @ scene["r"].T).max() < 1e-12

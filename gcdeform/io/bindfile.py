@@ -38,7 +38,8 @@ Per face corner (an OBJ's ``f v/vt/vn``; corners in the order of
 polygons): ``mesh_vt_text`` (B,) u1, the file's ``vt`` lines as UTF-8 bytes,
 written back verbatim, with ``mesh_corner_vt`` (C,) i8, each corner's ``vt``
 line; ``mesh_vn`` (Q,3) f8, the file's normals, with ``mesh_corner_vn`` (C,)
-i8. ``apply`` moves the normals by the deformation (``cof(J) n``).
+i8. Per vertex: ``mesh_normals`` (N,3) f8 (a PLY's ``nx ny nz``). ``apply``
+moves the normals by the deformation (``cof(J) n``).
 
 *Version rule.* Members added without changing what the required ones mean
 are optional and keep ``format_version`` 1 (the per-corner members above came
@@ -78,7 +79,7 @@ REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mes
             "cage_vertices", "cage_faces", "mesh_sha256", "cage_sha256")
 LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped", "mesh_polygon_sizes", "mesh_polygon_corners")
 CORNERS = ("mesh_vt_text", "mesh_corner_vt", "mesh_vn", "mesh_corner_vn")
-ATTRIBUTES = ("mesh_uv", "mesh_colors") + CORNERS
+ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals") + CORNERS
 OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION
 
 
@@ -184,6 +185,8 @@ def from_mesh(phi, psi, where, mesh, cage_vertices, cage_faces, *, kind="green",
     if c is not None and c.corner_vn is not None:
         extra["mesh_vn"] = np.asarray(c.vn, dtype=np.float64).reshape(-1, 3)
         extra["mesh_corner_vn"] = np.asarray(c.corner_vn, dtype=np.int64)
+    elif mesh.normals is not None:
+        extra["mesh_normals"] = np.asarray(mesh.normals, dtype=np.float64)
     return Bind(phi=phi, psi=psi, mesh_vertices=mesh.vertices, mesh_faces=mesh.faces, kind=kind,
                 cage_vertices=cage_vertices, cage_faces=cage_faces, mesh_source=mesh_source,
                 cage_source=cage_source, extra=extra)
@@ -364,6 +367,9 @@ def _validate(path, b, data):
             sizes.sum() != len(corners) or (corners.size and (corners.min() < 0 or corners.max() >= n)))):
         raise BindFileError(f"{path}: mesh_polygon_sizes / mesh_polygon_corners are inconsistent")
     _validate_corners(path, b, len(corners) if corners is not None else b.mesh_faces.size)
+    nrm = b.extra.get("mesh_normals")
+    if nrm is not None and (nrm.shape != (n, 3) or nrm.dtype.kind != "f" or not np.all(np.isfinite(nrm))):
+        raise BindFileError(f"{path}: mesh_normals must be finite ({n}, 3) floats")
     ef = b.extra.get("exit_face")
     if ef is not None and ef.size and (ef.min() < -1 or ef.max() >= t):
         raise BindFileError(f"{path}: exit_face holds indices outside the cage's {t} faces")

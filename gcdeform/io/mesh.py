@@ -308,7 +308,7 @@ def _load(path, merge, attributes=True):
         raise MeshIOError(f"{p}: cannot read {ext[1:].upper()} file: {one_line(exc)}") from None
     mesh.source, mesh.format = p, ext
     if not attributes:
-        mesh.uv = mesh.colors = mesh.quality = None
+        mesh.uv = mesh.colors = mesh.quality = mesh.corners = mesh.normals = None
         mesh.warnings = [w for w in mesh.warnings if not isinstance(w, AttrNote)]
     return _finish(p, mesh)
 
@@ -341,6 +341,9 @@ def _finish(path, mesh):
     if mesh.quality is not None:
         q = np.ascontiguousarray(mesh.quality, dtype=np.float64).reshape(-1)
         mesh.quality = q if q.shape == (n,) else None
+    if mesh.normals is not None:
+        nrm = np.ascontiguousarray(mesh.normals, dtype=np.float64)
+        mesh.normals = nrm if nrm.shape == (n, 3) else None
     return mesh
 
 
@@ -401,7 +404,10 @@ def _prepare_normals(path, data, corners, point_normals, notes):
         pn = np.ascontiguousarray(point_normals, dtype=np.float64)
         if pn.shape != (n, 3) or not np.all(np.isfinite(pn)):
             raise MeshIOError(f"{path}: normals must be finite with shape ({n}, 3), got {pn.shape}")
-        data.normals = pn
+        if ext_of(path) in (".obj", ".ply"):
+            data.normals = pn
+        else:
+            notes.append(f"{path}: {ext_of(path)[1:].upper()} normals are not written from the given ones; dropped")
     if not corners:
         return
     count = sum(len(q) for q in data.polygons) if data.polygons is not None else data.faces.size

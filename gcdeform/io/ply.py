@@ -8,6 +8,7 @@ names onto PLY properties and checks what it gets:
 * UVs ``texture_u texture_v`` / ``s t`` / ``u v`` / ``texture_s texture_t``,
   or per-face ``texcoord`` lists (per corner, see :func:`corner_uvs`);
 * MeshLab's per-vertex ``quality``;
+* per-vertex normals ``nx ny nz`` (moved by the deformation on apply);
 * faces ``vertex_indices`` (or ``vertex_index``) of the ``face`` element:
   any mix of polygon sizes; polygons are kept and triangulated by
   :func:`triangulate`.  Indices must be integers in range.
@@ -82,7 +83,14 @@ def read_ply(path, merge):
         else:
             uv = corner_uvs(path, n, corner_v, corner_uv, merge, notes)
     quality = vert["quality"].astype(np.float64) if "quality" in vert else None
-    return Mesh(vertices, faces, uv=uv, colors=colors, quality=quality, polygons=polygons, warnings=notes)
+    normals = None
+    if all(k in vert for k in ("nx", "ny", "nz")):
+        normals = np.column_stack([vert[k].astype(np.float64) for k in ("nx", "ny", "nz")])
+        if not np.all(np.isfinite(normals)):
+            notes.append(AttrNote(f"{path}: normals dropped (NaN or inf in nx ny nz)"))
+            normals = None
+    return Mesh(vertices, faces, uv=uv, colors=colors, quality=quality, polygons=polygons, normals=normals,
+                warnings=notes)
 
 
 def _read_elements(path):
@@ -199,7 +207,7 @@ def _indices(values, sizes, n):
 def write_ply(path, d, float32, normals, notes):
     real = "f4" if float32 else "f8"
     fields = [("x", real), ("y", real), ("z", real)]
-    has_n = normals and d.n_faces > 0
+    has_n = d.normals is not None or (normals and d.n_faces > 0)
     if has_n:
         fields += [("nx", real), ("ny", real), ("nz", real)]
     cnames = ("red", "green", "blue", "alpha")
@@ -213,7 +221,7 @@ def write_ply(path, d, float32, normals, notes):
     for j, k in enumerate("xyz"):
         vert[k] = d.vertices[:, j]
     if has_n:
-        nrm = vertex_normals(d.vertices, d.triangles())
+        nrm = d.normals if d.normals is not None else vertex_normals(d.vertices, d.triangles())
         for j, k in enumerate(("nx", "ny", "nz")):
             vert[k] = nrm[:, j]
     if d.colors is not None:
