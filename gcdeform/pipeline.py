@@ -620,6 +620,9 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
     stores = (".obj", ".ply") if per_vertex else (".obj",)  # where the bind's kind of normals can go
     wanted = normals == "jacobian" and any(os.path.splitext(x)[1].lower() in stores for x in names)
     moved = _moved_normals(b, stack, rows, run) if wanted else None  # no Jacobians when no output takes them
+    lines = None
+    if "mesh_obj_lines" in extra:
+        lines = (extra["mesh_obj_lines"].tobytes().decode("utf-8").split("\n")[:-1], extra["mesh_obj_lines_before"])
     for k, (name, pos) in enumerate(zip(names, _with_z(positions, b.mesh_vertices), strict=True)):
         vectors = None  # the normals to write: per vertex, or (vn, corner_vn) per corner
         if normals == "keep" or (normals == "jacobian" and os.path.splitext(name)[1].lower() not in stores):
@@ -631,7 +634,7 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
         recompute = normals == "recompute" or (normals == "auto" and _stores_normals(name))
         run.warn(write_mesh(name, pos, faces=faces, uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"),
                             float32=float32, normals=recompute, corners=_corners(b, None if per_vertex else vectors),
-                            point_normals=vectors if per_vertex else None))
+                            point_normals=vectors if per_vertex else None, obj_lines=lines))
 
 
 def _stored_chunks(b, rows):

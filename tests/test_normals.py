@@ -244,3 +244,28 @@ def test_ply_vertex_normals_follow_the_map(scene, tmp_path, point_set):
     if not point_set:
         m = read_mesh(tmp_path / "o.obj")
         assert np.abs(m.corners.vn - n @ scene["r"].T).max() < 1e-12
+
+
+def test_obj_groups_materials_and_smoothing_stay_in_place(tmp_path):
+    v, f = gcdeform.unit_cube()
+    x = 0.3 + 0.4 * v
+    quads = [[0, 1, 3, 2], [4, 6, 7, 5]]  # two of the cube's faces as quads, the rest triangles
+    body = ["mtllib box.mtl", "o box", "g top", "usemtl red", "s 1"]
+    body += [f"v {a:.17g} {b:.17g} {c:.17g}" for a, b, c in x]
+    body += ["f " + " ".join(str(i + 1) for i in q) for q in quads]
+    body += ["g rest", "usemtl blue", "s off"]
+    body += ["f " + " ".join(str(i + 1) for i in t) for t in f[4:]]
+    body += ["l 1 2 4", "p 8", "l -1 -2"]
+    (tmp_path / "m.obj").write_text("\n".join(body) + "\n")
+    write_mesh(tmp_path / "cage.obj", 2 * v - 0.5, faces=f)
+    write_mesh(tmp_path / "pose.obj", 3 * v, faces=f)
+    r = gcdeform.bind_file(tmp_path / "m.obj", tmp_path / "cage.obj", tmp_path / "b.npz")
+    assert any("relative indices dropped" in w for w in r.warnings)
+    gcdeform.apply_files(tmp_path / "b.npz", [tmp_path / "pose.obj"], tmp_path / "o.obj")
+    out = [ln for ln in (tmp_path / "o.obj").read_text().splitlines() if ln and ln.split()[0] not in ("v", "vn", "#")]
+    want = [ln for ln in body if ln.split()[0] != "v" and ln != "l -1 -2"]
+    def plain(ln):  # a face's v indices (the output adds //vn: recomputed normals)
+        return "f " + " ".join(c.split("/")[0] for c in ln.split()[1:]) if ln.startswith("f ") else ln
+    assert [plain(ln) for ln in out] == want, "statements and faces in the file's order"
+    r = gcdeform.apply_files(tmp_path / "b.npz", [tmp_path / "pose.obj"], tmp_path / "o.ply")
+    assert any("groups, materials" in w for w in r.warnings)

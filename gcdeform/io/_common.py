@@ -51,6 +51,8 @@ class Mesh:
                vertices (``faces == triangulate(polygons)``), else None
     corners  : :class:`Corners` (OBJ texture and normal indices per face corner) or None
     normals  : (N,3) float64 per-vertex normals (PLY ``nx ny nz``) or None
+    obj_lines : an OBJ's other statements kept verbatim, ``(lines, before)``: each line
+               (``o g s usemtl mtllib l p``) and the face it precedes (F for trailing ones)
     source   : the path read
     format   : the extension, e.g. ``".obj"``
     warnings : notes about data that was dropped or combined (for the CLI to print)
@@ -64,6 +66,7 @@ class Mesh:
     polygons: list | None = None
     corners: Corners | None = None
     normals: np.ndarray | None = None
+    obj_lines: tuple | None = None
     source: str = ""
     format: str = ""
     warnings: list = field(default_factory=list)
@@ -248,6 +251,7 @@ class OutMesh:
     quality: np.ndarray | None
     corners: Corners | None = None  # per-corner UVs / normals (OBJ)
     normals: np.ndarray | None = None  # (N,3) per-vertex normals to write as they are
+    obj_lines: tuple | None = None  # (lines, face each precedes): OBJ statements written back verbatim
 
     @property
     def n_faces(self):

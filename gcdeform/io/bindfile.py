@@ -39,7 +39,10 @@ polygons): ``mesh_vt_text`` (B,) u1, the file's ``vt`` lines as UTF-8 bytes,
 written back verbatim, with ``mesh_corner_vt`` (C,) i8, each corner's ``vt``
 line; ``mesh_vn`` (Q,3) f8, the file's normals, with ``mesh_corner_vn`` (C,)
 i8. Per vertex: ``mesh_normals`` (N,3) f8 (a PLY's ``nx ny nz``). ``apply``
-moves the normals by the deformation (``cof(J) n``).
+moves the normals by the deformation (``cof(J) n``). An OBJ's other
+statements (``o g s usemtl mtllib l p``): ``mesh_obj_lines`` (B,) u1, the
+lines as UTF-8 bytes, newline-terminated, and ``mesh_obj_lines_before`` (D,)
+i8, the face (polygon) each precedes (the face count for trailing ones).
 
 *Version rule.* Members added without changing what the required ones mean
 are optional and keep ``format_version`` 1 (the per-corner members above came
@@ -79,7 +82,7 @@ REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mes
             "cage_vertices", "cage_faces", "mesh_sha256", "cage_sha256")
 LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped", "mesh_polygon_sizes", "mesh_polygon_corners")
 CORNERS = ("mesh_vt_text", "mesh_corner_vt", "mesh_vn", "mesh_corner_vn")
-ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals") + CORNERS
+ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals", "mesh_obj_lines", "mesh_obj_lines_before") + CORNERS
 OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION
 
 
@@ -187,6 +190,10 @@ def from_mesh(phi, psi, where, mesh, cage_vertices, cage_faces, *, kind="green",
         extra["mesh_corner_vn"] = np.asarray(c.corner_vn, dtype=np.int64)
     elif mesh.normals is not None:
         extra["mesh_normals"] = np.asarray(mesh.normals, dtype=np.float64)
+    if mesh.obj_lines is not None:
+        extra["mesh_obj_lines"] = np.frombuffer("".join(ln + "\n" for ln in mesh.obj_lines[0]).encode("utf-8"),
+                                                dtype=np.uint8)
+        extra["mesh_obj_lines_before"] = np.asarray(mesh.obj_lines[1], dtype=np.int64)
     return Bind(phi=phi, psi=psi, mesh_vertices=mesh.vertices, mesh_faces=mesh.faces, kind=kind,
                 cage_vertices=cage_vertices, cage_faces=cage_faces, mesh_source=mesh_source,
                 cage_source=cage_source, extra=extra)
@@ -367,6 +374,13 @@ def _validate(path, b, data):
             sizes.sum() != len(corners) or (corners.size and (corners.min() < 0 or corners.max() >= n)))):
         raise BindFileError(f"{path}: mesh_polygon_sizes / mesh_polygon_corners are inconsistent")
     _validate_corners(path, b, len(corners) if corners is not None else b.mesh_faces.size)
+    text, before = b.extra.get("mesh_obj_lines"), b.extra.get("mesh_obj_lines_before")
+    if (text is None) != (before is None) or (text is not None and (
+            text.ndim != 1 or text.dtype != np.uint8 or before.dtype.kind != "i"
+            or before.shape != (int(np.count_nonzero(text == ord("\n"))),)
+            or (before.size and (before.min() < 0 or before.max() > (len(sizes) if sizes is not None
+                                                                       else len(b.mesh_faces)))))):
+        raise BindFileError(f"{path}: mesh_obj_lines / mesh_obj_lines_before are inconsistent")
     nrm = b.extra.get("mesh_normals")
     if nrm is not None and (nrm.shape != (n, 3) or nrm.dtype.kind != "f" or not np.all(np.isfinite(nrm))):
         raise BindFileError(f"{path}: mesh_normals must be finite ({n}, 3) floats")

@@ -234,7 +234,7 @@ def read_cage_stack(path):
 
 
 def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
-               float32=False, normals=False, corners=None, point_normals=None):
+               float32=False, normals=False, corners=None, point_normals=None, obj_lines=None):
     """Write a mesh or point set; the format comes from the extension.
 
     vertices : (N,3) float ((N,2) is padded with z = 0, noted)
@@ -260,6 +260,9 @@ def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
                and drop them, noted (``uv`` still gives their per-vertex UVs).
     point_normals : (N,3) per-vertex normals written as given (OBJ ``vn``, PLY
                ``nx ny nz``), instead of recomputed ones.
+    obj_lines : ``(lines, before)`` (:attr:`Mesh.obj_lines`): OBJ statements (groups,
+               materials, smoothing groups, lines, points) written verbatim before
+               the faces they preceded; other formats note that they drop them.
 
     ``.npy`` and ``.xyz`` hold positions only.  Whatever a format cannot hold
     is dropped and named in the returned list of one-line notes.  The write is
@@ -272,6 +275,12 @@ def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
     notes = []
     data = _prepare_write(p, vertices, faces, uv, colors, quality, notes)
     _prepare_normals(p, data, corners, point_normals, notes)
+    if obj_lines is not None and len(obj_lines[0]):
+        if ext == ".obj":
+            data.obj_lines = obj_lines
+        else:
+            notes.append(f"{p}: {ext[1:].upper()} has no place for the OBJ's groups, materials and smoothing "
+                         "groups; dropped")
     writer = _WRITERS[ext]
     try:
         writer(p, data, bool(float32), bool(normals), notes)
@@ -308,7 +317,7 @@ def _load(path, merge, attributes=True):
         raise MeshIOError(f"{p}: cannot read {ext[1:].upper()} file: {one_line(exc)}") from None
     mesh.source, mesh.format = p, ext
     if not attributes:
-        mesh.uv = mesh.colors = mesh.quality = mesh.corners = mesh.normals = None
+        mesh.uv = mesh.colors = mesh.quality = mesh.corners = mesh.normals = mesh.obj_lines = None
         mesh.warnings = [w for w in mesh.warnings if not isinstance(w, AttrNote)]
     return _finish(p, mesh)
 

@@ -43,6 +43,7 @@ def read_obj(path, data, merge):
     pos, vts, vt_lines, vns = [], [], [], []
     corner_v, corner_t, corner_n, sizes = [], [], [], []  # flat 1-based indices as written, corners per face
     textured, normaled = [], []  # per face: gives texture / normal indices
+    kept, kept_before, dropped = [], [], 0  # statements written back verbatim, the face each precedes
     for lineno, line in enumerate(text.splitlines(), 1):
         parts = line.split()
         if not parts:
@@ -85,7 +86,13 @@ def read_obj(path, data, merge):
             sizes.append(k)
             textured.append(bool(ft))
             normaled.append(bool(fn))
-        # vp, l, p, o, g, s, usemtl, mtllib, ...: not needed here
+        elif key in _KEPT:
+            if key in ("l", "p") and "-" in line:  # relative indices count from where the line was
+                dropped += 1
+                continue
+            kept.append(line)
+            kept_before.append(len(sizes))
+        # vp, comments, free-form geometry, ...: not needed here
     warnings = []
     if not pos:
         raise MeshIOError(f"{path}: contains no vertices ('v' lines)")
@@ -138,8 +145,15 @@ def read_obj(path, data, merge):
             corners.vn, corners.corner_vn = vn, _indices(corner_n, len(vn), "normal", "'vn'")
         else:
             warnings.append(AttrNote(f"{path}: normals dropped (NaN or inf in 'vn' lines)"))
+    if dropped:
+        warnings.append(AttrNote(f"{path}: {dropped} 'l'/'p' line(s) with relative indices dropped"))
+    obj_lines = (kept, np.array(kept_before, dtype=np.int64)) if kept else None
     return Mesh(vertices, faces, uv=uv, colors=colors, polygons=polygons, corners=corners or None,
-                warnings=warnings)
+                obj_lines=obj_lines, warnings=warnings)
+
+
+#: statements kept verbatim, in place among the faces: grouping, materials, smoothing, lines and points
+_KEPT = frozenset(("o", "g", "s", "usemtl", "mtllib", "l", "p"))
 
 
 def _indices(one_based, count, what, lines):
@@ -196,9 +210,18 @@ def write_obj(path, d, float32, normals, notes):
         corner = {(False, False): "%d", (True, False): "%d/%d", (False, True): "%d//%d",
                   (True, True): "%d/%d/%d"}[vt_of is not None, vn_of is not None]
         table = np.column_stack(cols) + 1
-        if d.polygons is None:
-            np.savetxt(fh, table.reshape(len(d.faces), -1), fmt="f " + " ".join([corner] * 3))
-        else:
-            ends = np.cumsum([len(q) for q in d.polygons])
-            for e, q in zip(ends, d.polygons, strict=True):
-                fh.write("f " + " ".join(corner % tuple(r) for r in table[e - len(q):e]) + "\n")
+        lines, before = d.obj_lines if d.obj_lines is not None else ([], np.zeros(0, np.int64))
+        at = {}  # face index -> the statements written just before it
+        for ln, i in zip(lines, before, strict=True):
+            at.setdefault(min(int(i), d.n_faces), []).append(ln + "\n")
+        cuts = np.unique(np.concatenate((before, [0, d.n_faces])).clip(0, d.n_faces))
+        sizes = np.array([len(q) for q in d.polygons]) if d.polygons is not None else np.full(d.n_faces, 3)
+        starts = np.concatenate(([0], np.cumsum(sizes)))
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):  # faces a..b-1, after the statements before face a
+            fh.writelines(at.get(int(a), ()))
+            if d.polygons is None:
+                np.savetxt(fh, table[3 * a:3 * b].reshape(b - a, -1), fmt="f " + " ".join([corner] * 3))
+            else:
+                for q in range(a, b):
+                    fh.write("f " + " ".join(corner % tuple(r) for r in table[starts[q]:starts[q + 1]]) + "\n")
+        fh.writelines(at.get(d.n_faces, ()))
