@@ -31,7 +31,7 @@ C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.092548430
 C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154, -0.4570457994644658,
       1.445305721320277, -0.5900435899266435)
 
-SH_CHUNK = 1 << 15  # splats per block in rotate_sh: bounds its temporaries to a few tens of MB
+SH_CHUNK = 4096  # splats per block in rotate_sh: its temporaries stay in cache (16,384 ran 2-5x slower)
 
 
 # -- quaternions and rotation matrices ---------------------------------------------------------------------------
@@ -97,13 +97,17 @@ def matrices_to_quats(rot):
     r00, r01, r02 = r[..., 0, 0], r[..., 0, 1], r[..., 0, 2]
     r10, r11, r12 = r[..., 1, 0], r[..., 1, 1], r[..., 1, 2]
     r20, r21, r22 = r[..., 2, 0], r[..., 2, 1], r[..., 2, 2]
-    k = np.stack([
-        np.stack([1 + r00 + r11 + r22, r21 - r12, r02 - r20, r10 - r01], -1),
-        np.stack([r21 - r12, 1 + r00 - r11 - r22, r01 + r10, r02 + r20], -1),
-        np.stack([r02 - r20, r01 + r10, 1 - r00 + r11 - r22, r12 + r21], -1),
-        np.stack([r10 - r01, r02 + r20, r12 + r21, 1 - r00 - r11 + r22], -1)], -2)
-    best = np.argmax(np.diagonal(k, axis1=-2, axis2=-1), axis=-1)
-    q = np.take_along_axis(k, best[..., None, None], axis=-2)[..., 0, :]
+    k = np.empty((4, 4) + r.shape[:-2])
+    k[0, 0], k[1, 1] = 1 + r00 + r11 + r22, 1 + r00 - r11 - r22
+    k[2, 2], k[3, 3] = 1 - r00 + r11 - r22, 1 - r00 - r11 + r22
+    k[0, 1] = k[1, 0] = r21 - r12
+    k[0, 2] = k[2, 0] = r02 - r20
+    k[0, 3] = k[3, 0] = r10 - r01
+    k[1, 2] = k[2, 1] = r01 + r10
+    k[1, 3] = k[3, 1] = r02 + r20
+    k[2, 3] = k[3, 2] = r12 + r21
+    best = np.argmax(np.diagonal(k), axis=-1)  # (..., 4) diagonal -> the row of the largest q_k^2
+    q = np.moveaxis(np.take_along_axis(k, best[None, None], axis=0)[0], 0, -1)
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     return _canonical_sign(q)
 
@@ -254,17 +258,20 @@ def sh_band(dirs, degree):
     [-0.0, 1.0, -0.0]
     """
     d = np.asarray(dirs, dtype=np.float64)
-    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    return np.stack(_band_columns(d[..., 0], d[..., 1], d[..., 2], degree), -1)
+
+
+def _band_columns(x, y, z, degree):
+    """The 2l+1 basis functions of :func:`sh_band` at components x, y, z (arrays of one shape), as a list."""
     if degree == 1:
-        return np.stack([-C1 * y, C1 * z, -C1 * x], -1)
+        return [-C1 * y, C1 * z, -C1 * x]
     xx, yy, zz = x * x, y * y, z * z
     if degree == 2:
-        return np.stack([C2[0] * x * y, C2[1] * y * z, C2[2] * (2 * zz - xx - yy), C2[3] * x * z,
-                         C2[4] * (xx - yy)], -1)
+        return [C2[0] * x * y, C2[1] * y * z, C2[2] * (2 * zz - xx - yy), C2[3] * x * z, C2[4] * (xx - yy)]
     if degree == 3:
-        return np.stack([C3[0] * y * (3 * xx - yy), C3[1] * x * y * z, C3[2] * y * (4 * zz - xx - yy),
-                         C3[3] * z * (2 * zz - 3 * xx - 3 * yy), C3[4] * x * (4 * zz - xx - yy),
-                         C3[5] * z * (xx - yy), C3[6] * x * (xx - 3 * yy)], -1)
+        return [C3[0] * y * (3 * xx - yy), C3[1] * x * y * z, C3[2] * y * (4 * zz - xx - yy),
+                C3[3] * z * (2 * zz - 3 * xx - 3 * yy), C3[4] * x * (4 * zz - xx - yy), C3[5] * z * (xx - yy),
+                C3[6] * x * (xx - 3 * yy)]
     raise ValueError(f"SH degree {degree}: 1, 2 or 3")
 
 
@@ -362,8 +369,7 @@ def sh_rotation_matrices(rot, degree):
     True
     """
     d, inv = _band_samples(degree)
-    rd = np.einsum("...ji,kj->...ki", np.asarray(rot, dtype=np.float64), d)  # R^T d_k: (N, 2l+1, 3)
-    return inv @ sh_band(rd, degree)
+    return inv @ sh_band(d @ np.asarray(rot, dtype=np.float64), degree)  # rows d_k^T R = (R^T d_k)^T
 
 
 def rotate_sh(coeffs, rot):
@@ -387,11 +393,34 @@ def rotate_sh(coeffs, rot):
     deg = sh_degree(k.shape[-1])
     if k.shape[-1] != (deg + 1) ** 2 - 1:
         raise ValueError(f"rotate_sh takes 3, 8 or 15 coefficients per channel (no DC term), not {k.shape[-1]}")
+    from threadpoolctl import threadpool_limits
+
     r = np.broadcast_to(np.asarray(rot, dtype=np.float64), (len(k), 3, 3))
     out = np.empty_like(k)
-    for s in range(0, len(k), SH_CHUNK):
-        e = min(s + SH_CHUNK, len(k))
-        for l in range(1, deg + 1):
-            band = slice(l * l - 1, (l + 1) ** 2 - 1)
-            out[s:e, :, band] = k[s:e, :, band] @ np.swapaxes(sh_rotation_matrices(r[s:e], l), -1, -2)
+    with threadpool_limits(limits=1, user_api="blas"):  # small products: threads would only spin
+        for s in range(0, len(k), SH_CHUNK):
+            e = min(s + SH_CHUNK, len(k))
+            # splats on the last axis: every elementwise loop runs over a whole block
+            kt, rt = k[s:e].transpose(1, 2, 0), np.ascontiguousarray(r[s:e].transpose(1, 2, 0))
+            ot = np.empty(kt.shape)
+            for l in range(1, deg + 1):
+                band = slice(l * l - 1, (l + 1) ** 2 - 1)
+                ot[:, band] = _rotate_band(kt[:, band], rt, l)
+            out[s:e] = ot.transpose(2, 0, 1)
     return coeffs_to_f_rest(out) if flat else out
+
+
+def _rotate_band(kt, rt, degree):
+    r"""Band l of SH coefficients kt (C, 2l+1, n) rotated by rotations rt (3, 3, n) (rt[:, :, p] = R_p):
+    :func:`sh_rotation_matrices` applied without forming the matrices.
+
+    k' = Y_l(D)^{-1} g with :math:`g_i = k \cdot Y_l(R^T d_i)`, the band's colour in
+    the turned sample directions: a matrix product per component of R^T d_i,
+    2l+1 multiply-adds for g, and a product by Y_l(D)^{-1}.
+    """
+    d, inv = _band_samples(degree)
+    x, y, z = (d @ rt[:, i] for i in range(3))  # (2l+1, n): components of R^T d_k
+    g = np.zeros(kt.shape[:1] + x.shape)
+    for j, col in enumerate(_band_columns(x, y, z, degree)):
+        g += kt[:, j, None] * col
+    return inv @ g
