@@ -28,6 +28,11 @@ plain read of the same arrays found (a numba parallel sum, np.add.reduce).
 Timings interleaved, best of 5 each; also the float32 result's distance to the
 float64 one.
 
+Splats: the math of a 3D Gaussian splat pose (gcdeform.splats) for 1,000,000
+splats, Jacobians the identity plus noise: deform_gaussians (J Sigma J^T, its
+log scales and quaternions), polar_rotation, and rotate_sh of degree-3 f_rest
+(45 float32 values, as in a 3DGS PLY); seconds, best of 3.
+
 2D: 100,000 points inside a 256-edge polygon, pairs (points x edges) per second.
 
 CLI: ``gcdeform --help``, an end-to-end bind of 2,000 points with a 100-face
@@ -253,6 +258,25 @@ def bench_metrics():
               f"{t_old:.3f} s, {t_old / t:.1f}x)")
 
 
+SPLATS = 1_000_000
+
+
+def bench_splats():
+    from gcdeform.splats import deform_gaussians, polar_rotation, rotate_sh
+
+    rng = np.random.default_rng(8)
+    jac = np.eye(3) + 0.2 * rng.normal(size=(SPLATS, 3, 3))
+    scales, quats = -4.0 + rng.normal(size=(SPLATS, 3)), rng.normal(size=(SPLATS, 4))
+    f_rest = rng.normal(size=(SPLATS, 45)).astype(np.float32)
+    rot = polar_rotation(jac)
+    t_cov = best_time(partial(deform_gaussians, jac, scales, quats))
+    t_rot = best_time(partial(polar_rotation, jac))
+    t_sh = best_time(partial(rotate_sh, f_rest, rot))
+    total = t_cov + t_rot + t_sh
+    print(f"splats: {SPLATS} splats, one pose: deform_gaussians {t_cov:.2f} s, polar_rotation {t_rot:.2f} s, "
+          f"rotate_sh degree 3 {t_sh:.2f} s; {total:.2f} s in all ({total / SPLATS * 1e6:.2f} us per splat)")
+
+
 def bench_2d():
     ang = np.linspace(0, 2 * np.pi, 256, endpoint=False)
     loop = np.column_stack([np.cos(ang), np.sin(ang)]) * (1 + 0.1 * np.sin(5 * ang))[:, None]
@@ -361,6 +385,7 @@ def main():
     bench_bind()
     bench_report()
     bench_metrics()
+    bench_splats()
     bench_2d()
     bench_deform()
     bench_apply()
