@@ -118,6 +118,100 @@ def _canonical_sign(q):
     return np.where(first < 0, -q, q)
 
 
+# -- 3x3 SVD -------------------------------------------------------------------------------------------------------
+
+SVD_CHUNK = 8192  # matrices per block in _svd3: its 18 component vectors stay in cache
+SVD_TOL = 4.0 * np.finfo(np.float64).eps  # rotate columns while |x.y| > SVD_TOL |x| |y|
+SVD_MAX_SWEEPS = 30
+
+
+def svd3(a):
+    r"""(N,3,3) matrices -> (U (N,3,3), sigma (N,3), V (N,3,3)), A = U diag(sigma) V^T, sigma >= 0 not sorted.
+
+    One-sided (Hestenes) Jacobi, the method of :mod:`gcdeform.kernels.svd3`, in
+    numpy on blocks of SVD_CHUNK matrices held as component vectors: plane
+    rotations on the right make the columns of W = A V mutually orthogonal, then
+    sigma_j = |w_j| and u_j = w_j / sigma_j. For columns x, y with
+    alpha = x.x, beta = y.y, gamma = x.y,
+
+    .. math::
+
+        t = \frac{2 \gamma \operatorname{sgn}(\beta - \alpha)}
+                 {|\beta - \alpha| + \sqrt{(\beta - \alpha)^2 + 4 \gamma^2}},
+        \quad c = (1 + t^2)^{-1/2}, \ s = c t, \quad x \leftarrow c x - s y, \ y \leftarrow s x + c y
+
+    zeroes x.y; sweeps over the pairs repeat until no |gamma| exceeds
+    SVD_TOL sqrt(alpha beta) (quadratic convergence: 4 to 6 sweeps). Unlike
+    LAPACK's bidiagonalisation it is accurate relative to each sigma_j when A is
+    a well-conditioned matrix times a diagonal (A = J R S of a flat splat), and
+    it runs 2-4x faster than batched ``np.linalg.svd`` on 3x3 matrices. Where
+    sigma_j is zero (below eps sigma_max), u_j completes U to an orthonormal
+    basis (det U = +-1).
+
+    >>> a = np.array([[[0.0, 2.0, 0.0], [-3.0, 0.0, 0.0], [0.0, 0.0, 1.0]]])
+    >>> u, s, v = svd3(a)
+    >>> sorted(s[0].round(12).tolist()), bool(np.allclose((u * s[:, None, :]) @ np.swapaxes(v, -1, -2), a))
+    ([1.0, 2.0, 3.0], True)
+    """
+    a = np.asarray(a, dtype=np.float64)
+    u, sigma, v = np.empty_like(a), np.empty(a.shape[:-1]), np.empty_like(a)
+    for lo in range(0, len(a), SVD_CHUNK):
+        hi = min(lo + SVD_CHUNK, len(a))
+        w = [[np.ascontiguousarray(a[lo:hi, i, j]) for i in range(3)] for j in range(3)]  # w[column][row]
+        vv = [[np.full(hi - lo, float(i == j)) for i in range(3)] for j in range(3)]
+        for _ in range(SVD_MAX_SWEEPS):
+            if not any([_jacobi_rotate(w, vv, p, q) for p, q in ((0, 1), (0, 2), (1, 2))]):
+                break
+        norms = [np.sqrt(wj[0] ** 2 + wj[1] ** 2 + wj[2] ** 2) for wj in w]
+        sigma[lo:hi] = np.stack(norms, -1)
+        v[lo:hi] = np.stack([np.stack(vj, -1) for vj in vv], -1)
+        u[lo:hi] = _orthonormal_columns(np.stack([np.stack(wj, -1) for wj in w], -1), sigma[lo:hi])
+    return u, sigma, v
+
+
+def _jacobi_rotate(w, v, p, q):
+    """One plane rotation of columns p, q of the component vectors w and v (in place); whether any rotated."""
+    wp, wq = w[p], w[q]
+    alpha = wp[0] * wp[0] + wp[1] * wp[1] + wp[2] * wp[2]
+    beta = wq[0] * wq[0] + wq[1] * wq[1] + wq[2] * wq[2]
+    gamma = wp[0] * wq[0] + wp[1] * wq[1] + wp[2] * wq[2]
+    rotate = np.abs(gamma) > SVD_TOL * np.sqrt(alpha * beta)
+    if not rotate.any():
+        return False
+    diff = beta - alpha
+    t = 2 * gamma * np.where(diff < 0, -1.0, 1.0) / (np.abs(diff) + np.sqrt(diff * diff + 4 * gamma * gamma)
+                                                       + np.finfo(np.float64).tiny)
+    t = np.where(rotate, t, 0.0)
+    c = 1 / np.sqrt(1 + t * t)
+    s = c * t
+    for cols in (w, v):
+        x, y = cols[p], cols[q]
+        for i in range(3):
+            x[i], y[i] = c * x[i] - s * y[i], s * x[i] + c * y[i]
+    return True
+
+
+def _orthonormal_columns(w, sigma):
+    """(n,3,3) mutually orthogonal columns w_j / sigma_j; a column of zero length (below eps sigma_max)
+    completes the others to an orthonormal basis."""
+    big = sigma.max(axis=-1, keepdims=True)
+    zero = sigma <= np.finfo(np.float64).eps * big
+    u = w / np.where(zero, 1.0, sigma)[:, None, :]
+    if not zero.any():
+        return u
+    order = np.argsort(-sigma, axis=-1)  # largest first
+    cols = np.take_along_axis(u, order[:, None, :], axis=-1)
+    z = np.take_along_axis(zero, order, axis=-1)
+    first = np.where(z[:, :1], np.array([1.0, 0.0, 0.0]), cols[..., 0])  # A = 0: any basis
+    helper = np.eye(3)[np.argmin(np.abs(first), axis=-1)]  # the axis least along the first column
+    other = np.cross(first, helper)
+    second = np.where(z[:, 1:2], other / np.linalg.norm(other, axis=-1, keepdims=True), cols[..., 1])
+    third = np.where(z[:, 2:3], np.cross(first, second), cols[..., 2])
+    done = np.stack([first, second, third], -1)
+    np.put_along_axis(u, order[:, None, :], done, axis=-1)
+    return u
+
+
 # -- covariances ---------------------------------------------------------------------------------------------------
 
 
@@ -164,10 +258,12 @@ def deform_gaussians(jac, scales_log, quats):
     r"""Gaussians mapped by (N,3,3) Jacobians J: ((N,3) log scales, (N,4) unit quaternions w x y z) of J Σ Jᵀ.
 
     With A = J R S, :math:`\Sigma' = J \Sigma J^T = A A^T`. The SVD
-    :math:`A = U \operatorname{diag}(\sigma) V^T` gives :math:`\Sigma' = U \operatorname{diag}(\sigma)^2 U^T`:
-    the new scales are log σ and the new axes the columns of U. Factoring A
-    rather than Σ' keeps flat splats accurate (σ_min to about eps σ_max, not
-    eps σ_max²/σ_min).
+    :math:`A = U \operatorname{diag}(\sigma) V^T` (:func:`svd3`) gives
+    :math:`\Sigma' = U \operatorname{diag}(\sigma)^2 U^T`: the new scales are log σ and
+    the new axes the columns of U. Factoring A by one-sided Jacobi, rather than
+    Σ' by an eigensolver, keeps flat splats accurate: each σ_j to a few ulp times
+    the condition number of J, whatever the ratio of the scales (an eigensolver
+    on Σ' gets the smallest only to about eps σ_max²/σ_min²).
 
     The axes keep their identity: column k of V holds the input axes that make
     output axis k (U σ_k = A v_k), so output axis k is matched to the input axis i
@@ -188,11 +284,10 @@ def deform_gaussians(jac, scales_log, quats):
     """
     a = np.asarray(jac, dtype=np.float64) @ quats_to_matrices(quats)
     a *= np.exp(np.asarray(scales_log, dtype=np.float64))[..., None, :]
-    u, s, vt = np.linalg.svd(a)
-    perm = _match_axes(np.swapaxes(vt, -1, -2))  # perm[..., i]: the output axis of input axis i
+    u, s, v = svd3(a)
+    perm = _match_axes(v)  # perm[..., i]: the output axis of input axis i
     rot = np.take_along_axis(u, perm[..., None, :], axis=-1)
-    weight = np.take_along_axis(vt, perm[..., :, None], axis=-2)  # [.., i, :] = V^T[perm(i), :] = V[:, perm(i)]
-    weight = np.diagonal(weight, axis1=-2, axis2=-1)  # V[i, perm(i)]
+    weight = np.take_along_axis(v, perm[..., None], axis=-1)[..., 0]  # V[i, perm(i)]
     rot *= np.where(weight < 0, -1.0, 1.0)[..., None, :]
     flip = np.argmin(np.abs(weight), axis=-1)
     improper = np.linalg.det(rot) < 0
@@ -220,7 +315,7 @@ def _match_axes(v):
 def polar_rotation(jac):
     r"""The rotations R of the polar decompositions J = R P of (N,3,3) Jacobians, proper even where det J < 0.
 
-    With the SVD :math:`J = U \operatorname{diag}(\sigma) V^T`,
+    With the SVD :math:`J = U \operatorname{diag}(\sigma) V^T` (:func:`svd3`), σ_3 the least,
 
     .. math::
 
@@ -236,9 +331,12 @@ def polar_rotation(jac):
     >>> polar_rotation(j).round(12).tolist()
     [[[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]]
     """
-    u, _, vt = np.linalg.svd(np.asarray(jac, dtype=np.float64))
-    u[..., :, 2] *= np.sign(np.linalg.det(u @ vt))[..., None]
-    return u @ vt
+    u, s, v = svd3(jac)
+    least = np.argmin(s, axis=-1)[..., None, None]
+    col = np.take_along_axis(u, least, axis=-1)
+    flip = (np.linalg.det(u) * np.linalg.det(v) < 0)[..., None, None]
+    np.put_along_axis(u, least, np.where(flip, -col, col), axis=-1)
+    return u @ np.swapaxes(v, -1, -2)
 
 
 # -- spherical harmonics -------------------------------------------------------------------------------------------

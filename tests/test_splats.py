@@ -62,6 +62,42 @@ def relative(a, b):
     return np.linalg.norm(a - b, axis=(-2, -1)) / np.linalg.norm(b, axis=(-2, -1))
 
 
+# -- 3x3 SVD -------------------------------------------------------------------------------------------------------
+
+
+def awkward_matrices(rng):
+    """General, rank 2, rank 1, zero, diagonal, repeated and graded (a rotation times wild scales) 3x3 matrices."""
+    a = rng.normal(size=(600, 3, 3))
+    a[:50, :, 2] = a[:50, :, 0] + a[:50, :, 1]  # rank 2
+    a[50:100] = rng.normal(size=(50, 3, 1)) * rng.normal(size=(50, 1, 3))  # rank 1
+    a[100:110] = 0.0
+    a[110:150] = np.eye(3) * rng.normal(size=(40, 1, 3))  # diagonal: no rotation needed
+    a[150:200] = random_rotations(rng, 50) * 2.5  # all three singular values equal
+    a[200:250] = random_rotations(rng, 50) * np.exp(rng.uniform(-30, 0, size=(50, 1, 3)))
+    return a
+
+
+def test_svd3_factors():
+    rng = np.random.default_rng(11)
+    a = awkward_matrices(rng)
+    u, s, v = splats.svd3(a)
+    eye = np.broadcast_to(np.eye(3), a.shape)
+    np.testing.assert_allclose(np.swapaxes(u, -1, -2) @ u, eye, atol=1e-14)
+    np.testing.assert_allclose(np.swapaxes(v, -1, -2) @ v, eye, atol=1e-14)
+    assert np.all(s >= 0)
+    scale = np.abs(a).max(axis=(1, 2))[:, None, None]
+    assert np.all(np.abs((u * s[:, None, :]) @ np.swapaxes(v, -1, -2) - a) <= 1e-14 * scale)
+    ref = np.linalg.svd(a, compute_uv=False)
+    assert np.all(np.abs(np.sort(s, axis=1)[:, ::-1] - ref) <= 1e-14 * ref[:, :1])
+
+
+def test_svd3_is_accurate_relative_to_each_singular_value_of_a_graded_matrix():
+    rng = np.random.default_rng(12)
+    scales = np.exp(rng.uniform(-35, 0, size=(200, 3)))
+    a = random_rotations(rng, 200) * scales[:, None, :]  # a rotation times wild scales: singular values exact
+    np.testing.assert_allclose(np.sort(splats.svd3(a)[1], 1), np.sort(scales, 1), rtol=1e-13)
+
+
 # -- quaternions and covariances -----------------------------------------------------------------------------------
 
 
@@ -165,6 +201,21 @@ def test_deformed_covariance_matches_finite_differences_of_the_map():
     assert relative(covariances(*deform_gaussians(jfd, s, q)), fd).max() < 1e-6
 
 
+def test_flat_splats_keep_their_small_scales():
+    """Scale ratios up to e^30 (1e13): the smallest scale still to 1e-9 (an eigensolver on J Sigma J^T, or
+    LAPACK's SVD of J R S, loses it)."""
+    rng = np.random.default_rng(13)
+    s, q = random_splats(rng, N)
+    s[:, 0] = -1.0
+    s[:, 2] = -31.0
+    rot, c = random_rotations(rng, N), np.exp(rng.uniform(-1.0, 1.0, N))
+    s2, q2 = deform_gaussians(c[:, None, None] * rot, s, q)
+    np.testing.assert_allclose(s2, s + np.log(c)[:, None], rtol=0, atol=1e-9)
+    jac = np.eye(3) + 0.3 * rng.normal(size=(N, 3, 3))
+    s2, _ = deform_gaussians(jac, s, q)
+    np.testing.assert_allclose(s2.sum(1), s.sum(1) + np.log(np.abs(np.linalg.det(jac))), rtol=0, atol=1e-9)
+
+
 def test_singular_jacobian_gives_a_finite_flat_gaussian():
     s, q = np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0, 0.0]])
     s2, q2 = deform_gaussians(np.diag([2.0, 1.0, 0.0])[None], s, q)
@@ -199,6 +250,12 @@ def test_polar_rotation_is_proper_where_det_is_negative():
     assert np.all(lam[~neg] > 0)
     assert np.all(lam[neg, 0] < 0) and np.all(lam[neg, 1] > 0)
     np.testing.assert_allclose(-lam[neg, 0], np.linalg.svd(jac[neg], compute_uv=False)[:, -1], rtol=1e-10)
+    # singular Jacobians too
+    sing = jac[:20].copy()
+    sing[:, :, 2] = sing[:, :, 0] - sing[:, :, 1]
+    rs = polar_rotation(sing)
+    np.testing.assert_allclose(rs @ np.swapaxes(rs, -1, -2), np.broadcast_to(np.eye(3), rs.shape), atol=1e-13)
+    np.testing.assert_allclose(np.linalg.det(rs), 1.0, atol=1e-13)
     # the closest rotation: no random rotation is closer to J
     trials = random_rotations(rng, 200)
     best = np.linalg.norm(jac - r, axis=(1, 2))
