@@ -120,7 +120,8 @@ def _canonical_sign(q):
 
 # -- 3x3 SVD -------------------------------------------------------------------------------------------------------
 
-SVD_CHUNK = 8192  # matrices per block in _svd3: its 18 component vectors stay in cache
+SVD_CHUNK = 8192  # matrices per block in svd3: its 18 component vectors stay in cache
+SPLAT_CHUNK = 8192  # splats per block in deform_gaussians and polar_rotation (fresh memory is slow to touch)
 SVD_TOL = 4.0 * np.finfo(np.float64).eps  # rotate columns while |x.y| > SVD_TOL |x| |y|
 SVD_MAX_SWEEPS = 30
 
@@ -282,8 +283,23 @@ def deform_gaussians(jac, scales_log, quats):
     >>> np.exp(s).round(12).tolist(), q.round(12).tolist()
     ([[2.0, 4.0, 6.0]], [[1.0, 0.0, 0.0, 0.0]])
     """
-    a = np.asarray(jac, dtype=np.float64) @ quats_to_matrices(quats)
-    a *= np.exp(np.asarray(scales_log, dtype=np.float64))[..., None, :]
+    jac = np.asarray(jac, dtype=np.float64)
+    scales_log, quats = np.asarray(scales_log, dtype=np.float64), np.asarray(quats, dtype=np.float64)
+    out_s, out_q = np.empty(scales_log.shape), np.empty(quats.shape)
+    for lo, hi in _blocks(len(jac)):
+        out_s[lo:hi], out_q[lo:hi] = _deform_block(jac[lo:hi], scales_log[lo:hi], quats[lo:hi])
+    return out_s, out_q
+
+
+def _blocks(n):
+    """(lo, hi) bounds of blocks of SPLAT_CHUNK: the temporaries of a block stay in cache and are reused."""
+    return [(lo, min(lo + SPLAT_CHUNK, n)) for lo in range(0, n, SPLAT_CHUNK)]
+
+
+def _deform_block(jac, scales_log, quats):
+    """:func:`deform_gaussians` of one block."""
+    a = jac @ quats_to_matrices(quats)
+    a *= np.exp(scales_log)[..., None, :]
     u, s, v = svd3(a)
     perm = _match_axes(v)  # perm[..., i]: the output axis of input axis i
     rot = np.take_along_axis(u, perm[..., None, :], axis=-1)
@@ -331,6 +347,15 @@ def polar_rotation(jac):
     >>> polar_rotation(j).round(12).tolist()
     [[[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]]
     """
+    jac = np.asarray(jac, dtype=np.float64)
+    out = np.empty(jac.shape)
+    for lo, hi in _blocks(len(jac)):
+        out[lo:hi] = _polar_block(jac[lo:hi])
+    return out
+
+
+def _polar_block(jac):
+    """:func:`polar_rotation` of one block."""
     u, s, v = svd3(jac)
     least = np.argmin(s, axis=-1)[..., None, None]
     col = np.take_along_axis(u, least, axis=-1)

@@ -402,3 +402,16 @@ def test_f_rest_layout_is_channel_major():
     k = np.concatenate([np.zeros((1, 3, 1)), f_rest_to_coeffs(one)], -1)
     d = unit(np.array([0.2, 0.6, -0.3]))
     np.testing.assert_allclose(eval_sh(k, d)[0], [0.0, -C1 * d[1], 0.0], atol=1e-16)
+
+
+def test_blocks_give_the_same_results(monkeypatch):
+    rng = np.random.default_rng(70)
+    s, q = random_splats(rng, 37)
+    jac = np.eye(3) + 0.5 * rng.normal(size=(37, 3, 3))
+    whole = deform_gaussians(jac, s, q), polar_rotation(jac)
+    monkeypatch.setattr(splats, "SPLAT_CHUNK", 8)
+    monkeypatch.setattr(splats, "SVD_CHUNK", 5)
+    blocks = deform_gaussians(jac, s, q), polar_rotation(jac)
+    for a, b in zip([*whole[0], whole[1]], [*blocks[0], blocks[1]]):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
+    assert deform_gaussians(jac[:0], s[:0], q[:0])[1].shape == (0, 4)
