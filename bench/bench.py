@@ -31,7 +31,8 @@ float64 one.
 Splats: the math of a 3D Gaussian splat pose (gcdeform.splats) for 1,000,000
 splats, Jacobians the identity plus noise: deform_gaussians (J Sigma J^T, its
 log scales and quaternions), polar_rotation, and rotate_sh of degree-3 f_rest
-(45 float32 values, as in a 3DGS PLY); seconds, best of 3.
+(45 float32 values, as in a 3DGS PLY); seconds of wall and of CPU time, best of 3 each
+(the code is single-threaded: CPU time is the figure other jobs on the machine cannot inflate much).
 
 2D: 100,000 points inside a 256-edge polygon, pairs (points x edges) per second.
 
@@ -269,12 +270,19 @@ def bench_splats():
     scales, quats = -4.0 + rng.normal(size=(SPLATS, 3)), rng.normal(size=(SPLATS, 4))
     f_rest = rng.normal(size=(SPLATS, 45)).astype(np.float32)
     rot = polar_rotation(jac)
-    t_cov = best_time(partial(deform_gaussians, jac, scales, quats))
-    t_rot = best_time(partial(polar_rotation, jac))
-    t_sh = best_time(partial(rotate_sh, f_rest, rot))
-    total = t_cov + t_rot + t_sh
-    print(f"splats: {SPLATS} splats, one pose: deform_gaussians {t_cov:.2f} s, polar_rotation {t_rot:.2f} s, "
-          f"rotate_sh degree 3 {t_sh:.2f} s; {total:.2f} s in all ({total / SPLATS * 1e6:.2f} us per splat)")
+    steps = {"deform_gaussians": partial(deform_gaussians, jac, scales, quats),
+             "polar_rotation": partial(polar_rotation, jac), "rotate_sh degree 3": partial(rotate_sh, f_rest, rot)}
+    wall, cpu = {}, {}
+    for name, fn in steps.items():  # wall and CPU time (single-threaded code: CPU time is what others cannot steal)
+        wall[name], cpu[name] = np.inf, np.inf
+        for _ in range(REPEATS):
+            t, c = time.perf_counter(), time.process_time()
+            fn()
+            wall[name], cpu[name] = min(wall[name], time.perf_counter() - t), min(cpu[name], time.process_time() - c)
+    figures = ", ".join(f"{name} {wall[name]:.2f} s (CPU {cpu[name]:.2f} s)" for name in steps)
+    total, total_cpu = sum(wall.values()), sum(cpu.values())
+    print(f"splats: {SPLATS} splats, one pose: {figures}; {total:.2f} s in all (CPU {total_cpu:.2f} s), "
+          f"{total / SPLATS * 1e6:.2f} us per splat")
 
 
 def bench_2d():

@@ -510,7 +510,7 @@ def rotate_sh(coeffs, rot):
     >>> (rotate_sh(k, quarter)[0, 0].round(12) + 0.0).tolist()   # -(-C1 x): brightest seen from +x
     [0.0, 0.0, -1.0]
     """
-    c = np.asarray(coeffs, dtype=np.float64)
+    c = np.asarray(coeffs)  # float32 in files: converted block by block
     flat = c.ndim == 2
     k = f_rest_to_coeffs(c) if flat else c
     deg = sh_degree(k.shape[-1])
@@ -519,12 +519,12 @@ def rotate_sh(coeffs, rot):
     from threadpoolctl import threadpool_limits
 
     r = np.broadcast_to(np.asarray(rot, dtype=np.float64), (len(k), 3, 3))
-    out = np.empty_like(k)
+    out = np.empty(k.shape)
     with threadpool_limits(limits=1, user_api="blas"):  # small products: threads would only spin
         for s in range(0, len(k), SH_CHUNK):
             e = min(s + SH_CHUNK, len(k))
             # splats on the last axis: every elementwise loop runs over a whole block
-            kt, rt = k[s:e].transpose(1, 2, 0), np.ascontiguousarray(r[s:e].transpose(1, 2, 0))
+            kt, rt = k[s:e].transpose(1, 2, 0).astype(np.float64), np.ascontiguousarray(r[s:e].transpose(1, 2, 0))
             ot = np.empty(kt.shape)
             for l in range(1, deg + 1):
                 band = slice(l * l - 1, (l + 1) ** 2 - 1)

@@ -354,6 +354,8 @@ def test_rotate_sh_flat_layout_and_one_rotation_for_all():
     flat = rotate_sh(coeffs_to_f_rest(rest), rot)
     assert flat.shape == (50, 45)
     np.testing.assert_array_equal(flat, coeffs_to_f_rest(by_one))
+    f32 = coeffs_to_f_rest(rest).astype(np.float32)  # as read from a PLY
+    np.testing.assert_array_equal(rotate_sh(f32, rot), rotate_sh(f32.astype(np.float64), rot))
 
 
 @pytest.mark.parametrize("count", [3, 8, 15])
