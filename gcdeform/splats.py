@@ -145,7 +145,7 @@ def svd3(a):
     SVD_TOL sqrt(alpha beta) (quadratic convergence: 4 to 6 sweeps). Unlike
     LAPACK's bidiagonalisation it is accurate relative to each sigma_j when A is
     a well-conditioned matrix times a diagonal (A = J R S of a flat splat), and
-    it runs 2-4x faster than batched ``np.linalg.svd`` on 3x3 matrices. Where
+    it ran about 3x faster than batched ``np.linalg.svd`` on 1M 3x3 matrices. Where
     sigma_j is zero (below eps sigma_max), u_j completes U to an orthonormal
     basis (det U = +-1).
 
@@ -262,14 +262,15 @@ def deform_gaussians(jac, scales_log, quats):
     :math:`A = U \operatorname{diag}(\sigma) V^T` (:func:`svd3`) gives
     :math:`\Sigma' = U \operatorname{diag}(\sigma)^2 U^T`: the new scales are log σ and
     the new axes the columns of U. Factoring A by one-sided Jacobi, rather than
-    Σ' by an eigensolver, keeps flat splats accurate: each σ_j to a few ulp times
-    the condition number of J, whatever the ratio of the scales (an eigensolver
-    on Σ' gets the smallest only to about eps σ_max²/σ_min²).
+    Σ' by an eigensolver, keeps flat splats accurate: each σ_j to about eps times
+    the condition number of J, relatively, whatever the ratio of the scales (an
+    eigensolver on Σ' gets the smallest only to about eps σ_max²/σ_min², LAPACK's
+    SVD of A to eps σ_max/σ_min).
 
     The axes keep their identity: column k of V holds the input axes that make
-    output axis k (U σ_k = A v_k), so output axis k is matched to the input axis i
-    with the largest weight (the permutation maximising Σ_i V[i, perm(i)]²),
-    and its sign is the one that points it along J R e_i. Under a similarity
+    output axis k (U σ_k = A v_k), so input axis i gets output axis perm(i), the
+    permutation maximising Σ_i V[i, perm(i)]², with the sign that points it along
+    J R e_i. Under a similarity
     J = c Q this gives exactly scales + log c and rotation Q R(q).
 
     Inverted maps (det J < 0): Σ' is still symmetric positive definite (A Aᵀ,
@@ -341,7 +342,9 @@ def polar_rotation(jac):
     det J > 0 this is the orthogonal polar factor (P positive definite). Where
     det J < 0 the map is inverted there and no rotation gives a mirror image:
     the reflection is put in P, along the axis of least stretch (σ_3), which is
-    continuous as det J crosses 0 through σ_3 = 0.
+    continuous as det J crosses 0 through σ_3 = 0. Where σ_3 is repeated (J = -c Q,
+    a point inversion) the equally near rotations form a continuum and the one
+    returned is arbitrary.
 
     >>> j = np.array([[[0.0, -2.0, 0.0], [3.0, 0.0, 0.0], [0.0, 0.0, 1.0]]])   # a quarter turn after a stretch
     >>> polar_rotation(j).round(12).tolist()
