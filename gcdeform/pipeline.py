@@ -595,7 +595,62 @@ def _moved_normals(b, stack, rows, run):
         jac = jacobians_kind(b.kind, pts[v], b.cage_vertices, b.cage_faces, stack,
                              exit_face=None if ef is None else ef[v], on_surface=None if on is None else on[v])
         out[:, s:t] = transform_normals(jac, vn[s:t])
+    out[:, ~np.any(vn != 0, axis=1)] = 0.0  # no normal given (3DGS files write zeros): none written
     return out, corner_pair, at
+
+
+#: the vertex properties of a 3D Gaussian splat PLY (besides x y z, opacity and colour, which stay)
+SPLAT_SCALES, SPLAT_ROTATION = ("scale_0", "scale_1", "scale_2"), ("rot_0", "rot_1", "rot_2", "rot_3")
+
+
+def _splat_rest(names):
+    """The f_rest_* property names of a splat record, in order, or None when it is not a 3DGS splat."""
+    if not set(SPLAT_SCALES + SPLAT_ROTATION) <= set(names):
+        return None
+    rest = sorted((n for n in names if n.startswith("f_rest_") and n[7:].isdigit()), key=lambda n: int(n[7:]))
+    return rest if [int(n[7:]) for n in rest] == list(range(len(rest))) else None
+
+
+def _moved_splats(run, b, record, pose, rows):
+    """A splat PLY's vertex record with each Gaussian mapped by the pose (:mod:`gcdeform.splats`):
+    covariance ``J S J^T`` refactored into log scales and a rotation, the view-dependent SH rotated
+    by J's polar rotation; centres are set by the caller, opacity and DC colour stay.
+    Points where J is undefined (on the cage) keep their Gaussian, noted."""
+    from .budget import ranges
+    from .coordinates import jacobians_kind
+    from .splats import deform_gaussians, polar_rotation, rotate_sh, sh_degree
+
+    out = record.copy()
+    rest = _splat_rest(record.dtype.names)
+    if rest and (len(rest) % 3 or (len(rest) // 3 + 1) != (sh_degree(len(rest) // 3) + 1) ** 2):
+        run.warn(f"{b.path or b.mesh_source}: {len(rest)} f_rest values are not an SH degree 1-3 in three "
+                 "channels; the view-dependent colour is not rotated")
+        rest = []
+    pts, e = np.ascontiguousarray(b.mesh_vertices[:, :3]), b.extra
+    ef, on = e.get("exit_face"), e.get("on_surface")
+    kept = 0
+    for s, t in ranges(len(record), rows):
+        jac = jacobians_kind(b.kind, pts[s:t], b.cage_vertices, b.cage_faces, pose,
+                             exit_face=None if ef is None else ef[s:t], on_surface=None if on is None else on[s:t])
+        ok = np.isfinite(jac).all(axis=(1, 2))
+        kept += int(np.count_nonzero(~ok))
+        rows_ok = np.arange(s, t)[ok]
+        jac = jac[ok]
+        scales = np.column_stack([record[n][rows_ok] for n in SPLAT_SCALES]).astype(np.float64)
+        quats = np.column_stack([record[n][rows_ok] for n in SPLAT_ROTATION]).astype(np.float64)
+        scales, quats = deform_gaussians(jac, scales, quats)
+        for j, n in enumerate(SPLAT_SCALES):
+            out[n][rows_ok] = scales[:, j]
+        for j, n in enumerate(SPLAT_ROTATION):
+            out[n][rows_ok] = quats[:, j]
+        if rest:
+            coeffs = rotate_sh(np.column_stack([record[n][rows_ok] for n in rest]), polar_rotation(jac))
+            for j, n in enumerate(rest):
+                out[n][rows_ok] = coeffs[:, j]
+    if kept:
+        run.warn(f"{b.path or b.mesh_source}: {kept} splats lie on the cage, where the map's Jacobian is "
+                 "undefined; their shapes and colours are kept as they were")
+    return out
 
 
 def _fill_undefined_normals(run, b, normals, at, pos):
@@ -611,15 +666,20 @@ def _fill_undefined_normals(run, b, normals, at, pos):
 
 
 def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", rows=65536):
-    """Write each pose's deformed mesh (positions (K,N,d)), with the bind's faces, UVs, colours and normals
-    (``normals`` from :func:`_normals_mode`; ``stack`` the group's poses (K,V,d) for ``"jacobian"``)."""
-    from .io import write_mesh
+    """Write each pose's deformed mesh (positions (K,N,d)), with the bind's faces, UVs, colours, normals
+    and other PLY vertex properties, splats mapped (``normals`` from :func:`_normals_mode`; ``stack``
+    the group's poses (K,V,d), for the Jacobians)."""
+    from .io import bindfile, write_mesh
 
     faces, extra = _output_faces(b), b.extra
     per_vertex = "mesh_normals" in extra
     stores = (".obj", ".ply") if per_vertex else (".obj",)  # where the bind's kind of normals can go
     wanted = normals == "jacobian" and any(os.path.splitext(x)[1].lower() in stores for x in names)
     moved = _moved_normals(b, stack, rows, run) if wanted else None  # no Jacobians when no output takes them
+    record = bindfile.vertex_record(b)
+    splat = record is not None and _splat_rest(record.dtype.names) is not None
+    if splat and b.dim != 3:
+        raise OptionError("3D Gaussian splats need a 3D cage", reason="splats_2d")
     lines = None
     if "mesh_obj_lines" in extra:
         lines = (extra["mesh_obj_lines"].tobytes().decode("utf-8").split("\n")[:-1], extra["mesh_obj_lines_before"])
@@ -632,9 +692,14 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
             filled = _fill_undefined_normals(run, b, moved[0][k], moved[2], pos)
             vectors = filled if per_vertex else (filled, moved[1])
         recompute = normals == "recompute" or (normals == "auto" and _stores_normals(name))
+        rec = record
+        if splat and name.lower().endswith(".ply"):
+            rec = _moved_splats(run, b, record, stack[k], rows)
+        elif splat:
+            run.warn(f"{name}: only a PLY holds 3D Gaussian splats; the centres alone are written")
         run.warn(write_mesh(name, pos, faces=faces, uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"),
                             float32=float32, normals=recompute, corners=_corners(b, None if per_vertex else vectors),
-                            point_normals=vectors if per_vertex else None, obj_lines=lines))
+                            point_normals=vectors if per_vertex else None, obj_lines=lines, vertex_record=rec))
 
 
 def _stored_chunks(b, rows):

@@ -53,6 +53,9 @@ class Mesh:
     normals  : (N,3) float64 per-vertex normals (PLY ``nx ny nz``) or None
     obj_lines : an OBJ's other statements kept verbatim, ``(lines, before)``: each line
                (``o g s usemtl mtllib l p``) and the face it precedes (F for trailing ones)
+    vertex_record : (N,) structured array, a PLY's vertex element (its scalar properties, in
+               the file's order and types) when it has properties gcdeform does not map
+               (e.g. a 3D Gaussian splat's); written back with x y z (and nx ny nz) replaced
     source   : the path read
     format   : the extension, e.g. ``".obj"``
     warnings : notes about data that was dropped or combined (for the CLI to print)
@@ -67,6 +70,7 @@ class Mesh:
     corners: Corners | None = None
     normals: np.ndarray | None = None
     obj_lines: tuple | None = None
+    vertex_record: np.ndarray | None = None
     source: str = ""
     format: str = ""
     warnings: list = field(default_factory=list)
@@ -252,6 +256,7 @@ class OutMesh:
     corners: Corners | None = None  # per-corner UVs / normals (OBJ)
     normals: np.ndarray | None = None  # (N,3) per-vertex normals to write as they are
     obj_lines: tuple | None = None  # (lines, face each precedes): OBJ statements written back verbatim
+    vertex_record: np.ndarray | None = None  # (N,) a PLY vertex element, written back with x y z replaced
 
     @property
     def n_faces(self):

@@ -43,6 +43,11 @@ moves the normals by the deformation (``cof(J) n``). An OBJ's other
 statements (``o g s usemtl mtllib l p``): ``mesh_obj_lines`` (B,) u1, the
 lines as UTF-8 bytes, newline-terminated, and ``mesh_obj_lines_before`` (D,)
 i8, the face (polygon) each precedes (the face count for trailing ones).
+A PLY whose vertex element has properties gcdeform does not map (a 3D
+Gaussian splat's scales, rotations, opacity, SH; any other): the whole
+element, ``mesh_ply_vertex`` (N, B) u1, its records' bytes, and
+``mesh_ply_vertex_dtype`` () str, their layout as JSON ``[[name, type], ...]``
+(:func:`vertex_record`).
 
 *Version rule.* Members added without changing what the required ones mean
 are optional and keep ``format_version`` 1 (the per-corner members above came
@@ -69,6 +74,7 @@ group. The format version and the rules are the same as the ``.npz``'s.
 
 import contextlib
 import hashlib
+import json
 import os
 import zipfile
 from dataclasses import dataclass, field
@@ -82,7 +88,8 @@ REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mes
             "cage_vertices", "cage_faces", "mesh_sha256", "cage_sha256")
 LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped", "mesh_polygon_sizes", "mesh_polygon_corners")
 CORNERS = ("mesh_vt_text", "mesh_corner_vt", "mesh_vn", "mesh_corner_vn")
-ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals", "mesh_obj_lines", "mesh_obj_lines_before") + CORNERS
+ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals", "mesh_obj_lines", "mesh_obj_lines_before",
+              "mesh_ply_vertex", "mesh_ply_vertex_dtype") + CORNERS
 OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION
 
 
@@ -190,6 +197,10 @@ def from_mesh(phi, psi, where, mesh, cage_vertices, cage_faces, *, kind="green",
         extra["mesh_corner_vn"] = np.asarray(c.corner_vn, dtype=np.int64)
     elif mesh.normals is not None:
         extra["mesh_normals"] = np.asarray(mesh.normals, dtype=np.float64)
+    if mesh.vertex_record is not None:
+        rec = np.ascontiguousarray(mesh.vertex_record)
+        extra["mesh_ply_vertex"] = rec.view(np.uint8).reshape(len(rec), rec.dtype.itemsize)
+        extra["mesh_ply_vertex_dtype"] = np.str_(json.dumps([[n, rec.dtype[n].str] for n in rec.dtype.names]))
     if mesh.obj_lines is not None:
         extra["mesh_obj_lines"] = np.frombuffer("".join(ln + "\n" for ln in mesh.obj_lines[0]).encode("utf-8"),
                                                 dtype=np.uint8)
@@ -381,6 +392,10 @@ def _validate(path, b, data):
             or (before.size and (before.min() < 0 or before.max() > (len(sizes) if sizes is not None
                                                                        else len(b.mesh_faces)))))):
         raise BindFileError(f"{path}: mesh_obj_lines / mesh_obj_lines_before are inconsistent")
+    if ("mesh_ply_vertex" in b.extra) != ("mesh_ply_vertex_dtype" in b.extra):
+        raise BindFileError(f"{path}: mesh_ply_vertex and mesh_ply_vertex_dtype must come together")
+    if "mesh_ply_vertex" in b.extra:
+        vertex_record(b)  # raises on a bad layout
     nrm = b.extra.get("mesh_normals")
     if nrm is not None and (nrm.shape != (n, 3) or nrm.dtype.kind != "f" or not np.all(np.isfinite(nrm))):
         raise BindFileError(f"{path}: mesh_normals must be finite ({n}, 3) floats")
@@ -416,3 +431,20 @@ def _validate_corners(path, b, count):
             rows = len(vn)
         if idx.shape != (count,) or idx.dtype.kind != "i" or (idx.size and (idx.min() < 0 or idx.max() >= rows)):
             raise BindFileError(f"{path}: {key} must hold one index per face corner ({count}), below {rows}")
+
+
+def vertex_record(b):
+    """The bound PLY's vertex element (N,) structured, from ``mesh_ply_vertex`` and its dtype; or None."""
+    raw = b.extra.get("mesh_ply_vertex")
+    if raw is None:
+        return None
+    try:
+        fields = json.loads(str(b.extra["mesh_ply_vertex_dtype"]))
+        dtype = np.dtype([(str(n), np.dtype(str(t))) for n, t in fields])
+        ok = dtype.kind == "V" and {"x", "y", "z"} <= set(dtype.names) and all(
+            dtype[n].kind in "biuf" and dtype[n].shape == () for n in dtype.names)
+    except (ValueError, TypeError, KeyError):
+        ok = False
+    if not ok or raw.dtype != np.uint8 or raw.shape != (len(b.mesh_vertices), dtype.itemsize):
+        raise BindFileError(f"{b.path}: mesh_ply_vertex / mesh_ply_vertex_dtype are inconsistent")
+    return np.ascontiguousarray(raw).view(dtype).reshape(-1)

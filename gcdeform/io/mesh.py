@@ -234,7 +234,8 @@ def read_cage_stack(path):
 
 
 def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
-               float32=False, normals=False, corners=None, point_normals=None, obj_lines=None):
+               float32=False, normals=False, corners=None, point_normals=None, obj_lines=None,
+               vertex_record=None):
     """Write a mesh or point set; the format comes from the extension.
 
     vertices : (N,3) float ((N,2) is padded with z = 0, noted)
@@ -263,6 +264,10 @@ def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
     obj_lines : ``(lines, before)`` (:attr:`Mesh.obj_lines`): OBJ statements (groups,
                materials, smoothing groups, lines, points) written verbatim before
                the faces they preceded; other formats note that they drop them.
+    vertex_record : (N,) structured array (:attr:`Mesh.vertex_record`): PLY writes it as its
+               vertex element, every property in its order and type, with x y z set to
+               ``vertices`` (and nx ny nz, where it has them, to the normals); other formats
+               note that they drop its other properties.
 
     ``.npy`` and ``.xyz`` hold positions only.  Whatever a format cannot hold
     is dropped and named in the returned list of one-line notes.  The write is
@@ -275,6 +280,14 @@ def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
     notes = []
     data = _prepare_write(p, vertices, faces, uv, colors, quality, notes)
     _prepare_normals(p, data, corners, point_normals, notes)
+    if vertex_record is not None:
+        rec = np.asarray(vertex_record)
+        if rec.shape != (len(data.vertices),) or rec.dtype.names is None or not {"x", "y", "z"} <= set(rec.dtype.names):
+            raise MeshIOError(f"{p}: the vertex record must be ({len(data.vertices)},) with x, y, z fields")
+        if ext == ".ply":
+            data.vertex_record = rec
+        else:
+            notes.append(f"{p}: {ext[1:].upper()} cannot hold the PLY's other vertex properties; dropped")
     if obj_lines is not None and len(obj_lines[0]):
         if ext == ".obj":
             data.obj_lines = obj_lines
@@ -318,6 +331,7 @@ def _load(path, merge, attributes=True):
     mesh.source, mesh.format = p, ext
     if not attributes:
         mesh.uv = mesh.colors = mesh.quality = mesh.corners = mesh.normals = mesh.obj_lines = None
+        mesh.vertex_record = None
         mesh.warnings = [w for w in mesh.warnings if not isinstance(w, AttrNote)]
     return _finish(p, mesh)
 

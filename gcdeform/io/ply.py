@@ -33,6 +33,11 @@ _COLOUR_NAMES = (("red", "green", "blue", "alpha"), ("diffuse_red", "diffuse_gre
                  ("r", "g", "b", "a"))
 _UV_NAMES = (("texture_u", "texture_v"), ("s", "t"), ("u", "v"), ("texture_s", "texture_t"))
 
+_RECORD = object()  # key of an element's whole structured array in _read_elements' dicts
+#: vertex properties gcdeform reads and writes itself; any other makes the vertex record travel (see read_ply)
+_MAPPED = frozenset(("x", "y", "z", "nx", "ny", "nz", "quality", *(n for g in _COLOUR_NAMES for n in g),
+                     *(n for g in _UV_NAMES for n in g)))
+
 _PLYFILE_WORDING = {
     "early end-of-file": "truncated (the file ends early)",
     "early end-of-line": "truncated (the line ends early)",
@@ -89,8 +94,25 @@ def read_ply(path, merge):
         if not np.all(np.isfinite(normals)):
             notes.append(AttrNote(f"{path}: normals dropped (NaN or inf in nx ny nz)"))
             normals = None
+    record = _vertex_record(path, vert, notes)
     return Mesh(vertices, faces, uv=uv, colors=colors, quality=quality, polygons=polygons, normals=normals,
-                warnings=notes)
+                vertex_record=record, warnings=notes)
+
+
+def _vertex_record(path, vert, notes):
+    """The vertex element as a structured array (N,) of its scalar properties, in the file's order and types,
+    when it has properties gcdeform does not map (3D Gaussian splats' scales, rotations, SH...), else None."""
+    data = vert[_RECORD]
+    names = [n for n in data.dtype.names if data.dtype[n].shape == () and data.dtype[n].kind in "biuf"]
+    if set(names) <= _MAPPED:
+        return None
+    lists = [n for n in data.dtype.names if n not in names]
+    if lists:
+        notes.append(AttrNote(f"{path}: vertex list properties {', '.join(lists)} dropped"))
+    record = np.empty(len(data), dtype=[(n, data.dtype[n].newbyteorder("=")) for n in names])
+    for n in names:
+        record[n] = data[n]
+    return record
 
 
 def _read_elements(path):
@@ -115,7 +137,10 @@ def _read_elements(path):
                     # an empty list warns, and is refused below as a face with fewer than 3 vertices
                     warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
                     data = PlyData.read(path, mmap="c", known_list_len=known)
-                    return {e.name: {p.name: e.data[p.name] for p in e.properties} for e in data.elements}
+                    out = {e.name: {p.name: e.data[p.name] for p in e.properties} for e in data.elements}
+                    if "vertex" in out:  # the whole record, for properties gcdeform does not map
+                        out["vertex"][_RECORD] = data["vertex"].data
+                    return out
             except PlyElementParseError as exc:
                 if k is None or exc.element is None or exc.element.name != "face":
                     raise
@@ -205,6 +230,29 @@ def _indices(values, sizes, n):
 
 
 def write_ply(path, d, float32, normals, notes):
+    if d.vertex_record is not None:
+        vert = _record_out(d, normals)
+    else:
+        vert = _vertex_out(d, float32, normals)
+    _write_elements(path, d, vert)
+
+
+def _record_out(d, normals):
+    """The input's vertex record with the positions (and normals, where it has them) replaced: every other
+    property as it was, in the file's order and types."""
+    vert = d.vertex_record.copy()
+    for j, k in enumerate("xyz"):
+        vert[k] = d.vertices[:, j]
+    if all(k in vert.dtype.names for k in ("nx", "ny", "nz")):
+        nrm = d.normals if d.normals is not None else (
+            vertex_normals(d.vertices, d.triangles()) if normals and d.n_faces else None)
+        if nrm is not None:
+            for j, k in enumerate(("nx", "ny", "nz")):
+                vert[k] = nrm[:, j]
+    return vert
+
+
+def _vertex_out(d, float32, normals):
     real = "f4" if float32 else "f8"
     fields = [("x", real), ("y", real), ("z", real)]
     has_n = d.normals is not None or (normals and d.n_faces > 0)
@@ -231,6 +279,10 @@ def write_ply(path, d, float32, normals, notes):
         vert["texture_u"], vert["texture_v"] = d.uv[:, 0], d.uv[:, 1]
     if d.quality is not None:
         vert["quality"] = d.quality
+    return vert
+
+
+def _write_elements(path, d, vert):
     elements = [PlyElement.describe(vert, "vertex")]
     sizes = {3} if d.polygons is None else {len(q) for q in d.polygons}
     uniform = d.n_faces and len(sizes) == 1 and max(sizes) <= 255
