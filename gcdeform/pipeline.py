@@ -673,7 +673,7 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
 
     faces, extra = _output_faces(b), b.extra
     per_vertex = "mesh_normals" in extra
-    stores = (".obj", ".ply") if per_vertex else (".obj",)  # where the bind's kind of normals can go
+    stores = (".obj", ".ply", ".glb") if per_vertex else (".obj",)  # where the bind's kind of normals can go
     wanted = normals == "jacobian" and any(os.path.splitext(x)[1].lower() in stores for x in names)
     moved = _moved_normals(b, stack, rows, run) if wanted else None  # no Jacobians when no output takes them
     record = bindfile.vertex_record(b)
@@ -691,7 +691,11 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
         elif normals == "jacobian":
             filled = _fill_undefined_normals(run, b, moved[0][k], moved[2], pos)
             vectors = filled if per_vertex else (filled, moved[1])
-        recompute = normals == "recompute" or (normals == "auto" and _stores_normals(name))
+        recompute = normals == "recompute" or (normals == "auto" and _stores_normals(name)) or (
+            normals == "jacobian" and name.lower().endswith((".glb", ".gltf")))  # trimesh's writer: recomputed
+        if "mesh_gltf" in extra and name.lower().endswith(".glb"):
+            _write_scene(run, name, b, pos, stack[k], vectors if per_vertex and normals != "drop" else None, rows)
+            continue
         rec = record
         if splat and name.lower().endswith(".ply"):
             rec = _moved_splats(run, b, record, stack[k], rows)
@@ -699,7 +703,34 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
             run.warn(f"{name}: only a PLY holds 3D Gaussian splats; the centres alone are written")
         run.warn(write_mesh(name, pos, faces=faces, uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"),
                             float32=float32, normals=recompute, corners=_corners(b, None if per_vertex else vectors),
-                            point_normals=vectors if per_vertex else None, obj_lines=lines, vertex_record=rec))
+                            point_normals=vectors if per_vertex and not name.lower().endswith((".glb", ".gltf"))
+                            else None, obj_lines=lines, vertex_record=rec))
+
+
+def _write_scene(run, name, b, pos, pose, normals, rows):
+    """One pose of a bound glTF scene, written into a copy of it (:func:`gcdeform.io.gltf.write_scene`);
+    its tangents, if any, moved by the Jacobians (computed chunk by chunk)."""
+    from .budget import ranges
+    from .coordinates import jacobians_kind
+    from .io.gltf import has_tangents, write_scene
+
+    glb = b.extra["mesh_gltf"].tobytes()
+    jac = None
+    if has_tangents(glb):
+        e, pts = b.extra, np.ascontiguousarray(b.mesh_vertices[:, :3])
+        jac = np.empty((b.points, 3, 3))
+        for s, t in ranges(b.points, rows):
+            jac[s:t] = jacobians_kind(b.kind, pts[s:t], b.cage_vertices, b.cage_faces, pose,
+                                      exit_face=e["exit_face"][s:t] if "exit_face" in e else None,
+                                      on_surface=e["on_surface"][s:t] if "on_surface" in e else None)
+    if normals is None and "mesh_normals" in b.extra:
+        from .io._common import vertex_normals
+
+        normals = vertex_normals(pos, b.mesh_faces)
+    try:
+        run.warn(write_scene(name, glb, pos, normals, jac))
+    except OSError as exc:
+        raise MeshIOError(f"{name}: cannot write ({exc.strerror or exc})") from exc
 
 
 def _stored_chunks(b, rows):

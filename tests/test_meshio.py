@@ -512,7 +512,7 @@ def test_cage_stack_bad_shapes(tmp_path):
 # --------------------------------------------------------------------------- scenes and pymeshlab formats
 
 
-def test_glb_scene_is_concatenated_in_node_name_order(tmp_path):
+def test_glb_scene_is_concatenated_in_scene_order(tmp_path):
     trimesh = pytest.importorskip("trimesh")
     rng = np.random.default_rng(16)
     a, b = rng.random((5, 3)), rng.random((4, 3))
@@ -523,9 +523,15 @@ def test_glb_scene_is_concatenated_in_node_name_order(tmp_path):
                        transform=trimesh.transformations.translation_matrix([1.0, 2.0, 3.0]))
     (tmp_path / "s.glb").write_bytes(scene.export(file_type="glb"))
     m = mi.read_mesh(tmp_path / "s.glb")
+    from pygltflib import GLTF2
+
+    g = GLTF2().load(str(tmp_path / "s.glb"))
+    order = [g.nodes[i].name for i in g.scenes[g.scene or 0].nodes]  # the file's own order
     f32 = lambda x: x.astype(np.float32).astype(np.float64)  # noqa: E731
-    assert np.allclose(m.vertices, np.vstack([f32(b) + [1, 2, 3], f32(a)]), atol=1e-12)  # part2 before part10
-    assert np.array_equal(m.faces, np.vstack([fb, fa + 4]))
+    parts = {"part10": (f32(a), fa), "part2": (f32(b) + [1, 2, 3], fb)}
+    want_v = np.vstack([parts[n][0] for n in order])
+    want_f = np.vstack([parts[order[0]][1], parts[order[1]][1] + len(parts[order[0]][0])])
+    assert np.allclose(m.vertices, want_v, atol=1e-12) and np.array_equal(m.faces, want_f)
     assert any("concatenated 2" in w for w in m.warnings)
 
 

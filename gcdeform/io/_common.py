@@ -56,6 +56,8 @@ class Mesh:
     vertex_record : (N,) structured array, a PLY's vertex element (its scalar properties, in
                the file's order and types) when it has properties gcdeform does not map
                (e.g. a 3D Gaussian splat's); written back with x y z (and nx ny nz) replaced
+    gltf     : a glTF scene's file as GLB bytes (:mod:`gcdeform.io.gltf`): vertices are its
+               primitives' world positions, written back into it
     source   : the path read
     format   : the extension, e.g. ``".obj"``
     warnings : notes about data that was dropped or combined (for the CLI to print)
@@ -71,6 +73,7 @@ class Mesh:
     normals: np.ndarray | None = None
     obj_lines: tuple | None = None
     vertex_record: np.ndarray | None = None
+    gltf: bytes | None = None
     source: str = ""
     format: str = ""
     warnings: list = field(default_factory=list)

@@ -47,7 +47,9 @@ A PLY whose vertex element has properties gcdeform does not map (a 3D
 Gaussian splat's scales, rotations, opacity, SH; any other): the whole
 element, ``mesh_ply_vertex`` (N, B) u1, its records' bytes, and
 ``mesh_ply_vertex_dtype`` () str, their layout as JSON ``[[name, type], ...]``
-(:func:`vertex_record`).
+(:func:`vertex_record`). A glTF scene: ``mesh_gltf`` (B,) u1, the file as GLB
+bytes (a .gltf with its buffers and images embedded), into which ``apply``
+writes each pose; the bound points are its primitives' world positions.
 
 *Version rule.* Members added without changing what the required ones mean
 are optional and keep ``format_version`` 1 (the per-corner members above came
@@ -89,7 +91,7 @@ REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mes
 LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped", "mesh_polygon_sizes", "mesh_polygon_corners")
 CORNERS = ("mesh_vt_text", "mesh_corner_vt", "mesh_vn", "mesh_corner_vn")
 ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals", "mesh_obj_lines", "mesh_obj_lines_before",
-              "mesh_ply_vertex", "mesh_ply_vertex_dtype") + CORNERS
+              "mesh_ply_vertex", "mesh_ply_vertex_dtype", "mesh_gltf") + CORNERS
 OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION
 
 
@@ -197,6 +199,8 @@ def from_mesh(phi, psi, where, mesh, cage_vertices, cage_faces, *, kind="green",
         extra["mesh_corner_vn"] = np.asarray(c.corner_vn, dtype=np.int64)
     elif mesh.normals is not None:
         extra["mesh_normals"] = np.asarray(mesh.normals, dtype=np.float64)
+    if mesh.gltf is not None:
+        extra["mesh_gltf"] = np.frombuffer(mesh.gltf, dtype=np.uint8)
     if mesh.vertex_record is not None:
         rec = np.ascontiguousarray(mesh.vertex_record)
         extra["mesh_ply_vertex"] = rec.view(np.uint8).reshape(len(rec), rec.dtype.itemsize)
@@ -392,6 +396,9 @@ def _validate(path, b, data):
             or (before.size and (before.min() < 0 or before.max() > (len(sizes) if sizes is not None
                                                                        else len(b.mesh_faces)))))):
         raise BindFileError(f"{path}: mesh_obj_lines / mesh_obj_lines_before are inconsistent")
+    g = b.extra.get("mesh_gltf")
+    if g is not None and (g.ndim != 1 or g.dtype != np.uint8 or g[:4].tobytes() != b"glTF"):
+        raise BindFileError(f"{path}: mesh_gltf is not a GLB file's bytes")
     if ("mesh_ply_vertex" in b.extra) != ("mesh_ply_vertex_dtype" in b.extra):
         raise BindFileError(f"{path}: mesh_ply_vertex and mesh_ply_vertex_dtype must come together")
     if "mesh_ply_vertex" in b.extra:

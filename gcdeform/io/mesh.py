@@ -101,6 +101,7 @@ from ._common import (
     to_uint8_colors,
     triangulate,
 )
+from .gltf import read_gltf
 from .meshlab import read_pymeshlab
 from .obj import read_obj, write_obj
 from .off import read_off, write_off
@@ -316,6 +317,9 @@ def _load(path, merge, attributes=True):
             mesh = read_ply(p, merge)
         elif ext in _OWN_READERS:
             mesh = _OWN[ext](p, read_bytes(p), merge)
+        elif ext in (".glb", ".gltf"):  # pygltflib: the scene, written back into it by apply
+            check_file(p)
+            mesh = read_gltf(p)
         elif ext in _TRIMESH_READERS:
             check_file(p)
             mesh = read_trimesh(p, ext)
@@ -331,7 +335,7 @@ def _load(path, merge, attributes=True):
     mesh.source, mesh.format = p, ext
     if not attributes:
         mesh.uv = mesh.colors = mesh.quality = mesh.corners = mesh.normals = mesh.obj_lines = None
-        mesh.vertex_record = None
+        mesh.vertex_record = mesh.gltf = None
         mesh.warnings = [w for w in mesh.warnings if not isinstance(w, AttrNote)]
     return _finish(p, mesh)
 

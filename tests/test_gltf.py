@@ -1,0 +1,167 @@
+"""glTF scenes: every primitive bound in world space (node transforms applied) and written back into a copy
+of the file, only POSITION, NORMAL and TANGENT changed; unsafe URIs refused."""
+
+import json
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+from pygltflib import GLTF2
+
+import gcdeform
+from gcdeform.errors import MeshIOError
+from gcdeform.io import read_mesh, write_mesh
+
+
+def rotation(rng):
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q *= np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """Two textured meshes under transformed nodes (one a child of the other), in a sphere cage."""
+    d = tmp_path_factory.mktemp("gltf")
+    rng = np.random.default_rng(0)
+    image = Image.fromarray((rng.random((8, 8, 3)) * 255).astype(np.uint8))
+    parts = []
+    for k, m in enumerate((trimesh.creation.icosphere(2, radius=0.2), trimesh.creation.box(extents=(0.3, 0.2, 0.25)))):
+        uv = rng.random((len(m.vertices), 2))
+        m.visual = trimesh.visual.TextureVisuals(uv=uv, image=image)
+        parts.append(m)
+    s = trimesh.Scene()
+    t1 = trimesh.transformations.compose_matrix(translate=[0.2, -0.1, 0.05], angles=[0.3, 0.1, -0.2])
+    t2 = trimesh.transformations.compose_matrix(translate=[-0.2, 0.1, 0.0], scale=[0.9, 1.2, 1.1], angles=[0, 0.4, 0])
+    s.add_geometry(parts[0], node_name="ball", geom_name="ball", transform=t1)
+    s.add_geometry(parts[1], node_name="box", geom_name="box", transform=t2, parent_node_name="ball")
+    (d / "scene.glb").write_bytes(s.export(file_type="glb", include_normals=True))
+    cage = trimesh.creation.icosphere(2, radius=1.0)
+    cv, cf = np.asarray(cage.vertices), np.asarray(cage.faces)
+    write_mesh(d / "cage.obj", cv, faces=cf)
+    r = rotation(rng)
+    write_mesh(d / "similar.obj", 1.5 * cv @ r.T + [1.0, 0.0, -2.0], faces=cf)
+    write_mesh(d / "bent.obj", cv + 0.1 * np.sin(3 * cv[:, [1, 2, 0]]), faces=cf)
+    gcdeform.bind_file(d / "scene.glb", d / "cage.obj", d / "b.npz")
+    return dict(dir=d, r=r, world=trimesh.load(d / "scene.glb", force="scene").to_mesh().vertices)
+
+
+def world_positions(path):
+    return read_mesh(path).vertices
+
+
+def test_world_positions_are_bound(scene):
+    got = world_positions(scene["dir"] / "scene.glb")
+    assert len(got) == len(scene["world"])
+    assert np.abs(np.sort(got, axis=0) - np.sort(scene["world"], axis=0)).max() < 1e-6
+
+
+def test_a_similarity_moves_the_scene_and_leaves_everything_else(scene, tmp_path):
+    d = scene["dir"]
+    gcdeform.apply_files(d / "b.npz", [d / "similar.obj"], tmp_path / "o.glb")
+    x, y = world_positions(d / "scene.glb"), world_positions(tmp_path / "o.glb")
+    assert np.abs(y - (1.5 * x @ scene["r"].T + [1.0, 0.0, -2.0])).max() < 1e-5  # float32 storage
+    a, b = GLTF2().load(str(d / "scene.glb")), GLTF2().load(str(tmp_path / "o.glb"))
+    for key in ("nodes", "materials", "textures", "images", "samplers", "bufferViews"):
+        assert json.loads(a.to_json()).get(key) == json.loads(b.to_json()).get(key)
+    blob_a, blob_b = a.binary_blob(), b.binary_blob()
+    changed = set()
+    for m in a.meshes:
+        for p in m.primitives:
+            changed |= {i for i in (p.attributes.POSITION, p.attributes.NORMAL, p.attributes.TANGENT) if i is not None}
+    for i, acc in enumerate(a.accessors):  # every accessor not moved keeps its bytes (UVs, indices, ...)
+        if i in changed:
+            continue
+        bv = a.bufferViews[acc.bufferView]
+        lo = (bv.byteOffset or 0) + (acc.byteOffset or 0)
+        assert blob_a[lo:lo + bv.byteLength] == blob_b[lo:lo + bv.byteLength]
+    for img in a.images:  # the texture's bytes
+        bv = a.bufferViews[img.bufferView]
+        lo, hi = bv.byteOffset or 0, (bv.byteOffset or 0) + bv.byteLength
+        assert blob_a[lo:hi] == blob_b[lo:hi]
+    t = trimesh.load(tmp_path / "o.glb", force="scene")
+    assert len(t.geometry) == 2
+
+
+def test_normals_follow_the_map_in_world_space(scene, tmp_path):
+    d = scene["dir"]
+    gcdeform.apply_files(d / "b.npz", [d / "similar.obj"], tmp_path / "o.glb")
+    n0, n1 = read_mesh(d / "scene.glb").normals, read_mesh(tmp_path / "o.glb").normals
+    assert n0 is not None and np.abs(n1 - n0 @ scene["r"].T).max() < 1e-5
+
+
+def test_unsafe_uris_are_refused(scene, tmp_path):
+    g = GLTF2().load(str(scene["dir"] / "scene.glb"))
+    doc = json.loads(g.to_json())
+    doc.pop("buffers", None)
+    for uri in ("../secret.bin", "/etc/passwd", "https://example.com/x.bin", "file:///etc/passwd"):
+        doc["buffers"] = [{"uri": uri, "byteLength": 10}]
+        (tmp_path / "x.gltf").write_text(json.dumps(doc))
+        with pytest.raises(MeshIOError, match="URI"):
+            read_mesh(tmp_path / "x.gltf")
+
+
+def test_skins_and_instancing_are_refused_with_the_reason(scene, tmp_path):
+    g = GLTF2().load(str(scene["dir"] / "scene.glb"))
+    g.nodes[1].mesh = g.nodes[0].mesh  # two nodes, one mesh
+    g.save(str(tmp_path / "inst.glb"))
+    with pytest.raises(MeshIOError, match="drawn by nodes"):
+        read_mesh(tmp_path / "inst.glb")
+
+
+def test_a_gltf_with_files_beside_it_binds_like_its_glb(scene, tmp_path):
+    d = scene["dir"]
+    files = trimesh.load(d / "scene.glb", force="scene").export(file_type="gltf")  # model.gltf + .bin + image
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+    doc = json.loads(files["model.gltf"])
+    assert any(not b["uri"].startswith("data:") for b in doc["buffers"])  # really external
+    gcdeform.bind_file(tmp_path / "model.gltf", d / "cage.obj", tmp_path / "b.npz")
+    gcdeform.apply_files(tmp_path / "b.npz", [d / "similar.obj"], tmp_path / "o.glb")
+    x, y = world_positions(tmp_path / "model.gltf"), world_positions(tmp_path / "o.glb")
+    assert np.abs(y - (1.5 * x @ scene["r"].T + [1.0, 0.0, -2.0])).max() < 1e-5
+    assert len(GLTF2().load(str(tmp_path / "o.glb")).images) == len(doc.get("images", []))
+
+
+_VALIDATE = """
+const fs = require("fs");
+const validator = require("gltf-validator");
+validator.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))
+  .then((r) => console.log(JSON.stringify(r.issues)))
+  .catch((e) => { console.error(String(e)); process.exit(2); });
+"""
+
+
+@pytest.fixture(scope="session")
+def gltf_validator():
+    """The Khronos glTF-Validator (npm ``gltf-validator``), installed once into a cache folder."""
+    if shutil.which("node") is None or shutil.which("npm") is None:
+        pytest.skip("node/npm are not installed: the Khronos glTF-Validator runs on node")
+    root = os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "gcdeform-tests", "gltfv")
+    if not os.path.isdir(os.path.join(root, "node_modules", "gltf-validator")):
+        os.makedirs(root, exist_ok=True)
+        subprocess.run(["npm", "install", "--prefix", root, "--no-audit", "--no-fund", "gltf-validator"],
+                       check=True, capture_output=True, timeout=300)
+    script = os.path.join(root, "validate.js")
+    with open(script, "w") as fh:
+        fh.write(_VALIDATE)
+
+    def validate(path):
+        r = subprocess.run(["node", script, str(path)], capture_output=True, text=True, timeout=120,
+                           env={**os.environ, "NODE_PATH": os.path.join(root, "node_modules")})
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout)
+    return validate
+
+
+def test_outputs_pass_the_khronos_validator(scene, tmp_path, gltf_validator):
+    d = scene["dir"]
+    gcdeform.apply_files(d / "b.npz", [d / "bent.obj"], tmp_path / "o.glb")
+    issues = gltf_validator(tmp_path / "o.glb")
+    assert issues["numErrors"] == 0, issues["messages"][:5]
+    before = gltf_validator(d / "scene.glb")
+    assert issues["numWarnings"] <= before["numWarnings"]
