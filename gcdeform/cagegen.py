@@ -1,0 +1,538 @@
+"""Cage generation: a closed, outward, self-intersection-free cage around any mesh or point set.
+
+Arrays in, arrays out (no files, no command line). The pipeline, one stage
+function each:
+
+1. :func:`unit_frame_of` -- every tolerance is relative to the bounding-box
+   diagonal: the work happens with the mesh centred and scaled to diagonal 1.
+2. :func:`surface_samples` -- dense, even samples of the surface (the points
+   themselves for a point set): what the distance field is measured to.
+3. :func:`hole_patches` -- the boundary loops of an open mesh, each fanned
+   from its centroid: a thin wall that keeps the outside from flowing into a
+   hole larger than the offset, so the cap follows the hole's rim.
+4. :func:`offset_field` -- the unsigned distance to the samples on a grid of
+   about 96 cells (a k-d tree), minus the offset; cells not connected to the
+   grid's border are filled (inner shells, voids and the insides of capped
+   holes go), so the zero level set is the outer boundary only.
+5. :func:`offset_surface` -- that level set by marching cubes (scikit-image).
+6. :func:`decimate` -- quadric edge collapse to at most N faces with the
+   topology preserved (pymeshlab): a torus stays a torus.
+7. :func:`push_out` -- bounded rounds that move cage vertices outward along
+   their normals until every mesh vertex (and surface sample) is inside with
+   a clearance of at least ``offset / 2`` (the winding number decides inside).
+8. :func:`validate` -- the code base's own checks: :func:`check_cage` (closed,
+   manifold, outward, no zero-area face), the exact self-intersection test and
+   :func:`check_enclosure` (winding number and clearance of every mesh vertex).
+
+:func:`generate_cage` runs them, trying offsets in turn (2%, 2.5%, 1.5%, 3%
+of the diagonal by default) until one validates, and measures the fit
+(:func:`fit_distances`). Its result is a :class:`GeneratedCage`.
+
+>>> import trimesh
+>>> s = trimesh.creation.icosphere(3)
+>>> c = generate_cage(s.vertices, s.faces, max_faces=100)
+>>> c.faces.shape[0] <= 100, c.stats["genus"], c.stats["min_clearance"] >= c.stats["offset"] / 2
+(True, 0, True)
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import CageError, OptionError
+
+DEFAULT_OFFSET = 0.02  # of the bounding-box diagonal
+OFFSET_STEPS = (1.0, 1.25, 0.75, 1.5)  # the offsets tried in turn, times the default
+GRID_CELLS = 96  # along the longest side of the padded box
+MIN_FACES = 20
+PUSH_ROUNDS = 40
+_SEED = 20240613  # sampling is deterministic: the same mesh gives the same cage
+
+
+@dataclass
+class GeneratedCage:
+    """What :func:`generate_cage` made: ``vertices`` (V,3) float64, ``faces`` (T,3) int64 (outward), ``stats``.
+
+    ``stats``: faces, vertices, genus, components, offset (absolute) and
+    offset_fraction (of the diagonal), min_clearance and mean_clearance (of the
+    mesh vertices, absolute), fit_p95 and fit_max (fractions of the diagonal),
+    volume_ratio (cage volume / the mesh's convex hull volume; None for a flat
+    input), offsets_tried, seconds.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- stages
+
+
+def unit_frame_of(points):
+    """``(centre (3,), scale, unit points (N,3))``: centred on the bounding box, diagonal 1.
+
+    >>> c, s, u = unit_frame_of(np.array([[0., 0, 0], [3, 4, 0]]))
+    >>> float(s), float(np.linalg.norm(np.ptp(u, axis=0)))
+    (5.0, 1.0)
+    """
+    p = np.asarray(points, dtype=np.float64)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    scale = float(np.linalg.norm(hi - lo))
+    if not np.isfinite(scale) or scale <= 0:
+        raise CageError("the mesh has no extent (all its vertices coincide): a cage needs a volume to enclose")
+    centre = (lo + hi) / 2
+    return centre, scale, (p - centre) / scale
+
+
+def surface_samples(vertices, faces, spacing, *, limit=600_000):
+    """Points on the surface, about ``spacing`` apart, with the face each lies on.
+
+    vertices (V,3), faces (T,3) or None -> (points (N,3), face (N,) int64, -1 for a vertex).
+    Every vertex is a sample; each face adds ``ceil(area / spacing^2)`` points
+    at uniform random barycentric positions (a fixed seed), so the distance to
+    the samples overestimates the distance to the surface by about ``spacing``.
+    ``limit`` caps the total by widening the spacing.
+
+    >>> v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]])
+    >>> p, f = surface_samples(v, np.array([[0, 1, 2]]), 0.1)
+    >>> len(p) >= 3 + 50, set(f.tolist()) == {-1, 0}
+    (True, True)
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    if faces is None or len(faces) == 0:
+        return v, np.full(len(v), -1, dtype=np.int64)
+    f = np.asarray(faces, dtype=np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    total = area.sum() / spacing ** 2
+    if total > limit:
+        spacing *= np.sqrt(total / limit)
+    count = np.ceil(area / spacing ** 2).astype(np.int64)
+    count[area <= 0] = 0
+    which = np.repeat(np.arange(len(f)), count)
+    rng = np.random.default_rng(_SEED)
+    r1, r2 = rng.random(len(which)), rng.random(len(which))
+    s = np.sqrt(r1)
+    w = np.column_stack([1 - s, s * (1 - r2), s * r2])
+    pts = w[:, :1] * a[which] + w[:, 1:2] * b[which] + w[:, 2:] * c[which]
+    return np.vstack([v, pts]), np.concatenate([np.full(len(v), -1, dtype=np.int64), which])
+
+
+def boundary_loops(faces):
+    """The closed loops of boundary edges (edges used by one face), as vertex index arrays.
+
+    A vertex where the boundary branches ends the walk; loops that do not
+    close are dropped (a triangle soup's boundary is every triangle: loops of 3).
+
+    >>> [sorted(x.tolist()) for x in boundary_loops(np.array([[0, 1, 2]]))]
+    [[0, 1, 2]]
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    a, b = f.ravel(), f[:, [1, 2, 0]].ravel()
+    key = np.minimum(a, b) * (f.max() + 1) + np.maximum(a, b)
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    once = cnt[inv.ravel()] == 1
+    nxt = {}
+    for s, t in zip(a[once].tolist(), b[once].tolist(), strict=True):
+        nxt.setdefault(s, []).append(t)
+    loops, seen = [], set()
+    for start in nxt:
+        if start in seen or len(nxt[start]) != 1:
+            continue
+        loop, cur = [start], nxt[start][0]
+        while cur != start and cur not in seen and len(nxt.get(cur, ())) == 1 and len(loop) <= len(nxt):
+            loop.append(cur)
+            cur = nxt[cur][0]
+        if cur == start and len(loop) >= 3:
+            loops.append(np.array(loop))
+            seen.update(loop)
+    return loops
+
+
+def hole_patches(vertices, faces):
+    """Triangles capping each boundary loop of a mesh: a fan from the loop's centroid.
+
+    vertices (V,3), faces (T,3) -> (patch vertices (P,3), patch faces (Q,3)),
+    empty for a closed mesh. The patch is never part of the cage: it is a wall
+    the outside cannot cross, so a hole wider than the offset gets a cap that
+    spans it along its rim instead of the offset surface running into it.
+    Loops of three edges are left alone (a soup's lone triangles, or a hole the
+    offset closes anyway).
+
+    >>> import trimesh
+    >>> s = trimesh.creation.icosphere(2)
+    >>> pv, pf = hole_patches(s.vertices, s.faces[1:])      # one face removed
+    >>> pf.shape
+    (0, 3)
+    >>> pv, pf = hole_patches(s.vertices, s.faces[4:])      # four: a hole of 6 edges
+    >>> pf.shape
+    (6, 3)
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    pv, pf = [], []
+    n = 0
+    for loop in boundary_loops(faces):
+        if len(loop) <= 3:
+            continue
+        ring = v[loop]
+        pv.append(np.vstack([ring, ring.mean(axis=0)]))
+        k = len(loop)
+        i = np.arange(k)
+        pf.append(np.column_stack([i, (i + 1) % k, np.full(k, k)]) + n)
+        n += k + 1
+    if not pv:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    return np.vstack(pv), np.vstack(pf).astype(np.int64)
+
+
+@dataclass
+class Grid:
+    """A regular grid: ``origin`` (3,), cell size ``h`` and ``shape`` (3,); point (i,j,k) is origin + h (i,j,k)."""
+
+    origin: np.ndarray
+    h: float
+    shape: tuple
+
+    def points(self):
+        axes = [self.origin[d] + self.h * np.arange(self.shape[d]) for d in range(3)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def make_grid(points, offset, cells=GRID_CELLS):
+    """A grid around the points padded by the offset and three cells, ``cells`` cells along its longest side.
+
+    >>> g = make_grid(np.array([[0., 0, 0], [1, 1, 1]]), 0.1, cells=10)
+    >>> g.shape
+    (11, 11, 11)
+    """
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    h = float(np.max(hi - lo) + 2 * offset) / (cells - 6)
+    pad = offset + 3 * h
+    shape = tuple(int(x) for x in np.ceil((hi - lo + 2 * pad) / h).astype(int) + 1)
+    return Grid(origin=lo - pad, h=h, shape=shape)
+
+
+def offset_field(grid, samples, offset, patch_samples=None, workers=-1):
+    """The signed field whose zero level set is the outer offset surface: (nx, ny, nz) float64.
+
+    ``d(x) - offset`` where ``d`` is the distance from grid point ``x`` to the
+    nearest sample (a k-d tree, searched only as far as needed). With
+    ``patch_samples``, ``min(d - offset, d_patch - h)``: the hole caps are a
+    wall one cell thick. The cells with a positive value that are not
+    connected (face to face) to the grid's border lie in a void -- inside a
+    closed component, or behind a cap -- and are set to ``-h``: the level set
+    then has no inner shell, and every component of the solid one outer shell.
+    """
+    from scipy import ndimage
+    from scipy.spatial import cKDTree
+
+    h = grid.h
+    q = grid.points()
+    bound = offset + 2 * h
+    d, _ = cKDTree(samples).query(q, distance_upper_bound=bound, workers=workers)
+    field = np.minimum(d, bound) - offset
+    if patch_samples is not None and len(patch_samples):
+        dp, _ = cKDTree(patch_samples).query(q, distance_upper_bound=3 * h, workers=workers)
+        field = np.minimum(field, np.minimum(dp, 3 * h) - h)
+    field = field.reshape(grid.shape)
+    labels, _ = ndimage.label(field > 0)
+    border = np.unique(np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
+                                       labels[:, :, [0, -1]].ravel()]))
+    outside = np.isin(labels, border[border > 0])
+    field[(field > 0) & ~outside] = -h
+    return field
+
+
+def offset_surface(grid, field):
+    """The zero level set of ``field`` by marching cubes: (vertices (V,3), faces (T,3) int64), outward.
+
+    scikit-image's Lewiner marching cubes gives a closed manifold surface
+    (the field is positive on the grid's border); faces are flipped if needed
+    so that the signed volume is positive.
+    """
+    from skimage.measure import marching_cubes
+
+    from .cage import signed_volume
+
+    if not (field < 0).any():
+        raise CageError("the offset surface is empty: the mesh is too thin for the grid")
+    v, f, _, _ = marching_cubes(field, level=0.0, spacing=(grid.h,) * 3, allow_degenerate=False)
+    v = v.astype(np.float64) + grid.origin
+    f = f.astype(np.int64)
+    if signed_volume(v, f) < 0:
+        f = f[:, ::-1].copy()
+    return v, f
+
+
+def decimate(vertices, faces, max_faces):
+    """Quadric edge collapse (pymeshlab) to at most ``max_faces`` faces, topology preserved.
+
+    Normals are preserved (no face flips) and the quality threshold keeps
+    faces well shaped; the new positions are the quadrics' optimal ones.
+    Returns (vertices (V,3), faces (T,3) int64); when the topology stops the
+    collapse above ``max_faces``, a lower target is tried, then a
+    :class:`CageError`.
+    """
+    import pymeshlab
+
+    target = int(max_faces)
+    for _ in range(4):
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces.astype(np.int32)))
+        ms.meshing_decimation_quadric_edge_collapse(targetfacenum=target, qualitythr=0.5, preservenormal=True,
+                                                    preservetopology=True, optimalplacement=True,
+                                                    planarquadric=True, autoclean=True)
+        ms.meshing_remove_unreferenced_vertices()
+        m = ms.current_mesh()
+        v = np.asarray(m.vertex_matrix(), dtype=np.float64)
+        f = np.asarray(m.face_matrix(), dtype=np.int64)
+        if len(f) <= max_faces:
+            return v, f
+        target = max(4, int(target * max_faces / len(f)) - 2)
+    raise CageError(f"cannot simplify the offset surface below {len(f)} faces without changing its topology "
+                    f"(asked for at most {max_faces}): allow more faces or a larger offset")
+
+
+def vertex_normals(vertices, faces):
+    """Area-weighted unit vertex normals (V,3), and the unit face normals (T,3)."""
+    n = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    vn = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(vn, faces[:, k], n)
+    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+    fn = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    return vn, fn
+
+
+def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1.2):
+    """Move cage vertices outward until every point is inside with at least ``clearance``.
+
+    vertices (V,3), faces (T,3), points (N,3) -> new vertices (V,3).
+    Each round takes the exact distance of every point to the cage and its
+    nearest face (:func:`gcdeform.kernels.distance.distance_to_cage`), signed
+    by the winding number (recomputed only for points closer to the cage than
+    the largest move since it was last known: a surface that moved at most
+    ``m`` cannot have swept past a point farther than ``m``). A face whose
+    points lack ``s`` of ``margin * clearance`` asks its vertices to move out
+    by ``s / (n_v . n_f)``; each vertex moves by the largest ask of its faces
+    along its normal. Raises :class:`CageError` if ``rounds`` are not enough.
+    """
+    from .kernels.distance import distance_to_cage
+    from .kernels.winding import winding_numbers
+
+    v = np.array(vertices, dtype=np.float64)
+    target = margin * clearance
+    inside = winding_numbers(points, v, faces) > 0.5
+    moved = 0.0
+    for _ in range(rounds):
+        dist, near = distance_to_cage(points, v, faces)
+        redo = dist <= moved
+        if redo.any():
+            inside[redo] = winding_numbers(points[redo], v, faces) > 0.5
+        signed = np.where(inside, dist, -dist)
+        bad = signed < clearance
+        if not bad.any():
+            return v
+        ask = np.zeros(len(faces))
+        np.maximum.at(ask, near[bad], target - signed[bad])
+        vn, fn = vertex_normals(v, faces)
+        step = np.zeros(len(v))
+        for k in range(3):
+            cos = np.maximum(np.einsum("ij,ij->i", vn[faces[:, k]], fn), 0.3)
+            np.maximum.at(step, faces[:, k], ask / cos)
+        v += step[:, None] * vn
+        moved = float(step.max())
+    raise CageError(f"could not push the cage out around every mesh vertex in {rounds} rounds")
+
+
+def validate(vertices, faces, points, clearance):
+    """None if the cage is usable, else the first problem in one line.
+
+    :func:`gcdeform.analysis.check.check_cage` must find no error, the exact
+    self-intersection test no face, and
+    :func:`gcdeform.analysis.check.check_enclosure` no point outside and a
+    smallest clearance of at least ``clearance``.
+    """
+    from .analysis.check import check_cage, check_enclosure, count_self_intersections
+
+    errors = [x for x in check_cage(vertices, faces, self_intersections=False) if x.level == "error"]
+    if errors:
+        return errors[0].message
+    k = count_self_intersections(vertices, faces)
+    if k:
+        return f"{k} self-intersecting face(s)"
+    doc, _ = check_enclosure(vertices, faces, points)
+    if doc["outside"] or doc["on_surface"]:
+        return f"{doc['outside'] + doc['on_surface']} mesh vertices not strictly inside"
+    if doc["min_clearance"] < clearance * (1 - 1e-9):
+        return f"smallest clearance {doc['min_clearance']:.3g} below {clearance:.3g}"
+    return None
+
+
+def fit_distances(cage_vertices, cage_faces, mesh_samples, sample_faces, mesh_vertices, mesh_faces,
+                  count=20_000, k=8):
+    """Distances from points spread evenly on the cage to the mesh's surface (points for a point set): (n,).
+
+    The cage is sampled like :func:`surface_samples`, about ``count`` points.
+    Each point's candidates are the faces of its ``k`` nearest mesh samples,
+    whose exact closest points (:func:`gcdeform.cage.closest_points_on_triangles`)
+    decide; for a point set the nearest point does.
+    """
+    from scipy.spatial import cKDTree
+
+    from .cage import closest_points_on_triangles
+
+    area = 0.5 * np.linalg.norm(np.cross(cage_vertices[cage_faces[:, 1]] - cage_vertices[cage_faces[:, 0]],
+                                         cage_vertices[cage_faces[:, 2]] - cage_vertices[cage_faces[:, 0]]),
+                                axis=1).sum()
+    q, _ = surface_samples(cage_vertices, cage_faces, np.sqrt(area / count))
+    tree = cKDTree(mesh_samples)
+    d, idx = tree.query(q, k=k if mesh_faces is not None else 1, workers=-1)
+    if mesh_faces is None or len(mesh_faces) == 0:
+        return d
+    best = d.min(axis=1)
+    cand = sample_faces[idx]  # (n,k) faces, -1 for a vertex sample
+    for j in range(k):
+        ok = cand[:, j] >= 0
+        tri = mesh_vertices[mesh_faces[cand[ok, j]]]
+        c = closest_points_on_triangles(q[ok], tri[:, 0], tri[:, 1], tri[:, 2])
+        best[ok] = np.minimum(best[ok], np.linalg.norm(q[ok] - c, axis=1))
+    return best
+
+
+def genus(faces):
+    """Total genus of a closed triangle surface, summed over its components: ``sum (2 - chi_c) / 2``.
+
+    >>> import trimesh
+    >>> genus(trimesh.creation.torus(1.0, 0.3).faces)
+    1
+    """
+    from .analysis.check import connected_components, edge_use
+
+    f = np.asarray(faces)
+    used = np.unique(f)
+    n_comp, _ = connected_components(int(f.max()) + 1, f)
+    n_comp -= int(f.max()) + 1 - len(used)  # unreferenced vertices are components of their own
+    chi = len(used) - len(edge_use(f)[0]) + len(f)
+    return int(round((2 * n_comp - chi) / 2))
+
+
+# ----------------------------------------------------------------------------- the whole
+
+
+def _check_options(max_faces, offset):
+    if not isinstance(max_faces, (int, np.integer)) or max_faces < MIN_FACES:
+        raise OptionError(f"a cage needs at least {MIN_FACES} faces, got {max_faces}", reason="faces")
+    if offset is not None and not (np.isfinite(offset) and 0 < offset < 0.5):
+        raise OptionError(f"the offset is a fraction of the bounding-box diagonal in (0, 0.5), got {offset}",
+                          reason="offset")
+
+
+def _mesh_arrays(vertices, faces):
+    v = np.asarray(vertices, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
+        raise CageError(f"a cage needs at least 4 points in 3D, got an array of shape {v.shape}")
+    if not np.isfinite(v).all():
+        raise CageError("the mesh's vertices contain NaN or inf")
+    if faces is None or len(faces) == 0:
+        return v, None
+    f = np.asarray(faces, dtype=np.int64)
+    if f.ndim != 2 or f.shape[1] != 3 or f.min() < 0 or f.max() >= len(v):
+        raise CageError(f"mesh faces must be (T,3) indices into the {len(v)} vertices")
+    return v, f
+
+
+def _attempt(u, f, samples, patch, frac, max_faces, tell):
+    """One offset: field, surface, decimation, push, validation -> (vertices, faces) or a CageError."""
+    grid = make_grid(u, frac)
+    field = offset_field(grid, samples, frac, patch)
+    tell()
+    sv, sf = offset_surface(grid, field)
+    tell()
+    cv, cf = decimate(sv, sf, max_faces)
+    tell()
+    check_pts = samples[:: max(1, len(samples) // 40_000)]
+    pts = np.vstack([u, check_pts]) if f is not None else u
+    cv = push_out(cv, cf, pts, frac / 2)
+    tell()
+    problem = validate(cv, cf, u, frac / 2)
+    tell()
+    if problem:
+        raise CageError(problem)
+    return cv, cf
+
+
+def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=None):
+    """A cage around a mesh (V,3) + (T,3) faces, or a point set (``faces=None``): a :class:`GeneratedCage`.
+
+    max_faces : at most this many triangles (>= 20)
+    offset    : the distance of the offset surface, a fraction of the mesh's
+                bounding-box diagonal; default 0.02, and then 0.025, 0.015
+                and 0.03 in turn when one does not validate. Every mesh vertex
+                ends strictly inside with a clearance of at least offset / 2.
+    progress  : ``progress(done, total)`` after each stage
+
+    The mesh may be open, a triangle soup, in several components. Raises
+    :class:`CageError` when no offset gives a valid cage, and
+    :class:`OptionError` for a bad parameter.
+    """
+    t0 = time.perf_counter()
+    _check_options(max_faces, offset)
+    v, f = _mesh_arrays(vertices, faces)
+    centre, scale, u = unit_frame_of(v)
+    fracs = [offset] if offset is not None else [DEFAULT_OFFSET * s for s in OFFSET_STEPS]
+    stages = 5 * len(fracs) + 2
+    done = [0]
+
+    def tell(n=1):
+        done[0] += n
+        if progress is not None:
+            progress(done[0], stages)
+
+    h = (np.max(np.ptp(u, axis=0)) + 2 * max(fracs)) / (GRID_CELLS - 6)
+    samples, sample_face = surface_samples(u, f, h / 3)
+    patch = None
+    if f is not None:
+        pv, pf = hole_patches(u, f)
+        patch = surface_samples(pv, pf, h / 3)[0] if len(pf) else None
+    tell()
+    problems = []
+    for frac in fracs:
+        try:
+            cv, cf = _attempt(u, f, samples, patch, frac, max_faces, tell)
+            break
+        except CageError as e:
+            problems.append(f"{frac:g}: {e}")
+            print("DEBUG", problems[-1])
+            done[0] = 1 + 5 * len(problems)
+    else:
+        raise CageError("no valid cage at any offset tried (" + "; ".join(problems) + ")", reason="no_cage")
+    from .kernels.distance import distance_to_cage
+
+    clear, _ = distance_to_cage(u, cv, cf)
+    fit = fit_distances(cv, cf, samples, sample_face, u, f)
+    from .cage import signed_volume
+
+    stats = dict(faces=int(len(cf)), vertices=int(len(cv)), genus=genus(cf),
+                 components=int(__import__("gcdeform.analysis.check", fromlist=["x"]).connected_components(
+                     len(cv), cf)[0]),
+                 offset=float(frac * scale), offset_fraction=float(frac),
+                 min_clearance=float(clear.min() * scale), mean_clearance=float(clear.mean() * scale),
+                 fit_p95=float(np.quantile(fit, 0.95)), fit_max=float(fit.max()),
+                 volume_ratio=_volume_ratio(signed_volume(cv, cf), u), offsets_tried=len(problems) + 1)
+    tell()
+    stats["seconds"] = time.perf_counter() - t0
+    return GeneratedCage(vertices=cv * scale + centre, faces=cf, stats=stats)
+
+
+def _volume_ratio(cage_volume, u):
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(u).volume
+    except QhullError:
+        return None
+    return float(cage_volume / hull) if hull > 1e-12 else None
