@@ -46,6 +46,7 @@ from .errors import CageError, OptionError
 
 DEFAULT_OFFSET = 0.02  # of the bounding-box diagonal
 OFFSET_STEPS = (1.0, 1.25, 0.75, 1.5)  # the offsets tried in turn, times the default
+CLOSINGS = (0.0, 0.5)  # at each offset: as it is, then closed by half the offset (small handles and crevices go)
 GRID_CELLS = 96  # along the longest side of the padded box
 MIN_FACES = 20
 PUSH_ROUNDS = 40
@@ -152,13 +153,17 @@ def boundary_loops(faces):
     return loops
 
 
-def hole_patches(vertices, faces):
-    """Triangles capping each boundary loop of a mesh: a fan from the loop's centroid.
+def hole_patches(vertices, faces, samples=None, *, dip=0.6):
+    """Triangles capping each boundary loop of a mesh: a fan from a point near the loop's centroid.
 
     vertices (V,3), faces (T,3) -> (patch vertices (P,3), patch faces (Q,3)),
     empty for a closed mesh. The patch is never part of the cage: it is a wall
     the outside cannot cross, so a hole wider than the offset gets a cap that
     spans it along its rim instead of the offset surface running into it.
+    With ``samples`` (the mesh's surface samples), the fan's apex is moved off
+    the centroid by ``dip`` times the rim's smallest radius, along the loop's
+    normal to the side where the mesh is nearer (into the hole): a cone, so
+    that the cap's middle sits where the walls are closer than across the rim.
     Loops of three edges are left alone (a soup's lone triangles, or a hole the
     offset closes anyway).
 
@@ -172,13 +177,28 @@ def hole_patches(vertices, faces):
     (6, 3)
     """
     v = np.asarray(vertices, dtype=np.float64)
+    tree = None
+    if samples is not None:
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(samples)
     pv, pf = [], []
     n = 0
     for loop in boundary_loops(faces):
         if len(loop) <= 3:
             continue
         ring = v[loop]
-        pv.append(np.vstack([ring, ring.mean(axis=0)]))
+        apex = ring.mean(axis=0)
+        if tree is not None:
+            normal = np.cross(ring - apex, np.roll(ring, -1, axis=0) - apex).sum(axis=0)
+            radius = float(np.linalg.norm(ring - apex, axis=1).min())
+            if np.linalg.norm(normal) > 0 and radius > 0:
+                normal /= np.linalg.norm(normal)
+                probe = [tree.query(apex + sgn * dip * radius * normal)[0] for sgn in (1.0, -1.0)]
+                sgn = 1.0 if probe[0] < probe[1] else -1.0
+                if min(probe) > 0.5 * radius:  # the cone's tip stays clear of the walls
+                    apex = apex + sgn * dip * radius * normal
+        pv.append(np.vstack([ring, apex]))
         k = len(loop)
         i = np.arange(k)
         pf.append(np.column_stack([i, (i + 1) % k, np.full(k, k)]) + n)
@@ -215,7 +235,19 @@ def make_grid(points, offset, cells=GRID_CELLS):
     return Grid(origin=lo - pad, h=h, shape=shape)
 
 
-def offset_field(grid, samples, offset, patch_samples=None, workers=-1):
+def _fill_voids(field, h):
+    """Cells with a positive value not connected (face to face) to the grid's border are set to ``-h``."""
+    from scipy import ndimage
+
+    labels, _ = ndimage.label(field > 0)
+    border = np.unique(np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
+                                       labels[:, :, [0, -1]].ravel()]))
+    outside = np.isin(labels, border[border > 0])
+    field[(field > 0) & ~outside] = -h
+    return field
+
+
+def offset_field(grid, samples, offset, patch_samples=None, closing=0.0, workers=-1):
     """The signed field whose zero level set is the outer offset surface: (nx, ny, nz) float64.
 
     ``d(x) - offset`` where ``d`` is the distance from grid point ``x`` to the
@@ -225,25 +257,33 @@ def offset_field(grid, samples, offset, patch_samples=None, workers=-1):
     connected (face to face) to the grid's border lie in a void -- inside a
     closed component, or behind a cap -- and are set to ``-h``: the level set
     then has no inner shell, and every component of the solid one outer shell.
+
+    ``closing`` > 0 closes the solid morphologically by that radius: the
+    offset surface at ``offset + closing`` is taken (as above, by marching
+    cubes), and the field becomes ``closing - `` the distance to it inside,
+    ``closing +`` the distance outside. Tunnels and crevices narrower than
+    about twice the radius fill; nothing of the solid is lost.
     """
-    from scipy import ndimage
     from scipy.spatial import cKDTree
 
     h = grid.h
     q = grid.points()
-    bound = offset + 2 * h
+    outer = offset + closing
+    bound = outer + 2 * h
     d, _ = cKDTree(samples).query(q, distance_upper_bound=bound, workers=workers)
-    field = np.minimum(d, bound) - offset
+    field = np.minimum(d, bound) - outer
     if patch_samples is not None and len(patch_samples):
         dp, _ = cKDTree(patch_samples).query(q, distance_upper_bound=3 * h, workers=workers)
         field = np.minimum(field, np.minimum(dp, 3 * h) - h)
-    field = field.reshape(grid.shape)
-    labels, _ = ndimage.label(field > 0)
-    border = np.unique(np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
-                                       labels[:, :, [0, -1]].ravel()]))
-    outside = np.isin(labels, border[border > 0])
-    field[(field > 0) & ~outside] = -h
-    return field
+    field = _fill_voids(field.reshape(grid.shape), h)
+    if closing <= 0:
+        return field
+    sv, sf = offset_surface(grid, field)
+    on, _ = surface_samples(sv, sf, h / 3)
+    near = closing + 2 * h
+    dd, _ = cKDTree(on).query(q, distance_upper_bound=near, workers=workers)
+    dd = np.minimum(dd, near).reshape(grid.shape)
+    return _fill_voids(np.where(field < 0, closing - dd, closing + dd), h)
 
 
 def offset_surface(grid, field):
@@ -445,10 +485,10 @@ def _mesh_arrays(vertices, faces):
     return v, f
 
 
-def _attempt(u, f, samples, patch, frac, max_faces, tell):
+def _attempt(u, f, samples, patch, frac, closing, max_faces, tell):
     """One offset: field, surface, decimation, push, validation -> (vertices, faces) or a CageError."""
-    grid = make_grid(u, frac)
-    field = offset_field(grid, samples, frac, patch)
+    grid = make_grid(u, frac + closing)
+    field = offset_field(grid, samples, frac, patch, closing=closing)
     tell()
     sv, sf = offset_surface(grid, field)
     tell()
@@ -484,7 +524,8 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=
     v, f = _mesh_arrays(vertices, faces)
     centre, scale, u = unit_frame_of(v)
     fracs = [offset] if offset is not None else [DEFAULT_OFFSET * s for s in OFFSET_STEPS]
-    stages = 5 * len(fracs) + 2
+    tries = [(x, c * x) for x in fracs for c in CLOSINGS]
+    stages = 5 * len(tries) + 2
     done = [0]
 
     def tell(n=1):
@@ -496,17 +537,16 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=
     samples, sample_face = surface_samples(u, f, h / 3)
     patch = None
     if f is not None:
-        pv, pf = hole_patches(u, f)
+        pv, pf = hole_patches(u, f, samples)
         patch = surface_samples(pv, pf, h / 3)[0] if len(pf) else None
     tell()
     problems = []
-    for frac in fracs:
+    for frac, closing in tries:
         try:
-            cv, cf = _attempt(u, f, samples, patch, frac, max_faces, tell)
+            cv, cf = _attempt(u, f, samples, patch, frac, closing, max_faces, tell)
             break
         except CageError as e:
-            problems.append(f"{frac:g}: {e}")
-            print("DEBUG", problems[-1])
+            problems.append(f"offset {frac:g}" + (f" closed by {closing:g}" if closing else "") + f": {e}")
             done[0] = 1 + 5 * len(problems)
     else:
         raise CageError("no valid cage at any offset tried (" + "; ".join(problems) + ")", reason="no_cage")
@@ -519,7 +559,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=
     stats = dict(faces=int(len(cf)), vertices=int(len(cv)), genus=genus(cf),
                  components=int(__import__("gcdeform.analysis.check", fromlist=["x"]).connected_components(
                      len(cv), cf)[0]),
-                 offset=float(frac * scale), offset_fraction=float(frac),
+                 offset=float(frac * scale), offset_fraction=float(frac), closing_fraction=float(closing),
                  min_clearance=float(clear.min() * scale), mean_clearance=float(clear.mean() * scale),
                  fit_p95=float(np.quantile(fit, 0.95)), fit_max=float(fit.max()),
                  volume_ratio=_volume_ratio(signed_volume(cv, cf), u), offsets_tried=len(problems) + 1)
