@@ -46,6 +46,8 @@ _EXPORTS = {
     "check_files": "pipeline",
     "compare_files": "pipeline",
     "info_file": "pipeline",
+    "cage_file": "pipeline",
+    "generate_cage": "cagegen",
     # errors
     "GcdeformError": "errors",
     "CageError": "errors",

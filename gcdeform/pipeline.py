@@ -898,6 +898,73 @@ def check_files(cage, mesh=None, *, events=None):
     return CheckResult(doc=doc, findings=findings)
 
 
+# ----------------------------------------------------------------------------- cage
+
+
+@dataclass
+class CageResult:
+    """What :func:`cage_file` wrote; ``as_dict()`` is the JSON ``gcdeform.cage/1``."""
+
+    output: str
+    mesh: str
+    mesh_vertices: int
+    mesh_faces: int
+    stats: dict
+    warnings: list = field(default_factory=list)
+
+    def as_dict(self):
+        return dict(schema="gcdeform.cage/1", output=self.output, mesh=self.mesh, mesh_vertices=self.mesh_vertices,
+                    mesh_faces=self.mesh_faces, **self.stats, warnings=list(self.warnings))
+
+
+def cage_file(mesh, output, *, faces=500, offset=None, force=True, events=None):
+    """Generate a cage for the mesh (or point set) file ``mesh`` and write it to ``output``.
+
+    faces  : at most this many triangles (at least 20)
+    offset : the offset surface's distance, a fraction of the mesh's bounding-box
+             diagonal (default 0.02, then 0.025, 0.015, 0.03 in turn; see
+             :func:`gcdeform.cagegen.generate_cage`)
+
+    The cage is closed, manifold, outward, free of self-intersections, and
+    holds every mesh vertex strictly inside with a clearance of at least half
+    the offset: ``gcdeform check CAGE MESH`` accepts it. The write is atomic.
+    Returns a :class:`CageResult` (faces, vertices, genus, clearances, fit,
+    volume ratio, seconds).
+    """
+    from .cagegen import generate_cage
+    from .io import write_mesh
+
+    run = _Run(events)
+    mesh, output = os.fspath(mesh), os.fspath(output)
+    if isinstance(faces, bool) or not isinstance(faces, (int, np.integer)):
+        raise OptionError(f"the face count must be an integer, got {faces!r}", reason="faces")
+    _check_output(output, [mesh], force)
+    from .io import read_mesh
+
+    m = read_mesh(mesh, merge=True)  # positions only: what a loader says of UVs is no concern here
+    run.warn([w for w in m.warnings if "UVs dropped" not in w])
+    if m.vertices.shape[1] != 3:
+        raise MeshIOError(f"{mesh}: a cage is generated around 3D vertices, got {m.vertices.shape[1]} columns")
+    mf = m.faces if len(m.faces) else None
+    run.kernels("distance._distance_3d", "winding", "intersect", "green3d._kernel")
+    bar = {}
+
+    def update(done, total):  # stages: shown however small the mesh (each takes a second or more)
+        if "update" not in bar:
+            bar["update"], bar["close"] = run.progress(total, "cage", "stage", work=PROGRESS_MIN_WORK)
+        bar["update"](done)
+
+    try:
+        c = generate_cage(m.vertices, mf, max_faces=int(faces), offset=offset, progress=update)
+    except CageError as e:
+        raise e.about(mesh) from None
+    finally:
+        bar.get("close", lambda: None)()
+    run.warn(write_mesh(output, c.vertices, faces=c.faces))
+    return CageResult(output=output, mesh=mesh, mesh_vertices=int(len(m.vertices)),
+                      mesh_faces=int(len(m.faces)), stats=c.stats, warnings=run.warnings)
+
+
 # ----------------------------------------------------------------------------- info
 
 
@@ -1012,7 +1079,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
 
 
-__all__ = ["Events", "bind_file", "apply_files", "deform_files", "report_files", "check_files", "info_file",
+__all__ = ["Events", "bind_file", "cage_file", "CageResult", "apply_files", "deform_files", "report_files", "check_files", "info_file",
            "compare_files", "DeformResult", "BindResult", "ApplyResult", "ReportResult", "GateFailure", "CheckResult",
            "InfoResult",
            "CompareResult", "output_names"]

@@ -54,6 +54,10 @@ def main():
       gcdeform apply arm.npz poses/*.obj -o 'out/{stem}.ply'
 
     \b
+    No cage yet? Generate one:
+      gcdeform cage arm.obj -o arm_cage.obj
+
+    \b
     Or both in one pass, nothing stored (one-off jobs, meshes of any size):
       gcdeform deform arm.obj arm_cage.obj pose.obj -o arm_posed.ply
 
@@ -64,11 +68,12 @@ def main():
 
 from .apply import apply  # noqa: E402  (the commands register on main)
 from .bind import bind  # noqa: E402
+from .cage import cage  # noqa: E402
 from .check import check  # noqa: E402
 from .compare import compare  # noqa: E402
 from .deform import deform  # noqa: E402
 from .info import info  # noqa: E402
 from .report import report  # noqa: E402
 
-for _cmd in (bind, apply, deform, report, check, info, compare):
+for _cmd in (cage, bind, apply, deform, report, check, info, compare):
     main.add_command(_cmd)
