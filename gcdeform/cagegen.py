@@ -358,20 +358,24 @@ def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1
     ``m`` cannot have swept past a point farther than ``m``). A face whose
     points lack ``s`` of ``margin * clearance`` asks its vertices to move out
     by ``s / (n_v . n_f)``; each vertex moves by the largest ask of its faces
-    along its normal. Raises :class:`CageError` if ``rounds`` are not enough.
+    along its normal, its one-ring by half that. Raises :class:`CageError` if ``rounds``
+    are not enough, or as soon as a round makes the cage self-intersect.
     """
+    from .analysis.check import count_self_intersections
     from .kernels.distance import distance_to_cage
     from .kernels.winding import winding_numbers
 
     v = np.array(vertices, dtype=np.float64)
     target = margin * clearance
     inside = winding_numbers(points, v, faces) > 0.5
-    moved = 0.0
+    travel = 0.0  # how far any cage point has moved in all, and at each point's last winding number
+    known = np.zeros(len(points))
     for _ in range(rounds):
         dist, near = distance_to_cage(points, v, faces)
-        redo = dist <= moved
+        redo = dist <= travel - known
         if redo.any():
             inside[redo] = winding_numbers(points[redo], v, faces) > 0.5
+            known[redo] = travel
         signed = np.where(inside, dist, -dist)
         bad = signed < clearance
         if not bad.any():
@@ -381,10 +385,17 @@ def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1
         vn, fn = vertex_normals(v, faces)
         step = np.zeros(len(v))
         for k in range(3):
-            cos = np.maximum(np.einsum("ij,ij->i", vn[faces[:, k]], fn), 0.3)
+            cos = np.maximum(np.einsum("ij,ij->i", vn[faces[:, k]], fn), 0.5)
             np.maximum.at(step, faces[:, k], ask / cos)
+        wide = step.copy()  # the one-ring follows by half: a patch moves, not a spike
+        for k in range(3):
+            for j in (1, 2):
+                np.maximum.at(wide, faces[:, k], 0.5 * step[faces[:, (k + j) % 3]])
+        step = wide
         v += step[:, None] * vn
-        moved = float(step.max())
+        travel += float(step.max())
+        if count_self_intersections(v, faces):  # a fold: this surface will not do, give up early
+            raise CageError(f"pushing the cage out around the mesh made it self-intersect (round {_ + 1})")
     raise CageError(f"could not push the cage out around every mesh vertex in {rounds} rounds")
 
 
