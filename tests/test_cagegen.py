@@ -1,0 +1,183 @@
+"""gcdeform cage: generated cages are valid, enclose every mesh vertex with the clearance, and fit.
+
+Each cage is generated once per module (they take seconds); every property is
+checked independently of the generator's own validation: the code base's
+check_cage and check_enclosure, and trimesh's winding-number containment.
+"""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+from click.testing import CliRunner
+
+import cage_shapes
+from gcdeform import cagegen
+from gcdeform.analysis.check import check_cage, check_enclosure, count_self_intersections
+from gcdeform.cli import main
+from gcdeform.errors import CageError, OptionError
+from gcdeform.io import read_mesh
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+FIXTURES = {"arm": os.path.join(ROOT, "fixtures", "arm", "arm.obj"),
+            "spot": os.path.join(ROOT, "fixtures", "spot", "spot.obj")}
+N = 300
+SHAPES = ["sphere", "torus", "holes", "two_components", "points", "arm", "spot"]
+
+
+def _distances(points, vertices, faces, chunk=64):
+    """Brute force: each point's distance to the nearest triangle (numpy, every pair)."""
+    from gcdeform.cage import closest_points_on_triangles
+
+    tri = vertices[faces]
+    out = []
+    for s in range(0, len(points), chunk):
+        p = points[s:s + chunk, None]
+        q = closest_points_on_triangles(p, tri[None, :, 0], tri[None, :, 1], tri[None, :, 2])
+        out.append(np.linalg.norm(q - p, axis=-1).min(axis=1))
+    return np.concatenate(out)
+
+
+def _mesh(name):
+    if name in FIXTURES:
+        m = read_mesh(FIXTURES[name], merge=True)
+        return m.vertices, m.faces
+    return cage_shapes.SYNTHETIC[name]()
+
+
+@pytest.fixture(scope="module")
+def cages():
+    out = {}
+    for name in SHAPES:
+        v, f = _mesh(name)
+        out[name] = (v, f, cagegen.generate_cage(v, f, max_faces=N))
+    return out
+
+
+@pytest.mark.parametrize("name", SHAPES)
+def test_cage_is_valid(cages, name):
+    v, f, c = cages[name]
+    findings = check_cage(c.vertices, c.faces)
+    assert not [x for x in findings if x.level == "error"], findings
+    assert count_self_intersections(c.vertices, c.faces) == 0
+    assert len(c.faces) <= N and c.stats["faces"] == len(c.faces)
+    assert c.vertices.dtype == np.float64 and c.faces.dtype == np.int64 and c.faces.shape[1] == 3
+
+
+@pytest.mark.parametrize("name", SHAPES)
+def test_every_vertex_inside_with_clearance(cages, name):
+    v, f, c = cages[name]
+    doc, findings = check_enclosure(c.vertices, c.faces, v)
+    assert doc["outside"] == 0 and doc["on_surface"] == 0
+    assert doc["min_clearance"] >= c.stats["offset"] / 2 * (1 - 1e-9)
+    assert abs(doc["min_clearance"] - c.stats["min_clearance"]) <= 1e-9 * c.stats["offset"]
+    # independently: trimesh's topology and volume, and brute-force distances of a subsample
+    cage = trimesh.Trimesh(c.vertices, c.faces, process=False)
+    assert cage.is_watertight and cage.is_winding_consistent and cage.volume > 0
+    assert _distances(v[:: max(1, len(v) // 500)], c.vertices, c.faces).min() >= c.stats["offset"] / 2 * 0.999
+
+
+def test_genus_follows_the_shape(cages):
+    assert cages["torus"][2].stats["genus"] == 1
+    assert cages["sphere"][2].stats["genus"] == 0
+    assert cagegen.genus(cages["torus"][2].faces) == 1
+
+
+def test_two_components_stay_two(cages):
+    c = cages["two_components"][2]
+    assert c.stats["components"] == 2
+    assert trimesh.Trimesh(c.vertices, c.faces, process=False).split(only_watertight=False).__len__() == 2
+
+
+@pytest.mark.parametrize("name", ["arm", "spot"])
+def test_fit_floor_on_the_fixtures(cages, name):
+    v, f, c = cages[name]
+    assert c.stats["fit_p95"] <= 0.035 and c.stats["fit_max"] <= 0.08, c.stats
+    # the fit, measured again here: trimesh's cage-surface samples to the mesh's surface, brute force
+    q, _ = trimesh.sample.sample_surface(trimesh.Trimesh(c.vertices, c.faces, process=False), 1500, seed=1)
+    d = _distances(np.asarray(q), v, f) / np.linalg.norm(np.ptp(v, axis=0))
+    assert np.quantile(d, 0.95) <= 0.035 + 0.002 and d.max() <= c.stats["fit_max"] + 1e-3
+
+
+def test_stats_are_consistent(cages):
+    v, f, c = cages["sphere"]
+    s = c.stats
+    assert s["offset"] == pytest.approx(s["offset_fraction"] * np.linalg.norm(np.ptp(v, axis=0)))
+    assert s["min_clearance"] <= s["mean_clearance"]
+    assert 0 < s["fit_p95"] <= s["fit_max"]
+    hull = trimesh.convex.convex_hull(v).volume
+    assert s["volume_ratio"] == pytest.approx(trimesh.Trimesh(c.vertices, c.faces).volume / hull, rel=1e-6)
+    assert s["vertices"] == len(c.vertices) and s["seconds"] > 0
+
+
+def test_units_do_not_matter(cages):
+    v, f, c = cages["two_components"]
+    c2 = cagegen.generate_cage(v * 1e3 + 7.0, f, max_faces=N)
+    np.testing.assert_allclose(c2.vertices, c.vertices * 1e3 + 7.0, rtol=0, atol=1e-6 * 1e3)
+
+
+def test_bad_parameters():
+    v, f = cage_shapes.sphere()
+    with pytest.raises(OptionError):
+        cagegen.generate_cage(v, f, max_faces=5)
+    with pytest.raises(OptionError):
+        cagegen.generate_cage(v, f, offset=0.0)
+    with pytest.raises(CageError):
+        cagegen.generate_cage(np.zeros((10, 3)))
+    with pytest.raises(CageError):
+        cagegen.generate_cage(v, np.array([[0, 1, len(v)]]))
+
+
+def test_winding_numbers_kernel():
+    from gcdeform.kernels.winding import winding_numbers
+
+    from gcdeform import green_coordinates
+
+    t = trimesh.creation.torus(1.0, 0.3)
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-1.4, 1.4, size=(2000, 3))
+    phi, _ = green_coordinates(p, t.vertices, t.faces, outside="allow")
+    w = winding_numbers(p, t.vertices, t.faces)
+    np.testing.assert_allclose(w, phi.sum(axis=1), atol=1e-9)
+    assert 0 < (w > 0.5).sum() < len(p)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def test_cli_writes_a_cage_that_check_accepts(tmp_path):
+    v, f = cage_shapes.two_components()
+    mesh, cage = str(tmp_path / "m.ply"), str(tmp_path / "cage.obj")
+    trimesh.Trimesh(v, f, process=False).export(mesh)
+    r = CliRunner().invoke(main, ["cage", mesh, "-o", cage, "--faces", "200", "--json"])
+    assert r.exit_code == 0, r.output
+    import json
+
+    doc = json.loads(r.stdout)
+    assert doc["schema"] == "gcdeform.cage/1" and doc["faces"] <= 200 and doc["output"] == cage
+    for key in ("vertices", "genus", "min_clearance", "mean_clearance", "fit_p95", "fit_max", "volume_ratio",
+                "seconds"):
+        assert key in doc
+    env = dict(os.environ, PYTHONPATH=os.path.abspath(ROOT))
+    p = subprocess.run([sys.executable, "-m", "gcdeform", "check", cage, mesh], capture_output=True, text=True,
+                       env=env)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "inside" in p.stdout
+
+
+@pytest.mark.parametrize("args", [["missing.obj"], ["MESH", "--faces", "10"], ["MESH", "--offset", "0"],
+                                  ["MESH", "--offset", "-0.1"]])
+def test_cli_bad_input_one_line_no_output(tmp_path, args):
+    v, f = cage_shapes.sphere()
+    mesh = str(tmp_path / "m.ply")
+    trimesh.Trimesh(v, f, process=False).export(mesh)
+    out = tmp_path / "cage.obj"
+    args = [mesh if a == "MESH" else str(tmp_path / a) if a.endswith(".obj") else a for a in args]
+    r = CliRunner().invoke(main, ["cage", *args, "-o", str(out)])
+    assert r.exit_code != 0
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith("gcdeform: error:") and "Traceback" not in r.output
+    assert not out.exists() and not [p for p in os.listdir(tmp_path) if p.startswith(".cage")]
