@@ -34,6 +34,8 @@ CLI: ``gcdeform --help``, an end-to-end bind of 2,000 points with a 100-face
 cage in a fresh process (JIT cache warm), and ``apply`` of 100 poses to a
 100,000-point bind against the time to read its coordinates once.
 
+Cage: ``generate_cage`` on a 60,000-vertex mesh at N = 500 faces (floor 30 s).
+
 Plain output, one figure per line. Runs in about two minutes on two cores.
 """
 
@@ -356,7 +358,24 @@ def bench_cli():
               f"reading the bind once takes {t_read:.2f} s")
 
 
+def bench_cage():
+    """``generate_cage`` on a 60,000-vertex mesh at N = 500 (the issue's floor: 30 s): a torus of 300 x 200
+    vertices with a body-like bulge, after a warm-up on a small mesh (the JIT cache)."""
+    from gcdeform.cagegen import generate_cage
+
+    small = trimesh.creation.icosphere(2)
+    generate_cage(small.vertices, small.faces, max_faces=100)
+    t = trimesh.creation.torus(1.0, 0.35, major_sections=300, minor_sections=200)
+    v = np.asarray(t.vertices) * [1.0, 0.7, 1.0]
+    t0 = time.perf_counter()
+    c = generate_cage(v, np.asarray(t.faces), max_faces=500)
+    s = c.stats
+    print(f"cage: {len(v)}-vertex mesh -> {s['faces']} faces (genus {s['genus']}) in {time.perf_counter() - t0:.1f} s "
+          f"(floor 30); fit p95 {s['fit_p95']:.4f} max {s['fit_max']:.4f}")
+
+
 def main():
+    bench_cage()
     bench_first_touch()
     bench_bind()
     bench_report()

@@ -1079,7 +1079,6 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
 
 
-__all__ = ["Events", "bind_file", "cage_file", "CageResult", "apply_files", "deform_files", "report_files", "check_files", "info_file",
-           "compare_files", "DeformResult", "BindResult", "ApplyResult", "ReportResult", "GateFailure", "CheckResult",
-           "InfoResult",
-           "CompareResult", "output_names"]
+__all__ = ["Events", "cage_file", "bind_file", "apply_files", "deform_files", "report_files", "check_files",
+           "info_file", "compare_files", "CageResult", "DeformResult", "BindResult", "ApplyResult", "ReportResult",
+           "GateFailure", "CheckResult", "InfoResult", "CompareResult", "output_names"]

@@ -14,12 +14,13 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
-import cage_shapes
 from gcdeform import cagegen
 from gcdeform.analysis.check import check_cage, check_enclosure, count_self_intersections
 from gcdeform.cli import main
 from gcdeform.errors import CageError, OptionError
 from gcdeform.io import read_mesh
+
+import cage_shapes
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 FIXTURES = {"arm": os.path.join(ROOT, "fixtures", "arm", "arm.obj"),
@@ -132,9 +133,8 @@ def test_bad_parameters():
 
 
 def test_winding_numbers_kernel():
-    from gcdeform.kernels.winding import winding_numbers
-
     from gcdeform import green_coordinates
+    from gcdeform.kernels.winding import winding_numbers
 
     t = trimesh.creation.torus(1.0, 0.3)
     rng = np.random.default_rng(0)
