@@ -50,6 +50,7 @@ CLOSINGS = (0.0, 0.5)  # at each offset: as it is, then closed by half the offse
 GRID_CELLS = 96  # along the longest side of the padded box
 MIN_FACES = 20
 PUSH_ROUNDS = 40
+RING = 0.0
 _SEED = 20240613  # sampling is deterministic: the same mesh gives the same cage
 
 
@@ -347,7 +348,7 @@ def vertex_normals(vertices, faces):
     return vn, fn
 
 
-def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1.2):
+def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1.05, ring=RING):
     """Move cage vertices outward until every point is inside with at least ``clearance``.
 
     vertices (V,3), faces (T,3), points (N,3) -> new vertices (V,3).
@@ -387,16 +388,42 @@ def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1
         for k in range(3):
             cos = np.maximum(np.einsum("ij,ij->i", vn[faces[:, k]], fn), 0.5)
             np.maximum.at(step, faces[:, k], ask / cos)
-        wide = step.copy()  # the one-ring follows by half: a patch moves, not a spike
-        for k in range(3):
-            for j in (1, 2):
-                np.maximum.at(wide, faces[:, k], 0.5 * step[faces[:, (k + j) % 3]])
-        step = wide
+        if ring:  # the one-ring follows by that fraction: a patch moves, not a spike
+            wide = step.copy()
+            for k in range(3):
+                for j in (1, 2):
+                    np.maximum.at(wide, faces[:, k], ring * step[faces[:, (k + j) % 3]])
+            step = wide
         v += step[:, None] * vn
         travel += float(step.max())
         if count_self_intersections(v, faces):  # a fold: this surface will not do, give up early
             raise CageError(f"pushing the cage out around the mesh made it self-intersect (round {_ + 1})")
     raise CageError(f"could not push the cage out around every mesh vertex in {rounds} rounds")
+
+
+def tighten(vertices, faces, tree, offset, points, clearance, *, rounds=3, rate=0.7):
+    """Pull the cage in where it stands farther than ``offset`` from the mesh, then push it out again.
+
+    Decimation places vertices where the quadrics say and the push moves whole
+    one-rings, so parts of the cage end farther out than they need. Each round
+    moves every vertex inward along its normal by ``rate`` times its excess
+    distance (to the mesh samples in the k-d ``tree``) over ``offset``, then
+    :func:`push_out` restores the clearance. Returns the new vertices, or None
+    when a round folds the cage (the caller keeps what it had).
+    """
+    v = np.array(vertices, dtype=np.float64)
+    for _ in range(rounds):
+        d, _ = tree.query(v)
+        excess = np.maximum(d - offset, 0.0)
+        if excess.max() <= 0.1 * offset:
+            break
+        vn, _ = vertex_normals(v, faces)
+        v = v - rate * excess[:, None] * vn
+        try:
+            v = push_out(v, faces, points, clearance)
+        except CageError:
+            return None
+    return v
 
 
 def validate(vertices, faces, points, clearance):
@@ -496,7 +523,7 @@ def _mesh_arrays(vertices, faces):
     return v, f
 
 
-def _attempt(u, f, samples, patch, frac, closing, max_faces, tell):
+def _attempt(u, f, samples, tree, patch, frac, closing, max_faces, tell):
     """One offset: field, surface, decimation, push, validation -> (vertices, faces) or a CageError."""
     grid = make_grid(u, frac + closing)
     field = offset_field(grid, samples, frac, patch, closing=closing)
@@ -505,14 +532,18 @@ def _attempt(u, f, samples, patch, frac, closing, max_faces, tell):
     tell()
     cv, cf = decimate(sv, sf, max_faces)
     tell()
-    check_pts = samples[:: max(1, len(samples) // 40_000)]
+    check_pts = samples[len(u)::max(1, (len(samples) - len(u)) // 20_000)]
     pts = np.vstack([u, check_pts]) if f is not None else u
     cv = push_out(cv, cf, pts, frac / 2)
     tell()
-    problem = validate(cv, cf, u, frac / 2)
+    tight = tighten(cv, cf, tree, frac, pts, frac / 2)
+    if tight is not None and not validate(tight, cf, u, frac / 2):
+        cv = tight
+    else:
+        problem = validate(cv, cf, u, frac / 2)
+        if problem:
+            raise CageError(problem)
     tell()
-    if problem:
-        raise CageError(problem)
     return cv, cf
 
 
@@ -551,10 +582,13 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=
         pv, pf = hole_patches(u, f, samples)
         patch = surface_samples(pv, pf, h / 3)[0] if len(pf) else None
     tell()
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(samples)
     problems = []
     for frac, closing in tries:
         try:
-            cv, cf = _attempt(u, f, samples, patch, frac, closing, max_faces, tell)
+            cv, cf = _attempt(u, f, samples, tree, patch, frac, closing, max_faces, tell)
             break
         except CageError as e:
             problems.append(f"offset {frac:g}" + (f" closed by {closing:g}" if closing else "") + f": {e}")
