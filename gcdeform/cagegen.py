@@ -19,14 +19,17 @@ function each:
    topology preserved (pymeshlab): a torus stays a torus.
 7. :func:`push_out` -- bounded rounds that move cage vertices outward along
    their normals until every mesh vertex (and surface sample) is inside with
-   a clearance of at least ``offset / 2`` (the winding number decides inside).
+   a clearance of at least ``offset / 2`` (the winding number decides inside,
+   :mod:`gcdeform.kernels.winding`); :func:`tighten` then pulls in what stands
+   farther out than the offset and pushes again.
 8. :func:`validate` -- the code base's own checks: :func:`check_cage` (closed,
    manifold, outward, no zero-area face), the exact self-intersection test and
    :func:`check_enclosure` (winding number and clearance of every mesh vertex).
 
 :func:`generate_cage` runs them, trying offsets in turn (2%, 2.5%, 1.5%, 3%
-of the diagonal by default) until one validates, and measures the fit
-(:func:`fit_distances`). Its result is a :class:`GeneratedCage`.
+of the diagonal by default; at each, the solid as it is and then closed by
+half the offset, see :func:`offset_field`) until one validates, and measures
+the fit (:func:`fit_distances`). Its result is a :class:`GeneratedCage`.
 
 >>> import trimesh
 >>> s = trimesh.creation.icosphere(3)
@@ -50,7 +53,7 @@ CLOSINGS = (0.0, 0.5)  # at each offset: as it is, then closed by half the offse
 GRID_CELLS = 96  # along the longest side of the padded box
 MIN_FACES = 20
 PUSH_ROUNDS = 40
-RING = 0.0
+RING = 0.0  # how far a pushed vertex's one-ring follows it (0: alone; measured: tighter cages)
 _SEED = 20240613  # sampling is deterministic: the same mesh gives the same cage
 
 
@@ -59,10 +62,11 @@ class GeneratedCage:
     """What :func:`generate_cage` made: ``vertices`` (V,3) float64, ``faces`` (T,3) int64 (outward), ``stats``.
 
     ``stats``: faces, vertices, genus, components, offset (absolute) and
-    offset_fraction (of the diagonal), min_clearance and mean_clearance (of the
-    mesh vertices, absolute), fit_p95 and fit_max (fractions of the diagonal),
-    volume_ratio (cage volume / the mesh's convex hull volume; None for a flat
-    input), offsets_tried, seconds.
+    offset_fraction (of the diagonal), closing_fraction (the closing radius
+    used, of the diagonal; 0 for none), min_clearance and mean_clearance (of
+    the mesh vertices, absolute), fit_p95 and fit_max (fractions of the
+    diagonal), volume_ratio (cage volume / the mesh's convex hull volume; None
+    for a flat input), tries (offset and closing pairs tried), seconds.
     """
 
     vertices: np.ndarray
@@ -359,8 +363,9 @@ def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1
     ``m`` cannot have swept past a point farther than ``m``). A face whose
     points lack ``s`` of ``margin * clearance`` asks its vertices to move out
     by ``s / (n_v . n_f)``; each vertex moves by the largest ask of its faces
-    along its normal, its one-ring by half that. Raises :class:`CageError` if ``rounds``
-    are not enough, or as soon as a round makes the cage self-intersect.
+    along its normal (its one-ring by ``ring`` times that, if given). Raises
+    :class:`CageError` if ``rounds`` are not enough, or as soon as a round makes
+    the cage self-intersect.
     """
     from .analysis.check import count_self_intersections
     from .kernels.distance import distance_to_cage
@@ -595,19 +600,18 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=
             done[0] = 1 + 5 * len(problems)
     else:
         raise CageError("no valid cage at any offset tried (" + "; ".join(problems) + ")", reason="no_cage")
+    from .analysis.check import connected_components
+    from .cage import signed_volume
     from .kernels.distance import distance_to_cage
 
     clear, _ = distance_to_cage(u, cv, cf)
     fit = fit_distances(cv, cf, samples, sample_face, u, f)
-    from .cage import signed_volume
-
     stats = dict(faces=int(len(cf)), vertices=int(len(cv)), genus=genus(cf),
-                 components=int(__import__("gcdeform.analysis.check", fromlist=["x"]).connected_components(
-                     len(cv), cf)[0]),
+                 components=int(connected_components(len(cv), cf)[0]),
                  offset=float(frac * scale), offset_fraction=float(frac), closing_fraction=float(closing),
                  min_clearance=float(clear.min() * scale), mean_clearance=float(clear.mean() * scale),
                  fit_p95=float(np.quantile(fit, 0.95)), fit_max=float(fit.max()),
-                 volume_ratio=_volume_ratio(signed_volume(cv, cf), u), offsets_tried=len(problems) + 1)
+                 volume_ratio=_volume_ratio(signed_volume(cv, cf), u), tries=len(problems) + 1)
     tell()
     stats["seconds"] = time.perf_counter() - t0
     return GeneratedCage(vertices=cv * scale + centre, faces=cf, stats=stats)
