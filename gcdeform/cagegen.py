@@ -240,6 +240,26 @@ def make_grid(points, offset, cells=GRID_CELLS):
     return Grid(origin=lo - pad, h=h, shape=shape)
 
 
+def _banded_distance(grid, tree, bound, workers=-1, step=4):
+    """Distance from every grid point to the nearest point of ``tree``, clipped at ``bound``: (nx*ny*nz,).
+
+    Two passes: the grid points of every ``step``-th row, plane and column
+    first; a fine point whose coarse neighbour (at most ``step * h * sqrt(3) / 2``
+    away) is farther than ``bound`` plus that is farther than ``bound`` too, and
+    is not queried. Most of a grid is far from the surface.
+    """
+    coarse = Grid(grid.origin, grid.h * step, tuple(-(-n // step) for n in grid.shape))
+    dc, _ = tree.query(coarse.points(), distance_upper_bound=bound + grid.h * step, workers=workers)
+    near = (dc <= bound + grid.h * step * np.sqrt(3) / 2).reshape(coarse.shape)
+    idx = np.indices(grid.shape).reshape(3, -1)
+    rounded = np.minimum((idx + step // 2) // step, np.array(coarse.shape)[:, None] - 1)
+    ask = near[rounded[0], rounded[1], rounded[2]]
+    d = np.full(idx.shape[1], bound)
+    q = grid.origin + grid.h * idx[:, ask].T
+    d[ask] = np.minimum(tree.query(q, distance_upper_bound=bound, workers=workers)[0], bound)
+    return d
+
+
 def _fill_voids(field, h):
     """Cells with a positive value not connected (face to face) to the grid's border are set to ``-h``."""
     from scipy import ndimage
@@ -272,22 +292,18 @@ def offset_field(grid, samples, offset, patch_samples=None, closing=0.0, workers
     from scipy.spatial import cKDTree
 
     h = grid.h
-    q = grid.points()
     outer = offset + closing
     bound = outer + 2 * h
-    d, _ = cKDTree(samples).query(q, distance_upper_bound=bound, workers=workers)
-    field = np.minimum(d, bound) - outer
+    field = _banded_distance(grid, cKDTree(samples), bound, workers) - outer
     if patch_samples is not None and len(patch_samples):
-        dp, _ = cKDTree(patch_samples).query(q, distance_upper_bound=3 * h, workers=workers)
-        field = np.minimum(field, np.minimum(dp, 3 * h) - h)
+        field = np.minimum(field, _banded_distance(grid, cKDTree(patch_samples), 3 * h, workers) - h)
     field = _fill_voids(field.reshape(grid.shape), h)
     if closing <= 0:
         return field
     sv, sf = offset_surface(grid, field)
     on, _ = surface_samples(sv, sf, h / 3)
     near = closing + 2 * h
-    dd, _ = cKDTree(on).query(q, distance_upper_bound=near, workers=workers)
-    dd = np.minimum(dd, near).reshape(grid.shape)
+    dd = _banded_distance(grid, cKDTree(on), near, workers).reshape(grid.shape)
     return _fill_voids(np.where(field < 0, closing - dd, closing + dd), h)
 
 
