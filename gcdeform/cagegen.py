@@ -576,7 +576,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=
                 bounding-box diagonal; default 0.02, and then 0.025, 0.015
                 and 0.03 in turn when one does not validate. Every mesh vertex
                 ends strictly inside with a clearance of at least offset / 2.
-    progress  : ``progress(done, total)`` after each stage
+    progress  : ``progress(done, total)`` after each stage (total 7; a retry goes back to 1)
 
     The mesh may be open, a triangle soup, in several components. Raises
     :class:`CageError` when no offset gives a valid cage, and
@@ -588,7 +588,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=
     centre, scale, u = unit_frame_of(v)
     fracs = [offset] if offset is not None else [DEFAULT_OFFSET * s for s in OFFSET_STEPS]
     tries = [(x, c * x) for x in fracs for c in CLOSINGS]
-    stages = 5 * len(tries) + 2
+    stages = 5 + 2  # sampling, the five stages of a try, the statistics
     done = [0]
 
     def tell(n=1):
@@ -613,9 +613,11 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=
             break
         except CageError as e:
             problems.append(f"offset {frac:g}" + (f" closed by {closing:g}" if closing else "") + f": {e}")
-            done[0] = 1 + 5 * len(problems)
+            done[0] = 1  # the next try starts its stages again
     else:
-        raise CageError("no valid cage at any offset tried (" + "; ".join(problems) + ")", reason="no_cage")
+        tried = ", ".join(f"{x:g}" for x in fracs)
+        raise CageError(f"no valid cage in {len(problems)} tries at offsets {tried} (the last: {problems[-1]}); "
+                        "allow more faces or try a larger offset", reason="no_cage")
     from .analysis.check import connected_components
     from .cage import signed_volume
     from .kernels.distance import distance_to_cage

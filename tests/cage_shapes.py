@@ -80,6 +80,14 @@ def two_components():
     return np.asarray(m.vertices), np.asarray(m.faces)
 
 
+def soup():
+    """The mug as a triangle soup: no vertex shared, the faces shuffled."""
+    v, f = mug()
+    sv = v[f].reshape(-1, 3)
+    sf = np.arange(len(sv)).reshape(-1, 3)
+    return sv, sf[np.random.default_rng(1).permutation(len(sf))]
+
+
 def points():
     """A point set: 4,000 points on a bean-shaped surface (no faces)."""
     rng = np.random.default_rng(7)
@@ -91,4 +99,4 @@ def points():
 
 
 SYNTHETIC = {"sphere": sphere, "torus": torus, "limbs": limbs, "spikes": spikes, "mug": mug, "holes": holes,
-             "two_components": two_components, "points": points}
+             "two_components": two_components, "soup": soup, "points": points}

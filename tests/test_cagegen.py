@@ -26,7 +26,7 @@ ROOT = os.path.join(os.path.dirname(__file__), "..")
 FIXTURES = {"arm": os.path.join(ROOT, "fixtures", "arm", "arm.obj"),
             "spot": os.path.join(ROOT, "fixtures", "spot", "spot.obj")}
 N = 300
-SHAPES = ["sphere", "torus", "holes", "two_components", "points", "arm", "spot"]
+SHAPES = ["sphere", "torus", "holes", "two_components", "soup", "points", "spikes", "arm", "spot"]
 
 
 def _distances(points, vertices, faces, chunk=64):
@@ -83,6 +83,7 @@ def test_every_vertex_inside_with_clearance(cages, name):
 
 def test_genus_follows_the_shape(cages):
     assert cages["torus"][2].stats["genus"] == 1
+    assert cages["soup"][2].stats["genus"] == 1  # the mug's handle, from faces that share no vertex
     assert cages["sphere"][2].stats["genus"] == 0
     assert cagegen.genus(cages["torus"][2].faces) == 1
 
@@ -93,8 +94,8 @@ def test_two_components_stay_two(cages):
     assert trimesh.Trimesh(c.vertices, c.faces, process=False).split(only_watertight=False).__len__() == 2
 
 
-@pytest.mark.parametrize("name", ["arm", "spot"])
-def test_fit_floor_on_the_fixtures(cages, name):
+@pytest.mark.parametrize("name", ["arm", "spot", "spikes"])
+def test_fit_floor(cages, name):
     v, f, c = cages[name]
     assert c.stats["fit_p95"] <= 0.035 and c.stats["fit_max"] <= 0.08, c.stats
     # the fit, measured again here: trimesh's cage-surface samples to the mesh's surface, brute force
@@ -181,3 +182,11 @@ def test_cli_bad_input_one_line_no_output(tmp_path, args):
     lines = [x for x in r.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and lines[0].startswith("gcdeform: error:") and "Traceback" not in r.output
     assert not out.exists() and not [p for p in os.listdir(tmp_path) if p.startswith(".cage")]
+
+
+def test_no_valid_cage_is_one_clear_error():
+    # a torus in 20 faces at a 1% offset: every try folds; one line says so, and what to change
+    v, f = cage_shapes.torus()
+    with pytest.raises(CageError, match="no valid cage in 2 tries at offsets 0.01") as e:
+        cagegen.generate_cage(v, f, max_faces=20, offset=0.01)
+    assert "\n" not in str(e.value) and e.value.reason == "no_cage"
