@@ -368,20 +368,23 @@ def vertex_normals(vertices, faces):
     return vn, fn
 
 
-def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1.05, ring=RING):
+def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1.05, ring=RING, state=None):
     """Move cage vertices outward until every point is inside with at least ``clearance``.
 
     vertices (V,3), faces (T,3), points (N,3) -> new vertices (V,3).
-    Each round takes the exact distance of every point to the cage and its
-    nearest face (:func:`gcdeform.kernels.distance.distance_to_cage`), signed
-    by the winding number (recomputed only for points closer to the cage than
-    the largest move since it was last known: a surface that moved at most
-    ``m`` cannot have swept past a point farther than ``m``). A face whose
-    points lack ``s`` of ``margin * clearance`` asks its vertices to move out
-    by ``s / (n_v . n_f)``; each vertex moves by the largest ask of its faces
+    Each round takes the exact distance of the points to the cage and their
+    nearest faces (:func:`gcdeform.kernels.distance.distance_to_cage`), signed
+    by the winding number. Both are recomputed only where they may have
+    changed: no point of a surface whose vertices moved at most ``m`` in all
+    moved more than ``m``, so a point that was ``d`` away is still at least
+    ``d - m`` away, and on the same side if ``d > m``. A face whose points lack
+    ``s`` of ``margin * clearance`` asks its vertices to move out by
+    ``s / (n_v . n_f)``; each vertex moves by the largest ask of its faces
     along its normal (its one-ring by ``ring`` times that, if given). Raises
     :class:`CageError` if ``rounds`` are not enough, or as soon as a round makes
-    the cage self-intersect.
+    the cage self-intersect. ``state`` (a dict) carries what is known across
+    calls: pass the same one with ``state["moved"]`` set to how far the
+    vertices moved in between.
     """
     from .analysis.check import count_self_intersections
     from .kernels.distance import distance_to_cage
@@ -389,21 +392,29 @@ def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1
 
     v = np.array(vertices, dtype=np.float64)
     target = margin * clearance
-    inside = winding_numbers(points, v, faces) > 0.5
-    travel = 0.0  # how far any cage point has moved in all, and at each point's last winding number
-    known = np.zeros(len(points))
-    for _ in range(rounds):
-        dist, near = distance_to_cage(points, v, faces)
-        redo = dist <= travel - known
+    st = state if state is not None else {}
+    if "inside" not in st:  # nothing known yet: every side from scratch
+        st.update(inside=winding_numbers(points, v, faces) > 0.5, dist=np.zeros(len(points)),
+                  side_at=np.zeros(len(points)), dist_at=np.full(len(points), -np.inf), travel=0.0, moved=0.0)
+    st["travel"] += st.pop("moved", 0.0)
+    inside, dist = st["inside"], st["dist"]
+    near = np.zeros(len(points), dtype=np.int64)
+    for r in range(rounds):
+        travel = st["travel"]
+        stale = dist - (travel - st["dist_at"]) < target  # may be too close now: measure again
+        if stale.any():
+            dist[stale], near[stale] = distance_to_cage(points[stale], v, faces)
+            st["dist_at"][stale] = travel
+        redo = stale & (dist <= travel - st["side_at"])
         if redo.any():
             inside[redo] = winding_numbers(points[redo], v, faces) > 0.5
-            known[redo] = travel
-        signed = np.where(inside, dist, -dist)
-        bad = signed < clearance
+            st["side_at"][redo] = travel
+        bad = stale & ((dist < clearance) | ~inside)
         if not bad.any():
             return v
+        signed = np.where(inside[bad], dist[bad], -dist[bad])
         ask = np.zeros(len(faces))
-        np.maximum.at(ask, near[bad], target - signed[bad])
+        np.maximum.at(ask, near[bad], target - signed)
         vn, fn = vertex_normals(v, faces)
         step = np.zeros(len(v))
         for k in range(3):
@@ -416,23 +427,25 @@ def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1
                     np.maximum.at(wide, faces[:, k], ring * step[faces[:, (k + j) % 3]])
             step = wide
         v += step[:, None] * vn
-        travel += float(step.max())
+        st["travel"] += float(step.max())
         if count_self_intersections(v, faces):  # a fold: this surface will not do, give up early
-            raise CageError(f"pushing the cage out around the mesh made it self-intersect (round {_ + 1})")
+            raise CageError(f"pushing the cage out around the mesh made it self-intersect (round {r + 1})")
     raise CageError(f"could not push the cage out around every mesh vertex in {rounds} rounds")
 
 
-def tighten(vertices, faces, tree, offset, points, clearance, *, rounds=3, rate=0.7):
+def tighten(vertices, faces, tree, offset, points, clearance, *, rounds=3, rate=0.7, state=None):
     """Pull the cage in where it stands farther than ``offset`` from the mesh, then push it out again.
 
     Decimation places vertices where the quadrics say and the push moves whole
     one-rings, so parts of the cage end farther out than they need. Each round
     moves every vertex inward along its normal by ``rate`` times its excess
     distance (to the mesh samples in the k-d ``tree``) over ``offset``, then
-    :func:`push_out` restores the clearance. Returns the new vertices, or None
-    when a round folds the cage (the caller keeps what it had).
+    :func:`push_out` restores the clearance (``state``: that of the push that
+    made ``vertices``, if any). Returns the new vertices, or None when a round
+    folds the cage (the caller keeps what it had).
     """
     v = np.array(vertices, dtype=np.float64)
+    state = {} if state is None else state
     for _ in range(rounds):
         d, _ = tree.query(v)
         excess = np.maximum(d - offset, 0.0)
@@ -440,8 +453,9 @@ def tighten(vertices, faces, tree, offset, points, clearance, *, rounds=3, rate=
             break
         vn, _ = vertex_normals(v, faces)
         v = v - rate * excess[:, None] * vn
+        state["moved"] = state.get("moved", 0.0) + float(rate * excess.max())
         try:
-            v = push_out(v, faces, points, clearance)
+            v = push_out(v, faces, points, clearance, state=state)
         except CageError:
             return None
     return v
@@ -555,9 +569,10 @@ def _attempt(u, f, samples, tree, patch, frac, closing, max_faces, tell):
     tell()
     check_pts = samples[len(u)::max(1, (len(samples) - len(u)) // 20_000)]
     pts = np.vstack([u, check_pts]) if f is not None else u
-    cv = push_out(cv, cf, pts, frac / 2)
+    state = {}
+    cv = push_out(cv, cf, pts, frac / 2, state=state)
     tell()
-    tight = tighten(cv, cf, tree, frac, pts, frac / 2)
+    tight = tighten(cv, cf, tree, frac, pts, frac / 2, state=state)
     if tight is not None and not validate(tight, cf, u, frac / 2):
         cv = tight
     else:
