@@ -8,7 +8,7 @@ function each:
 2. :func:`surface_samples` -- dense, even samples of the surface (the points
    themselves for a point set): what the distance field is measured to.
 3. :func:`hole_patches` -- the boundary loops of an open mesh, each fanned
-   from its centroid: a thin wall that keeps the outside from flowing into a
+   from a point dipped into the hole: a thin wall that keeps the outside from flowing into a
    hole larger than the offset, so the cap follows the hole's rim.
 4. :func:`offset_field` -- the unsigned distance to the samples on a grid of
    about 96 cells (a k-d tree), minus the offset; cells not connected to the
@@ -167,8 +167,9 @@ def hole_patches(vertices, faces, samples=None, *, dip=0.6):
     spans it along its rim instead of the offset surface running into it.
     With ``samples`` (the mesh's surface samples), the fan's apex is moved off
     the centroid by ``dip`` times the rim's smallest radius, along the loop's
-    normal to the side where the mesh is nearer (into the hole): a cone, so
-    that the cap's middle sits where the walls are closer than across the rim.
+    normal to the side where the mesh is clearly nearer (into the hole): a
+    cone, so that the cap's middle sits where the walls are closer than across
+    the rim. An open sheet (walls on neither side) keeps a flat fan.
     Loops of three edges are left alone (a soup's lone triangles, or a hole the
     offset closes anyway).
 
@@ -201,7 +202,8 @@ def hole_patches(vertices, faces, samples=None, *, dip=0.6):
                 normal /= np.linalg.norm(normal)
                 probe = [tree.query(apex + sgn * dip * radius * normal)[0] for sgn in (1.0, -1.0)]
                 sgn = 1.0 if probe[0] < probe[1] else -1.0
-                if min(probe) > 0.5 * radius:  # the cone's tip stays clear of the walls
+                # only into a hole with walls on one side (not off an open sheet), its tip clear of them
+                if min(probe) < 0.8 * max(probe) and min(probe) > 0.5 * radius:
                     apex = apex + sgn * dip * radius * normal
         pv.append(np.vstack([ring, apex]))
         k = len(loop)
