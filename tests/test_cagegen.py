@@ -190,3 +190,21 @@ def test_no_valid_cage_is_one_clear_error():
     with pytest.raises(CageError, match="no valid cage in 2 tries at offsets 0.01") as e:
         cagegen.generate_cage(v, f, max_faces=20, offset=0.01)
     assert "\n" not in str(e.value) and e.value.reason == "no_cage"
+
+
+def test_cage_file_refuses_before_any_work(tmp_path):
+    import gcdeform
+    from gcdeform.errors import MeshIOError
+
+    v, f = cage_shapes.two_components()
+    mesh, out = str(tmp_path / "m.ply"), tmp_path / "cage.obj"
+    trimesh.Trimesh(v, f, process=False).export(mesh)
+    out.write_text("keep me")
+    with pytest.raises(MeshIOError, match="exists"):
+        gcdeform.cage_file(mesh, out, force=False)
+    assert out.read_text() == "keep me"
+    with pytest.raises(MeshIOError, match="overwrite the input"):
+        gcdeform.cage_file(mesh, mesh)
+    with pytest.raises(OptionError, match="at least 20"):
+        gcdeform.cage_file(mesh, out, faces=10)
+    assert out.read_text() == "keep me"
