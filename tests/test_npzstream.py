@@ -493,7 +493,8 @@ def test_peak_memory_streaming_400mb(tmp_path):
     p = tmp_path / "peak.npz"
     root = str(pathlib.Path(__file__).resolve().parents[1])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
-    r = subprocess.run([sys.executable, "-c", PEAK, str(p)], check=False, capture_output=True, text=True, env=env, timeout=120)
+    r = subprocess.run([sys.executable, "-c", PEAK, str(p)], check=False, capture_output=True, text=True, env=env,
+                       timeout=120)
     assert r.returncode == 0, r.stderr
     base, wrote, read, total = map(float, r.stdout.split())
     assert os.path.getsize(p) > 400e6
