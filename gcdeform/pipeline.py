@@ -522,7 +522,7 @@ def _normal_count(b, normals):
     """How many normals a pose moves (at most one per corner or vertex), for the pose groups' sizes."""
     if normals != "jacobian":
         return 0
-    return len(b.extra["mesh_corner_vn"]) if "mesh_corner_vn" in b.extra else b.points
+    return len(b.extra["mesh_corner_vn"]) if "mesh_corner_vn" in b.extra else len(b.mesh_vertices)
 
 
 def _jacobian_rows(budget, poses):
@@ -581,7 +581,7 @@ def _moved_normals(b, stack, rows, run):
 
     e, d = b.extra, b.dim
     if "mesh_normals" in e:  # one per vertex
-        at, vn, corner_pair = np.arange(b.points), e["mesh_normals"], None
+        at, vn, corner_pair = np.arange(len(b.mesh_vertices)), e["mesh_normals"], None
     else:
         corner_v = e["mesh_polygon_corners"] if "mesh_polygon_sizes" in e else b.mesh_faces.reshape(-1)
         pairs, corner_pair = np.unique(np.column_stack((corner_v, e["mesh_corner_vn"])), axis=0,
@@ -718,8 +718,8 @@ def _write_scene(run, name, b, pos, pose, normals, rows):
     jac = None
     if has_tangents(glb):
         e, pts = b.extra, np.ascontiguousarray(b.mesh_vertices[:, :3])
-        jac = np.empty((b.points, 3, 3))
-        for s, t in ranges(b.points, rows):
+        jac = np.empty((len(b.mesh_vertices), 3, 3))
+        for s, t in ranges(len(b.mesh_vertices), rows):
             jac[s:t] = jacobians_kind(b.kind, pts[s:t], b.cage_vertices, b.cage_faces, pose,
                                       exit_face=e["exit_face"][s:t] if "exit_face" in e else None,
                                       on_surface=e["on_surface"][s:t] if "on_surface" in e else None)

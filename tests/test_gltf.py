@@ -92,6 +92,8 @@ def test_normals_follow_the_map_in_world_space(scene, tmp_path):
     gcdeform.apply_files(d / "b.npz", [d / "similar.obj"], tmp_path / "o.glb")
     n0, n1 = read_mesh(d / "scene.glb").normals, read_mesh(tmp_path / "o.glb").normals
     assert n0 is not None and np.abs(n1 - n0 @ scene["r"].T).max() < 1e-5
+    gcdeform.deform_files(d / "scene.glb", d / "cage.obj", [d / "similar.obj"], tmp_path / "d.glb")  # no bind
+    assert np.abs(read_mesh(tmp_path / "d.glb").normals - n1).max() < 1e-6
 
 
 def test_unsafe_uris_are_refused(scene, tmp_path):

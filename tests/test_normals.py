@@ -239,6 +239,10 @@ def test_ply_vertex_normals_follow_the_map(scene, tmp_path, point_set):
                             scene["cf"])
         want = np.cross(y[0] - y[1], y[2] - y[3])
         assert np.abs(moved[i] - want / np.linalg.norm(want)).max() < 1e-6
+    # deform (no bind file) gives the same normals
+    gcdeform.deform_files(tmp_path / "m.ply", d / "cage.obj", [d / "bent.obj"], tmp_path / "d.ply")
+    got = PlyData.read(str(tmp_path / "d.ply"))["vertex"]
+    assert np.abs(np.column_stack([got[k] for k in ("nx", "ny", "nz")]) - moved).max() < 1e-12
     # the .obj of a per-vertex bind takes them too (v//v corners)
     gcdeform.apply_files(tmp_path / "b.npz", [d / "similar.obj"], tmp_path / "o.obj")
     if not point_set:
