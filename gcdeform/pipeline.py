@@ -584,9 +584,12 @@ def _moved_normals(b, stack, rows, run):
         at, vn, corner_pair = np.arange(len(b.mesh_vertices)), e["mesh_normals"], None
     else:
         corner_v = e["mesh_polygon_corners"] if "mesh_polygon_sizes" in e else b.mesh_faces.reshape(-1)
-        pairs, corner_pair = np.unique(np.column_stack((corner_v, e["mesh_corner_vn"])), axis=0,
-                                       return_inverse=True)
-        at, vn, corner_pair = pairs[:, 0], e["mesh_vn"][pairs[:, 1]], corner_pair.reshape(-1)
+        cvn = e["mesh_corner_vn"]
+        if len(e["mesh_vn"]) == len(b.mesh_vertices) and np.array_equal(cvn, corner_v):  # v//v: one per vertex
+            at, vn, corner_pair = np.arange(len(b.mesh_vertices)), e["mesh_vn"], cvn
+        else:
+            pairs, corner_pair = np.unique(np.column_stack((corner_v, cvn)), axis=0, return_inverse=True)
+            at, vn, corner_pair = pairs[:, 0], e["mesh_vn"][pairs[:, 1]], corner_pair.reshape(-1)
     pts = np.ascontiguousarray(b.mesh_vertices[:, :d])
     out = np.empty((len(stack), len(at), 3))
     ef, on = e.get("exit_face"), e.get("on_surface")
