@@ -273,3 +273,15 @@ def test_obj_groups_materials_and_smoothing_stay_in_place(tmp_path):
     assert [plain(ln) for ln in out] == want, "statements and faces in the file's order"
     r = gcdeform.apply_files(tmp_path / "b.npz", [tmp_path / "pose.obj"], tmp_path / "o.ply")
     assert any("groups, materials" in w for w in r.warnings)
+
+
+def test_obj_vertex_normals_v_slash_slash_v(scene, tmp_path):
+    """Corners that use their own vertex's vn (smooth shading): moved one per vertex."""
+    d, v, f = scene["dir"], scene["v"], scene["f"]
+    n = v / np.linalg.norm(v, axis=1, keepdims=True)
+    lines = [f"v {a:.17g} {b:.17g} {c:.17g}" for a, b, c in v] + [f"vn {a:.17g} {b:.17g} {c:.17g}" for a, b, c in n]
+    lines += ["f " + " ".join(f"{i + 1}//{i + 1}" for i in tri) for tri in f]
+    (tmp_path / "smooth.obj").write_text("\n".join(lines) + "\n")
+    gcdeform.deform_files(tmp_path / "smooth.obj", d / "cage.obj", [d / "similar.obj"], tmp_path / "o.obj")
+    m, moved = corner_normals(tmp_path / "o.obj")
+    assert len(m.corners.vn) == len(v) and np.abs(moved - n[f.reshape(-1)] @ scene["r"].T).max() < 1e-12
