@@ -494,10 +494,42 @@ def _pose_plan(cages, output, rest_vertices, rest_faces, flipped, frames, inputs
         stack = interpolate_frames(stack, int(frames))
         stems = [f"frame{i}" for i in range(len(stack))]
         labels = [f"frame {i}" for i in range(len(stack))]
-    names = output_names(output, stems, len(stack) > 1 or frames is not None)
+    if is_animation(output, len(stack), frames):
+        names = [output]  # one .glb: every frame a morph target (see apply_files)
+    else:
+        names = output_names(output, stems, len(stack) > 1 or frames is not None)
     _check_outputs(names, [*inputs, *cages], force)
     _writable_formats(names)  # before any work: a deform would otherwise fail after its first pose group
     return stack, labels, names
+
+
+def is_animation(output, poses, frames):
+    """Several poses (or --frames) into one .glb name without a pattern: a single animated file."""
+    output = os.fspath(output)
+    return output.lower().endswith(".glb") and "{" not in output and (poses > 1 or frames is not None)
+
+
+def _write_animation(run, name, b, frames, fps):
+    """All poses (K,N,d) in one .glb: the rest mesh (the bound scene, or the mesh as one) with a morph
+    target per frame and a weights animation at ``fps`` (:func:`gcdeform.io.gltf.write_animation`)."""
+    import tempfile
+
+    from .io import write_mesh
+    from .io.gltf import write_animation
+
+    if "mesh_gltf" in b.extra:
+        glb = b.extra["mesh_gltf"].tobytes()
+    else:
+        fd, tmp = tempfile.mkstemp(suffix=".glb", dir=os.path.dirname(os.path.abspath(name)))
+        os.close(fd)
+        try:
+            run.warn(write_mesh(tmp, _with_z(b.mesh_vertices[None], b.mesh_vertices)[0], faces=_output_faces(b),
+                                uv=b.extra.get("mesh_uv"), colors=b.extra.get("mesh_colors"), normals=True))
+            with open(tmp, "rb") as fh:
+                glb = fh.read()
+        finally:
+            os.unlink(tmp)
+    run.warn(write_animation(name, glb, np.asarray(_with_z(frames, b.mesh_vertices)), fps))
 
 
 def _writable_formats(names):
@@ -783,13 +815,16 @@ def _cluster(ctx, scheduler, budget):
     return client, worker_budget(client, budget)
 
 
-def apply_files(coords, cages, output, *, frames=None, float32=False, normals=None, force=True, memory=None,
-                scheduler=None, events=None):
+def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, normals=None, force=True,
+                memory=None, scheduler=None, events=None):
     """Deform the bound mesh of the bind file ``coords`` by each deformed cage file in ``cages``.
 
     output  : one output path, or with several poses a pattern with ``{stem}``
               and/or ``{index}`` (format spec allowed, e.g. ``f{index:04d}.ply``)
     frames  : write this many frames evenly spaced along the linear path through the cages
+    fps     : with several poses (or ``frames``) and one ``.glb`` name without a pattern, the poses go
+              into that one file as an animation (a morph target per frame, a weights channel stepping
+              through them at ``fps`` frames per second) over the rest mesh
     float32 : write float32 positions
     normals : ``"jacobian"`` (the default when the bound mesh has normals: each moved by the map,
               ``cof(J) n`` normalised, so hard edges stay hard), ``"recompute"`` (area-weighted from
@@ -821,12 +856,18 @@ def apply_files(coords, cages, output, *, frames=None, float32=False, normals=No
         with contextlib.ExitStack() as ctx:
             client, task_budget = _cluster(ctx, scheduler, budget)
             rows = chunk_rows(task_budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
+            anim = np.empty((len(stack), n, d)) if is_animation(output, len(stack), frames) else None
             for g0, g1 in _pose_groups(budget, len(stack), n, d, _normal_count(b, normals)):
                 pos = _positions(client, ("bind", b), n, b.cage_vertices, stack[g0:g1], b.cage_faces, rows,
                                  dtype=b.phi.dtype)
-                _write_poses(run, names[g0:g1], pos, b, float32, stack[g0:g1], normals,
-                             _jacobian_rows(budget, g1 - g0))
+                if anim is not None:
+                    anim[g0:g1] = pos
+                else:
+                    _write_poses(run, names[g0:g1], pos, b, float32, stack[g0:g1], normals,
+                                 _jacobian_rows(budget, g1 - g0))
                 update(g1)
+            if anim is not None:
+                _write_animation(run, names[0], b, anim, fps)
     finally:
         close()
     return ApplyResult(outputs=names, poses=labels, warnings=run.warnings)
@@ -852,9 +893,9 @@ class DeformResult:
         return dict(schema="gcdeform.deform/1", **{k: v for k, v in self.__dict__.items() if k != "warnings"})
 
 
-def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, frames=None, float32=False,
-                 normals=None, fix_orientation=False, merge=False, force=True, memory=None, scheduler=None,
-                 events=None):
+def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, frames=None, fps=24.0,
+                 float32=False, normals=None, fix_orientation=False, merge=False, force=True, memory=None,
+                 scheduler=None, events=None):
     """Bind and apply in one pass: deform the mesh file ``mesh`` by each deformed cage file in ``cages``.
 
     The options are those of :func:`bind_file` and :func:`apply_files`
@@ -895,12 +936,18 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
             rows = chunk_rows(task_budget, _coordinate_bytes(binder))
             if client is None:
                 rows = binder.reserve(rows, n)
+            anim = np.empty((len(stack), n, cv.shape[1])) if is_animation(output, len(stack), frames) else None
             for gi, (g0, g1) in enumerate(groups):
                 pos = _positions(client, ("mesh", pts), n, cv, stack[g0:g1], cf, rows, binder=binder, where=where,
                                  progress=lambda e, gi=gi: update(gi * n + e))
                 b = bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind, mesh_source=mesh)
-                _write_poses(run, names[g0:g1], pos, b, float32, stack[g0:g1], normals,
-                             _jacobian_rows(budget, g1 - g0))
+                if anim is not None:
+                    anim[g0:g1] = pos
+                else:
+                    _write_poses(run, names[g0:g1], pos, b, float32, stack[g0:g1], normals,
+                                 _jacobian_rows(budget, g1 - g0))
+            if anim is not None:
+                _write_animation(run, names[0], b, anim, fps)
     except PointsOutsideCageError as e:
         raise e.about(mesh) from None
     finally:

@@ -167,3 +167,69 @@ def test_outputs_pass_the_khronos_validator(scene, tmp_path, gltf_validator):
     assert issues["numErrors"] == 0, issues["messages"][:5]
     before = gltf_validator(d / "scene.glb")
     assert issues["numWarnings"] <= before["numWarnings"]
+
+
+def morph_frames(path):
+    """(frames (K, N, 3) local positions rest + target k, times) of every primitive of an animated .glb."""
+    g = GLTF2().load(str(path))
+    blob = g.binary_blob()
+
+    def acc(i, width):
+        a = g.accessors[i]
+        bv = g.bufferViews[a.bufferView]
+        start = (bv.byteOffset or 0) + (a.byteOffset or 0)
+        stride = bv.byteStride or 4 * width
+        return np.ndarray((a.count, width), "<f4", blob, start, (stride, 4)).astype(np.float64)
+    out = []
+    for m in g.meshes:
+        for p in m.primitives:
+            rest = acc(p.attributes.POSITION, 3)
+            out.append([rest + acc(t["POSITION"], 3) for t in p.targets])
+    a = g.animations[-1]
+    times = acc(a.samplers[0].input, 1).reshape(-1)
+    weights = acc(a.samplers[0].output, 1).reshape(len(times), -1)
+    assert a.samplers[0].interpolation == "STEP" and len(a.channels) == len(g.meshes)
+    return out, times, weights
+
+
+def test_an_animation_in_one_glb(scene, tmp_path, gltf_validator):
+    """A bound scene, 3 cages -> --frames 5 in one .glb: five targets, frame k = rest + target k."""
+    d = scene["dir"]
+    poses = [d / "cage.obj", d / "bent.obj", d / "similar.obj"]
+    gcdeform.apply_files(d / "b.npz", poses, tmp_path / "anim.glb", frames=5, fps=10)
+    gcdeform.apply_files(d / "b.npz", poses, str(tmp_path / "f{index}.glb"), frames=5)
+    parts, times, weights = morph_frames(tmp_path / "anim.glb")
+    assert np.allclose(times, np.arange(5) / 10) and np.array_equal(weights, np.eye(5))
+    for k in range(5):
+        want = read_mesh(tmp_path / f"f{k}.glb").vertices  # the same frame as a scene of its own (world)
+        got = np.vstack([p[k] for p in parts])  # local: the scene's nodes put it in place
+        g = GLTF2().load(str(tmp_path / f"f{k}.glb"))
+        flat = np.vstack([morph_frames_local(g, p) for p in range(2)])
+        assert len(parts[0]) == 5 and np.abs(got - flat).max() < 1e-6 * np.abs(want).max()
+    assert gltf_validator(tmp_path / "anim.glb")["numErrors"] == 0
+
+
+def morph_frames_local(g, part):
+    m = g.meshes[part].primitives[0]
+    a = g.accessors[m.attributes.POSITION]
+    bv = g.bufferViews[a.bufferView]
+    start = (bv.byteOffset or 0) + (a.byteOffset or 0)
+    return np.ndarray((a.count, 3), "<f4", g.binary_blob(), start, ((bv.byteStride or 12), 4)).astype(np.float64)
+
+
+def test_an_animation_of_a_plain_mesh(tmp_path, gltf_validator):
+    v, f = gcdeform.unit_cube()
+    write_mesh(tmp_path / "m.obj", 0.3 + 0.4 * v, faces=f)
+    write_mesh(tmp_path / "cage.obj", v, faces=f)
+    write_mesh(tmp_path / "a.obj", 2 * v, faces=f)
+    write_mesh(tmp_path / "b.obj", v + [1.0, 0.0, 0.0], faces=f)
+    r = gcdeform.deform_files(tmp_path / "m.obj", tmp_path / "cage.obj", [tmp_path / "a.obj", tmp_path / "b.obj"],
+                              tmp_path / "anim.glb")
+    assert r.outputs == [str(tmp_path / "anim.glb")] and sorted(p.name for p in tmp_path.iterdir()) == \
+        ["a.obj", "anim.glb", "b.obj", "cage.obj", "m.obj"]  # no temporary left
+    parts, times, _ = morph_frames(tmp_path / "anim.glb")
+    assert len(parts) == 1 and len(parts[0]) == 2 and np.allclose(times, [0, 1 / 24])
+    x = 0.3 + 0.4 * v
+    assert np.abs(np.sort(parts[0][0], axis=0) - np.sort(2 * x, axis=0)).max() < 1e-6
+    assert np.abs(np.sort(parts[0][1], axis=0) - np.sort(x + [1.0, 0.0, 0.0], axis=0)).max() < 1e-6
+    assert gltf_validator(tmp_path / "anim.glb")["numErrors"] == 0

@@ -193,6 +193,10 @@ poses_output_option = click.option(
 frames_option = click.option(
     "--frames", type=click.IntRange(min=2), default=None,
     help="Write N frames evenly spaced along the linear path through the given cages (in order).")
+fps_option = click.option(
+    "--fps", type=click.FloatRange(min=0, min_open=True), default=24.0, show_default=True,
+    help="Several cages (or --frames) and one .glb output without a pattern: one animated file, a morph "
+         "target per frame stepped through at this rate.")
 float32_positions_option = click.option(
     "--float32", is_flag=True, help="Write float32 positions (smaller files; ~1e-7 relative precision).")
 merge_option = click.option("--merge", is_flag=True,

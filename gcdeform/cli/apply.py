@@ -7,6 +7,7 @@ from ._common import (
     command,
     float32_positions_option,
     force_option,
+    fps_option,
     frames_option,
     memory_option,
     normals_option,
@@ -21,6 +22,7 @@ from ._common import (
 @click.argument("cages", nargs=-1, required=True)
 @poses_output_option
 @frames_option
+@fps_option
 @float32_positions_option
 @normals_option
 @force_option
@@ -28,7 +30,7 @@ from ._common import (
 @scheduler_option
 @quiet_option
 @command
-def apply(coords, cages, output, frames, float32, normals, force, memory, scheduler, quiet):
+def apply(coords, cages, output, frames, fps, float32, normals, force, memory, scheduler, quiet):
     """Deform the bound mesh by each deformed cage in CAGES.
 
     A cage is a mesh file with the rest cage's vertices and faces (in any face
@@ -46,7 +48,10 @@ def apply(coords, cages, output, frames, float32, normals, force, memory, schedu
     from ..pipeline import apply_files
 
     con = Console(quiet)
-    r = apply_files(coords, cages, output, frames=frames, float32=float32, normals=normals, force=force, memory=memory,
-                    scheduler=scheduler, events=con)
+    r = apply_files(coords, cages, output, frames=frames, fps=fps, float32=float32, normals=normals, force=force,
+                    memory=memory, scheduler=scheduler, events=con)
     names = r.outputs
-    con.info(f"wrote {len(names)} mesh(es): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))
+    if len(names) == 1 and len(r.poses) > 1:
+        con.info(f"wrote {len(r.poses)} frames as one animation: {names[0]}")
+    else:
+        con.info(f"wrote {len(names)} mesh(es): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))

@@ -10,6 +10,7 @@ from ._common import (
     fix_orientation_option,
     float32_positions_option,
     force_option,
+    fps_option,
     frames_option,
     memory_option,
     merge_option,
@@ -27,6 +28,7 @@ from ._common import (
 @click.argument("cages", nargs=-1, required=True)
 @poses_output_option
 @frames_option
+@fps_option
 @float32_positions_option
 @normals_option
 @exit_faces_option
@@ -38,7 +40,7 @@ from ._common import (
 @scheduler_option
 @quiet_option
 @command
-def deform(mesh, cage, cages, output, frames, float32, normals, exit_faces, fix_orientation, merge, coords, force,
+def deform(mesh, cage, cages, output, frames, fps, float32, normals, exit_faces, fix_orientation, merge, coords, force,
            memory, scheduler, quiet):
     """Deform MESH, bound to the rest CAGE, by each deformed cage in CAGES.
 
@@ -57,9 +59,8 @@ def deform(mesh, cage, cages, output, frames, float32, normals, exit_faces, fix_
 
     con = Console(quiet)
     r = deform_files(mesh, cage, cages, output, coords=coords, exit_faces=parse_exit_faces(exit_faces),
-                     frames=frames, float32=float32, normals=normals, fix_orientation=fix_orientation, merge=merge,
-                     force=force,
-                     memory=memory, scheduler=scheduler, events=con)
+                     frames=frames, fps=fps, float32=float32, normals=normals, fix_orientation=fix_orientation,
+                     merge=merge, force=force, memory=memory, scheduler=scheduler, events=con)
     names = r.outputs
-    con.info(f"deformed {r.points} vertices by {len(names)} cage(s): {names[0]}"
+    con.info(f"deformed {r.points} vertices by {len(r.poses)} pose(s): {names[0]}"
              + (f" ... {names[-1]}" if len(names) > 1 else ""))

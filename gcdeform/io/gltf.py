@@ -376,3 +376,71 @@ def has_tangents(glb):
     """Whether any primitive of the scene (GLB bytes) has a TANGENT attribute."""
     gltf = _parse("", glb)
     return any(p.attributes.TANGENT is not None for m in gltf.meshes or [] for p in m.primitives)
+
+
+def write_animation(path, glb, frames, fps=24.0):
+    """One .glb holding a whole animation: the scene ``glb`` (bytes: a bound scene, or a mesh written as
+    one) at rest, one morph target per frame (POSITION deltas, in each node's local space) and an
+    animation whose weights channel steps through the frames at ``fps``.
+
+    frames : (K, N, 3) world positions of the scene's primitives (the order of :func:`instances`),
+             frame k shown from time k / fps; the rest positions are the scene's own.
+    Returns notes (one line each).
+    """
+    from pygltflib import Accessor, Animation, AnimationChannel, AnimationChannelTarget, AnimationSampler, BufferView
+
+    from .atomic import atomic_write
+
+    gltf = _parse(path, glb)
+    blob = bytearray(gltf.binary_blob() or b"")
+    k = len(frames)
+    parts = instances(path, gltf)
+    notes = []
+
+    def add(values, with_bounds):
+        """A new float accessor over bytes appended to the blob (4-byte aligned)."""
+        values = np.ascontiguousarray(values, dtype="<f4")
+        blob.extend(b"\0" * (-len(blob) % 4))
+        gltf.bufferViews.append(BufferView(buffer=0, byteOffset=len(blob), byteLength=values.nbytes))
+        blob.extend(values.tobytes())
+        width = 1 if values.ndim == 1 else values.shape[1]
+        acc = Accessor(bufferView=len(gltf.bufferViews) - 1, componentType=_FLOAT, count=len(values),
+                       type={1: "SCALAR", 3: "VEC3"}[width])
+        if with_bounds:
+            lo, hi = values.min(axis=0), values.max(axis=0)
+            acc.min, acc.max = np.atleast_1d(lo).astype(float).tolist(), np.atleast_1d(hi).astype(float).tolist()
+        gltf.accessors.append(acc)
+        return len(gltf.accessors) - 1
+
+    offset, nodes = 0, []
+    for part in parts:
+        prim = None
+        n = gltf.accessors[part["POSITION"]].count
+        rest = _accessor(path, gltf, bytes(blob), part["POSITION"], 3)
+        inv = np.linalg.inv(part["world"])
+        mesh = gltf.meshes[gltf.nodes[part["node"]].mesh]
+        for p in mesh.primitives:
+            if p.attributes.POSITION == part["POSITION"]:
+                prim = p
+        prim.targets = []
+        for f in range(k):
+            local = frames[f, offset:offset + n] @ inv[:3, :3].T + inv[:3, 3]
+            prim.targets.append({"POSITION": add(local.astype(np.float32).astype(np.float64) - rest, True)})
+        mesh.weights = [0.0] * k
+        if part["node"] not in nodes:
+            nodes.append(part["node"])
+        if part["NORMAL"] is not None or part["TANGENT"] is not None:
+            notes.append(f"{path}: the frames' normals are not animated (morph targets move positions only)")
+        offset += n
+    times = add(np.arange(k, dtype=np.float64) / float(fps), True)
+    weights = add(np.eye(k).reshape(-1), False)  # frame f: weight 1 on target f, 0 elsewhere
+    anim = Animation(name="gcdeform frames", samplers=[AnimationSampler(input=times, output=weights,
+                                                                        interpolation="STEP")], channels=[])
+    for node in nodes:
+        anim.channels.append(AnimationChannel(sampler=0, target=AnimationChannelTarget(node=node, path="weights")))
+    gltf.animations = (gltf.animations or []) + [anim]
+    gltf.buffers[0].byteLength = len(blob)
+    gltf.set_binary_blob(bytes(blob))
+    with atomic_write(path, "wb") as fh:
+        fh.write(b"".join(gltf.save_to_bytes()))
+    return sorted(set(notes))
