@@ -119,32 +119,16 @@ def read_obj(path, data, merge):
         polygons = [tuple(q.tolist()) for q in np.split(cv, np.cumsum(sizes)[:-1])]
         faces = triangulate(polygons)
     corners, uv = Corners(), None
-    if any(textured) and not all(textured):
-        warnings.append(AttrNote(f"{path}: UVs dropped (only some faces give texture indices)"))
-    elif any(textured):
-        try:
-            vt = np.array(vts, dtype=np.float64).reshape(-1, 2)
-        except ValueError:
-            raise Corrupt("a 'vt' line holds something that is not a number") from None
+    vt = _corner_table(path, vts, 2, textured, "UVs", "vt", "texture", warnings)
+    if vt is not None:
         ct = _indices(corner_t, len(vt), "texture coordinate", "'vt'")
-        if np.all(np.isfinite(vt)):
-            corners.vt_text, corners.corner_vt = "".join(t + "\n" for t in vt_lines), ct
-            uv = corner_uvs(path, n, cv, vt[ct], True, [])  # None at seams: the corners keep them
-            if merge and uv is None:
-                warnings.append(AttrNote(f"{path}: merge has nothing to do: OBJ UV seams are kept per face corner"))
-        else:
-            warnings.append(AttrNote(f"{path}: UVs dropped (NaN or inf texture coordinates)"))
-    if any(normaled) and not all(normaled):
-        warnings.append(AttrNote(f"{path}: normals dropped (only some faces give normal indices)"))
-    elif any(normaled):
-        try:
-            vn = np.array(vns, dtype=np.float64).reshape(-1, 3)
-        except ValueError:
-            raise Corrupt("a 'vn' line holds something that is not a number") from None
-        if np.all(np.isfinite(vn)):
-            corners.vn, corners.corner_vn = vn, _indices(corner_n, len(vn), "normal", "'vn'")
-        else:
-            warnings.append(AttrNote(f"{path}: normals dropped (NaN or inf in 'vn' lines)"))
+        corners.vt_text, corners.corner_vt = "".join(t + "\n" for t in vt_lines), ct
+        uv = corner_uvs(path, n, cv, vt[ct], True, [])  # None at seams: the corners keep them
+        if merge and uv is None:
+            warnings.append(AttrNote(f"{path}: merge has nothing to do: OBJ UV seams are kept per face corner"))
+    vn = _corner_table(path, vns, 3, normaled, "normals", "vn", "normal", warnings)
+    if vn is not None:
+        corners.vn, corners.corner_vn = vn, _indices(corner_n, len(vn), "normal", "'vn'")
     if dropped:
         warnings.append(AttrNote(f"{path}: {dropped} 'l'/'p' line(s) with relative indices dropped"))
     obj_lines = (kept, np.array(kept_before, dtype=np.int64)) if kept else None
@@ -154,6 +138,24 @@ def read_obj(path, data, merge):
 
 #: statements kept verbatim, in place among the faces: grouping, materials, smoothing, lines and points
 _KEPT = frozenset(("o", "g", "s", "usemtl", "mtllib", "l", "p"))
+
+
+def _corner_table(path, rows, width, given, what, key, index_name, warnings):
+    """An OBJ's ``vt`` or ``vn`` lines as a float table when every face gives their indices; None (noted)
+    when only some faces do or the lines hold NaN or inf; None when no face does."""
+    if not any(given):
+        return None
+    if not all(given):
+        warnings.append(AttrNote(f"{path}: {what} dropped (only some faces give {index_name} indices)"))
+        return None
+    try:
+        table = np.array(rows, dtype=np.float64).reshape(-1, width)
+    except ValueError:
+        raise Corrupt(f"a '{key}' line holds something that is not a number") from None
+    if not np.all(np.isfinite(table)):
+        warnings.append(AttrNote(f"{path}: {what} dropped (NaN or inf in '{key}' lines)"))
+        return None
+    return table
 
 
 def _indices(one_based, count, what, lines):
