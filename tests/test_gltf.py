@@ -233,3 +233,24 @@ def test_an_animation_of_a_plain_mesh(tmp_path, gltf_validator):
     assert np.abs(np.sort(parts[0][0], axis=0) - np.sort(2 * x, axis=0)).max() < 1e-6
     assert np.abs(np.sort(parts[0][1], axis=0) - np.sort(x + [1.0, 0.0, 0.0], axis=0)).max() < 1e-6
     assert gltf_validator(tmp_path / "anim.glb")["numErrors"] == 0
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda d: d["nodes"][0].update(mesh=9), "refers to mesh 9"),
+    (lambda d: d["nodes"][0].update(children=[0]), "reached twice"),
+    (lambda d: d["meshes"][0]["primitives"][0]["attributes"].update(POSITION=99), "refers to accessor 99"),
+    (lambda d: d["accessors"][0].update(count=10**6), "runs past its buffer"),
+])
+def test_bad_scenes_are_one_line_errors(scene, tmp_path, mutate, message):
+    g = GLTF2().load(str(scene["dir"] / "scene.glb"))
+    doc = json.loads(g.to_json())
+    mutate(doc)
+    bad = GLTF2.from_dict(doc)
+    bad.set_binary_blob(g.binary_blob())
+    bad.save(str(tmp_path / "bad.glb"))
+    with pytest.raises(MeshIOError, match=message) as e:
+        read_mesh(tmp_path / "bad.glb")
+    assert "\n" not in str(e.value)
+    (tmp_path / "t.glb").write_bytes((scene["dir"] / "scene.glb").read_bytes()[:3000])  # truncated
+    with pytest.raises(MeshIOError):
+        read_mesh(tmp_path / "t.glb")

@@ -218,18 +218,22 @@ def _local(node):
 
 def instances(path, gltf):
     """The scene's primitives in order: dicts of node, world matrix, accessor indices and (F*3,) indices."""
-    scene = gltf.scenes[gltf.scene or 0] if gltf.scenes else None
+    scene = _item(path, gltf.scenes, gltf.scene or 0, "scene") if gltf.scenes else None
     roots = list(scene.nodes or []) if scene is not None else []
-    parts, drawn, used = [], {}, {}
+    parts, drawn, used, seen = [], {}, {}, set()
     stack = [(n, np.eye(4)) for n in reversed(roots)]
     blob = gltf.binary_blob() or b""
     while stack:
         ni, parent = stack.pop()
-        node = gltf.nodes[ni]
+        node = _item(path, gltf.nodes, ni, "node")
+        if ni in seen:
+            raise MeshIOError(f"{path}: node {ni} is reached twice (a node may have one parent, and no cycles)")
+        seen.add(ni)
         world = parent @ _local(node)
         stack.extend((c, world) for c in reversed(node.children or []))
         if node.mesh is None:
             continue
+        _item(path, gltf.meshes, node.mesh, "mesh")
         if node.skin is not None:
             raise MeshIOError(f"{path}: node {ni} is skinned: its pose comes from its joints, not its positions; "
                               "apply the skin (or export the rest pose) first")
@@ -257,7 +261,7 @@ def instances(path, gltf):
                         raise MeshIOError(f"{path}: accessor {acc} ({name}) is shared by primitives {used[acc]} and "
                                           f"{(node.mesh, pi)}; one accessor cannot take two deformations")
                     used[acc] = (node.mesh, pi)
-            n = gltf.accessors[attrs.POSITION].count
+            n = _item(path, gltf.accessors, attrs.POSITION, "accessor").count
             if mode == _TRIANGLES:
                 idx = np.arange(n) if prim.indices is None else _indices(path, gltf, blob, prim.indices)
                 if len(idx) % 3 or (idx.size and idx.max() >= n):
@@ -270,9 +274,18 @@ def instances(path, gltf):
     return parts
 
 
+def _item(path, items, index, what):
+    """``items[index]``, or the file's error naming what refers past the end."""
+    if not isinstance(index, int) or not 0 <= index < len(items or []):
+        raise MeshIOError(f"{path}: refers to {what} {index}, but the file has {len(items or [])}")
+    return items[index]
+
+
 def _view(path, gltf, blob, index, width, kind="f"):
     """(count, width) strided view of accessor ``index`` in the binary blob, and its byte layout."""
-    acc = gltf.accessors[index]
+    acc = _item(path, gltf.accessors, index, "accessor")
+    if acc.bufferView is not None:
+        _item(path, gltf.bufferViews, acc.bufferView, "bufferView")
     if acc.sparse is not None:
         raise MeshIOError(f"{path}: accessor {index} is sparse; not read")
     if acc.bufferView is None:
@@ -306,7 +319,9 @@ def _accessor(path, gltf, blob, index, width):
 
 
 def _indices(path, gltf, blob, index):
-    acc = gltf.accessors[index]
+    acc = _item(path, gltf.accessors, index, "accessor")
+    if acc.bufferView is not None:
+        _item(path, gltf.bufferViews, acc.bufferView, "bufferView")
     if acc.componentType not in _INDEX or acc.type != "SCALAR" or acc.bufferView is None or acc.sparse is not None:
         raise MeshIOError(f"{path}: accessor {index} is not a list of vertex indices")
     bv = gltf.bufferViews[acc.bufferView]
