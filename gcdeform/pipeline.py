@@ -503,6 +503,12 @@ def _pose_plan(cages, output, rest_vertices, rest_faces, flipped, frames, inputs
     return stack, labels, names
 
 
+def _check_fps(fps):
+    if not (np.isfinite(fps) and fps > 0):
+        raise OptionError(f"fps must be a positive number, got {fps}")
+    return float(fps)
+
+
 def is_animation(output, poses, frames):
     """Several poses (or --frames) into one .glb name without a pattern: a single animated file."""
     output = os.fspath(output)
@@ -522,9 +528,12 @@ def _write_animation(run, name, b, frames, fps):
     else:
         fd, tmp = tempfile.mkstemp(suffix=".glb", dir=os.path.dirname(os.path.abspath(name)))
         os.close(fd)
+        if "mesh_corner_vt" in b.extra and "mesh_uv" not in b.extra:
+            run.warn(f"{name}: glTF stores one UV per vertex; the per-corner UVs (UV seams) are dropped")
         try:
-            run.warn(write_mesh(tmp, _with_z(b.mesh_vertices[None], b.mesh_vertices)[0], faces=_output_faces(b),
-                                uv=b.extra.get("mesh_uv"), colors=b.extra.get("mesh_colors"), normals=True))
+            notes = write_mesh(tmp, _with_z(b.mesh_vertices[None], b.mesh_vertices)[0], faces=_output_faces(b),
+                               uv=b.extra.get("mesh_uv"), colors=b.extra.get("mesh_colors"), normals=True)
+            run.warn([n.replace(tmp, name) for n in notes])
             with open(tmp, "rb") as fh:
                 glb = fh.read()
         finally:
@@ -708,7 +717,7 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
 
     faces, extra = _output_faces(b), b.extra
     per_vertex = "mesh_normals" in extra
-    stores = (".obj", ".ply", ".glb") if per_vertex else (".obj",)  # where the bind's kind of normals can go
+    stores = ((".obj", ".ply") + ((".glb",) if "mesh_gltf" in extra else ())) if per_vertex else (".obj",)
     wanted = normals == "jacobian" and any(os.path.splitext(x)[1].lower() in stores for x in names)
     moved = _moved_normals(b, stack, rows, run) if wanted else None  # no Jacobians when no output takes them
     record = bindfile.vertex_record(b)
@@ -731,6 +740,9 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
         if "mesh_gltf" in extra and name.lower().endswith(".glb"):
             _write_scene(run, name, b, pos, stack[k], vectors if per_vertex and normals != "drop" else None, rows)
             continue
+        if "mesh_gltf" in extra and name.lower().endswith(".gltf"):
+            run.warn(f"{name}: the scene is written as one mesh (nodes, materials and animations dropped); "
+                     "write a .glb to keep the scene")
         rec = record
         if splat and name.lower().endswith(".ply"):
             rec = _moved_splats(run, b, record, stack[k], rows)
@@ -758,7 +770,7 @@ def _write_scene(run, name, b, pos, pose, normals, rows):
             jac[s:t] = jacobians_kind(b.kind, pts[s:t], b.cage_vertices, b.cage_faces, pose,
                                       exit_face=e["exit_face"][s:t] if "exit_face" in e else None,
                                       on_surface=e["on_surface"][s:t] if "on_surface" in e else None)
-    if normals is None and "mesh_normals" in b.extra:
+    if normals is None:  # a scene's NORMAL accessors are never left stale: recomputed (also for "drop")
         from .io._common import vertex_normals
 
         normals = vertex_normals(pos, b.mesh_faces)
@@ -844,7 +856,7 @@ def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, 
     from .io import bindfile
 
     run = _Run(events)
-    budget = memory_budget(memory)
+    budget, fps = memory_budget(memory), _check_fps(fps)
     b = bindfile.load(coords, lazy=True)
     normals = _normals_mode(normals, b)
     stack, labels, names = _pose_plan(cages, output, b.cage_vertices, b.cage_faces,
@@ -916,7 +928,7 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     run = _Run(events)
     kind = _parse_kinds([coords])[0]
     mesh, cage = os.fspath(mesh), os.fspath(cage)
-    budget = memory_budget(memory)
+    budget, fps = memory_budget(memory), _check_fps(fps)
     _kinds_for_dim([kind], _cage_dim(cage))
     m = _read_mesh(mesh, merge, run)
     cv, cf, flipped = _checked_cage(cage, run, fix_orientation)

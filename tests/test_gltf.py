@@ -254,3 +254,30 @@ def test_bad_scenes_are_one_line_errors(scene, tmp_path, mutate, message):
     (tmp_path / "t.glb").write_bytes((scene["dir"] / "scene.glb").read_bytes()[:3000])  # truncated
     with pytest.raises(MeshIOError):
         read_mesh(tmp_path / "t.glb")
+
+
+def test_review_cases(scene, tmp_path):
+    """Mirrored nodes give outward recomputed normals; a scene's normals are never left stale; a bind whose
+    scene does not match its points, or with non-UTF-8 text, is refused; fps must be a positive number."""
+    from gcdeform.errors import BindFileError, OptionError
+    from gcdeform.io import bindfile
+
+    d = scene["dir"]
+    ball = trimesh.creation.icosphere(2, radius=0.3)
+    s = trimesh.Scene()
+    s.add_geometry(ball, node_name="m", geom_name="m", transform=np.diag([-1.0, 1.0, 1.0, 1.0]))
+    (tmp_path / "mirror.glb").write_bytes(s.export(file_type="glb"))  # no NORMAL: recomputed
+    gcdeform.deform_files(tmp_path / "mirror.glb", d / "cage.obj", [d / "bent.obj"], tmp_path / "m.obj")
+    m = read_mesh(tmp_path / "m.obj")
+    n = m.corners.vn[m.corners.corner_vn].reshape(-1, 3, 3).mean(axis=1)
+    centres = m.vertices[m.faces].mean(axis=1) - m.vertices.mean(axis=0)
+    assert np.all(np.einsum("ij,ij->i", n, centres) > 0)  # outward
+    gcdeform.apply_files(d / "b.npz", [d / "bent.obj"], tmp_path / "o.glb", normals="drop")
+    assert np.abs(read_mesh(tmp_path / "o.glb").normals - read_mesh(d / "scene.glb").normals).max() > 1e-3
+    arrays = dict(np.load(d / "b.npz"))
+    np.savez(tmp_path / "x.npz", **dict(arrays, mesh_gltf=np.frombuffer((tmp_path / "mirror.glb").read_bytes(),
+                                                                         np.uint8)))
+    with pytest.raises(BindFileError, match="vertices for"):
+        bindfile.load(tmp_path / "x.npz")
+    with pytest.raises(OptionError, match="fps"):
+        gcdeform.apply_files(d / "b.npz", [d / "bent.obj", d / "similar.obj"], tmp_path / "a.glb", fps=float("nan"))

@@ -268,11 +268,11 @@ def test_spot_uv_seams_are_kept_per_corner():
     assert m.uv is None and m.corners.corner_vn is None and m.warnings == []  # seams: no UV per position
 
 
-def test_spot_merge_is_a_noted_no_op():
+def test_spot_merge_is_a_no_op():
     trimesh = pytest.importorskip("trimesh")
     m, plain = mi.read_mesh(SPOT, merge=True), mi.read_mesh(SPOT)
     assert np.array_equal(m.vertices, plain.vertices) and np.array_equal(m.corners.corner_vt, plain.corners.corner_vt)
-    assert any("merge has nothing to do" in w for w in m.warnings)
+    assert m.warnings == []  # check and cage read with merge=True: no noise
     # a UV-aware loader would split the file's 2930 positions at the seams
     assert len(trimesh.load(str(SPOT), process=False, maintain_order=False).vertices) == 3225
 

@@ -285,3 +285,10 @@ def test_obj_vertex_normals_v_slash_slash_v(scene, tmp_path):
     gcdeform.deform_files(tmp_path / "smooth.obj", d / "cage.obj", [d / "similar.obj"], tmp_path / "o.obj")
     m, moved = corner_normals(tmp_path / "o.obj")
     assert len(m.corners.vn) == len(v) and np.abs(moved - n[f.reshape(-1)] @ scene["r"].T).max() < 1e-12
+
+
+def test_bad_utf8_text_members_are_refused(scene, tmp_path):
+    arrays = dict(np.load(scene["dir"] / "b.npz"))
+    np.savez(tmp_path / "u.npz", **dict(arrays, mesh_vt_text=np.frombuffer(b"vt 0 0\xff\n" * 960, np.uint8)))
+    with pytest.raises(BindFileError, match="UTF-8"):
+        bindfile.load(tmp_path / "u.npz")

@@ -397,8 +397,15 @@ def _validate(path, b, data):
                                                                        else len(b.mesh_faces)))))):
         raise BindFileError(f"{path}: mesh_obj_lines / mesh_obj_lines_before are inconsistent")
     g = b.extra.get("mesh_gltf")
-    if g is not None and (g.ndim != 1 or g.dtype != np.uint8 or g[:4].tobytes() != b"glTF"):
-        raise BindFileError(f"{path}: mesh_gltf is not a GLB file's bytes")
+    if g is not None:
+        _validate_scene(path, g, n)
+    for key in ("mesh_vt_text", "mesh_obj_lines"):
+        text = b.extra.get(key)
+        if text is not None:
+            try:
+                text.tobytes().decode("utf-8")
+            except UnicodeDecodeError:
+                raise BindFileError(f"{path}: {key} is not UTF-8 text") from None
     if ("mesh_ply_vertex" in b.extra) != ("mesh_ply_vertex_dtype" in b.extra):
         raise BindFileError(f"{path}: mesh_ply_vertex and mesh_ply_vertex_dtype must come together")
     if "mesh_ply_vertex" in b.extra:
@@ -417,6 +424,22 @@ def _validate(path, b, data):
             for s in range(0, len(a), 65536):
                 if not np.all(np.isfinite(a[s:s + 65536])):
                     raise BindFileError(f"{path}: {key} holds NaN or inf (file corrupted?)")
+
+
+def _validate_scene(path, glb, n):
+    """``mesh_gltf``: GLB bytes whose scene's primitives hold exactly the n bound points."""
+    from ..errors import MeshIOError
+    from .gltf import _parse, instances
+
+    if glb.ndim != 1 or glb.dtype != np.uint8 or glb[:4].tobytes() != b"glTF":
+        raise BindFileError(f"{path}: mesh_gltf is not a GLB file's bytes")
+    try:
+        gltf = _parse(path, glb.tobytes())
+        count = sum(gltf.accessors[p["POSITION"]].count for p in instances(path, gltf))
+    except MeshIOError as e:
+        raise BindFileError(f"{path}: mesh_gltf is not a valid scene ({str(e).split(': ', 1)[-1]})") from None
+    if count != n:
+        raise BindFileError(f"{path}: mesh_gltf's scene has {count} vertices for {n} bound points")
 
 
 def _validate_corners(path, b, count):

@@ -47,8 +47,9 @@ def read_gltf(path):
         world = part["world"]
         v = _accessor(path, gltf, blob, part["POSITION"], 3) @ world[:3, :3].T + world[:3, 3]
         vs.append(v)
-        if part["indices"] is not None:
-            fs.append(part["indices"].reshape(-1, 3) + offset)
+        if part["indices"] is not None:  # a mirroring node turns the winding: reversed, so normals point out
+            tri = part["indices"].reshape(-1, 3)
+            fs.append((tri[:, ::-1] if np.linalg.det(world[:3, :3]) < 0 else tri) + offset)
         offset += len(v)
         ns.append(None if part["NORMAL"] is None else _unit(_accessor(path, gltf, blob, part["NORMAL"], 3)
                                                             @ np.linalg.inv(world[:3, :3])))
@@ -407,7 +408,8 @@ def write_animation(path, glb, frames, fps=24.0):
     from .atomic import atomic_write
 
     gltf = _parse(path, glb)
-    blob = bytearray(gltf.binary_blob() or b"")
+    original = gltf.binary_blob() or b""
+    blob = bytearray(original)
     k = len(frames)
     parts = instances(path, gltf)
     notes = []
@@ -431,7 +433,7 @@ def write_animation(path, glb, frames, fps=24.0):
     for part in parts:
         prim = None
         n = gltf.accessors[part["POSITION"]].count
-        rest = _accessor(path, gltf, bytes(blob), part["POSITION"], 3)
+        rest = _accessor(path, gltf, original, part["POSITION"], 3)
         inv = np.linalg.inv(part["world"])
         mesh = gltf.meshes[gltf.nodes[part["node"]].mesh]
         for p in mesh.primitives:
@@ -448,7 +450,7 @@ def write_animation(path, glb, frames, fps=24.0):
             notes.append(f"{path}: the frames' normals are not animated (morph targets move positions only)")
         offset += n
     times = add(np.arange(k, dtype=np.float64) / float(fps), True)
-    weights = add(np.eye(k).reshape(-1), False)  # frame f: weight 1 on target f, 0 elsewhere
+    weights = add(np.eye(k, dtype=np.float32).reshape(-1), False)  # frame f: weight 1 on target f (K x K)
     anim = Animation(name="gcdeform frames", samplers=[AnimationSampler(input=times, output=weights,
                                                                         interpolation="STEP")], channels=[])
     for node in nodes:

@@ -124,8 +124,6 @@ def read_obj(path, data, merge):
         ct = _indices(corner_t, len(vt), "texture coordinate", "'vt'")
         corners.vt_text, corners.corner_vt = "".join(t + "\n" for t in vt_lines), ct
         uv = corner_uvs(path, n, cv, vt[ct], True, [])  # None at seams: the corners keep them
-        if merge and uv is None:
-            warnings.append(AttrNote(f"{path}: merge has nothing to do: OBJ UV seams are kept per face corner"))
     vn = _corner_table(path, vns, 3, normaled, "normals", "vn", "normal", warnings)
     if vn is not None:
         corners.vn, corners.corner_vn = vn, _indices(corner_n, len(vn), "normal", "'vn'")
@@ -204,7 +202,9 @@ def write_obj(path, d, float32, normals, notes):
             vn, vn_of = vertex_normals(d.vertices, d.triangles()), "vertex"
         if vn is not None:
             np.savetxt(fh, vn, fmt=f"vn {f} {f} {f}")
-        if d.n_faces == 0:
+        if d.n_faces == 0:  # a point set: its statements (p lines, groups) after the positions
+            if d.obj_lines is not None:
+                fh.writelines(ln + "\n" for ln in d.obj_lines[0])
             return
         flat = np.concatenate([np.asarray(q, np.int64) for q in d.polygons]) if d.polygons is not None \
             else d.faces.reshape(-1)

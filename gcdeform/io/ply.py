@@ -246,9 +246,8 @@ def _record_out(d, normals):
     if all(k in vert.dtype.names for k in ("nx", "ny", "nz")):
         nrm = d.normals if d.normals is not None else (
             vertex_normals(d.vertices, d.triangles()) if normals and d.n_faces else None)
-        if nrm is not None:
-            for j, k in enumerate(("nx", "ny", "nz")):
-                vert[k] = nrm[:, j]
+        for j, k in enumerate(("nx", "ny", "nz")):  # none to write: zeros (what 3DGS writes), never stale ones
+            vert[k] = 0.0 if nrm is None else nrm[:, j]
     return vert
 
 
