@@ -515,9 +515,27 @@ def is_animation(output, poses, frames):
     return output.lower().endswith(".glb") and "{" not in output and (poses > 1 or frames is not None)
 
 
-def _write_animation(run, name, b, frames, fps):
+def _frame_normals(run, b, frames, stack, normals, rows):
+    """World normals (K,N,3) of every frame: the bind's per-vertex normals moved by the map (``"jacobian"``),
+    else recomputed from each frame's positions; None for a point set without normals."""
+    from .io._common import vertex_normals
+
+    if normals == "keep" and "mesh_normals" in b.extra:
+        return np.broadcast_to(b.extra["mesh_normals"], frames.shape)
+    if normals == "jacobian" and "mesh_normals" in b.extra:
+        moved, _, at = _moved_normals(b, stack, rows, run)
+        for k in range(len(frames)):
+            _fill_undefined_normals(run, b, moved[k], at, frames[k])
+        return moved
+    if not len(b.mesh_faces):
+        return None
+    return np.stack([vertex_normals(f, b.mesh_faces) for f in frames])
+
+
+def _write_animation(run, name, b, frames, fps, stack=None, normals="auto", rows=65536):
     """All poses (K,N,d) in one .glb: the rest mesh (the bound scene, or the mesh as one) with a morph
-    target per frame and a weights animation at ``fps`` (:func:`gcdeform.io.gltf.write_animation`)."""
+    target per frame (positions and normals) and a weights animation at ``fps``
+    (:func:`gcdeform.io.gltf.write_animation`)."""
     import tempfile
 
     from .io import write_mesh
@@ -538,7 +556,9 @@ def _write_animation(run, name, b, frames, fps):
                 glb = fh.read()
         finally:
             os.unlink(tmp)
-    run.warn(write_animation(name, glb, np.asarray(_with_z(frames, b.mesh_vertices)), fps))
+    frames = np.asarray(_with_z(frames, b.mesh_vertices))
+    frame_normals = None if normals == "drop" else _frame_normals(run, b, frames, stack, normals, rows)
+    run.warn(write_animation(name, glb, frames, fps, normals=frame_normals))
 
 
 def _writable_formats(names):
@@ -879,7 +899,7 @@ def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, 
                                  _jacobian_rows(budget, g1 - g0))
                 update(g1)
             if anim is not None:
-                _write_animation(run, names[0], b, anim, fps)
+                _write_animation(run, names[0], b, anim, fps, stack, normals, _jacobian_rows(budget, len(stack)))
     finally:
         close()
     return ApplyResult(outputs=names, poses=labels, warnings=run.warnings)
@@ -959,7 +979,7 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
                     _write_poses(run, names[g0:g1], pos, b, float32, stack[g0:g1], normals,
                                  _jacobian_rows(budget, g1 - g0))
             if anim is not None:
-                _write_animation(run, names[0], b, anim, fps)
+                _write_animation(run, names[0], b, anim, fps, stack, normals, _jacobian_rows(budget, len(stack)))
     except PointsOutsideCageError as e:
         raise e.about(mesh) from None
     finally:

@@ -207,6 +207,23 @@ def test_an_animation_in_one_glb(scene, tmp_path, gltf_validator):
         flat = np.vstack([morph_frames_local(g, p) for p in range(2)])
         assert len(parts[0]) == 5 and np.abs(got - flat).max() < 1e-6 * np.abs(want).max()
     assert gltf_validator(tmp_path / "anim.glb")["numErrors"] == 0
+    # normals: rest + NORMAL target k = frame k's normals as apply writes them in a scene of its own
+    g = GLTF2().load(str(tmp_path / "anim.glb"))
+    for k in (1, 3):
+        single = GLTF2().load(str(tmp_path / f"f{k}.glb"))
+        for m, m1 in zip(g.meshes, single.meshes, strict=True):
+            p, p1 = m.primitives[0], m1.primitives[0]
+            rest = accessor_values(g, p.attributes.NORMAL, 3)
+            want = accessor_values(single, p1.attributes.NORMAL, 3)
+            assert np.abs(rest + accessor_values(g, p.targets[k]["NORMAL"], 3) - want).max() < 1e-5
+
+
+def accessor_values(g, index, width):
+    a = g.accessors[index]
+    bv = g.bufferViews[a.bufferView]
+    start = (bv.byteOffset or 0) + (a.byteOffset or 0)
+    return np.ndarray((a.count, width), "<f4", g.binary_blob(), start, ((bv.byteStride or 4 * width), 4)
+                      ).astype(np.float64)
 
 
 def morph_frames_local(g, part):

@@ -394,13 +394,15 @@ def has_tangents(glb):
     return any(p.attributes.TANGENT is not None for m in gltf.meshes or [] for p in m.primitives)
 
 
-def write_animation(path, glb, frames, fps=24.0):
+def write_animation(path, glb, frames, fps=24.0, normals=None):
     """One .glb holding a whole animation: the scene ``glb`` (bytes: a bound scene, or a mesh written as
     one) at rest, one morph target per frame (POSITION deltas, in each node's local space) and an
     animation whose weights channel steps through the frames at ``fps``.
 
     frames : (K, N, 3) world positions of the scene's primitives (the order of :func:`instances`),
              frame k shown from time k / fps; the rest positions are the scene's own.
+    normals : (K, N, 3) world normals of the frames, or None: primitives with a NORMAL get
+             NORMAL deltas in their targets (back in local space by ``M^T n``, normalised).
     Returns notes (one line each).
     """
     from pygltflib import Accessor, Animation, AnimationChannel, AnimationChannelTarget, AnimationSampler, BufferView
@@ -439,15 +441,23 @@ def write_animation(path, glb, frames, fps=24.0):
         for p in mesh.primitives:
             if p.attributes.POSITION == part["POSITION"]:
                 prim = p
+        rest_n = None if part["NORMAL"] is None or normals is None else _accessor(path, gltf, original,
+                                                                                   part["NORMAL"], 3)
         prim.targets = []
         for f in range(k):
             local = frames[f, offset:offset + n] @ inv[:3, :3].T + inv[:3, 3]
-            prim.targets.append({"POSITION": add(local.astype(np.float32).astype(np.float64) - rest, True)})
+            target = {"POSITION": add(local.astype(np.float32).astype(np.float64) - rest, True)}
+            if rest_n is not None:
+                local_n = _unit(normals[f, offset:offset + n] @ part["world"][:3, :3])
+                target["NORMAL"] = add(local_n.astype(np.float32).astype(np.float64) - rest_n, False)
+            prim.targets.append(target)
         mesh.weights = [0.0] * k
         if part["node"] not in nodes:
             nodes.append(part["node"])
-        if part["NORMAL"] is not None or part["TANGENT"] is not None:
-            notes.append(f"{path}: the frames' normals are not animated (morph targets move positions only)")
+        if part["NORMAL"] is not None and normals is None:
+            notes.append(f"{path}: the frames' normals are not animated (none given)")
+        if part["TANGENT"] is not None:
+            notes.append(f"{path}: tangents are not animated (morph targets hold positions and normals)")
         offset += n
     times = add(np.arange(k, dtype=np.float64) / float(fps), True)
     weights = add(np.eye(k, dtype=np.float32).reshape(-1), False)  # frame f: weight 1 on target f (K x K)
