@@ -771,7 +771,7 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
         run.warn(write_mesh(name, pos, faces=faces, uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"),
                             float32=float32, normals=recompute, corners=_corners(b, None if per_vertex else vectors),
                             point_normals=vectors if per_vertex and not name.lower().endswith((".glb", ".gltf"))
-                            else None, obj_lines=lines, vertex_record=rec))
+                            else None, obj_lines=lines, vertex_record=rec, face_record=bindfile.face_record(b)))
 
 
 def _write_scene(run, name, b, pos, pose, normals, rows):

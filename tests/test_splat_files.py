@@ -144,3 +144,30 @@ def test_a_plain_ply_with_extra_properties_keeps_them(tmp_path):
     assert np.array_equal(out["confidence"], rows["confidence"]) and np.array_equal(out["label"], rows["label"])
     assert np.abs(fields(out, "xyz") - (1.5 * (0.2 + 0.6 * v) + 0.75)).max() < 1e-6  # float32, as in the file
     assert np.array_equal(read_mesh(tmp_path / "o.ply").faces, f)
+
+
+@pytest.mark.parametrize("mixed", [False, True])
+def test_ply_face_properties_travel(tmp_path, mixed):
+    """Per-face colours and flags, before and after the index list, in their order and types; triangles
+    only (numpy's fast writer) or a mix of quads and triangles (plyfile's)."""
+    v, f = gcdeform.unit_cube()
+    rows = np.zeros(len(v), dtype=[("x", "f8"), ("y", "f8"), ("z", "f8")])
+    rows["x"], rows["y"], rows["z"] = (0.2 + 0.6 * v).T
+    polys = [list(t) for t in f]
+    if mixed:
+        polys = [[0, 1, 2, 3]] + polys[2:]
+    face = np.empty(len(polys), dtype=[("flags", "i4"), ("vertex_indices", object), ("red", "u1"), ("q", "f4")])
+    face["vertex_indices"] = [np.array(p, dtype="i4") for p in polys]
+    face["flags"], face["red"], face["q"] = np.arange(len(polys)) - 3, np.arange(len(polys)) * 20, 0.5
+    PlyData([PlyElement.describe(rows, "vertex"), PlyElement.describe(face, "face")]).write(str(tmp_path / "m.ply"))
+    write_mesh(tmp_path / "cage.obj", 2 * v - 0.5, faces=f)
+    write_mesh(tmp_path / "pose.obj", 3 * v, faces=f)
+    gcdeform.bind_file(tmp_path / "m.ply", tmp_path / "cage.obj", tmp_path / "b.npz")
+    gcdeform.apply_files(tmp_path / "b.npz", [tmp_path / "pose.obj"], tmp_path / "o.ply")
+    out = PlyData.read(str(tmp_path / "o.ply"))["face"]
+    assert [p.name for p in out.properties] == ["flags", "vertex_indices", "red", "q"]
+    for k in ("flags", "red", "q"):
+        assert np.array_equal(out.data[k], face[k]) and out.data[k].dtype.kind == face[k].dtype.kind
+    assert [list(x) for x in out.data["vertex_indices"]] == polys
+    r = gcdeform.apply_files(tmp_path / "b.npz", [tmp_path / "pose.obj"], tmp_path / "o.obj")
+    assert any("face properties" in w for w in r.warnings)

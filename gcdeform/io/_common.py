@@ -56,6 +56,9 @@ class Mesh:
     vertex_record : (N,) structured array, a PLY's vertex element (its scalar properties, in
                the file's order and types) when it has properties gcdeform does not map
                (e.g. a 3D Gaussian splat's); written back with x y z (and nx ny nz) replaced
+    face_record : a PLY face element's scalar properties (per-face colours, flags...):
+               ``(record (F,) structured, order)``, order the element's ``(name, type)``
+               list with the index list as ``(name, "list")``; written back by PLY
     gltf     : a glTF scene's file as GLB bytes (:mod:`gcdeform.io.gltf`): vertices are its
                primitives' world positions, written back into it
     source   : the path read
@@ -73,6 +76,7 @@ class Mesh:
     normals: np.ndarray | None = None
     obj_lines: tuple | None = None
     vertex_record: np.ndarray | None = None
+    face_record: tuple | None = None
     gltf: bytes | None = None
     source: str = ""
     format: str = ""
@@ -260,6 +264,7 @@ class OutMesh:
     normals: np.ndarray | None = None  # (N,3) per-vertex normals to write as they are
     obj_lines: tuple | None = None  # (lines, face each precedes): OBJ statements written back verbatim
     vertex_record: np.ndarray | None = None  # (N,) a PLY vertex element, written back with x y z replaced
+    face_record: tuple | None = None  # (record, order): a PLY face element's scalar properties
 
     @property
     def n_faces(self):

@@ -47,7 +47,9 @@ A PLY whose vertex element has properties gcdeform does not map (a 3D
 Gaussian splat's scales, rotations, opacity, SH; any other): the whole
 element, ``mesh_ply_vertex`` (N, B) u1, its records' bytes, and
 ``mesh_ply_vertex_dtype`` () str, their layout as JSON ``[[name, type], ...]``
-(:func:`vertex_record`). A glTF scene: ``mesh_gltf`` (B,) u1, the file as GLB
+(:func:`vertex_record`). A PLY face element's scalar properties: ``mesh_ply_face``
+(F, B) u1 and ``mesh_ply_face_dtype`` () str, the element's ``[[name, type], ...]``
+with the index list as ``[name, "list"]`` (:func:`face_record`). A glTF scene: ``mesh_gltf`` (B,) u1, the file as GLB
 bytes (a .gltf with its buffers and images embedded), into which ``apply``
 writes each pose; the bound points are its primitives' world positions.
 
@@ -91,7 +93,8 @@ REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mes
 LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped", "mesh_polygon_sizes", "mesh_polygon_corners")
 CORNERS = ("mesh_vt_text", "mesh_corner_vt", "mesh_vn", "mesh_corner_vn")
 ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals", "mesh_obj_lines", "mesh_obj_lines_before",
-              "mesh_ply_vertex", "mesh_ply_vertex_dtype", "mesh_gltf") + CORNERS
+              "mesh_ply_vertex", "mesh_ply_vertex_dtype", "mesh_ply_face", "mesh_ply_face_dtype",
+              "mesh_gltf") + CORNERS
 OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION
 
 
@@ -205,6 +208,11 @@ def from_mesh(phi, psi, where, mesh, cage_vertices, cage_faces, *, kind="green",
         rec = np.ascontiguousarray(mesh.vertex_record)
         extra["mesh_ply_vertex"] = rec.view(np.uint8).reshape(len(rec), rec.dtype.itemsize)
         extra["mesh_ply_vertex_dtype"] = np.str_(json.dumps([[n, rec.dtype[n].str] for n in rec.dtype.names]))
+    if mesh.face_record is not None:
+        rec, order = mesh.face_record
+        rec = np.ascontiguousarray(rec)
+        extra["mesh_ply_face"] = rec.view(np.uint8).reshape(len(rec), rec.dtype.itemsize)
+        extra["mesh_ply_face_dtype"] = np.str_(json.dumps([list(x) for x in order]))
     if mesh.obj_lines is not None:
         extra["mesh_obj_lines"] = np.frombuffer("".join(ln + "\n" for ln in mesh.obj_lines[0]).encode("utf-8"),
                                                 dtype=np.uint8)
@@ -410,6 +418,10 @@ def _validate(path, b, data):
         raise BindFileError(f"{path}: mesh_ply_vertex and mesh_ply_vertex_dtype must come together")
     if "mesh_ply_vertex" in b.extra:
         vertex_record(b)  # raises on a bad layout
+    if ("mesh_ply_face" in b.extra) != ("mesh_ply_face_dtype" in b.extra):
+        raise BindFileError(f"{path}: mesh_ply_face and mesh_ply_face_dtype must come together")
+    if "mesh_ply_face" in b.extra:
+        face_record(b)
     nrm = b.extra.get("mesh_normals")
     if nrm is not None and (nrm.shape != (n, 3) or nrm.dtype.kind != "f" or not np.all(np.isfinite(nrm))):
         raise BindFileError(f"{path}: mesh_normals must be finite ({n}, 3) floats")
@@ -478,3 +490,21 @@ def vertex_record(b):
     if not ok or raw.dtype != np.uint8 or raw.shape != (len(b.mesh_vertices), dtype.itemsize):
         raise BindFileError(f"{b.path}: mesh_ply_vertex / mesh_ply_vertex_dtype are inconsistent")
     return np.ascontiguousarray(raw).view(dtype).reshape(-1)
+
+
+def face_record(b):
+    """The bound PLY's face properties ``(record (F,), order)`` (see :attr:`gcdeform.io.Mesh.face_record`), or None."""
+    raw = b.extra.get("mesh_ply_face")
+    if raw is None:
+        return None
+    sizes = b.extra.get("mesh_polygon_sizes")
+    faces = len(sizes) if sizes is not None else len(b.mesh_faces)
+    try:
+        order = [(str(n), str(t)) for n, t in json.loads(str(b.extra["mesh_ply_face_dtype"]))]
+        dtype = np.dtype([(n, np.dtype(t)) for n, t in order if t != "list"])
+        ok = sum(t == "list" for _, t in order) == 1 and all(dtype[n].kind in "biuf" for n in dtype.names)
+    except (ValueError, TypeError, KeyError):
+        ok = False
+    if not ok or raw.dtype != np.uint8 or raw.shape != (faces, dtype.itemsize):
+        raise BindFileError(f"{b.path}: mesh_ply_face / mesh_ply_face_dtype are inconsistent")
+    return np.ascontiguousarray(raw).view(dtype).reshape(-1), order

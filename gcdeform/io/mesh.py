@@ -236,7 +236,7 @@ def read_cage_stack(path):
 
 def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
                float32=False, normals=False, corners=None, point_normals=None, obj_lines=None,
-               vertex_record=None):
+               vertex_record=None, face_record=None):
     """Write a mesh or point set; the format comes from the extension.
 
     vertices : (N,3) float ((N,2) is padded with z = 0, noted)
@@ -269,6 +269,8 @@ def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
                vertex element, every property in its order and type, with x y z set to
                ``vertices`` (and nx ny nz, where it has them, to the normals); other formats
                note that they drop its other properties.
+    face_record : ``(record, order)`` (:attr:`Mesh.face_record`): a PLY face element's
+               scalar properties, written back by PLY in their order and types.
 
     ``.npy`` and ``.xyz`` hold positions only.  Whatever a format cannot hold
     is dropped and named in the returned list of one-line notes.  The write is
@@ -289,6 +291,13 @@ def write_mesh(path, vertices, faces=None, uv=None, colors=None, quality=None,
             data.vertex_record = rec
         else:
             notes.append(f"{p}: {ext[1:].upper()} cannot hold the PLY's other vertex properties; dropped")
+    if face_record is not None:
+        if len(face_record[0]) != data.n_faces:
+            raise MeshIOError(f"{p}: the face record has {len(face_record[0])} rows for {data.n_faces} faces")
+        if ext == ".ply":
+            data.face_record = face_record
+        else:
+            notes.append(f"{p}: {ext[1:].upper()} cannot hold the PLY's face properties; dropped")
     if obj_lines is not None and len(obj_lines[0]):
         if ext == ".obj":
             data.obj_lines = obj_lines
@@ -335,7 +344,7 @@ def _load(path, merge, attributes=True):
     mesh.source, mesh.format = p, ext
     if not attributes:
         mesh.uv = mesh.colors = mesh.quality = mesh.corners = mesh.normals = mesh.obj_lines = None
-        mesh.vertex_record = mesh.gltf = None
+        mesh.vertex_record = mesh.gltf = mesh.face_record = None
         mesh.warnings = [w for w in mesh.warnings if not isinstance(w, AttrNote)]
     return _finish(p, mesh)
 

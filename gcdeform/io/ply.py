@@ -95,8 +95,24 @@ def read_ply(path, merge):
             notes.append(AttrNote(f"{path}: normals dropped (NaN or inf in nx ny nz)"))
             normals = None
     record = _vertex_record(path, vert, notes)
+    face_record = _face_record(face, index_name) if index_name is not None and len(face[index_name]) else None
     return Mesh(vertices, faces, uv=uv, colors=colors, quality=quality, polygons=polygons, normals=normals,
-                vertex_record=record, warnings=notes)
+                vertex_record=record, face_record=face_record, warnings=notes)
+
+
+def _face_record(face, index_name):
+    """The face element's scalar properties (per-face colours, flags, ...) as ``(record (F,), order)`` when it
+    has any: order lists every property as ``(name, type)``, the index list as ``(name, "list")``."""
+    data = face[_RECORD]
+    order = [(n, "list" if n == index_name else data.dtype[n].newbyteorder("=").str) for n in data.dtype.names
+             if n == index_name or (data.dtype[n].shape == () and data.dtype[n].kind in "biuf")]
+    scalars = [n for n, t in order if t != "list"]
+    if not scalars:
+        return None
+    record = np.empty(len(data), dtype=[(n, t) for n, t in order if t != "list"])
+    for n in scalars:
+        record[n] = data[n]
+    return record, order
 
 
 def _vertex_record(path, vert, notes):
@@ -138,8 +154,9 @@ def _read_elements(path):
                     warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
                     data = PlyData.read(path, mmap="c", known_list_len=known)
                     out = {e.name: {p.name: e.data[p.name] for p in e.properties} for e in data.elements}
-                    if "vertex" in out:  # the whole record, for properties gcdeform does not map
-                        out["vertex"][_RECORD] = data["vertex"].data
+                    for name in ("vertex", "face"):  # the whole records, for properties gcdeform does not map
+                        if name in out:
+                            out[name][_RECORD] = data[name].data
                     return out
             except PlyElementParseError as exc:
                 if k is None or exc.element is None or exc.element.name != "face":
@@ -285,21 +302,29 @@ def _write_elements(path, d, vert):
     elements = [PlyElement.describe(vert, "vertex")]
     sizes = {3} if d.polygons is None else {len(q) for q in d.polygons}
     uniform = d.n_faces and len(sizes) == 1 and max(sizes) <= 255
+    record, order = d.face_record if d.face_record is not None else (None, [("vertex_indices", "list")])
+    index = next(n for n, t in order if t == "list")
+    extra = [(n, "<" + np.dtype(t).str[1:]) for n, t in order if t != "list"]
     if uniform:  # one list length: plyfile describes the element, numpy writes its rows
         k = sizes.pop()
-        face = np.empty(d.n_faces, dtype=[("n", "u1"), ("vertex_indices", "<i4", (k,))])
-        face["n"] = k
-        face["vertex_indices"] = d.faces if d.polygons is None else np.asarray(d.polygons, dtype=np.int64)
-        shape = np.empty(d.n_faces, dtype=[("vertex_indices", "<i4", (k,))])  # for the header only
-        elements.append(PlyElement.describe(shape, "face", len_types={"vertex_indices": "u1"},
-                                            val_types={"vertex_indices": "i4"}))
+        face = np.empty(d.n_faces, dtype=[x for n, t in order for x in (
+            [(n + "\0n", "u1"), (n, "<i4", (k,))] if t == "list" else [(n, "<" + np.dtype(t).str[1:])])])
+        face[index + "\0n"] = k
+        face[index] = d.faces if d.polygons is None else np.asarray(d.polygons, dtype=np.int64)
+        for n, _ in extra:
+            face[n] = record[n]
+        shape = np.empty(d.n_faces, dtype=[(n, "<i4", (k,)) if t == "list" else (n, "<" + np.dtype(t).str[1:])
+                                           for n, t in order])  # for the header only
+        elements.append(PlyElement.describe(shape, "face", len_types={index: "u1"}, val_types={index: "i4"}))
     elif d.n_faces:
-        face = np.empty(len(d.polygons), dtype=[("vertex_indices", object)])
-        face["vertex_indices"] = np.fromiter((np.asarray(q, dtype="i4") for q in d.polygons), dtype=object,
-                                             count=len(d.polygons))
+        face = np.empty(len(d.polygons), dtype=[(n, object) if t == "list" else (n, "<" + np.dtype(t).str[1:])
+                                                for n, t in order])
+        face[index] = np.fromiter((np.asarray(q, dtype="i4") for q in d.polygons), dtype=object,
+                                  count=len(d.polygons))
+        for n, _ in extra:
+            face[n] = record[n]
         count_type = "u1" if max(sizes) <= 255 else "i4"
-        elements.append(PlyElement.describe(face, "face", len_types={"vertex_indices": count_type},
-                                            val_types={"vertex_indices": "i4"}))
+        elements.append(PlyElement.describe(face, "face", len_types={index: count_type}, val_types={index: "i4"}))
     ply = PlyData(elements, text=False, byte_order="<", comments=["written by gcdeform"])
     with atomic_write(path, "wb") as fh:
         if uniform:  # plyfile writes list rows one by one in Python: 15-30x slower for a million faces
