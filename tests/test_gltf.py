@@ -298,3 +298,11 @@ def test_review_cases(scene, tmp_path):
         bindfile.load(tmp_path / "x.npz")
     with pytest.raises(OptionError, match="fps"):
         gcdeform.apply_files(d / "b.npz", [d / "bent.obj", d / "similar.obj"], tmp_path / "a.glb", fps=float("nan"))
+
+
+def test_a_mesh_written_as_glb_passes_the_validator(tmp_path, gltf_validator):
+    """Not a bound scene: a plain mesh (UVs, colours, normals) to .glb, through trimesh's writer."""
+    v, f = gcdeform.unit_cube()
+    rng = np.random.default_rng(3)
+    write_mesh(tmp_path / "m.glb", v, faces=f, uv=rng.random((8, 2)), colors=rng.random((8, 3)), normals=True)
+    assert gltf_validator(tmp_path / "m.glb")["numErrors"] == 0
