@@ -626,6 +626,18 @@ def _corners(b, vn=None):
     return c or None
 
 
+def _bind_jacobians(b, at, poses):
+    """DF at the bound points ``at`` (a slice or indices) for ``poses`` ((V,d) or (K,V,d)), with each point's
+    exit face and on-cage flag from the bind (:func:`gcdeform.coordinates.jacobians_kind`)."""
+    from .coordinates import jacobians_kind
+
+    e = b.extra
+    pts = b.mesh_vertices[at, :b.dim]
+    return jacobians_kind(b.kind, np.ascontiguousarray(pts), b.cage_vertices, b.cage_faces, poses,
+                          exit_face=e["exit_face"][at] if "exit_face" in e else None,
+                          on_surface=e["on_surface"][at] if "on_surface" in e else None)
+
+
 def _moved_normals(b, stack, rows, run):
     """Per pose, the bind's normals moved by the deformation: ``((K,P,3) normals, (C,) corner indices)``.
 
@@ -637,10 +649,9 @@ def _moved_normals(b, stack, rows, run):
     cage) the normals are NaN (:func:`_fill_undefined_normals`).
     """
     from .budget import ranges
-    from .coordinates import jacobians_kind
     from .normals import transform_normals
 
-    e, d = b.extra, b.dim
+    e = b.extra
     if "mesh_normals" in e:  # one per vertex
         at, vn, corner_pair = np.arange(len(b.mesh_vertices)), e["mesh_normals"], None
     else:
@@ -651,14 +662,10 @@ def _moved_normals(b, stack, rows, run):
         else:
             pairs, corner_pair = np.unique(np.column_stack((corner_v, cvn)), axis=0, return_inverse=True)
             at, vn, corner_pair = pairs[:, 0], e["mesh_vn"][pairs[:, 1]], corner_pair.reshape(-1)
-    pts = np.ascontiguousarray(b.mesh_vertices[:, :d])
     out = np.empty((len(stack), len(at), 3))
-    ef, on = e.get("exit_face"), e.get("on_surface")
     for s, t in ranges(len(at), rows):  # pairs are sorted by vertex: a chunk is a run of vertices
-        v = at[s:t]
-        jac = jacobians_kind(b.kind, pts[v], b.cage_vertices, b.cage_faces, stack,
-                             exit_face=None if ef is None else ef[v], on_surface=None if on is None else on[v])
-        out[:, s:t] = transform_normals(jac, vn[s:t])
+        v, pair_of = np.unique(at[s:t], return_inverse=True)  # each vertex's J once, for all its pairs
+        out[:, s:t] = transform_normals(_bind_jacobians(b, v, stack)[:, pair_of.reshape(-1)], vn[s:t])
     out[:, ~np.any(vn != 0, axis=1)] = 0.0  # no normal given (3DGS files write zeros): none written
     return out, corner_pair, at
 
@@ -681,7 +688,6 @@ def _moved_splats(run, b, record, pose, rows):
     by J's polar rotation; centres are set by the caller, opacity and DC colour stay.
     Points where J is undefined (on the cage) keep their Gaussian, noted."""
     from .budget import ranges
-    from .coordinates import jacobians_kind
     from .splats import deform_gaussians, polar_rotation, rotate_sh, sh_degree
 
     out = record.copy()
@@ -690,12 +696,9 @@ def _moved_splats(run, b, record, pose, rows):
         run.warn(f"{b.path or b.mesh_source}: {len(rest)} f_rest values are not an SH degree 1-3 in three "
                  "channels; the view-dependent colour is not rotated")
         rest = []
-    pts, e = np.ascontiguousarray(b.mesh_vertices[:, :3]), b.extra
-    ef, on = e.get("exit_face"), e.get("on_surface")
     kept = 0
     for s, t in ranges(len(record), rows):
-        jac = jacobians_kind(b.kind, pts[s:t], b.cage_vertices, b.cage_faces, pose,
-                             exit_face=None if ef is None else ef[s:t], on_surface=None if on is None else on[s:t])
+        jac = _bind_jacobians(b, slice(s, t), pose)
         ok = np.isfinite(jac).all(axis=(1, 2))
         kept += int(np.count_nonzero(~ok))
         rows_ok = np.arange(s, t)[ok]
@@ -740,7 +743,7 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
     stores = ((".obj", ".ply") + ((".glb",) if "mesh_gltf" in extra else ())) if per_vertex else (".obj",)
     wanted = normals == "jacobian" and any(os.path.splitext(x)[1].lower() in stores for x in names)
     moved = _moved_normals(b, stack, rows, run) if wanted else None  # no Jacobians when no output takes them
-    record = bindfile.vertex_record(b)
+    record, faces_rec = bindfile.vertex_record(b), bindfile.face_record(b)
     splat = record is not None and _splat_rest(record.dtype.names) is not None
     if splat and b.dim != 3:
         raise OptionError("3D Gaussian splats need a 3D cage", reason="splats_2d")
@@ -771,25 +774,21 @@ def _write_poses(run, names, positions, b, float32, stack=None, normals="auto", 
         run.warn(write_mesh(name, pos, faces=faces, uv=extra.get("mesh_uv"), colors=extra.get("mesh_colors"),
                             float32=float32, normals=recompute, corners=_corners(b, None if per_vertex else vectors),
                             point_normals=vectors if per_vertex and not name.lower().endswith((".glb", ".gltf"))
-                            else None, obj_lines=lines, vertex_record=rec, face_record=bindfile.face_record(b)))
+                            else None, obj_lines=lines, vertex_record=rec, face_record=faces_rec))
 
 
 def _write_scene(run, name, b, pos, pose, normals, rows):
     """One pose of a bound glTF scene, written into a copy of it (:func:`gcdeform.io.gltf.write_scene`);
     its tangents, if any, moved by the Jacobians (computed chunk by chunk)."""
     from .budget import ranges
-    from .coordinates import jacobians_kind
     from .io.gltf import has_tangents, write_scene
 
     glb = b.extra["mesh_gltf"].tobytes()
     jac = None
     if has_tangents(glb):
-        e, pts = b.extra, np.ascontiguousarray(b.mesh_vertices[:, :3])
         jac = np.empty((len(b.mesh_vertices), 3, 3))
         for s, t in ranges(len(b.mesh_vertices), rows):
-            jac[s:t] = jacobians_kind(b.kind, pts[s:t], b.cage_vertices, b.cage_faces, pose,
-                                      exit_face=e["exit_face"][s:t] if "exit_face" in e else None,
-                                      on_surface=e["on_surface"][s:t] if "on_surface" in e else None)
+            jac[s:t] = _bind_jacobians(b, slice(s, t), pose)
     if normals is None:  # a scene's NORMAL accessors are never left stale: recomputed (also for "drop")
         from .io._common import vertex_normals
 
@@ -956,11 +955,12 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     stack, labels, names = _pose_plan(cages, output, cv, cf, flipped, frames, [mesh, cage], force)
     binder = Binder(kind, cv, cf, exit_faces=exit_faces)
     where, n = Locations(len(pts)), len(pts)
-    normals = _normals_mode(normals, bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind))
+    attrs = bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind)  # what the outputs carry
+    normals = _normals_mode(normals, attrs)
     run.kernels(_kernel_module(kind, cv.shape[1]), "apply",
                 *([_kernel_module(kind, cv.shape[1], gradients=True)] if normals == "jacobian" else []))
     groups = _pose_groups(budget, len(stack), n, cv.shape[1],
-                          _normal_count(bindfile.from_mesh(None, None, where.arrays, m, cv, cf), normals))
+                          _normal_count(attrs, normals))
     update, close = run.progress(n * len(groups), "deform")
     try:
         with contextlib.ExitStack() as ctx:
