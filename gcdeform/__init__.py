@@ -36,6 +36,7 @@ _EXPORTS = {
     "edge_normals_2d": "deformation",
     "jacobians": "jacobian",
     "distortion": "metrics",
+    "split_cage": "polygons",
     "unit_cube": "cage",
     "face_normals": "cage",
     # the pipeline: files in, result objects out
@@ -63,7 +64,7 @@ __all__ = sorted(_EXPORTS)
 
 
 _SUBMODULES = ("analysis", "cage", "cli", "constants", "coordinates", "deformation", "errors", "exterior", "io",
-               "jacobian", "kernels", "metrics", "pipeline", "poses")
+               "jacobian", "kernels", "metrics", "pipeline", "polygons", "poses")
 
 
 def __getattr__(name):

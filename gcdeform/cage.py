@@ -323,10 +323,13 @@ def unique_edges(faces):
     return edges.astype(np.int64), face_edges, sign
 
 
-def unit_cube():
-    """The unit cube cage of the reference values: (8,3) vertices, (12,3) faces."""
+def unit_cube(quads=False):
+    """The unit cube cage of the reference values: (8,3) vertices, (12,3) faces; (6,4) with ``quads``."""
     v = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0),
                   (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)], dtype=np.float64)
+    if quads:  # each the union of two of the triangles below, the same orientation
+        return v, np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]],
+                           dtype=np.int64)
     f = np.array([[0, 3, 2], [0, 2, 1], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
                   [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]], dtype=np.int64)
     return v, f

@@ -96,7 +96,7 @@ def _exit_candidates(exit_faces, count):
     return cand
 
 
-def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None):
+def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, centres=None):
     """Coordinates of arbitrary points: inside, on the cage surface, or outside through exit faces.
 
     3D: points (N,3), cage (V,3) / faces (T,3); 2D: points (N,2), cage (V,2) /
@@ -113,8 +113,23 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     Inside/outside is the winding number, which the coordinates give for free:
     ``sum phi`` is 1 inside and 0 outside. For points that come in chunks, use
     a :class:`Binder`.
+
+    A cage with quads or other polygons: ``faces`` and ``centres`` from
+    :func:`gcdeform.polygons.split_cage` (``split4``); phi then has a column
+    per real vertex (the centres' folded in), psi one per split triangle, and
+    :func:`gcdeform.deform` takes the same ``centres``.
+
+    >>> import numpy as np, gcdeform
+    >>> v, quads = gcdeform.unit_cube(quads=True)
+    >>> s = gcdeform.split_cage(quads, 8)
+    >>> x = np.array([[0.2, 0.5, 0.7]])
+    >>> phi, psi, _ = bind_points(x, v, s.faces, centres=s.centres)
+    >>> phi.shape, psi.shape
+    ((1, 8), (1, 24))
+    >>> bool(np.allclose(gcdeform.deform(phi, psi, v, 2 * v, s.faces, centres=s.centres), 2 * x))
+    True
     """
-    binder = Binder("green", vertices, faces, exit_faces=exit_faces, dtype=dtype)
+    binder = Binder("green", vertices, faces, exit_faces=exit_faces, dtype=dtype, centres=centres)
     pts = np.ascontiguousarray(points, dtype=np.float64)
     phi, psi, where = binder(pts, out=False, progress=progress)
     binder.raise_outside(pts, np.flatnonzero(where["exterior"]))
@@ -134,7 +149,9 @@ class Binder:
     streaming caller can collect them over every chunk and name them all
     (:meth:`raise_outside`). With ``rows`` the results fill buffers of that
     many rows, reused by every call (fresh memory is slow to touch): they are
-    views, valid until the next call.
+    views, valid until the next call. With ``centres`` (a split cage,
+    :mod:`gcdeform.polygons`) the kernels see the vertices and the centres,
+    and phi comes folded onto the real vertices.
 
     Example
     -------
@@ -146,10 +163,12 @@ class Binder:
     (np.True_, [False, False])
     """
 
-    def __init__(self, kind, vertices, faces, *, exit_faces=None, dtype=np.float64, rows=0):
+    def __init__(self, kind, vertices, faces, *, exit_faces=None, dtype=np.float64, rows=0, centres=None):
         if kind not in KINDS:
             raise OptionError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
-        self.kind, self.dtype = kind, np.dtype(dtype)
+        self.kind, self.dtype, self.centres = kind, np.dtype(dtype), centres
+        if centres is not None:  # a split cage: the kernels see the vertices and the polygons' centres
+            vertices = centres.points(vertices)
         d = np.shape(vertices)[-1] if not is_loop_list(vertices) else 2
         if kind == "mvc":
             if exit_faces is not None:
@@ -172,7 +191,9 @@ class Binder:
             self.g = CageGeometry(vertices, faces)
             self.cells = self.g.faces
         self.exit_faces = _exit_candidates(exit_faces, len(self.cells))
-        self.columns = (len(self.g.vertices), 0 if kind == "mvc" else len(self.cells))
+        nv = len(self.g.vertices) if centres is None else centres.n_vertices
+        self.vertices = self.g.vertices[:nv]  # the real ones: phi has a column for each
+        self.columns = (nv, 0 if kind == "mvc" else len(self.cells))
         if kind == "green":
             self.g.check_storage(self.dtype)
         self._buffers = None
@@ -182,6 +203,9 @@ class Binder:
         """Hold reused buffers for chunks of ``rows`` points (no more than ``points`` if given); returns rows."""
         rows = int(rows) if points is None else max(1, min(int(rows), int(points)))
         self._buffers = [np.empty((rows, c), dtype=self.dtype) for c in self.columns] if rows else None
+        self._split_phi = None  # phi over the vertices and centres, before folding
+        if rows and self.centres is not None:
+            self._split_phi = np.empty((rows, len(self.g.vertices)), dtype=self.dtype)
         return rows
 
     @property
@@ -198,9 +222,15 @@ class Binder:
                 raise ValueError(f"{n} points in a chunk, but the buffers hold {len(self._buffers[0])}")
             out = [b[:n] for b in self._buffers]
         out = out or None
-        if self.kind == "mvc":
-            return self._mvc(pts, out, progress)
-        return self._green(pts, out, progress)
+        compute = self._mvc if self.kind == "mvc" else self._green
+        if self.centres is None:
+            return compute(pts, out, progress)
+        split = None
+        if out is not None:
+            fits = self._split_phi is not None and len(self._split_phi) >= n
+            split = [self._split_phi[:n] if fits else np.empty((n, len(self.g.vertices)), self.dtype), out[1]]
+        phi, psi, where = compute(pts, split, progress)
+        return self.centres.fold(phi, out=None if out is None else out[0]), psi, where
 
     def _mvc(self, pts, out, progress):
         from .kernels.mvc import mean_value_coordinates
@@ -260,19 +290,25 @@ class Binder:
                                        self.cells)
 
 
-def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None):
+def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, centres=None):
     """:func:`bind_points` for ``kind="green"``; mean value coordinates for ``"mvc"``.
 
     Mean value coordinates have no face terms (psi has no columns) and are
     defined outside the cage too, so they need no exit faces.
     """
     if kind == "green":
-        return bind_points(points, vertices, faces, exit_faces=exit_faces, dtype=dtype, progress=progress)
-    return Binder(kind, vertices, faces, exit_faces=exit_faces, dtype=dtype)(points, out=False, progress=progress)
+        return bind_points(points, vertices, faces, exit_faces=exit_faces, dtype=dtype, progress=progress,
+                           centres=centres)
+    return Binder(kind, vertices, faces, exit_faces=exit_faces, dtype=dtype, centres=centres)(
+        points, out=False, progress=progress)
 
 
-def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, on_surface=None, progress=None):
-    """The Jacobians of the deformation by ``kind`` coordinates (see :func:`bind_kind`)."""
+def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, on_surface=None, progress=None,
+                   centres=None):
+    """The Jacobians of the deformation by ``kind`` coordinates (see :func:`bind_kind`); ``centres``
+    of a split cage (:mod:`gcdeform.polygons`): the rest cage and the poses get their centres."""
+    if centres is not None:  # the map is that of the split cage, whose centres follow their corners
+        vertices, deformed = centres.points(vertices), centres.points(deformed)
     if kind == "mvc":
         from .kernels.mvc import mvc_jacobians
 

@@ -76,19 +76,26 @@ def edge_normals_2d(vertices, edges):
     return n / np.hypot(e[..., 1], e[..., 0])[..., None]  # no overflow of the squares
 
 
-def deform_basis(rest_vertices, deformed_vertices, faces):
-    """The rows the coordinates multiply: ``[v'_i ; s_j n'_j]``, (..., V+T, d)."""
+def deform_basis(rest_vertices, deformed_vertices, faces, centres=None):
+    """The rows the coordinates multiply: ``[v'_i ; s_j n'_j]``, (..., V+T, d).
+
+    With ``centres`` (:class:`gcdeform.polygons.Centres`) the faces are a split
+    cage's triangles over the vertices and the polygons' centres; the normals
+    and scale factors are those of the split triangles, and the rows hold the
+    V real vertices only (the centres' coordinates are folded into them).
+    """
     rest = np.asarray(rest_vertices, dtype=np.float64)
     new = np.asarray(deformed_vertices, dtype=np.float64)
     f = np.asarray(faces)
     if new.shape[-2:] != rest.shape:
         raise ValueError(f"deformed cage has shape {new.shape[-2:]}, rest cage {rest.shape}")
-    normals = edge_normals_2d(new, f) if f.shape[1] == 2 else face_normals(new, f)
-    s = scale_factors(rest, new, f)
+    at_rest, moved = (rest, new) if centres is None else (centres.points(rest), centres.points(new))
+    normals = edge_normals_2d(moved, f) if f.shape[1] == 2 else face_normals(moved, f)
+    s = scale_factors(at_rest, moved, f)
     return np.concatenate([new, s[..., None] * normals], axis=-2)
 
 
-def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64):
+def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64, centres=None):
     r"""The matrix the coordinates multiply for K poses, centred: ``(B, shift)``.
 
     .. math::
@@ -114,6 +121,7 @@ def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64):
     faces : (T,3) triangles (3D) or (E,2) edges (2D).
     dtype : float64 or float32, the dtype of B (that of the coordinates it
         will multiply, see :func:`apply_rows`).
+    centres : :class:`gcdeform.polygons.Centres` of a split cage (see :func:`deform_basis`), or None.
 
     Returns
     -------
@@ -130,7 +138,7 @@ def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64):
     """
     new = np.asarray(deformed_vertices, dtype=np.float64)
     stack = new[None] if new.ndim == 2 else new
-    basis = deform_basis(rest_vertices, stack, faces)  # (K, V+T, d)
+    basis = deform_basis(rest_vertices, stack, faces, centres)  # (K, V+T, d)
     k, nv, d = stack.shape
     centre = 0.5 * (stack.min(axis=1) + stack.max(axis=1))  # (K, d)
     basis[:, :nv] -= centre[:, None, :]
@@ -227,7 +235,7 @@ def _apply(phi, psi, b, shift, out, sums):
             sums[s:e] = phi[s:e] @ ones  # BLAS too: a numba call here would race BLAS's spinning threads
 
 
-def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.float64):
+def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.float64, centres=None):
     """Deformed positions ``F(eta; P') = phi @ V' + psi @ (s n')``.
 
     Parameters
@@ -238,6 +246,8 @@ def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.fl
     deformed_vertices : (V,d) one deformed cage, or (K,V,d) a stack of them.
     faces : (T,3) cage triangles (3D) or (E,2) cage edges (2D).
     out_dtype : dtype of the result.
+    centres : :class:`gcdeform.polygons.Centres` when ``faces`` split polygons around their
+        centres (``split4``): phi then has one column per real vertex, psi one per triangle.
 
     Returns
     -------
@@ -271,7 +281,7 @@ def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.fl
     k, _, d = stack.shape
     dtype = np.float32 if phi.dtype == np.float32 and psi.dtype == np.float32 else np.float64
     phi, psi = np.asarray(phi, dtype=dtype), np.asarray(psi, dtype=dtype)
-    b, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype)
+    b, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype, centres=centres)
     out_type = np.float32 if np.dtype(out_dtype) == np.float32 else np.float64
     out = np.empty((phi.shape[0], k * d), dtype=out_type)
     sums = np.empty(phi.shape[0])

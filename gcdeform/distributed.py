@@ -179,13 +179,15 @@ def _kernel_threads():
 
 
 @functools.lru_cache(maxsize=2)
-def _binder(kind, cage_vertices, cage_faces, exit_faces, dtype, thread):
+def _binder(kind, cage_vertices, cage_faces, exit_faces, dtype, centres, thread):
     """One binder per cage and worker thread: the cage's tables built once, and its chunk buffers
     reused by every task of the thread (fresh pages are slow to touch; a thread's tasks run one at a time)."""
     from .coordinates import Binder
+    from .polygons import Centres
 
     return Binder(kind, cage_vertices.value, cage_faces.value,
-                  exit_faces=None if exit_faces is None else list(exit_faces), dtype=np.dtype(dtype))
+                  exit_faces=None if exit_faces is None else list(exit_faces), dtype=np.dtype(dtype),
+                  centres=None if centres is None else Centres(centres[0], centres[1].value, centres[2].value))
 
 
 class _Frozen:
@@ -205,7 +207,9 @@ class _Frozen:
 def _bind_spec(binder):
     """What a worker needs to rebuild ``binder`` (a :class:`gcdeform.coordinates.Binder`): small and hashable."""
     ef = None if binder.exit_faces is None else tuple(int(x) for x in binder.exit_faces)
-    return (binder.kind, _Frozen(binder.g.vertices), _Frozen(binder.cells), ef, binder.dtype.str)
+    c = binder.centres
+    centres = None if c is None else (c.n_vertices, _Frozen(c.sizes), _Frozen(c.corners))
+    return (binder.kind, _Frozen(binder.vertices), _Frozen(binder.cells), ef, binder.dtype.str, centres)
 
 
 def _coordinates(spec, points, s, e):
@@ -266,13 +270,15 @@ def _positions_task(source, s, e, rows, matrix, shift):
     return s, out, None if where is None else where.arrays
 
 
-def _distortion_task(kind, points, cage_vertices, cage_faces, stack, exit_face, on_surface, s, e, rows, keep):
+def _distortion_task(kind, points, cage_vertices, cage_faces, stack, exit_face, on_surface, s, e, rows, keep,
+                     centres):
     from .streaming import distortion_chunks
 
     _kernel_threads()
     m = distortion_chunks(kind, points[s:e], cage_vertices, cage_faces, stack, rows,
                           exit_face=None if exit_face is None else exit_face[s:e],
-                          on_surface=None if on_surface is None else on_surface[s:e], keep_jacobians=keep)
+                          on_surface=None if on_surface is None else on_surface[s:e], keep_jacobians=keep,
+                          centres=centres)
     return s, m
 
 
@@ -313,7 +319,7 @@ def bind_to_store(client, binder, points, target, rows, where, progress=None):
 
 
 def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=np.float64, where=None,
-              binder=None, progress=None):
+              binder=None, progress=None, centres=None):
     """:func:`gcdeform.streaming.positions` with the chunks run as tasks.
 
     ``source``: ``("bind", path)`` (workers read the bind file or store) or
@@ -324,7 +330,7 @@ def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=
 
     stack = np.asarray(deformed, dtype=np.float64)
     k, _, d = stack.shape
-    matrix, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype)
+    matrix, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype, centres=centres)
     m_f, sh_f = client.scatter(matrix, broadcast=True, hash=False), client.scatter(shift, broadcast=True, hash=False)
     if source[0] == "mesh":
         points = source[1]
@@ -344,12 +350,13 @@ def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=
 
 
 def distortion(client, kind, points, rest_vertices, faces, deformed, rows, *, exit_face=None, on_surface=None,
-               keep_jacobians=False, progress=None):
+               keep_jacobians=False, progress=None, centres=None):
     """:func:`gcdeform.streaming.distortion_chunks` with the chunks run as tasks."""
     n = len(points)
     scattered = [ship(client, a) for a in (points, rest_vertices, faces, exit_face, on_surface)]
     scattered.insert(3, client.scatter(np.asarray(deformed, np.float64), broadcast=True, hash=False))
-    futures = {client.submit(_distortion_task, kind, *scattered, s, e, rows, keep_jacobians, pure=False): e - s
+    futures = {client.submit(_distortion_task, kind, *scattered, s, e, rows, keep_jacobians, centres,
+                             pure=False): e - s
                for s, e in spans(client, n, rows)}
     out = None
     for s, m in _gather(client, futures, progress):

@@ -161,28 +161,57 @@ def _stores_normals(path):
 # ----------------------------------------------------------------------------- inputs
 
 
-def _load_cage(path, run):
-    """A cage file -> (vertices (V,d), faces (T,3) or edges (E,2)); d = 2 for polygon cages."""
+@dataclass
+class _Rest:
+    """The rest cage as bind, apply and report use it.
+
+    vertices : (V,d) the cage's vertices
+    faces    : (T,3) triangles (over the vertices and, for a ``split4`` cage, the
+               polygons' centres V, V+1, ...) or (E,2) edges in 2D
+    flipped  : the faces were flipped (an inside-out cage, ``fix_orientation``)
+    split    : how polygons became the triangles (:class:`gcdeform.polygons.CageSplit`), or None
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    flipped: bool = False
+    split: object = None
+
+    @property
+    def centres(self):
+        return None if self.split is None else self.split.centres
+
+    def points(self, vertices=None):
+        """The rest cage's (or a pose's, (..., V, d)) vertices, then the centres of a split cage."""
+        v = self.vertices if vertices is None else vertices
+        return v if self.centres is None else self.centres.points(v)
+
+    @classmethod
+    def of_bind(cls, b):
+        return cls(b.cage_vertices, b.cage_faces, bool(b.extra.get("cage_flipped", False)), b.split)
+
+
+def _load_cage(path, run, quads=None):
+    """A cage file -> :class:`_Rest` (not yet checked); 2-D for polygon cages. ``quads``: how faces of
+    more than three corners are split (:data:`gcdeform.polygons.SPLITS`; default ``split4``)."""
     from .io import is_polygon_cage_file, read_cage, read_polygon_cage
 
     if is_polygon_cage_file(path):
-        return read_polygon_cage(path)
-    vertices, faces, info = read_cage(path)
+        return _Rest(*read_polygon_cage(path))
+    vertices, faces, info = read_cage(path, split=quads or "split4")
     run.warn(info.warnings)  # each names the file already
-    return vertices, faces
+    return _Rest(vertices, faces, split=info.split)
 
 
-def _checked_cage(path, run, fix_orientation):
-    """Read a cage, refuse what Green Coordinates can't use, warn about the rest.
-
-    Returns (vertices, faces or edges, flipped)."""
-    cv, cf = _load_cage(path, run)
-    run.kernels(*_check_kernels(cv.shape[1]))
-    flipped = False
-    findings = _run_checks(cv, cf, run)
+def _checked_cage(path, run, fix_orientation, quads=None):
+    """Read a cage, refuse what Green Coordinates can't use, warn about the rest: a :class:`_Rest`."""
+    rest = _load_cage(path, run, quads)
+    dim = rest.vertices.shape[1]
+    run.kernels(*_check_kernels(dim))
+    findings = _run_checks(rest.points(), rest.faces, run)
     if fix_orientation and any(x.code == "inverted" for x in findings):
-        cf, flipped = cf[:, ::-1].copy(), True
-        run.warn(f"{path}: cage was inside out; its {'edges' if cv.shape[1] == 2 else 'faces'} were flipped")
+        rest.faces, rest.flipped = rest.faces[:, ::-1].copy(), True
+        run.warn(f"{path}: cage was inside out; its {'edges' if dim == 2 else 'faces'} were flipped")
         findings = [x for x in findings if x.code != "inverted"]
     for x in findings:
         if x.level == "error":
@@ -191,7 +220,7 @@ def _checked_cage(path, run, fix_orientation):
             raise err
         if x.level == "warning":
             run.warn(f"{path}: {x.message}")
-    return cv, cf, flipped
+    return rest
 
 
 def _run_checks(cv, cf, run):
@@ -236,15 +265,18 @@ def _with_z(positions, rest):
     return np.concatenate([positions, z], axis=-1)
 
 
-def _read_poses(paths, cage_vertices, cage_faces, flipped=False):
+def _read_poses(paths, rest):
     """Deformed cages from files -> ((K,V,d) stack, [stem per pose], [label per pose]).
 
-    Each file's faces are matched against the rest cage (:mod:`gcdeform.poses`).
+    Each file's faces are matched against the rest cage (a :class:`_Rest`;
+    :mod:`gcdeform.poses`): its triangles, or for a ``split4`` cage its polygons.
     A label is the file as given, with ``[k]`` appended for the poses of a
     (K,V,d) ``.npy`` stack.
     """
     from .io import is_polygon_cage_file, read_cage, read_cage_stack, read_polygon_cage
-    from .poses import collapsed_cells, match_pose_faces
+    from .poses import collapsed_cells, match_pose_faces, match_pose_polygons
+
+    cage_vertices, cage_faces, flipped = rest.vertices, rest.faces, rest.flipped
 
     stacks, stems, labels = [], [], []
     for p in paths:
@@ -262,13 +294,16 @@ def _read_poses(paths, cage_vertices, cage_faces, flipped=False):
             raise PoseError(f"{p}: cage has {stack.shape[1]} vertices of dimension {stack.shape[2]}, the rest cage "
                             f"{cage_vertices.shape[0]} of dimension {cage_vertices.shape[1]}")
         if faces is not None:
-            if flipped:  # the rest cage was flipped at bind time: flip the pose alike
-                faces = [np.asarray(q)[::-1] for q in faces]
             try:
-                match_pose_faces(cage_faces, faces)
+                if rest.centres is not None:  # the same polygons as the file's (never flipped)
+                    match_pose_polygons(rest.split.polygons, faces)
+                else:
+                    if flipped:  # the rest cage was flipped at bind time: flip the pose alike
+                        faces = [np.asarray(q)[::-1] for q in faces]
+                    match_pose_faces(cage_faces, faces)
             except PoseError as e:
                 raise PoseError(f"{p}: cage topology differs from the rest cage: {e}") from None
-        bad = collapsed_cells(stack, cage_faces)
+        bad = collapsed_cells(rest.points(stack), cage_faces)
         if len(bad):
             k, j = bad[0]
             what = "face" if cage_faces.shape[1] == 3 else "edge"
@@ -376,17 +411,21 @@ def _coordinate_bytes(binder):
 
 
 def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=False, fix_orientation=False,
-              merge=False, force=True, memory=None, scheduler=None, events=None):
+              merge=False, quads=None, force=True, memory=None, scheduler=None, events=None):
     """Bind every vertex of the mesh file ``mesh`` to the cage file ``cage``; write the bind file ``output``.
 
     output          : ``NAME.npz``, or ``NAME.zarr`` (a folder, or an fsspec URL such as
                       ``s3://bucket/NAME.zarr``): a Zarr v3 store chunked by rows
     coords          : ``"green"`` (Green Coordinates) or ``"mvc"`` (mean value coordinates, 3D)
     exit_faces      : None, a list of cage face indices (edges in 2D), or ``"auto"``:
-                      the faces that points outside the cage leave through
+                      the faces that points outside the cage leave through (for a cage
+                      with polygons, triangles of the split, as ``info_file(..., faces=True)`` lists them)
     float32         : store the coordinates as float32 (computed in float64)
     fix_orientation : flip an inside-out cage instead of refusing it
     merge           : keep the file's positions where UV seams would split them
+    quads           : how cage faces of more than three corners become triangles:
+                      ``"split4"`` (default; around each face's centre, no corner preferred)
+                      or ``"fan"`` (from each face's first corner); see :mod:`gcdeform.polygons`
     force           : replace an existing output (else refuse)
     memory          : the memory budget (bytes or e.g. ``"2GB"``; default ``GCDEFORM_MEMORY`` or 1 GB)
     scheduler       : run the chunks on a Dask cluster (:mod:`gcdeform.distributed`): an address,
@@ -418,10 +457,12 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     _check_bind_output(output, [mesh, cage], force)
     _kinds_for_dim([kind], _cage_dim(cage))
     m = _read_mesh(mesh, merge, run)
-    cv, cf, flipped = _checked_cage(cage, run, fix_orientation)
+    rest = _checked_cage(cage, run, fix_orientation, quads)
+    cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
     pts = _planar(m.vertices, cv.shape[1], mesh)
     run.kernels(_kernel_module(kind, cv.shape[1]))
-    binder = Binder(kind, cv, cf, exit_faces=exit_faces, dtype=np.float32 if float32 else np.float64)
+    binder = Binder(kind, cv, cf, exit_faces=exit_faces, dtype=np.float32 if float32 else np.float64,
+                    centres=rest.centres)
     where = Locations(len(pts))
     update, close = run.progress(len(pts), "bind")
     try:
@@ -441,7 +482,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
                     if not failing:
                         w.write_rows(s, phi, psi)
             w.finish(bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind, cage_flipped=flipped,
-                                        mesh_source=mesh, cage_source=cage))
+                                        mesh_source=mesh, cage_source=cage, cage_split=rest.split))
     except PointsOutsideCageError as e:
         raise e.about(mesh) from None
     finally:
@@ -475,15 +516,16 @@ def _output_faces(b):
     return b.mesh_faces if len(b.mesh_faces) else None
 
 
-def _pose_plan(cages, output, rest_vertices, rest_faces, flipped, frames, inputs, force):
-    """The poses of apply/deform: (K,V,d) stack, labels and output names (checked) from the cage files."""
+def _pose_plan(cages, output, rest, frames, inputs, force):
+    """The poses of apply/deform: (K,V,d) stack, labels and output names (checked) from the cage files
+    (matched against ``rest``, a :class:`_Rest`)."""
     from .poses import interpolate_frames
 
     cages = [os.fspath(c) for c in cages]
     if not cages:
         raise OptionError("no deformed cages given")
     output = os.fspath(output)
-    stack, stems, labels = _read_poses(cages, rest_vertices, rest_faces, flipped)
+    stack, stems, labels = _read_poses(cages, rest)
     if frames is not None:
         if int(frames) < 2:
             raise OptionError(f"frames must be at least 2, got {frames}")
@@ -635,7 +677,7 @@ def _bind_jacobians(b, at, poses):
     pts = b.mesh_vertices[at, :b.dim]
     return jacobians_kind(b.kind, np.ascontiguousarray(pts), b.cage_vertices, b.cage_faces, poses,
                           exit_face=e["exit_face"][at] if "exit_face" in e else None,
-                          on_surface=e["on_surface"][at] if "on_surface" in e else None)
+                          on_surface=e["on_surface"][at] if "on_surface" in e else None, centres=b.centres)
 
 
 def _moved_normals(b, stack, rows, run):
@@ -813,21 +855,23 @@ def _stored_chunks(b, rows):
         yield s, e, phi, psi
 
 
-def _positions(client, source, n, rest_vertices, stack, faces, rows, *, dtype=np.float64, binder=None, where=None,
+def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder=None, where=None,
                progress=None):
     """One pose group's positions (K, n, d), here or on a cluster, from ``source``:
-    ``("bind", bind)`` (stored coordinates) or ``("mesh", points)`` with ``binder`` (computed, ``where`` filled)."""
+    ``("bind", bind)`` (stored coordinates) or ``("mesh", points)`` with ``binder`` (computed, ``where`` filled);
+    ``rest`` the rest cage (:class:`_Rest`)."""
     from . import distributed, streaming
 
+    args = (n, rest.vertices, stack, rest.faces)
     if client is not None:
         spec = ("bind", _shared_path(source[1].path)) if source[0] == "bind" else source
-        return distributed.positions(client, spec, n, rest_vertices, stack, faces, rows, dtype=dtype, where=where,
-                                     binder=binder, progress=progress)
+        return distributed.positions(client, spec, *args, rows, dtype=dtype, where=where, binder=binder,
+                                     progress=progress, centres=rest.centres)
     if source[0] == "bind":
         chunks = _stored_chunks(source[1], rows)
     else:
         chunks = streaming.bind_chunks(binder, source[1], rows, where, progress=progress)
-    return streaming.positions(chunks, n, rest_vertices, stack, faces, dtype=dtype)
+    return streaming.positions(chunks, *args, dtype=dtype, centres=rest.centres)
 
 
 def _shared_path(path):
@@ -878,8 +922,8 @@ def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, 
     budget, fps = memory_budget(memory), _check_fps(fps)
     b = bindfile.load(coords, lazy=True)
     normals = _normals_mode(normals, b)
-    stack, labels, names = _pose_plan(cages, output, b.cage_vertices, b.cage_faces,
-                                      b.extra.get("cage_flipped", False), frames, [coords], force)
+    rest = _Rest.of_bind(b)
+    stack, labels, names = _pose_plan(cages, output, rest, frames, [coords], force)
     run.kernels("apply", *([_kernel_module(b.kind, b.dim, gradients=True)] if normals == "jacobian" else []))
     n, d = b.points, b.dim
     update, close = run.progress(len(stack), "apply", unit="pose", work=len(stack) * n)
@@ -889,8 +933,7 @@ def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, 
             rows = chunk_rows(task_budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
             anim = np.empty((len(stack), n, d)) if is_animation(output, len(stack), frames) else None
             for g0, g1 in _pose_groups(budget, len(stack), n, d, _normal_count(b, normals)):
-                pos = _positions(client, ("bind", b), n, b.cage_vertices, stack[g0:g1], b.cage_faces, rows,
-                                 dtype=b.phi.dtype)
+                pos = _positions(client, ("bind", b), n, rest, stack[g0:g1], rows, dtype=b.phi.dtype)
                 if anim is not None:
                     anim[g0:g1] = pos
                 else:
@@ -925,8 +968,8 @@ class DeformResult:
 
 
 def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, frames=None, fps=24.0,
-                 float32=False, normals=None, fix_orientation=False, merge=False, force=True, memory=None,
-                 scheduler=None, events=None):
+                 float32=False, normals=None, fix_orientation=False, merge=False, quads=None, force=True,
+                 memory=None, scheduler=None, events=None):
     """Bind and apply in one pass: deform the mesh file ``mesh`` by each deformed cage file in ``cages``.
 
     The options are those of :func:`bind_file` and :func:`apply_files`
@@ -950,12 +993,14 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     budget, fps = memory_budget(memory), _check_fps(fps)
     _kinds_for_dim([kind], _cage_dim(cage))
     m = _read_mesh(mesh, merge, run)
-    cv, cf, flipped = _checked_cage(cage, run, fix_orientation)
+    rest = _checked_cage(cage, run, fix_orientation, quads)
+    cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
     pts = _planar(m.vertices, cv.shape[1], mesh)
-    stack, labels, names = _pose_plan(cages, output, cv, cf, flipped, frames, [mesh, cage], force)
-    binder = Binder(kind, cv, cf, exit_faces=exit_faces)
+    stack, labels, names = _pose_plan(cages, output, rest, frames, [mesh, cage], force)
+    binder = Binder(kind, cv, cf, exit_faces=exit_faces, centres=rest.centres)
     where, n = Locations(len(pts)), len(pts)
-    attrs = bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind)  # what the outputs carry
+    attrs = bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind,  # what the outputs carry
+                               cage_flipped=flipped, cage_split=rest.split)
     normals = _normals_mode(normals, attrs)
     run.kernels(_kernel_module(kind, cv.shape[1]), "apply",
                 *([_kernel_module(kind, cv.shape[1], gradients=True)] if normals == "jacobian" else []))
@@ -970,9 +1015,10 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
                 rows = binder.reserve(rows, n)
             anim = np.empty((len(stack), n, cv.shape[1])) if is_animation(output, len(stack), frames) else None
             for gi, (g0, g1) in enumerate(groups):
-                pos = _positions(client, ("mesh", pts), n, cv, stack[g0:g1], cf, rows, binder=binder, where=where,
+                pos = _positions(client, ("mesh", pts), n, rest, stack[g0:g1], rows, binder=binder, where=where,
                                  progress=lambda e, gi=gi: update(gi * n + e))
-                b = bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind, mesh_source=mesh)
+                b = bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind, mesh_source=mesh,
+                                       cage_flipped=flipped, cage_split=rest.split)
                 if anim is not None:
                     anim[g0:g1] = pos
                 else:
@@ -1077,7 +1123,8 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     _require_extension(plot, ".png", "the plot")
     _require_extension(per_vertex, ".npz", "per-vertex data")
     b = bindfile.load(coords, lazy=True)
-    stack, stems, labels = _read_poses(cages, b.cage_vertices, b.cage_faces, b.extra.get("cage_flipped", False))
+    rest = _Rest.of_bind(b)
+    stack, stems, labels = _read_poses(cages, rest)
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
     outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot) if x]
     _check_outputs(outputs, [coords, *cages], force)
@@ -1103,7 +1150,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
                 run_chunks = distortion_chunks if client is None else functools.partial(distortion, client)
                 m = run_chunks(b.kind, pts, b.cage_vertices, b.cage_faces, stack[g0:g1], rows,
                                exit_face=b.extra.get("exit_face"), on_surface=b.extra.get("on_surface"),
-                               keep_jacobians=bool(per_vertex),
+                               keep_jacobians=bool(per_vertex), centres=b.centres,
                                progress=lambda e, g0=g0, g1=g1: update(g0 * n + (g1 - g0) * e))
                 for k in range(g0, g1):
                     summaries.append(rp.cage_summary(labels[k], k, {x: m[x][k - g0] for x in rp.METRICS}, weights,
@@ -1127,8 +1174,8 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
         rows_c = chunk_rows(budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
         faces = _output_faces(b)
         for g0, g1 in _pose_groups(budget, k_poses, n, d):
-            pos = _with_z(_positions(None, ("bind", b), n, b.cage_vertices, stack[g0:g1], b.cage_faces, rows_c,
-                                     dtype=b.phi.dtype), b.mesh_vertices)
+            pos = _with_z(_positions(None, ("bind", b), n, rest, stack[g0:g1], rows_c, dtype=b.phi.dtype),
+                          b.mesh_vertices)
             for k in range(g0, g1):
                 run.warn(write_mesh(heat_names[k], pos[k - g0], faces=faces,
                                     colors=plots.colormap(kept[k], lo, hi), quality=kept[k]))
@@ -1167,7 +1214,7 @@ class CheckResult:
         return self.doc
 
 
-def check_files(cage, mesh=None, *, events=None):
+def check_files(cage, mesh=None, *, quads=None, events=None):
     """Validate the cage file ``cage`` and, with a mesh file, how it encloses the mesh's vertices.
 
     Returns a :class:`CheckResult` whose ``doc`` is the JSON document
@@ -1176,17 +1223,21 @@ def check_files(cage, mesh=None, *, events=None):
     ``on_surface``, ``max_outside_distance``, ``min_clearance`` (null when no
     vertex is strictly inside); ``findings`` (level, code, message, count) and
     ``ok``. A cage that is not usable is a finding, not an exception; an
-    unreadable file raises.
+    unreadable file raises. Faces of more than three corners are checked as
+    ``quads`` splits them (as in :func:`bind_file`; ``faces`` counts the triangles).
     """
     from .analysis.check import check_enclosure
 
     run = _Run(events)
     cage = os.fspath(cage)
-    cv, cf = _load_cage(cage, run)
+    rest = _load_cage(cage, run, quads)
+    cv, cf = rest.points(), rest.faces
     dim = int(cv.shape[1])
     run.kernels(*_check_kernels(dim), *((f"distance._distance_{dim}d",) if mesh else ()))
     findings = _run_checks(cv, cf, run)
-    doc = dict(schema="gcdeform.check/1", cage=cage, dim=dim, vertices=int(len(cv)), faces=int(len(cf)))
+    doc = dict(schema="gcdeform.check/1", cage=cage, dim=dim, vertices=int(len(rest.vertices)), faces=int(len(cf)))
+    if rest.split is not None:
+        doc.update(polygons=len(rest.split.polygons), split=rest.split.rule)
     if mesh and not any(x.level == "error" for x in findings):
         mesh = os.fspath(mesh)
         m = _read_mesh(mesh, True, run)  # positions only: UV seams are no concern here
@@ -1278,22 +1329,38 @@ class InfoResult:
         return self.doc
 
 
-def info_file(coords):
-    """Sizes, dtype, sources, hashes and version of the bind file ``coords``."""
+def info_file(coords, *, faces=False):
+    """Sizes, dtype, sources, hashes and version of the bind file ``coords``.
+
+    ``split`` says how the cage's faces of more than three corners became its
+    ``cage_faces`` triangles (``split4``, ``fan``, or ``none`` for a triangle
+    cage). ``faces=True`` adds ``faces``: each triangle's index (what
+    ``--exit-faces`` takes), its corners (indices from ``cage_vertices`` up are
+    polygon centres) and the cage file's face it comes from.
+    """
     from .io import bindfile
 
     b = bindfile.load(coords, lazy=True)
-    return InfoResult(dict(
-        schema="gcdeform.info/1", file=os.fspath(coords), format_version=bindfile.FORMAT_VERSION, kind=b.kind,
+    doc = dict(
+        schema="gcdeform.info/1", file=os.fspath(coords), format_version=b.format_version, kind=b.kind,
         dim=b.dim, points=int(b.phi.shape[0]), mesh_faces=int(len(b.mesh_faces)),
         cage_vertices=int(b.cage_vertices.shape[0]), cage_faces=int(b.cage_faces.shape[0]),
+        split=b.split.rule if b.split is not None else "none",
+        cage_polygons=len(b.split.polygons) if b.split is not None else int(b.cage_faces.shape[0]),
         exterior=int(b.extra.get("exterior", np.zeros(0, bool)).sum()),
         on_surface=int(b.extra.get("on_surface", np.zeros(0, bool)).sum()),
         dtype=str(b.phi.dtype), uv=_uv_kind(b.extra),
         normals="per corner" if "mesh_corner_vn" in b.extra else "none",
         mesh_source=b.mesh_source, cage_source=b.cage_source,
         mesh_sha256=b.mesh_sha256, cage_sha256=b.cage_sha256, written_by=b.version,
-        size_bytes=bindfile.size_bytes(coords)))
+        size_bytes=bindfile.size_bytes(coords))
+    if faces:
+        owner = b.split.face_polygon if b.split is not None else np.arange(len(b.cage_faces))
+        polys = b.split.polygons if b.split is not None else list(b.cage_faces)
+        doc["faces"] = [dict(face=j, corners=[int(x) for x in f], polygon=int(owner[j]),
+                             polygon_corners=[int(x) for x in polys[owner[j]]])
+                        for j, f in enumerate(b.cage_faces)]
+    return InfoResult(doc)
 
 
 def _uv_kind(extra):
@@ -1317,7 +1384,7 @@ class CompareResult:
 
 
 def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, output=None, exit_faces=None,
-                  merge=False, force=True, events=None):
+                  merge=False, quads=None, force=True, events=None):
     """Deform the mesh file by each pose with several coordinate kinds and compare their distortion.
 
     kinds  : coordinate kinds, e.g. ``("green", "mvc")`` or ``"green,mvc"``
@@ -1344,12 +1411,13 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
         raise OptionError(f"{output}: the output pattern needs {{kind}}")
     _kinds_for_dim(chosen, _cage_dim(cage))  # before any work
     m = _read_mesh(mesh, merge, run)
-    cv, cf, _ = _checked_cage(cage, run, False)
+    rest = _checked_cage(cage, run, False, quads)
+    cv, cf, centres = rest.vertices, rest.faces, rest.centres
     if exit_faces is not None and chosen == ["mvc"]:
         raise OptionError("exit faces apply to Green Coordinates only")
     pts = _planar(m.vertices, cv.shape[1], mesh)
     run.kernels(*{_kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)}, "svd3")
-    stack, stems, labels = _read_poses(poses, cv, cf)
+    stack, stems, labels = _read_poses(poses, rest)
     names = {kind: output_names(os.fspath(output).replace("{kind}", kind), stems, len(stack) > 1)
              for kind in chosen} if output else {}
     outputs = [n for kind in chosen for n in names.get(kind, [])] + ([os.fspath(plot)] if plot else [])
@@ -1361,16 +1429,17 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
         update, close = run.progress(len(pts), f"{kind}")
         try:
             phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exit_faces if kind == "green" else None,
-                                        progress=update)
+                                        progress=update, centres=centres)
         except PointsOutsideCageError as e:
             raise e.about(mesh) from None
         finally:
             close()
         on_surface = where["on_surface"] if kind == "green" else on_surface
-        jac = jacobians_kind(kind, pts, cv, cf, stack, exit_face=where["exit_face"], on_surface=on_surface)
+        jac = jacobians_kind(kind, pts, cv, cf, stack, exit_face=where["exit_face"], on_surface=on_surface,
+                             centres=centres)
         results[kind] = distortion(jac)
         if output:
-            positions = _with_z(deform(phi, psi, cv, stack, cf), m.vertices)
+            positions = _with_z(deform(phi, psi, cv, stack, cf, centres=centres), m.vertices)
             for k, name in enumerate(names[kind]):
                 run.warn(write_mesh(name, positions[k], faces=m.faces if has_faces else None,
                                     normals=_stores_normals(name)))

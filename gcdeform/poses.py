@@ -78,6 +78,43 @@ def match_pose_faces(rest_faces, pose_faces):
                         f"{len(rest_keys)}")
 
 
+def match_pose_polygons(rest_polygons, pose_faces):
+    """Check that a pose's faces are the rest cage's polygons, up to order and a rotation of each.
+
+    For a cage split around its polygons' centres (``split4``): every pose
+    must have the same polygons, since the split depends on them (a triangulated
+    pose is refused). Raises :class:`PoseError` naming the first face that differs.
+
+    >>> match_pose_polygons([[0, 1, 2, 3], [3, 2, 4]], [[2, 4, 3], [1, 2, 3, 0]])
+    >>> match_pose_polygons([[0, 1, 2, 3], [3, 2, 4]], [[0, 1, 2], [0, 2, 3], [3, 2, 4]])  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    gcdeform.errors.PoseError: face 0 (0 1 2) is not a face of the rest cage, ...: a pose needs the same polygons
+    """
+    def key(p):
+        p = np.asarray(p, dtype=np.int64)
+        return tuple(np.roll(p, -int(np.argmin(p))).tolist()) if len(p) else ()
+
+    known = {}
+    for p in rest_polygons:
+        known[key(p)] = known.get(key(p), 0) + 1
+    left = dict(known)
+    for j, p in enumerate(pose_faces):
+        k = key(p)
+        if left.get(k, 0) > 0:
+            left[k] -= 1
+            continue
+        shown = " ".join(map(str, np.asarray(p).tolist()))
+        if key(np.asarray(p)[::-1]) in known:
+            raise PoseError(f"face {j} ({shown}) is reflected against the rest cage's")
+        why = "appears more often than in the rest cage" if k in known else "is not a face of the rest cage"
+        raise PoseError(f"face {j} ({shown}) {why}, whose faces of more than 3 corners are split around their "
+                        "centres: a pose needs the same polygons")
+    missing = sum(left.values())
+    if missing:
+        raise PoseError(f"{missing} of the rest cage's {len(rest_polygons)} faces are missing")
+
+
 def _fan_in(polygon, known):
     """The canonical fan triangles of ``polygon`` from the first corner whose fan is all ``known``, or None."""
     n = len(polygon)

@@ -157,20 +157,30 @@ def test_pose_faces_in_another_order_and_rotation_are_the_same_pose(star):
     assert np.array_equal(np.load(d / "a.npy"), np.load(d / "b.npy"))
 
 
-def test_quad_cage_is_triangulated_consistently(tmp_path):
+@pytest.mark.parametrize("quads", [None, "fan"])
+def test_quad_cage_is_triangulated_consistently(tmp_path, quads):
     # a cube cage with quad faces; the pose is the same file with moved vertices
     v, _ = gcdeform.unit_cube()
-    quads = ["f 1 4 3 2", "f 5 6 7 8", "f 1 2 6 5", "f 2 3 7 6", "f 3 4 8 7", "f 4 1 5 8"]
+    quads_obj = ["f 1 4 3 2", "f 5 6 7 8", "f 1 2 6 5", "f 2 3 7 6", "f 3 4 8 7", "f 4 1 5 8"]
 
     def write(path, verts):
-        path.write_text("\n".join([f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in verts] + quads) + "\n")
+        path.write_text("\n".join([f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in verts]
+                                  + quads_obj) + "\n")
 
     write(tmp_path / "quad.obj", v)
     write(tmp_path / "quad2.obj", 3.0 * v + 1.0)
     pts = np.random.default_rng(4).uniform(0.1, 0.9, (50, 3))
     np.save(tmp_path / "p.npy", pts)
-    r = run("bind", tmp_path / "p.npy", tmp_path / "quad.obj", "-o", tmp_path / "b.npz")
-    assert "6 of 6 cage faces" in r.output and "split into triangles" in r.output
+    opt = ["--quads", quads] if quads else []
+    r = run("bind", tmp_path / "p.npy", tmp_path / "quad.obj", "-o", tmp_path / "b.npz", *opt)
+    if quads == "fan":  # the fan depends on each face's first corner: said so
+        assert "6 of 6 cage faces" in r.output and "split into triangles" in r.output and "split4" in r.output
+    else:  # the default split4: four triangles per quad around its centre, no note
+        assert "24 faces" in r.output and "split into triangles" not in r.output
+    info = json.loads(run("info", tmp_path / "b.npz", "--json", "--faces").output)
+    assert info["split"] == (quads or "split4") and info["cage_polygons"] == 6
+    assert info["format_version"] == (1 if quads == "fan" else 2)
+    assert [t["polygon"] for t in info["faces"]] == [j for j in range(6) for _ in range(2 if quads else 4)]
     run("apply", tmp_path / "b.npz", tmp_path / "quad2.obj", "-o", tmp_path / "y.npy", "-q")
     np.testing.assert_allclose(np.load(tmp_path / "y.npy"), 3.0 * pts + 1.0, rtol=0, atol=1e-12)
 

@@ -12,6 +12,7 @@ from ._common import (
     memory_option,
     merge_option,
     parse_exit_faces,
+    quads_option,
     quiet_option,
     scheduler_option,
 )
@@ -27,13 +28,14 @@ from ._common import (
 @exit_faces_option
 @fix_orientation_option
 @merge_option
+@quads_option
 @coords_option
 @force_option
 @memory_option
 @scheduler_option
 @quiet_option
 @command
-def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords, force, memory, scheduler,
+def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, quads, coords, force, memory, scheduler,
          quiet):
     """Compute the Green Coordinates of every MESH vertex w.r.t. CAGE.
 
@@ -55,8 +57,8 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, coords
         raise click.BadParameter(f"{output}: writes a bind file, NAME.npz or a Zarr store NAME.zarr", param_hint="-o")
     exits = parse_exit_faces(exit_faces)
     r = bind_file(mesh, cage, output, coords=coords, exit_faces=exits, float32=float32,
-                  fix_orientation=fix_orientation, merge=merge, force=force, memory=memory, scheduler=scheduler,
-                  events=con)
+                  fix_orientation=fix_orientation, merge=merge, quads=quads, force=force, memory=memory,
+                  scheduler=scheduler, events=con)
     notes = "".join([f", {r.exterior} outside through exit faces" if r.exterior else "",
                      f", {r.on_surface} on the cage surface" if r.on_surface else ""])
     cells = "edges" if r.dim == 2 else "faces"

@@ -4,7 +4,7 @@ import sys
 
 import click
 
-from ._common import EXIT_BAD_INPUT, Console, command, echo_json, out, quiet_option
+from ._common import EXIT_BAD_INPUT, Console, command, echo_json, out, quads_option, quiet_option
 
 # advice for findings that a flag of `bind` answers
 _FLAG_HINTS = {"outside": "bind them with --exit-faces", "inverted": "or bind with --fix-orientation"}
@@ -15,9 +15,10 @@ _FLAG_HINTS = {"outside": "bind them with --exit-faces", "inverted": "or bind wi
 @click.argument("mesh", required=False)
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output (schema gcdeform.check/1).")
 @click.option("--merge", is_flag=True, hidden=True, help="Accepted for symmetry with bind; check reads positions only.")
+@quads_option
 @quiet_option
 @command
-def check(cage, mesh, as_json, merge, quiet):
+def check(cage, mesh, as_json, merge, quads, quiet):
     """Validate CAGE (and how it encloses MESH) before binding. Exit 1 on errors.
 
     Checks: closed, edge-manifold, consistently and outward oriented; zero-area
@@ -31,7 +32,7 @@ def check(cage, mesh, as_json, merge, quiet):
     """
     from ..pipeline import check_files
 
-    r = check_files(cage, mesh, events=Console(quiet))
+    r = check_files(cage, mesh, quads=quads, events=Console(quiet))
     if as_json:
         echo_json(r.as_dict())
     else:

@@ -10,6 +10,7 @@ from ._common import (
     merge_option,
     out,
     parse_exit_faces,
+    quads_option,
     quiet_option,
     require_extension,
 )
@@ -27,10 +28,11 @@ from ._common import (
                                "for several poses), e.g. 'out/{stem}_{kind}.ply'.")
 @click.option("--exit-faces", metavar="LIST|auto", help="As for bind (Green Coordinates only).")
 @merge_option
+@quads_option
 @force_option
 @quiet_option
 @command
-def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, force, quiet):
+def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, quads, force, quiet):
     """Deform MESH by each pose with several coordinate kinds and compare their distortion.
 
     Binds MESH to CAGE with each kind in memory, applies every pose and prints
@@ -55,5 +57,5 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
                                  param_hint="--coords")
     con = Console(quiet)
     r = compare_files(mesh, cage, poses, kinds=kinds, plot=plot, output=output,
-                      exit_faces=parse_exit_faces(exit_faces), merge=merge, force=force, events=con)
+                      exit_faces=parse_exit_faces(exit_faces), merge=merge, quads=quads, force=force, events=con)
     echo_json(r.doc) if as_json else out(format_comparison(r.doc))

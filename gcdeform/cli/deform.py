@@ -17,6 +17,7 @@ from ._common import (
     normals_option,
     parse_exit_faces,
     poses_output_option,
+    quads_option,
     quiet_option,
     scheduler_option,
 )
@@ -34,14 +35,15 @@ from ._common import (
 @exit_faces_option
 @fix_orientation_option
 @merge_option
+@quads_option
 @coords_option
 @force_option
 @memory_option
 @scheduler_option
 @quiet_option
 @command
-def deform(mesh, cage, cages, output, frames, fps, float32, normals, exit_faces, fix_orientation, merge, coords, force,
-           memory, scheduler, quiet):
+def deform(mesh, cage, cages, output, frames, fps, float32, normals, exit_faces, fix_orientation, merge, quads, coords,
+           force, memory, scheduler, quiet):
     """Deform MESH, bound to the rest CAGE, by each deformed cage in CAGES.
 
     The same result as bind then apply, in one pass: each chunk of vertices
@@ -60,7 +62,7 @@ def deform(mesh, cage, cages, output, frames, fps, float32, normals, exit_faces,
     con = Console(quiet)
     r = deform_files(mesh, cage, cages, output, coords=coords, exit_faces=parse_exit_faces(exit_faces),
                      frames=frames, fps=fps, float32=float32, normals=normals, fix_orientation=fix_orientation,
-                     merge=merge, force=force, memory=memory, scheduler=scheduler, events=con)
+                     merge=merge, quads=quads, force=force, memory=memory, scheduler=scheduler, events=con)
     names = r.outputs
     con.info(f"deformed {r.points} vertices by {len(r.poses)} pose(s): {names[0]}"
              + (f" ... {names[-1]}" if len(names) > 1 else ""))

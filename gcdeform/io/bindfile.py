@@ -1,12 +1,13 @@
 """The bind file: a versioned ``.npz`` holding coordinates and what applying them needs.
 
-Format version 1. Arrays (rows of ``phi``/``psi`` are mesh vertices in file order,
-columns are cage vertices / cage faces in cage file order):
+Format version 1, or 2 for a cage split around its faces' centres. Arrays
+(rows of ``phi``/``psi`` are mesh vertices in file order, columns are cage
+vertices / cage faces in cage file order):
 
 ============== ============ =====================================================
 key            shape, dtype meaning
 ============== ============ =====================================================
-format_version ()  int64    1; readers refuse newer versions
+format_version ()  int64    1 or 2 (see *Version rule*); readers refuse newer versions
 kind           ()  str      ``"green"``, or ``"mvc"`` (mean value coordinates; psi (N,0))
 dim            ()  int64    3, or 2 for a polygon cage
 phi            (N,V) f8/f4  vertex coordinates
@@ -15,8 +16,9 @@ mesh_vertices  (N,3) f8     rest positions of the bound points ((N,2) allowed in
                             a planar (N,3) mesh keeps its z)
 mesh_faces     (F,3) i8     the mesh's faces; (0,3) for a point set
 cage_vertices  (V,d) f8     rest cage
-cage_faces     (T,3) i8     rest cage triangles (after triangulating polygons);
-                            in 2D (E,2) edges, edge j from cage_faces[j,0] to [j,1]
+cage_faces     (T,3) i8     rest cage triangles (after splitting polygons);
+                            in 2D (E,2) edges, edge j from cage_faces[j,0] to [j,1];
+                            format 2: V, V+1, ... index the polygons' centres
 mesh_sha256    ()  str      sha256 of mesh_vertices and mesh_faces bytes
 cage_sha256    ()  str      sha256 of cage_vertices and cage_faces bytes
 mesh_source    ()  str      the mesh file as given to ``bind``
@@ -32,6 +34,15 @@ flipped at bind time (``fix_orientation``; deformed cages are flipped alike);
 ``mesh_polygon_sizes`` (P,) i8 and ``mesh_polygon_corners`` (sum of sizes,) i8,
 the mesh's own polygons when it had faces of more than three corners
 (``mesh_faces`` is their fan triangulation), so that outputs keep them.
+
+A cage file with faces of more than three corners: ``cage_split`` () str,
+the rule (``split4`` or ``fan``, :mod:`gcdeform.polygons`), with
+``cage_polygon_sizes`` (P,) i8 and ``cage_polygon_corners`` (sum,) i8, the
+file's faces. ``cage_faces`` must be exactly their split (reversed, face by
+face, when ``cage_flipped``). With ``split4`` the faces index the centres
+of the polygons of more than three corners as V, V+1, ... in polygon order;
+``phi`` keeps one column per real vertex (the centres' folded in) and
+``psi`` one per split triangle.
 
 Per face corner (an OBJ's ``f v/vt/vn``; corners in the order of
 ``mesh_polygon_corners``, or of ``mesh_faces`` flattened when there are no
@@ -58,6 +69,9 @@ are optional and keep ``format_version`` 1 (the per-corner members above came
 so); a reader ignores optional members it does not know, so an older gcdeform
 applies such a file without them. A change to a required member's meaning
 raises the version, and readers refuse versions newer than their own.
+Version 2 came so: a ``split4`` bind's ``cage_faces`` index centres that are
+no cage vertex. A file is written with the lowest version that holds it
+(:attr:`Bind.format_version`), so other binds stay version 1.
 
 Files are read with ``allow_pickle=False``: an object array is refused, never
 unpickled.
@@ -77,6 +91,7 @@ group. The format version and the rules are the same as the ``.npz``'s.
 """
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -87,7 +102,9 @@ import numpy as np
 
 from ..errors import BindFileError
 
-FORMAT_VERSION = 1
+#: The newest format this gcdeform reads and writes (see *Version rule*); a bind is written with
+#: the oldest version that holds it.
+FORMAT_VERSION = 2
 REQUIRED = ("format_version", "kind", "dim", "phi", "psi", "mesh_vertices", "mesh_faces",
             "cage_vertices", "cage_faces", "mesh_sha256", "cage_sha256")
 LOCATION = ("exterior", "exit_face", "on_surface", "cage_flipped", "mesh_polygon_sizes", "mesh_polygon_corners")
@@ -95,7 +112,8 @@ CORNERS = ("mesh_vt_text", "mesh_corner_vt", "mesh_vn", "mesh_corner_vn")
 ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals", "mesh_obj_lines", "mesh_obj_lines_before",
               "mesh_ply_vertex", "mesh_ply_vertex_dtype", "mesh_ply_face", "mesh_ply_face_dtype",
               "mesh_gltf") + CORNERS
-OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION
+CAGE = ("cage_split", "cage_polygon_sizes", "cage_polygon_corners")
+OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION + CAGE
 
 
 def array_hash(*arrays):
@@ -128,6 +146,27 @@ class Bind:
     @property
     def dim(self):
         return self.cage_vertices.shape[1]
+
+    @functools.cached_property
+    def split(self):
+        """How the cage's polygons became ``cage_faces`` (:class:`gcdeform.polygons.CageSplit`), or None."""
+        from ..polygons import split_cage
+
+        rule = self.extra.get("cage_split")
+        if rule is None:
+            return None
+        sizes, corners = self.extra["cage_polygon_sizes"], self.extra["cage_polygon_corners"]
+        return split_cage(np.split(corners, np.cumsum(sizes)[:-1]), len(self.cage_vertices), str(rule))
+
+    @property
+    def centres(self):
+        """The polygons' centres of a ``split4`` cage (:class:`gcdeform.polygons.Centres`), or None."""
+        return None if self.split is None else self.split.centres
+
+    @property
+    def format_version(self):
+        """1, or 2 for a cage split around centres (``cage_faces`` then index them)."""
+        return 2 if self.centres is not None else 1
 
     @property
     def points(self):
@@ -165,7 +204,7 @@ class Bind:
         from .. import __version__
 
         out = dict(
-            format_version=np.int64(FORMAT_VERSION), kind=np.str_(self.kind), dim=np.int64(self.dim),
+            format_version=np.int64(self.format_version), kind=np.str_(self.kind), dim=np.int64(self.dim),
             phi=self.phi, psi=self.psi,
             mesh_vertices=np.asarray(self.mesh_vertices, dtype=np.float64),
             mesh_faces=np.asarray(self.mesh_faces, dtype=np.int64).reshape(-1, 3),
@@ -180,12 +219,17 @@ class Bind:
 
 
 def from_mesh(phi, psi, where, mesh, cage_vertices, cage_faces, *, kind="green", cage_flipped=False,
-              mesh_source="", cage_source=""):
+              mesh_source="", cage_source="", cage_split=None):
     """A :class:`Bind` of a :class:`gcdeform.io.Mesh`: the coordinates, where each point lies
-    (``where`` as returned by :func:`gcdeform.coordinates.bind_points`), and the
-    mesh attributes the outputs carry (its polygons, UVs, colours)."""
+    (``where`` as returned by :func:`gcdeform.coordinates.bind_points`), the
+    mesh attributes the outputs carry (its polygons, UVs, colours), and how a
+    cage with polygons was split (``cage_split``, a :class:`gcdeform.polygons.CageSplit`)."""
     extra = dict(exterior=where["exterior"], exit_face=where["exit_face"], on_surface=where["on_surface"],
                  cage_flipped=np.bool_(cage_flipped))
+    if cage_split is not None:
+        extra["cage_split"] = np.str_(cage_split.rule)
+        extra["cage_polygon_sizes"] = np.array([len(q) for q in cage_split.polygons], dtype=np.int64)
+        extra["cage_polygon_corners"] = np.concatenate(cage_split.polygons).astype(np.int64)
     if mesh.polygons is not None:  # quads etc.: written back as they are
         extra["mesh_polygon_sizes"] = np.array([len(q) for q in mesh.polygons], dtype=np.int64)
         extra["mesh_polygon_corners"] = np.concatenate([np.asarray(q, dtype=np.int64) for q in mesh.polygons])
@@ -368,13 +412,13 @@ def load(path, *, lazy=False):
         cage_faces=data["cage_faces"], kind=str(data["kind"]),
         mesh_source=str(data.get("mesh_source", "")), cage_source=str(data.get("cage_source", "")),
         version=str(data.get("version", "")),
-        extra={k: data[k] for k in ATTRIBUTES + LOCATION if k in data}, path=path,
+        extra={k: data[k] for k in ATTRIBUTES + LOCATION + CAGE if k in data}, path=path,
     )
-    _validate(path, b, data)
+    _validate(path, b, data, version)
     return b
 
 
-def _validate(path, b, data):
+def _validate(path, b, data, version):
     n, v, t = b.mesh_vertices.shape[0], b.cage_vertices.shape[0], b.cage_faces.shape[0]
     d = b.cage_vertices.shape[1] if b.cage_vertices.ndim == 2 else -1
     if int(data["dim"]) != d or d not in (2, 3):
@@ -425,6 +469,7 @@ def _validate(path, b, data):
     nrm = b.extra.get("mesh_normals")
     if nrm is not None and (nrm.shape != (n, 3) or nrm.dtype.kind != "f" or not np.all(np.isfinite(nrm))):
         raise BindFileError(f"{path}: mesh_normals must be finite ({n}, 3) floats")
+    _validate_split(path, b, version)
     ef = b.extra.get("exit_face")
     if ef is not None and ef.size and (ef.min() < -1 or ef.max() >= t):
         raise BindFileError(f"{path}: exit_face holds indices outside the cage's {t} faces")
@@ -436,6 +481,31 @@ def _validate(path, b, data):
             for s in range(0, len(a), 65536):
                 if not np.all(np.isfinite(a[s:s + 65536])):
                     raise BindFileError(f"{path}: {key} holds NaN or inf (file corrupted?)")
+
+
+def _validate_split(path, b, version):
+    """``cage_split`` and the cage's polygons: together, in range, and splitting into exactly ``cage_faces``."""
+    from ..errors import MeshIOError
+    from ..polygons import SPLITS
+
+    present = [k for k in CAGE if k in b.extra]
+    if not present:
+        if b.cage_faces.size and b.cage_faces.max() >= len(b.cage_vertices):
+            raise BindFileError(f"{path}: cage_faces index vertices the cage does not have")
+        return
+    rule, sizes, corners = (b.extra.get(k) for k in CAGE)
+    if len(present) != len(CAGE) or rule.ndim != 0 or str(rule) not in SPLITS or sizes.dtype.kind != "i" \
+            or corners.dtype.kind != "i" or sizes.ndim != 1 or corners.ndim != 1 or int(sizes.sum()) != len(corners):
+        raise BindFileError(f"{path}: cage_split / cage_polygon_sizes / cage_polygon_corners are inconsistent")
+    try:
+        split = b.split
+    except MeshIOError as e:
+        raise BindFileError(f"{path}: the cage's polygons are invalid ({e})") from None
+    faces = split.faces[:, ::-1] if bool(b.extra.get("cage_flipped", False)) else split.faces
+    if not np.array_equal(faces, b.cage_faces):
+        raise BindFileError(f"{path}: cage_faces are not the {split.rule} split of the cage's polygons")
+    if version < b.format_version:
+        raise BindFileError(f"{path}: a cage split around centres needs format version 2, the file says {version}")
 
 
 def _validate_scene(path, glb, n):

@@ -143,10 +143,11 @@ class CageInfo:
     n_split      : faces with more than 3 vertices that were triangulated
     polygons     : the file's faces as index tuples when ``n_split > 0``, else None
     face_polygon : (T,) int64, the file face each returned triangle comes from
-    n_folded     : split polygons whose fan has a triangle facing against the
-                   polygon's (Newell) normal on the rest cage -- non-convex or
-                   strongly non-planar faces the fan rule handles badly
-    rule         : the triangulation rule (:data:`TRIANGULATION_RULE`)
+    n_folded     : split polygons with a triangle facing against the polygon's
+                   (Newell) normal on the rest cage -- non-convex or strongly
+                   non-planar faces the split handles badly
+    rule         : the triangulation rule (:data:`TRIANGULATION_RULE`), or ``"split4"``
+    split        : the :class:`gcdeform.polygons.CageSplit` when ``n_split > 0``, else None
     warnings     : one-line notes for the CLI
     """
 
@@ -157,6 +158,7 @@ class CageInfo:
     face_polygon: np.ndarray = field(repr=False)
     n_folded: int = 0
     rule: str = TRIANGULATION_RULE
+    split: object = field(default=None, repr=False)
     warnings: list = field(default_factory=list)
 
 
@@ -173,18 +175,22 @@ def read_mesh(path, merge=False) -> Mesh:
     return _load(path, merge=bool(merge))
 
 
-def read_cage(path):
+def read_cage(path, split="fan"):
     """Read a cage: ``(vertices (V,3) float64, faces (T,3) int64, CageInfo)``.
 
-    Faces with 4 or more vertices are triangulated by :func:`triangulate`
-    (:data:`TRIANGULATION_RULE`).  The rule depends on the face's vertex
-    indices only, never on the coordinates, so a deformed cage with the same
-    polygons is split into exactly the same triangles (same order); the CLI can
-    also reuse the returned ``faces`` directly for every deformed cage.  UVs and
-    colours are ignored (UV seams are no error here).  A file without faces is
-    an error.  Geometric validity (orientation, degenerate faces) is left to
-    :func:`gcdeform.cage.as_cage`.
+    Faces with 4 or more vertices are split into triangles by ``split``
+    (:func:`gcdeform.polygons.split_cage`): ``"fan"`` by :func:`triangulate`
+    (:data:`TRIANGULATION_RULE`), ``"split4"`` around each polygon's centre (the
+    faces then index the centres as V, V+1, ...; ``info.split.centres``).  Either
+    rule depends on the face's vertex indices only, never on the coordinates,
+    so a deformed cage with the same polygons is split into exactly the same
+    triangles (same order).  UVs and colours are ignored (UV seams are no
+    error here).  A file without faces is an error.  Geometric validity
+    (orientation, degenerate faces) is left to :func:`gcdeform.cage.as_cage`.
     """
+    from ..polygons import check_split, split_cage
+
+    check_split(split)
     mesh = _load(path, merge=True, attributes=False)
     if mesh.is_point_set:
         raise MeshIOError(f"{path}: has no faces; a cage needs faces")
@@ -195,17 +201,23 @@ def read_cage(path):
         faces = mesh.faces
         info = CageInfo(str(path), len(faces), 0, None, np.arange(len(faces), dtype=np.int64))
     else:
-        faces, face_polygon = triangulate(mesh.polygons, v, return_index=True)
+        s = split_cage(mesh.polygons, len(v), split)
+        faces, face_polygon = s.faces, s.face_polygon
         n_split = sum(1 for p in mesh.polygons if len(p) > 3)
-        info = CageInfo(str(path), len(mesh.polygons), n_split, mesh.polygons, face_polygon)
-        info.n_folded = count_folded(mesh.polygons, v, faces, face_polygon)
-        info.warnings.append(
-            f"{path}: {n_split} of {len(mesh.polygons)} cage faces have more than 3 vertices "
-            f"and were split into triangles ({TRIANGULATION_RULE})"
-        )
-        if info.n_folded:
+        info = CageInfo(str(path), len(mesh.polygons), n_split, mesh.polygons, face_polygon,
+                        rule=TRIANGULATION_RULE if split == "fan" else "split4", split=s)
+        info.n_folded = count_folded(mesh.polygons, v if s.centres is None else s.centres.points(v), faces,
+                                     face_polygon)
+        if split == "fan":
             info.warnings.append(
-                f"{path}: {info.n_folded} split cage face(s) are not convex/planar enough for a fan: "
+                f"{path}: {n_split} of {len(mesh.polygons)} cage faces have more than 3 vertices "
+                f"and were split into triangles ({TRIANGULATION_RULE}; the result depends on each face's first "
+                "corner, --quads split4 does not)"
+            )
+        if info.n_folded:
+            how = "a fan" if split == "fan" else "a split around the centre"
+            info.warnings.append(
+                f"{path}: {info.n_folded} split cage face(s) are not convex/planar enough for {how}: "
                 "some of their triangles face the wrong way; triangulate them in a modeller"
             )
     info.warnings.extend(mesh.warnings)

@@ -1,0 +1,158 @@
+r"""Cage polygons into the triangles the kernels see: ``split4`` (a centre per polygon) or ``fan``.
+
+Green Coordinates are defined on triangles. A cage face of k > 3 corners
+(a quad, an n-gon) must be split, and the split is part of the deformation:
+
+- ``split4`` (the default): polygon :math:`(p_0 .. p_{k-1})` gets a virtual centre
+  :math:`m = \frac1k \sum_i p_i` and becomes the k triangles :math:`(p_i, p_{i+1}, m)`.
+  The rule treats every corner alike, so a mirror-symmetric cage and pose give a
+  mirror-symmetric deformation. Since a pose's centre
+  :math:`m' = \frac1k \sum_i p'_i` is linear in its corners, the centre's vertex
+  coordinate is folded into them: :math:`\phi_{p_i} \mathrel{+}= \phi_m / k`. The
+  coordinates keep one column per real cage vertex; the normal coordinates
+  :math:`\psi` have one column per triangle of the split.
+- ``fan``: the triangles :math:`(p_0, p_i, p_{i+1})` from the first corner
+  (:func:`gcdeform.io.triangulate`); the result depends on which corner comes first.
+
+The kernels, the Jacobian and the checks see the split cage: the real vertices,
+then the Q centres (:meth:`Centres.points`), and triangles over both. Applying
+stored coordinates needs the real vertices only, plus the split triangles'
+normals (:func:`gcdeform.deformation.pose_matrix` with ``centres``).
+
+Example
+-------
+>>> import numpy as np
+>>> s = split_cage([[0, 1, 2, 3], [0, 3, 4]], 5, "split4")
+>>> s.faces.tolist()
+[[0, 1, 5], [1, 2, 5], [2, 3, 5], [3, 0, 5], [0, 3, 4]]
+>>> s.face_polygon.tolist()
+[0, 0, 0, 0, 1]
+>>> v = np.arange(15.0).reshape(5, 3)
+>>> s.centres.points(v)[5].tolist()  # the quad's centre
+[4.5, 5.5, 6.5]
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import OptionError
+
+#: The ways to split cage faces of more than three corners (``--quads``).
+SPLITS = ("split4", "fan")
+
+
+@dataclass(frozen=True)
+class Centres:
+    """Virtual cage vertices V, V+1, ..., V+Q-1: centre q is the mean of the corners of a polygon.
+
+    n_vertices : V, the real cage vertices
+    sizes      : (Q,) int64, the corner count k_q of each centre's polygon
+    corners    : (sum k_q,) int64, their corners, polygon after polygon
+    """
+
+    n_vertices: int
+    sizes: np.ndarray
+    corners: np.ndarray
+
+    def __len__(self):
+        return len(self.sizes)
+
+    @property
+    def owner(self):
+        """(sum k_q,) int64: the centre each entry of ``corners`` belongs to."""
+        return np.repeat(np.arange(len(self.sizes), dtype=np.int64), self.sizes)
+
+    def points(self, vertices):
+        """``(..., V, d) -> (..., V+Q, d)``: the vertices, then each centre :math:`\\frac1k \\sum_i p_i`."""
+        v = np.asarray(vertices, dtype=np.float64)
+        if v.shape[-2] != self.n_vertices:
+            raise ValueError(f"centres of a {self.n_vertices}-vertex cage, given {v.shape[-2]} vertices")
+        sums = np.zeros(v.shape[:-2] + (len(self.sizes), v.shape[-1]))
+        np.add.at(sums, (..., self.owner, slice(None)), v[..., self.corners, :])
+        return np.concatenate([v, sums / self.sizes[:, None]], axis=-2)
+
+    def fold(self, phi, out=None):
+        r"""``(n, V+Q) -> (n, V)``: :math:`\phi_{p} + \sum_{q \ni p} \phi_{m_q} / k_q`, exact for
+        :math:`\sum_i \phi_i v'_i` over the split cage whenever :math:`m'_q` is its corners' mean."""
+        nv = self.n_vertices
+        out = np.empty((phi.shape[0], nv), dtype=phi.dtype) if out is None else out
+        np.add(phi[:, :nv], phi[:, nv:] @ self.matrix, out=out)
+        return out
+
+    @property
+    def matrix(self):
+        """(Q, V) sparse: row q holds 1/k_q at its polygon's corners (centres = matrix @ vertices)."""
+        import scipy.sparse
+
+        return scipy.sparse.csr_array((np.repeat(1.0 / self.sizes, self.sizes), (self.owner, self.corners)),
+                                      shape=(len(self.sizes), self.n_vertices))
+
+
+@dataclass(frozen=True)
+class CageSplit:
+    """How a cage's faces became triangles.
+
+    rule         : ``"split4"`` or ``"fan"``
+    polygons     : the cage's faces (index arrays), in file order
+    faces        : (T,3) int64 triangles; ``split4`` indexes centres as V+q
+    face_polygon : (T,) int64, the polygon each triangle comes from
+    centres      : :class:`Centres` (``split4`` with polygons of more than 3 corners), else None
+    """
+
+    rule: str
+    polygons: list
+    faces: np.ndarray
+    face_polygon: np.ndarray
+    centres: Centres | None
+
+    @property
+    def n_points(self):
+        """Vertices the split triangles index: V plus the centres."""
+        return self.centres.n_vertices + len(self.centres) if self.centres is not None else None
+
+
+def check_split(rule):
+    """``rule`` if it names a split, else an :class:`OptionError` listing them."""
+    if rule not in SPLITS:
+        raise OptionError(f"unknown quad split {rule!r}; choose from {', '.join(SPLITS)}", reason="quads")
+    return rule
+
+
+def split_cage(polygons, n_vertices, rule="split4"):
+    """Split a cage's faces by ``rule``: a :class:`CageSplit`.
+
+    polygons   : a sequence of index sequences (k >= 3 corners each), counter-clockwise from outside
+    n_vertices : V, the cage's vertex count
+    rule       : ``"split4"`` (a centre per polygon of k > 3 corners, k triangles
+                 around it) or ``"fan"`` (from each polygon's first corner)
+
+    Triangles keep the polygon's orientation, come polygon after polygon, and a
+    triangle is kept as it is. The result depends on the indices only, so every
+    pose with the same polygons is split alike.
+    """
+    from .io._common import triangulate
+
+    check_split(rule)
+    polys = [np.asarray(p, dtype=np.int64) for p in polygons]
+    if rule == "fan":
+        faces, owner = triangulate(polys, n_vertices, return_index=True)
+        return CageSplit("fan", polys, faces, owner, None)
+    triangulate(polys, n_vertices)  # the same index checks
+    sizes = np.array([len(p) for p in polys], dtype=np.int64)
+    big = np.flatnonzero(sizes > 3)
+    centre_of = np.full(len(polys), -1, dtype=np.int64)
+    centre_of[big] = n_vertices + np.arange(len(big))
+    faces, owner = [], []
+    for j, p in enumerate(polys):
+        if len(p) == 3:
+            faces.append(p[None])
+        else:
+            faces.append(np.column_stack([p, np.roll(p, -1), np.full(len(p), centre_of[j])]))
+        owner.append(np.full(len(faces[-1]), j, dtype=np.int64))
+    faces = np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)
+    owner = np.concatenate(owner) if owner else np.zeros(0, np.int64)
+    centres = None
+    if len(big):
+        centres = Centres(int(n_vertices), sizes[big].astype(np.int64), np.concatenate([polys[j] for j in big]))
+    return CageSplit("split4", polys, faces.astype(np.int64), owner, centres)
