@@ -432,11 +432,14 @@ def bench_cage():
     generate_cage(small.vertices, small.faces, max_faces=100)
     t = trimesh.creation.torus(1.0, 0.35, major_sections=300, minor_sections=200)
     v = np.asarray(t.vertices) * [1.0, 0.7, 1.0]
-    t0 = time.perf_counter()
-    c = generate_cage(v, np.asarray(t.faces), max_faces=500)
-    s = c.stats
-    print(f"cage: {len(v)}-vertex mesh -> {s['faces']} faces (genus {s['genus']}) in {time.perf_counter() - t0:.1f} s "
-          f"(floor 30); fit p95 {s['fit_p95']:.4f} max {s['fit_max']:.4f}")
+    for quads in (False, True):
+        t0 = time.perf_counter()
+        c = generate_cage(v, np.asarray(t.faces), max_faces=500, quads=quads)
+        s = c.stats
+        kind = f" ({s['quads']} quads)" if quads else ""
+        print(f"cage{' --quads' if quads else ''}: {len(v)}-vertex mesh -> {s['faces']} faces{kind} (genus "
+              f"{s['genus']}) in {time.perf_counter() - t0:.1f} s (floor 30); fit p95 {s['fit_p95']:.4f} "
+              f"max {s['fit_max']:.4f}")
 
 
 def main():

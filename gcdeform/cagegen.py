@@ -72,6 +72,8 @@ class GeneratedCage:
     vertices: np.ndarray
     faces: np.ndarray
     stats: dict = field(default_factory=dict)
+    polygons: list | None = None  # with ``quads``: the quads and the triangles left (what is written);
+    #                               ``faces`` are then the triangles they pair up
 
 
 # ----------------------------------------------------------------------------- stages
@@ -518,6 +520,109 @@ def fit_distances(cage_vertices, cage_faces, mesh_samples, sample_faces, mesh_ve
     return best
 
 
+QUAD_ANGLE = 30.0  # degrees: the largest fold between two triangles paired into a quad
+QUAD_ROUNDS = 3  # triangle budgets tried for a quad cage of at most max_faces faces
+QUAD_FIX_ROUNDS = 6  # rounds of turning the quads that break the clearance back into triangles
+QUAD_GOAL = 0.75  # the fraction of triangles paired below which a pushed-out cage is tried too
+QUAD_MARGIN = 1.4  # that push: to this many times the clearance (room for the splits' folds)
+
+
+def pair_quads(vertices, faces, max_angle=QUAD_ANGLE):
+    r"""Triangles paired into quads across their shared edges: a list of polygons (quads, the triangles left).
+
+    An edge between triangles (a, b, c) and (c, b, d) -- which meet along b-c --
+    makes the quad (a, b, d, c) when the fold between their normals is at most
+    ``max_angle`` degrees and the quad is convex in its mean plane (each corner
+    turns the same way), so that its split around the centre
+    (:mod:`gcdeform.polygons`) stays close to the two triangles. The pairs are a
+    matching of those edges by :func:`match_min_degree`: within one pair of a
+    maximum matching on generated cages (10-15% more quads than taking the
+    flattest edges first), preferring flat pairs. The orientation is kept.
+
+    >>> import numpy as np
+    >>> v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.0]])
+    >>> pair_quads(v, np.array([[0, 1, 2], [0, 2, 3]]))
+    [[0, 1, 2, 3]]
+    """
+    from .analysis.check import edge_use
+
+    v, f = np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    # each directed half-edge (face t, corner k): from f[t, k] to f[t, k+1]
+    a, b = f.ravel(), f[:, [1, 2, 0]].ravel()
+    key = {(int(x), int(y)): i for i, (x, y) in enumerate(zip(a, b, strict=True))}
+    edges, count, _ = edge_use(f)
+    cands = []
+    for lo, hi in edges[count == 2]:
+        i, j = key.get((int(lo), int(hi))), key.get((int(hi), int(lo)))
+        if i is None or j is None:
+            continue
+        t, u = i // 3, j // 3
+        if t == u:
+            continue
+        cos = float(n[t] @ n[u])
+        if cos < np.cos(np.radians(max_angle)):
+            continue
+        # the quad: t's corner opposite the edge, the edge's start in t, u's opposite corner, the edge's end
+        p = f[t, (i % 3 + 2) % 3]
+        q = f[u, (j % 3 + 2) % 3]
+        quad = [int(f[t, i % 3]), int(q), int(f[t, (i % 3 + 1) % 3]), int(p)]
+        if _convex(v[quad], n[t] + n[u]):
+            cands.append((cos, t, u, quad))
+    chosen = match_min_degree(len(f), [(t, u) for _, t, u, _ in cands], [c[0] for c in cands])
+    used = np.zeros(len(f), dtype=bool)
+    polys = []
+    for k in sorted(chosen, key=lambda k: min(cands[k][1], cands[k][2])):  # quads in face order
+        _, t, u, quad = cands[k]
+        used[t] = used[u] = True
+        polys.append(quad)
+    return polys + [[int(x) for x in tri] for tri in f[~used]]
+
+
+def match_min_degree(n, edges, weights):
+    """A matching of a graph of ``n`` nodes: indices into ``edges`` ((i, j) pairs) of pairs sharing no node.
+
+    Karp and Sipser's rule: a node with the fewest unmatched neighbours goes
+    first (a node with one must take it, or lose it), to the neighbour that has
+    the fewest itself, the largest weight breaking ties. On the dual graphs of
+    generated cages it matches within 0.2% of a maximum matching, in
+    milliseconds where the blossom algorithm takes seconds.
+
+    >>> match_min_degree(4, [(0, 1), (1, 2), (2, 3)], [1.0, 5.0, 1.0])  # the path: ends first
+    [0, 2]
+    """
+    import heapq
+
+    adj = [dict() for _ in range(n)]
+    for k, (i, j) in enumerate(edges):
+        adj[i][j] = adj[j][i] = k
+    heap = [(len(a), i) for i, a in enumerate(adj) if a]
+    heapq.heapify(heap)
+    chosen = []
+    while heap:
+        d, i = heapq.heappop(heap)
+        if d != len(adj[i]) or d == 0:  # stale or matched (emptied)
+            continue
+        j = min(adj[i], key=lambda x: (len(adj[x]), -weights[adj[i][x]], x))
+        chosen.append(adj[i][j])
+        for x in (i, j):
+            for y in list(adj[x]):
+                del adj[y][x]
+                if adj[y]:
+                    heapq.heappush(heap, (len(adj[y]), y))
+            adj[x].clear()
+    return sorted(chosen)
+
+
+def _convex(corners, normal):
+    """Whether a quad's corners (4,3) turn the same way about ``normal``, with no near-straight corner."""
+    e = np.roll(corners, -1, axis=0) - corners
+    turn = np.cross(e, np.roll(e, -1, axis=0)) @ normal
+    size = np.linalg.norm(e, axis=1)
+    return bool(np.all(turn > 1e-3 * size * np.roll(size, -1) * np.linalg.norm(normal)))
+
+
 def genus(faces):
     """Total genus of a closed triangle surface, summed over its components: ``sum (2 - chi_c) / 2``.
 
@@ -560,13 +665,21 @@ def _mesh_arrays(vertices, faces):
     return v, f
 
 
-def _attempt(u, f, samples, tree, patch, frac, closing, max_faces, tell):
-    """One offset: field, surface, decimation, push, validation -> (vertices, faces) or a CageError."""
-    grid = make_grid(u, frac + closing)
-    field = offset_field(grid, samples, frac, patch, closing=closing)
-    tell()
-    sv, sf = offset_surface(grid, field)
-    tell()
+def _attempt(u, f, samples, tree, patch, frac, closing, max_faces, tell, surfaces=None):
+    """One offset: field, surface, decimation, push, validation -> (vertices, faces) or a CageError.
+    ``surfaces``: a dict that keeps each offset's surface for another face budget."""
+    key = (frac, closing)
+    if surfaces is not None and key in surfaces:
+        sv, sf = surfaces[key]
+        tell(2)
+    else:
+        grid = make_grid(u, frac + closing)
+        field = offset_field(grid, samples, frac, patch, closing=closing)
+        tell()
+        sv, sf = offset_surface(grid, field)
+        tell()
+        if surfaces is not None:
+            surfaces[key] = (sv, sf)
     cv, cf = decimate(sv, sf, max_faces)
     tell()
     check_pts = samples[len(u)::max(1, (len(samples) - len(u)) // 20_000)]
@@ -585,14 +698,16 @@ def _attempt(u, f, samples, tree, patch, frac, closing, max_faces, tell):
     return cv, cf
 
 
-def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=None):
+def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=False, progress=None):
     """A cage around a mesh (V,3) + (T,3) faces, or a point set (``faces=None``): a :class:`GeneratedCage`.
 
-    max_faces : at most this many triangles (>= 20)
+    max_faces : at most this many faces (>= 20): triangles, or with ``quads`` quads and triangles
     offset    : the distance of the offset surface, a fraction of the mesh's
                 bounding-box diagonal; default 0.02, and then 0.025, 0.015
                 and 0.03 in turn when one does not validate. Every mesh vertex
                 ends strictly inside with a clearance of at least offset / 2.
+    quads     : pair the triangles into quads where they are nearly coplanar (:func:`pair_quads`): a
+                quad-dominant cage in ``polygons``, valid and measured as bind splits it (``split4``)
     progress  : ``progress(done, total)`` after each stage (total 7; a retry goes back to 1)
 
     The mesh may be open, a triangle soup, in several components. Raises
@@ -623,33 +738,129 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, progress=
     from scipy.spatial import cKDTree
 
     tree = cKDTree(samples)
-    problems = []
-    for frac, closing in tries:
-        try:
-            cv, cf = _attempt(u, f, samples, tree, patch, frac, closing, max_faces, tell)
-            break
-        except CageError as e:
-            problems.append(f"offset {frac:g}" + (f" closed by {closing:g}" if closing else "") + f": {e}")
-            done[0] = 1  # the next try starts its stages again
-    else:
+    surfaces = {}  # a quad cage tries several face budgets on the same offset surfaces
+
+    def first_valid(budget):
+        """The first (offset, closing) try that validates at ``budget`` triangles: (cv, cf, frac, closing, tries)."""
+        problems = []
+        for frac, closing in tries:
+            done[0] = 1  # each try (and each budget of a quad cage) goes through the stages again
+            try:
+                return (*_attempt(u, f, samples, tree, patch, frac, closing, budget, tell, surfaces), frac,
+                        closing, len(problems) + 1)
+            except CageError as e:
+                problems.append(f"offset {frac:g}" + (f" closed by {closing:g}" if closing else "") + f": {e}")
         tried = ", ".join(f"{x:g}" for x in fracs)
         raise CageError(f"no valid cage in {len(problems)} tries at offsets {tried} (the last: {problems[-1]}); "
                         "allow more faces or try a larger offset", reason="no_cage")
+
+    if not quads:
+        cv, cf, frac, closing, n_tries = first_valid(max_faces)
+        polys, sv, sf = None, cv, cf
+    else:
+        # pairing removes about a third of the faces: decimate to more triangles, then fewer until the
+        # quad cage has at most max_faces faces (a budget of max_faces triangles always does)
+        budget = int(1.96 * max_faces)  # all paired: a little under max_faces
+        for _ in range(QUAD_ROUNDS):
+            try:
+                cv, cf, frac, closing, n_tries = first_valid(budget)
+            except CageError:
+                budget = max_faces if budget == max_faces else max(max_faces, int(0.8 * budget))
+                continue
+            polys, sv, sf = _quad_cage(cv, cf, u, frac / 2)
+            if len(polys) <= max_faces or budget == max_faces:
+                break
+            budget = max(max_faces, int(budget * max_faces / len(polys) * 0.97))
+        else:
+            cv, cf, frac, closing, n_tries = first_valid(max_faces)
+            polys, sv, sf = _quad_cage(cv, cf, u, frac / 2)
     from .analysis.check import connected_components
     from .cage import signed_volume
     from .kernels.distance import distance_to_cage
 
-    clear, _ = distance_to_cage(u, cv, cf)
-    fit = fit_distances(cv, cf, samples, sample_face, u, f)
-    stats = dict(faces=int(len(cf)), vertices=int(len(cv)), genus=genus(cf),
+    clear, _ = distance_to_cage(u, sv, sf)
+    fit = fit_distances(sv, sf, samples, sample_face, u, f)
+    n_quads = sum(len(p) == 4 for p in polys) if polys is not None else 0
+    stats = dict(faces=int(len(polys) if polys is not None else len(cf)), quads=int(n_quads),
+                 vertices=int(len(cv)), genus=genus(cf),
                  components=int(connected_components(len(cv), cf)[0]),
                  offset=float(frac * scale), offset_fraction=float(frac), closing_fraction=float(closing),
                  min_clearance=float(clear.min() * scale), mean_clearance=float(clear.mean() * scale),
                  fit_p95=float(np.quantile(fit, 0.95)), fit_max=float(fit.max()),
-                 volume_ratio=_volume_ratio(signed_volume(cv, cf), u), tries=len(problems) + 1)
+                 volume_ratio=_volume_ratio(signed_volume(sv, sf), u), tries=n_tries)
     tell()
     stats["seconds"] = time.perf_counter() - t0
-    return GeneratedCage(vertices=cv * scale + centre, faces=cf, stats=stats)
+    return GeneratedCage(vertices=cv * scale + centre, faces=cf, stats=stats, polygons=polys)
+
+
+def _quad_cage(cv, cf, u, clearance):
+    """(polygons, split vertices, split faces): the cage's triangles paired into quads (:func:`pair_quads`),
+    valid as bind splits them (``split4``).
+
+    Splitting a quad around its centre moves its surface by a fraction of its fold, so where the push
+    left the least clearance a quad's split may fall short of it, or touch another face. Those quads --
+    the nearest to a mesh vertex closer than the clearance, and the self-intersecting ones -- go back to
+    their two triangles, for a few rounds. When fewer than :data:`QUAD_GOAL` of the triangles stay
+    paired, the same is tried on the cage pushed out to :data:`QUAD_MARGIN` times the clearance, and
+    the result with fewer faces is kept (the triangle cage if neither settles).
+    """
+    from .kernels.distance import distance_to_cage
+    from .kernels.intersect import self_intersecting_faces
+    from .polygons import split_cage
+
+    best = ([[int(x) for x in t] for t in cf], cv, cf)
+    for attempt in range(2):  # as it is; then with room for the splits' folds
+        v = cv if not attempt else _pushed(cv, cf, u, clearance)
+        if v is None:
+            continue
+        polys = pair_quads(v, cf, QUAD_ANGLE)
+        d0, _ = distance_to_cage(u, v, cf)
+        for _ in range(QUAD_FIX_ROUNDS):
+            s = split_cage(polys, len(v))
+            sv = v if s.centres is None else s.centres.points(v)
+            # a split moves the surface by at most its centres' distance to their triangles: the mesh
+            # vertices farther than that from the clearance decide nothing (the checks see the others)
+            near = u[d0 < clearance + _split_deviation(v, polys) * (1 + 1e-9) + 1e-12]
+            if validate(sv, s.faces, near, clearance) is None:
+                if len(polys) < len(best[0]):
+                    best = (polys, sv, s.faces)
+                break
+            dist, closest = distance_to_cage(near, sv, s.faces)
+            bad = set(s.face_polygon[closest[dist < clearance]].tolist())
+            bad |= set(s.face_polygon[self_intersecting_faces(sv, s.faces)].tolist())
+            bad = {j for j in bad if len(polys[j]) == 4}
+            if not bad:
+                break
+            # a quad (a, b, c, d) of pair_quads came from the triangles (a, b, c), (a, c, d)
+            polys = [q for j, p in enumerate(polys)
+                     for q in ([[p[0], p[1], p[2]], [p[0], p[2], p[3]]] if j in bad else [p])]
+        if len(best[0]) < (1 - 0.5 * QUAD_GOAL) * len(cf):  # quads enough: no second try
+            break
+    return best
+
+
+def _split_deviation(v, polys):
+    """The largest distance of a quad's centre from either of the two triangles it was paired from."""
+    from .cage import closest_points_on_triangles
+
+    q = np.array([p for p in polys if len(p) == 4], dtype=np.int64).reshape(-1, 4)
+    if not len(q):
+        return 0.0
+    m = v[q].mean(axis=1)
+    dev = 0.0
+    for tri in (q[:, [0, 1, 2]], q[:, [0, 2, 3]]):
+        c = closest_points_on_triangles(m, v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]])
+        dev = max(dev, float(np.linalg.norm(m - c, axis=1).max()))
+    return dev
+
+
+def _pushed(v, faces, u, clearance):
+    """The cage pushed out to :data:`QUAD_MARGIN` times the clearance and still valid, or None."""
+    try:
+        v = push_out(v, faces, u, QUAD_MARGIN * clearance)
+    except CageError:
+        return None
+    return v if validate(v, faces, u, clearance) is None else None
 
 
 def _volume_ratio(cage_volume, u):

@@ -1268,10 +1268,12 @@ class CageResult:
                     mesh_faces=self.mesh_faces, **self.stats, warnings=list(self.warnings))
 
 
-def cage_file(mesh, output, *, faces=500, offset=None, force=True, events=None):
+def cage_file(mesh, output, *, faces=500, offset=None, quads=False, force=True, events=None):
     """Generate a cage for the mesh (or point set) file ``mesh`` and write it to ``output``.
 
-    faces  : at most this many triangles (at least 20)
+    faces  : at most this many faces (at least 20)
+    quads  : a quad-dominant cage: triangles paired into quads where nearly coplanar, checked as
+             bind splits them (``split4``); write it to a format that keeps polygons (OBJ, PLY, OFF)
     offset : the offset surface's distance, a fraction of the mesh's bounding-box
              diagonal (default 0.02, then 0.025, 0.015, 0.03 in turn; see
              :func:`gcdeform.cagegen.generate_cage`)
@@ -1306,12 +1308,12 @@ def cage_file(mesh, output, *, faces=500, offset=None, force=True, events=None):
         bar["update"](done)
 
     try:
-        c = generate_cage(m.vertices, mf, max_faces=int(faces), offset=offset, progress=update)
+        c = generate_cage(m.vertices, mf, max_faces=int(faces), offset=offset, quads=bool(quads), progress=update)
     except CageError as e:
         raise e.about(mesh) from None
     finally:
         bar.get("close", lambda: None)()
-    run.warn(write_mesh(output, c.vertices, faces=c.faces))
+    run.warn(write_mesh(output, c.vertices, faces=c.polygons if c.polygons is not None else c.faces))
     return CageResult(output=output, mesh=mesh, mesh_vertices=int(len(m.vertices)),
                       mesh_faces=int(len(m.faces)), stats=c.stats, warnings=run.warnings)
 

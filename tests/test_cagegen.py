@@ -208,3 +208,75 @@ def test_cage_file_refuses_before_any_work(tmp_path):
     with pytest.raises(OptionError, match="at least 20"):
         gcdeform.cage_file(mesh, out, faces=10)
     assert out.read_text() == "keep me"
+
+
+# ----------------------------------------------------------------------------- quad-dominant cages
+
+QUAD_SHAPES = ["arm", "spot", "torus", "two_components"]
+
+
+@pytest.fixture(scope="module")
+def quad_cages():
+    out = {}
+    for name in QUAD_SHAPES:
+        v, f = _mesh(name)
+        out[name] = (v, f, cagegen.generate_cage(v, f, max_faces=N, quads=True))
+    return out
+
+
+@pytest.mark.parametrize("name", QUAD_SHAPES)
+def test_quad_cage_is_valid_as_bind_splits_it(quad_cages, name):
+    from gcdeform.polygons import split_cage
+
+    v, f, c = quad_cages[name]
+    sizes = [len(p) for p in c.polygons]
+    assert set(sizes) <= {3, 4} and len(sizes) == c.stats["faces"] <= N
+    assert c.stats["quads"] == sizes.count(4) >= 0.6 * len(sizes)  # quad-dominant
+    s = split_cage(c.polygons, len(c.vertices))
+    sv = s.centres.points(c.vertices)
+    assert not [x for x in check_cage(sv, s.faces) if x.level == "error"]
+    assert count_self_intersections(sv, s.faces) == 0
+    doc, _ = check_enclosure(sv, s.faces, v)
+    assert doc["outside"] == 0 and doc["on_surface"] == 0
+    assert doc["min_clearance"] >= c.stats["offset"] / 2 * (1 - 1e-9)
+    assert cagegen.genus(s.faces) == (1 if name == "torus" else 0)
+    # each quad is two of the cage's triangles, folded by at most the largest angle allowed
+    tri = {tuple(np.roll(t, -int(np.argmin(t)))) for t in c.faces.tolist()}
+    for q in (p for p in c.polygons if len(p) == 4):
+        a, b, cc, d = q
+        halves = [(a, b, cc), (a, cc, d)] if all(tuple(np.roll(t, -int(np.argmin(t)))) in tri for t in
+                                                 [(a, b, cc), (a, cc, d)]) else [(b, cc, d), (b, d, a)]
+        assert all(tuple(np.roll(t, -int(np.argmin(t)))) in tri for t in halves)
+        n1, n2 = (np.cross(c.vertices[t[1]] - c.vertices[t[0]], c.vertices[t[2]] - c.vertices[t[0]]) for t in halves)
+        assert n1 @ n2 >= np.cos(np.radians(cagegen.QUAD_ANGLE)) * np.linalg.norm(n1) * np.linalg.norm(n2) - 1e-12
+
+
+@pytest.mark.parametrize("name", ["arm", "spot"])
+def test_quad_cage_fit_floor(quad_cages, name):
+    c = quad_cages[name][2]
+    assert c.stats["fit_p95"] <= 0.035 and c.stats["fit_max"] <= 0.08, c.stats
+
+
+def test_cli_quad_cage_binds_and_deforms(tmp_path):
+    import json
+
+    v, f = cage_shapes.sphere()
+    mesh, cage = str(tmp_path / "m.ply"), str(tmp_path / "cage.obj")
+    trimesh.Trimesh(v, f, process=False).export(mesh)
+    r = CliRunner().invoke(main, ["cage", mesh, "-o", cage, "--faces", "120", "--quads", "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["faces"] <= 120 and doc["quads"] >= 0.6 * doc["faces"]
+    assert max(len(p) for p in read_mesh(cage).polygons) == 4  # written as quads
+    r = CliRunner().invoke(main, ["check", cage, mesh])
+    assert r.exit_code == 0, r.output
+    b = str(tmp_path / "b.npz")
+    assert CliRunner().invoke(main, ["bind", mesh, cage, "-o", b, "-q"]).exit_code == 0
+    cv = read_mesh(cage).vertices
+    np.save(tmp_path / "pose.npy", 2.0 * cv + 1.0)
+    r = CliRunner().invoke(main, ["apply", b, str(tmp_path / "pose.npy"), "-o", str(tmp_path / "o.npy"), "-q"])
+    assert r.exit_code == 0, r.output
+    x = read_mesh(mesh).vertices  # as the PLY stores them
+    np.testing.assert_allclose(np.load(tmp_path / "o.npy"), 2.0 * x + 1.0, rtol=0, atol=1e-12 * 4)
+    r = CliRunner().invoke(main, ["cage", mesh, "-o", str(tmp_path / "c.stl"), "--quads"])
+    assert r.exit_code != 0 and "triangles only" in r.output and not (tmp_path / "c.stl").exists()
