@@ -48,6 +48,8 @@ _EXPORTS = {
     "compare_files": "pipeline",
     "info_file": "pipeline",
     "cage_file": "pipeline",
+    "repair_file": "pipeline",
+    "repair_cage": "cagerepair",
     "generate_cage": "cagegen",
     # errors
     "GcdeformError": "errors",
@@ -63,8 +65,8 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-_SUBMODULES = ("analysis", "cage", "cli", "constants", "coordinates", "deformation", "errors", "exterior", "io",
-               "jacobian", "kernels", "metrics", "pipeline", "polygons", "poses")
+_SUBMODULES = ("analysis", "cage", "cagegen", "cagerepair", "cli", "constants", "coordinates", "deformation",
+               "errors", "exterior", "io", "jacobian", "kernels", "metrics", "pipeline", "polygons", "poses")
 
 
 def __getattr__(name):

@@ -1318,6 +1318,61 @@ def cage_file(mesh, output, *, faces=500, offset=None, quads=False, force=True, 
                       mesh_faces=int(len(m.faces)), stats=c.stats, warnings=run.warnings)
 
 
+@dataclass
+class RepairResult:
+    """What :func:`repair_file` wrote; ``as_dict()`` is the JSON ``gcdeform.repair/1``."""
+
+    output: str
+    cage: str
+    vertices: int
+    faces: int
+    changes: list
+    kept: list  # the input vertex each output vertex is (a pose of the input cage: pose[kept])
+    warnings: list = field(default_factory=list)
+
+    def as_dict(self):
+        return dict(schema="gcdeform.repair/1", cage=self.cage, output=self.output, vertices=self.vertices,
+                    faces=self.faces, changes=[c.as_dict() for c in self.changes], kept=self.kept)
+
+
+def repair_file(cage, output, *, force=True, events=None):
+    """Repair the cage file ``cage`` (:func:`gcdeform.cagerepair.repair_cage`) and write it to ``output``.
+
+    Removes OBJ line elements, faces that use a vertex twice, duplicate faces
+    and unreferenced vertices; closes holes of at most
+    :data:`~gcdeform.cagerepair.MAX_HOLE_EDGES` edges; orients every face
+    consistently and outward. Vertices keep their order; faces keep theirs,
+    the hole patches come last. Each change names the faces it touched (see
+    :class:`~gcdeform.cagerepair.Change`). What cannot be fixed without
+    changing the shape raises :class:`CageError` with the reason, and nothing
+    is written. Returns a :class:`RepairResult`.
+    """
+    from .cagerepair import Change, repair_cage
+    from .io import read_mesh, write_mesh
+
+    run = _Run(events)
+    cage, output = os.fspath(cage), os.fspath(output)
+    _check_output(output, [cage], force)
+    m = read_mesh(cage, merge=True)
+    run.warn([w for w in m.warnings if "UVs dropped" not in w])
+    if m.is_point_set:
+        raise MeshIOError(f"{cage}: has no faces; a cage needs faces")
+    if m.vertices.shape[1] != 3:
+        raise MeshIOError(f"{cage}: a cage needs 3-D vertices, got {m.vertices.shape[1]} columns")
+    polygons = m.polygons if m.polygons is not None else list(m.faces)
+    try:
+        r = repair_cage(m.vertices, polygons)
+    except CageError as e:
+        raise CageError(f"{cage}: cannot repair: {e}", reason=e.reason) from None
+    lines = [ln for ln in (m.obj_lines[0] if m.obj_lines is not None else []) if ln.split()[:1] in (["l"], ["p"])]
+    changes = list(r.changes)
+    if lines:
+        changes.insert(0, Change("lines", f"removed {len(lines)} line/point element(s) (OBJ l, p)"))
+    run.warn(write_mesh(output, r.vertices, faces=r.polygons))
+    return RepairResult(output=output, cage=cage, vertices=int(len(r.vertices)), faces=len(r.polygons),
+                        changes=changes, kept=[int(x) for x in r.kept], warnings=run.warnings)
+
+
 # ----------------------------------------------------------------------------- info
 
 
@@ -1457,6 +1512,6 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
 
 
-__all__ = ["Events", "cage_file", "bind_file", "apply_files", "deform_files", "report_files", "check_files",
-           "info_file", "compare_files", "CageResult", "DeformResult", "BindResult", "ApplyResult", "ReportResult",
-           "GateFailure", "CheckResult", "InfoResult", "CompareResult", "output_names"]
+__all__ = ["Events", "cage_file", "repair_file", "bind_file", "apply_files", "deform_files", "report_files",
+           "check_files", "info_file", "compare_files", "CageResult", "RepairResult", "DeformResult", "BindResult",
+           "ApplyResult", "ReportResult", "GateFailure", "CheckResult", "InfoResult", "CompareResult", "output_names"]
