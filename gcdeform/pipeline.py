@@ -1386,17 +1386,41 @@ class InfoResult:
         return self.doc
 
 
-def info_file(coords, *, faces=False):
-    """Sizes, dtype, sources, hashes and version of the bind file ``coords``.
+def _face_table(faces, split):
+    """Each cage triangle (as bind numbers them) with its corners and the cage file's face it comes from."""
+    owner = split.face_polygon if split is not None else np.arange(len(faces))
+    polys = split.polygons if split is not None else list(faces)
+    return [dict(face=j, corners=[int(x) for x in f], polygon=int(owner[j]),
+                 polygon_corners=[int(x) for x in polys[owner[j]]]) for j, f in enumerate(faces)]
+
+
+def info_file(coords, *, faces=False, quads=None, events=None):
+    """Sizes, dtype, sources, hashes and version of the bind file ``coords`` -- or, for a cage file, its
+    vertices and faces as ``bind`` would split them (``quads``, as in :func:`bind_file`).
 
     ``split`` says how the cage's faces of more than three corners became its
     ``cage_faces`` triangles (``split4``, ``fan``, or ``none`` for a triangle
     cage). ``faces=True`` adds ``faces``: each triangle's index (what
     ``--exit-faces`` takes), its corners (indices from ``cage_vertices`` up are
-    polygon centres) and the cage file's face it comes from.
+    polygon centres) and the cage file's face it comes from. A cage file's
+    document has ``kind`` ``"cage"`` and only the cage's members.
     """
     from .io import bindfile
 
+    path = os.fspath(coords)
+    if not (bindfile.is_store(path) or path.lower().endswith(".npz")):
+        rest = _load_cage(path, _Run(events), quads)
+        split = rest.split
+        doc = dict(schema="gcdeform.info/1", file=path, kind="cage", dim=int(rest.vertices.shape[1]),
+                   cage_vertices=int(len(rest.vertices)), cage_faces=int(len(rest.faces)),
+                   split=split.rule if split is not None else "none",
+                   cage_polygons=len(split.polygons) if split is not None else int(len(rest.faces)))
+        if faces:
+            doc["faces"] = _face_table(rest.faces, split)
+        return InfoResult(doc)
+    if quads is not None:
+        raise OptionError(f"{path}: a bind file's split is fixed at bind time (it is {quads!r} only if bound so); "
+                          "--quads applies to a cage file", reason="quads")
     b = bindfile.load(coords, lazy=True)
     doc = dict(
         schema="gcdeform.info/1", file=os.fspath(coords), format_version=b.format_version, kind=b.kind,
@@ -1412,11 +1436,7 @@ def info_file(coords, *, faces=False):
         mesh_sha256=b.mesh_sha256, cage_sha256=b.cage_sha256, written_by=b.version,
         size_bytes=bindfile.size_bytes(coords))
     if faces:
-        owner = b.split.face_polygon if b.split is not None else np.arange(len(b.cage_faces))
-        polys = b.split.polygons if b.split is not None else list(b.cage_faces)
-        doc["faces"] = [dict(face=j, corners=[int(x) for x in f], polygon=int(owner[j]),
-                             polygon_corners=[int(x) for x in polys[owner[j]]])
-                        for j, f in enumerate(b.cage_faces)]
+        doc["faces"] = _face_table(b.cage_faces, b.split)
     return InfoResult(doc)
 
 

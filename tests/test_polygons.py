@@ -331,3 +331,14 @@ def test_normals_follow_a_split4_cage(files):
     if out.normals is None:
         want = want[s.faces.reshape(-1)]
     np.testing.assert_allclose(normals, want, rtol=0, atol=1e-9)
+
+
+def test_info_on_a_cage_file_numbers_the_faces_as_bind_does(files):
+    d = files["dir"]
+    for quads in ("split4", "fan"):
+        run("bind", d / "pts.npy", d / "cage.obj", "-o", d / f"{quads}.npz", "--quads", quads, "-q")
+        bound = json.loads(run("info", d / f"{quads}.npz", "--json", "--faces").stdout)
+        cage = json.loads(run("info", d / "cage.obj", "--json", "--faces", "--quads", quads).stdout)
+        assert cage["kind"] == "cage" and cage["split"] == quads and cage["faces"] == bound["faces"]
+    r = run("info", d / "split4.npz", "--quads", "fan", ok=False)
+    assert "bind time" in r.output

@@ -2,7 +2,7 @@
 
 import click
 
-from ._common import command, echo_json, out, quiet_option
+from ._common import Console, command, echo_json, out, quads_option, quiet_option
 
 
 @click.command()
@@ -11,19 +11,24 @@ from ._common import command, echo_json, out, quiet_option
 @click.option("--faces", is_flag=True,
               help="Also list the cage's triangles as bind numbers them (what --exit-faces takes), each with "
                    "the cage file's face it comes from; corners marked * are face centres (--quads split4).")
+@quads_option
 @quiet_option
 @command
-def info(coords, as_json, faces, quiet):
+def info(coords, as_json, faces, quads, quiet):
     """Print what a bind file holds: sizes, dtype, sources, hashes, version.
+
+    COORDS may also be a cage file: its vertices and faces as bind would split
+    them (--quads), so that --exit-faces can be chosen before binding.
 
     \b
     Examples:
       gcdeform info arm.npz --json
       gcdeform info arm.npz --faces
+      gcdeform info quad_cage.obj --faces
     """
     from ..pipeline import info_file
 
-    d = info_file(coords, faces=faces).as_dict()
+    d = info_file(coords, faces=faces, quads=quads, events=Console(quiet)).as_dict()
     if as_json:
         echo_json(d)
         return
