@@ -371,6 +371,8 @@ class BindResult:
     on_surface: int
     cage_flipped: bool
     dtype: str
+    split: str = "none"  # how faces of more than 3 corners became triangles: split4, fan, or none
+    cage_polygons: int = 0  # the cage file's faces
     warnings: list = field(default_factory=list)
 
     def as_dict(self):
@@ -490,7 +492,9 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     return BindResult(output=output, kind=kind, dim=int(cv.shape[1]), points=int(len(pts)),
                       cage_vertices=int(len(cv)), cage_faces=int(len(cf)), exterior=int(where["exterior"].sum()),
                       on_surface=int(where["on_surface"].sum()), cage_flipped=bool(flipped),
-                      dtype=str(binder.dtype), warnings=run.warnings)
+                      dtype=str(binder.dtype), split=rest.split.rule if rest.split is not None else "none",
+                      cage_polygons=len(rest.split.polygons) if rest.split is not None else int(len(cf)),
+                      warnings=run.warnings)
 
 
 # ----------------------------------------------------------------------------- apply

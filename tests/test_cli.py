@@ -176,7 +176,7 @@ def test_quad_cage_is_triangulated_consistently(tmp_path, quads):
     if quads == "fan":  # the fan depends on each face's first corner: said so
         assert "6 of 6 cage faces" in r.output and "split into triangles" in r.output and "split4" in r.output
     else:  # the default split4: four triangles per quad around its centre, no note
-        assert "24 faces" in r.output and "split into triangles" not in r.output
+        assert "6 faces (24 triangles, split4)" in r.output and "split into triangles" not in r.output
     info = json.loads(run("info", tmp_path / "b.npz", "--json", "--faces").output)
     assert info["split"] == (quads or "split4") and info["cage_polygons"] == 6
     assert info["format_version"] == (1 if quads == "fan" else 2)
