@@ -767,13 +767,13 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
             except CageError:
                 budget = max_faces if budget == max_faces else max(max_faces, int(0.8 * budget))
                 continue
-            polys, sv, sf = _quad_cage(cv, cf, u, frac / 2)
+            polys, cv, sv, sf = _quad_cage(cv, cf, u, frac / 2)
             if len(polys) <= max_faces or budget == max_faces:
                 break
             budget = max(max_faces, int(budget * max_faces / len(polys) * 0.97))
         else:
             cv, cf, frac, closing, n_tries = first_valid(max_faces)
-            polys, sv, sf = _quad_cage(cv, cf, u, frac / 2)
+            polys, cv, sv, sf = _quad_cage(cv, cf, u, frac / 2)
     from .analysis.check import connected_components
     from .cage import signed_volume
     from .kernels.distance import distance_to_cage
@@ -794,7 +794,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
 
 
 def _quad_cage(cv, cf, u, clearance):
-    """(polygons, split vertices, split faces): the cage's triangles paired into quads (:func:`pair_quads`),
+    """(polygons, vertices, split vertices, split faces): the cage's triangles paired into quads (:func:`pair_quads`),
     valid as bind splits them (``split4``).
 
     Splitting a quad around its centre moves its surface by a fraction of its fold, so where the push
@@ -808,7 +808,7 @@ def _quad_cage(cv, cf, u, clearance):
     from .kernels.intersect import self_intersecting_faces
     from .polygons import split_cage
 
-    best = ([[int(x) for x in t] for t in cf], cv, cf)
+    best = ([[int(x) for x in t] for t in cf], cv, cv, cf)
     for attempt in range(2):  # as it is; then with room for the splits' folds
         v = cv if not attempt else _pushed(cv, cf, u, clearance)
         if v is None:
@@ -823,7 +823,7 @@ def _quad_cage(cv, cf, u, clearance):
             near = u[d0 < clearance + _split_deviation(v, polys) * (1 + 1e-9) + 1e-12]
             if validate(sv, s.faces, near, clearance) is None:
                 if len(polys) < len(best[0]):
-                    best = (polys, sv, s.faces)
+                    best = (polys, v, sv, s.faces)  # v: the pushed cage's own vertices, when it won
                 break
             dist, closest = distance_to_cage(near, sv, s.faces)
             bad = set(s.face_polygon[closest[dist < clearance]].tolist())

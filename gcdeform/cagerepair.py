@@ -6,13 +6,14 @@ function that returns what it changed:
 1. :func:`drop_degenerate_faces` -- faces that use a vertex twice (``a a b``).
 2. :func:`drop_duplicate_faces` -- a face that repeats an earlier one, in the
    same or the opposite order, up to the starting corner.
-3. :func:`close_holes` -- boundary loops of at most ``max_hole`` edges, filled
-   by pymeshlab's hole closing (triangles over the loop's own vertices; no
-   vertex is added). A larger hole is refused: closing it would invent shape.
-4. :func:`orient_faces` -- every face turned to agree with its neighbours, then
-   each closed component outward (positive volume), or inward when it lies
-   inside another (a void).
-5. unreferenced vertices are removed; the others keep their order.
+3. :func:`orient_faces` -- every face turned to agree with its neighbours.
+4. :func:`close_holes` -- holes of at most ``max_hole`` boundary edges, filled
+   by pymeshlab's hole closing (triangles over the hole's own vertices; no
+   vertex is added). A larger hole is refused: closing it would invent shape;
+   so is a boundary along which vertices coincide (an unwelded seam).
+5. :func:`orient_faces` again, now closed: each component outward (positive
+   volume), or inward when it lies inside an odd number of others (a void).
+6. unreferenced vertices are removed; the others keep their order.
 
 A cage that needs what these cannot do (an edge shared by three faces, a
 non-orientable surface, a face of zero area with distinct corners, faces
@@ -34,8 +35,9 @@ import numpy as np
 
 from .errors import CageError
 
-#: Holes of at most this many boundary edges are closed; a larger one is refused.
-MAX_HOLE_EDGES = 16
+#: Holes of at most this many boundary edges are closed (a missing quad or two triangles: 4; the
+#: public cages that needed it had 4 and 8); a larger one is refused.
+MAX_HOLE_EDGES = 8
 
 
 @dataclass
@@ -106,25 +108,46 @@ def _check_manifold(polygons):
                         reason="non_manifold")
 
 
+def _holes(polygons):
+    """The boundary edges (used by one face) grouped into holes (joined at their vertices): [(M,2) array]."""
+    from .analysis.check import connected_components
+
+    edges = np.array([e for e, u in _edge_uses(polygons).items() if len(u) == 1], dtype=np.int64).reshape(-1, 2)
+    if not len(edges):
+        return []
+    n, label = connected_components(int(edges.max()) + 1, edges)
+    lab = label[edges[:, 0]]
+    return [edges[lab == c] for c in np.unique(lab)]
+
+
 def close_holes(vertices, polygons, max_hole=MAX_HOLE_EDGES):
     """(polygons + the new triangles, indices of the new triangles): fill the holes of at most ``max_hole``
-    edges with pymeshlab (``meshing_close_holes``: triangles over the loop's vertices, none added).
+    boundary edges with pymeshlab (``meshing_close_holes``: triangles over the hole's vertices, none added).
 
-    Raises :class:`CageError` naming a larger hole (its size and some of its vertices).
+    The faces must be consistently oriented (:func:`orient_faces`). Raises
+    :class:`CageError` naming a larger hole (its size and some of its
+    vertices), or a boundary where two vertices coincide: an unwelded seam,
+    which pymeshlab would bridge with zero-area triangles.
     """
-    from .cagegen import boundary_loops
     from .io import triangulate
 
-    tri = triangulate(polygons)
-    loops = boundary_loops(tri)
-    if not loops:
+    holes = _holes(polygons)
+    if not holes:
         return polygons, []
-    big = [x for x in loops if len(x) > max_hole]
+    big = [h for h in holes if len(h) > max_hole]
     if big:
-        x = max(big, key=len)
-        raise CageError(f"a hole of {len(x)} edges (at vertices {' '.join(map(str, x[:6].tolist()))} ...) is larger "
-                        f"than {max_hole}: closing it would change the cage's shape; close it in a modeller",
-                        reason="large_hole")
+        h = max(big, key=len)
+        at = " ".join(map(str, np.unique(h)[:6].tolist()))
+        raise CageError(f"a hole of {len(h)} edges (at vertices {at} ...) is larger than {max_hole}: closing it "
+                        "would change the cage's shape; close it in a modeller", reason="large_hole")
+    rim = np.unique(np.concatenate(holes))
+    _, first, count = np.unique(np.asarray(vertices)[rim], axis=0, return_index=True, return_counts=True)
+    if (count > 1).any():
+        p = np.asarray(vertices)[rim][first[count > 1][0]]
+        same = rim[np.all(np.asarray(vertices)[rim] == p, axis=1)]
+        raise CageError(f"vertices {' and '.join(map(str, same[:2].tolist()))} coincide on the edge of a hole: an "
+                        "unwelded seam; weld them in a modeller (a repair keeps every vertex)", reason="seam")
+    tri = triangulate(polygons)
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
@@ -135,16 +158,17 @@ def close_holes(vertices, polygons, max_hole=MAX_HOLE_EDGES):
     if out.vertex_number() != len(vertices) or not np.array_equal(fm[:len(tri)], tri):
         raise CageError("closing the holes changed the cage's other faces or vertices", reason="hole_filling")
     new = [row for row in fm[len(tri):]]
-    left = boundary_loops(np.vstack([tri] + ([np.array(new)] if new else [])))
+    left = _holes(list(polygons) + new)
     if left:
         raise CageError(f"{len(left)} hole(s) could not be closed (e.g. at vertices "
-                        f"{' '.join(map(str, left[0][:6].tolist()))})", reason="hole_filling")
+                        f"{' '.join(map(str, np.unique(left[0])[:6].tolist()))})", reason="hole_filling")
     return list(polygons) + new, list(range(len(polygons), len(polygons) + len(new)))
 
 
-def orient_faces(vertices, polygons):
+def orient_faces(vertices, polygons, outward=True):
     """(polygons, indices flipped): each face turned to run every shared edge opposite its neighbour,
-    then each component outward -- positive volume, or negative for a component inside another.
+    then (``outward``, for a closed cage) each component outward -- positive volume, or negative for a
+    component inside an odd number of others (a void in a solid; a solid in that void is outward again).
 
     Raises :class:`CageError` for a surface that cannot be oriented (a Moebius strip).
     """
@@ -178,15 +202,16 @@ def orient_faces(vertices, polygons):
                                     "it is not the boundary of a solid", reason="non_orientable")
         n_comp += 1
     out = [np.asarray(p)[::-1] if f else np.asarray(p) for p, f in zip(polygons, flip, strict=True)]
+    if not outward:
+        return out, [j for j, f in enumerate(flip) if f]
     comp = np.array(comp)
     v = np.asarray(vertices, dtype=np.float64)
     tri, owner = triangulate(out, return_index=True)
+    parts = [tri[comp[owner] == c] for c in range(n_comp)]
     for c in range(n_comp):
-        mine = comp[owner] == c
-        vol = signed_volume(v, tri[mine])
-        others = tri[~mine]
-        inside = len(others) and abs(winding_numbers(v[tri[mine][:1, 0]], v, others)[0]) > 0.5
-        if (vol < 0) != bool(inside):  # outward, or inward for a void
+        probe = v[parts[c][:1, 0]]
+        depth = sum(abs(winding_numbers(probe, v, parts[o])[0]) > 0.5 for o in range(n_comp) if o != c)
+        if (signed_volume(v, parts[c]) < 0) != bool(depth % 2):  # outward, or inward for a void
             for j in np.flatnonzero(comp == c):
                 out[j] = out[j][::-1]
                 flip[j] = not flip[j]
@@ -218,11 +243,13 @@ def repair_cage(vertices, polygons, *, max_hole=MAX_HOLE_EDGES):
     if bad:
         changes.append(Change("duplicate_faces", f"removed {len(bad)} duplicate face(s)", bad))
     _check_manifold(polys)
+    polys, flipped_first = orient_faces(v, polys, outward=False)  # holes are closed along a consistent rim
     polys, added = close_holes(v, polys, max_hole)
     if added:
         changes.append(Change("holes", f"closed holes with {len(added)} new triangle(s), added at the end",
                               added))
     polys, flipped = orient_faces(v, polys)
+    flipped = sorted((set(flipped) ^ set(flipped_first)) - set(added))  # turned, against the input
     if flipped:
         changes.append(Change("orientation", f"turned {len(flipped)} face(s) to a consistent, outward "
                               "orientation", flipped))

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .constants import PLANAR_TOL, PROGRESS_MIN_WORK
-from .errors import CageError, MeshIOError, OptionError, PointsOutsideCageError, PoseError
+from .errors import BindFileError, CageError, MeshIOError, OptionError, PointsOutsideCageError, PoseError
 
 # ----------------------------------------------------------------------------- events
 
@@ -208,7 +208,7 @@ def _checked_cage(path, run, fix_orientation, quads=None):
     rest = _load_cage(path, run, quads)
     dim = rest.vertices.shape[1]
     run.kernels(*_check_kernels(dim))
-    findings = _run_checks(rest.points(), rest.faces, run)
+    findings = _run_checks(rest, run)
     if fix_orientation and any(x.code == "inverted" for x in findings):
         rest.faces, rest.flipped = rest.faces[:, ::-1].copy(), True
         run.warn(f"{path}: cage was inside out; its {'edges' if dim == 2 else 'faces'} were flipped")
@@ -223,15 +223,24 @@ def _checked_cage(path, run, fix_orientation, quads=None):
     return rest
 
 
-def _run_checks(cv, cf, run):
-    """The cage checks of :mod:`gcdeform.analysis.check`, with progress over the self-intersection test."""
+def _warn_split_exit_faces(cage, rest, exit_faces, run):
+    """Exit faces named by number on a split4 cage: say which numbering they are in (it changed with split4)."""
+    if rest.centres is not None and exit_faces is not None and not isinstance(exit_faces, str):
+        run.warn(f"{cage}: --exit-faces numbers index the {len(rest.faces)} triangles of the split4 split (gcdeform "
+                 f"info {cage} --faces lists them; --quads fan numbers the faces as before split4 was the default)")
+
+
+def _run_checks(rest, run):
+    """The cage checks of :mod:`gcdeform.analysis.check` on a :class:`_Rest` (as split), with progress over
+    the self-intersection test."""
     from .analysis.check import check_cage, check_polygon_cage
 
-    if cv.shape[1] == 2:
-        return check_polygon_cage(cv, cf)
+    if rest.vertices.shape[1] == 2:
+        return check_polygon_cage(rest.vertices, rest.faces)
     update, close = run.open_progress("self-intersections")
     try:
-        return check_cage(cv, cf, progress=update)
+        return check_cage(rest.points(), rest.faces, progress=update,
+                          cage_vertices=len(rest.vertices) if rest.centres is not None else None)
     finally:
         close()
 
@@ -461,6 +470,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     m = _read_mesh(mesh, merge, run)
     rest = _checked_cage(cage, run, fix_orientation, quads)
     cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
+    _warn_split_exit_faces(cage, rest, exit_faces, run)
     pts = _planar(m.vertices, cv.shape[1], mesh)
     run.kernels(_kernel_module(kind, cv.shape[1]))
     binder = Binder(kind, cv, cf, exit_faces=exit_faces, dtype=np.float32 if float32 else np.float64,
@@ -999,6 +1009,7 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     m = _read_mesh(mesh, merge, run)
     rest = _checked_cage(cage, run, fix_orientation, quads)
     cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
+    _warn_split_exit_faces(cage, rest, exit_faces, run)
     pts = _planar(m.vertices, cv.shape[1], mesh)
     stack, labels, names = _pose_plan(cages, output, rest, frames, [mesh, cage], force)
     binder = Binder(kind, cv, cf, exit_faces=exit_faces, centres=rest.centres)
@@ -1132,7 +1143,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
     outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot) if x]
     _check_outputs(outputs, [coords, *cages], force)
-    run.kernels(_kernel_module(b.kind, b.dim, gradients=True), "svd3")
+    run.kernels(_kernel_module(b.kind, b.dim, gradients=True), f"svd3._kernel{b.dim}")  # this dimension's only
     n, k_poses, d = b.points, len(stack), b.dim
     pts = np.ascontiguousarray(b.mesh_vertices[:, :d])
     has_faces = len(b.mesh_faces) > 0
@@ -1238,7 +1249,7 @@ def check_files(cage, mesh=None, *, quads=None, events=None):
     cv, cf = rest.points(), rest.faces
     dim = int(cv.shape[1])
     run.kernels(*_check_kernels(dim), *((f"distance._distance_{dim}d",) if mesh else ()))
-    findings = _run_checks(cv, cf, run)
+    findings = _run_checks(rest, run)
     doc = dict(schema="gcdeform.check/1", cage=cage, dim=dim, vertices=int(len(rest.vertices)), faces=int(len(cf)))
     if rest.split is not None:
         doc.update(polygons=len(rest.split.polygons), split=rest.split.rule)
@@ -1357,6 +1368,9 @@ def repair_file(cage, output, *, force=True, events=None):
     run = _Run(events)
     cage, output = os.fspath(cage), os.fspath(output)
     _check_output(output, [cage], force)
+    if output.lower().endswith(".stl"):
+        raise OptionError(f"{output}: STL stores no shared vertices (they would be merged and renumbered); "
+                          "write the repaired cage as .obj, .ply or .off", reason="repair_format")
     m = read_mesh(cage, merge=True)
     run.warn([w for w in m.warnings if "UVs dropped" not in w])
     if m.is_point_set:
@@ -1372,6 +1386,9 @@ def repair_file(cage, output, *, force=True, events=None):
     changes = list(r.changes)
     if lines:
         changes.insert(0, Change("lines", f"removed {len(lines)} line/point element(s) (OBJ l, p)"))
+    if output.lower().endswith((".glb", ".gltf")) and any(len(p) > 3 for p in r.polygons):
+        raise OptionError(f"{output}: glTF holds triangles only; write a cage with quads as .obj, .ply or .off",
+                          reason="repair_format")
     run.warn(write_mesh(output, r.vertices, faces=r.polygons))
     return RepairResult(output=output, cage=cage, vertices=int(len(r.vertices)), faces=len(r.polygons),
                         changes=changes, kept=[int(x) for x in r.kept], warnings=run.warnings)
@@ -1413,7 +1430,11 @@ def info_file(coords, *, faces=False, quads=None, events=None):
 
     path = os.fspath(coords)
     if not (bindfile.is_store(path) or path.lower().endswith(".npz")):
-        rest = _load_cage(path, _Run(events), quads)
+        try:
+            rest = _load_cage(path, _Run(events), quads)
+        except MeshIOError as e:
+            raise BindFileError(f"{path}: not a gcdeform bind file (.npz, .zarr) or a cage file "
+                                f"({str(e).removeprefix(path + ': ')})") from None
         split = rest.split
         doc = dict(schema="gcdeform.info/1", file=path, kind="cage", dim=int(rest.vertices.shape[1]),
                    cage_vertices=int(len(rest.vertices)), cage_faces=int(len(rest.faces)),
@@ -1497,7 +1518,8 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     if exit_faces is not None and chosen == ["mvc"]:
         raise OptionError("exit faces apply to Green Coordinates only")
     pts = _planar(m.vertices, cv.shape[1], mesh)
-    run.kernels(*{_kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)}, "svd3")
+    run.kernels(*{_kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)},
+                f"svd3._kernel{cv.shape[1]}")
     stack, stems, labels = _read_poses(poses, rest)
     names = {kind: output_names(os.fspath(output).replace("{kind}", kind), stems, len(stack) > 1)
              for kind in chosen} if output else {}

@@ -280,3 +280,17 @@ def test_cli_quad_cage_binds_and_deforms(tmp_path):
     np.testing.assert_allclose(np.load(tmp_path / "o.npy"), 2.0 * x + 1.0, rtol=0, atol=1e-12 * 4)
     r = CliRunner().invoke(main, ["cage", mesh, "-o", str(tmp_path / "c.stl"), "--quads"])
     assert r.exit_code != 0 and "triangles only" in r.output and not (tmp_path / "c.stl").exists()
+
+
+def test_a_small_quad_cage_is_written_as_it_was_validated():
+    """At few faces the cage may be pushed out to keep its quads: the vertices returned are that cage's."""
+    from gcdeform.polygons import split_cage
+
+    v, f = _mesh("spot")
+    for n in (60, 100):
+        c = cagegen.generate_cage(v, f, max_faces=n, quads=True)
+        s = split_cage(c.polygons, len(c.vertices))
+        sv = c.vertices if s.centres is None else s.centres.points(c.vertices)
+        doc, _ = check_enclosure(sv, s.faces, v)
+        assert doc["outside"] == 0 and doc["min_clearance"] >= c.stats["offset"] / 2 * (1 - 1e-9)
+        assert doc["min_clearance"] == pytest.approx(c.stats["min_clearance"], rel=1e-9)

@@ -140,3 +140,52 @@ def test_cli_refuses_with_one_line_and_writes_nothing(tmp_path):
     assert not (tmp_path / "fixed.obj").exists()
     r = run("cage", "--repair", tmp_path / "c.obj", "-o", tmp_path / "fixed.obj", "--faces", "100", ok=False)
     assert "--faces" in r.output and not (tmp_path / "fixed.obj").exists()
+
+
+def test_holes_next_to_flipped_faces_and_at_a_pinch_vertex_are_closed():
+    v, f = sphere()
+    t = 3
+    nb = next(j for j in range(len(f)) if j != t and len(set(f[j]) & set(f[t])) == 2)  # shares an edge with t
+    faces = [p[::-1] if j == nb else p for j, p in enumerate(f) if j != t]
+    r = repair_cage(v, faces)
+    assert usable(r.vertices, r.polygons) and {key(p) for p in r.polygons} == {key(p) for p in f}
+    a = f[t][0]  # a bow tie: two triangles that share only the vertex a
+    other = next(j for j in range(len(f)) if a in f[j] and len(set(f[j]) & set(f[t])) == 1)
+    r = repair_cage(v, [p for j, p in enumerate(f) if j not in (t, other)])
+    assert usable(r.vertices, r.polygons) and len(r.polygons) == len(f)
+
+
+def test_an_unwelded_seam_is_refused_not_bridged():
+    v, f = sphere()
+    v2 = np.vstack([v, v[f[0][0]]])  # the same position twice: the faces on one side use the copy
+    g = f.copy()
+    side = [j for j in range(len(f)) if f[0][0] in f[j]][:2]
+    for j in side:
+        g[j][g[j] == f[0][0]] = len(v)
+    with pytest.raises(CageError) as e:
+        repair_cage(v2, list(g))
+    assert e.value.reason == "seam" and "coincide" in str(e.value)
+
+
+def test_nested_shells_alternate_outward_and_inward():
+    shells = [sphere(r) for r in (1.0, 2.0, 3.0)]
+    v = np.vstack([s[0] for s in shells])
+    faces, off = [], 0
+    for sv, sf in shells:
+        faces += list(sf + off)  # all outward: wrong for the void (radius 2)
+        off += len(sv)
+    r = repair_cage(v, faces)
+    tri = triangulate(r.polygons)
+    n = len(shells[0][1])
+    vols = [signed_volume(v, tri[k * n:(k + 1) * n]) for k in range(3)]
+    assert vols[0] > 0 > vols[1] and vols[2] > 0  # solid, void around it, solid around that
+    phi, _ = gcdeform.green_coordinates([[0.5, 0, 0], [2.5, 0, 0]], v, tri)
+    np.testing.assert_allclose(phi.sum(axis=1), 1.0, atol=1e-12)
+
+
+def test_repair_refuses_outputs_that_would_renumber_or_triangulate(tmp_path):
+    v, quads = gcdeform.unit_cube(quads=True)
+    write_obj(tmp_path / "c.obj", v, list(quads) + [quads[0]])
+    for name, what in (("x.stl", "STL"), ("x.glb", "glTF")):
+        r = run("cage", "--repair", tmp_path / "c.obj", "-o", tmp_path / name, ok=False)
+        assert what in r.output and not (tmp_path / name).exists()

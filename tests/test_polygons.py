@@ -342,3 +342,27 @@ def test_info_on_a_cage_file_numbers_the_faces_as_bind_does(files):
         assert cage["kind"] == "cage" and cage["split"] == quads and cage["faces"] == bound["faces"]
     r = run("info", d / "split4.npz", "--quads", "fan", ok=False)
     assert "bind time" in r.output
+
+
+@pytest.mark.parametrize("member, value, match", [
+    ("cage_flipped", np.array([True, False]), "cage_flipped"),
+    ("cage_flipped", np.int64(1), "cage_flipped"),
+    ("cage_faces", "float", "cage_faces"),
+    ("cage_faces", "negative", "cage_faces"),
+])
+def test_crafted_bind_members_are_one_line_errors(files, tmp_path, member, value, match):
+    d = files["dir"]
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    z = dict(np.load(d / "b.npz"))
+    if isinstance(value, str) and value == "float":
+        value = z["cage_faces"].astype(np.float64)
+    elif isinstance(value, str) and value == "negative":
+        value = z["cage_faces"].copy()
+        value[0, 0] = -1
+    z[member] = value
+    z["cage_sha256"] = np.str_(bindfile.array_hash(z["cage_vertices"], z["cage_faces"]))
+    np.savez(tmp_path / "bad.npz", **z)
+    with pytest.raises(BindFileError, match=match):
+        bindfile.load(tmp_path / "bad.npz")
+    r = run("apply", tmp_path / "bad.npz", d / "pose.obj", "-o", tmp_path / "o.npy", ok=False)
+    assert r.exit_code == 1 and len(r.output.strip().splitlines()) == 1 and not (tmp_path / "o.npy").exists()

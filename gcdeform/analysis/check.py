@@ -88,7 +88,7 @@ def _vertex_warnings(v, cells, what):
     return out
 
 
-def check_cage(vertices, faces, *, self_intersections=True, progress=None):
+def check_cage(vertices, faces, *, self_intersections=True, progress=None, cage_vertices=None):
     """All cage checks, cheap ones first. Returns a list of :class:`Finding`.
 
     Errors: ``empty``, ``degenerate`` faces, ``open`` (boundary edges),
@@ -96,7 +96,8 @@ def check_cage(vertices, faces, *, self_intersections=True, progress=None):
     volume < 0). Warnings: ``duplicate`` vertices, ``unreferenced`` vertices,
     ``self-intersecting`` faces (:func:`count_self_intersections`, skipped when
     there are degenerate faces; ``progress(done, total)``, if given, is called
-    as it goes).
+    as it goes). ``cage_vertices``: how many of ``vertices`` are the cage's own,
+    for the messages (the others: the face centres of a split cage).
     """
     unusable, raw, v, f, diag = _prepare(vertices, faces, 3, 4, "face")
     if unusable:
@@ -130,7 +131,8 @@ def check_cage(vertices, faces, *, self_intersections=True, progress=None):
             out.append(Finding("warning", "self-intersecting", f"{k} self-intersecting face(s)", k))
     if not any(x.level == "error" for x in out):
         out.insert(0, Finding("ok", "closed",
-                              f"closed, manifold, outward oriented ({len(v)} vertices, {len(f)} faces)"))
+                              f"closed, manifold, outward oriented ({cage_vertices or len(v)} vertices, {len(f)} "
+                              f"{'triangles' if cage_vertices else 'faces'})"))
     return out
 
 

@@ -425,6 +425,14 @@ def _validate(path, b, data, version):
         raise BindFileError(f"{path}: inconsistent dimension")
     if b.kind not in ("green", "mvc"):
         raise BindFileError(f"{path}: unknown coordinates kind {b.kind!r}")
+    flipped = b.extra.get("cage_flipped")
+    if flipped is not None and (np.ndim(flipped) != 0 or np.asarray(flipped).dtype.kind != "b"):
+        raise BindFileError(f"{path}: cage_flipped must be one bool")
+    k = 3 if d == 3 else 2
+    for key, a, top in (("cage_faces", b.cage_faces, None), ("mesh_faces", b.mesh_faces, n)):
+        if a.dtype.kind not in "iu" or a.ndim != 2 or a.shape[1] != (k if key == "cage_faces" else 3) or (
+                a.size and (a.min() < 0 or (top is not None and a.max() >= top))):
+            raise BindFileError(f"{path}: {key} must be an integer array of indices in range, one row per face")
     if b.phi.shape != (n, v) or b.psi.shape[0] != n or b.psi.shape[1] != (t if b.kind == "green" else 0):
         raise BindFileError(
             f"{path}: phi {b.phi.shape} / psi {b.psi.shape} do not match {n} points, {v} cage vertices, {t} faces")
@@ -473,8 +481,6 @@ def _validate(path, b, data, version):
     ef = b.extra.get("exit_face")
     if ef is not None and ef.size and (ef.min() < -1 or ef.max() >= t):
         raise BindFileError(f"{path}: exit_face holds indices outside the cage's {t} faces")
-    if "cage_flipped" in b.extra and b.extra["cage_flipped"].dtype.kind != "b":
-        raise BindFileError(f"{path}: cage_flipped must be a bool")
     for key in ("phi", "psi"):  # in slices: no full-size temporary; lazy arrays are checked as they are read
         a = getattr(b, key)
         if isinstance(a, np.ndarray):
