@@ -366,3 +366,12 @@ def test_crafted_bind_members_are_one_line_errors(files, tmp_path, member, value
         bindfile.load(tmp_path / "bad.npz")
     r = run("apply", tmp_path / "bad.npz", d / "pose.obj", "-o", tmp_path / "o.npy", ok=False)
     assert r.exit_code == 1 and len(r.output.strip().splitlines()) == 1 and not (tmp_path / "o.npy").exists()
+
+
+def test_a_failing_command_prints_only_its_error_not_the_warnings_before_it(files):
+    d = files["dir"]
+    r = run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "--quads", "fan", "--exit-faces", "0,999",
+            ok=False)
+    assert r.output.count("\n") == 1 and r.output.startswith("gcdeform: error:") and "999" in r.output
+    r = run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "--quads", "fan")  # succeeds: warned
+    assert "warning" in r.output and "fan" in r.output

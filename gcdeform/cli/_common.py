@@ -72,8 +72,11 @@ def command(fn):
         from ..errors import GcdeformError
 
         signal.signal(signal.SIGTERM, _on_sigterm)
+        _CONSOLES.clear()
         try:
             code = fn(*args, **kwargs)
+            for con in _CONSOLES:
+                con.flush()
             sys.stdout.flush()  # a closed pipe shows here, inside the handlers below
             return code
         except KeyboardInterrupt:
@@ -84,6 +87,7 @@ def command(fn):
             sys.exit(EXIT_BROKEN_PIPE)
         except GcdeformError as e:
             h = hint(e)
+            _CONSOLES.clear()  # the warnings held back (see Console) would only bury the error
             fail(_first_line(e) + (f" ({h})" if h else ""))
         except MemoryError:
             fail("out of memory")
@@ -105,25 +109,49 @@ def command(fn):
     return wrapper
 
 
+_CONSOLES = []  # the command's consoles, flushed when it succeeds (see command)
+
+
 class Console:
-    """The pipeline's events on stderr: warnings, and progress bars on a terminal only; silent with --quiet."""
+    """The pipeline's events on stderr: warnings, and progress bars on a terminal only; silent with --quiet.
+
+    Warnings and notices are held back until the work starts (the first progress
+    bar), a result line is printed, or the command ends well: a command that
+    fails on its inputs prints its one error line and nothing else.
+    """
 
     def __init__(self, quiet):
         self.quiet = quiet
         self._bars = {}
+        self._held = []
+        _CONSOLES.append(self)
+
+    def flush(self):
+        held, self._held = self._held, None
+        for line in held or ():
+            click.echo(line, err=True)
+
+    def _say(self, line):
+        if self.quiet:
+            return
+        if self._held is not None:
+            self._held.append(line)
+        else:
+            click.echo(line, err=True)
 
     def info(self, msg):
         if not self.quiet:
+            self.flush()
             click.echo(msg, err=True)
 
     def notice(self, msg):
-        self.info(f"gcdeform: {msg}")
+        self._say(f"gcdeform: {msg}")
 
     def warning(self, msg):
-        if not self.quiet:
-            click.echo(f"gcdeform: warning: {msg}", err=True)
+        self._say(f"gcdeform: warning: {msg}")
 
     def progress(self, total, desc, unit):
+        self.flush()  # the work starts: what was held back is news now
         if self.quiet or not sys.stderr.isatty():
             return lambda done: None
         from tqdm import tqdm
