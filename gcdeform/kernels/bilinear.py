@@ -1,0 +1,655 @@
+r"""Green Coordinates of bilinear quads (``shared/spec/triquad-green-coordinates.md``).
+
+A quad q = (a, b, c, d), counter-clockwise seen from outside, is the bilinear patch
+x(u, v) = sum_k B_k(u, v) p_k on the unit square, with the hats B_a = (1-u)(1-v),
+B_b = u(1-v), B_c = uv, B_d = (1-u)v. Its normal field N = x_u x x_v = sum_k B_k N_k
+is bilinear too, with the corner cross products N_a = (b-a)x(d-a), N_b = (b-a)x(c-b),
+N_c = (c-d)x(c-b), N_d = (c-d)x(d-a) (outward, not normalised). With R = x(u, v) - eta,
+
+.. math::
+
+    \phi_{q,k} = \frac{1}{4\pi}\iint B_k \frac{R\cdot N}{|R|^3}\,du\,dv, \qquad
+    \psi_{q,k} = \frac{1}{4\pi}\iint \frac{B_k}{|R|}\,du\,dv,
+
+and inside a closed cage eta = sum_i phi_i v_i + sum_{q,k} psi_{q,k} N_{q,k}, sum_i phi_i = 1.
+The gradients in eta integrate -N/|R|^3 + 3 (R.N) R/|R|^5 (phi) and R/|R|^3 (psi).
+
+There is no closed form. The integrals are adaptive tensor Gauss-Legendre on square
+cells of the unit square, per point and quad, from an explicit stack:
+
+- A cell's centre x_c and radius r (the largest distance from x_c to the images of its
+  corners: the patch over the cell lies in their convex hull, so no point of it is
+  farther) bound its distance to eta from below by d - r, d = |x_c - eta|.
+- A cell with d <= 2r (+ the surface tolerance) is split in four.
+- Otherwise the order is the smallest n with rho^(2n) >= est / QUAD_TOL, where
+  rho = 1 + delta + sqrt(delta (2 + delta)), delta = d/r - 1, is the Bernstein
+  ellipse through a singularity at the lower bound of the distance (choosing the
+  order from the distance to the centre alone under-resolves cells whose corner is
+  near eta), and est = |N_c| h^2 (1/(d-r)^2 + 1/(d-r)) / 4pi is the cell's share of
+  phi (x |v| <= 1 in the unit frame) plus psi x |N|. The gradients divide est by
+  d - r once more. An order above MAX_ORDER splits the cell instead.
+- Per node one 1/|R| serves phi and psi, and the four hats come from four moments
+  (1, u, v, uv) of each integrand: B_a = 1 - u - v + uv, B_b = u - uv, B_c = uv,
+  B_d = v - uv.
+
+On the surface: a cell of radius <= tol whose centre is within r + tol of eta marks
+the point as on the quad (tol = surface_tol x the unit diagonal). The cell centre,
+snapped to the quad's border within tol, is the foot (u0, v0); the quad is integrated
+again with eta at x(u0, v0) exactly, where both integrands are only weakly singular
+(O(1/|R|)): the direct value, with cells of radius below tol / 1000 left out (their
+share is O(r)). To it the inside limit (the side opposite to N) adds B_k(u0, v0)
+S_q / 4pi, S_q the solid angle of the quad's tangent sector at x(u0, v0) seen from
+just inside: 2pi inside the quad (the 1/2 jump of the double layer), less on its
+edges and corners, where the quadrants of the sector are seen along the inward
+direction -sum n_q of the quads the point is on. Then sum phi = 1 on a closed cage;
+psi is continuous and needs nothing.
+
+Everything runs in the cage's unit frame (:class:`gcdeform.cage.UnitFrame`): phi is
+unchanged in the caller's units, psi (1/length: du dv is dimensionless, N_k is
+length^2) is divided by the scale, grad phi too, grad psi by its square.
+"""
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ..cage import UnitFrame, as_points, vector_norm
+from ..constants import INV4PI, SURFACE_TOL
+from ..errors import CageError
+from .jit import KERNEL, KERNEL_FMA, worker_count
+
+#: target of the order rule (absolute, unit frame): the estimated quadrature error of a cell
+QUAD_TOL = 1e-15
+#: the highest Gauss-Legendre order on a cell; beyond it the cell is split
+MAX_ORDER = 16
+#: the stack of cells per point and quad (the depth reaches ~55 for a point on the surface)
+_STACK = 1024
+#: the most quads a point can be on (a vertex of that many quads)
+_MAX_ON = 32
+
+# full fastmath measured within the accuracy tests (module docstring of the tests)
+_FAST = dict(KERNEL, fastmath=True)
+
+
+def _gauss_tables(nmax):
+    x = np.zeros((nmax + 1, nmax))
+    w = np.zeros((nmax + 1, nmax))
+    for n in range(1, nmax + 1):
+        t, s = np.polynomial.legendre.leggauss(n)
+        x[n, :n] = 0.5 * (t + 1.0)
+        w[n, :n] = 0.5 * s
+    return x, w
+
+
+_GX, _GW = _gauss_tables(MAX_ORDER)
+
+
+def as_quads(vertices, quads):
+    """Vertices (V,3) float64 and quads (Q,4) int64, C-contiguous, indices checked."""
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    q = np.asarray(quads)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 3:
+        raise CageError(f"cage vertices must have shape (V>=3, 3), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise CageError("cage vertices contain NaN or inf")
+    if q.ndim != 2 or q.shape[1] != 4 or q.shape[0] < 1:
+        raise CageError(f"quads must have shape (Q>=1, 4), got {q.shape}")
+    if not np.issubdtype(q.dtype, np.integer) and not np.all(np.mod(q, 1) == 0):
+        raise CageError("quads must hold integer vertex indices")
+    q = np.ascontiguousarray(q, dtype=np.int64)
+    if q.min() < 0 or q.max() >= v.shape[0]:
+        raise CageError(f"quad indices must lie in [0, {v.shape[0]}), got [{q.min()}, {q.max()}]")
+    return v, q
+
+
+def corner_normals(vertices, quads):
+    """The corner cross products N_a..N_d of each quad (not normalised): (..., V, 3) -> (..., Q, 4, 3).
+
+    N_a = (b-a)x(d-a), N_b = (b-a)x(c-b), N_c = (c-d)x(c-b), N_d = (c-d)x(d-a); equal
+    for a planar parallelogram. Works on a stack of cages.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    q = np.asarray(quads, dtype=np.int64)
+    a, b, c, d = (v[..., q[:, k], :] for k in range(4))
+    ba, cb, cd, da = b - a, c - b, c - d, d - a
+    return np.stack([np.cross(ba, da), np.cross(ba, cb), np.cross(cd, cb), np.cross(cd, da)], axis=-2)
+
+
+def folded_quads(vertices, quads):
+    """Indices (M,) of the quads with a corner normal N_k not on the side of their mean (N_k . mean <= 0)."""
+    n = corner_normals(vertices, quads)
+    mean = n.mean(axis=-2, keepdims=True)
+    return np.flatnonzero(np.any(np.sum(n * mean, axis=-1) <= 0.0, axis=-1))
+
+
+def _tangents(v, quads, u, w):
+    """x_u, x_v (..., Q, M, 3) of the quads of v (..., V, 3) at the nodes (u, w) (M,)."""
+    q = np.asarray(quads, dtype=np.int64)
+    a, b, c, d = (v[..., q[:, k], None, :] for k in range(4))
+    uu, ww = u[:, None], w[:, None]
+    xu = (b - a) * (1.0 - ww) + (c - d) * ww
+    xv = (d - a) * (1.0 - uu) + (c - b) * uu
+    return xu, xv
+
+
+def stretch_factors(rest_vertices, deformed, quads, order=16):
+    """The corner stretch factors sigma_{q,k}: (Q,4) for deformed (V,3), (K,Q,4) for (K,V,3).
+
+    sigma = int B_k sigma_L w / int B_k sigma_A w (w = 1/|N|, sigma_A = |N'|/|N|, sigma_L
+    the stretch of the tangent map), each integral a fixed ``order`` x ``order``
+    Gauss-Legendre rule on the unit square. 1/c exactly under a similarity of scale c.
+    """
+    t, s = np.polynomial.legendre.leggauss(order)
+    x, wt = 0.5 * (t + 1.0), 0.5 * s
+    u, w = np.repeat(x, order), np.tile(x, order)
+    weight = np.repeat(wt, order) * np.tile(wt, order)
+    hats = np.stack([(1 - u) * (1 - w), u * (1 - w), u * w, (1 - u) * w], axis=-1)  # (M,4)
+    rest = np.asarray(rest_vertices, dtype=np.float64)
+    dv = np.asarray(deformed, dtype=np.float64)
+    xu, xv = _tangents(rest, quads, u, w)
+    yu, yv = _tangents(dv, quads, u, w)
+    n_rest = vector_norm(np.cross(xu, xv))
+    n_def = vector_norm(np.cross(yu, yv))
+    dot = lambda p, q: np.sum(p * q, axis=-1)  # noqa: E731
+    num = dot(yu, yu) * dot(xv, xv) + dot(xu, xu) * dot(yv, yv) - 2.0 * dot(yu, yv) * dot(xu, xv)
+    sigma_l = np.sqrt(np.maximum(num, 0.0) / (2.0 * n_rest**2))
+    sigma_a = n_def / n_rest
+    ww = weight / n_rest  # (Q,M)
+    top = np.einsum("...qm,mk->...qk", sigma_l * ww, hats)
+    bottom = np.einsum("...qm,mk->...qk", sigma_a * ww, hats)
+    return top / bottom
+
+
+class QuadGeometry(UnitFrame):
+    """The per-cage tables of the bilinear kernels, computed once, in the unit frame.
+
+    The frame is that of all ``vertices`` (the triangle kernel's frame for a mixed
+    cage). ``corners`` (Q,4,3) and ``normals`` (Q,4,3, the N_k) are in it; ``coef``
+    (Q,24) holds per quad x = p0 + u pu + v pv + uv puv and N = n0 + u nu + v nv + uv nuv
+    in the order the kernels read them.
+    """
+
+    def __init__(self, vertices, quads):
+        v, q = as_quads(vertices, quads)
+        super().__init__(v)
+        self.quads = q
+        uv = self.unit_vertices
+        self.corners = np.ascontiguousarray(uv[q])
+        self.normals = np.ascontiguousarray(corner_normals(uv, q))
+        a, b, c, d = (self.corners[:, k] for k in range(4))
+        na, nb, nc, nd = (self.normals[:, k] for k in range(4))
+        self.coef = np.ascontiguousarray(np.concatenate(
+            [a, b - a, d - a, a - b + c - d, na, nb - na, nd - na, na - nb + nc - nd], axis=1))
+
+
+# ---------------------------------------------------------------- the compiled stages
+
+
+@njit(**KERNEL_FMA, inline="always")
+def _point(cf, u, v):
+    """x(u, v) of the quad with tables cf."""
+    uv = u * v
+    return (cf[0] + u * cf[3] + v * cf[6] + uv * cf[9],
+            cf[1] + u * cf[4] + v * cf[7] + uv * cf[10],
+            cf[2] + u * cf[5] + v * cf[8] + uv * cf[11])
+
+
+@njit(**KERNEL_FMA, inline="always")
+def _normal(cf, u, v):
+    """N(u, v) = x_u x x_v of the quad with tables cf."""
+    uv = u * v
+    return (cf[12] + u * cf[15] + v * cf[18] + uv * cf[21],
+            cf[13] + u * cf[16] + v * cf[19] + uv * cf[22],
+            cf[14] + u * cf[17] + v * cf[20] + uv * cf[23])
+
+
+@njit(**_FAST)
+def _cell_values(cf, ur, vr, u0, v0, h, n, gx, gw, acc):
+    """acc[0:4] += phi moments (1, u, v, uv), acc[4:8] += psi moments of the n x n rule on the cell.
+
+    cf: the local tables of the pair (:func:`_local`), u0, v0 the cell's corner less (ur, vr).
+    """
+    m0 = mu = mv = muv = 0.0
+    s0 = su = sv = suv = 0.0
+    for i in range(n):
+        du = u0 + h * gx[i]
+        u = ur + du
+        wi = h * h * gw[i]
+        ax = cf[0] + du * cf[3]
+        ay = cf[1] + du * cf[4]
+        az = cf[2] + du * cf[5]
+        bx = cf[6] + du * cf[9]
+        by = cf[7] + du * cf[10]
+        bz = cf[8] + du * cf[11]
+        nax = cf[12] + du * cf[15]
+        nay = cf[13] + du * cf[16]
+        naz = cf[14] + du * cf[17]
+        nbx = cf[18] + du * cf[21]
+        nby = cf[19] + du * cf[22]
+        nbz = cf[20] + du * cf[23]
+        r0 = r1 = t0 = t1 = 0.0
+        for j in range(n):
+            dv = v0 + h * gx[j]
+            v = vr + dv
+            rx = ax + dv * bx
+            ry = ay + dv * by
+            rz = az + dv * bz
+            nx = nax + dv * nbx
+            ny = nay + dv * nby
+            nz = naz + dv * nbz
+            inv = 1.0 / math.sqrt(rx * rx + ry * ry + rz * rz)
+            w = gw[j] * inv
+            kp = (rx * nx + ry * ny + rz * nz) * inv * inv * w
+            r0 += kp
+            r1 += kp * v
+            t0 += w
+            t1 += w * v
+        m0 += wi * r0
+        mu += wi * u * r0
+        mv += wi * r1
+        muv += wi * u * r1
+        s0 += wi * t0
+        su += wi * u * t0
+        sv += wi * t1
+        suv += wi * u * t1
+    acc[0] += m0
+    acc[1] += mu
+    acc[2] += mv
+    acc[3] += muv
+    acc[4] += s0
+    acc[5] += su
+    acc[6] += sv
+    acc[7] += suv
+
+
+@njit(**_FAST)
+def _cell_gradients(cf, ur, vr, u0, v0, h, n, gx, gw, acc):
+    """acc[3m + c] += moment m (1, u, v, uv) of component c of grad phi's integrand (m < 4), then
+    of grad psi's (acc[12 + 3m + c]), by the n x n rule on the cell."""
+    for i in range(n):
+        du = u0 + h * gx[i]
+        u = ur + du
+        wi = h * h * gw[i]
+        for j in range(n):
+            dv = v0 + h * gx[j]
+            v = vr + dv
+            rx, ry, rz = _point(cf, du, dv)
+            nx, ny, nz = _normal(cf, du, dv)
+            inv = 1.0 / math.sqrt(rx * rx + ry * ry + rz * rz)
+            w = wi * gw[j]
+            inv2 = inv * inv
+            inv3 = inv2 * inv
+            rn3 = 3.0 * (rx * nx + ry * ny + rz * nz) * inv2
+            gpx = (rn3 * rx - nx) * inv3 * w
+            gpy = (rn3 * ry - ny) * inv3 * w
+            gpz = (rn3 * rz - nz) * inv3 * w
+            gsx = rx * inv3 * w
+            gsy = ry * inv3 * w
+            gsz = rz * inv3 * w
+            uv = u * v
+            acc[0] += gpx
+            acc[1] += gpy
+            acc[2] += gpz
+            acc[3] += u * gpx
+            acc[4] += u * gpy
+            acc[5] += u * gpz
+            acc[6] += v * gpx
+            acc[7] += v * gpy
+            acc[8] += v * gpz
+            acc[9] += uv * gpx
+            acc[10] += uv * gpy
+            acc[11] += uv * gpz
+            acc[12] += gsx
+            acc[13] += gsy
+            acc[14] += gsz
+            acc[15] += u * gsx
+            acc[16] += u * gsy
+            acc[17] += u * gsz
+            acc[18] += v * gsx
+            acc[19] += v * gsy
+            acc[20] += v * gsz
+            acc[21] += uv * gsx
+            acc[22] += uv * gsy
+            acc[23] += uv * gsz
+
+
+@njit(**KERNEL_FMA)
+def _nearest(cf, ex, ey, ez):
+    """(u, v) of the point of the quad nearest to eta (Gauss-Newton, clamped to the square)."""
+    u = 0.5
+    v = 0.5
+    for _ in range(12):
+        px, py, pz = _point(cf, u, v)
+        rx, ry, rz = px - ex, py - ey, pz - ez
+        xux, xuy, xuz = cf[3] + v * cf[9], cf[4] + v * cf[10], cf[5] + v * cf[11]
+        xvx, xvy, xvz = cf[6] + u * cf[9], cf[7] + u * cf[10], cf[8] + u * cf[11]
+        a = xux * xux + xuy * xuy + xuz * xuz
+        b = xux * xvx + xuy * xvy + xuz * xvz
+        c = xvx * xvx + xvy * xvy + xvz * xvz
+        gu = xux * rx + xuy * ry + xuz * rz
+        gv = xvx * rx + xvy * ry + xvz * rz
+        det = a * c - b * b
+        if not det > 0.0:
+            break
+        u = min(1.0, max(0.0, u - (c * gu - b * gv) / det))
+        v = min(1.0, max(0.0, v - (a * gv - b * gu) / det))
+    return u, v
+
+
+@njit(**KERNEL_FMA)
+def _local(cf, ex, ey, ez, ur, vr, lc):
+    """lc = the pair's tables about (ur, vr): R = e0 + A du + B dv + C du dv, N alike, du = u - ur.
+
+    e0 = x(ur, vr) - eta is the one difference of absolute coordinates; every other
+    length is computed from du, dv, exact for dyadic cell corners and (ur, vr): near
+    eta, R keeps its relative precision however close eta is to the quad.
+    """
+    px, py, pz = _point(cf, ur, vr)
+    lc[0], lc[1], lc[2] = px - ex, py - ey, pz - ez
+    for o in (0, 12):
+        for c in range(3):
+            lc[o + 3 + c] = cf[o + 3 + c] + vr * cf[o + 9 + c]
+            lc[o + 6 + c] = cf[o + 6 + c] + ur * cf[o + 9 + c]
+            lc[o + 9 + c] = cf[o + 9 + c]
+    nx, ny, nz = _normal(cf, ur, vr)
+    lc[12], lc[13], lc[14] = nx, ny, nz
+
+
+@njit(**KERNEL_FMA)
+def _integrate(lc, ur, vr, tol, rmin, gradient, gx, gw, stack, acc):
+    """Adaptive quadrature of one quad for one point into acc (module docstring); lc: :func:`_local`.
+
+    rmin > 0: eta lies on the quad (its foot); cells of radius below rmin are left out.
+    rmin == 0: a cell of radius <= tol within r + tol of eta stops the work and its centre
+    (u, v) is returned with True (the point is on the quad); else returns False.
+    """
+    stack[0, 0] = 0.0
+    stack[0, 1] = 0.0
+    stack[0, 2] = 1.0
+    top = 1
+    log_tol = math.log(QUAD_TOL)
+    while top > 0:
+        top -= 1
+        u0 = stack[top, 0] - ur  # exact: dyadic corners, and (ur, vr) on a dyadic grid
+        v0 = stack[top, 1] - vr
+        h = stack[top, 2]
+        uc = u0 + 0.5 * h
+        vc = v0 + 0.5 * h
+        cx, cy, cz = _point(lc, uc, vc)
+        r2 = 0.0
+        for k in range(4):
+            px, py, pz = _point(lc, u0 + h * (k & 1), v0 + h * (k >> 1))
+            r2 = max(r2, (px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2)
+        r = math.sqrt(r2)
+        d = math.sqrt(cx * cx + cy * cy + cz * cz)
+        if rmin == 0.0 and r <= tol and d <= r + tol:
+            return True, uc + ur, vc + vr
+        n = MAX_ORDER + 1
+        if d > 2.0 * r + tol and r > 0.0:
+            low = d - r
+            nx, ny, nz = _normal(lc, uc, vc)
+            est = math.sqrt(nx * nx + ny * ny + nz * nz) * h * h * INV4PI * (1.0 + low) / (low * low)
+            if gradient:
+                est /= low
+            delta = d / r - 1.0
+            rho = 1.0 + delta + math.sqrt(delta * (2.0 + delta))
+            n = max(1, int(math.ceil((math.log(max(est, 1e-300)) - log_tol) / (2.0 * math.log(rho)))))
+        elif r == 0.0:
+            continue  # a degenerate (zero-size) cell
+        if n <= MAX_ORDER:
+            if gradient:
+                _cell_gradients(lc, ur, vr, u0, v0, h, n, gx[n], gw[n], acc)
+            else:
+                _cell_values(lc, ur, vr, u0, v0, h, n, gx[n], gw[n], acc)
+        elif rmin > 0.0 and r < rmin:
+            continue  # a weakly singular cell at the foot: O(r)
+        elif top + 4 > stack.shape[0] or h < 1e-16:
+            continue  # cannot happen within float64 resolution of (u, v); guard only
+        else:
+            hh = 0.5 * h
+            for k in range(4):
+                stack[top, 0] = u0 + ur + hh * (k & 1)
+                stack[top, 1] = v0 + vr + hh * (k >> 1)
+                stack[top, 2] = hh
+                top += 1
+    return False, 0.0, 0.0
+
+
+#: the grid (ur, vr) is rounded to: cell corners (multiples of 2^-53 at most) less it stay exact
+_REF_GRID = 2.0**26
+
+
+@njit(**KERNEL_FMA)
+def _pair(cf, ex, ey, ez, tol, rmin, gradient, gx, gw, stack, acc, lc):
+    """One point and quad: the reference (ur, vr) (the nearest point where eta is near), then
+    :func:`_integrate`. Returns its (hit, u, v)."""
+    # far from the quad (its centre farther than 3 radii) the corner (0, 0) serves as reference
+    cx, cy, cz = _point(cf, 0.5, 0.5)
+    r2 = 0.0
+    for k in range(4):
+        px, py, pz = _point(cf, 1.0 * (k & 1), 1.0 * (k >> 1))
+        r2 = max(r2, (px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2)
+    d2 = (cx - ex) ** 2 + (cy - ey) ** 2 + (cz - ez) ** 2
+    ur = vr = 0.0
+    if d2 <= 9.0 * r2:
+        u, v = _nearest(cf, ex, ey, ez)
+        ur = math.floor(u * _REF_GRID + 0.5) / _REF_GRID
+        vr = math.floor(v * _REF_GRID + 0.5) / _REF_GRID
+    _local(cf, ex, ey, ez, ur, vr, lc)
+    return _integrate(lc, ur, vr, tol, rmin, gradient, gx, gw, stack, acc)
+
+
+@njit(**KERNEL_FMA)
+def _foot(cf, uc, vc, tol):
+    """The cell centre (uc, vc) snapped to the quad's border where it lies within tol of it."""
+    xux, xuy, xuz = cf[3] + vc * cf[9], cf[4] + vc * cf[10], cf[5] + vc * cf[11]
+    xvx, xvy, xvz = cf[6] + uc * cf[9], cf[7] + uc * cf[10], cf[8] + uc * cf[11]
+    lu = math.sqrt(xux * xux + xuy * xuy + xuz * xuz)
+    lv = math.sqrt(xvx * xvx + xvy * xvy + xvz * xvz)
+    u = uc
+    v = vc
+    if u * lu <= 2.0 * tol:
+        u = 0.0
+    elif (1.0 - u) * lu <= 2.0 * tol:
+        u = 1.0
+    if v * lv <= 2.0 * tol:
+        v = 0.0
+    elif (1.0 - v) * lv <= 2.0 * tol:
+        v = 1.0
+    return u, v
+
+
+@njit(**KERNEL_FMA)
+def _unit(x, y, z):
+    n = math.sqrt(x * x + y * y + z * z)
+    if n == 0.0:
+        return 0.0, 0.0, 0.0, False
+    return x / n, y / n, z / n, True
+
+
+@njit(**KERNEL_FMA)
+def _sector_angle(cf, u, v, ax, ay, az):
+    """S_q: the solid angle of the quad's tangent sector at (u, v) seen from the direction -a (a unit)."""
+    xux, xuy, xuz = cf[3] + v * cf[9], cf[4] + v * cf[10], cf[5] + v * cf[11]
+    xvx, xvy, xvz = cf[6] + u * cf[9], cf[7] + u * cf[10], cf[8] + u * cf[11]
+    xux, xuy, xuz, oku = _unit(xux, xuy, xuz)
+    xvx, xvy, xvz, okv = _unit(xvx, xvy, xvz)
+    if not (oku and okv):
+        return 0.0
+    total = 0.0
+    for su in (-1.0, 1.0):
+        if (su > 0 and u >= 1.0) or (su < 0 and u <= 0.0):
+            continue
+        for sv in (-1.0, 1.0):
+            if (sv > 0 and v >= 1.0) or (sv < 0 and v <= 0.0):
+                continue
+            bx, by, bz = su * xux, su * xuy, su * xuz
+            cx, cy, cz = sv * xvx, sv * xvy, sv * xvz
+            if su * sv < 0:
+                bx, by, bz, cx, cy, cz = cx, cy, cz, bx, by, bz
+            trip = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+            den = 1.0 + ax * bx + ay * by + az * bz + bx * cx + by * cy + bz * cz + cx * ax + cy * ay + cz * az
+            total += 2.0 * math.atan2(trip, den)
+    return total
+
+
+@njit(**KERNEL_FMA)
+def _moments_to_corners(acc, base, scale, out, c0, stride):
+    """out[c0 + stride k] (+)= scale x the hat B_k's integral from the moments acc[base + ...]."""
+    m0 = acc[base]
+    mu = acc[base + stride]
+    mv = acc[base + 2 * stride]
+    muv = acc[base + 3 * stride]
+    out[c0] += scale * (m0 - mu - mv + muv)
+    out[c0 + 1] += scale * (mu - muv)
+    out[c0 + 2] += scale * muv
+    out[c0 + 3] += scale * (mv - muv)
+
+
+@njit(**KERNEL_FMA, parallel=True)
+def _values_kernel(points, coef, quads, tol, psi_scale, threads, phi_out, psi_out, on_out):
+    """phi_out (N,V), psi_out (N,4Q) and on_out (N,) for unit-frame ``points`` (N,3)."""
+    n = points.shape[0]
+    nq = coef.shape[0]
+    nworkers = max(1, min(n, threads))
+    gx = _GX
+    gw = _GW
+    rmin = 1e-3 * tol if tol > 0.0 else 1e-16
+    for worker in prange(nworkers):
+        stack = np.empty((_STACK, 3))
+        acc = np.empty(8)
+        lc = np.empty(24)
+        four = np.empty(4)
+        on_q = np.empty(_MAX_ON, dtype=np.int64)
+        on_uv = np.empty((_MAX_ON, 2))
+        for p in range(worker * n // nworkers, (worker + 1) * n // nworkers):
+            ex, ey, ez = points[p, 0], points[p, 1], points[p, 2]
+            phi = phi_out[p]
+            psi = psi_out[p]
+            phi[:] = 0.0
+            n_on = 0
+            for q in range(nq):
+                cf = coef[q]
+                acc[:] = 0.0
+                hit, uc, vc = _pair(cf, ex, ey, ez, tol, 0.0, False, gx, gw, stack, acc, lc)
+                if hit:
+                    # again with eta at the foot, itself the reference: e0 = 0 exactly
+                    u, v = _foot(cf, uc, vc, tol)
+                    fx, fy, fz = _point(cf, u, v)
+                    _local(cf, fx, fy, fz, u, v, lc)
+                    lc[0] = lc[1] = lc[2] = 0.0
+                    acc[:] = 0.0
+                    _integrate(lc, u, v, tol, rmin, False, gx, gw, stack, acc)
+                    if n_on < _MAX_ON:
+                        on_q[n_on] = q
+                        on_uv[n_on, 0] = u
+                        on_uv[n_on, 1] = v
+                        n_on += 1
+                four[:] = 0.0
+                _moments_to_corners(acc, 0, INV4PI, four, 0, 1)
+                for k in range(4):
+                    phi[quads[q, k]] += four[k]
+                for k in range(4):
+                    psi[4 * q + k] = 0.0
+                _moments_to_corners(acc, 4, INV4PI * psi_scale, psi, 4 * q, 1)
+            on_out[p] = n_on > 0
+            if n_on > 0:
+                # the inside limit: the jump B_k S_q / 4pi along -sum of the unit normals
+                dx = dy = dz = 0.0
+                for i in range(n_on):
+                    nx, ny, nz = _normal(coef[on_q[i]], on_uv[i, 0], on_uv[i, 1])
+                    nx, ny, nz, _ = _unit(nx, ny, nz)
+                    dx += nx
+                    dy += ny
+                    dz += nz
+                ax, ay, az, _ = _unit(dx, dy, dz)
+                for i in range(n_on):
+                    q = on_q[i]
+                    u, v = on_uv[i, 0], on_uv[i, 1]
+                    s = _sector_angle(coef[q], u, v, ax, ay, az) * INV4PI
+                    phi[quads[q, 0]] += s * (1.0 - u) * (1.0 - v)
+                    phi[quads[q, 1]] += s * u * (1.0 - v)
+                    phi[quads[q, 2]] += s * u * v
+                    phi[quads[q, 3]] += s * (1.0 - u) * v
+
+
+@njit(**KERNEL_FMA, parallel=True)
+def _gradients_kernel(points, coef, quads, tol, phi_scale, psi_scale, threads, dphi_out, dpsi_out):
+    """dphi_out (N,V,3), dpsi_out (N,4Q,3) for unit-frame ``points``; NaN rows for points on a quad."""
+    n = points.shape[0]
+    nq = coef.shape[0]
+    nworkers = max(1, min(n, threads))
+    gx = _GX
+    gw = _GW
+    for worker in prange(nworkers):
+        stack = np.empty((_STACK, 3))
+        acc = np.empty(24)
+        lc = np.empty(24)
+        four = np.empty(4)
+        for p in range(worker * n // nworkers, (worker + 1) * n // nworkers):
+            ex, ey, ez = points[p, 0], points[p, 1], points[p, 2]
+            dphi = dphi_out[p]
+            dpsi = dpsi_out[p]
+            dphi[:, :] = 0.0
+            on = False
+            for q in range(nq):
+                cf = coef[q]
+                acc[:] = 0.0
+                hit, _, _ = _pair(cf, ex, ey, ez, tol, 0.0, True, gx, gw, stack, acc, lc)
+                on |= hit
+                for c in range(3):
+                    four[:] = 0.0
+                    _moments_to_corners(acc, c, INV4PI * phi_scale, four, 0, 3)
+                    for k in range(4):
+                        dphi[quads[q, k], c] += four[k]
+                    four[:] = 0.0
+                    _moments_to_corners(acc, 12 + c, INV4PI * psi_scale, four, 0, 3)
+                    for k in range(4):
+                        dpsi[4 * q + k, c] = four[k]
+            if on:
+                dphi[:, :] = np.nan
+                dpsi[:, :] = np.nan
+
+
+# ---------------------------------------------------------------- the functions
+
+
+def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, geometry=None):
+    """The quads' part of the Green Coordinates of ``points`` (N,3).
+
+    Returns ``phi`` (N,V) (each quad corner's phi_{q,k} added into column quads[q,k]),
+    ``psi`` (N,4Q) (column 4q+k = psi_{q,k}, in the caller's units: 1/length) and ``on``
+    (N,) bool: the point lies within ``surface_tol`` x the unit diagonal of a quad (to
+    within a factor 2); its row is the limit from the inside (module docstring).
+
+    A closed all-quad cage reproduces ``eta = phi @ vertices + psi @ N`` with
+    ``N = corner_normals(vertices, quads).reshape(-1, 3)``, and ``phi.sum(1) == 1``,
+    inside and in the ``on`` rows. A mixed cage adds the triangles' part
+    (:func:`gcdeform.kernels.green3d.green_coordinates_3d`): nothing here assumes the
+    quads are closed.
+    """
+    g = geometry if geometry is not None else QuadGeometry(vertices, quads)
+    pts = g.to_unit(as_points(points, 3))
+    n = pts.shape[0]
+    phi = np.empty((n, g.vertices.shape[0]))
+    psi = np.empty((n, 4 * g.quads.shape[0]))
+    on = np.zeros(n, dtype=np.bool_)
+    tol = surface_tol * g.unit_diagonal
+    _values_kernel(pts, g.coef, g.quads, tol, 1.0 / g.scale, worker_count(), phi, psi, on)
+    return phi, psi, on
+
+
+def bilinear_gradients(points, vertices, quads, *, geometry=None):
+    """grad_eta of :func:`bilinear_coordinates`: ``dphi`` (N,V,3), ``dpsi`` (N,4Q,3), caller's units.
+
+    For points strictly off the quads; the rows of a point on a quad are NaN.
+    """
+    g = geometry if geometry is not None else QuadGeometry(vertices, quads)
+    pts = g.to_unit(as_points(points, 3))
+    n = pts.shape[0]
+    dphi = np.empty((n, g.vertices.shape[0], 3))
+    dpsi = np.empty((n, 4 * g.quads.shape[0], 3))
+    tol = SURFACE_TOL * g.unit_diagonal
+    _gradients_kernel(pts, g.coef, g.quads, tol, 1.0 / g.scale, 1.0 / g.scale**2, worker_count(), dphi, dpsi)
+    return dphi, dpsi
