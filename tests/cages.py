@@ -89,3 +89,84 @@ def central_difference(fn, x, h):
         d[c] = h
         cols.append((fn(x + d) - fn(x - d)) / (2 * h))
     return np.stack(cols, axis=-1)
+
+
+# --- quad cages (bilinear Green Coordinates) ----------------------------------------------------
+
+
+def quad_signed_volume(v, quads):
+    """Signed volume of a closed quad cage, each quad split along a diagonal (outward > 0)."""
+    tris = np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    return gcdeform.cage.signed_volume(v, tris)
+
+
+def twisted_cube(degrees=35.0):
+    """The unit cube as 6 quads, its top face turned about its centre: 4 non-planar side quads."""
+    v, q = gcdeform.unit_cube(quads=True)
+    v = v.copy()
+    a = np.radians(degrees)
+    c, s = np.cos(a), np.sin(a)
+    top = v[4:] - [0.5, 0.5, 0.0]
+    v[4:, 0] = 0.5 + c * top[:, 0] - s * top[:, 1]
+    v[4:, 1] = 0.5 + s * top[:, 0] + c * top[:, 1]
+    return v, q
+
+
+def subdivided_cube(n):
+    """The cube [-1,1]^3 with each face an n x n grid of quads, outward: (V,3), (6 n^2, 4)."""
+    t = np.linspace(-1.0, 1.0, n + 1)
+    verts, quads, index = [], [], {}
+
+    def vid(p):
+        key = tuple(np.round(p, 9))
+        if key not in index:
+            index[key] = len(verts)
+            verts.append(p)
+        return index[key]
+
+    for axis in range(3):
+        for side in (-1.0, 1.0):
+            i1, i2 = [a for a in range(3) if a != axis]
+            for a in range(n):
+                for b in range(n):
+                    corners = []
+                    for da, db in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                        p = np.zeros(3)
+                        p[axis] = side
+                        p[i1], p[i2] = t[a + da], t[b + db]
+                        corners.append(vid(p))
+                    quads.append(corners)
+    v, q = np.array(verts), np.array(quads, dtype=np.int64)
+    a, b, d = v[q[:, 0]], v[q[:, 1]], v[q[:, 3]]
+    out = np.einsum("ij,ij->i", np.cross(b - a, d - a), a) < 0
+    q[out] = q[out][:, ::-1]
+    return v, q
+
+
+def star_quad_cage(seed, n=4, spread=0.35):
+    """A star-shaped quad cage: the subdivided cube on the sphere, random radii in [1-spread, 1+spread/2]."""
+    rng = np.random.default_rng(seed)
+    v, q = subdivided_cube(n)
+    v = v / np.linalg.norm(v, axis=1, keepdims=True)
+    return v * rng.uniform(1.0 - spread, 1.0 + 0.5 * spread, len(v))[:, None], q
+
+
+def mixed_cage(seed, n=2, split=3, jitter=0.05):
+    """A perturbed subdivided cube with ``split`` of its quads cut into two triangles each:
+    (V,3), quads (6 n^2 - split, 4), triangles (2 split, 3)."""
+    rng = np.random.default_rng(seed)
+    v, q = subdivided_cube(n)
+    v = v + rng.uniform(-jitter, jitter, v.shape)
+    cut = rng.choice(len(q), split, replace=False)
+    keep = np.setdiff1d(np.arange(len(q)), cut)
+    tris = np.vstack([q[cut][:, [0, 1, 2]], q[cut][:, [0, 2, 3]]])
+    return v, q[keep], tris
+
+
+def mirror_pulled_cube(lift=0.3):
+    """The unit cube as 6 quads with the top edge at y = 0 lifted: symmetric under x -> 1 - x,
+    two side quads non-planar. Returns v, quads and the vertex permutation of the mirror."""
+    v, q = gcdeform.unit_cube(quads=True)
+    v = v.copy()
+    v[[4, 5], 2] += lift
+    return v, q, np.array([1, 0, 3, 2, 5, 4, 7, 6])

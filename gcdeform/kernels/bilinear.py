@@ -341,12 +341,10 @@ def _nearest(cf, ex, ey, ez):
 def _local(cf, ex, ey, ez, ur, vr, lc):
     """lc = the pair's tables about (ur, vr): R = e0 + A du + B dv + C du dv, N alike, du = u - ur.
 
-    e0 = x(ur, vr) - eta is the one difference of absolute coordinates; every other
-    length is computed from du, dv, exact for dyadic cell corners and (ur, vr): near
-    eta, R keeps its relative precision however close eta is to the quad.
+    Every length but e0 = x(ur, vr) - eta (set by :func:`_offset`) is computed from du,
+    dv, exact for dyadic cell corners and (ur, vr): near eta, R keeps its relative
+    precision however close eta is to the quad.
     """
-    px, py, pz = _point(cf, ur, vr)
-    lc[0], lc[1], lc[2] = px - ex, py - ey, pz - ez
     for o in (0, 12):
         for c in range(3):
             lc[o + 3 + c] = cf[o + 3 + c] + vr * cf[o + 9 + c]
@@ -354,6 +352,47 @@ def _local(cf, ex, ey, ez, ur, vr, lc):
             lc[o + 9 + c] = cf[o + 9 + c]
     nx, ny, nz = _normal(cf, ur, vr)
     lc[12], lc[13], lc[14] = nx, ny, nz
+
+
+@njit(**KERNEL, inline="always")
+def _two_product(a, b):
+    """a b = p + e exactly (Dekker; compiled without contraction, which would break the split)."""
+    p = a * b
+    c = 134217729.0 * a
+    ah = c - (c - a)
+    al = a - ah
+    c = 134217729.0 * b
+    bh = c - (c - b)
+    bl = b - bh
+    e = ((ah * bh - p) + ah * bl + al * bh) + al * bl
+    return p, e
+
+
+@njit(**KERNEL)
+def _offset(corners, ex, ey, ez, ur, vr, lc):
+    """lc[0:3] = e0 = x(ur, vr) - eta = sum_k B_k(ur, vr) e_k from the corner offsets
+    e_k = p_k - eta (rounded as the triangle kernel rounds them), the products exact
+    (B_k has 52 bits: ur, vr on a 2^-26 grid) and summed with their errors.
+
+    Every quad (and triangle) at a shared corner or edge then integrates for the same
+    point: an inconsistency of one rounding, 1e-17, would cost 1e-17 / distance.
+    """
+    b0 = (1.0 - ur) * (1.0 - vr)
+    b1 = ur * (1.0 - vr)
+    b2 = ur * vr
+    b3 = (1.0 - ur) * vr
+    for c in range(3):
+        e = ex if c == 0 else (ey if c == 1 else ez)
+        hi = 0.0
+        lo = 0.0
+        for k in range(4):
+            bk = b0 if k == 0 else (b1 if k == 1 else (b2 if k == 2 else b3))
+            p, err = _two_product(bk, corners[k, c] - e)
+            t = hi + p  # two-sum of hi and p
+            z = t - hi
+            lo += (hi - (t - z)) + (p - z) + err
+            hi = t
+        lc[c] = hi + lo
 
 
 @njit(**KERNEL_FMA)
@@ -418,10 +457,12 @@ def _integrate(lc, ur, vr, tol, rmin, gradient, gx, gw, stack, acc):
 
 #: the grid (ur, vr) is rounded to: cell corners (multiples of 2^-53 at most) less it stay exact
 _REF_GRID = 2.0**26
+#: (ur, vr) this close to the border is put on it (the same reference for the quads there)
+_REF_SNAP = 2.0**-16
 
 
 @njit(**KERNEL_FMA)
-def _pair(cf, ex, ey, ez, tol, rmin, gradient, gx, gw, stack, acc, lc):
+def _pair(cf, corners, ex, ey, ez, tol, rmin, gradient, gx, gw, stack, acc, lc):
     """One point and quad: the reference (ur, vr) (the nearest point where eta is near), then
     :func:`_integrate`. Returns its (hit, u, v)."""
     # far from the quad (its centre farther than 3 radii) the corner (0, 0) serves as reference
@@ -436,7 +477,10 @@ def _pair(cf, ex, ey, ez, tol, rmin, gradient, gx, gw, stack, acc, lc):
         u, v = _nearest(cf, ex, ey, ez)
         ur = math.floor(u * _REF_GRID + 0.5) / _REF_GRID
         vr = math.floor(v * _REF_GRID + 0.5) / _REF_GRID
+        ur = 0.0 if ur < _REF_SNAP else (1.0 if ur > 1.0 - _REF_SNAP else ur)
+        vr = 0.0 if vr < _REF_SNAP else (1.0 if vr > 1.0 - _REF_SNAP else vr)
     _local(cf, ex, ey, ez, ur, vr, lc)
+    _offset(corners, ex, ey, ez, ur, vr, lc)
     return _integrate(lc, ur, vr, tol, rmin, gradient, gx, gw, stack, acc)
 
 
@@ -508,7 +552,7 @@ def _moments_to_corners(acc, base, scale, out, c0, stride):
 
 
 @njit(**KERNEL_FMA, parallel=True)
-def _values_kernel(points, coef, quads, tol, psi_scale, threads, phi_out, psi_out, on_out):
+def _values_kernel(points, coef, corners, quads, tol, psi_scale, threads, phi_out, psi_out, on_out):
     """phi_out (N,V), psi_out (N,4Q) and on_out (N,) for unit-frame ``points`` (N,3)."""
     n = points.shape[0]
     nq = coef.shape[0]
@@ -532,7 +576,7 @@ def _values_kernel(points, coef, quads, tol, psi_scale, threads, phi_out, psi_ou
             for q in range(nq):
                 cf = coef[q]
                 acc[:] = 0.0
-                hit, uc, vc = _pair(cf, ex, ey, ez, tol, 0.0, False, gx, gw, stack, acc, lc)
+                hit, uc, vc = _pair(cf, corners[q], ex, ey, ez, tol, 0.0, False, gx, gw, stack, acc, lc)
                 if hit:
                     # again with eta at the foot, itself the reference: e0 = 0 exactly
                     u, v = _foot(cf, uc, vc, tol)
@@ -575,7 +619,7 @@ def _values_kernel(points, coef, quads, tol, psi_scale, threads, phi_out, psi_ou
 
 
 @njit(**KERNEL_FMA, parallel=True)
-def _gradients_kernel(points, coef, quads, tol, phi_scale, psi_scale, threads, dphi_out, dpsi_out):
+def _gradients_kernel(points, coef, corners, quads, tol, phi_scale, psi_scale, threads, dphi_out, dpsi_out):
     """dphi_out (N,V,3), dpsi_out (N,4Q,3) for unit-frame ``points``; NaN rows for points on a quad."""
     n = points.shape[0]
     nq = coef.shape[0]
@@ -596,7 +640,7 @@ def _gradients_kernel(points, coef, quads, tol, phi_scale, psi_scale, threads, d
             for q in range(nq):
                 cf = coef[q]
                 acc[:] = 0.0
-                hit, _, _ = _pair(cf, ex, ey, ez, tol, 0.0, True, gx, gw, stack, acc, lc)
+                hit, _, _ = _pair(cf, corners[q], ex, ey, ez, tol, 0.0, True, gx, gw, stack, acc, lc)
                 on |= hit
                 for c in range(3):
                     four[:] = 0.0
@@ -636,7 +680,7 @@ def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, ge
     psi = np.empty((n, 4 * g.quads.shape[0]))
     on = np.zeros(n, dtype=np.bool_)
     tol = surface_tol * g.unit_diagonal
-    _values_kernel(pts, g.coef, g.quads, tol, 1.0 / g.scale, worker_count(), phi, psi, on)
+    _values_kernel(pts, g.coef, g.corners, g.quads, tol, 1.0 / g.scale, worker_count(), phi, psi, on)
     return phi, psi, on
 
 
@@ -651,5 +695,5 @@ def bilinear_gradients(points, vertices, quads, *, geometry=None):
     dphi = np.empty((n, g.vertices.shape[0], 3))
     dpsi = np.empty((n, 4 * g.quads.shape[0], 3))
     tol = SURFACE_TOL * g.unit_diagonal
-    _gradients_kernel(pts, g.coef, g.quads, tol, 1.0 / g.scale, 1.0 / g.scale**2, worker_count(), dphi, dpsi)
+    _gradients_kernel(pts, g.coef, g.corners, g.quads, tol, 1.0 / g.scale, 1.0 / g.scale**2, worker_count(), dphi, dpsi)
     return dphi, dpsi
