@@ -36,6 +36,11 @@ log scales and quaternions), polar_rotation, and rotate_sh of degree-3 f_rest
 
 2D: 100,000 points inside a 256-edge polygon, pairs (points x edges) per second.
 
+Bilinear: the quad kernel (gcdeform.kernels.bilinear) at its full accuracy
+(reproduction 1e-10 x diag): 100,000 points inside a star-shaped 96-quad cage,
+and the hard case, 10,000 points 1e-3 x diag inside the faces of a 6-quad
+twisted cube; M point-quad pairs per second, end to end, after a warm-up call.
+
 CLI: ``gcdeform --help``, an end-to-end bind of 2,000 points with a 100-face
 cage in a fresh process (JIT cache warm), and ``apply`` of 100 poses to a
 100,000-point bind against the time to read its coordinates once.
@@ -300,6 +305,64 @@ def bench_2d():
     print(f"bind 2D: {BIND_POINTS} points x 256 edges: {BIND_POINTS * 256 / t / 1e6:.1f} M pairs/s ({t:.3f} s)")
 
 
+def _star_quads(seed=0, n=4, spread=0.35):
+    """A star-shaped cage of 6 n^2 quads: the subdivided cube on the sphere, random radii."""
+    t = np.linspace(-1.0, 1.0, n + 1)
+    index, verts, quads = {}, [], []
+    for axis in range(3):
+        for side in (-1.0, 1.0):
+            i1, i2 = [a for a in range(3) if a != axis]
+            for a in range(n):
+                for b in range(n):
+                    ids = []
+                    for da, db in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                        p = np.zeros(3)
+                        p[axis], p[i1], p[i2] = side, t[a + da], t[b + db]
+                        ids.append(index.setdefault(tuple(np.round(p, 9)), len(index)))
+                        if ids[-1] == len(verts):
+                            verts.append(p)
+                    quads.append(ids if side > 0 else ids[::-1])
+    v, q = np.array(verts), np.array(quads, dtype=np.int64)
+    a, b, d = v[q[:, 0]], v[q[:, 1]], v[q[:, 3]]
+    flip = np.einsum("ij,ij->i", np.cross(b - a, d - a), a) < 0
+    q[flip] = q[flip][:, ::-1]
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return v * np.random.default_rng(seed).uniform(1.0 - spread, 1.0 + 0.5 * spread, len(v))[:, None], q
+
+
+def bench_bilinear():
+    from gcdeform.kernels import bilinear
+
+    cores = numba.get_num_threads()
+    v, q = _star_quads()
+    x = ball_points(np.random.default_rng(0), BIND_POINTS, 0.5)
+    run = partial(bilinear.bilinear_coordinates, x, v, q)
+    run(), run()  # warm-up: compiles (or loads the cache) and sizes numba's thread pool
+    t = best_time(run)
+    pairs = len(x) * len(q)
+    print(f"bilinear: {len(x)} points x {len(q)} quads (star), {cores} cores: {pairs / t / 1e6:.2f} M pairs/s "
+          f"({t:.3f} s; floor 3)")
+    # the hard case: a twisted cube (large quads) and points 1e-3 x diag inside its faces
+    v, q = gcdeform.unit_cube(quads=True)
+    v = v.copy()
+    c, s = np.cos(np.radians(35.0)), np.sin(np.radians(35.0))
+    top = v[4:, :2] - 0.5
+    v[4:, 0], v[4:, 1] = 0.5 + c * top[:, 0] - s * top[:, 1], 0.5 + s * top[:, 0] + c * top[:, 1]
+    g = bilinear.QuadGeometry(v, q)
+    rng = np.random.default_rng(1)
+    n = 10_000
+    qi, u, w = rng.integers(len(q), size=n), rng.uniform(0.05, 0.95, n), rng.uniform(0.05, 0.95, n)
+    hats = np.stack([(1 - u) * (1 - w), u * (1 - w), u * w, (1 - u) * w], axis=1)
+    corners, normals = v[q[qi]], bilinear.corner_normals(v, q)[qi]
+    nrm = np.einsum("nk,nkj->nj", hats, normals)
+    x = np.einsum("nk,nkj->nj", hats, corners) - 1e-3 * np.sqrt(3.0) * nrm / np.linalg.norm(nrm, axis=1)[:, None]
+    run = partial(bilinear.bilinear_coordinates, x, v, q, geometry=g)
+    run()
+    t = best_time(run)
+    print(f"bilinear: {n} points 1e-3 x diag inside the faces of a 6-quad twisted cube: "
+          f"{n * len(q) / t / 1e6:.2f} M pairs/s ({t:.3f} s)")
+
+
 def bench_check():
     """check_cage, self-intersection test included, on the issue's cage -- a cylinder of
     two 10,000-vertex rings whose caps are fans of slivers across the whole cap
@@ -450,6 +513,7 @@ def main():
     bench_metrics()
     bench_splats()
     bench_2d()
+    bench_bilinear()
     bench_deform()
     bench_apply()
     bench_normals()

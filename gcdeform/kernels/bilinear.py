@@ -58,6 +58,7 @@ from ..cage import UnitFrame, as_points, vector_norm
 from ..constants import INV4PI, SURFACE_TOL
 from ..errors import CageError
 from .jit import KERNEL, KERNEL_FMA, worker_count
+from .simdmath import prefer_512bit_vectors
 
 #: target of the order rule (absolute, unit frame): the estimated quadrature error of a cell
 QUAD_TOL = 1e-15
@@ -83,6 +84,21 @@ def _gauss_tables(nmax):
 
 
 _GX, _GW = _gauss_tables(MAX_ORDER)
+
+
+def _tensor_tables(nmax):
+    """The n x n tensor rules flattened: (u, v, weight) of node k < n^2 in row n."""
+    tu = np.zeros((nmax + 1, nmax * nmax))
+    tv = np.zeros((nmax + 1, nmax * nmax))
+    tw = np.zeros((nmax + 1, nmax * nmax))
+    for n in range(1, nmax + 1):
+        tu[n, :n * n] = np.repeat(_GX[n, :n], n)
+        tv[n, :n * n] = np.tile(_GX[n, :n], n)
+        tw[n, :n * n] = np.repeat(_GW[n, :n], n) * np.tile(_GW[n, :n], n)
+    return tu, tv, tw
+
+
+_TU, _TV, _TW = _tensor_tables(MAX_ORDER)
 
 
 def as_quads(vertices, quads):
@@ -181,6 +197,11 @@ class QuadGeometry(UnitFrame):
         na, nb, nc, nd = (self.normals[:, k] for k in range(4))
         self.coef = np.ascontiguousarray(np.concatenate(
             [a, b - a, d - a, a - b + c - d, na, nb - na, nd - na, na - nb + nc - nd], axis=1))
+        # the whole square as the first cell: centre x(1/2, 1/2), radius, |N| there
+        centre = 0.25 * (a + b + c + d)
+        radius = np.linalg.norm(self.corners - centre[:, None], axis=2).max(axis=1)
+        self.roots = np.ascontiguousarray(np.column_stack(
+            [centre, radius, np.linalg.norm(0.25 * (na + nb + nc + nd), axis=1)]))
 
 
 # ---------------------------------------------------------------- the compiled stages
@@ -205,62 +226,51 @@ def _normal(cf, u, v):
 
 
 @njit(**_FAST)
-def _cell_values(cf, ur, vr, u0, v0, h, n, gx, gw, acc):
+def _cell_values(cf, ur, vr, u0, v0, h, n, tu, tv, tw, acc):
     """acc[0:4] += phi moments (1, u, v, uv), acc[4:8] += psi moments of the n x n rule on the cell.
 
-    cf: the local tables of the pair (:func:`_local`), u0, v0 the cell's corner less (ur, vr).
+    cf: the local tables of the pair (:func:`_local`), u0, v0 the cell's corner less (ur, vr);
+    tu, tv, tw: the flattened tensor rule (one loop over the n^2 nodes, which vectorizes).
     """
+    prefer_512bit_vectors()
+    e0x, e0y, e0z, ax, ay, az = cf[0], cf[1], cf[2], cf[3], cf[4], cf[5]
+    bx, by, bz, cx, cy, cz = cf[6], cf[7], cf[8], cf[9], cf[10], cf[11]
+    n0x, n0y, n0z, nax, nay, naz = cf[12], cf[13], cf[14], cf[15], cf[16], cf[17]
+    nbx, nby, nbz = cf[18], cf[19], cf[20]
     m0 = mu = mv = muv = 0.0
     s0 = su = sv = suv = 0.0
-    for i in range(n):
-        du = u0 + h * gx[i]
+    for k in range(n * n):
+        du = u0 + h * tu[k]
+        dv = v0 + h * tv[k]
+        dd = du * dv
+        rx = e0x + du * ax + dv * bx + dd * cx
+        ry = e0y + du * ay + dv * by + dd * cy
+        rz = e0z + du * az + dv * bz + dd * cz
+        nx = n0x + du * nax + dv * nbx  # N = x_u x x_v has no uv term
+        ny = n0y + du * nay + dv * nby
+        nz = n0z + du * naz + dv * nbz
+        inv = 1.0 / math.sqrt(rx * rx + ry * ry + rz * rz)
+        w = tw[k] * inv
+        kp = (rx * nx + ry * ny + rz * nz) * inv * inv * w
         u = ur + du
-        wi = h * h * gw[i]
-        ax = cf[0] + du * cf[3]
-        ay = cf[1] + du * cf[4]
-        az = cf[2] + du * cf[5]
-        bx = cf[6] + du * cf[9]
-        by = cf[7] + du * cf[10]
-        bz = cf[8] + du * cf[11]
-        nax = cf[12] + du * cf[15]
-        nay = cf[13] + du * cf[16]
-        naz = cf[14] + du * cf[17]
-        nbx = cf[18] + du * cf[21]
-        nby = cf[19] + du * cf[22]
-        nbz = cf[20] + du * cf[23]
-        r0 = r1 = t0 = t1 = 0.0
-        for j in range(n):
-            dv = v0 + h * gx[j]
-            v = vr + dv
-            rx = ax + dv * bx
-            ry = ay + dv * by
-            rz = az + dv * bz
-            nx = nax + dv * nbx
-            ny = nay + dv * nby
-            nz = naz + dv * nbz
-            inv = 1.0 / math.sqrt(rx * rx + ry * ry + rz * rz)
-            w = gw[j] * inv
-            kp = (rx * nx + ry * ny + rz * nz) * inv * inv * w
-            r0 += kp
-            r1 += kp * v
-            t0 += w
-            t1 += w * v
-        m0 += wi * r0
-        mu += wi * u * r0
-        mv += wi * r1
-        muv += wi * u * r1
-        s0 += wi * t0
-        su += wi * u * t0
-        sv += wi * t1
-        suv += wi * u * t1
-    acc[0] += m0
-    acc[1] += mu
-    acc[2] += mv
-    acc[3] += muv
-    acc[4] += s0
-    acc[5] += su
-    acc[6] += sv
-    acc[7] += suv
+        v = vr + dv
+        m0 += kp
+        mu += kp * u
+        mv += kp * v
+        muv += kp * u * v
+        s0 += w
+        su += w * u
+        sv += w * v
+        suv += w * u * v
+    hh = h * h
+    acc[0] += hh * m0
+    acc[1] += hh * mu
+    acc[2] += hh * mv
+    acc[3] += hh * muv
+    acc[4] += hh * s0
+    acc[5] += hh * su
+    acc[6] += hh * sv
+    acc[7] += hh * suv
 
 
 @njit(**_FAST)
@@ -395,19 +405,30 @@ def _offset(corners, ex, ey, ez, ur, vr, lc):
         lc[c] = hi + lo
 
 
+#: _integrate's outcomes
+_DONE, _ON, _NEAR = 0, 1, 2
+
+
 @njit(**KERNEL_FMA)
-def _integrate(lc, ur, vr, tol, rmin, gradient, gx, gw, stack, acc):
+def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc):
     """Adaptive quadrature of one quad for one point into acc (module docstring); lc: :func:`_local`.
 
-    rmin > 0: eta lies on the quad (its foot); cells of radius below rmin are left out.
-    rmin == 0: a cell of radius <= tol within r + tol of eta stops the work and its centre
-    (u, v) is returned with True (the point is on the quad); else returns False.
+    Returns (outcome, u, v):
+
+    - rnear > 0: a cell smaller than rnear (eta is near the quad) stops the work: _NEAR
+      (the caller starts again about a reference near eta);
+    - rmin > 0: eta lies on the quad (its foot); cells of radius below rmin are left out;
+    - else a cell of radius <= tol within r + tol of eta stops the work and its centre
+      (u, v) is returned with _ON (the point is on the quad).
+
+    ``root`` (cx, cy, cz, r, |N_c|) is the whole square's centre x(1/2, 1/2) - eta, radius
+    and normal, or r < 0 to compute them.
     """
     stack[0, 0] = 0.0
     stack[0, 1] = 0.0
     stack[0, 2] = 1.0
     top = 1
-    log_tol = math.log(QUAD_TOL)
+    first = root[3] >= 0.0
     while top > 0:
         top -= 1
         u0 = stack[top, 0] - ur  # exact: dyadic corners, and (ur, vr) on a dyadic grid
@@ -415,32 +436,45 @@ def _integrate(lc, ur, vr, tol, rmin, gradient, gx, gw, stack, acc):
         h = stack[top, 2]
         uc = u0 + 0.5 * h
         vc = v0 + 0.5 * h
-        cx, cy, cz = _point(lc, uc, vc)
-        r2 = 0.0
-        for k in range(4):
-            px, py, pz = _point(lc, u0 + h * (k & 1), v0 + h * (k >> 1))
-            r2 = max(r2, (px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2)
-        r = math.sqrt(r2)
+        if first:
+            first = False
+            cx, cy, cz, r, nc = root[0], root[1], root[2], root[3], root[4]
+        else:
+            cx, cy, cz = _point(lc, uc, vc)
+            r2 = 0.0
+            for k in range(4):
+                px, py, pz = _point(lc, u0 + h * (k & 1), v0 + h * (k >> 1))
+                r2 = max(r2, (px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2)
+            r = math.sqrt(r2)
+            nx, ny, nz = _normal(lc, uc, vc)
+            nc = math.sqrt(nx * nx + ny * ny + nz * nz)
         d = math.sqrt(cx * cx + cy * cy + cz * cz)
+        if r < rnear:
+            return _NEAR, 0.0, 0.0
         if rmin == 0.0 and r <= tol and d <= r + tol:
-            return True, uc + ur, vc + vr
+            return _ON, uc + ur, vc + vr
         n = MAX_ORDER + 1
         if d > 2.0 * r + tol and r > 0.0:
+            # the smallest n with rho^(2n) >= est / QUAD_TOL (no logs: a few products)
             low = d - r
-            nx, ny, nz = _normal(lc, uc, vc)
-            est = math.sqrt(nx * nx + ny * ny + nz * nz) * h * h * INV4PI * (1.0 + low) / (low * low)
+            ratio = nc * h * h * (INV4PI / QUAD_TOL) * (1.0 + low) / (low * low)
             if gradient:
-                est /= low
+                ratio /= low
             delta = d / r - 1.0
             rho = 1.0 + delta + math.sqrt(delta * (2.0 + delta))
-            n = max(1, int(math.ceil((math.log(max(est, 1e-300)) - log_tol) / (2.0 * math.log(rho)))))
+            rho2 = rho * rho
+            n = 1
+            power = rho2
+            while power < ratio and n <= MAX_ORDER:
+                power *= rho2
+                n += 1
         elif r == 0.0:
             continue  # a degenerate (zero-size) cell
         if n <= MAX_ORDER:
             if gradient:
-                _cell_gradients(lc, ur, vr, u0, v0, h, n, gx[n], gw[n], acc)
+                _cell_gradients(lc, ur, vr, u0, v0, h, n, _GX[n], _GW[n], acc)
             else:
-                _cell_values(lc, ur, vr, u0, v0, h, n, gx[n], gw[n], acc)
+                _cell_values(lc, ur, vr, u0, v0, h, n, _TU[n], _TV[n], _TW[n], acc)
         elif rmin > 0.0 and r < rmin:
             continue  # a weakly singular cell at the foot: O(r)
         elif top + 4 > stack.shape[0] or h < 1e-16:
@@ -452,7 +486,7 @@ def _integrate(lc, ur, vr, tol, rmin, gradient, gx, gw, stack, acc):
                 stack[top, 1] = v0 + vr + hh * (k >> 1)
                 stack[top, 2] = hh
                 top += 1
-    return False, 0.0, 0.0
+    return _DONE, 0.0, 0.0
 
 
 #: the grid (ur, vr) is rounded to: cell corners (multiples of 2^-53 at most) less it stay exact
@@ -461,27 +495,32 @@ _REF_GRID = 2.0**26
 _REF_SNAP = 2.0**-16
 
 
+#: cells smaller than this (unit frame) mean eta is near the quad: integrate about its foot
+_R_NEAR = 2.0**-6
+
+
 @njit(**KERNEL_FMA)
-def _pair(cf, corners, ex, ey, ez, tol, rmin, gradient, gx, gw, stack, acc, lc):
-    """One point and quad: the reference (ur, vr) (the nearest point where eta is near), then
-    :func:`_integrate`. Returns its (hit, u, v)."""
-    # far from the quad (its centre farther than 3 radii) the corner (0, 0) serves as reference
-    cx, cy, cz = _point(cf, 0.5, 0.5)
-    r2 = 0.0
-    for k in range(4):
-        px, py, pz = _point(cf, 1.0 * (k & 1), 1.0 * (k >> 1))
-        r2 = max(r2, (px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2)
-    d2 = (cx - ex) ** 2 + (cy - ey) ** 2 + (cz - ez) ** 2
-    ur = vr = 0.0
-    if d2 <= 9.0 * r2:
-        u, v = _nearest(cf, ex, ey, ez)
-        ur = math.floor(u * _REF_GRID + 0.5) / _REF_GRID
-        vr = math.floor(v * _REF_GRID + 0.5) / _REF_GRID
-        ur = 0.0 if ur < _REF_SNAP else (1.0 if ur > 1.0 - _REF_SNAP else ur)
-        vr = 0.0 if vr < _REF_SNAP else (1.0 if vr > 1.0 - _REF_SNAP else vr)
+def _pair(cf, corners, root, ex, ey, ez, tol, gradient, stack, acc, lc, rt):
+    """One point and quad into acc: first about the corner a, and if eta turns out near the
+    quad, again about the reference (ur, vr) near its foot. Returns :func:`_integrate`'s."""
+    for i in range(24):
+        lc[i] = cf[i]
+    lc[0], lc[1], lc[2] = corners[0, 0] - ex, corners[0, 1] - ey, corners[0, 2] - ez
+    rt[0], rt[1], rt[2], rt[3], rt[4] = root[0] - ex, root[1] - ey, root[2] - ez, root[3], root[4]
+    out = _integrate(lc, 0.0, 0.0, tol, 0.0, _R_NEAR, gradient, rt, stack, acc)
+    if out[0] != _NEAR:
+        return out
+    for i in range(acc.shape[0]):
+        acc[i] = 0.0
+    u, v = _nearest(cf, ex, ey, ez)
+    ur = math.floor(u * _REF_GRID + 0.5) / _REF_GRID
+    vr = math.floor(v * _REF_GRID + 0.5) / _REF_GRID
+    ur = 0.0 if ur < _REF_SNAP else (1.0 if ur > 1.0 - _REF_SNAP else ur)
+    vr = 0.0 if vr < _REF_SNAP else (1.0 if vr > 1.0 - _REF_SNAP else vr)
     _local(cf, ex, ey, ez, ur, vr, lc)
     _offset(corners, ex, ey, ez, ur, vr, lc)
-    return _integrate(lc, ur, vr, tol, rmin, gradient, gx, gw, stack, acc)
+    rt[3] = -1.0
+    return _integrate(lc, ur, vr, tol, 0.0, 0.0, gradient, rt, stack, acc)
 
 
 @njit(**KERNEL_FMA)
@@ -552,18 +591,17 @@ def _moments_to_corners(acc, base, scale, out, c0, stride):
 
 
 @njit(**KERNEL_FMA, parallel=True)
-def _values_kernel(points, coef, corners, quads, tol, psi_scale, threads, phi_out, psi_out, on_out):
+def _values_kernel(points, coef, corners, roots, quads, tol, psi_scale, threads, phi_out, psi_out, on_out):
     """phi_out (N,V), psi_out (N,4Q) and on_out (N,) for unit-frame ``points`` (N,3)."""
     n = points.shape[0]
     nq = coef.shape[0]
     nworkers = max(1, min(n, threads))
-    gx = _GX
-    gw = _GW
     rmin = 1e-3 * tol if tol > 0.0 else 1e-16
     for worker in prange(nworkers):
         stack = np.empty((_STACK, 3))
         acc = np.empty(8)
         lc = np.empty(24)
+        rt = np.empty(5)
         four = np.empty(4)
         on_q = np.empty(_MAX_ON, dtype=np.int64)
         on_uv = np.empty((_MAX_ON, 2))
@@ -576,15 +614,16 @@ def _values_kernel(points, coef, corners, quads, tol, psi_scale, threads, phi_ou
             for q in range(nq):
                 cf = coef[q]
                 acc[:] = 0.0
-                hit, uc, vc = _pair(cf, corners[q], ex, ey, ez, tol, 0.0, False, gx, gw, stack, acc, lc)
-                if hit:
+                hit, uc, vc = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, False, stack, acc, lc, rt)
+                if hit == _ON:
                     # again with eta at the foot, itself the reference: e0 = 0 exactly
                     u, v = _foot(cf, uc, vc, tol)
                     fx, fy, fz = _point(cf, u, v)
                     _local(cf, fx, fy, fz, u, v, lc)
                     lc[0] = lc[1] = lc[2] = 0.0
                     acc[:] = 0.0
-                    _integrate(lc, u, v, tol, rmin, False, gx, gw, stack, acc)
+                    rt[3] = -1.0
+                    _integrate(lc, u, v, tol, rmin, 0.0, False, rt, stack, acc)
                     if n_on < _MAX_ON:
                         on_q[n_on] = q
                         on_uv[n_on, 0] = u
@@ -619,17 +658,16 @@ def _values_kernel(points, coef, corners, quads, tol, psi_scale, threads, phi_ou
 
 
 @njit(**KERNEL_FMA, parallel=True)
-def _gradients_kernel(points, coef, corners, quads, tol, phi_scale, psi_scale, threads, dphi_out, dpsi_out):
+def _gradients_kernel(points, coef, corners, roots, quads, tol, phi_scale, psi_scale, threads, dphi_out, dpsi_out):
     """dphi_out (N,V,3), dpsi_out (N,4Q,3) for unit-frame ``points``; NaN rows for points on a quad."""
     n = points.shape[0]
     nq = coef.shape[0]
     nworkers = max(1, min(n, threads))
-    gx = _GX
-    gw = _GW
     for worker in prange(nworkers):
         stack = np.empty((_STACK, 3))
         acc = np.empty(24)
         lc = np.empty(24)
+        rt = np.empty(5)
         four = np.empty(4)
         for p in range(worker * n // nworkers, (worker + 1) * n // nworkers):
             ex, ey, ez = points[p, 0], points[p, 1], points[p, 2]
@@ -640,8 +678,8 @@ def _gradients_kernel(points, coef, corners, quads, tol, phi_scale, psi_scale, t
             for q in range(nq):
                 cf = coef[q]
                 acc[:] = 0.0
-                hit, _, _ = _pair(cf, corners[q], ex, ey, ez, tol, 0.0, True, gx, gw, stack, acc, lc)
-                on |= hit
+                hit, _, _ = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, True, stack, acc, lc, rt)
+                on |= hit == _ON
                 for c in range(3):
                     four[:] = 0.0
                     _moments_to_corners(acc, c, INV4PI * phi_scale, four, 0, 3)
@@ -680,7 +718,7 @@ def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, ge
     psi = np.empty((n, 4 * g.quads.shape[0]))
     on = np.zeros(n, dtype=np.bool_)
     tol = surface_tol * g.unit_diagonal
-    _values_kernel(pts, g.coef, g.corners, g.quads, tol, 1.0 / g.scale, worker_count(), phi, psi, on)
+    _values_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, 1.0 / g.scale, worker_count(), phi, psi, on)
     return phi, psi, on
 
 
@@ -695,5 +733,6 @@ def bilinear_gradients(points, vertices, quads, *, geometry=None):
     dphi = np.empty((n, g.vertices.shape[0], 3))
     dpsi = np.empty((n, 4 * g.quads.shape[0], 3))
     tol = SURFACE_TOL * g.unit_diagonal
-    _gradients_kernel(pts, g.coef, g.corners, g.quads, tol, 1.0 / g.scale, 1.0 / g.scale**2, worker_count(), dphi, dpsi)
+    _gradients_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, 1.0 / g.scale, 1.0 / g.scale**2, worker_count(),
+                      dphi, dpsi)
     return dphi, dpsi
