@@ -30,7 +30,15 @@ cells of the unit square, per point and quad, from an explicit stack:
   d - r once more. An order above MAX_ORDER splits the cell instead.
 - Per node one 1/|R| serves phi and psi, and the four hats come from four moments
   (1, u, v, uv) of each integrand: B_a = 1 - u - v + uv, B_b = u - uv, B_c = uv,
-  B_d = v - uv.
+  B_d = v - uv. The n x n nodes of a cell are one flat loop, which LLVM vectorizes
+  (512-bit) with reassociated sums.
+- Precision near the surface: R = x(u, v) - eta is formed about a reference (ur, vr)
+  near eta's foot (Gauss-Newton; on a 2^-26 grid, snapped to the quad's border within
+  2^-16) as e0 + A du + B dv + C du dv, du = u - ur exact for dyadic cells, so R keeps
+  its relative precision at any distance; e0 = sum B_k(ur, vr) (p_k - eta) is summed
+  exactly from the corner offsets, so that quads (and the triangle kernel) sharing an
+  edge or corner integrate for the same point. Points whose cells stay above 2^-6
+  (unit frame) skip this and use the corner a as reference.
 
 On the surface: a cell of radius <= tol whose centre is within r + tol of eta marks
 the point as on the quad (tol = surface_tol x the unit diagonal). The cell centre,
@@ -61,7 +69,7 @@ from .jit import KERNEL, KERNEL_FMA, worker_count
 from .simdmath import prefer_512bit_vectors
 
 #: target of the order rule (absolute, unit frame): the estimated quadrature error of a cell
-QUAD_TOL = 1e-15
+QUAD_TOL = 1e-13
 #: the highest Gauss-Legendre order on a cell; beyond it the cell is split
 MAX_ORDER = 16
 #: the stack of cells per point and quad (the depth reaches ~55 for a point on the surface)
@@ -69,8 +77,10 @@ _STACK = 1024
 #: the most quads a point can be on (a vertex of that many quads)
 _MAX_ON = 32
 
-# full fastmath measured within the accuracy tests (module docstring of the tests)
-_FAST = dict(KERNEL, fastmath=True)
+#: the node loops: reassociation lets LLVM vectorize their sums (2.6x on the star cage, one
+#: thread); the accuracy table (reproduction, partition of unity) is the same as with
+#: contraction only. No nnan/ninf: nothing here may assume finite values.
+_FAST = dict(KERNEL, fastmath={"reassoc", "contract", "nsz", "arcp"})
 
 
 def _gauss_tables(nmax):
@@ -410,7 +420,7 @@ _DONE, _ON, _NEAR = 0, 1, 2
 
 
 @njit(**KERNEL_FMA)
-def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc):
+def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc, qtol):
     """Adaptive quadrature of one quad for one point into acc (module docstring); lc: :func:`_local`.
 
     Returns (outcome, u, v):
@@ -455,9 +465,9 @@ def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc):
             return _ON, uc + ur, vc + vr
         n = MAX_ORDER + 1
         if d > 2.0 * r + tol and r > 0.0:
-            # the smallest n with rho^(2n) >= est / QUAD_TOL (no logs: a few products)
+            # the smallest n with rho^(2n) >= est / qtol (no logs: a few products)
             low = d - r
-            ratio = nc * h * h * (INV4PI / QUAD_TOL) * (1.0 + low) / (low * low)
+            ratio = nc * h * h * (INV4PI / qtol) * (1.0 + low) / (low * low)
             if gradient:
                 ratio /= low
             delta = d / r - 1.0
@@ -500,14 +510,14 @@ _R_NEAR = 2.0**-6
 
 
 @njit(**KERNEL_FMA)
-def _pair(cf, corners, root, ex, ey, ez, tol, gradient, stack, acc, lc, rt):
+def _pair(cf, corners, root, ex, ey, ez, tol, gradient, stack, acc, lc, rt, qtol):
     """One point and quad into acc: first about the corner a, and if eta turns out near the
     quad, again about the reference (ur, vr) near its foot. Returns :func:`_integrate`'s."""
     for i in range(24):
         lc[i] = cf[i]
     lc[0], lc[1], lc[2] = corners[0, 0] - ex, corners[0, 1] - ey, corners[0, 2] - ez
     rt[0], rt[1], rt[2], rt[3], rt[4] = root[0] - ex, root[1] - ey, root[2] - ez, root[3], root[4]
-    out = _integrate(lc, 0.0, 0.0, tol, 0.0, _R_NEAR, gradient, rt, stack, acc)
+    out = _integrate(lc, 0.0, 0.0, tol, 0.0, _R_NEAR, gradient, rt, stack, acc, qtol)
     if out[0] != _NEAR:
         return out
     for i in range(acc.shape[0]):
@@ -520,7 +530,7 @@ def _pair(cf, corners, root, ex, ey, ez, tol, gradient, stack, acc, lc, rt):
     _local(cf, ex, ey, ez, ur, vr, lc)
     _offset(corners, ex, ey, ez, ur, vr, lc)
     rt[3] = -1.0
-    return _integrate(lc, ur, vr, tol, 0.0, 0.0, gradient, rt, stack, acc)
+    return _integrate(lc, ur, vr, tol, 0.0, 0.0, gradient, rt, stack, acc, qtol)
 
 
 @njit(**KERNEL_FMA)
@@ -591,7 +601,7 @@ def _moments_to_corners(acc, base, scale, out, c0, stride):
 
 
 @njit(**KERNEL_FMA, parallel=True)
-def _values_kernel(points, coef, corners, roots, quads, tol, psi_scale, threads, phi_out, psi_out, on_out):
+def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, threads, phi_out, psi_out, on_out):
     """phi_out (N,V), psi_out (N,4Q) and on_out (N,) for unit-frame ``points`` (N,3)."""
     n = points.shape[0]
     nq = coef.shape[0]
@@ -614,7 +624,7 @@ def _values_kernel(points, coef, corners, roots, quads, tol, psi_scale, threads,
             for q in range(nq):
                 cf = coef[q]
                 acc[:] = 0.0
-                hit, uc, vc = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, False, stack, acc, lc, rt)
+                hit, uc, vc = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, False, stack, acc, lc, rt, qtol)
                 if hit == _ON:
                     # again with eta at the foot, itself the reference: e0 = 0 exactly
                     u, v = _foot(cf, uc, vc, tol)
@@ -623,7 +633,7 @@ def _values_kernel(points, coef, corners, roots, quads, tol, psi_scale, threads,
                     lc[0] = lc[1] = lc[2] = 0.0
                     acc[:] = 0.0
                     rt[3] = -1.0
-                    _integrate(lc, u, v, tol, rmin, 0.0, False, rt, stack, acc)
+                    _integrate(lc, u, v, tol, rmin, 0.0, False, rt, stack, acc, qtol)
                     if n_on < _MAX_ON:
                         on_q[n_on] = q
                         on_uv[n_on, 0] = u
@@ -658,7 +668,8 @@ def _values_kernel(points, coef, corners, roots, quads, tol, psi_scale, threads,
 
 
 @njit(**KERNEL_FMA, parallel=True)
-def _gradients_kernel(points, coef, corners, roots, quads, tol, phi_scale, psi_scale, threads, dphi_out, dpsi_out):
+def _gradients_kernel(points, coef, corners, roots, quads, tol, qtol, phi_scale, psi_scale, threads,
+                      dphi_out, dpsi_out):
     """dphi_out (N,V,3), dpsi_out (N,4Q,3) for unit-frame ``points``; NaN rows for points on a quad."""
     n = points.shape[0]
     nq = coef.shape[0]
@@ -678,7 +689,7 @@ def _gradients_kernel(points, coef, corners, roots, quads, tol, phi_scale, psi_s
             for q in range(nq):
                 cf = coef[q]
                 acc[:] = 0.0
-                hit, _, _ = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, True, stack, acc, lc, rt)
+                hit, _, _ = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, True, stack, acc, lc, rt, qtol)
                 on |= hit == _ON
                 for c in range(3):
                     four[:] = 0.0
@@ -718,7 +729,7 @@ def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, ge
     psi = np.empty((n, 4 * g.quads.shape[0]))
     on = np.zeros(n, dtype=np.bool_)
     tol = surface_tol * g.unit_diagonal
-    _values_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, 1.0 / g.scale, worker_count(), phi, psi, on)
+    _values_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, QUAD_TOL, 1.0 / g.scale, worker_count(), phi, psi, on)
     return phi, psi, on
 
 
@@ -733,6 +744,6 @@ def bilinear_gradients(points, vertices, quads, *, geometry=None):
     dphi = np.empty((n, g.vertices.shape[0], 3))
     dpsi = np.empty((n, 4 * g.quads.shape[0], 3))
     tol = SURFACE_TOL * g.unit_diagonal
-    _gradients_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, 1.0 / g.scale, 1.0 / g.scale**2, worker_count(),
-                      dphi, dpsi)
+    _gradients_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, QUAD_TOL, 1.0 / g.scale, 1.0 / g.scale**2,
+                      worker_count(), dphi, dpsi)
     return dphi, dpsi
