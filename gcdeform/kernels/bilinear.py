@@ -419,7 +419,7 @@ def _offset(corners, ex, ey, ez, ur, vr, lc):
 _DONE, _ON, _NEAR = 0, 1, 2
 
 
-@njit(**KERNEL_FMA)
+@njit(**KERNEL_FMA, inline="always")
 def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc, qtol):
     """Adaptive quadrature of one quad for one point into acc (module docstring); lc: :func:`_local`.
 
@@ -509,7 +509,7 @@ _REF_SNAP = 2.0**-16
 _R_NEAR = 2.0**-6
 
 
-@njit(**KERNEL_FMA)
+@njit(**KERNEL_FMA, inline="always")
 def _pair(cf, corners, root, ex, ey, ez, tol, gradient, stack, acc, lc, rt, qtol):
     """One point and quad into acc: first about the corner a, and if eta turns out near the
     quad, again about the reference (ur, vr) near its foot. Returns :func:`_integrate`'s."""
