@@ -106,8 +106,7 @@ def near_points(v, quads, rng, dist, count=4):
     return np.array(out)
 
 
-def test_point_sets_are_inside():
-    # the helpers above place points where the tests think: inside the cage, at the distance
+def test_test_cages_are_outward():
     for make in CAGES.values():
         v, q = make()
         assert quad_signed_volume(v, q) > 0

@@ -97,9 +97,10 @@ _GX, _GW = _gauss_tables(MAX_ORDER)
 
 
 def _tensor_tables(nmax):
-    """The n x n tensor rules flattened: (u, v, weight) of node k < n^2 in row n."""
-    tu = np.zeros((nmax + 1, nmax * nmax))
-    tv = np.zeros((nmax + 1, nmax * nmax))
+    """The n x n tensor rules flattened: (u, v, weight) of node k < n^2 in row n, padded to a
+    multiple of 8 nodes (one 512-bit vector) with weight-0 nodes at the centre."""
+    tu = np.full((nmax + 1, nmax * nmax), 0.5)  # the padding: the cell's centre, weight 0
+    tv = np.full((nmax + 1, nmax * nmax), 0.5)
     tw = np.zeros((nmax + 1, nmax * nmax))
     for n in range(1, nmax + 1):
         tu[n, :n * n] = np.repeat(_GX[n, :n], n)
@@ -193,7 +194,8 @@ class QuadGeometry(UnitFrame):
     The frame is that of all ``vertices`` (the triangle kernel's frame for a mixed
     cage). ``corners`` (Q,4,3) and ``normals`` (Q,4,3, the N_k) are in it; ``coef``
     (Q,24) holds per quad x = p0 + u pu + v pv + uv puv and N = n0 + u nu + v nv + uv nuv
-    in the order the kernels read them.
+    in the order the kernels read them, ``roots`` (Q,5) the whole square as the first cell
+    of the quadrature: centre x(1/2, 1/2), radius, |N(1/2, 1/2)|.
     """
 
     def __init__(self, vertices, quads):
@@ -249,7 +251,7 @@ def _cell_values(cf, ur, vr, u0, v0, h, n, tu, tv, tw, acc):
     nbx, nby, nbz = cf[18], cf[19], cf[20]
     m0 = mu = mv = muv = 0.0
     s0 = su = sv = suv = 0.0
-    for k in range(n * n):
+    for k in range((n * n + 7) & ~7):
         du = u0 + h * tu[k]
         dv = v0 + h * tv[k]
         dd = du * dv
