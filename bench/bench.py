@@ -341,7 +341,7 @@ def bench_bilinear():
     t = best_time(run)
     pairs = len(x) * len(q)
     print(f"bilinear: {len(x)} points x {len(q)} quads (star), {cores} cores: {pairs / t / 1e6:.2f} M pairs/s "
-          f"({t:.3f} s; floor 3)")
+          f"({t:.3f} s; floor 3; machine load {os.getloadavg()[0]:.1f})")
     # the hard case: a twisted cube (large quads) and points 1e-3 x diag inside its faces
     v, q = gcdeform.unit_cube(quads=True)
     v = v.copy()
