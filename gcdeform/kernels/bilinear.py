@@ -286,54 +286,88 @@ def _cell_values(cf, ur, vr, u0, v0, h, n, tu, tv, tw, acc):
 
 
 @njit(**_FAST)
-def _cell_gradients(cf, ur, vr, u0, v0, h, n, gx, gw, acc):
+def _cell_gradients(cf, ur, vr, u0, v0, h, n, tu, tv, tw, acc):
     """acc[3m + c] += moment m (1, u, v, uv) of component c of grad phi's integrand (m < 4), then
-    of grad psi's (acc[12 + 3m + c]), by the n x n rule on the cell."""
-    for i in range(n):
-        du = u0 + h * gx[i]
+    of grad psi's (acc[12 + 3m + c]), by the n x n rule on the cell (flat loop, as _cell_values)."""
+    prefer_512bit_vectors()
+    e0x, e0y, e0z, ax, ay, az = cf[0], cf[1], cf[2], cf[3], cf[4], cf[5]
+    bx, by, bz, cx, cy, cz = cf[6], cf[7], cf[8], cf[9], cf[10], cf[11]
+    n0x, n0y, n0z, nax, nay, naz = cf[12], cf[13], cf[14], cf[15], cf[16], cf[17]
+    nbx, nby, nbz = cf[18], cf[19], cf[20]
+    p0x = p0y = p0z = pux = puy = puz = pvx = pvy = pvz = pwx = pwy = pwz = 0.0
+    s0x = s0y = s0z = sux = suy = suz = svx = svy = svz = swx = swy = swz = 0.0
+    for k in range((n * n + 7) & ~7):
+        du = u0 + h * tu[k]
+        dv = v0 + h * tv[k]
+        dd = du * dv
+        rx = e0x + du * ax + dv * bx + dd * cx
+        ry = e0y + du * ay + dv * by + dd * cy
+        rz = e0z + du * az + dv * bz + dd * cz
+        nx = n0x + du * nax + dv * nbx
+        ny = n0y + du * nay + dv * nby
+        nz = n0z + du * naz + dv * nbz
+        inv = 1.0 / math.sqrt(rx * rx + ry * ry + rz * rz)
+        inv2 = inv * inv
+        w3 = tw[k] * inv2 * inv
+        rn3 = 3.0 * (rx * nx + ry * ny + rz * nz) * inv2
+        gpx = (rn3 * rx - nx) * w3
+        gpy = (rn3 * ry - ny) * w3
+        gpz = (rn3 * rz - nz) * w3
+        gsx = rx * w3
+        gsy = ry * w3
+        gsz = rz * w3
         u = ur + du
-        wi = h * h * gw[i]
-        for j in range(n):
-            dv = v0 + h * gx[j]
-            v = vr + dv
-            rx, ry, rz = _point(cf, du, dv)
-            nx, ny, nz = _normal(cf, du, dv)
-            inv = 1.0 / math.sqrt(rx * rx + ry * ry + rz * rz)
-            w = wi * gw[j]
-            inv2 = inv * inv
-            inv3 = inv2 * inv
-            rn3 = 3.0 * (rx * nx + ry * ny + rz * nz) * inv2
-            gpx = (rn3 * rx - nx) * inv3 * w
-            gpy = (rn3 * ry - ny) * inv3 * w
-            gpz = (rn3 * rz - nz) * inv3 * w
-            gsx = rx * inv3 * w
-            gsy = ry * inv3 * w
-            gsz = rz * inv3 * w
-            uv = u * v
-            acc[0] += gpx
-            acc[1] += gpy
-            acc[2] += gpz
-            acc[3] += u * gpx
-            acc[4] += u * gpy
-            acc[5] += u * gpz
-            acc[6] += v * gpx
-            acc[7] += v * gpy
-            acc[8] += v * gpz
-            acc[9] += uv * gpx
-            acc[10] += uv * gpy
-            acc[11] += uv * gpz
-            acc[12] += gsx
-            acc[13] += gsy
-            acc[14] += gsz
-            acc[15] += u * gsx
-            acc[16] += u * gsy
-            acc[17] += u * gsz
-            acc[18] += v * gsx
-            acc[19] += v * gsy
-            acc[20] += v * gsz
-            acc[21] += uv * gsx
-            acc[22] += uv * gsy
-            acc[23] += uv * gsz
+        v = vr + dv
+        uv = u * v
+        p0x += gpx
+        p0y += gpy
+        p0z += gpz
+        pux += u * gpx
+        puy += u * gpy
+        puz += u * gpz
+        pvx += v * gpx
+        pvy += v * gpy
+        pvz += v * gpz
+        pwx += uv * gpx
+        pwy += uv * gpy
+        pwz += uv * gpz
+        s0x += gsx
+        s0y += gsy
+        s0z += gsz
+        sux += u * gsx
+        suy += u * gsy
+        suz += u * gsz
+        svx += v * gsx
+        svy += v * gsy
+        svz += v * gsz
+        swx += uv * gsx
+        swy += uv * gsy
+        swz += uv * gsz
+    hh = h * h
+    acc[0] += hh * p0x
+    acc[1] += hh * p0y
+    acc[2] += hh * p0z
+    acc[3] += hh * pux
+    acc[4] += hh * puy
+    acc[5] += hh * puz
+    acc[6] += hh * pvx
+    acc[7] += hh * pvy
+    acc[8] += hh * pvz
+    acc[9] += hh * pwx
+    acc[10] += hh * pwy
+    acc[11] += hh * pwz
+    acc[12] += hh * s0x
+    acc[13] += hh * s0y
+    acc[14] += hh * s0z
+    acc[15] += hh * sux
+    acc[16] += hh * suy
+    acc[17] += hh * suz
+    acc[18] += hh * svx
+    acc[19] += hh * svy
+    acc[20] += hh * svz
+    acc[21] += hh * swx
+    acc[22] += hh * swy
+    acc[23] += hh * swz
 
 
 @njit(**KERNEL_FMA)
@@ -484,7 +518,7 @@ def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc, qtol):
             continue  # a degenerate (zero-size) cell
         if n <= MAX_ORDER:
             if gradient:
-                _cell_gradients(lc, ur, vr, u0, v0, h, n, _GX[n], _GW[n], acc)
+                _cell_gradients(lc, ur, vr, u0, v0, h, n, _TU[n], _TV[n], _TW[n], acc)
             else:
                 _cell_values(lc, ur, vr, u0, v0, h, n, _TU[n], _TV[n], _TW[n], acc)
         elif rmin > 0.0 and r < rmin:
