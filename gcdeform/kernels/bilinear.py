@@ -20,7 +20,7 @@ cells of the unit square, per point and quad, from an explicit stack:
 - A cell's centre x_c and radius r (the largest distance from x_c to the images of its
   corners: the patch over the cell lies in their convex hull, so no point of it is
   farther) bound its distance to eta from below by d - r, d = |x_c - eta|.
-- A cell with d <= 2r (+ the surface tolerance) is split in four.
+- A cell with d <= 1.5 r (+ the surface tolerance) is split in four.
 - Otherwise the order is the smallest n with rho^(2n) >= est / QUAD_TOL, where
   rho = 1 + delta + sqrt(delta (2 + delta)), delta = d/r - 1, is the Bernstein
   ellipse through a singularity at the lower bound of the distance (choosing the
@@ -72,6 +72,9 @@ from .simdmath import prefer_512bit_vectors
 QUAD_TOL = 1e-13
 #: the highest Gauss-Legendre order on a cell; beyond it the cell is split
 MAX_ORDER = 16
+#: a cell is split while eta is within _SPLIT radii of its centre (1.5: fewer cells and nodes than 2,
+#: the order rule covers the nearer singularity)
+_SPLIT = 1.5
 #: the stack of cells per point and quad (the depth reaches ~55 for a point on the surface)
 _STACK = 1024
 #: the most quads a point can be on (a vertex of that many quads)
@@ -500,7 +503,7 @@ def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc, qtol):
         if rmin == 0.0 and r <= tol and d <= r + tol:
             return _ON, uc + ur, vc + vr
         n = MAX_ORDER + 1
-        if d > 2.0 * r + tol and r > 0.0:
+        if d > _SPLIT * r + tol and r > 0.0:
             # the smallest n with rho^(2n) >= est / qtol (no logs: a few products)
             low = d - r
             ratio = nc * h * h * (INV4PI / qtol) * (1.0 + low) / (low * low)
