@@ -374,10 +374,8 @@ def _cell_gradients(cf, ur, vr, u0, v0, h, n, tu, tv, tw, acc):
 
 
 @njit(**KERNEL_FMA)
-def _nearest(cf, ex, ey, ez):
-    """(u, v) of the point of the quad nearest to eta (Gauss-Newton, clamped to the square)."""
-    u = 0.5
-    v = 0.5
+def _nearest(cf, ex, ey, ez, u, v):
+    """(u, v) of the point of the quad nearest to eta (Gauss-Newton from (u, v), clamped to the square)."""
     for _ in range(12):
         px, py, pz = _point(cf, u, v)
         rx, ry, rz = px - ex, py - ey, pz - ez
@@ -561,7 +559,7 @@ def _pair(cf, corners, root, ex, ey, ez, tol, gradient, stack, acc, lc, rt, qtol
         return out
     for i in range(acc.shape[0]):
         acc[i] = 0.0
-    u, v = _nearest(cf, ex, ey, ez)
+    u, v = _nearest(cf, ex, ey, ez, 0.5, 0.5)
     ur = math.floor(u * _REF_GRID + 0.5) / _REF_GRID
     vr = math.floor(v * _REF_GRID + 0.5) / _REF_GRID
     ur = 0.0 if ur < _REF_SNAP else (1.0 if ur > 1.0 - _REF_SNAP else ur)
@@ -573,8 +571,13 @@ def _pair(cf, corners, root, ex, ey, ez, tol, gradient, stack, acc, lc, rt, qtol
 
 
 @njit(**KERNEL_FMA)
-def _foot(cf, uc, vc, tol):
-    """The cell centre (uc, vc) snapped to the quad's border where it lies within tol of it."""
+def _foot(cf, ex, ey, ez, uc, vc, tol):
+    """The foot of eta on the quad, from the centre (uc, vc) of the cell that found eta on it:
+    the nearest point (Gauss-Newton) on the 2^-52 grid (so that cell corners less it stay
+    exact), snapped to the quad's border where it lies within tol of it."""
+    uc, vc = _nearest(cf, ex, ey, ez, uc, vc)
+    uc = math.floor(uc * 2.0**52 + 0.5) * 2.0**-52
+    vc = math.floor(vc * 2.0**52 + 0.5) * 2.0**-52
     xux, xuy, xuz = cf[3] + vc * cf[9], cf[4] + vc * cf[10], cf[5] + vc * cf[11]
     xvx, xvy, xvz = cf[6] + uc * cf[9], cf[7] + uc * cf[10], cf[8] + uc * cf[11]
     lu = math.sqrt(xux * xux + xuy * xuy + xuz * xuz)
@@ -666,7 +669,7 @@ def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, th
                 hit, uc, vc = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, False, stack, acc, lc, rt, qtol)
                 if hit == _ON:
                     # again with eta at the foot, itself the reference: e0 = 0 exactly
-                    u, v = _foot(cf, uc, vc, tol)
+                    u, v = _foot(cf, ex, ey, ez, uc, vc, tol)
                     fx, fy, fz = _point(cf, u, v)
                     _local(cf, fx, fy, fz, u, v, lc)
                     lc[0] = lc[1] = lc[2] = 0.0
