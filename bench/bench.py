@@ -363,6 +363,30 @@ def bench_bilinear():
           f"{n * len(q) / t / 1e6:.2f} M pairs/s ({t:.3f} s)")
 
 
+def bench_bilinear_bind():
+    """``bind --quads bilinear`` end to end (files in, bind file out; the issue's floor: 3 M point-face pairs/s
+    on 2 cores): 100,000 points in the star 96-quad cage, and the 60,000 vertices of bench_cage's torus in
+    its 500-face quad-dominant cage from ``generate_cage(quads=True)``; best of 3 after a warm-up."""
+    from gcdeform.cagegen import generate_cage
+    from gcdeform.io import write_mesh
+
+    t = trimesh.creation.torus(1.0, 0.35, major_sections=300, minor_sections=200)
+    tv = np.asarray(t.vertices) * [1.0, 0.7, 1.0]
+    c = generate_cage(tv, np.asarray(t.faces), max_faces=500, quads=True)
+    sv, sq = _star_quads()
+    cases = [("star, 96 quads", sv, [list(x) for x in sq], ball_points(np.random.default_rng(0), BIND_POINTS, 0.5)),
+             (f"torus cage, {c.stats['faces']} faces ({c.stats['quads']} quads)", c.vertices, c.polygons, tv)]
+    with tempfile.TemporaryDirectory() as d:
+        for label, cv, faces, pts in cases:
+            np.save(f"{d}/pts.npy", pts)
+            write_mesh(f"{d}/cage.obj", cv, faces=faces)
+            bind = partial(gcdeform.bind_file, f"{d}/pts.npy", f"{d}/cage.obj", f"{d}/b.npz", quads="bilinear")
+            bind()
+            dt = best_time(bind)
+            print(f"bind --quads bilinear: {len(pts)} points, {label}: {len(pts) * len(faces) / dt / 1e6:.2f} M "
+                  f"point-face pairs/s end to end ({dt:.2f} s; floor 3)")
+
+
 def bench_check():
     """check_cage, self-intersection test included, on the issue's cage -- a cylinder of
     two 10,000-vertex rings whose caps are fans of slivers across the whole cap
@@ -514,6 +538,7 @@ def main():
     bench_splats()
     bench_2d()
     bench_bilinear()
+    bench_bilinear_bind()
     bench_deform()
     bench_apply()
     bench_normals()

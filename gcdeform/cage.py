@@ -234,14 +234,14 @@ def as_cells(vertices, cells, dim, least, what):
     return v, c
 
 
-def as_cage(vertices, faces):
-    """Validate and convert a triangle cage.
+def as_cage(vertices, faces, *, least=4):
+    """Validate and convert a triangle cage (with ``least=1``: the triangles of a cage with quads too).
 
     Returns ``(vertices (V,3) float64 C-contiguous, faces (T,3) int64)``.
     Raises :class:`CageError` on wrong shapes, out-of-range indices,
     non-finite coordinates or zero-area faces.
     """
-    v, f = as_cells(vertices, faces, 3, 4, "face")
+    v, f = as_cells(vertices, faces, 3, least, "face")
     if not np.all(np.isfinite(v)):
         raise CageError("cage vertices contain NaN or inf")
     _, _, unit = normalize(v)  # areas in the caller's units over- or underflow beyond ~1e150

@@ -96,7 +96,7 @@ def _exit_candidates(exit_faces, count):
     return cand
 
 
-def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, centres=None):
+def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, split=None):
     """Coordinates of arbitrary points: inside, on the cage surface, or outside through exit faces.
 
     3D: points (N,3), cage (V,3) / faces (T,3); 2D: points (N,2), cage (V,2) /
@@ -114,22 +114,23 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     ``sum phi`` is 1 inside and 0 outside. For points that come in chunks, use
     a :class:`Binder`.
 
-    A cage with quads or other polygons: ``faces`` and ``centres`` from
-    :func:`gcdeform.polygons.split_cage` (``split4``); phi then has a column
-    per real vertex (the centres' folded in), psi one per split triangle, and
-    :func:`gcdeform.deform` takes the same ``centres``.
+    A cage with quads or other polygons: ``split`` from
+    :func:`gcdeform.polygons.split_cage` and ``faces = split.faces``. With
+    ``split4`` phi has a column per real vertex (the centres' folded in) and psi
+    one per split triangle; with ``bilinear`` psi has one per triangle and four
+    per quad after them. :func:`gcdeform.deform` takes the same ``split``.
 
     >>> import numpy as np, gcdeform
     >>> v, quads = gcdeform.unit_cube(quads=True)
     >>> s = gcdeform.split_cage(quads, 8)
     >>> x = np.array([[0.2, 0.5, 0.7]])
-    >>> phi, psi, _ = bind_points(x, v, s.faces, centres=s.centres)
+    >>> phi, psi, _ = bind_points(x, v, s.faces, split=s)
     >>> phi.shape, psi.shape
     ((1, 8), (1, 24))
-    >>> bool(np.allclose(gcdeform.deform(phi, psi, v, 2 * v, s.faces, centres=s.centres), 2 * x))
+    >>> bool(np.allclose(gcdeform.deform(phi, psi, v, 2 * v, s.faces, split=s), 2 * x))
     True
     """
-    binder = Binder("green", vertices, faces, exit_faces=exit_faces, dtype=dtype, centres=centres)
+    binder = Binder("green", vertices, faces, exit_faces=exit_faces, dtype=dtype, split=split)
     pts = np.ascontiguousarray(points, dtype=np.float64)
     phi, psi, where = binder(pts, out=False, progress=progress)
     binder.raise_outside(pts, np.flatnonzero(where["exterior"]))
@@ -149,9 +150,11 @@ class Binder:
     streaming caller can collect them over every chunk and name them all
     (:meth:`raise_outside`). With ``rows`` the results fill buffers of that
     many rows, reused by every call (fresh memory is slow to touch): they are
-    views, valid until the next call. With ``centres`` (a split cage,
-    :mod:`gcdeform.polygons`) the kernels see the vertices and the centres,
-    and phi comes folded onto the real vertices.
+    views, valid until the next call. With ``split`` (a cage with polygons,
+    :mod:`gcdeform.polygons`): for ``split4`` the kernels see the vertices and
+    the centres, and phi comes folded onto the real vertices; for ``bilinear``
+    the triangles go to the closed form and the quads to
+    :mod:`gcdeform.kernels.bilinear`, their parts of phi summed.
 
     Example
     -------
@@ -163,10 +166,18 @@ class Binder:
     (np.True_, [False, False])
     """
 
-    def __init__(self, kind, vertices, faces, *, exit_faces=None, dtype=np.float64, rows=0, centres=None):
+    def __init__(self, kind, vertices, faces, *, exit_faces=None, dtype=np.float64, rows=0, split=None):
         if kind not in KINDS:
             raise OptionError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
-        self.kind, self.dtype, self.centres = kind, np.dtype(dtype), centres
+        centres = None if split is None else split.centres
+        self.kind, self.dtype, self.split, self.centres = kind, np.dtype(dtype), split, centres
+        self.quads = split.quads if split is not None and split.quads is not None and len(split.quads) else None
+        if self.quads is not None:
+            if kind != "green":
+                raise OptionError("bilinear quads have Green Coordinates only (--coords green)", reason="quads")
+            if exit_faces is not None:
+                raise OptionError("exit faces are not supported on a cage with bilinear quads yet: bind it with "
+                                  "--quads split4 to extend the coordinates outside", reason="bilinear_exit")
         if centres is not None:  # a split cage: the kernels see the vertices and the polygons' centres
             vertices = centres.points(vertices)
         d = np.shape(vertices)[-1] if not is_loop_list(vertices) else 2
@@ -185,6 +196,13 @@ class Binder:
 
             self.g = CageGeometry2D(vertices, faces)
             self.cells = self.g.edges
+        elif self.quads is not None:
+            from .kernels.bilinear import QuadGeometry
+            from .kernels.green3d import CageGeometry
+
+            self.qg = QuadGeometry(vertices, self.quads)
+            self.cells = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+            self.g = CageGeometry(vertices, self.cells, part=True) if len(self.cells) else self.qg
         else:
             from .kernels.green3d import CageGeometry
 
@@ -193,7 +211,8 @@ class Binder:
         self.exit_faces = _exit_candidates(exit_faces, len(self.cells))
         nv = len(self.g.vertices) if centres is None else centres.n_vertices
         self.vertices = self.g.vertices[:nv]  # the real ones: phi has a column for each
-        self.columns = (nv, 0 if kind == "mvc" else len(self.cells))
+        quad_columns = 0 if self.quads is None else 4 * len(self.quads)
+        self.columns = (nv, 0 if kind == "mvc" else len(self.cells) + quad_columns)
         if kind == "green":
             self.g.check_storage(self.dtype)
         self._buffers = None
@@ -222,7 +241,7 @@ class Binder:
                 raise ValueError(f"{n} points in a chunk, but the buffers hold {len(self._buffers[0])}")
             out = [b[:n] for b in self._buffers]
         out = out or None
-        compute = self._mvc if self.kind == "mvc" else self._green
+        compute = self._mvc if self.kind == "mvc" else (self._bilinear if self.quads is not None else self._green)
         if self.centres is None:
             return compute(pts, out, progress)
         split = None
@@ -280,17 +299,65 @@ class Binder:
             phi[rows], psi[rows] = sub_phi, g.psi_to_real(sub_psi)
         return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=exit_face)
 
+    def _bilinear(self, pts, out, progress):
+        """Green Coordinates of a cage of triangles and bilinear quads: the triangles' closed form plus the
+        quads' quadrature (:mod:`gcdeform.kernels.bilinear`), summed into phi; psi the triangles' then the
+        quads' four each."""
+        from .exterior import surface_limit
+        from .kernels.bilinear import bilinear_coordinates
+        from .kernels.green3d import green_coordinates_3d
+
+        n, nv, nt = len(pts), self.columns[0], len(self.cells)
+        phi = np.empty((n, nv), dtype=self.dtype) if out is None else out[0]
+        psi = np.empty((n, self.columns[1]), dtype=self.dtype) if out is None else out[1]
+        pq, sq, on_q = bilinear_coordinates(pts, self.vertices, self.quads, surface_tol=SURFACE_TOL, geometry=self.qg)
+        on_t = np.zeros(n, dtype=bool)
+        if nt:
+            pt, st, on_t = green_coordinates_3d(pts, self.vertices, self.cells, cage=self.g, on_cage="mask",
+                                                outside="allow", surface_tol=SURFACE_TOL)
+            pq += pt
+            psi[:, :nt] = st
+        both = on_t & on_q
+        if both.any():
+            raise CageError(f"{int(both.sum())} point(s) (e.g. index {int(np.flatnonzero(both)[0])}) lie where a "
+                            "triangle meets a bilinear quad; the limit there is not implemented: move them off the "
+                            "cage or bind with --quads split4", reason="bilinear_edge")
+        rows = np.flatnonzero(on_t)
+        if rows.size:  # on a triangle: its inside limit; the quads, smooth there, take their solid angle
+            g = self.g  # (the triangles' rows of pq are zero there: pq holds the quads' part alone)
+            lim_phi, lim_psi = surface_limit(g.to_unit(pts[rows]), g, SURFACE_TOL * g.unit_diagonal,
+                                             other=pq[rows].sum(axis=1))
+            pq[rows] += lim_phi
+            psi[rows, :nt] = g.psi_to_real(lim_psi)
+        phi[:] = pq
+        psi[:, nt:] = sq
+        winding = np.rint(pq.sum(axis=1))
+        on = on_t | on_q
+        twice = np.flatnonzero(~on & (winding != 0) & (winding != 1))
+        if twice.size:
+            raise CageError(f"the cage winds {int(winding[twice[0]])} times around {twice.size} point(s) "
+                            f"(e.g. index {twice[0]}): a nested part of the cage is oriented like the one around it")
+        exterior = ~on & (winding == 0)
+        return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=np.full(n, -1, dtype=np.int64))
+
     def raise_outside(self, points, rows):
         """Raise the :class:`PointsOutsideCageError` for ``rows`` of ``points`` (all of them, every chunk's)
         when there are any and no exit faces extend the coordinates there."""
         from .kernels.distance import outside_points_error
 
         if len(rows) and self.exit_faces is None and self.kind == "green":
-            raise outside_points_error(np.asarray(rows), self.g.to_unit(np.asarray(points, np.float64)), self.g,
-                                       self.cells)
+            g, cells = self.g, self.cells
+            if self.quads is not None:  # distances to the quads split around their centres (close to them)
+                from .kernels.green3d import CageGeometry
+                from .polygons import split_cage
+
+                s = split_cage(self.split.polygons, len(self.vertices), "split4")
+                g = CageGeometry(self.vertices if s.centres is None else s.centres.points(self.vertices), s.faces)
+                cells = g.faces
+            raise outside_points_error(np.asarray(rows), g.to_unit(np.asarray(points, np.float64)), g, cells)
 
 
-def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, centres=None):
+def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, split=None):
     """:func:`bind_points` for ``kind="green"``; mean value coordinates for ``"mvc"``.
 
     Mean value coordinates have no face terms (psi has no columns) and are
@@ -298,17 +365,19 @@ def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float6
     """
     if kind == "green":
         return bind_points(points, vertices, faces, exit_faces=exit_faces, dtype=dtype, progress=progress,
-                           centres=centres)
-    return Binder(kind, vertices, faces, exit_faces=exit_faces, dtype=dtype, centres=centres)(
+                           split=split)
+    return Binder(kind, vertices, faces, exit_faces=exit_faces, dtype=dtype, split=split)(
         points, out=False, progress=progress)
 
 
 def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, on_surface=None, progress=None,
-                   centres=None):
-    """The Jacobians of the deformation by ``kind`` coordinates (see :func:`bind_kind`); ``centres``
-    of a split cage (:mod:`gcdeform.polygons`): the rest cage and the poses get their centres."""
-    if centres is not None:  # the map is that of the split cage, whose centres follow their corners
-        vertices, deformed = centres.points(vertices), centres.points(deformed)
+                   split=None):
+    """The Jacobians of the deformation by ``kind`` coordinates (see :func:`bind_kind`); ``split`` of a
+    cage with polygons (:mod:`gcdeform.polygons`): split4 gives the rest cage and the poses their centres,
+    bilinear adds the quads' terms."""
+    if split is not None and split.centres is not None:  # the split cage's map; its centres follow their corners
+        vertices, deformed = split.centres.points(vertices), split.centres.points(deformed)
+        split = None
     if kind == "mvc":
         from .kernels.mvc import mvc_jacobians
 
@@ -319,4 +388,4 @@ def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, o
     from .jacobian import jacobians
 
     return jacobians(points, vertices, faces, deformed, exit_face=exit_face, on_surface=on_surface,
-                     progress=progress)
+                     progress=progress, split=split)

@@ -76,14 +76,20 @@ def edge_normals_2d(vertices, edges):
     return n / np.hypot(e[..., 1], e[..., 0])[..., None]  # no overflow of the squares
 
 
-def deform_basis(rest_vertices, deformed_vertices, faces, centres=None):
+def deform_basis(rest_vertices, deformed_vertices, faces, split=None):
     """The rows the coordinates multiply: ``[v'_i ; s_j n'_j]``, (..., V+T, d).
 
-    With ``centres`` (:class:`gcdeform.polygons.Centres`) the faces are a split
-    cage's triangles over the vertices and the polygons' centres; the normals
-    and scale factors are those of the split triangles, and the rows hold the
-    V real vertices only (the centres' coordinates are folded into them).
+    ``split`` (:class:`gcdeform.polygons.CageSplit`) for a cage with polygons:
+
+    - ``split4``: the faces are triangles over the vertices and the polygons'
+      centres; the normals and scale factors are those of the split triangles,
+      and the rows hold the V real vertices only (the centres' coordinates are
+      folded into them);
+    - ``bilinear``: after the triangles' rows, each quad's four
+      ``sigma_{q,k} N'_{q,k}`` (corner normals and stretch factors,
+      :mod:`gcdeform.kernels.bilinear`): (..., V+T+4Q, d).
     """
+    centres = None if split is None else split.centres
     rest = np.asarray(rest_vertices, dtype=np.float64)
     new = np.asarray(deformed_vertices, dtype=np.float64)
     f = np.asarray(faces)
@@ -92,10 +98,16 @@ def deform_basis(rest_vertices, deformed_vertices, faces, centres=None):
     at_rest, moved = (rest, new) if centres is None else (centres.points(rest), centres.points(new))
     normals = edge_normals_2d(moved, f) if f.shape[1] == 2 else face_normals(moved, f)
     s = scale_factors(at_rest, moved, f)
-    return np.concatenate([new, s[..., None] * normals], axis=-2)
+    rows = [new, s[..., None] * normals]
+    if split is not None and split.quads is not None and len(split.quads):
+        from .kernels.bilinear import corner_normals, stretch_factors
+
+        sigma = stretch_factors(rest, new, split.quads)  # (..., Q, 4)
+        rows.append((sigma[..., None] * corner_normals(new, split.quads)).reshape(new.shape[:-2] + (-1, 3)))
+    return np.concatenate(rows, axis=-2)
 
 
-def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64, centres=None):
+def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64, split=None):
     r"""The matrix the coordinates multiply for K poses, centred: ``(B, shift)``.
 
     .. math::
@@ -121,7 +133,7 @@ def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64, centr
     faces : (T,3) triangles (3D) or (E,2) edges (2D).
     dtype : float64 or float32, the dtype of B (that of the coordinates it
         will multiply, see :func:`apply_rows`).
-    centres : :class:`gcdeform.polygons.Centres` of a split cage (see :func:`deform_basis`), or None.
+    split : :class:`gcdeform.polygons.CageSplit` of a cage with polygons (see :func:`deform_basis`), or None.
 
     Returns
     -------
@@ -138,7 +150,7 @@ def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64, centr
     """
     new = np.asarray(deformed_vertices, dtype=np.float64)
     stack = new[None] if new.ndim == 2 else new
-    basis = deform_basis(rest_vertices, stack, faces, centres)  # (K, V+T, d)
+    basis = deform_basis(rest_vertices, stack, faces, split)  # (K, V+T, d)
     k, nv, d = stack.shape
     centre = 0.5 * (stack.min(axis=1) + stack.max(axis=1))  # (K, d)
     basis[:, :nv] -= centre[:, None, :]
@@ -235,7 +247,7 @@ def _apply(phi, psi, b, shift, out, sums):
             sums[s:e] = phi[s:e] @ ones  # BLAS too: a numba call here would race BLAS's spinning threads
 
 
-def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.float64, centres=None):
+def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.float64, split=None):
     """Deformed positions ``F(eta; P') = phi @ V' + psi @ (s n')``.
 
     Parameters
@@ -246,8 +258,9 @@ def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.fl
     deformed_vertices : (V,d) one deformed cage, or (K,V,d) a stack of them.
     faces : (T,3) cage triangles (3D) or (E,2) cage edges (2D).
     out_dtype : dtype of the result.
-    centres : :class:`gcdeform.polygons.Centres` when ``faces`` split polygons around their
-        centres (``split4``): phi then has one column per real vertex, psi one per triangle.
+    split : :class:`gcdeform.polygons.CageSplit` of a cage with polygons (``faces`` is
+        ``split.faces``): phi has one column per real vertex, psi one per triangle of the
+        split and, for ``bilinear``, four per quad after them.
 
     Returns
     -------
@@ -273,15 +286,16 @@ def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.fl
     stack = new[None] if single else new
     nv = phi.shape[1]
     # psi may have no columns: vertex-only coordinates (mean value) use the same product
-    if psi.shape[0] != phi.shape[0] or nv != stack.shape[1] or psi.shape[1] not in (0, len(faces)):
+    columns = len(faces) if split is None else split.psi_columns
+    if psi.shape[0] != phi.shape[0] or nv != stack.shape[1] or psi.shape[1] not in (0, columns):
         raise ValueError(
             f"coordinates phi {phi.shape}, psi {psi.shape} do not match a cage of "
-            f"{stack.shape[1]} vertices and {len(faces)} faces"
+            f"{stack.shape[1]} vertices and {columns} normal coordinates"
         )
     k, _, d = stack.shape
     dtype = np.float32 if phi.dtype == np.float32 and psi.dtype == np.float32 else np.float64
     phi, psi = np.asarray(phi, dtype=dtype), np.asarray(psi, dtype=dtype)
-    b, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype, centres=centres)
+    b, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype, split=split)
     out_type = np.float32 if np.dtype(out_dtype) == np.float32 else np.float64
     out = np.empty((phi.shape[0], k * d), dtype=out_type)
     sums = np.empty(phi.shape[0])

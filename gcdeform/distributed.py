@@ -179,15 +179,13 @@ def _kernel_threads():
 
 
 @functools.lru_cache(maxsize=2)
-def _binder(kind, cage_vertices, cage_faces, exit_faces, dtype, centres, thread):
+def _binder(kind, cage_vertices, cage_faces, exit_faces, dtype, split, thread):
     """One binder per cage and worker thread: the cage's tables built once, and its chunk buffers
     reused by every task of the thread (fresh pages are slow to touch; a thread's tasks run one at a time)."""
     from .coordinates import Binder
-    from .polygons import Centres
-
     return Binder(kind, cage_vertices.value, cage_faces.value,
                   exit_faces=None if exit_faces is None else list(exit_faces), dtype=np.dtype(dtype),
-                  centres=None if centres is None else Centres(centres[0], centres[1].value, centres[2].value))
+                  split=_unpack_split(split))
 
 
 class _Frozen:
@@ -207,9 +205,25 @@ class _Frozen:
 def _bind_spec(binder):
     """What a worker needs to rebuild ``binder`` (a :class:`gcdeform.coordinates.Binder`): small and hashable."""
     ef = None if binder.exit_faces is None else tuple(int(x) for x in binder.exit_faces)
-    c = binder.centres
-    centres = None if c is None else (c.n_vertices, _Frozen(c.sizes), _Frozen(c.corners))
-    return (binder.kind, _Frozen(binder.vertices), _Frozen(binder.cells), ef, binder.dtype.str, centres)
+    return (binder.kind, _Frozen(binder.vertices), _Frozen(binder.cells), ef, binder.dtype.str,
+            _pack_split(binder.split, len(binder.vertices)))
+
+
+def _pack_split(split, n_vertices):
+    """A :class:`gcdeform.polygons.CageSplit` as small hashable parts (rule, V, polygon sizes, corners), or None."""
+    if split is None:
+        return None
+    sizes = np.array([len(p) for p in split.polygons], dtype=np.int64)
+    return (split.rule, int(n_vertices), _Frozen(sizes), _Frozen(np.concatenate(split.polygons)))
+
+
+def _unpack_split(packed):
+    from .polygons import split_cage
+
+    if packed is None:
+        return None
+    rule, nv, sizes, corners = packed
+    return split_cage(np.split(corners.value, np.cumsum(sizes.value)[:-1]), nv, rule)
 
 
 def _coordinates(spec, points, s, e):
@@ -271,14 +285,14 @@ def _positions_task(source, s, e, rows, matrix, shift):
 
 
 def _distortion_task(kind, points, cage_vertices, cage_faces, stack, exit_face, on_surface, s, e, rows, keep,
-                     centres):
+                     split):
     from .streaming import distortion_chunks
 
     _kernel_threads()
     m = distortion_chunks(kind, points[s:e], cage_vertices, cage_faces, stack, rows,
                           exit_face=None if exit_face is None else exit_face[s:e],
                           on_surface=None if on_surface is None else on_surface[s:e], keep_jacobians=keep,
-                          centres=centres)
+                          split=_unpack_split(split))
     return s, m
 
 
@@ -319,7 +333,7 @@ def bind_to_store(client, binder, points, target, rows, where, progress=None):
 
 
 def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=np.float64, where=None,
-              binder=None, progress=None, centres=None):
+              binder=None, progress=None, split=None):
     """:func:`gcdeform.streaming.positions` with the chunks run as tasks.
 
     ``source``: ``("bind", path)`` (workers read the bind file or store) or
@@ -330,7 +344,7 @@ def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=
 
     stack = np.asarray(deformed, dtype=np.float64)
     k, _, d = stack.shape
-    matrix, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype, centres=centres)
+    matrix, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype, split=split)
     m_f, sh_f = client.scatter(matrix, broadcast=True, hash=False), client.scatter(shift, broadcast=True, hash=False)
     if source[0] == "mesh":
         points = source[1]
@@ -350,12 +364,13 @@ def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=
 
 
 def distortion(client, kind, points, rest_vertices, faces, deformed, rows, *, exit_face=None, on_surface=None,
-               keep_jacobians=False, progress=None, centres=None):
+               keep_jacobians=False, progress=None, split=None):
     """:func:`gcdeform.streaming.distortion_chunks` with the chunks run as tasks."""
     n = len(points)
     scattered = [ship(client, a) for a in (points, rest_vertices, faces, exit_face, on_surface)]
     scattered.insert(3, client.scatter(np.asarray(deformed, np.float64), broadcast=True, hash=False))
-    futures = {client.submit(_distortion_task, kind, *scattered, s, e, rows, keep_jacobians, centres,
+    futures = {client.submit(_distortion_task, kind, *scattered, s, e, rows, keep_jacobians,
+                             _pack_split(split, len(rest_vertices)),
                              pure=False): e - s
                for s, e in spans(client, n, rows)}
     out = None

@@ -131,13 +131,15 @@ def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face, scal
     psi[rows, r] += scale * h
 
 
-def surface_limit(points, geometry, tol):
+def surface_limit(points, geometry, tol, other=None):
     """Interior limits of phi (N,V) and psi (N,T) at points on the cage surface.
 
     ``geometry`` is a :class:`gcdeform.kernels.green3d.CageGeometry`; ``points``,
     ``tol`` (absolute: faces within it of a point contain it) and the returned
     psi are in its unit frame. Vectorized over faces, a loop over points:
-    meant for the few points that lie on the cage.
+    meant for the few points that lie on the cage. ``other`` (N,): the share of
+    the solid angle (sum of phi) of the cage's other faces when these triangles
+    are only part of it (bilinear quads, :mod:`gcdeform.kernels.bilinear`).
     """
     g = geometry
     v, f = g.unit_vertices, g.faces
@@ -179,7 +181,7 @@ def surface_limit(points, geometry, tol):
         t = np.flatnonzero(on)[0]
         bary, _ = exit_face_affine(eta[None], v, f, np.array([t]))
         bary = np.clip(bary[0], 0.0, 1.0)
-        phi[n, f[t]] += (1.0 - om.sum()) * bary / bary.sum()
+        phi[n, f[t]] += (1.0 - om.sum() - (0.0 if other is None else other[n])) * bary / bary.sum()
     return phi, psi
 
 

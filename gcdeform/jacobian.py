@@ -61,7 +61,7 @@ def chunked_jacobians(gradient_rows, basis, n, *, chunk_size=JACOBIAN_CHUNK, pro
 
 
 def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None, on_surface=None,
-              chunk_size=None, progress=None):
+              chunk_size=None, progress=None, split=None):
     """Jacobians DF of the deformation at ``points`` for one or several deformed cages.
 
     3D: points (N,3), rest cage (V,3), faces (T,3), deformed (V,3) or (K,V,3);
@@ -89,6 +89,9 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     from .kernels.gradients3d import GradientWorkspace, direct_jacobians, gradient_rows_3d
     from .kernels.green3d import CageGeometry
 
+    if split is not None and split.quads is not None and len(split.quads):
+        return _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, on_surface,
+                                   chunk_size or JACOBIAN_CHUNK, progress)
     d = np.shape(rest_vertices)[-1]
     if d == 2:
         from .kernels.green2d import CageGeometry2D
@@ -125,6 +128,51 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
         da, dh = extension_gradients(g.unit_vertices, cells, r)  # (n,k,d), (n,d), unit frame
         out[:, ext] += np.einsum("xnkr,nkc->xnrc", basis[:, cells[r]], da) + np.einsum("xnr,nc->xnrc",
                                                                                        basis[:, nv + r], dh)
+    if on_surface is not None:
+        out[:, np.asarray(on_surface, bool)] = np.nan
+    return out[0] if single else out
+
+
+def _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, on_surface, chunk_size, progress):
+    r"""DF for a cage of triangles and bilinear quads (``split.rule == "bilinear"``), in the caller's units:
+
+    .. math::
+
+        DF = \sum_i v'_i \nabla\phi_i^T + \sum_t s_t n'_t \nabla\psi_t^T
+             + \sum_{q,k} \sigma_{q,k} N'_{q,k} \nabla\psi_{q,k}^T
+
+    with the quads' gradients from :func:`gcdeform.kernels.bilinear.bilinear_gradients`
+    and the triangles' from the closed form (:func:`gcdeform.kernels.gradients3d.gradient_rows_3d`,
+    unit frame: its phi rows divided by the scale, its psi rows as they are).
+    """
+    from .kernels.bilinear import QuadGeometry, bilinear_gradients
+    from .kernels.gradients3d import GradientWorkspace, gradient_rows_3d
+    from .kernels.green3d import CageGeometry
+
+    rest = np.asarray(rest_vertices, dtype=np.float64)
+    tri = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    qg = QuadGeometry(rest, split.quads)
+    g = CageGeometry(rest, tri, part=True) if len(tri) else None
+    work = GradientWorkspace(g) if g is not None else None
+    new = np.asarray(deformed_vertices, dtype=np.float64)
+    single = new.ndim == 2
+    stack = new[None] if single else new
+    basis = deform_basis(rest, stack, tri, split)  # (K, V+T+4Q, 3)
+    pts = as_points(np.reshape(points, (-1, 3)), 3)
+    nv, nt = len(rest), len(tri)
+
+    def rows_of(s, e):
+        dphi, dpsi = bilinear_gradients(pts[s:e], rest, split.quads, geometry=qg)  # (n,V,3), (n,4Q,3)
+        rows = np.empty((basis.shape[1], 3, e - s))
+        rows[:nv] = dphi.transpose(1, 2, 0)
+        rows[nv + nt:] = dpsi.transpose(1, 2, 0)
+        if nt:
+            t = gradient_rows_3d(g.to_unit(pts[s:e]), g, work=work)
+            rows[:nv] += t[:nv] / g.scale
+            rows[nv:nv + nt] = t[nv:]
+        return rows
+
+    out = chunked_jacobians(rows_of, basis, len(pts), chunk_size=chunk_size, progress=progress)
     if on_surface is not None:
         out[:, np.asarray(on_surface, bool)] = np.nan
     return out[0] if single else out

@@ -186,6 +186,22 @@ class _Rest:
         v = self.vertices if vertices is None else vertices
         return v if self.centres is None else self.centres.points(v)
 
+    @property
+    def bilinear(self):
+        return self.split is not None and self.split.quads is not None and len(self.split.quads) > 0
+
+    def surface(self, vertices=None):
+        """(points, triangles) that the checks see: the cage as split, or for bilinear quads their split
+        around the centres (the same topology; each quad's patch passes through its corners and centre)."""
+        if not self.bilinear:
+            return self.points(vertices), self.faces
+        from .polygons import split_cage
+
+        s = split_cage(self.split.polygons, len(self.vertices), "split4")
+        v = self.vertices if vertices is None else vertices
+        faces = s.faces[:, ::-1] if self.flipped else s.faces
+        return (v if s.centres is None else s.centres.points(v)), faces
+
     @classmethod
     def of_bind(cls, b):
         return cls(b.cage_vertices, b.cage_faces, bool(b.extra.get("cage_flipped", False)), b.split)
@@ -209,6 +225,9 @@ def _checked_cage(path, run, fix_orientation, quads=None):
     dim = rest.vertices.shape[1]
     run.kernels(*_check_kernels(dim))
     findings = _run_checks(rest, run)
+    if fix_orientation and rest.bilinear and any(x.code == "inverted" for x in findings):
+        raise CageError(f"{path}: the cage is inside out; --fix-orientation does not turn bilinear quads yet: "
+                        "reverse the faces in the file, or bind with --quads split4", reason="inverted")
     if fix_orientation and any(x.code == "inverted" for x in findings):
         rest.faces, rest.flipped = rest.faces[:, ::-1].copy(), True
         run.warn(f"{path}: cage was inside out; its {'edges' if dim == 2 else 'faces'} were flipped")
@@ -238,11 +257,24 @@ def _run_checks(rest, run):
     if rest.vertices.shape[1] == 2:
         return check_polygon_cage(rest.vertices, rest.faces)
     update, close = run.open_progress("self-intersections")
+    points, faces = rest.surface()
     try:
-        return check_cage(rest.points(), rest.faces, progress=update,
-                          cage_vertices=len(rest.vertices) if rest.centres is not None else None)
+        findings = check_cage(points, faces, progress=update,
+                              cage_vertices=len(rest.vertices) if len(points) > len(rest.vertices) else None)
     finally:
         close()
+    if rest.bilinear:
+        from .analysis.check import Finding
+        from .kernels.bilinear import folded_quads
+
+        bad = folded_quads(rest.vertices, rest.split.quads)
+        if len(bad):
+            q = rest.split.quad_polygon[bad]
+            findings.append(Finding("error", "folded_quad",
+                                    f"{len(bad)} quad(s) fold over as bilinear patches (corner normals against "
+                                    f"their mean), e.g. face {int(q[0])}: make them flatter or use --quads split4",
+                                    len(bad)))
+    return findings
 
 
 def _read_mesh(path, merge, run):
@@ -304,7 +336,7 @@ def _read_poses(paths, rest):
                             f"{cage_vertices.shape[0]} of dimension {cage_vertices.shape[1]}")
         if faces is not None:
             try:
-                if rest.centres is not None:  # the same polygons as the file's (never flipped)
+                if rest.split is not None and rest.split.rule != "fan":  # the file's polygons (never flipped)
                     match_pose_polygons(rest.split.polygons, faces)
                 else:
                     if flipped:  # the rest cage was flipped at bind time: flip the pose alike
@@ -312,7 +344,8 @@ def _read_poses(paths, rest):
                     match_pose_faces(cage_faces, faces)
             except PoseError as e:
                 raise PoseError(f"{p}: cage topology differs from the rest cage: {e}") from None
-        bad = collapsed_cells(rest.points(stack), cage_faces)
+        bad = collapsed_cells(*rest.surface(stack)) if rest.bilinear else collapsed_cells(rest.points(stack),
+                                                                                            cage_faces)
         if len(bad):
             k, j = bad[0]
             what = "face" if cage_faces.shape[1] == 3 else "edge"
@@ -380,8 +413,9 @@ class BindResult:
     on_surface: int
     cage_flipped: bool
     dtype: str
-    split: str = "none"  # how faces of more than 3 corners became triangles: split4, fan, or none
+    split: str = "none"  # how faces of more than 3 corners were taken: split4, fan, bilinear, or none
     cage_polygons: int = 0  # the cage file's faces
+    quads: int = 0  # of them, bilinear quads
     warnings: list = field(default_factory=list)
 
     def as_dict(self):
@@ -474,7 +508,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     pts = _planar(m.vertices, cv.shape[1], mesh)
     run.kernels(_kernel_module(kind, cv.shape[1]))
     binder = Binder(kind, cv, cf, exit_faces=exit_faces, dtype=np.float32 if float32 else np.float64,
-                    centres=rest.centres)
+                    split=rest.split)
     where = Locations(len(pts))
     update, close = run.progress(len(pts), "bind")
     try:
@@ -504,6 +538,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
                       on_surface=int(where["on_surface"].sum()), cage_flipped=bool(flipped),
                       dtype=str(binder.dtype), split=rest.split.rule if rest.split is not None else "none",
                       cage_polygons=len(rest.split.polygons) if rest.split is not None else int(len(cf)),
+                      quads=int(len(rest.split.quads)) if rest.bilinear else 0,
                       warnings=run.warnings)
 
 
@@ -691,7 +726,7 @@ def _bind_jacobians(b, at, poses):
     pts = b.mesh_vertices[at, :b.dim]
     return jacobians_kind(b.kind, np.ascontiguousarray(pts), b.cage_vertices, b.cage_faces, poses,
                           exit_face=e["exit_face"][at] if "exit_face" in e else None,
-                          on_surface=e["on_surface"][at] if "on_surface" in e else None, centres=b.centres)
+                          on_surface=e["on_surface"][at] if "on_surface" in e else None, split=b.split)
 
 
 def _moved_normals(b, stack, rows, run):
@@ -880,12 +915,12 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
     if client is not None:
         spec = ("bind", _shared_path(source[1].path)) if source[0] == "bind" else source
         return distributed.positions(client, spec, *args, rows, dtype=dtype, where=where, binder=binder,
-                                     progress=progress, centres=rest.centres)
+                                     progress=progress, split=rest.split)
     if source[0] == "bind":
         chunks = _stored_chunks(source[1], rows)
     else:
         chunks = streaming.bind_chunks(binder, source[1], rows, where, progress=progress)
-    return streaming.positions(chunks, *args, dtype=dtype, centres=rest.centres)
+    return streaming.positions(chunks, *args, dtype=dtype, split=rest.split)
 
 
 def _shared_path(path):
@@ -1012,7 +1047,7 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     _warn_split_exit_faces(cage, rest, exit_faces, run)
     pts = _planar(m.vertices, cv.shape[1], mesh)
     stack, labels, names = _pose_plan(cages, output, rest, frames, [mesh, cage], force)
-    binder = Binder(kind, cv, cf, exit_faces=exit_faces, centres=rest.centres)
+    binder = Binder(kind, cv, cf, exit_faces=exit_faces, split=rest.split)
     where, n = Locations(len(pts)), len(pts)
     attrs = bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind,  # what the outputs carry
                                cage_flipped=flipped, cage_split=rest.split)
@@ -1165,7 +1200,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
                 run_chunks = distortion_chunks if client is None else functools.partial(distortion, client)
                 m = run_chunks(b.kind, pts, b.cage_vertices, b.cage_faces, stack[g0:g1], rows,
                                exit_face=b.extra.get("exit_face"), on_surface=b.extra.get("on_surface"),
-                               keep_jacobians=bool(per_vertex), centres=b.centres,
+                               keep_jacobians=bool(per_vertex), split=b.split,
                                progress=lambda e, g0=g0, g1=g1: update(g0 * n + (g1 - g0) * e))
                 for k in range(g0, g1):
                     summaries.append(rp.cage_summary(labels[k], k, {x: m[x][k - g0] for x in rp.METRICS}, weights,
@@ -1408,11 +1443,14 @@ class InfoResult:
 
 
 def _face_table(faces, split):
-    """Each cage triangle (as bind numbers them) with its corners and the cage file's face it comes from."""
+    """Each cage triangle (as bind numbers them) with its corners and the cage file's face it comes from;
+    then a bilinear cage's quads, numbered after the triangles."""
     owner = split.face_polygon if split is not None else np.arange(len(faces))
     polys = split.polygons if split is not None else list(faces)
+    cells = list(faces) + (list(split.quads) if split is not None and split.quads is not None else [])
+    owner = np.concatenate([owner, split.quad_polygon]) if len(cells) > len(faces) else owner
     return [dict(face=j, corners=[int(x) for x in f], polygon=int(owner[j]),
-                 polygon_corners=[int(x) for x in polys[owner[j]]]) for j, f in enumerate(faces)]
+                 polygon_corners=[int(x) for x in polys[owner[j]]]) for j, f in enumerate(cells)]
 
 
 def info_file(coords, *, faces=False, quads=None, events=None):
@@ -1490,6 +1528,9 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     """Deform the mesh file by each pose with several coordinate kinds and compare their distortion.
 
     kinds  : coordinate kinds, e.g. ``("green", "mvc")`` or ``"green,mvc"``
+    quads  : how the cage's faces of more than three corners are taken (:data:`gcdeform.polygons.SPLITS`),
+             or several, e.g. ``"bilinear,split4,fan"``: every kind with every one (mean value
+             coordinates skip ``bilinear``), labelled ``kind-scheme``
     plot   : write the conformal distortion histograms of the kinds overlaid (.png)
     output : write each deformed mesh: a pattern with ``{kind}`` (and ``{stem}``/``{index}``)
 
@@ -1502,59 +1543,74 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     from .deformation import deform
     from .io import atomic_write, write_mesh
     from .metrics import distortion
+    from .polygons import check_split
 
     run = _Run(events)
     chosen = _parse_kinds(kinds)
+    schemes = [None] if quads is None else [check_split(q.strip()) for q in
+                                            (quads.split(",") if isinstance(quads, str) else quads) if q.strip()]
     mesh, cage, poses = os.fspath(mesh), os.fspath(cage), [os.fspath(p) for p in poses]
     if not poses:
         raise OptionError("no deformed cages given")
+    if not schemes:
+        raise OptionError("no quad scheme given", reason="quads")
     _require_extension(plot, ".png", "the plot")
     if output and "{kind}" not in os.fspath(output):
         raise OptionError(f"{output}: the output pattern needs {{kind}}")
     _kinds_for_dim(chosen, _cage_dim(cage))  # before any work
     m = _read_mesh(mesh, merge, run)
-    rest = _checked_cage(cage, run, False, quads)
-    cv, cf, centres = rest.vertices, rest.faces, rest.centres
+    rests = {q: _checked_cage(cage, run, False, q) for q in schemes}
+    rest = rests[schemes[0]]
+    if rest.split is None:  # no faces of more than three corners: one scheme is all of them
+        schemes = schemes[:1]
+    columns = [(kind, q) for q in schemes for kind in chosen if not (kind == "mvc" and q == "bilinear")]
+    if not columns:
+        raise OptionError("mean value coordinates do not take bilinear quads: add a split (split4, fan) or "
+                          "--coords green", reason="quads")
+    name_of = {c: c[0] if len(schemes) == 1 else f"{c[0]}-{c[1]}" for c in columns}
+    cv = rest.vertices
     if exit_faces is not None and chosen == ["mvc"]:
         raise OptionError("exit faces apply to Green Coordinates only")
     pts = _planar(m.vertices, cv.shape[1], mesh)
     run.kernels(*{_kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)},
                 f"svd3._kernel{cv.shape[1]}")
     stack, stems, labels = _read_poses(poses, rest)
-    names = {kind: output_names(os.fspath(output).replace("{kind}", kind), stems, len(stack) > 1)
-             for kind in chosen} if output else {}
-    outputs = [n for kind in chosen for n in names.get(kind, [])] + ([os.fspath(plot)] if plot else [])
+    names = {c: output_names(os.fspath(output).replace("{kind}", name_of[c]), stems, len(stack) > 1)
+             for c in columns} if output else {}
+    outputs = [n for c in columns for n in names.get(c, [])] + ([os.fspath(plot)] if plot else [])
     _check_outputs(outputs, [mesh, cage, *poses], force)
     has_faces = len(m.faces) > 0
     weights = rp.vertex_areas(m.vertices, m.faces) if has_faces else None
-    results, on_surface = {}, None  # on_surface from the Green bind: left out of every kind's statistics
-    for kind in sorted(chosen, key=lambda k: k != "green"):
-        update, close = run.progress(len(pts), f"{kind}")
+    results, on_surface = {}, None  # on_surface from the first Green bind: left out of every kind's statistics
+    for c in sorted(columns, key=lambda c: c[0] != "green"):
+        kind, r = c[0], rests[c[1]]
+        update, close = run.progress(len(pts), name_of[c])
         try:
-            phi, psi, where = bind_kind(kind, pts, cv, cf, exit_faces=exit_faces if kind == "green" else None,
-                                        progress=update, centres=centres)
+            phi, psi, where = bind_kind(kind, pts, cv, r.faces, exit_faces=exit_faces if kind == "green" else None,
+                                        progress=update, split=r.split)
         except PointsOutsideCageError as e:
             raise e.about(mesh) from None
         finally:
             close()
-        on_surface = where["on_surface"] if kind == "green" else on_surface
-        jac = jacobians_kind(kind, pts, cv, cf, stack, exit_face=where["exit_face"], on_surface=on_surface,
-                             centres=centres)
-        results[kind] = distortion(jac)
+        on_surface = where["on_surface"] if kind == "green" and on_surface is None else on_surface
+        jac = jacobians_kind(kind, pts, cv, r.faces, stack, exit_face=where["exit_face"], on_surface=on_surface,
+                             split=r.split)
+        results[name_of[c]] = distortion(jac)
         if output:
-            positions = _with_z(deform(phi, psi, cv, stack, cf, centres=centres), m.vertices)
-            for k, name in enumerate(names[kind]):
+            positions = _with_z(deform(phi, psi, cv, stack, r.faces, split=r.split), m.vertices)
+            for k, name in enumerate(names[c]):
                 run.warn(write_mesh(name, positions[k], faces=m.faces if has_faces else None,
                                     normals=_stores_normals(name)))
+    shown = [name_of[c] for c in columns]
     doc = dict(schema="gcdeform.compare/1", mesh=mesh, cage=cage, points=int(len(pts)),
-               weighting="vertex-area" if has_faces else "uniform", kinds=chosen, poses=[])
+               weighting="vertex-area" if has_faces else "uniform", kinds=shown, poses=[])
     for k, label in enumerate(labels):
         doc["poses"].append(dict(cage=label, index=k, kinds={
             kind: rp.cage_summary(label, k, {x: results[kind][x][k] for x in rp.METRICS}, weights)
-            for kind in chosen}))
+            for kind in shown}))
     if plot:
         with atomic_write(plot, "wb") as fh:
-            plots.plot_comparison(fh, labels, {kind: list(results[kind]["conformal"]) for kind in chosen}, weights)
+            plots.plot_comparison(fh, labels, {kind: list(results[kind]["conformal"]) for kind in shown}, weights)
     return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
 
 

@@ -13,6 +13,9 @@ Green Coordinates are defined on triangles. A cage face of k > 3 corners
   :math:`\psi` have one column per triangle of the split.
 - ``fan``: the triangles :math:`(p_0, p_i, p_{i+1})` from the first corner
   (:func:`gcdeform.io.triangulate`); the result depends on which corner comes first.
+- ``bilinear``: quads are not split: each is a bilinear patch with four normal
+  coordinates, one per corner (Thiery & Boubekeur 2022, :mod:`gcdeform.kernels.bilinear`);
+  triangles keep the closed form. Faces of more than four corners are refused.
 
 The kernels, the Jacobian and the checks see the split cage: the real vertices,
 then the Q centres (:meth:`Centres.points`), and triangles over both. Applying
@@ -39,7 +42,7 @@ import numpy as np
 from .errors import OptionError
 
 #: The ways to split cage faces of more than three corners (``--quads``).
-SPLITS = ("split4", "fan")
+SPLITS = ("split4", "fan", "bilinear")
 
 
 @dataclass(frozen=True)
@@ -95,9 +98,12 @@ class CageSplit:
 
     rule         : ``"split4"`` or ``"fan"``
     polygons     : the cage's faces (index arrays), in file order
-    faces        : (T,3) int64 triangles; ``split4`` indexes centres as V+q
+    faces        : (T,3) int64 triangles; ``split4`` indexes centres as V+q; ``bilinear``: the
+                   cage's triangles only
     face_polygon : (T,) int64, the polygon each triangle comes from
     centres      : :class:`Centres` (``split4`` with polygons of more than 3 corners), else None
+    quads        : ``bilinear``: (Q,4) int64, the quads, each a bilinear patch; else None
+    quad_polygon : ``bilinear``: (Q,) int64, the polygon each quad is
     """
 
     rule: str
@@ -105,6 +111,13 @@ class CageSplit:
     faces: np.ndarray
     face_polygon: np.ndarray
     centres: Centres | None
+    quads: np.ndarray | None = None
+    quad_polygon: np.ndarray | None = None
+
+    @property
+    def psi_columns(self):
+        """Normal coordinates of the split: one per triangle, and four per bilinear quad (after them)."""
+        return len(self.faces) + (0 if self.quads is None else 4 * len(self.quads))
 
     @property
     def n_points(self):
@@ -135,6 +148,18 @@ def split_cage(polygons, n_vertices, rule="split4"):
 
     check_split(rule)
     polys = [np.asarray(p, dtype=np.int64) for p in polygons]
+    if rule == "bilinear":
+        triangulate(polys, n_vertices)  # the same index checks
+        big = [j for j, p in enumerate(polys) if len(p) > 4]
+        if big:
+            raise OptionError(f"face {big[0]} has {len(polys[big[0]])} corners: bilinear patches are quads "
+                              "(bind such a cage with --quads split4)", reason="quads")
+        tri = [j for j, p in enumerate(polys) if len(p) == 3]
+        quad = [j for j, p in enumerate(polys) if len(p) == 4]
+        faces = np.array([polys[j] for j in tri], dtype=np.int64).reshape(-1, 3)
+        quads = np.array([polys[j] for j in quad], dtype=np.int64).reshape(-1, 4)
+        return CageSplit("bilinear", polys, faces, np.array(tri, dtype=np.int64), None, quads,
+                         np.array(quad, dtype=np.int64))
     if rule == "fan":
         faces, owner = triangulate(polys, n_vertices, return_index=True)
         return CageSplit("fan", polys, faces, owner, None)

@@ -55,11 +55,11 @@ def bind_chunks(binder, points, rows, where=None, progress=None):
     binder.raise_outside(points, np.flatnonzero(where["exterior"]))
 
 
-def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, centres=None):
+def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, split=None):
     """Deformed positions (K, n, d) of a pose group from coordinates that come in chunks.
 
     ``chunks``: iterable of ``(start, stop, phi, psi)``; ``deformed`` (K,V,d);
-    ``centres`` those of a split cage (:mod:`gcdeform.polygons`).
+    ``split`` that of a cage with polygons (:mod:`gcdeform.polygons`).
     One product per chunk for all K poses
     (:func:`gcdeform.deformation.apply_rows`), in the coordinates' dtype.
     """
@@ -67,7 +67,7 @@ def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, ce
 
     stack = np.asarray(deformed, dtype=np.float64)
     k, _, d = stack.shape
-    matrix, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype, centres=centres)
+    matrix, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype, split=split)
     out = np.empty((n, k * d))
     for s, e, phi, psi in chunks:
         apply_rows(phi, psi, matrix, shift, out[s:e])
@@ -75,7 +75,7 @@ def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, ce
 
 
 def distortion_chunks(kind, points, rest_vertices, faces, deformed, rows, *, exit_face=None, on_surface=None,
-                      keep_jacobians=False, progress=None, centres=None):
+                      keep_jacobians=False, progress=None, split=None):
     """Per-point distortion metrics (:func:`gcdeform.metrics.distortion`) of a pose group, chunk by chunk.
 
     Returns a dict of (K, n[, ...]) arrays: each metric, ``singular_values``
@@ -91,7 +91,7 @@ def distortion_chunks(kind, points, rest_vertices, faces, deformed, rows, *, exi
     for s, e in ranges(n, rows):
         jac = jacobians_kind(kind, points[s:e], rest_vertices, faces, stack,
                              exit_face=None if exit_face is None else exit_face[s:e],
-                             on_surface=None if on_surface is None else on_surface[s:e], centres=centres)
+                             on_surface=None if on_surface is None else on_surface[s:e], split=split)
         m = distortion(jac)
         if keep_jacobians:
             m["jacobian"] = jac

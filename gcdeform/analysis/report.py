@@ -150,12 +150,13 @@ def _fmt(x):
 
 def format_comparison(doc):
     """The table of ``gcdeform compare``: K median / p95 / max and inversions per pose and kind."""
+    w = max([8] + [len(k) + 2 for k in doc["kinds"]])  # kinds may be labelled with their quad scheme
     lines = [f"{doc['mesh']} in {doc['cage']}: {doc['points']} points, {_weighting(doc)}",
-             "", f"  {'pose':<32}{'kind':<8}{'K median':>12}{'K p95':>12}{'K max':>12}{'inverted':>10}"]
+             "", f"  {'pose':<32}{'kind':<{w}}{'K median':>12}{'K p95':>12}{'K max':>12}{'inverted':>10}"]
     for pose in doc["poses"]:
         for kind, c in pose["kinds"].items():
             k = c["metrics"]["conformal"]
             name = pose["cage"] if len(pose["cage"]) <= 30 else "..." + pose["cage"][-27:]
-            lines.append(f"  {name:<32}{kind:<8}{_fmt(k['median']):>12}{_fmt(k['p95']):>12}"
+            lines.append(f"  {name:<32}{kind:<{w}}{_fmt(k['median']):>12}{_fmt(k['p95']):>12}"
                          f"{_fmt(k['max']):>12}{c['inverted']:>10}")
     return "\n".join(lines)

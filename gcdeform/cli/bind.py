@@ -62,6 +62,8 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, quads,
     notes = "".join([f", {r.exterior} outside through exit faces" if r.exterior else "",
                      f", {r.on_surface} on the cage surface" if r.on_surface else ""])
     cells = "edges" if r.dim == 2 else "faces"
-    split = f" ({r.cage_faces} triangles, {r.split})" if r.split != "none" else ""
+    split = f" ({r.cage_faces} triangles, {r.split})" if r.split not in ("none", "bilinear") else ""
+    if r.split == "bilinear":
+        split = f" ({r.quads} bilinear quads, {r.cage_faces} triangles)"
     con.info(f"bound {r.points} vertices{notes} to a cage of {r.cage_vertices} vertices / {r.cage_polygons} {cells}"
              f"{split} -> {r.output}")

@@ -10,7 +10,6 @@ from ._common import (
     merge_option,
     out,
     parse_exit_faces,
-    quads_option,
     quiet_option,
     require_extension,
 )
@@ -28,7 +27,9 @@ from ._common import (
                                "for several poses), e.g. 'out/{stem}_{kind}.ply'.")
 @click.option("--exit-faces", metavar="LIST|auto", help="As for bind (Green Coordinates only).")
 @merge_option
-@quads_option
+@click.option("--quads", default=None, metavar="SCHEMES",
+              help="How the cage's faces of more than 3 corners are taken: split4 (default), fan or bilinear, or "
+                   "several side by side, e.g. bilinear,split4,fan (each kind with each; mvc skips bilinear).")
 @force_option
 @quiet_option
 @command

@@ -165,8 +165,10 @@ class Bind:
 
     @property
     def format_version(self):
-        """1, or 2 for a cage split around centres (``cage_faces`` then index them)."""
-        return 2 if self.centres is not None else 1
+        """1, or 2 for a cage split around centres (``cage_faces`` then index them) or with bilinear quads
+        (``psi`` then has four columns per quad after the triangles')."""
+        s = self.split
+        return 2 if s is not None and (s.centres is not None or (s.quads is not None and len(s.quads))) else 1
 
     @property
     def points(self):
@@ -433,9 +435,11 @@ def _validate(path, b, data, version):
         if a.dtype.kind not in "iu" or a.ndim != 2 or a.shape[1] != (k if key == "cage_faces" else 3) or (
                 a.size and (a.min() < 0 or (top is not None and a.max() >= top))):
             raise BindFileError(f"{path}: {key} must be an integer array of indices in range, one row per face")
-    if b.phi.shape != (n, v) or b.psi.shape[0] != n or b.psi.shape[1] != (t if b.kind == "green" else 0):
-        raise BindFileError(
-            f"{path}: phi {b.phi.shape} / psi {b.psi.shape} do not match {n} points, {v} cage vertices, {t} faces")
+    _validate_split(path, b, version)
+    columns = t if b.split is None else b.split.psi_columns
+    if b.phi.shape != (n, v) or b.psi.shape[0] != n or b.psi.shape[1] != (columns if b.kind == "green" else 0):
+        raise BindFileError(f"{path}: phi {b.phi.shape} / psi {b.psi.shape} do not match {n} points, {v} cage "
+                            f"vertices, {columns} normal coordinates")
     if b.phi.dtype.kind != "f" or b.psi.dtype.kind != "f":
         raise BindFileError(f"{path}: coordinates are not floating point")
     if str(data["mesh_sha256"]) != b.mesh_sha256 or str(data["cage_sha256"]) != b.cage_sha256:
@@ -477,7 +481,6 @@ def _validate(path, b, data, version):
     nrm = b.extra.get("mesh_normals")
     if nrm is not None and (nrm.shape != (n, 3) or nrm.dtype.kind != "f" or not np.all(np.isfinite(nrm))):
         raise BindFileError(f"{path}: mesh_normals must be finite ({n}, 3) floats")
-    _validate_split(path, b, version)
     ef = b.extra.get("exit_face")
     if ef is not None and ef.size and (ef.min() < -1 or ef.max() >= t):
         raise BindFileError(f"{path}: exit_face holds indices outside the cage's {t} faces")
@@ -491,7 +494,7 @@ def _validate(path, b, data, version):
 
 def _validate_split(path, b, version):
     """``cage_split`` and the cage's polygons: together, in range, and splitting into exactly ``cage_faces``."""
-    from ..errors import MeshIOError
+    from ..errors import MeshIOError, OptionError
     from ..polygons import SPLITS
 
     present = [k for k in CAGE if k in b.extra]
@@ -505,13 +508,14 @@ def _validate_split(path, b, version):
         raise BindFileError(f"{path}: cage_split / cage_polygon_sizes / cage_polygon_corners are inconsistent")
     try:
         split = b.split
-    except MeshIOError as e:
+    except (MeshIOError, OptionError) as e:
         raise BindFileError(f"{path}: the cage's polygons are invalid ({e})") from None
     faces = split.faces[:, ::-1] if bool(b.extra.get("cage_flipped", False)) else split.faces
     if not np.array_equal(faces, b.cage_faces):
         raise BindFileError(f"{path}: cage_faces are not the {split.rule} split of the cage's polygons")
     if version < b.format_version:
-        raise BindFileError(f"{path}: a cage split around centres needs format version 2, the file says {version}")
+        raise BindFileError(f"{path}: a cage split around centres or with bilinear quads needs format version 2, "
+                            f"the file says {version}")
 
 
 def _validate_scene(path, glb, n):

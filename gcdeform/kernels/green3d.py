@@ -94,8 +94,9 @@ class CageGeometry(UnitFrame):
     are the points the kernels get.
     """
 
-    def __init__(self, vertices, faces):
-        v, f = as_cage(vertices, faces)
+    def __init__(self, vertices, faces, *, part=False):
+        # part: the triangles of a cage whose other faces are bilinear quads (any count of them)
+        v, f = as_cage(vertices, faces, least=1 if part else 4)
         super().__init__(v)
         self.faces = f
         v = self.unit_vertices

@@ -1,0 +1,167 @@
+"""--quads bilinear through the pipeline: bind, apply, deform, report, check, info and the bind file,
+on quad and mixed cages (the kernel itself: tests/test_bilinear.py)."""
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from test_polygons import inside_points, mirror, mirror_map, quad_box
+
+import gcdeform
+from gcdeform.cli import main
+from gcdeform.errors import BindFileError, OptionError
+from gcdeform.io import bindfile, write_mesh
+from gcdeform.polygons import split_cage
+
+from cages import random_rotation
+
+
+def run(*args, ok=True):
+    r = CliRunner().invoke(main, [str(a) for a in args])
+    assert (r.exit_code == 0) == ok, r.output
+    return r
+
+
+def mixed_box():
+    """The quad box with its first quad split into two triangles: a mixed cage."""
+    v, quads = quad_box(seed=1)
+    a, b, c, d = quads[0]
+    return v, [[a, b, c], [a, c, d]] + quads[1:]
+
+
+@pytest.fixture
+def files(tmp_path):
+    v, quads = quad_box(seed=1)
+    rng = np.random.default_rng(11)
+    x = inside_points(rng, 40, 0.6)
+    np.save(tmp_path / "pts.npy", x)
+    write_mesh(str(tmp_path / "cage.obj"), v, faces=quads)
+    vm, mixed = mixed_box()
+    write_mesh(str(tmp_path / "mixed.obj"), vm, faces=mixed)
+    pose = v + 0.1 * np.sin(3 * v[:, [2, 0, 1]])
+    write_mesh(str(tmp_path / "pose.obj"), pose, faces=quads)
+    write_mesh(str(tmp_path / "mixed_pose.obj"), pose, faces=mixed)
+    r, t = random_rotation(rng), np.array([0.5, -2.0, 1.0])
+    np.save(tmp_path / "sim.npy", 2.0 * v @ r.T + t)
+    return dict(dir=tmp_path, v=v, quads=quads, mixed=mixed, x=x, pose=pose, sim=2.0 * x @ r.T + t)
+
+
+@pytest.mark.parametrize("cage", ["cage", "mixed"])
+def test_bind_apply_deform_report(files, cage):
+    d, v, x = files["dir"], files["v"], files["x"]
+    polys = files["quads"] if cage == "cage" else files["mixed"]
+    s = split_cage(polys, len(v), "bilinear")
+    r = run("bind", d / "pts.npy", d / f"{cage}.obj", "-o", d / "b.npz", "--quads", "bilinear")
+    assert f"{len(s.quads)} bilinear quads, {len(s.faces)} triangles" in r.output
+    b = bindfile.load(d / "b.npz")
+    assert b.split.rule == "bilinear" and b.format_version == 2
+    assert b.psi.shape == (len(x), len(s.faces) + 4 * len(s.quads))
+    phi, psi, _ = gcdeform.bind_points(x, v, s.faces, split=s)
+    np.testing.assert_allclose(b.phi, phi, rtol=0, atol=1e-15)
+    pose = "pose.obj" if cage == "cage" else "mixed_pose.obj"
+    run("apply", d / "b.npz", d / "sim.npy", d / pose, "-o", d / "a_{stem}.npy", "-q")
+    np.testing.assert_allclose(np.load(d / "a_sim.npy"), files["sim"], rtol=0, atol=1e-10 * 4)
+    want = gcdeform.deform(phi, psi, v, files["pose"], s.faces, split=s)
+    np.testing.assert_allclose(np.load(d / f"a_{pose[:-4]}.npy"), want, rtol=0, atol=1e-12)
+    run("deform", d / "pts.npy", d / f"{cage}.obj", d / pose, "-o", d / "f.npy", "--quads", "bilinear", "-q")
+    np.testing.assert_allclose(np.load(d / "f.npy"), want, rtol=0, atol=1e-12)
+    rep = json.loads(run("report", d / "b.npz", d / "sim.npy", "--json").stdout)
+    assert rep["cages"][0]["metrics"]["conformal"]["max"] == pytest.approx(1.0, abs=1e-8)
+    doc = json.loads(run("info", d / "b.npz", "--json", "--faces").stdout)
+    assert doc["split"] == "bilinear" and len(doc["faces"]) == len(s.faces) + len(s.quads)
+    assert [len(t["corners"]) for t in doc["faces"]] == [3] * len(s.faces) + [4] * len(s.quads)
+
+
+def test_a_mirror_symmetric_cage_deforms_symmetrically():
+    v, quads = quad_box(seed=1)
+    perm = mirror_map(v)
+    s = split_cage(quads, len(v), "bilinear")
+    x = inside_points(np.random.default_rng(2), 20)
+    pose = v.copy()
+    pose[:, 2] += 0.3 * (v[:, 2] > 0) * v[:, 0] ** 2
+    assert np.allclose(mirror(pose)[perm], pose)
+    pts = np.vstack([x, mirror(x)])
+    phi, psi, _ = gcdeform.bind_points(pts, v, s.faces, split=s)
+    y = gcdeform.deform(phi, psi, v, pose, s.faces, split=s)
+    assert np.abs(mirror(y[:20]) - y[20:]).max() < 1e-10
+
+
+def test_the_jacobian_matches_finite_differences():
+    v, polys = mixed_box()
+    s = split_cage(polys, len(v), "bilinear")
+    x = inside_points(np.random.default_rng(3), 4, 0.5)
+    pose = v + 0.15 * np.sin(2 * v[:, [1, 2, 0]])
+
+    def f(p):
+        phi, psi, _ = gcdeform.bind_points(p, v, s.faces, split=s)
+        return gcdeform.deform(phi, psi, v, pose, s.faces, split=s)
+
+    jac = gcdeform.coordinates.jacobians_kind("green", x, v, s.faces, pose, split=s)
+    h = 1e-5
+    fd = np.stack([(f(x + h * e) - f(x - h * e)) / (2 * h) for e in np.eye(3)], axis=-1)
+    assert np.abs(jac - fd).max() < 1e-6 * np.abs(jac).max()
+
+
+def test_points_on_a_quad_or_a_triangle_get_the_inside_limit():
+    v, polys = mixed_box()
+    s = split_cage(polys, len(v), "bilinear")
+    on = np.array([v[s.quads[3]].mean(axis=0),   # x(1/2, 1/2) of a quad: the mean of its corners
+                   v[s.faces[0]].mean(axis=0)])  # a triangle's centroid
+    phi, psi, where = gcdeform.bind_points(on, v, s.faces, split=s)
+    assert where["on_surface"].all()
+    assert np.abs(phi.sum(axis=1) - 1).max() < 1e-10
+    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, v, s.faces, split=s), on, rtol=0, atol=1e-10)
+
+
+def test_what_bilinear_does_not_do_is_refused(files, tmp_path):
+    d, v = files["dir"], files["v"]
+    s = split_cage(files["quads"], len(v), "bilinear")
+    with pytest.raises(OptionError, match="exit faces"):
+        gcdeform.bind_points(files["x"], v, s.faces, exit_faces="auto", split=s)
+    r = run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "e.npz", "--quads", "bilinear", "--exit-faces", "auto",
+            ok=False)
+    assert "exit faces" in r.output and not (d / "e.npz").exists()
+    r = run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "m.npz", "--quads", "bilinear", "--coords", "mvc",
+            ok=False)
+    assert "Green" in r.output
+    fold = v.copy()  # one quad folded over: its corner c pulled past the opposite corner a
+    a, _, c, _ = files["quads"][0]
+    fold[c] = fold[a] + 0.2 * (fold[a] - fold[c])
+    write_mesh(str(tmp_path / "fold.obj"), fold, faces=files["quads"])
+    doc = json.loads(run("check", tmp_path / "fold.obj", "--json", "--quads", "bilinear", ok=False).stdout)
+    assert "folded_quad" in [x["code"] for x in doc["findings"]]
+    r = run("bind", d / "pts.npy", tmp_path / "fold.obj", "-o", d / "f.npz", "--quads", "bilinear", ok=False)
+    assert not (d / "f.npz").exists()
+
+
+def test_a_five_corner_face_is_refused_for_bilinear():
+    from test_polygons import hexagonal_prism
+
+    v, polys = hexagonal_prism()
+    with pytest.raises(OptionError, match="6 corners"):
+        split_cage(polys, len(v), "bilinear")
+
+
+def test_a_tampered_bilinear_bind_is_refused(files, tmp_path):
+    d = files["dir"]
+    run("bind", d / "pts.npy", d / "mixed.obj", "-o", d / "b.npz", "--quads", "bilinear", "-q")
+    z = dict(np.load(d / "b.npz"))
+    bad = dict(z, psi=z["psi"][:, :-4])  # a quad's four columns gone
+    np.savez(tmp_path / "bad.npz", **bad)
+    with pytest.raises(BindFileError, match="normal coordinates"):
+        bindfile.load(tmp_path / "bad.npz")
+
+
+def test_compare_puts_the_quad_schemes_side_by_side(files):
+    d = files["dir"]
+    doc = json.loads(run("compare", d / "pts.npy", d / "cage.obj", d / "sim.npy", d / "pose.obj", "--json",
+                         "--quads", "bilinear,split4,fan").stdout)
+    assert sorted(doc["kinds"]) == ["green-bilinear", "green-fan", "green-split4", "mvc-fan", "mvc-split4"]
+    sim = doc["poses"][0]["kinds"]
+    for kind in ("green-bilinear", "green-split4", "green-fan"):  # Green Coordinates: a similarity is conformal
+        assert sim[kind]["metrics"]["conformal"]["max"] == pytest.approx(1.0, abs=1e-8)
+    pose = doc["poses"][1]["kinds"]
+    assert len({round(pose[k]["metrics"]["conformal"]["p95"], 9) for k in pose}) == len(pose)  # they differ
+    text = run("compare", d / "pts.npy", d / "cage.obj", d / "pose.obj", "--quads", "bilinear,split4").stdout
+    assert "green-bilinear" in text and "mvc-split4" in text and "mvc-bilinear" not in text
