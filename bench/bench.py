@@ -305,29 +305,12 @@ def bench_2d():
     print(f"bind 2D: {BIND_POINTS} points x 256 edges: {BIND_POINTS * 256 / t / 1e6:.1f} M pairs/s ({t:.3f} s)")
 
 
-def _star_quads(seed=0, n=4, spread=0.35):
-    """A star-shaped cage of 6 n^2 quads: the subdivided cube on the sphere, random radii."""
-    t = np.linspace(-1.0, 1.0, n + 1)
-    index, verts, quads = {}, [], []
-    for axis in range(3):
-        for side in (-1.0, 1.0):
-            i1, i2 = [a for a in range(3) if a != axis]
-            for a in range(n):
-                for b in range(n):
-                    ids = []
-                    for da, db in ((0, 0), (1, 0), (1, 1), (0, 1)):
-                        p = np.zeros(3)
-                        p[axis], p[i1], p[i2] = side, t[a + da], t[b + db]
-                        ids.append(index.setdefault(tuple(np.round(p, 9)), len(index)))
-                        if ids[-1] == len(verts):
-                            verts.append(p)
-                    quads.append(ids if side > 0 else ids[::-1])
-    v, q = np.array(verts), np.array(quads, dtype=np.int64)
-    a, b, d = v[q[:, 0]], v[q[:, 1]], v[q[:, 3]]
-    flip = np.einsum("ij,ij->i", np.cross(b - a, d - a), a) < 0
-    q[flip] = q[flip][:, ::-1]
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    return v * np.random.default_rng(seed).uniform(1.0 - spread, 1.0 + 0.5 * spread, len(v))[:, None], q
+def _star_quads():
+    """The tests' star-shaped cage of 96 quads (tests/cages.py: the subdivided cube on the sphere, random radii)."""
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+    from cages import star_quad_cage
+
+    return star_quad_cage(0)
 
 
 def bench_bilinear():
