@@ -190,6 +190,18 @@ class _Rest:
     def bilinear(self):
         return self.split is not None and self.split.quads is not None and len(self.split.quads) > 0
 
+    def file_faces(self, message):
+        """A message about the triangles of :meth:`surface` (``face N``), with the cage file's faces instead
+        for a bilinear cage (its triangles there are not those bind numbers)."""
+        if not self.bilinear:
+            return message
+        import re
+
+        from .polygons import split_cage
+
+        owner = split_cage(self.split.polygons, len(self.vertices), "split4").face_polygon
+        return re.sub(r"\bface (\d+)", lambda m: f"face {int(owner[int(m.group(1))])} of the file", message)
+
     def surface(self, vertices=None):
         """(points, triangles) that the checks see: the cage as split, or for bilinear quads their split
         around the centres (the same topology; each quad's patch passes through its corners and centre)."""
@@ -214,7 +226,10 @@ def _load_cage(path, run, quads=None):
 
     if is_polygon_cage_file(path):
         return _Rest(*read_polygon_cage(path))
-    vertices, faces, info = read_cage(path, split=quads or "split4")
+    try:
+        vertices, faces, info = read_cage(path, split=quads or "split4")
+    except (CageError, OptionError) as e:  # a face the split cannot take: the file is the input at fault
+        raise type(e)(f"{path}: {e}", reason=e.reason) from None
     run.warn(info.warnings)  # each names the file already
     return _Rest(vertices, faces, split=info.split)
 
@@ -227,7 +242,7 @@ def _checked_cage(path, run, fix_orientation, quads=None):
     findings = _run_checks(rest, run)
     if fix_orientation and rest.bilinear and any(x.code == "inverted" for x in findings):
         raise CageError(f"{path}: the cage is inside out; --fix-orientation does not turn bilinear quads yet: "
-                        "reverse the faces in the file, or bind with --quads split4", reason="inverted")
+                        "reverse the faces in the file, or bind with --quads split4", reason="bilinear_inverted")
     if fix_orientation and any(x.code == "inverted" for x in findings):
         rest.faces, rest.flipped = rest.faces[:, ::-1].copy(), True
         run.warn(f"{path}: cage was inside out; its {'edges' if dim == 2 else 'faces'} were flipped")
@@ -263,6 +278,8 @@ def _run_checks(rest, run):
                               cage_vertices=len(rest.vertices) if len(points) > len(rest.vertices) else None)
     finally:
         close()
+    for x in findings:
+        x.message = rest.file_faces(x.message)
     if rest.bilinear:
         from .analysis.check import Finding
         from .kernels.bilinear import folded_quads
@@ -350,8 +367,17 @@ def _read_poses(paths, rest):
             k, j = bad[0]
             what = "face" if cage_faces.shape[1] == 3 else "edge"
             where = f" (cage {k} of the stack)" if len(stack) > 1 else ""
-            raise PoseError(f"{p}: deformed cage has {len(bad)} collapsed {what}(s), e.g. {what} {j}{where}; "
-                            f"a {what} needs a normal")
+            raise PoseError(rest.file_faces(f"{p}: deformed cage has {len(bad)} collapsed {what}(s), e.g. {what} {j}"
+                                            f"{where}; a {what} needs a normal"))
+        if rest.bilinear:
+            from .kernels.bilinear import folded_quads
+
+            for k, pose in enumerate(stack):
+                folds = folded_quads(pose, rest.split.quads)
+                if len(folds):
+                    raise PoseError(f"{p}: deformed cage folds {len(folds)} bilinear quad(s) over (a corner normal "
+                                    f"against their mean), e.g. face {int(rest.split.quad_polygon[folds[0]])} of the "
+                                    f"file" + (f" (cage {k} of the stack)" if len(stack) > 1 else ""))
         stacks.append(stack)
         stem = os.path.splitext(os.path.basename(p))[0]
         stems += [stem] * len(stack)
@@ -1281,7 +1307,7 @@ def check_files(cage, mesh=None, *, quads=None, events=None):
     run = _Run(events)
     cage = os.fspath(cage)
     rest = _load_cage(cage, run, quads)
-    cv, cf = rest.points(), rest.faces
+    cv, cf = rest.surface() if rest.vertices.shape[1] == 3 else (rest.vertices, rest.faces)  # as bind sees it
     dim = int(cv.shape[1])
     run.kernels(*_check_kernels(dim), *((f"distance._distance_{dim}d",) if mesh else ()))
     findings = _run_checks(rest, run)

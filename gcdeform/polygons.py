@@ -151,6 +151,11 @@ def split_cage(polygons, n_vertices, rule="split4"):
     if rule == "bilinear":
         triangulate(polys, n_vertices)  # the same index checks
         big = [j for j, p in enumerate(polys) if len(p) > 4]
+        twice = [j for j, p in enumerate(polys) if len(p) == 4 and len(set(p.tolist())) < 4]
+        if twice:
+            from .errors import CageError
+
+            raise CageError(f"face {twice[0]} repeats a corner: a bilinear patch needs four", reason="degenerate")
         if big:
             raise OptionError(f"face {big[0]} has {len(polys[big[0]])} corners: bilinear patches are quads "
                               "(bind such a cage with --quads split4)", reason="quads")

@@ -108,8 +108,8 @@ def match_pose_polygons(rest_polygons, pose_faces):
         if key(np.asarray(p)[::-1]) in known:
             raise PoseError(f"face {j} ({shown}) is reflected against the rest cage's")
         why = "appears more often than in the rest cage" if k in known else "is not a face of the rest cage"
-        raise PoseError(f"face {j} ({shown}) {why}, whose faces of more than 3 corners are split around their "
-                        "centres: a pose needs the same polygons")
+        raise PoseError(f"face {j} ({shown}) {why}, whose faces of more than 3 corners have no fixed diagonal: "
+                        "a pose needs the same polygons")
     missing = sum(left.values())
     if missing:
         raise PoseError(f"{missing} of the rest cage's {len(rest_polygons)} faces are missing")

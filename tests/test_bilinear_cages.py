@@ -132,7 +132,7 @@ def test_what_bilinear_does_not_do_is_refused(files, tmp_path):
     doc = json.loads(run("check", tmp_path / "fold.obj", "--json", "--quads", "bilinear", ok=False).stdout)
     assert "folded_quad" in [x["code"] for x in doc["findings"]]
     r = run("bind", d / "pts.npy", tmp_path / "fold.obj", "-o", d / "f.npz", "--quads", "bilinear", ok=False)
-    assert not (d / "f.npz").exists()
+    assert "fold over" in r.output and "face 0" in r.output and not (d / "f.npz").exists()
 
 
 def test_a_five_corner_face_is_refused_for_bilinear():
@@ -165,3 +165,57 @@ def test_compare_puts_the_quad_schemes_side_by_side(files):
     assert len({round(pose[k]["metrics"]["conformal"]["p95"], 9) for k in pose}) == len(pose)  # they differ
     text = run("compare", d / "pts.npy", d / "cage.obj", d / "pose.obj", "--quads", "bilinear,split4").stdout
     assert "green-bilinear" in text and "mvc-split4" in text and "mvc-bilinear" not in text
+
+
+@pytest.mark.parametrize("cage", ["cage", "mixed"])
+def test_check_with_a_mesh_measures_the_bilinear_surface(files, cage):
+    d = files["dir"]
+    doc = json.loads(run("check", d / f"{cage}.obj", d / "pts.npy", "--json", "--quads", "bilinear").stdout)
+    assert doc["ok"] and doc["inside_fraction"] == 1.0 and doc["outside"] == 0 and doc["split"] == "bilinear"
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(cage_flipped=np.bool_(True)), "unflipped"),
+    (dict(kind=np.str_("mvc")), "Green"),
+    ("exit", "exit faces"),
+    ("float32 psi", "one precision"),
+])
+def test_crafted_bilinear_binds_are_refused(files, tmp_path, change, match):
+    d = files["dir"]
+    run("bind", d / "pts.npy", d / "mixed.obj", "-o", d / "b.npz", "--quads", "bilinear", "-q")
+    z = dict(np.load(d / "b.npz"))
+    if change == "exit":
+        z["exit_face"] = z["exit_face"].copy()
+        z["exit_face"][0] = 0
+    elif change == "float32 psi":
+        z["psi"] = z["psi"].astype(np.float32)
+    else:
+        z.update(change)
+        if "cage_flipped" in change:
+            z["cage_faces"] = z["cage_faces"][:, ::-1].copy()
+            z["cage_sha256"] = np.str_(bindfile.array_hash(z["cage_vertices"], z["cage_faces"]))
+        if "kind" in change:
+            z["psi"] = z["psi"][:, :0]
+    np.savez(tmp_path / "bad.npz", **z)
+    with pytest.raises(BindFileError, match=match):
+        bindfile.load(tmp_path / "bad.npz")
+
+
+def test_a_pose_that_folds_a_quad_is_refused_naming_the_file_face(files, tmp_path):
+    d, v, quads = files["dir"], files["v"], files["quads"]
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "--quads", "bilinear", "-q")
+    pose = v.copy()
+    a, _, c, _ = quads[5]
+    pose[c] = pose[a] + 0.2 * (pose[a] - pose[c])
+    write_mesh(str(tmp_path / "fold.obj"), pose, faces=quads)
+    r = run("apply", d / "b.npz", tmp_path / "fold.obj", "-o", tmp_path / "o.npy", ok=False)
+    assert "folds" in r.output and "face 5 of the file" in r.output and not (tmp_path / "o.npy").exists()
+
+
+def test_a_quad_with_a_repeated_corner_is_named(files, tmp_path):
+    v, quads = files["v"], [list(q) for q in files["quads"]]
+    quads[3][2] = quads[3][1]
+    write_mesh(str(tmp_path / "deg.obj"), v, faces=quads)
+    r = run("bind", files["dir"] / "pts.npy", tmp_path / "deg.obj", "-o", tmp_path / "b.npz", "--quads", "bilinear",
+            ok=False)
+    assert "deg.obj: face 3 repeats a corner" in r.output and not (tmp_path / "b.npz").exists()

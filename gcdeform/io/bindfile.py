@@ -440,8 +440,9 @@ def _validate(path, b, data, version):
     if b.phi.shape != (n, v) or b.psi.shape[0] != n or b.psi.shape[1] != (columns if b.kind == "green" else 0):
         raise BindFileError(f"{path}: phi {b.phi.shape} / psi {b.psi.shape} do not match {n} points, {v} cage "
                             f"vertices, {columns} normal coordinates")
-    if b.phi.dtype.kind != "f" or b.psi.dtype.kind != "f":
-        raise BindFileError(f"{path}: coordinates are not floating point")
+    if b.phi.dtype.kind != "f" or b.psi.dtype.kind != "f" or b.phi.dtype != b.psi.dtype:
+        raise BindFileError(f"{path}: coordinates are not floating point of one precision (phi {b.phi.dtype}, "
+                            f"psi {b.psi.dtype})")
     if str(data["mesh_sha256"]) != b.mesh_sha256 or str(data["cage_sha256"]) != b.cage_sha256:
         raise BindFileError(f"{path}: stored hashes do not match the stored mesh/cage (file corrupted?)")
     for key, kind in (("exterior", "b"), ("on_surface", "b"), ("exit_face", "i")):
@@ -510,7 +511,15 @@ def _validate_split(path, b, version):
         split = b.split
     except (MeshIOError, OptionError) as e:
         raise BindFileError(f"{path}: the cage's polygons are invalid ({e})") from None
-    faces = split.faces[:, ::-1] if bool(b.extra.get("cage_flipped", False)) else split.faces
+    flipped = bool(b.extra.get("cage_flipped", False))
+    if split.quads is not None and len(split.quads):  # what bind never writes for bilinear quads
+        ef = b.extra.get("exit_face")
+        if flipped or b.kind != "green" or (ef is not None and ef.size and ef.max() >= 0):
+            raise BindFileError(f"{path}: a bind with bilinear quads has Green Coordinates, unflipped faces and no "
+                                "exit faces")
+        if any(len(set(q.tolist())) < 4 for q in split.quads):
+            raise BindFileError(f"{path}: a bilinear quad repeats a corner")
+    faces = split.faces[:, ::-1] if flipped else split.faces
     if not np.array_equal(faces, b.cage_faces):
         raise BindFileError(f"{path}: cage_faces are not the {split.rule} split of the cage's polygons")
     if version < b.format_version:
