@@ -349,9 +349,8 @@ class Binder:
             g, cells = self.g, self.cells
             if self.quads is not None:  # distances to the quads split around their centres (close to them)
                 from .kernels.green3d import CageGeometry
-                from .polygons import split_cage
 
-                s = split_cage(self.split.polygons, len(self.vertices), "split4")
+                s = self.split.centre_split
                 g = CageGeometry(self.vertices if s.centres is None else s.centres.points(self.vertices), s.faces)
                 cells = g.faces
             raise outside_points_error(np.asarray(rows), g.to_unit(np.asarray(points, np.float64)), g, cells)

@@ -197,9 +197,7 @@ class _Rest:
             return message
         import re
 
-        from .polygons import split_cage
-
-        owner = split_cage(self.split.polygons, len(self.vertices), "split4").face_polygon
+        owner = self.split.centre_split.face_polygon
         return re.sub(r"\bface (\d+)", lambda m: f"face {int(owner[int(m.group(1))])} of the file", message)
 
     def surface(self, vertices=None):
@@ -207,9 +205,7 @@ class _Rest:
         around the centres (the same topology; each quad's patch passes through its corners and centre)."""
         if not self.bilinear:
             return self.points(vertices), self.faces
-        from .polygons import split_cage
-
-        s = split_cage(self.split.polygons, len(self.vertices), "split4")
+        s = self.split.centre_split
         v = self.vertices if vertices is None else vertices
         faces = s.faces[:, ::-1] if self.flipped else s.faces
         return (v if s.centres is None else s.centres.points(v)), faces

@@ -35,6 +35,7 @@ Example
 [4.5, 5.5, 6.5]
 """
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,6 +105,7 @@ class CageSplit:
     centres      : :class:`Centres` (``split4`` with polygons of more than 3 corners), else None
     quads        : ``bilinear``: (Q,4) int64, the quads, each a bilinear patch; else None
     quad_polygon : ``bilinear``: (Q,) int64, the polygon each quad is
+    n_vertices   : V, the cage's vertex count
     """
 
     rule: str
@@ -113,6 +115,14 @@ class CageSplit:
     centres: Centres | None
     quads: np.ndarray | None = None
     quad_polygon: np.ndarray | None = None
+    n_vertices: int = 0
+
+    @functools.cached_property
+    def centre_split(self):
+        """The same polygons split around their centres (``split4``): the triangle surface that checks,
+        distances and messages use for a bilinear cage (its topology; each patch passes through its
+        corners and its centre)."""
+        return self if self.rule == "split4" else split_cage(self.polygons, self.n_vertices, "split4")
 
     @property
     def psi_columns(self):
@@ -164,10 +174,10 @@ def split_cage(polygons, n_vertices, rule="split4"):
         faces = np.array([polys[j] for j in tri], dtype=np.int64).reshape(-1, 3)
         quads = np.array([polys[j] for j in quad], dtype=np.int64).reshape(-1, 4)
         return CageSplit("bilinear", polys, faces, np.array(tri, dtype=np.int64), None, quads,
-                         np.array(quad, dtype=np.int64))
+                         np.array(quad, dtype=np.int64), int(n_vertices))
     if rule == "fan":
         faces, owner = triangulate(polys, n_vertices, return_index=True)
-        return CageSplit("fan", polys, faces, owner, None)
+        return CageSplit("fan", polys, faces, owner, None, n_vertices=int(n_vertices))
     triangulate(polys, n_vertices)  # the same index checks
     sizes = np.array([len(p) for p in polys], dtype=np.int64)
     big = np.flatnonzero(sizes > 3)
@@ -185,4 +195,4 @@ def split_cage(polygons, n_vertices, rule="split4"):
     centres = None
     if len(big):
         centres = Centres(int(n_vertices), sizes[big].astype(np.int64), np.concatenate([polys[j] for j in big]))
-    return CageSplit("split4", polys, faces.astype(np.int64), owner, centres)
+    return CageSplit("split4", polys, faces.astype(np.int64), owner, centres, n_vertices=int(n_vertices))
