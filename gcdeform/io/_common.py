@@ -140,14 +140,38 @@ def ext_of(path):
     return os.path.splitext(os.fspath(path))[1].lower()
 
 
+def require_regular_file(path):
+    """The ``os.stat`` of ``path`` (symlinks followed) when it is a regular file; else :class:`MeshIOError`.
+
+    Every reader calls this before it opens its input: a FIFO blocks ``open()``
+    forever, ``/dev/zero`` reads without end until memory runs out, and a folder
+    or a device is no mesh.  Only ``os.stat`` is used, never ``open()``, so the
+    check itself cannot block.  A missing file, a broken symlink and a folder
+    are named as such.
+    """
+    import stat
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise MeshIOError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise MeshIOError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise MeshIOError(f"{path}: is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
+                else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "a special file")
+        raise MeshIOError(f"{path}: is {kind}, not a regular file; gcdeform reads regular files only")
+    return st
+
+
 def read_bytes(path):
+    """The whole file, after :func:`require_regular_file`; an empty or blank file is an error."""
+    check_file(path)
     try:
         with open(path, "rb") as fh:
             data = fh.read()
-    except FileNotFoundError:
-        raise MeshIOError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise MeshIOError(f"{path}: is a folder, not a file") from None
     except OSError as exc:
         raise MeshIOError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if not data.strip():
@@ -156,14 +180,13 @@ def read_bytes(path):
 
 
 def check_file(path):
-    if not os.path.exists(path):
-        raise MeshIOError(f"{path}: no such file")
-    if os.path.isdir(path):
-        raise MeshIOError(f"{path}: is a folder, not a file")
+    """An input file that can be read: a regular file (:func:`require_regular_file`), readable, not empty."""
+    st = require_regular_file(path)
     if not os.access(path, os.R_OK):
         raise MeshIOError(f"{path}: cannot read (permission denied)")
-    if os.path.getsize(path) == 0:
+    if st.st_size == 0:
         raise MeshIOError(f"{path}: file is empty")
+    return st
 
 
 def one_line(exc):

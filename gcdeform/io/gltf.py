@@ -29,7 +29,7 @@ import warnings
 import numpy as np
 
 from ..errors import MeshIOError
-from ._common import AttrNote, Mesh
+from ._common import AttrNote, Mesh, check_file, require_regular_file
 
 _FLOAT, _TYPES = 5126, {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
 _INDEX = {5121: "<u1", 5123: "<u2", 5125: "<u4"}
@@ -103,6 +103,7 @@ def load_glb(path):
     from pygltflib import GLTF2
 
     path = os.fspath(path)
+    check_file(path)
     try:
         if path.lower().endswith(".glb"):
             with open(path, "rb") as fh:
@@ -141,6 +142,10 @@ def _resource(path, folder, uri):
         except ValueError:
             raise MeshIOError(f"{path}: a data: URI is not valid base64") from None
     full = os.path.join(folder, urllib.parse.unquote(urllib.parse.urlparse(uri).path))
+    try:
+        require_regular_file(full)
+    except MeshIOError as e:
+        raise MeshIOError(f"{path}: cannot read {uri!r} ({str(e).removeprefix(full + ': ')})") from None
     try:
         with open(full, "rb") as fh:
             return fh.read()

@@ -29,12 +29,38 @@ def read_xyz(path, data, merge):
     return Mesh(vertices, np.zeros((0, 3), dtype=np.int64))
 
 
-def read_npy_array(path):
-    check_file(path)
+def npy_header(path):
+    """``(shape, dtype, data_offset)`` from a ``.npy`` file's header, checked against the file's size.
+
+    np.load allocates the array the header describes before it reads the data,
+    so a header claiming ``(10**12, 3)`` in a 100-byte file would ask for
+    terabytes (and a smaller false claim would take the memory and time of a
+    real one) before failing: the claim is checked against the bytes there are.
+    """
+    st = check_file(path)
     with open(path, "rb") as fh:
-        magic = fh.read(6)
-    if magic != b"\x93NUMPY":  # np.load would try to unpickle anything else
-        raise MeshIOError(f"{path}: not a valid .npy array file")
+        if fh.read(6) != b"\x93NUMPY":  # np.load would try to unpickle anything else
+            raise MeshIOError(f"{path}: not a valid .npy array file")
+        fh.seek(0)
+        try:
+            version = np.lib.format.read_magic(fh)
+            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, _fortran, dtype = read(fh, max_header_size=1 << 16)
+        except (ValueError, SyntaxError, TypeError, OverflowError) as exc:
+            raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
+        offset = fh.tell()
+    if dtype.hasobject:
+        raise MeshIOError(f"{path}: holds Python objects, which are never loaded; expected an array of numbers")
+    need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+    if need > st.st_size - offset:
+        raise MeshIOError(f"{path}: corrupt .npy file: its header claims shape {shape} of {dtype} ({need} bytes), "
+                          f"but the file holds {st.st_size - offset} bytes of data (truncated, or a bad header)")
+    return shape, dtype, offset
+
+
+def read_npy_array(path):
+    """A ``.npy`` array of real numbers as float64, its header checked first (:func:`npy_header`)."""
+    npy_header(path)
     try:
         arr = np.load(path, allow_pickle=False)
     except ValueError as exc:

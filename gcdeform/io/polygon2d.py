@@ -5,8 +5,8 @@ import os
 import numpy as np
 
 from ..errors import MeshIOError
-from ._common import check_file, check_finite, ext_of, read_bytes
-from .points import read_npy_array
+from ._common import check_file, check_finite, ext_of, read_bytes, require_regular_file
+from .points import npy_header, read_npy_array
 
 POLYGON_FORMATS = (".txt", ".xy", ".csv")
 
@@ -18,18 +18,27 @@ def is_polygon_cage_file(path):
     ext = ext_of(p)
     if ext in POLYGON_FORMATS:
         return True
-    if ext == ".npy" and os.path.isfile(p):
+    if ext == ".npy" and _is_regular(p):
         try:
-            return np.load(p, mmap_mode="r", allow_pickle=False).shape[-1] == 2
+            return npy_header(p)[0][-1] == 2
         except Exception:
             return False
-    if ext == ".obj" and os.path.isfile(p):
+    if ext == ".obj" and _is_regular(p):
         kinds = set()
         with open(p, "rb") as fh:
             for line in fh:
                 kinds.add(line[:2])
         return b"l " in kinds and b"f " not in kinds
     return False
+
+
+def _is_regular(path):
+    """Whether a regular file is there (a FIFO, device or folder is not: the reader then names what it is)."""
+    try:
+        require_regular_file(path)
+        return True
+    except MeshIOError:
+        return False
 
 
 def read_polygon_cage(path):

@@ -1,0 +1,147 @@
+"""Hostile inputs to the readers: special files, lying headers, bad face indices, library noise on stderr.
+
+Each case is one the reliability review (issue 15) met: it must end in one
+``gcdeform: error:`` line naming the file (exit 1), or in a result with
+nothing on stderr but gcdeform's own lines.  Whatever could hang or eat memory
+on a regression (a FIFO, ``/dev/zero``) runs in a subprocess with a timeout
+and an address-space limit.
+"""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from gcdeform.errors import MeshIOError
+from gcdeform.io import read_cage, read_mesh, read_polygon_cage
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CUBE = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
+                 [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], dtype=float)
+QUADS = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (2, 3, 7, 6), (1, 2, 6, 5), (0, 4, 7, 3)]
+
+
+def _env():
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("GCDEFORM_DEBUG", None)
+    return env
+
+
+def _limit_memory():  # a regression that reads /dev/zero fails fast instead of taking the machine down
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+
+
+def python(code, timeout=60):
+    """Run ``code`` in a fresh interpreter (memory-limited, with a timeout): (returncode, stdout, stderr)."""
+    r = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                       timeout=timeout, env=_env(), preexec_fn=_limit_memory)
+    return r.returncode, r.stdout, r.stderr
+
+
+def gcdeform(*args, cwd=None, timeout=60):
+    r = subprocess.run([sys.executable, "-m", "gcdeform", *map(str, args)], capture_output=True, text=True,
+                       timeout=timeout, env=_env(), cwd=cwd, preexec_fn=_limit_memory)
+    # the first run compiles the kernels and says so; that notice is gcdeform's own and not under test here
+    lines = [ln for ln in r.stderr.splitlines() if "compiling kernels" not in ln]
+    return r.returncode, lines
+
+
+def one_error(lines, *words):
+    """Exactly one stderr line, gcdeform's error, holding every word."""
+    assert len(lines) == 1 and lines[0].startswith("gcdeform: error: "), lines
+    for w in words:
+        assert w in lines[0], (w, lines)
+    return lines[0]
+
+
+# --- special files: refused by os.stat before any open() -------------------------------------------------------
+
+def test_special_files_are_refused_by_every_reader(tmp_path):
+    """A FIFO (open() would block forever), a symlink to /dev/zero (read until memory runs out), /dev/null,
+    a folder and a broken symlink: every reader entry point refuses each with one error naming it."""
+    os.mkfifo(tmp_path / "fifo")
+    for ext in (".obj", ".ply", ".off", ".stl", ".glb", ".gltf", ".npy", ".xyz", ".txt", ".dae"):
+        os.symlink(tmp_path / "fifo", tmp_path / f"fifo{ext}")
+        os.symlink("/dev/zero", tmp_path / f"zero{ext}")
+        os.symlink("/dev/null", tmp_path / f"null{ext}")
+        os.mkdir(tmp_path / f"dir{ext}")
+        os.symlink(tmp_path / "nowhere", tmp_path / f"broken{ext}")
+    code = f"""
+        import json, pathlib
+        from gcdeform.errors import MeshIOError
+        from gcdeform.io import read_mesh, read_cage, read_cage_stack, read_polygon_cage
+        out = {{}}
+        for p in sorted(pathlib.Path({str(tmp_path)!r}).glob("*.*")):
+            readers = [read_polygon_cage] if p.suffix in (".txt",) else [read_mesh, read_cage, read_cage_stack]
+            if p.suffix in (".npy", ".obj"):
+                readers.append(read_polygon_cage)
+            for read in readers:
+                try:
+                    read(str(p))
+                    out[p.name + " " + read.__name__] = "read"
+                except MeshIOError as e:
+                    out[p.name + " " + read.__name__] = str(e)
+        print(json.dumps(out))
+    """
+    rc, stdout, stderr = python(code)
+    assert rc == 0 and not stderr, stderr
+    results = json.loads(stdout)
+    assert len(results) == 5 * (7 * 3 + 2 * 4 + 1)  # 5 kinds x 10 extensions x their readers
+    for key, msg in results.items():
+        name = key.split()[0]
+        assert msg.startswith(str(tmp_path / name) + ": "), (key, msg)
+        expected = {"fifo": "is a FIFO (named pipe), not a regular file", "zero": "is a device, not a regular file",
+                    "null": "is a device, not a regular file", "dir": "is a folder, not a file",
+                    "broken": "no such file"}[name.split(".")[0]]
+        assert expected in msg, (key, msg)
+
+
+def test_special_files_on_the_command_line(tmp_path):
+    """The CLI: each input of a command (mesh, cage, pose) as a FIFO or /dev/zero: one line, exit 1, no hang."""
+    cage = tmp_path / "cage.obj"
+    cage.write_text("".join("v %g %g %g\n" % tuple(p) for p in CUBE)
+                    + "".join("f " + " ".join(str(i + 1) for i in q) + "\n" for q in QUADS))
+    np.save(tmp_path / "pts.npy", np.zeros((4, 3)))
+    os.mkfifo(tmp_path / "fifo.obj")
+    os.symlink("/dev/zero", tmp_path / "zero.npy")
+    rc, lines = gcdeform("bind", "zero.npy", "fifo.obj", "-o", "b.npz", cwd=tmp_path)
+    assert rc == 1
+    one_error(lines, "zero.npy: is a device")
+    rc, lines = gcdeform("check", "fifo.obj", cwd=tmp_path)
+    assert rc == 1
+    one_error(lines, "fifo.obj: is a FIFO")
+    assert not (tmp_path / "b.npz").exists()
+
+
+def test_require_regular_file():
+    from gcdeform.io._common import require_regular_file
+
+    with pytest.raises(MeshIOError, match="is a device"):
+        require_regular_file("/dev/null")
+    assert require_regular_file(__file__).st_size > 0
+
+
+# --- headers that claim more than the file holds -----------------------------------------------------------------
+
+def _npy_with_header(path, shape):
+    header = f"{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}".encode()
+    header += b" " * (118 - len(header)) + b"\n"
+    path.write_bytes(b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header + bytes(48))
+
+
+@pytest.mark.parametrize("shape", [(10**12, 3), (10**7, 3)])
+def test_npy_header_larger_than_the_file(tmp_path, shape):
+    """A .npy header claiming more rows than its bytes hold is refused from the header, before np.load
+    allocates them (10**7 x 3 would be 240 MB taken, then a read error; 10**12 x 3 a MemoryError)."""
+    p = tmp_path / "pts.npy"
+    _npy_with_header(p, shape)
+    for read in (read_mesh, lambda q: read_polygon_cage(q)):
+        with pytest.raises(MeshIOError, match=r"pts\.npy: corrupt \.npy file: its header claims shape"):
+            read(p)
