@@ -145,3 +145,76 @@ def test_npy_header_larger_than_the_file(tmp_path, shape):
     for read in (read_mesh, lambda q: read_polygon_cage(q)):
         with pytest.raises(MeshIOError, match=r"pts\.npy: corrupt \.npy file: its header claims shape"):
             read(p)
+
+
+# --- library noise: nothing but gcdeform's lines on stderr ---------------------------------------------------------
+
+def _cube_obj(path, scale=1.0):
+    path.write_text("".join("v %r %r %r\n" % tuple(map(float, p)) for p in CUBE * scale)
+                    + "".join("f " + " ".join(str(i + 1) for i in q) + "\n" for q in QUADS))
+    return path
+
+
+def test_stl_with_a_bad_facet_normal_is_one_error(tmp_path):
+    """``facet normal 0x10 0 0``: trimesh logged "failed to extract face_normals" with a whole traceback
+    and bind went on (exit 0); a token that is not a number is bad input: one line, exit 1."""
+    facets = "".join(
+        f"facet normal {'0x10' if j == 0 else '0'} 0 0\nouter loop\n"
+        + "".join("vertex %r %r %r\n" % tuple(map(float, CUBE[i])) for i in t) + "endloop\nendfacet\n"
+        for j, q in enumerate(QUADS) for t in ((q[0], q[1], q[2]), (q[0], q[2], q[3])))
+    (tmp_path / "cage.stl").write_text("solid cube\n" + facets + "endsolid cube\n")
+    np.save(tmp_path / "pts.npy", np.zeros((3, 3)))
+    for args in (["check", "cage.stl"], ["bind", "pts.npy", "cage.stl", "-o", "b.npz"]):
+        rc, lines = gcdeform(*args, cwd=tmp_path)
+        assert rc == 1, lines
+        one_error(lines, "cage.stl: corrupt STL file: a 'facet normal' holds something that is not a number")
+    assert not (tmp_path / "b.npz").exists()
+
+
+def test_huge_cage_coordinates_print_no_numpy_warnings(tmp_path):
+    """A cage at 1e200 (valid, finite): the reader's folded-face test squared coordinates and printed numpy
+    RuntimeWarnings (overflow in multiply, with source paths) before check's result; now it prints nothing."""
+    _cube_obj(tmp_path / "cage.obj", 1e200)
+    rc, lines = gcdeform("check", "cage.obj", cwd=tmp_path)
+    assert rc == 0 and lines == [], lines
+    _v, _f, info = read_cage(tmp_path / "cage.obj", split="split4")
+    assert info.n_folded == 0 and info.warnings == []
+
+
+_NOISY = """
+    import logging, sys, warnings
+    import numpy as np
+    import gcdeform.pipeline as pipeline
+    from gcdeform.cli import main
+
+    real = pipeline.check_files
+    def noisy(*args, **kwargs):  # what numpy, numba, trimesh... may do inside a command
+        np.float64(1e300) * np.float64(1e300)
+        warnings.warn("a library's own warning", UserWarning)
+        try:
+            raise ValueError("inner")
+        except ValueError:
+            logging.getLogger("trimesh").warning("failed to extract face_normals", exc_info=True)
+        return real(*args, **kwargs)
+    pipeline.check_files = noisy
+    sys.argv = ["gcdeform", "check", sys.argv[1]]
+    main()
+"""
+
+
+@pytest.mark.parametrize("debug", [False, True])
+def test_library_warnings_and_log_records_become_one_line(tmp_path, debug):
+    """Whatever escapes the readers' own handling (numpy RuntimeWarnings, Python warnings, logging records
+    with tracebacks) is held back for the whole command and told in one gcdeform warning line; --debug
+    (GCDEFORM_DEBUG=1) shows the libraries' output as it is."""
+    cage = _cube_obj(tmp_path / "cage.obj")
+    env = dict(_env(), GCDEFORM_DEBUG="1") if debug else _env()
+    r = subprocess.run([sys.executable, "-c", textwrap.dedent(_NOISY), str(cage)], capture_output=True, text=True,
+                       timeout=60, env=env)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if "compiling kernels" not in ln]
+    if debug:
+        assert "Traceback" in r.stderr and "RuntimeWarning" in r.stderr and "a library's own warning" in r.stderr
+    else:
+        assert lines == ["gcdeform: warning: 3 library warnings held back (first: RuntimeWarning: overflow "
+                         "encountered in scalar multiply); the results may be affected; --debug shows them"], lines

@@ -70,13 +70,17 @@ def command(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         from ..errors import GcdeformError
+        from ._noise import hold_noise
 
         signal.signal(signal.SIGTERM, _on_sigterm)
         _CONSOLES.clear()
+        noise = hold_noise(debug_enabled())  # library warnings and log records: one line at the end
         try:
             code = fn(*args, **kwargs)
             for con in _CONSOLES:
                 con.flush()
+            if noise is not None and not kwargs.get("quiet"):
+                noise.report(lambda line: click.echo(line, err=True))
             sys.stdout.flush()  # a closed pipe shows here, inside the handlers below
             return code
         except KeyboardInterrupt:
@@ -105,6 +109,9 @@ def command(fn):
                 click.echo(f"gcdeform: internal error: {type(e).__name__}: {_first_line(e)} "
                            "(run with --debug or GCDEFORM_DEBUG=1 for a traceback)", err=True)
             sys.exit(EXIT_INTERNAL)
+        finally:
+            if noise is not None:
+                noise.close()
 
     return wrapper
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
+import logging
 import os
 from dataclasses import dataclass, field
 
@@ -189,6 +191,28 @@ def check_file(path):
     return st
 
 
+@contextlib.contextmanager
+def library_log(name):
+    """The records the library logger ``name`` (e.g. ``"trimesh"``) emits in the block, kept off stderr.
+
+    Yields a list that fills as records come (every level the logger passes); they
+    do not propagate, so Python's last-resort handler cannot print them (and a
+    traceback with them).  The reader decides what they mean: a warning while
+    parsing is a defect of the file.
+    """
+    logger = logging.getLogger(name)
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger.addHandler(handler)
+    propagate, logger.propagate = logger.propagate, False
+    try:
+        yield records
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = propagate
+
+
 def one_line(exc):
     text = " ".join(str(exc).split())
     return text or type(exc).__name__
@@ -295,6 +319,17 @@ class OutMesh:
 
     def triangles(self):
         return self.faces if self.polygons is None else triangulate(self.polygons)
+
+
+def unit_scale(v):
+    """``v`` times the power of two that brings its largest magnitude into [0.5, 1): exact (bar subnormals), so
+    sign tests and directions computed from it are those of ``v``, and products of a few coordinates cannot
+    overflow (coordinates of 1e200 would, squared)."""
+    v = np.asarray(v, dtype=np.float64)
+    scale = np.abs(v).max() if v.size else 0.0
+    if not np.isfinite(scale) or scale == 0:
+        return v
+    return np.ldexp(v, -int(np.frexp(scale)[1]))
 
 
 def vertex_normals(v, tri):

@@ -100,6 +100,7 @@ from ._common import (
     read_bytes,
     to_uint8_colors,
     triangulate,
+    unit_scale,
 )
 from .gltf import read_gltf
 from .meshlab import read_pymeshlab
@@ -488,6 +489,7 @@ def count_folded(polygons, vertices, faces, face_polygon):
     split = sizes[face_polygon] > 3
     if not split.any():
         return 0
+    vertices = unit_scale(vertices)  # the test is scale-free: no overflow in the products at 1e200
     newell = np.zeros((len(polygons), 3))
     for j in np.flatnonzero(sizes > 3):
         p = vertices[list(polygons[j])]

@@ -1,12 +1,15 @@
 """STL and glTF/GLB through trimesh (process=False: the file's own vertices)."""
 
+import logging
 import re
 
 import numpy as np
 
 from ..errors import MeshIOError
-from ._common import TRIANGULATION_RULE, AttrNote, Mesh, drop_notes, ext_of
+from ._common import TRIANGULATION_RULE, AttrNote, Corrupt, Mesh, drop_notes, ext_of, library_log
 from .atomic import atomic_write
+
+_TRIMESH_WORDING = {"failed to extract face_normals": "a 'facet normal' holds something that is not a number"}
 
 
 def _natural_key(name):
@@ -16,7 +19,13 @@ def _natural_key(name):
 def read_trimesh(path, ext):
     import trimesh
 
-    scene = trimesh.load_scene(path, file_type=ext[1:], process=False)
+    with library_log("trimesh") as records:
+        scene = trimesh.load_scene(path, file_type=ext[1:], process=False)
+    # trimesh logs what it skips and goes on (an ASCII STL's "facet normal 0x10 0 0": "failed to extract
+    # face_normals", with a traceback): a token that is not a number is a defect of the file, not a note
+    bad = [r.getMessage() for r in records if r.levelno >= logging.WARNING]
+    if bad:
+        raise Corrupt(_TRIMESH_WORDING.get(bad[0], f"trimesh: {bad[0]}"))
     parts = []
     for node in sorted(scene.graph.nodes_geometry, key=_natural_key):
         transform, gname = scene.graph[node]
