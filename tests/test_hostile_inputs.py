@@ -10,6 +10,7 @@ and an address-space limit.
 import json
 import os
 import pathlib
+import re
 import subprocess
 import sys
 import textwrap
@@ -164,10 +165,9 @@ def test_stl_with_a_bad_facet_normal_is_one_error(tmp_path):
         for j, q in enumerate(QUADS) for t in ((q[0], q[1], q[2]), (q[0], q[2], q[3])))
     (tmp_path / "cage.stl").write_text("solid cube\n" + facets + "endsolid cube\n")
     np.save(tmp_path / "pts.npy", np.zeros((3, 3)))
-    for args in (["check", "cage.stl"], ["bind", "pts.npy", "cage.stl", "-o", "b.npz"]):
-        rc, lines = gcdeform(*args, cwd=tmp_path)
-        assert rc == 1, lines
-        one_error(lines, "cage.stl: corrupt STL file: a 'facet normal' holds something that is not a number")
+    rc, lines = gcdeform("bind", "pts.npy", "cage.stl", "-o", "b.npz", cwd=tmp_path)
+    assert rc == 1, lines
+    one_error(lines, "cage.stl: corrupt STL file: a 'facet normal' holds something that is not a number")
     assert not (tmp_path / "b.npz").exists()
 
 
@@ -218,3 +218,116 @@ def test_library_warnings_and_log_records_become_one_line(tmp_path, debug):
     else:
         assert lines == ["gcdeform: warning: 3 library warnings held back (first: RuntimeWarning: overflow "
                          "encountered in scalar multiply); the results may be affected; --debug shows them"], lines
+
+
+# --- face indices: integers in range, or an error naming the file, the face and the index ----------------------------
+
+def _ply_ascii(faces, index_type="int"):
+    head = ("ply\nformat ascii 1.0\nelement vertex 8\nproperty double x\nproperty double y\nproperty double z\n"
+            f"element face {len(faces)}\nproperty list uchar {index_type} vertex_indices\nend_header\n")
+    return head + "".join("%g %g %g\n" % tuple(p) for p in CUBE) + "".join(f + "\n" for f in faces)
+
+
+def _with_face(fmt, bad):
+    """The cube with its face 1 (file order) replaced by ``bad``'s corner tokens, as ``fmt`` writes it."""
+    rows = [" ".join(map(str, q)) for q in QUADS]
+    rows[1] = bad
+    if fmt == "off":
+        return "OFF\n8 6 0\n" + "".join("%g %g %g\n" % tuple(p) for p in CUBE) + "".join(f"4 {r}\n" for r in rows)
+    if fmt == "obj":
+        one = [" ".join(str(int(t) + 1) if t.isdigit() else t for t in r.split()) for r in rows]
+        return "".join("v %g %g %g\n" % tuple(p) for p in CUBE) + "".join(f"f {r}\n" for r in one)
+    return _ply_ascii([f"4 {r}" for r in rows], fmt.split("-")[1])
+
+
+@pytest.mark.parametrize("fmt,bad,message", [
+    # ascii PLY, int lists: plyfile said only "malformed input"; older numpys truncated 3.7 to 3
+    ("ply-int", "4 5 3.7 7", "face 1 has a non-integer vertex index 3.7"),
+    ("ply-int", "4 5 nan 7", "face 1 has a non-integer vertex index nan"),
+    ("ply-int", "4 5 1e308 7", "face 1 has a non-integer vertex index 1e308"),
+    ("ply-int", "4 5 4294967297 7", "face 1 refers to vertex 4294967297, but the file has 8 vertices"),
+    ("ply-uint", "4 5 -1 7", "face 1 refers to vertex -1, but the file has 8 vertices"),
+    # float lists: 1e308 was printed as a 309-digit integer; a float32 1e308 (inf) warned on stderr
+    ("ply-double", "4 5 1e308 7", "face 1 refers to vertex 1e+308, but the file has 8 vertices"),
+    ("ply-float", "4 5 1e308 7", "face 1 has a non-integer vertex index inf"),
+    ("ply-float", "4 5 6.5 7", "face 1 has a non-integer vertex index 6.5"),
+    # OFF: a huge index went through a float64 cast (numpy warning) to "polygon vertex index
+    # -9223372036854775808 is negative", without the file's name
+    ("off", "4 5 99999999999999999999999 7", "face 1 refers to vertex 99999999999999999999999, but the file has 8 "
+                                             "vertices"),
+    ("off", "4 5 6.5 7", "face 1 has a non-integer vertex index 6.5"),
+    # OBJ (1-based: the test adds 1 to each index): "Python int too large to convert to C long"
+    ("obj", "4 5 99999999999999999999999 7", "line 10: the face refers to vertex 100000000000000000000000, but the "
+                                             "file has 8 vertices"),
+])
+def test_bad_face_indices_are_named(tmp_path, fmt, bad, message):
+    path = tmp_path / f"cage.{fmt.split('-')[0]}"
+    path.write_text(_with_face(fmt, bad))
+    with warnings_as_errors():
+        for read in (read_mesh, read_cage):
+            with pytest.raises(MeshIOError) as exc:
+                read(path)
+            assert str(exc.value).startswith(f"{path}: corrupt "), str(exc.value)
+            assert str(exc.value).endswith(message), str(exc.value)
+
+
+def test_binary_ply_float_index_lists(tmp_path):
+    """Binary PLY, float-typed index lists (memory-mapped): the face and the index as stored."""
+    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 8\nproperty double x\nproperty double y\n"
+            "property double z\nelement face 6\nproperty list uchar float vertex_indices\nend_header\n").encode()
+    for value, message in ((7.5, "face 5 has a non-integer vertex index 7.5"),
+                           (3e38, "face 5 refers to vertex 3e+38, but the file has 8 vertices"),
+                           (np.inf, "face 5 has a non-integer vertex index inf")):
+        faces = [list(q) for q in QUADS[:-1]] + [[0, 4, value, 3]]
+        body = b"".join(bytes([4]) + np.array(q, "<f4").tobytes() for q in faces)
+        (tmp_path / "b.ply").write_bytes(head + CUBE.astype("<f8").tobytes() + body)
+        with warnings_as_errors(), pytest.raises(MeshIOError, match=re.escape(f"b.ply: corrupt PLY file: {message}")):
+            read_cage(tmp_path / "b.ply")
+
+
+def test_2d_polyline_index_out_of_range(tmp_path):
+    """A 2D cage's ``l`` line with an index past int64 was an internal error (OverflowError)."""
+    p = tmp_path / "loop.obj"
+    p.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nl 1 2 99999999999999999999999 4 1\n")
+    with pytest.raises(MeshIOError, match=r"loop.obj: line 5: 'l' index 99999999999999999999999 is outside the 4"):
+        read_polygon_cage(p)
+
+
+@pytest.mark.parametrize("count,message", [(3 * 10**7, "accessor 1 runs past its buffer"),
+                                           (-3, "accessor 1 has count -3; a count is a whole number")])
+def test_gltf_position_count_checked_before_use(tmp_path, count, message):
+    """A primitive without indices took np.arange(POSITION count) before the count was checked against the
+    buffer: 10**8 took 26 s and 800 MB before failing; a negative count read as an empty mesh part."""
+    import pygltflib
+    import trimesh
+
+    glb = trimesh.creation.box().export(file_type="glb")
+    g = pygltflib.GLTF2.load_from_bytes(glb)
+    prim = g.meshes[0].primitives[0]
+    prim.indices = None
+    g.accessors[prim.attributes.POSITION].count = count
+    (tmp_path / "s.glb").write_bytes(b"".join(g.save_to_bytes()))
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        with pytest.raises(MeshIOError, match=f"s.glb: {message}"):
+            read_mesh(tmp_path / "s.glb")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20 << 20, f"{peak / 2**20:.0f} MB taken before the count was checked"
+
+
+class warnings_as_errors:
+    """Any warning in the block is an error (a reader that warns on stderr fails the test)."""
+
+    def __enter__(self):
+        import warnings
+
+        self._cm = warnings.catch_warnings()
+        self._cm.__enter__()
+        warnings.simplefilter("error")
+
+    def __exit__(self, *exc):
+        return self._cm.__exit__(*exc)

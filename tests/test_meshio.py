@@ -345,7 +345,7 @@ def test_off_variants(tmp_path):
     (tmp_path / "d.off").write_text("nOFF\n4\n3 1 0\n")
     _expect_error(tmp_path / "d.off", "not supported")
     (tmp_path / "two.off").write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n2 0 1\n")
-    _expect_error(tmp_path / "two.off", "malformed")
+    _expect_error(tmp_path / "two.off", "face 0 has 2 vertices; a face needs at least 3")
     (tmp_path / "two.ply").write_text(
         "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
         "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n2 0 1\n")

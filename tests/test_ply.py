@@ -193,15 +193,15 @@ ASCII4 = header("ascii", 4, ["float x", "float y", "float z"], 1, ["list uchar i
 
 
 @pytest.mark.parametrize("content,fragments", [
-    (ASCII4 + b"4 0 3.7 2 1\n", ["element 'face'", "row 0", "'vertex_indices'", "malformed"]),
+    (ASCII4 + b"4 0 3.7 2 1\n", ["face 0 has a non-integer vertex index 3.7"]),
     (ASCII3.replace(b"list uchar int", b"list uchar float") + b"3 0 1 2.5\n",
-     ["element 'face'", "row 0", "vertex index 2.5 is not an integer"]),
-    (ASCII3 + b"3 0 1 3\n", ["refers to vertex 3 of 3"]),
-    (ASCII3 + b"3 0 -1 2\n", ["refers to vertex -1 of 3"]),
+     ["face 0 has a non-integer vertex index 2.5"]),
+    (ASCII3 + b"3 0 1 3\n", ["face 0 refers to vertex 3, but the file has 3 vertices"]),
+    (ASCII3 + b"3 0 -1 2\n", ["face 0 refers to vertex -1, but the file has 3 vertices"]),
     (ASCII3.replace(b"list uchar int", b"list uchar double") + b"3 0 1 1e20\n",
-     ["refers to vertex 100000000000000000000 of 3"]),
+     ["face 0 refers to vertex 1e+20, but the file has 3 vertices"]),
     (ASCII3.replace(b"list uchar int", b"list uchar uint") + b"3 0 1 4294967295\n",
-     ["refers to vertex 4294967295 of 3"]),
+     ["face 0 refers to vertex 4294967295, but the file has 3 vertices"]),
     (ASCII3 + b"300 0 1 2\n", ["300"]),
     (ASCII3 + b"4 0 1 2\n", ["element 'face'", "'vertex_indices'", "truncated"]),
     (ASCII3 + b"3 0 1 2 9\n", ["element 'face'", "more values"]),
@@ -251,7 +251,8 @@ def test_binary_counts_and_indices(tmp_path):
         "vcount.ply": (head.replace(b"element vertex 6", b"element vertex 60"), verts, faces),
         "list.ply": (head, verts, bytes([200]) + faces[1:]),
     }
-    expected = {"range.ply": "refers to vertex 6 of 6", "neg.ply": "refers to vertex -4 of 6",
+    expected = {"range.ply": "refers to vertex 6, but the file has 6 vertices",
+                "neg.ply": "refers to vertex -4, but the file has 6 vertices",
                 "count.ply": "element 'face' declares 400 rows", "vcount.ply": "element 'vertex' declares 60 rows",
                 "list.ply": "truncated"}
     for name, parts in bad.items():
@@ -263,7 +264,7 @@ def test_binary_counts_and_indices(tmp_path):
 
 def test_cage_reader_reports_bad_ply_the_same_way(tmp_path):
     (tmp_path / "c.ply").write_bytes(ASCII4 + b"4 0 3.7 2 1\n")
-    with pytest.raises(MeshIOError, match="c.ply: corrupt PLY file: element 'face' row 0"):
+    with pytest.raises(MeshIOError, match="c.ply: corrupt PLY file: face 0 has a non-integer vertex index 3.7"):
         mi.read_cage(tmp_path / "c.ply")
 
 

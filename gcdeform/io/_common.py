@@ -256,6 +256,52 @@ def flatten_polygons(polygons):
     return flat.astype(np.int64), sizes
 
 
+def _shown_index(x):
+    """An index as the file gave it: integers in full, other numbers in their shortest form."""
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    x = float(x) if not isinstance(x, np.floating) else x
+    return str(int(x)) if np.isfinite(x) and x == int(x) and abs(x) < 1e16 else str(x)
+
+
+def corner_indices(values, sizes, n, element="face", what="vertex", base=0):
+    """Checked 0-based corner indices (C,) int64 of faces with ``sizes`` corners: each an integer in 0..n-1
+    (``base`` .. n-1+base as the file counts: 1 for an OBJ's).
+
+    values : (C,) the indices as read, of any numeric dtype (a PLY's float or uint32 lists) or a list of
+             Python ints (an OFF's, of any size)
+    sizes  : (F,) corners per face; the first offending face j is named "face j", or ``element(j)`` when
+             ``element`` is a callable (an OBJ's ``j -> "line L: face"``)
+    The checks come before any cast, which would truncate 3.7 to 3 and wrap 4294967297 or 1e308 to a
+    negative number (with a numpy cast warning on stderr); the error names the face and the index as read.
+    """
+    if isinstance(values, np.ndarray):
+        v = values.reshape(-1)
+    else:
+        v = np.asarray(values) if all(isinstance(x, int) and abs(x) < 1 << 62 for x in values) else \
+            np.asarray(values, dtype=object)
+    where = element if callable(element) else (lambda j: f"{element} {j}")
+
+    def face_of(at):
+        return int(np.searchsorted(np.cumsum(sizes), at, side="right"))
+
+    if v.dtype.kind == "f":
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(v) | (v != np.round(v))
+        if bad.any():
+            at = int(np.flatnonzero(bad)[0])
+            raise Corrupt(f"{where(face_of(at))} has a non-integer {what} index {_shown_index(v[at])}")
+    if v.dtype == object:  # Python ints too big for int64: out of range by any count
+        big = np.array([not (isinstance(x, (int, np.integer)) and base <= x < n + base) for x in v])
+    else:
+        big = (v < base) | (v >= n + base)
+    if big.any():
+        at = int(np.flatnonzero(big)[0])
+        plural = {"vertex": "vertices"}.get(what, what + "s")
+        raise Corrupt(f"{where(face_of(at))} refers to {what} {_shown_index(v[at])}, but the file has {n} {plural}")
+    return v.astype(np.int64) - base
+
+
 def faces_from_polygons(polys):
     """(faces (F,3), polygons or None) from a list of index sequences."""
     for j, q in enumerate(polys):

@@ -78,7 +78,7 @@ def read_gltf(path):
 
 def _colors(path, gltf, blob, index):
     """COLOR_0 as floats in [0, 1], (n,3) or (n,4): float, or normalized unsigned bytes / shorts."""
-    acc = gltf.accessors[index]
+    acc = _item(path, gltf.accessors, index, "accessor")
     width = _TYPES.get(acc.type)
     if width not in (3, 4):
         return None
@@ -267,7 +267,8 @@ def instances(path, gltf):
                         raise MeshIOError(f"{path}: accessor {acc} ({name}) is shared by primitives {used[acc]} and "
                                           f"{(node.mesh, pi)}; one accessor cannot take two deformations")
                     used[acc] = (node.mesh, pi)
-            n = _item(path, gltf.accessors, attrs.POSITION, "accessor").count
+            # POSITION's count checked against its bytes before anything is sized by it (np.arange below)
+            n = _view(path, gltf, blob, attrs.POSITION, 3)[2]
             if mode == _TRIANGLES:
                 idx = np.arange(n) if prim.indices is None else _indices(path, gltf, blob, prim.indices)
                 if len(idx) % 3 or (idx.size and idx.max() >= n):
@@ -281,9 +282,13 @@ def instances(path, gltf):
 
 
 def _item(path, items, index, what):
-    """``items[index]``, or the file's error naming what refers past the end."""
+    """``items[index]``, or the file's error naming what refers past the end; an accessor's count is checked
+    to be a whole number (how far past its buffer it reaches is checked where it is read)."""
     if not isinstance(index, int) or not 0 <= index < len(items or []):
         raise MeshIOError(f"{path}: refers to {what} {index}, but the file has {len(items or [])}")
+    count = getattr(items[index], "count", 0) if what == "accessor" else 0
+    if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+        raise MeshIOError(f"{path}: accessor {index} has count {count!r}; a count is a whole number")
     return items[index]
 
 

@@ -10,6 +10,7 @@ from ._common import (
     Corners,
     Corrupt,
     Mesh,
+    corner_indices,
     corner_uvs,
     drop_notes,
     float_format,
@@ -42,7 +43,7 @@ def read_obj(path, data, merge):
         text = re.sub(r"\\\r?\n", " ", text)
     pos, vts, vt_lines, vns = [], [], [], []
     corner_v, corner_t, corner_n, sizes = [], [], [], []  # flat 1-based indices as written, corners per face
-    textured, normaled = [], []  # per face: gives texture / normal indices
+    textured, normaled, face_lines = [], [], []  # per face: gives texture / normal indices; its line
     kept, kept_before, dropped = [], [], 0  # statements written back verbatim, the face each precedes
     for lineno, line in enumerate(text.splitlines(), 1):
         parts = line.split()
@@ -84,6 +85,7 @@ def read_obj(path, data, merge):
             corner_t.extend(ft)
             corner_n.extend(fn)
             sizes.append(k)
+            face_lines.append(lineno)
             textured.append(bool(ft))
             normaled.append(bool(fn))
         elif key in _KEPT:
@@ -111,8 +113,9 @@ def read_obj(path, data, merge):
         colors = arr[:, 3:]
     elif max(widths) >= 7:
         warnings.append(AttrNote(f"{path}: vertex colours dropped (only some 'v' lines have them)"))
-    cv = _indices(corner_v, n, "vertex", "'v'")
     sizes = np.array(sizes, dtype=np.int64)
+    at = (lambda j: f"line {face_lines[j]}: the face")  # noqa: E731  (names an offending face by its line)
+    cv = corner_indices(corner_v, sizes, n, at, "vertex", base=1)
     if np.all(sizes == 3):  # also a point set: no faces
         faces, polygons = cv.reshape(-1, 3), None
     else:
@@ -121,12 +124,12 @@ def read_obj(path, data, merge):
     corners, uv = Corners(), None
     vt = _corner_table(path, vts, 2, textured, "UVs", "vt", "texture", warnings)
     if vt is not None:
-        ct = _indices(corner_t, len(vt), "texture coordinate", "'vt'")
+        ct = corner_indices(corner_t, sizes, len(vt), at, "texture coordinate", base=1)
         corners.vt_text, corners.corner_vt = "".join(t + "\n" for t in vt_lines), ct
         uv = corner_uvs(path, n, cv, vt[ct], True, [])  # None at seams: the corners keep them
     vn = _corner_table(path, vns, 3, normaled, "normals", "vn", "normal", warnings)
     if vn is not None:
-        corners.vn, corners.corner_vn = vn, _indices(corner_n, len(vn), "normal", "'vn'")
+        corners.vn, corners.corner_vn = vn, corner_indices(corner_n, sizes, len(vn), at, "normal", base=1)
     if dropped:
         warnings.append(AttrNote(f"{path}: {dropped} 'l'/'p' line(s) with relative indices dropped"))
     obj_lines = (kept, np.array(kept_before, dtype=np.int64)) if kept else None
@@ -154,15 +157,6 @@ def _corner_table(path, rows, width, given, what, key, index_name, warnings):
         warnings.append(AttrNote(f"{path}: {what} dropped (NaN or inf in '{key}' lines)"))
         return None
     return table
-
-
-def _indices(one_based, count, what, lines):
-    """0-based int64 indices from an OBJ's 1-based ones, each checked against the number of lines."""
-    i = np.array(one_based, dtype=np.int64) - 1
-    if i.size and (i.min() < 0 or i.max() >= count):
-        bad = int(i.min() + 1 if i.min() < 0 else i.max() + 1)
-        raise Corrupt(f"a face refers to {what} {bad}, but the file has {count} {lines} lines")
-    return i
 
 
 def write_obj(path, d, float32, normals, notes):

@@ -5,7 +5,16 @@ import re
 import numpy as np
 
 from ..errors import MeshIOError
-from ._common import AttrNote, Corrupt, Mesh, drop_notes, faces_from_polygons, float_format, positions
+from ._common import (
+    AttrNote,
+    Corrupt,
+    Mesh,
+    corner_indices,
+    drop_notes,
+    faces_from_polygons,
+    float_format,
+    positions,
+)
 from .atomic import atomic_write
 
 
@@ -62,15 +71,25 @@ def read_off(path, data, merge):
     for j, r in enumerate(body[nv: nv + nf]):
         try:
             k = int(r[0])
-            idx = [int(t) for t in r[1: 1 + k]]
         except ValueError:
-            raise Corrupt(f"face {j} is not a list of integers") from None
-        if len(idx) != k or k < 3:
-            raise Corrupt(f"face {j} is malformed")
-        polys.append(idx)
-    faces, polygons = faces_from_polygons(polys)
-    if faces.size and (faces.min() < 0 or faces.max() >= nv):
-        raise Corrupt(f"a face refers to a vertex outside 0..{nv - 1}")
+            raise Corrupt(f"face {j} does not start with its vertex count ({r[0][:20]!r})") from None
+        if k < 3:
+            raise Corrupt(f"face {j} has {k} vertices; a face needs at least 3")
+        if len(r) < 1 + k:
+            raise Corrupt(f"face {j} declares {k} vertices but lists {len(r) - 1}")
+        polys.append(r[1: 1 + k])
+    sizes = np.fromiter((len(q) for q in polys), dtype=np.int64, count=len(polys))
+    corners = [tok for q in polys for tok in q]
+    flat = []
+    for at, tok in enumerate(corners):
+        try:
+            flat.append(int(tok))
+        except ValueError:
+            j = int(np.searchsorted(np.cumsum(sizes), at, side="right"))
+            raise Corrupt(f"face {j} has a non-integer vertex index {tok[:20]}") from None
+    flat = corner_indices(flat, sizes, nv)  # Python ints of any size: checked before any cast
+    ends = np.cumsum(sizes)
+    faces, polygons = faces_from_polygons([flat[e - k:e] for k, e in zip(sizes.tolist(), ends.tolist())])
     mesh = Mesh(vertices, faces, colors=colors, polygons=polygons)
     if has_c and colors is None:
         mesh.warnings.append(AttrNote(f"{path}: vertex colours dropped (unsupported COFF colour form)"))

@@ -25,7 +25,7 @@ import numpy as np
 from plyfile import PlyData, PlyElement, PlyElementParseError, PlyHeaderParseError, PlyListProperty, PlyParseError
 
 from ..errors import MeshIOError
-from ._common import AttrNote, Corrupt, Mesh, check_file, corner_uvs, triangulate, vertex_normals
+from ._common import AttrNote, Corrupt, Mesh, check_file, corner_indices, corner_uvs, triangulate, vertex_normals
 from .atomic import atomic_write
 
 _INDEX_NAMES = ("vertex_indices", "vertex_index")
@@ -152,6 +152,8 @@ def _read_elements(path):
                     # plyfile reads ascii lists with np.loadtxt (which refuses "3.7" for an int list):
                     # an empty list warns, and is refused below as a face with fewer than 3 vertices
                     warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
+                    # ... and older numpys truncated "3.7" to 3 with only a DeprecationWarning: an error here
+                    warnings.filterwarnings("error", ".*integer via a float", DeprecationWarning)
                     data = PlyData.read(path, mmap="c", known_list_len=known)
                     out = {e.name: {p.name: e.data[p.name] for p in e.properties} for e in data.elements}
                     for name in ("vertex", "face"):  # the whole records, for properties gcdeform does not map
@@ -170,11 +172,51 @@ def _read_elements(path):
     except MeshIOError:
         raise
     except PlyElementParseError as exc:
+        _ascii_index_error(path, exc)
         raise Corrupt(_element_error(exc)) from None
+    except DeprecationWarning:  # numpy < 2.x's loadtxt parsing "3.7" as an int (made an error above)
+        raise Corrupt("a face's vertex index list holds a number that is not an integer") from None
     except PlyHeaderParseError as exc:
         raise Corrupt(f"header line {exc.line}: {exc.message}") from None
     except (PlyParseError, ValueError, OverflowError, IndexError, MemoryError) as exc:
         raise Corrupt(str(exc) or type(exc).__name__) from None
+
+
+def _ascii_index_error(path, exc):
+    """Raise the face and index as written for an ascii face row plyfile found malformed in its index list
+    (``4 0 3.7 2 1``, ``nan``, ``4294967297``), as :func:`corner_indices` would for a float list; return
+    when the row's indices are integers in range (plyfile's own message then says what is wrong)."""
+    if (exc.element is None or exc.element.name != "face" or exc.prop is None or exc.row is None
+            or exc.prop.name not in _INDEX_NAMES):
+        return
+    with open(path, "rb") as fh:
+        head = PlyData._parse_header(fh)
+        names = [e.name for e in head.elements]
+        if not head.text or "vertex" not in names:
+            return
+        for _ in range(sum(e.count for e in head.elements[:names.index("face")]) + exc.row):
+            fh.readline()  # an ascii element row is one line
+        fields = iter(fh.readline().decode("ascii", "replace").split())
+    try:
+        for prop in head["face"].properties:  # walk the row to the index list
+            count = int(next(fields)) if isinstance(prop, PlyListProperty) else 1
+            values = [next(fields) for _ in range(count)]
+            if prop.name == exc.prop.name:
+                break
+    except (StopIteration, ValueError):
+        return
+    n = head["vertex"].count
+    for tok in values:
+        try:
+            i = int(tok)
+        except ValueError:
+            try:
+                float(tok)
+            except ValueError:
+                raise Corrupt(f"face {exc.row} has a vertex index {tok[:20]!r} that is not a number") from None
+            raise Corrupt(f"face {exc.row} has a non-integer vertex index {tok[:20]}") from None
+        if not 0 <= i < n:
+            raise Corrupt(f"face {exc.row} refers to vertex {tok[:40]}, but the file has {n} vertices")
 
 
 def _check_header(path):
@@ -234,16 +276,7 @@ def _indices(values, sizes, n):
     if sizes.min() < 3:
         j = int(np.flatnonzero(sizes < 3)[0])
         raise Corrupt(f"face {j} has {int(sizes[j])} vertices; a face needs at least 3")
-    if values.dtype.kind == "f":
-        bad = ~np.isfinite(values) | (np.mod(values, 1) != 0)
-        if bad.any():
-            at = int(np.flatnonzero(bad)[0])
-            j = int(np.searchsorted(np.cumsum(sizes), at, side="right"))
-            raise Corrupt(f"element 'face' row {j}: vertex index {float(values[at])!r} is not an integer")
-    lo, hi = values.min(), values.max()  # before the cast, which would wrap huge values
-    if lo < 0 or hi >= n:
-        raise Corrupt(f"a face refers to vertex {int(hi if hi >= n else lo)} of {n}")
-    return values.astype(np.int64)
+    return corner_indices(values, sizes, n)
 
 
 def write_ply(path, d, float32, normals, notes):

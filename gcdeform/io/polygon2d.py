@@ -112,7 +112,7 @@ def _loops_to_edges(path, loops):
 
 def _read_obj_polylines(path):
     check_file(path)
-    verts, edges = [], []
+    verts, edges, lines = [], [], []  # lines: (line number, its indices), to name one out of range
     for n, raw in enumerate(read_bytes(path).decode("utf-8", "replace").splitlines(), 1):
         parts = raw.split("#", 1)[0].split()
         if not parts:
@@ -121,14 +121,15 @@ def _read_obj_polylines(path):
             if parts[0] == "v":
                 verts.append([float(t) for t in parts[1:4]])
             elif parts[0] == "l":
-                idx = [int(t.split("/")[0]) for t in parts[1:]]
-                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+                raw = [int(t.split("/")[0]) for t in parts[1:]]
+                idx = [i - 1 if i > 0 else len(verts) + i for i in raw]
                 if len(idx) == 2:
                     edges.append(idx)
                 else:
                     if idx[0] == idx[-1]:
                         idx = idx[:-1]
                     edges += [[idx[k], idx[(k + 1) % len(idx)]] for k in range(len(idx))]
+                lines.append((n, raw, idx))
         except (ValueError, IndexError):
             raise MeshIOError(f"{path}: line {n}: cannot read {raw.strip()[:40]!r}") from None
     if not verts or not edges:
@@ -137,7 +138,8 @@ def _read_obj_polylines(path):
     check_finite(path, v)
     if np.ptp(v[:, 2]) > 0:
         raise MeshIOError(f"{path}: a 2D cage must lie in a plane z = constant")
-    e = np.array(edges, dtype=np.int64)
-    if e.min() < 0 or e.max() >= len(v):
-        raise MeshIOError(f"{path}: 'l' indices outside the {len(v)} vertices")
-    return v[:, :2].copy(), e
+    for n, raw, idx in lines:  # before the int64 cast, which a 10**30 would overflow
+        bad = next((r for r, i in zip(raw, idx) if not 0 <= i < len(v)), None)
+        if bad is not None:
+            raise MeshIOError(f"{path}: line {n}: 'l' index {bad} is outside the {len(v)} vertices")
+    return v[:, :2].copy(), np.array(edges, dtype=np.int64)
