@@ -278,8 +278,10 @@ def corner_indices(values, sizes, n, element="face", what="vertex", base=0):
     if isinstance(values, np.ndarray):
         v = values.reshape(-1)
     else:
-        v = np.asarray(values) if all(isinstance(x, int) and abs(x) < 1 << 62 for x in values) else \
-            np.asarray(values, dtype=object)
+        try:
+            v = np.asarray(values, dtype=np.int64)
+        except OverflowError:  # Python ints past int64: kept as they are, to be named
+            v = np.asarray(values, dtype=object)
     where = element if callable(element) else (lambda j: f"{element} {j}")
 
     def face_of(at):
