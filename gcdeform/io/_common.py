@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
+import logging
 import os
 from dataclasses import dataclass, field
 
@@ -140,14 +142,38 @@ def ext_of(path):
     return os.path.splitext(os.fspath(path))[1].lower()
 
 
+def require_regular_file(path):
+    """The ``os.stat`` of ``path`` (symlinks followed) when it is a regular file; else :class:`MeshIOError`.
+
+    Every reader calls this before it opens its input: a FIFO blocks ``open()``
+    forever, ``/dev/zero`` reads without end until memory runs out, and a folder
+    or a device is no mesh.  Only ``os.stat`` is used, never ``open()``, so the
+    check itself cannot block.  A missing file, a broken symlink and a folder
+    are named as such.
+    """
+    import stat
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise MeshIOError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise MeshIOError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise MeshIOError(f"{path}: is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
+                else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "a special file")
+        raise MeshIOError(f"{path}: is {kind}, not a regular file; gcdeform reads regular files only")
+    return st
+
+
 def read_bytes(path):
+    """The whole file, after :func:`require_regular_file`; an empty or blank file is an error."""
+    check_file(path)
     try:
         with open(path, "rb") as fh:
             data = fh.read()
-    except FileNotFoundError:
-        raise MeshIOError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise MeshIOError(f"{path}: is a folder, not a file") from None
     except OSError as exc:
         raise MeshIOError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if not data.strip():
@@ -156,14 +182,35 @@ def read_bytes(path):
 
 
 def check_file(path):
-    if not os.path.exists(path):
-        raise MeshIOError(f"{path}: no such file")
-    if os.path.isdir(path):
-        raise MeshIOError(f"{path}: is a folder, not a file")
+    """An input file that can be read: a regular file (:func:`require_regular_file`), readable, not empty."""
+    st = require_regular_file(path)
     if not os.access(path, os.R_OK):
         raise MeshIOError(f"{path}: cannot read (permission denied)")
-    if os.path.getsize(path) == 0:
+    if st.st_size == 0:
         raise MeshIOError(f"{path}: file is empty")
+    return st
+
+
+@contextlib.contextmanager
+def library_log(name):
+    """The records the library logger ``name`` (e.g. ``"trimesh"``) emits in the block, kept off stderr.
+
+    Yields a list that fills as records come (every level the logger passes); they
+    do not propagate, so Python's last-resort handler cannot print them (and a
+    traceback with them).  The reader decides what they mean: a warning while
+    parsing is a defect of the file.
+    """
+    logger = logging.getLogger(name)
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger.addHandler(handler)
+    propagate, logger.propagate = logger.propagate, False
+    try:
+        yield records
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = propagate
 
 
 def one_line(exc):
@@ -207,6 +254,54 @@ def flatten_polygons(polygons):
     if flat.size and not np.all(np.mod(flat, 1) == 0):
         raise MeshIOError("faces must hold integer vertex indices")
     return flat.astype(np.int64), sizes
+
+
+def _shown_index(x):
+    """An index as the file gave it: integers in full, other numbers in their shortest form."""
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    x = float(x) if not isinstance(x, np.floating) else x
+    return str(int(x)) if np.isfinite(x) and x == int(x) and abs(x) < 1e16 else str(x)
+
+
+def corner_indices(values, sizes, n, element="face", what="vertex", base=0):
+    """Checked 0-based corner indices (C,) int64 of faces with ``sizes`` corners: each an integer in 0..n-1
+    (``base`` .. n-1+base as the file counts: 1 for an OBJ's).
+
+    values : (C,) the indices as read, of any numeric dtype (a PLY's float or uint32 lists) or a list of
+             Python ints (an OFF's, of any size)
+    sizes  : (F,) corners per face; the first offending face j is named "face j", or ``element(j)`` when
+             ``element`` is a callable (an OBJ's ``j -> "line L: face"``)
+    The checks come before any cast, which would truncate 3.7 to 3 and wrap 4294967297 or 1e308 to a
+    negative number (with a numpy cast warning on stderr); the error names the face and the index as read.
+    """
+    if isinstance(values, np.ndarray):
+        v = values.reshape(-1)
+    else:
+        try:
+            v = np.asarray(values, dtype=np.int64)
+        except OverflowError:  # Python ints past int64: kept as they are, to be named
+            v = np.asarray(values, dtype=object)
+    where = element if callable(element) else (lambda j: f"{element} {j}")
+
+    def face_of(at):
+        return int(np.searchsorted(np.cumsum(sizes), at, side="right"))
+
+    if v.dtype.kind == "f":
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(v) | (v != np.round(v))
+        if bad.any():
+            at = int(np.flatnonzero(bad)[0])
+            raise Corrupt(f"{where(face_of(at))} has a non-integer {what} index {_shown_index(v[at])}")
+    if v.dtype == object:  # Python ints too big for int64: out of range by any count
+        big = np.array([not (isinstance(x, (int, np.integer)) and base <= x < n + base) for x in v])
+    else:
+        big = (v < base) | (v >= n + base)
+    if big.any():
+        at = int(np.flatnonzero(big)[0])
+        plural = {"vertex": "vertices"}.get(what, what + "s")
+        raise Corrupt(f"{where(face_of(at))} refers to {what} {_shown_index(v[at])}, but the file has {n} {plural}")
+    return v.astype(np.int64) - base
 
 
 def faces_from_polygons(polys):
@@ -272,6 +367,17 @@ class OutMesh:
 
     def triangles(self):
         return self.faces if self.polygons is None else triangulate(self.polygons)
+
+
+def unit_scale(v):
+    """``v`` times the power of two that brings its largest magnitude into [0.5, 1): exact (bar subnormals), so
+    sign tests and directions computed from it are those of ``v``, and products of a few coordinates cannot
+    overflow (coordinates of 1e200 would, squared)."""
+    v = np.asarray(v, dtype=np.float64)
+    scale = np.abs(v).max() if v.size else 0.0
+    if not np.isfinite(scale) or scale == 0:
+        return v
+    return np.ldexp(v, -int(np.frexp(scale)[1]))
 
 
 def vertex_normals(v, tri):
