@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: install test bench bench-scale demo clean
+.PHONY: install test bench bench-scale demo fuzz clean
 
 $(BIN)/gcdeform: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -22,6 +22,13 @@ bench: install
 # whole commands on big problems: peak memory and time (needs ~10 GB of disk, ~15 minutes)
 bench-scale: install
 	$(BIN)/python bench/bench_scale.py
+
+# fuzz every reader and the bind-file loader for FUZZ_SECONDS each (FUZZ_TARGETS=ply,obj to choose;
+# see fuzz/__init__.py); shrunk crashers go to findings/, exit 1 if any defect
+FUZZ_SECONDS ?= 600
+FUZZ_TARGETS ?=
+fuzz: install
+	$(BIN)/python -m fuzz --seconds $(FUZZ_SECONDS) --targets '$(FUZZ_TARGETS)' --findings findings
 
 demo: install
 	@mkdir -p out
