@@ -194,8 +194,9 @@ def call(fn, path, *, timeout=10.0, names=None, out=None, outputs=()):
         root.removeHandler(rec)
         root.level = old_level
     for category, message, filename, lineno, stack in seen:
+        stack = [f for f in stack if not _machinery(f.filename)]
         found.append(Defect(f"{category.__name__}", where_in_stack(stack),
-                            f"{_short(filename)}:{lineno}: {message}\n" + "".join(traceback.format_list(stack[-6:]))))
+                            f"{_short(filename)}:{lineno}: {message}\n" + "".join(traceback.format_list(stack[-5:]))))
     for record, stack in rec.records:
         found.append(Defect(f"log {record.levelname} from {record.name}", where_in_stack(stack),
                             record.getMessage()[:2000]))

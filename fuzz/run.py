@@ -37,7 +37,8 @@ class Finding:
     defect: check.Defect
     raw: object
     min: object
-    seed_name: str
+    raw_seed: str  # the seed file each was made from
+    min_seed: str
     entry: str
     count: int = 1
 
@@ -107,9 +108,10 @@ class Runner:
         for d in defects:
             f = stats.findings.get(d.signature)
             if f is None:
-                stats.findings[d.signature] = Finding(d, raw, raw, name, entry)
+                stats.findings[d.signature] = Finding(d, raw, raw, name, name, entry)
             else:
-                f.min, f.count, f.defect = raw, f.count + 1, d
+                # the last input that showed it is Hypothesis's shrunk example (it replays that one last)
+                f.min, f.min_seed, f.entry, f.count, f.defect = raw, name, entry, f.count + 1, d
             if d.signature not in known:
                 fresh.append(d)
         return fresh
@@ -182,8 +184,8 @@ class Runner:
             if d.exists():
                 shutil.rmtree(d)
             d.mkdir(parents=True)
-            for label, body in (("min", f.min), ("raw", f.raw)):
-                p = d / f"{label}_{f.seed_name}"
+            for label, body, name in (("min", f.min, f.min_seed), ("raw", f.raw, f.raw_seed)):
+                p = d / f"{label}_{name}"
                 if target.tree:
                     for rel, b in body.items():
                         (p / rel).parent.mkdir(parents=True, exist_ok=True)
@@ -192,7 +194,7 @@ class Runner:
                     p.write_bytes(body)
             (d / "defect.json").write_text(json.dumps({
                 "target": target.name, "signature": sig, "symptom": f.defect.symptom, "where": f.defect.where,
-                "entry": f.entry, "seed": f.seed_name, "count": f.count, "detail": f.defect.detail}, indent=2))
+                "entry": f.entry, "seed": f.min_seed, "count": f.count, "detail": f.defect.detail}, indent=2))
             f.folder = d
 
 

@@ -1,0 +1,143 @@
+"""The fuzz corpus replayed, and a short fuzz profile (issue 15; the long one is ``make fuzz``).
+
+``tests/fuzz_corpus/`` holds minimised inputs that ``make fuzz`` found
+(:mod:`fuzz`), listed in ``corpus.json`` with the target and entry point that
+read them. Each is its own case: the entry point on the file must return or
+raise a GcdeformError naming the file, with no warning, no library log record,
+no output on stdout/stderr, the input unchanged and nothing left behind
+(:func:`fuzz.check.call`). A case whose defect is still open carries its name
+in ``"defect"`` and is marked xfail (not strict), to be dropped once fixed.
+"""
+
+import json
+import logging
+import os
+import pathlib
+import shutil
+import sys
+import time
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the fuzz package lives at the top of the repository
+
+from fuzz import check, mutate, seeds  # noqa: E402
+from fuzz.targets import TARGETS, Env  # noqa: E402
+from gcdeform.errors import MeshIOError  # noqa: E402
+
+CORPUS = pathlib.Path(__file__).parent / "fuzz_corpus"
+CASES = json.loads((CORPUS / "corpus.json").read_text())["cases"]
+SMOKE = ("obj", "off", "ply_ascii", "ply_binary", "npy", "polygon2d")
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fuzz_seeds")
+    built = seeds.build(d, kinds=SMOKE)
+    (d / "out").mkdir()
+    return Env(str(d), str(d / "out")), built
+
+
+def _entry(target, label):
+    return next(e for e in TARGETS[target].entries if e.label == label)
+
+
+@pytest.mark.parametrize("case", [
+    pytest.param(c, id=c["file"], marks=[pytest.mark.xfail(strict=False, reason=c["defect"])] if c.get("defect")
+                 else []) for c in CASES])
+def test_corpus_input_is_refused_cleanly(case, env, tmp_path):
+    e, _ = env
+    src = CORPUS / case["file"]
+    path = tmp_path / case["file"]
+    shutil.copytree(src, path) if src.is_dir() else shutil.copyfile(src, path)
+    entry = _entry(case["target"], case["entry"])
+    defects = check.call(lambda: entry.fn(str(path), e), str(path), names=path.name if entry.names else None,
+                         out=e.out, outputs=entry.outputs)
+    assert not defects, "\n".join(d.signature + "\n" + d.detail for d in defects)
+
+
+def test_corpus_lists_every_file():
+    listed = {c["file"] for c in CASES}
+    on_disk = {p.name for p in CORPUS.iterdir() if p.name != "corpus.json"}
+    assert listed == on_disk
+    for c in CASES:
+        _entry(c["target"], c["entry"])  # a known target and entry point
+
+
+OPEN = {  # defects the short profile finds today (issue 15, item 1: library noise), fixed by other branches
+    "off": "RuntimeWarning: invalid value encountered in cast at gcdeform/io/off.py:56 (COFF colours)",
+    "npy": "RuntimeWarning: invalid value encountered in cast at gcdeform/io/points.py:49 (astype float64)",
+}
+
+
+@pytest.mark.parametrize("target", [pytest.param(t, marks=[pytest.mark.xfail(strict=False, reason=OPEN[t])]
+                                                 if t in OPEN else []) for t in SMOKE])
+def test_short_fuzz_profile(target, env):
+    """A fixed-seed handful of mutated inputs per reader, in process: the CI profile of ``make fuzz``."""
+    e, built = env
+    t = TARGETS[target]
+    paths = [p for k in t.kinds for p in built[k]]
+    data = [p.read_bytes() for p in paths]
+    found = {}
+
+    @settings(max_examples=200, derandomize=True, database=None, deadline=None,
+              suppress_health_check=list(HealthCheck))
+    @given(mutate.mutated(data, t.ops), st.sampled_from([x for x in t.entries if "check_files" not in x.label]))
+    def run(sample, entry):
+        i, body = sample
+        path = pathlib.Path(e.out).parent / ("fuzzed_" + paths[i].name)
+        path.write_bytes(body)
+        for d in check.call(lambda: entry.fn(str(path), e), str(path), names=path.name if entry.names else None,
+                            out=e.out, outputs=entry.outputs):
+            found.setdefault(d.signature, d.detail)
+
+    run()
+    assert not found, "\n".join(found)
+
+
+def _hidden_memory_error(path, out):
+    try:
+        raise MemoryError
+    except MemoryError:
+        raise MeshIOError(f"{path}: cannot read") from None
+
+
+@pytest.mark.parametrize("body, symptom", [
+    (lambda path, out: warnings.warn("x", RuntimeWarning), "RuntimeWarning"),
+    (lambda path, out: np.float64(1) / np.float64(0), "RuntimeWarning"),
+    (lambda path, out: logging.getLogger("trimesh").warning("failed"), "log WARNING from trimesh"),
+    (lambda path, out: [][1], "IndexError"),
+    (lambda path, out: np.empty(1 << 43, dtype=np.uint8), "MemoryError"),
+    (_hidden_memory_error, "MemoryError hidden in MeshIOError"),
+    (lambda path, out: (_ for _ in ()).throw(MeshIOError("bad face")), "MeshIOError does not name the file"),
+    (lambda path, out: print("noise", file=sys.stderr), "writes to stderr"),
+    (lambda path, out: path.write_bytes(b"changed"), "input changed"),
+    (lambda path, out: (out / "x.tmp").write_bytes(b""), "files left behind"),
+    (lambda path, out: time.sleep(5), "timeout"),
+])
+def test_the_check_sees_each_kind_of_defect(body, symptom, tmp_path):
+    """What :func:`fuzz.check.call` counts as a defect, one kind each; a clean refusal is none."""
+    path, out = tmp_path / "in.obj", tmp_path / "out"
+    path.write_bytes(b"v 0 0 0\n")
+    out.mkdir()
+    found = check.call(lambda: body(path, out), str(path), timeout=0.5, names=path.name, out=str(out))
+    assert [d.symptom for d in found if d.symptom.startswith(symptom)], [d.signature for d in found]
+    assert not os.listdir(out)  # emptied for the next call
+
+
+def test_the_check_accepts_a_clean_refusal_and_a_success(tmp_path):
+    path, out = tmp_path / "in.obj", tmp_path / "out"
+    path.write_bytes(b"v 0 0 0\n")
+    out.mkdir()
+
+    def refuse():
+        raise MeshIOError(f"{path}: corrupt OBJ file")
+
+    assert check.call(refuse, str(path), names=path.name, out=str(out)) == []
+    assert check.call(lambda: (out / "posed.ply").write_bytes(b"ply"), str(path), out=str(out),
+                      outputs=("posed.ply",)) == []
