@@ -1,4 +1,5 @@
-"""``python -m fuzz``: run the fuzz targets (``make fuzz``); exit 1 if any defect was found.
+"""``python -m fuzz``: run the fuzz targets (``make fuzz``); exit 1 if any defect was found, 2 on an
+error of the fuzzer itself.
 
     python -m fuzz [--seconds 600] [--targets ply,obj] [--findings findings] [--cli-share 0.25]
                    [--memory 4GB] [--seed 0]
@@ -54,11 +55,19 @@ def main(argv=None):
     runner = Runner(args.seconds, args.findings, cli_share=args.cli_share, call_seconds=args.call_seconds,
                     rng_seed=args.seed)
     limit_memory(_bytes(args.memory))  # after the seeds: they need the real compilers and imports
-    total = 0
+    total, broken = 0, []
     t0 = time.monotonic()
     try:
         for name in names:
-            s = runner.run_target(name)
+            try:
+                s = runner.run_target(name)
+            except Exception as e:  # a bug of the fuzzer itself: say so, go on with the other targets
+                import traceback
+
+                traceback.print_exc()
+                print(f"{name}: fuzzer error ({type(e).__name__}: {e}); target skipped", flush=True)
+                broken.append(name)
+                continue
             total += len(s.findings)
             print(f"{name}: {s.calls} calls, {s.commands} commands ({s.cli_seconds:.0f} s), {s.seconds:.0f} s, "
                   f"{len(s.findings)} defect(s)", flush=True)
@@ -68,7 +77,7 @@ def main(argv=None):
         runner.close()
     print(f"fuzz: {total} defect(s) in {len(names)} target(s), {time.monotonic() - t0:.0f} s"
           + (f"; inputs saved under {args.findings}/" if total else ""))
-    return 1 if total else 0
+    return 2 if broken else 1 if total else 0
 
 
 if __name__ == "__main__":

@@ -163,6 +163,8 @@ def npy_header(draw, data, seeds):
     elif how == "text":
         head = bytes(number(draw, bytearray(head.encode("latin1")), seeds)).decode("latin1")
     new = head.encode("latin1")
+    if len(new) > 65535:  # a version 1 header cannot say so
+        return data
     size = len(new) if how != "length" else draw(st.sampled_from([0, 1, len(new) - 1, len(new) + 7, 65535]))
     return data[:at + 8] + struct.pack("<H", size) + new + data[at + 10 + hlen:]
 

@@ -1,0 +1,97 @@
+"""``python -m fuzz.corpus FINDING [FINDING ...]``: add saved findings to ``tests/fuzz_corpus/``.
+
+FINDING is a folder that ``make fuzz`` saved (``findings/TARGET/NN``). Its shrunk input (``min_*``)
+is cut further (:func:`cut`: lines, then byte runs, dropped while the defect stays), copied as
+``tests/fuzz_corpus/TARGET-NN-SEED`` and listed in ``corpus.json`` with the first entry
+point of its target that still shows the defect today, and the defect's signature as the open
+``defect`` (the replay marks it xfail until it is fixed: then drop the ``defect``). A finding that no
+entry point shows in process (a command-line one) is reported and skipped.
+"""
+
+import json
+import pathlib
+import shutil
+import sys
+import tempfile
+
+from . import check, seeds
+from .targets import TARGETS, Env
+
+CORPUS = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fuzz_corpus"
+
+
+def reproduce(target, path, env, signature=None):
+    """The first entry point of ``target`` that shows a defect on ``path`` (``signature``'s, when given):
+    ``(entry label, defect)``, or ``(None, None)``."""
+    for e in TARGETS[target].entries:
+        found = check.call(lambda: e.fn(str(path), env), str(path), names=path.name if e.names else None,
+                           out=env.out, outputs=e.outputs)
+        for d in found:
+            if signature is None or d.signature == signature:
+                return e.label, d
+    return None, None
+
+
+def cut(target, path, label, signature, env, budget=3000):
+    """Drop lines (text), then byte runs, of the file at ``path`` while ``label`` still shows ``signature``:
+    Hypothesis shrinks the edits, not the seed they were made to, so a crasher can be cut a lot further."""
+    entry = next(e for e in TARGETS[target].entries if e.label == label)
+
+    def shows(data):
+        path.write_bytes(data)
+        found = check.call(lambda: entry.fn(str(path), env), str(path), names=path.name if entry.names else None,
+                           out=env.out, outputs=entry.outputs)
+        return any(d.signature == signature for d in found)
+
+    data = path.read_bytes()
+    for sep in (b"\n", None):
+        units = data.split(b"\n") if sep else [data[i:i + 1] for i in range(len(data))]
+        join = (lambda u: b"\n".join(u)) if sep else (lambda u: b"".join(u))
+        size = max(len(units) // 2, 1)
+        while size >= 1 and budget > 0:
+            i, changed = 0, False
+            while i < len(units) and budget > 0:
+                trial = units[:i] + units[i + size:]
+                budget -= 1
+                if trial and shows(join(trial)):
+                    units, changed = trial, True
+                else:
+                    i += size
+            if not changed:
+                size //= 2
+        data = join(units)
+        if len(data) > 4096:
+            break  # byte by byte would take too long: keep the lines' result
+    path.write_bytes(data)
+    assert shows(data)
+    return data
+
+
+def main(folders):
+    manifest = CORPUS / "corpus.json"
+    doc = json.loads(manifest.read_text())
+    with tempfile.TemporaryDirectory() as tmp:
+        seeds.build(tmp, kinds=("obj",))
+        env = Env(tmp, tempfile.mkdtemp(dir=tmp))
+        for folder in map(pathlib.Path, folders):
+            info = json.loads((folder / "defect.json").read_text())
+            src = next(folder.glob("min_*"))
+            name = f"{info['target']}-{folder.name}-{src.name.removeprefix('min_')}"
+            dst = CORPUS / name
+            shutil.copytree(src, dst) if src.is_dir() else shutil.copyfile(src, dst)
+            label, d = reproduce(info["target"], dst, env, info["signature"])
+            if label is None:
+                print(f"{folder}: no entry point shows {info['signature']!r} in process; skipped")
+                shutil.rmtree(dst) if dst.is_dir() else dst.unlink()
+                continue
+            if dst.is_file():
+                cut(info["target"], dst, label, d.signature, env)
+            doc["cases"] = [c for c in doc["cases"] if c["file"] != name]
+            doc["cases"].append({"file": name, "target": info["target"], "entry": label,
+                                 "defect": f"{d.signature}: {d.detail.strip().splitlines()[0][:160]}"})
+            print(f"{dst}: {label}: {d.signature}")
+    manifest.write_text(json.dumps(doc, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
