@@ -65,7 +65,10 @@ def main(argv=None):
                 import traceback
 
                 traceback.print_exc()
-                print(f"{name}: fuzzer error ({type(e).__name__}: {e}); target skipped", flush=True)
+                from .run import _leaves
+
+                kinds = ", ".join(sorted({type(x).__name__ for x in _leaves(e)}))
+                print(f"{name}: fuzzer error ({type(e).__name__}: {e}; {kinds}); target skipped", flush=True)
                 broken.append(name)
                 continue
             total += len(s.findings)

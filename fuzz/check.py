@@ -25,6 +25,7 @@ one bug found by many inputs counts once.
 
 import contextlib
 import fnmatch
+import gc
 import hashlib
 import io
 import logging
@@ -149,15 +150,20 @@ def _hidden(exc):
     return None
 
 
-def call(fn, path, *, timeout=10.0, names=None, out=None, outputs=()):
+def call(fn, path, *, timeout=10.0, names=None, out=None, outputs=(), collect=False):
     """Run ``fn()`` (a reader call on the input ``path``) and return its defects (empty: it behaved).
 
     names   : the text the error must contain (the input's file name), or None
     out     : the output folder the call writes into (checked, then emptied), or None
     outputs : glob patterns of the names allowed in ``out`` after a success
+    collect : run the garbage collector before and after the call, so that what it leaves behind and
+              reports when collected (zarr's asyncio tasks, "Task exception was never retrieved") is
+              seen with it; 20-120 ms a call, hence only for the targets that need it
     """
     found = []
     before = fingerprint(path)
+    if collect:
+        gc.collect()  # the previous call's leftovers are its own (found there)
     rec, seen = _Records(), []
     root = logging.getLogger()
     root.addHandler(rec)
@@ -190,6 +196,8 @@ def call(fn, path, *, timeout=10.0, names=None, out=None, outputs=()):
             except Exception as e:  # MemoryError included: a huge allocation under the fuzzer's RLIMIT_AS
                 found.append(Defect(type(e).__name__, where_in_stack(traceback.extract_tb(e.__traceback__)),
                                     "".join(traceback.format_exception(e))[-3000:]))
+            if collect:
+                gc.collect()  # what the call left behind logs now (zarr's unretrieved asyncio tasks)
     finally:
         root.removeHandler(rec)
         root.level = old_level

@@ -9,6 +9,7 @@ entry point shows in process (a command-line one) is reported and skipped.
 """
 
 import json
+import os
 import pathlib
 import shutil
 import sys
@@ -17,19 +18,43 @@ import tempfile
 from . import check, seeds
 from .targets import TARGETS, Env
 
+MEMORY = 3 << 30  # the RLIMIT_AS a MemoryError case is replayed under (make fuzz runs under 6 GB)
 CORPUS = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fuzz_corpus"
 
 
-def reproduce(target, path, env, signature=None):
+def reproduce(target, path, env, signature=None, memory=None):
     """The first entry point of ``target`` that shows a defect on ``path`` (``signature``'s, when given):
-    ``(entry label, defect)``, or ``(None, None)``."""
+    ``(entry label, defect)``, or ``(None, None)``; under RLIMIT_AS ``memory`` in a child, when given."""
     for e in TARGETS[target].entries:
-        found = check.call(lambda: e.fn(str(path), env), str(path), names=path.name if e.names else None,
-                           out=env.out, outputs=e.outputs)
-        for d in found:
+        for d in replay({"target": target, "entry": e.label, "memory": memory}, path, env):
             if signature is None or d.signature == signature:
                 return e.label, d
     return None, None
+
+
+def replay(case, path, env):
+    """The defects the corpus ``case`` (a corpus.json entry) shows today, reading its file at ``path``.
+
+    A case with ``"memory"`` (bytes) runs in a child process under that RLIMIT_AS, as ``make fuzz`` runs:
+    a reader that allocates what a header claims fails there with a MemoryError, which it may hide (an
+    unlimited process only reserves the pages and never touches them).
+    """
+    if case.get("memory"):
+        import subprocess
+
+        code = ("import json, resource, sys; from fuzz import corpus, targets; "
+                f"resource.setrlimit(resource.RLIMIT_AS, ({int(case['memory'])}, resource.RLIM_INFINITY)); "
+                f"found = corpus.replay({dict(case, memory=None)!r}, {str(path)!r}, "
+                f"targets.Env({env.seeds!r}, {env.out!r})); "
+                "print(json.dumps([[d.symptom, d.where, d.detail] for d in found]))")
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                           env=dict(os.environ, PYTHONPATH=str(CORPUS.parents[1])))
+        if r.returncode:
+            return [check.Defect(f"replay exit {r.returncode}", "?", r.stderr[-2000:])]
+        return [check.Defect(*d) for d in json.loads(r.stdout.strip().splitlines()[-1])]
+    entry = next(e for e in TARGETS[case["target"]].entries if e.label == case["entry"])
+    return check.call(lambda: entry.fn(str(path), env), str(path), names=pathlib.Path(path).name if entry.names
+                      else None, out=env.out, outputs=entry.outputs, collect=TARGETS[case["target"]].tree)
 
 
 def cut(target, path, label, signature, env, budget=3000):
@@ -79,16 +104,18 @@ def main(folders):
             name = f"{info['target']}-{folder.name}-{src.name.removeprefix('min_')}"
             dst = CORPUS / name
             shutil.copytree(src, dst) if src.is_dir() else shutil.copyfile(src, dst)
-            label, d = reproduce(info["target"], dst, env, info["signature"])
+            memory = MEMORY if "MemoryError" in info["signature"] else None
+            label, d = reproduce(info["target"], dst, env, info["signature"], memory)
             if label is None:
                 print(f"{folder}: no entry point shows {info['signature']!r} in process; skipped")
                 shutil.rmtree(dst) if dst.is_dir() else dst.unlink()
                 continue
-            if dst.is_file():
+            if dst.is_file() and not memory:
                 cut(info["target"], dst, label, d.signature, env)
             doc["cases"] = [c for c in doc["cases"] if c["file"] != name]
             doc["cases"].append({"file": name, "target": info["target"], "entry": label,
-                                 "defect": f"{d.signature}: {d.detail.strip().splitlines()[0][:160]}"})
+                                 "defect": f"{d.signature}: {d.detail.strip().splitlines()[0][:160]}"}
+                                | ({"memory": memory} if memory else {}))
             print(f"{dst}: {label}: {d.signature}")
     manifest.write_text(json.dumps(doc, indent=1) + "\n")
 

@@ -292,7 +292,10 @@ def npz_member(draw, data, seeds):
     if draw(st.integers(0, 9)) == 0:
         del members[name]
     else:
-        members[name] = _member_edit(draw, members[name])
+        try:
+            members[name] = _member_edit(draw, members[name])
+        except (TypeError, ValueError):  # an edit that does not apply to this member (a cast of a string)
+            pass
     if draw(st.booleans()) or name in _HASHED:
         rehash(members)
     buf = io.BytesIO()

@@ -77,6 +77,12 @@ def _read_tree(folder):
     return {str(q.relative_to(folder)): q.read_bytes() for q in sorted(pathlib.Path(folder).rglob("*")) if q.is_file()}
 
 
+def _leaves(e):
+    """The exceptions inside ``e``, through nested exception groups (Hypothesis's several failures, flaky ones)."""
+    inner = getattr(e, "exceptions", None)
+    return [e] if inner is None else [x for i in inner for x in _leaves(i)]
+
+
 class Runner:
     """Runs the targets: ``seconds`` each, ``findings`` folder, ``cli_share`` of the time for commands (0: none)."""
 
@@ -144,7 +150,7 @@ class Runner:
                 stats.calls += 1
                 defects = check.call(lambda: e.fn(path, self.env), path, timeout=self.call_seconds,
                                      names=os.path.basename(path) if e.names else None, out=self.env.out,
-                                     outputs=e.outputs)
+                                     outputs=e.outputs, collect=target.tree)
                 entry = e.label
             fresh = self._record(stats, defects, body, suffix, entry, known)
             if fresh:
@@ -154,14 +160,26 @@ class Runner:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # Hypothesis's own (large reprs of the inputs)
                 run()
-        except Exception as e:  # the defects Hypothesis found and shrank, one or a group: recorded already
-            if not all(isinstance(x, check.Defect) for x in getattr(e, "exceptions", [e])):
+        except Exception as e:  # the defects Hypothesis found and shrank (or found flaky): recorded already
+            if not all(isinstance(x, check.Defect) for x in _leaves(e)):
                 raise  # a bug of the fuzzer itself
+
+    def warm_up(self, target, stats, paths, data, timeout=600.0):
+        """Every entry point once on every seed, unmutated: compiles the kernels outside the per-call time
+        limit (a first call of ``report_files`` takes ~10 s); a seed that shows a defect is a finding too."""
+        for path, body in zip(paths, data, strict=True):
+            for e in target.entries:
+                p = _write_input(target, self.work, body, path.name)
+                defects = check.call(lambda e=e, p=p: e.fn(p, self.env), p, timeout=timeout,
+                                     names=os.path.basename(p) if e.names else None, out=self.env.out,
+                                     outputs=e.outputs, collect=target.tree)
+                self._record(stats, defects, body, path.name, e.label + " (unmutated seed)", set())
 
     def run_target(self, name):
         target = TARGETS[name]
         stats = Stats(name)
         paths, data = self._seed_data(target)
+        self.warm_up(target, stats, paths, data)
         start = time.monotonic()
         end = start + self.seconds
         hard_end = end + max(30.0, 0.1 * self.seconds)

@@ -5,7 +5,8 @@
 read them. Each is its own case: the entry point on the file must return or
 raise a GcdeformError naming the file, with no warning, no library log record,
 no output on stdout/stderr, the input unchanged and nothing left behind
-(:func:`fuzz.check.call`). A case whose defect is still open carries its name
+(:func:`fuzz.check.call`); a case with ``"memory"`` runs in a child under
+that RLIMIT_AS, as ``make fuzz`` does (:func:`fuzz.corpus.replay`). A case whose defect is still open carries its name
 in ``"defect"`` and is marked xfail (not strict), to be dropped once fixed.
 """
 
@@ -26,7 +27,7 @@ from hypothesis import strategies as st
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the fuzz package lives at the top of the repository
 
-from fuzz import check, mutate, seeds  # noqa: E402
+from fuzz import check, corpus, mutate, seeds  # noqa: E402
 from fuzz.targets import TARGETS, Env  # noqa: E402
 from gcdeform.errors import MeshIOError  # noqa: E402
 
@@ -55,9 +56,7 @@ def test_corpus_input_is_refused_cleanly(case, env, tmp_path):
     src = CORPUS / case["file"]
     path = tmp_path / case["file"]
     shutil.copytree(src, path) if src.is_dir() else shutil.copyfile(src, path)
-    entry = _entry(case["target"], case["entry"])
-    defects = check.call(lambda: entry.fn(str(path), e), str(path), names=path.name if entry.names else None,
-                         out=e.out, outputs=entry.outputs)
+    defects = corpus.replay(case, path, e)
     assert not defects, "\n".join(d.signature + "\n" + d.detail for d in defects)
 
 
