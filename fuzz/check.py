@@ -284,8 +284,8 @@ def cli(argv, path, out, outputs, *, timeout=120.0, memory=None):
         if r.returncode in (1, 2):
             findings_only = r.returncode == 1 and not lines and r.stdout.strip()  # check: the cage's findings
             if not findings_only and (len(lines) != 1 or not lines[0].startswith("gcdeform: ")):
-                found.append(Defect(f"cli {argv[0]}: exit {r.returncode} with {len(lines)} stderr lines", "?",
-                                    r.stderr[-3000:]))
+                many = "no stderr line" if not lines else "several stderr lines" if len(lines) > 1 else "a foreign line"
+                found.append(Defect(f"cli {argv[0]}: exit {r.returncode} with {many}", "?", r.stderr[-3000:]))
         elif r.returncode == 70:
             msg = lines[-1] if lines else ""
             found.append(Defect(f"cli {argv[0]}: internal error", _normal(msg.split("(run with")[0]), r.stderr))

@@ -113,8 +113,9 @@ def main(folders):
             if dst.is_file() and not memory:
                 cut(info["target"], dst, label, d.signature, env)
             doc["cases"] = [c for c in doc["cases"] if c["file"] != name]
+            text = d.detail.strip().splitlines()[0].replace(str(dst), name)[:160]
             doc["cases"].append({"file": name, "target": info["target"], "entry": label,
-                                 "defect": f"{d.signature}: {d.detail.strip().splitlines()[0][:160]}"}
+                                 "defect": f"{d.signature}: {text}"}
                                 | ({"memory": memory} if memory else {}))
             print(f"{dst}: {label}: {d.signature}")
     manifest.write_text(json.dumps(doc, indent=1) + "\n")
