@@ -197,10 +197,9 @@ class Runner:
     def save(self, target, stats):
         """Each finding's shrunk (``min``) and first (``raw``) input and what happened, under findings/TARGET/."""
         folder = self.findings / target.name
+        shutil.rmtree(folder, ignore_errors=True)  # this run's findings only
         for k, (sig, f) in enumerate(sorted(stats.findings.items())):
             d = folder / f"{k:02d}"
-            if d.exists():
-                shutil.rmtree(d)
             d.mkdir(parents=True)
             for label, body, name in (("min", f.min, f.min_seed), ("raw", f.raw, f.raw_seed)):
                 p = d / f"{label}_{name}"
