@@ -103,6 +103,20 @@ class _Run:
 # ----------------------------------------------------------------------------- outputs
 
 
+def _outputs_together(fn):
+    """Run a pipeline call as one commit step: its outputs are renamed into place together when it
+    returns, or none is (:func:`gcdeform.io.atomic.output_batch`; ``force=False`` creates names only)."""
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        from .io.atomic import output_batch
+
+        with output_batch(replace=kwargs.get("force", True)):
+            return fn(*args, **kwargs)
+
+    return call
+
+
 def _check_output(path, inputs, force):
     """Refuse an output that would overwrite an input, lands in a missing folder or (force=False) exists."""
     out = os.path.abspath(path)
@@ -477,6 +491,7 @@ def _coordinate_bytes(binder):
     return sum(binder.columns) * (8 + binder.dtype.itemsize)
 
 
+@_outputs_together
 def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=False, fix_orientation=False,
               merge=False, quads=None, force=True, memory=None, scheduler=None, events=None):
     """Bind every vertex of the mesh file ``mesh`` to the cage file ``cage``; write the bind file ``output``.
@@ -649,26 +664,23 @@ def _write_animation(run, name, b, frames, fps, stack=None, normals="auto", rows
     """All poses (K,N,d) in one .glb: the rest mesh (the bound scene, or the mesh as one) with a morph
     target per frame (positions and normals) and a weights animation at ``fps``
     (:func:`gcdeform.io.gltf.write_animation`)."""
-    import tempfile
-
     from .io import write_mesh
+    from .io.atomic import output_batch, scratch_folder
     from .io.gltf import write_animation
 
     if "mesh_gltf" in b.extra:
         glb = b.extra["mesh_gltf"].tobytes()
     else:
-        fd, tmp = tempfile.mkstemp(suffix=".glb", dir=os.path.dirname(os.path.abspath(name)))
-        os.close(fd)
         if "mesh_corner_vt" in b.extra and "mesh_uv" not in b.extra:
             run.warn(f"{name}: glTF stores one UV per vertex; the per-corner UVs (UV seams) are dropped")
-        try:
-            notes = write_mesh(tmp, _with_z(b.mesh_vertices[None], b.mesh_vertices)[0], faces=_output_faces(b),
-                               uv=b.extra.get("mesh_uv"), colors=b.extra.get("mesh_colors"), normals=True)
+        with scratch_folder(name) as scratch:  # the rest mesh as a .glb, to read back
+            tmp = os.path.join(scratch, "rest.glb")
+            with output_batch(own=True):
+                notes = write_mesh(tmp, _with_z(b.mesh_vertices[None], b.mesh_vertices)[0], faces=_output_faces(b),
+                                   uv=b.extra.get("mesh_uv"), colors=b.extra.get("mesh_colors"), normals=True)
             run.warn([n.replace(tmp, name) for n in notes])
             with open(tmp, "rb") as fh:
                 glb = fh.read()
-        finally:
-            os.unlink(tmp)
     frames = np.asarray(_with_z(frames, b.mesh_vertices))
     frame_normals = None if normals == "drop" else _frame_normals(run, b, frames, stack, normals, rows)
     run.warn(write_animation(name, glb, frames, fps, normals=frame_normals))
@@ -961,6 +973,7 @@ def _cluster(ctx, scheduler, budget):
     return client, worker_budget(client, budget)
 
 
+@_outputs_together
 def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, normals=None, force=True,
                 memory=None, scheduler=None, events=None):
     """Deform the bound mesh of the bind file ``coords`` by each deformed cage file in ``cages``.
@@ -1038,6 +1051,7 @@ class DeformResult:
         return dict(schema="gcdeform.deform/1", **{k: v for k, v in self.__dict__.items() if k != "warnings"})
 
 
+@_outputs_together
 def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, frames=None, fps=24.0,
                  float32=False, normals=None, fix_orientation=False, merge=False, quads=None, force=True,
                  memory=None, scheduler=None, events=None):
@@ -1152,6 +1166,7 @@ def _gate_failures(summaries, max_distortion, no_inversions):
     return out
 
 
+@_outputs_together
 def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="conformal", vmin=None, vmax=None,
                  plot=None, max_distortion=None, no_inversions=False, force=True, memory=None, scheduler=None,
                  events=None):
@@ -1340,6 +1355,7 @@ class CageResult:
                     mesh_faces=self.mesh_faces, **self.stats, warnings=list(self.warnings))
 
 
+@_outputs_together
 def cage_file(mesh, output, *, faces=500, offset=None, quads=False, force=True, events=None):
     """Generate a cage for the mesh (or point set) file ``mesh`` and write it to ``output``.
 
@@ -1407,6 +1423,7 @@ class RepairResult:
                     faces=self.faces, changes=[c.as_dict() for c in self.changes], kept=self.kept)
 
 
+@_outputs_together
 def repair_file(cage, output, *, force=True, events=None):
     """Repair the cage file ``cage`` (:func:`gcdeform.cagerepair.repair_cage`) and write it to ``output``.
 
@@ -1545,6 +1562,7 @@ class CompareResult:
         return self.doc
 
 
+@_outputs_together
 def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, output=None, exit_faces=None,
                   merge=False, quads=None, force=True, events=None):
     """Deform the mesh file by each pose with several coordinate kinds and compare their distortion.

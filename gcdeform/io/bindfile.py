@@ -328,7 +328,7 @@ class BindWriter:
             from .atomic import atomic_write
             from .npzstream import NpzStreamWriter
 
-            fh = self._stack.enter_context(atomic_write(self.path, "wb"))
+            fh = self._stack.enter_context(atomic_write(self.path, "wb", replace=force))
             self._w = self._stack.enter_context(NpzStreamWriter(fh))
         for name, cols in zip(("phi", "psi"), self.columns, strict=True):
             self._w.create(name, (self.n, cols), self.dtype, **({"chunk_rows": self.chunk_rows}

@@ -16,9 +16,11 @@ silently wrong coordinates. A *missing* chunk Zarr would read as its fill value
 (NaN for floats); :func:`open_zarr` therefore lists the store and refuses one.
 
 A store is written under a temporary name next to the target
-(``.<name>.tmp-XXXXXXXX``) and renamed into place by
-:meth:`ZarrStoreWriter.close`: a reader never sees a half-written store, and an
-exception leaves nothing behind.
+(``.<name>.tmp-<pid>-XXXXXXXX``, locked while it exists: see
+:mod:`gcdeform.io.atomic`) and renamed into place when
+:meth:`ZarrStoreWriter.close` commits (with the other outputs of the batch, if
+any): a reader never sees a half-written store, and an exception leaves nothing
+behind.
 
 >>> import numpy as np
 >>> with ZarrStoreWriter("memory://doc/bind.zarr") as w:
@@ -59,6 +61,7 @@ import shutil
 import numpy as np
 
 from ..errors import BindFileError, MeshIOError
+from . import atomic
 from .atomic import fsync_folder
 
 #: What Zarr and the stores raise on a bad store or chunk: Zarr's own errors are ValueErrors
@@ -234,12 +237,19 @@ class ZarrStoreWriter:
             if not os.path.isdir(folder):
                 raise MeshIOError(f"{self.path}: output folder {folder} does not exist")
         self._refuse_to_replace(force)
-        self._tmp = self._place.sibling(f".{self._place.name}.tmp-{secrets.token_hex(4)}")
+        self._temp = None  # a local store's atomic.Temp: a locked folder, staged for the commit on close
+        if self._place.local:
+            self._temp = atomic.Temp(self._place.root, folder=True)
+            self._tmp = self._place.sibling(os.path.basename(self._temp.path))
+        else:
+            self._tmp = self._place.sibling(f".{self._place.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
         self.target = self._tmp.url
         self._attrs = {}
         self._arrays = {}
         self._open = True
         try:
+            if self._temp is not None:
+                self._temp.create()
             self._group = zarr.open_group(self.target, mode="w-", zarr_format=3)
         except BaseException as e:
             self._remove_tmp()
@@ -307,11 +317,11 @@ class ZarrStoreWriter:
         return None
 
     def close(self):
-        """Commit: write the attributes, check every chunk was written, rename the store into place.
+        """Commit: write the attributes, check every chunk was written, rename the store into place
+        (a local store: when the current :func:`gcdeform.io.atomic.output_batch` commits, if any).
 
         A chunk never written is a :class:`MeshIOError` (nothing is committed).
-        An existing target (``force=True``) is moved aside, the new store renamed
-        into its place, and then the old one deleted.
+        An existing target (``force=True``) is swapped with the new store, and then deleted.
         """
         if not self._open:
             return
@@ -320,7 +330,13 @@ class ZarrStoreWriter:
             missing = self._unwritten()
             if missing:
                 raise MeshIOError(f"{self.path}: {missing} was never written")
-            self._commit()
+            if self._temp is not None:
+                atomic.fsync_folder(self._temp.path)
+                temp, self._temp = self._temp, None  # the batch owns it now
+                atomic.stage(temp, self.path, replace=self.force,
+                             may_replace=lambda: self._refuse_to_replace(self.force))
+            else:
+                self._commit()
         except BaseException as e:
             self._remove_tmp()
             if isinstance(e, OSError):
@@ -360,6 +376,9 @@ class ZarrStoreWriter:
                 old.remove()
 
     def _remove_tmp(self):
+        if self._temp is not None:
+            self._temp.remove()
+            return
         with contextlib.suppress(Exception):
             self._tmp.remove()
 

@@ -1,0 +1,272 @@
+"""Faults: kill -9 mid-write, a full disk, read-only folders, concurrent writers.
+
+Whatever happens, a command writes all its outputs or none (existing files are
+left as they were), leaves no temporary behind for longer than the next run, and
+exits with a code the README lists: 0, 1 with one ``gcdeform: error:`` line,
+130 (SIGINT) or 143 (SIGTERM).
+"""
+
+import contextlib
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from gcdeform.cli import main
+from gcdeform.io import atomic, read_mesh, write_mesh
+from gcdeform.io import bindfile as schema
+from gcdeform.io.zarrstore import ZarrStoreWriter
+
+from test_cli import ARM, ARM_CAGE, ARM_POSE
+
+TEMP = atomic.TEMP_NAME
+
+
+def cli(*args):
+    """The command in-process: (exit code, stderr lines)."""
+    r = CliRunner().invoke(main, [str(a) for a in args])
+    return r.exit_code, r.stderr.strip().splitlines()
+
+
+def popen(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "gcdeform", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def temporaries(folder):
+    return sorted(p.name for p in pathlib.Path(folder).iterdir() if TEMP.match(p.name) or ".tmp" in p.name)
+
+
+def listing(folder):
+    """name -> bytes (a file) or the sorted names under it (a folder)."""
+    out = {}
+    for p in sorted(pathlib.Path(folder).iterdir()):
+        out[p.name] = sorted(str(q.relative_to(p)) for q in p.rglob("*")) if p.is_dir() else p.read_bytes()
+    return out
+
+
+def assert_one_error_line(code, lines):
+    assert code == 1, (code, lines)
+    assert len(lines) == 1 and lines[0].startswith("gcdeform: error:"), lines
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """The arm's bind, and three poses of its cage."""
+    d = tmp_path_factory.mktemp("in")
+    cage = read_mesh(ARM_CAGE)
+    for k in (1, 2, 3):
+        write_mesh(d / f"p{k}.obj", cage.vertices * (1 + 0.05 * k), cage.faces)
+    code, lines = cli("bind", ARM, ARM_CAGE, "-o", d / "arm.npz", "-q")
+    assert code == 0, lines
+    return d
+
+
+# ----------------------------------------------------------------------------- kill -9
+
+
+def test_kill9_mid_bind_leaves_nothing_after_the_next_run(tmp_path, inputs):
+    rng = np.random.default_rng(9)
+    base = read_mesh(ARM).vertices
+    np.save(tmp_path / "many.npy", np.repeat(base, 20, axis=0) + rng.uniform(-1e-3, 1e-3, (len(base) * 20, 3)))
+    out = tmp_path / "out"
+    out.mkdir()
+    shutil.copy(inputs / "arm.npz", out / "b.npz")  # the old output
+    old = (out / "b.npz").read_bytes()
+    seen = 0
+    for delay in (0.0, *rng.uniform(0.05, 0.6, 2)):  # right as the temporary appears, then later
+        p = popen("bind", tmp_path / "many.npy", ARM_CAGE, "-o", out / "b.npz", "-q")
+        deadline = time.time() + 120
+        while p.poll() is None and not temporaries(out) and time.time() < deadline:
+            time.sleep(0.002)
+        time.sleep(delay)
+        p.kill()
+        p.communicate()
+        seen += bool(temporaries(out))
+    assert seen, "every bind ended before the kill; make the input larger"
+    # the next writer into the folder (here a small bind to another name) removes the dead ones' temporaries
+    code, lines = cli("bind", ARM, ARM_CAGE, "-o", out / "small.npz", "-q")
+    assert code == 0, lines
+    assert temporaries(out) == []
+    assert sorted(os.listdir(out)) == ["b.npz", "small.npz"]
+    b = (out / "b.npz").read_bytes()
+    assert b == old or schema.load(out / "b.npz").phi.shape == (len(base) * 20, 58)  # old, or complete
+
+
+def test_a_live_writers_temporary_is_kept(tmp_path):
+    """Only a temporary whose writer is gone is stale: a locked one stays, an unlocked one of a dead pid goes."""
+    with atomic.atomic_write(tmp_path / "a.txt", "w") as fh:
+        fh.write("x")
+        live = temporaries(tmp_path)
+        dead = tmp_path / f".b.txt.tmp-{2 ** 22 + 12345}-0123abcd"  # above pid_max's default: no such process
+        dead.write_text("y")
+        (tmp_path / ".c.txt.tmp-0123abcd").write_text("z")  # not this module's scheme: never touched
+        assert atomic.remove_stale(tmp_path) == [dead.name]
+        assert temporaries(tmp_path) == sorted(live + [".c.txt.tmp-0123abcd"])
+    assert (tmp_path / "a.txt").read_text() == "x"
+
+
+# ----------------------------------------------------------------------------- a full disk
+
+
+@contextlib.contextmanager
+def tmpfs(path, pages):
+    """A tmpfs of ``pages`` 4 KiB pages at ``path``, unmounted at the end; skip where it cannot be mounted."""
+    path.mkdir()
+    if os.geteuid() != 0 or not shutil.which("mount"):
+        pytest.skip("mounting a tmpfs needs root")
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={pages * 4096}", "tmpfs", str(path)],
+                       capture_output=True, text=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip()})")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], check=False)
+
+
+def _pages(folder):
+    sizes = [p.stat().st_size for p in pathlib.Path(folder).rglob("*") if p.is_file()]
+    return sum(-(-s // 4096) for s in sizes), min(sizes)
+
+
+CASES = {  # command -> (arguments with D for the output folder, the output that exists before)
+    "bind npz": (["bind", ARM, ARM_CAGE, "-o", "D/b.npz"], "b.npz"),
+    "bind zarr": (["bind", ARM, ARM_CAGE, "-o", "D/b.zarr"], None),
+    "apply pattern": (["apply", "I/arm.npz", "I/p1.obj", "I/p2.obj", "I/p3.obj", "-o", "D/{stem}.ply"], "p1.ply"),
+    "apply frames": (["apply", "I/arm.npz", ARM_CAGE, ARM_POSE, "--frames", "5", "-o", "D/f{index}.ply"], "f0.ply"),
+    "apply glb": (["apply", "I/arm.npz", ARM_CAGE, ARM_POSE, "--frames", "3", "-o", "D/anim.glb"], None),
+    "deform": (["deform", ARM, ARM_CAGE, "I/p1.obj", "I/p2.obj", "-o", "D/{stem}.obj"], "p2.obj"),
+    "report": (["report", "I/arm.npz", "I/p1.obj", "I/p2.obj", "--per-vertex", "D/pv.npz",
+                "--heatmap", "D/h{index}.ply"], "h0.ply"),
+    "cage": (["cage", "--repair", ARM_CAGE, "-o", "D/c.obj"], None),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_full_disk_writes_no_output(tmp_path, inputs, case):
+    args, existing = CASES[case]
+
+    def argv(d):
+        return [str(a).replace("D/", f"{d}/").replace("I/", f"{inputs}/") for a in args] + ["-q"]
+
+    (tmp_path / "ref").mkdir()
+    code, lines = cli(*argv(tmp_path / "ref"))
+    assert code == 0, lines
+    total, smallest = _pages(tmp_path / "ref")
+    # room for all but half of the smallest output (all but half, for one output): the disk fills at the end
+    room = total - max(1, (-(-smallest // 4096) if len(os.listdir(tmp_path / "ref")) > 1 else total) // 2)
+    with tmpfs(tmp_path / "disk", room + 1 + bool(existing)) as d:  # and a page for each file there before
+        (d / "keep.txt").write_text("mine")
+        if existing:
+            (d / existing).write_bytes(b"old")
+        before = listing(d)
+        code, lines = cli(*argv(d))
+        assert_one_error_line(code, lines)
+        assert listing(d) == before, sorted(listing(d))  # nothing new, nothing changed, no temporaries
+
+
+def test_output_on_dev_full_writes_no_other_output(tmp_path, inputs):
+    """Without a tmpfs: the second of two outputs is /dev/full (a symlink to it is written through)."""
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full")
+    os.symlink("/dev/full", tmp_path / "p2.ply")
+    code, lines = cli("apply", inputs / "arm.npz", inputs / "p1.obj", inputs / "p2.obj", "-o", tmp_path / "{stem}.ply")
+    assert_one_error_line(code, lines)
+    assert sorted(os.listdir(tmp_path)) == ["p2.ply"]  # p1.ply, complete before the error, is not kept
+
+
+# ----------------------------------------------------------------------------- read-only folders
+
+
+@contextlib.contextmanager
+def read_only_folder(path):
+    """A folder with one file that nobody (root included, with a mount) may write in."""
+    if os.geteuid() == 0:
+        with tmpfs(path, 16) as d:
+            (d / "keep.txt").write_text("mine")
+            r = subprocess.run(["mount", "-o", "remount,ro", str(d)], capture_output=True, text=True)
+            if r.returncode:
+                pytest.skip(f"cannot remount read-only ({r.stderr.strip()})")
+            yield d
+    else:
+        path.mkdir()
+        (path / "keep.txt").write_text("mine")
+        path.chmod(0o555)
+        try:
+            yield path
+        finally:
+            path.chmod(0o755)
+
+
+@pytest.mark.parametrize("out", ["{stem}.ply", "b.zarr"])
+def test_read_only_folder(tmp_path, inputs, out):
+    args = (["apply", inputs / "arm.npz", inputs / "p1.obj", inputs / "p2.obj"] if out.endswith(".ply")
+            else ["bind", ARM, ARM_CAGE])
+    with read_only_folder(tmp_path / "ro") as d:
+        code, lines = cli(*args, "-o", d / out)
+        assert_one_error_line(code, lines)
+        assert sorted(os.listdir(d)) == ["keep.txt"]
+
+
+# ----------------------------------------------------------------------------- concurrent writers
+
+
+def _race(tmp_path, name, replace, n=4):
+    """``n`` threads write ``name`` at once (all complete before any commits): what each got."""
+    ready = threading.Barrier(n)
+    got = [None] * n
+
+    def write(k):
+        try:
+            with atomic.output_batch(replace=replace):
+                if name.endswith(".zarr"):
+                    with ZarrStoreWriter(tmp_path / name, force=replace) as w:
+                        w.put("who", np.array([k]))
+                else:
+                    with atomic.atomic_write(tmp_path / name, "w") as fh:
+                        fh.write(str(k))
+                ready.wait(timeout=30)
+            got[k] = "ok"
+        except Exception as e:  # noqa: BLE001  (what each writer got is the result)
+            got[k] = getattr(e, "reason", None) or repr(e)
+
+    threads = [threading.Thread(target=write, args=(k,)) for k in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return got
+
+
+@pytest.mark.parametrize("name", ["out.txt", "out.zarr"])
+def test_concurrent_writers_without_replacing_one_wins(tmp_path, name):
+    got = _race(tmp_path, name, replace=False)
+    assert sorted(got) == ["exists"] * 3 + ["ok"], got
+    assert os.listdir(tmp_path) == [name]
+
+
+@pytest.mark.parametrize("name", ["out.txt", "out.zarr"])
+def test_concurrent_writers_replacing_all_succeed(tmp_path, name):
+    got = _race(tmp_path, name, replace=True)
+    assert got == ["ok"] * 4 and os.listdir(tmp_path) == [name]
+    if name.endswith(".zarr"):
+        assert schema.is_store(tmp_path / name) and (tmp_path / name / "who" / "zarr.json").exists()
+    else:
+        assert (tmp_path / name).read_text() in "0123"
+
+
+def test_concurrent_binds_no_force_one_wins(tmp_path, inputs):
+    ps = [popen("bind", ARM, ARM_CAGE, "-o", tmp_path / "b.npz", "--no-force", "-q") for _ in range(3)]
+    results = [(p.wait(timeout=300), p.communicate()[1]) for p in ps]
+    codes = sorted(c for c, _ in results)
+    assert codes == [0, 1, 1], results
+    assert all("exists" in err and len(err.strip().splitlines()) == 1 for c, err in results if c), results
+    assert os.listdir(tmp_path) == ["b.npz"] and schema.load(tmp_path / "b.npz").phi.shape == (2089, 58)
