@@ -141,5 +141,5 @@ def test_interrupt_while_writing_leaves_no_partial_file(tmp_path, sig):
     assert p.poll() is None, "bind finished before the signal; make the input larger"
     p.send_signal(sig)
     _, err = p.communicate(timeout=60)
-    assert p.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+    assert p.returncode == 128 + sig and "interrupted" in err and "Traceback" not in err, err
     assert sorted(x.name for x in tmp_path.iterdir()) == ["many.npy"]

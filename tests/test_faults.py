@@ -1,4 +1,4 @@
-"""Faults: kill -9 mid-write, a full disk, read-only folders, concurrent writers.
+"""Faults: kill -9 mid-write, a full disk, read-only folders, concurrent writers, signals.
 
 Whatever happens, a command writes all its outputs or none (existing files are
 left as they were), leaves no temporary behind for longer than the next run, and
@@ -9,7 +9,9 @@ exits with a code the README lists: 0, 1 with one ``gcdeform: error:`` line,
 import contextlib
 import os
 import pathlib
+import random
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -270,3 +272,57 @@ def test_concurrent_binds_no_force_one_wins(tmp_path, inputs):
     assert codes == [0, 1, 1], results
     assert all("exists" in err and len(err.strip().splitlines()) == 1 for c, err in results if c), results
     assert os.listdir(tmp_path) == ["b.npz"] and schema.load(tmp_path / "b.npz").phi.shape == (2089, 58)
+
+
+# ----------------------------------------------------------------------------- signals
+
+
+def _handling(pid, sig):
+    """Whether process ``pid`` catches ``sig`` yet (its SigCgt mask in /proc)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            mask = next(int(line.split()[1], 16) for line in fh if line.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(mask >> (sig - 1) & 1)
+
+
+def test_sigterm_at_any_moment_exits_143_or_finishes(tmp_path, inputs):
+    if not os.path.exists(f"/proc/{os.getpid()}/status"):
+        pytest.skip("needs /proc to see when the handler is in place")
+    rng = random.Random(15)
+    t0 = time.time()
+    p = popen("apply", inputs / "arm.npz", inputs / "p1.obj", inputs / "p2.obj", "-o", tmp_path / "ref{stem}.ply")
+    p.communicate()
+    span = time.time() - t0
+    assert p.returncode == 0
+    want = {n: (tmp_path / f"ref{n}").read_bytes() for n in ("p1.ply", "p2.ply")}
+    # from the moment the handler is in place (before click or numpy are imported) to past the end
+    delays = [0.0, *(rng.uniform(0, 1.1 * span) for _ in range(5)), 0.9 * span, span]
+    codes = []
+    for batch in range(0, len(delays), 4):
+        runs = []
+        for k, delay in enumerate(delays[batch:batch + 4], batch):
+            out = tmp_path / f"r{k}"
+            out.mkdir()
+            runs.append((popen("apply", inputs / "arm.npz", inputs / "p1.obj", inputs / "p2.obj",
+                               "-o", out / "{stem}.ply"), out, delay))
+        for p, _, _ in runs:
+            while p.poll() is None and not _handling(p.pid, signal.SIGTERM):
+                time.sleep(0.0005)
+        start = time.time()
+        for p, out, delay in sorted(runs, key=lambda r: r[2]):
+            time.sleep(max(0.0, start + delay - time.time()))
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p, out, _ in runs:
+            _, err = p.communicate(timeout=300)
+            codes.append(p.returncode)
+            assert p.returncode in (0, 143), (p.returncode, err)
+            assert temporaries(out) == []
+            if p.returncode == 0:
+                assert {n: (out / n).read_bytes() for n in os.listdir(out)} == want
+            else:
+                assert os.listdir(out) == [] and err.strip().splitlines() == ["gcdeform: interrupted (SIGTERM); "
+                                                                              "no output was written"], err
+    assert 143 in codes, codes

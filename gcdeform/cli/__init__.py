@@ -5,31 +5,55 @@ and renders the result; nothing else. Shell completion comes with click: e.g.
 ``eval "$(_GCDEFORM_COMPLETE=bash_source gcdeform)"`` in ``~/.bashrc``.
 """
 
+from . import _signals  # noqa: I001  (first: SIGINT/SIGTERM are handled before anything slow is imported)
 import sys
 
 import click
 
 from .. import __version__
-from ._common import EXIT_INTERRUPTED, EXIT_USAGE
+from ._common import EXIT_USAGE
 
 
 class _Group(click.Group):
     """click's group, but a usage error is one line too: ``gcdeform: error: ...`` and exit 2."""
 
+    @staticmethod
+    def _interrupted():
+        code, line = _signals.exit_code(), _signals.message()
+        _signals.finish()
+        click.echo(line, err=True)
+        sys.exit(code)
+
+    # A signal while click parses: exit here, before click's own handler adds an empty line to stderr.
+    def make_context(self, *args, **kwargs):
+        try:
+            return super().make_context(*args, **kwargs)
+        except KeyboardInterrupt:
+            self._interrupted()
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            self._interrupted()
+
     def main(self, args=None, prog_name=None, **extra):
         extra.pop("standalone_mode", None)
+        _signals.start()
         try:
             code = super().main(args=args, prog_name=prog_name, standalone_mode=False, **extra)
+            _signals.finish()  # from here on a signal changes nothing: the exit code is the command's
         except click.UsageError as e:
+            _signals.finish()
             where = f" (see '{e.ctx.command_path} --help')" if e.ctx is not None else ""
             click.echo(f"gcdeform: error: {e.format_message()}{where}", err=True)
             sys.exit(EXIT_USAGE)
         except click.ClickException as e:
+            _signals.finish()
             e.show()
             sys.exit(e.exit_code)
-        except click.exceptions.Abort:
-            click.echo("gcdeform: interrupted", err=True)
-            sys.exit(EXIT_INTERRUPTED)
+        except (click.exceptions.Abort, KeyboardInterrupt):  # click turns a KeyboardInterrupt into Abort
+            self._interrupted()
         sys.exit(code if isinstance(code, int) else 0)
 
 
@@ -62,7 +86,7 @@ def main():
       gcdeform deform arm.obj arm_cage.obj pose.obj -o arm_posed.ply
 
     Exit codes: 0 ok, 1 bad input, 2 usage, 3 a report gate failed, 70 internal error,
-    130 interrupted, 141 stdout closed early.
+    130 interrupted (SIGINT), 143 terminated (SIGTERM), 141 stdout closed early.
     """
 
 

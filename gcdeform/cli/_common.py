@@ -3,7 +3,8 @@
 Exit codes: 0 success; 1 bad input (one line on stderr, no traceback, no output
 file); 2 usage error (one line too); 3 a ``report`` gate failed; 70 internal
 error (a bug: one line, the traceback with ``--debug`` or ``GCDEFORM_DEBUG=1``);
-130 interrupted; 141 stdout closed early.
+130 interrupted (SIGINT), 143 terminated (SIGTERM), no output written (see :mod:`._signals`);
+141 stdout closed early.
 
 Only click is imported here, so that ``gcdeform --help`` stays fast; each
 command imports the pipeline when it runs.
@@ -12,26 +13,22 @@ command imports the pipeline when it runs.
 import functools
 import json
 import os
-import signal
 import sys
 
 import click
+
+from . import _signals
 
 EXIT_BAD_INPUT = 1
 EXIT_USAGE = 2
 EXIT_GATE = 3
 EXIT_INTERNAL = 70  # EX_SOFTWARE (sysexits.h)
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = _signals.EXIT_SIGINT  # 130; SIGTERM: _signals.EXIT_SIGTERM, 143
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
 
 def debug_enabled():
     return os.environ.get("GCDEFORM_DEBUG", "") not in ("", "0")
-
-
-def _on_sigterm(signum, frame):
-    # Turn SIGTERM into an exception so that atomic writes remove their temporary files.
-    raise KeyboardInterrupt
 
 
 def hint(err):
@@ -55,6 +52,7 @@ def hint(err):
 
 
 def fail(message, code=EXIT_BAD_INPUT):
+    _signals.finish()  # the exit code is decided
     click.echo(f"gcdeform: error: {message}", err=True)
     sys.exit(code)
 
@@ -70,19 +68,25 @@ def command(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         from ..errors import GcdeformError
+        from ..io import atomic
 
-        signal.signal(signal.SIGTERM, _on_sigterm)
+        _signals.begin()
+        atomic.on_commit(_signals.finish)  # the outputs are in place: the command is done
         _CONSOLES.clear()
         try:
             code = fn(*args, **kwargs)
             for con in _CONSOLES:
                 con.flush()
             sys.stdout.flush()  # a closed pipe shows here, inside the handlers below
+            _signals.finish()
             return code
-        except KeyboardInterrupt:
-            click.echo("gcdeform: interrupted; no output was written for the unfinished file", err=True)
-            sys.exit(EXIT_INTERRUPTED)
+        except KeyboardInterrupt:  # SIGINT or SIGTERM (see _signals): every temporary is gone by now
+            code, line = _signals.exit_code(), _signals.message()
+            _signals.finish()
+            click.echo(line, err=True)
+            sys.exit(code)
         except BrokenPipeError:  # stdout closed early (| head): stop quietly, as Unix tools do
+            _signals.finish()
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             sys.exit(EXIT_BROKEN_PIPE)
         except GcdeformError as e:
@@ -97,6 +101,7 @@ def command(fn):
         except (click.exceptions.Exit, click.ClickException, click.exceptions.Abort):
             raise  # click's own: usage errors exit 2
         except Exception as e:  # a bug
+            _signals.finish()
             if debug_enabled():
                 import traceback
 
