@@ -103,16 +103,55 @@ def test_kill9_mid_bind_leaves_nothing_after_the_next_run(tmp_path, inputs):
 
 
 def test_a_live_writers_temporary_is_kept(tmp_path):
-    """Only a temporary whose writer is gone is stale: a locked one stays, an unlocked one of a dead pid goes."""
+    """Only a temporary whose writer is gone is stale: a locked one stays; an unlocked one goes if its pid is
+    gone, or is a process started after it was last written (pid reuse), and stays if that process may be it."""
     with atomic.atomic_write(tmp_path / "a.txt", "w") as fh:
         fh.write("x")
         live = temporaries(tmp_path)
         dead = tmp_path / f".b.txt.tmp-{2 ** 22 + 12345}-0123abcd"  # above pid_max's default: no such process
         dead.write_text("y")
+        reused = tmp_path / f".d.txt.tmp-{os.getpid()}-0123abcd"  # our pid, but written before we started
+        reused.write_text("w")
+        os.utime(reused, (time.time() - 86400, time.time() - 86400))
+        maybe = tmp_path / ".e.txt.tmp-1-0123abcd"  # pid 1 started before it was written: may be its writer
+        maybe.write_text("v")
         (tmp_path / ".c.txt.tmp-0123abcd").write_text("z")  # not this module's scheme: never touched
-        assert atomic.remove_stale(tmp_path) == [dead.name]
-        assert temporaries(tmp_path) == sorted(live + [".c.txt.tmp-0123abcd"])
+        store = tmp_path / f".s.zarr.tmp-{2 ** 22 + 12345}-4567cdef"  # a killed writer's Zarr store
+        (store / "phi" / "c").mkdir(parents=True)
+        (store / "phi" / "c" / "0").write_bytes(b"chunk")
+        want = [dead.name, store.name] + ([reused.name] if os.path.exists("/proc/1/stat") else [])
+        assert sorted(atomic.remove_stale(tmp_path)) == sorted(want)
+        assert temporaries(tmp_path) == sorted(live + [".c.txt.tmp-0123abcd", maybe.name]
+                                               + ([] if reused.name in want else [reused.name]))
     assert (tmp_path / "a.txt").read_text() == "x"
+
+
+def test_a_failed_commit_puts_back_what_it_replaced(tmp_path):
+    """The commit step is all or nothing: an output that cannot go in place undoes those that went before."""
+    (tmp_path / "a.txt").write_text("old")
+    (tmp_path / "s.zarr").mkdir()
+    (tmp_path / "s.zarr" / "zarr.json").write_text("{}")  # an old store, replaced ...
+    with pytest.raises(Exception, match="not a Zarr store") as e:
+        with atomic.output_batch():
+            with atomic.atomic_write(tmp_path / "a.txt", "w") as fh:
+                fh.write("new")
+            with ZarrStoreWriter(tmp_path / "s.zarr") as w:
+                w.put("x", np.zeros(3))
+            (tmp_path / "s.zarr" / "zarr.json").unlink()  # ... unless it is no longer one at the commit
+    assert getattr(e.value, "reason", None) == "not_a_store"
+    assert (tmp_path / "a.txt").read_text() == "old" and os.listdir(tmp_path / "s.zarr") == []
+    assert sorted(os.listdir(tmp_path)) == ["a.txt", "s.zarr"]
+
+
+def test_many_outputs_in_one_batch(tmp_path, monkeypatch):
+    """Beyond MAX_LOCKS staged outputs give up their locks (fds), and are still all committed."""
+    monkeypatch.setattr(atomic, "MAX_LOCKS", 2)
+    with atomic.output_batch():
+        for k in range(5):
+            with atomic.atomic_write(tmp_path / f"{k}.txt", "w") as fh:
+                fh.write(str(k))
+        assert len(temporaries(tmp_path)) == 5 and not any(p.suffix == ".txt" for p in tmp_path.iterdir())
+    assert sorted(os.listdir(tmp_path)) == [f"{k}.txt" for k in range(5)]
 
 
 # ----------------------------------------------------------------------------- a full disk

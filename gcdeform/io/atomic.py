@@ -29,6 +29,7 @@ import contextlib
 import contextvars
 import ctypes
 import errno
+import functools
 import os
 import re
 import secrets
@@ -43,10 +44,13 @@ from ..errors import MeshIOError
 TEMP_NAME = re.compile(r"^\..+\.tmp-(\d+)-[0-9a-f]{8}$")
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_CLOEXEC, _NOFOLLOW = getattr(os, "O_CLOEXEC", 0), getattr(os, "O_NOFOLLOW", 0)
 _NOREPLACE, _EXCHANGE = 1, 2  # renameat2 flags (linux/fs.h)
 _batch = contextvars.ContextVar("gcdeform_output_batch", default=None)
 _cleaned = set()  # folders whose stale temporaries this process has removed
 _commit_hooks = []
+#: Staged outputs of a batch beyond this many give up their lock (one fd each) and rely on their pid alone.
+MAX_LOCKS = 256
 
 
 # ----------------------------------------------------------------------------- signals
@@ -78,11 +82,13 @@ def on_commit(fn):
 
 def _lock(path):
     """An fd holding an exclusive flock on ``path`` (file or folder), or None where locks are not to be had."""
-    import fcntl
-
+    try:
+        import fcntl
+    except ImportError:
+        return None
     for attempt in range(2):
         try:
-            fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+            fd = os.open(path, os.O_RDONLY | _CLOEXEC)
             break
         except OSError as e:
             if e.errno != errno.EMFILE or attempt:
@@ -146,16 +152,18 @@ def _remove(path, is_dir):
 def remove_stale(folder):
     """Remove the temporaries (:data:`TEMP_NAME`) in ``folder`` whose writer is gone: unlocked, and their pid
     not running or started after they were last written. Returns the names removed."""
-    import fcntl
-
     removed = []
+    try:
+        import fcntl
+    except ImportError:  # no locks: a live writer's temporary cannot be told from a dead one's
+        return removed
     try:
         entries = [e for e in os.scandir(folder) if TEMP_NAME.match(e.name)]
     except OSError:
         return removed
     for e in entries:
         try:
-            fd = os.open(e.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+            fd = os.open(e.path, os.O_RDONLY | _NOFOLLOW | _CLOEXEC)
         except OSError:
             continue
         try:
@@ -197,7 +205,7 @@ class Temp:
                 os.mkdir(self.path)  # 0o777 & ~umask, as the store it becomes
                 fd = None
             else:
-                fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o600)
+                fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _CLOEXEC, 0o600)
             self._lock = _lock(self.path)
         return fd
 
@@ -215,11 +223,18 @@ class Temp:
 # ----------------------------------------------------------------------------- renames
 
 
+@functools.lru_cache(maxsize=1)
+def _libc_renameat2():
+    try:
+        return ctypes.CDLL(None, use_errno=True).renameat2
+    except (AttributeError, OSError):
+        return None
+
+
 def _renameat2(src, dst, flags):
     """``renameat2(src, dst, flags)``; False where the system or the file system does not have it."""
-    try:
-        fn = ctypes.CDLL(None, use_errno=True).renameat2
-    except (AttributeError, OSError):
+    fn = _libc_renameat2()
+    if fn is None:
         return False
     at_fdcwd = -100
     if fn(at_fdcwd, os.fsencode(src), at_fdcwd, os.fsencode(dst), ctypes.c_uint(flags)) == 0:
@@ -244,7 +259,15 @@ def rename_noreplace(src, dst):
                 os.rmdir(dst)
             raise
     else:
-        os.link(src, dst)
+        try:
+            os.link(src, dst)
+        except FileExistsError:
+            raise
+        except OSError:  # no hard links here (FAT, some network file systems): as close as it gets
+            if os.path.lexists(dst):
+                raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), dst) from None
+            os.rename(src, dst)
+            return
         os.unlink(src)
 
 
@@ -314,17 +337,17 @@ class _Batch:
         the step before anything was replaced); on any failure take back what was done."""
         with signals_deferred():
             order = sorted(self.staged, key=lambda s: s.replace)
+            at = None
             try:
-                for s in order:
-                    s.commit()
+                for at in order:
+                    at.commit()
             except BaseException as exc:
                 for s in reversed(order):
                     s.undo()
                 for s in order:
                     s.discard()
                 if isinstance(exc, OSError):
-                    raise MeshIOError(f"{exc.filename or ''}: cannot put the output in place "
-                                      f"({exc.strerror or exc})") from exc
+                    raise MeshIOError(f"{at.shown}: cannot put it in place ({exc.strerror or exc})") from exc
                 raise
             for s in order:
                 s.settle()
@@ -369,6 +392,8 @@ def stage(temp, shown=None, *, replace=None, perm=None, may_replace=None):
     with output_batch(replace=True if replace is None else replace) as b:
         b.staged.append(_Staged(temp, shown or temp.final, b.replace if replace is None else replace,
                                 perm, may_replace))
+        if len(b.staged) > MAX_LOCKS:  # thousands of frames: keep clear of the fd limit
+            temp.release()
 
 
 # ----------------------------------------------------------------------------- files

@@ -240,7 +240,7 @@ class ZarrStoreWriter:
         self._temp = None  # a local store's atomic.Temp: a locked folder, staged for the commit on close
         if self._place.local:
             self._temp = atomic.Temp(self._place.root, folder=True)
-            self._tmp = self._place.sibling(os.path.basename(self._temp.path))
+            self._tmp = _Place(self._temp.path, MeshIOError)
         else:
             self._tmp = self._place.sibling(f".{self._place.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
         self.target = self._tmp.url
