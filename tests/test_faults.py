@@ -85,13 +85,14 @@ def test_kill9_mid_bind_leaves_nothing_after_the_next_run(tmp_path, inputs):
     seen = 0
     for delay in (0.0, *rng.uniform(0.05, 0.6, 2)):  # right as the temporary appears, then later
         p = popen("bind", tmp_path / "many.npy", ARM_CAGE, "-o", out / "b.npz", "-q")
+        mine = f".b.npz.tmp-{p.pid}-"
         deadline = time.time() + 120
-        while p.poll() is None and not temporaries(out) and time.time() < deadline:
+        while p.poll() is None and not any(mine in t for t in temporaries(out)) and time.time() < deadline:
             time.sleep(0.002)
         time.sleep(delay)
         p.kill()
         p.communicate()
-        seen += bool(temporaries(out))
+        seen += any(mine in t for t in temporaries(out))  # what kill -9 leaves behind
     assert seen, "every bind ended before the kill; make the input larger"
     # the next writer into the folder (here a small bind to another name) removes the dead ones' temporaries
     code, lines = cli("bind", ARM, ARM_CAGE, "-o", out / "small.npz", "-q")
