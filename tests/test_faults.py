@@ -288,15 +288,23 @@ def _race(tmp_path, name, replace, n=4):
     return got
 
 
+@pytest.fixture(params=["renameat2", "fallback"])
+def renames(request, monkeypatch):
+    """The commit's renames by renameat2, or as where it is missing (a hard link, a claimed folder)."""
+    if request.param == "fallback":
+        monkeypatch.setattr(atomic, "_renameat2", lambda src, dst, flags: False)
+    return request.param
+
+
 @pytest.mark.parametrize("name", ["out.txt", "out.zarr"])
-def test_concurrent_writers_without_replacing_one_wins(tmp_path, name):
+def test_concurrent_writers_without_replacing_one_wins(tmp_path, name, renames):
     got = _race(tmp_path, name, replace=False)
     assert sorted(got) == ["exists"] * 3 + ["ok"], got
     assert os.listdir(tmp_path) == [name]
 
 
 @pytest.mark.parametrize("name", ["out.txt", "out.zarr"])
-def test_concurrent_writers_replacing_all_succeed(tmp_path, name):
+def test_concurrent_writers_replacing_all_succeed(tmp_path, name, renames):
     got = _race(tmp_path, name, replace=True)
     assert got == ["ok"] * 4 and os.listdir(tmp_path) == [name]
     if name.endswith(".zarr"):

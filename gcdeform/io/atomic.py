@@ -297,10 +297,12 @@ class _Staged:
         if _renameat2(t.path, t.final, _EXCHANGE):
             self.state = "exchanged"  # the old one is under the temporary name now
         elif t.is_dir:
-            old = Temp(t.final, folder=True)  # a folder is not renamed over a folder: the old one aside first
-            os.rename(t.final, old.path)
+            # A folder is not renamed over a folder: the old one aside first, under a name that no clean-up
+            # removes (a kill between the two renames must not lose it).
+            old = os.path.join(t.folder, f".{os.path.basename(t.final)}.old-{os.getpid()}-{secrets.token_hex(4)}")
+            os.rename(t.final, old)
             os.rename(t.path, t.final)
-            _remove(old.path, True)
+            _remove(old, True)
             self.state = "replaced"
         else:
             os.replace(t.path, t.final)
