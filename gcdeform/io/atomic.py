@@ -22,7 +22,9 @@ exactly one wins, the other gets the ``reason="exists"`` error), and
 ``RENAME_EXCHANGE`` to replace, keeping the old file under the temporary name
 until the whole step succeeded, so that a failed step swaps every output back.
 Elsewhere: a hard link (files) or a claimed empty folder (stores), and
-:func:`os.replace`.
+:func:`os.replace` (a failed step cannot then take back a replaced file, and of
+two writers replacing one store at once one may fail; neither ever mixes two
+outputs).
 """
 
 import contextlib
@@ -301,7 +303,14 @@ class _Staged:
             # removes (a kill between the two renames must not lose it).
             old = os.path.join(t.folder, f".{os.path.basename(t.final)}.old-{os.getpid()}-{secrets.token_hex(4)}")
             os.rename(t.final, old)
-            os.rename(t.path, t.final)
+            try:
+                os.rename(t.path, t.final)
+            except OSError:  # another writer's store came in meanwhile: it stays, and ours is discarded
+                try:
+                    os.rename(old, t.final)
+                except OSError:
+                    _remove(old, True)
+                raise
             _remove(old, True)
             self.state = "replaced"
         else:
