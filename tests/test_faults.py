@@ -367,10 +367,10 @@ def test_sigterm_at_any_moment_exits_143_or_finishes(tmp_path, inputs):
             time.sleep(max(0.0, start + delay - time.time()))
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        for p, out, _ in runs:
+        for p, out, delay in runs:
             _, err = p.communicate(timeout=300)
             codes.append(p.returncode)
-            assert p.returncode in (0, 143), (p.returncode, err)
+            assert p.returncode in (0, 143), (p.returncode, delay, span, err)
             assert temporaries(out) == []
             if p.returncode == 0:
                 assert {n: (out / n).read_bytes() for n in os.listdir(out)} == want
