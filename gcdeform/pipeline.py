@@ -912,6 +912,17 @@ def _write_scene(run, name, b, pos, pose, normals, rows):
         raise MeshIOError(f"{name}: cannot write ({exc.strerror or exc})") from exc
 
 
+def _load_bind(run, coords):
+    """The bind file ``coords``, read lazily; a notice when its rows have no chunk checksums."""
+    from .io import bindfile
+
+    b = bindfile.load(coords, lazy=True)
+    if not b.chunk_checksums:
+        run.events.notice(f"{coords}: written before gcdeform checksummed every part of a bind file (an .npz's "
+                          "coordinates are checked by the zip's CRC-32 once all are read); bind again for full checks")
+    return b
+
+
 def _stored_chunks(b, rows):
     """``(start, stop, phi, psi)`` chunks of a bind's coordinates, read into two reused buffers."""
     from .budget import ranges
@@ -920,6 +931,9 @@ def _stored_chunks(b, rows):
     store_rows = getattr(b.phi, "chunk_rows", None)
     if store_rows and store_rows <= rows:  # a store's whole chunks, one at a time: no chunk decoded twice
         rows = store_rows
+    checked = getattr(b.phi, "checksum_rows", None)
+    if checked and checked <= rows:  # whole checksummed chunks of an .npz: none read twice
+        rows -= rows % checked
     bufs = (np.empty((min(rows, n), nv), dtype=b.phi.dtype), np.empty((min(rows, n), nt), dtype=b.psi.dtype))
     for s, e in ranges(n, rows):
         phi, psi = b.rows(s, e, out=(bufs[0][:e - s], bufs[1][:e - s]))
@@ -987,11 +1001,10 @@ def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, 
     as its group completes. Returns an :class:`ApplyResult`.
     """
     from .budget import chunk_rows, memory_budget
-    from .io import bindfile
 
     run = _Run(events)
     budget, fps = memory_budget(memory), _check_fps(fps)
-    b = bindfile.load(coords, lazy=True)
+    b = _load_bind(run, coords)
     normals = _normals_mode(normals, b)
     rest = _Rest.of_bind(b)
     stack, labels, names = _pose_plan(cages, output, rest, frames, [coords], force)
@@ -1179,7 +1192,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     from .analysis import report as rp
     from .budget import chunk_rows, memory_budget, pose_group, ranges
     from .distributed import distortion
-    from .io import atomic_write, bindfile, write_mesh
+    from .io import atomic_write, write_mesh
     from .io.npzstream import NpzStreamWriter
     from .streaming import distortion_chunks
 
@@ -1194,7 +1207,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     budget = memory_budget(memory)
     _require_extension(plot, ".png", "the plot")
     _require_extension(per_vertex, ".npz", "per-vertex data")
-    b = bindfile.load(coords, lazy=True)
+    b = _load_bind(run, coords)
     rest = _Rest.of_bind(b)
     stack, stems, labels = _read_poses(cages, rest)
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []

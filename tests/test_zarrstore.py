@@ -79,7 +79,7 @@ def test_round_trip_of_every_kind_of_member(where):
             w.put(k, v)
     assert listing(where) == ["bind.zarr"]  # the temporary store was renamed, nothing else left
     d = open_zarr(path)
-    assert set(d) == {"phi", "psi", *small, *attrs}
+    assert set(d) == {"phi", "psi", *small, *attrs, "attributes_crc32c"}  # the checksum of the others
     assert isinstance(d["phi"], ZarrRows) and d["phi"].chunk_rows == 8 and d["psi"].dtype == np.float32
     assert np.array_equal(np.asarray(d["phi"]), phi) and np.array_equal(np.asarray(d["psi"]), psi)
     for k, v in small.items():

@@ -88,6 +88,25 @@ reads a chunk of both, checked finite.
 by rows, the other arrays whole, and the 0-d values (format_version, kind,
 dim, the hashes, sources, version, cage_flipped) as attributes of the root
 group. The format version and the rules are the same as the ``.npz``'s.
+
+*Hostile files.* A bind file is input like any other: :func:`load` checks
+every member against :data:`SCHEMA` (dtype kind, number of dimensions, each
+axis against the others', value range; 0-d values must be 0-d), then the
+relations the table cannot say (the split, the per-corner counts, the hashes),
+and every exception of the zip, npy or Zarr layers on a damaged file becomes
+one :class:`BindFileError` naming the file and the member. Members it does
+not know are ignored (*Version rule*).
+
+*Checksums.* Every stored array is checked as it is read. In an ``.npz`` the
+members read whole carry the zip's CRC-32 (``zipfile`` compares it); ``phi``
+and ``psi``, read by rows, carry a CRC-32C per chunk of ``crc32c_rows`` rows
+(``phi_crc32c``, ``psi_crc32c``, :mod:`gcdeform.io.npzstream`), each checked
+before a row of it is used. They are optional members, so the format version
+stays and older readers apply such files; a file without them (written
+before them) is read with the zip's CRC-32 of the whole member compared
+after its last row (:attr:`Bind.chunk_checksums` is then False). In a store
+every chunk of every array carries Zarr's crc32c codec; an array without it
+is refused.
 """
 
 import contextlib
@@ -95,7 +114,6 @@ import functools
 import hashlib
 import json
 import os
-import zipfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -113,7 +131,130 @@ ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals", "mesh_obj_lines", "mesh_
               "mesh_ply_vertex", "mesh_ply_vertex_dtype", "mesh_ply_face", "mesh_ply_face_dtype",
               "mesh_gltf") + CORNERS
 CAGE = ("cage_split", "cage_polygon_sizes", "cage_polygon_corners")
-OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION + CAGE
+CHECKSUMS = ("crc32c_rows", "phi_crc32c", "psi_crc32c")  # an .npz's (checked by npzstream)
+OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION + CAGE + CHECKSUMS + (
+    "attributes_crc32c",)  # a store's (checked by zarrstore)
+
+
+@dataclass(frozen=True)
+class Member:
+    """What one member of a bind file must be (a row of :data:`SCHEMA`).
+
+    dtype : kinds (``"f"``, ``"i"``, ``"iu"``, ``"b"``, ``"U"``) or an exact dtype (``"u1"``, ``"u4"``)
+    shape : one entry per axis (``()`` for a 0-d value): an int, a tuple of allowed ints, None (any),
+            or a name (``"N"`` points, ``"V"`` cage vertices, ``"T"`` cage faces, ``"d"`` dimension,
+            ``"K"`` checksummed chunks): the first member that has it sets it, the others must agree
+    low, high : values in ``[low, high)``; ``high`` may be a name; None: no bound
+    finite : no NaN or inf
+    """
+
+    dtype: str
+    shape: tuple
+    low: object = None
+    high: object = None
+    finite: bool = False
+
+
+#: Every member :func:`load` reads, in the order it checks them (names are set before they are used).
+SCHEMA = {
+    "format_version": Member("i", (), 1), "kind": Member("U", ()), "dim": Member("i", (), 2, 4),
+    "mesh_sha256": Member("U", ()), "cage_sha256": Member("U", ()), "mesh_source": Member("U", ()),
+    "cage_source": Member("U", ()), "version": Member("U", ()), "cage_flipped": Member("b", ()),
+    "cage_split": Member("U", ()), "mesh_ply_vertex_dtype": Member("U", ()), "mesh_ply_face_dtype": Member("U", ()),
+    "crc32c_rows": Member("i", (), 1), "attributes_crc32c": Member("i", (), 0, 2**32),
+    "cage_vertices": Member("f", ("V", "d"), finite=True),
+    "mesh_vertices": Member("f", ("N", (2, 3)), finite=True),
+    "cage_faces": Member("iu", ("T", "d"), 0),
+    "mesh_faces": Member("iu", (None, 3), 0, "N"),
+    "phi": Member("f", ("N", "V"), finite=True),
+    "psi": Member("f", ("N", None), finite=True),
+    "phi_crc32c": Member("u4", ("K",)), "psi_crc32c": Member("u4", ("K",)),
+    "exterior": Member("b", ("N",)), "on_surface": Member("b", ("N",)), "exit_face": Member("i", ("N",), -1, "T"),
+    "mesh_polygon_sizes": Member("i", (None,), 3), "mesh_polygon_corners": Member("i", (None,), 0, "N"),
+    "cage_polygon_sizes": Member("i", (None,), 3), "cage_polygon_corners": Member("i", (None,), 0, "V"),
+    "mesh_uv": Member("f", ("N", 2), finite=True), "mesh_colors": Member("u1", ("N", (3, 4))),
+    "mesh_normals": Member("f", ("N", 3), finite=True),
+    "mesh_vt_text": Member("u1", (None,)), "mesh_corner_vt": Member("i", (None,), 0),
+    "mesh_vn": Member("f", (None, 3), finite=True), "mesh_corner_vn": Member("i", (None,), 0),
+    "mesh_obj_lines": Member("u1", (None,)), "mesh_obj_lines_before": Member("i", (None,), 0),
+    "mesh_ply_vertex": Member("u1", ("N", None)), "mesh_ply_face": Member("u1", (None, None)),
+    "mesh_gltf": Member("u1", (None,)),
+}
+assert set(SCHEMA) == set(REQUIRED + OPTIONAL)
+
+#: At least this many points, cage vertices and cage faces (a triangle in 2D).
+_AT_LEAST = {"N": 1, "V": 3, "T": 3}
+
+
+def _describe(spec, sizes):
+    kinds = {"f": "floating-point", "i": "integer", "iu": "integer", "b": "bool", "U": "string"}
+    what = kinds.get(spec.dtype) or str(np.dtype(spec.dtype))
+    if not spec.shape:
+        return f"one {what} value (0-d)"
+    axes = ["|".join(map(str, a)) if isinstance(a, tuple) else (
+        "any" if a is None else str(a) if isinstance(a, int) else f"{a}={sizes[a]}" if a in sizes else a)
+        for a in spec.shape]
+    return f"a ({', '.join(axes)}) {what} array"
+
+
+def _check_member(path, key, a, spec, sizes):
+    """Check member ``key`` (an array, or a row array of a lazy phi/psi) against ``spec``; set the names
+    of its axes in ``sizes``. Raises :class:`BindFileError` naming the file and the member."""
+    dtype, shape = getattr(a, "dtype", None), getattr(a, "shape", None)
+    ok_dtype = dtype is not None and (dtype == np.dtype(spec.dtype) if spec.dtype[-1].isdigit()
+                                      else dtype.kind in spec.dtype)
+    ok = ok_dtype and shape is not None and len(shape) == len(spec.shape)
+    for want, got in zip(spec.shape, shape or (), strict=False):
+        if not ok:
+            break
+        if isinstance(want, str) and want not in sizes:
+            if got < _AT_LEAST.get(want, 0):
+                raise BindFileError(f"{path}: {key} has {got} rows: a bind needs at least {_AT_LEAST[want]} "
+                                    f"{dict(N='bound points', V='cage vertices', T='cage faces')[want]}")
+            sizes[want] = got
+        elif isinstance(want, str):
+            ok = got == sizes[want]
+        elif isinstance(want, tuple):
+            ok = got in want
+        elif want is not None:
+            ok = got == want
+    if not ok:
+        got = f"{dtype} {tuple(shape)}" if dtype is not None and shape is not None else type(a).__name__
+        raise BindFileError(f"{path}: {key} must be {_describe(spec, sizes)}, not {got}")
+    if not isinstance(a, np.ndarray) or not a.size:  # a lazy phi/psi is checked as it is read
+        return
+    high = sizes.get(spec.high) if isinstance(spec.high, str) else spec.high
+    for s in range(0, len(a) if a.ndim else 1, 65536):  # in slices: no full-size temporary
+        part = a[s:s + 65536] if a.ndim else a
+        if spec.finite and not np.all(np.isfinite(part)):
+            raise BindFileError(f"{path}: {key} holds NaN or inf (file corrupted?)")
+        if spec.low is not None and part.min() < spec.low or high is not None and part.max() >= high:
+            bad = part.min() if spec.low is not None and part.min() < spec.low else part.max()
+            top = "" if high is None else f", below {high}"
+            raise BindFileError(f"{path}: {key} holds {bad}, outside its range (at least {spec.low}{top})")
+
+
+def _check_schema(path, data):
+    """Every member of ``data`` against :data:`SCHEMA`; returns the sizes (N, V, T, d, K) found."""
+    sizes = {}
+    for key, spec in SCHEMA.items():
+        if key in data:
+            if key == "cage_faces":  # 2D: edges
+                spec = Member(spec.dtype, ("T", 3 if sizes["d"] == 3 else 2), 0)
+            _check_member(path, key, data[key], spec, sizes)
+        if key == "format_version" and int(data[key]) > FORMAT_VERSION:
+            raise BindFileError(
+                f"{path}: bind file format {int(data[key])} is newer than this gcdeform reads ({FORMAT_VERSION}); "
+                "upgrade gcdeform")
+        if key == "dim":
+            sizes["d"] = int(data[key])
+    present = [k for k in CHECKSUMS if k in data]
+    if present and len(present) != len(CHECKSUMS):
+        raise BindFileError(f"{path}: {', '.join(CHECKSUMS)} must come together")
+    if present and sizes["K"] != -(-sizes["N"] // int(data["crc32c_rows"])):
+        raise BindFileError(f"{path}: phi_crc32c / psi_crc32c hold {sizes['K']} chunk checksums for "
+                            f"{sizes['N']} rows in chunks of {int(data['crc32c_rows'])}")
+    return sizes
 
 
 def array_hash(*arrays):
@@ -142,6 +283,10 @@ class Bind:
     version: str = ""
     extra: dict = field(default_factory=dict)
     path: str = ""  # the file it was read from, for messages
+    #: False for a file an older gcdeform wrote: a lazily read .npz without chunk checksums (its rows
+    #: are then checked only by the zip's CRC-32 of the whole member, after the last row of an in-order
+    #: read), or a store whose attributes have no checksum.
+    chunk_checksums: bool = True
 
     @property
     def dim(self):
@@ -268,9 +413,23 @@ def from_mesh(phi, psi, where, mesh, cage_vertices, cage_faces, *, kind="green",
                 cage_source=cage_source, extra=extra)
 
 
+def _checksum_rows(columns, dtype):
+    from .npzstream import checksum_rows
+
+    return checksum_rows(*(c * np.dtype(dtype).itemsize for c in columns))
+
+
 def save(path_or_file, bind):
-    """Write ``bind`` (uncompressed .npz), all in memory, to a path or an open binary file."""
-    np.savez(path_or_file, **bind.arrays())
+    """Write ``bind`` (uncompressed .npz), all in memory, to a path or an open binary file,
+    with the chunk checksums of phi and psi (as :class:`BindWriter` writes them)."""
+    from .npzstream import chunk_crc32c
+
+    arrays = bind.arrays()
+    phi, psi = np.ascontiguousarray(arrays["phi"]), np.ascontiguousarray(arrays["psi"])
+    rows = _checksum_rows((phi.shape[1], psi.shape[1]), phi.dtype)
+    arrays.update(phi=phi, psi=psi, crc32c_rows=np.int64(rows), phi_crc32c=chunk_crc32c(phi, rows),
+                  psi_crc32c=chunk_crc32c(psi, rows))
+    np.savez(path_or_file, **arrays)
 
 
 def is_store(path):
@@ -330,9 +489,11 @@ class BindWriter:
 
             fh = self._stack.enter_context(atomic_write(self.path, "wb"))
             self._w = self._stack.enter_context(NpzStreamWriter(fh))
+        # a store's chunks carry Zarr's crc32c; an .npz's phi/psi get CRC-32Cs by chunks of ~1 MB
+        chunking = {"chunk_rows": self.chunk_rows} if is_store(self.path) else {
+            "checksum_rows": _checksum_rows(self.columns, self.dtype)}
         for name, cols in zip(("phi", "psi"), self.columns, strict=True):
-            self._w.create(name, (self.n, cols), self.dtype, **({"chunk_rows": self.chunk_rows}
-                                                                 if is_store(self.path) else {}))
+            self._w.create(name, (self.n, cols), self.dtype, **chunking)
 
     @property
     def target(self):
@@ -368,24 +529,22 @@ def _open(path, lazy):
         magic = fh.read(4)
     if magic != b"PK\x03\x04":  # every .npz is a zip archive
         raise BindFileError(f"{path}: not a gcdeform bind file (the .npz that binding writes)")
-    # The zip's CRC-32 of phi/psi is not checked by the row reader: zlib's runs at ~5 GB/s here,
-    # which would triple the time apply spends reading (~10 GB/s). Whole loads are checked by zipfile.
-    return open_npz(path, lazy=("phi", "psi") if lazy else (), checksum=False)
+    # Rows of phi/psi are checked by their chunk CRC-32Cs; a file without them by the zip's CRC-32
+    # of the whole member, after its last row (zlib's, ~2 GB/s here: slower, for old files only).
+    return open_npz(path, lazy=("phi", "psi") if lazy else (), checksum=True)
 
 
 def load(path, *, lazy=False):
     """Read and validate a bind file (.npz) or store (.zarr); raises :class:`BindFileError` with one line.
 
     ``lazy=True`` leaves ``phi`` and ``psi`` on disk, read by rows
-    (:meth:`Bind.rows`): nothing the size of the coordinates is loaded.
+    (:meth:`Bind.rows`), each chunk checked against its checksum before it
+    is used: nothing the size of the coordinates is loaded. Every member is
+    checked against :data:`SCHEMA` and its relations to the others.
     """
     path = os.fspath(path)
     try:
         z = _open(path, lazy)
-        missing = [k for k in REQUIRED if k not in z]
-        if missing:
-            raise BindFileError(f"{path}: not a gcdeform bind file (missing {', '.join(missing)})")
-        data = {k: v for k, v in z.items() if k in REQUIRED or k in OPTIONAL}
     except BindFileError:
         raise
     except FileNotFoundError:
@@ -394,20 +553,18 @@ def load(path, *, lazy=False):
         raise BindFileError(f"{path}: is a directory") from None
     except PermissionError:
         raise BindFileError(f"{path}: permission denied") from None
-    except ValueError as e:  # pickled objects, bad headers
-        if "pickle" in str(e).lower():
-            raise BindFileError(f"{path}: holds pickled objects, which are never loaded") from None
-        raise BindFileError(f"{path}: corrupt bind file ({e})") from None
-    except (zipfile.BadZipFile, OSError, EOFError, KeyError, NotImplementedError) as e:
-        raise BindFileError(f"{path}: corrupt or truncated bind file ({type(e).__name__})") from None
-    try:
-        version = int(data["format_version"])
-    except (TypeError, ValueError):
-        raise BindFileError(f"{path}: format_version is not an integer") from None
-    if version > FORMAT_VERSION:
-        raise BindFileError(
-            f"{path}: bind file format {version} is newer than this gcdeform reads ({FORMAT_VERSION}); "
-            "upgrade gcdeform")
+    except OSError as e:
+        raise BindFileError(f"{path}: cannot be read ({e.strerror or type(e).__name__})") from None
+    missing = [k for k in REQUIRED if k not in z]
+    if missing:
+        raise BindFileError(f"{path}: not a gcdeform bind file (missing {', '.join(missing)})")
+    data = {k: v for k, v in z.items() if k in SCHEMA}
+    sizes = _check_schema(path, data)
+    _check_loaded_chunks(path, data)
+    if is_store(path):
+        checked = "attributes_crc32c" in data
+    else:
+        checked = not lazy or not hasattr(data["phi"], "read") or data["phi"].chunk_checked
     b = Bind(
         phi=data["phi"], psi=data["psi"], mesh_vertices=data["mesh_vertices"],
         mesh_faces=data["mesh_faces"], cage_vertices=data["cage_vertices"],
@@ -415,62 +572,69 @@ def load(path, *, lazy=False):
         mesh_source=str(data.get("mesh_source", "")), cage_source=str(data.get("cage_source", "")),
         version=str(data.get("version", "")),
         extra={k: data[k] for k in ATTRIBUTES + LOCATION + CAGE if k in data}, path=path,
+        chunk_checksums=bool(checked),
     )
-    _validate(path, b, data, version)
+    _validate(path, b, data, int(data["format_version"]), sizes)
     return b
 
 
-def _validate(path, b, data, version):
-    n, v, t = b.mesh_vertices.shape[0], b.cage_vertices.shape[0], b.cage_faces.shape[0]
-    d = b.cage_vertices.shape[1] if b.cage_vertices.ndim == 2 else -1
-    if int(data["dim"]) != d or d not in (2, 3):
-        raise BindFileError(f"{path}: inconsistent dimension")
+def _check_loaded_chunks(path, data):
+    """phi/psi loaded whole (not lazily): compare their chunk checksums too, when the file has them."""
+    from .npzstream import chunk_crc32c
+
+    if "crc32c_rows" not in data:
+        return
+    rows = int(data["crc32c_rows"])
+    for key in ("phi", "psi"):
+        a = data[key]
+        if isinstance(a, np.ndarray):
+            bad = np.flatnonzero(chunk_crc32c(a, rows) != data[f"{key}_crc32c"])
+            if bad.size:
+                s = int(bad[0]) * rows
+                raise BindFileError(f"{path}: {key} rows {s}..{min(s + rows, len(a)) - 1} fail their checksum "
+                                    "(file corrupted?)")
+
+
+def _validate(path, b, data, version, sizes):
+    """What :data:`SCHEMA` cannot say: the relations between members."""
+    n, t, d = sizes["N"], sizes["T"], sizes["d"]
+    if d == 3 and b.mesh_vertices.shape[1] != 3:
+        raise BindFileError(f"{path}: mesh_vertices must be (N, 3) in 3D, not {b.mesh_vertices.shape}")
     if b.kind not in ("green", "mvc"):
         raise BindFileError(f"{path}: unknown coordinates kind {b.kind!r}")
-    flipped = b.extra.get("cage_flipped")
-    if flipped is not None and (np.ndim(flipped) != 0 or np.asarray(flipped).dtype.kind != "b"):
-        raise BindFileError(f"{path}: cage_flipped must be one bool")
-    k = 3 if d == 3 else 2
-    for key, a, top in (("cage_faces", b.cage_faces, None), ("mesh_faces", b.mesh_faces, n)):
-        if a.dtype.kind not in "iu" or a.ndim != 2 or a.shape[1] != (k if key == "cage_faces" else 3) or (
-                a.size and (a.min() < 0 or (top is not None and a.max() >= top))):
-            raise BindFileError(f"{path}: {key} must be an integer array of indices in range, one row per face")
     _validate_split(path, b, version)
     columns = t if b.split is None else b.split.psi_columns
-    if b.phi.shape != (n, v) or b.psi.shape[0] != n or b.psi.shape[1] != (columns if b.kind == "green" else 0):
-        raise BindFileError(f"{path}: phi {b.phi.shape} / psi {b.psi.shape} do not match {n} points, {v} cage "
-                            f"vertices, {columns} normal coordinates")
-    if b.phi.dtype.kind != "f" or b.psi.dtype.kind != "f" or b.phi.dtype != b.psi.dtype:
-        raise BindFileError(f"{path}: coordinates are not floating point of one precision (phi {b.phi.dtype}, "
-                            f"psi {b.psi.dtype})")
+    if b.psi.shape[1] != (columns if b.kind == "green" else 0):
+        raise BindFileError(f"{path}: psi {b.psi.shape} does not match the cage's {columns} normal coordinates")
+    if b.phi.dtype != b.psi.dtype:
+        raise BindFileError(f"{path}: coordinates are not of one precision (phi {b.phi.dtype}, psi {b.psi.dtype})")
     if str(data["mesh_sha256"]) != b.mesh_sha256 or str(data["cage_sha256"]) != b.cage_sha256:
         raise BindFileError(f"{path}: stored hashes do not match the stored mesh/cage (file corrupted?)")
-    for key, kind in (("exterior", "b"), ("on_surface", "b"), ("exit_face", "i")):
-        a = b.extra.get(key)
-        if a is not None and (a.shape != (n,) or a.dtype.kind != kind):
-            raise BindFileError(f"{path}: {key} must have shape ({n},) and dtype {'bool' if kind == 'b' else 'int'}")
-    sizes, corners = b.extra.get("mesh_polygon_sizes"), b.extra.get("mesh_polygon_corners")
-    if (sizes is None) != (corners is None) or (sizes is not None and (
-            sizes.sum() != len(corners) or (corners.size and (corners.min() < 0 or corners.max() >= n)))):
+    sizes_, corners = b.extra.get("mesh_polygon_sizes"), b.extra.get("mesh_polygon_corners")
+    if (sizes_ is None) != (corners is None) or (sizes_ is not None and int(sizes_.sum()) != len(corners)):
         raise BindFileError(f"{path}: mesh_polygon_sizes / mesh_polygon_corners are inconsistent")
     _validate_corners(path, b, len(corners) if corners is not None else b.mesh_faces.size)
     text, before = b.extra.get("mesh_obj_lines"), b.extra.get("mesh_obj_lines_before")
     if (text is None) != (before is None) or (text is not None and (
-            text.ndim != 1 or text.dtype != np.uint8 or before.dtype.kind != "i"
-            or before.shape != (int(np.count_nonzero(text == ord("\n"))),)
-            or (before.size and (before.min() < 0 or before.max() > (len(sizes) if sizes is not None
-                                                                       else len(b.mesh_faces)))))):
+            before.shape != (int(np.count_nonzero(text == ord("\n"))),)
+            or (before.size and before.max() > (len(sizes_) if sizes_ is not None else len(b.mesh_faces))))):
         raise BindFileError(f"{path}: mesh_obj_lines / mesh_obj_lines_before are inconsistent")
     g = b.extra.get("mesh_gltf")
     if g is not None:
         _validate_scene(path, g, n)
-    for key in ("mesh_vt_text", "mesh_obj_lines"):
+    from .obj import _KEPT
+
+    for key, keys in (("mesh_vt_text", {"vt"}), ("mesh_obj_lines", _KEPT)):
         text = b.extra.get(key)
         if text is not None:
             try:
-                text.tobytes().decode("utf-8")
+                lines = text.tobytes().decode("utf-8")
             except UnicodeDecodeError:
                 raise BindFileError(f"{path}: {key} is not UTF-8 text") from None
+            # an OBJ's statements of these kinds, each newline-terminated, as the reader keeps them
+            if lines and (lines[-1] != "\n" or any(ln.split()[:1] and ln.split()[0] not in keys or not ln.split()
+                                                    for ln in lines[:-1].split("\n"))):
+                raise BindFileError(f"{path}: {key} holds lines that are not OBJ {'/'.join(sorted(keys))} lines")
     if ("mesh_ply_vertex" in b.extra) != ("mesh_ply_vertex_dtype" in b.extra):
         raise BindFileError(f"{path}: mesh_ply_vertex and mesh_ply_vertex_dtype must come together")
     if "mesh_ply_vertex" in b.extra:
@@ -479,18 +643,6 @@ def _validate(path, b, data, version):
         raise BindFileError(f"{path}: mesh_ply_face and mesh_ply_face_dtype must come together")
     if "mesh_ply_face" in b.extra:
         face_record(b)
-    nrm = b.extra.get("mesh_normals")
-    if nrm is not None and (nrm.shape != (n, 3) or nrm.dtype.kind != "f" or not np.all(np.isfinite(nrm))):
-        raise BindFileError(f"{path}: mesh_normals must be finite ({n}, 3) floats")
-    ef = b.extra.get("exit_face")
-    if ef is not None and ef.size and (ef.min() < -1 or ef.max() >= t):
-        raise BindFileError(f"{path}: exit_face holds indices outside the cage's {t} faces")
-    for key in ("phi", "psi"):  # in slices: no full-size temporary; lazy arrays are checked as they are read
-        a = getattr(b, key)
-        if isinstance(a, np.ndarray):
-            for s in range(0, len(a), 65536):
-                if not np.all(np.isfinite(a[s:s + 65536])):
-                    raise BindFileError(f"{path}: {key} holds NaN or inf (file corrupted?)")
 
 
 def _validate_split(path, b, version):
@@ -504,8 +656,7 @@ def _validate_split(path, b, version):
             raise BindFileError(f"{path}: cage_faces index vertices the cage does not have")
         return
     rule, sizes, corners = (b.extra.get(k) for k in CAGE)
-    if len(present) != len(CAGE) or rule.ndim != 0 or str(rule) not in SPLITS or sizes.dtype.kind != "i" \
-            or corners.dtype.kind != "i" or sizes.ndim != 1 or corners.ndim != 1 or int(sizes.sum()) != len(corners):
+    if len(present) != len(CAGE) or str(rule) not in SPLITS or int(sizes.sum()) != len(corners):
         raise BindFileError(f"{path}: cage_split / cage_polygon_sizes / cage_polygon_corners are inconsistent")
     try:
         split = b.split
@@ -552,15 +703,8 @@ def _validate_corners(path, b, count):
             raise BindFileError(f"{path}: {key} and its table must come together")
         if idx is None:
             continue
-        if table is text:
-            if text.ndim != 1 or text.dtype != np.uint8:
-                raise BindFileError(f"{path}: mesh_vt_text must be (B,) uint8")
-            rows = int(np.count_nonzero(text == ord("\n")))
-        else:
-            if vn.ndim != 2 or vn.shape[1] != 3 or vn.dtype.kind != "f" or not np.all(np.isfinite(vn)):
-                raise BindFileError(f"{path}: mesh_vn must be finite (Q,3) floats")
-            rows = len(vn)
-        if idx.shape != (count,) or idx.dtype.kind != "i" or (idx.size and (idx.min() < 0 or idx.max() >= rows)):
+        rows = int(np.count_nonzero(text == ord("\n"))) if table is text else len(vn)
+        if idx.shape != (count,) or (idx.size and idx.max() >= rows):
             raise BindFileError(f"{path}: {key} must hold one index per face corner ({count}), below {rows}")
 
 

@@ -28,15 +28,28 @@ Timestamps are fixed (1980-01-01 00:00) so that equal arrays give equal files.
 Why no mmap for reading: file-backed mapped pages count in the process's RSS,
 so a memory-mapped multi-GB member looks (and, under a memory limit, acts)
 like a multi-GB allocation; ``pread`` into a reused buffer does not.
+
+*Chunk checksums.* The zip's CRC-32 covers a member whole, so a reader by
+rows could only check it after the last row, once the earlier rows were used.
+A member created with ``checksum_rows=R`` therefore also gets a member
+``{name}_crc32c``, (ceil(rows/R),) uint32, the CRC-32C (Castagnoli,
+:func:`chunk_crc32c`) of each run of R rows' bytes, and the archive a member
+``crc32c_rows``, () int64, R. :class:`NpzRows` given them checks every chunk
+it reads before returning a row of it. CRC-32C, not zlib's CRC-32: the
+``google-crc32c`` package (SSE4.2 / ARMv8 instructions) runs at ~5 GB/s from
+memory on this VM, zlib at ~2.
 """
 
 import io
+import math
 import os
 import struct
+import tokenize
 import weakref
 import zipfile
 import zlib
 
+import google_crc32c
 import numpy as np
 
 from ..errors import BindFileError
@@ -57,6 +70,35 @@ _DOS_DATE, _DOS_TIME = (0 << 9) | (1 << 5) | 1, 0  # 1980-01-01 00:00:00
 _FF32 = 0xFFFFFFFF
 ALIGN = 64
 _MAX_PREAD = 1 << 30  # Linux reads at most ~2 GiB per call; stay well below
+
+
+#: The member that holds the rows per checksummed chunk, and the suffix of the checksum members.
+CHECKSUM_ROWS, CHECKSUM_SUFFIX = "crc32c_rows", "_crc32c"
+
+
+def checksum_rows(*row_bytes, target=1 << 20):
+    """Rows per checksummed chunk for members of these row sizes: about ``target`` bytes of the widest.
+
+    Big enough that a chunk's checksum costs one call, small enough that a
+    reader's buffer of a few chunks stays small.
+
+    >>> checksum_rows(1922 * 8, 642 * 8), checksum_rows(0)
+    (68, 1048576)
+    """
+    return max(1, target // max(1, *row_bytes))
+
+
+def chunk_crc32c(a, rows):
+    """CRC-32C of each run of ``rows`` rows of C-contiguous ``a`` (its bytes), as (ceil(len/rows),) uint32.
+
+    >>> chunk_crc32c(np.zeros((5, 2)), 2).tolist() == [google_crc32c.value(bytes(32))] * 2 + [
+    ...     google_crc32c.value(bytes(16))]
+    True
+    """
+    a = np.ascontiguousarray(a)
+    raw = memoryview(a.reshape(len(a), -1).view(np.uint8)) if a.size else None
+    return np.array([google_crc32c.value(raw[s:s + rows] if raw is not None else b"")
+                     for s in range(0, len(a), rows)], dtype=np.uint32)
 
 
 def local_header(name, size, crc, offset, align=ALIGN):
@@ -149,6 +191,7 @@ class _Member:
         self.row_bytes = 0 if shape is None else int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
         self.written = 0
         self.crc = zlib.crc32(header)
+        self.chunk_rows, self.chunk_crcs, self.chunk_crc = None, [], 0  # the CRC-32Cs by row chunk
         self.size = len(header) + self.rows * self.row_bytes
         self.data = offset + len(local_header(name, self.size, 0, offset)) + len(header)
 
@@ -194,6 +237,7 @@ class NpzStreamWriter:
         self._members = {}   # member name ("phi.npy") -> _Member, in file order
         self._end = 0        # archive offset of the first byte not yet reserved
         self._closed = False
+        self._checksum_rows = None
 
     def _reserve(self, name, header, shape=None, dtype=None):
         if self._closed:
@@ -208,16 +252,26 @@ class NpzStreamWriter:
         self._end = m.data + m.size - len(header)
         return m
 
-    def create(self, name, shape, dtype):
+    def create(self, name, shape, dtype, checksum_rows=None):
         """Reserve member ``{name}.npy`` of ``shape`` (rows first, ndim >= 1) and ``dtype``, to be
-        filled by :meth:`write_rows`.  Its headers are written now, its data region left for the rows."""
+        filled by :meth:`write_rows`.  Its headers are written now, its data region left for the rows.
+
+        ``checksum_rows``: also store the CRC-32C of each chunk of that many
+        rows (members ``{name}_crc32c`` and ``crc32c_rows``, written by
+        :meth:`close`; one value for all members of an archive)."""
         shape = tuple(int(s) for s in shape)
         dtype = np.dtype(dtype)
         if not shape or min(shape) < 0:
             raise ValueError(f"{name}: a streamed member needs rows and sizes >= 0, got shape {shape}")
         if dtype.hasobject:
             raise ValueError(f"{name}: object arrays cannot be stored (they would need pickling)")
-        self._reserve(name, npy_header(shape, dtype), shape, dtype)
+        if checksum_rows is not None:
+            checksum_rows = int(checksum_rows)
+            if checksum_rows < 1 or self._checksum_rows not in (None, checksum_rows):
+                raise ValueError(f"{name}: checksum_rows must be one value >= 1 for the archive, got {checksum_rows}")
+        m = self._reserve(name, npy_header(shape, dtype), shape, dtype)
+        if checksum_rows is not None:
+            self._checksum_rows = m.chunk_rows = checksum_rows
 
     def write_rows(self, name, start, block):
         """Write rows ``[start, start + len(block))`` of created member ``{name}.npy``.
@@ -245,6 +299,8 @@ class NpzStreamWriter:
         self._fh.seek(self._base + m.data + start * m.row_bytes)
         _write_all(self._fh, raw)
         m.crc = zlib.crc32(raw, m.crc)
+        if m.chunk_rows:
+            _chunk_crcs(m, start, len(block), raw)
         m.written += len(block)
 
     def put(self, name, value):
@@ -259,9 +315,15 @@ class NpzStreamWriter:
         write the CRCs into the local headers, then the central directory and end records."""
         if self._closed:
             return
-        for m in self._members.values():
+        for m in list(self._members.values()):
             if m.written != m.rows:
                 raise ValueError(f"member {m.name} is incomplete: {m.written} of {m.rows} rows written")
+            if m.chunk_rows:
+                if m.rows % m.chunk_rows:  # the last chunk is short
+                    m.chunk_crcs.append(m.chunk_crc)
+                self.put(m.name.removesuffix(".npy") + CHECKSUM_SUFFIX, np.array(m.chunk_crcs, dtype=np.uint32))
+        if self._checksum_rows is not None:
+            self.put(CHECKSUM_ROWS, np.int64(self._checksum_rows))
         fh, central = self._fh, []
         for m in self._members.values():
             fh.seek(self._base + m.offset + 14)  # the CRC-32 field of the local header
@@ -281,6 +343,19 @@ class NpzStreamWriter:
             self.close()
         else:
             self._closed = True  # leave the file unfinished: the caller removes it
+
+
+def _chunk_crcs(m, start, count, raw):
+    """Extend member ``m``'s CRC-32Cs by chunk with ``raw``, the bytes of its ``count`` rows from ``start``."""
+    rows, row_bytes, r = m.chunk_rows, m.row_bytes, 0
+    while r < count:
+        row = start + r
+        take = min(count - r, rows - row % rows)
+        m.chunk_crc = google_crc32c.extend(m.chunk_crc, raw[r * row_bytes:(r + take) * row_bytes])
+        r += take
+        if (row + take) % rows == 0:
+            m.chunk_crcs.append(m.chunk_crc)
+            m.chunk_crc = 0
 
 
 class _PreadFile:
@@ -314,10 +389,15 @@ class NpzRows:
     :func:`open_npz`.  ``name``, ``shape``, ``dtype``, ``ndim`` and ``len()``
     are the array's; ``offset`` is where its data start in the file.
 
-    Reads in row order from 0 (each ``start`` the previous ``stop``) keep a
-    running CRC-32, compared with the zip directory's when the last row is
-    read (:class:`BindFileError` on a mismatch); other reads just stop the
-    tracking until the next read from row 0.  ``checksum=False`` skips it.
+    ``chunks=(R, crcs)`` (the member's ``crc32c_rows`` and ``{name}_crc32c``)
+    checks every read: each chunk of R rows that a read touches is read
+    whole and its CRC-32C compared before any of its rows is returned
+    (:class:`BindFileError` naming the rows on a mismatch); a read of whole
+    chunks costs no copy.  Without them (a file of an older gcdeform, or any
+    ``np.savez`` file), reads in row order from 0 (each ``start`` the previous
+    ``stop``) keep a running CRC-32, compared with the zip directory's when the
+    last row is read; other reads just stop the tracking until the next read
+    from row 0.  ``checksum=False`` skips that.
     The file descriptor is closed by :meth:`close`, on leaving a ``with``
     block, or when the object is garbage collected.
 
@@ -330,7 +410,7 @@ class NpzRows:
      [10. 11.]] [[0. 1.]]
     """
 
-    def __init__(self, path, info, *, checksum=True):
+    def __init__(self, path, info, *, checksum=True, chunks=None):
         self.path = os.fspath(path)
         self.name = info.filename.removesuffix(".npy")
         self._member = info.filename
@@ -346,6 +426,13 @@ class NpzRows:
             raise
         self._checksum, self._crc_want = checksum, info.CRC
         self._next, self._crc = None, 0   # next row of an in-order read from 0 (None: not tracking)
+        self._chunks, self._scratch = None, None
+        if chunks is not None:
+            rows, crcs = int(chunks[0]), np.asarray(chunks[1])
+            if rows < 1 or crcs.dtype != np.uint32 or crcs.shape != (-(-self.shape[0] // rows),):
+                self.close()
+                raise self._error(f"has checksums that do not fit its {self.shape[0]} rows")
+            self._chunks = (rows, crcs)
 
     def _error(self, what):
         return BindFileError(f"{self.path}: member {self._member} {what}")
@@ -363,8 +450,9 @@ class NpzRows:
                 raise ValueError(f"npy format version {version} is not read by rows")
             reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
             shape, fortran, dtype = reader(f, max_header_size=2**20)
-        except ValueError as e:
-            raise self._error(f"has a bad .npy header ({e})") from None
+        except (ValueError, SyntaxError, tokenize.TokenError) as e:  # numpy parses the header dict as Python
+            raise self._error(f"has a bad .npy header ({str(e).splitlines()[0] if str(e) else type(e).__name__})") \
+                from None
         if dtype.hasobject:
             raise self._error("holds pickled objects, which are never loaded")
         if fortran and len(shape) > 1:
@@ -380,6 +468,16 @@ class NpzRows:
                               f"directory {info.file_size - len(self._header)}")
         if self.offset + data_size > os.fstat(self._fd).st_size:
             raise self._error("is truncated (the file ends inside its data)")
+
+    @property
+    def chunk_checked(self):
+        """Whether each read is checked chunk by chunk (the file has chunk checksums)."""
+        return self._chunks is not None
+
+    @property
+    def checksum_rows(self):
+        """Rows per checksummed chunk (reads of whole chunks need no copy), or None."""
+        return None if self._chunks is None else self._chunks[0]
 
     def __len__(self):
         return self.shape[0]
@@ -401,15 +499,42 @@ class NpzRows:
             raise ValueError(f"out must be a writeable C-contiguous {self.dtype} array of shape {shape}, "
                              f"got {out.dtype} {out.shape}")
         raw = memoryview(out.reshape(-1).view(np.uint8))
+        if self._chunks is not None:
+            self._read_checked(start, stop, raw)
+            return out
+        self._pread(raw, start)
+        if self._checksum:
+            self._track(start, stop, raw)
+        return out
+
+    def _pread(self, raw, start):
         try:
             complete = _pread_into(self._fd, raw, self.offset + start * self.row_bytes)
         except OSError as e:
             raise self._error(f"cannot be read ({e.strerror or e})") from None
         if not complete:
             raise self._error("is truncated (the file ends inside its data)")
-        if self._checksum:
-            self._track(start, stop, raw)
-        return out
+
+    def _read_checked(self, start, stop, raw):
+        """Rows ``[start, stop)`` into ``raw``, each chunk they touch checked: whole chunks straight
+        into ``raw``, a partly wanted one through a scratch buffer of one chunk."""
+        rows, crcs = self._chunks
+        rb, n = self.row_bytes, self.shape[0]
+        for c in range(start // rows, -(-stop // rows)):
+            cs, ce = c * rows, min(c * rows + rows, n)
+            whole = start <= cs and ce <= stop
+            if whole:
+                buf = raw[(cs - start) * rb:(ce - start) * rb]
+            else:
+                if self._scratch is None:
+                    self._scratch = memoryview(np.empty(min(rows, n) * rb, np.uint8))
+                buf = self._scratch[:(ce - cs) * rb]
+            self._pread(buf, cs)
+            if google_crc32c.value(buf) != crcs[c]:
+                raise self._error(f"rows {cs}..{ce - 1} fail their checksum (file corrupted?)")
+            if not whole:
+                lo, hi = max(start, cs), min(stop, ce)
+                raw[(lo - start) * rb:(hi - start) * rb] = buf[(lo - cs) * rb:(hi - cs) * rb]
 
     def _track(self, start, stop, raw):
         if start == 0:
@@ -464,33 +589,90 @@ def open_npz(path, lazy=("phi", "psi"), *, checksum=True):
     NpzRows (3, 4) 3
     """
     path = os.fspath(path)
-    member = None
+    member, out = None, {}
     try:
         with zipfile.ZipFile(path) as zf:
-            out = {}
+            rows, size = [], os.fstat(zf.fp.fileno()).st_size
+            _check_directory(zf)
             for info in zf.infolist():
                 member = info.filename
                 name = member.removesuffix(".npy")
                 if name in lazy and info.compress_type == zipfile.ZIP_STORED:
-                    out[name] = NpzRows(path, info, checksum=checksum)
+                    rows.append((name, info))
                 else:
-                    with zf.open(info) as f:
-                        out[name] = np.lib.format.read_array(f, allow_pickle=False)
+                    out[name] = _read_member(zf, info, size)
+            for name, info in rows:  # after the checksum members, which follow them in the archive
+                member = info.filename
+                crcs = out.get(name + CHECKSUM_SUFFIX)
+                chunks = None if crcs is None or CHECKSUM_ROWS not in out else (out[CHECKSUM_ROWS], crcs)
+                out[name] = NpzRows(path, info, checksum=checksum, chunks=chunks)
             return out
-    except BindFileError:
+    except BaseException as e:
+        for v in out.values():
+            if isinstance(v, NpzRows):
+                v.close()
+        if isinstance(e, _DAMAGE):
+            raise _damage(path, member, e) from None
         raise
-    except FileNotFoundError:
-        raise BindFileError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise BindFileError(f"{path}: is a directory") from None
-    except PermissionError:
-        raise BindFileError(f"{path}: permission denied") from None
-    except zipfile.BadZipFile as e:
-        where = f"member {member}: corrupt or truncated" if member else "corrupt or truncated .npz"
-        raise BindFileError(f"{path}: {where} ({e})") from None
-    except ValueError as e:  # pickled objects, bad npy headers
-        if "pickle" in str(e).lower():
-            raise BindFileError(f"{path}: member {member} holds pickled objects, which are never loaded") from None
-        raise BindFileError(f"{path}: member {member}: corrupt ({e})") from None
-    except (OSError, EOFError) as e:
-        raise BindFileError(f"{path}: member {member}: corrupt or truncated ({type(e).__name__})") from None
+
+
+#: What zipfile, zlib and numpy's npy reader raise on a damaged archive: a flipped byte of a header gives
+#: an unknown compression method (NotImplementedError), a deflate error (zlib.error), a name not in the
+#: directory (KeyError), a short read (EOFError, struct.error), a bad npy header (ValueError, SyntaxError).
+_DAMAGE = (zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, zlib.error, KeyError, EOFError,
+           struct.error, ValueError, OSError, SyntaxError, tokenize.TokenError, OverflowError, MemoryError, TypeError)
+
+
+def _check_directory(zf):
+    """The zip directory read holds as many members as its end record counts.
+
+    ``zipfile`` reads the directory by its size and trusts it: a damaged size
+    would silently drop the last members (optional ones load without them).
+    """
+    end = zipfile._EndRecData(zf.fp)
+    if end is None or end[zipfile._ECD_ENTRIES_TOTAL] != len(zf.infolist()):
+        count = "?" if end is None else end[zipfile._ECD_ENTRIES_TOTAL]
+        raise zipfile.BadZipFile(f"the zip directory counts {count} members and holds {len(zf.infolist())}")
+
+
+def _read_member(zf, info, size):
+    """One member read whole, its npy header's size checked against the zip's, and the zip's against the
+    file's ``size``, before anything is allocated.
+
+    Read to its end, so that ``zipfile`` compares the zip's CRC-32 (BadZipFile on a mismatch).
+    """
+    if info.header_offset + info.compress_size > size:
+        raise EOFError(f"the zip directory gives it {info.compress_size} bytes, past the file's end")
+    with zf.open(info) as f:
+        version = np.lib.format.read_magic(f)
+        if version not in ((1, 0), (2, 0)):
+            raise ValueError(f"npy format version {version} is not read")
+        reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = reader(f, max_header_size=2**16)
+        if dtype.hasobject:
+            raise ValueError("Object arrays cannot be loaded when allow_pickle=False")
+        count = math.prod(shape)
+        header = f.tell()
+        if header + count * dtype.itemsize != info.file_size:
+            raise ValueError(f"its header says {count * dtype.itemsize} data bytes, the zip directory "
+                             f"{info.file_size - header}")
+        data = f.read(count * dtype.itemsize)
+        if len(data) != count * dtype.itemsize or f.read(1):
+            raise EOFError("the member ends early")
+    a = np.frombuffer(data, dtype=dtype, count=count).copy() if count else np.empty(0, dtype)
+    return a.reshape(shape[::-1]).transpose() if fortran else a.reshape(shape)
+
+
+def _damage(path, member, e):
+    """The one :class:`BindFileError` for exception ``e`` of reading ``member`` (None: the archive)."""
+    if isinstance(e, FileNotFoundError):
+        return BindFileError(f"{path}: no such file")
+    if isinstance(e, IsADirectoryError):
+        return BindFileError(f"{path}: is a directory")
+    if isinstance(e, PermissionError):
+        return BindFileError(f"{path}: permission denied")
+    if isinstance(e, ValueError) and "pickle" in str(e).lower():
+        return BindFileError(f"{path}: member {member} holds pickled objects, which are never loaded")
+    why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    where = f"member {member}: corrupt or truncated" if member else "corrupt or truncated .npz"
+    return BindFileError(f"{path}: {where} ({why})")

@@ -15,6 +15,10 @@ compress, and speed matters) followed by a crc32c checksum
 silently wrong coordinates. A *missing* chunk Zarr would read as its fill value
 (NaN for floats); :func:`open_zarr` therefore lists the store and refuses one.
 
+The root attributes carry the CRC-32C of the others (``attributes_crc32c``,
+:func:`attributes_crc32c`), compared as the store is opened; a store without
+it (from before it) is read unchecked.
+
 A store is written under a temporary name next to the target
 (``.<name>.tmp-XXXXXXXX``) and renamed into place by
 :meth:`ZarrStoreWriter.close`: a reader never sees a half-written store, and an
@@ -51,6 +55,7 @@ exists (a missing one means loss) and no comparison is made.
 """
 
 import contextlib
+import json
 import math
 import os
 import secrets
@@ -62,8 +67,10 @@ from ..errors import BindFileError, MeshIOError
 from .atomic import fsync_folder
 
 #: What Zarr and the stores raise on a bad store or chunk: Zarr's own errors are ValueErrors
-#: (a checksum mismatch too), a store's are OSErrors; the rest guards against malformed metadata.
-_READ_ERRORS = (ValueError, OSError, TypeError, KeyError, IndexError)
+#: (a checksum mismatch and JSON errors too), a store's are OSErrors; the rest guards against
+#: malformed metadata (an unknown codec or chunk grid, a shape of the wrong type, a short chunk).
+_READ_ERRORS = (ValueError, OSError, TypeError, KeyError, IndexError, AttributeError, NotImplementedError,
+                OverflowError, RecursionError)
 
 #: The rows of the big arrays are read in chunk-aligned pieces of about this many bytes.
 _READ_BYTES = 256 << 20
@@ -196,6 +203,23 @@ def write_block(target, name, start, block):
     _write_rows(arr, name, start, block)
 
 
+#: The root attribute that holds the CRC-32C of the others (JSON has no checksum of its own).
+ATTRIBUTES_CHECKSUM = "attributes_crc32c"
+
+
+def attributes_crc32c(attrs):
+    """CRC-32C of the attributes but :data:`ATTRIBUTES_CHECKSUM`, as canonical JSON (sorted keys, no spaces).
+
+    >>> attributes_crc32c({"dim": 3, "kind": "green"}) == attributes_crc32c({"kind": "green", "dim": 3})
+    True
+    """
+    import google_crc32c
+
+    text = json.dumps({k: v for k, v in attrs.items() if k != ATTRIBUTES_CHECKSUM}, sort_keys=True,
+                      separators=(",", ":"), ensure_ascii=False)
+    return google_crc32c.value(text.encode("utf-8"))
+
+
 def _attribute(name, value):
     """``value`` as a JSON-native attribute: bool, int, float or str."""
     if isinstance(value, np.ndarray):
@@ -316,7 +340,7 @@ class ZarrStoreWriter:
         if not self._open:
             return
         try:
-            self._group.attrs.update(self._attrs)
+            self._group.attrs.update({**self._attrs, ATTRIBUTES_CHECKSUM: attributes_crc32c(self._attrs)})
             missing = self._unwritten()
             if missing:
                 raise MeshIOError(f"{self.path}: {missing} was never written")
@@ -505,13 +529,30 @@ def _value(v):
     return np.asarray(v)
 
 
+def _open_array(path, name, arr, keys, lazy):
+    """One array of the store, checked complete and checksummed: a :class:`ZarrRows`, or read whole."""
+    from zarr.codecs import Crc32cCodec
+
+    if not any(isinstance(c, Crc32cCodec) for c in arr.metadata.codecs):
+        raise BindFileError(f"{path}: {name} has no crc32c checksum on its chunks (every array of a bind store "
+                            "must have one)")
+    missing = _missing_chunk(name, arr, keys)
+    if missing:
+        raise BindFileError(f"{path}: {missing} is missing")
+    if not arr.shape:
+        raise BindFileError(f"{path}: {name} is a 0-d array (0-d values are attributes)")
+    rows = ZarrRows(str(path), name, arr)
+    return rows if lazy else rows.read(0, len(rows))
+
+
 def open_zarr(path, lazy=("phi", "psi")):
     """Open the store at ``path``: a dict of its arrays and root attributes.
 
     The arrays named in ``lazy`` are :class:`ZarrRows` (read on demand), the
     others ndarrays read whole; each attribute is a 0-d numpy value (``np.int64``,
     ``np.bool_``, ``np.float64``, ``np.str_``), as :func:`numpy.load` gives the
-    0-d values of an ``.npz``. Every chunk of every array must be present.
+    0-d values of an ``.npz``. Every chunk of every array must be present and
+    carry the crc32c codec, which Zarr checks as it decodes the chunk.
     Problems are a one-line :class:`BindFileError` naming the store (and the
     chunk, for a missing or corrupt one).
     """
@@ -533,13 +574,14 @@ def open_zarr(path, lazy=("phi", "psi")):
         raise BindFileError(f"{path}: not a readable Zarr v3 group ({_first_line(e)})") from None
     out = {}
     for name, arr in sorted(members.items()):
-        missing = _missing_chunk(name, arr, keys)
-        if missing:
-            raise BindFileError(f"{path}: {missing} is missing")
-        if not arr.shape:
-            raise BindFileError(f"{path}: {name} is a 0-d array (0-d values are attributes)")
-        rows = ZarrRows(str(path), name, arr)
-        out[name] = rows if name in lazy else rows.read(0, len(rows))
+        try:
+            out[name] = _open_array(path, name, arr, keys, name in lazy)
+        except BindFileError:
+            raise
+        except _READ_ERRORS as e:  # metadata that parsed but does not describe an array Zarr can read
+            raise BindFileError(f"{path}: {name} is not a readable array ({_first_line(e)})") from None
+    if ATTRIBUTES_CHECKSUM in attrs and attrs[ATTRIBUTES_CHECKSUM] != attributes_crc32c(attrs):
+        raise BindFileError(f"{path}: the root attributes (zarr.json) fail their checksum (store corrupted?)")
     for k, v in attrs.items():
         if k in out:
             raise BindFileError(f"{path}: {k} is both an array and an attribute")
