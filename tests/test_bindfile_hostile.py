@@ -210,9 +210,16 @@ def test_header_byte_flip_is_not_an_internal_error(good, tmp_path):
         bindfile.load(tmp_path / "h.npz")
 
 
-def test_chunk_checksums_are_checked_before_rows_are_returned(tmp_path):
+@pytest.mark.parametrize("threads", [False, True])
+def test_chunk_checksums_are_checked_before_rows_are_returned(tmp_path, monkeypatch, threads):
     """Reads of any range check every chunk they touch: a flipped byte in chunk 2 fails the reads that
-    touch it, before anything is returned, and no other read."""
+    touch it, before anything is returned, and no other read; alike when runs of whole chunks are
+    read by several threads (here made to split even a small read)."""
+    from gcdeform.io import npzstream
+
+    if threads:
+        monkeypatch.setattr(npzstream, "_MIN_PART", 1)
+        monkeypatch.setattr(npzstream, "_READERS", 3)
     p = tmp_path / "c.npz"
     a = np.arange(40.0).reshape(10, 4)
     with open(p, "wb") as fh, NpzStreamWriter(fh) as w:

@@ -370,6 +370,29 @@ class _PreadFile:
         return data
 
 
+#: Threads that read and check runs of whole chunks at once, and the least bytes a run is worth one.
+_READERS, _MIN_PART = min(4, os.cpu_count() or 1), 8 << 20
+_POOL = None
+
+
+def _pool():
+    """The reader threads, made on first use (and again in a forked child, which has none)."""
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL = ThreadPoolExecutor(_READERS, thread_name_prefix="gcdeform-read")
+    return _POOL
+
+
+def _forget_pool():
+    global _POOL
+    _POOL = None
+
+
+os.register_at_fork(after_in_child=_forget_pool)
+
+
 def _pread_into(fd, buf, offset):
     """Fill writable byte memoryview ``buf`` from ``offset``; False if the file ends first."""
     got = 0
@@ -516,25 +539,56 @@ class NpzRows:
             raise self._error("is truncated (the file ends inside its data)")
 
     def _read_checked(self, start, stop, raw):
-        """Rows ``[start, stop)`` into ``raw``, each chunk they touch checked: whole chunks straight
-        into ``raw``, a partly wanted one through a scratch buffer of one chunk."""
+        """Rows ``[start, stop)`` into ``raw``, each chunk they touch checked. Runs of whole chunks go
+        straight into ``raw``, read and checked by a few threads at once (``os.preadv`` and
+        ``google_crc32c`` release the GIL, so the check costs little more wall time than the read
+        alone); a partly wanted chunk goes through a scratch buffer of one chunk."""
+        if start >= stop:
+            return
+        rows, n = self._chunks[0], self.shape[0]
+        first, last = start // rows, -(-stop // rows)
+        lo = first if start % rows == 0 else first + 1            # the whole chunks: [lo, hi)
+        hi = last if stop % rows == 0 or stop == n else last - 1
+        for c in sorted({first, last - 1} - set(range(lo, hi))):
+            self._read_part(c, start, stop, raw)
+        if lo >= hi:
+            return
+        size = (min(hi * rows, n) - lo * rows) * self.row_bytes
+        parts = max(1, min(_READERS, hi - lo, size // _MIN_PART))
+        cut = [lo + (hi - lo) * k // parts for k in range(parts + 1)]
+        runs = [(a, b, start, raw) for a, b in zip(cut, cut[1:], strict=False)]
+        if parts == 1:
+            self._read_run(*runs[0])
+        else:
+            for _ in _pool().map(lambda r: self._read_run(*r), runs):  # re-raises the first run's error
+                pass
+
+    def _read_run(self, c0, c1, start, raw):
+        """Chunks ``[c0, c1)``, wanted whole: one read into ``raw`` (rows from ``start``), then each checked."""
         rows, crcs = self._chunks
         rb, n = self.row_bytes, self.shape[0]
-        for c in range(start // rows, -(-stop // rows)):
-            cs, ce = c * rows, min(c * rows + rows, n)
-            whole = start <= cs and ce <= stop
-            if whole:
-                buf = raw[(cs - start) * rb:(ce - start) * rb]
-            else:
-                if self._scratch is None:
-                    self._scratch = memoryview(np.empty(min(rows, n) * rb, np.uint8))
-                buf = self._scratch[:(ce - cs) * rb]
-            self._pread(buf, cs)
-            if google_crc32c.value(buf) != crcs[c]:
-                raise self._error(f"rows {cs}..{ce - 1} fail their checksum (file corrupted?)")
-            if not whole:
-                lo, hi = max(start, cs), min(stop, ce)
-                raw[(lo - start) * rb:(hi - start) * rb] = buf[(lo - cs) * rb:(hi - cs) * rb]
+        cs = c0 * rows
+        buf = raw[(cs - start) * rb:(min(c1 * rows, n) - start) * rb]
+        self._pread(buf, cs)
+        for c in range(c0, c1):
+            part = buf[(c * rows - cs) * rb:(min(c * rows + rows, n) - cs) * rb]
+            if google_crc32c.value(part) != crcs[c]:
+                raise self._error(f"rows {c * rows}..{min(c * rows + rows, n) - 1} fail their checksum "
+                                  "(file corrupted?)")
+
+    def _read_part(self, c, start, stop, raw):
+        """Chunk ``c``, of which only some rows are wanted: read whole into the scratch buffer, checked,
+        and the wanted rows copied into ``raw``."""
+        rows, rb, n = self._chunks[0], self.row_bytes, self.shape[0]
+        cs, ce = c * rows, min(c * rows + rows, n)
+        if self._scratch is None:
+            self._scratch = memoryview(np.empty(min(rows, n) * rb, np.uint8))
+        scratch = self._scratch[:(ce - cs) * rb]
+        self._pread(scratch, cs)
+        if google_crc32c.value(scratch) != self._chunks[1][c]:
+            raise self._error(f"rows {cs}..{ce - 1} fail their checksum (file corrupted?)")
+        lo, hi = max(start, cs), min(stop, ce)
+        raw[(lo - start) * rb:(hi - start) * rb] = scratch[(lo - cs) * rb:(hi - cs) * rb]
 
     def _track(self, start, stop, raw):
         if start == 0:
