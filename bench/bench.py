@@ -47,6 +47,13 @@ cage in a fresh process (JIT cache warm), and ``apply`` of 100 poses to a
 
 Cage: ``generate_cage`` on a 60,000-vertex mesh at N = 500 faces (floor 30 s).
 
+Checksums: ``apply_files`` of one pose from a 300,000-point x (642 + 1,280)
+.npz bind (4.6 GB, warm page cache), with each row chunk's CRC-32C checked
+(what apply does) and with no check (as before chunk checksums), interleaved,
+best of 3 each; an older file's path (the zip's CRC-32 of the whole member,
+zlib); and the raw speed of google-crc32c and zlib.crc32 over 256 MB.
+``GCDEFORM_BENCH_CHECKSUM_POINTS`` sets the points (0 skips it).
+
 Plain output, one figure per line. Runs in about two minutes on two cores.
 """
 
@@ -512,6 +519,76 @@ def bench_cage():
               f"max {s['fit_max']:.4f}")
 
 
+def bench_checksums(repeats=3):
+    import zlib
+
+    import google_crc32c
+
+    from gcdeform.io import npzstream
+
+    buf = np.random.default_rng(8).random(32 << 20).view(np.uint8)  # 256 MB
+    speed = {name: buf.nbytes / best_time(lambda f=f: f(buf), 3) / 1e9
+             for name, f in (("google-crc32c", google_crc32c.value), ("zlib.crc32", zlib.crc32))}
+    print(f"checksums: {speed['google-crc32c']:.1f} GB/s google-crc32c, {speed['zlib.crc32']:.1f} GB/s zlib.crc32 "
+          "(256 MB from memory, one thread)")
+    n = int(os.environ.get("GCDEFORM_BENCH_CHECKSUM_POINTS", 300_000))
+    if not n:
+        return
+    m = trimesh.creation.icosphere(3)
+    v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+    rng = np.random.default_rng(9)
+    rows = 4096
+    phi = rng.random((rows, len(v)))
+    phi /= phi.sum(axis=1, keepdims=True)
+    psi = 1e-3 * rng.normal(size=(rows, len(f)))
+    pts = 0.5 * rng.random((n, 3)) - 0.25
+    with tempfile.TemporaryDirectory() as d:
+        path, old = os.path.join(d, "b.npz"), os.path.join(d, "old.npz")
+        bind = gcdeform.io.bindfile.Bind(None, None, pts, np.zeros((0, 3), np.int64), v, f)
+        with gcdeform.io.bindfile.BindWriter(path, n, (len(v), len(f)), np.float64, rows) as w:
+            for s in range(0, n, rows):
+                w.write_rows(s, phi[:min(rows, n - s)], psi[:min(rows, n - s)])
+            w.finish(bind)
+        with open(old, "wb") as fh, npzstream.NpzStreamWriter(fh) as w:  # an older gcdeform's file: no CRC-32Cs
+            w.create("phi", (n, len(v)), np.float64)
+            w.create("psi", (n, len(f)), np.float64)
+            for s in range(0, n, rows):
+                w.write_rows("phi", s, phi[:min(rows, n - s)])
+                w.write_rows("psi", s, psi[:min(rows, n - s)])
+            for key, value in bind.arrays().items():
+                if key not in ("phi", "psi"):
+                    w.put(key, value)
+        np.save(os.path.join(d, "pose.npy"), v * 1.1)
+        pose, out = [os.path.join(d, "pose.npy")], os.path.join(d, "out.npy")
+        checked = npzstream.NpzRows._read_checked
+
+        def unchecked_read(self, start, stop, raw):  # the same reads, no CRC-32C: the cost before checksums
+            self._pread(raw, start)
+
+        def run(file, check=True):
+            npzstream.NpzRows._read_checked = checked if check else unchecked_read
+            try:
+                gcdeform.apply_files(file, pose, out)
+            finally:
+                npzstream.NpzRows._read_checked = checked
+
+        cases = {"checked": partial(run, path), "unchecked": partial(run, path, False), "old": partial(run, old)}
+        best = dict.fromkeys(cases, np.inf)
+        for fn in cases.values():
+            fn()  # warm-up: the page cache, the kernels
+        for _ in range(repeats):
+            for key, fn in cases.items():
+                t = time.perf_counter()
+                fn()
+                best[key] = min(best[key], time.perf_counter() - t)
+        gb = os.path.getsize(path) / 1e9
+    cost = best["checked"] / best["unchecked"] - 1
+    print(f"checksums: apply 1 pose, {n} points x ({len(v)} + {len(f)}) coordinates ({gb:.1f} GB .npz, warm cache): "
+          f"{best['checked']:.3f} s with chunk CRC-32Cs checked, {best['unchecked']:.3f} s unchecked: "
+          f"{100 * cost:+.1f}% (budget 5%); an older file (zip CRC-32, zlib) {best['old']:.3f} s "
+          f"({100 * (best['old'] / best['unchecked'] - 1):+.1f}%)")
+
+
 def main():
     bench_cage()
     bench_first_touch()
@@ -524,6 +601,7 @@ def main():
     bench_bilinear_bind()
     bench_deform()
     bench_apply()
+    bench_checksums()
     bench_normals()
     bench_check()
     bench_cli()
