@@ -312,7 +312,8 @@ def test_zarr_store_members_and_checksums(good, tmp_path):
     doc = json.loads(meta.read_text())
     for change, message in (({"dim": [3]}, "dim must be one integer value"),
                             ({"cage_flipped": "no"}, "cage_flipped must be one bool"),
-                            ({"format_version": {"a": 1}}, "format_version must be")):
+                            ({"format_version": {"a": 1}}, "format_version must be"),
+                            ({"format_version": 0}, r"format_version holds 0, outside its range \(at least 1\)")):
         bad = tmp_path / "bad.zarr"
         shutil.rmtree(bad, ignore_errors=True)
         shutil.copytree(store, bad)

@@ -200,6 +200,8 @@ def _describe(spec, sizes):
 def _check_member(path, key, a, spec, sizes):
     """Check member ``key`` (an array, or a row array of a lazy phi/psi) against ``spec``; set the names
     of its axes in ``sizes``. Raises :class:`BindFileError` naming the file and the member."""
+    if isinstance(a, np.generic):  # a store's 0-d values (attributes) come as numpy scalars
+        a = np.asarray(a)
     dtype, shape = getattr(a, "dtype", None), getattr(a, "shape", None)
     ok_dtype = dtype is not None and (dtype == np.dtype(spec.dtype) if spec.dtype[-1].isdigit()
                                       else dtype.kind in spec.dtype)
