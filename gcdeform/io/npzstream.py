@@ -564,14 +564,13 @@ class NpzRows:
                 pass
 
     def _read_run(self, c0, c1, start, raw):
-        """Chunks ``[c0, c1)``, wanted whole: one read into ``raw`` (rows from ``start``), then each checked."""
+        """Chunks ``[c0, c1)``, wanted whole, into ``raw`` (rows from ``start``): each read, then checked
+        while it is still in the CPU's cache (~1 MB; twice the CRC's speed from memory)."""
         rows, crcs = self._chunks
         rb, n = self.row_bytes, self.shape[0]
-        cs = c0 * rows
-        buf = raw[(cs - start) * rb:(min(c1 * rows, n) - start) * rb]
-        self._pread(buf, cs)
         for c in range(c0, c1):
-            part = buf[(c * rows - cs) * rb:(min(c * rows + rows, n) - cs) * rb]
+            part = raw[(c * rows - start) * rb:(min(c * rows + rows, n) - start) * rb]
+            self._pread(part, c * rows)
             if google_crc32c.value(part) != crcs[c]:
                 raise self._error(f"rows {c * rows}..{min(c * rows + rows, n) - 1} fail their checksum "
                                   "(file corrupted?)")
