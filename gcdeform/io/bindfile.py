@@ -182,8 +182,8 @@ SCHEMA = {
 }
 assert set(SCHEMA) == set(REQUIRED + OPTIONAL)
 
-#: At least this many points, cage vertices and cage faces (a triangle in 2D).
-_AT_LEAST = {"N": 1, "V": 3, "T": 3}
+#: At least this many points and cage vertices (cage_faces may be empty: a cage of bilinear quads alone).
+_AT_LEAST = {"N": 1, "V": 3}
 
 
 def _describe(spec, sizes):
@@ -212,7 +212,7 @@ def _check_member(path, key, a, spec, sizes):
         if isinstance(want, str) and want not in sizes:
             if got < _AT_LEAST.get(want, 0):
                 raise BindFileError(f"{path}: {key} has {got} rows: a bind needs at least {_AT_LEAST[want]} "
-                                    f"{dict(N='bound points', V='cage vertices', T='cage faces')[want]}")
+                                    f"{dict(N='bound points', V='cage vertices')[want]}")
             sizes[want] = got
         elif isinstance(want, str):
             ok = got == sizes[want]
@@ -562,7 +562,6 @@ def load(path, *, lazy=False):
         raise BindFileError(f"{path}: not a gcdeform bind file (missing {', '.join(missing)})")
     data = {k: v for k, v in z.items() if k in SCHEMA}
     sizes = _check_schema(path, data)
-    _check_loaded_chunks(path, data)
     if is_store(path):
         checked = "attributes_crc32c" in data
     else:
@@ -577,6 +576,7 @@ def load(path, *, lazy=False):
         chunk_checksums=bool(checked),
     )
     _validate(path, b, data, int(data["format_version"]), sizes)
+    _check_loaded_chunks(path, data)  # after the structure, whose errors say more
     return b
 
 
