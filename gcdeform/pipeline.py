@@ -75,11 +75,15 @@ class _Run:
 
     def kernels(self, *modules):
         """Say once when the kernels about to run must be compiled first (a cold JIT cache)."""
-        from .kernels.jit import is_cold
+        from .kernels.jit import CACHING, cache_note, is_cold
 
+        note = cache_note()  # an unusual cache place (a read-only install), said once per process
+        if note:
+            self.events.notice(note)
         if not self._told_compiling and is_cold(*modules):
             self._told_compiling = True
-            self.events.notice("compiling kernels (first run only; later runs load them from the cache)")
+            if CACHING:  # else the note said that they compile on every run
+                self.events.notice("compiling kernels (first run only; later runs load them from the cache)")
 
     def open_progress(self, desc, unit="test"):
         """Like :meth:`progress`, for work whose total only the first ``update(done, total)`` tells."""

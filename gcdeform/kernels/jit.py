@@ -5,11 +5,18 @@ Import this module before launching a kernel.
 - pymeshlab ships an old libtbb that numba would pick (and warn about) as its
   threading layer; prefer OpenMP, then numba's own workqueue. A user's
   NUMBA_THREADING_LAYER(_PRIORITY) still wins.
-- JIT caches use numba's own locators: next to the module when writable, else
-  the user-wide cache directory, so a read-only install works too.
+- JIT caches: next to the modules when their ``__pycache__`` is writable, else
+  numba's user-wide cache directory, else a private per-user temporary one,
+  else none (kernels compile on every run). A read-only install with no
+  writable HOME (a system-wide install in a CI image or a container) works, and
+  :func:`cache_note` says once where the cache went. A user's NUMBA_CACHE_DIR
+  still wins. This runs at import, before any kernel module is imported: numba
+  picks a function's cache locator when its ``@njit(cache=True)`` is applied.
 """
 
 import os
+import stat
+import tempfile
 
 import numba
 
@@ -24,6 +31,80 @@ KERNEL = dict(cache=True, error_model="numpy")
 #: The same, with fused multiply-adds where LLVM finds them: the Green kernels'
 #: accuracy (1e-15 against quadrature) is measured with them.
 KERNEL_FMA = dict(KERNEL, fastmath={"contract"})
+
+
+def _writable_dir(path):
+    """Whether ``path`` is (or can be made) a directory this process can create files in.
+
+    The same test as numba's locators (create, then write a temporary file), so
+    that the answer matches the locator numba will pick.
+    """
+    try:
+        os.makedirs(path, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+        return True
+    except OSError:
+        return False
+
+
+def _private_temp_dir():
+    """``<tmp>/gcdeform-numba-<uid>``, created 0700; None if unusable.
+
+    A shared temporary directory is writable by all: refuse a path that is a
+    symlink, not a directory, owned by another user or writable by others, so
+    that nobody else can plant compiled code that this user then loads.
+    """
+    path = os.path.join(tempfile.gettempdir(), f"gcdeform-numba-{os.getuid()}")
+    try:
+        os.mkdir(path, 0o700)
+    except FileExistsError:
+        pass
+    except OSError:
+        return None
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return None
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o022:
+        return None
+    return path if _writable_dir(path) else None
+
+
+def _choose_cache():
+    """Where numba caches the kernels: ``(caching, note)``, and numba's config set to match.
+
+    ``note`` is None when the cache is where numba would put it by itself (or
+    where the user's NUMBA_CACHE_DIR says), else one line saying where it is.
+    """
+    if numba.config.CACHE_DIR and _writable_dir(numba.config.CACHE_DIR):
+        return True, None  # the user's NUMBA_CACHE_DIR: numba's first choice
+    if _writable_dir(os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")):
+        return True, None  # numba's in-tree locator
+    from numba.misc.appdirs import AppDirs
+
+    if _writable_dir(AppDirs(appname="numba", appauthor=False).user_cache_dir):
+        return True, None  # numba's user-wide locator
+    temp = _private_temp_dir()
+    if temp is not None:
+        numba.config.CACHE_DIR = temp
+        return True, (f"the install and HOME are read-only: compiled kernels are cached in {temp} "
+                      "(set NUMBA_CACHE_DIR to keep them elsewhere)")
+    # cache=True cannot be undone once a kernel is decorated: turn it off before any is
+    for options in (KERNEL, KERNEL_FMA):
+        options["cache"] = False
+    return False, ("no writable cache directory for compiled kernels: they compile on every run "
+                   "(set NUMBA_CACHE_DIR to a writable directory to cache them)")
+
+
+#: Whether the kernels are cached on disk at all, and the one line that says where if unusual.
+CACHING, _NOTE = _choose_cache()
+
+
+def cache_note():
+    """The line saying where the kernel cache went when it is not the usual place, once per process; else None."""
+    global _NOTE
+    note, _NOTE = _NOTE, None
+    return note
 
 
 def worker_count():
@@ -44,8 +125,12 @@ def is_cold(*names):
     install); a front end can say so. Inlined stage functions compile inside
     their callers and are not checked. If numba's cache internals differ from
     what this reads, the answer is False: better say nothing than something wrong.
+    With no cache at all, every run compiles: True.
     """
     import importlib
+
+    if not CACHING:
+        return bool(names)
 
     from numba.core.registry import CPUDispatcher
 
