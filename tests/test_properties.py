@@ -259,3 +259,29 @@ def test_npz_zarr_and_fused_paths_agree(cage, frame):
     assert np.array_equal(out["npz"], out["zarr"])
     assert_close(out["fused"], out["npz"], size, 1e-15, "fused against npz")
     assert_close(out["npz"], X @ M.T + t, size, 1e-12, "similarity pose through the files")
+
+
+# ---------------------------------------------------------------- the report's area weights
+
+
+def _arm_report(tmp, scale):
+    """The report of the arm fixture's pose, everything scaled by ``scale`` and moved."""
+    fix = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "fixtures", "arm")
+    o = np.array([1.0, 2.0, -3.0]) * scale
+    for name, src in (("m.ply", "arm.obj"), ("c.obj", "arm_cage.obj"), ("p.obj", "arm_cage_pose1.obj")):
+        m = read_mesh(os.path.join(fix, src))
+        write_mesh(os.path.join(tmp, name), m.vertices * scale + o, m.faces)
+    gcdeform.bind_file(os.path.join(tmp, "m.ply"), os.path.join(tmp, "c.obj"), os.path.join(tmp, "b.npz"))
+    return gcdeform.report_files(os.path.join(tmp, "b.npz"), [os.path.join(tmp, "p.obj")]).doc["cages"][0]["metrics"]
+
+
+def test_report_metrics_do_not_depend_on_units(tmp_path):
+    # vertex-area weights: raw cross products overflowed at 1e150 (NaN means) and underflowed at 1e-150 (no stats)
+    ref = _arm_report(tmp_path, 1.0)
+    for scale in (1e-150, 1e150):
+        (tmp_path / f"{scale:g}").mkdir()
+        got = _arm_report(tmp_path / f"{scale:g}", scale)
+        for m in ref:
+            for stat in ("mean", "median", "max"):
+                assert got[m][stat] is not None and abs(got[m][stat] - ref[m][stat]) <= 1e-12 * abs(ref[m][stat]), \
+                    (scale, m, stat, got[m][stat], ref[m][stat])

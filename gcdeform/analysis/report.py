@@ -30,15 +30,24 @@ STATS = ("min", "mean", "median", "p95", "p99", "max")
 
 
 def vertex_areas(vertices, faces):
-    """One third of the areas of the faces around each vertex, (N,)."""
+    """One third of the areas of the faces around each vertex, (N,).
+
+    The cross products are taken in the mesh's unit frame and scaled back by the
+    frame's (power-of-two) scale squared: raw, their squares overflow from meshes
+    of ~1e77 up and underflow to zero areas below ~1e-77.
+    """
+    from ..cage import normalize
+
     v = np.asarray(vertices, dtype=np.float64)
     if v.shape[1] == 2:
         v = np.column_stack([v, np.zeros(len(v))])
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     w = np.zeros(len(v))
-    if len(f):
+    if len(f) and len(v):
+        _, scale, v = normalize(v)
         a = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
         np.add.at(w, f.ravel(), np.repeat(a / 3.0, 3))
+        w *= scale * scale
     return w
 
 
