@@ -119,6 +119,15 @@ def test_special_files_on_the_command_line(tmp_path):
     assert rc == 1
     one_error(lines, "fifo.obj: is a FIFO")
     assert not (tmp_path / "b.npz").exists()
+    # a bind file: the loader stats it before its open() (which a FIFO would block) or its read of the magic
+    os.mkfifo(tmp_path / "fifo.npz")
+    os.symlink("/dev/zero", tmp_path / "zero.npz")
+    for name, words in (("fifo.npz", "fifo.npz: is a FIFO"), ("zero.npz", "zero.npz: is a device")):
+        for args in (("info", name), ("apply", name, "cage.obj", "-o", "p.ply")):
+            rc, lines = gcdeform(*args, cwd=tmp_path)
+            assert rc == 1, (args, lines)
+            one_error(lines, words)
+    assert not (tmp_path / "p.ply").exists()
 
 
 def test_require_regular_file():

@@ -118,7 +118,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import BindFileError
+from ..errors import BindFileError, MeshIOError
 
 #: The newest format this gcdeform reads and writes (see *Version rule*); a bind is written with
 #: the oldest version that holds it.
@@ -525,8 +525,13 @@ def _open(path, lazy):
         from .zarrstore import open_zarr
 
         return open_zarr(path, lazy=("phi", "psi") if lazy else ())
+    from ._common import require_regular_file
     from .npzstream import open_npz
 
+    try:
+        require_regular_file(path)  # a FIFO would block open(), /dev/zero read without end
+    except MeshIOError as e:
+        raise BindFileError(str(e)) from None
     with open(path, "rb") as fh:
         magic = fh.read(4)
     if magic != b"PK\x03\x04":  # every .npz is a zip archive
