@@ -14,6 +14,7 @@ import re
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import numpy as np
 import pytest
@@ -331,3 +332,124 @@ class warnings_as_errors:
 
     def __exit__(self, *exc):
         return self._cm.__exit__(*exc)
+
+
+# --- values a reader cannot represent: read faithfully or refused naming the file, never a numpy warning ---
+
+SNAN32 = np.frombuffer(b"\x00\x00\xa0\x7f", "<f4")[0]  # a float32 signalling NaN: its cast to float64 warns
+
+
+def _coff(tmp_path, colour):
+    rows = "".join(f"{' '.join(map(str, v))} {colour if j == 7 else '10 20 30'}\n" for j, v in enumerate(CUBE))
+    faces = "".join(f"4 {' '.join(map(str, q))}\n" for q in QUADS)
+    path = tmp_path / "cage.off"
+    path.write_text(f"COFF\n8 6 0\n{rows}{faces}")
+    return path
+
+
+def _binary_ply(tmp_path, x7=1.0, nx7=0.0):
+    vert = np.zeros(8, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")])
+    for j, k in enumerate("xyz"):
+        vert[k] = CUBE[:, j]
+    vert["x"][7], vert["nx"][7] = x7, nx7
+    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 8\n"
+            + "".join(f"property float {k}\n" for k in ("x", "y", "z", "nx", "ny", "nz"))
+            + "element face 6\nproperty list uchar int vertex_indices\nend_header\n")
+    face = np.array([(4, q) for q in QUADS], dtype=[("n", "u1"), ("i", "<i4", (4,))])
+    path = tmp_path / "cage.ply"
+    path.write_bytes(head.encode() + vert.tobytes() + face.tobytes())
+    return path
+
+
+def _ascii_ply(tmp_path, x7):
+    rows = "".join(f"{x7 if j == 7 else v[0]} {v[1]} {v[2]}\n" for j, v in enumerate(CUBE))
+    path = tmp_path / "cage.ply"
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 8\nproperty float x\nproperty float y\nproperty float z\n"
+                    "element face 6\nproperty list uchar int vertex_indices\nend_header\n" + rows
+                    + "".join(f"4 {' '.join(map(str, q))}\n" for q in QUADS))
+    return path
+
+
+def _binary_stl(tmp_path, value):
+    tri = np.array([(q[0], q[1], q[2]) for q in QUADS] + [(q[0], q[2], q[3]) for q in QUADS])
+    rec = np.zeros(len(tri), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    rec["v"] = CUBE[tri]
+    rec["v"][5, 1, 0] = value
+    path = tmp_path / "cage.stl"
+    path.write_bytes(b"\0" * 80 + np.uint32(len(tri)).tobytes() + rec.tobytes())
+    return path
+
+
+def _npy(tmp_path, value):
+    v = CUBE.astype("<f4")
+    v[3, 2] = value
+    np.save(tmp_path / "pts.npy", v)
+    return tmp_path / "pts.npy"
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda d: _coff(d, "9999999999999999999 0 0"), "cage.off: vertex 7 has colour value 1e+19"),  # cast warning
+    (lambda d: _coff(d, "nan 0 0"), "cage.off: vertex 7 has colour value nan"),  # cast warning
+    (lambda d: _coff(d, "300 0 0"), "cage.off: vertex 7 has colour value 300"),  # was clipped to 255, silently
+    (lambda d: _coff(d, "0.5 -2.5 0.5"), "cage.off: vertex 7 has colour value -2"),  # was clipped to 0
+    (lambda d: _binary_ply(d, x7=SNAN32), "cage.ply: coordinates contain NaN or inf (first at vertex 7)"),
+    (lambda d: _binary_stl(d, SNAN32), "cage.stl: coordinates contain NaN or inf"),  # warned inside trimesh
+    (lambda d: _npy(d, SNAN32), "pts.npy: coordinates contain NaN or inf (first at vertex 3)"),
+])
+def test_values_a_reader_cannot_cast_are_refused_without_a_warning(tmp_path, make, message):
+    path = make(tmp_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(MeshIOError, match=re.escape(message)):
+            read_mesh(path)
+    assert [str(w.message) for w in caught] == []
+
+
+@pytest.mark.parametrize("make, check", [
+    # ascii PLY: plyfile parsed "1e308" as float32 (inf, with a cast warning); it is read as the file says
+    (lambda d: _ascii_ply(d, "1e308"), lambda m: m.vertices[7, 0] == 1e308),
+    (lambda d: _ascii_ply(d, "0.1"), lambda m: m.vertices[7, 0] == np.float32(0.1)),  # in range: as before
+    # a NaN normal (a signalling one warned in the cast): the normals are dropped with a note, as for any NaN
+    (lambda d: _binary_ply(d, nx7=SNAN32), lambda m: m.normals is None and "normals dropped" in m.warnings[0]),
+    # an ascii STL at 1e300: trimesh's face normals overflowed (warnings); gcdeform never uses them
+    (lambda d: (d / "c.stl").write_text(
+        "solid c\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1e300 0 0\nvertex 0 1e300 0\n"
+        "endloop\nendfacet\nendsolid c\n") and d / "c.stl", lambda m: m.vertices.max() == 1e300),
+])
+def test_values_a_reader_can_represent_are_read_without_a_warning(tmp_path, make, check):
+    path = make(tmp_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mesh = read_mesh(path)
+    assert [str(w.message) for w in caught] == [] and check(mesh)
+
+
+def test_npy_header_the_tokenizer_cannot_read(tmp_path):
+    """An unclosed bracket in the header dict: numpy's header parser let tokenize.TokenError out."""
+    head = b"{'descr': '<f8', 'fortran_order': False, 'shape': (8, 3"
+    head += b" " * (63 - (10 + len(head)) % 64) + b"\n"
+    (tmp_path / "c.npy").write_bytes(b"\x93NUMPY\x01\x00" + len(head).to_bytes(2, "little") + head + b"\0" * 192)
+    with pytest.raises(MeshIOError, match=r"c\.npy: corrupt \.npy file"):
+        read_polygon_cage(tmp_path / "c.npy")
+
+
+def test_2d_obj_polyline_without_indices(tmp_path):
+    """A bare ``l``: the reader's error message used the line's name, which the 'l' branch had rebound to
+    the list of indices (AttributeError: 'list' object has no attribute 'strip')."""
+    (tmp_path / "c.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nl\n")
+    with pytest.raises(MeshIOError, match=r"c\.obj: line 4: cannot read 'l'"):
+        read_polygon_cage(tmp_path / "c.obj")
+
+
+def test_flat_2d_cage_is_a_finding_naming_the_file(tmp_path):
+    """A sliver whose signed area is positive but within the kernel's tolerance of 0: check passed it and the
+    kernel then raised a CageError naming no file from inside check (and bind); now it is check's finding."""
+    from gcdeform.errors import CageError
+    from gcdeform.pipeline import bind_file, check_files
+
+    (tmp_path / "c.txt").write_text("0 0\n4 0\n47483648 4\n")
+    doc = check_files(tmp_path / "c.txt").doc
+    assert [(x["level"], x["code"]) for x in doc["findings"]] == [("error", "degenerate")]
+    np.save(tmp_path / "p.npy", np.zeros((1, 2)))
+    with pytest.raises(CageError, match=re.escape(f"{tmp_path / 'c.txt'}: cage encloses no area")):
+        bind_file(tmp_path / "p.npy", tmp_path / "c.txt", tmp_path / "b.npz")

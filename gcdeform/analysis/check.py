@@ -223,8 +223,9 @@ def count_self_intersections(vertices, faces, *, progress=None):
 def check_polygon_cage(vertices, edges):
     """The checks of :func:`check_cage` for a 2D cage (vertices (V,2), edges (E,2)).
 
-    Errors: ``degenerate`` (zero-length edges), ``open`` (a vertex that starts and
-    ends different numbers of edges), ``inverted`` (signed area <= 0: the outer
+    Errors: ``degenerate`` (zero-length edges, or no area: a signed area within
+    the kernel's tolerance of 0), ``open`` (a vertex that starts and
+    ends different numbers of edges), ``inverted`` (signed area < 0: the outer
     loop must be counter-clockwise, holes clockwise). Warnings: ``duplicate``,
     ``unreferenced`` vertices, ``self-intersecting`` edges.
     """
@@ -242,7 +243,10 @@ def check_polygon_cage(vertices, edges):
     if unbalanced.size:
         out.append(Finding("error", "open", f"cage is not closed at {unbalanced.size} vertex(es), "
                                             f"e.g. vertex {unbalanced[0]}", unbalanced.size))
-    elif signed_area_2d(v, e) <= 0:
+    elif abs(area := signed_area_2d(v, e)) <= DEGENERATE_TOL * diag * diag:  # as_polygon_cage's tolerance
+        out.append(Finding("error", "degenerate", f"cage encloses no area (signed area {area / diag ** 2:.3g} x "
+                                                  "diagonal^2): its loops are flat"))
+    elif area < 0:
         out.append(Finding("error", "inverted", "cage is clockwise (signed area <= 0): the outer loop must be "
                                                 "counter-clockwise, holes clockwise"))
     elif not bad.size:

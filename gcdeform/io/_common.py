@@ -226,6 +226,52 @@ def check_finite(path, arr):
         raise MeshIOError(f"{path}: coordinates contain NaN or inf{where}")
 
 
+def as_float64(a):
+    """``a`` (any real dtype) as float64, without a numpy warning.
+
+    The cast is exact for every float32 and every integer up to 2**53; the one
+    thing numpy flags is a float32 *signalling* NaN (a file's bit pattern),
+    "invalid value encountered in cast", which becomes a quiet NaN: the same
+    value. The finite checks that follow (:func:`check_finite`) then name it.
+    """
+    with np.errstate(invalid="ignore"):
+        return np.asarray(a, dtype=np.float64)
+
+
+def checked_uint8(path, values, what="vertex"):
+    """``values`` (N,k) of any real dtype as uint8 when every one is an integer in 0..255, else MeshIOError
+    naming ``path``, the row (``what`` j: a vertex) and the value as read.
+
+    The check comes before the cast, which would wrap 300 to 44, turn 1e19 or NaN into garbage with a
+    numpy "invalid value encountered in cast" warning, and truncate 2.5 to 2.
+    """
+    c = np.asarray(values)
+    if c.dtype == np.uint8:
+        return np.ascontiguousarray(c)
+    with np.errstate(invalid="ignore"):
+        bad = (c < 0) | (c > 255) | (c != np.round(c)) if c.dtype.kind == "f" else (c < 0) | (c > 255)
+    if bad.any():
+        row, col = (int(x[0]) for x in np.nonzero(bad.reshape(len(c), -1)))
+        x = c.reshape(len(c), -1)[row, col]
+        raise MeshIOError(f"{path}: {what} {row} has colour value {_shown_index(x)}; a colour is an integer "
+                          "in 0..255 (or a float in 0..1)")
+    return np.ascontiguousarray(c.astype(np.uint8))
+
+
+def checked_colors(path, c, what="vertex"):
+    """A file's colours (N,k) as uint8: integers must lie in 0..255; floats are 0..1 (scaled by 255) unless
+    one exceeds 1, then 0..255 (rounded). NaN, inf and values outside the range are refused with the
+    file, the row and the value (:func:`checked_uint8`), never clipped or cast with a warning."""
+    c = np.asarray(c)
+    if c.dtype.kind == "f":
+        c = as_float64(c)
+        finite = np.isfinite(c)
+        if finite.all() and c.size and c.max() <= 1.0:
+            c = c * 255.0
+        c = np.where(finite, np.rint(c), c)
+    return checked_uint8(path, c, what)
+
+
 def to_uint8_colors(c):
     c = np.asarray(c)
     if c.dtype == np.uint8:

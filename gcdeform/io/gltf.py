@@ -29,7 +29,7 @@ import warnings
 import numpy as np
 
 from ..errors import MeshIOError
-from ._common import AttrNote, Mesh, check_file, require_regular_file
+from ._common import AttrNote, Mesh, as_float64, check_file, require_regular_file
 
 _FLOAT, _TYPES = 5126, {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
 _INDEX = {5121: "<u1", 5123: "<u2", 5125: "<u4"}
@@ -323,7 +323,7 @@ def _strided(blob, start, stride, count, width):
 
 def _accessor(path, gltf, blob, index, width):
     start, stride, count = _view(path, gltf, blob, index, width)
-    out = _strided(blob, start, stride, count, width).astype(np.float64)
+    out = as_float64(_strided(blob, start, stride, count, width))
     if not np.all(np.isfinite(out)):
         raise MeshIOError(f"{path}: accessor {index} holds NaN or inf")
     return out

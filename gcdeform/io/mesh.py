@@ -92,8 +92,10 @@ from ._common import (
     Corrupt,
     Mesh,
     OutMesh,
+    as_float64,
     check_file,
     check_finite,
+    checked_colors,
     ext_of,
     flatten_polygons,
     one_line,
@@ -363,7 +365,7 @@ def _load(path, merge, attributes=True):
 
 
 def _finish(path, mesh):
-    v = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    v = np.ascontiguousarray(as_float64(mesh.vertices))
     if v.ndim != 2 or v.shape[1] not in (2, 3):
         raise MeshIOError(f"{path}: vertices have shape {v.shape}, expected (N,3)")
     if len(v) == 0:
@@ -376,7 +378,7 @@ def _finish(path, mesh):
     mesh.vertices, mesh.faces = v, f
     n = len(v)
     if mesh.uv is not None:
-        uv = np.ascontiguousarray(mesh.uv, dtype=np.float64)
+        uv = np.ascontiguousarray(as_float64(mesh.uv))
         if uv.shape != (n, 2) or not np.all(np.isfinite(uv)):
             mesh.warnings.append(f"{path}: UVs dropped (shape {uv.shape} or non-finite values)")
             uv = None
@@ -386,12 +388,12 @@ def _finish(path, mesh):
         if c.ndim != 2 or c.shape[0] != n or c.shape[1] not in (3, 4):
             mesh.warnings.append(f"{path}: vertex colours dropped (shape {c.shape})")
             c = None
-        mesh.colors = None if c is None else to_uint8_colors(c)
+        mesh.colors = None if c is None else checked_colors(path, c)
     if mesh.quality is not None:
-        q = np.ascontiguousarray(mesh.quality, dtype=np.float64).reshape(-1)
+        q = np.ascontiguousarray(as_float64(mesh.quality)).reshape(-1)
         mesh.quality = q if q.shape == (n,) else None
     if mesh.normals is not None:
-        nrm = np.ascontiguousarray(mesh.normals, dtype=np.float64)
+        nrm = np.ascontiguousarray(as_float64(mesh.normals))
         mesh.normals = nrm if nrm.shape == (n, 3) else None
     return mesh
 

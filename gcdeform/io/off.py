@@ -9,6 +9,8 @@ from ._common import (
     AttrNote,
     Corrupt,
     Mesh,
+    checked_colors,
+    checked_uint8,
     corner_indices,
     drop_notes,
     faces_from_polygons,
@@ -60,11 +62,12 @@ def read_off(path, data, merge):
         crow = [r[start:] for r in vrows]
         if all(len(c) in (3, 4) for c in crow) and len({len(c) for c in crow}) == 1:
             is_float = any(("." in t or "e" in t.lower()) for c in crow[:50] for t in c)
-            colors = np.array(crow, dtype=np.float64)
-            if not is_float:
-                colors = colors.astype(np.int64)
-            elif colors.size and colors.max() > 1.0:
-                colors = colors / 255.0
+            try:
+                colors = np.array(crow, dtype=np.float64)
+            except ValueError:
+                raise Corrupt("a vertex colour holds something that is not a number") from None
+            # integer colours are 0..255, float ones 0..1 (or 0..255 when one exceeds 1): checked, never cast blind
+            colors = checked_colors(path, colors) if is_float else checked_uint8(path, colors)
         else:
             colors = None
     polys = []

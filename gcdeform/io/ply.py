@@ -18,6 +18,7 @@ the same size (all triangles, or all quads) are memory-mapped by plyfile
 (``known_list_len``); other files go through plyfile's row-by-row reader.
 """
 
+import io
 import os
 import warnings
 
@@ -25,7 +26,17 @@ import numpy as np
 from plyfile import PlyData, PlyElement, PlyElementParseError, PlyHeaderParseError, PlyListProperty, PlyParseError
 
 from ..errors import MeshIOError
-from ._common import AttrNote, Corrupt, Mesh, check_file, corner_indices, corner_uvs, triangulate, vertex_normals
+from ._common import (
+    AttrNote,
+    Corrupt,
+    Mesh,
+    as_float64,
+    check_file,
+    corner_indices,
+    corner_uvs,
+    triangulate,
+    vertex_normals,
+)
 from .atomic import atomic_write
 
 _INDEX_NAMES = ("vertex_indices", "vertex_index")
@@ -55,7 +66,7 @@ def read_ply(path, merge):
     n = len(vert["x"])
     if n == 0:
         raise MeshIOError(f"{path}: contains no vertices")
-    vertices = np.column_stack([vert[k].astype(np.float64) for k in "xyz"])
+    vertices = np.column_stack([as_float64(vert[k]) for k in "xyz"])
     notes, polygons = [], None
     faces = np.zeros((0, 3), dtype=np.int64)
     face = elements.get("face", {})
@@ -79,7 +90,7 @@ def read_ply(path, merge):
     uv = None
     for a, b in _UV_NAMES:
         if a in vert and b in vert:
-            uv = np.column_stack((vert[a], vert[b])).astype(np.float64)
+            uv = as_float64(np.column_stack((vert[a], vert[b])))
             break
     if uv is None and corner_v is not None and "texcoord" in face:
         corner_uv, _ = _flat_lists(face["texcoord"])
@@ -87,10 +98,10 @@ def read_ply(path, merge):
             notes.append(AttrNote(f"{path}: per-face texcoords dropped (not 2 values per corner)"))
         else:
             uv = corner_uvs(path, n, corner_v, corner_uv, merge, notes)
-    quality = vert["quality"].astype(np.float64) if "quality" in vert else None
+    quality = as_float64(vert["quality"]) if "quality" in vert else None
     normals = None
     if all(k in vert for k in ("nx", "ny", "nz")):
-        normals = np.column_stack([vert[k].astype(np.float64) for k in ("nx", "ny", "nz")])
+        normals = np.column_stack([as_float64(vert[k]) for k in ("nx", "ny", "nz")])
         if not np.all(np.isfinite(normals)):
             notes.append(AttrNote(f"{path}: normals dropped (NaN or inf in nx ny nz)"))
             normals = None
@@ -154,7 +165,7 @@ def _read_elements(path):
                     warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
                     # ... and older numpys truncated "3.7" to 3 with only a DeprecationWarning: an error here
                     warnings.filterwarnings("error", ".*integer via a float", DeprecationWarning)
-                    data = PlyData.read(path, mmap="c", known_list_len=known)
+                    data = _read_plydata(path, known)
                     out = {e.name: {p.name: e.data[p.name] for p in e.properties} for e in data.elements}
                     for name in ("vertex", "face"):  # the whole records, for properties gcdeform does not map
                         if name in out:
@@ -180,6 +191,42 @@ def _read_elements(path):
         raise Corrupt(f"header line {exc.line}: {exc.message}") from None
     except (PlyParseError, ValueError, OverflowError, IndexError, MemoryError) as exc:
         raise Corrupt(str(exc) or type(exc).__name__) from None
+
+
+def _read_plydata(path, known):
+    """``PlyData.read(path, mmap="c", known_list_len=known)``, but an ascii file's float32 scalars are read
+    faithfully: parsed as float64, and kept as float64 only when one is beyond float32's range (1e308).
+
+    plyfile parses an ascii ``float`` with ``np.float32(token)``, which turns 1e308 into inf with an
+    "overflow encountered in cast" warning on stderr; a binary float32 cannot hold such a value. Values in
+    range come out exactly as plyfile reads them (rounded to float32), so a file written back keeps its
+    types. Float lists (``texcoord``) are still parsed as declared: one overflowing there becomes inf,
+    quietly, and the UVs are dropped as non-finite. """
+    with open(path, "rb") as fh:
+        data = PlyData._parse_header(fh)
+        widened = []
+        if data.text:
+            for e in data.elements:
+                for p in e.properties:
+                    if not isinstance(p, PlyListProperty) and p.val_dtype == "f4":
+                        p.val_dtype, _ = "f8", widened.append((e, p.name))
+        stream = io.TextIOWrapper(fh, "ascii") if data.text else fh
+        with np.errstate(over="ignore"):
+            for e in data:
+                e._read(stream, data.text, data.byte_order, "c", known_list_len=known.get(e.name, {}))
+        if data.text:
+            stream.detach()
+    for e, name in widened:
+        col = e.data[name]
+        if np.all(~np.isfinite(col) | (np.abs(col) <= np.finfo(np.float32).max)):
+            e.data = _with_type(e.data, name, "f4")
+    return data
+
+
+def _with_type(record, name, dtype):
+    """``record`` (structured) with field ``name`` cast to ``dtype`` (its values fit)."""
+    types = [(n, dtype if n == name else record.dtype[n]) for n in record.dtype.names]
+    return record.astype(types)
 
 
 def _ascii_index_error(path, exc):

@@ -1,11 +1,12 @@
 """Point sets: XYZ text and NumPy .npy arrays."""
 
 import re
+import tokenize
 
 import numpy as np
 
 from ..errors import MeshIOError
-from ._common import Corrupt, Mesh, check_file, drop_notes, float_format, one_line, positions
+from ._common import Corrupt, Mesh, as_float64, check_file, drop_notes, float_format, one_line, positions
 from .atomic import atomic_write
 
 
@@ -46,7 +47,8 @@ def npy_header(path):
             version = np.lib.format.read_magic(fh)
             read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
             shape, _fortran, dtype = read(fh, max_header_size=1 << 16)
-        except (ValueError, SyntaxError, TypeError, OverflowError) as exc:
+        except (ValueError, SyntaxError, TypeError, OverflowError, tokenize.TokenError) as exc:
+            # numpy parses the header dict with Python's tokenizer (an unclosed bracket: TokenError)
             raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
         offset = fh.tell()
     if dtype.hasobject:
@@ -72,7 +74,7 @@ def read_npy_array(path):
         raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
     if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "fiu":
         raise MeshIOError(f"{path}: expected an array of real numbers, got {getattr(arr, 'dtype', type(arr))}")
-    return arr.astype(np.float64)
+    return as_float64(arr)
 
 
 def read_npy(path, data, merge):

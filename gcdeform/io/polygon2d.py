@@ -121,22 +121,22 @@ def _read_obj_polylines(path):
             if parts[0] == "v":
                 verts.append([float(t) for t in parts[1:4]])
             elif parts[0] == "l":
-                raw = [int(t.split("/")[0]) for t in parts[1:]]
-                idx = [i - 1 if i > 0 else len(verts) + i for i in raw]
+                ids = [int(t.split("/")[0]) for t in parts[1:]]
+                idx = [i - 1 if i > 0 else len(verts) + i for i in ids]
                 if len(idx) == 2:
                     edges.append(idx)
                 else:
                     if idx[0] == idx[-1]:
                         idx = idx[:-1]
                     edges += [[idx[k], idx[(k + 1) % len(idx)]] for k in range(len(idx))]
-                lines.append((n, raw, idx))
+                lines.append((n, ids, idx))
         except (ValueError, IndexError):
             raise MeshIOError(f"{path}: line {n}: cannot read {raw.strip()[:40]!r}") from None
     if not verts or not edges:
         raise MeshIOError(f"{path}: an OBJ 2D cage needs 'v' lines and 'l' polylines")
     v = np.array([(x + [0.0] * 3)[:3] for x in verts], dtype=np.float64)
     check_finite(path, v)
-    if np.ptp(v[:, 2]) > 0:
+    if v[:, 2].min() != v[:, 2].max():  # (np.ptp would overflow for z = +-1e308)
         raise MeshIOError(f"{path}: a 2D cage must lie in a plane z = constant")
     for n, raw, idx in lines:  # before the int64 cast, which a 10**30 would overflow
         bad = next((r for r, i in zip(raw, idx) if not 0 <= i < len(v)), None)

@@ -17,6 +17,19 @@ def _natural_key(name):
 
 
 def read_trimesh(path, ext):
+    """The file's scene through trimesh, its geometries concatenated in node-name order: a :class:`Mesh`.
+
+    numpy's floating-point flags stay in here: a binary STL's float32 signalling NaN ("invalid value
+    encountered in cast") and trimesh's face normals of coordinates near 1e300 ("overflow encountered in
+    multiply") would warn on stderr. gcdeform uses neither trimesh's normals nor its checks: the vertices
+    it takes are checked finite (read_mesh), so a NaN is refused naming the file, and a huge value is read
+    as it is.
+    """
+    with np.errstate(all="ignore"):
+        return _read_trimesh(path, ext)
+
+
+def _read_trimesh(path, ext):
     import trimesh
 
     with library_log("trimesh") as records:
