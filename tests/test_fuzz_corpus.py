@@ -68,14 +68,7 @@ def test_corpus_lists_every_file():
         _entry(c["target"], c["entry"])  # a known target and entry point
 
 
-OPEN = {  # defects the short profile finds today (issue 15, item 1: library noise), fixed by other branches
-    "off": "RuntimeWarning: invalid value encountered in cast at gcdeform/io/off.py:56 (COFF colours)",
-    "npy": "RuntimeWarning: invalid value encountered in cast at gcdeform/io/points.py:49 (astype float64)",
-}
-
-
-@pytest.mark.parametrize("target", [pytest.param(t, marks=[pytest.mark.xfail(strict=False, reason=OPEN[t])]
-                                                 if t in OPEN else []) for t in SMOKE])
+@pytest.mark.parametrize("target", SMOKE)
 def test_short_fuzz_profile(target, env):
     """A fixed-seed handful of mutated inputs per reader, in process: the CI profile of ``make fuzz``."""
     e, built = env
