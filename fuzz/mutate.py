@@ -166,6 +166,7 @@ def npy_header(draw, data, seeds):
     if len(new) > 65535:  # a version 1 header cannot say so
         return data
     size = len(new) if how != "length" else draw(st.sampled_from([0, 1, len(new) - 1, len(new) + 7, 65535]))
+    size = min(max(size, 0), 65535)  # what a version 1 header's two bytes can say (an empty dict: -1)
     return data[:at + 8] + struct.pack("<H", size) + new + data[at + 10 + hlen:]
 
 

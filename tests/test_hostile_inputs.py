@@ -453,3 +453,28 @@ def test_flat_2d_cage_is_a_finding_naming_the_file(tmp_path):
     np.save(tmp_path / "p.npy", np.zeros((1, 2)))
     with pytest.raises(CageError, match=re.escape(f"{tmp_path / 'c.txt'}: cage encloses no area")):
         bind_file(tmp_path / "p.npy", tmp_path / "c.txt", tmp_path / "b.npz")
+
+
+def test_binary_ply_list_count_larger_than_the_file(tmp_path):
+    """A ``uint32`` face list count of 4e9 in a small file: plyfile's row reader asked for 16 GB at once (a
+    MemoryError under a memory limit, hidden in 'truncated'); the read is now refused before any allocation.
+    In a child under RLIMIT_AS 3 GB, where an allocation of 16 GB fails at once."""
+    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+            "property float z\nelement face 2\nproperty list uint32 int vertex_indices\nend_header\n")
+    body = np.eye(3, dtype="<f4").tobytes() + np.array([3, 0, 1, 2, 4_000_000_000, 0], "<u4").tobytes()
+    (tmp_path / "c.ply").write_bytes(head.encode() + body)
+    rc, out, err = python(f"""
+        from gcdeform.io import read_mesh
+        try:
+            read_mesh({str(tmp_path / 'c.ply')!r})
+        except Exception as e:
+            chain, x = [], e
+            while x is not None:
+                chain.append(type(x).__name__)
+                x = x.__context__
+            print(" ".join(chain), e, sep=" | ")
+    """)
+    assert rc == 0 and err == "", err
+    chain, message = out.strip().split(" | ", 1)
+    assert chain.startswith("MeshIOError") and "MemoryError" not in chain, chain
+    assert "c.ply: corrupt PLY file: element 'face' row 1 property 'vertex_indices': truncated" in message

@@ -210,7 +210,7 @@ def _read_plydata(path, known):
                 for p in e.properties:
                     if not isinstance(p, PlyListProperty) and p.val_dtype == "f4":
                         p.val_dtype, _ = "f8", widened.append((e, p.name))
-        stream = io.TextIOWrapper(fh, "ascii") if data.text else fh
+        stream = io.TextIOWrapper(fh, "ascii") if data.text else _NoOverread(fh)
         with np.errstate(over="ignore"):
             for e in data:
                 e._read(stream, data.text, data.byte_order, "c", known_list_len=known.get(e.name, {}))
@@ -221,6 +221,28 @@ def _read_plydata(path, known):
         if np.all(~np.isfinite(col) | (np.abs(col) <= np.finfo(np.float32).max)):
             e.data = _with_type(e.data, name, "f4")
     return data
+
+
+class _NoOverread:
+    """A binary file whose ``read(n)`` returns nothing (the end of the file) when fewer than n bytes are left.
+
+    plyfile's row-by-row binary reader reads a list's values with ``read(count * size)`` for the count the
+    row gives: a ``uint32`` count of 4e9 allocated 16 GB before plyfile found the file short (a MemoryError
+    it then reported as the end of the file). Here the read is refused before any allocation, and plyfile
+    reports the row as truncated, which it is. Everything else (``fileno`` for the memory map, ``seek``,
+    ``tell``) is the file's.
+    """
+
+    def __init__(self, fh):
+        self._fh, self._size = fh, os.fstat(fh.fileno()).st_size
+
+    def read(self, n=-1):
+        if n is not None and n > self._size - self._fh.tell():
+            return b""
+        return self._fh.read(n)
+
+    def __getattr__(self, name):
+        return getattr(self._fh, name)
 
 
 def _with_type(record, name, dtype):
