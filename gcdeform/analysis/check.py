@@ -244,10 +244,11 @@ def check_polygon_cage(vertices, edges):
         out.append(Finding("error", "open", f"cage is not closed at {unbalanced.size} vertex(es), "
                                             f"e.g. vertex {unbalanced[0]}", unbalanced.size))
     elif abs(area := signed_area_2d(v, e)) <= DEGENERATE_TOL * diag * diag:  # as_polygon_cage's tolerance
-        out.append(Finding("error", "degenerate", f"cage encloses no area (signed area {area / diag ** 2:.3g} x "
-                                                  "diagonal^2): its loops are flat"))
+        ratio = area / diag ** 2 if diag else 0.0  # diag 0: every vertex at one point
+        out.append(Finding("error", "degenerate", f"cage encloses no area (signed area {ratio:.3g} x diagonal^2): "
+                                                  "its loops are flat"))
     elif area < 0:
-        out.append(Finding("error", "inverted", "cage is clockwise (signed area <= 0): the outer loop must be "
+        out.append(Finding("error", "inverted", "cage is clockwise (signed area < 0): the outer loop must be "
                                                 "counter-clockwise, holes clockwise"))
     elif not bad.size:
         d = v[e[:, 1]] - v[e[:, 0]]

@@ -194,14 +194,16 @@ def _read_elements(path):
 
 
 def _read_plydata(path, known):
-    """``PlyData.read(path, mmap="c", known_list_len=known)``, but an ascii file's float32 scalars are read
-    faithfully: parsed as float64, and kept as float64 only when one is beyond float32's range (1e308).
+    """``PlyData.read(path, mmap="c", known_list_len=known)``, but an ascii file's float32 scalar properties
+    are read faithfully, and a binary list count larger than the file is the end of the file (:class:`_NoOverread`).
 
     plyfile parses an ascii ``float`` with ``np.float32(token)``, which turns 1e308 into inf with an
-    "overflow encountered in cast" warning on stderr; a binary float32 cannot hold such a value. Values in
-    range come out exactly as plyfile reads them (rounded to float32), so a file written back keeps its
-    types. Float lists (``texcoord``) are still parsed as declared: one overflowing there becomes inf,
-    quietly, and the UVs are dropped as non-finite. """
+    "overflow encountered in cast" warning on stderr (a binary float32 cannot hold such a value). Here such
+    properties are parsed as float64; a property whose values all fit float32 is then rounded to it, exactly
+    what plyfile reads, so its type is kept when the file is written back; one with a value beyond float32
+    stays float64, every value as the file writes it. Float lists (``texcoord``) are still parsed as
+    declared: one overflowing there becomes inf, quietly, and the UVs are dropped as non-finite.
+    """
     with open(path, "rb") as fh:
         data = PlyData._parse_header(fh)
         widened = []
@@ -209,7 +211,8 @@ def _read_plydata(path, known):
             for e in data.elements:
                 for p in e.properties:
                     if not isinstance(p, PlyListProperty) and p.val_dtype == "f4":
-                        p.val_dtype, _ = "f8", widened.append((e, p.name))
+                        p.val_dtype = "f8"
+                        widened.append((e, p.name))
         stream = io.TextIOWrapper(fh, "ascii") if data.text else _NoOverread(fh)
         with np.errstate(over="ignore"):
             for e in data:

@@ -1,7 +1,9 @@
 """Point sets: XYZ text and NumPy .npy arrays."""
 
+import contextlib
 import re
 import tokenize
+import warnings
 
 import numpy as np
 
@@ -46,7 +48,8 @@ def npy_header(path):
         try:
             version = np.lib.format.read_magic(fh)
             read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-            shape, _fortran, dtype = read(fh, max_header_size=1 << 16)
+            with _header_parser_quiet():
+                shape, _fortran, dtype = read(fh, max_header_size=1 << 16)
         except (ValueError, SyntaxError, TypeError, OverflowError, tokenize.TokenError) as exc:
             # numpy parses the header dict with Python's tokenizer (an unclosed bracket: TokenError)
             raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
@@ -60,11 +63,25 @@ def npy_header(path):
     return shape, dtype, offset
 
 
+@contextlib.contextmanager
+def _header_parser_quiet():
+    """numpy parses a ``.npy`` header dict with ``ast.literal_eval``, and retries a failure as a Python 2 file:
+    a header with ``'\\@'`` in it warns "invalid escape sequence" (SyntaxWarning or DeprecationWarning), the
+    retry "created on Python 2" (UserWarning). Neither is a defect of what is read: the dict numpy then returns
+    is checked (:func:`npy_header`), so these warnings are kept off stderr."""
+    with warnings.catch_warnings():
+        for category in (SyntaxWarning, DeprecationWarning):
+            warnings.filterwarnings("ignore", "invalid escape sequence", category)
+        warnings.filterwarnings("ignore", ".*created on Python 2", UserWarning)
+        yield
+
+
 def read_npy_array(path):
     """A ``.npy`` array of real numbers as float64, its header checked first (:func:`npy_header`)."""
     npy_header(path)
     try:
-        arr = np.load(path, allow_pickle=False)
+        with _header_parser_quiet():  # np.load parses the header again
+            arr = np.load(path, allow_pickle=False)
     except ValueError as exc:
         if "pickle" in str(exc):
             raise MeshIOError(f"{path}: holds Python objects, which are never loaded; expected an array of "
