@@ -18,6 +18,7 @@ the same size (all triangles, or all quads) are memory-mapped by plyfile
 (``known_list_len``); other files go through plyfile's row-by-row reader.
 """
 
+import io
 import os
 import warnings
 
@@ -25,7 +26,17 @@ import numpy as np
 from plyfile import PlyData, PlyElement, PlyElementParseError, PlyHeaderParseError, PlyListProperty, PlyParseError
 
 from ..errors import MeshIOError
-from ._common import AttrNote, Corrupt, Mesh, check_file, corner_indices, corner_uvs, triangulate, vertex_normals
+from ._common import (
+    AttrNote,
+    Corrupt,
+    Mesh,
+    as_float64,
+    check_file,
+    corner_indices,
+    corner_uvs,
+    triangulate,
+    vertex_normals,
+)
 from .atomic import atomic_write
 
 _INDEX_NAMES = ("vertex_indices", "vertex_index")
@@ -55,7 +66,7 @@ def read_ply(path, merge):
     n = len(vert["x"])
     if n == 0:
         raise MeshIOError(f"{path}: contains no vertices")
-    vertices = np.column_stack([vert[k].astype(np.float64) for k in "xyz"])
+    vertices = np.column_stack([as_float64(vert[k]) for k in "xyz"])
     notes, polygons = [], None
     faces = np.zeros((0, 3), dtype=np.int64)
     face = elements.get("face", {})
@@ -79,7 +90,7 @@ def read_ply(path, merge):
     uv = None
     for a, b in _UV_NAMES:
         if a in vert and b in vert:
-            uv = np.column_stack((vert[a], vert[b])).astype(np.float64)
+            uv = as_float64(np.column_stack((vert[a], vert[b])))
             break
     if uv is None and corner_v is not None and "texcoord" in face:
         corner_uv, _ = _flat_lists(face["texcoord"])
@@ -87,10 +98,10 @@ def read_ply(path, merge):
             notes.append(AttrNote(f"{path}: per-face texcoords dropped (not 2 values per corner)"))
         else:
             uv = corner_uvs(path, n, corner_v, corner_uv, merge, notes)
-    quality = vert["quality"].astype(np.float64) if "quality" in vert else None
+    quality = as_float64(vert["quality"]) if "quality" in vert else None
     normals = None
     if all(k in vert for k in ("nx", "ny", "nz")):
-        normals = np.column_stack([vert[k].astype(np.float64) for k in ("nx", "ny", "nz")])
+        normals = np.column_stack([as_float64(vert[k]) for k in ("nx", "ny", "nz")])
         if not np.all(np.isfinite(normals)):
             notes.append(AttrNote(f"{path}: normals dropped (NaN or inf in nx ny nz)"))
             normals = None
@@ -154,7 +165,7 @@ def _read_elements(path):
                     warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
                     # ... and older numpys truncated "3.7" to 3 with only a DeprecationWarning: an error here
                     warnings.filterwarnings("error", ".*integer via a float", DeprecationWarning)
-                    data = PlyData.read(path, mmap="c", known_list_len=known)
+                    data = _read_plydata(path, known)
                     out = {e.name: {p.name: e.data[p.name] for p in e.properties} for e in data.elements}
                     for name in ("vertex", "face"):  # the whole records, for properties gcdeform does not map
                         if name in out:
@@ -180,6 +191,67 @@ def _read_elements(path):
         raise Corrupt(f"header line {exc.line}: {exc.message}") from None
     except (PlyParseError, ValueError, OverflowError, IndexError, MemoryError) as exc:
         raise Corrupt(str(exc) or type(exc).__name__) from None
+
+
+def _read_plydata(path, known):
+    """``PlyData.read(path, mmap="c", known_list_len=known)``, but an ascii file's float32 scalar properties
+    are read faithfully, and a binary list count larger than the file is the end of the file (:class:`_NoOverread`).
+
+    plyfile parses an ascii ``float`` with ``np.float32(token)``, which turns 1e308 into inf with an
+    "overflow encountered in cast" warning on stderr (a binary float32 cannot hold such a value). Here such
+    properties are parsed as float64; a property whose values all fit float32 is then rounded to it, exactly
+    what plyfile reads, so its type is kept when the file is written back; one with a value beyond float32
+    stays float64, every value as the file writes it. Float lists (``texcoord``) are still parsed as
+    declared: one overflowing there becomes inf, quietly, and the UVs are dropped as non-finite.
+    """
+    with open(path, "rb") as fh:
+        data = PlyData._parse_header(fh)
+        widened = []
+        if data.text:
+            for e in data.elements:
+                for p in e.properties:
+                    if not isinstance(p, PlyListProperty) and p.val_dtype == "f4":
+                        p.val_dtype = "f8"
+                        widened.append((e, p.name))
+        stream = io.TextIOWrapper(fh, "ascii") if data.text else _NoOverread(fh)
+        with np.errstate(over="ignore"):
+            for e in data:
+                e._read(stream, data.text, data.byte_order, "c", known_list_len=known.get(e.name, {}))
+        if data.text:
+            stream.detach()
+    for e, name in widened:
+        col = e.data[name]
+        if np.all(~np.isfinite(col) | (np.abs(col) <= np.finfo(np.float32).max)):
+            e.data = _with_type(e.data, name, "f4")
+    return data
+
+
+class _NoOverread:
+    """A binary file whose ``read(n)`` returns nothing (the end of the file) when fewer than n bytes are left.
+
+    plyfile's row-by-row binary reader reads a list's values with ``read(count * size)`` for the count the
+    row gives: a ``uint32`` count of 4e9 allocated 16 GB before plyfile found the file short (a MemoryError
+    it then reported as the end of the file). Here the read is refused before any allocation, and plyfile
+    reports the row as truncated, which it is. Everything else (``fileno`` for the memory map, ``seek``,
+    ``tell``) is the file's.
+    """
+
+    def __init__(self, fh):
+        self._fh, self._size = fh, os.fstat(fh.fileno()).st_size
+
+    def read(self, n=-1):
+        if n is not None and n > self._size - self._fh.tell():
+            return b""
+        return self._fh.read(n)
+
+    def __getattr__(self, name):
+        return getattr(self._fh, name)
+
+
+def _with_type(record, name, dtype):
+    """``record`` (structured) with field ``name`` cast to ``dtype`` (its values fit)."""
+    types = [(n, dtype if n == name else record.dtype[n]) for n in record.dtype.names]
+    return record.astype(types)
 
 
 def _ascii_index_error(path, exc):

@@ -1,11 +1,14 @@
 """Point sets: XYZ text and NumPy .npy arrays."""
 
+import contextlib
 import re
+import tokenize
+import warnings
 
 import numpy as np
 
 from ..errors import MeshIOError
-from ._common import Corrupt, Mesh, check_file, drop_notes, float_format, one_line, positions
+from ._common import Corrupt, Mesh, as_float64, check_file, drop_notes, float_format, one_line, positions
 from .atomic import atomic_write
 
 
@@ -45,8 +48,10 @@ def npy_header(path):
         try:
             version = np.lib.format.read_magic(fh)
             read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-            shape, _fortran, dtype = read(fh, max_header_size=1 << 16)
-        except (ValueError, SyntaxError, TypeError, OverflowError) as exc:
+            with _header_parser_quiet():
+                shape, _fortran, dtype = read(fh, max_header_size=1 << 16)
+        except (ValueError, SyntaxError, TypeError, OverflowError, tokenize.TokenError) as exc:
+            # numpy parses the header dict with Python's tokenizer (an unclosed bracket: TokenError)
             raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
         offset = fh.tell()
     if dtype.hasobject:
@@ -58,11 +63,25 @@ def npy_header(path):
     return shape, dtype, offset
 
 
+@contextlib.contextmanager
+def _header_parser_quiet():
+    """numpy parses a ``.npy`` header dict with ``ast.literal_eval``, and retries a failure as a Python 2 file:
+    a header with ``'\\@'`` in it warns "invalid escape sequence" (SyntaxWarning or DeprecationWarning), the
+    retry "created on Python 2" (UserWarning). Neither is a defect of what is read: the dict numpy then returns
+    is checked (:func:`npy_header`), so these warnings are kept off stderr."""
+    with warnings.catch_warnings():
+        for category in (SyntaxWarning, DeprecationWarning):
+            warnings.filterwarnings("ignore", "invalid escape sequence", category)
+        warnings.filterwarnings("ignore", ".*created on Python 2", UserWarning)
+        yield
+
+
 def read_npy_array(path):
     """A ``.npy`` array of real numbers as float64, its header checked first (:func:`npy_header`)."""
     npy_header(path)
     try:
-        arr = np.load(path, allow_pickle=False)
+        with _header_parser_quiet():  # np.load parses the header again
+            arr = np.load(path, allow_pickle=False)
     except ValueError as exc:
         if "pickle" in str(exc):
             raise MeshIOError(f"{path}: holds Python objects, which are never loaded; expected an array of "
@@ -72,7 +91,7 @@ def read_npy_array(path):
         raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
     if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "fiu":
         raise MeshIOError(f"{path}: expected an array of real numbers, got {getattr(arr, 'dtype', type(arr))}")
-    return arr.astype(np.float64)
+    return as_float64(arr)
 
 
 def read_npy(path, data, merge):
