@@ -23,11 +23,13 @@ bench: install
 bench-scale: install
 	$(BIN)/python bench/bench_scale.py
 
-# fuzz every reader and the bind-file loader for FUZZ_SECONDS each (FUZZ_TARGETS=ply,obj to choose;
-# see fuzz/__init__.py); shrunk crashers go to findings/, exit 1 if any defect
+# the property tests with the long Hypothesis profile (random, 20x the examples), then every reader
+# and the bind-file loader fuzzed for FUZZ_SECONDS each (FUZZ_TARGETS=ply,obj to choose; see
+# fuzz/__init__.py); shrunk crashers go to findings/, exit 1 if any defect
 FUZZ_SECONDS ?= 600
 FUZZ_TARGETS ?=
 fuzz: install
+	HYPOTHESIS_PROFILE=long $(BIN)/python -m pytest -p no:cacheprovider -q tests/test_properties.py
 	$(BIN)/python -m fuzz --seconds $(FUZZ_SECONDS) --targets '$(FUZZ_TARGETS)' --findings findings
 
 demo: install
