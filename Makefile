@@ -13,8 +13,9 @@ $(BIN)/gcdeform: pyproject.toml
 
 install: $(BIN)/gcdeform
 
+# one worker per core; a test module's tests stay together (its fixtures are built once)
 test: install
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadscope
 
 bench: install
 	$(BIN)/python bench/bench.py
