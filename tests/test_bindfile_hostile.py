@@ -335,3 +335,31 @@ def test_zarr_store_members_and_checksums(good, tmp_path):
     plain[...] = arr[...]
     with pytest.raises(BindFileError, match=r"bad\.zarr: mesh_uv has no crc32c checksum"):
         bindfile.load(bad)
+
+
+def test_zarr_store_with_broken_member_folders(good, tmp_path, caplog):
+    """A member folder without zarr.json, and two members whose zarr.json is empty: one BindFileError
+    naming the store and the member, with no ZarrUserWarning and no asyncio 'Task exception was never
+    retrieved' record (``group.arrays()`` opened every member at once as tasks; bind_zarr-00 and -19)."""
+    import gc
+    import logging
+    import shutil
+    import warnings
+
+    d, _, _ = good
+    store = write_bind(tmp_path / "b.zarr", d)
+    for broken, message in ((("cage_faces",), r"bad\.zarr: cage_faces has no zarr\.json"),
+                            (("mesh_uv", "phi"), r"bad\.zarr: mesh_uv is not a readable array")):
+        bad = tmp_path / "bad.zarr"
+        shutil.rmtree(bad, ignore_errors=True)
+        shutil.copytree(store, bad)
+        for name in broken:
+            meta = bad / name / "zarr.json"
+            meta.unlink() if len(broken) == 1 else meta.write_bytes(b"")
+        caplog.clear()
+        with warnings.catch_warnings(), caplog.at_level(logging.DEBUG):
+            warnings.simplefilter("error")
+            with pytest.raises(BindFileError, match=message):
+                bindfile.load(bad)
+            gc.collect()  # an unretrieved task exception is logged as the task is collected
+        assert not [r for r in caplog.records if r.levelno >= logging.WARNING], caplog.text

@@ -564,6 +564,29 @@ def _open_array(path, name, arr, keys, lazy):
     return rows if lazy else rows.read(0, len(rows))
 
 
+def _member_names(keys):
+    """The root group's children: the first part of every key below the root (``"phi"`` of ``"phi/c/0/0"``)."""
+    return sorted({k.split("/", 1)[0] for k in keys if "/" in k})
+
+
+def _member(path, group, name, keys):
+    """The array ``name`` of ``group``, opened alone.
+
+    Not ``group.arrays()``: it opens every child at once as asyncio tasks, so
+    that a child that is not a Zarr node is only a ``ZarrUserWarning``, and of
+    two broken ones the second's exception is left unretrieved (asyncio logs
+    it, with its traceback, as the task is collected).
+    """
+    import zarr
+
+    if f"{name}/zarr.json" not in keys:
+        raise BindFileError(f"{path}: {name} has no zarr.json (not a Zarr array)")
+    node = group[name]
+    if not isinstance(node, zarr.Array):
+        raise BindFileError(f"{path}: {name} is a group, not an array")
+    return node
+
+
 def open_zarr(path, lazy=("phi", "psi")):
     """Open the store at ``path``: a dict of its arrays and root attributes.
 
@@ -585,15 +608,15 @@ def open_zarr(path, lazy=("phi", "psi")):
         if "zarr.json" not in keys:
             raise BindFileError(f"{path}: not a Zarr v3 store (no zarr.json)")
         group = zarr.open_group(place.url, mode="r", zarr_format=3)
-        members = dict(group.arrays())
         attrs = dict(group.attrs)
     except BindFileError:
         raise
     except _READ_ERRORS as e:  # not a group, bad metadata (Zarr's errors are ValueErrors), OSErrors
         raise BindFileError(f"{path}: not a readable Zarr v3 group ({_first_line(e)})") from None
     out = {}
-    for name, arr in sorted(members.items()):
+    for name in _member_names(keys):
         try:
+            arr = _member(path, group, name, keys)
             out[name] = _open_array(path, name, arr, keys, name in lazy)
         except BindFileError:
             raise
