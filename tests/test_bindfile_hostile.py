@@ -363,3 +363,19 @@ def test_zarr_store_with_broken_member_folders(good, tmp_path, caplog):
                 bindfile.load(bad)
             gc.collect()  # an unretrieved task exception is logged as the task is collected
         assert not [r for r in caplog.records if r.levelno >= logging.WARNING], caplog.text
+
+
+def test_a_member_marked_encrypted_is_a_bind_file_error(good, tmp_path):
+    """Bit 0 of a member's flags in the zip directory (encrypted): zipfile's RuntimeError ('password
+    required') was an internal error (bind_npz-11)."""
+    _, path, _ = good
+    raw = bytearray(path.read_bytes())
+    at = raw.find(b"PK\x01\x02")
+    while at >= 0:  # every directory entry (flags at +8): the lazy members and the ones read whole
+        raw[at + 8] |= 1
+        at = raw.find(b"PK\x01\x02", at + 1)
+    bad = tmp_path / "enc.npz"
+    bad.write_bytes(bytes(raw))
+    for lazy in (False, True):
+        with pytest.raises(BindFileError, match=r"enc\.npz: member \S+\.npy: .*encrypted"):
+            bindfile.load(bad, lazy=lazy)

@@ -650,6 +650,8 @@ def open_npz(path, lazy=("phi", "psi"), *, checksum=True):
             for info in zf.infolist():
                 member = info.filename
                 name = member.removesuffix(".npy")
+                if info.flag_bits & 0x1:  # zipfile would raise RuntimeError("... password required")
+                    raise NotImplementedError("the zip marks it encrypted, which a bind file never is")
                 if name in lazy and info.compress_type == zipfile.ZIP_STORED:
                     rows.append((name, info))
                 else:
