@@ -113,7 +113,7 @@ def main(folders):
             if dst.is_file() and not memory:
                 cut(info["target"], dst, label, d.signature, env)
             doc["cases"] = [c for c in doc["cases"] if c["file"] != name]
-            text = d.detail.strip().splitlines()[0].replace(str(dst), name)[:160]
+            text = (d.detail.strip().splitlines() or [""])[0].replace(str(dst), name)[:160]  # a timeout has none
             doc["cases"].append({"file": name, "target": info["target"], "entry": label,
                                  "defect": f"{d.signature}: {text}"}
                                 | ({"memory": memory} if memory else {}))

@@ -427,17 +427,24 @@ class ZarrStoreWriter:
 
 
 def _chunk_keys(arr):
-    """The keys of all chunks of ``arr``, relative to the array (``"c/3/0"``), in row order."""
+    """The keys of all chunks of ``arr``, relative to the array (``"c/3/0"``), in row order.
+
+    A generator: a damaged shape can claim billions of chunks, and the first
+    missing one ends the search (:func:`_missing_chunk`) after at most as many
+    keys as the store has files.
+    """
     grid = [math.ceil(s / c) for s, c in zip(arr.shape, arr.metadata.chunk_grid.chunk_shape, strict=True)]
     if not grid:
-        return [arr.metadata.encode_chunk_key(())]
+        yield arr.metadata.encode_chunk_key(())
+        return
     if 0 in grid:
-        return []
+        return
     # One chunk across every axis but the first (as this module writes them): chunk i is rows.
     rest = [0] * (len(grid) - 1)
     if any(g != 1 for g in grid[1:]):
-        return [arr.metadata.encode_chunk_key(tuple(ix)) for ix in np.ndindex(*grid)]
-    return [arr.metadata.encode_chunk_key((i, *rest)) for i in range(grid[0])]
+        yield from (arr.metadata.encode_chunk_key(tuple(ix)) for ix in np.ndindex(*grid))
+    else:
+        yield from (arr.metadata.encode_chunk_key((i, *rest)) for i in range(grid[0]))
 
 
 def _missing_chunk(name, arr, keys):
