@@ -379,3 +379,23 @@ def test_a_member_marked_encrypted_is_a_bind_file_error(good, tmp_path):
     for lazy in (False, True):
         with pytest.raises(BindFileError, match=r"enc\.npz: member \S+\.npy: .*encrypted"):
             bindfile.load(bad, lazy=lazy)
+
+
+@pytest.mark.parametrize("member, change, message", [
+    ("phi", {"chunk_shape": [0, 8]}, r"phi has chunk shape \(0, 8\), with a zero"),  # was ZeroDivisionError
+    ("mesh_vertices", {"shape": [6, 2**62]}, r"mesh_vertices chunk c/0/1 is missing"),  # was MemoryError
+])
+def test_zarr_array_geometry_is_checked_before_its_chunks_are_listed(good, tmp_path, member, change, message):
+    """A damaged shape or chunk shape in an array's zarr.json: the store's chunk keys are listed lazily
+    (np.ndindex built a range per axis first: 2**59 chunks), and a zero chunk side is refused."""
+    d, _, _ = good
+    store = write_bind(tmp_path / "g.zarr", d)
+    meta = store / member / "zarr.json"
+    doc = json.loads(meta.read_text())
+    if "chunk_shape" in change:
+        doc["chunk_grid"]["configuration"]["chunk_shape"] = change["chunk_shape"]
+    else:
+        doc.update(change)
+    meta.write_text(json.dumps(doc))
+    with pytest.raises(BindFileError, match=r"g\.zarr: " + message):
+        bindfile.load(store)

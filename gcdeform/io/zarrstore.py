@@ -426,6 +426,21 @@ class ZarrStoreWriter:
 # ------------------------------------------------------------------ reading
 
 
+def _grid_indices(grid):
+    """Every index of a grid of shape ``grid``, in C order, lazily (``np.ndindex`` builds every axis's
+    range first: a MemoryError for an axis of 2**59 chunks)."""
+    ix = [0] * len(grid)
+    while True:
+        yield tuple(ix)
+        axis = len(grid) - 1
+        while axis >= 0 and ix[axis] == grid[axis] - 1:
+            ix[axis] = 0
+            axis -= 1
+        if axis < 0:
+            return
+        ix[axis] += 1
+
+
 def _chunk_keys(arr):
     """The keys of all chunks of ``arr``, relative to the array (``"c/3/0"``), in row order.
 
@@ -433,7 +448,7 @@ def _chunk_keys(arr):
     missing one ends the search (:func:`_missing_chunk`) after at most as many
     keys as the store has files.
     """
-    grid = [math.ceil(s / c) for s, c in zip(arr.shape, arr.metadata.chunk_grid.chunk_shape, strict=True)]
+    grid = [-(-s // c) for s, c in zip(arr.shape, arr.metadata.chunk_grid.chunk_shape, strict=True)]  # ceil
     if not grid:
         yield arr.metadata.encode_chunk_key(())
         return
@@ -442,15 +457,18 @@ def _chunk_keys(arr):
     # One chunk across every axis but the first (as this module writes them): chunk i is rows.
     rest = [0] * (len(grid) - 1)
     if any(g != 1 for g in grid[1:]):
-        yield from (arr.metadata.encode_chunk_key(tuple(ix)) for ix in np.ndindex(*grid))
+        yield from (arr.metadata.encode_chunk_key(ix) for ix in _grid_indices(grid))
     else:
         yield from (arr.metadata.encode_chunk_key((i, *rest)) for i in range(grid[0]))
 
 
 def _missing_chunk(name, arr, keys):
+    """The first chunk of ``arr`` not in ``keys``, named (by its rows if a chunk spans the other axes)."""
+    chunks = arr.metadata.chunk_grid.chunk_shape
+    by_rows = len(arr.shape) > 0 and all(s <= c for s, c in zip(arr.shape[1:], chunks[1:]))
     for i, key in enumerate(_chunk_keys(arr)):
         if f"{name}/{key}" not in keys:
-            return _chunk_name(name, i, _chunk_rows_of(arr), arr.shape[0]) if arr.shape else f"{name} chunk"
+            return _chunk_name(name, i, _chunk_rows_of(arr), arr.shape[0]) if by_rows else f"{name} chunk {key}"
     return None
 
 
@@ -562,6 +580,9 @@ def _open_array(path, name, arr, keys, lazy):
     if not any(isinstance(c, Crc32cCodec) for c in arr.metadata.codecs):
         raise BindFileError(f"{path}: {name} has no crc32c checksum on its chunks (every array of a bind store "
                             "must have one)")
+    chunks = tuple(arr.metadata.chunk_grid.chunk_shape)
+    if 0 in chunks:
+        raise BindFileError(f"{path}: {name} has chunk shape {chunks}, with a zero")
     missing = _missing_chunk(name, arr, keys)
     if missing:
         raise BindFileError(f"{path}: {missing} is missing")
