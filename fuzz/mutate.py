@@ -289,6 +289,8 @@ def npz_member(draw, data, seeds):
             members = {k: z[k] for k in z.files}
     except Exception:  # not a loadable npz any more: nothing to edit
         return data
+    if not all(isinstance(v, np.ndarray) for v in members.values()):  # np.load gives a member not named
+        return data                                                    # *.npy as its raw bytes
     name = draw(st.sampled_from(sorted(members)))
     if draw(st.integers(0, 9)) == 0:
         del members[name]

@@ -133,3 +133,24 @@ def test_the_check_accepts_a_clean_refusal_and_a_success(tmp_path):
     assert check.call(refuse, str(path), names=path.name, out=str(out)) == []
     assert check.call(lambda: (out / "posed.ply").write_bytes(b"ply"), str(path), out=str(out),
                       outputs=("posed.ply",)) == []
+
+
+def test_npz_member_mutation_leaves_an_archive_with_raw_members_alone():
+    """A member not named ``*.npy`` comes out of ``np.load`` as bytes: the member edit skips the archive
+    (it raised AttributeError and stopped the bind_npz target, seed 1)."""
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        with zf.open("phi.npy", "w") as f:
+            np.save(f, np.zeros((2, 3)))
+        zf.writestr("notes", b"raw bytes")
+    raw = buf.getvalue()
+
+    @settings(max_examples=30, derandomize=True, database=None, deadline=None)
+    @given(st.data())
+    def run(data):
+        assert bytes(mutate.npz_member(data.draw, bytearray(raw), [raw])) == raw
+
+    run()
