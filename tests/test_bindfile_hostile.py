@@ -335,3 +335,67 @@ def test_zarr_store_members_and_checksums(good, tmp_path):
     plain[...] = arr[...]
     with pytest.raises(BindFileError, match=r"bad\.zarr: mesh_uv has no crc32c checksum"):
         bindfile.load(bad)
+
+
+def test_zarr_store_with_broken_member_folders(good, tmp_path, caplog):
+    """A member folder without zarr.json, and two members whose zarr.json is empty: one BindFileError
+    naming the store and the member, with no ZarrUserWarning and no asyncio 'Task exception was never
+    retrieved' record (``group.arrays()`` opened every member at once as tasks; bind_zarr-00 and -19)."""
+    import gc
+    import logging
+    import shutil
+    import warnings
+
+    d, _, _ = good
+    store = write_bind(tmp_path / "b.zarr", d)
+    for broken, message in ((("cage_faces",), r"bad\.zarr: cage_faces has no zarr\.json"),
+                            (("mesh_uv", "phi"), r"bad\.zarr: mesh_uv is not a readable array")):
+        bad = tmp_path / "bad.zarr"
+        shutil.rmtree(bad, ignore_errors=True)
+        shutil.copytree(store, bad)
+        for name in broken:
+            meta = bad / name / "zarr.json"
+            meta.unlink() if len(broken) == 1 else meta.write_bytes(b"")
+        caplog.clear()
+        with warnings.catch_warnings(), caplog.at_level(logging.DEBUG):
+            warnings.simplefilter("error")
+            with pytest.raises(BindFileError, match=message):
+                bindfile.load(bad)
+            gc.collect()  # an unretrieved task exception is logged as the task is collected
+        assert not [r for r in caplog.records if r.levelno >= logging.WARNING], caplog.text
+
+
+def test_a_member_marked_encrypted_is_a_bind_file_error(good, tmp_path):
+    """Bit 0 of a member's flags in the zip directory (encrypted): zipfile's RuntimeError ('password
+    required') was an internal error (bind_npz-11)."""
+    _, path, _ = good
+    raw = bytearray(path.read_bytes())
+    at = raw.find(b"PK\x01\x02")
+    while at >= 0:  # every directory entry (flags at +8): the lazy members and the ones read whole
+        raw[at + 8] |= 1
+        at = raw.find(b"PK\x01\x02", at + 1)
+    bad = tmp_path / "enc.npz"
+    bad.write_bytes(bytes(raw))
+    for lazy in (False, True):
+        with pytest.raises(BindFileError, match=r"enc\.npz: member \S+\.npy: .*encrypted"):
+            bindfile.load(bad, lazy=lazy)
+
+
+@pytest.mark.parametrize("member, change, message", [
+    ("phi", {"chunk_shape": [0, 8]}, r"phi has chunk shape \(0, 8\), with a zero"),  # was ZeroDivisionError
+    ("mesh_vertices", {"shape": [6, 2**62]}, r"mesh_vertices chunk c/0/1 is missing"),  # was MemoryError
+])
+def test_zarr_array_geometry_is_checked_before_its_chunks_are_listed(good, tmp_path, member, change, message):
+    """A damaged shape or chunk shape in an array's zarr.json: the store's chunk keys are listed lazily
+    (np.ndindex built a range per axis first: 2**59 chunks), and a zero chunk side is refused."""
+    d, _, _ = good
+    store = write_bind(tmp_path / "g.zarr", d)
+    meta = store / member / "zarr.json"
+    doc = json.loads(meta.read_text())
+    if "chunk_shape" in change:
+        doc["chunk_grid"]["configuration"]["chunk_shape"] = change["chunk_shape"]
+    else:
+        doc.update(change)
+    meta.write_text(json.dumps(doc))
+    with pytest.raises(BindFileError, match=r"g\.zarr: " + message):
+        bindfile.load(store)

@@ -426,24 +426,49 @@ class ZarrStoreWriter:
 # ------------------------------------------------------------------ reading
 
 
+def _grid_indices(grid):
+    """Every index of a grid of shape ``grid``, in C order, lazily (``np.ndindex`` builds every axis's
+    range first: a MemoryError for an axis of 2**59 chunks)."""
+    ix = [0] * len(grid)
+    while True:
+        yield tuple(ix)
+        axis = len(grid) - 1
+        while axis >= 0 and ix[axis] == grid[axis] - 1:
+            ix[axis] = 0
+            axis -= 1
+        if axis < 0:
+            return
+        ix[axis] += 1
+
+
 def _chunk_keys(arr):
-    """The keys of all chunks of ``arr``, relative to the array (``"c/3/0"``), in row order."""
-    grid = [math.ceil(s / c) for s, c in zip(arr.shape, arr.metadata.chunk_grid.chunk_shape, strict=True)]
+    """The keys of all chunks of ``arr``, relative to the array (``"c/3/0"``), in row order.
+
+    A generator: a damaged shape can claim billions of chunks, and the first
+    missing one ends the search (:func:`_missing_chunk`) after at most as many
+    keys as the store has files.
+    """
+    grid = [-(-s // c) for s, c in zip(arr.shape, arr.metadata.chunk_grid.chunk_shape, strict=True)]  # ceil
     if not grid:
-        return [arr.metadata.encode_chunk_key(())]
+        yield arr.metadata.encode_chunk_key(())
+        return
     if 0 in grid:
-        return []
+        return
     # One chunk across every axis but the first (as this module writes them): chunk i is rows.
     rest = [0] * (len(grid) - 1)
     if any(g != 1 for g in grid[1:]):
-        return [arr.metadata.encode_chunk_key(tuple(ix)) for ix in np.ndindex(*grid)]
-    return [arr.metadata.encode_chunk_key((i, *rest)) for i in range(grid[0])]
+        yield from (arr.metadata.encode_chunk_key(ix) for ix in _grid_indices(grid))
+    else:
+        yield from (arr.metadata.encode_chunk_key((i, *rest)) for i in range(grid[0]))
 
 
 def _missing_chunk(name, arr, keys):
+    """The first chunk of ``arr`` not in ``keys``, named (by its rows if a chunk spans the other axes)."""
+    chunks = arr.metadata.chunk_grid.chunk_shape
+    by_rows = len(arr.shape) > 0 and all(s <= c for s, c in zip(arr.shape[1:], chunks[1:]))
     for i, key in enumerate(_chunk_keys(arr)):
         if f"{name}/{key}" not in keys:
-            return _chunk_name(name, i, _chunk_rows_of(arr), arr.shape[0]) if arr.shape else f"{name} chunk"
+            return _chunk_name(name, i, _chunk_rows_of(arr), arr.shape[0]) if by_rows else f"{name} chunk {key}"
     return None
 
 
@@ -555,6 +580,9 @@ def _open_array(path, name, arr, keys, lazy):
     if not any(isinstance(c, Crc32cCodec) for c in arr.metadata.codecs):
         raise BindFileError(f"{path}: {name} has no crc32c checksum on its chunks (every array of a bind store "
                             "must have one)")
+    chunks = tuple(arr.metadata.chunk_grid.chunk_shape)
+    if 0 in chunks:
+        raise BindFileError(f"{path}: {name} has chunk shape {chunks}, with a zero")
     missing = _missing_chunk(name, arr, keys)
     if missing:
         raise BindFileError(f"{path}: {missing} is missing")
@@ -562,6 +590,29 @@ def _open_array(path, name, arr, keys, lazy):
         raise BindFileError(f"{path}: {name} is a 0-d array (0-d values are attributes)")
     rows = ZarrRows(str(path), name, arr)
     return rows if lazy else rows.read(0, len(rows))
+
+
+def _member_names(keys):
+    """The root group's children: the first part of every key below the root (``"phi"`` of ``"phi/c/0/0"``)."""
+    return sorted({k.split("/", 1)[0] for k in keys if "/" in k})
+
+
+def _member(path, group, name, keys):
+    """The array ``name`` of ``group``, opened alone.
+
+    Not ``group.arrays()``: it opens every child at once as asyncio tasks, so
+    that a child that is not a Zarr node is only a ``ZarrUserWarning``, and of
+    two broken ones the second's exception is left unretrieved (asyncio logs
+    it, with its traceback, as the task is collected).
+    """
+    import zarr
+
+    if f"{name}/zarr.json" not in keys:
+        raise BindFileError(f"{path}: {name} has no zarr.json (not a Zarr array)")
+    node = group[name]
+    if not isinstance(node, zarr.Array):
+        raise BindFileError(f"{path}: {name} is a group, not an array")
+    return node
 
 
 def open_zarr(path, lazy=("phi", "psi")):
@@ -585,15 +636,15 @@ def open_zarr(path, lazy=("phi", "psi")):
         if "zarr.json" not in keys:
             raise BindFileError(f"{path}: not a Zarr v3 store (no zarr.json)")
         group = zarr.open_group(place.url, mode="r", zarr_format=3)
-        members = dict(group.arrays())
         attrs = dict(group.attrs)
     except BindFileError:
         raise
     except _READ_ERRORS as e:  # not a group, bad metadata (Zarr's errors are ValueErrors), OSErrors
         raise BindFileError(f"{path}: not a readable Zarr v3 group ({_first_line(e)})") from None
     out = {}
-    for name, arr in sorted(members.items()):
+    for name in _member_names(keys):
         try:
+            arr = _member(path, group, name, keys)
             out[name] = _open_array(path, name, arr, keys, name in lazy)
         except BindFileError:
             raise
