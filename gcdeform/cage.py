@@ -38,28 +38,35 @@ def unit_frame(vertices):
     lo, hi = v.min(axis=0), v.max(axis=0)
     center = 0.5 * lo + 0.5 * hi  # no overflow, unlike (lo + hi) / 2
     half = 0.5 * hi - 0.5 * lo
-    half_diag = float(vector_norm(half))
-    if not (np.isfinite(half_diag) and half_diag > 0.0):
+    big = float(np.max(half)) if half.size else 0.0
+    if not (np.isfinite(big) and big > 0.0):
         return center, 1.0
+    # log2 of the half diagonal, from half / big so that its norm cannot overflow (half extents near 1e308)
+    log_half_diag = np.log2(big) + np.log2(vector_norm(half / big))
     # 2^e nearest the diagonal 2 * half_diag; e clamped to the normal range of float64
-    e = int(np.clip(np.floor(np.log2(half_diag) + 1.5), -1022, 1023))
+    e = int(np.clip(np.floor(log_half_diag + 1.5), -1022, 1023))
     return center, float(np.ldexp(1.0, e))
+
+
+#: How many cage sizes away a point may lie (cubes of it stay finite in float64).
+FAR = 1e100
 
 
 def to_unit(points, center, scale):
     """``(points - center) / scale``, a new C-contiguous float64 array (one O(N) pass).
 
     Raises :class:`OptionError` if a point lies too far from the cage for its
-    unit-frame coordinates to be representable.
+    unit-frame coordinates to be representable: beyond :data:`FAR` cage sizes,
+    where the kernels' squares and cubes of them would overflow.
     """
     p = np.asarray(points, dtype=np.float64)
     out = np.empty(p.shape)
     with np.errstate(over="ignore", invalid="ignore"):
         np.subtract(p, center, out=out)
         out /= scale
-    if not np.all(np.isfinite(out)):
+    if not np.all(np.abs(out) <= FAR):  # NaN fails too
         raise OptionError("points contain NaN or inf, or lie too far from the cage to be represented "
-                          "relative to its size")
+                          f"relative to its size (more than {FAR:.0e} cage sizes away)")
     return out
 
 

@@ -487,3 +487,17 @@ def test_binary_ply_list_count_larger_than_the_file(tmp_path):
     chain, message = out.strip().split(" | ", 1)
     assert chain.startswith("MeshIOError") and "MemoryError" not in chain, chain
     assert "c.ply: corrupt PLY file: element 'face' row 1 property 'vertex_indices': truncated" in message
+
+
+def test_points_too_far_from_the_cage_are_one_error(tmp_path):
+    """Points 1e308 away from a unit cage are finite, but the kernel's squares of them are not: the winding
+    number came out NaN and bind died with an internal error (int(nan)); now one line and exit 1."""
+    cage = tmp_path / "cage.obj"
+    cage.write_text("".join("v %g %g %g\n" % tuple(p) for p in CUBE)
+                    + "".join("f " + " ".join(str(i + 1) for i in q) + "\n" for q in QUADS))
+    np.save(tmp_path / "far.npy", np.array([[1e308, 0.0, 0.0], [0.1, 0.2, 0.3]]))
+    rc, lines = gcdeform("bind", "far.npy", "cage.obj", "-o", "b.npz", cwd=tmp_path)
+    assert rc == 1
+    one_error(lines, "too far from the cage", "cage sizes away")
+    assert not (tmp_path / "b.npz").exists()
+

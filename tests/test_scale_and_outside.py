@@ -236,7 +236,10 @@ def test_unit_frame():
     # the whole float64 range: no overflow of the centre, the half extents or the diagonal
     big = np.array([[-1.7e308, -1e308, 0.0], [1.7e308, 1e308, 1.0]])
     center, scale = unit_frame(big)
-    assert np.all(np.isfinite(center)) and np.isfinite(scale)
+    assert np.all(np.isfinite(center)) and scale == 2.0 ** 1023  # the diagonal's power of two, clamped
+    for k in (4, 20, 600):  # the same box 2^k smaller: its diagonal in [0.7, 1.42] scales, as for any cage
+        diag = 2 * np.hypot(1.7e308 / 2.0 ** k, 1e308 / 2.0 ** k)
+        assert 0.7 <= diag / unit_frame(big / 2.0 ** k)[1] <= 1.42
     assert np.all(np.isfinite(normalize(big)[2]))
     assert unit_frame(np.zeros((4, 3)))[1] == 1.0  # zero size: left alone (validation reports it)
 
