@@ -15,6 +15,8 @@ import shutil
 import sys
 import tempfile
 
+from gcdeform.io.atomic import atomic_write
+
 from . import check, seeds
 from .targets import TARGETS, Env
 
@@ -118,7 +120,8 @@ def main(folders):
                                  "defect": f"{d.signature}: {text}"}
                                 | ({"memory": memory} if memory else {}))
             print(f"{dst}: {label}: {d.signature}")
-    manifest.write_text(json.dumps(doc, indent=1) + "\n")
+    with atomic_write(manifest, "w") as fh:  # an interrupt keeps the old manifest whole
+        fh.write(json.dumps(doc, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -17,25 +17,18 @@ from ._common import EXIT_USAGE
 class _Group(click.Group):
     """click's group, but a usage error is one line too: ``gcdeform: error: ...`` and exit 2."""
 
-    @staticmethod
-    def _interrupted():
-        code, line = _signals.exit_code(), _signals.message()
-        _signals.finish()
-        click.echo(line, err=True)
-        sys.exit(code)
-
     # A signal while click parses: exit here, before click's own handler adds an empty line to stderr.
     def make_context(self, *args, **kwargs):
         try:
             return super().make_context(*args, **kwargs)
         except KeyboardInterrupt:
-            self._interrupted()
+            _signals.exit_interrupted()
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except KeyboardInterrupt:
-            self._interrupted()
+            _signals.exit_interrupted()
 
     def main(self, args=None, prog_name=None, **extra):
         extra.pop("standalone_mode", None)
@@ -53,7 +46,7 @@ class _Group(click.Group):
             e.show()
             sys.exit(e.exit_code)
         except (click.exceptions.Abort, KeyboardInterrupt):  # click turns a KeyboardInterrupt into Abort
-            self._interrupted()
+            _signals.exit_interrupted()
         sys.exit(code if isinstance(code, int) else 0)
 
 

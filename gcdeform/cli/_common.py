@@ -23,7 +23,6 @@ EXIT_BAD_INPUT = 1
 EXIT_USAGE = 2
 EXIT_GATE = 3
 EXIT_INTERNAL = 70  # EX_SOFTWARE (sysexits.h)
-EXIT_INTERRUPTED = _signals.EXIT_SIGINT  # 130; SIGTERM: _signals.EXIT_SIGTERM, 143
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
 
@@ -85,10 +84,7 @@ def command(fn):
             _signals.finish()
             return code
         except KeyboardInterrupt:  # SIGINT or SIGTERM (see _signals): every temporary is gone by now
-            code, line = _signals.exit_code(), _signals.message()
-            _signals.finish()
-            click.echo(line, err=True)
-            sys.exit(code)
+            _signals.exit_interrupted()
         except BrokenPipeError:  # stdout closed early (| head): stop quietly, as Unix tools do
             _signals.finish()
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

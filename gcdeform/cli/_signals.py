@@ -96,6 +96,15 @@ def exit_code():
     return 128 + (_state["received"] or signal.SIGINT)
 
 
+def exit_interrupted():
+    """Print the one line of an interrupted command and exit with its signal's code."""
+    code, line = exit_code(), message()
+    finish()
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+    sys.exit(code)
+
+
 def message():
     """The one line an interrupted command prints."""
     return f"gcdeform: interrupted ({signal.Signals(_state['received'] or signal.SIGINT).name}); no output was written"

@@ -342,7 +342,6 @@ def _load(path, merge, attributes=True):
         elif ext in _OWN_READERS:
             mesh = _OWN[ext](p, read_bytes(p), merge)
         elif ext in (".glb", ".gltf"):  # pygltflib: the scene, written back into it by apply
-            check_file(p)
             mesh = read_gltf(p)
         elif ext in _TRIMESH_READERS:
             check_file(p)

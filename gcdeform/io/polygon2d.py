@@ -5,7 +5,7 @@ import os
 import numpy as np
 
 from ..errors import MeshIOError
-from ._common import check_file, check_finite, ext_of, read_bytes, require_regular_file
+from ._common import check_finite, ext_of, read_bytes, require_regular_file
 from .points import npy_header, read_npy_array
 
 POLYGON_FORMATS = (".txt", ".xy", ".csv")
@@ -70,7 +70,6 @@ def read_polygon_cage(path):
         return _read_obj_polylines(p)
     if ext not in POLYGON_FORMATS:
         raise MeshIOError(f"{p}: unknown 2D cage format (use .txt, .xy, .csv, .npy or .obj with 'l' lines)")
-    check_file(p)
     sep = "," if ext == ".csv" else None
     loops, current = [], []
     for n, raw in enumerate(read_bytes(p).decode("utf-8", "replace").splitlines(), 1):
@@ -111,7 +110,6 @@ def _loops_to_edges(path, loops):
 
 
 def _read_obj_polylines(path):
-    check_file(path)
     verts, edges, lines = [], [], []  # lines: (line number, its indices), to name one out of range
     for n, raw in enumerate(read_bytes(path).decode("utf-8", "replace").splitlines(), 1):
         parts = raw.split("#", 1)[0].split()

@@ -62,7 +62,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..cage import UnitFrame, as_points, to_unit, unit_frame, vector_norm
+from ..cage import UnitFrame, as_points, normalize, vector_norm
 from ..constants import INV4PI, SURFACE_TOL
 from ..errors import CageError
 from .jit import KERNEL, KERNEL_FMA, worker_count
@@ -146,23 +146,12 @@ def corner_normals(vertices, quads):
     return np.stack([np.cross(ba, da), np.cross(ba, cb), np.cross(cd, cb), np.cross(cd, da)], axis=-2)
 
 
-def _unit_scaled(vertices):
-    """Vertices (..., V, 3) in the unit frame of all of them, and that frame's power-of-two scale.
-
-    The bilinear tables are products of up to four lengths (N_k . mean, |x_u|^2 |y_v|^2):
-    raw, they overflow from cages of ~1e77 up and underflow below ~1e-77.
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    center, scale = unit_frame(v)
-    return to_unit(v, center, scale), scale
-
-
 def folded_quads(vertices, quads):
     """Indices (M,) of the quads with a corner normal N_k not on the side of their mean (N_k . mean <= 0).
 
     A sign, the same in any units: computed in the unit frame.
     """
-    n = corner_normals(_unit_scaled(vertices)[0], quads)
+    n = corner_normals(normalize(vertices)[2], quads)
     mean = n.mean(axis=-2, keepdims=True)
     return np.flatnonzero(np.any(np.sum(n * mean, axis=-1) <= 0.0, axis=-1))
 
@@ -191,8 +180,9 @@ def stretch_factors(rest_vertices, deformed, quads, order=16):
     u, w = np.repeat(x, order), np.tile(x, order)
     weight = np.repeat(wt, order) * np.tile(wt, order)
     hats = np.stack([(1 - u) * (1 - w), u * (1 - w), u * w, (1 - u) * w], axis=-1)  # (M,4)
-    rest, rest_scale = _unit_scaled(rest_vertices)
-    dv, scale = _unit_scaled(deformed)
+    # the tables multiply up to four lengths: in the unit frame they cannot overflow or underflow
+    _, rest_scale, rest = normalize(rest_vertices)
+    _, scale, dv = normalize(deformed)
     xu, xv = _tangents(rest, quads, u, w)
     yu, yv = _tangents(dv, quads, u, w)
     n_rest = vector_norm(np.cross(xu, xv))
