@@ -104,6 +104,45 @@ def test_npy_header_is_np_saves(shape, dtype):
     assert buf.getvalue()[:len(h)] == h and len(h) % 64 == 0
 
 
+@pytest.mark.parametrize("version", [(1, 0), (2, 0)])
+@pytest.mark.parametrize("fortran", [False, True])
+@pytest.mark.parametrize("shape,dtype", [((0, 3), "<f8"), ((4, 3), ">f4"), ((2, 3, 5), "<i2"), ((), "<f8")])
+def test_npy_reader_is_np_load(version, fortran, shape, dtype):
+    """gcdeform.io.npy reads what np.save writes (both header versions, C and Fortran order) as np.load does,
+    and stops at the data: the next byte is the file's."""
+    import io
+
+    from gcdeform.io import npy
+
+    a = np.asarray(np.arange(int(np.prod(shape)), dtype=dtype).reshape(shape), order="F" if fortran else "C")
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, a, version=version)
+    buf.write(b"tail")
+    buf.seek(0)
+    got_shape, got_fortran, got_dtype = npy.read_header(buf)
+    assert (got_shape, got_dtype) == (shape, np.dtype(dtype))
+    assert got_fortran == (a.flags.f_contiguous and not a.flags.c_contiguous)
+    assert npy.data_bytes(got_shape, got_dtype) == a.nbytes
+    b = npy.read_data(buf, got_shape, got_fortran, got_dtype)
+    assert b.dtype == a.dtype and np.array_equal(b, a) and buf.read() == b"tail"
+
+
+@pytest.mark.parametrize("head,why", [(b"{'descr': '<f8', 'fortran_order': False, 'shape': (-2, 3), }", "negative"),
+                                      (b"{'descr': '|O', 'fortran_order': False, 'shape': (2,), }", "pickled"),
+                                      (b"{'descr': '<f8', 'fortran_order': False, 'shape': (2, 3", "bad header")])
+def test_npy_reader_refuses(head, why):
+    import io
+
+    from gcdeform.io import npy
+
+    head += b" " * (63 - (10 + len(head)) % 64) + b"\n"
+    buf = io.BytesIO(b"\x93NUMPY\x01\x00" + len(head).to_bytes(2, "little") + head + bytes(64))
+    with pytest.raises(npy.NpyError, match=why):
+        npy.read_header(buf)
+    with pytest.raises(npy.NpyError, match="truncated"):
+        npy.read_data(io.BytesIO(bytes(7)), (2,), False, np.dtype("<f8"))
+
+
 def test_npy_header_version_2_for_huge_headers():
     shape = (3,) * 30_000  # a header past 65535 bytes: np.save falls back to format 2.0
     h = npy_header(shape, "<f8")

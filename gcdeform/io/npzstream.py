@@ -41,7 +41,6 @@ memory on this VM, zlib at ~2.
 """
 
 import io
-import math
 import os
 import struct
 import tokenize
@@ -53,6 +52,7 @@ import google_crc32c
 import numpy as np
 
 from ..errors import BindFileError
+from . import npy
 
 # zip record layouts (APPNOTE.TXT 4.3); "<" = little-endian, no padding
 _LOCAL = struct.Struct("<IHHHHHIIIHH")            # 30 bytes, signature 0x04034b50
@@ -468,16 +468,11 @@ class NpzRows:
         start = info.header_offset + _LOCAL.size + name_len + extra_len
         f = _PreadFile(self._fd, start)
         try:
-            version = np.lib.format.read_magic(f)
-            if version not in ((1, 0), (2, 0)):
-                raise ValueError(f"npy format version {version} is not read by rows")
-            reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-            shape, fortran, dtype = reader(f, max_header_size=2**20)
-        except (ValueError, SyntaxError, tokenize.TokenError) as e:  # numpy parses the header dict as Python
-            raise self._error(f"has a bad .npy header ({str(e).splitlines()[0] if str(e) else type(e).__name__})") \
-                from None
-        if dtype.hasobject:
-            raise self._error("holds pickled objects, which are never loaded")
+            shape, fortran, dtype = npy.read_header(f)
+        except npy.NpyObjectsError:
+            raise self._error("holds pickled objects, which are never loaded") from None
+        except npy.NpyError as e:
+            raise self._error(f"has a bad .npy header ({e})") from None
         if fortran and len(shape) > 1:
             raise self._error("is in Fortran order, so cannot be read by rows")
         if not shape:
@@ -699,23 +694,14 @@ def _read_member(zf, info, size):
     if info.header_offset + info.compress_size > size:
         raise EOFError(f"the zip directory gives it {info.compress_size} bytes, past the file's end")
     with zf.open(info) as f:
-        version = np.lib.format.read_magic(f)
-        if version not in ((1, 0), (2, 0)):
-            raise ValueError(f"npy format version {version} is not read")
-        reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-        shape, fortran, dtype = reader(f, max_header_size=2**16)
-        if dtype.hasobject:
-            raise ValueError("Object arrays cannot be loaded when allow_pickle=False")
-        count = math.prod(shape)
-        header = f.tell()
-        if header + count * dtype.itemsize != info.file_size:
-            raise ValueError(f"its header says {count * dtype.itemsize} data bytes, the zip directory "
-                             f"{info.file_size - header}")
-        data = f.read(count * dtype.itemsize)
-        if len(data) != count * dtype.itemsize or f.read(1):
-            raise EOFError("the member ends early")
-    a = np.frombuffer(data, dtype=dtype, count=count).copy() if count else np.empty(0, dtype)
-    return a.reshape(shape[::-1]).transpose() if fortran else a.reshape(shape)
+        shape, fortran, dtype = npy.read_header(f)
+        need, header = npy.data_bytes(shape, dtype), f.tell()
+        if header + need != info.file_size:
+            raise ValueError(f"its header says {need} data bytes, the zip directory {info.file_size - header}")
+        a = npy.read_data(f, shape, fortran, dtype)
+        if f.read(1):
+            raise ValueError("the member holds bytes after its data")
+    return a
 
 
 def _damage(path, member, e):
@@ -726,7 +712,7 @@ def _damage(path, member, e):
         return BindFileError(f"{path}: is a directory")
     if isinstance(e, PermissionError):
         return BindFileError(f"{path}: permission denied")
-    if isinstance(e, ValueError) and "pickle" in str(e).lower():
+    if isinstance(e, npy.NpyObjectsError):
         return BindFileError(f"{path}: member {member} holds pickled objects, which are never loaded")
     why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
     where = f"member {member}: corrupt or truncated" if member else "corrupt or truncated .npz"

@@ -1,14 +1,12 @@
 """Point sets: XYZ text and NumPy .npy arrays."""
 
-import contextlib
 import re
-import tokenize
-import warnings
 
 import numpy as np
 
 from ..errors import MeshIOError
-from ._common import Corrupt, Mesh, as_float64, check_file, drop_notes, float_format, one_line, positions
+from . import npy
+from ._common import Corrupt, Mesh, as_float64, check_file, drop_notes, float_format, positions
 from .atomic import atomic_write
 
 
@@ -32,65 +30,51 @@ def read_xyz(path, data, merge):
     return Mesh(vertices, np.zeros((0, 3), dtype=np.int64))
 
 
-def npy_header(path):
-    """``(shape, dtype, data_offset)`` from a ``.npy`` file's header, checked against the file's size.
-
-    np.load allocates the array the header describes before it reads the data,
-    so a header claiming ``(10**12, 3)`` in a 100-byte file would ask for
-    terabytes (and a smaller false claim would take the memory and time of a
-    real one) before failing: the claim is checked against the bytes there are.
-    """
+def _open_npy(path):
+    """An open ``.npy`` file at its data, and its ``(shape, fortran, dtype)``, the header's claim checked
+    against the file's size (:mod:`gcdeform.io.npy`: np.load would allocate the claim first)."""
     st = check_file(path)
-    with open(path, "rb") as fh:
-        if fh.read(6) != b"\x93NUMPY":  # np.load would try to unpickle anything else
-            raise MeshIOError(f"{path}: not a valid .npy array file")
-        fh.seek(0)
-        try:
-            version = np.lib.format.read_magic(fh)
-            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-            with _header_parser_quiet():
-                shape, _fortran, dtype = read(fh, max_header_size=1 << 16)
-        except (ValueError, SyntaxError, TypeError, OverflowError, tokenize.TokenError) as exc:
-            # numpy parses the header dict with Python's tokenizer (an unclosed bracket: TokenError)
-            raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
-        offset = fh.tell()
-    if dtype.hasobject:
-        raise MeshIOError(f"{path}: holds Python objects, which are never loaded; expected an array of numbers")
-    need = int(np.prod(shape, dtype=object)) * dtype.itemsize
-    if need > st.st_size - offset:
-        raise MeshIOError(f"{path}: corrupt .npy file: its header claims shape {shape} of {dtype} ({need} bytes), "
-                          f"but the file holds {st.st_size - offset} bytes of data (truncated, or a bad header)")
-    return shape, dtype, offset
+    fh = open(path, "rb")
+    try:
+        shape, fortran, dtype = npy.read_header(fh)
+        need, have = npy.data_bytes(shape, dtype), st.st_size - fh.tell()
+        if need > have:
+            raise npy.NpyError(f"its header claims shape {shape} of {dtype} ({need} "
+                               f"bytes), but the file holds {have} bytes of data (truncated, or a bad header)")
+    except npy.NpyError as exc:
+        fh.close()
+        raise _npy_error(path, exc) from None
+    except BaseException:
+        fh.close()
+        raise
+    return fh, (shape, fortran, dtype)
 
 
-@contextlib.contextmanager
-def _header_parser_quiet():
-    """numpy parses a ``.npy`` header dict with ``ast.literal_eval``, and retries a failure as a Python 2 file:
-    a header with ``'\\@'`` in it warns "invalid escape sequence" (SyntaxWarning or DeprecationWarning), the
-    retry "created on Python 2" (UserWarning). Neither is a defect of what is read: the dict numpy then returns
-    is checked (:func:`npy_header`), so these warnings are kept off stderr."""
-    with warnings.catch_warnings():
-        for category in (SyntaxWarning, DeprecationWarning):
-            warnings.filterwarnings("ignore", "invalid escape sequence", category)
-        warnings.filterwarnings("ignore", ".*created on Python 2", UserWarning)
-        yield
+def _npy_error(path, exc):
+    if isinstance(exc, npy.NpyObjectsError):
+        return MeshIOError(f"{path}: holds Python objects, which are never loaded; expected an array of numbers")
+    return MeshIOError(f"{path}: corrupt .npy file: {exc}")
+
+
+def npy_header(path):
+    """``(shape, dtype)`` from a ``.npy`` file's header, checked against the file's size."""
+    fh, (shape, _fortran, dtype) = _open_npy(path)
+    fh.close()
+    return shape, dtype
 
 
 def read_npy_array(path):
-    """A ``.npy`` array of real numbers as float64, its header checked first (:func:`npy_header`)."""
-    npy_header(path)
-    try:
-        with _header_parser_quiet():  # np.load parses the header again
-            arr = np.load(path, allow_pickle=False)
-    except ValueError as exc:
-        if "pickle" in str(exc):
-            raise MeshIOError(f"{path}: holds Python objects, which are never loaded; expected an array of "
-                              "numbers") from None
-        raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
-    except Exception as exc:
-        raise MeshIOError(f"{path}: corrupt .npy file: {one_line(exc)}") from None
-    if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "fiu":
-        raise MeshIOError(f"{path}: expected an array of real numbers, got {getattr(arr, 'dtype', type(arr))}")
+    """A ``.npy`` array of real numbers as float64; its header read once and checked first."""
+    fh, (shape, fortran, dtype) = _open_npy(path)
+    with fh:
+        if dtype.kind not in "fiu":
+            raise MeshIOError(f"{path}: expected an array of real numbers, got {dtype}")
+        try:
+            arr = npy.read_data(fh, shape, fortran, dtype)
+        except npy.NpyError as exc:
+            raise _npy_error(path, exc) from None
+        except OSError as exc:
+            raise MeshIOError(f"{path}: cannot read ({exc.strerror or exc})") from None
     return as_float64(arr)
 
 
