@@ -269,18 +269,22 @@ def _positions_task(source, s, e, rows, matrix, shift):
     """Deformed positions (e-s, K*d) of rows s..e, chunk by chunk of ``rows``: coordinates read from a
     bind or computed here."""
     from .deformation import apply_rows
-    from .streaming import Locations
+    from .streaming import Locations, check_positions
 
     _kernel_threads()
     where = None if source[0] == "bind" else Locations(e - s)
     out = np.empty((e - s, matrix.shape[1]))
     for a, b in ranges(e - s, rows):
+        explain = None
         if source[0] == "bind":
-            phi, psi = _stored(source[1], source[2]).rows(s + a, s + b)
+            bind = _stored(source[1], source[2])
+            phi, psi = bind.rows(s + a, s + b, finite=False)  # the positions are checked
+            explain = bind.check_finite
         else:
             phi, psi, w = _coordinates(source[1], source[2], s + a, s + b)
             where.add(a, w)
         apply_rows(phi, psi, matrix, shift, out[a:b])
+        check_positions(out[a:b], s + a, phi, psi, explain)
     return s, out, None if where is None else where.arrays
 
 

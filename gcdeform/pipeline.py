@@ -952,7 +952,7 @@ def _stored_chunks(b, rows):
         rows -= rows % checked
     bufs = (np.empty((min(rows, n), nv), dtype=b.phi.dtype), np.empty((min(rows, n), nt), dtype=b.psi.dtype))
     for s, e in ranges(n, rows):
-        phi, psi = b.rows(s, e, out=(bufs[0][:e - s], bufs[1][:e - s]))
+        phi, psi = b.rows(s, e, out=(bufs[0][:e - s], bufs[1][:e - s]), finite=False)  # the positions are checked
         yield s, e, phi, psi
 
 
@@ -972,7 +972,8 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
         chunks = _stored_chunks(source[1], rows)
     else:
         chunks = streaming.bind_chunks(binder, source[1], rows, where, progress=progress)
-    return streaming.positions(chunks, *args, dtype=dtype, split=rest.split)
+    return streaming.positions(chunks, *args, dtype=dtype, split=rest.split,
+                               explain=source[1].check_finite if source[0] == "bind" else None)
 
 
 def _shared_path(path):

@@ -55,13 +55,14 @@ def bind_chunks(binder, points, rows, where=None, progress=None):
     binder.raise_outside(points, np.flatnonzero(where["exterior"]))
 
 
-def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, split=None):
+def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, split=None, explain=None):
     """Deformed positions (K, n, d) of a pose group from coordinates that come in chunks.
 
     ``chunks``: iterable of ``(start, stop, phi, psi)``; ``deformed`` (K,V,d);
     ``split`` that of a cage with polygons (:mod:`gcdeform.polygons`).
     One product per chunk for all K poses
-    (:func:`gcdeform.deformation.apply_rows`), in the coordinates' dtype.
+    (:func:`gcdeform.deformation.apply_rows`), in the coordinates' dtype;
+    each chunk's positions checked finite (:func:`check_positions`, with ``explain``).
     """
     from .deformation import apply_rows, pose_matrix
 
@@ -71,7 +72,34 @@ def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, sp
     out = np.empty((n, k * d))
     for s, e, phi, psi in chunks:
         apply_rows(phi, psi, matrix, shift, out[s:e])
+        check_positions(out[s:e], s, phi, psi, explain)
     return out.reshape(n, k, d).transpose(1, 0, 2)
+
+
+def check_positions(block, start, phi, psi, explain=None):
+    """Raise unless every deformed position in ``block`` (c, K*d), of rows ``start``.., is finite.
+
+    NaN and inf coefficients give NaN or inf products (the apply kernels' fast
+    math keeps NaN semantics, and ``inf * 0`` is NaN), so finite positions
+    prove ``phi`` (c,V) and ``psi`` (c,T) finite too, for a scan of K*d numbers
+    per row instead of V+T. Otherwise, when the coefficients of those rows are
+    at fault, ``explain(start, phi, psi)`` raises the error that names their
+    source (:meth:`gcdeform.io.bindfile.Bind.check_finite`); else (or without
+    ``explain``) a :class:`~gcdeform.errors.PoseError`: the pose's positions
+    overflow float64.
+    """
+    if np.isfinite(block).all():
+        return
+    from .errors import GcdeformError, PoseError
+
+    bad = np.flatnonzero(~np.isfinite(block).all(axis=1))
+    wrong = ~(np.isfinite(phi[bad]).all(axis=1) & np.isfinite(psi[bad]).all(axis=1))
+    if wrong.any():
+        if explain is not None:
+            explain(start, phi, psi)
+        raise GcdeformError(f"the coordinates of point {start + bad[wrong][0]} hold NaN or inf")
+    raise PoseError(f"the deformed position of point {start + bad[0]} overflows float64: the pose is too large "
+                    "for double precision")
 
 
 def distortion_chunks(kind, points, rest_vertices, faces, deformed, rows, *, exit_face=None, on_surface=None,

@@ -368,3 +368,69 @@ def test_bad_stores_are_one_line(tmp_path):
     assert r.returncode == 1 and "missing.zarr" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = gcdeform_cmd("bind", ARM, ARM_CAGE, "-o", tmp_path / "b.txt")
     assert r.returncode == 2 and ".zarr" in r.stderr
+
+
+# ----------------------------------------------------------------------------- non-finite coefficients
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("poses", [1, 4, 7])  # 3 and 12 columns: the row kernel; 21: BLAS
+def test_a_nan_or_inf_coefficient_makes_its_positions_non_finite(dtype, poses):
+    """What lets apply check K*d positions instead of V+T coefficients per row: in every apply path
+    (row kernel, BLAS; float64, float32) one NaN or inf coefficient anywhere makes its row's positions
+    non-finite, and only its row's, whatever the (finite) pose, including one whose matrix entry is 0."""
+    from gcdeform.deformation import apply_rows, pose_matrix
+    from gcdeform.streaming import check_positions
+
+    rng = np.random.default_rng(poses)
+    v, f = gcdeform.unit_cube()
+    stack = v + 0.1 * rng.standard_normal((poses,) + v.shape)
+    stack[0] = v  # the rest pose: many entries of its matrix are 0
+    matrix, shift = pose_matrix(v, stack, f, dtype=dtype)
+    phi, psi, _ = bind_points(0.8 * rng.random((40, 3)) + 0.1, v, f)
+    phi, psi = phi.astype(dtype), psi.astype(dtype)
+    for value in (np.nan, np.inf, -np.inf):
+        for which in ("phi", "psi"):
+            for r, c in ((0, 0), (17, -1), (39, 3)):
+                p, s = phi.copy(), psi.copy()
+                (p if which == "phi" else s)[r, c] = value
+                out = apply_rows(p, s, matrix, shift, np.empty((40, 3 * poses)))
+                assert np.flatnonzero(~np.isfinite(out).all(axis=1)).tolist() == [r], (value, which, r, c)
+                seen = []
+
+                def explain(start, a, b):
+                    seen.append(start)
+                    raise BindFileError("named")
+
+                with pytest.raises(BindFileError, match="named"):
+                    check_positions(out, 100, p, s, explain)
+                assert seen == [100]
+    check_positions(apply_rows(phi, psi, matrix, shift, np.empty((40, 3 * poses))), 0, phi, psi,
+                    lambda *a: pytest.fail("finite positions were explained"))
+
+
+def test_apply_names_nan_rows_of_a_file_without_checksums(scene, tmp_path):
+    """A bind file written before the chunk checksums (here: their members dropped) with an inf in phi
+    row 200: apply refuses it naming the rows, and writes nothing. (Apply no longer scans every
+    coefficient: the positions' check finds it.)"""
+    gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
+    with np.load(tmp_path / "b.npz") as z:
+        arrays = {k: z[k] for k in z.files if k not in ("crc32c_rows", "phi_crc32c", "psi_crc32c")}
+    arrays["phi"][200, 5] = np.inf
+    np.savez(tmp_path / "old.npz", **arrays)
+    with pytest.raises(BindFileError, match=r"old\.npz: phi rows \d+\.\.\d+ hold NaN or inf \(first: row 200;"):
+        gcdeform.apply_files(tmp_path / "old.npz", scene["poses"][:1], tmp_path / "out.npy")
+    assert not (tmp_path / "out.npy").exists()
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the pose matrix of such a cage overflows too
+def test_positions_beyond_float64_are_a_pose_error(scene):
+    """Finite coefficients and a finite pose whose positions overflow float64: one PoseError, not inf or NaN
+    positions written."""
+    from gcdeform.errors import PoseError
+    from gcdeform.streaming import positions
+
+    phi, psi, _ = bind_points(scene["pts"][:50], scene["v"], scene["f"], exit_faces="auto")
+    huge = scene["v"] * 1.7e308  # finite, but a sum of phi_i v_i of such vertices is not
+    with pytest.raises(PoseError, match="overflows float64"):
+        positions([(0, 50, phi, psi)], 50, scene["v"], huge[None], scene["f"])

@@ -321,24 +321,31 @@ class Bind:
     def points(self):
         return int(self.phi.shape[0])
 
-    def rows(self, start, stop, out=None):
-        """``(phi, psi)`` rows ``start:stop`` (into the arrays ``out`` if given), checked finite.
+    def rows(self, start, stop, out=None, *, finite=True):
+        """``(phi, psi)`` rows ``start:stop`` (into the arrays ``out`` if given), checked finite
+        (:meth:`check_finite`) unless ``finite=False``.
 
         Works alike for coordinates in memory and for those a lazy :func:`load`
-        reads from disk chunk by chunk.
+        reads from disk chunk by chunk. ``finite=False`` is for a caller that
+        checks what it computes from them instead (deformed positions: NaN and
+        inf coefficients give NaN or inf products, and the check then reads
+        K*d numbers per row, not V+T; :func:`gcdeform.streaming.check_positions`).
         """
         got = []
         for i, a in enumerate((self.phi, self.psi)):
             buf = None if out is None else out[i]
-            if isinstance(a, np.ndarray):  # in memory: a view, nothing to read
-                block = a[start:stop]
-            else:
-                block = a.read(start, stop, out=buf)
-            if not np.isfinite(block).all():
-                raise BindFileError(f"{self.path}: {('phi', 'psi')[i]} rows {start}..{stop - 1} hold NaN or inf "
-                                    "(file corrupted?)")
-            got.append(block)
+            got.append(a[start:stop] if isinstance(a, np.ndarray) else a.read(start, stop, out=buf))
+        if finite:
+            self.check_finite(start, *got)
         return tuple(got)
+
+    def check_finite(self, start, phi, psi):
+        """Raise :class:`BindFileError` naming the rows if ``phi`` or ``psi`` (rows from ``start``) hold NaN or inf."""
+        for name, block in (("phi", phi), ("psi", psi)):
+            if not np.isfinite(block).all():
+                bad = start + np.flatnonzero(~np.isfinite(block).all(axis=1))
+                raise BindFileError(f"{self.path}: {name} rows {start}..{start + len(block) - 1} hold NaN or inf "
+                                    f"(first: row {bad[0]}; file corrupted?)")
 
     @property
     def mesh_sha256(self):
