@@ -1,8 +1,9 @@
 """``python -m fuzz.corpus FINDING [FINDING ...]``: add saved findings to ``tests/fuzz_corpus/``.
 
 FINDING is a folder that ``make fuzz`` saved (``findings/TARGET/NN``). Its shrunk input (``min_*``)
-is cut further (:func:`cut`: lines, then byte runs, dropped while the defect stays), copied as
-``tests/fuzz_corpus/TARGET-NN-SEED`` and listed in ``corpus.json`` with the first entry
+is cut further (:func:`cut`: lines, then byte runs, dropped while the defect stays, in a scratch copy), copied
+as ``tests/fuzz_corpus/TARGET-NN-SEED`` (``TARGET-NN.2-SEED`` if that name is taken: :func:`free_name`) and
+listed in ``corpus.json`` with the first entry
 point of its target that still shows the defect today, and the defect's signature as the open
 ``defect`` (the replay marks it xfail until it is fixed: then drop the ``defect``). A finding that no
 entry point shows in process (a command-line one) is reported and skipped.
@@ -61,67 +62,97 @@ def replay(case, path, env):
 
 def cut(target, path, label, signature, env, budget=3000):
     """Drop lines (text), then byte runs, of the file at ``path`` while ``label`` still shows ``signature``:
-    Hypothesis shrinks the edits, not the seed they were made to, so a crasher can be cut a lot further."""
+    Hypothesis shrinks the edits, not the seed they were made to, so a crasher can be cut a lot further.
+
+    Each trial is written to a scratch copy of the same name in a temporary folder (a reader's error names
+    the file); ``path`` is replaced, atomically, by the final cut only, so that an interrupted or failing
+    run leaves the crasher as it was.
+    """
     entry = next(e for e in TARGETS[target].entries if e.label == label)
+    with tempfile.TemporaryDirectory() as scratch:
+        trial_path = pathlib.Path(scratch) / path.name
 
-    def shows(data):
-        path.write_bytes(data)
-        found = check.call(lambda: entry.fn(str(path), env), str(path), names=path.name if entry.names else None,
-                           out=env.out, outputs=entry.outputs)
-        return any(d.signature == signature for d in found)
+        def shows(data):
+            trial_path.write_bytes(data)
+            found = check.call(lambda: entry.fn(str(trial_path), env), str(trial_path),
+                               names=path.name if entry.names else None, out=env.out, outputs=entry.outputs)
+            return any(d.signature == signature for d in found)
 
-    data = path.read_bytes()
-    for sep in (b"\n", None):
-        units = data.split(b"\n") if sep else [data[i:i + 1] for i in range(len(data))]
-        join = (lambda u: b"\n".join(u)) if sep else (lambda u: b"".join(u))
-        size = max(len(units) // 2, 1)
-        while size >= 1 and budget > 0:
-            i, changed = 0, False
-            while i < len(units) and budget > 0:
-                trial = units[:i] + units[i + size:]
-                budget -= 1
-                if trial and shows(join(trial)):
-                    units, changed = trial, True
-                else:
-                    i += size
-            if not changed:
-                size //= 2
-        data = join(units)
-        if len(data) > 4096:
-            break  # byte by byte would take too long: keep the lines' result
-    path.write_bytes(data)
-    assert shows(data)
+        data = path.read_bytes()
+        for sep in (b"\n", None):
+            units = data.split(b"\n") if sep else [data[i:i + 1] for i in range(len(data))]
+            join = (lambda u: b"\n".join(u)) if sep else (lambda u: b"".join(u))
+            size = max(len(units) // 2, 1)
+            while size >= 1 and budget > 0:
+                i, changed = 0, False
+                while i < len(units) and budget > 0:
+                    trial = units[:i] + units[i + size:]
+                    budget -= 1
+                    if trial and shows(join(trial)):
+                        units, changed = trial, True
+                    else:
+                        i += size
+                if not changed:
+                    size //= 2
+            data = join(units)
+            if len(data) > 4096:
+                break  # byte by byte would take too long: keep the lines' result
+        assert shows(data)
+    with atomic_write(path) as fh:
+        fh.write(data)
     return data
+
+
+def free_name(target, finding, seed, taken):
+    """``TARGET-NN-SEED``, the corpus name of finding ``NN`` (a folder name) of ``target`` whose input is
+    ``SEED``; ``TARGET-NN.2-SEED`` (.3, ...) when that name is in ``taken`` already: findings of two
+    ``make fuzz`` runs are numbered from 00 each, and one must not replace the other."""
+    name, n = f"{target}-{finding}-{seed}", 1
+    while name in taken:
+        n += 1
+        name = f"{target}-{finding}.{n}-{seed}"
+    return name
+
+
+def _place(src, dst):
+    """Copy the finished case ``src`` to ``dst`` in the corpus, never over an existing one."""
+    if src.is_dir():
+        shutil.copytree(src, dst)  # FileExistsError if it exists
+    else:
+        with atomic_write(dst, replace=False) as fh:
+            fh.write(src.read_bytes())
 
 
 def main(folders):
     manifest = CORPUS / "corpus.json"
     doc = json.loads(manifest.read_text())
+    taken = {c["file"] for c in doc["cases"]} | {p.name for p in CORPUS.iterdir()}
     with tempfile.TemporaryDirectory() as tmp:
         seeds.build(tmp, kinds=("obj",))
         env = Env(tmp, tempfile.mkdtemp(dir=tmp))
+        work = pathlib.Path(tempfile.mkdtemp(dir=tmp))  # a case is cut here, and copied to the corpus when done
         for folder in map(pathlib.Path, folders):
             info = json.loads((folder / "defect.json").read_text())
             src = next(folder.glob("min_*"))
-            name = f"{info['target']}-{folder.name}-{src.name.removeprefix('min_')}"
-            dst = CORPUS / name
-            shutil.copytree(src, dst) if src.is_dir() else shutil.copyfile(src, dst)
+            name = free_name(info["target"], folder.name, src.name.removeprefix("min_"), taken)
+            case = work / name
+            shutil.copytree(src, case) if src.is_dir() else shutil.copyfile(src, case)
             memory = MEMORY if "MemoryError" in info["signature"] else None
-            label, d = reproduce(info["target"], dst, env, info["signature"], memory)
+            label, d = reproduce(info["target"], case, env, info["signature"], memory)
             if label is None:
                 print(f"{folder}: no entry point shows {info['signature']!r} in process; skipped")
-                shutil.rmtree(dst) if dst.is_dir() else dst.unlink()
                 continue
-            if dst.is_file() and not memory:
-                cut(info["target"], dst, label, d.signature, env)
-            doc["cases"] = [c for c in doc["cases"] if c["file"] != name]
-            text = (d.detail.strip().splitlines() or [""])[0].replace(str(dst), name)[:160]  # a timeout has none
+            if case.is_file() and not memory:
+                cut(info["target"], case, label, d.signature, env)
+            _place(case, CORPUS / name)
+            taken.add(name)
+            text = (d.detail.strip().splitlines() or [""])[0].replace(str(case), name)[:160]  # a timeout has none
             doc["cases"].append({"file": name, "target": info["target"], "entry": label,
                                  "defect": f"{d.signature}: {text}"}
                                 | ({"memory": memory} if memory else {}))
-            print(f"{dst}: {label}: {d.signature}")
-    with atomic_write(manifest, "w") as fh:  # an interrupt keeps the old manifest whole
-        fh.write(json.dumps(doc, indent=1) + "\n")
+            with atomic_write(manifest, "w") as fh:  # after each case: an interrupt keeps it whole and true
+                fh.write(json.dumps(doc, indent=1) + "\n")
+            print(f"{CORPUS / name}: {label}: {d.signature}")
 
 
 if __name__ == "__main__":

@@ -154,3 +154,60 @@ def test_npz_member_mutation_leaves_an_archive_with_raw_members_alone():
         assert bytes(mutate.npz_member(data.draw, bytearray(raw), [raw])) == raw
 
     run()
+
+
+def _fake_call(calls, stop_after=None):
+    """A stand-in for :func:`fuzz.check.call`: the defect shows while the file holds ``BAD``; an interrupt
+    after ``stop_after`` calls (a Ctrl-C in the middle of a cut)."""
+    def call(fn, path, **kw):
+        calls.append(pathlib.Path(path).read_bytes())
+        if stop_after is not None and len(calls) > stop_after:
+            raise KeyboardInterrupt
+        return [check.Defect("X", "here")] if b"BAD" in calls[-1] else []
+    return call
+
+
+def test_an_interrupted_cut_leaves_the_crasher_whole(tmp_path, monkeypatch):
+    """Trials go to a scratch copy: the crasher was written over with each trial (an interrupt left one)."""
+    body = b"v 0 0 0\nv 1 0 0\nBAD\nv 0 1 0\nf 1 2 3\n"
+    path = tmp_path / "obj-00-cube.obj"
+    path.write_bytes(body)
+    calls = []
+    monkeypatch.setattr(corpus.check, "call", _fake_call(calls, stop_after=2))
+    with pytest.raises(KeyboardInterrupt):
+        corpus.cut("obj", path, "read_mesh", "X @ here", Env(str(tmp_path), str(tmp_path)))
+    assert len(calls) == 3 and calls[0] != body  # it was cutting
+    assert path.read_bytes() == body
+    assert os.listdir(tmp_path) == [path.name]
+
+
+def test_a_cut_puts_only_its_final_result_in_place(tmp_path, monkeypatch):
+    path = tmp_path / "obj-00-cube.obj"
+    path.write_bytes(b"v 0 0 0\nv 1 0 0\nxBADx\nv 0 1 0\n")
+    monkeypatch.setattr(corpus.check, "call", _fake_call([]))
+    assert corpus.cut("obj", path, "read_mesh", "X @ here", Env(str(tmp_path), str(tmp_path))) == b"BAD"
+    assert path.read_bytes() == b"BAD"
+    assert os.listdir(tmp_path) == [path.name]
+
+
+def test_a_finding_whose_name_is_taken_gets_a_new_one(tmp_path, monkeypatch):
+    """Findings of two ``make fuzz`` runs are both numbered 00: the second replaced the first silently."""
+    lib = tmp_path / "fuzz_corpus"
+    lib.mkdir()
+    (lib / "obj-00-cube.obj").write_bytes(b"first")
+    old = {"file": "obj-00-cube.obj", "target": "obj", "entry": "read_mesh"}
+    (lib / "corpus.json").write_text(json.dumps({"cases": [old]}))
+    finding = tmp_path / "findings" / "obj" / "00"
+    finding.mkdir(parents=True)
+    (finding / "defect.json").write_text(json.dumps({"target": "obj", "signature": "X @ here"}))
+    (finding / "min_cube.obj").write_bytes(b"second")
+    monkeypatch.setattr(corpus, "CORPUS", lib)
+    monkeypatch.setattr(corpus.seeds, "build", lambda folder, kinds=None: {})
+    monkeypatch.setattr(corpus, "reproduce", lambda *a: ("read_mesh", check.Defect("X", "here", "bad")))
+    monkeypatch.setattr(corpus, "cut", lambda *a: None)
+    corpus.main([str(finding), str(finding)])
+    assert (lib / "obj-00-cube.obj").read_bytes() == b"first"
+    assert (lib / "obj-00.2-cube.obj").read_bytes() == (lib / "obj-00.3-cube.obj").read_bytes() == b"second"
+    cases = json.loads((lib / "corpus.json").read_text())["cases"]
+    assert [c["file"] for c in cases] == ["obj-00-cube.obj", "obj-00.2-cube.obj", "obj-00.3-cube.obj"]
+    assert cases[0] == old
