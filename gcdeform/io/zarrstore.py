@@ -67,7 +67,6 @@ import numpy as np
 
 from ..errors import BindFileError, MeshIOError
 from . import atomic
-from .atomic import fsync_folder
 
 #: What Zarr and the stores raise on a bad store or chunk: Zarr's own errors are ValueErrors
 #: (a checksum mismatch and JSON errors too), a store's are OSErrors; the rest guards against
@@ -95,7 +94,7 @@ class _Place:
     """Where a store is: an fsspec filesystem, the path in it, and what Zarr is given to open it.
 
     A local path (or a ``file://`` URL) is opened by Zarr as a :class:`zarr.storage.LocalStore`
-    on the plain path, and renamed with :func:`os.replace`; any other URL through fsspec.
+    on the plain path (and put in place by :mod:`gcdeform.io.atomic`); any other URL through fsspec.
     """
 
     def __init__(self, path, error):
@@ -147,10 +146,8 @@ class _Place:
             self.fs.rm(self.root, recursive=True)
 
     def move_to(self, other):
-        if self.local:
-            os.replace(self.root, other.root)
-        else:
-            self.fs.mv(self.root, other.root, recursive=True)
+        """Move the store to ``other`` (a URL's: a local one is put in place by :mod:`gcdeform.io.atomic`)."""
+        self.fs.mv(self.root, other.root, recursive=True)
 
 
 def _first_line(e):
@@ -380,6 +377,7 @@ class ZarrStoreWriter:
                                   reason="not_a_store")
 
     def _commit(self):
+        """Put a URL's store in place (a local one is staged with :mod:`gcdeform.io.atomic` instead)."""
         place = self._place
         old = None
         if place.exists():
@@ -393,8 +391,6 @@ class ZarrStoreWriter:
             if old is not None:
                 old.move_to(place)
             raise
-        if place.local:
-            fsync_folder(os.path.dirname(os.path.abspath(place.root)))
         if old is not None:
             with contextlib.suppress(OSError):
                 old.remove()
