@@ -14,6 +14,12 @@ coordinates never travel: workers write their chunks straight into the store
 from there. Each task computes exactly what the local path computes for those
 rows, so the results agree with it to rounding.
 
+The workers of a ``local:N`` cluster share this process's stderr: what their
+tasks warn or log (WARNING and up) is held there and warned and logged again
+here at the end of the job (:func:`_retell_noise`), so that the caller's
+handling of warnings and logging (the command line's, see
+:mod:`gcdeform.cli._noise`) holds for them too.
+
 Chunk sizes follow the budget per worker thread: the ``--memory`` budget, or
 less when a worker's own memory limit over its threads is smaller. A task
 loops over several chunks (:func:`spans`): about four tasks per worker thread.
@@ -89,8 +95,13 @@ def connect(scheduler):
                                                dashboard_address=None, silence_logs=logging.CRITICAL,
                                                scheduler_kwargs={"dashboard": False})
         with cluster, distributed.Client(cluster) as client:
+            client.run(_hold_noise)
             try:
                 yield client
+                _retell_noise(client)
+            except Exception:
+                _retell_noise(client)
+                raise
             finally:
                 _forget(client)
         return
@@ -119,6 +130,59 @@ def _quiet_logs():
     finally:
         for lg, level in zip(loggers, levels, strict=True):
             lg.setLevel(level)
+
+
+#: On a worker of a local cluster: the warnings and log records its tasks made, held (:func:`_hold_noise`).
+_HELD = None
+
+
+def _hold_noise():
+    """Run on each worker of a ``local:N`` cluster (``client.run``): hold its Python warnings and log records
+    (WARNING and up) in :data:`_HELD`. The worker processes share gcdeform's stderr, where they would print
+    them with source paths (numpy, trimesh); :func:`_retell_noise` hands them to the client's process."""
+    global _HELD
+    import logging
+    import warnings
+
+    if _HELD is not None:
+        return
+    _HELD = []
+
+    def warning(message, category, filename, lineno, file=None, line=None):
+        _HELD.append(("warning", category, str(message), filename, lineno))
+
+    warnings.showwarning = warning
+    handler = logging.Handler(logging.WARNING)
+    handler.emit = lambda r: _HELD.append(("log", r.name, r.levelno, r.getMessage()))
+    logging.getLogger().addHandler(handler)  # records reach it, so logging's last resort prints none
+
+
+def _take_noise():
+    """What this worker holds (:func:`_hold_noise`), emptied."""
+    held = list(_HELD or ())
+    if _HELD:
+        _HELD.clear()
+    return held
+
+
+def _retell_noise(client):
+    """The workers' held warnings and log records, warned and logged again here, at the end of a job: what
+    this process does with them (gcdeform's command line holds them back; ``--debug`` shows them) holds."""
+    import logging
+    import warnings
+
+    try:
+        held = client.run(_take_noise, on_error="ignore")
+    except Exception:  # a broken cluster: the job's own error says more
+        return
+    for items in held.values():
+        for kind, *item in items:
+            if kind == "warning":
+                category, message, filename, lineno = item
+                warnings.warn_explicit(message, category, filename, lineno)
+            else:
+                name, level, message = item
+                logging.getLogger(name).log(level, message)
 
 
 _SHIPPED = {}  # (id(client), id(array)) -> (array, future): what a job has sent to the workers
