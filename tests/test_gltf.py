@@ -4,6 +4,7 @@ of the file, only POSITION, NORMAL and TANGENT changed; unsafe URIs refused."""
 import json
 import os
 import shutil
+import struct
 import subprocess
 
 import numpy as np
@@ -252,19 +253,28 @@ def test_an_animation_of_a_plain_mesh(tmp_path, gltf_validator):
     assert gltf_validator(tmp_path / "anim.glb")["numErrors"] == 0
 
 
+def edited_glb(data, mutate):
+    """The GLB ``data`` with ``mutate(doc)`` applied to its JSON chunk, re-framed. The JSON is edited as it
+    is, not decoded by pygltflib: its ``Image.uri: str = None`` makes dataclasses_json warn about every
+    image without a URI (a GLB's are in buffer views)."""
+    n = struct.unpack("<I", data[12:16])[0]
+    doc = json.loads(data[20:20 + n])
+    mutate(doc)
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<I", len(text)) + b"JSON" + text + data[20 + n:]
+    return b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body
+
+
 @pytest.mark.parametrize("mutate, message", [
     (lambda d: d["nodes"][0].update(mesh=9), "refers to mesh 9"),
     (lambda d: d["nodes"][0].update(children=[0]), "reached twice"),
     (lambda d: d["meshes"][0]["primitives"][0]["attributes"].update(POSITION=99), "refers to accessor 99"),
     (lambda d: d["accessors"][0].update(count=10**6), "runs past its buffer"),
 ])
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # the pygltflib round trip warned here (see edited_glb)
 def test_bad_scenes_are_one_line_errors(scene, tmp_path, mutate, message):
-    g = GLTF2().load(str(scene["dir"] / "scene.glb"))
-    doc = json.loads(g.to_json())
-    mutate(doc)
-    bad = GLTF2.from_dict(doc)
-    bad.set_binary_blob(g.binary_blob())
-    bad.save(str(tmp_path / "bad.glb"))
+    (tmp_path / "bad.glb").write_bytes(edited_glb((scene["dir"] / "scene.glb").read_bytes(), mutate))
     with pytest.raises(MeshIOError, match=message) as e:
         read_mesh(tmp_path / "bad.glb")
     assert "\n" not in str(e.value)
