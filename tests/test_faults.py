@@ -127,6 +127,34 @@ def test_a_live_writers_temporary_is_kept(tmp_path):
     assert (tmp_path / "a.txt").read_text() == "x"
 
 
+def test_old_format_temporaries_of_an_output_go_after_a_day(tmp_path):
+    """``.<name>.tmp-<8 hex>`` (gcdeform before pids and locks) has no writer to ask: one of the output being
+    written goes once nothing in it was written for 24 hours; a fresh one, or another output's, stays."""
+    day = time.time() - 86400 - 60
+
+    def old(path):
+        for p in [path, *path.rglob("*")]:
+            os.utime(p, (day, day))
+
+    dead, fresh, other = (tmp_path / n for n in (".a.txt.tmp-0123abcd", ".a.txt.tmp-89abcdef", ".b.txt.tmp-0123abcd"))
+    for p in (dead, fresh, other):
+        p.write_text("x")
+    old(dead), old(other)
+    dead_store, live_store = tmp_path / ".s.zarr.tmp-0123abcd", tmp_path / ".s.zarr.tmp-89abcdef"
+    for p in (dead_store, live_store):
+        (p / "phi" / "c").mkdir(parents=True)
+        (p / "phi" / "c" / "0").write_bytes(b"chunk")
+        old(p)
+    (live_store / "phi" / "c" / "1").write_bytes(b"chunk")  # a live writer's new chunk, deep inside
+    with atomic.atomic_write(tmp_path / "a.txt", "w") as fh:
+        fh.write("new")
+    temp = atomic.Temp(tmp_path / "s.zarr", folder=True)
+    temp.create()
+    temp.remove()
+    assert temporaries(tmp_path) == sorted([fresh.name, other.name, live_store.name])
+    assert (tmp_path / "a.txt").read_text() == "new"
+
+
 def test_a_failed_commit_puts_back_what_it_replaced(tmp_path):
     """The commit step is all or nothing: an output that cannot go in place undoes those that went before."""
     (tmp_path / "a.txt").write_text("old")

@@ -16,6 +16,12 @@ the instant between creating a temporary and locking it (a temporary is only
 stale if that pid is gone, or is a process started after the temporary was last
 written), and tells a person whose it is.
 
+gcdeform before this scheme named its temporaries ``.<name>.tmp-<8 hex>``
+(:data:`OLD_TEMP_NAME`: no pid, no lock), so nothing tells a killed writer's
+from a live one's but time: a writer of ``name`` removes those of ``name`` not
+written for :data:`OLD_TEMP_AGE` (24 hours; a live writer keeps writing, so its
+temporary, or a file in its folder, is fresh).
+
 The commit step renames with ``renameat2`` (Linux): ``RENAME_NOREPLACE`` to
 create a name that must not exist (``--no-force``: of two concurrent writers,
 exactly one wins, the other gets the ``reason="exists"`` error), and
@@ -39,17 +45,23 @@ import shutil
 import signal
 import stat
 import threading
+import time
 
 from ..errors import MeshIOError
 
 #: The temporaries this module names: ``.<name>.tmp-<pid>-<8 hex>``.
 TEMP_NAME = re.compile(r"^\..+\.tmp-(\d+)-[0-9a-f]{8}$")
+#: The temporaries of gcdeform before them, ``.<name>.tmp-<8 hex>``, with the output's name as group 1.
+OLD_TEMP_NAME = re.compile(r"^\.(.+)\.tmp-[0-9a-f]{8}$")
+#: Seconds without a write after which an old-format temporary is a dead writer's.
+OLD_TEMP_AGE = 24 * 3600
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _CLOEXEC, _NOFOLLOW = getattr(os, "O_CLOEXEC", 0), getattr(os, "O_NOFOLLOW", 0)
 _NOREPLACE, _EXCHANGE = 1, 2  # renameat2 flags (linux/fs.h)
 _batch = contextvars.ContextVar("gcdeform_output_batch", default=None)
 _cleaned = set()  # folders whose stale temporaries this process has removed
+_old_temps = {}  # folder -> {output name: [paths of its old-format temporaries]}, listed once per process
 _commit_hooks = []
 #: Staged outputs of a batch beyond this many give up their lock (one fd each) and rely on their pid alone.
 MAX_LOCKS = 256
@@ -184,11 +196,52 @@ def remove_stale(folder):
     return removed
 
 
+def _newest_write(path, since):
+    """The newest mtime of ``path`` and, for a folder (a Zarr store), of anything in it; stops early at
+    one newer than ``since``. A live store writer adds chunk files deep inside, not at its top."""
+    st = os.lstat(path)
+    newest = st.st_mtime
+    if stat.S_ISDIR(st.st_mode):
+        for top, dirs, files in os.walk(path):
+            for n in dirs + files:
+                with contextlib.suppress(OSError):
+                    newest = max(newest, os.lstat(os.path.join(top, n)).st_mtime)
+            if newest > since:
+                break
+    return newest
+
+
+def remove_old_format(folder, name):
+    """Remove the old-format temporaries (:data:`OLD_TEMP_NAME`) of the output ``name`` in ``folder`` that
+    were not written for :data:`OLD_TEMP_AGE` seconds; ``folder`` is listed once per process. Returns the
+    names removed."""
+    if folder not in _old_temps:
+        found = {}
+        with contextlib.suppress(OSError):
+            for e in os.scandir(folder):
+                m = OLD_TEMP_NAME.match(e.name)
+                if m:
+                    found.setdefault(m.group(1), []).append(e.path)
+        _old_temps[folder] = found
+    removed, cutoff = [], time.time() - OLD_TEMP_AGE
+    for path in _old_temps[folder].pop(name, ()):
+        try:
+            mode = os.lstat(path).st_mode
+            if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)) or _newest_write(path, cutoff) > cutoff:
+                continue
+        except OSError:
+            continue
+        _remove(path, stat.S_ISDIR(mode))
+        removed.append(os.path.basename(path))
+    return removed
+
+
 class Temp:
     """A temporary file or folder ``.<name>.tmp-<pid>-<hex>`` next to ``final``, locked while it exists.
 
     :meth:`create` makes it (and first clears the folder's stale temporaries, once per process and
-    folder); :meth:`remove` deletes it. A file's :meth:`create` returns its fd, open for writing.
+    folder, and the old-format ones of ``final``); :meth:`remove` deletes it. A file's :meth:`create`
+    returns its fd, open for writing.
     """
 
     def __init__(self, final, *, folder=False):
@@ -202,6 +255,7 @@ class Temp:
         if self.folder not in _cleaned:
             remove_stale(self.folder)
             _cleaned.add(self.folder)
+        remove_old_format(self.folder, os.path.basename(self.final))
         with signals_deferred():
             if self.is_dir:
                 os.mkdir(self.path)  # 0o777 & ~umask, as the store it becomes
