@@ -99,7 +99,7 @@ def check_positions(block, start, phi, psi, explain=None):
             explain(start, phi, psi)
         raise GcdeformError(f"the coordinates of point {start + bad[wrong][0]} hold NaN or inf")
     raise PoseError(f"the deformed position of point {start + bad[0]} overflows float64: the pose is too large "
-                    "for double precision")
+                    "for double precision (its extent near 1.8e308)")
 
 
 def distortion_chunks(kind, points, rest_vertices, faces, deformed, rows, *, exit_face=None, on_surface=None,
