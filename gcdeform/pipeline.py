@@ -329,6 +329,23 @@ def _planar(points, dim, path):
     return np.ascontiguousarray(points[:, :2])
 
 
+def _mesh_points(points, cage_vertices, path):
+    """The mesh's vertices as a cage of ``cage_vertices`` binds them (:func:`_planar`), each within
+    :data:`gcdeform.cage.FAR` cage sizes of the cage: farther, the kernels' unit-frame arithmetic
+    would overflow (the library's own check does not know the file)."""
+    from .cage import FAR, unit_frame
+
+    pts = _planar(points, cage_vertices.shape[1], path)
+    center, scale = unit_frame(cage_vertices)
+    with np.errstate(over="ignore", invalid="ignore"):
+        far = ~(np.abs((pts - center) / scale) <= FAR).all(axis=1)
+    if far.any():
+        more = f" (and {int(far.sum()) - 1} more)" if far.sum() > 1 else ""
+        raise MeshIOError(f"{path}: vertex {int(np.flatnonzero(far)[0])}{more} lies more than {FAR:.0e} cage sizes "
+                          "from the cage: too far to bind in float64")
+    return pts
+
+
 def _with_z(positions, rest):
     """Deformed (..., N, 2) positions of a planar mesh get its constant z back."""
     if positions.shape[-1] == rest.shape[1]:
@@ -546,7 +563,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     rest = _checked_cage(cage, run, fix_orientation, quads)
     cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
     _warn_split_exit_faces(cage, rest, exit_faces, run)
-    pts = _planar(m.vertices, cv.shape[1], mesh)
+    pts = _mesh_points(m.vertices, cv, mesh)
     run.kernels(_kernel_module(kind, cv.shape[1]))
     binder = Binder(kind, cv, cf, exit_faces=exit_faces, dtype=np.float32 if float32 else np.float64,
                     split=rest.split)
@@ -1099,7 +1116,7 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     rest = _checked_cage(cage, run, fix_orientation, quads)
     cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
     _warn_split_exit_faces(cage, rest, exit_faces, run)
-    pts = _planar(m.vertices, cv.shape[1], mesh)
+    pts = _mesh_points(m.vertices, cv, mesh)
     stack, labels, names = _pose_plan(cages, output, rest, frames, [mesh, cage], force)
     binder = Binder(kind, cv, cf, exit_faces=exit_faces, split=rest.split)
     where, n = Locations(len(pts)), len(pts)
@@ -1346,7 +1363,7 @@ def check_files(cage, mesh=None, *, quads=None, events=None):
     if mesh and not any(x.level == "error" for x in findings):
         mesh = os.fspath(mesh)
         m = _read_mesh(mesh, True, run)  # positions only: UV seams are no concern here
-        summary, more = check_enclosure(cv, cf, _planar(m.vertices, dim, mesh))
+        summary, more = check_enclosure(cv, cf, _mesh_points(m.vertices, cv, mesh))
         doc.update(mesh=mesh, mesh_vertices=int(len(m.vertices)), **summary)
         findings += more
     doc["findings"] = [x.as_dict() for x in findings]
@@ -1629,7 +1646,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     cv = rest.vertices
     if exit_faces is not None and chosen == ["mvc"]:
         raise OptionError("exit faces apply to Green Coordinates only")
-    pts = _planar(m.vertices, cv.shape[1], mesh)
+    pts = _mesh_points(m.vertices, cv, mesh)
     run.kernels(*{_kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)},
                 f"svd3._kernel{cv.shape[1]}")
     stack, stems, labels = _read_poses(poses, rest)
