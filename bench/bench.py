@@ -522,15 +522,17 @@ def bench_cage():
 def bench_checksums(repeats=3):
     import zlib
 
-    import google_crc32c
+    import crc32c
 
     from gcdeform.io import npzstream
 
     buf = np.random.default_rng(8).random(32 << 20).view(np.uint8)  # 256 MB
-    speed = {name: buf.nbytes / best_time(lambda f=f: f(buf), 3) / 1e9
-             for name, f in (("google-crc32c", google_crc32c.value), ("zlib.crc32", zlib.crc32))}
-    print(f"checksums: {speed['google-crc32c']:.1f} GB/s google-crc32c, {speed['zlib.crc32']:.1f} GB/s zlib.crc32 "
-          "(256 MB from memory, one thread)")
+    hot = buf[:1 << 20]  # one chunk, in cache
+    speed = {name: reps * a.nbytes / best_time(lambda f=f, a=a, r=reps: [f(a) for _ in range(r)], 3) / 1e9
+             for name, f, a, reps in (("crc32c", crc32c.crc32c, buf, 1), ("crc32c hot", crc32c.crc32c, hot, 256),
+                                      ("zlib.crc32", zlib.crc32, buf, 1))}
+    print(f"checksums: {speed['crc32c']:.1f} GB/s crc32c ({speed['crc32c hot']:.1f} on a 1 MB chunk in cache), "
+          f"{speed['zlib.crc32']:.1f} GB/s zlib.crc32 (256 MB from memory, one thread)")
     n = int(os.environ.get("GCDEFORM_BENCH_CHECKSUM_POINTS", 300_000))
     if not n:
         return

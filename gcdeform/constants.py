@@ -66,6 +66,13 @@ POINT_CHUNK = 16384
 #: more memory and reports progress less often (see :mod:`gcdeform.budget`).
 STREAM_CHUNK_BYTES = 32 * 2**20
 
+#: The rows one apply thread reads, checks and multiplies at a time from a
+#: checksummed .npz (:func:`gcdeform.streaming.positions_read`): whole chunks,
+#: about this many bytes. One chunk (~1.5 MB) pays more per-read Python than
+#: it saves in cache: 300k x 1,922 rows, warm, measured 0.83 / 0.73 / 0.67 /
+#: 0.66 s for spans of 1 / 2 / 4 / 8 chunks.
+APPLY_SPAN_BYTES = 8 * 2**20
+
 #: Points per chunk of the Jacobian computation's matrix-product path: the
 #: gradient rows of a chunk (3 x (V+T) x chunk doubles) stay in cache for the
 #: matrix product. The direct path (up to DIRECT_POSES poses) stores no

@@ -191,6 +191,7 @@ def apply_rows(phi, psi, B, shift, out):
     ~1e-7 of the cage's size thanks to the centring; the shift is added in
     float64. Few columns (``K*d <= ROW_KERNEL_COLUMNS``) go to a parallel
     numba row kernel that reads each row once, more to BLAS.
+    :func:`row_applier` prepares B once for chunks applied in a caller's threads.
 
     Returns
     -------
@@ -210,6 +211,46 @@ def apply_rows(phi, psi, B, shift, out):
     return out
 
 
+def row_applier(B, shift):
+    """:func:`apply_rows` for B and shift fixed, as a function ``apply(phi, psi, out)`` that runs the row
+    kernel in the calling thread without the GIL: for a caller that applies chunks in threads of its own
+    (:func:`gcdeform.streaming.positions_read`), with B transposed once rather than per chunk. Few columns
+    only (``K*d <= ROW_KERNEL_COLUMNS``); phi and psi C-contiguous, in B's dtype.
+
+    >>> import numpy as np, gcdeform
+    >>> v, f = gcdeform.unit_cube()
+    >>> phi, psi = gcdeform.green_coordinates([[0.3, 0.4, 0.5]], v, f)
+    >>> apply = row_applier(*pose_matrix(v, 2 * v, f))
+    >>> bool(np.allclose(apply(phi, psi, np.empty((1, 3))), [[0.6, 0.8, 1.0]]))
+    True
+    """
+    from .kernels.apply import apply_run
+
+    bt, shift = _row_kernel_matrix(B, shift)
+    nv_nt = B.shape[0]
+
+    def apply(phi, psi, out):
+        if phi.shape[1] + psi.shape[1] != nv_nt or phi.dtype != bt.dtype or out.shape != (len(phi), B.shape[1]):
+            raise ValueError(f"phi {phi.shape} {phi.dtype}, psi {psi.shape} and out {out.shape} do not fit B "
+                             f"{B.shape} {B.dtype}")
+        apply_run(phi, psi, bt, shift, out, _NO_SUMS, 0, len(phi))
+        return out
+
+    return apply
+
+
+def _row_kernel_matrix(b, shift):
+    """``(bt, shift)`` as the row kernel takes them: B.T with rows padded to a multiple of its column
+    group, and the shift in float64."""
+    from .kernels.apply import COLUMN_GROUP as g
+
+    if b.shape[1] > ROW_KERNEL_COLUMNS:
+        raise ValueError(f"the row kernel takes at most {ROW_KERNEL_COLUMNS} columns, not {b.shape[1]}")
+    bt = np.zeros((-(-b.shape[1] // g) * g, b.shape[0]), dtype=b.dtype)
+    bt[: b.shape[1]] = b.T
+    return bt, np.asarray(shift, dtype=np.float64)
+
+
 _NO_SUMS = np.empty(0)
 
 
@@ -224,14 +265,11 @@ def _apply(phi, psi, b, shift, out, sums):
     if out.dtype not in (np.float64, np.float32):
         raise ValueError(f"out must be float64 or float32, not {out.dtype}")
     if b.shape[1] <= ROW_KERNEL_COLUMNS:
-        from .kernels.apply import COLUMN_GROUP, apply_rows_kernel
+        from .kernels.apply import apply_rows_kernel
         from .kernels.jit import worker_count
 
-        g = COLUMN_GROUP
-        bt = np.zeros((-(-b.shape[1] // g) * g, nv + nt), dtype=b.dtype)  # B.T, rows padded to a multiple of g
-        bt[: b.shape[1]] = b[: nv + nt].T
-        apply_rows_kernel(np.ascontiguousarray(phi), np.ascontiguousarray(psi), bt,
-                          np.asarray(shift, dtype=np.float64), out, sums, worker_count())
+        bt, shift = _row_kernel_matrix(b[: nv + nt], shift)
+        apply_rows_kernel(np.ascontiguousarray(phi), np.ascontiguousarray(psi), bt, shift, out, sums, worker_count())
         return
     step = max(1, _BLAS_BYTES // (phi.itemsize * (nv + nt)))
     part = np.empty((min(step, c), b.shape[1]), dtype=phi.dtype)

@@ -986,11 +986,22 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
         return distributed.positions(client, spec, *args, rows, dtype=dtype, where=where, binder=binder,
                                      progress=progress, split=rest.split)
     if source[0] == "bind":
-        chunks = _stored_chunks(source[1], rows)
+        from .constants import APPLY_SPAN_BYTES
+        from .deformation import ROW_KERNEL_COLUMNS
+
+        b, span = source[1], source[1].span_rows
+        if span:  # whole checksummed chunks, about APPLY_SPAN_BYTES of them
+            span *= max(1, APPLY_SPAN_BYTES // (span * (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize))
+        if span and span <= rows and len(stack) * stack.shape[2] <= ROW_KERNEL_COLUMNS:
+            # checksummed chunks, each read, checked and multiplied by one thread while in cache
+            return streaming.positions_read(lambda s, e, bufs: b.rows(s, e, out=bufs, finite=False), n,
+                                            (b.phi.shape[1], b.psi.shape[1]), span, *args[1:], dtype=dtype,
+                                            split=rest.split, explain=b.check_finite)
+        chunks = _stored_chunks(b, rows)
     else:
         chunks = streaming.bind_chunks(binder, source[1], rows, where, progress=progress)
     return streaming.positions(chunks, *args, dtype=dtype, split=rest.split,
-                               explain=source[1].check_finite if source[0] == "bind" else None)
+                               explain=b.check_finite if source[0] == "bind" else None)
 
 
 def _shared_path(path):

@@ -76,6 +76,55 @@ def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, sp
     return out.reshape(n, k, d).transpose(1, 0, 2)
 
 
+def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dtype=np.float64, split=None,
+                   explain=None, threads=None):
+    """:func:`positions` for coordinates that ``read(start, stop, bufs) -> (phi, psi)`` gives (rows
+    ``start:stop`` into ``bufs``, a pair of arrays of ``columns = (V, T)`` columns and ``dtype``), safe to
+    call from several threads at once.
+
+    Each of ``threads`` threads (default: one per numba thread) takes every
+    ``threads``-th span of ``span`` rows, reads it into buffers of its own,
+    applies the pose group to it in the same thread
+    (:func:`gcdeform.deformation.row_applier`: no GIL)
+    while it is still in the CPU's cache, and checks it
+    (:func:`check_positions`). A span of a bind file is one checksummed chunk
+    (~1 MB): read, checked and multiplied where it lies, it is read from memory
+    once. For few columns only (K*d <= ``ROW_KERNEL_COLUMNS``).
+    The first error a thread meets stops the others after their current span.
+    """
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .deformation import pose_matrix, row_applier
+    from .kernels.jit import worker_count
+
+    stack = np.asarray(deformed, dtype=np.float64)
+    k, _, d = stack.shape
+    apply = row_applier(*pose_matrix(rest_vertices, stack, faces, dtype=dtype, split=split))
+    out = np.empty((n, k * d))
+    spans = list(ranges(n, span))
+    threads = max(1, min(threads or worker_count(), len(spans)))
+    stop = threading.Event()
+
+    def work(t):
+        bufs = tuple(np.empty((min(span, n), c), dtype=dtype) for c in columns)
+        for s, e in spans[t::threads]:
+            if stop.is_set():
+                return
+            phi, psi = read(s, e, (bufs[0][:e - s], bufs[1][:e - s]))
+            apply(phi, psi, out[s:e])
+            check_positions(out[s:e], s, phi, psi, explain)
+
+    with ThreadPoolExecutor(threads, thread_name_prefix="gcdeform-apply") as pool:
+        futures = [pool.submit(work, t) for t in range(threads)]
+        try:
+            for f in futures:
+                f.result()  # re-raises a thread's error
+        finally:
+            stop.set()
+    return out.reshape(n, k, d).transpose(1, 0, 2)
+
+
 def check_positions(block, start, phi, psi, explain=None):
     """Raise unless every deformed position in ``block`` (c, K*d), of rows ``start``.., is finite.
 

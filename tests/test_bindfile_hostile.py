@@ -210,16 +210,13 @@ def test_header_byte_flip_is_not_an_internal_error(good, tmp_path):
         bindfile.load(tmp_path / "h.npz")
 
 
-@pytest.mark.parametrize("threads", [False, True])
-def test_chunk_checksums_are_checked_before_rows_are_returned(tmp_path, monkeypatch, threads):
+@pytest.mark.parametrize("threads", [1, 4])
+def test_chunk_checksums_are_checked_before_rows_are_returned(tmp_path, threads):
     """Reads of any range check every chunk they touch: a flipped byte in chunk 2 fails the reads that
-    touch it, before anything is returned, and no other read; alike when runs of whole chunks are
-    read by several threads (here made to split even a small read)."""
-    from gcdeform.io import npzstream
+    touch it, before anything is returned, and no other read; alike when several threads read at once
+    (as apply's do: each read its own buffers, a partly wanted chunk its own scratch)."""
+    from concurrent.futures import ThreadPoolExecutor
 
-    if threads:
-        monkeypatch.setattr(npzstream, "_MIN_PART", 1)
-        monkeypatch.setattr(npzstream, "_READERS", 3)
     p = tmp_path / "c.npz"
     a = np.arange(40.0).reshape(10, 4)
     with open(p, "wb") as fh, NpzStreamWriter(fh) as w:
@@ -232,11 +229,16 @@ def test_chunk_checksums_are_checked_before_rows_are_returned(tmp_path, monkeypa
     data[z["phi"].offset + 7 * 32 + 5] ^= 1  # row 7: chunk 2 (rows 6..8)
     p.write_bytes(bytes(data))
     phi = open_npz(p)["phi"]
-    for start, stop in ((0, 6), (9, 10), (3, 6)):
-        assert np.array_equal(phi.read(start, stop), a[start:stop])
-    for start, stop in ((0, 10), (6, 7), (8, 9), (5, 10)):
-        with pytest.raises(BindFileError, match=r"c\.npz: member phi\.npy rows 6\.\.8 fail their checksum"):
-            phi.read(start, stop)
+
+    def reads(_):
+        for start, stop in ((0, 6), (9, 10), (3, 6), (1, 2), (4, 5)):
+            assert np.array_equal(phi.read(start, stop), a[start:stop])
+        for start, stop in ((0, 10), (6, 7), (8, 9), (5, 10)):
+            with pytest.raises(BindFileError, match=r"c\.npz: member phi\.npy rows 6\.\.8 fail their checksum"):
+                phi.read(start, stop)
+
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(reads, range(50 * threads)))
 
 
 def test_a_file_without_chunk_checksums_is_read_with_the_zip_crc(good, tmp_path):

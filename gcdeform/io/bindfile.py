@@ -339,6 +339,14 @@ class Bind:
             self.check_finite(start, *got)
         return tuple(got)
 
+    @property
+    def span_rows(self):
+        """Rows per read that several threads may make at once (:func:`gcdeform.streaming.positions_read`):
+        the rows of one checksummed chunk when phi and psi are both read by chunks from an .npz (whole chunks,
+        by ``pread``, each checked where it lies), else None (in memory, a Zarr store, an unchecked file)."""
+        spans = {getattr(a, "checksum_rows", None) for a in (self.phi, self.psi)}
+        return spans.pop() if len(spans) == 1 else None
+
     def check_finite(self, start, phi, psi):
         """Raise :class:`BindFileError` naming the rows if ``phi`` or ``psi`` (rows from ``start``) hold NaN or inf."""
         for name, block in (("phi", phi), ("psi", psi)):

@@ -36,8 +36,10 @@ A member created with ``checksum_rows=R`` therefore also gets a member
 :func:`chunk_crc32c`) of each run of R rows' bytes, and the archive a member
 ``crc32c_rows``, () int64, R. :class:`NpzRows` given them checks every chunk
 it reads before returning a row of it. CRC-32C, not zlib's CRC-32: the
-``google-crc32c`` package (SSE4.2 / ARMv8 instructions) runs at ~5 GB/s from
-memory on this VM, zlib at ~2.
+``crc32c`` package (SSE4.2 / ARMv8 instructions) runs at ~25 GB/s on a chunk
+in cache here, zlib at ~2, and releases the GIL, so that threads reading
+chunks at once (:func:`gcdeform.streaming.positions_read`) check them at once
+(``google-crc32c``, zarr's, holds it).
 """
 
 import io
@@ -48,7 +50,7 @@ import weakref
 import zipfile
 import zlib
 
-import google_crc32c
+import crc32c
 import numpy as np
 
 from ..errors import BindFileError
@@ -91,13 +93,13 @@ def checksum_rows(*row_bytes, target=1 << 20):
 def chunk_crc32c(a, rows):
     """CRC-32C of each run of ``rows`` rows of C-contiguous ``a`` (its bytes), as (ceil(len/rows),) uint32.
 
-    >>> chunk_crc32c(np.zeros((5, 2)), 2).tolist() == [google_crc32c.value(bytes(32))] * 2 + [
-    ...     google_crc32c.value(bytes(16))]
+    >>> chunk_crc32c(np.zeros((5, 2)), 2).tolist() == [crc32c.crc32c(bytes(32))] * 2 + [
+    ...     crc32c.crc32c(bytes(16))]
     True
     """
     a = np.ascontiguousarray(a)
     raw = memoryview(a.reshape(len(a), -1).view(np.uint8)) if a.size else None
-    return np.array([google_crc32c.value(raw[s:s + rows] if raw is not None else b"")
+    return np.array([crc32c.crc32c(raw[s:s + rows] if raw is not None else b"")
                      for s in range(0, len(a), rows)], dtype=np.uint32)
 
 
@@ -351,7 +353,7 @@ def _chunk_crcs(m, start, count, raw):
     while r < count:
         row = start + r
         take = min(count - r, rows - row % rows)
-        m.chunk_crc = google_crc32c.extend(m.chunk_crc, raw[r * row_bytes:(r + take) * row_bytes])
+        m.chunk_crc = crc32c.crc32c(raw[r * row_bytes:(r + take) * row_bytes], m.chunk_crc)
         r += take
         if (row + take) % rows == 0:
             m.chunk_crcs.append(m.chunk_crc)
@@ -368,29 +370,6 @@ class _PreadFile:
         data = os.pread(self.fd, n, self.pos)
         self.pos += len(data)
         return data
-
-
-#: Threads that read and check runs of whole chunks at once, and the least bytes a run is worth one.
-_READERS, _MIN_PART = min(4, os.cpu_count() or 1), 8 << 20
-_POOL = None
-
-
-def _pool():
-    """The reader threads, made on first use (and again in a forked child, which has none)."""
-    global _POOL
-    if _POOL is None:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _POOL = ThreadPoolExecutor(_READERS, thread_name_prefix="gcdeform-read")
-    return _POOL
-
-
-def _forget_pool():
-    global _POOL
-    _POOL = None
-
-
-os.register_at_fork(after_in_child=_forget_pool)
 
 
 def _pread_into(fd, buf, offset):
@@ -449,7 +428,7 @@ class NpzRows:
             raise
         self._checksum, self._crc_want = checksum, info.CRC
         self._next, self._crc = None, 0   # next row of an in-order read from 0 (None: not tracking)
-        self._chunks, self._scratch = None, None
+        self._chunks = None
         if chunks is not None:
             rows, crcs = int(chunks[0]), np.asarray(chunks[1])
             if rows < 1 or crcs.dtype != np.uint32 or crcs.shape != (-(-self.shape[0] // rows),):
@@ -534,55 +513,38 @@ class NpzRows:
             raise self._error("is truncated (the file ends inside its data)")
 
     def _read_checked(self, start, stop, raw):
-        """Rows ``[start, stop)`` into ``raw``, each chunk they touch checked. Runs of whole chunks go
-        straight into ``raw``, read and checked by a few threads at once (``os.preadv`` and
-        ``google_crc32c`` release the GIL, so the check costs little more wall time than the read
-        alone); a partly wanted chunk goes through a scratch buffer of one chunk."""
+        """Rows ``[start, stop)`` into ``raw``, each chunk they touch checked before any row is returned.
+        The whole chunks are read with one ``pread`` straight into ``raw``, then checked chunk by chunk
+        (one read per chunk measured slower: more calls for the same bytes); a partly wanted chunk goes
+        through a scratch buffer of its own. Several threads may read at once (``pread``, and ``crc32c``
+        releases the GIL)."""
         if start >= stop:
             return
-        rows, n = self._chunks[0], self.shape[0]
+        rows, crcs = self._chunks
+        rb, n = self.row_bytes, self.shape[0]
         first, last = start // rows, -(-stop // rows)
         lo = first if start % rows == 0 else first + 1            # the whole chunks: [lo, hi)
         hi = last if stop % rows == 0 or stop == n else last - 1
+        if lo < hi:
+            whole = raw[(lo * rows - start) * rb:(min(hi * rows, n) - start) * rb]
+            self._pread(whole, lo * rows)
+            for c in range(lo, hi):
+                cs, ce = c * rows, min(c * rows + rows, n)
+                self._check(c, raw[(cs - start) * rb:(ce - start) * rb])
         for c in sorted({first, last - 1} - set(range(lo, hi))):
-            self._read_part(c, start, stop, raw)
-        if lo >= hi:
-            return
-        size = (min(hi * rows, n) - lo * rows) * self.row_bytes
-        parts = max(1, min(_READERS, hi - lo, size // _MIN_PART))
-        cut = [lo + (hi - lo) * k // parts for k in range(parts + 1)]
-        runs = [(a, b, start, raw) for a, b in zip(cut, cut[1:], strict=False)]
-        if parts == 1:
-            self._read_run(*runs[0])
-        else:
-            for _ in _pool().map(lambda r: self._read_run(*r), runs):  # re-raises the first run's error
-                pass
+            cs, ce = c * rows, min(c * rows + rows, n)
+            scratch = memoryview(np.empty((ce - cs) * rb, np.uint8))
+            self._pread(scratch, cs)
+            self._check(c, scratch)
+            a, b = max(start, cs), min(stop, ce)
+            raw[(a - start) * rb:(b - start) * rb] = scratch[(a - cs) * rb:(b - cs) * rb]
 
-    def _read_run(self, c0, c1, start, raw):
-        """Chunks ``[c0, c1)``, wanted whole, into ``raw`` (rows from ``start``): each read, then checked
-        while it is still in the CPU's cache (~1 MB; twice the CRC's speed from memory)."""
-        rows, crcs = self._chunks
-        rb, n = self.row_bytes, self.shape[0]
-        for c in range(c0, c1):
-            part = raw[(c * rows - start) * rb:(min(c * rows + rows, n) - start) * rb]
-            self._pread(part, c * rows)
-            if google_crc32c.value(part) != crcs[c]:
-                raise self._error(f"rows {c * rows}..{min(c * rows + rows, n) - 1} fail their checksum "
-                                  "(file corrupted?)")
-
-    def _read_part(self, c, start, stop, raw):
-        """Chunk ``c``, of which only some rows are wanted: read whole into the scratch buffer, checked,
-        and the wanted rows copied into ``raw``."""
-        rows, rb, n = self._chunks[0], self.row_bytes, self.shape[0]
-        cs, ce = c * rows, min(c * rows + rows, n)
-        if self._scratch is None:
-            self._scratch = memoryview(np.empty(min(rows, n) * rb, np.uint8))
-        scratch = self._scratch[:(ce - cs) * rb]
-        self._pread(scratch, cs)
-        if google_crc32c.value(scratch) != self._chunks[1][c]:
-            raise self._error(f"rows {cs}..{ce - 1} fail their checksum (file corrupted?)")
-        lo, hi = max(start, cs), min(stop, ce)
-        raw[(lo - start) * rb:(hi - start) * rb] = scratch[(lo - cs) * rb:(hi - cs) * rb]
+    def _check(self, c, data):
+        """Chunk ``c``'s bytes against its CRC-32C."""
+        if crc32c.crc32c(data) != self._chunks[1][c]:
+            rows = self._chunks[0]
+            raise self._error(f"rows {c * rows}..{min(c * rows + rows, self.shape[0]) - 1} fail their checksum "
+                              "(file corrupted?)")
 
     def _track(self, start, stop, raw):
         if start == 0:

@@ -213,11 +213,11 @@ def attributes_crc32c(attrs):
     >>> attributes_crc32c({"dim": 3, "kind": "green"}) == attributes_crc32c({"kind": "green", "dim": 3})
     True
     """
-    import google_crc32c
+    import crc32c
 
     text = json.dumps({k: v for k, v in attrs.items() if k != ATTRIBUTES_CHECKSUM}, sort_keys=True,
                       separators=(",", ":"), ensure_ascii=False)
-    return google_crc32c.value(text.encode("utf-8"))
+    return crc32c.crc32c(text.encode("utf-8"))
 
 
 def _attribute(name, value):
