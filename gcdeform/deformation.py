@@ -227,13 +227,17 @@ def row_applier(B, shift):
     from .kernels.apply import apply_run
 
     bt, shift = _row_kernel_matrix(B, shift)
-    nv_nt = B.shape[0]
+    # psi with no columns (mean value coordinates) uses B's first V rows only, as apply_rows does
+    vertex_only = {}
 
     def apply(phi, psi, out):
-        if phi.shape[1] + psi.shape[1] != nv_nt or phi.dtype != bt.dtype or out.shape != (len(phi), B.shape[1]):
+        nv, nt = phi.shape[1], psi.shape[1]
+        fits = nv + nt == B.shape[0] or (nt == 0 and nv <= B.shape[0])
+        if not fits or phi.dtype != bt.dtype or psi.dtype != bt.dtype or out.shape != (len(phi), B.shape[1]):
             raise ValueError(f"phi {phi.shape} {phi.dtype}, psi {psi.shape} and out {out.shape} do not fit B "
                              f"{B.shape} {B.dtype}")
-        apply_run(phi, psi, bt, shift, out, _NO_SUMS, 0, len(phi))
+        m = bt if nv + nt == B.shape[0] else vertex_only.setdefault(nv, np.ascontiguousarray(bt[:, :nv]))
+        apply_run(phi, psi, m, shift, out, _NO_SUMS, 0, len(phi))
         return out
 
     return apply

@@ -161,3 +161,30 @@ def test_mixed_dtypes_are_refused():
         apply_rows(phi, psi, b, shift, np.empty((2, 3)))
     with pytest.raises(ValueError, match="do not match"):
         apply_rows(phi, psi, pose_matrix(v, v, f)[0], shift, np.empty((3, 3)))
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("d, k", [(3, 1), (3, 4), (2, 6), (2, 1)])
+@pytest.mark.parametrize("vertex_only", [False, True])
+def test_row_applier_is_apply_rows(dtype, d, k, vertex_only):
+    """row_applier (the row kernel in the calling thread, B prepared once) gives apply_rows's rows, for
+    every pose count the row kernel takes, both dtypes, and psi without columns; and refuses what does not
+    fit (more columns than the row kernel takes, a wrong width or dtype)."""
+    rng = np.random.default_rng(k + d)
+    v, f = cage(d)
+    poses = poses_of(rng, v, k, offset=2.0)
+    phi, psi = random_rows(rng, 37, len(v), len(f))
+    if vertex_only:
+        psi = psi[:, :0]
+    phi, psi = np.ascontiguousarray(phi, dtype), np.ascontiguousarray(psi, dtype)
+    b, shift = pose_matrix(v, poses, f, dtype=dtype)
+    apply = deformation.row_applier(b, shift)
+    want = apply_rows(phi, psi, b, shift, np.empty((37, k * d)))
+    for s, e in ((0, 37), (5, 6), (3, 30)):
+        assert np.array_equal(apply(phi[s:e], psi[s:e], np.empty((e - s, k * d))), want[s:e])
+    with pytest.raises(ValueError):  # one column too many (vertex-only phi may take fewer, as in apply_rows)
+        apply(np.zeros((37, b.shape[0] + 1), dtype) if vertex_only else phi[:, 1:], psi, np.empty((37, k * d)))
+    with pytest.raises(ValueError):
+        apply(phi.astype(np.float32 if dtype == np.float64 else np.float64), psi, np.empty((37, k * d)))
+    with pytest.raises(ValueError, match="at most 12 columns"):
+        deformation.row_applier(*pose_matrix(v, poses_of(rng, v, 13 // d + 1), f))

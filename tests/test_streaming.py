@@ -434,3 +434,70 @@ def test_positions_beyond_float64_are_a_pose_error(scene):
     huge = scene["v"] * 1.7e308  # finite, but a sum of phi_i v_i of such vertices is not
     with pytest.raises(PoseError, match="overflows float64"):
         positions([(0, 50, phi, psi)], 50, scene["v"], huge[None], scene["f"])
+
+
+# ----------------------------------------------------------------------------- apply threads over checksummed chunks
+
+
+@pytest.fixture
+def small_chunks(monkeypatch):
+    """Bind files written with 3 rows per checksummed chunk (N = 257: 86 chunks, the last of 2 rows)."""
+    from gcdeform import constants
+    from gcdeform.io import npzstream
+
+    monkeypatch.setattr(npzstream, "checksum_rows", lambda *row_bytes, target=0: 3)
+    monkeypatch.setattr(constants, "APPLY_SPAN_BYTES", 0)  # spans of one chunk: many of them
+
+
+@pytest.mark.parametrize("threads", [1, 2, 5])
+def test_threads_over_checksummed_chunks_give_the_whole_product(scene, tmp_path, small_chunks, monkeypatch, threads):
+    """Apply's threaded path (each thread a span of whole chunks: read, checked, multiplied) equals the
+    whole product, whatever the number of threads and however the spans fall (a short last chunk)."""
+    from gcdeform import streaming
+
+    calls = []
+    real = streaming.positions_read
+    monkeypatch.setattr(streaming, "positions_read",
+                        lambda *a, **k: calls.append(a[3]) or real(*a, **{**k, "threads": threads}))
+    *_, want = reference(scene)
+    gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
+    assert bindfile.load(tmp_path / "b.npz", lazy=True).span_rows == 3
+    gcdeform.apply_files(tmp_path / "b.npz", scene["poses"][:4], str(tmp_path / "{stem}.npy"))  # 12 columns
+    assert calls == [3]  # spans of whole chunks
+    for k in range(4):
+        assert rel(np.load(tmp_path / f"pose{k}.npy"), want[k], scene) < 1e-12
+
+
+def _rewrite(path, to, **change):
+    """The bind file at ``path`` with members changed and its chunk checksums recomputed (a file as a bind
+    would write it, if its coordinates were those)."""
+    from gcdeform.io.npzstream import chunk_crc32c
+
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays.update(change)
+    rows = int(arrays["crc32c_rows"])
+    arrays.update(phi_crc32c=chunk_crc32c(arrays["phi"], rows), psi_crc32c=chunk_crc32c(arrays["psi"], rows))
+    np.savez(to, **arrays)
+
+
+def test_a_bad_chunk_or_nan_stops_the_threads_with_one_error(scene, tmp_path, small_chunks):
+    """In the threaded path: a flipped byte in chunk 40 (rows 120..122) names those rows; an inf in psi
+    row 200 (checksums valid) names its rows through the positions' check; nothing is written."""
+    from gcdeform.io import npzstream
+
+    gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
+    data = bytearray((tmp_path / "b.npz").read_bytes())
+    with npzstream.open_npz(tmp_path / "b.npz")["phi"] as phi:
+        data[phi.offset + 121 * phi.row_bytes + 3] ^= 0x10
+    (tmp_path / "flip.npz").write_bytes(bytes(data))
+    with pytest.raises(BindFileError, match=r"flip\.npz: member phi\.npy rows 120\.\.122 fail their checksum"):
+        gcdeform.apply_files(tmp_path / "flip.npz", scene["poses"][:2], str(tmp_path / "{stem}.npy"))
+    with np.load(tmp_path / "b.npz") as z:
+        psi = z["psi"].copy()
+    psi[200, 7] = np.inf
+    _rewrite(tmp_path / "b.npz", tmp_path / "inf.npz", psi=psi)
+    assert bindfile.load(tmp_path / "inf.npz", lazy=True).span_rows == 3
+    with pytest.raises(BindFileError, match=r"inf\.npz: psi rows \d+\.\.\d+ hold NaN or inf \(first: row 200;"):
+        gcdeform.apply_files(tmp_path / "inf.npz", scene["poses"][:1], str(tmp_path / "{stem}.npy"))
+    assert not list(tmp_path.glob("*.npy")) and not list(tmp_path.glob(".*tmp*"))
