@@ -49,9 +49,9 @@ Cage: ``generate_cage`` on a 60,000-vertex mesh at N = 500 faces (floor 30 s).
 
 Checksums: ``apply_files`` of one pose from a 300,000-point x (642 + 1,280)
 .npz bind (4.6 GB, warm page cache), with each row chunk's CRC-32C checked
-(what apply does) and with no check (as before chunk checksums), interleaved,
+(what apply does) and the same reads with no check, interleaved,
 best of 3 each; an older file's path (the zip's CRC-32 of the whole member,
-zlib); and the raw speed of google-crc32c and zlib.crc32 over 256 MB.
+zlib); and the raw speed of crc32c (from memory and on a chunk in cache) and zlib.crc32.
 ``GCDEFORM_BENCH_CHECKSUM_POINTS`` sets the points (0 skips it).
 
 Plain output, one figure per line. Runs in about two minutes on two cores.
