@@ -498,6 +498,6 @@ def test_points_too_far_from_the_cage_are_one_error(tmp_path):
     np.save(tmp_path / "far.npy", np.array([[1e308, 0.0, 0.0], [0.1, 0.2, 0.3]]))
     rc, lines = gcdeform("bind", "far.npy", "cage.obj", "-o", "b.npz", cwd=tmp_path)
     assert rc == 1
-    one_error(lines, "too far from the cage", "cage sizes away")
+    one_error(lines, "far.npy: vertex 0 lies more than 1e+100 cage sizes from the cage")
     assert not (tmp_path / "b.npz").exists()
 

@@ -61,6 +61,8 @@ def read_header(fh):
         raise NpyObjectsError("pickled objects, which are never loaded")
     if any(s < 0 for s in shape):
         raise NpyError(f"bad header: shape {shape} has a negative size")
+    if math.prod(s for s in shape if s) * dtype.itemsize >= 2**63:  # numpy cannot index it, even with no data
+        raise NpyError(f"bad header: shape {shape} is too large for any array")
     return shape, fortran, dtype
 
 
@@ -87,12 +89,13 @@ def read_data(fh, shape, fortran, dtype):
 
 @contextlib.contextmanager
 def _parser_quiet():
-    """numpy parses a header dict with ``ast.literal_eval`` and retries a failure as a Python 2 file: a
-    header with ``'\\@'`` in it warns "invalid escape sequence", the retry "created on Python 2". Neither is
-    a defect of what is read (the dict numpy returns is checked), so neither reaches stderr."""
+    """numpy parses a header dict with ``ast.literal_eval`` (compiling it: a bad header warns SyntaxWarning
+    "invalid escape sequence" or "invalid decimal literal", or DeprecationWarning) and retries a failure as
+    a Python 2 file (UserWarning "created on Python 2"). None is a defect of what is read (the dict numpy
+    returns is checked, a failure is one NpyError), so none reaches stderr."""
     with warnings.catch_warnings():
         for category in (SyntaxWarning, DeprecationWarning):
-            warnings.filterwarnings("ignore", "invalid escape sequence", category)
+            warnings.simplefilter("ignore", category)
         warnings.filterwarnings("ignore", ".*created on Python 2", UserWarning)
         yield
 
