@@ -632,6 +632,7 @@ def _validate(path, b, data, version, sizes):
         raise BindFileError(f"{path}: coordinates are not of one precision (phi {b.phi.dtype}, psi {b.psi.dtype})")
     if str(data["mesh_sha256"]) != b.mesh_sha256 or str(data["cage_sha256"]) != b.cage_sha256:
         raise BindFileError(f"{path}: stored hashes do not match the stored mesh/cage (file corrupted?)")
+    _validate_cage(path, b)
     sizes_, corners = b.extra.get("mesh_polygon_sizes"), b.extra.get("mesh_polygon_corners")
     if (sizes_ is None) != (corners is None) or (sizes_ is not None and int(sizes_.sum()) != len(corners)):
         raise BindFileError(f"{path}: mesh_polygon_sizes / mesh_polygon_corners are inconsistent")
@@ -665,6 +666,30 @@ def _validate(path, b, data, version, sizes):
         raise BindFileError(f"{path}: mesh_ply_face and mesh_ply_face_dtype must come together")
     if "mesh_ply_face" in b.extra:
         face_record(b)
+
+
+def _validate_cage(path, b):
+    """No face of the stored rest cage without area (3D), no edge without length (2D): bind refuses such a
+    cage, and applying one would divide by zero (the scale factors)."""
+    from ..cage import bounding_diagonal, face_cross, normalize
+    from ..constants import DEGENERATE_TOL
+
+    v, f = b.cage_vertices, b.cage_faces
+    split = b.split
+    if split is not None and split.centres is not None:  # format 2: faces index the centres after the vertices
+        v = split.centres.points(v)
+    if not len(f):
+        return
+    unit = normalize(v)[2]
+    diag = bounding_diagonal(unit)
+    if b.dim == 3:
+        size, what = np.linalg.norm(face_cross(unit, f), axis=-1) / diag, "face {} has no area"
+    else:
+        size, what = np.linalg.norm(unit[f[:, 1]] - unit[f[:, 0]], axis=-1), "edge {} has no length"
+    bad = np.flatnonzero(size <= DEGENERATE_TOL * diag)
+    if bad.size:
+        raise BindFileError(f"{path}: cage {what.format(bad[0])} ({bad.size} such): not a cage bind accepts "
+                            "(file corrupted?)")
 
 
 def _validate_split(path, b, version):
