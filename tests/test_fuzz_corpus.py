@@ -41,7 +41,20 @@ def env(tmp_path_factory):
     d = tmp_path_factory.mktemp("fuzz_seeds")
     built = seeds.build(d, kinds=SMOKE)
     (d / "out").mkdir()
+    _compile_kernels(tmp_path_factory.mktemp("warm"))
     return Env(str(d), str(d / "out")), built
+
+
+def _compile_kernels(d):
+    """Run every entry point's pipeline once on the arm, untimed: in a fresh install the first call compiles
+    its kernels for seconds, which the replay's 10 s limit (meant for hangs) must not count."""
+    import gcdeform
+
+    arm = ROOT / "fixtures" / "arm"
+    gcdeform.check_files(arm / "arm_cage.obj", arm / "arm.obj")
+    gcdeform.bind_file(arm / "arm.obj", arm / "arm_cage.obj", d / "b.npz")
+    gcdeform.apply_files(d / "b.npz", [arm / "arm_cage_pose1.obj"], d / "o.ply")
+    gcdeform.report_files(d / "b.npz", [arm / "arm_cage_pose1.obj"])
 
 
 def _entry(target, label):
