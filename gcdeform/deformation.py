@@ -278,15 +278,18 @@ def _apply(phi, psi, b, shift, out, sums):
     step = max(1, _BLAS_BYTES // (phi.itemsize * (nv + nt)))
     part = np.empty((min(step, c), b.shape[1]), dtype=phi.dtype)
     ones = np.ones(nv, dtype=phi.dtype)
-    for s in range(0, c, step):
-        e = min(c, s + step)
-        p = part[: e - s]
-        np.matmul(phi[s:e], b[:nv], out=p)
-        if nt:
-            p += psi[s:e] @ b[nv:]
-        np.add(p, shift, out=out[s:e])
-        if len(sums):
-            sums[s:e] = phi[s:e] @ ones  # BLAS too: a numba call here would race BLAS's spinning threads
+    # NaN and inf propagate without a warning, as in the row kernel: callers check the positions
+    # (gcdeform.streaming.check_positions), which is how a non-finite coefficient is found
+    with np.errstate(invalid="ignore", over="ignore"):
+        for s in range(0, c, step):
+            e = min(c, s + step)
+            p = part[: e - s]
+            np.matmul(phi[s:e], b[:nv], out=p)
+            if nt:
+                p += psi[s:e] @ b[nv:]
+            np.add(p, shift, out=out[s:e])
+            if len(sums):
+                sums[s:e] = phi[s:e] @ ones  # BLAS too: a numba call here would race BLAS's spinning threads
 
 
 def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.float64, split=None):

@@ -373,6 +373,7 @@ def test_bad_stores_are_one_line(tmp_path):
 # ----------------------------------------------------------------------------- non-finite coefficients
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # no path warns: the positions' check finds the NaN
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 @pytest.mark.parametrize("poses", [1, 4, 7])  # 3 and 12 columns: the row kernel; 21: BLAS
 def test_a_nan_or_inf_coefficient_makes_its_positions_non_finite(dtype, poses):
