@@ -988,11 +988,13 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
     if source[0] == "bind":
         from .constants import APPLY_SPAN_BYTES
         from .deformation import ROW_KERNEL_COLUMNS
+        from .kernels.jit import worker_count
 
         b, span = source[1], source[1].span_rows
         if span:  # whole checksummed chunks, about APPLY_SPAN_BYTES of them
             span *= max(1, APPLY_SPAN_BYTES // (span * (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize))
-        if span and span <= rows and len(stack) * stack.shape[2] <= ROW_KERNEL_COLUMNS:
+        # every thread's span within what the budget gives one chunk, and few columns (the row kernel)
+        if span and span * worker_count() <= rows and len(stack) * stack.shape[2] <= ROW_KERNEL_COLUMNS:
             # checksummed chunks, each read, checked and multiplied by one thread while in cache
             return streaming.positions_read(lambda s, e, bufs: b.rows(s, e, out=bufs, finite=False), n,
                                             (b.phi.shape[1], b.psi.shape[1]), span, *args[1:], dtype=dtype,
