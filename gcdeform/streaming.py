@@ -87,13 +87,14 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
     applies the pose group to it in the same thread
     (:func:`gcdeform.deformation.row_applier`: no GIL)
     while it is still in the CPU's cache, and checks it
-    (:func:`check_positions`). A span of a bind file is one checksummed chunk
-    (~1 MB): read, checked and multiplied where it lies, it is read from memory
-    once. For few columns only (K*d <= ``ROW_KERNEL_COLUMNS``).
-    The first error a thread meets stops the others after their current span.
+    (:func:`check_positions`). A span of a bind file is a run of whole
+    checksummed chunks (:data:`gcdeform.constants.APPLY_SPAN_BYTES`): read,
+    checked and multiplied by the thread that holds it. For few columns only
+    (K*d <= ``ROW_KERNEL_COLUMNS``). The first error a thread meets stops the
+    others after their current span, and is raised.
     """
     import threading
-    from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
     from .deformation import pose_matrix, row_applier
     from .kernels.jit import worker_count
@@ -118,10 +119,11 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
     with ThreadPoolExecutor(threads, thread_name_prefix="gcdeform-apply") as pool:
         futures = [pool.submit(work, t) for t in range(threads)]
         try:
-            for f in futures:
-                f.result()  # re-raises a thread's error
+            wait(futures, return_when=FIRST_EXCEPTION)  # not in order: a later thread's error stops the rest
         finally:
             stop.set()
+        for f in futures:
+            f.result()  # re-raises a thread's error
     return out.reshape(n, k, d).transpose(1, 0, 2)
 
 
