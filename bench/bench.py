@@ -48,10 +48,12 @@ cage in a fresh process (JIT cache warm), and ``apply`` of 100 poses to a
 Cage: ``generate_cage`` on a 60,000-vertex mesh at N = 500 faces (floor 30 s).
 
 Checksums: ``apply_files`` of one pose from a 300,000-point x (642 + 1,280)
-.npz bind (4.6 GB, warm page cache), with each row chunk's CRC-32C checked
-(what apply does) and the same reads with no check, interleaved,
-best of 3 each; an older file's path (the zip's CRC-32 of the whole member,
-zlib); and the raw speed of crc32c (from memory and on a chunk in cache) and zlib.crc32.
+.npz bind (4.6 GB, warm page cache), with each row chunk's ROT64 computed by
+the product kernel and compared (what apply does), and the same reads and
+kernel with no checksum, interleaved, best and median of 7 each; a file with
+CRC-32Cs only (an older gcdeform's: a CRC pass per chunk); a file older still
+(the zip's CRC-32 of the whole member, zlib); and the raw speed of crc32c
+(from memory and on a chunk in cache) and zlib.crc32.
 ``GCDEFORM_BENCH_CHECKSUM_POINTS`` sets the points (0 skips it).
 
 Plain output, one figure per line. Runs in about two minutes on two cores.
@@ -545,50 +547,60 @@ def bench_checksums(repeats=3):
     psi = 1e-3 * rng.normal(size=(rows, len(f)))
     pts = 0.5 * rng.random((n, 3)) - 0.25
     with tempfile.TemporaryDirectory() as d:
-        path, old = os.path.join(d, "b.npz"), os.path.join(d, "old.npz")
+        path, old, crc = (os.path.join(d, name) for name in ("b.npz", "old.npz", "crc.npz"))
         bind = gcdeform.io.bindfile.Bind(None, None, pts, np.zeros((0, 3), np.int64), v, f)
         with gcdeform.io.bindfile.BindWriter(path, n, (len(v), len(f)), np.float64, rows) as w:
             for s in range(0, n, rows):
                 w.write_rows(s, phi[:min(rows, n - s)], psi[:min(rows, n - s)])
             w.finish(bind)
-        with open(old, "wb") as fh, npzstream.NpzStreamWriter(fh) as w:  # an older gcdeform's file: no CRC-32Cs
-            w.create("phi", (n, len(v)), np.float64)
-            w.create("psi", (n, len(f)), np.float64)
-            for s in range(0, n, rows):
-                w.write_rows("phi", s, phi[:min(rows, n - s)])
-                w.write_rows("psi", s, psi[:min(rows, n - s)])
-            for key, value in bind.arrays().items():
-                if key not in ("phi", "psi"):
-                    w.put(key, value)
+        chunk = gcdeform.io.bindfile._checksum_rows((len(v), len(f)), np.float64)
+        for file, checked in ((old, None), (crc, chunk)):  # older gcdeforms' files: no CRC-32Cs, no ROT64s
+            with open(file, "wb") as fh, npzstream.NpzStreamWriter(fh) as w:
+                w.create("phi", (n, len(v)), np.float64, checked, rot64=False)
+                w.create("psi", (n, len(f)), np.float64, checked, rot64=False)
+                for s in range(0, n, rows):
+                    w.write_rows("phi", s, phi[:min(rows, n - s)])
+                    w.write_rows("psi", s, psi[:min(rows, n - s)])
+                for key, value in bind.arrays().items():
+                    if key not in ("phi", "psi"):
+                        w.put(key, value)
         np.save(os.path.join(d, "pose.npy"), v * 1.1)
         pose, out = [os.path.join(d, "pose.npy")], os.path.join(d, "out.npy")
-        checked = npzstream.NpzRows._read_checked
+        from gcdeform import deformation
 
-        def unchecked_read(self, start, stop, raw):  # the same reads, no CRC-32C: the cost before checksums
-            self._pread(raw, start)
+        applier, check = deformation.row_applier, gcdeform.io.bindfile.Bind.check_rot64
 
-        def run(file, check=True):
-            npzstream.NpzRows._read_checked = checked if check else unchecked_read
+        def run(file, verify=True):
+            if not verify:  # the same reads and kernel, no checksum in it and none compared: the floor
+                deformation.row_applier = lambda *a: (lambda f: lambda phi, psi, out, *_: f(phi, psi, out))(applier(*a))
+                gcdeform.io.bindfile.Bind.check_rot64 = lambda *a: None
             try:
                 gcdeform.apply_files(file, pose, out)
             finally:
-                npzstream.NpzRows._read_checked = checked
+                deformation.row_applier, gcdeform.io.bindfile.Bind.check_rot64 = applier, check
 
-        cases = {"checked": partial(run, path), "unchecked": partial(run, path, False), "old": partial(run, old)}
-        best = dict.fromkeys(cases, np.inf)
+        cases = {"checked": partial(run, path), "unchecked": partial(run, path, False), "crc": partial(run, crc),
+                 "old": partial(run, old)}
+        times = {k: [] for k in cases}
         for fn in cases.values():
             fn()  # warm-up: the page cache, the kernels
-        for _ in range(repeats):
+        for _ in range(max(repeats, 7)):  # interleaved, the median: a 5% budget on a shared machine
             for key, fn in cases.items():
                 t = time.perf_counter()
                 fn()
-                best[key] = min(best[key], time.perf_counter() - t)
+                times[key].append(time.perf_counter() - t)
+        best = {k: min(v) for k, v in times.items()}
+        med = {k: float(np.median(v)) for k, v in times.items()}
         gb = os.path.getsize(path) / 1e9
-    cost = best["checked"] / best["unchecked"] - 1
-    print(f"checksums: apply 1 pose, {n} points x ({len(v)} + {len(f)}) coordinates ({gb:.1f} GB .npz, warm cache): "
-          f"{best['checked']:.3f} s with chunk CRC-32Cs checked, {best['unchecked']:.3f} s unchecked: "
-          f"{100 * cost:+.1f}% (budget 5%); an older file (zip CRC-32, zlib) {best['old']:.3f} s "
-          f"({100 * (best['old'] / best['unchecked'] - 1):+.1f}%)")
+
+    def cost(key, of):
+        return f"{100 * (of[key] / of['unchecked'] - 1):+.1f}%"
+    print(f"checksums: apply 1 pose, {n} points x ({len(v)} + {len(f)}) coordinates ({gb:.1f} GB .npz, warm cache), "
+          f"best (median) of {len(times['checked'])}: {best['checked']:.3f} s ({med['checked']:.3f}) with each "
+          f"chunk's ROT64 computed in the product and compared, {best['unchecked']:.3f} s ({med['unchecked']:.3f}) "
+          f"unchecked: {cost('checked', best)} ({cost('checked', med)}), budget 5%; a file with CRC-32Cs only "
+          f"{best['crc']:.3f} s, {cost('crc', best)} ({cost('crc', med)}); an older file (zip CRC-32, zlib) "
+          f"{best['old']:.3f} s, {cost('old', best)}")
 
 
 def main():

@@ -73,6 +73,13 @@ STREAM_CHUNK_BYTES = 32 * 2**20
 #: 0.66 s for spans of 1 / 2 / 4 / 8 chunks.
 APPLY_SPAN_BYTES = 8 * 2**20
 
+#: The narrowest coordinate rows (bytes of V+T numbers) whose ROT64s an apply checks in the
+#: product's pass; narrower ones get the CRC-32C pass instead. The kernel's per-row work (four
+#: rows' sums reduced and mixed) outweighs a row's words when rows are short: in cache, 2 threads,
+#: the ROT64 added 11.7 / 4.5 / 0.7 ms to a 20 / 74 / 146-column float64 product where the CRC
+#: pass took 9.7 / 12.1 / 9.4 ms, and 27.8 / 11.3 / 8.6 ms to float32 ones (CRC 9.1 / 12.8 / 12.5).
+ROT64_MIN_ROW_BYTES = 512
+
 #: Points per chunk of the Jacobian computation's matrix-product path: the
 #: gradient rows of a chunk (3 x (V+T) x chunk doubles) stay in cache for the
 #: matrix product. The direct path (up to DIRECT_POSES poses) stores no

@@ -212,10 +212,13 @@ def apply_rows(phi, psi, B, shift, out):
 
 
 def row_applier(B, shift):
-    """:func:`apply_rows` for B and shift fixed, as a function ``apply(phi, psi, out)`` that runs the row
-    kernel in the calling thread without the GIL: for a caller that applies chunks in threads of its own
-    (:func:`gcdeform.streaming.positions_read`), with B transposed once rather than per chunk. Few columns
-    only (``K*d <= ROW_KERNEL_COLUMNS``); phi and psi C-contiguous, in B's dtype.
+    """:func:`apply_rows` for B and shift fixed, as a function ``apply(phi, psi, out, checks=None, row0=0)``
+    that runs the row kernel in the calling thread without the GIL: for a caller that applies chunks in
+    threads of its own (:func:`gcdeform.streaming.positions_read`), with B transposed once rather than per
+    chunk. Few columns only (``K*d <= ROW_KERNEL_COLUMNS``); phi and psi C-contiguous, in B's dtype.
+    ``checks`` (2, c) uint64 receives each row's checksum of phi and of psi
+    (:func:`gcdeform.kernels.checksum.row_checksums`, rows numbered from ``row0``), computed in the
+    product's own pass over them.
 
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
@@ -230,14 +233,18 @@ def row_applier(B, shift):
     # psi with no columns (mean value coordinates) uses B's first V rows only, as apply_rows does
     vertex_only = {}
 
-    def apply(phi, psi, out):
+    def apply(phi, psi, out, checks=None, row0=0):
         nv, nt = phi.shape[1], psi.shape[1]
         fits = nv + nt == B.shape[0] or (nt == 0 and nv <= B.shape[0])
         if not fits or phi.dtype != bt.dtype or psi.dtype != bt.dtype or out.shape != (len(phi), B.shape[1]):
             raise ValueError(f"phi {phi.shape} {phi.dtype}, psi {psi.shape} and out {out.shape} do not fit B "
                              f"{B.shape} {B.dtype}")
         m = bt if nv + nt == B.shape[0] else vertex_only.setdefault(nv, np.ascontiguousarray(bt[:, :nv]))
-        apply_run(phi, psi, m, shift, out, _NO_SUMS, 0, len(phi))
+        if checks is None:
+            checks = _NO_CHECKS
+        elif checks.shape != (2, len(phi)) or checks.dtype != np.uint64:
+            raise ValueError(f"checks must be (2, {len(phi)}) uint64, not {checks.shape} {checks.dtype}")
+        apply_run(phi, psi, m, shift, out, _NO_SUMS, checks, int(row0), 0, len(phi))
         return out
 
     return apply
@@ -256,6 +263,7 @@ def _row_kernel_matrix(b, shift):
 
 
 _NO_SUMS = np.empty(0)
+_NO_CHECKS = np.empty((2, 0), np.uint64)
 
 
 def _apply(phi, psi, b, shift, out, sums):

@@ -986,7 +986,7 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
         return distributed.positions(client, spec, *args, rows, dtype=dtype, where=where, binder=binder,
                                      progress=progress, split=rest.split)
     if source[0] == "bind":
-        from .constants import APPLY_SPAN_BYTES
+        from .constants import APPLY_SPAN_BYTES, ROT64_MIN_ROW_BYTES
         from .deformation import ROW_KERNEL_COLUMNS
         from .kernels.jit import worker_count
 
@@ -995,10 +995,13 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
             span *= max(1, APPLY_SPAN_BYTES // (span * (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize))
         # every thread's span within what the budget gives one chunk, and few columns (the row kernel)
         if span and span * worker_count() <= rows and len(stack) * stack.shape[2] <= ROW_KERNEL_COLUMNS:
-            # checksummed chunks, each read, checked and multiplied by one thread while in cache
-            return streaming.positions_read(lambda s, e, bufs: b.rows(s, e, out=bufs, finite=False), n,
-                                            (b.phi.shape[1], b.psi.shape[1]), span, *args[1:], dtype=dtype,
-                                            split=rest.split, explain=b.check_finite)
+            # checksummed chunks, each read, checked and multiplied by one thread while in cache; with
+            # ROT64s and rows wide enough, checked by the product's own pass (the CRC-32C pass costs ~25%)
+            rot = b.rot64_checked and (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize >= ROT64_MIN_ROW_BYTES
+            return streaming.positions_read(lambda s, e, bufs: b.rows(s, e, out=bufs, finite=False, verify=not rot),
+                                            n, (b.phi.shape[1], b.psi.shape[1]), span, *args[1:], dtype=dtype,
+                                            split=rest.split, explain=b.check_finite,
+                                            verify=b.check_rot64 if rot else None)
         chunks = _stored_chunks(b, rows)
     else:
         chunks = streaming.bind_chunks(binder, source[1], rows, where, progress=progress)

@@ -77,7 +77,7 @@ def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, sp
 
 
 def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dtype=np.float64, split=None,
-                   explain=None, threads=None):
+                   explain=None, threads=None, verify=None):
     """:func:`positions` for coordinates that ``read(start, stop, bufs) -> (phi, psi)`` gives (rows
     ``start:stop`` into ``bufs``, a pair of arrays of ``columns = (V, T)`` columns and ``dtype``), safe to
     call from several threads at once.
@@ -89,7 +89,11 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
     while it is still in the CPU's cache, and checks it
     (:func:`check_positions`). A span of a bind file is a run of whole
     checksummed chunks (:data:`gcdeform.constants.APPLY_SPAN_BYTES`): read,
-    checked and multiplied by the thread that holds it. For few columns only
+    checked and multiplied by the thread that holds it. With ``verify``, the
+    rows are read unchecked and the kernel computes their row checksums in the
+    product's pass (:mod:`gcdeform.kernels.checksum`): ``verify(start, checks)``
+    (checks (2, c) uint64, of phi and psi) compares them with the file's
+    before the span's positions are checked or used. For few columns only
     (K*d <= ``ROW_KERNEL_COLUMNS``). The first error a thread meets stops the
     others after their current span, and is raised.
     """
@@ -109,11 +113,17 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
 
     def work(t):
         bufs = tuple(np.empty((min(span, n), c), dtype=dtype) for c in columns)
+        checks = np.empty((2, min(span, n)), np.uint64)
         for s, e in spans[t::threads]:
             if stop.is_set():
                 return
             phi, psi = read(s, e, (bufs[0][:e - s], bufs[1][:e - s]))
-            apply(phi, psi, out[s:e])
+            if verify is None:
+                apply(phi, psi, out[s:e])
+            else:
+                here = checks if e - s == checks.shape[1] else np.empty((2, e - s), np.uint64)
+                apply(phi, psi, out[s:e], here, s)
+                verify(s, here)
             check_positions(out[s:e], s, phi, psi, explain)
 
     with ThreadPoolExecutor(threads, thread_name_prefix="gcdeform-apply") as pool:

@@ -245,7 +245,7 @@ def test_a_file_without_chunk_checksums_is_read_with_the_zip_crc(good, tmp_path)
     """An older gcdeform's file (no crc32c members): it applies, says so, and a changed byte of phi is still
     caught, after its last row, by the zip's CRC-32."""
     d, path, arrays = good
-    old = {k: v for k, v in arrays.items() if k not in bindfile.CHECKSUMS}
+    old = {k: v for k, v in arrays.items() if k not in bindfile.CHECKSUMS + bindfile.ROT64}
     np.savez(tmp_path / "old.npz", **old)
     b = bindfile.load(tmp_path / "old.npz", lazy=True)
     assert not b.chunk_checksums and bindfile.load(path, lazy=True).chunk_checksums

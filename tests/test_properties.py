@@ -256,7 +256,8 @@ def test_npz_zarr_and_fused_paths_agree(cage, frame):
         gcdeform.deform_files(path("points.ply"), path("cage.ply"), [path("pose.ply")], path("fused.ply"))
         out["fused"] = read_mesh(path("fused.ply")).vertices
     size = scale * max(1.0, np.abs(M).max())
-    assert np.array_equal(out["npz"], out["zarr"])
+    # the same products, summed in another order where an .npz's ROT64s are checked in the kernel's pass
+    assert_close(out["zarr"], out["npz"], size, 1e-15, "zarr against npz")
     assert_close(out["fused"], out["npz"], size, 1e-15, "fused against npz")
     assert_close(out["npz"], X @ M.T + t, size, 1e-12, "similarity pose through the files")
 

@@ -416,7 +416,7 @@ def test_apply_names_nan_rows_of_a_file_without_checksums(scene, tmp_path):
     coefficient: the positions' check finds it.)"""
     gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
     with np.load(tmp_path / "b.npz") as z:
-        arrays = {k: z[k] for k in z.files if k not in ("crc32c_rows", "phi_crc32c", "psi_crc32c")}
+        arrays = {k: z[k] for k in z.files if k not in bindfile.CHECKSUMS + bindfile.ROT64}
     arrays["phi"][200, 5] = np.inf
     np.savez(tmp_path / "old.npz", **arrays)
     with pytest.raises(BindFileError, match=r"old\.npz: phi rows \d+\.\.\d+ hold NaN or inf \(first: row 200;"):
@@ -473,12 +473,15 @@ def _rewrite(path, to, **change):
     """The bind file at ``path`` with members changed and its chunk checksums recomputed (a file as a bind
     would write it, if its coordinates were those)."""
     from gcdeform.io.npzstream import chunk_crc32c
+    from gcdeform.kernels.checksum import chunk_rot64
 
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
     arrays.update(change)
     rows = int(arrays["crc32c_rows"])
-    arrays.update(phi_crc32c=chunk_crc32c(arrays["phi"], rows), psi_crc32c=chunk_crc32c(arrays["psi"], rows))
+    for key in ("phi", "psi"):
+        arrays[f"{key}_crc32c"] = chunk_crc32c(arrays[key], rows)
+        arrays[f"{key}_rot64"] = chunk_rot64(arrays[key], rows)
     np.savez(to, **arrays)
 
 
@@ -502,3 +505,97 @@ def test_a_bad_chunk_or_nan_stops_the_threads_with_one_error(scene, tmp_path, sm
     with pytest.raises(BindFileError, match=r"inf\.npz: psi rows \d+\.\.\d+ hold NaN or inf \(first: row 200;"):
         gcdeform.apply_files(tmp_path / "inf.npz", scene["poses"][:1], str(tmp_path / "{stem}.npy"))
     assert not list(tmp_path.glob("*.npy")) and not list(tmp_path.glob(".*tmp*"))
+
+
+def _crc_only(path, to, **change):
+    """:func:`_rewrite` that recomputes the CRC-32Cs only: the file's ROT64s are those of the old rows."""
+    from gcdeform.io.npzstream import chunk_crc32c
+
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays.update(change)
+    rows = int(arrays["crc32c_rows"])
+    arrays.update(phi_crc32c=chunk_crc32c(arrays["phi"], rows), psi_crc32c=chunk_crc32c(arrays["psi"], rows))
+    np.savez(to, **arrays)
+
+
+def test_apply_checks_rot64s_in_the_product_and_reads_no_crc(scene, tmp_path, small_chunks, monkeypatch):
+    """A file with ROT64s: apply reads its rows unverified (no CRC-32C pass) and compares every chunk's
+    ROT64, computed by the kernel, with the file's; the positions equal the CRC-checked path's (a file
+    without ROT64s) to rounding."""
+    from gcdeform.io import npzstream
+
+    gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
+    n = bindfile.load(tmp_path / "b.npz", lazy=True).points
+    seen, crc = {"phi": [], "psi": []}, []
+    real_check = npzstream.NpzRows.check_rot64
+    monkeypatch.setattr(npzstream.NpzRows, "check_rot64",
+                        lambda self, s, v: seen[self.name].append((s, s + len(v))) or real_check(self, s, v))
+    real_read = npzstream.NpzRows._read_checked
+    monkeypatch.setattr(npzstream.NpzRows, "_read_checked",
+                        lambda self, *a: crc.append(a[:2]) or real_read(self, *a))
+    gcdeform.apply_files(tmp_path / "b.npz", scene["poses"][:2], str(tmp_path / "{stem}.npy"))
+    assert not crc
+    for name in seen:
+        spans = sorted(seen[name])
+        assert spans[0][0] == 0 and spans[-1][1] == n and all(a[1] == b[0] for a, b in zip(spans, spans[1:]))
+    got = [np.load(tmp_path / f"pose{k}.npy") for k in range(2)]
+    old = {k: v for k, v in np.load(tmp_path / "b.npz").items() if k not in bindfile.ROT64}
+    np.savez(tmp_path / "crc.npz", **old)  # CRC-32Cs only: the CRC-checked path
+    gcdeform.apply_files(tmp_path / "crc.npz", scene["poses"][:2], str(tmp_path / "c{stem}.npy"))
+    # the same products but for the order of their sums (the checked pass runs in 512-bit vectors)
+    assert crc and all(rel(got[k], np.load(tmp_path / f"cpose{k}.npy"), scene) < 1e-14 for k in range(2))
+
+
+@pytest.mark.parametrize("change", ["scaled", "rows swapped", "words swapped", "rot64"])
+def test_what_only_rot64_sees_fails_every_path(scene, tmp_path, small_chunks, change):
+    """Rows changed with their CRC-32Cs recomputed (or a changed ROT64 member): only the ROT64s can tell,
+    and apply, a lazy read of the rows and a whole load all refuse the file, naming the chunk."""
+    gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
+    with np.load(tmp_path / "b.npz") as z:
+        phi, rot = z["phi"].copy(), z["phi_rot64"].copy()
+    if change == "scaled":
+        phi[100] *= 1.0001
+    elif change == "rows swapped":
+        phi[[99, 100]] = phi[[100, 99]]
+    elif change == "words swapped":
+        phi[100, [2, 5]] = phi[100, [5, 2]]
+    else:
+        rot[33] ^= np.uint64(1 << 40)
+    assert not np.array_equal(phi, np.load(tmp_path / "b.npz")["phi"]) or change == "rot64"
+    _crc_only(tmp_path / "b.npz", tmp_path / "x.npz", phi=phi, phi_rot64=rot)
+    bad = r"x\.npz: member phi\.npy rows 99\.\.101 fail their checksum \(file corrupted\?\)"
+    with pytest.raises(BindFileError, match=bad):
+        gcdeform.apply_files(tmp_path / "x.npz", scene["poses"][:1], str(tmp_path / "{stem}.npy"))
+    with pytest.raises(BindFileError, match=bad):
+        bindfile.load(tmp_path / "x.npz", lazy=True).rows(90, 110)
+    with pytest.raises(BindFileError, match=r"x\.npz: phi rows 99\.\.101 fail their checksum"):
+        bindfile.load(tmp_path / "x.npz", lazy=False)
+    assert not list(tmp_path.glob("*.npy"))
+
+
+def test_narrow_rows_take_the_crc_pass(tmp_path, small_chunks, monkeypatch):
+    """A cube cage's rows (8 + 12 numbers, 160 bytes) are narrower than ROT64_MIN_ROW_BYTES: apply checks
+    them by the CRC-32C pass (cheaper there), still every chunk, and a changed row is still refused."""
+    from gcdeform import constants
+    from gcdeform.io import npzstream
+
+    v, f = gcdeform.unit_cube()
+    assert (len(v) + len(f)) * 8 < constants.ROT64_MIN_ROW_BYTES
+    np.save(tmp_path / "points.npy", 0.2 + 0.6 * np.random.default_rng(5).random((40, 3)))
+    write_mesh(str(tmp_path / "cage.obj"), v, faces=f)
+    write_mesh(str(tmp_path / "pose.obj"), 2 * v, faces=f)
+    gcdeform.bind_file(tmp_path / "points.npy", tmp_path / "cage.obj", tmp_path / "b.npz")
+    crc, rot = [], []
+    real_read, real_check = npzstream.NpzRows._read_checked, npzstream.NpzRows.check_rot64
+    monkeypatch.setattr(npzstream.NpzRows, "_read_checked", lambda self, *a: crc.append(a[:2]) or real_read(self, *a))
+    monkeypatch.setattr(npzstream.NpzRows, "check_rot64", lambda self, *a: rot.append(a[0]) or real_check(self, *a))
+    gcdeform.apply_files(tmp_path / "b.npz", [tmp_path / "pose.obj"], tmp_path / "o.npy")
+    assert not rot and sorted(crc)[0][0] == 0 and max(e for _, e in crc) == 40
+    assert np.allclose(np.load(tmp_path / "o.npy"), 2 * np.load(tmp_path / "points.npy"), rtol=0, atol=1e-14)
+    with np.load(tmp_path / "b.npz") as z:
+        phi = z["phi"].copy()
+    phi[7, 1] *= 1.0001
+    _crc_only(tmp_path / "b.npz", tmp_path / "x.npz", phi=phi)  # only the ROT64s tell: the CRC pass checks them
+    with pytest.raises(BindFileError, match=r"x\.npz: member phi\.npy rows 6\.\.8 fail their checksum"):
+        gcdeform.apply_files(tmp_path / "x.npz", [tmp_path / "pose.obj"], tmp_path / "o2.npy")

@@ -101,10 +101,16 @@ not know are ignored (*Version rule*).
 members read whole carry the zip's CRC-32 (``zipfile`` compares it); ``phi``
 and ``psi``, read by rows, carry a CRC-32C per chunk of ``crc32c_rows`` rows
 (``phi_crc32c``, ``psi_crc32c``, :mod:`gcdeform.io.npzstream`), each checked
-before a row of it is used. They are optional members, so the format version
-stays and older readers apply such files; a file without them (written
-before them) is read with the zip's CRC-32 of the whole member compared
-after its last row (:attr:`Bind.chunk_checksums` is then False). In a store
+before a row of it is used. ``phi_rot64`` and ``psi_rot64`` hold each chunk's
+ROT64 (:mod:`gcdeform.kernels.checksum`), which ``apply`` computes in the
+product's own pass and compares instead (:meth:`Bind.rows` with
+``verify=False``, :meth:`Bind.check_rot64`): a second check of the same
+chunks, at ~3% of an apply's time where the CRC-32C pass costs ~25%. They are
+optional members, so the format version stays and older readers apply such
+files; a file without them (written before them) is read with the zip's
+CRC-32 of the whole member compared after its last row
+(:attr:`Bind.chunk_checksums` is then False), one without ROT64s with its
+CRC-32Cs. In a store
 every chunk of every array carries Zarr's crc32c codec; an array without it
 is refused.
 """
@@ -132,7 +138,8 @@ ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals", "mesh_obj_lines", "mesh_
               "mesh_gltf") + CORNERS
 CAGE = ("cage_split", "cage_polygon_sizes", "cage_polygon_corners")
 CHECKSUMS = ("crc32c_rows", "phi_crc32c", "psi_crc32c")  # an .npz's (checked by npzstream)
-OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION + CAGE + CHECKSUMS + (
+ROT64 = ("phi_rot64", "psi_rot64")  # an .npz's, with CHECKSUMS (checked by the apply kernel's pass)
+OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION + CAGE + CHECKSUMS + ROT64 + (
     "attributes_crc32c",)  # a store's (checked by zarrstore)
 
 
@@ -169,6 +176,7 @@ SCHEMA = {
     "phi": Member("f", ("N", "V"), finite=True),
     "psi": Member("f", ("N", None), finite=True),
     "phi_crc32c": Member("u4", ("K",)), "psi_crc32c": Member("u4", ("K",)),
+    "phi_rot64": Member("u8", ("K",)), "psi_rot64": Member("u8", ("K",)),
     "exterior": Member("b", ("N",)), "on_surface": Member("b", ("N",)), "exit_face": Member("i", ("N",), -1, "T"),
     "mesh_polygon_sizes": Member("i", (None,), 3), "mesh_polygon_corners": Member("i", (None,), 0, "N"),
     "cage_polygon_sizes": Member("i", (None,), 3), "cage_polygon_corners": Member("i", (None,), 0, "V"),
@@ -256,6 +264,9 @@ def _check_schema(path, data):
     if present and sizes["K"] != -(-sizes["N"] // int(data["crc32c_rows"])):
         raise BindFileError(f"{path}: phi_crc32c / psi_crc32c hold {sizes['K']} chunk checksums for "
                             f"{sizes['N']} rows in chunks of {int(data['crc32c_rows'])}")
+    rot = [k for k in ROT64 if k in data]
+    if rot and (len(rot) != len(ROT64) or not present):
+        raise BindFileError(f"{path}: {', '.join(ROT64)} must come together, with {', '.join(CHECKSUMS)}")
     return sizes
 
 
@@ -321,9 +332,13 @@ class Bind:
     def points(self):
         return int(self.phi.shape[0])
 
-    def rows(self, start, stop, out=None, *, finite=True):
+    def rows(self, start, stop, out=None, *, finite=True, verify=True):
         """``(phi, psi)`` rows ``start:stop`` (into the arrays ``out`` if given), checked finite
         (:meth:`check_finite`) unless ``finite=False``.
+
+        ``verify=False`` (:attr:`rot64_checked` binds, whole chunks) reads them
+        unchecked, for a caller that computes their row checksums as it uses
+        them and gives them to :meth:`check_rot64` before its results are used.
 
         Works alike for coordinates in memory and for those a lazy :func:`load`
         reads from disk chunk by chunk. ``finite=False`` is for a caller that
@@ -334,7 +349,10 @@ class Bind:
         got = []
         for i, a in enumerate((self.phi, self.psi)):
             buf = None if out is None else out[i]
-            got.append(a[start:stop] if isinstance(a, np.ndarray) else a.read(start, stop, out=buf))
+            if isinstance(a, np.ndarray):
+                got.append(a[start:stop])
+            else:  # only an .npz's rows (NpzRows) may be read unverified
+                got.append(a.read(start, stop, out=buf) if verify else a.read(start, stop, out=buf, verify=False))
         if finite:
             self.check_finite(start, *got)
         return tuple(got)
@@ -346,6 +364,17 @@ class Bind:
         by ``pread``, each checked where it lies), else None (in memory, a Zarr store, an unchecked file)."""
         spans = {getattr(a, "checksum_rows", None) for a in (self.phi, self.psi)}
         return spans.pop() if len(spans) == 1 else None
+
+    @property
+    def rot64_checked(self):
+        """Whether phi and psi are read by chunks from an .npz with ROT64s (:meth:`check_rot64`)."""
+        return all(getattr(a, "rot64_checked", False) for a in (self.phi, self.psi))
+
+    def check_rot64(self, start, checks):
+        """Compare the ROT64s of the whole chunks from row ``start`` that ``checks`` (2, c) uint64 (row
+        checksums of phi, then psi) cover with the file's; :class:`BindFileError` naming the rows if not."""
+        self.phi.check_rot64(start, checks[0])
+        self.psi.check_rot64(start, checks[1])
 
     def check_finite(self, start, phi, psi):
         """Raise :class:`BindFileError` naming the rows if ``phi`` or ``psi`` (rows from ``start``) hold NaN or inf."""
@@ -439,13 +468,15 @@ def _checksum_rows(columns, dtype):
 def save(path_or_file, bind):
     """Write ``bind`` (uncompressed .npz), all in memory, to a path or an open binary file,
     with the chunk checksums of phi and psi (as :class:`BindWriter` writes them)."""
+    from ..kernels.checksum import chunk_rot64
     from .npzstream import chunk_crc32c
 
     arrays = bind.arrays()
     phi, psi = np.ascontiguousarray(arrays["phi"]), np.ascontiguousarray(arrays["psi"])
     rows = _checksum_rows((phi.shape[1], psi.shape[1]), phi.dtype)
     arrays.update(phi=phi, psi=psi, crc32c_rows=np.int64(rows), phi_crc32c=chunk_crc32c(phi, rows),
-                  psi_crc32c=chunk_crc32c(psi, rows))
+                  psi_crc32c=chunk_crc32c(psi, rows), phi_rot64=chunk_rot64(phi, rows),
+                  psi_rot64=chunk_rot64(psi, rows))
     np.savez(path_or_file, **arrays)
 
 
@@ -601,7 +632,9 @@ def load(path, *, lazy=False):
 
 
 def _check_loaded_chunks(path, data):
-    """phi/psi loaded whole (not lazily): compare their chunk checksums too, when the file has them."""
+    """phi/psi loaded whole (not lazily): compare their chunk checksums too (CRC-32Cs, and ROT64s), when
+    the file has them."""
+    from ..kernels.checksum import chunk_rot64
     from .npzstream import chunk_crc32c
 
     if "crc32c_rows" not in data:
@@ -611,6 +644,11 @@ def _check_loaded_chunks(path, data):
         a = data[key]
         if isinstance(a, np.ndarray):
             bad = np.flatnonzero(chunk_crc32c(a, rows) != data[f"{key}_crc32c"])
+            if f"{key}_rot64" in data and not bad.size:
+                if a.dtype not in (np.float64, np.float32):
+                    raise BindFileError(f"{path}: {key}_rot64 checksums a {a.dtype} {key}: only float64 and "
+                                        "float32 ones have ROT64s")
+                bad = np.flatnonzero(chunk_rot64(a, rows) != data[f"{key}_rot64"])
             if bad.size:
                 s = int(bad[0]) * rows
                 raise BindFileError(f"{path}: {key} rows {s}..{min(s + rows, len(a)) - 1} fail their checksum "

@@ -37,9 +37,16 @@ A member created with ``checksum_rows=R`` therefore also gets a member
 ``crc32c_rows``, () int64, R. :class:`NpzRows` given them checks every chunk
 it reads before returning a row of it. CRC-32C, not zlib's CRC-32: the
 ``crc32c`` package (SSE4.2 / ARMv8 instructions) runs at ~25 GB/s on a chunk
-in cache here, zlib at ~2, and releases the GIL, so that threads reading
-chunks at once (:func:`gcdeform.streaming.positions_read`) check them at once
-(``google-crc32c``, zarr's, holds it).
+in cache here, zlib at ~2, and releases the GIL (``google-crc32c``, zarr's,
+holds it).
+
+A float member (rows of float64 or float32) also gets ``{name}_rot64``,
+(ceil(rows/R),) uint64, each chunk's ROT64 (:mod:`gcdeform.kernels.checksum`):
+the checksum that the apply kernel computes in its own pass over the rows, so
+that an apply (:func:`gcdeform.streaming.positions_read`) reads whole chunks
+unchecked (:meth:`NpzRows.read` with ``verify=False``) and compares their
+ROT64s (:meth:`NpzRows.check_rot64`) before anything computed from them is
+used, at ~3% of its time where the CRC-32C pass costs ~25%.
 """
 
 import io
@@ -76,6 +83,8 @@ _MAX_PREAD = 1 << 30  # Linux reads at most ~2 GiB per call; stay well below
 
 #: The member that holds the rows per checksummed chunk, and the suffix of the checksum members.
 CHECKSUM_ROWS, CHECKSUM_SUFFIX = "crc32c_rows", "_crc32c"
+#: The suffix of the ROT64 members (a float member's, beside its CRC-32Cs).
+ROT64_SUFFIX = "_rot64"
 
 
 def checksum_rows(*row_bytes, target=1 << 20):
@@ -194,6 +203,8 @@ class _Member:
         self.written = 0
         self.crc = zlib.crc32(header)
         self.chunk_rows, self.chunk_crcs, self.chunk_crc = None, [], 0  # the CRC-32Cs by row chunk
+        self.rot64 = shape is not None and len(shape) == 2 and dtype in (np.float64, np.float32)
+        self.chunk_rots, self.chunk_rot = [], np.zeros(1, np.uint64)  # the ROT64s (arrays: they wrap silently)
         self.size = len(header) + self.rows * self.row_bytes
         self.data = offset + len(local_header(name, self.size, 0, offset)) + len(header)
 
@@ -254,13 +265,14 @@ class NpzStreamWriter:
         self._end = m.data + m.size - len(header)
         return m
 
-    def create(self, name, shape, dtype, checksum_rows=None):
+    def create(self, name, shape, dtype, checksum_rows=None, *, rot64=True):
         """Reserve member ``{name}.npy`` of ``shape`` (rows first, ndim >= 1) and ``dtype``, to be
         filled by :meth:`write_rows`.  Its headers are written now, its data region left for the rows.
 
         ``checksum_rows``: also store the CRC-32C of each chunk of that many
         rows (members ``{name}_crc32c`` and ``crc32c_rows``, written by
-        :meth:`close`; one value for all members of an archive)."""
+        :meth:`close`; one value for all members of an archive), and for a 2-d float member their
+        ROT64s (``{name}_rot64``) unless ``rot64=False`` (a file as gcdeform 0.x wrote before them)."""
         shape = tuple(int(s) for s in shape)
         dtype = np.dtype(dtype)
         if not shape or min(shape) < 0:
@@ -274,6 +286,7 @@ class NpzStreamWriter:
         m = self._reserve(name, npy_header(shape, dtype), shape, dtype)
         if checksum_rows is not None:
             self._checksum_rows = m.chunk_rows = checksum_rows
+        m.rot64 = m.rot64 and rot64
 
     def write_rows(self, name, start, block):
         """Write rows ``[start, start + len(block))`` of created member ``{name}.npy``.
@@ -297,12 +310,13 @@ class NpzStreamWriter:
             raise ValueError(f"{name}: rows {start}..{start + len(block)} past the member's {m.rows}")
         if not len(block):
             return
-        raw = np.ascontiguousarray(block, dtype=m.dtype).reshape(-1).view(np.uint8)
+        block = np.ascontiguousarray(block, dtype=m.dtype)
+        raw = block.reshape(-1).view(np.uint8)
         self._fh.seek(self._base + m.data + start * m.row_bytes)
         _write_all(self._fh, raw)
         m.crc = zlib.crc32(raw, m.crc)
         if m.chunk_rows:
-            _chunk_crcs(m, start, len(block), raw)
+            _chunk_checksums(m, start, block, raw)
         m.written += len(block)
 
     def put(self, name, value):
@@ -323,7 +337,10 @@ class NpzStreamWriter:
             if m.chunk_rows:
                 if m.rows % m.chunk_rows:  # the last chunk is short
                     m.chunk_crcs.append(m.chunk_crc)
+                    m.chunk_rots.append(m.chunk_rot[0])
                 self.put(m.name.removesuffix(".npy") + CHECKSUM_SUFFIX, np.array(m.chunk_crcs, dtype=np.uint32))
+                if m.rot64:
+                    self.put(m.name.removesuffix(".npy") + ROT64_SUFFIX, np.array(m.chunk_rots, dtype=np.uint64))
         if self._checksum_rows is not None:
             self.put(CHECKSUM_ROWS, np.int64(self._checksum_rows))
         fh, central = self._fh, []
@@ -347,9 +364,18 @@ class NpzStreamWriter:
             self._closed = True  # leave the file unfinished: the caller removes it
 
 
-def _chunk_crcs(m, start, count, raw):
-    """Extend member ``m``'s CRC-32Cs by chunk with ``raw``, the bytes of its ``count`` rows from ``start``."""
-    rows, row_bytes, r = m.chunk_rows, m.row_bytes, 0
+def _chunk_checksums(m, start, block, raw):
+    """Extend member ``m``'s CRC-32Cs (and ROT64s) by chunk with its rows ``block`` from ``start``,
+    ``raw`` their bytes."""
+    rows, row_bytes, r, count = m.chunk_rows, m.row_bytes, 0, len(block)
+    if m.rot64:
+        from ..kernels.checksum import chunk_sums, row_checksums
+
+        sums = chunk_sums(row_checksums(block, start), start, rows)
+        sums[:1] += m.chunk_rot  # the chunk that earlier rows opened
+        done = (start + count) % rows == 0
+        m.chunk_rots.extend(sums if done else sums[:-1])
+        m.chunk_rot = np.zeros(1, np.uint64) if done else sums[-1:]
     while r < count:
         row = start + r
         take = min(count - r, rows - row % rows)
@@ -399,7 +425,10 @@ class NpzRows:
     ``np.savez`` file), reads in row order from 0 (each ``start`` the previous
     ``stop``) keep a running CRC-32, compared with the zip directory's when the
     last row is read; other reads just stop the tracking until the next read
-    from row 0.  ``checksum=False`` skips that.
+    from row 0.  ``checksum=False`` skips that. ``rot64`` (the member's ``{name}_rot64``, with
+    ``chunks``) lets a reader of whole chunks verify them itself from the
+    checksums it computes (:meth:`read` with ``verify=False``, then
+    :meth:`check_rot64`).
     The file descriptor is closed by :meth:`close`, on leaving a ``with``
     block, or when the object is garbage collected.
 
@@ -412,7 +441,7 @@ class NpzRows:
      [10. 11.]] [[0. 1.]]
     """
 
-    def __init__(self, path, info, *, checksum=True, chunks=None):
+    def __init__(self, path, info, *, checksum=True, chunks=None, rot64=None):
         self.path = os.fspath(path)
         self.name = info.filename.removesuffix(".npy")
         self._member = info.filename
@@ -435,6 +464,14 @@ class NpzRows:
                 self.close()
                 raise self._error(f"has checksums that do not fit its {self.shape[0]} rows")
             self._chunks = (rows, crcs)
+        self._rot64 = None
+        if rot64 is not None and self._chunks is not None:
+            rot64 = np.asarray(rot64)
+            if rot64.dtype != np.uint64 or rot64.shape != self._chunks[1].shape or self.dtype not in (
+                    np.float64, np.float32) or self.ndim != 2:
+                self.close()
+                raise self._error(f"has ROT64 checksums that do not fit its {self.shape[0]} rows")
+            self._rot64 = rot64
 
     def _error(self, what):
         return BindFileError(f"{self.path}: member {self._member} {what}")
@@ -472,6 +509,11 @@ class NpzRows:
         return self._chunks is not None
 
     @property
+    def rot64_checked(self):
+        """Whether whole chunks may be read unverified, for the reader to compare their ROT64s itself."""
+        return self._rot64 is not None
+
+    @property
     def checksum_rows(self):
         """Rows per checksummed chunk (reads of whole chunks need no copy), or None."""
         return None if self._chunks is None else self._chunks[0]
@@ -482,9 +524,13 @@ class NpzRows:
     def __repr__(self):
         return f"NpzRows({self.path!r}, {self.name!r}, shape={self.shape}, dtype={self.dtype})"
 
-    def read(self, start, stop, out=None):
+    def read(self, start, stop, out=None, *, verify=True):
         """Rows ``[start, stop)`` (0 <= start <= stop <= len) as an array (stop-start, \\*shape[1:]),
-        read into ``out`` when given (C-contiguous, this dtype and shape), else into a new array."""
+        read into ``out`` when given (C-contiguous, this dtype and shape), else into a new array.
+
+        ``verify=False`` (a member with ROT64s, rows of whole chunks: ``start`` a multiple of
+        :attr:`checksum_rows`, ``stop`` too or the last row) reads the rows unchecked: the caller computes
+        their row checksums and passes them to :meth:`check_rot64` before it uses anything made of them."""
         if not self._close.alive:
             raise ValueError(f"{self!r} is closed")
         if not 0 <= start <= stop <= self.shape[0]:
@@ -496,6 +542,10 @@ class NpzRows:
             raise ValueError(f"out must be a writeable C-contiguous {self.dtype} array of shape {shape}, "
                              f"got {out.dtype} {out.shape}")
         raw = memoryview(out.reshape(-1).view(np.uint8))
+        if not verify:
+            self._whole_chunks(start, stop)
+            self._pread(raw, start)
+            return out
         if self._chunks is not None:
             self._read_checked(start, stop, raw)
             return out
@@ -516,8 +566,8 @@ class NpzRows:
         """Rows ``[start, stop)`` into ``raw``, each chunk they touch checked before any row is returned.
         The whole chunks are read with one ``pread`` straight into ``raw``, then checked chunk by chunk
         (one read per chunk measured slower: more calls for the same bytes); a partly wanted chunk goes
-        through a scratch buffer of its own. Several threads may read at once (``pread``, and ``crc32c``
-        releases the GIL)."""
+        through a scratch buffer of its own. Several threads may read at once (``pread``; ``crc32c`` and
+        the ROT64 kernel release the GIL)."""
         if start >= stop:
             return
         rows, crcs = self._chunks
@@ -539,10 +589,41 @@ class NpzRows:
             a, b = max(start, cs), min(stop, ce)
             raw[(a - start) * rb:(b - start) * rb] = scratch[(a - cs) * rb:(b - cs) * rb]
 
+    def _whole_chunks(self, start, stop):
+        if self._rot64 is None:
+            raise ValueError(f"{self!r} has no ROT64 checksums: its reads must be verified")
+        rows = self._chunks[0]
+        if start % rows or (stop % rows and stop != self.shape[0]):
+            raise ValueError(f"rows {start}..{stop} of {self.name} are not whole chunks of {rows}")
+
+    def check_rot64(self, start, values):
+        """Compare the ROT64 of each chunk of rows ``start``.. with the file's: ``values`` (c,) uint64 the
+        row checksums (:func:`gcdeform.kernels.checksum.row_checksums`) of whole chunks read with
+        ``verify=False``. A mismatch raises :class:`BindFileError` naming the chunk's rows."""
+        from ..kernels.checksum import chunk_sums
+
+        stop = start + len(values)
+        self._whole_chunks(start, stop)
+        rows = self._chunks[0]
+        first = start // rows
+        want = self._rot64[first:first + -(-(stop - start) // rows)]
+        bad = np.flatnonzero(chunk_sums(values, start, rows) != want)
+        if bad.size:
+            c = first + int(bad[0])
+            raise self._error(f"rows {c * rows}..{min(c * rows + rows, self.shape[0]) - 1} fail their checksum "
+                              "(file corrupted?)")
+
     def _check(self, c, data):
-        """Chunk ``c``'s bytes against its CRC-32C."""
-        if crc32c.crc32c(data) != self._chunks[1][c]:
-            rows = self._chunks[0]
+        """Chunk ``c``'s bytes against its CRC-32C, and its ROT64 if it has one (a file is valid only if
+        all its checksums are, whichever way it is read)."""
+        ok = crc32c.crc32c(data) == self._chunks[1][c]
+        rows = self._chunks[0]
+        if ok and self._rot64 is not None:
+            from ..kernels.checksum import row_checksums
+
+            block = np.frombuffer(data, self.dtype).reshape(-1, self.shape[1])
+            ok = np.add.reduce(row_checksums(block, c * rows, parallel=False)) == self._rot64[c]
+        if not ok:
             raise self._error(f"rows {c * rows}..{min(c * rows + rows, self.shape[0]) - 1} fail their checksum "
                               "(file corrupted?)")
 
@@ -617,7 +698,8 @@ def open_npz(path, lazy=("phi", "psi"), *, checksum=True):
                 member = info.filename
                 crcs = out.get(name + CHECKSUM_SUFFIX)
                 chunks = None if crcs is None or CHECKSUM_ROWS not in out else (out[CHECKSUM_ROWS], crcs)
-                out[name] = NpzRows(path, info, checksum=checksum, chunks=chunks)
+                out[name] = NpzRows(path, info, checksum=checksum, chunks=chunks,
+                                    rot64=out.get(name + ROT64_SUFFIX))
             return out
     except BaseException as e:
         for v in out.values():

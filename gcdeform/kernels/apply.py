@@ -13,12 +13,21 @@ in float64, 1 row or 4 x 4 slower too. The twelve vector accumulators and
 seven loads fit AVX-512VL's 32 registers (no spills in the inner loops);
 256-bit vectors measured as fast as or faster than 512-bit ones here. The dot products are
 vectorized (reassociated sums), in the coordinates' dtype.
+
+A caller that reads a bind file's rows unchecked (:func:`gcdeform.streaming.positions_read`) has the
+first pass over each row compute its checksum as well (:mod:`gcdeform.kernels.checksum`,
+:func:`_dot4x3_summed`), from the same loads. Two threads, each multiplying its 8 MB span (540 rows
+of 642 + 1,280, in cache) 60 times, took 22.2 ms without it, 28.1 ms with it in 256-bit vectors and
+25.7 ms in 512-bit ones (medians of 25 runs); a CRC-32C pass instead adds ~25% to the whole apply.
 """
 
 import numba
+import numpy as np
 from numba import prange
 
+from .checksum import GOLDEN, float_bits, row_value, word_term
 from .jit import KERNEL
+from .simdmath import prefer_512bit_vectors
 
 #: reassociation vectorizes the dot products (the order of a sum, nothing else)
 _FAST = dict(KERNEL, fastmath={"reassoc", "contract", "nsz"})
@@ -28,13 +37,92 @@ COLUMN_GROUP = 3
 
 
 @numba.njit(nogil=True, **_FAST)
-def apply_run(phi, psi, bt, shift, out, sums, start, end):
+def _dot4x3(a, off, r0, r1, r2, r3, bt, k, acc):
+    """``acc`` (the 12 sums of rows r0..r3 x columns k..k+2) plus ``a[r] . bt[k + j, off:off + c]``
+    for each row r of the four and j < 3; ``a`` (m, c) phi or psi, ``off`` its first column in bt."""
+    a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = acc
+    for i in range(a.shape[1]):
+        x = a[r0, i]
+        y = a[r1, i]
+        z = a[r2, i]
+        w = a[r3, i]
+        u = bt[k, off + i]
+        a0 += x * u
+        b0 += y * u
+        c0 += z * u
+        d0 += w * u
+        u = bt[k + 1, off + i]
+        a1 += x * u
+        b1 += y * u
+        c1 += z * u
+        d1 += w * u
+        u = bt[k + 2, off + i]
+        a2 += x * u
+        b2 += y * u
+        c2 += z * u
+        d2 += w * u
+    return a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2
+
+
+@numba.njit(nogil=True, **_FAST)
+def _dot4x3_summed(a, off, r0, r1, r2, r3, bt, k, acc):
+    """:func:`_dot4x3`, and the four rows' checksum sums h_r (:mod:`gcdeform.kernels.checksum`) from
+    the same loads: ``(acc, h0, h1, h2, h3)``. Vector integer work beside the multiply-adds (the
+    words' bits by a register move, the keys by an induction): ~3% of an apply, not a second pass.
+    In 512-bit vectors: half the integer instructions, measured faster here (see the module)."""
+    prefer_512bit_vectors()
+    a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = acc
+    h0 = h1 = h2 = h3 = np.uint64(0)
+    key = np.uint64(0)
+    for i in range(a.shape[1]):
+        x = a[r0, i]
+        y = a[r1, i]
+        z = a[r2, i]
+        w = a[r3, i]
+        key += GOLDEN
+        h0 += word_term(np.uint64(float_bits(x)), key)
+        h1 += word_term(np.uint64(float_bits(y)), key)
+        h2 += word_term(np.uint64(float_bits(z)), key)
+        h3 += word_term(np.uint64(float_bits(w)), key)
+        u = bt[k, off + i]
+        a0 += x * u
+        b0 += y * u
+        c0 += z * u
+        d0 += w * u
+        u = bt[k + 1, off + i]
+        a1 += x * u
+        b1 += y * u
+        c1 += z * u
+        d1 += w * u
+        u = bt[k + 2, off + i]
+        a2 += x * u
+        b2 += y * u
+        c2 += z * u
+        d2 += w * u
+    return (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2), h0, h1, h2, h3
+
+
+@numba.njit(nogil=True, **_FAST)
+def _store_checks(checks, m, row0, r0, r1, r2, r3, h0, h1, h2, h3):
+    """The four rows' checksums (their sums bound to their indices) into ``checks[m]``."""
+    checks[m, r0] = row_value(h0, np.uint64(row0 + r0))
+    checks[m, r1] = row_value(h1, np.uint64(row0 + r1))
+    checks[m, r2] = row_value(h2, np.uint64(row0 + r2))
+    checks[m, r3] = row_value(h3, np.uint64(row0 + r3))
+
+
+@numba.njit(nogil=True, **_FAST)
+def apply_run(phi, psi, bt, shift, out, sums, checks, row0, start, end):
     """Rows ``[start, end)`` of :func:`apply_rows_kernel`, in the calling thread (no GIL held): the one
-    loop both the parallel kernel's tasks and a caller's own threads run (each on rows of its own)."""
+    loop both the parallel kernel's tasks and a caller's own threads run (each on rows of its own).
+
+    ``checks`` (2, c) uint64, unless it has no columns: each row's checksum ``row_r``
+    (:func:`gcdeform.kernels.checksum.row_checksums`) of phi and of psi, the rows
+    numbered from ``row0``, computed in the product's first pass over them."""
     nv = phi.shape[1]
-    nt = psi.shape[1]
     kd = out.shape[1]
     want = sums.shape[0] > 0
+    check = checks.shape[1] > 0
     zero = phi.dtype.type(0)
     quarter = (end - start + 3) // 4
     for r0 in range(start, start + quarter):
@@ -45,47 +133,16 @@ def apply_run(phi, psi, bt, shift, out, sums, start, end):
         r2 = min(r0 + 2 * quarter, end - 1)
         r3 = min(r0 + 3 * quarter, end - 1)
         for k in range(0, bt.shape[0], 3):
-            a0 = a1 = a2 = b0 = b1 = b2 = c0 = c1 = c2 = d0 = d1 = d2 = zero
-            for i in range(nv):
-                x = phi[r0, i]
-                y = phi[r1, i]
-                z = phi[r2, i]
-                w = phi[r3, i]
-                u = bt[k, i]
-                a0 += x * u
-                b0 += y * u
-                c0 += z * u
-                d0 += w * u
-                u = bt[k + 1, i]
-                a1 += x * u
-                b1 += y * u
-                c1 += z * u
-                d1 += w * u
-                u = bt[k + 2, i]
-                a2 += x * u
-                b2 += y * u
-                c2 += z * u
-                d2 += w * u
-            for j in range(nt):
-                x = psi[r0, j]
-                y = psi[r1, j]
-                z = psi[r2, j]
-                w = psi[r3, j]
-                u = bt[k, nv + j]
-                a0 += x * u
-                b0 += y * u
-                c0 += z * u
-                d0 += w * u
-                u = bt[k + 1, nv + j]
-                a1 += x * u
-                b1 += y * u
-                c1 += z * u
-                d1 += w * u
-                u = bt[k + 2, nv + j]
-                a2 += x * u
-                b2 += y * u
-                c2 += z * u
-                d2 += w * u
+            acc = (zero, zero, zero, zero, zero, zero, zero, zero, zero, zero, zero, zero)
+            if check and k == 0:
+                acc, h0, h1, h2, h3 = _dot4x3_summed(phi, 0, r0, r1, r2, r3, bt, k, acc)
+                _store_checks(checks, 0, row0, r0, r1, r2, r3, h0, h1, h2, h3)
+                acc, h0, h1, h2, h3 = _dot4x3_summed(psi, nv, r0, r1, r2, r3, bt, k, acc)
+                _store_checks(checks, 1, row0, r0, r1, r2, r3, h0, h1, h2, h3)
+            else:
+                acc = _dot4x3(phi, 0, r0, r1, r2, r3, bt, k, acc)
+                acc = _dot4x3(psi, nv, r0, r1, r2, r3, bt, k, acc)
+            a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = acc
             out[r3, k] = d0 + shift[k]
             out[r2, k] = c0 + shift[k]
             out[r1, k] = b0 + shift[k]
@@ -121,5 +178,6 @@ def apply_rows_kernel(phi, psi, bt, shift, out, sums, tasks):
     (K*d,) float64; out (c, K*d) float64 or float32.
     """
     c = phi.shape[0]
+    none = np.zeros((2, 0), np.uint64)  # no checksums
     for task in prange(tasks):
-        apply_run(phi, psi, bt, shift, out, sums, task * c // tasks, (task + 1) * c // tasks)
+        apply_run(phi, psi, bt, shift, out, sums, none, 0, task * c // tasks, (task + 1) * c // tasks)
