@@ -212,13 +212,13 @@ def apply_rows(phi, psi, B, shift, out):
 
 
 def row_applier(B, shift):
-    """:func:`apply_rows` for B and shift fixed, as a function ``apply(phi, psi, out, checks=None, row0=0)``
-    that runs the row kernel in the calling thread without the GIL: for a caller that applies chunks in
-    threads of its own (:func:`gcdeform.streaming.positions_read`), with B transposed once rather than per
-    chunk. Few columns only (``K*d <= ROW_KERNEL_COLUMNS``); phi and psi C-contiguous, in B's dtype.
-    ``checks`` (2, c) uint64 receives each row's checksum of phi and of psi
-    (:func:`gcdeform.kernels.checksum.row_checksums`, rows numbered from ``row0``), computed in the
-    product's own pass over them.
+    """:func:`apply_rows` for B and shift fixed, as a function ``apply(phi, psi, out, checks=None, row0=0,
+    rows=1)`` that runs the row kernel in the calling thread without the GIL: for a caller that applies
+    chunks in threads of its own (:func:`gcdeform.streaming.positions_read`), with B transposed once rather
+    than per chunk. Few columns only (``K*d <= ROW_KERNEL_COLUMNS``); phi and psi C-contiguous, in B's dtype.
+    ``checks`` (2, K) uint64: each row's checksum of phi and of psi
+    (:func:`gcdeform.kernels.checksum.row_checksums`, the rows being rows ``row0``.. of the whole) is
+    added to its chunk's (of ``rows`` rows) in the product's own pass over them.
 
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
@@ -233,7 +233,7 @@ def row_applier(B, shift):
     # psi with no columns (mean value coordinates) uses B's first V rows only, as apply_rows does
     vertex_only = {}
 
-    def apply(phi, psi, out, checks=None, row0=0):
+    def apply(phi, psi, out, checks=None, row0=0, rows=1):
         nv, nt = phi.shape[1], psi.shape[1]
         fits = nv + nt == B.shape[0] or (nt == 0 and nv <= B.shape[0])
         if not fits or phi.dtype != bt.dtype or psi.dtype != bt.dtype or out.shape != (len(phi), B.shape[1]):
@@ -242,9 +242,11 @@ def row_applier(B, shift):
         m = bt if nv + nt == B.shape[0] else vertex_only.setdefault(nv, np.ascontiguousarray(bt[:, :nv]))
         if checks is None:
             checks = _NO_CHECKS
-        elif checks.shape != (2, len(phi)) or checks.dtype != np.uint64:
-            raise ValueError(f"checks must be (2, {len(phi)}) uint64, not {checks.shape} {checks.dtype}")
-        apply_run(phi, psi, m, shift, out, _NO_SUMS, checks, int(row0), 0, len(phi))
+        elif (checks.ndim != 2 or checks.shape[0] != 2 or checks.dtype != np.uint64 or rows < 1
+              or checks.shape[1] * rows < row0 + len(phi)):
+            raise ValueError(f"checks must be (2, chunks) uint64 covering rows {row0}..{row0 + len(phi)} in chunks "
+                             f"of {rows}, not {checks.shape} {checks.dtype}")
+        apply_run(phi, psi, m, shift, out, _NO_SUMS, checks, int(row0), int(rows), 0, len(phi))
         return out
 
     return apply

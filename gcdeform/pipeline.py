@@ -1001,7 +1001,7 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
             return streaming.positions_read(lambda s, e, bufs: b.rows(s, e, out=bufs, finite=False, verify=not rot),
                                             n, (b.phi.shape[1], b.psi.shape[1]), span, *args[1:], dtype=dtype,
                                             split=rest.split, explain=b.check_finite,
-                                            verify=b.check_rot64 if rot else None)
+                                            verify=b.check_rot64 if rot else None, chunk_rows=b.span_rows)
         chunks = _stored_chunks(b, rows)
     else:
         chunks = streaming.bind_chunks(binder, source[1], rows, where, progress=progress)

@@ -77,7 +77,7 @@ def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, sp
 
 
 def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dtype=np.float64, split=None,
-                   explain=None, threads=None, verify=None):
+                   explain=None, threads=None, verify=None, chunk_rows=None):
     """:func:`positions` for coordinates that ``read(start, stop, bufs) -> (phi, psi)`` gives (rows
     ``start:stop`` into ``bufs``, a pair of arrays of ``columns = (V, T)`` columns and ``dtype``), safe to
     call from several threads at once.
@@ -90,10 +90,13 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
     (:func:`check_positions`). A span of a bind file is a run of whole
     checksummed chunks (:data:`gcdeform.constants.APPLY_SPAN_BYTES`): read,
     checked and multiplied by the thread that holds it. With ``verify``, the
-    rows are read unchecked and the kernel computes their row checksums in the
-    product's pass (:mod:`gcdeform.kernels.checksum`): ``verify(start, checks)``
-    (checks (2, c) uint64, of phi and psi) compares them with the file's
-    before the span's positions are checked or used. For few columns only
+    rows are read unchecked and the kernel adds their row checksums
+    (:mod:`gcdeform.kernels.checksum`) to their chunks' (of ``chunk_rows``,
+    which spans are made of) in the product's pass: ``verify(sums, start,
+    stop)`` (sums (2, K) uint64, of phi and psi) compares the chunks of rows
+    start..stop with the file's, once for all rows when the threads are done,
+    before the positions are returned (and for a span whose positions are not
+    finite, before that error: a damaged chunk says so). For few columns only
     (K*d <= ``ROW_KERNEL_COLUMNS``). The first error a thread meets stops the
     others after their current span, and is raised.
     """
@@ -110,21 +113,24 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
     spans = list(ranges(n, span))
     threads = max(1, min(threads or worker_count(), len(spans)))
     stop = threading.Event()
+    sums = None if verify is None else np.zeros((2, -(-n // chunk_rows)), np.uint64)
 
     def work(t):
         bufs = tuple(np.empty((min(span, n), c), dtype=dtype) for c in columns)
-        checks = np.empty((2, min(span, n)), np.uint64)
         for s, e in spans[t::threads]:
             if stop.is_set():
                 return
             phi, psi = read(s, e, (bufs[0][:e - s], bufs[1][:e - s]))
-            if verify is None:
+            if sums is None:
                 apply(phi, psi, out[s:e])
             else:
-                here = checks if e - s == checks.shape[1] else np.empty((2, e - s), np.uint64)
-                apply(phi, psi, out[s:e], here, s)
-                verify(s, here)
-            check_positions(out[s:e], s, phi, psi, explain)
+                apply(phi, psi, out[s:e], sums, s, chunk_rows)  # each chunk in one thread's span: no race
+            try:
+                check_positions(out[s:e], s, phi, psi, explain)
+            except Exception:
+                if sums is not None:
+                    verify(sums, s, e)
+                raise
 
     with ThreadPoolExecutor(threads, thread_name_prefix="gcdeform-apply") as pool:
         futures = [pool.submit(work, t) for t in range(threads)]
@@ -134,6 +140,8 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
             stop.set()
         for f in futures:
             f.result()  # re-raises a thread's error
+    if sums is not None:
+        verify(sums, 0, n)
     return out.reshape(n, k, d).transpose(1, 0, 2)
 
 

@@ -59,18 +59,22 @@ def test_chunk_sums_are_the_sums_of_each_chunks_rows():
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 @pytest.mark.parametrize("n", [1, 2, 3, 5, 8, 29])
 @pytest.mark.parametrize("poses", [1, 2, 4])
-def test_the_apply_kernels_checksums_equal_the_reference(dtype, n, poses):
-    """The kernel's checksums in its first pass, for every way its four row streams fall (n rows, the
-    last repeated past the end) and one to four column passes (K*d = 3..12)."""
+def test_the_apply_kernels_chunk_sums_equal_the_reference(dtype, n, poses):
+    """The kernel's checksums from its first pass, added to their chunks' sums, for every way its four row
+    streams fall (n rows, the last repeated past the end: added once) and one to four column passes (K*d =
+    3..12), on rows 1000.. of a whole in chunks of 3 (the first chunk partly covered)."""
     rng = np.random.default_rng(n * poses)
     v, f = gcdeform.unit_cube()
     phi = rng.random((n, len(v))).astype(dtype)
     psi = rng.random((n, len(f))).astype(dtype)
     apply = row_applier(*pose_matrix(v, np.stack([v * (k + 1) for k in range(poses)]), f, dtype=dtype))
-    checks = np.zeros((2, n), np.uint64)
-    out = apply(phi, psi, np.empty((n, 3 * poses)), checks, 1000)
-    assert np.array_equal(checks[0], reference_rows(phi, 1000))
-    assert np.array_equal(checks[1], reference_rows(psi, 1000))
+    sums = np.zeros((2, 400), np.uint64)
+    out = apply(phi, psi, np.empty((n, 3 * poses)), sums, 1000, 3)
+    for m, a in enumerate((phi, psi)):
+        want = [0] * 400
+        for r, value in enumerate(reference_rows(a, 1000).tolist()):
+            want[(1000 + r) // 3] = (want[(1000 + r) // 3] + value) & M64
+        assert sums[m].tolist() == want
     unchecked = apply(phi, psi, np.empty((n, 3 * poses)))
     assert np.allclose(out, unchecked, rtol=1e-6 if dtype == np.float32 else 1e-14, atol=0)
 

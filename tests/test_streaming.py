@@ -521,8 +521,8 @@ def _crc_only(path, to, **change):
 
 def test_apply_checks_rot64s_in_the_product_and_reads_no_crc(scene, tmp_path, small_chunks, monkeypatch):
     """A file with ROT64s: apply reads its rows unverified (no CRC-32C pass) and compares every chunk's
-    ROT64, computed by the kernel, with the file's; the positions equal the CRC-checked path's (a file
-    without ROT64s) to rounding."""
+    ROT64, summed by the kernel, with the file's, all at once before the positions are used; they equal
+    the CRC-checked path's (a file without ROT64s) to rounding."""
     from gcdeform.io import npzstream
 
     gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
@@ -530,15 +530,12 @@ def test_apply_checks_rot64s_in_the_product_and_reads_no_crc(scene, tmp_path, sm
     seen, crc = {"phi": [], "psi": []}, []
     real_check = npzstream.NpzRows.check_rot64
     monkeypatch.setattr(npzstream.NpzRows, "check_rot64",
-                        lambda self, s, v: seen[self.name].append((s, s + len(v))) or real_check(self, s, v))
+                        lambda self, sums, s, e: seen[self.name].append((s, e)) or real_check(self, sums, s, e))
     real_read = npzstream.NpzRows._read_checked
     monkeypatch.setattr(npzstream.NpzRows, "_read_checked",
                         lambda self, *a: crc.append(a[:2]) or real_read(self, *a))
     gcdeform.apply_files(tmp_path / "b.npz", scene["poses"][:2], str(tmp_path / "{stem}.npy"))
-    assert not crc
-    for name in seen:
-        spans = sorted(seen[name])
-        assert spans[0][0] == 0 and spans[-1][1] == n and all(a[1] == b[0] for a, b in zip(spans, spans[1:]))
+    assert not crc and seen == {"phi": [(0, n)], "psi": [(0, n)]}  # every chunk, compared once at the end
     got = [np.load(tmp_path / f"pose{k}.npy") for k in range(2)]
     old = {k: v for k, v in np.load(tmp_path / "b.npz").items() if k not in bindfile.ROT64}
     np.savez(tmp_path / "crc.npz", **old)  # CRC-32Cs only: the CRC-checked path
@@ -599,3 +596,15 @@ def test_narrow_rows_take_the_crc_pass(tmp_path, small_chunks, monkeypatch):
     _crc_only(tmp_path / "b.npz", tmp_path / "x.npz", phi=phi)  # only the ROT64s tell: the CRC pass checks them
     with pytest.raises(BindFileError, match=r"x\.npz: member phi\.npy rows 6\.\.8 fail their checksum"):
         gcdeform.apply_files(tmp_path / "x.npz", [tmp_path / "pose.obj"], tmp_path / "o2.npy")
+
+
+def test_a_damaged_chunk_that_makes_nan_is_named_a_damaged_chunk(scene, tmp_path, small_chunks):
+    """A NaN written into phi with its CRC-32C recomputed: the span's positions are not finite, and apply
+    says the chunk fails its checksum (the ROT64s are compared before the NaN is blamed on the rows)."""
+    gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
+    with np.load(tmp_path / "b.npz") as z:
+        phi = z["phi"].copy()
+    phi[100, 3] = np.nan
+    _crc_only(tmp_path / "b.npz", tmp_path / "x.npz", phi=phi)
+    with pytest.raises(BindFileError, match=r"x\.npz: member phi\.npy rows 99\.\.101 fail their checksum"):
+        gcdeform.apply_files(tmp_path / "x.npz", scene["poses"][:1], str(tmp_path / "{stem}.npy"))

@@ -370,11 +370,11 @@ class Bind:
         """Whether phi and psi are read by chunks from an .npz with ROT64s (:meth:`check_rot64`)."""
         return all(getattr(a, "rot64_checked", False) for a in (self.phi, self.psi))
 
-    def check_rot64(self, start, checks):
-        """Compare the ROT64s of the whole chunks from row ``start`` that ``checks`` (2, c) uint64 (row
-        checksums of phi, then psi) cover with the file's; :class:`BindFileError` naming the rows if not."""
-        self.phi.check_rot64(start, checks[0])
-        self.psi.check_rot64(start, checks[1])
+    def check_rot64(self, sums, start, stop):
+        """Compare the ROT64s of the chunks of rows ``start..stop`` with the file's: ``sums`` (2, K) uint64,
+        each chunk's sum of row checksums of phi, then of psi; :class:`BindFileError` naming the rows if not."""
+        self.phi.check_rot64(sums[0], start, stop)
+        self.psi.check_rot64(sums[1], start, stop)
 
     def check_finite(self, start, phi, psi):
         """Raise :class:`BindFileError` naming the rows if ``phi`` or ``psi`` (rows from ``start``) hold NaN or inf."""

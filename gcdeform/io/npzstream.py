@@ -45,8 +45,8 @@ A float member (rows of float64 or float32) also gets ``{name}_rot64``,
 the checksum that the apply kernel computes in its own pass over the rows, so
 that an apply (:func:`gcdeform.streaming.positions_read`) reads whole chunks
 unchecked (:meth:`NpzRows.read` with ``verify=False``) and compares their
-ROT64s (:meth:`NpzRows.check_rot64`) before anything computed from them is
-used, at ~3% of its time where the CRC-32C pass costs ~25%.
+ROT64s (:meth:`NpzRows.check_rot64`, all at once) before anything computed
+from them is used, at ~3% of its time where the CRC-32C pass costs ~25%.
 """
 
 import io
@@ -529,8 +529,9 @@ class NpzRows:
         read into ``out`` when given (C-contiguous, this dtype and shape), else into a new array.
 
         ``verify=False`` (a member with ROT64s, rows of whole chunks: ``start`` a multiple of
-        :attr:`checksum_rows`, ``stop`` too or the last row) reads the rows unchecked: the caller computes
-        their row checksums and passes them to :meth:`check_rot64` before it uses anything made of them."""
+        :attr:`checksum_rows`, ``stop`` too or the last row) reads the rows unchecked: the caller sums
+        their row checksums by chunk and passes them to :meth:`check_rot64` before it uses anything
+        made of them."""
         if not self._close.alive:
             raise ValueError(f"{self!r} is closed")
         if not 0 <= start <= stop <= self.shape[0]:
@@ -596,18 +597,14 @@ class NpzRows:
         if start % rows or (stop % rows and stop != self.shape[0]):
             raise ValueError(f"rows {start}..{stop} of {self.name} are not whole chunks of {rows}")
 
-    def check_rot64(self, start, values):
-        """Compare the ROT64 of each chunk of rows ``start``.. with the file's: ``values`` (c,) uint64 the
-        row checksums (:func:`gcdeform.kernels.checksum.row_checksums`) of whole chunks read with
-        ``verify=False``. A mismatch raises :class:`BindFileError` naming the chunk's rows."""
-        from ..kernels.checksum import chunk_sums
-
-        stop = start + len(values)
+    def check_rot64(self, sums, start, stop):
+        """Compare the ROT64s of the whole chunks of rows ``start..stop`` with the file's: ``sums`` (K,)
+        uint64 holds each chunk's sum of row checksums (:func:`gcdeform.kernels.checksum.row_checksums`)
+        of rows read with ``verify=False``. A mismatch raises :class:`BindFileError` naming the chunk's rows."""
         self._whole_chunks(start, stop)
         rows = self._chunks[0]
-        first = start // rows
-        want = self._rot64[first:first + -(-(stop - start) // rows)]
-        bad = np.flatnonzero(chunk_sums(values, start, rows) != want)
+        first, last = start // rows, -(-stop // rows)
+        bad = np.flatnonzero(sums[first:last] != self._rot64[first:last])
         if bad.size:
             c = first + int(bad[0])
             raise self._error(f"rows {c * rows}..{min(c * rows + rows, self.shape[0]) - 1} fail their checksum "

@@ -103,22 +103,25 @@ def _dot4x3_summed(a, off, r0, r1, r2, r3, bt, k, acc):
 
 
 @numba.njit(nogil=True, **_FAST)
-def _store_checks(checks, m, row0, r0, r1, r2, r3, h0, h1, h2, h3):
-    """The four rows' checksums (their sums bound to their indices) into ``checks[m]``."""
-    checks[m, r0] = row_value(h0, np.uint64(row0 + r0))
-    checks[m, r1] = row_value(h1, np.uint64(row0 + r1))
-    checks[m, r2] = row_value(h2, np.uint64(row0 + r2))
-    checks[m, r3] = row_value(h3, np.uint64(row0 + r3))
+def _add_checks(checks, m, row0, rows, end, quarter, r0, h0, h1, h2, h3):
+    """Add the four rows' checksums (their sums bound to their indices) to their chunks' in ``checks[m]``;
+    rows past the run's end (repeats of its last row) are not added."""
+    for j, h in enumerate((h0, h1, h2, h3)):
+        r = r0 + j * quarter
+        if r < end:
+            checks[m, (row0 + r) // rows] += row_value(h, np.uint64(row0 + r))
 
 
 @numba.njit(nogil=True, **_FAST)
-def apply_run(phi, psi, bt, shift, out, sums, checks, row0, start, end):
+def apply_run(phi, psi, bt, shift, out, sums, checks, row0, rows, start, end):
     """Rows ``[start, end)`` of :func:`apply_rows_kernel`, in the calling thread (no GIL held): the one
     loop both the parallel kernel's tasks and a caller's own threads run (each on rows of its own).
 
-    ``checks`` (2, c) uint64, unless it has no columns: each row's checksum ``row_r``
-    (:func:`gcdeform.kernels.checksum.row_checksums`) of phi and of psi, the rows
-    numbered from ``row0``, computed in the product's first pass over them."""
+    ``checks`` (2, K) uint64, unless it has no columns: each row's checksum ``row_r``
+    (:func:`gcdeform.kernels.checksum.row_checksums`) of phi and of psi, the rows numbered
+    from ``row0``, computed in the product's first pass over them, is added to its chunk's
+    (chunks of ``rows`` rows counted from row 0: a whole chunk's sum is its ROT64). Sums,
+    not per-row values, so that a reader checks all its chunks in one comparison."""
     nv = phi.shape[1]
     kd = out.shape[1]
     want = sums.shape[0] > 0
@@ -136,9 +139,9 @@ def apply_run(phi, psi, bt, shift, out, sums, checks, row0, start, end):
             acc = (zero, zero, zero, zero, zero, zero, zero, zero, zero, zero, zero, zero)
             if check and k == 0:
                 acc, h0, h1, h2, h3 = _dot4x3_summed(phi, 0, r0, r1, r2, r3, bt, k, acc)
-                _store_checks(checks, 0, row0, r0, r1, r2, r3, h0, h1, h2, h3)
+                _add_checks(checks, 0, row0, rows, end, quarter, r0, h0, h1, h2, h3)
                 acc, h0, h1, h2, h3 = _dot4x3_summed(psi, nv, r0, r1, r2, r3, bt, k, acc)
-                _store_checks(checks, 1, row0, r0, r1, r2, r3, h0, h1, h2, h3)
+                _add_checks(checks, 1, row0, rows, end, quarter, r0, h0, h1, h2, h3)
             else:
                 acc = _dot4x3(phi, 0, r0, r1, r2, r3, bt, k, acc)
                 acc = _dot4x3(psi, nv, r0, r1, r2, r3, bt, k, acc)
@@ -180,4 +183,4 @@ def apply_rows_kernel(phi, psi, bt, shift, out, sums, tasks):
     c = phi.shape[0]
     none = np.zeros((2, 0), np.uint64)  # no checksums
     for task in prange(tasks):
-        apply_run(phi, psi, bt, shift, out, sums, none, 0, task * c // tasks, (task + 1) * c // tasks)
+        apply_run(phi, psi, bt, shift, out, sums, none, 0, 1, task * c // tasks, (task + 1) * c // tasks)
