@@ -50,7 +50,7 @@ Cage: ``generate_cage`` on a 60,000-vertex mesh at N = 500 faces (floor 30 s).
 Checksums: ``apply_files`` of one pose from a 300,000-point x (642 + 1,280)
 .npz bind (4.6 GB, warm page cache), with each row chunk's ROT64 computed by
 the product kernel and compared (what apply does), and the same reads and
-kernel with no checksum, interleaved, best and median of 7 each; a file with
+kernel with no checksum, interleaved, best and median of 15 each; a file with
 CRC-32Cs only (an older gcdeform's: a CRC pass per chunk); a file older still
 (the zip's CRC-32 of the whole member, zlib); and the raw speed of crc32c
 (from memory and on a chunk in cache) and zlib.crc32.
@@ -579,16 +579,16 @@ def bench_checksums(repeats=3):
             finally:
                 deformation.row_applier, gcdeform.io.bindfile.Bind.check_rot64 = applier, check
 
-        cases = {"checked": partial(run, path), "unchecked": partial(run, path, False), "crc": partial(run, crc),
-                 "old": partial(run, old)}
+        cases = {"checked": partial(run, path), "unchecked": partial(run, path, False), "crc": partial(run, crc)}
         times = {k: [] for k in cases}
         for fn in cases.values():
             fn()  # warm-up: the page cache, the kernels
-        for _ in range(max(repeats, 7)):  # interleaved, the median: a 5% budget on a shared machine
-            for key, fn in cases.items():
+        for rep in range(max(repeats, 15)):  # interleaved, in turns, the median too: a 5% budget on a shared VM
+            for key in list(cases)[rep % 3:] + list(cases)[:rep % 3]:
                 t = time.perf_counter()
-                fn()
+                cases[key]()
                 times[key].append(time.perf_counter() - t)
+        times["old"] = [best_time(partial(run, old), 2)]  # 3 s of zlib: apart, not to disturb the others
         best = {k: min(v) for k, v in times.items()}
         med = {k: float(np.median(v)) for k, v in times.items()}
         gb = os.path.getsize(path) / 1e9
