@@ -87,15 +87,20 @@ def test_the_streamed_writer_stores_each_chunks_rot64(tmp_path, dtype):
     a = rng.standard_normal((23, 9)).astype(dtype)
     with atomic_write(tmp_path / "a.npz") as fh, NpzStreamWriter(fh) as w:
         w.create("phi", a.shape, a.dtype, checksum_rows=4)
+        w.create("psi", (23, 0), a.dtype, checksum_rows=4)  # mean value coordinates: rows of no columns
         w.create("idx", (23, 2), np.int64, checksum_rows=4)
         s = 0
         for size in (1, 2, 5, 4, 3, 8):
             w.write_rows("phi", s, a[s:s + size])
+            w.write_rows("psi", s, np.zeros((min(size, 23 - s), 0), dtype))
             w.write_rows("idx", s, np.zeros((min(size, 23 - s), 2), np.int64))
             s += size
     z = open_npz(tmp_path / "a.npz", lazy=())
     assert np.array_equal(z["phi_rot64"], chunk_rot64(a, 4)) and len(z["phi_rot64"]) == 6
+    assert np.array_equal(z["psi_rot64"], chunk_rot64(np.zeros((23, 0), dtype), 4))
     assert "idx_rot64" not in z and "idx_crc32c" in z
+    lazy = open_npz(tmp_path / "a.npz")  # read by chunks: each checked by its CRC-32C and its ROT64
+    assert np.array_equal(lazy["phi"].read(3, 21), a[3:21]) and lazy["psi"].read(0, 23).shape == (23, 0)
 
 
 def test_every_single_word_change_is_caught():

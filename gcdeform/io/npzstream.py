@@ -618,7 +618,8 @@ class NpzRows:
         if ok and self._rot64 is not None:
             from ..kernels.checksum import row_checksums
 
-            block = np.frombuffer(data, self.dtype).reshape(-1, self.shape[1])
+            count = min(rows, self.shape[0] - c * rows)  # not from the bytes: a row may have no columns
+            block = np.frombuffer(data, self.dtype).reshape(count, self.shape[1])
             ok = np.add.reduce(row_checksums(block, c * rows, parallel=False)) == self._rot64[c]
         if not ok:
             raise self._error(f"rows {c * rows}..{min(c * rows + rows, self.shape[0]) - 1} fail their checksum "
