@@ -186,7 +186,8 @@ class _Rest:
     vertices : (V,d) the cage's vertices
     faces    : (T,3) triangles (over the vertices and, for a ``split4`` cage, the
                polygons' centres V, V+1, ...) or (E,2) edges in 2D
-    flipped  : the faces were flipped (an inside-out cage, ``fix_orientation``)
+    flipped  : the faces were flipped (an inside-out cage, ``fix_orientation``); a bilinear cage's split
+               is then that of the file's polygons reversed (a patch turns with the order of its corners)
     split    : how polygons became the triangles (:class:`gcdeform.polygons.CageSplit`), or None
     """
 
@@ -225,7 +226,7 @@ class _Rest:
             return self.points(vertices), self.faces
         s = self.split.centre_split
         v = self.vertices if vertices is None else vertices
-        faces = s.faces[:, ::-1] if self.flipped else s.faces
+        faces = s.faces[:, ::-1] if self.flipped and not self.bilinear else s.faces  # bilinear: turned already
         return (v if s.centres is None else s.centres.points(v)), faces
 
     @classmethod
@@ -254,11 +255,14 @@ def _checked_cage(path, run, fix_orientation, quads=None):
     dim = rest.vertices.shape[1]
     run.kernels(*_check_kernels(dim))
     findings = _run_checks(rest, run)
-    if fix_orientation and rest.bilinear and any(x.code == "inverted" for x in findings):
-        raise CageError(f"{path}: the cage is inside out; --fix-orientation does not turn bilinear quads yet: "
-                        "reverse the faces in the file, or bind with --quads split4", reason="bilinear_inverted")
     if fix_orientation and any(x.code == "inverted" for x in findings):
-        rest.faces, rest.flipped = rest.faces[:, ::-1].copy(), True
+        if rest.bilinear:  # the patches turn with their corners' order: split the reversed polygons
+            from .polygons import split_cage
+
+            rest.split = split_cage([p[::-1] for p in rest.split.polygons], len(rest.vertices), rest.split.rule)
+            rest.faces, rest.flipped = rest.split.faces, True
+        else:
+            rest.faces, rest.flipped = rest.faces[:, ::-1].copy(), True
         run.warn(f"{path}: cage was inside out; its {'edges' if dim == 2 else 'faces'} were flipped")
         findings = [x for x in findings if x.code != "inverted"]
     for x in findings:
@@ -384,7 +388,9 @@ def _read_poses(paths, rest):
                             f"{cage_vertices.shape[0]} of dimension {cage_vertices.shape[1]}")
         if faces is not None:
             try:
-                if rest.split is not None and rest.split.rule != "fan":  # the file's polygons (never flipped)
+                if rest.split is not None and rest.split.rule != "fan":  # the file's polygons
+                    if flipped and rest.bilinear:  # the split's are the file's reversed: reverse the pose's alike
+                        faces = [np.asarray(q)[::-1] for q in faces]
                     match_pose_polygons(rest.split.polygons, faces)
                 else:
                     if flipped:  # the rest cage was flipped at bind time: flip the pose alike

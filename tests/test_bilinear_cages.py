@@ -135,6 +135,38 @@ def test_what_bilinear_does_not_do_is_refused(files, tmp_path):
     assert "fold over" in r.output and "face 0" in r.output and not (d / "f.npz").exists()
 
 
+def test_fix_orientation_turns_an_inside_out_bilinear_cage(files, tmp_path):
+    """Every face of the cage reversed (quads and triangles): refused without --fix-orientation; with it,
+    bind, apply (poses as inside out as the rest cage), deform and report give what the outward cage
+    gives, and the bind file stores the turned polygons."""
+    d, v = files["dir"], files["v"]
+    polys = files["mixed"]
+    write_mesh(str(tmp_path / "inv.obj"), v, faces=[p[::-1] for p in polys])
+    write_mesh(str(tmp_path / "inv_pose.obj"), files["pose"], faces=[p[::-1] for p in polys])
+    r = run("bind", d / "pts.npy", tmp_path / "inv.obj", "-o", tmp_path / "i.npz", "--quads", "bilinear", ok=False)
+    assert "--fix-orientation" in r.output and not (tmp_path / "i.npz").exists()
+    r = run("bind", d / "pts.npy", tmp_path / "inv.obj", "-o", tmp_path / "i.npz", "--quads", "bilinear",
+            "--fix-orientation")
+    assert "inside out" in r.output
+    run("bind", d / "pts.npy", d / "mixed.obj", "-o", tmp_path / "o.npz", "--quads", "bilinear", "-q")
+    b, o = bindfile.load(tmp_path / "i.npz"), bindfile.load(tmp_path / "o.npz")
+    assert bool(b.extra["cage_flipped"]) and b.split.rule == "bilinear"
+    assert [list(p) for p in b.split.polygons] == [list(p) for p in polys]  # the inverted file's, turned back
+    np.testing.assert_allclose(b.phi, o.phi, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(b.psi, o.psi, rtol=0, atol=1e-15)
+    run("apply", tmp_path / "i.npz", tmp_path / "inv_pose.obj", d / "sim.npy", "-o", tmp_path / "i_{stem}.npy", "-q")
+    run("apply", tmp_path / "o.npz", d / "mixed_pose.obj", "-o", tmp_path / "o.npy", "-q")
+    np.testing.assert_allclose(np.load(tmp_path / "i_inv_pose.npy"), np.load(tmp_path / "o.npy"), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.load(tmp_path / "i_sim.npy"), files["sim"], rtol=0, atol=4e-10)
+    r = run("apply", tmp_path / "i.npz", d / "mixed_pose.obj", "-o", tmp_path / "x.npy", ok=False)  # not inverted
+    assert "topology differs" in r.output
+    run("deform", d / "pts.npy", tmp_path / "inv.obj", tmp_path / "inv_pose.obj", "-o", tmp_path / "f.npy",
+        "--quads", "bilinear", "--fix-orientation", "-q")
+    np.testing.assert_allclose(np.load(tmp_path / "f.npy"), np.load(tmp_path / "o.npy"), rtol=0, atol=1e-13)
+    rep = json.loads(run("report", tmp_path / "i.npz", d / "sim.npy", "--json").stdout)
+    assert rep["cages"][0]["metrics"]["conformal"]["max"] == pytest.approx(1.0, abs=1e-8)
+
+
 def test_a_five_corner_face_is_refused_for_bilinear():
     from test_polygons import hexagonal_prism
 
@@ -175,7 +207,7 @@ def test_check_with_a_mesh_measures_the_bilinear_surface(files, cage):
 
 
 @pytest.mark.parametrize("change, match", [
-    (dict(cage_flipped=np.bool_(True)), "unflipped"),
+    (dict(cage_flipped=np.bool_(True)), "not the bilinear split"),  # flipped: the polygons are stored turned
     (dict(kind=np.str_("mvc")), "Green"),
     ("exit", "exit faces"),
     ("float32 psi", "one precision"),

@@ -36,10 +36,12 @@ the mesh's own polygons when it had faces of more than three corners
 (``mesh_faces`` is their fan triangulation), so that outputs keep them.
 
 A cage file with faces of more than three corners: ``cage_split`` () str,
-the rule (``split4`` or ``fan``, :mod:`gcdeform.polygons`), with
+the rule (``split4``, ``fan`` or ``bilinear``, :mod:`gcdeform.polygons`), with
 ``cage_polygon_sizes`` (P,) i8 and ``cage_polygon_corners`` (sum,) i8, the
 file's faces. ``cage_faces`` must be exactly their split (reversed, face by
-face, when ``cage_flipped``). With ``split4`` the faces index the centres
+face, when ``cage_flipped``). A flipped ``bilinear`` cage stores its polygons
+reversed instead (a patch turns with the order of its corners), and
+``cage_faces`` is their split as it is. With ``split4`` the faces index the centres
 of the polygons of more than three corners as V, V+1, ... in polygon order;
 ``phi`` keeps one column per real vertex (the centres' folded in) and
 ``psi`` one per split triangle.
@@ -748,14 +750,14 @@ def _validate_split(path, b, version):
     except (MeshIOError, OptionError) as e:
         raise BindFileError(f"{path}: the cage's polygons are invalid ({e})") from None
     flipped = bool(b.extra.get("cage_flipped", False))
-    if split.quads is not None and len(split.quads):  # what bind never writes for bilinear quads
+    bilinear = split.quads is not None and len(split.quads)
+    if bilinear:  # what bind never writes for bilinear quads
         ef = b.extra.get("exit_face")
-        if flipped or b.kind != "green" or (ef is not None and ef.size and ef.max() >= 0):
-            raise BindFileError(f"{path}: a bind with bilinear quads has Green Coordinates, unflipped faces and no "
-                                "exit faces")
+        if b.kind != "green" or (ef is not None and ef.size and ef.max() >= 0):
+            raise BindFileError(f"{path}: a bind with bilinear quads has Green Coordinates and no exit faces")
         if any(len(set(q.tolist())) < 4 for q in split.quads):
             raise BindFileError(f"{path}: a bilinear quad repeats a corner")
-    faces = split.faces[:, ::-1] if flipped else split.faces
+    faces = split.faces[:, ::-1] if flipped and not bilinear else split.faces  # bilinear: polygons stored turned
     if not np.array_equal(faces, b.cage_faces):
         raise BindFileError(f"{path}: cage_faces are not the {split.rule} split of the cage's polygons")
     if version < b.format_version:
