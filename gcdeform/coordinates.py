@@ -96,6 +96,25 @@ def _exit_candidates(exit_faces, count):
     return cand
 
 
+def _bilinear_exit_faces(exit_faces, triangles, quads):
+    """Refuse exit faces that a cage of ``triangles`` and then ``quads`` bilinear quads (bind's numbering)
+    cannot continue through: the continuation is the affine one of a flat face, so quads are refused."""
+    if exit_faces is None:
+        return
+    if isinstance(exit_faces, str):
+        if exit_faces == "auto" and not triangles:
+            raise OptionError("exit faces continue the coordinates through triangles, and every face of this cage "
+                              "is a bilinear quad: bind it with --quads split4 to extend them outside",
+                              reason="bilinear_exit")
+        return
+    cand = np.asarray(exit_faces, dtype=np.int64).ravel()
+    named = cand[(cand >= triangles) & (cand < triangles + quads)]
+    if named.size:
+        raise OptionError(f"exit face(s) {', '.join(map(str, named.tolist()))} are bilinear quads (bind numbers the "
+                          f"triangles 0..{triangles - 1}, then the quads): the coordinates continue outside through "
+                          "flat triangles only; name triangles, or bind with --quads split4", reason="bilinear_exit")
+
+
 def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, split=None):
     """Coordinates of arbitrary points: inside, on the cage surface, or outside through exit faces.
 
@@ -175,9 +194,7 @@ class Binder:
         if self.quads is not None:
             if kind != "green":
                 raise OptionError("bilinear quads have Green Coordinates only (--coords green)", reason="quads")
-            if exit_faces is not None:
-                raise OptionError("exit faces are not supported on a cage with bilinear quads yet: bind it with "
-                                  "--quads split4 to extend the coordinates outside", reason="bilinear_exit")
+            _bilinear_exit_faces(exit_faces, len(faces), len(self.quads))
         if centres is not None:  # a split cage: the kernels see the vertices and the polygons' centres
             vertices = centres.points(vertices)
         d = np.shape(vertices)[-1] if not is_loop_list(vertices) else 2
@@ -262,7 +279,7 @@ class Binder:
         return phi, psi, dict(on_surface=none, exterior=none, exit_face=np.full(n, -1, dtype=np.int64))
 
     def _green(self, pts, out, progress):
-        from .exterior import assign_exit_faces, extend_through_exit_faces, surface_limit, surface_limit_2d
+        from .exterior import surface_limit, surface_limit_2d
 
         g, cells, tol = self.g, self.cells, SURFACE_TOL
         if g.vertices.shape[1] == 2:
@@ -287,12 +304,7 @@ class Binder:
         exterior = ~on & (winding == 0)
         exit_face = np.full(len(pts), -1, dtype=np.int64)
         if exterior.any() and self.exit_faces is not None:
-            rows = np.flatnonzero(exterior)
-            unit = g.to_unit(pts[rows])
-            exit_face[rows] = assign_exit_faces(unit, g.unit_vertices, cells, self.exit_faces)
-            sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows].astype(np.float64)
-            extend_through_exit_faces(sub_phi, sub_psi, unit, g.unit_vertices, cells, exit_face[rows], g.scale)
-            phi[rows], psi[rows] = sub_phi, sub_psi
+            self._extend(phi, psi, pts, exterior, exit_face)
         if on.any():
             rows = np.flatnonzero(on)
             sub_phi, sub_psi = limit(g.to_unit(pts[rows]), g, tol * g.unit_diagonal)
@@ -338,7 +350,24 @@ class Binder:
             raise CageError(f"the cage winds {int(winding[twice[0]])} times around {twice.size} point(s) "
                             f"(e.g. index {twice[0]}): a nested part of the cage is oriented like the one around it")
         exterior = ~on & (winding == 0)
-        return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=np.full(n, -1, dtype=np.int64))
+        exit_face = np.full(n, -1, dtype=np.int64)
+        if exterior.any() and self.exit_faces is not None:  # through triangles: their jump is the quads' too
+            self._extend(phi, psi, pts, exterior, exit_face)
+        return phi, psi, dict(on_surface=on, exterior=exterior, exit_face=exit_face)
+
+    def _extend(self, phi, psi, pts, exterior, exit_face):
+        """Continue the coordinates of the ``exterior`` rows through their exit faces (assigned into
+        ``exit_face``), in the cage's unit frame (:mod:`gcdeform.exterior`); psi's first columns are the
+        triangles' (a bilinear cage's quads' follow)."""
+        from .exterior import assign_exit_faces, extend_through_exit_faces
+
+        g, cells = self.g, self.cells
+        rows = np.flatnonzero(exterior)
+        unit = g.to_unit(pts[rows])
+        exit_face[rows] = assign_exit_faces(unit, g.unit_vertices, cells, self.exit_faces)
+        sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows, :len(cells)].astype(np.float64)
+        extend_through_exit_faces(sub_phi, sub_psi, unit, g.unit_vertices, cells, exit_face[rows], g.scale)
+        phi[rows], psi[rows, :len(cells)] = sub_phi, sub_psi
 
     def raise_outside(self, points, rows):
         """Raise the :class:`PointsOutsideCageError` for ``rows`` of ``points`` (all of them, every chunk's)

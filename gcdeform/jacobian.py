@@ -85,12 +85,11 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     >>> bool(np.allclose(J, 2.0 * np.eye(3)))
     True
     """
-    from .exterior import extension_gradients
     from .kernels.gradients3d import GradientWorkspace, direct_jacobians, gradient_rows_3d
     from .kernels.green3d import CageGeometry
 
     if split is not None and split.quads is not None and len(split.quads):
-        return _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, on_surface,
+        return _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, exit_face, on_surface,
                                    chunk_size or JACOBIAN_CHUNK, progress)
     d = np.shape(rest_vertices)[-1]
     if d == 2:
@@ -121,19 +120,30 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
             rows_of = functools.partial(gradient_rows_3d, out=buf, work=work)
         out = chunked_jacobians(lambda s, e: rows_of(pts[s:e], g), basis, len(pts),
                                 chunk_size=chunk_size, progress=progress)
-    if exit_face is not None and np.any(exit_face >= 0):
-        # the continuation through exit face r adds sum_k B[r_k] (grad a_k)^T + B[V+r] n_r^T
-        ext = np.flatnonzero(exit_face >= 0)
-        r = exit_face[ext]
-        da, dh = extension_gradients(g.unit_vertices, cells, r)  # (n,k,d), (n,d), unit frame
-        out[:, ext] += np.einsum("xnkr,nkc->xnrc", basis[:, cells[r]], da) + np.einsum("xnr,nc->xnrc",
-                                                                                       basis[:, nv + r], dh)
+    _add_extension(out, basis, g, cells, nv, exit_face)
     if on_surface is not None:
         out[:, np.asarray(on_surface, bool)] = np.nan
     return out[0] if single else out
 
 
-def _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, on_surface, chunk_size, progress):
+def _add_extension(out, basis, g, cells, nv, exit_face, phi_scale=1.0):
+    """Add to ``out`` (K,N,d,d) the exit-face continuation's part for rows with ``exit_face`` >= 0:
+    through face r, ``sum_k B[r_k] (grad a_k)^T + B[V+r] n_r^T`` (:mod:`gcdeform.exterior`), the
+    gradients taken in ``g``'s unit frame; ``phi_scale`` divides the phi rows of ``basis`` (K,V+T..,d)
+    when they are in the caller's units (unit-frame grad a_k is scale x the real one; n_r is one)."""
+    from .exterior import extension_gradients
+
+    if exit_face is None or not np.any(exit_face >= 0):
+        return
+    ext = np.flatnonzero(exit_face >= 0)
+    r = exit_face[ext]
+    da, dh = extension_gradients(g.unit_vertices, cells, r)  # (n,k,d), (n,d), unit frame
+    out[:, ext] += np.einsum("xnkr,nkc->xnrc", basis[:, cells[r]], da / phi_scale) + np.einsum(
+        "xnr,nc->xnrc", basis[:, nv + r], dh)
+
+
+def _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, exit_face, on_surface, chunk_size,
+                        progress):
     r"""DF for a cage of triangles and bilinear quads (``split.rule == "bilinear"``), in the caller's units:
 
     .. math::
@@ -173,6 +183,8 @@ def _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, 
         return rows
 
     out = chunked_jacobians(rows_of, basis, len(pts), chunk_size=chunk_size, progress=progress)
+    if g is not None:  # exit faces are triangles: their continuation's part (basis in the caller's units)
+        _add_extension(out, basis, g, tri, nv, exit_face, phi_scale=g.scale)
     if on_surface is not None:
         out[:, np.asarray(on_surface, bool)] = np.nan
     return out[0] if single else out

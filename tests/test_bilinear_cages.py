@@ -103,6 +103,67 @@ def test_the_jacobian_matches_finite_differences():
     assert np.abs(jac - fd).max() < 1e-6 * np.abs(jac).max()
 
 
+def _beyond_the_triangles(v, s, heights):
+    """Points outside the mixed box, above its two triangles' centroids at ``heights`` along their normals."""
+    out = []
+    for t in s.faces:
+        a, b, c = v[t]
+        n = np.cross(b - a, c - a)
+        out += [(a + b + c) / 3 + h * n / np.linalg.norm(n) for h in heights]
+    return np.array(out)
+
+
+def test_exit_faces_through_the_triangles_of_a_bilinear_cage():
+    """Points outside beyond the mixed box's two triangles, continued through them: a similarity and the
+    identity move them exactly; the map is continuous across the exit triangle (a pose's positions just
+    inside and just outside agree); the Jacobian there matches finite differences."""
+    v, polys = mixed_box()
+    s = split_cage(polys, len(v), "bilinear")
+    x = _beyond_the_triangles(v, s, [0.05, 0.3, 1.0])
+    phi, psi, where = gcdeform.bind_points(x, v, s.faces, exit_faces=[0, 1], split=s)
+    assert where["exterior"].all() and set(where["exit_face"].tolist()) == {0, 1}
+    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, v, s.faces, split=s), x, rtol=0, atol=1e-12)
+    r, t = random_rotation(np.random.default_rng(4)), np.array([0.3, -1.0, 2.0])
+    got = gcdeform.deform(phi, psi, v, 1.7 * v @ r.T + t, s.faces, split=s)
+    np.testing.assert_allclose(got, 1.7 * x @ r.T + t, rtol=0, atol=1e-11)
+    pose = v + 0.15 * np.sin(2 * v[:, [1, 2, 0]])
+    across = _beyond_the_triangles(v, s, [-1e-7, 1e-7])  # just inside, just outside each triangle
+    pa, sa, wa = gcdeform.bind_points(across, v, s.faces, exit_faces=[0, 1], split=s)
+    assert wa["exterior"].tolist() == [False, True, False, True]
+    y = gcdeform.deform(pa, sa, v, pose, s.faces, split=s)
+    assert np.abs(y[0::2] - y[1::2]).max() < 1e-5
+
+    def f(p):
+        a, b, _ = gcdeform.bind_points(p, v, s.faces, exit_faces=[0, 1], split=s)
+        return gcdeform.deform(a, b, v, pose, s.faces, split=s)
+
+    jac = gcdeform.coordinates.jacobians_kind("green", x, v, s.faces, pose, split=s, exit_face=where["exit_face"])
+    h = 1e-5
+    fd = np.stack([(f(x + h * e) - f(x - h * e)) / (2 * h) for e in np.eye(3)], axis=-1)
+    assert np.abs(jac - fd).max() < 1e-6 * np.abs(jac).max()
+
+
+def test_exit_faces_through_the_triangles_end_to_end(files, tmp_path):
+    """bind --exit-faces on a mixed bilinear cage, then apply and report: the similarity is exact outside;
+    naming a quad is refused with the quad's number and the reason."""
+    d = files["dir"]
+    v, polys = mixed_box()
+    s = split_cage(polys, len(v), "bilinear")
+    x = np.vstack([files["x"], _beyond_the_triangles(v, s, [0.1, 0.5])])
+    np.save(tmp_path / "pts.npy", x)
+    run("bind", tmp_path / "pts.npy", d / "mixed.obj", "-o", tmp_path / "b.npz", "--quads", "bilinear",
+        "--exit-faces", "0,1", "-q")
+    run("apply", tmp_path / "b.npz", d / "sim.npy", "-o", tmp_path / "a.npy", "-q")
+    m = np.linalg.lstsq(np.c_[files["x"], np.ones(len(files["x"]))], files["sim"], rcond=None)[0]  # the map
+    np.testing.assert_allclose(np.load(tmp_path / "a.npy"), np.c_[x, np.ones(len(x))] @ m, rtol=0, atol=1e-9)
+    rep = json.loads(run("report", tmp_path / "b.npz", d / "sim.npy", "--json").stdout)
+    assert rep["cages"][0]["metrics"]["conformal"]["max"] == pytest.approx(1.0, abs=1e-8)
+    quad = len(s.faces) + 2
+    r = run("bind", tmp_path / "pts.npy", d / "mixed.obj", "-o", tmp_path / "q.npz", "--quads", "bilinear",
+            "--exit-faces", f"0,{quad}", ok=False)
+    assert f"exit face(s) {quad} are bilinear quads" in r.output and not (tmp_path / "q.npz").exists()
+
+
 def test_points_on_a_quad_or_a_triangle_get_the_inside_limit():
     v, polys = mixed_box()
     s = split_cage(polys, len(v), "bilinear")
@@ -209,7 +270,7 @@ def test_check_with_a_mesh_measures_the_bilinear_surface(files, cage):
 @pytest.mark.parametrize("change, match", [
     (dict(cage_flipped=np.bool_(True)), "not the bilinear split"),  # flipped: the polygons are stored turned
     (dict(kind=np.str_("mvc")), "Green"),
-    ("exit", "exit faces"),
+    ("exit", "exit_face names face 0 for point 0, which is not outside"),
     ("float32 psi", "one precision"),
 ])
 def test_crafted_bilinear_binds_are_refused(files, tmp_path, change, match):

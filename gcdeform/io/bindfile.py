@@ -673,6 +673,11 @@ def _validate(path, b, data, version, sizes):
     if str(data["mesh_sha256"]) != b.mesh_sha256 or str(data["cage_sha256"]) != b.cage_sha256:
         raise BindFileError(f"{path}: stored hashes do not match the stored mesh/cage (file corrupted?)")
     _validate_cage(path, b)
+    ef, ext = b.extra.get("exit_face"), b.extra.get("exterior")
+    if ef is not None and np.any(ef >= 0) and (ext is None or np.any((ef >= 0) & ~ext)):
+        bad = int(np.flatnonzero((ef >= 0) & (True if ext is None else ~ext))[0])
+        raise BindFileError(f"{path}: exit_face names face {int(ef[bad])} for point {bad}, which is not outside "
+                            "the cage (exterior)")
     sizes_, corners = b.extra.get("mesh_polygon_sizes"), b.extra.get("mesh_polygon_corners")
     if (sizes_ is None) != (corners is None) or (sizes_ is not None and int(sizes_.sum()) != len(corners)):
         raise BindFileError(f"{path}: mesh_polygon_sizes / mesh_polygon_corners are inconsistent")
@@ -751,10 +756,9 @@ def _validate_split(path, b, version):
         raise BindFileError(f"{path}: the cage's polygons are invalid ({e})") from None
     flipped = bool(b.extra.get("cage_flipped", False))
     bilinear = split.quads is not None and len(split.quads)
-    if bilinear:  # what bind never writes for bilinear quads
-        ef = b.extra.get("exit_face")
-        if b.kind != "green" or (ef is not None and ef.size and ef.max() >= 0):
-            raise BindFileError(f"{path}: a bind with bilinear quads has Green Coordinates and no exit faces")
+    if bilinear:  # what bind never writes for bilinear quads (exit faces index the triangles: in range already)
+        if b.kind != "green":
+            raise BindFileError(f"{path}: a bind with bilinear quads has Green Coordinates")
         if any(len(set(q.tolist())) < 4 for q in split.quads):
             raise BindFileError(f"{path}: a bilinear quad repeats a corner")
     faces = split.faces[:, ::-1] if flipped and not bilinear else split.faces  # bilinear: polygons stored turned
