@@ -327,15 +327,14 @@ class Binder:
         if nt:
             pt, st, on_t = green_coordinates_3d(pts, self.vertices, self.cells, cage=self.g, on_cage="mask",
                                                 outside="allow", surface_tol=SURFACE_TOL)
+            both = np.flatnonzero(on_t & on_q)
+            if both.size:  # where a triangle meets a quad: the quads' direct values, the one jump added below
+                pq[both], sq[both], _ = bilinear_coordinates(pts[both], self.vertices, self.quads, jump=False,
+                                                             surface_tol=SURFACE_TOL, geometry=self.qg)
             pq += pt
             psi[:, :nt] = st
-        both = on_t & on_q
-        if both.any():
-            raise CageError(f"{int(both.sum())} point(s) (e.g. index {int(np.flatnonzero(both)[0])}) lie where a "
-                            "triangle meets a bilinear quad; the limit there is not implemented: move them off the "
-                            "cage or bind with --quads split4", reason="bilinear_edge")
         rows = np.flatnonzero(on_t)
-        if rows.size:  # on a triangle: its inside limit; the quads, smooth there, take their solid angle
+        if rows.size:  # on a triangle: its inside limit; the quads (direct values) take their solid angle
             g = self.g  # (the triangles' rows of pq are zero there: pq holds the quads' part alone)
             lim_phi, lim_psi = surface_limit(g.to_unit(pts[rows]), g, SURFACE_TOL * g.unit_diagonal,
                                              other=pq[rows].sum(axis=1))

@@ -103,6 +103,29 @@ def test_the_jacobian_matches_finite_differences():
     assert np.abs(jac - fd).max() < 1e-6 * np.abs(jac).max()
 
 
+def test_points_where_a_triangle_meets_a_quad_get_the_inside_limit():
+    """On the edges and corners the mixed box's triangles share with its quads (and on the triangles'
+    own diagonal): sum phi = 1, the identity reproduces them, and under a pose they are the limit of
+    points moved inside (the gap shrinks with the distance, O(h))."""
+    v, polys = mixed_box()
+    s = split_cage(polys, len(v), "bilinear")
+    a, b, c = s.faces[0]
+    assert s.faces[1][0] == a and s.faces[1][1] == c  # the two triangles are the first quad, cut along a-c
+    on = np.array([(v[a] + v[b]) / 2, 0.3 * v[b] + 0.7 * v[c], v[a], v[b], v[c], (v[a] + v[c]) / 2])
+    phi, psi, where = gcdeform.bind_points(on, v, s.faces, split=s)
+    assert where["on_surface"].all()
+    assert np.abs(phi.sum(axis=1) - 1).max() < 1e-12
+    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, v, s.faces, split=s), on, rtol=0, atol=1e-11)
+    pose = v + 0.15 * np.sin(2 * v[:, [1, 2, 0]])
+    y = gcdeform.deform(phi, psi, v, pose, s.faces, split=s)
+    inward = (v.mean(axis=0) - on) / np.linalg.norm(v.mean(axis=0) - on, axis=1)[:, None]
+    gaps = []
+    for h in (1e-5, 1e-7):
+        p2, s2, _ = gcdeform.bind_points(on + h * inward, v, s.faces, split=s)
+        gaps.append(np.abs(gcdeform.deform(p2, s2, v, pose, s.faces, split=s) - y).max(axis=1) / h)
+    assert np.all(gaps[1] < 2.0) and np.all(gaps[1] < 1.1 * gaps[0])  # Lipschitz: the limit, not a jump
+
+
 def _beyond_the_triangles(v, s, heights):
     """Points outside the mixed box, above its two triangles' centroids at ``heights`` along their normals."""
     out = []

@@ -50,7 +50,9 @@ S_q / 4pi, S_q the solid angle of the quad's tangent sector at x(u0, v0) seen fr
 just inside: 2pi inside the quad (the 1/2 jump of the double layer), less on its
 edges and corners, where the quadrants of the sector are seen along the inward
 direction -sum n_q of the quads the point is on. Then sum phi = 1 on a closed cage;
-psi is continuous and needs nothing.
+psi is continuous and needs nothing. Without the jump (``jump=False``): the direct
+values alone, for a point that a triangle holds too, whose limit then adds the one
+jump of the whole cage (:func:`gcdeform.exterior.surface_limit` with ``other``).
 
 Everything runs in the cage's unit frame (:class:`gcdeform.cage.UnitFrame`): phi is
 unchanged in the caller's units, psi (1/length: du dv is dimensionless, N_k is
@@ -649,8 +651,10 @@ def _moments_to_corners(acc, base, scale, out, c0, stride):
 
 
 @njit(**KERNEL_FMA, parallel=True)
-def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, threads, phi_out, psi_out, on_out):
-    """phi_out (N,V), psi_out (N,4Q) and on_out (N,) for unit-frame ``points`` (N,3)."""
+def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, threads, phi_out, psi_out, on_out,
+                   jump):
+    """phi_out (N,V), psi_out (N,4Q) and on_out (N,) for unit-frame ``points`` (N,3); ``jump``: add the
+    inside limit's jump to the rows of points on a quad."""
     n = points.shape[0]
     nq = coef.shape[0]
     nworkers = max(1, min(n, threads))
@@ -695,7 +699,7 @@ def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, th
                     psi[4 * q + k] = 0.0
                 _moments_to_corners(acc, 4, INV4PI * psi_scale, psi, 4 * q, 1)
             on_out[p] = n_on > 0
-            if n_on > 0:
+            if n_on > 0 and jump:
                 # the inside limit: the jump B_k S_q / 4pi along -sum of the unit normals
                 dx = dy = dz = 0.0
                 for i in range(n_on):
@@ -756,13 +760,14 @@ def _gradients_kernel(points, coef, corners, roots, quads, tol, qtol, phi_scale,
 # ---------------------------------------------------------------- the functions
 
 
-def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, geometry=None):
+def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, geometry=None, jump=True):
     """The quads' part of the Green Coordinates of ``points`` (N,3).
 
     Returns ``phi`` (N,V) (each quad corner's phi_{q,k} added into column quads[q,k]),
     ``psi`` (N,4Q) (column 4q+k = psi_{q,k}, in the caller's units: 1/length) and ``on``
     (N,) bool: the point lies within ``surface_tol`` x the unit diagonal of a quad (to
-    within a factor 2); its row is the limit from the inside (module docstring).
+    within a factor 2); its row is the limit from the inside (module docstring), or with
+    ``jump=False`` the direct value alone (for a point on a triangle too).
 
     A closed all-quad cage reproduces ``eta = phi @ vertices + psi @ N`` with
     ``N = corner_normals(vertices, quads).reshape(-1, 3)``, and ``phi.sum(1) == 1``,
@@ -777,7 +782,8 @@ def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, ge
     psi = np.empty((n, 4 * g.quads.shape[0]))
     on = np.zeros(n, dtype=np.bool_)
     tol = surface_tol * g.unit_diagonal
-    _values_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, QUAD_TOL, 1.0 / g.scale, worker_count(), phi, psi, on)
+    _values_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, QUAD_TOL, 1.0 / g.scale, worker_count(), phi, psi, on,
+                   bool(jump))
     return phi, psi, on
 
 
