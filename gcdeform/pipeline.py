@@ -1276,7 +1276,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     n, k_poses, d = b.points, len(stack), b.dim
     pts = np.ascontiguousarray(b.mesh_vertices[:, :d])
     has_faces = len(b.mesh_faces) > 0
-    weights = rp.vertex_areas(b.mesh_vertices, b.mesh_faces) if has_faces else None
+    weights = rp.vertex_areas(b.mesh_vertices, b.mesh_faces, relative=True) if has_faces else None
     # per point and pose: the metrics and singular values, and with per-vertex data the Jacobian
     per_point = 8 * (len(rp.METRICS) + d + (d * d if per_vertex else 0))
     group = pose_group(budget, n * per_point)
@@ -1677,7 +1677,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     outputs = [n for c in columns for n in names.get(c, [])] + ([os.fspath(plot)] if plot else [])
     _check_outputs(outputs, [mesh, cage, *poses], force)
     has_faces = len(m.faces) > 0
-    weights = rp.vertex_areas(m.vertices, m.faces) if has_faces else None
+    weights = rp.vertex_areas(m.vertices, m.faces, relative=True) if has_faces else None
     results, on_surface = {}, None  # on_surface from the first Green bind: left out of every kind's statistics
     for c in sorted(columns, key=lambda c: c[0] != "green"):
         kind, r = c[0], rests[c[1]]

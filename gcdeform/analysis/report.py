@@ -29,12 +29,14 @@ METRICS = ("conformal", "det", "isometric", "symmetric_dirichlet")
 STATS = ("min", "mean", "median", "p95", "p99", "max")
 
 
-def vertex_areas(vertices, faces):
+def vertex_areas(vertices, faces, *, relative=False):
     """One third of the areas of the faces around each vertex, (N,).
 
     The cross products are taken in the mesh's unit frame and scaled back by the
     frame's (power-of-two) scale squared: raw, their squares overflow from meshes
-    of ~1e77 up and underflow to zero areas below ~1e-77.
+    of ~1e77 up and underflow to zero areas below ~1e-77. ``relative=True``
+    leaves them in the unit frame: weights (for the report's statistics), which
+    stay finite for any mesh where the areas themselves would overflow.
     """
     from ..cage import normalize
 
@@ -47,7 +49,9 @@ def vertex_areas(vertices, faces):
         _, scale, v = normalize(v)
         a = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
         np.add.at(w, f.ravel(), np.repeat(a / 3.0, 3))
-        w *= scale * scale
+        if not relative:
+            with np.errstate(over="ignore"):  # areas past float64 are inf; unused vertices' 0 stays 0
+                w = w * scale * scale
     return w
 
 

@@ -757,5 +757,10 @@ def _damage(path, member, e):
     if isinstance(e, npy.NpyObjectsError):
         return BindFileError(f"{path}: member {member} holds pickled objects, which are never loaded")
     why = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-    where = f"member {member}: corrupt or truncated" if member else "corrupt or truncated .npz"
-    return BindFileError(f"{path}: {where} ({why})")
+    where = f"member {_shown(member)}: corrupt or truncated" if member else "corrupt or truncated .npz"
+    return BindFileError(f"{path}: {where} ({_shown(why)})")
+
+
+def _shown(text):
+    """``text`` with control characters escaped: a damaged member name (a newline in it) stays on one line."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
