@@ -377,6 +377,12 @@ def bench_bilinear_bind():
             dt = best_time(bind)
             print(f"bind --quads bilinear: {len(pts)} points, {label}: {len(pts) * len(faces) / dt / 1e6:.2f} M "
                   f"point-face pairs/s end to end ({dt:.2f} s; floor 3)")
+            pose = cv + 0.02 * np.sin(3 * cv[:, [1, 2, 0]]) * np.ptp(cv, axis=0).max()
+            write_mesh(f"{d}/pose.obj", pose, faces=faces)
+            report = partial(gcdeform.report_files, f"{d}/b.npz", [f"{d}/pose.obj"])
+            report()
+            tr = best_time(report)
+            print(f"report on that bilinear bind, 1 pose: {tr:.2f} s, {tr / dt:.2f} x its bind (floor 3)")
 
 
 def bench_check():

@@ -521,6 +521,7 @@ def fit_distances(cage_vertices, cage_faces, mesh_samples, sample_faces, mesh_ve
 
 
 QUAD_ANGLE = 30.0  # degrees: the largest fold between two triangles paired into a quad
+QUAD_CORNER_ANGLE = 60.0  # degrees: the most a quad's corner normal may turn from their mean (its bilinear patch)
 QUAD_ROUNDS = 3  # triangle budgets tried for a quad cage of at most max_faces faces
 QUAD_FIX_ROUNDS = 6  # rounds of turning the quads that break the clearance back into triangles
 QUAD_GOAL = 0.75  # the fraction of triangles paired below which a pushed-out cage is tried too
@@ -534,7 +535,10 @@ def pair_quads(vertices, faces, max_angle=QUAD_ANGLE):
     makes the quad (a, b, d, c) when the fold between their normals is at most
     ``max_angle`` degrees and the quad is convex in its mean plane (each corner
     turns the same way), so that its split around the centre
-    (:mod:`gcdeform.polygons`) stays close to the two triangles. The pairs are a
+    (:mod:`gcdeform.polygons`) stays close to the two triangles, and its bilinear
+    patch (``--quads bilinear``) is far from folding: each corner normal within
+    :data:`QUAD_CORNER_ANGLE` of their mean (a convex but twisted quad can have
+    a corner normal at 90 degrees, where ``bind`` refuses a fold). The pairs are a
     matching of those edges by :func:`match_min_degree`: within one pair of a
     maximum matching on generated cages (10-15% more quads than taking the
     flattest edges first), preferring flat pairs. The orientation is kept.
@@ -568,7 +572,7 @@ def pair_quads(vertices, faces, max_angle=QUAD_ANGLE):
         p = f[t, (i % 3 + 2) % 3]
         q = f[u, (j % 3 + 2) % 3]
         quad = [int(f[t, i % 3]), int(q), int(f[t, (i % 3 + 1) % 3]), int(p)]
-        if _convex(v[quad], n[t] + n[u]):
+        if _convex(v[quad], n[t] + n[u]) and _flat_patch(v[quad]):
             cands.append((cos, t, u, quad))
     chosen = match_min_degree(len(f), [(t, u) for _, t, u, _ in cands], [c[0] for c in cands])
     used = np.zeros(len(f), dtype=bool)
@@ -621,6 +625,17 @@ def _convex(corners, normal):
     turn = np.cross(e, np.roll(e, -1, axis=0)) @ normal
     size = np.linalg.norm(e, axis=1)
     return bool(np.all(turn > 1e-3 * size * np.roll(size, -1) * np.linalg.norm(normal)))
+
+
+def _flat_patch(corners):
+    """Whether a quad's corner normals N_k (:func:`gcdeform.kernels.bilinear.corner_normals`) all lie within
+    :data:`QUAD_CORNER_ANGLE` of their mean."""
+    from .kernels.bilinear import corner_normals
+
+    n = corner_normals(corners, np.arange(4)[None])[0]
+    mean = n.mean(axis=0)
+    cos = n @ mean / (np.linalg.norm(n, axis=1) * np.linalg.norm(mean))
+    return bool(np.all(cos >= np.cos(np.radians(QUAD_CORNER_ANGLE))))
 
 
 def genus(faces):

@@ -249,6 +249,14 @@ def test_quad_cage_is_valid_as_bind_splits_it(quad_cages, name):
         assert all(tuple(np.roll(t, -int(np.argmin(t)))) in tri for t in halves)
         n1, n2 = (np.cross(c.vertices[t[1]] - c.vertices[t[0]], c.vertices[t[2]] - c.vertices[t[0]]) for t in halves)
         assert n1 @ n2 >= np.cos(np.radians(cagegen.QUAD_ANGLE)) * np.linalg.norm(n1) * np.linalg.norm(n2) - 1e-12
+    # and each quad's bilinear patch is far from folding: bind --quads bilinear takes the cage
+    from gcdeform.kernels.bilinear import corner_normals
+
+    quads = np.array([p for p in c.polygons if len(p) == 4])
+    n = corner_normals(c.vertices, quads)
+    mean = n.mean(axis=1, keepdims=True)
+    cos = np.sum(n * mean, axis=2) / (np.linalg.norm(n, axis=2) * np.linalg.norm(mean, axis=2))
+    assert cos.min() >= np.cos(np.radians(cagegen.QUAD_CORNER_ANGLE)) - 1e-12
 
 
 @pytest.mark.parametrize("name", ["arm", "spot"])
