@@ -236,13 +236,14 @@ class _Rest:
 
 def _load_cage(path, run, quads=None):
     """A cage file -> :class:`_Rest` (not yet checked); 2-D for polygon cages. ``quads``: how faces of
-    more than three corners are split (:data:`gcdeform.polygons.SPLITS`; default ``split4``)."""
+    more than three corners are split (:data:`gcdeform.polygons.SPLITS`; default
+    :func:`gcdeform.polygons.default_split`: ``bilinear`` for triangles and quads)."""
     from .io import is_polygon_cage_file, read_cage, read_polygon_cage
 
     if is_polygon_cage_file(path):
         return _Rest(*read_polygon_cage(path))
     try:
-        vertices, faces, info = read_cage(path, split=quads or "split4")
+        vertices, faces, info = read_cage(path, split=quads or "auto")
     except (CageError, OptionError) as e:  # a face the split cannot take: the file is the input at fault
         raise type(e)(f"{path}: {e}", reason=e.reason) from None
     run.warn(info.warnings)  # each names the file already
@@ -273,6 +274,15 @@ def _checked_cage(path, run, fix_orientation, quads=None):
         if x.level == "warning":
             run.warn(f"{path}: {x.message}")
     return rest
+
+
+def _default_quads(quads, kind, exit_faces):
+    """The split a bind uses: ``quads`` if given; else ``split4`` for mean value coordinates (no bilinear
+    form) and with exit faces (which continue through flat faces; their numbers are split4's, as ``info
+    --faces`` lists them); else None, the cage's :func:`gcdeform.polygons.default_split` (bilinear quads)."""
+    if quads is not None:
+        return quads
+    return "split4" if kind != "green" or exit_faces is not None else None
 
 
 def _warn_split_exit_faces(cage, rest, exit_faces, run):
@@ -566,7 +576,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     _check_bind_output(output, [mesh, cage], force)
     _kinds_for_dim([kind], _cage_dim(cage))
     m = _read_mesh(mesh, merge, run)
-    rest = _checked_cage(cage, run, fix_orientation, quads)
+    rest = _checked_cage(cage, run, fix_orientation, _default_quads(quads, kind, exit_faces))
     cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
     _warn_split_exit_faces(cage, rest, exit_faces, run)
     pts = _mesh_points(m.vertices, cv, mesh)
@@ -1135,7 +1145,7 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     budget, fps = memory_budget(memory), _check_fps(fps)
     _kinds_for_dim([kind], _cage_dim(cage))
     m = _read_mesh(mesh, merge, run)
-    rest = _checked_cage(cage, run, fix_orientation, quads)
+    rest = _checked_cage(cage, run, fix_orientation, _default_quads(quads, kind, exit_faces))
     cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
     _warn_split_exit_faces(cage, rest, exit_faces, run)
     pts = _mesh_points(m.vertices, cv, mesh)
@@ -1565,7 +1575,7 @@ def info_file(coords, *, faces=False, quads=None, events=None):
     path = os.fspath(coords)
     if not (bindfile.is_store(path) or path.lower().endswith(".npz")):
         try:
-            rest = _load_cage(path, _Run(events), quads)
+            rest = _load_cage(path, _Run(events), quads or "split4")  # the numbers --exit-faces takes by default
         except MeshIOError as e:
             raise BindFileError(f"{path}: not a gcdeform bind file (.npz, .zarr) or a cage file "
                                 f"({str(e).removeprefix(path + ': ')})") from None
@@ -1646,6 +1656,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     chosen = _parse_kinds(kinds)
     schemes = [None] if quads is None else [check_split(q.strip()) for q in
                                             (quads.split(",") if isinstance(quads, str) else quads) if q.strip()]
+    # no --quads: each kind as bind takes it by default (Green: bilinear quads, mean value: split4)
     mesh, cage, poses = os.fspath(mesh), os.fspath(cage), [os.fspath(p) for p in poses]
     if not poses:
         raise OptionError("no deformed cages given")
@@ -1656,11 +1667,16 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
         raise OptionError(f"{output}: the output pattern needs {{kind}}")
     _kinds_for_dim(chosen, _cage_dim(cage))  # before any work
     m = _read_mesh(mesh, merge, run)
-    rests = {q: _checked_cage(cage, run, False, q) for q in schemes}
-    rest = rests[schemes[0]]
+    default = {k: _default_quads(None, k, exit_faces if k == "green" else None) for k in chosen}
+    wanted = {default[k] for k in chosen} if schemes == [None] else set(schemes)
+    rests = {q: _checked_cage(cage, run, False, q) for q in sorted(wanted, key=str)}
+    rest = next(iter(rests.values()))
     if rest.split is None:  # no faces of more than three corners: one scheme is all of them
         schemes = schemes[:1]
-    columns = [(kind, q) for q in schemes for kind in chosen if not (kind == "mvc" and q == "bilinear")]
+    if schemes == [None]:
+        columns = [(kind, default[kind]) for kind in chosen]
+    else:
+        columns = [(kind, q) for q in schemes for kind in chosen if not (kind == "mvc" and q == "bilinear")]
     if not columns:
         raise OptionError("mean value coordinates do not take bilinear quads: add a split (split4, fan) or "
                           "--coords green", reason="quads")

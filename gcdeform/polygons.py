@@ -135,6 +135,16 @@ class CageSplit:
         return self.centres.n_vertices + len(self.centres) if self.centres is not None else None
 
 
+def default_split(polygons):
+    """The split bind uses when none is asked for: ``"bilinear"`` for a cage of triangles and quads (the
+    exact method: no diagonal or centre chosen), ``"split4"`` when a face has more than four corners.
+
+    >>> default_split([[0, 1, 2, 3], [0, 3, 4]]), default_split([[0, 1, 2, 3, 4]])
+    ('bilinear', 'split4')
+    """
+    return "bilinear" if max((len(p) for p in polygons), default=3) <= 4 else "split4"
+
+
 def check_split(rule):
     """``rule`` if it names a split, else an :class:`OptionError` listing them."""
     if rule not in SPLITS:

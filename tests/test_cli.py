@@ -157,7 +157,7 @@ def test_pose_faces_in_another_order_and_rotation_are_the_same_pose(star):
     assert np.array_equal(np.load(d / "a.npy"), np.load(d / "b.npy"))
 
 
-@pytest.mark.parametrize("quads", [None, "fan"])
+@pytest.mark.parametrize("quads", [None, "split4", "fan"])
 def test_quad_cage_is_triangulated_consistently(tmp_path, quads):
     # a cube cage with quad faces; the pose is the same file with moved vertices
     v, _ = gcdeform.unit_cube()
@@ -175,12 +175,15 @@ def test_quad_cage_is_triangulated_consistently(tmp_path, quads):
     r = run("bind", tmp_path / "p.npy", tmp_path / "quad.obj", "-o", tmp_path / "b.npz", *opt)
     if quads == "fan":  # the fan depends on each face's first corner: said so
         assert "6 of 6 cage faces" in r.output and "split into triangles" in r.output and "split4" in r.output
-    else:  # the default split4: four triangles per quad around its centre, no note
+    elif quads == "split4":  # four triangles per quad around its centre, no note
         assert "6 faces (24 triangles, split4)" in r.output and "split into triangles" not in r.output
+    else:  # the default for quads: bilinear patches, nothing split
+        assert "6 bilinear quads, 0 triangles" in r.output and "split into triangles" not in r.output
     info = json.loads(run("info", tmp_path / "b.npz", "--json", "--faces").output)
-    assert info["split"] == (quads or "split4") and info["cage_polygons"] == 6
+    assert info["split"] == (quads or "bilinear") and info["cage_polygons"] == 6
     assert info["format_version"] == (1 if quads == "fan" else 2)
-    assert [t["polygon"] for t in info["faces"]] == [j for j in range(6) for _ in range(2 if quads else 4)]
+    per = {"fan": 2, "split4": 4, None: 1}[quads]
+    assert [t["polygon"] for t in info["faces"]] == [j for j in range(6) for _ in range(per)]
     run("apply", tmp_path / "b.npz", tmp_path / "quad2.obj", "-o", tmp_path / "y.npy", "-q")
     np.testing.assert_allclose(np.load(tmp_path / "y.npy"), 3.0 * pts + 1.0, rtol=0, atol=1e-12)
 

@@ -211,9 +211,30 @@ def files(tmp_path):
     return dict(dir=tmp_path, v=v, quads=quads, x=x, pose=pose, sim=(2.0 * x @ r.T + t))
 
 
-def test_bind_apply_deform_and_report_use_split4_by_default(files):
+def test_the_default_split_is_bilinear_for_triangles_and_quads_only(files, tmp_path):
+    """No --quads: bilinear quads for a cage of quads (and triangles), split4 for one with a face of more
+    than four corners, with exit faces (flat faces to continue through) and for mean value coordinates."""
     d = files["dir"]
-    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", tmp_path / "b.npz", "-q")
+    assert bindfile.load(tmp_path / "b.npz").split.rule == "bilinear"
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", tmp_path / "e.npz", "--exit-faces", "auto", "-q")
+    assert bindfile.load(tmp_path / "e.npz").split.rule == "split4"
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", tmp_path / "m.npz", "--coords", "mvc", "-q")
+    assert bindfile.load(tmp_path / "m.npz").split.rule == "split4"
+    doc = json.loads(run("check", d / "cage.obj", "--json").stdout)
+    assert doc["split"] == "bilinear"
+    t = 2 * np.pi * np.arange(5) / 5  # a pentagonal prism: two faces of five corners, five quads
+    prism = np.vstack([np.c_[np.cos(t), np.sin(t), np.zeros(5)], np.c_[np.cos(t), np.sin(t), np.ones(5)]])
+    faces = [[4, 3, 2, 1, 0], [5, 6, 7, 8, 9]] + [[k, (k + 1) % 5, 5 + (k + 1) % 5, 5 + k] for k in range(5)]
+    write_mesh(str(tmp_path / "prism.obj"), prism, faces=faces)
+    np.save(tmp_path / "p.npy", np.array([[0.1, 0.2, 0.5], [-0.3, 0.1, 0.3]]))
+    run("bind", tmp_path / "p.npy", tmp_path / "prism.obj", "-o", tmp_path / "p.npz", "-q")
+    assert bindfile.load(tmp_path / "p.npz").split.rule == "split4"
+
+
+def test_bind_apply_deform_and_report_with_split4(files):
+    d = files["dir"]
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "--quads", "split4", "-q")
     b = bindfile.load(d / "b.npz")
     s = split_cage(files["quads"], len(files["v"]))
     assert b.phi.shape == (50, len(files["v"])) and b.psi.shape == (50, 4 * len(files["quads"]))
@@ -224,11 +245,11 @@ def test_bind_apply_deform_and_report_use_split4_by_default(files):
     phi, psi, _ = gcdeform.bind_points(files["x"], files["v"], s.faces, split=s)
     want = gcdeform.deform(phi, psi, files["v"], files["pose"], s.faces, split=s)
     np.testing.assert_allclose(np.load(d / "a_pose.npy"), want, rtol=0, atol=1e-12)
-    run("deform", d / "pts.npy", d / "cage.obj", d / "pose.obj", "-o", d / "f.npy", "-q")
+    run("deform", d / "pts.npy", d / "cage.obj", d / "pose.obj", "-o", d / "f.npy", "--quads", "split4", "-q")
     np.testing.assert_allclose(np.load(d / "f.npy"), want, rtol=0, atol=1e-12)
     rep = json.loads(run("report", d / "b.npz", d / "sim.obj", "--json").stdout)
     assert rep["cages"][0]["metrics"]["conformal"]["max"] == pytest.approx(1.0, abs=1e-9)
-    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "z.zarr", "-q")
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "z.zarr", "--quads", "split4", "-q")
     run("apply", d / "z.zarr", d / "pose.obj", "-o", d / "z.npy", "-q")
     np.testing.assert_allclose(np.load(d / "z.npy"), want, rtol=0, atol=1e-12)
 
@@ -245,7 +266,7 @@ def test_fan_binds_keep_format_1_and_the_old_triangles(files):
 
 def test_a_triangulated_pose_of_a_split4_bind_is_refused(files):
     d = files["dir"]
-    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "--quads", "split4", "-q")
     write_mesh(str(d / "tri.obj"), files["pose"], faces=gcdeform.io.triangulate(files["quads"]))
     r = run("apply", d / "b.npz", d / "tri.obj", "-o", d / "a.npy", ok=False)
     assert "same polygons" in r.output and not (d / "a.npy").exists()
@@ -255,7 +276,7 @@ def test_a_triangulated_pose_of_a_split4_bind_is_refused(files):
 
 def test_info_lists_the_split_faces(files):
     d = files["dir"]
-    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "--quads", "split4", "-q")
     doc = json.loads(run("info", d / "b.npz", "--json", "--faces").stdout)
     nv = len(files["v"])
     assert doc["split"] == "split4" and doc["cage_polygons"] == len(files["quads"]) and doc["format_version"] == 2
@@ -269,7 +290,7 @@ def test_info_lists_the_split_faces(files):
 
 def test_a_tampered_or_too_new_split_bind_is_refused(files, tmp_path, monkeypatch):
     d = files["dir"]
-    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "--quads", "split4", "-q")
     z = dict(np.load(d / "b.npz"))
     bad = dict(z, cage_faces=z["cage_faces"][:, [1, 2, 0]].copy())  # the same triangles, another start
     bad["cage_sha256"] = np.str_(bindfile.array_hash(bad["cage_vertices"], bad["cage_faces"]))
@@ -287,7 +308,7 @@ def test_a_tampered_or_too_new_split_bind_is_refused(files, tmp_path, monkeypatc
 
 def test_check_and_compare_take_the_split(files):
     d = files["dir"]
-    doc = json.loads(run("check", d / "cage.obj", d / "pts.npy", "--json").stdout)
+    doc = json.loads(run("check", d / "cage.obj", d / "pts.npy", "--json", "--quads", "split4").stdout)
     assert doc["ok"] and doc["split"] == "split4" and doc["faces"] == 4 * len(files["quads"])
     doc = json.loads(run("check", d / "cage.obj", "--json", "--quads", "fan").stdout)
     assert doc["split"] == "fan" and doc["faces"] == 2 * len(files["quads"])
@@ -304,9 +325,10 @@ def test_a_dask_cluster_binds_and_applies_split4_cages(files):
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
                                   env={"NUMBA_NUM_THREADS": "1"}, scheduler_kwargs={"dashboard": False}) as cluster, \
             distributed.Client(cluster) as c:
-        gcdeform.bind_file(d / "pts.npy", d / "cage.obj", d / "b.zarr", scheduler=c)
+        gcdeform.bind_file(d / "pts.npy", d / "cage.obj", d / "b.zarr", scheduler=c, quads="split4")
         gcdeform.apply_files(d / "b.zarr", [d / "pose.obj"], d / "a.npy", scheduler=c)
-        gcdeform.deform_files(d / "pts.npy", d / "cage.obj", [d / "pose.obj"], d / "f.npy", scheduler=c)
+        gcdeform.deform_files(d / "pts.npy", d / "cage.obj", [d / "pose.obj"], d / "f.npy", scheduler=c,
+                              quads="split4")
     np.testing.assert_allclose(bindfile.load(d / "b.zarr").phi, phi, rtol=0, atol=1e-15)
     for name in ("a.npy", "f.npy"):
         np.testing.assert_allclose(np.load(d / name), want, rtol=0, atol=1e-12)
@@ -320,7 +342,7 @@ def test_normals_follow_a_split4_cage(files):
     given = np.random.default_rng(7).standard_normal(s.vertices.shape)  # not the surface's: must be moved, not
     given /= np.linalg.norm(given, axis=1, keepdims=True)                # recomputed
     write_mesh(str(d / "ball.obj"), s.vertices, faces=s.faces, point_normals=given)
-    run("bind", d / "ball.obj", d / "cage.obj", "-o", d / "ball.npz", "-q")
+    run("bind", d / "ball.obj", d / "cage.obj", "-o", d / "ball.npz", "--quads", "split4", "-q")
     run("apply", d / "ball.npz", d / "sim.obj", "-o", d / "out.obj", "-q")
     out = gcdeform.io.read_mesh(str(d / "out.obj"))
     rot = np.linalg.svd(np.linalg.lstsq(s.vertices - s.vertices.mean(0), out.vertices - out.vertices.mean(0),
@@ -352,7 +374,7 @@ def test_info_on_a_cage_file_numbers_the_faces_as_bind_does(files):
 ])
 def test_crafted_bind_members_are_one_line_errors(files, tmp_path, member, value, match):
     d = files["dir"]
-    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "-q")
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "b.npz", "--quads", "split4", "-q")
     z = dict(np.load(d / "b.npz"))
     if isinstance(value, str) and value == "float":
         value = z["cage_faces"].astype(np.float64)

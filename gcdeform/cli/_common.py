@@ -222,10 +222,11 @@ fix_orientation_option = click.option("--fix-orientation", is_flag=True,
                                       help="Flip an inside-out cage instead of refusing it.")
 quads_option = click.option(
     "--quads", type=click.Choice(["split4", "fan", "bilinear"]), default=None,
-    help="How cage faces of more than 3 corners are taken: split4 (the default) into triangles around each "
-         "face's centre, so no corner is preferred and a symmetric cage deforms symmetrically; fan into "
-         "triangles from each face's first corner (older binds); bilinear: each quad a bilinear patch with four "
-         "normal coordinates (Thiery & Boubekeur 2022). gcdeform info --faces lists the faces.")
+    help="How cage faces of more than 3 corners are taken: bilinear (the default for a cage of triangles and "
+         "quads with Green Coordinates and no --exit-faces): each quad a bilinear patch with four normal "
+         "coordinates (Thiery & Boubekeur 2022), nothing split; split4 (the default otherwise) into triangles "
+         "around each face's centre, so no corner is preferred; fan into triangles from each face's first "
+         "corner (older binds). gcdeform info --faces lists the faces.")
 coords_option = click.option("--coords", type=click.Choice(["green", "mvc"]), default="green", show_default=True,
                              help="Green Coordinates, or mean value coordinates (3D; the affine-invariant baseline).")
 # ... and the ones apply and deform share

@@ -191,9 +191,10 @@ def read_cage(path, split="fan"):
     error here).  A file without faces is an error.  Geometric validity
     (orientation, degenerate faces) is left to :func:`gcdeform.cage.as_cage`.
     """
-    from ..polygons import check_split, split_cage
+    from ..polygons import check_split, default_split, split_cage
 
-    check_split(split)
+    if split != "auto":
+        check_split(split)
     mesh = _load(path, merge=True, attributes=False)
     if mesh.is_point_set:
         raise MeshIOError(f"{path}: has no faces; a cage needs faces")
@@ -204,6 +205,7 @@ def read_cage(path, split="fan"):
         faces = mesh.faces
         info = CageInfo(str(path), len(faces), 0, None, np.arange(len(faces), dtype=np.int64))
     else:
+        split = default_split(mesh.polygons) if split == "auto" else split
         s = split_cage(mesh.polygons, len(v), split)
         faces, face_polygon = s.faces, s.face_polygon
         n_split = sum(1 for p in mesh.polygons if len(p) > 3)
