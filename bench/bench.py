@@ -382,7 +382,11 @@ def bench_bilinear_bind():
             report = partial(gcdeform.report_files, f"{d}/b.npz", [f"{d}/pose.obj"])
             report()
             tr = best_time(report)
-            print(f"report on that bilinear bind, 1 pose: {tr:.2f} s, {tr / dt:.2f} x its bind (floor 3)")
+            split4 = partial(gcdeform.bind_file, f"{d}/pts.npy", f"{d}/cage.obj", f"{d}/s.npz", quads="split4")
+            split4()
+            ts = best_time(split4)
+            print(f"report on that bilinear bind, 1 pose: {tr:.2f} s, {tr / dt:.2f} x its bind (floor 3); the same "
+                  f"bind with --quads split4: {ts:.2f} s (bilinear {dt / ts:.1f} x that)")
 
 
 def bench_check():
