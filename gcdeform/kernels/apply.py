@@ -69,7 +69,9 @@ def _dot4x3_summed(a, off, r0, r1, r2, r3, bt, k, acc):
     """:func:`_dot4x3`, and the four rows' checksum sums h_r (:mod:`gcdeform.kernels.checksum`) from
     the same loads: ``(acc, h0, h1, h2, h3)``. Vector integer work beside the multiply-adds (the
     words' bits by a register move, the keys by an induction): ~3% of an apply, not a second pass.
-    In 512-bit vectors: half the integer instructions, measured faster here (see the module)."""
+    In 512-bit vectors: half the integer instructions, measured faster here (see the module).
+    The multiply-adds are :func:`_dot4x3`'s, written again on purpose: one loop each, so that a pass
+    without checksums carries no integer work."""
     prefer_512bit_vectors()
     a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = acc
     h0 = h1 = h2 = h3 = np.uint64(0)
