@@ -235,11 +235,13 @@ class Binder:
         self._buffers = None
         self.reserve(rows)
 
-    def reserve(self, rows, points=None):
-        """Hold reused buffers for chunks of ``rows`` points (no more than ``points`` if given); returns rows."""
+    def reserve(self, rows, points=None, *, sets=1):
+        """Hold ``sets`` sets of reused buffers for chunks of ``rows`` points (no more than ``points`` if
+        given); returns rows. Two sets let a chunk be written while the next one is computed."""
         rows = int(rows) if points is None else max(1, min(int(rows), int(points)))
-        self._buffers = [np.empty((rows, c), dtype=self.dtype) for c in self.columns] if rows else None
-        self._split_phi = None  # phi over the vertices and centres, before folding
+        self._buffers = [[np.empty((rows, c), dtype=self.dtype) for c in self.columns]
+                         for _ in range(sets)] if rows else None
+        self._split_phi = None  # phi over the vertices and centres, before folding (scratch: one set serves all)
         if rows and self.centres is not None:
             self._split_phi = np.empty((rows, len(self.g.vertices)), dtype=self.dtype)
         return rows
@@ -247,16 +249,22 @@ class Binder:
     @property
     def capacity(self):
         """Rows the reused buffers hold (0: none, every call returns new arrays)."""
-        return 0 if self._buffers is None else len(self._buffers[0])
+        return 0 if self._buffers is None else len(self._buffers[0][0])
 
-    def __call__(self, points, *, out=None, progress=None):
-        """``(phi, psi, where)`` of (n, d) points; ``out=False``: new arrays even with buffers."""
+    @property
+    def sets(self):
+        """How many sets of reused buffers there are (:meth:`reserve`)."""
+        return 0 if self._buffers is None else len(self._buffers)
+
+    def __call__(self, points, *, out=None, progress=None, slot=0):
+        """``(phi, psi, where)`` of (n, d) points, into buffer set ``slot``; ``out=False``: new arrays even
+        with buffers."""
         pts = np.ascontiguousarray(points, dtype=np.float64)
         n = len(pts)
         if out is None and self._buffers is not None:
-            if n > len(self._buffers[0]):
-                raise ValueError(f"{n} points in a chunk, but the buffers hold {len(self._buffers[0])}")
-            out = [b[:n] for b in self._buffers]
+            if n > self.capacity:
+                raise ValueError(f"{n} points in a chunk, but the buffers hold {self.capacity}")
+            out = [b[:n] for b in self._buffers[slot]]
         out = out or None
         compute = self._mvc if self.kind == "mvc" else (self._bilinear if self.quads is not None else self._green)
         if self.centres is None:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constants import PLANAR_TOL, PROGRESS_MIN_WORK
+from .constants import PLANAR_TOL, PROGRESS_MIN_WORK, STREAM_CHUNK_BYTES
 from .errors import BindFileError, CageError, MeshIOError, OptionError, PointsOutsideCageError, PoseError
 
 # ----------------------------------------------------------------------------- events
@@ -562,7 +562,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     from .coordinates import Binder
     from .distributed import bind_to_store, scheduler_address
     from .io import bindfile
-    from .streaming import Locations, bind_chunks
+    from .streaming import Locations, WriteBehind, bind_chunks
 
     run = _Run(events)
     kind = _parse_kinds([coords])[0]
@@ -588,19 +588,21 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     try:
         with contextlib.ExitStack() as ctx:
             client, task_budget = _cluster(ctx, scheduler, budget)
-            rows = chunk_rows(task_budget, _coordinate_bytes(binder))
+            sets = 1 if client is not None else 2  # here: one chunk is written while the next is computed
+            rows = chunk_rows(task_budget, sets * _coordinate_bytes(binder), cap_bytes=sets * STREAM_CHUNK_BYTES)
             if client is None:  # the chunks' buffers, here (workers have their own)
-                rows = binder.reserve(rows, len(pts))
+                rows = binder.reserve(rows, len(pts), sets=sets)
             w = ctx.enter_context(bindfile.BindWriter(output, len(pts), binder.columns, binder.dtype, rows,
                                                       force=force))
             if client is not None:
                 bind_to_store(client, binder, pts, w.target, rows, where, progress=update)
             else:
                 failing = False  # points outside, no exit faces: the rest is computed to name them all, not written
-                for s, e, phi, psi in bind_chunks(binder, pts, rows, where, progress=update):
-                    failing = failing or (binder.exit_faces is None and bool(where["exterior"][s:e].any()))
-                    if not failing:
-                        w.write_rows(s, phi, psi)
+                with WriteBehind() as behind:
+                    for s, e, phi, psi in bind_chunks(binder, pts, rows, where, progress=update):
+                        failing = failing or (binder.exit_faces is None and bool(where["exterior"][s:e].any()))
+                        if not failing:
+                            behind(w.write_rows, s, phi, psi)
             w.finish(bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind, cage_flipped=flipped,
                                         mesh_source=mesh, cage_source=cage, cage_split=rest.split))
     except PointsOutsideCageError as e:

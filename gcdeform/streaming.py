@@ -38,21 +38,72 @@ class Locations:
 def bind_chunks(binder, points, rows, where=None, progress=None):
     """Yield ``(start, stop, phi, psi)`` for chunks of ``rows`` points, filling ``where`` (:class:`Locations`).
 
-    ``phi``/``psi`` are the binder's reused buffers: consume them before the
-    next step. Points outside the cage without exit faces are named all at
-    once, after the last chunk, by the binder's
-    :class:`~gcdeform.errors.PointsOutsideCageError` (the chunks are still
-    computed: the winding number comes with the coordinates).
+    ``phi``/``psi`` are the binder's reused buffers, its sets in turn
+    (:meth:`~gcdeform.coordinates.Binder.reserve`): with one set, consume them
+    before the next step; with two, before the step after (a
+    :class:`WriteBehind` writes a chunk while the next is computed). Points
+    outside the cage without exit faces are named all at once, after the last
+    chunk, by the binder's :class:`~gcdeform.errors.PointsOutsideCageError`
+    (the chunks are still computed: the winding number comes with the
+    coordinates).
     """
     n = len(points)
     where = Locations(n) if where is None else where
-    for s, e in ranges(n, rows):
-        phi, psi, w = binder(points[s:e])
+    sets = max(1, binder.sets)
+    for i, (s, e) in enumerate(ranges(n, rows)):
+        phi, psi, w = binder(points[s:e], slot=i % sets)
         where.add(s, w)
         yield s, e, phi, psi
         if progress is not None:
             progress(e)
     binder.raise_outside(points, np.flatnonzero(where["exterior"]))
+
+
+class WriteBehind:
+    """Run one write at a time in a thread of its own, beside the caller's computing.
+
+    ``behind(fn, *args)`` waits for the previous write (re-raising its error),
+    then starts ``fn(*args)``: a write may still run while the caller computes
+    the next chunk, never two at once, and in order. Leaving the ``with``
+    waits for the last one; if the body raised, a write's error does not
+    replace the body's. The kernels release the GIL (``nogil``), so a chunk's
+    disk write, page faults and checksums overlap the next chunk's kernel; the
+    write pays only for what is left when that kernel is done.
+
+    >>> out = []
+    >>> with WriteBehind() as behind:
+    ...     for i in range(3):
+    ...         behind(out.append, i)
+    >>> out
+    [0, 1, 2]
+    """
+
+    def __enter__(self):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="gcdeform-write")
+        self._pending = None
+        return self
+
+    def __call__(self, fn, *args):
+        self.wait()
+        self._pending = self._pool.submit(fn, *args)
+
+    def wait(self):
+        """Wait for the write in flight, if any; re-raise its error."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def __exit__(self, kind, error, tb):
+        try:
+            if kind is None:
+                self.wait()
+            elif self._pending is not None:
+                self._pending.exception()  # wait, but keep the body's error
+        finally:
+            self._pool.shutdown(wait=True)
+        return False
 
 
 def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, split=None, explain=None):

@@ -105,6 +105,67 @@ def test_chunked_bind_equals_the_whole_one(scene, rows, tmp_path, r):
         assert np.array_equal(b.extra[key], where[key])
 
 
+def test_two_buffer_sets_alternate_and_equal_one(scene):
+    """With two buffer sets, chunk i and chunk i+1 never share memory (one is written while the next is
+    computed); chunk i+2 reuses chunk i's; the coordinates are those of one set."""
+    from gcdeform.coordinates import Binder
+    from gcdeform.streaming import bind_chunks
+
+    one = Binder("green", scene["v"], scene["f"], exit_faces="auto")
+    two = Binder("green", scene["v"], scene["f"], exit_faces="auto")
+    one.reserve(40)
+    assert two.reserve(40, sets=2) == 40 and (one.sets, two.sets) == (1, 2)
+    seen = []
+    for (s, e, phi, psi), (_, _, phi1, psi1) in zip(bind_chunks(two, scene["pts"], 40),
+                                                    bind_chunks(one, scene["pts"], 40), strict=True):
+        assert np.array_equal(phi, phi1) and np.array_equal(psi, psi1)
+        seen.append((phi, psi))
+    assert len(seen) == 7
+    for i in range(len(seen) - 1):
+        assert not np.shares_memory(seen[i][0], seen[i + 1][0]) and not np.shares_memory(seen[i][1], seen[i + 1][1])
+    for i in range(len(seen) - 2):
+        assert np.shares_memory(seen[i][0], seen[i + 2][0])
+
+
+def test_write_behind_overlaps_one_write_in_order_and_keeps_errors():
+    """One write at a time, in order, in another thread, while the caller goes on; a write's error comes
+    back at the next call or at the end; the body's own error is not replaced by a write's."""
+    import threading
+
+    from gcdeform.streaming import WriteBehind
+
+    release, started, log = threading.Event(), threading.Event(), []
+
+    def slow(i):
+        started.set()
+        assert release.wait(10)
+        log.append((i, threading.current_thread() is threading.main_thread()))
+
+    with WriteBehind() as behind:
+        behind(slow, 0)
+        assert started.wait(10) and log == []  # the caller runs on while the write waits
+        release.set()
+        behind(log.append, (1, None))  # waits for write 0 first: in order, never two at once
+        assert log[0] == (0, False)
+    assert log == [(0, False), (1, None)]
+
+    def fail(i):
+        raise OSError(f"disk full at {i}")
+
+    with pytest.raises(OSError, match="disk full at 0"):
+        with WriteBehind() as behind:
+            behind(fail, 0)
+            behind(log.append, 2)  # raises write 0's error, and 2 is never written
+    assert log[-1] == (1, None)
+    with pytest.raises(OSError, match="disk full at 0"):
+        with WriteBehind() as behind:
+            behind(fail, 0)
+    with pytest.raises(KeyError):
+        with WriteBehind() as behind:
+            behind(fail, 0)
+            raise KeyError("the body's")
+
+
 def test_one_point(scene, tmp_path):
     np.save(tmp_path / "one.npy", scene["pts"][:1])
     gcdeform.bind_file(tmp_path / "one.npy", scene["cage"], tmp_path / "one.npz")

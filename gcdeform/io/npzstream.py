@@ -35,10 +35,11 @@ A member created with ``checksum_rows=R`` therefore also gets a member
 ``{name}_crc32c``, (ceil(rows/R),) uint32, the CRC-32C (Castagnoli,
 :func:`chunk_crc32c`) of each run of R rows' bytes, and the archive a member
 ``crc32c_rows``, () int64, R. :class:`NpzRows` given them checks every chunk
-it reads before returning a row of it. CRC-32C, not zlib's CRC-32: the
-``crc32c`` package (SSE4.2 / ARMv8 instructions) runs at ~25 GB/s on a chunk
-in cache here, zlib at ~2, and releases the GIL (``google-crc32c``, zarr's,
-holds it).
+it reads before returning a row of it. CRC-32C (Zarr's crc32c codec too),
+computed by the ``crc32c`` package (SSE4.2 / ARMv8 instructions, ~25 GB/s on
+a chunk in cache here, the GIL released; ``google-crc32c``, zarr's, holds it).
+The zip's own CRC-32 is zlib-ng's (``zlib_ng``, ~9 GB/s from memory against
+zlib's ~1.2), so that it costs a big bind little.
 
 A float member (rows of float64 or float32) also gets ``{name}_rot64``,
 (ceil(rows/R),) uint64, each chunk's ROT64 (:mod:`gcdeform.kernels.checksum`):
@@ -59,6 +60,7 @@ import zlib
 
 import crc32c
 import numpy as np
+from zlib_ng.zlib_ng import crc32 as zip_crc32  # zlib's CRC-32, ~8x zlib's speed (a 1 GB member: 0.1 s, not 0.9)
 
 from ..errors import BindFileError
 from . import npy
@@ -201,7 +203,7 @@ class _Member:
         self.rows = 0 if shape is None else shape[0]
         self.row_bytes = 0 if shape is None else int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
         self.written = 0
-        self.crc = zlib.crc32(header)
+        self.crc = zip_crc32(header)
         self.chunk_rows, self.chunk_crcs, self.chunk_crc = None, [], 0  # the CRC-32Cs by row chunk
         self.rot64 = shape is not None and len(shape) == 2 and dtype in (np.float64, np.float32)
         self.chunk_rots, self.chunk_rot = [], np.zeros(1, np.uint64)  # the ROT64s (arrays: they wrap silently)
@@ -314,7 +316,7 @@ class NpzStreamWriter:
         raw = block.reshape(-1).view(np.uint8)
         self._fh.seek(self._base + m.data + start * m.row_bytes)
         _write_all(self._fh, raw)
-        m.crc = zlib.crc32(raw, m.crc)
+        m.crc = zip_crc32(raw, m.crc)
         if m.chunk_rows:
             _chunk_checksums(m, start, block, raw)
         m.written += len(block)
@@ -371,7 +373,8 @@ def _chunk_checksums(m, start, block, raw):
     if m.rot64:
         from ..kernels.checksum import chunk_sums, row_checksums
 
-        sums = chunk_sums(row_checksums(block, start), start, rows)
+        # one core: a bind's write-behind thread runs this beside a parallel kernel
+        sums = chunk_sums(row_checksums(block, start, parallel=False), start, rows)
         sums[:1] += m.chunk_rot  # the chunk that earlier rows opened
         done = (start + count) % rows == 0
         m.chunk_rots.extend(sums if done else sums[:-1])
@@ -627,11 +630,11 @@ class NpzRows:
 
     def _track(self, start, stop, raw):
         if start == 0:
-            self._next, self._crc = 0, zlib.crc32(self._header)
+            self._next, self._crc = 0, zip_crc32(self._header)
         if self._next != start:
             self._next = None
             return
-        self._crc = zlib.crc32(raw, self._crc)
+        self._crc = zip_crc32(raw, self._crc)
         self._next = stop
         if stop == self.shape[0]:
             self._next = None

@@ -36,7 +36,7 @@ _FAST = dict(KERNEL, fastmath={"reassoc", "contract", "nsz"})
 COLUMN_GROUP = 3
 
 
-@numba.njit(nogil=True, **_FAST)
+@numba.njit(**_FAST)
 def _dot4x3(a, off, r0, r1, r2, r3, bt, k, acc):
     """``acc`` (the 12 sums of rows r0..r3 x columns k..k+2) plus ``a[r] . bt[k + j, off:off + c]``
     for each row r of the four and j < 3; ``a`` (m, c) phi or psi, ``off`` its first column in bt."""
@@ -64,7 +64,7 @@ def _dot4x3(a, off, r0, r1, r2, r3, bt, k, acc):
     return a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2
 
 
-@numba.njit(nogil=True, **_FAST)
+@numba.njit(**_FAST)
 def _dot4x3_summed(a, off, r0, r1, r2, r3, bt, k, acc):
     """:func:`_dot4x3`, and the four rows' checksum sums h_r (:mod:`gcdeform.kernels.checksum`) from
     the same loads: ``(acc, h0, h1, h2, h3)``. Vector integer work beside the multiply-adds (the
@@ -104,7 +104,7 @@ def _dot4x3_summed(a, off, r0, r1, r2, r3, bt, k, acc):
     return (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2), h0, h1, h2, h3
 
 
-@numba.njit(nogil=True, **_FAST)
+@numba.njit(**_FAST)
 def _add_checks(checks, m, row0, rows, end, quarter, r0, h0, h1, h2, h3):
     """Add the four rows' checksums (their sums bound to their indices) to their chunks' in ``checks[m]``;
     rows past the run's end (repeats of its last row) are not added."""
@@ -114,7 +114,7 @@ def _add_checks(checks, m, row0, rows, end, quarter, r0, h0, h1, h2, h3):
             checks[m, (row0 + r) // rows] += row_value(h, np.uint64(row0 + r))
 
 
-@numba.njit(nogil=True, **_FAST)
+@numba.njit(**_FAST)
 def apply_run(phi, psi, bt, shift, out, sums, checks, row0, rows, start, end):
     """Rows ``[start, end)`` of :func:`apply_rows_kernel`, in the calling thread (no GIL held): the one
     loop both the parallel kernel's tasks and a caller's own threads run (each on rows of its own).

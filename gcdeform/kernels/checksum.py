@@ -90,7 +90,7 @@ def _row_checksums_parallel(u, row0, out):
         out[r] = _row_checksum(u, r, row0)
 
 
-@numba.njit(nogil=True, **KERNEL)
+@numba.njit(**KERNEL)
 def _row_checksums_serial(u, row0, out):
     for r in range(u.shape[0]):
         out[r] = _row_checksum(u, r, row0)

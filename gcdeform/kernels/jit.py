@@ -25,8 +25,9 @@ if "NUMBA_THREADING_LAYER" not in os.environ and "NUMBA_THREADING_LAYER_PRIORITY
 
 #: Every kernel: cached on disk, and numpy's error model, so that a division by
 #: zero in one lane gives inf/NaN in that lane (masked later) instead of raising
-#: inside a worker thread and abandoning its whole block.
-KERNEL = dict(cache=True, error_model="numpy")
+#: inside a worker thread and abandoning its whole block. The GIL released, so
+#: that another thread (a bind's chunk writer) runs beside a kernel.
+KERNEL = dict(cache=True, error_model="numpy", nogil=True)
 
 #: The same, with fused multiply-adds where LLVM finds them: the Green kernels'
 #: accuracy (1e-15 against quadrature) is measured with them.
