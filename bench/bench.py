@@ -39,7 +39,10 @@ log scales and quaternions), polar_rotation, and rotate_sh of degree-3 f_rest
 Bilinear: the quad kernel (gcdeform.kernels.bilinear) at its full accuracy
 (reproduction 1e-10 x diag): 100,000 points inside a star-shaped 96-quad cage,
 and the hard case, 10,000 points 1e-3 x diag inside the faces of a 6-quad
-twisted cube; M point-quad pairs per second, end to end, after a warm-up call.
+twisted cube; M point-quad pairs per second, end to end, after a warm-up call,
+and the quadrature nodes per pair. Bilinear bind: ``bind_file`` end to end on
+the star and on a generated 500-face quad cage of a torus, to the disk, to
+/dev/shm and with no file, against ``--quads split4``; and its report.
 
 CLI: ``gcdeform --help``, an end-to-end bind of 2,000 points with a 100-face
 cage in a fresh process (JIT cache warm), and ``apply`` of 100 poses to a
@@ -52,8 +55,8 @@ Checksums: ``apply_files`` of one pose from a 300,000-point x (642 + 1,280)
 the product kernel and compared (what apply does), and the same reads and
 kernel with no checksum, interleaved, best and median of 15 each; a file with
 CRC-32Cs only (an older gcdeform's: a CRC pass per chunk); a file older still
-(the zip's CRC-32 of the whole member, zlib); and the raw speed of crc32c
-(from memory and on a chunk in cache) and zlib.crc32.
+(the zip's CRC-32 of the whole member); and the raw speed of crc32c
+(from memory and on a chunk in cache), zlib.crc32 and zlib_ng.crc32.
 ``GCDEFORM_BENCH_CHECKSUM_POINTS`` sets the points (0 skips it).
 
 Plain output, one figure per line. Runs in about two minutes on two cores.
@@ -333,7 +336,8 @@ def bench_bilinear():
     t = best_time(run)
     pairs = len(x) * len(q)
     print(f"bilinear: {len(x)} points x {len(q)} quads (star), {cores} cores: {pairs / t / 1e6:.2f} M pairs/s "
-          f"({t:.3f} s; floor 3; machine load {os.getloadavg()[0]:.1f})")
+          f"({t:.3f} s; floor 3; machine load {os.getloadavg()[0]:.1f}); {_nodes_per_pair(x, v, q):.0f} nodes "
+          "per pair")
     # the hard case: a twisted cube (large quads) and points 1e-3 x diag inside its faces
     v, q = gcdeform.unit_cube(quads=True)
     v = v.copy()
@@ -352,13 +356,24 @@ def bench_bilinear():
     run()
     t = best_time(run)
     print(f"bilinear: {n} points 1e-3 x diag inside the faces of a 6-quad twisted cube: "
-          f"{n * len(q) / t / 1e6:.2f} M pairs/s ({t:.3f} s)")
+          f"{n * len(q) / t / 1e6:.2f} M pairs/s ({t:.3f} s); {_nodes_per_pair(x, v, q):.0f} nodes per pair")
+
+
+def _nodes_per_pair(x, v, q):
+    """The bilinear kernel's quadrature nodes per point-quad pair (the quads of a mixed cage only)."""
+    from gcdeform.kernels import bilinear
+
+    return float(bilinear.bilinear_coordinates(x, v, q, nodes=True)[3].sum() / (len(x) * len(q)))
 
 
 def bench_bilinear_bind():
     """``bind --quads bilinear`` end to end (files in, bind file out; the issue's floor: 3 M point-face pairs/s
     on 2 cores): 100,000 points in the star 96-quad cage, and the 60,000 vertices of bench_cage's torus in
-    its 500-face quad-dominant cage from ``generate_cage(quads=True)``; best of 3 after a warm-up."""
+    its 500-face quad-dominant cage from ``generate_cage(quads=True)``; best of 3 after a warm-up. Each bind
+    is timed to a file on the disk (the floor's figure), to one in memory (/dev/shm), and without a file (the
+    coordinates alone): on this VM a big file's first write can cost more than its coordinates, because new
+    page-cache pages come from the host (free page reporting) at 0.1-5 GB/s. The same for ``--quads split4``,
+    and the kernel's quadrature nodes per point-quad pair."""
     from gcdeform.cagegen import generate_cage
     from gcdeform.io import write_mesh
 
@@ -368,25 +383,55 @@ def bench_bilinear_bind():
     sv, sq = _star_quads()
     cases = [("star, 96 quads", sv, [list(x) for x in sq], ball_points(np.random.default_rng(0), BIND_POINTS, 0.5)),
              (f"torus cage, {c.stats['faces']} faces ({c.stats['quads']} quads)", c.vertices, c.polygons, tv)]
-    with tempfile.TemporaryDirectory() as d:
+    shm = "/dev/shm" if os.access("/dev/shm", os.W_OK) else None
+    with tempfile.TemporaryDirectory() as d, tempfile.TemporaryDirectory(dir=shm) as m:
         for label, cv, faces, pts in cases:
             np.save(f"{d}/pts.npy", pts)
             write_mesh(f"{d}/cage.obj", cv, faces=faces)
+            pairs = len(pts) * len(faces)
+            quads = np.array([f for f in faces if len(f) == 4])
+            times = {}
+            for scheme in ("bilinear", "split4"):
+                times[scheme, "compute"] = best_time(partial(_bind_compute, f"{d}/cage.obj", pts, scheme))
+                for where, folder in (("disk", d), ("memory", m)):
+                    bind = partial(gcdeform.bind_file, f"{d}/pts.npy", f"{d}/cage.obj", f"{folder}/b.npz",
+                                   quads=scheme)
+                    bind()
+                    times[scheme, where] = best_time(bind)
+                    os.unlink(f"{folder}/b.npz")  # not held in the page cache through the next runs
+            dt = times["bilinear", "disk"]
+            print(f"bind --quads bilinear: {len(pts)} points, {label}: {pairs / dt / 1e6:.2f} M point-face pairs/s "
+                  f"end to end ({dt:.2f} s; floor 3); to {shm or d} {pairs / times['bilinear', 'memory'] / 1e6:.2f} M; "
+                  f"coordinates alone (no file) {pairs / times['bilinear', 'compute'] / 1e6:.2f} M; "
+                  f"{_nodes_per_pair(pts, cv, quads):.0f} nodes per point-quad pair")
+            print("  the same with --quads split4: " + ", ".join(
+                f"{where} {times['split4', where]:.2f} s (bilinear "
+                f"{times['bilinear', where] / times['split4', where]:.1f} x that)"
+                for where in ("disk", "memory", "compute")))
             bind = partial(gcdeform.bind_file, f"{d}/pts.npy", f"{d}/cage.obj", f"{d}/b.npz", quads="bilinear")
             bind()
-            dt = best_time(bind)
-            print(f"bind --quads bilinear: {len(pts)} points, {label}: {len(pts) * len(faces) / dt / 1e6:.2f} M "
-                  f"point-face pairs/s end to end ({dt:.2f} s; floor 3)")
             pose = cv + 0.02 * np.sin(3 * cv[:, [1, 2, 0]]) * np.ptp(cv, axis=0).max()
             write_mesh(f"{d}/pose.obj", pose, faces=faces)
             report = partial(gcdeform.report_files, f"{d}/b.npz", [f"{d}/pose.obj"])
             report()
             tr = best_time(report)
-            split4 = partial(gcdeform.bind_file, f"{d}/pts.npy", f"{d}/cage.obj", f"{d}/s.npz", quads="split4")
-            split4()
-            ts = best_time(split4)
-            print(f"report on that bilinear bind, 1 pose: {tr:.2f} s, {tr / dt:.2f} x its bind (floor 3); the same "
-                  f"bind with --quads split4: {ts:.2f} s (bilinear {dt / ts:.1f} x that)")
+            print(f"  report on that bilinear bind, 1 pose: {tr:.2f} s, {tr / dt:.2f} x its bind (floor 3)")
+
+
+def _bind_compute(cage, points, quads):
+    """The coordinates of ``points`` in the cage file, chunk by chunk as ``bind`` computes them, written nowhere."""
+    from gcdeform.budget import chunk_rows, memory_budget
+    from gcdeform.constants import STREAM_CHUNK_BYTES
+    from gcdeform.coordinates import Binder
+    from gcdeform.io import read_cage
+    from gcdeform.streaming import bind_chunks
+
+    v, f, info = read_cage(cage, split=quads)
+    binder = Binder("green", v, f, split=info.split)
+    rows = chunk_rows(memory_budget(None), 2 * sum(binder.columns) * 16, cap_bytes=2 * STREAM_CHUNK_BYTES)
+    rows = binder.reserve(rows, len(points), sets=2)  # as bind_file sizes them
+    for _ in bind_chunks(binder, points, rows):
+        pass
 
 
 def bench_check():
@@ -535,6 +580,7 @@ def bench_checksums(repeats=3):
     import zlib
 
     import crc32c
+    from zlib_ng import zlib_ng
 
     from gcdeform.io import npzstream
 
@@ -542,9 +588,10 @@ def bench_checksums(repeats=3):
     hot = buf[:1 << 20]  # one chunk, in cache
     speed = {name: reps * a.nbytes / best_time(lambda f=f, a=a, r=reps: [f(a) for _ in range(r)], 3) / 1e9
              for name, f, a, reps in (("crc32c", crc32c.crc32c, buf, 1), ("crc32c hot", crc32c.crc32c, hot, 256),
-                                      ("zlib.crc32", zlib.crc32, buf, 1))}
+                                      ("zlib.crc32", zlib.crc32, buf, 1), ("zlib_ng.crc32", zlib_ng.crc32, buf, 1))}
     print(f"checksums: {speed['crc32c']:.1f} GB/s crc32c ({speed['crc32c hot']:.1f} on a 1 MB chunk in cache), "
-          f"{speed['zlib.crc32']:.1f} GB/s zlib.crc32 (256 MB from memory, one thread)")
+          f"{speed['zlib.crc32']:.1f} GB/s zlib.crc32 and {speed['zlib_ng.crc32']:.1f} GB/s zlib_ng.crc32 (the zip's "
+          "CRC-32 as gcdeform computes it), 256 MB from memory, one thread")
     n = int(os.environ.get("GCDEFORM_BENCH_CHECKSUM_POINTS", 300_000))
     if not n:
         return

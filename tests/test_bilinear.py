@@ -352,3 +352,21 @@ def test_surface_tolerance():
     assert on.tolist() == [True, True, True]
     dphi, _ = bilinear_gradients(pts, v, q)
     assert np.isnan(dphi[0]).all() and np.isfinite(dphi[1]).all()
+
+
+def test_node_counts_add_up_over_quads_and_do_not_depend_on_the_batch():
+    """The kernel's node tally (``nodes=True``): per point, the sum of what each quad alone takes; the same
+    whatever the other points of the call (threads); more near a face, and none lost to the jump."""
+    v, q = twisted_cube()
+    rng = np.random.default_rng(11)
+    diag = bounding_diagonal(v)
+    pts = np.vstack([inside_ball_points(rng, 20, 0.2 * diag) + 0.5 * (v.min(0) + v.max(0)),
+                     near_points(v, q, rng, 1e-3 * diag, count=2)])
+    *_, nodes = bilinear_coordinates(pts, v, q, nodes=True)
+    alone = sum(bilinear_coordinates(pts, v, q[i:i + 1], nodes=True)[3] for i in range(len(q)))
+    assert np.array_equal(nodes, alone)
+    one_by_one = np.concatenate([bilinear_coordinates(p[None], v, q, nodes=True)[3] for p in pts[::-1]])[::-1]
+    assert np.array_equal(nodes, one_by_one)
+    assert (nodes == np.rint(nodes)).all() and nodes.min() >= len(q)  # at least one node per quad
+    assert nodes[20:].min() > 1.5 * nodes[:20].max()  # 1e-3 x diag from a face against inside the ball
+    assert len(bilinear_coordinates(pts, v, q)) == 3  # the tally only when asked for

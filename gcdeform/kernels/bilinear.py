@@ -477,7 +477,7 @@ def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc, qtol):
       (u, v) is returned with _ON (the point is on the quad).
 
     ``root`` (cx, cy, cz, r, |N_c|) is the whole square's centre x(1/2, 1/2) - eta, radius
-    and normal, or r < 0 to compute them.
+    and normal, or r < 0 to compute them. acc's last slot counts the nodes integrated.
     """
     stack[0, 0] = 0.0
     stack[0, 1] = 0.0
@@ -530,6 +530,7 @@ def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc, qtol):
                 _cell_gradients(lc, ur, vr, u0, v0, h, n, _TU[n], _TV[n], _TW[n], acc)
             else:
                 _cell_values(lc, ur, vr, u0, v0, h, n, _TU[n], _TV[n], _TW[n], acc)
+            acc[acc.shape[0] - 1] += n * n  # the tally of nodes, acc's last slot
         elif rmin > 0.0 and r < rmin:
             continue  # a weakly singular cell at the foot: O(r)
         elif top + 4 > stack.shape[0] or h < 1e-16:
@@ -652,16 +653,16 @@ def _moments_to_corners(acc, base, scale, out, c0, stride):
 
 @njit(**KERNEL_FMA, parallel=True)
 def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, threads, phi_out, psi_out, on_out,
-                   jump):
+                   jump, nodes_out):
     """phi_out (N,V), psi_out (N,4Q) and on_out (N,) for unit-frame ``points`` (N,3); ``jump``: add the
-    inside limit's jump to the rows of points on a quad."""
+    inside limit's jump to the rows of points on a quad; nodes_out (N,) the quadrature nodes each used."""
     n = points.shape[0]
     nq = coef.shape[0]
     nworkers = max(1, min(n, threads))
     rmin = 1e-3 * tol if tol > 0.0 else 1e-16
     for worker in prange(nworkers):
         stack = np.empty((_STACK, 3))
-        acc = np.empty(8)
+        acc = np.empty(9)  # the moments (8), then the node tally
         lc = np.empty(24)
         rt = np.empty(5)
         four = np.empty(4)
@@ -673,6 +674,7 @@ def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, th
             psi = psi_out[p]
             phi[:] = 0.0
             n_on = 0
+            nodes = 0.0
             for q in range(nq):
                 cf = coef[q]
                 acc[:] = 0.0
@@ -691,6 +693,7 @@ def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, th
                         on_uv[n_on, 0] = u
                         on_uv[n_on, 1] = v
                         n_on += 1
+                nodes += acc[8]
                 four[:] = 0.0
                 _moments_to_corners(acc, 0, INV4PI, four, 0, 1)
                 for k in range(4):
@@ -699,6 +702,7 @@ def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, th
                     psi[4 * q + k] = 0.0
                 _moments_to_corners(acc, 4, INV4PI * psi_scale, psi, 4 * q, 1)
             on_out[p] = n_on > 0
+            nodes_out[p] = nodes
             if n_on > 0 and jump:
                 # the inside limit: the jump B_k S_q / 4pi along -sum of the unit normals
                 dx = dy = dz = 0.0
@@ -728,7 +732,7 @@ def _gradients_kernel(points, coef, corners, roots, quads, tol, qtol, phi_scale,
     nworkers = max(1, min(n, threads))
     for worker in prange(nworkers):
         stack = np.empty((_STACK, 3))
-        acc = np.empty(24)
+        acc = np.empty(25)  # the moments (24), then the node tally
         lc = np.empty(24)
         rt = np.empty(5)
         four = np.empty(4)
@@ -760,7 +764,8 @@ def _gradients_kernel(points, coef, corners, roots, quads, tol, qtol, phi_scale,
 # ---------------------------------------------------------------- the functions
 
 
-def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, geometry=None, jump=True):
+def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, geometry=None, jump=True,
+                         nodes=False):
     """The quads' part of the Green Coordinates of ``points`` (N,3).
 
     Returns ``phi`` (N,V) (each quad corner's phi_{q,k} added into column quads[q,k]),
@@ -774,6 +779,17 @@ def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, ge
     inside and in the ``on`` rows. A mixed cage adds the triangles' part
     (:func:`gcdeform.kernels.green3d.green_coordinates_3d`): nothing here assumes the
     quads are closed.
+
+    ``nodes=True`` returns a fourth array, (N,) float64: the quadrature nodes (the
+    n x n of each cell's rule, summed over the cells and quads) each point took, the
+    kernel's work (``nodes.sum() / (N * Q)`` nodes per point-quad pair).
+
+    >>> import numpy as np, gcdeform
+    >>> v, q = gcdeform.unit_cube(quads=True)
+    >>> phi, psi, on, nodes = bilinear_coordinates(np.array([[0.5, 0.5, 0.5], [0.5, 0.5, 0.01]]), v, q,
+    ...                                            nodes=True)
+    >>> bool(np.allclose(phi.sum(axis=1), 1.0)), bool(nodes[1] > nodes[0])   # near a face: more nodes
+    (True, True)
     """
     g = geometry if geometry is not None else QuadGeometry(vertices, quads)
     pts = g.to_unit(as_points(points, 3))
@@ -781,10 +797,11 @@ def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, ge
     phi = np.empty((n, g.vertices.shape[0]))
     psi = np.empty((n, 4 * g.quads.shape[0]))
     on = np.zeros(n, dtype=np.bool_)
+    count = np.empty(n)
     tol = surface_tol * g.unit_diagonal
     _values_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, QUAD_TOL, 1.0 / g.scale, worker_count(), phi, psi, on,
-                   bool(jump))
-    return phi, psi, on
+                   bool(jump), count)
+    return (phi, psi, on, count) if nodes else (phi, psi, on)
 
 
 def bilinear_gradients(points, vertices, quads, *, geometry=None):
