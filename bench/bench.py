@@ -357,6 +357,14 @@ def bench_bilinear():
     t = best_time(run)
     print(f"bilinear: {n} points 1e-3 x diag inside the faces of a 6-quad twisted cube: "
           f"{n * len(q) / t / 1e6:.2f} M pairs/s ({t:.3f} s); {_nodes_per_pair(x, v, q):.0f} nodes per pair")
+    # points on the cage (the inside limit: a second pass about each foot), inside faces, on edges, at corners
+    on = np.vstack([np.einsum("nk,nkj->nj", hats, corners), np.einsum("nk,nkj->nj", hats[:, [0, 1, 1, 0]] *
+                    [1, 1, 0, 0] / (hats[:, :2].sum(1, keepdims=True)), corners), corners[:, 0]])[::10]
+    run = partial(bilinear.bilinear_coordinates, on, v, q, geometry=g)
+    run()
+    t = best_time(run)
+    print(f"bilinear: {len(on)} points on that cube (faces, edges, corners): {1e3 * t / len(on):.3f} ms a point "
+          f"({len(on) * len(q) / t / 1e6:.2f} M pairs/s)")
 
 
 def _nodes_per_pair(x, v, q):

@@ -315,8 +315,10 @@ def test_on_surface_inside_limit(name):
     pts = np.vstack([inner, edge, corner])
     phi, psi, on = bilinear_coordinates(pts, v, q)
     assert on.all()
-    assert np.abs(phi.sum(1) - 1).max() <= 1e-10
-    assert reproduction_error(phi, psi, v, q, pts).max() <= 1e-10 * diag
+    # 1e-12, not the 1e-10: the pass at the foot splits only the cells near it (2e-12 when it split
+    # every cell within the surface tolerance and dropped the smallest, at 50 ms a point)
+    assert np.abs(phi.sum(1) - 1).max() <= 1e-12
+    assert reproduction_error(phi, psi, v, q, pts).max() <= 1e-12 * diag
     # the limit from the inside, per vertex: the value just inside a quad is close
     normal_in = np.array([inward_unit_normal(v, q[i], u[j], w[j]) for j, i in enumerate(qi)])
     phi_in, psi_in, on_in = bilinear_coordinates(inner + 1e-10 * diag * normal_in, v, q)

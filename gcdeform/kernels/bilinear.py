@@ -484,6 +484,10 @@ def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc, qtol):
     stack[0, 2] = 1.0
     top = 1
     first = root[3] >= 0.0
+    # a cell within tol of eta is split down to tol, to find out whether eta is on the quad; at the foot
+    # (rmin > 0) eta is on it by construction, and splitting every cell within tol of it (not only those
+    # near the singularity) visited ~(tol / rmin)^2 cells: 50 ms a point
+    margin = 0.0 if rmin > 0.0 else tol
     while top > 0:
         top -= 1
         u0 = stack[top, 0] - ur  # exact: dyadic corners, and (ur, vr) on a dyadic grid
@@ -509,7 +513,7 @@ def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc, qtol):
         if rmin == 0.0 and r <= tol and d <= r + tol:
             return _ON, uc + ur, vc + vr
         n = MAX_ORDER + 1
-        if d > _SPLIT * r + tol and r > 0.0:
+        if d > _SPLIT * r + margin and r > 0.0:
             # the smallest n with rho^(2n) >= est / qtol (no logs: a few products)
             low = d - r
             ratio = nc * h * h * (INV4PI / qtol) * (1.0 + low) / (low * low)
