@@ -171,8 +171,8 @@ def test_agrees_with_brute_force(name):
     phi, psi, on = bilinear_coordinates(pts, v, q)
     phi_b, psi_b = brute_force(pts, v, q)
     assert not on.any()
-    assert np.abs(phi - phi_b).max() <= 1e-9
-    assert np.abs(psi - psi_b).max() <= 1e-9
+    assert np.abs(phi - phi_b).max() <= 1e-11  # the bound, per corner (measured: 5e-14)
+    assert np.abs(psi - psi_b).max() <= 1e-11 / diag
     # and the reference itself reproduces: the points are where we think
     assert reproduction_error(phi_b, psi_b, v, q, pts).max() <= 1e-9 * diag
 
