@@ -372,3 +372,19 @@ def test_node_counts_add_up_over_quads_and_do_not_depend_on_the_batch():
     assert (nodes == np.rint(nodes)).all() and nodes.min() >= len(q)  # at least one node per quad
     assert nodes[20:].min() > 1.5 * nodes[:20].max()  # 1e-3 x diag from a face against inside the ball
     assert len(bilinear_coordinates(pts, v, q)) == 3  # the tally only when asked for
+
+
+def test_on_the_cage_of_a_stretched_twisted_cube():
+    """The inside limit where quads are long and thin (the twisted cube stretched 30:1): at the corners,
+    whose cones are so sharp that the mean normal lies inside one of them (the fan of sectors then sums
+    to minus the inner solid angle: sum phi was 0), and at points of a face within the surface tolerance
+    of an edge but beyond the face's own snapping distance (the face counted a whole plane: 0.12)."""
+    v, q = twisted_cube(35.0)
+    v = v * [30.0, 1.0, 1.0]
+    diag = bounding_diagonal(v)
+    near = np.array([patch(v, q[i], np.array([0.5]), np.array([1 - 1e-11]))[0][0] for i in range(len(q))])
+    pts = np.vstack([v, near])
+    phi, psi, on = bilinear_coordinates(pts, v, q)
+    assert on.all()
+    assert np.abs(phi.sum(1) - 1).max() <= 1e-10
+    assert reproduction_error(phi, psi, v, q, pts).max() <= 1e-10 * diag

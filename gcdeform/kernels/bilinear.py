@@ -20,7 +20,8 @@ cells of the unit square, per point and quad, from an explicit stack:
 - A cell's centre x_c and radius r (the largest distance from x_c to the images of its
   corners: the patch over the cell lies in their convex hull, so no point of it is
   farther) bound its distance to eta from below by d - r, d = |x_c - eta|.
-- A cell with d <= 1.5 r (+ the surface tolerance) is split in four.
+- A cell with d <= 1.5 r (+ the surface tolerance, except in the pass at a point's foot on
+  the quad, where eta is on it by construction) is split in four.
 - Otherwise the order is the smallest n with rho^(2n) >= est / QUAD_TOL, where
   rho = 1 + delta + sqrt(delta (2 + delta)), delta = d/r - 1, is the Bernstein
   ellipse through a singularity at the lower bound of the distance (choosing the
@@ -49,7 +50,10 @@ share is O(r)). To it the inside limit (the side opposite to N) adds B_k(u0, v0)
 S_q / 4pi, S_q the solid angle of the quad's tangent sector at x(u0, v0) seen from
 just inside: 2pi inside the quad (the 1/2 jump of the double layer), less on its
 edges and corners, where the quadrants of the sector are seen along the inward
-direction -sum n_q of the quads the point is on. Then sum phi = 1 on a closed cage;
+direction -sum n_q of the quads the point is on (a point on several quads has its feet
+moved onto their common edge or corner first, and the sum of the sectors is taken modulo
+4pi: at a sharp corner that axis can lie inside the corner's cone, where the fan of
+sectors sums to minus the inner solid angle). Then sum phi = 1 on a closed cage;
 psi is continuous and needs nothing. Without the jump (``jump=False``): the direct
 values alone, for a point that a triangle holds too, whose limit then adds the one
 jump of the whole cage (:func:`gcdeform.exterior.surface_limit` with ``other``).
@@ -570,7 +574,7 @@ def _pair(cf, corners, root, ex, ey, ez, tol, gradient, stack, acc, lc, rt, qtol
     out = _integrate(lc, 0.0, 0.0, tol, 0.0, _R_NEAR, gradient, rt, stack, acc, qtol)
     if out[0] != _NEAR:
         return out
-    for i in range(acc.shape[0]):
+    for i in range(acc.shape[0] - 1):  # the moments start again; the node tally (last) keeps the first try
         acc[i] = 0.0
     u, v = _nearest(cf, ex, ey, ez, 0.5, 0.5)
     ur = math.floor(u * _REF_GRID + 0.5) / _REF_GRID
@@ -606,6 +610,27 @@ def _foot(cf, ex, ey, ez, uc, vc, tol):
     elif (1.0 - v) * lv <= 2.0 * tol:
         v = 1.0
     return u, v
+
+
+@njit(**KERNEL_FMA, inline="always")
+def _length(x, y, z):
+    return math.sqrt(x * x + y * y + z * z)
+
+
+@njit(**KERNEL_FMA)
+def _onto_border(cf, u, v, corner):
+    """(u, v) moved onto the quad's nearest border (its nearest corner if ``corner``): for a foot on
+    a quad that the point shares with other quads, whatever the tolerances say, since a point on two
+    quads is on their common edge (three or more: their common corner)."""
+    lu = _length(cf[3] + v * cf[9], cf[4] + v * cf[10], cf[5] + v * cf[11])
+    lv = _length(cf[6] + u * cf[9], cf[7] + u * cf[10], cf[8] + u * cf[11])
+    nu = 0.0 if u < 0.5 else 1.0
+    nv = 0.0 if v < 0.5 else 1.0
+    if corner:
+        return nu, nv
+    if abs(u - nu) * lu <= abs(v - nv) * lv:
+        return nu, v
+    return u, nv
 
 
 @njit(**KERNEL_FMA)
@@ -672,6 +697,7 @@ def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, th
         four = np.empty(4)
         on_q = np.empty(_MAX_ON, dtype=np.int64)
         on_uv = np.empty((_MAX_ON, 2))
+        on_s = np.empty(_MAX_ON)
         for p in range(worker * n // nworkers, (worker + 1) * n // nworkers):
             ex, ey, ez = points[p, 0], points[p, 1], points[p, 2]
             phi = phi_out[p]
@@ -689,7 +715,7 @@ def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, th
                     fx, fy, fz = _point(cf, u, v)
                     _local(cf, fx, fy, fz, u, v, lc)
                     lc[0] = lc[1] = lc[2] = 0.0
-                    acc[:] = 0.0
+                    acc[:8] = 0.0  # the moments; the node tally keeps the pass that found the foot
                     rt[3] = -1.0
                     _integrate(lc, u, v, tol, rmin, 0.0, False, rt, stack, acc, qtol)
                     if n_on < _MAX_ON:
@@ -709,6 +735,11 @@ def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, th
             nodes_out[p] = nodes
             if n_on > 0 and jump:
                 # the inside limit: the jump B_k S_q / 4pi along -sum of the unit normals
+                if n_on > 1:  # the feet on the common edge or corner (each quad's own test may miss it)
+                    for i in range(n_on):
+                        u, v = _onto_border(coef[on_q[i]], on_uv[i, 0], on_uv[i, 1], n_on > 2)
+                        on_uv[i, 0] = u
+                        on_uv[i, 1] = v
                 dx = dy = dz = 0.0
                 for i in range(n_on):
                     nx, ny, nz = _normal(coef[on_q[i]], on_uv[i, 0], on_uv[i, 1])
@@ -717,10 +748,19 @@ def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, th
                     dy += ny
                     dz += nz
                 ax, ay, az, _ = _unit(dx, dy, dz)
+                total = 0.0
+                for i in range(n_on):
+                    on_s[i] = _sector_angle(coef[on_q[i]], on_uv[i, 0], on_uv[i, 1], ax, ay, az)
+                    total += on_s[i]
+                # the fan of sectors about a gives the outer solid angle modulo 4 pi: at a sharp corner
+                # the mean normal a can lie inside the corner's cone, and the fan then sums to minus the
+                # inner angle; every quad at a corner gives its share to the same vertex, so the 4 pi
+                # goes to the first
+                on_s[0] -= 4.0 * math.pi * math.floor(total / (4.0 * math.pi))
                 for i in range(n_on):
                     q = on_q[i]
                     u, v = on_uv[i, 0], on_uv[i, 1]
-                    s = _sector_angle(coef[q], u, v, ax, ay, az) * INV4PI
+                    s = on_s[i] * INV4PI
                     phi[quads[q, 0]] += s * (1.0 - u) * (1.0 - v)
                     phi[quads[q, 1]] += s * u * (1.0 - v)
                     phi[quads[q, 2]] += s * u * v
@@ -785,8 +825,9 @@ def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, ge
     quads are closed.
 
     ``nodes=True`` returns a fourth array, (N,) float64: the quadrature nodes (the
-    n x n of each cell's rule, summed over the cells and quads) each point took, the
-    kernel's work (``nodes.sum() / (N * Q)`` nodes per point-quad pair).
+    n x n of each cell's rule, summed over the cells, quads and passes: a pass that
+    ends near the quad and starts again about the foot counts too) each point took,
+    the kernel's work (``nodes.sum() / (N * Q)`` nodes per point-quad pair).
 
     >>> import numpy as np, gcdeform
     >>> v, q = gcdeform.unit_cube(quads=True)
