@@ -358,8 +358,8 @@ def bench_bilinear():
     print(f"bilinear: {n} points 1e-3 x diag inside the faces of a 6-quad twisted cube: "
           f"{n * len(q) / t / 1e6:.2f} M pairs/s ({t:.3f} s); {_nodes_per_pair(x, v, q):.0f} nodes per pair")
     # points on the cage (the inside limit: a second pass about each foot), inside faces, on edges, at corners
-    on = np.vstack([np.einsum("nk,nkj->nj", hats, corners), np.einsum("nk,nkj->nj", hats[:, [0, 1, 1, 0]] *
-                    [1, 1, 0, 0] / (hats[:, :2].sum(1, keepdims=True)), corners), corners[:, 0]])[::10]
+    edge = (1 - u)[:, None] * corners[:, 0] + u[:, None] * corners[:, 1]  # on each quad's edge a-b
+    on = np.vstack([np.einsum("nk,nkj->nj", hats, corners), edge, corners[:, 0]])[::10]
     run = partial(bilinear.bilinear_coordinates, on, v, q, geometry=g)
     run()
     t = best_time(run)
@@ -428,16 +428,15 @@ def bench_bilinear_bind():
 
 def _bind_compute(cage, points, quads):
     """The coordinates of ``points`` in the cage file, chunk by chunk as ``bind`` computes them, written nowhere."""
-    from gcdeform.budget import chunk_rows, memory_budget
-    from gcdeform.constants import STREAM_CHUNK_BYTES
+    from gcdeform.budget import coordinate_rows, memory_budget
     from gcdeform.coordinates import Binder
     from gcdeform.io import read_cage
     from gcdeform.streaming import bind_chunks
 
     v, f, info = read_cage(cage, split=quads)
     binder = Binder("green", v, f, split=info.split)
-    rows = chunk_rows(memory_budget(None), 2 * sum(binder.columns) * 16, cap_bytes=2 * STREAM_CHUNK_BYTES)
-    rows = binder.reserve(rows, len(points), sets=2)  # as bind_file sizes them
+    rows = coordinate_rows(memory_budget(None), binder.columns, binder.dtype.itemsize, sets=2)  # as bind_file
+    rows = binder.reserve(rows, len(points), sets=2)
     for _ in bind_chunks(binder, points, rows):
         pass
 

@@ -65,6 +65,19 @@ def chunk_rows(budget, row_bytes, *, share=0.5, cap_bytes=STREAM_CHUNK_BYTES):
     return max(1, int(min(share * budget, cap_bytes) // max(1, row_bytes)))
 
 
+def coordinate_rows(budget, columns, itemsize, *, sets=1):
+    """Points per chunk of coordinates: ``sets`` sets of buffers of ``columns = (V, T)`` columns, each
+    point computed in float64 and stored in ``itemsize`` bytes, in half the budget and ``sets`` caps
+    (:func:`chunk_rows`). Two sets: a bind writes one chunk while it computes the next.
+
+    >>> coordinate_rows(10**9, (642, 1280), 8), coordinate_rows(10**9, (642, 1280), 8, sets=2)
+    (1091, 1091)
+    >>> coordinate_rows(32 * 10**6, (642, 1280), 8, sets=2)
+    260
+    """
+    return chunk_rows(budget, sets * sum(columns) * (8 + itemsize), cap_bytes=sets * STREAM_CHUNK_BYTES)
+
+
 def pose_group(budget, pose_bytes, *, share=0.5, cap=POSE_GROUP):
     """Poses per group: as many whose per-pose buffers (``pose_bytes`` each) fit in ``share`` of the budget.
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constants import PLANAR_TOL, PROGRESS_MIN_WORK, STREAM_CHUNK_BYTES
+from .constants import PLANAR_TOL, PROGRESS_MIN_WORK
 from .errors import BindFileError, CageError, MeshIOError, OptionError, PointsOutsideCageError, PoseError
 
 # ----------------------------------------------------------------------------- events
@@ -523,11 +523,6 @@ def _check_bind_output(path, inputs, force):
     return None
 
 
-def _coordinate_bytes(binder):
-    """Bytes of one point's coordinates as computed (float64) and as stored."""
-    return sum(binder.columns) * (8 + binder.dtype.itemsize)
-
-
 @_outputs_together
 def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=False, fix_orientation=False,
               merge=False, quads=None, force=True, memory=None, scheduler=None, events=None):
@@ -558,7 +553,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     without exit faces, :class:`~gcdeform.errors.MeshIOError` for unreadable
     files; a failed bind leaves no output.
     """
-    from .budget import chunk_rows, memory_budget
+    from .budget import coordinate_rows, memory_budget
     from .coordinates import Binder
     from .distributed import bind_to_store, scheduler_address
     from .io import bindfile
@@ -589,7 +584,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
         with contextlib.ExitStack() as ctx:
             client, task_budget = _cluster(ctx, scheduler, budget)
             sets = 1 if client is not None else 2  # here: one chunk is written while the next is computed
-            rows = chunk_rows(task_budget, sets * _coordinate_bytes(binder), cap_bytes=sets * STREAM_CHUNK_BYTES)
+            rows = coordinate_rows(task_budget, binder.columns, binder.dtype.itemsize, sets=sets)
             if client is None:  # the chunks' buffers, here (workers have their own)
                 rows = binder.reserve(rows, len(pts), sets=sets)
             w = ctx.enter_context(bindfile.BindWriter(output, len(pts), binder.columns, binder.dtype, rows,
@@ -1136,7 +1131,7 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     each group of poses (computing them is as fast as reading them). The
     result equals bind + apply (to rounding). Returns a :class:`DeformResult`.
     """
-    from .budget import chunk_rows, memory_budget
+    from .budget import coordinate_rows, memory_budget
     from .coordinates import Binder
     from .io import bindfile
     from .streaming import Locations
@@ -1165,7 +1160,7 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     try:
         with contextlib.ExitStack() as ctx:
             client, task_budget = _cluster(ctx, scheduler, budget)
-            rows = chunk_rows(task_budget, _coordinate_bytes(binder))
+            rows = coordinate_rows(task_budget, binder.columns, binder.dtype.itemsize)
             if client is None:
                 rows = binder.reserve(rows, n)
             anim = np.empty((len(stack), n, cv.shape[1])) if is_animation(output, len(stack), frames) else None

@@ -144,9 +144,13 @@ def test_write_behind_overlaps_one_write_in_order_and_keeps_errors():
     with WriteBehind() as behind:
         behind(slow, 0)
         assert started.wait(10) and log == []  # the caller runs on while the write waits
+        second = threading.Thread(target=behind, args=(log.append, (1, None)))
+        second.start()
+        second.join(0.3)
+        assert second.is_alive() and log == []  # the next write waits for write 0: never two at once
         release.set()
-        behind(log.append, (1, None))  # waits for write 0 first: in order, never two at once
-        assert log[0] == (0, False)
+        second.join(10)
+        assert not second.is_alive() and log[0] == (0, False)
     assert log == [(0, False), (1, None)]
 
     def fail(i):

@@ -587,6 +587,14 @@ def _pair(cf, corners, root, ex, ey, ez, tol, gradient, stack, acc, lc, rt, qtol
     return _integrate(lc, ur, vr, tol, 0.0, 0.0, gradient, rt, stack, acc, qtol)
 
 
+@njit(**KERNEL_FMA, inline="always")
+def _tangent_lengths(cf, u, v):
+    """|x_u|, |x_v| at (u, v): the lengths that one unit of u and of v spans there."""
+    xux, xuy, xuz = cf[3] + v * cf[9], cf[4] + v * cf[10], cf[5] + v * cf[11]
+    xvx, xvy, xvz = cf[6] + u * cf[9], cf[7] + u * cf[10], cf[8] + u * cf[11]
+    return math.sqrt(xux * xux + xuy * xuy + xuz * xuz), math.sqrt(xvx * xvx + xvy * xvy + xvz * xvz)
+
+
 @njit(**KERNEL_FMA)
 def _foot(cf, ex, ey, ez, uc, vc, tol):
     """The foot of eta on the quad, from the centre (uc, vc) of the cell that found eta on it:
@@ -595,10 +603,7 @@ def _foot(cf, ex, ey, ez, uc, vc, tol):
     uc, vc = _nearest(cf, ex, ey, ez, uc, vc)
     uc = math.floor(uc * 2.0**52 + 0.5) * 2.0**-52
     vc = math.floor(vc * 2.0**52 + 0.5) * 2.0**-52
-    xux, xuy, xuz = cf[3] + vc * cf[9], cf[4] + vc * cf[10], cf[5] + vc * cf[11]
-    xvx, xvy, xvz = cf[6] + uc * cf[9], cf[7] + uc * cf[10], cf[8] + uc * cf[11]
-    lu = math.sqrt(xux * xux + xuy * xuy + xuz * xuz)
-    lv = math.sqrt(xvx * xvx + xvy * xvy + xvz * xvz)
+    lu, lv = _tangent_lengths(cf, uc, vc)
     u = uc
     v = vc
     if u * lu <= 2.0 * tol:
@@ -612,18 +617,12 @@ def _foot(cf, ex, ey, ez, uc, vc, tol):
     return u, v
 
 
-@njit(**KERNEL_FMA, inline="always")
-def _length(x, y, z):
-    return math.sqrt(x * x + y * y + z * z)
-
-
 @njit(**KERNEL_FMA)
 def _onto_border(cf, u, v, corner):
     """(u, v) moved onto the quad's nearest border (its nearest corner if ``corner``): for a foot on
     a quad that the point shares with other quads, whatever the tolerances say, since a point on two
     quads is on their common edge (three or more: their common corner)."""
-    lu = _length(cf[3] + v * cf[9], cf[4] + v * cf[10], cf[5] + v * cf[11])
-    lv = _length(cf[6] + u * cf[9], cf[7] + u * cf[10], cf[8] + u * cf[11])
+    lu, lv = _tangent_lengths(cf, u, v)
     nu = 0.0 if u < 0.5 else 1.0
     nv = 0.0 if v < 0.5 else 1.0
     if corner:
