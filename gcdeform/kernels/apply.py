@@ -13,6 +13,10 @@ in float64, 1 row or 4 x 4 slower too. The twelve vector accumulators and
 seven loads fit AVX-512VL's 32 registers (no spills in the inner loops);
 256-bit vectors measured as fast as or faster than 512-bit ones here. The dot products are
 vectorized (reassociated sums), in the coordinates' dtype.
+B's three rows are read through views (``bt[k, off:off + c]``, indexed from 0): indexed as
+``bt[k, off + i]`` with a run-time ``off`` (psi's columns), numba's negative-index wraparound made LLVM
+load them with gathers, three per vector step; as views, 200k rows (3.1 GB) applied 1.22-1.25x
+the read floor against 1.25-1.27x (float64) and float32 5-20% faster.
 
 A caller that reads a bind file's rows unchecked (:func:`gcdeform.streaming.positions_read`) has the
 first pass over each row compute its checksum as well (:mod:`gcdeform.kernels.checksum`,
@@ -41,22 +45,25 @@ def _dot4x3(a, off, r0, r1, r2, r3, bt, k, acc):
     """``acc`` (the 12 sums of rows r0..r3 x columns k..k+2) plus ``a[r] . bt[k + j, off:off + c]``
     for each row r of the four and j < 3; ``a`` (m, c) phi or psi, ``off`` its first column in bt."""
     a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = acc
-    for i in range(a.shape[1]):
+    n = a.shape[1]
+    # views, so that the index is provably non-negative: vector loads, not gathers (see the module)
+    t0, t1, t2 = bt[k, off:off + n], bt[k + 1, off:off + n], bt[k + 2, off:off + n]
+    for i in range(n):
         x = a[r0, i]
         y = a[r1, i]
         z = a[r2, i]
         w = a[r3, i]
-        u = bt[k, off + i]
+        u = t0[i]
         a0 += x * u
         b0 += y * u
         c0 += z * u
         d0 += w * u
-        u = bt[k + 1, off + i]
+        u = t1[i]
         a1 += x * u
         b1 += y * u
         c1 += z * u
         d1 += w * u
-        u = bt[k + 2, off + i]
+        u = t2[i]
         a2 += x * u
         b2 += y * u
         c2 += z * u
@@ -76,7 +83,9 @@ def _dot4x3_summed(a, off, r0, r1, r2, r3, bt, k, acc):
     a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = acc
     h0 = h1 = h2 = h3 = np.uint64(0)
     key = np.uint64(0)
-    for i in range(a.shape[1]):
+    n = a.shape[1]
+    t0, t1, t2 = bt[k, off:off + n], bt[k + 1, off:off + n], bt[k + 2, off:off + n]
+    for i in range(n):
         x = a[r0, i]
         y = a[r1, i]
         z = a[r2, i]
@@ -86,17 +95,17 @@ def _dot4x3_summed(a, off, r0, r1, r2, r3, bt, k, acc):
         h1 += word_term(np.uint64(float_bits(y)), key)
         h2 += word_term(np.uint64(float_bits(z)), key)
         h3 += word_term(np.uint64(float_bits(w)), key)
-        u = bt[k, off + i]
+        u = t0[i]
         a0 += x * u
         b0 += y * u
         c0 += z * u
         d0 += w * u
-        u = bt[k + 1, off + i]
+        u = t1[i]
         a1 += x * u
         b1 += y * u
         c1 += z * u
         d1 += w * u
-        u = bt[k + 2, off + i]
+        u = t2[i]
         a2 += x * u
         b2 += y * u
         c2 += z * u
