@@ -270,15 +270,15 @@ def _store_gradients(fac, corner_ptr, corner_slots, lanes, acc, p0, out):
             for p in range(width):
                 acc[p] += src[p]
         for c in range(3):
-            o = out[i, c]
+            o = out[i, c, p0:p0 + m]  # a view indexed from 0: vector stores, not scatters
             for p in range(m):
-                o[p0 + p] = acc[c * _S + p]
+                o[p] = acc[c * _S + p]
     for t in range(fac.shape[0]):
         g = fac[t]
         for c in range(3):
-            o = out[nv + t, c]
+            o = out[nv + t, c, p0:p0 + m]
             for p in range(m):
-                o[p0 + p] = g[(9 + c) * _S + p]
+                o[p] = g[(9 + c) * _S + p]
 
 
 @njit(**KERNEL_FMA)

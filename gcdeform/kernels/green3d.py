@@ -275,8 +275,9 @@ def _store_phi(fac, corner_ptr, corner_slots, lanes, acc, tot, p0, phi_out, wind
             tot[p] += acc[p]
         for p in range(m):
             phi_out[p0 + p, i] = acc[p]
+    wv = winding[p0:p0 + m]
     for p in range(m):
-        winding[p0 + p] = tot[p]
+        wv[p] = tot[p]
 
 
 @njit(**KERNEL_FMA)

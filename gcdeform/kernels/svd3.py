@@ -150,9 +150,10 @@ def _load_block(j, lo, w, scale):
     Lanes past the end, non-finite J and J = 0 get A = 0 (which never rotates)
     and m = NaN, m = NaN, m = 0 respectively.
     """
-    n = j.shape[0]
+    n = j.shape[0] - lo
+    j = j[lo:]  # lanes index from 0: loads, not gathers (lo + lane compiled to gathers)
     for lane in range(w.shape[1]):
-        i = lo + lane
+        i = lane
         m = _max_abs(j, i, 3) if i < n else math.nan
         scale[lane] = m
         r = 1.0 / m if m > 0.0 else 0.0
