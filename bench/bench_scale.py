@@ -9,11 +9,12 @@ figures are those of a second run.
 - ``floors``: the issue's memory floors (each <= 1.5 GB): deform of 2M points x a
   1,280-face cage x 3 poses to .npy; bind of 1M points to .zarr --float32
   (a 7.7 GB store) and apply of 10 poses from it; report --json of 300k points
-  x 40 poses; and deform --scheduler local:1 against local:2 on 400k points.
+  x 40 poses; and deform --scheduler local:1 against local:2 on 400k points (``scaling``), beside the
+  same deform in one process on 1 and 2 kernel threads.
 - ``table``: the README's cost table: time and peak memory against N (points),
   T (cage faces) and K (poses) for bind, apply, deform and report.
 
-Usage: ``python bench/bench_scale.py [floors] [table] [--keep DIR]``.
+Usage: ``python bench/bench_scale.py [floors] [scaling] [table] [--keep DIR]``.
 """
 
 import os
@@ -91,11 +92,33 @@ def floors(d):
     run(["bind", pts, cage, "-o", bind, "-q"])
     show("report --json 300k points x 40 poses", *run(["report", bind, *poses, "--json", "-q"]), gb)
     os.remove(bind)
-    pts, cage, poses = make_inputs(d, 400_000, 3, 1)
-    t1, _ = run(["deform", pts, cage, poses[0], "-o", os.path.join(d, "l1.npy"), "--scheduler", "local:1", "-q"])
-    t2, _ = run(["deform", pts, cage, poses[0], "-o", os.path.join(d, "l2.npy"), "--scheduler", "local:2", "-q"])
-    print(f"deform 400k points x 1280 faces, --scheduler local:1 {t1:.1f} s, local:2 {t2:.1f} s: "
-          f"{t1 / t2:.2f} x (cluster start-up included)", flush=True)
+    scaling(d)
+
+
+def scaling(d, repeats=3, subdivisions=(3, 4)):
+    """deform of 400k points on ``--scheduler local:1`` against ``local:2``, best of ``repeats`` (interleaved:
+    a busy VM slows every case alike), beside the same deform in one process on 1 and 2 kernel threads: the
+    machine's own two-core scaling of the job, which no scheduler can beat. With the 1,280-face cage of the
+    other floors, and with a 5,120-face one (4x the work per point against the same start-up costs)."""
+    for sub in subdivisions:
+        _scaling(d, repeats, sub)
+
+
+def _scaling(d, repeats, subdivisions):
+    pts, cage, poses = make_inputs(d, 400_000, subdivisions, 1)
+    faces = (320, 1280, 5120)[subdivisions - 2]
+    cases = {"local:1": (["--scheduler", "local:1"], {}), "local:2": (["--scheduler", "local:2"], {}),
+             "1 thread": ([], {"NUMBA_NUM_THREADS": "1"}), "2 threads": ([], {"NUMBA_NUM_THREADS": "2"})}
+    best = dict.fromkeys(cases, float("inf"))
+    for _ in range(repeats):
+        for key, (extra, env) in cases.items():
+            out = os.path.join(d, "scaling.npy")
+            best[key] = min(best[key], run(["deform", pts, cage, poses[0], "-o", out, "-q", *extra], env)[0])
+            os.remove(out)
+    print(f"deform 400k points x {faces} faces, best of {repeats}: --scheduler local:1 {best['local:1']:.1f} s, "
+          f"local:2 {best['local:2']:.1f} s: {best['local:1'] / best['local:2']:.2f} x (cluster start-up included); "
+          f"in one process, 1 kernel thread {best['1 thread']:.1f} s, 2 threads {best['2 threads']:.1f} s: "
+          f"{best['1 thread'] / best['2 threads']:.2f} x (this machine's two-core scaling of the job)", flush=True)
 
 
 def table(d):
@@ -127,7 +150,7 @@ def main():
     os.makedirs(d, exist_ok=True)
     try:
         for job in args or ["floors", "table"]:
-            {"floors": floors, "table": table}[job](d)
+            {"floors": floors, "scaling": scaling, "table": table}[job](d)
     finally:
         if keep is None:
             shutil.rmtree(d, ignore_errors=True)
