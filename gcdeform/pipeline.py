@@ -73,14 +73,28 @@ class _Run:
                 self.warnings.append(m)
                 self.events.warning(m)
 
-    def kernels(self, *modules):
-        """Say once when the kernels about to run must be compiled first (a cold JIT cache)."""
-        from .kernels.jit import CACHING, cache_note, is_cold
+    def kernels(self, *modules, scheduler=None):
+        """Say once when kernels must be compiled first (a cold JIT cache): when this process starts
+        compiling one, or, for a job on a cluster (``scheduler``), when a kernel of ``modules`` (what its
+        workers run) has no cached version yet."""
+        from .distributed import scheduler_address
+        from .kernels.jit import cache_note, is_cold, on_next_compile
 
         note = cache_note()  # an unusual cache place (a read-only install), said once per process
         if note:
             self.events.notice(note)
-        if not self._told_compiling and is_cold(*modules):
+        if self._told_compiling:
+            return
+        if scheduler_address(scheduler) is not None:
+            if is_cold(*modules):
+                self._compiling()
+        else:
+            on_next_compile(self, "_compiling")
+
+    def _compiling(self):
+        from .kernels.jit import CACHING
+
+        if not self._told_compiling:
             self._told_compiling = True
             if CACHING:  # else the note said that they compile on every run
                 self.events.notice("compiling kernels (first run only; later runs load them from the cache)")
@@ -575,7 +589,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
     _warn_split_exit_faces(cage, rest, exit_faces, run)
     pts = _mesh_points(m.vertices, cv, mesh)
-    run.kernels(_kernel_module(kind, cv.shape[1]))
+    run.kernels(_kernel_module(kind, cv.shape[1]), scheduler=scheduler)
     binder = Binder(kind, cv, cf, exit_faces=exit_faces, dtype=np.float32 if float32 else np.float64,
                     split=rest.split)
     where = Locations(len(pts))
@@ -1072,7 +1086,8 @@ def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, 
     normals = _normals_mode(normals, b)
     rest = _Rest.of_bind(b)
     stack, labels, names = _pose_plan(cages, output, rest, frames, [coords], force)
-    run.kernels("apply", *([_kernel_module(b.kind, b.dim, gradients=True)] if normals == "jacobian" else []))
+    run.kernels("apply", *([_kernel_module(b.kind, b.dim, gradients=True)] if normals == "jacobian" else []),
+                scheduler=scheduler)
     n, d = b.points, b.dim
     update, close = run.progress(len(stack), "apply", unit="pose", work=len(stack) * n)
     try:
@@ -1153,7 +1168,8 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
                                cage_flipped=flipped, cage_split=rest.split)
     normals = _normals_mode(normals, attrs)
     run.kernels(_kernel_module(kind, cv.shape[1]), "apply",
-                *([_kernel_module(kind, cv.shape[1], gradients=True)] if normals == "jacobian" else []))
+                *([_kernel_module(kind, cv.shape[1], gradients=True)] if normals == "jacobian" else []),
+                scheduler=scheduler)
     groups = _pose_groups(budget, len(stack), n, cv.shape[1],
                           _normal_count(attrs, normals))
     update, close = run.progress(n * len(groups), "deform")
@@ -1279,7 +1295,8 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
     outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot) if x]
     _check_outputs(outputs, [coords, *cages], force)
-    run.kernels(_kernel_module(b.kind, b.dim, gradients=True), f"svd3._kernel{b.dim}")  # this dimension's only
+    run.kernels(_kernel_module(b.kind, b.dim, gradients=True), f"svd3._kernel{b.dim}",  # this dimension's only
+                scheduler=scheduler)
     n, k_poses, d = b.points, len(stack), b.dim
     pts = np.ascontiguousarray(b.mesh_vertices[:, :d])
     has_faces = len(b.mesh_faces) > 0

@@ -227,6 +227,13 @@ def test_a_cold_jit_cache_is_announced_once(tmp_path):
     second = subprocess.run(cmd + args, capture_output=True, text=True, env=env, timeout=600)
     assert first.returncode == 0 and second.returncode == 0
     assert first.stderr.count("compiling kernels") == 1 and "compiling" not in second.stderr
+    # said when a kernel compiles, not when a module has one this command never runs (the apply module's
+    # checksumming pass, used only for checksummed files, kept every apply "cold")
+    apply = ["apply", str(tmp_path / "a.npz"), str(ARM_CAGE), "-o", str(tmp_path / "o.npy")]
+    first = subprocess.run(cmd + apply, capture_output=True, text=True, env=env, timeout=600)
+    second = subprocess.run(cmd + apply, capture_output=True, text=True, env=env, timeout=600)
+    assert first.returncode == 0 and second.returncode == 0
+    assert first.stderr.count("compiling kernels") == 1 and "compiling" not in second.stderr
 
 
 def test_check_shows_progress_over_the_self_intersection_test(tmp_path):

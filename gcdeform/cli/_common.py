@@ -201,7 +201,9 @@ def require_extension(path, ext, option):
         raise click.BadParameter(f"{path}: writes {ext} files; name it *{ext}", param_hint=option)
 
 
-quiet_option = click.option("-q", "--quiet", is_flag=True, help="Print nothing but errors.")
+quiet_option = click.option("-q", "--quiet", is_flag=True,
+                            help="Nothing on stderr but errors: no progress, notices or warnings "
+                                 "(results still go to stdout).")
 memory_option = click.option(
     "--memory", metavar="SIZE", envvar="GCDEFORM_MEMORY", default=None,
     help="Memory budget for the working buffers, e.g. 512MB, 4GB (default 1GB; env GCDEFORM_MEMORY). "

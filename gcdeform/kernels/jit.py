@@ -19,6 +19,7 @@ import stat
 import tempfile
 
 import numba
+import numba.core.event
 
 if "NUMBA_THREADING_LAYER" not in os.environ and "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
@@ -118,8 +119,38 @@ def worker_count():
     return numba.get_num_threads()
 
 
+class _FirstCompile(numba.core.event.Listener):
+    """numba's ``numba:compile`` event, which starts on a cache miss only (a load from the cache is no
+    compile): calls the callback armed by :func:`on_next_compile`, once."""
+
+    armed = None  # a weak reference to the callback's owner, and the callback's name
+
+    def on_start(self, event):
+        armed, _FirstCompile.armed = _FirstCompile.armed, None
+        owner = armed and armed[0]()
+        if owner is not None:
+            getattr(owner, armed[1])()
+
+    def on_end(self, event):
+        pass
+
+
+numba.core.event.register("numba:compile", _FirstCompile())  # once per process; inert until armed
+
+
+def on_next_compile(owner, method):
+    """Call ``owner.method()`` when this process next starts compiling a kernel (none is in the cache for
+    its types), once; ``owner`` is held weakly, so a finished job's owner is never called. A later call
+    replaces the armed one. Compiles on other processes (a cluster's workers) are not seen: see
+    :func:`is_cold`."""
+    import weakref
+
+    _FirstCompile.armed = (weakref.ref(owner), method)
+
+
 def is_cold(*names):
-    """Whether a kernel named here has no compiled version in its cache yet.
+    """Whether a kernel named here has no compiled version in its cache yet: for kernels that run in
+    other processes (a cluster's workers), whose compiles :func:`on_next_compile` does not see.
 
     A name is ``"module"`` (every kernel of ``gcdeform.kernels.module``) or
     ``"module.function"``. Then its first call compiles (seconds, once per
