@@ -92,7 +92,7 @@ def floors(d):
     run(["bind", pts, cage, "-o", bind, "-q"])
     show("report --json 300k points x 40 poses", *run(["report", bind, *poses, "--json", "-q"]), gb)
     os.remove(bind)
-    scaling(d)
+    scaling(d, subdivisions=(3,))  # the floor's own cage; the job ``scaling`` adds a 5,120-face one
 
 
 def scaling(d, repeats=3, subdivisions=(3, 4)):
@@ -108,7 +108,8 @@ def _scaling(d, repeats, subdivisions):
     pts, cage, poses = make_inputs(d, 400_000, subdivisions, 1)
     faces = (320, 1280, 5120)[subdivisions - 2]
     cases = {"local:1": (["--scheduler", "local:1"], {}), "local:2": (["--scheduler", "local:2"], {}),
-             "1 thread": ([], {"NUMBA_NUM_THREADS": "1"}), "2 threads": ([], {"NUMBA_NUM_THREADS": "2"})}
+             "1 thread": (["--scheduler", "none"], {"NUMBA_NUM_THREADS": "1"}),
+             "2 threads": (["--scheduler", "none"], {"NUMBA_NUM_THREADS": "2"})}
     best = dict.fromkeys(cases, float("inf"))
     for _ in range(repeats):
         for key, (extra, env) in cases.items():

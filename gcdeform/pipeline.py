@@ -64,6 +64,9 @@ class _Run:
         self.warnings = []
         self._said = set()  # what each warning says, without the file it names
         self._told_compiling = False
+        from .kernels.jit import on_next_compile
+
+        on_next_compile(self, "_compiling")  # the call's first kernel compile says so (a cold cache)
 
     def warn(self, messages):
         for m in [messages] if isinstance(messages, str) else (messages or ()):
@@ -74,22 +77,17 @@ class _Run:
                 self.events.warning(m)
 
     def kernels(self, *modules, scheduler=None):
-        """Say once when kernels must be compiled first (a cold JIT cache): when this process starts
-        compiling one, or, for a job on a cluster (``scheduler``), when a kernel of ``modules`` (what its
-        workers run) has no cached version yet."""
+        """Say where the kernel cache is when unusual; and, for a job on a cluster (``scheduler``), that
+        kernels compile when one of ``modules`` (what its workers run) has no cached version yet. Compiles
+        in this process say so themselves as they start (armed in ``__init__``)."""
         from .distributed import scheduler_address
-        from .kernels.jit import cache_note, is_cold, on_next_compile
+        from .kernels.jit import cache_note, is_cold
 
         note = cache_note()  # an unusual cache place (a read-only install), said once per process
         if note:
             self.events.notice(note)
-        if self._told_compiling:
-            return
-        if scheduler_address(scheduler) is not None:
-            if is_cold(*modules):
-                self._compiling()
-        else:
-            on_next_compile(self, "_compiling")
+        if not self._told_compiling and scheduler_address(scheduler) is not None and is_cold(*modules):
+            self._compiling()
 
     def _compiling(self):
         from .kernels.jit import CACHING
@@ -125,12 +123,29 @@ def _outputs_together(fn):
     """Run a pipeline call as one commit step: its outputs are renamed into place together when it
     returns, or none is (:func:`gcdeform.io.atomic.output_batch`; ``force=False`` creates names only)."""
 
+    scoped = _notice_scoped(fn)
+
     @functools.wraps(fn)
     def call(*args, **kwargs):
         from .io.atomic import output_batch
 
         with output_batch(replace=kwargs.get("force", True)):
+            return scoped(*args, **kwargs)
+
+    return call
+
+
+def _notice_scoped(fn):
+    """A pipeline call that says nothing more once it has returned (see ``_Run._compiling``)."""
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        from .kernels.jit import disarm_compile_notice
+
+        try:
             return fn(*args, **kwargs)
+        finally:
+            disarm_compile_notice()
 
     return call
 
@@ -1382,6 +1397,7 @@ class CheckResult:
         return self.doc
 
 
+@_notice_scoped
 def check_files(cage, mesh=None, *, quads=None, events=None):
     """Validate the cage file ``cage`` and, with a mesh file, how it encloses the mesh's vertices.
 
@@ -1573,6 +1589,7 @@ def _face_table(faces, split):
                  polygon_corners=[int(x) for x in polys[owner[j]]]) for j, f in enumerate(cells)]
 
 
+@_notice_scoped
 def info_file(coords, *, faces=False, quads=None, events=None):
     """Sizes, dtype, sources, hashes and version of the bind file ``coords`` -- or, for a cage file, its
     vertices and faces as ``bind`` would split them (``quads``, as in :func:`bind_file`).

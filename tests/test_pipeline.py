@@ -290,3 +290,44 @@ def test_the_compile_notice_names_only_kernels_that_run(tmp_path):
     for args in ((ARM_CAGE,), (ARM_CAGE, ARM)):
         r = gcdeform_cmd("check", *args)
         assert r.returncode == 0 and "compiling" not in r.stderr
+
+
+def test_the_compile_notice_is_for_gcdeform_kernels_of_a_running_call():
+    import gc
+
+    import numba
+
+    from gcdeform.kernels.jit import disarm_compile_notice
+    from gcdeform.pipeline import Events, _Run
+
+    class Told(Events):
+        def __init__(self):
+            self.notices = []
+
+        def notice(self, message):
+            self.notices.append(message)
+
+    def kernel(module):
+        def f(x):
+            return x + 1
+
+        f.__module__ = module  # whose code numba compiles, as the event tells it
+        return numba.njit(f)  # no cache: every new one compiles
+
+    told = Told()
+    run = _Run(told)
+    kernel("someone.else")(1)
+    assert told.notices == []  # another library's compile is not ours to announce
+    kernel("gcdeform.kernels.fake")(1)
+    kernel("gcdeform.kernels.fake")(2)
+    assert len(told.notices) == 1 and "compiling kernels" in told.notices[0]  # once
+    disarm_compile_notice()
+    again = _Run(told)
+    del again
+    gc.collect()
+    kernel("gcdeform.kernels.fake")(1)  # the call that armed it is gone
+    assert len(told.notices) == 1
+    run2 = _Run(told)
+    disarm_compile_notice()  # a call that has returned
+    kernel("gcdeform.kernels.fake")(1)
+    assert len(told.notices) == 1 and run2 is not None and run is not None

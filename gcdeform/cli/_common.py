@@ -144,6 +144,10 @@ class Console:
             return
         if self._held is not None:
             self._held.append(line)
+        elif self._bars:  # above the bars, not over them (a kernel compiling in the middle of the work)
+            from tqdm import tqdm
+
+            tqdm.write(line, file=sys.stderr)
         else:
             click.echo(line, err=True)
 

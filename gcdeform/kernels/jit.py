@@ -121,15 +121,22 @@ def worker_count():
 
 class _FirstCompile(numba.core.event.Listener):
     """numba's ``numba:compile`` event, which starts on a cache miss only (a load from the cache is no
-    compile): calls the callback armed by :func:`on_next_compile`, once."""
+    compile): the first compile of a gcdeform kernel calls the callback armed by :func:`on_next_compile`."""
 
-    armed = None  # a weak reference to the callback's owner, and the callback's name
+    armed = None  # (a weak reference to the callback's owner, the callback's name)
 
     def on_start(self, event):
-        armed, _FirstCompile.armed = _FirstCompile.armed, None
-        owner = armed and armed[0]()
+        armed = _FirstCompile.armed
+        func = getattr(event.data.get("dispatcher"), "py_func", None)
+        if armed is None or not getattr(func, "__module__", "").startswith("gcdeform."):
+            return  # nothing armed, or someone else's numba code
+        _FirstCompile.armed = None
+        owner = armed[0]()
         if owner is not None:
-            getattr(owner, armed[1])()
+            try:
+                getattr(owner, armed[1])()
+            except Exception:  # a notice must never fail the compile it announces
+                pass
 
     def on_end(self, event):
         pass
@@ -139,13 +146,18 @@ numba.core.event.register("numba:compile", _FirstCompile())  # once per process;
 
 
 def on_next_compile(owner, method):
-    """Call ``owner.method()`` when this process next starts compiling a kernel (none is in the cache for
-    its types), once; ``owner`` is held weakly, so a finished job's owner is never called. A later call
-    replaces the armed one. Compiles on other processes (a cluster's workers) are not seen: see
-    :func:`is_cold`."""
+    """Call ``owner.method()`` when this process next starts compiling a gcdeform kernel (none is in
+    the cache for its types), once, until :func:`disarm_compile_notice`. ``owner`` is held weakly.
+    One slot per process: the last call arms it. Compiles in other processes (a cluster's workers)
+    are not seen: see :func:`is_cold`."""
     import weakref
 
     _FirstCompile.armed = (weakref.ref(owner), method)
+
+
+def disarm_compile_notice():
+    """Clear what :func:`on_next_compile` armed (a pipeline call that has returned says nothing more)."""
+    _FirstCompile.armed = None
 
 
 def is_cold(*names):
