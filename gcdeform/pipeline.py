@@ -64,7 +64,7 @@ class _Run:
         self.warnings = []
         self._said = set()  # what each warning says, without the file it names
         self._told_compiling = False
-        from .kernels.jit import on_next_compile
+        from .kernels.notice import on_next_compile
 
         on_next_compile(self, "_compiling")  # the call's first kernel compile says so (a cold cache)
 
@@ -140,12 +140,12 @@ def _notice_scoped(fn):
 
     @functools.wraps(fn)
     def call(*args, **kwargs):
-        from .kernels.jit import disarm_compile_notice
+        from .kernels.notice import disarm
 
         try:
             return fn(*args, **kwargs)
         finally:
-            disarm_compile_notice()
+            disarm()
 
     return call
 

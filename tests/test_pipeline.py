@@ -297,7 +297,8 @@ def test_the_compile_notice_is_for_gcdeform_kernels_of_a_running_call():
 
     import numba
 
-    from gcdeform.kernels.jit import disarm_compile_notice
+    import gcdeform.kernels.jit  # noqa: F401  (the listener)
+    from gcdeform.kernels.notice import disarm
     from gcdeform.pipeline import Events, _Run
 
     class Told(Events):
@@ -321,13 +322,13 @@ def test_the_compile_notice_is_for_gcdeform_kernels_of_a_running_call():
     kernel("gcdeform.kernels.fake")(1)
     kernel("gcdeform.kernels.fake")(2)
     assert len(told.notices) == 1 and "compiling kernels" in told.notices[0]  # once
-    disarm_compile_notice()
+    disarm()
     again = _Run(told)
     del again
     gc.collect()
     kernel("gcdeform.kernels.fake")(1)  # the call that armed it is gone
     assert len(told.notices) == 1
     run2 = _Run(told)
-    disarm_compile_notice()  # a call that has returned
+    disarm()  # a call that has returned
     kernel("gcdeform.kernels.fake")(1)
     assert len(told.notices) == 1 and run2 is not None and run is not None

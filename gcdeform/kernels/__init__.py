@@ -8,7 +8,8 @@ blocks of points, with no I/O and no knowledge of files.
 - ``distance``: the distance of points to a cage;
 - ``intersect``: exact self-intersection tests of a cage behind a BVH;
 - ``simdmath``: vectorizable ``log`` and ``atan2``;
-- ``jit``: the compile options, threading layer and worker count they share.
+- ``jit``: the compile options, threading layer and worker count they share;
+- ``notice``: who is told when a kernel starts compiling (no numba import).
 
 Modules are imported on first use only: loading a kernel from numba's cache
 costs time that commands which do not need it should not pay.

@@ -21,6 +21,8 @@ import tempfile
 import numba
 import numba.core.event
 
+from . import notice
+
 if "NUMBA_THREADING_LAYER" not in os.environ and "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
@@ -121,22 +123,12 @@ def worker_count():
 
 class _FirstCompile(numba.core.event.Listener):
     """numba's ``numba:compile`` event, which starts on a cache miss only (a load from the cache is no
-    compile): the first compile of a gcdeform kernel calls the callback armed by :func:`on_next_compile`."""
-
-    armed = None  # (a weak reference to the callback's owner, the callback's name)
+    compile): the first compile of a gcdeform kernel calls what :mod:`.notice` holds armed."""
 
     def on_start(self, event):
-        armed = _FirstCompile.armed
         func = getattr(event.data.get("dispatcher"), "py_func", None)
-        if armed is None or not getattr(func, "__module__", "").startswith("gcdeform."):
-            return  # nothing armed, or someone else's numba code
-        _FirstCompile.armed = None
-        owner = armed[0]()
-        if owner is not None:
-            try:
-                getattr(owner, armed[1])()
-            except Exception:  # a notice must never fail the compile it announces
-                pass
+        if getattr(func, "__module__", "").startswith("gcdeform."):  # not someone else's numba code
+            notice.fire()
 
     def on_end(self, event):
         pass
@@ -145,24 +137,9 @@ class _FirstCompile(numba.core.event.Listener):
 numba.core.event.register("numba:compile", _FirstCompile())  # once per process; inert until armed
 
 
-def on_next_compile(owner, method):
-    """Call ``owner.method()`` when this process next starts compiling a gcdeform kernel (none is in
-    the cache for its types), once, until :func:`disarm_compile_notice`. ``owner`` is held weakly.
-    One slot per process: the last call arms it. Compiles in other processes (a cluster's workers)
-    are not seen: see :func:`is_cold`."""
-    import weakref
-
-    _FirstCompile.armed = (weakref.ref(owner), method)
-
-
-def disarm_compile_notice():
-    """Clear what :func:`on_next_compile` armed (a pipeline call that has returned says nothing more)."""
-    _FirstCompile.armed = None
-
-
 def is_cold(*names):
     """Whether a kernel named here has no compiled version in its cache yet: for kernels that run in
-    other processes (a cluster's workers), whose compiles :func:`on_next_compile` does not see.
+    other processes (a cluster's workers), whose compiles :mod:`.notice` does not see.
 
     A name is ``"module"`` (every kernel of ``gcdeform.kernels.module``) or
     ``"module.function"``. Then its first call compiles (seconds, once per
