@@ -16,7 +16,7 @@ vectorized (reassociated sums), in the coordinates' dtype.
 B's three rows are read through views (``bt[k, off:off + c]``, indexed from 0): indexed as
 ``bt[k, off + i]`` with a run-time ``off`` (psi's columns), numba's negative-index wraparound made LLVM
 load them with gathers, three per vector step; as views, 200k rows (3.1 GB) applied 1.22-1.25x
-the read floor against 1.25-1.27x (float64) and float32 5-20% faster.
+the read floor against 1.25-1.27x (float64), and float32 ran 4-6% faster from memory, 20% from L3.
 
 A caller that reads a bind file's rows unchecked (:func:`gcdeform.streaming.positions_read`) has the
 first pass over each row compute its checksum as well (:mod:`gcdeform.kernels.checksum`,
