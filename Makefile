@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: install test bench bench-scale demo fuzz clean
+.PHONY: install test test-kernels-generic test-portable bench bench-scale demo fuzz clean
 
 $(BIN)/gcdeform: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -16,6 +16,15 @@ install: $(BIN)/gcdeform
 # one worker per core; a test module's tests stay together (its fixtures are built once)
 test: install
 	$(BIN)/python -m pytest -n auto --dist loadscope
+
+# the kernel tests with numba compiling for a generic CPU of this architecture (no AVX, no FMA): CI runs it
+test-kernels-generic: install
+	$(BIN)/python tools/portable.py --kernels --only numba:generic
+
+# the whole suite under other CPUs' arithmetic: numba compiling for every target this CPU can run,
+# numpy's SIMD dispatch narrowed (see tools/portable.py; ~40 min on 2 cores with a cold cache)
+test-portable: install
+	$(BIN)/python tools/portable.py
 
 bench: install
 	$(BIN)/python bench/bench.py

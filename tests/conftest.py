@@ -21,3 +21,21 @@ try:
     settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 except ImportError:  # hypothesis is a test extra; the tests that need it skip
     pass
+
+#: The modules that test the compiled kernels' arithmetic: marked ``kernels``, which CI also runs with
+#: numba compiling for a generic CPU (``make test-kernels-generic``; ``make test-portable`` runs the
+#: whole suite under every variant, see tools/portable.py).
+KERNEL_TESTS = {
+    "test_bilinear", "test_bilinear_cages", "test_checksum", "test_deformation_rows", "test_distance",
+    "test_exterior", "test_green2d", "test_green3d", "test_intersections", "test_jacobian", "test_metrics",
+    "test_mvc", "test_normals", "test_polygons", "test_properties", "test_scale_and_outside",
+    "test_simdmath", "test_streaming",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    for item in items:
+        if item.path.stem in KERNEL_TESTS:
+            item.add_marker(pytest.mark.kernels)

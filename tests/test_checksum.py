@@ -10,6 +10,8 @@ from gcdeform.io import atomic_write
 from gcdeform.io.npzstream import NpzStreamWriter, open_npz
 from gcdeform.kernels.checksum import chunk_rot64, chunk_sums, row_checksums
 
+from bounds import product_bound, unit_roundoff
+
 G = 0x9E3779B97F4A7C15
 M64 = (1 << 64) - 1
 
@@ -76,7 +78,11 @@ def test_the_apply_kernels_chunk_sums_equal_the_reference(dtype, n, poses):
             want[(1000 + r) // 3] = (want[(1000 + r) // 3] + value) & M64
         assert sums[m].tolist() == want
     unchecked = apply(phi, psi, np.empty((n, 3 * poses)))
-    assert np.allclose(out, unchecked, rtol=1e-6 if dtype == np.float32 else 1e-14, atol=0)
+    # the two passes sum in their own orders: each within gamma_n |a| @ |B| of the exact product (in B's
+    # dtype), plus one float64 rounding for the shift
+    b, shift = pose_matrix(v, np.stack([v * (k + 1) for k in range(poses)]), f, dtype=dtype)
+    bound = product_bound(np.hstack([phi, psi]), b, dtype) + unit_roundoff(np.float64) * np.abs(out)
+    assert np.all(np.abs(out - unchecked) <= 2 * bound)
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])

@@ -95,8 +95,14 @@ def test_metrics_match_the_svd_implementation(d):
             assert set(m) == set(ref)
             s = np.abs(ref["singular_values"])
             s1, sd_ = s[:, 0], s[:, -1]
-            # det: to backward-stable accuracy, |delta det| <= eps ||cof J|| ||J|| (a few ulp)
-            bound = 1e-13 * s1 * s1 * (s[:, 1] if d == 3 else 1.0)
+            # det: both backward stable, each the det of J + E with |E| <= e s1 (e = 1e-13, a few hundred
+            # ulp), so |delta det| <= d e s1 * s1 s2 (the first-order term, ||cof J|| = s1 s2) + the rest of
+            # the expansion, 3 s1 (e s1)^2 + (e s1)^3 in 3D (a rank-1 J has s2 ~ 0: these then dominate)
+            e = 1e-13
+            if d == 3:
+                bound = 3 * e * s1 * s1 * s[:, 1] + 3 * s1 * (e * s1) ** 2 + (e * s1) ** 3
+            else:
+                bound = 2 * e * s1 * s1 + (e * s1) ** 2
             assert np.all(np.abs(m["det"] - ref["det"]) <= bound), name
             # K = s1 / sd: both are within a few ulp of s1 of the exact sd, so K to about eps K^2 relatively
             k_ref = s1 / sd_

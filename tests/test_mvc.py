@@ -15,6 +15,7 @@ from gcdeform.kernels.mvc import (
 )
 from gcdeform.metrics import distortion
 
+from bounds import gamma
 from cages import (
     central_difference,
     inside_ball_points,
@@ -296,7 +297,10 @@ def test_jacobians():
     calls = []
     jac = mvc_jacobians(x, v, f, poses, chunk_size=64, progress=lambda d, t: calls.append((d, t)))
     assert jac.shape == (3, 200, 3, 3) and calls[-1] == (200, 200) and len(calls) == 4
-    assert np.array_equal(jac[1], mvc_jacobians(x, v, f, poses[1]))
+    # chunks change nothing (each point's gradients are its own), but one pose or three is another
+    # BLAS product: both within gamma_V sum_i |v'_i| |grad phi_i| of the exact one (+2 for the scalings)
+    bound = gamma(len(v) + 2) * np.einsum("vr,pvc->prc", np.abs(poses[1]), np.abs(mvc_gradients(x, v, f)))
+    assert np.all(np.abs(jac[1] - mvc_jacobians(x, v, f, poses[1])) <= 2 * bound)
     fd = richardson_difference(lambda y: mean_value_coordinates(y, v, f) @ poses[2], x[:40], 1e-4)
     assert np.abs(fd - jac[2, :40]).max() <= 1e-6 * np.abs(jac[2]).max()
 
