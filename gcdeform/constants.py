@@ -98,9 +98,9 @@ POSE_GROUP = 64
 #: distance of every point of a 10M-point scan is not worth computing for it.
 OUTSIDE_SAMPLE = 20000
 
-#: A progress bar is shown only for at least this many points (or poses x
-#: points): below it, a command ends before a bar would be readable.
-PROGRESS_MIN_WORK = 20000
+#: Seconds a job runs before its progress bar appears (on a terminal): a job done
+#: sooner shows none, one that lasts (a first run compiling, a big mesh) does.
+PROGRESS_DELAY = 0.5
 
 #: Queries (corners, then faces) per call of the self-intersection kernels:
 #: bounds the time between progress reports and Ctrl-C checks (a few ms for a

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constants import PLANAR_TOL, PROGRESS_MIN_WORK
+from .constants import PLANAR_TOL
 from .errors import BindFileError, CageError, MeshIOError, OptionError, PointsOutsideCageError, PoseError
 
 # ----------------------------------------------------------------------------- events
@@ -103,15 +103,14 @@ class _Run:
 
         def update(done, total):
             if "bar" not in state:
-                state["bar"], state["close"] = self.progress(total, desc, unit, work=total)
+                state["bar"], state["close"] = self.progress(total, desc, unit)
             state["bar"](done)
 
         return update, lambda: state.get("close", lambda: None)()
 
-    def progress(self, total, desc, unit="pt", work=None):
-        """``(update(done, total=None), close())`` for ``total`` units of ``work`` points; nothing for small jobs."""
-        if (total if work is None else work) < PROGRESS_MIN_WORK:
-            return (lambda done, _total=None: None), (lambda: None)
+    def progress(self, total, desc, unit="pt"):
+        """``(update(done, total=None), close())`` for ``total`` units of work (a front end shows a bar only
+        for work that lasts: :data:`~gcdeform.constants.PROGRESS_DELAY`)."""
         update = self.events.progress(total, desc, unit)
         return (lambda done, _total=None: update(done)), (lambda: self.events.done(desc))
 
@@ -1104,7 +1103,7 @@ def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, 
     run.kernels("apply", *([_kernel_module(b.kind, b.dim, gradients=True)] if normals == "jacobian" else []),
                 scheduler=scheduler)
     n, d = b.points, b.dim
-    update, close = run.progress(len(stack), "apply", unit="pose", work=len(stack) * n)
+    update, close = run.progress(len(stack), "apply", unit="pose")
     try:
         with contextlib.ExitStack() as ctx:
             client, task_budget = _cluster(ctx, scheduler, budget)
@@ -1321,7 +1320,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     group = pose_group(budget, n * per_point)
     kept = np.empty((k_poses, n)) if (plot or heatmap) else None  # the pictures' metric, every pose
     summaries = []
-    update, close = run.progress(n * k_poses, "report", work=n * k_poses)
+    update, close = run.progress(n * k_poses, "report")
     try:
         with contextlib.ExitStack() as ctx:
             client, task_budget = _cluster(ctx, scheduler, budget)
@@ -1489,7 +1488,7 @@ def cage_file(mesh, output, *, faces=500, offset=None, quads=False, force=True, 
 
     def update(done, total):  # stages: shown however small the mesh (each takes a second or more)
         if "update" not in bar:
-            bar["update"], bar["close"] = run.progress(total, "cage", "stage", work=PROGRESS_MIN_WORK)
+            bar["update"], bar["close"] = run.progress(total, "cage", "stage")
         bar["update"](done)
 
     try:
@@ -1596,7 +1595,9 @@ def info_file(coords, *, faces=False, quads=None, events=None):
 
     ``split`` says how the cage's faces of more than three corners became its
     ``cage_faces`` triangles (``split4``, ``fan``, or ``none`` for a triangle
-    cage). ``faces=True`` adds ``faces``: each triangle's index (what
+    cage). For a cage file with polygons and no ``quads``, ``split`` is split4's
+    (the numbering ``--exit-faces`` takes) and ``bind_split`` says how a bind
+    without ``--exit-faces`` takes its faces (``bilinear`` for triangles and quads). ``faces=True`` adds ``faces``: each triangle's index (what
     ``--exit-faces`` takes), its corners (indices from ``cage_vertices`` up are
     polygon centres) and the cage file's face it comes from. A cage file's
     document has ``kind`` ``"cage"`` and only the cage's members.
@@ -1615,6 +1616,11 @@ def info_file(coords, *, faces=False, quads=None, events=None):
                    cage_vertices=int(len(rest.vertices)), cage_faces=int(len(rest.faces)),
                    split=split.rule if split is not None else "none",
                    cage_polygons=len(split.polygons) if split is not None else int(len(rest.faces)))
+        if quads is None and split is not None:
+            # the faces listed are split4's, the numbers --exit-faces takes; a plain bind may split otherwise
+            from .polygons import default_split
+
+            doc["bind_split"] = default_split(split.polygons)
         if faces:
             doc["faces"] = _face_table(rest.faces, split)
         return InfoResult(doc)

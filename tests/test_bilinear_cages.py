@@ -283,6 +283,31 @@ def test_compare_puts_the_quad_schemes_side_by_side(files):
     assert "green-bilinear" in text and "mvc-split4" in text and "mvc-bilinear" not in text
 
 
+def test_the_quad_defaults_are_what_the_help_says(files):
+    """bind, deform and compare --help: bilinear for Green Coordinates on a cage of triangles and quads
+    without --exit-faces, split4 with them and for mean value coordinates; info on a cage says both."""
+    d = files["dir"]
+    for cmd in ("bind", "deform"):
+        assert "bilinear (the default for a cage of triangles and quads" in " ".join(
+            run(cmd, "--help").stdout.split())
+    assert "Default: each kind as bind takes it (green: bilinear on a cage of triangles and quads without " \
+           "--exit-faces, split4 otherwise; mvc: split4)" in " ".join(run("compare", "--help").stdout.split())
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "plain.npz", "-q")
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "exit.npz", "--exit-faces", "0", "-q")
+    run("bind", d / "pts.npy", d / "cage.obj", "-o", d / "mvc.npz", "--coords", "mvc", "-q")
+    splits = {n: json.loads(run("info", d / f"{n}.npz", "--json").stdout)["split"] for n in ("plain", "exit", "mvc")}
+    assert splits == {"plain": "bilinear", "exit": "split4", "mvc": "split4"}
+    info = json.loads(run("info", d / "cage.obj", "--json").stdout)
+    assert (info["split"], info["bind_split"]) == ("split4", "bilinear")
+    default = json.loads(run("compare", d / "pts.npy", d / "cage.obj", d / "pose.obj", "--json").stdout)
+    green = json.loads(run("compare", d / "pts.npy", d / "cage.obj", d / "pose.obj", "--json", "--coords", "green",
+                           "--quads", "bilinear").stdout)
+    mvc = json.loads(run("compare", d / "pts.npy", d / "cage.obj", d / "pose.obj", "--json", "--coords", "mvc",
+                         "--quads", "split4").stdout)
+    kinds = default["poses"][0]["kinds"]
+    assert kinds["green"] == green["poses"][0]["kinds"]["green"] and kinds["mvc"] == mvc["poses"][0]["kinds"]["mvc"]
+
+
 @pytest.mark.parametrize("cage", ["cage", "mixed"])
 def test_check_with_a_mesh_measures_the_bilinear_surface(files, cage):
     d = files["dir"]

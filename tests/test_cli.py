@@ -352,3 +352,37 @@ def test_report_option_checks(arm_bind, tmp_path):
     r = run("report", arm_bind, ARM_POSE, "--per-vertex", tmp_path / "y.npz", "--plot", tmp_path / "y.png",
             "--heatmap", tmp_path / "y.npz", ok=False)
     assert r.exit_code == 1 and "two different outputs" in r.output
+
+
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
+@pytest.mark.parametrize("quiet, columns", [(False, 100), (False, 0), (True, 100)])
+def test_progress_bars_show_on_a_terminal(tmp_path, monkeypatch, quiet, columns):
+    """A job's bar on a pseudo-terminal (stderr a tty), erased when it ends; none under --quiet. A pty of 0
+    columns (``script`` with no terminal above it) still gets bars, 80 columns wide. The bar's delay
+    (PROGRESS_DELAY, so that a quick job shows none) set to 0, so that the test does not race it."""
+    import fcntl
+    import select
+    import struct
+    import termios
+
+    from gcdeform.cli._common import Console
+
+    master, slave = os.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
+    tty = open(slave, "w", buffering=1)
+    monkeypatch.setattr(sys, "stderr", tty)
+    try:
+        gcdeform.bind_file(ARM, ARM_CAGE, tmp_path / "arm.npz", memory="16MB", events=Console(quiet, delay=0))
+        tty.flush()
+        seen = b""  # a pty hands the bytes on asynchronously: read until none come for a second
+        while select.select([master], [], [], 1.0)[0]:
+            seen += os.read(master, 1 << 16)
+    finally:
+        tty.close()
+        os.close(master)
+    text = seen.decode(errors="replace")
+    if quiet:
+        assert text == ""
+    else:
+        assert "bind:" in text and "/2089 [" in text and "\r" in text, text
+        assert (columns or 80) - 2 <= max(len(line) for line in text.split("\r")) <= (columns or 80), text

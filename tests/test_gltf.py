@@ -316,3 +316,13 @@ def test_a_mesh_written_as_glb_passes_the_validator(tmp_path, gltf_validator):
     rng = np.random.default_rng(3)
     write_mesh(tmp_path / "m.glb", v, faces=f, uv=rng.random((8, 2)), colors=rng.random((8, 3)), normals=True)
     assert gltf_validator(tmp_path / "m.glb")["numErrors"] == 0
+
+
+def test_the_float32_note_comes_once_a_command_and_never_under_quiet(tmp_path):
+    from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
+
+    args = ("deform", ARM, ARM_CAGE, ARM_CAGE, ARM_POSE, "-o", tmp_path / "o_{index}.glb")
+    r = gcdeform_cmd(*args)
+    assert r.returncode == 0 and r.stderr.count("glTF stores float32 positions") == 1, r.stderr
+    r = gcdeform_cmd(*args, "-q")
+    assert r.returncode == 0 and r.stderr == "", r.stderr

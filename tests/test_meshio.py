@@ -623,6 +623,9 @@ def test_bad_paths(tmp_path):
     _expect_error(tmp_path / "missing.glb", "no such file")
     (tmp_path / "dir.obj").mkdir()
     _expect_error(tmp_path / "dir.obj", "folder")
+    (tmp_path / "dir").mkdir()  # a folder is a folder, whatever its name says
+    assert _expect_error(tmp_path / "dir", "folder") == f"{tmp_path / 'dir'}: is a folder, not a file"
+    _expect_error(tmp_path / "missing", "no such file")
     (tmp_path / "m.foo").write_text("v 0 0 0\n")
     _expect_error(tmp_path / "m.foo", "unknown mesh format")
     (tmp_path / "noext").write_text("v 0 0 0\n")

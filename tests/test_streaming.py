@@ -417,10 +417,11 @@ def test_deform_on_the_command_line(tmp_path):
     (["--scheduler", "local:0"], "local:N"),
 ])
 def test_bad_scale_options_are_one_line(tmp_path, args, says):
+    """A bad size or worker count is a bad option value: a usage error, exit 2, like click's own."""
     from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
 
     r = gcdeform_cmd("deform", ARM, ARM_CAGE, ARM_POSE, "-o", tmp_path / "o.ply", *args)
-    assert r.returncode == 1 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert r.returncode == 2 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "Traceback" not in r.stderr and not list(tmp_path.iterdir())
 
 

@@ -17,6 +17,7 @@ import sys
 
 import click
 
+from ..constants import PROGRESS_DELAY
 from . import _signals
 
 EXIT_BAD_INPUT = 1
@@ -123,13 +124,15 @@ _CONSOLES = []  # the command's consoles, flushed when it succeeds (see command)
 class Console:
     """The pipeline's events on stderr: warnings, and progress bars on a terminal only; silent with --quiet.
 
-    Warnings and notices are held back until the work starts (the first progress
-    bar), a result line is printed, or the command ends well: a command that
-    fails on its inputs prints its one error line and nothing else.
+    Warnings and notices are held back until a progress bar shows (a job that
+    lasts more than ``delay`` seconds), a result line is printed, or the command
+    ends well: a command that fails on its inputs prints its one error line and
+    nothing else.
     """
 
-    def __init__(self, quiet):
+    def __init__(self, quiet, delay=PROGRESS_DELAY):
         self.quiet = quiet
+        self.delay = delay  # seconds before a bar shows
         self._bars = {}
         self._held = []
         _CONSOLES.append(self)
@@ -163,18 +166,38 @@ class Console:
         self._say(f"gcdeform: warning: {msg}")
 
     def progress(self, total, desc, unit):
-        self.flush()  # the work starts: what was held back is news now
-        if self.quiet or not sys.stderr.isatty():
-            return lambda done: None
-        from tqdm import tqdm
+        import time
 
-        bar = self._bars[desc] = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False)
-        return lambda done: bar.update(done - bar.n)
+        shows = time.monotonic() + self.delay
+        bar = None
+        if not self.quiet and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            bar = self._bars[desc] = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False,
+                                          delay=self.delay, ncols=_bar_width())
+
+        def update(done):
+            if self._held is not None and time.monotonic() >= shows:
+                self.flush()  # the work lasts (a bar is about to show): what was held back is news now
+            if bar is not None:
+                bar.update(done - bar.n)
+
+        return update
 
     def done(self, desc):
         bar = self._bars.pop(desc, None)
         if bar is not None:
             bar.close()
+
+
+def _bar_width():
+    """None (tqdm follows the terminal's width), or 80 columns where the terminal says it has none: a
+    pseudo-terminal nobody sized (``script`` in a CI job, a pty of a test) reports 0, and tqdm would
+    then draw bars of no characters."""
+    try:
+        return None if os.get_terminal_size(sys.stderr.fileno()).columns > 0 else 80
+    except (OSError, ValueError, AttributeError):
+        return 80
 
 
 def out(text, chunk=1 << 16):
@@ -208,15 +231,35 @@ def require_extension(path, ext, option):
 quiet_option = click.option("-q", "--quiet", is_flag=True,
                             help="Nothing on stderr but errors: no progress, notices or warnings "
                                  "(results still go to stdout).")
+def _memory_size(ctx, param, value):
+    """--memory's bytes, a bad size a usage error (exit 2) like click's own bad values."""
+    from ..budget import parse_memory
+    from ..errors import OptionError
+
+    try:
+        return None if value is None else parse_memory(value)
+    except OptionError as e:
+        raise click.BadParameter(str(e)) from None
+
+
 memory_option = click.option(
-    "--memory", metavar="SIZE", envvar="GCDEFORM_MEMORY", default=None,
+    "--memory", metavar="SIZE", envvar="GCDEFORM_MEMORY", default=None, callback=_memory_size,
     help="Memory budget for the working buffers, e.g. 512MB, 4GB (default 1GB; env GCDEFORM_MEMORY). "
          "The mesh, the cage and one group of poses' outputs come on top.")
 force_option = click.option(
     "--force/--no-force", default=True, show_default=True,
     help="Replace existing output files (atomically). --no-force refuses to.")
+def _scheduler(ctx, param, value):
+    """--scheduler as given, a ``local:N`` with no worker count N >= 1 a usage error (exit 2)."""
+    if value is not None and value.startswith("local:"):
+        n = value.removeprefix("local:")
+        if not (n.isdigit() and int(n) >= 1):
+            raise click.BadParameter(f"{value!r}: local:N needs a worker count N >= 1")
+    return value
+
+
 scheduler_option = click.option(
-    "--scheduler", metavar="ADDRESS|local:N", envvar="DASK_SCHEDULER_ADDRESS", default=None,
+    "--scheduler", metavar="ADDRESS|local:N", envvar="DASK_SCHEDULER_ADDRESS", default=None, callback=_scheduler,
     help="Run the chunks as tasks on a Dask cluster: a scheduler address (tcp://host:8786), or local:N for N "
          "single-threaded worker processes here (env DASK_SCHEDULER_ADDRESS; needs gcdeform[dask]).")
 # the options bind and deform share (deform is bind + apply in one pass)

@@ -17,7 +17,7 @@ from ._common import (
 )
 
 
-@click.command()
+@click.command(short_help="Deform the bound mesh by each deformed cage.")
 @click.argument("coords")
 @click.argument("cages", nargs=-1, required=True)
 @poses_output_option

@@ -18,7 +18,7 @@ from ._common import (
 )
 
 
-@click.command()
+@click.command(short_help="Green Coordinates of a mesh in a cage, to a bind file.")
 @click.argument("mesh")
 @click.argument("cage")
 @click.option("-o", "--output", required=True,
@@ -37,7 +37,7 @@ from ._common import (
 @command
 def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, quads, coords, force, memory, scheduler,
          quiet):
-    """Compute the Green Coordinates of every MESH vertex w.r.t. CAGE.
+    """Compute the Green Coordinates of every MESH vertex in CAGE.
 
     CAGE is a closed, manifold triangle (or polygon) cage, outward oriented.
     Vertices outside it are an error unless --exit-faces is given; vertices on

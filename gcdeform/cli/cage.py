@@ -5,7 +5,7 @@ import click
 from ._common import Console, command, echo_json, fail, force_option, out, quiet_option
 
 
-@click.command()
+@click.command(short_help="Generate (or repair) a cage around a mesh.")
 @click.argument("mesh")
 @click.option("-o", "--output", required=True, help="The cage file to write (.obj, .ply, .off, ...).")
 @click.option("--faces", "faces", type=int, default=None,

@@ -10,7 +10,7 @@ from ._common import EXIT_BAD_INPUT, Console, command, echo_json, out, quads_opt
 _FLAG_HINTS = {"outside": "bind them with --exit-faces", "inverted": "or bind with --fix-orientation"}
 
 
-@click.command()
+@click.command(short_help="Validate a cage, and how it encloses a mesh.")
 @click.argument("cage")
 @click.argument("mesh", required=False)
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output (schema gcdeform.check/1).")

@@ -15,7 +15,7 @@ from ._common import (
 )
 
 
-@click.command()
+@click.command(short_help="Green against mean value coordinates, pose by pose.")
 @click.argument("mesh")
 @click.argument("cage")
 @click.argument("poses", nargs=-1, required=True)
@@ -28,8 +28,10 @@ from ._common import (
 @click.option("--exit-faces", metavar="LIST|auto", help="As for bind (Green Coordinates only).")
 @merge_option
 @click.option("--quads", default=None, metavar="SCHEMES",
-              help="How the cage's faces of more than 3 corners are taken: split4 (default), fan or bilinear, or "
-                   "several side by side, e.g. bilinear,split4,fan (each kind with each; mvc skips bilinear).")
+              help="How the cage's faces of more than 3 corners are taken: split4, fan or bilinear, or several side "
+                   "by side, e.g. bilinear,split4,fan (each kind with each; mvc skips bilinear). Default: each "
+                   "kind as bind takes it (green: bilinear on a cage of triangles and quads without --exit-faces, "
+                   "split4 otherwise; mvc: split4).")
 @force_option
 @quiet_option
 @command

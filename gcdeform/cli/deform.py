@@ -23,7 +23,7 @@ from ._common import (
 )
 
 
-@click.command()
+@click.command(short_help="Bind and apply in one pass, nothing stored.")
 @click.argument("mesh")
 @click.argument("cage")
 @click.argument("cages", nargs=-1, required=True)

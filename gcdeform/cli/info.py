@@ -5,12 +5,13 @@ import click
 from ._common import Console, command, echo_json, out, quads_option, quiet_option
 
 
-@click.command()
+@click.command(short_help="What a bind file (or a cage file) holds.")
 @click.argument("coords")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output (schema gcdeform.info/1).")
 @click.option("--faces", is_flag=True,
               help="Also list the cage's triangles as bind numbers them (what --exit-faces takes), each with "
-                   "the cage file's face it comes from; corners marked * are face centres (--quads split4).")
+                   "the cage file's face it comes from; corners marked * are face centres (--quads split4, the "
+                   "split --exit-faces numbers).")
 @quads_option
 @quiet_option
 @command
@@ -34,6 +35,9 @@ def info(coords, as_json, faces, quads, quiet):
         return
     table = d.pop("faces", None)
     d = {k: v for k, v in d.items() if k != "schema"}
+    if "bind_split" in d:  # a cage file: say which split is which
+        d["split"] = f"{d['split']} (the faces listed, as --exit-faces numbers them)"
+        d["bind_split"] = f"{d['bind_split']} (how bind takes them without --exit-faces or --quads)"
     width = max(map(len, d))
     for k, v in d.items():
         out(f"{k:<{width}}  {v}")

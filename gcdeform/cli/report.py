@@ -18,7 +18,7 @@ from ._common import (
 )
 
 
-@click.command()
+@click.command(short_help="Distortion of the deformation by each cage.")
 @click.argument("coords")
 @click.argument("cages", nargs=-1, required=True)
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON (schema gcdeform.report/1).")

@@ -100,6 +100,7 @@ from ._common import (
     flatten_polygons,
     one_line,
     read_bytes,
+    require_regular_file,
     to_uint8_colors,
     triangulate,
     unit_scale,
@@ -335,6 +336,7 @@ def _load(path, merge, attributes=True):
     p = os.fspath(path)
     ext = ext_of(p)
     if ext not in READ_FORMATS:
+        require_regular_file(p)  # a folder, a missing file: named as such, whatever its name
         raise MeshIOError(f"{p}: unknown mesh format '{ext or '(no extension)'}'; readable: {' '.join(READ_FORMATS)}")
     try:
         if ext == ".npy":
