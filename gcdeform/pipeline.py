@@ -149,15 +149,43 @@ def _notice_scoped(fn):
     return call
 
 
+def _check_folder(path, folder):
+    """Refuse an output whose folder is missing or where this process cannot create a file (tried, so that
+    a read-only file system or a folder of another user is found before any work, not after it)."""
+    import tempfile
+
+    shown = os.path.dirname(os.fspath(path).rstrip("/")) or "."
+    if not os.path.isdir(folder):
+        raise MeshIOError(f"{path}: output folder {shown} does not exist", reason="no_folder")
+    try:
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError as e:
+        raise MeshIOError(f"{path}: output folder {shown} is not writable ({e.strerror or e})",
+                          reason="not_writable") from None
+
+
+def _early_folder_check(output):
+    """The folder of an output name or pattern, tried first thing when it holds no placeholder (the names of
+    a pattern come from the poses, read later): a job never works for nothing into a folder it cannot write."""
+    if output is None or "://" in os.fspath(output):
+        return
+    out = os.path.abspath(os.fspath(output).rstrip("/"))
+    folder = os.path.dirname(out)
+    special = os.path.exists(out) and not os.path.isfile(out) and not os.path.isdir(out)
+    if "{" not in folder and not special:
+        _check_folder(output, folder)
+
+
 def _check_output(path, inputs, force):
-    """Refuse an output that would overwrite an input, lands in a missing folder or (force=False) exists."""
+    """Refuse an output that would overwrite an input, lands in a missing or unwritable folder or
+    (force=False) exists."""
     out = os.path.abspath(path)
     for p in inputs:
         if os.path.exists(p) and os.path.exists(out) and os.path.samefile(p, out):
             raise MeshIOError(f"{path}: output would overwrite the input {p}", reason="clobbers_input")
-    folder = os.path.dirname(out)
-    if not os.path.isdir(folder):
-        raise MeshIOError(f"{path}: output folder {os.path.dirname(path) or '.'} does not exist", reason="no_folder")
+    if os.path.exists(out) and not os.path.isfile(out) and not os.path.isdir(out):
+        return  # a device or a pipe (/dev/null, /dev/stdout): written directly, its folder never touched
+    _check_folder(path, os.path.dirname(out))
     if os.path.isdir(out):
         raise MeshIOError(f"{path}: is a directory")
     if not force and os.path.exists(out):
@@ -278,9 +306,23 @@ def _load_cage(path, run, quads=None):
     return _Rest(vertices, faces, split=info.split)
 
 
-def _checked_cage(path, run, fix_orientation, quads=None):
-    """Read a cage, refuse what Green Coordinates can't use, warn about the rest: a :class:`_Rest`."""
+def _check_exit_faces(exit_faces, rest):
+    """Refuse exit faces that name no face of ``rest`` as bind numbers them (its triangles; a bilinear cage's
+    quads named are refused as such): the Binder's own checks, run before the cage checks' kernels."""
+    if exit_faces is None:
+        return
+    from .coordinates import _bilinear_exit_faces, _exit_candidates
+
+    if rest.bilinear:
+        _bilinear_exit_faces(exit_faces, len(rest.faces), len(rest.split.quads))
+    _exit_candidates(exit_faces, len(rest.faces))
+
+
+def _checked_cage(path, run, fix_orientation, quads=None, exit_faces=None):
+    """Read a cage, refuse what Green Coordinates can't use, warn about the rest: a :class:`_Rest`.
+    ``exit_faces`` are checked against it first, before any check that compiles a kernel."""
     rest = _load_cage(path, run, quads)
+    _check_exit_faces(exit_faces, rest)
     dim = rest.vertices.shape[1]
     run.kernels(*_check_kernels(dim))
     findings = _run_checks(rest, run)
@@ -540,9 +582,7 @@ def _check_bind_output(path, inputs, force):
     if "://" in path:
         return None  # a URL: the store writer says what is wrong with it
     out = os.path.abspath(path.rstrip("/"))
-    if not os.path.isdir(os.path.dirname(out)):
-        raise MeshIOError(f"{path}: output folder {os.path.dirname(path.rstrip('/')) or '.'} does not exist",
-                          reason="no_folder")
+    _check_folder(path, os.path.dirname(out))
     if os.path.lexists(out):
         if not force:
             raise MeshIOError(f"{path}: exists, and replacing outputs was not allowed", reason="exists")
@@ -599,7 +639,8 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     _check_bind_output(output, [mesh, cage], force)
     _kinds_for_dim([kind], _cage_dim(cage))
     m = _read_mesh(mesh, merge, run)
-    rest = _checked_cage(cage, run, fix_orientation, _default_quads(quads, kind, exit_faces))
+    rest = _checked_cage(cage, run, fix_orientation, _default_quads(quads, kind, exit_faces),
+                         exit_faces if kind == "green" else None)
     cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
     _warn_split_exit_faces(cage, rest, exit_faces, run)
     pts = _mesh_points(m.vertices, cv, mesh)
@@ -1095,6 +1136,7 @@ def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, 
     from .budget import chunk_rows, memory_budget
 
     run = _Run(events)
+    _early_folder_check(output)
     budget, fps = memory_budget(memory), _check_fps(fps)
     b = _load_bind(run, coords)
     normals = _normals_mode(normals, b)
@@ -1166,12 +1208,14 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     from .streaming import Locations
 
     run = _Run(events)
+    _early_folder_check(output)
     kind = _parse_kinds([coords])[0]
     mesh, cage = os.fspath(mesh), os.fspath(cage)
     budget, fps = memory_budget(memory), _check_fps(fps)
     _kinds_for_dim([kind], _cage_dim(cage))
     m = _read_mesh(mesh, merge, run)
-    rest = _checked_cage(cage, run, fix_orientation, _default_quads(quads, kind, exit_faces))
+    rest = _checked_cage(cage, run, fix_orientation, _default_quads(quads, kind, exit_faces),
+                         exit_faces if kind == "green" else None)
     cv, cf, flipped = rest.vertices, rest.faces, rest.flipped
     _warn_split_exit_faces(cage, rest, exit_faces, run)
     pts = _mesh_points(m.vertices, cv, mesh)
@@ -1300,6 +1344,8 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
     cages = [os.fspath(c) for c in cages]
     if not cages:
         raise OptionError("no deformed cages given")
+    for name in (per_vertex, heatmap, plot):
+        _early_folder_check(name)
     budget = memory_budget(memory)
     _require_extension(plot, ".png", "the plot")
     _require_extension(per_vertex, ".npz", "per-vertex data")
@@ -1702,6 +1748,8 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
     _require_extension(plot, ".png", "the plot")
     if output and "{kind}" not in os.fspath(output):
         raise OptionError(f"{output}: the output pattern needs {{kind}}")
+    for name in (plot, output):
+        _early_folder_check(name)
     _kinds_for_dim(chosen, _cage_dim(cage))  # before any work
     m = _read_mesh(mesh, merge, run)
     default = {k: _default_quads(None, k, exit_faces if k == "green" else None) for k in chosen}

@@ -200,3 +200,49 @@ def test_a_writable_numba_cache_dir_of_the_user_wins(tmp_path, monkeypatch):
     monkeypatch.setattr(jit.numba.config, "CACHE_DIR", str(tmp_path / "mine"))
     assert jit._choose_cache() == (True, None)
     assert jit.numba.config.CACHE_DIR == str(tmp_path / "mine")
+
+
+# --- an output folder this user cannot write: refused before any work --------------------------------
+
+
+def test_an_unwritable_output_folder_is_refused_before_any_work(world, tmp_path):
+    """Every command that writes, run by ``nobody`` into a folder it cannot write: one line naming the folder,
+    exit 1, nothing written, and no kernel compiled (its private kernel cache stays empty): the folder is
+    tried before the inputs are worked on (a cage or a deform found it only after all their work)."""
+    python = _nobody_python()
+    v, f = star_cage(8)
+    x = inside_ball_points(np.random.default_rng(8), 60, 0.5)
+    inputs = world / "inputs"
+    inputs.mkdir()
+    write_mesh(inputs / "cage.obj", v, f)
+    write_mesh(inputs / "points.ply", x, np.zeros((0, 3), np.int64))
+    gcdeform.bind_file(inputs / "points.ply", inputs / "cage.obj", inputs / "b.npz")
+    for p in inputs.iterdir():
+        p.chmod(0o444)
+    read_only = world / "ro"
+    read_only.mkdir(mode=0o555)
+    read_only.chmod(0o555)
+    cache = world / "cache"
+    cache.mkdir()
+    os.chown(cache, *_uid_gid())
+    source = pathlib.Path(gcdeform.__file__).resolve().parent.parent
+    env = dict(PATH="/usr/bin:/bin", HOME="/nonexistent", LANG="C.UTF-8", NUMBA_CACHE_DIR=str(cache),
+               PYTHONPATH=os.pathsep.join([str(source)] + _site_dirs()))
+    i, ro = inputs, read_only
+    jobs = {
+        "bind": ["bind", i / "points.ply", i / "cage.obj", "-o", ro / "b.npz"],
+        "bind zarr": ["bind", i / "points.ply", i / "cage.obj", "-o", ro / "b.zarr"],
+        "deform": ["deform", i / "points.ply", i / "cage.obj", i / "cage.obj", "-o", ro / "o.ply"],
+        "apply": ["apply", i / "b.npz", i / "cage.obj", "-o", ro / "o.ply"],
+        "report": ["report", i / "b.npz", i / "cage.obj", "--per-vertex", ro / "pv.npz"],
+        "compare": ["compare", i / "points.ply", i / "cage.obj", i / "cage.obj", "--plot", ro / "k.png"],
+        "cage": ["cage", i / "points.ply", "-o", ro / "c.obj"],
+    }
+    for name, args in jobs.items():
+        r = subprocess.run(NOBODY + [python, "-m", "gcdeform", *map(str, args)], env=env, cwd="/",
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 1, (name, r.stderr)
+        assert r.stderr.startswith("gcdeform: error: ") and r.stderr.count("\n") == 1, (name, r.stderr)
+        assert f"output folder {ro} is not writable" in r.stderr, (name, r.stderr)
+        assert not list(cache.rglob("*")), (name, "compiled kernels before refusing")
+    assert not list(ro.iterdir())
