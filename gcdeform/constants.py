@@ -129,3 +129,7 @@ LANES = 16
 
 INV4PI = 1.0 / (4.0 * math.pi)
 INV2PI = 1.0 / (2.0 * math.pi)
+
+#: Point-face pairs per call of a plain-numpy kernel (:mod:`gcdeform.plain`): its (n, T) planes,
+#: some 40 live at once, hold ~20 MB.
+PLAIN_CHUNK_PAIRS = 65536

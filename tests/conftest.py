@@ -28,7 +28,7 @@ except ImportError:  # hypothesis is a test extra; the tests that need it skip
 KERNEL_TESTS = {
     "test_bilinear", "test_bilinear_cages", "test_checksum", "test_deformation_rows", "test_distance",
     "test_exterior", "test_green2d", "test_green3d", "test_intersections", "test_jacobian", "test_metrics",
-    "test_mvc", "test_normals", "test_polygons", "test_properties", "test_scale_and_outside",
+    "test_mvc", "test_normals", "test_plain", "test_polygons", "test_properties", "test_scale_and_outside",
     "test_simdmath", "test_streaming",
 }
 

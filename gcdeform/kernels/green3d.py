@@ -339,7 +339,7 @@ def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges
 
 def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=SURFACE_TOL,
                          on_cage="raise", outside="raise", chunk_size=POINT_CHUNK, progress=None, cage=None,
-                         out=None, winding=None):
+                         out=None, winding=None, plain=False):
     """3D Green Coordinates of ``points`` w.r.t. a closed triangle cage.
 
     Parameters
@@ -371,6 +371,8 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
         to touch).
     winding : optional (N,) float64 array, filled with ``sum phi`` (the
         winding number) as the kernel sums it, in float64.
+    plain : compute with :mod:`gcdeform.plain.green3d` (numpy, nothing
+        compiled) instead of the compiled kernel: the same values to a few ulp.
 
     Returns
     -------
@@ -407,6 +409,13 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
                 g.face_consts, g.corner_ptr, g.corner_slots, tol, g.scale, LANES, worker_count(),
                 phi[s:e], psi[s:e], mask[s:e], winding[s:e])
 
+    if plain:
+        from ..plain.green3d import green_rows, rows_per_chunk
+
+        def work(s, e):  # noqa: F811 (the same work in numpy)
+            green_rows(pts[s:e], g, tol, g.scale, phi[s:e], psi[s:e], mask[s:e], winding[s:e])
+
+        chunk_size = min(chunk_size, rows_per_chunk(len(g.faces)))
     in_chunks(n, chunk_size, work, progress)
     return on_cage_result([phi, psi], mask, on_cage, surface_tol, outside, outside_mask(winding, mask),
                           lambda rows: outside_points_error(rows, pts, g, g.faces))
