@@ -386,3 +386,14 @@ def test_progress_bars_show_on_a_terminal(tmp_path, monkeypatch, quiet, columns)
     else:
         assert "bind:" in text and "/2089 [" in text and "\r" in text, text
         assert (columns or 80) - 2 <= max(len(line) for line in text.split("\r")) <= (columns or 80), text
+
+
+def test_every_command_is_listed_whole_with_an_example_and_quiet():
+    """'gcdeform --help' lists each command's line whole (click cuts a long first sentence, and one with
+    'w.r.t.' at its first period), and each command's help has an example and -q."""
+    listing = run("--help").stdout.split("Commands:")[1].splitlines()
+    rows = {ln.split()[0]: ln for ln in listing if ln.strip()}
+    assert set(rows) == set(main.commands) and not any(ln.rstrip().endswith("...") for ln in rows.values())
+    for name in main.commands:
+        text = run(name, "--help").stdout
+        assert "Example" in text and "-q, --quiet" in text, name

@@ -91,6 +91,7 @@ from .compare import compare  # noqa: E402
 from .deform import deform  # noqa: E402
 from .info import info  # noqa: E402
 from .report import report  # noqa: E402
+from .warmup import warmup  # noqa: E402
 
-for _cmd in (cage, bind, apply, deform, report, check, info, compare):
+for _cmd in (cage, bind, apply, deform, report, check, info, compare, warmup):
     main.add_command(_cmd)
