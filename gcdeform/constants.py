@@ -133,3 +133,8 @@ INV2PI = 1.0 / (2.0 * math.pi)
 #: Point-face pairs per call of a plain-numpy kernel (:mod:`gcdeform.plain`): its (n, T) planes,
 #: some 40 live at once, hold ~20 MB.
 PLAIN_CHUNK_PAIRS = 65536
+
+#: Words (coordinates) up to which a bind file's row checksums are computed in numpy
+#: (:mod:`gcdeform.plain.checksum`, ~50 M words/s here: 20 ms) instead of by a kernel, which would
+#: take longer to compile (~1 s) than numpy takes to finish.
+PLAIN_MAX_WORDS = 2**20

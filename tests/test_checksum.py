@@ -46,8 +46,9 @@ def test_row_checksums_follow_the_definition(dtype, shape):
         a.reshape(-1)[:2] = [np.nan, -0.0]
     for row0 in (0, 5, 2**40):
         want = reference_rows(a, row0)
-        assert np.array_equal(row_checksums(a, row0), want)
-        assert np.array_equal(row_checksums(a, row0, parallel=False), want)
+        assert np.array_equal(row_checksums(a, row0, plain=False), want)
+        assert np.array_equal(row_checksums(a, row0, parallel=False, plain=False), want)
+        assert np.array_equal(row_checksums(a, row0, plain=True), want)  # integers: the same bits
 
 
 def test_chunk_sums_are_the_sums_of_each_chunks_rows():

@@ -35,6 +35,7 @@ from llvmlite import ir
 from numba import prange, types
 from numba.extending import intrinsic
 
+from ..constants import PLAIN_MAX_WORDS
 from .jit import KERNEL
 
 #: 2^64 / golden ratio: odd, so (i + 1) G runs through distinct keys
@@ -96,11 +97,14 @@ def _row_checksums_serial(u, row0, out):
         out[r] = _row_checksum(u, r, row0)
 
 
-def row_checksums(a, row0=0, *, parallel=True):
+def row_checksums(a, row0=0, *, parallel=True, plain=None):
     """``row_r`` (n,) uint64 of each row of ``a`` (n, c) float64 or float32, ``row0`` the index of its first.
 
     ``parallel=False``: in the calling thread, without the GIL (for a reader that
-    may run in several threads).
+    may run in several threads). ``plain``: by :mod:`gcdeform.plain.checksum`
+    (numpy, nothing compiled; the same bits); None: for arrays of at most
+    :data:`~gcdeform.constants.PLAIN_MAX_WORDS` words, whose checksums numpy
+    computes in less time than the kernel takes to compile.
 
     >>> a = np.arange(6.0).reshape(3, 2)
     >>> bool((row_checksums(a[1:], 1) == row_checksums(a)[1:]).all())
@@ -109,6 +113,10 @@ def row_checksums(a, row0=0, *, parallel=True):
     a = np.ascontiguousarray(a)
     if a.dtype not in (np.float64, np.float32) or a.ndim != 2:
         raise ValueError(f"row checksums take a 2-d float64 or float32 array, not {a.dtype} {a.shape}")
+    if plain or (plain is None and a.size <= PLAIN_MAX_WORDS):
+        from ..plain.checksum import row_checksums as plain_row_checksums
+
+        return plain_row_checksums(a, row0)
     out = np.empty(len(a), np.uint64)
     kernel = _row_checksums_parallel if parallel else _row_checksums_serial
     kernel(a.view(np.uint64 if a.dtype == np.float64 else np.uint32), int(row0), out)
