@@ -14,6 +14,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import textwrap
 import threading
 import time
 
@@ -406,3 +407,30 @@ def test_sigterm_at_any_moment_exits_143_or_finishes(tmp_path, inputs):
                 assert os.listdir(out) == [] and err.strip().splitlines() == ["gcdeform: interrupted (SIGTERM); "
                                                                               "no output was written"], err
     assert 143 in codes, codes
+
+
+def test_an_interrupt_prints_nothing_of_what_it_cut_off_half_built():
+    """A signal inside a library's constructor (llvmlite's, in a kernel's compile) leaves an object whose
+    __del__ fails as it is collected: Python would print 'Exception ignored in ...' after the one line."""
+    code = textwrap.dedent("""
+        import os, signal, sys
+        from gcdeform.cli import _signals
+        _signals.start()
+
+        class Half:
+            def __init__(self):
+                os.kill(os.getpid(), signal.SIGTERM)  # the handler raises here, before _owned is set
+                self._owned = True
+
+            def __del__(self):
+                if self._owned:
+                    pass
+
+        try:
+            Half()
+        except KeyboardInterrupt:
+            _signals.exit_interrupted()
+    """)
+    env = {k: v for k, v in os.environ.items() if k != "GCDEFORM_DEBUG"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 143 and r.stderr == "gcdeform: interrupted (SIGTERM); no output was written\n", r.stderr

@@ -46,7 +46,18 @@ def _handler(signum, frame):
     if phase == "starting":  # still importing: nothing to clean up, and no handler of a command's to unwind to
         print(message(), file=sys.stderr, flush=True)
         raise SystemExit(exit_code())
+    _quiet_unraisable()
     raise Interrupted(signum)  # (a second signal after the end, too: an in-process caller can still be stopped)
+
+
+def _quiet_unraisable():
+    """Hold back the 'Exception ignored in ...' reports of objects the interrupt cut off half-built (an
+    llvmlite buffer in a kernel's compile: its ``__del__`` fails as it is collected): the command's one
+    line is all it prints. ``--debug`` shows them."""
+    import os
+
+    if not os.environ.get("GCDEFORM_DEBUG"):
+        sys.unraisablehook = lambda unraisable: None
 
 
 def install():
@@ -75,6 +86,7 @@ def start():
 def begin():
     """A command starts (in-process callers may run several): no signal seen, not finished."""
     _state.update(received=None, phase="running")
+    sys.unraisablehook = sys.__unraisablehook__  # as an earlier interrupt may have left it
     install()
 
 
