@@ -138,3 +138,7 @@ PLAIN_CHUNK_PAIRS = 65536
 #: (:mod:`gcdeform.plain.checksum`, ~50 M words/s here: 20 ms) instead of by a kernel, which would
 #: take longer to compile (~1 s) than numpy takes to finish.
 PLAIN_MAX_WORDS = 2**20
+
+#: Faces up to which a cage's self-intersections are found by :mod:`gcdeform.plain.intersect` (every
+#: pair of meeting boxes tested in Python) instead of the BVH kernel, whose compile takes some 10 s.
+PLAIN_MAX_FACES = 400

@@ -18,6 +18,17 @@ from gcdeform.kernels.intersect import orient2d, orient3d, self_intersecting_fac
 
 from cages import star_cage
 
+
+@pytest.fixture(autouse=True, params=["kernel", "plain"])
+def path(request, monkeypatch):
+    """Every test on both paths: the compiled BVH kernel, and gcdeform.plain.intersect (the same exact
+    tests in Python, which a cage of up to PLAIN_MAX_FACES faces takes), by moving the threshold (to
+    5,000 faces for plain: its T x T boxes; the 40,000-face fanned cylinder stays the kernel's)."""
+    from gcdeform.kernels import intersect
+
+    monkeypatch.setattr(intersect, "PLAIN_MAX_FACES", 5000 if request.param == "plain" else -1)
+    return request.param
+
 # --------------------------------------------------------------------------- an exact reference
 
 
@@ -303,12 +314,12 @@ def test_fanned_cylinder_is_clean_and_a_dent_is_found():
     assert 0 < count_self_intersections(v, f) < 50
 
 
-def test_progress_is_reported_in_chunks():
+def test_progress_is_reported_in_chunks(path):
     v, f = noisy_sphere(1, subdivisions=3)
     calls = []
     self_intersecting_faces(v, f, progress=lambda done, total: calls.append((done, total)), chunk_size=100)
     done = [d for d, _ in calls]
-    assert len(calls) == -(-len(v) // 100) + -(-len(f) // 100)
+    assert len(calls) == (-(-len(v) // 100) + -(-len(f) // 100) if path == "kernel" else 1)
     assert done == sorted(done) and calls[-1] == (len(v) + len(f), len(v) + len(f))
     calls.clear()
     check_cage(*star_cage(0), progress=lambda done, total: calls.append((done, total)))

@@ -86,7 +86,8 @@ boxes sorted by the Morton code of their centres, ``BVH_LEAF`` boxes a leaf
 import numpy as np
 from numba import njit, prange
 
-from ..constants import ARC_PAD, BOX_MARGIN, BVH_LEAF, INTERSECT_CHUNK, STAR_DIRECT, TRIANGLE_KEY
+from ..constants import (ARC_PAD, BOX_MARGIN, BVH_LEAF, INTERSECT_CHUNK, PLAIN_MAX_FACES, STAR_DIRECT,
+                         TRIANGLE_KEY)
 from .jit import KERNEL, worker_count
 
 _EPS = 2.0 ** -53
@@ -753,12 +754,15 @@ def fan_groups(faces, valence):
     return np.where(big, rank[top], 0)
 
 
-def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERSECT_CHUNK):
+def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERSECT_CHUNK, plain=None):
     """Boolean (T,) mask of the faces that clash with another face (module docstring).
 
     ``vertices`` (V,3) finite floats, ``faces`` (T,3) indices into them.
     ``progress(done, total)`` is called after each chunk of ``chunk_size``
     queries: the V vertices (their stars), then the T faces; total = V + T.
+    ``plain``: by :mod:`gcdeform.plain.intersect` (every pair of meeting boxes,
+    the same exact tests in Python: the same answer, nothing compiled); None:
+    for cages of at most :data:`~gcdeform.constants.PLAIN_MAX_FACES` faces.
     """
     v = normalized(vertices)
     f = np.ascontiguousarray(faces, dtype=np.int64)
@@ -766,6 +770,13 @@ def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERS
     hit = np.zeros(nt, np.uint8)
     if nt < 2:
         return hit.astype(bool)
+    if plain or (plain is None and nt <= PLAIN_MAX_FACES):
+        from ..plain import intersect as plain_intersect
+
+        mask = plain_intersect.self_intersecting_faces(v, f)
+        if progress is not None:
+            progress(nv + nt, nv + nt)
+        return mask
     threads = worker_count()
     total = nv + nt
     done = 0
