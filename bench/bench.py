@@ -464,12 +464,12 @@ def bench_check():
           f"{times[1]:.3f} s (self-intersections included)")
 
 
-def _cli(*args, env=None):
-    """Wall time of one whole ``gcdeform`` process, start-up included."""
+def _cli(*args, env=None, check=True):
+    """Wall time of one whole ``gcdeform`` process, start-up included (``check=False``: a refusal)."""
     exe = os.path.join(os.path.dirname(sys.executable), "gcdeform")
     cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "gcdeform"]
     t = time.perf_counter()
-    subprocess.run(cmd + [str(a) for a in args], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    subprocess.run(cmd + [str(a) for a in args], check=check, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                    env=env)
     return time.perf_counter() - t
 
@@ -491,15 +491,26 @@ def bench_small_jobs():
 
 
 def bench_first_run():
-    """First calls with a cold JIT cache (a fresh install) against a warm one, whole processes on the arm."""
+    """Issue 26's floors: whole processes on the arm, the first run from an empty kernel cache (a fresh
+    install) and warm (best of 3), against each job's floor; a small job computes in numpy (gcdeform.plain)."""
     arm, cage, pose = (os.path.join(FIX, n) for n in ("arm.obj", "arm_cage.obj", "arm_cage_pose1.obj"))
+    floors = {"bind": (1.0, 0.35), "apply": (0.5, 0.25), "report": (1.0, 0.4), "compare": (2.0, 1.0),
+              "check": (1.0, 0.4), "refused (outside)": (0.5, None), "refused (unwritable)": (0.5, None)}
     with tempfile.TemporaryDirectory() as d:
-        env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(d, "cache"))
         b = os.path.join(d, "arm.npz")
-        cold = [_cli("bind", arm, cage, "-o", b, env=env), _cli("report", b, pose, env=env)]
-        warm = [_cli("bind", arm, cage, "-o", b, env=env), _cli("report", b, pose, env=env)]
-        print(f"first run: bind cold {cold[0]:.1f} s / warm {warm[0]:.2f} s, report cold {cold[1]:.1f} s / "
-              f"warm {warm[1]:.2f} s")
+        far = os.path.join(d, "far.npy")
+        np.save(far, np.vstack([np.asarray(gcdeform.io.read_mesh(arm).vertices), [[1e3, 1e3, 1e3]]]))
+        jobs = {"bind": ("bind", arm, cage, "-o", b), "apply": ("apply", b, pose, "-o", os.path.join(d, "p.ply")),
+                "report": ("report", b, pose), "compare": ("compare", arm, cage, pose), "check": ("check", cage, arm),
+                "refused (outside)": ("bind", far, cage, "-o", os.path.join(d, "x.npz")),
+                "refused (unwritable)": ("bind", arm, cage, "-o", "/proc/x.npz")}
+        env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(d, "cache"))
+        cold = {k: _cli(*a, env=env, check=not k.startswith("refused")) for k, a in jobs.items()}
+        warm = {k: min(_cli(*a, env=env, check=not k.startswith("refused")) for _ in range(3)) for k, a in jobs.items()}
+    for k in jobs:
+        fc, fw = floors[k]
+        print(f"first run: {k:21s} cold {cold[k]:5.2f} s (floor {fc})   warm {warm[k]:5.2f} s"
+              + (f" (floor {fw})" if fw else ""))
 
 
 def bench_cli():
@@ -668,6 +679,10 @@ def bench_checksums(repeats=3):
 
 
 def main():
+    if len(sys.argv) > 1:  # e.g. `python bench/bench.py first_run small_jobs`: those only
+        for name in sys.argv[1:]:
+            globals()[f"bench_{name}"]()
+        return
     bench_cage()
     bench_first_touch()
     bench_bind()

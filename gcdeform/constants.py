@@ -130,13 +130,18 @@ LANES = 16
 INV4PI = 1.0 / (4.0 * math.pi)
 INV2PI = 1.0 / (2.0 * math.pi)
 
+#: Point-face pairs up to which bind and deform compute Green Coordinates with :mod:`gcdeform.plain`
+#: (numpy, ~3 M pairs/s here: a third of a second) instead of the compiled kernel, which takes seconds
+#: to compile and, once cached, a few tenths to import and load (see ``bench/``).
+PLAIN_MAX_PAIRS = 10**6
+
 #: Point-face pairs per call of a plain-numpy kernel (:mod:`gcdeform.plain`): its (n, T) planes,
 #: some 40 live at once, hold ~20 MB.
 PLAIN_CHUNK_PAIRS = 65536
 
-#: Words (coordinates) up to which a bind file's row checksums are computed in numpy
-#: (:mod:`gcdeform.plain.checksum`, ~50 M words/s here: 20 ms) instead of by a kernel, which would
-#: take longer to compile (~1 s) than numpy takes to finish.
+#: Words (coordinates) up to which a bind file's row checksums, and an apply's product of them with
+#: the poses, are computed in numpy (:mod:`gcdeform.plain.checksum`, ~50 M words/s here: 20 ms; BLAS)
+#: instead of by kernels, which would take longer to compile (1-4 s) than numpy takes to finish.
 PLAIN_MAX_WORDS = 2**20
 
 #: Faces up to which a cage's self-intersections are found by :mod:`gcdeform.plain.intersect` (every

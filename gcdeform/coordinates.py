@@ -115,7 +115,8 @@ def _bilinear_exit_faces(exit_faces, triangles, quads):
                           "flat triangles only; name triangles, or bind with --quads split4", reason="bilinear_exit")
 
 
-def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, split=None):
+def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, split=None,
+                plain=False):
     """Coordinates of arbitrary points: inside, on the cage surface, or outside through exit faces.
 
     3D: points (N,3), cage (V,3) / faces (T,3); 2D: points (N,2), cage (V,2) /
@@ -138,6 +139,8 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     ``split4`` phi has a column per real vertex (the centres' folded in) and psi
     one per split triangle; with ``bilinear`` psi has one per triangle and four
     per quad after them. :func:`gcdeform.deform` takes the same ``split``.
+    ``plain``: a triangle cage's coordinates by :mod:`gcdeform.plain` (numpy,
+    nothing compiled; the same to a few ulp).
 
     >>> import numpy as np, gcdeform
     >>> v, quads = gcdeform.unit_cube(quads=True)
@@ -149,7 +152,7 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     >>> bool(np.allclose(gcdeform.deform(phi, psi, v, 2 * v, s.faces, split=s), 2 * x))
     True
     """
-    binder = Binder("green", vertices, faces, exit_faces=exit_faces, dtype=dtype, split=split)
+    binder = Binder("green", vertices, faces, exit_faces=exit_faces, dtype=dtype, split=split, plain=plain)
     pts = np.ascontiguousarray(points, dtype=np.float64)
     phi, psi, where = binder(pts, out=False, progress=progress)
     binder.raise_outside(pts, np.flatnonzero(where["exterior"]))
@@ -185,11 +188,12 @@ class Binder:
     (np.True_, [False, False])
     """
 
-    def __init__(self, kind, vertices, faces, *, exit_faces=None, dtype=np.float64, rows=0, split=None):
+    def __init__(self, kind, vertices, faces, *, exit_faces=None, dtype=np.float64, rows=0, split=None, plain=False):
         if kind not in KINDS:
             raise OptionError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
         centres = None if split is None else split.centres
         self.kind, self.dtype, self.split, self.centres = kind, np.dtype(dtype), split, centres
+        self.plain = plain  # 3D triangles' Green Coordinates by gcdeform.plain (a small job: nothing compiled)
         self.quads = split.quads if split is not None and split.quads is not None and len(split.quads) else None
         if self.quads is not None:
             if kind != "green":
@@ -301,8 +305,9 @@ class Binder:
         # the kernels work in the cage's unit frame and return psi in the caller's units; the exterior and
         # on-cage rows below are handled in the unit frame too (g.to_unit), then mapped back
         winding = np.empty(len(pts))  # sum phi, as the kernel sums it (no second pass over phi)
+        plain = {} if g.vertices.shape[1] == 2 else dict(plain=self.plain)
         phi, psi, on = coordinates(pts, g.vertices, cells, cage=g, on_cage="mask", outside="allow", surface_tol=tol,
-                                   dtype=self.dtype, progress=progress, out=out, winding=winding)
+                                   dtype=self.dtype, progress=progress, out=out, winding=winding, **plain)
         winding = np.rint(winding)
         twice = np.flatnonzero(~on & (winding != 0) & (winding != 1))
         if twice.size:
@@ -334,7 +339,7 @@ class Binder:
         on_t = np.zeros(n, dtype=bool)
         if nt:
             pt, st, on_t = green_coordinates_3d(pts, self.vertices, self.cells, cage=self.g, on_cage="mask",
-                                                outside="allow", surface_tol=SURFACE_TOL)
+                                                outside="allow", surface_tol=SURFACE_TOL, plain=self.plain)
             both = np.flatnonzero(on_t & on_q)
             if both.size:  # where a triangle meets a quad: the quads' direct values, the one jump added below
                 pq[both], sq[both], _ = bilinear_coordinates(pts[both], self.vertices, self.quads, jump=False,

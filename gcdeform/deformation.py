@@ -171,7 +171,7 @@ ROW_KERNEL_COLUMNS = 12
 _BLAS_BYTES = 64 << 20
 
 
-def apply_rows(phi, psi, B, shift, out):
+def apply_rows(phi, psi, B, shift, out, plain=False):
     r"""``out = phi @ B[:V] + psi @ B[V:] + shift``: deformed positions of a chunk of rows.
 
     With ``(B, shift) = pose_matrix(...)`` row r of out holds
@@ -192,6 +192,7 @@ def apply_rows(phi, psi, B, shift, out):
     float64. Few columns (``K*d <= ROW_KERNEL_COLUMNS``) go to a parallel
     numba row kernel that reads each row once, more to BLAS.
     :func:`row_applier` prepares B once for chunks applied in a caller's threads.
+    ``plain``: numpy's product whatever the columns (a small job: nothing compiled).
 
     Returns
     -------
@@ -207,11 +208,11 @@ def apply_rows(phi, psi, B, shift, out):
     >>> bool(np.allclose(out, [[1e6 + 0.6, 1e6 + 0.8, 1e6 + 1.0]], rtol=0, atol=1e-9))
     True
     """
-    _apply(phi, psi, B, shift, out, _NO_SUMS)
+    _apply(phi, psi, B, shift, out, _NO_SUMS, plain)
     return out
 
 
-def row_applier(B, shift):
+def row_applier(B, shift, plain=False):
     """:func:`apply_rows` for B and shift fixed, as a function ``apply(phi, psi, out, checks=None, row0=0,
     rows=1)`` that runs the row kernel in the calling thread without the GIL: for a caller that applies
     chunks in threads of its own (:func:`gcdeform.streaming.positions_read`), with B transposed once rather
@@ -226,7 +227,12 @@ def row_applier(B, shift):
     >>> apply = row_applier(*pose_matrix(v, 2 * v, f))
     >>> bool(np.allclose(apply(phi, psi, np.empty((1, 3))), [[0.6, 0.8, 1.0]]))
     True
+
+    ``plain``: the product by numpy and the checksums by :mod:`gcdeform.plain.checksum` (the same
+    bits), nothing compiled: for a small job.
     """
+    if plain:
+        return _plain_applier(B, shift)
     from .kernels.apply import apply_run
 
     bt, shift = _row_kernel_matrix(B, shift)
@@ -234,19 +240,46 @@ def row_applier(B, shift):
     vertex_only = {}
 
     def apply(phi, psi, out, checks=None, row0=0, rows=1):
+        _check_applied(B, phi, psi, out, checks, row0, rows)
         nv, nt = phi.shape[1], psi.shape[1]
-        fits = nv + nt == B.shape[0] or (nt == 0 and nv <= B.shape[0])
-        if not fits or phi.dtype != bt.dtype or psi.dtype != bt.dtype or out.shape != (len(phi), B.shape[1]):
-            raise ValueError(f"phi {phi.shape} {phi.dtype}, psi {psi.shape} and out {out.shape} do not fit B "
-                             f"{B.shape} {B.dtype}")
         m = bt if nv + nt == B.shape[0] else vertex_only.setdefault(nv, np.ascontiguousarray(bt[:, :nv]))
-        if checks is None:
-            checks = _NO_CHECKS
-        elif (checks.ndim != 2 or checks.shape[0] != 2 or checks.dtype != np.uint64 or rows < 1
-              or checks.shape[1] * rows < row0 + len(phi)):
-            raise ValueError(f"checks must be (2, chunks) uint64 covering rows {row0}..{row0 + len(phi)} in chunks "
-                             f"of {rows}, not {checks.shape} {checks.dtype}")
+        checks = _NO_CHECKS if checks is None else checks
         apply_run(phi, psi, m, shift, out, _NO_SUMS, checks, int(row0), int(rows), 0, len(phi))
+        return out
+
+    return apply
+
+
+def _check_applied(B, phi, psi, out, checks, row0, rows):
+    """Refuse a chunk that does not fit B (psi with no columns: mean value coordinates, B's first V rows),
+    or ``checks`` that are not (2, chunks) uint64 covering its rows."""
+    nv, nt = phi.shape[1], psi.shape[1]
+    fits = nv + nt == B.shape[0] or (nt == 0 and nv <= B.shape[0])
+    if not fits or phi.dtype != B.dtype or psi.dtype != B.dtype or out.shape != (len(phi), B.shape[1]):
+        raise ValueError(f"phi {phi.shape} {phi.dtype}, psi {psi.shape} and out {out.shape} do not fit B "
+                         f"{B.shape} {B.dtype}")
+    if checks is not None and (checks.ndim != 2 or checks.shape[0] != 2 or checks.dtype != np.uint64 or rows < 1
+                               or checks.shape[1] * rows < row0 + len(phi)):
+        raise ValueError(f"checks must be (2, chunks) uint64 covering rows {row0}..{row0 + len(phi)} in chunks "
+                         f"of {rows}, not {checks.shape} {checks.dtype}")
+
+
+def _plain_applier(B, shift):
+    """:func:`row_applier`'s ``apply`` in numpy: ``out = phi @ B[:V] + psi @ B[V:] + shift`` in the
+    coordinates' dtype (the shift in float64), each row's ROT64 added to its chunk's in ``checks``."""
+    from .plain.checksum import row_checksums
+
+    shift = np.asarray(shift, dtype=np.float64)
+
+    def apply(phi, psi, out, checks=None, row0=0, rows=1):
+        _check_applied(B, phi, psi, out, checks, row0, rows)
+        nv, nt = phi.shape[1], psi.shape[1]
+        _apply(phi, psi, B[: nv + nt], shift, out, _NO_SUMS, plain=True)
+        if checks is not None and checks.shape[1]:
+            chunk = (int(row0) + np.arange(len(phi))) // int(rows)
+            with np.errstate(over="ignore"):
+                for m, a in enumerate((phi, psi)):
+                    np.add.at(checks[m], chunk, row_checksums(a, int(row0)))
         return out
 
     return apply
@@ -268,8 +301,8 @@ _NO_SUMS = np.empty(0)
 _NO_CHECKS = np.empty((2, 0), np.uint64)
 
 
-def _apply(phi, psi, b, shift, out, sums):
-    """:func:`apply_rows`, and the row sums of phi into ``sums`` unless it is empty."""
+def _apply(phi, psi, b, shift, out, sums, plain=False):
+    """:func:`apply_rows`, and the row sums of phi into ``sums`` unless it is empty; ``plain``: by BLAS."""
     c, nv = phi.shape
     nt = psi.shape[1]
     if phi.dtype not in (np.float64, np.float32) or psi.dtype != phi.dtype or b.dtype != phi.dtype:
@@ -278,7 +311,7 @@ def _apply(phi, psi, b, shift, out, sums):
         raise ValueError(f"phi {phi.shape}, psi {psi.shape}, B {b.shape} and out {out.shape} do not match")
     if out.dtype not in (np.float64, np.float32):
         raise ValueError(f"out must be float64 or float32, not {out.dtype}")
-    if b.shape[1] <= ROW_KERNEL_COLUMNS:
+    if b.shape[1] <= ROW_KERNEL_COLUMNS and not plain:
         from .kernels.apply import apply_rows_kernel
         from .kernels.jit import worker_count
 

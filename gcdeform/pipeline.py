@@ -346,6 +346,15 @@ def _checked_cage(path, run, fix_orientation, quads=None, exit_faces=None):
     return rest
 
 
+def _plain(points, faces, scheduler=None):
+    """Whether a job's Green Coordinates are computed by :mod:`gcdeform.plain` (numpy, nothing compiled): at
+    most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs, and not on a cluster."""
+    from .constants import PLAIN_MAX_PAIRS
+    from .distributed import scheduler_address
+
+    return points * len(faces) <= PLAIN_MAX_PAIRS and scheduler_address(scheduler) is None
+
+
 def _default_quads(quads, kind, exit_faces):
     """The split a bind uses: ``quads`` if given; else ``split4`` for mean value coordinates (no bilinear
     form) and with exit faces (which continue through flat faces; their numbers are split4's, as ``info
@@ -646,7 +655,7 @@ def bind_file(mesh, cage, output, *, coords="green", exit_faces=None, float32=Fa
     pts = _mesh_points(m.vertices, cv, mesh)
     run.kernels(_kernel_module(kind, cv.shape[1]), scheduler=scheduler)
     binder = Binder(kind, cv, cf, exit_faces=exit_faces, dtype=np.float32 if float32 else np.float64,
-                    split=rest.split)
+                    split=rest.split, plain=_plain(len(pts), cf, scheduler))
     where = Locations(len(pts))
     update, close = run.progress(len(pts), "bind")
     try:
@@ -1061,8 +1070,11 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
     ``("bind", bind)`` (stored coordinates) or ``("mesh", points)`` with ``binder`` (computed, ``where`` filled);
     ``rest`` the rest cage (:class:`_Rest`)."""
     from . import distributed, streaming
+    from .constants import PLAIN_MAX_WORDS
 
     args = (n, rest.vertices, stack, rest.faces)
+    words = n * (len(rest.vertices) + len(rest.faces))  # the coordinates (about: a split's centres aside)
+    plain = words <= PLAIN_MAX_WORDS  # a small job: numpy's product and checksums, nothing compiled
     if client is not None:
         spec = ("bind", _shared_path(source[1].path)) if source[0] == "bind" else source
         return distributed.positions(client, spec, *args, rows, dtype=dtype, where=where, binder=binder,
@@ -1083,12 +1095,13 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
             return streaming.positions_read(lambda s, e, bufs: b.rows(s, e, out=bufs, finite=False, verify=not rot),
                                             n, (b.phi.shape[1], b.psi.shape[1]), span, *args[1:], dtype=dtype,
                                             split=rest.split, explain=b.check_finite,
-                                            verify=b.check_rot64 if rot else None, chunk_rows=b.span_rows)
+                                            verify=b.check_rot64 if rot else None, chunk_rows=b.span_rows,
+                                            plain=plain)
         chunks = _stored_chunks(b, rows)
     else:
         chunks = streaming.bind_chunks(binder, source[1], rows, where, progress=progress)
     return streaming.positions(chunks, *args, dtype=dtype, split=rest.split,
-                               explain=b.check_finite if source[0] == "bind" else None)
+                               explain=b.check_finite if source[0] == "bind" else None, plain=plain)
 
 
 def _shared_path(path):
@@ -1220,7 +1233,7 @@ def deform_files(mesh, cage, cages, output, *, coords="green", exit_faces=None, 
     _warn_split_exit_faces(cage, rest, exit_faces, run)
     pts = _mesh_points(m.vertices, cv, mesh)
     stack, labels, names = _pose_plan(cages, output, rest, frames, [mesh, cage], force)
-    binder = Binder(kind, cv, cf, exit_faces=exit_faces, split=rest.split)
+    binder = Binder(kind, cv, cf, exit_faces=exit_faces, split=rest.split, plain=_plain(len(pts), cf, scheduler))
     where, n = Locations(len(pts)), len(pts)
     attrs = bindfile.from_mesh(None, None, where.arrays, m, cv, cf, kind=kind,  # what the outputs carry
                                cage_flipped=flipped, cage_split=rest.split)

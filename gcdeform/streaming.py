@@ -106,14 +106,15 @@ class WriteBehind:
         return False
 
 
-def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, split=None, explain=None):
+def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, split=None, explain=None, plain=False):
     """Deformed positions (K, n, d) of a pose group from coordinates that come in chunks.
 
     ``chunks``: iterable of ``(start, stop, phi, psi)``; ``deformed`` (K,V,d);
     ``split`` that of a cage with polygons (:mod:`gcdeform.polygons`).
     One product per chunk for all K poses
     (:func:`gcdeform.deformation.apply_rows`), in the coordinates' dtype;
-    each chunk's positions checked finite (:func:`check_positions`, with ``explain``).
+    each chunk's positions checked finite (:func:`check_positions`, with ``explain``); ``plain``: by
+    numpy (a small job: nothing compiled).
     """
     from .deformation import apply_rows, pose_matrix
 
@@ -122,13 +123,13 @@ def positions(chunks, n, rest_vertices, deformed, faces, *, dtype=np.float64, sp
     matrix, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype, split=split)
     out = np.empty((n, k * d))
     for s, e, phi, psi in chunks:
-        apply_rows(phi, psi, matrix, shift, out[s:e])
+        apply_rows(phi, psi, matrix, shift, out[s:e], plain=plain)
         check_positions(out[s:e], s, phi, psi, explain)
     return out.reshape(n, k, d).transpose(1, 0, 2)
 
 
 def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dtype=np.float64, split=None,
-                   explain=None, threads=None, verify=None, chunk_rows=None):
+                   explain=None, threads=None, verify=None, chunk_rows=None, plain=False):
     """:func:`positions` for coordinates that ``read(start, stop, bufs) -> (phi, psi)`` gives (rows
     ``start:stop`` into ``bufs``, a pair of arrays of ``columns = (V, T)`` columns and ``dtype``), safe to
     call from several threads at once.
@@ -147,7 +148,8 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
     stop)`` (sums (2, K) uint64, of phi and psi) compares the chunks of rows
     start..stop with the file's, once for all rows when the threads are done,
     before the positions are returned (and for a span whose positions are not
-    finite, before that error: a damaged chunk says so). For few columns only
+    finite, before that error: a damaged chunk says so). ``plain``: the product and
+    the checksums by numpy (:func:`gcdeform.deformation.row_applier`). For few columns only
     (K*d <= ``ROW_KERNEL_COLUMNS``). The first error a thread meets stops the
     others after their current span, and is raised.
     """
@@ -159,7 +161,7 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
 
     stack = np.asarray(deformed, dtype=np.float64)
     k, _, d = stack.shape
-    apply = row_applier(*pose_matrix(rest_vertices, stack, faces, dtype=dtype, split=split))
+    apply = row_applier(*pose_matrix(rest_vertices, stack, faces, dtype=dtype, split=split), plain=plain)
     out = np.empty((n, k * d))
     spans = list(ranges(n, span))
     threads = max(1, min(threads or worker_count(), len(spans)))

@@ -59,18 +59,20 @@ def test_chunk_sums_are_the_sums_of_each_chunks_rows():
         assert chunk_sums(v, start, rows).tolist() == want
 
 
+@pytest.mark.parametrize("plain", [False, True])
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 @pytest.mark.parametrize("n", [1, 2, 3, 5, 8, 29])
 @pytest.mark.parametrize("poses", [1, 2, 4])
-def test_the_apply_kernels_chunk_sums_equal_the_reference(dtype, n, poses):
+def test_the_apply_kernels_chunk_sums_equal_the_reference(dtype, n, poses, plain):
     """The kernel's checksums from its first pass, added to their chunks' sums, for every way its four row
     streams fall (n rows, the last repeated past the end: added once) and one to four column passes (K*d =
-    3..12), on rows 1000.. of a whole in chunks of 3 (the first chunk partly covered)."""
+    3..12), on rows 1000.. of a whole in chunks of 3 (the first chunk partly covered); and the same from
+    the plain applier (numpy's product, gcdeform.plain.checksum)."""
     rng = np.random.default_rng(n * poses)
     v, f = gcdeform.unit_cube()
     phi = rng.random((n, len(v))).astype(dtype)
     psi = rng.random((n, len(f))).astype(dtype)
-    apply = row_applier(*pose_matrix(v, np.stack([v * (k + 1) for k in range(poses)]), f, dtype=dtype))
+    apply = row_applier(*pose_matrix(v, np.stack([v * (k + 1) for k in range(poses)]), f, dtype=dtype), plain=plain)
     sums = np.zeros((2, 400), np.uint64)
     out = apply(phi, psi, np.empty((n, 3 * poses)), sums, 1000, 3)
     for m, a in enumerate((phi, psi)):

@@ -223,15 +223,16 @@ def test_a_cold_jit_cache_is_announced_once(tmp_path):
     exe = gcdeform_cmd("--version").args[0]
     cmd = [exe] if not exe.endswith("python") else [exe, "-m", "gcdeform"]
     args = ["bind", str(ARM), str(ARM_CAGE), "-o", str(tmp_path / "a.npz")]
-    first = subprocess.run(cmd + args, capture_output=True, text=True, env=env, timeout=600)
-    second = subprocess.run(cmd + args, capture_output=True, text=True, env=env, timeout=600)
-    assert first.returncode == 0 and second.returncode == 0
-    assert first.stderr.count("compiling kernels") == 1 and "compiling" not in second.stderr
-    # said when a kernel compiles, not when a module has one this command never runs (the apply module's
-    # checksumming pass, used only for checksummed files, kept every apply "cold")
-    apply = ["apply", str(tmp_path / "a.npz"), str(ARM_CAGE), "-o", str(tmp_path / "o.npy")]
-    first = subprocess.run(cmd + apply, capture_output=True, text=True, env=env, timeout=600)
-    second = subprocess.run(cmd + apply, capture_output=True, text=True, env=env, timeout=600)
+    # the arm's bind and apply are small jobs: computed in numpy (gcdeform.plain), nothing compiles, from an
+    # empty cache too; said when a kernel compiles, not when a module has one this command never runs
+    for job in (args, ["apply", str(tmp_path / "a.npz"), str(ARM_CAGE), "-o", str(tmp_path / "o.npy")]):
+        first = subprocess.run(cmd + job, capture_output=True, text=True, env=env, timeout=600)
+        assert first.returncode == 0 and "compiling" not in first.stderr, first.stderr
+    assert not list((tmp_path / "cache").rglob("*.nbi"))
+    # the report compiles its kernels (gradients, singular values): said once, then never
+    report = ["report", str(tmp_path / "a.npz"), str(ARM_CAGE)]
+    first = subprocess.run(cmd + report, capture_output=True, text=True, env=env, timeout=600)
+    second = subprocess.run(cmd + report, capture_output=True, text=True, env=env, timeout=600)
     assert first.returncode == 0 and second.returncode == 0
     assert first.stderr.count("compiling kernels") == 1 and "compiling" not in second.stderr
 

@@ -93,8 +93,9 @@ def _seed_cache(cache_dir, copy):
     """Copy this session's compiled kernels (those there are) into the cache ``nobody`` will use.
 
     Compiling them all takes ~25 s on a loaded CI core; cached code is keyed by
-    the source's content hash, the same for the copy. ``distance`` is left out:
-    bind and check compile it, and nobody writes it to the private cache.
+    the source's content hash, the same for the copy. ``svd3`` is left out:
+    report compiles it, and nobody writes it to the private cache (bind and
+    check of a small cage compile nothing: gcdeform.plain).
     """
     from gcdeform.kernels import green3d
 
@@ -106,7 +107,7 @@ def _seed_cache(cache_dir, copy):
     sub = cache_dir / f"kernels_{hashlib.sha1(kernels.encode()).hexdigest()}"  # numba's cache subpath
     sub.mkdir(parents=True)
     for f in list(session.glob("*.nbi")) + list(session.glob("*.nbc")):
-        if not f.name.startswith("distance."):
+        if not f.name.startswith("svd3."):
             shutil.copy(f, sub / f.name)
     uid, gid = _uid_gid()
     for root, dirs, files in os.walk(cache_dir):
@@ -154,10 +155,12 @@ def test_bind_and_check_from_a_read_only_install_with_no_home(world):
     gcdeform_as_nobody("bind", inputs / "points.ply", inputs / "cage.obj", "-o", out / "b.npz")
     r = gcdeform_as_nobody("check", inputs / "cage.obj", inputs / "points.ply")
     assert "ok" in r.stdout and "closed" in r.stdout
+    r = gcdeform_as_nobody("report", out / "b.npz", inputs / "cage.obj")
+    assert "conformal" in r.stdout
     # nothing written into the install; the kernels cached by nobody, in the private folder only
     assert not list(copy.rglob("__pycache__"))
     assert all(p.stat().st_uid == _uid_gid()[0] for p in cache.rglob("*"))
-    assert list(cache.rglob("distance.*.nbi"))
+    assert list(cache.rglob("svd3.*.nbi"))
 
     b = schema.load(out / "b.npz")
     phi, psi = gcdeform.green_coordinates(x, v, f)

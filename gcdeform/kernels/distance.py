@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..cage import normalize
-from ..constants import OUTSIDE_SAMPLE
+from ..constants import OUTSIDE_SAMPLE, PLAIN_MAX_PAIRS
 from ..errors import PointsOutsideCageError
 from .jit import KERNEL
 
@@ -95,13 +95,15 @@ def _distance_2d(points, corners, tie, dist, near):
         near[i] = arg
 
 
-def distance_to_cage(points, vertices, faces, *, tie=0.0):
+def distance_to_cage(points, vertices, faces, *, tie=0.0, plain=None):
     """Unsigned distance of each point to the cage surface, and the nearest face.
 
     points (N,d) -> (dist (N,), face (N,) int64), for triangle faces (T,3) in 3D
     or edges (E,2) in 2D. Ties go to the lowest face index; with ``tie`` > 0
     (absolute), a face replaces a lower one only if it is closer by more than
-    ``tie`` (the distance reported is then the chosen face's).
+    ``tie`` (the distance reported is then the chosen face's). ``plain``: by
+    :mod:`gcdeform.plain.distance` (numpy, nothing compiled; ``tie`` 0 only); None: for
+    at most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs with ``tie`` 0.
 
     Example
     -------
@@ -118,7 +120,15 @@ def distance_to_cage(points, vertices, faces, *, tie=0.0):
     corners = np.ascontiguousarray(v[np.asarray(faces)])
     dist = np.empty(len(p))
     near = np.empty(len(p), dtype=np.int64)
-    if len(p):
+    if plain is None:
+        plain = tie == 0.0 and len(p) * len(corners) <= PLAIN_MAX_PAIRS
+    if plain and len(p):
+        from ..plain.distance import nearest_faces
+
+        if tie != 0.0:
+            raise ValueError("the plain distance has no tie rule: use the kernel (plain=False)")
+        dist, near = nearest_faces(p, corners)
+    elif len(p):
         (_distance_2d if corners.shape[1] == 2 else _distance_3d)(p, corners, float(tie) / scale, dist, near)
     return dist * scale, near
 

@@ -92,11 +92,17 @@ def corner_stage(omega, jk, ck, faces, vertices, normals, area2):
     return [_dot(w, jk[k]) / area2[None, :] for k in range(3)]
 
 
-def corner_matrix(faces, n_vertices):
-    """(3T, V) 0/1: row k T + t adds corner k of face t into its vertex's column."""
-    s = np.zeros((3 * len(faces), n_vertices))
-    s[np.arange(3 * len(faces)), faces.T.ravel()] = 1.0
-    return s
+def vertex_sums(corner, faces, n_vertices):
+    """phi (n,V): the corners' contributions (three (n,T) planes) summed at their vertices, each row in a
+    fixed order (the corners sorted by vertex, then a per-row reduction), so that a point's row does not
+    depend on the other points of its chunk: chunked and whole runs agree bit for bit."""
+    c = np.concatenate(corner + [np.zeros((len(corner[0]), 1))], axis=1)  # (n, 3T + 1): corner k T + t
+    order = np.argsort(faces.T.ravel(), kind="stable")
+    counts = np.bincount(faces.ravel(), minlength=n_vertices)
+    starts = np.minimum(np.cumsum(counts) - counts, 3 * len(faces))
+    phi = np.add.reduceat(c[:, np.append(order, 3 * len(faces))], starts, axis=1)
+    phi[:, counts == 0] = 0.0  # an unreferenced vertex (reduceat would give the next corner)
+    return phi
 
 
 def rows_per_chunk(faces):
@@ -114,7 +120,7 @@ def green_rows(pts, g, tol, psi_scale, phi_out, psi_out, on_cage, winding):
     c = edge_stage(e, l, g.edges, g.edge_vec, g.edge_len, tol)
     omega, h, den, psi, jk, ck = face_stage(e, l, c, f, g.face_edges, g.normals)
     corner = corner_stage(omega, jk, ck, f, cv, g.normals, g.area2)
-    phi = np.concatenate(corner, axis=1) @ corner_matrix(f, len(cv))
+    phi = vertex_sums(corner, f, len(cv))
     on_face = (np.abs(h) <= tol) & (den < 0.0)
     on_cage[:] = ((l * l).min(axis=1) <= tol * tol) | np.isnan(c).any(axis=1) | on_face.any(axis=1)
     winding[:] = phi.sum(axis=1)
