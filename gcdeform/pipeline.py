@@ -351,8 +351,9 @@ def _plain(points, faces, scheduler=None):
     most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs, and not on a cluster."""
     from .constants import PLAIN_MAX_PAIRS
     from .distributed import scheduler_address
+    from .plain import small
 
-    return points * len(faces) <= PLAIN_MAX_PAIRS and scheduler_address(scheduler) is None
+    return small(points * len(faces), PLAIN_MAX_PAIRS) and scheduler_address(scheduler) is None
 
 
 def _default_quads(quads, kind, exit_faces):
@@ -1071,10 +1072,11 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
     ``rest`` the rest cage (:class:`_Rest`)."""
     from . import distributed, streaming
     from .constants import PLAIN_MAX_WORDS
+    from .plain import small
 
     args = (n, rest.vertices, stack, rest.faces)
     words = n * (len(rest.vertices) + len(rest.faces))  # the coordinates (about: a split's centres aside)
-    plain = words <= PLAIN_MAX_WORDS  # a small job: numpy's product and checksums, nothing compiled
+    plain = small(words, PLAIN_MAX_WORDS)  # a small job: numpy's product and checksums, nothing compiled
     if client is not None:
         spec = ("bind", _shared_path(source[1].path)) if source[0] == "bind" else source
         return distributed.positions(client, spec, *args, rows, dtype=dtype, where=where, binder=binder,
@@ -1656,7 +1658,8 @@ def info_file(coords, *, faces=False, quads=None, events=None):
     ``cage_faces`` triangles (``split4``, ``fan``, or ``none`` for a triangle
     cage). For a cage file with polygons and no ``quads``, ``split`` is split4's
     (the numbering ``--exit-faces`` takes) and ``bind_split`` says how a bind
-    without ``--exit-faces`` takes its faces (``bilinear`` for triangles and quads). ``faces=True`` adds ``faces``: each triangle's index (what
+    without ``--exit-faces`` takes its faces (``bilinear`` for triangles and quads).
+    ``faces=True`` adds ``faces``: each triangle's index (what
     ``--exit-faces`` takes), its corners (indices from ``cage_vertices`` up are
     polygon centres) and the cage file's face it comes from. A cage file's
     document has ``kind`` ``"cage"`` and only the cage's members.

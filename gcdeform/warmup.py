@@ -7,8 +7,10 @@ every time, unless the cache is kept between jobs: run the warm-up once, keep
 the cache folder, and later jobs compile nothing.
 
 Each job kind is the real pipeline call on a tiny problem (a unit-cube cage and
-a few points, in a temporary folder), so exactly the specialisations a real job
-of that kind runs are compiled, and nothing else. The kinds run in parallel,
+a few points, in a temporary folder) with every plain-numpy path turned off
+(:func:`gcdeform.plain.compiled_only`: a job that small would compile nothing),
+so exactly the specialisations a big job of that kind runs are compiled, and
+nothing else. The kinds run in parallel,
 one process each (compiling is single-threaded); then each runs once more in
 this process, which loads what the others cached and compiles whatever a race
 between two processes saving one kernel's index lost. A kind that then still
@@ -118,10 +120,13 @@ def _compile_count(kind, d):
         def on_end(self, event):
             pass
 
+    from .plain import compiled_only
+
     listener = Count()
     ev.register("numba:compile", listener)
     try:
-        _run_kind(kind, d)
+        with compiled_only():  # the kernels of big jobs: a small one compiles none (gcdeform.plain)
+            _run_kind(kind, d)
     finally:
         ev.unregister("numba:compile", listener)
     return len(count)

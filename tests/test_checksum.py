@@ -72,7 +72,8 @@ def test_the_apply_kernels_chunk_sums_equal_the_reference(dtype, n, poses, plain
     v, f = gcdeform.unit_cube()
     phi = rng.random((n, len(v))).astype(dtype)
     psi = rng.random((n, len(f))).astype(dtype)
-    apply = row_applier(*pose_matrix(v, np.stack([v * (k + 1) for k in range(poses)]), f, dtype=dtype), plain=plain)
+    matrix = pose_matrix(v, np.stack([v * (k + 1) for k in range(poses)]), f, dtype=dtype)
+    apply = row_applier(*matrix, plain=plain)
     sums = np.zeros((2, 400), np.uint64)
     out = apply(phi, psi, np.empty((n, 3 * poses)), sums, 1000, 3)
     for m, a in enumerate((phi, psi)):
@@ -80,7 +81,7 @@ def test_the_apply_kernels_chunk_sums_equal_the_reference(dtype, n, poses, plain
         for r, value in enumerate(reference_rows(a, 1000).tolist()):
             want[(1000 + r) // 3] = (want[(1000 + r) // 3] + value) & M64
         assert sums[m].tolist() == want
-    unchecked = apply(phi, psi, np.empty((n, 3 * poses)))
+    unchecked = row_applier(*matrix)(phi, psi, np.empty((n, 3 * poses)))  # the kernel's pass without checks
     # the two passes sum in their own orders: each within gamma_n |a| @ |B| of the exact product (in B's
     # dtype), plus one float64 rounding for the shift
     b, shift = pose_matrix(v, np.stack([v * (k + 1) for k in range(poses)]), f, dtype=dtype)

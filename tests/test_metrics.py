@@ -95,9 +95,10 @@ def test_metrics_match_the_svd_implementation(d):
             assert set(m) == set(ref)
             s = np.abs(ref["singular_values"])
             s1, sd_ = s[:, 0], s[:, -1]
-            # det: both backward stable, each the det of J + E with |E| <= e s1 (e = 1e-13, a few hundred
-            # ulp), so |delta det| <= d e s1 * s1 s2 (the first-order term, ||cof J|| = s1 s2) + the rest of
-            # the expansion, 3 s1 (e s1)^2 + (e s1)^3 in 3D (a rank-1 J has s2 ~ 0: these then dominate)
+            # det: both backward stable, each the det of J + E with |E| <= e s1 (e = 5e-14, some 200 ulp),
+            # so each is off the exact one by <= d e s1 * s1 s2 (the first-order term, ||cof J|| = s1 s2)
+            # + the rest of the expansion, 3 s1 (e s1)^2 + (e s1)^3 in 3D (a rank-1 J has s2 ~ 0: these
+            # then dominate); the two differ by at most twice that: the bound below, with 2e = 1e-13
             e = 1e-13
             if d == 3:
                 bound = 3 * e * s1 * s1 * s[:, 1] + 3 * s1 * (e * s1) ** 2 + (e * s1) ** 3

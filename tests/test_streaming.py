@@ -53,6 +53,19 @@ def rows(monkeypatch):
     return set_rows
 
 
+@pytest.fixture(params=["plain", "compiled"])
+def path(request):
+    """A small scene's job on both paths: gcdeform.plain (numpy, which a job this small takes) and the
+    compiled kernels (gcdeform.plain.compiled_only, as a big job)."""
+    from gcdeform.plain import compiled_only
+
+    if request.param == "plain":
+        yield request.param
+    else:
+        with compiled_only():
+            yield request.param
+
+
 def reference(scene):
     """The whole computation, no chunks: coordinates and positions for every pose, by the path a bind of
     the scene takes (gcdeform.plain for a small job), so that chunks are all that differs."""
@@ -96,7 +109,7 @@ def test_chunks_and_groups_follow_the_budget():
 
 
 @pytest.mark.parametrize("r", [1, 7, N, N + 5])
-def test_chunked_bind_equals_the_whole_one(scene, rows, tmp_path, r):
+def test_chunked_bind_equals_the_whole_one(scene, rows, tmp_path, r, path):
     rows(r)
     phi, psi, where, _ = reference(scene)
     res = gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
@@ -184,7 +197,7 @@ def test_one_point(scene, tmp_path):
 
 
 @pytest.mark.parametrize("r, group", [(1, 5), (7, 2), (N, 1)])
-def test_chunked_apply_and_deform_equal_the_whole_product(scene, rows, tmp_path, r, group):
+def test_chunked_apply_and_deform_equal_the_whole_product(scene, rows, tmp_path, r, group, path):
     rows(r, group)
     *_, want = reference(scene)
     pattern = str(tmp_path / "{stem}_{kind}.npy")
@@ -521,7 +534,8 @@ def small_chunks(monkeypatch):
 
 
 @pytest.mark.parametrize("threads", [1, 2, 5])
-def test_threads_over_checksummed_chunks_give_the_whole_product(scene, tmp_path, small_chunks, monkeypatch, threads):
+def test_threads_over_checksummed_chunks_give_the_whole_product(scene, tmp_path, small_chunks, monkeypatch, threads,
+                                                                path):
     """Apply's threaded path (each thread a span of whole chunks: read, checked, multiplied) equals the
     whole product, whatever the number of threads and however the spans fall (a short last chunk)."""
     from gcdeform import streaming
@@ -589,7 +603,7 @@ def _crc_only(path, to, **change):
     np.savez(to, **arrays)
 
 
-def test_apply_checks_rot64s_in_the_product_and_reads_no_crc(scene, tmp_path, small_chunks, monkeypatch):
+def test_apply_checks_rot64s_in_the_product_and_reads_no_crc(scene, tmp_path, small_chunks, monkeypatch, path):
     """A file with ROT64s: apply reads its rows unverified (no CRC-32C pass) and compares every chunk's
     ROT64, summed by the kernel, with the file's, all at once before the positions are used; they equal
     the CRC-checked path's (a file without ROT64s) to rounding."""
@@ -615,7 +629,7 @@ def test_apply_checks_rot64s_in_the_product_and_reads_no_crc(scene, tmp_path, sm
 
 
 @pytest.mark.parametrize("change", ["scaled", "rows swapped", "words swapped", "rot64"])
-def test_what_only_rot64_sees_fails_every_path(scene, tmp_path, small_chunks, change):
+def test_what_only_rot64_sees_fails_every_path(scene, tmp_path, small_chunks, change, path):
     """Rows changed with their CRC-32Cs recomputed (or a changed ROT64 member): only the ROT64s can tell,
     and apply, a lazy read of the rows and a whole load all refuse the file, naming the chunk."""
     gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")

@@ -184,7 +184,11 @@ def _winding_findings(v, cells, outward):
         step = 1e-4 * np.sqrt(size[j]) if k == 3 else 1e-4 * size[j]
         probes.append(v[cells[j]].mean(axis=0) - step * outward[j] / size[j])
         which.append(c)
-    plain = dict(plain=True) if k == 3 else {}  # a probe per component: numpy's work, not worth a compile
+    from ..constants import PLAIN_MAX_PAIRS
+    from ..plain import small
+
+    # a probe per component: numpy's work unless the cage is huge, not worth a compile
+    plain = dict(plain=small(len(probes) * len(cells), PLAIN_MAX_PAIRS)) if k == 3 else {}
     w = green_coordinates(np.array(probes), v, cells, on_cage="mask", outside="allow", **plain)[0].sum(axis=1)
     wrong = [(c, int(np.rint(x))) for c, x in zip(which, w) if abs(x - 1.0) > 0.25]
     if not wrong:
@@ -291,11 +295,12 @@ def check_enclosure(vertices, cells, points):
     from ..constants import PLAIN_MAX_PAIRS
     from ..coordinates import green_coordinates
     from ..kernels.distance import distance_to_cage
+    from ..plain import small
 
     pts = np.ascontiguousarray(points, dtype=np.float64)
     n = len(pts)
     # a small job in numpy (nothing compiled): gcdeform.plain
-    plain = dict(plain=n * len(cells) <= PLAIN_MAX_PAIRS) if np.shape(cells)[1] == 3 else {}
+    plain = dict(plain=small(n * len(cells), PLAIN_MAX_PAIRS)) if np.shape(cells)[1] == 3 else {}
     winding, on = np.empty(n), np.empty(n, dtype=bool)
     for s in range(0, n, POINT_CHUNK):  # only the winding number is kept: bounded memory
         phi, _, on[s:s + POINT_CHUNK] = green_coordinates(pts[s:s + POINT_CHUNK], vertices, cells, on_cage="mask",

@@ -56,7 +56,8 @@ def _quiet_unraisable():
     line is all it prints. ``--debug`` shows them."""
     import os
 
-    if not os.environ.get("GCDEFORM_DEBUG"):
+    if os.environ.get("GCDEFORM_DEBUG", "") in ("", "0") and "hook" not in _state:
+        _state["hook"] = sys.unraisablehook  # put back when the next command begins
         sys.unraisablehook = lambda unraisable: None
 
 
@@ -86,7 +87,8 @@ def start():
 def begin():
     """A command starts (in-process callers may run several): no signal seen, not finished."""
     _state.update(received=None, phase="running")
-    sys.unraisablehook = sys.__unraisablehook__  # as an earlier interrupt may have left it
+    if "hook" in _state:  # an earlier command's interrupt held the reports back: the caller's hook again
+        sys.unraisablehook = _state.pop("hook")
     install()
 
 

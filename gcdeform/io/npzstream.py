@@ -374,7 +374,7 @@ def _chunk_checksums(m, start, block, raw):
         from ..kernels.checksum import chunk_sums, row_checksums
 
         # one core: a bind's write-behind thread runs this beside a parallel kernel
-        sums = chunk_sums(row_checksums(block, start, parallel=False), start, rows)
+        sums = chunk_sums(row_checksums(block, start, parallel=False, whole=int(np.prod(m.shape))), start, rows)
         sums[:1] += m.chunk_rot  # the chunk that earlier rows opened
         done = (start + count) % rows == 0
         m.chunk_rots.extend(sums if done else sums[:-1])
@@ -623,7 +623,8 @@ class NpzRows:
 
             count = min(rows, self.shape[0] - c * rows)  # not from the bytes: a row may have no columns
             block = np.frombuffer(data, self.dtype).reshape(count, self.shape[1])
-            ok = np.add.reduce(row_checksums(block, c * rows, parallel=False)) == self._rot64[c]
+            whole = int(np.prod(self.shape))
+            ok = np.add.reduce(row_checksums(block, c * rows, parallel=False, whole=whole)) == self._rot64[c]
         if not ok:
             raise self._error(f"rows {c * rows}..{min(c * rows + rows, self.shape[0]) - 1} fail their checksum "
                               "(file corrupted?)")

@@ -36,6 +36,7 @@ from numba import prange, types
 from numba.extending import intrinsic
 
 from ..constants import PLAIN_MAX_WORDS
+from ..plain import small
 from .jit import KERNEL
 
 #: 2^64 / golden ratio: odd, so (i + 1) G runs through distinct keys
@@ -97,14 +98,15 @@ def _row_checksums_serial(u, row0, out):
         out[r] = _row_checksum(u, r, row0)
 
 
-def row_checksums(a, row0=0, *, parallel=True, plain=None):
+def row_checksums(a, row0=0, *, parallel=True, plain=None, whole=None):
     """``row_r`` (n,) uint64 of each row of ``a`` (n, c) float64 or float32, ``row0`` the index of its first.
 
     ``parallel=False``: in the calling thread, without the GIL (for a reader that
     may run in several threads). ``plain``: by :mod:`gcdeform.plain.checksum`
-    (numpy, nothing compiled; the same bits); None: for arrays of at most
-    :data:`~gcdeform.constants.PLAIN_MAX_WORDS` words, whose checksums numpy
-    computes in less time than the kernel takes to compile.
+    (numpy, nothing compiled; the same bits); None: when the whole array the rows
+    belong to (``whole`` words, default ``a``'s) has at most
+    :data:`~gcdeform.constants.PLAIN_MAX_WORDS`, whose checksums numpy computes in
+    less time than the kernel takes to compile (a chunk of a big file: the kernel).
 
     >>> a = np.arange(6.0).reshape(3, 2)
     >>> bool((row_checksums(a[1:], 1) == row_checksums(a)[1:]).all())
@@ -113,7 +115,7 @@ def row_checksums(a, row0=0, *, parallel=True, plain=None):
     a = np.ascontiguousarray(a)
     if a.dtype not in (np.float64, np.float32) or a.ndim != 2:
         raise ValueError(f"row checksums take a 2-d float64 or float32 array, not {a.dtype} {a.shape}")
-    if plain or (plain is None and a.size <= PLAIN_MAX_WORDS):
+    if plain or (plain is None and small(a.size if whole is None else whole, PLAIN_MAX_WORDS)):
         from ..plain.checksum import row_checksums as plain_row_checksums
 
         return plain_row_checksums(a, row0)

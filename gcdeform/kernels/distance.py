@@ -14,6 +14,7 @@ from numba import njit, prange
 from ..cage import normalize
 from ..constants import OUTSIDE_SAMPLE, PLAIN_MAX_PAIRS
 from ..errors import PointsOutsideCageError
+from ..plain import small
 from .jit import KERNEL
 
 
@@ -121,7 +122,7 @@ def distance_to_cage(points, vertices, faces, *, tie=0.0, plain=None):
     dist = np.empty(len(p))
     near = np.empty(len(p), dtype=np.int64)
     if plain is None:
-        plain = tie == 0.0 and len(p) * len(corners) <= PLAIN_MAX_PAIRS
+        plain = tie == 0.0 and small(len(p) * len(corners), PLAIN_MAX_PAIRS)
     if plain and len(p):
         from ..plain.distance import nearest_faces
 

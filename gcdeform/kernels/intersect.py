@@ -88,6 +88,7 @@ from numba import njit, prange
 
 from ..constants import (ARC_PAD, BOX_MARGIN, BVH_LEAF, INTERSECT_CHUNK, PLAIN_MAX_FACES, STAR_DIRECT,
                          TRIANGLE_KEY)
+from ..plain import small
 from .jit import KERNEL, worker_count
 
 _EPS = 2.0 ** -53
@@ -770,7 +771,7 @@ def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERS
     hit = np.zeros(nt, np.uint8)
     if nt < 2:
         return hit.astype(bool)
-    if plain or (plain is None and nt <= PLAIN_MAX_FACES):
+    if plain or (plain is None and small(nt, PLAIN_MAX_FACES)):
         from ..plain import intersect as plain_intersect
 
         mask = plain_intersect.self_intersecting_faces(v, f)

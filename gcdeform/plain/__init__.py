@@ -2,12 +2,35 @@
 
 A job whose arithmetic costs less than compiling its kernel (the arm fixture:
 2,089 points x 112 faces, 234k point-face pairs) runs these instead of the
-numba kernels of :mod:`gcdeform.kernels`: nothing is compiled, and numba is not
-imported. They are written from the closed forms of the spec (each stage one
-array expression over points x cage elements) rather than from the kernels'
-optimised forms, so that the tests compare two independent computations of
+numba kernels of :mod:`gcdeform.kernels`: nothing is compiled (numba is still
+imported, by the modules that choose the path). They are written from the
+closed forms of the spec (each stage one array expression over points x cage
+elements) rather than from the kernels' optimised forms, so that the tests compare two independent computations of
 the same integrals (to an error bound, ``tests/bounds.py``).
 
 :data:`gcdeform.constants.PLAIN_MAX_PAIRS` is where the compiled kernels take
-over (measured in ``bench/``).
+over (measured in ``bench/``); :func:`small` makes the choice, :func:`compiled_only`
+turns it off.
 """
+
+import contextlib
+
+_compiled_only = False  # set by compiled_only(): every job takes the compiled kernels
+
+
+def small(work, limit):
+    """Whether a job of ``work`` units (pairs, words, faces) runs in plain numpy: at most ``limit`` of them,
+    unless :func:`compiled_only` is in force."""
+    return not _compiled_only and work <= limit
+
+
+@contextlib.contextmanager
+def compiled_only():
+    """Within it, every job takes the compiled kernels, whatever its size: what ``gcdeform warmup`` compiles
+    for the big jobs, and how the tests run the compiled path of a small problem."""
+    global _compiled_only
+    before, _compiled_only = _compiled_only, True
+    try:
+        yield
+    finally:
+        _compiled_only = before

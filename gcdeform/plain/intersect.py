@@ -165,18 +165,22 @@ def folded(v, p, q, r, s):
 
 
 def faces_clash(v, f, g):
-    """Faces f and g (3-tuples of indices) meet in more than what they share."""
-    shared = set(f) & set(g)
-    if not shared:
+    """Faces f and g (3-tuples of indices) meet in more than what they share. ``n`` counts f's corners
+    that are g's vertices, a repeated index twice, as the kernel does (a face of zero area, which the
+    checks refuse first, then takes the kernel's branch too)."""
+    n = sum(x in g for x in f)
+    if n == 0:
         return triangles_meet(v, *f, *g)
-    if len(shared) == 3:
+    if n >= 3:
         return True
     # rotate f so that a shared corner comes first (for an edge: the first of the pair in f's order)
-    i = next(k for k in range(3) if f[k] in shared and (len(shared) == 1 or f[(k + 1) % 3] in shared))
+    i = next(k for k in range(3) if f[k] in g)
+    if n == 2 and i == 0 and f[1] not in g:  # the shared pair wraps around: (s, x, s)
+        i = 2
     p, a, b = f[i], f[(i + 1) % 3], f[(i + 2) % 3]
     j = g.index(p)
     c, d = g[(j + 1) % 3], g[(j + 2) % 3]
-    if len(shared) == 1:
+    if n == 1:
         return wedges_meet(v, p, a, b, c, d)
     return folded(v, p, a, b, d if c == a else c)
 
