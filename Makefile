@@ -17,9 +17,10 @@ install: $(BIN)/gcdeform
 test: install
 	$(BIN)/python -m pytest -n auto --dist loadscope
 
-# the kernel tests with numba compiling for a generic CPU of this architecture (no AVX, no FMA): CI runs it
+# the kernel tests with numba compiling for a generic CPU of this architecture (no AVX, no FMA): CI runs it;
+# the tests of the plain-numpy paths alone are left out (no numba in them), not their comparisons (test_plain)
 test-kernels-generic: install
-	$(BIN)/python tools/portable.py --kernels --only numba:generic
+	$(BIN)/python tools/portable.py --kernels --only numba:generic -- -k 'not plain or test_plain'
 
 # the whole suite under other CPUs' arithmetic: numba compiling for every target this CPU can run,
 # numpy's SIMD dispatch narrowed (see tools/portable.py; ~40 min on 2 cores with a cold cache)
