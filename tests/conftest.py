@@ -29,8 +29,8 @@ KERNEL_TESTS = {
     "test_bilinear", "test_bilinear_cages", "test_checksum", "test_deformation_rows", "test_distance",
     "test_exterior", "test_green2d", "test_green3d", "test_intersections", "test_jacobian", "test_metrics",
     "test_mvc", "test_normals", "test_plain", "test_polygons", "test_properties", "test_scale_and_outside",
-    "test_simdmath", "test_streaming",
-}
+    "test_simdmath",
+}  # not test_streaming: its arithmetic is test_deformation_rows' and test_checksum's, the rest I/O and RSS
 
 
 def pytest_collection_modifyitems(config, items):
