@@ -127,7 +127,7 @@ def bench_bind():
     pairs = BIND_POINTS * len(f)
     cores = numba.get_num_threads()
     print(f"bind: {BIND_POINTS} points x {len(f)} faces ({len(v)} vertices), {cores} cores")
-    g = green3d.CageGeometry(v, f)
+    g = gcdeform.CageGeometry(v, f)
     outputs = (np.zeros((len(x), len(v))), np.zeros((len(x), len(f))), np.zeros(len(x), dtype=np.bool_),
                np.zeros(len(x)))
     for threads in sorted({cores, 1}, reverse=True):
@@ -505,6 +505,7 @@ def bench_first_run():
                 "refused (outside)": ("bind", far, cage, "-o", os.path.join(d, "x.npz")),
                 "refused (unwritable)": ("bind", arm, cage, "-o", "/proc/x.npz")}
         env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(d, "cache"))
+        env.pop("PYTHONDONTWRITEBYTECODE", None)  # as an install runs: pip compiles its bytecode (~0.1 s a run)
         cold = {k: _cli(*a, env=env, check=not k.startswith("refused")) for k, a in jobs.items()}
         warm = {k: min(_cli(*a, env=env, check=not k.startswith("refused")) for _ in range(3)) for k, a in jobs.items()}
     for k in jobs:

@@ -377,7 +377,7 @@ def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1
 
     vertices (V,3), faces (T,3), points (N,3) -> new vertices (V,3).
     Each round takes the exact distance of the points to the cage and their
-    nearest faces (:func:`gcdeform.kernels.distance.distance_to_cage`), signed
+    nearest faces (:func:`gcdeform.distance.distance_to_cage`), signed
     by the winding number. Both are recomputed only where they may have
     changed: no point of a surface whose vertices moved at most ``m`` in all
     moved more than ``m``, so a point that was ``d`` away is still at least
@@ -391,7 +391,7 @@ def push_out(vertices, faces, points, clearance, *, rounds=PUSH_ROUNDS, margin=1
     vertices moved in between.
     """
     from .analysis.check import count_self_intersections
-    from .kernels.distance import distance_to_cage
+    from .distance import distance_to_cage
     from .kernels.winding import winding_numbers
 
     v = np.array(vertices, dtype=np.float64)
@@ -791,7 +791,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
             polys, cv, sv, sf = _quad_cage(cv, cf, u, frac / 2)
     from .analysis.check import connected_components
     from .cage import signed_volume
-    from .kernels.distance import distance_to_cage
+    from .distance import distance_to_cage
 
     clear, _ = distance_to_cage(u, sv, sf)
     fit = fit_distances(sv, sf, samples, sample_face, u, f)
@@ -819,8 +819,8 @@ def _quad_cage(cv, cf, u, clearance):
     paired, the same is tried on the cage pushed out to :data:`QUAD_MARGIN` times the clearance, and
     the result with fewer faces is kept (the triangle cage if neither settles).
     """
-    from .kernels.distance import distance_to_cage
-    from .kernels.intersect import self_intersecting_faces
+    from .distance import distance_to_cage
+    from .intersect import self_intersecting_faces
     from .polygons import split_cage
 
     best = ([[int(x) for x in t] for t in cf], cv, cv, cf)

@@ -130,7 +130,8 @@ LANES = 16
 INV4PI = 1.0 / (4.0 * math.pi)
 INV2PI = 1.0 / (2.0 * math.pi)
 
-#: Point-face pairs up to which bind and deform compute Green Coordinates with :mod:`gcdeform.plain`
+#: Point-face pairs up to which bind, deform and report compute Green Coordinates (and their gradients)
+#: with :mod:`gcdeform.plain`
 #: (numpy, ~3 M pairs/s here: a third of a second) instead of the compiled kernel, which takes seconds
 #: to compile and, once cached, a few tenths to import and load (see ``bench/``).
 PLAIN_MAX_PAIRS = 10**6
@@ -143,6 +144,10 @@ PLAIN_CHUNK_PAIRS = 65536
 #: the poses, are computed in numpy (:mod:`gcdeform.plain.checksum`, ~50 M words/s here: 20 ms; BLAS)
 #: instead of by kernels, which would take longer to compile (1-4 s) than numpy takes to finish.
 PLAIN_MAX_WORDS = 2**20
+
+#: Jacobians up to which the distortion metrics come from ``np.linalg.svd`` (~0.45 M matrices/s here:
+#: 0.6 s) instead of the SVD kernel (:mod:`gcdeform.kernels.svd3`), whose compile takes seconds.
+PLAIN_MAX_MATRICES = 2**18
 
 #: Faces up to which a cage's self-intersections are found by :mod:`gcdeform.plain.intersect` (every
 #: pair of meeting boxes tested in Python) instead of the BVH kernel, whose compile takes some 10 s.

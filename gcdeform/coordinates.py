@@ -12,7 +12,7 @@ def green_coordinates(points, vertices, faces=None, **options):
 
     3D: ``points`` (N,3), ``vertices`` (V,3), ``faces`` (T,3) counter-clockwise
     seen from outside -> phi (N,V), psi (N,T). See
-    :func:`gcdeform.kernels.green3d.green_coordinates_3d` for the options
+    :func:`gcdeform.green3d.green_coordinates_3d` for the options
     (``dtype``, ``surface_tol``, ``on_cage``, ``outside``, ``progress``).
 
     2D: ``points`` (N,2), ``vertices`` (V,2) one counter-clockwise polygon, or a
@@ -74,7 +74,7 @@ def green_coordinates(points, vertices, faces=None, **options):
 
         return green_coordinates_2d(points, vertices, faces, **options)
     if dim == 3:
-        from .kernels.green3d import green_coordinates_3d
+        from .green3d import green_coordinates_3d
 
         if faces is None:
             raise OptionError("a 3D cage needs faces")
@@ -219,13 +219,13 @@ class Binder:
             self.cells = self.g.edges
         elif self.quads is not None:
             from .kernels.bilinear import QuadGeometry
-            from .kernels.green3d import CageGeometry
+            from .green3d import CageGeometry
 
             self.qg = QuadGeometry(vertices, self.quads)
             self.cells = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
             self.g = CageGeometry(vertices, self.cells, part=True) if len(self.cells) else self.qg
         else:
-            from .kernels.green3d import CageGeometry
+            from .green3d import CageGeometry
 
             self.g = CageGeometry(vertices, faces)
             self.cells = self.g.faces
@@ -299,7 +299,7 @@ class Binder:
 
             limit = surface_limit_2d
         else:
-            from .kernels.green3d import green_coordinates_3d as coordinates
+            from .green3d import green_coordinates_3d as coordinates
 
             limit = surface_limit
         # the kernels work in the cage's unit frame and return psi in the caller's units; the exterior and
@@ -330,7 +330,7 @@ class Binder:
         quads' four each."""
         from .exterior import surface_limit
         from .kernels.bilinear import bilinear_coordinates
-        from .kernels.green3d import green_coordinates_3d
+        from .green3d import green_coordinates_3d
 
         n, nv, nt = len(pts), self.columns[0], len(self.cells)
         phi = np.empty((n, nv), dtype=self.dtype) if out is None else out[0]
@@ -384,12 +384,12 @@ class Binder:
     def raise_outside(self, points, rows):
         """Raise the :class:`PointsOutsideCageError` for ``rows`` of ``points`` (all of them, every chunk's)
         when there are any and no exit faces extend the coordinates there."""
-        from .kernels.distance import outside_points_error
+        from .distance import outside_points_error
 
         if len(rows) and self.exit_faces is None and self.kind == "green":
             g, cells = self.g, self.cells
             if self.quads is not None:  # distances to the quads split around their centres (close to them)
-                from .kernels.green3d import CageGeometry
+                from .green3d import CageGeometry
 
                 s = self.split.centre_split
                 g = CageGeometry(self.vertices if s.centres is None else s.centres.points(self.vertices), s.faces)
@@ -411,10 +411,11 @@ def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float6
 
 
 def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, on_surface=None, progress=None,
-                   split=None):
+                   split=None, plain=None):
     """The Jacobians of the deformation by ``kind`` coordinates (see :func:`bind_kind`); ``split`` of a
     cage with polygons (:mod:`gcdeform.polygons`): split4 gives the rest cage and the poses their centres,
-    bilinear adds the quads' terms."""
+    bilinear adds the quads' terms; ``plain``: Green Coordinates' gradients in numpy
+    (:func:`gcdeform.jacobian.jacobians`)."""
     if split is not None and split.centres is not None:  # the split cage's map; its centres follow their corners
         vertices, deformed = split.centres.points(vertices), split.centres.points(deformed)
         split = None
@@ -428,4 +429,4 @@ def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, o
     from .jacobian import jacobians
 
     return jacobians(points, vertices, faces, deformed, exit_face=exit_face, on_surface=on_surface,
-                     progress=progress, split=split)
+                     progress=progress, split=split, plain=plain)

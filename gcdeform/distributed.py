@@ -34,7 +34,6 @@ A cluster of your own::
 import contextlib
 import functools
 import os
-import secrets
 
 import numpy as np
 
@@ -418,7 +417,7 @@ def positions(client, source, n, rest_vertices, deformed, faces, rows, *, dtype=
         points = source[1]
         task_source = ("mesh", _bind_spec(binder), ship(client, points))
     else:
-        task_source = (*source, secrets.token_hex(8))
+        task_source = (*source, os.urandom(8).hex())
     futures = {client.submit(_positions_task, task_source, s, e, rows, m_f, sh_f, pure=False): e - s
                for s, e in spans(client, n, rows)}
     out = np.empty((n, k * d))

@@ -42,7 +42,7 @@ import numpy as np
 
 from .cage import bounding_diagonal, closest_points_on_triangles
 from .constants import EXIT_TIE_TOL, INV2PI, INV4PI
-from .kernels.distance import distance_to_cage
+from .distance import distance_to_cage
 
 
 def exit_face_affine(points, vertices, faces, face_ids):
@@ -134,7 +134,7 @@ def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face, scal
 def surface_limit(points, geometry, tol, other=None):
     """Interior limits of phi (N,V) and psi (N,T) at points on the cage surface.
 
-    ``geometry`` is a :class:`gcdeform.kernels.green3d.CageGeometry`; ``points``,
+    ``geometry`` is a :class:`gcdeform.green3d.CageGeometry`; ``points``,
     ``tol`` (absolute: faces within it of a point contain it) and the returned
     psi are in its unit frame. Vectorized over faces, a loop over points:
     meant for the few points that lie on the cage. ``other`` (N,): the share of

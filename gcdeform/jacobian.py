@@ -17,8 +17,9 @@ import functools
 import numpy as np
 
 from .cage import as_points
-from .constants import DIRECT_POSES, JACOBIAN_CHUNK, POINT_CHUNK, SURFACE_TOL
+from .constants import DIRECT_POSES, JACOBIAN_CHUNK, PLAIN_MAX_PAIRS, POINT_CHUNK, SURFACE_TOL
 from .deformation import deform_basis
+from .plain import small
 
 
 def _gradient_rows_2d(pts, g):
@@ -30,6 +31,44 @@ def _gradient_rows_2d(pts, g):
                                                           real=False)
     dphi[on], dpsi[on] = 0.0, 0.0  # singular on the cage (as green_coordinates_2d's on_cage="mask" rows)
     return np.concatenate([dphi.transpose(1, 2, 0), dpsi.transpose(1, 2, 0)])
+
+
+def green_gradients_3d(points, vertices, faces, *, cage=None, plain=None):
+    """Analytic gradients of the 3D Green Coordinates.
+
+    points (N,3), cage (V,3)/(T,3) -> (dphi (N,V,3), dpsi (N,T,3)), with
+    ``dphi[n, i] = grad phi_i(points[n])``. Memory is N x (V+T) x 3 doubles:
+    for whole meshes use :func:`jacobians`, which works chunk by chunk.
+    ``plain``: by :mod:`gcdeform.plain.gradients3d` (numpy, nothing compiled);
+    None: for at most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs.
+
+    Example
+    -------
+    >>> import gcdeform
+    >>> v, f = gcdeform.unit_cube()
+    >>> dphi, dpsi = gcdeform.green_gradients_3d([[0.5, 0.5, 0.5]], v, f)
+    >>> bool(abs(dphi.sum(axis=1)).max() < 1e-12)   # grad of sum phi = grad 1 = 0
+    True
+    """
+    from .green3d import CageGeometry
+
+    g = cage if cage is not None else CageGeometry(vertices, faces)
+    pts = g.to_unit(as_points(np.reshape(points, (-1, 3)), 3))
+    if plain or (plain is None and small(len(pts) * len(g.faces), PLAIN_MAX_PAIRS)):
+        from .plain.gradients3d import gradient_rows, rows_per_chunk
+
+        step = rows_per_chunk(len(g.faces))
+        grad = np.concatenate([gradient_rows(pts[s:s + step], g) for s in range(0, len(pts), step)] or
+                              [np.empty((len(g.vertices) + len(g.faces), 3, 0))], axis=2)
+    else:
+        from .kernels.gradients3d import gradient_rows_3d
+
+        grad = gradient_rows_3d(pts, g)
+    nv = len(g.vertices)
+    # grad phi scales as 1 / length, grad psi is dimensionless: one pass each, with the transpose
+    dphi = np.multiply(grad[:nv].transpose(2, 0, 1), 1.0 / g.scale, out=np.empty((len(pts), nv, 3)))
+    return dphi, np.ascontiguousarray(grad[nv:].transpose(2, 0, 1))
+
 
 
 def chunked_jacobians(gradient_rows, basis, n, *, chunk_size=JACOBIAN_CHUNK, progress=None):
@@ -61,7 +100,7 @@ def chunked_jacobians(gradient_rows, basis, n, *, chunk_size=JACOBIAN_CHUNK, pro
 
 
 def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None, on_surface=None,
-              chunk_size=None, progress=None, split=None):
+              chunk_size=None, progress=None, split=None, plain=None):
     """Jacobians DF of the deformation at ``points`` for one or several deformed cages.
 
     3D: points (N,3), rest cage (V,3), faces (T,3), deformed (V,3) or (K,V,3);
@@ -77,6 +116,11 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     rows where ``on_surface`` is set are NaN (the Jacobian is singular on the
     cage's edges; there is no one-sided value to report).
 
+    ``plain``: a 3D triangle cage's gradients by :mod:`gcdeform.plain.gradients3d`
+    (numpy, nothing compiled); None: for at most
+    :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs (a caller that
+    goes chunk by chunk passes the whole job's choice).
+
     Example
     -------
     >>> import numpy as np, gcdeform
@@ -85,8 +129,7 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     >>> bool(np.allclose(J, 2.0 * np.eye(3)))
     True
     """
-    from .kernels.gradients3d import GradientWorkspace, direct_jacobians, gradient_rows_3d
-    from .kernels.green3d import CageGeometry
+    from .green3d import CageGeometry
 
     if split is not None and split.quads is not None and len(split.quads):
         return _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, exit_face, on_surface,
@@ -99,7 +142,7 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
         cells, rows_of = g.edges, _gradient_rows_2d
     else:
         g = CageGeometry(rest_vertices, faces)
-        cells, rows_of = g.faces, gradient_rows_3d
+        cells = g.faces
     nv = len(g.vertices)
     new = np.asarray(deformed_vertices, dtype=np.float64)
     single = new.ndim == 2
@@ -109,13 +152,23 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     # same, so DF = sum_i (v'_i / scale) grad phi_i^T + sum_j s_j n'_j grad psi_j^T with unit-frame gradients.
     basis = deform_basis(g.vertices, stack, cells)  # (K, V+T, d)
     basis[:, :nv] /= g.scale
-    if d == 3 and len(stack) <= DIRECT_POSES:
+    if d == 3 and plain is None:
+        plain = small(len(pts) * len(cells), PLAIN_MAX_PAIRS)
+    if d == 3 and plain:
+        from .plain.gradients3d import gradient_rows, rows_per_chunk
+
+        rows_of, chunk_size = gradient_rows, min(chunk_size or JACOBIAN_CHUNK, rows_per_chunk(len(cells)))
+    elif d == 3:
+        from .kernels.gradients3d import GradientWorkspace, direct_jacobians, gradient_rows_3d
+
+        rows_of = gradient_rows_3d
+    if d == 3 and not plain and len(stack) <= DIRECT_POSES:
         # nothing per point but the Jacobians: chunks as large as the bind's (fewer fork/joins)
         out = direct_jacobians(pts, g, basis, GradientWorkspace(g, len(stack)), chunk_size or POINT_CHUNK,
                                progress)
     else:
         chunk_size = chunk_size or JACOBIAN_CHUNK
-        if d == 3:  # a workspace and an output buffer reused by every chunk
+        if d == 3 and not plain:  # a workspace and an output buffer reused by every chunk
             work, buf = GradientWorkspace(g), np.empty(basis.shape[1] * min(chunk_size, len(pts)) * d)
             rows_of = functools.partial(gradient_rows_3d, out=buf, work=work)
         out = chunked_jacobians(lambda s, e: rows_of(pts[s:e], g), basis, len(pts),
@@ -155,9 +208,9 @@ def _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, 
     and the triangles' from the closed form (:func:`gcdeform.kernels.gradients3d.gradient_rows_3d`,
     unit frame: its phi rows divided by the scale, its psi rows as they are).
     """
+    from .green3d import CageGeometry
     from .kernels.bilinear import QuadGeometry, bilinear_gradients
     from .kernels.gradients3d import GradientWorkspace, gradient_rows_3d
-    from .kernels.green3d import CageGeometry
 
     rest = np.asarray(rest_vertices, dtype=np.float64)
     tri = np.asarray(faces, dtype=np.int64).reshape(-1, 3)

@@ -77,21 +77,30 @@ class _Run:
                 self.events.warning(m)
 
     def kernels(self, *modules, scheduler=None):
-        """Say where the kernel cache is when unusual; and, for a job on a cluster (``scheduler``), that
-        kernels compile when one of ``modules`` (what its workers run) has no cached version yet. Compiles
-        in this process say so themselves as they start (armed in ``__init__``)."""
+        """For a job on a cluster (``scheduler``): say that kernels compile when one of ``modules`` (what its
+        workers run) has no cached version yet. Compiles in this process say so themselves as they start
+        (armed in ``__init__``), so a job that compiles nothing (:mod:`gcdeform.plain`) imports no numba."""
         from .distributed import scheduler_address
-        from .kernels.jit import cache_note, is_cold
+
+        if scheduler_address(scheduler) is None:
+            return
+        from .kernels.jit import is_cold
+
+        self._cache_note()
+        if not self._told_compiling and is_cold(*modules):
+            self._compiling()
+
+    def _cache_note(self):
+        from .kernels.jit import cache_note
 
         note = cache_note()  # an unusual cache place (a read-only install), said once per process
         if note:
             self.events.notice(note)
-        if not self._told_compiling and scheduler_address(scheduler) is not None and is_cold(*modules):
-            self._compiling()
 
     def _compiling(self):
         from .kernels.jit import CACHING
 
+        self._cache_note()
         if not self._told_compiling:
             self._told_compiling = True
             if CACHING:  # else the note said that they compile on every run
@@ -1084,13 +1093,13 @@ def _positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder
     if source[0] == "bind":
         from .constants import APPLY_SPAN_BYTES, ROT64_MIN_ROW_BYTES
         from .deformation import ROW_KERNEL_COLUMNS
-        from .kernels.jit import worker_count
+        from .plain import thread_count
 
         b, span = source[1], source[1].span_rows
         if span:  # whole checksummed chunks, about APPLY_SPAN_BYTES of them
             span *= max(1, APPLY_SPAN_BYTES // (span * (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize))
         # every thread's span within what the budget gives one chunk, and few columns (the row kernel)
-        if span and span * worker_count() <= rows and len(stack) * stack.shape[2] <= ROW_KERNEL_COLUMNS:
+        if span and span * thread_count() <= rows and len(stack) * stack.shape[2] <= ROW_KERNEL_COLUMNS:
             # checksummed chunks, each read, checked and multiplied by one thread while in cache; with
             # ROT64s and rows wide enough, checked by the product's own pass (the CRC-32C pass costs ~25%)
             rot = b.rot64_checked and (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize >= ROT64_MIN_ROW_BYTES

@@ -143,7 +143,7 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
     checksummed chunks (:data:`gcdeform.constants.APPLY_SPAN_BYTES`): read,
     checked and multiplied by the thread that holds it. With ``verify``, the
     rows are read unchecked and the kernel adds their row checksums
-    (:mod:`gcdeform.kernels.checksum`) to their chunks' (of ``chunk_rows``,
+    (:mod:`gcdeform.checksum`) to their chunks' (of ``chunk_rows``,
     which spans are made of) in the product's pass: ``verify(sums, start,
     stop)`` (sums (2, K) uint64, of phi and psi) compares the chunks of rows
     start..stop with the file's, once for all rows when the threads are done,
@@ -157,14 +157,14 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
     from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
     from .deformation import pose_matrix, row_applier
-    from .kernels.jit import worker_count
+    from .plain import thread_count
 
     stack = np.asarray(deformed, dtype=np.float64)
     k, _, d = stack.shape
     apply = row_applier(*pose_matrix(rest_vertices, stack, faces, dtype=dtype, split=split), plain=plain)
     out = np.empty((n, k * d))
     spans = list(ranges(n, span))
-    threads = max(1, min(threads or worker_count(), len(spans)))
+    threads = max(1, min(threads or thread_count(), len(spans)))
     stop = threading.Event()
     sums = None if verify is None else np.zeros((2, -(-n // chunk_rows)), np.uint64)
 
@@ -232,17 +232,22 @@ def distortion_chunks(kind, points, rest_vertices, faces, deformed, rows, *, exi
     and, with ``keep_jacobians``, ``jacobian`` (K, n, d, d). The Jacobians of
     a chunk are dropped once its metrics are taken.
     """
+    from .constants import PLAIN_MAX_MATRICES, PLAIN_MAX_PAIRS
     from .coordinates import jacobians_kind
     from .metrics import distortion
+    from .plain import small
 
     stack = np.asarray(deformed, dtype=np.float64)
     n, k, d = len(points), len(stack), stack.shape[2]
+    # the whole job's choice of paths, not each chunk's (gcdeform.plain)
+    plain = small(n * len(faces), PLAIN_MAX_PAIRS), small(n * k, PLAIN_MAX_MATRICES)
     out = None
     for s, e in ranges(n, rows):
         jac = jacobians_kind(kind, points[s:e], rest_vertices, faces, stack,
                              exit_face=None if exit_face is None else exit_face[s:e],
-                             on_surface=None if on_surface is None else on_surface[s:e], split=split)
-        m = distortion(jac)
+                             on_surface=None if on_surface is None else on_surface[s:e], split=split,
+                             plain=plain[0])
+        m = distortion(jac, plain=plain[1])
         if keep_jacobians:
             m["jacobian"] = jac
         if out is None:
@@ -252,7 +257,7 @@ def distortion_chunks(kind, points, rest_vertices, faces, deformed, rows, *, exi
         if progress is not None:
             progress(e)
     if out is None:  # no points: the same keys and trailing shapes, with no rows
-        m = distortion(np.zeros((k, 1, d, d)))
+        m = distortion(np.zeros((k, 1, d, d)), plain=True)
         if keep_jacobians:
             m["jacobian"] = np.zeros((k, 1, d, d))
         out = {key: np.empty((k, 0) + v.shape[2:], dtype=v.dtype) for key, v in m.items()}

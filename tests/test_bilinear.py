@@ -14,7 +14,7 @@ from gcdeform.kernels.bilinear import (
     folded_quads,
     stretch_factors,
 )
-from gcdeform.kernels.green3d import green_coordinates_3d
+from gcdeform.green3d import green_coordinates_3d
 
 from cages import (
     central_difference,

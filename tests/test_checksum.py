@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 import gcdeform
+from gcdeform.checksum import chunk_rot64, chunk_sums, row_checksums
 from gcdeform.deformation import pose_matrix, row_applier
 from gcdeform.io import atomic_write
 from gcdeform.io.npzstream import NpzStreamWriter, open_npz
-from gcdeform.kernels.checksum import chunk_rot64, chunk_sums, row_checksums
 
 from bounds import product_bound, unit_roundoff
 

@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from gcdeform.cage import closest_points_on_segments, closest_points_on_triangles
-from gcdeform.kernels.distance import distance_to_cage
+from gcdeform.distance import distance_to_cage
 
 
 @pytest.mark.parametrize("plain", [False, True])

@@ -5,7 +5,7 @@ import pytest
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal, face_normals
-from gcdeform.kernels.green3d import PointsOnCageError
+from gcdeform.errors import PointsOnCageError
 
 from cages import inside_ball_points, random_rotation, star_cage, torus_cage, two_boxes
 from quadrature import green_coordinates_quadrature

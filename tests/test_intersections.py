@@ -14,7 +14,8 @@ import pytest
 
 import gcdeform
 from gcdeform.analysis.check import check_cage, count_self_intersections
-from gcdeform.kernels.intersect import orient2d, orient3d, self_intersecting_faces
+from gcdeform.intersect import self_intersecting_faces
+from gcdeform.kernels.intersect import orient2d, orient3d
 
 from cages import star_cage
 
@@ -24,7 +25,7 @@ def path(request, monkeypatch):
     """Every test on both paths: the compiled BVH kernel, and gcdeform.plain.intersect (the same exact
     tests in Python, which a cage of up to PLAIN_MAX_FACES faces takes), by moving the threshold (to
     5,000 faces for plain: its T x T boxes; the 40,000-face fanned cylinder stays the kernel's)."""
-    from gcdeform.kernels import intersect
+    from gcdeform import intersect
 
     monkeypatch.setattr(intersect, "PLAIN_MAX_FACES", 5000 if request.param == "plain" else -1)
     return request.param

@@ -10,6 +10,19 @@ from gcdeform.metrics import distortion, signed_singular_values
 from cages import central_difference, inside_ball_points, random_rotation, star_cage
 
 
+@pytest.fixture(autouse=True, params=["plain", "compiled"])
+def path(request):
+    """Every test on both paths: gcdeform.plain (the numpy gradients and np.linalg.svd, which problems this
+    small take) and the compiled kernels (gcdeform.plain.compiled_only, as a big job)."""
+    from gcdeform.plain import compiled_only
+
+    if request.param == "plain":
+        yield request.param
+    else:
+        with compiled_only():
+            yield request.param
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_gradients_match_finite_differences(seed):
     rng = np.random.default_rng(seed)

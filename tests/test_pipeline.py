@@ -229,10 +229,13 @@ def test_a_cold_jit_cache_is_announced_once(tmp_path):
         first = subprocess.run(cmd + job, capture_output=True, text=True, env=env, timeout=600)
         assert first.returncode == 0 and "compiling" not in first.stderr, first.stderr
     assert not list((tmp_path / "cache").rglob("*.nbi"))
-    # the report compiles its kernels (gradients, singular values): said once, then never
-    report = ["report", str(tmp_path / "a.npz"), str(ARM_CAGE)]
-    first = subprocess.run(cmd + report, capture_output=True, text=True, env=env, timeout=600)
-    second = subprocess.run(cmd + report, capture_output=True, text=True, env=env, timeout=600)
+    # a 2D bind compiles its kernel (2D cages have no plain path): said once, then never
+    square, pts = tmp_path / "square.txt", tmp_path / "p2.npy"
+    square.write_text("0 0\n1 0\n1 1\n0 1\n")
+    np.save(pts, [[0.3, 0.4], [0.5, 0.5]])
+    job = ["bind", str(pts), str(square), "-o", str(tmp_path / "b2.npz")]
+    first = subprocess.run(cmd + job, capture_output=True, text=True, env=env, timeout=600)
+    second = subprocess.run(cmd + job, capture_output=True, text=True, env=env, timeout=600)
     assert first.returncode == 0 and second.returncode == 0
     assert first.stderr.count("compiling kernels") == 1 and "compiling" not in second.stderr
 

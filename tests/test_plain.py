@@ -6,7 +6,7 @@ import pytest
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal, face_normals
-from gcdeform.kernels.green3d import green_coordinates_3d
+from gcdeform.green3d import green_coordinates_3d
 
 from bounds import unit_roundoff
 from cages import inside_ball_points, star_cage, torus_cage, two_boxes
@@ -80,3 +80,56 @@ def test_plain_points_on_and_outside_the_cage_are_refused_as_by_the_kernel():
         green_coordinates_3d([[0.5, 0.5, 0.5], [1.0, 0.5, 0.5]], v, f, plain=True)
     with pytest.raises(gcdeform.errors.PointsOutsideCageError):
         green_coordinates_3d([[0.5, 0.5, 0.5], [2.0, 0.5, 0.5]], v, f, plain=True)
+
+
+@pytest.mark.parametrize("name", ["star 3", "star 8", "torus", "two boxes"])
+def test_plain_gradients_equal_the_kernels(name):
+    """The gradient rows (V+T, 3, n) of gcdeform.plain.gradients3d against the kernel's, off the cage: within
+    256 u of the size of the terms (S, each point's sum of |gradient| over every row, plus the unit frame's
+    1), by the reasoning of the coordinates' test above (each term a few dozen roundings, free of
+    cancellation, a gradient a sum over faces), for the other algebraic form of the same derivatives."""
+    from gcdeform.green3d import CageGeometry
+    from gcdeform.kernels.gradients3d import gradient_rows_3d
+    from gcdeform.plain.gradients3d import gradient_rows
+
+    v, f = cage(name)
+    x = points(np.random.default_rng(len(f)), v, f)
+    on = green_coordinates_3d(x, v, f, on_cage="mask", outside="allow")[2]
+    g = CageGeometry(v, f)
+    pts = g.to_unit(x[~on])
+    got, ref = gradient_rows(pts, g), gradient_rows_3d(pts, g)
+    size = np.abs(ref).sum(axis=(0, 1)) + 1.0
+    assert np.all(np.abs(got - ref) <= 256 * U * size)
+
+
+def test_plain_gradients_match_finite_differences_of_the_plain_coordinates():
+    """Central differences of gcdeform.plain's coordinates with step h (unit frame): the error is at most
+    h^2/6 |f'''| + u |f| / h. At 0.05 of the diagonal or more from the cage |f'''| <= ~10^3 here (third
+    derivatives of 1/r-type integrals over faces, at distance 0.05), |f| <= 1 + |psi| < 2: with h = 1e-4,
+    2e-6 + 4e-12; 1e-5 of the gradients' size bounds it with room."""
+    from gcdeform.plain.gradients3d import gradient_rows
+    from gcdeform.plain.green3d import green_rows
+
+    from cages import central_difference
+
+    v, f = star_cage(4, subdivisions=1)
+    rng = np.random.default_rng(4)
+    x = inside_ball_points(rng, 40, 0.4)
+    g = gcdeform.CageGeometry(v, f)
+    pts = g.to_unit(x)
+    rows = gradient_rows(pts, g)  # (V+T, 3, n)
+
+    def coords(y):  # phi and psi in the unit frame (psi_scale 1), as the rows
+        n = len(y)
+        phi, psi, on, w = np.empty((n, len(v))), np.empty((n, len(f))), np.zeros(n, bool), np.empty(n)
+        green_rows(y, g, 0.0, 1.0, phi, psi, on, w)
+        return np.hstack([phi, psi])
+
+    fd = central_difference(coords, pts, 1e-4)  # (n, V+T, 3)
+    assert np.abs(fd - rows.transpose(2, 0, 1)).max() <= 1e-5 * np.abs(rows).max()
+    # grad of sum phi = 0 and grad of the reproduction = identity (unit frame: the rows' own units)
+    size = np.abs(rows).sum(axis=0).max()
+    assert np.abs(rows[:len(v)].sum(axis=0)).max() <= 64 * U * size
+    rep = np.einsum("vcp,vr->prc", rows[:len(v)], g.unit_vertices) + np.einsum("tcp,tr->prc", rows[len(v):],
+                                                                              g.normals)
+    assert np.abs(rep - np.eye(3)).max() <= 256 * U * size

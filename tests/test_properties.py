@@ -26,7 +26,7 @@ from gcdeform.deformation import deform
 from gcdeform.io import read_mesh, write_mesh
 from gcdeform.kernels.bilinear import folded_quads
 from gcdeform.kernels.green2d import green_coordinates_2d, jacobian_2d, polygon_edges
-from gcdeform.kernels.green3d import green_coordinates_3d
+from gcdeform.green3d import green_coordinates_3d
 from gcdeform.kernels.mvc import mean_value_coordinates
 from gcdeform.polygons import split_cage
 

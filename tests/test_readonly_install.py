@@ -93,9 +93,9 @@ def _seed_cache(cache_dir, copy):
     """Copy this session's compiled kernels (those there are) into the cache ``nobody`` will use.
 
     Compiling them all takes ~25 s on a loaded CI core; cached code is keyed by
-    the source's content hash, the same for the copy. ``svd3`` is left out:
-    report compiles it, and nobody writes it to the private cache (bind and
-    check of a small cage compile nothing: gcdeform.plain).
+    the source's content hash, the same for the copy. ``green2d`` is left out:
+    a 2D bind compiles it, and nobody writes it to the private cache (bind,
+    check and report of a small 3D cage compile nothing: gcdeform.plain).
     """
     from gcdeform.kernels import green3d
 
@@ -107,7 +107,7 @@ def _seed_cache(cache_dir, copy):
     sub = cache_dir / f"kernels_{hashlib.sha1(kernels.encode()).hexdigest()}"  # numba's cache subpath
     sub.mkdir(parents=True)
     for f in list(session.glob("*.nbi")) + list(session.glob("*.nbc")):
-        if not f.name.startswith("svd3."):
+        if not f.name.startswith("green2d."):
             shutil.copy(f, sub / f.name)
     uid, gid = _uid_gid()
     for root, dirs, files in os.walk(cache_dir):
@@ -135,21 +135,24 @@ def test_bind_and_check_from_a_read_only_install_with_no_home(world):
     inputs.mkdir()
     write_mesh(inputs / "cage.obj", v, f)
     write_mesh(inputs / "points.ply", x, np.zeros((0, 3), np.int64))
+    (inputs / "square.txt").write_text("0 0\n1 0\n1 1\n0 1\n")
+    np.save(inputs / "points2d.npy", x[:, :2] * 0.5 + 0.5)  # inside the unit square
     inputs.chmod(0o555)
 
     env = dict(PATH="/usr/bin:/bin", HOME="/nonexistent", TMPDIR=str(tmp), LANG="C.UTF-8",
                PYTHONPATH=os.pathsep.join([str(copy)] + _site_dirs()))
 
-    def gcdeform_as_nobody(*args):
+    def gcdeform_as_nobody(*args, compiles=False):
         r = subprocess.run(NOBODY + [python, "-m", "gcdeform", *map(str, args)], env=env, cwd="/",
                            capture_output=True, text=True, timeout=300)
         lines = r.stderr.splitlines()
         assert r.returncode == 0, r.stderr
         # gcdeform's own lines only (the summary of bind included): no numba noise, no traceback
-        assert lines and all(ln.startswith(("gcdeform: ", "bound ")) for ln in lines), r.stderr
+        assert all(ln.startswith(("gcdeform: ", "bound ")) for ln in lines), r.stderr
+        # where the kernels went, once, as a note (not an error), by a command that compiles one only
         notes = [ln for ln in lines if "compiled kernels are cached in" in ln]
         assert notes == [f"gcdeform: the install and HOME are read-only: compiled kernels are cached in {cache} "
-                         "(set NUMBA_CACHE_DIR to keep them elsewhere)"], r.stderr  # once, not an error
+                         "(set NUMBA_CACHE_DIR to keep them elsewhere)"] * compiles, r.stderr
         return r
 
     gcdeform_as_nobody("bind", inputs / "points.ply", inputs / "cage.obj", "-o", out / "b.npz")
@@ -157,10 +160,11 @@ def test_bind_and_check_from_a_read_only_install_with_no_home(world):
     assert "ok" in r.stdout and "closed" in r.stdout
     r = gcdeform_as_nobody("report", out / "b.npz", inputs / "cage.obj")
     assert "conformal" in r.stdout
+    gcdeform_as_nobody("bind", inputs / "points2d.npy", inputs / "square.txt", "-o", out / "b2.npz", compiles=True)
     # nothing written into the install; the kernels cached by nobody, in the private folder only
     assert not list(copy.rglob("__pycache__"))
     assert all(p.stat().st_uid == _uid_gid()[0] for p in cache.rglob("*"))
-    assert list(cache.rglob("svd3.*.nbi"))
+    assert list(cache.rglob("green2d.*.nbi"))
 
     b = schema.load(out / "b.npz")
     phi, psi = gcdeform.green_coordinates(x, v, f)
@@ -219,6 +223,8 @@ def test_an_unwritable_output_folder_is_refused_before_any_work(world, tmp_path)
     inputs.mkdir()
     write_mesh(inputs / "cage.obj", v, f)
     write_mesh(inputs / "points.ply", x, np.zeros((0, 3), np.int64))
+    (inputs / "square.txt").write_text("0 0\n1 0\n1 1\n0 1\n")
+    np.save(inputs / "points2d.npy", x[:, :2] * 0.5 + 0.5)  # inside the unit square
     gcdeform.bind_file(inputs / "points.ply", inputs / "cage.obj", inputs / "b.npz")
     for p in inputs.iterdir():
         p.chmod(0o444)

@@ -556,8 +556,8 @@ def test_threads_over_checksummed_chunks_give_the_whole_product(scene, tmp_path,
 def _rewrite(path, to, **change):
     """The bind file at ``path`` with members changed and its chunk checksums recomputed (a file as a bind
     would write it, if its coordinates were those)."""
+    from gcdeform.checksum import chunk_rot64
     from gcdeform.io.npzstream import chunk_crc32c
-    from gcdeform.kernels.checksum import chunk_rot64
 
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}

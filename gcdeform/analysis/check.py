@@ -213,14 +213,14 @@ def count_self_intersections(vertices, faces, *, progress=None):
     Exact orientation predicates on the vertices decide (no tolerance, the
     same answer at any scale or position); a BVH finds the candidate pairs, so
     the cost stays near T log T even for caps fanned into long slivers
-    (:mod:`gcdeform.kernels.intersect`). MeshLab, deciding with an epsilon,
+    (:mod:`gcdeform.intersect`). MeshLab, deciding with an epsilon,
     answers the same on generic cages but missed contacts (a vertex on a face),
     coplanar overlaps and folds.
 
     ``progress(done, total)``, if given, is called after each chunk of work
     (``total`` = vertices + faces).
     """
-    from ..kernels.intersect import self_intersecting_faces
+    from ..intersect import self_intersecting_faces
 
     return int(self_intersecting_faces(vertices, faces, progress=progress).sum())
 
@@ -294,7 +294,7 @@ def check_enclosure(vertices, cells, points):
     """
     from ..constants import PLAIN_MAX_PAIRS
     from ..coordinates import green_coordinates
-    from ..kernels.distance import distance_to_cage
+    from ..distance import distance_to_cage
     from ..plain import small
 
     pts = np.ascontiguousarray(points, dtype=np.float64)

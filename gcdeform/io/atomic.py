@@ -40,7 +40,6 @@ import errno
 import functools
 import os
 import re
-import secrets
 import shutil
 import signal
 import stat
@@ -248,7 +247,7 @@ class Temp:
         self.final = os.fspath(final)
         head, name = os.path.split(os.path.abspath(self.final))
         self.folder, self.is_dir = head, folder
-        self.path = os.path.join(head, f".{name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
+        self.path = os.path.join(head, f".{name}.tmp-{os.getpid()}-{os.urandom(4).hex()}")
         self._lock = None
 
     def create(self):
@@ -355,7 +354,7 @@ class _Staged:
         elif t.is_dir:
             # A folder is not renamed over a folder: the old one aside first, under a name that no clean-up
             # removes (a kill between the two renames must not lose it).
-            old = os.path.join(t.folder, f".{os.path.basename(t.final)}.old-{os.getpid()}-{secrets.token_hex(4)}")
+            old = os.path.join(t.folder, f".{os.path.basename(t.final)}.old-{os.getpid()}-{os.urandom(4).hex()}")
             os.rename(t.final, old)
             try:
                 os.rename(t.path, t.final)

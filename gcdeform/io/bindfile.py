@@ -104,7 +104,7 @@ members read whole carry the zip's CRC-32 (``zipfile`` compares it); ``phi``
 and ``psi``, read by rows, carry a CRC-32C per chunk of ``crc32c_rows`` rows
 (``phi_crc32c``, ``psi_crc32c``, :mod:`gcdeform.io.npzstream`), each checked
 before a row of it is used. ``phi_rot64`` and ``psi_rot64`` hold each chunk's
-ROT64 (:mod:`gcdeform.kernels.checksum`), which ``apply`` computes in the
+ROT64 (:mod:`gcdeform.checksum`), which ``apply`` computes in the
 product's own pass and compares instead (:meth:`Bind.rows` with
 ``verify=False``, :meth:`Bind.check_rot64`): a second check of the same
 chunks, at ~3% of an apply's time where the CRC-32C pass costs ~25%. They are
@@ -470,7 +470,7 @@ def _checksum_rows(columns, dtype):
 def save(path_or_file, bind):
     """Write ``bind`` (uncompressed .npz), all in memory, to a path or an open binary file,
     with the chunk checksums of phi and psi (as :class:`BindWriter` writes them)."""
-    from ..kernels.checksum import chunk_rot64
+    from ..checksum import chunk_rot64
     from .npzstream import chunk_crc32c
 
     arrays = bind.arrays()
@@ -636,7 +636,7 @@ def load(path, *, lazy=False):
 def _check_loaded_chunks(path, data):
     """phi/psi loaded whole (not lazily): compare their chunk checksums too (CRC-32Cs, and ROT64s), when
     the file has them."""
-    from ..kernels.checksum import chunk_rot64
+    from ..checksum import chunk_rot64
     from .npzstream import chunk_crc32c
 
     if "crc32c_rows" not in data:

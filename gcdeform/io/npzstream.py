@@ -42,7 +42,7 @@ The zip's own CRC-32 is zlib-ng's (``zlib_ng``, ~9 GB/s from memory against
 zlib's ~1.2), so that it costs a big bind little.
 
 A float member (rows of float64 or float32) also gets ``{name}_rot64``,
-(ceil(rows/R),) uint64, each chunk's ROT64 (:mod:`gcdeform.kernels.checksum`):
+(ceil(rows/R),) uint64, each chunk's ROT64 (:mod:`gcdeform.checksum`):
 the checksum that the apply kernel computes in its own pass over the rows, so
 that an apply (:func:`gcdeform.streaming.positions_read`) reads whole chunks
 unchecked (:meth:`NpzRows.read` with ``verify=False``) and compares their
@@ -371,7 +371,7 @@ def _chunk_checksums(m, start, block, raw):
     ``raw`` their bytes."""
     rows, row_bytes, r, count = m.chunk_rows, m.row_bytes, 0, len(block)
     if m.rot64:
-        from ..kernels.checksum import chunk_sums, row_checksums
+        from ..checksum import chunk_sums, row_checksums
 
         # one core: a bind's write-behind thread runs this beside a parallel kernel
         sums = chunk_sums(row_checksums(block, start, parallel=False, whole=int(np.prod(m.shape))), start, rows)
@@ -602,7 +602,7 @@ class NpzRows:
 
     def check_rot64(self, sums, start, stop):
         """Compare the ROT64s of the whole chunks of rows ``start..stop`` with the file's: ``sums`` (K,)
-        uint64 holds each chunk's sum of row checksums (:func:`gcdeform.kernels.checksum.row_checksums`)
+        uint64 holds each chunk's sum of row checksums (:func:`gcdeform.checksum.row_checksums`)
         of rows read with ``verify=False``. A mismatch raises :class:`BindFileError` naming the chunk's rows."""
         self._whole_chunks(start, stop)
         rows = self._chunks[0]
@@ -619,7 +619,7 @@ class NpzRows:
         ok = crc32c.crc32c(data) == self._chunks[1][c]
         rows = self._chunks[0]
         if ok and self._rot64 is not None:
-            from ..kernels.checksum import row_checksums
+            from ..checksum import row_checksums
 
             count = min(rows, self.shape[0] - c * rows)  # not from the bytes: a row may have no columns
             block = np.frombuffer(data, self.dtype).reshape(count, self.shape[1])

@@ -820,7 +820,7 @@ def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, ge
     A closed all-quad cage reproduces ``eta = phi @ vertices + psi @ N`` with
     ``N = corner_normals(vertices, quads).reshape(-1, 3)``, and ``phi.sum(1) == 1``,
     inside and in the ``on`` rows. A mixed cage adds the triangles' part
-    (:func:`gcdeform.kernels.green3d.green_coordinates_3d`): nothing here assumes the
+    (:func:`gcdeform.green3d.green_coordinates_3d`): nothing here assumes the
     quads are closed.
 
     ``nodes=True`` returns a fourth array, (N,) float64: the quadrature nodes (the

@@ -31,9 +31,9 @@ are neither computed one by one nor written and read back.
 import numpy as np
 from numba import njit, prange
 
-from ..cage import as_points, in_chunks
+from ..cage import in_chunks
 from ..constants import INV2PI, INV4PI, LANES
-from .green3d import CageGeometry, edge_terms, load_block, vertex_stage
+from .green3d import edge_terms, load_block, vertex_stage
 from .jit import KERNEL_FMA, worker_count
 from .simdmath import atan2, log_ratio, prefer_512bit_vectors
 
@@ -377,30 +377,6 @@ class GradientWorkspace:
         order = np.argsort(g.faces.ravel(), kind="stable")
         self.slots = (_FACE_SLOTS * (order // 3) + 3 * (order % 3)) * _S
         self.ptr = np.searchsorted(g.faces.ravel()[order], np.arange(nv + 1))
-
-
-def green_gradients_3d(points, vertices, faces, *, cage=None):
-    """Analytic gradients of the 3D Green Coordinates.
-
-    points (N,3), cage (V,3)/(T,3) -> (dphi (N,V,3), dpsi (N,T,3)), with
-    ``dphi[n, i] = grad phi_i(points[n])``. Memory is N x (V+T) x 3 doubles:
-    for whole meshes use :func:`jacobians`, which works chunk by chunk.
-
-    Example
-    -------
-    >>> import gcdeform
-    >>> v, f = gcdeform.unit_cube()
-    >>> dphi, dpsi = gcdeform.green_gradients_3d([[0.5, 0.5, 0.5]], v, f)
-    >>> bool(abs(dphi.sum(axis=1)).max() < 1e-12)   # grad of sum phi = grad 1 = 0
-    True
-    """
-    g = cage if cage is not None else CageGeometry(vertices, faces)
-    pts = g.to_unit(as_points(np.reshape(points, (-1, 3)), 3))
-    grad = gradient_rows_3d(pts, g)
-    nv = len(g.vertices)
-    # grad phi scales as 1 / length, grad psi is dimensionless: one pass each, with the transpose
-    dphi = np.multiply(grad[:nv].transpose(2, 0, 1), 1.0 / g.scale, out=np.empty((len(pts), nv, 3)))
-    return dphi, np.ascontiguousarray(grad[nv:].transpose(2, 0, 1))
 
 
 def gradient_rows_3d(pts, g, out=None, work=None):

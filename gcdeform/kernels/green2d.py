@@ -79,7 +79,7 @@ from ..cage import (
 )
 from ..constants import DEGENERATE_TOL, INV2PI, INV4PI, LANES, POINT_CHUNK, SURFACE_TOL
 from ..deformation import deform_basis
-from .distance import outside_points_error
+from ..distance import outside_points_error
 from .jit import KERNEL, worker_count
 from .simdmath import atan2, log_inplace
 

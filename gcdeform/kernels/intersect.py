@@ -1,62 +1,5 @@
-r"""Self-intersections of a triangle cage: exact tests behind a BVH broad phase.
-
-What is counted (MeshLab's per-face test, ``compute_selection_by_self_intersections_per_face``,
-made exact). Two faces *clash* when they meet in more than what they share:
-
-- no shared vertex: the closed triangles meet at all (touching counts);
-- one shared vertex P: they meet in a point other than P;
-- a shared edge: they meet outside it, which happens only when they are
-  coplanar and folded onto each other (the third corners on the same side);
-- three shared vertices: a duplicate face, always.
-
-The result is the set of faces that clash with at least one other face (so a
-pair counts two faces). Sharing means sharing a vertex *index*: two faces that
-touch at coincident but distinct vertices clash. MeshLab answers the same on
-generic cages; it decides with an epsilon, tests shared-vertex pairs only for a
-transversal crossing (it misses coplanar overlaps and boundary contact) and
-never tests edge-sharing pairs. Faces of zero area get unspecified (but finite
-and quick) answers: :func:`gcdeform.analysis.check.check_cage` reports them as
-errors and skips this test.
-
-Exactness. Every decision is the sign of an orientation predicate of cage
-vertices -- no intersection point is ever constructed --
-
-.. math::
-
-    o(a, b, c, d) = \det[b - a, c - a, d - a], \qquad
-    o_k(a, b, c) = \det[b - a, c - a] \text{ in the coordinate plane normal to axis } k,
-
-evaluated in floating point with Shewchuk's a-priori error bound and, when the
-bound does not settle it, exactly: as the 4x4 determinant with a column of ones,
-a signed sum of 24 products of three coordinates, each an exact sum of four
-doubles (Dekker's two-product), whose sign is that of the largest component of
-their nonoverlapping expansion (Shewchuk's Grow-Expansion). The vertices are
-first scaled by a power of two (exact) so that the largest coordinate is in
-[0.5, 1): the answer depends on neither units nor position, and products stay
-far from overflow. Exact down to features of about 1e-90 of the cage size
-(below that, products of three coordinate differences would underflow).
-
-The tests, for faces f and g:
-
-- No shared vertex. If all corners of one lie strictly on one side of the
-  other's plane, they are apart. If they are coplanar, the 2D test in the
-  coordinate plane the face is least foreshortened in: an edge of one meets an
-  edge of the other, or a corner of one is in the other. Otherwise they meet
-  iff an edge of one meets the other (the intersection is a segment of the
-  planes' common line, whose ends lie on edges). A segment uw that meets the
-  plane of the triangle abc (o(a,b,c,.) of opposite signs or one zero) meets
-  the closed triangle iff o(u,w,a,b), o(u,w,b,c), o(u,w,c,a) all have the sign
-  of o(a,b,c,w) - o(a,b,c,u) or are zero, because
-  o(u,w,a,b) = (w - u).n o_n(a, b, x) with x the crossing point.
-- One shared vertex P, f = (P, A, B), g = (P, C, D). Their intersection is
-  convex and contains P, so it reaches beyond P iff the wedges (infinite
-  cones) at P do. Non-coplanar: the wedge of g meets the plane of f in one ray
-  (through the point x where CD crosses that plane), and the faces clash iff
-  that ray is in the wedge of f: o(C,D,P,A) and o(C,D,B,P) have the sign of
-  o(P,A,B,D) - o(P,A,B,C) or are zero. Coplanar: two angular sectors narrower
-  than pi meet beyond their apex iff one holds a boundary ray of the other.
-- A shared edge PQ, third corners R and S: o(P,Q,R,S) = 0 and R, S strictly on
-  the same side of PQ.
+r"""Self-intersections of a triangle cage, compiled: the exact tests of :mod:`gcdeform.intersect` (which
+defines a clash and its predicates) behind a BVH broad phase.
 
 Broad phase: bounding-volume hierarchies, each the complete binary tree over
 boxes sorted by the Morton code of their centres, ``BVH_LEAF`` boxes a leaf
@@ -86,9 +29,7 @@ boxes sorted by the Morton code of their centres, ``BVH_LEAF`` boxes a leaf
 import numpy as np
 from numba import njit, prange
 
-from ..constants import (ARC_PAD, BOX_MARGIN, BVH_LEAF, INTERSECT_CHUNK, PLAIN_MAX_FACES, STAR_DIRECT,
-                         TRIANGLE_KEY)
-from ..plain import small
+from ..constants import ARC_PAD, BOX_MARGIN, BVH_LEAF, INTERSECT_CHUNK, STAR_DIRECT, TRIANGLE_KEY
 from .jit import KERNEL, worker_count
 
 _EPS = 2.0 ** -53
@@ -696,15 +637,6 @@ def _face_pass(v, faces, lo, hi, key, order, width, node_lo, node_hi, node_tag, 
                     hit[g] = 1
 
 
-def normalized(vertices):
-    """The vertices scaled by a power of two (exact) so that the largest |coordinate| is in [0.5, 1)."""
-    v = np.ascontiguousarray(vertices, dtype=np.float64)
-    top = float(np.abs(v).max()) if v.size else 0.0
-    if top == 0.0 or not np.isfinite(top):
-        return v.copy()
-    return np.ldexp(v, -int(np.frexp(top)[1]))
-
-
 def corner_arcs(v, faces):
     """Boxes (3T,3) lo/hi of the arcs of the corners (corner c of face f is row 3 f + c).
 
@@ -755,29 +687,12 @@ def fan_groups(faces, valence):
     return np.where(big, rank[top], 0)
 
 
-def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERSECT_CHUNK, plain=None):
-    """Boolean (T,) mask of the faces that clash with another face (module docstring).
-
-    ``vertices`` (V,3) finite floats, ``faces`` (T,3) indices into them.
-    ``progress(done, total)`` is called after each chunk of ``chunk_size``
-    queries: the V vertices (their stars), then the T faces; total = V + T.
-    ``plain``: by :mod:`gcdeform.plain.intersect` (every pair of meeting boxes,
-    the same exact tests in Python: the same answer, nothing compiled); None:
-    for cages of at most :data:`~gcdeform.constants.PLAIN_MAX_FACES` faces.
-    """
-    v = normalized(vertices)
-    f = np.ascontiguousarray(faces, dtype=np.int64)
+def clashing_faces(v, f, hit, progress=None, chunk_size=INTERSECT_CHUNK):
+    """Set ``hit[t] = 1`` (T,) uint8 for each face of ``f`` (T,3) int64 that clashes with another, ``v``
+    the vertices scaled by a power of two (:func:`gcdeform.intersect.normalized`): the corner pass over the
+    vertices' stars, then the BVH pass over the faces, ``chunk_size`` queries at a time, each chunk
+    reported to ``progress(done, V + T)``."""
     nv, nt = len(v), len(f)
-    hit = np.zeros(nt, np.uint8)
-    if nt < 2:
-        return hit.astype(bool)
-    if plain or (plain is None and small(nt, PLAIN_MAX_FACES)):
-        from ..plain import intersect as plain_intersect
-
-        mask = plain_intersect.self_intersecting_faces(v, f)
-        if progress is not None:
-            progress(nv + nt, nv + nt)
-        return mask
     threads = worker_count()
     total = nv + nt
     done = 0
@@ -804,4 +719,3 @@ def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERS
         e = min(nt, s + chunk_size)
         _face_pass(v, f, lo, hi, key, *tree, s, e, threads, hit)
         report(e - s)
-    return hit.astype(bool)

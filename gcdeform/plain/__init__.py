@@ -2,18 +2,21 @@
 
 A job whose arithmetic costs less than compiling its kernel (the arm fixture:
 2,089 points x 112 faces, 234k point-face pairs) runs these instead of the
-numba kernels of :mod:`gcdeform.kernels`: nothing is compiled (numba is still
-imported, by the modules that choose the path). They are written from the
+numba kernels of :mod:`gcdeform.kernels`: nothing is compiled, and numba is not
+imported. They are written from the
 closed forms of the spec (each stage one array expression over points x cage
 elements) rather than from the kernels' optimised forms, so that the tests compare two independent computations of
 the same integrals (to an error bound, ``tests/bounds.py``).
 
 :data:`gcdeform.constants.PLAIN_MAX_PAIRS` is where the compiled kernels take
 over (measured in ``bench/``); :func:`small` makes the choice, :func:`compiled_only`
-turns it off.
+turns it off, :func:`thread_count` is the kernels' thread count for code that
+need not load them.
 """
 
 import contextlib
+import os
+import sys
 
 _compiled_only = False  # set by compiled_only(): every job takes the compiled kernels
 
@@ -22,6 +25,18 @@ def small(work, limit):
     """Whether a job of ``work`` units (pairs, words, faces) runs in plain numpy: at most ``limit`` of them,
     unless :func:`compiled_only` is in force."""
     return not _compiled_only and work <= limit
+
+
+def thread_count():
+    """The threads the kernels run on, without importing numba: numba's own count once it is loaded
+    (``numba.set_num_threads`` may have lowered it), else what it starts with (``NUMBA_NUM_THREADS``, else
+    the CPUs this process may run on)."""
+    if "numba" in sys.modules:
+        return sys.modules["numba"].get_num_threads()
+    try:
+        return max(1, int(os.environ["NUMBA_NUM_THREADS"]))
+    except (KeyError, ValueError):
+        return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
 @contextlib.contextmanager

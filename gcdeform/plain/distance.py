@@ -1,4 +1,4 @@
-"""Point-to-cage distance in plain numpy: :func:`gcdeform.kernels.distance.distance_to_cage` without a compiler.
+"""Point-to-cage distance in plain numpy: :func:`gcdeform.distance.distance_to_cage` without a compiler.
 
 The closest point on each face by :func:`gcdeform.cage.closest_points_on_triangles`
 (Ericson's Voronoi regions, vectorised; :func:`~gcdeform.cage.closest_points_on_segments`

@@ -1,4 +1,4 @@
-r"""3D Green Coordinates in plain numpy: :func:`gcdeform.kernels.green3d` without a compiler.
+r"""3D Green Coordinates in plain numpy: :mod:`gcdeform.kernels.green3d` without a compiler.
 
 The spec's closed form (``shared/spec/green-coordinates.md``), one stage per
 function, each an array expression over a chunk of points (n) and the cage's
@@ -114,7 +114,7 @@ def rows_per_chunk(faces):
 def green_rows(pts, g, tol, psi_scale, phi_out, psi_out, on_cage, winding):
     """Fill phi_out (n,V), psi_out (n,T), on_cage (n,) and winding (n,) = sum phi, as the compiled
     ``_kernel`` of :mod:`gcdeform.kernels.green3d` does, for unit-frame ``pts`` (n,3) and a
-    :class:`~gcdeform.kernels.green3d.CageGeometry` ``g`` (its unit-frame tables)."""
+    :class:`~gcdeform.green3d.CageGeometry` ``g`` (its unit-frame tables)."""
     cv, f = g.unit_vertices, g.faces
     e, l = vertex_stage(pts, cv)
     c = edge_stage(e, l, g.edges, g.edge_vec, g.edge_len, tol)

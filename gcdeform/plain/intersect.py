@@ -1,6 +1,6 @@
 """Self-intersections of a small triangle cage in plain Python and numpy, nothing compiled.
 
-:mod:`gcdeform.kernels.intersect` counts the same clashes (its docstring
+:mod:`gcdeform.kernels.intersect` counts the same clashes (:mod:`gcdeform.intersect`
 defines them) with the same exact tests behind a BVH. Here the broad phase is
 every pair of faces whose closed bounding boxes meet (one numpy comparison of
 T x T boxes: a cage of a few hundred faces), and the narrow phase the same
@@ -196,7 +196,7 @@ def candidate_pairs(v, faces):
 
 def self_intersecting_faces(v, faces):
     """Boolean (T,) mask of the faces that clash with another face; ``v`` the cage's vertices scaled by
-    a power of two (:func:`gcdeform.kernels.intersect.normalized`), ``faces`` (T,3) int64."""
+    a power of two (:func:`gcdeform.intersect.normalized`), ``faces`` (T,3) int64."""
     hit = np.zeros(len(faces), bool)
     points = [tuple(r) for r in v.tolist()]
     rows = [tuple(r) for r in faces.tolist()]
