@@ -22,6 +22,23 @@ try:
 except ImportError:  # hypothesis is a test extra; the tests that need it skip
     pass
 
+import pytest  # noqa: E402
+
+
+@pytest.fixture(params=["plain", "compiled"])
+def path(request):
+    """A small problem's test on both paths: gcdeform.plain (numpy, which problems this small take) and the
+    compiled kernels (gcdeform.plain.compiled_only, as a big job). ``pytestmark =
+    pytest.mark.usefixtures("path")`` runs a whole module so."""
+    from gcdeform.plain import compiled_only
+
+    if request.param == "plain":
+        yield request.param
+    else:
+        with compiled_only():
+            yield request.param
+
+
 #: The modules that test the compiled kernels' arithmetic: marked ``kernels``, which CI also runs with
 #: numba compiling for a generic CPU (``make test-kernels-generic``; ``make test-portable`` runs the
 #: whole suite under every variant, see tools/portable.py).
@@ -34,8 +51,6 @@ KERNEL_TESTS = {
 
 
 def pytest_collection_modifyitems(config, items):
-    import pytest
-
     for item in items:
         if item.path.stem in KERNEL_TESTS:
             item.add_marker(pytest.mark.kernels)

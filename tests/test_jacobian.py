@@ -10,17 +10,7 @@ from gcdeform.metrics import distortion, signed_singular_values
 from cages import central_difference, inside_ball_points, random_rotation, star_cage
 
 
-@pytest.fixture(autouse=True, params=["plain", "compiled"])
-def path(request):
-    """Every test on both paths: gcdeform.plain (the numpy gradients and np.linalg.svd, which problems this
-    small take) and the compiled kernels (gcdeform.plain.compiled_only, as a big job)."""
-    from gcdeform.plain import compiled_only
-
-    if request.param == "plain":
-        yield request.param
-    else:
-        with compiled_only():
-            yield request.param
+pytestmark = pytest.mark.usefixtures("path")  # every test on both paths (conftest)
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -14,6 +14,8 @@ import pytest
 from gcdeform.analysis.report import summarize, weighted_quantile, weighted_quantiles
 from gcdeform.metrics import _distortion_svd, distortion, signed_singular_values
 
+pytestmark = pytest.mark.usefixtures("path")  # every test on both paths (conftest): the kernel and np.linalg.svd
+
 EPS = np.finfo(np.float64).eps
 
 

@@ -28,7 +28,7 @@ from cages import (
     torus_cage,
 )
 
-pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
+pytestmark = [pytest.mark.filterwarnings("error::RuntimeWarning"), pytest.mark.usefixtures("path")]  # both paths
 
 ARM = pathlib.Path(__file__).resolve().parent.parent / "fixtures" / "arm"
 SCALES = [1e-150, 1e-100, 1e100, 1e150]

@@ -53,17 +53,6 @@ def rows(monkeypatch):
     return set_rows
 
 
-@pytest.fixture(params=["plain", "compiled"])
-def path(request):
-    """A small scene's job on both paths: gcdeform.plain (numpy, which a job this small takes) and the
-    compiled kernels (gcdeform.plain.compiled_only, as a big job)."""
-    from gcdeform.plain import compiled_only
-
-    if request.param == "plain":
-        yield request.param
-    else:
-        with compiled_only():
-            yield request.param
 
 
 def reference(scene):
