@@ -130,10 +130,10 @@ LANES = 16
 INV4PI = 1.0 / (4.0 * math.pi)
 INV2PI = 1.0 / (2.0 * math.pi)
 
-#: Point-face pairs up to which bind, deform and report compute Green Coordinates (and their gradients)
-#: with :mod:`gcdeform.plain`
-#: (numpy, ~3 M pairs/s here: a third of a second) instead of the compiled kernel, which takes seconds
-#: to compile and, once cached, a few tenths to import and load (see ``bench/``).
+#: Point-face pairs up to which bind, deform, report and compare compute Green and mean value coordinates
+#: (and their gradients) with :mod:`gcdeform.plain` (numpy, ~3 M pairs/s here: a third of a second)
+#: instead of the compiled kernels, which take seconds to compile and, once cached, a few tenths to
+#: import and load (see ``bench/``).
 PLAIN_MAX_PAIRS = 10**6
 
 #: Point-face pairs per call of a plain-numpy kernel (:mod:`gcdeform.plain`): its (n, T) planes,
@@ -152,3 +152,8 @@ PLAIN_MAX_MATRICES = 2**18
 #: Faces up to which a cage's self-intersections are found by :mod:`gcdeform.plain.intersect` (every
 #: pair of meeting boxes tested in Python) instead of the BVH kernel, whose compile takes some 10 s.
 PLAIN_MAX_FACES = 400
+
+#: Mean value coordinates: a face whose plane passes within ``MVC_PLANE_TOL`` x the point's nearest corner
+#: distance, the point's projection outside the face, takes the in-plane form (:mod:`gcdeform.mvc`; the
+#: direct form's error grows as eps (l / h)^2 there, at most ~1e4 eps at this threshold).
+MVC_PLANE_TOL = 1e-2

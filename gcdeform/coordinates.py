@@ -193,7 +193,7 @@ class Binder:
             raise OptionError(f"unknown coordinates {kind!r}; choose from {', '.join(KINDS)}")
         centres = None if split is None else split.centres
         self.kind, self.dtype, self.split, self.centres = kind, np.dtype(dtype), split, centres
-        self.plain = plain  # 3D triangles' Green Coordinates by gcdeform.plain (a small job: nothing compiled)
+        self.plain = plain  # 3D triangles' Green or mean value coordinates by gcdeform.plain (a small job)
         self.quads = split.quads if split is not None and split.quads is not None and len(split.quads) else None
         if self.quads is not None:
             if kind != "green":
@@ -208,7 +208,7 @@ class Binder:
                                   "(mean value coordinates extend outside as they are)")
             if d != 3:
                 raise OptionError("mean value coordinates are implemented for 3D cages only")
-            from .kernels.mvc import MVCGeometry
+            from .mvc import MVCGeometry
 
             self.g = MVCGeometry(vertices, faces)
             self.cells = self.g.faces
@@ -218,8 +218,8 @@ class Binder:
             self.g = CageGeometry2D(vertices, faces)
             self.cells = self.g.edges
         elif self.quads is not None:
-            from .kernels.bilinear import QuadGeometry
             from .green3d import CageGeometry
+            from .kernels.bilinear import QuadGeometry
 
             self.qg = QuadGeometry(vertices, self.quads)
             self.cells = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
@@ -281,10 +281,10 @@ class Binder:
         return self.centres.fold(phi, out=None if out is None else out[0]), psi, where
 
     def _mvc(self, pts, out, progress):
-        from .kernels.mvc import mean_value_coordinates
+        from .mvc import mean_value_coordinates
 
         phi = mean_value_coordinates(pts, self.g.vertices, self.g.faces, cage=self.g, dtype=self.dtype,
-                                     progress=progress, out=None if out is None else out[0])
+                                     progress=progress, out=None if out is None else out[0], plain=self.plain)
         n = len(phi)
         none = np.zeros(n, dtype=bool)
         psi = out[1] if out is not None else np.zeros((n, 0), dtype=self.dtype)
@@ -329,8 +329,8 @@ class Binder:
         quads' quadrature (:mod:`gcdeform.kernels.bilinear`), summed into phi; psi the triangles' then the
         quads' four each."""
         from .exterior import surface_limit
-        from .kernels.bilinear import bilinear_coordinates
         from .green3d import green_coordinates_3d
+        from .kernels.bilinear import bilinear_coordinates
 
         n, nv, nt = len(pts), self.columns[0], len(self.cells)
         phi = np.empty((n, nv), dtype=self.dtype) if out is None else out[0]
@@ -397,16 +397,18 @@ class Binder:
             raise outside_points_error(np.asarray(rows), g.to_unit(np.asarray(points, np.float64)), g, cells)
 
 
-def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, split=None):
+def bind_kind(kind, points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, split=None,
+              plain=False):
     """:func:`bind_points` for ``kind="green"``; mean value coordinates for ``"mvc"``.
 
     Mean value coordinates have no face terms (psi has no columns) and are
-    defined outside the cage too, so they need no exit faces.
+    defined outside the cage too, so they need no exit faces. ``plain``: a
+    triangle cage's coordinates by :mod:`gcdeform.plain`.
     """
     if kind == "green":
         return bind_points(points, vertices, faces, exit_faces=exit_faces, dtype=dtype, progress=progress,
-                           split=split)
-    return Binder(kind, vertices, faces, exit_faces=exit_faces, dtype=dtype, split=split)(
+                           split=split, plain=plain)
+    return Binder(kind, vertices, faces, exit_faces=exit_faces, dtype=dtype, split=split, plain=plain)(
         points, out=False, progress=progress)
 
 
@@ -414,15 +416,15 @@ def jacobians_kind(kind, points, vertices, faces, deformed, *, exit_face=None, o
                    split=None, plain=None):
     """The Jacobians of the deformation by ``kind`` coordinates (see :func:`bind_kind`); ``split`` of a
     cage with polygons (:mod:`gcdeform.polygons`): split4 gives the rest cage and the poses their centres,
-    bilinear adds the quads' terms; ``plain``: Green Coordinates' gradients in numpy
-    (:func:`gcdeform.jacobian.jacobians`)."""
+    bilinear adds the quads' terms; ``plain``: the gradients in numpy
+    (:func:`gcdeform.jacobian.jacobians`, :func:`gcdeform.mvc.mvc_jacobians`)."""
     if split is not None and split.centres is not None:  # the split cage's map; its centres follow their corners
         vertices, deformed = split.centres.points(vertices), split.centres.points(deformed)
         split = None
     if kind == "mvc":
-        from .kernels.mvc import mvc_jacobians
+        from .mvc import mvc_jacobians
 
-        out = mvc_jacobians(points, vertices, faces, deformed, progress=progress)
+        out = mvc_jacobians(points, vertices, faces, deformed, progress=progress, plain=plain)
         if on_surface is not None:
             out[..., np.asarray(on_surface, bool), :, :] = np.nan
         return out

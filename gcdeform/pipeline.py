@@ -1810,7 +1810,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
         update, close = run.progress(len(pts), name_of[c])
         try:
             phi, psi, where = bind_kind(kind, pts, cv, r.faces, exit_faces=exit_faces if kind == "green" else None,
-                                        progress=update, split=r.split)
+                                        progress=update, split=r.split, plain=_plain(len(pts), r.faces))
         except PointsOutsideCageError as e:
             raise e.about(mesh) from None
         finally:

@@ -39,6 +39,16 @@ def path(request):
             yield request.param
 
 
+@pytest.fixture
+def compiled():
+    """The compiled kernels, whatever the problem's size (gcdeform.plain.compiled_only): for a module that
+    tests a kernel through its entry points, whose plain path test_plain holds to it."""
+    from gcdeform.plain import compiled_only
+
+    with compiled_only():
+        yield
+
+
 #: The modules that test the compiled kernels' arithmetic: marked ``kernels``, which CI also runs with
 #: numba compiling for a generic CPU (``make test-kernels-generic``; ``make test-portable`` runs the
 #: whole suite under every variant, see tools/portable.py).

@@ -7,13 +7,13 @@ import trimesh
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal, face_normals
-from gcdeform.kernels.mvc import (
+from gcdeform.metrics import distortion
+from gcdeform.mvc import (
     MVCGeometry,
     mean_value_coordinates,
     mvc_gradients,
     mvc_jacobians,
 )
-from gcdeform.metrics import distortion
 
 from bounds import gamma
 from cages import (
@@ -25,6 +25,8 @@ from cages import (
     two_boxes,
 )
 from mvc_quadrature import mvc_quadrature
+
+pytestmark = pytest.mark.usefixtures("compiled")  # the kernels (test_plain holds gcdeform.plain.mvc to them)
 
 
 def icosphere(subdivisions):

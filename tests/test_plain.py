@@ -133,3 +133,110 @@ def test_plain_gradients_match_finite_differences_of_the_plain_coordinates():
     rep = np.einsum("vcp,vr->prc", rows[:len(v)], g.unit_vertices) + np.einsum("tcp,tr->prc", rows[len(v):],
                                                                               g.normals)
     assert np.abs(rep - np.eye(3)).max() <= 256 * U * size
+
+
+def _mvc_term_sizes(pts, g):
+    """Per point and vertex (n,V): the sizes of the terms summed into its weight w_i, from the same formula
+    with every sum taken absolutely (sigma = sum_j kappa_j s_j / h is a sum of terms of size
+    |kappa_j s_j| / |h|, which cancel near a face's plane; the in-plane form's S is free of that)."""
+    from gcdeform.plain.green3d import vertex_sums
+    from gcdeform.plain.mvc import PLANE_TOL, edge_stage, plane_sum
+
+    cv, f = g.unit_vertices, g.faces
+    e = cv[None] - pts[:, None]  # (n,V,3)
+    l = np.linalg.norm(e, axis=2)
+    kap = edge_stage(tuple(e[..., i] for i in range(3)), l, g.edges, g.edge_vec)[:, g.face_edges]  # (n,T,3)
+    ek = e[:, f]  # (n,T,k,3)
+    h = np.einsum("ntc,tc->nt", ek[:, :, 0], g.normals)
+    s = np.stack([np.einsum("ntc,tc->nt", ek[:, :, (k + 2) % 3], g.face_m[:, k]) for k in range(3)], axis=2)
+    near = (np.abs(h) < PLANE_TOL * l[:, f].min(axis=2)) & ~np.all(s > 0, axis=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sig = np.abs(kap * s).sum(axis=2) / np.abs(h)
+    p, t = np.nonzero(near)
+    sub = [tuple(ek[p, t, k, i] for i in range(3)) for k in range(3)]
+    sig[p, t] = np.abs(h[p, t] * plane_sum(*sub, g.normals[t], g.face_d[t], g.face_m[t], g.face_len[t]))
+    gk = np.abs(np.einsum("ntj,tjk->ntk", kap, g.face_g))
+    with np.errstate(invalid="ignore"):
+        size = (np.abs(s) * sig[..., None] + np.abs(h)[..., None] * gk) * (0.5 / g.area2)[None, :, None]
+    return vertex_sums([size[..., k] for k in range(3)], f, len(cv))
+
+
+@pytest.mark.parametrize("name", ["star 3", "star 8", "torus", "two boxes"])
+def test_plain_mean_value_coordinates_equal_the_kernels(name):
+    """phi = w / W: each term of w_i carries a relative error of a few dozen roundings in either path, so
+    |dw_i| <= c u A_i (A_i the sum of its terms' sizes) and |dphi_i| <= c u (A_i + |phi_i| sum_j A_j) / |W|;
+    two such results differ by at most twice that (256 u leaves room). Points at a vertex or on a face
+    (NaN sizes: there the kernel's rules apply) get the same rows exactly."""
+    from gcdeform.mvc import MVCGeometry, mean_value_coordinates
+    from gcdeform.plain.green3d import vertex_sums
+    from gcdeform.plain.mvc import corner_terms
+
+    v, f = cage(name)
+    x = points(np.random.default_rng(len(f)), v, f)
+    g = MVCGeometry(v, f)
+    ref = mean_value_coordinates(x, v, f, cage=g, plain=False)
+    got = mean_value_coordinates(x, v, f, cage=g, plain=True, chunk_size=97)
+    pts = g.to_unit(x)
+    size = _mvc_term_sizes(pts, g)
+    w = np.abs(vertex_sums(corner_terms(pts, g)[0], f, len(v)).sum(axis=1, keepdims=True))
+    with np.errstate(invalid="ignore"):
+        bound = 256 * U * (size + np.abs(ref) * size.sum(axis=1, keepdims=True)) / w
+    rule = ~np.isfinite(bound).all(axis=1)  # at a vertex (l = 0) or on a face
+    assert rule.sum() >= len(v) and np.array_equal(got[rule], ref[rule])
+    assert np.all(np.abs(got - ref)[~rule] <= bound[~rule])
+    # and its own properties off the cage: partition of unity and linear reproduction, inside and outside
+    assert np.abs(got[~rule].sum(axis=1) - 1).max() <= 256 * U * (size[~rule].sum(axis=1) / w[~rule, 0]).max()
+
+
+@pytest.mark.parametrize("name", ["star 3", "two boxes"])
+def test_plain_mean_value_gradients_equal_the_kernels_to_the_differences_error(name):
+    """gcdeform.plain.mvc's gradients are central differences with step r d (r = FD_RATIO, d the distance
+    to the cage): truncation (r d)^2 / 6 |phi'''| and rounding u |phi| / (r d), where phi's derivatives near
+    a point scale as its values over d, so the error is at most ~(r^2 + u / r) M with M = max(sum|grad phi|,
+    sum|phi| / d). The kernel's are analytic (rounding level, u M). 256 (r^2 + u / r) M bounds the
+    difference (measured: 18 at most); points on the cage are NaN on both."""
+    from gcdeform.kernels.mvc import gradient_rows as kernel_rows
+    from gcdeform.mvc import MVCGeometry, mean_value_coordinates
+    from gcdeform.plain.distance import nearest_faces
+    from gcdeform.plain.mvc import FD_RATIO
+    from gcdeform.plain.mvc import gradient_rows as plain_rows
+
+    v, f = cage(name)
+    x = points(np.random.default_rng(len(f)), v, f)
+    g = MVCGeometry(v, f)
+    pts, tol = g.to_unit(x), 1e-12 * g.unit_diagonal
+    got = plain_rows(pts, g, tol)
+    ref = kernel_rows(pts, g, tol)
+    assert np.array_equal(np.isnan(got), np.isnan(ref))
+    ok = np.isfinite(ref).all(axis=(0, 1))
+    d, _ = nearest_faces(pts, np.ascontiguousarray(g.unit_vertices[g.faces]))
+    phi = np.abs(mean_value_coordinates(x, v, f, cage=g)).sum(axis=1)
+    m = np.maximum(np.abs(ref).sum(axis=(0, 1)), phi / np.minimum(d, g.unit_diagonal))[ok]
+    assert np.all(np.abs(got - ref)[:, :, ok].max(axis=(0, 1)) <= 256 * (FD_RATIO**2 + U / FD_RATIO) * m)
+
+
+def test_the_arms_jobs_import_no_numba(tmp_path):
+    """bind, apply (to PLY and glTF), deform, report, check and compare of the arm (2,089 points, 112 faces)
+    run in plain numpy: numba (0.24 s to import) is never loaded, so nothing can compile either."""
+    import pathlib
+    import subprocess
+    import sys
+
+    arm = pathlib.Path(__file__).resolve().parent.parent / "fixtures" / "arm"
+    mesh, cage, pose = (str(arm / n) for n in ("arm.obj", "arm_cage.obj", "arm_cage_pose1.obj"))
+    out = str(tmp_path)
+    code = f"""
+import sys
+from gcdeform import pipeline as p
+p.bind_file({mesh!r}, {cage!r}, {out!r} + "/a.npz")
+p.apply_files({out!r} + "/a.npz", [{pose!r}], {out!r} + "/p.ply")
+p.apply_files({out!r} + "/a.npz", [{cage!r}, {pose!r}], {out!r} + "/p.glb", frames=3)
+p.deform_files({mesh!r}, {cage!r}, [{pose!r}], {out!r} + "/d.ply")
+p.report_files({out!r} + "/a.npz", [{pose!r}])
+p.check_files({cage!r}, {mesh!r})
+p.compare_files({mesh!r}, {cage!r}, [{pose!r}])
+print(sorted(m for m in sys.modules if m.split(".")[0] in ("numba", "llvmlite")))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]", r.stdout

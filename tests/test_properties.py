@@ -27,7 +27,7 @@ from gcdeform.io import read_mesh, write_mesh
 from gcdeform.kernels.bilinear import folded_quads
 from gcdeform.kernels.green2d import green_coordinates_2d, jacobian_2d, polygon_edges
 from gcdeform.green3d import green_coordinates_3d
-from gcdeform.kernels.mvc import mean_value_coordinates
+from gcdeform.mvc import mean_value_coordinates
 from gcdeform.polygons import split_cage
 
 from cages import inside_ball_points, random_rotation, random_rotation_2d, star_cage, star_polygon, star_quad_cage

@@ -84,7 +84,7 @@ def test_jacobians_of_a_similarity_at_any_scale(arm, s):
 
 
 @pytest.mark.parametrize("s", SCALES)
-def test_3d_gradients_and_mean_value_coordinates_at_any_scale(s):
+def test_3d_gradients_and_mean_value_coordinates_at_any_scale(s, path):
     v, f = star_cage(4, subdivisions=1)
     rng = np.random.default_rng(4)
     x = np.vstack([inside_ball_points(rng, 60, 0.4), [[3.0, 0.2, -0.1]]])  # MVC are defined outside too
@@ -97,10 +97,15 @@ def test_3d_gradients_and_mean_value_coordinates_at_any_scale(s):
     assert np.abs(m - m1).max() <= 1e-12 * np.abs(m1).max()
     g1 = gcdeform.mvc_gradients(x[:-1], v, f)
     g = gcdeform.mvc_gradients(x[:-1] * s, v * s, f)
-    assert np.abs(g * s - g1).max() <= 1e-10 * np.abs(g1).max()
+    # the plain gradients are central differences: ~(r^2 + u / r) of their size (test_plain), r = FD_RATIO
+    from gcdeform.plain.mvc import FD_RATIO
+
+    fd = 64 * (FD_RATIO**2 + np.finfo(float).eps / FD_RATIO) if path == "plain" else 1e-10
+    assert np.abs(g * s - g1).max() <= max(1e-10, fd) * np.abs(g1).max()
     a = np.array([[1.0, 0.5, 0.0], [0.0, 2.0, 0.0], [0.3, 0.0, 1.0]])  # MVC reproduce any affine map
     jac = gcdeform.mvc_jacobians(x[:-1] * s, v * s, f, (v * s) @ a.T + s)
-    assert np.abs(jac - a).max() <= 1e-10
+    size = np.abs(g1).sum(axis=1).max() * np.abs(v @ a.T + 1).max()  # sum_i |v'_i| |grad phi_i|, unit scale
+    assert np.abs(jac - a).max() <= (1e-10 if path == "compiled" else fd * size)
 
 
 @pytest.mark.parametrize("s", SCALES)
