@@ -149,9 +149,7 @@ def bind_kernel_only(g, x, phi, psi, mask, winding):
     Uses gcdeform's private kernel: it separates the kernel's own speed from the
     first touch of fresh output memory, which dominates on some machines.
     """
-    green3d._kernel(g.to_unit(x), g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces,
-                    g.face_edges, g.face_consts, g.corner_ptr, g.corner_slots, 1e-12 * g.unit_diagonal, g.scale,
-                    green3d.LANES, numba.get_num_threads(), phi, psi, mask, winding)
+    green3d.green_rows(g.to_unit(x), g, 1e-12 * g.unit_diagonal, g.scale, phi, psi, mask, winding)
 
 
 def bench_deform():
@@ -492,7 +490,7 @@ def bench_small_jobs():
 
 def bench_first_run():
     """Issue 26's floors: whole processes on the arm, the first run from an empty kernel cache (a fresh
-    install) and warm (best of 3), against each job's floor; a small job computes in numpy (gcdeform.plain)."""
+    install) and warm (best of 5), against each job's floor; a small job computes in numpy (gcdeform.plain)."""
     arm, cage, pose = (os.path.join(FIX, n) for n in ("arm.obj", "arm_cage.obj", "arm_cage_pose1.obj"))
     floors = {"bind": (1.0, 0.35), "apply": (0.5, 0.25), "report": (1.0, 0.4), "compare": (2.0, 1.0),
               "check": (1.0, 0.4), "refused (outside)": (0.5, None), "refused (unwritable)": (0.5, None)}
@@ -507,11 +505,37 @@ def bench_first_run():
         env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(d, "cache"))
         env.pop("PYTHONDONTWRITEBYTECODE", None)  # as an install runs: pip compiles its bytecode (~0.1 s a run)
         cold = {k: _cli(*a, env=env, check=not k.startswith("refused")) for k, a in jobs.items()}
-        warm = {k: min(_cli(*a, env=env, check=not k.startswith("refused")) for _ in range(3)) for k, a in jobs.items()}
+        warm = {k: min(_cli(*a, env=env, check=not k.startswith("refused")) for _ in range(5)) for k, a in jobs.items()}
     for k in jobs:
         fc, fw = floors[k]
         print(f"first run: {k:21s} cold {cold[k]:5.2f} s (floor {fc})   warm {warm[k]:5.2f} s"
               + (f" (floor {fw})" if fw else ""))
+
+
+def bench_plain_chunks():
+    """The plain-numpy paths' chunk size (constants.PLAIN_CHUNK_PAIRS): the arm's Green Coordinates, their
+    Jacobians and MVC's Jacobians, best of 3, at point-face pairs per chunk from 8k to 64k."""
+    import gcdeform.plain.green3d
+    import gcdeform.plain.gradients3d
+    import gcdeform.plain.mvc
+    from gcdeform.mvc import mvc_jacobians
+
+    arm, cage = (gcdeform.io.read_mesh(os.path.join(FIX, n)) for n in ("arm.obj", "arm_cage.obj"))
+    x, v, f = np.asarray(arm.vertices), np.asarray(cage.vertices), np.asarray(cage.faces)
+    mods = (gcdeform.plain.green3d, gcdeform.plain.gradients3d, gcdeform.plain.mvc)
+    before = [m.PLAIN_CHUNK_PAIRS for m in mods]
+    try:
+        for pairs in (8192, 16384, 32768, 65536):
+            for m in mods:
+                m.PLAIN_CHUNK_PAIRS = pairs
+            t = [best_time(lambda: gcdeform.green_coordinates(x, v, f, plain=True), 3),
+                 best_time(lambda: gcdeform.jacobians(x, v, f, v, plain=True), 3),
+                 best_time(lambda: mvc_jacobians(x, v, f, v, plain=True), 3)]
+            print(f"plain chunks of {pairs:6d} pairs: arm green {t[0]:.3f} s, its Jacobians {t[1]:.3f} s, "
+                  f"MVC Jacobians {t[2]:.3f} s")
+    finally:
+        for m, b in zip(mods, before, strict=True):
+            m.PLAIN_CHUNK_PAIRS = b
 
 
 def bench_cli():
@@ -700,6 +724,7 @@ def main():
     bench_check()
     bench_cli()
     bench_small_jobs()
+    bench_plain_chunks()
     bench_first_run()
 
 

@@ -136,9 +136,10 @@ INV2PI = 1.0 / (2.0 * math.pi)
 #: import and load (see ``bench/``).
 PLAIN_MAX_PAIRS = 10**6
 
-#: Point-face pairs per call of a plain-numpy kernel (:mod:`gcdeform.plain`): its (n, T) planes,
-#: some 40 live at once, hold ~20 MB.
-PLAIN_CHUNK_PAIRS = 65536
+#: Point-face pairs per call of a plain-numpy kernel (:mod:`gcdeform.plain`): each of its (n, T) planes,
+#: some 40 live at once, is 128 kB, so they stay in the caches (2-2.5x faster here than 65,536 pairs,
+#: whose 20 MB do not; ``bench/``).
+PLAIN_CHUNK_PAIRS = 16384
 
 #: Words (coordinates) up to which a bind file's row checksums, and an apply's product of them with
 #: the poses, are computed in numpy (:mod:`gcdeform.plain.checksum`, ~50 M words/s here: 20 ms; BLAS)
@@ -146,12 +147,19 @@ PLAIN_CHUNK_PAIRS = 65536
 PLAIN_MAX_WORDS = 2**20
 
 #: Jacobians up to which the distortion metrics come from ``np.linalg.svd`` (~0.45 M matrices/s here:
-#: 0.6 s) instead of the SVD kernel (:mod:`gcdeform.kernels.svd3`), whose compile takes seconds.
-PLAIN_MAX_MATRICES = 2**18
+#: 35 ms) instead of the SVD kernel (:mod:`gcdeform.kernels.svd3`, ~2 s to compile, then 20x faster): a
+#: big report keeps the kernel's speed.
+PLAIN_MAX_MATRICES = 2**14
 
-#: Faces up to which a cage's self-intersections are found by :mod:`gcdeform.plain.intersect` (every
-#: pair of meeting boxes tested in Python) instead of the BVH kernel, whose compile takes some 10 s.
-PLAIN_MAX_FACES = 400
+#: Pairs of faces whose bounding boxes meet up to which a cage's self-intersections are found by testing
+#: each pair in Python (:mod:`gcdeform.plain.intersect`, ~3 us a pair) instead of by the BVH kernel, whose
+#: compile takes some 20 s: an icosphere's 1,280 faces give 8k pairs (0.05 s), 5,120 faces 31k (0.25 s);
+#: 10^5 pairs that all need the full test take a few seconds.
+PLAIN_MAX_BOX_PAIRS = 10**5
+
+#: Pairs the sweep along one axis may form while it looks for those (~40 bytes each): beyond, the kernel.
+#: A fanned cap's slivers, whose boxes all overlap on every axis, go to the kernel without any formed.
+PLAIN_MAX_SWEEP = 2 * 10**6
 
 #: Mean value coordinates: a face whose plane passes within ``MVC_PLANE_TOL`` x the point's nearest corner
 #: distance, the point's projection outside the face, takes the in-plane form (:mod:`gcdeform.mvc`; the

@@ -64,7 +64,7 @@ bounding-volume hierarchies; small cages take :mod:`gcdeform.plain.intersect`.
 
 import numpy as np
 
-from .constants import INTERSECT_CHUNK, PLAIN_MAX_FACES
+from .constants import INTERSECT_CHUNK, PLAIN_MAX_BOX_PAIRS, PLAIN_MAX_SWEEP
 from .plain import small
 
 
@@ -86,7 +86,9 @@ def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERS
     queries: the V vertices (their stars), then the T faces; total = V + T.
     ``plain``: by :mod:`gcdeform.plain.intersect` (every pair of meeting boxes,
     the same exact tests in Python: the same answer, nothing compiled); None:
-    for cages of at most :data:`~gcdeform.constants.PLAIN_MAX_FACES` faces.
+    when at most :data:`~gcdeform.constants.PLAIN_MAX_BOX_PAIRS` pairs of boxes
+    meet (found by a sweep of at most :data:`~gcdeform.constants.PLAIN_MAX_SWEEP`
+    pairs, counted before any is formed).
     """
     v = normalized(vertices)
     f = np.ascontiguousarray(faces, dtype=np.int64)
@@ -94,10 +96,17 @@ def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERS
     hit = np.zeros(nt, np.uint8)
     if nt < 2:
         return hit.astype(bool)
-    if plain or (plain is None and small(nt, PLAIN_MAX_FACES)):
-        from .plain.intersect import self_intersecting_faces as plain_faces
+    pairs = None  # the pairs of meeting boxes, when Python tests them
+    if plain is not False:
+        from .plain import intersect as plain_intersect
 
-        mask = plain_faces(v, f)
+        sweep = plain_intersect.box_sweep(v, f)
+        if plain or small(plain_intersect.sweep_size(sweep[1]), PLAIN_MAX_SWEEP):
+            pairs = plain_intersect.candidate_pairs(v, f, sweep)
+            if not plain and len(pairs[0]) > PLAIN_MAX_BOX_PAIRS:
+                pairs = None  # too many to test in Python: the kernel
+    if pairs is not None:
+        mask = plain_intersect.self_intersecting_faces(v, f, pairs)
         if progress is not None:
             progress(nv + nt, nv + nt)
         return mask

@@ -230,6 +230,10 @@ def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_to
 
     if plain is None:
         plain = small(len(pts) * len(g.faces), PLAIN_MAX_PAIRS)
+    if plain:  # numpy's planes of a chunk stay in cache
+        from .plain.mvc import rows_per_chunk
+
+        chunk_size = min(chunk_size, rows_per_chunk(len(g.faces)))
     rows = _gradient_rows(plain)
     # DF = sum_i v'_i grad phi_i^T = sum_i (v'_i / scale) (unit-frame grad phi_i)^T
     out = chunked_jacobians(lambda s, e: rows(pts[s:e], g, tol), stack / g.scale, len(pts), chunk_size=chunk_size,

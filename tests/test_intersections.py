@@ -23,11 +23,11 @@ from cages import star_cage
 @pytest.fixture(autouse=True, params=["kernel", "plain"])
 def path(request, monkeypatch):
     """Every test on both paths: the compiled BVH kernel, and gcdeform.plain.intersect (the same exact
-    tests in Python, which a cage of up to PLAIN_MAX_FACES faces takes), by moving the threshold (to
-    5,000 faces for plain: its T x T boxes; the 40,000-face fanned cylinder stays the kernel's)."""
+    tests in Python, which a cage of up to PLAIN_MAX_BOX_PAIRS pairs of meeting boxes takes), by moving
+    the threshold (the 40,000-face fanned cylinder, whose sweep exceeds PLAIN_MAX_SWEEP, stays the kernel's)."""
     from gcdeform import intersect
 
-    monkeypatch.setattr(intersect, "PLAIN_MAX_FACES", 5000 if request.param == "plain" else -1)
+    monkeypatch.setattr(intersect, "PLAIN_MAX_BOX_PAIRS", 10**7 if request.param == "plain" else -1)
     return request.param
 
 # --------------------------------------------------------------------------- an exact reference

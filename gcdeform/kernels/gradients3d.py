@@ -29,12 +29,12 @@ are neither computed one by one nor written and read back.
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..cage import in_chunks
 from ..constants import INV2PI, INV4PI, LANES
 from .green3d import edge_terms, load_block, vertex_stage
-from .jit import KERNEL_FMA, worker_count
+from .jit import KERNEL_FMA, run_workers, worker_count
 from .simdmath import atan2, log_ratio, prefer_512bit_vectors
 
 _S = LANES  # doubles per slot (see green3d)
@@ -319,46 +319,66 @@ def _accumulate_jacobians(fac, corner_ptr, corner_slots, lanes, acc, basis, jac,
     _store_jacobians(jac, lanes, p0, n, out_flat)
 
 
-@njit(**KERNEL_FMA, parallel=True)
-def _gradient_kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_sigma,
-                     face_consts, corner_ptr, corner_slots, lanes, vtx, inv, edg, fac, small, basis, pose, jac, out):
-    """For ``points`` (N,3), into the flat buffer ``out``: with a non-empty ``pose``
-    (T, 60) (:func:`face_pose_constants`), (1, N, 3, 3) = the Jacobians of that
-    pose; else with an empty ``basis``, (V+T, 3, N) = grad phi_i (rows 0..V-1)
-    and grad psi_j (rows V..); else (K, N, 3, 3) = the Jacobians of the K poses
-    whose rows [v'; s n'] ``basis`` (V+T, K, 3) holds.
+@njit(**KERNEL_FMA)
+def _point_stages(points, p0, cv, edges, edge_vec, edge_len, edge_scale, lanes, pts, dmin, vtx, inv, edg):
+    """The block of points from ``p0``: its vertex and edge stages, which every face stage reads."""
+    load_block(points, p0, lanes, pts, dmin)
+    vertex_stage(pts, cv, lanes, vtx, dmin)
+    _inverse_lengths(vtx, lanes, inv)
+    _gradient_edge_stage(vtx, inv, edges, edge_vec, edge_len, edge_scale, lanes, edg)
 
-    The workspaces (one per worker along their first axis) come from the caller,
-    so that successive chunks reuse memory that is already mapped.
-    """
+
+# Two kernels, not one with a branch: a job compiles only the face stage it runs (report's one pose, the
+# pose kernel: 6 s less to compile here than with the gradient stage in the same kernel).
+
+
+@njit(**KERNEL_FMA)
+def _pose_kernel(worker, nworkers, points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_sigma,
+                 face_consts, lanes, vtx, inv, edg, small, pose, jac, out):
+    """For worker ``worker``'s share of ``points`` (N,3) (of ``nworkers``,
+    :func:`~gcdeform.kernels.jit.run_workers`), into the flat buffer ``out``: (1, N, 3, 3) = the Jacobians
+    of the pose whose per-face constants (T, 60) ``pose`` holds (:func:`face_pose_constants`), summed
+    face by face: no gradient is formed. The workspaces (one per worker along their first axis) come from
+    the caller, so that successive chunks reuse memory that is already mapped."""
+    n = points.shape[0]
+    nblocks = (n + lanes - 1) // lanes
+    pts = small[worker, :3 * _S]
+    dmin = small[worker, 3 * _S:4 * _S]
+    for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
+        p0 = blk * lanes
+        _point_stages(points, p0, cv, edges, edge_vec, edge_len, edge_scale, lanes, pts, dmin, vtx[worker],
+                      inv[worker], edg[worker])
+        jac[worker, 0] = 0.0
+        _jacobian_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, pose,
+                             lanes, jac[worker, 0])
+        _store_jacobians(jac[worker, :1], lanes, p0, n, out)
+
+
+@njit(**KERNEL_FMA)
+def _gradient_kernel(worker, nworkers, points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges,
+                     face_sigma, face_consts, corner_ptr, corner_slots, lanes, vtx, inv, edg, fac, small, basis, jac,
+                     out):
+    """For worker ``worker``'s share of ``points`` (N,3), into the flat buffer ``out``: with an empty
+    ``basis``, (V+T, 3, N) = grad phi_i (rows 0..V-1) and grad psi_j (rows V..); else (K, N, 3, 3) = the
+    Jacobians of the K poses whose rows [v'; s n'] ``basis`` (V+T, K, 3) holds. Workers and workspaces as
+    :func:`_pose_kernel`'s."""
     n = points.shape[0]
     nv, nt = cv.shape[0], faces.shape[0]
     nblocks = (n + lanes - 1) // lanes
-    nworkers = max(1, min(nblocks, vtx.shape[0]))
-    for worker in prange(nworkers):
-        pts = small[worker, :3 * _S]
-        dmin = small[worker, 3 * _S:4 * _S]
-        acc = small[worker, 4 * _S:]
-        for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
-            p0 = blk * lanes
-            load_block(points, p0, lanes, pts, dmin)
-            vertex_stage(pts, cv, lanes, vtx[worker], dmin)
-            _inverse_lengths(vtx[worker], lanes, inv[worker])
-            _gradient_edge_stage(vtx[worker], inv[worker], edges, edge_vec, edge_len, edge_scale, lanes, edg[worker])
-            if pose.shape[0]:  # one pose: summed face by face, no gradient stored
-                jac[worker, 0] = 0.0
-                _jacobian_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, pose,
-                                     lanes, jac[worker, 0])
-                _store_jacobians(jac[worker, :1], lanes, p0, n, out)
-            else:
-                _gradient_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, lanes,
-                                     fac[worker])
-                if basis.shape[1] == 0:
-                    _store_gradients(fac[worker], corner_ptr, corner_slots, lanes, acc, p0,
-                                     out.reshape((nv + nt, 3, n)))
-                else:
-                    _accumulate_jacobians(fac[worker], corner_ptr, corner_slots, lanes, acc, basis, jac[worker], p0,
-                                          n, out)
+    pts = small[worker, :3 * _S]
+    dmin = small[worker, 3 * _S:4 * _S]
+    acc = small[worker, 4 * _S:]
+    for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
+        p0 = blk * lanes
+        _point_stages(points, p0, cv, edges, edge_vec, edge_len, edge_scale, lanes, pts, dmin, vtx[worker],
+                      inv[worker], edg[worker])
+        _gradient_face_stage(vtx[worker], edg[worker], faces, face_edges, face_sigma, face_consts, lanes,
+                             fac[worker])
+        if basis.shape[1] == 0:
+            _store_gradients(fac[worker], corner_ptr, corner_slots, lanes, acc, p0, out.reshape((nv + nt, 3, n)))
+        else:
+            _accumulate_jacobians(fac[worker], corner_ptr, corner_slots, lanes, acc, basis, jac[worker], p0, n,
+                                  out)
 
 
 class GradientWorkspace:
@@ -393,14 +413,18 @@ def gradient_rows_3d(pts, g, out=None, work=None):
     out = np.empty(shape) if out is None else out.reshape(-1)[:np.prod(shape)].reshape(shape)
     if len(pts):
         w = work if work is not None else GradientWorkspace(g)
-        _gradient_kernel(pts, g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
-                         g.face_edge_sigma, g.face_consts, w.ptr, w.slots, LANES, w.vtx, w.inv, w.edg, w.fac,
-                         w.small, _NO_BASIS, _NO_POSE, w.jac, out.reshape(-1))
+        run_workers(_gradient_kernel, _workers(len(pts), w), pts, g.unit_vertices, g.edges, g.edge_vec, g.edge_len,
+                    g.edge_scale, g.faces, g.face_edges, g.face_edge_sigma, g.face_consts, w.ptr, w.slots, LANES,
+                    w.vtx, w.inv, w.edg, w.fac, w.small, _NO_BASIS, w.jac, out.reshape(-1))
     return out
 
 
 _NO_BASIS = np.empty((0, 0, 3))
-_NO_POSE = np.empty((0, 60))
+
+
+def _workers(n, work):
+    """Workers for ``n`` points: at most one per block of LANES points, and one per workspace of ``work``."""
+    return max(1, min(-(-n // LANES), work.vtx.shape[0]))
 
 
 def direct_jacobians(pts, g, basis, work, chunk_size, progress):
@@ -411,20 +435,23 @@ def direct_jacobians(pts, g, basis, work, chunk_size, progress):
     """
     k = basis.shape[0]
     if k == 1:  # per-face constants of the pose, the gradients never formed
-        b, pose = _NO_BASIS, face_pose_constants(g, basis[0])
+        pose = face_pose_constants(g, basis[0])
     else:
-        b, pose = np.ascontiguousarray(basis.transpose(1, 0, 2)), _NO_POSE  # (V+T, K, 3)
+        b = np.ascontiguousarray(basis.transpose(1, 0, 2))  # (V+T, K, 3)
     out = np.empty((k, len(pts), 3, 3))
     buf = np.empty(k * min(chunk_size, len(pts)) * 9) if k > 1 else None
 
     def work_chunk(s, e):
-        # one pose: the chunk's rows of out are contiguous, the kernel writes them in place
-        chunk = buf[:k * (e - s) * 9] if k > 1 else out.reshape(-1)[9 * s:9 * e]
-        _gradient_kernel(pts[s:e], g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces,
-                         g.face_edges, g.face_edge_sigma, g.face_consts, work.ptr, work.slots, LANES, work.vtx,
-                         work.inv, work.edg, work.fac, work.small, b, pose, work.jac, chunk)
-        if k > 1:
-            out[:, s:e] = chunk.reshape(k, e - s, 3, 3)
+        if k == 1:  # the chunk's rows of out are contiguous: the kernel writes them in place
+            run_workers(_pose_kernel, _workers(e - s, work), pts[s:e], g.unit_vertices, g.edges, g.edge_vec,
+                        g.edge_len, g.edge_scale, g.faces, g.face_edges, g.face_edge_sigma, g.face_consts, LANES,
+                        work.vtx, work.inv, work.edg, work.small, pose, work.jac, out.reshape(-1)[9 * s:9 * e])
+            return
+        chunk = buf[:k * (e - s) * 9]
+        run_workers(_gradient_kernel, _workers(e - s, work), pts[s:e], g.unit_vertices, g.edges, g.edge_vec,
+                    g.edge_len, g.edge_scale, g.faces, g.face_edges, g.face_edge_sigma, g.face_consts, work.ptr,
+                    work.slots, LANES, work.vtx, work.inv, work.edg, work.fac, work.small, b, work.jac, chunk)
+        out[:, s:e] = chunk.reshape(k, e - s, 3, 3)
 
     in_chunks(len(pts), chunk_size, work_chunk, progress)
     return out

@@ -61,10 +61,10 @@ What makes it fast:
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..constants import INV2PI, LANES
-from .jit import KERNEL, KERNEL_FMA, worker_count
+from .jit import KERNEL, KERNEL_FMA, run_workers, worker_count
 from .simdmath import atan2, log_ratio, prefer_512bit_vectors
 
 # The workspaces hold one row per vertex, edge or face and in it one slot of
@@ -243,44 +243,49 @@ def _store_psi(fac, dmin, tol2, psi_scale, lanes, p0, psi_out, on_cage):
                 on_cage[p0 + p] = True
 
 
-@njit(**KERNEL_FMA, parallel=True)
-def _kernel(points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_consts,
-            corner_ptr, corner_slots, tol, psi_scale, lanes, threads, phi_out, psi_out, on_cage, winding):
-    """Fill phi_out (N,V), psi_out (N,T), on_cage (N,) and winding (N,) = sum phi for ``points`` (N,3).
+@njit(**KERNEL_FMA)
+def _kernel(worker, nworkers, points, cv, edges, edge_vec, edge_len, edge_scale, faces, face_edges, face_consts,
+            corner_ptr, corner_slots, tol, psi_scale, lanes, phi_out, psi_out, on_cage, winding):
+    """Fill phi_out (N,V), psi_out (N,T), on_cage (N,) and winding (N,) = sum phi for worker ``worker``'s
+    share of ``points`` (N,3): of ``nworkers`` workers (:func:`~gcdeform.kernels.jit.run_workers`), each
+    takes a contiguous run of blocks, so that no two threads fault in the same fresh (huge) page of the
+    outputs at once.
 
     Points, cage tables and ``tol`` are in the cage's unit frame; psi is stored
     times ``psi_scale`` (the frame's scale: psi in the caller's units at no
-    extra pass over the output). ``lanes`` is LANES. Each of ``threads``
-    workers takes a contiguous run of blocks, so that no two threads fault in
-    the same fresh (huge) page of the outputs at once.
+    extra pass over the output). ``lanes`` is LANES.
     """
     n = points.shape[0]
     nv, ne, nt = cv.shape[0], edges.shape[0], faces.shape[0]
     nblocks = (n + lanes - 1) // lanes
-    nworkers = max(1, min(nblocks, threads))
     tol2 = tol * tol
-    for worker in prange(nworkers):
-        pts = np.empty(3 * _S)
-        dmin = np.empty(_S)
-        scratch = np.empty(_S)
-        total = np.empty(_S)
-        vtx = np.empty((nv, 4 * _S))
-        edg = np.empty((ne, 2 * _S))
-        fac = np.empty((nt, 4 * _S))
-        for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
-            p0 = blk * lanes
-            load_block(points, p0, lanes, pts, dmin)
-            vertex_stage(pts, cv, lanes, vtx, dmin)
-            _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg)
-            _face_stage(vtx, edg, faces, face_edges, face_consts, tol, lanes, fac)
-            _store_phi(fac, corner_ptr, corner_slots, lanes, scratch, total, p0, phi_out, winding)
-            _store_psi(fac, dmin, tol2, psi_scale, lanes, p0, psi_out, on_cage)
+    pts = np.empty(3 * _S)
+    dmin = np.empty(_S)
+    scratch = np.empty(_S)
+    total = np.empty(_S)
+    vtx = np.empty((nv, 4 * _S))
+    edg = np.empty((ne, 2 * _S))
+    fac = np.empty((nt, 4 * _S))
+    for blk in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
+        p0 = blk * lanes
+        load_block(points, p0, lanes, pts, dmin)
+        vertex_stage(pts, cv, lanes, vtx, dmin)
+        _edge_stage(vtx, edges, edge_vec, edge_len, edge_scale, tol2, lanes, edg)
+        _face_stage(vtx, edg, faces, face_edges, face_consts, tol, lanes, fac)
+        _store_phi(fac, corner_ptr, corner_slots, lanes, scratch, total, p0, phi_out, winding)
+        _store_psi(fac, dmin, tol2, psi_scale, lanes, p0, psi_out, on_cage)
+
+
+def workers_for(n, threads=None):
+    """Workers for ``n`` points: one per thread (:func:`~gcdeform.kernels.jit.worker_count`), at most one
+    per block of LANES points."""
+    return max(1, min(-(-n // LANES), worker_count() if threads is None else threads))
 
 
 def green_rows(pts, g, tol, psi_scale, phi_out, psi_out, on_cage, winding):
     """Fill phi_out (n,V), psi_out (n,T), on_cage (n,) and winding (n,) = sum phi for unit-frame ``pts``
     (n,3) and a :class:`~gcdeform.green3d.CageGeometry` ``g``: the compiled
     :func:`gcdeform.plain.green3d.green_rows`, on all of numba's threads."""
-    _kernel(pts, g.unit_vertices, g.edges, g.edge_vec, g.edge_len, g.edge_scale, g.faces, g.face_edges,
-            g.face_consts, g.corner_ptr, g.corner_slots, tol, psi_scale, LANES, worker_count(),
-            phi_out, psi_out, on_cage, winding)
+    run_workers(_kernel, workers_for(len(pts)), pts, g.unit_vertices, g.edges, g.edge_vec, g.edge_len,
+                g.edge_scale, g.faces, g.face_edges, g.face_consts, g.corner_ptr, g.corner_slots, tol, psi_scale,
+                LANES, phi_out, psi_out, on_cage, winding)

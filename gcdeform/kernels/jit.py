@@ -121,6 +121,44 @@ def worker_count():
     return numba.get_num_threads()
 
 
+_pool = {}  # the worker threads of run_workers, made on first use: {"threads": n, "pool": executor}
+
+
+def run_workers(kernel, workers, *args):
+    """``kernel(worker, workers, *args)`` for each ``worker`` in ``range(workers)``, in parallel: a kernel
+    compiled without ``parallel=True``, on threads of a pool (the kernels release the GIL), the calling
+    thread taking the last worker.
+
+    numba's parfors (``prange``) double a kernel's compile time (3.3 of the 6.7 s of the one-pose
+    Jacobian kernel here); a worker loop in Python costs some 20 us a call. Each worker takes its own
+    contiguous run of blocks, as ``prange`` over workers did. The first exception is raised once all
+    workers are done, so no worker still writes into the caller's arrays.
+    """
+    if workers <= 1:
+        kernel(0, 1, *args)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    threads = workers - 1
+    if _pool.get("threads", 0) < threads:
+        if "pool" in _pool:
+            _pool["pool"].shutdown(wait=False)
+        _pool.update(threads=threads, pool=ThreadPoolExecutor(threads, thread_name_prefix="gcdeform-kernel"))
+    futures = [_pool["pool"].submit(kernel, w, workers, *args) for w in range(threads)]
+    error = None
+    try:
+        kernel(threads, workers, *args)
+    except BaseException as e:  # noqa: BLE001 (re-raised below, after the other workers)
+        error = e
+    for f in futures:
+        try:
+            f.result()
+        except BaseException as e:  # noqa: BLE001
+            error = error or e
+    if error is not None:
+        raise error
+
+
 class _FirstCompile(numba.core.event.Listener):
     """numba's ``numba:compile`` event, which starts on a cache miss only (a load from the cache is no
     compile): the first compile of a gcdeform kernel calls what :mod:`.notice` holds armed."""

@@ -41,10 +41,10 @@ Non-finite J (points on the cage) gives NaN everywhere.
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..constants import LANES
-from .jit import KERNEL, worker_count
+from .jit import KERNEL, run_workers, worker_count
 
 #: Rotate while |x.y| > TOL ||x|| ||y||: a few ulp, below which rotations only shuffle rounding.
 TOL = 4.0 * np.finfo(np.float64).eps
@@ -175,34 +175,33 @@ def _lane_singular_values(w, lane):
     return sa, sb, sc, -1.0 if triple < 0.0 else 1.0
 
 
-@njit(**KERNEL, parallel=True)
-def _kernel3(j, lanes, workers, s_out, det_out, conf_out, iso_out, sd_out):
-    """Fill the outputs for the (N, 3, 3) stack ``j``: s_out (N, 3), the rest (N,).
+@njit(**KERNEL)
+def _kernel3(worker, nworkers, j, lanes, s_out, det_out, conf_out, iso_out, sd_out):
+    """Fill the outputs for worker ``worker``'s share of the (N, 3, 3) stack ``j`` (a contiguous run of
+    blocks, of ``nworkers``: :func:`~gcdeform.kernels.jit.run_workers`): s_out (N, 3), the rest (N,).
 
     Blocks of ``lanes`` matrices are rotated together (independent lanes hide
     the latency of sqrt and division, and vectorize); a block sweeps until none
-    of its lanes rotates. Each of ``workers`` tasks takes a contiguous run of blocks.
+    of its lanes rotates.
     """
     n = j.shape[0]
     nblocks = (n + lanes - 1) // lanes
-    nworkers = min(nblocks, workers)
-    for worker in prange(nworkers):
-        w = np.empty((9, lanes))
-        scale = np.empty(lanes)
-        for block in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
-            lo = block * lanes
-            _load_block(j, lo, w, scale)
-            for _ in range(MAX_SWEEPS):
-                if _rotate_lanes(w, 0, 3) + _rotate_lanes(w, 0, 6) + _rotate_lanes(w, 3, 6) == 0:
-                    break
-            for lane in range(min(lanes, n - lo)):
-                i, m = lo + lane, scale[lane]
-                if math.isnan(m):
-                    _nan_row(i, s_out, det_out, conf_out, iso_out, sd_out)
-                else:  # J = 0 (m = 0) gives sigma = 0, det = 0, the metrics 0/0 and 1/0 as numpy makes them
-                    sa, sb, sc, sign = _lane_singular_values(w, lane)
-                    s1, s2, s3 = _sort3(sa, sb, sc)
-                    _write_metrics(i, m, s1, s2, s3, sign, s_out, det_out, conf_out, iso_out, sd_out)
+    w = np.empty((9, lanes))
+    scale = np.empty(lanes)
+    for block in range(worker * nblocks // nworkers, (worker + 1) * nblocks // nworkers):
+        lo = block * lanes
+        _load_block(j, lo, w, scale)
+        for _ in range(MAX_SWEEPS):
+            if _rotate_lanes(w, 0, 3) + _rotate_lanes(w, 0, 6) + _rotate_lanes(w, 3, 6) == 0:
+                break
+        for lane in range(min(lanes, n - lo)):
+            i, m = lo + lane, scale[lane]
+            if math.isnan(m):
+                _nan_row(i, s_out, det_out, conf_out, iso_out, sd_out)
+            else:  # J = 0 (m = 0) gives sigma = 0, det = 0, the metrics 0/0 and 1/0 as numpy makes them
+                sa, sb, sc, sign = _lane_singular_values(w, lane)
+                s1, s2, s3 = _sort3(sa, sb, sc)
+                _write_metrics(i, m, s1, s2, s3, sign, s_out, det_out, conf_out, iso_out, sd_out)
 
 
 @njit(**KERNEL, inline="always")
@@ -216,10 +215,11 @@ def _svd2(j, i, m):
     return q + p, abs(q - p), -1.0 if q < p else 1.0
 
 
-@njit(**KERNEL, parallel=True)
-def _kernel2(j, s_out, det_out, conf_out, iso_out, sd_out):
-    """Fill the outputs for the (N, 2, 2) stack ``j``: s_out (N, 2), the rest (N,)."""
-    for i in prange(j.shape[0]):
+@njit(**KERNEL)
+def _kernel2(worker, nworkers, j, s_out, det_out, conf_out, iso_out, sd_out):
+    """Fill the outputs for worker ``worker``'s share of the (N, 2, 2) stack ``j``: s_out (N, 2), the rest (N,)."""
+    n = j.shape[0]
+    for i in range(worker * n // nworkers, (worker + 1) * n // nworkers):
         m = _max_abs(j, i, 2)
         if math.isnan(m):
             _nan_row(i, s_out, det_out, conf_out, iso_out, sd_out)
@@ -249,8 +249,9 @@ def singular_value_metrics(jac):
         raise ValueError(f"expected (N, 2, 2) or (N, 3, 3) matrices, got {j.shape}")
     s = np.empty((n, d))
     det, conf, iso, sd = (np.empty(n) for _ in range(4))
+    workers = max(1, min(-(-n // LANES), worker_count()))
     if d == 3:
-        _kernel3(j, LANES, worker_count(), s, det, conf, iso, sd)
+        run_workers(_kernel3, workers, j, LANES, s, det, conf, iso, sd)
     else:
-        _kernel2(j, s, det, conf, iso, sd)
+        run_workers(_kernel2, workers, j, s, det, conf, iso, sd)
     return s, det, conf, iso, sd

@@ -43,7 +43,7 @@ def edge_gradients(e, l, edges, edge_vec):
 
 def rows_per_chunk(faces):
     """Points per call of :func:`gradient_rows` for a cage of ``faces`` faces: some 80 (n, T) planes are
-    live at once, so half of ``PLAIN_CHUNK_PAIRS`` point-face pairs a chunk hold ~20 MB."""
+    live at once, so half of ``PLAIN_CHUNK_PAIRS`` point-face pairs a chunk, as many bytes as :mod:`.green3d`'s."""
     return max(1, PLAIN_CHUNK_PAIRS // 2 // max(1, faces))
 
 

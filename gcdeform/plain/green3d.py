@@ -107,7 +107,7 @@ def vertex_sums(corner, faces, n_vertices):
 
 def rows_per_chunk(faces):
     """Points per call of :func:`green_rows` for a cage of ``faces`` faces: some 40 (n, T) planes are
-    live at once, so 65,536 point-face pairs a chunk hold ~20 MB."""
+    live at once: ``PLAIN_CHUNK_PAIRS`` point-face pairs a chunk, in cache."""
     return max(1, PLAIN_CHUNK_PAIRS // max(1, faces))
 
 

@@ -2,8 +2,8 @@
 
 :mod:`gcdeform.kernels.intersect` counts the same clashes (:mod:`gcdeform.intersect`
 defines them) with the same exact tests behind a BVH. Here the broad phase is
-every pair of faces whose closed bounding boxes meet (one numpy comparison of
-T x T boxes: a cage of a few hundred faces), and the narrow phase the same
+every pair of faces whose closed bounding boxes meet (sort and sweep along one
+axis in numpy, then the other two), and the narrow phase the same
 decisions in Python, each the sign of an orientation predicate: evaluated in
 floating point with Shewchuk's a-priori bound and, when that does not settle
 it, exactly in rationals (:class:`fractions.Fraction`: every double is one).
@@ -185,22 +185,47 @@ def faces_clash(v, f, g):
     return folded(v, p, a, b, d if c == a else c)
 
 
-def candidate_pairs(v, faces):
-    """(i, j) with i < j, the faces whose closed bounding boxes meet: every pair that can clash."""
+def box_sweep(v, faces):
+    """The faces' bounding boxes swept along the axis where that leaves fewest pairs: ``(order, end, lo,
+    hi)``, ``order`` the faces sorted by their boxes' low end on that axis, ``end[r]`` the end of the run of
+    boxes after rank r whose low end is at most its high end. Those runs hold every pair of boxes that
+    meet, each once; :func:`sweep_size` counts them before any pair is formed."""
     p = v[faces]
     lo, hi = p.min(axis=1), p.max(axis=1)
-    meet = np.all((lo[:, None] <= hi[None]) & (lo[None] <= hi[:, None]), axis=2)
-    i, j = np.nonzero(np.triu(meet, 1))
-    return i, j
+    best = None
+    for axis in range(3):
+        order = np.argsort(lo[:, axis], kind="stable")
+        end = np.searchsorted(lo[order, axis], hi[order, axis], side="right")
+        if best is None or sweep_size(end) < sweep_size(best[1]):
+            best = (order, end)
+    return best[0], best[1], lo, hi
 
 
-def self_intersecting_faces(v, faces):
+def sweep_size(end):
+    """How many pairs the sweep's runs (:func:`box_sweep`'s ``end``) hold."""
+    return int(np.maximum(end - np.arange(len(end)) - 1, 0).sum())
+
+
+def candidate_pairs(v, faces, sweep=None):
+    """(i, j) face indices, the faces whose closed bounding boxes meet: every pair that can clash (the
+    sweep's runs, kept where the boxes meet on every axis)."""
+    order, end, lo, hi = box_sweep(v, faces) if sweep is None else sweep
+    run = np.maximum(end - np.arange(len(order)) - 1, 0)
+    a = np.repeat(np.arange(len(order)), run)
+    b = a + 1 + (np.arange(run.sum()) - np.repeat(np.cumsum(run) - run, run))  # a+1 .. end-1 per a
+    i, j = order[a], order[b]
+    keep = np.all((lo[i] <= hi[j]) & (lo[j] <= hi[i]), axis=1)
+    return i[keep], j[keep]
+
+
+def self_intersecting_faces(v, faces, pairs=None):
     """Boolean (T,) mask of the faces that clash with another face; ``v`` the cage's vertices scaled by
-    a power of two (:func:`gcdeform.intersect.normalized`), ``faces`` (T,3) int64."""
+    a power of two (:func:`gcdeform.intersect.normalized`), ``faces`` (T,3) int64; ``pairs`` their
+    :func:`candidate_pairs` if the caller has them."""
     hit = np.zeros(len(faces), bool)
     points = [tuple(r) for r in v.tolist()]
     rows = [tuple(r) for r in faces.tolist()]
-    for i, j in zip(*candidate_pairs(v, faces), strict=True):
+    for i, j in zip(*(candidate_pairs(v, faces) if pairs is None else pairs), strict=True):
         if not (hit[i] and hit[j]) and faces_clash(points, rows[i], rows[j]):
             hit[i] = hit[j] = True
     return hit
