@@ -313,10 +313,11 @@ def _apply(phi, psi, b, shift, out, sums, plain=False):
         raise ValueError(f"out must be float64 or float32, not {out.dtype}")
     if b.shape[1] <= ROW_KERNEL_COLUMNS and not plain:
         from .kernels.apply import apply_rows_kernel
-        from .kernels.jit import worker_count
+        from .kernels.jit import run_workers, worker_count
 
         bt, shift = _row_kernel_matrix(b[: nv + nt], shift)
-        apply_rows_kernel(np.ascontiguousarray(phi), np.ascontiguousarray(psi), bt, shift, out, sums, worker_count())
+        run_workers(apply_rows_kernel, worker_count(), np.ascontiguousarray(phi), np.ascontiguousarray(psi), bt, shift,
+                    out, sums)
         return
     step = max(1, _BLAS_BYTES // (phi.itemsize * (nv + nt)))
     part = np.empty((min(step, c), b.shape[1]), dtype=phi.dtype)

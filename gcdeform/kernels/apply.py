@@ -27,7 +27,6 @@ of 642 + 1,280, in cache) 60 times, took 22.2 ms without it, 28.1 ms with it in 
 
 import numba
 import numpy as np
-from numba import prange
 
 from .checksum import GOLDEN, float_bits, row_value, word_term
 from .jit import KERNEL
@@ -181,11 +180,11 @@ def apply_run(phi, psi, bt, shift, out, sums, checks, row0, rows, start, end):
                 sums[r] = s
 
 
-@numba.njit(parallel=True, **_FAST)
-def apply_rows_kernel(phi, psi, bt, shift, out, sums, tasks):
+@numba.njit(**_FAST)
+def apply_rows_kernel(task, tasks, phi, psi, bt, shift, out, sums):
     """``out = phi @ bt[:K*d, :V].T + psi @ bt[:K*d, V:].T + shift``; the row sums of
-    phi into ``sums`` (float64) unless it is empty; ``tasks`` contiguous runs of
-    rows (:func:`gcdeform.kernels.jit.worker_count`), each :func:`apply_run`.
+    phi into ``sums`` (float64) unless it is empty: run ``task`` of ``tasks`` contiguous
+    runs of rows (:func:`gcdeform.kernels.jit.run_workers`), by :func:`apply_run`.
 
     phi (c,V), psi (c,T) one dtype; bt (3m, V+T) the transposed pose matrix in
     that dtype, padded with zero rows to a multiple of 3 (3m >= K*d); shift
@@ -193,5 +192,4 @@ def apply_rows_kernel(phi, psi, bt, shift, out, sums, tasks):
     """
     c = phi.shape[0]
     none = np.zeros((2, 0), np.uint64)  # no checksums
-    for task in prange(tasks):
-        apply_run(phi, psi, bt, shift, out, sums, none, 0, 1, task * c // tasks, (task + 1) * c // tasks)
+    apply_run(phi, psi, bt, shift, out, sums, none, 0, 1, task * c // tasks, (task + 1) * c // tasks)

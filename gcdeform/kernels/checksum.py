@@ -8,10 +8,10 @@ The definition and the dispatch are in :mod:`gcdeform.checksum`;
 import numba
 import numpy as np
 from llvmlite import ir
-from numba import prange, types
+from numba import types
 from numba.extending import intrinsic
 
-from .jit import KERNEL
+from .jit import KERNEL, run_workers, worker_count
 
 #: 2^64 / golden ratio: odd, so (i + 1) G runs through distinct keys
 GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -60,20 +60,15 @@ def _row_checksum(u, r, row0):
     return row_value(h, np.uint64(row0 + r))
 
 
-@numba.njit(parallel=True, **KERNEL)
-def _row_checksums_parallel(u, row0, out):
-    for r in prange(u.shape[0]):
-        out[r] = _row_checksum(u, r, row0)
-
-
 @numba.njit(**KERNEL)
-def _row_checksums_serial(u, row0, out):
-    for r in range(u.shape[0]):
+def _row_checksums(worker, nworkers, u, row0, out):
+    n = u.shape[0]
+    for r in range(worker * n // nworkers, (worker + 1) * n // nworkers):
         out[r] = _row_checksum(u, r, row0)
 
 
 def row_checksums_kernel(a, row0, out, parallel=True):
     """Fill ``out`` (n,) uint64 with ``row_r`` of each row of ``a`` (n, c) float64 or float32 (C-contiguous),
     rows numbered from ``row0``; ``parallel=False``: in the calling thread, without the GIL."""
-    kernel = _row_checksums_parallel if parallel else _row_checksums_serial
-    kernel(a.view(np.uint64 if a.dtype == np.float64 else np.uint32), int(row0), out)
+    workers = max(1, min(len(a) // 1024, worker_count())) if parallel else 1  # 1024 rows a worker at least
+    run_workers(_row_checksums, workers, a.view(np.uint64 if a.dtype == np.float64 else np.uint32), int(row0), out)

@@ -4,14 +4,15 @@ Brute force over the cage's faces, compiled: cages are small (hundreds to a few
 thousand faces) next to meshes, so an acceleration structure would not pay for
 itself. The closest point on a triangle follows Ericson, Real-Time Collision
 Detection, 5.1.5 (its Voronoi-region tests); on a segment it is the clamped
-projection. The front is :func:`gcdeform.distance.distance_to_cage`; ``tests/test_distance.py`` checks both against the vectorized numpy
-versions in :mod:`gcdeform.cage`.
+projection. The front is :func:`gcdeform.distance.distance_to_cage`;
+``tests/test_distance.py`` checks both against the vectorized numpy versions
+in :mod:`gcdeform.cage`.
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .jit import KERNEL
+from .jit import KERNEL, run_workers, worker_count
 
 
 @njit(**KERNEL, inline="always")
@@ -63,9 +64,10 @@ def _closer(d2, best2, bestd, tie):
     return lim > 0.0 and d2 < lim * lim
 
 
-@njit(**KERNEL, parallel=True)
-def _distance_3d(points, corners, tie, dist, near):
-    for i in prange(points.shape[0]):
+@njit(**KERNEL)
+def _distance_3d(worker, nworkers, points, corners, tie, dist, near):
+    n = points.shape[0]
+    for i in range(worker * n // nworkers, (worker + 1) * n // nworkers):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         best2, bestd, arg = np.inf, np.inf, 0
         for t in range(corners.shape[0]):
@@ -76,9 +78,10 @@ def _distance_3d(points, corners, tie, dist, near):
         near[i] = arg
 
 
-@njit(**KERNEL, parallel=True)
-def _distance_2d(points, corners, tie, dist, near):
-    for i in prange(points.shape[0]):
+@njit(**KERNEL)
+def _distance_2d(worker, nworkers, points, corners, tie, dist, near):
+    n = points.shape[0]
+    for i in range(worker * n // nworkers, (worker + 1) * n // nworkers):
         px, py = points[i, 0], points[i, 1]
         best2, bestd, arg = np.inf, np.inf, 0
         for e in range(corners.shape[0]):
@@ -98,5 +101,6 @@ def nearest_faces(points, corners, tie=0.0):
     :func:`gcdeform.distance.distance_to_cage` (in the unit frame)."""
     dist = np.empty(len(points))
     near = np.empty(len(points), dtype=np.int64)
-    (_distance_2d if corners.shape[1] == 2 else _distance_3d)(points, corners, float(tie), dist, near)
+    run_workers(_distance_2d if corners.shape[1] == 2 else _distance_3d, max(1, min(len(points), worker_count())),
+                points, corners, float(tie), dist, near)
     return dist, near

@@ -27,10 +27,10 @@ boxes sorted by the Morton code of their centres, ``BVH_LEAF`` boxes a leaf
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..constants import ARC_PAD, BOX_MARGIN, BVH_LEAF, INTERSECT_CHUNK, STAR_DIRECT, TRIANGLE_KEY
-from .jit import KERNEL, worker_count
+from .jit import KERNEL, run_workers, worker_count
 
 _EPS = 2.0 ** -53
 _O3_BOUND = (7.0 + 56.0 * _EPS) * _EPS  # Shewchuk's o3derrboundA
@@ -566,8 +566,8 @@ def _corner_pair(v, faces, alo, ahi, p, i, j, hit):
         hit[g] = 1
 
 
-@njit(**KERNEL, parallel=True)
-def _corner_pass(v, faces, alo, ahi, ptr, corners, v0, v1, threads, hit):
+@njit(**KERNEL)
+def _corner_pass(w, threads, v, faces, alo, ahi, ptr, corners, v0, v1, hit):
     """Pairs of faces that share a vertex, for the vertices v0 <= p < v1.
 
     corners[ptr[p]:ptr[p+1]] are the corners (3 face + corner) at p. Stars of up
@@ -581,34 +581,33 @@ def _corner_pass(v, faces, alo, ahi, ptr, corners, v0, v1, threads, hit):
     none = np.empty(0, np.int64)
     leaf = np.int64(BVH_LEAF)
     untagged = np.int64(-1)
-    for w in prange(threads):
-        stack = np.empty(_STACK, np.int64)
-        for p in range(v0 + w, v1, threads):
-            s0, s1 = ptr[p], ptr[p + 1]
-            k = s1 - s0
-            if k <= STAR_DIRECT:
-                for x in range(s0, s1):
-                    for y in range(x + 1, s1):
-                        _corner_pair(v, faces, alo, ahi, p, corners[x], corners[y], hit)
-                continue
-            lo = np.empty((k, 3))
-            hi = np.empty((k, 3))
-            for x in range(k):
-                lo[x] = alo[corners[s0 + x]]
-                hi[x] = ahi[corners[s0 + x]]
-            order, width, nlo, nhi, ntag, nkey = build_tree(lo, hi, leaf, empty_faces, none, empty, none)
-            out = np.empty(k, np.int64)
-            for x in range(k):
-                cnt = _query(order, width, nlo, nhi, ntag, nkey, leaf, lo[x], hi[x], v, untagged, untagged,
-                             untagged, 0.0, stack, out)
-                for t in range(cnt):
-                    y = out[t]
-                    if y > x:
-                        _corner_pair(v, faces, alo, ahi, p, corners[s0 + x], corners[s0 + y], hit)
+    stack = np.empty(_STACK, np.int64)
+    for p in range(v0 + w, v1, threads):
+        s0, s1 = ptr[p], ptr[p + 1]
+        k = s1 - s0
+        if k <= STAR_DIRECT:
+            for x in range(s0, s1):
+                for y in range(x + 1, s1):
+                    _corner_pair(v, faces, alo, ahi, p, corners[x], corners[y], hit)
+            continue
+        lo = np.empty((k, 3))
+        hi = np.empty((k, 3))
+        for x in range(k):
+            lo[x] = alo[corners[s0 + x]]
+            hi[x] = ahi[corners[s0 + x]]
+        order, width, nlo, nhi, ntag, nkey = build_tree(lo, hi, leaf, empty_faces, none, empty, none)
+        out = np.empty(k, np.int64)
+        for x in range(k):
+            cnt = _query(order, width, nlo, nhi, ntag, nkey, leaf, lo[x], hi[x], v, untagged, untagged,
+                         untagged, 0.0, stack, out)
+            for t in range(cnt):
+                y = out[t]
+                if y > x:
+                    _corner_pair(v, faces, alo, ahi, p, corners[s0 + x], corners[s0 + y], hit)
 
 
-@njit(**KERNEL, parallel=True)
-def _face_pass(v, faces, lo, hi, key, order, width, node_lo, node_hi, node_tag, node_key, q0, q1, threads, hit):
+@njit(**KERNEL)
+def _face_pass(w, threads, v, faces, lo, hi, key, order, width, node_lo, node_hi, node_tag, node_key, q0, q1, hit):
     """Pairs of faces that share no vertex, for the faces (queries) order[q0:q1].
 
     A pair is tested from the query of its face of larger key (the looser box;
@@ -616,25 +615,24 @@ def _face_pass(v, faces, lo, hi, key, order, width, node_lo, node_hi, node_tag, 
     """
     n = order.shape[0]
     leaf = np.int64(BVH_LEAF)  # as in _corner_pass: one compiled _query
-    for w in prange(threads):
-        stack = np.empty(_STACK, np.int64)
-        out = np.empty(n, np.int64)
-        for s in range(q0 + w, q1, threads):
-            f = order[s]
-            a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-            kf = key[f]
-            cnt = _query(order, width, node_lo, node_hi, node_tag, node_key, leaf, lo[f], hi[f], v, a, b, c,
-                         kf, stack, out)
-            for t in range(cnt):
-                g = out[t]
-                if key[g] > kf or (key[g] == kf and g >= f) or (hit[f] and hit[g]) or not _boxes_meet(lo, hi, f, g):
-                    continue
-                d, e, h = faces[g, 0], faces[g, 1], faces[g, 2]
-                if a == d or a == e or a == h or b == d or b == e or b == h or c == d or c == e or c == h:
-                    continue
-                if triangles_meet(v, a, b, c, d, e, h):
-                    hit[f] = 1
-                    hit[g] = 1
+    stack = np.empty(_STACK, np.int64)
+    out = np.empty(n, np.int64)
+    for s in range(q0 + w, q1, threads):
+        f = order[s]
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        kf = key[f]
+        cnt = _query(order, width, node_lo, node_hi, node_tag, node_key, leaf, lo[f], hi[f], v, a, b, c,
+                     kf, stack, out)
+        for t in range(cnt):
+            g = out[t]
+            if key[g] > kf or (key[g] == kf and g >= f) or (hit[f] and hit[g]) or not _boxes_meet(lo, hi, f, g):
+                continue
+            d, e, h = faces[g, 0], faces[g, 1], faces[g, 2]
+            if a == d or a == e or a == h or b == d or b == e or b == h or c == d or c == e or c == h:
+                continue
+            if triangles_meet(v, a, b, c, d, e, h):
+                hit[f] = 1
+                hit[g] = 1
 
 
 def corner_arcs(v, faces):
@@ -708,7 +706,7 @@ def clashing_faces(v, f, hit, progress=None, chunk_size=INTERSECT_CHUNK):
     ptr = np.searchsorted(f.ravel()[corners], np.arange(nv + 1))
     for s in range(0, nv, chunk_size):
         e = min(nv, s + chunk_size)
-        _corner_pass(v, f, alo, ahi, ptr, corners, s, e, threads, hit)
+        run_workers(_corner_pass, threads, v, f, alo, ahi, ptr, corners, s, e, hit)
         report(e - s)
     p = v[f]
     lo, hi = np.ascontiguousarray(p.min(axis=1)), np.ascontiguousarray(p.max(axis=1))
@@ -717,5 +715,5 @@ def clashing_faces(v, f, hit, progress=None, chunk_size=INTERSECT_CHUNK):
     tree = build_tree(lo, hi, BVH_LEAF, f, valence, key, fan_groups(f, valence))
     for s in range(0, nt, chunk_size):
         e = min(nt, s + chunk_size)
-        _face_pass(v, f, lo, hi, key, *tree, s, e, threads, hit)
+        run_workers(_face_pass, threads, v, f, lo, hi, key, *tree, s, e, hit)
         report(e - s)

@@ -1,6 +1,8 @@
-"""Numba settings shared by every kernel: compile options, threading layer, worker count.
+"""Numba settings shared by every kernel: compile options, threading layer, worker count, worker pool.
 
-Import this module before launching a kernel.
+Import this module before launching a kernel. The kernels are compiled without
+parfors: :func:`run_workers` runs their workers on a thread pool, as many as
+numba's thread count (``NUMBA_NUM_THREADS``, ``numba.set_num_threads``).
 
 - pymeshlab ships an old libtbb that numba would pick (and warn about) as its
   threading layer; prefer OpenMP, then numba's own workqueue. A user's
@@ -17,6 +19,7 @@ Import this module before launching a kernel.
 import os
 import stat
 import tempfile
+import threading
 
 import numba
 import numba.core.event
@@ -121,7 +124,7 @@ def worker_count():
     return numba.get_num_threads()
 
 
-_pool = {}  # the worker threads of run_workers, made on first use: {"threads": n, "pool": executor}
+_pool = {"threads": 0, "pool": None, "lock": threading.Lock()}  # run_workers' threads, made on first use
 
 
 def run_workers(kernel, workers, *args):
@@ -140,11 +143,10 @@ def run_workers(kernel, workers, *args):
     from concurrent.futures import ThreadPoolExecutor
 
     threads = workers - 1
-    if _pool.get("threads", 0) < threads:
-        if "pool" in _pool:
-            _pool["pool"].shutdown(wait=False)
-        _pool.update(threads=threads, pool=ThreadPoolExecutor(threads, thread_name_prefix="gcdeform-kernel"))
-    futures = [_pool["pool"].submit(kernel, w, workers, *args) for w in range(threads)]
+    with _pool["lock"]:  # callers in several threads (a bind's readers) share one pool; a larger one replaces it
+        if _pool["threads"] < threads:
+            _pool.update(threads=threads, pool=ThreadPoolExecutor(threads, thread_name_prefix="gcdeform-kernel"))
+        futures = [_pool["pool"].submit(kernel, w, workers, *args) for w in range(threads)]
     error = None
     try:
         kernel(threads, workers, *args)

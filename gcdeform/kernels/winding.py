@@ -8,14 +8,15 @@ point per parallel lane.
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .jit import KERNEL
+from .jit import KERNEL, run_workers, worker_count
 
 
-@njit(**KERNEL, parallel=True)
-def _winding(points, corners, out):
-    for i in prange(points.shape[0]):
+@njit(**KERNEL)
+def _winding(worker, nworkers, points, corners, out):
+    n = points.shape[0]
+    for i in range(worker * n // nworkers, (worker + 1) * n // nworkers):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         total = 0.0
         for t in range(corners.shape[0]):
@@ -44,5 +45,5 @@ def winding_numbers(points, vertices, faces):
     corners = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64)[np.asarray(faces)])
     out = np.empty(len(p))
     if len(p):
-        _winding(p, corners, out)
+        run_workers(_winding, max(1, min(len(p), worker_count())), p, corners, out)
     return out
