@@ -257,8 +257,8 @@ def bench_metrics():
     rng = np.random.default_rng(7)
     for d in (3, 2):
         jac = np.eye(d) + 0.2 * rng.normal(size=(METRIC_POINTS, d, d))
-        distortion(jac[:10])  # compile or load the kernel
-        t_svd, t = best_time(partial(_distortion_svd, jac), 1), best_time(partial(distortion, jac))
+        distortion(jac[:10], plain=False)  # compile or load the kernel
+        t_svd, t = best_time(partial(_distortion_svd, jac), 1), best_time(partial(distortion, jac, plain=False))
         print(f"metrics: distortion of {METRIC_POINTS} {d}x{d} Jacobians: {t:.3f} s (svd: {t_svd:.3f} s, "
               f"{t_svd / t:.1f}x)")
     x, w = rng.lognormal(size=METRIC_POINTS), rng.random(METRIC_POINTS)

@@ -189,8 +189,8 @@ def apply_rows(phi, psi, B, shift, out, plain=False):
     float64 coordinates use float64 arithmetic; float32 coordinates float32
     arithmetic (half the bytes to read, twice the SIMD lanes), accurate to
     ~1e-7 of the cage's size thanks to the centring; the shift is added in
-    float64. Few columns (``K*d <= ROW_KERNEL_COLUMNS``) go to a parallel
-    numba row kernel that reads each row once, more to BLAS.
+    float64. Few columns (``K*d <= ROW_KERNEL_COLUMNS``) go to the compiled
+    row kernel (one worker per thread) that reads each row once, more to BLAS.
     :func:`row_applier` prepares B once for chunks applied in a caller's threads.
     ``plain``: numpy's product whatever the columns (a small job: nothing compiled).
 

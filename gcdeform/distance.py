@@ -21,8 +21,8 @@ def distance_to_cage(points, vertices, faces, *, tie=0.0, plain=None):
     or edges (E,2) in 2D. Ties go to the lowest face index; with ``tie`` > 0
     (absolute), a face replaces a lower one only if it is closer by more than
     ``tie`` (the distance reported is then the chosen face's). ``plain``: by
-    :mod:`gcdeform.plain.distance` (numpy, nothing compiled; ``tie`` 0 only); None: for
-    at most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs with ``tie`` 0.
+    :mod:`gcdeform.plain.distance` (numpy, nothing compiled); None: for at most
+    :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs.
 
     Example
     -------
@@ -38,19 +38,14 @@ def distance_to_cage(points, vertices, faces, *, tie=0.0, plain=None):
     p = np.ascontiguousarray(p)
     corners = np.ascontiguousarray(v[np.asarray(faces)])
     if plain is None:
-        plain = tie == 0.0 and small(len(p) * len(corners), PLAIN_MAX_PAIRS)
+        plain = small(len(p) * len(corners), PLAIN_MAX_PAIRS)
     if not len(p):
         return np.empty(0), np.empty(0, dtype=np.int64)
     if plain:
         from .plain.distance import nearest_faces
-
-        if tie != 0.0:
-            raise ValueError("the plain distance has no tie rule: use the kernel (plain=False)")
-        dist, near = nearest_faces(p, corners)
     else:
         from .kernels.distance import nearest_faces
-
-        dist, near = nearest_faces(p, corners, float(tie) / scale)
+    dist, near = nearest_faces(p, corners, float(tie) / scale)
     return dist * scale, near
 
 

@@ -359,7 +359,7 @@ def _distortion_task(kind, points, cage_vertices, cage_faces, stack, exit_face, 
     m = distortion_chunks(kind, points[s:e], cage_vertices, cage_faces, stack, rows,
                           exit_face=None if exit_face is None else exit_face[s:e],
                           on_surface=None if on_surface is None else on_surface[s:e], keep_jacobians=keep,
-                          split=_unpack_split(split))
+                          split=_unpack_split(split), plain=False)
     return s, m
 
 

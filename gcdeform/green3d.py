@@ -26,8 +26,9 @@ from .cage import (
     outside_mask,
     unique_edges,
 )
-from .constants import INV4PI, LANES, POINT_CHUNK, SURFACE_TOL
+from .constants import INV4PI, LANES, PLAIN_MAX_PAIRS, POINT_CHUNK, SURFACE_TOL
 from .distance import outside_points_error
+from .plain import small
 
 
 class CageGeometry(UnitFrame):
@@ -78,7 +79,7 @@ class CageGeometry(UnitFrame):
 
 def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_tol=SURFACE_TOL,
                          on_cage="raise", outside="raise", chunk_size=POINT_CHUNK, progress=None, cage=None,
-                         out=None, winding=None, plain=False):
+                         out=None, winding=None, plain=None):
     """3D Green Coordinates of ``points`` w.r.t. a closed triangle cage.
 
     Parameters
@@ -112,6 +113,8 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
         winding number) as the kernel sums it, in float64.
     plain : compute with :mod:`gcdeform.plain.green3d` (numpy, nothing
         compiled) instead of the compiled kernel: the same values to a few ulp.
+        None: for at most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face
+        pairs (a caller that goes chunk by chunk passes the whole job's choice).
 
     Returns
     -------
@@ -143,6 +146,8 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     winding = np.empty(n) if winding is None else winding
     tol = surface_tol * g.unit_diagonal
 
+    if plain is None:
+        plain = small(n * len(g.faces), PLAIN_MAX_PAIRS)
     if plain:
         from .plain.green3d import green_rows, rows_per_chunk
 

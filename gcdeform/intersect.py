@@ -103,7 +103,7 @@ def self_intersecting_faces(vertices, faces, *, progress=None, chunk_size=INTERS
         sweep = plain_intersect.box_sweep(v, f)
         if plain or small(plain_intersect.sweep_size(sweep[1]), PLAIN_MAX_SWEEP):
             pairs = plain_intersect.candidate_pairs(v, f, sweep)
-            if not plain and len(pairs[0]) > PLAIN_MAX_BOX_PAIRS:
+            if not plain and not small(len(pairs[0]), PLAIN_MAX_BOX_PAIRS):
                 pairs = None  # too many to test in Python: the kernel
     if pairs is not None:
         mask = plain_intersect.self_intersecting_faces(v, f, pairs)

@@ -168,11 +168,11 @@ def _gradient_rows(plain):
 
 
 def mvc_gradients(points, vertices, faces, *, surface_tol=SURFACE_TOL, cage=None, plain=None):
-    """Analytic gradients of the mean value coordinates.
+    """Gradients of the mean value coordinates.
 
     points (N,3), cage (V,3)/(T,3) -> dphi (N,V,3) with ``dphi[n, i] = grad phi_i(points[n])``.
-    Closed form (see :func:`_gradient_kernel`), except for the in-plane term
-    h grad S (module docstring), a small correction taken by central differences.
+    The kernel's are the closed form (:func:`gcdeform.kernels.mvc._gradient_kernel`), except for the
+    in-plane term h grad S (module docstring), a small correction taken by central differences.
     Points within ``surface_tol * diag`` of the cage get NaN rows: the gradient is
     singular there. Memory is N x V x 3 doubles: for whole meshes use
     :func:`mvc_jacobians`, which works chunk by chunk. ``plain``: central

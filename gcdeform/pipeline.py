@@ -880,9 +880,12 @@ def _bind_jacobians(b, at, poses):
 
     e = b.extra
     pts = b.mesh_vertices[at, :b.dim]
+    # the whole bind's choice of path, not this chunk's (gcdeform.plain)
+    plain = _plain(len(b.mesh_vertices), b.cage_faces)
     return jacobians_kind(b.kind, np.ascontiguousarray(pts), b.cage_vertices, b.cage_faces, poses,
                           exit_face=e["exit_face"][at] if "exit_face" in e else None,
-                          on_surface=e["on_surface"][at] if "on_surface" in e else None, split=b.split)
+                          on_surface=e["on_surface"][at] if "on_surface" in e else None, split=b.split,
+                          plain=plain)
 
 
 def _moved_normals(b, stack, rows, run):

@@ -225,7 +225,7 @@ def check_positions(block, start, phi, psi, explain=None):
 
 
 def distortion_chunks(kind, points, rest_vertices, faces, deformed, rows, *, exit_face=None, on_surface=None,
-                      keep_jacobians=False, progress=None, split=None):
+                      keep_jacobians=False, progress=None, split=None, plain=None):
     """Per-point distortion metrics (:func:`gcdeform.metrics.distortion`) of a pose group, chunk by chunk.
 
     Returns a dict of (K, n[, ...]) arrays: each metric, ``singular_values``
@@ -239,8 +239,10 @@ def distortion_chunks(kind, points, rest_vertices, faces, deformed, rows, *, exi
 
     stack = np.asarray(deformed, dtype=np.float64)
     n, k, d = len(points), len(stack), stack.shape[2]
-    # the whole job's choice of paths, not each chunk's (gcdeform.plain)
-    plain = small(n * len(faces), PLAIN_MAX_PAIRS), small(n * k, PLAIN_MAX_MATRICES)
+    # the whole job's choice of paths (gcdeform.plain), not each chunk's: by its size, unless given (a
+    # cluster's task, one span of a job, takes the kernels)
+    plain = (small(n * len(faces), PLAIN_MAX_PAIRS), small(n * k, PLAIN_MAX_MATRICES)) if plain is None else (
+        plain, plain)
     out = None
     for s, e in ranges(n, rows):
         jac = jacobians_kind(kind, points[s:e], rest_vertices, faces, stack,

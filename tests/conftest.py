@@ -30,13 +30,10 @@ def path(request):
     """A small problem's test on both paths: gcdeform.plain (numpy, which problems this small take) and the
     compiled kernels (gcdeform.plain.compiled_only, as a big job). ``pytestmark =
     pytest.mark.usefixtures("path")`` runs a whole module so."""
-    from gcdeform.plain import compiled_only
+    from gcdeform.plain import compiled_only, plain_only
 
-    if request.param == "plain":
+    with (plain_only if request.param == "plain" else compiled_only)():
         yield request.param
-    else:
-        with compiled_only():
-            yield request.param
 
 
 @pytest.fixture

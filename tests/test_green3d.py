@@ -10,6 +10,8 @@ from gcdeform.errors import PointsOnCageError
 from cages import inside_ball_points, random_rotation, star_cage, torus_cage, two_boxes
 from quadrature import green_coordinates_quadrature
 
+pytestmark = pytest.mark.usefixtures("compiled")  # the kernel (test_plain holds gcdeform.plain to it)
+
 
 def reproduce(phi, psi, v, f):
     return phi @ v + psi @ face_normals(v, f)

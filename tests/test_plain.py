@@ -184,7 +184,7 @@ def test_plain_mean_value_coordinates_equal_the_kernels(name):
     rule = ~np.isfinite(bound).all(axis=1)  # at a vertex (l = 0) or on a face
     assert rule.sum() >= len(v) and np.array_equal(got[rule], ref[rule])
     assert np.all(np.abs(got - ref)[~rule] <= bound[~rule])
-    # and its own properties off the cage: partition of unity and linear reproduction, inside and outside
+    # and its own property off the cage, inside and outside: partition of unity
     assert np.abs(got[~rule].sum(axis=1) - 1).max() <= 256 * U * (size[~rule].sum(axis=1) / w[~rule, 0]).max()
 
 

@@ -169,13 +169,14 @@ def test_chunked_results_equal_unchunked_ones(cage, frame, rows):
     scale, offset = frame
     V = place(v, scale, offset)
     X = place(inside_ball_points(np.random.default_rng(seed), 23, inner), scale, offset)
-    phi, psi = green_coordinates_3d(X, V, f)
-    phi_c, psi_c = green_coordinates_3d(X, V, f, chunk_size=rows)
-    assert np.array_equal(phi, phi_c) and np.array_equal(psi, psi_c)
-    binder = Binder("green", V, f, rows=rows)  # the streaming path: buffers of `rows` rows, reused
-    parts = [tuple(a.copy() for a in binder(X[k:k + rows])[:2]) for k in range(0, len(X), rows)]
-    assert np.array_equal(np.vstack([p[0] for p in parts]), phi)
-    assert np.array_equal(np.vstack([p[1] for p in parts]), psi)
+    for plain in (False, True):  # the kernel and gcdeform.plain: each the same bits in any chunks
+        phi, psi = green_coordinates_3d(X, V, f, plain=plain)
+        phi_c, psi_c = green_coordinates_3d(X, V, f, chunk_size=rows, plain=plain)
+        assert np.array_equal(phi, phi_c) and np.array_equal(psi, psi_c)
+        binder = Binder("green", V, f, rows=rows, plain=plain)  # the streaming path: buffers of `rows` rows
+        parts = [tuple(a.copy() for a in binder(X[k:k + rows])[:2]) for k in range(0, len(X), rows)]
+        assert np.array_equal(np.vstack([p[0] for p in parts]), phi)
+        assert np.array_equal(np.vstack([p[1] for p in parts]), psi)
 
 
 @settings(max_examples=examples(15))

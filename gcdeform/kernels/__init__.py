@@ -10,7 +10,7 @@ blocks of points, with no I/O and no knowledge of files.
 - ``checksum``, ``apply``: ROT64 row checksums, and the apply product that computes them;
 - ``svd3``: singular values and distortion metrics of 3x3 and 2x2 Jacobians;
 - ``simdmath``: vectorizable ``log`` and ``atan2``;
-- ``jit``: the compile options, threading layer and worker count they share;
+- ``jit``: the compile options, worker count and worker pool (``run_workers``) they share;
 - ``notice``: who is told when a kernel starts compiling (no numba import).
 
 Their entry points live outside this package, free of numba

@@ -125,10 +125,10 @@ def _add_checks(checks, m, row0, rows, end, quarter, r0, h0, h1, h2, h3):
 @numba.njit(**_FAST)
 def apply_run(phi, psi, bt, shift, out, sums, checks, row0, rows, start, end):
     """Rows ``[start, end)`` of :func:`apply_rows_kernel`, in the calling thread (no GIL held): the one
-    loop both the parallel kernel's tasks and a caller's own threads run (each on rows of its own).
+    loop both :func:`apply_rows_kernel`'s workers and a caller's own threads run (each on rows of its own).
 
     ``checks`` (2, K) uint64, unless it has no columns: each row's checksum ``row_r``
-    (:func:`gcdeform.kernels.checksum.row_checksums`) of phi and of psi, the rows numbered
+    (:func:`gcdeform.checksum.row_checksums`) of phi and of psi, the rows numbered
     from ``row0``, computed in the product's first pass over them, is added to its chunk's
     (chunks of ``rows`` rows counted from row 0: a whole chunk's sum is its ROT64). Sums,
     not per-row values, so that a reader checks all its chunks in one comparison."""

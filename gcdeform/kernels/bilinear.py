@@ -66,12 +66,12 @@ length^2) is divided by the scale, grad phi too, grad psi by its square.
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..cage import UnitFrame, as_points, normalize, vector_norm
 from ..constants import INV4PI, SURFACE_TOL
 from ..errors import CageError
-from .jit import KERNEL, KERNEL_FMA, run_workers, worker_count
+from .jit import KERNEL, KERNEL_FMA, worker_count
 from .simdmath import prefer_512bit_vectors
 
 #: target of the order rule (absolute, unit frame): the estimated quadrature error of a cell
@@ -679,125 +679,131 @@ def _moments_to_corners(acc, base, scale, out, c0, stride):
     out[c0 + 3] += scale * (mv - muv)
 
 
-@njit(**KERNEL_FMA)
-def _values_kernel(worker, nworkers, points, coef, corners, roots, quads, tol, qtol, psi_scale, phi_out, psi_out,
-                   on_out, jump, nodes_out):
+# The two quad kernels keep numba's parfors (prange), unlike the others (jit.run_workers): without them the
+# adaptive quadrature ran 1.5x slower here, even on one thread (10,000 points: 0.22 s against 0.14 s).
+@njit(**KERNEL_FMA, parallel=True)
+def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, threads, phi_out, psi_out, on_out,
+                   jump, nodes_out):
     """phi_out (N,V), psi_out (N,4Q) and on_out (N,) for unit-frame ``points`` (N,3); ``jump``: add the
     inside limit's jump to the rows of points on a quad; nodes_out (N,) the quadrature nodes each used."""
     n = points.shape[0]
     nq = coef.shape[0]
+    nworkers = max(1, min(n, threads))
     rmin = 1e-3 * tol if tol > 0.0 else 1e-16
-    stack = np.empty((_STACK, 3))
-    acc = np.empty(9)  # the moments (8), then the node tally
-    lc = np.empty(24)
-    rt = np.empty(5)
-    four = np.empty(4)
-    on_q = np.empty(_MAX_ON, dtype=np.int64)
-    on_uv = np.empty((_MAX_ON, 2))
-    on_s = np.empty(_MAX_ON)
-    for p in range(worker * n // nworkers, (worker + 1) * n // nworkers):
-        ex, ey, ez = points[p, 0], points[p, 1], points[p, 2]
-        phi = phi_out[p]
-        psi = psi_out[p]
-        phi[:] = 0.0
-        n_on = 0
-        nodes = 0.0
-        for q in range(nq):
-            cf = coef[q]
-            acc[:] = 0.0
-            hit, uc, vc = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, False, stack, acc, lc, rt, qtol)
-            if hit == _ON:
-                # again with eta at the foot, itself the reference: e0 = 0 exactly
-                u, v = _foot(cf, ex, ey, ez, uc, vc, tol)
-                fx, fy, fz = _point(cf, u, v)
-                _local(cf, fx, fy, fz, u, v, lc)
-                lc[0] = lc[1] = lc[2] = 0.0
-                acc[:8] = 0.0  # the moments; the node tally keeps the pass that found the foot
-                rt[3] = -1.0
-                _integrate(lc, u, v, tol, rmin, 0.0, False, rt, stack, acc, qtol)
-                if n_on < _MAX_ON:
-                    on_q[n_on] = q
-                    on_uv[n_on, 0] = u
-                    on_uv[n_on, 1] = v
-                    n_on += 1
-            nodes += acc[8]
-            four[:] = 0.0
-            _moments_to_corners(acc, 0, INV4PI, four, 0, 1)
-            for k in range(4):
-                phi[quads[q, k]] += four[k]
-            for k in range(4):
-                psi[4 * q + k] = 0.0
-            _moments_to_corners(acc, 4, INV4PI * psi_scale, psi, 4 * q, 1)
-        on_out[p] = n_on > 0
-        nodes_out[p] = nodes
-        if n_on > 0 and jump:
-            # the inside limit: the jump B_k S_q / 4pi along -sum of the unit normals
-            if n_on > 1:  # the feet on the common edge or corner (each quad's own test may miss it)
+    for worker in prange(nworkers):
+        stack = np.empty((_STACK, 3))
+        acc = np.empty(9)  # the moments (8), then the node tally
+        lc = np.empty(24)
+        rt = np.empty(5)
+        four = np.empty(4)
+        on_q = np.empty(_MAX_ON, dtype=np.int64)
+        on_uv = np.empty((_MAX_ON, 2))
+        on_s = np.empty(_MAX_ON)
+        for p in range(worker * n // nworkers, (worker + 1) * n // nworkers):
+            ex, ey, ez = points[p, 0], points[p, 1], points[p, 2]
+            phi = phi_out[p]
+            psi = psi_out[p]
+            phi[:] = 0.0
+            n_on = 0
+            nodes = 0.0
+            for q in range(nq):
+                cf = coef[q]
+                acc[:] = 0.0
+                hit, uc, vc = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, False, stack, acc, lc, rt, qtol)
+                if hit == _ON:
+                    # again with eta at the foot, itself the reference: e0 = 0 exactly
+                    u, v = _foot(cf, ex, ey, ez, uc, vc, tol)
+                    fx, fy, fz = _point(cf, u, v)
+                    _local(cf, fx, fy, fz, u, v, lc)
+                    lc[0] = lc[1] = lc[2] = 0.0
+                    acc[:8] = 0.0  # the moments; the node tally keeps the pass that found the foot
+                    rt[3] = -1.0
+                    _integrate(lc, u, v, tol, rmin, 0.0, False, rt, stack, acc, qtol)
+                    if n_on < _MAX_ON:
+                        on_q[n_on] = q
+                        on_uv[n_on, 0] = u
+                        on_uv[n_on, 1] = v
+                        n_on += 1
+                nodes += acc[8]
+                four[:] = 0.0
+                _moments_to_corners(acc, 0, INV4PI, four, 0, 1)
+                for k in range(4):
+                    phi[quads[q, k]] += four[k]
+                for k in range(4):
+                    psi[4 * q + k] = 0.0
+                _moments_to_corners(acc, 4, INV4PI * psi_scale, psi, 4 * q, 1)
+            on_out[p] = n_on > 0
+            nodes_out[p] = nodes
+            if n_on > 0 and jump:
+                # the inside limit: the jump B_k S_q / 4pi along -sum of the unit normals
+                if n_on > 1:  # the feet on the common edge or corner (each quad's own test may miss it)
+                    for i in range(n_on):
+                        u, v = _onto_border(coef[on_q[i]], on_uv[i, 0], on_uv[i, 1], n_on > 2)
+                        on_uv[i, 0] = u
+                        on_uv[i, 1] = v
+                dx = dy = dz = 0.0
                 for i in range(n_on):
-                    u, v = _onto_border(coef[on_q[i]], on_uv[i, 0], on_uv[i, 1], n_on > 2)
-                    on_uv[i, 0] = u
-                    on_uv[i, 1] = v
-            dx = dy = dz = 0.0
-            for i in range(n_on):
-                nx, ny, nz = _normal(coef[on_q[i]], on_uv[i, 0], on_uv[i, 1])
-                nx, ny, nz, _ = _unit(nx, ny, nz)
-                dx += nx
-                dy += ny
-                dz += nz
-            ax, ay, az, _ = _unit(dx, dy, dz)
-            total = 0.0
-            for i in range(n_on):
-                on_s[i] = _sector_angle(coef[on_q[i]], on_uv[i, 0], on_uv[i, 1], ax, ay, az)
-                total += on_s[i]
-            # the fan of sectors about a gives the outer solid angle modulo 4 pi: at a sharp corner
-            # the mean normal a can lie inside the corner's cone, and the fan then sums to minus the
-            # inner angle; every quad at a corner gives its share to the same vertex, so the 4 pi
-            # goes to the first
-            on_s[0] -= 4.0 * math.pi * math.floor(total / (4.0 * math.pi))
-            for i in range(n_on):
-                q = on_q[i]
-                u, v = on_uv[i, 0], on_uv[i, 1]
-                s = on_s[i] * INV4PI
-                phi[quads[q, 0]] += s * (1.0 - u) * (1.0 - v)
-                phi[quads[q, 1]] += s * u * (1.0 - v)
-                phi[quads[q, 2]] += s * u * v
-                phi[quads[q, 3]] += s * (1.0 - u) * v
+                    nx, ny, nz = _normal(coef[on_q[i]], on_uv[i, 0], on_uv[i, 1])
+                    nx, ny, nz, _ = _unit(nx, ny, nz)
+                    dx += nx
+                    dy += ny
+                    dz += nz
+                ax, ay, az, _ = _unit(dx, dy, dz)
+                total = 0.0
+                for i in range(n_on):
+                    on_s[i] = _sector_angle(coef[on_q[i]], on_uv[i, 0], on_uv[i, 1], ax, ay, az)
+                    total += on_s[i]
+                # the fan of sectors about a gives the outer solid angle modulo 4 pi: at a sharp corner
+                # the mean normal a can lie inside the corner's cone, and the fan then sums to minus the
+                # inner angle; every quad at a corner gives its share to the same vertex, so the 4 pi
+                # goes to the first
+                on_s[0] -= 4.0 * math.pi * math.floor(total / (4.0 * math.pi))
+                for i in range(n_on):
+                    q = on_q[i]
+                    u, v = on_uv[i, 0], on_uv[i, 1]
+                    s = on_s[i] * INV4PI
+                    phi[quads[q, 0]] += s * (1.0 - u) * (1.0 - v)
+                    phi[quads[q, 1]] += s * u * (1.0 - v)
+                    phi[quads[q, 2]] += s * u * v
+                    phi[quads[q, 3]] += s * (1.0 - u) * v
 
 
-@njit(**KERNEL_FMA)
-def _gradients_kernel(worker, nworkers, points, coef, corners, roots, quads, tol, qtol, phi_scale, psi_scale, dphi_out,
-                      dpsi_out):
+@njit(**KERNEL_FMA, parallel=True)
+def _gradients_kernel(points, coef, corners, roots, quads, tol, qtol, phi_scale, psi_scale, threads,
+                      dphi_out, dpsi_out):
     """dphi_out (N,V,3), dpsi_out (N,4Q,3) for unit-frame ``points``; NaN rows for points on a quad."""
     n = points.shape[0]
     nq = coef.shape[0]
-    stack = np.empty((_STACK, 3))
-    acc = np.empty(25)  # the moments (24), then the node tally
-    lc = np.empty(24)
-    rt = np.empty(5)
-    four = np.empty(4)
-    for p in range(worker * n // nworkers, (worker + 1) * n // nworkers):
-        ex, ey, ez = points[p, 0], points[p, 1], points[p, 2]
-        dphi = dphi_out[p]
-        dpsi = dpsi_out[p]
-        dphi[:, :] = 0.0
-        on = False
-        for q in range(nq):
-            cf = coef[q]
-            acc[:] = 0.0
-            hit, _, _ = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, True, stack, acc, lc, rt, qtol)
-            on |= hit == _ON
-            for c in range(3):
-                four[:] = 0.0
-                _moments_to_corners(acc, c, INV4PI * phi_scale, four, 0, 3)
-                for k in range(4):
-                    dphi[quads[q, k], c] += four[k]
-                four[:] = 0.0
-                _moments_to_corners(acc, 12 + c, INV4PI * psi_scale, four, 0, 3)
-                for k in range(4):
-                    dpsi[4 * q + k, c] = four[k]
-        if on:
-            dphi[:, :] = np.nan
-            dpsi[:, :] = np.nan
+    nworkers = max(1, min(n, threads))
+    for worker in prange(nworkers):
+        stack = np.empty((_STACK, 3))
+        acc = np.empty(25)  # the moments (24), then the node tally
+        lc = np.empty(24)
+        rt = np.empty(5)
+        four = np.empty(4)
+        for p in range(worker * n // nworkers, (worker + 1) * n // nworkers):
+            ex, ey, ez = points[p, 0], points[p, 1], points[p, 2]
+            dphi = dphi_out[p]
+            dpsi = dpsi_out[p]
+            dphi[:, :] = 0.0
+            on = False
+            for q in range(nq):
+                cf = coef[q]
+                acc[:] = 0.0
+                hit, _, _ = _pair(cf, corners[q], roots[q], ex, ey, ez, tol, True, stack, acc, lc, rt, qtol)
+                on |= hit == _ON
+                for c in range(3):
+                    four[:] = 0.0
+                    _moments_to_corners(acc, c, INV4PI * phi_scale, four, 0, 3)
+                    for k in range(4):
+                        dphi[quads[q, k], c] += four[k]
+                    four[:] = 0.0
+                    _moments_to_corners(acc, 12 + c, INV4PI * psi_scale, four, 0, 3)
+                    for k in range(4):
+                        dpsi[4 * q + k, c] = four[k]
+            if on:
+                dphi[:, :] = np.nan
+                dpsi[:, :] = np.nan
 
 
 # ---------------------------------------------------------------- the functions
@@ -839,8 +845,8 @@ def bilinear_coordinates(points, vertices, quads, *, surface_tol=SURFACE_TOL, ge
     on = np.zeros(n, dtype=np.bool_)
     count = np.empty(n)
     tol = surface_tol * g.unit_diagonal
-    run_workers(_values_kernel, max(1, min(n, worker_count())), pts, g.coef, g.corners, g.roots, g.quads, tol,
-                QUAD_TOL, 1.0 / g.scale, phi, psi, on, bool(jump), count)
+    _values_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, QUAD_TOL, 1.0 / g.scale, worker_count(), phi, psi, on,
+                   bool(jump), count)
     return (phi, psi, on, count) if nodes else (phi, psi, on)
 
 
@@ -855,6 +861,6 @@ def bilinear_gradients(points, vertices, quads, *, geometry=None):
     dphi = np.empty((n, g.vertices.shape[0], 3))
     dpsi = np.empty((n, 4 * g.quads.shape[0], 3))
     tol = SURFACE_TOL * g.unit_diagonal
-    run_workers(_gradients_kernel, max(1, min(n, worker_count())), pts, g.coef, g.corners, g.roots, g.quads, tol,
-                QUAD_TOL, 1.0 / g.scale, 1.0 / g.scale**2, dphi, dpsi)
+    _gradients_kernel(pts, g.coef, g.corners, g.roots, g.quads, tol, QUAD_TOL, 1.0 / g.scale, 1.0 / g.scale**2,
+                      worker_count(), dphi, dpsi)
     return dphi, dpsi

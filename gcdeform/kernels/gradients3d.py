@@ -400,7 +400,7 @@ class GradientWorkspace:
 
 
 def gradient_rows_3d(pts, g, out=None, work=None):
-    """(V+T, 3, N) gradients of phi and psi at ``pts`` (N,3) for a :class:`CageGeometry`.
+    """(V+T, 3, N) gradients of phi and psi at ``pts`` (N,3) for a :class:`~gcdeform.green3d.CageGeometry`.
 
     ``pts`` and the gradients are in the cage's unit frame (grad phi in the
     caller's units is this / ``g.scale``; grad psi is the same in both).

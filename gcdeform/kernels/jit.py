@@ -127,6 +127,15 @@ def worker_count():
 _pool = {"threads": 0, "pool": None, "lock": threading.Lock()}  # run_workers' threads, made on first use
 
 
+def _forget_pool():
+    """In a forked child: the parent's pool threads do not exist there; the next call makes new ones."""
+    _pool.update(threads=0, pool=None, lock=threading.Lock())
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
 def run_workers(kernel, workers, *args):
     """``kernel(worker, workers, *args)`` for each ``worker`` in ``range(workers)``, in parallel: a kernel
     compiled without ``parallel=True``, on threads of a pool (the kernels release the GIL), the calling
@@ -140,7 +149,7 @@ def run_workers(kernel, workers, *args):
     if workers <= 1:
         kernel(0, 1, *args)
         return
-    from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import ThreadPoolExecutor, wait
 
     threads = workers - 1
     with _pool["lock"]:  # callers in several threads (a bind's readers) share one pool; a larger one replaces it
@@ -150,13 +159,16 @@ def run_workers(kernel, workers, *args):
     error = None
     try:
         kernel(threads, workers, *args)
-    except BaseException as e:  # noqa: BLE001 (re-raised below, after the other workers)
+    except BaseException as e:  # noqa: BLE001 (re-raised below, once the other workers are done)
         error = e
-    for f in futures:
+    while True:  # every worker done before anything returns or raises, a Ctrl-C while waiting included
         try:
-            f.result()
+            wait(futures)
+            break
         except BaseException as e:  # noqa: BLE001
             error = error or e
+    for f in futures:
+        error = error or f.exception()
     if error is not None:
         raise error
 

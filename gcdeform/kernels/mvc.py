@@ -3,9 +3,9 @@ writes out the closed form and its in-plane form).
 
 **Layout** (as in :mod:`gcdeform.kernels.green3d`): points in blocks of ``LANES``, inner
 loops over the lanes; theta, kappa and their gradients once per undirected edge
-(shared by its two faces), l_k once per vertex; a few parallel tasks per numba
-thread share the blocks; the in-plane form runs only for the (block, face)
-pairs where some lane needs it.
+(shared by its two faces), l_k once per vertex; one worker per thread
+(:func:`~gcdeform.kernels.jit.run_workers`) takes every worker-th block; the
+in-plane form runs only for the (block, face) pairs where some lane needs it.
 
 **Accuracy** (measured by the tests): phi to ~1e-14 of quadrature of the
 definition, in and near face planes and edge lines too; gradients to ~1e-11 of
@@ -29,7 +29,7 @@ _FD_STEP = 1e-5  # relative step of the central differences of S (see _gradient_
 # NumPy error model: a division by zero gives inf / NaN in its own lane instead of raising.
 # With numba's default (Python) model a ZeroDivisionError raised for one lane -- a point
 # on a face's edge, where the in-plane differences got a zero step; its row is NaN anyway --
-# abandoned its whole block inside the parallel loop: the other lanes' rows were left
+# abandoned its whole block inside a worker: the other lanes' rows were left
 # unwritten (garbage from np.empty) or the call failed with a SystemError.
 
 

@@ -18,13 +18,13 @@ import contextlib
 import os
 import sys
 
-_compiled_only = False  # set by compiled_only(): every job takes the compiled kernels
+_forced = None  # set by compiled_only() (False) and plain_only() (True): every job's path, whatever its size
 
 
 def small(work, limit):
     """Whether a job of ``work`` units (pairs, words, faces) runs in plain numpy: at most ``limit`` of them,
-    unless :func:`compiled_only` is in force."""
-    return not _compiled_only and work <= limit
+    unless :func:`compiled_only` or :func:`plain_only` is in force."""
+    return work <= limit if _forced is None else _forced
 
 
 def thread_count():
@@ -40,12 +40,21 @@ def thread_count():
 
 
 @contextlib.contextmanager
-def compiled_only():
-    """Within it, every job takes the compiled kernels, whatever its size: what ``gcdeform warmup`` compiles
-    for the big jobs, and how the tests run the compiled path of a small problem."""
-    global _compiled_only
-    before, _compiled_only = _compiled_only, True
+def _forcing(value):
+    global _forced
+    before, _forced = _forced, value
     try:
         yield
     finally:
-        _compiled_only = before
+        _forced = before
+
+
+def compiled_only():
+    """Within it, every job takes the compiled kernels, whatever its size: what ``gcdeform warmup`` compiles
+    for the big jobs, and how the tests run the compiled path of a small problem."""
+    return _forcing(False)
+
+
+def plain_only():
+    """Within it, every job that has a plain-numpy path takes it, whatever its size (the tests' other path)."""
+    return _forcing(True)

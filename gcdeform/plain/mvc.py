@@ -106,10 +106,20 @@ def plane_sum(e0, e1, e2, normal, face_d, face_m, face_len):
     return total
 
 
-def corner_terms(pts, g):
+def near_planes(pts, g):
+    """(n,T): the faces whose plane passes within ``PLANE_TOL`` x the nearest corner distance of each
+    point, where the in-plane form is taken if the point's projection is outside the face."""
+    cv, f = g.unit_vertices, g.faces
+    e = cv[f[:, 0]][None] - pts[:, None]
+    h = np.einsum("ntc,tc->nt", e, g.normals)
+    l = np.sqrt(((cv[None] - pts[:, None]) ** 2).sum(axis=2))
+    return np.abs(h) < PLANE_TOL * np.minimum(np.minimum(l[:, f[:, 0]], l[:, f[:, 1]]), l[:, f[:, 2]])
+
+
+def corner_terms(pts, g, near=None):
     """Each face's share of its corners' weights, ``[w_0, w_1, w_2]`` ((n,T) each), and per corner
     ``s_k`` and h ((n,T)), for unit-frame ``pts`` (n,3) and an :class:`~gcdeform.mvc.MVCGeometry` ``g``;
-    also l (n,V)."""
+    also l (n,V). ``near``: :func:`near_planes` of other points to use (a difference stencil's centre)."""
     cv, f = g.unit_vertices, g.faces
     e = tuple(cv[None, :, i] - pts[:, i, None] for i in range(3))
     l = np.sqrt(_dot(e, e))
@@ -122,8 +132,9 @@ def corner_terms(pts, g):
     with np.errstate(divide="ignore", invalid="ignore"):
         sig = (kk[0] * s[0] + kk[1] * s[1] + kk[2] * s[2]) / np.where(h != 0, h, 1e-300)
     inside = (s[0] > 0) & (s[1] > 0) & (s[2] > 0)
-    lmin = np.minimum(np.minimum(l[:, f[:, 0]], l[:, f[:, 1]]), l[:, f[:, 2]])
-    need = (np.abs(h) < PLANE_TOL * lmin) & ~inside
+    if near is None:
+        near = np.abs(h) < PLANE_TOL * np.minimum(np.minimum(l[:, f[:, 0]], l[:, f[:, 1]]), l[:, f[:, 2]])
+    need = near & ~inside
     if need.any():
         p, t = np.nonzero(need)
         sub = [tuple(c[p, t] for c in ek[k]) for k in range(3)]
@@ -133,11 +144,12 @@ def corner_terms(pts, g):
     return corner, s, h, l
 
 
-def mvc_rows(pts, g, tol, phi_out):
+def mvc_rows(pts, g, tol, phi_out, near=None):
     """Fill phi_out (n,V) with the mean value coordinates of unit-frame ``pts`` (n,3) for a
-    :class:`~gcdeform.mvc.MVCGeometry` ``g``, as the kernel's ``_kernel`` does."""
+    :class:`~gcdeform.mvc.MVCGeometry` ``g``, as the kernel's ``_kernel`` does (``near``: see
+    :func:`corner_terms`)."""
     cv, f = g.unit_vertices, g.faces
-    corner, s, h, l = corner_terms(pts, g)
+    corner, s, h, l = corner_terms(pts, g, near)
     w = vertex_sums(corner, f, len(cv))
     with np.errstate(divide="ignore", invalid="ignore"):
         phi = w / w.sum(axis=1, keepdims=True)
@@ -169,7 +181,9 @@ def gradient_rows(pts, g, tol):
     rows. NaN for points within ``tol`` of the cage (singular there), as the kernel.
 
     Central differences of :func:`mvc_rows`, each point's step ``FD_RATIO`` d (d its distance to the cage,
-    at most the unit diagonal), so that no difference reaches across a face. phi is smooth within d of
+    at most the unit diagonal), so that no difference reaches across a face; both points of a stencil take
+    the direct or the in-plane form as its centre does (the direct form's error near a plane, up to
+    ~1e4 eps, would otherwise enter a difference that straddles the switch). phi is smooth within d of
     the point and its k-th derivatives are O(1/d^k), so the error of each gradient component is about
     (FD_RATIO^2 / 6) |phi'''| d^2 + u |phi| / (FD_RATIO d): some 1e-10 of the gradient's size, against
     rounding level for the kernel's analytic gradients (the tests hold the two to that).
@@ -179,6 +193,7 @@ def gradient_rows(pts, g, tol):
     n, nv = len(pts), len(g.vertices)
     dist, _ = nearest_faces(pts, np.ascontiguousarray(g.unit_vertices[g.faces]))
     step = FD_RATIO * np.minimum(dist, g.unit_diagonal)
+    near = near_planes(pts, g)
     out = np.empty((nv, 3, n))
     phi_p, phi_m = np.empty((n, nv)), np.empty((n, nv))
     for c in range(3):
@@ -186,8 +201,8 @@ def gradient_rows(pts, g, tol):
         shift[:, c] = step
         # divided by the two points' actual distance, not 2 step: the rounding of pts +- step does not enter
         up, down = pts + shift, pts - shift
-        mvc_rows(up, g, 0.0, phi_p)
-        mvc_rows(down, g, 0.0, phi_m)
+        mvc_rows(up, g, 0.0, phi_p, near)
+        mvc_rows(down, g, 0.0, phi_m, near)
         with np.errstate(invalid="ignore", divide="ignore"):  # a point on the cage: step 0, its row NaN below
             out[:, c] = ((phi_p - phi_m) / (up[:, c] - down[:, c])[:, None]).T
     out[:, :, dist <= tol] = np.nan
