@@ -18,8 +18,8 @@ def green_coordinates(points, vertices, faces=None, **options):
     2D: ``points`` (N,2), ``vertices`` (V,2) one counter-clockwise polygon, or a
     list of (Vk,2) loops (outer counter-clockwise, holes clockwise); ``faces``
     are then the (E,2) edges, or ``None`` to take them from the loops (see
-    :func:`gcdeform.kernels.green2d.polygon_edges`) -> phi (N,V), psi (N,E). See
-    :func:`gcdeform.kernels.green2d.green_coordinates_2d` for the options (also
+    :func:`gcdeform.green2d.polygon_edges`) -> phi (N,V), psi (N,E). See
+    :func:`gcdeform.green2d.green_coordinates_2d` for the options (also
     ``gradients``).
 
     The points must lie inside the cage. On the cage (``on_cage``) the
@@ -70,7 +70,7 @@ def green_coordinates(points, vertices, faces=None, **options):
     else:
         dim = np.shape(vertices)[-1] if np.ndim(vertices) == 2 else None
     if dim == 2:
-        from .kernels.green2d import green_coordinates_2d
+        from .green2d import green_coordinates_2d
 
         return green_coordinates_2d(points, vertices, faces, **options)
     if dim == 3:
@@ -213,7 +213,7 @@ class Binder:
             self.g = MVCGeometry(vertices, faces)
             self.cells = self.g.faces
         elif d == 2:
-            from .kernels.green2d import CageGeometry2D
+            from .green2d import CageGeometry2D
 
             self.g = CageGeometry2D(vertices, faces)
             self.cells = self.g.edges
@@ -295,7 +295,7 @@ class Binder:
 
         g, cells, tol = self.g, self.cells, SURFACE_TOL
         if g.vertices.shape[1] == 2:
-            from .kernels.green2d import green_coordinates_2d as coordinates
+            from .green2d import green_coordinates_2d as coordinates
 
             limit = surface_limit_2d
         else:
@@ -305,7 +305,7 @@ class Binder:
         # the kernels work in the cage's unit frame and return psi in the caller's units; the exterior and
         # on-cage rows below are handled in the unit frame too (g.to_unit), then mapped back
         winding = np.empty(len(pts))  # sum phi, as the kernel sums it (no second pass over phi)
-        plain = {} if g.vertices.shape[1] == 2 else dict(plain=self.plain)
+        plain = dict(plain=self.plain)
         phi, psi, on = coordinates(pts, g.vertices, cells, cage=g, on_cage="mask", outside="allow", surface_tol=tol,
                                    dtype=self.dtype, progress=progress, out=out, winding=winding, **plain)
         winding = np.rint(winding)

@@ -186,7 +186,7 @@ def surface_limit(points, geometry, tol, other=None):
 
 
 def surface_limit_2d(points, geometry, tol):
-    """2D analogue of :func:`surface_limit` for a :class:`gcdeform.kernels.green2d.CageGeometry2D`.
+    """2D analogue of :func:`surface_limit` for a :class:`gcdeform.green2d.CageGeometry2D`.
 
     Per edge (a = x1 - x0, L = |a|, r_k = x_k - eta, c = r_0 x a, theta =
     atan2(c, r_0.r_1), Lambda = log(l_1/l_0)): phi_1 += (c Lambda - (r_0.a) theta)/(2 pi L^2),

@@ -9,7 +9,7 @@ for the whole mesh; each chunk's Jacobians for all poses come from one matrix
 product with the deformed cages' ``[v'; s n']`` rows, like :func:`gcdeform.deform`
 (or, for a few 3D poses, are summed inside the gradient kernel,
 :mod:`gcdeform.kernels.gradients3d`). In 2D the gradients come from
-:func:`gcdeform.kernels.green2d.green_coordinates_2d`.
+:func:`gcdeform.green2d.green_coordinates_2d`.
 """
 
 import functools
@@ -22,13 +22,13 @@ from .deformation import deform_basis
 from .plain import small
 
 
-def _gradient_rows_2d(pts, g):
+def _gradient_rows_2d(pts, g, plain=None):
     """(V+E, 2, N) unit-frame gradients of the 2D coordinates at unit-frame points (the layout of
     :func:`gradient_rows_3d`)."""
-    from .kernels.green2d import unit_frame_coordinates_2d
+    from .green2d import unit_frame_coordinates_2d
 
     (_, _, dphi, dpsi), on, _ = unit_frame_coordinates_2d(pts, g, SURFACE_TOL * g.unit_diagonal, gradients=True,
-                                                          real=False)
+                                                          real=False, plain=plain)
     dphi[on], dpsi[on] = 0.0, 0.0  # singular on the cage (as green_coordinates_2d's on_cage="mask" rows)
     return np.concatenate([dphi.transpose(1, 2, 0), dpsi.transpose(1, 2, 0)])
 
@@ -116,8 +116,8 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     rows where ``on_surface`` is set are NaN (the Jacobian is singular on the
     cage's edges; there is no one-sided value to report).
 
-    ``plain``: a 3D triangle cage's gradients by :mod:`gcdeform.plain.gradients3d`
-    (numpy, nothing compiled); None: for at most
+    ``plain``: a triangle or polygon cage's gradients in numpy (:mod:`gcdeform.plain`,
+    nothing compiled); None: for at most
     :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs (a caller that
     goes chunk by chunk passes the whole job's choice).
 
@@ -136,7 +136,7 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
                                    chunk_size or JACOBIAN_CHUNK, progress)
     d = np.shape(rest_vertices)[-1]
     if d == 2:
-        from .kernels.green2d import CageGeometry2D
+        from .green2d import CageGeometry2D
 
         g = CageGeometry2D(rest_vertices, faces)
         cells, rows_of = g.edges, _gradient_rows_2d
@@ -152,13 +152,15 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     # same, so DF = sum_i (v'_i / scale) grad phi_i^T + sum_j s_j n'_j grad psi_j^T with unit-frame gradients.
     basis = deform_basis(g.vertices, stack, cells)  # (K, V+T, d)
     basis[:, :nv] /= g.scale
-    if d == 3 and plain is None:
+    if plain is None:
         plain = small(len(pts) * len(cells), PLAIN_MAX_PAIRS)
-    if d == 3 and plain:
+    if d == 2:
+        rows_of = functools.partial(_gradient_rows_2d, plain=plain)
+    elif plain:
         from .plain.gradients3d import gradient_rows, rows_per_chunk
 
         rows_of, chunk_size = gradient_rows, min(chunk_size or JACOBIAN_CHUNK, rows_per_chunk(len(cells)))
-    elif d == 3:
+    else:
         from .kernels.gradients3d import GradientWorkspace, direct_jacobians, gradient_rows_3d
 
         rows_of = gradient_rows_3d

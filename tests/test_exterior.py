@@ -10,7 +10,7 @@ from gcdeform.coordinates import bind_points
 from gcdeform.deformation import edge_normals_2d
 from gcdeform.errors import PointsOutsideCageError as ExteriorPointsError
 from gcdeform.exterior import assign_exit_faces, exit_face_affine
-from gcdeform.kernels.green2d import green_coordinates_2d, polygon_edges
+from gcdeform.green2d import green_coordinates_2d, polygon_edges
 
 from cages import (
     central_difference,

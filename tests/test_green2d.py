@@ -7,7 +7,7 @@ import gcdeform
 from gcdeform.cage import bounding_diagonal
 from gcdeform.deformation import edge_normals_2d
 from gcdeform.errors import CageError, PointsOnCageError
-from gcdeform.kernels.green2d import green_coordinates_2d, jacobian_2d, polygon_edges
+from gcdeform.green2d import green_coordinates_2d, jacobian_2d, polygon_edges
 
 from cages import (
     central_difference,
@@ -17,6 +17,8 @@ from cages import (
     star_polygon,
 )
 from quadrature import green_coordinates_quadrature_2d
+
+pytestmark = pytest.mark.usefixtures("compiled")  # the kernel (test_plain holds gcdeform.plain to it)
 
 
 def reproduce(phi, psi, v, e):

@@ -229,10 +229,12 @@ def test_a_cold_jit_cache_is_announced_once(tmp_path):
         first = subprocess.run(cmd + job, capture_output=True, text=True, env=env, timeout=600)
         assert first.returncode == 0 and "compiling" not in first.stderr, first.stderr
     assert not list((tmp_path / "cache").rglob("*.nbi"))
-    # a 2D bind compiles its kernel (2D cages have no plain path): said once, then never
+    # a 2D bind of more than PLAIN_MAX_PAIRS point-edge pairs compiles its kernel: said once, then never
+    from gcdeform.constants import PLAIN_MAX_PAIRS
+
     square, pts = tmp_path / "square.txt", tmp_path / "p2.npy"
     square.write_text("0 0\n1 0\n1 1\n0 1\n")
-    np.save(pts, [[0.3, 0.4], [0.5, 0.5]])
+    np.save(pts, np.random.default_rng(0).uniform(0.1, 0.9, (PLAIN_MAX_PAIRS // 4 + 1, 2)))
     job = ["bind", str(pts), str(square), "-o", str(tmp_path / "b2.npz")]
     first = subprocess.run(cmd + job, capture_output=True, text=True, env=env, timeout=600)
     second = subprocess.run(cmd + job, capture_output=True, text=True, env=env, timeout=600)

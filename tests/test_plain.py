@@ -216,8 +216,9 @@ def test_plain_mean_value_gradients_equal_the_kernels_to_the_differences_error(n
 
 
 def test_the_arms_jobs_import_no_numba(tmp_path):
-    """bind, apply (to PLY and glTF), deform, report, check and compare of the arm (2,089 points, 112 faces)
-    run in plain numpy: numba (0.24 s to import) is never loaded, so nothing can compile either."""
+    """bind, apply (to PLY and glTF), deform, report, check and compare of the arm (2,089 points, 112 faces),
+    and a 2D bind and report, run in plain numpy: numba (0.24 s to import) is never loaded, so nothing can
+    compile either."""
     import pathlib
     import subprocess
     import sys
@@ -235,8 +236,39 @@ p.deform_files({mesh!r}, {cage!r}, [{pose!r}], {out!r} + "/d.ply")
 p.report_files({out!r} + "/a.npz", [{pose!r}])
 p.check_files({cage!r}, {mesh!r})
 p.compare_files({mesh!r}, {cage!r}, [{pose!r}])
+import numpy as np
+open({out!r} + "/sq.txt", "w").write("0 0\\n1 0\\n1 1\\n0 1\\n")  # a 2D cage: bind and report
+open({out!r} + "/sq2.txt", "w").write("0 0\\n1.2 0\\n1.2 1\\n0 1\\n")
+np.save({out!r} + "/p2.npy", np.random.default_rng(0).uniform(0.1, 0.9, (500, 2)))
+p.bind_file({out!r} + "/p2.npy", {out!r} + "/sq.txt", {out!r} + "/b2.npz")
+p.report_files({out!r} + "/b2.npz", [{out!r} + "/sq2.txt"])
 print(sorted(m for m in sys.modules if m.split(".")[0] in ("numba", "llvmlite")))
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]", r.stdout
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_plain_2d_green_coordinates_and_gradients_equal_the_kernels(seed):
+    """gcdeform.plain.green2d against the 2D kernel on a star polygon, inside, outside, near and on it: the
+    same flags, and phi, psi and the gradients within 256 u of the sizes of their terms. Each term is a
+    few roundings of cancellation-free factors (the atan2, the log1p form of Lambda), summed over two
+    edges (phi) or one (psi); S below, the row's sum of |values| plus the unit frame's 1 (psi: plus the
+    diagonal, which its log term scales with), bounds those sizes as in the 3D test."""
+    from cages import star_polygon
+
+    from gcdeform.green2d import green_coordinates_2d
+
+    v = star_polygon(seed)
+    rng = np.random.default_rng(seed)
+    mid = (v + np.roll(v, -1, axis=0)) / 2
+    x = np.vstack([rng.uniform(-1.5, 1.5, (400, 2)), v[:6], mid[:6], mid[:6] * (1 - 1e-7)])
+    ref = green_coordinates_2d(x, v, on_cage="mask", outside="allow", gradients=True, plain=False)
+    got = green_coordinates_2d(x, v, on_cage="mask", outside="allow", gradients=True, plain=True, chunk_size=97)
+    assert np.array_equal(got[4], ref[4]) and ref[4].sum() == 12  # the vertices and edge midpoints
+    diag = np.linalg.norm(v.max(axis=0) - v.min(axis=0))
+    for k, extra in ((0, 1.0), (1, diag), (2, 1.0), (3, 1.0)):
+        size = np.abs(ref[k]).reshape(len(x), -1).sum(axis=1) + extra
+        diff = np.abs(got[k] - ref[k]).reshape(len(x), -1).max(axis=1)
+        assert np.all(diff <= 256 * U * size), k

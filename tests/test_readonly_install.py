@@ -94,7 +94,7 @@ def _seed_cache(cache_dir, copy):
 
     Compiling them all takes ~25 s on a loaded CI core; cached code is keyed by
     the source's content hash, the same for the copy. ``green2d`` is left out:
-    a 2D bind compiles it, and nobody writes it to the private cache (bind,
+    a big 2D bind compiles it, and nobody writes it to the private cache (bind,
     check and report of a small 3D cage compile nothing: gcdeform.plain).
     """
     from gcdeform.kernels import green3d
@@ -136,7 +136,9 @@ def test_bind_and_check_from_a_read_only_install_with_no_home(world):
     write_mesh(inputs / "cage.obj", v, f)
     write_mesh(inputs / "points.ply", x, np.zeros((0, 3), np.int64))
     (inputs / "square.txt").write_text("0 0\n1 0\n1 1\n0 1\n")
-    np.save(inputs / "points2d.npy", x[:, :2] * 0.5 + 0.5)  # inside the unit square
+    from gcdeform.constants import PLAIN_MAX_PAIRS  # a 2D bind too big for the plain path: it compiles
+
+    np.save(inputs / "points2d.npy", np.random.default_rng(7).uniform(0.1, 0.9, (PLAIN_MAX_PAIRS // 4 + 1, 2)))
     inputs.chmod(0o555)
 
     env = dict(PATH="/usr/bin:/bin", HOME="/nonexistent", TMPDIR=str(tmp), LANG="C.UTF-8",

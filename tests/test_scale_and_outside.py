@@ -16,7 +16,7 @@ from gcdeform.cage import as_cage, bounding_diagonal, normalize, unit_frame
 from gcdeform.deformation import edge_normals_2d
 from gcdeform.errors import OptionError, PointsOnCageError, PointsOutsideCageError
 from gcdeform.io import read_cage, read_mesh
-from gcdeform.kernels.green2d import as_polygon_cage, polygon_edges
+from gcdeform.green2d import as_polygon_cage, polygon_edges
 
 from cages import (
     inside_ball_points,

@@ -234,7 +234,7 @@ def check_polygon_cage(vertices, edges):
     loop must be counter-clockwise, holes clockwise). Warnings: ``duplicate``,
     ``unreferenced`` vertices, ``self-intersecting`` edges.
     """
-    from ..kernels.green2d import signed_area_2d
+    from ..green2d import signed_area_2d
 
     unusable, raw, v, e, diag = _prepare(vertices, edges, 2, 3, "edge")
     if unusable:
