@@ -77,10 +77,10 @@ from .cage import (
     output_arrays,
     outside_mask,
 )
-from .constants import DEGENERATE_TOL, INV2PI, PLAIN_MAX_PAIRS, POINT_CHUNK, SURFACE_TOL
+from .constants import DEGENERATE_TOL, INV2PI, POINT_CHUNK, SURFACE_TOL
 from .deformation import deform_basis
 from .distance import outside_points_error
-from .plain import small
+from .plain import row_function
 
 
 def polygon_edges(loops):
@@ -272,14 +272,7 @@ def unit_frame_coordinates_2d(pts, g, tol, *, dtype=np.float64, gradients=False,
     winding = np.empty(n) if winding is None else winding
     psi_scale, psi_shift, grad_scale = (g.scale, g.psi_shift, 1.0 / g.scale) if real else (1.0, np.zeros(ne), 1.0)
 
-    if plain is None:
-        plain = small(n * ne, PLAIN_MAX_PAIRS)
-    if plain:
-        from .plain.green2d import green_rows_2d, rows_per_chunk
-
-        chunk_size = min(chunk_size, rows_per_chunk(ne))
-    else:
-        from .kernels.green2d import green_rows_2d
+    green_rows_2d, chunk_size = row_function("green2d", "green_rows_2d", plain, n, ne, chunk_size)
 
     def work(s, e):
         green_rows_2d(pts[s:e], g, tol, psi_scale, psi_shift, grad_scale, gradients, phi[s:e], psi[s:e], dphi[s:e],

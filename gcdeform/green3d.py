@@ -26,9 +26,9 @@ from .cage import (
     outside_mask,
     unique_edges,
 )
-from .constants import INV4PI, LANES, PLAIN_MAX_PAIRS, POINT_CHUNK, SURFACE_TOL
+from .constants import INV4PI, LANES, POINT_CHUNK, SURFACE_TOL
 from .distance import outside_points_error
-from .plain import small
+from .plain import row_function
 
 
 class CageGeometry(UnitFrame):
@@ -146,14 +146,7 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     winding = np.empty(n) if winding is None else winding
     tol = surface_tol * g.unit_diagonal
 
-    if plain is None:
-        plain = small(n * len(g.faces), PLAIN_MAX_PAIRS)
-    if plain:
-        from .plain.green3d import green_rows, rows_per_chunk
-
-        chunk_size = min(chunk_size, rows_per_chunk(len(g.faces)))
-    else:
-        from .kernels.green3d import green_rows
+    green_rows, chunk_size = row_function("green3d", "green_rows", plain, n, len(g.faces), chunk_size)
 
     def work(s, e):
         green_rows(pts[s:e], g, tol, g.scale, phi[s:e], psi[s:e], mask[s:e], winding[s:e])

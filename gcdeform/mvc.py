@@ -72,7 +72,7 @@ import numpy as np
 
 from .cage import UnitFrame, as_cage, as_points, coordinate_options, face_cross, in_chunks, output_arrays, unique_edges
 from .constants import PLAIN_MAX_PAIRS, POINT_CHUNK, SURFACE_TOL
-from .plain import small
+from .plain import row_function, small
 
 
 class MVCGeometry(UnitFrame):
@@ -141,14 +141,7 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
     (phi,) = output_arrays(None if out is None else (out,), [(n, g.vertices.shape[0])], dtype)
     tol = surface_tol * g.unit_diagonal
 
-    if plain is None:
-        plain = small(n * len(g.faces), PLAIN_MAX_PAIRS)
-    if plain:
-        from .plain.mvc import mvc_rows, rows_per_chunk
-
-        chunk_size = min(chunk_size, rows_per_chunk(len(g.faces)))
-    else:
-        from .kernels.mvc import mvc_rows
+    mvc_rows, chunk_size = row_function("mvc", "mvc_rows", plain, n, len(g.faces), chunk_size)
 
     def work(s, e):
         mvc_rows(pts[s:e], g, tol, phi[s:e])

@@ -27,6 +27,22 @@ def small(work, limit):
     return work <= limit if _forced is None else _forced
 
 
+def row_function(module, name, plain, points, cells, chunk_size):
+    """``(function, chunk_size)``: the row function ``name`` of ``gcdeform.plain.<module>`` or of its compiled
+    twin ``gcdeform.kernels.<module>`` (the same signature), for a job of ``points`` points against
+    ``cells`` cage faces or edges; ``plain`` None: by :func:`small` of their pairs against
+    :data:`~gcdeform.constants.PLAIN_MAX_PAIRS`. A plain function's chunks are capped by its module's
+    ``rows_per_chunk`` (numpy's planes stay in cache). The kernel module is imported only when chosen."""
+    import importlib
+
+    from ..constants import PLAIN_MAX_PAIRS
+
+    if plain is None:
+        plain = small(points * cells, PLAIN_MAX_PAIRS)
+    mod = importlib.import_module(f"{__package__.rpartition('.')[0]}.{'plain' if plain else 'kernels'}.{module}")
+    return getattr(mod, name), (min(chunk_size, mod.rows_per_chunk(cells)) if plain else chunk_size)
+
+
 def thread_count():
     """The threads the kernels run on, without importing numba: numba's own count once it is loaded
     (``numba.set_num_threads`` may have lowered it), else what it starts with (``NUMBA_NUM_THREADS``, else
