@@ -305,7 +305,7 @@ def test_the_compile_notice_is_for_gcdeform_kernels_of_a_running_call():
 
     import gcdeform.kernels.jit  # noqa: F401  (the listener)
     from gcdeform.kernels.notice import disarm
-    from gcdeform.pipeline import Events, _Run
+    from gcdeform.pipeline._run import Events, Run
 
     class Told(Events):
         def __init__(self):
@@ -322,19 +322,19 @@ def test_the_compile_notice_is_for_gcdeform_kernels_of_a_running_call():
         return numba.njit(f)  # no cache: every new one compiles
 
     told = Told()
-    run = _Run(told)
+    run = Run(told)
     kernel("someone.else")(1)
     assert told.notices == []  # another library's compile is not ours to announce
     kernel("gcdeform.kernels.fake")(1)
     kernel("gcdeform.kernels.fake")(2)
     assert len(told.notices) == 1 and "compiling kernels" in told.notices[0]  # once
     disarm()
-    again = _Run(told)
+    again = Run(told)
     del again
     gc.collect()
     kernel("gcdeform.kernels.fake")(1)  # the call that armed it is gone
     assert len(told.notices) == 1
-    run2 = _Run(told)
+    run2 = Run(told)
     disarm()  # a call that has returned
     kernel("gcdeform.kernels.fake")(1)
     assert len(told.notices) == 1 and run2 is not None and run is not None

@@ -58,10 +58,10 @@ def rows(monkeypatch):
 def reference(scene):
     """The whole computation, no chunks: coordinates and positions for every pose, by the path a bind of
     the scene takes (gcdeform.plain for a small job), so that chunks are all that differs."""
-    from gcdeform.pipeline import _plain
+    from gcdeform.pipeline._inputs import use_plain
 
     phi, psi, where = bind_points(scene["pts"], scene["v"], scene["f"], exit_faces="auto",
-                                  plain=_plain(len(scene["pts"]), scene["f"]))
+                                  plain=use_plain(len(scene["pts"]), scene["f"]))
     return phi, psi, where, gcdeform.deform(phi, psi, scene["v"], scene["stack"], scene["f"])
 
 

@@ -1,0 +1,337 @@
+"""Reading and checking the inputs of a job: the rest cage (:class:`RestCage`), the mesh's points, the
+poses matched against the cage, the coordinate kinds, and the bind file."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..constants import PLANAR_TOL
+from ..errors import CageError, MeshIOError, OptionError, PoseError
+
+
+@dataclass
+class RestCage:
+    """The rest cage as bind, apply and report use it.
+
+    vertices : (V,d) the cage's vertices
+    faces    : (T,3) triangles (over the vertices and, for a ``split4`` cage, the
+               polygons' centres V, V+1, ...) or (E,2) edges in 2D
+    flipped  : the faces were flipped (an inside-out cage, ``fix_orientation``); a bilinear cage's split
+               is then that of the file's polygons reversed (a patch turns with the order of its corners)
+    split    : how polygons became the triangles (:class:`gcdeform.polygons.CageSplit`), or None
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    flipped: bool = False
+    split: object = None
+
+    @property
+    def centres(self):
+        return None if self.split is None else self.split.centres
+
+    def points(self, vertices=None):
+        """The rest cage's (or a pose's, (..., V, d)) vertices, then the centres of a split cage."""
+        v = self.vertices if vertices is None else vertices
+        return v if self.centres is None else self.centres.points(v)
+
+    @property
+    def bilinear(self):
+        return self.split is not None and self.split.quads is not None and len(self.split.quads) > 0
+
+    def file_faces(self, message):
+        """A message about the triangles of :meth:`surface` (``face N``), with the cage file's faces instead
+        for a bilinear cage (its triangles there are not those bind numbers)."""
+        if not self.bilinear:
+            return message
+        import re
+
+        owner = self.split.centre_split.face_polygon
+        return re.sub(r"\bface (\d+)", lambda m: f"face {int(owner[int(m.group(1))])} of the file", message)
+
+    def surface(self, vertices=None):
+        """(points, triangles) that the checks see: the cage as split, or for bilinear quads their split
+        around the centres (the same topology; each quad's patch passes through its corners and centre)."""
+        if not self.bilinear:
+            return self.points(vertices), self.faces
+        s = self.split.centre_split
+        v = self.vertices if vertices is None else vertices
+        faces = s.faces[:, ::-1] if self.flipped and not self.bilinear else s.faces  # bilinear: turned already
+        return (v if s.centres is None else s.centres.points(v)), faces
+
+    @classmethod
+    def of_bind(cls, b):
+        return cls(b.cage_vertices, b.cage_faces, bool(b.extra.get("cage_flipped", False)), b.split)
+
+
+def load_cage(path, run, quads=None):
+    """A cage file -> :class:`RestCage` (not yet checked); 2-D for polygon cages. ``quads``: how faces of
+    more than three corners are split (:data:`gcdeform.polygons.SPLITS`; default
+    :func:`gcdeform.polygons.default_split`: ``bilinear`` for triangles and quads)."""
+    from ..io import is_polygon_cage_file, read_cage, read_polygon_cage
+
+    if is_polygon_cage_file(path):
+        return RestCage(*read_polygon_cage(path))
+    try:
+        vertices, faces, info = read_cage(path, split=quads or "auto")
+    except (CageError, OptionError) as e:  # a face the split cannot take: the file is the input at fault
+        raise type(e)(f"{path}: {e}", reason=e.reason) from None
+    run.warn(info.warnings)  # each names the file already
+    return RestCage(vertices, faces, split=info.split)
+
+
+def check_exit_faces(exit_faces, rest):
+    """Refuse exit faces that name no face of ``rest`` as bind numbers them (its triangles; a bilinear cage's
+    quads named are refused as such): the Binder's own checks, run before the cage checks' kernels."""
+    if exit_faces is None:
+        return
+    from ..coordinates import _bilinear_exit_faces, _exit_candidates
+
+    if rest.bilinear:
+        _bilinear_exit_faces(exit_faces, len(rest.faces), len(rest.split.quads))
+    _exit_candidates(exit_faces, len(rest.faces))
+
+
+def checked_cage(path, run, fix_orientation, quads=None, exit_faces=None):
+    """Read a cage, refuse what Green Coordinates can't use, warn about the rest: a :class:`RestCage`.
+    ``exit_faces`` are checked against it first, before any check that compiles a kernel."""
+    rest = load_cage(path, run, quads)
+    check_exit_faces(exit_faces, rest)
+    dim = rest.vertices.shape[1]
+    run.kernels(*check_kernels(dim))
+    findings = run_checks(rest, run)
+    if fix_orientation and any(x.code == "inverted" for x in findings):
+        if rest.bilinear:  # the patches turn with their corners' order: split the reversed polygons
+            from ..polygons import split_cage
+
+            rest.split = split_cage([p[::-1] for p in rest.split.polygons], len(rest.vertices), rest.split.rule)
+            rest.faces, rest.flipped = rest.split.faces, True
+        else:
+            rest.faces, rest.flipped = rest.faces[:, ::-1].copy(), True
+        run.warn(f"{path}: cage was inside out; its {'edges' if dim == 2 else 'faces'} were flipped")
+        findings = [x for x in findings if x.code != "inverted"]
+    for x in findings:
+        if x.level == "error":
+            err = CageError(f"{path}: {x.message}", reason=x.code)
+            err.path = path
+            raise err
+        if x.level == "warning":
+            run.warn(f"{path}: {x.message}")
+    return rest
+
+
+def use_plain(points, faces, scheduler=None):
+    """Whether a job's Green Coordinates are computed by :mod:`gcdeform.plain` (numpy, nothing compiled): at
+    most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs, and not on a cluster."""
+    from ..constants import PLAIN_MAX_PAIRS
+    from ..distributed import scheduler_address
+    from ..plain import small
+
+    return small(points * len(faces), PLAIN_MAX_PAIRS) and scheduler_address(scheduler) is None
+
+
+def default_quads(quads, kind, exit_faces):
+    """The split a bind uses: ``quads`` if given; else ``split4`` for mean value coordinates (no bilinear
+    form) and with exit faces (which continue through flat faces; their numbers are split4's, as ``info
+    --faces`` lists them); else None, the cage's :func:`gcdeform.polygons.default_split` (bilinear quads)."""
+    if quads is not None:
+        return quads
+    return "split4" if kind != "green" or exit_faces is not None else None
+
+
+def warn_split_exit_faces(cage, rest, exit_faces, run):
+    """Exit faces named by number on a split4 cage: say which numbering they are in (it changed with split4)."""
+    if rest.centres is not None and exit_faces is not None and not isinstance(exit_faces, str):
+        run.warn(f"{cage}: --exit-faces numbers index the {len(rest.faces)} triangles of the split4 split (gcdeform "
+                 f"info {cage} --faces lists them; --quads fan numbers the faces as before split4 was the default)")
+
+
+def run_checks(rest, run):
+    """The cage checks of :mod:`gcdeform.analysis.check` on a :class:`RestCage` (as split), with progress over
+    the self-intersection test."""
+    from ..analysis.check import check_cage, check_polygon_cage
+
+    if rest.vertices.shape[1] == 2:
+        return check_polygon_cage(rest.vertices, rest.faces)
+    update, close = run.open_progress("self-intersections")
+    points, faces = rest.surface()
+    try:
+        findings = check_cage(points, faces, progress=update,
+                              cage_vertices=len(rest.vertices) if len(points) > len(rest.vertices) else None)
+    finally:
+        close()
+    for x in findings:
+        x.message = rest.file_faces(x.message)
+    if rest.bilinear:
+        from ..analysis.check import Finding
+        from ..kernels.bilinear import folded_quads
+
+        bad = folded_quads(rest.vertices, rest.split.quads)
+        if len(bad):
+            q = rest.split.quad_polygon[bad]
+            findings.append(Finding("error", "folded_quad",
+                                    f"{len(bad)} quad(s) fold over as bilinear patches (corner normals against "
+                                    f"their mean), e.g. face {int(q[0])}: make them flatter or use --quads split4",
+                                    len(bad)))
+    return findings
+
+
+def load_mesh(path, merge, run):
+    from ..io import read_mesh
+
+    m = read_mesh(path, merge=merge)
+    run.warn(m.warnings)
+    return m
+
+
+def planar(points, dim, path):
+    """The first ``dim`` coordinates of mesh vertices; a 3D mesh bound to a 2D cage must be planar."""
+    if dim == 3:
+        if points.shape[1] != 3:
+            raise MeshIOError(f"{path}: a 3D cage needs 3D mesh vertices, got {points.shape[1]} columns")
+        return points
+    if points.shape[1] == 3:
+        spread = float(np.ptp(points[:, 2])) if len(points) else 0.0
+        if spread > PLANAR_TOL * float(np.abs(points).max()):
+            raise MeshIOError(f"{path}: a 2D cage needs a planar mesh (constant z), but z varies by {spread:.3g}")
+    return np.ascontiguousarray(points[:, :2])
+
+
+def mesh_points(points, cage_vertices, path):
+    """The mesh's vertices as a cage of ``cage_vertices`` binds them (:func:`planar`), each within
+    :data:`gcdeform.cage.FAR` cage sizes of the cage: farther, the kernels' unit-frame arithmetic
+    would overflow (the library's own check does not know the file)."""
+    from ..cage import FAR, unit_frame
+
+    pts = planar(points, cage_vertices.shape[1], path)
+    center, scale = unit_frame(cage_vertices)
+    with np.errstate(over="ignore", invalid="ignore"):
+        far = ~(np.abs((pts - center) / scale) <= FAR).all(axis=1)
+    if far.any():
+        more = f" (and {int(far.sum()) - 1} more)" if far.sum() > 1 else ""
+        raise MeshIOError(f"{path}: vertex {int(np.flatnonzero(far)[0])}{more} lies more than {FAR:.0e} cage sizes "
+                          "from the cage: too far to bind in float64")
+    return pts
+
+
+def with_z(positions, rest):
+    """Deformed (..., N, 2) positions of a planar mesh get its constant z back."""
+    if positions.shape[-1] == rest.shape[1]:
+        return positions
+    z = np.broadcast_to(rest[:, 2:3], positions.shape[:-1] + (1,))
+    return np.concatenate([positions, z], axis=-1)
+
+
+def read_poses(paths, rest):
+    """Deformed cages from files -> ((K,V,d) stack, [stem per pose], [label per pose]).
+
+    Each file's faces are matched against the rest cage (a :class:`RestCage`;
+    :mod:`gcdeform.poses`): its triangles, or for a ``split4`` cage its polygons.
+    A label is the file as given, with ``[k]`` appended for the poses of a
+    (K,V,d) ``.npy`` stack.
+    """
+    from ..io import is_polygon_cage_file, read_cage, read_cage_stack, read_polygon_cage
+    from ..poses import collapsed_cells, match_pose_faces, match_pose_polygons
+
+    cage_vertices, cage_faces, flipped = rest.vertices, rest.faces, rest.flipped
+
+    stacks, stems, labels = [], [], []
+    for p in paths:
+        p = os.fspath(p)
+        faces = None
+        if p.lower().endswith(".npy"):
+            stack, _ = read_cage_stack(p)
+        elif is_polygon_cage_file(p):
+            v, faces = read_polygon_cage(p)
+            stack = v[None]
+        else:
+            v, tri, info = read_cage(p)
+            stack, faces = v[None], (info.polygons if info.polygons is not None else tri)
+        if stack.shape[1:] != cage_vertices.shape:
+            raise PoseError(f"{p}: cage has {stack.shape[1]} vertices of dimension {stack.shape[2]}, the rest cage "
+                            f"{cage_vertices.shape[0]} of dimension {cage_vertices.shape[1]}")
+        if faces is not None:
+            try:
+                if rest.split is not None and rest.split.rule != "fan":  # the file's polygons
+                    if flipped and rest.bilinear:  # the split's are the file's reversed: reverse the pose's alike
+                        faces = [np.asarray(q)[::-1] for q in faces]
+                    match_pose_polygons(rest.split.polygons, faces)
+                else:
+                    if flipped:  # the rest cage was flipped at bind time: flip the pose alike
+                        faces = [np.asarray(q)[::-1] for q in faces]
+                    match_pose_faces(cage_faces, faces)
+            except PoseError as e:
+                raise PoseError(f"{p}: cage topology differs from the rest cage: {e}") from None
+        bad = collapsed_cells(*rest.surface(stack)) if rest.bilinear else collapsed_cells(rest.points(stack),
+                                                                                            cage_faces)
+        if len(bad):
+            k, j = bad[0]
+            what = "face" if cage_faces.shape[1] == 3 else "edge"
+            where = f" (cage {k} of the stack)" if len(stack) > 1 else ""
+            raise PoseError(rest.file_faces(f"{p}: deformed cage has {len(bad)} collapsed {what}(s), e.g. {what} {j}"
+                                            f"{where}; a {what} needs a normal"))
+        if rest.bilinear:
+            from ..kernels.bilinear import folded_quads
+
+            for k, pose in enumerate(stack):
+                folds = folded_quads(pose, rest.split.quads)
+                if len(folds):
+                    raise PoseError(f"{p}: deformed cage folds {len(folds)} bilinear quad(s) over (a corner normal "
+                                    f"against their mean), e.g. face {int(rest.split.quad_polygon[folds[0]])} of the "
+                                    f"file" + (f" (cage {k} of the stack)" if len(stack) > 1 else ""))
+        stacks.append(stack)
+        stem = os.path.splitext(os.path.basename(p))[0]
+        stems += [stem] * len(stack)
+        labels += [p] if len(stack) == 1 else [f"{p}[{k}]" for k in range(len(stack))]
+    return np.concatenate(stacks), stems, labels
+
+
+def parse_kinds(kinds):
+    from ..coordinates import KINDS
+
+    chosen = [k.strip() for k in (kinds.split(",") if isinstance(kinds, str) else kinds) if k.strip()]
+    bad = [k for k in chosen if k not in KINDS]
+    if bad or not chosen:
+        raise OptionError(f"unknown coordinate kind(s) {', '.join(bad) or '(none)'}; choose from {', '.join(KINDS)}",
+                          reason="kinds")
+    return chosen
+
+
+def kernel_module(kind, dim, gradients=False):
+    """The kernel (``module.function``) that computes ``kind`` coordinates, or their gradients, for a ``dim``-D cage."""
+    if kind == "mvc":
+        return "mvc._gradient_kernel" if gradients else "mvc._kernel"
+    return "green2d._kernel" if dim == 2 else ("gradients3d._gradient_kernel" if gradients else "green3d._kernel")
+
+
+def check_kernels(dim):
+    """The kernels the cage checks run: winding numbers, and the self-intersection test in 3D."""
+    return ("green2d._kernel",) if dim == 2 else ("green3d._kernel", "intersect")
+
+
+def cage_dim(path):
+    """2 for a polygon (2D) cage file, else 3, from the file's kind alone."""
+    from ..io import is_polygon_cage_file
+
+    return 2 if is_polygon_cage_file(path) else 3
+
+
+def kinds_for_dim(kinds, dim):
+    """Refuse, before any work, a kind that the cage's dimension does not have."""
+    if dim == 2 and "mvc" in kinds:
+        raise OptionError("mean value coordinates are implemented for 3D cages only; a 2D cage takes "
+                          "Green Coordinates only", reason="mvc_2d")
+
+
+def load_bind(run, coords):
+    """The bind file ``coords``, read lazily; a notice when its rows have no chunk checksums."""
+    from ..io import bindfile
+
+    b = bindfile.load(coords, lazy=True)
+    if not b.chunk_checksums:
+        run.events.notice(f"{coords}: written before gcdeform checksummed every part of a bind file (an .npz's "
+                          "coordinates are checked by the zip's CRC-32 once all are read); bind again for full checks")
+    return b

@@ -1,0 +1,206 @@
+"""``apply``: a bind file's coordinates times each pose, a group of poses per read of the coordinates."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import OptionError
+from ._inputs import RestCage, kernel_module, load_bind, read_poses
+from ._outputs import check_outputs, early_folder_check, is_animation, output_names, writable_formats
+from ._posed import normals_mode, write_glb_animation, write_poses
+from ._run import Run, cluster, outputs_together
+
+
+@dataclass
+class ApplyResult:
+    """What :func:`apply_files` wrote: one output per pose, in order."""
+
+    outputs: list
+    poses: list
+    warnings: list = field(default_factory=list)
+
+    def as_dict(self):
+        return dict(schema="gcdeform.apply/1", outputs=self.outputs, poses=self.poses)
+
+
+def pose_plan(cages, output, rest, frames, inputs, force):
+    """The poses of apply/deform: (K,V,d) stack, labels and output names (checked) from the cage files
+    (matched against ``rest``, a :class:`RestCage`)."""
+    from ..poses import interpolate_frames
+
+    cages = [os.fspath(c) for c in cages]
+    if not cages:
+        raise OptionError("no deformed cages given")
+    output = os.fspath(output)
+    stack, stems, labels = read_poses(cages, rest)
+    if frames is not None:
+        if int(frames) < 2:
+            raise OptionError(f"frames must be at least 2, got {frames}")
+        if len(stack) < 2:
+            raise OptionError("frames need at least two cages to interpolate between")
+        if "{stem}" in output and "{index" not in output:
+            raise OptionError(f"{output}: frames need {{index}} in the output pattern")
+        stack = interpolate_frames(stack, int(frames))
+        stems = [f"frame{i}" for i in range(len(stack))]
+        labels = [f"frame {i}" for i in range(len(stack))]
+    if is_animation(output, len(stack), frames):
+        names = [output]  # one .glb: every frame a morph target (see apply_files)
+    else:
+        names = output_names(output, stems, len(stack) > 1 or frames is not None)
+    check_outputs(names, [*inputs, *cages], force)
+    writable_formats(names)  # before any work: a deform would otherwise fail after its first pose group
+    return stack, labels, names
+
+
+def check_fps(fps):
+    if not (np.isfinite(fps) and fps > 0):
+        raise OptionError(f"fps must be a positive number, got {fps}")
+    return float(fps)
+
+
+def pose_groups(budget, k, n, d, normals=0):
+    """(start, stop) of the pose groups: each group's positions ((n, d) float64 per pose, twice) and
+    ``normals`` moved normals ((3,) float64 per pose, twice) in half the budget."""
+    from ..budget import pose_group, ranges
+
+    return ranges(k, pose_group(budget, 2 * (n * d + 3 * normals) * 8))
+
+
+def normal_count(b, normals):
+    """How many normals a pose moves (at most one per corner or vertex), for the pose groups' sizes."""
+    if normals != "jacobian":
+        return 0
+    return len(b.extra["mesh_corner_vn"]) if "mesh_corner_vn" in b.extra else len(b.mesh_vertices)
+
+
+def jacobian_rows(budget, poses):
+    """Points per chunk of the normals' Jacobians: (K, c, 3, 3) float64 and the kernels' scratch."""
+    from ..budget import chunk_rows
+
+    return chunk_rows(budget, 4 * 9 * 8 * poses)
+
+
+def stored_chunks(b, rows):
+    """``(start, stop, phi, psi)`` chunks of a bind's coordinates, read into two reused buffers."""
+    from ..budget import ranges
+
+    n, (nv, nt) = b.points, (b.phi.shape[1], b.psi.shape[1])
+    store_rows = getattr(b.phi, "chunk_rows", None)
+    if store_rows and store_rows <= rows:  # a store's whole chunks, one at a time: no chunk decoded twice
+        rows = store_rows
+    checked = getattr(b.phi, "checksum_rows", None)
+    if checked and checked <= rows:  # whole checksummed chunks of an .npz: none read twice
+        rows -= rows % checked
+    bufs = (np.empty((min(rows, n), nv), dtype=b.phi.dtype), np.empty((min(rows, n), nt), dtype=b.psi.dtype))
+    for s, e in ranges(n, rows):
+        phi, psi = b.rows(s, e, out=(bufs[0][:e - s], bufs[1][:e - s]), finite=False)  # the positions are checked
+        yield s, e, phi, psi
+
+
+def pose_positions(client, source, n, rest, stack, rows, *, dtype=np.float64, binder=None, where=None,
+               progress=None):
+    """One pose group's positions (K, n, d), here or on a cluster, from ``source``:
+    ``("bind", bind)`` (stored coordinates) or ``("mesh", points)`` with ``binder`` (computed, ``where`` filled);
+    ``rest`` the rest cage (:class:`RestCage`)."""
+    from .. import distributed, streaming
+    from ..constants import PLAIN_MAX_WORDS
+    from ..plain import small
+
+    args = (n, rest.vertices, stack, rest.faces)
+    words = n * (len(rest.vertices) + len(rest.faces))  # the coordinates (about: a split's centres aside)
+    plain = small(words, PLAIN_MAX_WORDS)  # a small job: numpy's product and checksums, nothing compiled
+    if client is not None:
+        spec = ("bind", shared_path(source[1].path)) if source[0] == "bind" else source
+        return distributed.positions(client, spec, *args, rows, dtype=dtype, where=where, binder=binder,
+                                     progress=progress, split=rest.split)
+    if source[0] == "bind":
+        from ..constants import APPLY_SPAN_BYTES, ROT64_MIN_ROW_BYTES
+        from ..deformation import ROW_KERNEL_COLUMNS
+        from ..plain import thread_count
+
+        b, span = source[1], source[1].span_rows
+        if span:  # whole checksummed chunks, about APPLY_SPAN_BYTES of them
+            span *= max(1, APPLY_SPAN_BYTES // (span * (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize))
+        # every thread's span within what the budget gives one chunk, and few columns (the row kernel)
+        if span and span * thread_count() <= rows and len(stack) * stack.shape[2] <= ROW_KERNEL_COLUMNS:
+            # checksummed chunks, each read, checked and multiplied by one thread while in cache; with
+            # ROT64s and rows wide enough, checked by the product's own pass (the CRC-32C pass costs ~25%)
+            rot = b.rot64_checked and (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize >= ROT64_MIN_ROW_BYTES
+            return streaming.positions_read(lambda s, e, bufs: b.rows(s, e, out=bufs, finite=False, verify=not rot),
+                                            n, (b.phi.shape[1], b.psi.shape[1]), span, *args[1:], dtype=dtype,
+                                            split=rest.split, explain=b.check_finite,
+                                            verify=b.check_rot64 if rot else None, chunk_rows=b.span_rows,
+                                            plain=plain)
+        chunks = stored_chunks(b, rows)
+    else:
+        chunks = streaming.bind_chunks(binder, source[1], rows, where, progress=progress)
+    return streaming.positions(chunks, *args, dtype=dtype, split=rest.split,
+                               explain=b.check_finite if source[0] == "bind" else None, plain=plain)
+
+
+def shared_path(path):
+    """A bind's path as workers must open it: absolute, unless it is a URL."""
+    return path if "://" in path else os.path.abspath(path)
+
+
+@outputs_together
+def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, normals=None, force=True,
+                memory=None, scheduler=None, events=None):
+    """Deform the bound mesh of the bind file ``coords`` by each deformed cage file in ``cages``.
+
+    output  : one output path, or with several poses a pattern with ``{stem}``
+              and/or ``{index}`` (format spec allowed, e.g. ``f{index:04d}.ply``)
+    frames  : write this many frames evenly spaced along the linear path through the cages
+    fps     : with several poses (or ``frames``) and one ``.glb`` name without a pattern, the poses go
+              into that one file as an animation (a morph target per frame, a weights channel stepping
+              through them at ``fps`` frames per second) over the rest mesh
+    float32 : write float32 positions
+    normals : ``"jacobian"`` (the default when the bound mesh has normals: each moved by the map,
+              ``cof(J) n`` normalised, so hard edges stay hard), ``"recompute"`` (area-weighted from
+              the written positions; the default otherwise, for the formats that store normals),
+              ``"keep"`` (written unchanged) or ``"drop"``
+    memory  : the memory budget (bytes or e.g. ``"2GB"``; default ``GCDEFORM_MEMORY`` or 1 GB)
+    scheduler : run the chunks on a Dask cluster (see :func:`bind_file`); the workers read the
+              bind file, which must be on a path (or URL) they reach
+
+    The coordinates are read a chunk of rows at a time (never the whole
+    matrix) and applied to a group of poses with one product per chunk; a
+    group is as many poses as the budget holds the positions of, so the
+    coordinates are read once per group. Each output is written (atomically)
+    as its group completes. Returns an :class:`ApplyResult`.
+    """
+    from ..budget import chunk_rows, memory_budget
+
+    run = Run(events)
+    early_folder_check(output)
+    budget, fps = memory_budget(memory), check_fps(fps)
+    b = load_bind(run, coords)
+    normals = normals_mode(normals, b)
+    rest = RestCage.of_bind(b)
+    stack, labels, names = pose_plan(cages, output, rest, frames, [coords], force)
+    run.kernels("apply", *([kernel_module(b.kind, b.dim, gradients=True)] if normals == "jacobian" else []),
+                scheduler=scheduler)
+    n, d = b.points, b.dim
+    update, close = run.progress(len(stack), "apply", unit="pose")
+    try:
+        with contextlib.ExitStack() as ctx:
+            client, task_budget = cluster(ctx, scheduler, budget)
+            rows = chunk_rows(task_budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
+            anim = np.empty((len(stack), n, d)) if is_animation(output, len(stack), frames) else None
+            for g0, g1 in pose_groups(budget, len(stack), n, d, normal_count(b, normals)):
+                pos = pose_positions(client, ("bind", b), n, rest, stack[g0:g1], rows, dtype=b.phi.dtype)
+                if anim is not None:
+                    anim[g0:g1] = pos
+                else:
+                    write_poses(run, names[g0:g1], pos, b, float32, stack[g0:g1], normals,
+                                 jacobian_rows(budget, g1 - g0))
+                update(g1)
+            if anim is not None:
+                write_glb_animation(run, names[0], b, anim, fps, stack, normals, jacobian_rows(budget, len(stack)))
+    finally:
+        close()
+    return ApplyResult(outputs=names, poses=labels, warnings=run.warnings)

@@ -1,0 +1,135 @@
+"""``compare``: the distortion of several coordinate kinds and quad schemes on the same poses."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+from ..errors import OptionError, PointsOutsideCageError
+from ._inputs import (
+    cage_dim,
+    checked_cage,
+    default_quads,
+    kernel_module,
+    kinds_for_dim,
+    load_mesh,
+    mesh_points,
+    parse_kinds,
+    read_poses,
+    use_plain,
+    with_z,
+)
+from ._outputs import check_outputs, early_folder_check, output_names, require_extension, stores_normals
+from ._run import Run, outputs_together
+
+
+@dataclass
+class CompareResult:
+    """Distortion per pose and coordinate kind (:func:`compare_files`); ``doc`` is ``gcdeform.compare/1``."""
+
+    doc: dict
+    outputs: list
+    warnings: list = field(default_factory=list)
+
+    def as_dict(self):
+        return self.doc
+
+
+@outputs_together
+def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, output=None, exit_faces=None,
+                  merge=False, quads=None, force=True, events=None):
+    """Deform the mesh file by each pose with several coordinate kinds and compare their distortion.
+
+    kinds  : coordinate kinds, e.g. ``("green", "mvc")`` or ``"green,mvc"``
+    quads  : how the cage's faces of more than three corners are taken (:data:`gcdeform.polygons.SPLITS`),
+             or several, e.g. ``"bilinear,split4,fan"``: every kind with every one (mean value
+             coordinates skip ``bilinear``), labelled ``kind-scheme``
+    plot   : write the conformal distortion histograms of the kinds overlaid (.png)
+    output : write each deformed mesh: a pattern with ``{kind}`` (and ``{stem}``/``{index}``)
+
+    Every kind is checked against the cage's dimension before any work.
+    Returns a :class:`CompareResult`.
+    """
+    from ..analysis import plots
+    from ..analysis import report as rp
+    from ..coordinates import bind_kind, jacobians_kind
+    from ..deformation import deform
+    from ..io import atomic_write, write_mesh
+    from ..metrics import distortion
+    from ..polygons import check_split
+
+    run = Run(events)
+    chosen = parse_kinds(kinds)
+    schemes = [None] if quads is None else [check_split(q.strip()) for q in
+                                            (quads.split(",") if isinstance(quads, str) else quads) if q.strip()]
+    # no --quads: each kind as bind takes it by default (Green: bilinear quads, mean value: split4)
+    mesh, cage, poses = os.fspath(mesh), os.fspath(cage), [os.fspath(p) for p in poses]
+    if not poses:
+        raise OptionError("no deformed cages given")
+    if not schemes:
+        raise OptionError("no quad scheme given", reason="quads")
+    require_extension(plot, ".png", "the plot")
+    if output and "{kind}" not in os.fspath(output):
+        raise OptionError(f"{output}: the output pattern needs {{kind}}")
+    for name in (plot, output):
+        early_folder_check(name)
+    kinds_for_dim(chosen, cage_dim(cage))  # before any work
+    m = load_mesh(mesh, merge, run)
+    default = {k: default_quads(None, k, exit_faces if k == "green" else None) for k in chosen}
+    wanted = {default[k] for k in chosen} if schemes == [None] else set(schemes)
+    rests = {q: checked_cage(cage, run, False, q) for q in sorted(wanted, key=str)}
+    rest = next(iter(rests.values()))
+    if rest.split is None:  # no faces of more than three corners: one scheme is all of them
+        schemes = schemes[:1]
+    if schemes == [None]:
+        columns = [(kind, default[kind]) for kind in chosen]
+    else:
+        columns = [(kind, q) for q in schemes for kind in chosen if not (kind == "mvc" and q == "bilinear")]
+    if not columns:
+        raise OptionError("mean value coordinates do not take bilinear quads: add a split (split4, fan) or "
+                          "--coords green", reason="quads")
+    name_of = {c: c[0] if len(schemes) == 1 else f"{c[0]}-{c[1]}" for c in columns}
+    cv = rest.vertices
+    if exit_faces is not None and chosen == ["mvc"]:
+        raise OptionError("exit faces apply to Green Coordinates only")
+    pts = mesh_points(m.vertices, cv, mesh)
+    run.kernels(*{kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)},
+                f"svd3._kernel{cv.shape[1]}")
+    stack, stems, labels = read_poses(poses, rest)
+    names = {c: output_names(os.fspath(output).replace("{kind}", name_of[c]), stems, len(stack) > 1)
+             for c in columns} if output else {}
+    outputs = [n for c in columns for n in names.get(c, [])] + ([os.fspath(plot)] if plot else [])
+    check_outputs(outputs, [mesh, cage, *poses], force)
+    has_faces = len(m.faces) > 0
+    weights = rp.vertex_areas(m.vertices, m.faces, relative=True) if has_faces else None
+    results, on_surface = {}, None  # on_surface from the first Green bind: left out of every kind's statistics
+    for c in sorted(columns, key=lambda c: c[0] != "green"):
+        kind, r = c[0], rests[c[1]]
+        update, close = run.progress(len(pts), name_of[c])
+        try:
+            phi, psi, where = bind_kind(kind, pts, cv, r.faces, exit_faces=exit_faces if kind == "green" else None,
+                                        progress=update, split=r.split, plain=use_plain(len(pts), r.faces))
+        except PointsOutsideCageError as e:
+            raise e.about(mesh) from None
+        finally:
+            close()
+        on_surface = where["on_surface"] if kind == "green" and on_surface is None else on_surface
+        jac = jacobians_kind(kind, pts, cv, r.faces, stack, exit_face=where["exit_face"], on_surface=on_surface,
+                             split=r.split)
+        results[name_of[c]] = distortion(jac)
+        if output:
+            positions = with_z(deform(phi, psi, cv, stack, r.faces, split=r.split), m.vertices)
+            for k, name in enumerate(names[c]):
+                run.warn(write_mesh(name, positions[k], faces=m.faces if has_faces else None,
+                                    normals=stores_normals(name)))
+    shown = [name_of[c] for c in columns]
+    doc = dict(schema="gcdeform.compare/1", mesh=mesh, cage=cage, points=int(len(pts)),
+               weighting="vertex-area" if has_faces else "uniform", kinds=shown, poses=[])
+    for k, label in enumerate(labels):
+        doc["poses"].append(dict(cage=label, index=k, kinds={
+            kind: rp.cage_summary(label, k, {x: results[kind][x][k] for x in rp.METRICS}, weights)
+            for kind in shown}))
+    if plot:
+        with atomic_write(plot, "wb") as fh:
+            plots.plot_comparison(fh, labels, {kind: list(results[kind]["conformal"]) for kind in shown}, weights)
+    return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
