@@ -127,7 +127,7 @@ def bench_bind():
     pairs = BIND_POINTS * len(f)
     cores = numba.get_num_threads()
     print(f"bind: {BIND_POINTS} points x {len(f)} faces ({len(v)} vertices), {cores} cores")
-    g = gcdeform.CageGeometry(v, f)
+    g = gcdeform.green3d.CageGeometry(v, f)
     outputs = (np.zeros((len(x), len(v))), np.zeros((len(x), len(f))), np.zeros(len(x), dtype=np.bool_),
                np.zeros(len(x)))
     for threads in sorted({cores, 1}, reverse=True):

@@ -97,7 +97,7 @@ def _check_cage(p, env):
 def _check_mesh(p, env):
     from gcdeform import pipeline
 
-    pipeline.check_files(env.cage, p)
+    pipeline.check_files(env.cage, mesh=p)
 
 
 def _info_cage(p, env):

@@ -2,13 +2,25 @@
 
 Lipman, Levin, Cohen-Or, "Green Coordinates", SIGGRAPH 2008.
 
+In memory, a :class:`Binding` holds the coordinates of points with respect to
+a cage, and deforms them by poses of the cage:
+
 >>> import numpy as np, gcdeform
 >>> v, f = gcdeform.unit_cube()
+>>> b = gcdeform.bind([[0.25, 0.5, 0.75]], v, f)
+>>> b.deform(3.0 * v).round(12).tolist()     # a uniform scale of the cage
+[[0.75, 1.5, 2.25]]
+
+The coordinates themselves, arrays in and arrays out:
+
 >>> x = np.array([[0.25, 0.5, 0.75]])
 >>> phi, psi = gcdeform.green_coordinates(x, v, f)
->>> y = gcdeform.deform(phi, psi, v, 3.0 * v, f)   # a uniform scale of the cage
+>>> y = gcdeform.deform(phi, psi, v, f, 3.0 * v)
 >>> bool(np.allclose(y, 3.0 * x))
 True
+
+Files in, files out, for pipelines: :func:`bind_file`, :func:`apply_files`,
+:func:`deform_files`, :func:`report_files` and the rest of :mod:`gcdeform.pipeline`.
 
 Names are imported lazily, so ``import gcdeform`` (and the CLI's ``--help``)
 stays fast and compiles nothing.
@@ -17,28 +29,28 @@ stays fast and compiles nothing.
 __version__ = "0.1.0"
 
 _EXPORTS = {
+    # a bind in memory
+    "Binding": "binding",
+    "bind": "binding",
+    "load": "binding",
     # the math: arrays in, arrays out
     "green_coordinates": "coordinates",
     "bind_points": "coordinates",
-    "green_coordinates_3d": "green3d",
-    "CageGeometry": "green3d",
-    "green_coordinates_2d": "green2d",
     "polygon_edges": "green2d",
     "jacobian_2d": "green2d",
-    "CageGeometry2D": "green2d",
     "green_gradients_3d": "jacobian",
     "mean_value_coordinates": "mvc",
     "mvc_gradients": "mvc",
     "mvc_jacobians": "mvc",
-    "MVCGeometry": "mvc",
     "deform": "deformation",
     "scale_factors": "deformation",
-    "edge_normals_2d": "deformation",
     "jacobians": "jacobian",
     "distortion": "metrics",
     "split_cage": "polygons",
     "unit_cube": "cage",
     "face_normals": "cage",
+    "repair_cage": "cagerepair",
+    "generate_cage": "cagegen",
     # the pipeline: files in, result objects out
     "bind_file": "pipeline",
     "apply_files": "pipeline",
@@ -49,8 +61,17 @@ _EXPORTS = {
     "info_file": "pipeline",
     "cage_file": "pipeline",
     "repair_file": "pipeline",
-    "repair_cage": "cagerepair",
-    "generate_cage": "cagegen",
+    "Events": "pipeline",
+    "BindResult": "pipeline",
+    "ApplyResult": "pipeline",
+    "DeformResult": "pipeline",
+    "ReportResult": "pipeline",
+    "GateFailure": "pipeline",
+    "CheckResult": "pipeline",
+    "CageResult": "pipeline",
+    "RepairResult": "pipeline",
+    "InfoResult": "pipeline",
+    "CompareResult": "pipeline",
     # errors
     "GcdeformError": "errors",
     "CageError": "errors",
@@ -65,8 +86,9 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-_SUBMODULES = ("analysis", "cage", "cagegen", "cagerepair", "cli", "constants", "coordinates", "deformation",
-               "errors", "exterior", "io", "jacobian", "kernels", "metrics", "pipeline", "polygons", "poses")
+_SUBMODULES = ("analysis", "binding", "cage", "cagegen", "cagerepair", "cli", "constants", "coordinates", "data",
+               "deformation", "distance", "errors", "exterior", "green2d", "green3d", "io", "jacobian", "kernels",
+               "metrics", "mvc", "pipeline", "plain", "polygons", "poses", "streaming")
 
 
 def __getattr__(name):

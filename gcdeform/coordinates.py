@@ -1,46 +1,80 @@
 """The public entry point for computing coordinates, whatever the dimension."""
 
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Literal
+
 import numpy as np
 
+from ._typing import ArrayLike, NDArray
 from .cage import is_loop_list
 from .constants import SURFACE_TOL
 from .errors import CageError, OptionError
 
+if TYPE_CHECKING:
+    from numpy.typing import DTypeLike
 
-def green_coordinates(points, vertices, faces=None, **options):
-    """Green Coordinates (phi, psi) of ``points`` w.r.t. a cage.
 
-    3D: ``points`` (N,3), ``vertices`` (V,3), ``faces`` (T,3) counter-clockwise
-    seen from outside -> phi (N,V), psi (N,T). See
-    :func:`gcdeform.green3d.green_coordinates_3d` for the options
-    (``dtype``, ``surface_tol``, ``on_cage``, ``outside``, ``progress``).
+def green_coordinates(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike | None = None, *,
+                      on_cage: Literal["raise", "zero"] = "raise", outside: Literal["raise", "allow"] = "raise",
+                      dtype: DTypeLike = np.float64, surface_tol: float = SURFACE_TOL,
+                      progress: Callable[[int], None] | None = None) -> tuple[NDArray, NDArray]:
+    r"""Green Coordinates (phi, psi) of points with respect to a cage, in 2D or 3D.
 
-    2D: ``points`` (N,2), ``vertices`` (V,2) one counter-clockwise polygon, or a
-    list of (Vk,2) loops (outer counter-clockwise, holes clockwise); ``faces``
-    are then the (E,2) edges, or ``None`` to take them from the loops (see
-    :func:`gcdeform.green2d.polygon_edges`) -> phi (N,V), psi (N,E). See
-    :func:`gcdeform.green2d.green_coordinates_2d` for the options (also
-    ``gradients``).
+    .. math:: \phi_i(\eta) = \int_{\xi \in N(v_i)} \Gamma_i(\xi)\,
+              \frac{\partial G}{\partial n}(\xi, \eta)\, d\sigma, \qquad
+              \psi_j(\eta) = -\int_{\xi \in t_j} G(\xi, \eta)\, d\sigma,
 
-    The points must lie inside the cage. On the cage (``on_cage``) the
-    integrals are singular: ``"raise"`` (default) raises
-    :class:`gcdeform.PointsOnCageError`, ``"mask"`` zeroes their rows and
-    returns a mask. Outside it (``outside``; the winding number ``sum phi`` is
-    ~0 there) the coordinates reproduce nothing -- both sums vanish, so a point
-    deformed by them goes to the origin: ``"raise"`` (default) raises
-    :class:`gcdeform.PointsOutsideCageError` with their indices, ``"allow"``
-    returns the raw integrals, ``"mask"`` returns them and a mask. The masks
-    follow the arrays, the on-cage mask first:
-    ``phi, psi[, dphi, dpsi][, on_cage][, outside]``. To extend the coordinates
-    outside the cage, use :func:`bind_points` with exit faces.
+    G the fundamental solution of the Laplacian and :math:`\Gamma_i` the hat
+    function of vertex i (Lipman et al. 2008, eq. 5), evaluated in closed form.
 
+    Parameters
+    ----------
+    points : (N, d) array_like
+        The points, inside the cage.
+    vertices : (V, d) array_like, or a list of (Vk, 2) loops
+        The cage: 3D vertices, or a 2D polygon counter-clockwise (several loops: the outer
+        counter-clockwise, holes clockwise).
+    faces : (T, 3) or (E, 2) array_like of int, optional
+        3D: the triangles, counter-clockwise seen from outside (required). 2D: the edges, or
+        None to take them from the loops (:func:`gcdeform.green2d.polygon_edges`).
+    on_cage : {"raise", "zero"}
+        Points on the cage (within ``surface_tol`` of the diagonal), where the integrals are
+        singular: raise :class:`~gcdeform.errors.PointsOnCageError`, or give them zero rows.
+    outside : {"raise", "allow"}
+        Points outside the cage, where the coordinates reproduce nothing (both sums vanish, so
+        a point deformed by them goes to the origin): raise
+        :class:`~gcdeform.errors.PointsOutsideCageError` with their indices, or return the raw
+        integrals. To extend the coordinates outside, use :func:`bind_points` with exit faces.
+    dtype : dtype
+        The result's dtype (computed in float64).
+    surface_tol : float
+        How near the cage a point is on it, relative to the cage's diagonal.
+    progress : callable, optional
+        Called with the points done so far.
+
+    Returns
+    -------
+    phi : (N, V) ndarray
+        The vertex coordinates; ``phi.sum(axis=1)`` is the winding number (1 inside).
+    psi : (N, T) ndarray
+        The face (2D: edge) coordinates.
+
+    See Also
+    --------
+    bind_points : the same with where each point lies, and exit faces for points outside.
+    bind : a :class:`Binding` that carries the cage and deforms, for any kind and quad scheme.
+
+    Notes
+    -----
     Nothing depends on the units: the kernels work in the cage's unit frame
-    (:func:`gcdeform.cage.normalize`), phi is the same at any scale and psi
+    (:func:`gcdeform.cage.normalize`); phi is the same at any scale and psi
     scales with the cage (3D; 2D psi also has a log term, see
     :class:`gcdeform.cage.UnitFrame`).
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> phi, psi = gcdeform.green_coordinates([[0.5, 0.5, 0.5]], v, f)
@@ -55,16 +89,27 @@ def green_coordinates(points, vertices, faces=None, **options):
     ...     print(e.indices.tolist(), e.distances.tolist())
     [1] [1.0]
     >>> x = [[0.5, 0.5, 0.5], [0.5, 0.5, 1.0], [2.0, 0.5, 0.5]]   # inside, on the cage, outside
-    >>> phi, psi, on, out = gcdeform.green_coordinates(x, v, f, on_cage="mask", outside="mask")
-    >>> on.tolist(), out.tolist()
-    ([False, True, False], [False, False, True])
+    >>> phi, psi = gcdeform.green_coordinates(x, v, f, on_cage="zero", outside="allow")
     >>> np.abs(phi.sum(axis=1)).round(12).tolist()   # the winding number; the on-cage row is zeroed
     [1.0, 0.0, 0.0]
-    >>> phi, psi = gcdeform.green_coordinates(x[2:], v, f, outside="allow")
-    >>> y = gcdeform.deform(phi, psi, v, v, f)   # the rest cage sends the outside point to the origin
+    >>> y = gcdeform.deform(phi[2:], psi[2:], v, f, v)   # the rest cage sends the outside point to the origin
     >>> bool(np.abs(y).max() < 1e-12)
     True
     """
+    if on_cage not in ("raise", "zero"):
+        raise OptionError(f"on_cage must be 'raise' or 'zero', got {on_cage!r} (for masks, use bind_points or "
+                          "gcdeform.green3d.green_coordinates_3d)")
+    if outside not in ("raise", "allow"):
+        raise OptionError(f"outside must be 'raise' or 'allow', got {outside!r} (for masks, use bind_points or "
+                          "gcdeform.green3d.green_coordinates_3d)")
+    out = green_coordinates_any(points, vertices, faces, on_cage="raise" if on_cage == "raise" else "mask",
+                                outside=outside, dtype=dtype, surface_tol=surface_tol, progress=progress)
+    return out[0], out[1]
+
+
+def green_coordinates_any(points, vertices, faces=None, **options):
+    """:func:`gcdeform.green3d.green_coordinates_3d` or :func:`gcdeform.green2d.green_coordinates_2d` by the
+    cage's dimension, with their options and returns (masks and gradients as asked)."""
     if is_loop_list(vertices):
         dim = 2
     else:
@@ -149,7 +194,7 @@ def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, p
     >>> phi, psi, _ = bind_points(x, v, s.faces, split=s)
     >>> phi.shape, psi.shape
     ((1, 8), (1, 24))
-    >>> bool(np.allclose(gcdeform.deform(phi, psi, v, 2 * v, s.faces, split=s), 2 * x))
+    >>> bool(np.allclose(gcdeform.deform(phi, psi, v, s.faces, 2 * v, split=s), 2 * x))
     True
     """
     binder = Binder("green", vertices, faces, exit_faces=exit_faces, dtype=dtype, split=split, plain=plain)

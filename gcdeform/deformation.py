@@ -12,9 +12,29 @@ F reproduce similarities exactly (Lipman et al. 2008):
 - 2D: ``s_j = |e'_j| / |e_j|``.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
 
+from ._typing import ArrayLike, NDArray
 from .cage import face_normals, vector_norm
+
+if TYPE_CHECKING:
+    from numpy.typing import DTypeLike
+
+    from .polygons import CageSplit
+
+
+def _cells(faces, what="faces"):
+    """Faces (T,3) or edges (E,2) as int64 indices; refuse anything else (such as vertices given in their
+    place, which an argument order mixed up would pass)."""
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] not in (2, 3) or not (np.issubdtype(f.dtype, np.integer) or f.size == 0):
+        raise ValueError(f"{what} must be (T,3) triangles or (E,2) edges of integer vertex indices, got "
+                         f"{f.dtype} {f.shape} (the order is rest_vertices, faces, deformed_vertices)")
+    return f.astype(np.int64, copy=False)
 
 
 def _face_scaled(u, v):
@@ -29,30 +49,41 @@ def _face_scaled(u, v):
     return m, u / safe, v / safe
 
 
-def scale_factors(rest_vertices, deformed_vertices, faces):
+def scale_factors(rest_vertices: ArrayLike, faces: ArrayLike, deformed_vertices: ArrayLike) -> NDArray:
     """Green Coordinates scale factors s_j of each face (3D) or edge (2D).
+
+    In 3D, with u, v a rest face's edges and u', v' the deformed face's,
+
+    .. math:: s = \\frac{\\sqrt{|u'|^2 |v|^2 - 2 (u' \\cdot v')(u \\cdot v) + |v'|^2 |u|^2}}{\\sqrt{8}\\,A},
+
+    A the rest face's area: the stretch of the map that takes the face to its
+    image, the same for every affine map between them (the paper's eq. 6). In 2D,
+    the ratio of the edge's lengths.
 
     Parameters
     ----------
-    rest_vertices : (V,d) rest cage, d = 2 or 3.
-    deformed_vertices : (V,d) or (K,V,d) deformed cage(s).
-    faces : (T,3) triangles (3D) or (E,2) edges (2D).
+    rest_vertices : (V, d) array_like
+        The rest cage, d = 2 or 3.
+    faces : (T, 3) or (E, 2) array_like of int
+        Triangles (3D) or edges (2D).
+    deformed_vertices : (V, d) or (K, V, d) array_like
+        The deformed cage, or a stack of them.
 
     Returns
     -------
-    s : (T,) or (K,T). ``s == 1`` where a face is unchanged; a uniform scale by
-    c gives ``s == c``.
+    (T,) or (K, T) ndarray
+        ``s == 1`` where a face is unchanged; a uniform scale by c gives ``s == c``.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
-    >>> bool(np.allclose(gcdeform.scale_factors(v, 2.0 * v, f), 2.0))
+    >>> bool(np.allclose(gcdeform.scale_factors(v, f, 2.0 * v), 2.0))
     True
     """
     rest = np.asarray(rest_vertices, dtype=np.float64)
     new = np.asarray(deformed_vertices, dtype=np.float64)
-    f = np.asarray(faces)
+    f = _cells(faces)
     if f.shape[1] == 2:
         e = rest[f[:, 1]] - rest[f[:, 0]]
         e2 = new[..., f[:, 1], :] - new[..., f[:, 0], :]
@@ -97,7 +128,7 @@ def deform_basis(rest_vertices, deformed_vertices, faces, split=None):
         raise ValueError(f"deformed cage has shape {new.shape[-2:]}, rest cage {rest.shape}")
     at_rest, moved = (rest, new) if centres is None else (centres.points(rest), centres.points(new))
     normals = edge_normals_2d(moved, f) if f.shape[1] == 2 else face_normals(moved, f)
-    s = scale_factors(at_rest, moved, f)
+    s = scale_factors(at_rest, f, moved)
     rows = [new, s[..., None] * normals]
     if split is not None and split.quads is not None and len(split.quads):
         from .kernels.bilinear import corner_normals, stretch_factors
@@ -336,40 +367,62 @@ def _apply(phi, psi, b, shift, out, sums, plain=False):
                 sums[s:e] = phi[s:e] @ ones  # BLAS too: a numba call here would race BLAS's spinning threads
 
 
-def deform(phi, psi, rest_vertices, deformed_vertices, faces, *, out_dtype=np.float64, split=None):
-    """Deformed positions ``F(eta; P') = phi @ V' + psi @ (s n')``.
+def deform(phi: ArrayLike, psi: ArrayLike, rest_vertices: ArrayLike, faces: ArrayLike,
+           deformed_vertices: ArrayLike, *, out_dtype: DTypeLike = np.float64, split: CageSplit | None = None
+           ) -> NDArray:
+    """Deformed positions from coordinates and a deformed cage.
+
+    .. math:: F(\\eta; P') = \\sum_i \\phi_i(\\eta)\\, v'_i + \\sum_j \\psi_j(\\eta)\\, s_j\\, n'_j,
+
+    :math:`v'_i` the deformed cage's vertices, :math:`n'_j` its unit face
+    normals and :math:`s_j` the faces' scale factors (:func:`scale_factors`).
 
     Parameters
     ----------
-    phi : (N,V), psi : (N,T) coordinates (float64 or float32); psi may be (N,0)
-        for vertex-only coordinates such as mean value coordinates.
-    rest_vertices : (V,d) the cage the coordinates were computed for.
-    deformed_vertices : (V,d) one deformed cage, or (K,V,d) a stack of them.
-    faces : (T,3) cage triangles (3D) or (E,2) cage edges (2D).
-    out_dtype : dtype of the result.
-    split : :class:`gcdeform.polygons.CageSplit` of a cage with polygons (``faces`` is
+    phi : (N, V) array_like
+        The vertex coordinates (float64 or float32).
+    psi : (N, T) array_like
+        The face coordinates; (N, 0) for vertex-only coordinates such as mean value
+        coordinates.
+    rest_vertices : (V, d) array_like
+        The cage the coordinates were computed for.
+    faces : (T, 3) or (E, 2) array_like of int
+        Cage triangles (3D) or edges (2D).
+    deformed_vertices : (V, d) or (K, V, d) array_like
+        One deformed cage, or a stack of them.
+    out_dtype : dtype
+        The result's dtype.
+    split : CageSplit, optional
+        For a cage with polygons (:func:`gcdeform.polygons.split_cage`; ``faces`` is
         ``split.faces``): phi has one column per real vertex, psi one per triangle of the
-        split and, for ``bilinear``, four per quad after them.
+        split and, for ``bilinear``, four per quad after them. A :class:`Binding` carries it.
 
     Returns
     -------
-    (N,d) for one cage, (K,N,d) for a stack. All K poses are applied with one
-    product (:func:`pose_matrix`, :func:`apply_rows`), so the coordinates are
-    read once whatever K is, in their own precision: float32 coordinates in
-    float32 arithmetic. Rows whose phi do not sum to 1 (points outside the
-    cage bound with ``outside="allow"``: the sum is the winding number) get
-    the exact value too: ``(sum phi - 1) c`` is added to them. In float32 a row
-    sum within 1e-4 of 1 is taken as 1 (the error of the stored coordinates).
+    (N, d) or (K, N, d) ndarray
+        The positions for one cage, or for a stack.
 
-    Example
-    -------
+    Notes
+    -----
+    All K poses are applied with one product (:func:`pose_matrix`,
+    :func:`apply_rows`), so the coordinates are read once whatever K is, in their
+    own precision: float32 coordinates in float32 arithmetic. Rows whose phi do
+    not sum to 1 (points outside the cage bound with ``outside="allow"``: the sum
+    is the winding number) get the exact value too: ``(sum phi - 1) c`` is added
+    to them. In float32 a row sum within 1e-4 of 1 is taken as 1 (the error of
+    the stored coordinates).
+
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> x = np.array([[0.3, 0.4, 0.5]])
     >>> phi, psi = gcdeform.green_coordinates(x, v, f)
-    >>> bool(np.allclose(gcdeform.deform(phi, psi, v, 2 * v + 1, f), 2 * x + 1))
+    >>> bool(np.allclose(gcdeform.deform(phi, psi, v, f, 2 * v + 1), 2 * x + 1))
     True
     """
+    phi, psi = np.asarray(phi), np.asarray(psi)
+    faces = _cells(faces)
     new = np.asarray(deformed_vertices, dtype=np.float64)
     single = new.ndim == 2
     stack = new[None] if single else new

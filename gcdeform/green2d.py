@@ -234,10 +234,10 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     -------
     >>> import numpy as np, gcdeform
     >>> square = [[0, 0], [1, 0], [1, 1], [0, 1]]
-    >>> phi, psi = gcdeform.green_coordinates_2d([[0.3, 0.6]], square)
+    >>> phi, psi = gcdeform.green2d.green_coordinates_2d([[0.3, 0.6]], square)
     >>> round(float(phi.sum()), 12), phi.shape, psi.shape
     (1.0, (1, 4), (1, 4))
-    >>> phi, psi, out = gcdeform.green_coordinates_2d([[0.3, 0.6], [1.5, 0.5]], square, outside="mask")
+    >>> phi, psi, out = gcdeform.green2d.green_coordinates_2d([[0.3, 0.6], [1.5, 0.5]], square, outside="mask")
     >>> out.tolist(), np.abs(phi.sum(1)).round(12).tolist()
     ([False, True], [1.0, 0.0])
     """
@@ -302,7 +302,7 @@ def jacobian_2d(dphi, dpsi, rest_vertices, deformed_vertices, edges):
     -------
     >>> import numpy as np, gcdeform
     >>> v, e = gcdeform.polygon_edges([[0, 0], [1, 0], [1, 1], [0, 1]])
-    >>> phi, psi, dphi, dpsi = gcdeform.green_coordinates_2d([[0.3, 0.6]], v, e, gradients=True)
+    >>> phi, psi, dphi, dpsi = gcdeform.green2d.green_coordinates_2d([[0.3, 0.6]], v, e, gradients=True)
     >>> bool(np.allclose(gcdeform.jacobian_2d(dphi, dpsi, v, 2 * v, e), 2 * np.eye(2)))
     True
     """

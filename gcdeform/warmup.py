@@ -83,12 +83,12 @@ def _run_kind(kind, d):
         p.bind_file(d / "mesh.obj", d / "cage.obj", d / f"{kind}.npz")
         p.report_files(d / f"{kind}.npz", [d / "pose.obj"])
     elif kind == "check":
-        p.check_files(d / "cage.obj", d / "mesh.obj")
+        p.check_files(d / "cage.obj", mesh=d / "mesh.obj")
     elif kind == "quads":
         p.bind_file(d / "mesh.obj", d / "quads.obj", d / f"{kind}.npz")
         p.apply_files(d / f"{kind}.npz", [d / "quads_pose.obj"], d / f"{kind}.ply")
         p.report_files(d / f"{kind}.npz", [d / "quads_pose.obj"])
-        p.check_files(d / "quads.obj", d / "mesh.obj")
+        p.check_files(d / "quads.obj", mesh=d / "mesh.obj")
     elif kind == "compare":
         p.compare_files(d / "mesh.obj", d / "cage.obj", [d / "pose.obj"])
     elif kind == "exit-faces":

@@ -62,7 +62,7 @@ def test_bind_apply_deform_report(files, cage):
     pose = "pose.obj" if cage == "cage" else "mixed_pose.obj"
     run("apply", d / "b.npz", d / "sim.npy", d / pose, "-o", d / "a_{stem}.npy", "-q")
     np.testing.assert_allclose(np.load(d / "a_sim.npy"), files["sim"], rtol=0, atol=1e-10 * 4)
-    want = gcdeform.deform(phi, psi, v, files["pose"], s.faces, split=s)
+    want = gcdeform.deform(phi, psi, v, s.faces, files["pose"], split=s)
     np.testing.assert_allclose(np.load(d / f"a_{pose[:-4]}.npy"), want, rtol=0, atol=1e-12)
     run("deform", d / "pts.npy", d / f"{cage}.obj", d / pose, "-o", d / "f.npy", "--quads", "bilinear", "-q")
     np.testing.assert_allclose(np.load(d / "f.npy"), want, rtol=0, atol=1e-12)
@@ -83,7 +83,7 @@ def test_a_mirror_symmetric_cage_deforms_symmetrically():
     assert np.allclose(mirror(pose)[perm], pose)
     pts = np.vstack([x, mirror(x)])
     phi, psi, _ = gcdeform.bind_points(pts, v, s.faces, split=s)
-    y = gcdeform.deform(phi, psi, v, pose, s.faces, split=s)
+    y = gcdeform.deform(phi, psi, v, s.faces, pose, split=s)
     assert np.abs(mirror(y[:20]) - y[20:]).max() < 1e-10
 
 
@@ -95,7 +95,7 @@ def test_the_jacobian_matches_finite_differences():
 
     def f(p):
         phi, psi, _ = gcdeform.bind_points(p, v, s.faces, split=s)
-        return gcdeform.deform(phi, psi, v, pose, s.faces, split=s)
+        return gcdeform.deform(phi, psi, v, s.faces, pose, split=s)
 
     jac = gcdeform.coordinates.jacobians_kind("green", x, v, s.faces, pose, split=s)
     h = 1e-5
@@ -115,14 +115,14 @@ def test_points_where_a_triangle_meets_a_quad_get_the_inside_limit():
     phi, psi, where = gcdeform.bind_points(on, v, s.faces, split=s)
     assert where["on_surface"].all()
     assert np.abs(phi.sum(axis=1) - 1).max() < 1e-12
-    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, v, s.faces, split=s), on, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, s.faces, v, split=s), on, rtol=0, atol=1e-11)
     pose = v + 0.15 * np.sin(2 * v[:, [1, 2, 0]])
-    y = gcdeform.deform(phi, psi, v, pose, s.faces, split=s)
+    y = gcdeform.deform(phi, psi, v, s.faces, pose, split=s)
     inward = (v.mean(axis=0) - on) / np.linalg.norm(v.mean(axis=0) - on, axis=1)[:, None]
     gaps = []
     for h in (1e-5, 1e-7):
         p2, s2, _ = gcdeform.bind_points(on + h * inward, v, s.faces, split=s)
-        gaps.append(np.abs(gcdeform.deform(p2, s2, v, pose, s.faces, split=s) - y).max(axis=1) / h)
+        gaps.append(np.abs(gcdeform.deform(p2, s2, v, s.faces, pose, split=s) - y).max(axis=1) / h)
     assert np.all(gaps[1] < 2.0) and np.all(gaps[1] < 1.1 * gaps[0])  # Lipschitz: the limit, not a jump
 
 
@@ -145,20 +145,20 @@ def test_exit_faces_through_the_triangles_of_a_bilinear_cage():
     x = _beyond_the_triangles(v, s, [0.05, 0.3, 1.0])
     phi, psi, where = gcdeform.bind_points(x, v, s.faces, exit_faces=[0, 1], split=s)
     assert where["exterior"].all() and set(where["exit_face"].tolist()) == {0, 1}
-    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, v, s.faces, split=s), x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, s.faces, v, split=s), x, rtol=0, atol=1e-12)
     r, t = random_rotation(np.random.default_rng(4)), np.array([0.3, -1.0, 2.0])
-    got = gcdeform.deform(phi, psi, v, 1.7 * v @ r.T + t, s.faces, split=s)
+    got = gcdeform.deform(phi, psi, v, s.faces, 1.7 * v @ r.T + t, split=s)
     np.testing.assert_allclose(got, 1.7 * x @ r.T + t, rtol=0, atol=1e-11)
     pose = v + 0.15 * np.sin(2 * v[:, [1, 2, 0]])
     across = _beyond_the_triangles(v, s, [-1e-7, 1e-7])  # just inside, just outside each triangle
     pa, sa, wa = gcdeform.bind_points(across, v, s.faces, exit_faces=[0, 1], split=s)
     assert wa["exterior"].tolist() == [False, True, False, True]
-    y = gcdeform.deform(pa, sa, v, pose, s.faces, split=s)
+    y = gcdeform.deform(pa, sa, v, s.faces, pose, split=s)
     assert np.abs(y[0::2] - y[1::2]).max() < 1e-5
 
     def f(p):
         a, b, _ = gcdeform.bind_points(p, v, s.faces, exit_faces=[0, 1], split=s)
-        return gcdeform.deform(a, b, v, pose, s.faces, split=s)
+        return gcdeform.deform(a, b, v, s.faces, pose, split=s)
 
     jac = gcdeform.coordinates.jacobians_kind("green", x, v, s.faces, pose, split=s, exit_face=where["exit_face"])
     h = 1e-5
@@ -195,7 +195,7 @@ def test_points_on_a_quad_or_a_triangle_get_the_inside_limit():
     phi, psi, where = gcdeform.bind_points(on, v, s.faces, split=s)
     assert where["on_surface"].all()
     assert np.abs(phi.sum(axis=1) - 1).max() < 1e-10
-    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, v, s.faces, split=s), on, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, s.faces, v, split=s), on, rtol=0, atol=1e-10)
 
 
 def test_what_bilinear_does_not_do_is_refused(files, tmp_path):

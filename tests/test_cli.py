@@ -71,7 +71,7 @@ def test_apply_pose_matches_library(arm_bind, tmp_path):
     run("apply", arm_bind, ARM_POSE, "-o", tmp_path / "posed.npy", "-q")
     got = read_mesh(tmp_path / "posed.obj").vertices
     assert np.array_equal(got, np.load(tmp_path / "posed.npy"))  # 17 significant digits: exact round trip
-    want = gcdeform.deform(b.phi, b.psi, b.cage_vertices, pose, b.cage_faces)
+    want = gcdeform.deform(b.phi, b.psi, b.cage_vertices, b.cage_faces, pose)
     assert np.abs(got - want).max() <= 1e-13 * np.ptp(want, axis=0).max()  # chunked: the same up to rounding
     assert np.abs(got - b.mesh_vertices).max() > 1.0  # and it did move
 
@@ -101,7 +101,7 @@ def test_point_set_and_npy_stack_with_pattern(star):
     phi, psi = gcdeform.green_coordinates(pts, v, f)
     for k in range(3):
         got = np.load(d / f"out_poses_{k:02d}.npy")
-        np.testing.assert_allclose(got, gcdeform.deform(phi, psi, v, poses[k], f), rtol=0, atol=1e-13)
+        np.testing.assert_allclose(got, gcdeform.deform(phi, psi, v, f, poses[k]), rtol=0, atol=1e-13)
 
 
 def test_frames_interpolate(star):

@@ -49,7 +49,7 @@ def test_2d_bind_apply_report(tmp_path):
     out = read_mesh(tmp_path / "out.ply")
     cv, ce = gcdeform.polygon_edges(loop)
     phi, psi = gcdeform.green_coordinates(v[:, :2], loop)
-    np.testing.assert_allclose(out.vertices[:, :2], gcdeform.deform(phi, psi, cv, pose, ce), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(out.vertices[:, :2], gcdeform.deform(phi, psi, cv, ce, pose), rtol=0, atol=1e-13)
     assert np.all(out.vertices[:, 2] == 0.25) and np.array_equal(out.faces, f)
     d = json.loads(run("report", tmp_path / "b.npz", tmp_path / "pose.txt", "--json").stdout)
     k = d["cages"][0]["metrics"]["conformal"]

@@ -100,8 +100,8 @@ def test_float32_far_from_the_origin(d, k):
     assert b32.dtype == np.float32 and shift32.dtype == np.float64
     got = apply_rows(phi.astype(np.float32), psi.astype(np.float32), b32, shift32, np.empty((len(x), k * d)))
     assert np.abs(got - want).max() < 1e-6 * bounding_diagonal(poses[0])
-    y64 = deform(phi, psi, v, poses, f)
-    y32 = deform(phi.astype(np.float32), psi.astype(np.float32), v, poses, f)
+    y64 = deform(phi, psi, v, f, poses)
+    y32 = deform(phi.astype(np.float32), psi.astype(np.float32), v, f, poses)
     assert np.abs(y32 - y64).max() < 1e-6 * bounding_diagonal(poses[0])
 
 
@@ -147,7 +147,7 @@ def test_deform_rows_not_summing_to_one(dtype):
     x = np.array([[0.5, 0.5, 0.5], [2.0, 0.5, 0.5], [0.5, -3.0, 0.5]])
     phi, psi = gcdeform.green_coordinates(x, v, f, outside="allow")
     pose = 1.5 * v + 100.0
-    y = deform(phi.astype(dtype), psi.astype(dtype), v, pose, f)
+    y = deform(phi.astype(dtype), psi.astype(dtype), v, f, pose)
     want = plain(phi, psi, v, pose[None], f)
     assert np.abs(y - want).max() < (1e-12 if dtype == np.float64 else 1e-4)
     assert np.abs(y[0] - (1.5 * x[0] + 100)).max() < (1e-12 if dtype == np.float64 else 1e-4)

@@ -51,7 +51,7 @@ def test_exterior_reproduction_and_similarity(exit_faces):
     assert np.abs(rep - x).max() / diag <= 1e-10
     assert np.abs(phi.sum(1) - 1).max() <= 1e-10
     rot, c, t = random_rotation(rng), 0.6, np.array([3.0, -1.0, 2.0])
-    y = gcdeform.deform(phi, psi, v, c * v @ rot.T + t, f)
+    y = gcdeform.deform(phi, psi, v, f, c * v @ rot.T + t)
     assert np.abs(y - (c * x @ rot.T + t)).max() / (c * diag) <= 1e-10
 
 
@@ -68,13 +68,13 @@ def test_continuous_across_the_exit_face():
     for k, r in enumerate(j):
         phi, psi, info = bind_points(x[[k, k + 5]], v, f, exit_faces=[r])
         assert list(info["exterior"]) == [False, True] and info["exit_face"][1] == r
-        y = gcdeform.deform(phi, psi, v, deformed, f)
+        y = gcdeform.deform(phi, psi, v, f, deformed)
         assert np.linalg.norm(y[0] - y[1]) <= 1e-5 * diag
     # and it does jump across a face that is not an exit face
     k = 0
     other = (j[0] + 1) % len(f)
     phi, psi, info = bind_points(x[[k, k + 5]], v, f, exit_faces=[other])
-    y = gcdeform.deform(phi, psi, v, deformed, f)
+    y = gcdeform.deform(phi, psi, v, f, deformed)
     assert np.linalg.norm(y[0] - y[1]) > 1e-3 * diag
 
 
@@ -193,7 +193,7 @@ def bound_map(v, f, cand, pose):
     """x -> F(x): bind (through the exit faces ``cand``) then deform to ``pose`` (V,d)."""
     def fn(y):
         phi, psi, _ = bind_points(y, v, f, exit_faces=cand)
-        return gcdeform.deform(phi, psi, v, pose, f)
+        return gcdeform.deform(phi, psi, v, f, pose)
     return fn
 
 

@@ -51,7 +51,7 @@ def _compile_kernels(d):
     import gcdeform
 
     arm = ROOT / "fixtures" / "arm"
-    gcdeform.check_files(arm / "arm_cage.obj", arm / "arm.obj")
+    gcdeform.check_files(arm / "arm_cage.obj", mesh=arm / "arm.obj")
     gcdeform.bind_file(arm / "arm.obj", arm / "arm_cage.obj", d / "b.npz")
     gcdeform.apply_files(d / "b.npz", [arm / "arm_cage_pose1.obj"], d / "o.ply")
     gcdeform.report_files(d / "b.npz", [arm / "arm_cage_pose1.obj"])

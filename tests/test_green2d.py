@@ -154,10 +154,10 @@ def test_similarity_invariance(seed):
     rot, c, t = random_rotation_2d(rng), rng.uniform(0.2, 5.0), rng.normal(size=2) * 10
     w = c * v @ rot.T + t
     expect = c * x @ rot.T + t
-    y = gcdeform.deform(phi, psi, v, w, e)
+    y = gcdeform.deform(phi, psi, v, e, w)
     assert np.abs(y - expect).max() / (c * bounding_diagonal(v)) <= 1e-12
     # a stack of poses gives the same as one at a time
-    ys = gcdeform.deform(phi, psi, v, np.stack([w, v]), e)
+    ys = gcdeform.deform(phi, psi, v, e, np.stack([w, v]))
     assert ys.shape == (2, len(x), 2)
     assert np.abs(ys[0] - y).max() <= 1e-13 * c and np.abs(ys[1] - x).max() <= 1e-12
     # the coordinates themselves do not change when the cage and the points move together
@@ -176,7 +176,7 @@ def test_not_affine_invariant():
     x, _ = sample(rng, v, e, 100, 1e-2)
     phi, psi = green_coordinates_2d(x, v, e)
     shear = np.array([[1, 0.8], [0, 1]])
-    assert np.abs(gcdeform.deform(phi, psi, v, v @ shear.T, e) - x @ shear.T).max() > 1e-3
+    assert np.abs(gcdeform.deform(phi, psi, v, e, v @ shear.T) - x @ shear.T).max() > 1e-3
 
 
 def near_points(v, e, delta):
@@ -267,7 +267,7 @@ def test_jacobian_is_conformal(seed):
     # the deformation is far from a similarity: the Jacobian varies a lot over the cage
     assert np.ptp(size) > 0.1 * size.mean()
     # the measure can fail: keeping the rest normals (a wrong basis) is visibly not conformal
-    wrong = np.concatenate([w, gcdeform.scale_factors(v, w, e)[:, None] * edge_normals_2d(v, e)])
+    wrong = np.concatenate([w, gcdeform.scale_factors(v, e, w)[:, None] * edge_normals_2d(v, e)])
     jw = np.einsum("kd,nke->nde", wrong, np.concatenate([dphi, dpsi], axis=1))
     svw = np.linalg.svd(jw, compute_uv=False)
     assert np.abs(svw[:, 0] / svw[:, 1] - 1).max() > 1e-2
@@ -367,8 +367,8 @@ def test_cage_error_and_exports():
         assert name in gcdeform.__all__ and callable(getattr(gcdeform, name))
     # a precomputed cage gives the same
     x = [[0.3, 0.6], [0.9, 0.1]]
-    g = gcdeform.CageGeometry2D(SQUARE)
-    a, b = gcdeform.green_coordinates_2d(x, None, cage=g), gcdeform.green_coordinates_2d(x, SQUARE)
+    g = gcdeform.green2d.CageGeometry2D(SQUARE)
+    a, b = gcdeform.green2d.green_coordinates_2d(x, None, cage=g), gcdeform.green2d.green_coordinates_2d(x, SQUARE)
     assert all(np.array_equal(p, q) for p, q in zip(a, b))
 
 
@@ -395,7 +395,7 @@ def test_two_components():
     # moving one square leaves the points of the other where they are
     w = v.copy()
     w[4:] += [0.0, 5.0]
-    y = gcdeform.deform(phi, psi, v, w, e)
+    y = gcdeform.deform(phi, psi, v, e, w)
     left = x[:, 0] < 1.5
     assert np.abs(y[left] - x[left]).max() <= 1e-12
     assert np.abs(y[~left] - x[~left] - [0, 5]).max() <= 1e-12

@@ -86,7 +86,7 @@ def test_similarity_invariance(seed):
     x = inside_ball_points(rng, 300, 0.5)
     phi, psi = gcdeform.green_coordinates(x, v, f)
     rot, c, t = random_rotation(rng), rng.uniform(0.2, 5.0), rng.normal(size=3) * 10
-    y = gcdeform.deform(phi, psi, v, c * v @ rot.T + t, f)
+    y = gcdeform.deform(phi, psi, v, f, c * v @ rot.T + t)
     expect = c * x @ rot.T + t
     assert np.abs(y - expect).max() / (c * bounding_diagonal(v)) <= 1e-12
     # and the coordinates themselves do not change when the cage and points move together
@@ -102,7 +102,7 @@ def test_not_affine_invariant():
     x = inside_ball_points(rng, 50, 0.4)
     phi, psi = gcdeform.green_coordinates(x, v, f)
     shear = np.array([[1, 0.8, 0], [0, 1, 0], [0, 0, 1]])
-    assert np.abs(gcdeform.deform(phi, psi, v, v @ shear.T, f) - x @ shear.T).max() > 1e-3
+    assert np.abs(gcdeform.deform(phi, psi, v, f, v @ shear.T) - x @ shear.T).max() > 1e-3
 
 
 def test_relabelling_permutes_the_coordinates():
@@ -155,7 +155,7 @@ def test_points_on_the_cage_are_reported():
     with pytest.raises(PointsOnCageError) as err:
         gcdeform.green_coordinates(x, v, f)
     assert list(err.value.indices) == [4, 5, 6, 7]
-    phi, psi, mask = gcdeform.green_coordinates(x, v, f, on_cage="mask")
+    phi, psi, mask = gcdeform.green3d.green_coordinates_3d(x, v, f, on_cage="mask")
     assert list(np.flatnonzero(mask)) == [4, 5, 6, 7]
     assert np.all(phi[mask] == 0) and np.all(psi[mask] == 0)
     assert np.abs(phi[~mask].sum(1) - 1).max() <= 1e-12
@@ -186,7 +186,7 @@ def test_two_components():
     # moving one box leaves the points of the other where they are
     w = v.copy()
     w[8:] += [0.0, 5.0, 0.0]
-    y = gcdeform.deform(phi, psi, v, w, f)
+    y = gcdeform.deform(phi, psi, v, f, w)
     left = x[:, 0] < 1.5
     assert np.abs(y[left] - x[left]).max() <= 1e-12
     assert np.abs(y[~left] - x[~left] - [0, 5, 0]).max() <= 1e-12

@@ -59,7 +59,7 @@ def test_jacobian_matches_finite_differences_of_the_deformation():
 
     def mapped(y, k):
         phi, psi = gcdeform.green_coordinates(y, v, f)
-        return gcdeform.deform(phi, psi, v, poses[k], f)
+        return gcdeform.deform(phi, psi, v, f, poses[k])
 
     for k in range(2):
         fd = central_difference(lambda y: mapped(y, k), x, 1e-5)

@@ -92,7 +92,7 @@ def test_affine_maps_are_reproduced(seed):
     assert np.abs(phi @ w - (x @ a.T + b)).max() / scale <= 1e-12
     # ... which is exactly what Green Coordinates do not do
     gphi, gpsi = gcdeform.green_coordinates(x, v, f)
-    assert np.abs(gcdeform.deform(gphi, gpsi, v, w, f) - (x @ a.T + b)).max() / scale > 1e-3
+    assert np.abs(gcdeform.deform(gphi, gpsi, v, f, w) - (x @ a.T + b)).max() / scale > 1e-3
     # the coordinates themselves are invariant under similarities only
     rot, c, t = random_rotation(rng), rng.uniform(0.2, 5.0), rng.normal(size=3) * 10
     assert np.abs(mean_value_coordinates(c * x @ rot.T + t, c * v @ rot.T + t, f) - phi).max() <= 1e-12

@@ -116,7 +116,7 @@ def test_a_general_pose_moves_normals_as_finite_differences_of_the_map(scene, tm
         t2 = np.cross(nn, t1)
         pts = np.array([x + h * t1, x - h * t1, x + h * t2, x - h * t2])
         phi, psi = gcdeform.green_coordinates(pts, scene["cv"], scene["cf"])
-        y = gcdeform.deform(phi, psi, scene["cv"], bent, scene["cf"])
+        y = gcdeform.deform(phi, psi, scene["cv"], scene["cf"], bent)
         want = np.cross(y[0] - y[1], y[2] - y[3])
         assert np.abs(n[c] - want / np.linalg.norm(want)).max() < 1e-6
 

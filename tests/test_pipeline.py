@@ -87,14 +87,14 @@ def test_report_gates_are_results_not_prints(arm):
     assert [(f.cage, f.gate) for f in rep.gate_failures] == [(str(ARM_POSE), "max_distortion")]
     assert rep.gate_failures[0].value == kmax[1] and rep.gate_failures[0].threshold == 1.2
     assert rep.doc["cages"][0]["gates"] == {"max_distortion": True, "no_inversions": True}
-    assert not rep.passed
+    assert not rep.ok
 
 
 def test_check_files_schema_and_all_points_on_the_cage(tmp_path):
     v, f = gcdeform.unit_cube()
     write_mesh(tmp_path / "cube.obj", v, f)
     np.save(tmp_path / "on.npy", np.array([[0.5, 0.5, 0.0], [1.0, 0.3, 0.2], [0.0, 0.0, 0.0]]))
-    c = gcdeform.check_files(tmp_path / "cube.obj", tmp_path / "on.npy")
+    c = gcdeform.check_files(tmp_path / "cube.obj", mesh=tmp_path / "on.npy")
     assert c.doc["schema"] == "gcdeform.check/1" and c.doc["on_surface"] == 3 and c.doc["min_clearance"] is None
     r = gcdeform_cmd("check", tmp_path / "cube.obj", tmp_path / "on.npy")  # was: internal error (TypeError)
     assert r.returncode == 0 and "internal error" not in r.stderr and "on the cage surface" in r.stdout

@@ -115,7 +115,7 @@ def test_plain_gradients_match_finite_differences_of_the_plain_coordinates():
     v, f = star_cage(4, subdivisions=1)
     rng = np.random.default_rng(4)
     x = inside_ball_points(rng, 40, 0.4)
-    g = gcdeform.CageGeometry(v, f)
+    g = gcdeform.green3d.CageGeometry(v, f)
     pts = g.to_unit(x)
     rows = gradient_rows(pts, g)  # (V+T, 3, n)
 
@@ -234,7 +234,7 @@ p.apply_files({out!r} + "/a.npz", [{pose!r}], {out!r} + "/p.ply")
 p.apply_files({out!r} + "/a.npz", [{cage!r}, {pose!r}], {out!r} + "/p.glb", frames=3)
 p.deform_files({mesh!r}, {cage!r}, [{pose!r}], {out!r} + "/d.ply")
 p.report_files({out!r} + "/a.npz", [{pose!r}])
-p.check_files({cage!r}, {mesh!r})
+p.check_files({cage!r}, mesh={mesh!r})
 p.compare_files({mesh!r}, {cage!r}, [{pose!r}])
 import numpy as np
 open({out!r} + "/sq.txt", "w").write("0 0\\n1 0\\n1 1\\n0 1\\n")  # a 2D cage: bind and report

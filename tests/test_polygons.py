@@ -111,14 +111,14 @@ def test_split4_reproduces_points_and_similarities(name, kind):
     phi, psi, _ = bind_kind(kind, x, v, s.faces, split=s)
     assert phi.shape == (40, len(v)) and psi.shape == (40, len(s.faces) if kind == "green" else 0)
     assert np.abs(phi.sum(axis=1) - 1).max() < 1e-13                          # partition of unity
-    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, v, s.faces, split=s), x, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(gcdeform.deform(phi, psi, v, s.faces, v, split=s), x, rtol=0, atol=1e-13)
     r, c, t = random_rotation(rng), 2.5, np.array([3.0, -1.0, 7.0])
-    y = gcdeform.deform(phi, psi, v, c * v @ r.T + t, s.faces, split=s)
+    y = gcdeform.deform(phi, psi, v, s.faces, c * v @ r.T + t, split=s)
     if kind == "green":  # Green Coordinates: similarities exactly (the scale factors of the split triangles)
         np.testing.assert_allclose(y, c * x @ r.T + t, rtol=0, atol=1e-12 * c)
     a = np.array([[1.0, 0.4, 0.0], [0.0, 1.2, 0.3], [0.2, 0.0, 0.8]])  # affine: MVC only
     if kind == "mvc":
-        y = gcdeform.deform(phi, psi, v, v @ a.T + t, s.faces, split=s)
+        y = gcdeform.deform(phi, psi, v, s.faces, v @ a.T + t, split=s)
         np.testing.assert_allclose(y, x @ a.T + t, rtol=0, atol=1e-12)
 
 
@@ -135,7 +135,7 @@ def test_a_mirror_symmetric_cage_deforms_symmetrically_with_split4_only(rule):
     assert np.allclose(mirror(pose)[perm], pose)
     pts = np.vstack([x, mirror(x)])
     phi, psi, _ = gcdeform.bind_points(pts, v, s.faces, split=s)
-    y = gcdeform.deform(phi, psi, v, pose, s.faces, split=s)
+    y = gcdeform.deform(phi, psi, v, s.faces, pose, split=s)
     gap = np.abs(mirror(y[:30]) - y[30:]).max()
     if rule == "split4":
         assert gap < 1e-12
@@ -152,7 +152,7 @@ def test_the_jacobian_of_a_split_cage_matches_finite_differences():
 
     def f(pts):
         phi, psi, _ = gcdeform.bind_points(pts, v, s.faces, split=s)
-        return gcdeform.deform(phi, psi, v, pose, s.faces, split=s)
+        return gcdeform.deform(phi, psi, v, s.faces, pose, split=s)
 
     jac = jacobians_kind("green", x, v, s.faces, pose, split=s)
     fd = central_difference(f, x, 1e-5)
@@ -168,7 +168,7 @@ def test_exit_faces_are_triangles_of_the_split():
     assert where["exterior"].all() and set(where["exit_face"]) <= set(top)
     rng = np.random.default_rng(4)
     r, t = random_rotation(rng), np.array([1.0, 2.0, 3.0])
-    y = gcdeform.deform(phi, psi, v, 1.5 * v @ r.T + t, s.faces, split=s)
+    y = gcdeform.deform(phi, psi, v, s.faces, 1.5 * v @ r.T + t, split=s)
     np.testing.assert_allclose(y, 1.5 * x @ r.T + t, rtol=0, atol=1e-11)
 
 
@@ -243,7 +243,7 @@ def test_bind_apply_deform_and_report_with_split4(files):
     run("apply", d / "b.npz", d / "sim.obj", d / "pose.obj", "-o", d / "a_{stem}.npy", "-q")
     np.testing.assert_allclose(np.load(d / "a_sim.npy"), files["sim"], rtol=0, atol=1e-12)
     phi, psi, _ = gcdeform.bind_points(files["x"], files["v"], s.faces, split=s)
-    want = gcdeform.deform(phi, psi, files["v"], files["pose"], s.faces, split=s)
+    want = gcdeform.deform(phi, psi, files["v"], s.faces, files["pose"], split=s)
     np.testing.assert_allclose(np.load(d / "a_pose.npy"), want, rtol=0, atol=1e-12)
     run("deform", d / "pts.npy", d / "cage.obj", d / "pose.obj", "-o", d / "f.npy", "--quads", "split4", "-q")
     np.testing.assert_allclose(np.load(d / "f.npy"), want, rtol=0, atol=1e-12)
@@ -321,7 +321,7 @@ def test_a_dask_cluster_binds_and_applies_split4_cages(files):
     d = files["dir"]
     s = split_cage(files["quads"], len(files["v"]))
     phi, psi, _ = gcdeform.bind_points(files["x"], files["v"], s.faces, split=s)
-    want = gcdeform.deform(phi, psi, files["v"], files["pose"], s.faces, split=s)
+    want = gcdeform.deform(phi, psi, files["v"], s.faces, files["pose"], split=s)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
                                   env={"NUMBA_NUM_THREADS": "1"}, scheduler_kwargs={"dashboard": False}) as cluster, \
             distributed.Client(cluster) as c:

@@ -119,10 +119,10 @@ def test_3d_reproduction_partition_poses_and_units(cage, frame, kind):
     V, X = place(v, scale, offset), place(x, scale, offset)
     phi, psi = green_coordinates_3d(X, V, f)
     assert np.abs(phi.sum(axis=1) - 1.0).max() <= 1e-12  # partition of unity
-    assert_close(deform(phi, psi, V, V, f), X, scale, 1e-12, "reproduction")
+    assert_close(deform(phi, psi, V, f, V), X, scale, 1e-12, "reproduction")
     M, t = pose_map(kind, rng, 3, scale)
     size = scale * max(1.0, np.abs(M).max())
-    assert_close(deform(phi, psi, V, V @ M.T + t, f), X @ M.T + t, size, 1e-12, f"{kind} pose")
+    assert_close(deform(phi, psi, V, f, V @ M.T + t), X @ M.T + t, size, 1e-12, f"{kind} pose")
     # units: phi is the same in any frame, psi scales with the cage
     phi1, psi1 = green_coordinates_3d(x, v, f)
     assert np.abs(phi - phi1).max() <= 1e-12
@@ -156,10 +156,10 @@ def test_exterior_points_through_exit_faces(cage, frame, kind):
     phi, psi, info = bind_points(X, V, f, exit_faces="auto")
     assert info["exterior"].all() and (info["exit_face"] >= 0).all()
     assert np.abs(phi.sum(axis=1) - 1.0).max() <= 1e-12
-    assert_close(deform(phi, psi, V, V, f), X, scale, 1e-11, "reproduction outside")
+    assert_close(deform(phi, psi, V, f, V), X, scale, 1e-11, "reproduction outside")
     M, t = pose_map(kind, rng, 3, scale)
     size = scale * max(1.0, np.abs(M).max())
-    assert_close(deform(phi, psi, V, V @ M.T + t, f), X @ M.T + t, size, 1e-11, f"{kind} pose outside")
+    assert_close(deform(phi, psi, V, f, V @ M.T + t), X @ M.T + t, size, 1e-11, f"{kind} pose outside")
 
 
 @settings(max_examples=examples(20))
@@ -191,7 +191,7 @@ def test_bilinear_quad_cages(seed, spread, frame, kind):
     assert np.abs(phi.sum(axis=1) - 1.0).max() <= 1e-12
     M, t = pose_map(kind, rng, 3, scale)
     size = scale * max(1.0, np.abs(M).max())
-    got = deform(phi, psi, V, V @ M.T + t, split.faces, split=split)
+    got = deform(phi, psi, V, split.faces, V @ M.T + t, split=split)
     assert len(folded_quads(V, q)) == 0 and len(folded_quads(V @ M.T + t, q)) == 0  # the check on bind and apply
     assert_close(got, X @ M.T + t, size, 1e-12, f"{kind} pose of a bilinear cage")
 
@@ -216,10 +216,10 @@ def test_2d_reproduction_poses_and_conformality(cage, frame, kind):
     V, X = place(v, scale, offset), place(x, scale, offset)
     phi, psi, dphi, dpsi = green_coordinates_2d(X, V, e, gradients=True)
     assert np.abs(phi.sum(axis=1) - 1.0).max() <= 1e-12
-    assert_close(deform(phi, psi, V, V, e), X, scale, log_tol(scale), "2D reproduction")
+    assert_close(deform(phi, psi, V, e, V), X, scale, log_tol(scale), "2D reproduction")
     M, t = pose_map(kind, rng, 2, scale)
     size = scale * max(1.0, np.abs(M).max())
-    assert_close(deform(phi, psi, V, V @ M.T + t, e), X @ M.T + t, size, log_tol(scale), f"2D {kind} pose")
+    assert_close(deform(phi, psi, V, e, V @ M.T + t), X @ M.T + t, size, log_tol(scale), f"2D {kind} pose")
     # any pose: the 2D map is conformal (Cauchy-Riemann: J = [[a, -b], [b, a]])
     moved = V + rng.uniform(-0.15, 0.15, V.shape) * scale
     J = jacobian_2d(dphi, dpsi, V, moved, e)

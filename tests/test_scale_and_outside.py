@@ -55,7 +55,7 @@ def test_arm_bind_and_deform_reproduce_at_any_scale(arm, s):
     diag = s * bounding_diagonal(v)
     phi, psi, info = gcdeform.bind_points(x * s, v * s, f)
     assert not info["exterior"].any() and not info["on_surface"].any()
-    y = gcdeform.deform(phi, psi, v * s, v * s, f)
+    y = gcdeform.deform(phi, psi, v * s, f, v * s)
     assert np.abs(y - x * s).max() / diag <= 1e-12  # measured: ~3e-15
     # phi is invariant, psi scales with the cage (up to the rounding of x * s, v * s)
     assert np.abs(phi - phi1).max() <= 1e-12
@@ -65,9 +65,9 @@ def test_arm_bind_and_deform_reproduce_at_any_scale(arm, s):
 @pytest.mark.parametrize("s", SCALES)
 def test_arm_pose_deformation_scales(arm, s):
     x, v, f, pose, phi1, psi1 = arm
-    y1 = gcdeform.deform(phi1, psi1, v, pose, f)
+    y1 = gcdeform.deform(phi1, psi1, v, f, pose)
     phi, psi, _ = gcdeform.bind_points(x * s, v * s, f)
-    y = gcdeform.deform(phi, psi, v * s, pose * s, f)
+    y = gcdeform.deform(phi, psi, v * s, f, pose * s)
     assert np.abs(y - s * y1).max() / (s * bounding_diagonal(v)) <= 1e-12  # measured: ~3e-15
 
 
@@ -120,7 +120,7 @@ def test_exterior_and_surface_points_at_any_scale(s):
     phi, psi, info = gcdeform.bind_points(x * s, v * s, f, exit_faces="auto")
     assert np.array_equal(info["exterior"], info1["exterior"]) and info["exterior"].sum() == 30
     assert np.array_equal(info["on_surface"], info1["on_surface"]) and info["on_surface"].sum() == 12
-    y = gcdeform.deform(phi, psi, v * s, v * s, f)
+    y = gcdeform.deform(phi, psi, v * s, f, v * s)
     assert np.abs(y - x * s).max() / (s * bounding_diagonal(v)) <= 1e-12
     # the same exit faces: many of these points are nearest to a cage vertex or edge, equally far from the
     # faces around it; such ties go to the lowest index, rounding (which depends on s) does not decide them
@@ -183,8 +183,8 @@ def square_ring(s):
 def test_2d_at_any_scale(s):
     v1, e, x1 = square_ring(1.0)
     v, _, x = square_ring(s)
-    phi1, psi1, dphi1, dpsi1 = gcdeform.green_coordinates_2d(x1, v1, e, gradients=True)
-    phi, psi, dphi, dpsi = gcdeform.green_coordinates_2d(x, v, e, gradients=True)
+    phi1, psi1, dphi1, dpsi1 = gcdeform.green2d.green_coordinates_2d(x1, v1, e, gradients=True)
+    phi, psi, dphi, dpsi = gcdeform.green2d.green_coordinates_2d(x, v, e, gradients=True)
     assert np.abs(phi - phi1).max() <= 1e-12
     # psi_j = -(1/2pi) int log|x - eta| ds is not homogeneous: psi(s) = s psi(1) - s log(s) |e_j| / 2pi
     length = np.linalg.norm(v1[e[:, 1]] - v1[e[:, 0]], axis=1)
@@ -194,7 +194,7 @@ def test_2d_at_any_scale(s):
     assert np.abs(dpsi - dpsi1).max() <= 1e-12 * np.abs(dpsi1).max()
     # reproduction, through bind_points and deform; the log term cancels to ~|log s| eps
     p, q, _ = gcdeform.bind_points(x, v, e)
-    assert np.abs(gcdeform.deform(p, q, v, v, e) - x).max() / bounding_diagonal(v) <= 1e-12  # measured: 4e-14
+    assert np.abs(gcdeform.deform(p, q, v, e, v) - x).max() / bounding_diagonal(v) <= 1e-12  # measured: 4e-14
     rot, c = random_rotation_2d(np.random.default_rng(8)), 1.7
     jac = gcdeform.jacobians(x, v, e, c * v @ rot.T + s)
     assert np.abs(jac - c * rot).max() <= 1e-10
@@ -220,15 +220,15 @@ def test_cage_checks_and_geometry_at_extreme_scales(arm, s):
     assert np.abs(gcdeform.face_normals(v * s, f) - gcdeform.face_normals(v, f)).max() <= 1e-14
     assert np.abs(edge_normals_2d(w * s, e) - edge_normals_2d(w, e)).max() <= 1e-15
     rot, c = random_rotation(np.random.default_rng(1)), 0.3
-    assert np.abs(gcdeform.scale_factors(v * s, c * (v * s) @ rot.T, f) - c).max() <= 1e-14
-    assert np.abs(gcdeform.scale_factors(w * s, c * w * s, e) - c).max() <= 1e-14
+    assert np.abs(gcdeform.scale_factors(v * s, f, c * (v * s) @ rot.T) - c).max() <= 1e-14
+    assert np.abs(gcdeform.scale_factors(w * s, e, c * w * s) - c).max() <= 1e-14
 
 
 @pytest.mark.parametrize("s", EXTREME)
 def test_arm_binds_at_the_ends_of_the_float64_range(arm, s):
     x, v, f, _, _, _ = arm
     phi, psi, _ = gcdeform.bind_points(x * s, v * s, f)
-    assert np.abs(gcdeform.deform(phi, psi, v * s, v * s, f) - x * s).max() / (s * bounding_diagonal(v)) <= 1e-12
+    assert np.abs(gcdeform.deform(phi, psi, v * s, f, v * s) - x * s).max() / (s * bounding_diagonal(v)) <= 1e-12
 
 
 def test_unit_frame():
@@ -287,34 +287,42 @@ def test_outside_allow_returns_the_raw_integrals():
     ins = inside_ball_points(rng, 20, 0.4)
     phi, psi = gcdeform.green_coordinates(np.vstack([ins, out]), v, f, outside="allow")
     assert np.abs(phi[20:].sum(1)).max() <= 1e-12  # the winding number: 0 outside
-    assert np.abs(gcdeform.deform(phi[20:], psi[20:], v, v, f)).max() <= 1e-12  # both sums vanish
+    assert np.abs(gcdeform.deform(phi[20:], psi[20:], v, f, v)).max() <= 1e-12  # both sums vanish
     p_in, s_in = gcdeform.green_coordinates(ins, v, f)
     assert np.array_equal(phi[:20], p_in) and np.array_equal(psi[:20], s_in)
 
 
 def test_masks_and_their_order():
+    from gcdeform.coordinates import green_coordinates_any
+
     v, f = gcdeform.unit_cube()
     x = np.array([[0.5, 0.5, 0.5], [0.5, 0.5, 1.0], [2.0, 0.5, 0.5], [0.2, 0.8, 0.1], [0.5, 0.5, -1.0]])
     phi, psi = gcdeform.green_coordinates(x[[0, 3]], v, f)
     raw = gcdeform.green_coordinates(x[[2, 4]], v, f, outside="allow")
     # outside="mask" alone: phi, psi, outside
-    p, s, out = gcdeform.green_coordinates(x[[0, 2, 3, 4]], v, f, outside="mask")
+    p, s, out = green_coordinates_any(x[[0, 2, 3, 4]], v, f, outside="mask")
     assert out.dtype == bool and out.tolist() == [False, True, False, True]
     assert np.array_equal(p[~out], phi) and np.array_equal(p[out], raw[0]) and np.array_equal(s[out], raw[1])
     # both: phi, psi, on_cage, outside; a point on the cage is never outside, and its row is zero
-    p, s, on, out = gcdeform.green_coordinates(x, v, f, on_cage="mask", outside="mask")
+    p, s, on, out = green_coordinates_any(x, v, f, on_cage="mask", outside="mask")
     assert on.tolist() == [False, True, False, False, False] and out.tolist() == [False, False, True, False, True]
     assert np.all(p[on] == 0) and np.all(s[on] == 0) and np.array_equal(p[out], raw[0])
     # on the cage is reported first when both raise
     with pytest.raises(PointsOnCageError):
         gcdeform.green_coordinates(x, v, f)
     with pytest.raises(PointsOutsideCageError) as err:
-        gcdeform.green_coordinates(x, v, f, on_cage="mask")
+        gcdeform.green_coordinates(x, v, f, on_cage="zero")
     assert sorted(err.value.indices.tolist()) == [2, 4]
+    # the public function always returns (phi, psi): "zero" and "allow" are the "mask" rows without the masks
+    z = gcdeform.green_coordinates(x, v, f, on_cage="zero", outside="allow")
+    assert len(z) == 2 and np.array_equal(z[0], p) and np.array_equal(z[1], s)
+    for bad in (dict(on_cage="mask"), dict(outside="mask"), dict(gradients=True)):
+        with pytest.raises((OptionError, TypeError)):
+            gcdeform.green_coordinates(x, v, f, **bad)
     # 2D with gradients: phi, psi, dphi, dpsi, on_cage, outside
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)
     y = np.array([[0.3, 0.6], [1.0, 0.5], [1.5, 0.5]])
-    res = gcdeform.green_coordinates(y, square, gradients=True, on_cage="mask", outside="mask")
+    res = green_coordinates_any(y, square, gradients=True, on_cage="mask", outside="mask")
     assert len(res) == 6 and res[4].tolist() == [False, True, False] and res[5].tolist() == [False, False, True]
     assert res[2].shape == (3, 4, 2) and res[3].shape == (3, 4, 2)
 
@@ -323,9 +331,9 @@ def test_2d_points_outside_and_in_a_hole_raise():
     v, e, x = square_ring(1.0)
     y = np.vstack([x[:5], [[0.0, 0.0], [3.0, 0.0]], x[5:10]])  # the centre of the hole, and far away
     with pytest.raises(PointsOutsideCageError) as err:
-        gcdeform.green_coordinates_2d(y, v, e)
+        gcdeform.green2d.green_coordinates_2d(y, v, e)
     assert err.value.count == 2 and err.value.indices.tolist() == [6, 5]
-    phi, psi, out = gcdeform.green_coordinates_2d(y, v, e, outside="mask")
+    phi, psi, out = gcdeform.green2d.green_coordinates_2d(y, v, e, outside="mask")
     assert np.flatnonzero(out).tolist() == [5, 6] and np.abs(phi[out].sum(1)).max() <= 1e-12
 
 
@@ -336,7 +344,7 @@ def test_3d_torus_hole_is_outside():
         gcdeform.green_coordinates(x, v, f)
     assert err.value.indices.tolist() == [1]
     # float32 storage: the winding number is taken in float64 all the same
-    _, _, out = gcdeform.green_coordinates(x, v, f, outside="mask", dtype=np.float32)
+    _, _, out = gcdeform.green3d.green_coordinates_3d(x, v, f, outside="mask", dtype=np.float32)
     assert out.tolist() == [False, True, False]
 
 
@@ -346,7 +354,7 @@ def test_outside_option_is_validated(value):
     with pytest.raises(OptionError, match="outside"):
         gcdeform.green_coordinates([[0.5, 0.5, 0.5]], v, f, outside=value)
     with pytest.raises(OptionError, match="outside"):
-        gcdeform.green_coordinates_2d([[0.3, 0.6]], [[0, 0], [1, 0], [1, 1], [0, 1]], outside=value)
+        gcdeform.green2d.green_coordinates_2d([[0.3, 0.6]], [[0, 0], [1, 0], [1, 1], [0, 1]], outside=value)
 
 
 def test_bind_points_and_mvc_still_take_outside_points():
@@ -354,7 +362,7 @@ def test_bind_points_and_mvc_still_take_outside_points():
     x = np.array([[0.1, 0.0, 0.0], [2.5, 0.0, 0.0]])
     phi, psi, info = gcdeform.bind_points(x, v, f, exit_faces="auto")
     assert info["exterior"].tolist() == [False, True]
-    assert np.abs(gcdeform.deform(phi, psi, v, v, f) - x).max() <= 1e-12
+    assert np.abs(gcdeform.deform(phi, psi, v, f, v) - x).max() <= 1e-12
     with pytest.raises(PointsOutsideCageError) as err:
         gcdeform.bind_points(x, v, f)
     assert err.value.indices.tolist() == [1]

@@ -62,7 +62,7 @@ def reference(scene):
 
     phi, psi, where = bind_points(scene["pts"], scene["v"], scene["f"], exit_faces="auto",
                                   plain=use_plain(len(scene["pts"]), scene["f"]))
-    return phi, psi, where, gcdeform.deform(phi, psi, scene["v"], scene["stack"], scene["f"])
+    return phi, psi, where, gcdeform.deform(phi, psi, scene["v"], scene["f"], scene["stack"])
 
 
 def rel(a, b, scene):
@@ -181,7 +181,7 @@ def test_one_point(scene, tmp_path):
     gcdeform.bind_file(tmp_path / "one.npy", scene["cage"], tmp_path / "one.npz")
     gcdeform.apply_files(tmp_path / "one.npz", scene["poses"][:1], tmp_path / "one_out.npy")
     phi, psi, _ = bind_points(scene["pts"][:1], scene["v"], scene["f"])
-    want = gcdeform.deform(phi, psi, scene["v"], scene["stack"][0], scene["f"])
+    want = gcdeform.deform(phi, psi, scene["v"], scene["f"], scene["stack"][0])
     assert rel(np.load(tmp_path / "one_out.npy"), want, scene) < 1e-12
 
 

@@ -172,7 +172,7 @@ def _winding_findings(v, cells, outward):
     facing out, a hole counter-clockwise), which would bind points twice (or
     not at all) without any other symptom.
     """
-    from ..coordinates import green_coordinates
+    from ..coordinates import green_coordinates_any as green_coordinates
 
     k = cells.shape[1]
     n, label = connected_components(len(v), cells)
@@ -293,7 +293,7 @@ def check_enclosure(vertices, cells, points):
     strictly inside).
     """
     from ..constants import PLAIN_MAX_PAIRS
-    from ..coordinates import green_coordinates
+    from ..coordinates import green_coordinates_any as green_coordinates
     from ..distance import distance_to_cage
     from ..plain import small
 

@@ -56,7 +56,7 @@ def bind(mesh, cage, output, float32, exit_faces, fix_orientation, merge, quads,
     if not output.lower().rstrip("/").endswith((".npz", ".zarr")):
         raise click.BadParameter(f"{output}: writes a bind file, NAME.npz or a Zarr store NAME.zarr", param_hint="-o")
     exits = parse_exit_faces(exit_faces)
-    r = bind_file(mesh, cage, output, coords=coords, exit_faces=exits, float32=float32,
+    r = bind_file(mesh, cage, output, kind=coords, exit_faces=exits, float32=float32,
                   fix_orientation=fix_orientation, merge=merge, quads=quads, force=force, memory=memory,
                   scheduler=scheduler, events=con)
     notes = "".join([f", {r.exterior} outside through exit faces" if r.exterior else "",

@@ -66,7 +66,7 @@ def cage(mesh, output, faces, offset, quads, repair, as_json, force, quiet):
         fail(f"--offset is a fraction of the bounding-box diagonal in (0, 0.5), got {offset:g}")
     if quads and output.lower().endswith((".stl", ".glb", ".gltf")):
         fail(f"{output}: STL and glTF hold triangles only; write a quad cage to .obj, .ply or .off")
-    r = cage_file(mesh, output, faces=faces, offset=offset, quads=quads, force=force, events=Console(quiet))
+    r = cage_file(mesh, output, faces=faces, offset=offset, quad_dominant=quads, force=force, events=Console(quiet))
     if as_json:
         echo_json(r.as_dict())
     elif not quiet:

@@ -32,7 +32,7 @@ def check(cage, mesh, as_json, merge, quads, quiet):
     """
     from ..pipeline import check_files
 
-    r = check_files(cage, mesh, quads=quads, events=Console(quiet))
+    r = check_files(cage, mesh=mesh, quads=quads, events=Console(quiet))
     if as_json:
         echo_json(r.as_dict())
     else:

@@ -60,7 +60,7 @@ def deform(mesh, cage, cages, output, frames, fps, float32, normals, exit_faces,
     from ..pipeline import deform_files
 
     con = Console(quiet)
-    r = deform_files(mesh, cage, cages, output, coords=coords, exit_faces=parse_exit_faces(exit_faces),
+    r = deform_files(mesh, cage, cages, output, kind=coords, exit_faces=parse_exit_faces(exit_faces),
                      frames=frames, fps=fps, float32=float32, normals=normals, fix_orientation=fix_orientation,
                      merge=merge, quads=quads, force=force, memory=memory, scheduler=scheduler, events=con)
     names = r.outputs

@@ -33,6 +33,25 @@ class RestCage:
     def centres(self):
         return None if self.split is None else self.split.centres
 
+    @property
+    def dim(self):
+        return int(self.vertices.shape[1])
+
+    @property
+    def scheme(self):
+        """How faces of more than three corners were taken: ``split4``, ``fan``, ``bilinear`` or ``none``."""
+        return self.split.rule if self.split is not None else "none"
+
+    @property
+    def polygon_count(self):
+        """The cage file's faces."""
+        return len(self.split.polygons) if self.split is not None else int(len(self.faces))
+
+    @property
+    def quad_count(self):
+        """Of them, bilinear quads."""
+        return int(len(self.split.quads)) if self.bilinear else 0
+
     def points(self, vertices=None):
         """The rest cage's (or a pose's, (..., V, d)) vertices, then the centres of a split cage."""
         v = self.vertices if vertices is None else vertices
@@ -100,7 +119,14 @@ def checked_cage(path, run, fix_orientation, quads=None, exit_faces=None):
     ``exit_faces`` are checked against it first, before any check that compiles a kernel."""
     rest = load_cage(path, run, quads)
     check_exit_faces(exit_faces, rest)
-    dim = rest.vertices.shape[1]
+    return check_rest(rest, run, fix_orientation, path)
+
+
+def check_rest(rest, run, fix_orientation=False, name=None):
+    """Run the cage checks on a :class:`RestCage`: raise :class:`CageError` for an error (prefixed by the
+    cage's ``name``), warn about the rest; an inside-out cage is flipped with ``fix_orientation``."""
+    prefix = f"{name}: " if name else ""
+    dim = rest.dim
     run.kernels(*check_kernels(dim))
     findings = run_checks(rest, run)
     if fix_orientation and any(x.code == "inverted" for x in findings):
@@ -111,15 +137,15 @@ def checked_cage(path, run, fix_orientation, quads=None, exit_faces=None):
             rest.faces, rest.flipped = rest.split.faces, True
         else:
             rest.faces, rest.flipped = rest.faces[:, ::-1].copy(), True
-        run.warn(f"{path}: cage was inside out; its {'edges' if dim == 2 else 'faces'} were flipped")
+        run.warn(f"{prefix}cage was inside out; its {'edges' if dim == 2 else 'faces'} were flipped")
         findings = [x for x in findings if x.code != "inverted"]
     for x in findings:
         if x.level == "error":
-            err = CageError(f"{path}: {x.message}", reason=x.code)
-            err.path = path
+            err = CageError(f"{prefix}{x.message}", reason=x.code)
+            err.path = name
             raise err
         if x.level == "warning":
-            run.warn(f"{path}: {x.message}")
+            run.warn(f"{prefix}{x.message}")
     return rest
 
 

@@ -4,39 +4,52 @@ from __future__ import annotations
 
 import contextlib
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._typing import Memory, PathLike
 from ..errors import OptionError
 from ._inputs import RestCage, kernel_module, load_bind, read_poses
 from ._outputs import check_outputs, early_folder_check, is_animation, output_names, writable_formats
 from ._posed import normals_mode, write_glb_animation, write_poses
-from ._run import Run, cluster, outputs_together
+from ._run import Events, Run, cluster, outputs_together
 
 
 @dataclass
 class ApplyResult:
-    """What :func:`apply_files` wrote: one output per pose, in order."""
+    """What :func:`apply_files` wrote.
 
-    outputs: list
-    poses: list
-    warnings: list = field(default_factory=list)
+    Attributes
+    ----------
+    outputs : list of str
+        The files written, one per pose in order (one for an animation).
+    poses : list of str
+        Each pose's label: its file, ``FILE[k]`` for a stack's poses, ``frame i`` for frames.
+    warnings : list of str
+        The warnings the call gave, each once.
+    """
 
-    def as_dict(self):
+    outputs: list[str]
+    poses: list[str]
+    warnings: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        """The command's JSON document, ``gcdeform.apply/1``."""
         return dict(schema="gcdeform.apply/1", outputs=self.outputs, poses=self.poses)
 
 
-def pose_plan(cages, output, rest, frames, inputs, force):
+def pose_plan(poses, output, rest, frames, inputs, force):
     """The poses of apply/deform: (K,V,d) stack, labels and output names (checked) from the cage files
     (matched against ``rest``, a :class:`RestCage`)."""
     from ..poses import interpolate_frames
 
-    cages = [os.fspath(c) for c in cages]
-    if not cages:
+    poses = [os.fspath(c) for c in poses]
+    if not poses:
         raise OptionError("no deformed cages given")
     output = os.fspath(output)
-    stack, stems, labels = read_poses(cages, rest)
+    stack, stems, labels = read_poses(poses, rest)
     if frames is not None:
         if int(frames) < 2:
             raise OptionError(f"frames must be at least 2, got {frames}")
@@ -51,7 +64,7 @@ def pose_plan(cages, output, rest, frames, inputs, force):
         names = [output]  # one .glb: every frame a morph target (see apply_files)
     else:
         names = output_names(output, stems, len(stack) > 1 or frames is not None)
-    check_outputs(names, [*inputs, *cages], force)
+    check_outputs(names, [*inputs, *poses], force)
     writable_formats(names)  # before any work: a deform would otherwise fail after its first pose group
     return stack, labels, names
 
@@ -148,40 +161,75 @@ def shared_path(path):
 
 
 @outputs_together
-def apply_files(coords, cages, output, *, frames=None, fps=24.0, float32=False, normals=None, force=True,
-                memory=None, scheduler=None, events=None):
-    """Deform the bound mesh of the bind file ``coords`` by each deformed cage file in ``cages``.
+def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, frames: int | None = None,
+                fps: float = 24.0, float32: bool = False, normals: str | None = None, force: bool = True,
+                memory: Memory = None, scheduler: object = None, events: Events | None = None) -> ApplyResult:
+    """Deform the mesh of a bind file by each deformed cage file: one output per pose.
 
-    output  : one output path, or with several poses a pattern with ``{stem}``
-              and/or ``{index}`` (format spec allowed, e.g. ``f{index:04d}.ply``)
-    frames  : write this many frames evenly spaced along the linear path through the cages
-    fps     : with several poses (or ``frames``) and one ``.glb`` name without a pattern, the poses go
-              into that one file as an animation (a morph target per frame, a weights channel stepping
-              through them at ``fps`` frames per second) over the rest mesh
-    float32 : write float32 positions
-    normals : ``"jacobian"`` (the default when the bound mesh has normals: each moved by the map,
-              ``cof(J) n`` normalised, so hard edges stay hard), ``"recompute"`` (area-weighted from
-              the written positions; the default otherwise, for the formats that store normals),
-              ``"keep"`` (written unchanged) or ``"drop"``
-    memory  : the memory budget (bytes or e.g. ``"2GB"``; default ``GCDEFORM_MEMORY`` or 1 GB)
-    scheduler : run the chunks on a Dask cluster (see :func:`bind_file`); the workers read the
-              bind file, which must be on a path (or URL) they reach
+    Parameters
+    ----------
+    bind : path
+        The bind file (``.npz`` or ``.zarr``) that :func:`bind_file` wrote.
+    poses : sequence of paths
+        Deformed cage files, each with the rest cage's vertices in its order (a ``.npy`` stack
+        (K, V, d) gives K poses).
+    output : path
+        One output path, or with several poses a pattern with ``{stem}`` and/or ``{index}``
+        (format spec allowed, e.g. ``f{index:04d}.ply``). With several poses (or ``frames``), one
+        ``.glb`` name without a pattern is one animated file: a morph target per frame and a
+        weights channel stepping through them at ``fps``.
+    frames : int, optional
+        Write this many frames evenly spaced along the linear path through the poses.
+    fps : float
+        The animation's frames per second.
+    float32 : bool
+        Write float32 positions.
+    normals : {"jacobian", "recompute", "keep", "drop"}, optional
+        ``"jacobian"`` (the default when the bound mesh has normals: each moved by the map,
+        ``cof(J) n`` normalised, so hard edges stay hard), ``"recompute"`` (area-weighted from the
+        written positions; the default otherwise, for the formats that store normals), ``"keep"``
+        (written unchanged) or ``"drop"``.
+    force : bool
+        Replace existing outputs (else refuse).
+    memory : int or str, optional
+        The memory budget (bytes or e.g. ``"2GB"``; default ``GCDEFORM_MEMORY`` or 1 GB).
+    scheduler : str or distributed.Client, optional
+        Run the chunks on a Dask cluster (see :func:`bind_file`); the workers read the bind file,
+        which must be on a path (or URL) they reach.
+    events : Events, optional
+        Where warnings and progress go (default: nowhere).
 
-    The coordinates are read a chunk of rows at a time (never the whole
-    matrix) and applied to a group of poses with one product per chunk; a
-    group is as many poses as the budget holds the positions of, so the
-    coordinates are read once per group. Each output is written (atomically)
-    as its group completes. Returns an :class:`ApplyResult`.
+    Returns
+    -------
+    ApplyResult
+        The outputs written, one per pose, in order.
+
+    Notes
+    -----
+    The coordinates are read a chunk of rows at a time (never the whole matrix) and applied to a
+    group of poses with one product per chunk; a group is as many poses as the budget holds the
+    positions of, so the coordinates are read once per group. Each output is written atomically as
+    its group completes; a failed call leaves none.
+
+    Examples
+    --------
+    >>> import gcdeform, tempfile, os
+    >>> from gcdeform.data import example
+    >>> d = tempfile.mkdtemp()
+    >>> b = gcdeform.bind_file(example("arm.obj"), example("arm_cage.obj"), os.path.join(d, "arm.npz"))
+    >>> r = gcdeform.apply_files(b.output, [example("arm_cage_pose1.obj")], os.path.join(d, "posed.obj"))
+    >>> [os.path.basename(p) for p in r.outputs]
+    ['posed.obj']
     """
     from ..budget import chunk_rows, memory_budget
 
     run = Run(events)
     early_folder_check(output)
     budget, fps = memory_budget(memory), check_fps(fps)
-    b = load_bind(run, coords)
+    b = load_bind(run, bind)
     normals = normals_mode(normals, b)
     rest = RestCage.of_bind(b)
-    stack, labels, names = pose_plan(cages, output, rest, frames, [coords], force)
+    stack, labels, names = pose_plan(poses, output, rest, frames, [bind], force)
     run.kernels("apply", *([kernel_module(b.kind, b.dim, gradients=True)] if normals == "jacobian" else []),
                 scheduler=scheduler)
     n, d = b.points, b.dim

@@ -7,39 +7,72 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._typing import PathLike
 from ..errors import CageError, MeshIOError, OptionError
 from ._inputs import check_kernels, load_cage, load_mesh, mesh_points, run_checks
 from ._outputs import check_output
-from ._run import Run, notice_scoped, outputs_together
+from ._run import Events, Run, notice_scoped, outputs_together
 
 
 @dataclass
 class CheckResult:
-    """The findings of :func:`check_files`; ``ok`` is False when any finding is an error."""
+    """The findings of :func:`check_files`.
+
+    Attributes
+    ----------
+    doc : dict
+        The JSON document ``gcdeform.check/1``.
+    findings : list of gcdeform.analysis.check.Finding
+        Each with a level (``error``, ``warning``, ``info``), a code, a message and a count.
+    """
 
     doc: dict
     findings: list
 
     @property
-    def ok(self):
+    def ok(self) -> bool:
+        """Whether no finding is an error: the cage can be bound (and encloses the mesh, if given)."""
         return self.doc["ok"]
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
+        """The command's JSON document, ``gcdeform.check/1``."""
         return self.doc
 
 
 @notice_scoped
-def check_files(cage, mesh=None, *, quads=None, events=None):
-    """Validate the cage file ``cage`` and, with a mesh file, how it encloses the mesh's vertices.
+def check_files(cage: PathLike, *, mesh: PathLike | None = None, quads: str | None = None,
+                events: Events | None = None) -> CheckResult:
+    """Validate a cage file and, with a mesh file, how it encloses the mesh's vertices.
 
-    Returns a :class:`CheckResult` whose ``doc`` is the JSON document
-    ``gcdeform.check/1``: ``cage``, ``dim``, ``vertices``, ``faces``, with a
-    mesh ``mesh``, ``mesh_vertices``, ``inside_fraction``, ``outside``,
-    ``on_surface``, ``max_outside_distance``, ``min_clearance`` (null when no
-    vertex is strictly inside); ``findings`` (level, code, message, count) and
-    ``ok``. A cage that is not usable is a finding, not an exception; an
-    unreadable file raises. Faces of more than three corners are checked as
-    ``quads`` splits them (as in :func:`bind_file`; ``faces`` counts the triangles).
+    A cage that is not usable is a finding, not an exception; an unreadable file raises.
+
+    Parameters
+    ----------
+    cage : path
+        The cage file.
+    mesh : path, optional
+        A mesh (or point set) file the cage should enclose.
+    quads : {"bilinear", "split4", "fan"}, optional
+        Faces of more than three corners are checked as this scheme takes them (as in
+        :func:`bind_file`; ``faces`` in the document counts the triangles).
+    events : Events, optional
+        Where warnings and progress go.
+
+    Returns
+    -------
+    CheckResult
+        ``doc`` has ``cage``, ``dim``, ``vertices``, ``faces``; with a mesh ``mesh``,
+        ``mesh_vertices``, ``inside_fraction``, ``outside``, ``on_surface``,
+        ``max_outside_distance``, ``min_clearance`` (null when no vertex is strictly inside);
+        ``findings`` and ``ok``.
+
+    Examples
+    --------
+    >>> import gcdeform
+    >>> from gcdeform.data import example
+    >>> r = gcdeform.check_files(example("arm_cage.obj"), mesh=example("arm.obj"))
+    >>> r.ok, r.doc["inside_fraction"]
+    (True, 1.0)
     """
     from ..analysis.check import check_enclosure
 
@@ -66,36 +99,67 @@ def check_files(cage, mesh=None, *, quads=None, events=None):
 
 @dataclass
 class CageResult:
-    """What :func:`cage_file` wrote; ``as_dict()`` is the JSON ``gcdeform.cage/1``."""
+    """What :func:`cage_file` wrote; ``as_dict()`` is the command's JSON, ``gcdeform.cage/1``.
+
+    Attributes
+    ----------
+    output : str
+        The cage file written.
+    mesh : str
+        The mesh it encloses.
+    mesh_vertices, mesh_faces : int
+        The mesh's size.
+    stats : dict
+        The cage's faces, vertices, genus, clearances, fit, volume ratio and seconds
+        (:func:`gcdeform.cagegen.generate_cage`).
+    warnings : list of str
+        The warnings the call gave, each once.
+    """
 
     output: str
     mesh: str
     mesh_vertices: int
     mesh_faces: int
     stats: dict
-    warnings: list = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
+        """The command's JSON document, ``gcdeform.cage/1``."""
         return dict(schema="gcdeform.cage/1", output=self.output, mesh=self.mesh, mesh_vertices=self.mesh_vertices,
                     mesh_faces=self.mesh_faces, **self.stats, warnings=list(self.warnings))
 
 
 @outputs_together
-def cage_file(mesh, output, *, faces=500, offset=None, quads=False, force=True, events=None):
-    """Generate a cage for the mesh (or point set) file ``mesh`` and write it to ``output``.
+def cage_file(mesh: PathLike, output: PathLike, *, faces: int = 500, offset: float | None = None,
+              quad_dominant: bool = False, force: bool = True, events: Events | None = None) -> CageResult:
+    """Generate a cage for a mesh (or point set) file and write it.
 
-    faces  : at most this many faces (at least 20)
-    quads  : a quad-dominant cage: triangles paired into quads where nearly coplanar, checked as
-             bind splits them (``split4``); write it to a format that keeps polygons (OBJ, PLY, OFF)
-    offset : the offset surface's distance, a fraction of the mesh's bounding-box
-             diagonal (default 0.02, then 0.025, 0.015, 0.03 in turn; see
-             :func:`gcdeform.cagegen.generate_cage`)
+    The cage is closed, manifold, outward, free of self-intersections, and holds
+    every mesh vertex strictly inside with a clearance of at least half the
+    offset: :func:`check_files` accepts it. The write is atomic.
 
-    The cage is closed, manifold, outward, free of self-intersections, and
-    holds every mesh vertex strictly inside with a clearance of at least half
-    the offset: ``gcdeform check CAGE MESH`` accepts it. The write is atomic.
-    Returns a :class:`CageResult` (faces, vertices, genus, clearances, fit,
-    volume ratio, seconds).
+    Parameters
+    ----------
+    mesh : path
+        The mesh or point set to enclose.
+    output : path
+        The cage file to write (OBJ, PLY, OFF; STL and glTF for triangle cages).
+    faces : int
+        At most this many faces (at least 20).
+    offset : float, optional
+        The offset surface's distance, a fraction of the mesh's bounding-box diagonal (default
+        0.02, then 0.025, 0.015, 0.03 in turn; see :func:`gcdeform.cagegen.generate_cage`).
+    quad_dominant : bool
+        Pair triangles into quads where nearly coplanar, checked as :func:`bind_file` splits them
+        (``split4``); write it to a format that keeps polygons (OBJ, PLY, OFF).
+    force : bool
+        Replace an existing output (else refuse).
+    events : Events, optional
+        Where warnings and progress go.
+
+    Returns
+    -------
+    CageResult
     """
     from ..cagegen import generate_cage
     from ..io import write_mesh
@@ -121,7 +185,8 @@ def cage_file(mesh, output, *, faces=500, offset=None, quads=False, force=True, 
         bar["update"](done)
 
     try:
-        c = generate_cage(m.vertices, mf, max_faces=int(faces), offset=offset, quads=bool(quads), progress=update)
+        c = generate_cage(m.vertices, mf, max_faces=int(faces), offset=offset, quads=bool(quad_dominant),
+                          progress=update)
     except CageError as e:
         raise e.about(mesh) from None
     finally:
@@ -133,33 +198,62 @@ def cage_file(mesh, output, *, faces=500, offset=None, quads=False, force=True, 
 
 @dataclass
 class RepairResult:
-    """What :func:`repair_file` wrote; ``as_dict()`` is the JSON ``gcdeform.repair/1``."""
+    """What :func:`repair_file` wrote; ``as_dict()`` is the command's JSON, ``gcdeform.repair/1``.
+
+    Attributes
+    ----------
+    output, cage : str
+        The repaired cage written, and the input.
+    vertices, faces : int
+        The repaired cage's size.
+    changes : list of gcdeform.cagerepair.Change
+        What was changed, each naming the faces it touched.
+    kept : list of int
+        The input vertex each output vertex is: a pose of the input cage becomes ``pose[kept]``.
+    warnings : list of str
+        The warnings the call gave, each once.
+    """
 
     output: str
     cage: str
     vertices: int
     faces: int
     changes: list
-    kept: list  # the input vertex each output vertex is (a pose of the input cage: pose[kept])
-    warnings: list = field(default_factory=list)
+    kept: list[int]
+    warnings: list[str] = field(default_factory=list)
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
+        """The command's JSON document, ``gcdeform.repair/1``."""
         return dict(schema="gcdeform.repair/1", cage=self.cage, output=self.output, vertices=self.vertices,
                     faces=self.faces, changes=[c.as_dict() for c in self.changes], kept=self.kept)
 
 
 @outputs_together
-def repair_file(cage, output, *, force=True, events=None):
-    """Repair the cage file ``cage`` (:func:`gcdeform.cagerepair.repair_cage`) and write it to ``output``.
+def repair_file(cage: PathLike, output: PathLike, *, force: bool = True, events: Events | None = None) -> RepairResult:
+    """Repair a cage file (:func:`gcdeform.cagerepair.repair_cage`) and write the result.
 
     Removes OBJ line elements, faces that use a vertex twice, duplicate faces
     and unreferenced vertices; closes holes of at most
     :data:`~gcdeform.cagerepair.MAX_HOLE_EDGES` edges; orients every face
     consistently and outward. Vertices keep their order; faces keep theirs,
-    the hole patches come last. Each change names the faces it touched (see
-    :class:`~gcdeform.cagerepair.Change`). What cannot be fixed without
-    changing the shape raises :class:`CageError` with the reason, and nothing
-    is written. Returns a :class:`RepairResult`.
+    the hole patches come last. What cannot be fixed without changing the
+    shape raises :class:`~gcdeform.errors.CageError` with the reason, and
+    nothing is written.
+
+    Parameters
+    ----------
+    cage : path
+        The cage file to repair.
+    output : path
+        The repaired cage (OBJ, PLY, OFF; glTF for triangles only).
+    force : bool
+        Replace an existing output (else refuse).
+    events : Events, optional
+        Where warnings go.
+
+    Returns
+    -------
+    RepairResult
     """
     from ..cagerepair import Change, repair_cage
     from ..io import read_mesh, write_mesh

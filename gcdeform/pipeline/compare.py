@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from .._typing import PathLike
 from ..errors import OptionError, PointsOutsideCageError
 from ._inputs import (
     cage_dim,
@@ -20,35 +22,67 @@ from ._inputs import (
     with_z,
 )
 from ._outputs import check_outputs, early_folder_check, output_names, require_extension, stores_normals
-from ._run import Run, outputs_together
+from ._run import Events, Run, outputs_together
 
 
 @dataclass
 class CompareResult:
-    """Distortion per pose and coordinate kind (:func:`compare_files`); ``doc`` is ``gcdeform.compare/1``."""
+    """Distortion per pose and coordinate kind (:func:`compare_files`).
+
+    Attributes
+    ----------
+    doc : dict
+        The JSON document ``gcdeform.compare/1``: per pose, each kind's statistics.
+    outputs : list of str
+        The files written (deformed meshes, plot).
+    warnings : list of str
+        The warnings the call gave, each once.
+    """
 
     doc: dict
-    outputs: list
-    warnings: list = field(default_factory=list)
+    outputs: list[str]
+    warnings: list[str] = field(default_factory=list)
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
+        """The command's JSON document, ``gcdeform.compare/1``."""
         return self.doc
 
 
 @outputs_together
-def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, output=None, exit_faces=None,
-                  merge=False, quads=None, force=True, events=None):
-    """Deform the mesh file by each pose with several coordinate kinds and compare their distortion.
-
-    kinds  : coordinate kinds, e.g. ``("green", "mvc")`` or ``"green,mvc"``
-    quads  : how the cage's faces of more than three corners are taken (:data:`gcdeform.polygons.SPLITS`),
-             or several, e.g. ``"bilinear,split4,fan"``: every kind with every one (mean value
-             coordinates skip ``bilinear``), labelled ``kind-scheme``
-    plot   : write the conformal distortion histograms of the kinds overlaid (.png)
-    output : write each deformed mesh: a pattern with ``{kind}`` (and ``{stem}``/``{index}``)
+def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
+                  kinds: str | Sequence[str] = ("green", "mvc"), plot: PathLike | None = None,
+                  output: PathLike | None = None, exit_faces: Sequence[int] | str | None = None, merge: bool = False,
+                  quads: str | Sequence[str] | None = None, force: bool = True,
+                  events: Events | None = None) -> CompareResult:
+    """Deform a mesh file by each pose with several coordinate kinds and compare their distortion.
 
     Every kind is checked against the cage's dimension before any work.
-    Returns a :class:`CompareResult`.
+
+    Parameters
+    ----------
+    mesh, cage : path
+        As in :func:`bind_file`.
+    poses : sequence of paths
+        Deformed cage files (as in :func:`apply_files`).
+    kinds : str or sequence of str
+        Coordinate kinds, e.g. ``("green", "mvc")`` or ``"green,mvc"``.
+    plot : path, optional
+        Write the conformal distortion histograms of the kinds overlaid (``.png``).
+    output : path, optional
+        Write each deformed mesh: a pattern with ``{kind}`` (and ``{stem}``/``{index}``).
+    exit_faces, merge : optional
+        As in :func:`bind_file` (exit faces for Green coordinates).
+    quads : str or sequence of str, optional
+        How the cage's faces of more than three corners are taken (:data:`gcdeform.polygons.SPLITS`),
+        or several, e.g. ``"bilinear,split4,fan"``: every kind with every one (mean value
+        coordinates skip ``bilinear``), labelled ``kind-scheme``. Default: each kind as
+        :func:`bind_file` takes it.
+    force, events
+        As in :func:`apply_files`.
+
+    Returns
+    -------
+    CompareResult
     """
     from ..analysis import plots
     from ..analysis import report as rp
@@ -118,7 +152,7 @@ def compare_files(mesh, cage, poses, *, kinds=("green", "mvc"), plot=None, outpu
                              split=r.split)
         results[name_of[c]] = distortion(jac)
         if output:
-            positions = with_z(deform(phi, psi, cv, stack, r.faces, split=r.split), m.vertices)
+            positions = with_z(deform(phi, psi, cv, r.faces, stack, split=r.split), m.vertices)
             for k, name in enumerate(names[c]):
                 run.warn(write_mesh(name, positions[k], faces=m.faces if has_faces else None,
                                     normals=stores_normals(name)))

@@ -7,20 +7,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._typing import PathLike
 from ..errors import BindFileError, MeshIOError, OptionError
 from ._inputs import load_cage
-from ._run import Run, notice_scoped
+from ._run import Events, Run, notice_scoped
 
 
 @dataclass
 class InfoResult:
-    """What a bind file holds (:func:`info_file`); ``doc`` is the JSON ``gcdeform.info/1``."""
+    """What a bind file (or a cage file) holds (:func:`info_file`).
+
+    Attributes
+    ----------
+    doc : dict
+        The JSON document ``gcdeform.info/1``.
+    """
 
     doc: dict
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
+        """The command's JSON document, ``gcdeform.info/1``."""
         return self.doc
-
 
 def _face_table(faces, split):
     """Each cage triangle (as bind numbers them) with its corners and the cage file's face it comes from;
@@ -34,23 +41,44 @@ def _face_table(faces, split):
 
 
 @notice_scoped
-def info_file(coords, *, faces=False, quads=None, events=None):
-    """Sizes, dtype, sources, hashes and version of the bind file ``coords`` -- or, for a cage file, its
-    vertices and faces as ``bind`` would split them (``quads``, as in :func:`bind_file`).
+def info_file(path: PathLike, *, faces: bool = False, quads: str | None = None,
+              events: Events | None = None) -> InfoResult:
+    """What a bind file holds: sizes, dtype, sources, hashes, version; or how a cage file's faces bind.
 
     ``split`` says how the cage's faces of more than three corners became its
-    ``cage_faces`` triangles (``split4``, ``fan``, or ``none`` for a triangle
-    cage). For a cage file with polygons and no ``quads``, ``split`` is split4's
-    (the numbering ``--exit-faces`` takes) and ``bind_split`` says how a bind
-    without ``--exit-faces`` takes its faces (``bilinear`` for triangles and quads).
-    ``faces=True`` adds ``faces``: each triangle's index (what
-    ``--exit-faces`` takes), its corners (indices from ``cage_vertices`` up are
-    polygon centres) and the cage file's face it comes from. A cage file's
-    document has ``kind`` ``"cage"`` and only the cage's members.
+    ``cage_faces`` triangles (``split4``, ``fan``, ``bilinear``, or ``none`` for a
+    triangle cage). For a cage file with polygons and no ``quads``, ``split`` is
+    split4's (the numbering exit faces take) and ``bind_split`` says how a bind
+    without exit faces takes its faces (``bilinear`` for triangles and quads). A
+    cage file's document has ``kind`` ``"cage"`` and only the cage's members.
+
+    Parameters
+    ----------
+    path : path
+        A bind file (``.npz``, ``.zarr``) or a cage file.
+    faces : bool
+        Add ``faces``: each triangle's index (what exit faces take), its corners (indices from
+        ``cage_vertices`` up are polygon centres) and the cage file's face it comes from.
+    quads : {"bilinear", "split4", "fan"}, optional
+        For a cage file: the scheme to list the faces of (a bind file's is fixed).
+    events : Events, optional
+        Where warnings go.
+
+    Returns
+    -------
+    InfoResult
+
+    Examples
+    --------
+    >>> import gcdeform
+    >>> from gcdeform.data import example
+    >>> d = gcdeform.info_file(example("arm_cage.obj")).doc
+    >>> d["kind"], d["cage_vertices"], d["cage_faces"]
+    ('cage', 58, 112)
     """
     from ..io import bindfile
 
-    path = os.fspath(coords)
+    path = os.fspath(path)
     if not (bindfile.is_store(path) or path.lower().endswith(".npz")):
         try:
             rest = load_cage(path, Run(events), quads or "split4")  # the numbers --exit-faces takes by default
@@ -73,9 +101,9 @@ def info_file(coords, *, faces=False, quads=None, events=None):
     if quads is not None:
         raise OptionError(f"{path}: a bind file's split is fixed at bind time (it is {quads!r} only if bound so); "
                           "--quads applies to a cage file", reason="quads")
-    b = bindfile.load(coords, lazy=True)
+    b = bindfile.load(path, lazy=True)
     doc = dict(
-        schema="gcdeform.info/1", file=os.fspath(coords), format_version=b.format_version, kind=b.kind,
+        schema="gcdeform.info/1", file=path, format_version=b.format_version, kind=b.kind,
         dim=b.dim, points=int(b.phi.shape[0]), mesh_faces=int(len(b.mesh_faces)),
         cage_vertices=int(b.cage_vertices.shape[0]), cage_faces=int(b.cage_faces.shape[0]),
         split=b.split.rule if b.split is not None else "none",
@@ -86,7 +114,7 @@ def info_file(coords, *, faces=False, quads=None, events=None):
         normals="per corner" if "mesh_corner_vn" in b.extra else "none",
         mesh_source=b.mesh_source, cage_source=b.cage_source,
         mesh_sha256=b.mesh_sha256, cage_sha256=b.cage_sha256, written_by=b.version,
-        size_bytes=bindfile.size_bytes(coords))
+        size_bytes=bindfile.size_bytes(path))
     if faces:
         doc["faces"] = _face_table(b.cage_faces, b.split)
     return InfoResult(doc)

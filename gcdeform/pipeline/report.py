@@ -6,28 +6,42 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._typing import Memory, PathLike
 from ..errors import OptionError
 from ._inputs import RestCage, kernel_module, load_bind, read_poses, with_z
 from ._outputs import check_outputs, early_folder_check, output_names, require_extension
 from ._posed import output_faces
-from ._run import Run, cluster, outputs_together
+from ._run import Events, Run, cluster, outputs_together
 from .apply import pose_groups, pose_positions
 
 
 @dataclass
 class GateFailure:
-    """A report gate a pose did not pass."""
+    """A report gate that a pose did not pass.
+
+    Attributes
+    ----------
+    cage : str
+        The pose's label.
+    gate : {"max_distortion", "no_inversions"}
+        The gate.
+    value : float
+        The pose's maximum conformal distortion, or its count of inverted vertices.
+    threshold : float
+        The gate's limit (0 inverted vertices for ``no_inversions``).
+    """
 
     cage: str
-    gate: str  # "max_distortion" | "no_inversions"
-    value: float  # the pose's maximum conformal distortion, or its inverted vertex count
-    threshold: float  # the gate's limit (0 inverted vertices for no_inversions)
+    gate: str
+    value: float
+    threshold: float
 
-    def __str__(self):
+    def __str__(self) -> str:
         if self.gate == "max_distortion":
             return f"{self.cage}: maximum conformal distortion {self.value:.6g} exceeds {self.threshold:g}"
         return f"{self.cage}: {int(self.value)} inverted vertex(es) (det DF <= 0)"
@@ -35,22 +49,37 @@ class GateFailure:
 
 @dataclass
 class ReportResult:
-    """The distortion report of :func:`report_files`: ``doc`` is its JSON (``gcdeform.report/1``)."""
+    """The distortion report of :func:`report_files` or :meth:`Binding.report`.
+
+    Attributes
+    ----------
+    doc : dict
+        The JSON document ``gcdeform.report/1``: per pose (``cages``), each metric's statistics.
+    outputs : list of str
+        The files written (heatmaps, per-vertex data, plot).
+    gate_failures : list of GateFailure
+        The gates that failed (the JSON's ``gates`` booleans are true where a gate passed).
+    warnings : list of str
+        The warnings the call gave, each once.
+    """
 
     doc: dict
-    outputs: list
-    gate_failures: list
-    warnings: list = field(default_factory=list)
+    outputs: list[str]
+    gate_failures: list[GateFailure]
+    warnings: list[str] = field(default_factory=list)
 
     @property
-    def passed(self):
+    def ok(self) -> bool:
+        """Whether every gate passed."""
         return not self.gate_failures
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
+        """The command's JSON document, ``gcdeform.report/1``."""
         return self.doc
 
 
-def _gate_failures(summaries, max_distortion, no_inversions):
+def gate_failures(summaries, max_distortion, no_inversions):
+    """The :class:`GateFailure` of each pose summary (:func:`gcdeform.analysis.report.cage_summary`)."""
     out = []
     for s in summaries:
         if s["gates"]["max_distortion"] is False:
@@ -60,29 +89,90 @@ def _gate_failures(summaries, max_distortion, no_inversions):
     return out
 
 
+def report_doc(source, b, summaries):
+    """The ``gcdeform.report/1`` document of a bind (:class:`gcdeform.io.bindfile.Bind`) and its poses'
+    summaries (:func:`gcdeform.analysis.report.cage_summary`)."""
+    from ..analysis import report as rp
+
+    return dict(schema=rp.SCHEMA, coords=source, points=int(b.points),
+                exterior=int(b.extra.get("exterior", np.zeros(0, bool)).sum()),
+                on_surface=int(b.extra.get("on_surface", np.zeros(0, bool)).sum()),
+                weighting="vertex-area" if len(b.mesh_faces) else "uniform", cages=summaries)
+
+
+def report_document(b, stack, labels, *, max_distortion=None, no_inversions=False, rows, plain=None):
+    """The report of poses ``stack`` (K, V, d) of a bind held in memory, as a :class:`ReportResult`
+    (:meth:`gcdeform.Binding.report`)."""
+    from ..analysis import report as rp
+    from ..streaming import distortion_chunks
+
+    pts = np.ascontiguousarray(b.mesh_vertices[:, :b.dim])
+    weights = rp.vertex_areas(b.mesh_vertices, b.mesh_faces, relative=True) if len(b.mesh_faces) else None
+    m = distortion_chunks(b.kind, pts, b.cage_vertices, b.cage_faces, stack, rows,
+                          exit_face=b.extra.get("exit_face"), on_surface=b.extra.get("on_surface"), split=b.split,
+                          plain=plain)
+    summaries = [rp.cage_summary(labels[k], k, {x: m[x][k] for x in rp.METRICS}, weights, max_distortion,
+                                 no_inversions) for k in range(len(stack))]
+    return ReportResult(doc=report_doc(b.path or "(in memory)", b, summaries), outputs=[],
+                        gate_failures=gate_failures(summaries, max_distortion, no_inversions))
+
+
 @outputs_together
-def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="conformal", vmin=None, vmax=None,
-                 plot=None, max_distortion=None, no_inversions=False, force=True, memory=None, scheduler=None,
-                 events=None):
-    """Distortion of the deformation by each deformed cage file in ``cages``, for the bind file ``coords``.
+def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathLike | None = None,
+                 heatmap: PathLike | None = None, metric: str = "conformal", vmin: float | None = None,
+                 vmax: float | None = None, plot: PathLike | None = None, max_distortion: float | None = None,
+                 no_inversions: bool = False, force: bool = True, memory: Memory = None, scheduler: object = None,
+                 events: Events | None = None) -> ReportResult:
+    """The distortion of the deformation by each deformed cage file, for a bind file.
 
-    per_vertex     : write per-vertex data (.npz): jacobian, singular_values and each metric
-    heatmap        : write the deformed mesh coloured by ``metric`` (.ply); a pattern for several cages
-    vmin, vmax     : the colour range (default: the data's minimum and 99th percentile)
-    plot           : write a picture of ``metric`` (.png): histograms, or a per-pose summary for many poses
-    max_distortion : gate: fails where a pose's maximum conformal distortion exceeds it
-    no_inversions  : gate: fails where a pose inverts any vertex (det DF <= 0)
-    memory         : the memory budget (bytes or e.g. ``"2GB"``; default ``GCDEFORM_MEMORY`` or 1 GB)
-    scheduler      : run the chunks on a Dask cluster (see :func:`bind_file`)
+    At each bound point, the Jacobian DF of the deformation and its signed
+    singular values give the metrics of :data:`gcdeform.analysis.report.METRICS`
+    (conformal, isometric, area/volume, det); each pose's statistics are
+    exact, weighted by vertex area on a mesh.
 
-    Poses go in groups, the Jacobians of a group chunk by chunk of points;
-    each pose's statistics are exact (computed from all its points once the
-    group is done), and the per-vertex data are written group by group.
-    ``heatmap`` and ``plot`` keep the chosen metric of every point and pose
-    (8 K N bytes, on top of the budget): the colour range and the pictures
-    need all of it.
-    Returns a :class:`ReportResult`; ``gate_failures`` lists the failed gates
-    (the JSON's ``gates`` booleans are true where a gate passed).
+    Parameters
+    ----------
+    bind : path
+        The bind file.
+    poses : sequence of paths
+        Deformed cage files (as in :func:`apply_files`).
+    per_vertex : path, optional
+        Write per-vertex data (``.npz``): the Jacobian, the singular values and each metric.
+    heatmap : path, optional
+        Write the deformed mesh coloured by ``metric`` (``.ply``); a pattern for several poses.
+    metric : str
+        The metric of the heatmap and the plot.
+    vmin, vmax : float, optional
+        The colour range (default: the data's minimum and 99th percentile).
+    plot : path, optional
+        Write a picture of ``metric`` (``.png``): histograms, or a per-pose summary for many poses.
+    max_distortion : float, optional
+        Gate: fails where a pose's maximum conformal distortion exceeds it.
+    no_inversions : bool
+        Gate: fails where a pose inverts any vertex (det DF <= 0).
+    force, memory, scheduler, events
+        As in :func:`apply_files`.
+
+    Returns
+    -------
+    ReportResult
+        ``ok`` is False when a gate failed; ``gate_failures`` lists them.
+
+    Notes
+    -----
+    Poses go in groups, the Jacobians of a group chunk by chunk of points, and
+    the per-vertex data are written group by group. ``heatmap`` and ``plot``
+    keep the chosen metric of every point and pose (8 K N bytes, on top of the
+    budget): the colour range and the pictures need all of it.
+
+    Examples
+    --------
+    >>> import gcdeform, tempfile, os
+    >>> from gcdeform.data import example
+    >>> b = gcdeform.bind_file(example("arm.obj"), example("arm_cage.obj"), os.path.join(tempfile.mkdtemp(), "a.npz"))
+    >>> r = gcdeform.report_files(b.output, [example("arm_cage_pose1.obj")], max_distortion=1.2)
+    >>> r.ok, [(f.gate, f.threshold) for f in r.gate_failures]
+    (False, [('max_distortion', 1.2)])
     """
     from ..analysis import plots
     from ..analysis import report as rp
@@ -97,20 +187,20 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
         raise OptionError(f"unknown metric {metric!r}; choose from {', '.join(rp.METRICS)}")
     if vmin is not None and vmax is not None and not vmin < vmax:
         raise OptionError(f"the colour range start {vmin} must be below its end {vmax}", reason="vrange")
-    cages = [os.fspath(c) for c in cages]
-    if not cages:
+    poses = [os.fspath(c) for c in poses]
+    if not poses:
         raise OptionError("no deformed cages given")
     for name in (per_vertex, heatmap, plot):
         early_folder_check(name)
     budget = memory_budget(memory)
     require_extension(plot, ".png", "the plot")
     require_extension(per_vertex, ".npz", "per-vertex data")
-    b = load_bind(run, coords)
+    b = load_bind(run, bind)
     rest = RestCage.of_bind(b)
-    stack, stems, labels = read_poses(cages, rest)
+    stack, stems, labels = read_poses(poses, rest)
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
     outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot) if x]
-    check_outputs(outputs, [coords, *cages], force)
+    check_outputs(outputs, [bind, *poses], force)
     run.kernels(kernel_module(b.kind, b.dim, gradients=True), f"svd3._kernel{b.dim}",  # this dimension's only
                 scheduler=scheduler)
     n, k_poses, d = b.points, len(stack), b.dim
@@ -147,10 +237,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
                 pv.put("cages", np.array(labels, dtype=np.str_))
     finally:
         close()
-    doc = dict(schema=rp.SCHEMA, coords=os.fspath(coords), points=int(n),
-               exterior=int(b.extra.get("exterior", np.zeros(0, bool)).sum()),
-               on_surface=int(b.extra.get("on_surface", np.zeros(0, bool)).sum()),
-               weighting="vertex-area" if has_faces else "uniform", cages=summaries)
+    doc = report_doc(os.fspath(bind), b, summaries)
     if heatmap:
         lo = float(np.nanmin(kept)) if vmin is None else vmin
         hi = float(np.nanquantile(kept, 0.99)) if vmax is None else vmax
@@ -167,7 +254,7 @@ def report_files(coords, cages, *, per_vertex=None, heatmap=None, metric="confor
         with atomic_write(plot, "wb") as fh:
             plots.plot_report(fh, labels, list(kept), weights, metric,
                               threshold=max_distortion if metric == "conformal" else None)
-    return ReportResult(doc=doc, outputs=outputs, gate_failures=_gate_failures(summaries, max_distortion,
+    return ReportResult(doc=doc, outputs=outputs, gate_failures=gate_failures(summaries, max_distortion,
                                                                                no_inversions),
                         warnings=run.warnings)
 
