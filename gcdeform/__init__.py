@@ -37,7 +37,6 @@ _EXPORTS = {
     "green_coordinates": "coordinates",
     "bind_points": "coordinates",
     "polygon_edges": "green2d",
-    "jacobian_2d": "green2d",
     "green_gradients_3d": "jacobian",
     "mean_value_coordinates": "mvc",
     "mvc_gradients": "mvc",

@@ -292,7 +292,7 @@ def bind(points: ArrayLike, cage_vertices: ArrayLike, cage_faces: ArrayLike | Se
          exit_faces: Sequence[int] | Literal["auto"] | None = None,
          quads: Literal["bilinear", "split4", "fan"] | None = None, fix_orientation: bool = False,
          dtype: DTypeLike = np.float64, events: Events | None = None,
-         progress: Callable[[int], None] | None = None) -> Binding:
+         progress: Callable[[int, int], None] | None = None) -> Binding:
     """Bind points to a cage in memory: their coordinates, and all that applying them needs.
 
     The cage is checked as ``gcdeform bind`` checks it (closed, manifold,
@@ -322,7 +322,7 @@ def bind(points: ArrayLike, cage_vertices: ArrayLike, cage_faces: ArrayLike | Se
     events : Events, optional
         Where the cage checks' warnings go.
     progress : callable, optional
-        Called with the points done so far.
+        Called as ``progress(done, total)`` with the points done so far.
 
     Returns
     -------

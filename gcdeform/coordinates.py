@@ -19,7 +19,7 @@ if TYPE_CHECKING:
 def green_coordinates(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike | None = None, *,
                       on_cage: Literal["raise", "zero"] = "raise", outside: Literal["raise", "allow"] = "raise",
                       dtype: DTypeLike = np.float64, surface_tol: float = SURFACE_TOL,
-                      progress: Callable[[int], None] | None = None) -> tuple[NDArray, NDArray]:
+                      progress: Callable[[int, int], None] | None = None) -> tuple[NDArray, NDArray]:
     r"""Green Coordinates (phi, psi) of points with respect to a cage, in 2D or 3D.
 
     .. math:: \phi_i(\eta) = \int_{\xi \in N(v_i)} \Gamma_i(\xi)\,
@@ -52,7 +52,7 @@ def green_coordinates(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike |
     surface_tol : float
         How near the cage a point is on it, relative to the cage's diagonal.
     progress : callable, optional
-        Called with the points done so far.
+        Called as ``progress(done, total)`` with the points done so far.
 
     Returns
     -------
@@ -149,7 +149,7 @@ def _bilinear_exit_faces(exit_faces, triangles, quads):
     if isinstance(exit_faces, str):
         if exit_faces == "auto" and not triangles:
             raise OptionError("exit faces continue the coordinates through triangles, and every face of this cage "
-                              "is a bilinear quad: bind it with --quads split4 to extend them outside",
+                              "is a bilinear quad: bind it with quads='split4' to extend them outside",
                               reason="bilinear_exit")
         return
     cand = np.asarray(exit_faces, dtype=np.int64).ravel()
@@ -157,7 +157,7 @@ def _bilinear_exit_faces(exit_faces, triangles, quads):
     if named.size:
         raise OptionError(f"exit face(s) {', '.join(map(str, named.tolist()))} are bilinear quads (bind numbers the "
                           f"triangles 0..{triangles - 1}, then the quads): the coordinates continue outside through "
-                          "flat triangles only; name triangles, or bind with --quads split4", reason="bilinear_exit")
+                          "flat triangles only; name triangles, or bind with quads='split4'", reason="bilinear_exit")
 
 
 def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, split=None,
@@ -242,7 +242,7 @@ class Binder:
         self.quads = split.quads if split is not None and split.quads is not None and len(split.quads) else None
         if self.quads is not None:
             if kind != "green":
-                raise OptionError("bilinear quads have Green Coordinates only (--coords green)", reason="quads")
+                raise OptionError("bilinear quads have Green Coordinates only (kind='green')", reason="quads")
             _bilinear_exit_faces(exit_faces, len(faces), len(self.quads))
         if centres is not None:  # a split cage: the kernels see the vertices and the polygons' centres
             vertices = centres.points(vertices)

@@ -422,13 +422,13 @@ def deform(phi: ArrayLike, psi: ArrayLike, rest_vertices: ArrayLike, faces: Arra
     True
     """
     phi, psi = np.asarray(phi), np.asarray(psi)
-    faces = _cells(faces)
+    cells = _cells(faces)
     new = np.asarray(deformed_vertices, dtype=np.float64)
     single = new.ndim == 2
     stack = new[None] if single else new
     nv = phi.shape[1]
     # psi may have no columns: vertex-only coordinates (mean value) use the same product
-    columns = len(faces) if split is None else split.psi_columns
+    columns = len(cells) if split is None else split.psi_columns
     if psi.shape[0] != phi.shape[0] or nv != stack.shape[1] or psi.shape[1] not in (0, columns):
         raise ValueError(
             f"coordinates phi {phi.shape}, psi {psi.shape} do not match a cage of "
@@ -437,7 +437,7 @@ def deform(phi: ArrayLike, psi: ArrayLike, rest_vertices: ArrayLike, faces: Arra
     k, _, d = stack.shape
     dtype = np.float32 if phi.dtype == np.float32 and psi.dtype == np.float32 else np.float64
     phi, psi = np.asarray(phi, dtype=dtype), np.asarray(psi, dtype=dtype)
-    b, shift = pose_matrix(rest_vertices, stack, faces, dtype=dtype, split=split)
+    b, shift = pose_matrix(rest_vertices, stack, cells, dtype=dtype, split=split)
     out_type = np.float32 if np.dtype(out_dtype) == np.float32 else np.float64
     out = np.empty((phi.shape[0], k * d), dtype=out_type)
     sums = np.empty(phi.shape[0])
@@ -447,6 +447,6 @@ def deform(phi: ArrayLike, psi: ArrayLike, rest_vertices: ArrayLike, faces: Arra
         off[np.abs(off) <= 1e-4] = 0.0
     rows = np.flatnonzero(off)
     if len(rows):
-        out[rows] += off[rows, None] * shift
+        out[rows] = out[rows] + off[rows, None] * shift
     res = out.reshape(-1, k, d).transpose(1, 0, 2).astype(out_dtype, copy=False)
     return res[0] if single else np.ascontiguousarray(res)

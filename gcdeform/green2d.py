@@ -282,15 +282,15 @@ def unit_frame_coordinates_2d(pts, g, tol, *, dtype=np.float64, gradients=False,
     return ([phi, psi, dphi, dpsi] if gradients else [phi, psi]), mask, winding
 
 
-def jacobian_2d(dphi, dpsi, rest_vertices, deformed_vertices, edges):
+def jacobian_2d(dphi, dpsi, rest_vertices, edges, deformed_vertices):
     """Jacobian of the 2D deformation, ``DF = sum_i v'_i grad(phi_i)^T + sum_j s_j n'_j grad(psi_j)^T``.
 
     Parameters
     ----------
     dphi : (N,V,2), dpsi : (N,E,2) from ``green_coordinates_2d(..., gradients=True)``.
     rest_vertices : (V,2) the cage the coordinates were computed for.
-    deformed_vertices : (V,2) one deformed cage, or (K,V,2) a stack.
     edges : (E,2) the cage edges (see :func:`polygon_edges`).
+    deformed_vertices : (V,2) one deformed cage, or (K,V,2) a stack.
 
     Returns
     -------
@@ -303,7 +303,7 @@ def jacobian_2d(dphi, dpsi, rest_vertices, deformed_vertices, edges):
     >>> import numpy as np, gcdeform
     >>> v, e = gcdeform.polygon_edges([[0, 0], [1, 0], [1, 1], [0, 1]])
     >>> phi, psi, dphi, dpsi = gcdeform.green2d.green_coordinates_2d([[0.3, 0.6]], v, e, gradients=True)
-    >>> bool(np.allclose(gcdeform.jacobian_2d(dphi, dpsi, v, 2 * v, e), 2 * np.eye(2)))
+    >>> bool(np.allclose(gcdeform.green2d.jacobian_2d(dphi, dpsi, v, e, 2 * v), 2 * np.eye(2)))
     True
     """
     e = np.asarray(edges)

@@ -131,7 +131,7 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     >>> phi, psi = gcdeform.green_coordinates([[0.5, 0.5, 0.5]], v, f)
     >>> round(float(phi.sum()), 12)
     1.0
-    >>> phi, psi, on, out = gcdeform.green_coordinates([[0.5, 0.5, 0.5], [1.0, 0.5, 0.5], [2.0, 0.5, 0.5]],
+    >>> phi, psi, on, out = green_coordinates_3d([[0.5, 0.5, 0.5], [1.0, 0.5, 0.5], [2.0, 0.5, 0.5]],
     ...                                                v, f, on_cage="mask", outside="mask")
     >>> on.tolist(), out.tolist(), np.abs(phi.sum(1)).round(12).tolist()   # the on-cage row is zero
     ([False, True, False], [False, False, True], [1.0, 0.0, 0.0])

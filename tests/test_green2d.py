@@ -248,7 +248,7 @@ def test_jacobian_is_conformal(seed):
     x = np.vstack([ins, out[:100]])
     phi, psi, dphi, dpsi = green_coordinates_2d(x, v, e, gradients=True, outside="allow")
     w = random_deformation(rng, v)
-    jac = jacobian_2d(dphi, dpsi, v, w, e)
+    jac = jacobian_2d(dphi, dpsi, v, e, w)
     size = np.linalg.norm(jac, axis=(1, 2))
     # J = [[a, -b], [b, a]]
     assert np.abs(jac[:, 0, 0] - jac[:, 1, 1]).max() <= 1e-9 * size.min()
@@ -259,7 +259,7 @@ def test_jacobian_is_conformal(seed):
     h = 1e-5 * diag
 
     def f(y):
-        return gcdeform.deform(*green_coordinates_2d(y, v, e), v, w, e)
+        return gcdeform.deform(*green_coordinates_2d(y, v, e), v, e, w)
 
     far = np.flatnonzero(distance_to_edges(ins, v, e) >= 2e-2 * diag)[:200]
     fd = central_difference(f, ins[far], h)
@@ -280,11 +280,11 @@ def test_jacobian_of_a_stack_and_of_similarities():
     _, _, dphi, dpsi = green_coordinates_2d(x, v, e, gradients=True)
     rot, c = random_rotation_2d(rng), 1.7
     w = random_deformation(rng, v)
-    js = jacobian_2d(dphi, dpsi, v, np.stack([w, c * v @ rot.T + 3.0]), e)
+    js = jacobian_2d(dphi, dpsi, v, e, np.stack([w, c * v @ rot.T + 3.0]))
     assert js.shape == (2, len(x), 2, 2)
-    assert np.array_equal(js[0], jacobian_2d(dphi, dpsi, v, w, e))
+    assert np.array_equal(js[0], jacobian_2d(dphi, dpsi, v, e, w))
     assert np.abs(js[1] - c * rot).max() <= 1e-12 * c
-    assert np.abs(jacobian_2d(dphi, dpsi, v, v, e) - np.eye(2)).max() <= 1e-12
+    assert np.abs(jacobian_2d(dphi, dpsi, v, e, v) - np.eye(2)).max() <= 1e-12
 
 
 @pytest.mark.parametrize("seed", [18, 19])
@@ -363,8 +363,10 @@ def test_bad_input_is_refused(kwargs, match):
 def test_cage_error_and_exports():
     assert issubclass(CageError, ValueError)
     assert gcdeform.PointsOnCageError is PointsOnCageError
-    for name in ("green_coordinates_2d", "polygon_edges", "jacobian_2d", "CageGeometry2D", "edge_normals_2d"):
+    for name in ("polygon_edges",):
         assert name in gcdeform.__all__ and callable(getattr(gcdeform, name))
+    for name in ("green_coordinates_2d", "CageGeometry2D", "jacobian_2d"):  # the top level takes 2D cages
+        assert name not in gcdeform.__all__ and callable(getattr(gcdeform.green2d, name))
     # a precomputed cage gives the same
     x = [[0.3, 0.6], [0.9, 0.1]]
     g = gcdeform.green2d.CageGeometry2D(SQUARE)

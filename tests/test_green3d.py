@@ -206,7 +206,7 @@ def test_chunks_and_progress_do_not_change_results():
     v, f = star_cage(15)
     x = inside_ball_points(np.random.default_rng(15), 1000, 0.5)
     calls = []
-    phi, psi = gcdeform.green_coordinates(x, v, f, chunk_size=77, progress=lambda d, t: calls.append((d, t)))
+    phi, psi = gcdeform.green3d.green_coordinates_3d(x, v, f, chunk_size=77, progress=lambda d, t: calls.append((d, t)))
     phi1, psi1 = gcdeform.green_coordinates(x, v, f)
     assert np.array_equal(phi, phi1) and np.array_equal(psi, psi1)
     assert calls[-1] == (1000, 1000) and len(calls) == 13

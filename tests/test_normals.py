@@ -235,8 +235,8 @@ def test_ply_vertex_normals_follow_the_map(scene, tmp_path, point_set):
         t1 /= np.linalg.norm(t1)
         t2 = np.cross(n[i], t1)
         pts = v[i] + h * np.array([t1, -t1, t2, -t2])
-        y = gcdeform.deform(*gcdeform.green_coordinates(pts, scene["cv"], scene["cf"]), scene["cv"], bent,
-                            scene["cf"])
+        y = gcdeform.deform(*gcdeform.green_coordinates(pts, scene["cv"], scene["cf"]), scene["cv"], scene["cf"],
+                            bent)
         want = np.cross(y[0] - y[1], y[2] - y[3])
         assert np.abs(moved[i] - want / np.linalg.norm(want)).max() < 1e-6
     # deform (no bind file) gives the same normals

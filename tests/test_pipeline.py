@@ -338,3 +338,17 @@ def test_the_compile_notice_is_for_gcdeform_kernels_of_a_running_call():
     disarm()  # a call that has returned
     kernel("gcdeform.kernels.fake")(1)
     assert len(told.notices) == 1 and run2 is not None and run is not None
+
+
+def test_library_messages_name_arguments_and_the_cli_names_flags(tmp_path):
+    # a bilinear cage with exit faces: the library says quads='split4', the command line --quads split4
+    v, q = gcdeform.unit_cube(quads=True)
+    write_mesh(tmp_path / "quads.obj", v, q)
+    np.save(tmp_path / "p.npy", np.array([[0.5, 0.5, 0.5], [1.5, 0.5, 0.5]]))
+    with pytest.raises(gcdeform.OptionError) as e:
+        gcdeform.bind_file(tmp_path / "p.npy", tmp_path / "quads.obj", tmp_path / "b.npz", exit_faces="auto",
+                           quads="bilinear")
+    assert "quads='split4'" in str(e.value) and "--" not in str(e.value)
+    r = gcdeform_cmd("bind", tmp_path / "p.npy", tmp_path / "quads.obj", "--exit-faces", "auto", "--quads", "bilinear",
+                     "-o", tmp_path / "b.npz")
+    assert r.returncode == 1 and "--quads split4" in r.stderr and "quads='" not in r.stderr

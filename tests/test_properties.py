@@ -222,7 +222,7 @@ def test_2d_reproduction_poses_and_conformality(cage, frame, kind):
     assert_close(deform(phi, psi, V, e, V @ M.T + t), X @ M.T + t, size, log_tol(scale), f"2D {kind} pose")
     # any pose: the 2D map is conformal (Cauchy-Riemann: J = [[a, -b], [b, a]])
     moved = V + rng.uniform(-0.15, 0.15, V.shape) * scale
-    J = jacobian_2d(dphi, dpsi, V, moved, e)
+    J = jacobian_2d(dphi, dpsi, V, e, moved)
     norm = np.abs(J).max(axis=(1, 2))
     assert np.all(np.abs(J[:, 0, 0] - J[:, 1, 1]) <= 1e-10 * norm)
     assert np.all(np.abs(J[:, 0, 1] + J[:, 1, 0]) <= 1e-10 * norm)

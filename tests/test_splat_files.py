@@ -100,8 +100,8 @@ def test_a_general_pose_maps_covariances_by_finite_differences_of_the_map(scene,
     for i in range(0, len(rows), 23):
         x = fields(rows[i:i + 1], "xyz")[0]
         pts = np.vstack([x + h * e for e in np.eye(3)] + [x - h * e for e in np.eye(3)])
-        y = gcdeform.deform(*gcdeform.green_coordinates(pts, scene["cv"], scene["cf"]), scene["cv"], scene["bent"],
-                            scene["cf"])
+        y = gcdeform.deform(*gcdeform.green_coordinates(pts, scene["cv"], scene["cf"]), scene["cv"], scene["cf"],
+                            scene["bent"])
         jac = ((y[:3] - y[3:]) / (2 * h)).T  # column c: dF/dx_c
         want = jac @ sigma_in[i] @ jac.T
         assert np.abs(sigma_out[i] - want).max() < 1e-6 * np.abs(want).max()

@@ -13,6 +13,7 @@ command imports the pipeline when it runs.
 import functools
 import json
 import os
+import re
 import sys
 
 import click
@@ -49,6 +50,28 @@ def hint(err):
     if path and type(err).__name__ == "CageError":
         return f"run 'gcdeform check {path}' for every finding"
     return ""
+
+
+#: library spellings of options (arguments) and the command line's (flags), see :func:`flags`
+_ARGUMENTS = (
+    (re.compile(r"\binfo_file\('([^']*)', faces=True\)"), r"gcdeform info \1 --faces"),
+    (re.compile(r"\bquads='([\w-]+)'"), r"--quads \1"),
+    (re.compile(r"\bkind='([\w-]+)'"), r"--coords \1"),
+    (re.compile(r"\bexit_faces\b"), "--exit-faces"),
+    (re.compile(r"\bfix_orientation\b"), "--fix-orientation"),
+)
+
+
+def flags(message):
+    """A library message as the command line says it: arguments (``quads='split4'``) become flags
+    (``--quads split4``).
+
+    >>> flags("bind it with quads='split4'; exit_faces number the triangles")
+    'bind it with --quads split4; --exit-faces number the triangles'
+    """
+    for pattern, replacement in _ARGUMENTS:
+        message = pattern.sub(replacement, message)
+    return message
 
 
 def fail(message, code=EXIT_BAD_INPUT):
@@ -93,7 +116,7 @@ def command(fn):
         except GcdeformError as e:
             h = hint(e)
             _CONSOLES.clear()  # the warnings held back (see Console) would only bury the error
-            fail(_first_line(e) + (f" ({h})" if h else ""))
+            fail(flags(_first_line(e)) + (f" ({h})" if h else ""))
         except MemoryError:
             fail("out of memory")
         except OSError as e:  # the environment: permissions, a full disk, ...
@@ -160,10 +183,10 @@ class Console:
             click.echo(msg, err=True)
 
     def notice(self, msg):
-        self._say(f"gcdeform: {msg}")
+        self._say(f"gcdeform: {flags(msg)}")
 
     def warning(self, msg):
-        self._say(f"gcdeform: warning: {msg}")
+        self._say(f"gcdeform: warning: {flags(msg)}")
 
     def progress(self, total, desc, unit):
         import time

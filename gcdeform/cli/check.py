@@ -4,7 +4,7 @@ import sys
 
 import click
 
-from ._common import EXIT_BAD_INPUT, Console, command, echo_json, out, quads_option, quiet_option
+from ._common import EXIT_BAD_INPUT, Console, command, echo_json, flags, out, quads_option, quiet_option
 
 # advice for findings that a flag of `bind` answers
 _FLAG_HINTS = {"outside": "bind them with --exit-faces", "inverted": "or bind with --fix-orientation"}
@@ -38,7 +38,7 @@ def check(cage, mesh, as_json, merge, quads, quiet):
     else:
         for x in r.findings:
             h = _FLAG_HINTS.get(x.code) if x.level == "error" else None
-            out(f"{x.level:>7}  {x.code:<18} {x.message}" + (f"; {h}" if h else ""))
+            out(f"{x.level:>7}  {x.code:<18} {flags(x.message)}" + (f"; {h}" if h else ""))
     if not r.ok:
         sys.stdout.flush()
         sys.exit(EXIT_BAD_INPUT)

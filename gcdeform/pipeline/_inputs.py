@@ -171,8 +171,8 @@ def default_quads(quads, kind, exit_faces):
 def warn_split_exit_faces(cage, rest, exit_faces, run):
     """Exit faces named by number on a split4 cage: say which numbering they are in (it changed with split4)."""
     if rest.centres is not None and exit_faces is not None and not isinstance(exit_faces, str):
-        run.warn(f"{cage}: --exit-faces numbers index the {len(rest.faces)} triangles of the split4 split (gcdeform "
-                 f"info {cage} --faces lists them; --quads fan numbers the faces as before split4 was the default)")
+        run.warn(f"{cage}: exit_faces numbers index the {len(rest.faces)} triangles of the split4 split (info_file("
+                 f"{cage!r}, faces=True) lists them; quads='fan' numbers the faces as the file has them)")
 
 
 def run_checks(rest, run):
@@ -200,7 +200,7 @@ def run_checks(rest, run):
             q = rest.split.quad_polygon[bad]
             findings.append(Finding("error", "folded_quad",
                                     f"{len(bad)} quad(s) fold over as bilinear patches (corner normals against "
-                                    f"their mean), e.g. face {int(q[0])}: make them flatter or use --quads split4",
+                                    f"their mean), e.g. face {int(q[0])}: make them flatter or use quads='split4'",
                                     len(bad)))
     return findings
 

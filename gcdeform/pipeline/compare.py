@@ -120,8 +120,8 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
     else:
         columns = [(kind, q) for q in schemes for kind in chosen if not (kind == "mvc" and q == "bilinear")]
     if not columns:
-        raise OptionError("mean value coordinates do not take bilinear quads: add a split (split4, fan) or "
-                          "--coords green", reason="quads")
+        raise OptionError("mean value coordinates do not take bilinear quads: add a split (quads='split4' or "
+                          "'fan') or compare kind='green' alone", reason="quads")
     name_of = {c: c[0] if len(schemes) == 1 else f"{c[0]}-{c[1]}" for c in columns}
     cv = rest.vertices
     if exit_faces is not None and chosen == ["mvc"]:
@@ -157,10 +157,11 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
                 run.warn(write_mesh(name, positions[k], faces=m.faces if has_faces else None,
                                     normals=stores_normals(name)))
     shown = [name_of[c] for c in columns]
+    summaries: list[dict] = []
     doc = dict(schema="gcdeform.compare/1", mesh=mesh, cage=cage, points=int(len(pts)),
-               weighting="vertex-area" if has_faces else "uniform", kinds=shown, poses=[])
+               weighting="vertex-area" if has_faces else "uniform", kinds=shown, poses=summaries)
     for k, label in enumerate(labels):
-        doc["poses"].append(dict(cage=label, index=k, kinds={
+        summaries.append(dict(cage=label, index=k, kinds={
             kind: rp.cage_summary(label, k, {x: results[kind][x][k] for x in rp.METRICS}, weights)
             for kind in shown}))
     if plot:

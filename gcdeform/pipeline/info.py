@@ -100,7 +100,7 @@ def info_file(path: PathLike, *, faces: bool = False, quads: str | None = None,
         return InfoResult(doc)
     if quads is not None:
         raise OptionError(f"{path}: a bind file's split is fixed at bind time (it is {quads!r} only if bound so); "
-                          "--quads applies to a cage file", reason="quads")
+                          "quads applies to a cage file", reason="quads")
     b = bindfile.load(path, lazy=True)
     doc = dict(
         schema="gcdeform.info/1", file=path, format_version=b.format_version, kind=b.kind,

@@ -238,22 +238,23 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
     finally:
         close()
     doc = report_doc(os.fspath(bind), b, summaries)
-    if heatmap:
-        lo = float(np.nanmin(kept)) if vmin is None else vmin
-        hi = float(np.nanquantile(kept, 0.99)) if vmax is None else vmax
-        doc["heatmap"] = dict(metric=metric, vmin=lo, vmax=hi, files=heat_names)
-        rows_c = chunk_rows(budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
-        faces = output_faces(b)
-        for g0, g1 in pose_groups(budget, k_poses, n, d):
-            pos = with_z(pose_positions(None, ("bind", b), n, rest, stack[g0:g1], rows_c, dtype=b.phi.dtype),
-                          b.mesh_vertices)
-            for k in range(g0, g1):
-                run.warn(write_mesh(heat_names[k], pos[k - g0], faces=faces,
-                                    colors=plots.colormap(kept[k], lo, hi), quality=kept[k]))
-    if plot:
-        with atomic_write(plot, "wb") as fh:
-            plots.plot_report(fh, labels, list(kept), weights, metric,
-                              threshold=max_distortion if metric == "conformal" else None)
+    if kept is not None:  # the pictures: every pose's metric
+        if heatmap:
+            lo = float(np.nanmin(kept)) if vmin is None else vmin
+            hi = float(np.nanquantile(kept, 0.99)) if vmax is None else vmax
+            doc["heatmap"] = dict(metric=metric, vmin=lo, vmax=hi, files=heat_names)
+            rows_c = chunk_rows(budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
+            faces = output_faces(b)
+            for g0, g1 in pose_groups(budget, k_poses, n, d):
+                pos = with_z(pose_positions(None, ("bind", b), n, rest, stack[g0:g1], rows_c, dtype=b.phi.dtype),
+                              b.mesh_vertices)
+                for k in range(g0, g1):
+                    run.warn(write_mesh(heat_names[k], pos[k - g0], faces=faces,
+                                        colors=plots.colormap(kept[k], lo, hi), quality=kept[k]))
+        if plot:
+            with atomic_write(plot, "wb") as fh:
+                plots.plot_report(fh, labels, list(kept), weights, metric,
+                                  threshold=max_distortion if metric == "conformal" else None)
     return ReportResult(doc=doc, outputs=outputs, gate_failures=gate_failures(summaries, max_distortion,
                                                                                no_inversions),
                         warnings=run.warnings)
