@@ -318,6 +318,7 @@ def offset_surface(grid, field):
     (the field is positive on the grid's border); faces are flipped if needed
     so that the signed volume is positive.
     """
+    _require_skimage()
     from skimage.measure import marching_cubes
 
     from .cage import signed_volume
@@ -658,6 +659,12 @@ def genus(faces):
 # ----------------------------------------------------------------------------- the whole
 
 
+def _require_skimage():
+    from ._optional import require
+
+    require("skimage", extra="cage", what="cage generation", package="scikit-image")
+
+
 def _check_options(max_faces, offset):
     if not isinstance(max_faces, (int, np.integer)) or max_faces < MIN_FACES:
         raise OptionError(f"a cage needs at least {MIN_FACES} faces, got {max_faces}", reason="faces")
@@ -731,6 +738,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
     """
     t0 = time.perf_counter()
     _check_options(max_faces, offset)
+    _require_skimage()  # before any work
     v, f = _mesh_arrays(vertices, faces)
     centre, scale, u = unit_frame_of(v)
     fracs = [offset] if offset is not None else [DEFAULT_OFFSET * s for s in OFFSET_STEPS]

@@ -42,12 +42,10 @@ from .errors import OptionError
 
 
 def _import():
-    try:
-        import distributed
-    except ImportError:
-        raise OptionError("running on a Dask cluster needs dask and distributed: pip install 'gcdeform[dask]'",
-                          reason="no_dask") from None
-    return distributed
+    from ._optional import require
+
+    require("dask", extra="dask", what="running on a Dask cluster", package="dask and distributed")
+    return require("distributed", extra="dask", what="running on a Dask cluster", package="dask and distributed")
 
 
 def scheduler_address(scheduler=None):

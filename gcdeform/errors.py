@@ -96,3 +96,16 @@ class PointsOutsideCageError(_PointsError):
             where = f"farthest, index (distance to cage): {_shown(indices, self.distances)}"
         super().__init__(f"{self.count} point(s) lie outside the cage; {where}; exit faces extend the "
                          "coordinates outside", indices, reason="outside")
+
+
+class MissingDependencyError(GcdeformError):
+    """A feature needs a package of an extra that is not installed; the message names the extra.
+
+    ``module`` is the module that could not be imported, ``extra`` the extra that
+    installs it (``pip install 'gcdeform[extra]'``); ``reason`` is ``"missing_dependency"``.
+    """
+
+    def __init__(self, message, *, module, extra):
+        super().__init__(message, reason="missing_dependency")
+        self.module = module
+        self.extra = extra

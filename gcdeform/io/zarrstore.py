@@ -150,6 +150,13 @@ class _Place:
         self.fs.mv(self.root, other.root, recursive=True)
 
 
+def _zarr():
+    """The zarr module, or the one error that names the extra installing it."""
+    from .._optional import require
+
+    return require("zarr", extra="zarr", what="reading or writing a Zarr bind store (.zarr)")
+
+
 def _first_line(e):
     text = str(e).strip().splitlines()
     return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
@@ -194,7 +201,7 @@ def write_block(target, name, start, block):
     must be a multiple of the array's chunk rows and the block whole chunks
     (the last may be short), else :class:`ValueError`.
     """
-    import zarr
+    zarr = _zarr()
 
     try:
         arr = zarr.open_array(target, path=name, mode="r+")
@@ -248,7 +255,7 @@ class ZarrStoreWriter:
     """
 
     def __init__(self, path, *, force=True):
-        import zarr
+        zarr = _zarr()
 
         self.path = os.fspath(path)
         self.force = force
@@ -622,7 +629,7 @@ def open_zarr(path, lazy=("phi", "psi")):
     Problems are a one-line :class:`BindFileError` naming the store (and the
     chunk, for a missing or corrupt one).
     """
-    import zarr
+    zarr = _zarr()
 
     place = _Place(path, BindFileError)
     try:
