@@ -477,7 +477,7 @@ def _missing_chunk(name, arr, keys):
 
 def _read(store, name, arr, start, stop, out):
     """Rows ``[start, stop)`` of ``arr`` into ``out``; a chunk that fails names itself."""
-    from zarr.core.buffer.cpu import NDBuffer
+    from zarr.buffer.cpu import NDBuffer  # the public name of zarr.core.buffer.cpu.NDBuffer
 
     try:
         arr.get_basic_selection(slice(start, stop), out=NDBuffer.from_numpy_array(out))
