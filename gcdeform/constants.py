@@ -69,15 +69,13 @@ STREAM_CHUNK_BYTES = 32 * 2**20
 #: The rows one apply thread reads, checks and multiplies at a time from a
 #: checksummed .npz (:func:`gcdeform.streaming.positions_read`): whole chunks,
 #: about this many bytes. One chunk (~1.5 MB) pays more per-read Python than
-#: it saves in cache: 300k x 1,922 rows, warm, measured 0.83 / 0.73 / 0.67 /
-#: 0.66 s for spans of 1 / 2 / 4 / 8 chunks.
+#: it saves in cache (timings: bench/NOTES.md, "Apply spans").
 APPLY_SPAN_BYTES = 8 * 2**20
 
 #: The narrowest coordinate rows (bytes of V+T numbers) whose ROT64s an apply checks in the
 #: product's pass; narrower ones get the CRC-32C pass instead. The kernel's per-row work (four
-#: rows' sums reduced and mixed) outweighs a row's words when rows are short: in cache, 2 threads,
-#: the ROT64 added 11.7 / 4.5 / 0.7 ms to a 20 / 74 / 146-column float64 product where the CRC
-#: pass took 9.7 / 12.1 / 9.4 ms, and 27.8 / 11.3 / 8.6 ms to float32 ones (CRC 9.1 / 12.8 / 12.5).
+#: rows' sums reduced and mixed) outweighs a row's words when rows are short (timings:
+#: bench/NOTES.md, "ROT64 in the product or a CRC-32C pass").
 ROT64_MIN_ROW_BYTES = 512
 
 #: Points per chunk of the Jacobian computation's matrix-product path: the
@@ -87,7 +85,7 @@ ROT64_MIN_ROW_BYTES = 512
 JACOBIAN_CHUNK = 1024
 
 #: Up to this many poses, 3D Jacobians are summed inside the gradient kernel;
-#: beyond it one matrix product per chunk is faster (measured when chosen, commit d150ba5).
+#: beyond it one matrix product per chunk is faster.
 DIRECT_POSES = 6
 
 #: Poses per batched product in ``apply``: bounds memory at POSE_GROUP x N x 3
@@ -110,7 +108,7 @@ INTERSECT_CHUNK = 8192
 # ----------------------------------------------------------------------------- kernels
 
 #: Boxes per leaf of the self-intersection BVH: fewer nodes to visit against
-#: more box tests per leaf; 4 was the fastest leaf size tried on bench_check's cages.
+#: more box tests per leaf; 4 is the fastest leaf size on bench_check's cages.
 BVH_LEAF = 4
 
 #: A vertex with at most this many corners tests all pairs of its faces' arcs
@@ -131,30 +129,29 @@ INV4PI = 1.0 / (4.0 * math.pi)
 INV2PI = 1.0 / (2.0 * math.pi)
 
 #: Point-face pairs up to which bind, deform, report and compare compute Green and mean value coordinates
-#: (and their gradients) with :mod:`gcdeform.plain` (numpy, ~3 M pairs/s here: a third of a second)
-#: instead of the compiled kernels, which take seconds to compile and, once cached, a few tenths to
-#: import and load (see ``bench/``).
+#: (and their gradients) with :mod:`gcdeform.plain` (numpy: a fraction of a second) instead of the
+#: compiled kernels, which take seconds to compile and, once cached, a few tenths to import and load
+#: (bench/NOTES.md, "The plain paths' limits").
 PLAIN_MAX_PAIRS = 10**6
 
 #: Point-face pairs per call of a plain-numpy kernel (:mod:`gcdeform.plain`): each of its (n, T) planes,
-#: some 40 live at once, is 128 kB, so they stay in the caches (2-2.5x faster here than 65,536 pairs,
-#: whose 20 MB do not; ``bench/``).
+#: some 40 live at once, is 128 kB, so they stay in the caches (65,536 pairs' 20 MB do not;
+#: bench/NOTES.md).
 PLAIN_CHUNK_PAIRS = 16384
 
 #: Words (coordinates) up to which a bind file's row checksums, and an apply's product of them with
-#: the poses, are computed in numpy (:mod:`gcdeform.plain.checksum`, ~50 M words/s here: 20 ms; BLAS)
-#: instead of by kernels, which would take longer to compile (1-4 s) than numpy takes to finish.
+#: the poses, are computed in numpy (:mod:`gcdeform.plain.checksum`; BLAS) instead of by kernels,
+#: which would take longer to compile than numpy takes to finish (bench/NOTES.md).
 PLAIN_MAX_WORDS = 2**20
 
-#: Jacobians up to which the distortion metrics come from ``np.linalg.svd`` (~0.45 M matrices/s here:
-#: 35 ms) instead of the SVD kernel (:mod:`gcdeform.kernels.svd3`, ~2 s to compile, then 20x faster): a
-#: big report keeps the kernel's speed.
+#: Jacobians up to which the distortion metrics come from ``np.linalg.svd`` instead of the SVD kernel
+#: (:mod:`gcdeform.kernels.svd3`, seconds to compile, then much faster): a small report compiles
+#: nothing, a big one keeps the kernel's speed (bench/NOTES.md).
 PLAIN_MAX_MATRICES = 2**14
 
 #: Pairs of faces whose bounding boxes meet up to which a cage's self-intersections are found by testing
-#: each pair in Python (:mod:`gcdeform.plain.intersect`, ~3 us a pair) instead of by the BVH kernel, whose
-#: compile takes some 20 s: an icosphere's 1,280 faces give 8k pairs (0.05 s), 5,120 faces 31k (0.25 s);
-#: 10^5 pairs that all need the full test take a few seconds.
+#: each pair in Python (:mod:`gcdeform.plain.intersect`) instead of by the BVH kernel, whose compile
+#: takes longer than that many pairs do (bench/NOTES.md).
 PLAIN_MAX_BOX_PAIRS = 10**5
 
 #: Pairs the sweep along one axis may form while it looks for those (~40 bytes each): beyond, the kernel.

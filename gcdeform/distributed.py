@@ -215,10 +215,10 @@ def spans(client, n, rows):
     """``(start, stop)`` task ranges over n rows: whole multiples of ``rows`` (a task loops over its chunks),
     about four tasks per worker thread, at most :data:`TASK_CHUNKS` chunks each.
 
-    Few big tasks, not one per chunk: a chunk computed in a task of its own ran
-    1.4-1.6x slower than in a loop of chunks within one task (400k points x 1,280
-    faces, one worker: 10.3 s of compute against 6.7 s), as the worker's thread
-    hands over to its event loop between tasks and comes back to cold caches.
+    Few big tasks, not one per chunk: a chunk computed in a task of its own is
+    slower than in a loop of chunks within one task (bench/NOTES.md), as the
+    worker's thread hands over to its event loop between tasks and comes back
+    to cold caches.
     """
     threads = sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values()) or 1
     chunks = -(-n // max(1, rows))

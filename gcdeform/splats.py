@@ -31,7 +31,7 @@ C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.092548430
 C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154, -0.4570457994644658,
       1.445305721320277, -0.5900435899266435)
 
-SH_CHUNK = 4096  # splats per block in rotate_sh: its temporaries stay in cache (16,384 ran 2-5x slower)
+SH_CHUNK = 4096  # splats per block in rotate_sh: its temporaries stay in cache (bench/NOTES.md)
 
 
 # -- quaternions and rotation matrices ---------------------------------------------------------------------------
@@ -145,7 +145,7 @@ def svd3(a):
     SVD_TOL sqrt(alpha beta) (quadratic convergence: 4 to 6 sweeps). Unlike
     LAPACK's bidiagonalisation it is accurate relative to each sigma_j when A is
     a well-conditioned matrix times a diagonal (A = J R S of a flat splat), and
-    it ran about 3x faster than batched ``np.linalg.svd`` on 1M 3x3 matrices. Where
+    faster than batched ``np.linalg.svd`` (bench/NOTES.md). Where
     sigma_j is zero (below eps sigma_max), u_j completes U to an orthonormal
     basis (det U = +-1).
 

@@ -16,9 +16,9 @@ the instant between creating a temporary and locking it (a temporary is only
 stale if that pid is gone, or is a process started after the temporary was last
 written), and tells a person whose it is.
 
-gcdeform before this scheme named its temporaries ``.<name>.tmp-<8 hex>``
-(:data:`OLD_TEMP_NAME`: no pid, no lock), so nothing tells a killed writer's
-from a live one's but time: a writer of ``name`` removes those of ``name`` not
+Temporaries named ``.<name>.tmp-<8 hex>`` (:data:`OLD_TEMP_NAME`, the names
+older gcdeform releases used: no pid, no lock) cannot be told a killed writer's
+from a live one's but by time: a writer of ``name`` removes those of ``name`` not
 written for :data:`OLD_TEMP_AGE` (24 hours; a live writer keeps writing, so its
 temporary, or a file in its folder, is fresh).
 

@@ -584,8 +584,8 @@ def _open(path, lazy):
         magic = fh.read(4)
     if magic != b"PK\x03\x04":  # every .npz is a zip archive
         raise BindFileError(f"{path}: not a gcdeform bind file (the .npz that binding writes)")
-    # Rows of phi/psi are checked by their chunk CRC-32Cs; a file without them by the zip's CRC-32
-    # of the whole member, after its last row (zlib's, ~2 GB/s here: slower, for old files only).
+    # Rows of phi/psi are checked by their chunk CRC-32Cs; a file without them (an older gcdeform's)
+    # by the zip's CRC-32 of the whole member, after its last row (slower: bench/NOTES.md).
     return open_npz(path, lazy=("phi", "psi") if lazy else (), checksum=True)
 
 

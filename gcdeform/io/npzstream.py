@@ -36,10 +36,10 @@ A member created with ``checksum_rows=R`` therefore also gets a member
 :func:`chunk_crc32c`) of each run of R rows' bytes, and the archive a member
 ``crc32c_rows``, () int64, R. :class:`NpzRows` given them checks every chunk
 it reads before returning a row of it. CRC-32C (Zarr's crc32c codec too),
-computed by the ``crc32c`` package (SSE4.2 / ARMv8 instructions, ~25 GB/s on
-a chunk in cache here, the GIL released; ``google-crc32c``, zarr's, holds it).
-The zip's own CRC-32 is zlib-ng's (``zlib_ng``, ~9 GB/s from memory against
-zlib's ~1.2), so that it costs a big bind little.
+computed by the ``crc32c`` package (SSE4.2 / ARMv8 instructions, the GIL
+released; ``google-crc32c``, zarr's, holds it). The zip's own CRC-32 is
+zlib-ng's (``zlib_ng``, several times zlib's speed), so that it costs a big
+bind little (figures: bench/NOTES.md).
 
 A float member (rows of float64 or float32) also gets ``{name}_rot64``,
 (ceil(rows/R),) uint64, each chunk's ROT64 (:mod:`gcdeform.checksum`):
@@ -60,7 +60,7 @@ import zlib
 
 import crc32c
 import numpy as np
-from zlib_ng.zlib_ng import crc32 as zip_crc32  # zlib's CRC-32, ~8x zlib's speed (a 1 GB member: 0.1 s, not 0.9)
+from zlib_ng.zlib_ng import crc32 as zip_crc32  # zlib's CRC-32, several times zlib's speed
 
 from ..errors import BindFileError
 from . import npy
@@ -569,7 +569,7 @@ class NpzRows:
     def _read_checked(self, start, stop, raw):
         """Rows ``[start, stop)`` into ``raw``, each chunk they touch checked before any row is returned.
         The whole chunks are read with one ``pread`` straight into ``raw``, then checked chunk by chunk
-        (one read per chunk measured slower: more calls for the same bytes); a partly wanted chunk goes
+        (one read per chunk is slower: more calls for the same bytes); a partly wanted chunk goes
         through a scratch buffer of its own. Several threads may read at once (``pread``; ``crc32c`` and
         the ROT64 kernel release the GIL)."""
         if start >= stop:

@@ -36,7 +36,7 @@ def read_obj(path, data, merge):
     ``vt`` lines (verbatim) and each corner's ``vt`` and ``vn`` index are kept
     as the file gives them. ``Mesh.uv`` is also set, per position, where the
     file has no seams (for formats that store one UV per vertex). ``merge``
-    has nothing left to do here (seams used to need it).
+    is accepted and changes nothing here.
     """
     text = data.decode("utf-8", errors="replace")
     if "\\\n" in text or "\\\r\n" in text:

@@ -432,7 +432,7 @@ def _write_elements(path, d, vert):
         elements.append(PlyElement.describe(face, "face", len_types={index: count_type}, val_types={index: "i4"}))
     ply = PlyData(elements, text=False, byte_order="<", comments=["written by gcdeform"])
     with atomic_write(path, "wb") as fh:
-        if uniform:  # plyfile writes list rows one by one in Python: 15-30x slower for a million faces
+        if uniform:  # plyfile writes list rows one by one in Python: slow for big meshes (bench/NOTES.md)
             fh.write((ply.header + "\n").encode("ascii"))
             fh.write(vert.astype(vert.dtype.newbyteorder("<")).tobytes())
             fh.write(face.tobytes())

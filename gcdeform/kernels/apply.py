@@ -8,21 +8,19 @@ from memory once and each load of B serves four rows. Three columns because
 one pose in 3D has exactly three (no padding column to read) and because
 three rows of B (46 KB in float64) leave room in L1 for the four rows being
 read; four rows because B, not the coordinates, is what the inner loop loads
-most: two rows x four columns (the previous kernel) measured 1.35-1.7x slower
-in float64, 1 row or 4 x 4 slower too. The twelve vector accumulators and
-seven loads fit AVX-512VL's 32 registers (no spills in the inner loops);
-256-bit vectors measured as fast as or faster than 512-bit ones here. The dot products are
+most (other shapes, 2 x 4 or 4 x 4 or one row, are slower). The twelve vector
+accumulators and seven loads fit AVX-512VL's 32 registers (no spills in the
+inner loops); 256-bit vectors are no slower than 512-bit ones. The dot products are
 vectorized (reassociated sums), in the coordinates' dtype.
 B's three rows are read through views (``bt[k, off:off + c]``, indexed from 0): indexed as
-``bt[k, off + i]`` with a run-time ``off`` (psi's columns), numba's negative-index wraparound made LLVM
-load them with gathers, three per vector step; as views, 200k rows (3.1 GB) applied 1.22-1.25x
-the read floor against 1.25-1.27x (float64), and float32 ran 4-6% faster from memory, 20% from L3.
+``bt[k, off + i]`` with a run-time ``off`` (psi's columns), numba's negative-index wraparound makes LLVM
+load them with gathers, three per vector step.
 
 A caller that reads a bind file's rows unchecked (:func:`gcdeform.streaming.positions_read`) has the
 first pass over each row compute its checksum as well (:mod:`gcdeform.kernels.checksum`,
-:func:`_dot4x3_summed`), from the same loads. Two threads, each multiplying its 8 MB span (540 rows
-of 642 + 1,280, in cache) 60 times, took 22.2 ms without it, 28.1 ms with it in 256-bit vectors and
-25.7 ms in 512-bit ones (medians of 25 runs); a CRC-32C pass instead adds ~25% to the whole apply.
+:func:`_dot4x3_summed`), from the same loads: cheaper than a CRC-32C pass over the rows.
+
+The timings behind these choices are in ``bench/NOTES.md`` ("The apply kernel").
 """
 
 import numba
@@ -75,7 +73,7 @@ def _dot4x3_summed(a, off, r0, r1, r2, r3, bt, k, acc):
     """:func:`_dot4x3`, and the four rows' checksum sums h_r (:mod:`gcdeform.kernels.checksum`) from
     the same loads: ``(acc, h0, h1, h2, h3)``. Vector integer work beside the multiply-adds (the
     words' bits by a register move, the keys by an induction): ~3% of an apply, not a second pass.
-    In 512-bit vectors: half the integer instructions, measured faster here (see the module).
+    In 512-bit vectors: half the integer instructions, so faster (``bench/NOTES.md``).
     The multiply-adds are :func:`_dot4x3`'s, written again on purpose: one loop each, so that a pass
     without checksums carries no integer work."""
     prefer_512bit_vectors()
@@ -140,8 +138,8 @@ def apply_run(phi, psi, bt, shift, out, sums, checks, row0, rows, start, end):
     quarter = (end - start + 3) // 4
     for r0 in range(start, start + quarter):
         # row j of each quarter of the run: four sequential streams that the
-        # hardware prefetcher follows (four adjacent rows measured up to 2.5x
-        # slower in float32); past the end, repeat the last row (same values)
+        # hardware prefetcher follows (four adjacent rows are slower: bench/NOTES.md);
+        # past the end, repeat the last row (same values)
         r1 = min(r0 + quarter, end - 1)
         r2 = min(r0 + 2 * quarter, end - 1)
         r3 = min(r0 + 3 * quarter, end - 1)

@@ -490,7 +490,7 @@ def _integrate(lc, ur, vr, tol, rmin, rnear, gradient, root, stack, acc, qtol):
     first = root[3] >= 0.0
     # a cell within tol of eta is split down to tol, to find out whether eta is on the quad; at the foot
     # (rmin > 0) eta is on it by construction, and splitting every cell within tol of it (not only those
-    # near the singularity) visited ~(tol / rmin)^2 cells: 50 ms a point
+    # near the singularity) would visit ~(tol / rmin)^2 cells (bench/NOTES.md)
     margin = 0.0 if rmin > 0.0 else tol
     while top > 0:
         top -= 1
@@ -679,8 +679,8 @@ def _moments_to_corners(acc, base, scale, out, c0, stride):
     out[c0 + 3] += scale * (mv - muv)
 
 
-# The two quad kernels keep numba's parfors (prange), unlike the others (jit.run_workers): without them the
-# adaptive quadrature ran 1.5x slower here, even on one thread (10,000 points: 0.22 s against 0.14 s).
+# The two quad kernels keep numba's parfors (prange), unlike the others (jit.run_workers): the adaptive
+# quadrature is slower without them, even on one thread (bench/NOTES.md).
 @njit(**KERNEL_FMA, parallel=True)
 def _values_kernel(points, coef, corners, roots, quads, tol, qtol, psi_scale, threads, phi_out, psi_out, on_out,
                    jump, nodes_out):

@@ -328,8 +328,8 @@ def _point_stages(points, p0, cv, edges, edge_vec, edge_len, edge_scale, lanes, 
     _gradient_edge_stage(vtx, inv, edges, edge_vec, edge_len, edge_scale, lanes, edg)
 
 
-# Two kernels, not one with a branch: a job compiles only the face stage it runs (report's one pose, the
-# pose kernel: 6 s less to compile here than with the gradient stage in the same kernel).
+# Two kernels, not one with a branch: a job compiles only the face stage it runs (report's one pose: the
+# pose kernel, seconds less to compile than with the gradient stage in the same kernel; bench/NOTES.md).
 
 
 @njit(**KERNEL_FMA)

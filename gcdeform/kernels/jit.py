@@ -141,8 +141,8 @@ def run_workers(kernel, workers, *args):
     compiled without ``parallel=True``, on threads of a pool (the kernels release the GIL), the calling
     thread taking the last worker.
 
-    numba's parfors (``prange``) double a kernel's compile time (3.3 of the 6.7 s of the one-pose
-    Jacobian kernel here); a worker loop in Python costs some 20 us a call. Each worker takes its own
+    numba's parfors (``prange``) double a kernel's compile time; a worker loop in Python costs little
+    per call (figures: bench/NOTES.md). Each worker takes its own
     contiguous run of blocks, as ``prange`` over workers did. The first exception is raised once all
     workers are done, so no worker still writes into the caller's arrays.
     """
