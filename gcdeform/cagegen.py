@@ -729,7 +729,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
                 and 0.03 in turn when one does not validate. Every mesh vertex
                 ends strictly inside with a clearance of at least offset / 2.
     quads     : pair the triangles into quads where they are nearly coplanar (:func:`pair_quads`): a
-                quad-dominant cage in ``polygons``, valid and measured as bind splits it (``split4``)
+                quad-dominant cage in ``polygons``, valid and measured with its quads split by ``split4``
     progress  : ``progress(done, total)`` after each stage (total 7; a retry goes back to 1)
 
     The mesh may be open, a triangle soup, in several components. Raises
@@ -818,7 +818,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
 
 def _quad_cage(cv, cf, u, clearance):
     """(polygons, vertices, split vertices, split faces): the cage's triangles paired into quads (:func:`pair_quads`),
-    valid as bind splits them (``split4``).
+    valid with the quads split by ``split4`` (a centre each).
 
     Splitting a quad around its centre moves its surface by a fraction of its fold, so where the push
     left the least clearance a quad's split may fall short of it, or touch another face. Those quads --

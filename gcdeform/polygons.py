@@ -3,7 +3,11 @@ r"""Cage polygons into the triangles the kernels see: ``split4`` (a centre per p
 Green Coordinates are defined on triangles. A cage face of k > 3 corners
 (a quad, an n-gon) must be split, and the split is part of the deformation:
 
-- ``split4`` (the default): polygon :math:`(p_0 .. p_{k-1})` gets a virtual centre
+Which split bind takes when none is asked for is :func:`default_split`'s: ``bilinear`` for a cage
+of triangles and quads, ``split4`` when a face has more than four corners (and the pipeline takes
+``split4`` for mean value coordinates, which have no bilinear form, and with exit faces).
+
+- ``split4``: polygon :math:`(p_0 .. p_{k-1})` gets a virtual centre
   :math:`m = \frac1k \sum_i p_i` and becomes the k triangles :math:`(p_i, p_{i+1}, m)`.
   The rule treats every corner alike, so a mirror-symmetric cage and pose give a
   mirror-symmetric deformation. Since a pose's centre

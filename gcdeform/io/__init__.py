@@ -2,7 +2,8 @@
 
 One module per format family, each a reader and a writer of plain arrays:
 
-=================  =====================================================module             what it reads and writes
+=================  ============================================================
+module             what it reads and writes
 =================  ============================================================
 ``mesh``           :func:`read_mesh`, :func:`read_cage`, :func:`write_mesh`: the
                    format by extension, and the rules every format follows
@@ -10,12 +11,13 @@ One module per format family, each a reader and a writer of plain arrays:
 ``off``            OFF / COFF / NOFF (own parser)
 ``ply``            PLY (through plyfile), with colour, UV and quality names mapped
 ``points``         XYZ text and ``.npy`` point arrays
+``npy``            the ``.npy`` format read by parts: a header checked, then the data in place
 ``stl_gltf``       STL and glTF/GLB, through trimesh
+``gltf``           glTF 2.0 scenes (``.glb``, ``.gltf``) through pygltflib, written back into a copy
 ``meshlab``        everything else pymeshlab reads
 ``polygon2d``      2D cage files: polygon text/CSV, (V,2) ``.npy``, OBJ ``l`` lines
 ``bindfile``       the bind file (``.npz``, format version 1)
 ``npzstream``      ``.npz`` by row blocks: a zip64 writer, a ``pread`` row reader
-=======
 ``zarrstore``      the bind file as a Zarr v3 store (folder or fsspec URL), by row chunks
 ``atomic``         :func:`atomic_write`: a temporary name, then a rename
 =================  ============================================================
