@@ -182,7 +182,7 @@ def split_cage(polygons, n_vertices, rule="split4"):
             raise CageError(f"face {twice[0]} repeats a corner: a bilinear patch needs four", reason="degenerate")
         if big:
             raise OptionError(f"face {big[0]} has {len(polys[big[0]])} corners: bilinear patches are quads "
-                              "(bind such a cage with --quads split4)", reason="quads")
+                              "(bind such a cage split by split4: quads='split4', --quads split4)", reason="quads")
         tri = [j for j, p in enumerate(polys) if len(p) == 3]
         quad = [j for j, p in enumerate(polys) if len(p) == 4]
         faces = np.array([polys[j] for j in tri], dtype=np.int64).reshape(-1, 3)
