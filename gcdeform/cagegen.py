@@ -318,6 +318,7 @@ def offset_surface(grid, field):
     (the field is positive on the grid's border); faces are flipped if needed
     so that the signed volume is positive.
     """
+    _require_skimage()
     from skimage.measure import marching_cubes
 
     from .cage import signed_volume
@@ -658,6 +659,12 @@ def genus(faces):
 # ----------------------------------------------------------------------------- the whole
 
 
+def _require_skimage():
+    from ._optional import require
+
+    require("skimage", extra="cage", what="cage generation", package="scikit-image")
+
+
 def _check_options(max_faces, offset):
     if not isinstance(max_faces, (int, np.integer)) or max_faces < MIN_FACES:
         raise OptionError(f"a cage needs at least {MIN_FACES} faces, got {max_faces}", reason="faces")
@@ -722,7 +729,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
                 and 0.03 in turn when one does not validate. Every mesh vertex
                 ends strictly inside with a clearance of at least offset / 2.
     quads     : pair the triangles into quads where they are nearly coplanar (:func:`pair_quads`): a
-                quad-dominant cage in ``polygons``, valid and measured as bind splits it (``split4``)
+                quad-dominant cage in ``polygons``, valid and measured with its quads split by ``split4``
     progress  : ``progress(done, total)`` after each stage (total 7; a retry goes back to 1)
 
     The mesh may be open, a triangle soup, in several components. Raises
@@ -731,6 +738,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
     """
     t0 = time.perf_counter()
     _check_options(max_faces, offset)
+    _require_skimage()  # before any work
     v, f = _mesh_arrays(vertices, faces)
     centre, scale, u = unit_frame_of(v)
     fracs = [offset] if offset is not None else [DEFAULT_OFFSET * s for s in OFFSET_STEPS]
@@ -810,7 +818,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
 
 def _quad_cage(cv, cf, u, clearance):
     """(polygons, vertices, split vertices, split faces): the cage's triangles paired into quads (:func:`pair_quads`),
-    valid as bind splits them (``split4``).
+    valid with the quads split by ``split4`` (a centre each).
 
     Splitting a quad around its centre moves its surface by a fraction of its fold, so where the push
     left the least clearance a quad's split may fall short of it, or touch another face. Those quads --
