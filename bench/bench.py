@@ -375,7 +375,7 @@ def _nodes_per_pair(x, v, q):
 def bench_bilinear_bind():
     """``bind --quads bilinear`` end to end (files in, bind file out; the issue's floor: 3 M point-face pairs/s
     on 2 cores): 100,000 points in the star 96-quad cage, and the 60,000 vertices of bench_cage's torus in
-    its 500-face quad-dominant cage from ``generate_cage(quads=True)``; best of 3 after a warm-up. Each bind
+    its 500-face quad-dominant cage from ``generate_cage(quad_dominant=True)``; best of 3 after a warm-up. Each bind
     is timed to a file on the disk (the floor's figure), to one in memory (/dev/shm), and without a file (the
     coordinates alone): on this VM a big file's first write can cost more than its coordinates, because new
     page-cache pages come from the host (free page reporting) at 0.1-5 GB/s. The same for ``--quads split4``,
@@ -385,7 +385,7 @@ def bench_bilinear_bind():
 
     t = trimesh.creation.torus(1.0, 0.35, major_sections=300, minor_sections=200)
     tv = np.asarray(t.vertices) * [1.0, 0.7, 1.0]
-    c = generate_cage(tv, np.asarray(t.faces), max_faces=500, quads=True)
+    c = generate_cage(tv, np.asarray(t.faces), max_faces=500, quad_dominant=True)
     sv, sq = _star_quads()
     cases = [("star, 96 quads", sv, [list(x) for x in sq], ball_points(np.random.default_rng(0), BIND_POINTS, 0.5)),
              (f"torus cage, {c.stats['faces']} faces ({c.stats['quads']} quads)", c.vertices, c.polygons, tv)]
@@ -611,7 +611,7 @@ def bench_cage():
     v = np.asarray(t.vertices) * [1.0, 0.7, 1.0]
     for quads in (False, True):
         t0 = time.perf_counter()
-        c = generate_cage(v, np.asarray(t.faces), max_faces=500, quads=quads)
+        c = generate_cage(v, np.asarray(t.faces), max_faces=500, quad_dominant=quads)
         s = c.stats
         kind = f" ({s['quads']} quads)" if quads else ""
         print(f"cage{' --quads' if quads else ''}: {len(v)}-vertex mesh -> {s['faces']} faces{kind} (genus "

@@ -78,6 +78,7 @@ _EXPORTS = {
     "MeshIOError": "errors",
     "BindFileError": "errors",
     "OptionError": "errors",
+    "MissingDependencyError": "errors",
     "PointsOnCageError": "errors",
     "PointsOutsideCageError": "errors",
 }

@@ -4,8 +4,11 @@ Pure numpy, no I/O. A 3D cage is ``vertices`` (V,3) float64 and ``faces`` (T,3)
 int, counter-clockwise seen from outside, so that ``(b-a) x (c-a)`` points out.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
+from ._typing import ArrayLike, NDArray
 from .constants import DEGENERATE_TOL, FLOAT32_DIAGONALS
 from .errors import CageError, OptionError, PointsOnCageError
 
@@ -286,16 +289,16 @@ def face_cross(vertices, faces):
     return np.cross(v[..., faces[:, 1], :] - a, v[..., faces[:, 2], :] - a)
 
 
-def face_normals(vertices, faces):
+def face_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray:
     """Unit outward normals n_j, (..., T, 3).
 
     Each face's edges are divided by their largest component before the cross
     product, so the normals are right at any scale (``face_cross`` is twice the
     area: it overflows beyond ~1e154 and underflows below ~1e-154).
     """
-    v = np.asarray(vertices, dtype=np.float64)
-    a = v[..., faces[:, 0], :]
-    u, w = v[..., faces[:, 1], :] - a, v[..., faces[:, 2], :] - a
+    v, f = np.asarray(vertices, dtype=np.float64), np.asarray(faces)
+    a = v[..., f[:, 0], :]
+    u, w = v[..., f[:, 1], :] - a, v[..., f[:, 2], :] - a
     m = np.maximum(np.abs(u).max(axis=-1), np.abs(w).max(axis=-1))[..., None]
     m = np.where(m > 0, m, 1.0)
     c = np.cross(u / m, w / m)
@@ -330,7 +333,7 @@ def unique_edges(faces):
     return edges.astype(np.int64), face_edges, sign
 
 
-def unit_cube(quads=False):
+def unit_cube(quads: bool = False) -> tuple[NDArray, NDArray]:
     """The unit cube cage of the reference values: (8,3) vertices, (12,3) faces; (6,4) with ``quads``."""
     v = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0),
                   (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)], dtype=np.float64)

@@ -41,10 +41,12 @@ the fit (:func:`fit_distances`). Its result is a :class:`GeneratedCage`.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._typing import ArrayLike
 from .errors import CageError, OptionError
 
 DEFAULT_OFFSET = 0.02  # of the bounding-box diagonal
@@ -720,15 +722,17 @@ def _attempt(u, f, samples, tree, patch, frac, closing, max_faces, tell, surface
     return cv, cf
 
 
-def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=False, progress=None):
+def generate_cage(vertices: ArrayLike, faces: ArrayLike | None = None, *, max_faces: int = 500,
+                  offset: float | None = None, quad_dominant: bool = False,
+                  progress: Callable[[int, int], None] | None = None) -> GeneratedCage:
     """A cage around a mesh (V,3) + (T,3) faces, or a point set (``faces=None``): a :class:`GeneratedCage`.
 
-    max_faces : at most this many faces (>= 20): triangles, or with ``quads`` quads and triangles
+    max_faces : at most this many faces (>= 20): triangles, or with ``quad_dominant`` quads and triangles
     offset    : the distance of the offset surface, a fraction of the mesh's
                 bounding-box diagonal; default 0.02, and then 0.025, 0.015
                 and 0.03 in turn when one does not validate. Every mesh vertex
                 ends strictly inside with a clearance of at least offset / 2.
-    quads     : pair the triangles into quads where they are nearly coplanar (:func:`pair_quads`): a
+    quad_dominant : pair the triangles into quads where they are nearly coplanar (:func:`pair_quads`): a
                 quad-dominant cage in ``polygons``, valid and measured with its quads split by ``split4``
     progress  : ``progress(done, total)`` after each stage (total 7; a retry goes back to 1)
 
@@ -761,7 +765,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
     from scipy.spatial import cKDTree
 
     tree = cKDTree(samples)
-    surfaces = {}  # a quad cage tries several face budgets on the same offset surfaces
+    surfaces: dict = {}  # a quad cage tries several face budgets on the same offset surfaces
 
     def first_valid(budget):
         """The first (offset, closing) try that validates at ``budget`` triangles: (cv, cf, frac, closing, tries)."""
@@ -777,7 +781,7 @@ def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=Fal
         raise CageError(f"no valid cage in {len(problems)} tries at offsets {tried} (the last: {problems[-1]}); "
                         "allow more faces or try a larger offset", reason="no_cage")
 
-    if not quads:
+    if not quad_dominant:
         cv, cf, frac, closing, n_tries = first_valid(max_faces)
         polys, sv, sf = None, cv, cf
     else:

@@ -29,10 +29,14 @@ and n-gons stay as they are.
 (12, True)
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._typing import ArrayLike
 from .errors import CageError
 
 #: Holes of at most this many boundary edges are closed (a missing quad or two triangles: 4; the
@@ -218,7 +222,8 @@ def orient_faces(vertices, polygons, outward=True):
     return out, [j for j, f in enumerate(flip) if f]
 
 
-def repair_cage(vertices, polygons, *, max_hole=MAX_HOLE_EDGES):
+def repair_cage(vertices: ArrayLike, polygons: Sequence[ArrayLike], *, max_hole: int = MAX_HOLE_EDGES
+                ) -> RepairedCage:
     """Repair a cage: a :class:`RepairedCage`, or a :class:`CageError` with the reason it cannot be.
 
     vertices : (V,3); polygons : a sequence of index sequences (3 or more corners each)

@@ -189,16 +189,12 @@ def pose_matrix(rest_vertices, deformed_vertices, faces, dtype=np.float64, split
     return b, centre.reshape(-1)
 
 
-#: Up to this many output columns (K*d) apply_rows uses the row kernel, above
-#: it BLAS: a product with few columns is GEMV-like and BLAS serves it poorly.
-#: Measured for 32,768 x 1,922 float64 rows: BLAS 1.6x / 1.4x / 1.1x / 1.06x
-#: slower at 3 / 6 / 9 / 12 columns, even at 15, 0.85x at 18 and 0.8x at 24.
+#: Up to this many output columns (K*d) apply_rows uses the row kernel, above it BLAS: a product with
+#: few columns is GEMV-like and BLAS serves it poorly (figures: bench/NOTES.md).
 ROW_KERNEL_COLUMNS = 12
 
-#: Rows of one BLAS step in apply_rows: ~64 MB of coordinates (~4,000 rows of
-#: 1,922). Steps of a few hundred rows (4 MB, to stay in L2) measured several
-#: times slower: OpenBLAS pays per call; 16/32/64 MB measured 1.5/0.9/0.6 s for
-#: 100,000 x 1,922 x 18 columns (a noisy, shared machine).
+#: Rows of one BLAS step in apply_rows: ~64 MB of coordinates (~4,000 rows of 1,922); much smaller steps
+#: are slower, as OpenBLAS pays per call (bench/NOTES.md).
 _BLAS_BYTES = 64 << 20
 
 

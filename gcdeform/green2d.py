@@ -60,8 +60,13 @@ A point within ``surface_tol`` of a vertex or an edge is flagged and its row lef
 at zero.
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
+
 import numpy as np
 
+from ._typing import ArrayLike, NDArray
 from .cage import (
     CageError,
     PointsOnCageError,
@@ -83,7 +88,7 @@ from .distance import outside_points_error
 from .plain import row_function
 
 
-def polygon_edges(loops):
+def polygon_edges(loops: ArrayLike | Sequence[ArrayLike]) -> tuple[NDArray, NDArray]:
     """Cage vertices and edges of one polygon or a list of polygon loops.
 
     Parameters
@@ -106,10 +111,9 @@ def polygon_edges(loops):
     >>> e.tolist()
     [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4]]
     """
-    if not is_loop_list(loops):
-        loops = [loops]
     vs, es, start = [], [], 0
-    for k, loop in enumerate(loops):
+    loop_list: Sequence = loops if is_loop_list(loops) else [loops]  # type: ignore[assignment]
+    for k, loop in enumerate(loop_list):
         v = np.asarray(loop, dtype=np.float64)
         if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3:
             raise CageError(f"polygon loop {k} must have shape (V>=3, 2), got {v.shape}")

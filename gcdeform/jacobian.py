@@ -12,14 +12,23 @@ product with the deformed cages' ``[v'; s n']`` rows, like :func:`gcdeform.defor
 :func:`gcdeform.green2d.green_coordinates_2d`.
 """
 
+from __future__ import annotations
+
 import functools
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ._typing import ArrayLike, NDArray
 from .cage import as_points
 from .constants import DIRECT_POSES, JACOBIAN_CHUNK, PLAIN_MAX_PAIRS, POINT_CHUNK, SURFACE_TOL
 from .deformation import deform_basis
 from .plain import small
+
+if TYPE_CHECKING:
+    from .green3d import CageGeometry
+    from .polygons import CageSplit
 
 
 def _gradient_rows_2d(pts, g, plain=None):
@@ -33,7 +42,8 @@ def _gradient_rows_2d(pts, g, plain=None):
     return np.concatenate([dphi.transpose(1, 2, 0), dpsi.transpose(1, 2, 0)])
 
 
-def green_gradients_3d(points, vertices, faces, *, cage=None, plain=None):
+def green_gradients_3d(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike, *, cage: CageGeometry | None = None,
+                       plain: bool | None = None) -> tuple[NDArray, NDArray]:
     """Analytic gradients of the 3D Green Coordinates.
 
     points (N,3), cage (V,3)/(T,3) -> (dphi (N,V,3), dpsi (N,T,3)), with
@@ -99,8 +109,10 @@ def chunked_jacobians(gradient_rows, basis, n, *, chunk_size=JACOBIAN_CHUNK, pro
     return out
 
 
-def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None, on_surface=None,
-              chunk_size=None, progress=None, split=None, plain=None):
+def jacobians(points: ArrayLike, rest_vertices: ArrayLike, faces: ArrayLike, deformed_vertices: ArrayLike, *,
+              exit_face: ArrayLike | None = None, on_surface: ArrayLike | None = None, chunk_size: int | None = None,
+              progress: Callable[[int, int], None] | None = None, split: CageSplit | None = None,
+              plain: bool | None = None) -> NDArray:
     """Jacobians DF of the deformation at ``points`` for one or several deformed cages.
 
     3D: points (N,3), rest cage (V,3), faces (T,3), deformed (V,3) or (K,V,3);
@@ -131,6 +143,8 @@ def jacobians(points, rest_vertices, faces, deformed_vertices, *, exit_face=None
     """
     from .green3d import CageGeometry
 
+    g: Any  # the cage's geometry, 2D or 3D
+    rows_of: Callable[..., Any]
     if split is not None and split.quads is not None and len(split.quads):
         return _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, exit_face, on_surface,
                                    chunk_size or JACOBIAN_CHUNK, progress)

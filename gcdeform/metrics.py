@@ -6,7 +6,11 @@ the metrics); a few of them (a small job), and other sizes, through
 ``np.linalg.svd``.
 """
 
+from __future__ import annotations
+
 import numpy as np
+
+from ._typing import ArrayLike, NDArray
 
 
 def signed_singular_values(jac):
@@ -21,7 +25,7 @@ def signed_singular_values(jac):
     return distortion(jac)["singular_values"]
 
 
-def distortion(jac, *, plain=None):
+def distortion(jac: ArrayLike, *, plain: bool | None = None) -> dict[str, NDArray]:
     """Per-point distortion metrics of (..., d, d) Jacobians, as a dict of arrays.
 
     - ``singular_values``: (..., d), as :func:`signed_singular_values`

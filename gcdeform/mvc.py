@@ -68,6 +68,16 @@ are the edge's linear interpolation -- the continuous limits of MVC.
 :mod:`gcdeform.kernels.mvc` or, for small jobs, :mod:`gcdeform.plain.mvc`.
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from ._typing import ArrayLike, NDArray
+
+if TYPE_CHECKING:
+    from numpy.typing import DTypeLike
+
 import numpy as np
 
 from .cage import UnitFrame, as_cage, as_points, coordinate_options, face_cross, in_chunks, output_arrays, unique_edges
@@ -100,8 +110,10 @@ class MVCGeometry(UnitFrame):
         self.face_g = np.ascontiguousarray(np.einsum("tjc,tkc->tjk", d, d))
 
 
-def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface_tol=SURFACE_TOL,
-                           chunk_size=POINT_CHUNK, progress=None, cage=None, out=None, plain=None):
+def mean_value_coordinates(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike, *,
+                           dtype: DTypeLike = np.float64, surface_tol: float = SURFACE_TOL,
+                           chunk_size: int = POINT_CHUNK, progress: Callable[[int, int], None] | None = None,
+                           cage: MVCGeometry | None = None, out: object = None, plain: bool | None = None) -> tuple:
     """3D mean value coordinates of ``points`` w.r.t. a closed triangle cage.
 
     Parameters
@@ -160,7 +172,8 @@ def _gradient_rows(plain):
     return gradient_rows
 
 
-def mvc_gradients(points, vertices, faces, *, surface_tol=SURFACE_TOL, cage=None, plain=None):
+def mvc_gradients(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike, *, surface_tol: float = SURFACE_TOL,
+                  cage: MVCGeometry | None = None, plain: bool | None = None) -> NDArray:
     """Gradients of the mean value coordinates.
 
     points (N,3), cage (V,3)/(T,3) -> dphi (N,V,3) with ``dphi[n, i] = grad phi_i(points[n])``.
@@ -190,8 +203,9 @@ def mvc_gradients(points, vertices, faces, *, surface_tol=SURFACE_TOL, cage=None
     return np.multiply(grad.transpose(2, 0, 1), 1.0 / g.scale, out=out)  # grad phi scales as 1 / length
 
 
-def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_tol=SURFACE_TOL, chunk_size=2048,
-                  progress=None, plain=None):
+def mvc_jacobians(points: ArrayLike, rest_vertices: ArrayLike, faces: ArrayLike, deformed_vertices: ArrayLike, *,
+                  surface_tol: float = SURFACE_TOL, chunk_size: int = 2048,
+                  progress: Callable[[int, int], None] | None = None, plain: bool | None = None) -> NDArray:
     """Jacobians DF of the MVC deformation ``F(x) = sum_i phi_i(x) v'_i`` at ``points``.
 
     points (N,3); rest cage (V,3), faces (T,3); deformed (V,3) or (K,V,3).

@@ -39,11 +39,15 @@ Example
 [4.5, 5.5, 6.5]
 """
 
+from __future__ import annotations
+
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from ._typing import ArrayLike
 from .errors import OptionError
 
 #: The ways to split cage faces of more than three corners (``--quads``).
@@ -156,7 +160,7 @@ def check_split(rule):
     return rule
 
 
-def split_cage(polygons, n_vertices, rule="split4"):
+def split_cage(polygons: Sequence[ArrayLike], n_vertices: int, rule: str = "split4") -> CageSplit:
     """Split a cage's faces by ``rule``: a :class:`CageSplit`.
 
     polygons   : a sequence of index sequences (k >= 3 corners each), counter-clockwise from outside
@@ -174,15 +178,15 @@ def split_cage(polygons, n_vertices, rule="split4"):
     polys = [np.asarray(p, dtype=np.int64) for p in polygons]
     if rule == "bilinear":
         triangulate(polys, n_vertices)  # the same index checks
-        big = [j for j, p in enumerate(polys) if len(p) > 4]
+        too_big = [j for j, p in enumerate(polys) if len(p) > 4]
         twice = [j for j, p in enumerate(polys) if len(p) == 4 and len(set(p.tolist())) < 4]
         if twice:
             from .errors import CageError
 
             raise CageError(f"face {twice[0]} repeats a corner: a bilinear patch needs four", reason="degenerate")
-        if big:
-            raise OptionError(f"face {big[0]} has {len(polys[big[0]])} corners: bilinear patches are quads "
-                              "(bind such a cage split by split4: quads='split4', --quads split4)", reason="quads")
+        if too_big:
+            raise OptionError(f"face {too_big[0]} has {len(polys[too_big[0]])} corners: bilinear patches are quads "
+                              "(bind such a cage with quads='split4')", reason="quads")
         tri = [j for j, p in enumerate(polys) if len(p) == 3]
         quad = [j for j, p in enumerate(polys) if len(p) == 4]
         faces = np.array([polys[j] for j in tri], dtype=np.int64).reshape(-1, 3)
@@ -190,22 +194,22 @@ def split_cage(polygons, n_vertices, rule="split4"):
         return CageSplit("bilinear", polys, faces, np.array(tri, dtype=np.int64), None, quads,
                          np.array(quad, dtype=np.int64), int(n_vertices))
     if rule == "fan":
-        faces, owner = triangulate(polys, n_vertices, return_index=True)
-        return CageSplit("fan", polys, faces, owner, None, n_vertices=int(n_vertices))
+        fan, fan_owner = triangulate(polys, n_vertices, return_index=True)
+        return CageSplit("fan", polys, fan, fan_owner, None, n_vertices=int(n_vertices))
     triangulate(polys, n_vertices)  # the same index checks
     sizes = np.array([len(p) for p in polys], dtype=np.int64)
     big = np.flatnonzero(sizes > 3)
     centre_of = np.full(len(polys), -1, dtype=np.int64)
     centre_of[big] = n_vertices + np.arange(len(big))
-    faces, owner = [], []
+    tri_parts, owner_parts = [], []
     for j, p in enumerate(polys):
         if len(p) == 3:
-            faces.append(p[None])
+            tri_parts.append(p[None])
         else:
-            faces.append(np.column_stack([p, np.roll(p, -1), np.full(len(p), centre_of[j])]))
-        owner.append(np.full(len(faces[-1]), j, dtype=np.int64))
-    faces = np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)
-    owner = np.concatenate(owner) if owner else np.zeros(0, np.int64)
+            tri_parts.append(np.column_stack([p, np.roll(p, -1), np.full(len(p), centre_of[j])]))
+        owner_parts.append(np.full(len(tri_parts[-1]), j, dtype=np.int64))
+    faces = np.concatenate(tri_parts) if tri_parts else np.zeros((0, 3), np.int64)
+    owner = np.concatenate(owner_parts) if owner_parts else np.zeros(0, np.int64)
     centres = None
     if len(big):
         centres = Centres(int(n_vertices), sizes[big].astype(np.int64), np.concatenate([polys[j] for j in big]))

@@ -220,7 +220,7 @@ def quad_cages():
     out = {}
     for name in QUAD_SHAPES:
         v, f = _mesh(name)
-        out[name] = (v, f, cagegen.generate_cage(v, f, max_faces=N, quads=True))
+        out[name] = (v, f, cagegen.generate_cage(v, f, max_faces=N, quad_dominant=True))
     return out
 
 
@@ -296,7 +296,7 @@ def test_a_small_quad_cage_is_written_as_it_was_validated():
 
     v, f = _mesh("spot")
     for n in (60, 100):
-        c = cagegen.generate_cage(v, f, max_faces=n, quads=True)
+        c = cagegen.generate_cage(v, f, max_faces=n, quad_dominant=True)
         s = split_cage(c.polygons, len(c.vertices))
         sv = c.vertices if s.centres is None else s.centres.points(c.vertices)
         doc, _ = check_enclosure(sv, s.faces, v)

@@ -43,7 +43,7 @@ PAST_COLOR = "#c0392b"
 
 def colormap(values, vmin, vmax, name="viridis"):
     """RGBA uint8 colours (N,4) of ``values`` clipped to [vmin, vmax] (perceptual colormap)."""
-    matplotlib = _matplotlib()
+    matplotlib = require_matplotlib()
     cmap = matplotlib.colormaps[name]
     t = (np.asarray(values, dtype=np.float64) - vmin) / ((vmax - vmin) or 1.0)
     t = np.nan_to_num(np.clip(t, 0.0, 1.0), nan=1.0)
@@ -299,14 +299,15 @@ def plot_comparison(file, names, values_by_kind, weights):
     _save(comparison_figure(names, values_by_kind, weights), file)
 
 
-def _matplotlib():
+def require_matplotlib():
+    """matplotlib, or one clear error naming the extra that installs it."""
     from .._optional import require
 
     return require("matplotlib", extra="plots", what="drawing plots and heatmaps")
 
 
 def _figure(size_px):
-    _matplotlib()
+    require_matplotlib()
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

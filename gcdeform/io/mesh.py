@@ -218,7 +218,7 @@ def read_cage(path, split="fan"):
             info.warnings.append(
                 f"{path}: {n_split} of {len(mesh.polygons)} cage faces have more than 3 vertices "
                 f"and were split into triangles ({TRIANGULATION_RULE}; the result depends on each face's first "
-                "corner; the split4 split, quads='split4' or --quads split4, does not)"
+                "corner; quads='split4' does not)"
             )
         if info.n_folded:
             how = "a fan" if split == "fan" else "a split around the centre"

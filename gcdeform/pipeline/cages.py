@@ -185,7 +185,7 @@ def cage_file(mesh: PathLike, output: PathLike, *, faces: int = 500, offset: flo
         bar["update"](done)
 
     try:
-        c = generate_cage(m.vertices, mf, max_faces=int(faces), offset=offset, quads=bool(quad_dominant),
+        c = generate_cage(m.vertices, mf, max_faces=int(faces), offset=offset, quad_dominant=bool(quad_dominant),
                           progress=update)
     except CageError as e:
         raise e.about(mesh) from None

@@ -107,6 +107,10 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
         raise OptionError(f"{output}: the output pattern needs {{kind}}")
     for name in (plot, output):
         early_folder_check(name)
+    if plot:  # before any work, not after it
+        from ..analysis.plots import require_matplotlib
+
+        require_matplotlib()
     kinds_for_dim(chosen, cage_dim(cage))  # before any work
     m = load_mesh(mesh, merge, run)
     default = {k: default_quads(None, k, exit_faces if k == "green" else None) for k in chosen}

@@ -192,6 +192,10 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
         raise OptionError("no deformed cages given")
     for name in (per_vertex, heatmap, plot):
         early_folder_check(name)
+    if plot or heatmap:  # before any work, not after it
+        from ..analysis.plots import require_matplotlib
+
+        require_matplotlib()
     budget = memory_budget(memory)
     require_extension(plot, ".png", "the plot")
     require_extension(per_vertex, ".npz", "per-vertex data")
