@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: install test test-kernels-generic test-portable bench bench-scale demo fuzz clean
+.PHONY: install test test-kernels-generic test-portable bench bench-scale demo fuzz docs clean
 
 $(BIN)/gcdeform: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -12,6 +12,11 @@ $(BIN)/gcdeform: pyproject.toml
 	@touch $@
 
 install: $(BIN)/gcdeform
+
+# the docs extra (Sphinx and its extensions), into the same .venv
+$(VENV)/.docs-installed: pyproject.toml $(BIN)/gcdeform
+	$(BIN)/pip install --quiet -e '.[docs]'
+	@touch $@
 
 # one worker per core; a test module's tests stay together (its fixtures are built once)
 test: install
@@ -51,5 +56,9 @@ demo: install
 		--frames 5 -o 'out/arm_frame{index:02d}.ply'
 	@echo "demo outputs: out/arm.npz (bind), out/arm_pose1.ply (pose), out/arm_frame00..04.ply (animation)"
 
+# the documentation site (docs/, Sphinx): HTML in docs/_build/html, every warning an error
+docs: $(VENV)/.docs-installed
+	$(BIN)/sphinx-build -W --keep-going -q -b html docs docs/_build/html
+
 clean:
-	rm -rf $(VENV) build *.egg-info out
+	rm -rf $(VENV) build *.egg-info out docs/_build docs/api/generated docs/api/_groups.rst
