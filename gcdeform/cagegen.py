@@ -716,18 +716,24 @@ def _attempt(u, f, samples, tree, patch, frac, closing, max_faces, tell, surface
 def generate_cage(vertices, faces=None, *, max_faces=500, offset=None, quads=False, progress=None):
     """A cage around a mesh (V,3) + (T,3) faces, or a point set (``faces=None``): a :class:`GeneratedCage`.
 
-    max_faces : at most this many faces (>= 20): triangles, or with ``quads`` quads and triangles
-    offset    : the distance of the offset surface, a fraction of the mesh's
-                bounding-box diagonal; default 0.02, and then 0.025, 0.015
-                and 0.03 in turn when one does not validate. Every mesh vertex
-                ends strictly inside with a clearance of at least offset / 2.
-    quads     : pair the triangles into quads where they are nearly coplanar (:func:`pair_quads`): a
-                quad-dominant cage in ``polygons``, valid and measured as bind splits it (``split4``)
-    progress  : ``progress(done, total)`` after each stage (total 7; a retry goes back to 1)
-
     The mesh may be open, a triangle soup, in several components. Raises
     :class:`CageError` when no offset gives a valid cage, and
     :class:`OptionError` for a bad parameter.
+
+    Parameters
+    ----------
+    max_faces : int
+        At most this many faces (>= 20): triangles, or with ``quads`` quads and triangles.
+    offset : float, optional
+        The distance of the offset surface, a fraction of the mesh's
+        bounding-box diagonal; default 0.02, and then 0.025, 0.015
+        and 0.03 in turn when one does not validate. Every mesh vertex
+        ends strictly inside with a clearance of at least offset / 2.
+    quads : bool
+        Pair the triangles into quads where they are nearly coplanar (:func:`pair_quads`): a
+        quad-dominant cage in ``polygons``, valid and measured as bind splits it (``split4``).
+    progress : callable, optional
+        ``progress(done, total)`` after each stage (total 7; a retry goes back to 1).
     """
     t0 = time.perf_counter()
     _check_options(max_faces, offset)

@@ -24,8 +24,8 @@ def distance_to_cage(points, vertices, faces, *, tie=0.0, plain=None):
     :mod:`gcdeform.plain.distance` (numpy, nothing compiled); None: for at most
     :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import gcdeform
     >>> from gcdeform.distance import distance_to_cage
     >>> v, f = gcdeform.unit_cube()

@@ -98,8 +98,8 @@ def polygon_edges(loops):
     edges : (E,2) int64, within each loop vertex k -> vertex k+1, the last back to
         the first.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import gcdeform
     >>> v, e = gcdeform.polygon_edges([[[0, 0], [4, 0], [4, 4], [0, 4]],
     ...                                [[1, 1], [1, 2], [2, 2], [2, 1]]])
@@ -171,9 +171,9 @@ class CageGeometry2D(UnitFrame):
 
     ``vertices`` are the caller's; ``edge_vec`` and ``edge_len`` are in the
     cage's unit frame (:class:`gcdeform.cage.UnitFrame`), as are the points the
-    kernel gets. ``psi_shift`` (E,) = -log(scale) |e_j| / 2pi (|e_j| in the
-    caller's units) turns unit-frame psi into the caller's: psi = scale psi^unit
-    + psi_shift (the log kernel is not homogeneous).
+    kernel gets. ``psi_shift`` (E,) = ``-log(scale) |e_j| / 2pi`` (``|e_j|`` in the
+    caller's units) turns unit-frame psi into the caller's: ``psi = scale psi^unit
+    + psi_shift`` (the log kernel is not homogeneous).
     """
 
     def __init__(self, vertices, edges=None):
@@ -230,8 +230,8 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     The kernel works in the cage's unit frame (:func:`gcdeform.cage.normalize`):
     the results do not depend on the units of the input.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> square = [[0, 0], [1, 0], [1, 1], [0, 1]]
     >>> phi, psi = gcdeform.green_coordinates_2d([[0.3, 0.6]], square)
@@ -298,8 +298,8 @@ def jacobian_2d(dphi, dpsi, rest_vertices, deformed_vertices, edges):
     this is a scaled rotation ``[[p, -q], [q, p]]`` (the map is conformal), with
     ``det J = p^2 + q^2``.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, e = gcdeform.polygon_edges([[0, 0], [1, 0], [1, 1], [0, 1]])
     >>> phi, psi, dphi, dpsi = gcdeform.green_coordinates_2d([[0.3, 0.6]], v, e, gradients=True)

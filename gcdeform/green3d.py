@@ -124,8 +124,8 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     The kernel works in the cage's unit frame (:func:`gcdeform.cage.normalize`):
     the results do not depend on the units of the input.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> phi, psi = gcdeform.green_coordinates([[0.5, 0.5, 0.5]], v, f)

@@ -124,8 +124,8 @@ def mean_value_coordinates(points, vertices, faces, *, dtype=np.float64, surface
     phi : (N,V) ndarray with ``phi.sum(1) == 1`` and ``phi @ vertices == points``
     (inside and outside the cage), ``phi > 0`` inside a convex cage.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> x = np.array([[0.25, 0.5, 0.75]])
@@ -173,8 +173,8 @@ def mvc_gradients(points, vertices, faces, *, surface_tol=SURFACE_TOL, cage=None
     gradients' size); None: for at most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS`
     point-face pairs.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> dphi = gcdeform.mvc_gradients([[0.3, 0.5, 0.6]], v, f)
@@ -202,8 +202,8 @@ def mvc_jacobians(points, rest_vertices, faces, deformed_vertices, *, surface_to
     ``plain`` as in :func:`mvc_gradients` (a caller that goes chunk by chunk
     passes the whole job's choice).
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> a = np.diag([2.0, 1.0, 1.0])                       # a stretch along x

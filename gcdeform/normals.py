@@ -28,8 +28,8 @@ def cofactor_apply(jac, n):
     -------
     (..., 3) float64
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np
     >>> J = np.diag([2.0, 3.0, 4.0])
     >>> cofactor_apply(J, np.array([1.0, 0.0, 0.0])).tolist()
@@ -57,8 +57,8 @@ def transform_normals(jac, n):
     (..., 3) float64 unit vectors; NaN where J or n is not finite or
     ``cof(J) n`` vanishes (a degenerate map there), for the caller to replace.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np
     >>> c, s = np.cos(0.3), np.sin(0.3)
     >>> R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -81,8 +81,8 @@ def transform_tangents(jac, t):
     -------
     (..., 3) float64 unit vectors, NaN where ``J t`` vanishes or is not finite.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np
     >>> transform_tangents(np.diag([2.0, 1.0, 1.0]), np.array([1.0, 1.0, 0.0])).round(6).tolist()
     [0.894427, 0.447214, 0.0]

@@ -155,14 +155,19 @@ def check_split(rule):
 def split_cage(polygons, n_vertices, rule="split4"):
     """Split a cage's faces by ``rule``: a :class:`CageSplit`.
 
-    polygons   : a sequence of index sequences (k >= 3 corners each), counter-clockwise from outside
-    n_vertices : V, the cage's vertex count
-    rule       : ``"split4"`` (a centre per polygon of k > 3 corners, k triangles
-                 around it) or ``"fan"`` (from each polygon's first corner)
-
     Triangles keep the polygon's orientation, come polygon after polygon, and a
     triangle is kept as it is. The result depends on the indices only, so every
     pose with the same polygons is split alike.
+
+    Parameters
+    ----------
+    polygons : sequence of sequences of int
+        Index sequences (k >= 3 corners each), counter-clockwise from outside.
+    n_vertices : int
+        V, the cage's vertex count.
+    rule : str
+        ``"split4"`` (a centre per polygon of k > 3 corners, k triangles
+        around it) or ``"fan"`` (from each polygon's first corner).
     """
     from .io._common import triangulate
 

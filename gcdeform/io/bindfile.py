@@ -509,8 +509,8 @@ class BindWriter:
     ignored) and commits. Used as a context manager, an exception leaves no
     file (a temporary name, then a rename, for both).
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, tempfile, os, gcdeform
     >>> from gcdeform.io import bindfile
     >>> v, f = gcdeform.unit_cube()
