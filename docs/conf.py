@@ -38,6 +38,7 @@ source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
 exclude_patterns = ["_build", "README.md", "api/_groups.rst"]  # _groups.rst: included by api/index.rst
 templates_path = ["_templates"]
+smartquotes = False  # keep "--json" as typed (not an en dash), in the CLI reference and the guides
 
 # --- Markdown guides
 myst_enable_extensions = ["dollarmath", "amsmath", "deflist"]
