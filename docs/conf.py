@@ -57,6 +57,8 @@ numpydoc_validation_checks = set()  # the docstrings' content is the code's busi
 # their Sphinx/docutils warnings are dropped so that ``make docs`` (warnings are errors) stays green meanwhile.
 # Each entry: (a substring of the warning's location, a substring of its message, where it comes from).
 # TO EMPTY: as these docstrings are fixed, delete their lines; when the list is empty the filter is off.
+# GCDEFORM_DOCS_ALL_WARNINGS=1 make docs shows what the list still hides. An entry with an empty message hides
+# every warning of that docstring (the four pipeline functions, whose docstrings are being rewritten whole).
 KNOWN_BAD_DOCSTRINGS = [
     ("docstring of gcdeform.pipeline.apply.apply_files", "", "gcdeform/pipeline/apply.py: apply_files"),
     ("docstring of gcdeform.pipeline.bind.bind_file", "", "gcdeform/pipeline/bind.py: bind_file"),
