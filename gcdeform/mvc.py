@@ -136,8 +136,8 @@ def mean_value_coordinates(points: ArrayLike, vertices: ArrayLike, faces: ArrayL
     phi : (N,V) ndarray with ``phi.sum(1) == 1`` and ``phi @ vertices == points``
     (inside and outside the cage), ``phi > 0`` inside a convex cage.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> x = np.array([[0.25, 0.5, 0.75]])
@@ -186,8 +186,8 @@ def mvc_gradients(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike, *, s
     gradients' size); None: for at most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS`
     point-face pairs.
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> dphi = gcdeform.mvc_gradients([[0.3, 0.5, 0.6]], v, f)
@@ -216,8 +216,8 @@ def mvc_jacobians(points: ArrayLike, rest_vertices: ArrayLike, faces: ArrayLike,
     ``plain`` as in :func:`mvc_gradients` (a caller that goes chunk by chunk
     passes the whole job's choice).
 
-    Example
-    -------
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> a = np.diag([2.0, 1.0, 1.0])                       # a stretch along x
