@@ -59,24 +59,7 @@ numpydoc_validation_checks = set()  # the docstrings' content is the code's busi
 # TO EMPTY: as these docstrings are fixed, delete their lines; when the list is empty the filter is off.
 # GCDEFORM_DOCS_ALL_WARNINGS=1 make docs shows what the list still hides. An entry with an empty message hides
 # every warning of that docstring (the four pipeline functions, whose docstrings are being rewritten whole).
-KNOWN_BAD_DOCSTRINGS = [
-    ("docstring of gcdeform.pipeline.apply.apply_files", "", "gcdeform/pipeline/apply.py: apply_files"),
-    ("docstring of gcdeform.pipeline.bind.bind_file", "", "gcdeform/pipeline/bind.py: bind_file"),
-    ("docstring of gcdeform.pipeline.cages.cage_file", "", "gcdeform/pipeline/cages.py: cage_file"),
-    ("docstring of gcdeform.pipeline.compare.compare_files", "", "gcdeform/pipeline/compare.py: compare_files"),
-    ("docstring of gcdeform.metrics.distortion", 'substitution referenced: "sigma_d"',
-     "gcdeform/metrics.py: distortion, |sigma_d| read as an rST substitution"),
-    ("docstring of gcdeform.deformation.edge_normals_2d", 'substitution referenced: "e"',
-     "gcdeform/deformation.py: edge_normals_2d, |e| read as an rST substitution"),
-    ("api/_groups.rst", 'substitution referenced: "e"',
-     "the same |e| of edge_normals_2d, in its one-line summary in the API tables"),
-    # numpydoc knows "Examples", not "Example": it drops such a section from the page (with a UserWarning,
-    # which _numpydoc_warnings below turns into a Sphinx warning)
-    ("", "Unknown section Example in the docstring of green_coordinates in", "gcdeform/coordinates.py"),
-    ("", "Unknown section Example in the docstring of deform in", "gcdeform/deformation.py"),
-    ("", "Unknown section Example in the docstring of scale_factors in", "gcdeform/deformation.py"),
-    ("", "Unknown section Example in the docstring of green_gradients_3d in", "gcdeform/jacobian.py"),
-    ("", "Unknown section Example in the docstring of jacobians in", "gcdeform/jacobian.py"),
+KNOWN_BAD_DOCSTRINGS: list = [
 ]
 
 # --- HTML

@@ -44,16 +44,33 @@ def _gradient_rows_2d(pts, g, plain=None):
 
 def green_gradients_3d(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike, *, cage: CageGeometry | None = None,
                        plain: bool | None = None) -> tuple[NDArray, NDArray]:
-    """Analytic gradients of the 3D Green Coordinates.
+    """Analytic gradients of the 3D Green Coordinates, differentiated from their closed form.
 
-    points (N,3), cage (V,3)/(T,3) -> (dphi (N,V,3), dpsi (N,T,3)), with
-    ``dphi[n, i] = grad phi_i(points[n])``. Memory is N x (V+T) x 3 doubles:
-    for whole meshes use :func:`jacobians`, which works chunk by chunk.
-    ``plain``: by :mod:`gcdeform.plain.gradients3d` (numpy, nothing compiled);
-    None: for at most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs.
+    Memory is N x (V+T) x 3 doubles: for whole meshes use :func:`jacobians`,
+    which works chunk by chunk.
 
-    Example
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        Points inside the cage.
+    vertices : (V, 3) array_like
+    faces : (T, 3) array_like of int
+        The cage.
+    cage : CageGeometry, optional
+        The cage's geometry, if already built (:class:`gcdeform.green3d.CageGeometry`).
+    plain : bool, optional
+        By :mod:`gcdeform.plain.gradients3d` (numpy, nothing compiled); None: for at most
+        :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs.
+
+    Returns
     -------
+    dphi : (N, V, 3) ndarray
+        ``dphi[n, i] = grad phi_i(points[n])``.
+    dpsi : (N, T, 3) ndarray
+        ``dpsi[n, j] = grad psi_j(points[n])``.
+
+    Examples
+    --------
     >>> import gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> dphi, dpsi = gcdeform.green_gradients_3d([[0.5, 0.5, 0.5]], v, f)
@@ -113,28 +130,45 @@ def jacobians(points: ArrayLike, rest_vertices: ArrayLike, faces: ArrayLike, def
               exit_face: ArrayLike | None = None, on_surface: ArrayLike | None = None, chunk_size: int | None = None,
               progress: Callable[[int, int], None] | None = None, split: CageSplit | None = None,
               plain: bool | None = None) -> NDArray:
-    """Jacobians DF of the deformation at ``points`` for one or several deformed cages.
+    r"""Jacobians DF of the deformation at points, for one or several deformed cages.
 
-    3D: points (N,3), rest cage (V,3), faces (T,3), deformed (V,3) or (K,V,3);
-    2D: the same with (N,2), (V,2), edges (E,2). Returns (N,d,d) or (K,N,d,d)
-    with ``DF[..., r, c] = d F_r / d eta_c``. Gradients are computed
-    ``chunk_size`` points at a time (bounded memory; by default
-    :data:`~gcdeform.constants.JACOBIAN_CHUNK`, or
-    :data:`~gcdeform.constants.POINT_CHUNK` when the kernel sums the Jacobians
-    itself and stores no gradient).
+    .. math:: DF(\eta) = \sum_i v'_i \nabla\phi_i(\eta)^T + \sum_j s_j n'_j \nabla\psi_j(\eta)^T
 
-    ``exit_face`` (N,) (from :func:`gcdeform.coordinates.bind_points`, -1 inside)
-    adds the gradients of the exit-face continuation for exterior points;
-    rows where ``on_surface`` is set are NaN (the Jacobian is singular on the
-    cage's edges; there is no one-sided value to report).
+    Parameters
+    ----------
+    points : (N, d) array_like
+        The points, d = 3 (or 2 for a 2D cage).
+    rest_vertices : (V, d) array_like
+        The rest cage.
+    faces : (T, 3) or (E, 2) array_like of int
+        Its triangles, or 2D edges.
+    deformed_vertices : (V, d) or (K, V, d) array_like
+        One deformed cage, or a stack.
+    exit_face : (N,) array_like of int, optional
+        Each point's exit face (:func:`bind_points`, -1 inside): adds the gradients of the
+        exit-face continuation for exterior points.
+    on_surface : (N,) array_like of bool, optional
+        Points on the cage: their rows are NaN (the Jacobian is singular on the cage's
+        edges; there is no one-sided value to report).
+    chunk_size : int, optional
+        Points per chunk (bounded memory; by default
+        :data:`~gcdeform.constants.JACOBIAN_CHUNK`, or :data:`~gcdeform.constants.POINT_CHUNK`
+        when the kernel sums the Jacobians itself and stores no gradient).
+    progress : callable, optional
+        ``progress(done, total)``.
+    split : CageSplit, optional
+        For a cage with polygons (:func:`split_cage`).
+    plain : bool, optional
+        The gradients in numpy (:mod:`gcdeform.plain`, nothing compiled); None: for at most
+        :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs.
 
-    ``plain``: a triangle or polygon cage's gradients in numpy (:mod:`gcdeform.plain`,
-    nothing compiled); None: for at most
-    :data:`~gcdeform.constants.PLAIN_MAX_PAIRS` point-face pairs (a caller that
-    goes chunk by chunk passes the whole job's choice).
-
-    Example
+    Returns
     -------
+    (N, d, d) or (K, N, d, d) ndarray
+        ``DF[..., r, c] = d F_r / d eta_c``.
+
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, f = gcdeform.unit_cube()
     >>> J = gcdeform.jacobians([[0.5, 0.5, 0.5]], v, f, 2.0 * v)

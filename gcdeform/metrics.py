@@ -26,21 +26,38 @@ def signed_singular_values(jac):
 
 
 def distortion(jac: ArrayLike, *, plain: bool | None = None) -> dict[str, NDArray]:
-    """Per-point distortion metrics of (..., d, d) Jacobians, as a dict of arrays.
+    r"""Per-point distortion metrics of Jacobians, from their signed singular values.
 
-    - ``singular_values``: (..., d), as :func:`signed_singular_values`
-    - ``conformal``: K = sigma_1 / |sigma_d| (1 for a similarity)
-    - ``det``: det DF (<= 0: inverted)
-    - ``isometric``: max(sigma_1, 1/|sigma_d|) (1 for a rigid motion)
-    - ``symmetric_dirichlet``: sum(sigma^2 + sigma^-2) (2d for a rigid motion)
+    With :math:`\sigma_1 \ge \dots \ge \sigma_d` the singular values of DF, the last
+    negative where det DF < 0:
 
+    - ``singular_values``: (..., d), as :func:`signed_singular_values`;
+    - ``conformal``: :math:`K = \sigma_1 / |\sigma_d|` (1 for a similarity);
+    - ``det``: det DF (<= 0: inverted);
+    - ``isometric``: :math:`\max(\sigma_1, 1/|\sigma_d|)` (1 for a rigid motion);
+    - ``symmetric_dirichlet``: :math:`\sum_i \sigma_i^2 + \sigma_i^{-2}` (2d for a rigid motion).
+
+    Parameters
+    ----------
+    jac : (..., d, d) array_like
+        Jacobians, d = 2 or 3.
+    plain : bool, optional
+        By ``np.linalg.svd`` (nothing compiled); None: for at most
+        :data:`~gcdeform.constants.PLAIN_MAX_MATRICES` of them.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Each metric, shape (...), and ``singular_values`` (..., d).
+
+    Notes
+    -----
     NaN rows (points on the cage) give NaN metrics; the summaries leave them out.
-    Each singular value is within a few ulp of sigma_1 of the exact one (as
-    LAPACK's); K, a ratio, is then accurate to about eps K relatively.
+    Each singular value is within a few ulp of :math:`\sigma_1` of the exact one
+    (as LAPACK's); K, a ratio, is then accurate to about eps K relatively.
 
-    ``plain``: by ``np.linalg.svd`` (nothing compiled); None: for at most
-    :data:`~gcdeform.constants.PLAIN_MAX_MATRICES` of them.
-
+    Examples
+    --------
     >>> import numpy as np
     >>> m = distortion(np.array([[2.0, 0.0], [0.0, -0.5]]))
     >>> [round(float(m[k]), 12) for k in ("conformal", "det", "isometric", "symmetric_dirichlet")]
