@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: install test test-kernels-generic test-portable bench bench-scale demo fuzz docs clean
+.PHONY: install lint test test-kernels-generic test-portable bench bench-scale demo fuzz docs clean
 
 $(BIN)/gcdeform: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -17,6 +17,16 @@ install: $(BIN)/gcdeform
 $(VENV)/.docs-installed: pyproject.toml $(BIN)/gcdeform
 	$(BIN)/pip install --quiet -e '.[docs]'
 	@touch $@
+
+# the linter (ruff: pyflakes, pycodestyle, bugbear, numpy, import order) and the type checker (mypy) on
+# the public modules; both configured in pyproject.toml, both in .pre-commit-config.yaml too
+$(VENV)/.lint-installed: pyproject.toml $(BIN)/gcdeform
+	$(BIN)/pip install --quiet -e '.[lint]'
+	@touch $@
+
+lint: $(VENV)/.lint-installed
+	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 # one worker per core; a test module's tests stay together (its fixtures are built once)
 test: install

@@ -426,8 +426,8 @@ def bench_bilinear_bind():
 
 def _bind_compute(cage, points, quads):
     """The coordinates of ``points`` in the cage file, chunk by chunk as ``bind`` computes them, written nowhere."""
+    from gcdeform.binders import Binder
     from gcdeform.budget import coordinate_rows, memory_budget
-    from gcdeform.coordinates import Binder
     from gcdeform.io import read_cage
     from gcdeform.streaming import bind_chunks
 
@@ -515,8 +515,8 @@ def bench_first_run():
 def bench_plain_chunks():
     """The plain-numpy paths' chunk size (constants.PLAIN_CHUNK_PAIRS): the arm's Green Coordinates, their
     Jacobians and MVC's Jacobians, best of 3, at point-face pairs per chunk from 8k to 64k."""
-    import gcdeform.plain.green3d
     import gcdeform.plain.gradients3d
+    import gcdeform.plain.green3d
     import gcdeform.plain.mvc
     from gcdeform.mvc import mvc_jacobians
 

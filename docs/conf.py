@@ -15,8 +15,9 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # the checkout's gcdeform, installed or not
 
-import gcdeform  # noqa: E402
 from sphinx.util import logging as sphinx_logging  # noqa: E402
+
+import gcdeform  # noqa: E402
 
 project = "gcdeform"
 author = "gcdeform contributors"
@@ -95,7 +96,7 @@ def api_groups(names=None):
     groups = [(title, text, []) for title, text, _ in API_GROUPS]
     for name in sorted(gcdeform.__all__ if names is None else names):
         obj = getattr(gcdeform, name)
-        for (_, _, members), (_, _, test) in zip(groups, API_GROUPS):
+        for (_, _, members), (_, _, test) in zip(groups, API_GROUPS, strict=True):
             if test(obj):
                 members.append(name)
                 break

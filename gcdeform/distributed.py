@@ -243,7 +243,7 @@ def _kernel_threads():
 def _binder(kind, cage_vertices, cage_faces, exit_faces, dtype, split, thread):
     """One binder per cage and worker thread: the cage's tables built once, and its chunk buffers
     reused by every task of the thread (fresh pages are slow to touch; a thread's tasks run one at a time)."""
-    from .coordinates import Binder
+    from .binders import Binder
     return Binder(kind, cage_vertices.value, cage_faces.value,
                   exit_faces=None if exit_faces is None else list(exit_faces), dtype=np.dtype(dtype),
                   split=_unpack_split(split))
@@ -264,7 +264,7 @@ class _Frozen:
 
 
 def _bind_spec(binder):
-    """What a worker needs to rebuild ``binder`` (a :class:`gcdeform.coordinates.Binder`): small and hashable."""
+    """What a worker needs to rebuild ``binder`` (a :class:`gcdeform.binders.Binder`): small and hashable."""
     ef = None if binder.exit_faces is None else tuple(int(x) for x in binder.exit_faces)
     return (binder.kind, _Frozen(binder.vertices), _Frozen(binder.cells), ef, binder.dtype.str,
             _pack_split(binder.split, len(binder.vertices)))

@@ -131,6 +131,25 @@ def extend_through_exit_faces(phi, psi, points, vertices, faces, exit_face, scal
     psi[rows, r] += scale * h
 
 
+def extend_rows(phi, psi, pts, exterior, exit_face, geometry, cells, candidates):
+    """Continue the coordinates of the ``exterior`` rows of a chunk through their exit faces, in place.
+
+    Each exterior point is given its exit face among ``candidates`` (written
+    into ``exit_face``, :func:`assign_exit_faces`) and its phi and psi become
+    the continuation through it (:func:`extend_through_exit_faces`), in the
+    cage's unit frame (``geometry``, a :class:`gcdeform.green3d.CageGeometry`
+    or its 2D twin). psi's first ``len(cells)`` columns are the flat faces'
+    (a bilinear cage's quads' follow and are left as they are).
+    """
+    g = geometry
+    rows = np.flatnonzero(exterior)
+    unit = g.to_unit(pts[rows])
+    exit_face[rows] = assign_exit_faces(unit, g.unit_vertices, cells, candidates)
+    sub_phi, sub_psi = phi[rows].astype(np.float64), psi[rows, :len(cells)].astype(np.float64)
+    extend_through_exit_faces(sub_phi, sub_psi, unit, g.unit_vertices, cells, exit_face[rows], g.scale)
+    phi[rows], psi[rows, :len(cells)] = sub_phi, sub_psi
+
+
 def surface_limit(points, geometry, tol, other=None):
     """Interior limits of phi (N,V) and psi (N,T) at points on the cage surface.
 

@@ -5,7 +5,7 @@ chunks of points (rows) and on one group of poses at a time, so that memory
 is bounded by the budget (:mod:`gcdeform.budget`), not by the mesh:
 
 - :func:`bind_chunks` computes coordinates a chunk at a time (a
-  :class:`gcdeform.coordinates.Binder`, buffers reused) and hands each chunk to
+  :class:`gcdeform.binders.Binder`, buffers reused) and hands each chunk to
   a sink (a bind file writer, or a deformation);
 - :func:`positions` applies a pose group to coordinates that come in chunks
   from any source (a bind file read lazily, or :func:`bind_chunks`);
@@ -39,7 +39,7 @@ def bind_chunks(binder, points, rows, where=None, progress=None):
     """Yield ``(start, stop, phi, psi)`` for chunks of ``rows`` points, filling ``where`` (:class:`Locations`).
 
     ``phi``/``psi`` are the binder's reused buffers, its sets in turn
-    (:meth:`~gcdeform.coordinates.Binder.reserve`): with one set, consume them
+    (:meth:`~gcdeform.binders.Binder.reserve`): with one set, consume them
     before the next step; with two, before the step after (a
     :class:`WriteBehind` writes a chunk while the next is computed). Points
     outside the cage without exit faces are named all at once, after the last

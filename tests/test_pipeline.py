@@ -137,7 +137,7 @@ def test_an_unexpected_exception_is_an_internal_error_with_exit_70(tmp_path, mon
     def broken(*a, **k):
         raise ValueError("operands could not be broadcast together")
 
-    monkeypatch.setattr("gcdeform.coordinates.Binder.__call__", broken)
+    monkeypatch.setattr("gcdeform.binders.Binder.__call__", broken)
     monkeypatch.delenv("GCDEFORM_DEBUG", raising=False)
     args = ["bind", str(tmp_path / "p.npy"), str(tmp_path / "cage.obj"), "-o", str(tmp_path / "b.npz")]
     r = CliRunner().invoke(main, args)

@@ -21,7 +21,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import gcdeform
-from gcdeform.coordinates import Binder, bind_points
+from gcdeform.binders import Binder
+from gcdeform.coordinates import bind_points
 from gcdeform.deformation import deform
 from gcdeform.io import read_mesh, write_mesh
 from gcdeform.kernels.bilinear import folded_quads

@@ -114,7 +114,7 @@ def test_chunked_bind_equals_the_whole_one(scene, rows, tmp_path, r, path):
 def test_two_buffer_sets_alternate_and_equal_one(scene):
     """With two buffer sets, chunk i and chunk i+1 never share memory (one is written while the next is
     computed); chunk i+2 reuses chunk i's; the coordinates are those of one set."""
-    from gcdeform.coordinates import Binder
+    from gcdeform.binders import Binder
     from gcdeform.streaming import bind_chunks
 
     one = Binder("green", scene["v"], scene["f"], exit_faces="auto")

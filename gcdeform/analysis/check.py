@@ -190,7 +190,7 @@ def _winding_findings(v, cells, outward):
     # a probe per component: numpy's work unless the cage is huge, not worth a compile
     plain = dict(plain=small(len(probes) * len(cells), PLAIN_MAX_PAIRS)) if k == 3 else {}
     w = green_coordinates(np.array(probes), v, cells, on_cage="mask", outside="allow", **plain)[0].sum(axis=1)
-    wrong = [(c, int(np.rint(x))) for c, x in zip(which, w) if abs(x - 1.0) > 0.25]
+    wrong = [(c, int(np.rint(x))) for c, x in zip(which, w, strict=True) if abs(x - 1.0) > 0.25]
     if not wrong:
         return []
     c, x = wrong[0]

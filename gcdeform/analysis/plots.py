@@ -229,7 +229,7 @@ def report_figure(labels, values, weights, metric="conformal", threshold=None):
     label = LABELS.get(metric, metric)
     if d["mode"] == "panels":
         axes = fig.subplots(max(len(values), 1), 1, squeeze=False, sharex=True, sharey=True)[:, 0]
-        for ax, name, v, past in zip(axes, d["labels"], values, d["panels"]):
+        for ax, name, v, past in zip(axes, d["labels"], values, d["panels"], strict=False):
             x, wx = _clean(v, w)
             _histogram(ax, x, wx if w is not None else None, d["range"], color="#3b528b")
             _panel(ax, name, d, past)
@@ -256,7 +256,7 @@ def comparison_figure(names, values_by_kind, weights):
     label = LABELS["conformal"]
     if d["mode"] == "panels":
         axes = fig.subplots(max(len(d["labels"]), 1), 1, squeeze=False, sharex=True, sharey=True)[:, 0]
-        for row, (ax, name) in enumerate(zip(axes, d["labels"])):
+        for row, (ax, name) in enumerate(zip(axes, d["labels"], strict=False)):
             for kind, vs in vals.items():
                 x, wx = _clean(vs[row], w)
                 _histogram(ax, x, wx if w is not None else None, d["range"], color=KIND_COLORS.get(kind),

@@ -50,7 +50,7 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
           fixtures/arm/arm_cage_pose1.obj --plot compare.png
     """
     from ..analysis.report import format_comparison
-    from ..coordinates import KINDS
+    from ..binders import KINDS
     from ..pipeline import compare_files
 
     require_extension(plot, ".png", "--plot")

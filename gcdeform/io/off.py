@@ -92,7 +92,7 @@ def read_off(path, data, merge):
             raise Corrupt(f"face {j} has a non-integer vertex index {tok[:20]}") from None
     flat = corner_indices(flat, sizes, nv)  # Python ints of any size: checked before any cast
     ends = np.cumsum(sizes)
-    faces, polygons = faces_from_polygons([flat[e - k:e] for k, e in zip(sizes.tolist(), ends.tolist())])
+    faces, polygons = faces_from_polygons([flat[e - k:e] for k, e in zip(sizes.tolist(), ends.tolist(), strict=True)])
     mesh = Mesh(vertices, faces, colors=colors, polygons=polygons)
     if has_c and colors is None:
         mesh.warnings.append(AttrNote(f"{path}: vertex colours dropped (unsupported COFF colour form)"))

@@ -80,7 +80,7 @@ def read_ply(path, merge):
         else:
             ends = np.cumsum(sizes).tolist()
             flat = corner_v.tolist()
-            polygons = [tuple(flat[s:e]) for s, e in zip([0, *ends[:-1]], ends)]
+            polygons = [tuple(flat[s:e]) for s, e in zip([0, *ends[:-1]], ends, strict=True)]
             faces = triangulate(corner_v.reshape(-1, sizes[0]) if np.all(sizes == sizes[0]) else polygons)
     colors = None
     for names in _COLOUR_NAMES:

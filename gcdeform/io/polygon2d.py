@@ -137,7 +137,7 @@ def _read_obj_polylines(path):
     if v[:, 2].min() != v[:, 2].max():  # (np.ptp would overflow for z = +-1e308)
         raise MeshIOError(f"{path}: a 2D cage must lie in a plane z = constant")
     for n, raw, idx in lines:  # before the int64 cast, which a 10**30 would overflow
-        bad = next((r for r, i in zip(raw, idx) if not 0 <= i < len(v)), None)
+        bad = next((r for r, i in zip(raw, idx, strict=False) if not 0 <= i < len(v)), None)
         if bad is not None:
             raise MeshIOError(f"{path}: line {n}: 'l' index {bad} is outside the {len(v)} vertices")
     return v[:, :2].copy(), np.array(edges, dtype=np.int64)

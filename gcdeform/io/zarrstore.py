@@ -468,7 +468,7 @@ def _chunk_keys(arr):
 def _missing_chunk(name, arr, keys):
     """The first chunk of ``arr`` not in ``keys``, named (by its rows if a chunk spans the other axes)."""
     chunks = arr.metadata.chunk_grid.chunk_shape
-    by_rows = len(arr.shape) > 0 and all(s <= c for s, c in zip(arr.shape[1:], chunks[1:]))
+    by_rows = len(arr.shape) > 0 and all(s <= c for s, c in zip(arr.shape[1:], chunks[1:], strict=True))
     for i, key in enumerate(_chunk_keys(arr)):
         if f"{name}/{key}" not in keys:
             return _chunk_name(name, i, _chunk_rows_of(arr), arr.shape[0]) if by_rows else f"{name} chunk {key}"

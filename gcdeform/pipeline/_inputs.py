@@ -107,11 +107,11 @@ def check_exit_faces(exit_faces, rest):
     quads named are refused as such): the Binder's own checks, run before the cage checks' kernels."""
     if exit_faces is None:
         return
-    from ..coordinates import _bilinear_exit_faces, _exit_candidates
+    from ..binders import check_bilinear_exit_faces, exit_candidates
 
     if rest.bilinear:
-        _bilinear_exit_faces(exit_faces, len(rest.faces), len(rest.split.quads))
-    _exit_candidates(exit_faces, len(rest.faces))
+        check_bilinear_exit_faces(exit_faces, len(rest.faces), len(rest.split.quads))
+    exit_candidates(exit_faces, len(rest.faces))
 
 
 def checked_cage(path, run, fix_orientation, quads=None, exit_faces=None):
@@ -316,7 +316,7 @@ def read_poses(paths, rest):
 
 
 def parse_kinds(kinds):
-    from ..coordinates import KINDS
+    from ..binders import KINDS
 
     chosen = [k.strip() for k in (kinds.split(",") if isinstance(kinds, str) else kinds) if k.strip()]
     bad = [k for k in chosen if k not in KINDS]

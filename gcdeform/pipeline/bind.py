@@ -44,8 +44,8 @@ class Prepared:
     points: np.ndarray
 
     def binder(self, exit_faces, dtype=np.float64, scheduler=None):
-        """The coordinate strategy for these points (:class:`gcdeform.coordinates.Binder`)."""
-        from ..coordinates import Binder
+        """The coordinate strategy for these points (:class:`gcdeform.binders.Binder`)."""
+        from ..binders import Binder
 
         r = self.rest
         return Binder(self.kind, r.vertices, r.faces, exit_faces=exit_faces, dtype=dtype, split=r.split,
