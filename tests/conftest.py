@@ -24,6 +24,8 @@ except ImportError:  # hypothesis is a test extra; the tests that need it skip
 
 import pytest  # noqa: E402
 
+import facilities  # noqa: E402
+
 
 @pytest.fixture(params=["plain", "compiled"])
 def path(request):
@@ -61,3 +63,10 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.stem in KERNEL_TESTS:
             item.add_marker(pytest.mark.kernels)
+
+
+@pytest.hookimpl(tryfirst=True)  # before the test's fixtures
+def pytest_runtest_setup(item):
+    """A test marked ``needs_root``, ``needs_node``, ... skips where the machine lacks it, and fails under
+    ``CI=true`` (tests/facilities.py)."""
+    facilities.check_markers(item)

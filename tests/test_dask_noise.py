@@ -7,9 +7,9 @@ import subprocess
 import sys
 import textwrap
 
-import pytest
+from facilities import require_module
 
-pytest.importorskip("distributed")
+require_module("distributed")
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ARM = ROOT / "fixtures" / "arm"

@@ -27,6 +27,7 @@ from gcdeform.io import atomic, read_mesh, write_mesh
 from gcdeform.io import bindfile as schema
 from gcdeform.io.zarrstore import ZarrStoreWriter
 
+from facilities import is_root, require
 from test_cli import ARM, ARM_CAGE, ARM_POSE
 
 TEMP = atomic.TEMP_NAME
@@ -189,14 +190,13 @@ def test_many_outputs_in_one_batch(tmp_path, monkeypatch):
 
 @contextlib.contextmanager
 def tmpfs(path, pages):
-    """A tmpfs of ``pages`` 4 KiB pages at ``path``, unmounted at the end; skip where it cannot be mounted."""
+    """A tmpfs of ``pages`` 4 KiB pages at ``path``, unmounted at the end; skip where it cannot be mounted (fail
+    under CI=true: tests/facilities.py). Its tests are marked ``needs_root`` and ``needs_mount``."""
     path.mkdir()
-    if os.geteuid() != 0 or not shutil.which("mount"):
-        pytest.skip("mounting a tmpfs needs root")
+    require(is_root() and shutil.which("mount") is not None, "mounting a tmpfs needs root and mount")
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={pages * 4096}", "tmpfs", str(path)],
                        capture_output=True, text=True)
-    if r.returncode:
-        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip()})")
+    require(r.returncode == 0, f"cannot mount a tmpfs here ({r.stderr.strip()})")
     try:
         yield path
     finally:
@@ -221,6 +221,8 @@ CASES = {  # command -> (arguments with D for the output folder, the output that
 }
 
 
+@pytest.mark.needs_root
+@pytest.mark.needs_mount
 @pytest.mark.parametrize("case", list(CASES))
 def test_full_disk_writes_no_output(tmp_path, inputs, case):
     args, existing = CASES[case]
@@ -260,12 +262,11 @@ def test_output_on_dev_full_writes_no_other_output(tmp_path, inputs):
 @contextlib.contextmanager
 def read_only_folder(path):
     """A folder with one file that nobody (root included, with a mount) may write in."""
-    if os.geteuid() == 0:
+    if is_root():
         with tmpfs(path, 16) as d:
             (d / "keep.txt").write_text("mine")
             r = subprocess.run(["mount", "-o", "remount,ro", str(d)], capture_output=True, text=True)
-            if r.returncode:
-                pytest.skip(f"cannot remount read-only ({r.stderr.strip()})")
+            require(r.returncode == 0, f"cannot remount a tmpfs read-only ({r.stderr.strip()})")
             yield d
     else:
         path.mkdir()

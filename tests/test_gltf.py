@@ -17,6 +17,8 @@ import gcdeform
 from gcdeform.errors import MeshIOError
 from gcdeform.io import read_mesh, write_mesh
 
+from facilities import require
+
 
 def rotation(rng):
     q, r = np.linalg.qr(rng.normal(size=(3, 3)))
@@ -141,14 +143,17 @@ validator.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))
 
 @pytest.fixture(scope="session")
 def gltf_validator():
-    """The Khronos glTF-Validator (npm ``gltf-validator``), installed once into a cache folder."""
-    if shutil.which("node") is None or shutil.which("npm") is None:
-        pytest.skip("node/npm are not installed: the Khronos glTF-Validator runs on node")
+    """The Khronos glTF-Validator (npm ``gltf-validator``), installed once into a cache folder; its tests are
+    marked ``needs_node`` (skipped without node and npm, failed under CI=true: tests/facilities.py)."""
+    require(shutil.which("node") is not None and shutil.which("npm") is not None,
+            "needs node and npm (the Khronos glTF-Validator runs on node)")
     root = os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "gcdeform-tests", "gltfv")
     if not os.path.isdir(os.path.join(root, "node_modules", "gltf-validator")):
         os.makedirs(root, exist_ok=True)
-        subprocess.run(["npm", "install", "--prefix", root, "--no-audit", "--no-fund", "gltf-validator"],
-                       check=True, capture_output=True, timeout=300)
+        r = subprocess.run(["npm", "install", "--prefix", root, "--no-audit", "--no-fund", "gltf-validator"],
+                           capture_output=True, text=True, timeout=300)
+        tail = (r.stderr.strip().splitlines() or [""])[-1]
+        require(r.returncode == 0, f"npm cannot install the Khronos glTF-Validator (offline?): {tail}")
     script = os.path.join(root, "validate.js")
     with open(script, "w") as fh:
         fh.write(_VALIDATE)
@@ -161,6 +166,7 @@ def gltf_validator():
     return validate
 
 
+@pytest.mark.needs_node
 def test_outputs_pass_the_khronos_validator(scene, tmp_path, gltf_validator):
     d = scene["dir"]
     gcdeform.apply_files(d / "b.npz", [d / "bent.obj"], tmp_path / "o.glb")
@@ -193,6 +199,7 @@ def morph_frames(path):
     return out, times, weights
 
 
+@pytest.mark.needs_node
 def test_an_animation_in_one_glb(scene, tmp_path, gltf_validator):
     """A bound scene, 3 cages -> --frames 5 in one .glb: five targets, frame k = rest + target k."""
     d = scene["dir"]
@@ -235,6 +242,7 @@ def morph_frames_local(g, part):
     return np.ndarray((a.count, 3), "<f4", g.binary_blob(), start, ((bv.byteStride or 12), 4)).astype(np.float64)
 
 
+@pytest.mark.needs_node
 def test_an_animation_of_a_plain_mesh(tmp_path, gltf_validator):
     v, f = gcdeform.unit_cube()
     write_mesh(tmp_path / "m.obj", 0.3 + 0.4 * v, faces=f)
@@ -310,6 +318,7 @@ def test_review_cases(scene, tmp_path):
         gcdeform.apply_files(d / "b.npz", [d / "bent.obj", d / "similar.obj"], tmp_path / "a.glb", fps=float("nan"))
 
 
+@pytest.mark.needs_node
 def test_a_mesh_written_as_glb_passes_the_validator(tmp_path, gltf_validator):
     """Not a bound scene: a plain mesh (UVs, colours, normals) to .glb, through trimesh's writer."""
     v, f = gcdeform.unit_cube()

@@ -18,6 +18,7 @@ from gcdeform.intersect import self_intersecting_faces
 from gcdeform.kernels.intersect import orient2d, orient3d
 
 from cages import star_cage
+from facilities import require_module
 
 
 @pytest.fixture(autouse=True, params=["kernel", "plain"])
@@ -153,7 +154,7 @@ def fanned_cylinder(n):
 
 
 def meshlab_mask(v, f):
-    pymeshlab = pytest.importorskip("pymeshlab")
+    pymeshlab = require_module("pymeshlab")
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(np.asarray(v, np.float64), np.asarray(f, np.int32)))
     ms.compute_selection_by_self_intersections_per_face()

@@ -13,6 +13,8 @@ import pytest
 from gcdeform import io as mi
 from gcdeform.io import MeshIOError
 
+from facilities import require_module
+
 FIXTURES = pathlib.Path(__file__).resolve().parent.parent / "fixtures"
 ARM, ARM_CAGE, SPOT = FIXTURES / "arm/arm.obj", FIXTURES / "arm/arm_cage.obj", FIXTURES / "spot/spot.obj"
 
@@ -187,7 +189,7 @@ def test_ply_attributes_round_trip(tmp_path):
 
 
 def test_ply_is_read_by_meshlab_with_quality_and_double_positions(tmp_path):
-    pymeshlab = pytest.importorskip("pymeshlab")
+    pymeshlab = require_module("pymeshlab")
     rng = np.random.default_rng(10)
     v, f = random_mesh(rng)
     q = rng.standard_normal(len(v))
@@ -248,7 +250,7 @@ def test_real_arm_round_trip(tmp_path, ext):
 
 
 def test_obj_order_matches_file_and_trimesh():
-    trimesh = pytest.importorskip("trimesh")
+    trimesh = require_module("trimesh")
     m = mi.read_mesh(ARM)
     assert m.vertices.shape == (2089, 3)
     assert np.array_equal(m.vertices, file_v_lines(ARM))
@@ -269,7 +271,7 @@ def test_spot_uv_seams_are_kept_per_corner():
 
 
 def test_spot_merge_is_a_no_op():
-    trimesh = pytest.importorskip("trimesh")
+    trimesh = require_module("trimesh")
     m, plain = mi.read_mesh(SPOT, merge=True), mi.read_mesh(SPOT)
     assert np.array_equal(m.vertices, plain.vertices) and np.array_equal(m.corners.corner_vt, plain.corners.corner_vt)
     assert m.warnings == []  # check and cage read with merge=True: no noise
@@ -381,7 +383,7 @@ def test_npy_point_sets(tmp_path):
 
 
 def test_stl_merges_exactly_coincident_vertices_in_first_occurrence_order(tmp_path):
-    trimesh = pytest.importorskip("trimesh")
+    trimesh = require_module("trimesh")
     v, quads = cube_quads()
     f = mi.triangulate(quads)
     soup = trimesh.Trimesh(v[f].reshape(-1, 3), np.arange(3 * len(f)).reshape(-1, 3), process=False)
@@ -513,7 +515,7 @@ def test_cage_stack_bad_shapes(tmp_path):
 
 
 def test_glb_scene_is_concatenated_in_scene_order(tmp_path):
-    trimesh = pytest.importorskip("trimesh")
+    trimesh = require_module("trimesh")
     rng = np.random.default_rng(16)
     a, b = rng.random((5, 3)), rng.random((4, 3))
     fa, fb = np.array([[0, 1, 2], [2, 3, 4]]), np.array([[0, 1, 2], [1, 2, 3]])
@@ -536,7 +538,7 @@ def test_glb_scene_is_concatenated_in_scene_order(tmp_path):
 
 
 def test_pymeshlab_fallback_format(tmp_path):
-    pymeshlab = pytest.importorskip("pymeshlab")
+    pymeshlab = require_module("pymeshlab")
     ms = pymeshlab.MeshSet()
     ms.load_new_mesh(str(ARM_CAGE))
     ms.save_current_mesh(str(tmp_path / "cage.wrl"))

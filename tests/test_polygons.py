@@ -19,6 +19,7 @@ from gcdeform.io import bindfile, write_mesh
 from gcdeform.polygons import split_cage
 
 from cages import central_difference, random_rotation
+from facilities import require_module
 
 
 def quad_box(n=(3, 2, 2), seed=None, wobble=0.08):
@@ -317,7 +318,7 @@ def test_check_and_compare_take_the_split(files):
 
 
 def test_a_dask_cluster_binds_and_applies_split4_cages(files):
-    distributed = pytest.importorskip("distributed")
+    distributed = require_module("distributed")
     d = files["dir"]
     s = split_cage(files["quads"], len(files["v"]))
     phi, psi, _ = gcdeform.bind_points(files["x"], files["v"], s.faces, split=s)

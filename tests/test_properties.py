@@ -16,7 +16,6 @@ import os
 import tempfile
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -31,6 +30,7 @@ from gcdeform.mvc import mean_value_coordinates
 from gcdeform.polygons import split_cage
 
 from cages import inside_ball_points, random_rotation, random_rotation_2d, star_cage, star_polygon, star_quad_cage
+from facilities import require_module
 
 EPS = np.finfo(np.float64).eps
 
@@ -236,7 +236,7 @@ def test_2d_reproduction_poses_and_conformality(cage, frame, kind):
 @settings(max_examples=examples(6))
 @given(cages3d(), frames())
 def test_npz_zarr_and_fused_paths_agree(cage, frame):
-    pytest.importorskip("zarr")
+    require_module("zarr")
     v, f, inner, seed = cage
     scale, offset = frame
     rng = np.random.default_rng(seed)

@@ -25,6 +25,7 @@ from gcdeform.io import write_mesh
 from gcdeform.kernels import jit
 
 from cages import inside_ball_points, star_cage
+from facilities import is_root, require
 
 NOBODY = ["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups"]
 
@@ -42,18 +43,19 @@ def _site_dirs():
 
 
 def _nobody_python():
-    """A python that ``nobody`` can run and that imports this environment's packages; else skip.
+    """A python that ``nobody`` can run and that imports this environment's packages; else skip (fail under
+    CI=true: tests/facilities.py). Its tests are marked ``needs_root`` and ``needs_setpriv``.
 
     This interpreter first; if ``nobody`` cannot reach it (a python under
     /root), a system one of the same version (the packages' binary wheels
     need that version).
     """
-    if os.geteuid() != 0 or shutil.which("setpriv") is None:
-        pytest.skip("needs root and setpriv to run as an unprivileged user")
+    require(is_root() and shutil.which("setpriv") is not None,
+            "needs root and setpriv to run as an unprivileged user")
     try:
         _uid_gid()
     except KeyError:
-        pytest.skip("no user nobody / group nogroup")
+        require(False, "no user nobody / group nogroup")
     v = f"{sys.version_info.major}.{sys.version_info.minor}"
     env = dict(PATH="/usr/bin:/bin", HOME="/nonexistent", PYTHONPATH=os.pathsep.join(_site_dirs()))
     for exe in (sys.executable, f"/usr/bin/python{v}", f"/usr/local/bin/python{v}"):
@@ -63,7 +65,7 @@ def _nobody_python():
                            capture_output=True, timeout=60)
         if r.returncode == 0:
             return exe
-    pytest.skip(f"nobody cannot run a python {v} that imports this environment's packages")
+    require(False, f"nobody cannot run a python {v} that imports this environment's packages")
 
 
 @pytest.fixture
@@ -115,6 +117,8 @@ def _seed_cache(cache_dir, copy):
             os.chown(name, uid, gid)
 
 
+@pytest.mark.needs_root
+@pytest.mark.needs_setpriv
 def test_bind_and_check_from_a_read_only_install_with_no_home(world):
     python = _nobody_python()
     copy = _read_only_copy(world / "install")
@@ -214,6 +218,8 @@ def test_a_writable_numba_cache_dir_of_the_user_wins(tmp_path, monkeypatch):
 # --- an output folder this user cannot write: refused before any work --------------------------------
 
 
+@pytest.mark.needs_root
+@pytest.mark.needs_setpriv
 def test_an_unwritable_output_folder_is_refused_before_any_work(world, tmp_path):
     """Every command that writes, run by ``nobody`` into a folder it cannot write: one line naming the folder,
     exit 1, nothing written, and no kernel compiled (its private kernel cache stays empty): the folder is

@@ -18,6 +18,7 @@ from gcdeform.errors import BindFileError, OptionError, PointsOutsideCageError
 from gcdeform.io import bindfile, read_mesh, write_mesh
 
 from cages import inside_ball_points, star_cage
+from facilities import require_module
 
 N = 257  # a prime: no chunk size divides it
 
@@ -301,7 +302,7 @@ def test_bind_outputs_are_npz_or_zarr(scene, tmp_path):
 
 @pytest.fixture(scope="module")
 def client():
-    distributed = pytest.importorskip("distributed")
+    distributed = require_module("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   env={"NUMBA_NUM_THREADS": "1"}, scheduler_kwargs={"dashboard": False}) as cluster, \
             distributed.Client(cluster) as c:
