@@ -5,7 +5,8 @@ is cut further (:func:`cut`: lines, then byte runs, dropped while the defect sta
 as ``tests/fuzz_corpus/TARGET-NN-SEED`` (``TARGET-NN.2-SEED`` if that name is taken: :func:`free_name`) and
 listed in ``corpus.json`` with the first entry
 point of its target that still shows the defect today, and the defect's signature as the open
-``defect`` (the replay marks it xfail until it is fixed: then drop the ``defect``). A finding that no
+``defect`` (the replay marks it xfail, strict, until it is fixed: then it fails the run until the
+``defect`` is dropped). A finding that no
 entry point shows in process (a command-line one) is reported and skipped.
 """
 

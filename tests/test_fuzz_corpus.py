@@ -7,7 +7,8 @@ raise a GcdeformError naming the file, with no warning, no library log record,
 no output on stdout/stderr, the input unchanged and nothing left behind
 (:func:`fuzz.check.call`); a case with ``"memory"`` runs in a child under
 that RLIMIT_AS, as ``make fuzz`` does (:func:`fuzz.corpus.replay`). A case whose defect is still open carries its name
-in ``"defect"`` and is marked xfail (not strict), to be dropped once fixed.
+in ``"defect"`` and is marked xfail, strict: once the defect is fixed the case passes, which fails the run
+until its ``"defect"`` is dropped from corpus.json (then it is replayed as a case that must pass).
 """
 
 import json
@@ -62,7 +63,7 @@ def _entry(target, label):
 
 
 @pytest.mark.parametrize("case", [
-    pytest.param(c, id=c["file"], marks=[pytest.mark.xfail(strict=False, reason=c["defect"])] if c.get("defect")
+    pytest.param(c, id=c["file"], marks=[pytest.mark.xfail(strict=True, reason=c["defect"])] if c.get("defect")
                  else []) for c in CASES])
 def test_corpus_input_is_refused_cleanly(case, env, tmp_path):
     e, _ = env
