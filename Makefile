@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: install test test-kernels-generic test-portable bench bench-scale demo fuzz clean
+.PHONY: install test test-fast test-kernels-generic test-portable bench bench-scale demo fuzz clean
 
 $(BIN)/gcdeform: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -16,6 +16,11 @@ install: $(BIN)/gcdeform
 # one worker per core; a test module's tests stay together (its fixtures are built once)
 test: install
 	$(BIN)/python -m pytest -n auto --dist loadscope
+
+# the same without the tests marked slow (cage generation, peak memory, Dask clusters, fresh processes that
+# compile): under a minute on 2 cores once the kernels are cached (a first run compiles them)
+test-fast: install
+	$(BIN)/python -m pytest -n auto --dist loadscope -m 'not slow'
 
 # the kernel tests with numba compiling for a generic CPU of this architecture (no AVX, no FMA): CI runs it;
 # the tests of the plain-numpy paths alone are left out (no numba in them), not their comparisons (test_plain)

@@ -59,10 +59,16 @@ KERNEL_TESTS = {
 }  # not test_streaming: its arithmetic is test_deformation_rows' and test_checksum's, the rest I/O and RSS
 
 
+#: The docstrings' examples that take seconds (a cage generated): marked ``slow`` like the tests
+SLOW_DOCTESTS = {"gcdeform.cagegen"}
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.stem in KERNEL_TESTS:
             item.add_marker(pytest.mark.kernels)
+        if isinstance(item, pytest.DoctestItem) and item.name in SLOW_DOCTESTS:
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.hookimpl(tryfirst=True)  # before the test's fixtures

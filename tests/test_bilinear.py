@@ -161,7 +161,7 @@ def test_stretch_factors_identity_and_similarity():
 # ---------------------------------------------------------------- the coordinates
 
 
-@pytest.mark.parametrize("name", ["twisted", "star"])
+@pytest.mark.parametrize("name", ["twisted", pytest.param("star", marks=pytest.mark.slow)])  # star: ~8 s
 def test_agrees_with_brute_force(name):
     v, q = CAGES[name]()
     rng = np.random.default_rng(3)

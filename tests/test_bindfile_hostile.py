@@ -125,6 +125,7 @@ STILL_VALID = {("mesh_vn", "one row more"), ("mesh_colors", "one column less"),
                ("crc32c_rows", f"value {2**40}")}  # one chunk of all rows: the same checksum
 
 
+@pytest.mark.slow
 def test_every_malformed_member_is_a_bind_file_error(good, tmp_path):
     _, path, arrays = good
     expect = content(bindfile.load(path, lazy=True))
@@ -182,6 +183,7 @@ def flips_and_cuts(size):
     return flips, cuts
 
 
+@pytest.mark.slow
 def test_damaged_bytes_are_bind_file_errors_or_harmless(good, tmp_path):
     """A flipped byte or a cut anywhere: the same content (pads, unused fields) or BindFileError."""
     _, path, _ = good
@@ -298,6 +300,7 @@ def test_commands_on_malformed_files_give_one_error_line(good, tmp_path):
         one_error_line(r, name)
 
 
+@pytest.mark.slow
 def test_zarr_store_members_and_checksums(good, tmp_path):
     """A store: the same schema (attributes too), and an array without the crc32c codec is refused."""
     import shutil

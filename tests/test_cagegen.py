@@ -49,7 +49,7 @@ def _mesh(name):
     return cage_shapes.SYNTHETIC[name]()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="module")  # ~40 s: its tests are marked slow
 def cages():
     out = {}
     for name in SHAPES:
@@ -58,6 +58,7 @@ def cages():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHAPES)
 def test_cage_is_valid(cages, name):
     v, f, c = cages[name]
@@ -68,6 +69,7 @@ def test_cage_is_valid(cages, name):
     assert c.vertices.dtype == np.float64 and c.faces.dtype == np.int64 and c.faces.shape[1] == 3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHAPES)
 def test_every_vertex_inside_with_clearance(cages, name):
     v, f, c = cages[name]
@@ -81,6 +83,7 @@ def test_every_vertex_inside_with_clearance(cages, name):
     assert _distances(v[:: max(1, len(v) // 500)], c.vertices, c.faces).min() >= c.stats["offset"] / 2 * 0.999
 
 
+@pytest.mark.slow
 def test_genus_follows_the_shape(cages):
     assert cages["torus"][2].stats["genus"] == 1
     assert cages["soup"][2].stats["genus"] == 1  # the mug's handle, from faces that share no vertex
@@ -88,12 +91,14 @@ def test_genus_follows_the_shape(cages):
     assert cagegen.genus(cages["torus"][2].faces) == 1
 
 
+@pytest.mark.slow
 def test_two_components_stay_two(cages):
     c = cages["two_components"][2]
     assert c.stats["components"] == 2
     assert trimesh.Trimesh(c.vertices, c.faces, process=False).split(only_watertight=False).__len__() == 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["arm", "spot", "spikes"])
 def test_fit_floor(cages, name):
     v, f, c = cages[name]
@@ -104,6 +109,7 @@ def test_fit_floor(cages, name):
     assert np.quantile(d, 0.95) <= 0.035 + 0.002 and d.max() <= c.stats["fit_max"] + 1e-3
 
 
+@pytest.mark.slow
 def test_stats_are_consistent(cages):
     v, f, c = cages["sphere"]
     s = c.stats
@@ -115,6 +121,7 @@ def test_stats_are_consistent(cages):
     assert s["vertices"] == len(c.vertices) and s["seconds"] > 0
 
 
+@pytest.mark.slow
 def test_units_do_not_matter(cages):
     v, f, c = cages["two_components"]
     c2 = cagegen.generate_cage(v * 1e3 + 7.0, f, max_faces=N)
@@ -149,6 +156,7 @@ def test_winding_numbers_kernel():
 # ----------------------------------------------------------------------------- CLI
 
 
+@pytest.mark.slow
 def test_cli_writes_a_cage_that_check_accepts(tmp_path):
     v, f = cage_shapes.two_components()
     mesh, cage = str(tmp_path / "m.ply"), str(tmp_path / "cage.obj")
@@ -184,6 +192,7 @@ def test_cli_bad_input_one_line_no_output(tmp_path, args):
     assert not out.exists() and not [p for p in os.listdir(tmp_path) if p.startswith(".cage")]
 
 
+@pytest.mark.slow
 def test_no_valid_cage_is_one_clear_error():
     # a torus in 20 faces at a 1% offset: every try folds; one line says so, and what to change
     v, f = cage_shapes.torus()
@@ -215,7 +224,7 @@ def test_cage_file_refuses_before_any_work(tmp_path):
 QUAD_SHAPES = ["arm", "spot", "torus", "two_components"]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="module")  # ~20 s: its tests are marked slow
 def quad_cages():
     out = {}
     for name in QUAD_SHAPES:
@@ -224,6 +233,7 @@ def quad_cages():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", QUAD_SHAPES)
 def test_quad_cage_is_valid_as_bind_splits_it(quad_cages, name):
     from gcdeform.polygons import split_cage
@@ -259,12 +269,14 @@ def test_quad_cage_is_valid_as_bind_splits_it(quad_cages, name):
     assert cos.min() >= np.cos(np.radians(cagegen.QUAD_CORNER_ANGLE)) - 1e-12
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["arm", "spot"])
 def test_quad_cage_fit_floor(quad_cages, name):
     c = quad_cages[name][2]
     assert c.stats["fit_p95"] <= 0.035 and c.stats["fit_max"] <= 0.08, c.stats
 
 
+@pytest.mark.slow
 def test_cli_quad_cage_binds_and_deforms(tmp_path):
     import json
 
@@ -290,6 +302,7 @@ def test_cli_quad_cage_binds_and_deforms(tmp_path):
     assert r.exit_code != 0 and "triangles only" in r.output and not (tmp_path / "c.stl").exists()
 
 
+@pytest.mark.slow
 def test_a_small_quad_cage_is_written_as_it_was_validated():
     """At few faces the cage may be pushed out to keep its quads: the vertices returned are that cage's."""
     from gcdeform.polygons import split_cage

@@ -202,6 +202,7 @@ def test_help_everywhere():
         assert "Usage" in out and ("Example" in out or not cmd)
 
 
+@pytest.mark.slow
 def test_subprocess_bad_inputs(tmp_path, star):
     d, v, f, pts = star
     cases = [

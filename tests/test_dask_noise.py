@@ -7,9 +7,13 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from facilities import require_module
 
 require_module("distributed")
+
+pytestmark = pytest.mark.slow  # a cluster of worker processes
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ARM = ROOT / "fixtures" / "arm"

@@ -149,7 +149,7 @@ def test_assignment_rule_on_the_cube():
     assert np.all(a >= 0) and np.allclose(h, [0.5, 0.2, 0.4])
 
 
-@pytest.mark.parametrize("seed,every", [(5, 3), (4, 1)])
+@pytest.mark.parametrize("seed,every", [(5, 3), pytest.param(4, 1, marks=pytest.mark.slow)])
 def test_assignment_rule_on_a_star_cage(seed, every):
     v, f = star_cage(seed, subdivisions=1)
     rng = np.random.default_rng(seed)

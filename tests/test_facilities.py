@@ -53,4 +53,4 @@ def test_a_marker_checks_its_facility(monkeypatch, ci, outcome):
 
 def test_every_facility_marker_is_registered(pytestconfig):
     registered = {line.split(":")[0].strip() for line in pytestconfig.getini("markers")}
-    assert set(facilities.FACILITIES) <= registered
+    assert set(facilities.FACILITIES) | {"slow"} <= registered

@@ -76,6 +76,7 @@ def inputs(tmp_path_factory):
 # ----------------------------------------------------------------------------- kill -9
 
 
+@pytest.mark.slow
 def test_kill9_mid_bind_leaves_nothing_after_the_next_run(tmp_path, inputs):
     rng = np.random.default_rng(9)
     base = read_mesh(ARM).vertices
@@ -347,6 +348,7 @@ def test_concurrent_writers_replacing_all_succeed(tmp_path, name, renames):
         assert (tmp_path / name).read_text() in "0123"
 
 
+@pytest.mark.slow
 def test_concurrent_binds_no_force_one_wins(tmp_path, inputs):
     ps = [popen("bind", ARM, ARM_CAGE, "-o", tmp_path / "b.npz", "--no-force", "-q") for _ in range(3)]
     results = [(p.wait(timeout=300), p.communicate()[1]) for p in ps]
@@ -369,6 +371,7 @@ def _handling(pid, sig):
     return bool(mask >> (sig - 1) & 1)
 
 
+@pytest.mark.slow
 def test_sigterm_at_any_moment_exits_143_or_finishes(tmp_path, inputs):
     if not os.path.exists(f"/proc/{os.getpid()}/status"):
         pytest.skip("needs /proc to see when the handler is in place")

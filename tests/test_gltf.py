@@ -327,6 +327,7 @@ def test_a_mesh_written_as_glb_passes_the_validator(tmp_path, gltf_validator):
     assert gltf_validator(tmp_path / "m.glb")["numErrors"] == 0
 
 
+@pytest.mark.slow
 def test_the_float32_note_comes_once_a_command_and_never_under_quiet(tmp_path):
     from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
 

@@ -41,7 +41,7 @@ def quadrature_points(v, f, rng):
     return np.vstack([inside, near_in, outside, near_out]), 6
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [pytest.param(0, marks=pytest.mark.slow), 1])
 def test_agrees_with_quadrature(seed):
     rng = np.random.default_rng(seed)
     v, f = star_cage(seed, subdivisions=0)

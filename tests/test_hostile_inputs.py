@@ -105,6 +105,7 @@ def test_special_files_are_refused_by_every_reader(tmp_path):
         assert expected in msg, (key, msg)
 
 
+@pytest.mark.slow
 def test_special_files_on_the_command_line(tmp_path):
     """The CLI: each input of a command (mesh, cage, pose) as a FIFO or /dev/zero: one line, exit 1, no hang."""
     cage = tmp_path / "cage.obj"
@@ -166,6 +167,7 @@ def _cube_obj(path, scale=1.0):
     return path
 
 
+@pytest.mark.slow
 def test_stl_with_a_bad_facet_normal_is_one_error(tmp_path):
     """``facet normal 0x10 0 0``: trimesh logged "failed to extract face_normals" with a whole traceback
     and bind went on (exit 0); a token that is not a number is bad input: one line, exit 1."""

@@ -164,7 +164,7 @@ def meshlab_mask(v, f):
 # --------------------------------------------------------------------------- agreement
 
 
-@pytest.mark.parametrize("lattice", [3, 6, 1000])
+@pytest.mark.parametrize("lattice", [3] + [pytest.param(n, marks=pytest.mark.slow) for n in (6, 1000)])
 def test_agrees_with_exact_brute_force_on_random_soups(lattice):
     clashing = total = 0
     for seed in range(25):

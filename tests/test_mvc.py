@@ -99,7 +99,7 @@ def test_affine_maps_are_reproduced(seed):
     assert np.abs(mean_value_coordinates(x @ a.T + b, w, f) - phi).max() > 1e-4
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [pytest.param(0, marks=pytest.mark.slow), 1])
 def test_agrees_with_quadrature_of_the_definition(seed):
     rng = np.random.default_rng(seed)
     v, f = star_cage(seed, subdivisions=0)

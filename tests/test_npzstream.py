@@ -528,6 +528,7 @@ PEAK = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_peak_memory_streaming_400mb(tmp_path):
     p = tmp_path / "peak.npz"
     root = str(pathlib.Path(__file__).resolve().parents[1])

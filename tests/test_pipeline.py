@@ -157,6 +157,7 @@ def test_failed_gates_are_named_on_stderr(arm):
     assert f"{kmax:.6g}" in lines[0]
 
 
+@pytest.mark.slow
 def test_a_closed_stdout_exits_141_for_report_too(tmp_path):
     v, f = star_cage(9)
     write_mesh(tmp_path / "cage.obj", v, f)
@@ -216,6 +217,7 @@ def test_obj_polyline_2d_cage_through_the_cli(tmp_path):
     np.testing.assert_allclose(np.load(tmp_path / "o.npy")[:, :2], 2 * pts[:, :2], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_a_cold_jit_cache_is_announced_once(tmp_path):
     import os
 
@@ -253,6 +255,7 @@ def test_check_shows_progress_over_the_self_intersection_test(tmp_path):
     assert [b[0] for b in ev.bars] == ["self-intersections"] and ev.bars[0][3] == ev.bars[0][1] > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scale", [1e-150, 1e-100, 1e100, 1e150])
 def test_bind_and_apply_reproduce_at_any_scale_with_no_warning(tmp_path, scale):
     m, c = gcdeform.io.read_mesh(ARM), gcdeform.io.read_mesh(ARM_CAGE)
@@ -281,6 +284,7 @@ def test_a_huge_inverted_cage_is_still_found_inverted(tmp_path):
     assert r.stderr == ""
 
 
+@pytest.mark.slow
 def test_outside_points_name_the_mesh_file_and_check_reads_positions_only(tmp_path):
     r = gcdeform_cmd("bind", FIX_SPOT, ARM_CAGE, "-o", tmp_path / "x.npz", "--merge")
     line = r.stderr.strip().splitlines()[-1]  # after the warning that --merge dropped the UVs
@@ -290,6 +294,7 @@ def test_outside_points_name_the_mesh_file_and_check_reads_positions_only(tmp_pa
     assert r.returncode == 1 and doc["mesh_vertices"] == 2930 and doc["outside"] > 0
 
 
+@pytest.mark.slow
 def test_the_compile_notice_names_only_kernels_that_run(tmp_path):
     """A warm 3D check never says 'compiling' again (it once waited for the unused 2D distance kernel)."""
     gcdeform_cmd("check", ARM_CAGE, ARM)

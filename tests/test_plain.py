@@ -215,6 +215,7 @@ def test_plain_mean_value_gradients_equal_the_kernels_to_the_differences_error(n
     assert np.all(np.abs(got - ref)[:, :, ok].max(axis=(0, 1)) <= 256 * (FD_RATIO**2 + U / FD_RATIO) * m)
 
 
+@pytest.mark.slow
 def test_the_arms_jobs_import_no_numba(tmp_path):
     """bind, apply (to PLY and glTF), deform, report, check and compare of the arm (2,089 points, 112 faces),
     and a 2D bind and report, run in plain numpy: numba (0.24 s to import) is never loaded, so nothing can

@@ -61,7 +61,7 @@ def figure_texts(fig):
 # ----------------------------------------------------------------------------- size and layout
 
 
-@pytest.mark.parametrize("count", [1, 3, 6, 7, 50, 400])
+@pytest.mark.parametrize("count", [1, 3, pytest.param(6, marks=pytest.mark.slow), 7, 50, 400])  # 6: ~1 s, 6 panels
 def test_report_png_size_is_bounded(count):
     data = render(plot_report, labels(count), poses(count), weights(), "conformal", threshold=1.3)
     w, h = png_size(data)

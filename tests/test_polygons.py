@@ -317,6 +317,7 @@ def test_check_and_compare_take_the_split(files):
     assert doc["poses"][0]["kinds"]["green"]["metrics"]["conformal"]["max"] == pytest.approx(1.0, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_a_dask_cluster_binds_and_applies_split4_cages(files):
     distributed = require_module("distributed")
     d = files["dir"]

@@ -117,6 +117,7 @@ def _seed_cache(cache_dir, copy):
             os.chown(name, uid, gid)
 
 
+@pytest.mark.slow
 @pytest.mark.needs_root
 @pytest.mark.needs_setpriv
 def test_bind_and_check_from_a_read_only_install_with_no_home(world):
@@ -218,6 +219,7 @@ def test_a_writable_numba_cache_dir_of_the_user_wins(tmp_path, monkeypatch):
 # --- an output folder this user cannot write: refused before any work --------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.needs_root
 @pytest.mark.needs_setpriv
 def test_an_unwritable_output_folder_is_refused_before_any_work(world, tmp_path):

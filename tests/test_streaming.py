@@ -213,7 +213,7 @@ def test_points_outside_in_several_chunks_are_all_named(scene, rows, tmp_path):
     assert e.value.count == 4 and not os.listdir(tmp_path)
 
 
-@pytest.mark.parametrize("r, group", [(1, 5), (7, 2), (N, 5)])
+@pytest.mark.parametrize("r, group", [pytest.param(1, 5, marks=pytest.mark.slow), (7, 2), (N, 5)])  # 1 row: slow
 def test_chunked_report_equals_the_whole_statistics(scene, rows, tmp_path, r, group):
     rows(r, group)
     gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
@@ -319,6 +319,7 @@ def test_tasks_span_several_chunks(client):
     assert spans(client, 3, 7) == [(0, 3)] and spans(client, 0, 7) == []
 
 
+@pytest.mark.slow
 def test_a_dask_cluster_gives_the_local_results(scene, rows, tmp_path, client):
     rows(7, 2)  # tasks of 4 chunks (the last one short): exterior and on-cage points inside a task
     *_, want = reference(scene)
@@ -392,6 +393,7 @@ def _peak(tmp_path, n, job):
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("job", ["bind", "zarr", "apply", "deform", "report"])
 def test_peak_memory_stays_in_the_budget(tmp_path, job):
     """Coordinates of 320 MB (ten times the 32 MB budget) cost no more memory than those of 1,000 points."""
@@ -404,6 +406,7 @@ def test_peak_memory_stays_in_the_budget(tmp_path, job):
 # ----------------------------------------------------------------------------- the command line
 
 
+@pytest.mark.slow
 def test_deform_on_the_command_line(tmp_path):
     from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
 
@@ -432,6 +435,7 @@ def test_bad_scale_options_are_one_line(tmp_path, args, says):
     assert "Traceback" not in r.stderr and not list(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_bad_stores_are_one_line(tmp_path):
     from test_cli import ARM, ARM_CAGE, gcdeform_cmd
 

@@ -17,6 +17,7 @@ def _python(code, cache):
     return r.stdout.strip()
 
 
+@pytest.mark.slow
 def test_a_warmed_job_compiles_nothing_in_a_new_process(tmp_path):
     """The 2D kind (the quickest to compile) warmed into an empty cache, where its jobs compile kernels;
     then a new process runs the same jobs on new files and compiles none (numba's compile event never

@@ -254,6 +254,7 @@ def test_write_block_from_another_process(tmp_path):
     assert np.array_equal(np.asarray(open_zarr(tmp_path / "b.zarr")["phi"]), np.arange(40).reshape(10, 4))
 
 
+@pytest.mark.slow
 def test_peak_memory_of_writing_and_reading_by_chunks(tmp_path):
     """~400 MB written and read back 32 MB at a time: the peak stays far below the array's size."""
     script = textwrap.dedent(f"""
