@@ -8,9 +8,13 @@ sys.path.insert(0, str(pathlib.Path(__file__).parent))
 # deterministic (a fixed seed: the same examples every run); "long" for `make fuzz`, selected by
 # HYPOTHESIS_PROFILE=long, random and 20x the examples. Tests scale their own example counts by
 # settings().max_examples / 100 (see test_properties.EXAMPLES).
+# Their example database is the repository's .hypothesis/, from whatever folder the tests run (Hypothesis
+# would make one in the working folder).
 try:
     import os
 
+    os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY",
+                          str(pathlib.Path(__file__).resolve().parents[1] / ".hypothesis"))
     from hypothesis import HealthCheck, settings
 
     _quiet = [HealthCheck.too_slow, HealthCheck.data_too_large]
