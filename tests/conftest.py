@@ -8,9 +8,13 @@ sys.path.insert(0, str(pathlib.Path(__file__).parent))
 # deterministic (a fixed seed: the same examples every run); "long" for `make fuzz`, selected by
 # HYPOTHESIS_PROFILE=long, random and 20x the examples. Tests scale their own example counts by
 # settings().max_examples / 100 (see test_properties.EXAMPLES).
+# Their example database is the repository's .hypothesis/, from whatever folder the tests run (Hypothesis
+# would make one in the working folder).
 try:
     import os
 
+    os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY",
+                          str(pathlib.Path(__file__).resolve().parents[1] / ".hypothesis"))
     from hypothesis import HealthCheck, settings
 
     _quiet = [HealthCheck.too_slow, HealthCheck.data_too_large]
@@ -23,6 +27,8 @@ except ImportError:  # hypothesis is a test extra; the tests that need it skip
     pass
 
 import pytest  # noqa: E402
+
+import facilities  # noqa: E402
 
 
 @pytest.fixture(params=["plain", "compiled"])
@@ -57,7 +63,20 @@ KERNEL_TESTS = {
 }  # not test_streaming: its arithmetic is test_deformation_rows' and test_checksum's, the rest I/O and RSS
 
 
+#: The docstrings' examples that take seconds (a cage generated): marked ``slow`` like the tests
+SLOW_DOCTESTS = {"gcdeform.cagegen"}
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.stem in KERNEL_TESTS:
             item.add_marker(pytest.mark.kernels)
+        if isinstance(item, pytest.DoctestItem) and item.name in SLOW_DOCTESTS:
+            item.add_marker(pytest.mark.slow)
+
+
+@pytest.hookimpl(tryfirst=True)  # before the test's fixtures
+def pytest_runtest_setup(item):
+    """A test marked ``needs_root``, ``needs_node``, ... skips where the machine lacks it, and fails under
+    ``CI=true`` (tests/facilities.py)."""
+    facilities.check_markers(item)

@@ -9,7 +9,11 @@ import textwrap
 
 import pytest
 
-pytest.importorskip("distributed")
+from facilities import require_module
+
+require_module("distributed")
+
+pytestmark = pytest.mark.slow  # a cluster of worker processes
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ARM = ROOT / "fixtures" / "arm"
