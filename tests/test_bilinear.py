@@ -6,6 +6,7 @@ import pytest
 
 import gcdeform
 from gcdeform.cage import bounding_diagonal, face_normals
+from gcdeform.green3d import green_coordinates_3d
 from gcdeform.kernels.bilinear import (
     QuadGeometry,
     bilinear_coordinates,
@@ -14,7 +15,6 @@ from gcdeform.kernels.bilinear import (
     folded_quads,
     stretch_factors,
 )
-from gcdeform.green3d import green_coordinates_3d
 
 from cages import (
     central_difference,
@@ -66,9 +66,9 @@ def brute_force(points, v, quads, cells=48, order=8):
         x, n = patch(v, quad, u, w)
         for p, eta in enumerate(points):
             r = x - eta
-            l = np.linalg.norm(r, axis=1)
-            kphi = np.einsum("ij,ij->i", r, n) / l**3 * wt / (4 * np.pi)
-            kpsi = wt / l / (4 * np.pi)
+            dist = np.linalg.norm(r, axis=1)
+            kphi = np.einsum("ij,ij->i", r, n) / dist**3 * wt / (4 * np.pi)
+            kpsi = wt / dist / (4 * np.pi)
             np.add.at(phi[p], quad, kphi @ hats)
             psi[p, 4 * qi:4 * qi + 4] = kpsi @ hats
     return phi, psi

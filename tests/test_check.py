@@ -18,5 +18,5 @@ def test_connected_components_agree_with_scipy(seed):
     rows, cols = np.repeat(cells[:, 0], cells.shape[1] - 1), cells[:, 1:].ravel()
     k_ref, ref = scipy_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)), directed=False)
     assert k == k_ref
-    assert len(set(zip(label.tolist(), ref.tolist()))) == k  # the same partition
+    assert len(set(zip(label.tolist(), ref.tolist(), strict=True))) == k  # the same partition
     assert label.min() == 0 and label.max() == k - 1

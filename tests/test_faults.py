@@ -396,7 +396,7 @@ def test_sigterm_at_any_moment_exits_143_or_finishes(tmp_path, inputs):
             while p.poll() is None and not _handling(p.pid, signal.SIGTERM):
                 time.sleep(0.0005)
         start = time.time()
-        for p, out, delay in sorted(runs, key=lambda r: r[2]):
+        for p, _out, delay in sorted(runs, key=lambda r: r[2]):
             time.sleep(max(0.0, start + delay - time.time()))
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)

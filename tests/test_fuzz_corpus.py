@@ -114,7 +114,7 @@ def _hidden_memory_error(path, out):
 
 
 @pytest.mark.parametrize("body, symptom", [
-    (lambda path, out: warnings.warn("x", RuntimeWarning), "RuntimeWarning"),
+    (lambda path, out: warnings.warn("x", RuntimeWarning, stacklevel=2), "RuntimeWarning"),
     (lambda path, out: np.float64(1) / np.float64(0), "RuntimeWarning"),
     (lambda path, out: logging.getLogger("trimesh").warning("failed"), "log WARNING from trimesh"),
     (lambda path, out: [][1], "IndexError"),

@@ -33,7 +33,7 @@ def scene(tmp_path_factory):
     rng = np.random.default_rng(0)
     image = Image.fromarray((rng.random((8, 8, 3)) * 255).astype(np.uint8))
     parts = []
-    for k, m in enumerate((trimesh.creation.icosphere(2, radius=0.2), trimesh.creation.box(extents=(0.3, 0.2, 0.25)))):
+    for _k, m in enumerate((trimesh.creation.icosphere(2, radius=0.2), trimesh.creation.box(extents=(0.3, 0.2, 0.25)))):
         uv = rng.random((len(m.vertices), 2))
         m.visual = trimesh.visual.TextureVisuals(uv=uv, image=image)
         parts.append(m)

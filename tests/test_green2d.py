@@ -313,7 +313,7 @@ def test_float32_storage_is_rounded_float64():
     x, _ = sample(rng, v, e, 200, 1e-3)
     r64 = green_coordinates_2d(x, v, e, gradients=True)
     r32 = green_coordinates_2d(x, v, e, gradients=True, dtype=np.float32)
-    for a, b in zip(r64, r32):
+    for a, b in zip(r64, r32, strict=True):
         assert b.dtype == np.float32 and np.array_equal(b, a.astype(np.float32))
 
 
@@ -325,7 +325,7 @@ def test_chunks_and_progress_do_not_change_results():
     r = green_coordinates_2d(x, v, e, gradients=True, chunk_size=77,
                              progress=lambda d, t: calls.append((d, t)))
     r1 = green_coordinates_2d(x, v, e, gradients=True)
-    assert all(np.array_equal(a, b) for a, b in zip(r, r1))
+    assert all(np.array_equal(a, b) for a, b in zip(r, r1, strict=True))
     assert calls[-1] == (1000, 1000) and len(calls) == 13
 
 
@@ -371,7 +371,7 @@ def test_cage_error_and_exports():
     x = [[0.3, 0.6], [0.9, 0.1]]
     g = gcdeform.green2d.CageGeometry2D(SQUARE)
     a, b = gcdeform.green2d.green_coordinates_2d(x, None, cage=g), gcdeform.green2d.green_coordinates_2d(x, SQUARE)
-    assert all(np.array_equal(p, q) for p, q in zip(a, b))
+    assert all(np.array_equal(p, q) for p, q in zip(a, b, strict=True))
 
 
 @pytest.mark.parametrize("delta", [1e-6, 1e-9])

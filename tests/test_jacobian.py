@@ -9,7 +9,6 @@ from gcdeform.metrics import distortion, signed_singular_values
 
 from cages import central_difference, inside_ball_points, random_rotation, star_cage
 
-
 pytestmark = pytest.mark.usefixtures("path")  # every test on both paths (conftest)
 
 
@@ -62,7 +61,7 @@ def test_jacobian_matches_finite_differences_of_the_deformation():
         return gcdeform.deform(phi, psi, v, f, poses[k])
 
     for k in range(2):
-        fd = central_difference(lambda y: mapped(y, k), x, 1e-5)
+        fd = central_difference(lambda y: mapped(y, k), x, 1e-5)  # noqa: B023 (called here, in this pass)
         assert np.abs(fd - J[k]).max() <= 1e-6 * np.abs(J[k]).max()
         s_fd = signed_singular_values(fd)
         s = signed_singular_values(J[k])

@@ -144,12 +144,12 @@ def _mvc_term_sizes(pts, g):
 
     cv, f = g.unit_vertices, g.faces
     e = cv[None] - pts[:, None]  # (n,V,3)
-    l = np.linalg.norm(e, axis=2)
-    kap = edge_stage(tuple(e[..., i] for i in range(3)), l, g.edges, g.edge_vec)[:, g.face_edges]  # (n,T,3)
+    dist = np.linalg.norm(e, axis=2)
+    kap = edge_stage(tuple(e[..., i] for i in range(3)), dist, g.edges, g.edge_vec)[:, g.face_edges]  # (n,T,3)
     ek = e[:, f]  # (n,T,k,3)
     h = np.einsum("ntc,tc->nt", ek[:, :, 0], g.normals)
     s = np.stack([np.einsum("ntc,tc->nt", ek[:, :, (k + 2) % 3], g.face_m[:, k]) for k in range(3)], axis=2)
-    near = (np.abs(h) < PLANE_TOL * l[:, f].min(axis=2)) & ~np.all(s > 0, axis=2)
+    near = (np.abs(h) < PLANE_TOL * dist[:, f].min(axis=2)) & ~np.all(s > 0, axis=2)
     with np.errstate(divide="ignore", invalid="ignore"):
         sig = np.abs(kap * s).sum(axis=2) / np.abs(h)
     p, t = np.nonzero(near)
@@ -257,9 +257,9 @@ def test_plain_2d_green_coordinates_and_gradients_equal_the_kernels(seed):
     few roundings of cancellation-free factors (the atan2, the log1p form of Lambda), summed over two
     edges (phi) or one (psi); S below, the row's sum of |values| plus the unit frame's 1 (psi: plus the
     diagonal, which its log term scales with), bounds those sizes as in the 3D test."""
-    from cages import star_polygon
-
     from gcdeform.green2d import green_coordinates_2d
+
+    from cages import star_polygon
 
     v = star_polygon(seed)
     rng = np.random.default_rng(seed)

@@ -56,7 +56,7 @@ def test_mixed_binary_polygons_with_unknown_properties(tmp_path, endian, fmt):
     head = header(fmt, len(V), ["double x", "ushort flags", "double y", "double z", "float confidence"],
                   len(MIXED), ["uchar kind", "list uchar int vertex_indices", "list int short extra", "float w"],
                   extra="element material 2\nproperty list uchar uchar name\n")
-    body = b"".join(struct.pack(endian + "dHddf", x, 7, y, z, c) for (x, y, z), c in zip(V, conf))
+    body = b"".join(struct.pack(endian + "dHddf", x, 7, y, z, c) for (x, y, z), c in zip(V, conf, strict=True))
     for j, q in enumerate(MIXED):
         body += struct.pack(endian + "BB", 9, len(q)) + struct.pack(endian + f"{len(q)}i", *q)
         body += struct.pack(endian + "i2h", 2, -j, j) + struct.pack(endian + "f", 0.25)

@@ -23,10 +23,10 @@ import gcdeform
 from gcdeform.binders import Binder
 from gcdeform.coordinates import bind_points
 from gcdeform.deformation import deform
-from gcdeform.io import read_mesh, write_mesh
-from gcdeform.kernels.bilinear import folded_quads
 from gcdeform.green2d import green_coordinates_2d, jacobian_2d, polygon_edges
 from gcdeform.green3d import green_coordinates_3d
+from gcdeform.io import read_mesh, write_mesh
+from gcdeform.kernels.bilinear import folded_quads
 from gcdeform.mvc import mean_value_coordinates
 from gcdeform.polygons import split_cage
 

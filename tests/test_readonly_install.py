@@ -84,7 +84,7 @@ def _read_only_copy(dest):
     """The gcdeform package copied to ``dest`` (no caches), every file and folder read-only for all."""
     src = pathlib.Path(gcdeform.__file__).parent
     shutil.copytree(src, dest / "gcdeform", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-    for root, dirs, files in os.walk(dest, topdown=False):
+    for root, _dirs, files in os.walk(dest, topdown=False):
         for f in files:
             os.chmod(os.path.join(root, f), 0o444)
         os.chmod(root, 0o555)
@@ -112,7 +112,7 @@ def _seed_cache(cache_dir, copy):
         if not f.name.startswith("green2d."):
             shutil.copy(f, sub / f.name)
     uid, gid = _uid_gid()
-    for root, dirs, files in os.walk(cache_dir):
+    for root, _dirs, files in os.walk(cache_dir):
         for name in [root] + [os.path.join(root, f) for f in files]:
             os.chown(name, uid, gid)
 

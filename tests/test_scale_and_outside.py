@@ -15,8 +15,8 @@ from gcdeform.analysis.check import check_cage, check_polygon_cage
 from gcdeform.cage import as_cage, bounding_diagonal, normalize, unit_frame
 from gcdeform.deformation import edge_normals_2d
 from gcdeform.errors import OptionError, PointsOnCageError, PointsOutsideCageError
-from gcdeform.io import read_cage, read_mesh
 from gcdeform.green2d import as_polygon_cage, polygon_edges
+from gcdeform.io import read_cage, read_mesh
 
 from cages import (
     inside_ball_points,

@@ -414,6 +414,6 @@ def test_blocks_give_the_same_results(monkeypatch):
     monkeypatch.setattr(splats, "SPLAT_CHUNK", 8)
     monkeypatch.setattr(splats, "SVD_CHUNK", 5)
     blocks = deform_gaussians(jac, s, q), polar_rotation(jac)
-    for a, b in zip([*whole[0], whole[1]], [*blocks[0], blocks[1]]):
+    for a, b in zip([*whole[0], whole[1]], [*blocks[0], blocks[1]], strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
     assert deform_gaussians(jac[:0], s[:0], q[:0])[1].shape == (0, 4)

@@ -123,7 +123,7 @@ def test_two_buffer_sets_alternate_and_equal_one(scene):
     one.reserve(40)
     assert two.reserve(40, sets=2) == 40 and (one.sets, two.sets) == (1, 2)
     seen = []
-    for (s, e, phi, psi), (_, _, phi1, psi1) in zip(bind_chunks(two, scene["pts"], 40),
+    for (_s, _e, phi, psi), (_, _, phi1, psi1) in zip(bind_chunks(two, scene["pts"], 40),
                                                     bind_chunks(one, scene["pts"], 40), strict=True):
         assert np.array_equal(phi, phi1) and np.array_equal(psi, psi1)
         seen.append((phi, psi))
@@ -314,7 +314,7 @@ def test_tasks_span_several_chunks(client):
 
     tasks = spans(client, N, 7)  # 37 chunks of 7 rows, 2 worker threads: 4 chunks a task, about 4 tasks a thread
     assert tasks[0] == (0, 28) and tasks[-1] == (252, N) and len(tasks) == 10
-    assert all(e == s2 for (_, e), (s2, _) in zip(tasks, tasks[1:]))
+    assert all(e == s2 for (_, e), (s2, _) in zip(tasks, tasks[1:], strict=False))
     assert spans(client, 10**6, 7)[0] == (0, 7 * TASK_CHUNKS)  # capped: a task's output stays small
     assert spans(client, 3, 7) == [(0, 3)] and spans(client, 0, 7) == []
 
@@ -477,7 +477,7 @@ def test_a_nan_or_inf_coefficient_makes_its_positions_non_finite(dtype, poses):
                 seen = []
 
                 def explain(start, a, b):
-                    seen.append(start)
+                    seen.append(start)  # noqa: B023 (called within this pass)
                     raise BindFileError("named")
 
                 with pytest.raises(BindFileError, match="named"):
