@@ -55,7 +55,8 @@ def test_chunk_sums_are_the_sums_of_each_chunks_rows():
     v = np.random.default_rng(1).integers(0, 2**63, 11, dtype=np.uint64) * np.uint64(2)  # large: they wrap
     for start, rows in ((0, 3), (2, 3), (3, 3), (5, 4), (0, 20)):
         idx = start + np.arange(len(v))
-        want = [sum(int(x) for x, c in zip(v, idx // rows, strict=True) if c == k) & M64 for k in np.unique(idx // rows)]
+        chunk = idx // rows
+        want = [sum(int(x) for x, c in zip(v, chunk, strict=True) if c == k) & M64 for k in np.unique(chunk)]
         assert chunk_sums(v, start, rows).tolist() == want
 
 
