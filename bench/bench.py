@@ -76,7 +76,7 @@ import trimesh
 import gcdeform
 import gcdeform.analysis.check
 import gcdeform.io.bindfile
-from gcdeform.cage import signed_volume
+from gcdeform.arrays import signed_volume
 from gcdeform.deformation import apply_rows, pose_matrix
 from gcdeform.kernels import green3d
 

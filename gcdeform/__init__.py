@@ -46,8 +46,8 @@ _EXPORTS = {
     "jacobians": "jacobian",
     "distortion": "metrics",
     "split_cage": "polygons",
-    "unit_cube": "cage",
-    "face_normals": "cage",
+    "unit_cube": "arrays",
+    "face_normals": "arrays",
     "repair_cage": "cagerepair",
     "generate_cage": "cagegen",
     # the pipeline: files in, result objects out
@@ -86,7 +86,7 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-_SUBMODULES = ("analysis", "binding", "cage", "cagegen", "cagerepair", "cli", "constants", "coordinates", "data",
+_SUBMODULES = ("analysis", "arrays", "binding", "cagegen", "cagerepair", "cli", "constants", "coordinates", "data",
                "deformation", "distance", "errors", "exterior", "green2d", "green3d", "io", "jacobian", "kernels",
                "metrics", "mvc", "pipeline", "plain", "polygons", "poses", "streaming")
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cage import is_loop_list
+from .arrays import is_loop_list
 from .constants import SURFACE_TOL
 from .errors import CageError, OptionError
 

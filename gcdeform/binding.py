@@ -346,7 +346,7 @@ def bind(points: ArrayLike, cage_vertices: ArrayLike, cage_faces: ArrayLike | Se
     >>> gcdeform.bind([[0.3, 0.6]], square).deform(np.multiply(square, 2)).round(12).tolist()
     [[0.6, 1.2]]
     """
-    from .cage import is_loop_list
+    from .arrays import is_loop_list
     from .coordinates import bind_kind
     from .io import Mesh, bindfile
     from .pipeline._inputs import RestCage, check_exit_faces, check_rest, default_quads, parse_kinds
@@ -387,7 +387,7 @@ def _rest_cage(vertices, faces, quads, is_loop_list, rest_cage):
 
     if is_loop_list(vertices) or np.shape(vertices)[-1:] == (2,):
         return rest_cage(*as_polygon_cage(vertices, faces))
-    from .cage import as_cage
+    from .arrays import as_cage
     from .polygons import check_split, default_split, split_cage
 
     v = np.asarray(vertices, dtype=np.float64)

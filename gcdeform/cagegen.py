@@ -323,7 +323,7 @@ def offset_surface(grid, field):
     _require_skimage()
     from skimage.measure import marching_cubes
 
-    from .cage import signed_volume
+    from .arrays import signed_volume
 
     if not (field < 0).any():
         raise CageError("the offset surface is empty: the mesh is too thin for the grid")
@@ -498,12 +498,12 @@ def fit_distances(cage_vertices, cage_faces, mesh_samples, sample_faces, mesh_ve
 
     The cage is sampled like :func:`surface_samples`, about ``count`` points.
     Each point's candidates are the faces of its ``k`` nearest mesh samples,
-    whose exact closest points (:func:`gcdeform.cage.closest_points_on_triangles`)
+    whose exact closest points (:func:`gcdeform.arrays.closest_points_on_triangles`)
     decide; for a point set the nearest point does.
     """
     from scipy.spatial import cKDTree
 
-    from .cage import closest_points_on_triangles
+    from .arrays import closest_points_on_triangles
 
     area = 0.5 * np.linalg.norm(np.cross(cage_vertices[cage_faces[:, 1]] - cage_vertices[cage_faces[:, 0]],
                                          cage_vertices[cage_faces[:, 2]] - cage_vertices[cage_faces[:, 0]]),
@@ -808,7 +808,7 @@ def generate_cage(vertices: ArrayLike, faces: ArrayLike | None = None, *, max_fa
             cv, cf, frac, closing, n_tries = first_valid(max_faces)
             polys, cv, sv, sf = _quad_cage(cv, cf, u, frac / 2)
     from .analysis.check import connected_components
-    from .cage import signed_volume
+    from .arrays import signed_volume
     from .distance import distance_to_cage
 
     clear, _ = distance_to_cage(u, sv, sf)
@@ -874,7 +874,7 @@ def _quad_cage(cv, cf, u, clearance):
 
 def _split_deviation(v, polys):
     """The largest distance of a quad's centre from either of the two triangles it was paired from."""
-    from .cage import closest_points_on_triangles
+    from .arrays import closest_points_on_triangles
 
     q = np.array([p for p in polys if len(p) == 4], dtype=np.int64).reshape(-1, 4)
     if not len(q):

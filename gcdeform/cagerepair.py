@@ -25,7 +25,7 @@ and n-gons stay as they are.
 >>> r = repair_cage(v, [f[0], f[0][::-1]] + [q[::-1] for q in f[1:5]] + list(f[5:]))
 >>> [c.kind for c in r.changes]
 ['duplicate_faces', 'orientation']
->>> len(r.polygons), bool(gcdeform.cage.signed_volume(r.vertices, np.array(r.polygons)) > 0)
+>>> len(r.polygons), bool(gcdeform.arrays.signed_volume(r.vertices, np.array(r.polygons)) > 0)
 (12, True)
 """
 
@@ -176,7 +176,7 @@ def orient_faces(vertices, polygons, outward=True):
 
     Raises :class:`CageError` for a surface that cannot be oriented (a Moebius strip).
     """
-    from .cage import signed_volume
+    from .arrays import signed_volume
     from .io import triangulate
     from .kernels.winding import winding_numbers
 

@@ -3,7 +3,7 @@
 Tolerances are relative: lengths are measured in units of the cage's (or the
 mesh's) bounding-box diagonal, so nothing depends on the units of the input.
 The kernels go further and work in the cage's unit frame
-(:func:`gcdeform.cage.normalize`: the bounding box centred at 0, its diagonal
+(:func:`gcdeform.arrays.normalize`: the bounding box centred at 0, its diagonal
 ~1), so the absolute constants inside them (e.g. the clamps at 1e-300) hold
 for cages of any size.
 """

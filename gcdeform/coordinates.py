@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from ._typing import ArrayLike, NDArray
-from .cage import is_loop_list
+from .arrays import is_loop_list
 from .constants import SURFACE_TOL
 from .errors import CageError, OptionError
 
@@ -69,9 +69,9 @@ def green_coordinates(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike |
     Notes
     -----
     Nothing depends on the units: the kernels work in the cage's unit frame
-    (:func:`gcdeform.cage.normalize`); phi is the same at any scale and psi
+    (:func:`gcdeform.arrays.normalize`); phi is the same at any scale and psi
     scales with the cage (3D; 2D psi also has a log term, see
-    :class:`gcdeform.cage.UnitFrame`).
+    :class:`gcdeform.arrays.UnitFrame`).
 
     Examples
     --------

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._typing import ArrayLike, NDArray
-from .cage import face_normals, vector_norm
+from .arrays import face_normals, vector_norm
 
 if TYPE_CHECKING:
     from numpy.typing import DTypeLike

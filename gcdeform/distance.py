@@ -8,7 +8,7 @@ the others; both find the nearest face by Ericson's Voronoi regions.
 
 import numpy as np
 
-from .cage import normalize
+from .arrays import normalize
 from .constants import OUTSIDE_SAMPLE, PLAIN_MAX_PAIRS
 from .errors import PointsOutsideCageError
 from .plain import small
@@ -53,7 +53,7 @@ def outside_points_error(rows, unit_points, cage, cells):
     """The :class:`PointsOutsideCageError` for the points ``rows`` of ``unit_points``.
 
     ``unit_points`` and ``cage`` (a geometry with a unit frame,
-    :class:`gcdeform.cage.UnitFrame`) are in the cage's unit frame; the error
+    :class:`gcdeform.arrays.UnitFrame`) are in the cage's unit frame; the error
     names the farthest points first, of an even sample of ``OUTSIDE_SAMPLE``
     when there are more, with their distances in the caller's units.
     """

@@ -32,7 +32,7 @@ from the interior side, from the jump relation of the double-layer potential:
 value with the vanishing singular terms dropped.
 
 **Units.** :func:`gcdeform.bind_points` calls these functions in the cage's
-unit frame (:func:`gcdeform.cage.normalize`): the weights are invariant, the
+unit frame (:func:`gcdeform.arrays.normalize`): the weights are invariant, the
 heights a_4 scale with the frame's ``scale`` (``extend_through_exit_faces``
 takes it), and :func:`surface_limit` returns unit-frame psi
 (``geometry.psi_to_real`` converts it).
@@ -40,7 +40,7 @@ takes it), and :func:`surface_limit` returns unit-frame psi
 
 import numpy as np
 
-from .cage import bounding_diagonal, closest_points_on_triangles
+from .arrays import bounding_diagonal, closest_points_on_triangles
 from .constants import EXIT_TIE_TOL, INV2PI, INV4PI
 from .distance import distance_to_cage
 

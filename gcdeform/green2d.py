@@ -67,7 +67,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ._typing import ArrayLike, NDArray
-from .cage import (
+from .arrays import (
     CageError,
     PointsOnCageError,
     UnitFrame,
@@ -174,7 +174,7 @@ class CageGeometry2D(UnitFrame):
     """The per-cage constants the 2D kernel reads, computed once per cage (float64/int64, C-contiguous).
 
     ``vertices`` are the caller's; ``edge_vec`` and ``edge_len`` are in the
-    cage's unit frame (:class:`gcdeform.cage.UnitFrame`), as are the points the
+    cage's unit frame (:class:`gcdeform.arrays.UnitFrame`), as are the points the
     kernel gets. ``psi_shift`` (E,) = ``-log(scale) |e_j| / 2pi`` (``|e_j|`` in the
     caller's units) turns unit-frame psi into the caller's: ``psi = scale psi^unit
     + psi_shift`` (the log kernel is not homogeneous).
@@ -231,7 +231,7 @@ def green_coordinates_2d(points, vertices, edges=None, *, dtype=np.float64, surf
     phi : (N,V), psi : (N,E) [, dphi : (N,V,2), dpsi : (N,E,2)] [, on_cage : (N,) bool] [, outside : (N,) bool]
 
     Inside the cage ``phi.sum(1) == 1`` and ``phi @ V + psi @ n == points``.
-    The kernel works in the cage's unit frame (:func:`gcdeform.cage.normalize`):
+    The kernel works in the cage's unit frame (:func:`gcdeform.arrays.normalize`):
     the results do not depend on the units of the input.
 
     Examples

@@ -14,7 +14,7 @@ r"""3D Green Coordinates of points in a triangle cage: the cage's tables and the
 
 import numpy as np
 
-from .cage import (
+from .arrays import (
     UnitFrame,
     as_cage,
     as_points,
@@ -39,7 +39,7 @@ class CageGeometry(UnitFrame):
     kernels that evaluate it; ``edge_scale``, ``face_consts``, ``corner_ptr``
     and ``corner_slots`` are the bind kernel's own tables. All arrays are
     float64 / int64, C-contiguous. ``vertices`` are the caller's; every length
-    table is in the cage's unit frame (:class:`gcdeform.cage.UnitFrame`), as
+    table is in the cage's unit frame (:class:`gcdeform.arrays.UnitFrame`), as
     are the points the kernels get.
     """
 
@@ -121,7 +121,7 @@ def green_coordinates_3d(points, vertices, faces, *, dtype=np.float64, surface_t
     phi : (N,V) ndarray, psi : (N,T) ndarray [, on_cage : (N,) bool] [, outside : (N,) bool]
 
     Inside the cage ``phi.sum(1) == 1`` and ``phi @ V + psi @ n == points``.
-    The kernel works in the cage's unit frame (:func:`gcdeform.cage.normalize`):
+    The kernel works in the cage's unit frame (:func:`gcdeform.arrays.normalize`):
     the results do not depend on the units of the input.
 
     Examples

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ._typing import ArrayLike, NDArray
-from .cage import as_points
+from .arrays import as_points
 from .constants import DIRECT_POSES, JACOBIAN_CHUNK, PLAIN_MAX_PAIRS, POINT_CHUNK, SURFACE_TOL
 from .deformation import deform_basis
 from .plain import small

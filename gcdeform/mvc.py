@@ -80,7 +80,16 @@ if TYPE_CHECKING:
 
 import numpy as np
 
-from .cage import UnitFrame, as_cage, as_points, coordinate_options, face_cross, in_chunks, output_arrays, unique_edges
+from .arrays import (
+    UnitFrame,
+    as_cage,
+    as_points,
+    coordinate_options,
+    face_cross,
+    in_chunks,
+    output_arrays,
+    unique_edges,
+)
 from .constants import PLAIN_MAX_PAIRS, POINT_CHUNK, SURFACE_TOL
 from .plain import row_function, small
 
@@ -89,7 +98,7 @@ class MVCGeometry(UnitFrame):
     """Per-cage constants of the mean value coordinates kernels (float64 / int64, C-contiguous).
 
     ``vertices`` are the caller's; the tables are in the cage's unit frame
-    (:class:`gcdeform.cage.UnitFrame`), as are the points the kernels get.
+    (:class:`gcdeform.arrays.UnitFrame`), as are the points the kernels get.
     """
 
     def __init__(self, vertices, faces):

@@ -9,7 +9,7 @@ refused, naming the face. The rest cage's own faces are always the ones used.
 
 import numpy as np
 
-from .cage import bounding_diagonal, face_cross
+from .arrays import bounding_diagonal, face_cross
 from .constants import DEGENERATE_TOL
 from .errors import PoseError
 

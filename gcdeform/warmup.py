@@ -42,7 +42,7 @@ KINDS = {
 def _inputs(d):
     """The tiny problem's files in folder ``d``: cages (triangles, quads, a 2D polygon), a pose of each,
     a mesh with normals inside, a point set with points outside."""
-    from .cage import unit_cube
+    from .arrays import unit_cube
     from .io import write_mesh
 
     v, f = unit_cube()

@@ -19,7 +19,7 @@ def torus_cage(major=1.0, minor=0.4, sections=(12, 8)):
     """A genus-1 cage, outward oriented."""
     m = trimesh.creation.torus(major, minor, major_sections=sections[0], minor_sections=sections[1])
     v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
-    if gcdeform.cage.signed_volume(v, f) < 0:
+    if gcdeform.arrays.signed_volume(v, f) < 0:
         f = f[:, ::-1].copy()
     return v, f
 
@@ -97,7 +97,7 @@ def central_difference(fn, x, h):
 def quad_signed_volume(v, quads):
     """Signed volume of a closed quad cage, each quad split along a diagonal (outward > 0)."""
     tris = np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
-    return gcdeform.cage.signed_volume(v, tris)
+    return gcdeform.arrays.signed_volume(v, tris)
 
 
 def twisted_cube(degrees=35.0):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform.cage import bounding_diagonal, face_normals
+from gcdeform.arrays import bounding_diagonal, face_normals
 from gcdeform.errors import CageError, OptionError, PointsOutsideCageError, PoseError
 from gcdeform.io import write_mesh
 

@@ -31,7 +31,7 @@ SHAPES = ["sphere", "torus", "holes", "two_components", "soup", "points", "spike
 
 def _distances(points, vertices, faces, chunk=64):
     """Brute force: each point's distance to the nearest triangle (numpy, every pair)."""
-    from gcdeform.cage import closest_points_on_triangles
+    from gcdeform.arrays import closest_points_on_triangles
 
     tri = vertices[faces]
     out = []

@@ -8,7 +8,7 @@ import trimesh
 from click.testing import CliRunner
 
 import gcdeform
-from gcdeform.cage import signed_volume
+from gcdeform.arrays import signed_volume
 from gcdeform.cagerepair import repair_cage
 from gcdeform.cli import main
 from gcdeform.errors import CageError

@@ -5,7 +5,7 @@ import pytest
 
 import gcdeform
 from gcdeform import deformation
-from gcdeform.cage import bounding_diagonal
+from gcdeform.arrays import bounding_diagonal
 from gcdeform.deformation import apply_rows, deform_basis, pose_matrix
 
 from cages import inside_ball_points, star_cage, star_polygon

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from gcdeform.cage import closest_points_on_segments, closest_points_on_triangles
+from gcdeform.arrays import closest_points_on_segments, closest_points_on_triangles
 from gcdeform.distance import distance_to_cage
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform.cage import bounding_diagonal
+from gcdeform.arrays import bounding_diagonal
 from gcdeform.constants import DIRECT_POSES
 from gcdeform.coordinates import bind_points
 from gcdeform.deformation import edge_normals_2d

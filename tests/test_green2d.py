@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform.cage import bounding_diagonal
+from gcdeform.arrays import bounding_diagonal
 from gcdeform.deformation import edge_normals_2d
 from gcdeform.errors import CageError, PointsOnCageError
 from gcdeform.green2d import green_coordinates_2d, jacobian_2d, polygon_edges

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform.cage import bounding_diagonal, face_normals
+from gcdeform.arrays import bounding_diagonal, face_normals
 from gcdeform.errors import PointsOnCageError
 
 from cages import inside_ball_points, random_rotation, star_cage, torus_cage, two_boxes

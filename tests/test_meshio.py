@@ -483,7 +483,7 @@ def test_folded_fan_is_reported(tmp_path):
 def test_real_cage_and_stacks(tmp_path):
     v, f, info = mi.read_cage(ARM_CAGE)
     assert v.shape == (58, 3) and f.shape == (112, 3) and info.n_split == 0 and info.polygons is None
-    from gcdeform.cage import as_cage
+    from gcdeform.arrays import as_cage
 
     as_cage(v, f)  # a valid cage for the kernel
     k = np.stack([v, 2 * v, v + 1])

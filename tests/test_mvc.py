@@ -6,7 +6,7 @@ import pytest
 import trimesh
 
 import gcdeform
-from gcdeform.cage import bounding_diagonal, face_normals
+from gcdeform.arrays import bounding_diagonal, face_normals
 from gcdeform.metrics import distortion
 from gcdeform.mvc import (
     MVCGeometry,

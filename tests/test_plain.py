@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform.cage import bounding_diagonal, face_normals
+from gcdeform.arrays import bounding_diagonal, face_normals
 from gcdeform.green3d import green_coordinates_3d
 
 from bounds import unit_roundoff

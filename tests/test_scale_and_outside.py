@@ -12,7 +12,7 @@ import pytest
 
 import gcdeform
 from gcdeform.analysis.check import check_cage, check_polygon_cage
-from gcdeform.cage import as_cage, bounding_diagonal, normalize, unit_frame
+from gcdeform.arrays import as_cage, bounding_diagonal, normalize, unit_frame
 from gcdeform.deformation import edge_normals_2d
 from gcdeform.errors import OptionError, PointsOnCageError, PointsOutsideCageError
 from gcdeform.green2d import as_polygon_cage, polygon_edges

@@ -6,7 +6,7 @@ returns :class:`Finding` rows; ``errors`` make ``bind`` refuse the cage,
 ``warnings`` are reported.
 
 The geometric checks (areas, volume, winding, intersections) run on the cage
-in its unit frame (:func:`gcdeform.cage.normalize`): areas and volumes in the
+in its unit frame (:func:`gcdeform.arrays.normalize`): areas and volumes in the
 caller's units over- or underflow for cages beyond ~1e100 or below ~1e-100,
 and the findings must not depend on the units.
 """
@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..cage import bounding_diagonal, face_cross, normalize, signed_volume
+from ..arrays import bounding_diagonal, face_cross, normalize, signed_volume
 from ..constants import DEGENERATE_TOL, POINT_CHUNK
 
 

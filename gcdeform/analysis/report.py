@@ -38,7 +38,7 @@ def vertex_areas(vertices, faces, *, relative=False):
     leaves them in the unit frame: weights (for the report's statistics), which
     stay finite for any mesh where the areas themselves would overflow.
     """
-    from ..cage import normalize
+    from ..arrays import normalize
 
     v = np.asarray(vertices, dtype=np.float64)
     if v.shape[1] == 2:

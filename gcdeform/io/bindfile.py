@@ -716,7 +716,7 @@ def _validate(path, b, data, version, sizes):
 def _validate_cage(path, b):
     """No face of the stored rest cage without area (3D), no edge without length (2D): bind refuses such a
     cage, and applying one would divide by zero (the scale factors)."""
-    from ..cage import bounding_diagonal, face_cross, normalize
+    from ..arrays import bounding_diagonal, face_cross, normalize
     from ..constants import DEGENERATE_TOL
 
     v, f = b.cage_vertices, b.cage_faces

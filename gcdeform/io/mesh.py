@@ -190,7 +190,7 @@ def read_cage(path, split="fan"):
     so a deformed cage with the same polygons is split into exactly the same
     triangles (same order).  UVs and colours are ignored (UV seams are no
     error here).  A file without faces is an error.  Geometric validity
-    (orientation, degenerate faces) is left to :func:`gcdeform.cage.as_cage`.
+    (orientation, degenerate faces) is left to :func:`gcdeform.arrays.as_cage`.
     """
     from ..polygons import check_split, default_split, split_cage
 

@@ -58,7 +58,7 @@ psi is continuous and needs nothing. Without the jump (``jump=False``): the dire
 values alone, for a point that a triangle holds too, whose limit then adds the one
 jump of the whole cage (:func:`gcdeform.exterior.surface_limit` with ``other``).
 
-Everything runs in the cage's unit frame (:class:`gcdeform.cage.UnitFrame`): phi is
+Everything runs in the cage's unit frame (:class:`gcdeform.arrays.UnitFrame`): phi is
 unchanged in the caller's units, psi (1/length: du dv is dimensionless, N_k is
 length^2) is divided by the scale, grad phi too, grad psi by its square.
 """
@@ -68,7 +68,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..cage import UnitFrame, as_points, normalize, vector_norm
+from ..arrays import UnitFrame, as_points, normalize, vector_norm
 from ..constants import INV4PI, SURFACE_TOL
 from ..errors import CageError
 from .jit import KERNEL, KERNEL_FMA, worker_count

@@ -6,7 +6,7 @@ itself. The closest point on a triangle follows Ericson, Real-Time Collision
 Detection, 5.1.5 (its Voronoi-region tests); on a segment it is the clamped
 projection. The front is :func:`gcdeform.distance.distance_to_cage`;
 ``tests/test_distance.py`` checks both against the vectorized numpy versions
-in :mod:`gcdeform.cage`.
+in :mod:`gcdeform.arrays`.
 """
 
 import numpy as np

@@ -31,7 +31,7 @@ are neither computed one by one nor written and read back.
 import numpy as np
 from numba import njit
 
-from ..cage import in_chunks
+from ..arrays import in_chunks
 from ..constants import INV2PI, INV4PI, LANES
 from .green3d import edge_terms, load_block, vertex_stage
 from .jit import KERNEL_FMA, run_workers, worker_count

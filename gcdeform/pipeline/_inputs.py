@@ -228,9 +228,9 @@ def planar(points, dim, path):
 
 def mesh_points(points, cage_vertices, path):
     """The mesh's vertices as a cage of ``cage_vertices`` binds them (:func:`planar`), each within
-    :data:`gcdeform.cage.FAR` cage sizes of the cage: farther, the kernels' unit-frame arithmetic
+    :data:`gcdeform.arrays.FAR` cage sizes of the cage: farther, the kernels' unit-frame arithmetic
     would overflow (the library's own check does not know the file)."""
-    from ..cage import FAR, unit_frame
+    from ..arrays import FAR, unit_frame
 
     pts = planar(points, cage_vertices.shape[1], path)
     center, scale = unit_frame(cage_vertices)

@@ -1,14 +1,14 @@
 """Point-to-cage distance in plain numpy: :func:`gcdeform.distance.distance_to_cage` without a compiler.
 
-The closest point on each face by :func:`gcdeform.cage.closest_points_on_triangles`
-(Ericson's Voronoi regions, vectorised; :func:`~gcdeform.cage.closest_points_on_segments`
+The closest point on each face by :func:`gcdeform.arrays.closest_points_on_triangles`
+(Ericson's Voronoi regions, vectorised; :func:`~gcdeform.arrays.closest_points_on_segments`
 in 2D) for a chunk of points against every face, then the nearest face (the
 lowest index on a tie, as the kernel).
 """
 
 import numpy as np
 
-from ..cage import closest_points_on_segments, closest_points_on_triangles
+from ..arrays import closest_points_on_segments, closest_points_on_triangles
 from ..constants import PLAIN_CHUNK_PAIRS
 
 

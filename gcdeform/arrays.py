@@ -1,4 +1,6 @@
-"""Cage geometry shared by the kernels, the deformation and the checks.
+"""Array helpers for cages and points, shared by the kernels, the deformation and the checks: validation
+(:func:`as_cage`, :func:`as_points`), the unit frame the kernels work in, face normals, closest points,
+chunking.
 
 Pure numpy, no I/O. A 3D cage is ``vertices`` (V,3) float64 and ``faces`` (T,3)
 int, counter-clockwise seen from outside, so that ``(b-a) x (c-a)`` points out.
