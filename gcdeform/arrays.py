@@ -292,11 +292,28 @@ def face_cross(vertices, faces):
 
 
 def face_normals(vertices: ArrayLike, faces: ArrayLike) -> NDArray:
-    """Unit outward normals n_j, (..., T, 3).
+    """Unit outward normals of a cage's triangles.
 
     Each face's edges are divided by their largest component before the cross
     product, so the normals are right at any scale (``face_cross`` is twice the
     area: it overflows beyond ~1e154 and underflows below ~1e-154).
+
+    Parameters
+    ----------
+    vertices : (V, 3) or (..., V, 3) array_like
+        A cage, or a stack of poses.
+    faces : (T, 3) array_like of int
+        Its triangles, counter-clockwise seen from outside.
+
+    Returns
+    -------
+    (..., T, 3) ndarray
+
+    Examples
+    --------
+    >>> v, f = unit_cube()
+    >>> face_normals(v, f)[:2].tolist()   # the bottom face's two triangles look down
+    [[0.0, 0.0, -1.0], [0.0, 0.0, -1.0]]
     """
     v, f = np.asarray(vertices, dtype=np.float64), np.asarray(faces)
     a = v[..., f[:, 0], :]
@@ -336,7 +353,24 @@ def unique_edges(faces):
 
 
 def unit_cube(quads: bool = False) -> tuple[NDArray, NDArray]:
-    """The unit cube cage of the reference values: (8,3) vertices, (12,3) faces; (6,4) with ``quads``."""
+    """The unit cube cage of the reference values (``shared/spec/green-coordinates.md``).
+
+    Parameters
+    ----------
+    quads : bool
+        Six quads instead of twelve triangles.
+
+    Returns
+    -------
+    vertices : (8, 3) ndarray
+    faces : (12, 3) or (6, 4) ndarray of int
+        Counter-clockwise seen from outside.
+
+    Examples
+    --------
+    >>> v, f = unit_cube()
+    >>> v.shape, f.shape, unit_cube(quads=True)[1].shape
+    ((8, 3), (12, 3), (6, 4))"""
     v = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0),
                   (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)], dtype=np.float64)
     if quads:  # each the union of two of the triangles below, the same orientation

@@ -745,6 +745,19 @@ def generate_cage(vertices: ArrayLike, faces: ArrayLike | None = None, *, max_fa
         quad-dominant cage in ``polygons``, valid and measured as bind splits it (``split4``).
     progress : callable, optional
         ``progress(done, total)`` after each stage (total 7; a retry goes back to 1).
+
+    Returns
+    -------
+    GeneratedCage
+        ``vertices``, ``faces`` (and ``polygons`` when quad-dominant) and ``stats``.
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> ball = trimesh.creation.box()
+    >>> c = generate_cage(ball.vertices, ball.faces, max_faces=60)
+    >>> len(c.faces) <= 60, c.stats["min_clearance"] >= c.stats["offset"] / 2
+    (True, True)
     """
     t0 = time.perf_counter()
     _check_options(max_faces, offset)

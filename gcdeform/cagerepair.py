@@ -224,9 +224,7 @@ def orient_faces(vertices, polygons, outward=True):
 
 def repair_cage(vertices: ArrayLike, polygons: Sequence[ArrayLike], *, max_hole: int = MAX_HOLE_EDGES
                 ) -> RepairedCage:
-    """Repair a cage: a :class:`RepairedCage`, or a :class:`CageError` with the reason it cannot be.
-
-    vertices : (V,3); polygons : a sequence of index sequences (3 or more corners each)
+    """Repair a cage, or say why it cannot be repaired without changing its shape.
 
     The stages are those of the module docstring. The output keeps the input
     vertices' order (minus the unreferenced ones; ``kept`` maps them) and the
@@ -234,6 +232,32 @@ def repair_cage(vertices: ArrayLike, polygons: Sequence[ArrayLike], *, max_hole:
     Each :class:`Change` names the faces it touched. The result passes
     :func:`gcdeform.analysis.check.check_cage` (as ``bind`` splits its
     polygons), or the call raises.
+
+    Parameters
+    ----------
+    vertices : (V, 3) array_like
+    polygons : sequence of sequences of int
+        The faces, 3 or more corners each.
+    max_hole : int
+        Close holes of at most this many edges.
+
+    Returns
+    -------
+    RepairedCage
+        ``vertices``, ``polygons``, ``changes`` and ``kept``.
+
+    Raises
+    ------
+    CageError
+        With the reason, for what cannot be fixed.
+
+    Examples
+    --------
+    >>> import gcdeform
+    >>> v, f = gcdeform.unit_cube()
+    >>> r = repair_cage(v, list(f[:, ::-1]) + [f[0]])    # inside out, and a face twice
+    >>> [c.kind for c in r.changes], len(r.polygons)
+    (['duplicate_faces', 'orientation'], 12)
     """
     from .analysis.check import check_cage
     from .polygons import split_cage

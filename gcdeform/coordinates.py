@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -14,6 +14,8 @@ from .errors import CageError, OptionError
 
 if TYPE_CHECKING:
     from numpy.typing import DTypeLike
+
+    from .polygons import CageSplit
 
 
 def green_coordinates(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike | None = None, *,
@@ -127,33 +129,53 @@ def green_coordinates_any(points, vertices, faces=None, **options):
     raise CageError(f"cage vertices must have shape (V, 3) or (V, 2), got {np.shape(vertices)}")
 
 
-def bind_points(points, vertices, faces, *, exit_faces=None, dtype=np.float64, progress=None, split=None,
-                plain=False):
+def bind_points(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike, *,
+                exit_faces: Sequence[int] | Literal["auto"] | None = None, dtype: DTypeLike = np.float64,
+                progress: Callable[[int, int], None] | None = None, split: CageSplit | None = None,
+                plain: bool = False) -> tuple[NDArray, NDArray, dict[str, NDArray]]:
     """Coordinates of arbitrary points: inside, on the cage surface, or outside through exit faces.
 
-    3D: points (N,3), cage (V,3) / faces (T,3); 2D: points (N,2), cage (V,2) /
-    edges (E,2) (exit *edges* then).
+    - inside: Green Coordinates;
+    - on the surface (within 1e-12 x the cage's diagonal): the limit from the interior side;
+    - outside: continued through an exit face (:mod:`gcdeform.exterior`); without exit
+      faces a :class:`~gcdeform.errors.PointsOutsideCageError` names them.
 
-    - inside: plain Green Coordinates;
-    - on the surface (within 1e-12 x cage diagonal): the limit from the interior side;
-    - outside: continued through an exit face (:mod:`gcdeform.exterior`), with
-      ``exit_faces`` a list of face indices or ``"auto"`` (every face); without
-      exit faces a :class:`PointsOutsideCageError` names them.
+    Inside or outside is the winding number, which the coordinates give for
+    free: ``sum phi`` is 1 inside and 0 outside.
 
-    Returns ``(phi, psi, info)`` with ``info`` a dict of (N,) arrays:
-    ``on_surface`` (bool), ``exterior`` (bool), ``exit_face`` (int, -1 inside).
-    Inside/outside is the winding number, which the coordinates give for free:
-    ``sum phi`` is 1 inside and 0 outside. For points that come in chunks, use
-    a :class:`gcdeform.binders.Binder`.
+    Parameters
+    ----------
+    points : (N, d) array_like
+        d = 3, or 2 for a 2D cage.
+    vertices : (V, d) array_like
+        The cage's vertices.
+    faces : (T, 3) or (E, 2) array_like of int
+        Its triangles (``split.faces`` for a cage with polygons), or 2D edges.
+    exit_faces : sequence of int or "auto", optional
+        The faces (2D: edges) points outside leave through; ``"auto"``: every face.
+    dtype : dtype
+        The coordinates' dtype (computed in float64).
+    progress : callable, optional
+        ``progress(done, total)``.
+    split : CageSplit, optional
+        For a cage with polygons (:func:`gcdeform.polygons.split_cage`). With ``split4`` phi
+        has a column per real vertex (the centres' folded in) and psi one per split
+        triangle; with ``bilinear`` psi has one per triangle and four per quad after them.
+        :func:`gcdeform.deform` takes the same ``split``; a :class:`gcdeform.Binding`
+        carries it for you.
+    plain : bool
+        A triangle cage's coordinates by :mod:`gcdeform.plain` (numpy, nothing compiled; the
+        same to a few ulp).
 
-    A cage with quads or other polygons: ``split`` from
-    :func:`gcdeform.polygons.split_cage` and ``faces = split.faces``. With
-    ``split4`` phi has a column per real vertex (the centres' folded in) and psi
-    one per split triangle; with ``bilinear`` psi has one per triangle and four
-    per quad after them. :func:`gcdeform.deform` takes the same ``split``.
-    ``plain``: a triangle cage's coordinates by :mod:`gcdeform.plain` (numpy,
-    nothing compiled; the same to a few ulp).
+    Returns
+    -------
+    phi : (N, V) ndarray
+    psi : (N, T) ndarray
+    where : dict of (N,) ndarrays
+        ``on_surface`` (bool), ``exterior`` (bool), ``exit_face`` (int, -1 inside).
 
+    Examples
+    --------
     >>> import numpy as np, gcdeform
     >>> v, quads = gcdeform.unit_cube(quads=True)
     >>> s = gcdeform.split_cage(quads, 8)

@@ -19,6 +19,21 @@ class GcdeformError(ValueError):
 
     ``reason`` is a short stable code (e.g. ``"inverted"``, ``"uv_seams"``) that
     lets a front end add advice of its own, such as the flag that fixes it.
+
+    Attributes
+    ----------
+    reason : str or None
+        The stable code.
+
+    Examples
+    --------
+    >>> import gcdeform
+    >>> v, f = gcdeform.unit_cube()
+    >>> try:
+    ...     gcdeform.bind([[0.5, 0.5, 0.5]], v, f[:, ::-1])
+    ... except gcdeform.GcdeformError as e:
+    ...     print(type(e).__name__, e.reason)
+    CageError inverted
     """
 
     def __init__(self, message, *, reason=None):
@@ -69,7 +84,10 @@ def _shown(indices, distances=None, limit=5):
 class PointsOnCageError(_PointsError):
     """Some points lie on the cage surface, where the coordinates are singular.
 
-    ``indices`` holds their row numbers in the input.
+    Attributes
+    ----------
+    indices : ndarray of int
+        Their rows in the input.
     """
 
     def __init__(self, indices, tol):
@@ -82,8 +100,14 @@ class PointsOnCageError(_PointsError):
 class PointsOutsideCageError(_PointsError):
     """Some points lie outside the cage, where the plain coordinates do not reproduce them.
 
-    ``count`` is how many; ``indices`` (the farthest first, of a sample when
-    there are many) and ``distances`` (to the cage, same order) name some.
+    Attributes
+    ----------
+    count : int
+        How many.
+    indices : ndarray of int
+        Some of them, the farthest first (of a sample when there are many).
+    distances : ndarray or None
+        Their distances to the cage, in the same order.
     """
 
     def __init__(self, count, indices, distances=None):
@@ -101,8 +125,13 @@ class PointsOutsideCageError(_PointsError):
 class MissingDependencyError(GcdeformError):
     """A feature needs a package of an extra that is not installed; the message names the extra.
 
-    ``module`` is the module that could not be imported, ``extra`` the extra that
-    installs it (``pip install 'gcdeform[extra]'``); ``reason`` is ``"missing_dependency"``.
+    Attributes
+    ----------
+    module : str
+        The module that could not be imported.
+    extra : str
+        The extra that installs it (``pip install 'gcdeform[extra]'``); ``reason`` is
+        ``"missing_dependency"``.
     """
 
     def __init__(self, message, *, module, extra):

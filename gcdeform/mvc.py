@@ -185,7 +185,6 @@ def mvc_gradients(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike, *, s
                   cage: MVCGeometry | None = None, plain: bool | None = None) -> NDArray:
     """Gradients of the mean value coordinates.
 
-    points (N,3), cage (V,3)/(T,3) -> dphi (N,V,3) with ``dphi[n, i] = grad phi_i(points[n])``.
     The kernel's are the closed form (:func:`gcdeform.kernels.mvc._gradient_kernel`), except for the
     in-plane term h grad S (module docstring), a small correction taken by central differences.
     Points within ``surface_tol * diag`` of the cage get NaN rows: the gradient is
@@ -194,6 +193,24 @@ def mvc_gradients(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike, *, s
     differences of :mod:`gcdeform.plain.mvc` (nothing compiled, ~1e-10 of the
     gradients' size); None: for at most :data:`~gcdeform.constants.PLAIN_MAX_PAIRS`
     point-face pairs.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+    vertices : (V, 3) array_like
+    faces : (T, 3) array_like of int
+        The cage.
+    surface_tol : float
+        Relative to the cage's diagonal: nearer the cage, a row is NaN.
+    cage : MVCGeometry, optional
+        The cage's tables, if already built.
+    plain : bool, optional
+        Central differences in numpy (see above).
+
+    Returns
+    -------
+    (N, V, 3) ndarray
+        ``dphi[n, i] = grad phi_i(points[n])``.
 
     Examples
     --------
@@ -217,13 +234,33 @@ def mvc_jacobians(points: ArrayLike, rest_vertices: ArrayLike, faces: ArrayLike,
                   progress: Callable[[int, int], None] | None = None, plain: bool | None = None) -> NDArray:
     """Jacobians DF of the MVC deformation ``F(x) = sum_i phi_i(x) v'_i`` at ``points``.
 
-    points (N,3); rest cage (V,3), faces (T,3); deformed (V,3) or (K,V,3).
-    Returns (N,3,3) or (K,N,3,3) with ``DF[..., r, c] = d F_r / d x_c``, computed
-    ``chunk_size`` points at a time. Feed them to :func:`gcdeform.metrics.distortion`.
+    Computed ``chunk_size`` points at a time. Feed them to :func:`gcdeform.metrics.distortion`.
     Points within ``surface_tol * diag`` of the cage get NaN Jacobians (as in
     :func:`mvc_gradients`); every other row depends on its own point only.
     ``plain`` as in :func:`mvc_gradients` (a caller that goes chunk by chunk
     passes the whole job's choice).
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+    rest_vertices : (V, 3) array_like
+    faces : (T, 3) array_like of int
+        The rest cage.
+    deformed_vertices : (V, 3) or (K, V, 3) array_like
+        A pose, or a stack.
+    surface_tol : float
+        As in :func:`mvc_gradients`.
+    chunk_size : int
+        Points per chunk.
+    progress : callable, optional
+        ``progress(done, total)``.
+    plain : bool, optional
+        As in :func:`mvc_gradients`.
+
+    Returns
+    -------
+    (N, 3, 3) or (K, N, 3, 3) ndarray
+        ``DF[..., r, c] = d F_r / d x_c``.
 
     Examples
     --------

@@ -176,6 +176,20 @@ def split_cage(polygons: Sequence[ArrayLike], n_vertices: int, rule: str = "spli
     rule : str
         ``"split4"`` (a centre per polygon of k > 3 corners, k triangles
         around it) or ``"fan"`` (from each polygon's first corner).
+
+    Returns
+    -------
+    CageSplit
+        ``faces`` the triangles, ``centres`` the polygons' centres (split4), ``quads`` the
+        bilinear patches (bilinear).
+
+    Examples
+    --------
+    >>> import gcdeform
+    >>> v, q = gcdeform.unit_cube(quads=True)
+    >>> s = split_cage(q, len(v), "split4")
+    >>> s.faces.shape, s.centres.points(v).shape    # 4 triangles a quad, around 6 centres
+    ((24, 3), (14, 3))
     """
     from .io._common import triangulate
 

@@ -64,7 +64,7 @@ KERNEL_TESTS = {
 
 
 #: The docstrings' examples that take seconds (a cage generated): marked ``slow`` like the tests
-SLOW_DOCTESTS = {"gcdeform.cagegen"}
+SLOW_DOCTESTS = {"gcdeform.cagegen", "gcdeform.cagegen.generate_cage", "gcdeform.pipeline.cages.cage_file"}
 
 
 def pytest_collection_modifyitems(config, items):

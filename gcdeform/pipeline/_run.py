@@ -13,19 +13,32 @@ class Events:
     returns a callable ``update(done)`` for work of ``total`` units, and
     ``done(desc)`` closes it; ``notice(message)`` is news that is not a warning
     (e.g. a first run compiling the kernels). The default shows nothing.
+
+    Examples
+    --------
+    >>> import gcdeform, os, tempfile
+    >>> from gcdeform.data import example
+    >>> class Say(gcdeform.Events):
+    ...     def warning(self, message):
+    ...         print("warning:", message.split(": ", 1)[1])
+    >>> out = os.path.join(tempfile.mkdtemp(), "arm.stl")   # STL keeps no UVs: a warning
+    >>> r = gcdeform.deform_files(example("arm.obj"), example("arm_cage.obj"), [example("arm_cage_pose1.obj")],
+    ...                           out, events=Say())       # doctest: +ELLIPSIS
+    warning: ...
     """
 
-    def warning(self, message):
-        pass
+    def warning(self, message: str) -> None:
+        """A warning, once each."""
 
-    def notice(self, message):
-        pass
+    def notice(self, message: str) -> None:
+        """News that is not a warning."""
 
-    def progress(self, total, desc, unit):
+    def progress(self, total: int, desc: str, unit: str):
+        """A callable ``update(done)`` for work of ``total`` units of ``unit``, described by ``desc``."""
         return lambda done: None
 
-    def done(self, desc):
-        pass
+    def done(self, desc: str) -> None:
+        """The work ``desc`` of :meth:`progress` is over."""
 
 
 class Run:

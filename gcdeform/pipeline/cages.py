@@ -160,6 +160,15 @@ def cage_file(mesh: PathLike, output: PathLike, *, faces: int = 500, offset: flo
     Returns
     -------
     CageResult
+
+    Examples
+    --------
+    >>> import gcdeform, os, tempfile
+    >>> from gcdeform.data import example
+    >>> out = os.path.join(tempfile.mkdtemp(), "cage.obj")
+    >>> r = gcdeform.cage_file(example("arm.obj"), out, faces=120)
+    >>> r.stats["faces"] <= 120, gcdeform.check_files(out, mesh=example("arm.obj")).ok
+    (True, True)
     """
     from ..cagegen import generate_cage
     from ..io import write_mesh
@@ -254,6 +263,17 @@ def repair_file(cage: PathLike, output: PathLike, *, force: bool = True, events:
     Returns
     -------
     RepairResult
+
+    Examples
+    --------
+    >>> import gcdeform, os, tempfile
+    >>> from gcdeform.io import write_mesh
+    >>> d = tempfile.mkdtemp()
+    >>> v, f = gcdeform.unit_cube()
+    >>> notes = write_mesh(os.path.join(d, "inside_out.obj"), v, f[:, ::-1])
+    >>> r = gcdeform.repair_file(os.path.join(d, "inside_out.obj"), os.path.join(d, "fixed.obj"))
+    >>> [c.kind for c in r.changes], gcdeform.check_files(r.output).ok
+    (['orientation'], True)
     """
     from ..cagerepair import Change, repair_cage
     from ..io import read_mesh, write_mesh

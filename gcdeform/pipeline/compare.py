@@ -83,6 +83,14 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
     Returns
     -------
     CompareResult
+
+    Examples
+    --------
+    >>> import gcdeform
+    >>> from gcdeform.data import example
+    >>> r = gcdeform.compare_files(example("arm.obj"), example("arm_cage.obj"), [example("arm_cage_pose1.obj")])
+    >>> r.doc["kinds"], sorted(r.doc["poses"][0]["kinds"]["mvc"]["metrics"])[:2]
+    (['green', 'mvc'], ['conformal', 'det'])
     """
     from ..analysis import plots
     from ..analysis import report as rp
