@@ -133,7 +133,7 @@ def close_holes(vertices, polygons, max_hole=MAX_HOLE_EDGES):
     vertices), or a boundary where two vertices coincide: an unwelded seam,
     which pymeshlab would bridge with zero-area triangles.
     """
-    from .io import triangulate
+    from .polygons import triangulate
 
     holes = _holes(polygons)
     if not holes:
@@ -177,8 +177,8 @@ def orient_faces(vertices, polygons, outward=True):
     Raises :class:`CageError` for a surface that cannot be oriented (a Moebius strip).
     """
     from .arrays import signed_volume
-    from .io import triangulate
     from .kernels.winding import winding_numbers
+    from .polygons import triangulate
 
     uses = _edge_uses(polygons)
     flip = [None] * len(polygons)

@@ -42,15 +42,79 @@ Example
 from __future__ import annotations
 
 import functools
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ._typing import ArrayLike
-from .errors import OptionError
+from .errors import MeshIOError, OptionError
 
 #: The ways to split cage faces of more than three corners (``--quads``).
+TRIANGULATION_RULE = "fan from each polygon's first vertex, polygons and triangles in file order"
+
+
+def flatten_polygons(polygons):
+    """Polygons as (flat corner indices, sizes), int64, checked to be integers."""
+    if isinstance(polygons, np.ndarray) and polygons.ndim == 2:
+        arr = np.asarray(polygons)
+        if arr.size and not np.issubdtype(arr.dtype, np.integer):
+            if not np.all(np.mod(arr, 1) == 0):
+                raise MeshIOError("faces must hold integer vertex indices")
+        return arr.astype(np.int64).reshape(-1), np.full(len(arr), arr.shape[1], dtype=np.int64)
+    polys = list(polygons)
+    sizes = np.fromiter((len(q) for q in polys), dtype=np.int64, count=len(polys))
+    try:
+        flat = np.fromiter(itertools.chain.from_iterable(polys), dtype=np.float64, count=int(sizes.sum()))
+    except (TypeError, ValueError):
+        raise MeshIOError("faces must be sequences of integer vertex indices") from None
+    if flat.size and not np.all(np.mod(flat, 1) == 0):
+        raise MeshIOError("faces must hold integer vertex indices")
+    return flat.astype(np.int64), sizes
+
+
+def triangulate(polygons, vertices=None, *, return_index=False):
+    """Triangulate polygons by :data:`TRIANGULATION_RULE`.
+
+    Polygon ``(p0, p1, ..., pk-1)`` becomes ``(p0, p1, p2), (p0, p2, p3), ...,
+    (p0, pk-2, pk-1)``: a quad ``(a, b, c, d)`` is split along ``a-c`` into
+    ``(a, b, c), (a, c, d)``.  Triangles keep the polygon's orientation, come
+    in polygon order, and a triangle is left as it is.
+
+    The result depends only on the indices, so the rest cage and any deformed
+    cage with the same polygons give identical faces.  ``vertices`` (or a
+    vertex count) is used only to check that every index is in range; it never
+    changes the result.
+
+    polygons : a (P,k) int array or a sequence of index sequences (k >= 3)
+    returns  : faces (T,3) int64; with ``return_index=True`` also (T,) int64,
+               the polygon each triangle comes from.
+    """
+    flat, sizes = flatten_polygons(polygons)
+    if sizes.size and sizes.min() < 3:
+        bad = int(np.flatnonzero(sizes < 3)[0])
+        raise MeshIOError(f"polygon {bad} has {int(sizes[bad])} vertices; a face needs at least 3")
+    if flat.size and flat.min() < 0:
+        raise MeshIOError(f"polygon vertex index {int(flat.min())} is negative")
+    if vertices is not None:
+        n = int(vertices) if np.ndim(vertices) == 0 else len(vertices)
+        if flat.size and flat.max() >= n:
+            raise MeshIOError(f"polygon vertex index {int(flat.max())} is out of range for {n} vertices")
+    starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64) if sizes.size else sizes
+    ntri = sizes - 2
+    poly = np.repeat(np.arange(len(sizes), dtype=np.int64), ntri)
+    # position of each triangle inside its polygon's fan: 1 .. k-2
+    first_tri = np.concatenate(([0], np.cumsum(ntri)[:-1])) if ntri.size else ntri
+    local = np.arange(len(poly), dtype=np.int64) - np.repeat(first_tri, ntri) + 1
+    s = starts[poly]
+    faces = np.stack((flat[s], flat[s + local], flat[s + local + 1]), axis=1).astype(np.int64)
+    faces = faces.reshape(-1, 3)
+    if return_index:
+        return faces, poly
+    return faces
+
+
 SPLITS = ("split4", "fan", "bilinear")
 
 
@@ -191,7 +255,6 @@ def split_cage(polygons: Sequence[ArrayLike], n_vertices: int, rule: str = "spli
     >>> s.faces.shape, s.centres.points(v).shape    # 4 triangles a quad, around 6 centres
     ((24, 3), (14, 3))
     """
-    from .io._common import triangulate
 
     check_split(rule)
     polys = [np.asarray(p, dtype=np.int64) for p in polygons]
