@@ -75,7 +75,7 @@ import trimesh
 
 import gcdeform
 import gcdeform.analysis.check
-import gcdeform.io.bindfile
+import gcdeform.bindfile
 from gcdeform.arrays import signed_volume
 from gcdeform.deformation import apply_rows, pose_matrix
 from gcdeform.kernels import green3d
@@ -559,7 +559,7 @@ def bench_cli():
         _cli("bind", os.path.join(d, "many.npy"), os.path.join(d, "big.ply"), "-o", os.path.join(d, "big.npz"))
         poses = bv[None] + 0.02 * np.random.default_rng(6).normal(size=(POSES, *bv.shape))
         np.save(os.path.join(d, "poses.npy"), poses)
-        t_read = best_time(lambda: gcdeform.io.bindfile.load(os.path.join(d, "big.npz")), 1)
+        t_read = best_time(lambda: gcdeform.bindfile.load(os.path.join(d, "big.npz")), 1)
         t = _cli("apply", os.path.join(d, "big.npz"), os.path.join(d, "poses.npy"), "-o",
                  os.path.join(d, "out{index:03d}.npy"))
         size = os.path.getsize(os.path.join(d, "big.npz")) / 1e9
@@ -625,7 +625,7 @@ def bench_checksums(repeats=3):
     import crc32c
     from zlib_ng import zlib_ng
 
-    from gcdeform.io import npzstream
+    from gcdeform.bindfile import npz_writer
 
     buf = np.random.default_rng(8).random(32 << 20).view(np.uint8)  # 256 MB
     hot = buf[:1 << 20]  # one chunk, in cache
@@ -648,14 +648,14 @@ def bench_checksums(repeats=3):
     pts = 0.5 * rng.random((n, 3)) - 0.25
     with tempfile.TemporaryDirectory() as d:
         path, old, crc = (os.path.join(d, name) for name in ("b.npz", "old.npz", "crc.npz"))
-        bind = gcdeform.io.bindfile.Bind(None, None, pts, np.zeros((0, 3), np.int64), v, f)
-        with gcdeform.io.bindfile.BindWriter(path, n, (len(v), len(f)), np.float64, rows) as w:
+        bind = gcdeform.bindfile.Bind(None, None, pts, np.zeros((0, 3), np.int64), v, f)
+        with gcdeform.bindfile.BindWriter(path, n, (len(v), len(f)), np.float64, rows) as w:
             for s in range(0, n, rows):
                 w.write_rows(s, phi[:min(rows, n - s)], psi[:min(rows, n - s)])
             w.finish(bind)
-        chunk = gcdeform.io.bindfile._checksum_rows((len(v), len(f)), np.float64)
+        chunk = gcdeform.bindfile.checksums.bind_checksum_rows((len(v), len(f)), np.float64)
         for file, checked in ((old, None), (crc, chunk)):  # older gcdeforms' files: no CRC-32Cs, no ROT64s
-            with open(file, "wb") as fh, npzstream.NpzStreamWriter(fh) as w:
+            with open(file, "wb") as fh, npz_writer.NpzStreamWriter(fh) as w:
                 w.create("phi", (n, len(v)), np.float64, checked, rot64=False)
                 w.create("psi", (n, len(f)), np.float64, checked, rot64=False)
                 for s in range(0, n, rows):
@@ -668,16 +668,16 @@ def bench_checksums(repeats=3):
         pose, out = [os.path.join(d, "pose.npy")], os.path.join(d, "out.npy")
         from gcdeform import deformation
 
-        applier, check = deformation.row_applier, gcdeform.io.bindfile.Bind.check_rot64
+        applier, check = deformation.row_applier, gcdeform.bindfile.Bind.check_rot64
 
         def run(file, verify=True):
             if not verify:  # the same reads and kernel, no checksum in it and none compared: the floor
                 deformation.row_applier = lambda *a: (lambda f: lambda phi, psi, out, *_: f(phi, psi, out))(applier(*a))
-                gcdeform.io.bindfile.Bind.check_rot64 = lambda *a: None
+                gcdeform.bindfile.Bind.check_rot64 = lambda *a: None
             try:
                 gcdeform.apply_files(file, pose, out)
             finally:
-                deformation.row_applier, gcdeform.io.bindfile.Bind.check_rot64 = applier, check
+                deformation.row_applier, gcdeform.bindfile.Bind.check_rot64 = applier, check
 
         cases = {"checked": partial(run, path), "unchecked": partial(run, path, False), "crc": partial(run, crc)}
         times = {k: [] for k in cases}

@@ -271,7 +271,7 @@ def _member_edit(draw, a):
 
 def rehash(members):
     """Recompute the bind file's hashes over the (changed) mesh and cage arrays."""
-    from gcdeform.io.bindfile import array_hash
+    from gcdeform.bindfile import array_hash
 
     for key, names in _HASHED.items():
         if key in members and all(n in members for n in names):

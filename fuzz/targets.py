@@ -107,13 +107,13 @@ def _info_cage(p, env):
 
 
 def _load(p, env):
-    from gcdeform.io import bindfile
+    from gcdeform import bindfile
 
     bindfile.load(p)
 
 
 def _load_lazy(p, env):
-    from gcdeform.io import bindfile
+    from gcdeform import bindfile
 
     b = bindfile.load(p, lazy=True)
     b.rows(0, len(b.mesh_vertices))

@@ -86,9 +86,9 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-_SUBMODULES = ("analysis", "arrays", "binding", "cagegen", "cagerepair", "cli", "constants", "coordinates", "data",
-               "deformation", "distance", "errors", "exterior", "green2d", "green3d", "io", "jacobian", "kernels",
-               "metrics", "mvc", "pipeline", "plain", "polygons", "poses", "streaming")
+_SUBMODULES = ("analysis", "arrays", "bindfile", "binding", "cagegen", "cagerepair", "cli", "constants",
+               "coordinates", "data", "deformation", "distance", "errors", "exterior", "green2d", "green3d", "io",
+               "jacobian", "kernels", "metrics", "mvc", "pipeline", "plain", "polygons", "poses", "streaming")
 
 
 def __getattr__(name):

@@ -28,7 +28,7 @@ from .errors import CageError, OptionError, PoseError
 if TYPE_CHECKING:
     from numpy.typing import DTypeLike
 
-    from .io.bindfile import Bind
+    from .bindfile import Bind
     from .pipeline import Events, ReportResult
     from .polygons import CageSplit
 
@@ -272,8 +272,8 @@ class Binding:
         >>> bool(np.array_equal(again.phi, b.phi)), again.kind
         (True, 'green')
         """
+        from .bindfile import BindWriter
         from .io.atomic import output_batch
-        from .io.bindfile import BindWriter
         from .pipeline._outputs import check_bind_name, check_bind_output
 
         path = os.fspath(path)
@@ -346,9 +346,10 @@ def bind(points: ArrayLike, cage_vertices: ArrayLike, cage_faces: ArrayLike | Se
     >>> gcdeform.bind([[0.3, 0.6]], square).deform(np.multiply(square, 2)).round(12).tolist()
     [[0.6, 1.2]]
     """
+    from . import bindfile
     from .arrays import is_loop_list
     from .coordinates import bind_kind
-    from .io import Mesh, bindfile
+    from .io import Mesh
     from .pipeline._inputs import RestCage, check_exit_faces, check_rest, default_quads, parse_kinds
     from .pipeline._run import Run
     from .plain import small
@@ -430,6 +431,6 @@ def load(path: PathLike) -> Binding:
     >>> b.phi.shape, b.faces.shape
     ((2089, 58), (4156, 3))
     """
-    from .io import bindfile
+    from . import bindfile
 
     return Binding(bindfile.load(os.fspath(path)))

@@ -245,7 +245,7 @@ def row_applier(B, shift, plain=False):
     chunks in threads of its own (:func:`gcdeform.streaming.positions_read`), with B transposed once rather
     than per chunk. Few columns only (``K*d <= ROW_KERNEL_COLUMNS``); phi and psi C-contiguous, in B's dtype.
     ``checks`` (2, K) uint64: each row's checksum of phi and of psi
-    (:func:`gcdeform.checksum.row_checksums`, the rows being rows ``row0``.. of the whole) is
+    (:func:`gcdeform.bindfile.checksums.row_checksums`, the rows being rows ``row0``.. of the whole) is
     added to its chunk's (of ``rows`` rows) in the product's own pass over them.
 
     >>> import numpy as np, gcdeform

@@ -301,7 +301,7 @@ def _coordinates(spec, points, s, e):
 def _stored(path, job):
     """A bind opened once per worker and job (``job``: a token of the driver's): a file rebound between
     two jobs of a long-lived cluster is read afresh."""
-    from .io import bindfile
+    from . import bindfile
 
     return bindfile.load(path, lazy=True)
 
@@ -312,7 +312,7 @@ def _stored(path, job):
 def _bind_task(spec, points, target, s, e, rows):
     """Coordinates of rows s..e, chunk by chunk of ``rows``, written into the store ``target``;
     returns where those points lie."""
-    from .io.zarrstore import write_block
+    from .bindfile.zarr_writer import write_block
     from .streaming import Locations
 
     _kernel_threads()

@@ -143,7 +143,7 @@ def positions_read(read, n, columns, span, rest_vertices, deformed, faces, *, dt
     checksummed chunks (:data:`gcdeform.constants.APPLY_SPAN_BYTES`): read,
     checked and multiplied by the thread that holds it. With ``verify``, the
     rows are read unchecked and the kernel adds their row checksums
-    (:mod:`gcdeform.checksum`) to their chunks' (of ``chunk_rows``,
+    (:mod:`gcdeform.bindfile.checksums`) to their chunks' (of ``chunk_rows``,
     which spans are made of) in the product's pass: ``verify(sums, start,
     stop)`` (sums (2, K) uint64, of phi and psi) compares the chunks of rows
     start..stop with the file's, once for all rows when the threads are done,
@@ -206,7 +206,7 @@ def check_positions(block, start, phi, psi, explain=None):
     prove ``phi`` (c,V) and ``psi`` (c,T) finite too, for a scan of K*d numbers
     per row instead of V+T. Otherwise, when the coefficients of those rows are
     at fault, ``explain(start, phi, psi)`` raises the error that names their
-    source (:meth:`gcdeform.io.bindfile.Bind.check_finite`); else (or without
+    source (:meth:`gcdeform.bindfile.Bind.check_finite`); else (or without
     ``explain``) a :class:`~gcdeform.errors.PoseError`: the pose's positions
     overflow float64.
     """

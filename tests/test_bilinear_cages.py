@@ -9,9 +9,10 @@ from click.testing import CliRunner
 from test_polygons import inside_points, mirror, mirror_map, quad_box
 
 import gcdeform
+from gcdeform import bindfile
 from gcdeform.cli import main
 from gcdeform.errors import BindFileError, OptionError
-from gcdeform.io import bindfile, write_mesh
+from gcdeform.io import write_mesh
 from gcdeform.polygons import split_cage
 
 from cages import random_rotation

@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from gcdeform import bindfile
+from gcdeform.bindfile.npz_reader import open_npz
+from gcdeform.bindfile.npz_writer import NpzStreamWriter
 from gcdeform.cli import main
 from gcdeform.errors import BindFileError
-from gcdeform.io import bindfile, read_mesh
-from gcdeform.io.npzstream import NpzStreamWriter, open_npz
+from gcdeform.io import read_mesh
 from gcdeform.polygons import split_cage
 
 # A quad cube cage (split4: format 2, the cage_split members) and a quad mesh inside it with vt, vn and
@@ -307,7 +309,7 @@ def test_zarr_store_members_and_checksums(good, tmp_path):
 
     import zarr
 
-    from gcdeform.io.zarrstore import attributes_crc32c
+    from gcdeform.bindfile.checksums import attributes_crc32c
 
     d, npz, _ = good
     store = write_bind(tmp_path / "b.zarr", d)

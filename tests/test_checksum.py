@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform.checksum import chunk_rot64, chunk_sums, row_checksums
+from gcdeform.bindfile.checksums import chunk_rot64, chunk_sums, row_checksums
+from gcdeform.bindfile.npz_reader import open_npz
+from gcdeform.bindfile.npz_writer import NpzStreamWriter
 from gcdeform.deformation import pose_matrix, row_applier
 from gcdeform.io import atomic_write
-from gcdeform.io.npzstream import NpzStreamWriter, open_npz
 
 from bounds import product_bound, unit_roundoff
 

@@ -6,8 +6,8 @@ import numpy as np
 from click.testing import CliRunner
 
 import gcdeform
+from gcdeform import bindfile as schema
 from gcdeform.cli import main
-from gcdeform.io import bindfile as schema
 from gcdeform.io import read_mesh, write_mesh
 
 

@@ -22,10 +22,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from gcdeform import bindfile as schema
+from gcdeform.bindfile.zarr_writer import ZarrStoreWriter
 from gcdeform.cli import main
 from gcdeform.io import atomic, read_mesh, write_mesh
-from gcdeform.io import bindfile as schema
-from gcdeform.io.zarrstore import ZarrStoreWriter
 
 from facilities import is_root, require
 from test_cli import ARM, ARM_CAGE, ARM_POSE

@@ -294,8 +294,8 @@ def test_bad_scenes_are_one_line_errors(scene, tmp_path, mutate, message):
 def test_review_cases(scene, tmp_path):
     """Mirrored nodes give outward recomputed normals; a scene's normals are never left stale; a bind whose
     scene does not match its points, or with non-UTF-8 text, is refused; fps must be a positive number."""
+    from gcdeform import bindfile
     from gcdeform.errors import BindFileError, OptionError
-    from gcdeform.io import bindfile
 
     d = scene["dir"]
     ball = trimesh.creation.icosphere(2, radius=0.3)

@@ -6,8 +6,9 @@ import pytest
 import trimesh
 
 import gcdeform
+from gcdeform import bindfile
 from gcdeform.errors import BindFileError, OptionError
-from gcdeform.io import bindfile, read_mesh, write_mesh
+from gcdeform.io import read_mesh, write_mesh
 from gcdeform.normals import cofactor_apply, transform_normals, transform_tangents
 
 from test_cli import gcdeform_cmd

@@ -16,17 +16,10 @@ import zipfile
 import numpy as np
 import pytest
 
+from gcdeform.bindfile.npz_reader import NpzRows, open_npz
+from gcdeform.bindfile.npz_writer import NpzStreamWriter, central_header, end_records, local_header, npy_header
 from gcdeform.errors import BindFileError
 from gcdeform.io import atomic_write
-from gcdeform.io.npzstream import (
-    NpzRows,
-    NpzStreamWriter,
-    central_header,
-    end_records,
-    local_header,
-    npy_header,
-    open_npz,
-)
 
 DTYPES = [np.float64, np.float32, np.int64, np.bool_, "<U5"]
 
@@ -505,7 +498,8 @@ PEAK = textwrap.dedent("""
     import resource, sys
     import numpy as np
     from gcdeform.io import atomic_write
-    from gcdeform.io.npzstream import NpzStreamWriter, open_npz
+    from gcdeform.bindfile.npz_reader import open_npz
+    from gcdeform.bindfile.npz_writer import NpzStreamWriter
     def rss():
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     path, rows, cols = sys.argv[1], 6_400_000, 8   # 410 MB of float64, 8 MB blocks

@@ -60,7 +60,8 @@ def _plots_calls():
 
 
 def _zarr_calls(tmp_path):
-    from gcdeform.io.zarrstore import ZarrStoreWriter, open_zarr, write_block
+    from gcdeform.bindfile.zarr_reader import open_zarr
+    from gcdeform.bindfile.zarr_writer import ZarrStoreWriter, write_block
 
     return [lambda: ZarrStoreWriter(tmp_path / "b.zarr"), lambda: open_zarr(tmp_path / "b.zarr"),
             lambda: write_block(str(tmp_path / "b.zarr"), "phi", 0, np.zeros((1, 1)))]

@@ -12,10 +12,11 @@ import pytest
 from click.testing import CliRunner
 
 import gcdeform
+from gcdeform import bindfile
 from gcdeform.cli import main
 from gcdeform.coordinates import bind_kind, jacobians_kind
 from gcdeform.errors import BindFileError, PoseError
-from gcdeform.io import bindfile, write_mesh
+from gcdeform.io import write_mesh
 from gcdeform.polygons import split_cage
 
 from cages import central_difference, random_rotation
@@ -302,7 +303,7 @@ def test_a_tampered_or_too_new_split_bind_is_refused(files, tmp_path, monkeypatc
     np.savez(tmp_path / "old.npz", **old)
     with pytest.raises(BindFileError, match="version 2"):
         bindfile.load(tmp_path / "old.npz")
-    monkeypatch.setattr(bindfile, "FORMAT_VERSION", 1)  # a reader from before split4
+    monkeypatch.setattr(bindfile.schema, "FORMAT_VERSION", 1)  # a reader from before split4
     with pytest.raises(BindFileError, match="newer"):
         bindfile.load(d / "b.npz")
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform.io import bindfile as schema
+from gcdeform import bindfile as schema
 from gcdeform.io import write_mesh
 from gcdeform.kernels import jit
 

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 import gcdeform
-from gcdeform import budget, pipeline
+from gcdeform import bindfile, budget, pipeline
 from gcdeform.analysis import report as rp
 from gcdeform.coordinates import bind_points
 from gcdeform.errors import BindFileError, OptionError, PointsOutsideCageError
-from gcdeform.io import bindfile, read_mesh, write_mesh
+from gcdeform.io import read_mesh, write_mesh
 
 from cages import inside_ball_points, star_cage
 from facilities import require_module
@@ -521,9 +521,9 @@ def test_positions_beyond_float64_are_a_pose_error(scene):
 def small_chunks(monkeypatch):
     """Bind files written with 3 rows per checksummed chunk (N = 257: 86 chunks, the last of 2 rows)."""
     from gcdeform import constants
-    from gcdeform.io import npzstream
+    from gcdeform.bindfile import checksums
 
-    monkeypatch.setattr(npzstream, "checksum_rows", lambda *row_bytes, target=0: 3)
+    monkeypatch.setattr(checksums, "checksum_rows", lambda *row_bytes, target=0: 3)
     monkeypatch.setattr(constants, "APPLY_SPAN_BYTES", 0)  # spans of one chunk: many of them
 
 
@@ -550,8 +550,7 @@ def test_threads_over_checksummed_chunks_give_the_whole_product(scene, tmp_path,
 def _rewrite(path, to, **change):
     """The bind file at ``path`` with members changed and its chunk checksums recomputed (a file as a bind
     would write it, if its coordinates were those)."""
-    from gcdeform.checksum import chunk_rot64
-    from gcdeform.io.npzstream import chunk_crc32c
+    from gcdeform.bindfile.checksums import chunk_crc32c, chunk_rot64
 
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
@@ -566,11 +565,11 @@ def _rewrite(path, to, **change):
 def test_a_bad_chunk_or_nan_stops_the_threads_with_one_error(scene, tmp_path, small_chunks):
     """In the threaded path: a flipped byte in chunk 40 (rows 120..122) names those rows; an inf in psi
     row 200 (checksums valid) names its rows through the positions' check; nothing is written."""
-    from gcdeform.io import npzstream
+    from gcdeform.bindfile import npz_reader
 
     gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
     data = bytearray((tmp_path / "b.npz").read_bytes())
-    with npzstream.open_npz(tmp_path / "b.npz")["phi"] as phi:
+    with npz_reader.open_npz(tmp_path / "b.npz")["phi"] as phi:
         data[phi.offset + 121 * phi.row_bytes + 3] ^= 0x10
     (tmp_path / "flip.npz").write_bytes(bytes(data))
     with pytest.raises(BindFileError, match=r"flip\.npz: member phi\.npy rows 120\.\.122 fail their checksum"):
@@ -587,7 +586,7 @@ def test_a_bad_chunk_or_nan_stops_the_threads_with_one_error(scene, tmp_path, sm
 
 def _crc_only(path, to, **change):
     """:func:`_rewrite` that recomputes the CRC-32Cs only: the file's ROT64s are those of the old rows."""
-    from gcdeform.io.npzstream import chunk_crc32c
+    from gcdeform.bindfile.checksums import chunk_crc32c
 
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
@@ -601,16 +600,16 @@ def test_apply_checks_rot64s_in_the_product_and_reads_no_crc(scene, tmp_path, sm
     """A file with ROT64s: apply reads its rows unverified (no CRC-32C pass) and compares every chunk's
     ROT64, summed by the kernel, with the file's, all at once before the positions are used; they equal
     the CRC-checked path's (a file without ROT64s) to rounding."""
-    from gcdeform.io import npzstream
+    from gcdeform.bindfile import npz_reader
 
     gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
     n = bindfile.load(tmp_path / "b.npz", lazy=True).points
     seen, crc = {"phi": [], "psi": []}, []
-    real_check = npzstream.NpzRows.check_rot64
-    monkeypatch.setattr(npzstream.NpzRows, "check_rot64",
+    real_check = npz_reader.NpzRows.check_rot64
+    monkeypatch.setattr(npz_reader.NpzRows, "check_rot64",
                         lambda self, sums, s, e: seen[self.name].append((s, e)) or real_check(self, sums, s, e))
-    real_read = npzstream.NpzRows._read_checked
-    monkeypatch.setattr(npzstream.NpzRows, "_read_checked",
+    real_read = npz_reader.NpzRows._read_checked
+    monkeypatch.setattr(npz_reader.NpzRows, "_read_checked",
                         lambda self, *a: crc.append(a[:2]) or real_read(self, *a))
     gcdeform.apply_files(tmp_path / "b.npz", scene["poses"][:2], str(tmp_path / "{stem}.npy"))
     assert not crc and seen == {"phi": [(0, n)], "psi": [(0, n)]}  # every chunk, compared once at the end
@@ -653,7 +652,7 @@ def test_narrow_rows_take_the_crc_pass(tmp_path, small_chunks, monkeypatch):
     """A cube cage's rows (8 + 12 numbers, 160 bytes) are narrower than ROT64_MIN_ROW_BYTES: apply checks
     them by the CRC-32C pass (cheaper there), still every chunk, and a changed row is still refused."""
     from gcdeform import constants
-    from gcdeform.io import npzstream
+    from gcdeform.bindfile import npz_reader
 
     v, f = gcdeform.unit_cube()
     assert (len(v) + len(f)) * 8 < constants.ROT64_MIN_ROW_BYTES
@@ -662,9 +661,9 @@ def test_narrow_rows_take_the_crc_pass(tmp_path, small_chunks, monkeypatch):
     write_mesh(str(tmp_path / "pose.obj"), 2 * v, faces=f)
     gcdeform.bind_file(tmp_path / "points.npy", tmp_path / "cage.obj", tmp_path / "b.npz")
     crc, rot = [], []
-    real_read, real_check = npzstream.NpzRows._read_checked, npzstream.NpzRows.check_rot64
-    monkeypatch.setattr(npzstream.NpzRows, "_read_checked", lambda self, *a: crc.append(a[:2]) or real_read(self, *a))
-    monkeypatch.setattr(npzstream.NpzRows, "check_rot64", lambda self, *a: rot.append(a[0]) or real_check(self, *a))
+    real_read, real_check = npz_reader.NpzRows._read_checked, npz_reader.NpzRows.check_rot64
+    monkeypatch.setattr(npz_reader.NpzRows, "_read_checked", lambda self, *a: crc.append(a[:2]) or real_read(self, *a))
+    monkeypatch.setattr(npz_reader.NpzRows, "check_rot64", lambda self, *a: rot.append(a[0]) or real_check(self, *a))
     gcdeform.apply_files(tmp_path / "b.npz", [tmp_path / "pose.obj"], tmp_path / "o.npy")
     assert not rot and sorted(crc)[0][0] == 0 and max(e for _, e in crc) == 40
     assert np.allclose(np.load(tmp_path / "o.npy"), 2 * np.load(tmp_path / "points.npy"), rtol=0, atol=1e-14)

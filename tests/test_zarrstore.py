@@ -11,14 +11,9 @@ import fsspec
 import numpy as np
 import pytest
 
+from gcdeform.bindfile.zarr_reader import ZarrRows, open_zarr
+from gcdeform.bindfile.zarr_writer import ZarrStoreWriter, is_zarr_path, write_block
 from gcdeform.errors import BindFileError, MeshIOError
-from gcdeform.io.zarrstore import (
-    ZarrRows,
-    ZarrStoreWriter,
-    is_zarr_path,
-    open_zarr,
-    write_block,
-)
 
 RNG = np.random.default_rng(7)
 
@@ -259,7 +254,8 @@ def test_peak_memory_of_writing_and_reading_by_chunks(tmp_path):
     """~400 MB written and read back 32 MB at a time: the peak stays far below the array's size."""
     script = textwrap.dedent(f"""
         import resource, numpy as np
-        from gcdeform.io.zarrstore import ZarrStoreWriter, open_zarr
+        from gcdeform.bindfile.zarr_reader import open_zarr
+        from gcdeform.bindfile.zarr_writer import ZarrStoreWriter
         v, cr = 64, (32 << 20) // 256
         n = 25 * cr // 2                   # 12.5 chunks, 400 MB
         block = np.empty((cr, v), np.float32)

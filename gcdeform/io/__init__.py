@@ -1,6 +1,7 @@
-"""Files: meshes, cages and point sets in many formats, the bind file, atomic writes.
+"""Files: meshes, cages and point sets in many formats, atomic writes.
 
-One module per format family, each a reader and a writer of plain arrays:
+One module per format family, each a reader and a writer of plain arrays (the
+bind file has a package of its own, :mod:`gcdeform.bindfile`):
 
 =================  ============================================================
 module             what it reads and writes
@@ -12,14 +13,13 @@ module             what it reads and writes
 ``ply``            PLY (through plyfile), with colour, UV and quality names mapped
 ``points``         XYZ text and ``.npy`` point arrays
 ``npy``            the ``.npy`` format read by parts: a header checked, then the data in place
+                   (point sets here, a bind ``.npz``'s members in :mod:`gcdeform.bindfile`)
 ``stl_gltf``       STL and glTF/GLB, through trimesh
 ``gltf``           glTF 2.0 scenes (``.glb``, ``.gltf``) through pygltflib, written back into a copy
 ``meshlab``        everything else pymeshlab reads
 ``polygon2d``      2D cage files: polygon text/CSV, (V,2) ``.npy``, OBJ ``l`` lines
-``bindfile``       the bind file (``.npz``, format version 1)
-``npzstream``      ``.npz`` by row blocks: a zip64 writer, a ``pread`` row reader
-``zarrstore``      the bind file as a Zarr v3 store (folder or fsspec URL), by row chunks
-``atomic``         :func:`atomic_write`: a temporary name, then a rename
+``atomic``         :func:`atomic_write`: a temporary name, then a rename; output batches
+                   committed together (every writer's: meshes, reports, bind files)
 =================  ============================================================
 
 *Why own OBJ and OFF readers.* gcdeform must keep the file's positions, in the

@@ -2,8 +2,8 @@
 
 One reader for the three places that meet ``.npy`` bytes: the point-set
 reader (``points.npy``), a bind file's members loaded whole
-(:mod:`gcdeform.io.npzstream`) and its members read by rows
-(:class:`~gcdeform.io.npzstream.NpzRows`). Each turns :class:`NpyError`
+(:func:`gcdeform.bindfile.npz_reader.open_npz`) and its members read by rows
+(:class:`~gcdeform.bindfile.npz_reader.NpzRows`). Each turns :class:`NpyError`
 into its own error, naming its file (and member).
 
 Why not ``np.load``: it allocates what the header claims before reading, so

@@ -354,7 +354,7 @@ def kinds_for_dim(kinds, dim):
 
 def load_bind(run, coords):
     """The bind file ``coords``, read lazily; a notice when its rows have no chunk checksums."""
-    from ..io import bindfile
+    from .. import bindfile
 
     b = bindfile.load(coords, lazy=True)
     if not b.chunk_checksums:

@@ -93,7 +93,7 @@ def stores_normals(path):
 
 def check_bind_name(path):
     """A bind file is an .npz, or a Zarr store (a folder or fsspec URL ending in .zarr)."""
-    from ..io.bindfile import is_store
+    from ..bindfile import is_store
 
     if not (is_store(path) or str(path).lower().endswith(".npz")):
         raise OptionError(f"{path}: a bind file is written as .npz, or as a Zarr store named *.zarr")
@@ -101,7 +101,7 @@ def check_bind_name(path):
 
 def check_bind_output(path, inputs, force):
     """:func:`check_output` for an .npz; for a local .zarr store its folder, and what it would replace."""
-    from ..io.bindfile import is_store
+    from ..bindfile import is_store
 
     if not is_store(path):
         return check_output(path, inputs, force)

@@ -209,7 +209,8 @@ def write_poses(run, names, positions, b, float32, stack=None, normals="auto", r
     """Write each pose's deformed mesh (positions (K,N,d)), with the bind's faces, UVs, colours, normals
     and other PLY vertex properties, splats mapped (``normals`` from :func:`normals_mode`; ``stack``
     the group's poses (K,V,d), for the Jacobians)."""
-    from ..io import bindfile, write_mesh
+    from .. import bindfile
+    from ..io import write_mesh
 
     faces, extra = output_faces(b), b.extra
     per_vertex = "mesh_normals" in extra

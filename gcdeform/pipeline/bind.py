@@ -52,9 +52,9 @@ class Prepared:
                       plain=use_plain(len(self.points), r.faces, scheduler))
 
     def record(self, where, sources=False):
-        """A :class:`gcdeform.io.bindfile.Bind` without coordinates: what a bind file or a posed mesh carries
+        """A :class:`gcdeform.bindfile.Bind` without coordinates: what a bind file or a posed mesh carries
         (the mesh's attributes, the cage, ``where`` the points lie); ``sources``: with the input names."""
-        from ..io import bindfile
+        from .. import bindfile
 
         r = self.rest
         names = dict(mesh_source=self.mesh_path, cage_source=self.cage_path) if sources else {}
@@ -203,9 +203,9 @@ def bind_file(mesh: PathLike, cage: PathLike, output: PathLike, *, kind: Kind = 
     >>> r.points, r.cage_vertices, r.cage_faces, r.exterior
     (2089, 58, 112, 0)
     """
+    from .. import bindfile
     from ..budget import coordinate_rows, memory_budget
     from ..distributed import bind_to_store, scheduler_address
-    from ..io import bindfile
     from ..streaming import Locations, WriteBehind, bind_chunks
 
     run = Run(events)

@@ -76,7 +76,7 @@ def info_file(path: PathLike, *, faces: bool = False, quads: str | None = None,
     >>> d["kind"], d["cage_vertices"], d["cage_faces"]
     ('cage', 58, 112)
     """
-    from ..io import bindfile
+    from .. import bindfile
 
     path = os.fspath(path)
     if not (bindfile.is_store(path) or path.lower().endswith(".npz")):

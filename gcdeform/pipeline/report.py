@@ -90,7 +90,7 @@ def gate_failures(summaries, max_distortion, no_inversions):
 
 
 def report_doc(source, b, summaries):
-    """The ``gcdeform.report/1`` document of a bind (:class:`gcdeform.io.bindfile.Bind`) and its poses'
+    """The ``gcdeform.report/1`` document of a bind (:class:`gcdeform.bindfile.Bind`) and its poses'
     summaries (:func:`gcdeform.analysis.report.cage_summary`)."""
     from ..analysis import report as rp
 
@@ -176,10 +176,10 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
     """
     from ..analysis import plots
     from ..analysis import report as rp
+    from ..bindfile.npz_writer import NpzStreamWriter
     from ..budget import chunk_rows, memory_budget, pose_group, ranges
     from ..distributed import distortion
     from ..io import atomic_write, write_mesh
-    from ..io.npzstream import NpzStreamWriter
     from ..streaming import distortion_chunks
 
     run = Run(events)

@@ -1,6 +1,6 @@
-"""ROT64 row checksums in plain numpy: :func:`gcdeform.checksum.row_checksums` without a compiler.
+"""ROT64 row checksums in plain numpy: :func:`gcdeform.bindfile.checksums.row_checksums` without a compiler.
 
-The definition (:mod:`gcdeform.checksum`), all arithmetic modulo 2^64 in
+The definition (:mod:`gcdeform.bindfile.checksums`), all arithmetic modulo 2^64 in
 numpy's uint64 (which wraps), on whole arrays::
 
     k_i   = (i + 1) G
