@@ -277,3 +277,32 @@ def test_peak_memory_of_writing_and_reading_by_chunks(tmp_path):
     assert out.returncode == 0, out.stderr
     print(f"peak RSS grew by {out.stdout.strip()} MB")
     assert float(out.stdout) < 200, f"peak RSS grew by {out.stdout.strip()} MB"
+
+
+def test_npz_and_zarr_rows_answer_one_interface(tmp_path):
+    """NpzRows and ZarrRows are both RowReaders: the same read signature and properties, each answering for its
+    file (a store: its chunks, no concurrent spans, no ROT64s, so no unverified reads)."""
+    import gcdeform
+    from gcdeform import bindfile
+
+    v, f = gcdeform.unit_cube()
+    x = np.array([[0.5, 0.5, 0.5], [0.2, 0.3, 0.4], [0.7, 0.6, 0.5]])
+    phi, psi = gcdeform.green_coordinates(x, v, f)
+    for name in ("b.npz", "b.zarr"):
+        with bindfile.BindWriter(tmp_path / name, 3, (8, 12), np.float64, chunk_rows=2) as w:
+            w.write_rows(0, phi[:2], psi[:2])
+            w.write_rows(2, phi[2:], psi[2:])
+            w.finish(bindfile.Bind(None, None, x, np.zeros((0, 3), int), v, f))
+    npz, store = (bindfile.load(tmp_path / name, lazy=True) for name in ("b.npz", "b.zarr"))
+    for b in (npz, store):
+        assert all(isinstance(a, bindfile.RowReader) for a in (b.phi, b.psi))
+        assert np.array_equal(b.phi.read(1, 3, verify=True), phi[1:3]) and b.readers is not None
+    assert (store.phi.chunk_rows, store.phi.checksum_rows, store.phi.span_rows) == (2, 2, None)
+    assert npz.phi.chunk_rows is None and npz.phi.span_rows == npz.phi.checksum_rows == npz.span_rows
+    assert npz.rot64_checked and not store.rot64_checked and store.span_rows is None
+    r = npz.phi.checksum_rows
+    assert store.whole_chunks(5) == 2 and npz.whole_chunks(5) == 5 and npz.whole_chunks(2 * r + 1) == 2 * r
+    with pytest.raises(ValueError, match="must be verified"):
+        store.rows(0, 2, verify=False)
+    with pytest.raises(ValueError, match="must be verified"):
+        store.phi.check_rot64(np.zeros(2, np.uint64), 0, 2)

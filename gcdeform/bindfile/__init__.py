@@ -25,10 +25,11 @@ members is read by :mod:`gcdeform.io.npy`, shared with the point-set reader.
 
 from .checksums import array_hash
 from .record import Bind, face_record, from_mesh, vertex_record
+from .rows import RowReader
 from .schema import CHECKSUMS, FORMAT_VERSION, REQUIRED, ROT64, SCHEMA
 from .storage import BindWriter, is_store, load, save, size_bytes
 
 __all__ = [
-    "Bind", "BindWriter", "CHECKSUMS", "FORMAT_VERSION", "REQUIRED", "ROT64", "SCHEMA", "array_hash",
+    "Bind", "BindWriter", "CHECKSUMS", "FORMAT_VERSION", "REQUIRED", "ROT64", "RowReader", "SCHEMA", "array_hash",
     "face_record", "from_mesh", "is_store", "load", "save", "size_bytes", "vertex_record",
 ]

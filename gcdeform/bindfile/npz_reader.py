@@ -53,7 +53,8 @@ def _pread_into(fd, buf, offset):
 
 
 class NpzRows:
-    """One uncompressed member of an .npz, read by row ranges with ``os.pread`` into caller buffers.
+    """One uncompressed member of an .npz, read by row ranges with ``os.pread`` into caller buffers
+    (a :class:`~gcdeform.bindfile.rows.RowReader`).
 
     ``path`` is the .npz and ``info`` the member's :class:`zipfile.ZipInfo`
     (as from ``zipfile.ZipFile(path).getinfo("phi.npy")``); usually made by
@@ -157,9 +158,20 @@ class NpzRows:
         return self._rot64 is not None
 
     @property
+    def chunk_rows(self):
+        """None: a read costs only the rows it reads (one ``pread``; :class:`~gcdeform.bindfile.rows.RowReader`)."""
+        return None
+
+    @property
     def checksum_rows(self):
         """Rows per checksummed chunk (reads of whole chunks need no copy), or None."""
         return None if self._chunks is None else self._chunks[0]
+
+    @property
+    def span_rows(self):
+        """Rows per read that several threads may make at once: whole checksummed chunks (``pread``, each
+        checked where it lies), or None."""
+        return self.checksum_rows
 
     def __len__(self):
         return self.shape[0]

@@ -83,27 +83,47 @@ class Bind:
         """
         got = []
         for i, a in enumerate((self.phi, self.psi)):
-            buf = None if out is None else out[i]
             if isinstance(a, np.ndarray):
                 got.append(a[start:stop])
-            else:  # only an .npz's rows (NpzRows) may be read unverified
-                got.append(a.read(start, stop, out=buf) if verify else a.read(start, stop, out=buf, verify=False))
+            else:  # a RowReader
+                got.append(a.read(start, stop, out=None if out is None else out[i], verify=verify))
         if finite:
             self.check_finite(start, *got)
         return tuple(got)
 
     @property
+    def readers(self):
+        """``(phi, psi)`` when both are read by rows from a file (:class:`~gcdeform.bindfile.rows.RowReader`),
+        else None (in memory)."""
+        if isinstance(self.phi, np.ndarray) or isinstance(self.psi, np.ndarray):
+            return None
+        return self.phi, self.psi
+
+    @property
     def span_rows(self):
         """Rows per read that several threads may make at once (:func:`gcdeform.streaming.positions_read`):
-        the rows of one checksummed chunk when phi and psi are both read by chunks from an .npz (whole chunks,
-        by ``pread``, each checked where it lies), else None (in memory, a Zarr store, an unchecked file)."""
-        spans = {getattr(a, "checksum_rows", None) for a in (self.phi, self.psi)}
+        phi's and psi's :attr:`~gcdeform.bindfile.rows.RowReader.span_rows` when both are read by rows and
+        agree, else None (in memory, a Zarr store)."""
+        spans = {None} if self.readers is None else {a.span_rows for a in self.readers}
         return spans.pop() if len(spans) == 1 else None
 
     @property
     def rot64_checked(self):
-        """Whether phi and psi are read by chunks from an .npz with ROT64s (:meth:`check_rot64`)."""
-        return all(getattr(a, "rot64_checked", False) for a in (self.phi, self.psi))
+        """Whether phi and psi are read by chunks from a file with ROT64s (:meth:`check_rot64`)."""
+        return self.readers is not None and all(a.rot64_checked for a in self.readers)
+
+    def whole_chunks(self, rows):
+        """Rows per read, about ``rows``, that keep reads of phi and psi to whole chunks: one stored chunk
+        when that is smaller (none decoded twice), else ``rows`` rounded down to whole checksummed chunks
+        (none checked twice); ``rows`` in memory."""
+        if self.readers is None:
+            return rows
+        a = self.phi
+        if a.chunk_rows and a.chunk_rows <= rows:
+            rows = a.chunk_rows
+        if a.checksum_rows and a.checksum_rows <= rows:
+            rows -= rows % a.checksum_rows
+        return rows
 
     def check_rot64(self, sums, start, stop):
         """Compare the ROT64s of the chunks of rows ``start..stop`` with the file's: ``sums`` (2, K) uint64,

@@ -42,11 +42,11 @@ def _raise_bad_chunk(store, name, arr, start, stop, error):
 
 
 class ZarrRows:
-    """One big array of a store, ``phi`` or ``psi``, read by rows.
+    """One big array of a store, ``phi`` or ``psi``, read by rows (a :class:`~gcdeform.bindfile.rows.RowReader`).
 
-    Reads only the chunks a slice of rows covers. ``shape``, ``dtype``,
-    ``ndim``, ``chunk_rows`` (rows per chunk) and ``len()`` are those of the
-    array; ``np.asarray(rows)`` reads it all.
+    Reads only the chunks a slice of rows covers, each checked by Zarr's crc32c
+    codec. ``shape``, ``dtype``, ``ndim``, ``chunk_rows`` (rows per chunk) and
+    ``len()`` are those of the array; ``np.asarray(rows)`` reads it all.
     """
 
     def __init__(self, store, name, array):
@@ -62,12 +62,34 @@ class ZarrRows:
     def __repr__(self):
         return f"ZarrRows({self.name!r}, shape={self.shape}, dtype={self.dtype}, chunk_rows={self.chunk_rows})"
 
-    def read(self, start, stop, out=None):
+    @property
+    def checksum_rows(self):
+        """Rows per checksummed chunk: a store's chunks, each with its crc32c."""
+        return self.chunk_rows
+
+    @property
+    def span_rows(self):
+        """None: reads come one at a time (Zarr runs each on its own event loop)."""
+        return None
+
+    @property
+    def rot64_checked(self):
+        """False: a store has no ROT64s; every read is verified."""
+        return False
+
+    def check_rot64(self, sums, start, stop):
+        """Refused: a store has no ROT64s (:attr:`rot64_checked` is False)."""
+        raise ValueError(f"{self!r} has no ROT64 checksums: its reads must be verified")
+
+    def read(self, start, stop, out=None, *, verify=True):
         """Rows ``[start, stop)`` as an array of shape ``(stop - start, *shape[1:])``; into ``out`` if given.
 
         ``start`` and ``stop`` are clipped as a slice's are. ``out`` must be a
-        C-contiguous array of that shape and of this array's dtype.
+        C-contiguous array of that shape and of this array's dtype. Every read
+        is verified (``verify=False`` is a :class:`ValueError`: :attr:`rot64_checked` is False).
         """
+        if not verify:
+            raise ValueError(f"{self!r} has no ROT64 checksums: its reads must be verified")
         start, stop, _ = slice(start, stop).indices(len(self))
         stop = max(start, stop)
         shape = (stop - start,) + self.shape[1:]

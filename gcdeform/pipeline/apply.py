@@ -102,12 +102,7 @@ def stored_chunks(b, rows):
     from ..budget import ranges
 
     n, (nv, nt) = b.points, (b.phi.shape[1], b.psi.shape[1])
-    store_rows = getattr(b.phi, "chunk_rows", None)
-    if store_rows and store_rows <= rows:  # a store's whole chunks, one at a time: no chunk decoded twice
-        rows = store_rows
-    checked = getattr(b.phi, "checksum_rows", None)
-    if checked and checked <= rows:  # whole checksummed chunks of an .npz: none read twice
-        rows -= rows % checked
+    rows = b.whole_chunks(rows)
     bufs = (np.empty((min(rows, n), nv), dtype=b.phi.dtype), np.empty((min(rows, n), nt), dtype=b.psi.dtype))
     for s, e in ranges(n, rows):
         phi, psi = b.rows(s, e, out=(bufs[0][:e - s], bufs[1][:e - s]), finite=False)  # the positions are checked
