@@ -625,7 +625,7 @@ def bench_checksums(repeats=3):
     import crc32c
     from zlib_ng import zlib_ng
 
-    from gcdeform.bindfile import npz_writer
+    from gcdeform.bindfile.npz_reader import NpzRows
 
     buf = np.random.default_rng(8).random(32 << 20).view(np.uint8)  # 256 MB
     hot = buf[:1 << 20]  # one chunk, in cache
@@ -647,39 +647,33 @@ def bench_checksums(repeats=3):
     psi = 1e-3 * rng.normal(size=(rows, len(f)))
     pts = 0.5 * rng.random((n, 3)) - 0.25
     with tempfile.TemporaryDirectory() as d:
-        path, old, crc = (os.path.join(d, name) for name in ("b.npz", "old.npz", "crc.npz"))
+        path = os.path.join(d, "b.npz")
         bind = gcdeform.bindfile.Bind(None, None, pts, np.zeros((0, 3), np.int64), v, f)
         with gcdeform.bindfile.BindWriter(path, n, (len(v), len(f)), np.float64, rows) as w:
             for s in range(0, n, rows):
                 w.write_rows(s, phi[:min(rows, n - s)], psi[:min(rows, n - s)])
             w.finish(bind)
-        chunk = gcdeform.bindfile.checksums.bind_checksum_rows((len(v), len(f)), np.float64)
-        for file, checked in ((old, None), (crc, chunk)):  # older gcdeforms' files: no CRC-32Cs, no ROT64s
-            with open(file, "wb") as fh, npz_writer.NpzStreamWriter(fh) as w:
-                w.create("phi", (n, len(v)), np.float64, checked, rot64=False)
-                w.create("psi", (n, len(f)), np.float64, checked, rot64=False)
-                for s in range(0, n, rows):
-                    w.write_rows("phi", s, phi[:min(rows, n - s)])
-                    w.write_rows("psi", s, psi[:min(rows, n - s)])
-                for key, value in bind.arrays().items():
-                    if key not in ("phi", "psi"):
-                        w.put(key, value)
         np.save(os.path.join(d, "pose.npy"), v * 1.1)
         pose, out = [os.path.join(d, "pose.npy")], os.path.join(d, "out.npy")
         from gcdeform import deformation
 
         applier, check = deformation.row_applier, gcdeform.bindfile.Bind.check_rot64
+        rot64 = NpzRows.rot64_checked
 
-        def run(file, verify=True):
+        def run(file, verify=True, crc=False):
             if not verify:  # the same reads and kernel, no checksum in it and none compared: the floor
                 deformation.row_applier = lambda *a: (lambda f: lambda phi, psi, out, *_: f(phi, psi, out))(applier(*a))
                 gcdeform.bindfile.Bind.check_rot64 = lambda *a: None
+            if crc:  # the CRC-32C pass instead of the ROT64s (as for rows narrower than ROT64_MIN_ROW_BYTES)
+                NpzRows.rot64_checked = property(lambda self: False)
             try:
                 gcdeform.apply_files(file, pose, out)
             finally:
                 deformation.row_applier, gcdeform.bindfile.Bind.check_rot64 = applier, check
+                NpzRows.rot64_checked = rot64
 
-        cases = {"checked": partial(run, path), "unchecked": partial(run, path, False), "crc": partial(run, crc)}
+        cases = {"checked": partial(run, path), "unchecked": partial(run, path, False),
+                 "crc": partial(run, path, crc=True)}
         times = {k: [] for k in cases}
         for fn in cases.values():
             fn()  # warm-up: the page cache, the kernels
@@ -688,7 +682,6 @@ def bench_checksums(repeats=3):
                 t = time.perf_counter()
                 cases[key]()
                 times[key].append(time.perf_counter() - t)
-        times["old"] = [best_time(partial(run, old), 2)]  # 3 s of zlib: apart, not to disturb the others
         best = {k: min(v) for k, v in times.items()}
         med = {k: float(np.median(v)) for k, v in times.items()}
         gb = os.path.getsize(path) / 1e9
@@ -698,9 +691,8 @@ def bench_checksums(repeats=3):
     print(f"checksums: apply 1 pose, {n} points x ({len(v)} + {len(f)}) coordinates ({gb:.1f} GB .npz, warm cache), "
           f"best (median) of {len(times['checked'])}: {best['checked']:.3f} s ({med['checked']:.3f}) with each "
           f"chunk's ROT64 computed in the product and compared, {best['unchecked']:.3f} s ({med['unchecked']:.3f}) "
-          f"unchecked: {cost('checked', best)} ({cost('checked', med)}), budget 5%; a file with CRC-32Cs only "
-          f"{best['crc']:.3f} s, {cost('crc', best)} ({cost('crc', med)}); an older file (zip CRC-32, zlib) "
-          f"{best['old']:.3f} s, {cost('old', best)}")
+          f"unchecked: {cost('checked', best)} ({cost('checked', med)}), budget 5%; read with the CRC-32C pass "
+          f"{best['crc']:.3f} s, {cost('crc', best)} ({cost('crc', med)})")
 
 
 def main():

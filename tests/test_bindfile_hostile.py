@@ -245,25 +245,6 @@ def test_chunk_checksums_are_checked_before_rows_are_returned(tmp_path, threads)
         list(pool.map(reads, range(50 * threads)))
 
 
-def test_a_file_without_chunk_checksums_is_read_with_the_zip_crc(good, tmp_path):
-    """An older gcdeform's file (no crc32c members): it applies, says so, and a changed byte of phi is still
-    caught, after its last row, by the zip's CRC-32."""
-    d, path, arrays = good
-    old = {k: v for k, v in arrays.items() if k not in bindfile.CHECKSUMS + bindfile.ROT64}
-    np.savez(tmp_path / "old.npz", **old)
-    b = bindfile.load(tmp_path / "old.npz", lazy=True)
-    assert not b.chunk_checksums and bindfile.load(path, lazy=True).chunk_checksums
-    assert np.array_equal(b.rows(0, 6)[0], arrays["phi"])
-    r = CliRunner().invoke(main, ["apply", str(tmp_path / "old.npz"), str(d / "cage.obj"), "-o",
-                                  str(tmp_path / "o.npy")])
-    assert r.exit_code == 0 and "written before gcdeform checksummed every part" in r.stderr
-    data = bytearray((tmp_path / "old.npz").read_bytes())
-    data[open_npz(tmp_path / "old.npz")["phi"].offset + 9] ^= 1
-    (tmp_path / "old.npz").write_bytes(bytes(data))
-    with pytest.raises(BindFileError, match=r"member phi\.npy fails its checksum"):
-        bindfile.load(tmp_path / "old.npz", lazy=True).rows(0, 6)
-
-
 def one_error_line(r, name):
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 1 and len(lines) == 1 and lines[0].startswith("gcdeform: error: ") and name in lines[0], \

@@ -397,55 +397,6 @@ def test_read_into_out_and_slices(tmp_path):
         r.read(0, 1)
 
 
-def flip_byte(path, member, index):
-    """Flip one bit of data byte ``index`` of ``member`` in place."""
-    with zipfile.ZipFile(path) as zf:
-        info = zf.getinfo(member)
-    r = NpzRows(path, info, checksum=False)
-    at = r.offset + index
-    r.close()
-    with open(path, "r+b") as fh:
-        fh.seek(at)
-        b = fh.read(1)
-        fh.seek(at)
-        fh.write(bytes([b[0] ^ 0x10]))
-
-
-def test_checksum_catches_one_flipped_byte(tmp_path):
-    a = np.random.default_rng(7).random((1000, 6))
-    p = tmp_path / "x.npz"
-    write(p, {"phi": a}, 100)
-    flip_byte(p, "phi.npy", 4000)
-    r = open_npz(p)["phi"]
-    r.read(0, 500)  # in order, not finished: nothing to compare yet
-    r[500:999]
-    with pytest.raises(BindFileError, match=r"x\.npz: member phi\.npy fails its checksum \(file corrupted\?\)"):
-        r.read(999, 1000)
-    with pytest.raises(BindFileError, match="checksum"):
-        np.asarray(r)  # a second pass from row 0 checks again
-    with pytest.raises(BindFileError, match="checksum"):
-        open_npz(p, lazy=())  # loaded whole: zipfile's own check
-    # partial and out-of-order reads are not checked, nor reads with checksum=False
-    r.read(0, 600)
-    r.read(700, 1000)
-    r.read(100, 1000)
-    for s in range(900, -1, -100):
-        r.read(s, s + 100)
-    np.asarray(open_npz(p, checksum=False)["phi"])
-
-
-def test_checksum_passes_on_good_files(tmp_path):
-    a = np.random.default_rng(8).random((1000, 6))
-    p = tmp_path / "y.npz"
-    np.savez(p, phi=a)
-    r = open_npz(p)["phi"]
-    for s in range(0, 1000, 64):
-        r.read(s, min(1000, s + 64))
-    r.read(0, 1000)
-    r.read(0, 0)
-    r.read(0, 1000)
-
-
 @pytest.mark.parametrize("cut", [10, 500, 1500])
 def test_truncated_file(tmp_path, cut):
     p = tmp_path / "t.npz"

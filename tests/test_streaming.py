@@ -487,14 +487,17 @@ def test_a_nan_or_inf_coefficient_makes_its_positions_non_finite(dtype, poses):
                     lambda *a: pytest.fail("finite positions were explained"))
 
 
-def test_apply_names_nan_rows_of_a_file_without_checksums(scene, tmp_path):
-    """A bind file written before the chunk checksums (here: their members dropped) with an inf in phi
-    row 200: apply refuses it naming the rows, and writes nothing. (Apply no longer scans every
-    coefficient: the positions' check finds it.)"""
+def test_apply_names_nan_rows_of_a_checksummed_file(scene, tmp_path):
+    """A bind file with an inf in phi row 200 and checksums that match it: apply refuses it naming the
+    rows, and writes nothing. (Apply no longer scans every coefficient: the positions' check finds it.)"""
+    from gcdeform.bindfile.checksums import chunk_crc32c, chunk_rot64
+
     gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
     with np.load(tmp_path / "b.npz") as z:
-        arrays = {k: z[k] for k in z.files if k not in bindfile.CHECKSUMS + bindfile.ROT64}
+        arrays = {k: z[k] for k in z.files}
     arrays["phi"][200, 5] = np.inf
+    rows = int(arrays["crc32c_rows"])
+    arrays.update(phi_crc32c=chunk_crc32c(arrays["phi"], rows), phi_rot64=chunk_rot64(arrays["phi"], rows))
     np.savez(tmp_path / "old.npz", **arrays)
     with pytest.raises(BindFileError, match=r"old\.npz: phi rows \d+\.\.\d+ hold NaN or inf \(first: row 200;"):
         gcdeform.apply_files(tmp_path / "old.npz", scene["poses"][:1], tmp_path / "out.npy")
@@ -599,7 +602,7 @@ def _crc_only(path, to, **change):
 def test_apply_checks_rot64s_in_the_product_and_reads_no_crc(scene, tmp_path, small_chunks, monkeypatch, path):
     """A file with ROT64s: apply reads its rows unverified (no CRC-32C pass) and compares every chunk's
     ROT64, summed by the kernel, with the file's, all at once before the positions are used; they equal
-    the CRC-checked path's (a file without ROT64s) to rounding."""
+    the CRC-checked path's (the same file read with its CRC-32Cs) to rounding."""
     from gcdeform.bindfile import npz_reader
 
     gcdeform.bind_file(scene["mesh"], scene["cage"], tmp_path / "b.npz", exit_faces="auto")
@@ -614,9 +617,8 @@ def test_apply_checks_rot64s_in_the_product_and_reads_no_crc(scene, tmp_path, sm
     gcdeform.apply_files(tmp_path / "b.npz", scene["poses"][:2], str(tmp_path / "{stem}.npy"))
     assert not crc and seen == {"phi": [(0, n)], "psi": [(0, n)]}  # every chunk, compared once at the end
     got = [np.load(tmp_path / f"pose{k}.npy") for k in range(2)]
-    old = {k: v for k, v in np.load(tmp_path / "b.npz").items() if k not in bindfile.ROT64}
-    np.savez(tmp_path / "crc.npz", **old)  # CRC-32Cs only: the CRC-checked path
-    gcdeform.apply_files(tmp_path / "crc.npz", scene["poses"][:2], str(tmp_path / "c{stem}.npy"))
+    monkeypatch.setattr(npz_reader.NpzRows, "rot64_checked", property(lambda self: False))  # the CRC-checked path
+    gcdeform.apply_files(tmp_path / "b.npz", scene["poses"][:2], str(tmp_path / "c{stem}.npy"))
     # the same products but for the order of their sums (the checked pass runs in 512-bit vectors)
     assert crc and all(rel(got[k], np.load(tmp_path / f"cpose{k}.npy"), scene) < 1e-14 for k in range(2))
 

@@ -19,7 +19,6 @@ import zlib
 
 import crc32c
 import numpy as np
-from zlib_ng.zlib_ng import crc32 as zip_crc32  # zlib's CRC-32, several times zlib's speed
 
 from ..errors import BindFileError
 from ..io import npy
@@ -65,11 +64,9 @@ class NpzRows:
     checks every read: each chunk of R rows that a read touches is read
     whole and its CRC-32C compared before any of its rows is returned
     (:class:`BindFileError` naming the rows on a mismatch); a read of whole
-    chunks costs no copy.  Without them (a file of an older gcdeform, or any
-    ``np.savez`` file), reads in row order from 0 (each ``start`` the previous
-    ``stop``) keep a running CRC-32, compared with the zip directory's when the
-    last row is read; other reads just stop the tracking until the next read
-    from row 0.  ``checksum=False`` skips that. ``rot64`` (the member's ``{name}_rot64``, with
+    chunks costs no copy.  Without them (any ``np.savez`` file: a bind file
+    always has them, :func:`gcdeform.bindfile.load` refuses one without) reads
+    are not checked. ``rot64`` (the member's ``{name}_rot64``, with
     ``chunks``) lets a reader of whole chunks verify them itself from the
     checksums it computes (:meth:`read` with ``verify=False``, then
     :meth:`check_rot64`).
@@ -85,7 +82,7 @@ class NpzRows:
      [10. 11.]] [[0. 1.]]
     """
 
-    def __init__(self, path, info, *, checksum=True, chunks=None, rot64=None):
+    def __init__(self, path, info, *, chunks=None, rot64=None):
         self.path = os.fspath(path)
         self.name = info.filename.removesuffix(".npy")
         self._member = info.filename
@@ -99,8 +96,6 @@ class NpzRows:
         except BaseException:
             self.close()
             raise
-        self._checksum, self._crc_want = checksum, info.CRC
-        self._next, self._crc = None, 0   # next row of an in-order read from 0 (None: not tracking)
         self._chunks = None
         if chunks is not None:
             rows, crcs = int(chunks[0]), np.asarray(chunks[1])
@@ -146,11 +141,6 @@ class NpzRows:
                               f"directory {info.file_size - len(self._header)}")
         if self.offset + data_size > os.fstat(self._fd).st_size:
             raise self._error("is truncated (the file ends inside its data)")
-
-    @property
-    def chunk_checked(self):
-        """Whether each read is checked chunk by chunk (the file has chunk checksums)."""
-        return self._chunks is not None
 
     @property
     def rot64_checked(self):
@@ -206,8 +196,6 @@ class NpzRows:
             self._read_checked(start, stop, raw)
             return out
         self._pread(raw, start)
-        if self._checksum:
-            self._track(start, stop, raw)
         return out
 
     def _pread(self, raw, start):
@@ -279,19 +267,6 @@ class NpzRows:
             raise self._error(f"rows {c * rows}..{min(c * rows + rows, self.shape[0]) - 1} fail their checksum "
                               "(file corrupted?)")
 
-    def _track(self, start, stop, raw):
-        if start == 0:
-            self._next, self._crc = 0, zip_crc32(self._header)
-        if self._next != start:
-            self._next = None
-            return
-        self._crc = zip_crc32(raw, self._crc)
-        self._next = stop
-        if stop == self.shape[0]:
-            self._next = None
-            if self._crc != self._crc_want:
-                raise self._error("fails its checksum (file corrupted?)")
-
     def __getitem__(self, key):
         if not isinstance(key, slice) or key.step not in (None, 1):
             raise TypeError(f"{type(self).__name__} takes row slices with step 1, got {key!r}")
@@ -313,15 +288,14 @@ class NpzRows:
         self.close()
 
 
-def open_npz(path, lazy=("phi", "psi"), *, checksum=True):
+def open_npz(path, lazy=("phi", "psi")):
     """Every member of the .npz at ``path``: name -> ndarray, loaded whole (``allow_pickle=False``),
     except the names in ``lazy``, which become :class:`NpzRows` when stored uncompressed
     (a compressed one, from ``np.savez_compressed``, is loaded whole).
 
     Anything wrong with the file (not a zip, a truncated or corrupt member, an
     object array, a Fortran-order lazy member) raises :class:`BindFileError`
-    with one line naming the file and member.  ``checksum`` is passed to
-    :class:`NpzRows`.
+    with one line naming the file and member.
 
     >>> import tempfile
     >>> with tempfile.TemporaryDirectory() as d:
@@ -350,7 +324,7 @@ def open_npz(path, lazy=("phi", "psi"), *, checksum=True):
                 member = info.filename
                 crcs = out.get(name + CHECKSUM_SUFFIX)
                 chunks = None if crcs is None or CHECKSUM_ROWS not in out else (out[CHECKSUM_ROWS], crcs)
-                out[name] = NpzRows(path, info, checksum=checksum, chunks=chunks,
+                out[name] = NpzRows(path, info, chunks=chunks,
                                     rot64=out.get(name + ROT64_SUFFIX))
             return out
     except BaseException as e:

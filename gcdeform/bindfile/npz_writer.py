@@ -224,14 +224,14 @@ class NpzStreamWriter:
         self._end = m.data + m.size - len(header)
         return m
 
-    def create(self, name, shape, dtype, checksum_rows=None, *, rot64=True):
+    def create(self, name, shape, dtype, checksum_rows=None):
         """Reserve member ``{name}.npy`` of ``shape`` (rows first, ndim >= 1) and ``dtype``, to be
         filled by :meth:`write_rows`.  Its headers are written now, its data region left for the rows.
 
         ``checksum_rows``: also store the CRC-32C of each chunk of that many
         rows (members ``{name}_crc32c`` and ``crc32c_rows``, written by
         :meth:`close`; one value for all members of an archive), and for a 2-d float member their
-        ROT64s (``{name}_rot64``) unless ``rot64=False`` (a file as gcdeform 0.x wrote before them)."""
+        ROT64s (``{name}_rot64``)."""
         shape = tuple(int(s) for s in shape)
         dtype = np.dtype(dtype)
         if not shape or min(shape) < 0:
@@ -245,7 +245,6 @@ class NpzStreamWriter:
         m = self._reserve(name, npy_header(shape, dtype), shape, dtype)
         if checksum_rows is not None:
             self._checksum_rows = m.chunk_rows = checksum_rows
-        m.rot64 = m.rot64 and rot64
 
     def write_rows(self, name, start, block):
         """Write rows ``[start, start + len(block))`` of created member ``{name}.npy``.

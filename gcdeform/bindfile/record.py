@@ -31,10 +31,6 @@ class Bind:
     version: str = ""
     extra: dict = field(default_factory=dict)
     path: str = ""  # the file it was read from, for messages
-    #: False for a file an older gcdeform wrote: a lazily read .npz without chunk checksums (its rows
-    #: are then checked only by the zip's CRC-32 of the whole member, after the last row of an in-order
-    #: read), or a store whose attributes have no checksum.
-    chunk_checksums: bool = True
 
     @property
     def dim(self):

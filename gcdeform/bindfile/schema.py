@@ -108,14 +108,10 @@ before a row of it is used. ``phi_rot64`` and ``psi_rot64`` hold each chunk's
 ROT64 (:mod:`gcdeform.bindfile.checksums`), which ``apply`` computes in the
 product's own pass and compares instead (:meth:`~gcdeform.bindfile.Bind.rows` with
 ``verify=False``, :meth:`~gcdeform.bindfile.Bind.check_rot64`): a second check of the same
-chunks, at ~3% of an apply's time where the CRC-32C pass costs ~25%. They are
-optional members, so the format version stays and older readers apply such
-files; a file without them (written before them) is read with the zip's
-CRC-32 of the whole member compared after its last row
-(:attr:`~gcdeform.bindfile.Bind.chunk_checksums` is then False), one without ROT64s with its
-CRC-32Cs. In a store
-every chunk of every array carries Zarr's crc32c codec; an array without it
-is refused.
+chunks, at ~3% of an apply's time where the CRC-32C pass costs ~25%. An
+``.npz`` without them is refused. In a store every chunk of every array
+carries Zarr's crc32c codec, and the root attributes their CRC-32C
+(``attributes_crc32c``); a store without either is refused.
 """
 
 from dataclasses import dataclass
@@ -135,10 +131,12 @@ ATTRIBUTES = ("mesh_uv", "mesh_colors", "mesh_normals", "mesh_obj_lines", "mesh_
               "mesh_ply_vertex", "mesh_ply_vertex_dtype", "mesh_ply_face", "mesh_ply_face_dtype",
               "mesh_gltf") + CORNERS
 CAGE = ("cage_split", "cage_polygon_sizes", "cage_polygon_corners")
-CHECKSUMS = ("crc32c_rows", "phi_crc32c", "psi_crc32c")  # an .npz's (checked by npz_reader)
-ROT64 = ("phi_rot64", "psi_rot64")  # an .npz's, with CHECKSUMS (checked by the apply kernel's pass)
+CHECKSUMS = ("crc32c_rows", "phi_crc32c", "psi_crc32c")  # an .npz's, required there (checked by npz_reader)
+ROT64 = ("phi_rot64", "psi_rot64")  # an .npz's, required there (checked by the apply kernel's pass)
+STORE_CHECKSUMS = ("attributes_crc32c",)  # a store's, required there (checked by zarr_reader)
+#: Optional in the schema's terms: the checksums are each required by one kind of file (:func:`load`).
 OPTIONAL = ("mesh_source", "cage_source", "version") + ATTRIBUTES + LOCATION + CAGE + CHECKSUMS + ROT64 + (
-    "attributes_crc32c",)  # a store's (checked by zarr_reader)
+    STORE_CHECKSUMS)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,18 @@ import numpy as np
 from ..errors import BindFileError, MeshIOError
 from .checksums import bind_checksum_rows, check_loaded_chunks, chunk_crc32c, chunk_rot64
 from .record import Bind
-from .schema import ATTRIBUTES, CAGE, LOCATION, REQUIRED, SCHEMA, check_schema, validate
+from .schema import (
+    ATTRIBUTES,
+    CAGE,
+    CHECKSUMS,
+    LOCATION,
+    REQUIRED,
+    ROT64,
+    SCHEMA,
+    STORE_CHECKSUMS,
+    check_schema,
+    validate,
+)
 from .zarr_writer import is_zarr_path
 
 
@@ -129,9 +140,7 @@ def _open(path, lazy):
         magic = fh.read(4)
     if magic != b"PK\x03\x04":  # every .npz is a zip archive
         raise BindFileError(f"{path}: not a gcdeform bind file (the .npz that binding writes)")
-    # Rows of phi/psi are checked by their chunk CRC-32Cs; a file without them (an older gcdeform's)
-    # by the zip's CRC-32 of the whole member, after its last row (slower: bench/NOTES.md).
-    return open_npz(path, lazy=("phi", "psi") if lazy else (), checksum=True)
+    return open_npz(path, lazy=("phi", "psi") if lazy else ())
 
 
 def load(path, *, lazy=False):
@@ -155,15 +164,11 @@ def load(path, *, lazy=False):
         raise BindFileError(f"{path}: permission denied") from None
     except OSError as e:
         raise BindFileError(f"{path}: cannot be read ({e.strerror or type(e).__name__})") from None
-    missing = [k for k in REQUIRED if k not in z]
+    missing = [k for k in REQUIRED + (STORE_CHECKSUMS if is_store(path) else CHECKSUMS + ROT64) if k not in z]
     if missing:
         raise BindFileError(f"{path}: not a gcdeform bind file (missing {', '.join(missing)})")
     data = {k: v for k, v in z.items() if k in SCHEMA}
     sizes = check_schema(path, data)
-    if is_store(path):
-        checked = "attributes_crc32c" in data
-    else:
-        checked = not lazy or not hasattr(data["phi"], "read") or data["phi"].chunk_checked
     b = Bind(
         phi=data["phi"], psi=data["psi"], mesh_vertices=data["mesh_vertices"],
         mesh_faces=data["mesh_faces"], cage_vertices=data["cage_vertices"],
@@ -171,7 +176,6 @@ def load(path, *, lazy=False):
         mesh_source=str(data.get("mesh_source", "")), cage_source=str(data.get("cage_source", "")),
         version=str(data.get("version", "")),
         extra={k: data[k] for k in ATTRIBUTES + LOCATION + CAGE if k in data}, path=path,
-        chunk_checksums=bool(checked),
     )
     validate(path, b, data, int(data["format_version"]), sizes)
     check_loaded_chunks(path, data)  # after the structure, whose errors say more

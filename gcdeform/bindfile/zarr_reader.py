@@ -218,7 +218,10 @@ def open_zarr(path, lazy=("phi", "psi")):
             raise
         except _READ_ERRORS as e:  # metadata that parsed but does not describe an array Zarr can read
             raise BindFileError(f"{path}: {name} is not a readable array ({_first_line(e)})") from None
-    if ATTRIBUTES_CHECKSUM in attrs and attrs[ATTRIBUTES_CHECKSUM] != attributes_crc32c(attrs):
+    if ATTRIBUTES_CHECKSUM not in attrs:
+        raise BindFileError(f"{path}: the root attributes (zarr.json) have no {ATTRIBUTES_CHECKSUM} (not a store "
+                            "gcdeform wrote)")
+    if attrs[ATTRIBUTES_CHECKSUM] != attributes_crc32c(attrs):
         raise BindFileError(f"{path}: the root attributes (zarr.json) fail their checksum (store corrupted?)")
     for k, v in attrs.items():
         if k in out:

@@ -18,7 +18,7 @@ therefore lists the store and refuses one.
 
 The root attributes carry the CRC-32C of the others (``attributes_crc32c``,
 :func:`~gcdeform.bindfile.checksums.attributes_crc32c`), compared as the store is opened; a store without
-it (from before it) is read unchecked.
+it is refused.
 
 A store is written under a temporary name next to the target
 (``.<name>.tmp-<pid>-XXXXXXXX``, locked while it exists: see

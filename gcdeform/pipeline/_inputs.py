@@ -352,12 +352,8 @@ def kinds_for_dim(kinds, dim):
                           "Green Coordinates only", reason="mvc_2d")
 
 
-def load_bind(run, coords):
-    """The bind file ``coords``, read lazily; a notice when its rows have no chunk checksums."""
+def load_bind(coords):
+    """The bind file ``coords``, read lazily."""
     from .. import bindfile
 
-    b = bindfile.load(coords, lazy=True)
-    if not b.chunk_checksums:
-        run.events.notice(f"{coords}: written before gcdeform checksummed every part of a bind file (an .npz's "
-                          "coordinates are checked by the zip's CRC-32 once all are read); bind again for full checks")
-    return b
+    return bindfile.load(coords, lazy=True)

@@ -221,7 +221,7 @@ def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, 
     run = Run(events)
     early_folder_check(output)
     budget, fps = memory_budget(memory), check_fps(fps)
-    b = load_bind(run, bind)
+    b = load_bind(bind)
     normals = normals_mode(normals, b)
     rest = RestCage.of_bind(b)
     stack, labels, names = pose_plan(poses, output, rest, frames, [bind], force)

@@ -199,7 +199,7 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
     budget = memory_budget(memory)
     require_extension(plot, ".png", "the plot")
     require_extension(per_vertex, ".npz", "per-vertex data")
-    b = load_bind(run, bind)
+    b = load_bind(bind)
     rest = RestCage.of_bind(b)
     stack, stems, labels = read_poses(poses, rest)
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
