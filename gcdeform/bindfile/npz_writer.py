@@ -52,6 +52,7 @@ import crc32c
 import numpy as np
 from zlib_ng.zlib_ng import crc32 as zip_crc32  # zlib's CRC-32, several times zlib's speed
 
+from ..io.atomic import Committing
 from .checksums import CHECKSUM_ROWS, CHECKSUM_SUFFIX, ROT64_SUFFIX, chunk_sums, row_checksums
 
 # zip record layouts (APPNOTE.TXT 4.3); "<" = little-endian, no padding
@@ -178,7 +179,7 @@ def _write_all(fh, buf):
         buf = buf[n:]
 
 
-class NpzStreamWriter:
+class NpzStreamWriter(Committing):
     """Write an .npz whose big members are filled by row blocks.
 
     ``fh`` is a seekable binary file opened by the caller (gcdeform wraps it in
@@ -312,14 +313,9 @@ class NpzStreamWriter:
         fh.flush()
         self._closed = True
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.close()
-        else:
-            self._closed = True  # leave the file unfinished: the caller removes it
+    def abort(self):
+        """Stop writing, the archive unfinished (the caller removes the file)."""
+        self._closed = True
 
 
 def _chunk_checksums(m, start, block, raw):

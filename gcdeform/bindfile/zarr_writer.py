@@ -220,7 +220,7 @@ def _attribute(name, value):
     return value
 
 
-class ZarrStoreWriter:
+class ZarrStoreWriter(atomic.Committing):
     """Writes a Zarr v3 store at ``path`` (a local ``.zarr`` folder or an fsspec URL).
 
     Writes under a temporary name next to the target and renames it into place
@@ -396,16 +396,6 @@ class ZarrStoreWriter:
         if self._open:
             self._open = False
             self._remove_tmp()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-        return False
 
 
 # ------------------------------------------------------------------ reading

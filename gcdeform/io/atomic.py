@@ -235,6 +235,27 @@ def remove_old_format(folder, name):
     return removed
 
 
+class Committing:
+    """A writer used as a context manager: a normal exit commits (:meth:`close`), an exit by exception
+    abandons the output (:meth:`abort`); the exception goes on."""
+
+    def close(self):
+        raise NotImplementedError
+
+    def abort(self):
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
 class Temp:
     """A temporary file or folder ``.<name>.tmp-<pid>-<hex>`` next to ``final``, locked while it exists.
 
