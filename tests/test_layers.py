@@ -10,7 +10,7 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "gcdeform"
 
 #: the math core: arrays in, arrays out (numba kernels and their numpy twins have rules of their own)
-CORE = ("arrays", "binders", "budget", "cagegen", "cagerepair", "checksum", "constants", "coordinates",
+CORE = ("arrays", "binders", "budget", "cagegen", "cagerepair", "constants", "coordinates",
         "deformation", "distance", "errors", "exterior", "green2d", "green3d", "intersect", "jacobian", "metrics",
         "mvc", "normals", "polygons", "poses", "splats", "streaming", "_typing", "_optional", "analysis")
 
@@ -20,7 +20,8 @@ RULES = {
                 "click"),
     "plain": ("io", "pipeline", "cli", "binding", "kernels", "distributed", "numba", "click"),
     **{room: ("io", "pipeline", "cli", "binding", "distributed", "click") for room in CORE},
-    "io": ("pipeline", "cli", "binding", "click"),
+    "io": ("pipeline", "cli", "binding", "bindfile", "click"),
+    "bindfile": ("pipeline", "cli", "binding", "click"),
     "pipeline": ("cli", "click"),
     "binding": ("cli", "click"),
     "distributed": ("pipeline", "cli", "binding", "click"),
