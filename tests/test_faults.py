@@ -438,3 +438,26 @@ def test_an_interrupt_prints_nothing_of_what_it_cut_off_half_built():
     env = {k: v for k, v in os.environ.items() if k != "GCDEFORM_DEBUG"}
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 143 and r.stderr == "gcdeform: interrupted (SIGTERM); no output was written\n", r.stderr
+
+
+def test_an_interrupt_a_library_swallowed_still_writes_nothing(tmp_path, monkeypatch):
+    # a signal noted while the command runs, whose KeyboardInterrupt something caught (numba's compiler,
+    # a class being built): the outputs are not committed, and the exception says which signal
+    from gcdeform.cli import _signals
+    from gcdeform.io import atomic
+
+    monkeypatch.setattr(atomic, "_before_commit_hooks", [_signals.check])
+    monkeypatch.setitem(_signals._state, "phase", "running")
+    monkeypatch.setitem(_signals._state, "received", signal.SIGTERM)
+    with pytest.raises(_signals.Interrupted) as e, atomic.output_batch():
+        with atomic.atomic_write(tmp_path / "out.txt", "w") as fh:
+            fh.write("partial")
+    assert e.value.signum == signal.SIGTERM and sorted(os.listdir(tmp_path)) == []
+    # the interrupt wrapped in another exception is still the interrupt
+    try:
+        try:
+            raise _signals.Interrupted(signal.SIGTERM)
+        except KeyboardInterrupt as inner:
+            raise RuntimeError("Error calling __set_name__") from inner
+    except RuntimeError as wrapped:
+        assert _signals.interrupted(wrapped) and not _signals.interrupted(RuntimeError("a bug"))

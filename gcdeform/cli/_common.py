@@ -95,6 +95,7 @@ def command(fn):
         from ._noise import hold_noise
 
         _signals.begin()
+        atomic.before_commit(_signals.check)  # an interrupt something swallowed still stops the command
         atomic.on_commit(_signals.finish)  # the outputs are in place: the command is done
         _CONSOLES.clear()
         noise = hold_noise(debug_enabled())  # library warnings and log records: one line at the end
@@ -124,7 +125,9 @@ def command(fn):
             fail(f"{where}{e.strerror or _first_line(e)}")
         except (click.exceptions.Exit, click.ClickException, click.exceptions.Abort):
             raise  # click's own: usage errors exit 2
-        except Exception as e:  # a bug
+        except Exception as e:  # a bug, or the interrupt wrapped by Python (RuntimeError from __set_name__)
+            if _signals.interrupted(e):
+                _signals.exit_interrupted()
             _signals.finish()
             if debug_enabled():
                 import traceback

@@ -92,6 +92,26 @@ def begin():
     install()
 
 
+def check():
+    """Raise :class:`Interrupted` if a signal arrived while the command ran and yet it goes on: a library
+    caught the interrupt (a compile in progress, a class being built). Called before the outputs are committed,
+    so that a signal always means nothing was written."""
+    if _state["phase"] == "running" and _state["received"] is not None:
+        raise Interrupted(_state["received"])
+
+
+def interrupted(exc):
+    """Whether an exception was caused by the interrupt (Python wraps it in a RuntimeError when it lands
+    in a class's creation, say)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def finish():
     """The command's work is done (its outputs committed) or its exit code decided (an error): a signal from
     now on changes nothing."""

@@ -62,6 +62,7 @@ _batch = contextvars.ContextVar("gcdeform_output_batch", default=None)
 _cleaned = set()  # folders whose stale temporaries this process has removed
 _old_temps = {}  # folder -> {output name: [paths of its old-format temporaries]}, listed once per process
 _commit_hooks = []
+_before_commit_hooks = []
 #: Staged outputs of a batch beyond this many give up their lock (one fd each) and rely on their pid alone.
 MAX_LOCKS = 256
 
@@ -81,6 +82,13 @@ def signals_deferred():
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def before_commit(fn):
+    """Call ``fn()`` before an outermost batch commits; if it raises, nothing is put in place and the
+    batch's temporaries are removed: the CLI stops there a command whose interrupt something swallowed."""
+    if fn not in _before_commit_hooks:
+        _before_commit_hooks.append(fn)
 
 
 def on_commit(fn):
@@ -420,6 +428,12 @@ class _Batch:
     def commit(self):
         """Put every staged output in place, claims of new names first (a lost ``--no-force`` race stops
         the step before anything was replaced); on any failure take back what was done."""
+        try:
+            for fn in _before_commit_hooks if self.top else ():
+                fn()
+        except BaseException:
+            self.discard()
+            raise
         with signals_deferred():
             order = sorted(self.staged, key=lambda s: s.replace)
             at = None
