@@ -86,9 +86,10 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-_SUBMODULES = ("analysis", "arrays", "bindfile", "binding", "cagegen", "cagerepair", "cli", "constants",
-               "coordinates", "data", "deformation", "distance", "errors", "exterior", "green2d", "green3d", "io",
-               "jacobian", "kernels", "metrics", "mvc", "pipeline", "plain", "polygons", "poses", "streaming")
+_SUBMODULES = ("analysis", "arrays", "binders", "bindfile", "binding", "budget", "cagegen", "cagerepair", "cli",
+               "constants", "coordinates", "data", "deformation", "distance", "distributed", "errors", "exterior",
+               "green2d", "green3d", "io", "jacobian", "kernels", "metrics", "mvc", "normals", "pipeline", "plain",
+               "polygons", "poses", "splats", "streaming", "warmup")
 
 
 def __getattr__(name):

@@ -46,7 +46,7 @@ class Binding:
         ``"green"`` (Green coordinates) or ``"mvc"`` (mean value coordinates).
     points : (N, d) ndarray
         The bound points.
-    faces : (F, 3) ndarray or None
+    mesh_faces : (F, 3) ndarray or None
         The mesh's triangles, if it has any.
     cage_vertices : (V, d) ndarray
         The rest cage.
@@ -86,7 +86,7 @@ class Binding:
         return np.ascontiguousarray(self._b.mesh_vertices[:, :self.dim])
 
     @property
-    def faces(self) -> NDArray | None:
+    def mesh_faces(self) -> NDArray | None:
         return self._b.mesh_faces if len(self._b.mesh_faces) else None
 
     @property
@@ -142,6 +142,9 @@ class Binding:
                             f"{np.shape(poses)}")
         if not np.isfinite(stack).all():
             raise PoseError("poses hold NaN or inf")
+        from .pipeline._inputs import RestCage, check_poses
+
+        check_poses(RestCage.of_bind(self._b), stack)  # as apply checks a pose file's
         return stack, single
 
     def _plain(self):
@@ -173,8 +176,10 @@ class Binding:
         """
         from .deformation import deform
 
+        if np.dtype(dtype) not in (np.float32, np.float64):
+            raise OptionError(f"dtype must be float64 or float32, got {np.dtype(dtype)}")
         stack, single = self._poses(poses)
-        out = deform(self.phi, self.psi, self.cage_vertices, self.cage_faces, stack, out_dtype=dtype,
+        out = deform(self.phi, self.psi, self.cage_vertices, self.cage_faces, stack, dtype=dtype,
                      split=self.split)
         return out[0] if single else out
 
@@ -238,6 +243,8 @@ class Binding:
         """
         from .pipeline.report import report_document
 
+        if isinstance(labels, str):
+            raise OptionError("labels must be a sequence of str, one per pose (not one str)")
         stack, _ = self._poses(poses)
         names = [f"pose {k}" for k in range(len(stack))] if labels is None else [str(x) for x in labels]
         if len(names) != len(stack):
@@ -245,7 +252,7 @@ class Binding:
         return report_document(self._b, stack, names, max_distortion=max_distortion, no_inversions=no_inversions,
                                rows=max(1, len(self.points)), plain=self._plain())
 
-    def save(self, path: PathLike, *, float32: bool = False, force: bool = True) -> str:
+    def save(self, path: PathLike, *, float32: bool | None = None, force: bool = True) -> str:
         """Write the binding as a bind file (``.npz`` or ``.zarr``), which :func:`load` and
         ``gcdeform apply`` read. The write is atomic.
 
@@ -253,8 +260,8 @@ class Binding:
         ----------
         path : path
             ``NAME.npz`` or ``NAME.zarr``.
-        float32 : bool
-            Store the coordinates as float32.
+        float32 : bool, optional
+            Store the coordinates as float32 (True) or float64 (False); default: as they are.
         force : bool
             Replace an existing file (else refuse).
 
@@ -279,16 +286,19 @@ class Binding:
         path = os.fspath(path)
         check_bind_name(path)
         check_bind_output(path, [], force)
-        dtype = np.float32 if float32 else np.float64
+        from .budget import coordinate_rows, memory_budget
+
+        dtype = self.phi.dtype if float32 is None else np.dtype(np.float32 if float32 else np.float64)
         n, columns = len(self.points), (self.phi.shape[1], self.psi.shape[1])
-        with output_batch(replace=force), BindWriter(path, n, columns, dtype, max(1, n), force=force) as w:
+        rows = coordinate_rows(memory_budget(None), columns, dtype.itemsize)  # chunks as bind_file makes them
+        with output_batch(replace=force), BindWriter(path, n, columns, dtype, rows, force=force) as w:
             w.write_rows(0, np.asarray(self.phi, dtype), np.asarray(self.psi, dtype))
             w.finish(self._b)
         return path
 
 
 def bind(points: ArrayLike, cage_vertices: ArrayLike, cage_faces: ArrayLike | Sequence[Sequence[int]] | None = None,
-         *, faces: ArrayLike | None = None, kind: Literal["green", "mvc"] = "green",
+         *, mesh_faces: ArrayLike | None = None, kind: Literal["green", "mvc"] = "green",
          exit_faces: Sequence[int] | Literal["auto"] | None = None,
          quads: Literal["bilinear", "split4", "fan"] | None = None, fix_orientation: bool = False,
          dtype: DTypeLike = np.float64, events: Events | None = None,
@@ -307,7 +317,7 @@ def bind(points: ArrayLike, cage_vertices: ArrayLike, cage_faces: ArrayLike | Se
     cage_faces : (T, 3) or (T, 4) array_like of int, or a list of polygons, optional
         3D: the faces, counter-clockwise seen from outside; polygons of more than three
         corners are taken as ``quads`` says. 2D: the edges, or None for the loops.
-    faces : (F, 3) array_like of int, optional
+    mesh_faces : (F, 3) array_like of int, optional
         The mesh's triangles, kept for :meth:`Binding.save` (the file ``apply`` writes meshes from).
     kind : {"green", "mvc"}
         Green coordinates, or mean value coordinates (3D).
@@ -355,6 +365,9 @@ def bind(points: ArrayLike, cage_vertices: ArrayLike, cage_faces: ArrayLike | Se
     from .plain import small
 
     kind = parse_kinds([kind])[0]
+    if kind == "mvc" and exit_faces is not None:
+        raise OptionError("exit faces apply to Green Coordinates only (mean value coordinates extend outside as "
+                          "they are)")
     run = Run(events)
     rest = _rest_cage(cage_vertices, cage_faces, default_quads(quads, kind, exit_faces), is_loop_list, RestCage)
     if rest.dim == 2 and kind == "mvc":
@@ -364,19 +377,20 @@ def bind(points: ArrayLike, cage_vertices: ArrayLike, cage_faces: ArrayLike | Se
         raise OptionError(f"points must be (N, {rest.dim}) for a {rest.dim}D cage, got {pts.shape}")
     if not np.isfinite(pts).all():
         raise OptionError("points hold NaN or inf")
-    if kind == "green":
-        check_exit_faces(exit_faces, rest)
+    triangles = np.zeros((0, 3), np.int64) if mesh_faces is None else np.asarray(mesh_faces)
+    if triangles.ndim != 2 or triangles.shape[1] != 3 or not (np.issubdtype(triangles.dtype, np.integer) or
+                                                              not triangles.size) or (triangles.size and (
+            triangles.min() < 0 or triangles.max() >= len(pts))):
+        raise OptionError(f"mesh_faces must be (F, 3) integer indices of the {len(pts)} points, got "
+                          f"{triangles.dtype} {triangles.shape}")
+    check_exit_faces(exit_faces, rest)
     check_rest(rest, run, fix_orientation)
     from .constants import PLAIN_MAX_PAIRS
 
-    phi, psi, where = bind_kind(kind, pts, rest.vertices, rest.faces, exit_faces=exit_faces if kind == "green"
-                                else None, dtype=dtype, progress=progress, split=rest.split,
+    phi, psi, where = bind_kind(kind, pts, rest.vertices, rest.faces, exit_faces=exit_faces, dtype=dtype,
+                                progress=progress, split=rest.split,
                                 plain=small(len(pts) * len(rest.faces), PLAIN_MAX_PAIRS))
-    mesh_faces = np.zeros((0, 3), np.int64) if faces is None else np.asarray(faces, dtype=np.int64)
-    if mesh_faces.ndim != 2 or mesh_faces.shape[1] != 3 or (mesh_faces.size and (
-            mesh_faces.min() < 0 or mesh_faces.max() >= len(pts))):
-        raise OptionError(f"faces must be (F, 3) indices of the {len(pts)} points, got {mesh_faces.shape}")
-    mesh = Mesh(vertices=pts, faces=mesh_faces)
+    mesh = Mesh(vertices=pts, faces=triangles.astype(np.int64))
     return Binding(bindfile.from_mesh(phi, psi, where, mesh, rest.vertices, rest.faces, kind=kind,
                                       cage_flipped=rest.flipped, cage_split=rest.split))
 
@@ -394,12 +408,19 @@ def _rest_cage(vertices, faces, quads, is_loop_list, rest_cage):
     v = np.asarray(vertices, dtype=np.float64)
     if faces is None:
         raise CageError("a 3D cage needs faces")
-    polygons = [np.asarray(p, dtype=np.int64) for p in faces] if not isinstance(faces, np.ndarray) else None
-    if polygons is None and (faces.ndim == 2 and faces.shape[1] == 3):
+    if isinstance(faces, np.ndarray) and faces.ndim == 2 and faces.shape[1] == 3:
         return rest_cage(*as_cage(v, faces))
-    polygons = polygons if polygons is not None else [np.asarray(p, dtype=np.int64) for p in faces]
+    from .errors import MeshIOError
+    from .polygons import flatten_polygons
+
+    try:  # integer indices of existing vertices, 3 corners or more each, or a CageError saying which
+        flat, sizes = flatten_polygons(faces)
+        split_cage(list(np.split(flat, np.cumsum(sizes)[:-1])), len(v), "fan")
+    except MeshIOError as e:
+        raise CageError(f"cage faces: {e}") from None
+    polygons = np.split(flat, np.cumsum(sizes)[:-1])
     if all(len(p) == 3 for p in polygons):
-        return rest_cage(*as_cage(v, np.array(polygons).reshape(-1, 3)))
+        return rest_cage(*as_cage(v, flat.reshape(-1, 3)))
     split = split_cage(polygons, len(v), check_split(quads) if quads is not None else default_split(polygons))
     return rest_cage(v, split.faces, split=split)
 
@@ -428,7 +449,7 @@ def load(path: PathLike) -> Binding:
     >>> out = os.path.join(tempfile.mkdtemp(), "arm.npz")
     >>> r = gcdeform.bind_file(example("arm.obj"), example("arm_cage.obj"), out)
     >>> b = gcdeform.load(out)
-    >>> b.phi.shape, b.faces.shape
+    >>> b.phi.shape, b.mesh_faces.shape
     ((2089, 58), (4156, 3))
     """
     from . import bindfile

@@ -364,7 +364,7 @@ def _apply(phi, psi, b, shift, out, sums, plain=False):
 
 
 def deform(phi: ArrayLike, psi: ArrayLike, rest_vertices: ArrayLike, faces: ArrayLike,
-           deformed_vertices: ArrayLike, *, out_dtype: DTypeLike = np.float64, split: CageSplit | None = None
+           deformed_vertices: ArrayLike, *, dtype: DTypeLike = np.float64, split: CageSplit | None = None
            ) -> NDArray:
     """Deformed positions from coordinates and a deformed cage.
 
@@ -386,8 +386,8 @@ def deform(phi: ArrayLike, psi: ArrayLike, rest_vertices: ArrayLike, faces: Arra
         Cage triangles (3D) or edges (2D).
     deformed_vertices : (V, d) or (K, V, d) array_like
         One deformed cage, or a stack of them.
-    out_dtype : dtype
-        The result's dtype.
+    dtype : dtype
+        The result's dtype: float64 or float32.
     split : CageSplit, optional
         For a cage with polygons (:func:`gcdeform.polygons.split_cage`; ``faces`` is
         ``split.faces``): phi has one column per real vertex, psi one per triangle of the
@@ -424,6 +424,10 @@ def deform(phi: ArrayLike, psi: ArrayLike, rest_vertices: ArrayLike, faces: Arra
     stack = new[None] if single else new
     nv = phi.shape[1]
     # psi may have no columns: vertex-only coordinates (mean value) use the same product
+    points = stack.shape[1] + (0 if split is None or split.centres is None else len(split.centres))
+    if cells.size and cells.max() >= points:
+        raise ValueError(f"faces index vertex {int(cells.max())} of a cage of {points} (with a split cage's centres): "
+                         "a cage with polygons needs its split=")
     columns = len(cells) if split is None else split.psi_columns
     if psi.shape[0] != phi.shape[0] or nv != stack.shape[1] or psi.shape[1] not in (0, columns):
         raise ValueError(
@@ -431,18 +435,18 @@ def deform(phi: ArrayLike, psi: ArrayLike, rest_vertices: ArrayLike, faces: Arra
             f"{stack.shape[1]} vertices and {columns} normal coordinates"
         )
     k, _, d = stack.shape
-    dtype = np.float32 if phi.dtype == np.float32 and psi.dtype == np.float32 else np.float64
-    phi, psi = np.asarray(phi, dtype=dtype), np.asarray(psi, dtype=dtype)
-    b, shift = pose_matrix(rest_vertices, stack, cells, dtype=dtype, split=split)
-    out_type = np.float32 if np.dtype(out_dtype) == np.float32 else np.float64
+    work = np.float32 if phi.dtype == np.float32 and psi.dtype == np.float32 else np.float64
+    phi, psi = np.asarray(phi, dtype=work), np.asarray(psi, dtype=work)
+    b, shift = pose_matrix(rest_vertices, stack, cells, dtype=work, split=split)
+    out_type = np.float32 if np.dtype(dtype) == np.float32 else np.float64
     out = np.empty((phi.shape[0], k * d), dtype=out_type)
     sums = np.empty(phi.shape[0])
     _apply(phi, psi, b, shift, out, sums)
     off = sums - 1.0
-    if dtype == np.float32:
+    if work == np.float32:
         off[np.abs(off) <= 1e-4] = 0.0
     rows = np.flatnonzero(off)
     if len(rows):
         out[rows] = out[rows] + off[rows, None] * shift
-    res = out.reshape(-1, k, d).transpose(1, 0, 2).astype(out_dtype, copy=False)
+    res = out.reshape(-1, k, d).transpose(1, 0, 2).astype(out_type, copy=False)
     return res[0] if single else np.ascontiguousarray(res)

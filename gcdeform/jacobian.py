@@ -179,6 +179,10 @@ def jacobians(points: ArrayLike, rest_vertices: ArrayLike, faces: ArrayLike, def
 
     g: Any  # the cage's geometry, 2D or 3D
     rows_of: Callable[..., Any]
+    if split is not None and split.centres is not None:  # the split cage's map; its centres follow their corners
+        rest_vertices = split.centres.points(np.asarray(rest_vertices, dtype=np.float64))
+        deformed_vertices = split.centres.points(np.asarray(deformed_vertices, dtype=np.float64))
+        split = None
     if split is not None and split.quads is not None and len(split.quads):
         return _bilinear_jacobians(points, rest_vertices, faces, deformed_vertices, split, exit_face, on_surface,
                                    chunk_size or JACOBIAN_CHUNK, progress)

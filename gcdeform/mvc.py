@@ -122,7 +122,7 @@ class MVCGeometry(UnitFrame):
 def mean_value_coordinates(points: ArrayLike, vertices: ArrayLike, faces: ArrayLike, *,
                            dtype: DTypeLike = np.float64, surface_tol: float = SURFACE_TOL,
                            chunk_size: int = POINT_CHUNK, progress: Callable[[int, int], None] | None = None,
-                           cage: MVCGeometry | None = None, out: object = None, plain: bool | None = None) -> tuple:
+                           cage: MVCGeometry | None = None, out: object = None, plain: bool | None = None) -> NDArray:
     """3D mean value coordinates of ``points`` w.r.t. a closed triangle cage.
 
     Parameters

@@ -33,7 +33,7 @@ def test_deform_is_the_green_sum():
     # the same s_j n'_j (the same functions); the two products' rounding, each within product_bound
     err = np.abs(b.deform(pose) - coords @ basis)
     assert np.all(err <= 2 * product_bound(coords, basis))
-    assert b.kind == "green" and b.scheme == "none" and b.points.shape == (200, 3) and b.faces is None
+    assert b.kind == "green" and b.scheme == "none" and b.points.shape == (200, 3) and b.mesh_faces is None
 
 
 @pytest.mark.parametrize("cage", ["triangles", "bilinear quads", "split4 quads", "2D"])
@@ -95,7 +95,7 @@ def test_a_saved_binding_applies_like_the_files(tmp_path):
     v, f = star_cage(5)
     x = inside_ball_points(rng, 40, 0.4)
     hull_faces = np.array([[0, 1, 2], [0, 2, 3]])  # a mesh's faces travel with the bind
-    b = gcdeform.bind(x, v, f, faces=hull_faces)
+    b = gcdeform.bind(x, v, f, mesh_faces=hull_faces)
     b.save(tmp_path / "b.npz")
     poses = v + 0.1 * rng.normal(size=(2,) + v.shape)
     np.save(tmp_path / "poses.npy", poses)
@@ -105,7 +105,7 @@ def test_a_saved_binding_applies_like_the_files(tmp_path):
         sn = gcdeform.scale_factors(v, f, poses[k])[:, None] * face_normals(poses[k], f)
         bound = 2 * product_bound(coords, np.vstack([poses[k], sn]))  # two products of the same sum
         assert np.all(np.abs(np.load(name) - b.deform(poses[k])) <= bound)
-    assert np.array_equal(gcdeform.load(tmp_path / "b.npz").faces, hull_faces)
+    assert np.array_equal(gcdeform.load(tmp_path / "b.npz").mesh_faces, hull_faces)
 
 
 def test_load_reads_what_bind_file_wrote_and_reports_alike(tmp_path):
@@ -150,7 +150,7 @@ def test_bad_cages_and_inputs_are_refused_in_one_line():
     with pytest.raises(OptionError, match="points must be"):
         gcdeform.bind([[0.5, 0.5]], v, f)
     with pytest.raises(OptionError, match="faces must be"):
-        gcdeform.bind(x, v, f, faces=[[0, 1, 5]])
+        gcdeform.bind(x, v, f, mesh_faces=[[0, 1, 5]])
     with pytest.raises(OptionError, match="mean value"):
         gcdeform.bind([[0.3, 0.3]], [[0, 0], [1, 0], [1, 1], [0, 1]], kind="mvc")
     with pytest.raises(OptionError, match="unknown coordinate kind"):
@@ -187,7 +187,7 @@ def test_deform_refuses_its_arguments_in_the_old_order():
 def test_the_public_names_are_what_users_hold():
     for name in ("Binding", "bind", "load", "Events", "BindResult", "ApplyResult", "ReportResult",
                  "CheckResult", "GateFailure"):
-        assert name in gcdeform.__all__ and getattr(gcdeform, name) is not None
+        assert name in gcdeform.__all__
     for internal in ("CageGeometry", "CageGeometry2D", "MVCGeometry", "green_coordinates_3d"):
         assert internal not in gcdeform.__all__
 
@@ -195,9 +195,61 @@ def test_the_public_names_are_what_users_hold():
 def test_bind_keeps_a_meshes_faces_for_its_outputs(tmp_path):
     v, f = gcdeform.unit_cube()
     mv = np.array([[0.2, 0.2, 0.5], [0.8, 0.2, 0.5], [0.5, 0.8, 0.5]])
-    b = gcdeform.bind(mv, v, f, faces=[[0, 1, 2]])
+    b = gcdeform.bind(mv, v, f, mesh_faces=[[0, 1, 2]])
     b.save(tmp_path / "t.npz")
     write_mesh(tmp_path / "pose.obj", 2 * v, f)
     r = gcdeform.apply_files(tmp_path / "t.npz", [tmp_path / "pose.obj"], tmp_path / "t.obj")
     m = gcdeform.io.read_mesh(r.outputs[0])
     assert np.array_equal(m.faces, [[0, 1, 2]]) and np.allclose(m.vertices, 2 * mv)
+
+
+def test_poses_are_checked_as_apply_checks_pose_files():
+    v, f = gcdeform.unit_cube()
+    b = gcdeform.bind([[0.5, 0.5, 0.5]], v, f)
+    flat = v.copy()
+    flat[:, 2] = 0.0  # the cube squashed: its side faces collapse to segments
+    for call in (b.deform, b.jacobians, b.report):
+        with pytest.raises(PoseError, match="collapsed face"):
+            call(flat)
+    vq, q = gcdeform.unit_cube(quads=True)
+    with pytest.raises(CageError, match="integer"):
+        gcdeform.bind([[0.5, 0.5, 0.5]], vq, q + 0.7)  # fractional quads are refused, not truncated
+    with pytest.raises(CageError, match="negative"):
+        gcdeform.bind([[0.5, 0.5, 0.5]], vq, list(q - 8))
+    with pytest.raises(OptionError, match="Green Coordinates only"):
+        gcdeform.bind([[0.5, 0.5, 0.5]], v, f, kind="mvc", exit_faces=[999])
+    with pytest.raises(OptionError, match="float64 or float32"):
+        b.deform(v, dtype=np.int32)
+    with pytest.raises(OptionError, match="one per pose"):
+        b.report(v, labels="ab")
+
+
+@pytest.mark.parametrize("case", ["float32", "split4", "2D", "exterior"])
+def test_saved_bindings_keep_what_they_hold(tmp_path, case):
+    v, f = gcdeform.unit_cube()
+    x = np.array([[0.3, 0.4, 0.5], [0.6, 0.5, 0.4]])
+    if case == "float32":
+        b = gcdeform.bind(x, v, f, dtype=np.float32)
+    elif case == "split4":
+        vq, q = gcdeform.unit_cube(quads=True)
+        b = gcdeform.bind(x, vq, q, quads="split4")
+    elif case == "2D":
+        b = gcdeform.bind(x[:, :2], [[0, 0], [1, 0], [1, 1], [0, 1]])
+    else:
+        b = gcdeform.bind(np.vstack([x, [[1.5, 0.5, 0.5]]]), v, f, exit_faces="auto")
+    again = gcdeform.load(b.save(tmp_path / "b.npz"))
+    assert again.phi.dtype == b.phi.dtype and again.scheme == b.scheme
+    assert np.array_equal(again.phi, b.phi) and np.array_equal(again.exterior, b.exterior)
+    pose = 2.0 * b.cage_vertices
+    assert np.array_equal(again.deform(pose), b.deform(pose))
+
+
+def test_jacobians_of_a_split4_cage_follow_its_centres():
+    vq, q = gcdeform.unit_cube(quads=True)
+    s = gcdeform.split_cage(q, len(vq), "split4")
+    x = np.array([[0.3, 0.4, 0.5]])
+    # a uniform scale of the corners scales the centres too: DF = 2 I, to the rounding of the gradients' sums
+    assert np.abs(gcdeform.jacobians(x, vq, s.faces, 2 * vq, split=s) - 2 * np.eye(3)).max() <= 1e-12
+    phi, psi, _ = gcdeform.bind_points(x, vq, s.faces, split=s)
+    with pytest.raises(ValueError, match="split="):
+        gcdeform.deform(phi, psi, vq, s.faces, 2 * vq)

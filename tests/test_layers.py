@@ -16,10 +16,11 @@ CORE = ("arrays", "binders", "budget", "cagegen", "cagerepair", "constants", "co
 
 #: room -> what it may not import (gcdeform's rooms by their first name, and other packages)
 RULES = {
-    "kernels": ("io", "pipeline", "cli", "binding", "binders", "coordinates", "streaming", "distributed", "plain",
-                "click"),
+    "kernels": ("io", "bindfile", "pipeline", "cli", "binding", "binders", "coordinates", "green3d", "green2d", "mvc",
+                "deformation", "jacobian", "metrics", "exterior", "distance", "intersect", "polygons", "streaming",
+                "distributed", "plain", "click"),
     "plain": ("io", "pipeline", "cli", "binding", "kernels", "distributed", "numba", "click"),
-    **{room: ("io", "pipeline", "cli", "binding", "distributed", "click") for room in CORE},
+    **{room: ("io", "bindfile", "pipeline", "cli", "binding", "distributed", "click") for room in CORE},
     "io": ("pipeline", "cli", "binding", "bindfile", "click"),
     "bindfile": ("pipeline", "cli", "binding", "click"),
     "pipeline": ("cli", "click"),
@@ -42,7 +43,10 @@ def imports(path, root=ROOT):
                 else:
                     rooms.add(target[1])
             elif node.module.split(".")[0] == "gcdeform":
-                rooms.add(node.module.split(".")[1] if "." in node.module else node.names[0].name)
+                if "." in node.module:
+                    rooms.add(node.module.split(".")[1])
+                else:  # from gcdeform import arrays, pipeline: each name a room
+                    rooms.update(a.name for a in node.names)
             else:
                 others.add(node.module.split(".")[0])
         elif isinstance(node, ast.Import):
@@ -80,5 +84,6 @@ def test_the_rules_name_real_rooms_and_catch_a_violation(tmp_path):
     assert "constants" in rooms or "arrays" in rooms
     probe = tmp_path / "gcdeform" / "arrays.py"
     probe.parent.mkdir()
-    probe.write_text("def f():\n    from .io import read_mesh\n    from . import pipeline\n    import click\n")
-    assert imports(probe, root=tmp_path / "gcdeform") == ({"io", "pipeline"}, {"click"})
+    probe.write_text("def f():\n    from .io import read_mesh\n    from . import pipeline\n    import click\n"
+                     "    from gcdeform import binding, cli\n")
+    assert imports(probe, root=tmp_path / "gcdeform") == ({"io", "pipeline", "binding", "cli"}, {"click"})

@@ -52,5 +52,10 @@ def test_the_library_examples_run(workdir, index):
     exec(compile(code[index], f"README.md (Library, block {index + 1})", "exec"), env)  # noqa: S102
     if index == 0:
         assert env["r"].ok and os.path.isfile("out/cube.npz")
+    if index == 1:  # what its comments say: a similarity reproduced, s_j all 2, a similarity's K = 1
+        import numpy as np
+
+        assert np.allclose(env["y"], 2 * env["x"] + 1) and np.allclose(env["s"], 2)
+        assert np.allclose(env["m"]["conformal"], 1)
     if index == 2:
         assert env["r"].ok and os.path.isfile("out/posed.ply")

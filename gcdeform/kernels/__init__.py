@@ -15,7 +15,7 @@ blocks of points, with no I/O and no knowledge of files.
 
 Their entry points live outside this package, free of numba
 (:mod:`gcdeform.green3d`, :mod:`gcdeform.mvc`, :mod:`gcdeform.distance`,
-:mod:`gcdeform.intersect`, :mod:`gcdeform.checksum`, :mod:`gcdeform.jacobian`,
+:mod:`gcdeform.intersect`, :mod:`gcdeform.bindfile.checksums`, :mod:`gcdeform.jacobian`,
 :mod:`gcdeform.metrics`): they choose between a kernel and its plain-numpy
 twin (:mod:`gcdeform.plain`) and import a kernel module only when they run it,
 so a small job never loads numba. Loading a kernel from numba's cache costs

@@ -126,7 +126,7 @@ def apply_run(phi, psi, bt, shift, out, sums, checks, row0, rows, start, end):
     loop both :func:`apply_rows_kernel`'s workers and a caller's own threads run (each on rows of its own).
 
     ``checks`` (2, K) uint64, unless it has no columns: each row's checksum ``row_r``
-    (:func:`gcdeform.checksum.row_checksums`) of phi and of psi, the rows numbered
+    (:func:`gcdeform.bindfile.checksums.row_checksums`) of phi and of psi, the rows numbered
     from ``row0``, computed in the product's first pass over them, is added to its chunk's
     (chunks of ``rows`` rows counted from row 0: a whole chunk's sum is its ROT64). Sums,
     not per-row values, so that a reader checks all its chunks in one comparison."""

@@ -1,6 +1,6 @@
 """ROT64 in numba: the row checksum kernels, and the pieces the apply kernel inlines.
 
-The definition and the dispatch are in :mod:`gcdeform.checksum`;
+The definition and the dispatch are in :mod:`gcdeform.bindfile.checksums`;
 :func:`word_term` and :func:`row_value` are its two steps, inlined by
 :func:`gcdeform.kernels.apply.apply_run` into the product's loop.
 """

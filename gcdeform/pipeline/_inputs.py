@@ -260,7 +260,7 @@ def read_poses(paths, rest):
     (K,V,d) ``.npy`` stack.
     """
     from ..io import is_polygon_cage_file, read_cage, read_cage_stack, read_polygon_cage
-    from ..poses import collapsed_cells, match_pose_faces, match_pose_polygons
+    from ..poses import match_pose_faces, match_pose_polygons
 
     cage_vertices, cage_faces, flipped = rest.vertices, rest.faces, rest.flipped
 
@@ -291,28 +291,36 @@ def read_poses(paths, rest):
                     match_pose_faces(cage_faces, faces)
             except PoseError as e:
                 raise PoseError(f"{p}: cage topology differs from the rest cage: {e}") from None
-        bad = collapsed_cells(*rest.surface(stack)) if rest.bilinear else collapsed_cells(rest.points(stack),
-                                                                                            cage_faces)
-        if len(bad):
-            k, j = bad[0]
-            what = "face" if cage_faces.shape[1] == 3 else "edge"
-            where = f" (cage {k} of the stack)" if len(stack) > 1 else ""
-            raise PoseError(rest.file_faces(f"{p}: deformed cage has {len(bad)} collapsed {what}(s), e.g. {what} {j}"
-                                            f"{where}; a {what} needs a normal"))
-        if rest.bilinear:
-            from ..kernels.bilinear import folded_quads
-
-            for k, pose in enumerate(stack):
-                folds = folded_quads(pose, rest.split.quads)
-                if len(folds):
-                    raise PoseError(f"{p}: deformed cage folds {len(folds)} bilinear quad(s) over (a corner normal "
-                                    f"against their mean), e.g. face {int(rest.split.quad_polygon[folds[0]])} of the "
-                                    f"file" + (f" (cage {k} of the stack)" if len(stack) > 1 else ""))
+        check_poses(rest, stack, f"{p}: ")
         stacks.append(stack)
         stem = os.path.splitext(os.path.basename(p))[0]
         stems += [stem] * len(stack)
         labels += [p] if len(stack) == 1 else [f"{p}[{k}]" for k in range(len(stack))]
     return np.concatenate(stacks), stems, labels
+
+
+def check_poses(rest, stack, prefix=""):
+    """Refuse poses (K, V, d) of a :class:`RestCage` with a collapsed face (or 2D edge), which has no normal,
+    or a bilinear quad folded over; ``prefix`` names where they come from."""
+    from ..poses import collapsed_cells
+
+    cells = rest.faces
+    bad = collapsed_cells(*rest.surface(stack)) if rest.bilinear else collapsed_cells(rest.points(stack), cells)
+    if len(bad):
+        k, j = bad[0]
+        what = "face" if cells.shape[1] == 3 else "edge"
+        where = f" (cage {k} of the stack)" if len(stack) > 1 else ""
+        raise PoseError(rest.file_faces(f"{prefix}deformed cage has {len(bad)} collapsed {what}(s), e.g. {what} {j}"
+                                        f"{where}; a {what} needs a normal"))
+    if rest.bilinear:
+        from ..kernels.bilinear import folded_quads
+
+        for k, pose in enumerate(stack):
+            folds = folded_quads(pose, rest.split.quads)
+            if len(folds):
+                raise PoseError(f"{prefix}deformed cage folds {len(folds)} bilinear quad(s) over (a corner normal "
+                                f"against their mean), e.g. face {int(rest.split.quad_polygon[folds[0]])} of the "
+                                f"file" + (f" (cage {k} of the stack)" if len(stack) > 1 else ""))
 
 
 def parse_kinds(kinds):
