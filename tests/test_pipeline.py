@@ -357,3 +357,12 @@ def test_library_messages_name_arguments_and_the_cli_names_flags(tmp_path):
     r = gcdeform_cmd("bind", tmp_path / "p.npy", tmp_path / "quads.obj", "--exit-faces", "auto", "--quads", "bilinear",
                      "-o", tmp_path / "b.npz")
     assert r.returncode == 1 and "--quads split4" in r.stderr and "quads='" not in r.stderr
+
+
+def test_mean_value_coordinates_refuse_exit_faces(tmp_path):
+    v, f = gcdeform.unit_cube()
+    write_mesh(tmp_path / "cube.obj", v, f)
+    np.save(tmp_path / "p.npy", np.array([[0.5, 0.5, 0.5]]))
+    with pytest.raises(gcdeform.OptionError, match="Green Coordinates only"):
+        gcdeform.bind_file(tmp_path / "p.npy", tmp_path / "cube.obj", tmp_path / "b.npz", kind="mvc", exit_faces=[0])
+    assert not (tmp_path / "b.npz").exists()

@@ -66,6 +66,9 @@ def prepare(run, mesh, cage, *, kind, exit_faces, fix_orientation, merge, quads)
     """Read and check the inputs of a bind or a deform (``kind`` parsed already): the kind against the
     cage's dimension first, then the mesh, the cage (with its exit faces and quad scheme) and the points."""
     mesh, cage = os.fspath(mesh), os.fspath(cage)
+    if kind == "mvc" and exit_faces is not None:
+        raise OptionError("exit faces apply to Green Coordinates only (mean value coordinates extend outside as "
+                          "they are)", reason="mvc_exit")
     kinds_for_dim([kind], cage_dim(cage))
     m = load_mesh(mesh, merge, run)
     rest = checked_cage(cage, run, fix_orientation, default_quads(quads, kind, exit_faces),
