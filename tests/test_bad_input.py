@@ -133,8 +133,11 @@ def test_interrupt_while_writing_leaves_no_partial_file(tmp_path, sig):
     rng = np.random.default_rng(1)
     pts = np.repeat(base, 200, axis=0) + rng.uniform(-1e-3, 1e-3, (len(base) * 200, 3))
     np.save(tmp_path / "many.npy", pts)
+    # the signal's default action in the child: a shell's background job ignores SIGINT, and gcdeform rightly
+    # leaves a signal its parent ignores ignored (as under nohup)
     p = subprocess.Popen([sys.executable, "-m", "gcdeform", "bind", str(tmp_path / "many.npy"), str(ARM_CAGE),
-                          "-o", str(tmp_path / "b.npz")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                          "-o", str(tmp_path / "b.npz")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(sig, signal.SIG_DFL))
     deadline = time.time() + 120
     while time.time() < deadline and p.poll() is None and not any(x.name.startswith(".") for x in tmp_path.iterdir()):
         time.sleep(0.005)
