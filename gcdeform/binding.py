@@ -68,8 +68,9 @@ class Binding:
         self._b = record
 
     def __repr__(self) -> str:
+        polygons = "" if self.scheme == "none" else f", polygons taken as {self.scheme}"
         return (f"<Binding {self.kind}, {len(self.points)} points, a {self.dim}D cage of {len(self.cage_vertices)} "
-                f"vertices, {self.scheme}>")
+                f"vertices{polygons}>")
 
     # ------------------------------------------------------------------ what it holds
 

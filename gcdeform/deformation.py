@@ -20,6 +20,7 @@ import numpy as np
 
 from ._typing import ArrayLike, NDArray
 from .arrays import face_normals, vector_norm
+from .errors import OptionError, PoseError
 
 if TYPE_CHECKING:
     from numpy.typing import DTypeLike
@@ -32,7 +33,7 @@ def _cells(faces, what="faces"):
     place, which an argument order mixed up would pass)."""
     f = np.asarray(faces)
     if f.ndim != 2 or f.shape[1] not in (2, 3) or not (np.issubdtype(f.dtype, np.integer) or f.size == 0):
-        raise ValueError(f"{what} must be (T,3) triangles or (E,2) edges of integer vertex indices, got "
+        raise OptionError(f"{what} must be (T,3) triangles or (E,2) edges of integer vertex indices, got "
                          f"{f.dtype} {f.shape} (the order is rest_vertices, faces, deformed_vertices)")
     return f.astype(np.int64, copy=False)
 
@@ -418,19 +419,22 @@ def deform(phi: ArrayLike, psi: ArrayLike, rest_vertices: ArrayLike, faces: Arra
     True
     """
     phi, psi = np.asarray(phi), np.asarray(psi)
-    cells = _cells(faces)
     new = np.asarray(deformed_vertices, dtype=np.float64)
     single = new.ndim == 2
     stack = new[None] if single else new
+    if stack.ndim != 3 or stack.shape[1:] != np.shape(rest_vertices):
+        raise PoseError(f"deformed cage(s) of shape {new.shape} do not match the rest cage's {np.shape(rest_vertices)} "
+                        "(the order is rest_vertices, faces, deformed_vertices)")
+    cells = _cells(faces)
     nv = phi.shape[1]
     # psi may have no columns: vertex-only coordinates (mean value) use the same product
     points = stack.shape[1] + (0 if split is None or split.centres is None else len(split.centres))
     if cells.size and cells.max() >= points:
-        raise ValueError(f"faces index vertex {int(cells.max())} of a cage of {points} (with a split cage's centres): "
-                         "a cage with polygons needs its split=")
+        raise OptionError(f"faces index vertex {int(cells.max())} of a cage of {points} (with a split cage's centres): "
+                          "a cage with polygons needs its split=")
     columns = len(cells) if split is None else split.psi_columns
     if psi.shape[0] != phi.shape[0] or nv != stack.shape[1] or psi.shape[1] not in (0, columns):
-        raise ValueError(
+        raise OptionError(
             f"coordinates phi {phi.shape}, psi {psi.shape} do not match a cage of "
             f"{stack.shape[1]} vertices and {columns} normal coordinates"
         )

@@ -178,10 +178,12 @@ def test_mean_value_bindings_deform_and_report():
 def test_deform_refuses_its_arguments_in_the_old_order():
     v, f = gcdeform.unit_cube()
     phi, psi = gcdeform.green_coordinates([[0.5, 0.5, 0.5]], v, f)
-    with pytest.raises(ValueError, match="rest_vertices, faces, deformed_vertices"):
+    with pytest.raises(gcdeform.GcdeformError, match="rest_vertices, faces, deformed_vertices"):
         gcdeform.deform(phi, psi, v, 2 * v, f)
-    with pytest.raises(ValueError, match="rest_vertices, faces, deformed_vertices"):
+    with pytest.raises(gcdeform.GcdeformError, match="rest_vertices, faces, deformed_vertices"):
         gcdeform.scale_factors(v, 2 * v, f)
+    with pytest.raises(PoseError, match="do not match the rest cage"):  # a pose of another cage, said so
+        gcdeform.deform(phi, psi, v, f, v[:-1])
 
 
 def test_the_public_names_are_what_users_hold():
@@ -251,5 +253,5 @@ def test_jacobians_of_a_split4_cage_follow_its_centres():
     # a uniform scale of the corners scales the centres too: DF = 2 I, to the rounding of the gradients' sums
     assert np.abs(gcdeform.jacobians(x, vq, s.faces, 2 * vq, split=s) - 2 * np.eye(3)).max() <= 1e-12
     phi, psi, _ = gcdeform.bind_points(x, vq, s.faces, split=s)
-    with pytest.raises(ValueError, match="split="):
+    with pytest.raises(gcdeform.GcdeformError, match="split="):
         gcdeform.deform(phi, psi, vq, s.faces, 2 * vq)
