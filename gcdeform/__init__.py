@@ -57,6 +57,7 @@ _EXPORTS = {
     "report_files": "pipeline",
     "check_files": "pipeline",
     "compare_files": "pipeline",
+    "fit_files": "pipeline",
     "info_file": "pipeline",
     "cage_file": "pipeline",
     "repair_file": "pipeline",
@@ -71,6 +72,8 @@ _EXPORTS = {
     "RepairResult": "pipeline",
     "InfoResult": "pipeline",
     "CompareResult": "pipeline",
+    "FitResult": "pipeline",
+    "FitFrame": "pipeline",
     # errors
     "GcdeformError": "errors",
     "CageError": "errors",
@@ -88,8 +91,8 @@ __all__ = sorted(_EXPORTS)
 
 _SUBMODULES = ("analysis", "arrays", "binders", "bindfile", "binding", "budget", "cagegen", "cagerepair", "cli",
                "constants", "coordinates", "data", "deformation", "distance", "distributed", "errors", "exterior",
-               "green2d", "green3d", "io", "jacobian", "kernels", "metrics", "mvc", "normals", "pipeline", "plain",
-               "polygons", "poses", "splats", "streaming", "warmup")
+               "fitting", "green2d", "green3d", "io", "jacobian", "kernels", "metrics", "mvc", "normals", "pipeline",
+               "plain", "polygons", "poses", "splats", "streaming", "warmup")
 
 
 def __getattr__(name):

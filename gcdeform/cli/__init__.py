@@ -89,9 +89,10 @@ from .cage import cage  # noqa: E402
 from .check import check  # noqa: E402
 from .compare import compare  # noqa: E402
 from .deform import deform  # noqa: E402
+from .fit import fit  # noqa: E402
 from .info import info  # noqa: E402
 from .report import report  # noqa: E402
 from .warmup import warmup  # noqa: E402
 
-for _cmd in (cage, bind, apply, deform, report, check, info, compare, warmup):
+for _cmd in (cage, bind, apply, deform, fit, report, check, info, compare, warmup):
     main.add_command(_cmd)

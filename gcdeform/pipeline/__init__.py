@@ -31,9 +31,11 @@ from .apply import ApplyResult, apply_files
 from .bind import BindResult, DeformResult, bind_file, deform_files
 from .cages import CageResult, CheckResult, RepairResult, cage_file, check_files, repair_file
 from .compare import CompareResult, compare_files
+from .fit import FitFrame, FitResult, fit_files
 from .info import InfoResult, info_file
 from .report import GateFailure, ReportResult, report_files
 
 __all__ = ["Events", "cage_file", "repair_file", "bind_file", "apply_files", "deform_files", "report_files",
-           "check_files", "info_file", "compare_files", "CageResult", "RepairResult", "DeformResult", "BindResult",
-           "ApplyResult", "ReportResult", "GateFailure", "CheckResult", "InfoResult", "CompareResult", "output_names"]
+           "check_files", "info_file", "compare_files", "fit_files", "CageResult", "RepairResult", "DeformResult",
+           "BindResult", "ApplyResult", "ReportResult", "GateFailure", "CheckResult", "InfoResult", "CompareResult",
+           "FitResult", "FitFrame", "output_names"]

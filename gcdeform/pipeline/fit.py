@@ -1,0 +1,491 @@
+"""``fit``: the cage pose that best produces a target (a mesh of the bound topology, markers, or a surface)."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._typing import Memory, PathLike
+from ..errors import MeshIOError, OptionError
+from ._inputs import RestCage, load_bind, read_poses
+from ._outputs import check_outputs, early_folder_check, output_names
+from ._run import Events, Run, outputs_together
+
+
+@dataclass
+class FitFrame:
+    """One target's fit.
+
+    Attributes
+    ----------
+    target : str
+        The target's label (its file, ``FILE[k]`` in a stack, or the markers' file).
+    output : str
+        The pose file written (or the stack holding it).
+    iterations : int
+        Levenberg-Marquardt's accepted steps.
+    converged : bool
+        The stopping test passed (not the iteration limit).
+    regularize : float
+        The lambda used (``auto``: 0 where a pose reproduces the target, else the default).
+    rms, max : float
+        The residual over the target's points, as fractions of the bound mesh's diagonal (for ``surface``:
+        the distances to the surface).
+    unreachable : float
+        The RMS of the part of the target no pose can reach (outside the range of the coordinates), the same
+        unit: the model's error, where ``rms`` beyond it is the fit's.
+    condition : float
+        The condition number of the data's Jacobian at the pose (inf: the data cannot determine it).
+    unobserved : list of int
+        Cage vertices the data cannot see: they follow the regulariser alone.
+    min_area : float
+        The smallest face area of the pose over its rest area (2D: edge length).
+    """
+
+    target: str
+    output: str
+    iterations: int
+    converged: bool
+    regularize: float
+    rms: float
+    max: float
+    unreachable: float
+    condition: float
+    unobserved: list[int]
+    min_area: float
+
+    def as_dict(self) -> dict:
+        d = dict(self.__dict__)
+        d["condition"] = None if not np.isfinite(self.condition) else self.condition
+        return d
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit_files` wrote.
+
+    Attributes
+    ----------
+    outputs : list of str
+        The pose files written, in order (one ``.npy`` stack for a sequence into one ``.npy`` name).
+    frames : list of FitFrame
+        Each target's fit.
+    warnings : list of str
+        The warnings the call gave, each once.
+    poses : (K, V, d) ndarray
+        The fitted poses.
+    """
+
+    outputs: list[str]
+    frames: list[FitFrame]
+    warnings: list[str] = field(default_factory=list)
+    poses: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def ok(self) -> bool:
+        """Every fit converged."""
+        return all(f.converged for f in self.frames)
+
+    def as_dict(self) -> dict:
+        """The command's JSON document, ``gcdeform.fit/1``."""
+        return dict(schema="gcdeform.fit/1", outputs=self.outputs, frames=[f.as_dict() for f in self.frames],
+                    warnings=self.warnings)
+
+
+# ---------------------------------------------------------------------------------------------- inputs
+
+def read_targets(paths, b):
+    """Targets from files -> ((K, N, d) stack, stems, labels): meshes or point files with the bound mesh's
+    vertex count and order, or ``.npy`` arrays (N, d) / (K, N, d)."""
+    from ..io import read_mesh
+    from ..io.points import read_npy_array
+
+    n, d = b.points, b.dim
+    stacks, stems, labels = [], [], []
+    for p in paths:
+        p = os.fspath(p)
+        if p.lower().endswith(".npy"):
+            a = read_npy_array(p)
+            a = a[None] if a.ndim == 2 else a
+            if a.ndim != 3:
+                raise MeshIOError(f"{p}: a target is (N, {d}) or a stack (K, N, {d}), got shape {a.shape}")
+        else:
+            a = read_mesh(p, merge=True).vertices[None]
+        if a.shape[1] != n:
+            raise MeshIOError(f"{p}: the target has {a.shape[1]} vertices, the bound mesh {n}: a target must have "
+                              "the bound mesh's vertices in its order (for another topology use --surface)")
+        a = _planar(a, d, p)
+        if not np.isfinite(a).all():
+            raise MeshIOError(f"{p}: the target holds NaN or inf")
+        stacks.append(a)
+        stem = os.path.splitext(os.path.basename(p))[0]
+        stems += [stem] * len(a)
+        labels += [p] if len(a) == 1 else [f"{p}[{k}]" for k in range(len(a))]
+    return np.concatenate(stacks), stems, labels
+
+
+def _planar(a, d, path):
+    if a.shape[2] == d:
+        return np.asarray(a, dtype=np.float64)
+    if d == 2 and a.shape[2] == 3:
+        return np.ascontiguousarray(a[..., :2], dtype=np.float64)
+    raise MeshIOError(f"{path}: a target of dimension {a.shape[2]} for a {d}D bind")
+
+
+def read_markers(path, dim):
+    """A markers file -> ``(where, targets)``: ``where`` (M,) int vertex indices or (M, d) rest positions.
+
+    CSV (a header optional): ``index,x,y,z`` or ``rest_x,rest_y,rest_z,x,y,z`` per line (2D: two numbers
+    each). JSON: a list of ``{"vertex": i, "target": [x, y, z]}`` or ``{"rest": [...], "target": [...]}``.
+    """
+    p = os.fspath(path)
+    try:
+        with open(p, encoding="utf-8") as fh:
+            text = fh.read()
+    except (OSError, UnicodeDecodeError) as e:
+        raise MeshIOError(f"{p}: cannot read the markers: {e}") from None
+    rows = []
+    try:
+        if p.lower().endswith(".json"):
+            for m in json.loads(text):
+                rows.append(([m["vertex"]] if "vertex" in m else list(m["rest"])) + list(m["target"]))
+        else:
+            for line in text.splitlines():
+                cells = [c.strip() for c in line.replace(";", ",").split(",") if c.strip()]
+                if not cells or line.lstrip().startswith("#"):
+                    continue
+                try:
+                    rows.append([float(c) for c in cells])
+                except ValueError:
+                    if rows:
+                        raise
+                    continue  # a header
+        arr = np.array(rows, dtype=np.float64)
+    except (ValueError, KeyError, TypeError) as e:
+        raise MeshIOError(f"{p}: bad markers ({e}); expected index,x,y,z or rest_x,rest_y,rest_z,x,y,z lines, or "
+                          "JSON [{\"vertex\": i, \"target\": [x, y, z]}, ...]") from None
+    if arr.ndim != 2 or arr.shape[1] not in (1 + dim, 2 * dim) or len(arr) == 0:
+        raise MeshIOError(f"{p}: markers need {1 + dim} (vertex index and target) or {2 * dim} (rest position "
+                          f"and target) numbers per row, got {arr.shape[1] if arr.ndim == 2 else 0}")
+    if not np.isfinite(arr).all():
+        raise MeshIOError(f"{p}: the markers hold NaN or inf")
+    if arr.shape[1] == 1 + dim:
+        idx = arr[:, 0]
+        if np.any(idx != np.round(idx)):
+            raise MeshIOError(f"{p}: a marker's vertex index is not an integer")
+        return idx.astype(np.int64), arr[:, 1:]
+    return arr[:, :dim], arr[:, dim:]
+
+
+def parse_vertices(spec, count, what="fixed"):
+    """A vertex list ``"0,4,7-9"`` (or a sequence of int) -> sorted unique (M,) int64, each in [0, count)."""
+    if spec is None:
+        return np.zeros(0, np.int64)
+    items = []
+    parts = spec.split(",") if isinstance(spec, str) else list(spec)
+    try:
+        for part in parts:
+            if isinstance(part, str) and "-" in part.strip()[1:]:
+                a, b = part.split("-", 1)
+                items += list(range(int(a), int(b) + 1))
+            elif str(part).strip():
+                items.append(int(part))
+    except ValueError:
+        raise OptionError(f"{what} must be cage vertex indices like 0,4,7-9, got {spec!r}") from None
+    v = np.unique(np.asarray(items, dtype=np.int64))
+    if len(v) and (v.min() < 0 or v.max() >= count):
+        raise OptionError(f"{what}: vertex {int(v.max() if v.max() >= count else v.min())} is not a cage vertex "
+                          f"(0..{count - 1})")
+    return v
+
+
+def read_weights(path, n):
+    """Per-vertex weights (N,) >= 0 from a ``.npy`` or a text file (one number per line)."""
+    from ..io.points import read_npy_array
+
+    p = os.fspath(path)
+    try:
+        w = read_npy_array(p) if p.lower().endswith(".npy") else np.loadtxt(p, dtype=np.float64, ndmin=1)
+    except (OSError, ValueError) as e:
+        raise MeshIOError(f"{p}: cannot read the weights: {e}") from None
+    w = np.asarray(w, dtype=np.float64).reshape(-1)
+    if len(w) != n:
+        raise MeshIOError(f"{p}: {len(w)} weights for the bound mesh's {n} vertices")
+    if not (np.isfinite(w).all() and (w >= 0).all() and w.sum() > 0):
+        raise MeshIOError(f"{p}: weights must be finite, >= 0 and not all 0")
+    return w
+
+
+# ---------------------------------------------------------------------------------------------- outputs
+
+def pose_faces(b):
+    """The rest cage's faces as its file had them: polygons (or 2D edges), unflipped."""
+    rest = RestCage.of_bind(b)
+    faces = list(b.split.polygons) if b.split is not None else [np.asarray(f) for f in b.cage_faces]
+    if rest.flipped and b.dim == 3:
+        faces = [np.asarray(f)[::-1] for f in faces]
+    return faces
+
+
+def check_pose_output(name, dim):
+    from ..io import WRITE_FORMATS
+
+    ext = os.path.splitext(name)[1].lower()
+    if dim == 2 and ext != ".npy":
+        raise OptionError(f"{name}: a 2D pose is written as .npy (V, 2)")
+    if ext not in WRITE_FORMATS or ext in (".stl", ".xyz", ".glb", ".gltf"):
+        raise OptionError(f"{name}: a pose is written as .obj, .ply, .off (the cage's polygons) or .npy")
+
+
+def write_pose(run, name, poses, faces):
+    """Write one pose (V, d) as a cage file, or a (K, V, d) stack as one ``.npy``, atomically."""
+    from ..io import write_mesh
+    from ..io.atomic import atomic_write
+
+    if name.lower().endswith(".npy"):
+        with atomic_write(name, "wb") as fh:
+            np.save(fh, np.ascontiguousarray(poses), allow_pickle=False)
+        return
+    run.warn(write_mesh(name, poses, faces=faces))
+
+
+# ---------------------------------------------------------------------------------------------- the job
+
+def _gather(b, rows):
+    """Coordinate rows ``rows`` (M,) of a bind, read chunk by chunk."""
+    phi = np.empty((len(rows), b.phi.shape[1]))
+    psi = np.empty((len(rows), b.psi.shape[1]))
+    for r in np.unique(rows):
+        p, s = b.rows(int(r), int(r) + 1)
+        phi[rows == r], psi[rows == r] = p[0], s[0]
+    return phi, psi
+
+
+def _marker_rows(b, where, path):
+    """The markers' coordinate rows: the bind's rows of vertex markers, or the coordinates of rest positions
+    (computed as bind computes them)."""
+    if where.ndim == 1:
+        if where.min() < 0 or where.max() >= b.points:
+            bad = int(where.max() if where.max() >= b.points else where.min())
+            raise OptionError(f"{path}: marker vertex {bad} is not a vertex of the bound mesh (0..{b.points - 1})")
+        return _gather(b, where), b.mesh_vertices[where, :b.dim]
+    from ..coordinates import bind_kind
+
+    exterior = b.extra.get("exterior")
+    exit_faces = "auto" if exterior is not None and np.any(exterior) else None
+    phi, psi, _ = bind_kind(b.kind, where, b.cage_vertices, b.cage_faces, exit_faces=exit_faces, split=b.split)
+    return (phi, psi), where
+
+
+@outputs_together
+def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike = "", *,
+              markers: PathLike | None = None, surface: PathLike | None = None, start: PathLike | None = None,
+              regularize: float | str = "auto", fixed: str | Sequence[int] | None = None,
+              weights: PathLike | None = None, temporal: float = 0.0, force: bool = True, memory: Memory = None,
+              events: Events | None = None) -> FitResult:
+    """Fit the cage pose that best produces each target: the inverse of :func:`apply_files`.
+
+    Parameters
+    ----------
+    bind : path
+        The bind file.
+    targets : sequence of paths
+        Meshes (any format ``apply`` writes) or ``.npy`` arrays with the bound mesh's vertices in its
+        order: one pose each (a (K, N, d) ``.npy`` gives K). Several are a sequence, each fit started
+        from the last.
+    output : path
+        The pose file (``.obj``, ``.ply``, ``.off``: the rest cage's polygons; ``.npy``), a ``{stem}`` /
+        ``{index}`` pattern for several, or one ``.npy`` name for a (K, V, d) stack (which ``apply``
+        takes as K poses).
+    markers : path, optional
+        Instead of targets: a CSV or JSON of (vertex index or rest position, target position)
+        (:func:`read_markers`).
+    surface : path, optional
+        Instead of targets: a surface of any topology (a scan, a remesh) to fit the bound mesh onto by
+        iterated closest points.
+    start : path, optional
+        A pose to start from (default: the best similarity of the rest cage; for ``surface``, the rest cage,
+        or the markers' fit if ``markers`` are given).
+    regularize : float or "auto"
+        lambda, the weight of the as-similar-as-possible prior on the cage. ``auto``: 0 where a pose
+        reproduces the target (a fit of 8 steps or fewer that reaches it to 1e-9), else
+        :data:`gcdeform.fitting.DEFAULT_REGULARIZE`.
+    fixed : str or sequence of int, optional
+        Cage vertices held at rest (``"0,4,7-9"``).
+    weights : path, optional
+        Per-vertex weights of the targets (``.npy`` or text, N numbers >= 0).
+    temporal : float
+        mu, the weight of the smoothness between a sequence's frames (0: none).
+    force : bool
+        Replace existing outputs.
+    memory : int or str, optional
+        The memory budget (the coordinates must fit in it today).
+    events : Events, optional
+
+    Returns
+    -------
+    FitResult
+
+    Examples
+    --------
+    >>> import gcdeform, tempfile, os
+    >>> from gcdeform.data import example
+    >>> d = tempfile.mkdtemp()
+    >>> b = gcdeform.bind_file(example("arm.obj"), example("arm_cage.obj"), os.path.join(d, "arm.npz"))
+    >>> a = gcdeform.apply_files(b.output, [example("arm_cage_pose1.obj")], os.path.join(d, "posed.ply"))
+    >>> f = gcdeform.fit_files(b.output, a.outputs, os.path.join(d, "pose.obj"))
+    >>> f.frames[0].rms < 1e-10, f.frames[0].regularize
+    (True, 0.0)
+    """
+    from ..budget import memory_budget
+    from ..fitting import Surface, check_regularize
+
+    run = Run(events)
+    output = os.fspath(output)
+    early_folder_check(output)
+    budget = memory_budget(memory)
+    if regularize != "auto":
+        try:
+            regularize = check_regularize(float(regularize))
+        except (TypeError, ValueError):
+            raise OptionError(f"regularize must be 'auto' or a number >= 0, got {regularize!r}") from None
+    if not (np.isfinite(temporal) and temporal >= 0):
+        raise OptionError(f"temporal must be a number >= 0, got {temporal}")
+    targets = [os.fspath(t) for t in targets]
+    if targets and (markers is not None or surface is not None):
+        raise OptionError("give targets, or markers, or a surface (with markers or a start pose), not several")
+    if not targets and markers is None and surface is None:
+        raise OptionError("no targets given (nor markers, nor a surface)")
+    b = load_bind(bind)
+    words = b.points * (b.phi.shape[1] + b.psi.shape[1]) * 8
+    if 2 * words > budget:
+        raise OptionError(f"the bind's coordinates ({words / 2**20:.0f} MB) do not fit the memory budget "
+                          f"({budget / 2**20:.0f} MB) twice, as fit needs them: raise memory")
+    rest = RestCage.of_bind(b)
+    held = parse_vertices(fixed, len(b.cage_vertices))
+    w = read_weights(weights, b.points) if weights is not None else None
+    start_pose = read_poses([start], rest)[0][0] if start is not None else None
+    inputs = [os.fspath(bind), *targets, *(os.fspath(x) for x in (markers, surface, weights, start) if x is not None)]
+
+    marker_data = None
+    if markers is not None:
+        where, goal = read_markers(markers, b.dim)
+        marker_data = (_marker_rows(b, where, os.fspath(markers)), goal)
+    surf = None
+    if surface is not None:
+        from ..io import read_mesh
+
+        m = read_mesh(os.fspath(surface), merge=True)
+        if m.faces is None or not len(m.faces) or b.dim != 3:
+            raise MeshIOError(f"{surface}: a surface target is a 3D mesh with triangles")
+        surf = Surface(m.vertices, m.faces)
+
+    if targets:
+        stack, stems, labels = read_targets(targets, b)
+    else:
+        stack, stems, labels = None, [os.path.splitext(os.path.basename(os.fspath(surface or markers)))[0]], \
+            [os.fspath(surface or markers)]
+    k = len(labels)
+    one_stack = output.lower().endswith(".npy") and "{" not in output and k > 1
+    names = [output] if one_stack else output_names(output, stems, k > 1)
+    for name in names:
+        check_pose_output(name, b.dim)
+    check_outputs(names, inputs, force)
+
+    poses, frames = fit_poses(run, b, stack, labels, markers=marker_data, surface=surf, start=start_pose,
+                              regularize=regularize, fixed=held, weights=w, temporal=temporal)
+    for i, f in enumerate(frames):
+        f.output = names[0] if one_stack else names[i]
+    faces = pose_faces(b)
+    if one_stack:
+        write_pose(run, names[0], np.stack(poses), faces)
+    else:
+        for name, pose in zip(names, poses, strict=True):
+            write_pose(run, name, pose, faces)
+    return FitResult(outputs=names, frames=frames, warnings=run.warnings, poses=np.stack(poses))
+
+
+def fit_poses(run, b, stack, labels, *, markers=None, surface=None, start=None, regularize="auto", fixed=(),
+              weights=None, temporal=0.0):
+    """The fits of one job: ``(poses [(V, d)], frames [FitFrame])`` for a bind record ``b`` and
+
+    - ``stack`` (K, N, d) targets, fitted in order, each started from the last (the first from ``start``
+      or the best similarity), or
+    - ``markers`` ``((phi, psi), rest positions)`` and their targets, and/or
+    - ``surface`` (:class:`gcdeform.fitting.Surface`), started from the markers' fit, ``start`` or the rest.
+    """
+    from ..arrays import bounding_diagonal
+    from ..fitting import CONDITION_WARN, Fitter, pose_model
+
+    nv = len(b.cage_vertices)
+    fixed_mask = np.zeros(nv, bool)
+    fixed_mask[np.asarray(fixed, dtype=np.int64)] = True
+    model, frame = pose_model(b.cage_vertices, b.cage_faces, b.split, b.kind)
+    c, scale = frame
+    diagonal = bounding_diagonal(b.mesh_vertices[:, :b.dim])
+
+    def unit(pose):
+        x = (np.asarray(pose, dtype=np.float64) - c) / scale
+        x[fixed_mask] = model.rest[fixed_mask]
+        return x
+
+    frames, poses = [], []
+    fitter = None
+    if stack is not None or surface is not None:
+        phi, psi = b.rows(0, b.points)
+        fitter = Fitter(model, frame, phi, psi, diagonal, weights)
+    update, close = run.progress(len(labels), "fit", unit="target")
+    try:
+        previous = None
+        for i, label in enumerate(labels):
+            if markers is not None:
+                ((mphi, mpsi), where), goal = markers
+                mf = Fitter(model, frame, mphi, mpsi, diagonal)
+                x0 = unit(mf.start(where, goal) * scale + c if start is None else start)
+                fit = mf.fit(goal, x0, regularize=regularize, fixed=fixed_mask)
+            if surface is not None:
+                first = fit.pose if markers is not None else (start if start is not None else b.cage_vertices)
+                fit, _ = fitter.fit_surface(surface, unit(first), regularize=regularize, fixed=fixed_mask)
+            elif stack is not None:
+                y = stack[i]
+                if previous is not None:
+                    x0 = previous
+                elif start is not None:
+                    x0 = unit(start)
+                else:
+                    x0 = unit(fitter.start(b.mesh_vertices[:, :b.dim], y) * scale + c)
+                fit = fitter.fit(y, x0, regularize=regularize, fixed=fixed_mask, previous=previous,
+                                 temporal=temporal)
+                previous = (fit.pose - c) / scale
+            rep = fit.report
+            frames.append(FitFrame(target=label, output="", iterations=rep.iterations, converged=rep.converged,
+                                   regularize=fit.regularize, rms=fit.rms, max=fit.max, unreachable=fit.unreachable,
+                                   condition=rep.condition, unobserved=[int(v) for v in rep.unobserved],
+                                   min_area=fit.min_area))
+            poses.append(fit.pose)
+            _warn_conditioning(run, label, rep, CONDITION_WARN, markers is not None and surface is None)
+            if not rep.converged:
+                run.warn([f"{label}: the fit stopped at its iteration limit ({rep.iterations} steps) before "
+                          "converging"])
+            update(i + 1)
+    finally:
+        close()
+    return poses, frames
+
+
+def _warn_conditioning(run, label, rep, bound, markers_only):
+    if markers_only:
+        return  # markers alone leave the pose to the regulariser by design (see the docs)
+    if rep.condition > bound or len(rep.unobserved):
+        what = [f"condition {rep.condition:.2g}" if np.isfinite(rep.condition) else "a rank-deficient fit"]
+        if len(rep.unobserved):
+            shown = ", ".join(str(int(v)) for v in rep.unobserved[:8])
+            what.append(f"cage vertices {shown}{' ...' if len(rep.unobserved) > 8 else ''} unobserved")
+        run.warn([f"{label}: the target determines the pose poorly ({'; '.join(what)}): those vertices follow "
+                  "the regulariser; add target points near them, hold them with fixed, or raise regularize"])
+
+
