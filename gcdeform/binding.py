@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from numpy.typing import DTypeLike
 
     from .bindfile import Bind
-    from .pipeline import Events, ReportResult
+    from .pipeline import Events, FitResult, ReportResult
     from .polygons import CageSplit
 
 
@@ -252,6 +252,85 @@ class Binding:
             raise OptionError(f"{len(names)} labels for {len(stack)} poses")
         return report_document(self._b, stack, names, max_distortion=max_distortion, no_inversions=no_inversions,
                                rows=max(1, len(self.points)), plain=self._plain())
+
+    def fit(self, targets: ArrayLike | None = None, *, markers: tuple[ArrayLike, ArrayLike] | None = None,
+            surface: tuple[ArrayLike, ArrayLike] | None = None, start: ArrayLike | None = None,
+            regularize: float | Literal["auto"] = "auto", fixed: Sequence[int] | None = None,
+            weights: ArrayLike | None = None, temporal: float = 0.0) -> FitResult:
+        """The cage pose(s) that best produce targets: the inverse of :meth:`deform` (:mod:`gcdeform.fitting`).
+
+        Parameters
+        ----------
+        targets : (N, d) or (K, N, d) array_like, optional
+            Positions of the bound points: one target, or a sequence (each fit started from the last).
+        markers : (where, positions), optional
+            Instead: ``where`` (M,) point indices or (M, d) rest positions, and their (M, d) targets.
+        surface : (vertices, triangles), optional
+            Instead (or after ``markers``): a surface of any topology to fit the points onto.
+        start : (V, d) array_like, optional
+            The pose to start from (default: the best similarity; for a surface, the rest cage).
+        regularize : float or "auto"
+            lambda of the as-similar-as-possible prior; ``auto``: 0 where a pose reproduces the target.
+        fixed : sequence of int, optional
+            Cage vertices held at rest.
+        weights : (N,) array_like, optional
+            Per-point weights of the targets.
+        temporal : float
+            Smoothness between a sequence's frames.
+
+        Returns
+        -------
+        FitResult
+            ``poses`` (K, V, d) and per target a :class:`FitFrame`; ``outputs`` is empty.
+
+        Examples
+        --------
+        >>> import numpy as np, gcdeform
+        >>> v, f = gcdeform.unit_cube()
+        >>> b = gcdeform.bind([[0.3, 0.4, 0.5], [0.6, 0.5, 0.4], [0.5, 0.7, 0.2], [0.2, 0.2, 0.8]], v, f)
+        >>> pose = 2.0 * v + 1.0
+        >>> r = b.fit(b.deform(pose))
+        >>> bool(np.allclose(r.poses[0], pose, rtol=0, atol=1e-9)), r.frames[0].iterations <= 2
+        (True, True)
+        """
+        from .fitting import Surface
+        from .pipeline._run import Run
+        from .pipeline.fit import fit_poses, parse_vertices
+
+        given = [x is not None for x in (targets, markers, surface)]
+        if not any(given) or (given[0] and any(given[1:])):
+            raise OptionError("give targets, or markers, or a surface (optionally with markers)")
+        d = self.dim
+        stack, labels, marker_data, surf = None, ["markers" if markers is not None else "surface"], None, None
+        if targets is not None:
+            stack = np.asarray(targets, dtype=np.float64)
+            stack = stack[None] if stack.ndim == 2 else stack
+            if stack.ndim != 3 or stack.shape[1:] != (len(self.points), d) or not np.isfinite(stack).all():
+                raise OptionError(f"targets must be finite (N, {d}) or (K, N, {d}) with N = {len(self.points)}, "
+                                  f"got {np.shape(targets)}")
+            labels = [f"target {k}" for k in range(len(stack))]
+        if markers is not None:
+            from .pipeline.fit import _marker_rows
+
+            where, goal = (np.asarray(m) for m in markers)
+            where = where.astype(np.int64) if where.ndim == 1 else where.astype(np.float64)
+            goal = goal.astype(np.float64)
+            if goal.ndim != 2 or goal.shape[1] != d or len(goal) != len(where) or not np.isfinite(goal).all():
+                raise OptionError(f"markers are (where, targets) with targets (M, {d}) finite, one per marker")
+            marker_data = (_marker_rows(self._b, where, "markers"), goal)
+        if surface is not None:
+            surf = Surface(*surface)
+        w = None if weights is None else np.asarray(weights, dtype=np.float64)
+        if w is not None and (w.shape != (len(self.points),) or not np.isfinite(w).all() or (w < 0).any()
+                              or w.sum() <= 0):
+            raise OptionError(f"weights must be (N,) = ({len(self.points)},) finite numbers >= 0, not all 0")
+        first = None if start is None else self._poses(start)[0][0]
+        poses, frames = fit_poses(Run(None), self._b, stack, labels, markers=marker_data, surface=surf, start=first,
+                                  regularize=regularize, fixed=parse_vertices(fixed, len(self.cage_vertices)),
+                                  weights=w, temporal=temporal)
+        from .pipeline.fit import FitResult
+
+        return FitResult(outputs=[], frames=frames, poses=np.stack(poses))
 
     def save(self, path: PathLike, *, float32: bool | None = None, force: bool = True) -> str:
         """Write the binding as a bind file (``.npz`` or ``.zarr``), which :func:`load` and

@@ -300,7 +300,7 @@ class Projection:
     Parameters
     ----------
     c : (N, K) ndarray
-        ``[phi, psi / scale]``, the coordinates in the unit frame, rows scaled by the square roots of the
+        The coordinates in the unit frame (:class:`Fitter` converts them), rows scaled by the square roots of the
         weights. Factored once: by numpy with Q formed, for up to :data:`EXPLICIT_Q` entries (no scipy to
         load: a small job's start), else by LAPACK's ``geqrf`` with Q kept as its reflectors (``dormqr``
         applies it), about twice as fast.
@@ -648,7 +648,11 @@ class Fitter:
     def __init__(self, model, frame, phi, psi, diagonal, weights=None):
         self.model, (self.center, self.scale) = model, frame
         self.sums = np.asarray(phi).sum(axis=1)
-        self.c = np.hstack([np.asarray(phi, dtype=np.float64), np.asarray(psi, dtype=np.float64) / self.scale])
+        self.c = np.hstack([np.asarray(phi, dtype=np.float64), np.asarray(psi, dtype=np.float64)])
+        # to the unit frame: a face's row s n has no length, a bilinear corner's sigma N' the square of one
+        nv, nt = np.shape(phi)[1], 0 if model.faces is None else len(model.faces)
+        self.c[:, nv:nv + nt] /= self.scale
+        self.c[:, nv + nt:] *= self.scale
         self.w = None if weights is None else np.asarray(weights, dtype=np.float64)
         self.diagonal = float(diagonal)
         self._projection = None

@@ -1,0 +1,349 @@
+"""``fit``: the pose that best produces a target, checked by its properties.
+
+- derivatives against central differences (error bound h^2 |f'''| / 6 + eps |f| / h);
+- the projection against an independent least squares;
+- targets made by gcdeform from a known pose recovered to 1e-10 of the diagonal, for every kind of bind;
+- similarity covariance, held vertices, weights, markers, sequences and the files' round trip.
+"""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import gcdeform
+from gcdeform import fitting
+from gcdeform.data import example
+
+RNG = np.random.default_rng(7)
+#: 64 points inside the unit cube: more than the 32 coordinates of its quads, so that they determine a pose
+_G = np.linspace(0.15, 0.85, 4)
+INSIDE = np.stack(np.meshgrid(_G, _G + 0.02, _G - 0.03, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def smooth_pose(v, amount=0.08, seed=0):
+    """A pose of a cage: an affine map plus a smooth bend, no face near collapse."""
+    rng = np.random.default_rng(seed)
+    a = np.eye(v.shape[1]) + amount * rng.standard_normal((v.shape[1], v.shape[1]))
+    c = v.mean(axis=0)
+    bend = amount * np.sin(2.0 * (v - c)[:, ::-1])
+    return (v - c) @ a.T + c + bend + 0.3
+
+
+def diag(p):
+    return float(np.linalg.norm(np.ptp(p, axis=0)))
+
+
+# ---------------------------------------------------------------------------------------------- derivatives
+
+def central(f, x, h):
+    """d f / d x by central differences, (f.size, x.size)."""
+    x = np.asarray(x, dtype=np.float64)
+    cols = []
+    for i in range(x.size):
+        e = np.zeros(x.size)
+        e[i] = h
+        cols.append(((f((x.ravel() + e).reshape(x.shape)) - f((x.ravel() - e).reshape(x.shape))) / (2 * h)).ravel())
+    return np.stack(cols, axis=1)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_face_basis_derivative_matches_central_differences(seed):
+    rng = np.random.default_rng(seed)
+    rest = rng.standard_normal((3, 3))
+    pose = rest + 0.3 * rng.standard_normal((3, 3))
+    faces = np.array([[0, 1, 2]])
+
+    def g(x):
+        return gcdeform.scale_factors(rest, faces, x)[:, None] * gcdeform.face_normals(x, faces)
+
+    d = fitting.face_basis_jacobian(rest, faces, pose)[0]  # (3 out, 3 corners, 3 in)
+    h = 1e-5
+    fd = central(g, pose, h).reshape(3, 3, 3)
+    # central differences: h^2/6 |g'''| (g'''~ |g| / |edge|^3 ~ 10) plus rounding eps |g| / h
+    assert np.abs(d - fd).max() <= 1e-8 * max(1.0, np.abs(d).max())
+
+
+def test_2d_edge_basis_derivative_matches_central_differences():
+    rest = np.array([[0.0, 0.0], [1.0, 0.2]])
+    pose = np.array([[0.1, -0.1], [0.8, 0.9]])
+    edges = np.array([[0, 1]])
+
+    def g(x):
+        return gcdeform.scale_factors(rest, edges, x)[:, None] * fitting_normals_2d(x, edges)
+
+    d = fitting.face_basis_jacobian(rest, edges, pose)[0]
+    fd = central(g, pose, 1e-6).reshape(2, 2, 2)
+    assert np.abs(d - fd).max() <= 1e-9  # linear: only rounding, eps / h
+
+
+def fitting_normals_2d(x, edges):
+    from gcdeform.deformation import edge_normals_2d
+
+    return edge_normals_2d(x, edges)
+
+
+@pytest.mark.parametrize("quads", [None, "split4", "bilinear"])
+def test_the_model_jacobian_matches_central_differences(quads):
+    v, f = gcdeform.unit_cube(quads=quads is not None)
+    b = gcdeform.bind(INSIDE, v, f, quads=quads)
+    model, (c, s) = fitting.pose_model(b.cage_vertices, b.cage_faces, b.split, b.kind)
+    x = (smooth_pose(v) - c) / s
+    jac = model.jacobian(x).reshape(model.columns * 3, -1)
+    fd = central(model.basis, x, 1e-5)
+    # the triangles' rows are exact; the bilinear rows are central differences themselves (relative step 1e-5
+    # of the quad: truncation ~1e-10), compared with central differences: the bound of both
+    tol = 1e-6 if quads == "bilinear" else 1e-8
+    assert np.abs(jac - fd).max() <= tol * max(1.0, np.abs(jac).max())
+
+
+# ---------------------------------------------------------------------------------------------- the data term
+
+def test_projection_matches_an_independent_least_squares():
+    c = RNG.standard_normal((200, 30))
+    y = RNG.standard_normal((200, 3))
+    p = fitting.Projection(c)
+    z, outside = p.project(y)
+    x, res, *_ = np.linalg.lstsq(c, y, rcond=None)
+    assert np.allclose(np.linalg.solve(p.r, z), x, rtol=0, atol=1e-12 * np.abs(x).max())
+    assert outside == pytest.approx(float(res.sum()), rel=1e-12)
+
+
+def test_the_reflector_path_projects_as_the_explicit_one(monkeypatch):
+    c = RNG.standard_normal((300, 20))
+    y = RNG.standard_normal((300, 3))
+    z1, o1 = fitting.Projection(c).project(y)
+    monkeypatch.setattr(fitting.Projection, "EXPLICIT_Q", 0)
+    p2 = fitting.Projection(c)
+    z2, o2 = p2.project(y)
+    # R is unique up to the signs of its rows: compare the solutions, which are not
+    assert np.allclose(np.linalg.solve(p2.r, z2), np.linalg.solve(fitting.Projection(c).r, z1), atol=1e-12)
+    assert o2 == pytest.approx(o1, rel=1e-10)
+
+
+def test_tsqr_gives_the_whole_matrix_r():
+    a = RNG.standard_normal((500, 12))
+    r = fitting.tsqr([a[:170], a[170:171], a[171:]], 12)
+    # unique up to row signs
+    assert np.allclose(np.abs(r), np.abs(np.linalg.qr(a, mode="r")), atol=1e-12)
+
+
+def test_the_plane_system_is_the_point_to_plane_energy():
+    c = RNG.standard_normal((50, 6))
+    m = RNG.standard_normal((50, 3))
+    m /= np.linalg.norm(m, axis=1)[:, None]
+    y = RNG.standard_normal((50, 3))
+    w = RNG.random(50)
+    bmat = RNG.standard_normal((6, 3))
+    r, z, const = fitting.plane_system(c, m, y, w, rows=7)
+    direct = np.sum(w * np.einsum("ij,ij->i", m, c @ bmat - y) ** 2)
+    assert np.sum((r @ bmat.ravel() - z) ** 2) + const == pytest.approx(direct, rel=1e-9)  # the ridge: 1e-12
+
+
+# ---------------------------------------------------------------------------------------------- exact targets
+
+def bindings():
+    v, f = gcdeform.unit_cube()
+    vq, q = gcdeform.unit_cube(quads=True)
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    outside = np.vstack([INSIDE, [[0.5, 0.5, 1.3], [0.4, 0.6, 1.2]]])
+    return {
+        "triangles": gcdeform.bind(INSIDE, v, f),
+        "split4": gcdeform.bind(INSIDE, vq, q, quads="split4"),
+        "bilinear": gcdeform.bind(INSIDE, vq, q, quads="bilinear"),
+        "mvc": gcdeform.bind(INSIDE, v, f, kind="mvc"),
+        "2d": gcdeform.bind(np.unique(INSIDE[:, :2], axis=0), square),
+        "exit faces": gcdeform.bind(outside, v, f, exit_faces=[2, 3]),
+    }
+
+
+BINDINGS = bindings()
+
+
+@pytest.mark.parametrize("name", list(BINDINGS))
+def test_a_pose_made_by_gcdeform_is_recovered(name):
+    b = BINDINGS[name]
+    pose = smooth_pose(b.cage_vertices)
+    r = b.fit(b.deform(pose))
+    frame = r.frames[0]
+    size = diag(b.points)
+    assert np.abs(r.poses[0] - pose).max() <= 1e-10 * size
+    assert frame.rms <= 1e-10 and frame.max <= 1e-10
+    assert frame.iterations <= 8 and frame.converged and frame.regularize == 0.0
+
+
+@pytest.mark.parametrize("name", list(BINDINGS))
+def test_a_similarity_is_recovered_in_two_steps(name):
+    b = BINDINGS[name]
+    d = b.dim
+    angle = 0.7
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    if d == 3:
+        rot = np.block([[rot, np.zeros((2, 1))], [np.zeros((1, 2)), np.ones((1, 1))]])
+    pose = 1.7 * b.cage_vertices @ rot.T + 5.0
+    r = b.fit(b.deform(pose))
+    assert np.abs(r.poses[0] - pose).max() <= 1e-10 * diag(pose)
+    assert r.frames[0].iterations <= 2
+
+
+def test_a_fit_is_similarity_covariant():
+    b = BINDINGS["triangles"]
+    pose = smooth_pose(b.cage_vertices, 0.2)
+    y = b.deform(pose) + 0.01 * np.sin(7 * b.points)  # a target no pose reaches
+    first = b.fit(y, regularize=0.05).poses[0]
+    q, _ = np.linalg.qr(RNG.standard_normal((3, 3)))
+    q *= np.sign(np.linalg.det(q))
+    moved = b.fit(3.0 * y @ q.T - 2.0, regularize=0.05).poses[0]
+    # the same minimiser in another frame: the solver's tolerance (steps of 1e-13, energies to 1e-10)
+    assert np.abs(moved - (3.0 * first @ q.T - 2.0)).max() <= 1e-5 * diag(moved)
+
+
+def test_held_vertices_stay_at_rest_and_weights_ignore_what_they_zero():
+    b = BINDINGS["triangles"]
+    pose = smooth_pose(b.cage_vertices)
+    y = b.deform(pose)
+    held = b.fit(y, fixed=[0, 6]).poses[0]
+    assert np.array_equal(held[[0, 6]], b.cage_vertices[[0, 6]])
+    noisy = y.copy()
+    noisy[:3] += 5.0  # far off: weight 0 must make them count for nothing
+    w = np.ones(len(y))
+    w[:3] = 0.0
+    assert np.abs(b.fit(noisy, weights=w).poses[0] - pose).max() <= 1e-10 * diag(pose)
+
+
+# ---------------------------------------------------------------------------------------------- the arm
+
+@pytest.fixture(scope="module")
+def arm():
+    return gcdeform.load(gcdeform.bind_file(example("arm.obj"), example("arm_cage.obj"),
+                                            _tmp() + "/arm.npz").output)
+
+
+def _tmp():
+    import tempfile
+
+    return tempfile.mkdtemp()
+
+
+def two_bone_bend(p, degrees=60.0, width=0.08):
+    """Linear blend skinning of two bones along the principal axis: not a Green-coordinates deformation."""
+    c = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+    axis, perp = vt[0], vt[1]
+    t = (p - c) @ axis
+    w = 1.0 / (1.0 + np.exp(-t / (width * np.ptp(t))))
+    k = np.cross(axis, perp)
+    k /= np.linalg.norm(k)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    th = np.radians(degrees)
+    rot = np.eye(3) + np.sin(th) * kx + (1 - np.cos(th)) * kx @ kx
+    return (1 - w)[:, None] * p + w[:, None] * ((p - c) @ rot.T + c)
+
+
+def test_the_arm_under_a_skinning_bend(arm):
+    y = two_bone_bend(arm.points)
+    r = arm.fit(y)
+    f = r.frames[0]
+    assert f.regularize == fitting.DEFAULT_REGULARIZE  # no pose reaches it: auto regularises
+    assert f.rms <= 2.5e-3 and f.max <= 1.5e-2 and f.min_area >= 0.05
+    # the reported residual is that of the pose applied (an independent product)
+    err = np.linalg.norm(arm.deform(r.poses[0]) - y, axis=1) / diag(arm.points)
+    assert f.rms == pytest.approx(float(np.sqrt(np.mean(err**2))), rel=1e-9)
+
+
+def spread(p, k):
+    """k points of p by farthest-point sampling from point 0."""
+    idx, d = [0], np.linalg.norm(p - p[0], axis=1)
+    for _ in range(k - 1):
+        idx.append(int(np.argmax(d)))
+        d = np.minimum(d, np.linalg.norm(p - p[idx[-1]], axis=1))
+    return np.array(idx)
+
+
+def test_markers(arm):
+    pose = gcdeform.io.read_cage(example("arm_cage_pose1.obj"))[0]
+    y = arm.deform(pose)
+    size = diag(arm.points)
+    rng = np.random.default_rng(3)
+    five = rng.choice(len(y), 5, replace=False)
+    similarity = 0.5 * arm.points[five] @ np.diag([1.0, -1.0, -1.0]) + 3.0
+    r = arm.fit(markers=(five, similarity))
+    assert np.abs(arm.deform(r.poses[0])[five] - similarity).max() <= 1e-9 * size  # a similarity: exact
+    thirty = spread(arm.points, 30)  # markers spread over the mesh, as the docs advise
+    r = arm.fit(markers=(thirty, y[thirty]))
+    rms = np.sqrt(np.mean(np.sum((arm.deform(r.poses[0]) - y) ** 2, axis=1))) / size
+    assert rms <= 2e-3
+    by_position = arm.fit(markers=(arm.points[thirty], y[thirty])).poses[0]
+    assert np.abs(by_position - r.poses[0]).max() <= 1e-6 * size  # the same markers named by rest position
+
+
+def test_a_sequence_round_trips_through_apply(arm, tmp_path):
+    rest = arm.cage_vertices
+    pose = gcdeform.io.read_cage(example("arm_cage_pose1.obj"))[0]
+    poses = np.stack([rest + t * (pose - rest) for t in np.linspace(0.0, 1.0, 5)])
+    targets = arm.deform(poses)
+    np.save(tmp_path / "frames.npy", targets)
+    bind = arm.save(tmp_path / "arm.npz")
+    r = gcdeform.fit_files(bind, [tmp_path / "frames.npy"], tmp_path / "cage_anim.npy")
+    assert [f.iterations <= 8 for f in r.frames] == [True] * 5
+    a = gcdeform.apply_files(bind, [tmp_path / "cage_anim.npy"], tmp_path / "out_{index}.npy")
+    for k, name in enumerate(a.outputs):
+        assert np.abs(np.load(name) - targets[k]).max() <= 1e-10 * diag(arm.points)
+
+
+# ---------------------------------------------------------------------------------------------- the command
+
+def gc(*args):
+    return subprocess.run([sys.executable, "-m", "gcdeform", *map(str, args)], capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def arm_files(arm, tmp_path_factory):
+    d = tmp_path_factory.mktemp("fitcli")
+    bind = arm.save(d / "arm.npz")
+    posed = gcdeform.apply_files(bind, [example("arm_cage_pose1.obj")], d / "posed.obj").outputs[0]
+    return d, bind, posed
+
+
+def test_the_command_writes_a_pose_that_apply_and_report_take(arm_files):
+    d, bind, posed = arm_files
+    p = gc("fit", bind, posed, "-o", d / "pose.ply", "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["schema"] == "gcdeform.fit/1" and doc["frames"][0]["rms"] <= 1e-10
+    pose = gcdeform.io.read_cage(str(d / "pose.ply"))[0]
+    truth = gcdeform.io.read_cage(example("arm_cage_pose1.obj"))[0]
+    assert np.abs(pose - truth).max() <= 1e-10 * diag(truth)
+    assert gc("report", bind, d / "pose.ply", "--json").returncode == 0
+
+
+@pytest.mark.parametrize("case", ["count", "nan", "marker", "regularize", "fixed", "both"])
+def test_bad_input_is_one_line_and_no_output(arm_files, case):
+    d, bind, posed = arm_files
+    out = d / f"bad_{case}.obj"
+    args = [bind, posed]
+    if case == "count":
+        np.save(d / "short.npy", np.zeros((10, 3)))
+        args = [bind, d / "short.npy"]
+    elif case == "nan":
+        y = np.load(d / "short.npy") if False else gcdeform.io.read_mesh(posed).vertices.copy()
+        y[5, 1] = np.nan
+        np.save(d / "nan.npy", y)
+        args = [bind, d / "nan.npy"]
+    elif case == "marker":
+        (d / "m.csv").write_text("index,x,y,z\n99999,0,0,0\n")
+        args = [bind, "--markers", d / "m.csv"]
+    elif case == "regularize":
+        args += ["--regularize", "-1"]
+    elif case == "fixed":
+        args += ["--fixed", "3,900"]
+    elif case == "both":
+        (d / "m.csv").write_text("0,1,2,3\n")
+        args += ["--markers", d / "m.csv"]
+    p = gc("fit", *args, "-o", out)
+    assert p.returncode in (1, 2), p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("gcdeform: error:"), p.stderr
+    assert not out.exists()
