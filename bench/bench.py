@@ -512,6 +512,54 @@ def bench_first_run():
               + (f" (floor {fw})" if fw else ""))
 
 
+def bench_fit():
+    """Issue 28's floors for fit: whole processes on the arm as ratios to one apply (warm, best of 5), and in
+    process, 100k points in the arm's cage, the factorisation and a frame's fit after it."""
+    from gcdeform import fitting
+
+    arm, cage, pose = (os.path.join(FIX, n) for n in ("arm.obj", "arm_cage.obj", "arm_cage_pose1.obj"))
+    with tempfile.TemporaryDirectory() as d:
+        b, posed = os.path.join(d, "arm.npz"), os.path.join(d, "posed.ply")
+        _cli("bind", arm, cage, "-o", b)
+        _cli("apply", b, pose, "-o", posed)
+        binding = gcdeform.load(b)
+        rest, p1 = binding.cage_vertices, gcdeform.io.read_cage(pose)[0]
+        # eased in and out: not linear in time, so that no start is exact (a sequence starts each frame from
+        # the last two extrapolated)
+        frames = np.stack([rest + 0.5 * (1 - np.cos(np.pi * t)) * (p1 - rest) for t in np.linspace(0.0, 1.0, 60)])
+        np.save(os.path.join(d, "frames.npy"), binding.deform(frames))
+        t_apply = min(_cli("apply", b, pose, "-o", os.path.join(d, "p.ply")) for _ in range(5))
+        t_fit = min(_cli("fit", b, posed, "-o", os.path.join(d, "f.obj")) for _ in range(5))
+        t_seq = min(_cli("fit", b, os.path.join(d, "frames.npy"), "-o", os.path.join(d, "anim.npy"))
+                    for _ in range(5))
+    print(f"fit (warm, whole process): apply one pose {t_apply:.3f} s; fit one target {t_fit:.3f} s = "
+          f"{t_fit / t_apply:.2f}x (floor 1.5x); a 60-frame sequence {t_seq:.3f} s = {t_seq / t_apply:.2f}x "
+          "(floor 4x)")
+
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+    import trimesh
+    from targets import two_bone_bend
+
+    m = gcdeform.io.read_mesh(arm)
+    pts, _ = trimesh.sample.sample_surface(trimesh.Trimesh(m.vertices, m.faces, process=False), 100_000, seed=0)
+    t = time.perf_counter()
+    big = gcdeform.bind(pts, binding.cage_vertices, binding.cage_faces)  # the arm's surface: inside its cage
+    t_bind = time.perf_counter() - t
+    model, frame = fitting.pose_model(big.cage_vertices, big.cage_faces, big.split, big.kind)
+    c = fitting.unit_columns(big.phi, big.psi, model, frame[1])
+    t_qr = best_time(lambda: fitting.Projection(c), 3)
+    fitter = fitting.Fitter(model, frame, big.phi, big.psi, float(np.linalg.norm(np.ptp(pts, axis=0))))
+    fitter.projection  # noqa: B018  (factored once, before the frames)
+    for name, y in (("gcdeform pose", big.deform(p1)), ("two-bone bend 60 deg", two_bone_bend(pts))):
+        x0 = fitter.start(pts, y)
+        t_frame = best_time(lambda: fitter.fit(y, x0), 3)  # noqa: B023
+        f = fitter.fit(y, x0)
+        print(f"fit in process, 100k points in the arm's cage ({112 + 58} coordinates, bind {t_bind:.1f} s): "
+              f"factorisation {t_qr:.3f} s (floor 1 s); {name}: {t_frame * 1e3:.0f} ms a frame (floor "
+              f"{50 if name.startswith('gcd') else 100} ms), {f.report.iterations} steps, rms {f.rms:.2e}, "
+              f"max {f.max:.2e}, lambda {f.regularize:g}")
+
+
 def bench_plain_chunks():
     """The plain-numpy paths' chunk size (constants.PLAIN_CHUNK_PAIRS): the arm's Green Coordinates, their
     Jacobians and MVC's Jacobians, best of 3, at point-face pairs per chunk from 8k to 64k."""
@@ -718,6 +766,7 @@ def main():
     bench_small_jobs()
     bench_plain_chunks()
     bench_first_run()
+    bench_fit()
 
 
 if __name__ == "__main__":

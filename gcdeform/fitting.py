@@ -41,6 +41,7 @@ nothing depends on the units.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,6 +58,8 @@ CONDITION_WARN = 1e6
 UNOBSERVED = 1e-3
 #: The default regularisation weight lambda (measured: bench/NOTES.md, "fit").
 DEFAULT_REGULARIZE = 1e-2
+#: A surface fit's share of point-to-point beside point-to-plane (:func:`plane_system`).
+SURFACE_POINT = 0.1
 
 
 # ---------------------------------------------------------------------------------------------- the model
@@ -300,55 +303,46 @@ class Projection:
     Parameters
     ----------
     c : (N, K) ndarray
-        The coordinates in the unit frame (:class:`Fitter` converts them), rows scaled by the square roots of the
-        weights. Factored once: by numpy with Q formed, for up to :data:`EXPLICIT_Q` entries (no scipy to
-        load: a small job's start), else by LAPACK's ``geqrf`` with Q kept as its reflectors (``dormqr``
-        applies it), about twice as fast.
+        The coordinates in the unit frame (:func:`unit_columns`), rows scaled by the square roots of the
+        weights. Factored once. Up to :data:`EXPLICIT_Q` entries by numpy, Q formed by its reflectors;
+        beyond, R by LAPACK's ``geqrf`` (scipy) and :math:`Q = C R^{-1}` by one triangular solve, a third of
+        the time of forming Q from the reflectors, orthogonal to the condition number times the rounding
+        unit (the fit warns above 1e6). A target then costs one pass over Q (:meth:`project`), and its
+        residuals one more (:meth:`residuals`).
 
     Attributes
     ----------
     r : (min(N, K), K) ndarray
         The triangular factor.
+    q : (N, min(N, K)) ndarray
+        The orthogonal factor.
     """
 
-    #: Up to this many entries of C, Q is formed explicitly (numpy); beyond, reflectors (scipy's LAPACK).
+    #: Up to this many entries of C, Q from numpy's Householder reflectors (no scipy to load: a small job).
     EXPLICIT_Q = 4_000_000
 
     def __init__(self, c):
         c = np.asarray(c, dtype=np.float64)
         self.shape = c.shape
-        self._q = None
-        if c.size <= self.EXPLICIT_Q:
-            self._q, self.r = np.linalg.qr(c, mode="reduced")
+        if c.size <= self.EXPLICIT_Q or c.shape[0] < c.shape[1]:
+            self.q, self.r = np.linalg.qr(c, mode="reduced")
             return
-        from scipy.linalg import lapack
+        from scipy.linalg import blas, qr
 
-        lwork = int(lapack.dgeqrf_lwork(*c.shape)[0])
-        qr, tau, _, info = lapack.dgeqrf(np.asfortranarray(c), lwork=max(lwork, 1), overwrite_a=True)
-        if info != 0:
-            raise RuntimeError(f"dgeqrf failed: {info}")
-        self._qr, self._tau = qr, tau
-        self.r = np.triu(qr[: min(c.shape)])
+        self.r = qr(c, mode="r", check_finite=False)[0][: c.shape[1]]
+        # R^T Q^T = C^T, with C^T the Fortran view of C: Q^T comes out Fortran-ordered, Q C-ordered
+        self.q = blas.dtrsm(1.0, self.r, c.T, side=0, lower=0, trans_a=1).T
 
     def project(self, y):
-        """``(Z, outside)`` for targets (N, d) already scaled by the weights' roots: ``Z = (Q^T y)[:k]``,
-        and the squared norm of the rest of y, the part no pose reaches."""
-        y = np.asarray(y, dtype=np.float64)
-        k = min(self.shape)
-        if k == 0:
-            return np.zeros((0, y.shape[1])), float(np.sum(y**2))
-        if self._q is not None:
-            z = self._q.T @ y
-            return z, float(np.sum((y - self._q @ z) ** 2))  # not |y|^2 - |z|^2: no cancellation
-        from scipy.linalg import lapack
+        """``Z = Q^T y`` (k, d) for targets (N, d) already scaled by the weights' roots."""
+        return self.q.T @ np.asarray(y, dtype=np.float64)
 
-        y = np.array(y, order="F")
-        reflectors = self._qr[:, :k]  # a wide matrix (fewer points than K) has k = N reflectors
-        lwork = int(lapack.dormqr("L", "T", reflectors, self._tau, y, -1)[1][0])
-        qty, _, info = lapack.dormqr("L", "T", reflectors, self._tau, y, max(lwork, 1), overwrite_c=True)
-        if info != 0:
-            raise RuntimeError(f"dormqr failed: {info}")
-        return qty[:k].copy(), float(np.sum(qty[k:] ** 2))
+    def residuals(self, y, rb, z):
+        """``(fit, outside)``: ``y - Q R B`` (N, d) for a fit's ``rb = R B``, and ``|y - Q Z|^2``, the part of y
+        no pose reaches, both from one pass over Q."""
+        both = self.q @ np.hstack([rb, z])
+        d = y.shape[1]
+        return y - both[:, :d], float(np.sum((y - both[:, d:]) ** 2))
 
 
 def tsqr(chunks, width):
@@ -407,12 +401,11 @@ class Prior:
         pairs = np.concatenate([e, e[:, ::-1]])
         return cls(pairs, model.rest[pairs[:, 0]] - model.rest[pairs[:, 1]], len(model.rest))
 
-    def residual(self, x, with_similarities=False):
-        """The residuals (M, d) with each vertex's best similarity (and those, (V, d, d), if asked)."""
+    def residual(self, x):
+        """The residuals (M, d) with each vertex's best similarity."""
         edges = x[self.pairs[:, 0]] - x[self.pairs[:, 1]]
         sr = best_similarities(self.rest_edges, edges, self.pairs[:, 0], self.n, x.shape[1])
-        res = edges - np.einsum("mab,mb->ma", sr[self.pairs[:, 0]], self.rest_edges)
-        return (res, sr) if with_similarities else res
+        return edges - np.einsum("mab,mb->ma", sr[self.pairs[:, 0]], self.rest_edges)
 
     def jacobian(self, dim):
         """d residual / d x with the similarities held (M*d, V*d): exact for the gradient, since each
@@ -495,11 +488,17 @@ def solve_pose(model, r, z, x0, *, lam=DEFAULT_REGULARIZE, weight_sum=1.0, outsi
     tol : float
         The step size (unit frame) below which an undamped step ends the fit.
     """
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(1, user_api="blas"):  # small matrices: BLAS's threads cost more than they give
+    with _blas().limit(limits=1, user_api="blas"):  # small matrices: BLAS's threads cost more than they give
         return _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temporal, max_iterations,
                            tol)
+
+
+@functools.cache
+def _blas():
+    """threadpoolctl's controller, made once (each new one inspects every loaded library)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temporal, max_iterations, tol):
@@ -518,40 +517,52 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
         return r @ b.ravel() - z if coupled else (r @ b - z).ravel()
 
     def residuals(x):
-        """The residuals, each vertex's similarity at its optimum, and those similarities."""
-        parts, sims = [wd * data_residual(x)], None
+        """The residuals, each vertex's similarity at its optimum."""
+        parts = [wd * data_residual(x)]
         if prior is not None:
-            res, sims = prior.residual(x, with_similarities=True)
-            parts.append(wr * res.ravel())
+            parts.append(wr * prior.residual(x).ravel())
         if wt:
             parts.append(wt * (x - previous).ravel())
-        return np.concatenate(parts), sims
+        return np.concatenate(parts)
 
-    def jacobian(x, sims):
+    def data_jacobian(x):
         jb = model.jacobian(x)  # (K, d, V, d)
         if coupled:
-            jd = (r @ jb.reshape(-1, nv * d))[:, cols] * wd
-        else:
-            jd = (r @ jb.reshape(jb.shape[0], -1)).reshape(-1, nv * d)[:, cols] * wd
-        blocks = [jd]
+            return (r @ jb.reshape(-1, nv * d))[:, cols] * wd
+        return (r @ jb.reshape(jb.shape[0], -1)).reshape(-1, nv * d)[:, cols] * wd
+
+    # the step's normal equations (the pose's unknowns, not N): their rounding slows the last step at worst;
+    # the solution is that of the residuals, evaluated exactly. The prior's and the frames' parts are constant.
+    n_data = r.shape[0] * (1 if coupled else d)
+    h_fixed = np.zeros((int(cols.sum()),) * 2)
+    if jr is not None:
+        h_fixed += jr.T @ jr
+    if wt:
+        h_fixed += wt**2 * np.eye(len(h_fixed))
+
+    def normal_equations(jd, res):
+        g = jd.T @ res[:n_data]
+        rest = res[n_data:]
         if jr is not None:
-            blocks.append(jr)
+            g += jr.T @ rest[: len(jr)]
+            rest = rest[len(jr):]
         if wt:
-            blocks.append(wt * np.eye(nv * d)[:, cols])
-        return np.vstack(blocks), jd
+            g += wt * rest
+        hd = jd.T @ jd
+        return hd, hd + h_fixed, g
 
     x = x0.copy()
-    res, sims = residuals(x)
+    res = residuals(x)
     energy = float(res @ res)
-    damping, iterations, converged = 1e-4, 0, False
+    # rounding's floor: a residual of 1e-13 of the projected targets' size (they sum sqrt(N) points' worth)
+    tiny = 1e-26 * float(np.sum(z**2)) / weight_sum
+    damping, iterations, converged, hd = 1e-4, 0, False, None
     while iterations < max_iterations:
-        if energy <= 1e-30:  # a residual of 1e-15 of the cage: nothing left to fit
+        if energy <= tiny:  # the residual is rounding: nothing left to fit
             converged = True
             break
-        jac, _ = jacobian(x, sims)
-        # the step's normal equations (the pose's unknowns, not N): their rounding slows the last step at
-        # worst; the solution is that of the residuals, evaluated exactly
-        h, g = jac.T @ jac, jac.T @ res
+        jd = data_jacobian(x)
+        hd, h, g = normal_equations(jd, res)
         scale = np.maximum(np.diag(h), 1e-300)
         improved = False
         while damping < 1e12:
@@ -559,7 +570,7 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
             trial = x.copy()
             trial[free] += step.reshape(-1, d)
             if model.admissible(trial, x):
-                res_t, sims_t = residuals(trial)
+                res_t = residuals(trial)
                 e_t = float(res_t @ res_t)
                 if np.isfinite(e_t) and e_t < energy:
                     improved = True
@@ -570,18 +581,21 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
             break
         size = float(np.abs(step).max())
         gain = energy - e_t
-        x, res, sims, energy = trial, res_t, sims_t, e_t
+        x, res, energy = trial, res_t, e_t
         iterations += 1
         undamped = damping <= 1e-6
         damping = max(damping / 10.0, 1e-15)
         if undamped and (size <= tol or gain <= 1e-10 * energy):
             converged = True
             break
-    _, jd = jacobian(x, sims)
-    sv = np.linalg.svd(jd, compute_uv=False) if jd.size else np.zeros(0)
-    rank_full = jd.shape[0] >= jd.shape[1] and len(sv) and sv[-1] > 0
-    condition = float(sv[0] / sv[-1]) if rank_full else float("inf")
-    colnorm = np.sqrt(np.sum(jd.reshape(jd.shape[0], -1, d) ** 2, axis=(0, 2))) if jd.size else np.zeros(0)
+    if hd is None:  # no step taken: the data's Jacobian where the fit stands
+        jd = data_jacobian(x)
+        hd = jd.T @ jd
+    # conditioning from the last linearisation (the step from it is below tol): the singular values' squares
+    ev = np.linalg.eigvalsh(hd) if hd.size else np.zeros(0)
+    rank_full = n_data >= len(hd) and len(ev) and ev[0] > 1e-30 * ev[-1]
+    condition = float(np.sqrt(ev[-1] / ev[0])) if rank_full else float("inf")
+    colnorm = np.sqrt(np.diag(hd).reshape(-1, d).sum(axis=1)) if hd.size else np.zeros(0)
     seen = np.zeros(nv)
     seen[free] = colnorm
     unobserved = np.flatnonzero(free & (seen < UNOBSERVED * (seen.max() if len(seen) else 0.0)))
@@ -648,11 +662,7 @@ class Fitter:
     def __init__(self, model, frame, phi, psi, diagonal, weights=None):
         self.model, (self.center, self.scale) = model, frame
         self.sums = np.asarray(phi).sum(axis=1)
-        self.c = np.hstack([np.asarray(phi, dtype=np.float64), np.asarray(psi, dtype=np.float64)])
-        # to the unit frame: a face's row s n has no length, a bilinear corner's sigma N' the square of one
-        nv, nt = np.shape(phi)[1], 0 if model.faces is None else len(model.faces)
-        self.c[:, nv:nv + nt] /= self.scale
-        self.c[:, nv + nt:] *= self.scale
+        self.c = unit_columns(phi, psi, model, self.scale)
         self.w = None if weights is None else np.asarray(weights, dtype=np.float64)
         self.diagonal = float(diagonal)
         self._projection = None
@@ -679,50 +689,64 @@ class Fitter:
 
     def fit(self, y, x0, *, regularize="auto", fixed=None, previous=None, temporal=0.0, max_iterations=100):
         """Fit one target (N, d) from the unit-frame start x0: a :class:`Fit`."""
-        yu = self.to_unit(y)
-        if self.w is not None:
-            yu = yu * np.sqrt(self.w)[:, None]
-        z, outside = self.projection.project(yu)
+        y = np.asarray(y, dtype=np.float64)
+        root = None if self.w is None else np.sqrt(self.w)[:, None]
+        yu = self.to_unit(y) if root is None else self.to_unit(y) * root
+        p = self.projection
+        z = p.project(yu)
         wsum = float(len(yu) if self.w is None else self.w.sum())
-        args = dict(weight_sum=wsum, outside=outside, fixed=fixed, previous=previous, temporal=temporal)
-        if regularize == "auto":  # exact where a pose reaches the target, else regularised
-            rep = solve_pose(self.model, self.projection.r, z, x0, lam=0.0, max_iterations=8, **args)
-            lam = 0.0
-            if not self.reaches(rep, outside, wsum):
-                lam = DEFAULT_REGULARIZE
-                rep = solve_pose(self.model, self.projection.r, z, x0, lam=lam, max_iterations=max_iterations,
-                                 **args)
-        else:
-            lam = check_regularize(regularize)
-            rep = solve_pose(self.model, self.projection.r, z, x0, lam=lam, max_iterations=max_iterations, **args)
-        return self.summary(rep, y, lam, outside, wsum)
+        rep, lam = solve_target(self.model, p.r, z, x0, outside=0.0, weight_sum=wsum, regularize=regularize,
+                                fixed=fixed, previous=previous, temporal=temporal, max_iterations=max_iterations)
+        res, outside = p.residuals(yu, p.r @ self.model.basis(rep.x), z)
+        if root is not None:  # the residuals unweighted, where a weight leaves any
+            res = self.to_unit(y) - self.c @ self.model.basis(rep.x)
+        rep.data += outside
+        rep.energy += outside / wsum
+        err = self.scale * np.linalg.norm(res, axis=1)
+        w = np.ones(len(err)) if self.w is None else self.w
+        return Fit(pose=self.center + self.scale * rep.x, report=rep, regularize=lam,
+                   rms=float(np.sqrt(np.sum(w * err**2) / wsum)) / self.diagonal,
+                   max=float(err.max(initial=0.0)) / self.diagonal,
+                   unreachable=float(np.sqrt(outside / wsum)) * self.scale / self.diagonal,
+                   min_area=float(self.model.area_ratios(rep.x).min(initial=np.inf)))
 
-    def fit_surface(self, surface, x0, *, regularize=DEFAULT_REGULARIZE, fixed=None, iterations=100, tol=1e-7):
+    def fit_surface(self, surface, x0, *, regularize=DEFAULT_REGULARIZE, fixed=None, markers=None,
+                    point=SURFACE_POINT, iterations=100, tol=1e-5):
         """Fit the points onto a :class:`Surface` from the unit-frame start x0 by iterated closest points.
 
         Each iteration takes every point's closest point and normal on the surface, weights the pair
-        (:func:`plane_weights`), and refits the pose to the planes through them from the last
-        (:func:`plane_system`, point-to-plane: sliding along the surface is free), until no point moves by
-        more than ``tol`` of the diagonal. Returns ``(Fit, distances)``: the fit, with ``rms``/``max`` the
-        points' distances to the surface.
+        (:func:`plane_weights`), and refits the pose from the last to the planes through them, with a share
+        ``point`` of point-to-point and the ``markers`` (a :class:`Fitter` of their rows, and their targets)
+        held (:func:`plane_system`), until no point moves by more than ``tol`` of the diagonal, or the RMS
+        distance has fallen by less than 0.1% in 5 iterations (ICP's slow tail). Without markers
+        the prior starts stiff, lambda = 1, and halves each iteration down to ``regularize`` (non-rigid ICP's
+        annealing): a start far from the target then moves as a whole before it bends. Returns
+        ``(Fit, distances)``: the fit, with ``rms``/``max`` the points' distances to the surface.
         """
         lam = DEFAULT_REGULARIZE if regularize == "auto" else check_regularize(regularize)
-        x, fit = x0, None
+        x = x0
         positions = self.positions(x)
-        for _ in range(iterations):
+        held, history = None, []
+        for i in range(iterations):
+            stiff = lam if markers is not None else max(lam, 0.5**i)
             q, m, dist = surface.closest(positions)
             w = plane_weights(q - positions, m, dist, self.diagonal)
             if self.w is not None:
                 w = w * self.w
-            r, z, const = plane_system(self.c, m, self.to_unit(q), w)
             wsum = float(w.sum())
-            rep = solve_pose(self.model, r, z, x, lam=lam, weight_sum=wsum, outside=const, fixed=fixed,
-                             max_iterations=20)
+            if markers is not None:  # all markers together weigh as much as the surface
+                fm, goal = markers
+                held = (fm.c, fm.to_unit(goal), np.full(len(goal), wsum / len(goal)))
+            r, z, const = plane_system(self.c, m, self.to_unit(q), w, point=point, markers=held)
+            rep = solve_pose(self.model, r, z, x, lam=stiff, weight_sum=wsum * (1.0 + point), outside=const,
+                             fixed=fixed, max_iterations=5)  # the pairs change: no need to converge on them
             x = rep.x
             moved = self.positions(x)
             step = float(np.linalg.norm(moved - positions, axis=1).max())
             positions = moved
-            if step <= tol * self.diagonal:
+            history.append(float(np.sqrt(np.mean(dist**2))))
+            stalled = len(history) > 5 and history[-1] >= (1.0 - 1e-3) * history[-6]
+            if stiff == lam and (step <= tol * self.diagonal or stalled):
                 break
         _, _, dist = surface.closest(positions)
         fit = Fit(pose=self.center + self.scale * x, report=rep, regularize=lam,
@@ -731,21 +755,69 @@ class Fitter:
                   unreachable=0.0, min_area=float(self.model.area_ratios(x).min(initial=np.inf)))
         return fit, dist
 
-    def reaches(self, rep, outside, wsum):
-        """Whether an unregularised fit reproduced the target: converged, well determined, and within 1e-9
-        of the unit frame's size of the part of the target a pose can reach."""
-        reach = np.sqrt(max(rep.data - outside, 0.0) / wsum)
-        return rep.converged and rep.condition < CONDITION_WARN and not len(rep.unobserved) and reach <= 1e-9
 
-    def summary(self, rep, y, lam, outside, wsum):
-        x = rep.x
-        err = np.linalg.norm(self.positions(x) - np.asarray(y, dtype=np.float64), axis=1)
-        w = np.ones(len(err)) if self.w is None else self.w
-        rms = float(np.sqrt(np.sum(w * err**2) / wsum)) if wsum > 0 else 0.0
-        return Fit(pose=self.center + self.scale * x, report=rep, regularize=lam, rms=rms / self.diagonal,
-                   max=float(err.max(initial=0.0)) / self.diagonal,
-                   unreachable=float(np.sqrt(outside / wsum)) * self.scale / self.diagonal if wsum > 0 else 0.0,
-                   min_area=float(self.model.area_ratios(x).min(initial=np.inf)))
+def solve_target(model, r, z, x0, *, outside, weight_sum, regularize="auto", fixed=None, previous=None,
+                 temporal=0.0, max_iterations=100):
+    """:func:`solve_pose` with ``regularize="auto"``: unregularised where a pose reproduces the target (a fit
+    of at most 8 steps that converges, well determined, within 1e-9 of the reachable part), else
+    :data:`DEFAULT_REGULARIZE`. Returns ``(FitReport, lambda)``."""
+    args = dict(weight_sum=weight_sum, outside=outside, fixed=fixed, previous=previous, temporal=temporal)
+    if regularize != "auto":
+        lam = check_regularize(regularize)
+        return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args), lam
+    rep = solve_pose(model, r, z, x0, lam=0.0, max_iterations=8, **args)
+    reach = np.sqrt(max(rep.data - outside, 0.0) / weight_sum)
+    if rep.converged and rep.condition < CONDITION_WARN and not len(rep.unobserved) and reach <= 1e-9:
+        return rep, 0.0
+    lam = DEFAULT_REGULARIZE
+    return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args), lam
+
+
+def unit_columns(phi, psi, model, scale):
+    """``[phi, psi]`` in the unit frame, (n, K) float64: a face's row s n has no length (its psi is divided
+    by the scale), a bilinear corner's sigma N' has the square of one (its psi multiplied by it)."""
+    c = np.hstack([np.asarray(phi, dtype=np.float64), np.asarray(psi, dtype=np.float64)])
+    nv, nt = np.shape(phi)[1], 0 if model.faces is None else len(model.faces)
+    c[:, nv:nv + nt] /= scale
+    c[:, nv + nt:] *= scale
+    return c
+
+
+def streamed_projections(chunks, model, frame, targets, weights=None):
+    """The data terms of several targets in one pass over the coordinates, chunk by chunk (TSQR of
+    ``W^{1/2} [C | Y_1 .. Y_F]``): ``(R (k, K), [(Z_f, outside_f)], sums (N,))``.
+
+    ``chunks`` yields ``(start, stop, phi, psi)``; ``targets`` (F, N, d) in the caller's units.
+    """
+    center, scale = frame
+    f, n, d = targets.shape
+    k = model.columns
+    sums = np.empty(n)
+    r = np.zeros((0, k + f * d))
+    for s, e, phi, psi in chunks:
+        sums[s:e] = np.asarray(phi).sum(axis=1)
+        y = (targets[:, s:e] - sums[None, s:e, None] * center) / scale  # (F, c, d)
+        block = np.hstack([unit_columns(phi, psi, model, scale), y.transpose(1, 0, 2).reshape(e - s, f * d)])
+        if weights is not None:
+            block *= np.sqrt(weights[s:e])[:, None]
+        r = np.linalg.qr(np.vstack([r, block]), mode="r")
+    r_c, z_all, outside = split_augmented(r, k)
+    kk = min(r_c.shape[0], k)
+    z = z_all.reshape(len(z_all), f, d)
+    return r_c[:kk], [(z[:kk, i], float(outside.reshape(f, d)[i].sum())) for i in range(f)], sums
+
+
+def streamed_residuals(chunks, model, frame, targets, poses, sums):
+    """``|X_f - Y_f|`` per point (F, N) for unit-frame poses (F, V, d), one pass over the coordinates."""
+    center, scale = frame
+    bases = [model.basis(x) for x in poses]
+    err = np.empty(targets.shape[:2])
+    for s, e, phi, psi in chunks:
+        c = unit_columns(phi, psi, model, scale)
+        for i, b in enumerate(bases):
+            x = sums[s:e, None] * center + scale * (c @ b)
+            err[i, s:e] = np.linalg.norm(x - targets[i, s:e], axis=1)
+    return err
 
 
 # ---------------------------------------------------------------------------------------------- surfaces
@@ -804,44 +876,47 @@ def plane_weights(offset, normals, dist, diagonal):
     return keep / (1.0 + (dist / scale) ** 2) ** 2
 
 
-def plane_system(c, normals, targets, weights, rows=8192):
-    r"""Point-to-plane data as a square system on the basis: ``(R, z, const)`` with
-    :math:`\sum_n w_n (m_n \cdot (C_n B - y_n))^2 = |R\,\mathrm{vec}(B) - z|^2 + \mathrm{const}`.
+def plane_system(c, normals, targets, weights, *, point=0.0, markers=None, rows=8192):
+    r"""Closest-point data as a square system on the basis: ``(R, z, const)`` with
 
-    With :math:`G_n = C_n \otimes m_n^T` (a row of K d), :math:`H = \sum w_n G_n^T G_n = R^T R` (Cholesky,
-    with a ridge of 1e-12 of its mean diagonal: sliding along a plane leaves H singular) and
-    :math:`z = R^{-T} \sum w_n G_n^T (m_n \cdot y_n)`. Accumulated ``rows`` points at a time.
+    .. math::
+
+        \sum_n w_n \left[(m_n \cdot (C_n B - y_n))^2 + \beta |C_n B - y_n|^2\right]
+        + \sum_k u_k |C_k B - y_k|^2 = |R\,\mathrm{vec}(B) - z|^2 + \mathrm{const},
+
+    point-to-plane, a share ``point`` = beta of point-to-point (which keeps the points from sliding
+    along the surface without end), and ``markers`` ``(C_k, y_k, u_k)`` held point to point.
+    With :math:`G_n = C_n \otimes m_n^T` (a row of K d), :math:`H = \sum w_n G_n^T G_n + (\beta C^T W C
+    + C_k^T U C_k) \otimes I = R^T R` (Cholesky, with a ridge of 1e-12 of its mean diagonal: sliding
+    along a plane leaves H singular without beta) and :math:`z = R^{-T} g`. ``rows`` points at a time.
     """
     n, k = c.shape
     d = normals.shape[1]
     h = np.zeros((k * d, k * d))
     g = np.zeros(k * d)
+    gram, cross = np.zeros((k, k)), np.zeros((k, d))
     total = 0.0
     for s in range(0, n, rows):
         e = min(n, s + rows)
+        cw = c[s:e] * weights[s:e, None]
         sw = np.sqrt(weights[s:e])
         gm = (c[s:e, :, None] * normals[s:e, None, :]).reshape(e - s, k * d) * sw[:, None]
         rhs = sw * np.einsum("ij,ij->i", normals[s:e], targets[s:e])
         h += gm.T @ gm
         g += gm.T @ rhs
         total += float(rhs @ rhs)
+        if point:
+            gram += point * (cw.T @ c[s:e])
+            cross += point * (cw.T @ targets[s:e])
+            total += point * float(np.sum(weights[s:e, None] * targets[s:e] ** 2))
+    if markers is not None:
+        cm, ym, um = markers
+        gram += (cm * um[:, None]).T @ cm
+        cross += (cm * um[:, None]).T @ ym
+        total += float(np.sum(um[:, None] * ym**2))
+    h += np.kron(gram, np.eye(d))
+    g += cross.ravel()
     ridge = 1e-12 * max(float(np.mean(np.diag(h))), 1e-300)
     low = np.linalg.cholesky(h + ridge * np.eye(k * d))
     r, z = low.T, np.linalg.solve(low, g)
     return r, z, max(total - float(z @ z), 0.0)
-
-
-def surface_targets(x, surface, tol):
-    r"""The targets of one iteration of point-to-plane ICP with robust weights, as a plain fit's targets.
-
-    With q_n the closest point of x_n on the surface and m_n its normal, the target is
-    :math:`y_n = x_n + w_n m_n m_n^T (q_n - x_n)`: a fit's gradient at x is then point-to-plane's,
-    :math:`\sum w_n (m_n \cdot (x_n - q_n))^2`, so the fixed points coincide, and each iteration reuses
-    the bind's projection. The weights are Geman-McClure's of the distance, scale ``tol``.
-
-    Returns ``(y, distances)``.
-    """
-    q, m, dist = surface.closest(x)
-    w = 1.0 / (1.0 + (dist / tol) ** 2) ** 2
-    along = np.einsum("ij,ij->i", q - x, m)
-    return x + (w * along)[:, None] * m, dist

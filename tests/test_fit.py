@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 import pytest
+from targets import smooth_pose, spread, two_bone_bend
 
 import gcdeform
 from gcdeform import fitting
@@ -21,15 +22,6 @@ RNG = np.random.default_rng(7)
 #: 64 points inside the unit cube: more than the 32 coordinates of its quads, so that they determine a pose
 _G = np.linspace(0.15, 0.85, 4)
 INSIDE = np.stack(np.meshgrid(_G, _G + 0.02, _G - 0.03, indexing="ij"), axis=-1).reshape(-1, 3)
-
-
-def smooth_pose(v, amount=0.08, seed=0):
-    """A pose of a cage: an affine map plus a smooth bend, no face near collapse."""
-    rng = np.random.default_rng(seed)
-    a = np.eye(v.shape[1]) + amount * rng.standard_normal((v.shape[1], v.shape[1]))
-    c = v.mean(axis=0)
-    bend = amount * np.sin(2.0 * (v - c)[:, ::-1])
-    return (v - c) @ a.T + c + bend + 0.3
 
 
 def diag(p):
@@ -105,22 +97,26 @@ def test_projection_matches_an_independent_least_squares():
     c = RNG.standard_normal((200, 30))
     y = RNG.standard_normal((200, 3))
     p = fitting.Projection(c)
-    z, outside = p.project(y)
+    z = p.project(y)
     x, res, *_ = np.linalg.lstsq(c, y, rcond=None)
     assert np.allclose(np.linalg.solve(p.r, z), x, rtol=0, atol=1e-12 * np.abs(x).max())
+    b = RNG.standard_normal((30, 3))
+    fit, outside = p.residuals(y, p.r @ b, z)
     assert outside == pytest.approx(float(res.sum()), rel=1e-12)
+    assert np.allclose(fit, y - c @ b, rtol=0, atol=1e-12 * np.abs(y).max())
 
 
-def test_the_reflector_path_projects_as_the_explicit_one(monkeypatch):
+def test_the_large_path_projects_as_the_small_one(monkeypatch):
     c = RNG.standard_normal((300, 20))
     y = RNG.standard_normal((300, 3))
-    z1, o1 = fitting.Projection(c).project(y)
+    small = fitting.Projection(c)
     monkeypatch.setattr(fitting.Projection, "EXPLICIT_Q", 0)
-    p2 = fitting.Projection(c)
-    z2, o2 = p2.project(y)
-    # R is unique up to the signs of its rows: compare the solutions, which are not
-    assert np.allclose(np.linalg.solve(p2.r, z2), np.linalg.solve(fitting.Projection(c).r, z1), atol=1e-12)
-    assert o2 == pytest.approx(o1, rel=1e-10)
+    large = fitting.Projection(c)
+    # R is unique up to the signs of its rows: compare the least-squares solutions, which are not; Q = C R^-1
+    # is orthogonal to cond(C) * eps (cond ~ 2 here)
+    assert np.allclose(np.linalg.solve(large.r, large.project(y)), np.linalg.solve(small.r, small.project(y)),
+                       rtol=0, atol=1e-12)
+    assert np.abs(large.q.T @ large.q - np.eye(20)).max() <= 1e-13
 
 
 def test_tsqr_gives_the_whole_matrix_r():
@@ -227,21 +223,6 @@ def _tmp():
     return tempfile.mkdtemp()
 
 
-def two_bone_bend(p, degrees=60.0, width=0.08):
-    """Linear blend skinning of two bones along the principal axis: not a Green-coordinates deformation."""
-    c = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-    axis, perp = vt[0], vt[1]
-    t = (p - c) @ axis
-    w = 1.0 / (1.0 + np.exp(-t / (width * np.ptp(t))))
-    k = np.cross(axis, perp)
-    k /= np.linalg.norm(k)
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    th = np.radians(degrees)
-    rot = np.eye(3) + np.sin(th) * kx + (1 - np.cos(th)) * kx @ kx
-    return (1 - w)[:, None] * p + w[:, None] * ((p - c) @ rot.T + c)
-
-
 def test_the_arm_under_a_skinning_bend(arm):
     y = two_bone_bend(arm.points)
     r = arm.fit(y)
@@ -251,15 +232,6 @@ def test_the_arm_under_a_skinning_bend(arm):
     # the reported residual is that of the pose applied (an independent product)
     err = np.linalg.norm(arm.deform(r.poses[0]) - y, axis=1) / diag(arm.points)
     assert f.rms == pytest.approx(float(np.sqrt(np.mean(err**2))), rel=1e-9)
-
-
-def spread(p, k):
-    """k points of p by farthest-point sampling from point 0."""
-    idx, d = [0], np.linalg.norm(p - p[0], axis=1)
-    for _ in range(k - 1):
-        idx.append(int(np.argmax(d)))
-        d = np.minimum(d, np.linalg.norm(p - p[idx[-1]], axis=1))
-    return np.array(idx)
 
 
 def test_markers(arm):
@@ -347,3 +319,87 @@ def test_bad_input_is_one_line_and_no_output(arm_files, case):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("gcdeform: error:"), p.stderr
     assert not out.exists()
+
+
+def test_a_bind_beyond_the_budget_is_fitted_chunk_by_chunk(arm, tmp_path, monkeypatch):
+    import gcdeform.pipeline.fit as pf
+
+    rest = arm.cage_vertices
+    pose = gcdeform.io.read_cage(example("arm_cage_pose1.obj"))[0]
+    targets = arm.deform(np.stack([rest + 0.5 * (pose - rest), pose]))
+    targets[0] += 0.01 * np.sin(arm.points)  # one no pose reaches: regularised, not exact
+    np.save(tmp_path / "t.npy", targets)
+    bind = arm.save(tmp_path / "arm.npz")
+    whole = gcdeform.fit_files(bind, [tmp_path / "t.npy"], tmp_path / "a.npy")
+    monkeypatch.setattr(pf, "in_memory", lambda b, budget: False)
+    chunks = []
+    from gcdeform.pipeline import apply as apply_module
+
+    stored = apply_module.stored_chunks
+    monkeypatch.setattr(apply_module, "stored_chunks", lambda b, rows: (chunks.append(rows), stored(b, rows))[1])
+    streamed = gcdeform.fit_files(bind, [tmp_path / "t.npy"], tmp_path / "b.npy", memory="16MB")
+    assert chunks and chunks[0] < len(arm.points)  # read in more than one chunk
+    size = diag(arm.points)
+    # two factorisations of the same data (Householder on the whole, TSQR): the poses agree to the solver's
+    # tolerance, the exact one to rounding
+    assert np.abs(streamed.poses[1] - pose).max() <= 1e-10 * size
+    assert np.abs(streamed.poses[0] - whole.poses[0]).max() <= 1e-6 * size
+    for a, b in zip(whole.frames, streamed.frames, strict=True):
+        assert a.regularize == b.regularize
+        assert b.rms == pytest.approx(a.rms, rel=1e-6, abs=1e-14)
+        assert b.unreachable == pytest.approx(a.unreachable, rel=1e-6, abs=1e-14)
+
+
+def test_a_surface_of_another_topology(arm):
+    """The arm posed by gcdeform, decimated to half its vertices (none corresponds), fitted from 30 markers:
+    the floor of the issue, measured; from the rest pose alone this pose is out of ICP's reach (docs/guides/fit)."""
+    import pymeshlab
+
+    pose = gcdeform.io.read_cage(example("arm_cage_pose1.obj"))[0]
+    y = arm.deform(pose)
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(y, arm.mesh_faces))
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=len(arm.mesh_faces) // 2, preservenormal=True)
+    tv, tf = ms.current_mesh().vertex_matrix(), ms.current_mesh().face_matrix()
+    assert len(tv) <= 0.55 * len(y)
+    markers = spread(arm.points, 30)
+    r = arm.fit(surface=(tv, tf), markers=(markers, y[markers]))
+    size = diag(arm.points)
+    err = np.linalg.norm(arm.deform(r.poses[0]) - y, axis=1) / size
+    assert np.sqrt(np.mean(err**2)) <= 3e-3  # vertex by vertex, against the true posed mesh
+    assert r.frames[0].rms <= 1e-3  # to the target surface
+    from gcdeform.fitting import Surface
+
+    d = Surface(tv, tf).closest(arm.deform(r.poses[0]))[2] / size  # the distances, independently of the fit
+    assert r.frames[0].rms == pytest.approx(float(np.sqrt(np.mean(d**2))), rel=1e-9)
+
+
+@pytest.mark.parametrize("form", ["csv", "json", "rest-csv"])
+def test_markers_files(arm_files, form, arm):
+    d, bind, posed = arm_files
+    y = gcdeform.io.read_mesh(posed).vertices
+    idx = spread(arm.points, 30)
+    if form == "csv":
+        text = "index,x,y,z\n" + "".join(f"{i}," + ",".join(f"{v:.17g}" for v in y[i]) + "\n" for i in idx)
+        name = d / "m.csv"
+    elif form == "rest-csv":
+        text = "".join(",".join(f"{v:.17g}" for v in (*arm.points[i], *y[i])) + "\n" for i in idx)
+        name = d / "mr.csv"
+    else:
+        text = json.dumps([{"vertex": int(i), "target": y[i].tolist()} for i in idx])
+        name = d / "m.json"
+    name.write_text(text)
+    p = gc("fit", bind, "--markers", name, "-o", d / f"m_{form}.obj", "--json")
+    assert p.returncode == 0, p.stderr
+    pose = gcdeform.io.read_cage(str(d / f"m_{form}.obj"))[0]
+    expected = arm.fit(markers=(idx, y[idx])).poses[0]
+    assert np.abs(pose - expected).max() <= 1e-6 * diag(arm.points)  # the same fit (OBJ keeps 17 digits)
+
+
+def test_temporal_smoothing_pulls_frames_together(arm):
+    y = two_bone_bend(arm.points, 40.0)
+    stack = np.stack([y, y + 0.02 * diag(arm.points) * np.sin(3 * arm.points)])
+    free = arm.fit(stack).poses
+    smooth = arm.fit(stack, temporal=10.0).poses
+    assert np.abs(smooth[1] - smooth[0]).max() < np.abs(free[1] - free[0]).max()
+    assert np.array_equal(smooth[0], free[0])  # the first frame has no previous one

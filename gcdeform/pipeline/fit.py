@@ -361,10 +361,10 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
     if not targets and markers is None and surface is None:
         raise OptionError("no targets given (nor markers, nor a surface)")
     b = load_bind(bind)
-    words = b.points * (b.phi.shape[1] + b.psi.shape[1]) * 8
-    if 2 * words > budget:
-        raise OptionError(f"the bind's coordinates ({words / 2**20:.0f} MB) do not fit the memory budget "
-                          f"({budget / 2**20:.0f} MB) twice, as fit needs them: raise memory")
+    if surface is not None and not in_memory(b, budget):
+        raise OptionError(f"a surface fit holds the coordinates and their factor in memory: "
+                          f"{coordinate_bytes(b) * 2 / 2**20:.0f} MB, beyond the budget of {budget / 2**20:.0f} MB; "
+                          "raise memory")
     rest = RestCage.of_bind(b)
     held = parse_vertices(fixed, len(b.cage_vertices))
     w = read_weights(weights, b.points) if weights is not None else None
@@ -397,7 +397,7 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
     check_outputs(names, inputs, force)
 
     poses, frames = fit_poses(run, b, stack, labels, markers=marker_data, surface=surf, start=start_pose,
-                              regularize=regularize, fixed=held, weights=w, temporal=temporal)
+                              regularize=regularize, fixed=held, weights=w, temporal=temporal, budget=budget)
     for i, f in enumerate(frames):
         f.output = names[0] if one_stack else names[i]
     faces = pose_faces(b)
@@ -409,17 +409,29 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
     return FitResult(outputs=names, frames=frames, warnings=run.warnings, poses=np.stack(poses))
 
 
+def coordinate_bytes(b):
+    return b.points * (b.phi.shape[1] + b.psi.shape[1]) * 8
+
+
+def in_memory(b, budget):
+    """Whether a bind's coordinates, in float64, and their Q factor fit in the budget."""
+    return budget is None or 2 * coordinate_bytes(b) <= budget
+
+
 def fit_poses(run, b, stack, labels, *, markers=None, surface=None, start=None, regularize="auto", fixed=(),
-              weights=None, temporal=0.0):
+              weights=None, temporal=0.0, budget=None):
     """The fits of one job: ``(poses [(V, d)], frames [FitFrame])`` for a bind record ``b`` and
 
     - ``stack`` (K, N, d) targets, fitted in order, each started from the last (the first from ``start``
       or the best similarity), or
     - ``markers`` ``((phi, psi), rest positions)`` and their targets, and/or
     - ``surface`` (:class:`gcdeform.fitting.Surface`), started from the markers' fit, ``start`` or the rest.
+
+    Targets of a bind whose coordinates do not fit ``budget`` (bytes) twice are fitted from the coordinates
+    read chunk by chunk: one pass projects every target (TSQR), one computes the residuals.
     """
     from ..arrays import bounding_diagonal
-    from ..fitting import CONDITION_WARN, Fitter, pose_model
+    from ..fitting import Fitter, pose_model
 
     nv = len(b.cage_vertices)
     fixed_mask = np.zeros(nv, bool)
@@ -435,45 +447,111 @@ def fit_poses(run, b, stack, labels, *, markers=None, surface=None, start=None, 
 
     frames, poses = [], []
     fitter = None
+    if stack is not None and not in_memory(b, budget):
+        return _streamed(run, b, stack, labels, model, frame, diagonal, unit, start, regularize, fixed_mask,
+                         weights, temporal, budget)
     if stack is not None or surface is not None:
         phi, psi = b.rows(0, b.points)
         fitter = Fitter(model, frame, phi, psi, diagonal, weights)
     update, close = run.progress(len(labels), "fit", unit="target")
     try:
-        previous = None
+        previous = before = None
         for i, label in enumerate(labels):
+            mf = None
             if markers is not None:
                 ((mphi, mpsi), where), goal = markers
                 mf = Fitter(model, frame, mphi, mpsi, diagonal)
                 x0 = unit(mf.start(where, goal) * scale + c if start is None else start)
                 fit = mf.fit(goal, x0, regularize=regularize, fixed=fixed_mask)
-            if surface is not None:
+            if surface is not None:  # from the markers' fit, holding them
                 first = fit.pose if markers is not None else (start if start is not None else b.cage_vertices)
-                fit, _ = fitter.fit_surface(surface, unit(first), regularize=regularize, fixed=fixed_mask)
+                fit, _ = fitter.fit_surface(surface, unit(first), regularize=regularize, fixed=fixed_mask,
+                                            markers=None if mf is None else (mf, goal))
             elif stack is not None:
                 y = stack[i]
                 if previous is not None:
-                    x0 = previous
+                    x0 = warm_start(model, previous, before)
                 elif start is not None:
                     x0 = unit(start)
                 else:
                     x0 = unit(fitter.start(b.mesh_vertices[:, :b.dim], y) * scale + c)
                 fit = fitter.fit(y, x0, regularize=regularize, fixed=fixed_mask, previous=previous,
                                  temporal=temporal)
-                previous = (fit.pose - c) / scale
-            rep = fit.report
-            frames.append(FitFrame(target=label, output="", iterations=rep.iterations, converged=rep.converged,
-                                   regularize=fit.regularize, rms=fit.rms, max=fit.max, unreachable=fit.unreachable,
-                                   condition=rep.condition, unobserved=[int(v) for v in rep.unobserved],
-                                   min_area=fit.min_area))
+                previous, before = (fit.pose - c) / scale, previous
+            frames.append(_frame(run, label, fit, markers is not None and surface is None))
             poses.append(fit.pose)
-            _warn_conditioning(run, label, rep, CONDITION_WARN, markers is not None and surface is None)
-            if not rep.converged:
-                run.warn([f"{label}: the fit stopped at its iteration limit ({rep.iterations} steps) before "
-                          "converging"])
             update(i + 1)
     finally:
         close()
+    return poses, frames
+
+
+def warm_start(model, previous, before):
+    """A sequence's next start: the last two poses extrapolated (a smooth motion's next pose to second
+    order), or the last pose where that would pass the area barrier."""
+    if before is None:
+        return previous
+    guess = 2.0 * previous - before
+    return guess if model.admissible(guess, previous) else previous
+
+
+def _frame(run, label, fit, markers_only):
+    """A :class:`FitFrame` from a :class:`gcdeform.fitting.Fit`, with its warnings given."""
+    from ..fitting import CONDITION_WARN
+
+    rep = fit.report
+    _warn_conditioning(run, label, rep, CONDITION_WARN, markers_only)
+    if not rep.converged:
+        run.warn([f"{label}: the fit stopped at its iteration limit ({rep.iterations} steps) before converging"])
+    return FitFrame(target=label, output="", iterations=rep.iterations, converged=rep.converged,
+                    regularize=fit.regularize, rms=fit.rms, max=fit.max, unreachable=fit.unreachable,
+                    condition=rep.condition, unobserved=[int(v) for v in rep.unobserved], min_area=fit.min_area)
+
+
+def _streamed(run, b, stack, labels, model, frame, diagonal, unit, start, regularize, fixed_mask, weights,
+              temporal, budget):
+    """:func:`fit_poses` for targets of a bind larger than the budget: the coordinates read chunk by chunk."""
+    from .. import fitting
+    from ..budget import chunk_rows
+    from .apply import stored_chunks
+
+    c, scale = frame
+    f, n, d = stack.shape
+    width = model.columns + f * d
+    rows = max(width, chunk_rows(budget // 2, 3 * width * 8))  # the chunk, stacked under R, and its QR's copy
+    r, projections, sums = fitting.streamed_projections(stored_chunks(b, rows), model, frame, stack, weights)
+    wsum = float(n if weights is None else weights.sum())
+    points = b.mesh_vertices[:, :b.dim]
+    reports, previous, before = [], None, None
+    update, close = run.progress(f, "fit", unit="target")
+    try:
+        for i, (z, outside) in enumerate(projections):
+            if previous is not None:
+                x0 = warm_start(model, previous, before)
+            elif start is not None:
+                x0 = unit(start)
+            else:
+                sr, t = fitting.similarity_start(points, stack[i], weights)
+                x0 = unit(b.cage_vertices @ sr.T + t)
+            rep, lam = fitting.solve_target(model, r, z, x0, outside=outside, weight_sum=wsum,
+                                            regularize=regularize, fixed=fixed_mask, previous=previous,
+                                            temporal=temporal)
+            reports.append((rep, lam, outside))
+            previous, before = rep.x, previous
+            update(i + 1)
+    finally:
+        close()
+    err = fitting.streamed_residuals(stored_chunks(b, rows), model, frame, stack, [r_[0].x for r_ in reports], sums)
+    w = np.ones(n) if weights is None else weights
+    frames, poses = [], []
+    for i, (rep, lam, outside) in enumerate(reports):
+        fit = fitting.Fit(pose=c + scale * rep.x, report=rep, regularize=lam,
+                          rms=float(np.sqrt(np.sum(w * err[i] ** 2) / wsum)) / diagonal,
+                          max=float(err[i].max()) / diagonal,
+                          unreachable=float(np.sqrt(outside / wsum)) * scale / diagonal,
+                          min_area=float(model.area_ratios(rep.x).min(initial=np.inf)))
+        frames.append(_frame(run, labels[i], fit, False))
+        poses.append(fit.pose)
     return poses, frames
 
 
