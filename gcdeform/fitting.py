@@ -199,13 +199,19 @@ class PoseModel:
         nv, d = self.rest.shape
         jac = np.zeros((self.columns, d, nv, d))
         jac[np.arange(nv), :, np.arange(nv), :] = np.eye(d)
-        if self.faces is None:
-            return jac
-        dface = face_basis_jacobian(self.points(self.rest), self.faces, self.points(x))  # (T, d, c, d)
-        jac[nv:nv + len(self.faces)] = np.einsum("takb,ktv->tavb", dface, self._corners)
-        if self._bilinear:
-            jac[nv + len(self.faces):] = self._quad_jacobian(x)
+        jac[nv:] = self.face_jacobian(x)
         return jac
+
+    def face_jacobian(self, x):
+        """The faces' rows of dB/dx (K - V, d, V, d): the vertices' rows are the identity."""
+        nv, d = self.rest.shape
+        if self.faces is None:
+            return np.zeros((0, d, nv, d))
+        dface = face_basis_jacobian(self.points(self.rest), self.faces, self.points(x))  # (T, d, c, d)
+        rows = np.einsum("takb,ktv->tavb", dface, self._corners)
+        if self._bilinear:
+            rows = np.concatenate([rows, self._quad_jacobian(x)])
+        return rows
 
     def _quad_jacobian(self, x, rel=1e-5):
         """The bilinear rows' derivative (4Q, 3, V, 3) by central differences on each quad's corners.
@@ -525,11 +531,15 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
             parts.append(wt * (x - previous).ravel())
         return np.concatenate(parts)
 
+    vertex_part = None if coupled else np.kron(r[:, :nv], np.eye(d)) * wd  # the vertices' rows: constant
+
     def data_jacobian(x):
-        jb = model.jacobian(x)  # (K, d, V, d)
         if coupled:
-            return (r @ jb.reshape(-1, nv * d))[:, cols] * wd
-        return (r @ jb.reshape(jb.shape[0], -1)).reshape(-1, nv * d)[:, cols] * wd
+            return (r @ model.jacobian(x).reshape(-1, nv * d))[:, cols] * wd
+        jf = model.face_jacobian(x)
+        jd = vertex_part if not len(jf) else \
+            vertex_part + (r[:, nv:] @ jf.reshape(len(jf), -1)).reshape(-1, nv * d) * wd
+        return jd[:, cols]
 
     # the step's normal equations (the pose's unknowns, not N): their rounding slows the last step at worst;
     # the solution is that of the residuals, evaluated exactly. The prior's and the frames' parts are constant.
