@@ -208,7 +208,10 @@ class PoseModel:
         if self.faces is None:
             return np.zeros((0, d, nv, d))
         dface = face_basis_jacobian(self.points(self.rest), self.faces, self.points(x))  # (T, d, c, d)
-        rows = np.einsum("takb,ktv->tavb", dface, self._corners)
+        t, c = len(self.faces), self.faces.shape[1]
+        # sum over the corners k of D[t, a, k, b] corner_k[t, v]: one batched product per face
+        rows = np.matmul(dface.transpose(0, 1, 3, 2).reshape(t, d * d, c), self._corners.transpose(1, 0, 2))
+        rows = rows.reshape(t, d, d, nv).transpose(0, 1, 3, 2)
         if self._bilinear:
             rows = np.concatenate([rows, self._quad_jacobian(x)])
         return rows
@@ -614,13 +617,12 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
 
 
 def _damped_step(h, g, diag):
-    """The Levenberg-Marquardt step: ``(H + diag(diag)) s = -g`` (Cholesky, least squares if singular)."""
+    """The Levenberg-Marquardt step: ``(H + diag(diag)) s = -g`` (least squares if singular)."""
     m = h + np.diag(diag)
     try:
-        low = np.linalg.cholesky(m)
+        return np.linalg.solve(m, -g)
     except np.linalg.LinAlgError:
         return np.linalg.lstsq(m, -g, rcond=None)[0]
-    return np.linalg.solve(low.T, np.linalg.solve(low, -g))
 
 
 def check_regularize(lam):

@@ -11,8 +11,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "gcdeform"
 
 #: the math core: arrays in, arrays out (numba kernels and their numpy twins have rules of their own)
 CORE = ("arrays", "binders", "budget", "cagegen", "cagerepair", "constants", "coordinates",
-        "deformation", "distance", "errors", "exterior", "green2d", "green3d", "intersect", "jacobian", "metrics",
-        "mvc", "normals", "polygons", "poses", "splats", "streaming", "_typing", "_optional", "analysis")
+        "deformation", "distance", "errors", "exterior", "fitting", "green2d", "green3d", "intersect", "jacobian",
+        "metrics", "mvc", "normals", "polygons", "poses", "splats", "streaming", "_typing", "_optional", "analysis")
 
 #: room -> what it may not import (gcdeform's rooms by their first name, and other packages)
 RULES = {

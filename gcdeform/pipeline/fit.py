@@ -387,8 +387,10 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
     if targets:
         stack, stems, labels = read_targets(targets, b)
     else:
-        stack, stems, labels = None, [os.path.splitext(os.path.basename(os.fspath(surface or markers)))[0]], \
-            [os.fspath(surface or markers)]
+        given = surface if surface is not None else markers
+        assert given is not None  # checked above
+        source = os.fspath(given)
+        stack, stems, labels = None, [os.path.splitext(os.path.basename(source))[0]], [source]
     k = len(labels)
     one_stack = output.lower().endswith(".npy") and "{" not in output and k > 1
     names = [output] if one_stack else output_names(output, stems, k > 1)
