@@ -605,15 +605,29 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
         jd = data_jacobian(x)
         hd = jd.T @ jd
     # conditioning from the last linearisation (the step from it is below tol): the singular values' squares
-    ev = np.linalg.eigvalsh(hd) if hd.size else np.zeros(0)
+    ev = np.linalg.eigvalsh(hd) if hd.size else np.zeros(0)  # (again in _unobserved: 1 ms, n x n)
     rank_full = n_data >= len(hd) and len(ev) and ev[0] > 1e-30 * ev[-1]
     condition = float(np.sqrt(ev[-1] / ev[0])) if rank_full else float("inf")
-    colnorm = np.sqrt(np.diag(hd).reshape(-1, d).sum(axis=1)) if hd.size else np.zeros(0)
-    seen = np.zeros(nv)
-    seen[free] = colnorm
-    unobserved = np.flatnonzero(free & (seen < UNOBSERVED * (seen.max() if len(seen) else 0.0)))
+    unobserved = _unobserved(hd, free, d)
     data = float(wd**2 * np.sum(data_residual(x) ** 2) * weight_sum) + outside
     return FitReport(x, iterations, energy + outside / weight_sum, data, condition, unobserved, converged)
+
+
+def _unobserved(hd, free, d):
+    """The free vertices the data cannot see, from the data's Gram matrix ``hd`` over their coordinates:
+    those whose columns are below :data:`UNOBSERVED` of the largest, or that carry more than a tenth of the
+    directions the data leave undetermined (eigenvalues below the largest over CONDITION_WARN squared)."""
+    nv = len(free)
+    if not hd.size:
+        return np.flatnonzero(free)
+    ev, vec = np.linalg.eigh(hd)
+    seen = np.zeros(nv)
+    seen[free] = np.sqrt(np.diag(hd).reshape(-1, d).sum(axis=1))
+    blind = np.zeros(nv)
+    null = ev < ev[-1] / CONDITION_WARN**2
+    if null.any():
+        blind[free] = np.sum(vec[:, null] ** 2, axis=1).reshape(-1, d).sum(axis=1)
+    return np.flatnonzero(free & ((seen < UNOBSERVED * seen.max()) | (blind > 0.1)))
 
 
 def _damped_step(h, g, diag):
@@ -723,16 +737,17 @@ class Fitter:
                    min_area=float(self.model.area_ratios(rep.x).min(initial=np.inf)))
 
     def fit_surface(self, surface, x0, *, regularize=DEFAULT_REGULARIZE, fixed=None, markers=None,
-                    point=SURFACE_POINT, iterations=100, tol=1e-5):
+                    anneal=False, point=SURFACE_POINT, iterations=100, tol=1e-5):
         """Fit the points onto a :class:`Surface` from the unit-frame start x0 by iterated closest points.
 
         Each iteration takes every point's closest point and normal on the surface, weights the pair
         (:func:`plane_weights`), and refits the pose from the last to the planes through them, with a share
         ``point`` of point-to-point and the ``markers`` (a :class:`Fitter` of their rows, and their targets)
         held (:func:`plane_system`), until no point moves by more than ``tol`` of the diagonal, or the RMS
-        distance has fallen by less than 0.1% in 5 iterations (ICP's slow tail). Without markers
-        the prior starts stiff, lambda = 1, and halves each iteration down to ``regularize`` (non-rigid ICP's
-        annealing): a start far from the target then moves as a whole before it bends. Returns
+        distance has fallen by less than 0.1% in 5 iterations (ICP's slow tail). With ``anneal`` (a
+        start that knows nothing of the target: the rest pose) the prior starts stiff, lambda = 1, and halves
+        each iteration down to ``regularize`` (non-rigid ICP's annealing): the start then moves as a whole
+        before it bends. Returns
         ``(Fit, distances)``: the fit, with ``rms``/``max`` the points' distances to the surface.
         """
         lam = DEFAULT_REGULARIZE if regularize == "auto" else check_regularize(regularize)
@@ -740,7 +755,7 @@ class Fitter:
         positions = self.positions(x)
         held, history = None, []
         for i in range(iterations):
-            stiff = lam if markers is not None else max(lam, 0.5**i)
+            stiff = max(lam, 0.5**i) if anneal else lam
             q, m, dist = surface.closest(positions)
             w = plane_weights(q - positions, m, dist, self.diagonal)
             if self.w is not None:

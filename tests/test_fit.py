@@ -403,3 +403,62 @@ def test_temporal_smoothing_pulls_frames_together(arm):
     smooth = arm.fit(stack, temporal=10.0).poses
     assert np.abs(smooth[1] - smooth[0]).max() < np.abs(free[1] - free[0]).max()
     assert np.array_equal(smooth[0], free[0])  # the first frame has no previous one
+
+
+def test_data_that_cannot_see_the_cage_warn(arm):
+    """Weights on one end of the arm only: the far cage vertices are unobserved, and the fit says so."""
+    from gcdeform.pipeline import Events
+
+    said = []
+
+    class Heard(Events):
+        def warning(self, message):
+            said.append(message)
+
+    axis = arm.points[:, np.argmax(np.ptp(arm.points, axis=0))]
+    w = (axis < np.quantile(axis, 0.15)).astype(float)
+    frames = []
+    from gcdeform.pipeline._run import Run
+    from gcdeform.pipeline.fit import fit_poses
+
+    run = Run(Heard())
+    poses, frames = fit_poses(run, arm._b, arm.points[None], ["end only"], weights=w)
+    f = frames[0]
+    assert f.unobserved and (f.condition > fitting.CONDITION_WARN or not np.isfinite(f.condition))
+    assert len(said) == 1 and "determines the pose poorly" in said[0] and "unobserved" in said[0]
+
+
+def test_a_2d_bind_through_the_command(tmp_path):
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    b = gcdeform.bind(np.unique(INSIDE[:, :2], axis=0), square)
+    bind = b.save(tmp_path / "sq.npz")
+    pose = smooth_pose(square)
+    np.save(tmp_path / "target.npy", b.deform(pose))
+    p = gc("fit", bind, tmp_path / "target.npy", "-o", tmp_path / "pose.obj")
+    assert p.returncode == 1 and "2D pose is written as .npy" in p.stderr
+    p = gc("fit", bind, tmp_path / "target.npy", "-o", tmp_path / "pose.npy")
+    assert p.returncode == 0, p.stderr
+    assert np.abs(np.load(tmp_path / "pose.npy") - pose).max() <= 1e-10
+
+
+def test_the_command_fits_a_surface_from_markers_and_a_start(arm_files, arm):
+    d, bind, posed = arm_files
+    y = gcdeform.io.read_mesh(posed).vertices
+    idx = spread(arm.points, 30)
+    (d / "s.csv").write_text("".join(f"{i}," + ",".join(f"{v:.17g}" for v in y[i]) + "\n" for i in idx))
+    gcdeform.io.write_mesh(str(d / "scan.ply"), y[::-1].copy(), faces=(len(y) - 1 - arm.mesh_faces))  # renumbered
+    p = gc("fit", bind, "--surface", d / "scan.ply", "--markers", d / "s.csv", "-o", d / "s_pose.obj", "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["frames"][0]["rms"] <= 1e-3  # the distance to the surface
+    truth = gcdeform.io.read_cage(example("arm_cage_pose1.obj"))[0]
+    pose = gcdeform.io.read_cage(str(d / "s_pose.obj"))[0]
+    err = np.linalg.norm(arm.deform(pose) - arm.deform(truth), axis=1) / diag(arm.points)
+    assert np.sqrt(np.mean(err**2)) <= 3e-3
+    # started from the truth itself, unregularised, the fit stays there (distance 0: a minimum); with the prior
+    # it would slide along the surface, which no distance sees, towards the prior's own minimum
+    p = gc("fit", bind, "--surface", d / "scan.ply", "--start", example("arm_cage_pose1.obj"), "--regularize", "0",
+           "-o", d / "s2.obj")
+    assert p.returncode == 0, p.stderr
+    again = gcdeform.io.read_cage(str(d / "s2.obj"))[0]
+    assert np.abs(arm.deform(again) - arm.deform(truth)).max() <= 1e-9 * diag(arm.points)

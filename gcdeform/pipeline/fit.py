@@ -468,7 +468,8 @@ def fit_poses(run, b, stack, labels, *, markers=None, surface=None, start=None, 
             if surface is not None:  # from the markers' fit, holding them
                 first = fit.pose if markers is not None else (start if start is not None else b.cage_vertices)
                 fit, _ = fitter.fit_surface(surface, unit(first), regularize=regularize, fixed=fixed_mask,
-                                            markers=None if mf is None else (mf, goal))
+                                            markers=None if mf is None else (mf, goal),
+                                            anneal=markers is None and start is None)
             elif stack is not None:
                 y = stack[i]
                 if previous is not None:
