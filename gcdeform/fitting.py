@@ -471,7 +471,7 @@ def similarity_start(points, targets, weights=None):
 
 
 def solve_pose(model, r, z, x0, *, lam=DEFAULT_REGULARIZE, weight_sum=1.0, outside=0.0, fixed=None,
-               previous=None, temporal=0.0, max_iterations=100, tol=1e-13):
+               previous=None, temporal=0.0, max_iterations=100, tol=1e-13, stall=None):
     r"""Minimise E (the module's) over the pose by Levenberg-Marquardt: a :class:`FitReport`.
 
     Parameters
@@ -496,10 +496,13 @@ def solve_pose(model, r, z, x0, *, lam=DEFAULT_REGULARIZE, weight_sum=1.0, outsi
     max_iterations : int
     tol : float
         The step size (unit frame) below which an undamped step ends the fit.
+    stall : float, optional
+        Give up (not converged) once a step after the second lowers E by less than this factor: for a
+        trial that only a quadratically converging fit passes.
     """
     with _blas().limit(limits=1, user_api="blas"):  # small matrices: BLAS's threads cost more than they give
         return _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temporal, max_iterations,
-                           tol)
+                           tol, stall)
 
 
 @functools.cache
@@ -510,7 +513,7 @@ def _blas():
     return ThreadpoolController()
 
 
-def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temporal, max_iterations, tol):
+def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temporal, max_iterations, tol, stall):
     nv, d = x0.shape
     free = np.ones(nv, bool) if fixed is None else ~np.asarray(fixed, bool)
     cols = np.repeat(free, d)
@@ -601,6 +604,8 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
         if undamped and (size <= tol or gain <= 1e-10 * energy):
             converged = True
             break
+        if stall is not None and iterations >= 2 and energy > tiny and gain < (1.0 - 1.0 / stall) * (gain + energy):
+            break  # lowered by less than the factor stall: not a zero-residual problem converging
     if hd is None:  # no step taken: the data's Jacobian where the fit stands
         jd = data_jacobian(x)
         hd = jd.T @ jd
@@ -786,13 +791,13 @@ class Fitter:
 def solve_target(model, r, z, x0, *, outside, weight_sum, regularize="auto", fixed=None, previous=None,
                  temporal=0.0, max_iterations=100):
     """:func:`solve_pose` with ``regularize="auto"``: unregularised where a pose reproduces the target (a fit
-    of at most 8 steps that converges, well determined, within 1e-9 of the reachable part), else
-    :data:`DEFAULT_REGULARIZE`. Returns ``(FitReport, lambda)``."""
+    of at most 8 steps that converges, each after the second lowering E tenfold at least, well determined,
+    within 1e-9 of the reachable part), else :data:`DEFAULT_REGULARIZE`. Returns ``(FitReport, lambda)``."""
     args = dict(weight_sum=weight_sum, outside=outside, fixed=fixed, previous=previous, temporal=temporal)
     if regularize != "auto":
         lam = check_regularize(regularize)
         return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args), lam
-    rep = solve_pose(model, r, z, x0, lam=0.0, max_iterations=8, **args)
+    rep = solve_pose(model, r, z, x0, lam=0.0, max_iterations=8, stall=10.0, **args)
     reach = np.sqrt(max(rep.data - outside, 0.0) / weight_sum)
     if rep.converged and rep.condition < CONDITION_WARN and not len(rep.unobserved) and reach <= 1e-9:
         return rep, 0.0

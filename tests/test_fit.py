@@ -462,3 +462,16 @@ def test_the_command_fits_a_surface_from_markers_and_a_start(arm_files, arm):
     assert p.returncode == 0, p.stderr
     again = gcdeform.io.read_cage(str(d / "s2.obj"))[0]
     assert np.abs(arm.deform(again) - arm.deform(truth)).max() <= 1e-9 * diag(arm.points)
+
+
+def test_a_quoted_pattern_is_a_sorted_sequence(arm, tmp_path):
+    rest = arm.cage_vertices
+    pose = gcdeform.io.read_cage(example("arm_cage_pose1.obj"))[0]
+    for k, t in enumerate((0.0, 0.5, 1.0)):
+        np.save(tmp_path / f"f{k}.npy", arm.deform(rest + t * (pose - rest)))
+    bind = arm.save(tmp_path / "arm.npz")
+    r = gcdeform.fit_files(bind, [str(tmp_path / "f*.npy")], tmp_path / "p{index}.npy")
+    assert [f.target for f in r.frames] == [str(tmp_path / f"f{k}.npy") for k in range(3)]
+    assert np.abs(r.poses[2] - pose).max() <= 1e-10 * diag(arm.points)
+    with pytest.raises(gcdeform.MeshIOError, match="matches no file"):
+        gcdeform.fit_files(bind, [str(tmp_path / "g*.npy")], tmp_path / "q.npy")

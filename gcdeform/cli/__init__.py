@@ -78,6 +78,10 @@ def main():
     Or both in one pass, nothing stored (one-off jobs, meshes of any size):
       gcdeform deform arm.obj arm_cage.obj pose.obj -o arm_posed.ply
 
+    \b
+    A target shape instead of a pose? Fit the pose that makes it:
+      gcdeform fit arm.npz sculpted.obj -o pose.obj
+
     Exit codes: 0 ok, 1 bad input, 2 usage, 3 a report gate failed, 70 internal error,
     130 interrupted (SIGINT), 143 terminated (SIGTERM), 141 stdout closed early.
     """

@@ -7,7 +7,7 @@ nothing); warnings are also listed in the result. Every bad input raises a
 :class:`~gcdeform.errors.GcdeformError`; outputs are written atomically.
 
 One module per job (:mod:`.bind` holds bind and deform, which prepare their
-inputs alike; :mod:`.cages` check, cage and repair); the private modules hold
+inputs alike; :mod:`.cages` check, cage and repair; :mod:`.fit` fits poses to targets); the private modules hold
 what jobs share: the run and its events, inputs, output checks, posed-mesh writers.
 Data flows one way: inputs, then the coordinates, then the writers.
 

@@ -106,8 +106,7 @@ def read_targets(paths, b):
 
     n, d = b.points, b.dim
     stacks, stems, labels = [], [], []
-    for p in paths:
-        p = os.fspath(p)
+    for p in expand_patterns(paths):
         if p.lower().endswith(".npy"):
             a = read_npy_array(p)
             a = a[None] if a.ndim == 2 else a
@@ -126,6 +125,22 @@ def read_targets(paths, b):
         stems += [stem] * len(a)
         labels += [p] if len(a) == 1 else [f"{p}[{k}]" for k in range(len(a))]
     return np.concatenate(stacks), stems, labels
+
+
+def expand_patterns(paths):
+    """Paths, with a quoted shell pattern (``'frames/f*.ply'``) that names no file expanded, sorted."""
+    import glob
+
+    out = []
+    for p in map(os.fspath, paths):
+        if not os.path.lexists(p) and glob.has_magic(p):
+            found = sorted(glob.glob(p))
+            if not found:
+                raise MeshIOError(f"{p}: the pattern matches no file")
+            out += found
+        else:
+            out.append(p)
+    return out
 
 
 def _planar(a, d, path):
@@ -296,7 +311,7 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
     targets : sequence of paths
         Meshes (any format ``apply`` writes) or ``.npy`` arrays with the bound mesh's vertices in its
         order: one pose each (a (K, N, d) ``.npy`` gives K). Several are a sequence, each fit started
-        from the last.
+        from the last two. A shell pattern that names no file (``'frames/f*.ply'``) is expanded, sorted.
     output : path
         The pose file (``.obj``, ``.ply``, ``.off``: the rest cage's polygons; ``.npy``), a ``{stem}`` /
         ``{index}`` pattern for several, or one ``.npy`` name for a (K, V, d) stack (which ``apply``
@@ -355,7 +370,7 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
             raise OptionError(f"regularize must be 'auto' or a number >= 0, got {regularize!r}") from None
     if not (np.isfinite(temporal) and temporal >= 0):
         raise OptionError(f"temporal must be a number >= 0, got {temporal}")
-    targets = [os.fspath(t) for t in targets]
+    targets = expand_patterns(targets)
     if targets and (markers is not None or surface is not None):
         raise OptionError("give targets, or markers, or a surface (with markers or a start pose), not several")
     if not targets and markers is None and surface is None:
