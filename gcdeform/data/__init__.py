@@ -2,7 +2,9 @@
 
 - ``arm.obj``: 2,089 vertices, 4,156 triangles;
 - ``arm_cage.obj``: its cage, 58 vertices, 112 triangles;
-- ``arm_cage_pose1.obj``: the cage posed (keyframe 1 of ``arm_cageAnim.txt``).
+- ``arm_cage_pose1.obj``: the cage posed (keyframe 1 of ``arm_cageAnim.txt``);
+- ``arm_sleeve.obj``, ``arm_new.obj``: a garment around the forearm and a new body shape, derived from
+  ``arm.obj`` for ``gcdeform fit`` (``tools/make_fit_examples.py``).
 
 The repository's ``fixtures/arm`` is the same folder, for the shell examples.
 
@@ -13,7 +15,7 @@ The repository's ``fixtures/arm`` is the same folder, for the shell examples.
 
 import os
 
-EXAMPLES = ("arm.obj", "arm_cage.obj", "arm_cage_pose1.obj", "arm_cageAnim.txt")
+EXAMPLES = ("arm.obj", "arm_cage.obj", "arm_cage_pose1.obj", "arm_cageAnim.txt", "arm_sleeve.obj", "arm_new.obj")
 
 
 def example(name: str) -> str:
