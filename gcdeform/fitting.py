@@ -758,7 +758,7 @@ class Fitter:
         lam = DEFAULT_REGULARIZE if regularize == "auto" else check_regularize(regularize)
         x = x0
         positions = self.positions(x)
-        held, history = None, []
+        held, history, converged, steps = None, [], False, 0
         for i in range(iterations):
             stiff = max(lam, 0.5**i) if anneal else lam
             q, m, dist = surface.closest(positions)
@@ -772,15 +772,19 @@ class Fitter:
             r, z, const = plane_system(self.c, m, self.to_unit(q), w, point=point, markers=held)
             rep = solve_pose(self.model, r, z, x, lam=stiff, weight_sum=wsum * (1.0 + point), outside=const,
                              fixed=fixed, max_iterations=5)  # the pairs change: no need to converge on them
-            x = rep.x
+            x, steps = rep.x, steps + rep.iterations
             moved = self.positions(x)
             step = float(np.linalg.norm(moved - positions, axis=1).max())
             positions = moved
             history.append(float(np.sqrt(np.mean(dist**2))))
             stalled = len(history) > 5 and history[-1] >= (1.0 - 1e-3) * history[-6]
             if stiff == lam and (step <= tol * self.diagonal or stalled):
+                converged = True
                 break
         _, _, dist = surface.closest(positions)
+        # the outer loop's account: every inner step, and its own convergence (an inner solve of 5 steps
+        # rarely converges, and need not: its pairs change)
+        rep.iterations, rep.converged = steps, converged
         fit = Fit(pose=self.center + self.scale * x, report=rep, regularize=lam,
                   rms=float(np.sqrt(np.mean(dist**2))) / self.diagonal,
                   max=float(dist.max(initial=0.0)) / self.diagonal,

@@ -451,6 +451,7 @@ def test_the_command_fits_a_surface_from_markers_and_a_start(arm_files, arm):
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)
     assert doc["frames"][0]["rms"] <= 1e-3  # the distance to the surface
+    assert doc["frames"][0]["converged"] and not doc["warnings"]
     truth = gcdeform.io.read_cage(example("arm_cage_pose1.obj"))[0]
     pose = gcdeform.io.read_cage(str(d / "s_pose.obj"))[0]
     err = np.linalg.norm(arm.deform(pose) - arm.deform(truth), axis=1) / diag(arm.points)
