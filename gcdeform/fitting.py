@@ -334,7 +334,8 @@ class Projection:
         c = np.asarray(c, dtype=np.float64)
         self.shape = c.shape
         if c.size <= self.EXPLICIT_Q or c.shape[0] < c.shape[1]:
-            self.q, self.r = np.linalg.qr(c, mode="reduced")
+            with _blas().limit(limits=1, user_api="blas"):  # BLAS threads on a small QR: slower, and much
+                self.q, self.r = np.linalg.qr(c, mode="reduced")  # slower beside another busy process
             return
         from scipy.linalg import blas, qr
 
@@ -537,15 +538,15 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
             parts.append(wt * (x - previous).ravel())
         return np.concatenate(parts)
 
-    vertex_part = None if coupled else np.kron(r[:, :nv], np.eye(d)) * wd  # the vertices' rows: constant
-
     def data_jacobian(x):
         if coupled:
             return (r @ model.jacobian(x).reshape(-1, nv * d))[:, cols] * wd
-        jf = model.face_jacobian(x)
-        jd = vertex_part if not len(jf) else \
-            vertex_part + (r[:, nv:] @ jf.reshape(len(jf), -1)).reshape(-1, nv * d) * wd
-        return jd[:, cols]
+        jf = model.face_jacobian(x)  # R's vertex columns times the identity rows, then its face columns
+        jd = np.zeros((len(r), d, nv, d)) if not len(jf) else (r[:, nv:] @ jf.reshape(len(jf), -1)).reshape(
+            len(r), d, nv, d)
+        for a in range(d):
+            jd[:, a, :, a] += r[:, :nv]
+        return jd.reshape(-1, nv * d)[:, cols] * wd
 
     # the step's normal equations (the pose's unknowns, not N): their rounding slows the last step at worst;
     # the solution is that of the residuals, evaluated exactly. The prior's and the frames' parts are constant.
@@ -610,27 +611,28 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
         jd = data_jacobian(x)
         hd = jd.T @ jd
     # conditioning from the last linearisation (the step from it is below tol): the singular values' squares
-    ev = np.linalg.eigvalsh(hd) if hd.size else np.zeros(0)  # (again in _unobserved: 1 ms, n x n)
+    ev = np.linalg.eigvalsh(hd) if hd.size else np.zeros(0)
     rank_full = n_data >= len(hd) and len(ev) and ev[0] > 1e-30 * ev[-1]
     condition = float(np.sqrt(ev[-1] / ev[0])) if rank_full else float("inf")
-    unobserved = _unobserved(hd, free, d)
+    unobserved = _unobserved(hd, condition, free, d)
     data = float(wd**2 * np.sum(data_residual(x) ** 2) * weight_sum) + outside
     return FitReport(x, iterations, energy + outside / weight_sum, data, condition, unobserved, converged)
 
 
-def _unobserved(hd, free, d):
+def _unobserved(hd, condition, free, d):
     """The free vertices the data cannot see, from the data's Gram matrix ``hd`` over their coordinates:
-    those whose columns are below :data:`UNOBSERVED` of the largest, or that carry more than a tenth of the
-    directions the data leave undetermined (eigenvalues below the largest over CONDITION_WARN squared)."""
+    those whose columns are below :data:`UNOBSERVED` of the largest, or, where the condition number exceeds
+    CONDITION_WARN, that carry more than a tenth of the directions the data leave undetermined (eigenvalues
+    below the largest over CONDITION_WARN squared)."""
     nv = len(free)
     if not hd.size:
         return np.flatnonzero(free)
-    ev, vec = np.linalg.eigh(hd)
     seen = np.zeros(nv)
     seen[free] = np.sqrt(np.diag(hd).reshape(-1, d).sum(axis=1))
     blind = np.zeros(nv)
-    null = ev < ev[-1] / CONDITION_WARN**2
-    if null.any():
+    if condition > CONDITION_WARN:
+        ev, vec = np.linalg.eigh(hd)
+        null = ev < ev[-1] / CONDITION_WARN**2
         blind[free] = np.sum(vec[:, null] ** 2, axis=1).reshape(-1, d).sum(axis=1)
     return np.flatnonzero(free & ((seen < UNOBSERVED * seen.max()) | (blind > 0.1)))
 
