@@ -728,8 +728,11 @@ class Fitter:
         p = self.projection
         z = p.project(yu)
         wsum = float(len(yu) if self.w is None else self.w.sum())
+        size = float(np.sum(yu**2))
+        # |y|^2 - |z|^2: exact to 1e-16 of |y|^2, enough to tell a part of 1e-6 beyond reach (1e-12 squared)
         rep, lam = solve_target(self.model, p.r, z, x0, outside=0.0, weight_sum=wsum, regularize=regularize,
-                                fixed=fixed, previous=previous, temporal=temporal, max_iterations=max_iterations)
+                                fixed=fixed, previous=previous, temporal=temporal, max_iterations=max_iterations,
+                                beyond=max(size - float(np.sum(z**2)), 0.0), size=size)
         res, outside = p.residuals(yu, p.r @ self.model.basis(rep.x), z)
         if root is not None:  # the residuals unweighted, where a weight leaves any
             res = self.to_unit(y) - self.c @ self.model.basis(rep.x)
@@ -795,13 +798,18 @@ class Fitter:
 
 
 def solve_target(model, r, z, x0, *, outside, weight_sum, regularize="auto", fixed=None, previous=None,
-                 temporal=0.0, max_iterations=100):
-    """:func:`solve_pose` with ``regularize="auto"``: unregularised where a pose reproduces the target (a fit
-    of at most 8 steps that converges, each after the second lowering E tenfold at least, well determined,
-    within 1e-9 of the reachable part), else :data:`DEFAULT_REGULARIZE`. Returns ``(FitReport, lambda)``."""
+                 temporal=0.0, max_iterations=100, beyond=None, size=0.0):
+    """:func:`solve_pose` with ``regularize="auto"``: unregularised where a pose reproduces the target, else
+    :data:`DEFAULT_REGULARIZE`. A pose reproduces it if no more than 1e-6 of it (RMS) lies beyond every
+    pose's reach (``beyond``, the squared norm of that part, against ``size``, the target's: known before
+    the fit, it spares the trial) and a fit of at most 8 steps converges, each after the second lowering E
+    tenfold at least, well determined, to within 1e-9 of the rest. Returns ``(FitReport, lambda)``."""
     args = dict(weight_sum=weight_sum, outside=outside, fixed=fixed, previous=previous, temporal=temporal)
     if regularize != "auto":
         lam = check_regularize(regularize)
+        return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args), lam
+    if beyond is not None and beyond > 1e-12 * size:  # more than 1e-6 of the target (RMS) out of every pose's reach
+        lam = DEFAULT_REGULARIZE
         return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args), lam
     rep = solve_pose(model, r, z, x0, lam=0.0, max_iterations=8, stall=10.0, **args)
     reach = np.sqrt(max(rep.data - outside, 0.0) / weight_sum)

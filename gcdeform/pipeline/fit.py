@@ -327,7 +327,8 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
         or the markers' fit if ``markers`` are given).
     regularize : float or "auto"
         lambda, the weight of the as-similar-as-possible prior on the cage. ``auto``: 0 where a pose
-        reproduces the target (a fit of 8 steps or fewer that reaches it to 1e-9), else
+        reproduces the target (no more than 1e-6 of it beyond every pose's reach, and a fit of 8 steps or
+        fewer reaching the rest to 1e-9: :func:`gcdeform.fitting.solve_target`), else
         :data:`gcdeform.fitting.DEFAULT_REGULARIZE`.
     fixed : str or sequence of int, optional
         Cage vertices held at rest (``"0,4,7-9"``).
@@ -551,9 +552,11 @@ def _streamed(run, b, stack, labels, model, frame, diagonal, unit, start, regula
             else:
                 sr, t = fitting.similarity_start(points, stack[i], weights)
                 x0 = unit(b.cage_vertices @ sr.T + t)
+            size = float(np.sum(((stack[i] - sums[:, None] * c) / scale) ** 2 * (1.0 if weights is None else
+                                                                              weights[:, None])))
             rep, lam = fitting.solve_target(model, r, z, x0, outside=outside, weight_sum=wsum,
                                             regularize=regularize, fixed=fixed_mask, previous=previous,
-                                            temporal=temporal)
+                                            temporal=temporal, beyond=outside, size=size)
             reports.append((rep, lam, outside))
             previous, before = rep.x, previous
             update(i + 1)
