@@ -440,7 +440,8 @@ class FitReport:
     data       : the data term's weighted squared residual (with the unreachable part)
     condition  : the condition number of the data's Jacobian at the solution (inf: rank deficient)
     unobserved : cage vertices the data cannot see (their Jacobian columns below UNOBSERVED of the largest)
-    converged  : the stopping test passed (not the iteration limit)
+    converged  : the stopping test passed (not the iteration limit, not the area floor)
+    blocked    : the fit ended against the area floor: no step that keeps every face above it lowers E
     """
 
     x: np.ndarray
@@ -450,6 +451,7 @@ class FitReport:
     condition: float
     unobserved: np.ndarray
     converged: bool
+    blocked: bool = False
 
 
 def similarity_start(points, targets, weights=None):
@@ -472,7 +474,7 @@ def similarity_start(points, targets, weights=None):
 
 
 def solve_pose(model, r, z, x0, *, lam=DEFAULT_REGULARIZE, weight_sum=1.0, outside=0.0, fixed=None,
-               previous=None, temporal=0.0, max_iterations=100, tol=1e-13, stall=None):
+               previous=None, temporal=0.0, max_iterations=100, tol=1e-13, stall=None, noise=0.0):
     r"""Minimise E (the module's) over the pose by Levenberg-Marquardt: a :class:`FitReport`.
 
     Parameters
@@ -500,10 +502,16 @@ def solve_pose(model, r, z, x0, *, lam=DEFAULT_REGULARIZE, weight_sum=1.0, outsi
     stall : float, optional
         Give up (not converged) once a step after the second lowers E by less than this factor: for a
         trial that only a quadratically converging fit passes.
+    noise : float
+        The RMS rounding of the targets in the unit frame: an energy below its square is fitted.
+
+    A trial step that would take a face below :data:`AREA_FLOOR` of its rest area is halved up to four
+    times before the damping rises. A fit that ends against that floor (no admissible step lowers E) is
+    ``blocked`` and not ``converged``.
     """
     with _blas().limit(limits=1, user_api="blas"):  # small matrices: BLAS's threads cost more than they give
         return _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temporal, max_iterations,
-                           tol, stall)
+                           tol, stall, noise)
 
 
 @functools.cache
@@ -514,7 +522,8 @@ def _blas():
     return ThreadpoolController()
 
 
-def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temporal, max_iterations, tol, stall):
+def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temporal, max_iterations, tol, stall,
+                noise):
     nv, d = x0.shape
     free = np.ones(nv, bool) if fixed is None else ~np.asarray(fixed, bool)
     cols = np.repeat(free, d)
@@ -564,7 +573,7 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
             g += jr.T @ rest[: len(jr)]
             rest = rest[len(jr):]
         if wt:
-            g += wt * rest
+            g += wt * rest[cols]
         hd = jd.T @ jd
         return hd, hd + h_fixed, g
 
@@ -572,8 +581,8 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
     res = residuals(x)
     energy = float(res @ res)
     # rounding's floor: a residual of 1e-13 of the projected targets' size (they sum sqrt(N) points' worth)
-    tiny = 1e-26 * float(np.sum(z**2)) / weight_sum
-    damping, iterations, converged, hd = 1e-4, 0, False, None
+    tiny = max(1e-26 * float(np.sum(z**2)) / weight_sum, noise**2)
+    damping, iterations, converged, hd, blocked = 1e-4, 0, False, None, False
     while iterations < max_iterations:
         if energy <= tiny:  # the residual is rounding: nothing left to fit
             converged = True
@@ -581,20 +590,23 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
         jd = data_jacobian(x)
         hd, h, g = normal_equations(jd, res)
         scale = np.maximum(np.diag(h), 1e-300)
-        improved = False
-        while damping < 1e12:
-            step = _damped_step(h, g, damping * scale)
-            trial = x.copy()
-            trial[free] += step.reshape(-1, d)
-            if model.admissible(trial, x):
+        improved = walled = False
+        while damping < 1e12 and not improved:
+            full = _damped_step(h, g, damping * scale)
+            for step in (full * 0.5**j for j in range(5)):  # against the area floor: shorter, same way
+                trial = x.copy()
+                trial[free] += step.reshape(-1, d)
+                if not model.admissible(trial, x):
+                    walled = True
+                    continue
                 res_t = residuals(trial)
                 e_t = float(res_t @ res_t)
-                if np.isfinite(e_t) and e_t < energy:
-                    improved = True
-                    break
-            damping *= 10.0
-        if not improved:  # no admissible step lowers E, however short: a (constrained) minimum
-            converged = True
+                improved = bool(np.isfinite(e_t) and e_t < energy)
+                break
+            if not improved:
+                damping *= 10.0
+        if not improved:  # no admissible step lowers E, however short: a minimum, or the area floor's wall
+            blocked, converged = walled, not walled
             break
         size = float(np.abs(step).max())
         gain = energy - e_t
@@ -616,7 +628,8 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
     condition = float(np.sqrt(ev[-1] / ev[0])) if rank_full else float("inf")
     unobserved = _unobserved(hd, condition, free, d)
     data = float(wd**2 * np.sum(data_residual(x) ** 2) * weight_sum) + outside
-    return FitReport(x, iterations, energy + outside / weight_sum, data, condition, unobserved, converged)
+    return FitReport(x, iterations, energy + outside / weight_sum, data, condition, unobserved, converged,
+                     blocked)
 
 
 def _unobserved(hd, condition, free, d):
@@ -721,18 +734,21 @@ class Fitter:
         return (rest @ sr.T + t - self.center) / self.scale
 
     def fit(self, y, x0, *, regularize="auto", fixed=None, previous=None, temporal=0.0, max_iterations=100):
-        """Fit one target (N, d) from the unit-frame start x0: a :class:`Fit`."""
+        """Fit one target (N, d) from the unit-frame start x0, or from the best of a list of starts (the one
+        whose deformation comes closest to the target): a :class:`Fit`."""
         y = np.asarray(y, dtype=np.float64)
         root = None if self.w is None else np.sqrt(self.w)[:, None]
         yu = self.to_unit(y) if root is None else self.to_unit(y) * root
         p = self.projection
         z = p.project(yu)
+        if isinstance(x0, list):
+            x0 = min(x0, key=lambda x: float(np.sum((p.r @ self.model.basis(x) - z) ** 2)))
         wsum = float(len(yu) if self.w is None else self.w.sum())
-        size = float(np.sum(yu**2))
-        # |y|^2 - |z|^2: exact to 1e-16 of |y|^2, enough to tell a part of 1e-6 beyond reach (1e-12 squared)
+        # what lies beyond every pose's reach, for auto's test (one pass over Q; |y|^2 - |z|^2 would cancel)
+        beyond = float(np.sum((yu - p.q @ z) ** 2)) if regularize == "auto" else 0.0
         rep, lam = solve_target(self.model, p.r, z, x0, outside=0.0, weight_sum=wsum, regularize=regularize,
                                 fixed=fixed, previous=previous, temporal=temporal, max_iterations=max_iterations,
-                                beyond=max(size - float(np.sum(z**2)), 0.0), size=size)
+                                beyond=beyond, noise=target_noise(y, self.center, self.scale))
         res, outside = p.residuals(yu, p.r @ self.model.basis(rep.x), z)
         if root is not None:  # the residuals unweighted, where a weight leaves any
             res = self.to_unit(y) - self.c @ self.model.basis(rep.x)
@@ -798,25 +814,38 @@ class Fitter:
 
 
 def solve_target(model, r, z, x0, *, outside, weight_sum, regularize="auto", fixed=None, previous=None,
-                 temporal=0.0, max_iterations=100, beyond=None, size=0.0):
+                 temporal=0.0, max_iterations=100, beyond=0.0, noise=0.0):
     """:func:`solve_pose` with ``regularize="auto"``: unregularised where a pose reproduces the target, else
-    :data:`DEFAULT_REGULARIZE`. A pose reproduces it if no more than 1e-6 of it (RMS) lies beyond every
-    pose's reach (``beyond``, the squared norm of that part, against ``size``, the target's: known before
-    the fit, it spares the trial) and a fit of at most 8 steps converges, each after the second lowering E
-    tenfold at least, well determined, to within 1e-9 of the rest. Returns ``(FitReport, lambda)``."""
-    args = dict(weight_sum=weight_sum, outside=outside, fixed=fixed, previous=previous, temporal=temporal)
+    :data:`DEFAULT_REGULARIZE`. Returns ``(FitReport, lambda)``.
+
+    A pose reproduces the target if an unregularised fit (of at most 8 steps, each after the second lowering
+    E tenfold at least: a fit that reaches its target converges quadratically), well determined, leaves
+    within reach no more than ``max(1e-9, 10 noise)`` or twice what lies beyond every pose's
+    reach (``beyond``, its squared norm): rounding or detail no cage gives, not a deformation the cage
+    could follow. The trial leaves the frames' smoothness out; it is added to a target found reachable.
+    """
+    args = dict(weight_sum=weight_sum, outside=outside, fixed=fixed, noise=noise)
+    smooth = dict(previous=previous, temporal=temporal)
     if regularize != "auto":
         lam = check_regularize(regularize)
-        return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args), lam
-    if beyond is not None and beyond > 1e-12 * size:  # more than 1e-6 of the target (RMS) out of every pose's reach
-        lam = DEFAULT_REGULARIZE
-        return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args), lam
+        return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args, **smooth), lam
     rep = solve_pose(model, r, z, x0, lam=0.0, max_iterations=8, stall=10.0, **args)
     reach = np.sqrt(max(rep.data - outside, 0.0) / weight_sum)
-    if rep.converged and rep.condition < CONDITION_WARN and not len(rep.unobserved) and reach <= 1e-9:
+    bound = max(1e-9, 10.0 * noise, 2.0 * np.sqrt(max(beyond, 0.0) / weight_sum))
+    if rep.condition < CONDITION_WARN and not len(rep.unobserved) and reach <= bound:
+        rep.converged = True  # to the rounding of the target (where a stalled trial stands)
+        if temporal and previous is not None:
+            rep = solve_pose(model, r, z, rep.x, lam=0.0, max_iterations=max_iterations, **args, **smooth)
         return rep, 0.0
     lam = DEFAULT_REGULARIZE
-    return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args), lam
+    return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args, **smooth), lam
+
+
+def target_noise(y, center, scale):
+    """The rounding of float64 targets (N, d) in the unit frame: 4 units of the last place of the largest
+    coordinate (of the targets or of the frame's centre), over the scale."""
+    big = max(float(np.abs(y).max(initial=0.0)), float(np.abs(center).max(initial=0.0)))
+    return 4.0 * np.finfo(np.float64).eps * big / scale
 
 
 def unit_columns(phi, psi, model, scale):

@@ -59,6 +59,10 @@ _ARGUMENTS = (
     (re.compile(r"\bkind='([\w-]+)'"), r"--coords \1"),
     (re.compile(r"\bexit_faces\b"), "--exit-faces"),
     (re.compile(r"\bfix_orientation\b"), "--fix-orientation"),
+    (re.compile(r"\(start, markers\)"), "(--start, --markers)"),
+    (re.compile(r"\braise regularize\b"), "raise --regularize"),
+    (re.compile(r"\bwith fixed\b"), "with --fixed"),
+    (re.compile(r"^regularize must\b"), "--regularize must"),
 )
 
 

@@ -488,8 +488,9 @@ def fit_poses(run, b, stack, labels, *, markers=None, surface=None, start=None, 
                                             anneal=markers is None and start is None)
             elif stack is not None:
                 y = stack[i]
-                if previous is not None:
-                    x0 = warm_start(model, previous, before)
+                if previous is not None:  # the last poses, or afresh if the target jumped away from them
+                    x0 = [warm_start(model, previous, before), unit(fitter.start(b.mesh_vertices[:, :b.dim], y) *
+                                                                    scale + c)]
                 elif start is not None:
                     x0 = unit(start)
                 else:
@@ -516,12 +517,17 @@ def warm_start(model, previous, before):
 
 def _frame(run, label, fit, markers_only):
     """A :class:`FitFrame` from a :class:`gcdeform.fitting.Fit`, with its warnings given."""
-    from ..fitting import CONDITION_WARN
+    from ..fitting import AREA_FLOOR, CONDITION_WARN
 
     rep = fit.report
     _warn_conditioning(run, label, rep, CONDITION_WARN, markers_only)
-    if not rep.converged:
-        run.warn([f"{label}: the fit stopped at its iteration limit ({rep.iterations} steps) before converging"])
+    if rep.blocked:
+        run.warn([f"{label}: a cage face reached the area floor ({AREA_FLOOR:g} of its rest area) and the fit stopped "
+                  f"there, {fit.rms:.3g} of the diagonal from the target (RMS): it may have missed it; start "
+                  "closer (start, markers) or raise regularize"])
+    elif not rep.converged:
+        run.warn([f"{label}: the fit stopped at its iteration limit ({rep.iterations} steps) before converging; "
+                  "raise regularize, or start closer (start, markers)"])
     return FitFrame(target=label, output="", iterations=rep.iterations, converged=rep.converged,
                     regularize=fit.regularize, rms=fit.rms, max=fit.max, unreachable=fit.unreachable,
                     condition=rep.condition, unobserved=[int(v) for v in rep.unobserved], min_area=fit.min_area)
@@ -552,11 +558,10 @@ def _streamed(run, b, stack, labels, model, frame, diagonal, unit, start, regula
             else:
                 sr, t = fitting.similarity_start(points, stack[i], weights)
                 x0 = unit(b.cage_vertices @ sr.T + t)
-            size = float(np.sum(((stack[i] - sums[:, None] * c) / scale) ** 2 * (1.0 if weights is None else
-                                                                              weights[:, None])))
             rep, lam = fitting.solve_target(model, r, z, x0, outside=outside, weight_sum=wsum,
                                             regularize=regularize, fixed=fixed_mask, previous=previous,
-                                            temporal=temporal, beyond=outside, size=size)
+                                            temporal=temporal, beyond=outside,
+                                            noise=fitting.target_noise(stack[i], c, scale))
             reports.append((rep, lam, outside))
             previous, before = rep.x, previous
             update(i + 1)
