@@ -295,17 +295,21 @@ class Binding:
         """
         from .fitting import Surface
         from .pipeline._run import Run
-        from .pipeline.fit import fit_poses, parse_vertices
+        from .pipeline.fit import check_options, fit_poses, parse_vertices
 
         given = [x is not None for x in (targets, markers, surface)]
         if not any(given) or (given[0] and any(given[1:])):
             raise OptionError("give targets, or markers, or a surface (optionally with markers)")
+        if weights is not None and markers is not None and surface is None:
+            raise OptionError("weights weigh a target's or a surface fit's points; markers have none")
+        regularize, temporal = check_options(regularize, temporal)
         d = self.dim
         stack, labels, marker_data, surf = None, ["markers" if markers is not None else "surface"], None, None
         if targets is not None:
             stack = np.asarray(targets, dtype=np.float64)
             stack = stack[None] if stack.ndim == 2 else stack
-            if stack.ndim != 3 or stack.shape[1:] != (len(self.points), d) or not np.isfinite(stack).all():
+            if stack.ndim != 3 or not len(stack) or stack.shape[1:] != (len(self.points), d) or \
+                    not np.isfinite(stack).all():
                 raise OptionError(f"targets must be finite (N, {d}) or (K, N, {d}) with N = {len(self.points)}, "
                                   f"got {np.shape(targets)}")
             labels = [f"target {k}" for k in range(len(stack))]
@@ -313,13 +317,18 @@ class Binding:
             from .pipeline.fit import _marker_rows
 
             where, goal = (np.asarray(m) for m in markers)
+            if where.ndim == 1 and not (np.issubdtype(where.dtype, np.integer) or
+                                        (np.isfinite(where).all() and np.all(where == np.round(where)))):
+                raise OptionError("markers' point indices must be integers")
             where = where.astype(np.int64) if where.ndim == 1 else where.astype(np.float64)
             goal = goal.astype(np.float64)
             if goal.ndim != 2 or goal.shape[1] != d or len(goal) != len(where) or not np.isfinite(goal).all():
                 raise OptionError(f"markers are (where, targets) with targets (M, {d}) finite, one per marker")
             marker_data = (_marker_rows(self._b, where, "markers"), goal)
         if surface is not None:
-            surf = Surface(*surface)
+            from .pipeline.fit import check_surface
+
+            surf = Surface(*check_surface(surface, d))
         w = None if weights is None else np.asarray(weights, dtype=np.float64)
         if w is not None and (w.shape != (len(self.points),) or not np.isfinite(w).all() or (w < 0).any()
                               or w.sum() <= 0):

@@ -14,7 +14,9 @@ and C does not depend on the pose. A fit minimises
     E(P') = \frac{1}{\sum_n w_n} \sum_n w_n |X_n(P') - Y_n|^2
           + \frac{\lambda}{|\mathcal{E}|} \sum_{(i,k) \in \mathcal{E}}
             \min_{s_i, R_i} |(v'_i - v'_k) - s_i R_i (v_i - v_k)|^2
-          + \frac{\mu}{V} |P' - P'_{prev}|^2 .
+          + \frac{\mu}{V} |P' - \hat P'|^2 ,
+
+:math:`\hat P'` a sequence's last two poses extrapolated (a constant velocity costs nothing).
 
 **The data term in K numbers.** With :math:`W^{1/2} C = QR` (Householder, once per
 bind and weights: :class:`Projection`) and :math:`Z = Q^T W^{1/2} Y`,
@@ -48,7 +50,7 @@ import numpy as np
 
 from .arrays import unit_frame
 from .deformation import deform_basis
-from .errors import OptionError
+from .errors import OptionError, PoseError
 
 #: A step may not take a face below this fraction of its rest area (nor through zero area).
 AREA_FLOOR = 0.1
@@ -339,13 +341,27 @@ class Projection:
             return
         from scipy.linalg import blas, qr
 
-        self.r = qr(c, mode="r", check_finite=False)[0][: c.shape[1]]
+        r = qr(c, mode="r", check_finite=False)[0][: c.shape[1]]
+        diag = np.abs(np.diag(r))
+        if diag.min() <= 1e-10 * diag.max():  # rank deficient (rows weighted to 0): Q from the reflectors
+            self.q, self.r = np.linalg.qr(c, mode="reduced")
+            return
+        self.r = r
         # R^T Q^T = C^T, with C^T the Fortran view of C: Q^T comes out Fortran-ordered, Q C-ordered
         self.q = blas.dtrsm(1.0, self.r, c.T, side=0, lower=0, trans_a=1).T
+        # Q^T y = R^-T C^T y errs by cond(C)^2 eps for a y outside C's range: one more pass corrects it
+        self.refine = np.linalg.cond(self.r) > 1e3
+
+    refine = False
 
     def project(self, y):
-        """``Z = Q^T y`` (k, d) for targets (N, d) already scaled by the weights' roots."""
-        return self.q.T @ np.asarray(y, dtype=np.float64)
+        """``Z = Q^T y`` (k, d) for targets (N, d) already scaled by the weights' roots (with Q = C R^-1 of a
+        condition number above 1e3, plus ``Q^T (y - Q Z)``: then as accurate as Householder's)."""
+        y = np.asarray(y, dtype=np.float64)
+        z = self.q.T @ y
+        if self.refine:
+            z += self.q.T @ (y - self.q @ z)
+        return z
 
     def residuals(self, y, rb, z):
         """``(fit, outside)``: ``y - Q R B`` (N, d) for a fit's ``rb = R B``, and ``|y - Q Z|^2``, the part of y
@@ -469,6 +485,9 @@ def similarity_start(points, targets, weights=None):
     sig[-1] *= sign
     var = float(w @ np.einsum("ij,ij->i", a, a))
     s = max(float(sig.sum()) / var, 0.0) if var > 0 else 1.0
+    spread = np.linalg.svd(b * np.sqrt(w)[:, None], compute_uv=False)  # the targets' own extent, per axis
+    if spread[-2 if len(spread) > 2 else -1] <= 1e-6 * max(float(spread[0]), 1e-300) or spread[0] == 0:
+        s = 0.0  # the targets lie on a line (or a point): no similarity of a solid is near them
     sr = s * (u @ vt)
     return sr, my - sr @ mp
 
@@ -606,7 +625,8 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
             if not improved:
                 damping *= 10.0
         if not improved:  # no admissible step lowers E, however short: a minimum, or the area floor's wall
-            blocked, converged = walled, not walled
+            blocked = walled and bool(model.area_ratios(x).min(initial=np.inf) <= 1.5 * AREA_FLOOR)
+            converged = not blocked
             break
         size = float(np.abs(step).max())
         gain = energy - e_t
@@ -728,8 +748,12 @@ class Fitter:
         return self.sums[:, None] * self.center + self.scale * (self.c @ self.model.basis(x))
 
     def start(self, points, targets):
-        """The best similarity of the points to the targets, applied to the rest cage (unit frame)."""
+        """The best similarity of the points to the targets, applied to the rest cage (unit frame); a
+        :class:`PoseError` if the targets collapse (the similarity's scale below 1e-6)."""
         sr, t = similarity_start(points, targets, self.w)
+        if np.linalg.norm(sr, 2) < 1e-6:
+            raise PoseError("the target collapses to a point or a line (its best similarity to the bound points "
+                            "has a scale below 1e-6): no cage pose is near it")
         rest = self.center + self.scale * self.model.rest
         return (rest @ sr.T + t - self.center) / self.scale
 
@@ -758,7 +782,7 @@ class Fitter:
         w = np.ones(len(err)) if self.w is None else self.w
         return Fit(pose=self.center + self.scale * rep.x, report=rep, regularize=lam,
                    rms=float(np.sqrt(np.sum(w * err**2) / wsum)) / self.diagonal,
-                   max=float(err.max(initial=0.0)) / self.diagonal,
+                   max=float(err[w > 0].max(initial=0.0)) / self.diagonal,  # over the points that count
                    unreachable=float(np.sqrt(outside / wsum)) * self.scale / self.diagonal,
                    min_area=float(self.model.area_ratios(rep.x).min(initial=np.inf)))
 
@@ -820,9 +844,10 @@ def solve_target(model, r, z, x0, *, outside, weight_sum, regularize="auto", fix
 
     A pose reproduces the target if an unregularised fit (of at most 8 steps, each after the second lowering
     E tenfold at least: a fit that reaches its target converges quadratically), well determined, leaves
-    within reach no more than ``max(1e-9, 10 noise)`` or twice what lies beyond every pose's
-    reach (``beyond``, its squared norm): rounding or detail no cage gives, not a deformation the cage
-    could follow. The trial leaves the frames' smoothness out; it is added to a target found reachable.
+    within reach no more than ``max(1e-9, 10 noise)``, or twice what lies beyond every pose's reach
+    (``beyond``, its squared norm) up to 1e-6 of the target's size: rounding (float32, six decimals), not a
+    deformation the cage could follow (unit frame throughout). The trial leaves the frames' smoothness out:
+    a target a pose reproduces is not smoothed.
     """
     args = dict(weight_sum=weight_sum, outside=outside, fixed=fixed, noise=noise)
     smooth = dict(previous=previous, temporal=temporal)
@@ -831,12 +856,11 @@ def solve_target(model, r, z, x0, *, outside, weight_sum, regularize="auto", fix
         return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args, **smooth), lam
     rep = solve_pose(model, r, z, x0, lam=0.0, max_iterations=8, stall=10.0, **args)
     reach = np.sqrt(max(rep.data - outside, 0.0) / weight_sum)
-    bound = max(1e-9, 10.0 * noise, 2.0 * np.sqrt(max(beyond, 0.0) / weight_sum))
+    size = np.sqrt(float(np.sum(z**2)) / weight_sum)  # the target's RMS size (its part within reach)
+    bound = max(1e-9, 10.0 * noise, min(2.0 * np.sqrt(max(beyond, 0.0) / weight_sum), 1e-6 * size))
     if rep.condition < CONDITION_WARN and not len(rep.unobserved) and reach <= bound:
         rep.converged = True  # to the rounding of the target (where a stalled trial stands)
-        if temporal and previous is not None:
-            rep = solve_pose(model, r, z, rep.x, lam=0.0, max_iterations=max_iterations, **args, **smooth)
-        return rep, 0.0
+        return rep, 0.0  # reproduced: nothing to smooth
     lam = DEFAULT_REGULARIZE
     return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args, **smooth), lam
 

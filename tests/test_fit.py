@@ -476,3 +476,61 @@ def test_a_quoted_pattern_is_a_sorted_sequence(arm, tmp_path):
     assert np.abs(r.poses[2] - pose).max() <= 1e-10 * diag(arm.points)
     with pytest.raises(gcdeform.MeshIOError, match="matches no file"):
         gcdeform.fit_files(bind, [str(tmp_path / "g*.npy")], tmp_path / "q.npy")
+
+
+def test_rounded_targets_are_reproduced_unregularised(arm):
+    """A target a pose makes, stored in float32 (glTF, apply --float32) or to six decimals (OBJ as DCCs write
+    it): auto keeps lambda = 0, and the pose is as exact as the rounding allows."""
+    pose = gcdeform.io.read_cage(example("arm_cage_pose1.obj"))[0]
+    y = arm.deform(pose)
+    size = diag(arm.points)
+    for rounded, unit in ((y.astype(np.float32).astype(np.float64), 6e-8), (np.round(y, 6), 5e-7 / size)):
+        r = arm.fit(rounded)
+        f = r.frames[0]
+        assert f.regularize == 0.0 and f.converged
+        # the rounding (unit of the last place, relative, or 5e-7 absolute) amplified by the condition (~75)
+        assert np.abs(r.poses[0] - pose).max() <= 1e3 * unit * size
+
+
+def test_more_bad_input(arm_files, arm, tmp_path):
+    d, bind, posed = arm_files
+    y = gcdeform.io.read_mesh(posed).vertices
+    cases = {
+        "stl": ([d / "posed.stl"], {}, "STL keeps no vertex order"),
+        "empty stack": ([d / "k0.npy"], {}, "K >= 1"),
+        "collapse": ([d / "collapse.npy"], {}, "collapses"),
+        "far": ([d / "far.npy"], {}, "too far"),
+        "all fixed": ([posed], {"fixed": f"0-{len(arm.cage_vertices) - 1}"}, "nothing is left"),
+        "reversed range": ([posed], {"fixed": "9-3"}, "not a range"),
+        "markers with weights": ([], {"markers": d / "mm.csv", "weights": d / "w.npy"}, "markers have none"),
+    }
+    gcdeform.io.write_mesh(str(d / "posed.stl"), y, faces=arm.mesh_faces)
+    np.save(d / "k0.npy", np.zeros((0, len(y), 3)))
+    np.save(d / "collapse.npy", np.zeros_like(y) + 3.0)
+    np.save(d / "far.npy", y * 1e300)
+    np.save(d / "w.npy", np.ones(len(y)))
+    (d / "mm.csv").write_text("0,1,2,3\n5,1,2,4\n9,2,2,3\n")
+    for name, (targets, options, message) in cases.items():
+        out = tmp_path / f"{name}.obj"
+        with pytest.raises(gcdeform.GcdeformError, match=message):
+            gcdeform.fit_files(bind, targets, out, **options)
+        assert not out.exists(), name
+    with pytest.raises(gcdeform.OptionError, match="regularize"):
+        arm.fit(y, regularize="abc")
+    with pytest.raises(gcdeform.OptionError, match="temporal"):
+        arm.fit(y, temporal=float("nan"))
+    with pytest.raises(gcdeform.OptionError, match="integers"):
+        arm.fit(markers=(np.array([1.7, 2.0]), y[:2]))
+    with pytest.raises(gcdeform.OptionError, match="triangles"):
+        arm.fit(surface=(y, np.zeros((0, 3), int)))
+
+
+def test_held_vertices_with_smoothing_and_json_without_nan(arm_files, arm):
+    d, bind, posed = arm_files
+    y = two_bone_bend(arm.points, 30.0)
+    np.save(d / "seq.npy", np.stack([y, y, y]))
+    p = gc("fit", bind, d / "seq.npy", "--temporal", "0.01", "--fixed", "0", "-o", d / "seq_{index}.obj", "--json")
+    assert p.returncode == 0, p.stderr
+    assert "NaN" not in p.stdout and "Infinity" not in p.stdout
+    doc = json.loads(p.stdout)
+    assert len(doc["frames"]) == 3 and all(f["regularize"] == fitting.DEFAULT_REGULARIZE for f in doc["frames"])

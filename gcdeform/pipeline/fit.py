@@ -59,9 +59,8 @@ class FitFrame:
     min_area: float
 
     def as_dict(self) -> dict:
-        d = dict(self.__dict__)
-        d["condition"] = None if not np.isfinite(self.condition) else self.condition
-        return d
+        """This fit in the ``gcdeform.fit/1`` document (a number that is not finite as null: JSON has none)."""
+        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in self.__dict__.items()}
 
 
 @dataclass
@@ -110,8 +109,11 @@ def read_targets(paths, b):
         if p.lower().endswith(".npy"):
             a = read_npy_array(p)
             a = a[None] if a.ndim == 2 else a
-            if a.ndim != 3:
-                raise MeshIOError(f"{p}: a target is (N, {d}) or a stack (K, N, {d}), got shape {a.shape}")
+            if a.ndim != 3 or not len(a):
+                raise MeshIOError(f"{p}: a target is (N, {d}) or a stack (K, N, {d}) with K >= 1, got shape {a.shape}")
+        elif p.lower().endswith(".stl"):
+            raise MeshIOError(f"{p}: STL keeps no vertex order (each triangle has its own corners); give the target "
+                              "as .ply, .obj, .off or .npy, or fit it as a surface")
         else:
             a = read_mesh(p, merge=True).vertices[None]
         if a.shape[1] != n:
@@ -120,11 +122,24 @@ def read_targets(paths, b):
         a = _planar(a, d, p)
         if not np.isfinite(a).all():
             raise MeshIOError(f"{p}: the target holds NaN or inf")
+        _near(a, b, p)
         stacks.append(a)
         stem = os.path.splitext(os.path.basename(p))[0]
         stems += [stem] * len(a)
         labels += [p] if len(a) == 1 else [f"{p}[{k}]" for k in range(len(a))]
     return np.concatenate(stacks), stems, labels
+
+
+def _near(a, b, path):
+    """Refuse positions beyond :data:`gcdeform.arrays.FAR` cage sizes of the cage (unit-frame squares
+    would overflow)."""
+    from ..arrays import FAR, unit_frame
+
+    center, scale = unit_frame(b.cage_vertices)
+    with np.errstate(over="ignore", invalid="ignore"):
+        far = ~(np.abs((a - center) / scale) <= FAR).all(axis=-1)
+    if far.any():
+        raise MeshIOError(f"{path}: a position lies more than {FAR:.0e} cage sizes from the cage: too far to fit")
 
 
 def expand_patterns(paths):
@@ -169,6 +184,7 @@ def read_markers(path, dim):
             for m in json.loads(text):
                 rows.append(([m["vertex"]] if "vertex" in m else list(m["rest"])) + list(m["target"]))
         else:
+            first = True
             for line in text.splitlines():
                 cells = [c.strip() for c in line.replace(";", ",").split(",") if c.strip()]
                 if not cells or line.lstrip().startswith("#"):
@@ -176,9 +192,11 @@ def read_markers(path, dim):
                 try:
                     rows.append([float(c) for c in cells])
                 except ValueError:
-                    if rows:
-                        raise
-                    continue  # a header
+                    if not first:
+                        raise ValueError(f"not numbers: {line.strip()[:60]!r}") from None
+                first = False  # a header, if any, is the first line
+        if len({len(r) for r in rows}) > 1:
+            raise ValueError("rows of different lengths")
         arr = np.array(rows, dtype=np.float64)
     except (ValueError, KeyError, TypeError) as e:
         raise MeshIOError(f"{p}: bad markers ({e}); expected index,x,y,z or rest_x,rest_y,rest_z,x,y,z lines, or "
@@ -202,19 +220,29 @@ def parse_vertices(spec, count, what="fixed"):
         return np.zeros(0, np.int64)
     items = []
     parts = spec.split(",") if isinstance(spec, str) else list(spec)
-    try:
-        for part in parts:
+    for part in parts:
+        try:
             if isinstance(part, str) and "-" in part.strip()[1:]:
-                a, b = part.split("-", 1)
-                items += list(range(int(a), int(b) + 1))
+                a, b = (int(t) for t in part.split("-", 1))
+                span = (a, b)
             elif str(part).strip():
-                items.append(int(part))
-    except ValueError:
-        raise OptionError(f"{what} must be cage vertex indices like 0,4,7-9, got {spec!r}") from None
+                if isinstance(part, (float, np.floating)) and part != int(part):
+                    raise ValueError(part)
+                a = b = int(part)
+                span = None
+            else:
+                continue
+        except (ValueError, TypeError):
+            raise OptionError(f"{what} must be cage vertex indices like 0,4,7-9, got {spec!r}") from None
+        if span is not None and not 0 <= a <= b < count:
+            raise OptionError(f"{what}: {part.strip()} is not a range of cage vertices (0..{count - 1})")
+        items += list(range(a, b + 1)) if span is not None else [a]
     v = np.unique(np.asarray(items, dtype=np.int64))
     if len(v) and (v.min() < 0 or v.max() >= count):
         raise OptionError(f"{what}: vertex {int(v.max() if v.max() >= count else v.min())} is not a cage vertex "
                           f"(0..{count - 1})")
+    if len(v) == count:
+        raise OptionError(f"{what}: every cage vertex is held: nothing is left to fit")
     return v
 
 
@@ -297,7 +325,7 @@ def _marker_rows(b, where, path):
 
 
 @outputs_together
-def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike = "", *,
+def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: PathLike, *,
               markers: PathLike | None = None, surface: PathLike | None = None, start: PathLike | None = None,
               regularize: float | str = "auto", fixed: str | Sequence[int] | None = None,
               weights: PathLike | None = None, temporal: float = 0.0, force: bool = True, memory: Memory = None,
@@ -308,10 +336,11 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
     ----------
     bind : path
         The bind file.
-    targets : sequence of paths
-        Meshes (any format ``apply`` writes) or ``.npy`` arrays with the bound mesh's vertices in its
-        order: one pose each (a (K, N, d) ``.npy`` gives K). Several are a sequence, each fit started
-        from the last two. A shell pattern that names no file (``'frames/f*.ply'``) is expanded, sorted.
+    targets : path or sequence of paths
+        Meshes (any format ``apply`` writes but STL, which keeps no vertex order) or ``.npy`` arrays
+        with the bound mesh's vertices in its order: one pose each (a (K, N, d) ``.npy`` gives K).
+        Several are a sequence, each fit started from the last two. A shell pattern that names no file
+        (``'frames/f*.ply'``) is expanded, sorted. Empty (``[]``) with ``markers`` or ``surface``.
     output : path
         The pose file (``.obj``, ``.ply``, ``.off``: the rest cage's polygons; ``.npy``), a ``{stem}`` /
         ``{index}`` pattern for several, or one ``.npy`` name for a (K, V, d) stack (which ``apply``
@@ -335,7 +364,10 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
     weights : path, optional
         Per-vertex weights of the targets (``.npy`` or text, N numbers >= 0).
     temporal : float
-        mu, the weight of the smoothness between a sequence's frames (0: none).
+        mu, the weight of a sequence's smoothness: each frame's pose is drawn towards the last two poses
+        extrapolated (the pose a constant velocity gives: no lag), as ``mu / V sum_i |v'_i - v^_i|^2`` in
+        the unit frame beside the data's mean squared residual. 0: none; 1e-4 to 1e-2 smooth jitter.
+        With ``regularize="auto"`` a frame a pose reproduces exactly is not smoothed.
     force : bool
         Replace existing outputs.
     memory : int or str, optional
@@ -358,28 +390,26 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
     (True, 0.0)
     """
     from ..budget import memory_budget
-    from ..fitting import Surface, check_regularize
+    from ..fitting import Surface
 
     run = Run(events)
     output = os.fspath(output)
     early_folder_check(output)
     budget = memory_budget(memory)
-    if regularize != "auto":
-        try:
-            regularize = check_regularize(float(regularize))
-        except (TypeError, ValueError):
-            raise OptionError(f"regularize must be 'auto' or a number >= 0, got {regularize!r}") from None
-    if not (np.isfinite(temporal) and temporal >= 0):
-        raise OptionError(f"temporal must be a number >= 0, got {temporal}")
-    targets = expand_patterns(targets)
+    regularize, temporal = check_options(regularize, temporal)
+    targets = expand_patterns([targets] if isinstance(targets, (str, os.PathLike)) else targets)
+    if not output:
+        raise OptionError("no output given: name the pose file")
     if targets and (markers is not None or surface is not None):
         raise OptionError("give targets, or markers, or a surface (with markers or a start pose), not several")
     if not targets and markers is None and surface is None:
         raise OptionError("no targets given (nor markers, nor a surface)")
+    if weights is not None and markers is not None and surface is None:
+        raise OptionError("weights weigh a target's or a surface fit's points; markers have none")
     b = load_bind(bind)
     if surface is not None and not in_memory(b, budget):
         raise OptionError(f"a surface fit holds the coordinates and their factor in memory: "
-                          f"{coordinate_bytes(b) * 2 / 2**20:.0f} MB, beyond the budget of {budget / 2**20:.0f} MB; "
+                          f"{coordinate_bytes(b) * 5 / 2**20:.0f} MB, beyond the budget of {budget / 2**20:.0f} MB; "
                           "raise memory")
     rest = RestCage.of_bind(b)
     held = parse_vertices(fixed, len(b.cage_vertices))
@@ -396,9 +426,10 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
         from ..io import read_mesh
 
         m = read_mesh(os.fspath(surface), merge=True)
-        if m.faces is None or not len(m.faces) or b.dim != 3:
-            raise MeshIOError(f"{surface}: a surface target is a 3D mesh with triangles")
-        surf = Surface(m.vertices, m.faces)
+        try:
+            surf = Surface(*check_surface((m.vertices, m.faces), b.dim))
+        except OptionError as e:
+            raise MeshIOError(f"{surface}: {e}") from None
 
     if targets:
         stack, stems, labels = read_targets(targets, b)
@@ -427,13 +458,55 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] = (), output: PathLike
     return FitResult(outputs=names, frames=frames, warnings=run.warnings, poses=np.stack(poses))
 
 
+#: A surface fit ending farther than this from its surface (RMS, of the diagonal) warns.
+SURFACE_WARN = 1e-3
+
+
+def check_options(regularize, temporal):
+    """``(regularize, temporal)`` checked: ``"auto"`` or a number >= 0, and a number >= 0."""
+    if not (isinstance(regularize, str) and regularize == "auto"):
+        try:
+            regularize = float(regularize)
+        except (TypeError, ValueError):
+            raise OptionError(f"regularize must be 'auto' or a number >= 0, got {regularize!r}") from None
+        if not (np.isfinite(regularize) and regularize >= 0):
+            raise OptionError(f"regularize must be 'auto' or a number >= 0, got {regularize!r}")
+    try:
+        temporal = float(temporal)
+    except (TypeError, ValueError):
+        temporal = float("nan")
+    if not (np.isfinite(temporal) and temporal >= 0):
+        raise OptionError(f"temporal must be a number >= 0, got {temporal!r}")
+    return regularize, temporal
+
+
+def check_surface(surface, dim):
+    """A surface target ``(vertices (n, 3), triangles (m, 3))`` checked: finite, triangles indexing them."""
+    if dim != 3:
+        raise OptionError("a surface target is for a 3D bind")
+    try:
+        v, f = surface
+        v = np.asarray(v, dtype=np.float64)
+        f = np.asarray(f)
+    except (TypeError, ValueError):
+        raise OptionError("a surface target is (vertices (n, 3), triangles (m, 3))") from None
+    if v.ndim != 2 or v.shape[1] != 3 or not len(v) or not np.isfinite(v).all():
+        raise OptionError(f"a surface needs finite (n, 3) vertices, got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or not len(f) or not np.issubdtype(f.dtype, np.integer) or \
+            f.min() < 0 or f.max() >= len(v):
+        raise OptionError(f"a surface needs (m, 3) triangles indexing its {len(v)} vertices (a mesh, not a point "
+                          "set; quads triangulated)")
+    return v, f.astype(np.int64)
+
+
 def coordinate_bytes(b):
     return b.points * (b.phi.shape[1] + b.psi.shape[1]) * 8
 
 
 def in_memory(b, budget):
-    """Whether a bind's coordinates, in float64, and their Q factor fit in the budget."""
-    return budget is None or 2 * coordinate_bytes(b) <= budget
+    """Whether a fit in memory fits the budget: the coordinates as read, in the unit frame (float64), Q, and
+    the factorisation's copy: five times their float64 bytes (measured: bench/NOTES.md)."""
+    return budget is None or 5 * coordinate_bytes(b) <= budget
 
 
 def fit_poses(run, b, stack, labels, *, markers=None, surface=None, start=None, regularize="auto", fixed=(),
@@ -486,6 +559,9 @@ def fit_poses(run, b, stack, labels, *, markers=None, surface=None, start=None, 
                 fit, _ = fitter.fit_surface(surface, unit(first), regularize=regularize, fixed=fixed_mask,
                                             markers=None if mf is None else (mf, goal),
                                             anneal=markers is None and start is None)
+                if fit.rms > SURFACE_WARN:
+                    run.warn([f"{label}: the fit ends {fit.rms:.3g} of the diagonal from the surface (RMS): it may "
+                              "have matched the wrong parts; start closer (start, markers)"])
             elif stack is not None:
                 y = stack[i]
                 if previous is not None:  # the last poses, or afresh if the target jumped away from them
@@ -495,7 +571,8 @@ def fit_poses(run, b, stack, labels, *, markers=None, surface=None, start=None, 
                     x0 = unit(start)
                 else:
                     x0 = unit(fitter.start(b.mesh_vertices[:, :b.dim], y) * scale + c)
-                fit = fitter.fit(y, x0, regularize=regularize, fixed=fixed_mask, previous=previous,
+                anchor = None if previous is None else warm_start(model, previous, before)
+                fit = fitter.fit(y, x0, regularize=regularize, fixed=fixed_mask, previous=anchor,
                                  temporal=temporal)
                 previous, before = (fit.pose - c) / scale, previous
             frames.append(_frame(run, label, fit, markers is not None and surface is None))
@@ -559,7 +636,8 @@ def _streamed(run, b, stack, labels, model, frame, diagonal, unit, start, regula
                 sr, t = fitting.similarity_start(points, stack[i], weights)
                 x0 = unit(b.cage_vertices @ sr.T + t)
             rep, lam = fitting.solve_target(model, r, z, x0, outside=outside, weight_sum=wsum,
-                                            regularize=regularize, fixed=fixed_mask, previous=previous,
+                                            regularize=regularize, fixed=fixed_mask,
+                                            previous=None if previous is None else warm_start(model, previous, before),
                                             temporal=temporal, beyond=outside,
                                             noise=fitting.target_noise(stack[i], c, scale))
             reports.append((rep, lam, outside))
