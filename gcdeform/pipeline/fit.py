@@ -397,12 +397,12 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
     early_folder_check(output)
     budget = memory_budget(memory)
     regularize, temporal = check_options(regularize, temporal)
-    targets = expand_patterns([targets] if isinstance(targets, (str, os.PathLike)) else targets)
+    paths: list[str] = expand_patterns([targets] if isinstance(targets, (str, os.PathLike)) else targets)
     if not output:
         raise OptionError("no output given: name the pose file")
-    if targets and (markers is not None or surface is not None):
+    if paths and (markers is not None or surface is not None):
         raise OptionError("give targets, or markers, or a surface (with markers or a start pose), not several")
-    if not targets and markers is None and surface is None:
+    if not paths and markers is None and surface is None:
         raise OptionError("no targets given (nor markers, nor a surface)")
     if weights is not None and markers is not None and surface is None:
         raise OptionError("weights weigh a target's or a surface fit's points; markers have none")
@@ -415,7 +415,7 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
     held = parse_vertices(fixed, len(b.cage_vertices))
     w = read_weights(weights, b.points) if weights is not None else None
     start_pose = read_poses([start], rest)[0][0] if start is not None else None
-    inputs = [os.fspath(bind), *targets, *(os.fspath(x) for x in (markers, surface, weights, start) if x is not None)]
+    inputs = [os.fspath(bind), *paths, *(os.fspath(x) for x in (markers, surface, weights, start) if x is not None)]
 
     marker_data = None
     if markers is not None:
@@ -431,8 +431,8 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
         except OptionError as e:
             raise MeshIOError(f"{surface}: {e}") from None
 
-    if targets:
-        stack, stems, labels = read_targets(targets, b)
+    if paths:
+        stack, stems, labels = read_targets(paths, b)
     else:
         given = surface if surface is not None else markers
         assert given is not None  # checked above
