@@ -599,8 +599,9 @@ def _solve_pose(model, r, z, x0, lam, weight_sum, outside, fixed, previous, temp
     x = x0.copy()
     res = residuals(x)
     energy = float(res @ res)
-    # rounding's floor: a residual of 1e-13 of the projected targets' size (they sum sqrt(N) points' worth)
-    tiny = max(1e-26 * float(np.sum(z**2)) / weight_sum, noise**2)
+    # rounding's floor: a residual of 1e-14 of the projected targets' size (they sum sqrt(N) points' worth),
+    # or the targets' own rounding
+    tiny = max(1e-28 * float(np.sum(z**2)) / weight_sum, noise**2)
     damping, iterations, converged, hd, blocked = 1e-4, 0, False, None, False
     while iterations < max_iterations:
         if energy <= tiny:  # the residual is rounding: nothing left to fit
@@ -859,7 +860,11 @@ def solve_target(model, r, z, x0, *, outside, weight_sum, regularize="auto", fix
     size = np.sqrt(float(np.sum(z**2)) / weight_sum)  # the target's RMS size (its part within reach)
     bound = max(1e-9, 10.0 * noise, min(2.0 * np.sqrt(max(beyond, 0.0) / weight_sum), 1e-6 * size))
     if rep.condition < CONDITION_WARN and not len(rep.unobserved) and reach <= bound:
-        rep.converged = True  # to the rounding of the target (where a stalled trial stands)
+        if not rep.converged:  # stalled near the target: on to the rounding's floor, where it stops
+            more = solve_pose(model, r, z, rep.x, lam=0.0, max_iterations=max_iterations, **args)
+            more.iterations += rep.iterations
+            rep = more
+        rep.converged = True
         return rep, 0.0  # reproduced: nothing to smooth
     lam = DEFAULT_REGULARIZE
     return solve_pose(model, r, z, x0, lam=lam, max_iterations=max_iterations, **args, **smooth), lam

@@ -154,7 +154,7 @@ def test_the_animation_figures(fitted):
     assert near(sum(p.stat().st_size for p in frames) / 1e6, 3.7, rel=0.02) and 24 * first.nbytes == 1_203_264
     (fit,) = [err for argv, _, err in runs if argv[:2] == ["gcdeform", "fit"] and "--json" not in argv]
     steps = [int(n) for n in re.findall(r"(\d+) steps", fit)]
-    assert len(steps) == 24 and max(steps) <= 4 and steps.count(0) > 12
+    assert len(steps) == 24 and max(steps) <= 4 and steps.count(0) >= 12
     size = float(np.linalg.norm(np.ptp(read_mesh(str(ROOT / "fixtures/arm/arm.obj")).vertices, axis=0)))
     worst = max(float(np.linalg.norm(read_mesh(str(a)).vertices - read_mesh(str(b)).vertices, axis=1).max())
                 for a, b in zip(frames, replayed, strict=True))
