@@ -316,9 +316,10 @@ class Projection:
     c : (N, K) ndarray
         The coordinates in the unit frame (:func:`unit_columns`), rows scaled by the square roots of the
         weights. Factored once. Up to :data:`EXPLICIT_Q` entries by numpy, Q formed by its reflectors;
-        beyond, R by LAPACK's ``geqrf`` (scipy) and :math:`Q = C R^{-1}` by one triangular solve, a third of
-        the time of forming Q from the reflectors, orthogonal to the condition number times the rounding
-        unit (the fit warns above 1e6). A target then costs one pass over Q (:meth:`project`), and its
+        beyond, with C's columns scaled to unit norm, R by LAPACK's ``geqrf`` (scipy) and
+        :math:`Q = C R^{-1}` by one triangular solve, a third of the time of forming Q from the reflectors,
+        orthogonal to the scaled R's condition number times the rounding unit (a target projected with a
+        second pass where that exceeds 1e4). A target then costs one pass over Q (:meth:`project`), and its
         residuals one more (:meth:`residuals`).
 
     Attributes
@@ -341,18 +342,25 @@ class Projection:
             return
         from scipy.linalg import blas, qr
 
-        r = qr(c, mode="r", check_finite=False)[0][: c.shape[1]]
-        diag = np.abs(np.diag(r))
+        norms = np.linalg.norm(c, axis=0)
+        norms[norms == 0] = 1.0
+        cs = c / norms  # columns of unit norm: C = Cs D, and R = Rs D with Rs better conditioned
+        rs = qr(cs, mode="r", check_finite=False, overwrite_a=False)[0][: c.shape[1]]
+        diag = np.abs(np.diag(rs))
         if diag.min() <= 1e-10 * diag.max():  # rank deficient (rows weighted to 0): Q from the reflectors
             self.q, self.r = np.linalg.qr(c, mode="reduced")
             return
-        self.r = r
-        # R^T Q^T = C^T, with C^T the Fortran view of C: Q^T comes out Fortran-ordered, Q C-ordered
-        self.q = blas.dtrsm(1.0, self.r, c.T, side=0, lower=0, trans_a=1).T
-        # Q^T y = R^-T C^T y errs by cond(C)^2 eps for a y outside C's range: one more pass corrects it
-        self.refine = np.linalg.cond(self.r) > 1e3
+        self.r = rs * norms
+        # Rs^T Q^T = Cs^T, with Cs^T the Fortran view of Cs: Q^T comes out Fortran-ordered, Q C-ordered
+        self.q = blas.dtrsm(1.0, rs, cs.T, side=0, lower=0, trans_a=1, overwrite_b=True).T
+        # Q^T y errs by cond(Rs) eps |y|: beyond 1e4 (1e-12), a second pass on y - Q Z corrects it
+        kappa = float(np.linalg.cond(rs))
+        self.refine = kappa > 1e4
+        self.accuracy = 16 * np.finfo(np.float64).eps * (1.0 if self.refine else kappa)
 
     refine = False
+    #: The relative error of a projected target (Householder's, or Q = C R^-1's: its condition times eps).
+    accuracy = 16 * np.finfo(np.float64).eps
 
     def project(self, y):
         """``Z = Q^T y`` (k, d) for targets (N, d) already scaled by the weights' roots (with Q = C R^-1 of a
@@ -485,7 +493,7 @@ def similarity_start(points, targets, weights=None):
     sig[-1] *= sign
     var = float(w @ np.einsum("ij,ij->i", a, a))
     s = max(float(sig.sum()) / var, 0.0) if var > 0 else 1.0
-    spread = np.linalg.svd(b * np.sqrt(w)[:, None], compute_uv=False)  # the targets' own extent, per axis
+    spread = np.sqrt(np.maximum(np.linalg.eigvalsh((b * w[:, None]).T @ b)[::-1], 0.0))  # the targets' extents
     if spread[-2 if len(spread) > 2 else -1] <= 1e-6 * max(float(spread[0]), 1e-300) or spread[0] == 0:
         s = 0.0  # the targets lie on a line (or a point): no similarity of a solid is near them
     sr = s * (u @ vt)
@@ -769,11 +777,11 @@ class Fitter:
         if isinstance(x0, list):
             x0 = min(x0, key=lambda x: float(np.sum((p.r @ self.model.basis(x) - z) ** 2)))
         wsum = float(len(yu) if self.w is None else self.w.sum())
-        # what lies beyond every pose's reach, for auto's test (one pass over Q; |y|^2 - |z|^2 would cancel)
-        beyond = float(np.sum((yu - p.q @ z) ** 2)) if regularize == "auto" else 0.0
         rep, lam = solve_target(self.model, p.r, z, x0, outside=0.0, weight_sum=wsum, regularize=regularize,
                                 fixed=fixed, previous=previous, temporal=temporal, max_iterations=max_iterations,
-                                beyond=beyond, noise=target_noise(y, self.center, self.scale))
+                                beyond=lambda: float(np.sum((yu - p.q @ z) ** 2)),  # one pass, if asked
+                                noise=max(target_noise(y, self.center, self.scale),
+                                          p.accuracy * float(np.sqrt(np.sum(z**2) / wsum))))
         res, outside = p.residuals(yu, p.r @ self.model.basis(rep.x), z)
         if root is not None:  # the residuals unweighted, where a weight leaves any
             res = self.to_unit(y) - self.c @ self.model.basis(rep.x)
@@ -846,8 +854,8 @@ def solve_target(model, r, z, x0, *, outside, weight_sum, regularize="auto", fix
     A pose reproduces the target if an unregularised fit (of at most 8 steps, each after the second lowering
     E tenfold at least: a fit that reaches its target converges quadratically), well determined, leaves
     within reach no more than ``max(1e-9, 10 noise)``, or twice what lies beyond every pose's reach
-    (``beyond``, its squared norm) up to 1e-6 of the target's size: rounding (float32, six decimals), not a
-    deformation the cage could follow (unit frame throughout). The trial leaves the frames' smoothness out:
+    (``beyond``, its squared norm, or a function that computes it) up to 1e-6 of the target's size:
+    rounding (float32, six decimals), not a deformation the cage could follow (unit frame throughout). The trial leaves the frames' smoothness out:
     a target a pose reproduces is not smoothed.
     """
     args = dict(weight_sum=weight_sum, outside=outside, fixed=fixed, noise=noise)
@@ -858,7 +866,10 @@ def solve_target(model, r, z, x0, *, outside, weight_sum, regularize="auto", fix
     rep = solve_pose(model, r, z, x0, lam=0.0, max_iterations=8, stall=10.0, **args)
     reach = np.sqrt(max(rep.data - outside, 0.0) / weight_sum)
     size = np.sqrt(float(np.sum(z**2)) / weight_sum)  # the target's RMS size (its part within reach)
-    bound = max(1e-9, 10.0 * noise, min(2.0 * np.sqrt(max(beyond, 0.0) / weight_sum), 1e-6 * size))
+    bound = max(1e-9, 10.0 * noise)
+    if bound < reach <= 1e-6 * size:  # then what lies beyond reach decides: a pass over Q if it must be made
+        out = beyond() if callable(beyond) else beyond
+        bound = max(bound, min(2.0 * np.sqrt(max(out, 0.0) / weight_sum), 1e-6 * size))
     if rep.condition < CONDITION_WARN and not len(rep.unobserved) and reach <= bound:
         if not rep.converged:  # stalled near the target: on to the rounding's floor, where it stops
             more = solve_pose(model, r, z, rep.x, lam=0.0, max_iterations=max_iterations, **args)
