@@ -855,8 +855,8 @@ def solve_target(model, r, z, x0, *, outside, weight_sum, regularize="auto", fix
     E tenfold at least: a fit that reaches its target converges quadratically), well determined, leaves
     within reach no more than ``max(1e-9, 10 noise)``, or twice what lies beyond every pose's reach
     (``beyond``, its squared norm, or a function that computes it) up to 1e-6 of the target's size:
-    rounding (float32, six decimals), not a deformation the cage could follow (unit frame throughout). The trial leaves the frames' smoothness out:
-    a target a pose reproduces is not smoothed.
+    rounding (float32, six decimals), not a deformation the cage could follow (unit frame throughout).
+    The trial leaves the frames' smoothness out: a target a pose reproduces is not smoothed.
     """
     args = dict(weight_sum=weight_sum, outside=outside, fixed=fixed, noise=noise)
     smooth = dict(previous=previous, temporal=temporal)
