@@ -371,7 +371,8 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
     force : bool
         Replace existing outputs.
     memory : int or str, optional
-        The memory budget (the coordinates must fit in it today).
+        The memory budget (bytes or e.g. ``"2GB"``). A bind whose coordinates do not fit it five times over
+        is read chunk by chunk (targets only: a surface fit then refuses).
     events : Events, optional
 
     Returns
