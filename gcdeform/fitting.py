@@ -62,6 +62,8 @@ UNOBSERVED = 1e-3
 DEFAULT_REGULARIZE = 1e-2
 #: A surface fit's share of point-to-point beside point-to-plane (:func:`plane_system`).
 SURFACE_POINT = 0.1
+#: A surface fit's limit of rounds of closest points.
+SURFACE_ROUNDS = 100
 
 
 # ---------------------------------------------------------------------------------------------- the model
@@ -466,6 +468,7 @@ class FitReport:
     unobserved : cage vertices the data cannot see (their Jacobian columns below UNOBSERVED of the largest)
     converged  : the stopping test passed (not the iteration limit, not the area floor)
     blocked    : the fit ended against the area floor: no step that keeps every face above it lowers E
+    rounds     : a surface fit's rounds of closest points (0 for other fits)
     """
 
     x: np.ndarray
@@ -476,6 +479,7 @@ class FitReport:
     unobserved: np.ndarray
     converged: bool
     blocked: bool = False
+    rounds: int = 0  # a surface fit's rounds of closest points
 
 
 def similarity_start(points, targets, weights=None):
@@ -796,7 +800,7 @@ class Fitter:
                    min_area=float(self.model.area_ratios(rep.x).min(initial=np.inf)))
 
     def fit_surface(self, surface, x0, *, regularize=DEFAULT_REGULARIZE, fixed=None, markers=None,
-                    anneal=False, point=SURFACE_POINT, iterations=100, tol=1e-5):
+                    anneal=False, point=SURFACE_POINT, iterations=SURFACE_ROUNDS, tol=1e-5, progress=None):
         """Fit the points onto a :class:`Surface` from the unit-frame start x0 by iterated closest points.
 
         Each iteration takes every point's closest point and normal on the surface, weights the pair
@@ -830,6 +834,8 @@ class Fitter:
             moved = self.positions(x)
             step = float(np.linalg.norm(moved - positions, axis=1).max())
             positions = moved
+            if progress is not None:
+                progress(i + 1)
             history.append(float(np.sqrt(np.mean(dist**2))))
             stalled = len(history) > 5 and history[-1] >= (1.0 - 1e-3) * history[-6]
             if stiff == lam and (step <= tol * self.diagonal or stalled):
@@ -838,7 +844,7 @@ class Fitter:
         _, _, dist = surface.closest(positions)
         # the outer loop's account: every inner step, and its own convergence (an inner solve of 5 steps
         # rarely converges, and need not: its pairs change)
-        rep.iterations, rep.converged = steps, converged
+        rep.iterations, rep.converged, rep.rounds = steps, converged, len(history)
         fit = Fit(pose=self.center + self.scale * x, report=rep, regularize=lam,
                   rms=float(np.sqrt(np.mean(dist**2))) / self.diagonal,
                   max=float(dist.max(initial=0.0)) / self.diagonal,

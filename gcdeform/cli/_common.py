@@ -63,6 +63,8 @@ _ARGUMENTS = (
     (re.compile(r"\braise regularize\b"), "raise --regularize"),
     (re.compile(r"\bwith fixed\b"), "with --fixed"),
     (re.compile(r"^regularize must\b"), "--regularize must"),
+    (re.compile(r"^(fixed|temporal)( must|:)"), r"--\1\2"),
+    (re.compile(r"\(surface\)"), "(--surface)"),
 )
 
 
@@ -240,6 +242,8 @@ def out(text, chunk=1 << 16):
 
 
 def echo_json(doc):
+    if isinstance(doc.get("warnings"), list):  # as stderr says them: with the command line's flags
+        doc = dict(doc, warnings=[flags(w) for w in doc["warnings"]])
     out(json.dumps(doc, indent=2))
 
 

@@ -5,6 +5,18 @@ import click
 from ._common import Console, command, echo_json, force_option, memory_option, quiet_option
 
 
+def _regularize(ctx, param, value):
+    if value == "auto":
+        return value
+    try:
+        lam = float(value)
+    except ValueError:
+        lam = float("nan")
+    if not (lam >= 0 and lam < float("inf")):
+        raise click.BadParameter(f"'auto' or a number >= 0, not {value!r}")
+    return lam
+
+
 @click.command(short_help="Fit the cage pose that produces a target (the inverse of apply).")
 @click.argument("coords")
 @click.argument("targets", nargs=-1)
@@ -15,7 +27,7 @@ from ._common import Console, command, echo_json, force_option, memory_option, q
 @click.option("--surface", help="Fit the bound mesh onto a surface of any topology (a scan) by iterated closest "
                                 "points, from --start, --markers or the rest cage.")
 @click.option("--start", help="A cage pose to start from (default: the best similarity to the target).")
-@click.option("--regularize", default="auto", show_default=True,
+@click.option("--regularize", default="auto", show_default=True, callback=_regularize,
               help="lambda, the weight of the as-similar-as-possible prior on the cage; auto: 0 where a pose "
                    "reproduces the target exactly, else 0.01.")
 @click.option("--fixed", help="Cage vertices held at rest, e.g. 0,4,7-9.")
@@ -31,9 +43,10 @@ def fit(coords, targets, output, markers, surface, start, regularize, fixed, wei
         memory, quiet):
     """Fit the cage pose whose deformation best produces each TARGET.
 
-    A target has the bound mesh's vertices in its order (any mesh format apply
-    writes, or a .npy of (N,3) or (K,N,3)); several are a sequence, each fit
-    started from the last. The pose applies with 'gcdeform apply'. Residuals
+    A target has the bound mesh's vertices in its order (a mesh format apply
+    writes, but STL, which keeps no vertex order; or a .npy of (N,3) or
+    (K,N,3)); several are a sequence, each fit started from the last two
+    poses extrapolated. The pose applies with 'gcdeform apply'. Residuals
     are reported as fractions of the mesh's bounding-box diagonal, with the
     part of the target no pose can reach.
 
@@ -52,8 +65,17 @@ def fit(coords, targets, output, markers, surface, start, regularize, fixed, wei
     if as_json:
         echo_json(r.as_dict())
         return
-    for f in r.frames:
-        con.info(f"{f.target}: rms {f.rms:.3g}, max {f.max:.3g} of the diagonal (no pose reaches "
-                 f"{f.unreachable:.3g}), {f.iterations} steps, lambda {f.regularize:g}")
+    shown = r.frames if len(r.frames) <= 30 else []  # a long sequence: one line for all (--json has each)
+    for f in shown:
+        floor = f" (no pose gets below {f.unreachable:.3g})" if f.unreachable else ""
+        con.info(f"{f.target}: rms {f.rms:.3g}, max {f.max:.3g} of the diagonal{floor}, {f.iterations} steps, "
+                 f"lambda {f.regularize:g}")
+    if not shown:
+        worst = max(r.frames, key=lambda f: f.rms)
+        con.info(f"{len(r.frames)} targets: rms up to {worst.rms:.3g} of the diagonal ({worst.target}), max up to "
+                 f"{max(f.max for f in r.frames):.3g}, {sum(f.iterations for f in r.frames)} steps in all")
     names = r.outputs
-    con.info(f"wrote {len(names)} pose(s): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))
+    if len(names) == 1 and len(r.frames) > 1:
+        con.info(f"wrote {len(r.frames)} poses as one stack: {names[0]}")
+    else:
+        con.info(f"wrote {len(names)} pose(s): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))

@@ -113,7 +113,7 @@ def read_targets(paths, b):
                 raise MeshIOError(f"{p}: a target is (N, {d}) or a stack (K, N, {d}) with K >= 1, got shape {a.shape}")
         elif p.lower().endswith(".stl"):
             raise MeshIOError(f"{p}: STL keeps no vertex order (each triangle has its own corners); give the target "
-                              "as .ply, .obj, .off or .npy, or fit it as a surface")
+                              "as .ply, .obj, .off, .glb or .npy, or fit it as a surface target (surface)")
         else:
             a = read_mesh(p, merge=True).vertices[None]
         if a.shape[1] != n:
@@ -237,6 +237,8 @@ def parse_vertices(spec, count, what="fixed"):
         if span is not None and not 0 <= a <= b < count:
             raise OptionError(f"{what}: {part.strip()} is not a range of cage vertices (0..{count - 1})")
         items += list(range(a, b + 1)) if span is not None else [a]
+    if not items:
+        raise OptionError(f"{what} names no vertex: {spec!r}")
     v = np.unique(np.asarray(items, dtype=np.int64))
     if len(v) and (v.min() < 0 or v.max() >= count):
         raise OptionError(f"{what}: vertex {int(v.max() if v.max() >= count else v.min())} is not a cage vertex "
@@ -421,6 +423,9 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
     marker_data = None
     if markers is not None:
         where, goal = read_markers(markers, b.dim)
+        if len(goal) < b.dim:
+            raise MeshIOError(f"{markers}: {len(goal)} marker(s); a fit needs at least {b.dim}, not on one line "
+                              "(30 spread over the mesh fit well: see the fit guide)")
         marker_data = (_marker_rows(b, where, os.fspath(markers)), goal)
     surf = None
     if surface is not None:
@@ -441,6 +446,9 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
         stack, stems, labels = None, [os.path.splitext(os.path.basename(source))[0]], [source]
     k = len(labels)
     one_stack = output.lower().endswith(".npy") and "{" not in output and k > 1
+    if k > 1 and not one_stack and "{" not in output:
+        raise OptionError(f"{output}: {k} targets need an output pattern with {{stem}} or {{index}} (e.g. "
+                          "'poses/{stem}.obj'), or one .npy name for a (K, V, d) stack that apply takes as K poses")
     names = [output] if one_stack else output_names(output, stems, k > 1)
     for name in names:
         check_pose_output(name, b.dim)
@@ -557,9 +565,15 @@ def fit_poses(run, b, stack, labels, *, markers=None, surface=None, start=None, 
                 fit = mf.fit(goal, x0, regularize=regularize, fixed=fixed_mask)
             if surface is not None:  # from the markers' fit, holding them
                 first = fit.pose if markers is not None else (start if start is not None else b.cage_vertices)
-                fit, _ = fitter.fit_surface(surface, unit(first), regularize=regularize, fixed=fixed_mask,
-                                            markers=None if mf is None else (mf, goal),
-                                            anneal=markers is None and start is None)
+                from ..fitting import SURFACE_ROUNDS
+
+                step, done = run.progress(SURFACE_ROUNDS, "surface fit", unit="round")
+                try:
+                    fit, _ = fitter.fit_surface(surface, unit(first), regularize=regularize, fixed=fixed_mask,
+                                                markers=None if mf is None else (mf, goal),
+                                                anneal=markers is None and start is None, progress=step)
+                finally:
+                    done()
                 if fit.rms > SURFACE_WARN:
                     run.warn([f"{label}: the fit ends {fit.rms:.3g} of the diagonal from the surface (RMS): it may "
                               "have matched the wrong parts; start closer (start, markers)"])
@@ -603,6 +617,9 @@ def _frame(run, label, fit, markers_only):
         run.warn([f"{label}: a cage face reached the area floor ({AREA_FLOOR:g} of its rest area) and the fit stopped "
                   f"there, {fit.rms:.3g} of the diagonal from the target (RMS): it may have missed it; start "
                   "closer (start, markers) or raise regularize"])
+    elif not rep.converged and rep.rounds:
+        run.warn([f"{label}: the surface fit stopped after {rep.rounds} rounds of closest points, its distance "
+                  f"still falling ({fit.rms:.3g} of the diagonal, RMS): start closer (start, markers)"])
     elif not rep.converged:
         run.warn([f"{label}: the fit stopped at its iteration limit ({rep.iterations} steps) before converging; "
                   "raise regularize, or start closer (start, markers)"])
