@@ -315,14 +315,44 @@ coords_option = click.option("--coords", type=click.Choice(["green", "mvc"]), de
 # ... and the ones apply and deform share
 poses_output_option = click.option(
     "-o", "--output", required=True,
-    help="Output mesh; with several cages a pattern with {stem} and/or {index} (format spec allowed).")
+    help="Output mesh; with several cages a pattern with {stem} and/or {index} (format spec allowed), or one "
+         "animation file: .glb, or a point cache .pc2 .mdd .usd .usdc .usda.")
 frames_option = click.option(
     "--frames", type=click.IntRange(min=2), default=None,
     help="Write N frames evenly spaced along the linear path through the given cages (in order).")
 fps_option = click.option(
     "--fps", type=click.FloatRange(min=0, min_open=True), default=24.0, show_default=True,
-    help="Several cages (or --frames) and one .glb output without a pattern: one animated file, a morph "
-         "target per frame stepped through at this rate.")
+    help="The frame rate of an animation output: several cages (or --frames) into one .glb name (a morph "
+         "target per frame), or a point cache (.pc2 .mdd .usd .usdc .usda).")
+def _frame_range(ctx, param, value):
+    """--frame-range checked as the library parses it: a usage error (exit 2) when malformed."""
+    from ..errors import OptionError
+    from ..pipeline._inputs import parse_frame_range
+
+    try:
+        parse_frame_range(value)
+    except OptionError as e:
+        raise click.BadParameter(str(e).replace("frame range ", "")) from None
+    return value
+
+
+frame_range_option = click.option(
+    "--frame-range", metavar="A:B[:STEP]", default=None, callback=_frame_range,
+    help="Frames A, A+STEP, ... before B of each point cache or animation given as cages (.pc2 .mdd .usd "
+         ".usdc .usda, an animated .glb), counted from 0; either end may be left out.")
+usd_options = (
+    click.option("--up-axis", type=click.Choice(["Y", "Z"], case_sensitive=False), default="Y", show_default=True,
+                 help="The up axis a USD output states."),
+    click.option("--meters-per-unit", type=click.FloatRange(min=0, min_open=True), default=1.0,
+                 show_default=True, help="The length of one unit in metres, as a USD output states it."),
+)
+
+
+def usd_option(fn):
+    """The options of a USD output's stage: --up-axis and --meters-per-unit."""
+    for opt in reversed(usd_options):
+        fn = opt(fn)
+    return fn
 float32_positions_option = click.option(
     "--float32", is_flag=True, help="Write float32 positions (smaller files; ~1e-7 relative precision).")
 merge_option = click.option("--merge", is_flag=True,

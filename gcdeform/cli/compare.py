@@ -7,6 +7,7 @@ from ._common import (
     command,
     echo_json,
     force_option,
+    frame_range_option,
     merge_option,
     out,
     parse_exit_faces,
@@ -32,10 +33,11 @@ from ._common import (
                    "by side, e.g. bilinear,split4,fan (each kind with each; mvc skips bilinear). Default: each "
                    "kind as bind takes it (green: bilinear on a cage of triangles and quads without --exit-faces, "
                    "split4 otherwise; mvc: split4).")
+@frame_range_option
 @force_option
 @quiet_option
 @command
-def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, quads, force, quiet):
+def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, quads, frame_range, force, quiet):
     """Deform MESH by each pose with several coordinate kinds and compare their distortion.
 
     Binds MESH to CAGE with each kind in memory, applies every pose and prints
@@ -60,5 +62,6 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
                                  param_hint="--coords")
     con = Console(quiet)
     r = compare_files(mesh, cage, poses, kinds=kinds, plot=plot, output=output,
-                      exit_faces=parse_exit_faces(exit_faces), merge=merge, quads=quads, force=force, events=con)
+                      exit_faces=parse_exit_faces(exit_faces), merge=merge, quads=quads, frame_range=frame_range,
+                      force=force, events=con)
     echo_json(r.doc) if as_json else out(format_comparison(r.doc))

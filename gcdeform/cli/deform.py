@@ -11,6 +11,7 @@ from ._common import (
     float32_positions_option,
     force_option,
     fps_option,
+    frame_range_option,
     frames_option,
     memory_option,
     merge_option,
@@ -20,6 +21,7 @@ from ._common import (
     quads_option,
     quiet_option,
     scheduler_option,
+    usd_option,
 )
 
 
@@ -30,6 +32,8 @@ from ._common import (
 @poses_output_option
 @frames_option
 @fps_option
+@frame_range_option
+@usd_option
 @float32_positions_option
 @normals_option
 @exit_faces_option
@@ -42,8 +46,8 @@ from ._common import (
 @scheduler_option
 @quiet_option
 @command
-def deform(mesh, cage, cages, output, frames, fps, float32, normals, exit_faces, fix_orientation, merge, quads, coords,
-           force, memory, scheduler, quiet):
+def deform(mesh, cage, cages, output, frames, fps, frame_range, up_axis, meters_per_unit, float32, normals, exit_faces,
+           fix_orientation, merge, quads, coords, force, memory, scheduler, quiet):
     """Deform MESH, bound to the rest CAGE, by each deformed cage in CAGES.
 
     The same result as bind then apply, in one pass: each chunk of vertices
@@ -56,12 +60,14 @@ def deform(mesh, cage, cages, output, frames, fps, float32, normals, exit_faces,
     Examples:
       gcdeform deform arm.obj arm_cage.obj pose.obj -o arm_posed.ply
       gcdeform deform scan.ply cage.obj poses/*.obj -o 'out/{stem}.ply' --memory 2GB
+      gcdeform deform body.obj cage.obj cage_walk.pc2 -o body_walk.pc2
     """
     from ..pipeline import deform_files
 
     con = Console(quiet)
     r = deform_files(mesh, cage, cages, output, kind=coords, exit_faces=parse_exit_faces(exit_faces),
-                     frames=frames, fps=fps, float32=float32, normals=normals, fix_orientation=fix_orientation,
+                     frames=frames, fps=fps, frame_range=frame_range, up_axis=up_axis,
+                     meters_per_unit=meters_per_unit, float32=float32, normals=normals, fix_orientation=fix_orientation,
                      merge=merge, quads=quads, force=force, memory=memory, scheduler=scheduler, events=con)
     names = r.outputs
     con.info(f"deformed {r.points} vertices by {len(r.poses)} pose(s): {names[0]}"

@@ -10,6 +10,7 @@ from ._common import (
     command,
     echo_json,
     force_option,
+    frame_range_option,
     memory_option,
     out,
     quiet_option,
@@ -35,13 +36,14 @@ from ._common import (
                              "else its median / p95 / max per cage.")
 @click.option("--max-distortion", type=float, help="Gate: exit 3 if a cage's maximum conformal distortion exceeds X.")
 @click.option("--no-inversions", is_flag=True, help="Gate: exit 3 if a cage inverts any vertex (det DF <= 0).")
+@frame_range_option
 @force_option
 @memory_option
 @scheduler_option
 @quiet_option
 @command
 def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot, max_distortion,
-           no_inversions, force, memory, scheduler, quiet):
+           no_inversions, frame_range, force, memory, scheduler, quiet):
     """Distortion of the deformation by each cage in CAGES, from the singular values
     of its Jacobian at every bound vertex.
 
@@ -55,6 +57,7 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
       gcdeform report arm.npz pose.obj
       gcdeform report arm.npz poses/*.obj --json --max-distortion 6 --no-inversions
       gcdeform report arm.npz pose.obj --heatmap pose_K.ply --vmin 1 --vmax 3 --plot K.png
+      gcdeform report arm.npz cage_anim.pc2 --frame-range 0:100:10
     """
     from ..analysis.report import format_table
     from ..pipeline import report_files
@@ -65,8 +68,8 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
     require_extension(per_vertex, ".npz", "--per-vertex")
     con = Console(quiet)
     r = report_files(coords, cages, per_vertex=per_vertex, heatmap=heatmap, metric=metric, vmin=vmin, vmax=vmax,
-                     plot=plot, max_distortion=max_distortion, no_inversions=no_inversions, force=force,
-                     memory=memory, scheduler=scheduler, events=con)
+                     plot=plot, max_distortion=max_distortion, no_inversions=no_inversions, frame_range=frame_range,
+                     force=force, memory=memory, scheduler=scheduler, events=con)
     echo_json(r.doc) if as_json else out(format_table(r.doc))
     h = r.doc.get("heatmap")
     if h:

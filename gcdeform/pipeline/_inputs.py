@@ -251,24 +251,72 @@ def with_z(positions, rest):
     return np.concatenate([positions, z], axis=-1)
 
 
-def read_poses(paths, rest):
-    """Deformed cages from files -> ((K,V,d) stack, [stem per pose], [label per pose]).
+def parse_frame_range(text):
+    """``"A:B[:STEP]"`` -> ``slice(A, B, STEP)``: frames A, A+STEP, ... before B, counted from 0 in each
+    animation file (either end may be left out, and negative ends count from the last, as in Python).
+
+    >>> parse_frame_range("10:"), parse_frame_range(":50:5")
+    (slice(10, None, None), slice(None, 50, 5))
+    """
+    if text is None or isinstance(text, slice):
+        return text
+    parts = str(text).split(":")
+    try:
+        if len(parts) not in (2, 3):
+            raise ValueError
+        a, b, *step = (int(x) if x.strip() else None for x in parts)
+    except ValueError:
+        raise OptionError(f"frame range {text!r}: expected A:B or A:B:STEP (whole numbers, ends optional), "
+                          "e.g. 0:100 or 10::2") from None
+    if step and step[0] is not None and step[0] < 1:
+        raise OptionError(f"frame range {text!r}: the step must be at least 1")
+    return slice(a, b, step[0] if step else None)
+
+
+def _animation(p, rest, frame_range):
+    """A point cache or animation file's frames -> ((K,V,d) stack, tags, polygons or None), a tag naming
+    each frame (``"frame 12"``, ``"t=0.5s"``); None if ``p`` is no animation (a glTF without one is a cage)."""
+    from ..io.cache import cache_format, read_point_cache
+
+    if cache_format(p):
+        c = read_point_cache(p, frame_range)
+        if c.positions.shape[1] != len(rest.vertices):
+            raise PoseError(f"{p}: point cache has {c.positions.shape[1]} vertices, the rest cage "
+                            f"{len(rest.vertices)}")
+        tags = [f"frame {f:g}" if c.unit == "frame" else f"t={f:g}s" for f in c.frames]
+        return np.asarray(c.positions, dtype=np.float64)[..., :rest.dim], tags, None
+    return None
+
+
+def read_poses(paths, rest, frame_range=None, sources=False):
+    """Deformed cages from files -> ((K,V,d) stack, [stem per pose], [label per pose]), and with
+    ``sources=True`` the index in ``paths`` of each pose's file.
 
     Each file's faces are matched against the rest cage (a :class:`RestCage`;
     :mod:`gcdeform.poses`): its triangles, or for a ``split4`` cage its polygons.
     A label is the file as given, with ``[k]`` appended for the poses of a
-    (K,V,d) ``.npy`` stack.
+    (K,V,d) ``.npy`` stack; a point cache (PC2, MDD) gives a pose per frame,
+    labelled with the frame's number or time, ``frame_range`` (a slice or
+    ``"A:B[:STEP]"``, :func:`parse_frame_range`) selecting which.
     """
     from ..io import is_polygon_cage_file, read_cage, read_cage_stack, read_polygon_cage
     from ..poses import match_pose_faces, match_pose_polygons
 
     cage_vertices, cage_faces, flipped = rest.vertices, rest.faces, rest.flipped
+    frame_range = parse_frame_range(frame_range)
 
-    stacks, stems, labels = [], [], []
-    for p in paths:
+    stacks, stems, labels, source = [], [], [], []
+    animated = False
+    for i, p in enumerate(paths):
         p = os.fspath(p)
         faces = None
-        if p.lower().endswith(".npy"):
+        anim = _animation(p, rest, frame_range)
+        if anim is not None:
+            stack, tags, faces = anim
+            if not len(stack):
+                raise PoseError(f"{p}: the frame range selects none of its frames")
+            animated = True
+        elif p.lower().endswith(".npy"):
             stack, _ = read_cage_stack(p)
         elif is_polygon_cage_file(p):
             v, faces = read_polygon_cage(p)
@@ -291,25 +339,37 @@ def read_poses(paths, rest):
                     match_pose_faces(cage_faces, faces)
             except PoseError as e:
                 raise PoseError(f"{p}: cage topology differs from the rest cage: {e}") from None
-        check_poses(rest, stack, f"{p}: ")
+        check_poses(rest, stack, f"{p}: ", tags=tags if anim is not None else None)
         stacks.append(stack)
         stem = os.path.splitext(os.path.basename(p))[0]
         stems += [stem] * len(stack)
-        labels += [p] if len(stack) == 1 else [f"{p}[{k}]" for k in range(len(stack))]
-    return np.concatenate(stacks), stems, labels
+        source += [i] * len(stack)
+        if anim is not None:
+            labels += [f"{p} {t}" for t in tags]
+        else:
+            labels += [p] if len(stack) == 1 else [f"{p}[{k}]" for k in range(len(stack))]
+    if frame_range is not None and not animated:
+        raise OptionError("a frame range selects frames of a point cache or animation (.pc2 .mdd); none given")
+    return (np.concatenate(stacks), stems, labels) + ((source,) if sources else ())
 
 
-def check_poses(rest, stack, prefix=""):
+def check_poses(rest, stack, prefix="", tags=None):
     """Refuse poses (K, V, d) of a :class:`RestCage` with a collapsed face (or 2D edge), which has no normal,
-    or a bilinear quad folded over; ``prefix`` names where they come from."""
+    or a bilinear quad folded over; ``prefix`` names where they come from,
+    ``tags`` (one per pose) which frame of an animation."""
     from ..poses import collapsed_cells
+
+    def of(k):
+        if tags is not None:
+            return f" ({tags[k]})"
+        return f" (cage {k} of the stack)" if len(stack) > 1 else ""
 
     cells = rest.faces
     bad = collapsed_cells(*rest.surface(stack)) if rest.bilinear else collapsed_cells(rest.points(stack), cells)
     if len(bad):
         k, j = bad[0]
         what = "face" if cells.shape[1] == 3 else "edge"
-        where = f" (cage {k} of the stack)" if len(stack) > 1 else ""
+        where = of(k)
         raise PoseError(rest.file_faces(f"{prefix}deformed cage has {len(bad)} collapsed {what}(s), e.g. {what} {j}"
                                         f"{where}; a {what} needs a normal"))
     if rest.bilinear:
@@ -320,7 +380,7 @@ def check_poses(rest, stack, prefix=""):
             if len(folds):
                 raise PoseError(f"{prefix}deformed cage folds {len(folds)} bilinear quad(s) over (a corner normal "
                                 f"against their mean), e.g. face {int(rest.split.quad_polygon[folds[0]])} of the "
-                                f"file" + (f" (cage {k} of the stack)" if len(stack) > 1 else ""))
+                                f"file" + of(k))
 
 
 def parse_kinds(kinds):

@@ -117,17 +117,12 @@ def check_bind_output(path, inputs, force):
     return None
 
 
-def is_animation(output, poses, frames):
-    """Several poses (or --frames) into one .glb name without a pattern: a single animated file."""
-    output = os.fspath(output)
-    return output.lower().endswith(".glb") and "{" not in output and (poses > 1 or frames is not None)
-
-
 def writable_formats(names):
     from ..io import WRITE_FORMATS
+    from ._animations import CACHE_OUTPUTS
 
     for name in names:
         ext = os.path.splitext(name)[1].lower()
-        if ext not in WRITE_FORMATS:
+        if ext not in WRITE_FORMATS + CACHE_OUTPUTS:
             raise MeshIOError(f"{name}: cannot write '{ext or '(no extension)'}' files; use one of "
-                              f"{' '.join(WRITE_FORMATS)}")
+                              f"{' '.join(WRITE_FORMATS + CACHE_OUTPUTS)}")

@@ -11,9 +11,10 @@ import numpy as np
 
 from .._typing import Memory, PathLike
 from ..errors import OptionError
+from ._animations import Animations, CacheOptions
 from ._inputs import RestCage, kernel_module, load_bind, read_poses
-from ._outputs import check_outputs, early_folder_check, is_animation, output_names, writable_formats
-from ._posed import normals_mode, write_glb_animation, write_poses
+from ._outputs import check_outputs, early_folder_check, output_names, writable_formats
+from ._posed import normals_mode, write_poses
 from ._run import Events, Run, cluster, outputs_together
 
 
@@ -40,33 +41,48 @@ class ApplyResult:
         return dict(schema="gcdeform.apply/1", outputs=self.outputs, poses=self.poses)
 
 
-def pose_plan(poses, output, rest, frames, inputs, force):
-    """The poses of apply/deform: (K,V,d) stack, labels and output names (checked) from the cage files
-    (matched against ``rest``, a :class:`RestCage`)."""
+@dataclass
+class PosePlan:
+    """The poses of apply/deform and where they go: the (K,V,d) stack, a label per pose, the output names
+    and, when the poses go into animation files, the poses each holds."""
+
+    stack: np.ndarray
+    labels: list[str]
+    names: list[str]
+    spans: list | None
+
+
+def pose_plan(poses, output, rest, frames, inputs, force, frame_range=None):
+    """The :class:`PosePlan` of apply/deform (output names checked) from the cage files, matched against
+    ``rest`` (a :class:`RestCage`)."""
     from ..poses import interpolate_frames
+    from ._animations import animation_spans, is_animation
 
     poses = [os.fspath(c) for c in poses]
     if not poses:
         raise OptionError("no deformed cages given")
     output = os.fspath(output)
-    stack, stems, labels = read_poses(poses, rest)
+    stack, stems, labels, sources = read_poses(poses, rest, frame_range, sources=True)
     if frames is not None:
         if int(frames) < 2:
             raise OptionError(f"frames must be at least 2, got {frames}")
         if len(stack) < 2:
             raise OptionError("frames need at least two cages to interpolate between")
         if "{stem}" in output and "{index" not in output:
-            raise OptionError(f"{output}: frames need {{index}} in the output pattern")
+            raise OptionError(f"{output}: frames need {{index}} in the output pattern, or one animation file "
+                              "named without a pattern")
         stack = interpolate_frames(stack, int(frames))
-        stems = [f"frame{i}" for i in range(len(stack))]
+        stems, sources = [f"frame{i}" for i in range(len(stack))], [0] * len(stack)
         labels = [f"frame {i}" for i in range(len(stack))]
+    spans = None
     if is_animation(output, len(stack), frames):
-        names = [output]  # one .glb: every frame a morph target (see apply_files)
+        spans = animation_spans(output, stems, sources)  # one file each: every frame of the run, or of one input
+        names = [sp.name for sp in spans]
     else:
         names = output_names(output, stems, len(stack) > 1 or frames is not None)
     check_outputs(names, [*inputs, *poses], force)
     writable_formats(names)  # before any work: a deform would otherwise fail after its first pose group
-    return stack, labels, names
+    return PosePlan(stack, labels, names, spans)
 
 
 def check_fps(fps):
@@ -157,8 +173,10 @@ def shared_path(path):
 
 @outputs_together
 def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, frames: int | None = None,
-                fps: float = 24.0, float32: bool = False, normals: str | None = None, force: bool = True,
-                memory: Memory = None, scheduler: object = None, events: Events | None = None) -> ApplyResult:
+                fps: float = 24.0, float32: bool = False, normals: str | None = None,
+                frame_range: str | slice | None = None, up_axis: str = "Y", meters_per_unit: float = 1.0,
+                force: bool = True, memory: Memory = None, scheduler: object = None,
+                events: Events | None = None) -> ApplyResult:
     """Deform the mesh of a bind file by each deformed cage file: one output per pose.
 
     Parameters
@@ -172,11 +190,18 @@ def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, 
         One output path, or with several poses a pattern with ``{stem}`` and/or ``{index}``
         (format spec allowed, e.g. ``f{index:04d}.ply``). With several poses (or ``frames``), one
         ``.glb`` name without a pattern is one animated file: a morph target per frame and a
-        weights channel stepping through them at ``fps``.
+        weights channel stepping through them at ``fps``. A point cache, ``.pc2``, ``.mdd`` or a
+        USD stage (``.usd``, ``.usdc``, ``.usda``, with the ``usd`` extra), holds every pose as a
+        frame (with ``{stem}``, one file per input); see :mod:`gcdeform.io.cache`.
     frames : int, optional
         Write this many frames evenly spaced along the linear path through the poses.
     fps : float
         The animation's frames per second.
+    frame_range : str or slice, optional
+        ``"A:B[:STEP]"``: which frames of each point-cache or animation pose file (counted from 0,
+        B excluded, as a Python slice).
+    up_axis, meters_per_unit
+        What a USD output states of its space (``"Y"`` or ``"Z"``; the length of a unit in metres).
     float32 : bool
         Write float32 positions.
     normals : {"jacobian", "recompute", "keep", "drop"}, optional
@@ -204,7 +229,8 @@ def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, 
     The coordinates are read a chunk of rows at a time (never the whole matrix) and applied to a
     group of poses with one product per chunk; a group is as many poses as the budget holds the
     positions of, so the coordinates are read once per group. Each output is written atomically as
-    its group completes; a failed call leaves none.
+    its group completes (a point cache: its frames appended group by group); a failed call leaves
+    none.
 
     Examples
     --------
@@ -224,26 +250,27 @@ def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, 
     b = load_bind(bind)
     normals = normals_mode(normals, b)
     rest = RestCage.of_bind(b)
-    stack, labels, names = pose_plan(poses, output, rest, frames, [bind], force)
+    plan = pose_plan(poses, output, rest, frames, [bind], force, frame_range)
+    options = CacheOptions(up_axis, meters_per_unit).checked()
     run.kernels("apply", *([kernel_module(b.kind, b.dim, gradients=True)] if normals == "jacobian" else []),
                 scheduler=scheduler)
-    n, d = b.points, b.dim
+    n, d, stack = b.points, b.dim, plan.stack
     update, close = run.progress(len(stack), "apply", unit="pose")
     try:
         with contextlib.ExitStack() as ctx:
             client, task_budget = cluster(ctx, scheduler, budget)
             rows = chunk_rows(task_budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
-            anim = np.empty((len(stack), n, d)) if is_animation(output, len(stack), frames) else None
-            for g0, g1 in pose_groups(budget, len(stack), n, d, normal_count(b, normals)):
+            groups = pose_groups(budget, len(stack), n, d, normal_count(b, normals))
+            anim = None if plan.spans is None else ctx.enter_context(
+                Animations(run, plan.spans, fps, normals, options, jacobian_rows(budget, len(stack))))
+            for g0, g1 in groups:
                 pos = pose_positions(client, ("bind", b), n, rest, stack[g0:g1], rows, dtype=b.phi.dtype)
                 if anim is not None:
-                    anim[g0:g1] = pos
+                    anim.write(b, g0, pos, stack[g0:g1])
                 else:
-                    write_poses(run, names[g0:g1], pos, b, float32, stack[g0:g1], normals,
-                                 jacobian_rows(budget, g1 - g0))
+                    write_poses(run, plan.names[g0:g1], pos, b, float32, stack[g0:g1], normals,
+                                jacobian_rows(budget, g1 - g0))
                 update(g1)
-            if anim is not None:
-                write_glb_animation(run, names[0], b, anim, fps, stack, normals, jacobian_rows(budget, len(stack)))
     finally:
         close()
-    return ApplyResult(outputs=names, poses=labels, warnings=run.warnings)
+    return ApplyResult(outputs=plan.names, poses=plan.labels, warnings=run.warnings)

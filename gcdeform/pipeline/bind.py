@@ -13,6 +13,7 @@ import numpy as np
 
 from .._typing import Memory, PathLike
 from ..errors import OptionError, PointsOutsideCageError
+from ._animations import Animations, CacheOptions
 from ._inputs import (
     cage_dim,
     checked_cage,
@@ -25,8 +26,8 @@ from ._inputs import (
     use_plain,
     warn_split_exit_faces,
 )
-from ._outputs import check_bind_name, check_bind_output, early_folder_check, is_animation
-from ._posed import normals_mode, write_glb_animation, write_poses
+from ._outputs import check_bind_name, check_bind_output, early_folder_check
+from ._posed import normals_mode, write_poses
 from ._run import Events, Run, cluster, outputs_together
 from .apply import check_fps, jacobian_rows, normal_count, pose_groups, pose_plan, pose_positions
 
@@ -296,6 +297,7 @@ class DeformResult:
 def deform_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], output: PathLike, *,
                  kind: Kind = "green", exit_faces: Sequence[int] | Literal["auto"] | None = None,
                  frames: int | None = None, fps: float = 24.0, float32: bool = False, normals: str | None = None,
+                 frame_range: str | slice | None = None, up_axis: str = "Y", meters_per_unit: float = 1.0,
                  fix_orientation: bool = False, merge: bool = False, quads: Scheme | None = None,
                  force: bool = True, memory: Memory = None, scheduler: object = None,
                  events: Events | None = None) -> DeformResult:
@@ -317,7 +319,7 @@ def deform_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], outp
         As in :func:`apply_files`.
     kind, exit_faces, fix_orientation, merge, quads, memory, scheduler, events
         As in :func:`bind_file`.
-    frames, fps, float32, normals, force
+    frames, fps, float32, normals, frame_range, up_axis, meters_per_unit, force
         As in :func:`apply_files`.
 
     Returns
@@ -343,7 +345,8 @@ def deform_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], outp
     job = prepare(run, mesh, cage, kind=kind, exit_faces=exit_faces, fix_orientation=fix_orientation, merge=merge,
                   quads=quads)
     rest, pts, d = job.rest, job.points, job.rest.dim
-    stack, labels, names = pose_plan(poses, output, rest, frames, [job.mesh_path, job.cage_path], force)
+    plan = pose_plan(poses, output, rest, frames, [job.mesh_path, job.cage_path], force, frame_range)
+    options, stack = CacheOptions(up_axis, meters_per_unit).checked(), plan.stack
     binder = job.binder(exit_faces, scheduler=scheduler)
     where, n = Locations(len(pts)), len(pts)
     attrs = job.record(where)  # what the outputs carry
@@ -358,23 +361,22 @@ def deform_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], outp
             rows = coordinate_rows(task_budget, binder.columns, binder.dtype.itemsize)
             if client is None:
                 rows = binder.reserve(rows, n)
-            anim = np.empty((len(stack), n, d)) if is_animation(output, len(stack), frames) else None
+            anim = None if plan.spans is None else ctx.enter_context(
+                Animations(run, plan.spans, fps, normals, options, jacobian_rows(budget, len(stack))))
             for gi, (g0, g1) in enumerate(groups):
                 pos = pose_positions(client, ("mesh", pts), n, rest, stack[g0:g1], rows, binder=binder, where=where,
                                      progress=lambda e, gi=gi: update(gi * n + e))
                 b = job.record(where)  # the points' places, filled by the first group
                 b.mesh_source = job.mesh_path
                 if anim is not None:
-                    anim[g0:g1] = pos
+                    anim.write(b, g0, pos, stack[g0:g1])
                 else:
-                    write_poses(run, names[g0:g1], pos, b, float32, stack[g0:g1], normals,
+                    write_poses(run, plan.names[g0:g1], pos, b, float32, stack[g0:g1], normals,
                                 jacobian_rows(budget, g1 - g0))
-            if anim is not None:
-                write_glb_animation(run, names[0], b, anim, fps, stack, normals, jacobian_rows(budget, len(stack)))
     except PointsOutsideCageError as e:
         raise e.about(job.mesh_path) from None
     finally:
         close()
-    return DeformResult(outputs=names, poses=labels, kind=kind, points=int(n),
+    return DeformResult(outputs=plan.names, poses=plan.labels, kind=kind, points=int(n),
                         exterior=int(where["exterior"].sum()), on_surface=int(where["on_surface"].sum()),
                         cage_flipped=bool(rest.flipped), warnings=run.warnings)

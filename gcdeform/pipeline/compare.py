@@ -52,8 +52,8 @@ class CompareResult:
 def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
                   kinds: str | Sequence[str] = ("green", "mvc"), plot: PathLike | None = None,
                   output: PathLike | None = None, exit_faces: Sequence[int] | str | None = None, merge: bool = False,
-                  quads: str | Sequence[str] | None = None, force: bool = True,
-                  events: Events | None = None) -> CompareResult:
+                  quads: str | Sequence[str] | None = None, frame_range: str | slice | None = None,
+                  force: bool = True, events: Events | None = None) -> CompareResult:
     """Deform a mesh file by each pose with several coordinate kinds and compare their distortion.
 
     Every kind is checked against the cage's dimension before any work.
@@ -63,7 +63,7 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
     mesh, cage : path
         As in :func:`bind_file`.
     poses : sequence of paths
-        Deformed cage files (as in :func:`apply_files`).
+        Deformed cage files (as in :func:`apply_files`; ``frame_range`` as there).
     kinds : str or sequence of str
         Coordinate kinds, e.g. ``("green", "mvc")`` or ``"green,mvc"``.
     plot : path, optional
@@ -141,7 +141,7 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
     pts = mesh_points(m.vertices, cv, mesh)
     run.kernels(*{kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)},
                 f"svd3._kernel{cv.shape[1]}")
-    stack, stems, labels = read_poses(poses, rest)
+    stack, stems, labels = read_poses(poses, rest, frame_range)
     names = {c: output_names(os.fspath(output).replace("{kind}", name_of[c]), stems, len(stack) > 1)
              for c in columns} if output else {}
     outputs = [n for c in columns for n in names.get(c, [])] + ([os.fspath(plot)] if plot else [])

@@ -121,8 +121,8 @@ def report_document(b, stack, labels, *, max_distortion=None, no_inversions=Fals
 def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathLike | None = None,
                  heatmap: PathLike | None = None, metric: str = "conformal", vmin: float | None = None,
                  vmax: float | None = None, plot: PathLike | None = None, max_distortion: float | None = None,
-                 no_inversions: bool = False, force: bool = True, memory: Memory = None, scheduler: object = None,
-                 events: Events | None = None) -> ReportResult:
+                 no_inversions: bool = False, frame_range: str | slice | None = None, force: bool = True,
+                 memory: Memory = None, scheduler: object = None, events: Events | None = None) -> ReportResult:
     """The distortion of the deformation by each deformed cage file, for a bind file.
 
     At each bound point, the Jacobian DF of the deformation and its signed
@@ -150,7 +150,7 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
         Gate: fails where a pose's maximum conformal distortion exceeds it.
     no_inversions : bool
         Gate: fails where a pose inverts any vertex (det DF <= 0).
-    force, memory, scheduler, events
+    frame_range, force, memory, scheduler, events
         As in :func:`apply_files`.
 
     Returns
@@ -201,7 +201,7 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
     require_extension(per_vertex, ".npz", "per-vertex data")
     b = load_bind(bind)
     rest = RestCage.of_bind(b)
-    stack, stems, labels = read_poses(poses, rest)
+    stack, stems, labels = read_poses(poses, rest, frame_range)
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
     outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot) if x]
     check_outputs(outputs, [bind, *poses], force)

@@ -1,0 +1,216 @@
+"""Outputs that hold many poses in one file: a glTF morph animation (``.glb``), a point cache (``.pc2``,
+``.mdd``) or a USD stage with time samples (``.usd``, ``.usda``, ``.usdc``), each written a pose group at a
+time as the poses' positions are computed."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import OptionError
+from ._inputs import with_z
+
+#: The point-cache outputs: every pose of the run (or of one input, with ``{stem}``) in one file.
+CACHE_OUTPUTS = (".pc2", ".mdd", ".usd", ".usda", ".usdc")
+USD_OUTPUTS = (".usd", ".usda", ".usdc")
+UP_AXES = ("Y", "Z")
+
+
+def extension(name):
+    return os.path.splitext(os.fspath(name))[1].lower()
+
+
+def is_animation(output, poses, frames):
+    """Whether the poses go into animation files: a point cache (any number of poses; a pattern with
+    ``{stem}`` gives one per input file), or several poses (or ``frames``) into one ``.glb`` name
+    without a pattern."""
+    output = os.fspath(output)
+    if extension(output) in CACHE_OUTPUTS:
+        if "{index" in output:
+            raise OptionError(f"{output}: a point cache holds every frame in one file; name it without {{index}} "
+                              "(with {stem}: one file per input), or write a mesh per frame in a mesh format")
+        return True
+    return extension(output) == ".glb" and "{" not in output and (poses > 1 or frames is not None)
+
+
+@dataclass
+class Span:
+    """One animation output and the poses it holds, ``start:stop`` of the run's."""
+
+    name: str
+    start: int
+    stop: int
+
+
+def animation_spans(output, stems, sources):
+    """The animation outputs of a run, its poses labelled by ``stems`` (the name of the file each came
+    from) and ``sources`` (the file's place in the list): one file, or with a ``{stem}`` pattern one per
+    input file."""
+    output = os.fspath(output)
+    if "{" not in output:
+        return [Span(output, 0, len(stems))]
+    spans = []
+    for k, s in enumerate(sources):
+        if spans and sources[spans[-1].start] == s:
+            spans[-1].stop = k + 1
+        else:
+            spans.append(Span(output, k, k + 1))
+    for sp in spans:
+        try:
+            sp.name = output.format(stem=stems[sp.start])
+        except (KeyError, IndexError, ValueError) as e:
+            raise OptionError(f"{output}: bad output pattern ({e}); a point cache takes {{stem}}, one file per "
+                              "input") from None
+    names = [sp.name for sp in spans]
+    if len(set(names)) != len(names):
+        raise OptionError(f"{output}: gives the same file name to the frames of several inputs")
+    return spans
+
+
+@dataclass
+class CacheOptions:
+    """What a USD stage states of its space: the up axis and the length of a unit in metres."""
+
+    up_axis: str = "Y"
+    meters_per_unit: float = 1.0
+
+    def checked(self):
+        axis = str(self.up_axis).upper()
+        if axis not in UP_AXES:
+            raise OptionError(f"up axis {self.up_axis!r}: choose Y or Z")
+        m = float(self.meters_per_unit)
+        if not (np.isfinite(m) and m > 0):
+            raise OptionError(f"meters per unit must be a positive number, got {self.meters_per_unit}")
+        return CacheOptions(axis, m)
+
+
+def usd_uv(b, polygons):
+    """A bind's UVs for a USD stage: per vertex (N,2), or (values, corner indices) per face corner where the
+    mesh had UV seams; None when it has none."""
+    e = b.extra
+    if "mesh_uv" in e:
+        return np.asarray(e["mesh_uv"], dtype=np.float64)
+    if "mesh_corner_vt" in e and polygons is not None:
+        text = e["mesh_vt_text"].tobytes().decode("utf-8").split("\n")
+        vt = np.array([[float(x) for x in line.split()[:2]] for line in text if line.strip()], dtype=np.float64)
+        return vt, np.asarray(e["mesh_corner_vt"], dtype=np.int64)
+    return None
+
+
+class _Buffered:
+    """The glTF animation, written from all frames at the end (:func:`write_glb_animation`)."""
+
+    def __init__(self, run, name, k, fps, normals, options, rows):
+        self.run, self.name, self.k, self.fps, self.normals, self.rows = run, name, k, fps, normals, rows
+        self.frames, self.stack, self.b, self.at = None, None, None, 0
+
+    def write(self, b, pos, stack):
+        if self.frames is None:
+            self.frames, self.stack = np.empty((self.k,) + pos.shape[1:]), np.empty((self.k,) + stack.shape[1:])
+        self.frames[self.at:self.at + len(pos)], self.stack[self.at:self.at + len(pos)] = pos, stack
+        self.at, self.b = self.at + len(pos), b
+
+    def close(self):
+        from ._posed import write_glb_animation
+
+        write_glb_animation(self.run, self.name, self.b, self.frames, self.fps, self.stack, self.normals, self.rows)
+
+    def abort(self):
+        pass
+
+
+class _Cache:
+    """A PC2, MDD or USD file, open from its first frame to its last."""
+
+    def __init__(self, run, name, k, fps, normals, options, rows):
+        self.run, self.name, self.k, self.fps, self.normals, self.options = run, name, k, fps, normals, options
+        self.rows, self.writer = rows, None
+
+    def open(self, b, n):
+        ext = extension(self.name)
+        if ext in USD_OUTPUTS:
+            from ..io.usd import UsdCacheWriter
+            from ._posed import output_faces
+
+            faces = output_faces(b)  # normals as the glTF animation's: moved, kept, or from the faces
+            self.with_normals = self.normals != "drop" and (faces is not None or "mesh_normals" in b.extra)
+            self.writer = UsdCacheWriter(self.name, points=n, frames=self.k, fps=self.fps, faces=faces,
+                                         uv=usd_uv(b, faces), normals="vertex" if self.with_normals else None,
+                                         up_axis=self.options.up_axis,
+                                         meters_per_unit=self.options.meters_per_unit)
+        else:
+            from ..io.cache import PointCacheWriter
+
+            self.with_normals = False
+            if self.normals in ("jacobian", "keep") and self.k:
+                self.run.warn(f"{self.name}: a {ext[1:].upper()} point cache holds positions only; the normals are "
+                              "not written")
+            self.writer = PointCacheWriter(self.name, points=n, frames=self.k, fps=self.fps)
+        self.writer.__enter__()
+
+    def write(self, b, pos, stack):
+        from ._posed import posed_frame_normals
+
+        pos = np.asarray(with_z(pos, b.mesh_vertices))
+        if self.writer is None:
+            self.open(b, pos.shape[1])
+        if self.with_normals:
+            self.writer.write(pos, normals=posed_frame_normals(self.run, b, pos, stack, self.normals, self.rows))
+        else:
+            self.writer.write(pos)
+
+    def close(self):
+        w, self.writer = self.writer, None
+        w.__exit__(None, None, None)
+
+    def abort(self):
+        w, self.writer = self.writer, None
+        if w is not None:
+            w.__exit__(RuntimeError, RuntimeError("aborted"), None)
+
+
+class Animations:
+    """The animation outputs of a run: each opened at its first pose, written a pose group at a time
+    (:meth:`write`), and complete (staged in the run's output batch) at its last pose. A context manager: an
+    exception leaves none of them.
+
+    Parameters
+    ----------
+    run : Run
+    spans : list of Span
+        The outputs and the poses each holds (:func:`animation_spans`).
+    fps : float
+    normals : str
+        The normals mode (:func:`gcdeform.pipeline._posed.normals_mode`).
+    options : CacheOptions
+    rows : int
+        Points per chunk of the normals' Jacobians.
+    """
+
+    def __init__(self, run, spans, fps, normals, options, rows):
+        self.spans, self.outputs = spans, []
+        for sp in spans:
+            k = sp.stop - sp.start
+            kind = _Buffered if extension(sp.name) == ".glb" else _Cache
+            self.outputs.append(kind(run, sp.name, k, fps, normals, options, rows))
+
+    def __enter__(self):
+        return self
+
+    def write(self, b, g0, pos, stack):
+        """Poses ``g0 : g0 + len(pos)`` of the run: positions (g, N, d), cages (g, V, d); ``b`` the bind record."""
+        g1 = g0 + len(pos)
+        for sp, out in zip(self.spans, self.outputs, strict=True):
+            s, e = max(sp.start, g0), min(sp.stop, g1)
+            if s < e:
+                out.write(b, pos[s - g0:e - g0], stack[s - g0:e - g0])
+                if e == sp.stop:
+                    out.close()
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            for out in self.outputs:
+                out.abort()
+        return False
