@@ -1,0 +1,261 @@
+"""Point caches (PC2, MDD): the files' layout read back by an independent parser, atomic writes, refusals,
+and caches as the outputs of apply/deform and as the poses of apply/report/deform/compare."""
+
+import json
+import os
+import struct
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import gcdeform
+from gcdeform.errors import MeshIOError, OptionError, PoseError
+from gcdeform.io import read_cage
+from gcdeform.io.cache import PointCacheWriter, read_point_cache
+
+from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
+
+#: float32 storage: |fl32(x) - x| <= 2^-24 |x| (round to nearest; no subnormals at these sizes)
+F32 = 2.0**-24
+
+
+def parse_pc2(path):
+    """PC2 by its published layout, with struct alone: (start, rate, (K,N,3) float64)."""
+    data = open(path, "rb").read()
+    magic, version, n, start, rate, k = struct.unpack("<12siiffi", data[:32])
+    assert magic == b"POINTCACHE2\0" and version == 1
+    assert len(data) == 32 + 12 * n * k
+    return start, rate, np.array(struct.unpack(f"<{3 * n * k}f", data[32:])).reshape(k, n, 3)
+
+
+def parse_mdd(path):
+    """MDD by its published layout, big-endian: ((K,) times, (K,N,3) float64)."""
+    data = open(path, "rb").read()
+    k, n = struct.unpack(">ii", data[:8])
+    times = np.array(struct.unpack(f">{k}f", data[8:8 + 4 * k]))
+    assert len(data) == 8 + 4 * k + 12 * n * k
+    return times, np.array(struct.unpack(f">{3 * n * k}f", data[8 + 4 * k:])).reshape(k, n, 3)
+
+
+def frames_of(k=5, n=7, seed=0):
+    return np.random.default_rng(seed).normal(size=(k, n, 3)) * 10.0 ** np.arange(-3, 4, 1.5)[:3]
+
+
+def leftovers(folder):
+    return sorted(p for p in os.listdir(folder) if ".tmp-" in p)
+
+
+# ----------------------------------------------------------------------------- the files
+
+
+@pytest.mark.parametrize("blocks", [[5], [1, 1, 1, 1, 1], [2, 3]])
+def test_pc2_is_the_published_layout(tmp_path, blocks):
+    frames = frames_of()
+    path = tmp_path / "a.pc2"
+    with PointCacheWriter(path, points=7, frames=5, start=3) as w:
+        for a, b in zip(np.cumsum([0, *blocks[:-1]]), np.cumsum(blocks), strict=True):
+            w.write(frames[a:b])
+    start, rate, got = parse_pc2(path)
+    assert (start, rate) == (3.0, 1.0)
+    assert np.all(np.abs(got - frames) <= F32 * np.abs(frames))  # float32 rounding, nothing else
+    c = read_point_cache(path)
+    assert c.unit == "frame" and c.frames.tolist() == [3, 4, 5, 6, 7]
+    assert np.array_equal(c.positions, got)
+
+
+def test_mdd_is_the_published_layout(tmp_path):
+    frames = frames_of(k=4)
+    path = tmp_path / "a.mdd"
+    with PointCacheWriter(path, points=7, frames=4, fps=30) as w:
+        w.write(frames[:1])
+        w.write(frames[1:])
+    times, got = parse_mdd(path)
+    expected = np.arange(4) / 30
+    assert np.all(np.abs(times - expected) <= F32 * expected)
+    assert np.all(np.abs(got - frames) <= F32 * np.abs(frames))
+    c = read_point_cache(path)
+    assert c.unit == "s" and np.array_equal(c.frames, times) and np.array_equal(c.positions, got)
+
+
+def test_frame_range_of_a_cache(tmp_path):
+    path = tmp_path / "a.pc2"
+    with PointCacheWriter(path, points=7, frames=5) as w:
+        w.write(frames_of())
+    whole = read_point_cache(path)
+    part = read_point_cache(path, slice(1, None, 2))
+    assert part.frames.tolist() == [1, 3] and np.array_equal(part.positions, whole.positions[1::2])
+
+
+@pytest.mark.parametrize("how", ["raise", "short", "shape", "more"])
+def test_a_failed_write_leaves_nothing(tmp_path, how):
+    path = tmp_path / "a.mdd"
+    with pytest.raises((RuntimeError, ValueError)):
+        with PointCacheWriter(path, points=7, frames=5) as w:
+            w.write(frames_of(k=2))
+            if how == "raise":
+                raise RuntimeError("interrupted")
+            if how == "shape":
+                w.write(np.zeros((1, 6, 3)))
+            if how == "more":
+                w.write(frames_of(k=4))
+    assert not path.exists() and leftovers(tmp_path) == []
+
+
+def test_bad_files_are_refused_in_one_line(tmp_path):
+    good = tmp_path / "good.pc2"
+    with PointCacheWriter(good, points=7, frames=5) as w:
+        w.write(frames_of())
+    data = good.read_bytes()
+    cases = {
+        "short.pc2": data[:-4],
+        "magic.pc2": b"POINTCACHE3\0" + data[12:],
+        "empty.pc2": data[:28] + struct.pack("<i", 0),
+        "rate.pc2": data[:24] + struct.pack("<f", 0.0) + data[28:],
+        "tiny.mdd": b"\0\0\0",
+        "long.mdd": struct.pack(">ii", 2, 1) + bytes(4 * 2 + 12 * 2 + 1),
+    }
+    for name, content in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(MeshIOError) as e:
+            read_point_cache(tmp_path / name)
+        assert name in str(e.value) and "\n" not in str(e.value)
+
+
+# ----------------------------------------------------------------------------- the pipeline
+
+
+@pytest.fixture(scope="module")
+def arm(tmp_path_factory):
+    d = tmp_path_factory.mktemp("arm")
+    b = gcdeform.bind_file(ARM, ARM_CAGE, d / "arm.npz")
+    rest, pose = read_cage(ARM_CAGE)[0], read_cage(ARM_POSE)[0]
+    poses = np.stack([rest + t * (pose - rest) for t in np.linspace(0, 1, 6)])
+    np.save(d / "poses.npy", poses)
+    with PointCacheWriter(d / "cage.pc2", points=len(rest), frames=len(poses)) as w:
+        w.write(poses)
+    poses32 = poses.astype(np.float32).astype(np.float64)  # what the cache holds
+    np.save(d / "poses32.npy", poses32)
+    return dict(dir=d, bind=b.output, poses=poses, poses32=poses32, rest=rest,
+                diag=float(np.linalg.norm(np.ptp(rest, axis=0))))
+
+
+def test_apply_writes_the_positions_as_frames(arm, tmp_path, monkeypatch):
+    import gcdeform.pipeline.apply as apply
+
+    poses = arm["dir"] / "poses.npy"
+    r = gcdeform.apply_files(arm["bind"], [poses], tmp_path / "f{index}.npy")
+    expected = np.stack([np.load(p) for p in r.outputs])
+    groups = [(0, 1), (1, 4), (4, 6)]  # as a small budget splits the poses: the frames appended group by group
+    with monkeypatch.context() as m:
+        m.setattr(apply, "pose_groups", lambda *a, **k: groups)
+        pc2 = gcdeform.apply_files(arm["bind"], [poses], tmp_path / "arm.pc2")
+    mdd = gcdeform.apply_files(arm["bind"], [poses], tmp_path / "arm.mdd", fps=25)
+    assert pc2.outputs == [str(tmp_path / "arm.pc2")] and mdd.outputs == [str(tmp_path / "arm.mdd")]
+    # the same float64 positions (same products, to rounding: 1e-12 of the size), then float32 rounding
+    bound = F32 * np.abs(expected) + 1e-12 * arm["diag"]
+    start, rate, got = parse_pc2(tmp_path / "arm.pc2")
+    assert (start, rate) == (0.0, 1.0) and np.all(np.abs(got - expected) <= bound)
+    times, got = parse_mdd(tmp_path / "arm.mdd")
+    assert np.all(np.abs(got - expected) <= bound)
+    assert np.all(np.abs(times - np.arange(6) / 25) <= F32 * np.arange(6) / 25)
+
+
+def test_a_cage_animation_gives_a_pose_per_frame(arm, tmp_path):
+    """apply, report and deform of a PC2 cage animation: the same as its frames given as a stack."""
+    cache, stack = arm["dir"] / "cage.pc2", arm["dir"] / "poses32.npy"
+    a = gcdeform.apply_files(arm["bind"], [cache], tmp_path / "a{index}.npy", frame_range="1::2")
+    b = gcdeform.apply_files(arm["bind"], [stack], tmp_path / "b{index}.npy")
+    assert a.poses == [f"{cache} frame {k}" for k in (1, 3, 5)]
+    for k, out in zip((1, 3, 5), a.outputs, strict=True):
+        assert np.abs(np.load(out) - np.load(b.outputs[k])).max() <= 1e-12 * arm["diag"]
+    ra = gcdeform.report_files(arm["bind"], [cache], frame_range=slice(4, None))
+    rb = gcdeform.report_files(arm["bind"], [stack])
+    assert [c["cage"] for c in ra.doc["cages"]] == [f"{cache} frame 4", f"{cache} frame 5"]
+    for ca, cb in zip(ra.doc["cages"], rb.doc["cages"][4:], strict=True):
+        assert ca["metrics"]["conformal"]["max"] == pytest.approx(cb["metrics"]["conformal"]["max"], rel=1e-9)
+    d = gcdeform.deform_files(ARM, ARM_CAGE, [cache], tmp_path / "d.pc2")
+    _, _, got = parse_pc2(d.outputs[0])
+    expected = np.stack([np.load(p) for p in b.outputs])
+    assert np.all(np.abs(got - expected) <= F32 * np.abs(expected) + 1e-12 * arm["diag"])
+
+
+def test_one_cache_per_input_with_stem(arm, tmp_path):
+    other = tmp_path / "walk.mdd"
+    with PointCacheWriter(other, points=len(arm["rest"]), frames=2) as w:
+        w.write(arm["poses"][:2])
+    r = gcdeform.apply_files(arm["bind"], [arm["dir"] / "cage.pc2", other], tmp_path / "out_{stem}.pc2")
+    assert r.outputs == [str(tmp_path / "out_cage.pc2"), str(tmp_path / "out_walk.pc2")]
+    assert [parse_pc2(p)[2].shape[0] for p in r.outputs] == [6, 2]
+
+
+def test_refusals(arm, tmp_path):
+    b, cache = arm["bind"], arm["dir"] / "cage.pc2"
+    with pytest.raises(OptionError, match="without {index}"):
+        gcdeform.apply_files(b, [cache], tmp_path / "x{index}.pc2")
+    with pytest.raises(OptionError, match="frame range"):
+        gcdeform.apply_files(b, [ARM_POSE], tmp_path / "x.ply", frame_range="1:")
+    with pytest.raises(PoseError, match="selects none"):
+        gcdeform.apply_files(b, [cache], tmp_path / "x.pc2", frame_range="10:")
+    with pytest.raises(OptionError, match="up axis"):
+        gcdeform.apply_files(b, [cache], tmp_path / "x.pc2", up_axis="X")
+    wrong = tmp_path / "wrong.pc2"
+    with PointCacheWriter(wrong, points=5, frames=1) as w:
+        w.write(np.zeros((5, 3)))
+    with pytest.raises(PoseError, match="5 vertices, the rest cage 58"):
+        gcdeform.report_files(b, [wrong])
+    assert sorted(os.listdir(tmp_path)) == ["wrong.pc2"]
+
+
+def test_the_command_line(arm, tmp_path):
+    cache = arm["dir"] / "cage.pc2"
+    r = gcdeform_cmd("apply", arm["bind"], cache, "-o", tmp_path / "o.mdd", "--frame-range", "::2", "--fps", "30")
+    assert r.returncode == 0 and "wrote 3 frames as one animation" in r.stderr, r.stderr
+    r = gcdeform_cmd("report", arm["bind"], cache, "--frame-range", "1:3", "--json")
+    assert [c["cage"] for c in json.loads(r.stdout)["cages"]] == [f"{cache} frame 1", f"{cache} frame 2"]
+    for args, code in ((["--frame-range", "5"], 2), (["--frame-range", "1:2:0"], 2), (["--up-axis", "X"], 2)):
+        r = gcdeform_cmd("apply", arm["bind"], cache, "-o", tmp_path / "bad.pc2", *args)
+        assert r.returncode == code and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "bad.pc2").exists()
+
+
+# ----------------------------------------------------------------------------- memory
+
+_JOB = textwrap.dedent("""
+    import json, resource, sys
+    import numpy as np
+    import gcdeform
+    from gcdeform.io import write_mesh
+    n, k, d = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+    v, f = gcdeform.unit_cube()
+    np.save(f"{d}/pts.npy", 0.05 + 0.9 * np.random.default_rng(0).random((n, 3)))
+    write_mesh(f"{d}/cage.obj", v, faces=f)
+    t = np.linspace(0, 1, k)[:, None, None]
+    np.save(f"{d}/poses.npy", v * (1 + 0.2 * t) + 0.05 * np.sin(3 * v) * t)
+    gcdeform.bind_file(f"{d}/pts.npy", f"{d}/cage.obj", f"{d}/b.npz", memory="16MB")
+    gcdeform.apply_files(f"{d}/b.npz", [f"{d}/poses.npy"], f"{d}/o.{sys.argv[4]}", memory="16MB")
+    print(json.dumps(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024))
+""")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmt", ["pc2", "mdd"])
+def test_a_long_cache_is_written_in_the_budget(tmp_path, fmt):
+    """100 frames of 200k points (480 MB of float64 positions, 240 MB as float32) cost no more memory than
+    2 frames: the frames are appended a pose group at a time (a group's positions are within the 16 MB)."""
+    n = 200_000
+
+    def peak(k):
+        d = tmp_path / f"{fmt}{k}"
+        d.mkdir()
+        r = subprocess.run([sys.executable, "-c", _JOB, str(n), str(k), str(d), fmt], capture_output=True,
+                           text=True, timeout=300, env={**os.environ, "NUMBA_NUM_THREADS": "2"})
+        assert r.returncode == 0, r.stderr
+        assert os.path.getsize(d / f"o.{fmt}") == (32 if fmt == "pc2" else 8 + 4 * k) + 12 * n * k
+        return json.loads(r.stdout.strip().splitlines()[-1])
+
+    small, large = peak(2), peak(100)
+    # the budget's 16 MB for the groups, and the mesh-sized arrays both runs hold alike; not K x N x 3
+    assert large - small < 16 * 10**6 + n * 3 * 8 * 2, (small / 1e6, large / 1e6)
