@@ -35,6 +35,12 @@ def is_animation(output, poses, frames):
     return extension(output) == ".glb" and "{" not in output and (poses > 1 or frames is not None)
 
 
+def check_fps(fps):
+    if not (np.isfinite(fps) and fps > 0):
+        raise OptionError(f"fps must be a positive number, got {fps}")
+    return float(fps)
+
+
 @dataclass
 class Span:
     """One animation output and the poses it holds, ``start:stop`` of the run's."""

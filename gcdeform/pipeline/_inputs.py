@@ -273,18 +273,20 @@ def parse_frame_range(text):
     return slice(a, b, step[0] if step else None)
 
 
-def _animation(p, rest, frame_range):
-    """A point cache or animation file's frames -> ((K,V,d) stack, tags, polygons or None), a tag naming
-    each frame (``"frame 12"``, ``"t=0.5s"``); None if ``p`` is no animation (a glTF without one is a cage)."""
+def read_animation(p, count, frame_range, what):
+    """A point cache or animation file's frames -> ((K, count, 3) float64 stack, tags, polygons or None), a
+    tag naming each frame (``"frame 12"``, ``"t=0.5s"``); None if ``p`` is no animation. ``what`` names
+    what must have ``count`` vertices ("the rest cage")."""
     from ..io.cache import cache_format, read_point_cache
 
     if cache_format(p):
         c = read_point_cache(p, frame_range)
-        if c.positions.shape[1] != len(rest.vertices):
-            raise PoseError(f"{p}: point cache has {c.positions.shape[1]} vertices, the rest cage "
-                            f"{len(rest.vertices)}")
+        if c.positions.shape[1] != count:
+            raise PoseError(f"{p}: point cache has {c.positions.shape[1]} vertices, {what} {count}")
+        if not len(c.frames):
+            raise PoseError(f"{p}: the frame range selects none of its frames")
         tags = [f"frame {f:g}" if c.unit == "frame" else f"t={f:g}s" for f in c.frames]
-        return np.asarray(c.positions, dtype=np.float64)[..., :rest.dim], tags, None
+        return np.asarray(c.positions, dtype=np.float64), tags, None
     return None
 
 
@@ -310,12 +312,10 @@ def read_poses(paths, rest, frame_range=None, sources=False):
     for i, p in enumerate(paths):
         p = os.fspath(p)
         faces = None
-        anim = _animation(p, rest, frame_range)
+        anim = read_animation(p, len(cage_vertices), frame_range, "the rest cage")
         if anim is not None:
             stack, tags, faces = anim
-            if not len(stack):
-                raise PoseError(f"{p}: the frame range selects none of its frames")
-            animated = True
+            stack, animated = stack[..., :rest.dim], True
         elif p.lower().endswith(".npy"):
             stack, _ = read_cage_stack(p)
         elif is_polygon_cage_file(p):

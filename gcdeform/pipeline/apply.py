@@ -11,7 +11,7 @@ import numpy as np
 
 from .._typing import Memory, PathLike
 from ..errors import OptionError
-from ._animations import Animations, CacheOptions
+from ._animations import Animations, CacheOptions, check_fps
 from ._inputs import RestCage, kernel_module, load_bind, read_poses
 from ._outputs import check_outputs, early_folder_check, output_names, writable_formats
 from ._posed import normals_mode, write_poses
@@ -83,12 +83,6 @@ def pose_plan(poses, output, rest, frames, inputs, force, frame_range=None):
     check_outputs(names, [*inputs, *poses], force)
     writable_formats(names)  # before any work: a deform would otherwise fail after its first pose group
     return PosePlan(stack, labels, names, spans)
-
-
-def check_fps(fps):
-    if not (np.isfinite(fps) and fps > 0):
-        raise OptionError(f"fps must be a positive number, got {fps}")
-    return float(fps)
 
 
 def pose_groups(budget, k, n, d, normals=0):

@@ -13,7 +13,7 @@ import numpy as np
 
 from .._typing import Memory, PathLike
 from ..errors import OptionError, PointsOutsideCageError
-from ._animations import Animations, CacheOptions
+from ._animations import Animations, CacheOptions, check_fps
 from ._inputs import (
     cage_dim,
     checked_cage,
@@ -29,7 +29,7 @@ from ._inputs import (
 from ._outputs import check_bind_name, check_bind_output, early_folder_check
 from ._posed import normals_mode, write_poses
 from ._run import Events, Run, cluster, outputs_together
-from .apply import check_fps, jacobian_rows, normal_count, pose_groups, pose_plan, pose_positions
+from .apply import jacobian_rows, normal_count, pose_groups, pose_plan, pose_positions
 
 
 @dataclass

@@ -11,7 +11,8 @@ import numpy as np
 
 from .._typing import Memory, PathLike
 from ..errors import MeshIOError, OptionError
-from ._inputs import RestCage, load_bind, read_poses
+from ._animations import CACHE_OUTPUTS, USD_OUTPUTS, CacheOptions, check_fps
+from ._inputs import RestCage, load_bind, parse_frame_range, read_animation, read_poses
 from ._outputs import check_outputs, early_folder_check, output_names
 from ._run import Events, Run, outputs_together
 
@@ -97,16 +98,22 @@ class FitResult:
 
 # ---------------------------------------------------------------------------------------------- inputs
 
-def read_targets(paths, b):
+def read_targets(paths, b, frame_range=None):
     """Targets from files -> ((K, N, d) stack, stems, labels): meshes or point files with the bound mesh's
-    vertex count and order, or ``.npy`` arrays (N, d) / (K, N, d)."""
+    vertex count and order, ``.npy`` arrays (N, d) / (K, N, d), or the mesh's animation as a point cache (a
+    target per frame, ``frame_range`` selecting which)."""
     from ..io import read_mesh
     from ..io.points import read_npy_array
 
     n, d = b.points, b.dim
     stacks, stems, labels = [], [], []
+    animated = False
+    frame_range = parse_frame_range(frame_range)
     for p in expand_patterns(paths):
-        if p.lower().endswith(".npy"):
+        anim = read_animation(p, n, frame_range, "the bound mesh")
+        if anim is not None:
+            a, tags, animated = anim[0], anim[1], True
+        elif p.lower().endswith(".npy"):
             a = read_npy_array(p)
             a = a[None] if a.ndim == 2 else a
             if a.ndim != 3 or not len(a):
@@ -126,7 +133,12 @@ def read_targets(paths, b):
         stacks.append(a)
         stem = os.path.splitext(os.path.basename(p))[0]
         stems += [stem] * len(a)
-        labels += [p] if len(a) == 1 else [f"{p}[{k}]" for k in range(len(a))]
+        if anim is not None:
+            labels += [f"{p} {t}" for t in tags]
+        else:
+            labels += [p] if len(a) == 1 else [f"{p}[{k}]" for k in range(len(a))]
+    if frame_range is not None and not animated:
+        raise OptionError("a frame range selects frames of a point cache or animation (.pc2 .mdd); none given")
     return np.concatenate(stacks), stems, labels
 
 
@@ -280,17 +292,38 @@ def check_pose_output(name, dim):
     from ..io import WRITE_FORMATS
 
     ext = os.path.splitext(name)[1].lower()
+    if ext in CACHE_OUTPUTS:
+        return
     if dim == 2 and ext != ".npy":
-        raise OptionError(f"{name}: a 2D pose is written as .npy (V, 2)")
+        raise OptionError(f"{name}: a 2D pose is written as .npy (V, 2) or as a point cache")
     if ext not in WRITE_FORMATS or ext in (".stl", ".xyz", ".glb", ".gltf"):
-        raise OptionError(f"{name}: a pose is written as .obj, .ply, .off (the cage's polygons) or .npy")
+        raise OptionError(f"{name}: a pose is written as .obj, .ply, .off (the cage's polygons) or .npy, and poses "
+                          f"as a point cache ({' '.join(CACHE_OUTPUTS)})")
 
 
-def write_pose(run, name, poses, faces):
-    """Write one pose (V, d) as a cage file, or a (K, V, d) stack as one ``.npy``, atomically."""
+def write_cage_cache(name, poses, faces, fps, options):
+    """Poses (K, V, d) as one point cache of the cage (:mod:`gcdeform.io.cache`; USD: with the polygons)."""
+    poses = np.concatenate([poses, np.zeros(poses.shape[:2] + (1,))], axis=2) if poses.shape[2] == 2 else poses
+    if name.lower().endswith(USD_OUTPUTS):
+        from ..io.usd import UsdCacheWriter
+
+        writer = UsdCacheWriter(name, points=poses.shape[1], frames=len(poses), fps=fps, faces=faces,
+                                up_axis=options.up_axis, meters_per_unit=options.meters_per_unit)
+    else:
+        from ..io.cache import PointCacheWriter
+
+        writer = PointCacheWriter(name, points=poses.shape[1], frames=len(poses), fps=fps)
+    with writer as w:
+        w.write(poses)
+
+
+def write_pose(run, name, poses, faces, fps=24.0, options=None):
+    """Write one pose (V, d) as a cage file, or a (K, V, d) stack as one ``.npy`` or point cache, atomically."""
     from ..io import write_mesh
     from ..io.atomic import atomic_write
 
+    if name.lower().endswith(CACHE_OUTPUTS):
+        return write_cage_cache(name, np.asarray(poses).reshape(-1, *np.shape(poses)[-2:]), faces, fps, options)
     if name.lower().endswith(".npy"):
         with atomic_write(name, "wb") as fh:
             np.save(fh, np.ascontiguousarray(poses), allow_pickle=False)
@@ -330,8 +363,9 @@ def _marker_rows(b, where, path):
 def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: PathLike, *,
               markers: PathLike | None = None, surface: PathLike | None = None, start: PathLike | None = None,
               regularize: float | str = "auto", fixed: str | Sequence[int] | None = None,
-              weights: PathLike | None = None, temporal: float = 0.0, force: bool = True, memory: Memory = None,
-              events: Events | None = None) -> FitResult:
+              weights: PathLike | None = None, temporal: float = 0.0, frame_range: str | slice | None = None,
+              fps: float = 24.0, up_axis: str = "Y", meters_per_unit: float = 1.0, force: bool = True,
+              memory: Memory = None, events: Events | None = None) -> FitResult:
     """Fit the cage pose that best produces each target: the inverse of :func:`apply_files`.
 
     Parameters
@@ -340,13 +374,15 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
         The bind file.
     targets : path or sequence of paths
         Meshes (any format ``apply`` writes but STL, which keeps no vertex order) or ``.npy`` arrays
-        with the bound mesh's vertices in its order: one pose each (a (K, N, d) ``.npy`` gives K).
+        with the bound mesh's vertices in its order: one pose each (a (K, N, d) ``.npy`` gives K, a
+        point cache of the mesh (``.pc2``, ``.mdd``) one per frame, ``frame_range`` choosing which).
         Several are a sequence, each fit started from the last two. A shell pattern that names no file
         (``'frames/f*.ply'``) is expanded, sorted. Empty (``[]``) with ``markers`` or ``surface``.
     output : path
         The pose file (``.obj``, ``.ply``, ``.off``: the rest cage's polygons; ``.npy``), a ``{stem}`` /
         ``{index}`` pattern for several, or one ``.npy`` name for a (K, V, d) stack (which ``apply``
-        takes as K poses).
+        takes as K poses), or one point-cache name (``.pc2``, ``.mdd``, ``.usd*``: every pose a frame, at
+        ``fps``; a USD stage states ``up_axis`` and ``meters_per_unit``).
     markers : path, optional
         Instead of targets: a CSV or JSON of (vertex index or rest position, target position)
         (:func:`read_markers`).
@@ -414,6 +450,7 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
         raise OptionError(f"a surface fit holds the coordinates and their factor in memory: "
                           f"{coordinate_bytes(b) * 5 / 2**20:.0f} MB, beyond the budget of {budget / 2**20:.0f} MB; "
                           "raise memory")
+    options, fps = CacheOptions(up_axis, meters_per_unit).checked(), check_fps(fps)
     rest = RestCage.of_bind(b)
     held = parse_vertices(fixed, len(b.cage_vertices))
     w = read_weights(weights, b.points) if weights is not None else None
@@ -438,17 +475,19 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
             raise MeshIOError(f"{surface}: {e}") from None
 
     if paths:
-        stack, stems, labels = read_targets(paths, b)
+        stack, stems, labels = read_targets(paths, b, frame_range)
     else:
         given = surface if surface is not None else markers
         assert given is not None  # checked above
         source = os.fspath(given)
         stack, stems, labels = None, [os.path.splitext(os.path.basename(source))[0]], [source]
     k = len(labels)
-    one_stack = output.lower().endswith(".npy") and "{" not in output and k > 1
+    one_stack = "{" not in output and (output.lower().endswith(".npy") and k > 1 or
+                                       output.lower().endswith(CACHE_OUTPUTS))
     if k > 1 and not one_stack and "{" not in output:
         raise OptionError(f"{output}: {k} targets need an output pattern with {{stem}} or {{index}} (e.g. "
-                          "'poses/{stem}.obj'), or one .npy name for a (K, V, d) stack that apply takes as K poses")
+                          "'poses/{stem}.obj'), or one .npy name for a (K, V, d) stack that apply takes as K poses, "
+                          "or one point cache (.pc2 .mdd .usd)")
     names = [output] if one_stack else output_names(output, stems, k > 1)
     for name in names:
         check_pose_output(name, b.dim)
@@ -460,7 +499,7 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
         f.output = names[0] if one_stack else names[i]
     faces = pose_faces(b)
     if one_stack:
-        write_pose(run, names[0], np.stack(poses), faces)
+        write_pose(run, names[0], np.stack(poses), faces, fps, options)
     else:
         for name, pose in zip(names, poses, strict=True):
             write_pose(run, name, pose, faces)
