@@ -11,8 +11,10 @@ that those scripts read and write by hand). Tests skip where :func:`blender` is 
 installed"). Written against Debian's Blender 3.4.1 (``apt-get install blender``).
 
 OBJ files are imported with ``bpy.ops.wm.obj_import(forward_axis='Y', up_axis='Z')``: Blender's own axes, so
-Blender's coordinates are the file's (the importer's defaults, forward -Z and up Y, would turn the file's
-Y-up into Blender's Z-up: (x, y, z) -> (x, -z, y)). The importer keeps the file's vertex order;
+the object's world matrix is the identity and Blender's coordinates are the file's. (The importer's
+defaults, forward -Z and up Y, keep the file's coordinates in the mesh too but give the object a rotation
+of 90 degrees about X, world (x, y, z) = file (x, -z, y), to within 4.4e-8 of an exact matrix: what an
+exporter in world space, like MDD's, would then write.) The importer keeps the file's vertex order;
 :func:`cache_positions` checks it, and the coordinates, against the file's ``v`` lines.
 
 How the Mesh Cache modifier maps scene frames to cache frames (Blender 3.4, MOD_meshcache*.c)
@@ -58,8 +60,8 @@ Blender's exporters (Blender 3.4.1's add-ons)
   strings '0.01' ... '10', default '1'). It writes the header start frame = range_start and sample rate
   = sampling, as floats, and int((end - start) / sampling) + 1 frames, sampled at start + i * sampling.
   We export with ``rot_x90=False`` so the file holds Blender's (= the OBJ file's) coordinates.
-- MDD, ``bpy.ops.export_shape.mdd`` (add-on ``io_shape_mdd``, "NewTek MDD format" 1.0.1, enabled by
-  default): options ``fps`` (default 25.0 when run from a script; the File menu's dialog puts in the scene's
+- MDD, ``bpy.ops.export_shape.mdd`` (add-on ``io_shape_mdd``, "NewTek MDD format" 1.0.1, shipped, not
+  enabled by default either: the operator does not exist until it is): options ``fps`` (default 25.0 when run from a script; the File menu's dialog puts in the scene's
   fps), ``frame_start`` (1), ``frame_end`` (250), ``use_rest_frame`` (default False). No axis option: it
   writes the evaluated mesh in world space (object matrix applied). It writes frame_end - frame_start + 1
   frames (one more with use_rest_frame: the mesh as evaluated at frame_start, written first), with times
