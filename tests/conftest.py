@@ -4,6 +4,9 @@ import sys
 # the test helpers (cages.py, quadrature.py) live beside the tests
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 
+# tests/blender/ holds scripts that Blender runs (they import bpy): not modules for pytest to import
+collect_ignore = ["blender"]
+
 # Hypothesis profiles (tests/test_properties.py, the fuzz targets): "ci", the default, short and
 # deterministic (a fixed seed: the same examples every run); "long" for `make fuzz`, selected by
 # HYPOTHESIS_PROFILE=long, random and 20x the examples. Tests scale their own example counts by
