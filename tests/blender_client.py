@@ -60,12 +60,13 @@ Blender's exporters (Blender 3.4.1's add-ons)
   strings '0.01' ... '10', default '1'). It writes the header start frame = range_start and sample rate
   = sampling, as floats, and int((end - start) / sampling) + 1 frames, sampled at start + i * sampling.
   We export with ``rot_x90=False`` so the file holds Blender's (= the OBJ file's) coordinates.
-- MDD, ``bpy.ops.export_shape.mdd`` (add-on ``io_shape_mdd``, "NewTek MDD format" 1.0.1, shipped, not
-  enabled by default either: the operator does not exist until it is): options ``fps`` (default 25.0
-  when run from a script; the File menu's dialog puts in the scene's fps), ``frame_start`` (1), ``frame_end`` (250), ``use_rest_frame`` (default False). No axis option: it
-  writes the evaluated mesh in world space (object matrix applied). It writes frame_end - frame_start + 1
-  frames (one more with use_rest_frame: the mesh as evaluated at frame_start, written first), with times
-  i / fps for i = 0, 1, ...: the times start at 0 whatever frame_start is.
+- MDD, ``bpy.ops.export_shape.mdd`` (add-on ``io_shape_mdd``, "NewTek MDD format" 1.0.1, shipped, not enabled
+  by default either: the operator does not exist until it is): options ``fps`` (default 25.0 when run from a
+  script; the File menu's dialog puts in the scene's fps), ``frame_start`` (1), ``frame_end`` (250),
+  ``use_rest_frame`` (default False). No axis option: it writes the evaluated mesh in world space (object
+  matrix applied). It writes frame_end - frame_start + 1 frames (one more with use_rest_frame: the mesh as
+  evaluated at frame_start, written first), with times i / fps for i = 0, 1, ...: the times start at 0
+  whatever frame_start is.
 """
 
 import json
