@@ -17,8 +17,8 @@ of 90 degrees about X, world (x, y, z) = file (x, -z, y), to within 4.4e-8 of an
 exporter in world space, like MDD's, would then write.) The importer keeps the file's vertex order;
 :func:`cache_positions` checks it, and the coordinates, against the file's ``v`` lines.
 
-How the Mesh Cache modifier maps scene frames to cache frames (Blender 3.4, MOD_meshcache*.c)
-------------------------------------------------------------------------------------------------
+How the Mesh Cache modifier maps scene frames to cache frames (Blender 3.4, MOD_meshcache sources)
+--------------------------------------------------------------------------------------------------
 Its defaults: ``play_mode='SCENE'``, ``time_mode='FRAME'``, ``frame_start=0.0``, ``frame_scale=1.0``,
 ``interpolation='LINEAR'``, ``deform_mode='OVERWRITE'``, ``factor=1.0``, ``forward_axis='POS_Y'``,
 ``up_axis='POS_Z'``, ``flip_axis=set()`` (and ``cache_format='MDD'``).
