@@ -3,11 +3,13 @@ and caches as the outputs of apply/deform and as the poses of apply/report/defor
 
 import json
 import os
+import pathlib
 import struct
 import subprocess
 import sys
 import textwrap
 
+import blender_client as bc
 import numpy as np
 import pytest
 
@@ -259,3 +261,48 @@ def test_a_long_cache_is_written_in_the_budget(tmp_path, fmt):
     small, large = peak(2), peak(100)
     # the budget's 16 MB for the groups, and the mesh-sized arrays both runs hold alike; not K x N x 3
     assert large - small < 16 * 10**6 + n * 3 * 8 * 2, (small / 1e6, large / 1e6)
+
+
+# ----------------------------------------------------------------------------- Blender, the client
+
+FIXTURES = pathlib.Path(__file__).resolve().parent / "fixtures" / "blender"
+needs_blender = pytest.mark.skipif(bc.blender() is None, reason="Blender not installed")
+
+
+@pytest.mark.parametrize("ext", ["pc2", "mdd"])
+def test_a_cage_animation_exported_by_blender_applies(arm, tmp_path, ext):
+    """Blender's own PC2 and MDD exports of a cage animation (tests/fixtures/blender) are poses, frame for
+    frame: the same deformation as the poses Blender was given."""
+    cache = FIXTURES / f"arm_cage_anim.{ext}"
+    a = gcdeform.apply_files(arm["bind"], [cache], tmp_path / "a{index}.npy")
+    b = gcdeform.apply_files(arm["bind"], [FIXTURES / "arm_cage_anim_poses.npy"], tmp_path / "b{index}.npy")
+    tags = ["frame 1", "frame 2", "frame 3"] if ext == "pc2" else ["t=0s", "t=0.0416667s", "t=0.0833333s"]
+    assert a.poses == [f"{cache} {t}" for t in tags]
+    for x, y in zip(a.outputs, b.outputs, strict=True):
+        assert np.abs(np.load(x) - np.load(y)).max() <= 1e-12 * arm["diag"]
+
+
+@needs_blender
+@pytest.mark.parametrize("ext", ["pc2", "mdd"])
+def test_blender_reads_what_apply_writes(arm, tmp_path, ext):
+    """The Mesh Cache modifier on the bound mesh (imported from its OBJ) shows at scene frame k the positions
+    apply computed for pose k, to float32."""
+    r = gcdeform.apply_files(arm["bind"], [arm["dir"] / "poses.npy"], tmp_path / "f{index}.npy")
+    expected = np.stack([np.load(p) for p in r.outputs])
+    gcdeform.apply_files(arm["bind"], [arm["dir"] / "poses.npy"], tmp_path / f"arm.{ext}")
+    frames = [0, 2, 5]
+    got = bc.cache_positions(ARM, tmp_path / f"arm.{ext}", frames).astype(np.float64)
+    assert np.all(np.abs(got - expected[frames]) <= F32 * np.abs(expected[frames]) + 1e-12 * arm["diag"])
+
+
+@needs_blender
+def test_a_cage_animated_in_blender_round_trips(arm, tmp_path):
+    """Poses keyed in Blender, exported by its PC2 exporter, applied to PC2, read by its Mesh Cache modifier:
+    the deformation of the poses, from end to end."""
+    poses = arm["poses32"][[0, 3, 5]].astype(np.float32)
+    bc.export_cage_animation(ARM_CAGE, poses, tmp_path / "cage.pc2", frame_start=1, fps=24)
+    gcdeform.apply_files(arm["bind"], [tmp_path / "cage.pc2"], tmp_path / "arm.pc2")
+    r = gcdeform.apply_files(arm["bind"], [arm["dir"] / "poses32.npy"], tmp_path / "f{index}.npy")
+    expected = np.stack([np.load(r.outputs[k]) for k in (0, 3, 5)])
+    got = bc.cache_positions(ARM, tmp_path / "arm.pc2", [0, 1, 2]).astype(np.float64)
+    assert np.all(np.abs(got - expected) <= F32 * np.abs(expected) + 1e-12 * arm["diag"])
