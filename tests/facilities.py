@@ -1,7 +1,8 @@
-"""What the machine must offer some tests: root, node/npm, setpriv and a user ``nobody``, a tmpfs mount.
+"""What the machine must offer some tests: root, node/npm, setpriv and a user ``nobody``, a tmpfs mount,
+Blender.
 
 A test that needs one is marked (``@pytest.mark.needs_root``, ``needs_node``, ``needs_setpriv``,
-``needs_mount``: registered in pyproject.toml, checked before the test by tests/conftest.py) or, for what
+``needs_mount``, ``needs_blender``: registered in pyproject.toml, checked before the test by tests/conftest.py) or, for what
 only the attempt tells (``npm install`` of the validator, ``mount`` itself), calls :func:`require`. Where
 the facility is missing the test skips with the reason, and pytest's summary lists it (``-rs``); under
 ``CI=true`` it fails instead: CI must not pass by skipping what it was meant to run.
@@ -72,6 +73,8 @@ FACILITIES = {
                       "needs setpriv and a user nobody / group nogroup to run as an unprivileged user"),
     "needs_mount": (lambda: shutil.which("mount") is not None and shutil.which("umount") is not None,
                     "needs mount and umount (a tmpfs)"),
+    "needs_blender": (lambda: shutil.which(os.environ.get("BLENDER", "blender")) is not None,
+                      "needs Blender (Debian's blender; its Mesh Cache modifier reads PC2 and MDD)"),
 }
 
 

@@ -13,7 +13,7 @@ DATA = HERE.parent / "gcdeform" / "data" / "arm"
 FIXTURES = HERE / "fixtures" / "blender"
 MESH, CAGE = DATA / "arm.obj", DATA / "arm_cage.obj"
 
-needs_blender = pytest.mark.skipif(bc.blender() is None, reason="Blender not installed")
+needs_blender = pytest.mark.needs_blender  # skips without Blender, fails under CI=true (tests/facilities.py)
 
 
 def arm_frames(count=4, seed=0):

@@ -266,7 +266,7 @@ def test_a_long_cache_is_written_in_the_budget(tmp_path, fmt):
 # ----------------------------------------------------------------------------- Blender, the client
 
 FIXTURES = pathlib.Path(__file__).resolve().parent / "fixtures" / "blender"
-needs_blender = pytest.mark.skipif(bc.blender() is None, reason="Blender not installed")
+needs_blender = pytest.mark.needs_blender  # skips without Blender, fails under CI=true (tests/facilities.py)
 
 
 @pytest.mark.parametrize("ext", ["pc2", "mdd"])
