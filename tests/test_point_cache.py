@@ -170,12 +170,12 @@ def test_a_cage_animation_gives_a_pose_per_frame(arm, tmp_path):
     cache, stack = arm["dir"] / "cage.pc2", arm["dir"] / "poses32.npy"
     a = gcdeform.apply_files(arm["bind"], [cache], tmp_path / "a{index}.npy", frame_range="1::2")
     b = gcdeform.apply_files(arm["bind"], [stack], tmp_path / "b{index}.npy")
-    assert a.poses == [f"{cache} frame {k}" for k in (1, 3, 5)]
+    assert a.poses == [f"{cache}[{k}] (frame {k})" for k in (1, 3, 5)]
     for k, out in zip((1, 3, 5), a.outputs, strict=True):
         assert np.abs(np.load(out) - np.load(b.outputs[k])).max() <= 1e-12 * arm["diag"]
     ra = gcdeform.report_files(arm["bind"], [cache], frame_range=slice(4, None))
     rb = gcdeform.report_files(arm["bind"], [stack])
-    assert [c["cage"] for c in ra.doc["cages"]] == [f"{cache} frame 4", f"{cache} frame 5"]
+    assert [c["cage"] for c in ra.doc["cages"]] == [f"{cache}[4] (frame 4)", f"{cache}[5] (frame 5)"]
     for ca, cb in zip(ra.doc["cages"], rb.doc["cages"][4:], strict=True):
         assert ca["metrics"]["conformal"]["max"] == pytest.approx(cb["metrics"]["conformal"]["max"], rel=1e-9)
     d = gcdeform.deform_files(ARM, ARM_CAGE, [cache], tmp_path / "d.pc2")
@@ -216,7 +216,7 @@ def test_the_command_line(arm, tmp_path):
     r = gcdeform_cmd("apply", arm["bind"], cache, "-o", tmp_path / "o.mdd", "--frame-range", "::2", "--fps", "30")
     assert r.returncode == 0 and "wrote 3 frames as one animation" in r.stderr, r.stderr
     r = gcdeform_cmd("report", arm["bind"], cache, "--frame-range", "1:3", "--json")
-    assert [c["cage"] for c in json.loads(r.stdout)["cages"]] == [f"{cache} frame 1", f"{cache} frame 2"]
+    assert [c["cage"] for c in json.loads(r.stdout)["cages"]] == [f"{cache}[1] (frame 1)", f"{cache}[2] (frame 2)"]
     for args, code in ((["--frame-range", "5"], 2), (["--frame-range", "1:2:0"], 2), (["--up-axis", "X"], 2)):
         r = gcdeform_cmd("apply", arm["bind"], cache, "-o", tmp_path / "bad.pc2", *args)
         assert r.returncode == code and len(r.stderr.strip().splitlines()) == 1, r.stderr
@@ -277,7 +277,7 @@ def test_a_cage_animation_exported_by_blender_applies(arm, tmp_path, ext):
     a = gcdeform.apply_files(arm["bind"], [cache], tmp_path / "a{index}.npy")
     b = gcdeform.apply_files(arm["bind"], [FIXTURES / "arm_cage_anim_poses.npy"], tmp_path / "b{index}.npy")
     tags = ["frame 1", "frame 2", "frame 3"] if ext == "pc2" else ["t=0s", "t=0.0416667s", "t=0.0833333s"]
-    assert a.poses == [f"{cache} {t}" for t in tags]
+    assert a.poses == [f"{cache}[{k}] ({t})" for k, t in enumerate(tags)]  # the place in the file, its own number
     for x, y in zip(a.outputs, b.outputs, strict=True):
         assert np.abs(np.load(x) - np.load(y)).max() <= 1e-12 * arm["diag"]
 

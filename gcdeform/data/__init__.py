@@ -3,6 +3,8 @@
 - ``arm.obj``: 2,089 vertices, 4,156 triangles;
 - ``arm_cage.obj``: its cage, 58 vertices, 112 triangles;
 - ``arm_cage_pose1.obj``: the cage posed (keyframe 1 of ``arm_cageAnim.txt``);
+- ``arm_cage_anim.pc2``: the cage animation of ``arm_cageAnim.txt`` as Blender's PC2 exporter writes it,
+  73 frames at 24 fps (``tools/make_cage_anim.py``);
 - ``arm_sleeve.obj``, ``arm_new.obj``: a garment around the forearm and a new body shape, derived from
   ``arm.obj`` for ``gcdeform fit`` (``tools/make_fit_examples.py``).
 
@@ -15,7 +17,8 @@ The repository's ``fixtures/arm`` is the same folder, for the shell examples.
 
 import os
 
-EXAMPLES = ("arm.obj", "arm_cage.obj", "arm_cage_pose1.obj", "arm_cageAnim.txt", "arm_sleeve.obj", "arm_new.obj")
+EXAMPLES = ("arm.obj", "arm_cage.obj", "arm_cage_pose1.obj", "arm_cageAnim.txt", "arm_cage_anim.pc2", "arm_sleeve.obj",
+            "arm_new.obj")
 
 
 def example(name: str) -> str:

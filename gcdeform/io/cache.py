@@ -66,11 +66,14 @@ class PointCache:
         Each frame's number (PC2: start + k × rate) or time in seconds (MDD).
     unit : {"frame", "s"}
         What ``frames`` counts.
+    index : (K,) int array
+        Each frame's place in the file (0 is the first), as a frame range counts.
     """
 
     positions: np.ndarray
     frames: np.ndarray
     unit: str
+    index: np.ndarray
 
 
 class PointCacheWriter:
@@ -214,6 +217,7 @@ def read_point_cache(path, frame_range=None):
         positions = _mapped(p, offset, (k, n, 3), "<f4" if fmt == "pc2" else ">f4")
     except OSError as e:
         raise MeshIOError(f"{p}: cannot read ({e.strerror or e})") from None
+    index = np.arange(k)
     if frame_range is not None:
-        positions, frames = positions[frame_range], frames[frame_range]
-    return PointCache(positions=positions, frames=frames, unit="frame" if fmt == "pc2" else "s")
+        positions, frames, index = positions[frame_range], frames[frame_range], index[frame_range]
+    return PointCache(positions=positions, frames=frames, unit="frame" if fmt == "pc2" else "s", index=index)

@@ -275,8 +275,9 @@ def parse_frame_range(text):
 
 def read_animation(p, count, frame_range, what):
     """A point cache or animation file's frames -> ((K, count, 3) float64 stack, tags, polygons or None), a
-    tag naming each frame (``"frame 12"``, ``"t=0.5s"``); None if ``p`` is no animation. ``what`` names
-    what must have ``count`` vertices ("the rest cage")."""
+    tag naming each frame by its place in the file and its own number or time (``"[11] (frame 12)"``,
+    ``"[4] (t=0.5s)"``); None if ``p`` is no animation. ``what`` names what must have ``count`` vertices
+    ("the rest cage")."""
     from ..io.cache import cache_format, read_point_cache
 
     if cache_format(p):
@@ -285,7 +286,8 @@ def read_animation(p, count, frame_range, what):
             raise PoseError(f"{p}: point cache has {c.positions.shape[1]} vertices, {what} {count}")
         if not len(c.frames):
             raise PoseError(f"{p}: the frame range selects none of its frames")
-        tags = [f"frame {f:g}" if c.unit == "frame" else f"t={f:g}s" for f in c.frames]
+        tags = [f"[{i}] (frame {f:g})" if c.unit == "frame" else f"[{i}] (t={f:g}s)"
+                for i, f in zip(c.index, c.frames, strict=True)]
         return np.asarray(c.positions, dtype=np.float64), tags, None
     return None
 
@@ -345,7 +347,7 @@ def read_poses(paths, rest, frame_range=None, sources=False):
         stems += [stem] * len(stack)
         source += [i] * len(stack)
         if anim is not None:
-            labels += [f"{p} {t}" for t in tags]
+            labels += [f"{p}{t}" for t in tags]
         else:
             labels += [p] if len(stack) == 1 else [f"{p}[{k}]" for k in range(len(stack))]
     if frame_range is not None and not animated:
@@ -361,7 +363,7 @@ def check_poses(rest, stack, prefix="", tags=None):
 
     def of(k):
         if tags is not None:
-            return f" ({tags[k]})"
+            return f" at {tags[k]}"
         return f" (cage {k} of the stack)" if len(stack) > 1 else ""
 
     cells = rest.faces

@@ -134,7 +134,7 @@ def read_targets(paths, b, frame_range=None):
         stem = os.path.splitext(os.path.basename(p))[0]
         stems += [stem] * len(a)
         if anim is not None:
-            labels += [f"{p} {t}" for t in tags]
+            labels += [f"{p}{t}" for t in tags]
         else:
             labels += [p] if len(a) == 1 else [f"{p}[{k}]" for k in range(len(a))]
     if frame_range is not None and not animated:
