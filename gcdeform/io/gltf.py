@@ -23,6 +23,7 @@ Node animations are kept: they move the deformed meshes as they moved the rest.
 import base64
 import json
 import os
+import struct
 import urllib.parse
 import warnings
 
@@ -30,6 +31,7 @@ import numpy as np
 
 from ..errors import MeshIOError
 from ._common import AttrNote, Mesh, as_float64, check_file, require_regular_file
+from .atomic import Committing
 
 _FLOAT, _TYPES = 5126, {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
 _INDEX = {5121: "<u1", 5123: "<u2", 5125: "<u4"}
@@ -413,71 +415,231 @@ def write_animation(path, glb, frames, fps=24.0, normals=None):
              frame k shown from time k / fps; the rest positions are the scene's own.
     normals : (K, N, 3) world normals of the frames, or None: primitives with a NORMAL get
              NORMAL deltas in their targets (back in local space by ``M^T n``, normalised).
-    Returns notes (one line each).
+    Returns notes (one line each). All frames at once: :class:`AnimationWriter` takes them in blocks.
     """
-    from pygltflib import Accessor, Animation, AnimationChannel, AnimationChannelTarget, AnimationSampler, BufferView
+    with AnimationWriter(path, glb, len(frames), fps, normals=normals is not None) as w:
+        w.write(frames, normals=normals)
+    return w.notes
 
-    from .atomic import atomic_write
 
-    gltf = _parse(path, glb)
-    original = gltf.binary_blob() or b""
-    blob = bytearray(original)
-    k = len(frames)
-    parts = instances(path, gltf)
-    notes = []
+_PIECE = 1 << 22  # bytes copied at a time from the scratch file into the .glb
 
-    def add(values, with_bounds):
-        """A new float accessor over bytes appended to the blob (4-byte aligned)."""
+
+class AnimationWriter(Committing):
+    """:func:`write_animation` with the frames given in blocks, in order: the same file, byte for byte.
+
+    >>> with AnimationWriter(path, glb, frames=K, fps=24.0, normals=True) as w:  # doctest: +SKIP
+    ...     for block, nblock in blocks:      # (g, N, 3) world positions and world normals, frames in order
+    ...         w.write(block, normals=nblock)
+    >>> w.notes                                # doctest: +SKIP
+
+    Each frame's morph targets (float32 POSITION deltas in each node's local space, and NORMAL deltas
+    when ``normals``) go to a scratch file next to ``path`` as they come, their POSITION min/max kept;
+    :meth:`close` (a normal exit of the ``with``) writes the GLB through
+    :func:`gcdeform.io.atomic.atomic_write`: the JSON (whose sizes are then known) and the binary
+    chunk, the scene's buffer views and the scratch copied in pieces in the order pygltflib's
+    ``save_to_bytes`` writes them (each view on its own, padded). No (K, N, 3) array is ever held:
+    the memory is one block's and the scene's. An exit by exception writes nothing; the scratch file
+    is removed either way.
+    """
+
+    def __init__(self, path, glb, frames, fps=24.0, normals=False):
+        self.path, self.frames, self.fps, self.normals = os.fspath(path), int(frames), float(fps), bool(normals)
+        if self.frames < 1:
+            raise ValueError(f"an animation needs at least one frame, got {frames}")
+        self.gltf = gltf = _parse(path, glb)
+        blob = gltf.binary_blob() or b""
+        self._parts, notes, offset = [], [], 0
+        for part in instances(path, gltf):
+            n = gltf.accessors[part["POSITION"]].count
+            mesh = gltf.meshes[gltf.nodes[part["node"]].mesh]
+            prim = [p for p in mesh.primitives if p.attributes.POSITION == part["POSITION"]][-1]
+            rest_n = None
+            if part["NORMAL"] is not None and self.normals:
+                rest_n = _accessor(path, gltf, blob, part["NORMAL"], 3)
+            self._parts.append(dict(slice=slice(offset, offset + n), world=part["world"],
+                                    inv=np.linalg.inv(part["world"]), node=part["node"], mesh=mesh, prim=prim,
+                                    rest=_accessor(path, gltf, blob, part["POSITION"], 3), rest_n=rest_n))
+            if part["NORMAL"] is not None and not self.normals:
+                notes.append(f"{path}: the frames' normals are not animated (none given)")
+            if part["TANGENT"] is not None:
+                notes.append(f"{path}: tangents are not animated (morph targets hold positions and normals)")
+            offset += n
+        self.vertices = offset
+        self.notes = sorted(set(notes))
+        self._chunks = {}  # (part, frame, "POSITION"/"NORMAL") -> (scratch offset, bytes, min, max)
+        self._written, self._end, self._closed = 0, 0, False
+        self._temp, self._fh = None, None
+        try:  # the scratch beside the output (its disk, not memory); a device or FIFO output: the temp folder
+            if os.path.exists(self.path) and not os.path.isfile(self.path) and not os.path.isdir(self.path):
+                import tempfile
+
+                self._fh = tempfile.TemporaryFile()
+            else:
+                from .atomic import Temp
+
+                self._temp = Temp(self.path)
+                self._fh = os.fdopen(self._temp.create(), "wb")
+        except OSError as e:
+            self._drop()
+            raise MeshIOError(f"{self.path}: cannot write a scratch file beside it ({e.strerror or e})") from e
+
+    def write(self, block, normals=None):
+        """The next ``len(block)`` frames: ``block`` (g, N, 3) world positions, ``normals`` (g, N, 3) world
+        normals (given if and only if the writer was made with ``normals=True``)."""
+        if self._closed:
+            raise ValueError("the animation writer is closed")
+        block = np.asarray(block)
+        if block.ndim != 3 or block.shape[1:] != (self.vertices, 3):
+            raise ValueError(f"frames of shape (g, {self.vertices}, 3) expected, got {block.shape}")
+        if (normals is not None) != self.normals:
+            raise ValueError("normals must be given with each block if and only if the writer has normals=True")
+        if normals is not None:
+            normals = np.asarray(normals)
+            if normals.shape != block.shape:
+                raise ValueError(f"normals of shape {block.shape} expected, got {normals.shape}")
+        if self._written + len(block) > self.frames:
+            raise ValueError(f"{self._written + len(block)} frames given to an animation of {self.frames}")
+        for j in range(len(block)):
+            f = self._written + j
+            for i, part in enumerate(self._parts):
+                inv, rows = part["inv"], part["slice"]
+                local = block[j, rows] @ inv[:3, :3].T + inv[:3, 3]
+                self._put((i, f, "POSITION"), local.astype(np.float32).astype(np.float64) - part["rest"], True)
+                if part["rest_n"] is not None:
+                    local_n = _unit(normals[j, rows] @ part["world"][:3, :3])
+                    self._put((i, f, "NORMAL"), local_n.astype(np.float32).astype(np.float64) - part["rest_n"],
+                              False)
+        self._written += len(block)
+
+    def _put(self, key, values, with_bounds):
         values = np.ascontiguousarray(values, dtype="<f4")
-        blob.extend(b"\0" * (-len(blob) % 4))
-        gltf.bufferViews.append(BufferView(buffer=0, byteOffset=len(blob), byteLength=values.nbytes))
-        blob.extend(values.tobytes())
-        width = 1 if values.ndim == 1 else values.shape[1]
-        acc = Accessor(bufferView=len(gltf.bufferViews) - 1, componentType=_FLOAT, count=len(values),
-                       type={1: "SCALAR", 3: "VEC3"}[width])
+        lo = hi = None
         if with_bounds:
-            lo, hi = values.min(axis=0), values.max(axis=0)
-            acc.min, acc.max = np.atleast_1d(lo).astype(float).tolist(), np.atleast_1d(hi).astype(float).tolist()
-        gltf.accessors.append(acc)
-        return len(gltf.accessors) - 1
+            lo, hi = values.min(axis=0).astype(float).tolist(), values.max(axis=0).astype(float).tolist()
+        try:
+            self._fh.write(memoryview(values).cast("B"))
+        except OSError as e:
+            raise MeshIOError(f"{self.path}: cannot write a scratch file beside it ({e.strerror or e})") from e
+        self._chunks[key] = (self._end, values.nbytes, lo, hi)
+        self._end += values.nbytes
 
-    offset, nodes = 0, []
-    for part in parts:
-        prim = None
-        n = gltf.accessors[part["POSITION"]].count
-        rest = _accessor(path, gltf, original, part["POSITION"], 3)
-        inv = np.linalg.inv(part["world"])
-        mesh = gltf.meshes[gltf.nodes[part["node"]].mesh]
-        for p in mesh.primitives:
-            if p.attributes.POSITION == part["POSITION"]:
-                prim = p
-        rest_n = None if part["NORMAL"] is None or normals is None else _accessor(path, gltf, original,
-                                                                                   part["NORMAL"], 3)
-        prim.targets = []
-        for f in range(k):
-            local = frames[f, offset:offset + n] @ inv[:3, :3].T + inv[:3, 3]
-            target = {"POSITION": add(local.astype(np.float32).astype(np.float64) - rest, True)}
-            if rest_n is not None:
-                local_n = _unit(normals[f, offset:offset + n] @ part["world"][:3, :3])
-                target["NORMAL"] = add(local_n.astype(np.float32).astype(np.float64) - rest_n, False)
-            prim.targets.append(target)
-        mesh.weights = [0.0] * k
-        if part["node"] not in nodes:
-            nodes.append(part["node"])
-        if part["NORMAL"] is not None and normals is None:
-            notes.append(f"{path}: the frames' normals are not animated (none given)")
-        if part["TANGENT"] is not None:
-            notes.append(f"{path}: tangents are not animated (morph targets hold positions and normals)")
-        offset += n
-    times = add(np.arange(k, dtype=np.float64) / float(fps), True)
-    weights = add(np.eye(k, dtype=np.float32).reshape(-1), False)  # frame f: weight 1 on target f (K x K)
-    anim = Animation(name="gcdeform frames", samplers=[AnimationSampler(input=times, output=weights,
-                                                                        interpolation="STEP")], channels=[])
-    for node in nodes:
-        anim.channels.append(AnimationChannel(sampler=0, target=AnimationChannelTarget(node=node, path="weights")))
-    gltf.animations = (gltf.animations or []) + [anim]
-    gltf.buffers[0].byteLength = len(blob)
-    gltf.set_binary_blob(bytes(blob))
-    with atomic_write(path, "wb") as fh:
-        fh.write(b"".join(gltf.save_to_bytes()))
-    return sorted(set(notes))
+    def close(self):
+        """Write the .glb (all frames must have been given) and remove the scratch file."""
+        if self._closed:
+            return
+        if self._written != self.frames:
+            self.abort()
+            raise ValueError(f"{self._written} of the animation's {self.frames} frames were given")
+        try:
+            self._finish()
+        finally:
+            self.abort()
+
+    def abort(self):
+        """Stop: nothing is written; the scratch file is removed."""
+        self._closed = True
+        self._drop()
+
+    def _drop(self):
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+        if self._temp is not None:
+            self._temp.remove()
+            self._temp = None
+
+    def _finish(self):
+        import pygltflib as pg
+
+        from .atomic import atomic_write
+
+        gltf, k, path = self.gltf, self.frames, self.path
+        blob = gltf.binary_blob() or b""
+        self._fh.flush()
+        sources = []  # per buffer view, in order: ("blob", bytes, start, length), ("scratch", start, length), ...
+        for i, bv in enumerate(gltf.bufferViews):
+            buffer = _item(path, gltf.buffers, bv.buffer, "buffer")
+            if buffer.uri is None:
+                data = blob
+            elif buffer.uri.startswith("data:"):
+                data = gltf.decode_data_uri(buffer.uri)
+            else:
+                raise MeshIOError(f"{path}: buffer {bv.buffer} is a file outside the GLB; not written")
+            start, length = bv.byteOffset or 0, bv.byteLength
+            if start + length > len(data):
+                raise MeshIOError(f"{path}: bufferView {i} runs past its buffer")
+            sources.append(("bytes", data, start, length))
+
+        def add(source, length, count, width, bounds=None):
+            gltf.bufferViews.append(pg.BufferView(buffer=0, byteOffset=0, byteLength=length))
+            sources.append(source)
+            acc = pg.Accessor(bufferView=len(gltf.bufferViews) - 1, componentType=_FLOAT, count=count,
+                           type={1: "SCALAR", 3: "VEC3"}[width])
+            if bounds is not None:
+                acc.min, acc.max = bounds
+            gltf.accessors.append(acc)
+            return len(gltf.accessors) - 1
+
+        nodes = []
+        for i, part in enumerate(self._parts):  # the order write_animation always had: part by part, frame by frame
+            n = part["slice"].stop - part["slice"].start
+            part["prim"].targets = []
+            for f in range(k):
+                start, length, lo, hi = self._chunks[i, f, "POSITION"]
+                target = {"POSITION": add(("scratch", start, length), length, n, 3, (lo, hi))}
+                if (i, f, "NORMAL") in self._chunks:
+                    start, length, _, _ = self._chunks[i, f, "NORMAL"]
+                    target["NORMAL"] = add(("scratch", start, length), length, n, 3)
+                part["prim"].targets.append(target)
+            part["mesh"].weights = [0.0] * k
+            if part["node"] not in nodes:
+                nodes.append(part["node"])
+        times = np.arange(k, dtype=np.float64) / self.fps
+        t32 = times.astype("<f4")
+        t_acc = add(("bytes", t32.tobytes(), 0, t32.nbytes), t32.nbytes, k, 1,
+                    ([float(t32.min())], [float(t32.max())]))
+        w_acc = add(("weights",), 4 * k * k, k * k, 1)  # frame f: weight 1 on target f (K x K), written by rows
+        anim = pg.Animation(name="gcdeform frames", samplers=[pg.AnimationSampler(input=t_acc, output=w_acc,
+                                                                            interpolation="STEP")], channels=[])
+        for node in nodes:
+            target = pg.AnimationChannelTarget(node=node, path="weights")
+            anim.channels.append(pg.AnimationChannel(sampler=0, target=target))
+        gltf.animations = (gltf.animations or []) + [anim]
+
+        align, offset = gltf.required_alignment(), 0  # pygltflib's save_to_bytes layout: each view, padded
+        for bv in gltf.bufferViews:
+            bv.byteOffset, bv.buffer = offset, 0
+            offset += bv.byteLength + (-bv.byteLength % align)
+        gltf.buffers = [pg.Buffer(byteLength=offset)]
+        text = gltf.gltf_to_json(separators=(",", ":"), indent=None).encode("utf-8")
+        text += b" " * (-(12 + len(text)) % align)
+        scratch = open(self._temp.path, "rb") if self._temp is not None else self._fh
+        piece = bytearray(min(_PIECE, max(self._end, 1)))
+        try:
+            with atomic_write(path, "wb") as fh:
+                fh.write(b"glTF" + struct.pack("<III", 2, 12 + 16 + len(text) + offset, len(text)) + b"JSON")
+                fh.write(text)
+                fh.write(struct.pack("<I", offset) + b"BIN\0")
+                for bv, source in zip(gltf.bufferViews, sources, strict=True):
+                    if source[0] == "bytes":
+                        fh.write(memoryview(source[1])[source[2]:source[2] + source[3]])
+                    elif source[0] == "scratch":
+                        scratch.seek(source[1])
+                        left = source[2]
+                        while left:
+                            got = scratch.readinto(memoryview(piece)[:min(left, len(piece))])
+                            if not got:
+                                raise MeshIOError(f"{path}: the scratch file is shorter than written")
+                            fh.write(memoryview(piece)[:got])
+                            left -= got
+                    else:
+                        row = np.zeros(k, "<f4")
+                        for f in range(k):
+                            row[f] = 1.0
+                            fh.write(memoryview(row).cast("B"))
+                            row[f] = 0.0
+                    fh.write(b"\0" * (-bv.byteLength % align))
+        finally:
+            if scratch is not self._fh:
+                scratch.close()
