@@ -21,6 +21,7 @@ Node animations are kept: they move the deformed meshes as they moved the rest.
 """
 
 import base64
+import dataclasses
 import json
 import os
 import struct
@@ -224,8 +225,9 @@ def _local(node):
     return m
 
 
-def instances(path, gltf):
-    """The scene's primitives in order: dicts of node, world matrix, accessor indices and (F*3,) indices."""
+def instances(path, gltf, morph=False):
+    """The scene's primitives in order: dicts of node, mesh, primitive, world matrix, accessor indices and
+    (F*3,) indices. Morph targets are refused unless ``morph`` (an animation being read)."""
     scene = _item(path, gltf.scenes, gltf.scene or 0, "scene") if gltf.scenes else None
     roots = list(scene.nodes or []) if scene is not None else []
     parts, drawn, used, seen = [], {}, {}, set()
@@ -254,7 +256,7 @@ def instances(path, gltf):
         for pi, prim in enumerate(gltf.meshes[node.mesh].primitives):
             mode = _TRIANGLES if prim.mode is None else prim.mode
             attrs = prim.attributes
-            if prim.targets:
+            if prim.targets and not morph:
                 raise MeshIOError(f"{path}: mesh {node.mesh} has morph targets, which would move the deformed "
                                   "vertices by the rest pose's offsets; bake them first")
             if mode not in (_TRIANGLES, _POINTS):
@@ -277,9 +279,9 @@ def instances(path, gltf):
                     raise MeshIOError(f"{path}: mesh {node.mesh} primitive {pi} has bad triangle indices")
             else:
                 idx = None
-            parts.append(dict(node=ni, world=world, POSITION=attrs.POSITION, NORMAL=attrs.NORMAL,
-                              TANGENT=attrs.TANGENT, TEXCOORD_0=attrs.TEXCOORD_0, COLOR_0=attrs.COLOR_0,
-                              indices=idx))
+            parts.append(dict(node=ni, mesh=node.mesh, primitive=pi, world=world, POSITION=attrs.POSITION,
+                              NORMAL=attrs.NORMAL, TANGENT=attrs.TANGENT, TEXCOORD_0=attrs.TEXCOORD_0,
+                              COLOR_0=attrs.COLOR_0, indices=idx))
     return parts
 
 
@@ -643,3 +645,275 @@ class AnimationWriter(Committing):
         finally:
             if scratch is not self._fh:
                 scratch.close()
+
+
+# ----------------------------------------------------------------------------- reading an animation
+
+_COMPONENTS = {5120: "<i1", 5121: "<u1", 5122: "<i2", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
+_WIDTHS = {"translation": 3, "rotation": 4, "scale": 3}
+
+
+@dataclasses.dataclass
+class GltfAnimation:
+    """Poses read from a glTF animation (:func:`read_gltf_animation`).
+
+    positions : (K, V, 3) world positions of the matched primitives' vertices at each frame (float64)
+    times : (K,) the frames' times in seconds
+    labels : (K,) one name per frame, ``"<file stem>@<time>s"``
+    faces : (F, 3) triangles of the matched primitives in the same vertex order (as :func:`read_gltf`
+            gives them: a mirroring node's winding reversed); (0, 3) for points
+    animation : the animation's name (or ``"animation <i>"``)
+    notes : lines about what was chosen (several animations, a part of the scene)
+    """
+
+    positions: np.ndarray
+    times: np.ndarray
+    labels: list
+    faces: np.ndarray
+    animation: str
+    notes: list
+
+
+def _field(obj, name):
+    return obj.get(name) if isinstance(obj, dict) else getattr(obj, name, None)
+
+
+def _values(path, gltf, blob, index, width=None):
+    """Accessor ``index`` as (count, width) float64: float, or normalized integers (c / (2^b - 1), signed
+    ones clamped at -1), dense or sparse (a sparse accessor without a bufferView starts from zeros)."""
+    acc = _item(path, gltf.accessors, index, "accessor")
+    w = _TYPES.get(acc.type)
+    if w is None or (width is not None and w != width):
+        raise MeshIOError(f"{path}: accessor {index} is {acc.type}, not {({1: 'SCALAR'}.get(width, f'VEC{width}'))}")
+    kind = _COMPONENTS.get(acc.componentType)
+    if kind is None or (kind != "<f4" and (not acc.normalized or kind == "<u4")):
+        raise MeshIOError(f"{path}: accessor {index} has component type {acc.componentType} (not float or "
+                          "normalized integers); not read")
+    size = np.dtype(kind).itemsize
+
+    def dense(view, offset, count, stride=None):
+        bv = _item(path, gltf.bufferViews, view, "bufferView")
+        if bv.buffer != 0:
+            raise MeshIOError(f"{path}: accessor {index} is outside the binary chunk")
+        start = (bv.byteOffset or 0) + (offset or 0)
+        stride = stride or bv.byteStride or size * w
+        end = start + stride * (count - 1) + size * w
+        if count and (end > (bv.byteOffset or 0) + bv.byteLength or end > len(blob)):
+            raise MeshIOError(f"{path}: accessor {index} runs past its buffer")
+        if not count:
+            return np.zeros((0, w))
+        return np.ndarray((count, w), dtype=kind, buffer=blob, offset=start, strides=(stride, size)).astype(np.float64)
+
+    out = np.zeros((acc.count, w)) if acc.bufferView is None else dense(acc.bufferView, acc.byteOffset, acc.count)
+    sparse = acc.sparse
+    if sparse is not None:
+        n, ind, val = _field(sparse, "count"), _field(sparse, "indices"), _field(sparse, "values")
+        ikind = _INDEX.get(_field(ind, "componentType"))
+        if not isinstance(n, int) or n < 0 or ikind is None:
+            raise MeshIOError(f"{path}: accessor {index} has a bad sparse part")
+        bv = _item(path, gltf.bufferViews, _field(ind, "bufferView"), "bufferView")
+        start = (bv.byteOffset or 0) + (_field(ind, "byteOffset") or 0)
+        if start + np.dtype(ikind).itemsize * n > len(blob):
+            raise MeshIOError(f"{path}: accessor {index} runs past its buffer")
+        at = np.frombuffer(blob, dtype=ikind, count=n, offset=start).astype(np.int64)
+        if n and at.max() >= acc.count:
+            raise MeshIOError(f"{path}: accessor {index}'s sparse indices run past its count")
+        out[at] = dense(_field(val, "bufferView"), _field(val, "byteOffset"), n, size * w)
+    if kind != "<f4":
+        out = np.maximum(out / np.iinfo(kind).max, -1.0)
+    if not np.all(np.isfinite(out)):
+        raise MeshIOError(f"{path}: accessor {index} holds NaN or inf")
+    return out
+
+
+def _slerp(a, b, u):
+    """Rows of unit quaternions a -> b at fractions u, the short way round (b negated when a . b < 0)."""
+    d = np.sum(a * b, axis=1)
+    b = np.where(d[:, None] < 0, -b, b)
+    d = np.abs(d)
+    theta = np.arccos(np.clip(d, -1.0, 1.0))
+    s = np.sin(theta)
+    near = s < 1e-9  # (almost) the same rotation: linear, normalised below
+    wa = np.where(near, 1.0 - u, np.sin((1.0 - u) * theta) / np.where(near, 1.0, s))
+    wb = np.where(near, u, np.sin(u * theta) / np.where(near, 1.0, s))
+    return wa[:, None] * a + wb[:, None] * b
+
+
+def _sample(path, keys, values, interpolation, ts, rotation=False):
+    """A sampler's values at times ``ts``: (len(ts), width). Before the first key the first value, after the
+    last the last. STEP holds a key's value until the next key; LINEAR interpolates (rotations by slerp);
+    CUBICSPLINE is the glTF Hermite spline over (in-tangent, value, out-tangent) triples (scaled by the key
+    interval), so that at a key time it is the key's value. Rotations are normalised."""
+    k = len(keys)
+    if interpolation == "CUBICSPLINE":
+        if len(values) != 3 * k:
+            raise MeshIOError(f"{path}: a CUBICSPLINE sampler has {len(values)} values for {k} keys (3 a key)")
+        triples = values.reshape(k, 3, -1)
+        a, v, b = triples[:, 0], triples[:, 1], triples[:, 2]
+    else:
+        if len(values) != k:
+            raise MeshIOError(f"{path}: an animation sampler has {len(values)} values for {k} keys")
+        v = values
+    i = np.searchsorted(keys, ts, side="right") - 1
+    inside = (i >= 0) & (i < k - 1)
+    out = v[np.clip(i, 0, k - 1)].copy()
+    if interpolation != "STEP" and inside.any():
+        j = i[inside]
+        dt = keys[j + 1] - keys[j]
+        u = (ts[inside] - keys[j]) / dt
+        if interpolation == "LINEAR":
+            if rotation:
+                out[inside] = _slerp(v[j], v[j + 1], u)
+            else:
+                out[inside] = v[j] + u[:, None] * (v[j + 1] - v[j])
+        else:
+            u2, u3 = u * u, u * u * u
+            out[inside] = ((2 * u3 - 3 * u2 + 1)[:, None] * v[j] + ((u3 - 2 * u2 + u) * dt)[:, None] * b[j]
+                           + (-2 * u3 + 3 * u2)[:, None] * v[j + 1] + ((u3 - u2) * dt)[:, None] * a[j + 1])
+    if rotation:
+        norm = np.linalg.norm(out, axis=1, keepdims=True)
+        out = np.divide(out, norm, out=np.tile([0.0, 0.0, 0.0, 1.0], (len(out), 1)), where=norm > 0)
+    return out
+
+
+def _trs(t, r, s):
+    """4x4 matrices (F,4,4) from translations (F,3), unit quaternions (F,4, x y z w) and scales (F,3)."""
+    x, y, z, w = r.T
+    m = np.zeros((len(t), 4, 4))
+    m[:, 0, 0], m[:, 0, 1], m[:, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    m[:, 1, 0], m[:, 1, 1], m[:, 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    m[:, 2, 0], m[:, 2, 1], m[:, 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    m[:, :3, :3] *= s[:, None, :]
+    m[:, :3, 3], m[:, 3, 3] = t, 1.0
+    return m
+
+
+def read_gltf_animation(path, vertex_count, frame_range=None):
+    """Poses from a glTF file's animation: the world positions of the primitives with ``vertex_count``
+    vertices at each keyframe, as a :class:`GltfAnimation`.
+
+    The primitives: the whole scene (the order of :func:`instances`, as :func:`read_gltf` reads it) if
+    it has ``vertex_count`` vertices, else the one primitive that has (none, or several: MeshIOError
+    naming the counts there are). The animation: the file's first (a note says when there are more).
+    The frames: the union of the key times of the animation's channels that move those primitives
+    (their meshes' morph weights, their nodes' and ancestors' translation, rotation, scale), then
+    ``frame_range`` (a slice over them). At time t a vertex is ``base + sum_i w_i(t) target_i``
+    (POSITION targets; unanimated weights are the node's, else the mesh's, else 0) moved by the
+    node's world matrix at t (animated TRS, parents composed). Samplers: STEP, LINEAR (rotations by
+    slerp) and CUBICSPLINE, evaluated at any time (at its own key times a cubic spline is the key's
+    value). Sparse accessors and normalized integer weights or rotations are read. Refused, one line
+    each: no animation (MeshIOError "... has no animation": read it as one pose), none moving the
+    primitives, skins, an animated node given by a matrix, keys not in increasing order.
+    """
+    glb = load_glb(path)
+    gltf = _parse(path, glb)
+    blob = gltf.binary_blob() or b""
+    parts = instances(path, gltf, morph=True)
+    if not gltf.animations:
+        raise MeshIOError(f"{path}: has no animation")
+    if not parts:
+        raise MeshIOError(f"{path}: the scene has no triangle or point primitive")
+    counts = [gltf.accessors[p["POSITION"]].count for p in parts]
+    notes = []
+    if sum(counts) != vertex_count:
+        match = [i for i, c in enumerate(counts) if c == vertex_count]
+        shown = ", ".join(map(str, counts[:12])) + (" ..." if len(counts) > 12 else "")
+        if len(match) != 1:
+            raise MeshIOError(f"{path}: {'several primitives have' if match else 'no primitive has'} "
+                              f"{vertex_count} vertices (the scene has {sum(counts)}, its primitives {shown})")
+        parts = [parts[match[0]]]
+        node = gltf.nodes[parts[0]["node"]]
+        notes.append(f"{path}: poses from primitive {parts[0]['primitive']} of node "
+                     f"{node.name or parts[0]['node']} ({vertex_count} of the scene's {sum(counts)} vertices)")
+    anim = gltf.animations[0]
+    label = anim.name or "animation 0"
+    if len(gltf.animations) > 1:
+        notes.append(f"{path}: {len(gltf.animations)} animations; the first ({label}) is read")
+
+    parent = {c: i for i, n in enumerate(gltf.nodes) for c in (n.children or [])}
+    chain = set()
+    for p in parts:
+        n = p["node"]
+        while n is not None:
+            chain.add(n)
+            n = parent.get(n)
+    meshes = {p["node"] for p in parts}
+    channels = []  # (node, path, keys, values, interpolation)
+    for ci, ch in enumerate(anim.channels or []):
+        target = ch.target
+        node, what = (target.node, target.path) if target is not None else (None, None)
+        if node is None or not ((what in _WIDTHS and node in chain) or (what == "weights" and node in meshes)):
+            continue
+        sampler = _item(path, anim.samplers, ch.sampler, "animation sampler")
+        interpolation = sampler.interpolation or "LINEAR"
+        if interpolation not in ("STEP", "LINEAR", "CUBICSPLINE"):
+            raise MeshIOError(f"{path}: channel {ci} has interpolation {interpolation!r}")
+        keys = _values(path, gltf, blob, sampler.input, 1)[:, 0]
+        if not len(keys) or np.any(np.diff(keys) <= 0):
+            raise MeshIOError(f"{path}: channel {ci}'s key times are not increasing")
+        if what in _WIDTHS and gltf.nodes[node].matrix is not None and len(gltf.nodes[node].matrix) == 16 and \
+                not np.allclose(gltf.nodes[node].matrix, np.eye(4).reshape(-1)):
+            raise MeshIOError(f"{path}: node {node} is animated but given by a matrix (glTF allows TRS only)")
+        values = _values(path, gltf, blob, sampler.output, _WIDTHS.get(what, 1))
+        if what == "weights":
+            mesh = gltf.meshes[gltf.nodes[node].mesh]
+            ntargets = len(mesh.primitives[0].targets or [])
+            if any(len(p.targets or []) != ntargets for p in mesh.primitives) or not ntargets or \
+                    len(values) % ntargets:
+                raise MeshIOError(f"{path}: channel {ci}'s weights do not match mesh {gltf.nodes[node].mesh}'s "
+                                  "morph targets")
+            values = values.reshape(-1, ntargets)
+        channels.append((node, what, keys, values, interpolation))
+    if not channels:
+        raise MeshIOError(f"{path}: its animation ({label}) does not move the "
+                          f"{'scene' if len(parts) > 1 or sum(counts) == vertex_count else 'primitive'}'s vertices")
+    times = np.unique(np.concatenate([c[2] for c in channels]))
+    if frame_range is not None:
+        times = times[frame_range]
+    sampled = {(node, what): _sample(path, keys, values, interp, times, rotation=what == "rotation")
+               for node, what, keys, values, interp in channels}
+
+    worlds = {}
+
+    def world(n):
+        if n not in worlds:
+            node = gltf.nodes[n]
+            if any((n, w) in sampled for w in _WIDTHS):
+                f = len(times)
+                t = sampled.get((n, "translation"), np.tile(node.translation or [0.0, 0.0, 0.0], (f, 1)))
+                r = sampled.get((n, "rotation"), np.tile(node.rotation or [0.0, 0.0, 0.0, 1.0], (f, 1)))
+                s = sampled.get((n, "scale"), np.tile(node.scale or [1.0, 1.0, 1.0], (f, 1)))
+                local = _trs(np.asarray(t, float), np.asarray(r, float), np.asarray(s, float))
+            else:
+                local = np.broadcast_to(_local(node), (len(times), 4, 4))
+            worlds[n] = local if parent.get(n) is None else world(parent[n]) @ local
+        return worlds[n]
+
+    out = np.empty((len(times), sum(gltf.accessors[p["POSITION"]].count for p in parts), 3))
+    faces, offset = [], 0
+    for p in parts:
+        prim = gltf.meshes[p["mesh"]].primitives[p["primitive"]]
+        base = _accessor(path, gltf, blob, p["POSITION"], 3)
+        local = np.broadcast_to(base, (len(times),) + base.shape)
+        if prim.targets:
+            node, mesh = gltf.nodes[p["node"]], gltf.meshes[p["mesh"]]
+            w = sampled.get((p["node"], "weights"))
+            if w is None:
+                fixed = node.weights or mesh.weights or [0.0] * len(prim.targets)
+                w = np.tile(np.asarray(fixed, float), (len(times), 1))
+            targets = [_field(t, "POSITION") for t in prim.targets]
+            used = [i for i, a in enumerate(targets) if a is not None and np.any(w[:, i] != 0)]
+            local = local.copy()
+            for i in used:
+                local += w[:, i, None, None] * _values(path, gltf, blob, targets[i], 3)[None]
+        m = world(p["node"])
+        n = len(base)
+        out[:, offset:offset + n] = np.einsum("fij,fvj->fvi", m[:, :3, :3], local) + m[:, None, :3, 3]
+        if p["indices"] is not None:
+            tri = p["indices"].reshape(-1, 3)
+            faces.append((tri[:, ::-1] if np.linalg.det(p["world"][:3, :3]) < 0 else tri) + offset)
+        offset += n
+    stem = os.path.splitext(os.path.basename(os.fspath(path)))[0]
+    return GltfAnimation(positions=out, times=times, labels=[f"{stem}@{t:.6g}s" for t in times],
+                         faces=np.concatenate(faces) if faces else np.zeros((0, 3), np.int64),
+                         animation=label, notes=notes)
