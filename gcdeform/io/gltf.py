@@ -899,7 +899,8 @@ def read_gltf_animation(path, vertex_count, frame_range=None):
             node, mesh = gltf.nodes[p["node"]], gltf.meshes[p["mesh"]]
             w = sampled.get((p["node"], "weights"))
             if w is None:
-                fixed = node.weights or mesh.weights or [0.0] * len(prim.targets)
+                # a node's own weights when pygltflib kept them (its Node has no such field), else the mesh's
+                fixed = getattr(node, "weights", None) or mesh.weights or [0.0] * len(prim.targets)
                 w = np.tile(np.asarray(fixed, float), (len(times), 1))
             targets = [_field(t, "POSITION") for t in prim.targets]
             used = [i for i, a in enumerate(targets) if a is not None and np.any(w[:, i] != 0)]
