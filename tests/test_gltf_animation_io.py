@@ -255,6 +255,7 @@ PEAK = textwrap.dedent("""
     glb = b"".join(gl.save_to_bytes())
     del gl
     block = np.empty((g, n, 3))
+    block.fill(0.0)  # resident before the base is taken, as the caller's block is
 
     def frames(s, t, out):  # frame f: the rest moved by f / 100 along x
         out[:t - s] = rest
@@ -299,7 +300,7 @@ def test_peak_memory_of_the_streamed_writer(tmp_path):
                                                                    <= 4 x 24 N    19.2 MB
       the copy buffer at close                                         4 MiB        4.2 MB
       allocator and I/O slack                                                      16 MB
-    = 46.6 MB, whereas the K x N x 3 float32 targets alone are 72 MB. Measured: 31 MB (the script's
+    = 46.6 MB, whereas the K x N x 3 float32 targets alone are 72 MB. Measured: 21 MB (the script's
     mode "all", write_animation as it was with the frames given whole: 470 MB, 144 MB of it the frames).
     """
     grown, s = peak(tmp_path, "stream")

@@ -18,6 +18,10 @@ shared by several primitives (one accessor cannot take two deformations),
 quantized or sparse positions, compressed meshes (Draco, meshopt), strips and
 fans, and, in a .gltf, buffers or images outside the file's folder or remote.
 Node animations are kept: they move the deformed meshes as they moved the rest.
+
+Animations: :func:`write_animation` (all frames at once) and :class:`AnimationWriter` (frames in
+blocks, the same file) write one .glb with a morph target per frame and a STEP weights animation;
+:func:`read_gltf_animation` reads a file's animation (morph targets and node TRS) back as poses.
 """
 
 import base64
@@ -541,6 +545,7 @@ class AnimationWriter(Committing):
     def abort(self):
         """Stop: nothing is written; the scratch file is removed."""
         self._closed = True
+        self.gltf, self._parts, self._chunks = None, [], {}  # the scene and its rest positions let go
         self._drop()
 
     def _drop(self):
@@ -903,10 +908,11 @@ def read_gltf_animation(path, vertex_count, frame_range=None):
                 fixed = getattr(node, "weights", None) or mesh.weights or [0.0] * len(prim.targets)
                 w = np.tile(np.asarray(fixed, float), (len(times), 1))
             targets = [_field(t, "POSITION") for t in prim.targets]
-            used = [i for i, a in enumerate(targets) if a is not None and np.any(w[:, i] != 0)]
             local = local.copy()
-            for i in used:
-                local += w[:, i, None, None] * _values(path, gltf, blob, targets[i], 3)[None]
+            for i, a in enumerate(targets):  # each target read once, added to the frames that weigh it
+                at = np.flatnonzero(w[:, i])
+                if a is not None and len(at):
+                    local[at] += w[at, i, None, None] * _values(path, gltf, blob, a, 3)[None]
         m = world(p["node"])
         n = len(base)
         out[:, offset:offset + n] = np.einsum("fij,fvj->fvi", m[:, :3, :3], local) + m[:, None, :3, 3]
