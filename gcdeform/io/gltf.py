@@ -434,10 +434,12 @@ _PIECE = 1 << 22  # bytes copied at a time from the scratch file into the .glb
 class AnimationWriter(Committing):
     """:func:`write_animation` with the frames given in blocks, in order: the same file, byte for byte.
 
-    >>> with AnimationWriter(path, glb, frames=K, fps=24.0, normals=True) as w:  # doctest: +SKIP
-    ...     for block, nblock in blocks:      # (g, N, 3) world positions and world normals, frames in order
-    ...         w.write(block, normals=nblock)
-    >>> w.notes                                # doctest: +SKIP
+    ::
+
+        with AnimationWriter(path, glb, frames=K, fps=24.0, normals=True) as w:
+            for block, nblock in blocks:  # (g, N, 3) world positions and world normals, frames in order
+                w.write(block, normals=nblock)
+        notes = w.notes
 
     Each frame's morph targets (float32 POSITION deltas in each node's local space, and NORMAL deltas
     when ``normals``) go to a scratch file next to ``path`` as they come, their POSITION min/max kept;
