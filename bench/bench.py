@@ -59,6 +59,13 @@ CRC-32Cs only (an older gcdeform's: a CRC pass per chunk); a file older still
 (from memory and on a chunk in cache), zlib.crc32 and zlib_ng.crc32.
 ``GCDEFORM_BENCH_CHECKSUM_POINTS`` sets the points (0 skips it).
 
+Caches: a 1,000,000-vertex, 100-frame point cache (1.2 GB of float32) written from float64 frames in
+blocks of 10, as apply hands them over: PC2, MDD and binary USD (``.usdc``, with the ``usd`` extra), against
+``numpy.save`` of the same (100, N, 3) float32 array to the same folder, plain and followed by an fsync
+(every gcdeform output is fsynced before its rename); best of 3, interleaved; text USD (``.usda``) once,
+on 10 frames. ``GCDEFORM_BENCH_CACHE_POINTS`` sets N (0 skips it); the folder is
+``GCDEFORM_BENCH_DIR`` (default: the system's temporary folder).
+
 Plain output, one figure per line. Runs in about two minutes on two cores.
 """
 
@@ -743,6 +750,72 @@ def bench_checksums(repeats=3):
           f"{best['crc']:.3f} s, {cost('crc', best)} ({cost('crc', med)})")
 
 
+def bench_caches(frames=100, block=10, repeats=3):
+    from gcdeform.io.atomic import output_batch
+    from gcdeform.io.cache import PointCacheWriter
+
+    n = int(os.environ.get("GCDEFORM_BENCH_CACHE_POINTS", 1_000_000))
+    if n == 0:
+        return
+    rng = np.random.default_rng(0)
+    base = rng.random((n, 3))
+    frames64 = np.stack([base + 0.001 * k for k in range(frames)])
+    frames32 = frames64.astype(np.float32)
+    folder = tempfile.mkdtemp(prefix="gcdeform-bench-caches-", dir=os.environ.get("GCDEFORM_BENCH_DIR"))
+
+    def npsave(sync):
+        with open(os.path.join(folder, "a.npy"), "wb") as fh:
+            np.save(fh, frames32)
+            if sync:
+                fh.flush()
+                os.fsync(fh.fileno())
+
+    def cache(ext, k=frames):
+        if ext.startswith(".usd"):
+            from gcdeform.io.usd import UsdCacheWriter
+
+            writer = UsdCacheWriter(os.path.join(folder, "c" + ext), points=n, frames=k, fps=24.0, faces=None)
+        else:
+            writer = PointCacheWriter(os.path.join(folder, "c" + ext), points=n, frames=k)
+        with output_batch(), writer as w:
+            for s in range(0, k, block):
+                w.write(frames64[s:min(s + block, k)])
+
+    jobs = {"numpy.save": partial(npsave, False), "numpy.save + fsync": partial(npsave, True),
+            ".pc2": partial(cache, ".pc2"), ".mdd": partial(cache, ".mdd")}
+    try:
+        import pxr  # noqa: F401
+
+        jobs[".usdc"] = partial(cache, ".usdc")
+    except ImportError:
+        print("caches: no usd-core (pip install 'gcdeform[usd]'): .usdc and .usda left out")
+    best = dict.fromkeys(jobs, np.inf)
+    try:
+        for _ in range(repeats):
+            for name, fn in jobs.items():
+                t = time.perf_counter()
+                fn()
+                best[name] = min(best[name], time.perf_counter() - t)
+                for f in os.listdir(folder):
+                    os.remove(os.path.join(folder, f))
+        gb = frames32.nbytes / 1e9
+        print(f"caches: {n:,} vertices x {frames} frames ({gb:.2f} GB of float32), in blocks of {block} frames")
+        for name, t in best.items():
+            print(f"  {name:20s} {t:6.2f} s  {gb / t:5.2f} GB/s  {t / best['numpy.save']:5.2f}x numpy.save  "
+                  f"{t / best['numpy.save + fsync']:5.2f}x numpy.save + fsync")
+        if "pxr" in sys.modules:
+            t = time.perf_counter()
+            cache(".usda", k=10)
+            t = time.perf_counter() - t
+            size = os.path.getsize(os.path.join(folder, "c.usda"))
+            print(f"  .usda, 10 frames     {t:6.2f} s  {size / 1e9:.2f} GB of text "
+                  f"({t * frames / 10:.0f} s for {frames} frames at that rate)")
+    finally:
+        for f in os.listdir(folder):
+            os.remove(os.path.join(folder, f))
+        os.rmdir(folder)
+
+
 def main():
     if len(sys.argv) > 1:  # e.g. `python bench/bench.py first_run small_jobs`: those only
         for name in sys.argv[1:]:
@@ -767,6 +840,7 @@ def main():
     bench_plain_chunks()
     bench_first_run()
     bench_fit()
+    bench_caches()
 
 
 if __name__ == "__main__":

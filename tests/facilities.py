@@ -2,10 +2,11 @@
 Blender.
 
 A test that needs one is marked (``@pytest.mark.needs_root``, ``needs_node``, ``needs_setpriv``,
-``needs_mount``, ``needs_blender``: registered in pyproject.toml, checked before the test by tests/conftest.py) or, for what
-only the attempt tells (``npm install`` of the validator, ``mount`` itself), calls :func:`require`. Where
-the facility is missing the test skips with the reason, and pytest's summary lists it (``-rs``); under
-``CI=true`` it fails instead: CI must not pass by skipping what it was meant to run.
+``needs_mount``, ``needs_blender``: registered in pyproject.toml, checked before the test by
+tests/conftest.py) or, for what only the attempt tells (``npm install`` of the validator, ``mount``
+itself), calls :func:`require`. Where the facility is missing the test skips with the reason, and
+pytest's summary lists it (``-rs``); under ``CI=true`` it fails instead: CI must not pass by skipping
+what it was meant to run.
 
 Skips about the platform rather than a missing client (no /dev/full, no 80-bit long double, no
 pseudo-terminal, a file system without sparse files) stay plain ``pytest.skip`` with a reason.

@@ -306,3 +306,48 @@ def test_a_cage_animated_in_blender_round_trips(arm, tmp_path):
     expected = np.stack([np.load(r.outputs[k]) for k in (0, 3, 5)])
     got = bc.cache_positions(ARM, tmp_path / "arm.pc2", [0, 1, 2]).astype(np.float64)
     assert np.all(np.abs(got - expected) <= F32 * np.abs(expected) + 1e-12 * arm["diag"])
+
+
+# ----------------------------------------------------------------------------- glTF animations
+
+
+def test_a_glb_animation_is_written_group_by_group(arm, tmp_path, monkeypatch):
+    """apply -o anim.glb with the poses in three groups: each frame's morph target, read back, is the
+    positions apply computed (float32 deltas from the rest: 4 roundings of 2^-24 of the magnitude)."""
+    import gcdeform.pipeline.apply as apply
+    from gcdeform.io.gltf import read_gltf_animation
+
+    poses = arm["dir"] / "poses.npy"
+    r = gcdeform.apply_files(arm["bind"], [poses], tmp_path / "f{index}.npy")
+    expected = np.stack([np.load(p) for p in r.outputs])
+    with monkeypatch.context() as m:
+        m.setattr(apply, "pose_groups", lambda *a, **k: [(0, 2), (2, 3), (3, 6)])
+        gcdeform.apply_files(arm["bind"], [poses], tmp_path / "anim.glb", fps=12)
+    g = read_gltf_animation(tmp_path / "anim.glb", len(expected[0]))
+    assert np.allclose(g.times, np.arange(6) / 12, rtol=F32, atol=0)
+    scale = np.abs(expected).max()
+    assert np.abs(g.positions - expected).max() <= 4 * F32 * scale + 1e-12 * arm["diag"]
+
+
+def test_a_glb_cage_animation_gives_a_pose_per_frame(arm, tmp_path):
+    """A cage animated in glTF (a morph target per pose, by the animation writer) applies frame for frame,
+    with --frame-range; a glTF cage without an animation is one pose."""
+    from gcdeform.io import write_mesh
+    from gcdeform.io.gltf import write_animation
+
+    v, f, _ = read_cage(ARM_CAGE)
+    write_mesh(tmp_path / "pose_cage.glb", read_cage(ARM_POSE)[0], faces=f)
+    write_mesh(tmp_path / "rest.glb", v, faces=f)
+    write_animation(tmp_path / "cage.glb", (tmp_path / "rest.glb").read_bytes(), arm["poses"])
+    from gcdeform.io.gltf import read_gltf_animation
+
+    held = read_gltf_animation(tmp_path / "cage.glb", 58).positions  # float32 deltas: 4 roundings at most
+    assert np.abs(held - arm["poses"]).max() <= 4 * F32 * np.abs(arm["poses"]).max()
+    np.save(tmp_path / "held.npy", held)
+    a = gcdeform.apply_files(arm["bind"], [tmp_path / "cage.glb"], tmp_path / "a{index}.npy", frame_range="::2")
+    b = gcdeform.apply_files(arm["bind"], [tmp_path / "held.npy"], tmp_path / "b{index}.npy")
+    assert a.poses == [f"{tmp_path / 'cage.glb'}[{k}] (t={k / 24:g}s)" for k in (0, 2, 4)]
+    for out, k in zip(a.outputs, (0, 2, 4), strict=True):
+        assert np.abs(np.load(out) - np.load(b.outputs[k])).max() <= 1e-12 * arm["diag"]
+    one = gcdeform.apply_files(arm["bind"], [tmp_path / "pose_cage.glb"], tmp_path / "one.npy")
+    assert one.poses == [str(tmp_path / "pose_cage.glb")]

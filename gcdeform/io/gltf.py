@@ -817,7 +817,7 @@ def read_gltf_animation(path, vertex_count, frame_range=None):
     blob = gltf.binary_blob() or b""
     parts = instances(path, gltf, morph=True)
     if not gltf.animations:
-        raise MeshIOError(f"{path}: has no animation")
+        raise MeshIOError(f"{path}: has no animation", reason="no_animation")
     if not parts:
         raise MeshIOError(f"{path}: the scene has no triangle or point primitive")
     counts = [gltf.accessors[p["POSITION"]].count for p in parts]

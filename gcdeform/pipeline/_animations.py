@@ -1,6 +1,6 @@
 """Outputs that hold many poses in one file: a glTF morph animation (``.glb``), a point cache (``.pc2``,
 ``.mdd``) or a USD stage with time samples (``.usd``, ``.usda``, ``.usdc``), each written a pose group at a
-time as the poses' positions are computed."""
+time as the poses' positions are computed: no (K, N, 3) array of every frame is ever held."""
 
 from __future__ import annotations
 
@@ -105,65 +105,92 @@ def usd_uv(b, polygons):
     return None
 
 
-class _Buffered:
-    """The glTF animation, written from all frames at the end (:func:`write_glb_animation`)."""
+def frame_normals(run, b, frames, stack, normals, rows):
+    """World normals (g, N, 3) of a group of frames (positions ``frames``, cages ``stack``): the bind's
+    per-vertex normals moved by the map (``"jacobian"``) or kept, else recomputed from each frame's
+    positions; None where :func:`has_frame_normals` says there are none."""
+    from ..io._common import vertex_normals
+    from ._posed import fill_undefined_normals, moved_normals
 
-    def __init__(self, run, name, k, fps, normals, options, rows):
-        self.run, self.name, self.k, self.fps, self.normals, self.rows = run, name, k, fps, normals, rows
-        self.frames, self.stack, self.b, self.at = None, None, None, 0
-
-    def write(self, b, pos, stack):
-        if self.frames is None:
-            self.frames, self.stack = np.empty((self.k,) + pos.shape[1:]), np.empty((self.k,) + stack.shape[1:])
-        self.frames[self.at:self.at + len(pos)], self.stack[self.at:self.at + len(pos)] = pos, stack
-        self.at, self.b = self.at + len(pos), b
-
-    def close(self):
-        from ._posed import write_glb_animation
-
-        write_glb_animation(self.run, self.name, self.b, self.frames, self.fps, self.stack, self.normals, self.rows)
-
-    def abort(self):
-        pass
+    if normals == "drop":
+        return None
+    if normals == "keep" and "mesh_normals" in b.extra:
+        return np.broadcast_to(b.extra["mesh_normals"], frames.shape)
+    if normals == "jacobian" and "mesh_normals" in b.extra:
+        moved, _, at = moved_normals(b, stack, rows, run)
+        for k in range(len(frames)):
+            fill_undefined_normals(run, b, moved[k], at, frames[k])
+        return moved
+    if not len(b.mesh_faces):
+        return None
+    return np.stack([vertex_normals(f, b.mesh_faces) for f in frames])
 
 
-class _Cache:
-    """A PC2, MDD or USD file, open from its first frame to its last."""
+def has_frame_normals(b, normals):
+    """Whether :func:`frame_normals` gives normals: not dropped, and moved, kept or made from the faces."""
+    if normals == "drop":
+        return False
+    return len(b.mesh_faces) > 0 or (normals in ("keep", "jacobian") and "mesh_normals" in b.extra)
+
+
+def rest_scene(run, name, b):
+    """The GLB bytes a glTF animation starts from: the bound scene, or the rest mesh written as one."""
+    from ..io import write_mesh
+    from ..io.atomic import output_batch, scratch_folder
+    from ._posed import output_faces
+
+    if "mesh_gltf" in b.extra:
+        return b.extra["mesh_gltf"].tobytes()
+    if "mesh_corner_vt" in b.extra and "mesh_uv" not in b.extra:
+        run.warn(f"{name}: glTF stores one UV per vertex; the per-corner UVs (UV seams) are dropped")
+    with scratch_folder(name) as scratch:  # the rest mesh as a .glb, to read back
+        tmp = os.path.join(scratch, "rest.glb")
+        with output_batch(own=True):
+            notes = write_mesh(tmp, with_z(b.mesh_vertices[None], b.mesh_vertices)[0], faces=output_faces(b),
+                               uv=b.extra.get("mesh_uv"), colors=b.extra.get("mesh_colors"), normals=True)
+        run.warn([n.replace(tmp, name) for n in notes])
+        with open(tmp, "rb") as fh:
+            return fh.read()
+
+
+class _Output:
+    """One animation file, open from its first frame to its last: a glTF morph animation
+    (:class:`gcdeform.io.gltf.AnimationWriter`), a PC2 or MDD (:class:`gcdeform.io.cache.PointCacheWriter`)
+    or a USD stage (:class:`gcdeform.io.usd.UsdCacheWriter`)."""
 
     def __init__(self, run, name, k, fps, normals, options, rows):
         self.run, self.name, self.k, self.fps, self.normals, self.options = run, name, k, fps, normals, options
-        self.rows, self.writer = rows, None
+        self.rows, self.writer, self.with_normals = rows, None, False
 
     def open(self, b, n):
         ext = extension(self.name)
-        if ext in USD_OUTPUTS:
+        self.with_normals = has_frame_normals(b, self.normals) and ext not in (".pc2", ".mdd")
+        if ext == ".glb":
+            from ..io.gltf import AnimationWriter
+
+            self.writer = AnimationWriter(self.name, rest_scene(self.run, self.name, b), frames=self.k,
+                                          fps=self.fps, normals=self.with_normals)
+            self.run.warn(self.writer.notes)
+        elif ext in USD_OUTPUTS:
             from ..io.usd import UsdCacheWriter
             from ._posed import output_faces
 
-            faces = output_faces(b)  # normals as the glTF animation's: moved, kept, or from the faces
-            self.with_normals = self.normals != "drop" and (faces is not None or "mesh_normals" in b.extra)
+            faces = output_faces(b)
             self.writer = UsdCacheWriter(self.name, points=n, frames=self.k, fps=self.fps, faces=faces,
                                          uv=usd_uv(b, faces), normals="vertex" if self.with_normals else None,
-                                         up_axis=self.options.up_axis,
-                                         meters_per_unit=self.options.meters_per_unit)
+                                         up_axis=self.options.up_axis, meters_per_unit=self.options.meters_per_unit)
         else:
-            from ..io.cache import PointCacheWriter
+            from ..io.cache import PointCacheWriter  # positions only: a client makes the normals
 
-            self.with_normals = False
-            if self.normals in ("jacobian", "keep") and self.k:
-                self.run.warn(f"{self.name}: a {ext[1:].upper()} point cache holds positions only; the normals are "
-                              "not written")
             self.writer = PointCacheWriter(self.name, points=n, frames=self.k, fps=self.fps)
         self.writer.__enter__()
 
     def write(self, b, pos, stack):
-        from ._posed import posed_frame_normals
-
         pos = np.asarray(with_z(pos, b.mesh_vertices))
         if self.writer is None:
             self.open(b, pos.shape[1])
         if self.with_normals:
-            self.writer.write(pos, normals=posed_frame_normals(self.run, b, pos, stack, self.normals, self.rows))
+            self.writer.write(pos, normals=frame_normals(self.run, b, pos, stack, self.normals, self.rows))
         else:
             self.writer.write(pos)
 
@@ -199,8 +226,7 @@ class Animations:
         self.spans, self.outputs = spans, []
         for sp in spans:
             k = sp.stop - sp.start
-            kind = _Buffered if extension(sp.name) == ".glb" else _Cache
-            self.outputs.append(kind(run, sp.name, k, fps, normals, options, rows))
+            self.outputs.append(_Output(run, sp.name, k, fps, normals, options, rows))
 
     def __enter__(self):
         return self

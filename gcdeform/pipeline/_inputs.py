@@ -273,6 +273,10 @@ def parse_frame_range(text):
     return slice(a, b, step[0] if step else None)
 
 
+#: Cage animations read through usd-core (the ``usd`` extra).
+USD_INPUTS = (".usd", ".usda", ".usdc", ".usdz")
+
+
 def read_animation(p, count, frame_range, what):
     """A point cache or animation file's frames -> ((K, count, 3) float64 stack, tags, polygons or None), a
     tag naming each frame by its place in the file and its own number or time (``"[11] (frame 12)"``,
@@ -289,6 +293,27 @@ def read_animation(p, count, frame_range, what):
         tags = [f"[{i}] (frame {f:g})" if c.unit == "frame" else f"[{i}] (t={f:g}s)"
                 for i, f in zip(c.index, c.frames, strict=True)]
         return np.asarray(c.positions, dtype=np.float64), tags, None
+    if p.lower().endswith(USD_INPUTS):
+        from ..io.usd import read_usd_animation
+
+        u = read_usd_animation(p, count)
+        index = np.arange(len(u.times))[frame_range if frame_range is not None else slice(None)]
+        if not len(index):
+            raise PoseError(f"{p}: the frame range selects none of its frames")
+        return u.positions[index], [f"[{i}] (time {u.times[i]:g})" for i in index], u.polygons
+    if p.lower().endswith((".glb", ".gltf")):
+        from ..io.gltf import read_gltf_animation
+
+        try:
+            g = read_gltf_animation(p, count)
+        except MeshIOError as e:
+            if e.reason == "no_animation":
+                return None  # a cage, read as one pose
+            raise
+        index = np.arange(len(g.times))[frame_range if frame_range is not None else slice(None)]
+        if not len(index):
+            raise PoseError(f"{p}: the frame range selects none of its frames")
+        return g.positions[index], [f"[{i}] (t={g.times[i]:g}s)" for i in index], g.faces
     return None
 
 
@@ -299,9 +324,11 @@ def read_poses(paths, rest, frame_range=None, sources=False):
     Each file's faces are matched against the rest cage (a :class:`RestCage`;
     :mod:`gcdeform.poses`): its triangles, or for a ``split4`` cage its polygons.
     A label is the file as given, with ``[k]`` appended for the poses of a
-    (K,V,d) ``.npy`` stack; a point cache (PC2, MDD) gives a pose per frame,
-    labelled with the frame's number or time, ``frame_range`` (a slice or
-    ``"A:B[:STEP]"``, :func:`parse_frame_range`) selecting which.
+    (K,V,d) ``.npy`` stack. A cage animation, a point cache (PC2, MDD), a USD
+    stage or a glTF with an animation (:func:`read_animation`), gives a pose
+    per frame, labelled with the frame's place in the file and its number or
+    time, ``frame_range`` (a slice or ``"A:B[:STEP]"``,
+    :func:`parse_frame_range`) selecting which.
     """
     from ..io import is_polygon_cage_file, read_cage, read_cage_stack, read_polygon_cage
     from ..poses import match_pose_faces, match_pose_polygons
@@ -351,7 +378,8 @@ def read_poses(paths, rest, frame_range=None, sources=False):
         else:
             labels += [p] if len(stack) == 1 else [f"{p}[{k}]" for k in range(len(stack))]
     if frame_range is not None and not animated:
-        raise OptionError("a frame range selects frames of a point cache or animation (.pc2 .mdd); none given")
+        raise OptionError("a frame range selects frames of a point cache or animation (.pc2 .mdd .usd .glb); none "
+                          "given")
     return (np.concatenate(stacks), stems, labels) + ((source,) if sources else ())
 
 

@@ -1,5 +1,6 @@
 """Writing posed meshes: each pose's file with the bind's faces, UVs, colours and normals (moved by
-the Jacobian), splats mapped, a bound glTF scene posed in a copy of it, and the one-file glTF animation."""
+the Jacobian), splats mapped, a bound glTF scene posed in a copy of it (the files that hold many poses:
+:mod:`._animations`)."""
 
 from __future__ import annotations
 
@@ -18,49 +19,6 @@ def output_faces(b):
     if sizes is not None:
         return np.split(b.extra["mesh_polygon_corners"], np.cumsum(sizes)[:-1])
     return b.mesh_faces if len(b.mesh_faces) else None
-
-
-def posed_frame_normals(run, b, frames, stack, normals, rows):
-    """World normals (K,N,3) of every frame: the bind's per-vertex normals moved by the map (``"jacobian"``),
-    else recomputed from each frame's positions; None for a point set without normals."""
-    from ..io._common import vertex_normals
-
-    if normals == "keep" and "mesh_normals" in b.extra:
-        return np.broadcast_to(b.extra["mesh_normals"], frames.shape)
-    if normals == "jacobian" and "mesh_normals" in b.extra:
-        moved, _, at = moved_normals(b, stack, rows, run)
-        for k in range(len(frames)):
-            fill_undefined_normals(run, b, moved[k], at, frames[k])
-        return moved
-    if not len(b.mesh_faces):
-        return None
-    return np.stack([vertex_normals(f, b.mesh_faces) for f in frames])
-
-
-def write_glb_animation(run, name, b, frames, fps, stack=None, normals="auto", rows=65536):
-    """All poses (K,N,d) in one .glb: the rest mesh (the bound scene, or the mesh as one) with a morph
-    target per frame (positions and normals) and a weights animation at ``fps``
-    (:func:`gcdeform.io.gltf.write_animation`)."""
-    from ..io import write_mesh
-    from ..io.atomic import output_batch, scratch_folder
-    from ..io.gltf import write_animation
-
-    if "mesh_gltf" in b.extra:
-        glb = b.extra["mesh_gltf"].tobytes()
-    else:
-        if "mesh_corner_vt" in b.extra and "mesh_uv" not in b.extra:
-            run.warn(f"{name}: glTF stores one UV per vertex; the per-corner UVs (UV seams) are dropped")
-        with scratch_folder(name) as scratch:  # the rest mesh as a .glb, to read back
-            tmp = os.path.join(scratch, "rest.glb")
-            with output_batch(own=True):
-                notes = write_mesh(tmp, with_z(b.mesh_vertices[None], b.mesh_vertices)[0], faces=output_faces(b),
-                                   uv=b.extra.get("mesh_uv"), colors=b.extra.get("mesh_colors"), normals=True)
-            run.warn([n.replace(tmp, name) for n in notes])
-            with open(tmp, "rb") as fh:
-                glb = fh.read()
-    frames = np.asarray(with_z(frames, b.mesh_vertices))
-    frame_normals = None if normals == "drop" else posed_frame_normals(run, b, frames, stack, normals, rows)
-    run.warn(write_animation(name, glb, frames, fps, normals=frame_normals))
 
 
 NORMALS = ("jacobian", "recompute", "keep", "drop")

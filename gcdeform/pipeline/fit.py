@@ -138,7 +138,8 @@ def read_targets(paths, b, frame_range=None):
         else:
             labels += [p] if len(a) == 1 else [f"{p}[{k}]" for k in range(len(a))]
     if frame_range is not None and not animated:
-        raise OptionError("a frame range selects frames of a point cache or animation (.pc2 .mdd); none given")
+        raise OptionError("a frame range selects frames of a point cache or animation (.pc2 .mdd .usd .glb); none "
+                          "given")
     return np.concatenate(stacks), stems, labels
 
 
