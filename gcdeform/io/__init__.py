@@ -15,9 +15,12 @@ module             what it reads and writes
 ``npy``            the ``.npy`` format read by parts: a header checked, then the data in place
                    (point sets here, a bind ``.npz``'s members in :mod:`gcdeform.bindfile`)
 ``stl_gltf``       STL and glTF/GLB, through trimesh
-``gltf``           glTF 2.0 scenes (``.glb``, ``.gltf``) through pygltflib, written back into a copy
+``gltf``           glTF 2.0 scenes (``.glb``, ``.gltf``) through pygltflib, written back into a copy;
+                   morph-target animations written streamed, and read as poses
 ``meshlab``        everything else pymeshlab reads
 ``polygon2d``      2D cage files: polygon text/CSV, (V,2) ``.npy``, OBJ ``l`` lines
+``cache``          PC2 and MDD point caches, written frame block by frame block, read mapped
+``usd``            USD stages of a mesh animation (time-sampled points) through usd-core, both ways
 ``atomic``         :func:`atomic_write`: a temporary name, then a rename; output batches
                    committed together (every writer's: meshes, reports, bind files)
 =================  ============================================================
