@@ -298,6 +298,13 @@ class Temp:
             _remove(self.path, self.is_dir)
             self.release()
 
+    def relock(self):
+        """Take the lock again, on the file now at the temporary's name: for a writer whose library replaces
+        the file it was given by another (usd-core's first save of a layer does)."""
+        with signals_deferred():
+            self.release()
+            self._lock = _lock(self.path)
+
     def release(self):
         if self._lock is not None:
             os.close(self._lock)
