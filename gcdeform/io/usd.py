@@ -112,26 +112,73 @@ def _format_of(path):
 
 
 def _polygons(faces, n):
-    """``faces`` (a list of index arrays, or an (F,k) int array) as (counts, indices) int32, checked in 0..n-1."""
+    """``faces`` (a list of index arrays, or an (F,k) int array) as (counts, indices) int32, checked in 0..n-1.
+
+    One int32 copy of the indices is made (an (F,k) integer array is checked in place)."""
     if isinstance(faces, np.ndarray) and faces.ndim == 2:
-        arr = faces
-        counts = np.full(len(arr), arr.shape[1], np.int64)
-        flat = arr.reshape(-1)
+        counts = np.full(len(faces), faces.shape[1], np.int32)
+        flat = faces.reshape(-1)
     else:
         polys = [np.asarray(p).reshape(-1) for p in faces]
-        counts = np.array([len(p) for p in polys], np.int64)
-        flat = np.concatenate(polys) if polys else np.zeros(0, np.int64)
+        counts = np.array([len(p) for p in polys], np.int32)
+        flat = np.concatenate(polys) if polys else np.zeros(0, np.int32)
     if flat.size and flat.dtype.kind not in "iu":
-        if not np.array_equal(flat, np.round(flat)):
+        if flat.dtype.kind != "f" or not np.array_equal(flat, np.round(flat)):
             raise ValueError("faces: indices must be integers")
-    flat = flat.astype(np.int64)
     if len(counts) and counts.min() < 3:
         f = int(np.argmin(counts))
         raise ValueError(f"faces: face {f} has {counts[f]} corners; a polygon has at least 3")
     if flat.size and (flat.min() < 0 or flat.max() >= n):
         bad = int(np.flatnonzero((flat < 0) | (flat >= n))[0])
         raise ValueError(f"faces: corner {bad} is vertex {flat[bad]}, outside 0..{n - 1}")
-    return counts.astype(np.int32), flat.astype(np.int32)
+    return counts, np.ascontiguousarray(flat, np.int32)
+
+
+_DIRECT = []  # [bool]: whether a new Vt.Vec3fArray's buffer is its storage (probed once)
+
+
+def _vec3f(Vt, x):
+    """The (n, 3) float32 C-contiguous ``x`` as a ``Vt.Vec3fArray``.
+
+    ``Vt.Vec3fArray.FromNumpy`` converts at ~0.6 GB/s (20 ms a million points);
+    a new array's storage, seen through its (read-only) buffer, takes a memcpy
+    (3 ms). The array is new and not shared with anything, so writing it before
+    USD sees it is safe; whether its buffer is its storage (not a copy) is
+    checked once on a small array, else ``FromNumpy`` is used.
+    """
+    if not _DIRECT:
+        probe = np.arange(6, dtype=np.float32).reshape(2, 3)
+        try:
+            v = _filled(Vt, probe)
+            _DIRECT.append(tuple(v[1]) == (3.0, 4.0, 5.0) and tuple(v[0]) == (0.0, 1.0, 2.0))
+        except Exception:  # another usd-core's buffers: the documented way
+            _DIRECT.append(False)
+    if not _DIRECT[0] or len(x) == 0:
+        return Vt.Vec3fArray.FromNumpy(x)
+    return _filled(Vt, x)
+
+
+def _filled(Vt, x):
+    import ctypes
+
+    v = Vt.Vec3fArray(len(x))
+    address = np.asarray(v).__array_interface__["data"][0]
+    np.copyto(np.ctypeslib.as_array((ctypes.c_float * x.size).from_address(address)).reshape(x.shape), x)
+    return v
+
+
+def _extent(x):
+    """The (2, 3) min and max of the (N, 3) points ``x``, as ``x.min(axis=0)`` and ``x.max(axis=0)``: numpy's
+    reduction over rows of 3 runs a 3-long inner loop per row (25 ms a million), over rows of 3072 one
+    long loop per row (1 ms); min and max are exact in any order, so the result is the same."""
+    n, w = len(x), 1024
+    q = n - n % w
+    parts = [x[q:]]
+    if q:
+        wide = x[:q].reshape(-1, 3 * w)
+        parts += [wide.min(axis=0).reshape(w, 3), wide.max(axis=0).reshape(w, 3)]
+    both = np.concatenate(parts)
+    return np.stack([both.min(axis=0), both.max(axis=0)])
 
 
 class UsdCacheWriter(atomic.Committing):
@@ -237,7 +284,7 @@ class UsdCacheWriter(atomic.Committing):
             self._perm = 0o666 & ~umask
         self._replace = replace
         self._temp = atomic.Temp(self.path)
-        self._layer = self._stage = None
+        self._layer = self._stage = self._buffer = None
         try:
             os.close(self._temp.create())
             args = {"format": "usdc"} if fmt == "usd" else {}
@@ -326,7 +373,7 @@ class UsdCacheWriter(atomic.Committing):
 
     def _drop(self):
         self._points_attr = self._extent_attr = self._normals_attr = None
-        self._stage = self._layer = None
+        self._stage = self._layer = self._buffer = None
 
     def write(self, block, normals=None):
         """Write the next ``g`` frames.
@@ -348,8 +395,9 @@ class UsdCacheWriter(atomic.Committing):
         g = len(pts)
         if self.written + g > self.frames:
             raise ValueError(f"{self.path}: {self.written} + {g} frames is more than the {self.frames} announced")
-        pts = np.ascontiguousarray(pts, np.float32)
-        if not np.isfinite(pts).all():
+        pts = self._float32(pts)
+        ext = [_extent(x) for x in pts]  # min and max propagate NaN and inf: the finite check too
+        if not np.isfinite(ext).all():
             raise ValueError(f"{self.path}: frames {self.written}..{self.written + g - 1} hold NaN or inf "
                              "(or values beyond float32)")
         nrm = None
@@ -365,17 +413,28 @@ class UsdCacheWriter(atomic.Committing):
                                  f"({g}, {self._normal_rows}, 3), got shape {nrm.shape}")
             if not np.isfinite(nrm).all():
                 raise ValueError(f"{self.path}: normals hold NaN or inf")
-        ext = np.stack([pts.min(axis=1), pts.max(axis=1)], axis=1)  # (g, 2, 3)
         Vt, Usd = self._Vt, self._Usd
         for i in range(g):
-            t = Usd.TimeCode(self.start + self.written + i)
-            self._points_attr.Set(Vt.Vec3fArray.FromNumpy(pts[i]), t)
+            t = Usd.TimeCode(self.start + self.written)
+            self._points_attr.Set(_vec3f(Vt, pts[i]), t)
             self._extent_attr.Set(Vt.Vec3fArray.FromNumpy(ext[i]), t)
             if nrm is not None:
-                self._normals_attr.Set(Vt.Vec3fArray.FromNumpy(nrm[i]), t)
-        self.written += g
-        if self._incremental:
+                self._normals_attr.Set(_vec3f(Vt, nrm[i]), t)
+            self.written += 1
+        if self._incremental:  # the block goes to the end of the file, and USD's copy of it is freed
             self._save()
+
+    def _float32(self, a):
+        """``a`` as C-contiguous float32 in a buffer kept between writes (fresh pages for every block cost
+        more than the conversion); values beyond float32 become inf (refused next)."""
+        if a.dtype == np.float32 and a.flags.c_contiguous:
+            return a
+        if self._buffer is None or len(self._buffer) < len(a):
+            self._buffer = np.empty(a.shape, np.float32)
+        out = self._buffer[:len(a)]
+        with np.errstate(over="ignore", invalid="ignore"):
+            np.copyto(out, a, casting="unsafe")
+        return out
 
     def close(self):
         """Save the stage and hand it to the current output batch; fewer frames than announced is an error
