@@ -138,23 +138,25 @@ _DIRECT = []  # [bool]: whether a new Vt.Vec3fArray's buffer is its storage (pro
 
 
 def _vec3f(Vt, x):
-    """The (n, 3) float32 C-contiguous ``x`` as a ``Vt.Vec3fArray``.
+    """The (n, 3) real array ``x`` as a ``Vt.Vec3fArray`` (float32; values beyond float32 become inf).
 
     ``Vt.Vec3fArray.FromNumpy`` converts at ~0.6 GB/s (20 ms a million points);
-    a new array's storage, seen through its (read-only) buffer, takes a memcpy
-    (3 ms). The array is new and not shared with anything, so writing it before
-    USD sees it is safe; whether its buffer is its storage (not a copy) is
-    checked once on a small array, else ``FromNumpy`` is used.
+    a new array's storage, seen through its (read-only) buffer, is written by
+    one numpy cast-and-copy (3 ms). The array is new and not shared with
+    anything, so writing it before USD sees it is safe; whether its buffer is
+    its storage (not a copy) is checked once on a small array, else
+    ``FromNumpy`` is used.
     """
     if not _DIRECT:
-        probe = np.arange(6, dtype=np.float32).reshape(2, 3)
+        probe = np.arange(6, dtype=np.float64).reshape(2, 3)
         try:
             v = _filled(Vt, probe)
             _DIRECT.append(tuple(v[1]) == (3.0, 4.0, 5.0) and tuple(v[0]) == (0.0, 1.0, 2.0))
         except Exception:  # another usd-core's buffers: the documented way
             _DIRECT.append(False)
     if not _DIRECT[0] or len(x) == 0:
-        return Vt.Vec3fArray.FromNumpy(x)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(x, np.float32))
     return _filled(Vt, x)
 
 
@@ -163,7 +165,9 @@ def _filled(Vt, x):
 
     v = Vt.Vec3fArray(len(x))
     address = np.asarray(v).__array_interface__["data"][0]
-    np.copyto(np.ctypeslib.as_array((ctypes.c_float * x.size).from_address(address)).reshape(x.shape), x)
+    storage = np.ctypeslib.as_array((ctypes.c_float * (3 * len(x))).from_address(address)).reshape(len(x), 3)
+    with np.errstate(over="ignore", invalid="ignore"):
+        np.copyto(storage, x, casting="unsafe")
     return v
 
 
@@ -284,7 +288,7 @@ class UsdCacheWriter(atomic.Committing):
             self._perm = 0o666 & ~umask
         self._replace = replace
         self._temp = atomic.Temp(self.path)
-        self._layer = self._stage = self._buffer = None
+        self._layer = self._stage = None
         try:
             os.close(self._temp.create())
             args = {"format": "usdc"} if fmt == "usd" else {}
@@ -373,7 +377,7 @@ class UsdCacheWriter(atomic.Committing):
 
     def _drop(self):
         self._points_attr = self._extent_attr = self._normals_attr = None
-        self._stage = self._layer = self._buffer = None
+        self._stage = self._layer = None
 
     def write(self, block, normals=None):
         """Write the next ``g`` frames.
@@ -395,11 +399,8 @@ class UsdCacheWriter(atomic.Committing):
         g = len(pts)
         if self.written + g > self.frames:
             raise ValueError(f"{self.path}: {self.written} + {g} frames is more than the {self.frames} announced")
-        pts = self._float32(pts)
-        ext = [_extent(x) for x in pts]  # min and max propagate NaN and inf: the finite check too
-        if not np.isfinite(ext).all():
-            raise ValueError(f"{self.path}: frames {self.written}..{self.written + g - 1} hold NaN or inf "
-                             "(or values beyond float32)")
+        if pts.dtype.kind not in "fiu":
+            raise ValueError(f"{self.path}: positions are real numbers, got dtype {pts.dtype}")
         nrm = None
         if self.normals is None:
             if normals is not None:
@@ -407,34 +408,33 @@ class UsdCacheWriter(atomic.Committing):
         else:
             if normals is None:
                 raise ValueError(f"{self.path}: the writer was made with normals={self.normals!r}: give them")
-            nrm = np.ascontiguousarray(normals, np.float32)
-            if nrm.shape != (g, self._normal_rows, 3):
+            nrm = np.asarray(normals)
+            if nrm.shape != (g, self._normal_rows, 3) or nrm.dtype.kind not in "fiu":
                 raise ValueError(f"{self.path}: {self.normals} normals of {g} frames are "
-                                 f"({g}, {self._normal_rows}, 3), got shape {nrm.shape}")
-            if not np.isfinite(nrm).all():
-                raise ValueError(f"{self.path}: normals hold NaN or inf")
+                                 f"({g}, {self._normal_rows}, 3) reals, got {nrm.dtype} {nrm.shape}")
         Vt, Usd = self._Vt, self._Usd
+        # The float32 arrays USD will hold, filled straight from the input (one pass, no other copy), then
+        # checked: nothing of a block that fails goes into the stage.
+        parr = [_vec3f(Vt, x) for x in pts]
+        ext = [_extent(np.asarray(v)) for v in parr]  # min and max propagate NaN and inf: the finite check too
+        if not np.isfinite(ext).all():
+            raise ValueError(f"{self.path}: frames {self.written}..{self.written + g - 1} hold NaN or inf "
+                             "(or values beyond float32)")
+        narr = None
+        if nrm is not None:
+            narr = [_vec3f(Vt, x) for x in nrm]
+            if not all(np.isfinite(np.asarray(v)).all() for v in narr):
+                raise ValueError(f"{self.path}: normals hold NaN or inf (or values beyond float32)")
         for i in range(g):
             t = Usd.TimeCode(self.start + self.written)
-            self._points_attr.Set(_vec3f(Vt, pts[i]), t)
+            self._points_attr.Set(parr[i], t)
             self._extent_attr.Set(Vt.Vec3fArray.FromNumpy(ext[i]), t)
-            if nrm is not None:
-                self._normals_attr.Set(_vec3f(Vt, nrm[i]), t)
+            if narr is not None:
+                self._normals_attr.Set(narr[i], t)
             self.written += 1
+        del parr, narr
         if self._incremental:  # the block goes to the end of the file, and USD's copy of it is freed
             self._save()
-
-    def _float32(self, a):
-        """``a`` as C-contiguous float32 in a buffer kept between writes (fresh pages for every block cost
-        more than the conversion); values beyond float32 become inf (refused next)."""
-        if a.dtype == np.float32 and a.flags.c_contiguous:
-            return a
-        if self._buffer is None or len(self._buffer) < len(a):
-            self._buffer = np.empty(a.shape, np.float32)
-        out = self._buffer[:len(a)]
-        with np.errstate(over="ignore", invalid="ignore"):
-            np.copyto(out, a, casting="unsafe")
-        return out
 
     def close(self):
         """Save the stage and hand it to the current output batch; fewer frames than announced is an error
