@@ -134,6 +134,7 @@ def _polygons(faces, n):
     return counts, np.ascontiguousarray(flat, np.int32)
 
 
+_THREADED_POINTS = 1 << 16  # frames of this many points or more are copied and measured on a few threads
 _DIRECT = []  # [bool]: whether a new Vt.Vec3fArray's buffer is its storage (probed once)
 
 
@@ -288,7 +289,7 @@ class UsdCacheWriter(atomic.Committing):
             self._perm = 0o666 & ~umask
         self._replace = replace
         self._temp = atomic.Temp(self.path)
-        self._layer = self._stage = None
+        self._layer = self._stage = self._pool = None
         try:
             os.close(self._temp.create())
             args = {"format": "usdc"} if fmt == "usd" else {}
@@ -376,6 +377,9 @@ class UsdCacheWriter(atomic.Committing):
             raise MeshIOError(f"{self.path}: usd-core could not save the layer")
 
     def _drop(self):
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
         self._points_attr = self._extent_attr = self._normals_attr = None
         self._stage = self._layer = None
 
@@ -415,15 +419,15 @@ class UsdCacheWriter(atomic.Committing):
         Vt, Usd = self._Vt, self._Usd
         # The float32 arrays USD will hold, filled straight from the input (one pass, no other copy), then
         # checked: nothing of a block that fails goes into the stage.
-        parr = [_vec3f(Vt, x) for x in pts]
-        ext = [_extent(np.asarray(v)) for v in parr]  # min and max propagate NaN and inf: the finite check too
+        parr = self._map(lambda x: _vec3f(Vt, x), pts)
+        ext = self._map(lambda v: _extent(np.asarray(v)), parr)  # min and max propagate NaN and inf: the check
         if not np.isfinite(ext).all():
             raise ValueError(f"{self.path}: frames {self.written}..{self.written + g - 1} hold NaN or inf "
                              "(or values beyond float32)")
         narr = None
         if nrm is not None:
-            narr = [_vec3f(Vt, x) for x in nrm]
-            if not all(np.isfinite(np.asarray(v)).all() for v in narr):
+            narr = self._map(lambda x: _vec3f(Vt, x), nrm)
+            if not all(self._map(lambda v: np.isfinite(np.asarray(v)).all(), narr)):
                 raise ValueError(f"{self.path}: normals hold NaN or inf (or values beyond float32)")
         for i in range(g):
             t = Usd.TimeCode(self.start + self.written)
@@ -435,6 +439,17 @@ class UsdCacheWriter(atomic.Committing):
         del parr, narr
         if self._incremental:  # the block goes to the end of the file, and USD's copy of it is freed
             self._save()
+
+    def _map(self, fn, frames):
+        """``[fn(f) for f in frames]``, on a few threads for big frames: numpy's casts and reductions run
+        without the GIL (measured, 1M points: a block's copies and extents in half the time on 2 cores)."""
+        if len(frames) < 2 or self.points < _THREADED_POINTS:
+            return [fn(f) for f in frames]
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max(1, min(4, os.cpu_count() or 1)), thread_name_prefix="gcdeform-usd")
+        return list(self._pool.map(fn, frames))
 
     def close(self):
         """Save the stage and hand it to the current output batch; fewer frames than announced is an error
