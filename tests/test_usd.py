@@ -309,3 +309,19 @@ def test_a_crate_cache_is_written_in_memory_bounded_by_the_block(tmp_path):
     block = 4 * 200_000 * 12
     assert peak - base <= 4 * block, (base / 1e6, peak / 1e6)
     assert os.path.getsize(tmp_path / "big.usdc") > 40 * 200_000 * 12
+
+
+def test_without_usd_core_one_error_names_the_extra(tmp_path, monkeypatch):
+    from gcdeform.errors import MissingDependencyError
+
+    out = subprocess.run([sys.executable, "-c", "import sys, gcdeform.io.usd; print('pxr' in sys.modules)"],
+                         capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert out.stdout.strip() == "False"  # the module imports without pxr
+    monkeypatch.setitem(sys.modules, "pxr", None)
+    for call in (lambda: UsdCacheWriter(tmp_path / "a.usdc", points=1, frames=1),
+                 lambda: read_usd_animation(tmp_path / "a.usdc")):
+        with pytest.raises(MissingDependencyError) as e:
+            call()
+        assert str(e.value).startswith("writing USD caches") or str(e.value).startswith("reading USD files")
+        assert str(e.value).endswith("needs usd-core: pip install 'gcdeform[usd]'") and e.value.extra == "usd"

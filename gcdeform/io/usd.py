@@ -11,18 +11,30 @@ a render mesh, not a subdivision cage) or, for a point set, ``/Root/Points``
 (``pxr.UsdValidation``) with no error.
 
 The format follows the extension: ``.usdc`` binary crate, ``.usda`` text,
-``.usd`` binary crate (whatever ``USD_DEFAULT_FILE_FORMAT`` says). The file is
+``.usd`` binary crate (even when ``USD_DEFAULT_FILE_FORMAT`` says usda). The file is
 written under a temporary name next to it and renamed into place with the
 current output batch (:mod:`gcdeform.io.atomic`): it appears only complete, and
 an exception leaves nothing.
 
-*Memory.* A crate file is saved after every block: usd-core writes the new
-samples at the end of the file and keeps no copy of the ones already saved, so
-the writer holds about two copies of one block in float32 (the block's array
-and USD's own), whatever the number of frames (measured: 1M vertices, 100
-frames of 10 in a block, peak RSS 0.5 GB for a 1.2 GB file). A text layer holds
-every sample until it is written at the end: :func:`usda_bytes_estimate` is
-what a ``.usda`` needs in memory and on disk.
+*Memory.* A crate file is saved after every block: usd-core appends the new
+samples to the file and keeps no copy of the ones already saved (the file's
+inode is kept, the bytes written per save are the block's), so the writer holds
+one block in float32 (USD's own arrays) beside the caller's block, whatever the
+number of frames. Measured (usd-core 26.11, 1M vertices, 2M random triangles,
+100 frames in blocks of 10 float32 frames): RSS 70 MB before, 233 MB after the
+topology was written (a transient 372 MB peak while usd-core compresses the 6M
+indices), 210 MB through the frames, peak 415 MB; 1.2 GB written. Without the
+saves the samples stay in memory (peak 1.4 GB). A text layer (``.usda``) holds
+every sample until it is written at the end: :func:`usda_bytes_estimate` says
+what that needs, in memory and on disk.
+
+*Speed.* Same run, same folder, 1M vertices x 100 frames: ``numpy.save`` of the
+(100, 1M, 3) float32 array plus fsync 0.9-1.5 s (3.7 s when the page cache was
+cold), this writer 1.4-1.9 s from float64 blocks of 10 (fsync included, with a
+1000 x 1000 grid's faces); ``.usda`` 47 s and 3.7 GB. The time goes to
+usd-core's save (~0.8 s, numpy.save's own cost), the copy into USD's arrays
+(their 4 KiB pages: ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` halves it), the
+extents and the fsync.
 
 Reading (:func:`read_usd_animation`) takes one Mesh (or Points) prim's points at
 each of its time codes in world space (the points times the prim's
@@ -34,7 +46,7 @@ Example
 >>> import numpy as np, tempfile, os
 >>> rest = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
 >>> tets = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
->>> path = os.path.join(tempfile.mkdtemp(), "anim.usdc")
+>>> path = os.path.join(tempfile.mkdtemp(), "anim.usdc")  # doctest: +SKIP
 >>> with UsdCacheWriter(path, points=4, frames=3, fps=24.0, faces=tets) as w:  # doctest: +SKIP
 ...     w.write(np.stack([rest + [t, 0, 0] for t in range(3)]))
 >>> anim = read_usd_animation(path, vertex_count=4)  # doctest: +SKIP
@@ -148,7 +160,7 @@ def _vec3f(Vt, x):
     its storage (not a copy) is checked once on a small array, else
     ``FromNumpy`` is used.
     """
-    if not _DIRECT:
+    if not _DIRECT:  # the writer probes on its own thread before any block
         probe = np.arange(6, dtype=np.float64).reshape(2, 3)
         try:
             v = _filled(Vt, probe)
@@ -240,7 +252,7 @@ class UsdCacheWriter(atomic.Committing):
     --------
     >>> import numpy as np, tempfile, os
     >>> quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
-    >>> path = os.path.join(tempfile.mkdtemp(), "quad.usda")
+    >>> path = os.path.join(tempfile.mkdtemp(), "quad.usda")  # doctest: +SKIP
     >>> with UsdCacheWriter(path, points=4, frames=2, faces=[[0, 1, 2, 3]], uv=quad[:, :2]) as w:  # doctest: +SKIP
     ...     w.write(quad[None])
     ...     w.write(quad[None] * 2)
@@ -275,6 +287,7 @@ class UsdCacheWriter(atomic.Committing):
         uv_spec = self._check_uv(uv, topo)
         self.start, self.written = start, 0
         self._incremental = fmt != "usda"
+        _vec3f(Vt, np.zeros((1, 3)))  # the probe of _vec3f, here rather than on the threads of a write
 
         folder = os.path.dirname(os.path.abspath(self.path))
         if not os.path.isdir(folder):
