@@ -325,3 +325,20 @@ def test_without_usd_core_one_error_names_the_extra(tmp_path, monkeypatch):
             call()
         assert str(e.value).startswith("writing USD caches") or str(e.value).startswith("reading USD files")
         assert str(e.value).endswith("needs usd-core: pip install 'gcdeform[usd]'") and e.value.extra == "usd"
+
+
+def test_the_temporary_stays_locked_while_written(tmp_path):
+    """usd-core's first save replaces the temporary by a new file: the writer locks that one, so that another
+    writer's clean-up (gcdeform.io.atomic.remove_stale) cannot take it for a dead writer's."""
+    import fcntl
+
+    with UsdCacheWriter(tmp_path / "a.usdc", points=8, frames=2, faces=QUADS) as w:
+        w.write(frames(1))
+        (name,) = leftovers(tmp_path)
+        fd = os.open(tmp_path / name, os.O_RDONLY)
+        try:
+            with pytest.raises(BlockingIOError):
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        finally:
+            os.close(fd)
+        w.write(frames(1))

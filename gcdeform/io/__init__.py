@@ -17,6 +17,9 @@ module             what it reads and writes
 ``stl_gltf``       STL and glTF/GLB, through trimesh
 ``gltf``           glTF 2.0 scenes (``.glb``, ``.gltf``) through pygltflib, written back into a copy
 ``meshlab``        everything else pymeshlab reads
+``usd``            USD point caches (``.usdc``, ``.usda``, ``.usd``, through usd-core, the ``usd``
+                   extra): :class:`~gcdeform.io.usd.UsdCacheWriter` writes an animation block by
+                   block, :func:`~gcdeform.io.usd.read_usd_animation` reads a prim's poses in world space
 ``polygon2d``      2D cage files: polygon text/CSV, (V,2) ``.npy``, OBJ ``l`` lines
 ``atomic``         :func:`atomic_write`: a temporary name, then a rename; output batches
                    committed together (every writer's: meshes, reports, bind files)
