@@ -18,6 +18,9 @@ module             what it reads and writes
 ``gltf``           glTF 2.0 scenes (``.glb``, ``.gltf``) through pygltflib, written back into a copy;
                    morph-target animations written streamed, and read as poses
 ``meshlab``        everything else pymeshlab reads
+``usd``            USD point caches (``.usdc``, ``.usda``, ``.usd``, through usd-core, the ``usd``
+                   extra): :class:`~gcdeform.io.usd.UsdCacheWriter` writes an animation block by
+                   block, :func:`~gcdeform.io.usd.read_usd_animation` reads a prim's poses in world space
 ``polygon2d``      2D cage files: polygon text/CSV, (V,2) ``.npy``, OBJ ``l`` lines
 ``cache``          PC2 and MDD point caches, written frame block by frame block, read mapped
 ``usd``            USD stages of a mesh animation (time-sampled points) through usd-core, both ways
