@@ -18,12 +18,14 @@ from gcdeform.errors import GcdeformError, MissingDependencyError
 
 ARM = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "arm"
 MESH, CAGE, POSE = ARM / "arm.obj", ARM / "arm_cage.obj", ARM / "arm_cage_pose1.obj"
-OPTIONAL = ("skimage", "matplotlib", "zarr", "dask", "distributed")
+OPTIONAL = ("skimage", "matplotlib", "zarr", "dask", "distributed", "pxr")
 
 CAGE_MSG = "cage generation needs scikit-image: pip install 'gcdeform[cage]'"
 PLOTS_MSG = "drawing plots and heatmaps needs matplotlib: pip install 'gcdeform[plots]'"
 ZARR_MSG = "reading or writing a Zarr bind store (.zarr) needs zarr: pip install 'gcdeform[zarr]'"
 DASK_MSG = "running on a Dask cluster needs dask and distributed: pip install 'gcdeform[dask]'"
+USD_WRITE_MSG = "writing USD caches (.usdc, .usda, .usd) needs usd-core: pip install 'gcdeform[usd]'"
+USD_READ_MSG = "reading USD files needs usd-core: pip install 'gcdeform[usd]'"
 
 
 def _missing(monkeypatch, *names):
@@ -67,6 +69,14 @@ def _zarr_calls(tmp_path):
             lambda: write_block(str(tmp_path / "b.zarr"), "phi", 0, np.zeros((1, 1)))]
 
 
+def _usd_calls(tmp_path):
+    from gcdeform.io.usd import UsdCacheWriter, read_usd_animation
+
+    (tmp_path / "cage.usda").write_text("#usda 1.0\n")  # read: refused for want of usd-core, not for the file
+    return [lambda: UsdCacheWriter(tmp_path / "a.usdc", points=3, frames=1),
+            lambda: read_usd_animation(tmp_path / "cage.usda", 3)]
+
+
 def _dask_calls():
     from gcdeform.distributed import connect
 
@@ -83,15 +93,17 @@ def _dask_calls():
     ("zarr", ["zarr"], "zarr", ZARR_MSG),
     ("dask", ["distributed"], "distributed", DASK_MSG),
     ("dask", ["dask"], "dask", DASK_MSG),
+    ("usd", ["pxr"], "pxr", None),
 ])
 def test_each_extras_feature_without_its_package_names_the_extra(extra, blocked, module, message, monkeypatch,
                                                                  tmp_path):
     calls = {"cage": _cage_calls, "plots": _plots_calls, "zarr": lambda: _zarr_calls(tmp_path),
-             "dask": _dask_calls}[extra]()  # the modules are imported before the package goes missing
+             "dask": _dask_calls, "usd": lambda: _usd_calls(tmp_path)}[extra]()  # imported before the package goes
     _missing(monkeypatch, *blocked)
-    for call in calls:
-        _raises(call, message, extra, module)
-    assert not list(tmp_path.iterdir())  # nothing written
+    for call, said in zip(calls, [USD_WRITE_MSG, USD_READ_MSG] if extra == "usd" else [message] * len(calls),
+                          strict=True):
+        _raises(call, said, extra, module)
+    assert [p.name for p in tmp_path.iterdir()] == (["cage.usda"] if extra == "usd" else [])  # nothing written
 
 
 def test_a_package_that_fails_to_import_says_why(monkeypatch, tmp_path):
@@ -122,6 +134,7 @@ def test_the_command_line_says_it_in_one_line(monkeypatch, tmp_path):
         (("compare", MESH, CAGE, POSE, "--plot", tmp_path / "c.png"), PLOTS_MSG),
         (("bind", MESH, CAGE, "-o", tmp_path / "a.zarr"), ZARR_MSG),
         (("apply", tmp_path / "a.npz", POSE, "-o", tmp_path / "p.ply", "--scheduler", "local:1"), DASK_MSG),
+        (("apply", tmp_path / "a.npz", POSE, "-o", tmp_path / "p.usdc"), USD_WRITE_MSG),
     ]:
         r = run(*args, "-q")
         assert r.exit_code == 1, (args, r.output)

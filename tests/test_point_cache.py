@@ -18,6 +18,7 @@ from gcdeform.errors import MeshIOError, OptionError, PoseError
 from gcdeform.io import read_cage
 from gcdeform.io.cache import PointCacheWriter, read_point_cache
 
+from facilities import require_module
 from test_cli import ARM, ARM_CAGE, ARM_POSE, gcdeform_cmd
 
 #: float32 storage: |fl32(x) - x| <= 2^-24 |x| (round to nearest; no subnormals at these sizes)
@@ -351,3 +352,107 @@ def test_a_glb_cage_animation_gives_a_pose_per_frame(arm, tmp_path):
         assert np.abs(np.load(out) - np.load(b.outputs[k])).max() <= 1e-12 * arm["diag"]
     one = gcdeform.apply_files(arm["bind"], [tmp_path / "pose_cage.glb"], tmp_path / "one.npy")
     assert one.poses == [str(tmp_path / "pose_cage.glb")]
+
+
+# ----------------------------------------------------------------------------- USD
+
+
+def usd_errors(path):
+    """Every error OpenUSD's validators (all registered ones) find on the stage."""
+    from pxr import Usd, UsdValidation
+
+    ctx = UsdValidation.ValidationContext(UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
+    return [e.GetMessage() for e in ctx.Validate(Usd.Stage.Open(str(path)))]
+
+
+def test_apply_writes_a_usd_stage(arm, tmp_path, monkeypatch):
+    """Topology once, points (float32), normals of each frame (area-weighted, recomputed from the float64
+    positions) and extents as time samples; the stage's space and time as asked; no validator error."""
+    require_module("pxr")
+    from pxr import Usd, UsdGeom
+
+    import gcdeform.pipeline.apply as apply
+    from gcdeform.io._common import vertex_normals
+    from gcdeform.io.usd import read_usd_animation
+
+    poses = arm["dir"] / "poses.npy"
+    r = gcdeform.apply_files(arm["bind"], [poses], tmp_path / "f{index}.npy")
+    expected = np.stack([np.load(p) for p in r.outputs])
+    with monkeypatch.context() as m:
+        m.setattr(apply, "pose_groups", lambda *a, **k: [(0, 4), (4, 6)])
+        gcdeform.apply_files(arm["bind"], [poses], tmp_path / "arm.usdc", fps=30, up_axis="Z", meters_per_unit=0.01)
+    assert usd_errors(tmp_path / "arm.usdc") == []
+    u = read_usd_animation(tmp_path / "arm.usdc", len(expected[0]))
+    assert u.times.tolist() == list(range(6)) and u.fps == 30
+    assert np.all(np.abs(u.positions - expected) <= F32 * np.abs(expected) + 1e-12 * arm["diag"])
+    faces = gcdeform.io.read_mesh(ARM).faces
+    assert np.array_equal(np.stack(u.polygons), faces)
+    stage = Usd.Stage.Open(str(tmp_path / "arm.usdc"))
+    assert UsdGeom.GetStageUpAxis(stage) == "Z" and UsdGeom.GetStageMetersPerUnit(stage) == 0.01
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode(), stage.GetFramesPerSecond()) == (0, 5, 30)
+    mesh = UsdGeom.Mesh(stage.GetDefaultPrim().GetChildren()[0])
+    for k in (0, 5):
+        n = np.asarray(mesh.GetNormalsAttr().Get(k), np.float64)
+        assert np.abs(n - vertex_normals(expected[k], faces)).max() <= 2 * F32  # unit vectors, float32, plus
+        # the positions' 1e-12 (the normals of float64 positions a rounding apart differ by far less)
+
+
+def test_usd_uvs_with_seams_are_face_varying(tmp_path):
+    """An OBJ's UV seams (a vt per face corner) become an indexed faceVarying st primvar: the vt values and
+    each corner's index, as the file has them."""
+    require_module("pxr")
+    from pxr import Usd, UsdGeom
+
+    corners = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    v = [(x, y, z) for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)]
+    vt = [(0.1 * i + 0.05 * a, 0.5 * c) for i in range(6) for a, c in ((0, 0), (1, 0), (1, 1), (0, 1))]
+    lines = [f"v {x} {y} {z}" for x, y, z in v] + [f"vt {a} {c}" for a, c in vt]
+    lines += ["f " + " ".join(f"{q[j] + 1}/{4 * i + j + 1}" for j in range(4)) for i, q in enumerate(corners)]
+    (tmp_path / "box.obj").write_text("\n".join(lines) + "\n")
+    cage_v, cage_f = gcdeform.unit_cube()
+    gcdeform.io.write_mesh(tmp_path / "cage.obj", 2 * cage_v - 1, faces=cage_f)
+    gcdeform.deform_files(tmp_path / "box.obj", tmp_path / "cage.obj", [tmp_path / "cage.obj"] * 2,
+                          tmp_path / "box.usda")
+    assert usd_errors(tmp_path / "box.usda") == []
+    stage = Usd.Stage.Open(str(tmp_path / "box.usda"))
+    mesh = UsdGeom.Mesh(stage.GetDefaultPrim().GetChildren()[0])
+    st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+    assert st.GetInterpolation() == "faceVarying" and st.IsIndexed()
+    assert np.array_equal(np.asarray(st.Get()), np.float32(vt)) and np.array_equal(st.GetIndices(), range(24))
+    assert np.array_equal(np.asarray(mesh.GetFaceVertexIndicesAttr().Get()), np.ravel(corners))
+
+
+def _usd_cage(path, poses, faces):
+    from gcdeform.io.usd import UsdCacheWriter
+
+    with UsdCacheWriter(path, points=poses.shape[1], frames=len(poses), faces=faces) as w:
+        w.write(poses)
+
+
+def test_a_usd_cage_animation_gives_a_pose_per_frame(arm, tmp_path):
+    """A USD cage animation is poses, frame for frame (--frame-range, time codes in the labels); one whose
+    faces are not the rest cage's (a reflected face) is refused, naming it."""
+    require_module("pxr")
+    faces = read_cage(ARM_CAGE)[1]
+    _usd_cage(tmp_path / "cage.usdc", arm["poses"], faces)
+    a = gcdeform.apply_files(arm["bind"], [tmp_path / "cage.usdc"], tmp_path / "a{index}.npy", frame_range="-2:")
+    b = gcdeform.apply_files(arm["bind"], [arm["dir"] / "poses32.npy"], tmp_path / "b{index}.npy")
+    assert a.poses == [f"{tmp_path / 'cage.usdc'}[{k}] (time {k})" for k in (4, 5)]
+    for out, k in zip(a.outputs, (4, 5), strict=True):
+        assert np.abs(np.load(out) - np.load(b.outputs[k])).max() <= 1e-12 * arm["diag"]
+    reflected = faces.copy()
+    reflected[7] = reflected[7][::-1]
+    _usd_cage(tmp_path / "bad.usdc", arm["poses"], reflected)
+    with pytest.raises(PoseError, match="topology differs"):
+        gcdeform.report_files(arm["bind"], [tmp_path / "bad.usdc"])
+
+
+def test_a_text_usd_beyond_the_budget_is_refused_before_any_work(arm, tmp_path):
+    """.usda holds every frame until written: 600 frames of the arm (about 60 MB) in a 16 MB budget are
+    refused before anything is computed, with the way out; .usdc, streamed, is written."""
+    require_module("pxr")
+    args = (arm["bind"], [ARM_CAGE, ARM_POSE])
+    with pytest.raises(OptionError, match="write .usdc"):
+        gcdeform.apply_files(*args, tmp_path / "a.usda", frames=600, memory="16MB")
+    assert os.listdir(tmp_path) == []
+    gcdeform.apply_files(*args, tmp_path / "a.usdc", frames=600, memory="16MB")

@@ -70,9 +70,14 @@ _UP = ("Y", "Z")
 _DOC = "gcdeform point cache: deformed positions per frame (Green-coordinate cage deformation)"
 
 
+def require_usd(what):
+    """usd-core's ``pxr``, or :class:`MissingDependencyError` naming the ``usd`` extra (``what`` needs it)."""
+    return require("pxr", extra="usd", what=what, package="usd-core")
+
+
 def _pxr(what):
     """The pxr modules used here, or :class:`MissingDependencyError` naming the ``usd`` extra."""
-    require("pxr", extra="usd", what=what, package="usd-core")
+    require_usd(what)
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
     return Usd, UsdGeom, Sdf, Vt, Gf

@@ -98,10 +98,12 @@ def usd_uv(b, polygons):
     e = b.extra
     if "mesh_uv" in e:
         return np.asarray(e["mesh_uv"], dtype=np.float64)
-    if "mesh_corner_vt" in e and polygons is not None:
-        text = e["mesh_vt_text"].tobytes().decode("utf-8").split("\n")
-        vt = np.array([[float(x) for x in line.split()[:2]] for line in text if line.strip()], dtype=np.float64)
-        return vt, np.asarray(e["mesh_corner_vt"], dtype=np.int64)
+    if "mesh_corner_vt" in e and polygons is not None:  # the OBJ's "vt u v [w]" lines, and each corner's
+        lines = e["mesh_vt_text"].tobytes().decode("utf-8").split("\n")
+        vt = np.array([[float(x) for x in line.split()[1:3]] for line in lines if line.strip()], dtype=np.float64)
+        corner = np.asarray(e["mesh_corner_vt"], dtype=np.int64)
+        if vt.shape[1:] == (2,) and len(corner) and corner.min() >= 0 and corner.max() < len(vt):
+            return vt, corner
     return None
 
 
@@ -151,6 +153,21 @@ def rest_scene(run, name, b):
         run.warn([n.replace(tmp, name) for n in notes])
         with open(tmp, "rb") as fh:
             return fh.read()
+
+
+def check_memory(spans, points, budget, normals):
+    """Refuse, before any work, a text USD (``.usda``) whose frames would not fit in the budget: usd-core
+    holds a text layer's every time sample until it is written (the other formats are streamed)."""
+    for sp in spans or []:
+        if extension(sp.name) == ".usda":
+            from ..io.usd import usda_bytes_estimate
+
+            need = usda_bytes_estimate(points, sp.stop - sp.start, normals=points if normals != "drop" else 0)[0]
+            if need > budget:
+                raise OptionError(f"{sp.name}: a text USD is held in memory until written: {need / 1e9:.2g} GB for "
+                                  f"{sp.stop - sp.start} frames of {points} vertices, beyond the budget of "
+                                  f"{budget / 1e9:.2g} GB; write .usdc (binary, streamed) or raise the memory budget",
+                                  reason="memory")
 
 
 class _Output:

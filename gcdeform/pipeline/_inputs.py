@@ -300,7 +300,8 @@ def read_animation(p, count, frame_range, what):
         index = np.arange(len(u.times))[frame_range if frame_range is not None else slice(None)]
         if not len(index):
             raise PoseError(f"{p}: the frame range selects none of its frames")
-        return u.positions[index], [f"[{i}] (time {u.times[i]:g})" for i in index], u.polygons
+        when = ["default time" if np.isnan(t) else f"time {t:g}" for t in u.times]  # nothing time-sampled: one
+        return u.positions[index], [f"[{i}] ({when[i]})" for i in index], u.polygons
     if p.lower().endswith((".glb", ".gltf")):
         from ..io.gltf import read_gltf_animation
 

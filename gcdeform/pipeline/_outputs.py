@@ -119,10 +119,14 @@ def check_bind_output(path, inputs, force):
 
 def writable_formats(names):
     from ..io import WRITE_FORMATS
-    from ._animations import CACHE_OUTPUTS
+    from ._animations import CACHE_OUTPUTS, USD_OUTPUTS
 
     for name in names:
         ext = os.path.splitext(name)[1].lower()
         if ext not in WRITE_FORMATS + CACHE_OUTPUTS:
             raise MeshIOError(f"{name}: cannot write '{ext or '(no extension)'}' files; use one of "
                               f"{' '.join(WRITE_FORMATS + CACHE_OUTPUTS)}")
+        if ext in USD_OUTPUTS:  # the extra, before any work
+            from ..io.usd import require_usd
+
+            require_usd("writing USD caches (.usdc, .usda, .usd)")

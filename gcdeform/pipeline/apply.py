@@ -11,7 +11,7 @@ import numpy as np
 
 from .._typing import Memory, PathLike
 from ..errors import OptionError
-from ._animations import Animations, CacheOptions, check_fps
+from ._animations import Animations, CacheOptions, check_fps, check_memory
 from ._inputs import RestCage, kernel_module, load_bind, read_poses
 from ._outputs import check_outputs, early_folder_check, output_names, writable_formats
 from ._posed import normals_mode, write_poses
@@ -249,6 +249,7 @@ def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, 
     run.kernels("apply", *([kernel_module(b.kind, b.dim, gradients=True)] if normals == "jacobian" else []),
                 scheduler=scheduler)
     n, d, stack = b.points, b.dim, plan.stack
+    check_memory(plan.spans, n, budget, normals)
     update, close = run.progress(len(stack), "apply", unit="pose")
     try:
         with contextlib.ExitStack() as ctx:

@@ -13,7 +13,7 @@ import numpy as np
 
 from .._typing import Memory, PathLike
 from ..errors import OptionError, PointsOutsideCageError
-from ._animations import Animations, CacheOptions, check_fps
+from ._animations import Animations, CacheOptions, check_fps, check_memory
 from ._inputs import (
     cage_dim,
     checked_cage,
@@ -351,6 +351,7 @@ def deform_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], outp
     where, n = Locations(len(pts)), len(pts)
     attrs = job.record(where)  # what the outputs carry
     normals = normals_mode(normals, attrs)
+    check_memory(plan.spans, n, budget, normals)
     run.kernels(kernel_module(kind, d), "apply", *([kernel_module(kind, d, gradients=True)]
                                                     if normals == "jacobian" else []), scheduler=scheduler)
     groups = pose_groups(budget, len(stack), n, d, normal_count(attrs, normals))

@@ -13,7 +13,7 @@ from .._typing import Memory, PathLike
 from ..errors import MeshIOError, OptionError
 from ._animations import CACHE_OUTPUTS, USD_OUTPUTS, CacheOptions, check_fps
 from ._inputs import RestCage, load_bind, parse_frame_range, read_animation, read_poses
-from ._outputs import check_outputs, early_folder_check, output_names
+from ._outputs import check_outputs, early_folder_check, output_names, writable_formats
 from ._run import Events, Run, outputs_together
 
 
@@ -294,7 +294,7 @@ def check_pose_output(name, dim):
 
     ext = os.path.splitext(name)[1].lower()
     if ext in CACHE_OUTPUTS:
-        return
+        return writable_formats([name])  # a USD stage needs its extra: said before any work
     if dim == 2 and ext != ".npy":
         raise OptionError(f"{name}: a 2D pose is written as .npy (V, 2) or as a point cache")
     if ext not in WRITE_FORMATS or ext in (".stl", ".xyz", ".glb", ".gltf"):
