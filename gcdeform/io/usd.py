@@ -152,7 +152,7 @@ def _polygons(faces, n):
 
 
 _THREADED_POINTS = 1 << 16  # frames of this many points or more are copied and measured on a few threads
-_DIRECT = []  # [bool]: whether a new Vt.Vec3fArray's buffer is its storage (probed once)
+_DIRECT: list[bool] = []  # [bool]: whether a new Vt.Vec3fArray's buffer is its storage (probed once)
 
 
 def _vec3f(Vt, x):
