@@ -159,3 +159,23 @@ def test_the_animation_figures(fitted):
     worst = max(float(np.linalg.norm(read_mesh(str(a)).vertices - read_mesh(str(b)).vertices, axis=1).max())
                 for a, b in zip(frames, replayed, strict=True))
     assert worst <= 1e-13 * size
+
+
+# ---------------------------------------------------------------------------------------------- Point caches
+
+def test_the_point_cache_examples_run(workdir):
+    """The block as written: a 73-frame PC2 and USD stage of the arm from the Blender-exported cage
+    animation, and a report of four of its frames, labelled by the file's frames."""
+    (block,) = blocks("Point caches and Blender", "sh")
+    exe = pathlib.Path(sys.executable).with_name("gcdeform")
+    out = []
+    for argv in commands(block):
+        assert argv[0] == "gcdeform", argv
+        r = subprocess.run([str(exe), *argv[1:]], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, (argv, r.stderr)
+        out.append(r.stdout)
+    from gcdeform.io.cache import read_point_cache
+
+    assert read_point_cache(workdir / "out" / "arm_anim.pc2").positions.shape == (73, 2089, 3)
+    assert (workdir / "out" / "arm_anim.usdc").is_file()
+    assert [f"arm_cage_anim.pc2[{k}] (frame {k + 1})" in out[-1] for k in (0, 24, 48, 72)] == [True] * 4
