@@ -62,7 +62,7 @@ CRC-32Cs only (an older gcdeform's: a CRC pass per chunk); a file older still
 Caches: a 1,000,000-vertex, 100-frame point cache (1.2 GB of float32) written from float64 frames in
 blocks of 10, as apply hands them over: PC2, MDD and binary USD (``.usdc``, with the ``usd`` extra), against
 ``numpy.save`` of the same (100, N, 3) float32 array to the same folder, plain and followed by an fsync
-(every gcdeform output is fsynced before its rename); best of 3, interleaved; text USD (``.usda``) once,
+(every gcdeform output is fsynced before its rename); best of 3, interleaved, each after an ``os.sync``; text USD (``.usda``) once,
 on 10 frames. ``GCDEFORM_BENCH_CACHE_POINTS`` sets N (0 skips it); the folder is
 ``GCDEFORM_BENCH_DIR`` (default: the system's temporary folder).
 
@@ -793,6 +793,7 @@ def bench_caches(frames=100, block=10, repeats=3):
     try:
         for _ in range(repeats):
             for name, fn in jobs.items():
+                os.sync()  # the last run's dirty pages on disk first: each run starts with the same write-back
                 t = time.perf_counter()
                 fn()
                 best[name] = min(best[name], time.perf_counter() - t)

@@ -118,7 +118,7 @@ class PointCacheWriter:
                               f"got {self.points} points, {self.frames} frames")
         self.fps, self.start, self.written = float(fps), float(start), 0
         self._dtype = np.dtype("<f4" if self.format == "pc2" else ">f4")
-        self._ctx = self._fh = None
+        self._ctx = self._fh = self._bufs = None
 
     def header(self):
         """The bytes before the first frame."""
@@ -145,18 +145,46 @@ class PointCacheWriter:
             raise ValueError(f"{self.path}: frames of shape {block.shape[1:]}, the cache holds ({self.points}, 3)")
         if self.written + len(block) > self.frames:
             raise ValueError(f"{self.path}: more than the {self.frames} frames announced")
-        frame = np.empty((self.points, 3), dtype=self._dtype)
-        for f in block:
-            frame[...] = f
-            self._fh.write(memoryview(frame).cast("B"))
-        self.written += len(block)
+        for f in block:  # two buffers: a frame is cast into one while the other is written (the GIL let go)
+            if self._bufs is None:
+                from concurrent.futures import ThreadPoolExecutor
+
+                self._bufs = [np.empty((self.points, 3), dtype=self._dtype) for _ in range(2)]
+                self._pending, self._pool = [None, None], ThreadPoolExecutor(1, thread_name_prefix="gcdeform-cache")
+            k = self.written % 2
+            if self._pending[k] is not None:
+                self._pending[k].result()
+            self._bufs[k][...] = f
+            self._pending[k] = self._pool.submit(self._fh.write, memoryview(self._bufs[k]).cast("B"))
+            self.written += 1
+
+    def _drain(self):
+        """Wait for the writes in flight; the first one's error, if any, is raised."""
+        if self._bufs is None:
+            return
+        try:
+            for p in self._pending:
+                if p is not None:
+                    p.result()
+        finally:
+            self._pool.shutdown()
+            self._bufs = None
 
     def __exit__(self, exc_type, exc, tb):
-        if exc_type is None and self.written != self.frames:
-            exc = ValueError(f"{self.path}: {self.written} of the {self.frames} frames announced were written")
-            self._ctx.__exit__(ValueError, exc, None)
-            raise exc
-        return self._ctx.__exit__(exc_type, exc, tb)
+        if exc_type is not None:
+            try:
+                self._drain()
+            except BaseException:  # noqa: S110 - the first error is the one that goes on
+                pass
+            return self._ctx.__exit__(exc_type, exc, tb)
+        try:
+            self._drain()
+            if self.written != self.frames:
+                raise ValueError(f"{self.path}: {self.written} of the {self.frames} frames announced were written")
+        except BaseException as e:
+            self._ctx.__exit__(type(e), e, e.__traceback__)
+            raise
+        return self._ctx.__exit__(None, None, None)
 
 
 def _mapped(path, offset, shape, dtype):
