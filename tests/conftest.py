@@ -83,3 +83,45 @@ def pytest_runtest_setup(item):
     """A test marked ``needs_root``, ``needs_node``, ... skips where the machine lacks it, and fails under
     ``CI=true`` (tests/facilities.py)."""
     facilities.check_markers(item)
+
+
+# ----------------------------------------------------------------------------- the Khronos glTF-Validator
+
+import json  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+
+from facilities import require  # noqa: E402
+
+_VALIDATE = """
+const fs = require("fs");
+const validator = require("gltf-validator");
+validator.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))
+  .then((r) => console.log(JSON.stringify(r.issues)))
+  .catch((e) => { console.error(String(e)); process.exit(2); });
+"""
+
+
+@pytest.fixture(scope="session")
+def gltf_validator():
+    """The Khronos glTF-Validator (npm ``gltf-validator``), installed once into a cache folder; its tests are
+    marked ``needs_node`` (skipped without node and npm, failed under CI=true: tests/facilities.py)."""
+    require(shutil.which("node") is not None and shutil.which("npm") is not None,
+            "needs node and npm (the Khronos glTF-Validator runs on node)")
+    root = os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "gcdeform-tests", "gltfv")
+    if not os.path.isdir(os.path.join(root, "node_modules", "gltf-validator")):
+        os.makedirs(root, exist_ok=True)
+        r = subprocess.run(["npm", "install", "--prefix", root, "--no-audit", "--no-fund", "gltf-validator"],
+                           capture_output=True, text=True, timeout=300)
+        tail = (r.stderr.strip().splitlines() or [""])[-1]
+        require(r.returncode == 0, f"npm cannot install the Khronos glTF-Validator (offline?): {tail}")
+    script = os.path.join(root, "validate.js")
+    with open(script, "w") as fh:
+        fh.write(_VALIDATE)
+
+    def validate(path):
+        r = subprocess.run(["node", script, str(path)], capture_output=True, text=True, timeout=120,
+                           env={**os.environ, "NODE_PATH": os.path.join(root, "node_modules")})
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout)
+    return validate

@@ -2,10 +2,7 @@
 of the file, only POSITION, NORMAL and TANGENT changed; unsafe URIs refused."""
 
 import json
-import os
-import shutil
 import struct
-import subprocess
 
 import numpy as np
 import pytest
@@ -16,8 +13,6 @@ from pygltflib import GLTF2
 import gcdeform
 from gcdeform.errors import MeshIOError
 from gcdeform.io import read_mesh, write_mesh
-
-from facilities import require
 
 
 def rotation(rng):
@@ -130,40 +125,6 @@ def test_a_gltf_with_files_beside_it_binds_like_its_glb(scene, tmp_path):
     x, y = world_positions(tmp_path / "model.gltf"), world_positions(tmp_path / "o.glb")
     assert np.abs(y - (1.5 * x @ scene["r"].T + [1.0, 0.0, -2.0])).max() < 1e-5
     assert len(GLTF2().load(str(tmp_path / "o.glb")).images) == len(doc.get("images", []))
-
-
-_VALIDATE = """
-const fs = require("fs");
-const validator = require("gltf-validator");
-validator.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))
-  .then((r) => console.log(JSON.stringify(r.issues)))
-  .catch((e) => { console.error(String(e)); process.exit(2); });
-"""
-
-
-@pytest.fixture(scope="session")
-def gltf_validator():
-    """The Khronos glTF-Validator (npm ``gltf-validator``), installed once into a cache folder; its tests are
-    marked ``needs_node`` (skipped without node and npm, failed under CI=true: tests/facilities.py)."""
-    require(shutil.which("node") is not None and shutil.which("npm") is not None,
-            "needs node and npm (the Khronos glTF-Validator runs on node)")
-    root = os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "gcdeform-tests", "gltfv")
-    if not os.path.isdir(os.path.join(root, "node_modules", "gltf-validator")):
-        os.makedirs(root, exist_ok=True)
-        r = subprocess.run(["npm", "install", "--prefix", root, "--no-audit", "--no-fund", "gltf-validator"],
-                           capture_output=True, text=True, timeout=300)
-        tail = (r.stderr.strip().splitlines() or [""])[-1]
-        require(r.returncode == 0, f"npm cannot install the Khronos glTF-Validator (offline?): {tail}")
-    script = os.path.join(root, "validate.js")
-    with open(script, "w") as fh:
-        fh.write(_VALIDATE)
-
-    def validate(path):
-        r = subprocess.run(["node", script, str(path)], capture_output=True, text=True, timeout=120,
-                           env={**os.environ, "NODE_PATH": os.path.join(root, "node_modules")})
-        assert r.returncode == 0, r.stderr
-        return json.loads(r.stdout)
-    return validate
 
 
 @pytest.mark.needs_node

@@ -2,9 +2,7 @@
 with all of them, byte for byte, in the memory of a block) and :func:`read_gltf_animation` (a glTF
 animation, morph targets and node TRS, as poses)."""
 
-import json
 import os
-import shutil
 import struct
 import subprocess
 import sys
@@ -37,43 +35,17 @@ from gcdeform.errors import MeshIOError
 from gcdeform.io import gltf as G
 from gcdeform.io import read_mesh
 
-from facilities import require
-
 EPS32 = 2.0 ** -24  # float32's unit roundoff: a float32 rounding moves x by at most |x| EPS32
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 # ----------------------------------------------------------------------------- the validator
 
-_VALIDATE = """
-const fs = require("fs");
-const validator = require("gltf-validator");
-validator.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])))
-  .then((r) => console.log(JSON.stringify(r.issues)))
-  .catch((e) => { console.error(String(e)); process.exit(2); });
-"""
-
-
-@pytest.fixture(scope="session")
-def validator():
-    """The Khronos glTF-Validator (npm ``gltf-validator``) in the cache folder tests/test_gltf.py uses."""
-    require(shutil.which("node") is not None and shutil.which("npm") is not None,
-            "needs node and npm (the Khronos glTF-Validator runs on node)")
-    root = os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "gcdeform-tests", "gltfv")
-    if not os.path.isdir(os.path.join(root, "node_modules", "gltf-validator")):
-        os.makedirs(root, exist_ok=True)
-        r = subprocess.run(["npm", "install", "--prefix", root, "--no-audit", "--no-fund", "gltf-validator"],
-                           capture_output=True, text=True, timeout=300)
-        require(r.returncode == 0, "npm cannot install the Khronos glTF-Validator (offline?)")
-    script = os.path.join(root, "validate_anim.js")
-    with open(script, "w") as fh:
-        fh.write(_VALIDATE)
-
+@pytest.fixture
+def validator(gltf_validator):
+    """The Khronos glTF-Validator (tests/conftest.py), asserting no error."""
     def validate(path):
-        r = subprocess.run(["node", script, str(path)], capture_output=True, text=True, timeout=120,
-                           env={**os.environ, "NODE_PATH": os.path.join(root, "node_modules")})
-        assert r.returncode == 0, r.stderr
-        issues = json.loads(r.stdout)
+        issues = gltf_validator(path)
         assert issues["numErrors"] == 0, issues["messages"][:5]
         return issues
     return validate

@@ -374,14 +374,24 @@ def read_poses(paths, rest, frame_range=None, sources=False):
         stem = os.path.splitext(os.path.basename(p))[0]
         stems += [stem] * len(stack)
         source += [i] * len(stack)
-        if anim is not None:
-            labels += [f"{p}{t}" for t in tags]
-        else:
-            labels += [p] if len(stack) == 1 else [f"{p}[{k}]" for k in range(len(stack))]
+        labels += pose_labels(p, len(stack), tags if anim is not None else None)
+    check_frame_range(frame_range, animated)
+    return (np.concatenate(stacks), stems, labels) + ((source,) if sources else ())
+
+
+def pose_labels(p, count, tags=None):
+    """The labels of the ``count`` poses of file ``p``: the file; ``FILE[k]`` for a stack's; ``FILE`` and each
+    frame's tag (:func:`read_animation`) for an animation's."""
+    if tags is not None:
+        return [f"{p}{t}" for t in tags]
+    return [p] if count == 1 else [f"{p}[{k}]" for k in range(count)]
+
+
+def check_frame_range(frame_range, animated):
+    """A frame range needs an animation file among the inputs."""
     if frame_range is not None and not animated:
         raise OptionError("a frame range selects frames of a point cache or animation (.pc2 .mdd .usd .glb); none "
                           "given")
-    return (np.concatenate(stacks), stems, labels) + ((source,) if sources else ())
 
 
 def check_poses(rest, stack, prefix="", tags=None):

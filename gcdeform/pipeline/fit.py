@@ -12,7 +12,15 @@ import numpy as np
 from .._typing import Memory, PathLike
 from ..errors import MeshIOError, OptionError
 from ._animations import CACHE_OUTPUTS, USD_OUTPUTS, CacheOptions, check_fps
-from ._inputs import RestCage, load_bind, parse_frame_range, read_animation, read_poses
+from ._inputs import (
+    RestCage,
+    check_frame_range,
+    load_bind,
+    parse_frame_range,
+    pose_labels,
+    read_animation,
+    read_poses,
+)
 from ._outputs import check_outputs, early_folder_check, output_names, writable_formats
 from ._run import Events, Run, outputs_together
 
@@ -133,13 +141,8 @@ def read_targets(paths, b, frame_range=None):
         stacks.append(a)
         stem = os.path.splitext(os.path.basename(p))[0]
         stems += [stem] * len(a)
-        if anim is not None:
-            labels += [f"{p}{t}" for t in tags]
-        else:
-            labels += [p] if len(a) == 1 else [f"{p}[{k}]" for k in range(len(a))]
-    if frame_range is not None and not animated:
-        raise OptionError("a frame range selects frames of a point cache or animation (.pc2 .mdd .usd .glb); none "
-                          "given")
+        labels += pose_labels(p, len(a), tags if anim is not None else None)
+    check_frame_range(frame_range, animated)
     return np.concatenate(stacks), stems, labels
 
 
