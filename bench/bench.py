@@ -62,8 +62,8 @@ CRC-32Cs only (an older gcdeform's: a CRC pass per chunk); a file older still
 Caches: a 1,000,000-vertex, 100-frame point cache (1.2 GB of float32) written from float64 frames in
 blocks of 10, as apply hands them over: PC2, MDD and binary USD (``.usdc``, with the ``usd`` extra), against
 ``numpy.save`` of the same (100, N, 3) float32 array to the same folder, plain and followed by an fsync
-(every gcdeform output is fsynced before its rename); best of 3, interleaved, each after an ``os.sync``; text USD (``.usda``) once,
-on 10 frames. ``GCDEFORM_BENCH_CACHE_POINTS`` sets N (0 skips it); the folder is
+(every gcdeform output is fsynced before its rename); best of 3, interleaved, each after an ``os.sync``;
+text USD (``.usda``) once, on 10 frames. ``GCDEFORM_BENCH_CACHE_POINTS`` sets N (0 skips it); the folder is
 ``GCDEFORM_BENCH_DIR`` (default: the system's temporary folder).
 
 Plain output, one figure per line. Runs in about two minutes on two cores.

@@ -456,3 +456,73 @@ def test_a_text_usd_beyond_the_budget_is_refused_before_any_work(arm, tmp_path):
         gcdeform.apply_files(*args, tmp_path / "a.usda", frames=600, memory="16MB")
     assert os.listdir(tmp_path) == []
     gcdeform.apply_files(*args, tmp_path / "a.usdc", frames=600, memory="16MB")
+
+
+# ----------------------------------------------------------------------------- what the inputs say
+
+
+def test_a_frame_with_nan_is_refused_naming_it(arm, tmp_path):
+    poses = arm["poses"].copy()
+    poses[4, 7, 1] = np.nan
+    with PointCacheWriter(tmp_path / "nan.pc2", points=58, frames=6) as w:
+        w.write(poses)
+    with pytest.raises(PoseError, match=r"nan.pc2\[4\] \(frame 4\): coordinates contain NaN or inf \(first at "
+                                        r"vertex 7\)"):
+        gcdeform.report_files(arm["bind"], [tmp_path / "nan.pc2"])
+
+
+def test_a_cage_turned_by_an_axis_conversion_is_warned_of(arm, tmp_path):
+    """Blender's PC2 'Convert to Y-up' writes (x, z, -y): a first frame that is the rest cage turned 270
+    degrees about x is named in a warning; the rest cage itself is not."""
+    rest = arm["rest"]
+    turned = np.stack([rest[:, 0], rest[:, 2], -rest[:, 1]], axis=1)
+    for name, first in (("turned.pc2", turned), ("plain.pc2", rest)):
+        with PointCacheWriter(tmp_path / name, points=58, frames=1) as w:
+            w.write(first)
+    said = []
+
+    class Told(gcdeform.Events):
+        def warning(self, message):
+            said.append(message)
+
+    gcdeform.apply_files(arm["bind"], [tmp_path / "turned.pc2", tmp_path / "plain.pc2"], tmp_path / "o.pc2",
+                         events=Told())
+    assert len(said) == 1 and "turned.pc2[0] (frame 0): is the rest cage turned 270 degrees about x" in said[0]
+
+
+def test_the_rate_and_space_of_the_input_animation_carry_over(arm, tmp_path):
+    """An MDD at 25 fps gives an MDD at 25 fps (12.5 with every other frame); a USD cage at 30 time codes a
+    second, Z up, in centimetres, gives a USD stage stating the same; --fps and the options win."""
+    require_module("pxr")
+    from pxr import Usd, UsdGeom
+
+    with PointCacheWriter(tmp_path / "cage.mdd", points=58, frames=6, fps=25) as w:
+        w.write(arm["poses"])
+    for rng, fps, expected in ((None, None, 25), ("::2", None, 12.5), (None, 50, 50)):
+        gcdeform.apply_files(arm["bind"], [tmp_path / "cage.mdd"], tmp_path / "o.mdd", frame_range=rng, fps=fps)
+        times, _ = parse_mdd(tmp_path / "o.mdd")
+        assert np.allclose(times, np.arange(len(times)) / expected, rtol=F32, atol=0), (rng, fps)
+    faces = read_cage(ARM_CAGE)[1]
+    from gcdeform.io.usd import UsdCacheWriter
+
+    with UsdCacheWriter(tmp_path / "cage.usdc", points=58, frames=6, fps=30, faces=faces, up_axis="Z",
+                        meters_per_unit=0.01) as w:
+        w.write(arm["poses"])
+    for k, (kwargs, space) in enumerate((({}, ("Z", 0.01, 30)),
+                                         (dict(up_axis="Y", meters_per_unit=1, fps=24), ("Y", 1, 24)))):
+        gcdeform.apply_files(arm["bind"], [tmp_path / "cage.usdc"], tmp_path / f"o{k}.usdc", **kwargs)
+        stage = Usd.Stage.Open(str(tmp_path / f"o{k}.usdc"))
+        assert (UsdGeom.GetStageUpAxis(stage), UsdGeom.GetStageMetersPerUnit(stage),
+                stage.GetTimeCodesPerSecond()) == space
+
+
+def test_cache_files_misnamed_or_padded_are_told_apart(tmp_path):
+    path = tmp_path / "a.pc2"
+    with PointCacheWriter(path, points=7, frames=2) as w:
+        w.write(frames_of(k=2))
+    (tmp_path / "a.mdd").write_bytes(path.read_bytes())
+    with pytest.raises(MeshIOError, match="is a PC2 file"):
+        read_point_cache(tmp_path / "a.mdd")
+    (tmp_path / "b.pc2").write_bytes(path.read_bytes() + b"\0")
+    with pytest.raises(MeshIOError, match="bytes after its last frame"):
+        read_point_cache(tmp_path / "b.pc2")

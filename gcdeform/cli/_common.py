@@ -321,9 +321,10 @@ frames_option = click.option(
     "--frames", type=click.IntRange(min=2), default=None,
     help="Write N frames evenly spaced along the linear path through the given cages (in order).")
 fps_option = click.option(
-    "--fps", type=click.FloatRange(min=0, min_open=True), default=24.0, show_default=True,
+    "--fps", type=click.FloatRange(min=0, min_open=True), default=None,
     help="The frame rate of an animation output: several cages (or --frames) into one .glb name (a morph "
-         "target per frame), or a point cache (.pc2 .mdd .usd .usdc .usda).")
+         "target per frame), an .mdd's times, a USD stage's time codes (a .pc2 counts frames). Default: the "
+         "rate of the cage animation given (.mdd .usd .glb), else 24.")
 def _frame_range(ctx, param, value):
     """--frame-range checked as the library parses it: a usage error (exit 2) when malformed."""
     from ..errors import OptionError
@@ -341,10 +342,11 @@ frame_range_option = click.option(
     help="Frames A, A+STEP, ... before B of each point cache or animation given as cages (.pc2 .mdd .usd "
          ".usdc .usda, an animated .glb), counted from 0; either end may be left out.")
 usd_options = (
-    click.option("--up-axis", type=click.Choice(["Y", "Z"], case_sensitive=False), default="Y", show_default=True,
-                 help="The up axis a USD output states."),
-    click.option("--meters-per-unit", type=click.FloatRange(min=0, min_open=True), default=1.0,
-                 show_default=True, help="The length of one unit in metres, as a USD output states it."),
+    click.option("--up-axis", type=click.Choice(["Y", "Z"], case_sensitive=False), default=None,
+                 help="The up axis a USD output states. Default: a USD cage animation's, else Y."),
+    click.option("--meters-per-unit", type=click.FloatRange(min=0, min_open=True), default=None,
+                 help="The length of one unit in metres, as a USD output states it (0.01: centimetres). "
+                      "Default: a USD cage animation's, else 1."),
 )
 
 

@@ -93,7 +93,7 @@ def fit(coords, targets, output, markers, surface, start, regularize, fixed, wei
                  f"{max(f.max for f in r.frames):.3g}, {sum(f.iterations for f in r.frames)} steps in all")
     names = r.outputs
     if len(names) == 1 and (len(r.frames) > 1 or not names[0].lower().endswith(".npy")):
-        what = "stack" if names[0].lower().endswith(".npy") else "point cache"
-        con.info(f"wrote {len(r.frames)} pose(s) as one {what}: {names[0]}")
+        what = "stack" if names[0].lower().endswith(".npy") else "animation"
+        con.info(f"wrote {len(r.frames)} poses as one {what}: {names[0]}")
     else:
         con.info(f"wrote {len(names)} pose(s): {names[0]}" + (f" ... {names[-1]}" if len(names) > 1 else ""))

@@ -227,6 +227,9 @@ def read_point_cache(path, frame_range=None):
                 k, n, offset = int(h["samples"]), int(h["points"]), _PC2_HEADER.itemsize
                 start, rate = float(h["start"]), float(h["rate"])
             else:
+                if head + fh.read(4) == PC2_MAGIC[:12]:
+                    raise MeshIOError(f"{p}: is a PC2 file (a POINTCACHE2 header), not an MDD; name it .pc2")
+                fh.seek(len(head))
                 if len(head) < _MDD_HEADER.itemsize:
                     raise MeshIOError(f"{p}: not an MDD file (shorter than its header)")
                 h = np.frombuffer(head, dtype=_MDD_HEADER)[0]
@@ -234,8 +237,9 @@ def read_point_cache(path, frame_range=None):
             if k < 1 or n < 1:
                 raise MeshIOError(f"{p}: header gives {k} frames of {n} points; a cache needs at least one of each")
             if size != offset + 12 * k * n:
-                raise MeshIOError(f"{p}: {size} bytes, but its header gives {k} frames of {n} points "
-                                  f"({offset + 12 * k * n} bytes): truncated or not a {fmt.upper()} file")
+                what = "truncated" if size < offset + 12 * k * n else "bytes after its last frame"
+                raise MeshIOError(f"{p}: {size:,} bytes, but its header gives {k:,} frames of {n:,} points "
+                                  f"({offset + 12 * k * n:,} bytes): {what}, or not a {fmt.upper()} file")
             if fmt == "pc2":
                 if not (np.isfinite(start) and np.isfinite(rate) and rate > 0):
                     raise MeshIOError(f"{p}: PC2 header has start frame {start} and sample rate {rate}")

@@ -526,6 +526,8 @@ class UsdAnimation:
     orientation : str
         The Mesh's ``orientation``: "rightHanded" (USD's default, counter-clockwise
         seen from outside) or "leftHanded".
+    up_axis, meters_per_unit : str, float
+        What the stage states of its space (USD's fallbacks when it states nothing: "Y", 0.01).
     """
 
     positions: np.ndarray
@@ -534,6 +536,8 @@ class UsdAnimation:
     polygons: list
     prim: str
     orientation: str = "rightHanded"
+    up_axis: str = "Y"
+    meters_per_unit: float = 0.01
 
 
 def _open_stage(path, Usd):
@@ -700,4 +704,5 @@ def read_usd_animation(path, vertex_count=None, frame_range=None, *, prim=None):
     if not np.isfinite(out).all():
         k = int(np.flatnonzero(~np.isfinite(out).reshape(len(out), -1).all(axis=1))[0])
         raise MeshIOError(f"{path}: {name}'s points at time {times[k]:g} hold NaN or inf")
-    return UsdAnimation(out, times, float(stage.GetTimeCodesPerSecond()), polygons, name, orientation)
+    return UsdAnimation(out, times, float(stage.GetTimeCodesPerSecond()), polygons, name, orientation,
+                        str(UsdGeom.GetStageUpAxis(stage)), float(UsdGeom.GetStageMetersPerUnit(stage)))

@@ -77,19 +77,23 @@ def animation_spans(output, stems, sources):
 
 @dataclass
 class CacheOptions:
-    """What a USD stage states of its space: the up axis and the length of a unit in metres."""
+    """What a USD stage states of its space: the up axis and the length of a unit in metres (None: the
+    defaults, Y and 1, or what :meth:`checked` is given from the inputs)."""
 
-    up_axis: str = "Y"
-    meters_per_unit: float = 1.0
+    up_axis: str | None = None
+    meters_per_unit: float | None = None
 
-    def checked(self):
-        axis = str(self.up_axis).upper()
+    def checked(self, up_axis=None, meters_per_unit=None):
+        """The options checked, each unset one taken from ``up_axis``/``meters_per_unit`` (a USD input's) or
+        the defaults."""
+        up = self.up_axis if self.up_axis is not None else up_axis or "Y"
+        m = self.meters_per_unit if self.meters_per_unit is not None else meters_per_unit or 1.0
+        axis = str(up).upper()
         if axis not in UP_AXES:
-            raise OptionError(f"up axis {self.up_axis!r}: choose Y or Z")
-        m = float(self.meters_per_unit)
-        if not (np.isfinite(m) and m > 0):
-            raise OptionError(f"meters per unit must be a positive number, got {self.meters_per_unit}")
-        return CacheOptions(axis, m)
+            raise OptionError(f"up axis {up!r}: choose Y or Z")
+        if not (np.isfinite(float(m)) and float(m) > 0):
+            raise OptionError(f"meters per unit must be a positive number, got {m}")
+        return CacheOptions(axis, float(m))
 
 
 def usd_uv(b, polygons):

@@ -277,32 +277,62 @@ def parse_frame_range(text):
 USD_INPUTS = (".usd", ".usda", ".usdc", ".usdz")
 
 
+@dataclass
+class Frames:
+    """The frames of an animation file that a frame range selects (:func:`read_animation`).
+
+    positions : (K, V, 3) float64; tags : a name per frame, its place in the file and its own number or time
+    (``"[11] (frame 12)"``, ``"[4] (t=0.5s)"``, ``"[3] (time 4)"``); polygons : the faces the file records (USD,
+    glTF), else None; fps : the selected frames' rate where the file gives times (MDD, USD, glTF; None for
+    PC2, which counts frames, or a single frame); up_axis, meters_per_unit : a USD stage's (else None).
+    """
+
+    positions: np.ndarray
+    tags: list
+    polygons: object = None
+    fps: float | None = None
+    up_axis: str | None = None
+    meters_per_unit: float | None = None
+
+
+def _selected(p, total, frame_range):
+    index = np.arange(total)[frame_range if frame_range is not None else slice(None)]
+    if not len(index):
+        raise PoseError(f"{p}: the frame range selects none of its {total} frames (counted from 0)")
+    return index
+
+
+def _rate(seconds):
+    """Frames per second of frames at ``seconds`` (float32 times allowed), if they are evenly spaced."""
+    d = np.diff(np.asarray(seconds, dtype=np.float64))
+    if len(d) == 0 or not np.all(d > 0) or np.ptp(d) > 1e-4 * d.mean():
+        return None
+    return float(f"{1 / d.mean():.6g}")
+
+
 def read_animation(p, count, frame_range, what):
-    """A point cache or animation file's frames -> ((K, count, 3) float64 stack, tags, polygons or None), a
-    tag naming each frame by its place in the file and its own number or time (``"[11] (frame 12)"``,
-    ``"[4] (t=0.5s)"``); None if ``p`` is no animation. ``what`` names what must have ``count`` vertices
-    ("the rest cage")."""
+    """A point cache or animation file's frames as :class:`Frames`, or None if ``p`` is no animation (a glTF
+    without one is a single cage). ``what`` names what must have ``count`` vertices ("the rest cage"). A
+    frame with NaN or inf is refused, naming it."""
     from ..io.cache import cache_format, read_point_cache
 
     if cache_format(p):
-        c = read_point_cache(p, frame_range)
+        c = read_point_cache(p)
         if c.positions.shape[1] != count:
             raise PoseError(f"{p}: point cache has {c.positions.shape[1]} vertices, {what} {count}")
-        if not len(c.frames):
-            raise PoseError(f"{p}: the frame range selects none of its frames")
-        tags = [f"[{i}] (frame {f:g})" if c.unit == "frame" else f"[{i}] (t={f:g}s)"
-                for i, f in zip(c.index, c.frames, strict=True)]
-        return np.asarray(c.positions, dtype=np.float64), tags, None
-    if p.lower().endswith(USD_INPUTS):
+        index = _selected(p, len(c.frames), frame_range)
+        unit = [f"frame {f:g}" if c.unit == "frame" else f"t={f:g}s" for f in c.frames]
+        out = Frames(np.asarray(c.positions[index], dtype=np.float64), [f"[{i}] ({unit[i]})" for i in index],
+                     fps=_rate(c.frames[index]) if c.unit == "s" else None)
+    elif p.lower().endswith(USD_INPUTS):
         from ..io.usd import read_usd_animation
 
         u = read_usd_animation(p, count)
-        index = np.arange(len(u.times))[frame_range if frame_range is not None else slice(None)]
-        if not len(index):
-            raise PoseError(f"{p}: the frame range selects none of its frames")
+        index = _selected(p, len(u.times), frame_range)
         when = ["default time" if np.isnan(t) else f"time {t:g}" for t in u.times]  # nothing time-sampled: one
-        return u.positions[index], [f"[{i}] ({when[i]})" for i in index], u.polygons
-    if p.lower().endswith((".glb", ".gltf")):
+        out = Frames(u.positions[index], [f"[{i}] ({when[i]})" for i in index], u.polygons,
+                     _rate(u.times[index] / u.fps) if len(index) > 1 else None, u.up_axis, u.meters_per_unit)
+    elif p.lower().endswith((".glb", ".gltf")):
         from ..io.gltf import read_gltf_animation
 
         try:
@@ -311,16 +341,34 @@ def read_animation(p, count, frame_range, what):
             if e.reason == "no_animation":
                 return None  # a cage, read as one pose
             raise
-        index = np.arange(len(g.times))[frame_range if frame_range is not None else slice(None)]
-        if not len(index):
-            raise PoseError(f"{p}: the frame range selects none of its frames")
-        return g.positions[index], [f"[{i}] (t={g.times[i]:g}s)" for i in index], g.faces
-    return None
+        index = _selected(p, len(g.times), frame_range)
+        out = Frames(g.positions[index], [f"[{i}] (t={g.times[i]:g}s)" for i in index], g.faces, _rate(g.times[index]))
+    else:
+        return None
+    bad = ~np.isfinite(out.positions).all(axis=2)
+    if bad.any():
+        k, v = np.argwhere(bad)[0]
+        raise PoseError(f"{p}{out.tags[k]}: coordinates contain NaN or inf (first at vertex {v})")
+    return out
 
 
-def read_poses(paths, rest, frame_range=None, sources=False):
-    """Deformed cages from files -> ((K,V,d) stack, [stem per pose], [label per pose]), and with
-    ``sources=True`` the index in ``paths`` of each pose's file.
+@dataclass
+class PoseFiles:
+    """What :func:`read_poses` read, in detail: the poses and, from the animation files among them, the rate,
+    up axis and unit length they state (None where they state none, or disagree)."""
+
+    stack: np.ndarray
+    stems: list
+    labels: list
+    sources: list
+    fps: float | None = None
+    up_axis: str | None = None
+    meters_per_unit: float | None = None
+
+
+def read_poses(paths, rest, frame_range=None, detail=False, warn=None):
+    """Deformed cages from files -> ((K,V,d) stack, [stem per pose], [label per pose]), or with
+    ``detail=True`` a :class:`PoseFiles`.
 
     Each file's faces are matched against the rest cage (a :class:`RestCage`;
     :mod:`gcdeform.poses`): its triangles, or for a ``split4`` cage its polygons.
@@ -329,7 +377,9 @@ def read_poses(paths, rest, frame_range=None, sources=False):
     stage or a glTF with an animation (:func:`read_animation`), gives a pose
     per frame, labelled with the frame's place in the file and its number or
     time, ``frame_range`` (a slice or ``"A:B[:STEP]"``,
-    :func:`parse_frame_range`) selecting which.
+    :func:`parse_frame_range`) selecting which; ``warn`` (a callable) is told
+    when an animation's first frame is the rest cage turned by an axis
+    conversion (:func:`turned_by`).
     """
     from ..io import is_polygon_cage_file, read_cage, read_cage_stack, read_polygon_cage
     from ..poses import match_pose_faces, match_pose_polygons
@@ -337,15 +387,18 @@ def read_poses(paths, rest, frame_range=None, sources=False):
     cage_vertices, cage_faces, flipped = rest.vertices, rest.faces, rest.flipped
     frame_range = parse_frame_range(frame_range)
 
-    stacks, stems, labels, source = [], [], [], []
-    animated = False
+    stacks, stems, labels, source, animations = [], [], [], [], []
     for i, p in enumerate(paths):
         p = os.fspath(p)
-        faces = None
+        faces = tags = None
         anim = read_animation(p, len(cage_vertices), frame_range, "the rest cage")
         if anim is not None:
-            stack, tags, faces = anim
-            stack, animated = stack[..., :rest.dim], True
+            stack, tags, faces = anim.positions[..., :rest.dim], anim.tags, anim.polygons
+            animations.append(anim)
+            turn = turned_by(rest.vertices, stack[0])
+            if turn and warn is not None:
+                warn(f"{p}{tags[0]}: is the rest cage turned {turn}: an exporter's axis conversion (Blender's PC2 "
+                     "'Convert to Y-up', or an MDD of a rotated object)? The poses are used as they are")
         elif p.lower().endswith(".npy"):
             stack, _ = read_cage_stack(p)
         elif is_polygon_cage_file(p):
@@ -369,14 +422,41 @@ def read_poses(paths, rest, frame_range=None, sources=False):
                     match_pose_faces(cage_faces, faces)
             except PoseError as e:
                 raise PoseError(f"{p}: cage topology differs from the rest cage: {e}") from None
-        check_poses(rest, stack, f"{p}: ", tags=tags if anim is not None else None)
+        check_poses(rest, stack, f"{p}: ", tags=tags)
         stacks.append(stack)
         stem = os.path.splitext(os.path.basename(p))[0]
         stems += [stem] * len(stack)
         source += [i] * len(stack)
-        labels += pose_labels(p, len(stack), tags if anim is not None else None)
-    check_frame_range(frame_range, animated)
-    return (np.concatenate(stacks), stems, labels) + ((source,) if sources else ())
+        labels += pose_labels(p, len(stack), tags)
+    check_frame_range(frame_range, bool(animations))
+    stack = np.concatenate(stacks)
+    if not detail:
+        return stack, stems, labels
+
+    def agreed(values):
+        values = {v for v in values if v is not None}
+        return values.pop() if len(values) == 1 else None
+
+    return PoseFiles(stack, stems, labels, source, agreed(a.fps for a in animations),
+                     agreed(a.up_axis for a in animations), agreed(a.meters_per_unit for a in animations))
+
+
+def turned_by(rest, frame):
+    """How ``frame`` (V, 3) is ``rest`` turned a quarter or half turn about a coordinate axis, through the
+    origin, to 1e-4 of the cage's size (``"90 degrees about x"``), else ``""``: what an exporter's axis
+    conversion does to a cage animation whose first frame is the rest pose."""
+    if rest.shape[1] != 3 or frame.shape != rest.shape:
+        return ""
+    tol = 1e-4 * float(np.linalg.norm(np.ptp(rest, axis=0)))
+    for axis in range(3):
+        i, j = [a for a in range(3) if a != axis]
+        for quarter in (1, 2, 3):
+            c, s = [(0, 1), (-1, 0), (0, -1)][quarter - 1]
+            r = np.eye(3)
+            r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+            if np.abs(frame - rest @ r.T).max() <= tol:
+                return f"{90 * quarter} degrees about {'xyz'[axis]}"
+    return ""
 
 
 def pose_labels(p, count, tags=None):

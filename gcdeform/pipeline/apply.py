@@ -44,15 +44,17 @@ class ApplyResult:
 @dataclass
 class PosePlan:
     """The poses of apply/deform and where they go: the (K,V,d) stack, a label per pose, the output names
-    and, when the poses go into animation files, the poses each holds."""
+    and, when the poses go into animation files, the poses each holds; what the cage animations among the
+    inputs state (:class:`~gcdeform.pipeline._inputs.PoseFiles`)."""
 
     stack: np.ndarray
     labels: list[str]
     names: list[str]
     spans: list | None
+    poses: object = None
 
 
-def pose_plan(poses, output, rest, frames, inputs, force, frame_range=None):
+def pose_plan(poses, output, rest, frames, inputs, force, frame_range=None, warn=None):
     """The :class:`PosePlan` of apply/deform (output names checked) from the cage files, matched against
     ``rest`` (a :class:`RestCage`)."""
     from ..poses import interpolate_frames
@@ -62,7 +64,8 @@ def pose_plan(poses, output, rest, frames, inputs, force, frame_range=None):
     if not poses:
         raise OptionError("no deformed cages given")
     output = os.fspath(output)
-    stack, stems, labels, sources = read_poses(poses, rest, frame_range, sources=True)
+    files = read_poses(poses, rest, frame_range, detail=True, warn=warn)
+    stack, stems, labels, sources = files.stack, files.stems, files.labels, files.sources
     if frames is not None:
         if int(frames) < 2:
             raise OptionError(f"frames must be at least 2, got {frames}")
@@ -82,7 +85,9 @@ def pose_plan(poses, output, rest, frames, inputs, force, frame_range=None):
         names = output_names(output, stems, len(stack) > 1 or frames is not None)
     check_outputs(names, [*inputs, *poses], force)
     writable_formats(names)  # before any work: a deform would otherwise fail after its first pose group
-    return PosePlan(stack, labels, names, spans)
+    if frames is not None:
+        files.fps = None  # interpolated frames have no rate of their own
+    return PosePlan(stack, labels, names, spans, files)
 
 
 def pose_groups(budget, k, n, d, normals=0):
@@ -167,8 +172,9 @@ def shared_path(path):
 
 @outputs_together
 def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, frames: int | None = None,
-                fps: float = 24.0, float32: bool = False, normals: str | None = None,
-                frame_range: str | slice | None = None, up_axis: str = "Y", meters_per_unit: float = 1.0,
+                fps: float | None = None, float32: bool = False, normals: str | None = None,
+                frame_range: str | slice | None = None, up_axis: str | None = None,
+                meters_per_unit: float | None = None,
                 force: bool = True, memory: Memory = None, scheduler: object = None,
                 events: Events | None = None) -> ApplyResult:
     """Deform the mesh of a bind file by each deformed cage file: one output per pose.
@@ -189,13 +195,15 @@ def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, 
         frame (with ``{stem}``, one file per input); see :mod:`gcdeform.io.cache`.
     frames : int, optional
         Write this many frames evenly spaced along the linear path through the poses.
-    fps : float
-        The animation's frames per second.
+    fps : float, optional
+        The animation's frames per second. Default: the rate of the cage animations given as poses,
+        where they state one and agree (MDD, USD, glTF; divided by a frame range's step), else 24.
     frame_range : str or slice, optional
         ``"A:B[:STEP]"``: which frames of each point-cache or animation pose file (counted from 0,
         B excluded, as a Python slice).
-    up_axis, meters_per_unit
+    up_axis, meters_per_unit : optional
         What a USD output states of its space (``"Y"`` or ``"Z"``; the length of a unit in metres).
+        Default: a USD cage animation's, else ``"Y"`` and 1.
     float32 : bool
         Write float32 positions.
     normals : {"jacobian", "recompute", "keep", "drop"}, optional
@@ -240,12 +248,16 @@ def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, 
 
     run = Run(events)
     early_folder_check(output)
-    budget, fps = memory_budget(memory), check_fps(fps)
+    budget = memory_budget(memory)
+    if fps is not None:
+        check_fps(fps)
+    CacheOptions(up_axis, meters_per_unit).checked()  # a bad option before any work
     b = load_bind(bind)
     normals = normals_mode(normals, b)
     rest = RestCage.of_bind(b)
-    plan = pose_plan(poses, output, rest, frames, [bind], force, frame_range)
-    options = CacheOptions(up_axis, meters_per_unit).checked()
+    plan = pose_plan(poses, output, rest, frames, [bind], force, frame_range, run.warn)
+    fps = check_fps(fps if fps is not None else plan.poses.fps or 24.0)  # the animation's own, if it gives one
+    options = CacheOptions(up_axis, meters_per_unit).checked(plan.poses.up_axis, plan.poses.meters_per_unit)
     run.kernels("apply", *([kernel_module(b.kind, b.dim, gradients=True)] if normals == "jacobian" else []),
                 scheduler=scheduler)
     n, d, stack = b.points, b.dim, plan.stack

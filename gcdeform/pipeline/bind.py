@@ -296,8 +296,9 @@ class DeformResult:
 @outputs_together
 def deform_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], output: PathLike, *,
                  kind: Kind = "green", exit_faces: Sequence[int] | Literal["auto"] | None = None,
-                 frames: int | None = None, fps: float = 24.0, float32: bool = False, normals: str | None = None,
-                 frame_range: str | slice | None = None, up_axis: str = "Y", meters_per_unit: float = 1.0,
+                 frames: int | None = None, fps: float | None = None, float32: bool = False,
+                 normals: str | None = None, frame_range: str | slice | None = None, up_axis: str | None = None,
+                 meters_per_unit: float | None = None,
                  fix_orientation: bool = False, merge: bool = False, quads: Scheme | None = None,
                  force: bool = True, memory: Memory = None, scheduler: object = None,
                  events: Events | None = None) -> DeformResult:
@@ -341,12 +342,17 @@ def deform_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], outp
     run = Run(events)
     early_folder_check(output)
     kind = parse_kinds([kind])[0]
-    budget, fps = memory_budget(memory), check_fps(fps)
+    budget = memory_budget(memory)
+    if fps is not None:
+        check_fps(fps)
+    CacheOptions(up_axis, meters_per_unit).checked()  # a bad option before any work
     job = prepare(run, mesh, cage, kind=kind, exit_faces=exit_faces, fix_orientation=fix_orientation, merge=merge,
                   quads=quads)
     rest, pts, d = job.rest, job.points, job.rest.dim
-    plan = pose_plan(poses, output, rest, frames, [job.mesh_path, job.cage_path], force, frame_range)
-    options, stack = CacheOptions(up_axis, meters_per_unit).checked(), plan.stack
+    plan = pose_plan(poses, output, rest, frames, [job.mesh_path, job.cage_path], force, frame_range, run.warn)
+    fps = check_fps(fps if fps is not None else plan.poses.fps or 24.0)  # the animation's own, if it gives one
+    options = CacheOptions(up_axis, meters_per_unit).checked(plan.poses.up_axis, plan.poses.meters_per_unit)
+    stack = plan.stack
     binder = job.binder(exit_faces, scheduler=scheduler)
     where, n = Locations(len(pts)), len(pts)
     attrs = job.record(where)  # what the outputs carry

@@ -141,7 +141,7 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
     pts = mesh_points(m.vertices, cv, mesh)
     run.kernels(*{kernel_module(k, cv.shape[1], g) for k in chosen for g in (False, True)},
                 f"svd3._kernel{cv.shape[1]}")
-    stack, stems, labels = read_poses(poses, rest, frame_range)
+    stack, stems, labels = read_poses(poses, rest, frame_range, warn=run.warn)
     names = {c: output_names(os.fspath(output).replace("{kind}", name_of[c]), stems, len(stack) > 1)
              for c in columns} if output else {}
     outputs = [n for c in columns for n in names.get(c, [])] + ([os.fspath(plot)] if plot else [])

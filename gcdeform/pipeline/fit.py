@@ -120,7 +120,7 @@ def read_targets(paths, b, frame_range=None):
     for p in expand_patterns(paths):
         anim = read_animation(p, n, frame_range, "the bound mesh")
         if anim is not None:
-            a, tags, animated = anim[0], anim[1], True
+            a, tags, animated = anim.positions, anim.tags, True
         elif p.lower().endswith(".npy"):
             a = read_npy_array(p)
             a = a[None] if a.ndim == 2 else a
@@ -368,7 +368,8 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
               markers: PathLike | None = None, surface: PathLike | None = None, start: PathLike | None = None,
               regularize: float | str = "auto", fixed: str | Sequence[int] | None = None,
               weights: PathLike | None = None, temporal: float = 0.0, frame_range: str | slice | None = None,
-              fps: float = 24.0, up_axis: str = "Y", meters_per_unit: float = 1.0, force: bool = True,
+              fps: float | None = None, up_axis: str | None = None, meters_per_unit: float | None = None,
+              force: bool = True,
               memory: Memory = None, events: Events | None = None) -> FitResult:
     """Fit the cage pose that best produces each target: the inverse of :func:`apply_files`.
 
@@ -454,7 +455,7 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
         raise OptionError(f"a surface fit holds the coordinates and their factor in memory: "
                           f"{coordinate_bytes(b) * 5 / 2**20:.0f} MB, beyond the budget of {budget / 2**20:.0f} MB; "
                           "raise memory")
-    options, fps = CacheOptions(up_axis, meters_per_unit).checked(), check_fps(fps)
+    options, fps = CacheOptions(up_axis, meters_per_unit).checked(), check_fps(24.0 if fps is None else fps)
     rest = RestCage.of_bind(b)
     held = parse_vertices(fixed, len(b.cage_vertices))
     w = read_weights(weights, b.points) if weights is not None else None

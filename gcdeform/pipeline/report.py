@@ -201,7 +201,7 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
     require_extension(per_vertex, ".npz", "per-vertex data")
     b = load_bind(bind)
     rest = RestCage.of_bind(b)
-    stack, stems, labels = read_poses(poses, rest, frame_range)
+    stack, stems, labels = read_poses(poses, rest, frame_range, warn=run.warn)
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
     outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot) if x]
     check_outputs(outputs, [bind, *poses], force)
