@@ -526,3 +526,78 @@ def test_cache_files_misnamed_or_padded_are_told_apart(tmp_path):
     (tmp_path / "b.pc2").write_bytes(path.read_bytes() + b"\0")
     with pytest.raises(MeshIOError, match="bytes after its last frame"):
         read_point_cache(tmp_path / "b.pc2")
+
+
+# ----------------------------------------------------------------------------- 2D, limits, fit's targets
+
+
+def test_2d_cages_and_point_sets_in_and_out(tmp_path):
+    """A 2D point set's animation is written with z = 0; a 2D cage's animation is read from a cache whose
+    frames lie in a plane z = constant, and one whose z varies is refused, naming the frame."""
+    square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    (tmp_path / "cage.txt").write_text("\n".join(f"{x} {y}" for x, y in square.tolist()) + "\n")
+    np.save(tmp_path / "pts.npy", np.random.default_rng(0).uniform(-0.8, 0.8, (50, 2)))
+    b = gcdeform.bind_file(tmp_path / "pts.npy", tmp_path / "cage.txt", tmp_path / "b.npz")
+    poses = np.stack([square * (1 + 0.1 * k) + [0.05 * k, 0.0] for k in range(3)])
+    np.save(tmp_path / "poses.npy", poses)
+    r = gcdeform.apply_files(b.output, [tmp_path / "poses.npy"], tmp_path / "f{index}.npy")
+    expected = np.stack([np.load(p) for p in r.outputs])
+    gcdeform.apply_files(b.output, [tmp_path / "poses.npy"], tmp_path / "pts.pc2")
+    _, _, got = parse_pc2(tmp_path / "pts.pc2")
+    assert np.all(got[..., 2] == 0) and np.all(np.abs(got[..., :2] - expected) <= F32 * np.abs(expected) + 1e-15)
+    with PointCacheWriter(tmp_path / "cage.pc2", points=4, frames=3) as w:
+        w.write(np.concatenate([poses, np.full((3, 4, 1), 0.5)], axis=2))
+    np.save(tmp_path / "poses32.npy", poses.astype(np.float32).astype(np.float64))  # what the cache holds
+    r32 = gcdeform.apply_files(b.output, [tmp_path / "poses32.npy"], tmp_path / "g{index}.npy")
+    a = gcdeform.apply_files(b.output, [tmp_path / "cage.pc2"], tmp_path / "a{index}.npy")
+    assert all(np.abs(np.load(x) - np.load(y)).max() <= 1e-14 for x, y in zip(a.outputs, r32.outputs, strict=True))
+    bent = np.concatenate([poses, np.zeros((3, 4, 1))], axis=2)
+    bent[2, 1, 2] = 0.3
+    with PointCacheWriter(tmp_path / "bent.pc2", points=4, frames=3) as w:
+        w.write(bent)
+    with pytest.raises(PoseError, match=r"bent.pc2\[2\] \(frame 2\): a 2D cage's frames lie in a plane"):
+        gcdeform.report_files(b.output, [tmp_path / "bent.pc2"])
+
+
+def test_a_glb_beyond_4_gib_is_refused_before_any_work(arm, tmp_path):
+    """40,000 frames: the weights alone (K x K float32) are 6.4 GB, beyond a GLB's uint32 lengths."""
+    with pytest.raises(OptionError, match="beyond a GLB's 4 GiB"):
+        gcdeform.apply_files(arm["bind"], [ARM_CAGE, ARM_POSE], tmp_path / "a.glb", frames=40_000)
+    assert os.listdir(tmp_path) == []
+
+
+def test_fit_checks_the_faces_of_an_animated_target(arm, tmp_path):
+    """A USD animation of the mesh is fitted frame by frame; one whose faces are not the mesh's is refused."""
+    require_module("pxr")
+    from gcdeform.io.usd import UsdCacheWriter
+
+    r = gcdeform.apply_files(arm["bind"], [arm["dir"] / "poses.npy"], tmp_path / "f{index}.npy")
+    frames = np.stack([np.load(p) for p in r.outputs])
+    faces = gcdeform.io.read_mesh(ARM).faces
+    for name, f in (("good.usdc", faces), ("bad.usdc", faces[:, [0, 2, 1]])):
+        with UsdCacheWriter(tmp_path / name, points=len(frames[0]), frames=6, faces=f, fps=30) as w:
+            w.write(frames)
+    fit = gcdeform.fit_files(arm["bind"], [tmp_path / "good.usdc"], tmp_path / "cage.mdd", frame_range="::3")
+    assert [f.target for f in fit.frames] == [f"{tmp_path / 'good.usdc'}[{k}] (time {k})" for k in (0, 3)]
+    times, got = parse_mdd(tmp_path / "cage.mdd")
+    assert np.allclose(times, [0, 0.1], rtol=F32, atol=0)  # the target's 30 time codes a second, every third
+    assert np.abs(got - arm["poses"][[0, 3]]).max() <= 1e-5 * arm["diag"]  # float32 targets: fit to ~1e-7
+    with pytest.raises(PoseError, match="faces differ from the bound mesh's"):
+        gcdeform.fit_files(arm["bind"], [tmp_path / "bad.usdc"], tmp_path / "x.pc2")
+
+
+def test_a_left_handed_usd_cage_is_read_with_its_winding(arm, tmp_path):
+    """orientation = leftHanded: the faces wind the other way, so a cage stored with every face reversed and
+    that orientation is the rest cage's topology; the same faces without it are refused as reflected."""
+    require_module("pxr")
+    from pxr import Usd, UsdGeom
+
+    faces = read_cage(ARM_CAGE)[1][:, ::-1]
+    _usd_cage(tmp_path / "rh.usda", arm["poses"], faces)
+    _usd_cage(tmp_path / "lh.usda", arm["poses"], faces)
+    stage = Usd.Stage.Open(str(tmp_path / "lh.usda"))
+    UsdGeom.Mesh(stage.GetDefaultPrim().GetChildren()[0]).GetOrientationAttr().Set(UsdGeom.Tokens.leftHanded)
+    stage.Save()
+    assert len(gcdeform.report_files(arm["bind"], [tmp_path / "lh.usda"]).doc["cages"]) == 6
+    with pytest.raises(PoseError, match="reflected"):
+        gcdeform.report_files(arm["bind"], [tmp_path / "rh.usda"])

@@ -251,7 +251,7 @@ def test_refusals_name_the_prims_and_counts(tmp_path):
     twin = UsdGeom.Mesh.Define(stage, "/World/Twin")
     twin.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(CUBE.astype(np.float32)))
     stage.Save()
-    with pytest.raises(MeshIOError, match=r"2 prims have 8 points: /World/Arm/Cage .*/World/Twin .*ambiguous") as e:
+    with pytest.raises(MeshIOError, match=r"2 prims have 8 points: /World/Arm/Cage .*/World/Twin .*keep one") as e:
         read_usd_animation(path, vertex_count=8)
     assert "\n" not in str(e.value)
     assert read_usd_animation(path, vertex_count=8, prim="/World/Twin").prim == "/World/Twin"
@@ -288,7 +288,7 @@ _RSS = textwrap.dedent("""
     n, k, g = 200_000, 40, 4
     block = np.random.default_rng(0).standard_normal((g, n, 3)).astype(np.float32)
     faces = np.arange(3 * (n - 2), dtype=np.int32).reshape(-1, 3) % n
-    with UsdCacheWriter(sys.argv[1], points=n, frames=k, faces=faces) as w:
+    with UsdCacheWriter(sys.argv[1], points=n, frames=k, faces=faces, save_bytes=g * n * 12) as w:
         w.write(block)  # the first block: allocations made once, counted in the base
         base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         for i in range(1, k // g):
@@ -299,16 +299,29 @@ _RSS = textwrap.dedent("""
 
 
 def test_a_crate_cache_is_written_in_memory_bounded_by_the_block(tmp_path):
-    """40 frames of 200k points are 96 MB of float32; a block of 4 is 9.6 MB. After the first block, the
-    peak may grow by the block's own copies (the ``block + i`` temporary, USD's copy, the extents) and
-    allocator slack, bounded here by 4 blocks (38 MB): well short of the 86 MB that holding the remaining
-    frames would need."""
+    """40 frames of 200k points are 96 MB of float32; a block of 4 is 9.6 MB, saved as it comes (save_bytes
+    a block). After the first block, the peak may grow by the block's own copies (the ``block + i``
+    temporary, USD's copy, the extents) and allocator slack, bounded here by 4 blocks (38 MB): well short
+    of the 86 MB that holding the remaining frames would need."""
     out = subprocess.run([sys.executable, "-c", _RSS, str(tmp_path / "big.usdc")], capture_output=True, text=True,
                          check=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
     base, peak = (int(v) * 1024 for v in out.stdout.split())
     block = 4 * 200_000 * 12
     assert peak - base <= 4 * block, (base / 1e6, peak / 1e6)
     assert os.path.getsize(tmp_path / "big.usdc") > 40 * 200_000 * 12
+
+
+@pytest.mark.parametrize("n, k, g", [(3, 4000, 1), (500, 2000, 7)])
+def test_many_small_blocks_do_not_grow_the_file_beyond_the_data(tmp_path, n, k, g):
+    """Frames in small blocks, each different (the crate format stores a repeated array once): the file
+    holds the float32 data and per frame its time-sample entries, points and extent (a time, a value
+    reference and the 24-byte extent: 64 bytes is ample), not a copy of every table per save."""
+    path = tmp_path / "many.usdc"
+    rng = np.random.default_rng(0)
+    with UsdCacheWriter(path, points=n, frames=k) as w:
+        for s in range(0, k, g):
+            w.write(rng.random((min(g, k - s), n, 3)))
+    assert os.path.getsize(path) <= k * n * 12 + k * 64 + 64 * 1024  # the topology and the stage: 64 KB
 
 
 def test_without_usd_core_one_error_names_the_extra(tmp_path, monkeypatch):

@@ -59,7 +59,8 @@ def fit(coords, targets, output, markers, surface, start, regularize, fixed, wei
 
     A target has the bound mesh's vertices in its order (a mesh format apply
     writes, but STL, which keeps no vertex order; a .npy of (N,3) or
-    (K,N,3); or a point cache of the mesh, .pc2 .mdd, a target per frame);
+    (K,N,3); or an animation of the mesh, .pc2 .mdd .usd .usdc .usda or an
+    animated .glb, a target per frame);
     several are a sequence, each fit started from the last two
     poses extrapolated. The pose applies with 'gcdeform apply'. Residuals
     are reported as fractions of the mesh's bounding-box diagonal, with the

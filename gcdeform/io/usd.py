@@ -64,6 +64,8 @@ from ..errors import MeshIOError
 from . import atomic
 from ._common import check_file, ext_of, one_line
 
+#: Bytes of unsaved samples after which a crate writer saves (memory against the tables' copies in the file).
+SAVE_BYTES = 64 * 2**20
 #: The extensions written and their Sdf file format ids.
 FORMATS = {".usdc": "usdc", ".usda": "usda", ".usd": "usd"}
 _UP = ("Y", "Z")
@@ -241,6 +243,8 @@ class UsdCacheWriter(atomic.Committing):
         The first frame's time code; frame k is at ``start + k``.
     replace : bool, optional
         Whether an existing ``path`` may be replaced; default: the current output batch's (yes outside one).
+    save_bytes : int
+        Save (``.usdc``) once this many bytes of samples are unsaved.
 
     Notes
     -----
@@ -249,9 +253,12 @@ class UsdCacheWriter(atomic.Committing):
     float32 points' min and max. Blocks must be consecutive frames, (g, N, 3),
     g >= 1, finite.
 
-    For ``.usdc`` and ``.usd`` the file is saved after each write, so memory is
-    bounded by the block; for ``.usda`` everything is held until :meth:`close`
-    (see :func:`usda_bytes_estimate`).
+    For ``.usdc`` and ``.usd`` the file is saved whenever ``save_bytes`` (default
+    :data:`SAVE_BYTES`) of samples are unsaved, so memory is bounded by that and a
+    block; each save appends the new samples and the time-sample tables (16 bytes
+    a frame per attribute), so the file holds the data plus about
+    ``saves x frames x 48`` bytes. For ``.usda`` everything is held until
+    :meth:`close` (see :func:`usda_bytes_estimate`).
 
     Examples
     --------
@@ -264,7 +271,7 @@ class UsdCacheWriter(atomic.Committing):
     """
 
     def __init__(self, path, *, points, frames, fps=24.0, faces=None, uv=None, normals=None, up_axis="Y",
-                 meters_per_unit=1.0, start=0, replace=None):
+                 meters_per_unit=1.0, start=0, replace=None, save_bytes=SAVE_BYTES):
         Usd, UsdGeom, Sdf, Vt, Gf = _pxr("writing USD caches (.usdc, .usda, .usd)")
         self._Usd, self._Vt, self._Gf = Usd, Vt, Gf
         self.path = os.fspath(path)
@@ -292,6 +299,7 @@ class UsdCacheWriter(atomic.Committing):
         uv_spec = self._check_uv(uv, topo)
         self.start, self.written = start, 0
         self._incremental = fmt != "usda"
+        self._save_bytes, self._unsaved = int(save_bytes), 0
         _vec3f(Vt, np.zeros((1, 3)))  # the probe of _vec3f, here rather than on the threads of a write
 
         folder = os.path.dirname(os.path.abspath(self.path))
@@ -454,9 +462,13 @@ class UsdCacheWriter(atomic.Committing):
             if narr is not None:
                 self._normals_attr.Set(narr[i], t)
             self.written += 1
+        self._unsaved += g * (self.points + (self._normal_rows if narr is not None else 0)) * 12
         del parr, narr
-        if self._incremental:  # the block goes to the end of the file, and USD's copy of it is freed
+        # the unsaved samples go to the end of the file, and USD's copies are freed; each save also writes
+        # the attributes' time-sample tables anew (they grow with the frames), so not after every block
+        if self._incremental and self._unsaved >= self._save_bytes:
             self._save()
+            self._unsaved = 0
 
     def _map(self, fn, frames):
         """``[fn(f) for f in frames]``, on a few threads for big frames: numpy's casts and reductions run
@@ -596,8 +608,8 @@ def _pick(path, stage, vertex_count, prim_path, Usd, UsdGeom):
     if not match:
         raise MeshIOError(f"{path}: no Mesh or Points prim has {vertex_count} points; the stage has {_shown(found)}")
     if len(match) > 1:
-        raise MeshIOError(f"{path}: {len(match)} prims have {vertex_count} points: {_shown(match)}; ambiguous "
-                          "(give the prim)")
+        raise MeshIOError(f"{path}: {len(match)} prims have {vertex_count} points: {_shown(match)}; keep one "
+                          "(a stage of the cage alone)")
     return match[0][0]
 
 

@@ -111,6 +111,14 @@ def usd_uv(b, polygons):
     return None
 
 
+def as_3d(positions):
+    """Positions (..., 3) as every animation format stores them: a 2D point set's get z = 0."""
+    positions = np.asarray(positions)
+    if positions.shape[-1] == 3:
+        return positions
+    return np.concatenate([positions, np.zeros(positions.shape[:-1] + (1,))], axis=-1)
+
+
 def frame_normals(run, b, frames, stack, normals, rows):
     """World normals (g, N, 3) of a group of frames (positions ``frames``, cages ``stack``): the bind's
     per-vertex normals moved by the map (``"jacobian"``) or kept, else recomputed from each frame's
@@ -159,10 +167,22 @@ def rest_scene(run, name, b):
             return fh.read()
 
 
+#: The largest GLB: its chunk lengths are uint32.
+GLB_MAX_BYTES = 2**32 - 1
+
+
 def check_memory(spans, points, budget, normals):
-    """Refuse, before any work, a text USD (``.usda``) whose frames would not fit in the budget: usd-core
-    holds a text layer's every time sample until it is written (the other formats are streamed)."""
+    """Refuse, before any work, what an animation file cannot hold: a text USD (``.usda``) whose frames would
+    not fit in the budget (usd-core holds a text layer's every time sample until it is written; the other
+    formats are streamed), or a glTF animation beyond a GLB's 4 GiB (its weights alone are K x K floats)."""
     for sp in spans or []:
+        k = sp.stop - sp.start
+        if extension(sp.name) == ".glb":
+            size = 4 * k * k + 12 * k * points * (2 if normals != "drop" else 1)
+            if size > GLB_MAX_BYTES:
+                raise OptionError(f"{sp.name}: {k} frames of {points} vertices as glTF morph targets need "
+                                  f"{size / 2**30:.1f} GiB, beyond a GLB's 4 GiB; write a point cache (.pc2, .usdc) "
+                                  "or fewer frames")
         if extension(sp.name) == ".usda":
             from ..io.usd import usda_bytes_estimate
 
@@ -207,7 +227,7 @@ class _Output:
         self.writer.__enter__()
 
     def write(self, b, pos, stack):
-        pos = np.asarray(with_z(pos, b.mesh_vertices))
+        pos = as_3d(with_z(pos, b.mesh_vertices))
         if self.writer is None:
             self.open(b, pos.shape[1])
         if self.with_normals:

@@ -330,7 +330,8 @@ def read_animation(p, count, frame_range, what):
         u = read_usd_animation(p, count)
         index = _selected(p, len(u.times), frame_range)
         when = ["default time" if np.isnan(t) else f"time {t:g}" for t in u.times]  # nothing time-sampled: one
-        out = Frames(u.positions[index], [f"[{i}] ({when[i]})" for i in index], u.polygons,
+        polygons = u.polygons if u.orientation != "leftHanded" else [q[::-1] for q in u.polygons]  # as ours
+        out = Frames(u.positions[index], [f"[{i}] ({when[i]})" for i in index], polygons,
                      _rate(u.times[index] / u.fps) if len(index) > 1 else None, u.up_axis, u.meters_per_unit)
     elif p.lower().endswith((".glb", ".gltf")):
         from ..io.gltf import read_gltf_animation
@@ -393,7 +394,7 @@ def read_poses(paths, rest, frame_range=None, detail=False, warn=None):
         faces = tags = None
         anim = read_animation(p, len(cage_vertices), frame_range, "the rest cage")
         if anim is not None:
-            stack, tags, faces = anim.positions[..., :rest.dim], anim.tags, anim.polygons
+            stack, tags, faces = planar_frames(p, anim, rest.vertices), anim.tags, anim.polygons
             animations.append(anim)
             turn = turned_by(rest.vertices, stack[0])
             if turn and warn is not None:
@@ -432,13 +433,32 @@ def read_poses(paths, rest, frame_range=None, detail=False, warn=None):
     stack = np.concatenate(stacks)
     if not detail:
         return stack, stems, labels
+    return PoseFiles(stack, stems, labels, source, *stated(animations))
 
+
+def stated(animations):
+    """``(fps, up_axis, meters_per_unit)`` that the :class:`Frames` of animation files agree on, each None
+    where none states it or they differ."""
     def agreed(values):
         values = {v for v in values if v is not None}
         return values.pop() if len(values) == 1 else None
 
-    return PoseFiles(stack, stems, labels, source, agreed(a.fps for a in animations),
-                     agreed(a.up_axis for a in animations), agreed(a.meters_per_unit for a in animations))
+    return (agreed(a.fps for a in animations), agreed(a.up_axis for a in animations),
+            agreed(a.meters_per_unit for a in animations))
+
+
+def planar_frames(p, anim, rest):
+    """An animation's (K, V, 3) frames for a rest cage (or mesh) ``rest`` of dimension 2 or 3: a 2D one's
+    frames must lie in a plane z = constant (as the file's z of a 2D cage), their z dropped."""
+    if rest.shape[1] == 3:
+        return anim.positions
+    z = anim.positions[..., 2]
+    size = float(np.abs(anim.positions[..., :2]).max()) or 1.0
+    if np.ptp(z) > PLANAR_TOL * size:
+        k = int(np.argmax(np.ptp(z, axis=1)))
+        raise PoseError(f"{p}{anim.tags[k]}: a 2D cage's frames lie in a plane z = constant; this one's z spans "
+                        f"{np.ptp(z[k]):.3g}")
+    return np.ascontiguousarray(anim.positions[..., :2])
 
 
 def turned_by(rest, frame):

@@ -269,7 +269,8 @@ def apply_files(bind: PathLike, poses: Sequence[PathLike], output: PathLike, *, 
             rows = chunk_rows(task_budget, (b.phi.shape[1] + b.psi.shape[1]) * b.phi.dtype.itemsize)
             groups = pose_groups(budget, len(stack), n, d, normal_count(b, normals))
             anim = None if plan.spans is None else ctx.enter_context(
-                Animations(run, plan.spans, fps, normals, options, jacobian_rows(budget, len(stack))))
+                Animations(run, plan.spans, fps, normals, options,
+                           jacobian_rows(budget, max(g1 - g0 for g0, g1 in groups))))
             for g0, g1 in groups:
                 pos = pose_positions(client, ("bind", b), n, rest, stack[g0:g1], rows, dtype=b.phi.dtype)
                 if anim is not None:

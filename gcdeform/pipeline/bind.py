@@ -369,7 +369,8 @@ def deform_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], outp
             if client is None:
                 rows = binder.reserve(rows, n)
             anim = None if plan.spans is None else ctx.enter_context(
-                Animations(run, plan.spans, fps, normals, options, jacobian_rows(budget, len(stack))))
+                Animations(run, plan.spans, fps, normals, options,
+                           jacobian_rows(budget, max(g1 - g0 for g0, g1 in groups))))
             for gi, (g0, g1) in enumerate(groups):
                 pos = pose_positions(client, ("mesh", pts), n, rest, stack[g0:g1], rows, binder=binder, where=where,
                                      progress=lambda e, gi=gi: update(gi * n + e))

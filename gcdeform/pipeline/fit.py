@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._typing import Memory, PathLike
-from ..errors import MeshIOError, OptionError
-from ._animations import CACHE_OUTPUTS, USD_OUTPUTS, CacheOptions, check_fps
+from ..errors import MeshIOError, OptionError, PoseError
+from ._animations import CACHE_OUTPUTS, USD_OUTPUTS, CacheOptions, as_3d, check_fps
 from ._inputs import (
     RestCage,
     check_frame_range,
@@ -20,6 +20,7 @@ from ._inputs import (
     pose_labels,
     read_animation,
     read_poses,
+    stated,
 )
 from ._outputs import check_outputs, early_folder_check, output_names, writable_formats
 from ._run import Events, Run, outputs_together
@@ -107,20 +108,27 @@ class FitResult:
 # ---------------------------------------------------------------------------------------------- inputs
 
 def read_targets(paths, b, frame_range=None):
-    """Targets from files -> ((K, N, d) stack, stems, labels): meshes or point files with the bound mesh's
-    vertex count and order, ``.npy`` arrays (N, d) / (K, N, d), or the mesh's animation as a point cache (a
-    target per frame, ``frame_range`` selecting which)."""
+    """Targets from files -> ((K, N, d) stack, stems, labels, (fps, up_axis, meters_per_unit) the animations
+    state): meshes or point files with the bound mesh's vertex count and order, ``.npy`` arrays (N, d) /
+    (K, N, d), or the mesh's animation (a point cache, a USD stage, an animated glTF: a target per frame,
+    ``frame_range`` selecting which; a file that records faces must have the mesh's)."""
     from ..io import read_mesh
     from ..io.points import read_npy_array
+    from ..poses import match_pose_faces
 
     n, d = b.points, b.dim
-    stacks, stems, labels = [], [], []
-    animated = False
+    stacks, stems, labels, animations = [], [], [], []
     frame_range = parse_frame_range(frame_range)
     for p in expand_patterns(paths):
         anim = read_animation(p, n, frame_range, "the bound mesh")
         if anim is not None:
-            a, tags, animated = anim.positions, anim.tags, True
+            a, tags = anim.positions, anim.tags
+            animations.append(anim)
+            if anim.polygons is not None and len(anim.polygons) and len(b.mesh_faces):
+                try:
+                    match_pose_faces(b.mesh_faces, anim.polygons)
+                except PoseError as e:
+                    raise PoseError(f"{p}: the target's faces differ from the bound mesh's: {e}") from None
         elif p.lower().endswith(".npy"):
             a = read_npy_array(p)
             a = a[None] if a.ndim == 2 else a
@@ -142,8 +150,8 @@ def read_targets(paths, b, frame_range=None):
         stem = os.path.splitext(os.path.basename(p))[0]
         stems += [stem] * len(a)
         labels += pose_labels(p, len(a), tags if anim is not None else None)
-    check_frame_range(frame_range, animated)
-    return np.concatenate(stacks), stems, labels
+    check_frame_range(frame_range, bool(animations))
+    return np.concatenate(stacks), stems, labels, stated(animations)
 
 
 def _near(a, b, path):
@@ -307,7 +315,7 @@ def check_pose_output(name, dim):
 
 def write_cage_cache(name, poses, faces, fps, options):
     """Poses (K, V, d) as one point cache of the cage (:mod:`gcdeform.io.cache`; USD: with the polygons)."""
-    poses = np.concatenate([poses, np.zeros(poses.shape[:2] + (1,))], axis=2) if poses.shape[2] == 2 else poses
+    poses = as_3d(poses)
     if name.lower().endswith(USD_OUTPUTS):
         from ..io.usd import UsdCacheWriter
 
@@ -379,15 +387,17 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
         The bind file.
     targets : path or sequence of paths
         Meshes (any format ``apply`` writes but STL, which keeps no vertex order) or ``.npy`` arrays
-        with the bound mesh's vertices in its order: one pose each (a (K, N, d) ``.npy`` gives K, a
-        point cache of the mesh (``.pc2``, ``.mdd``) one per frame, ``frame_range`` choosing which).
+        with the bound mesh's vertices in its order: one pose each (a (K, N, d) ``.npy`` gives K, an
+        animation of the mesh (``.pc2``, ``.mdd``, a USD stage, an animated ``.glb``) one per frame,
+        ``frame_range`` choosing which; the faces of one that records them must be the mesh's).
         Several are a sequence, each fit started from the last two. A shell pattern that names no file
         (``'frames/f*.ply'``) is expanded, sorted. Empty (``[]``) with ``markers`` or ``surface``.
     output : path
         The pose file (``.obj``, ``.ply``, ``.off``: the rest cage's polygons; ``.npy``), a ``{stem}`` /
         ``{index}`` pattern for several, or one ``.npy`` name for a (K, V, d) stack (which ``apply``
         takes as K poses), or one point-cache name (``.pc2``, ``.mdd``, ``.usd*``: every pose a frame, at
-        ``fps``; a USD stage states ``up_axis`` and ``meters_per_unit``).
+        ``fps``; a USD stage states ``up_axis`` and ``meters_per_unit``; each by default what the target
+        animations state, as in :func:`apply_files`).
     markers : path, optional
         Instead of targets: a CSV or JSON of (vertex index or rest position, target position)
         (:func:`read_markers`).
@@ -455,7 +465,10 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
         raise OptionError(f"a surface fit holds the coordinates and their factor in memory: "
                           f"{coordinate_bytes(b) * 5 / 2**20:.0f} MB, beyond the budget of {budget / 2**20:.0f} MB; "
                           "raise memory")
-    options, fps = CacheOptions(up_axis, meters_per_unit).checked(), check_fps(24.0 if fps is None else fps)
+    # checked now, before any work; taken again from the targets, once read, where the options leave them open
+    options, asked_fps = CacheOptions(up_axis, meters_per_unit), fps
+    options.checked()
+    fps = 24.0 if fps is None else check_fps(fps)
     rest = RestCage.of_bind(b)
     held = parse_vertices(fixed, len(b.cage_vertices))
     w = read_weights(weights, b.points) if weights is not None else None
@@ -480,8 +493,11 @@ def fit_files(bind: PathLike, targets: Sequence[PathLike] | PathLike, output: Pa
             raise MeshIOError(f"{surface}: {e}") from None
 
     if paths:
-        stack, stems, labels = read_targets(paths, b, frame_range)
+        stack, stems, labels, (given_fps, given_up, given_unit) = read_targets(paths, b, frame_range)
+        fps = check_fps(asked_fps if asked_fps is not None else given_fps or 24.0)  # the targets' rate, if given
+        options = options.checked(given_up, given_unit)
     else:
+        options = options.checked()
         given = surface if surface is not None else markers
         assert given is not None  # checked above
         source = os.fspath(given)
