@@ -60,11 +60,12 @@ CRC-32Cs only (an older gcdeform's: a CRC pass per chunk); a file older still
 ``GCDEFORM_BENCH_CHECKSUM_POINTS`` sets the points (0 skips it).
 
 Caches: a 1,000,000-vertex, 100-frame point cache (1.2 GB of float32) written from float64 frames in
-blocks of 10, as apply hands them over: PC2, MDD and binary USD (``.usdc``, with the ``usd`` extra), against
-``numpy.save`` of the same (100, N, 3) float32 array to the same folder, plain and followed by an fsync
-(every gcdeform output is fsynced before its rename); best of 3, interleaved, each after an ``os.sync``;
-text USD (``.usda``) once, on 10 frames. ``GCDEFORM_BENCH_CACHE_POINTS`` sets N (0 skips it); the folder is
-``GCDEFORM_BENCH_DIR`` (default: the system's temporary folder).
+blocks of 10, as apply hands them over: PC2, MDD and binary USD (``.usdc``, with the ``usd`` extra: a Mesh
+of 2M triangles, positions only, as the other formats), against ``numpy.save`` of the same (100, N, 3)
+float32 array to the same folder, plain and followed by an fsync (every gcdeform output is fsynced before
+its rename), and of the float64 positions as apply has them; best of 5, interleaved, each after an
+``os.sync``; text USD (``.usda``) once, on 10 frames. ``GCDEFORM_BENCH_CACHE_POINTS`` sets N (0 skips
+it); the folder is ``GCDEFORM_BENCH_DIR`` (default: the system's temporary folder).
 
 Plain output, one figure per line. Runs in about two minutes on two cores.
 """
@@ -750,7 +751,7 @@ def bench_checksums(repeats=3):
           f"{best['crc']:.3f} s, {cost('crc', best)} ({cost('crc', med)})")
 
 
-def bench_caches(frames=100, block=10, repeats=3):
+def bench_caches(frames=100, block=10, repeats=5):
     from gcdeform.io.atomic import output_batch
     from gcdeform.io.cache import PointCacheWriter
 
@@ -762,10 +763,14 @@ def bench_caches(frames=100, block=10, repeats=3):
     frames64 = np.stack([base + 0.001 * k for k in range(frames)])
     frames32 = frames64.astype(np.float32)
     folder = tempfile.mkdtemp(prefix="gcdeform-bench-caches-", dir=os.environ.get("GCDEFORM_BENCH_DIR"))
+    side = int(np.sqrt(n))  # a USD stage is a Mesh, as apply writes it: a grid's triangles over the points
+    i = np.arange(side * side).reshape(side, side)
+    a, b, c, d = i[:-1, :-1].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel(), i[:-1, 1:].ravel()
+    faces = np.vstack([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
 
-    def npsave(sync):
+    def npsave(sync, array=frames32):
         with open(os.path.join(folder, "a.npy"), "wb") as fh:
-            np.save(fh, frames32)
+            np.save(fh, array)
             if sync:
                 fh.flush()
                 os.fsync(fh.fileno())
@@ -774,7 +779,7 @@ def bench_caches(frames=100, block=10, repeats=3):
         if ext.startswith(".usd"):
             from gcdeform.io.usd import UsdCacheWriter
 
-            writer = UsdCacheWriter(os.path.join(folder, "c" + ext), points=n, frames=k, fps=24.0, faces=None)
+            writer = UsdCacheWriter(os.path.join(folder, "c" + ext), points=n, frames=k, fps=24.0, faces=faces)
         else:
             writer = PointCacheWriter(os.path.join(folder, "c" + ext), points=n, frames=k)
         with output_batch(), writer as w:
@@ -782,6 +787,7 @@ def bench_caches(frames=100, block=10, repeats=3):
                 w.write(frames64[s:min(s + block, k)])
 
     jobs = {"numpy.save": partial(npsave, False), "numpy.save + fsync": partial(npsave, True),
+            "numpy.save, float64": partial(npsave, False, frames64),
             ".pc2": partial(cache, ".pc2"), ".mdd": partial(cache, ".mdd")}
     try:
         import pxr  # noqa: F401
