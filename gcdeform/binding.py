@@ -213,7 +213,7 @@ class Binding:
         return jac[0] if single else jac
 
     def report(self, poses: ArrayLike, *, labels: Sequence[str] | None = None, max_distortion: float | None = None,
-               no_inversions: bool = False) -> ReportResult:
+               no_inversions: bool = False, gates: Sequence[str] = ()) -> ReportResult:
         """The distortion of each pose, as :func:`gcdeform.report_files` reports it.
 
         Parameters
@@ -225,6 +225,9 @@ class Binding:
             Gate: fails where a pose's maximum conformal distortion exceeds it.
         no_inversions : bool
             Gate: fails where a pose inverts any point (det DF <= 0).
+        gates : sequence of str
+            More gates, ``METRIC.STAT OP NUMBER`` (:mod:`gcdeform.analysis.gates`), e.g.
+            ``"conformal.p95<=1.5"``.
 
         Returns
         -------
@@ -251,7 +254,7 @@ class Binding:
         if len(names) != len(stack):
             raise OptionError(f"{len(names)} labels for {len(stack)} poses")
         return report_document(self._b, stack, names, max_distortion=max_distortion, no_inversions=no_inversions,
-                               rows=max(1, len(self.points)), plain=self._plain())
+                               gates=gates, rows=max(1, len(self.points)), plain=self._plain())
 
     def fit(self, targets: ArrayLike | None = None, *, markers: tuple[ArrayLike, ArrayLike] | None = None,
             surface: tuple[ArrayLike, ArrayLike] | None = None, start: ArrayLike | None = None,

@@ -117,8 +117,12 @@ def summarize(values, weights=None):
             "max": float(x.max())}
 
 
-def cage_summary(name, index, metrics, weights, max_distortion=None, no_inversions=False):
-    """The JSON object of one cage; ``metrics`` as returned by :func:`gcdeform.metrics.distortion`."""
+def cage_summary(name, index, metrics, weights, max_distortion=None, no_inversions=False, gates=()):
+    """The JSON object of one cage; ``metrics`` as returned by :func:`gcdeform.metrics.distortion`,
+    ``gates`` (:class:`gcdeform.analysis.gates.Gate`) evaluated into ``checks``, the spelled ones
+    (``max_distortion``, ``no_inversions``) first, also as the ``gates`` booleans."""
+    from .gates import legacy_gates
+
     inverted = int(np.sum(metrics["det"] <= 0))  # NaN rows (points on the cage) are left out
     d = dict(cage=name, index=index, inverted=inverted, inverted_fraction=inverted / len(metrics["det"]),
              metrics={m: summarize(metrics[m], weights) for m in METRICS})
@@ -127,11 +131,18 @@ def cage_summary(name, index, metrics, weights, max_distortion=None, no_inversio
         max_distortion=None if max_distortion is None else bool(k_max is not None and k_max <= max_distortion),
         no_inversions=(inverted == 0) if no_inversions else None,
     )
+    spelled = legacy_gates(max_distortion, no_inversions)
+    flags = (["max_distortion"] if max_distortion is not None else []) + (["no_inversions"] if no_inversions else [])
+    d["checks"] = []
+    for flag, g in [*zip(flags, spelled, strict=True), *((None, g) for g in gates)]:
+        v = g.value(metrics, weights)
+        d["checks"].append(dict(gate=g.text, flag=flag, value=v, threshold=g.threshold, passed=g.holds(v)))
     return d
 
 
 def passed(summary):
-    return all(v is not False for v in summary["gates"].values())
+    return all(c["passed"] for c in summary.get("checks", [])) and all(v is not False for v in
+                                                                       summary["gates"].values())
 
 
 def _weighting(doc):

@@ -325,6 +325,19 @@ fps_option = click.option(
     help="The frame rate of an animation output: several cages (or --frames) into one .glb name (a morph "
          "target per frame), an .mdd's times, a USD stage's time codes (a .pc2 counts frames). Default: the "
          "rate of the cage animation given (.mdd .usd .glb), else 24.")
+def gate_option(ctx, param, value):
+    """--gate checked as the library parses it: a usage error (exit 2) naming the bad part."""
+    from ..analysis.gates import parse_gate
+    from ..errors import OptionError
+
+    try:
+        for g in value:
+            parse_gate(g)
+    except OptionError as e:
+        raise click.BadParameter(str(e)) from None
+    return value
+
+
 def _frame_range(ctx, param, value):
     """--frame-range checked as the library parses it: a usage error (exit 2) when malformed."""
     from ..errors import OptionError

@@ -11,6 +11,7 @@ from ._common import (
     echo_json,
     force_option,
     frame_range_option,
+    gate_option,
     memory_option,
     out,
     quiet_option,
@@ -36,6 +37,10 @@ from ._common import (
                              "else its median / p95 / max per cage.")
 @click.option("--max-distortion", type=float, help="Gate: exit 3 if a cage's maximum conformal distortion exceeds X.")
 @click.option("--no-inversions", is_flag=True, help="Gate: exit 3 if a cage inverts any vertex (det DF <= 0).")
+@click.option("--gate", "gates", multiple=True, metavar="EXPR", callback=gate_option,
+              help="Gate: exit 3 if a cage fails METRIC.STAT OP NUMBER, e.g. 'conformal.p95<=1.5', 'det.min>0', "
+                   "'conformal.above(2)<=0.01', 'inverted.fraction<=0.001' (repeatable; stats min max mean median "
+                   "pNN above(X); inverted count fraction).")
 @frame_range_option
 @force_option
 @memory_option
@@ -43,7 +48,7 @@ from ._common import (
 @quiet_option
 @command
 def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot, max_distortion,
-           no_inversions, frame_range, force, memory, scheduler, quiet):
+           no_inversions, gates, frame_range, force, memory, scheduler, quiet):
     """Distortion of the deformation by each cage in CAGES, from the singular values
     of its Jacobian at every bound vertex.
 
@@ -56,6 +61,7 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
     Examples:
       gcdeform report arm.npz pose.obj
       gcdeform report arm.npz poses/*.obj --json --max-distortion 6 --no-inversions
+      gcdeform report arm.npz poses/*.obj --gate 'conformal.p95<=1.5' --gate 'det.min>0'
       gcdeform report arm.npz pose.obj --heatmap pose_K.ply --vmin 1 --vmax 3 --plot K.png
       gcdeform report arm.npz cage_anim.pc2 --frame-range 0:100:10
     """
@@ -68,8 +74,8 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
     require_extension(per_vertex, ".npz", "--per-vertex")
     con = Console(quiet)
     r = report_files(coords, cages, per_vertex=per_vertex, heatmap=heatmap, metric=metric, vmin=vmin, vmax=vmax,
-                     plot=plot, max_distortion=max_distortion, no_inversions=no_inversions, frame_range=frame_range,
-                     force=force, memory=memory, scheduler=scheduler, events=con)
+                     plot=plot, max_distortion=max_distortion, no_inversions=no_inversions, gates=gates,
+                     frame_range=frame_range, force=force, memory=memory, scheduler=scheduler, events=con)
     echo_json(r.doc) if as_json else out(format_table(r.doc))
     h = r.doc.get("heatmap")
     if h:
@@ -79,5 +85,5 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
         flags = {"max_distortion": f"--max-distortion {max_distortion:g}" if max_distortion is not None else "",
                  "no_inversions": "--no-inversions"}
         for f in r.gate_failures:  # always, even with --quiet: this is why the command fails
-            click.echo(f"gcdeform: gate failed ({flags[f.gate]}): {f}", err=True)
+            click.echo(f"gcdeform: gate failed ({flags.get(f.gate, f'--gate {f.gate}')}): {f}", err=True)
         sys.exit(EXIT_GATE)

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._typing import Memory, PathLike
+from ..analysis.gates import parse_gate
 from ..errors import OptionError
 from ._inputs import RestCage, kernel_module, load_bind, read_poses, with_z
 from ._outputs import check_outputs, early_folder_check, output_names, require_extension
@@ -28,23 +29,27 @@ class GateFailure:
     ----------
     cage : str
         The pose's label.
-    gate : {"max_distortion", "no_inversions"}
-        The gate.
-    value : float
-        The pose's maximum conformal distortion, or its count of inverted vertices.
+    gate : str
+        The gate: ``"max_distortion"`` or ``"no_inversions"`` (the flags), else its text
+        (:mod:`gcdeform.analysis.gates`, e.g. ``"conformal.p95<=1.5"``).
+    value : float or None
+        The pose's value of the gate's statistic (None: none could be computed).
     threshold : float
         The gate's limit (0 inverted vertices for ``no_inversions``).
     """
 
     cage: str
     gate: str
-    value: float
+    value: float | None
     threshold: float
 
     def __str__(self) -> str:
         if self.gate == "max_distortion":
             return f"{self.cage}: maximum conformal distortion {self.value:.6g} exceeds {self.threshold:g}"
-        return f"{self.cage}: {int(self.value)} inverted vertex(es) (det DF <= 0)"
+        if self.gate == "no_inversions":
+            return f"{self.cage}: {int(self.value or 0)} inverted vertex(es) (det DF <= 0)"
+        shown = "no value (every point left out)" if self.value is None else f"{self.value:.6g}"
+        return f"{self.cage}: {self.gate} fails: {shown} against {self.threshold:g}"
 
 
 @dataclass
@@ -78,15 +83,11 @@ class ReportResult:
         return self.doc
 
 
-def gate_failures(summaries, max_distortion, no_inversions):
-    """The :class:`GateFailure` of each pose summary (:func:`gcdeform.analysis.report.cage_summary`)."""
-    out = []
-    for s in summaries:
-        if s["gates"]["max_distortion"] is False:
-            out.append(GateFailure(s["cage"], "max_distortion", s["metrics"]["conformal"]["max"], max_distortion))
-        if s["gates"]["no_inversions"] is False:
-            out.append(GateFailure(s["cage"], "no_inversions", s["inverted"], 0))
-    return out
+def gate_failures(summaries):
+    """The :class:`GateFailure` of each failed check of each pose summary
+    (:func:`gcdeform.analysis.report.cage_summary`)."""
+    return [GateFailure(s["cage"], c["flag"] or c["gate"], c["value"], c["threshold"])
+            for s in summaries for c in s["checks"] if not c["passed"]]
 
 
 def report_doc(source, b, summaries):
@@ -100,7 +101,7 @@ def report_doc(source, b, summaries):
                 weighting="vertex-area" if len(b.mesh_faces) else "uniform", cages=summaries)
 
 
-def report_document(b, stack, labels, *, max_distortion=None, no_inversions=False, rows, plain=None):
+def report_document(b, stack, labels, *, max_distortion=None, no_inversions=False, gates=(), rows, plain=None):
     """The report of poses ``stack`` (K, V, d) of a bind held in memory, as a :class:`ReportResult`
     (:meth:`gcdeform.Binding.report`)."""
     from ..analysis import report as rp
@@ -111,18 +112,20 @@ def report_document(b, stack, labels, *, max_distortion=None, no_inversions=Fals
     m = distortion_chunks(b.kind, pts, b.cage_vertices, b.cage_faces, stack, rows,
                           exit_face=b.extra.get("exit_face"), on_surface=b.extra.get("on_surface"), split=b.split,
                           plain=plain)
+    gates = [parse_gate(g) for g in gates]
     summaries = [rp.cage_summary(labels[k], k, {x: m[x][k] for x in rp.METRICS}, weights, max_distortion,
-                                 no_inversions) for k in range(len(stack))]
+                                 no_inversions, gates) for k in range(len(stack))]
     return ReportResult(doc=report_doc(b.path or "(in memory)", b, summaries), outputs=[],
-                        gate_failures=gate_failures(summaries, max_distortion, no_inversions))
+                        gate_failures=gate_failures(summaries))
 
 
 @outputs_together
 def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathLike | None = None,
                  heatmap: PathLike | None = None, metric: str = "conformal", vmin: float | None = None,
                  vmax: float | None = None, plot: PathLike | None = None, max_distortion: float | None = None,
-                 no_inversions: bool = False, frame_range: str | slice | None = None, force: bool = True,
-                 memory: Memory = None, scheduler: object = None, events: Events | None = None) -> ReportResult:
+                 no_inversions: bool = False, gates: Sequence[str] = (), frame_range: str | slice | None = None,
+                 force: bool = True, memory: Memory = None, scheduler: object = None,
+                 events: Events | None = None) -> ReportResult:
     """The distortion of the deformation by each deformed cage file, for a bind file.
 
     At each bound point, the Jacobian DF of the deformation and its signed
@@ -150,6 +153,10 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
         Gate: fails where a pose's maximum conformal distortion exceeds it.
     no_inversions : bool
         Gate: fails where a pose inverts any vertex (det DF <= 0).
+    gates : sequence of str
+        More gates, each ``METRIC.STAT OP NUMBER`` (:mod:`gcdeform.analysis.gates`), e.g.
+        ``"conformal.p95<=1.5"``, ``"det.min>0"``, ``"inverted.fraction<=0.001"``. The two above
+        are spellings of ``conformal.max<=X`` and ``inverted.count<=0``.
     frame_range, force, memory, scheduler, events
         As in :func:`apply_files`.
 
@@ -183,6 +190,7 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
     from ..streaming import distortion_chunks
 
     run = Run(events)
+    gates = [parse_gate(g) for g in gates]  # a bad one before any work
     if metric not in rp.METRICS:
         raise OptionError(f"unknown metric {metric!r}; choose from {', '.join(rp.METRICS)}")
     if vmin is not None and vmax is not None and not vmin < vmax:
@@ -232,7 +240,7 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
                                progress=lambda e, g0=g0, g1=g1: update(g0 * n + (g1 - g0) * e))
                 for k in range(g0, g1):
                     summaries.append(rp.cage_summary(labels[k], k, {x: m[x][k - g0] for x in rp.METRICS}, weights,
-                                                     max_distortion, no_inversions))
+                                                     max_distortion, no_inversions, gates))
                 if kept is not None:
                     kept[g0:g1] = m[metric]
                 if pv is not None:
@@ -259,8 +267,7 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
             with atomic_write(plot, "wb") as fh:
                 plots.plot_report(fh, labels, list(kept), weights, metric,
                                   threshold=max_distortion if metric == "conformal" else None)
-    return ReportResult(doc=doc, outputs=outputs, gate_failures=gate_failures(summaries, max_distortion,
-                                                                               no_inversions),
+    return ReportResult(doc=doc, outputs=outputs, gate_failures=gate_failures(summaries),
                         warnings=run.warnings)
 
 
