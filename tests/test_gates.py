@@ -106,3 +106,16 @@ def test_the_command_line(arm):
     assert [c["checks"][0]["passed"] for c in json.loads(bad.stdout)["cages"]] == [True, False]
     usage = gcdeform_cmd("report", arm, ARM_POSE, "--gate", "conformal.p95 <= one")
     assert usage.returncode == 2 and "'one' is not a number" in usage.stderr
+
+
+def test_compare_gates_each_kind(tmp_path):
+    """The same gate on Green and mean value coordinates: each kind's value is its own p95, and the failure
+    names the kind (mean value coordinates shear the arm: K p95 1.8 against Green's 1.3)."""
+    r = gcdeform.compare_files(ARM, ARM_CAGE, [ARM_POSE], kinds="green,mvc", gates=["conformal.p95<=1.5"])
+    kinds = r.doc["poses"][0]["kinds"]
+    for kind in ("green", "mvc"):
+        assert kinds[kind]["checks"][0]["value"] == kinds[kind]["metrics"]["conformal"]["p95"]
+    assert kinds["green"]["checks"][0]["passed"] and not kinds["mvc"]["checks"][0]["passed"]
+    assert [(f.cage, f.gate) for f in r.gate_failures] == [(f"{ARM_POSE} (mvc)", "conformal.p95<=1.5")]
+    cli = gcdeform_cmd("compare", ARM, ARM_CAGE, ARM_POSE, "--gate", "conformal.p95<=1.5", "-q")
+    assert cli.returncode == 3 and cli.stderr.count("gate failed") == 1 and "(mvc)" in cli.stderr

@@ -1,13 +1,17 @@
 """``gcdeform compare``: Green Coordinates against mean value coordinates, pose by pose."""
 
+import sys
+
 import click
 
 from ._common import (
+    EXIT_GATE,
     Console,
     command,
     echo_json,
     force_option,
     frame_range_option,
+    gate_option,
     merge_option,
     out,
     parse_exit_faces,
@@ -33,11 +37,14 @@ from ._common import (
                    "by side, e.g. bilinear,split4,fan (each kind with each; mvc skips bilinear). Default: each "
                    "kind as bind takes it (green: bilinear on a cage of triangles and quads without --exit-faces, "
                    "split4 otherwise; mvc: split4).")
+@click.option("--gate", "gates", multiple=True, metavar="EXPR", callback=gate_option,
+              help="Gate: exit 3 if a pose fails METRIC.STAT OP NUMBER with any kind, as in report --gate.")
 @frame_range_option
 @force_option
 @quiet_option
 @command
-def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, quads, frame_range, force, quiet):
+def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, quads, gates, frame_range, force,
+            quiet):
     """Deform MESH by each pose with several coordinate kinds and compare their distortion.
 
     Binds MESH to CAGE with each kind in memory, applies every pose and prints
@@ -63,5 +70,10 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
     con = Console(quiet)
     r = compare_files(mesh, cage, poses, kinds=kinds, plot=plot, output=output,
                       exit_faces=parse_exit_faces(exit_faces), merge=merge, quads=quads, frame_range=frame_range,
-                      force=force, events=con)
+                      gates=gates, force=force, events=con)
     echo_json(r.doc) if as_json else out(format_comparison(r.doc))
+    if r.gate_failures:
+        sys.stdout.flush()
+        for f in r.gate_failures:  # always, even with --quiet: this is why the command fails
+            click.echo(f"gcdeform: gate failed (--gate {f.gate}): {f}", err=True)
+        sys.exit(EXIT_GATE)

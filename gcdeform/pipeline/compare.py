@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from .._typing import PathLike
+from ..analysis.gates import parse_gate
 from ..errors import OptionError, PointsOutsideCageError
 from ._inputs import (
     cage_dim,
@@ -23,6 +24,7 @@ from ._inputs import (
 )
 from ._outputs import check_outputs, early_folder_check, output_names, require_extension, stores_normals
 from ._run import Events, Run, outputs_together
+from .report import gate_failures
 
 
 @dataclass
@@ -37,11 +39,19 @@ class CompareResult:
         The files written (deformed meshes, plot).
     warnings : list of str
         The warnings the call gave, each once.
+    gate_failures : list of GateFailure
+        The gates that failed, per pose and kind (the cage named ``"POSE (KIND)"``).
     """
 
     doc: dict
     outputs: list[str]
     warnings: list[str] = field(default_factory=list)
+    gate_failures: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        """Whether every gate passed, for every kind."""
+        return not self.gate_failures
 
     def as_dict(self) -> dict:
         """The command's JSON document, ``gcdeform.compare/1``."""
@@ -53,7 +63,7 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
                   kinds: str | Sequence[str] = ("green", "mvc"), plot: PathLike | None = None,
                   output: PathLike | None = None, exit_faces: Sequence[int] | str | None = None, merge: bool = False,
                   quads: str | Sequence[str] | None = None, frame_range: str | slice | None = None,
-                  force: bool = True, events: Events | None = None) -> CompareResult:
+                  gates: Sequence[str] = (), force: bool = True, events: Events | None = None) -> CompareResult:
     """Deform a mesh file by each pose with several coordinate kinds and compare their distortion.
 
     Every kind is checked against the cage's dimension before any work.
@@ -66,6 +76,8 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
         Deformed cage files (as in :func:`apply_files`; ``frame_range`` as there).
     kinds : str or sequence of str
         Coordinate kinds, e.g. ``("green", "mvc")`` or ``"green,mvc"``.
+    gates : sequence of str
+        Gates evaluated for every pose and kind, as in :func:`report_files`.
     plot : path, optional
         Write the conformal distortion histograms of the kinds overlaid (``.png``).
     output : path, optional
@@ -101,6 +113,7 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
     from ..polygons import check_split
 
     run = Run(events)
+    gates = [parse_gate(g) for g in gates]  # a bad one before any work
     chosen = parse_kinds(kinds)
     schemes = [None] if quads is None else [check_split(q.strip()) for q in
                                             (quads.split(",") if isinstance(quads, str) else quads) if q.strip()]
@@ -174,9 +187,11 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
                weighting="vertex-area" if has_faces else "uniform", kinds=shown, poses=summaries)
     for k, label in enumerate(labels):
         summaries.append(dict(cage=label, index=k, kinds={
-            kind: rp.cage_summary(label, k, {x: results[kind][x][k] for x in rp.METRICS}, weights)
+            kind: rp.cage_summary(label, k, {x: results[kind][x][k] for x in rp.METRICS}, weights, gates=gates)
             for kind in shown}))
     if plot:
         with atomic_write(plot, "wb") as fh:
             plots.plot_comparison(fh, labels, {kind: list(results[kind]["conformal"]) for kind in shown}, weights)
-    return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings)
+    failures = gate_failures([{**s["kinds"][kind], "cage": f"{s['cage']} ({kind})"} for s in summaries
+                              for kind in shown])
+    return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings, gate_failures=failures)
