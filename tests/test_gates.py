@@ -119,3 +119,58 @@ def test_compare_gates_each_kind(tmp_path):
     assert [(f.cage, f.gate) for f in r.gate_failures] == [(f"{ARM_POSE} (mvc)", "conformal.p95<=1.5")]
     cli = gcdeform_cmd("compare", ARM, ARM_CAGE, ARM_POSE, "--gate", "conformal.p95<=1.5", "-q")
     assert cli.returncode == 3 and cli.stderr.count("gate failed") == 1 and "(mvc)" in cli.stderr
+
+
+# ----------------------------------------------------------------------------- JUnit
+
+
+def _junit(path, schema):
+    import xml.etree.ElementTree as ET
+
+    schema.validate(str(path))  # Jenkins' JUnit schema (tests/fixtures/junit)
+    return ET.parse(path).getroot()
+
+
+@pytest.fixture(scope="module")
+def schema():
+    from test_junit import XSD
+
+    from facilities import require_module
+
+    return require_module("xmlschema").XMLSchema(str(XSD))
+
+
+def test_report_junit_has_a_testcase_per_cage_and_gate(arm, tmp_path, schema):
+    """Written when gates fail (that is when it matters): valid, a testcase per (cage, gate), the failures
+    the lines stderr gets, the run's time and the inputs' hashes in the properties."""
+    import hashlib
+
+    out = tmp_path / "gates.xml"
+    r = gcdeform_cmd("report", arm, ARM_CAGE, ARM_POSE, "--gate", "conformal.p95<=1.2", "--gate", "det.min>0",
+                     "--max-distortion", "1.3", "--junit", out, "-q")
+    assert r.returncode == 3
+    root = _junit(out, schema)
+    suite = root.find("testsuite")
+    cases = suite.findall("testcase")
+    assert (suite.get("tests"), suite.get("failures"), suite.get("errors")) == ("6", "2", "0")
+    assert [c.get("name") for c in cases] == ["conformal.max<=1.3", "conformal.p95<=1.2", "det.min>0"] * 2
+    failed = [c.find("failure").get("message") for c in cases if c.find("failure") is not None]
+    said = [line.removeprefix("gcdeform: ") for line in r.stderr.strip().splitlines()]
+    assert len(failed) == len(said) == 2 and all(str(ARM_POSE) in m for m in failed)
+    assert float(suite.get("time")) > 0
+    props = {p.get("name"): p.get("value") for p in suite.find("properties")}
+    assert props["input 2"].endswith(hashlib.sha256(ARM_POSE.read_bytes()).hexdigest())
+    assert "--junit" in props["command"]
+
+
+def test_compare_junit_and_refusals(tmp_path, schema):
+    out = tmp_path / "cmp.xml"
+    r = gcdeform.compare_files(ARM, ARM_CAGE, [ARM_POSE], gates=["conformal.p95<=1.5"], junit=out)
+    suite = _junit(out, schema).find("testsuite")
+    assert suite.get("name") == "gcdeform.compare" and (suite.get("tests"), suite.get("failures")) == ("2", "1")
+    assert not r.ok
+    with pytest.raises(Exception, match=r"\.xml"):
+        gcdeform.compare_files(ARM, ARM_CAGE, [ARM_POSE], gates=["det.min>0"], junit=tmp_path / "x.json")
+    with pytest.raises(Exception, match="does not exist"):  # before any work
+        gcdeform.compare_files(ARM, ARM_CAGE, [ARM_POSE], gates=["det.min>0"], junit=tmp_path / "no" / "x.xml")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cmp.xml"]

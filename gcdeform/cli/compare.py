@@ -39,12 +39,14 @@ from ._common import (
                    "split4 otherwise; mvc: split4).")
 @click.option("--gate", "gates", multiple=True, metavar="EXPR", callback=gate_option,
               help="Gate: exit 3 if a pose fails METRIC.STAT OP NUMBER with any kind, as in report --gate.")
+@click.option("--junit", metavar="FILE.xml", help="Write the gates as JUnit XML: a testcase per pose, kind "
+                                                  "and gate (also when they fail), for CI test reports.")
 @frame_range_option
 @force_option
 @quiet_option
 @command
-def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, quads, gates, frame_range, force,
-            quiet):
+def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, quads, gates, junit, frame_range,
+            force, quiet):
     """Deform MESH by each pose with several coordinate kinds and compare their distortion.
 
     Binds MESH to CAGE with each kind in memory, applies every pose and prints
@@ -70,7 +72,7 @@ def compare(mesh, cage, poses, kinds, as_json, plot, output, exit_faces, merge, 
     con = Console(quiet)
     r = compare_files(mesh, cage, poses, kinds=kinds, plot=plot, output=output,
                       exit_faces=parse_exit_faces(exit_faces), merge=merge, quads=quads, frame_range=frame_range,
-                      gates=gates, force=force, events=con)
+                      gates=gates, junit=junit, force=force, events=con)
     echo_json(r.doc) if as_json else out(format_comparison(r.doc))
     if r.gate_failures:
         sys.stdout.flush()

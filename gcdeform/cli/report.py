@@ -41,6 +41,8 @@ from ._common import (
               help="Gate: exit 3 if a cage fails METRIC.STAT OP NUMBER, e.g. 'conformal.p95<=1.5', 'det.min>0', "
                    "'conformal.above(2)<=0.01', 'inverted.fraction<=0.001' (repeatable; stats min max mean median "
                    "pNN above(X); inverted count fraction).")
+@click.option("--junit", metavar="FILE.xml", help="Write the gates as JUnit XML: a testcase per cage and gate "
+                                                  "(also when they fail), for CI test reports.")
 @frame_range_option
 @force_option
 @memory_option
@@ -48,7 +50,7 @@ from ._common import (
 @quiet_option
 @command
 def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot, max_distortion,
-           no_inversions, gates, frame_range, force, memory, scheduler, quiet):
+           no_inversions, gates, junit, frame_range, force, memory, scheduler, quiet):
     """Distortion of the deformation by each cage in CAGES, from the singular values
     of its Jacobian at every bound vertex.
 
@@ -74,7 +76,7 @@ def report(coords, cages, as_json, per_vertex, heatmap, metric, vmin, vmax, plot
     require_extension(per_vertex, ".npz", "--per-vertex")
     con = Console(quiet)
     r = report_files(coords, cages, per_vertex=per_vertex, heatmap=heatmap, metric=metric, vmin=vmin, vmax=vmax,
-                     plot=plot, max_distortion=max_distortion, no_inversions=no_inversions, gates=gates,
+                     plot=plot, max_distortion=max_distortion, no_inversions=no_inversions, gates=gates, junit=junit,
                      frame_range=frame_range, force=force, memory=memory, scheduler=scheduler, events=con)
     echo_json(r.doc) if as_json else out(format_table(r.doc))
     h = r.doc.get("heatmap")

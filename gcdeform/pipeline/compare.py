@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -24,7 +25,7 @@ from ._inputs import (
 )
 from ._outputs import check_outputs, early_folder_check, output_names, require_extension, stores_normals
 from ._run import Events, Run, outputs_together
-from .report import gate_failures
+from .report import gate_failures, write_gate_junit
 
 
 @dataclass
@@ -63,7 +64,8 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
                   kinds: str | Sequence[str] = ("green", "mvc"), plot: PathLike | None = None,
                   output: PathLike | None = None, exit_faces: Sequence[int] | str | None = None, merge: bool = False,
                   quads: str | Sequence[str] | None = None, frame_range: str | slice | None = None,
-                  gates: Sequence[str] = (), force: bool = True, events: Events | None = None) -> CompareResult:
+                  gates: Sequence[str] = (), junit: PathLike | None = None, force: bool = True,
+                  events: Events | None = None) -> CompareResult:
     """Deform a mesh file by each pose with several coordinate kinds and compare their distortion.
 
     Every kind is checked against the cage's dimension before any work.
@@ -78,6 +80,8 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
         Coordinate kinds, e.g. ``("green", "mvc")`` or ``"green,mvc"``.
     gates : sequence of str
         Gates evaluated for every pose and kind, as in :func:`report_files`.
+    junit : path, optional
+        Write them as JUnit XML, a testcase per (pose and kind, gate), as in :func:`report_files`.
     plot : path, optional
         Write the conformal distortion histograms of the kinds overlaid (``.png``).
     output : path, optional
@@ -112,7 +116,7 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
     from ..metrics import distortion
     from ..polygons import check_split
 
-    run = Run(events)
+    run, started = Run(events), time.perf_counter()
     gates = [parse_gate(g) for g in gates]  # a bad one before any work
     chosen = parse_kinds(kinds)
     schemes = [None] if quads is None else [check_split(q.strip()) for q in
@@ -124,9 +128,10 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
     if not schemes:
         raise OptionError("no quad scheme given", reason="quads")
     require_extension(plot, ".png", "the plot")
+    require_extension(junit, ".xml", "the JUnit report")
     if output and "{kind}" not in os.fspath(output):
         raise OptionError(f"{output}: the output pattern needs {{kind}}")
-    for name in (plot, output):
+    for name in (plot, output, junit):
         early_folder_check(name)
     if plot:  # before any work, not after it
         from ..analysis.plots import require_matplotlib
@@ -157,7 +162,7 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
     stack, stems, labels = read_poses(poses, rest, frame_range, warn=run.warn)
     names = {c: output_names(os.fspath(output).replace("{kind}", name_of[c]), stems, len(stack) > 1)
              for c in columns} if output else {}
-    outputs = [n for c in columns for n in names.get(c, [])] + ([os.fspath(plot)] if plot else [])
+    outputs = [n for c in columns for n in names.get(c, [])] + [os.fspath(x) for x in (plot, junit) if x]
     check_outputs(outputs, [mesh, cage, *poses], force)
     has_faces = len(m.faces) > 0
     weights = rp.vertex_areas(m.vertices, m.faces, relative=True) if has_faces else None
@@ -192,6 +197,8 @@ def compare_files(mesh: PathLike, cage: PathLike, poses: Sequence[PathLike], *,
     if plot:
         with atomic_write(plot, "wb") as fh:
             plots.plot_comparison(fh, labels, {kind: list(results[kind]["conformal"]) for kind in shown}, weights)
-    failures = gate_failures([{**s["kinds"][kind], "cage": f"{s['cage']} ({kind})"} for s in summaries
-                              for kind in shown])
+    named = [{**s["kinds"][kind], "cage": f"{s['cage']} ({kind})"} for s in summaries for kind in shown]
+    failures = gate_failures(named)
+    if junit:
+        write_gate_junit(junit, "compare", named, time.perf_counter() - started, [mesh, cage, *poses])
     return CompareResult(doc=doc, outputs=outputs, warnings=run.warnings, gate_failures=failures)

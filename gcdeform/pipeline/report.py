@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -90,6 +91,44 @@ def gate_failures(summaries):
             for s in summaries for c in s["checks"] if not c["passed"]]
 
 
+def write_gate_junit(path, command, summaries, seconds, inputs):
+    """The gates of a run as JUnit XML (:mod:`gcdeform.analysis.junit`): one testsuite, ``gcdeform.COMMAND``,
+    one testcase per (cage, gate), named by the gate, its classname the cage's label; a failure's message the line
+    the command prints on stderr; the suite's properties the command line, the version and each input's
+    size and SHA-256 (files up to 64 MB; a bigger one by its size and modification time)."""
+    import datetime
+    import hashlib
+    import platform
+    import shlex
+    import sys
+
+    from .. import __version__
+    from ..analysis.junit import Case, iso_timestamp, junit_xml, write_junit
+
+    cases = []
+    for s in summaries:
+        for c in s["checks"]:
+            f = GateFailure(s["cage"], c["flag"] or c["gate"], c["value"], c["threshold"])
+            text = None if c["passed"] else f"gate failed ({c['gate']}): {f}"
+            # the classname's dots are a hierarchy to CI viewers: the cage's (file extensions) become _
+            cases.append(Case(classname=f"gcdeform.{command}.{s['cage'].replace('.', '_')}", name=c["gate"], time=0.0,
+                              failure=text if c["value"] is not None else None,
+                              error=text if c["value"] is None else None,
+                              properties=dict(value=c["value"], threshold=c["threshold"])))
+    props = {"command": shlex.join(sys.argv), "gcdeform": __version__}
+    for i, p in enumerate(inputs):
+        p = os.fspath(p)
+        if os.path.isfile(p) and os.path.getsize(p) <= 64 * 2**20:
+            with open(p, "rb") as fh:
+                props[f"input {i}"] = f"{p} sha256:{hashlib.file_digest(fh, 'sha256').hexdigest()}"
+        elif os.path.exists(p):
+            st = os.stat(p)
+            when = iso_timestamp(datetime.datetime.fromtimestamp(st.st_mtime, datetime.timezone.utc))
+            props[f"input {i}"] = f"{p} {st.st_size} bytes, modified {when}"
+    write_junit(path, junit_xml(f"gcdeform.{command}", cases, time=seconds, properties=props,
+                                timestamp=iso_timestamp(), hostname=platform.node()))
+
+
 def report_doc(source, b, summaries):
     """The ``gcdeform.report/1`` document of a bind (:class:`gcdeform.bindfile.Bind`) and its poses'
     summaries (:func:`gcdeform.analysis.report.cage_summary`)."""
@@ -123,9 +162,9 @@ def report_document(b, stack, labels, *, max_distortion=None, no_inversions=Fals
 def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathLike | None = None,
                  heatmap: PathLike | None = None, metric: str = "conformal", vmin: float | None = None,
                  vmax: float | None = None, plot: PathLike | None = None, max_distortion: float | None = None,
-                 no_inversions: bool = False, gates: Sequence[str] = (), frame_range: str | slice | None = None,
-                 force: bool = True, memory: Memory = None, scheduler: object = None,
-                 events: Events | None = None) -> ReportResult:
+                 no_inversions: bool = False, gates: Sequence[str] = (), junit: PathLike | None = None,
+                 frame_range: str | slice | None = None, force: bool = True, memory: Memory = None,
+                 scheduler: object = None, events: Events | None = None) -> ReportResult:
     """The distortion of the deformation by each deformed cage file, for a bind file.
 
     At each bound point, the Jacobian DF of the deformation and its signed
@@ -157,6 +196,9 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
         More gates, each ``METRIC.STAT OP NUMBER`` (:mod:`gcdeform.analysis.gates`), e.g.
         ``"conformal.p95<=1.5"``, ``"det.min>0"``, ``"inverted.fraction<=0.001"``. The two above
         are spellings of ``conformal.max<=X`` and ``inverted.count<=0``.
+    junit : path, optional
+        Write the gates as JUnit XML (``.xml``): a testcase per (pose, gate), failed or passed
+        (:func:`write_gate_junit`); written when gates fail too.
     frame_range, force, memory, scheduler, events
         As in :func:`apply_files`.
 
@@ -189,7 +231,7 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
     from ..io import atomic_write, write_mesh
     from ..streaming import distortion_chunks
 
-    run = Run(events)
+    run, started = Run(events), time.perf_counter()
     gates = [parse_gate(g) for g in gates]  # a bad one before any work
     if metric not in rp.METRICS:
         raise OptionError(f"unknown metric {metric!r}; choose from {', '.join(rp.METRICS)}")
@@ -198,7 +240,7 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
     poses = [os.fspath(c) for c in poses]
     if not poses:
         raise OptionError("no deformed cages given")
-    for name in (per_vertex, heatmap, plot):
+    for name in (per_vertex, heatmap, plot, junit):
         early_folder_check(name)
     if plot or heatmap:  # before any work, not after it
         from ..analysis.plots import require_matplotlib
@@ -207,11 +249,12 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
     budget = memory_budget(memory)
     require_extension(plot, ".png", "the plot")
     require_extension(per_vertex, ".npz", "per-vertex data")
+    require_extension(junit, ".xml", "the JUnit report")
     b = load_bind(bind)
     rest = RestCage.of_bind(b)
     stack, stems, labels = read_poses(poses, rest, frame_range, warn=run.warn)
     heat_names = output_names(heatmap, stems, len(stack) > 1) if heatmap else []
-    outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot) if x]
+    outputs = heat_names + [os.fspath(x) for x in (per_vertex, plot, junit) if x]
     check_outputs(outputs, [bind, *poses], force)
     run.kernels(kernel_module(b.kind, b.dim, gradients=True), f"svd3._kernel{b.dim}",  # this dimension's only
                 scheduler=scheduler)
@@ -267,6 +310,8 @@ def report_files(bind: PathLike, poses: Sequence[PathLike], *, per_vertex: PathL
             with atomic_write(plot, "wb") as fh:
                 plots.plot_report(fh, labels, list(kept), weights, metric,
                                   threshold=max_distortion if metric == "conformal" else None)
+    if junit:
+        write_gate_junit(junit, "report", summaries, time.perf_counter() - started, [bind, *poses])
     return ReportResult(doc=doc, outputs=outputs, gate_failures=gate_failures(summaries),
                         warnings=run.warnings)
 
