@@ -8,9 +8,10 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from gcdeform.analysis.junit import Case, iso_timestamp, junit_xml, write_junit, xml_text
+from gcdeform.analysis.junit import Case, iso_timestamp, junit_xml, xml_text
 from gcdeform.errors import MeshIOError
 from gcdeform.io import atomic
+from gcdeform.pipeline.report import write_junit
 
 from facilities import require_module
 

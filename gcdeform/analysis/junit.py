@@ -2,9 +2,8 @@
 
 GitLab, Jenkins, Azure Pipelines and the GitHub Actions test reporters show test
 results from JUnit XML. :func:`junit_xml` builds the document from
-:class:`Case` objects (nothing is evaluated here), :func:`write_junit` writes it
-atomically (:func:`gcdeform.io.atomic.atomic_write`, inside the caller's
-output batch).
+:class:`Case` objects (nothing is evaluated here, nothing written:
+:func:`gcdeform.pipeline.report.write_junit` writes it atomically).
 
 The document, valid against the Jenkins JUnit schema (``jenkins-junit.xsd``,
 ``junit-4.xsd`` of Jenkins' dtkit; see ``tests/fixtures/junit/``)::
@@ -37,7 +36,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from datetime import datetime, timezone
 
-__all__ = ["Case", "junit_xml", "write_junit", "xml_text", "iso_timestamp"]
+__all__ = ["Case", "junit_xml", "xml_text", "iso_timestamp"]
 
 #: A character XML 1.0 does not allow (https://www.w3.org/TR/xml/#charsets).
 _ILLEGAL = re.compile("[^\t\n\r\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
@@ -231,43 +230,3 @@ def junit_xml(suite: str, cases: list[Case], *, time: float, properties: dict | 
             out.text = "".join(f"{xml_text(k)}={xml_text(v)}\n" for k, v in c.properties.items())
     ET.indent(root, space="  ")
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode").encode() + b"\n"
-
-
-def write_junit(path, xml_bytes: bytes) -> None:
-    """Write a JUnit document atomically, as every gcdeform output.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The file; its folder must exist.
-    xml_bytes : bytes
-        The document, as :func:`junit_xml` returns it.
-
-    Returns
-    -------
-    None
-        The file is put in place with the current
-        :func:`~gcdeform.io.atomic.output_batch`'s other outputs (at once outside
-        one); on any exception nothing is, and an existing file is kept.
-
-    Raises
-    ------
-    TypeError
-        ``xml_bytes`` is not bytes.
-    gcdeform.errors.MeshIOError
-        The folder is missing or cannot be written.
-
-    Examples
-    --------
-    >>> import os, tempfile
-    >>> with tempfile.TemporaryDirectory() as d:
-    ...     write_junit(os.path.join(d, "gates.xml"), junit_xml("gcdeform.report", [], time=0.0))
-    ...     os.listdir(d)
-    ['gates.xml']
-    """
-    from ..io.atomic import atomic_write
-
-    if not isinstance(xml_bytes, (bytes, bytearray, memoryview)):
-        raise TypeError(f"write_junit wants the document's bytes, got {type(xml_bytes).__name__}")
-    with atomic_write(path, "wb") as fh:
-        fh.write(xml_bytes)

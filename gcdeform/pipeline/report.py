@@ -91,6 +91,27 @@ def gate_failures(summaries):
             for s in summaries for c in s["checks"] if not c["passed"]]
 
 
+def write_junit(path, xml_bytes: bytes) -> None:
+    """Write a JUnit document (:func:`gcdeform.analysis.junit.junit_xml`) atomically, as every gcdeform
+    output: in place with the current output batch's other outputs; on any exception nothing is, and an
+    existing file is kept. ``TypeError`` if ``xml_bytes`` is not bytes; :class:`MeshIOError` if the folder
+    is missing or cannot be written.
+
+    >>> import os, tempfile
+    >>> from gcdeform.analysis.junit import junit_xml
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     write_junit(os.path.join(d, "gates.xml"), junit_xml("gcdeform.report", [], time=0.0))
+    ...     os.listdir(d)
+    ['gates.xml']
+    """
+    from ..io.atomic import atomic_write
+
+    if not isinstance(xml_bytes, (bytes, bytearray, memoryview)):
+        raise TypeError(f"write_junit wants the document's bytes, got {type(xml_bytes).__name__}")
+    with atomic_write(path, "wb") as fh:
+        fh.write(xml_bytes)
+
+
 def write_gate_junit(path, command, summaries, seconds, inputs):
     """The gates of a run as JUnit XML (:mod:`gcdeform.analysis.junit`): one testsuite, ``gcdeform.COMMAND``,
     one testcase per (cage, gate), named by the gate, its classname the cage's label; a failure's message the line
@@ -103,7 +124,7 @@ def write_gate_junit(path, command, summaries, seconds, inputs):
     import sys
 
     from .. import __version__
-    from ..analysis.junit import Case, iso_timestamp, junit_xml, write_junit
+    from ..analysis.junit import Case, iso_timestamp, junit_xml
 
     cases = []
     for s in summaries:
